@@ -1,0 +1,89 @@
+"""``derg_sim SCENARIO --out DIR [--dsm ...] [--no-yaw-erg] [--no-governor]``."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+from derg_ros.config import DSM_STRATEGIES, ConfigError
+from derg_ros.metrics import summarize
+from derg_ros.scenario import Scenario, load_scenario
+from derg_ros.simulator import SimResult, simulate
+
+TRAJECTORY_COLUMNS = (
+    ['t', 'agent', 'px', 'py', 'pz', 'roll', 'pitch', 'yaw', 'vx', 'vy', 'vz', 'wx', 'wy',
+     'wz', 'pvx', 'pvy', 'pvz', 'yaw_v', 'rx', 'ry', 'rz', 'yaw_r', 'U1', 'U2', 'U3', 'U4',
+     'thrust', 'delta', 'delta_s', 'delta_w', 'delta_o', 'delta_a', 'delta_yaw'])
+
+
+def write_trajectory(result: SimResult, scenario: Scenario, path: Path) -> Path:
+    """The trajectory as CSV, one row per step and agent (columns: TRAJECTORY_COLUMNS)."""
+    steps, n = result.t.shape[0], scenario.n_agents
+    ids = np.array([a.id for a in scenario.agents], dtype=float)
+    cols = [np.repeat(result.t, n), np.tile(ids, steps)]
+    for arr in (result.x, result.v, result.r, result.voltages):
+        cols.extend(arr.reshape(steps * n, -1).T)
+    cols.append(result.thrust.reshape(-1))
+    for key in ('delta', 'delta_s', 'delta_w', 'delta_o', 'delta_a', 'delta_yaw'):
+        cols.append(result.delta[key].reshape(-1))
+    np.savetxt(path, np.column_stack(cols), delimiter=',', fmt='%.6g',
+               header=','.join(TRAJECTORY_COLUMNS), comments='')
+    return path
+
+
+def run(scenario: Scenario, out: Path, *, plots: bool = True) -> dict:
+    """Simulate ``scenario`` and write summary.json, trajectory.csv and figures to ``out``."""
+    out.mkdir(parents=True, exist_ok=True)
+    start = time.perf_counter()
+    result = simulate(scenario)
+    wall = time.perf_counter() - start
+    summary = summarize(result, scenario)
+    summary['wall_time_s'] = wall
+    (out / 'summary.json').write_text(json.dumps(summary, indent=2))
+    write_trajectory(result, scenario, out / 'trajectory.csv')
+    if plots:
+        from derg_ros.plots import plot_agent, plot_xy
+
+        for i in range(scenario.n_agents):
+            plot_agent(result, scenario, i, out / f'agent{scenario.agents[i].id}.png')
+        plot_xy(result, scenario, out / 'top_view.png')
+    return summary
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Entry point of ``derg_sim``."""
+    parser = argparse.ArgumentParser(prog='derg_sim',
+                                     description='Run a D-ERG scenario offline (no ROS).')
+    parser.add_argument('scenario', help='scenario YAML, e.g. config/scenarios/fig8.yaml')
+    parser.add_argument('--out', required=True, help='output directory')
+    parser.add_argument('--dsm', choices=DSM_STRATEGIES, help='saturation DSM strategy')
+    parser.add_argument('--no-yaw-erg', action='store_true', help='apply psi^v = psi^r')
+    parser.add_argument('--no-governor', action='store_true',
+                        help='apply v = r: shows what the governor prevents')
+    parser.add_argument('--no-plots', action='store_true', help='skip the PNG figures')
+    args = parser.parse_args(argv)
+    try:
+        scenario = load_scenario(args.scenario, dsm=args.dsm,
+                                 yaw_erg=False if args.no_yaw_erg else None,
+                                 governor=not args.no_governor)
+    except ConfigError as exc:
+        print(f'derg_sim: {exc}', file=sys.stderr)
+        return 2
+    summary = run(scenario, Path(args.out), plots=not args.no_plots)
+    for agent in summary['agents']:
+        print(f"agent {agent['id']}: peak speed {agent['peak_speed']:.3f} m/s, settling "
+              f"{agent['settling_time']:.2f} s, U in [{agent['u_min']:.3f}, "
+              f"{agent['u_max']:.3f}] V, min DSM {agent['min_dsm']}, unstable "
+              f"{agent['unstable']}")
+    print(f"wrote {args.out}/summary.json, trajectory.csv and figures "
+          f"({summary['wall_time_s']:.1f} s)")
+    return 0
+
+
+if __name__ == '__main__':
+    sys.exit(main())

@@ -1,0 +1,323 @@
+"""Typed, validated configuration: vehicle model, controller gains, ERG tuning, scenarios.
+
+Every loader raises :class:`ConfigError` naming the offending field (for example
+``vehicle.mass: must be > 0, got -1.0``) instead of letting a bad value travel into numpy.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import yaml
+
+DSM_STRATEGIES = ('trad_lyap', 'opt_lyap', 'opt_inv')
+OBSTACLE_SHAPES = ('sphere', 'cylinder')
+
+
+class ConfigError(ValueError):
+    """A configuration value is missing, ill-typed or out of range; the message names it."""
+
+
+# ----------------------------------------------------------------------------- field readers
+
+
+def _node(d: Any, key: str, path: str) -> Any:
+    if not isinstance(d, dict):
+        raise ConfigError(f'{path or "<root>"}: expected a mapping, got {type(d).__name__}')
+    if key not in d:
+        raise ConfigError(f'{_join(path, key)}: missing required field')
+    return d[key]
+
+
+def _join(path: str, key: str | int) -> str:
+    if isinstance(key, int):
+        return f'{path}[{key}]'
+    return f'{path}.{key}' if path else key
+
+
+def read_float(d: Any, key: str, path: str = '', *, default: float | None = None,
+               gt: float | None = None, ge: float | None = None,
+               lt: float | None = None, le: float | None = None) -> float:
+    """Read a finite float field ``key`` of mapping ``d``, checking the bounds given."""
+    name = _join(path, key)
+    if default is not None and isinstance(d, dict) and key not in d:
+        value = default
+    else:
+        value = _node(d, key, path)
+    return check_float(value, name, gt=gt, ge=ge, lt=lt, le=le)
+
+
+def check_float(value: Any, name: str, *, gt: float | None = None, ge: float | None = None,
+                lt: float | None = None, le: float | None = None) -> float:
+    """Check that ``value`` is a finite real number within the given bounds."""
+    if isinstance(value, bool) or not isinstance(value, (int, float)):
+        raise ConfigError(f'{name}: expected a number, got {value!r}')
+    value = float(value)
+    if not math.isfinite(value):
+        raise ConfigError(f'{name}: must be finite, got {value}')
+    if gt is not None and not value > gt:
+        raise ConfigError(f'{name}: must be > {gt}, got {value}')
+    if ge is not None and not value >= ge:
+        raise ConfigError(f'{name}: must be >= {ge}, got {value}')
+    if lt is not None and not value < lt:
+        raise ConfigError(f'{name}: must be < {lt}, got {value}')
+    if le is not None and not value <= le:
+        raise ConfigError(f'{name}: must be <= {le}, got {value}')
+    return value
+
+
+def read_vector(d: Any, key: str, path: str = '', *, size: int = 3, gt: float | None = None,
+                default: list[float] | None = None) -> np.ndarray:
+    """Read a list of ``size`` finite floats."""
+    name = _join(path, key)
+    if default is not None and isinstance(d, dict) and key not in d:
+        value = default
+    else:
+        value = _node(d, key, path)
+    return check_vector(value, name, size=size, gt=gt)
+
+
+def check_vector(value: Any, name: str, *, size: int = 3, gt: float | None = None) -> np.ndarray:
+    """Check that ``value`` is a list of ``size`` finite numbers."""
+    if not isinstance(value, (list, tuple)) or len(value) != size:
+        raise ConfigError(f'{name}: expected a list of {size} numbers, got {value!r}')
+    return np.array([check_float(v, _join(name, i), gt=gt) for i, v in enumerate(value)])
+
+
+def read_bool(d: Any, key: str, path: str = '', *, default: bool | None = None) -> bool:
+    """Read a boolean field."""
+    if default is not None and isinstance(d, dict) and key not in d:
+        return default
+    value = _node(d, key, path)
+    if not isinstance(value, bool):
+        raise ConfigError(f'{_join(path, key)}: expected true or false, got {value!r}')
+    return value
+
+
+def read_choice(d: Any, key: str, choices: tuple[str, ...], path: str = '', *,
+                default: str | None = None) -> str:
+    """Read a string field restricted to ``choices``."""
+    if default is not None and isinstance(d, dict) and key not in d:
+        return default
+    value = _node(d, key, path)
+    if value not in choices:
+        raise ConfigError(f'{_join(path, key)}: expected one of {list(choices)}, got {value!r}')
+    return value
+
+
+def load_yaml(path: str | Path) -> dict:
+    """Parse a YAML file into a mapping, turning parser errors into :class:`ConfigError`."""
+    path = Path(path)
+    try:
+        text = path.read_text()
+    except OSError as exc:
+        raise ConfigError(f'{path}: cannot read file ({exc.strerror})') from None
+    try:
+        data = yaml.safe_load(text)
+    except yaml.YAMLError as exc:
+        raise ConfigError(f'{path}: not valid YAML: {exc}') from None
+    if not isinstance(data, dict):
+        raise ConfigError(f'{path}: expected a YAML mapping at top level')
+    return data
+
+
+# ----------------------------------------------------------------------------- vehicle
+
+
+@dataclass(frozen=True)
+class VehicleParams:
+    """Physical parameters of one quadrotor (paper section 8.1)."""
+
+    mass: float
+    """m [kg]."""
+    inertia: np.ndarray
+    """diag(J) [kg m^2; body frame], shape (3,)."""
+    thrust_constant: float
+    """K_T [N/V^2]."""
+    torque_constant: float
+    """K_tau [N m/V^2]."""
+    arm_length: float
+    """d [m]."""
+    radius: float
+    """R_a [m]."""
+    motor_voltage_min: float
+    """U_min [V]."""
+    motor_voltage_max: float
+    """U_max [V]."""
+    gravity: float = 9.81
+    """g [m/s^2]."""
+
+    @property
+    def thrust_min(self) -> float:
+        """T_min = 4 K_T U_min^2 [N]."""
+        return 4.0 * self.thrust_constant * self.motor_voltage_min ** 2
+
+    @property
+    def thrust_max(self) -> float:
+        """T_max = 4 K_T U_max^2 [N] (0.588 N for the Crazyflie; the paper rounds to 0.59)."""
+        return 4.0 * self.thrust_constant * self.motor_voltage_max ** 2
+
+    @property
+    def hover_voltage(self) -> float:
+        """U_h = sqrt(m g / (4 K_T)) [V], section 4.2.1."""
+        return math.sqrt(self.mass * self.gravity / (4.0 * self.thrust_constant))
+
+
+@dataclass(frozen=True)
+class ControlGains:
+    """Gains of the inner-outer loop pre-stabilizing controller, eqs. (12)-(15)."""
+
+    k_p: float
+    """K_P = k_p I [1/s^2]."""
+    k_d: float
+    """K_D = k_d I [1/s]."""
+    k_r: np.ndarray
+    """diag(K_R) [N m/rad], shape (3,)."""
+    k_omega: np.ndarray
+    """diag(K_omega) [N m s/rad], shape (3,)."""
+
+
+def parse_vehicle(data: Any, path: str = 'vehicle') -> VehicleParams:
+    """Validate the ``vehicle`` mapping."""
+    u_min = read_float(data, 'motor_voltage_min', path, ge=0.0)
+    u_max = read_float(data, 'motor_voltage_max', path, gt=0.0)
+    if not u_min < u_max:
+        raise ConfigError(f'{path}.motor_voltage_min: must be < motor_voltage_max '
+                          f'({u_max}), got {u_min}')
+    params = VehicleParams(
+        mass=read_float(data, 'mass', path, gt=0.0),
+        inertia=read_vector(data, 'inertia', path, gt=0.0),
+        thrust_constant=read_float(data, 'thrust_constant', path, gt=0.0),
+        torque_constant=read_float(data, 'torque_constant', path, gt=0.0),
+        arm_length=read_float(data, 'arm_length', path, gt=0.0),
+        radius=read_float(data, 'radius', path, gt=0.0),
+        motor_voltage_min=u_min,
+        motor_voltage_max=u_max,
+        gravity=read_float(data, 'gravity', path, gt=0.0, default=9.81),
+    )
+    if not params.motor_voltage_min < params.hover_voltage < params.motor_voltage_max:
+        raise ConfigError(f'{path}: hover voltage {params.hover_voltage:.3f} V is outside '
+                          f'[motor_voltage_min, motor_voltage_max]; the vehicle cannot hover')
+    return params
+
+
+def parse_gains(data: Any, path: str = 'control') -> ControlGains:
+    """Validate the ``control`` mapping."""
+    return ControlGains(
+        k_p=read_float(data, 'k_p', path, gt=0.0),
+        k_d=read_float(data, 'k_d', path, gt=0.0),
+        k_r=read_vector(data, 'k_r', path, gt=0.0),
+        k_omega=read_vector(data, 'k_omega', path, gt=0.0),
+    )
+
+
+def load_vehicle_config(path: str | Path) -> tuple[VehicleParams, ControlGains]:
+    """Load ``config/crazyflie.yaml``-style files."""
+    data = load_yaml(path)
+    return parse_vehicle(_node(data, 'vehicle', '')), parse_gains(_node(data, 'control', ''))
+
+
+# ----------------------------------------------------------------------------- ERG tuning
+
+
+@dataclass(frozen=True)
+class ConstraintTuning:
+    """Tuning of one constraint family: DSM gain kappa, influence zeta, margin delta, alpha."""
+
+    kappa: float
+    """kappa [1/s per unit of V], eqs. (58), (61), (64)."""
+    zeta: float
+    """Influence margin zeta [m], eqs. (29)-(36)."""
+    delta: float
+    """Static safety margin delta in (0, zeta) [m]."""
+    alpha: float = 0.0
+    """Circulation gain alpha >= 0, eqs. (32), (36)."""
+
+
+@dataclass(frozen=True)
+class ErgParams:
+    """Tuning of the navigation layer (section 7, Algorithm 1)."""
+
+    dsm: str = 'opt_inv'
+    """Saturation DSM strategy: trad_lyap (47), opt_lyap (53) or opt_inv (55)."""
+    kappa_s: float = 1.8
+    """kappa_s of the chosen saturation DSM."""
+    epsilon: float = 0.5
+    """epsilon in (0, 1) of the Lyapunov matrix P, eq. (17)."""
+    delta_alpha: float = 0.349
+    """Largest attitude error Delta alpha [rad] in the LMI (50)."""
+    yaw_erg: bool = True
+    """Govern the yaw reference with the DSM (56); otherwise psi^v = psi^r."""
+    kappa_s_yaw: float = 1.8
+    """kappa_{s,psi} of (56) [rad/s]."""
+    eta: float = 0.05
+    """Smoothing radius eta of the position attraction (27) [m]."""
+    eta_psi: float = 0.05
+    """Smoothing radius eta_psi of the yaw attraction (27) [rad]."""
+    walls: ConstraintTuning = field(default_factory=lambda: ConstraintTuning(1.5, 1.0, 0.01))
+    obstacles: ConstraintTuning = field(
+        default_factory=lambda: ConstraintTuning(20.0, 1.0, 0.01, 0.0))
+    agents: ConstraintTuning = field(
+        default_factory=lambda: ConstraintTuning(20.0, 1.0, 0.01, 0.0))
+    s_a: float = 0.8
+    """Maximum position error radius S_a [m], eqs. (37)-(38)."""
+    dt: float = 0.002
+    """Governor period [s] (forward Euler, Algorithm 1 line 36)."""
+
+
+def _parse_tuning(data: Any, path: str, default: ConstraintTuning) -> ConstraintTuning:
+    if data is None:
+        return default
+    zeta = read_float(data, 'zeta', path, gt=0.0, default=default.zeta)
+    delta = read_float(data, 'delta', path, gt=0.0, default=default.delta)
+    if not delta < zeta:
+        raise ConfigError(f'{path}.delta: must be < zeta ({zeta}), got {delta}')
+    return ConstraintTuning(
+        kappa=read_float(data, 'kappa', path, gt=0.0, default=default.kappa),
+        zeta=zeta, delta=delta,
+        alpha=read_float(data, 'alpha', path, ge=0.0, default=default.alpha),
+    )
+
+
+def parse_erg(data: Any, path: str = 'erg', *, dsm: str | None = None,
+              yaw_erg: bool | None = None) -> ErgParams:
+    """Validate the ``erg`` mapping. ``dsm`` and ``yaw_erg`` override the file when given.
+
+    ``kappa_s`` may be a number or a mapping from strategy to number, so that one scenario
+    carries the paper's gain for each of the three strategies.
+    """
+    base = ErgParams()
+    if dsm is None:
+        dsm = read_choice(data, 'dsm', DSM_STRATEGIES, path, default=base.dsm)
+    elif dsm not in DSM_STRATEGIES:
+        raise ConfigError(f'--dsm: expected one of {list(DSM_STRATEGIES)}, got {dsm!r}')
+    kappa_node = data.get('kappa_s', base.kappa_s) if isinstance(data, dict) else base.kappa_s
+    if isinstance(kappa_node, dict):
+        kappa_s = read_float(kappa_node, dsm, f'{path}.kappa_s', gt=0.0)
+    else:
+        kappa_s = check_float(kappa_node, f'{path}.kappa_s', gt=0.0)
+    if yaw_erg is None:
+        yaw_erg = read_bool(data, 'yaw_erg', path, default=base.yaw_erg)
+    return ErgParams(
+        dsm=dsm,
+        kappa_s=kappa_s,
+        epsilon=read_float(data, 'epsilon', path, gt=0.0, lt=1.0, default=base.epsilon),
+        delta_alpha=read_float(data, 'delta_alpha', path, ge=0.0, lt=math.pi / 2,
+                               default=base.delta_alpha),
+        yaw_erg=yaw_erg,
+        kappa_s_yaw=read_float(data, 'kappa_s_yaw', path, gt=0.0, default=base.kappa_s_yaw),
+        eta=read_float(data, 'eta', path, gt=0.0, default=base.eta),
+        eta_psi=read_float(data, 'eta_psi', path, gt=0.0, default=base.eta_psi),
+        walls=_parse_tuning(data.get('walls') if isinstance(data, dict) else None,
+                            f'{path}.walls', base.walls),
+        obstacles=_parse_tuning(data.get('obstacles') if isinstance(data, dict) else None,
+                                f'{path}.obstacles', base.obstacles),
+        agents=_parse_tuning(data.get('agents') if isinstance(data, dict) else None,
+                             f'{path}.agents', base.agents),
+        s_a=read_float(data, 's_a', path, gt=0.0, default=base.s_a),
+        dt=read_float(data, 'dt', path, gt=0.0, le=0.01, default=base.dt),
+    )

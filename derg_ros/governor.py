@@ -1,0 +1,162 @@
+"""The (distributed) explicit reference governor step, Algorithm 1 lines 6-37.
+
+:func:`governor_step` maps (state, applied reference, desired reference, world,
+neighbours) to the next applied reference by forward Euler on dv/dt = Delta(x, v) rho(v_N, r)
+(20)-(21). It is pure and deterministic and broadcasts over leading axes (agents, worlds).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import NamedTuple
+
+import numpy as np
+
+from derg_ros.config import ControlGains, ErgParams, VehicleParams
+from derg_ros.control import Controller, pre_stabilizing_control
+from derg_ros.design import ErgDesign, design_erg
+from derg_ros.model import POS, VEL
+from derg_ros.navigation import (
+    NeighbourSet,
+    admissible_goal,
+    agent_constraints,
+    obstacle_constraints,
+    project_step,
+    smoothed_direction,
+    stack_constraints,
+    wall_constraints,
+)
+from derg_ros.safety_margin import (
+    block_quadratic,
+    dsm_agent,
+    dsm_position_constraints,
+    dsm_saturation_invariant,
+    dsm_saturation_lyapunov,
+    dsm_yaw,
+    total_dsm,
+)
+from derg_ros.world import World
+
+
+@dataclass(frozen=True)
+class Governor:
+    """Constants of one agent's governor: vehicle, PSC, tuning and the offline design."""
+
+    vehicle: VehicleParams
+    gains: ControlGains
+    erg: ErgParams
+    agent_constraints: bool = False
+    """Enforce (37)-(38) and (64); true in swarm scenarios."""
+    agents_are_cylinders: bool = True
+    """Agents as vertical cylinders (Figs. 11-13) or spheres (Table 2)."""
+    design: ErgDesign = field(default=None)  # type: ignore[assignment]
+
+    def __post_init__(self) -> None:
+        if self.design is None:
+            object.__setattr__(self, 'design', design_erg(self.vehicle, self.gains, self.erg))
+        object.__setattr__(self, 'controller', Controller(self.vehicle, self.gains))
+        object.__setattr__(self, 'p_block', self.design.p[::3, ::3].copy())
+
+
+class GovernorOutput(NamedTuple):
+    """The new applied reference and every term that produced it, leading shape (...)."""
+
+    v: np.ndarray
+    """New applied reference [p^v (m, world), psi^v (rad)], (..., 4)."""
+    delta: np.ndarray
+    """Delta of (39), (...)."""
+    delta_s: np.ndarray
+    """Saturation DSM (47), (53) or (55), (...)."""
+    delta_w: np.ndarray
+    """Wall DSM (58), +inf without walls, (...)."""
+    delta_o: np.ndarray
+    """Obstacle DSM (61), +inf without obstacles, (...)."""
+    delta_a: np.ndarray
+    """Agent DSM (64), +inf when agent constraints are off, (...)."""
+    delta_yaw: np.ndarray
+    """Yaw DSM (56), (...)."""
+    rho: np.ndarray
+    """Navigation field (25) before the projection, (rho_p, rho_psi), (..., 4)."""
+    voltages: np.ndarray
+    """PSC motor voltages U_j for the current (x, v) [V], (..., 4)."""
+
+
+def governor_step(x: np.ndarray, v: np.ndarray, r: np.ndarray, world: World, gov: Governor,
+                  neighbours: NeighbourSet | None = None) -> GovernorOutput:
+    """One D-ERG step, Algorithm 1.
+
+    Parameters
+    ----------
+    x : (..., 12) measured state, eq. (4).
+    v : (..., 4) current applied reference [p^v, psi^v].
+    r : (..., 4) desired reference [p^r, psi^r]; a non-finite entry holds v (Delta = 0).
+    world : walls and obstacles.
+    gov : governor constants.
+    neighbours : shared points of agents in range (needed when ``gov.agent_constraints``).
+
+    Returns
+    -------
+    GovernorOutput.
+    """
+    erg, design, vehicle = gov.erg, gov.design, gov.vehicle
+    p_v = v[..., :3]
+    e = x[..., POS] - p_v
+    e_dot = x[..., VEL]
+    v_level = block_quadratic(gov.p_block, e, e_dot)                       # (16)
+
+    # Dynamic safety margin, lines 23-32.
+    need_u = erg.dsm == 'opt_inv' or erg.yaw_erg
+    voltages = (pre_stabilizing_control(x, v, gov.controller).voltages if need_u
+                else np.full(x.shape[:-1] + (4,), np.nan))
+    u_lo, u_hi = vehicle.motor_voltage_min, vehicle.motor_voltage_max
+    if erg.dsm == 'trad_lyap':
+        delta_s = dsm_saturation_lyapunov(v_level, design.gamma_trad, erg.kappa_s)   # (47)
+    else:
+        v_t = block_quadratic(design.p_t, e, e_dot)                           # (48)
+        if erg.dsm == 'opt_lyap':
+            delta_s = dsm_saturation_lyapunov(v_t, design.gamma_opt_lyap, erg.kappa_s)  # (53)
+        else:
+            delta_s = dsm_saturation_invariant(v_t, design.gamma_opt_inv, voltages,
+                                               u_lo, u_hi, erg.kappa_s)      # (55)
+
+    # Navigation field, lines 10-19.
+    goal = admissible_goal(r[..., :3], world, vehicle.radius, erg.obstacles)
+    rho = smoothed_direction(goal - p_v, erg.eta)                            # (26)-(27)
+    rho_w, cons_w = wall_constraints(p_v, world, vehicle.radius, erg.walls)   # (29)
+    rho_o, cons_o = obstacle_constraints(p_v, world, vehicle.radius, erg.obstacles)  # (31)
+    rho = rho + rho_w + rho_o
+    delta_w = dsm_position_constraints(cons_w.clearance, v_level, design.position_gain,
+                                       erg.walls.kappa)                      # (57)-(58)
+    delta_o = dsm_position_constraints(cons_o.clearance, v_level, design.position_gain,
+                                       erg.obstacles.kappa)                  # (60)-(61)
+    parts = [cons_w, cons_o]
+    if gov.agent_constraints:
+        delta_a = dsm_agent(design.gamma_agent, v_level, erg.agents.kappa)   # (64)
+        if neighbours is not None:
+            rho_a, cons_a = agent_constraints(p_v, neighbours, vehicle.radius, erg.s_a,
+                                              erg.agents, cylinder=gov.agents_are_cylinders)
+            rho = rho + rho_a                                                # (34)-(36)
+            parts.append(cons_a)
+    else:
+        delta_a = np.full(v_level.shape, np.inf)
+    delta = total_dsm(delta_s, delta_w, delta_o, delta_a)                   # (39)
+
+    finite = np.all(np.isfinite(r), axis=-1) & np.all(np.isfinite(x), axis=-1)
+    delta = np.where(finite, delta, 0.0)
+    rho = np.where(finite[..., None], rho, 0.0)
+
+    # Lines 20-21 (projection at the static margins) and 34-36 (scale and integrate).
+    step = project_step(delta[..., None] * rho * erg.dt, stack_constraints(parts))
+    v_new = np.empty_like(v)
+    v_new[..., :3] = p_v + step
+    if erg.yaw_erg:
+        delta_yaw = np.where(finite, dsm_yaw(voltages, u_lo, u_hi, erg.kappa_s_yaw), 0.0)
+        rho_yaw = smoothed_direction((r[..., 3:] - v[..., 3:]), erg.eta_psi)[..., 0]
+        rho_yaw = np.where(finite, rho_yaw, 0.0)
+        v_new[..., 3] = v[..., 3] + delta_yaw * rho_yaw * erg.dt
+    else:
+        delta_yaw = np.full(delta.shape, np.inf)
+        rho_yaw = np.zeros(delta.shape)
+        v_new[..., 3] = np.where(finite, r[..., 3], v[..., 3])
+    return GovernorOutput(v_new, delta, delta_s, delta_w, delta_o, delta_a, delta_yaw,
+                          np.concatenate([rho, rho_yaw[..., None]], axis=-1), voltages)

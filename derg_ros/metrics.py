@@ -1,0 +1,98 @@
+"""Summary figures of a simulated run: what ``summary.json`` reports per agent."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from derg_ros.model import ATT, POS, VEL, tilt_angle
+from derg_ros.scenario import Scenario
+from derg_ros.simulator import SimResult
+from derg_ros.world import obstacle_clearance, wall_clearance
+
+SETTLING_BAND = 0.02
+"""Settling band: 2% of the step size."""
+
+
+def _finite_or_none(value: float) -> float | None:
+    return float(value) if math.isfinite(value) else None
+
+
+def settling_times(t: np.ndarray, p: np.ndarray, scenario: Scenario, agent: int) -> list[float]:
+    """2% settling time after each goal switch of one agent [s].
+
+    For the segment [t_s, t_e) between switches, the final value is the goal when it is
+    admissible and p(t_e) otherwise; the step size is ||final - p(t_s)||. The settling time is
+    the last instant the error exceeds 2% of the step, minus t_s (0 for a zero step).
+    """
+    spec = scenario.agents[agent]
+    out = []
+    for j, goal in enumerate(spec.goals):
+        t_end = spec.goals[j + 1].t if j + 1 < len(spec.goals) else t[-1] + (t[1] - t[0])
+        seg = (t >= goal.t) & (t < t_end)
+        if not np.any(seg):
+            continue
+        ps = p[seg]
+        final = goal.position if goal.admissible else ps[-1]
+        band = SETTLING_BAND * float(np.linalg.norm(final - ps[0]))
+        outside = np.nonzero(np.linalg.norm(ps - final, axis=-1) > band)[0]
+        if outside.size == 0:
+            out.append(0.0)
+        else:
+            out.append(float(t[seg][outside[-1]] - goal.t + (t[1] - t[0])))
+    return out
+
+
+def agent_summary(result: SimResult, scenario: Scenario, agent: int) -> dict:
+    """Per-agent figures for summary.json."""
+    x = result.x[:, agent]
+    p = x[:, POS]
+    speed = np.linalg.norm(x[:, VEL], axis=-1)
+    radius = scenario.vehicle.radius
+    wc = wall_clearance(p, scenario.world, radius)
+    oc = obstacle_clearance(p, scenario.world, radius)
+    terms = np.stack([result.delta[k][:, agent] for k in
+                      ('delta_s', 'delta_w', 'delta_o', 'delta_a')])
+    raw_dsm = np.min(terms, axis=0)
+    settle = settling_times(result.t, p, scenario, agent)
+    z_floor = min(float(p[0, 2]), float(np.min(result.r[:, agent, 2])))
+    final_error = float(np.linalg.norm(p[-1] - result.r[-1, agent, :3]))
+    return {
+        'id': scenario.agents[agent].id,
+        'peak_speed': float(speed.max()),
+        'settling_time': max(settle) if settle else 0.0,
+        'settling_times': settle,
+        'min_dsm': (_finite_or_none(float(np.nanmin(raw_dsm)))
+                    if np.any(np.isfinite(raw_dsm)) else None),
+        'u_min': float(result.voltages[:, agent].min()),
+        'u_max': float(result.voltages[:, agent].max()),
+        'min_wall_clearance': float(wc.min()) if wc.size else None,
+        'min_obstacle_clearance': float(oc.min()) if oc.size else None,
+        'final_error': final_error,
+        'unstable': bool(result.unstable[agent]),
+        'crashed': bool(result.crashed[agent]),
+        'peak_tilt_deg': float(np.rad2deg(tilt_angle(x[:, ATT]).max())),
+        'altitude_lost': max(0.0, z_floor - float(p[:, 2].min())),
+        'thrust_max': float(result.thrust[:, agent].max()),
+        'thrust_min': float(result.thrust[:, agent].min()),
+        'saturated_fraction': float(np.mean(np.any(
+            (result.voltages[:, agent] > scenario.vehicle.motor_voltage_max)
+            | (result.voltages[:, agent] < scenario.vehicle.motor_voltage_min), axis=-1))),
+        'recovered': bool(not result.unstable[agent] and final_error < 0.05),
+    }
+
+
+def summarize(result: SimResult, scenario: Scenario) -> dict:
+    """The content of summary.json."""
+    return {
+        'scenario': scenario.name,
+        'dsm': scenario.erg.dsm if scenario.governor else None,
+        'governor': scenario.governor,
+        'yaw_erg': scenario.erg.yaw_erg,
+        'kappa_s': scenario.erg.kappa_s,
+        'duration': scenario.duration,
+        'dt': scenario.erg.dt,
+        'unstable_criterion': 'tilt > 60 deg, speed > 10 m/s or a non-finite state at any step',
+        'agents': [agent_summary(result, scenario, i) for i in range(scenario.n_agents)],
+    }

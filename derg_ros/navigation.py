@@ -1,0 +1,203 @@
+"""Navigation field rho(v_N, r), eqs. (25)-(36), and the projection of Algorithm 1 l. 20-21.
+
+All functions work on positions only (the yaw attraction is the scalar case of (26)) and
+broadcast over leading axes (agents, worlds).
+
+Constraint bookkeeping: every constraint j near the reference is described by its clearance
+h_j [m] (wall: d - R_a - c_hat^T p^v; obstacle: C_j of (30); agent: C_ik of (35)) and its
+unit normal n_j pointing to the admissible side, so that to first order
+h_j(p^v + s) >= h_j(p^v) + n_j^T s (exact for walls, conservative for the convex obstacles).
+"""
+
+from __future__ import annotations
+
+from typing import NamedTuple
+
+import numpy as np
+
+from derg_ros.config import ConstraintTuning
+from derg_ros.world import World, obstacle_offset
+
+CIRCULATION_AXIS = np.array([1.0, 1.0, 1.0]) / np.sqrt(3.0)
+"""w of (33): spheres circulate about w x (p^v - o)."""
+
+
+class NeighbourSet(NamedTuple):
+    """What agent i knows of its neighbours, shape (..., K, 3) with a validity mask."""
+
+    points: np.ndarray
+    """p^v_k (distributed) or worst-case p^{v,WC}_k (decentralized) [m; world], (..., K, 3)."""
+    valid: np.ndarray
+    """True where slot k holds a neighbour in range, (..., K)."""
+    margin: np.ndarray | float = 0.0
+    """Extra clearance [m] per neighbour for stale data (added to 2 R_a + 2 S_a), (..., K)."""
+
+
+class Constraints(NamedTuple):
+    """Clearances and admissible-side normals of all constraints, stacked along J."""
+
+    clearance: np.ndarray
+    """h_j [m], (..., J)."""
+    normal: np.ndarray
+    """n_j [unit; world], (..., J, 3)."""
+    margin: np.ndarray
+    """delta_j [m], (..., J) or (J,)."""
+    share: np.ndarray
+    """Fraction of the slack h_j - delta_j this agent may use in one step, (J,)."""
+
+
+def smoothed_direction(x: np.ndarray, eta: float) -> np.ndarray:
+    """l(x, eta) = x / max(||x||, eta), eq. (27), over the last axis."""
+    return x / np.maximum(np.linalg.norm(x, axis=-1, keepdims=True), eta)
+
+
+def repulsion_magnitude(clearance: np.ndarray, tuning: ConstraintTuning) -> np.ndarray:
+    """max((zeta - h) / (zeta - delta), 0), the linear repulsion of (29), (30), (35)."""
+    return np.maximum((tuning.zeta - clearance) / (tuning.zeta - tuning.delta), 0.0)
+
+
+def _unit(x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    norm = np.linalg.norm(x, axis=-1)
+    return x / np.maximum(norm, 1e-12)[..., None], norm
+
+
+def circulation_direction(normal: np.ndarray, cylinder: np.ndarray | bool) -> np.ndarray:
+    """Unit vector perpendicular to the radial ``normal``, eqs. (32), (33), (36).
+
+    Cylinders circulate in the xy-plane, (-n_y, n_x, 0); spheres about w x n with
+    w = (1, 1, 1) / sqrt(3). Zero where w is parallel to n.
+    """
+    planar = np.stack([-normal[..., 1], normal[..., 0], np.zeros_like(normal[..., 0])], -1)
+    spatial, _ = _unit(np.cross(CIRCULATION_AXIS, normal))
+    return np.where(np.asarray(cylinder)[..., None], planar, spatial)
+
+
+def wall_constraints(p_v: np.ndarray, world: World, radius: float,
+                     tuning: ConstraintTuning) -> tuple[np.ndarray, Constraints]:
+    """Wall repulsion (29) and the wall constraints (8) seen from p^v."""
+    clearance = world.wall_offsets - radius - np.einsum('...wk,...k->...w',
+                                                        world.wall_normals, p_v)
+    mag = repulsion_magnitude(clearance, tuning)
+    rho = -np.einsum('...w,...wk->...k', mag, world.wall_normals)
+    normal = np.broadcast_to(-world.wall_normals, clearance.shape + (3,))
+    return rho, Constraints(clearance, normal, np.full(clearance.shape[-1], tuning.delta),
+                            np.ones(clearance.shape[-1]))
+
+
+def obstacle_constraints(p_v: np.ndarray, world: World, radius: float,
+                         tuning: ConstraintTuning) -> tuple[np.ndarray, Constraints]:
+    """Obstacle repulsion (30) plus circulation (32)/(33), and the constraints (9)."""
+    normal, dist = _unit(obstacle_offset(p_v, world))
+    clearance = dist - world.obstacle_radii - radius
+    mag = repulsion_magnitude(clearance, tuning)
+    rho = np.einsum('...o,...ok->...k', mag, normal)
+    if tuning.alpha > 0.0:
+        active = (clearance <= tuning.zeta)[..., None]
+        circ = circulation_direction(normal, world.obstacle_is_cylinder)
+        rho = rho + tuning.alpha * np.sum(np.where(active, circ, 0.0), axis=-2)
+    return rho, Constraints(clearance, normal, np.full(clearance.shape[-1], tuning.delta),
+                            np.ones(clearance.shape[-1]))
+
+
+def agent_constraints(p_v: np.ndarray, neighbours: NeighbourSet, radius: float, s_a: float,
+                      tuning: ConstraintTuning, *,
+                      cylinder: bool) -> tuple[np.ndarray, Constraints]:
+    """Agent repulsion (35) plus circulation (36), and the auxiliary constraint (37).
+
+    C_ik = ||p^v_k - p^v_i||_(xy) - 2 R_a - 2 S_a - margin_k. Each agent may use half of
+    the slack per step (the other agent may use the other half), hence ``share`` = 1/2.
+    """
+    diff = p_v[..., None, :] - neighbours.points  # -p_ik: points away from neighbour k
+    if cylinder:
+        diff = diff * np.array([1.0, 1.0, 0.0])
+    normal, dist = _unit(diff)
+    clearance = dist - 2.0 * radius - 2.0 * s_a - neighbours.margin
+    clearance = np.where(neighbours.valid, clearance, np.inf)
+    mag = repulsion_magnitude(clearance, tuning)
+    rho = np.einsum('...k,...kj->...j', mag, normal)
+    if tuning.alpha > 0.0:
+        active = (neighbours.valid & (clearance <= tuning.zeta))[..., None]
+        circ = circulation_direction(normal, cylinder)
+        rho = rho + tuning.alpha * np.sum(np.where(active, circ, 0.0), axis=-2)
+    k = clearance.shape[-1]
+    return rho, Constraints(clearance, normal, np.full(k, tuning.delta), np.full(k, 0.5))
+
+
+def stack_constraints(parts: list[Constraints]) -> Constraints:
+    """Concatenate constraint sets along J."""
+    lead = np.broadcast_shapes(*(c.clearance.shape[:-1] for c in parts))
+    return Constraints(
+        np.concatenate([np.broadcast_to(c.clearance, lead + c.clearance.shape[-1:])
+                        for c in parts], -1),
+        np.concatenate([np.broadcast_to(c.normal, lead + c.normal.shape[-2:])
+                        for c in parts], -2),
+        np.concatenate([np.broadcast_to(c.margin, lead + c.margin.shape[-1:])
+                        for c in parts], -1),
+        np.concatenate([c.share for c in parts]),
+    )
+
+
+def project_step(step: np.ndarray, cons: Constraints, sweeps: int = 4) -> np.ndarray:
+    """Project a reference step s so that no static margin delta is crossed.
+
+    Algorithm 1 lines 20-21 in discrete time (DESIGN.md, "Projection"). For every
+    constraint we require h_j + n_j^T s >= min(h_j, delta_j) scaled by ``share``:
+
+        n_j^T s >= -share_j max(h_j - delta_j, 0),
+
+    so a reference at or inside its margin loses the inward normal component of its step,
+    and one outside the margin may not jump past it. Several active constraints are handled
+    by cyclic projection onto the half-spaces; if a step still violates one after
+    ``sweeps`` sweeps, it is replaced by zero (hold, the safe action). Hence
+    {h_j >= delta_j} is forward invariant for every j at once.
+
+    Parameters
+    ----------
+    step : (..., 3) proposed p^v increment [m].
+    cons : stacked constraints.
+
+    Returns
+    -------
+    (..., 3) admissible increment.
+    """
+    bound = -cons.share * np.maximum(cons.clearance - cons.margin, 0.0)
+    bound = np.where(np.isfinite(cons.clearance), bound, -np.inf)
+
+    def violation(s: np.ndarray) -> np.ndarray:
+        return bound - np.einsum('...jk,...k->...j', cons.normal, s)
+
+    if not np.any(violation(step) > 1e-15):
+        return step
+    s = step.copy()
+    for _ in range(sweeps):
+        for j in range(bound.shape[-1]):
+            gap = bound[..., j] - np.einsum('...k,...k->...', cons.normal[..., j, :], s)
+            s = s + np.maximum(gap, 0.0)[..., None] * cons.normal[..., j, :]
+        if not np.any(violation(s) > 1e-12):
+            return s
+    bad = np.any(violation(s) > 1e-12, axis=-1)
+    return np.where(bad[..., None], 0.0, s)
+
+
+def admissible_goal(goal: np.ndarray, world: World, radius: float,
+                    tuning: ConstraintTuning) -> np.ndarray:
+    """Move a goal that lies inside an obstacle's margin onto that margin's surface.
+
+    A goal inside an obstacle is steady-state inadmissible; the attraction (26) would pull
+    p^v into the obstacle while the repulsion (30) and, with alpha > 0, the circulation (32)
+    push it around, and it would orbit. Moving the goal radially to clearance delta_o makes
+    it the nearest admissible point, where the field has a fixed point. Walls need no such
+    step: their linear repulsion balances the attraction at the nearest admissible point.
+    """
+    if world.n_obstacles == 0:
+        return goal
+    out = goal
+    for _ in range(2):
+        normal, dist = _unit(obstacle_offset(out, world))
+        clearance = dist - world.obstacle_radii - radius
+        inside = clearance < tuning.delta
+        if not np.any(inside):
+            break
+        push = np.where(inside, tuning.delta - clearance, 0.0)
+        out = out + np.einsum('...o,...ok->...k', push, normal)
+    return out

@@ -1,0 +1,100 @@
+"""Figures in the style of the paper's Figs. 8-10: position, velocity, motor voltages, DSM."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import matplotlib
+
+matplotlib.use('Agg')
+import matplotlib.pyplot as plt  # noqa: E402
+import numpy as np  # noqa: E402
+
+from derg_ros.model import POS, VEL  # noqa: E402
+from derg_ros.scenario import Scenario  # noqa: E402
+from derg_ros.simulator import SimResult  # noqa: E402
+
+AXES = ('x', 'y', 'z')
+COLOURS = ('tab:blue', 'tab:orange', 'tab:green', 'tab:red')
+
+
+def plot_agent(result: SimResult, scenario: Scenario, agent: int, path: Path) -> Path:
+    """Four stacked panels for one agent, written to ``path`` (PNG)."""
+    t = result.t
+    x = result.x[:, agent]
+    fig, ax = plt.subplots(4, 1, figsize=(9, 11), sharex=True)
+    for k in range(3):
+        ax[0].plot(t, x[:, POS][:, k], color=COLOURS[k], label=f'{AXES[k]}')
+        ax[0].plot(t, result.v[:, agent, k], color=COLOURS[k], ls='--', lw=0.9,
+                   label=f'{AXES[k]}$^v$')
+        ax[0].plot(t, result.r[:, agent, k], color=COLOURS[k], ls=':', lw=0.9,
+                   label=f'{AXES[k]}$^r$')
+    ax[0].set_ylabel('position [m]')
+    ax[0].legend(ncol=3, fontsize=7, loc='upper right')
+    for k in range(3):
+        ax[1].plot(t, x[:, VEL][:, k], color=COLOURS[k], label=f'$\\dot {AXES[k]}$')
+    ax[1].plot(t, np.linalg.norm(x[:, VEL], axis=-1), color='k', lw=1.2, label='speed')
+    ax[1].set_ylabel('velocity [m/s]')
+    ax[1].legend(ncol=4, fontsize=7, loc='upper right')
+    for j in range(4):
+        ax[2].plot(t, result.voltages[:, agent, j], color=COLOURS[j], lw=0.8, label=f'U{j + 1}')
+    for lim in (scenario.vehicle.motor_voltage_min, scenario.vehicle.motor_voltage_max):
+        ax[2].axhline(lim, color='k', ls='--', lw=0.8)
+    ax[2].set_ylabel('motor voltage [V]')
+    ax[2].legend(ncol=4, fontsize=7, loc='upper right')
+    labels = {'delta_s': r'$\Delta^s$', 'delta_w': r'$\Delta^w$', 'delta_o': r'$\Delta^o$',
+              'delta_a': r'$\Delta^a$', 'delta_yaw': r'$\Delta^{s,\psi}$'}
+    if scenario.governor:
+        for key, label in labels.items():
+            series = result.delta[key][:, agent]
+            if np.any(np.isfinite(series)):
+                ax[3].plot(t, series, lw=0.9, label=label)
+        ax[3].plot(t, result.delta['delta'][:, agent], color='k', lw=1.4, label=r'$\Delta$')
+        top = np.nanmax(np.where(np.isfinite(result.delta['delta'][:, agent]),
+                                 result.delta['delta'][:, agent], np.nan))
+        ax[3].set_ylim(-0.5, max(1.0, 2.0 * float(top)))
+        ax[3].legend(ncol=6, fontsize=7, loc='upper right')
+    else:
+        ax[3].text(0.5, 0.5, 'governor off (v = r)', ha='center', transform=ax[3].transAxes)
+    ax[3].axhline(0.0, color='k', lw=0.6)
+    ax[3].set_ylabel('DSM')
+    ax[3].set_xlabel('t [s]')
+    strategy = scenario.erg.dsm if scenario.governor else 'no governor'
+    fig.suptitle(f'{scenario.name}: agent {scenario.agents[agent].id} ({strategy})')
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path
+
+
+def plot_xy(result: SimResult, scenario: Scenario, path: Path) -> Path:
+    """Top view of every agent's path with the walls and obstacles (Fig. 10 style)."""
+    fig, ax = plt.subplots(figsize=(7, 6))
+    world = scenario.world
+    for i in range(scenario.n_agents):
+        ax.plot(result.x[:, i, 0], result.x[:, i, 1], lw=1.0, label=f'p agent {i + 1}')
+        ax.plot(result.v[:, i, 0], result.v[:, i, 1], ls='--', lw=0.8)
+        for goal in scenario.agents[i].goals:
+            ax.plot(*goal.position[:2], marker='*' if not goal.admissible else 'o', ms=9,
+                    color='tab:red' if not goal.admissible else 'tab:green')
+    lo = np.min(result.x[:, :, :2], axis=(0, 1)) - 1.0
+    hi = np.max(result.x[:, :, :2], axis=(0, 1)) + 1.0
+    for n, d in zip(world.wall_normals, world.wall_offsets):
+        if abs(n[2]) > 0.99:
+            continue
+        s = np.linspace(-20.0, 20.0, 2)
+        tangent = np.array([-n[1], n[0]])
+        base = n[:2] * d / max(np.dot(n[:2], n[:2]), 1e-12)
+        ax.plot(base[0] + s * tangent[0], base[1] + s * tangent[1], 'k-', lw=2)
+    for c, rad in zip(world.obstacle_centers, world.obstacle_radii):
+        ax.add_patch(plt.Circle(c[:2], rad, color='grey', alpha=0.5))
+    ax.set_xlim(lo[0], hi[0])
+    ax.set_ylim(lo[1], hi[1])
+    ax.set_aspect('equal')
+    ax.set_xlabel('x [m]')
+    ax.set_ylabel('y [m]')
+    ax.set_title(f'{scenario.name}: top view (solid p, dashed $p^v$; stars inadmissible goals)')
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path

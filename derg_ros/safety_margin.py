@@ -1,0 +1,77 @@
+"""Dynamic safety margins, eqs. (39), (47), (53), (55), (56), (58), (61), (64).
+
+Each term is returned on its own so that diagnostics and plots show which constraint is
+active. Quadratic forms use the rotational symmetry of P (17) and P_T (49): both are a 2x2
+block B acting on every axis, V = B11 ||e||^2 + 2 B12 e^T e_dot + B22 ||e_dot||^2 with
+e = p - p^v.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+
+def block_quadratic(block: np.ndarray, e: np.ndarray, e_dot: np.ndarray) -> np.ndarray:
+    """[e; e_dot]^T (B kron I3) [e; e_dot], the form of (16) and (48). (..., 3) -> (...)."""
+    return (block[0, 0] * np.einsum('...k,...k->...', e, e)
+            + 2.0 * block[0, 1] * np.einsum('...k,...k->...', e, e_dot)
+            + block[1, 1] * np.einsum('...k,...k->...', e_dot, e_dot))
+
+
+def motor_margin(voltages: np.ndarray, u_min: float, u_max: float) -> np.ndarray:
+    """min_j min((U_max - U_j), (U_j - U_min)) / ((U_max - U_min) / 2), as in (55)-(56)."""
+    half = 0.5 * (u_max - u_min)
+    return np.minimum(np.min(u_max - voltages, axis=-1),
+                      np.min(voltages - u_min, axis=-1)) / half
+
+
+def dsm_saturation_lyapunov(v_level: np.ndarray, gamma: tuple[float, float],
+                            kappa: float) -> np.ndarray:
+    """kappa_s (min(Gamma_Tmax, Gamma_Tmin) - V), eqs. (47) (with P) and (53) (with P_T)."""
+    return kappa * (min(gamma) - v_level)
+
+
+def dsm_saturation_invariant(v_t: np.ndarray, gamma: tuple[float, float],
+                             voltages: np.ndarray, u_min: float, u_max: float,
+                             kappa: float) -> np.ndarray:
+    """The invariant-set DSM (55).
+
+    kappa_s min((min Gamma - V_T) / ((Gamma_Tmax + Gamma_Tmin) / 2), motor margins of U_j).
+    """
+    level = (min(gamma) - v_t) / (0.5 * (gamma[0] + gamma[1]))
+    return kappa * np.minimum(level, motor_margin(voltages, u_min, u_max))
+
+
+def dsm_yaw(voltages: np.ndarray, u_min: float, u_max: float, kappa: float) -> np.ndarray:
+    """Yaw DSM (56), kappa_{s,psi} times the motor margins, clipped at zero as in (39)."""
+    return np.maximum(kappa * motor_margin(voltages, u_min, u_max), 0.0)
+
+
+def signed_square_threshold(clearance: np.ndarray, gain: float) -> np.ndarray:
+    """Gamma = gain sign(h) h^2: (57) for walls, corrected (60) for obstacles, (63) form.
+
+    The printed thresholds square the clearance, which would make a reference beyond the
+    constraint look safe; keeping the sign makes its DSM negative.
+    """
+    return gain * np.sign(clearance) * clearance * clearance
+
+
+def dsm_position_constraints(clearance: np.ndarray, v_level: np.ndarray, gain: float,
+                             kappa: float) -> np.ndarray:
+    """kappa (min_j Gamma_j - V), eqs. (58) for walls and (61) for obstacles.
+
+    ``clearance`` is (..., J); with J = 0 the term is +inf (no constraint).
+    """
+    if clearance.shape[-1] == 0:
+        return np.full(v_level.shape, np.inf)
+    return kappa * (np.min(signed_square_threshold(clearance, gain), axis=-1) - v_level)
+
+
+def dsm_agent(gamma_a: float, v_level: np.ndarray, kappa: float) -> np.ndarray:
+    """kappa_a (Gamma_a - V), eq. (64), enforcing ||p^v - p|| <= S_a of (38)."""
+    return kappa * (gamma_a - v_level)
+
+
+def total_dsm(*terms: np.ndarray) -> np.ndarray:
+    """Delta = max(min(Delta^s, Delta^w, Delta^o, Delta^a), 0), eq. (39)."""
+    return np.maximum(np.minimum.reduce(np.broadcast_arrays(*terms)), 0.0)

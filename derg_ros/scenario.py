@@ -1,0 +1,187 @@
+"""Scenario files: vehicle, ERG tuning, world, agents and their timed goals.
+
+See ``config/scenarios/fig8.yaml`` for the annotated format.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from derg_ros.config import (
+    ConfigError,
+    ControlGains,
+    ErgParams,
+    VehicleParams,
+    check_float,
+    check_vector,
+    load_vehicle_config,
+    load_yaml,
+    parse_erg,
+    read_bool,
+    read_float,
+)
+from derg_ros.world import World, obstacle_clearance, parse_world, wall_clearance
+
+
+@dataclass(frozen=True)
+class Goal:
+    """Desired reference r = (p^r, psi^r) from time ``t`` on."""
+
+    t: float
+    """Time [s] from which the goal applies."""
+    position: np.ndarray
+    """p^r [m; world], (3,)."""
+    yaw: float
+    """psi^r [rad]."""
+    admissible: bool = True
+    """False marks a deliberately steady-state inadmissible goal (Fig. 10's stars)."""
+
+
+@dataclass(frozen=True)
+class AgentSpec:
+    """One agent: id, initial hover pose and goal schedule."""
+
+    id: int
+    start: np.ndarray
+    """Initial hover position [m; world], (3,)."""
+    start_yaw: float
+    goals: tuple[Goal, ...]
+
+
+@dataclass(frozen=True)
+class Scenario:
+    """A whole experiment."""
+
+    name: str
+    vehicle: VehicleParams
+    gains: ControlGains
+    erg: ErgParams
+    world: World
+    agents: tuple[AgentSpec, ...]
+    duration: float
+    """Simulated time [s]."""
+    governor: bool = True
+    """False applies v = r (no ERG): shows what the governor prevents."""
+
+    @property
+    def n_agents(self) -> int:
+        """Number of agents N."""
+        return len(self.agents)
+
+    def initial_references(self) -> np.ndarray:
+        """v(0) = hover pose of each agent, (N, 4)."""
+        return np.array([[*a.start, a.start_yaw] for a in self.agents])
+
+    def goal_times(self) -> np.ndarray:
+        """Sorted, unique goal switching times [s]."""
+        return np.unique([g.t for a in self.agents for g in a.goals])
+
+    def reference_at(self, t: float) -> np.ndarray:
+        """r(t) of every agent, (N, 4): the latest goal with goal.t <= t, else the start."""
+        out = self.initial_references()
+        for i, agent in enumerate(self.agents):
+            for goal in agent.goals:
+                if goal.t <= t + 1e-12:
+                    out[i, :3] = goal.position
+                    out[i, 3] = goal.yaw
+        return out
+
+
+def _read_yaw(data: dict, key: str, path: str, yaw_erg: bool) -> float:
+    """Yaw [rad] from ``key`` or ``key_deg``; ``key_no_erg_deg`` wins when yaw_erg is off."""
+    for name, scale in ((f'{key}_no_erg_deg', np.pi / 180.0), (f'{key}_deg', np.pi / 180.0),
+                        (key, 1.0)):
+        if name in data and (yaw_erg is False or 'no_erg' not in name):
+            return check_float(data[name], f'{path}.{name}') * scale
+    return 0.0
+
+
+def _parse_goal(data: Any, path: str, yaw_erg: bool) -> Goal:
+    if not isinstance(data, dict):
+        raise ConfigError(f'{path}: expected a mapping with t, position and yaw')
+    if 'position' not in data:
+        raise ConfigError(f'{path}.position: missing required field')
+    return Goal(read_float(data, 't', path, ge=0.0),
+                check_vector(data['position'], f'{path}.position'),
+                _read_yaw(data, 'yaw', path, yaw_erg),
+                read_bool(data, 'admissible', path, default=True))
+
+
+def parse_scenario(data: dict, base_dir: Path, *, dsm: str | None = None,
+                   yaw_erg: bool | None = None, governor: bool = True) -> Scenario:
+    """Validate a scenario mapping; vehicle files are resolved relative to ``base_dir``."""
+    vehicle_file = data.get('vehicle_config', '../crazyflie.yaml')
+    if not isinstance(vehicle_file, str):
+        raise ConfigError(f'vehicle_config: expected a path, got {vehicle_file!r}')
+    vehicle, gains = load_vehicle_config(base_dir / vehicle_file)
+    erg = parse_erg(data.get('erg', {}) or {}, 'erg', dsm=dsm, yaw_erg=yaw_erg)
+    world = parse_world(data.get('world'), 'world')
+    agents_node = data.get('agents')
+    if not isinstance(agents_node, list) or not agents_node:
+        raise ConfigError('agents: expected a non-empty list')
+    agents = []
+    for i, node in enumerate(agents_node):
+        path = f'agents[{i}]'
+        if not isinstance(node, dict):
+            raise ConfigError(f'{path}: expected a mapping')
+        agent_id = node.get('id', i + 1)
+        if isinstance(agent_id, bool) or not isinstance(agent_id, int) or agent_id < 0:
+            raise ConfigError(f'{path}.id: expected a non-negative integer, got {agent_id!r}')
+        goals_node = node.get('goals', []) or []
+        if not isinstance(goals_node, list):
+            raise ConfigError(f'{path}.goals: expected a list')
+        goals = tuple(sorted((_parse_goal(g, f'{path}.goals[{j}]', erg.yaw_erg)
+                              for j, g in enumerate(goals_node)), key=lambda g: g.t))
+        if 'start' not in node:
+            raise ConfigError(f'{path}.start: missing required field')
+        agents.append(AgentSpec(agent_id, check_vector(node['start'], f'{path}.start'),
+                                _read_yaw(node, 'start_yaw', path, erg.yaw_erg), goals))
+    ids = [a.id for a in agents]
+    if len(set(ids)) != len(ids):
+        raise ConfigError(f'agents: duplicate ids {sorted({i for i in ids if ids.count(i) > 1})}')
+    scenario = Scenario(
+        name=str(data.get('name', 'scenario')), vehicle=vehicle, gains=gains, erg=erg,
+        world=world, agents=tuple(agents),
+        duration=read_float(data, 'duration', '', gt=0.0), governor=governor)
+    check_scenario_admissible(scenario)
+    return scenario
+
+
+def check_scenario_admissible(scenario: Scenario) -> None:
+    """Refuse starts inside walls or obstacles, overlapping agents, or goals marked admissible
+    that are not. The message names the agents concerned."""
+    radius = scenario.vehicle.radius
+    problems = []
+    for a in scenario.agents:
+        points = [('start', a.start)] + [(f'goal at t={g.t:g} s', g.position)
+                                         for g in a.goals if g.admissible]
+        for label, p in points:
+            wc = wall_clearance(p, scenario.world, radius)
+            oc = obstacle_clearance(p, scenario.world, radius)
+            if wc.size and wc.min() < 0.0:
+                problems.append(f'agent {a.id} {label} {p.tolist()} is outside wall '
+                                f'{int(np.argmin(wc))} by {-wc.min():.3f} m')
+            if oc.size and oc.min() < 0.0:
+                problems.append(f'agent {a.id} {label} {p.tolist()} is inside obstacle '
+                                f'{int(np.argmin(oc))} by {-oc.min():.3f} m')
+    starts = np.array([a.start for a in scenario.agents])
+    for i in range(len(starts)):
+        for k in range(i + 1, len(starts)):
+            d = float(np.linalg.norm((starts[i] - starts[k])[:2]))
+            if d < 2.0 * radius:
+                problems.append(f'agents {scenario.agents[i].id} and {scenario.agents[k].id} '
+                                f'overlap at the start ({d:.3f} m < 2 R_a)')
+    if problems:
+        raise ConfigError('scenario not admissible: ' + '; '.join(problems))
+
+
+def load_scenario(path: str | Path, *, dsm: str | None = None, yaw_erg: bool | None = None,
+                  governor: bool = True) -> Scenario:
+    """Load and validate a scenario YAML file."""
+    path = Path(path)
+    return parse_scenario(load_yaml(path), path.parent, dsm=dsm, yaw_erg=yaw_erg,
+                          governor=governor)

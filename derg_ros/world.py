@@ -1,0 +1,102 @@
+"""The static environment: planar walls (8) and cylindrical or spherical obstacles (9).
+
+Arrays may carry leading world axes, ``(..., W, 3)`` and ``(..., O, 3)``, so that one
+:class:`World` describes M independent worlds of a Monte Carlo campaign.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
+from derg_ros.config import (
+    OBSTACLE_SHAPES,
+    ConfigError,
+    read_choice,
+    read_float,
+    read_vector,
+)
+
+
+@dataclass(frozen=True)
+class World:
+    """Walls c_hat^T p <= d - R_a and obstacles ||p - o||_(xy) >= R_o + R_a."""
+
+    wall_normals: np.ndarray
+    """c_hat_w [unit; world], pointing into the inadmissible side, shape (..., W, 3)."""
+    wall_offsets: np.ndarray
+    """d_w [m], shape (..., W)."""
+    obstacle_centers: np.ndarray
+    """o_j [m; world], shape (..., O, 3)."""
+    obstacle_radii: np.ndarray
+    """R_o [m], shape (..., O)."""
+    obstacle_is_cylinder: np.ndarray
+    """True for a vertical cylinder (xy distance), False for a sphere, shape (..., O)."""
+
+    @property
+    def n_walls(self) -> int:
+        """Number of walls W."""
+        return self.wall_offsets.shape[-1]
+
+    @property
+    def n_obstacles(self) -> int:
+        """Number of obstacles O."""
+        return self.obstacle_radii.shape[-1]
+
+    @staticmethod
+    def empty() -> World:
+        """A world with no wall and no obstacle."""
+        return World(np.zeros((0, 3)), np.zeros(0), np.zeros((0, 3)), np.zeros(0),
+                     np.zeros(0, dtype=bool))
+
+
+def obstacle_offset(p: np.ndarray, world: World) -> np.ndarray:
+    """p - o_j with the z component removed for cylinders, shape (..., O, 3)."""
+    diff = p[..., None, :] - world.obstacle_centers
+    diff[..., 2] = np.where(world.obstacle_is_cylinder, 0.0, diff[..., 2])
+    return diff
+
+
+def wall_clearance(p: np.ndarray, world: World, radius: float) -> np.ndarray:
+    """d_w - R_a - c_hat^T p [m] for each wall, eq. (8); >= 0 is admissible. (..., W)."""
+    return world.wall_offsets - radius - np.einsum('...wk,...k->...w', world.wall_normals, p)
+
+
+def obstacle_clearance(p: np.ndarray, world: World, radius: float) -> np.ndarray:
+    """||p - o||_(xy) - R_o - R_a [m] for each obstacle, eq. (9); >= 0 admissible. (..., O)."""
+    return np.linalg.norm(obstacle_offset(p, world), axis=-1) - world.obstacle_radii - radius
+
+
+def parse_world(data: Any, path: str = 'world') -> World:
+    """Validate a ``world`` mapping with optional ``walls`` and ``obstacles`` lists."""
+    if data is None:
+        return World.empty()
+    if not isinstance(data, dict):
+        raise ConfigError(f'{path}: expected a mapping')
+    walls = data.get('walls', []) or []
+    obstacles = data.get('obstacles', []) or []
+    if not isinstance(walls, list):
+        raise ConfigError(f'{path}.walls: expected a list')
+    if not isinstance(obstacles, list):
+        raise ConfigError(f'{path}.obstacles: expected a list')
+    normals, offsets = [], []
+    for i, wall in enumerate(walls):
+        wp = f'{path}.walls[{i}]'
+        normal = read_vector(wall, 'normal', wp)
+        norm = float(np.linalg.norm(normal))
+        if norm < 1e-9:
+            raise ConfigError(f'{wp}.normal: must be non-zero')
+        normals.append(normal / norm)
+        offsets.append(read_float(wall, 'offset', wp))
+    centers, radii, cyl = [], [], []
+    for i, obs in enumerate(obstacles):
+        op = f'{path}.obstacles[{i}]'
+        centers.append(read_vector(obs, 'center', op))
+        radii.append(read_float(obs, 'radius', op, gt=0.0))
+        cyl.append(read_choice(obs, 'shape', OBSTACLE_SHAPES, op, default='sphere') == 'cylinder')
+    return World(np.array(normals).reshape(-1, 3), np.array(offsets, dtype=float),
+                 np.array(centers).reshape(-1, 3), np.array(radii, dtype=float),
+                 np.array(cyl, dtype=bool))
+

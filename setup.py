@@ -1,0 +1,32 @@
+"""ament_python package setup for derg_ros (colcon build / ros2 run derg_ros ...)."""
+
+from glob import glob
+
+from setuptools import find_packages, setup
+
+PACKAGE = 'derg_ros'
+
+setup(
+    name=PACKAGE,
+    version='0.1.0',
+    packages=find_packages(exclude=['test', 'test.*', 'benchmarks']),
+    data_files=[
+        ('share/ament_index/resource_index/packages', ['resource/' + PACKAGE]),
+        ('share/' + PACKAGE, ['package.xml']),
+        ('share/' + PACKAGE + '/config', glob('config/*.yaml')),
+        ('share/' + PACKAGE + '/config/scenarios', glob('config/scenarios/*.yaml')),
+    ],
+    install_requires=['setuptools', 'numpy', 'scipy', 'pyyaml', 'matplotlib'],
+    extras_require={'test': ['pytest', 'hypothesis']},
+    zip_safe=True,
+    maintainer='derg_ros developers',
+    maintainer_email='derg-ros@example.com',
+    description='Distributed Explicit Reference Governor for nano-quadrotor swarms.',
+    license='Apache-2.0',
+    entry_points={
+        'console_scripts': [
+            'derg_sim = derg_ros.cli:main',
+            'derg_design = derg_ros.design:main',
+        ],
+    },
+)
