@@ -1,0 +1,119 @@
+"""Offline design: Lemma 2 (42) against (46), (57), (63); the LMI (50); (54); safety."""
+
+import json
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+from derg_ros.control import Controller
+from derg_ros.design import (
+    PAPER_P_T, design_erg, gamma_agent, gamma_trad_lyap, invariant_threshold, lemma2_threshold,
+    lyapunov_matrix, optimal_aligned_lyapunov, position_threshold_gain, thrust_direction,
+    thrust_thresholds, tilted_outer_loop,
+)
+from derg_ros.verification import verify_design
+
+from conftest import ROOT
+
+pytestmark = pytest.mark.unit
+GAINS = [(13.0, 5.0, 0.5), (8.0, 3.0, 0.3), (20.0, 7.0, 0.7), (2.0, 6.0, 0.1)]
+M, G = 0.0346, 9.81
+
+
+@pytest.fixture(scope='module')
+def design(crazyflie, erg_default):
+    vehicle, gains = crazyflie
+    return design_erg(vehicle, gains, erg_default)
+
+
+@pytest.mark.parametrize('k_p,k_d,eps', GAINS)
+def test_eq46_equals_lemma2_in_every_direction(k_p, k_d, eps, rng):
+    p = lyapunov_matrix(k_p, k_d, eps)
+    for _ in range(5):
+        e_hat = rng.normal(size=3)
+        e_hat /= np.linalg.norm(e_hat)
+        # (45) on z = [p - p^v; p_dot]: [-k_P e^T, -k_D e^T] z <= (T_max - m g) / m.
+        c = np.concatenate([-k_p * e_hat, -k_d * e_hat])
+        gamma = lemma2_threshold(c, (0.59 - M * G) / M, p)
+        assert gamma == pytest.approx(gamma_trad_lyap(0.59, M, G, k_p, k_d, eps), rel=1e-12)
+
+
+@pytest.mark.parametrize('k_p,k_d,eps', GAINS)
+def test_eq57_and_eq63_equal_lemma2(k_p, k_d, eps, rng):
+    p = lyapunov_matrix(k_p, k_d, eps)
+    c_hat = rng.normal(size=3)
+    c_hat /= np.linalg.norm(c_hat)
+    p_v, d_w, r_a = rng.normal(size=3), 3.0, 0.08
+    slack = d_w - r_a - c_hat @ p_v
+    c = np.concatenate([c_hat, np.zeros(3)])
+    gamma_57 = position_threshold_gain(k_p, k_d, eps) * slack ** 2
+    assert lemma2_threshold(c, slack, p) == pytest.approx(gamma_57, rel=1e-12)
+    s_a = 0.55
+    c_a = np.concatenate([c_hat, np.zeros(3)])
+    assert lemma2_threshold(c_a, s_a, p) == pytest.approx(gamma_agent(s_a, k_p, k_d, eps),
+                                                           rel=1e-12)
+
+
+def test_gamma_trad_paper_value():
+    assert gamma_trad_lyap(0.59, M, G, 13.0, 5.0, 0.5) == pytest.approx(1.048, abs=1e-3)
+
+
+@pytest.mark.parametrize('k_p,k_d,eps', GAINS)
+def test_p17_is_a_lyapunov_matrix(k_p, k_d, eps):
+    p = lyapunov_matrix(k_p, k_d, eps)
+    a = np.kron(tilted_outer_loop(k_p, k_d, 0.0), np.eye(3))
+    assert np.all(np.linalg.eigvalsh(p) > 0)
+    assert np.max(np.linalg.eigvalsh(a.T @ p + p @ a)) < 0
+
+
+def test_opt_lyap_is_certified_and_no_smaller_than_the_paper(design):
+    p_t = design.p_t
+    for alpha in (0.0, 0.349):
+        a = tilted_outer_loop(13.0, 5.0, alpha)
+        assert np.max(np.linalg.eigvalsh(a.T @ p_t + p_t @ a)) <= 1e-9
+    assert np.all(np.linalg.eigvalsh(p_t) > 0)
+
+    def area(p):
+        gamma = min(thrust_thresholds(p, *design.thrust_limits, M, G, 13.0, 5.0))
+        return np.pi * gamma / np.sqrt(np.linalg.det(p))
+
+    assert area(p_t) >= area(PAPER_P_T)
+    # The scale of P_T is fixed so that Gamma_T is the paper's 0.266.
+    assert min(design.gamma_opt_lyap) == pytest.approx(0.266, rel=1e-9)
+
+
+def test_lmi_solution_is_scale_normalised():
+    p_t = optimal_aligned_lyapunov(M, 13.0, 5.0, 0.349)
+    c = thrust_direction(M, 13.0, 5.0)
+    assert c @ np.linalg.solve(p_t, c) == pytest.approx(1.0, rel=1e-6)
+
+
+def test_invariant_threshold(design):
+    assert min(design.gamma_opt_inv) > min(design.gamma_opt_lyap)
+    # Without the flow condition, (54) is Lemma 2 (52): a check of the NLP solver.
+    relaxed = invariant_threshold(design.p_t, design.thrust_limits[1], M, G, 13.0, 5.0,
+                                  rising_only=False)
+    assert relaxed == pytest.approx(design.gamma_opt_lyap[0], rel=1e-6)
+
+
+@pytest.mark.integration
+def test_each_level_set_is_safe_from_its_boundary(design, crazyflie):
+    vehicle, gains = crazyflie
+    report = verify_design(design, Controller(vehicle, gains), n=120)
+    for name, row in report.items():
+        assert row['starts'] > 50, name
+        assert row['thrust_max'] <= row['limit_max'], (name, row)
+        assert row['thrust_min'] >= row['limit_min'], (name, row)
+
+
+def test_derg_design_cli_prints_json():
+    out = subprocess.run([sys.executable, '-m', 'derg_ros.design',
+                          str(ROOT / 'config' / 'crazyflie.yaml'), '--json'],
+                         capture_output=True, text=True, check=True, cwd=ROOT)
+    data = json.loads(out.stdout)
+    for key in ('P', 'P_T', 'gamma_trad', 'gamma_opt_lyap', 'gamma_opt_inv', 'gamma_agent'):
+        assert key in data
+    assert np.array(data['P']).shape == (6, 6)
+    assert data['gamma_opt_inv'] > data['gamma_opt_lyap']

@@ -1,0 +1,103 @@
+"""Navigation field (25)-(36) and the projection at the static margins."""
+
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from derg_ros.config import ConstraintTuning
+from derg_ros.navigation import (
+    NeighbourSet, admissible_goal, agent_constraints, circulation_direction,
+    obstacle_constraints, project_step, repulsion_magnitude, smoothed_direction,
+    stack_constraints, wall_constraints,
+)
+from derg_ros.world import World
+
+pytestmark = pytest.mark.unit
+WALL = ConstraintTuning(1.5, 1.0, 0.01)
+OBST = ConstraintTuning(20.0, 1.0, 0.05, 0.2)
+AGENT = ConstraintTuning(50.0, 1.5, 0.01, 0.1)
+R_A = 0.08
+
+
+def corner_world() -> World:
+    """A corner of two walls with a cylinder and a sphere near it."""
+    return World(np.array([[1.0, 0.0, 0.0], [0.0, 1.0, 0.0]]), np.array([2.0, 2.0]),
+                 np.array([[1.2, 0.4, 1.0], [0.3, 1.3, 1.0]]), np.array([0.3, 0.25]),
+                 np.array([True, False]))
+
+
+def test_smoothed_direction_eq27():
+    np.testing.assert_allclose(smoothed_direction(np.array([3.0, 4.0, 0.0]), 0.05),
+                               [0.6, 0.8, 0.0])
+    np.testing.assert_allclose(smoothed_direction(np.array([0.01, 0.0, 0.0]), 0.05),
+                               [0.2, 0.0, 0.0])
+
+
+def test_wall_repulsion_hand_values():
+    world = World(np.array([[1.0, 0.0, 0.0]]), np.array([2.0]), np.zeros((0, 3)),
+                  np.zeros(0), np.zeros(0, bool))
+    # clearance h = 2 - 0.08 - 1.42 = 0.5 -> (1 - 0.5) / (1 - 0.01).
+    rho, cons = wall_constraints(np.array([1.42, 0.0, 0.0]), world, R_A, WALL)
+    np.testing.assert_allclose(cons.clearance, [0.5])
+    np.testing.assert_allclose(rho, [-0.5 / 0.99, 0.0, 0.0])
+    assert repulsion_magnitude(np.array(1.2), WALL) == 0.0
+    assert repulsion_magnitude(np.array(WALL.delta), WALL) == pytest.approx(1.0)
+
+
+def test_obstacle_repulsion_and_circulation():
+    world = World(np.zeros((0, 3)), np.zeros(0), np.array([[0.0, 0.0, 5.0]]), np.array([0.5]),
+                  np.array([True]))
+    p_v = np.array([1.0, 0.0, 1.0])  # xy distance 1.0, clearance 0.42
+    rho, cons = obstacle_constraints(p_v, world, R_A, OBST)
+    np.testing.assert_allclose(cons.clearance, [0.42])
+    mag = (1.0 - 0.42) / (1.0 - 0.05)
+    np.testing.assert_allclose(rho, [mag, OBST.alpha, 0.0], atol=1e-12)
+    normals = np.random.default_rng(1).normal(size=(20, 3))
+    normals /= np.linalg.norm(normals, axis=-1, keepdims=True)
+    circ = circulation_direction(normals, False)
+    np.testing.assert_allclose(np.einsum('ij,ij->i', circ, normals), 0.0, atol=1e-12)
+    np.testing.assert_allclose(np.linalg.norm(circ, axis=-1), 1.0)
+
+
+def test_agent_repulsion_eq35_and_range():
+    nb = NeighbourSet(np.array([[1.0, 0.0, 0.0], [9.0, 0.0, 0.0]]), np.array([True, False]))
+    rho, cons = agent_constraints(np.zeros(3), nb, R_A, 0.2, AGENT, cylinder=True)
+    c_ik = 1.0 - 2 * R_A - 0.4
+    np.testing.assert_allclose(cons.clearance[0], c_ik)
+    assert np.isinf(cons.clearance[1])
+    mag = (AGENT.zeta - c_ik) / (AGENT.zeta - AGENT.delta)
+    np.testing.assert_allclose(rho, [-mag, -AGENT.alpha, 0.0], atol=1e-12)
+
+
+def test_goal_inside_obstacle_moves_to_its_margin():
+    world = corner_world()
+    goal = admissible_goal(np.array([1.25, 0.45, 0.0]), world, R_A, OBST)
+    _, cons = obstacle_constraints(goal, world, R_A, OBST)
+    assert cons.clearance[0] == pytest.approx(OBST.delta, abs=1e-9)
+
+
+@settings(max_examples=60, deadline=None)
+@given(st.floats(-1.0, 1.6), st.floats(-1.0, 1.6), st.floats(0.5, 1.5),
+       st.lists(st.floats(-1.0, 1.0), min_size=3, max_size=3), st.integers(0, 10_000))
+def test_static_margins_stay_invariant_with_several_active_constraints(x, y, z, bias, seed):
+    """Random walks of p^v under random fields: h_j >= min(h_j(0), delta_j) for every j."""
+    world = corner_world()
+    rng = np.random.default_rng(seed)
+    neighbour = NeighbourSet(np.array([[1.5, 1.5, 1.0]]), np.array([True]))
+    p_v = np.array([x, y, z])
+
+    def constraints(p):
+        parts = [wall_constraints(p, world, R_A, WALL)[1],
+                 obstacle_constraints(p, world, R_A, OBST)[1],
+                 agent_constraints(p, neighbour, R_A, 0.1, AGENT, cylinder=True)[1]]
+        return stack_constraints(parts)
+
+    floor = np.minimum(constraints(p_v).clearance, constraints(p_v).margin)
+    for _ in range(150):
+        cons = constraints(p_v)
+        step = 0.03 * (np.array(bias) + rng.normal(size=3))
+        p_v = p_v + project_step(step, cons)
+        h = constraints(p_v).clearance
+        assert np.all(h >= floor - 1e-9)
+        floor = np.maximum(floor, np.minimum(h, constraints(p_v).margin))
