@@ -99,6 +99,8 @@ def governor_step(x: np.ndarray, v: np.ndarray, r: np.ndarray, world: World, gov
     GovernorOutput.
     """
     erg, design, vehicle = gov.erg, gov.design, gov.vehicle
+    finite = np.all(np.isfinite(r), axis=-1) & np.all(np.isfinite(x), axis=-1)
+    r = np.where(finite[..., None], r, v)  # bad input: hold (Delta = 0 below)
     p_v = v[..., :3]
     e = x[..., POS] - p_v
     e_dot = x[..., VEL]
@@ -141,7 +143,6 @@ def governor_step(x: np.ndarray, v: np.ndarray, r: np.ndarray, world: World, gov
         delta_a = np.full(v_level.shape, np.inf)
     delta = total_dsm(delta_s, delta_w, delta_o, delta_a)                   # (39)
 
-    finite = np.all(np.isfinite(r), axis=-1) & np.all(np.isfinite(x), axis=-1)
     delta = np.where(finite, delta, 0.0)
     rho = np.where(finite[..., None], rho, 0.0)
 

@@ -1,0 +1,113 @@
+"""Governor step (Algorithm 1): purity, batching, bad input, inadmissible goals."""
+
+import numpy as np
+import pytest
+
+from derg_ros.config import ErgParams
+from derg_ros.governor import Governor, governor_step
+from derg_ros.model import hover_state
+from derg_ros.navigation import NeighbourSet
+from derg_ros.scenario import AgentSpec, Goal, Scenario
+from derg_ros.simulator import simulate
+from derg_ros.world import World, obstacle_clearance, wall_clearance
+
+WORLD = World(np.array([[1.0, 0, 0], [-1.0, 0, 0], [0, 1.0, 0], [0, -1.0, 0]]),
+              np.array([3.0, 3.0, 3.0, 3.0]),
+              np.array([[1.0, 1.0, 1.0], [-1.5, 0.5, 1.0], [0.5, -1.5, 1.5], [2.0, -2.0, 1.0],
+                        [-2.0, -2.0, 1.0]]),
+              np.full(5, 0.3), np.array([True, False, True, False, False]))
+
+
+@pytest.fixture(scope='module')
+def gov(crazyflie):
+    vehicle, gains = crazyflie
+    return Governor(vehicle, gains, ErgParams(dsm='opt_inv', kappa_s=5.4))
+
+
+def _inputs(rng, lead=()):
+    x = hover_state(rng.uniform(-1, 1, size=lead + (3,)) + np.array([0, 0, 1.0]))
+    x[..., 6:9] = rng.normal(scale=0.3, size=lead + (3,))
+    v = np.concatenate([x[..., :3] + rng.normal(scale=0.05, size=lead + (3,)),
+                        np.zeros(lead + (1,))], axis=-1)
+    r = np.concatenate([rng.uniform(-2.5, 2.5, size=lead + (3,)),
+                        rng.uniform(-1, 1, size=lead + (1,))], axis=-1)
+    return x, v, r
+
+
+@pytest.mark.unit
+def test_step_is_pure_and_deterministic(gov, rng):
+    x, v, r = _inputs(rng)
+    copies = [a.copy() for a in (x, v, r)]
+    a = governor_step(x, v, r, WORLD, gov)
+    b = governor_step(x, v, r, WORLD, gov)
+    for before, after in zip(copies, (x, v, r)):
+        np.testing.assert_array_equal(before, after)
+    np.testing.assert_array_equal(a.v, b.v)
+    assert a.delta >= 0.0
+
+
+@pytest.mark.unit
+def test_batched_step_matches_single_calls(gov, rng):
+    x, v, r = _inputs(rng, (3, 4))
+    nb = NeighbourSet(rng.uniform(-2, 2, size=(3, 4, 2, 3)), rng.random((3, 4, 2)) > 0.3)
+    gov_a = Governor(gov.vehicle, gov.gains, gov.erg, agent_constraints=True, design=gov.design)
+    batched = governor_step(x, v, r, WORLD, gov_a, nb)
+    for idx in np.ndindex(x.shape[:-1]):
+        single = governor_step(x[idx], v[idx], r[idx], WORLD, gov_a,
+                               NeighbourSet(nb.points[idx], nb.valid[idx]))
+        np.testing.assert_allclose(batched.v[idx], single.v, rtol=1e-12, atol=1e-14)
+        np.testing.assert_allclose(batched.delta[idx], single.delta, rtol=1e-12)
+
+
+@pytest.mark.unit
+@pytest.mark.parametrize('bad', [np.nan, np.inf, -np.inf])
+def test_non_finite_goal_holds_the_reference(gov, rng, bad):
+    x, v, r = _inputs(rng)
+    r[1] = bad
+    out = governor_step(x, v, r, WORLD, gov)
+    np.testing.assert_array_equal(out.v, v)
+    assert out.delta == 0.0
+
+
+def _single(gov, goals, world, duration):
+    agent = AgentSpec(1, np.array([0.0, 0.0, 1.0]), 0.0, tuple(goals))
+    return Scenario('unit', gov.vehicle, gov.gains, gov.erg, world, (agent,), duration)
+
+
+@pytest.mark.integration
+def test_goal_inside_obstacle_ends_at_nearest_admissible_point(gov):
+    world = World(np.zeros((0, 3)), np.zeros(0), np.array([[2.0, 0.0, 1.0]]), np.array([0.5]),
+                  np.array([False]))
+    # goal 0.2 m inside the sphere, on the line from the start: nearest admissible point is
+    # on the margin sphere at clearance delta_o.
+    sc = _single(gov, [Goal(0.1, np.array([1.7, 0.1, 1.0]), 0.0, False)], world, 8.0)
+    res = simulate(sc, gov)
+    h = obstacle_clearance(res.v[:, 0, :3], world, gov.vehicle.radius)[:, 0]
+    assert h.min() >= gov.erg.obstacles.delta - 1e-9
+    tail = res.v[-1000:, 0, :3]
+    assert np.ptp(tail, axis=0).max() < 1e-3  # at rest: no orbit, no oscillation
+    # The field's fixed point is within the smoothing radius eta of the margin point: there
+    # the attraction l(r - p^v, eta) of (27) has fallen to the repulsion's size.
+    assert gov.erg.obstacles.delta <= h[-1] <= gov.erg.obstacles.delta + gov.erg.eta + 1e-3
+    radial = (res.v[-1, 0, :3] - world.obstacle_centers[0])
+    goal_dir = np.array([1.7, 0.1, 1.0]) - world.obstacle_centers[0]
+    cos = radial @ goal_dir / np.linalg.norm(radial) / np.linalg.norm(goal_dir)
+    assert cos > 0.999
+    assert obstacle_clearance(res.x[:, 0, :3], world, gov.vehicle.radius).min() >= 0.0
+
+
+@pytest.mark.integration
+def test_goal_outside_walls_ends_at_the_wall_margin(gov):
+    world = World(np.array([[1.0, 0.0, 0.0]]), np.array([1.5]), np.zeros((0, 3)), np.zeros(0),
+                  np.zeros(0, bool))
+    sc = _single(gov, [Goal(0.1, np.array([3.0, 0.5, 1.0]), 0.0, False)], world, 12.0)
+    res = simulate(sc, gov)
+    h_v = wall_clearance(res.v[:, 0, :3], world, gov.vehicle.radius)[:, 0]
+    assert h_v.min() >= gov.erg.walls.delta - 1e-9
+    # Gamma_w of (57) shrinks like h^2, so p^v creeps onto the margin monotonically.
+    assert gov.erg.walls.delta <= h_v[-1] <= 0.1
+    assert np.all(np.diff(h_v[-2500:]) <= 1e-12)
+    # ... and slides along it towards the foot of the goal (y = 0.5), without overshoot.
+    assert 0.35 < res.v[-1, 0, 1] <= 0.5
+    assert np.all(np.diff(res.v[-2500:, 0, 1]) >= -1e-12)
+    assert wall_clearance(res.x[:, 0, :3], world, gov.vehicle.radius).min() >= 0.0
