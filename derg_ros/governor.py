@@ -122,7 +122,7 @@ def governor_step(x: np.ndarray, v: np.ndarray, r: np.ndarray, world: World, gov
                                                u_lo, u_hi, erg.kappa_s)      # (55)
 
     # Navigation field, lines 10-19.
-    goal = admissible_goal(r[..., :3], world, vehicle.radius, erg.obstacles)
+    goal = admissible_goal(r[..., :3], world, vehicle.radius, erg.walls, erg.obstacles)
     rho = smoothed_direction(goal - p_v, erg.eta)                            # (26)-(27)
     rho_w, cons_w = wall_constraints(p_v, world, vehicle.radius, erg.walls)   # (29)
     rho_o, cons_o = obstacle_constraints(p_v, world, vehicle.radius, erg.obstacles)  # (31)

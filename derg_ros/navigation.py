@@ -179,18 +179,49 @@ def project_step(step: np.ndarray, cons: Constraints, sweeps: int = 4) -> np.nda
     return np.where(bad[..., None], 0.0, s)
 
 
-def admissible_goal(goal: np.ndarray, world: World, radius: float,
-                    tuning: ConstraintTuning) -> np.ndarray:
-    """Move a goal that lies inside an obstacle's margin onto that margin's surface.
+def project_into_walls(goal: np.ndarray, world: World, radius: float, margin: float,
+                       iterations: int = 50) -> np.ndarray:
+    """Nearest point to ``goal`` with c_hat_j^T p <= d_j - R_a - margin for every wall.
 
-    A goal inside an obstacle is steady-state inadmissible; the attraction (26) would pull
-    p^v into the obstacle while the repulsion (30) and, with alpha > 0, the circulation (32)
-    push it around, and it would orbit. Moving the goal radially to clearance delta_o makes
-    it the nearest admissible point, where the field has a fixed point. Walls need no such
-    step: their linear repulsion balances the attraction at the nearest admissible point.
+    Dykstra's alternating projections onto the half-spaces (exact in the limit for this
+    convex polytope; ``iterations`` sweeps are plenty for the handful of walls of a room).
+    Goals already inside are returned unchanged at the cost of one test.
     """
+    if world.n_walls == 0:
+        return goal
+    normals = world.wall_normals
+    limit = world.wall_offsets - radius - margin
+    if not np.any(np.einsum('...wk,...k->...w', normals, goal) > limit + 1e-12):
+        return goal
+    x = goal.copy()
+    corrections = np.zeros(x.shape[:-1] + (world.n_walls, 3))
+    for _ in range(iterations):
+        for j in range(world.n_walls):
+            y = x + corrections[..., j, :]
+            excess = np.maximum(np.einsum('...k,...k->...', normals[..., j, :], y)
+                                - limit[..., j], 0.0)
+            x_new = y - excess[..., None] * normals[..., j, :]
+            corrections[..., j, :] = y - x_new
+            x = x_new
+    return x
+
+
+def admissible_goal(goal: np.ndarray, world: World, radius: float, walls: ConstraintTuning,
+                    obstacles: ConstraintTuning) -> np.ndarray:
+    """Replace a steady-state inadmissible goal by the nearest admissible point.
+
+    Outside the walls, the NF's fixed point would sit where each wall's repulsion equals the
+    attraction's normal component; for a goal beyond a corner that is well inside the room,
+    not at the nearest admissible point. Inside an obstacle, the attraction (26) pulls p^v
+    in while the repulsion (30) and the circulation (32) push it around, and it would orbit.
+    So the goal is first projected into the walls' margin polytope, then moved radially out
+    of any obstacle to clearance delta_o. p^v then comes to rest within the smoothing radius
+    eta of that point.
+    """
+    goal = project_into_walls(goal, world, radius, walls.delta)
     if world.n_obstacles == 0:
         return goal
+    tuning = obstacles
     out = goal
     for _ in range(2):
         normal, dist = _unit(obstacle_offset(out, world))

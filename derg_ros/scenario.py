@@ -114,6 +114,8 @@ def _parse_goal(data: Any, path: str, yaw_erg: bool) -> Goal:
 def parse_scenario(data: dict, base_dir: Path, *, dsm: str | None = None,
                    yaw_erg: bool | None = None, governor: bool = True) -> Scenario:
     """Validate a scenario mapping; vehicle files are resolved relative to ``base_dir``."""
+    if 'agents' not in data:
+        raise ConfigError('agents: missing required field (is this a scenario file?)')
     vehicle_file = data.get('vehicle_config', '../crazyflie.yaml')
     if not isinstance(vehicle_file, str):
         raise ConfigError(f'vehicle_config: expected a path, got {vehicle_file!r}')

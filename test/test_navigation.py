@@ -70,9 +70,19 @@ def test_agent_repulsion_eq35_and_range():
     np.testing.assert_allclose(rho, [-mag, -AGENT.alpha, 0.0], atol=1e-12)
 
 
+def test_goal_beyond_a_corner_projects_to_the_corner():
+    world = World(np.array([[1.0, 0.0, 0.0], [0.0, -1.0, 0.0]]), np.array([4.8, 2.0]),
+                  np.zeros((0, 3)), np.zeros(0), np.zeros(0, bool))
+    goal = admissible_goal(np.array([5.5, -2.5, 1.5]), world, R_A, WALL, OBST)
+    np.testing.assert_allclose(goal, [4.8 - R_A - WALL.delta, -2.0 + R_A + WALL.delta, 1.5],
+                               atol=1e-9)
+    inside = np.array([1.0, 0.0, 1.0])
+    np.testing.assert_array_equal(admissible_goal(inside, world, R_A, WALL, OBST), inside)
+
+
 def test_goal_inside_obstacle_moves_to_its_margin():
     world = corner_world()
-    goal = admissible_goal(np.array([1.25, 0.45, 0.0]), world, R_A, OBST)
+    goal = admissible_goal(np.array([1.25, 0.45, 0.0]), world, R_A, WALL, OBST)
     _, cons = obstacle_constraints(goal, world, R_A, OBST)
     assert cons.clearance[0] == pytest.approx(OBST.delta, abs=1e-9)
 
