@@ -1,0 +1,51 @@
+"""ament_python packaging: package.xml, resource marker, setup.cfg, installed layout."""
+
+import configparser
+import subprocess
+import sys
+import xml.etree.ElementTree as ET
+
+import pytest
+
+from conftest import ROOT  # noqa: I001
+
+pytestmark = pytest.mark.unit
+
+
+def test_package_xml_is_format3_ament_python():
+    root = ET.parse(ROOT / 'package.xml').getroot()
+    assert root.get('format') == '3'
+    assert root.findtext('name') == 'derg_ros'
+    assert root.find('export/build_type').text == 'ament_python'
+    deps = {e.text for e in root.findall('exec_depend')}
+    assert {'rclpy', 'geometry_msgs', 'nav_msgs', 'std_msgs', 'python3-numpy',
+            'python3-scipy'} <= deps
+
+
+def test_resource_marker_and_setup_cfg():
+    assert (ROOT / 'resource' / 'derg_ros').is_file()
+    cfg = configparser.ConfigParser()
+    cfg.read(ROOT / 'setup.cfg')
+    assert cfg['install']['install_scripts'] == '$base/lib/derg_ros'
+    assert cfg['develop']['script_dir'] == '$base/lib/derg_ros'
+
+
+def test_core_never_imports_rclpy():
+    for path in (ROOT / 'derg_ros').glob('*.py'):
+        text = path.read_text()
+        assert 'import rclpy' not in text and 'from rclpy' not in text, path
+
+
+def test_install_into_a_prefix_like_colcon(tmp_path):
+    build = tmp_path / 'build'
+    prefix = tmp_path / 'install'
+    subprocess.run([sys.executable, 'setup.py', '-q', 'build', '--build-base', str(build),
+                    'install', '--prefix', str(prefix), '--single-version-externally-managed',
+                    '--record', str(tmp_path / 'record.txt')],
+                   cwd=ROOT, check=True, capture_output=True)
+    assert (prefix / 'share/ament_index/resource_index/packages/derg_ros').is_file()
+    assert (prefix / 'share/derg_ros/package.xml').is_file()
+    assert (prefix / 'share/derg_ros/config/crazyflie.yaml').is_file()
+    assert (prefix / 'share/derg_ros/config/scenarios/fig8.yaml').is_file()
+    for exe in ('derg_sim', 'derg_design'):
+        assert (prefix / 'lib/derg_ros' / exe).is_file(), exe
