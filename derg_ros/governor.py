@@ -33,6 +33,7 @@ from derg_ros.safety_margin import (
     dsm_saturation_invariant,
     dsm_saturation_lyapunov,
     dsm_yaw,
+    motor_margin,
     total_dsm,
 )
 from derg_ros.world import World
@@ -111,6 +112,7 @@ def governor_step(x: np.ndarray, v: np.ndarray, r: np.ndarray, world: World, gov
     voltages = (pre_stabilizing_control(x, v, gov.controller).voltages if need_u
                 else np.full(x.shape[:-1] + (4,), np.nan))
     u_lo, u_hi = vehicle.motor_voltage_min, vehicle.motor_voltage_max
+    margin = motor_margin(voltages, u_lo, u_hi) if need_u else None
     if erg.dsm == 'trad_lyap':
         delta_s = dsm_saturation_lyapunov(v_level, design.gamma_trad, erg.kappa_s)   # (47)
     else:
@@ -118,8 +120,8 @@ def governor_step(x: np.ndarray, v: np.ndarray, r: np.ndarray, world: World, gov
         if erg.dsm == 'opt_lyap':
             delta_s = dsm_saturation_lyapunov(v_t, design.gamma_opt_lyap, erg.kappa_s)  # (53)
         else:
-            delta_s = dsm_saturation_invariant(v_t, design.gamma_opt_inv, voltages,
-                                               u_lo, u_hi, erg.kappa_s)      # (55)
+            delta_s = dsm_saturation_invariant(v_t, design.gamma_opt_inv, margin,
+                                               erg.kappa_s)                  # (55)
 
     # Navigation field, lines 10-19.
     goal = admissible_goal(r[..., :3], world, vehicle.radius, erg.walls, erg.obstacles)
@@ -151,7 +153,7 @@ def governor_step(x: np.ndarray, v: np.ndarray, r: np.ndarray, world: World, gov
     v_new = np.empty_like(v)
     v_new[..., :3] = p_v + step
     if erg.yaw_erg:
-        delta_yaw = np.where(finite, dsm_yaw(voltages, u_lo, u_hi, erg.kappa_s_yaw), 0.0)
+        delta_yaw = np.where(finite, dsm_yaw(margin, erg.kappa_s_yaw), 0.0)
         rho_yaw = smoothed_direction((r[..., 3:] - v[..., 3:]), erg.eta_psi)[..., 0]
         rho_yaw = np.where(finite, rho_yaw, 0.0)
         v_new[..., 3] = v[..., 3] + delta_yaw * rho_yaw * erg.dt

@@ -46,9 +46,14 @@ class Constraints(NamedTuple):
     """Fraction of the slack h_j - delta_j this agent may use in one step, (J,)."""
 
 
+def norm(x: np.ndarray) -> np.ndarray:
+    """Euclidean norm over the last axis (cheaper than np.linalg.norm for small arrays)."""
+    return np.sqrt(np.einsum('...k,...k->...', x, x))
+
+
 def smoothed_direction(x: np.ndarray, eta: float) -> np.ndarray:
     """l(x, eta) = x / max(||x||, eta), eq. (27), over the last axis."""
-    return x / np.maximum(np.linalg.norm(x, axis=-1, keepdims=True), eta)
+    return x / np.maximum(norm(x), eta)[..., None]
 
 
 def repulsion_magnitude(clearance: np.ndarray, tuning: ConstraintTuning) -> np.ndarray:
@@ -57,8 +62,8 @@ def repulsion_magnitude(clearance: np.ndarray, tuning: ConstraintTuning) -> np.n
 
 
 def _unit(x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    norm = np.linalg.norm(x, axis=-1)
-    return x / np.maximum(norm, 1e-12)[..., None], norm
+    length = norm(x)
+    return x / np.maximum(length, 1e-12)[..., None], length
 
 
 def circulation_direction(normal: np.ndarray, cylinder: np.ndarray | bool) -> np.ndarray:
@@ -125,7 +130,13 @@ def agent_constraints(p_v: np.ndarray, neighbours: NeighbourSet, radius: float, 
 
 def stack_constraints(parts: list[Constraints]) -> Constraints:
     """Concatenate constraint sets along J."""
-    lead = np.broadcast_shapes(*(c.clearance.shape[:-1] for c in parts))
+    shares = np.concatenate([c.share for c in parts])
+    leads = {c.clearance.shape[:-1] for c in parts} | {c.normal.shape[:-2] for c in parts}
+    if len(leads) == 1:
+        return Constraints(np.concatenate([c.clearance for c in parts], -1),
+                           np.concatenate([c.normal for c in parts], -2),
+                           np.concatenate([c.margin for c in parts], -1), shares)
+    lead = np.broadcast_shapes(*leads)
     return Constraints(
         np.concatenate([np.broadcast_to(c.clearance, lead + c.clearance.shape[-1:])
                         for c in parts], -1),
@@ -133,7 +144,7 @@ def stack_constraints(parts: list[Constraints]) -> Constraints:
                         for c in parts], -2),
         np.concatenate([np.broadcast_to(c.margin, lead + c.margin.shape[-1:])
                         for c in parts], -1),
-        np.concatenate([c.share for c in parts]),
+        shares,
     )
 
 

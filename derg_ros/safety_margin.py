@@ -13,9 +13,9 @@ import numpy as np
 
 def block_quadratic(block: np.ndarray, e: np.ndarray, e_dot: np.ndarray) -> np.ndarray:
     """[e; e_dot]^T (B kron I3) [e; e_dot], the form of (16) and (48). (..., 3) -> (...)."""
-    return (block[0, 0] * np.einsum('...k,...k->...', e, e)
-            + 2.0 * block[0, 1] * np.einsum('...k,...k->...', e, e_dot)
-            + block[1, 1] * np.einsum('...k,...k->...', e_dot, e_dot))
+    w = block[0, 0] * e + (2.0 * block[0, 1]) * e_dot
+    return np.einsum('...k,...k->...', w, e) + block[1, 1] * np.einsum('...k,...k->...',
+                                                                        e_dot, e_dot)
 
 
 def motor_margin(voltages: np.ndarray, u_min: float, u_max: float) -> np.ndarray:
@@ -32,19 +32,19 @@ def dsm_saturation_lyapunov(v_level: np.ndarray, gamma: tuple[float, float],
 
 
 def dsm_saturation_invariant(v_t: np.ndarray, gamma: tuple[float, float],
-                             voltages: np.ndarray, u_min: float, u_max: float,
-                             kappa: float) -> np.ndarray:
+                             margin: np.ndarray, kappa: float) -> np.ndarray:
     """The invariant-set DSM (55).
 
-    kappa_s min((min Gamma - V_T) / ((Gamma_Tmax + Gamma_Tmin) / 2), motor margins of U_j).
+    kappa_s min((min Gamma - V_T) / ((Gamma_Tmax + Gamma_Tmin) / 2), motor margin), with
+    ``margin`` from :func:`motor_margin` of the current U_j.
     """
     level = (min(gamma) - v_t) / (0.5 * (gamma[0] + gamma[1]))
-    return kappa * np.minimum(level, motor_margin(voltages, u_min, u_max))
+    return kappa * np.minimum(level, margin)
 
 
-def dsm_yaw(voltages: np.ndarray, u_min: float, u_max: float, kappa: float) -> np.ndarray:
-    """Yaw DSM (56), kappa_{s,psi} times the motor margins, clipped at zero as in (39)."""
-    return np.maximum(kappa * motor_margin(voltages, u_min, u_max), 0.0)
+def dsm_yaw(margin: np.ndarray, kappa: float) -> np.ndarray:
+    """Yaw DSM (56): kappa_{s,psi} times the motor margin, clipped at zero as in (39)."""
+    return np.maximum(kappa * margin, 0.0)
 
 
 def signed_square_threshold(clearance: np.ndarray, gain: float) -> np.ndarray:

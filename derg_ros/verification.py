@@ -10,7 +10,10 @@ from __future__ import annotations
 import numpy as np
 
 from derg_ros.control import (
-    Controller, desired_attitude, desired_thrust_vector, pre_stabilizing_control,
+    Controller,
+    desired_attitude,
+    desired_thrust_vector,
+    pre_stabilizing_control,
 )
 from derg_ros.design import ErgDesign
 from derg_ros.model import ATT, STATE_DIM, euler_from_rotation, rk4_step

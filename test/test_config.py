@@ -5,11 +5,10 @@ import sys
 
 import pytest
 import yaml
+from conftest import ROOT, SCENARIOS  # noqa: I001
 
 from derg_ros.config import ConfigError, load_vehicle_config
 from derg_ros.scenario import load_scenario
-
-from conftest import ROOT, SCENARIOS  # noqa: I001
 
 pytestmark = pytest.mark.unit
 

@@ -4,7 +4,10 @@ import numpy as np
 import pytest
 
 from derg_ros.control import (
-    Controller, attitude_error, desired_attitude, pre_stabilizing_control,
+    Controller,
+    attitude_error,
+    desired_attitude,
+    pre_stabilizing_control,
 )
 from derg_ros.model import hover_state, rk4_step, rotation_matrix
 

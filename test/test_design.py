@@ -6,16 +6,24 @@ import sys
 
 import numpy as np
 import pytest
+from conftest import ROOT
 
 from derg_ros.control import Controller
 from derg_ros.design import (
-    PAPER_P_T, design_erg, gamma_agent, gamma_trad_lyap, invariant_threshold, lemma2_threshold,
-    lyapunov_matrix, optimal_aligned_lyapunov, position_threshold_gain, thrust_direction,
-    thrust_thresholds, tilted_outer_loop,
+    PAPER_P_T,
+    design_erg,
+    gamma_agent,
+    gamma_trad_lyap,
+    invariant_threshold,
+    lemma2_threshold,
+    lyapunov_matrix,
+    optimal_aligned_lyapunov,
+    position_threshold_gain,
+    thrust_direction,
+    thrust_thresholds,
+    tilted_outer_loop,
 )
 from derg_ros.verification import verify_design
-
-from conftest import ROOT
 
 pytestmark = pytest.mark.unit
 GAINS = [(13.0, 5.0, 0.5), (8.0, 3.0, 0.3), (20.0, 7.0, 0.7), (2.0, 6.0, 0.1)]

@@ -4,8 +4,15 @@ import numpy as np
 import pytest
 
 from derg_ros.model import (
-    ATT, euler_from_rotation, hover_state, mixer_matrix, rk4_step, rotation_matrix,
-    state_derivative, voltages_from_wrench, wrench_from_voltages,
+    ATT,
+    euler_from_rotation,
+    hover_state,
+    mixer_matrix,
+    rk4_step,
+    rotation_matrix,
+    state_derivative,
+    voltages_from_wrench,
+    wrench_from_voltages,
 )
 
 pytestmark = pytest.mark.unit

@@ -7,9 +7,16 @@ from hypothesis import strategies as st
 
 from derg_ros.config import ConstraintTuning
 from derg_ros.navigation import (
-    NeighbourSet, admissible_goal, agent_constraints, circulation_direction,
-    obstacle_constraints, project_step, repulsion_magnitude, smoothed_direction,
-    stack_constraints, wall_constraints,
+    NeighbourSet,
+    admissible_goal,
+    agent_constraints,
+    circulation_direction,
+    obstacle_constraints,
+    project_step,
+    repulsion_magnitude,
+    smoothed_direction,
+    stack_constraints,
+    wall_constraints,
 )
 from derg_ros.world import World
 

@@ -6,7 +6,6 @@ import sys
 import xml.etree.ElementTree as ET
 
 import pytest
-
 from conftest import ROOT  # noqa: I001
 
 pytestmark = pytest.mark.unit

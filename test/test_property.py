@@ -2,6 +2,7 @@
 
 import numpy as np
 import pytest
+from conftest import SCENARIOS  # noqa: I001
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
@@ -9,8 +10,6 @@ from derg_ros.governor import Governor
 from derg_ros.scenario import AgentSpec, Goal, Scenario, load_scenario
 from derg_ros.simulator import simulate
 from derg_ros.world import World, wall_clearance
-
-from conftest import SCENARIOS  # noqa: I001
 
 pytestmark = [pytest.mark.integration, pytest.mark.slow]
 ROOM = World(np.array([[1.0, 0, 0], [-1.0, 0, 0], [0, 1.0, 0], [0, -1.0, 0], [0, 0, 1.0],

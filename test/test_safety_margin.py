@@ -4,8 +4,13 @@ import numpy as np
 import pytest
 
 from derg_ros.safety_margin import (
-    block_quadratic, dsm_position_constraints, dsm_saturation_invariant, dsm_yaw, motor_margin,
-    signed_square_threshold, total_dsm,
+    block_quadratic,
+    dsm_position_constraints,
+    dsm_saturation_invariant,
+    dsm_yaw,
+    motor_margin,
+    signed_square_threshold,
+    total_dsm,
 )
 
 pytestmark = pytest.mark.unit
@@ -24,14 +29,15 @@ def test_motor_margin_hand_values():
     u = np.array([2.659, 2.659, 2.659, 2.659])
     assert motor_margin(u, 0.0, 3.5) == pytest.approx((3.5 - 2.659) / 1.75)
     assert motor_margin(np.array([3.6, 2.0, 2.0, 2.0]), 0.0, 3.5) < 0
-    assert dsm_yaw(np.array([3.6, 2.0, 2.0, 2.0]), 0.0, 3.5, 1.8) == 0.0
+    assert dsm_yaw(motor_margin(np.array([3.6, 2.0, 2.0, 2.0]), 0.0, 3.5), 1.8) == 0.0
 
 
 def test_invariant_dsm_takes_the_smaller_term():
     gamma = (0.32, 0.50)
     u = np.full(4, 2.659)
     level = (0.32 - 0.1) / 0.41
-    assert dsm_saturation_invariant(np.array(0.1), gamma, u, 0.0, 3.5, 2.0) == pytest.approx(
+    assert dsm_saturation_invariant(np.array(0.1), gamma, motor_margin(u, 0.0, 3.5),
+                                    2.0) == pytest.approx(
         2.0 * min(level, (3.5 - 2.659) / 1.75))
 
 
