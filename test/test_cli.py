@@ -1,0 +1,52 @@
+"""derg_sim writes summary.json (all keys), trajectory.csv and figures; settling metric."""
+
+import json
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+import yaml
+from conftest import ROOT, SCENARIOS  # noqa: I001
+
+from derg_ros.metrics import settling_times
+from derg_ros.scenario import load_scenario
+
+AGENT_KEYS = {'peak_speed', 'settling_time', 'min_dsm', 'u_min', 'u_max', 'min_wall_clearance',
+              'min_obstacle_clearance', 'final_error', 'unstable'}
+
+
+@pytest.mark.integration
+def test_derg_sim_writes_its_outputs(tmp_path):
+    data = yaml.safe_load((SCENARIOS / 'fig10.yaml').read_text())
+    data['duration'] = 1.5
+    data['vehicle_config'] = str(ROOT / 'config' / 'crazyflie.yaml')
+    scenario = tmp_path / 'short.yaml'
+    scenario.write_text(yaml.safe_dump(data))
+    out = tmp_path / 'out'
+    subprocess.run([sys.executable, '-m', 'derg_ros.cli', str(scenario), '--out', str(out),
+                    '--dsm', 'opt_lyap'], check=True, capture_output=True, cwd=ROOT)
+    summary = json.loads((out / 'summary.json').read_text())
+    assert summary['dsm'] == 'opt_lyap'
+    assert AGENT_KEYS <= set(summary['agents'][0])
+    header = (out / 'trajectory.csv').read_text().splitlines()[0].split(',')
+    assert header[:5] == ['t', 'agent', 'px', 'py', 'pz'] and 'delta_w' in header
+    rows = np.loadtxt(out / 'trajectory.csv', delimiter=',', skiprows=1)
+    assert rows.shape[0] == 750
+    assert (out / 'agent1.png').stat().st_size > 10_000
+    assert (out / 'top_view.png').is_file()
+
+
+@pytest.mark.unit
+def test_settling_time_of_a_known_response():
+    scenario = load_scenario(SCENARIOS / 'fig8.yaml')
+    t = np.arange(0.0, 25.0, 0.002)
+    p = np.tile(scenario.agents[0].start, (t.size, 1))
+    goal1, goal2 = (g.position for g in scenario.agents[0].goals)
+    # first segment: exponential approach with time constant 1 s from t = 0.5
+    s = (t >= 0.5) & (t < 12.5)
+    p[s] = goal1 + (scenario.agents[0].start - goal1) * np.exp(-(t[s] - 0.5))[:, None]
+    p[t >= 12.5] = goal2
+    settle = settling_times(t, p, scenario, 0)
+    assert settle[0] == pytest.approx(np.log(50.0), abs=0.01)  # e^-t = 2%
+    assert settle[1] == 0.0
