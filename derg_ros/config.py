@@ -267,6 +267,11 @@ class ErgParams:
     """Maximum position error radius S_a [m], eqs. (37)-(38)."""
     dt: float = 0.002
     """Governor period [s] (forward Euler, Algorithm 1 line 36)."""
+    reference_speed_max: float = 3.0
+    """Bound on ||dp^v/dt|| [m/s], enforced by scaling the step; neighbours rely on it to
+    bound how far a stale shared point can have moved (stale-data margin)."""
+    constant_delta: float | None = None
+    """NF-only baseline of section 8.5: Delta is this constant and no DSM is computed."""
 
 
 def _parse_tuning(data: Any, path: str, default: ConstraintTuning) -> ConstraintTuning:
@@ -320,4 +325,8 @@ def parse_erg(data: Any, path: str = 'erg', *, dsm: str | None = None,
                              f'{path}.agents', base.agents),
         s_a=read_float(data, 's_a', path, gt=0.0, default=base.s_a),
         dt=read_float(data, 'dt', path, gt=0.0, le=0.01, default=base.dt),
+        reference_speed_max=read_float(data, 'reference_speed_max', path, gt=0.0,
+                                       default=base.reference_speed_max),
+        constant_delta=(None if not isinstance(data, dict) or data.get('constant_delta') is None
+                        else read_float(data, 'constant_delta', path, gt=0.0)),
     )

@@ -83,7 +83,8 @@ class GovernorOutput(NamedTuple):
 
 
 def governor_step(x: np.ndarray, v: np.ndarray, r: np.ndarray, world: World, gov: Governor,
-                  neighbours: NeighbourSet | None = None) -> GovernorOutput:
+                  neighbours: NeighbourSet | None = None,
+                  hold: np.ndarray | None = None) -> GovernorOutput:
     """One D-ERG step, Algorithm 1.
 
     Parameters
@@ -94,6 +95,7 @@ def governor_step(x: np.ndarray, v: np.ndarray, r: np.ndarray, world: World, gov
     world : walls and obstacles.
     gov : governor constants.
     neighbours : shared points of agents in range (needed when ``gov.agent_constraints``).
+    hold : (...) True where v must be held (stale neighbour data, stale odometry).
 
     Returns
     -------
@@ -101,6 +103,8 @@ def governor_step(x: np.ndarray, v: np.ndarray, r: np.ndarray, world: World, gov
     """
     erg, design, vehicle = gov.erg, gov.design, gov.vehicle
     finite = np.all(np.isfinite(r), axis=-1) & np.all(np.isfinite(x), axis=-1)
+    if hold is not None:
+        finite = finite & ~hold
     r = np.where(finite[..., None], r, v)  # bad input: hold (Delta = 0 below)
     p_v = v[..., :3]
     e = x[..., POS] - p_v
@@ -144,12 +148,18 @@ def governor_step(x: np.ndarray, v: np.ndarray, r: np.ndarray, world: World, gov
     else:
         delta_a = np.full(v_level.shape, np.inf)
     delta = total_dsm(delta_s, delta_w, delta_o, delta_a)                   # (39)
+    if erg.constant_delta is not None:                  # NF-only baseline, section 8.5
+        delta = np.full(delta.shape, erg.constant_delta)
 
     delta = np.where(finite, delta, 0.0)
     rho = np.where(finite[..., None], rho, 0.0)
 
     # Lines 20-21 (projection at the static margins) and 34-36 (scale and integrate).
     step = project_step(delta[..., None] * rho * erg.dt, stack_constraints(parts))
+    # Scaling a step down keeps every projected half-space n^T s >= -b (b >= 0) satisfied.
+    length = np.sqrt(np.einsum('...k,...k->...', step, step))
+    cap = erg.reference_speed_max * erg.dt
+    step = step * np.minimum(1.0, cap / np.maximum(length, 1e-300))[..., None]
     v_new = np.empty_like(v)
     v_new[..., :3] = p_v + step
     if erg.yaw_erg:

@@ -22,8 +22,10 @@ from derg_ros.config import (
     load_yaml,
     parse_erg,
     read_bool,
+    read_choice,
     read_float,
 )
+from derg_ros.radio import POLICIES, RadioParams
 from derg_ros.world import World, obstacle_clearance, parse_world, wall_clearance
 
 
@@ -66,6 +68,10 @@ class Scenario:
     """Simulated time [s]."""
     governor: bool = True
     """False applies v = r (no ERG): shows what the governor prevents."""
+    radio: RadioParams = RadioParams()
+    """Neighbour data delivery (policy, rate, delay, loss, radius)."""
+    agents_are_cylinders: bool = True
+    """Agents as vertical cylinders (xy distance, Figs. 11-12) or spheres."""
 
     @property
     def n_agents(self) -> int:
@@ -111,8 +117,31 @@ def _parse_goal(data: Any, path: str, yaw_erg: bool) -> Goal:
                 read_bool(data, 'admissible', path, default=True))
 
 
+def parse_radio(data: Any, path: str = 'radio', *, policy: str | None = None) -> RadioParams:
+    """Validate the ``radio`` mapping; ``policy`` overrides the file."""
+    data = data or {}
+    if not isinstance(data, dict):
+        raise ConfigError(f'{path}: expected a mapping')
+    base = RadioParams()
+    if policy is None:
+        policy = read_choice(data, 'policy', POLICIES, path, default=base.policy)
+    elif policy not in POLICIES:
+        raise ConfigError(f'--policy: expected one of {list(POLICIES)}, got {policy!r}')
+    radius = data.get('radius')
+    return RadioParams(
+        policy=policy,
+        rate=read_float(data, 'rate', path, gt=0.0, default=base.rate),
+        delay=read_float(data, 'delay', path, ge=0.0, default=base.delay),
+        loss=read_float(data, 'loss', path, ge=0.0, lt=1.0, default=base.loss),
+        radius=None if radius is None else read_float(data, 'radius', path, gt=0.0),
+        timeout=read_float(data, 'timeout', path, gt=0.0, default=base.timeout),
+        seed=int(read_float(data, 'seed', path, ge=0.0, default=0.0)),
+    )
+
+
 def parse_scenario(data: dict, base_dir: Path, *, dsm: str | None = None,
-                   yaw_erg: bool | None = None, governor: bool = True) -> Scenario:
+                   yaw_erg: bool | None = None, governor: bool = True,
+                   policy: str | None = None) -> Scenario:
     """Validate a scenario mapping; vehicle files are resolved relative to ``base_dir``."""
     if 'agents' not in data:
         raise ConfigError('agents: missing required field (is this a scenario file?)')
@@ -148,7 +177,10 @@ def parse_scenario(data: dict, base_dir: Path, *, dsm: str | None = None,
     scenario = Scenario(
         name=str(data.get('name', 'scenario')), vehicle=vehicle, gains=gains, erg=erg,
         world=world, agents=tuple(agents),
-        duration=read_float(data, 'duration', '', gt=0.0), governor=governor)
+        duration=read_float(data, 'duration', '', gt=0.0), governor=governor,
+        radio=parse_radio(data.get('radio'), policy=policy),
+        agents_are_cylinders=read_choice(data, 'agent_shape', ('cylinder', 'sphere'), '',
+                                         default='cylinder') == 'cylinder')
     check_scenario_admissible(scenario)
     return scenario
 
@@ -182,8 +214,8 @@ def check_scenario_admissible(scenario: Scenario) -> None:
 
 
 def load_scenario(path: str | Path, *, dsm: str | None = None, yaw_erg: bool | None = None,
-                  governor: bool = True) -> Scenario:
+                  governor: bool = True, policy: str | None = None) -> Scenario:
     """Load and validate a scenario YAML file."""
     path = Path(path)
     return parse_scenario(load_yaml(path), path.parent, dsm=dsm, yaw_erg=yaw_erg,
-                          governor=governor)
+                          governor=governor, policy=policy)

@@ -1,21 +1,26 @@
 """Offline closed-loop simulator: governor (Algorithm 1) -> PSC (12)-(15) -> physics (3).
 
-Per period dt (500 Hz): read r(t); one governor step gives v; the PSC turns (x, v) into
-motor voltages; RK4 integrates the clamped-voltage physics over dt. The same core functions
-run in the ROS nodes.
+Batched over M independent worlds of N agents: the state is one (M, N, 12) array. Per
+period dt (500 Hz): read r(t); the radio model delivers neighbour data (100 Hz, delayed,
+lossy, range-limited); one governor step per agent gives v; the PSC turns (x, v) into motor
+voltages; RK4 integrates the clamped-voltage physics over dt. The same core functions run
+in the ROS nodes, and the governor is not rewritten here.
 """
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
 
 from derg_ros.control import pre_stabilizing_control
 from derg_ros.governor import Governor, governor_step
-from derg_ros.model import ATT, hover_state, rk4_step, tilt_angle
-from derg_ros.navigation import NeighbourSet
+from derg_ros.model import ATT, POS, VEL, hover_state, rk4_step, tilt_angle
+from derg_ros.navigation import norm
+from derg_ros.radio import RadioParams, RadioState, default_radius
 from derg_ros.scenario import Scenario
+from derg_ros.world import World, obstacle_clearance, wall_clearance
 
 UNSTABLE_TILT = np.deg2rad(60.0)
 """An agent whose tilt exceeds 60 deg is counted unstable (the Crazyflie firmware's tumble
@@ -27,11 +32,12 @@ runaway climb with all four motors saturated, which leaves no torque authority).
 CRASH_TILT = np.deg2rad(85.0)
 """Past 85 deg the agent is frozen: it has flipped, and ZYX Euler angles near 90 deg pitch
 are singular."""
+DELTA_KEYS = ('delta', 'delta_s', 'delta_w', 'delta_o', 'delta_a', 'delta_yaw')
 
 
 @dataclass
 class SimResult:
-    """Recorded trajectories, every governor period. Shapes: T steps, N agents."""
+    """Recorded trajectories of one world, every governor period. T steps, N agents."""
 
     t: np.ndarray
     """Time [s], (T,)."""
@@ -52,59 +58,159 @@ class SimResult:
     or a non-finite state, (N,)."""
     crashed: np.ndarray
     """Per agent, frozen after flipping, (N,)."""
+    pair_distance: np.ndarray
+    """Smallest distance between two agents' positions at each step [m] (xy for
+    cylindrical agents), (T,); +inf with one agent."""
+    held: np.ndarray
+    """Steps where an agent held v because of stale neighbour data, (T, N)."""
 
 
-def distributed_neighbours(p_v: np.ndarray, radius: float) -> NeighbourSet:
-    """Every other agent's p^v, fresh (the distributed policy with an ideal radio).
+@dataclass
+class BatchStats:
+    """Running statistics of M worlds (what a Monte Carlo campaign needs)."""
 
-    p_v is (N, 3); returns points (N, N-1, 3). The communication radius is applied by the
-    caller through the valid mask; here every agent is a neighbour.
-    """
-    n = p_v.shape[0]
+    min_pair_distance: np.ndarray
+    """(M,) [m]."""
+    min_obstacle_clearance: np.ndarray
+    """(M,) smallest ||p - o|| - R_o - R_a over agents, obstacles and time [m]."""
+    min_wall_clearance: np.ndarray
+    """(M,) [m]."""
+    unstable: np.ndarray
+    """(M, N)."""
+    crashed: np.ndarray
+    """(M, N)."""
+    final_error: np.ndarray
+    """(M, N) ||p(T) - p^r(T)|| [m]."""
+    final_speed: np.ndarray
+    """(M, N) [m/s]."""
+    u_min: np.ndarray
+    """(M,) smallest commanded voltage [V]."""
+    u_max: np.ndarray
+    """(M,) largest commanded voltage [V]."""
+
+
+def pair_distances(p: np.ndarray, cylinder: bool) -> np.ndarray:
+    """Smallest distance between distinct agents, (M, N, 3) -> (M,); +inf when N < 2."""
+    n = p.shape[-2]
     if n < 2:
-        return NeighbourSet(np.zeros((n, 0, 3)), np.zeros((n, 0), dtype=bool))
-    idx = np.array([[k for k in range(n) if k != i] for i in range(n)])
-    return NeighbourSet(p_v[idx], np.ones(idx.shape, dtype=bool))
+        return np.full(p.shape[:-2], np.inf)
+    gap = p[..., :, None, :] - p[..., None, :, :]
+    if cylinder:
+        gap = gap[..., :2]
+    d = norm(gap)
+    d = np.where(np.eye(n, dtype=bool), np.inf, d)
+    return d.min(axis=(-1, -2))
 
 
-def simulate(scenario: Scenario, governor: Governor | None = None) -> SimResult:
-    """Run a scenario in closed loop; ``scenario.governor = False`` applies v = r."""
-    n = scenario.n_agents
-    gov = governor or Governor(scenario.vehicle, scenario.gains, scenario.erg,
-                               agent_constraints=n > 1)
-    dt = scenario.erg.dt
-    steps = int(round(scenario.duration / dt))
-    v = scenario.initial_references()
-    x = hover_state(v[:, :3], v[:, 3])
-    rec = {k: np.empty((steps, n) + s) for k, s in
-           (('x', (12,)), ('v', (4,)), ('r', (4,)), ('u', (4,)), ('thrust', ()))}
-    keys = ('delta', 'delta_s', 'delta_w', 'delta_o', 'delta_a', 'delta_yaw')
-    deltas = {k: np.full((steps, n), np.nan) for k in keys}
-    switch_times = scenario.goal_times()
-    r = scenario.reference_at(0.0)
-    unstable = np.zeros(n, dtype=bool)
-    crashed = np.zeros(n, dtype=bool)
+def simulate_batch(x0: np.ndarray, v0: np.ndarray,
+                   reference_at: Callable[[float], np.ndarray], switch_times: np.ndarray,
+                   world: World, gov: Governor, duration: float, *,
+                   radio: RadioParams | None = None, governor_on: bool = True,
+                   record: bool = False) -> tuple[BatchStats, dict | None]:
+    """Closed loop of M worlds x N agents from hover; returns running stats (+ records).
+
+    Parameters
+    ----------
+    x0, v0 : (M, N, 12) initial states and (M, N, 4) initial references.
+    reference_at : t -> (M, N, 4) desired references; evaluated at 0 and at switch times.
+    switch_times : times [s] at which the references change.
+    world : walls and obstacles; obstacle arrays may lead with (M, 1) for per-world layouts.
+    gov : governor constants (``agent_constraints`` decides whether (37)-(38) apply).
+    radio : neighbour data delivery; None is the ideal, fresh, unlimited radio.
+    governor_on : False applies v = r (no ERG).
+    record : keep every step of every quantity (for plots and summaries).
+    """
+    m, n, _ = x0.shape
+    erg, vehicle = gov.erg, gov.vehicle
+    dt = erg.dt
+    steps = int(round(duration / dt))
+    x, v = x0.copy(), v0.copy()
+    r = reference_at(0.0)
+    radio = radio or RadioParams(rate=1.0 / dt, radius=np.inf)
+    radius = radio.radius if radio.radius is not None else default_radius(
+        erg.agents.zeta, vehicle.radius, erg.s_a)
+
+    def shared_points() -> np.ndarray:
+        return x[..., POS] if radio.policy == 'decentralized' else v[..., :3]
+
+    state = RadioState(radio, shared_points(), dt, radius) if n > 1 else None
+    cylinder = gov.agents_are_cylinders
+    stats = BatchStats(
+        min_pair_distance=np.full(m, np.inf), min_obstacle_clearance=np.full(m, np.inf),
+        min_wall_clearance=np.full(m, np.inf), unstable=np.zeros((m, n), bool),
+        crashed=np.zeros((m, n), bool), final_error=np.zeros((m, n)),
+        final_speed=np.zeros((m, n)), u_min=np.full(m, np.inf), u_max=np.full(m, -np.inf))
+    rec = None
+    if record:
+        rec = {k: np.empty((steps, m, n) + s) for k, s in
+               (('x', (12,)), ('v', (4,)), ('r', (4,)), ('u', (4,)), ('thrust', ()))}
+        rec.update({k: np.full((steps, m, n), np.nan) for k in DELTA_KEYS})
+        rec['pair_distance'] = np.empty((steps, m))
+        rec['held'] = np.zeros((steps, m, n), bool)
     for k in range(steps):
         t = k * dt
         if np.any(np.abs(switch_times - t) < 0.5 * dt):
-            r = scenario.reference_at(t)
-        if scenario.governor:
-            neighbours = distributed_neighbours(v[:, :3], scenario.vehicle.radius)
-            out = governor_step(x, v, r, scenario.world, gov, neighbours)
-            v = np.where(crashed[:, None], v, out.v)
-            for key in keys:
-                deltas[key][k] = getattr(out, key)
+            r = reference_at(t)
+        p = x[..., POS]
+        if governor_on:
+            neighbours, hold = None, None
+            if state is not None:
+                state.update(t, shared_points(), p)
+                neighbours, hold = state.neighbours(t, v[..., :3], erg.s_a,
+                                                    erg.reference_speed_max)
+            out = governor_step(x, v, r, world, gov, neighbours, hold)
+            v = np.where(stats.crashed[..., None], v, out.v)
+            if record:
+                for key in DELTA_KEYS:
+                    rec[key][k] = getattr(out, key)
+                if hold is not None:
+                    rec['held'][k] = hold
         else:
             v = r.copy()
         ctrl = pre_stabilizing_control(x, v, gov.controller)
-        rec['x'][k], rec['v'][k], rec['r'][k] = x, v, r
-        rec['u'][k], rec['thrust'][k] = ctrl.voltages, ctrl.thrust
-        x_next = rk4_step(x, ctrl.voltages, dt, scenario.vehicle, gov.controller.mixer)
-        tilt = tilt_angle(x_next[:, ATT])
+        pairs = pair_distances(p, cylinder)
+        stats.min_pair_distance = np.minimum(stats.min_pair_distance, pairs)
+        if world.n_obstacles:
+            oc = obstacle_clearance(p, world, vehicle.radius).min(axis=(-1, -2))
+            stats.min_obstacle_clearance = np.minimum(stats.min_obstacle_clearance, oc)
+        if world.n_walls:
+            wc = wall_clearance(p, world, vehicle.radius).min(axis=(-1, -2))
+            stats.min_wall_clearance = np.minimum(stats.min_wall_clearance, wc)
+        stats.u_min = np.minimum(stats.u_min, ctrl.voltages.min(axis=(-1, -2)))
+        stats.u_max = np.maximum(stats.u_max, ctrl.voltages.max(axis=(-1, -2)))
+        if record:
+            rec['x'][k], rec['v'][k], rec['r'][k] = x, v, r
+            rec['u'][k], rec['thrust'][k] = ctrl.voltages, ctrl.thrust
+            rec['pair_distance'][k] = pairs
+        x_next = rk4_step(x, ctrl.voltages, dt, vehicle, gov.controller.mixer)
+        tilt = tilt_angle(x_next[..., ATT])
         bad = ~np.all(np.isfinite(x_next), axis=-1)
-        speed = np.linalg.norm(x_next[:, 6:9], axis=-1)
-        unstable |= bad | (tilt > UNSTABLE_TILT) | (speed > UNSTABLE_SPEED)
-        crashed |= bad | (tilt > CRASH_TILT)
-        x = np.where(crashed[:, None], x, x_next)
-    return SimResult(np.arange(steps) * dt, rec['x'], rec['v'], rec['r'], rec['u'],
-                     rec['thrust'], deltas, unstable, crashed)
+        speed = norm(x_next[..., VEL])
+        stats.unstable |= bad | (tilt > UNSTABLE_TILT) | (speed > UNSTABLE_SPEED)
+        stats.crashed |= bad | (tilt > CRASH_TILT)
+        x = np.where(stats.crashed[..., None], x, x_next)
+    stats.final_error = norm(x[..., POS] - r[..., :3])
+    stats.final_speed = norm(x[..., VEL])
+    return stats, rec
+
+
+def simulate(scenario: Scenario, governor: Governor | None = None,
+             radio: RadioParams | None = None) -> SimResult:
+    """Run one scenario in closed loop; ``scenario.governor = False`` applies v = r."""
+    n = scenario.n_agents
+    gov = governor or Governor(scenario.vehicle, scenario.gains, scenario.erg,
+                               agent_constraints=n > 1,
+                               agents_are_cylinders=scenario.agents_are_cylinders)
+    v0 = scenario.initial_references()[None]
+    x0 = hover_state(v0[..., :3], v0[..., 3])
+    stats, rec = simulate_batch(
+        x0, v0, lambda t: scenario.reference_at(t)[None], scenario.goal_times(),
+        scenario.world, gov, scenario.duration, radio=radio or scenario.radio,
+        governor_on=scenario.governor, record=True)
+    steps = rec['x'].shape[0]
+    return SimResult(
+        t=np.arange(steps) * scenario.erg.dt, x=rec['x'][:, 0], v=rec['v'][:, 0],
+        r=rec['r'][:, 0], voltages=rec['u'][:, 0], thrust=rec['thrust'][:, 0],
+        delta={k: rec[k][:, 0] for k in DELTA_KEYS}, unstable=stats.unstable[0],
+        crashed=stats.crashed[0], pair_distance=rec['pair_distance'][:, 0],
+        held=rec['held'][:, 0])

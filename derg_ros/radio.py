@@ -1,0 +1,118 @@
+"""The Crazyflie radio as the agents see it: 100 Hz, range-limited, delayed and lossy.
+
+The same model runs in the offline simulator and in the ``radio_bridge`` node, so that the
+offline results predict the ROS graph. Every array has leading world axes ``(M, ...)``.
+
+Each radio tick (every ``period`` seconds), for every ordered pair (receiver i, sender k) in
+range, the sender's shared point of ``delay`` seconds ago arrives unless the packet is lost
+(independently, probability ``loss``). The receiver keeps the latest packet of each sender
+and its stamp (the time it was sent).
+
+Shared point: p^v_k in the distributed policy, p_k in the decentralized one (Remark 1).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from derg_ros.navigation import NeighbourSet, norm
+
+POLICIES = ('distributed', 'decentralized')
+
+
+@dataclass(frozen=True)
+class RadioParams:
+    """Radio and neighbour-data handling."""
+
+    policy: str = 'distributed'
+    """'distributed' shares p^v, 'decentralized' shares p (Remark 1)."""
+    rate: float = 100.0
+    """Packet rate [Hz]."""
+    delay: float = 0.0
+    """Latency [s] from sending to delivery."""
+    loss: float = 0.0
+    """Probability that a packet is lost, in [0, 1)."""
+    radius: float | None = None
+    """Communication radius [m]; None means zeta_a + 2 R_a + 4 S_a (Remark 1)."""
+    timeout: float = 0.1
+    """Neighbour data older than this [s], from a sender that may be in range, holds v."""
+    seed: int = 0
+
+
+def default_radius(zeta_a: float, r_a: float, s_a: float) -> float:
+    """zeta_a + 2 R_a + 4 S_a, Remark 1."""
+    return zeta_a + 2.0 * r_a + 4.0 * s_a
+
+
+def worst_case_reference(p_k: np.ndarray, p_v_i: np.ndarray, s_a: float) -> np.ndarray:
+    """p_k^{v,WC} = p_k - S_a (p_k - p_i^v) / ||p_k - p_i^v||, Remark 1 (decentralized).
+
+    p_k (..., K, 3) positions of neighbours, p_v_i (..., 3) own reference.
+    """
+    diff = p_k - p_v_i[..., None, :]
+    return p_k - s_a * diff / np.maximum(norm(diff), 1e-12)[..., None]
+
+
+class RadioState:
+    """What every receiver last heard from every sender, for M worlds of N agents."""
+
+    def __init__(self, params: RadioParams, shared0: np.ndarray, dt: float, radius: float):
+        """``shared0`` (M, N, 3) is the initial shared point (known to all at t = 0)."""
+        if params.policy not in POLICIES:
+            raise ValueError(f'policy must be one of {POLICIES}, got {params.policy!r}')
+        if not 0.0 <= params.loss < 1.0:
+            raise ValueError(f'loss must be in [0, 1), got {params.loss}')
+        self.params = params
+        self.radius = radius
+        self.dt = dt
+        self.tick_steps = max(1, int(round(1.0 / (params.rate * dt))))
+        self.delay_steps = int(round(params.delay / dt))
+        m, n, _ = shared0.shape
+        self.history = np.repeat(shared0[None], self.delay_steps + 1, axis=0)
+        self.received = np.repeat(shared0[:, None, :, :], n, axis=1)  # (M, N_rx, N_tx, 3)
+        self.stamp = np.zeros((m, n, n))
+        self.heard = ~np.eye(n, dtype=bool)[None].repeat(m, axis=0)
+        self.rng = np.random.default_rng(params.seed)
+        self.step_index = 0
+
+    def update(self, t: float, shared: np.ndarray, positions: np.ndarray) -> None:
+        """Record this step's shared points; deliver packets on radio ticks.
+
+        ``positions`` (M, N, 3) decide who is in range of whom.
+        """
+        self.history = np.roll(self.history, 1, axis=0)
+        self.history[0] = shared
+        k = self.step_index
+        self.step_index += 1
+        if k % self.tick_steps:
+            return
+        sent = self.history[min(self.delay_steps, k)]  # (M, N_tx, 3), sent at t - delay
+        gap = positions[:, :, None, :] - positions[:, None, :, :]
+        in_range = norm(gap) <= self.radius
+        n = shared.shape[1]
+        delivered = in_range & ~np.eye(n, dtype=bool)
+        if self.params.loss > 0.0:
+            delivered &= self.rng.random(delivered.shape) >= self.params.loss
+        self.received = np.where(delivered[..., None], sent[:, None, :, :], self.received)
+        self.stamp = np.where(delivered, t - min(self.delay_steps, k) * self.dt, self.stamp)
+
+    def neighbours(self, t: float, p_v: np.ndarray, s_a: float,
+                   speed_bound: float) -> tuple[NeighbourSet, np.ndarray]:
+        """Each agent's view of its neighbours and whether it must hold (stale data).
+
+        Returns the NeighbourSet (M, N, N) (self masked out), with the stale-data margin
+        ``speed_bound * age`` per neighbour, and a (M, N) mask of agents that must hold v:
+        data older than ``timeout`` from a sender whose last known point is within range.
+        """
+        age = t - self.stamp
+        points = self.received
+        if self.params.policy == 'decentralized':
+            points = worst_case_reference(points, p_v, s_a)
+        dist = norm(points - p_v[..., None, :])
+        reach = self.radius + speed_bound * age
+        relevant = self.heard & (dist <= reach)
+        stale = relevant & (age > self.params.timeout)
+        margin = speed_bound * age
+        return NeighbourSet(points, relevant, margin), np.any(stale, axis=-1)
