@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import sys
 import time
@@ -47,11 +48,21 @@ def run(scenario: Scenario, out: Path, *, plots: bool = True) -> dict:
     (out / 'summary.json').write_text(json.dumps(summary, indent=2))
     write_trajectory(result, scenario, out / 'trajectory.csv')
     if plots:
-        from derg_ros.plots import plot_agent, plot_xy
+        from derg_ros.plots import (
+            plot_agent,
+            plot_pair_distances,
+            plot_snapshots_3d,
+            plot_xy,
+        )
 
         for i in range(scenario.n_agents):
             plot_agent(result, scenario, i, out / f'agent{scenario.agents[i].id}.png')
         plot_xy(result, scenario, out / 'top_view.png')
+        if scenario.n_agents > 1:
+            plot_pair_distances(result, scenario, out / 'pair_distance.png')
+            times = sorted({0.0, *scenario.goal_times().tolist(), scenario.duration})
+            marks = [0.5 * (a + b) for a, b in zip(times[:-1], times[1:])] + [times[-1]]
+            plot_snapshots_3d(result, scenario, out / 'snapshots.png', marks[:9])
     return summary
 
 
@@ -65,16 +76,28 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument('--no-yaw-erg', action='store_true', help='apply psi^v = psi^r')
     parser.add_argument('--no-governor', action='store_true',
                         help='apply v = r: shows what the governor prevents')
+    parser.add_argument('--policy', choices=('distributed', 'decentralized'),
+                        help='share p^v (distributed) or p (decentralized), Remark 1')
+    parser.add_argument('--delay', type=float, help='radio latency [s] (overrides the file)')
     parser.add_argument('--no-plots', action='store_true', help='skip the PNG figures')
     args = parser.parse_args(argv)
     try:
         scenario = load_scenario(args.scenario, dsm=args.dsm,
                                  yaw_erg=False if args.no_yaw_erg else None,
-                                 governor=not args.no_governor)
+                                 governor=not args.no_governor, policy=args.policy)
+        if args.delay is not None:
+            if not args.delay >= 0.0:
+                raise ConfigError(f'--delay: must be >= 0, got {args.delay}')
+            scenario = dataclasses.replace(
+                scenario, radio=dataclasses.replace(scenario.radio, delay=args.delay))
     except ConfigError as exc:
         print(f'derg_sim: {exc}', file=sys.stderr)
         return 2
     summary = run(scenario, Path(args.out), plots=not args.no_plots)
+    if scenario.n_agents > 1:
+        print(f"swarm: min pair distance {summary['min_pair_distance']:.3f} m, collisions "
+              f"{summary['collisions']}, deadlocks {summary['deadlocks']}, max settling "
+              f"{summary['max_settling_time']:.2f} s ({summary['policy']})")
     for agent in summary['agents']:
         print(f"agent {agent['id']}: peak speed {agent['peak_speed']:.3f} m/s, settling "
               f"{agent['settling_time']:.2f} s, U in [{agent['u_min']:.3f}, "

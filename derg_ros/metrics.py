@@ -83,8 +83,36 @@ def agent_summary(result: SimResult, scenario: Scenario, agent: int) -> dict:
     }
 
 
+COLLISION_TOLERANCE = 1e-9
+"""Slack [m] on 2 R_a when counting collisions (floating-point only)."""
+DEADLOCK_ERROR = 0.1
+"""An agent that ends a run farther than this [m] from an admissible goal, while every
+agent is stable and nothing collided, is counted as a deadlock."""
+
+
+def swarm_summary(result: SimResult, scenario: Scenario, agents: list[dict]) -> dict:
+    """Swarm-level keys: min_pair_distance, collisions, max_settling_time, deadlocks."""
+    radius = scenario.vehicle.radius
+    pair = result.pair_distance
+    collision_steps = int(np.sum(pair < 2.0 * radius - COLLISION_TOLERANCE))
+    last_goals = [a.goals[-1] if a.goals else None for a in scenario.agents]
+    deadlocked = [a['id'] for a, g in zip(agents, last_goals)
+                  if g is not None and g.admissible and a['final_error'] > DEADLOCK_ERROR
+                  and not a['unstable']]
+    return {
+        'min_pair_distance': _finite_or_none(float(pair.min())) if pair.size else None,
+        'collisions': collision_steps,
+        'max_settling_time': max((a['settling_time'] for a in agents), default=0.0),
+        'deadlocks': len(deadlocked),
+        'deadlocked_agents': deadlocked,
+        'held_fraction': float(result.held.mean()),
+        'policy': scenario.radio.policy,
+    }
+
+
 def summarize(result: SimResult, scenario: Scenario) -> dict:
     """The content of summary.json."""
+    agents = [agent_summary(result, scenario, i) for i in range(scenario.n_agents)]
     return {
         'scenario': scenario.name,
         'dsm': scenario.erg.dsm if scenario.governor else None,
@@ -94,5 +122,8 @@ def summarize(result: SimResult, scenario: Scenario) -> dict:
         'duration': scenario.duration,
         'dt': scenario.erg.dt,
         'unstable_criterion': 'tilt > 60 deg, speed > 10 m/s or a non-finite state at any step',
-        'agents': [agent_summary(result, scenario, i) for i in range(scenario.n_agents)],
+        'collision_criterion': 'agent pair closer than 2 R_a (xy for cylinders) at any step',
+        'deadlock_criterion': f'final error > {DEADLOCK_ERROR} m to an admissible last goal',
+        **swarm_summary(result, scenario, agents),
+        'agents': agents,
     }

@@ -98,3 +98,48 @@ def plot_xy(result: SimResult, scenario: Scenario, path: Path) -> Path:
     fig.savefig(path, dpi=110)
     plt.close(fig)
     return path
+
+
+def plot_pair_distances(result: SimResult, scenario: Scenario, path: Path) -> Path:
+    """Smallest inter-agent distance over time against 2 R_a (Figs. 11-13)."""
+    fig, ax = plt.subplots(figsize=(9, 3.5))
+    ax.plot(result.t, result.pair_distance, color='k', lw=1.0, label='min pair distance')
+    ax.axhline(2.0 * scenario.vehicle.radius, color='tab:red', ls='--', label='$2 R_a$')
+    ax.set_xlabel('t [s]')
+    ax.set_ylabel('distance [m]')
+    ax.set_ylim(0.0, None)
+    ax.legend(loc='upper right', fontsize=8)
+    ax.set_title(f'{scenario.name}: closest pair of agents ({scenario.radio.policy})')
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path
+
+
+def plot_snapshots_3d(result: SimResult, scenario: Scenario, path: Path,
+                      times: list[float]) -> Path:
+    """3-D snapshots of the swarm at ``times`` (Fig. 13 style), with trails."""
+    cols = min(len(times), 3)
+    rows = int(np.ceil(len(times) / cols))
+    fig = plt.figure(figsize=(4.2 * cols, 3.8 * rows))
+    p = result.x[:, :, :3]
+    lo, hi = p.reshape(-1, 3).min(axis=0), p.reshape(-1, 3).max(axis=0)
+    for j, t in enumerate(times):
+        k = min(int(round(t / (result.t[1] - result.t[0]))), len(result.t) - 1)
+        ax = fig.add_subplot(rows, cols, j + 1, projection='3d')
+        start = max(0, k - 1500)
+        for i in range(scenario.n_agents):
+            ax.plot(p[start:k + 1, i, 0], p[start:k + 1, i, 1], p[start:k + 1, i, 2], lw=0.6)
+        ax.scatter(p[k, :, 0], p[k, :, 1], p[k, :, 2], s=25, c='k')
+        ax.set_xlim(lo[0], hi[0])
+        ax.set_ylim(lo[1] - 0.5, hi[1] + 0.5)
+        ax.set_zlim(lo[2], hi[2])
+        ax.set_title(f't = {result.t[k]:.1f} s', fontsize=9)
+        ax.set_xlabel('x')
+        ax.set_ylabel('y')
+        ax.set_zlabel('z')
+    fig.suptitle(f'{scenario.name}: snapshots')
+    fig.tight_layout()
+    fig.savefig(path, dpi=100)
+    plt.close(fig)
+    return path

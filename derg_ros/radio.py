@@ -74,13 +74,18 @@ class RadioState:
         self.received = np.repeat(shared0[:, None, :, :], n, axis=1)  # (M, N_rx, N_tx, 3)
         self.stamp = np.zeros((m, n, n))
         self.heard = ~np.eye(n, dtype=bool)[None].repeat(m, axis=0)
+        self.spread = 0.0
+        self.last_distance = np.zeros((m, n, n))
         self.rng = np.random.default_rng(params.seed)
         self.step_index = 0
 
-    def update(self, t: float, shared: np.ndarray, positions: np.ndarray) -> None:
+    def update(self, t: float, shared: np.ndarray, positions: np.ndarray,
+               spread: float = 0.0) -> None:
         """Record this step's shared points; deliver packets on radio ticks.
 
-        ``positions`` (M, N, 3) decide who is in range of whom.
+        ``positions`` (M, N, 3) decide who is in range of whom. ``spread`` bounds
+        ||p_k - shared_k|| (S_a for a shared p^v, 0 for a shared p); with it the receiver
+        keeps an upper bound of the distance between the two vehicles at each delivery.
         """
         self.history = np.roll(self.history, 1, axis=0)
         self.history[0] = shared
@@ -97,22 +102,35 @@ class RadioState:
             delivered &= self.rng.random(delivered.shape) >= self.params.loss
         self.received = np.where(delivered[..., None], sent[:, None, :, :], self.received)
         self.stamp = np.where(delivered, t - min(self.delay_steps, k) * self.dt, self.stamp)
+        bound = norm(sent[:, None, :, :] - positions[:, :, None, :]) + spread
+        self.last_distance = np.where(delivered, bound, self.last_distance)
 
     def neighbours(self, t: float, p_v: np.ndarray, s_a: float,
                    speed_bound: float) -> tuple[NeighbourSet, np.ndarray]:
         """Each agent's view of its neighbours and whether it must hold (stale data).
 
-        Returns the NeighbourSet (M, N, N) (self masked out), with the stale-data margin
-        ``speed_bound * age`` per neighbour, and a (M, N) mask of agents that must hold v:
-        data older than ``timeout`` from a sender whose last known point is within range.
+        With ``age`` the time since sender k's last packet was sent, ``D`` the distance from
+        p^v_i to the last known point and ``v_max = speed_bound``:
+
+        - k is used while ``age <= timeout`` and ``D <= radius + v_max age``, with the extra
+          clearance ``v_max age`` (how far k's shared point can have moved since);
+        - a sender silent for longer than ``timeout`` that, at its last packet, was close
+          enough to the edge of the range to have left it within ``timeout``
+          (distance bound at delivery + 2 v_max timeout >= radius) is taken to have left:
+          were it in range its packets would arrive every tick;
+        - a sender silent for longer than ``timeout`` that was too deep inside the range to
+          have left it: the link has failed, and the receiver holds v until it hears again.
+
+        ``p_v`` (M, N, 3) are the receivers' references. Returns the NeighbourSet
+        (M, N, N) (self masked out) and the (M, N) hold mask.
         """
         age = t - self.stamp
         points = self.received
         if self.params.policy == 'decentralized':
             points = worst_case_reference(points, p_v, s_a)
         dist = norm(points - p_v[..., None, :])
-        reach = self.radius + speed_bound * age
-        relevant = self.heard & (dist <= reach)
-        stale = relevant & (age > self.params.timeout)
-        margin = speed_bound * age
-        return NeighbourSet(points, relevant, margin), np.any(stale, axis=-1)
+        fresh = age <= self.params.timeout
+        used = self.heard & fresh & (dist <= self.radius + speed_bound * age)
+        inside = self.last_distance + 2.0 * speed_bound * self.params.timeout < self.radius
+        hold = np.any(self.heard & ~fresh & inside, axis=-1)
+        return NeighbourSet(points, used, speed_bound * age), hold

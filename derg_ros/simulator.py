@@ -155,7 +155,8 @@ def simulate_batch(x0: np.ndarray, v0: np.ndarray,
         if governor_on:
             neighbours, hold = None, None
             if state is not None:
-                state.update(t, shared_points(), p)
+                state.update(t, shared_points(), p,
+                             0.0 if radio.policy == 'decentralized' else erg.s_a)
                 neighbours, hold = state.neighbours(t, v[..., :3], erg.s_a,
                                                     erg.reference_speed_max)
             out = governor_step(x, v, r, world, gov, neighbours, hold)
