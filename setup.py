@@ -27,6 +27,7 @@ setup(
         'console_scripts': [
             'derg_sim = derg_ros.cli:main',
             'derg_design = derg_ros.design:main',
+            'derg_campaign = derg_ros.campaign:main',
         ],
     },
 )

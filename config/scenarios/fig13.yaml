@@ -14,7 +14,10 @@ erg:
   yaw_erg: true
   walls: {kappa: 1.5, zeta: 1.0, delta: 0.01}
   s_a: 0.25                           # S_a [m]
-  agents: {kappa: 50.0, zeta: 1.5, delta: 0.01, alpha: 0.2}
+  # zeta_a is ours: with the 1.0 m formation spacing, zeta_a = 0.3 keeps every goal outside
+  # its neighbours' influence (C_ik = 1.0 - 2 R_a - 2 S_a = 0.34 m), so the NF's fixed point
+  # is the goal; with zeta_a = 1.5 the repulsions would hold agents off their letters.
+  agents: {kappa: 50.0, zeta: 0.3, delta: 0.01, alpha: 0.2}
 
 radio:
   policy: distributed
@@ -34,63 +37,63 @@ agents:
   start: &id001 [-1.2, -0.9, 0.5]
   goals:
   - t: 3.0
-    position: [-0.8, 0.0, 1.2]
+    position: [-1.0, 0.0, 1.5]
   - t: 28.0
-    position: [-0.8, 0.0, 0.4]
+    position: [-1.0, 0.0, 0.5]
   - t: 53.0
-    position: [-0.8, 0.0, 0.4]
+    position: [-1.0, 0.0, 0.5]
   - t: 71.0
-    position: [-3.6, 0.0, 1.5]
+    position: [-4.0, 0.0, 1.5]
   - t: 89.0
     position: *id001
 - id: 2
   start: &id002 [0.0, -0.9, 0.5]
   goals:
   - t: 3.0
-    position: [-0.8, 0.0, 2.0]
+    position: [-1.0, 0.0, 2.5]
   - t: 28.0
-    position: [-0.8, 0.0, 1.2]
+    position: [-1.0, 0.0, 1.5]
   - t: 53.0
-    position: [-0.8, 0.0, 1.2]
+    position: [-1.0, 0.0, 1.5]
   - t: 71.0
-    position: [-2.7, 0.0, 1.5]
+    position: [-3.0, 0.0, 1.5]
   - t: 89.0
     position: *id002
 - id: 3
   start: &id003 [1.2, -0.9, 0.5]
   goals:
   - t: 3.0
-    position: [-0.8, 0.0, 2.8]
+    position: [-1.0, 0.0, 3.5]
   - t: 28.0
-    position: [-0.8, 0.0, 2.0]
+    position: [-1.0, 0.0, 2.5]
   - t: 53.0
-    position: [-0.8, 0.0, 2.8]
+    position: [-1.0, 0.0, 3.5]
   - t: 71.0
-    position: [-1.8, 0.0, 1.5]
+    position: [-2.0, 0.0, 1.5]
   - t: 89.0
     position: *id003
 - id: 4
   start: &id004 [-1.2, 0.1, 0.5]
   goals:
   - t: 3.0
-    position: [-0.8, 0.0, 3.6]
+    position: [-1.0, 0.0, 4.5]
   - t: 28.0
-    position: [-0.8, 0.0, 2.8]
+    position: [-1.0, 0.0, 3.5]
   - t: 53.0
-    position: [-0.8, 0.0, 3.6]
+    position: [-1.0, 0.0, 4.5]
   - t: 71.0
-    position: [-0.9, 0.0, 1.5]
+    position: [-1.0, 0.0, 1.5]
   - t: 89.0
     position: *id004
 - id: 5
   start: &id005 [0.0, 0.1, 0.5]
   goals:
   - t: 3.0
-    position: [0.8, 0.0, 1.2]
+    position: [1.0, 0.0, 1.5]
   - t: 28.0
-    position: [-0.8, 0.0, 3.6]
+    position: [-1.0, 0.0, 4.5]
   - t: 53.0
-    position: [0.0, 0.0, 3.6]
+    position: [0.0, 0.0, 4.5]
   - t: 71.0
     position: [0.0, 0.0, 1.5]
   - t: 89.0
@@ -99,51 +102,51 @@ agents:
   start: &id006 [1.2, 0.1, 0.5]
   goals:
   - t: 3.0
-    position: [0.8, 0.0, 2.0]
+    position: [1.0, 0.0, 2.5]
   - t: 28.0
-    position: [0.0, 0.0, 3.6]
+    position: [0.0, 0.0, 4.5]
   - t: 53.0
-    position: [0.8, 0.0, 2.8]
+    position: [1.0, 0.0, 3.5]
   - t: 71.0
-    position: [0.9, 0.0, 1.5]
+    position: [1.0, 0.0, 1.5]
   - t: 89.0
     position: *id006
 - id: 7
   start: &id007 [-1.2, 1.1, 0.5]
   goals:
   - t: 3.0
-    position: [0.8, 0.0, 2.8]
+    position: [1.0, 0.0, 3.5]
   - t: 28.0
-    position: [0.8, 0.0, 3.6]
+    position: [1.0, 0.0, 4.5]
   - t: 53.0
-    position: [0.0, 0.0, 2.0]
+    position: [0.0, 0.0, 2.5]
   - t: 71.0
-    position: [1.8, 0.0, 1.5]
+    position: [2.0, 0.0, 1.5]
   - t: 89.0
     position: *id007
 - id: 8
   start: &id008 [0.0, 1.1, 0.5]
   goals:
   - t: 3.0
-    position: [0.8, 0.0, 3.6]
+    position: [1.0, 0.0, 4.5]
   - t: 28.0
-    position: [0.0, 0.0, 0.4]
+    position: [0.0, 0.0, 0.5]
   - t: 53.0
-    position: [0.8, 0.0, 1.2]
+    position: [1.0, 0.0, 1.5]
   - t: 71.0
-    position: [2.7, 0.0, 1.5]
+    position: [3.0, 0.0, 1.5]
   - t: 89.0
     position: *id008
 - id: 9
   start: &id009 [1.2, 1.1, 0.5]
   goals:
   - t: 3.0
-    position: [0.0, 0.0, 0.4]
+    position: [0.0, 0.0, 0.5]
   - t: 28.0
-    position: [0.8, 0.0, 0.4]
+    position: [1.0, 0.0, 0.5]
   - t: 53.0
-    position: [0.0, 0.0, 0.4]
+    position: [0.0, 0.0, 0.5]
   - t: 71.0
-    position: [3.6, 0.0, 1.5]
+    position: [4.0, 0.0, 1.5]
   - t: 89.0
     position: *id009

@@ -1,0 +1,314 @@
+"""Table 2 Monte Carlo campaign: D-ERG against the Navigation-Field-only baseline (8.5).
+
+``derg_campaign --sims 500 --out DIR [--jobs N] [--horizon S] [--cells ...]``
+
+A 16 m cube centred on the origin holds N_o spherical obstacles (R_o = 0.8 m) and N_a
+spherical agents doing 3-D point-to-point transitions, placed at random (seeded) so that no
+influence margin overlaps at the start or at the goal. Settings:
+
+- 1a / 1b: the NF of section 7.2 with a constant Delta of 2.8 / 3.2;
+- 2a / 2b: the D-ERG (Opt Inv, kappa_s = 6, hover Delta 2.9) with alpha_{o,a} = 0 / 0.05.
+
+Counts per cell: I (runs with an instability), C (with a collision) and D (with a deadlock).
+Finished simulations are appended to ``DIR/runs/*.jsonl`` as they complete, so a killed
+campaign resumes where it stopped.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import sys
+import time
+from concurrent.futures import ProcessPoolExecutor, as_completed
+from dataclasses import dataclass, replace
+from pathlib import Path
+
+import numpy as np
+
+from derg_ros.config import ConstraintTuning, ErgParams, load_vehicle_config
+from derg_ros.governor import Governor
+from derg_ros.model import hover_state
+from derg_ros.radio import RadioParams
+from derg_ros.simulator import simulate_batch
+from derg_ros.world import World
+
+CELLS = ((0, 1), (5, 5), (13, 13), (21, 21), (28, 28), (32, 32), (34, 34))
+SETTINGS = ('1a', '1b', '2a', '2b')
+SETTING_LABELS = {'1a': 'NF: Delta = 2.8', '1b': 'NF: Delta = 3.2',
+                  '2a': 'D-ERG: alpha = 0', '2b': 'D-ERG: alpha = 0.05'}
+PAPER_TABLE2 = {
+    '1a': {'I': [0, 0, 0, 2, 2, 2, 1], 'C': [0, 1, 7, 33, 63, 89, 89], 'D': [0, 0, 0, 0, 1, 0, 0]},
+    '1b': {'I': [0, 0, 3, 7, 29, 44, 47], 'C': [0, 2, 23, 60, 137, 162, 176],
+           'D': [0, 0, 0, 0, 1, 0, 0]},
+    '2a': {'I': [0] * 7, 'C': [0] * 7, 'D': [0, 0, 0, 0, 1, 0, 0]},
+    '2b': {'I': [0] * 7, 'C': [0] * 7, 'D': [0, 0, 0, 0, 0, 2, 1]},
+}
+HALF_SIDE = 8.0
+"""Half the side of the cube [m]."""
+DEADLOCK_ERROR = 0.1
+"""A stable agent farther than this from its goal at the horizon is deadlocked [m]."""
+ROOT = Path(__file__).resolve().parent.parent
+
+
+class PlacementError(RuntimeError):
+    """The random placement cannot satisfy the spacing rules (too dense)."""
+
+
+@dataclass(frozen=True)
+class CampaignParams:
+    """Section 8.5's parameters and our horizon."""
+
+    obstacle_radius: float = 0.8
+    obstacles: ConstraintTuning = ConstraintTuning(20.0, 1.0, 0.01, 0.0)
+    agents: ConstraintTuning = ConstraintTuning(20.0, 1.0, 0.01, 0.0)
+    walls: ConstraintTuning = ConstraintTuning(1.5, 1.0, 0.01, 0.0)
+    s_a: float = 1.2
+    kappa_s: float = 6.0
+    horizon: float = 30.0
+    """Simulated time [s]: the longest start-goal distance (about 20 m) at the hover
+    reference speed of 2.9 m/s takes 7 s; 30 s leaves room for detours."""
+    attempts: int = 4000
+    """Rejection-sampling draws per placed point before the placement restarts."""
+    restarts: int = 20
+
+
+def _cube() -> World:
+    normals = np.array([[1.0, 0, 0], [-1.0, 0, 0], [0, 1.0, 0], [0, -1.0, 0], [0, 0, 1.0],
+                        [0, 0, -1.0]])
+    return World(normals, np.full(6, HALF_SIDE), np.zeros((0, 3)), np.zeros(0),
+                 np.zeros(0, dtype=bool))
+
+
+def place_cell(rng: np.random.Generator, n_obstacles: int, n_agents: int,
+               params: CampaignParams, radius: float) -> tuple[np.ndarray, np.ndarray,
+                                                               np.ndarray]:
+    """Random obstacles, starts and goals with no influence margins overlapping.
+
+    Spacing rules (all steady-state, so the swarm's start and goal are admissible):
+    agent-agent ||p_i - p_k|| >= 2 R_a + 2 S_a + zeta_a (C_ik >= zeta_a), agent-obstacle
+    ||p - o|| >= R_o + R_a + zeta_o, obstacle-obstacle ||o_1 - o_2|| >= 2 (R_o + R_a +
+    zeta_o), and every start and goal at least zeta_w inside the walls. Raises
+    :class:`PlacementError` after a bounded number of draws.
+    """
+    agent_gap = 2 * radius + 2 * params.s_a + params.agents.zeta
+    obstacle_reach = params.obstacle_radius + radius + params.obstacles.zeta
+    agent_box = HALF_SIDE - radius - params.walls.zeta
+    obstacle_box = HALF_SIDE - obstacle_reach
+
+    def draw(count, box, existing, gap, others, other_gap):
+        points = []
+        for _ in range(count):
+            for _ in range(params.attempts):
+                q = rng.uniform(-box, box, size=3)
+                if points and np.min(np.linalg.norm(np.array(points) - q, axis=1)) < gap:
+                    continue
+                if len(others) and np.min(np.linalg.norm(others - q, axis=1)) < other_gap:
+                    continue
+                points.append(q)
+                break
+            else:
+                return None
+        return np.array(points).reshape(-1, 3)
+
+    for _ in range(params.restarts):
+        obstacles = draw(n_obstacles, obstacle_box, None, 2 * obstacle_reach, np.zeros((0, 3)),
+                         0.0)
+        if obstacles is None:
+            continue
+        starts = draw(n_agents, agent_box, None, agent_gap, obstacles, obstacle_reach)
+        goals = None if starts is None else draw(n_agents, agent_box, None, agent_gap,
+                                                 obstacles, obstacle_reach)
+        if goals is not None:
+            return obstacles, starts, goals
+    raise PlacementError(
+        f'cannot place {n_obstacles} obstacles and {n_agents} agents in the '
+        f'{2 * HALF_SIDE:g} m cube without overlapping influence margins '
+        f'({params.restarts} restarts of {params.attempts} draws per point): too dense')
+
+
+def setting_governor(setting: str, vehicle, gains, params: CampaignParams) -> Governor:
+    """The governor of one Table 2 setting."""
+    alpha = 0.05 if setting == '2b' else 0.0
+    erg = ErgParams(
+        dsm='opt_inv', kappa_s=params.kappa_s, walls=params.walls,
+        obstacles=replace(params.obstacles, alpha=alpha),
+        agents=replace(params.agents, alpha=alpha), s_a=params.s_a,
+        constant_delta={'1a': 2.8, '1b': 3.2}.get(setting))
+    return Governor(vehicle, gains, erg, agent_constraints=True, agents_are_cylinders=False)
+
+
+def run_chunk(setting: str, cell: tuple[int, int], seeds: list[int],
+              params: CampaignParams) -> list[dict]:
+    """Simulate the worlds of ``seeds`` for one setting and cell in one batch."""
+    vehicle, gains = load_vehicle_config(ROOT / 'config' / 'crazyflie.yaml')
+    gov = setting_governor(setting, vehicle, gains, params)
+    n_o, n_a = cell
+    layouts = [place_cell(np.random.default_rng([n_o, n_a, s]), n_o, n_a, params,
+                          vehicle.radius) for s in seeds]
+    m = len(seeds)
+    cube = _cube()
+    world = World(cube.wall_normals, cube.wall_offsets,
+                  np.stack([lay[0] for lay in layouts])[:, None],
+                  np.full((m, 1, n_o), params.obstacle_radius),
+                  np.zeros((m, 1, n_o), dtype=bool))
+    starts = np.stack([lay[1] for lay in layouts])
+    goals = np.stack([lay[2] for lay in layouts])
+    v0 = np.concatenate([starts, np.zeros((m, n_a, 1))], axis=-1)
+    r = np.concatenate([goals, np.zeros((m, n_a, 1))], axis=-1)
+    stats, _ = simulate_batch(hover_state(starts), v0, lambda t: r if t > 0 else v0,
+                              np.array([gov.erg.dt]), world, gov, params.horizon,
+                              radio=RadioParams(policy='distributed'))
+    unstable = stats.unstable.any(axis=-1)
+    collided = (stats.min_pair_distance < 2 * vehicle.radius) | (
+        stats.min_obstacle_clearance < 0.0)
+    stuck = ((stats.final_error > DEADLOCK_ERROR) & ~stats.unstable).any(axis=-1)
+    return [{'seed': int(s), 'I': bool(unstable[j]), 'C': bool(collided[j]),
+             'D': bool(stuck[j]), 'min_pair_distance': float(stats.min_pair_distance[j]),
+             'min_obstacle_clearance': float(stats.min_obstacle_clearance[j]),
+             'max_final_error': float(stats.final_error[j].max())}
+            for j, s in enumerate(seeds)]
+
+
+def _runs_file(out: Path, setting: str, cell: tuple[int, int]) -> Path:
+    return out / 'runs' / f'{setting}_{cell[0]}_{cell[1]}.jsonl'
+
+
+def load_finished(path: Path) -> dict[int, dict]:
+    """Finished runs of one setting and cell, by seed (a torn last line is ignored)."""
+    done = {}
+    if path.exists():
+        for line in path.read_text().splitlines():
+            try:
+                row = json.loads(line)
+            except json.JSONDecodeError:
+                continue
+            done[row['seed']] = row
+    return done
+
+
+def tabulate(out: Path, sims: int, cells: tuple[tuple[int, int], ...]) -> dict:
+    """table2.json content from the finished runs."""
+    table = {}
+    for setting in SETTINGS:
+        table[setting] = {}
+        for cell in cells:
+            rows = [r for s, r in load_finished(_runs_file(out, setting, cell)).items()
+                    if s < sims]
+            table[setting][f'{cell[0]},{cell[1]}'] = {
+                'N_o': cell[0], 'N_a': cell[1], 'runs': len(rows),
+                'I': sum(r['I'] for r in rows), 'C': sum(r['C'] for r in rows),
+                'D': sum(r['D'] for r in rows)}
+    return table
+
+
+def format_table(table: dict, cells: tuple[tuple[int, int], ...]) -> str:
+    """The table laid out like the paper's, ours / paper's in each entry."""
+    head = '                           ' + ''.join(f'{f"{o},{a}":>11}' for o, a in cells)
+    lines = ['N_o,N_a' + head[7:],
+             'runs                       ' + ''.join(
+                 f'{table["2a"][f"{o},{a}"]["runs"]:>11}' for o, a in cells)]
+    for setting in SETTINGS:
+        for key in ('I', 'C', 'D'):
+            cols = []
+            for o, a in cells:
+                ours = table[setting][f'{o},{a}'][key]
+                j = CELLS.index((o, a)) if (o, a) in CELLS else None
+                paper = '-' if j is None else PAPER_TABLE2[setting][key][j]
+                cols.append(f'{f"{ours}/{paper}":>11}')
+            label = f'{setting}) {SETTING_LABELS[setting]}' if key == 'I' else ''
+            lines.append(f'{label:<22} #{key}  ' + ''.join(cols))
+    return '\n'.join(lines) + '\n(each entry: ours/paper; paper with 500 runs a cell)'
+
+
+def run_campaign(out: Path, sims: int, jobs: int, cells: tuple[tuple[int, int], ...],
+                 params: CampaignParams, chunk: int = 25, progress: bool = True) -> dict:
+    """Run (or resume) the campaign and write table2.json."""
+    from tqdm import tqdm
+
+    (out / 'runs').mkdir(parents=True, exist_ok=True)
+    todo = []
+    for setting in SETTINGS:
+        for cell in cells:
+            done = load_finished(_runs_file(out, setting, cell))
+            missing = [s for s in range(sims) if s not in done]
+            for i in range(0, len(missing), chunk):
+                todo.append((setting, cell, missing[i:i + chunk]))
+    # biggest cells first, so the pool ends with small chunks
+    todo.sort(key=lambda job: -job[1][1] * len(job[2]))
+    total = sum(len(job[2]) for job in todo)
+    start = time.perf_counter()
+    bar = tqdm(total=total, unit='run', disable=not progress, desc='campaign')
+    with ProcessPoolExecutor(max_workers=jobs) as pool:
+        futures = {pool.submit(run_chunk, *job, params): job for job in todo}
+        for fut in as_completed(futures):
+            setting, cell, seeds = futures[fut]
+            rows = fut.result()
+            with _runs_file(out, setting, cell).open('a') as fh:
+                for row in rows:
+                    fh.write(json.dumps(row) + '\n')
+                fh.flush()
+                os.fsync(fh.fileno())
+            bar.update(len(seeds))
+    bar.close()
+    table = tabulate(out, sims, cells)
+    result = {'sims': sims, 'horizon': params.horizon, 'wall_time_s':
+              time.perf_counter() - start, 'jobs': jobs, 'table': table,
+              'criteria': {
+                  'instability': 'any agent with tilt > 60 deg, speed > 10 m/s or a '
+                                 'non-finite state',
+                  'collision': 'agents closer than 2 R_a, or an agent within R_o + R_a of an '
+                               'obstacle centre, at any step',
+                  'deadlock': f'a stable agent farther than {DEADLOCK_ERROR} m from its goal '
+                              f'at the horizon'},
+              'paper': PAPER_TABLE2}
+    (out / 'table2.json').write_text(json.dumps(result, indent=2))
+    return result
+
+
+def _parse_cells(text: str) -> tuple[tuple[int, int], ...]:
+    if text == 'all':
+        return CELLS
+    cells = []
+    for part in text.split(';'):
+        try:
+            o, a = (int(v) for v in part.split(','))
+        except ValueError:
+            raise argparse.ArgumentTypeError(f'cell {part!r}: expected N_o,N_a') from None
+        if o < 0 or a < 1:
+            raise argparse.ArgumentTypeError(f'cell {part!r}: need N_o >= 0 and N_a >= 1')
+        cells.append((o, a))
+    return tuple(cells)
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Entry point of ``derg_campaign``."""
+    parser = argparse.ArgumentParser(prog='derg_campaign', description=__doc__.splitlines()[0])
+    parser.add_argument('--sims', type=int, default=500, help='runs per setting and cell')
+    parser.add_argument('--out', required=True, help='output directory (resumable)')
+    parser.add_argument('--jobs', type=int, default=os.cpu_count() or 1)
+    parser.add_argument('--horizon', type=float, default=CampaignParams.horizon,
+                        help='simulated time per run [s]')
+    parser.add_argument('--cells', type=_parse_cells, default=CELLS,
+                        help="'all' or 'N_o,N_a;N_o,N_a;...'")
+    parser.add_argument('--chunk', type=int, default=25, help='worlds simulated per batch')
+    parser.add_argument('--no-progress', action='store_true')
+    args = parser.parse_args(argv)
+    if args.sims < 1 or args.jobs < 1 or args.chunk < 1 or not args.horizon > 0:
+        parser.error('--sims, --jobs and --chunk must be >= 1 and --horizon > 0')
+    params = CampaignParams(horizon=args.horizon)
+    try:
+        result = run_campaign(Path(args.out), args.sims, args.jobs, args.cells, params,
+                              chunk=args.chunk, progress=not args.no_progress)
+    except PlacementError as exc:
+        print(f'derg_campaign: {exc}', file=sys.stderr)
+        return 2
+    print(format_table(result['table'], args.cells))
+    print(f"wall time {result['wall_time_s']:.1f} s with {args.jobs} jobs; "
+          f"{args.out}/table2.json")
+    return 0
+
+
+if __name__ == '__main__':
+    sys.exit(main())
