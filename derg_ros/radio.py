@@ -75,7 +75,7 @@ class RadioState:
         self.stamp = np.zeros((m, n, n))
         self.heard = ~np.eye(n, dtype=bool)[None].repeat(m, axis=0)
         self.spread = 0.0
-        self.last_distance = np.zeros((m, n, n))
+        self.last_distance = norm(shared0[:, None, :, :] - shared0[:, :, None, :])
         self.rng = np.random.default_rng(params.seed)
         self.step_index = 0
 

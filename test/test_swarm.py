@@ -1,0 +1,146 @@
+"""Swarm D-ERG: Figs. 12-13, radio and stale data, two-agent property test, bad input."""
+
+import dataclasses
+
+import numpy as np
+import pytest
+from conftest import SCENARIOS, run_scenario
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
+
+from derg_ros.campaign import CampaignParams, PlacementError, place_cell
+from derg_ros.config import ConfigError
+from derg_ros.governor import Governor
+from derg_ros.model import hover_state
+from derg_ros.radio import RadioParams, RadioState, default_radius, worst_case_reference
+from derg_ros.scenario import load_scenario
+from derg_ros.simulator import simulate_batch
+from derg_ros.world import World
+
+
+@pytest.mark.unit
+def test_worst_case_reference_remark1():
+    p_k = np.array([[2.0, 0.0, 1.0]])
+    wc = worst_case_reference(p_k, np.array([0.0, 0.0, 1.0]), 0.5)
+    np.testing.assert_allclose(wc, [[1.5, 0.0, 1.0]])
+    assert default_radius(1.5, 0.08, 0.8) == pytest.approx(1.5 + 0.16 + 3.2)
+
+
+@pytest.mark.unit
+def test_radio_rate_delay_range_and_loss():
+    dt = 0.002
+    p = np.array([[[0.0, 0, 1], [1.0, 0, 1], [9.0, 0, 1]]])
+    radio = RadioState(RadioParams(delay=0.02), p, dt, radius=3.0)
+    moved = p.copy()
+    for k in range(100):
+        moved[0, 1, 0] = 1.0 + 0.01 * k
+        radio.update(k * dt, moved, moved)
+    t = 99 * dt
+    # 100 Hz ticks (every 5 steps) delivering the point of 10 steps (20 ms) ago.
+    assert radio.stamp[0, 0, 1] == pytest.approx(95 * dt - 0.02)
+    assert radio.received[0, 0, 1, 0] == pytest.approx(1.0 + 0.01 * 85)
+    # out of range: never heard beyond the initial point
+    assert radio.stamp[0, 0, 2] == 0.0
+    nb, hold = radio.neighbours(t, p[..., :3], 0.2, 3.0)
+    assert nb.valid[0, 0, 1] and not nb.valid[0, 0, 2]
+    np.testing.assert_allclose(nb.margin[0, 0, 1], 3.0 * (t - radio.stamp[0, 0, 1]))
+    assert not hold.any()
+    lossy = RadioState(RadioParams(loss=0.5, seed=3), p, dt, radius=3.0)
+    delivered = 0
+    for k in range(0, 5000, 1):
+        before = lossy.stamp[0, 0, 1]
+        lossy.update(k * dt, p, p)
+        delivered += lossy.stamp[0, 0, 1] != before
+    assert 400 < delivered < 600  # 1000 ticks, half lost
+
+
+@pytest.mark.unit
+def test_silent_link_inside_range_holds():
+    dt = 0.002
+    p = np.array([[[0.0, 0, 1], [1.0, 0, 1]]])
+    radio = RadioState(RadioParams(loss=0.0), p, dt, radius=3.0)
+    radio.update(0.0, p, p)
+    # the link dies: nothing is delivered after t = 0
+    _, hold = radio.neighbours(0.2, p, 0.2, 3.0)
+    assert hold.all()
+
+
+@pytest.mark.integration
+@pytest.mark.slow
+@pytest.mark.parametrize('policy', ['distributed', 'decentralized'])
+def test_fig12_no_collision(policy):
+    scenario, result, summary = run_scenario('fig12', policy=policy)
+    assert summary['collisions'] == 0
+    assert result.pair_distance.min() >= 2 * scenario.vehicle.radius
+    assert all(not a['unstable'] for a in summary['agents'])
+    assert summary['min_wall_clearance'] if 'min_wall_clearance' in summary else True
+
+
+@pytest.mark.integration
+@pytest.mark.slow
+def test_fig12_sharing_pv_settles_faster():
+    _, _, dist = run_scenario('fig12', policy='distributed')
+    _, _, dec = run_scenario('fig12', policy='decentralized')
+    first_dist = max(a['settling_times'][0] for a in dist['agents'])
+    first_dec = max(a['settling_times'][0] for a in dec['agents'])
+    assert first_dist < first_dec
+
+
+@pytest.mark.integration
+@pytest.mark.slow
+def test_fig13_no_collision_and_goals_reached():
+    scenario, result, summary = run_scenario('fig13')
+    assert summary['collisions'] == 0
+    assert result.pair_distance.min() >= 2 * scenario.vehicle.radius
+    assert summary['deadlocks'] == 0
+    assert all(a['final_error'] < 0.1 for a in summary['agents'])
+
+
+@pytest.mark.integration
+@pytest.mark.slow
+def test_fig13_with_20ms_delay_no_collision():
+    scenario = load_scenario(SCENARIOS / 'fig13.yaml')
+    scenario = dataclasses.replace(scenario, duration=60.0,
+                                   radio=dataclasses.replace(scenario.radio, delay=0.02))
+    from derg_ros.simulator import simulate
+    result = simulate(scenario)
+    assert result.pair_distance.min() >= 2 * scenario.vehicle.radius
+
+
+@settings(max_examples=10, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(st.lists(st.floats(-3.0, 3.0), min_size=6, max_size=6), st.floats(0.0, 0.04),
+       st.floats(0.0, 0.3), st.integers(0, 99))
+@pytest.mark.integration
+@pytest.mark.slow
+def test_two_agents_random_goals_and_delays_never_collide(goals, delay, loss, seed):
+    base = load_scenario(SCENARIOS / 'fig12.yaml')
+    gov = Governor(base.vehicle, base.gains, base.erg, agent_constraints=True)
+    starts = np.array([[[-1.5, 0.0, 1.0], [1.5, 0.0, 1.0]]])
+    g = np.array(goals).reshape(1, 2, 3) * np.array([1.0, 0.5, 0.3]) + [0, 0, 1.0]
+    v0 = np.concatenate([starts, np.zeros((1, 2, 1))], axis=-1)
+    r = np.concatenate([g, np.zeros((1, 2, 1))], axis=-1)
+    stats, _ = simulate_batch(hover_state(starts), v0, lambda t: r if t > 0 else v0,
+                              np.array([0.002]), World.empty(), gov, 5.0,
+                              radio=RadioParams(delay=delay, loss=loss, seed=seed))
+    assert stats.min_pair_distance[0] >= 2 * base.vehicle.radius
+
+
+@pytest.mark.unit
+def test_overlapping_starts_are_refused_with_agent_names(tmp_path):
+    import yaml
+    from conftest import ROOT
+    data = yaml.safe_load((SCENARIOS / 'fig12.yaml').read_text())
+    data['agents'][1]['start'] = list(data['agents'][0]['start'])
+    data['agents'][1]['start'][0] += 0.05
+    data['vehicle_config'] = str(ROOT / 'config' / 'crazyflie.yaml')
+    path = tmp_path / 's.yaml'
+    path.write_text(yaml.safe_dump(data))
+    with pytest.raises(ConfigError, match='agents 1 and 2 overlap'):
+        load_scenario(path)
+
+
+@pytest.mark.unit
+def test_impossible_placement_says_so():
+    with pytest.raises(PlacementError, match='too dense'):
+        place_cell(np.random.default_rng(0), 200, 200,
+                   CampaignParams(attempts=200, restarts=2), 0.08)
