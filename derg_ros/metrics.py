@@ -19,12 +19,18 @@ def _finite_or_none(value: float) -> float | None:
     return float(value) if math.isfinite(value) else None
 
 
-def settling_times(t: np.ndarray, p: np.ndarray, scenario: Scenario, agent: int) -> list[float]:
+def settling_times(t: np.ndarray, p: np.ndarray, scenario: Scenario, agent: int,
+                   first_entry: bool = False) -> list[float]:
     """2% settling time after each goal switch of one agent [s].
 
     For the segment [t_s, t_e) between switches, the final value is the goal when it is
-    admissible and p(t_e) otherwise; the step size is ||final - p(t_s)||. The settling time is
+    admissible, p(t_e) otherwise, and also p(t_e) when p(t_e) rests within eta of an admissible
+    goal (the NF's rest tolerance: near a wall or a neighbour the repulsion balances the
+    smoothed attraction (27) up to eta away from the goal; an agent that ends farther away
+    never settles). The step size is ||final - p(t_s)||. The settling time is
     the last instant the error exceeds 2% of the step, minus t_s (0 for a zero step).
+    With ``first_entry`` it is instead the first instant the error is inside the band (the
+    time to reach the goal, blind to a later overshoot).
     """
     spec = scenario.agents[agent]
     out = []
@@ -34,9 +40,15 @@ def settling_times(t: np.ndarray, p: np.ndarray, scenario: Scenario, agent: int)
         if not np.any(seg):
             continue
         ps = p[seg]
-        final = goal.position if goal.admissible else ps[-1]
+        rests_near = float(np.linalg.norm(ps[-1] - goal.position)) <= scenario.erg.eta
+        final = goal.position if goal.admissible and not rests_near else ps[-1]
         band = SETTLING_BAND * float(np.linalg.norm(final - ps[0]))
-        outside = np.nonzero(np.linalg.norm(ps - final, axis=-1) > band)[0]
+        err = np.linalg.norm(ps - final, axis=-1)
+        if first_entry:
+            inside = np.nonzero(err <= band)[0]
+            out.append(float(t[seg][inside[0]] - goal.t) if inside.size else math.inf)
+            continue
+        outside = np.nonzero(err > band)[0]
         if outside.size == 0:
             out.append(0.0)
         else:
@@ -63,6 +75,7 @@ def agent_summary(result: SimResult, scenario: Scenario, agent: int) -> dict:
         'peak_speed': float(speed.max()),
         'settling_time': max(settle) if settle else 0.0,
         'settling_times': settle,
+        'reach_times': settling_times(result.t, p, scenario, agent, first_entry=True),
         'min_dsm': (_finite_or_none(float(np.nanmin(raw_dsm)))
                     if np.any(np.isfinite(raw_dsm)) else None),
         'u_min': float(result.voltages[:, agent].min()),

@@ -26,6 +26,7 @@ from derg_ros.config import (
     read_float,
 )
 from derg_ros.radio import POLICIES, RadioParams
+from derg_ros.teleop import WandPath, formation_references
 from derg_ros.world import World, obstacle_clearance, parse_world, wall_clearance
 
 
@@ -52,6 +53,8 @@ class AgentSpec:
     """Initial hover position [m; world], (3,)."""
     start_yaw: float
     goals: tuple[Goal, ...]
+    offset: np.ndarray | None = None
+    """Formation offset d_i from the wand [m; world] in teleop mode, (3,)."""
 
 
 @dataclass(frozen=True)
@@ -72,6 +75,10 @@ class Scenario:
     """Neighbour data delivery (policy, rate, delay, loss, radius)."""
     agents_are_cylinders: bool = True
     """Agents as vertical cylinders (xy distance, Figs. 11-12) or spheres."""
+    wand: WandPath | None = None
+    """Scripted wand (Fig. 11): every agent follows it at its ``offset``; goals are unused."""
+    face_wand: bool = True
+    """In teleop, each agent yaws towards the wand."""
 
     @property
     def n_agents(self) -> int:
@@ -83,11 +90,17 @@ class Scenario:
         return np.array([[*a.start, a.start_yaw] for a in self.agents])
 
     def goal_times(self) -> np.ndarray:
-        """Sorted, unique goal switching times [s]."""
+        """Sorted, unique times [s] at which r changes (goal switches, or wand samples)."""
+        if self.wand is not None:
+            return self.wand.sample_times(self.duration)
         return np.unique([g.t for a in self.agents for g in a.goals])
 
     def reference_at(self, t: float) -> np.ndarray:
-        """r(t) of every agent, (N, 4): the latest goal with goal.t <= t, else the start."""
+        """r(t) of every agent, (N, 4): the latest goal with goal.t <= t, else the start; in
+        teleop, the formation slot around the wand (section 8.4.1)."""
+        if self.wand is not None:
+            offsets = np.array([a.offset for a in self.agents])
+            return formation_references(self.wand.position_at(t), offsets, self.face_wand)
         out = self.initial_references()
         for i, agent in enumerate(self.agents):
             for goal in agent.goals:
@@ -139,6 +152,29 @@ def parse_radio(data: Any, path: str = 'radio', *, policy: str | None = None) ->
     )
 
 
+def parse_wand(data: Any, path: str = 'wand') -> tuple[WandPath | None, bool]:
+    """Validate the optional ``wand`` mapping: ``path`` (list of {t, position}) and
+    ``face_wand``."""
+    if data is None:
+        return None, True
+    if not isinstance(data, dict):
+        raise ConfigError(f'{path}: expected a mapping with path and face_wand')
+    points = data.get('path')
+    if not isinstance(points, list) or len(points) < 1:
+        raise ConfigError(f'{path}.path: expected a non-empty list of {{t, position}}')
+    times, positions = [], []
+    for k, point in enumerate(points):
+        where = f'{path}.path[{k}]'
+        if not isinstance(point, dict) or 'position' not in point:
+            raise ConfigError(f'{where}: expected a mapping with t and position')
+        times.append(read_float(point, 't', where, ge=0.0))
+        positions.append(check_vector(point['position'], f'{where}.position'))
+    if any(b <= a for a, b in zip(times, times[1:])):
+        raise ConfigError(f'{path}.path: times must be strictly increasing, got {times}')
+    return (WandPath(np.array(times), np.array(positions)),
+            read_bool(data, 'face_wand', path, default=True))
+
+
 def parse_scenario(data: dict, base_dir: Path, *, dsm: str | None = None,
                    yaw_erg: bool | None = None, governor: bool = True,
                    policy: str | None = None) -> Scenario:
@@ -151,6 +187,7 @@ def parse_scenario(data: dict, base_dir: Path, *, dsm: str | None = None,
     vehicle, gains = load_vehicle_config(base_dir / vehicle_file)
     erg = parse_erg(data.get('erg', {}) or {}, 'erg', dsm=dsm, yaw_erg=yaw_erg)
     world = parse_world(data.get('world'), 'world')
+    wand, face_wand = parse_wand(data.get('wand'))
     agents_node = data.get('agents')
     if not isinstance(agents_node, list) or not agents_node:
         raise ConfigError('agents: expected a non-empty list')
@@ -167,10 +204,20 @@ def parse_scenario(data: dict, base_dir: Path, *, dsm: str | None = None,
             raise ConfigError(f'{path}.goals: expected a list')
         goals = tuple(sorted((_parse_goal(g, f'{path}.goals[{j}]', erg.yaw_erg)
                               for j, g in enumerate(goals_node)), key=lambda g: g.t))
+        offset = None
+        if wand is not None:
+            if 'offset' not in node:
+                raise ConfigError(f'{path}.offset: missing (required with a wand)')
+            if goals:
+                raise ConfigError(f'{path}.goals: a teleop agent follows the wand; remove goals')
+            offset = check_vector(node['offset'], f'{path}.offset')
+            slot = formation_references(wand.position_at(0.0), offset[None], face_wand)[0]
+            node = {'start': slot[:3].tolist(), 'start_yaw': float(slot[3]), **node}
         if 'start' not in node:
             raise ConfigError(f'{path}.start: missing required field')
         agents.append(AgentSpec(agent_id, check_vector(node['start'], f'{path}.start'),
-                                _read_yaw(node, 'start_yaw', path, erg.yaw_erg), goals))
+                                _read_yaw(node, 'start_yaw', path, erg.yaw_erg), goals,
+                                offset))
     ids = [a.id for a in agents]
     if len(set(ids)) != len(ids):
         raise ConfigError(f'agents: duplicate ids {sorted({i for i in ids if ids.count(i) > 1})}')
@@ -180,7 +227,8 @@ def parse_scenario(data: dict, base_dir: Path, *, dsm: str | None = None,
         duration=read_float(data, 'duration', '', gt=0.0), governor=governor,
         radio=parse_radio(data.get('radio'), policy=policy),
         agents_are_cylinders=read_choice(data, 'agent_shape', ('cylinder', 'sphere'), '',
-                                         default='cylinder') == 'cylinder')
+                                         default='cylinder') == 'cylinder',
+        wand=wand, face_wand=face_wand)
     check_scenario_admissible(scenario)
     return scenario
 

@@ -37,9 +37,9 @@ def rng():
 
 @cache
 def run_scenario(name: str, dsm: str | None = None, yaw_erg: bool | None = None,
-                 governor: bool = True):
+                 governor: bool = True, policy: str | None = None):
     """Simulate a scenario once per session: (scenario, result, summary)."""
     scenario = load_scenario(SCENARIOS / f'{name}.yaml', dsm=dsm, yaw_erg=yaw_erg,
-                             governor=governor)
+                             governor=governor, policy=policy)
     result = simulate(scenario)
     return scenario, result, summarize(result, scenario)

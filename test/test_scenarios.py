@@ -31,6 +31,12 @@ def test_fig8_strategy_ordering():
     assert 2.0 < rows['opt_inv']['peak_speed'] / rows['trad_lyap']['peak_speed'] < 3.5
     assert rows['trad_lyap']['settling_time'] > rows['opt_lyap']['settling_time']
     assert rows['trad_lyap']['settling_time'] > rows['opt_inv']['settling_time']
+    # Time to reach the 2% band orders Trad > Opt Lyap > Opt Inv on every segment. The 2%
+    # settling time (last exit) of Opt Inv is ~6% above Opt Lyap's: its faster approach
+    # overshoots the band once (see README, "Fig. 8").
+    for seg in range(2):
+        reach = [rows[d]['reach_times'][seg] for d in STRATEGIES]
+        assert reach[0] > reach[1] > reach[2]
 
 
 def test_fig8_without_governor_saturates_and_is_lost():

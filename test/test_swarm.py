@@ -73,7 +73,8 @@ def test_fig12_no_collision(policy):
     assert summary['collisions'] == 0
     assert result.pair_distance.min() >= 2 * scenario.vehicle.radius
     assert all(not a['unstable'] for a in summary['agents'])
-    assert summary['min_wall_clearance'] if 'min_wall_clearance' in summary else True
+    assert all(a['min_wall_clearance'] >= 0.0 for a in summary['agents'])
+    assert all(a['final_error'] < 0.1 for a in summary['agents'])
 
 
 @pytest.mark.integration
@@ -144,3 +145,38 @@ def test_impossible_placement_says_so():
     with pytest.raises(PlacementError, match='too dense'):
         place_cell(np.random.default_rng(0), 200, 200,
                    CampaignParams(attempts=200, restarts=2), 0.08)
+
+
+@pytest.mark.integration
+@pytest.mark.slow
+def test_fig11_wand_followed_formation_deforms_and_is_restored():
+    scenario, result, summary = run_scenario('fig11')
+    radius = scenario.vehicle.radius
+    assert summary['collisions'] == 0
+    assert result.pair_distance.min() >= 2 * radius
+    assert all(a['min_wall_clearance'] >= 0.0 for a in summary['agents'])
+    assert result.voltages.min() >= 0.0 and result.voltages.max() <= 3.5
+    assert np.all(result.delta['delta'] >= 0.0)
+    gap = np.linalg.norm(result.v[..., :3] - result.r[..., :3], axis=-1)   # (T, N)
+    t = result.t
+    # the wand pushes the right-hand slots past the x wall: the formation deforms there
+    assert gap[(t > 4.0) & (t < 7.0)].max() > 0.2
+    # the fast shake (16-18 s) outruns what the motors allow: p^v lags r
+    assert gap[(t > 16.0) & (t < 18.0)].max() > 0.3
+    # the wand rests from 19 s: the square is restored and followed
+    assert all(a['final_error'] < 0.05 for a in summary['agents'])
+    p_end = result.x[-1, :, :3]
+    offsets = np.array([a.offset for a in scenario.agents])
+    np.testing.assert_allclose(p_end - p_end.mean(axis=0), offsets - offsets.mean(axis=0),
+                               atol=0.05)
+
+
+@pytest.mark.unit
+def test_formation_references_face_the_wand():
+    from derg_ros.teleop import WandPath, formation_references
+    wand = WandPath(np.array([0.0, 1.0]), np.array([[0.0, 0, 1], [1.0, 0, 1]]))
+    np.testing.assert_allclose(wand.position_at(0.5), [0.5, 0.0, 1.0])
+    np.testing.assert_allclose(wand.position_at(9.0), [1.0, 0.0, 1.0])
+    r = formation_references(wand.position_at(0.0), np.array([[1.0, 0, 0], [0, -1.0, 0]]))
+    np.testing.assert_allclose(r[:, :3], [[1.0, 0, 1], [0, -1.0, 1]])
+    np.testing.assert_allclose(r[:, 3], [np.pi, np.pi / 2])
