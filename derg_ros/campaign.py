@@ -50,6 +50,9 @@ HALF_SIDE = 8.0
 DEADLOCK_ERROR = 0.1
 """A stable agent farther than this from its goal at the horizon is deadlocked [m]."""
 ROOT = Path(__file__).resolve().parent.parent
+AGENTS_PER_BATCH = 400
+"""Small cells batch at least this many agents (M x N) per step: numpy's per-call overhead
+is then spread over enough work (see benchmarks/bench_campaign.py)."""
 
 
 class PlacementError(RuntimeError):
@@ -139,14 +142,26 @@ def setting_governor(setting: str, vehicle, gains, params: CampaignParams) -> Go
     return Governor(vehicle, gains, erg, agent_constraints=True, agents_are_cylinders=False)
 
 
-def run_chunk(setting: str, cell: tuple[int, int], seeds: list[int],
-              params: CampaignParams) -> list[dict]:
-    """Simulate the worlds of ``seeds`` for one setting and cell in one batch."""
-    vehicle, gains = load_vehicle_config(ROOT / 'config' / 'crazyflie.yaml')
-    gov = setting_governor(setting, vehicle, gains, params)
+_GOVERNORS: dict[tuple[str, CampaignParams], Governor] = {}
+
+
+def cached_governor(setting: str, params: CampaignParams) -> Governor:
+    """:func:`setting_governor` for the Crazyflie, designed once per process (the offline
+    design of Algorithm 1 lines 1-4 takes about a second; a campaign needs it 4 times)."""
+    key = (setting, params)
+    if key not in _GOVERNORS:
+        vehicle, gains = load_vehicle_config(ROOT / 'config' / 'crazyflie.yaml')
+        _GOVERNORS[key] = setting_governor(setting, vehicle, gains, params)
+    return _GOVERNORS[key]
+
+
+def prepare_chunk(setting: str, cell: tuple[int, int], seeds: list[int],
+                  params: CampaignParams) -> dict:
+    """Governor, per-world layouts and initial conditions of one batch of worlds."""
+    gov = cached_governor(setting, params)
     n_o, n_a = cell
     layouts = [place_cell(np.random.default_rng([n_o, n_a, s]), n_o, n_a, params,
-                          vehicle.radius) for s in seeds]
+                          gov.vehicle.radius) for s in seeds]
     m = len(seeds)
     cube = _cube()
     world = World(cube.wall_normals, cube.wall_offsets,
@@ -157,9 +172,24 @@ def run_chunk(setting: str, cell: tuple[int, int], seeds: list[int],
     goals = np.stack([lay[2] for lay in layouts])
     v0 = np.concatenate([starts, np.zeros((m, n_a, 1))], axis=-1)
     r = np.concatenate([goals, np.zeros((m, n_a, 1))], axis=-1)
-    stats, _ = simulate_batch(hover_state(starts), v0, lambda t: r if t > 0 else v0,
-                              np.array([gov.erg.dt]), world, gov, params.horizon,
+    return {'gov': gov, 'world': world, 'x0': hover_state(starts), 'v0': v0, 'r': r}
+
+
+def simulate_chunk(chunk: dict, horizon: float):
+    """Closed loop of one prepared batch (BatchStats)."""
+    v0, r, gov = chunk['v0'], chunk['r'], chunk['gov']
+    stats, _ = simulate_batch(chunk['x0'], v0, lambda t: r if t > 0 else v0,
+                              np.array([gov.erg.dt]), chunk['world'], gov, horizon,
                               radio=RadioParams(policy='distributed'))
+    return stats
+
+
+def run_chunk(setting: str, cell: tuple[int, int], seeds: list[int],
+              params: CampaignParams) -> list[dict]:
+    """Simulate the worlds of ``seeds`` for one setting and cell in one batch."""
+    chunk = prepare_chunk(setting, cell, seeds, params)
+    stats = simulate_chunk(chunk, params.horizon)
+    vehicle = chunk['gov'].vehicle
     unstable = stats.unstable.any(axis=-1)
     collided = (stats.min_pair_distance < 2 * vehicle.radius) | (
         stats.min_obstacle_clearance < 0.0)
@@ -176,10 +206,15 @@ def _runs_file(out: Path, setting: str, cell: tuple[int, int]) -> Path:
 
 
 def load_finished(path: Path) -> dict[int, dict]:
-    """Finished runs of one setting and cell, by seed (a torn last line is ignored)."""
+    """Finished runs of one setting and cell, by seed. A torn last line (a writer killed
+    mid-line) is cut off, so that rows appended later start on a line of their own."""
     done = {}
     if path.exists():
-        for line in path.read_text().splitlines():
+        text = path.read_text()
+        if text and not text.endswith('\n'):
+            text = text[:text.rfind('\n') + 1]
+            path.write_text(text)
+        for line in text.splitlines():
             try:
                 row = json.loads(line)
             except json.JSONDecodeError:
@@ -233,8 +268,9 @@ def run_campaign(out: Path, sims: int, jobs: int, cells: tuple[tuple[int, int], 
         for cell in cells:
             done = load_finished(_runs_file(out, setting, cell))
             missing = [s for s in range(sims) if s not in done]
-            for i in range(0, len(missing), chunk):
-                todo.append((setting, cell, missing[i:i + chunk]))
+            size = max(chunk, AGENTS_PER_BATCH // cell[1])   # small cells: more worlds
+            for i in range(0, len(missing), size):
+                todo.append((setting, cell, missing[i:i + size]))
     # biggest cells first, so the pool ends with small chunks
     todo.sort(key=lambda job: -job[1][1] * len(job[2]))
     total = sum(len(job[2]) for job in todo)

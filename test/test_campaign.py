@@ -1,0 +1,56 @@
+"""Table 2 campaign: a reduced run (CI), resuming, and the section 8.5 hover DSM."""
+
+import json
+
+import numpy as np
+import pytest
+
+from derg_ros.campaign import SETTINGS, CampaignParams, cached_governor, main
+from derg_ros.governor import governor_step
+from derg_ros.model import hover_state
+from derg_ros.world import World
+
+CELLS = '0,1;5,5;13,13'
+
+
+@pytest.mark.unit
+def test_hover_far_from_everything_gives_delta_2_9():
+    """Section 8.5: kappa_s = 6, hover far from every constraint, Delta ~ 2.9."""
+    gov = cached_governor('2a', CampaignParams())
+    x = hover_state(np.array([0.0, 0.0, 1.0]))
+    v = np.array([0.0, 0.0, 1.0, 0.0])
+    out = governor_step(x, v, v + [1.0, 0, 0, 0], World.empty(), gov)
+    assert out.delta == pytest.approx(2.9, abs=0.05)
+    assert out.delta_s == out.delta
+
+
+@pytest.mark.integration
+@pytest.mark.slow
+def test_reduced_campaign_writes_table_and_resumes(tmp_path, capsys):
+    """CI's reduced campaign: 2 runs a cell, a 4 s horizon (too short to judge deadlocks)."""
+    out = tmp_path / 'c'
+    args = ['--sims', '2', '--horizon', '4', '--out', str(out), '--jobs', '2',
+            '--cells', CELLS, '--no-progress']
+    assert main(args) == 0
+    printed = capsys.readouterr().out
+    assert '2a) D-ERG: alpha = 0' in printed and '/0' in printed
+    result = json.loads((out / 'table2.json').read_text())
+    table = result['table']
+    assert set(table) == set(SETTINGS)
+    for setting in SETTINGS:
+        for cell in CELLS.split(';'):
+            entry = table[setting][cell]
+            assert entry['runs'] == 2 and set(entry) >= {'I', 'C', 'D'}
+    for setting in ('2a', '2b'):
+        assert all(table[setting][c]['I'] == 0 and table[setting][c]['C'] == 0
+                   for c in CELLS.split(';'))
+    # resume: nothing is simulated again, and a torn last line (a killed writer) is ignored
+    files = sorted((out / 'runs').glob('*.jsonl'))
+    before = {f: f.read_text() for f in files}
+    with files[0].open('a') as fh:
+        fh.write('{"seed": 1, "I"')
+    assert main(args) == 0
+    assert json.loads((out / 'table2.json').read_text())['table'] == table
+    assert all(f.read_text() == before[f] for f in files)
+    assert sum(f.read_text().count('\n') for f in files) == sum(
+        t.count('\n') for t in before.values())
