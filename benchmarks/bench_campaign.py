@@ -16,7 +16,6 @@ import argparse
 import os
 import statistics
 import time
-from dataclasses import replace
 
 from derg_ros.campaign import CELLS, SETTINGS, CampaignParams, prepare_chunk, simulate_chunk
 

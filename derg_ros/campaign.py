@@ -72,6 +72,8 @@ class CampaignParams:
     horizon: float = 30.0
     """Simulated time [s]: the longest start-goal distance (about 20 m) at the hover
     reference speed of 2.9 m/s takes 7 s; 30 s leaves room for detours."""
+    delay: float = 0.0
+    """Radio delay [s] of the shared p^v (100 Hz delivery either way)."""
     attempts: int = 4000
     """Rejection-sampling draws per placed point before the placement restarts."""
     restarts: int = 20
@@ -175,12 +177,12 @@ def prepare_chunk(setting: str, cell: tuple[int, int], seeds: list[int],
     return {'gov': gov, 'world': world, 'x0': hover_state(starts), 'v0': v0, 'r': r}
 
 
-def simulate_chunk(chunk: dict, horizon: float):
-    """Closed loop of one prepared batch (BatchStats)."""
+def simulate_chunk(chunk: dict, horizon: float, delay: float = 0.0):
+    """Closed loop of one prepared batch (BatchStats); p^v shared at 100 Hz, delayed."""
     v0, r, gov = chunk['v0'], chunk['r'], chunk['gov']
     stats, _ = simulate_batch(chunk['x0'], v0, lambda t: r if t > 0 else v0,
                               np.array([gov.erg.dt]), chunk['world'], gov, horizon,
-                              radio=RadioParams(policy='distributed'))
+                              radio=RadioParams(policy='distributed', delay=delay))
     return stats
 
 
@@ -188,7 +190,7 @@ def run_chunk(setting: str, cell: tuple[int, int], seeds: list[int],
               params: CampaignParams) -> list[dict]:
     """Simulate the worlds of ``seeds`` for one setting and cell in one batch."""
     chunk = prepare_chunk(setting, cell, seeds, params)
-    stats = simulate_chunk(chunk, params.horizon)
+    stats = simulate_chunk(chunk, params.horizon, params.delay)
     vehicle = chunk['gov'].vehicle
     unstable = stats.unstable.any(axis=-1)
     collided = (stats.min_pair_distance < 2 * vehicle.radius) | (
@@ -223,10 +225,11 @@ def load_finished(path: Path) -> dict[int, dict]:
     return done
 
 
-def tabulate(out: Path, sims: int, cells: tuple[tuple[int, int], ...]) -> dict:
+def tabulate(out: Path, sims: int, cells: tuple[tuple[int, int], ...],
+             settings: tuple[str, ...] = SETTINGS) -> dict:
     """table2.json content from the finished runs."""
     table = {}
-    for setting in SETTINGS:
+    for setting in settings:
         table[setting] = {}
         for cell in cells:
             rows = [r for s, r in load_finished(_runs_file(out, setting, cell)).items()
@@ -243,8 +246,9 @@ def format_table(table: dict, cells: tuple[tuple[int, int], ...]) -> str:
     head = '                           ' + ''.join(f'{f"{o},{a}":>11}' for o, a in cells)
     lines = ['N_o,N_a' + head[7:],
              'runs                       ' + ''.join(
-                 f'{table["2a"][f"{o},{a}"]["runs"]:>11}' for o, a in cells)]
-    for setting in SETTINGS:
+                 f'{max(t[f"{o},{a}"]["runs"] for t in table.values()):>11}'
+                 for o, a in cells)]
+    for setting in table:
         for key in ('I', 'C', 'D'):
             cols = []
             for o, a in cells:
@@ -258,13 +262,20 @@ def format_table(table: dict, cells: tuple[tuple[int, int], ...]) -> str:
 
 
 def run_campaign(out: Path, sims: int, jobs: int, cells: tuple[tuple[int, int], ...],
-                 params: CampaignParams, chunk: int = 25, progress: bool = True) -> dict:
+                 params: CampaignParams, chunk: int = 25, progress: bool = True,
+                 settings: tuple[str, ...] = SETTINGS) -> dict:
     """Run (or resume) the campaign and write table2.json."""
     from tqdm import tqdm
 
     (out / 'runs').mkdir(parents=True, exist_ok=True)
+    stamp = out / 'params.json'
+    wanted = {'horizon': params.horizon, 'delay': params.delay}
+    if stamp.exists() and json.loads(stamp.read_text()) != wanted:
+        raise ValueError(f'{out} holds runs made with {stamp.read_text()}, not {wanted}; '
+                         'use another --out to change the horizon or the delay')
+    stamp.write_text(json.dumps(wanted))
     todo = []
-    for setting in SETTINGS:
+    for setting in settings:
         for cell in cells:
             done = load_finished(_runs_file(out, setting, cell))
             missing = [s for s in range(sims) if s not in done]
@@ -288,8 +299,8 @@ def run_campaign(out: Path, sims: int, jobs: int, cells: tuple[tuple[int, int], 
                 os.fsync(fh.fileno())
             bar.update(len(seeds))
     bar.close()
-    table = tabulate(out, sims, cells)
-    result = {'sims': sims, 'horizon': params.horizon, 'wall_time_s':
+    table = tabulate(out, sims, cells, settings)
+    result = {'sims': sims, 'horizon': params.horizon, 'delay': params.delay, 'wall_time_s':
               time.perf_counter() - start, 'jobs': jobs, 'table': table,
               'criteria': {
                   'instability': 'any agent with tilt > 60 deg, speed > 10 m/s or a '
@@ -329,15 +340,26 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument('--cells', type=_parse_cells, default=CELLS,
                         help="'all' or 'N_o,N_a;N_o,N_a;...'")
     parser.add_argument('--chunk', type=int, default=25, help='worlds simulated per batch')
+    parser.add_argument('--delay', type=float, default=0.0,
+                        help='radio delay of the shared p^v [s] (100 Hz delivery)')
+    parser.add_argument('--settings', default=','.join(SETTINGS),
+                        help='comma-separated subset of 1a,1b,2a,2b')
     parser.add_argument('--no-progress', action='store_true')
     args = parser.parse_args(argv)
     if args.sims < 1 or args.jobs < 1 or args.chunk < 1 or not args.horizon > 0:
         parser.error('--sims, --jobs and --chunk must be >= 1 and --horizon > 0')
-    params = CampaignParams(horizon=args.horizon)
+    if not args.delay >= 0.0:
+        parser.error('--delay must be >= 0')
+    settings = tuple(s.strip() for s in args.settings.split(','))
+    if not settings or any(s not in SETTINGS for s in settings):
+        parser.error(f'--settings: expected a subset of {",".join(SETTINGS)}, '
+                     f'got {args.settings!r}')
+    params = CampaignParams(horizon=args.horizon, delay=args.delay)
     try:
         result = run_campaign(Path(args.out), args.sims, args.jobs, args.cells, params,
-                              chunk=args.chunk, progress=not args.no_progress)
-    except PlacementError as exc:
+                              chunk=args.chunk, progress=not args.no_progress,
+                              settings=settings)
+    except (PlacementError, ValueError) as exc:
         print(f'derg_campaign: {exc}', file=sys.stderr)
         return 2
     print(format_table(result['table'], args.cells))
