@@ -1,7 +1,16 @@
-"""Message vocabulary of derg_ros over common_interfaces: topic names (more to come).
+"""Message vocabulary of derg_ros over common_interfaces.
 
-Agent i lives in namespace ``/cf{i}`` (the Crazyswarm2 convention).
+Agent i lives in namespace ``/cf{i}`` (the Crazyswarm2 convention). Topic names are here;
+QoS profiles in :mod:`derg_msgs_py.qos`; codecs between numpy arrays and messages in
+:mod:`derg_msgs_py.codecs`. Quaternions are ROS's (x, y, z, w) everywhere.
 """
+
+WAND_TOPIC = '/wand/pose'
+"""geometry_msgs/PoseStamped of the teleop wand [m; world]."""
+MOTORS_TOPIC = '/sim_world/motors'
+"""std_msgs/Float64MultiArray (N, 4) commanded motor voltages [V], sim_world, 500 Hz."""
+WORLD_FRAME = 'world'
+"""Frame of every pose, goal and shared point."""
 
 
 def agent_namespace(agent_id: int) -> str:
@@ -9,6 +18,11 @@ def agent_namespace(agent_id: int) -> str:
     if agent_id < 0:
         raise ValueError(f'agent id must be >= 0, got {agent_id}')
     return f'/cf{agent_id}'
+
+
+def body_frame(agent_id: int) -> str:
+    """``cf{i}``: child frame of the odometry (twist in the body frame, REP 105)."""
+    return agent_namespace(agent_id)[1:]
 
 
 def odom_topic(agent_id: int) -> str:
@@ -26,4 +40,11 @@ def goal_topic(agent_id: int) -> str:
     return f'{agent_namespace(agent_id)}/goal'
 
 
-WAND_TOPIC = '/wand/pose'
+def neighbours_topic(agent_id: int) -> str:
+    """std_msgs/Float64MultiArray of the neighbours heard by agent i (radio_bridge, 100 Hz)."""
+    return f'{agent_namespace(agent_id)}/neighbours'
+
+
+def diagnostics_topic(agent_id: int) -> str:
+    """std_msgs/Float64MultiArray of agent i's Delta, its terms and rho, 50 Hz."""
+    return f'{agent_namespace(agent_id)}/derg_diagnostics'

@@ -1,0 +1,369 @@
+"""Codecs between numpy arrays and common_interfaces messages.
+
+Typed codecs (message objects):
+
+- :func:`odometry_from_state` / :func:`state_from_odometry`: the 12-state x of eq. (4)
+  [p (m, world), (roll, pitch, yaw) (rad, ZYX), p_dot (m/s, world), omega (rad/s, body)]
+  <-> nav_msgs/Odometry with the pose in ``world`` and the twist in the body frame
+  ``cf{i}`` (REP 105): twist.linear = R^T p_dot, twist.angular = omega.
+- :func:`pose_from_reference` / :func:`reference_from_pose`: [p, psi] <-> PoseStamped
+  with a yaw quaternion (x, y, z, w).
+- :func:`neighbours_message` / :func:`neighbours_from_message`: the neighbour-data container,
+  a Float64MultiArray of rows (id, stamp [s], x, y, z) with a labelled layout.
+- :func:`diagnostics_message`: Delta, each of its terms, rho and the hold state.
+
+Fast codecs for the 500 Hz streams (:class:`FixedLayoutCodec`): the serialized CDR bytes of
+a message whose strings keep their length have every float at a fixed offset. The codec
+finds those offsets once, from rclpy's own serializer, and then reads and writes the floats
+with numpy, for publishing and subscribing with ``raw=True``. A message whose layout differs
+(another frame name, say) falls back to rclpy's deserializer, so nothing is misread.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from typing import Any
+
+import numpy as np
+from geometry_msgs.msg import PoseStamped
+from nav_msgs.msg import Odometry
+from rclpy.serialization import deserialize_message, serialize_message
+from std_msgs.msg import Float64MultiArray, MultiArrayDimension
+
+from derg_msgs_py import WORLD_FRAME
+
+NEIGHBOUR_FIELDS = ('id', 'stamp', 'x', 'y', 'z')
+"""Columns of a neighbour-data row: agent id, send time [s], shared point [m; world]."""
+DIAGNOSTIC_FIELDS = ('delta', 'delta_s', 'delta_w', 'delta_o', 'delta_a', 'delta_yaw',
+                     'rho_x', 'rho_y', 'rho_z', 'rho_psi', 'hold', 'odom_age',
+                     'neighbours', 'v_x', 'v_y', 'v_z', 'v_psi')
+"""Entries of the diagnostics array. ``hold`` is a :data:`HOLD_REASONS` code, ``odom_age``
+[s], ``neighbours`` the count in range; inactive DSM terms are +inf."""
+HOLD_REASONS = {0: 'none', 1: 'stale or missing odometry', 2: 'stale neighbour data',
+                3: 'non-finite state'}
+"""Why an agent holds v (Delta = 0)."""
+
+
+def yaw_quaternion(yaw: float) -> tuple[float, float, float, float]:
+    """(x, y, z, w) of a rotation by ``yaw`` about z."""
+    return 0.0, 0.0, math.sin(0.5 * yaw), math.cos(0.5 * yaw)
+
+
+def quaternion_from_euler(roll: float, pitch: float, yaw: float) -> tuple[float, ...]:
+    """(x, y, z, w) of R = Rz(yaw) Ry(pitch) Rx(roll)."""
+    cr, sr = math.cos(0.5 * roll), math.sin(0.5 * roll)
+    cp, sp = math.cos(0.5 * pitch), math.sin(0.5 * pitch)
+    cy, sy = math.cos(0.5 * yaw), math.sin(0.5 * yaw)
+    return (sr * cp * cy - cr * sp * sy, cr * sp * cy + sr * cp * sy,
+            cr * cp * sy - sr * sp * cy, cr * cp * cy + sr * sp * sy)
+
+
+def euler_from_quaternion(x: float, y: float, z: float, w: float) -> tuple[float, float, float]:
+    """(roll, pitch, yaw) [rad] of a quaternion (x, y, z, w), ZYX; normalised first.
+
+    Raises ValueError for a zero or non-finite quaternion.
+    """
+    n = math.sqrt(x * x + y * y + z * z + w * w)
+    if not math.isfinite(n) or n < 1e-9:
+        raise ValueError(f'quaternion {(x, y, z, w)} is not a rotation')
+    x, y, z, w = x / n, y / n, z / n, w / n
+    roll = math.atan2(2.0 * (w * x + y * z), 1.0 - 2.0 * (x * x + y * y))
+    pitch = math.asin(max(-1.0, min(1.0, 2.0 * (w * y - z * x))))
+    yaw = math.atan2(2.0 * (w * z + x * y), 1.0 - 2.0 * (y * y + z * z))
+    return roll, pitch, yaw
+
+
+def _rotation(roll: float, pitch: float, yaw: float) -> np.ndarray:
+    cr, sr, cp, sp = math.cos(roll), math.sin(roll), math.cos(pitch), math.sin(pitch)
+    cy, sy = math.cos(yaw), math.sin(yaw)
+    return np.array([[cy * cp, cy * sp * sr - sy * cr, cy * sp * cr + sy * sr],
+                     [sy * cp, sy * sp * sr + cy * cr, sy * sp * cr - cy * sr],
+                     [-sp, cp * sr, cp * cr]])
+
+
+def stamp_seconds(stamp: Any) -> float:
+    """builtin_interfaces/Time -> seconds."""
+    return stamp.sec + 1e-9 * stamp.nanosec
+
+
+def _set_stamp(header: Any, t: float, frame: str) -> None:
+    sec = math.floor(t)
+    header.stamp.sec = int(sec)
+    header.stamp.nanosec = min(int(round((t - sec) * 1e9)), 999_999_999)
+    header.frame_id = frame
+
+
+def odometry_from_state(x: np.ndarray, t: float, child_frame: str,
+                        msg: Odometry | None = None) -> Odometry:
+    """nav_msgs/Odometry of a 12-state x (4) at time t [s]; twist in the body frame."""
+    msg = msg or Odometry()
+    _set_stamp(msg.header, t, WORLD_FRAME)
+    msg.child_frame_id = child_frame
+    p = msg.pose.pose.position
+    p.x, p.y, p.z = (float(v) for v in x[0:3])
+    q = msg.pose.pose.orientation
+    q.x, q.y, q.z, q.w = quaternion_from_euler(*(float(v) for v in x[3:6]))
+    body_v = _rotation(*x[3:6]).T @ np.asarray(x[6:9], dtype=float)
+    lin, ang = msg.twist.twist.linear, msg.twist.twist.angular
+    lin.x, lin.y, lin.z = (float(v) for v in body_v)
+    ang.x, ang.y, ang.z = (float(v) for v in x[9:12])
+    return msg
+
+
+def state_from_odometry(msg: Odometry) -> tuple[np.ndarray, float]:
+    """(x (12,), stamp [s]) from nav_msgs/Odometry (pose in world, twist in body).
+
+    Raises ValueError for a frame other than ``world`` or a non-rotation quaternion.
+    """
+    if msg.header.frame_id != WORLD_FRAME:
+        raise ValueError(f"odometry frame_id {msg.header.frame_id!r}, expected '{WORLD_FRAME}'")
+    p, q = msg.pose.pose.position, msg.pose.pose.orientation
+    euler = euler_from_quaternion(q.x, q.y, q.z, q.w)
+    lin, ang = msg.twist.twist.linear, msg.twist.twist.angular
+    world_v = _rotation(*euler) @ np.array([lin.x, lin.y, lin.z])
+    x = np.array([p.x, p.y, p.z, *euler, *world_v, ang.x, ang.y, ang.z])
+    return x, stamp_seconds(msg.header.stamp)
+
+
+def pose_from_reference(v: np.ndarray, t: float, msg: PoseStamped | None = None,
+                        frame: str = WORLD_FRAME) -> PoseStamped:
+    """PoseStamped of a reference [p (m, world), psi (rad)] at time t [s]."""
+    msg = msg or PoseStamped()
+    _set_stamp(msg.header, t, frame)
+    p = msg.pose.position
+    p.x, p.y, p.z = (float(c) for c in v[0:3])
+    q = msg.pose.orientation
+    q.x, q.y, q.z, q.w = yaw_quaternion(float(v[3]))
+    return msg
+
+
+def reference_from_pose(msg: PoseStamped) -> tuple[np.ndarray, float]:
+    """([p, psi] (4,), stamp [s]) of a PoseStamped in ``world``.
+
+    Raises ValueError naming what is wrong: another frame, a non-finite position, or a
+    quaternion that is not a rotation (roll and pitch are dropped: a reference is (p, psi)).
+    """
+    if msg.header.frame_id != WORLD_FRAME:
+        raise ValueError(f"frame_id {msg.header.frame_id!r}, expected '{WORLD_FRAME}'")
+    p, q = msg.pose.position, msg.pose.orientation
+    position = np.array([p.x, p.y, p.z], dtype=float)
+    if not np.all(np.isfinite(position)):
+        raise ValueError(f'position {position.tolist()} is not finite')
+    _, _, yaw = euler_from_quaternion(q.x, q.y, q.z, q.w)
+    return np.array([*position, yaw]), stamp_seconds(msg.header.stamp)
+
+
+def _labelled_array(data: np.ndarray, labels: Sequence[str]) -> Float64MultiArray:
+    msg = Float64MultiArray()
+    size = int(np.prod(data.shape))
+    stride = size
+    for label, n in zip(labels, data.shape):
+        msg.layout.dim.append(MultiArrayDimension(label=label, size=int(n), stride=int(stride)))
+        stride = stride // max(int(n), 1)
+    msg.data = np.ascontiguousarray(data, dtype=float).ravel()
+    return msg
+
+
+def neighbours_message(ids: np.ndarray, stamps: np.ndarray, points: np.ndarray
+                       ) -> Float64MultiArray:
+    """Neighbour-data container: rows (id, stamp [s], x, y, z), dims ('neighbour', 'field')."""
+    rows = np.column_stack([np.asarray(ids, float), np.asarray(stamps, float),
+                            np.asarray(points, float).reshape(-1, 3)])
+    return _labelled_array(rows.reshape(-1, len(NEIGHBOUR_FIELDS)), ('neighbour', 'field'))
+
+
+def neighbours_from_message(msg: Float64MultiArray) -> tuple[np.ndarray, np.ndarray,
+                                                               np.ndarray]:
+    """(ids (K,) int, stamps (K,) [s], points (K, 3) [m]) of a neighbour-data container.
+
+    Raises ValueError when the layout is not (K, 5) or an id is not a non-negative integer.
+    """
+    data = np.asarray(msg.data, dtype=float)
+    if data.size % len(NEIGHBOUR_FIELDS):
+        raise ValueError(f'neighbour data of {data.size} values is not rows of '
+                         f'{NEIGHBOUR_FIELDS}')
+    rows = data.reshape(-1, len(NEIGHBOUR_FIELDS))
+    ids = rows[:, 0]
+    if np.any(~np.isfinite(ids) | (ids < 0) | (ids != np.round(ids))):
+        raise ValueError(f'neighbour ids {ids.tolist()} are not non-negative integers')
+    return ids.astype(int), rows[:, 1].copy(), rows[:, 2:5].copy()
+
+
+def diagnostics_message(values: dict[str, float]) -> Float64MultiArray:
+    """Diagnostics array in :data:`DIAGNOSTIC_FIELDS` order (missing entries are NaN)."""
+    data = np.array([float(values.get(k, math.nan)) for k in DIAGNOSTIC_FIELDS])
+    return _labelled_array(data, ('field',))
+
+
+def diagnostics_from_message(msg: Float64MultiArray) -> dict[str, float]:
+    """Inverse of :func:`diagnostics_message`."""
+    data = np.asarray(msg.data, dtype=float)
+    if data.size != len(DIAGNOSTIC_FIELDS):
+        raise ValueError(f'diagnostics of {data.size} values, expected '
+                         f'{len(DIAGNOSTIC_FIELDS)}')
+    return dict(zip(DIAGNOSTIC_FIELDS, data.tolist()))
+
+
+def motors_message(voltages: np.ndarray) -> Float64MultiArray:
+    """(N, 4) commanded voltages [V] as a labelled array ('agent', 'motor')."""
+    return _labelled_array(np.asarray(voltages, float).reshape(-1, 4), ('agent', 'motor'))
+
+
+def _resolve(msg: Any, path: str) -> tuple[Any, str | int]:
+    """(container, attribute or index) of a dotted field path such as 'pose.position.x'."""
+    parts = path.split('.')
+    obj = msg
+    for part in parts[:-1]:
+        obj = getattr(obj, part)
+    last = parts[-1]
+    if last.endswith(']'):
+        name, index = last[:-1].split('[')
+        return getattr(obj, name), int(index)
+    return obj, last
+
+
+def _set_field(msg: Any, path: str, value: float) -> None:
+    obj, key = _resolve(msg, path)
+    if isinstance(key, int):
+        obj[key] = value
+    else:
+        setattr(obj, key, value)
+
+
+class FixedLayoutCodec:
+    """Read and write the float64 fields of serialized (CDR) messages at fixed offsets.
+
+    Parameters
+    ----------
+    template : a message whose strings (frame ids) and sequence lengths are those of every
+        message this codec handles.
+    fields : dotted paths of its float64 fields, in the order of the value vector.
+    strings : how many strings lie between the header stamp and the first float (the
+        frame ids); they are compared on decode.
+    """
+
+    def __init__(self, template: Any, fields: Sequence[str], strings: int) -> None:
+        self.msg_type = type(template)
+        self.fields = tuple(fields)
+        probe = deserialize_message(serialize_message(template), self.msg_type)
+        sentinels = [1.2345678901234567e-300 * (k + 1) for k in range(len(self.fields))]
+        for path, value in zip(self.fields, sentinels):
+            _set_field(probe, path, value)
+        stamped = hasattr(probe, 'header')
+        if stamped:
+            probe.header.stamp.sec, probe.header.stamp.nanosec = 1234567891, 987654321
+        raw = serialize_message(probe)
+        self.offsets = np.array([raw.index(np.float64(v).tobytes()) for v in sentinels])
+        self._buf = bytearray(serialize_message(template))
+        self._stamp = None
+        if stamped:
+            self._stamp = (raw.index(np.int32(1234567891).tobytes()),
+                           raw.index(np.uint32(987654321).tobytes()))
+        # the significant bytes before the floats: string lengths and characters (CDR
+        # padding is not initialised by the serializer and is not compared)
+        self._strings: list[tuple[int, bytes]] = []
+        pos = 12 if stamped else 4
+        first = int(self.offsets.min())
+        for _ in range(strings):
+            pos += (-(pos - 4)) % 4
+            length = int.from_bytes(self._buf[pos:pos + 4], 'little')
+            self._strings.append((pos, bytes(self._buf[pos:pos + 4 + length])))
+            pos += 4 + length
+        if pos > first:
+            raise ValueError(f'{self.msg_type.__name__}: {strings} strings overlap the floats')
+        # contiguous runs of float64 offsets, for block writes
+        order = np.argsort(self.offsets)
+        self._runs: list[tuple[int, np.ndarray]] = []
+        start = 0
+        for k in range(1, len(order) + 1):
+            if k == len(order) or self.offsets[order[k]] != self.offsets[order[k - 1]] + 8:
+                self._runs.append((int(self.offsets[order[start]]), order[start:k]))
+                start = k
+        self._views = [np.ndarray(len(idx), '<f8', self._buf, off) for off, idx in self._runs]
+        self.size = len(self._buf)
+
+    def encode(self, values: np.ndarray, t: float | None = None) -> bytes:
+        """Serialized message with the field values (and header stamp t [s])."""
+        for view, (_, idx) in zip(self._views, self._runs):
+            view[:] = values[idx]
+        if self._stamp is not None and t is not None:
+            sec = math.floor(t)
+            self._buf[self._stamp[0]:self._stamp[0] + 4] = int(sec).to_bytes(4, 'little',
+                                                                             signed=True)
+            nsec = min(int(round((t - sec) * 1e9)), 999_999_999)
+            self._buf[self._stamp[1]:self._stamp[1] + 4] = nsec.to_bytes(4, 'little')
+        return bytes(self._buf)
+
+    def matches(self, data: bytes) -> bool:
+        """True when ``data`` has this layout (same size and the same strings)."""
+        if len(data) != self.size:
+            return False
+        return all(data[pos:pos + len(text)] == text for pos, text in self._strings)
+
+    def decode(self, data: bytes) -> tuple[np.ndarray | None, float | None]:
+        """(field values, stamp [s]) of a serialized message; (None, None) when its layout
+        differs (the caller then deserializes it with rclpy)."""
+        if not self.matches(data):
+            return None, None
+        values = np.empty(len(self.fields))
+        for off, idx in self._runs:
+            values[idx] = np.frombuffer(data, '<f8', len(idx), off)
+        t = None
+        if self._stamp is not None:
+            a = self._stamp[0]
+            t = (int.from_bytes(data[a:a + 4], 'little', signed=True)
+                 + 1e-9 * int.from_bytes(data[a + 4:a + 8], 'little'))
+        return values, t
+
+
+POSE_FIELDS = ('pose.position.x', 'pose.position.y', 'pose.position.z', 'pose.orientation.x',
+               'pose.orientation.y', 'pose.orientation.z', 'pose.orientation.w')
+ODOM_FIELDS = tuple(f'pose.{f}' for f in POSE_FIELDS) + tuple(
+    f'twist.twist.{a}.{c}' for a in ('linear', 'angular') for c in 'xyz')
+
+
+def pose_codec(frame: str = WORLD_FRAME) -> FixedLayoutCodec:
+    """Fast codec of a PoseStamped in ``frame``: values = (x, y, z, qx, qy, qz, qw)."""
+    msg = PoseStamped()
+    msg.header.frame_id = frame
+    msg.pose.orientation.w = 1.0
+    return FixedLayoutCodec(msg, POSE_FIELDS, strings=1)
+
+
+def odometry_codec(child_frame: str) -> FixedLayoutCodec:
+    """Fast codec of an Odometry (world -> child_frame): values = position (3), quaternion
+    (x, y, z, w), body linear velocity (3), body angular velocity (3)."""
+    msg = Odometry()
+    msg.header.frame_id = WORLD_FRAME
+    msg.child_frame_id = child_frame
+    msg.pose.pose.orientation.w = 1.0
+    return FixedLayoutCodec(msg, ODOM_FIELDS, strings=2)
+
+
+def odometry_values(x: np.ndarray) -> np.ndarray:
+    """The 13 :data:`ODOM_FIELDS` values of a 12-state x."""
+    body_v = _rotation(*x[3:6]).T @ np.asarray(x[6:9], dtype=float)
+    return np.concatenate([x[0:3], quaternion_from_euler(*(float(v) for v in x[3:6])),
+                           body_v, x[9:12]])
+
+
+def state_from_odometry_values(values: np.ndarray) -> np.ndarray:
+    """The 12-state x of the 13 :data:`ODOM_FIELDS` values (raises ValueError on a bad
+    quaternion)."""
+    euler = euler_from_quaternion(*(float(v) for v in values[3:7]))
+    world_v = _rotation(*euler) @ values[7:10]
+    return np.concatenate([values[0:3], euler, world_v, values[10:13]])
+
+
+def reference_values(v: np.ndarray) -> np.ndarray:
+    """The 7 :data:`POSE_FIELDS` values of a reference [p, psi]."""
+    return np.array([v[0], v[1], v[2], *yaw_quaternion(float(v[3]))])
+
+
+def reference_from_pose_values(values: np.ndarray) -> np.ndarray:
+    """[p, psi] of the 7 :data:`POSE_FIELDS` values (raises ValueError when not finite)."""
+    if not np.all(np.isfinite(values[:3])):
+        raise ValueError(f'position {values[:3].tolist()} is not finite')
+    _, _, yaw = euler_from_quaternion(*(float(c) for c in values[3:7]))
+    return np.array([values[0], values[1], values[2], yaw])
