@@ -43,8 +43,15 @@ def run(scenario: Scenario, out: Path, *, plots: bool = True) -> dict:
     start = time.perf_counter()
     result = simulate(scenario)
     wall = time.perf_counter() - start
+    return write_outputs(result, scenario, out, plots=plots, extra={'wall_time_s': wall})
+
+
+def write_outputs(result: SimResult, scenario: Scenario, out: Path, *, plots: bool = True,
+                  extra: dict | None = None) -> dict:
+    """summary.json (with ``extra`` keys), trajectory.csv and the figures of one run."""
+    out.mkdir(parents=True, exist_ok=True)
     summary = summarize(result, scenario)
-    summary['wall_time_s'] = wall
+    summary.update(extra or {})
     (out / 'summary.json').write_text(json.dumps(summary, indent=2))
     write_trajectory(result, scenario, out / 'trajectory.csv')
     if plots:

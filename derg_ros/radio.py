@@ -124,13 +124,82 @@ class RadioState:
         ``p_v`` (M, N, 3) are the receivers' references. Returns the NeighbourSet
         (M, N, N) (self masked out) and the (M, N) hold mask.
         """
-        age = t - self.stamp
-        points = self.received
-        if self.params.policy == 'decentralized':
-            points = worst_case_reference(points, p_v, s_a)
-        dist = norm(points - p_v[..., None, :])
-        fresh = age <= self.params.timeout
-        used = self.heard & fresh & (dist <= self.radius + speed_bound * age)
-        inside = self.last_distance + 2.0 * speed_bound * self.params.timeout < self.radius
-        hold = np.any(self.heard & ~fresh & inside, axis=-1)
-        return NeighbourSet(points, used, speed_bound * age), hold
+        return neighbour_view(t, self.stamp, self.received, self.heard, self.last_distance,
+                              p_v, self.radius, self.params.timeout, self.params.policy, s_a,
+                              speed_bound)
+
+
+def neighbour_view(t: float, stamp: np.ndarray, received: np.ndarray, heard: np.ndarray,
+                   last_distance: np.ndarray, p_v: np.ndarray, radius: float, timeout: float,
+                   policy: str, s_a: float, speed_bound: float
+                   ) -> tuple[NeighbourSet, np.ndarray]:
+    """The receiver's rules of :meth:`RadioState.neighbours`, on arrays (..., K).
+
+    ``stamp`` send times [s], ``received`` last shared points (..., K, 3), ``heard`` slots that
+    ever delivered, ``last_distance`` the distance bound at the last delivery [m], ``p_v``
+    (..., 3) the receiver's reference. Returns (NeighbourSet, hold (...)).
+    """
+    age = t - stamp
+    points = received
+    if policy == 'decentralized':
+        points = worst_case_reference(points, p_v, s_a)
+    dist = norm(points - p_v[..., None, :])
+    fresh = age <= timeout
+    used = heard & fresh & (dist <= radius + speed_bound * age)
+    inside = last_distance + 2.0 * speed_bound * timeout < radius
+    hold = np.any(heard & ~fresh & inside, axis=-1)
+    return NeighbourSet(points, used, speed_bound * np.maximum(age, 0.0)), hold
+
+
+class NeighbourTable:
+    """One receiver's record of its neighbours (the ``derg_agent`` side of the radio).
+
+    Slots are created as agent ids are first heard. :meth:`receive` stores a packet;
+    :meth:`view` applies :func:`neighbour_view`.
+    """
+
+    def __init__(self, own_id: int, params: RadioParams, radius: float, spread: float):
+        """``spread`` bounds ||p_k - shared_k||: S_a when p^v is shared, 0 when p is."""
+        self.own_id = own_id
+        self.params = params
+        self.radius = radius
+        self.spread = spread
+        self.slots: dict[int, int] = {}
+        self.stamp = np.zeros(0)
+        self.points = np.zeros((0, 3))
+        self.last_distance = np.zeros(0)
+
+    def receive(self, ids: np.ndarray, stamps: np.ndarray, points: np.ndarray,
+                position: np.ndarray) -> list[str]:
+        """Store packets (ids (K,), send times (K,), points (K, 3)); ``position`` is the
+        receiver's own position [m]. Returns a message for each row refused (non-finite,
+        own id), which the caller logs; older packets than the stored one are ignored."""
+        problems = []
+        for k, stamp, point in zip(ids, stamps, points):
+            k = int(k)
+            if k == self.own_id:
+                problems.append(f'neighbour data lists this agent (id {k}) itself')
+                continue
+            if not (np.all(np.isfinite(point)) and np.isfinite(stamp)):
+                problems.append(f'neighbour {k}: non-finite point {point.tolist()} or stamp')
+                continue
+            if k not in self.slots:
+                self.slots[k] = len(self.slots)
+                self.stamp = np.append(self.stamp, -np.inf)
+                self.points = np.vstack([self.points, point])
+                self.last_distance = np.append(self.last_distance, np.inf)
+            j = self.slots[k]
+            if stamp >= self.stamp[j]:
+                self.stamp[j] = stamp
+                self.points[j] = point
+                self.last_distance[j] = float(norm(point - position)) + self.spread
+        return problems
+
+    def view(self, t: float, p_v: np.ndarray, s_a: float,
+             speed_bound: float) -> tuple[NeighbourSet, bool]:
+        """(NeighbourSet (K,), hold) at time t for the receiver's reference p_v (3,)."""
+        heard = np.isfinite(self.stamp)
+        nb, hold = neighbour_view(t, np.where(heard, self.stamp, 0.0), self.points, heard,
+                                  self.last_distance, p_v, self.radius, self.params.timeout,
+                                  self.params.policy, s_a, speed_bound)
+        return nb, bool(hold)

@@ -1,0 +1,180 @@
+"""One agent's navigation layer as the ROS node runs it, without ROS.
+
+:class:`AgentRuntime` keeps what ``derg_agent`` knows (its odometry, its goal or wand
+formation slot, its neighbours' packets) and validates every input. :func:`step_agents`
+runs Algorithm 1 for one or several runtimes in a single vectorised
+:func:`~derg_ros.governor.governor_step` (the one-process layout batches all agents).
+
+Safe actions: before the first odometry there is no v and nothing is published; odometry
+older than ``odom_timeout`` holds v (Delta = 0); a goal or wand pose that is not finite is
+refused and the last valid one kept; stale neighbour data holds v (see radio.py).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+import numpy as np
+
+from derg_ros.governor import Governor, governor_step
+from derg_ros.model import ATT, POS
+from derg_ros.navigation import NeighbourSet
+from derg_ros.radio import NeighbourTable, RadioParams, default_radius
+from derg_ros.teleop import formation_references
+from derg_ros.world import World, obstacle_clearance, wall_clearance
+
+HOLD_NONE, HOLD_ODOMETRY, HOLD_NEIGHBOURS, HOLD_STATE = 0, 1, 2, 3
+"""Hold reasons (codes of derg_msgs_py.codecs.HOLD_REASONS)."""
+
+
+@dataclass(frozen=True)
+class AgentSettings:
+    """What one agent needs besides its governor."""
+
+    agent_id: int
+    world: World
+    radio: RadioParams = RadioParams()
+    odom_timeout: float = 0.05
+    """Odometry older than this [s] holds v."""
+    offset: np.ndarray | None = None
+    """Formation offset from the wand [m; world] in teleop mode, (3,); None: goal mode."""
+    face_wand: bool = True
+
+
+class AgentRuntime:
+    """State of one agent's governor between ticks."""
+
+    def __init__(self, settings: AgentSettings, governor: Governor) -> None:
+        self.settings = settings
+        self.governor = governor
+        erg = governor.erg
+        radius = settings.radio.radius
+        if radius is None:
+            radius = default_radius(erg.agents.zeta, governor.vehicle.radius, erg.s_a)
+        spread = 0.0 if settings.radio.policy == 'decentralized' else erg.s_a
+        self.neighbours = NeighbourTable(settings.agent_id, settings.radio, radius, spread)
+        self.x: np.ndarray | None = None
+        """Last odometry state (12,)."""
+        self.odom_stamp = -np.inf
+        self.v: np.ndarray | None = None
+        """Applied reference [p^v, psi^v] (4,); None before the first odometry."""
+        self.r: np.ndarray | None = None
+        """Desired reference (4,); v itself until a goal arrives."""
+        self.hold_reason = HOLD_NONE
+        self.last_output = None
+
+    @property
+    def teleop(self) -> bool:
+        """True when the agent follows the wand."""
+        return self.settings.offset is not None
+
+    def on_odometry(self, x: np.ndarray, stamp: float) -> str | None:
+        """Store a measured state; returns a warning for a non-finite one (kept out)."""
+        if x.shape != (12,) or not np.all(np.isfinite(x)):
+            return f'agent {self.settings.agent_id}: odometry is not a finite 12-state'
+        if stamp < self.odom_stamp:
+            return None
+        self.x, self.odom_stamp = x, stamp
+        if self.v is None:           # first odometry: hold where the vehicle is
+            self.v = np.array([*x[POS], x[ATT][2]])
+            if self.r is None:
+                self.r = self.v.copy()
+        return None
+
+    def set_goal(self, r: np.ndarray) -> tuple[bool, str | None]:
+        """Accept a desired reference [p (m, world), psi]; (accepted, message to log).
+
+        A non-finite goal is refused (the last valid one is kept). A goal outside a wall or
+        inside an obstacle is accepted with a warning: the governor stops the agent at the
+        nearest admissible point (steady-state inadmissible reference).
+        """
+        aid = self.settings.agent_id
+        if r.shape != (4,) or not np.all(np.isfinite(r)):
+            return False, (f'agent {aid}: goal {np.asarray(r).tolist()} is not finite; '
+                           'kept the last valid goal')
+        self.r = np.asarray(r, dtype=float).copy()
+        return True, self.admissibility_warning(self.r[:3], 'goal')
+
+    def set_wand(self, wand: np.ndarray) -> tuple[bool, str | None]:
+        """Teleop: r = wand + offset, yaw towards the wand (section 8.4.1)."""
+        aid = self.settings.agent_id
+        if not self.teleop:
+            return False, None
+        if wand.shape != (3,) or not np.all(np.isfinite(wand)):
+            return False, (f'agent {aid}: wand pose {np.asarray(wand).tolist()} is not '
+                           'finite; kept the last valid one')
+        self.r = formation_references(wand, self.settings.offset[None],
+                                      self.settings.face_wand)[0]
+        return True, None
+
+    def admissibility_warning(self, p: np.ndarray, what: str) -> str | None:
+        """A message when p is outside a wall or inside an obstacle, else None."""
+        world, radius = self.settings.world, self.governor.vehicle.radius
+        aid = self.settings.agent_id
+        wc = wall_clearance(p, world, radius)
+        if wc.size and wc.min() < 0:
+            return (f'agent {aid}: {what} {p.tolist()} is outside wall {int(np.argmin(wc))} by '
+                    f'{-wc.min():.3f} m; the agent stops at the nearest admissible point')
+        oc = obstacle_clearance(p, world, radius)
+        if oc.size and oc.min() < 0:
+            return (f'agent {aid}: {what} {p.tolist()} is inside obstacle {int(np.argmin(oc))} '
+                    f'by {-oc.min():.3f} m; the agent stops at the nearest admissible point')
+        return None
+
+    def on_neighbours(self, ids: np.ndarray, stamps: np.ndarray,
+                      points: np.ndarray) -> list[str]:
+        """Store neighbour packets; returns messages for refused rows."""
+        position = self.x[POS] if self.x is not None else np.full(3, np.nan)
+        return self.neighbours.receive(ids, stamps, points, position)
+
+
+def step_agents(runtimes: Sequence[AgentRuntime], now: float) -> list[np.ndarray | None]:
+    """One governor step (Algorithm 1) for every runtime that has odometry, in one call.
+
+    All runtimes must share one :class:`Governor` and world. Returns each agent's new v
+    (None before its first odometry) and leaves each runtime's ``hold_reason`` and
+    ``last_output`` (the :class:`~derg_ros.governor.GovernorOutput` row) set.
+    """
+    active = [a for a in runtimes if a.v is not None]
+    if not active:
+        return [None] * len(runtimes)
+    gov = active[0].governor
+    world = active[0].settings.world
+    erg = gov.erg
+    x = np.stack([a.x for a in active])
+    v = np.stack([a.v for a in active])
+    r = np.stack([a.r for a in active])
+    hold = np.zeros(len(active), dtype=bool)
+    reasons = np.zeros(len(active), dtype=int)
+    neighbours = None
+    if gov.agent_constraints:
+        views = [a.neighbours.view(now, a.v[:3], erg.s_a, erg.reference_speed_max)
+                 for a in active]
+        k = max(1, max(len(nb.valid) for nb, _ in views))
+        points = np.zeros((len(active), k, 3))
+        valid = np.zeros((len(active), k), dtype=bool)
+        margin = np.zeros((len(active), k))
+        for i, (nb, held) in enumerate(views):
+            n = len(nb.valid)
+            points[i, :n], valid[i, :n] = nb.points, nb.valid
+            margin[i, :n] = nb.margin
+            if held:
+                hold[i], reasons[i] = True, HOLD_NEIGHBOURS
+        neighbours = NeighbourSet(points, valid, margin)
+    for i, a in enumerate(active):
+        if now - a.odom_stamp > a.settings.odom_timeout:
+            hold[i], reasons[i] = True, HOLD_ODOMETRY
+    out = governor_step(x, v, r, world, gov, neighbours, hold)
+    results: list[np.ndarray | None] = []
+    j = 0
+    for a in runtimes:
+        if a.v is None:
+            results.append(None)
+            continue
+        a.v = out.v[j]
+        a.hold_reason = int(reasons[j])
+        a.last_output = type(out)(*(field[j] for field in out))
+        results.append(a.v)
+        j += 1
+    return results

@@ -1,0 +1,170 @@
+"""Shared node plumbing: config paths, ERG parameters, the executor loop, polled streams."""
+
+from __future__ import annotations
+
+import sys
+from collections.abc import Callable
+from dataclasses import asdict
+from pathlib import Path
+from typing import Any
+
+import rclpy
+from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor
+from rclpy.exceptions import ParameterException
+from rclpy.executors import ExternalShutdownException
+from rclpy.node import Node
+
+from derg_ros.config import ConfigError, ErgParams, parse_erg
+
+PACKAGE = 'derg_ros'
+
+
+def config_dir() -> Path:
+    """The package's config directory: share/derg_ros/config when installed by colcon,
+    else the checkout's config/."""
+    try:
+        from ament_index_python.packages import get_package_share_directory
+        share = Path(get_package_share_directory(PACKAGE)) / 'config'
+        if share.is_dir():
+            return share
+    except (ImportError, LookupError, ValueError, OSError):
+        pass
+    return Path(__file__).resolve().parents[2] / 'config'
+
+
+def resolve_config(path: str) -> Path:
+    """A config path as given, or relative to :func:`config_dir`."""
+    p = Path(path)
+    if p.is_absolute() or p.exists():
+        return p
+    return config_dir() / p
+
+
+def describe(text: str, low: float | None = None, high: float | None = None,
+             integer: bool = False, read_only: bool = True) -> ParameterDescriptor:
+    """A parameter descriptor with a description and an optional range."""
+    d = ParameterDescriptor(description=text, read_only=read_only)
+    if low is not None:
+        if integer:
+            d.integer_range = [IntegerRange(from_value=int(low), to_value=int(high), step=1)]
+        else:
+            d.floating_point_range = [FloatingPointRange(from_value=float(low),
+                                                         to_value=float(high), step=0.0)]
+    return d
+
+
+ERG_PARAMETERS = {
+    'dsm': 'saturation DSM: trad_lyap (47) | opt_lyap (53) | opt_inv (55)',
+    'kappa_s': 'kappa_s of the saturation DSM',
+    'epsilon': 'epsilon of P (17), in (0, 1)',
+    'delta_alpha': 'Delta alpha of the LMI (50) [rad]',
+    'yaw_erg': 'govern yaw with (56)',
+    'kappa_s_yaw': 'kappa_{s,psi} [rad/s]',
+    'eta': 'smoothing radius of the attraction (27) [m]',
+    'eta_psi': 'yaw smoothing [rad]',
+    's_a': 'S_a, the maximum position error radius (38) [m]',
+    'dt': 'governor period [s]',
+    'reference_speed_max': 'cap on ||dp^v/dt|| [m/s] (the stale-data bound relies on it)',
+}
+TUNING_GROUPS = ('walls', 'obstacles', 'agents')
+TUNING_FIELDS = {'kappa': 'kappa of the DSM', 'zeta': 'influence margin zeta [m]',
+                 'delta': 'static safety margin delta [m]', 'alpha': 'circulation gain alpha'}
+
+
+def declare_erg_parameters(node: Node, erg: ErgParams) -> None:
+    """Declare ``erg.*`` parameters, defaulting to the scenario's values."""
+    values = asdict(erg)
+    for name, text in ERG_PARAMETERS.items():
+        node.declare_parameter(f'erg.{name}', values[name], describe(text))
+    for group in TUNING_GROUPS:
+        for name, text in TUNING_FIELDS.items():
+            node.declare_parameter(f'erg.{group}.{name}', float(values[group][name]),
+                                   describe(f'{group}: {text}'))
+
+
+def read_erg_parameters(node: Node) -> ErgParams:
+    """ErgParams from the ``erg.*`` parameters, validated by the core (ConfigError names
+    the field, e.g. ``erg.walls.delta``)."""
+    data: dict[str, Any] = {n: node.get_parameter(f'erg.{n}').value for n in ERG_PARAMETERS}
+    for group in TUNING_GROUPS:
+        data[group] = {n: node.get_parameter(f'erg.{group}.{n}').value for n in TUNING_FIELDS}
+    return parse_erg(data, 'erg')
+
+
+def spin(executor: Any) -> None:
+    """Spin until the context shuts down (Ctrl-C). rclpy 7.1's EventsExecutor.spin() does not
+    return on SIGINT, so it is spun in short slices that check the context."""
+    while rclpy.ok():
+        try:
+            executor.spin_once(timeout_sec=0.1)
+        except RuntimeError:
+            if rclpy.ok():    # a callback torn down by the shutdown itself is not an error
+                raise
+
+
+def run_node(make: Callable[[], Node], argv: list[str] | None = None) -> int:
+    """The Jazzy main pattern on rclpy's EventsExecutor; a refused start exits 2.
+
+    ``make`` builds the node and raises ConfigError, ValueError or ParameterException
+    with a message naming the field when the configuration is wrong.
+    """
+    from rclpy.experimental import EventsExecutor
+
+    rclpy.init(args=argv if argv is not None else sys.argv)
+    node = None
+    try:
+        try:
+            node = make()
+        except (ConfigError, ValueError, ParameterException) as exc:
+            print(f'[FATAL] refusing to start: {exc}', file=sys.stderr)
+            return 2
+        executor = EventsExecutor()
+        executor.add_node(node)
+        spin(executor)
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    finally:
+        if node is not None:
+            node.destroy_node()
+        rclpy.try_shutdown()
+    return 0
+
+
+class PolledStream:
+    """The newest message of a high-rate topic, taken when the consumer ticks.
+
+    The subscription belongs to a helper node that no executor spins, so a 500 Hz stream
+    costs no callback; :meth:`take` drains the reader (KEEP_LAST 1) and returns the newest
+    serialized message, or None when nothing new arrived. This is how rclpy's own
+    ``wait_for_message`` takes a message.
+    """
+
+    def __init__(self, tap: Node, msg_type: Any, topic: str, qos: Any) -> None:
+        self.sub = tap.create_subscription(msg_type, topic, _never, qos, raw=True)
+
+    def take(self) -> bytes | None:
+        """Newest serialized message since the last take, or None."""
+        newest = None
+        with self.sub.handle:
+            while True:
+                got = self.sub.handle.take_message(self.sub.msg_type, True)
+                if got is None:
+                    return newest
+                newest = got[0]
+
+
+    def take_all(self) -> list[tuple[bytes, int]]:
+        """Every message since the last take (up to the reader's depth), with its
+        receive time [ns]."""
+        out = []
+        with self.sub.handle:
+            while True:
+                got = self.sub.handle.take_message(self.sub.msg_type, True)
+                if got is None:
+                    return out
+                info = got[1] or {}
+                out.append((got[0], int(info.get('received_timestamp', 0))))
+
+
+def _never(_msg: Any) -> None:  # pragma: no cover - a polled stream has no callback
+    raise RuntimeError('a polled stream is never spun')

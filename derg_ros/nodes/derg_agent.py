@@ -1,0 +1,268 @@
+"""``derg_agent``: one agent's D-ERG at 500 Hz (Algorithm 1).
+
+``ros2 run derg_ros derg_agent --ros-args -p id:=3 [--params-file config/derg_agent.yaml]``
+
+Subscribes to ``/cf{id}/odom`` (polled each tick), ``/cf{id}/neighbours`` (radio_bridge),
+and ``/cf{id}/goal`` or, in teleop mode, ``/wand/pose``. Publishes ``/cf{id}/pv`` at
+``rate`` and ``/cf{id}/derg_diagnostics`` at ``diagnostics_rate``. Before the first
+odometry it publishes nothing and says it is waiting.
+"""
+
+from __future__ import annotations
+
+import math
+import sys
+
+import numpy as np
+from geometry_msgs.msg import PoseStamped
+from nav_msgs.msg import Odometry
+from rclpy.node import Node
+from rclpy.serialization import deserialize_message
+from std_msgs.msg import Float64MultiArray
+
+from derg_msgs_py import (
+    WAND_TOPIC,
+    body_frame,
+    diagnostics_topic,
+    goal_topic,
+    neighbours_topic,
+    odom_topic,
+    pv_topic,
+)
+from derg_msgs_py.codecs import (
+    HOLD_REASONS,
+    diagnostics_message,
+    neighbours_from_message,
+    odometry_codec,
+    pose_codec,
+    reference_from_pose,
+    reference_values,
+    state_from_odometry,
+    state_from_odometry_values,
+)
+from derg_msgs_py.qos import DIAGNOSTICS_QOS, GOAL_SUB_QOS, STATE_QOS, WAND_QOS
+from derg_ros.agent import AgentRuntime, AgentSettings, step_agents
+from derg_ros.config import ConfigError
+from derg_ros.governor import Governor
+from derg_ros.nodes.common import (
+    PolledStream,
+    declare_erg_parameters,
+    describe,
+    read_erg_parameters,
+    resolve_config,
+    run_node,
+)
+from derg_ros.radio import POLICIES, RadioParams
+from derg_ros.scenario import Scenario, load_scenario
+
+MODES = ('goal', 'teleop')
+
+
+def load_agent_scenario(node: Node) -> tuple[Scenario, int]:
+    """Declare ``id`` and ``scenario``, load the scenario and check the id is in it."""
+    node.declare_parameter('id', -1, describe('agent id i (namespace /cf{i})', 0, 10_000,
+                                              integer=True))
+    node.declare_parameter('scenario', 'scenarios/fig13.yaml',
+                           describe('scenario YAML (world, agents, radio, ERG defaults), '
+                                    'absolute or relative to share/derg_ros/config'))
+    agent_id = node.get_parameter('id').value
+    if agent_id < 0:
+        raise ConfigError("parameter 'id' is required: the agent id i >= 0 (-p id:=3)")
+    path = resolve_config(node.get_parameter('scenario').value)
+    scenario = load_scenario(path)
+    ids = [a.id for a in scenario.agents]
+    if agent_id not in ids:
+        raise ConfigError(f'id: agent {agent_id} is not in scenario {scenario.name} ({path}); '
+                          f'its agents are {ids}')
+    return scenario, agent_id
+
+
+class AgentNode(Node):
+    """One agent. With ``own_timer`` False a host (derg_swarm) drives :meth:`publish_tick`."""
+
+    def __init__(self, *, agent_id: int | None = None, scenario: Scenario | None = None,
+                 governor: Governor | None = None, own_timer: bool = True,
+                 tap: Node | None = None, parameter_overrides=None) -> None:
+        name = 'derg_agent' if agent_id is None else f'cf{agent_id}_derg_agent'
+        super().__init__(name, parameter_overrides=parameter_overrides or [])
+        if scenario is None or agent_id is None:
+            scenario, agent_id = load_agent_scenario(self)
+        self.agent_id = agent_id
+        spec = next(a for a in scenario.agents if a.id == agent_id)
+        self.declare_parameter('mode', 'teleop' if scenario.wand is not None else 'goal',
+                               describe('goal: follow /cf{i}/goal; teleop: follow /wand/pose'))
+        self.declare_parameter('offset', list(spec.offset) if spec.offset is not None
+                               else [0.0, 0.0, 0.0],
+                               describe('teleop formation offset from the wand [m; world]'))
+        self.declare_parameter('policy', scenario.radio.policy,
+                               describe('distributed (share p^v) | decentralized (share p)'))
+        self.declare_parameter('odom_timeout', 0.05,
+                               describe('odometry older than this holds p^v [s]', 0.001, 10.0))
+        self.declare_parameter('neighbour_timeout', scenario.radio.timeout,
+                               describe('silent neighbour in range: hold after [s]', 0.001,
+                                        10.0))
+        self.declare_parameter('rate', 1.0 / scenario.erg.dt,
+                               describe('governor rate [Hz]', 1.0, 5000.0))
+        self.declare_parameter('diagnostics_rate', 50.0,
+                               describe('diagnostics rate [Hz]', 0.1, 1000.0))
+        declare_erg_parameters(self, scenario.erg)
+        mode = self.get_parameter('mode').value
+        policy = self.get_parameter('policy').value
+        if mode not in MODES:
+            raise ConfigError(f'mode: expected one of {list(MODES)}, got {mode!r}')
+        if policy not in POLICIES:
+            raise ConfigError(f'policy: expected one of {list(POLICIES)}, got {policy!r}')
+        offset = np.array(self.get_parameter('offset').value, dtype=float)
+        if offset.shape != (3,) or not np.all(np.isfinite(offset)):
+            raise ConfigError(f'offset: expected 3 finite numbers, got {offset.tolist()}')
+        erg = read_erg_parameters(self)
+        rate = self.get_parameter('rate').value
+        if abs(1.0 / rate - erg.dt) > 1e-9:
+            raise ConfigError(f'rate: {rate} Hz does not match erg.dt = {erg.dt} s')
+        if governor is None:
+            governor = Governor(scenario.vehicle, scenario.gains, erg,
+                                agent_constraints=scenario.n_agents > 1,
+                                agents_are_cylinders=scenario.agents_are_cylinders)
+        radio = RadioParams(policy=policy, rate=scenario.radio.rate,
+                            radius=scenario.radio.radius,
+                            timeout=self.get_parameter('neighbour_timeout').value)
+        settings = AgentSettings(agent_id, scenario.world, radio,
+                                 self.get_parameter('odom_timeout').value,
+                                 offset if mode == 'teleop' else None, scenario.face_wand)
+        self.runtime = AgentRuntime(settings, governor)
+        self.odom_codec = odometry_codec(body_frame(agent_id))
+        self.pv_codec = pose_codec()
+        self._own_tap = None
+        if tap is None:     # never spun: the 500 Hz odometry is taken, not called back
+            tap = self._own_tap = Node(f'{name}_tap', use_global_arguments=False)
+        self.odom = PolledStream(tap, Odometry, odom_topic(agent_id), STATE_QOS)
+        self.pv_pub = self.create_publisher(PoseStamped, pv_topic(agent_id), STATE_QOS)
+        self.diag_pub = self.create_publisher(Float64MultiArray, diagnostics_topic(agent_id),
+                                              DIAGNOSTICS_QOS)
+        self.create_subscription(Float64MultiArray, neighbours_topic(agent_id),
+                                 self.on_neighbours, STATE_QOS)
+        if mode == 'teleop':
+            self.create_subscription(PoseStamped, WAND_TOPIC, self.on_wand, WAND_QOS)
+        else:
+            self.create_subscription(PoseStamped, goal_topic(agent_id), self.on_goal,
+                                     GOAL_SUB_QOS)
+        self.diag_every = max(1, round(rate / self.get_parameter('diagnostics_rate').value))
+        self.ticks = 0
+        self.last_hold = 0
+        self.waiting_logged = False
+        self.get_logger().info(
+            f'agent {agent_id}: {mode} mode, {policy} policy, {erg.dsm}, {rate:g} Hz; '
+            f'odometry on {odom_topic(agent_id)}')
+        if own_timer:
+            self.create_timer(erg.dt, self.tick)
+
+    def destroy_node(self) -> None:
+        """Destroy the helper node too."""
+        if self._own_tap is not None:
+            self._own_tap.destroy_node()
+        super().destroy_node()
+
+    # --- inputs ---------------------------------------------------------------------
+    def now_s(self) -> float:
+        """ROS time [s]."""
+        return self.get_clock().now().nanoseconds * 1e-9
+
+    def poll_odometry(self) -> None:
+        """Take the newest odometry (fast codec; rclpy's deserializer for other layouts)."""
+        data = self.odom.take()
+        if data is None:
+            return
+        try:
+            values, stamp = self.odom_codec.decode(data)
+            if values is not None:
+                x = state_from_odometry_values(values)
+            else:
+                x, stamp = state_from_odometry(deserialize_message(data, Odometry))
+        except ValueError as exc:
+            self.get_logger().warning(f'odometry refused: {exc}', throttle_duration_sec=1.0)
+            return
+        problem = self.runtime.on_odometry(x, stamp)
+        if problem:
+            self.get_logger().warning(problem, throttle_duration_sec=1.0)
+
+    def on_goal(self, msg: PoseStamped) -> None:
+        """A new desired reference r_i; refused with a warning when malformed."""
+        try:
+            r, _ = reference_from_pose(msg)
+        except ValueError as exc:
+            self.get_logger().warning(f'goal refused ({exc}); kept the last valid goal')
+            return
+        accepted, message = self.runtime.set_goal(r)
+        if message:
+            self.get_logger().warning(message)
+        if accepted:
+            self.get_logger().info(f'goal {np.round(r, 3).tolist()}')
+
+    def on_wand(self, msg: PoseStamped) -> None:
+        """Teleop: the formation slot follows the wand."""
+        try:
+            wand, _ = reference_from_pose(msg)
+        except ValueError as exc:
+            self.get_logger().warning(f'wand pose refused ({exc}); kept the last valid one',
+                                      throttle_duration_sec=1.0)
+            return
+        _, message = self.runtime.set_wand(wand[:3])
+        if message:
+            self.get_logger().warning(message, throttle_duration_sec=1.0)
+
+    def on_neighbours(self, msg: Float64MultiArray) -> None:
+        """Neighbour packets from the radio."""
+        try:
+            ids, stamps, points = neighbours_from_message(msg)
+        except ValueError as exc:
+            self.get_logger().warning(f'neighbour data refused: {exc}',
+                                      throttle_duration_sec=1.0)
+            return
+        for problem in self.runtime.on_neighbours(ids, stamps, points):
+            self.get_logger().warning(problem, throttle_duration_sec=1.0)
+
+    # --- the 500 Hz tick: read, govern, publish ---------------------------------------
+    def tick(self) -> None:
+        """Own-timer tick."""
+        self.poll_odometry()
+        now = self.now_s()
+        step_agents([self.runtime], now)
+        self.publish_tick(now)
+
+    def publish_tick(self, now: float) -> None:
+        """Publish p^v (and diagnostics); say so when waiting or holding."""
+        rt = self.runtime
+        if rt.v is None:
+            if not self.waiting_logged:
+                self.get_logger().info(f'waiting for odometry on {odom_topic(self.agent_id)}')
+                self.waiting_logged = True
+            return
+        self.pv_pub.publish(self.pv_codec.encode(reference_values(rt.v), now))
+        if rt.hold_reason != self.last_hold:
+            if rt.hold_reason:
+                self.get_logger().warning(
+                    f'holding p^v (Delta = 0): {HOLD_REASONS[rt.hold_reason]} '
+                    f'(odometry age {now - rt.odom_stamp:.3f} s)')
+            else:
+                self.get_logger().info('resumed')
+            self.last_hold = rt.hold_reason
+        self.ticks += 1
+        if self.ticks % self.diag_every == 0 and rt.last_output is not None:
+            out = rt.last_output
+            self.diag_pub.publish(diagnostics_message({
+                'delta': out.delta, 'delta_s': out.delta_s, 'delta_w': out.delta_w,
+                'delta_o': out.delta_o, 'delta_a': out.delta_a, 'delta_yaw': out.delta_yaw,
+                'rho_x': out.rho[0], 'rho_y': out.rho[1], 'rho_z': out.rho[2],
+                'rho_psi': out.rho[3], 'hold': rt.hold_reason,
+                'odom_age': now - rt.odom_stamp if math.isfinite(rt.odom_stamp) else math.inf,
+                'neighbours': int(np.sum(np.isfinite(rt.neighbours.stamp))),
+                'v_x': rt.v[0], 'v_y': rt.v[1], 'v_z': rt.v[2], 'v_psi': rt.v[3]}))
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Entry point of ``derg_agent``."""
+    return run_node(AgentNode, argv)
+
+
+if __name__ == '__main__':
+    sys.exit(main())

@@ -1,0 +1,135 @@
+"""``derg_goal``: send goals to agents.
+
+- ``derg_goal --id 3 --position 1.0 0.5 1.2 [--yaw-deg 90]``: one goal on ``/cf3/goal``;
+- ``derg_goal --formation formation.yaml``: a whole formation, a YAML list
+  ``goals: [{id: 1, position: [x, y, z], yaw_deg: 0}, ...]``;
+- ``derg_goal --play scenario.yaml``: the scenario's timed goals, t measured from start.
+
+Goals go out reliable and transient local, after the agent's subscription is matched.
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+import sys
+import time
+
+import numpy as np
+import rclpy
+from geometry_msgs.msg import PoseStamped
+from rclpy.node import Node
+from rclpy.utilities import remove_ros_args
+
+from derg_msgs_py import goal_topic
+from derg_msgs_py.codecs import pose_from_reference
+from derg_msgs_py.qos import GOAL_PUB_QOS
+from derg_ros.config import ConfigError, check_float, check_vector, load_yaml
+from derg_ros.nodes.common import resolve_config
+from derg_ros.scenario import load_scenario
+
+
+def parse_formation(path: str) -> list[tuple[int, np.ndarray]]:
+    """[(id, r (4,))] of a formation file; ConfigError names a bad field."""
+    data = load_yaml(resolve_config(path))
+    goals = data.get('goals') if isinstance(data, dict) else None
+    if not isinstance(goals, list) or not goals:
+        raise ConfigError(f'{path}: goals: expected a non-empty list of {{id, position}}')
+    out = []
+    for k, g in enumerate(goals):
+        where = f'goals[{k}]'
+        if not isinstance(g, dict) or 'id' not in g or 'position' not in g:
+            raise ConfigError(f'{where}: expected a mapping with id and position')
+        if isinstance(g['id'], bool) or not isinstance(g['id'], int) or g['id'] < 0:
+            raise ConfigError(f'{where}.id: expected a non-negative integer, got {g["id"]!r}')
+        yaw = math.radians(check_float(g.get('yaw_deg', 0.0), f'{where}.yaw_deg'))
+        out.append((g['id'], np.array([*check_vector(g['position'], f'{where}.position'),
+                                       yaw])))
+    return out
+
+
+class GoalSender(Node):
+    """Publishes goals to /cf{i}/goal."""
+
+    def __init__(self) -> None:
+        super().__init__('derg_goal')
+        self.pubs: dict[int, object] = {}
+
+    def publisher(self, agent_id: int):
+        """The goal publisher of one agent."""
+        if agent_id not in self.pubs:
+            self.pubs[agent_id] = self.create_publisher(PoseStamped, goal_topic(agent_id),
+                                                        GOAL_PUB_QOS)
+        return self.pubs[agent_id]
+
+    def wait_for_agents(self, ids: list[int], timeout: float) -> list[int]:
+        """Wait until every agent's goal subscription is matched; returns those missing."""
+        end = time.monotonic() + timeout
+        missing = list(ids)
+        while missing and time.monotonic() < end:
+            missing = [i for i in missing if self.publisher(i).get_subscription_count() == 0]
+            time.sleep(0.05)
+        return missing
+
+    def send(self, agent_id: int, r: np.ndarray) -> None:
+        """Publish one goal."""
+        now = self.get_clock().now().nanoseconds * 1e-9
+        self.publisher(agent_id).publish(pose_from_reference(r, now))
+        self.get_logger().info(f'/cf{agent_id}/goal <- {np.round(r, 3).tolist()}')
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Entry point of ``derg_goal``."""
+    argv = sys.argv if argv is None else argv
+    parser = argparse.ArgumentParser(prog='derg_goal', description=__doc__.splitlines()[0])
+    group = parser.add_mutually_exclusive_group(required=True)
+    group.add_argument('--id', type=int, help='agent id (with --position)')
+    group.add_argument('--formation', help='YAML file of goals')
+    group.add_argument('--play', help='scenario YAML whose timed goals are played')
+    parser.add_argument('--position', type=float, nargs=3, metavar=('X', 'Y', 'Z'))
+    parser.add_argument('--yaw-deg', type=float, default=0.0)
+    parser.add_argument('--wait', type=float, default=10.0, help='wait for agents [s]')
+    args = parser.parse_args(remove_ros_args(argv)[1:])
+    try:
+        if args.id is not None:
+            if args.position is None:
+                parser.error('--id needs --position X Y Z')
+            r = np.array([*args.position, math.radians(args.yaw_deg)])
+            if not np.all(np.isfinite(r)):
+                parser.error(f'goal {r.tolist()} is not finite')
+            schedule = [(0.0, args.id, r)]
+        elif args.formation:
+            schedule = [(0.0, i, r) for i, r in parse_formation(args.formation)]
+        else:
+            scenario = load_scenario(resolve_config(args.play))
+            schedule = sorted(((g.t, a.id, np.array([*g.position, g.yaw]))
+                               for a in scenario.agents for g in a.goals),
+                              key=lambda e: e[0])
+    except ConfigError as exc:
+        print(f'derg_goal: {exc}', file=sys.stderr)
+        return 2
+    rclpy.init(args=argv)
+    node = GoalSender()
+    try:
+        ids = sorted({i for _, i, _ in schedule})
+        missing = node.wait_for_agents(ids, args.wait)
+        if missing:
+            node.get_logger().warning(f'no agent listening on {[goal_topic(i) for i in missing]}'
+                                      f' after {args.wait:g} s; sending anyway')
+        start = time.monotonic()
+        for t, agent_id, r in schedule:
+            delay = t - (time.monotonic() - start)
+            if delay > 0:
+                time.sleep(delay)
+            node.send(agent_id, r)
+        time.sleep(0.5)          # let reliable delivery finish
+    except KeyboardInterrupt:
+        pass
+    finally:
+        node.destroy_node()
+        rclpy.try_shutdown()
+    return 0
+
+
+if __name__ == '__main__':
+    sys.exit(main())

@@ -1,0 +1,97 @@
+"""``derg_swarm``: every agent of a scenario in one process (the layout for small machines).
+
+``ros2 run derg_ros derg_swarm --ros-args -p scenario:=scenarios/fig13.yaml``
+
+One :class:`~derg_ros.nodes.derg_agent.AgentNode` per agent (its own name, topics and
+parameters, as in the one-process-per-agent layout), all on one EventsExecutor. A single
+500 Hz timer reads every agent's odometry, runs Algorithm 1 for all agents in one vectorised
+governor call (the same core function) and publishes every p^v.
+"""
+
+from __future__ import annotations
+
+import sys
+
+import rclpy
+from rclpy.executors import ExternalShutdownException
+from rclpy.node import Node
+from rclpy.parameter import Parameter
+
+from derg_ros.agent import step_agents
+from derg_ros.config import ConfigError
+from derg_ros.governor import Governor
+from derg_ros.nodes.common import describe, resolve_config, spin
+from derg_ros.nodes.derg_agent import AgentNode
+from derg_ros.scenario import load_scenario
+
+
+class SwarmHost(Node):
+    """Owns the agents and their shared 500 Hz tick."""
+
+    def __init__(self) -> None:
+        super().__init__('derg_swarm')
+        self.declare_parameter('scenario', 'scenarios/fig13.yaml', describe('scenario YAML'))
+        self.declare_parameter('policy', '', describe("distributed | decentralized (empty: "
+                                                      "the scenario's)"))
+        path = self.get_parameter('scenario').value
+        scenario = load_scenario(resolve_config(path))
+        policy = self.get_parameter('policy').value
+        overrides = [Parameter('scenario', value=path)]
+        if policy:
+            overrides.append(Parameter('policy', value=policy))
+        self.tap = Node('derg_swarm_tap', use_global_arguments=False)
+        governor = Governor(scenario.vehicle, scenario.gains, scenario.erg,
+                            agent_constraints=scenario.n_agents > 1,
+                            agents_are_cylinders=scenario.agents_are_cylinders)
+        self.agents = [AgentNode(agent_id=a.id, scenario=scenario, governor=governor,
+                                 own_timer=False, tap=self.tap, parameter_overrides=overrides)
+                       for a in scenario.agents]
+        self.runtimes = [a.runtime for a in self.agents]
+        self.create_timer(scenario.erg.dt, self.tick)
+        self.get_logger().info(f'{len(self.agents)} agents in one process')
+
+    def tick(self) -> None:
+        """Read every odometry, govern all agents at once, publish every p^v."""
+        for agent in self.agents:
+            agent.poll_odometry()
+        now = self.get_clock().now().nanoseconds * 1e-9
+        step_agents(self.runtimes, now)
+        for agent in self.agents:
+            agent.publish_tick(now)
+
+    def destroy_node(self) -> None:
+        """Destroy the agents and the helper node too."""
+        for agent in self.agents:
+            agent.destroy_node()
+        self.tap.destroy_node()
+        super().destroy_node()
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Entry point of ``derg_swarm``."""
+    from rclpy.experimental import EventsExecutor
+
+    rclpy.init(args=sys.argv if argv is None else argv)
+    host = None
+    try:
+        try:
+            host = SwarmHost()
+        except (ConfigError, ValueError) as exc:
+            print(f'[FATAL] refusing to start: {exc}', file=sys.stderr)
+            return 2
+        executor = EventsExecutor()
+        executor.add_node(host)
+        for agent in host.agents:
+            executor.add_node(agent)
+        spin(executor)
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    finally:
+        if host is not None:
+            host.destroy_node()
+        rclpy.try_shutdown()
+    return 0
+
+
+if __name__ == '__main__':
+    sys.exit(main())

@@ -1,0 +1,166 @@
+"""``radio_bridge``: the Crazyflie radio between agents: 100 Hz, range-limited, lossy.
+
+``ros2 run derg_ros radio_bridge --ros-args -p scenario:=scenarios/fig13.yaml
+[-p policy:=decentralized] [-p delay:=0.02] [-p jitter:=0.005] [-p loss:=0.1]``
+
+Each radio tick it takes (polls; no 500 Hz callback) the newest shared point of every agent,
+``/cf{k}/pv`` (distributed) or the position of ``/cf{k}/odom`` (decentralized), and the true
+positions from the odometry. A packet sent at tick t arrives at t + delay + U(0, jitter)
+unless lost (probability ``loss``); at delivery it reaches every agent within ``radius`` of
+the sender (true positions then), as rows (id, stamp, x, y, z) on ``/cf{i}/neighbours``.
+"""
+
+from __future__ import annotations
+
+import heapq
+import sys
+
+import numpy as np
+from geometry_msgs.msg import PoseStamped
+from nav_msgs.msg import Odometry
+from rclpy.node import Node
+from rclpy.serialization import deserialize_message
+from std_msgs.msg import Float64MultiArray
+
+from derg_msgs_py import body_frame, neighbours_topic, odom_topic, pv_topic
+from derg_msgs_py.codecs import (
+    neighbours_message,
+    odometry_codec,
+    pose_codec,
+    reference_from_pose,
+    state_from_odometry,
+)
+from derg_msgs_py.qos import STATE_QOS
+from derg_ros.config import ConfigError
+from derg_ros.nodes.common import PolledStream, describe, resolve_config, run_node
+from derg_ros.radio import POLICIES, default_radius
+from derg_ros.scenario import load_scenario
+
+
+class RadioBridge(Node):
+    """Forwards shared points between agents in range."""
+
+    def __init__(self) -> None:
+        super().__init__('radio_bridge')
+        self.declare_parameter('scenario', 'scenarios/fig13.yaml',
+                               describe('scenario YAML: agent ids, radio and ERG defaults'))
+        self.declare_parameter('policy', '', describe('distributed | decentralized '
+                                                      "(empty: the scenario's)"))
+        self.declare_parameter('rate', 0.0, describe("packet rate [Hz] (0: the scenario's)",
+                                                     0.0, 1000.0))
+        self.declare_parameter('delay', -1.0, describe("latency [s] (< 0: the scenario's)",
+                                                       -1.0, 10.0))
+        self.declare_parameter('jitter', 0.0, describe('extra uniform latency [s]', 0.0, 10.0))
+        self.declare_parameter('loss', -1.0, describe('packet loss probability (< 0: the '
+                                                      "scenario's)", -1.0, 0.999))
+        self.declare_parameter('radius', 0.0, describe('range [m] (0: zeta_a + 2R_a + 4S_a)',
+                                                       0.0, 1000.0))
+        self.declare_parameter('seed', 0, describe('loss and jitter seed', 0, 2**31 - 1,
+                                                   integer=True))
+        scenario = load_scenario(resolve_config(self.get_parameter('scenario').value))
+        radio, erg = scenario.radio, scenario.erg
+        value = self.get_parameter
+        self.policy = value('policy').value or radio.policy
+        if self.policy not in POLICIES:
+            raise ConfigError(f'policy: expected one of {list(POLICIES)}, got {self.policy!r}')
+        self.rate = value('rate').value or radio.rate
+        self.delay = value('delay').value if value('delay').value >= 0 else radio.delay
+        self.jitter = value('jitter').value
+        self.loss = value('loss').value if value('loss').value >= 0 else radio.loss
+        self.radius = value('radius').value or radio.radius or default_radius(
+            erg.agents.zeta, scenario.vehicle.radius, erg.s_a)
+        self.rng = np.random.default_rng(value('seed').value)
+        self.ids = [a.id for a in scenario.agents]
+        n = len(self.ids)
+        self.tap = Node('radio_bridge_tap', use_global_arguments=False)
+        self.odom_in = [PolledStream(self.tap, Odometry, odom_topic(i), STATE_QOS)
+                        for i in self.ids]
+        self.odom_codecs = [odometry_codec(body_frame(i)) for i in self.ids]
+        self.pv_in = ([PolledStream(self.tap, PoseStamped, pv_topic(i), STATE_QOS)
+                       for i in self.ids] if self.policy == 'distributed' else [])
+        self.pv_codec = pose_codec()
+        self.pubs = [self.create_publisher(Float64MultiArray, neighbours_topic(i), STATE_QOS)
+                     for i in self.ids]
+        self.position = np.full((n, 3), np.nan)     # true positions [m; world]
+        self.shared = np.full((n, 3), np.nan)       # newest shared points
+        self.shared_stamp = np.full(n, np.nan)
+        self.in_flight: list[tuple[float, int, int, float, tuple[float, ...]]] = []
+        self.sent = self.delivered = self.lost = 0
+        self.create_timer(1.0 / self.rate, self.tick)
+        self.get_logger().info(
+            f'{n} agents, {self.policy}, {self.rate:g} Hz, delay {self.delay:g} s, jitter '
+            f'{self.jitter:g} s, loss {self.loss:g}, radius {self.radius:.2f} m')
+
+    def read_streams(self) -> None:
+        """Newest odometry and p^v of every agent (one take each, at the radio rate)."""
+        for k, stream in enumerate(self.odom_in):
+            data = stream.take()
+            if data is None:
+                continue
+            values, stamp = self.odom_codecs[k].decode(data)
+            if values is None:
+                try:
+                    x, stamp = state_from_odometry(deserialize_message(data, Odometry))
+                except ValueError:
+                    continue
+                values = x
+            self.position[k] = values[:3]
+            if self.policy == 'decentralized':
+                self.shared[k], self.shared_stamp[k] = values[:3], stamp
+        for k, stream in enumerate(self.pv_in):
+            data = stream.take()
+            if data is None:
+                continue
+            values, stamp = self.pv_codec.decode(data)
+            if values is None:
+                try:
+                    v, stamp = reference_from_pose(deserialize_message(data, PoseStamped))
+                except ValueError:
+                    continue
+                values = v
+            self.shared[k], self.shared_stamp[k] = values[:3], stamp
+
+    def tick(self) -> None:
+        """Send this tick's packets, deliver those whose time has come."""
+        now = self.get_clock().now().nanoseconds * 1e-9
+        self.read_streams()
+        for k in range(len(self.ids)):
+            if not np.isfinite(self.shared_stamp[k]):
+                continue
+            arrive = now + self.delay + (self.rng.uniform(0.0, self.jitter) if self.jitter
+                                         else 0.0)
+            heapq.heappush(self.in_flight, (arrive, self.sent, k, float(self.shared_stamp[k]),
+                                            tuple(self.shared[k])))
+            self.sent += 1
+        rows: list[list[tuple]] = [[] for _ in self.ids]
+        while self.in_flight and self.in_flight[0][0] <= now + 1e-9:
+            _, _, k, stamp, point = heapq.heappop(self.in_flight)
+            gap = np.linalg.norm(self.position - self.position[k], axis=1)
+            for i in np.nonzero(gap <= self.radius)[0]:
+                if i == k:
+                    continue
+                if self.loss and self.rng.random() < self.loss:
+                    self.lost += 1
+                    continue
+                rows[i].append((self.ids[k], stamp, *point))
+                self.delivered += 1
+        for i, packet in enumerate(rows):
+            if packet:
+                data = np.array(packet)
+                self.pubs[i].publish(neighbours_message(data[:, 0], data[:, 1], data[:, 2:5]))
+
+    def destroy_node(self) -> None:
+        """Report the packet counts, then destroy the helper node."""
+        self.get_logger().info(f'packets: {self.sent} sent, {self.delivered} delivered, '
+                               f'{self.lost} lost')
+        self.tap.destroy_node()
+        super().destroy_node()
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Entry point of ``radio_bridge``."""
+    return run_node(RadioBridge, argv)
+
+
+if __name__ == '__main__':
+    sys.exit(main())

@@ -1,0 +1,211 @@
+"""``derg_run``: start a whole swarm graph for a scenario, record it, then summarise it.
+
+``derg_run SCENARIO --out DIR [--layout single|process] [--policy P] [--delay S]
+[--jitter S] [--loss P] [--duration S] [--domain-id N] [--no-plots]``
+
+No launch package is needed. The script sets ``ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST``
+and a fresh ``ROS_DOMAIN_ID``, then starts, as child processes in its own process group:
+``derg_recorder`` (MCAP), ``sim_world``, ``radio_bridge`` (swarms), the agents (one
+``derg_agent`` process each, or one ``derg_swarm`` process) and the goal player (``derg_goal
+--play``) or the scripted wand (``wand_teleop``). Ctrl-C reaches every child (same process
+group); each is then waited for, and killed by PID only if it does not exit. Afterwards it
+writes ``DIR/run.mcap``, ``DIR/summary.json``, ``DIR/trajectory.csv``, the figures of
+``derg_sim`` and ``DIR/graph.json`` (rates and the real-time factor), and ``DIR/logs/``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import random
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+from derg_ros.config import ConfigError
+from derg_ros.nodes.common import resolve_config
+from derg_ros.scenario import load_scenario
+
+LAYOUTS = ('single', 'process')
+STARTUP = 3.0
+"""Seconds given to the nodes to start and discover each other before the goals play."""
+
+
+def fresh_domain_id() -> int:
+    """A domain id in [1, 100] not shared with concurrent runs (by PID and time)."""
+    return random.Random(os.getpid() * 1_000_003 + time.time_ns()).randint(1, 100)
+
+
+def node_command(module: str, *params: str, args: tuple[str, ...] = ()) -> list[str]:
+    """``python -m derg_ros.nodes.<module> [args] --ros-args -p ...``."""
+    cmd = [sys.executable, '-m', f'derg_ros.nodes.{module}', *args]
+    if params:
+        cmd.append('--ros-args')
+        for p in params:
+            cmd += ['-p', p]
+    return cmd
+
+
+class Graph:
+    """Child processes of one run."""
+
+    def __init__(self, logs: Path, env: dict[str, str]) -> None:
+        self.logs = logs
+        self.env = env
+        self.children: list[tuple[str, subprocess.Popen, object]] = []
+
+    def start(self, name: str, cmd: list[str]) -> subprocess.Popen:
+        """Start one child with its output in logs/<name>.log."""
+        log = open(self.logs / f'{name}.log', 'w')  # noqa: SIM115
+        proc = subprocess.Popen(cmd, env=self.env, stdout=log, stderr=subprocess.STDOUT)
+        self.children.append((name, proc, log))
+        return proc
+
+    def failed(self) -> list[str]:
+        """Children that already exited with an error."""
+        return [n for n, p, _ in self.children if p.poll() not in (None, 0)]
+
+    def stop(self, grace: float = 8.0) -> dict[str, int]:
+        """SIGINT each child by PID, wait, then SIGTERM/SIGKILL the stragglers."""
+        for _, proc, _ in self.children:
+            if proc.poll() is None:
+                proc.send_signal(signal.SIGINT)
+        end = time.monotonic() + grace
+        for sig in (signal.SIGTERM, signal.SIGKILL):
+            for _, proc, _ in self.children:
+                try:
+                    proc.wait(timeout=max(0.1, end - time.monotonic()))
+                except subprocess.TimeoutExpired:
+                    proc.send_signal(sig)
+            end = time.monotonic() + 2.0
+        codes = {}
+        for name, proc, log in self.children:
+            proc.wait()
+            log.close()
+            codes[name] = proc.returncode
+        return codes
+
+
+def arrival_stats(path: str) -> dict[str, dict[str, float]]:
+    """Per topic, as the recorder received it: messages, rate [Hz] over its own span,
+    and the p50 / p99 / max gap between arrivals [ms]."""
+    import numpy as np
+
+    from derg_msgs_py.mcap_log import read_log
+
+    times: dict[str, list[int]] = {}
+    for topic, _, log_time, _ in read_log(path):
+        times.setdefault(topic, []).append(log_time)
+    out = {}
+    for topic, stamps in times.items():
+        t = np.sort(np.array(stamps)) * 1e-9
+        gaps = np.diff(t) * 1e3 if len(t) > 1 else np.zeros(1)
+        span = t[-1] - t[0]
+        out[topic] = {'messages': len(t), 'rate_hz': (len(t) - 1) / span if span > 0 else 0.0,
+                      'gap_p50_ms': float(np.percentile(gaps, 50)),
+                      'gap_p99_ms': float(np.percentile(gaps, 99)),
+                      'gap_max_ms': float(gaps.max())}
+    return out
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Entry point of ``derg_run``."""
+    parser = argparse.ArgumentParser(prog='derg_run', description=__doc__.splitlines()[0])
+    parser.add_argument('scenario', help='scenario YAML (path or relative to config/)')
+    parser.add_argument('--out', required=True)
+    parser.add_argument('--layout', choices=LAYOUTS, default='single')
+    parser.add_argument('--policy', choices=('distributed', 'decentralized'))
+    parser.add_argument('--delay', type=float, default=None, help='radio delay [s]')
+    parser.add_argument('--jitter', type=float, default=0.0, help='radio jitter [s]')
+    parser.add_argument('--loss', type=float, default=None, help='radio packet loss')
+    parser.add_argument('--duration', type=float, default=None,
+                        help='scenario seconds to run (default: the scenario duration)')
+    parser.add_argument('--domain-id', type=int, default=None)
+    parser.add_argument('--no-plots', action='store_true')
+    args = parser.parse_args(argv)
+    path = resolve_config(args.scenario)
+    try:
+        scenario = load_scenario(path, policy=args.policy)
+    except ConfigError as exc:
+        print(f'derg_run: {exc}', file=sys.stderr)
+        return 2
+    duration = args.duration or scenario.duration
+    out = Path(args.out)
+    logs = out / 'logs'
+    logs.mkdir(parents=True, exist_ok=True)
+    domain = args.domain_id if args.domain_id is not None else fresh_domain_id()
+    env = dict(os.environ, ROS_AUTOMATIC_DISCOVERY_RANGE='LOCALHOST',
+               ROS_DOMAIN_ID=str(domain), PYTHONUNBUFFERED='1')
+    graph = Graph(logs, env)
+    scen = f'scenario:={path.resolve()}'
+    mcap = out / 'run.mcap'
+    print(f'derg_run: {scenario.name}, {scenario.n_agents} agents, layout {args.layout}, '
+          f'ROS_DOMAIN_ID={domain}, {duration:g} s')
+    code = 0
+    try:
+        graph.start('recorder', node_command('recorder', scen, f'output:={mcap.resolve()}'))
+        graph.start('sim_world', node_command('sim_world', scen))
+        if scenario.n_agents > 1:
+            radio = [scen, f'policy:={scenario.radio.policy}', f'jitter:={args.jitter}']
+            if args.delay is not None:
+                radio.append(f'delay:={args.delay}')
+            if args.loss is not None:
+                radio.append(f'loss:={args.loss}')
+            graph.start('radio_bridge', node_command('radio_bridge', *radio))
+        policy = f'policy:={scenario.radio.policy}'
+        if args.layout == 'single':
+            graph.start('derg_swarm', node_command('derg_swarm', scen, policy))
+        else:
+            for a in scenario.agents:
+                graph.start(f'derg_agent_{a.id}', node_command('derg_agent', scen, policy,
+                                                               f'id:={a.id}'))
+        time.sleep(STARTUP)
+        if graph.failed():
+            raise RuntimeError(f'nodes failed to start: {graph.failed()} (see {logs})')
+        if scenario.wand is not None:
+            graph.start('wand_teleop', node_command(
+                'wand_teleop', args=('--scenario', str(path.resolve()), '--duration',
+                                     str(duration))))
+        else:
+            graph.start('derg_goal', node_command('derg_goal',
+                                                  args=('--play', str(path.resolve()))))
+        end = time.monotonic() + duration + 1.0
+        while time.monotonic() < end:
+            time.sleep(0.2)
+            if graph.failed():
+                raise RuntimeError(f'nodes died: {graph.failed()} (see {logs})')
+    except KeyboardInterrupt:
+        print('derg_run: interrupted; stopping the graph', file=sys.stderr)
+        code = 130
+    except RuntimeError as exc:
+        print(f'derg_run: {exc}', file=sys.stderr)
+        code = 1
+    finally:
+        codes = graph.stop()
+    print(f'derg_run: exit codes {codes}')
+    if not mcap.exists() or code == 1:
+        return code or 1
+    from derg_ros.cli import write_outputs
+    from derg_ros.nodes.log_summary import result_from_log
+
+    result, counts = result_from_log(str(mcap), scenario)
+    graph_info = {'layout': args.layout, 'domain_id': domain, 'exit_codes': codes,
+                  'messages': counts, 'arrival': arrival_stats(str(mcap))}
+    (out / 'graph.json').write_text(json.dumps(graph_info, indent=2))
+    summary = write_outputs(result, scenario, out, plots=not args.no_plots,
+                            extra={'source': 'ros_graph', 'layout': args.layout})
+    print(f"swarm: min pair distance {summary['min_pair_distance']}, collisions "
+          f"{summary['collisions']}, deadlocks {summary['deadlocks']}")
+    for agent in summary['agents']:
+        print(f"agent {agent['id']}: final error {agent['final_error']:.3f} m, peak speed "
+              f"{agent['peak_speed']:.2f} m/s, U in [{agent['u_min']:.2f}, "
+              f"{agent['u_max']:.2f}] V")
+    print(f'wrote {out}/summary.json, run.mcap and figures')
+    return code
+
+
+if __name__ == '__main__':
+    sys.exit(main())

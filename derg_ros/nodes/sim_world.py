@@ -1,0 +1,147 @@
+"""``sim_world``: N pre-stabilized Crazyflies in real time (PSC (12)-(15) + 12-state physics).
+
+``ros2 run derg_ros sim_world --ros-args -p scenario:=scenarios/fig13.yaml``
+
+Each 2 ms step takes the newest ``/cf{i}/pv`` of every agent (zero-order hold; an agent with
+no p^v yet hovers at its start), runs the core PSC and RK4 step for all agents at once, and
+publishes ``/cf{i}/odom`` (pose in world, twist in the body frame) and ``/sim_world/motors``.
+A late timer is caught up by up to ``max_catch_up`` steps, so simulated time keeps pace with
+the wall clock; what cannot be caught up is counted and reported as the real-time factor.
+"""
+
+from __future__ import annotations
+
+import sys
+import time
+
+import numpy as np
+from geometry_msgs.msg import PoseStamped
+from nav_msgs.msg import Odometry
+from rclpy.node import Node
+from rclpy.serialization import deserialize_message
+from std_msgs.msg import Float64MultiArray
+
+from derg_msgs_py import MOTORS_TOPIC, body_frame, odom_topic, pv_topic
+from derg_msgs_py.codecs import (
+    FixedLayoutCodec,
+    motors_message,
+    odometry_codec,
+    odometry_values,
+    pose_codec,
+    reference_from_pose,
+    reference_from_pose_values,
+)
+from derg_msgs_py.qos import STATE_QOS
+from derg_ros.control import Controller, pre_stabilizing_control
+from derg_ros.model import hover_state, rk4_step
+from derg_ros.nodes.common import PolledStream, describe, resolve_config, run_node
+from derg_ros.scenario import load_scenario
+
+
+class SimWorld(Node):
+    """The simulated swarm."""
+
+    def __init__(self) -> None:
+        super().__init__('sim_world')
+        self.declare_parameter('scenario', 'scenarios/fig13.yaml',
+                               describe('scenario YAML: vehicle and agents (start poses)'))
+        self.declare_parameter('rate', 500.0, describe('physics and odometry rate [Hz]', 1.0,
+                                                       5000.0))
+        self.declare_parameter('max_catch_up', 5, describe('steps run at most per late tick',
+                                                           1, 100, integer=True))
+        self.declare_parameter('publish_motors', True, describe('publish /sim_world/motors'))
+        scenario = load_scenario(resolve_config(self.get_parameter('scenario').value))
+        self.vehicle = scenario.vehicle
+        self.controller = Controller(scenario.vehicle, scenario.gains)
+        self.ids = [a.id for a in scenario.agents]
+        self.dt = 1.0 / self.get_parameter('rate').value
+        self.max_catch_up = self.get_parameter('max_catch_up').value
+        self.v = scenario.initial_references()                  # (N, 4) zero-order hold
+        self.x = hover_state(self.v[:, :3], self.v[:, 3])       # (N, 12)
+        self.tap = Node('sim_world_tap', use_global_arguments=False)
+        self.pv_in = [PolledStream(self.tap, PoseStamped, pv_topic(i), STATE_QOS)
+                      for i in self.ids]
+        self.pv_codec = pose_codec()
+        self.odom_pub = [self.create_publisher(Odometry, odom_topic(i), STATE_QOS)
+                         for i in self.ids]
+        self.odom_codec = [odometry_codec(body_frame(i)) for i in self.ids]
+        self.motors_pub = None
+        if self.get_parameter('publish_motors').value:
+            self.motors_pub = self.create_publisher(Float64MultiArray, MOTORS_TOPIC, STATE_QOS)
+            template = motors_message(np.zeros((len(self.ids), 4)))
+            self.motors_codec = FixedLayoutCodec(
+                template, [f'data[{k}]' for k in range(4 * len(self.ids))], strings=0)
+        self.steps = 0
+        self.skipped = 0
+        self.t0 = None
+        self.wall0 = None
+        self.create_timer(self.dt, self.tick)
+        self.get_logger().info(f'{len(self.ids)} agents {self.ids} at {1 / self.dt:g} Hz')
+
+    def read_references(self) -> None:
+        """Zero-order hold of the newest p^v of each agent; malformed ones are refused."""
+        for k, stream in enumerate(self.pv_in):
+            data = stream.take()
+            if data is None:
+                continue
+            try:
+                values, _ = self.pv_codec.decode(data)
+                if values is not None:
+                    v = reference_from_pose_values(values)
+                else:
+                    v, _ = reference_from_pose(deserialize_message(data, PoseStamped))
+            except ValueError as exc:
+                self.get_logger().warning(f'cf{self.ids[k]} p^v refused ({exc}); holding the '
+                                          'last one', throttle_duration_sec=1.0)
+                continue
+            self.v[k] = v
+
+    def step(self) -> np.ndarray:
+        """One PSC + RK4 step of every agent; returns the commanded voltages (N, 4)."""
+        u = pre_stabilizing_control(self.x, self.v, self.controller).voltages
+        self.x = rk4_step(self.x, u, self.dt, self.vehicle, self.controller.mixer)
+        self.steps += 1
+        return u
+
+    def tick(self) -> None:
+        """Read p^v, step the physics as far as the wall clock asks, publish."""
+        now_ns = self.get_clock().now().nanoseconds
+        if self.t0 is None:
+            self.t0, self.wall0 = now_ns * 1e-9, time.perf_counter()
+        due = int((now_ns * 1e-9 - self.t0) / self.dt) + 1 - self.steps
+        if due <= 0:
+            return
+        self.read_references()
+        if due > self.max_catch_up:
+            self.skipped += due - self.max_catch_up
+            self.t0 += (due - self.max_catch_up) * self.dt   # simulated time falls behind
+            due = self.max_catch_up
+        for _ in range(due):
+            u = self.step()
+        t = self.t0 + self.steps * self.dt
+        for k, pub in enumerate(self.odom_pub):
+            pub.publish(self.odom_codec[k].encode(odometry_values(self.x[k]), t))
+        if self.motors_pub is not None:
+            self.motors_pub.publish(self.motors_codec.encode(u.ravel(), None))
+
+    def real_time_factor(self) -> float:
+        """Simulated time over wall time since the first tick."""
+        if self.wall0 is None:
+            return float('nan')
+        return self.steps * self.dt / max(time.perf_counter() - self.wall0, 1e-9)
+
+    def destroy_node(self) -> None:
+        """Report the real-time factor, then destroy the helper node too."""
+        self.get_logger().info(f'{self.steps} steps, {self.skipped} skipped, real-time factor '
+                               f'{self.real_time_factor():.3f}')
+        self.tap.destroy_node()
+        super().destroy_node()
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Entry point of ``sim_world``."""
+    return run_node(SimWorld, argv)
+
+
+if __name__ == '__main__':
+    sys.exit(main())
