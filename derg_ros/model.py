@@ -136,8 +136,15 @@ def state_derivative(x: np.ndarray, voltages: np.ndarray, vehicle: VehicleParams
     # J omega_dot = -omega x J omega + tau.
     j = vehicle.inertia
     jw = omega * j
-    dx[..., OMEGA] = (u[..., 1:] - np.cross(omega, jw)) / j
+    dx[..., OMEGA] = (u[..., 1:] - cross(omega, jw)) / j
     return dx
+
+
+def cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """a x b over the last axis (..., 3); numpy's np.cross costs ~10x more on small arrays."""
+    a0, a1, a2 = a[..., 0], a[..., 1], a[..., 2]
+    b0, b1, b2 = b[..., 0], b[..., 1], b[..., 2]
+    return np.stack([a1 * b2 - a2 * b1, a2 * b0 - a0 * b2, a0 * b1 - a1 * b0], axis=-1)
 
 
 def rk4_step(x: np.ndarray, voltages: np.ndarray, dt: float, vehicle: VehicleParams,

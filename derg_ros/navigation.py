@@ -16,6 +16,7 @@ from typing import NamedTuple
 import numpy as np
 
 from derg_ros.config import ConstraintTuning
+from derg_ros.model import cross
 from derg_ros.world import World, obstacle_offset
 
 CIRCULATION_AXIS = np.array([1.0, 1.0, 1.0]) / np.sqrt(3.0)
@@ -73,7 +74,7 @@ def circulation_direction(normal: np.ndarray, cylinder: np.ndarray | bool) -> np
     w = (1, 1, 1) / sqrt(3). Zero where w is parallel to n.
     """
     planar = np.stack([-normal[..., 1], normal[..., 0], np.zeros_like(normal[..., 0])], -1)
-    spatial, _ = _unit(np.cross(CIRCULATION_AXIS, normal))
+    spatial, _ = _unit(cross(np.broadcast_to(CIRCULATION_AXIS, normal.shape), normal))
     return np.where(np.asarray(cylinder)[..., None], planar, spatial)
 
 

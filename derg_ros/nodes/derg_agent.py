@@ -40,7 +40,13 @@ from derg_msgs_py.codecs import (
     state_from_odometry,
     state_from_odometry_values,
 )
-from derg_msgs_py.qos import DIAGNOSTICS_QOS, GOAL_SUB_QOS, STATE_QOS, WAND_QOS
+from derg_msgs_py.qos import (
+    DIAGNOSTICS_QOS,
+    GOAL_LATCHED_SUB_QOS,
+    GOAL_SUB_QOS,
+    STATE_QOS,
+    WAND_QOS,
+)
 from derg_ros.agent import AgentRuntime, AgentSettings, step_agents
 from derg_ros.config import ConfigError
 from derg_ros.governor import Governor
@@ -144,8 +150,8 @@ class AgentNode(Node):
         if mode == 'teleop':
             self.create_subscription(PoseStamped, WAND_TOPIC, self.on_wand, WAND_QOS)
         else:
-            self.create_subscription(PoseStamped, goal_topic(agent_id), self.on_goal,
-                                     GOAL_SUB_QOS)
+            for qos in (GOAL_SUB_QOS, GOAL_LATCHED_SUB_QOS):
+                self.create_subscription(PoseStamped, goal_topic(agent_id), self.on_goal, qos)
         self.diag_every = max(1, round(rate / self.get_parameter('diagnostics_rate').value))
         self.ticks = 0
         self.last_hold = 0
@@ -192,6 +198,8 @@ class AgentNode(Node):
         except ValueError as exc:
             self.get_logger().warning(f'goal refused ({exc}); kept the last valid goal')
             return
+        if self.runtime.r is not None and np.array_equal(r, self.runtime.r):
+            return                      # the same goal, heard on both goal subscriptions
         accepted, message = self.runtime.set_goal(r)
         if message:
             self.get_logger().warning(message)

@@ -40,8 +40,8 @@ from derg_ros.scenario import load_scenario
 class RadioBridge(Node):
     """Forwards shared points between agents in range."""
 
-    def __init__(self) -> None:
-        super().__init__('radio_bridge')
+    def __init__(self, parameter_overrides: list | None = None) -> None:
+        super().__init__('radio_bridge', parameter_overrides=parameter_overrides or [])
         self.declare_parameter('scenario', 'scenarios/fig13.yaml',
                                describe('scenario YAML: agent ids, radio and ERG defaults'))
         self.declare_parameter('policy', '', describe('distributed | decentralized '

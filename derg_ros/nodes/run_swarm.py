@@ -68,6 +68,18 @@ class Graph:
         """Children that already exited with an error."""
         return [n for n, p, _ in self.children if p.poll() not in (None, 0)]
 
+    def cpu_seconds(self) -> dict[str, float]:
+        """CPU time [s] (user + system) each running child has used (Linux /proc)."""
+        out = {}
+        tick = os.sysconf('SC_CLK_TCK') if hasattr(os, 'sysconf') else 100
+        for name, proc, _ in self.children:
+            try:
+                fields = Path(f'/proc/{proc.pid}/stat').read_text().rsplit(')', 1)[1].split()
+                out[name] = (int(fields[11]) + int(fields[12])) / tick
+            except (OSError, IndexError, ValueError):
+                continue
+        return out
+
     def stop(self, grace: float = 8.0) -> dict[str, int]:
         """SIGINT each child by PID, wait, then SIGTERM/SIGKILL the stragglers."""
         for _, proc, _ in self.children:
@@ -173,6 +185,7 @@ def main(argv: list[str] | None = None) -> int:
             graph.start('derg_goal', node_command('derg_goal',
                                                   args=('--play', str(path.resolve()))))
         end = time.monotonic() + duration + 1.0
+        cpu0, wall0 = graph.cpu_seconds(), time.monotonic()
         while time.monotonic() < end:
             time.sleep(0.2)
             if graph.failed():
@@ -184,6 +197,12 @@ def main(argv: list[str] | None = None) -> int:
         print(f'derg_run: {exc}', file=sys.stderr)
         code = 1
     finally:
+        try:
+            cpu1 = graph.cpu_seconds()
+            busy = {n: (cpu1[n] - cpu0.get(n, 0.0)) / (time.monotonic() - wall0)
+                    for n in cpu1 if n in cpu0}
+        except NameError:
+            busy = {}
         codes = graph.stop()
     print(f'derg_run: exit codes {codes}')
     if not mcap.exists() or code == 1:
@@ -193,6 +212,7 @@ def main(argv: list[str] | None = None) -> int:
 
     result, counts = result_from_log(str(mcap), scenario)
     graph_info = {'layout': args.layout, 'domain_id': domain, 'exit_codes': codes,
+                  'cpu_share': busy, 'cpu_total': sum(busy.values()),
                   'messages': counts, 'arrival': arrival_stats(str(mcap))}
     (out / 'graph.json').write_text(json.dumps(graph_info, indent=2))
     summary = write_outputs(result, scenario, out, plots=not args.no_plots,

@@ -41,8 +41,8 @@ from derg_ros.scenario import load_scenario
 class SimWorld(Node):
     """The simulated swarm."""
 
-    def __init__(self) -> None:
-        super().__init__('sim_world')
+    def __init__(self, parameter_overrides: list | None = None) -> None:
+        super().__init__('sim_world', parameter_overrides=parameter_overrides or [])
         self.declare_parameter('scenario', 'scenarios/fig13.yaml',
                                describe('scenario YAML: vehicle and agents (start poses)'))
         self.declare_parameter('rate', 500.0, describe('physics and odometry rate [Hz]', 1.0,

@@ -1,0 +1,131 @@
+"""derg_msgs_py codecs: round trips, REP 105 frames, the fast CDR path against rclpy's."""
+
+import math
+
+import numpy as np
+import pytest
+from geometry_msgs.msg import PoseStamped
+from hypothesis import given, settings
+from hypothesis import strategies as st
+from nav_msgs.msg import Odometry
+from rclpy.serialization import deserialize_message, serialize_message
+
+from derg_msgs_py import body_frame, odom_topic, pv_topic
+from derg_msgs_py.codecs import (
+    DIAGNOSTIC_FIELDS,
+    diagnostics_from_message,
+    diagnostics_message,
+    euler_from_quaternion,
+    motors_message,
+    neighbours_from_message,
+    neighbours_message,
+    odometry_codec,
+    odometry_from_state,
+    odometry_values,
+    pose_codec,
+    pose_from_reference,
+    quaternion_from_euler,
+    reference_from_pose,
+    reference_from_pose_values,
+    reference_values,
+    state_from_odometry,
+    state_from_odometry_values,
+)
+from derg_ros.model import rotation_matrix
+
+pytestmark = pytest.mark.unit
+finite = st.floats(-5.0, 5.0)
+angle = st.floats(-1.2, 1.2)
+
+
+def test_topic_names():
+    assert odom_topic(3) == '/cf3/odom' and pv_topic(0) == '/cf0/pv'
+    assert body_frame(12) == 'cf12'
+    with pytest.raises(ValueError):
+        odom_topic(-1)
+
+
+@settings(max_examples=50, deadline=None)
+@given(st.lists(finite, min_size=3, max_size=3), angle, angle, st.floats(-3.1, 3.1),
+       st.lists(finite, min_size=6, max_size=6), st.floats(0.0, 1e6))
+def test_odometry_round_trip_typed_and_fast(p, roll, pitch, yaw, rates, t):
+    x = np.array([*p, roll, pitch, yaw, *rates])
+    msg = odometry_from_state(x, t, 'cf2')
+    back, stamp = state_from_odometry(msg)
+    np.testing.assert_allclose(back, x, atol=1e-9)
+    assert stamp == pytest.approx(t, abs=1e-6)
+    codec = odometry_codec('cf2')
+    # fast encode -> rclpy deserialize, and rclpy serialize -> fast decode
+    typed = deserialize_message(codec.encode(odometry_values(x), t), Odometry)
+    np.testing.assert_allclose(state_from_odometry(typed)[0], x, atol=1e-9)
+    values, stamp = codec.decode(serialize_message(msg))
+    np.testing.assert_allclose(state_from_odometry_values(values), x, atol=1e-9)
+    assert stamp == pytest.approx(t, abs=1e-6)
+
+
+def test_odometry_twist_is_in_the_body_frame():
+    x = np.zeros(12)
+    x[5] = math.pi / 2             # yawed 90 deg
+    x[6] = 1.0                     # flying along world x
+    msg = odometry_from_state(x, 0.0, 'cf1')
+    assert msg.header.frame_id == 'world' and msg.child_frame_id == 'cf1'
+    lin = msg.twist.twist.linear
+    np.testing.assert_allclose([lin.x, lin.y, lin.z], [0.0, -1.0, 0.0], atol=1e-12)
+
+
+@settings(max_examples=50, deadline=None)
+@given(angle, angle, st.floats(-3.1, 3.1))
+def test_quaternion_matches_the_model_rotation(roll, pitch, yaw):
+    qx, qy, qz, qw = quaternion_from_euler(roll, pitch, yaw)
+    r = np.array([[1 - 2 * (qy * qy + qz * qz), 2 * (qx * qy - qz * qw), 2 * (qx * qz + qy * qw)],
+                  [2 * (qx * qy + qz * qw), 1 - 2 * (qx * qx + qz * qz), 2 * (qy * qz - qx * qw)],
+                  [2 * (qx * qz - qy * qw), 2 * (qy * qz + qx * qw), 1 - 2 * (qx * qx + qy * qy)]])
+    np.testing.assert_allclose(r, rotation_matrix(np.array([roll, pitch, yaw])), atol=1e-12)
+    np.testing.assert_allclose(euler_from_quaternion(qx, qy, qz, qw), [roll, pitch, yaw],
+                               atol=1e-9)
+
+
+def test_pose_round_trip_and_refusals():
+    v = np.array([1.0, -2.0, 0.5, 2.0])
+    msg = pose_from_reference(v, 3.25)
+    back, t = reference_from_pose(msg)
+    np.testing.assert_allclose(back, v, atol=1e-12)
+    assert t == pytest.approx(3.25)
+    codec = pose_codec()
+    values, t = codec.decode(codec.encode(reference_values(v), 3.25))
+    np.testing.assert_allclose(reference_from_pose_values(values), v, atol=1e-12)
+    other = pose_from_reference(v, 0.0, frame='map')
+    assert codec.decode(serialize_message(other)) == (None, None)   # falls back to rclpy
+    with pytest.raises(ValueError, match="frame_id 'map'"):
+        reference_from_pose(other)
+    bad = pose_from_reference(np.array([np.nan, 0.0, 1.0, 0.0]), 0.0)
+    with pytest.raises(ValueError, match='not finite'):
+        reference_from_pose(bad)
+    zero = PoseStamped()
+    zero.header.frame_id = 'world'
+    zero.pose.orientation.w = 0.0
+    with pytest.raises(ValueError, match='not a rotation'):
+        reference_from_pose(zero)
+
+
+def test_neighbour_container_round_trip_and_refusal():
+    msg = neighbours_message(np.array([2, 7]), np.array([1.5, 1.49]),
+                             np.array([[0.0, 1, 2], [3, 4, 5.0]]))
+    assert [d.label for d in msg.layout.dim] == ['neighbour', 'field']
+    ids, stamps, points = neighbours_from_message(
+        deserialize_message(serialize_message(msg), type(msg)))
+    assert ids.tolist() == [2, 7]
+    np.testing.assert_allclose(stamps, [1.5, 1.49])
+    np.testing.assert_allclose(points, [[0, 1, 2], [3, 4, 5]])
+    msg.data = [1.0, 2.0, 3.0]
+    with pytest.raises(ValueError, match='rows of'):
+        neighbours_from_message(msg)
+
+
+def test_diagnostics_and_motors():
+    values = {k: float(j) for j, k in enumerate(DIAGNOSTIC_FIELDS)}
+    values['delta_w'] = math.inf
+    back = diagnostics_from_message(diagnostics_message(values))
+    assert back == values
+    m = motors_message(np.arange(8.0).reshape(2, 4))
+    assert [d.size for d in m.layout.dim] == [2, 4]

@@ -1,0 +1,61 @@
+"""End to end through the real ROS graph (derg_run): 3 agents for 14 s, both layouts."""
+
+import json
+import os
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+from conftest import ROOT, SCENARIOS
+
+pytestmark = [pytest.mark.ros, pytest.mark.integration, pytest.mark.slow]
+
+
+@pytest.mark.parametrize('layout,domain', [('single', 92), ('process', 93)])
+def test_three_agents_through_the_graph(tmp_path, layout, domain):
+    out = tmp_path / layout
+    env = dict(os.environ, ROS_AUTOMATIC_DISCOVERY_RANGE='LOCALHOST')
+    proc = subprocess.run(
+        [sys.executable, '-m', 'derg_ros.nodes.run_swarm', str(SCENARIOS / 'swarm3.yaml'),
+         '--out', str(out), '--layout', layout, '--domain-id', str(domain), '--no-plots'],
+        cwd=ROOT, env=env, capture_output=True, text=True, timeout=240)
+    assert proc.returncode == 0, proc.stdout + proc.stderr
+    summary = json.loads((out / 'summary.json').read_text())
+    graph = json.loads((out / 'graph.json').read_text())
+    assert all(code == 0 for code in graph['exit_codes'].values()), graph['exit_codes']
+    assert summary['collisions'] == 0 and summary['source'] == 'ros_graph'
+    assert summary['min_pair_distance'] >= 0.16
+    for agent in summary['agents']:
+        assert agent['final_error'] < 0.1, agent
+        assert agent['min_wall_clearance'] >= 0.0
+        assert not agent['unstable']
+        rate = graph['arrival'][f"/cf{agent['id']}/pv"]['rate_hz']
+        assert rate >= 0.95 * 500.0, (agent['id'], rate)
+    assert (out / 'run.mcap').stat().st_size > 0
+
+
+def test_the_log_opens_with_the_standard_mcap_ros2_decoder(tmp_path):
+    """A recorded log decodes with mcap_ros2 (what Foxglove-style tools use), schemas and
+    all; the fast codecs read the same values."""
+    from mcap.reader import make_reader
+    from mcap_ros2.decoder import DecoderFactory
+    from rclpy.serialization import serialize_message
+
+    from derg_msgs_py.codecs import odometry_from_state
+    from derg_msgs_py.mcap_log import McapLog
+
+    path = tmp_path / 'x.mcap'
+    x = np.array([1.0, 2, 3, 0.1, 0.2, 0.3, 0.5, 0, 0, 0, 0, 0])
+    with path.open('wb') as fh:
+        log = McapLog(fh)
+        ch = log.channel('/cf1/odom', 'nav_msgs/msg/Odometry')
+        log.write(ch, 1_000, serialize_message(odometry_from_state(x, 1.0, 'cf1')))
+        log.close()
+    with path.open('rb') as fh:
+        reader = make_reader(fh, decoder_factories=[DecoderFactory()])
+        msgs = list(reader.iter_decoded_messages())
+    assert len(msgs) == 1
+    decoded = msgs[0].decoded_message
+    assert decoded.child_frame_id == 'cf1'
+    assert decoded.pose.pose.position.y == pytest.approx(2.0)

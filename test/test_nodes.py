@@ -1,0 +1,233 @@
+"""In-process rclpy tests of the nodes' logic: derg_agent, radio_bridge, sim_world."""
+
+import math
+import os
+import subprocess
+import sys
+import time
+
+import numpy as np
+import pytest
+import rclpy
+from conftest import ROOT, SCENARIOS
+from geometry_msgs.msg import PoseStamped
+from rclpy.parameter import Parameter
+
+from derg_msgs_py import pv_topic
+from derg_msgs_py.codecs import (
+    DIAGNOSTIC_FIELDS,
+    neighbours_from_message,
+    pose_from_reference,
+)
+from derg_msgs_py.qos import STATE_QOS
+from derg_ros.model import hover_state
+
+pytestmark = [pytest.mark.ros, pytest.mark.integration]
+
+
+@pytest.fixture
+def ros():
+    rclpy.init()
+    yield
+    rclpy.try_shutdown()
+
+
+class Capture:
+    """Stands in for a publisher: keeps what would have been published."""
+
+    def __init__(self):
+        self.sent = []
+
+    def publish(self, msg):
+        self.sent.append(msg)
+
+
+def make_agent(scenario='fig12', agent_id=1, **params):
+    from derg_ros.nodes.derg_agent import AgentNode
+    overrides = [Parameter('id', value=agent_id),
+                 Parameter('scenario', value=str(SCENARIOS / f'{scenario}.yaml'))]
+    overrides += [Parameter(k, value=v) for k, v in params.items()]
+    node = AgentNode(parameter_overrides=overrides)
+    node.pv_pub, node.diag_pub = Capture(), Capture()
+    return node
+
+
+def feed_odometry(node, x, stamp):
+    assert node.runtime.on_odometry(x, stamp) is None
+
+
+def test_agent_waits_for_odometry_then_follows_goals(ros):
+    from derg_ros.agent import step_agents as step
+    node = make_agent()
+    try:
+        node.tick()
+        assert node.pv_pub.sent == [] and node.waiting_logged      # nothing before odometry
+        start = np.array([-3.2, 1.0, 1.0])
+        now = node.now_s()
+        feed_odometry(node, hover_state(start), now)
+        node.publish_tick(now)          # first tick after odometry: hold where it is
+        step([node.runtime], now)
+        node.publish_tick(now)
+        assert len(node.pv_pub.sent) >= 1
+        np.testing.assert_allclose(node.runtime.v[:3], start, atol=0.01)  # wall repulsion only
+        node.on_goal(pose_from_reference(np.array([-4.3, -0.25, 1.0, 0.0]), now))
+        for k in range(50):
+            t = now + 0.002 * (k + 1)
+            feed_odometry(node, hover_state(start), t)
+            step([node.runtime], t)
+        assert node.runtime.v[1] < start[1] - 0.05       # moving towards the goal
+        goal = node.runtime.r.copy()
+        node.on_goal(pose_from_reference(np.array([np.nan, 0.0, 1.0, 0.0]), now))
+        np.testing.assert_array_equal(node.runtime.r, goal)   # NaN refused, last goal kept
+        node.on_goal(pose_from_reference(np.array([0.0, 0.0, 1.0, 0.0]), now, frame='map'))
+        np.testing.assert_array_equal(node.runtime.r, goal)   # other frame refused
+        accepted, warning = node.runtime.set_goal(np.array([9.0, 0.0, 1.0, 0.0]))
+        assert accepted and 'outside wall' in warning           # inadmissible: warned
+    finally:
+        node.destroy_node()
+
+
+def test_agent_holds_on_stale_odometry_and_says_so(ros):
+    from derg_ros.agent import HOLD_ODOMETRY, step_agents
+    node = make_agent()
+    try:
+        start = np.array([-3.2, 1.0, 1.0])
+        feed_odometry(node, hover_state(start), 10.0)
+        node.runtime.set_goal(np.array([-4.3, -0.25, 1.0, 0.0]))
+        first_hold = None
+        for k in range(40):                         # no new odometry after t = 10 s
+            t = 10.0 + 0.002 * (k + 1)
+            step_agents([node.runtime], t)
+            if node.runtime.hold_reason == HOLD_ODOMETRY and first_hold is None:
+                first_hold, held = t, node.runtime.v.copy()
+        assert first_hold == pytest.approx(10.05, abs=0.0021)  # first tick past 50 ms
+        step_agents([node.runtime], 10.2)
+        np.testing.assert_array_equal(node.runtime.v, held)   # Delta = 0: v stays put
+        node.ticks = node.diag_every - 1
+        node.publish_tick(10.2)
+        diag = np.asarray(node.diag_pub.sent[-1].data)
+        assert diag[DIAGNOSTIC_FIELDS.index('hold')] == HOLD_ODOMETRY
+        assert diag[DIAGNOSTIC_FIELDS.index('delta')] == 0.0
+        assert diag[DIAGNOSTIC_FIELDS.index('odom_age')] == pytest.approx(0.2)
+    finally:
+        node.destroy_node()
+
+
+def test_agent_holds_when_a_near_neighbour_falls_silent(ros):
+    from derg_ros.agent import HOLD_NEIGHBOURS, HOLD_NONE, step_agents
+    node = make_agent()
+    try:
+        start = np.array([-3.2, 1.0, 1.0])
+        for t in (5.0, 5.05):
+            feed_odometry(node, hover_state(start), t)
+            node.on_neighbours(_neighbours([2], [t], [[-2.0, 0.0, 1.0]]))
+        step_agents([node.runtime], 5.05)
+        assert node.runtime.hold_reason == HOLD_NONE
+        feed_odometry(node, hover_state(start), 5.3)     # fresh odometry, silent neighbour
+        step_agents([node.runtime], 5.3)
+        assert node.runtime.hold_reason == HOLD_NEIGHBOURS
+        node.on_neighbours(_neighbours([1], [5.3], [[0.0, 0.0, 1.0]]))  # own id: refused
+        assert 1 not in node.runtime.neighbours.slots
+    finally:
+        node.destroy_node()
+
+
+def _neighbours(ids, stamps, points):
+    from derg_msgs_py.codecs import neighbours_message
+    return neighbours_message(np.array(ids), np.array(stamps), np.array(points, dtype=float))
+
+
+def test_agent_teleop_follows_the_wand_and_refuses_nan(ros):
+    node = make_agent('fig11', 1)
+    try:
+        assert node.runtime.teleop
+        node.on_wand(pose_from_reference(np.array([1.0, 0.0, 1.5, 0.0]), 0.0))
+        np.testing.assert_allclose(node.runtime.r[:3], [2.2, 1.2, 1.5])
+        assert node.runtime.r[3] == pytest.approx(-3 * math.pi / 4)   # faces the wand
+        r = node.runtime.r.copy()
+        node.on_wand(pose_from_reference(np.array([np.inf, 0.0, 1.5, 0.0]), 0.0))
+        np.testing.assert_array_equal(node.runtime.r, r)
+    finally:
+        node.destroy_node()
+
+
+def test_agent_refuses_unknown_id(ros):
+    from derg_ros.config import ConfigError
+    with pytest.raises(ConfigError, match='agent 42 is not in scenario fig12'):
+        make_agent(agent_id=42)
+
+
+def _run_agent(tmp_path, params_text):
+    path = tmp_path / 'params.yaml'
+    path.write_text(params_text)
+    env = dict(os.environ, ROS_DOMAIN_ID='91', ROS_AUTOMATIC_DISCOVERY_RANGE='LOCALHOST')
+    return subprocess.run(
+        [sys.executable, '-m', 'derg_ros.nodes.derg_agent', '--ros-args', '-p', 'id:=1',
+         '--params-file', str(path)], cwd=ROOT, env=env, capture_output=True, text=True,
+        timeout=60)
+
+
+def test_agent_refuses_an_ill_typed_params_file(tmp_path):
+    proc = _run_agent(tmp_path, '/**:\n  ros__parameters:\n    erg:\n      kappa_s: fast\n')
+    assert proc.returncode == 2
+    assert 'erg.kappa_s' in proc.stderr
+
+
+def test_agent_refuses_a_bad_value_in_the_params_file(tmp_path):
+    proc = _run_agent(tmp_path, '/**:\n  ros__parameters:\n    erg:\n      walls:\n'
+                                '        delta: 5.0\n')
+    assert proc.returncode == 2
+    assert 'erg.walls.delta' in proc.stderr
+
+
+def test_radio_bridge_limits_range_and_loses_packets(ros):
+    from derg_ros.nodes.radio_bridge import RadioBridge
+    bridge = RadioBridge([Parameter('scenario', value=str(SCENARIOS / 'fig12.yaml')),
+                          Parameter('radius', value=2.0), Parameter('loss', value=0.5),
+                          Parameter('seed', value=4)])
+    try:
+        bridge.read_streams = lambda: None
+        bridge.pubs = [Capture() for _ in bridge.ids]
+        bridge.position[:] = [[0, 0, 1], [1.5, 0, 1], [0, 1.5, 1], [9, 0, 1], [9, 1, 1.0]]
+        bridge.shared[:] = bridge.position
+        bridge.shared_stamp[:] = 1.0
+        for _ in range(400):
+            bridge.tick()
+        heard = {}
+        for i, cap in enumerate(bridge.pubs):
+            ids = [int(k) for msg in cap.sent for k in neighbours_from_message(msg)[0]]
+            heard[bridge.ids[i]] = {k: ids.count(k) for k in set(ids)}
+        assert set(heard[1]) == {2, 3}                 # 4 and 5 are out of range
+        assert set(heard[4]) == {5} and 1 not in heard[4]
+        assert 150 < heard[1][2] < 250                  # half of 400 ticks lost
+        assert bridge.lost > 0 and bridge.delivered > 0
+    finally:
+        bridge.destroy_node()
+
+
+def test_sim_world_zero_order_hold(ros):
+    from derg_ros.nodes.sim_world import SimWorld
+    sim = SimWorld([Parameter('scenario', value=str(SCENARIOS / 'fig12.yaml'))])
+    talker = rclpy.create_node('pv_talker')
+    try:
+        start = sim.x[:, :3].copy()
+        sim.read_references()                 # no p^v yet: every agent hovers at its start
+        for _ in range(500):
+            sim.step()
+        np.testing.assert_allclose(sim.x[:, :3], start, atol=1e-6)
+        pub = talker.create_publisher(PoseStamped, pv_topic(1), STATE_QOS)
+        target = np.array([-3.0, 1.0, 1.2, 0.0])
+        end = time.monotonic() + 10.0
+        while time.monotonic() < end and not np.allclose(sim.v[0], target):
+            pub.publish(pose_from_reference(target, 0.0))
+            time.sleep(0.02)
+            sim.read_references()
+        np.testing.assert_allclose(sim.v[0], target)
+        np.testing.assert_allclose(sim.v[1:, :3], start[1:])    # others still held
+        for _ in range(1500):                 # 3 s: agent 1 goes to the held p^v
+            sim.step()
+        np.testing.assert_allclose(sim.x[0, :3], target[:3], atol=0.02)
+        np.testing.assert_allclose(sim.x[1:, :3], start[1:], atol=1e-6)
+    finally:
+        talker.destroy_node()
+        sim.destroy_node()
