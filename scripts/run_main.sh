@@ -1,8 +1,16 @@
 #!/usr/bin/env bash
-# The main job: reproduce Fig. 8 offline for the three DSM strategies and without governor.
+# The main job: the Fig. 13 swarm (9 agents, U -> C -> B -> line -> start) through the ROS
+# graph in real time (sim_world, radio_bridge, the agents, the goal player, an MCAP
+# recorder), then summary.json and the figures from the log.
+#   bash scripts/run_main.sh [OUT_DIR] [derg_run options, e.g. --layout process]
+# Ctrl-C stops the whole graph cleanly. The offline Fig. 8 comparison of the core engine is
+# `python -m derg_ros.reproduce --out out/fig8`.
 set -euo pipefail
 root="$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)"
 cd "$root"
 bash scripts/setup_venv.sh
 . scripts/env.sh
-exec .venv/bin/python -m derg_ros.reproduce --out "${1:-out/fig8}"
+out="${1:-out/fig13_graph}"
+shift || true
+exec .venv/bin/python -m derg_ros.nodes.run_swarm scenarios/fig13.yaml --out "$out" \
+  --domain-id "$ROS_DOMAIN_ID" "$@"

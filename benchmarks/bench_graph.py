@@ -1,0 +1,114 @@
+"""Benchmark: the ROS graph at 500 Hz on this machine, per layout and swarm size.
+
+Run: .venv/bin/python benchmarks/bench_graph.py [--scenario scenarios/fig13.yaml]
+     [--duration 30] [--layouts single,process] [--sweep 3,6,9,12,16]
+
+Each run goes through ``derg_run`` (recorder, sim_world, radio_bridge, agents). Figures,
+from the recorder's receive times: each agent's share of the 500 Hz ticks (p^v messages
+received / 500 Hz x span) and the p50 / p99 of the period between its p^v messages;
+the same for sim_world's odometry; sim_world's real-time factor (simulated / wall time,
+from its log); the CPU share of every node (1.0 = one core). Targets: >= 99% of ticks,
+p99 <= 3 ms, real-time factor >= 0.99. ``--sweep`` runs a grid swarm of each size to find
+the largest that holds them.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import re
+import subprocess
+import sys
+import tempfile
+from pathlib import Path
+
+import yaml
+
+ROOT = Path(__file__).resolve().parent.parent
+
+
+def grid_scenario(n: int, path: Path) -> Path:
+    """n agents on a 1.2 m grid, each going 1 m along x and back (spheres, no walls)."""
+    side = int(n ** 0.5 + 0.999)
+    agents = []
+    for k in range(n):
+        x, y = 1.2 * (k % side), 1.2 * (k // side)
+        agents.append({'id': k + 1, 'start': [x, y, 1.0],
+                       'goals': [{'t': 1.0, 'position': [x + 1.0, y, 1.0]},
+                                 {'t': 8.0, 'position': [x, y, 1.0]}]})
+    data = {'fileversion': 1, 'name': f'grid{n}', 'duration': 15.0, 'agent_shape': 'sphere',
+            'vehicle_config': str(ROOT / 'config' / 'crazyflie.yaml'),
+            'erg': {'dsm': 'opt_inv', 'kappa_s': 5.4, 's_a': 0.25,
+                    'agents': {'kappa': 50.0, 'zeta': 0.3, 'delta': 0.01, 'alpha': 0.2}},
+            'radio': {'policy': 'distributed'}, 'world': {}, 'agents': agents}
+    path.write_text(yaml.safe_dump(data))
+    return path
+
+
+def run(scenario: str, layout: str, duration: float, out: Path, domain: int) -> dict:
+    """One derg_run; returns the figures."""
+    cmd = [sys.executable, '-m', 'derg_ros.nodes.run_swarm', scenario, '--out', str(out),
+           '--layout', layout, '--duration', str(duration), '--domain-id', str(domain),
+           '--no-plots']
+    proc = subprocess.run(cmd, cwd=ROOT, capture_output=True, text=True,
+                          timeout=duration + 300)
+    if proc.returncode != 0:
+        raise RuntimeError(proc.stdout[-2000:] + proc.stderr[-2000:])
+    graph = json.loads((out / 'graph.json').read_text())
+    arrival = graph['arrival']
+    pv = {t: a for t, a in arrival.items() if t.endswith('/pv')}
+    odom = [a for t, a in arrival.items() if t.endswith('/odom')]
+    log = (out / 'logs' / 'sim_world.log').read_text()
+    rtf = re.findall(r'real-time factor ([0-9.]+)', log)
+    return {
+        'agents': len(pv),
+        'agent_tick_share_min': min(a['rate_hz'] for a in pv.values()) / 500.0,
+        'agent_tick_share_median': sorted(a['rate_hz'] for a in pv.values())[len(pv) // 2]
+        / 500.0,
+        'agent_p50_ms': max(a['gap_p50_ms'] for a in pv.values()),
+        'agent_p99_ms': max(a['gap_p99_ms'] for a in pv.values()),
+        'sim_tick_share': odom[0]['rate_hz'] / 500.0,
+        'sim_p50_ms': odom[0]['gap_p50_ms'], 'sim_p99_ms': odom[0]['gap_p99_ms'],
+        'real_time_factor': float(rtf[-1]) if rtf else float('nan'),
+        'cpu_total': graph['cpu_total'], 'cpu_share': graph['cpu_share'],
+    }
+
+
+def meets_targets(f: dict) -> bool:
+    """>= 99% of ticks, p99 <= 3 ms, real-time factor >= 0.99."""
+    return (f['agent_tick_share_min'] >= 0.99 and f['sim_tick_share'] >= 0.99
+            and f['agent_p99_ms'] <= 3.0 and f['sim_p99_ms'] <= 3.0
+            and f['real_time_factor'] >= 0.99)
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument('--scenario', default=str(ROOT / 'config/scenarios/fig13.yaml'))
+    parser.add_argument('--duration', type=float, default=30.0)
+    parser.add_argument('--layouts', default='single,process')
+    parser.add_argument('--sweep', default='', help='swarm sizes, e.g. 3,6,9,12,16')
+    args = parser.parse_args()
+    layouts = args.layouts.split(',')
+    rows = []
+    with tempfile.TemporaryDirectory() as tmp:
+        tmp = Path(tmp)
+        jobs = [(args.scenario, lay) for lay in layouts]
+        if args.sweep:
+            jobs = [(str(grid_scenario(int(n), tmp / f'grid{n}.yaml')), lay)
+                    for n in args.sweep.split(',') for lay in layouts]
+        for k, (scenario, layout) in enumerate(jobs):
+            f = run(scenario, layout, args.duration, tmp / f'run{k}', 60 + k)
+            f.update(scenario=Path(scenario).stem, layout=layout, ok=meets_targets(f))
+            rows.append(f)
+            print(f"{f['scenario']:>8} {layout:>8} N={f['agents']:>2}  agent ticks "
+                  f"min {100 * f['agent_tick_share_min']:5.1f}% median "
+                  f"{100 * f['agent_tick_share_median']:5.1f}%  p50 {f['agent_p50_ms']:.2f} "
+                  f"p99 {f['agent_p99_ms']:.2f} ms | sim ticks {100 * f['sim_tick_share']:5.1f}%"
+                  f" p50 {f['sim_p50_ms']:.2f} p99 {f['sim_p99_ms']:.2f} ms RTF "
+                  f"{f['real_time_factor']:.3f} | CPU {f['cpu_total']:.2f} cores | "
+                  f"{'meets' if f['ok'] else 'misses'} targets", flush=True)
+    print(json.dumps(rows, indent=1))
+
+
+if __name__ == '__main__':
+    main()
