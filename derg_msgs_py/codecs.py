@@ -342,10 +342,27 @@ def odometry_codec(child_frame: str) -> FixedLayoutCodec:
 
 
 def odometry_values(x: np.ndarray) -> np.ndarray:
-    """The 13 :data:`ODOM_FIELDS` values of a 12-state x."""
-    body_v = _rotation(*x[3:6]).T @ np.asarray(x[6:9], dtype=float)
-    return np.concatenate([x[0:3], quaternion_from_euler(*(float(v) for v in x[3:6])),
-                           body_v, x[9:12]])
+    """The 13 :data:`ODOM_FIELDS` values of 12-states x, (..., 12) -> (..., 13)."""
+    x = np.asarray(x, dtype=float)
+    half = 0.5 * x[..., 3:6]
+    c, s = np.cos(half), np.sin(half)
+    cr, cp, cy = c[..., 0], c[..., 1], c[..., 2]
+    sr, sp, sy = s[..., 0], s[..., 1], s[..., 2]
+    quat = np.stack([sr * cp * cy - cr * sp * sy, cr * sp * cy + sr * cp * sy,
+                     cr * cp * sy - sr * sp * cy, cr * cp * cy + sr * sp * sy], axis=-1)
+    r = _rotation_batch(x[..., 3:6])
+    body_v = np.einsum('...ji,...j->...i', r, x[..., 6:9])        # R^T p_dot
+    return np.concatenate([x[..., 0:3], quat, body_v, x[..., 9:12]], axis=-1)
+
+
+def _rotation_batch(euler: np.ndarray) -> np.ndarray:
+    """R = Rz Ry Rx of (..., 3) ZYX Euler angles, (..., 3, 3)."""
+    c, s = np.cos(euler), np.sin(euler)
+    cr, cp, cy = c[..., 0], c[..., 1], c[..., 2]
+    sr, sp, sy = s[..., 0], s[..., 1], s[..., 2]
+    return np.stack([np.stack([cy * cp, cy * sp * sr - sy * cr, cy * sp * cr + sy * sr], -1),
+                     np.stack([sy * cp, sy * sp * sr + cy * cr, sy * sp * cr - cy * sr], -1),
+                     np.stack([-sp, cp * sr, cp * cr], -1)], axis=-2)
 
 
 def state_from_odometry_values(values: np.ndarray) -> np.ndarray:

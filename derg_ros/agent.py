@@ -20,7 +20,7 @@ import numpy as np
 from derg_ros.governor import Governor, governor_step
 from derg_ros.model import ATT, POS
 from derg_ros.navigation import NeighbourSet
-from derg_ros.radio import NeighbourTable, RadioParams, default_radius
+from derg_ros.radio import NeighbourTable, RadioParams, default_radius, neighbour_view
 from derg_ros.teleop import formation_references
 from derg_ros.world import World, obstacle_clearance, wall_clearance
 
@@ -129,6 +129,30 @@ class AgentRuntime:
         return self.neighbours.receive(ids, stamps, points, position)
 
 
+def _neighbour_views(active: Sequence[AgentRuntime], now: float
+                     ) -> tuple[NeighbourSet, np.ndarray]:
+    """Every runtime's neighbour table, padded to one (N, K) array, through one
+    :func:`~derg_ros.radio.neighbour_view` call. Returns (NeighbourSet, hold (N,))."""
+    tables = [a.neighbours for a in active]
+    n, k = len(tables), max(1, max(len(t.stamp) for t in tables))
+    stamp = np.zeros((n, k))
+    points = np.zeros((n, k, 3))
+    last = np.full((n, k), np.inf)
+    heard = np.zeros((n, k), dtype=bool)
+    for i, t in enumerate(tables):
+        m = len(t.stamp)
+        if m:
+            ok = np.isfinite(t.stamp)
+            stamp[i, :m] = np.where(ok, t.stamp, 0.0)
+            points[i, :m], last[i, :m], heard[i, :m] = t.points, t.last_distance, ok
+    erg = active[0].governor.erg
+    first = tables[0]
+    p_v = np.stack([a.v[:3] for a in active])
+    return neighbour_view(now, stamp, points, heard, last, p_v, first.radius,
+                          first.params.timeout, first.params.policy, erg.s_a,
+                          erg.reference_speed_max)
+
+
 def step_agents(runtimes: Sequence[AgentRuntime], now: float) -> list[np.ndarray | None]:
     """One governor step (Algorithm 1) for every runtime that has odometry, in one call.
 
@@ -141,7 +165,6 @@ def step_agents(runtimes: Sequence[AgentRuntime], now: float) -> list[np.ndarray
         return [None] * len(runtimes)
     gov = active[0].governor
     world = active[0].settings.world
-    erg = gov.erg
     x = np.stack([a.x for a in active])
     v = np.stack([a.v for a in active])
     r = np.stack([a.r for a in active])
@@ -149,19 +172,9 @@ def step_agents(runtimes: Sequence[AgentRuntime], now: float) -> list[np.ndarray
     reasons = np.zeros(len(active), dtype=int)
     neighbours = None
     if gov.agent_constraints:
-        views = [a.neighbours.view(now, a.v[:3], erg.s_a, erg.reference_speed_max)
-                 for a in active]
-        k = max(1, max(len(nb.valid) for nb, _ in views))
-        points = np.zeros((len(active), k, 3))
-        valid = np.zeros((len(active), k), dtype=bool)
-        margin = np.zeros((len(active), k))
-        for i, (nb, held) in enumerate(views):
-            n = len(nb.valid)
-            points[i, :n], valid[i, :n] = nb.points, nb.valid
-            margin[i, :n] = nb.margin
-            if held:
-                hold[i], reasons[i] = True, HOLD_NEIGHBOURS
-        neighbours = NeighbourSet(points, valid, margin)
+        neighbours, held = _neighbour_views(active, now)
+        hold |= held
+        reasons[held] = HOLD_NEIGHBOURS
     for i, a in enumerate(active):
         if now - a.odom_stamp > a.settings.odom_timeout:
             hold[i], reasons[i] = True, HOLD_ODOMETRY

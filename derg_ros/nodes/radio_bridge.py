@@ -132,22 +132,27 @@ class RadioBridge(Node):
             heapq.heappush(self.in_flight, (arrive, self.sent, k, float(self.shared_stamp[k]),
                                             tuple(self.shared[k])))
             self.sent += 1
-        rows: list[list[tuple]] = [[] for _ in self.ids]
+        due = []
         while self.in_flight and self.in_flight[0][0] <= now + 1e-9:
-            _, _, k, stamp, point = heapq.heappop(self.in_flight)
-            gap = np.linalg.norm(self.position - self.position[k], axis=1)
-            for i in np.nonzero(gap <= self.radius)[0]:
-                if i == k:
-                    continue
-                if self.loss and self.rng.random() < self.loss:
-                    self.lost += 1
-                    continue
-                rows[i].append((self.ids[k], stamp, *point))
-                self.delivered += 1
-        for i, packet in enumerate(rows):
-            if packet:
-                data = np.array(packet)
-                self.pubs[i].publish(neighbours_message(data[:, 0], data[:, 1], data[:, 2:5]))
+            due.append(heapq.heappop(self.in_flight))
+        if not due:
+            return
+        senders = np.array([d[2] for d in due])
+        stamps = np.array([d[3] for d in due])
+        points = np.array([d[4] for d in due])
+        # (receivers, packets): in range now, not the sender itself, and not lost
+        gap = np.linalg.norm(self.position[:, None, :] - self.position[senders][None],
+                             axis=-1)
+        reach = (gap <= self.radius) & (np.arange(len(self.ids))[:, None] != senders[None])
+        lost = reach & (self.rng.random(reach.shape) < self.loss) if self.loss else None
+        if lost is not None:
+            self.lost += int(lost.sum())
+            reach &= ~lost
+        self.delivered += int(reach.sum())
+        ids = np.asarray(self.ids, dtype=float)[senders]
+        for i in np.nonzero(reach.any(axis=1))[0]:
+            cols = reach[i]
+            self.pubs[i].publish(neighbours_message(ids[cols], stamps[cols], points[cols]))
 
     def destroy_node(self) -> None:
         """Report the packet counts, then destroy the helper node."""

@@ -119,8 +119,9 @@ class SimWorld(Node):
         for _ in range(due):
             u = self.step()
         t = self.t0 + self.steps * self.dt
+        values = odometry_values(self.x)                 # (N, 13), one call for all agents
         for k, pub in enumerate(self.odom_pub):
-            pub.publish(self.odom_codec[k].encode(odometry_values(self.x[k]), t))
+            pub.publish(self.odom_codec[k].encode(values[k], t))
         if self.motors_pub is not None:
             self.motors_pub.publish(self.motors_codec.encode(u.ravel(), None))
 

@@ -1,0 +1,55 @@
+"""derg_ros.agent: the nodes' batched governor step equals a loop of single-agent steps."""
+
+import numpy as np
+import pytest
+from conftest import SCENARIOS
+
+from derg_ros.agent import HOLD_NEIGHBOURS, AgentRuntime, AgentSettings, step_agents
+from derg_ros.governor import Governor
+from derg_ros.model import hover_state
+from derg_ros.scenario import load_scenario
+
+pytestmark = pytest.mark.unit
+
+
+def _runtimes(scenario, gov):
+    out = []
+    for a in scenario.agents:
+        rt = AgentRuntime(AgentSettings(a.id, scenario.world, scenario.radio), gov)
+        rt.on_odometry(hover_state(a.start), 1.0)
+        rt.set_goal(np.array([*a.goals[0].position, 0.0]))
+        out.append(rt)
+    return out
+
+
+def test_batched_step_equals_single_steps():
+    scenario = load_scenario(SCENARIOS / 'fig12.yaml')
+    gov = Governor(scenario.vehicle, scenario.gains, scenario.erg, agent_constraints=True)
+    batch, single = _runtimes(scenario, gov), _runtimes(scenario, gov)
+    starts = np.array([a.start for a in scenario.agents])
+    for group in (batch, single):
+        for i, rt in enumerate(group):     # every agent hears every other at t = 1 s
+            others = [k for k in range(len(starts)) if k != i]
+            rt.on_neighbours(np.array([scenario.agents[k].id for k in others]),
+                             np.full(len(others), 1.0), starts[others])
+    for t in (1.002, 1.004, 1.006):
+        step_agents(batch, t)
+        for rt in single:
+            step_agents([rt], t)
+    for a, b in zip(batch, single):
+        np.testing.assert_allclose(a.v, b.v, rtol=0, atol=1e-12)
+        assert a.hold_reason == b.hold_reason
+
+
+def test_agents_without_odometry_are_skipped_and_silent_neighbours_hold():
+    scenario = load_scenario(SCENARIOS / 'fig12.yaml')
+    gov = Governor(scenario.vehicle, scenario.gains, scenario.erg, agent_constraints=True)
+    a, b = (AgentRuntime(AgentSettings(s.id, scenario.world, scenario.radio), gov)
+            for s in scenario.agents[:2])
+    a.on_odometry(hover_state(np.array([0.0, 0.0, 1.0])), 1.0)
+    a.on_neighbours(np.array([2]), np.array([1.0]), np.array([[1.0, 0.0, 1.0]]))
+    out = step_agents([a, b], 1.002)
+    assert out[1] is None and out[0] is not None
+    a.on_odometry(hover_state(np.array([0.0, 0.0, 1.0])), 1.3)
+    step_agents([a, b], 1.3)                 # neighbour 2 silent for 0.3 s, 1 m away
+    assert a.hold_reason == HOLD_NEIGHBOURS
