@@ -384,3 +384,21 @@ def reference_from_pose_values(values: np.ndarray) -> np.ndarray:
         raise ValueError(f'position {values[:3].tolist()} is not finite')
     _, _, yaw = euler_from_quaternion(*(float(c) for c in values[3:7]))
     return np.array([values[0], values[1], values[2], yaw])
+
+
+def decode_odometry(data: bytes, codec: FixedLayoutCodec) -> tuple[np.ndarray, float]:
+    """(x (12,), stamp [s]) of a serialized Odometry: the fast codec, or rclpy's
+    deserializer for another layout. Raises ValueError for a bad frame or quaternion."""
+    values, stamp = codec.decode(data)
+    if values is not None:
+        return state_from_odometry_values(values), stamp
+    return state_from_odometry(deserialize_message(data, Odometry))
+
+
+def decode_reference(data: bytes, codec: FixedLayoutCodec) -> tuple[np.ndarray, float]:
+    """([p, psi] (4,), stamp [s]) of a serialized PoseStamped (fast codec or rclpy).
+    Raises ValueError for another frame, a non-finite position or a bad quaternion."""
+    values, stamp = codec.decode(data)
+    if values is not None:
+        return reference_from_pose_values(values), stamp
+    return reference_from_pose(deserialize_message(data, PoseStamped))

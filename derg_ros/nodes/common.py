@@ -120,6 +120,8 @@ def run_node(make: Callable[[], Node], argv: list[str] | None = None) -> int:
             return 2
         executor = EventsExecutor()
         executor.add_node(node)
+        for hosted in getattr(node, 'hosted_nodes', ()):   # derg_swarm's agents
+            executor.add_node(hosted)
         spin(executor)
     except (KeyboardInterrupt, ExternalShutdownException):
         pass

@@ -17,7 +17,6 @@ import numpy as np
 from geometry_msgs.msg import PoseStamped
 from nav_msgs.msg import Odometry
 from rclpy.node import Node
-from rclpy.serialization import deserialize_message
 from std_msgs.msg import Float64MultiArray
 
 from derg_msgs_py import (
@@ -31,14 +30,13 @@ from derg_msgs_py import (
 )
 from derg_msgs_py.codecs import (
     HOLD_REASONS,
+    decode_odometry,
     diagnostics_message,
     neighbours_from_message,
     odometry_codec,
     pose_codec,
     reference_from_pose,
     reference_values,
-    state_from_odometry,
-    state_from_odometry_values,
 )
 from derg_msgs_py.qos import (
     DIAGNOSTICS_QOS,
@@ -179,11 +177,7 @@ class AgentNode(Node):
         if data is None:
             return
         try:
-            values, stamp = self.odom_codec.decode(data)
-            if values is not None:
-                x = state_from_odometry_values(values)
-            else:
-                x, stamp = state_from_odometry(deserialize_message(data, Odometry))
+            x, stamp = decode_odometry(data, self.odom_codec)
         except ValueError as exc:
             self.get_logger().warning(f'odometry refused: {exc}', throttle_duration_sec=1.0)
             return

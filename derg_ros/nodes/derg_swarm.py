@@ -12,15 +12,12 @@ from __future__ import annotations
 
 import sys
 
-import rclpy
-from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 
 from derg_ros.agent import step_agents
-from derg_ros.config import ConfigError
 from derg_ros.governor import Governor
-from derg_ros.nodes.common import describe, resolve_config, spin
+from derg_ros.nodes.common import describe, resolve_config, run_node
 from derg_ros.nodes.derg_agent import AgentNode
 from derg_ros.scenario import load_scenario
 
@@ -47,6 +44,7 @@ class SwarmHost(Node):
                                  own_timer=False, tap=self.tap, parameter_overrides=overrides)
                        for a in scenario.agents]
         self.runtimes = [a.runtime for a in self.agents]
+        self.hosted_nodes = self.agents
         self.create_timer(scenario.erg.dt, self.tick)
         self.get_logger().info(f'{len(self.agents)} agents in one process')
 
@@ -69,28 +67,7 @@ class SwarmHost(Node):
 
 def main(argv: list[str] | None = None) -> int:
     """Entry point of ``derg_swarm``."""
-    from rclpy.experimental import EventsExecutor
-
-    rclpy.init(args=sys.argv if argv is None else argv)
-    host = None
-    try:
-        try:
-            host = SwarmHost()
-        except (ConfigError, ValueError) as exc:
-            print(f'[FATAL] refusing to start: {exc}', file=sys.stderr)
-            return 2
-        executor = EventsExecutor()
-        executor.add_node(host)
-        for agent in host.agents:
-            executor.add_node(agent)
-        spin(executor)
-    except (KeyboardInterrupt, ExternalShutdownException):
-        pass
-    finally:
-        if host is not None:
-            host.destroy_node()
-        rclpy.try_shutdown()
-    return 0
+    return run_node(SwarmHost, argv)
 
 
 if __name__ == '__main__':

@@ -21,12 +21,10 @@ from derg_msgs_py import (
 )
 from derg_msgs_py.codecs import (
     DIAGNOSTIC_FIELDS,
+    decode_odometry,
+    decode_reference,
     odometry_codec,
     pose_codec,
-    reference_from_pose,
-    reference_from_pose_values,
-    state_from_odometry,
-    state_from_odometry_values,
 )
 from derg_msgs_py.mcap_log import message_class, read_log
 from derg_ros.model import ATT, VEL, tilt_angle, wrench_from_voltages
@@ -61,31 +59,18 @@ def result_from_log(path: str, scenario: Scenario) -> tuple[SimResult, dict]:
     pv_c = pose_codec()
 
     def decode_states(k: int) -> tuple[np.ndarray, np.ndarray]:
-        t, x = [], []
-        for schema, data in streams.get(odom_topic(ids[k]), ([], []))[1]:
-            values, stamp = odom_codecs[k].decode(data)
-            if values is not None:
-                t.append(stamp)
-                x.append(state_from_odometry_values(values))
-            else:
-                state, stamp = state_from_odometry(deserialize_message(data,
-                                                                       message_class(schema)))
-                t.append(stamp)
-                x.append(state)
-        return np.array(t), np.array(x).reshape(-1, 12)
+        decoded = [decode_odometry(data, odom_codecs[k])
+                   for _, data in streams.get(odom_topic(ids[k]), ([], []))[1]]
+        return (np.array([t for _, t in decoded]),
+                np.array([x for x, _ in decoded]).reshape(-1, 12))
 
     def decode_poses(topic: str) -> tuple[np.ndarray, np.ndarray]:
         t, v = [], []
-        for schema, data in streams.get(topic, ([], []))[1]:
-            values, stamp = pv_c.decode(data)
+        for _, data in streams.get(topic, ([], []))[1]:
             try:
-                if values is not None:
-                    ref = reference_from_pose_values(values)
-                else:
-                    ref, stamp = reference_from_pose(deserialize_message(data,
-                                                                         message_class(schema)))
+                ref, stamp = decode_reference(data, pv_c)
             except ValueError:
-                continue
+                continue          # refused by the agent too (logged there)
             t.append(stamp)
             v.append(ref)
         return np.array(t), np.array(v).reshape(-1, 4)

@@ -19,16 +19,15 @@ import numpy as np
 from geometry_msgs.msg import PoseStamped
 from nav_msgs.msg import Odometry
 from rclpy.node import Node
-from rclpy.serialization import deserialize_message
 from std_msgs.msg import Float64MultiArray
 
 from derg_msgs_py import body_frame, neighbours_topic, odom_topic, pv_topic
 from derg_msgs_py.codecs import (
+    decode_odometry,
+    decode_reference,
     neighbours_message,
     odometry_codec,
     pose_codec,
-    reference_from_pose,
-    state_from_odometry,
 )
 from derg_msgs_py.qos import STATE_QOS
 from derg_ros.config import ConfigError
@@ -97,28 +96,22 @@ class RadioBridge(Node):
             data = stream.take()
             if data is None:
                 continue
-            values, stamp = self.odom_codecs[k].decode(data)
-            if values is None:
-                try:
-                    x, stamp = state_from_odometry(deserialize_message(data, Odometry))
-                except ValueError:
-                    continue
-                values = x
-            self.position[k] = values[:3]
+            try:
+                x, stamp = decode_odometry(data, self.odom_codecs[k])
+            except ValueError:
+                continue                       # the agent node warns about its odometry
+            self.position[k] = x[:3]
             if self.policy == 'decentralized':
-                self.shared[k], self.shared_stamp[k] = values[:3], stamp
+                self.shared[k], self.shared_stamp[k] = x[:3], stamp
         for k, stream in enumerate(self.pv_in):
             data = stream.take()
             if data is None:
                 continue
-            values, stamp = self.pv_codec.decode(data)
-            if values is None:
-                try:
-                    v, stamp = reference_from_pose(deserialize_message(data, PoseStamped))
-                except ValueError:
-                    continue
-                values = v
-            self.shared[k], self.shared_stamp[k] = values[:3], stamp
+            try:
+                v, stamp = decode_reference(data, self.pv_codec)
+            except ValueError:
+                continue                       # sim_world warns about a bad p^v
+            self.shared[k], self.shared_stamp[k] = v[:3], stamp
 
     def tick(self) -> None:
         """Send this tick's packets, deliver those whose time has come."""

@@ -18,18 +18,16 @@ import numpy as np
 from geometry_msgs.msg import PoseStamped
 from nav_msgs.msg import Odometry
 from rclpy.node import Node
-from rclpy.serialization import deserialize_message
 from std_msgs.msg import Float64MultiArray
 
 from derg_msgs_py import MOTORS_TOPIC, body_frame, odom_topic, pv_topic
 from derg_msgs_py.codecs import (
     FixedLayoutCodec,
+    decode_reference,
     motors_message,
     odometry_codec,
     odometry_values,
     pose_codec,
-    reference_from_pose,
-    reference_from_pose_values,
 )
 from derg_msgs_py.qos import STATE_QOS
 from derg_ros.control import Controller, pre_stabilizing_control
@@ -85,11 +83,7 @@ class SimWorld(Node):
             if data is None:
                 continue
             try:
-                values, _ = self.pv_codec.decode(data)
-                if values is not None:
-                    v = reference_from_pose_values(values)
-                else:
-                    v, _ = reference_from_pose(deserialize_message(data, PoseStamped))
+                v, _ = decode_reference(data, self.pv_codec)
             except ValueError as exc:
                 self.get_logger().warning(f'cf{self.ids[k]} p^v refused ({exc}); holding the '
                                           'last one', throttle_duration_sec=1.0)
