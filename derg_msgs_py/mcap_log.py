@@ -14,7 +14,10 @@ from collections.abc import Iterator
 from pathlib import Path
 from typing import Any, BinaryIO
 
+from mcap.exceptions import McapError
 from mcap.reader import make_reader
+from mcap.records import Channel, Message, Schema
+from mcap.stream_reader import StreamReader
 from mcap.writer import Writer
 
 PRIMITIVES = {'bool', 'byte', 'char', 'float32', 'float64', 'int8', 'uint8', 'int16',
@@ -114,11 +117,37 @@ class McapLog:
 
 
 def read_log(path: str | Path) -> Iterator[tuple[str, str, int, bytes]]:
-    """(topic, schema name, log time [ns], serialized data) of every message, in log order."""
+    """(topic, schema name, log time [ns], serialized data) of every message, in log order.
+
+    A log whose writer was killed before it finished (no summary section) is read record by
+    record up to where it stops, in write order.
+    """
     with open(path, 'rb') as stream:
-        reader = make_reader(stream)
-        for schema, channel, message in reader.iter_messages(log_time_order=True):
-            yield channel.topic, schema.name if schema else '', message.log_time, message.data
+        try:
+            reader = make_reader(stream)
+            reader.get_summary()
+            complete = True
+        except McapError:
+            complete = False
+        if complete:
+            for schema, channel, message in reader.iter_messages(log_time_order=True):
+                yield (channel.topic, schema.name if schema else '', message.log_time,
+                       message.data)
+            return
+        stream.seek(0)
+        schemas: dict[int, str] = {}
+        channels: dict[int, tuple[str, int]] = {}
+        try:
+            for record in StreamReader(stream, skip_magic=False).records:
+                if isinstance(record, Schema):
+                    schemas[record.id] = record.name
+                elif isinstance(record, Channel):
+                    channels[record.id] = (record.topic, record.schema_id)
+                elif isinstance(record, Message) and record.channel_id in channels:
+                    topic, schema_id = channels[record.channel_id]
+                    yield topic, schemas.get(schema_id, ''), record.log_time, record.data
+        except (McapError, EOFError, ValueError):
+            return
 
 
 def message_class(type_name: str) -> Any:

@@ -36,6 +36,17 @@ def test_three_agents_through_the_graph(tmp_path, layout, domain):
         if layout == 'single':
             assert rate >= 0.95 * 500.0, (agent['id'], rate)
     assert (out / 'run.mcap').stat().st_size > 0
+    if layout == 'single':            # the offline simulator predicts the graph
+        from derg_ros.metrics import summarize
+        from derg_ros.scenario import load_scenario
+        from derg_ros.simulator import simulate
+        scenario = load_scenario(SCENARIOS / 'swarm3.yaml')
+        offline = simulate(scenario)
+        graph_end = np.loadtxt(out / 'trajectory.csv', delimiter=',', skiprows=1)
+        last = graph_end[graph_end[:, 0] == graph_end[:, 0].max()][:, 2:5]
+        np.testing.assert_allclose(last, offline.x[-1, :, :3], atol=0.05)
+        offline_min = summarize(offline, scenario)['min_pair_distance']
+        assert abs(summary['min_pair_distance'] - offline_min) < 0.02
 
 
 def test_the_log_opens_with_the_standard_mcap_ros2_decoder(tmp_path):
@@ -62,3 +73,45 @@ def test_the_log_opens_with_the_standard_mcap_ros2_decoder(tmp_path):
     decoded = msgs[0].decoded_message
     assert decoded.child_frame_id == 'cf1'
     assert decoded.pose.pose.position.y == pytest.approx(2.0)
+
+
+def test_ctrl_c_stops_the_whole_graph(tmp_path):
+    """SIGINT to derg_run's process group (what Ctrl-C does) stops every node cleanly and
+    still leaves a readable log and a summary."""
+    import signal
+    import time
+    out = tmp_path / 'int'
+    env = dict(os.environ, ROS_AUTOMATIC_DISCOVERY_RANGE='LOCALHOST')
+    proc = subprocess.Popen(
+        [sys.executable, '-m', 'derg_ros.nodes.run_swarm', str(SCENARIOS / 'swarm3.yaml'),
+         '--out', str(out), '--domain-id', '95', '--no-plots'],
+        cwd=ROOT, env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
+        start_new_session=True)
+    time.sleep(9.0)
+    os.killpg(proc.pid, signal.SIGINT)
+    text, _ = proc.communicate(timeout=120)
+    assert proc.returncode == 130, text
+    graph = json.loads((out / 'graph.json').read_text())
+    assert all(code == 0 for code in graph['exit_codes'].values()), graph['exit_codes']
+    assert (out / 'summary.json').exists()
+
+
+def test_a_log_cut_short_is_still_read(tmp_path):
+    from rclpy.serialization import serialize_message
+
+    from derg_msgs_py.codecs import pose_from_reference
+    from derg_msgs_py.mcap_log import McapLog, read_log
+    path = tmp_path / 'cut.mcap'
+    with path.open('wb') as fh:
+        log = McapLog(fh)
+        ch = log.channel('/cf1/pv', 'geometry_msgs/msg/PoseStamped')
+        for k in range(3):
+            log.write(ch, 1000 * (k + 1), serialize_message(
+                pose_from_reference(np.array([k, 0.0, 1.0, 0.0]), 0.0)))
+        log.close()
+    whole = list(read_log(path))
+    data = path.read_bytes()
+    path.write_bytes(data[:len(data) * 2 // 3])          # the summary and footer are gone
+    cut = list(read_log(path))
+    assert len(whole) == 3 and [m[2] for m in cut] == [m[2] for m in whole][:len(cut)]
+    assert len(cut) == 3

@@ -231,3 +231,43 @@ def test_sim_world_zero_order_hold(ros):
     finally:
         talker.destroy_node()
         sim.destroy_node()
+
+
+def test_agent_starts_from_the_shipped_params_file_and_stops_on_ctrl_c():
+    import signal
+    env = dict(os.environ, ROS_DOMAIN_ID='94', ROS_AUTOMATIC_DISCOVERY_RANGE='LOCALHOST')
+    proc = subprocess.Popen(
+        [sys.executable, '-m', 'derg_ros.nodes.derg_agent', '--ros-args', '-p', 'id:=3',
+         '--params-file', str(ROOT / 'config' / 'derg_agent.yaml')],
+        cwd=ROOT, env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    try:
+        seen = []
+        end = time.monotonic() + 60
+        while time.monotonic() < end:
+            line = proc.stdout.readline()
+            seen.append(line)
+            if 'waiting for odometry on /cf3/odom' in line:
+                break
+        assert any('agent 3: goal mode, distributed policy, opt_inv' in s for s in seen), seen
+        proc.send_signal(signal.SIGINT)
+        assert proc.wait(timeout=20) == 0
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+
+
+def test_formation_file_is_validated(tmp_path):
+    from derg_ros.config import ConfigError
+    from derg_ros.nodes.derg_goal import parse_formation
+    good = tmp_path / 'f.yaml'
+    good.write_text('goals:\n  - {id: 1, position: [0, 0, 1], yaw_deg: 90}\n')
+    (agent_id, r), = parse_formation(str(good))
+    assert agent_id == 1 and r[3] == pytest.approx(math.pi / 2)
+    bad = tmp_path / 'b.yaml'
+    bad.write_text('goals:\n  - {id: -2, position: [0, 0, 1]}\n')
+    with pytest.raises(ConfigError, match=r'goals\[0\]\.id'):
+        parse_formation(str(bad))
+    broken = tmp_path / 'c.yaml'
+    broken.write_text('goals: [ {id: 1, position: [0, 0')
+    with pytest.raises(ConfigError):
+        parse_formation(str(broken))

@@ -80,10 +80,11 @@ class Graph:
                 continue
         return out
 
-    def stop(self, grace: float = 8.0) -> dict[str, int]:
-        """SIGINT each child by PID, wait, then SIGTERM/SIGKILL the stragglers."""
+    def stop(self, grace: float = 8.0, signalled: bool = False) -> dict[str, int]:
+        """SIGINT each child by PID (unless Ctrl-C already reached the group), wait, then
+        SIGTERM/SIGKILL the stragglers."""
         for _, proc, _ in self.children:
-            if proc.poll() is None:
+            if proc.poll() is None and not signalled:
                 proc.send_signal(signal.SIGINT)
         end = time.monotonic() + grace
         for sig in (signal.SIGTERM, signal.SIGKILL):
@@ -203,7 +204,7 @@ def main(argv: list[str] | None = None) -> int:
                     for n in cpu1 if n in cpu0}
         except NameError:
             busy = {}
-        codes = graph.stop()
+        codes = graph.stop(signalled=code == 130)
     print(f'derg_run: exit codes {codes}')
     if not mcap.exists() or code == 1:
         return code or 1
