@@ -125,9 +125,9 @@ def plot_snapshots_3d(result: SimResult, scenario: Scenario, path: Path,
     p = result.x[:, :, :3]
     lo, hi = p.reshape(-1, 3).min(axis=0), p.reshape(-1, 3).max(axis=0)
     for j, t in enumerate(times):
-        k = min(int(round(t / (result.t[1] - result.t[0]))), len(result.t) - 1)
+        k = min(int(np.searchsorted(result.t, t)), len(result.t) - 1)   # any time base
         ax = fig.add_subplot(rows, cols, j + 1, projection='3d')
-        start = max(0, k - 1500)
+        start = max(0, int(np.searchsorted(result.t, result.t[k] - 3.0)))  # 3 s trails
         for i in range(scenario.n_agents):
             ax.plot(p[start:k + 1, i, 0], p[start:k + 1, i, 1], p[start:k + 1, i, 2], lw=0.6)
         ax.scatter(p[k, :, 0], p[k, :, 1], p[k, :, 2], s=25, c='k')
