@@ -67,8 +67,11 @@ def write_outputs(result: SimResult, scenario: Scenario, out: Path, *, plots: bo
         plot_xy(result, scenario, out / 'top_view.png')
         if scenario.n_agents > 1:
             plot_pair_distances(result, scenario, out / 'pair_distance.png')
-            times = sorted({0.0, *scenario.goal_times().tolist(), scenario.duration})
-            marks = [0.5 * (a + b) for a, b in zip(times[:-1], times[1:])] + [times[-1]]
+            if scenario.wand is not None:          # teleop: evenly spaced instants
+                marks = np.linspace(0.0, scenario.duration, 9).tolist()
+            else:                                  # mid-segment between goal switches
+                times = sorted({0.0, *scenario.goal_times().tolist(), scenario.duration})
+                marks = [0.5 * (a + b) for a, b in zip(times[:-1], times[1:])] + [times[-1]]
             plot_snapshots_3d(result, scenario, out / 'snapshots.png', marks[:9])
     return summary
 
