@@ -5,7 +5,9 @@
   ``goals: [{id: 1, position: [x, y, z], yaw_deg: 0}, ...]``;
 - ``derg_goal --play scenario.yaml``: the scenario's timed goals, t measured from start.
 
-Goals go out reliable and transient local, after the agent's subscription is matched.
+Goals go out reliable and transient local, after the agent's subscription is matched, and
+are repeated every second (an agent applies a repeated goal once), so a subscriber whose side
+of discovery finished late still gets them.
 """
 
 from __future__ import annotations
@@ -27,6 +29,9 @@ from derg_msgs_py.qos import GOAL_PUB_QOS
 from derg_ros.config import ConfigError, check_float, check_vector, load_yaml
 from derg_ros.nodes.common import resolve_config
 from derg_ros.scenario import load_scenario
+
+REPEAT_PERIOD = 1.0
+"""Current goals are published again every this many seconds [s]."""
 
 
 def parse_formation(path: str) -> list[tuple[int, np.ndarray]]:
@@ -71,11 +76,12 @@ class GoalSender(Node):
             time.sleep(0.05)
         return missing
 
-    def send(self, agent_id: int, r: np.ndarray) -> None:
+    def send(self, agent_id: int, r: np.ndarray, log: bool = True) -> None:
         """Publish one goal."""
         now = self.get_clock().now().nanoseconds * 1e-9
         self.publisher(agent_id).publish(pose_from_reference(r, now))
-        self.get_logger().info(f'/cf{agent_id}/goal <- {np.round(r, 3).tolist()}')
+        if log:
+            self.get_logger().info(f'/cf{agent_id}/goal <- {np.round(r, 3).tolist()}')
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -89,6 +95,9 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument('--position', type=float, nargs=3, metavar=('X', 'Y', 'Z'))
     parser.add_argument('--yaw-deg', type=float, default=0.0)
     parser.add_argument('--wait', type=float, default=10.0, help='wait for agents [s]')
+    parser.add_argument('--linger', type=float, default=3.0,
+                        help='keep repeating the goals this long after the last [s] '
+                             '(--play repeats them until stopped)')
     args = parser.parse_args(remove_ros_args(argv)[1:])
     try:
         if args.id is not None:
@@ -117,12 +126,27 @@ def main(argv: list[str] | None = None) -> int:
             node.get_logger().warning(f'no agent listening on {[goal_topic(i) for i in missing]}'
                                       f' after {args.wait:g} s; sending anyway')
         start = time.monotonic()
-        for t, agent_id, r in schedule:
-            delay = t - (time.monotonic() - start)
-            if delay > 0:
-                time.sleep(delay)
-            node.send(agent_id, r)
-        time.sleep(0.5)          # let reliable delivery finish
+        current: dict[int, np.ndarray] = {}
+        last_repeat = time.monotonic()
+        pending = list(schedule)
+        linger_end = None
+        while True:
+            now = time.monotonic() - start
+            while pending and pending[0][0] <= now:
+                _, agent_id, r = pending.pop(0)
+                current[agent_id] = r
+                node.send(agent_id, r)
+            if not pending and linger_end is None:
+                linger_end = time.monotonic() + (math.inf if args.play else args.linger)
+            if linger_end is not None and time.monotonic() >= linger_end:
+                break
+            if time.monotonic() - last_repeat >= REPEAT_PERIOD:
+                # repeat the current goals: a reader that matched late still gets them (the
+                # agent applies a repeated goal once)
+                for agent_id, r in current.items():
+                    node.send(agent_id, r, log=False)
+                last_repeat = time.monotonic()
+            time.sleep(0.01)
     except KeyboardInterrupt:
         pass
     finally:
