@@ -16,7 +16,6 @@ import sys
 from geometry_msgs.msg import PoseStamped
 from nav_msgs.msg import Odometry
 from rclpy.node import Node
-from rclpy.qos import QoSProfile, ReliabilityPolicy
 from std_msgs.msg import Float64MultiArray
 
 from derg_msgs_py import (
@@ -29,6 +28,7 @@ from derg_msgs_py import (
     pv_topic,
 )
 from derg_msgs_py.mcap_log import McapLog
+from derg_msgs_py.qos import keep_last
 from derg_ros.nodes.common import PolledStream, describe, resolve_config, run_node
 from derg_ros.scenario import load_scenario
 
@@ -63,8 +63,7 @@ class Recorder(Node):
         self.log = McapLog(self.file)
         self.streams = []
         for topic, msg_type, reliable in recorded_topics([a.id for a in scenario.agents]):
-            qos = QoSProfile(depth=depth, reliability=ReliabilityPolicy.RELIABLE if reliable
-                             else ReliabilityPolicy.BEST_EFFORT)
+            qos = keep_last(depth, reliable)
             self.streams.append((PolledStream(self.tap, msg_type, topic, qos),
                                  self.log.channel(topic, TYPE_NAMES[msg_type])))
         self.create_timer(1.0 / rate, self.drain)
