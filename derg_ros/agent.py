@@ -63,6 +63,8 @@ class AgentRuntime:
         """Desired reference (4,); v itself until a goal arrives."""
         self.hold_reason = HOLD_NONE
         self.last_output = None
+        """The last batched GovernorOutput this agent was part of; row :attr:`last_row`."""
+        self.last_row = 0
 
     @property
     def teleop(self) -> bool:
@@ -158,7 +160,7 @@ def step_agents(runtimes: Sequence[AgentRuntime], now: float) -> list[np.ndarray
 
     All runtimes must share one :class:`Governor` and world. Returns each agent's new v
     (None before its first odometry) and leaves each runtime's ``hold_reason`` and
-    ``last_output`` (the :class:`~derg_ros.governor.GovernorOutput` row) set.
+    ``last_output`` / ``last_row`` (its row of the batched GovernorOutput) set.
     """
     active = [a for a in runtimes if a.v is not None]
     if not active:
@@ -187,7 +189,7 @@ def step_agents(runtimes: Sequence[AgentRuntime], now: float) -> list[np.ndarray
             continue
         a.v = out.v[j]
         a.hold_reason = int(reasons[j])
-        a.last_output = type(out)(*(field[j] for field in out))
+        a.last_output, a.last_row = out, j       # indexed only when diagnostics publish
         results.append(a.v)
         j += 1
     return results

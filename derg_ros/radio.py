@@ -155,7 +155,8 @@ class NeighbourTable:
     """One receiver's record of its neighbours (the ``derg_agent`` side of the radio).
 
     Slots are created as agent ids are first heard. :meth:`receive` stores a packet;
-    :meth:`view` applies :func:`neighbour_view`.
+    :func:`derg_ros.agent.step_agents` stacks the tables of the agents it steps and applies
+    :func:`neighbour_view` to all of them at once.
     """
 
     def __init__(self, own_id: int, params: RadioParams, radius: float, spread: float):
@@ -194,12 +195,3 @@ class NeighbourTable:
                 self.points[j] = point
                 self.last_distance[j] = float(norm(point - position)) + self.spread
         return problems
-
-    def view(self, t: float, p_v: np.ndarray, s_a: float,
-             speed_bound: float) -> tuple[NeighbourSet, bool]:
-        """(NeighbourSet (K,), hold) at time t for the receiver's reference p_v (3,)."""
-        heard = np.isfinite(self.stamp)
-        nb, hold = neighbour_view(t, np.where(heard, self.stamp, 0.0), self.points, heard,
-                                  self.last_distance, p_v, self.radius, self.params.timeout,
-                                  self.params.policy, s_a, speed_bound)
-        return nb, bool(hold)

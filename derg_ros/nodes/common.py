@@ -20,6 +20,11 @@ from derg_ros.config import ConfigError, ErgParams, parse_erg
 PACKAGE = 'derg_ros'
 
 
+def now_seconds(node: Node) -> float:
+    """The node's ROS time [s] (what every stamp in the graph is compared with)."""
+    return node.get_clock().now().nanoseconds * 1e-9
+
+
 def config_dir() -> Path:
     """The package's config directory: share/derg_ros/config when installed by colcon,
     else the checkout's config/."""

@@ -52,6 +52,7 @@ from derg_ros.nodes.common import (
     PolledStream,
     declare_erg_parameters,
     describe,
+    now_seconds,
     read_erg_parameters,
     resolve_config,
     run_node,
@@ -169,7 +170,7 @@ class AgentNode(Node):
     # --- inputs ---------------------------------------------------------------------
     def now_s(self) -> float:
         """ROS time [s]."""
-        return self.get_clock().now().nanoseconds * 1e-9
+        return now_seconds(self)
 
     def poll_odometry(self) -> None:
         """Take the newest odometry (fast codec; rclpy's deserializer for other layouts)."""
@@ -250,7 +251,7 @@ class AgentNode(Node):
             self.last_hold = rt.hold_reason
         self.ticks += 1
         if self.ticks % self.diag_every == 0 and rt.last_output is not None:
-            out = rt.last_output
+            out = type(rt.last_output)(*(field[rt.last_row] for field in rt.last_output))
             self.diag_pub.publish(diagnostics_message({
                 'delta': out.delta, 'delta_s': out.delta_s, 'delta_w': out.delta_w,
                 'delta_o': out.delta_o, 'delta_a': out.delta_a, 'delta_yaw': out.delta_yaw,

@@ -27,7 +27,7 @@ from derg_msgs_py import goal_topic
 from derg_msgs_py.codecs import pose_from_reference
 from derg_msgs_py.qos import GOAL_PUB_QOS
 from derg_ros.config import ConfigError, check_float, check_vector, load_yaml
-from derg_ros.nodes.common import resolve_config
+from derg_ros.nodes.common import now_seconds, resolve_config
 from derg_ros.scenario import load_scenario
 
 REPEAT_PERIOD = 1.0
@@ -78,7 +78,7 @@ class GoalSender(Node):
 
     def send(self, agent_id: int, r: np.ndarray, log: bool = True) -> None:
         """Publish one goal."""
-        now = self.get_clock().now().nanoseconds * 1e-9
+        now = now_seconds(self)
         self.publisher(agent_id).publish(pose_from_reference(r, now))
         if log:
             self.get_logger().info(f'/cf{agent_id}/goal <- {np.round(r, 3).tolist()}')

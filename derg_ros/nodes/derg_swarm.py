@@ -17,7 +17,7 @@ from rclpy.parameter import Parameter
 
 from derg_ros.agent import step_agents
 from derg_ros.governor import Governor
-from derg_ros.nodes.common import describe, resolve_config, run_node
+from derg_ros.nodes.common import describe, now_seconds, resolve_config, run_node
 from derg_ros.nodes.derg_agent import AgentNode
 from derg_ros.scenario import load_scenario
 
@@ -52,7 +52,7 @@ class SwarmHost(Node):
         """Read every odometry, govern all agents at once, publish every p^v."""
         for agent in self.agents:
             agent.poll_odometry()
-        now = self.get_clock().now().nanoseconds * 1e-9
+        now = now_seconds(self)
         step_agents(self.runtimes, now)
         for agent in self.agents:
             agent.publish_tick(now)

@@ -27,7 +27,7 @@ from derg_msgs_py.codecs import (
     pose_codec,
 )
 from derg_msgs_py.mcap_log import message_class, read_log
-from derg_ros.model import ATT, VEL, tilt_angle, wrench_from_voltages
+from derg_ros.model import ATT, VEL, mixer_matrix, tilt_angle, wrench_from_voltages
 from derg_ros.scenario import Scenario
 from derg_ros.simulator import UNSTABLE_SPEED, UNSTABLE_TILT, SimResult, pair_distances
 from derg_ros.teleop import formation_references
@@ -109,9 +109,7 @@ def result_from_log(path: str, scenario: Scenario) -> tuple[SimResult, dict]:
     motors_t = np.array(streams.get(MOTORS_TOPIC, ([], []))[0]) * 1e-9
     voltages = _hold(times, motors_t, np.array(motors_v).reshape(-1, n, 4),
                      np.full((n, 4), np.nan))
-    from derg_ros.control import Controller
-    mixer = Controller(scenario.vehicle, scenario.gains).mixer
-    thrust = wrench_from_voltages(voltages, mixer)[..., 0]
+    thrust = wrench_from_voltages(voltages, mixer_matrix(scenario.vehicle))[..., 0]
     delta = {k: np.full((len(times), n), np.nan) for k in
              ('delta', 'delta_s', 'delta_w', 'delta_o', 'delta_a', 'delta_yaw')}
     held = np.zeros((len(times), n), dtype=bool)

@@ -31,7 +31,7 @@ from derg_msgs_py.codecs import (
 )
 from derg_msgs_py.qos import STATE_QOS
 from derg_ros.config import ConfigError
-from derg_ros.nodes.common import PolledStream, describe, resolve_config, run_node
+from derg_ros.nodes.common import PolledStream, describe, now_seconds, resolve_config, run_node
 from derg_ros.radio import POLICIES, default_radius
 from derg_ros.scenario import load_scenario
 
@@ -115,7 +115,7 @@ class RadioBridge(Node):
 
     def tick(self) -> None:
         """Send this tick's packets, deliver those whose time has come."""
-        now = self.get_clock().now().nanoseconds * 1e-9
+        now = now_seconds(self)
         self.read_streams()
         for k in range(len(self.ids)):
             if not np.isfinite(self.shared_stamp[k]):

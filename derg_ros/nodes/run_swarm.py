@@ -158,6 +158,8 @@ def main(argv: list[str] | None = None) -> int:
     print(f'derg_run: {scenario.name}, {scenario.n_agents} agents, layout {args.layout}, '
           f'ROS_DOMAIN_ID={domain}, {duration:g} s')
     code = 0
+    cpu0: dict[str, float] = {}
+    wall0 = time.monotonic()
     try:
         graph.start('recorder', node_command('recorder', scen, f'output:={mcap.resolve()}'))
         graph.start('sim_world', node_command('sim_world', scen))
@@ -198,12 +200,8 @@ def main(argv: list[str] | None = None) -> int:
         print(f'derg_run: {exc}', file=sys.stderr)
         code = 1
     finally:
-        try:
-            cpu1 = graph.cpu_seconds()
-            busy = {n: (cpu1[n] - cpu0.get(n, 0.0)) / (time.monotonic() - wall0)
-                    for n in cpu1 if n in cpu0}
-        except NameError:
-            busy = {}
+        cpu1 = graph.cpu_seconds()
+        busy = {n: (cpu1[n] - cpu0[n]) / (time.monotonic() - wall0) for n in cpu1 if n in cpu0}
         codes = graph.stop(signalled=code == 130)
     print(f'derg_run: exit codes {codes}')
     if not mcap.exists() or code == 1:

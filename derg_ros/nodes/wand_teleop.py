@@ -21,7 +21,7 @@ from derg_msgs_py import WAND_TOPIC
 from derg_msgs_py.codecs import pose_from_reference
 from derg_msgs_py.qos import WAND_QOS
 from derg_ros.config import ConfigError
-from derg_ros.nodes.common import resolve_config
+from derg_ros.nodes.common import now_seconds, resolve_config
 from derg_ros.scenario import load_scenario
 from derg_ros.teleop import WAND_RATE
 
@@ -79,7 +79,7 @@ def main(argv: list[str] | None = None) -> int:
                 if key in KEYS:
                     axis, sign = KEYS[key]
                     position[axis] += sign * args.step
-            stamp = node.get_clock().now().nanoseconds * 1e-9
+            stamp = now_seconds(node)
             pub.publish(pose_from_reference(np.array([*position, 0.0]), stamp))
             time.sleep(max(0.0, 1.0 / WAND_RATE - (time.monotonic() - start - t)))
     except KeyboardInterrupt:
