@@ -155,10 +155,14 @@ def _neighbour_views(active: Sequence[AgentRuntime], now: float
                           erg.reference_speed_max)
 
 
-def step_agents(runtimes: Sequence[AgentRuntime], now: float) -> list[np.ndarray | None]:
-    """One governor step (Algorithm 1) for every runtime that has odometry, in one call.
+def step_agents(runtimes: Sequence[AgentRuntime], now: float,
+                steps: int = 1) -> list[np.ndarray | None]:
+    """One governor step (Algorithm 1) for every runtime that has odometry, batched.
 
-    All runtimes must share one :class:`Governor` and world. Returns each agent's new v
+    ``steps`` > 1 catches up ticks a late timer missed (see :mod:`derg_ros.pacing`): the
+    forward-Euler step of v is ``steps`` x dt long (:func:`~derg_ros.governor.governor_step`),
+    so the applied reference advances with the wall clock, as it does offline, at the cost
+    of one call. All runtimes must share one :class:`Governor` and world. Returns each agent's new v
     (None before its first odometry) and leaves each runtime's ``hold_reason`` and
     ``last_output`` / ``last_row`` (its row of the batched GovernorOutput) set.
     """
@@ -180,7 +184,7 @@ def step_agents(runtimes: Sequence[AgentRuntime], now: float) -> list[np.ndarray
     for i, a in enumerate(active):
         if now - a.odom_stamp > a.settings.odom_timeout:
             hold[i], reasons[i] = True, HOLD_ODOMETRY
-    out = governor_step(x, v, r, world, gov, neighbours, hold)
+    out = governor_step(x, v, r, world, gov, neighbours, hold, steps)
     results: list[np.ndarray | None] = []
     j = 0
     for a in runtimes:

@@ -84,7 +84,7 @@ class GovernorOutput(NamedTuple):
 
 def governor_step(x: np.ndarray, v: np.ndarray, r: np.ndarray, world: World, gov: Governor,
                   neighbours: NeighbourSet | None = None,
-                  hold: np.ndarray | None = None) -> GovernorOutput:
+                  hold: np.ndarray | None = None, steps: int = 1) -> GovernorOutput:
     """One D-ERG step, Algorithm 1.
 
     Parameters
@@ -96,6 +96,12 @@ def governor_step(x: np.ndarray, v: np.ndarray, r: np.ndarray, world: World, gov
     gov : governor constants.
     neighbours : shared points of agents in range (needed when ``gov.agent_constraints``).
     hold : (...) True where v must be held (stale neighbour data, stale odometry).
+    steps : the Euler step is ``steps`` x dt. The nodes pass 2 when their timer came one
+        tick late (:mod:`derg_ros.pacing`), so v advances with the wall clock. The speed
+        cap scales with it (the reference speed bound per second, which the stale-data
+        margins rely on, is kept) and the projection keeps every static margin for any
+        step length; Delta is evaluated once for the longer step, i.e. that step runs the
+        governor at 250 Hz.
 
     Returns
     -------
@@ -155,10 +161,11 @@ def governor_step(x: np.ndarray, v: np.ndarray, r: np.ndarray, world: World, gov
     rho = np.where(finite[..., None], rho, 0.0)
 
     # Lines 20-21 (projection at the static margins) and 34-36 (scale and integrate).
-    step = project_step(delta[..., None] * rho * erg.dt, stack_constraints(parts))
+    h = steps * erg.dt
+    step = project_step(delta[..., None] * rho * h, stack_constraints(parts))
     # Scaling a step down keeps every projected half-space n^T s >= -b (b >= 0) satisfied.
     length = np.sqrt(np.einsum('...k,...k->...', step, step))
-    cap = erg.reference_speed_max * erg.dt
+    cap = erg.reference_speed_max * h
     step = step * np.minimum(1.0, cap / np.maximum(length, 1e-300))[..., None]
     v_new = np.empty_like(v)
     v_new[..., :3] = p_v + step
@@ -166,7 +173,7 @@ def governor_step(x: np.ndarray, v: np.ndarray, r: np.ndarray, world: World, gov
         delta_yaw = np.where(finite, dsm_yaw(margin, erg.kappa_s_yaw), 0.0)
         rho_yaw = smoothed_direction((r[..., 3:] - v[..., 3:]), erg.eta_psi)[..., 0]
         rho_yaw = np.where(finite, rho_yaw, 0.0)
-        v_new[..., 3] = v[..., 3] + delta_yaw * rho_yaw * erg.dt
+        v_new[..., 3] = v[..., 3] + delta_yaw * rho_yaw * h
     else:
         delta_yaw = np.full(delta.shape, np.inf)
         rho_yaw = np.zeros(delta.shape)

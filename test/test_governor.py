@@ -47,6 +47,33 @@ def test_step_is_pure_and_deterministic(gov, rng):
 
 
 @pytest.mark.unit
+def test_a_catch_up_step_is_steps_times_as_long_and_keeps_the_margins(gov, rng):
+    """steps=k (a late tick in the nodes) moves v k times as far where nothing is active,
+    never faster than the speed cap per second, and never past a static margin."""
+    empty = World(np.zeros((0, 3)), np.zeros(0), np.zeros((0, 3)), np.zeros(0),
+                  np.zeros(0, dtype=bool))
+    x, v, r = _inputs(rng, (64,))
+    one = governor_step(x, v, r, empty, gov)
+    two = governor_step(x, v, r, empty, gov, steps=2)
+    np.testing.assert_allclose(two.v - v, 2.0 * (one.v - v), rtol=1e-12, atol=1e-15)
+    np.testing.assert_array_equal(two.delta, one.delta)
+    near = v.copy()                 # within 5 cm of the +x wall, goals beyond it
+    near[:, 0] = 3.0 - gov.vehicle.radius - rng.uniform(0.0, 0.05, 64)
+    near[:, 1:3] = [0.0, 1.0]
+    x = hover_state(near[:, :3])
+    x[:, 6] = 0.5
+    v, r = near, near + np.array([2.0, 0.0, 0.0, 0.0])
+    for k in (2, 5):
+        out = governor_step(x, v, r, WORLD, gov, steps=k)
+        speed = np.linalg.norm(out.v[..., :3] - v[..., :3], axis=-1) / (k * gov.erg.dt)
+        assert np.all(speed <= gov.erg.reference_speed_max * (1 + 1e-12))
+        margin = gov.erg.walls.delta
+        before = wall_clearance(v[..., :3], WORLD, gov.vehicle.radius).min(axis=-1)
+        after = wall_clearance(out.v[..., :3], WORLD, gov.vehicle.radius).min(axis=-1)
+        assert np.all(after >= np.minimum(before, margin) - 1e-12)
+
+
+@pytest.mark.unit
 def test_batched_step_matches_single_calls(gov, rng):
     x, v, r = _inputs(rng, (3, 4))
     nb = NeighbourSet(rng.uniform(-2, 2, size=(3, 4, 2, 3)), rng.random((3, 4, 2)) > 0.3)

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import json
 import signal
 import sys
 from collections.abc import Callable
@@ -16,6 +17,7 @@ from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 
 from derg_ros.config import ConfigError, ErgParams, parse_erg
+from derg_ros.pacing import FixedRateClock
 
 PACKAGE = 'derg_ros'
 
@@ -95,6 +97,25 @@ def read_erg_parameters(node: Node) -> ErgParams:
     for group in TUNING_GROUPS:
         data[group] = {n: node.get_parameter(f'erg.{group}.{n}').value for n in TUNING_FIELDS}
     return parse_erg(data, 'erg')
+
+
+def declare_pacing(node: Node, dt: float, max_catch_up: int, most: int) -> FixedRateClock:
+    """Declare ``max_catch_up`` (default as given, at most ``most``) and ``tick_stats``;
+    the node's :class:`FixedRateClock`."""
+    node.declare_parameter('max_catch_up', max_catch_up, describe(
+        'steps made up at most in one late timer callback (missed ticks are caught up)', 1,
+        most, integer=True))
+    node.declare_parameter('tick_stats', '', describe(
+        'write the tick statistics (share, period p50/p99) to this JSON file at exit'))
+    return FixedRateClock(dt, node.get_parameter('max_catch_up').value)
+
+
+def report_pacing(node: Node, clock: FixedRateClock) -> None:
+    """Log the node's tick statistics; write them to ``tick_stats`` when it is set."""
+    node.get_logger().info(f'ticks: {clock.summary()}')
+    path = node.get_parameter('tick_stats').value
+    if path:
+        Path(path).write_text(json.dumps({'node': node.get_name(), **clock.stats()}))
 
 
 def spin(executor: Any) -> None:

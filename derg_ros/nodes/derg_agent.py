@@ -51,9 +51,11 @@ from derg_ros.governor import Governor
 from derg_ros.nodes.common import (
     PolledStream,
     declare_erg_parameters,
+    declare_pacing,
     describe,
     now_seconds,
     read_erg_parameters,
+    report_pacing,
     resolve_config,
     run_node,
 )
@@ -61,6 +63,9 @@ from derg_ros.radio import POLICIES, RadioParams
 from derg_ros.scenario import Scenario, load_scenario
 
 MODES = ('goal', 'teleop')
+AGENT_CATCH_UP = 2
+"""Governor steps a late tick makes up at most (one Euler step of 2 dt): a tick up to 2 ms
+late loses no governed time; a later one holds v for the rest (counted as skipped)."""
 
 
 def load_agent_scenario(node: Node) -> tuple[Scenario, int]:
@@ -158,11 +163,15 @@ class AgentNode(Node):
         self.get_logger().info(
             f'agent {agent_id}: {mode} mode, {policy} policy, {erg.dsm}, {rate:g} Hz; '
             f'odometry on {odom_topic(agent_id)}')
+        self.clock = None
         if own_timer:
+            self.clock = declare_pacing(self, erg.dt, AGENT_CATCH_UP, 5)
             self.create_timer(erg.dt, self.tick)
 
     def destroy_node(self) -> None:
-        """Destroy the helper node too."""
+        """Report the tick statistics; destroy the helper node too."""
+        if self.clock is not None:
+            report_pacing(self, self.clock)
         if self._own_tap is not None:
             self._own_tap.destroy_node()
         super().destroy_node()
@@ -226,10 +235,14 @@ class AgentNode(Node):
 
     # --- the 500 Hz tick: read, govern, publish ---------------------------------------
     def tick(self) -> None:
-        """Own-timer tick."""
-        self.poll_odometry()
+        """Own-timer tick: the governor step covers the 2 ms ticks the wall clock says are
+        due (at most ``max_catch_up``)."""
         now = self.now_s()
-        step_agents([self.runtime], now)
+        due = self.clock.due(now)
+        if due == 0:
+            return
+        self.poll_odometry()
+        step_agents([self.runtime], now, due)
         self.publish_tick(now)
 
     def publish_tick(self, now: float) -> None:

@@ -81,7 +81,11 @@ class GoalSender(Node):
         now = now_seconds(self)
         self.publisher(agent_id).publish(pose_from_reference(r, now))
         if log:
-            self.get_logger().info(f'/cf{agent_id}/goal <- {np.round(r, 3).tolist()}')
+            self.log_sent(agent_id, r)
+
+    def log_sent(self, agent_id: int, r: np.ndarray) -> None:
+        """Say which goal went out."""
+        self.get_logger().info(f'/cf{agent_id}/goal <- {np.round(r, 3).tolist()}')
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -132,10 +136,14 @@ def main(argv: list[str] | None = None) -> int:
         linger_end = None
         while True:
             now = time.monotonic() - start
+            sent = []
             while pending and pending[0][0] <= now:
                 _, agent_id, r = pending.pop(0)
                 current[agent_id] = r
-                node.send(agent_id, r)
+                node.send(agent_id, r, log=False)
+                sent.append(agent_id)
+            for agent_id in sent:     # logged after all are out: a log line costs 1-30 ms
+                node.log_sent(agent_id, current[agent_id])
             if not pending and linger_end is None:
                 linger_end = time.monotonic() + (math.inf if args.play else args.linger)
             if linger_end is not None and time.monotonic() >= linger_end:

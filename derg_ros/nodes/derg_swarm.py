@@ -5,7 +5,8 @@
 One :class:`~derg_ros.nodes.derg_agent.AgentNode` per agent (its own name, topics and
 parameters, as in the one-process-per-agent layout), all on one EventsExecutor. A single
 500 Hz timer reads every agent's odometry, runs Algorithm 1 for all agents in one vectorised
-governor call (the same core function) and publishes every p^v.
+governor call (the same core function) and publishes every p^v. A late tick runs the
+governor steps it missed (``max_catch_up``, :mod:`derg_ros.pacing`).
 """
 
 from __future__ import annotations
@@ -17,8 +18,15 @@ from rclpy.parameter import Parameter
 
 from derg_ros.agent import step_agents
 from derg_ros.governor import Governor
-from derg_ros.nodes.common import describe, now_seconds, resolve_config, run_node
-from derg_ros.nodes.derg_agent import AgentNode
+from derg_ros.nodes.common import (
+    declare_pacing,
+    describe,
+    now_seconds,
+    report_pacing,
+    resolve_config,
+    run_node,
+)
+from derg_ros.nodes.derg_agent import AGENT_CATCH_UP, AgentNode
 from derg_ros.scenario import load_scenario
 
 
@@ -45,20 +53,26 @@ class SwarmHost(Node):
                        for a in scenario.agents]
         self.runtimes = [a.runtime for a in self.agents]
         self.hosted_nodes = self.agents
+        self.clock = declare_pacing(self, scenario.erg.dt, AGENT_CATCH_UP, 5)
         self.create_timer(scenario.erg.dt, self.tick)
         self.get_logger().info(f'{len(self.agents)} agents in one process')
 
     def tick(self) -> None:
-        """Read every odometry, govern all agents at once, publish every p^v."""
+        """Read every odometry, govern all agents at once (catching up missed ticks),
+        publish every p^v."""
+        now = now_seconds(self)
+        due = self.clock.due(now)
+        if due == 0:
+            return
         for agent in self.agents:
             agent.poll_odometry()
-        now = now_seconds(self)
-        step_agents(self.runtimes, now)
+        step_agents(self.runtimes, now, due)
         for agent in self.agents:
             agent.publish_tick(now)
 
     def destroy_node(self) -> None:
-        """Destroy the agents and the helper node too."""
+        """Report the tick statistics; destroy the agents and the helper node too."""
+        report_pacing(self, self.clock)
         for agent in self.agents:
             agent.destroy_node()
         self.tap.destroy_node()

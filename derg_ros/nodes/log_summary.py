@@ -16,6 +16,7 @@ from derg_msgs_py import (
     body_frame,
     diagnostics_topic,
     goal_topic,
+    neighbours_topic,
     odom_topic,
     pv_topic,
 )
@@ -23,6 +24,7 @@ from derg_msgs_py.codecs import (
     DIAGNOSTIC_FIELDS,
     decode_odometry,
     decode_reference,
+    neighbours_from_message,
     odometry_codec,
     pose_codec,
 )
@@ -133,3 +135,26 @@ def result_from_log(path: str, scenario: Scenario) -> tuple[SimResult, dict]:
                        held=held)
     counts = {topic: len(s[0]) for topic, s in streams.items()}
     return result, counts
+
+
+def neighbour_data_age(path: str, ids: list[int]) -> dict[str, float]:
+    """How old the neighbour data was when it reached the recorder: receive time minus the
+    stamp of each shared point [ms], p50 / p99 / max over every row of every
+    ``/cf{i}/neighbours`` message. This is the graph's effective radio delay (the radio's
+    own delay plus DDS and scheduling latency), the figure to give the offline twin."""
+    topics = {neighbours_topic(i) for i in ids}
+    ages = []
+    for topic, schema, log_time, data in read_log(path):
+        if topic not in topics:
+            continue
+        try:
+            _, stamps, _ = neighbours_from_message(deserialize_message(data,
+                                                                       message_class(schema)))
+        except ValueError:
+            continue
+        ages.extend(log_time * 1e-9 - stamps)
+    if not ages:
+        return {}
+    a = np.array(ages) * 1e3
+    return {'rows': int(a.size), 'p50_ms': float(np.percentile(a, 50)),
+            'p99_ms': float(np.percentile(a, 99)), 'max_ms': float(a.max())}

@@ -10,7 +10,8 @@ and a fresh ``ROS_DOMAIN_ID``, then starts, as child processes in its own proces
 --play``) or the scripted wand (``wand_teleop``). Ctrl-C reaches every child (same process
 group); each is then waited for, and killed by PID only if it does not exit. Afterwards it
 writes ``DIR/run.mcap``, ``DIR/summary.json``, ``DIR/trajectory.csv``, the figures of
-``derg_sim`` and ``DIR/graph.json`` (rates and the real-time factor), and ``DIR/logs/``.
+``derg_sim`` and ``DIR/graph.json`` (arrival rates at the recorder; each 500 Hz node's own
+tick statistics and real-time factor, :mod:`derg_ros.pacing`), and ``DIR/logs/``.
 """
 
 from __future__ import annotations
@@ -102,6 +103,19 @@ class Graph:
         return codes
 
 
+def machine_cpu() -> tuple[float, float]:
+    """(busy, stolen) CPU seconds of the whole machine so far (Linux /proc/stat; zeros
+    elsewhere). Steal is time the hypervisor gave this VM's vCPUs to someone else."""
+    try:
+        fields = [int(f) for f in Path('/proc/stat').read_text().split('\n', 1)[0].split()[1:]]
+    except (OSError, ValueError):
+        return 0.0, 0.0
+    tick = os.sysconf('SC_CLK_TCK') if hasattr(os, 'sysconf') else 100
+    busy = sum(fields[:3]) + sum(fields[5:7])          # user nice system irq softirq
+    steal = fields[7] if len(fields) > 7 else 0
+    return busy / tick, steal / tick
+
+
 def arrival_stats(path: str) -> dict[str, dict[str, float]]:
     """Per topic, as the recorder received it: messages, rate [Hz] over its own span,
     and the p50 / p99 / max gap between arrivals [ms]."""
@@ -137,6 +151,8 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument('--duration', type=float, default=None,
                         help='scenario seconds to run (default: the scenario duration)')
     parser.add_argument('--domain-id', type=int, default=None)
+    parser.add_argument('--max-catch-up', type=int, default=None,
+                        help='missed 2 ms steps a late tick runs at most (agents, sim_world)')
     parser.add_argument('--no-plots', action='store_true')
     args = parser.parse_args(argv)
     path = resolve_config(args.scenario)
@@ -155,14 +171,22 @@ def main(argv: list[str] | None = None) -> int:
     graph = Graph(logs, env)
     scen = f'scenario:={path.resolve()}'
     mcap = out / 'run.mcap'
+
+    def ticks(name: str) -> list[str]:
+        """The pacing parameters of a 500 Hz node."""
+        params = [f"tick_stats:={(logs / f'{name}.ticks.json').resolve()}"]
+        if args.max_catch_up is not None:
+            params.append(f'max_catch_up:={args.max_catch_up}')
+        return params
+
     print(f'derg_run: {scenario.name}, {scenario.n_agents} agents, layout {args.layout}, '
           f'ROS_DOMAIN_ID={domain}, {duration:g} s')
     code = 0
     cpu0: dict[str, float] = {}
-    wall0 = time.monotonic()
+    wall0, machine0 = time.monotonic(), machine_cpu()
     try:
         graph.start('recorder', node_command('recorder', scen, f'output:={mcap.resolve()}'))
-        graph.start('sim_world', node_command('sim_world', scen))
+        graph.start('sim_world', node_command('sim_world', scen, *ticks('sim_world')))
         if scenario.n_agents > 1:
             radio = [scen, f'policy:={scenario.radio.policy}', f'jitter:={args.jitter}']
             if args.delay is not None:
@@ -172,11 +196,13 @@ def main(argv: list[str] | None = None) -> int:
             graph.start('radio_bridge', node_command('radio_bridge', *radio))
         policy = f'policy:={scenario.radio.policy}'
         if args.layout == 'single':
-            graph.start('derg_swarm', node_command('derg_swarm', scen, policy))
+            graph.start('derg_swarm', node_command('derg_swarm', scen, policy,
+                                                   *ticks('derg_swarm')))
         else:
             for a in scenario.agents:
-                graph.start(f'derg_agent_{a.id}', node_command('derg_agent', scen, policy,
-                                                               f'id:={a.id}'))
+                name = f'derg_agent_{a.id}'
+                graph.start(name, node_command('derg_agent', scen, policy, f'id:={a.id}',
+                                               *ticks(name)))
         time.sleep(STARTUP)
         if graph.failed():
             raise RuntimeError(f'nodes failed to start: {graph.failed()} (see {logs})')
@@ -188,7 +214,7 @@ def main(argv: list[str] | None = None) -> int:
             graph.start('derg_goal', node_command('derg_goal',
                                                   args=('--play', str(path.resolve()))))
         end = time.monotonic() + duration + 1.0
-        cpu0, wall0 = graph.cpu_seconds(), time.monotonic()
+        cpu0, wall0, machine0 = graph.cpu_seconds(), time.monotonic(), machine_cpu()
         while time.monotonic() < end:
             time.sleep(0.2)
             if graph.failed():
@@ -200,19 +226,24 @@ def main(argv: list[str] | None = None) -> int:
         print(f'derg_run: {exc}', file=sys.stderr)
         code = 1
     finally:
-        cpu1 = graph.cpu_seconds()
-        busy = {n: (cpu1[n] - cpu0[n]) / (time.monotonic() - wall0) for n in cpu1 if n in cpu0}
+        cpu1, span = graph.cpu_seconds(), time.monotonic() - wall0
+        busy = {n: (cpu1[n] - cpu0[n]) / span for n in cpu1 if n in cpu0}
+        machine = [(b - a) / span for a, b in zip(machine0, machine_cpu())]
         codes = graph.stop(signalled=code == 130)
     print(f'derg_run: exit codes {codes}')
     if not mcap.exists() or code == 1:
         return code or 1
     from derg_ros.cli import write_outputs
-    from derg_ros.nodes.log_summary import result_from_log
+    from derg_ros.nodes.log_summary import neighbour_data_age, result_from_log
 
     result, counts = result_from_log(str(mcap), scenario)
     graph_info = {'layout': args.layout, 'domain_id': domain, 'exit_codes': codes,
                   'cpu_share': busy, 'cpu_total': sum(busy.values()),
-                  'messages': counts, 'arrival': arrival_stats(str(mcap))}
+                  'machine_busy': machine[0], 'machine_steal': machine[1],
+                  'messages': counts, 'arrival': arrival_stats(str(mcap)),
+                  'neighbour_age': neighbour_data_age(str(mcap), [a.id for a in scenario.agents]),
+                  'ticks': {f.name.removesuffix('.ticks.json'): json.loads(f.read_text())
+                            for f in sorted(logs.glob('*.ticks.json'))}}
     (out / 'graph.json').write_text(json.dumps(graph_info, indent=2))
     summary = write_outputs(result, scenario, out, plots=not args.no_plots,
                             extra={'source': 'ros_graph', 'layout': args.layout})

@@ -12,7 +12,6 @@ the wall clock; what cannot be caught up is counted and reported as the real-tim
 from __future__ import annotations
 
 import sys
-import time
 
 import numpy as np
 from geometry_msgs.msg import PoseStamped
@@ -32,8 +31,19 @@ from derg_msgs_py.codecs import (
 from derg_msgs_py.qos import STATE_QOS
 from derg_ros.control import Controller, pre_stabilizing_control
 from derg_ros.model import hover_state, rk4_step
-from derg_ros.nodes.common import PolledStream, describe, resolve_config, run_node
+from derg_ros.nodes.common import (
+    PolledStream,
+    declare_pacing,
+    describe,
+    now_seconds,
+    report_pacing,
+    resolve_config,
+    run_node,
+)
 from derg_ros.scenario import load_scenario
+
+SIM_CATCH_UP = 5
+"""Physics steps a late tick runs at most; beyond that simulated time falls behind."""
 
 
 class SimWorld(Node):
@@ -45,15 +55,13 @@ class SimWorld(Node):
                                describe('scenario YAML: vehicle and agents (start poses)'))
         self.declare_parameter('rate', 500.0, describe('physics and odometry rate [Hz]', 1.0,
                                                        5000.0))
-        self.declare_parameter('max_catch_up', 5, describe('steps run at most per late tick',
-                                                           1, 100, integer=True))
         self.declare_parameter('publish_motors', True, describe('publish /sim_world/motors'))
         scenario = load_scenario(resolve_config(self.get_parameter('scenario').value))
         self.vehicle = scenario.vehicle
         self.controller = Controller(scenario.vehicle, scenario.gains)
         self.ids = [a.id for a in scenario.agents]
         self.dt = 1.0 / self.get_parameter('rate').value
-        self.max_catch_up = self.get_parameter('max_catch_up').value
+        self.clock = declare_pacing(self, self.dt, SIM_CATCH_UP, 100)
         self.v = scenario.initial_references()                  # (N, 4) zero-order hold
         self.x = hover_state(self.v[:, :3], self.v[:, 3])       # (N, 12)
         self.tap = Node('sim_world_tap', use_global_arguments=False)
@@ -70,9 +78,6 @@ class SimWorld(Node):
             self.motors_codec = FixedLayoutCodec(
                 template, [f'data[{k}]' for k in range(4 * len(self.ids))], strings=0)
         self.steps = 0
-        self.skipped = 0
-        self.t0 = None
-        self.wall0 = None
         self.create_timer(self.dt, self.tick)
         self.get_logger().info(f'{len(self.ids)} agents {self.ids} at {1 / self.dt:g} Hz')
 
@@ -99,36 +104,22 @@ class SimWorld(Node):
 
     def tick(self) -> None:
         """Read p^v, step the physics as far as the wall clock asks, publish."""
-        now_ns = self.get_clock().now().nanoseconds
-        if self.t0 is None:
-            self.t0, self.wall0 = now_ns * 1e-9, time.perf_counter()
-        due = int((now_ns * 1e-9 - self.t0) / self.dt) + 1 - self.steps
-        if due <= 0:
+        due = self.clock.due(now_seconds(self))
+        if due == 0:
             return
         self.read_references()
-        if due > self.max_catch_up:
-            self.skipped += due - self.max_catch_up
-            self.t0 += (due - self.max_catch_up) * self.dt   # simulated time falls behind
-            due = self.max_catch_up
         for _ in range(due):
             u = self.step()
-        t = self.t0 + self.steps * self.dt
+        t = self.clock.time
         values = odometry_values(self.x)                 # (N, 13), one call for all agents
         for k, pub in enumerate(self.odom_pub):
             pub.publish(self.odom_codec[k].encode(values[k], t))
         if self.motors_pub is not None:
             self.motors_pub.publish(self.motors_codec.encode(u.ravel(), None))
 
-    def real_time_factor(self) -> float:
-        """Simulated time over wall time since the first tick."""
-        if self.wall0 is None:
-            return float('nan')
-        return self.steps * self.dt / max(time.perf_counter() - self.wall0, 1e-9)
-
     def destroy_node(self) -> None:
-        """Report the real-time factor, then destroy the helper node too."""
-        self.get_logger().info(f'{self.steps} steps, {self.skipped} skipped, real-time factor '
-                               f'{self.real_time_factor():.3f}')
+        """Report the ticks and the real-time factor, then destroy the helper node too."""
+        report_pacing(self, self.clock)
         self.tap.destroy_node()
         super().destroy_node()
 

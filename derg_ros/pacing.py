@@ -1,0 +1,104 @@
+"""Fixed-rate pacing against the wall clock, and the tick statistics the nodes report.
+
+Algorithm 1 and the physics are discrete at a fixed step dt (2 ms). A timer callback on a
+loaded 2-core machine comes late or not at all, so a node that ran one step per callback
+would let its simulated (or governed) time fall behind the wall clock: the governor's
+reference would move slower than the offline simulator predicts, and sim_world's vehicles
+would live in slow motion. :class:`FixedRateClock` says how many steps are due at each
+callback so that step k runs for the interval [t0 + (k-1) dt, t0 + k dt], catching up at most
+``max_catch_up`` steps; steps beyond that are skipped (the clock's origin moves), counted,
+and reported. A callback belongs to the nominal tick nearest to it, so one that fires a
+little early (timer jitter) is not taken for an early one.
+
+It also records every callback's time, so a node can report, from the inside, the share of
+the nominal ticks it served, the share of steps it ran, and the p50 / p99 of the callback
+period (the figures the graph benchmark asks for).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+
+class FixedRateClock:
+    """Steps due per callback for a fixed-rate loop, and callback-period statistics.
+
+    ``due(now)`` is called once per timer callback with the wall (ROS) time in seconds.
+    """
+
+    def __init__(self, dt: float, max_catch_up: int = 5, history: int = 1 << 20) -> None:
+        if not dt > 0:
+            raise ValueError(f'dt must be > 0, got {dt}')
+        if max_catch_up < 1:
+            raise ValueError(f'max_catch_up must be >= 1, got {max_catch_up}')
+        self.dt = float(dt)
+        self.max_catch_up = int(max_catch_up)
+        self.t0: float | None = None
+        """Time of step 0 (moved forward by skipped steps)."""
+        self.first: float | None = None
+        """Time of the first callback."""
+        self.steps = 0
+        """Steps run (returned by :meth:`due`)."""
+        self.skipped = 0
+        """Steps that were due but beyond ``max_catch_up``."""
+        self.callbacks = 0
+        self._times = np.empty(history)
+
+    def due(self, now: float) -> int:
+        """Steps to run at this callback (0 when early, at most ``max_catch_up``)."""
+        if self.callbacks < len(self._times):
+            self._times[self.callbacks] = now
+        self.callbacks += 1
+        if self.t0 is None:
+            self.t0 = self.first = now
+        due = int((now - self.t0) / self.dt + 0.5) + 1 - self.steps   # nearest tick
+        if due <= 0:
+            return 0
+        if due > self.max_catch_up:
+            self.skipped += due - self.max_catch_up
+            self.t0 += (due - self.max_catch_up) * self.dt
+            due = self.max_catch_up
+        self.steps += due
+        return due
+
+    @property
+    def time(self) -> float:
+        """The time the last step ran up to (t0 + steps dt); nan before the first callback."""
+        return float('nan') if self.t0 is None else self.t0 + self.steps * self.dt
+
+    def elapsed(self) -> float:
+        """Wall time between the first and the last callback [s]."""
+        n = min(self.callbacks, len(self._times))
+        return float(self._times[n - 1] - self._times[0]) if n > 1 else 0.0
+
+    def real_time_factor(self) -> float:
+        """Stepped time over wall time (1 when no step was skipped)."""
+        span = self.elapsed()
+        return float('nan') if span <= 0 else (self.steps - 1) * self.dt / span
+
+    def stats(self) -> dict[str, float]:
+        """Callback count, nominal ticks, tick share, step share, period p50/p99/max [ms]."""
+        n = min(self.callbacks, len(self._times))
+        span = self.elapsed()
+        nominal = span / self.dt + 1 if n > 1 else float(n)
+        periods = np.diff(self._times[:n]) * 1e3
+        pct = (np.percentile(periods, [50, 99]) if periods.size else np.full(2, np.nan))
+        return {
+            'callbacks': self.callbacks, 'steps': self.steps, 'skipped': self.skipped,
+            'nominal_ticks': nominal,
+            'tick_share': n / nominal if nominal else float('nan'),
+            'step_share': self.steps / nominal if nominal else float('nan'),
+            'period_p50_ms': float(pct[0]), 'period_p99_ms': float(pct[1]),
+            'period_max_ms': float(periods.max()) if periods.size else float('nan'),
+            'real_time_factor': self.real_time_factor(),
+        }
+
+    def summary(self) -> str:
+        """One log line of :meth:`stats`."""
+        s = self.stats()
+        return (f"{s['callbacks']} callbacks for {s['nominal_ticks']:.0f} nominal ticks "
+                f"({100 * s['tick_share']:.1f}%), {s['steps']} steps "
+                f"({100 * s['step_share']:.1f}%), {s['skipped']} skipped; period p50 "
+                f"{s['period_p50_ms']:.2f} ms, p99 {s['period_p99_ms']:.2f} ms, max "
+                f"{s['period_max_ms']:.2f} ms; real-time factor "
+                f"{s['real_time_factor']:.3f}")

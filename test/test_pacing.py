@@ -1,0 +1,63 @@
+"""FixedRateClock: steps due per callback, catch-up cap, and the reported tick statistics."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from derg_ros.pacing import FixedRateClock
+
+pytestmark = pytest.mark.unit
+
+
+def test_on_time_callbacks_run_one_step_each():
+    clock = FixedRateClock(0.002)
+    due = [clock.due(1.0 + k * 0.002 + 1e-5) for k in range(100)]
+    assert due == [1] * 100
+    s = clock.stats()
+    assert s['tick_share'] == pytest.approx(1.0)
+    assert s['step_share'] == pytest.approx(1.0)
+    assert s['period_p50_ms'] == pytest.approx(2.0)
+    assert s['skipped'] == 0
+    assert clock.real_time_factor() == pytest.approx(1.0)
+
+
+def test_a_late_callback_catches_up_the_missed_steps():
+    clock = FixedRateClock(0.002, max_catch_up=5)
+    assert clock.due(0.0) == 1
+    assert clock.due(0.0021) == 1
+    assert clock.due(0.0025) == 0           # early: nothing due
+    assert clock.due(0.0081) == 3           # ticks at 4, 6 and 8 ms were missed
+    assert clock.steps == 5 and clock.time == pytest.approx(0.010)
+    s = clock.stats()
+    assert s['callbacks'] == 4
+    assert s['step_share'] == pytest.approx(5 / (0.0081 / 0.002 + 1))
+
+
+def test_steps_beyond_the_cap_are_skipped_and_lower_the_real_time_factor():
+    clock = FixedRateClock(0.002, max_catch_up=2)
+    clock.due(0.0)
+    assert clock.due(0.0201) == 2           # 10 due, 2 run, 8 skipped
+    assert clock.skipped == 8
+    assert clock.due(0.0221) == 1           # the origin moved: back to one per tick
+    assert clock.real_time_factor() == pytest.approx(3 * 0.002 / 0.0221, rel=1e-6)
+
+
+def test_period_percentiles_see_the_jitter():
+    rng = np.random.default_rng(0)
+    clock = FixedRateClock(0.002)
+    t = 0.0
+    for _ in range(2000):
+        t += 0.002 + (0.004 if rng.random() < 0.05 else 0.0)
+        clock.due(t)
+    s = clock.stats()
+    assert s['period_p50_ms'] == pytest.approx(2.0)
+    assert s['period_p99_ms'] == pytest.approx(6.0)
+    assert 0.85 < s['tick_share'] < 0.95
+
+
+def test_bad_arguments_are_refused():
+    with pytest.raises(ValueError, match='dt'):
+        FixedRateClock(0.0)
+    with pytest.raises(ValueError, match='max_catch_up'):
+        FixedRateClock(0.002, max_catch_up=0)
