@@ -4,19 +4,19 @@ Run: .venv/bin/python benchmarks/bench_graph.py [--scenario scenarios/fig13.yaml
      [--duration 30] [--layouts single,process] [--sweep 3,6,9,12,16]
 
 Each run goes through ``derg_run`` (recorder, sim_world, radio_bridge, agents). Figures,
-from the recorder's receive times: each agent's share of the 500 Hz ticks (p^v messages
-received / 500 Hz x span) and the p50 / p99 of the period between its p^v messages;
-the same for sim_world's odometry; sim_world's real-time factor (simulated / wall time,
-from its log); the CPU share of every node (1.0 = one core). Targets: >= 99% of ticks,
-p99 <= 3 ms, real-time factor >= 0.99. ``--sweep`` runs a grid swarm of each size to find
-the largest that holds them.
+from each 500 Hz node's own clock (derg_ros.pacing, graph.json 'ticks'): the share of the
+nominal ticks whose timer callback ran, the share of 2 ms steps run (a late tick makes up
+what it missed), the p50 / p99 of the callback period, sim_world's real-time factor; from
+the recorder's receive times, the share of p^v messages that arrived; the CPU share of
+every node (1.0 = one core) and the cores the hypervisor stole (VM steal, /proc/stat).
+Targets: >= 99% of ticks, p99 <= 3 ms, real-time factor >= 0.99. ``--sweep`` runs a grid
+swarm of each size to find the largest that holds them.
 """
 
 from __future__ import annotations
 
 import argparse
 import json
-import re
 import subprocess
 import sys
 import tempfile
@@ -58,19 +58,23 @@ def run(scenario: str, layout: str, duration: float, out: Path, domain: int) -> 
     arrival = graph['arrival']
     pv = {t: a for t, a in arrival.items() if t.endswith('/pv')}
     odom = [a for t, a in arrival.items() if t.endswith('/odom')]
-    log = (out / 'logs' / 'sim_world.log').read_text()
-    rtf = re.findall(r'real-time factor ([0-9.]+)', log)
+    ticks = graph['ticks']                       # each node's own FixedRateClock figures
+    agents = [v for n, v in ticks.items() if n != 'sim_world']
+    sim = ticks['sim_world']
     return {
         'agents': len(pv),
-        'agent_tick_share_min': min(a['rate_hz'] for a in pv.values()) / 500.0,
-        'agent_tick_share_median': sorted(a['rate_hz'] for a in pv.values())[len(pv) // 2]
-        / 500.0,
-        'agent_p50_ms': max(a['gap_p50_ms'] for a in pv.values()),
-        'agent_p99_ms': max(a['gap_p99_ms'] for a in pv.values()),
-        'sim_tick_share': odom[0]['rate_hz'] / 500.0,
-        'sim_p50_ms': odom[0]['gap_p50_ms'], 'sim_p99_ms': odom[0]['gap_p99_ms'],
-        'real_time_factor': float(rtf[-1]) if rtf else float('nan'),
+        'agent_tick_share_min': min(a['tick_share'] for a in agents),
+        'agent_step_share_min': min(a['step_share'] for a in agents),
+        'agent_p50_ms': max(a['period_p50_ms'] for a in agents),
+        'agent_p99_ms': max(a['period_p99_ms'] for a in agents),
+        'sim_tick_share': sim['tick_share'], 'sim_step_share': sim['step_share'],
+        'sim_p50_ms': sim['period_p50_ms'], 'sim_p99_ms': sim['period_p99_ms'],
+        'real_time_factor': sim['real_time_factor'],
+        'pv_arrival_share_min': min(a['rate_hz'] for a in pv.values()) / 500.0,
+        'odom_arrival_share': odom[0]['rate_hz'] / 500.0,
+        'neighbour_age_p50_ms': graph['neighbour_age'].get('p50_ms', float('nan')),
         'cpu_total': graph['cpu_total'], 'cpu_share': graph['cpu_share'],
+        'machine_busy': graph['machine_busy'], 'machine_steal': graph['machine_steal'],
     }
 
 
@@ -101,11 +105,13 @@ def main() -> None:
             f.update(scenario=Path(scenario).stem, layout=layout, ok=meets_targets(f))
             rows.append(f)
             print(f"{f['scenario']:>8} {layout:>8} N={f['agents']:>2}  agent ticks "
-                  f"min {100 * f['agent_tick_share_min']:5.1f}% median "
-                  f"{100 * f['agent_tick_share_median']:5.1f}%  p50 {f['agent_p50_ms']:.2f} "
+                  f"{100 * f['agent_tick_share_min']:5.1f}% steps "
+                  f"{100 * f['agent_step_share_min']:5.1f}% p50 {f['agent_p50_ms']:.2f} "
                   f"p99 {f['agent_p99_ms']:.2f} ms | sim ticks {100 * f['sim_tick_share']:5.1f}%"
-                  f" p50 {f['sim_p50_ms']:.2f} p99 {f['sim_p99_ms']:.2f} ms RTF "
-                  f"{f['real_time_factor']:.3f} | CPU {f['cpu_total']:.2f} cores | "
+                  f" steps {100 * f['sim_step_share']:5.1f}% p50 {f['sim_p50_ms']:.2f} p99 "
+                  f"{f['sim_p99_ms']:.2f} ms RTF {f['real_time_factor']:.3f} | pv arrivals "
+                  f"{100 * f['pv_arrival_share_min']:5.1f}% | CPU {f['cpu_total']:.2f} cores, "
+                  f"steal {f['machine_steal']:.2f} | "
                   f"{'meets' if f['ok'] else 'misses'} targets", flush=True)
     print(json.dumps(rows, indent=1))
 

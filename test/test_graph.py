@@ -135,3 +135,15 @@ def test_a_log_cut_short_is_still_read(tmp_path):
     cut = list(read_log(path))
     assert len(whole) == 3 and [m[2] for m in cut] == [m[2] for m in whole][:len(cut)]
     assert len(cut) == 3
+
+
+@pytest.mark.parametrize('args,needle', [
+    (['--domain-id', '421'], 'outside [0, 232]'),
+    (['--domain-id', '-1'], 'outside [0, 232]'),
+])
+def test_derg_run_refuses_a_bad_domain_id_before_starting_anything(tmp_path, capsys, args,
+                                                                   needle):
+    from derg_ros.nodes.run_swarm import main
+    assert main([str(SCENARIOS / 'swarm3.yaml'), '--out', str(tmp_path / 'x'), *args]) == 2
+    assert needle in capsys.readouterr().err
+    assert not (tmp_path / 'x').exists()

@@ -31,6 +31,8 @@ from derg_ros.nodes.common import resolve_config
 from derg_ros.scenario import load_scenario
 
 LAYOUTS = ('single', 'process')
+MAX_DOMAIN_ID = 232
+"""Largest ROS_DOMAIN_ID whose DDS ports fit in 16 bits."""
 STARTUP = 3.0
 """Seconds given to the nodes to start and discover each other before the goals play."""
 
@@ -160,6 +162,11 @@ def main(argv: list[str] | None = None) -> int:
         scenario = load_scenario(path, policy=args.policy)
     except ConfigError as exc:
         print(f'derg_run: {exc}', file=sys.stderr)
+        return 2
+    if args.domain_id is not None and not 0 <= args.domain_id <= MAX_DOMAIN_ID:
+        print(f'derg_run: --domain-id {args.domain_id} is outside [0, {MAX_DOMAIN_ID}] (DDS '
+              'maps the domain id to UDP ports; ROS 2 recommends 0-101 on Linux)',
+              file=sys.stderr)
         return 2
     duration = args.duration or scenario.duration
     out = Path(args.out)
