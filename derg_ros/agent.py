@@ -160,11 +160,12 @@ def step_agents(runtimes: Sequence[AgentRuntime], now: float,
     """One governor step (Algorithm 1) for every runtime that has odometry, batched.
 
     ``steps`` > 1 catches up ticks a late timer missed (see :mod:`derg_ros.pacing`): the
-    forward-Euler step of v is ``steps`` x dt long (:func:`~derg_ros.governor.governor_step`),
-    so the applied reference advances with the wall clock, as it does offline, at the cost
-    of one call. All runtimes must share one :class:`Governor` and world. Returns each agent's new v
-    (None before its first odometry) and leaves each runtime's ``hold_reason`` and
-    ``last_output`` / ``last_row`` (its row of the batched GovernorOutput) set.
+    forward-Euler step of v is ``steps`` x dt long
+    (:func:`~derg_ros.governor.governor_step`), so the applied reference advances with the
+    wall clock, as it does offline, at the cost of one call. All runtimes must share one
+    :class:`Governor` and world. Returns each agent's new v (None before its first
+    odometry) and leaves each runtime's ``hold_reason`` and ``last_output`` / ``last_row``
+    (its row of the batched GovernorOutput) set.
     """
     active = [a for a in runtimes if a.v is not None]
     if not active:

@@ -20,6 +20,10 @@ from derg_ros.config import ConfigError, ErgParams, parse_erg
 from derg_ros.pacing import FixedRateClock
 
 PACKAGE = 'derg_ros'
+READY = 'ready: spinning'
+"""Logged by every node once it is built and about to spin (derg_run waits for it)."""
+PLAYING = 'playing the schedule'
+"""Logged by derg_goal --play and wand_teleop at scenario time 0 (derg_run's clock starts)."""
 
 
 def now_seconds(node: Node) -> float:
@@ -149,6 +153,7 @@ def run_node(make: Callable[[], Node], argv: list[str] | None = None) -> int:
         executor.add_node(node)
         for hosted in getattr(node, 'hosted_nodes', ()):   # derg_swarm's agents
             executor.add_node(hosted)
+        node.get_logger().info(READY)
         spin(executor)
     except (KeyboardInterrupt, ExternalShutdownException):
         pass

@@ -27,7 +27,7 @@ from derg_msgs_py import goal_topic
 from derg_msgs_py.codecs import pose_from_reference
 from derg_msgs_py.qos import GOAL_PUB_QOS
 from derg_ros.config import ConfigError, check_float, check_vector, load_yaml
-from derg_ros.nodes.common import now_seconds, resolve_config
+from derg_ros.nodes.common import PLAYING, now_seconds, resolve_config
 from derg_ros.scenario import load_scenario
 
 REPEAT_PERIOD = 1.0
@@ -129,6 +129,7 @@ def main(argv: list[str] | None = None) -> int:
         if missing:
             node.get_logger().warning(f'no agent listening on {[goal_topic(i) for i in missing]}'
                                       f' after {args.wait:g} s; sending anyway')
+        node.get_logger().info(PLAYING)
         start = time.monotonic()
         current: dict[int, np.ndarray] = {}
         last_repeat = time.monotonic()

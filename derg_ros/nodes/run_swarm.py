@@ -27,14 +27,16 @@ import time
 from pathlib import Path
 
 from derg_ros.config import ConfigError
-from derg_ros.nodes.common import resolve_config
+from derg_ros.nodes.common import PLAYING, READY, resolve_config
 from derg_ros.scenario import load_scenario
 
 LAYOUTS = ('single', 'process')
 MAX_DOMAIN_ID = 232
 """Largest ROS_DOMAIN_ID whose DDS ports fit in 16 bits."""
-STARTUP = 3.0
-"""Seconds given to the nodes to start and discover each other before the goals play."""
+STARTUP_TIMEOUT = 120.0
+"""Seconds a node may take to log that it is ready (or the player that it is playing)."""
+DISCOVERY = 1.0
+"""Seconds given to the ready nodes to discover each other before the player starts."""
 
 
 def fresh_domain_id() -> int:
@@ -66,6 +68,21 @@ class Graph:
         proc = subprocess.Popen(cmd, env=self.env, stdout=log, stderr=subprocess.STDOUT)
         self.children.append((name, proc, log))
         return proc
+
+    def wait_for(self, marker: str, names: list[str], timeout: float) -> None:
+        """Wait until each named child has logged ``marker``; RuntimeError naming those
+        that died or did not within ``timeout`` seconds."""
+        end = time.monotonic() + timeout
+        waiting = list(names)
+        while waiting:
+            if self.failed():
+                raise RuntimeError(f'nodes failed to start: {self.failed()} (see {self.logs})')
+            waiting = [n for n in waiting
+                       if marker not in (self.logs / f'{n}.log').read_text(errors='replace')]
+            if waiting and time.monotonic() > end:
+                raise RuntimeError(f'{waiting} did not log {marker!r} within {timeout:g} s '
+                                   f'(see {self.logs})')
+            time.sleep(0.1)
 
     def failed(self) -> list[str]:
         """Children that already exited with an error."""
@@ -210,16 +227,18 @@ def main(argv: list[str] | None = None) -> int:
                 name = f'derg_agent_{a.id}'
                 graph.start(name, node_command('derg_agent', scen, policy, f'id:={a.id}',
                                                *ticks(name)))
-        time.sleep(STARTUP)
-        if graph.failed():
-            raise RuntimeError(f'nodes failed to start: {graph.failed()} (see {logs})')
+        graph.wait_for(READY, [name for name, _, _ in graph.children], STARTUP_TIMEOUT)
+        time.sleep(DISCOVERY)
         if scenario.wand is not None:
-            graph.start('wand_teleop', node_command(
+            player = 'wand_teleop'
+            graph.start(player, node_command(
                 'wand_teleop', args=('--scenario', str(path.resolve()), '--duration',
                                      str(duration))))
         else:
-            graph.start('derg_goal', node_command('derg_goal',
-                                                  args=('--play', str(path.resolve()))))
+            player = 'derg_goal'
+            graph.start(player, node_command('derg_goal',
+                                             args=('--play', str(path.resolve()))))
+        graph.wait_for(PLAYING, [player], STARTUP_TIMEOUT)
         end = time.monotonic() + duration + 1.0
         cpu0, wall0, machine0 = graph.cpu_seconds(), time.monotonic(), machine_cpu()
         while time.monotonic() < end:

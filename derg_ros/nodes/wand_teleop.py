@@ -21,7 +21,7 @@ from derg_msgs_py import WAND_TOPIC
 from derg_msgs_py.codecs import pose_from_reference
 from derg_msgs_py.qos import WAND_QOS
 from derg_ros.config import ConfigError
-from derg_ros.nodes.common import now_seconds, resolve_config
+from derg_ros.nodes.common import PLAYING, now_seconds, resolve_config
 from derg_ros.scenario import load_scenario
 from derg_ros.teleop import WAND_RATE
 
@@ -57,6 +57,7 @@ def main(argv: list[str] | None = None) -> int:
     node = rclpy.create_node('wand_teleop')
     pub = node.create_publisher(PoseStamped, WAND_TOPIC, WAND_QOS)
     position = np.array(args.start, dtype=float)
+    node.get_logger().info(PLAYING)
     start = time.monotonic()
     old_tty = None
     try:
