@@ -16,7 +16,6 @@ from typing import NamedTuple
 import numpy as np
 
 from derg_ros.config import ConstraintTuning
-from derg_ros.model import cross
 from derg_ros.world import World, obstacle_offset
 
 CIRCULATION_AXIS = np.array([1.0, 1.0, 1.0]) / np.sqrt(3.0)
@@ -73,9 +72,25 @@ def circulation_direction(normal: np.ndarray, cylinder: np.ndarray | bool) -> np
     Cylinders circulate in the xy-plane, (-n_y, n_x, 0); spheres about w x n with
     w = (1, 1, 1) / sqrt(3). Zero where w is parallel to n.
     """
-    planar = np.stack([-normal[..., 1], normal[..., 0], np.zeros_like(normal[..., 0])], -1)
-    spatial, _ = _unit(cross(np.broadcast_to(CIRCULATION_AXIS, normal.shape), normal))
-    return np.where(np.asarray(cylinder)[..., None], planar, spatial)
+    cylinder = np.asarray(cylinder)
+    planar = spatial = None
+    if cylinder.any():
+        planar = np.empty_like(normal)
+        planar[..., 0] = -normal[..., 1]
+        planar[..., 1] = normal[..., 0]
+        planar[..., 2] = 0.0
+    if not cylinder.all():
+        # w x n with w = (1, 1, 1) / sqrt(3), written out: (n_z - n_y, n_x - n_z, n_y - n_x)
+        w_cross_n = np.empty_like(normal)
+        w_cross_n[..., 0] = normal[..., 2] - normal[..., 1]
+        w_cross_n[..., 1] = normal[..., 0] - normal[..., 2]
+        w_cross_n[..., 2] = normal[..., 1] - normal[..., 0]
+        spatial, _ = _unit(w_cross_n)
+    if spatial is None:
+        return planar
+    if planar is None:
+        return spatial
+    return np.where(cylinder[..., None], planar, spatial)
 
 
 def wall_constraints(p_v: np.ndarray, world: World, radius: float,
