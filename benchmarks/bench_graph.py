@@ -7,7 +7,8 @@ Each run goes through ``derg_run`` (recorder, sim_world, radio_bridge, agents). 
 from each 500 Hz node's own clock (derg_ros.pacing, graph.json 'ticks'): the share of the
 nominal ticks whose timer callback ran, the share of 2 ms steps run (a late tick makes up
 what it missed), the p50 / p99 of the callback period, sim_world's real-time factor; from
-the recorder's receive times, the share of p^v messages that arrived; the CPU share of
+the recorder's receive times, the share of p^v messages that arrived; the CPU time one
+tick's work takes (p50 / p99, thread time, against the 2 ms budget); the CPU share of
 every node (1.0 = one core) and the cores the hypervisor stole (VM steal, /proc/stat).
 Targets: >= 99% of ticks, p99 <= 3 ms, real-time factor >= 0.99. ``--sweep`` runs a grid
 swarm of each size to find the largest that holds them.
@@ -67,6 +68,9 @@ def run(scenario: str, layout: str, duration: float, out: Path, domain: int) -> 
         'agent_step_share_min': min(a['step_share'] for a in agents),
         'agent_p50_ms': max(a['period_p50_ms'] for a in agents),
         'agent_p99_ms': max(a['period_p99_ms'] for a in agents),
+        'agent_work_p50_ms': max(a['work_p50_ms'] for a in agents),
+        'agent_work_p99_ms': max(a['work_p99_ms'] for a in agents),
+        'sim_work_p50_ms': sim['work_p50_ms'], 'sim_work_p99_ms': sim['work_p99_ms'],
         'sim_tick_share': sim['tick_share'], 'sim_step_share': sim['step_share'],
         'sim_p50_ms': sim['period_p50_ms'], 'sim_p99_ms': sim['period_p99_ms'],
         'real_time_factor': sim['real_time_factor'],
@@ -110,7 +114,10 @@ def main() -> None:
                   f"p99 {f['agent_p99_ms']:.2f} ms | sim ticks {100 * f['sim_tick_share']:5.1f}%"
                   f" steps {100 * f['sim_step_share']:5.1f}% p50 {f['sim_p50_ms']:.2f} p99 "
                   f"{f['sim_p99_ms']:.2f} ms RTF {f['real_time_factor']:.3f} | pv arrivals "
-                  f"{100 * f['pv_arrival_share_min']:5.1f}% | CPU {f['cpu_total']:.2f} cores, "
+                  f"{100 * f['pv_arrival_share_min']:5.1f}% | work per tick: agents p50 "
+                  f"{f['agent_work_p50_ms']:.2f} p99 {f['agent_work_p99_ms']:.2f} ms, sim p50 "
+                  f"{f['sim_work_p50_ms']:.2f} p99 {f['sim_work_p99_ms']:.2f} ms | CPU "
+                  f"{f['cpu_total']:.2f} cores, "
                   f"steal {f['machine_steal']:.2f} | "
                   f"{'meets' if f['ok'] else 'misses'} targets", flush=True)
     print(json.dumps(rows, indent=1))

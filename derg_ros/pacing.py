@@ -12,10 +12,14 @@ little early (timer jitter) is not taken for an early one.
 
 It also records every callback's time, so a node can report, from the inside, the share of
 the nominal ticks it served, the share of steps it ran, and the p50 / p99 of the callback
-period (the figures the graph benchmark asks for).
+period (the figures the graph benchmark asks for), and the CPU time of each callback that
+stepped (:meth:`FixedRateClock.done`): what one tick costs against its 2 ms budget,
+whatever else the machine is doing.
 """
 
 from __future__ import annotations
+
+import time
 
 import numpy as np
 
@@ -43,9 +47,15 @@ class FixedRateClock:
         """Steps that were due but beyond ``max_catch_up``."""
         self.callbacks = 0
         self._times = np.empty(history)
+        self._busy = np.empty(history)
+        self._working = 0
+        self._cpu0 = 0.0
 
     def due(self, now: float) -> int:
-        """Steps to run at this callback (0 when early, at most ``max_catch_up``)."""
+        """Steps to run at this callback (0 when early, at most ``max_catch_up``).
+
+        Also starts the CPU clock of the callback; :meth:`done` stops it."""
+        self._cpu0 = time.thread_time()
         if self.callbacks < len(self._times):
             self._times[self.callbacks] = now
         self.callbacks += 1
@@ -60,6 +70,14 @@ class FixedRateClock:
             due = self.max_catch_up
         self.steps += due
         return due
+
+    def done(self) -> None:
+        """End of a callback's work: record the CPU time it took (thread time: time the
+        thread spent preempted by other processes does not count; time a hypervisor stole
+        from the running vCPU does, the guest cannot tell it apart)."""
+        if self._working < len(self._busy):
+            self._busy[self._working] = time.thread_time() - self._cpu0
+        self._working += 1
 
     @property
     def time(self) -> float:
@@ -83,6 +101,8 @@ class FixedRateClock:
         nominal = span / self.dt + 1 if n > 1 else float(n)
         periods = np.diff(self._times[:n]) * 1e3
         pct = (np.percentile(periods, [50, 99]) if periods.size else np.full(2, np.nan))
+        busy = self._busy[:min(self._working, len(self._busy))] * 1e3
+        work = np.percentile(busy, [50, 99]) if busy.size else np.full(2, np.nan)
         return {
             'callbacks': self.callbacks, 'steps': self.steps, 'skipped': self.skipped,
             'nominal_ticks': nominal,
@@ -91,6 +111,8 @@ class FixedRateClock:
             'period_p50_ms': float(pct[0]), 'period_p99_ms': float(pct[1]),
             'period_max_ms': float(periods.max()) if periods.size else float('nan'),
             'real_time_factor': self.real_time_factor(),
+            'work_p50_ms': float(work[0]), 'work_p99_ms': float(work[1]),
+            'work_cores': float(busy.sum() * 1e-3 / span) if span > 0 else float('nan'),
         }
 
     def summary(self) -> str:
@@ -101,4 +123,5 @@ class FixedRateClock:
                 f"({100 * s['step_share']:.1f}%), {s['skipped']} skipped; period p50 "
                 f"{s['period_p50_ms']:.2f} ms, p99 {s['period_p99_ms']:.2f} ms, max "
                 f"{s['period_max_ms']:.2f} ms; real-time factor "
-                f"{s['real_time_factor']:.3f}")
+                f"{s['real_time_factor']:.3f}; work per stepping callback p50 "
+                f"{s['work_p50_ms']:.2f} ms, p99 {s['work_p99_ms']:.2f} ms")

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import time
+
 import numpy as np
 import pytest
 
@@ -61,3 +63,16 @@ def test_bad_arguments_are_refused():
         FixedRateClock(0.0)
     with pytest.raises(ValueError, match='max_catch_up'):
         FixedRateClock(0.002, max_catch_up=0)
+
+
+def test_work_per_callback_is_the_thread_cpu_time_between_due_and_done():
+    clock = FixedRateClock(0.002)
+    for k in range(5):
+        clock.due(k * 0.002)
+        spin_until = time.thread_time() + 0.003      # 3 ms of CPU work
+        while time.thread_time() < spin_until:
+            pass
+        clock.done()
+    s = clock.stats()
+    assert 2.9 <= s['work_p50_ms'] < 10.0
+    assert s['work_cores'] > 1.0                     # 3 ms of work per 2 ms tick

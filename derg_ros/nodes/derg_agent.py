@@ -244,6 +244,7 @@ class AgentNode(Node):
         self.poll_odometry()
         step_agents([self.runtime], now, due)
         self.publish_tick(now)
+        self.clock.done()
 
     def publish_tick(self, now: float) -> None:
         """Publish p^v (and diagnostics); say so when waiting or holding."""

@@ -69,6 +69,7 @@ class SwarmHost(Node):
         step_agents(self.runtimes, now, due)
         for agent in self.agents:
             agent.publish_tick(now)
+        self.clock.done()
 
     def destroy_node(self) -> None:
         """Report the tick statistics; destroy the agents and the helper node too."""

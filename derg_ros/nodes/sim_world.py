@@ -116,6 +116,7 @@ class SimWorld(Node):
             pub.publish(self.odom_codec[k].encode(values[k], t))
         if self.motors_pub is not None:
             self.motors_pub.publish(self.motors_codec.encode(u.ravel(), None))
+        self.clock.done()
 
     def destroy_node(self) -> None:
         """Report the ticks and the real-time factor, then destroy the helper node too."""
