@@ -74,6 +74,8 @@ class CampaignParams:
     reference speed of 2.9 m/s takes 7 s; 30 s leaves room for detours."""
     delay: float = 0.0
     """Radio delay [s] of the shared p^v (100 Hz delivery either way)."""
+    retire: bool = True
+    """Worlds whose agents have all arrived leave their batch early (same verdicts)."""
     attempts: int = 4000
     """Rejection-sampling draws per placed point before the placement restarts."""
     restarts: int = 20
@@ -177,12 +179,17 @@ def prepare_chunk(setting: str, cell: tuple[int, int], seeds: list[int],
     return {'gov': gov, 'world': world, 'x0': hover_state(starts), 'v0': v0, 'r': r}
 
 
-def simulate_chunk(chunk: dict, horizon: float, delay: float = 0.0):
-    """Closed loop of one prepared batch (BatchStats); p^v shared at 100 Hz, delayed."""
+def simulate_chunk(chunk: dict, horizon: float, delay: float = 0.0, retire: bool = True):
+    """Closed loop of one prepared batch (BatchStats); p^v shared at 100 Hz, delayed.
+
+    With ``retire``, worlds whose agents have all arrived leave the batch early
+    (``simulate_batch(retire_arrived=True)``): the I / C / D verdicts are those of the full
+    horizon, and the campaign does not pay for worlds that sit at their goals."""
     v0, r, gov = chunk['v0'], chunk['r'], chunk['gov']
     stats, _ = simulate_batch(chunk['x0'], v0, lambda t: r if t > 0 else v0,
                               np.array([gov.erg.dt]), chunk['world'], gov, horizon,
-                              radio=RadioParams(policy='distributed', delay=delay))
+                              radio=RadioParams(policy='distributed', delay=delay),
+                              retire_arrived=retire)
     return stats
 
 
@@ -190,7 +197,7 @@ def run_chunk(setting: str, cell: tuple[int, int], seeds: list[int],
               params: CampaignParams) -> list[dict]:
     """Simulate the worlds of ``seeds`` for one setting and cell in one batch."""
     chunk = prepare_chunk(setting, cell, seeds, params)
-    stats = simulate_chunk(chunk, params.horizon, params.delay)
+    stats = simulate_chunk(chunk, params.horizon, params.delay, params.retire)
     vehicle = chunk['gov'].vehicle
     unstable = stats.unstable.any(axis=-1)
     collided = (stats.min_pair_distance < 2 * vehicle.radius) | (
@@ -344,6 +351,9 @@ def main(argv: list[str] | None = None) -> int:
                         help='radio delay of the shared p^v [s] (100 Hz delivery)')
     parser.add_argument('--settings', default=','.join(SETTINGS),
                         help='comma-separated subset of 1a,1b,2a,2b')
+    parser.add_argument('--no-retire', action='store_true',
+                        help='simulate every world to the horizon, even once all its agents '
+                             'have arrived (same verdicts, about 2-3x slower)')
     parser.add_argument('--no-progress', action='store_true')
     args = parser.parse_args(argv)
     if args.sims < 1 or args.jobs < 1 or args.chunk < 1 or not args.horizon > 0:
@@ -354,7 +364,7 @@ def main(argv: list[str] | None = None) -> int:
     if not settings or any(s not in SETTINGS for s in settings):
         parser.error(f'--settings: expected a subset of {",".join(SETTINGS)}, '
                      f'got {args.settings!r}')
-    params = CampaignParams(horizon=args.horizon, delay=args.delay)
+    params = CampaignParams(horizon=args.horizon, delay=args.delay, retire=not args.no_retire)
     try:
         result = run_campaign(Path(args.out), args.sims, args.jobs, args.cells, params,
                               chunk=args.chunk, progress=not args.no_progress,

@@ -79,6 +79,12 @@ class RadioState:
         self.rng = np.random.default_rng(params.seed)
         self.step_index = 0
 
+    def keep_worlds(self, keep: np.ndarray) -> None:
+        """Drop the worlds not in the (M,) mask ``keep`` (the simulator retires them)."""
+        self.history = self.history[:, keep]
+        self.received, self.stamp = self.received[keep], self.stamp[keep]
+        self.heard, self.last_distance = self.heard[keep], self.last_distance[keep]
+
     def update(self, t: float, shared: np.ndarray, positions: np.ndarray,
                spread: float = 0.0) -> None:
         """Record this step's shared points; deliver packets on radio ticks.

@@ -89,6 +89,29 @@ class BatchStats:
     """(M,) largest commanded voltage [V]."""
 
 
+ARRIVED_ERROR = 0.01
+"""A world whose every agent is this close to its goal [m] ... """
+ARRIVED_SPEED = 0.01
+"""... and slower than this [m/s], after the last reference switch, has arrived: at rest at
+admissible, well-separated goals nothing about it changes any more (see
+:func:`simulate_batch`, ``retire_arrived``)."""
+RETIRE_EVERY = 250
+"""Steps between the arrival checks (0.5 s at 500 Hz)."""
+
+
+def _world_rows(world: World, keep: np.ndarray) -> World:
+    """The worlds ``keep`` of a World whose obstacle arrays may lead with (M, 1)."""
+    base = {'wall_normals': 2, 'wall_offsets': 1, 'obstacle_centers': 2, 'obstacle_radii': 1,
+            'obstacle_is_cylinder': 1}
+    return World(**{name: (a[keep] if a.ndim > base[name] else a)
+                    for name, a in ((n, getattr(world, n)) for n in base)})
+
+
+def _stats_rows(stats: BatchStats, keep: np.ndarray) -> BatchStats:
+    """The worlds ``keep`` of a BatchStats."""
+    return BatchStats(**{f: getattr(stats, f)[keep] for f in BatchStats.__dataclass_fields__})
+
+
 def pair_distances(p: np.ndarray, cylinder: bool) -> np.ndarray:
     """Smallest distance between distinct agents, (M, N, 3) -> (M,); +inf when N < 2."""
     n = p.shape[-2]
@@ -106,7 +129,8 @@ def simulate_batch(x0: np.ndarray, v0: np.ndarray,
                    reference_at: Callable[[float], np.ndarray], switch_times: np.ndarray,
                    world: World, gov: Governor, duration: float, *,
                    radio: RadioParams | None = None, governor_on: bool = True,
-                   record: bool = False) -> tuple[BatchStats, dict | None]:
+                   record: bool = False,
+                   retire_arrived: bool = False) -> tuple[BatchStats, dict | None]:
     """Closed loop of M worlds x N agents from hover; returns running stats (+ records).
 
     Parameters
@@ -119,7 +143,16 @@ def simulate_batch(x0: np.ndarray, v0: np.ndarray,
     radio : neighbour data delivery; None is the ideal, fresh, unlimited radio.
     governor_on : False applies v = r (no ERG).
     record : keep every step of every quantity (for plots and summaries).
+    retire_arrived : every :data:`RETIRE_EVERY` steps after the last switch, worlds whose
+        agents have all arrived (within :data:`ARRIVED_ERROR` of their goals, slower than
+        :data:`ARRIVED_SPEED`) leave the batch with their statistics as they stand, and
+        the rest run on without them (a campaign's worlds are independent, so the others'
+        results do not change; only the random packet-loss draws, if any, are reassigned).
+        Their final error and speed are those at the check, within the arrival tolerances
+        of their values at the horizon. Not with ``record``.
     """
+    if record and retire_arrived:
+        raise ValueError('retire_arrived needs record=False: retired worlds stop recording')
     m, n, _ = x0.shape
     erg, vehicle = gov.erg, gov.vehicle
     dt = erg.dt
@@ -147,10 +180,28 @@ def simulate_batch(x0: np.ndarray, v0: np.ndarray,
         rec.update({k: np.full((steps, m, n), np.nan) for k in DELTA_KEYS})
         rec['pair_distance'] = np.empty((steps, m))
         rec['held'] = np.zeros((steps, m, n), bool)
+    alive = np.arange(m)                     # original index of each world still running
+    retired: list[tuple[np.ndarray, BatchStats]] = []
+    last_switch = float(np.max(switch_times)) if len(switch_times) else 0.0
     for k in range(steps):
         t = k * dt
         if np.any(np.abs(switch_times - t) < 0.5 * dt):
-            r = reference_at(t)
+            r = reference_at(t)[alive] if len(alive) < m else reference_at(t)
+        if retire_arrived and k % RETIRE_EVERY == 0 and t > last_switch:
+            error = norm(x[..., POS] - r[..., :3])
+            arrived = np.all((error < ARRIVED_ERROR) & (norm(x[..., VEL]) < ARRIVED_SPEED)
+                             & ~stats.crashed, axis=-1)
+            if arrived.any():
+                done = _stats_rows(stats, arrived)
+                done.final_error, done.final_speed = error[arrived], norm(x[arrived][..., VEL])
+                retired.append((alive[arrived], done))
+                keep = ~arrived
+                alive, x, v, r = alive[keep], x[keep], v[keep], r[keep]
+                stats, world = _stats_rows(stats, keep), _world_rows(world, keep)
+                if state is not None:
+                    state.keep_worlds(keep)
+                if not len(alive):
+                    break
         p = x[..., POS]
         if governor_on:
             neighbours, hold = None, None
@@ -192,6 +243,11 @@ def simulate_batch(x0: np.ndarray, v0: np.ndarray,
         x = np.where(stats.crashed[..., None], x, x_next)
     stats.final_error = norm(x[..., POS] - r[..., :3])
     stats.final_speed = norm(x[..., VEL])
+    if retired:                                   # back in the order of the worlds given
+        retired.append((alive, stats))
+        order = np.argsort(np.concatenate([idx for idx, _ in retired]))
+        stats = BatchStats(**{f: np.concatenate([getattr(st, f) for _, st in retired])[order]
+                              for f in BatchStats.__dataclass_fields__})
     return stats, rec
 
 

@@ -54,3 +54,33 @@ def test_reduced_campaign_writes_table_and_resumes(tmp_path, capsys):
     assert all(f.read_text() == before[f] for f in files)
     assert sum(f.read_text().count('\n') for f in files) == sum(
         t.count('\n') for t in before.values())
+
+
+@pytest.mark.integration
+def test_retiring_arrived_worlds_changes_no_verdict():
+    """Worlds that arrive leave the batch; the others' statistics are unchanged and the
+    retired worlds' ones are within the arrival tolerances of the full-horizon run."""
+    from derg_ros.campaign import prepare_chunk, simulate_chunk
+    from derg_ros.simulator import ARRIVED_ERROR, ARRIVED_SPEED, simulate_batch
+
+    params = CampaignParams()
+    chunk = prepare_chunk('2a', (0, 2), list(range(6)), params)
+    # goals 1-4 m away for some worlds, 0.3 m for others: some arrive long before the end
+    chunk['r'][::2, :, :3] = chunk['v0'][::2, :, :3] + 0.3 * np.array([1.0, 0.0, 0.0])
+    full = simulate_chunk(chunk, 8.0, retire=False)
+    fast = simulate_chunk(chunk, 8.0, retire=True)
+    arrived = (full.final_error < ARRIVED_ERROR).all(axis=-1)
+    assert arrived[::2].all(), full.final_error
+    for f in ('min_pair_distance', 'min_obstacle_clearance', 'min_wall_clearance', 'u_min',
+              'u_max'):
+        np.testing.assert_allclose(getattr(fast, f), getattr(full, f), atol=1e-3, err_msg=f)
+    np.testing.assert_array_equal(fast.unstable, full.unstable)
+    np.testing.assert_array_equal(fast.crashed, full.crashed)
+    np.testing.assert_allclose(fast.final_error, full.final_error, atol=ARRIVED_ERROR)
+    np.testing.assert_allclose(fast.final_speed, full.final_speed, atol=ARRIVED_SPEED)
+    # worlds that had not arrived ran the whole horizon: bit for bit the same
+    late = ~(fast.final_error < ARRIVED_ERROR).all(axis=-1)
+    np.testing.assert_array_equal(fast.final_error[late], full.final_error[late])
+    with pytest.raises(ValueError, match='record'):
+        simulate_batch(chunk['x0'], chunk['v0'], lambda t: chunk['r'], np.array([0.002]),
+                       chunk['world'], chunk['gov'], 0.01, record=True, retire_arrived=True)
