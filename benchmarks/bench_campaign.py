@@ -7,7 +7,9 @@ M worlds is simulated for a short horizon with the same code the campaign runs
 (:func:`derg_ros.campaign.run_chunk`). It prints agent-steps per second and extrapolates the
 full campaign (4 settings x 7 cells x 500 runs x the campaign horizon) on this machine's
 cores, assuming the process pool scales linearly (2 jobs on 2 cores). Each figure is the
-median of ``--repeats`` runs; a single-world, single-agent batch is the baseline.
+median of ``--repeats`` runs; a single-world, single-agent batch is the baseline. The
+extrapolation simulates every world to the horizon; ``--retire-cells`` times full-horizon
+batches with and without the campaign's retirement of arrived worlds.
 """
 
 from __future__ import annotations
@@ -40,6 +42,9 @@ def main() -> None:
     parser.add_argument('--worlds', type=int, default=25, help='worlds M per batch')
     parser.add_argument('--repeats', type=int, default=3)
     parser.add_argument('--sims', type=int, default=500)
+    parser.add_argument('--retire-cells', default='',
+                        help="also time full-horizon batches with and without retiring "
+                             "arrived worlds, e.g. '0,4;16,16'")
     args = parser.parse_args()
     params = CampaignParams(horizon=args.seconds)
     steps = round(args.seconds / 0.002)
@@ -64,7 +69,31 @@ def main() -> None:
                   f'{campaign:>11.0f}')
     print(f'full campaign ({len(SETTINGS)} settings x {len(CELLS)} cells x {args.sims} runs x '
           f'{full:g} s): {total:,.0f} s on 1 core, {total / jobs / 60:,.1f} min on {jobs} '
-          f'cores (target 15 min)')
+          f'cores (target 15 min), every world simulated to the horizon')
+    if args.retire_cells:
+        measure_retirement(args.retire_cells, args.worlds, args.repeats)
+
+
+def measure_retirement(cells: str, worlds: int, repeats: int) -> None:
+    """Wall time of one batch at the full horizon with and without retiring arrived worlds
+    (the campaign's default), medians; the ratio is what the extrapolation above lacks."""
+    params = CampaignParams()
+    print(f'{"cell":>7} {"setting":>8} {"M x N":>9} {"to horizon s":>13} {"retiring s":>11} '
+          f'{"ratio":>6}')
+    for text in cells.split(';'):
+        cell = tuple(int(c) for c in text.split(','))
+        for setting in ('1a', '2a'):
+            chunk = prepare_chunk(setting, cell, list(range(worlds)), params)
+            times = {}
+            for retire in (False, True):
+                samples = []
+                for _ in range(repeats):
+                    t0 = time.perf_counter()
+                    simulate_chunk(chunk, params.horizon, retire=retire)
+                    samples.append(time.perf_counter() - t0)
+                times[retire] = statistics.median(samples)
+            print(f'{text:>7} {setting:>8} {f"{worlds}x{cell[1]}":>9} {times[False]:>13.1f} '
+                  f'{times[True]:>11.1f} {times[False] / times[True]:>6.2f}', flush=True)
 
 
 if __name__ == '__main__':
