@@ -74,7 +74,7 @@ def circulation_direction(normal: np.ndarray, cylinder: np.ndarray | bool) -> np
     """
     cylinder = np.asarray(cylinder)
     planar = spatial = None
-    if cylinder.any():
+    if cylinder.any() or cylinder.size == 0:          # (no obstacle at all: an empty result)
         planar = np.empty_like(normal)
         planar[..., 0] = -normal[..., 1]
         planar[..., 1] = normal[..., 0]

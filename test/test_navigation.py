@@ -118,3 +118,23 @@ def test_static_margins_stay_invariant_with_several_active_constraints(x, y, z, 
         h = constraints(p_v).clearance
         assert np.all(h >= floor - 1e-9)
         floor = np.maximum(floor, np.minimum(h, constraints(p_v).margin))
+
+
+
+@pytest.mark.unit
+@pytest.mark.parametrize('cylinder', [True, False, np.array([True, False, True]),
+                                      np.zeros((2, 1, 0), dtype=bool)])
+def test_circulation_direction_matches_eqs_32_33(rng, cylinder):
+    """(-n_y, n_x, 0) for cylinders, w x n / ||w x n|| for spheres; empty stays empty."""
+    from derg_ros.navigation import CIRCULATION_AXIS, circulation_direction
+    shape = (np.shape(cylinder) if np.ndim(cylinder) else (5,)) + (3,)
+    normal = rng.normal(size=shape)
+    normal[..., 2] = 0.0                              # radial normals of vertical cylinders
+    normal /= np.maximum(np.linalg.norm(normal, axis=-1, keepdims=True), 1e-12)
+    circ = circulation_direction(normal, cylinder)
+    assert circ.shape == normal.shape and circ.dtype == np.float64
+    planar = np.stack([-normal[..., 1], normal[..., 0], 0 * normal[..., 0]], -1)
+    spatial = np.cross(CIRCULATION_AXIS, normal)
+    spatial /= np.maximum(np.linalg.norm(spatial, axis=-1, keepdims=True), 1e-12)
+    expected = np.where(np.asarray(cylinder)[..., None], planar, spatial)
+    np.testing.assert_allclose(circ, expected, atol=1e-12)
