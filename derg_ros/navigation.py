@@ -73,22 +73,19 @@ def circulation_direction(normal: np.ndarray, cylinder: np.ndarray | bool) -> np
     w = (1, 1, 1) / sqrt(3). Zero where w is parallel to n.
     """
     cylinder = np.asarray(cylinder)
-    planar = spatial = None
-    if cylinder.any() or cylinder.size == 0:          # (no obstacle at all: an empty result)
-        planar = np.empty_like(normal)
-        planar[..., 0] = -normal[..., 1]
-        planar[..., 1] = normal[..., 0]
-        planar[..., 2] = 0.0
-    if not cylinder.all():
-        # w x n with w = (1, 1, 1) / sqrt(3), written out: (n_z - n_y, n_x - n_z, n_y - n_x)
-        w_cross_n = np.empty_like(normal)
-        w_cross_n[..., 0] = normal[..., 2] - normal[..., 1]
-        w_cross_n[..., 1] = normal[..., 0] - normal[..., 2]
-        w_cross_n[..., 2] = normal[..., 1] - normal[..., 0]
-        spatial, _ = _unit(w_cross_n)
-    if spatial is None:
+    planar = np.empty_like(normal)
+    planar[..., 0] = -normal[..., 1]
+    planar[..., 1] = normal[..., 0]
+    planar[..., 2] = 0.0
+    if cylinder.all():                      # every one a cylinder (or none at all)
         return planar
-    if planar is None:
+    # w x n with w = (1, 1, 1) / sqrt(3), written out (the scale goes in the normalisation)
+    w_cross_n = np.empty_like(normal)
+    w_cross_n[..., 0] = normal[..., 2] - normal[..., 1]
+    w_cross_n[..., 1] = normal[..., 0] - normal[..., 2]
+    w_cross_n[..., 2] = normal[..., 1] - normal[..., 0]
+    spatial, _ = _unit(w_cross_n)
+    if not cylinder.any():
         return spatial
     return np.where(cylinder[..., None], planar, spatial)
 

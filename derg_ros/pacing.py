@@ -39,8 +39,6 @@ class FixedRateClock:
         self.max_catch_up = int(max_catch_up)
         self.t0: float | None = None
         """Time of step 0 (moved forward by skipped steps)."""
-        self.first: float | None = None
-        """Time of the first callback."""
         self.steps = 0
         """Steps run (returned by :meth:`due`)."""
         self.skipped = 0
@@ -54,13 +52,13 @@ class FixedRateClock:
     def due(self, now: float) -> int:
         """Steps to run at this callback (0 when early, at most ``max_catch_up``).
 
-        Also starts the CPU clock of the callback; :meth:`done` stops it."""
-        self._cpu0 = time.thread_time()
+        When steps are due it also starts the CPU clock of the callback; :meth:`done`
+        stops it."""
         if self.callbacks < len(self._times):
             self._times[self.callbacks] = now
         self.callbacks += 1
         if self.t0 is None:
-            self.t0 = self.first = now
+            self.t0 = now
         due = int((now - self.t0) / self.dt + 0.5) + 1 - self.steps   # nearest tick
         if due <= 0:
             return 0
@@ -69,6 +67,7 @@ class FixedRateClock:
             self.t0 += (due - self.max_catch_up) * self.dt
             due = self.max_catch_up
         self.steps += due
+        self._cpu0 = time.thread_time()
         return due
 
     def done(self) -> None:

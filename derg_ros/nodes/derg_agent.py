@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import math
 import sys
+from collections.abc import Sequence
 
 import numpy as np
 from geometry_msgs.msg import PoseStamped
@@ -59,6 +60,7 @@ from derg_ros.nodes.common import (
     resolve_config,
     run_node,
 )
+from derg_ros.pacing import FixedRateClock
 from derg_ros.radio import POLICIES, RadioParams
 from derg_ros.scenario import Scenario, load_scenario
 
@@ -66,6 +68,22 @@ MODES = ('goal', 'teleop')
 AGENT_CATCH_UP = 2
 """Governor steps a late tick makes up at most (one Euler step of 2 dt): a tick up to 2 ms
 late loses no governed time; a later one holds v for the rest (counted as skipped)."""
+AGENT_CATCH_UP_MOST = 5
+"""Largest ``max_catch_up`` an agent accepts (an Euler step of at most 10 ms)."""
+
+
+def tick_agents(agents: Sequence[AgentNode], clock: FixedRateClock, now: float) -> None:
+    """The 500 Hz tick of one agent (derg_agent) or all of them (derg_swarm): read each
+    odometry, one batched governor step covering the ticks due, publish each p^v."""
+    due = clock.due(now)
+    if due == 0:
+        return
+    for agent in agents:
+        agent.poll_odometry()
+    step_agents([agent.runtime for agent in agents], now, due)
+    for agent in agents:
+        agent.publish_tick(now)
+    clock.done()
 
 
 def load_agent_scenario(node: Node) -> tuple[Scenario, int]:
@@ -165,7 +183,7 @@ class AgentNode(Node):
             f'odometry on {odom_topic(agent_id)}')
         self.clock = None
         if own_timer:
-            self.clock = declare_pacing(self, erg.dt, AGENT_CATCH_UP, 5)
+            self.clock = declare_pacing(self, erg.dt, AGENT_CATCH_UP, AGENT_CATCH_UP_MOST)
             self.create_timer(erg.dt, self.tick)
 
     def destroy_node(self) -> None:
@@ -235,16 +253,8 @@ class AgentNode(Node):
 
     # --- the 500 Hz tick: read, govern, publish ---------------------------------------
     def tick(self) -> None:
-        """Own-timer tick: the governor step covers the 2 ms ticks the wall clock says are
-        due (at most ``max_catch_up``)."""
-        now = self.now_s()
-        due = self.clock.due(now)
-        if due == 0:
-            return
-        self.poll_odometry()
-        step_agents([self.runtime], now, due)
-        self.publish_tick(now)
-        self.clock.done()
+        """Own-timer tick (:func:`tick_agents`)."""
+        tick_agents([self], self.clock, self.now_s())
 
     def publish_tick(self, now: float) -> None:
         """Publish p^v (and diagnostics); say so when waiting or holding."""

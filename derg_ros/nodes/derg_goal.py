@@ -76,12 +76,9 @@ class GoalSender(Node):
             time.sleep(0.05)
         return missing
 
-    def send(self, agent_id: int, r: np.ndarray, log: bool = True) -> None:
-        """Publish one goal."""
-        now = now_seconds(self)
-        self.publisher(agent_id).publish(pose_from_reference(r, now))
-        if log:
-            self.log_sent(agent_id, r)
+    def send(self, agent_id: int, r: np.ndarray) -> None:
+        """Publish one goal (not logged: a log line costs 1-30 ms, see :meth:`log_sent`)."""
+        self.publisher(agent_id).publish(pose_from_reference(r, now_seconds(self)))
 
     def log_sent(self, agent_id: int, r: np.ndarray) -> None:
         """Say which goal went out."""
@@ -141,7 +138,7 @@ def main(argv: list[str] | None = None) -> int:
             while pending and pending[0][0] <= now:
                 _, agent_id, r = pending.pop(0)
                 current[agent_id] = r
-                node.send(agent_id, r, log=False)
+                node.send(agent_id, r)
                 sent.append(agent_id)
             for agent_id in sent:     # logged after all are out: a log line costs 1-30 ms
                 node.log_sent(agent_id, current[agent_id])
@@ -153,7 +150,7 @@ def main(argv: list[str] | None = None) -> int:
                 # repeat the current goals: a reader that matched late still gets them (the
                 # agent applies a repeated goal once)
                 for agent_id, r in current.items():
-                    node.send(agent_id, r, log=False)
+                    node.send(agent_id, r)
                 last_repeat = time.monotonic()
             time.sleep(0.01)
     except KeyboardInterrupt:

@@ -5,8 +5,8 @@
 One :class:`~derg_ros.nodes.derg_agent.AgentNode` per agent (its own name, topics and
 parameters, as in the one-process-per-agent layout), all on one EventsExecutor. A single
 500 Hz timer reads every agent's odometry, runs Algorithm 1 for all agents in one vectorised
-governor call (the same core function) and publishes every p^v. A late tick runs the
-governor steps it missed (``max_catch_up``, :mod:`derg_ros.pacing`).
+governor call (the same core function) and publishes every p^v. A late tick makes up the
+ticks it missed with one longer governor step (``max_catch_up``, :mod:`derg_ros.pacing`).
 """
 
 from __future__ import annotations
@@ -16,7 +16,6 @@ import sys
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 
-from derg_ros.agent import step_agents
 from derg_ros.governor import Governor
 from derg_ros.nodes.common import (
     declare_pacing,
@@ -26,7 +25,12 @@ from derg_ros.nodes.common import (
     resolve_config,
     run_node,
 )
-from derg_ros.nodes.derg_agent import AGENT_CATCH_UP, AgentNode
+from derg_ros.nodes.derg_agent import (
+    AGENT_CATCH_UP,
+    AGENT_CATCH_UP_MOST,
+    AgentNode,
+    tick_agents,
+)
 from derg_ros.scenario import load_scenario
 
 
@@ -51,25 +55,15 @@ class SwarmHost(Node):
         self.agents = [AgentNode(agent_id=a.id, scenario=scenario, governor=governor,
                                  own_timer=False, tap=self.tap, parameter_overrides=overrides)
                        for a in scenario.agents]
-        self.runtimes = [a.runtime for a in self.agents]
         self.hosted_nodes = self.agents
-        self.clock = declare_pacing(self, scenario.erg.dt, AGENT_CATCH_UP, 5)
+        self.clock = declare_pacing(self, scenario.erg.dt, AGENT_CATCH_UP,
+                                    AGENT_CATCH_UP_MOST)
         self.create_timer(scenario.erg.dt, self.tick)
         self.get_logger().info(f'{len(self.agents)} agents in one process')
 
     def tick(self) -> None:
-        """Read every odometry, govern all agents at once (catching up missed ticks),
-        publish every p^v."""
-        now = now_seconds(self)
-        due = self.clock.due(now)
-        if due == 0:
-            return
-        for agent in self.agents:
-            agent.poll_odometry()
-        step_agents(self.runtimes, now, due)
-        for agent in self.agents:
-            agent.publish_tick(now)
-        self.clock.done()
+        """Every agent's tick at once (:func:`~derg_ros.nodes.derg_agent.tick_agents`)."""
+        tick_agents(self.agents, self.clock, now_seconds(self))
 
     def destroy_node(self) -> None:
         """Report the tick statistics; destroy the agents and the helper node too."""

@@ -77,7 +77,6 @@ class SimWorld(Node):
             template = motors_message(np.zeros((len(self.ids), 4)))
             self.motors_codec = FixedLayoutCodec(
                 template, [f'data[{k}]' for k in range(4 * len(self.ids))], strings=0)
-        self.steps = 0
         self.create_timer(self.dt, self.tick)
         self.get_logger().info(f'{len(self.ids)} agents {self.ids} at {1 / self.dt:g} Hz')
 
@@ -99,7 +98,6 @@ class SimWorld(Node):
         """One PSC + RK4 step of every agent; returns the commanded voltages (N, 4)."""
         u = pre_stabilizing_control(self.x, self.v, self.controller).voltages
         self.x = rk4_step(self.x, u, self.dt, self.vehicle, self.controller.mixer)
-        self.steps += 1
         return u
 
     def tick(self) -> None:
