@@ -82,9 +82,20 @@ class GovernorOutput(NamedTuple):
     """PSC motor voltages U_j for the current (x, v) [V], (..., 4)."""
 
 
+def admissible_reference(r: np.ndarray, world: World, gov: Governor) -> np.ndarray:
+    """r with its position replaced by :func:`admissible_goal` (the steady-state admissible
+    point the NF attracts to, section 7.2); the yaw is kept. (..., 4)."""
+    erg = gov.erg
+    out = np.array(r, dtype=float, copy=True)
+    out[..., :3] = admissible_goal(out[..., :3], world, gov.vehicle.radius, erg.walls,
+                                   erg.obstacles)
+    return out
+
+
 def governor_step(x: np.ndarray, v: np.ndarray, r: np.ndarray, world: World, gov: Governor,
                   neighbours: NeighbourSet | None = None,
-                  hold: np.ndarray | None = None, steps: int = 1) -> GovernorOutput:
+                  hold: np.ndarray | None = None, steps: int = 1,
+                  goal_admissible: bool = False) -> GovernorOutput:
     """One D-ERG step, Algorithm 1.
 
     Parameters
@@ -102,6 +113,9 @@ def governor_step(x: np.ndarray, v: np.ndarray, r: np.ndarray, world: World, gov
         margins rely on, is kept) and the projection keeps every static margin for any
         step length; Delta is evaluated once for the longer step, i.e. that step runs the
         governor at 250 Hz.
+    goal_admissible : True when r already is :func:`admissible_reference` of the desired
+        reference (callers whose goal changes rarely compute it once per change instead of
+        once per step; the result is the same).
 
     Returns
     -------
@@ -134,7 +148,8 @@ def governor_step(x: np.ndarray, v: np.ndarray, r: np.ndarray, world: World, gov
                                                erg.kappa_s)                  # (55)
 
     # Navigation field, lines 10-19.
-    goal = admissible_goal(r[..., :3], world, vehicle.radius, erg.walls, erg.obstacles)
+    goal = r[..., :3] if goal_admissible else admissible_goal(
+        r[..., :3], world, vehicle.radius, erg.walls, erg.obstacles)
     rho = smoothed_direction(goal - p_v, erg.eta)                            # (26)-(27)
     rho_w, cons_w = wall_constraints(p_v, world, vehicle.radius, erg.walls)   # (29)
     rho_o, cons_o = obstacle_constraints(p_v, world, vehicle.radius, erg.obstacles)  # (31)

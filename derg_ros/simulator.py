@@ -15,7 +15,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from derg_ros.control import pre_stabilizing_control
-from derg_ros.governor import Governor, governor_step
+from derg_ros.governor import Governor, admissible_reference, governor_step
 from derg_ros.model import ATT, POS, VEL, hover_state, rk4_step, tilt_angle
 from derg_ros.navigation import norm
 from derg_ros.radio import RadioParams, RadioState, default_radius
@@ -159,6 +159,7 @@ def simulate_batch(x0: np.ndarray, v0: np.ndarray,
     steps = int(round(duration / dt))
     x, v = x0.copy(), v0.copy()
     r = reference_at(0.0)
+    goal = admissible_reference(r, world, gov)    # once per reference change, not per step
     radio = radio or RadioParams(rate=1.0 / dt, radius=np.inf)
     radius = radio.radius if radio.radius is not None else default_radius(
         erg.agents.zeta, vehicle.radius, erg.s_a)
@@ -187,6 +188,7 @@ def simulate_batch(x0: np.ndarray, v0: np.ndarray,
         t = k * dt
         if np.any(np.abs(switch_times - t) < 0.5 * dt):
             r = reference_at(t)[alive] if len(alive) < m else reference_at(t)
+            goal = admissible_reference(r, world, gov)
         if retire_arrived and k % RETIRE_EVERY == 0 and t > last_switch:
             error = norm(x[..., POS] - r[..., :3])
             arrived = np.all((error < ARRIVED_ERROR) & (norm(x[..., VEL]) < ARRIVED_SPEED)
@@ -196,7 +198,7 @@ def simulate_batch(x0: np.ndarray, v0: np.ndarray,
                 done.final_error, done.final_speed = error[arrived], norm(x[arrived][..., VEL])
                 retired.append((alive[arrived], done))
                 keep = ~arrived
-                alive, x, v, r = alive[keep], x[keep], v[keep], r[keep]
+                alive, x, v, r, goal = alive[keep], x[keep], v[keep], r[keep], goal[keep]
                 stats, world = _stats_rows(stats, keep), _world_rows(world, keep)
                 if state is not None:
                     state.keep_worlds(keep)
@@ -210,7 +212,8 @@ def simulate_batch(x0: np.ndarray, v0: np.ndarray,
                              0.0 if radio.policy == 'decentralized' else erg.s_a)
                 neighbours, hold = state.neighbours(t, v[..., :3], erg.s_a,
                                                     erg.reference_speed_max)
-            out = governor_step(x, v, r, world, gov, neighbours, hold)
+            out = governor_step(x, v, goal, world, gov, neighbours, hold,
+                                goal_admissible=True)
             v = np.where(stats.crashed[..., None], v, out.v)
             if record:
                 for key in DELTA_KEYS:

@@ -55,7 +55,8 @@ class World:
 def obstacle_offset(p: np.ndarray, world: World) -> np.ndarray:
     """p - o_j with the z component removed for cylinders, shape (..., O, 3)."""
     diff = p[..., None, :] - world.obstacle_centers
-    diff[..., 2] = np.where(world.obstacle_is_cylinder, 0.0, diff[..., 2])
+    if world.obstacle_is_cylinder.any():
+        diff[..., 2] = np.where(world.obstacle_is_cylinder, 0.0, diff[..., 2])
     return diff
 
 
@@ -66,7 +67,8 @@ def wall_clearance(p: np.ndarray, world: World, radius: float) -> np.ndarray:
 
 def obstacle_clearance(p: np.ndarray, world: World, radius: float) -> np.ndarray:
     """||p - o||_(xy) - R_o - R_a [m] for each obstacle, eq. (9); >= 0 admissible. (..., O)."""
-    return np.linalg.norm(obstacle_offset(p, world), axis=-1) - world.obstacle_radii - radius
+    d = obstacle_offset(p, world)
+    return np.sqrt(np.einsum('...k,...k->...', d, d)) - world.obstacle_radii - radius
 
 
 def parse_world(data: Any, path: str = 'world') -> World:

@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 
 from derg_ros.config import ErgParams
-from derg_ros.governor import Governor, governor_step
+from derg_ros.governor import Governor, admissible_reference, governor_step
 from derg_ros.model import hover_state
 from derg_ros.navigation import NeighbourSet
 from derg_ros.scenario import AgentSpec, Goal, Scenario
@@ -44,6 +44,22 @@ def test_step_is_pure_and_deterministic(gov, rng):
         np.testing.assert_array_equal(before, after)
     np.testing.assert_array_equal(a.v, b.v)
     assert a.delta >= 0.0
+
+
+@pytest.mark.unit
+def test_a_precomputed_admissible_goal_gives_the_same_step(gov, rng):
+    """goal_admissible=True with admissible_reference(r) is the per-step computation done
+    once: same output, for goals inside walls, beyond them and inside obstacles."""
+    x, v, r = _inputs(rng, (64,))
+    r[:16, :3] *= 2.0                                  # many beyond the walls
+    r[16:20, :3] = WORLD.obstacle_centers[:4]          # inside obstacles
+    goal = admissible_reference(r, WORLD, gov)
+    assert not np.allclose(goal[:20, :3], r[:20, :3])
+    np.testing.assert_array_equal(goal[..., 3], r[..., 3])
+    direct = governor_step(x, v, r, WORLD, gov)
+    cached = governor_step(x, v, goal, WORLD, gov, goal_admissible=True)
+    np.testing.assert_array_equal(cached.v, direct.v)
+    np.testing.assert_array_equal(cached.delta, direct.delta)
 
 
 @pytest.mark.unit
