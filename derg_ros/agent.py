@@ -17,7 +17,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from derg_ros.governor import Governor, governor_step
+from derg_ros.governor import Governor, admissible_reference, governor_step
 from derg_ros.model import ATT, POS
 from derg_ros.navigation import NeighbourSet
 from derg_ros.radio import NeighbourTable, RadioParams, default_radius, neighbour_view
@@ -59,12 +59,24 @@ class AgentRuntime:
         self.odom_stamp = -np.inf
         self.v: np.ndarray | None = None
         """Applied reference [p^v, psi^v] (4,); None before the first odometry."""
-        self.r: np.ndarray | None = None
-        """Desired reference (4,); v itself until a goal arrives."""
+        self.goal: np.ndarray | None = None
+        """admissible_reference(r): what the NF attracts to, computed when r changes."""
+        self.r = None
         self.hold_reason = HOLD_NONE
         self.last_output = None
         """The last batched GovernorOutput this agent was part of; row :attr:`last_row`."""
         self.last_row = 0
+
+    @property
+    def r(self) -> np.ndarray | None:
+        """Desired reference (4,); v itself until a goal arrives."""
+        return self._r
+
+    @r.setter
+    def r(self, value: np.ndarray | None) -> None:
+        self._r = value
+        self.goal = None if value is None else admissible_reference(
+            value, self.settings.world, self.governor)
 
     @property
     def teleop(self) -> bool:
@@ -174,7 +186,7 @@ def step_agents(runtimes: Sequence[AgentRuntime], now: float,
     world = active[0].settings.world
     x = np.stack([a.x for a in active])
     v = np.stack([a.v for a in active])
-    r = np.stack([a.r for a in active])
+    goal = np.stack([a.goal for a in active])
     hold = np.zeros(len(active), dtype=bool)
     reasons = np.zeros(len(active), dtype=int)
     neighbours = None
@@ -185,7 +197,7 @@ def step_agents(runtimes: Sequence[AgentRuntime], now: float,
     for i, a in enumerate(active):
         if now - a.odom_stamp > a.settings.odom_timeout:
             hold[i], reasons[i] = True, HOLD_ODOMETRY
-    out = governor_step(x, v, r, world, gov, neighbours, hold, steps)
+    out = governor_step(x, v, goal, world, gov, neighbours, hold, steps, goal_admissible=True)
     results: list[np.ndarray | None] = []
     j = 0
     for a in runtimes:
