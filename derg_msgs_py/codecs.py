@@ -22,6 +22,7 @@ with numpy, for publishing and subscribing with ``raw=True``. A message whose la
 from __future__ import annotations
 
 import math
+import struct
 from collections.abc import Sequence
 from typing import Any
 
@@ -281,6 +282,11 @@ class FixedLayoutCodec:
                 self._runs.append((int(self.offsets[order[start]]), order[start:k]))
                 start = k
         self._views = [np.ndarray(len(idx), '<f8', self._buf, off) for off, idx in self._runs]
+        # decoding: one struct unpack per run, then the runs' floats put in field order
+        self._unpack = [(struct.Struct(f'<{len(idx)}d'), off) for off, idx in self._runs]
+        run_order = np.concatenate([idx for _, idx in self._runs])
+        self._field_order = (None if np.array_equal(run_order, np.arange(len(run_order)))
+                             else np.argsort(run_order))
         self.size = len(self._buf)
 
     def encode(self, values: np.ndarray, t: float | None = None) -> bytes:
@@ -306,16 +312,21 @@ class FixedLayoutCodec:
         differs (the caller then deserializes it with rclpy)."""
         if not self.matches(data):
             return None, None
-        values = np.empty(len(self.fields))
-        for off, idx in self._runs:
-            values[idx] = np.frombuffer(data, '<f8', len(idx), off)
+        floats: tuple[float, ...] = ()
+        for unpack, off in self._unpack:
+            floats += unpack.unpack_from(data, off)
+        values = np.array(floats)
+        if self._field_order is not None:
+            values = values[self._field_order]
         t = None
         if self._stamp is not None:
-            a = self._stamp[0]
-            t = (int.from_bytes(data[a:a + 4], 'little', signed=True)
-                 + 1e-9 * int.from_bytes(data[a + 4:a + 8], 'little'))
+            sec, nanosec = _STAMP.unpack_from(data, self._stamp[0])
+            t = sec + 1e-9 * nanosec
         return values, t
 
+
+_STAMP = struct.Struct('<iI')
+"""builtin_interfaces/Time in CDR: int32 sec, uint32 nanosec."""
 
 POSE_FIELDS = ('pose.position.x', 'pose.position.y', 'pose.position.z', 'pose.orientation.x',
                'pose.orientation.y', 'pose.orientation.z', 'pose.orientation.w')
@@ -342,35 +353,49 @@ def odometry_codec(child_frame: str) -> FixedLayoutCodec:
 
 
 def odometry_values(x: np.ndarray) -> np.ndarray:
-    """The 13 :data:`ODOM_FIELDS` values of 12-states x, (..., 12) -> (..., 13)."""
+    """The 13 :data:`ODOM_FIELDS` values of 12-states x, (..., 12) -> (..., 13).
+
+    Written out per component (a quaternion and R^T p_dot of ZYX angles) so that one call
+    for a whole swarm costs a few dozen numpy operations.
+    """
     x = np.asarray(x, dtype=float)
-    half = 0.5 * x[..., 3:6]
-    c, s = np.cos(half), np.sin(half)
+    out = np.empty(x.shape[:-1] + (13,))
+    out[..., 0:3] = x[..., 0:3]
+    c, s = np.cos(0.5 * x[..., 3:6]), np.sin(0.5 * x[..., 3:6])
     cr, cp, cy = c[..., 0], c[..., 1], c[..., 2]
     sr, sp, sy = s[..., 0], s[..., 1], s[..., 2]
-    quat = np.stack([sr * cp * cy - cr * sp * sy, cr * sp * cy + sr * cp * sy,
-                     cr * cp * sy - sr * sp * cy, cr * cp * cy + sr * sp * sy], axis=-1)
-    r = _rotation_batch(x[..., 3:6])
-    body_v = np.einsum('...ji,...j->...i', r, x[..., 6:9])        # R^T p_dot
-    return np.concatenate([x[..., 0:3], quat, body_v, x[..., 9:12]], axis=-1)
-
-
-def _rotation_batch(euler: np.ndarray) -> np.ndarray:
-    """R = Rz Ry Rx of (..., 3) ZYX Euler angles, (..., 3, 3)."""
-    c, s = np.cos(euler), np.sin(euler)
+    cpcy, spsy, cpsy, spcy = cp * cy, sp * sy, cp * sy, sp * cy
+    out[..., 3] = sr * cpcy - cr * spsy
+    out[..., 4] = cr * spcy + sr * cpsy
+    out[..., 5] = cr * cpsy - sr * spcy
+    out[..., 6] = cr * cpcy + sr * spsy
+    c, s = np.cos(x[..., 3:6]), np.sin(x[..., 3:6])
     cr, cp, cy = c[..., 0], c[..., 1], c[..., 2]
     sr, sp, sy = s[..., 0], s[..., 1], s[..., 2]
-    return np.stack([np.stack([cy * cp, cy * sp * sr - sy * cr, cy * sp * cr + sy * sr], -1),
-                     np.stack([sy * cp, sy * sp * sr + cy * cr, sy * sp * cr - cy * sr], -1),
-                     np.stack([-sp, cp * sr, cp * cr], -1)], axis=-2)
+    vx, vy, vz = x[..., 6], x[..., 7], x[..., 8]
+    # R^T p_dot with R = Rz Ry Rx: the columns of R dotted with p_dot
+    horizontal = cy * vx + sy * vy                   # along the heading
+    out[..., 7] = cp * horizontal - sp * vz
+    lateral = cy * vy - sy * vx
+    out[..., 8] = sr * (sp * horizontal + cp * vz) + cr * lateral
+    out[..., 9] = cr * (sp * horizontal + cp * vz) - sr * lateral
+    out[..., 10:13] = x[..., 9:12]
+    return out
 
 
 def state_from_odometry_values(values: np.ndarray) -> np.ndarray:
     """The 12-state x of the 13 :data:`ODOM_FIELDS` values (raises ValueError on a bad
     quaternion)."""
-    euler = euler_from_quaternion(*(float(v) for v in values[3:7]))
-    world_v = _rotation(*euler) @ values[7:10]
-    return np.concatenate([values[0:3], euler, world_v, values[10:13]])
+    px, py, pz, qx, qy, qz, qw, ux, uy, uz, wx, wy, wz = values.tolist()
+    roll, pitch, yaw = euler_from_quaternion(qx, qy, qz, qw)
+    cr, sr, cp, sp = math.cos(roll), math.sin(roll), math.cos(pitch), math.sin(pitch)
+    cy, sy = math.cos(yaw), math.sin(yaw)
+    # p_dot = R u with R = Rz Ry Rx (body twist to world)
+    forward = cp * ux + sp * (sr * uy + cr * uz)
+    up = -sp * ux + cp * (sr * uy + cr * uz)
+    lateral = cr * uy - sr * uz
+    return np.array([px, py, pz, roll, pitch, yaw, cy * forward - sy * lateral,
+                     sy * forward + cy * lateral, up, wx, wy, wz])
 
 
 def reference_values(v: np.ndarray) -> np.ndarray:
@@ -380,10 +405,11 @@ def reference_values(v: np.ndarray) -> np.ndarray:
 
 def reference_from_pose_values(values: np.ndarray) -> np.ndarray:
     """[p, psi] of the 7 :data:`POSE_FIELDS` values (raises ValueError when not finite)."""
-    if not np.all(np.isfinite(values[:3])):
-        raise ValueError(f'position {values[:3].tolist()} is not finite')
-    _, _, yaw = euler_from_quaternion(*(float(c) for c in values[3:7]))
-    return np.array([values[0], values[1], values[2], yaw])
+    px, py, pz, qx, qy, qz, qw = values.tolist()
+    if not (math.isfinite(px) and math.isfinite(py) and math.isfinite(pz)):
+        raise ValueError(f'position {[px, py, pz]} is not finite')
+    _, _, yaw = euler_from_quaternion(qx, qy, qz, qw)
+    return np.array([px, py, pz, yaw])
 
 
 def decode_odometry(data: bytes, codec: FixedLayoutCodec) -> tuple[np.ndarray, float]:

@@ -63,6 +63,18 @@ def test_odometry_round_trip_typed_and_fast(p, roll, pitch, yaw, rates, t):
     assert stamp == pytest.approx(t, abs=1e-6)
 
 
+def test_batched_odometry_values_equal_the_typed_codec_row_by_row(rng):
+    """sim_world encodes the whole swarm with one odometry_values call."""
+    x = np.concatenate([rng.uniform(-5, 5, (16, 3)), rng.uniform(-1.4, 1.4, (16, 3)),
+                        rng.normal(size=(16, 6))], axis=1)
+    batched = odometry_values(x)
+    codec = odometry_codec('cf2')
+    for row, xi in zip(batched, x):
+        msg = deserialize_message(codec.encode(row, 1.0), Odometry)
+        np.testing.assert_allclose(state_from_odometry(msg)[0], xi, atol=1e-9)
+        np.testing.assert_allclose(row, odometry_values(xi), atol=0.0)
+
+
 def test_odometry_twist_is_in_the_body_frame():
     x = np.zeros(12)
     x[5] = math.pi / 2             # yawed 90 deg
@@ -101,6 +113,8 @@ def test_pose_round_trip_and_refusals():
     bad = pose_from_reference(np.array([np.nan, 0.0, 1.0, 0.0]), 0.0)
     with pytest.raises(ValueError, match='not finite'):
         reference_from_pose(bad)
+    with pytest.raises(ValueError, match='not finite'):             # fast path too
+        reference_from_pose_values(codec.decode(serialize_message(bad))[0])
     zero = PoseStamped()
     zero.header.frame_id = 'world'
     zero.pose.orientation.w = 0.0
