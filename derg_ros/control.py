@@ -55,7 +55,8 @@ def desired_thrust_vector(p: np.ndarray, p_dot: np.ndarray, p_v: np.ndarray,
     return vehicle.mass * td
 
 
-def desired_attitude(thrust_vector: np.ndarray, yaw: np.ndarray) -> np.ndarray:
+def desired_attitude(thrust_vector: np.ndarray, yaw: np.ndarray,
+                     thrust: np.ndarray | None = None) -> np.ndarray:
     """R^d = R_psi R_alpha, section 6.1.
 
     R_alpha is the minimum rotation (Rodrigues) taking e3 to R_psi^T z^d_B, so that
@@ -67,12 +68,13 @@ def desired_attitude(thrust_vector: np.ndarray, yaw: np.ndarray) -> np.ndarray:
     ----------
     thrust_vector : (..., 3) T^d [N; world].
     yaw : (...) psi^v [rad].
+    thrust : (...) ||T^d|| when the caller has it already (the PSC does).
 
     Returns
     -------
     (..., 3, 3) R^d.
     """
-    norm = np.linalg.norm(thrust_vector, axis=-1)
+    norm = np.linalg.norm(thrust_vector, axis=-1) if thrust is None else thrust
     safe = np.where(norm > 1e-12, norm, 1.0)
     z = thrust_vector / safe[..., None]
     z = np.where((norm > 1e-12)[..., None], z, np.array([0.0, 0.0, 1.0]))
@@ -126,7 +128,7 @@ def pre_stabilizing_control(x: np.ndarray, v: np.ndarray, ctrl: Controller) -> C
     vehicle, gains = ctrl.vehicle, ctrl.gains
     td = desired_thrust_vector(x[..., POS], x[..., VEL], v[..., :3], vehicle, gains)
     thrust = np.linalg.norm(td, axis=-1)
-    r_d = desired_attitude(td, v[..., 3])
+    r_d = desired_attitude(td, v[..., 3], thrust)
     e_r = attitude_error(rotation_matrix(x[..., ATT]), r_d)
     torque = -gains.k_r * e_r - gains.k_omega * x[..., OMEGA]
     wrench = np.concatenate([thrust[..., None], torque], axis=-1)

@@ -114,8 +114,19 @@ def state_derivative(x: np.ndarray, voltages: np.ndarray, vehicle: VehicleParams
     -------
     (..., 12) dx/dt.
     """
-    u = wrench_from_voltages(
+    return derivative_under_wrench(x, applied_wrench(voltages, vehicle, mixer), vehicle)
+
+
+def applied_wrench(voltages: np.ndarray, vehicle: VehicleParams,
+                   mixer: np.ndarray) -> np.ndarray:
+    """Eq. (6) of the voltages clamped to [U_min, U_max]: what the motors give, (..., 4)."""
+    return wrench_from_voltages(
         np.clip(voltages, vehicle.motor_voltage_min, vehicle.motor_voltage_max), mixer)
+
+
+def derivative_under_wrench(x: np.ndarray, u: np.ndarray,
+                            vehicle: VehicleParams) -> np.ndarray:
+    """Right-hand side of eq. (3) for the applied wrench u = [T, tau] (..., 4)."""
     euler, vel, omega = x[..., ATT], x[..., VEL], x[..., OMEGA]
     phi, theta = euler[..., 0], euler[..., 1]
     cr, sr, cp, sp = np.cos(phi), np.sin(phi), np.cos(theta), np.sin(theta)
@@ -155,10 +166,11 @@ def rk4_step(x: np.ndarray, voltages: np.ndarray, dt: float, vehicle: VehiclePar
     per control period; RK4's local error is O(dt^5) while the fastest closed-loop mode of
     the Crazyflie (about 52 rad/s) gives dt * lambda = 0.1 at dt = 2 ms.
     """
-    k1 = state_derivative(x, voltages, vehicle, mixer)
-    k2 = state_derivative(x + 0.5 * dt * k1, voltages, vehicle, mixer)
-    k3 = state_derivative(x + 0.5 * dt * k2, voltages, vehicle, mixer)
-    k4 = state_derivative(x + dt * k3, voltages, vehicle, mixer)
+    u = applied_wrench(voltages, vehicle, mixer)          # the same at all four stages
+    k1 = derivative_under_wrench(x, u, vehicle)
+    k2 = derivative_under_wrench(x + 0.5 * dt * k1, u, vehicle)
+    k3 = derivative_under_wrench(x + 0.5 * dt * k2, u, vehicle)
+    k4 = derivative_under_wrench(x + dt * k3, u, vehicle)
     return x + (dt / 6.0) * (k1 + 2.0 * k2 + 2.0 * k3 + k4)
 
 
