@@ -143,11 +143,19 @@ class AgentRuntime:
         return self.neighbours.receive(ids, stamps, points, position)
 
 
-def _neighbour_views(active: Sequence[AgentRuntime], now: float
-                     ) -> tuple[NeighbourSet, np.ndarray]:
-    """Every runtime's neighbour table, padded to one (N, K) array, through one
-    :func:`~derg_ros.radio.neighbour_view` call. Returns (NeighbourSet, hold (N,))."""
-    tables = [a.neighbours for a in active]
+_PADDED: dict[tuple[int, ...], tuple[tuple[int, ...], tuple[np.ndarray, ...]]] = {}
+"""The padded neighbour arrays of the last runtimes stepped together, with the table
+versions they were built from: packets arrive at 100 Hz, ticks come at 500 Hz."""
+
+
+def _padded_tables(tables: Sequence[NeighbourTable]) -> tuple[np.ndarray, ...]:
+    """(stamp, points, heard, last distance) of the tables padded to one (N, K) array;
+    rebuilt only when a table received a packet since the last call."""
+    key = tuple(id(t) for t in tables)
+    versions = tuple(t.version for t in tables)
+    cached = _PADDED.get(key)
+    if cached is not None and cached[0] == versions:
+        return cached[1]
     n, k = len(tables), max(1, max(len(t.stamp) for t in tables))
     stamp = np.zeros((n, k))
     points = np.zeros((n, k, 3))
@@ -159,6 +167,18 @@ def _neighbour_views(active: Sequence[AgentRuntime], now: float
             ok = np.isfinite(t.stamp)
             stamp[i, :m] = np.where(ok, t.stamp, 0.0)
             points[i, :m], last[i, :m], heard[i, :m] = t.points, t.last_distance, ok
+    if len(_PADDED) > 8:
+        _PADDED.clear()
+    _PADDED[key] = versions, (stamp, points, heard, last)
+    return stamp, points, heard, last
+
+
+def _neighbour_views(active: Sequence[AgentRuntime], now: float
+                     ) -> tuple[NeighbourSet, np.ndarray]:
+    """Every runtime's neighbour table, padded to one (N, K) array, through one
+    :func:`~derg_ros.radio.neighbour_view` call. Returns (NeighbourSet, hold (N,))."""
+    tables = [a.neighbours for a in active]
+    stamp, points, heard, last = _padded_tables(tables)
     erg = active[0].governor.erg
     first = tables[0]
     p_v = np.stack([a.v[:3] for a in active])

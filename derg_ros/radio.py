@@ -175,6 +175,8 @@ class NeighbourTable:
         self.stamp = np.zeros(0)
         self.points = np.zeros((0, 3))
         self.last_distance = np.zeros(0)
+        self.version = 0
+        """Counts the calls to :meth:`receive` that stored something (for caches)."""
 
     def receive(self, ids: np.ndarray, stamps: np.ndarray, points: np.ndarray,
                 position: np.ndarray) -> list[str]:
@@ -200,4 +202,5 @@ class NeighbourTable:
                 self.stamp[j] = stamp
                 self.points[j] = point
                 self.last_distance[j] = float(norm(point - position)) + self.spread
+                self.version += 1
         return problems

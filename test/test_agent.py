@@ -53,3 +53,24 @@ def test_agents_without_odometry_are_skipped_and_silent_neighbours_hold():
     a.on_odometry(hover_state(np.array([0.0, 0.0, 1.0])), 1.3)
     step_agents([a, b], 1.3)                 # neighbour 2 silent for 0.3 s, 1 m away
     assert a.hold_reason == HOLD_NEIGHBOURS
+
+
+def test_a_new_packet_reaches_the_next_step():
+    """The padded neighbour arrays are reused between packets (500 Hz ticks, 100 Hz
+    packets) and rebuilt after one: a neighbour that moves closer is seen at once."""
+    from derg_ros.agent import _neighbour_views
+
+    scenario = load_scenario(SCENARIOS / 'fig12.yaml')
+    gov = Governor(scenario.vehicle, scenario.gains, scenario.erg, agent_constraints=True)
+    a = AgentRuntime(AgentSettings(1, scenario.world, scenario.radio), gov)
+    a.on_odometry(hover_state(np.array([0.0, 0.0, 1.0])), 1.0)
+    a.on_neighbours(np.array([2]), np.array([1.0]), np.array([[3.0, 0.0, 1.0]]))
+    first, _ = _neighbour_views([a], 1.002)
+    again, _ = _neighbour_views([a], 1.004)
+    assert again.points is first.points                      # reused, no packet between
+    a.on_neighbours(np.array([2]), np.array([1.004]), np.array([[2.9, 0.0, 1.0]]))
+    moved, _ = _neighbour_views([a], 1.006)
+    np.testing.assert_array_equal(moved.points[0, 0], [2.9, 0.0, 1.0])
+    a.on_neighbours(np.array([2]), np.array([1.0]), np.array([[9.0, 0.0, 1.0]]))  # older
+    np.testing.assert_array_equal(_neighbour_views([a], 1.008)[0].points[0, 0],
+                                  [2.9, 0.0, 1.0])
