@@ -249,12 +249,17 @@ def tabulate(out: Path, sims: int, cells: tuple[tuple[int, int], ...],
 
 
 def format_table(table: dict, cells: tuple[tuple[int, int], ...]) -> str:
-    """The table laid out like the paper's, ours / paper's in each entry."""
+    """The table laid out like the paper's, ours / paper's in each entry. The runs behind
+    each count are one row when every setting has the same, else one row per setting."""
     head = '                           ' + ''.join(f'{f"{o},{a}":>11}' for o, a in cells)
-    lines = ['N_o,N_a' + head[7:],
-             'runs                       ' + ''.join(
-                 f'{max(t[f"{o},{a}"]["runs"] for t in table.values()):>11}'
-                 for o, a in cells)]
+    runs = {setting: [t[f'{o},{a}']['runs'] for o, a in cells] for setting, t in table.items()}
+    lines = ['N_o,N_a' + head[7:]]
+    if len({tuple(r) for r in runs.values()}) == 1:
+        lines.append('runs                       ' + ''.join(
+            f'{n:>11}' for n in next(iter(runs.values()))))
+    else:
+        lines += [f'{f"runs {setting}":<27}' + ''.join(f'{n:>11}' for n in counts)
+                  for setting, counts in runs.items()]
     for setting in table:
         for key in ('I', 'C', 'D'):
             cols = []
@@ -266,6 +271,31 @@ def format_table(table: dict, cells: tuple[tuple[int, int], ...]) -> str:
             label = f'{setting}) {SETTING_LABELS[setting]}' if key == 'I' else ''
             lines.append(f'{label:<22} #{key}  ' + ''.join(cols))
     return '\n'.join(lines) + '\n(each entry: ours/paper; paper with 500 runs a cell)'
+
+
+CRITERIA = {
+    'instability': 'any agent with tilt > 60 deg, speed > 10 m/s or a non-finite state',
+    'collision': 'agents closer than 2 R_a, or an agent within R_o + R_a of an obstacle '
+                 'centre, at any step',
+    'deadlock': f'a stable agent farther than {DEADLOCK_ERROR} m from its goal at the horizon'}
+
+
+def report(out: Path, sims: int, cells: tuple[tuple[int, int], ...],
+           settings: tuple[str, ...] = SETTINGS) -> dict:
+    """table2.json of the runs finished so far in ``out``, simulating nothing (where a
+    running or killed campaign stands); ``complete`` says whether every run is there."""
+    stamp = out / 'params.json'
+    if not stamp.exists():
+        raise ValueError(f'{out} holds no campaign (no params.json)')
+    params = json.loads(stamp.read_text())
+    table = tabulate(out, sims, cells, settings)
+    finished = sum(e['runs'] for t in table.values() for e in t.values())
+    result = {'sims': sims, 'horizon': params['horizon'], 'delay': params['delay'],
+              'wall_time_s': None, 'jobs': None, 'table': table, 'finished_runs': finished,
+              'complete': finished == sims * len(cells) * len(settings),
+              'criteria': CRITERIA, 'paper': PAPER_TABLE2}
+    (out / 'table2.json').write_text(json.dumps(result, indent=2))
+    return result
 
 
 def run_campaign(out: Path, sims: int, jobs: int, cells: tuple[tuple[int, int], ...],
@@ -307,16 +337,12 @@ def run_campaign(out: Path, sims: int, jobs: int, cells: tuple[tuple[int, int], 
             bar.update(len(seeds))
     bar.close()
     table = tabulate(out, sims, cells, settings)
+    finished = sum(e['runs'] for t in table.values() for e in t.values())
     result = {'sims': sims, 'horizon': params.horizon, 'delay': params.delay, 'wall_time_s':
               time.perf_counter() - start, 'jobs': jobs, 'table': table,
-              'criteria': {
-                  'instability': 'any agent with tilt > 60 deg, speed > 10 m/s or a '
-                                 'non-finite state',
-                  'collision': 'agents closer than 2 R_a, or an agent within R_o + R_a of an '
-                               'obstacle centre, at any step',
-                  'deadlock': f'a stable agent farther than {DEADLOCK_ERROR} m from its goal '
-                              f'at the horizon'},
-              'paper': PAPER_TABLE2}
+              'finished_runs': finished,
+              'complete': finished == sims * len(cells) * len(settings),
+              'criteria': CRITERIA, 'paper': PAPER_TABLE2}
     (out / 'table2.json').write_text(json.dumps(result, indent=2))
     return result
 
@@ -355,6 +381,9 @@ def main(argv: list[str] | None = None) -> int:
                         help='simulate every world to the horizon, even once all its agents '
                              'have arrived (same verdicts, about 2-3x slower)')
     parser.add_argument('--no-progress', action='store_true')
+    parser.add_argument('--report', action='store_true',
+                        help='simulate nothing: tabulate the runs finished so far in --out '
+                             '(a running or killed campaign)')
     args = parser.parse_args(argv)
     if args.sims < 1 or args.jobs < 1 or args.chunk < 1 or not args.horizon > 0:
         parser.error('--sims, --jobs and --chunk must be >= 1 and --horizon > 0')
@@ -365,6 +394,17 @@ def main(argv: list[str] | None = None) -> int:
         parser.error(f'--settings: expected a subset of {",".join(SETTINGS)}, '
                      f'got {args.settings!r}')
     params = CampaignParams(horizon=args.horizon, delay=args.delay, retire=not args.no_retire)
+    if args.report:
+        try:
+            result = report(Path(args.out), args.sims, args.cells, settings)
+        except ValueError as exc:
+            print(f'derg_campaign: {exc}', file=sys.stderr)
+            return 2
+        print(format_table(result['table'], args.cells))
+        print(f"{result['finished_runs']} of {args.sims * len(args.cells) * len(settings)} "
+              f"runs finished ({'complete' if result['complete'] else 'in progress'}); "
+              f"{args.out}/table2.json")
+        return 0
     try:
         result = run_campaign(Path(args.out), args.sims, args.jobs, args.cells, params,
                               chunk=args.chunk, progress=not args.no_progress,

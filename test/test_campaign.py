@@ -54,6 +54,17 @@ def test_reduced_campaign_writes_table_and_resumes(tmp_path, capsys):
     assert all(f.read_text() == before[f] for f in files)
     assert sum(f.read_text().count('\n') for f in files) == sum(
         t.count('\n') for t in before.values())
+    assert result['complete'] and result['finished_runs'] == 2 * len(SETTINGS) * 3
+    # --report tabulates what is there, simulating nothing: here one setting's file is cut
+    first = out / 'runs' / f"1a_{CELLS.split(';')[0].replace(',', '_')}.jsonl"
+    first.write_text(first.read_text().splitlines(keepends=True)[0])
+    capsys.readouterr()
+    assert main(['--sims', '2', '--out', str(out), '--cells', CELLS, '--report']) == 0
+    printed = capsys.readouterr().out
+    assert 'runs 1a' in printed and 'in progress' in printed
+    partial = json.loads((out / 'table2.json').read_text())
+    assert not partial['complete'] and partial['finished_runs'] == 2 * len(SETTINGS) * 3 - 1
+    assert main(['--out', str(tmp_path / 'none'), '--report']) == 2
 
 
 @pytest.mark.integration
