@@ -1,7 +1,7 @@
 """Benchmark: the ROS graph at 500 Hz on this machine, per layout and swarm size.
 
 Run: .venv/bin/python benchmarks/bench_graph.py [--scenario scenarios/fig13.yaml]
-     [--duration 30] [--layouts single,process] [--sweep 3,6,9,12,16]
+     [--duration 30] [--layouts single,process] [--sweep 3,6,9,12,16] [--realtime 0,10]
 
 Each run goes through ``derg_run`` (recorder, sim_world, radio_bridge, agents). Figures,
 from each 500 Hz node's own clock (derg_ros.pacing, graph.json 'ticks'): the share of the
@@ -46,11 +46,13 @@ def grid_scenario(n: int, path: Path) -> Path:
     return path
 
 
-def run(scenario: str, layout: str, duration: float, out: Path, domain: int) -> dict:
-    """One derg_run; returns the figures."""
+def run(scenario: str, layout: str, duration: float, out: Path, domain: int,
+        realtime: int = 0) -> dict:
+    """One derg_run (``realtime``: SCHED_RR priority of the 500 Hz nodes, 0 off); returns
+    the figures."""
     cmd = [sys.executable, '-m', 'derg_ros.nodes.run_swarm', scenario, '--out', str(out),
            '--layout', layout, '--duration', str(duration), '--domain-id', str(domain),
-           '--no-plots']
+           '--no-plots', '--realtime', str(realtime)]
     proc = subprocess.run(cmd, cwd=ROOT, capture_output=True, text=True,
                           timeout=duration + 300)
     if proc.returncode != 0:
@@ -95,8 +97,12 @@ def main() -> None:
     parser.add_argument('--duration', type=float, default=30.0)
     parser.add_argument('--layouts', default='single,process')
     parser.add_argument('--sweep', default='', help='swarm sizes, e.g. 3,6,9,12,16')
+    parser.add_argument('--realtime', default='0',
+                        help='SCHED_RR priorities of the 500 Hz nodes to compare, e.g. 0,10 '
+                             '(0: the normal scheduler; derg_run --realtime)')
     args = parser.parse_args()
-    layouts = args.layouts.split(',')
+    layouts = [(lay, int(rt)) for lay in args.layouts.split(',')
+               for rt in args.realtime.split(',')]
     rows = []
     with tempfile.TemporaryDirectory() as tmp:
         tmp = Path(tmp)
@@ -104,11 +110,13 @@ def main() -> None:
         if args.sweep:
             jobs = [(str(grid_scenario(int(n), tmp / f'grid{n}.yaml')), lay)
                     for n in args.sweep.split(',') for lay in layouts]
-        for k, (scenario, layout) in enumerate(jobs):
-            f = run(scenario, layout, args.duration, tmp / f'run{k}', 60 + k)
-            f.update(scenario=Path(scenario).stem, layout=layout, ok=meets_targets(f))
+        for k, (scenario, (layout, realtime)) in enumerate(jobs):
+            f = run(scenario, layout, args.duration, tmp / f'run{k}', 60 + k, realtime)
+            f.update(scenario=Path(scenario).stem, layout=layout, realtime=realtime,
+                     ok=meets_targets(f))
             rows.append(f)
-            print(f"{f['scenario']:>8} {layout:>8} N={f['agents']:>2}  agent ticks "
+            label = f'{layout}/rr{realtime}' if realtime else layout
+            print(f"{f['scenario']:>8} {label:>13} N={f['agents']:>2}  agent ticks "
                   f"{100 * f['agent_tick_share_min']:5.1f}% steps "
                   f"{100 * f['agent_step_share_min']:5.1f}% p50 {f['agent_p50_ms']:.2f} "
                   f"p99 {f['agent_p99_ms']:.2f} ms | sim ticks {100 * f['sim_tick_share']:5.1f}%"

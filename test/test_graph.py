@@ -149,10 +149,49 @@ def test_a_log_cut_short_is_still_read(tmp_path):
 @pytest.mark.parametrize('args,needle', [
     (['--domain-id', '421'], 'outside [0, 232]'),
     (['--domain-id', '-1'], 'outside [0, 232]'),
+    (['--realtime', '100'], 'outside [0, 99]'),
 ])
-def test_derg_run_refuses_a_bad_domain_id_before_starting_anything(tmp_path, capsys, args,
-                                                                   needle):
+def test_derg_run_refuses_a_bad_domain_id_or_priority_before_starting_anything(
+        tmp_path, capsys, args, needle):
     from derg_ros.nodes.run_swarm import main
     assert main([str(SCENARIOS / 'swarm3.yaml'), '--out', str(tmp_path / 'x'), *args]) == 2
     assert needle in capsys.readouterr().err
     assert not (tmp_path / 'x').exists()
+
+
+def test_realtime_priority_is_applied_to_every_thread_or_refused_with_the_fix():
+    """In a child process (the test runner keeps its scheduler): either every thread ends
+    up under SCHED_RR at the priority, or the message says what permission is missing and
+    nothing changed."""
+    import subprocess
+    import sys
+    code = (
+        'import os, threading, time\n'
+        'from derg_ros.nodes.common import set_realtime_priority\n'
+        't = threading.Thread(target=time.sleep, args=(2,)); t.start()\n'
+        'ok, msg = set_realtime_priority(7)\n'
+        'tids = [int(x) for x in os.listdir("/proc/self/task")]\n'
+        'pol = {os.sched_getscheduler(x) for x in tids}\n'
+        'prio = {os.sched_getparam(x).sched_priority for x in tids}\n'
+        'print(ok, len(tids), pol == {os.SCHED_RR}, prio == {7}, pol == {os.SCHED_OTHER})\n'
+        'print(msg)\n')
+    out = subprocess.run([sys.executable, '-c', code], capture_output=True, text=True,
+                         timeout=60, check=True).stdout.splitlines()
+    ok, threads, all_rr, all_prio, all_normal = out[0].split()
+    assert int(threads) >= 2
+    if ok == 'True':
+        assert all_rr == 'True' and all_prio == 'True' and 'SCHED_RR priority 7' in out[1]
+    else:
+        assert all_normal == 'True' and 'CAP_SYS_NICE' in out[1]
+
+
+def test_a_refused_realtime_priority_names_the_missing_permission(monkeypatch):
+    import os
+
+    from derg_ros.nodes import common
+
+    def refuse(*_):
+        raise PermissionError(1, 'Operation not permitted')
+    monkeypatch.setattr(os, 'sched_setscheduler', refuse)
+    applied, message = common.set_realtime_priority(10)
+    assert not applied and 'CAP_SYS_NICE' in message and 'normal priority' in message

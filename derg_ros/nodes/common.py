@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import os
 import signal
 import sys
 from collections.abc import Callable
@@ -104,8 +105,11 @@ def read_erg_parameters(node: Node) -> ErgParams:
 
 
 def declare_pacing(node: Node, dt: float, max_catch_up: int, most: int) -> FixedRateClock:
-    """Declare ``max_catch_up`` (default as given, at most ``most``) and ``tick_stats``;
-    the node's :class:`FixedRateClock`."""
+    """Declare ``max_catch_up`` (default as given, at most ``most``), ``tick_stats`` and
+    ``realtime_priority`` (applied by :func:`run_node`); the node's :class:`FixedRateClock`."""
+    node.declare_parameter('realtime_priority', 0, describe(
+        'SCHED_RR priority of every thread of this process (1-99; 0: the normal scheduler); '
+        'needs CAP_SYS_NICE or an rtprio limit (ulimit -r)', 0, 99, integer=True))
     node.declare_parameter('max_catch_up', max_catch_up, describe(
         'steps made up at most in one late timer callback (missed ticks are caught up)', 1,
         most, integer=True))
@@ -120,6 +124,29 @@ def report_pacing(node: Node, clock: FixedRateClock) -> None:
     path = node.get_parameter('tick_stats').value
     if path:
         Path(path).write_text(json.dumps({'node': node.get_name(), **clock.stats()}))
+
+
+def set_realtime_priority(priority: int) -> tuple[bool, str]:
+    """Put every thread of this process (the DDS ones too) under SCHED_RR at ``priority``.
+
+    A fixed-rate loop that shares two cores with other processes is woken late by the
+    normal scheduler; under SCHED_RR its timer runs as soon as it is due. Linux keeps 5% of
+    each period for normal processes (``sched_rt_runtime_us``), so a node that cannot keep
+    up does not freeze the machine. Returns (applied, message for the log).
+    """
+    if not hasattr(os, 'sched_setscheduler') or not Path('/proc/self/task').is_dir():
+        return False, 'real-time scheduling is not available on this OS; normal priority'
+    tids = [int(t) for t in os.listdir('/proc/self/task')]
+    try:
+        for tid in tids:
+            os.sched_setscheduler(tid, os.SCHED_RR, os.sched_param(priority))
+    except PermissionError:
+        return False, (f'realtime_priority {priority} refused: it needs CAP_SYS_NICE or an '
+                       'rtprio limit (ulimit -r, /etc/security/limits.conf); running at '
+                       'normal priority')
+    except OSError as exc:
+        return False, f'realtime_priority {priority} refused ({exc}); running at normal priority'
+    return True, f'real-time scheduling: SCHED_RR priority {priority} for {len(tids)} threads'
 
 
 def spin(executor: Any) -> None:
@@ -153,6 +180,11 @@ def run_node(make: Callable[[], Node], argv: list[str] | None = None) -> int:
         executor.add_node(node)
         for hosted in getattr(node, 'hosted_nodes', ()):   # derg_swarm's agents
             executor.add_node(hosted)
+        if node.has_parameter('realtime_priority'):
+            priority = node.get_parameter('realtime_priority').value
+            if priority:
+                applied, message = set_realtime_priority(priority)
+                (node.get_logger().info if applied else node.get_logger().warning)(message)
         node.get_logger().info(READY)
         spin(executor)
     except (KeyboardInterrupt, ExternalShutdownException):

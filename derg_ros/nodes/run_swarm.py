@@ -172,6 +172,9 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument('--domain-id', type=int, default=None)
     parser.add_argument('--max-catch-up', type=int, default=None,
                         help='missed 2 ms steps a late tick runs at most (agents, sim_world)')
+    parser.add_argument('--realtime', type=int, default=0, metavar='PRIO',
+                        help='run sim_world and the agents under SCHED_RR at this priority '
+                             '(1-99; needs CAP_SYS_NICE or ulimit -r; default 0: off)')
     parser.add_argument('--no-plots', action='store_true')
     args = parser.parse_args(argv)
     path = resolve_config(args.scenario)
@@ -184,6 +187,10 @@ def main(argv: list[str] | None = None) -> int:
         print(f'derg_run: --domain-id {args.domain_id} is outside [0, {MAX_DOMAIN_ID}] (DDS '
               'maps the domain id to UDP ports; ROS 2 recommends 0-101 on Linux)',
               file=sys.stderr)
+        return 2
+    if not 0 <= args.realtime <= 99:
+        print(f'derg_run: --realtime {args.realtime} is outside [0, 99] (SCHED_RR priorities '
+              'are 1-99; 0 leaves the normal scheduler)', file=sys.stderr)
         return 2
     duration = args.duration or scenario.duration
     out = Path(args.out)
@@ -201,6 +208,8 @@ def main(argv: list[str] | None = None) -> int:
         params = [f"tick_stats:={(logs / f'{name}.ticks.json').resolve()}"]
         if args.max_catch_up is not None:
             params.append(f'max_catch_up:={args.max_catch_up}')
+        if args.realtime:
+            params.append(f'realtime_priority:={args.realtime}')
         return params
 
     print(f'derg_run: {scenario.name}, {scenario.n_agents} agents, layout {args.layout}, '
@@ -264,6 +273,7 @@ def main(argv: list[str] | None = None) -> int:
 
     result, counts = result_from_log(str(mcap), scenario)
     graph_info = {'layout': args.layout, 'domain_id': domain, 'exit_codes': codes,
+                  'realtime_priority': args.realtime,
                   'cpu_share': busy, 'cpu_total': sum(busy.values()),
                   'machine_busy': machine[0], 'machine_steal': machine[1],
                   'messages': counts, 'arrival': arrival_stats(str(mcap)),
