@@ -20,14 +20,19 @@ STEAL_LIMIT = 0.1
 def test_three_agents_through_the_graph(tmp_path, layout, domain):
     out = tmp_path / layout
     env = dict(os.environ, ROS_AUTOMATIC_DISCOVERY_RANGE='LOCALHOST')
+    # the one-process layout asks for SCHED_RR (granted or refused with a warning; one
+    # process per agent would overload 2 cores under it and starve the radio)
+    realtime = ['--realtime', '10'] if layout == 'single' else []
     proc = subprocess.run(
         [sys.executable, '-m', 'derg_ros.nodes.run_swarm', str(SCENARIOS / 'swarm3.yaml'),
-         '--out', str(out), '--layout', layout, '--domain-id', str(domain), '--no-plots'],
-        cwd=ROOT, env=env, capture_output=True, text=True, timeout=240)
+         '--out', str(out), '--layout', layout, '--domain-id', str(domain), '--no-plots',
+         *realtime], cwd=ROOT, env=env, capture_output=True, text=True, timeout=240)
     assert proc.returncode == 0, proc.stdout + proc.stderr
     summary = json.loads((out / 'summary.json').read_text())
     graph = json.loads((out / 'graph.json').read_text())
     assert all(code == 0 for code in graph['exit_codes'].values()), graph['exit_codes']
+    if realtime:       # both 500 Hz nodes said whether they got it
+        assert set(graph['realtime']) == {'sim_world', 'derg_swarm'}, graph['realtime']
     assert summary['collisions'] == 0 and summary['source'] == 'ros_graph'
     assert summary['min_pair_distance'] >= 0.16
     for agent in summary['agents']:

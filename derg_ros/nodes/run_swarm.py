@@ -122,6 +122,18 @@ class Graph:
         return codes
 
 
+def realtime_applied(logs: Path) -> dict[str, bool]:
+    """Per node given ``realtime_priority``: whether it runs under SCHED_RR (from its log)."""
+    out = {}
+    for log in sorted(logs.glob('*.log')):
+        text = log.read_text(errors='replace')
+        if 'real-time scheduling: SCHED_RR' in text:
+            out[log.stem] = True
+        elif 'realtime_priority' in text and 'refused' in text:
+            out[log.stem] = False
+    return out
+
+
 def machine_cpu() -> tuple[float, float]:
     """(busy, stolen) CPU seconds of the whole machine so far (Linux /proc/stat; zeros
     elsewhere). Steal is time the hypervisor gave this VM's vCPUs to someone else."""
@@ -273,7 +285,7 @@ def main(argv: list[str] | None = None) -> int:
 
     result, counts = result_from_log(str(mcap), scenario)
     graph_info = {'layout': args.layout, 'domain_id': domain, 'exit_codes': codes,
-                  'realtime_priority': args.realtime,
+                  'realtime_priority': args.realtime, 'realtime': realtime_applied(logs),
                   'cpu_share': busy, 'cpu_total': sum(busy.values()),
                   'machine_busy': machine[0], 'machine_steal': machine[1],
                   'messages': counts, 'arrival': arrival_stats(str(mcap)),
