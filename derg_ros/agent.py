@@ -85,7 +85,7 @@ class AgentRuntime:
 
     def on_odometry(self, x: np.ndarray, stamp: float) -> str | None:
         """Store a measured state; returns a warning for a non-finite one (kept out)."""
-        if x.shape != (12,) or not np.all(np.isfinite(x)):
+        if x.shape != (12,) or not np.isfinite(x).all():
             return f'agent {self.settings.agent_id}: odometry is not a finite 12-state'
         if stamp < self.odom_stamp:
             return None
@@ -104,7 +104,7 @@ class AgentRuntime:
         nearest admissible point (steady-state inadmissible reference).
         """
         aid = self.settings.agent_id
-        if r.shape != (4,) or not np.all(np.isfinite(r)):
+        if r.shape != (4,) or not np.isfinite(r).all():
             return False, (f'agent {aid}: goal {np.asarray(r).tolist()} is not finite; '
                            'kept the last valid goal')
         self.r = np.asarray(r, dtype=float).copy()
@@ -115,7 +115,7 @@ class AgentRuntime:
         aid = self.settings.agent_id
         if not self.teleop:
             return False, None
-        if wand.shape != (3,) or not np.all(np.isfinite(wand)):
+        if wand.shape != (3,) or not np.isfinite(wand).all():
             return False, (f'agent {aid}: wand pose {np.asarray(wand).tolist()} is not '
                            'finite; kept the last valid one')
         self.r = formation_references(wand, self.settings.offset[None],

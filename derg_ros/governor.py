@@ -122,7 +122,7 @@ def governor_step(x: np.ndarray, v: np.ndarray, r: np.ndarray, world: World, gov
     GovernorOutput.
     """
     erg, design, vehicle = gov.erg, gov.design, gov.vehicle
-    finite = np.all(np.isfinite(r), axis=-1) & np.all(np.isfinite(x), axis=-1)
+    finite = np.isfinite(r).all(axis=-1) & np.isfinite(x).all(axis=-1)
     if hold is not None:
         finite = finite & ~hold
     r = np.where(finite[..., None], r, v)  # bad input: hold (Delta = 0 below)

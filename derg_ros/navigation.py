@@ -190,16 +190,16 @@ def project_step(step: np.ndarray, cons: Constraints, sweeps: int = 4) -> np.nda
     def violation(s: np.ndarray) -> np.ndarray:
         return bound - np.einsum('...jk,...k->...j', cons.normal, s)
 
-    if not np.any(violation(step) > 1e-15):
+    if not (violation(step) > 1e-15).any():
         return step
     s = step.copy()
     for _ in range(sweeps):
         for j in range(bound.shape[-1]):
             gap = bound[..., j] - np.einsum('...k,...k->...', cons.normal[..., j, :], s)
             s = s + np.maximum(gap, 0.0)[..., None] * cons.normal[..., j, :]
-        if not np.any(violation(s) > 1e-12):
+        if not (violation(s) > 1e-12).any():
             return s
-    bad = np.any(violation(s) > 1e-12, axis=-1)
+    bad = (violation(s) > 1e-12).any(axis=-1)
     return np.where(bad[..., None], 0.0, s)
 
 
@@ -215,7 +215,7 @@ def project_into_walls(goal: np.ndarray, world: World, radius: float, margin: fl
         return goal
     normals = world.wall_normals
     limit = world.wall_offsets - radius - margin
-    if not np.any(np.einsum('...wk,...k->...w', normals, goal) > limit + 1e-12):
+    if not (np.einsum('...wk,...k->...w', normals, goal) > limit + 1e-12).any():
         return goal
     x = goal.copy()
     corrections = np.zeros(x.shape[:-1] + (world.n_walls, 3))

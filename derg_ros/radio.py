@@ -153,7 +153,7 @@ def neighbour_view(t: float, stamp: np.ndarray, received: np.ndarray, heard: np.
     fresh = age <= timeout
     used = heard & fresh & (dist <= radius + speed_bound * age)
     inside = last_distance + 2.0 * speed_bound * timeout < radius
-    hold = np.any(heard & ~fresh & inside, axis=-1)
+    hold = (heard & ~fresh & inside).any(axis=-1)
     return NeighbourSet(points, used, speed_bound * np.maximum(age, 0.0)), hold
 
 
@@ -189,7 +189,7 @@ class NeighbourTable:
             if k == self.own_id:
                 problems.append(f'neighbour data lists this agent (id {k}) itself')
                 continue
-            if not (np.all(np.isfinite(point)) and np.isfinite(stamp)):
+            if not (np.isfinite(point).all() and np.isfinite(stamp)):
                 problems.append(f'neighbour {k}: non-finite point {point.tolist()} or stamp')
                 continue
             if k not in self.slots:

@@ -239,7 +239,7 @@ def simulate_batch(x0: np.ndarray, v0: np.ndarray,
             rec['pair_distance'][k] = pairs
         x_next = rk4_step(x, ctrl.voltages, dt, vehicle, gov.controller.mixer)
         tilt = tilt_angle(x_next[..., ATT])
-        bad = ~np.all(np.isfinite(x_next), axis=-1)
+        bad = ~np.isfinite(x_next).all(axis=-1)
         speed = norm(x_next[..., VEL])
         stats.unstable |= bad | (tilt > UNSTABLE_TILT) | (speed > UNSTABLE_SPEED)
         stats.crashed |= bad | (tilt > CRASH_TILT)
