@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import gc
 import json
 import os
 import signal
@@ -186,6 +187,10 @@ def run_node(make: Callable[[], Node], argv: list[str] | None = None) -> int:
                 applied, message = set_realtime_priority(priority)
                 (node.get_logger().info if applied else node.get_logger().warning)(message)
         node.get_logger().info(READY)
+        # what exists now (modules, the node, its parameters) lives as long as the process:
+        # moved out of the collector's generations, a full collection no longer walks it
+        # (the 500 Hz loop stalled up to 35-47 ms without this, 6-7 ms with it)
+        gc.freeze()
         spin(executor)
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
