@@ -109,7 +109,9 @@ def attitude_error(r: np.ndarray, r_d: np.ndarray) -> np.ndarray:
     """e_R = 1/2 (R^dT R - R^T R^d)^vee, eq. (14). Shapes (..., 3, 3) -> (..., 3)."""
     m = np.swapaxes(r_d, -1, -2) @ r
     s = 0.5 * (m - np.swapaxes(m, -1, -2))
-    return np.stack([s[..., 2, 1], s[..., 0, 2], s[..., 1, 0]], axis=-1)
+    out = np.empty(m.shape[:-1])
+    out[..., 0], out[..., 1], out[..., 2] = s[..., 2, 1], s[..., 0, 2], s[..., 1, 0]
+    return out
 
 
 def pre_stabilizing_control(x: np.ndarray, v: np.ndarray, ctrl: Controller) -> ControlOutput:

@@ -155,7 +155,11 @@ def cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     """a x b over the last axis (..., 3); numpy's np.cross costs ~10x more on small arrays."""
     a0, a1, a2 = a[..., 0], a[..., 1], a[..., 2]
     b0, b1, b2 = b[..., 0], b[..., 1], b[..., 2]
-    return np.stack([a1 * b2 - a2 * b1, a2 * b0 - a0 * b2, a0 * b1 - a1 * b0], axis=-1)
+    out = np.empty(np.broadcast_shapes(a.shape, b.shape))
+    out[..., 0] = a1 * b2 - a2 * b1
+    out[..., 1] = a2 * b0 - a0 * b2
+    out[..., 2] = a0 * b1 - a1 * b0
+    return out
 
 
 def rk4_step(x: np.ndarray, voltages: np.ndarray, dt: float, vehicle: VehicleParams,
