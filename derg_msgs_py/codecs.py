@@ -174,21 +174,63 @@ def neighbours_message(ids: np.ndarray, stamps: np.ndarray, points: np.ndarray
     return _labelled_array(rows.reshape(-1, len(NEIGHBOUR_FIELDS)), ('neighbour', 'field'))
 
 
-def neighbours_from_message(msg: Float64MultiArray) -> tuple[np.ndarray, np.ndarray,
-                                                               np.ndarray]:
-    """(ids (K,) int, stamps (K,) [s], points (K, 3) [m]) of a neighbour-data container.
+def neighbours_from_message(msg: Float64MultiArray | bytes) -> tuple[np.ndarray, np.ndarray,
+                                                                       np.ndarray]:
+    """(ids (K,) int, stamps (K,) [s], points (K, 3) [m]) of a neighbour-data container,
+    typed or serialized (the agents take it raw: :func:`multiarray_data`).
 
     Raises ValueError when the layout is not (K, 5) or an id is not a non-negative integer.
     """
-    data = np.asarray(msg.data, dtype=float)
+    data = (multiarray_data(msg) if isinstance(msg, bytes)
+            else np.asarray(msg.data, dtype=float))
     if data.size % len(NEIGHBOUR_FIELDS):
         raise ValueError(f'neighbour data of {data.size} values is not rows of '
                          f'{NEIGHBOUR_FIELDS}')
     rows = data.reshape(-1, len(NEIGHBOUR_FIELDS))
     ids = rows[:, 0]
-    if np.any(~np.isfinite(ids) | (ids < 0) | (ids != np.round(ids))):
+    if (~np.isfinite(ids) | (ids < 0) | (ids != np.round(ids))).any():
         raise ValueError(f'neighbour ids {ids.tolist()} are not non-negative integers')
     return ids.astype(int), rows[:, 1].copy(), rows[:, 2:5].copy()
+
+
+_U32 = struct.Struct('<I')
+
+
+def multiarray_data(raw: bytes) -> np.ndarray:
+    """The ``data`` of a serialized std_msgs/Float64MultiArray, read from the CDR bytes.
+
+    Layout (little-endian CDR, alignment counted from the end of the 4-byte encapsulation
+    header): dim count, then per dim a string (length with its NUL, characters, padding to
+    4), size and stride (uint32); data_offset (uint32); the data count (uint32), padding to
+    8, the float64 values. Anything else (big-endian, truncated) goes to rclpy's
+    deserializer, which raises on what it cannot read either.
+    """
+    try:
+        if len(raw) < 16 or raw[1] != 1:            # CDR_LE (0x0001) is all this reads
+            raise ValueError('not little-endian CDR')
+        pos = 4
+        (dims,) = _U32.unpack_from(raw, pos)
+        pos += 4
+        if 12 * dims > len(raw):                     # each dim takes at least 12 bytes
+            raise ValueError('dim count beyond the message')
+        for _ in range(dims):
+            (length,) = _U32.unpack_from(raw, pos)
+            pos += 4 + length
+            pos += -(pos - 4) % 4
+            pos += 8                                 # size, stride
+        pos += 4                                     # data_offset
+        (count,) = _U32.unpack_from(raw, pos)
+        pos += 4
+        if count:
+            pos += -(pos - 4) % 8
+        if pos + 8 * count > len(raw):
+            raise ValueError('truncated')
+        return np.frombuffer(raw, '<f8', count, pos).copy()
+    except (ValueError, struct.error):
+        try:
+            return np.asarray(deserialize_message(raw, Float64MultiArray).data, dtype=float)
+        except Exception as exc:                     # rclpy raises its own error types
+            raise ValueError(f'not a serialized Float64MultiArray ({exc})') from None
 
 
 def diagnostics_message(values: dict[str, float]) -> Float64MultiArray:

@@ -184,12 +184,15 @@ class NeighbourTable:
         receiver's own position [m]. Returns a message for each row refused (non-finite,
         own id), which the caller logs; older packets than the stored one are ignored."""
         problems = []
-        for k, stamp, point in zip(ids, stamps, points):
+        finite = np.isfinite(points).all(axis=-1) & np.isfinite(stamps)
+        distance = norm(points - position) + self.spread     # one call for every row
+        for k, stamp, point, ok, dist in zip(ids.tolist(), stamps.tolist(), points, finite,
+                                             distance.tolist()):
             k = int(k)
             if k == self.own_id:
                 problems.append(f'neighbour data lists this agent (id {k}) itself')
                 continue
-            if not (np.isfinite(point).all() and np.isfinite(stamp)):
+            if not ok:
                 problems.append(f'neighbour {k}: non-finite point {point.tolist()} or stamp')
                 continue
             if k not in self.slots:
@@ -201,6 +204,6 @@ class NeighbourTable:
             if stamp >= self.stamp[j]:
                 self.stamp[j] = stamp
                 self.points[j] = point
-                self.last_distance[j] = float(norm(point - position)) + self.spread
+                self.last_distance[j] = dist
                 self.version += 1
         return problems

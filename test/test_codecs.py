@@ -9,6 +9,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 from nav_msgs.msg import Odometry
 from rclpy.serialization import deserialize_message, serialize_message
+from std_msgs.msg import Float64MultiArray, MultiArrayDimension
 
 from derg_msgs_py import body_frame, odom_topic, pv_topic
 from derg_msgs_py.codecs import (
@@ -17,6 +18,7 @@ from derg_msgs_py.codecs import (
     diagnostics_message,
     euler_from_quaternion,
     motors_message,
+    multiarray_data,
     neighbours_from_message,
     neighbours_message,
     odometry_codec,
@@ -134,6 +136,33 @@ def test_neighbour_container_round_trip_and_refusal():
     msg.data = [1.0, 2.0, 3.0]
     with pytest.raises(ValueError, match='rows of'):
         neighbours_from_message(msg)
+
+
+@settings(max_examples=60, deadline=None)
+@given(st.lists(st.text(alphabet='abcdefghij', max_size=9), max_size=3),
+       st.lists(finite, max_size=40), st.integers(0, 7))
+def test_multiarray_data_reads_what_rclpy_serializes(labels, values, offset):
+    """The agents' raw neighbour decoder against rclpy, for label lengths that hit every
+    CDR padding case, empty data and a data_offset."""
+    msg = Float64MultiArray()
+    for k, label in enumerate(labels):
+        msg.layout.dim.append(MultiArrayDimension(label=label, size=k + 1, stride=k + 2))
+    msg.layout.data_offset = offset
+    msg.data = [float(v) for v in values]
+    raw = serialize_message(msg)
+    np.testing.assert_array_equal(multiarray_data(raw), np.asarray(msg.data, dtype=float))
+
+
+def test_neighbour_container_decodes_raw_and_refuses_garbage():
+    msg = neighbours_message(np.array([2, 7]), np.array([1.5, 1.6]),
+                             np.array([[1.0, 2.0, 3.0], [4.0, 5.0, 6.0]]))
+    for a, b in zip(neighbours_from_message(serialize_message(msg)),
+                    neighbours_from_message(msg)):
+        np.testing.assert_array_equal(a, b)
+    raw = serialize_message(msg)
+    for bad in (raw[:-5], b'xx'):                   # truncated: refused, never misread
+        with pytest.raises(ValueError, match='not a serialized Float64MultiArray'):
+            multiarray_data(bad)
 
 
 def test_diagnostics_and_motors():

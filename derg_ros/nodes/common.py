@@ -17,6 +17,7 @@ from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescri
 from rclpy.exceptions import ParameterException
 from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
+from rclpy.qos import HistoryPolicy
 
 from derg_ros.config import ConfigError, ErgParams, parse_erg
 from derg_ros.pacing import FixedRateClock
@@ -213,9 +214,15 @@ class PolledStream:
 
     def __init__(self, tap: Node, msg_type: Any, topic: str, qos: Any) -> None:
         self.sub = tap.create_subscription(msg_type, topic, _never, qos, raw=True)
+        self.keep_one = qos.history == HistoryPolicy.KEEP_LAST and qos.depth == 1
 
     def take(self) -> bytes | None:
-        """Newest serialized message since the last take, or None."""
+        """Newest serialized message since the last take, or None. A KEEP_LAST 1 reader
+        holds at most one message, so one take empties it."""
+        if self.keep_one:
+            with self.sub.handle:
+                got = self.sub.handle.take_message(self.sub.msg_type, True)
+            return None if got is None else got[0]
         newest = None
         with self.sub.handle:
             while True:

@@ -168,7 +168,7 @@ class AgentNode(Node):
         self.diag_pub = self.create_publisher(Float64MultiArray, diagnostics_topic(agent_id),
                                               DIAGNOSTICS_QOS)
         self.create_subscription(Float64MultiArray, neighbours_topic(agent_id),
-                                 self.on_neighbours, STATE_QOS)
+                                 self.on_neighbours, STATE_QOS, raw=True)
         if mode == 'teleop':
             self.create_subscription(PoseStamped, WAND_TOPIC, self.on_wand, WAND_QOS)
         else:
@@ -240,8 +240,8 @@ class AgentNode(Node):
         if message:
             self.get_logger().warning(message, throttle_duration_sec=1.0)
 
-    def on_neighbours(self, msg: Float64MultiArray) -> None:
-        """Neighbour packets from the radio."""
+    def on_neighbours(self, msg: Float64MultiArray | bytes) -> None:
+        """Neighbour packets from the radio (serialized: the subscription is raw)."""
         try:
             ids, stamps, points = neighbours_from_message(msg)
         except ValueError as exc:
