@@ -143,9 +143,11 @@ class AgentRuntime:
         return self.neighbours.receive(ids, stamps, points, position)
 
 
-_PADDED: dict[tuple[int, ...], tuple[tuple[int, ...], tuple[np.ndarray, ...]]] = {}
-"""The padded neighbour arrays of the last runtimes stepped together, with the table
-versions they were built from: packets arrive at 100 Hz, ticks come at 500 Hz."""
+_PADDED: dict[tuple[int, ...], tuple[tuple[NeighbourTable, ...], tuple[int, ...],
+                                     tuple[np.ndarray, ...]]] = {}
+"""The padded neighbour arrays of the last runtimes stepped together, with the tables (held,
+so that their ids are not reused) and the versions they were built from: packets arrive at
+100 Hz, ticks come at 500 Hz."""
 
 
 def _padded_tables(tables: Sequence[NeighbourTable]) -> tuple[np.ndarray, ...]:
@@ -154,8 +156,9 @@ def _padded_tables(tables: Sequence[NeighbourTable]) -> tuple[np.ndarray, ...]:
     key = tuple(id(t) for t in tables)
     versions = tuple(t.version for t in tables)
     cached = _PADDED.get(key)
-    if cached is not None and cached[0] == versions:
-        return cached[1]
+    if cached is not None and cached[1] == versions and all(
+            a is b for a, b in zip(cached[0], tables)):
+        return cached[2]
     n, k = len(tables), max(1, max(len(t.stamp) for t in tables))
     stamp = np.zeros((n, k))
     points = np.zeros((n, k, 3))
@@ -169,7 +172,7 @@ def _padded_tables(tables: Sequence[NeighbourTable]) -> tuple[np.ndarray, ...]:
             points[i, :m], last[i, :m], heard[i, :m] = t.points, t.last_distance, ok
     if len(_PADDED) > 8:
         _PADDED.clear()
-    _PADDED[key] = versions, (stamp, points, heard, last)
+    _PADDED[key] = tuple(tables), versions, (stamp, points, heard, last)
     return stamp, points, heard, last
 
 
