@@ -271,3 +271,56 @@ def test_formation_file_is_validated(tmp_path):
     broken.write_text('goals: [ {id: 1, position: [0, 0')
     with pytest.raises(ConfigError):
         parse_formation(str(broken))
+
+
+SLOW_CALLBACK_NODE = """
+import sys, time
+from rclpy.node import Node
+from derg_ros.nodes.common import run_node
+
+class Slow(Node):
+    def __init__(self):
+        super().__init__('slow_callback')
+        self.create_timer(0.01, self.work)
+
+    def work(self):
+        print('callback started', flush=True)
+        end = time.monotonic() + 1.0
+        while time.monotonic() < end:     # bytecode all along: where KeyboardInterrupt lands
+            pass
+        print('callback finished', flush=True)
+
+    def destroy_node(self):
+        print('destroyed', flush=True)
+        super().destroy_node()
+
+sys.exit(run_node(Slow, sys.argv))
+"""
+
+
+@pytest.mark.parametrize('signame', ['SIGINT', 'SIGTERM'])
+def test_a_signal_lets_the_running_callback_finish_before_cleanup(signame):
+    """Ctrl-C (or derg_run's SIGTERM) in the middle of a callback must not cut it short: the
+    recorder's log was left with a half-written record that way."""
+    import signal
+    env = dict(os.environ, ROS_DOMAIN_ID='95', ROS_AUTOMATIC_DISCOVERY_RANGE='LOCALHOST')
+    proc = subprocess.Popen([sys.executable, '-c', SLOW_CALLBACK_NODE], cwd=ROOT, env=env,
+                            stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    try:
+        seen = []
+        end = time.monotonic() + 60
+        while time.monotonic() < end:
+            line = proc.stdout.readline()
+            seen.append(line)
+            if 'callback started' in line:
+                break
+        time.sleep(0.2)                        # well inside the 1 s callback
+        proc.send_signal(getattr(signal, signame))
+        rest, _ = proc.communicate(timeout=20)
+        lines = [s.strip() for s in rest.splitlines() if s.strip()]
+        assert proc.returncode == 0, seen + lines
+        assert lines[:2] == ['callback finished', 'destroyed'], seen + lines
+        assert 'KeyboardInterrupt' not in rest and 'Traceback' not in rest, rest
+    finally:
+        if proc.poll() is None:
+            proc.kill()

@@ -151,10 +151,32 @@ def set_realtime_priority(priority: int) -> tuple[bool, str]:
     return True, f'real-time scheduling: SCHED_RR priority {priority} for {len(tids)} threads'
 
 
-def spin(executor: Any) -> None:
-    """Spin until the context shuts down (Ctrl-C). rclpy 7.1's EventsExecutor.spin() does not
-    return on SIGINT, so it is spun in short slices that check the context."""
-    while rclpy.ok():
+class StopRequest:
+    """SIGINT / SIGTERM as a flag that the spin loop reads between callbacks.
+
+    Python's default SIGINT handler raises KeyboardInterrupt at whatever bytecode the main
+    thread is running, so a Ctrl-C could cut a callback in half: the recorder's MCAP chunk
+    then held a half-written record and the log could not be read back. Here a signal only
+    sets :attr:`signum`; the callback that is running finishes, and the node is destroyed
+    (recorder: final drain, summary section) after :func:`spin` returns.
+    """
+
+    def __init__(self) -> None:
+        self.signum: int | None = None
+
+    def __call__(self, signum: int, _frame: Any) -> None:
+        self.signum = signum
+
+    def install(self) -> None:
+        """Take SIGINT and SIGTERM (main thread only)."""
+        for sig in (signal.SIGINT, signal.SIGTERM):
+            signal.signal(sig, self)
+
+
+def spin(executor: Any, stop: StopRequest | None = None) -> None:
+    """Spin until the context shuts down or ``stop`` is set. rclpy 7.1's EventsExecutor.spin()
+    does not return on SIGINT, so it is spun in short slices that check both."""
+    while rclpy.ok() and (stop is None or stop.signum is None):
         try:
             executor.spin_once(timeout_sec=0.1)
         except RuntimeError:
@@ -169,8 +191,14 @@ def run_node(make: Callable[[], Node], argv: list[str] | None = None) -> int:
     with a message naming the field when the configuration is wrong.
     """
     from rclpy.experimental import EventsExecutor
+    from rclpy.signals import SignalHandlerOptions
 
-    rclpy.init(args=argv if argv is not None else sys.argv)
+    # rclpy's own handler would shut the context down and then raise KeyboardInterrupt
+    # inside whichever callback runs; StopRequest lets that callback finish instead.
+    rclpy.init(args=argv if argv is not None else sys.argv,
+               signal_handler_options=SignalHandlerOptions.NO)
+    stop = StopRequest()
+    stop.install()
     node = None
     try:
         try:
@@ -192,11 +220,12 @@ def run_node(make: Callable[[], Node], argv: list[str] | None = None) -> int:
         # moved out of the collector's generations, a full collection no longer walks it
         # (the 500 Hz loop stalled up to 35-47 ms without this, 6-7 ms with it)
         gc.freeze()
-        spin(executor)
+        spin(executor, stop)
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     finally:
-        signal.signal(signal.SIGINT, signal.SIG_IGN)   # a second Ctrl-C must not cut cleanup
+        for sig in (signal.SIGINT, signal.SIGTERM):     # a second Ctrl-C must not cut cleanup
+            signal.signal(sig, signal.SIG_IGN)
         if node is not None:
             node.destroy_node()
         rclpy.try_shutdown()
