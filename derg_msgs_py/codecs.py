@@ -384,6 +384,13 @@ def pose_codec(frame: str = WORLD_FRAME) -> FixedLayoutCodec:
     return FixedLayoutCodec(msg, POSE_FIELDS, strings=1)
 
 
+def diagnostics_codec() -> FixedLayoutCodec:
+    """Fast codec of the diagnostics array: values in :data:`DIAGNOSTIC_FIELDS` order (the
+    bytes :func:`diagnostics_message` serializes to, without building the message)."""
+    return FixedLayoutCodec(diagnostics_message({}),
+                            [f'data[{k}]' for k in range(len(DIAGNOSTIC_FIELDS))], strings=0)
+
+
 def odometry_codec(child_frame: str) -> FixedLayoutCodec:
     """Fast codec of an Odometry (world -> child_frame): values = position (3), quaternion
     (x, y, z, w), body linear velocity (3), body angular velocity (3)."""

@@ -14,6 +14,7 @@ from std_msgs.msg import Float64MultiArray, MultiArrayDimension
 from derg_msgs_py import body_frame, odom_topic, pv_topic
 from derg_msgs_py.codecs import (
     DIAGNOSTIC_FIELDS,
+    diagnostics_codec,
     diagnostics_from_message,
     diagnostics_message,
     euler_from_quaternion,
@@ -170,5 +171,9 @@ def test_diagnostics_and_motors():
     values['delta_w'] = math.inf
     back = diagnostics_from_message(diagnostics_message(values))
     assert back == values
+    # the fast codec writes exactly what the message serializes to
+    raw = diagnostics_codec().encode(np.array(list(values.values())))
+    assert raw == serialize_message(diagnostics_message(values))
+    assert diagnostics_from_message(deserialize_message(raw, Float64MultiArray)) == values
     m = motors_message(np.arange(8.0).reshape(2, 4))
     assert [d.size for d in m.layout.dim] == [2, 4]

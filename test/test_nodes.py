@@ -12,10 +12,13 @@ import rclpy
 from conftest import ROOT, SCENARIOS
 from geometry_msgs.msg import PoseStamped
 from rclpy.parameter import Parameter
+from rclpy.serialization import deserialize_message
+from std_msgs.msg import Float64MultiArray
 
 from derg_msgs_py import pv_topic
 from derg_msgs_py.codecs import (
     DIAGNOSTIC_FIELDS,
+    diagnostics_from_message,
     neighbours_from_message,
     pose_from_reference,
 )
@@ -105,7 +108,11 @@ def test_agent_holds_on_stale_odometry_and_says_so(ros):
         np.testing.assert_array_equal(node.runtime.v, held)   # Delta = 0: v stays put
         node.ticks = node.diag_every - 1
         node.publish_tick(10.2)
-        diag = np.asarray(node.diag_pub.sent[-1].data)
+        diag = diagnostics_from_message(
+            deserialize_message(node.diag_pub.sent[-1], Float64MultiArray))
+        assert diag['hold'] == HOLD_ODOMETRY and diag['delta'] == 0.0
+        assert diag['odom_age'] == pytest.approx(0.2)
+        diag = np.array(list(diag.values()))
         assert diag[DIAGNOSTIC_FIELDS.index('hold')] == HOLD_ODOMETRY
         assert diag[DIAGNOSTIC_FIELDS.index('delta')] == 0.0
         assert diag[DIAGNOSTIC_FIELDS.index('odom_age')] == pytest.approx(0.2)

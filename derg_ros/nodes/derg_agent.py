@@ -32,7 +32,7 @@ from derg_msgs_py import (
 from derg_msgs_py.codecs import (
     HOLD_REASONS,
     decode_odometry,
-    diagnostics_message,
+    diagnostics_codec,
     neighbours_from_message,
     odometry_codec,
     pose_codec,
@@ -175,7 +175,8 @@ class AgentNode(Node):
             for qos in (GOAL_SUB_QOS, GOAL_LATCHED_SUB_QOS):
                 self.create_subscription(PoseStamped, goal_topic(agent_id), self.on_goal, qos)
         self.diag_every = max(1, round(rate / self.get_parameter('diagnostics_rate').value))
-        self.ticks = 0
+        self.diag_codec = diagnostics_codec()
+        self.ticks = agent_id     # the agents of derg_swarm take turns at their diagnostics
         self.last_hold = 0
         self.waiting_logged = False
         self.get_logger().info(
@@ -275,15 +276,17 @@ class AgentNode(Node):
             self.last_hold = rt.hold_reason
         self.ticks += 1
         if self.ticks % self.diag_every == 0 and rt.last_output is not None:
-            out = type(rt.last_output)(*(field[rt.last_row] for field in rt.last_output))
-            self.diag_pub.publish(diagnostics_message({
-                'delta': out.delta, 'delta_s': out.delta_s, 'delta_w': out.delta_w,
-                'delta_o': out.delta_o, 'delta_a': out.delta_a, 'delta_yaw': out.delta_yaw,
-                'rho_x': out.rho[0], 'rho_y': out.rho[1], 'rho_z': out.rho[2],
-                'rho_psi': out.rho[3], 'hold': rt.hold_reason,
-                'odom_age': now - rt.odom_stamp if math.isfinite(rt.odom_stamp) else math.inf,
-                'neighbours': int(np.sum(np.isfinite(rt.neighbours.stamp))),
-                'v_x': rt.v[0], 'v_y': rt.v[1], 'v_z': rt.v[2], 'v_psi': rt.v[3]}))
+            self.diag_pub.publish(self.diag_codec.encode(self.diagnostics_values(now)))
+
+    def diagnostics_values(self, now: float) -> np.ndarray:
+        """This agent's row of the last governor output, in DIAGNOSTIC_FIELDS order."""
+        rt = self.runtime
+        out, j = rt.last_output, rt.last_row
+        return np.array([
+            out.delta[j], out.delta_s[j], out.delta_w[j], out.delta_o[j], out.delta_a[j],
+            out.delta_yaw[j], *out.rho[j], rt.hold_reason,
+            now - rt.odom_stamp if math.isfinite(rt.odom_stamp) else math.inf,
+            np.count_nonzero(np.isfinite(rt.neighbours.stamp)), *rt.v], dtype=float)
 
 
 def main(argv: list[str] | None = None) -> int:
