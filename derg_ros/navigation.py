@@ -186,21 +186,49 @@ def project_step(step: np.ndarray, cons: Constraints, sweeps: int = 4) -> np.nda
     """
     bound = -cons.share * np.maximum(cons.clearance - cons.margin, 0.0)
     bound = np.where(np.isfinite(cons.clearance), bound, -np.inf)
+    normal = cons.normal
 
     def violation(s: np.ndarray) -> np.ndarray:
-        return bound - np.einsum('...jk,...k->...j', cons.normal, s)
+        return bound - np.einsum('...jk,...k->...j', normal, s)
 
     if not (violation(step) > 1e-15).any():
         return step
+    bound, normal = _constraints_within_reach(bound, normal, step)
     s = step.copy()
     for _ in range(sweeps):
         for j in range(bound.shape[-1]):
-            gap = bound[..., j] - np.einsum('...k,...k->...', cons.normal[..., j, :], s)
-            s = s + np.maximum(gap, 0.0)[..., None] * cons.normal[..., j, :]
+            gap = bound[..., j] - np.einsum('...k,...k->...', normal[..., j, :], s)
+            s = s + np.maximum(gap, 0.0)[..., None] * normal[..., j, :]
         if not (violation(s) > 1e-12).any():
             return s
     bad = (violation(s) > 1e-12).any(axis=-1)
     return np.where(bad[..., None], 0.0, s)
+
+
+def _constraints_within_reach(bound: np.ndarray, normal: np.ndarray, step: np.ndarray
+                              ) -> tuple[np.ndarray, np.ndarray]:
+    """The constraints of :func:`project_step` that a step of this length can touch, in
+    their order, padded with ones that cannot (bound -inf, zero normal): (..., J').
+
+    Each projection onto a half-space n^T s >= b with b <= 0 shortens s, so every iterate is
+    at most ||step|| long and n_j^T s >= -||n_j|| ||step||. A constraint with
+    b_j <= -||n_j|| ||step|| (a 1% and 1e-12 m allowance for rounding) then never has a
+    positive gap: it would add exactly zero each time, and leaving it out changes nothing.
+    Far constraints (walls across the room, agents and obstacles metres away) are most of J.
+    """
+    reach = 1.01 * norm(normal) * norm(step)[..., None] + 1e-12
+    near = bound > -reach
+    near = np.broadcast_to(near, np.broadcast_shapes(near.shape, bound.shape))
+    j = bound.shape[-1]
+    kept = max(1, int(near.sum(axis=-1).max(initial=0)))
+    if kept >= j:
+        return bound, normal
+    order = np.argsort(~near, axis=-1, kind='stable')[..., :kept]     # near ones first
+    near = np.take_along_axis(near, order, axis=-1)
+    bound = np.where(near, np.take_along_axis(bound, order, axis=-1), -np.inf)
+    normal = np.take_along_axis(np.broadcast_to(normal, near.shape[:-1] + normal.shape[-2:]),
+                                order[..., None], axis=-2)
+    return bound, np.where(near[..., None], normal, 0.0)
 
 
 def project_into_walls(goal: np.ndarray, world: World, radius: float, margin: float,

@@ -157,6 +157,29 @@ def neighbour_view(t: float, stamp: np.ndarray, received: np.ndarray, heard: np.
     return NeighbourSet(points, used, speed_bound * np.maximum(age, 0.0)), hold
 
 
+def in_range_only(neighbours: NeighbourSet) -> NeighbourSet:
+    """The same NeighbourSet with the slots no receiver uses dropped, (..., K') with K' the
+    largest count of used slots of any receiver (at least 1).
+
+    Each receiver keeps its used slots in their order, and pads with unused ones. An unused
+    slot adds exactly nothing to (35)-(36) (its clearance is +inf) and its constraint can
+    never bind in the projection, so :func:`~derg_ros.governor.governor_step` gives the same
+    result, bit for bit, on fewer slots: in a 16 m cube a 5.9 m radius holds a fraction of
+    the swarm (the campaign's dense cells).
+    """
+    valid = neighbours.valid
+    k = valid.shape[-1]
+    kept = max(1, int(valid.sum(axis=-1).max(initial=0)))
+    if kept >= k:
+        return neighbours
+    order = np.argsort(~valid, axis=-1, kind='stable')[..., :kept]   # used slots first
+    margin = neighbours.margin
+    if np.ndim(margin):
+        margin = np.take_along_axis(np.broadcast_to(margin, valid.shape), order, axis=-1)
+    return NeighbourSet(np.take_along_axis(neighbours.points, order[..., None], axis=-2),
+                        np.take_along_axis(valid, order, axis=-1), margin)
+
+
 class NeighbourTable:
     """One receiver's record of its neighbours (the ``derg_agent`` side of the radio).
 

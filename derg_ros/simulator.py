@@ -18,7 +18,7 @@ from derg_ros.control import pre_stabilizing_control
 from derg_ros.governor import Governor, admissible_reference, governor_step
 from derg_ros.model import ATT, POS, VEL, hover_state, rk4_step, tilt_angle
 from derg_ros.navigation import norm
-from derg_ros.radio import RadioParams, RadioState, default_radius
+from derg_ros.radio import RadioParams, RadioState, default_radius, in_range_only
 from derg_ros.scenario import Scenario
 from derg_ros.world import World, obstacle_clearance, wall_clearance
 
@@ -212,6 +212,7 @@ def simulate_batch(x0: np.ndarray, v0: np.ndarray,
                              0.0 if radio.policy == 'decentralized' else erg.s_a)
                 neighbours, hold = state.neighbours(t, v[..., :3], erg.s_a,
                                                     erg.reference_speed_max)
+                neighbours = in_range_only(neighbours)     # same result, fewer slots
             out = governor_step(x, v, goal, world, gov, neighbours, hold,
                                 goal_admissible=True)
             v = np.where(stats.crashed[..., None], v, out.v)

@@ -138,3 +138,70 @@ def test_circulation_direction_matches_eqs_32_33(rng, cylinder):
     spatial /= np.maximum(np.linalg.norm(spatial, axis=-1, keepdims=True), 1e-12)
     expected = np.where(np.asarray(cylinder)[..., None], planar, spatial)
     np.testing.assert_allclose(circ, expected, atol=1e-12)
+
+
+def project_every_constraint(step, cons, sweeps=4):
+    """project_step as Algorithm 1 states it: every constraint visited in every sweep."""
+    bound = -cons.share * np.maximum(cons.clearance - cons.margin, 0.0)
+    bound = np.where(np.isfinite(cons.clearance), bound, -np.inf)
+    normal = np.broadcast_to(cons.normal, bound.shape + (3,))
+
+    def violation(s):
+        return bound - np.einsum('...jk,...k->...j', normal, s)
+
+    if not (violation(step) > 1e-15).any():
+        return step
+    s = step.copy()
+    for _ in range(sweeps):
+        for j in range(bound.shape[-1]):
+            gap = bound[..., j] - np.einsum('...k,...k->...', normal[..., j, :], s)
+            s = s + np.maximum(gap, 0.0)[..., None] * normal[..., j, :]
+        if not (violation(s) > 1e-12).any():
+            return s
+    return np.where((violation(s) > 1e-12).any(axis=-1)[..., None], 0.0, s)
+
+
+@settings(max_examples=80, deadline=None)
+@given(st.integers(1, 6), st.integers(1, 40), st.floats(1e-4, 0.5), st.integers(0, 10_000))
+def test_projection_skipping_out_of_reach_constraints_is_bit_identical(m, j, scale, seed):
+    """Leaving out the constraints a step cannot reach changes no bit of the result."""
+    from derg_ros.navigation import Constraints
+    rng = np.random.default_rng(seed)
+    normal = rng.normal(size=(m, j, 3))
+    normal /= np.linalg.norm(normal, axis=-1, keepdims=True)
+    normal[rng.random((m, j)) < 0.1] = 0.0                 # coincident points: no normal
+    clearance = rng.exponential(0.3, size=(m, j)) - 0.02   # some inside their margin
+    clearance[rng.random((m, j)) < 0.2] = np.inf           # unused slots
+    cons = Constraints(clearance, normal, np.full(j, 0.01), rng.choice([0.5, 1.0], size=j))
+    step = scale * rng.normal(size=(m, 3))
+    np.testing.assert_array_equal(project_step(step, cons),
+                                  project_every_constraint(step, cons))
+
+
+@settings(max_examples=40, deadline=None)
+@given(st.integers(1, 4), st.integers(2, 12), st.integers(0, 10_000))
+def test_governor_on_in_range_neighbours_only_is_bit_identical(crazyflie, m, n, seed):
+    """radio.in_range_only drops unused slots; the governor's output is the same."""
+    from derg_ros.config import ErgParams
+    from derg_ros.governor import Governor, governor_step
+    from derg_ros.model import hover_state
+    from derg_ros.radio import in_range_only
+    rng = np.random.default_rng(seed)
+    vehicle, gains = crazyflie
+    gov = Governor(vehicle, gains, ErgParams(agents=AGENT, obstacles=OBST, walls=WALL,
+                                             s_a=0.1),
+                   agent_constraints=True, agents_are_cylinders=bool(seed % 2))
+    p = rng.uniform(-1.5, 1.5, size=(m, n, 3))
+    x = hover_state(p)
+    x[..., 6:9] = rng.normal(scale=0.3, size=(m, n, 3))
+    v = np.concatenate([p + rng.normal(scale=0.05, size=p.shape), np.zeros((m, n, 1))], -1)
+    r = np.concatenate([rng.uniform(-1.5, 1.5, size=(m, n, 3)), np.zeros((m, n, 1))], -1)
+    points = np.broadcast_to(v[:, None, :, :3], (m, n, n, 3))
+    valid = (rng.random((m, n, n)) < 0.4) & ~np.eye(n, dtype=bool)
+    full = NeighbourSet(points, valid, rng.uniform(0, 0.05, size=(m, n, n)))
+    kept = in_range_only(full)
+    assert kept.valid.shape[-1] == max(1, valid.sum(-1).max()) or valid.sum(-1).max() == n
+    a = governor_step(x, v, r, corner_world(), gov, full)
+    b = governor_step(x, v, r, corner_world(), gov, kept)
+    for field, got, want in zip(a._fields, b, a):
+        np.testing.assert_array_equal(got, want, err_msg=field)
