@@ -2,6 +2,7 @@
 
 Run: .venv/bin/python benchmarks/bench_graph.py [--scenario scenarios/fig13.yaml]
      [--duration 30] [--layouts single,process] [--sweep 3,6,9,12,16] [--realtime 0,10]
+     [--keep DIR]
 
 Each run goes through ``derg_run`` (recorder, sim_world, radio_bridge, agents). Figures,
 from each 500 Hz node's own clock (derg_ros.pacing, graph.json 'ticks'): the share of the
@@ -18,6 +19,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import shutil
 import subprocess
 import sys
 import tempfile
@@ -70,11 +72,14 @@ def run(scenario: str, layout: str, duration: float, out: Path, domain: int,
         'agent_step_share_min': min(a['step_share'] for a in agents),
         'agent_p50_ms': max(a['period_p50_ms'] for a in agents),
         'agent_p99_ms': max(a['period_p99_ms'] for a in agents),
+        'agent_max_ms': max(a['period_max_ms'] for a in agents),
         'agent_work_p50_ms': max(a['work_p50_ms'] for a in agents),
         'agent_work_p99_ms': max(a['work_p99_ms'] for a in agents),
         'sim_work_p50_ms': sim['work_p50_ms'], 'sim_work_p99_ms': sim['work_p99_ms'],
         'sim_tick_share': sim['tick_share'], 'sim_step_share': sim['step_share'],
         'sim_p50_ms': sim['period_p50_ms'], 'sim_p99_ms': sim['period_p99_ms'],
+        'sim_max_ms': sim['period_max_ms'],
+        'stalls_over_10ms': {n: v.get('periods_over_10ms') for n, v in ticks.items()},
         'real_time_factor': sim['real_time_factor'],
         'pv_arrival_share_min': min(a['rate_hz'] for a in pv.values()) / 500.0,
         'odom_arrival_share': odom[0]['rate_hz'] / 500.0,
@@ -97,6 +102,8 @@ def main() -> None:
     parser.add_argument('--duration', type=float, default=30.0)
     parser.add_argument('--layouts', default='single,process')
     parser.add_argument('--sweep', default='', help='swarm sizes, e.g. 3,6,9,12,16')
+    parser.add_argument('--keep', default='', help='copy every run directory (logs, '
+                        'graph.json, tick statistics) here')
     parser.add_argument('--realtime', default='0',
                         help='SCHED_RR priorities of the 500 Hz nodes to compare, e.g. 0,10 '
                              '(0: the normal scheduler; derg_run --realtime)')
@@ -115,13 +122,17 @@ def main() -> None:
             f.update(scenario=Path(scenario).stem, layout=layout, realtime=realtime,
                      ok=meets_targets(f))
             rows.append(f)
+            if args.keep:
+                shutil.copytree(tmp / f'run{k}', Path(args.keep) / f'run{k}',
+                                dirs_exist_ok=True)
             label = f'{layout}/rr{realtime}' if realtime else layout
             print(f"{f['scenario']:>8} {label:>13} N={f['agents']:>2}  agent ticks "
                   f"{100 * f['agent_tick_share_min']:5.1f}% steps "
                   f"{100 * f['agent_step_share_min']:5.1f}% p50 {f['agent_p50_ms']:.2f} "
-                  f"p99 {f['agent_p99_ms']:.2f} ms | sim ticks {100 * f['sim_tick_share']:5.1f}%"
-                  f" steps {100 * f['sim_step_share']:5.1f}% p50 {f['sim_p50_ms']:.2f} p99 "
-                  f"{f['sim_p99_ms']:.2f} ms RTF {f['real_time_factor']:.3f} | pv arrivals "
+                  f"p99 {f['agent_p99_ms']:.2f} max {f['agent_max_ms']:.0f} ms | sim ticks "
+                  f"{100 * f['sim_tick_share']:5.1f}% steps {100 * f['sim_step_share']:5.1f}% "
+                  f"p50 {f['sim_p50_ms']:.2f} p99 {f['sim_p99_ms']:.2f} max "
+                  f"{f['sim_max_ms']:.0f} ms RTF {f['real_time_factor']:.3f} | pv arrivals "
                   f"{100 * f['pv_arrival_share_min']:5.1f}% | work per tick: agents p50 "
                   f"{f['agent_work_p50_ms']:.2f} p99 {f['agent_work_p99_ms']:.2f} ms, sim p50 "
                   f"{f['sim_work_p50_ms']:.2f} p99 {f['sim_work_p99_ms']:.2f} ms | CPU "

@@ -94,7 +94,9 @@ class FixedRateClock:
         return float('nan') if span <= 0 else (self.steps - 1) * self.dt / span
 
     def stats(self) -> dict[str, float]:
-        """Callback count, nominal ticks, tick share, step share, period p50/p99/max [ms]."""
+        """Callback count, nominal ticks, tick share, step share, period p50/p99/max [ms]
+        (and when the longest period ended, seconds after the first callback), work per
+        callback."""
         n = min(self.callbacks, len(self._times))
         span = self.elapsed()
         nominal = span / self.dt + 1 if n > 1 else float(n)
@@ -109,6 +111,9 @@ class FixedRateClock:
             'step_share': self.steps / nominal if nominal else float('nan'),
             'period_p50_ms': float(pct[0]), 'period_p99_ms': float(pct[1]),
             'period_max_ms': float(periods.max()) if periods.size else float('nan'),
+            'period_max_at_s': (float(self._times[int(np.argmax(periods)) + 1] - self._times[0])
+                                if periods.size else float('nan')),
+            'periods_over_10ms': int(np.count_nonzero(periods > 10.0)),
             'real_time_factor': self.real_time_factor(),
             'work_p50_ms': float(work[0]), 'work_p99_ms': float(work[1]),
             'work_cores': float(busy.sum() * 1e-3 / span) if span > 0 else float('nan'),
