@@ -5,7 +5,9 @@ Run: .venv/bin/python benchmarks/bench_graph.py [--scenario scenarios/fig13.yaml
      [--keep DIR]
 
 Each run goes through ``derg_run`` (recorder, sim_world, radio_bridge, agents). Figures,
-from each 500 Hz node's own clock (derg_ros.pacing, graph.json 'ticks'): the share of the
+from each 500 Hz node's own clock (derg_ros.pacing, graph.json 'ticks') over the scenario's
+window, from the moment derg_goal or wand_teleop starts playing to the end (the window of the
+CPU shares; start-up and DDS discovery are in graph.json's 'ticks_whole_run'): the share of the
 nominal ticks whose timer callback ran, the share of 2 ms steps run (a late tick makes up
 what it missed), the p50 / p99 of the callback period, sim_world's real-time factor; from
 the recorder's receive times, the share of p^v messages that arrived; the CPU time one

@@ -45,8 +45,9 @@ class FixedRateClock:
         """Steps that were due but beyond ``max_catch_up``."""
         self.callbacks = 0
         self._times = np.empty(history)
-        self._busy = np.empty(history)
-        self._working = 0
+        self._due = np.zeros(history, dtype=np.int32)
+        self._skipped = np.zeros(history, dtype=np.int32)
+        self._busy = np.full(history, np.nan)
         self._cpu0 = 0.0
 
     def due(self, now: float) -> int:
@@ -54,8 +55,9 @@ class FixedRateClock:
 
         When steps are due it also starts the CPU clock of the callback; :meth:`done`
         stops it."""
-        if self.callbacks < len(self._times):
-            self._times[self.callbacks] = now
+        k = self.callbacks
+        if k < len(self._times):
+            self._times[k] = now
         self.callbacks += 1
         if self.t0 is None:
             self.t0 = now
@@ -65,7 +67,11 @@ class FixedRateClock:
         if due > self.max_catch_up:
             self.skipped += due - self.max_catch_up
             self.t0 += (due - self.max_catch_up) * self.dt
+            if k < len(self._times):
+                self._skipped[k] = due - self.max_catch_up
             due = self.max_catch_up
+        if k < len(self._times):
+            self._due[k] = due
         self.steps += due
         self._cpu0 = time.thread_time()
         return due
@@ -74,9 +80,9 @@ class FixedRateClock:
         """End of a callback's work: record the CPU time it took (thread time: time the
         thread spent preempted by other processes does not count; time a hypervisor stole
         from the running vCPU does, the guest cannot tell it apart)."""
-        if self._working < len(self._busy):
-            self._busy[self._working] = time.thread_time() - self._cpu0
-        self._working += 1
+        k = self.callbacks - 1
+        if 0 <= k < len(self._busy):
+            self._busy[k] = time.thread_time() - self._cpu0
 
     @property
     def time(self) -> float:
@@ -93,31 +99,16 @@ class FixedRateClock:
         span = self.elapsed()
         return float('nan') if span <= 0 else (self.steps - 1) * self.dt / span
 
-    def stats(self) -> dict[str, float]:
-        """Callback count, nominal ticks, tick share, step share, period p50/p99/max [ms]
-        (and when the longest period ended, seconds after the first callback), work per
-        callback."""
+    def record(self) -> dict[str, np.ndarray]:
+        """Every recorded callback: time [s], steps run, steps skipped, CPU time [s] (nan
+        where nothing was due). What :func:`tick_statistics` reads."""
         n = min(self.callbacks, len(self._times))
-        span = self.elapsed()
-        nominal = span / self.dt + 1 if n > 1 else float(n)
-        periods = np.diff(self._times[:n]) * 1e3
-        pct = (np.percentile(periods, [50, 99]) if periods.size else np.full(2, np.nan))
-        busy = self._busy[:min(self._working, len(self._busy))] * 1e3
-        work = np.percentile(busy, [50, 99]) if busy.size else np.full(2, np.nan)
-        return {
-            'callbacks': self.callbacks, 'steps': self.steps, 'skipped': self.skipped,
-            'nominal_ticks': nominal,
-            'tick_share': n / nominal if nominal else float('nan'),
-            'step_share': self.steps / nominal if nominal else float('nan'),
-            'period_p50_ms': float(pct[0]), 'period_p99_ms': float(pct[1]),
-            'period_max_ms': float(periods.max()) if periods.size else float('nan'),
-            'period_max_at_s': (float(self._times[int(np.argmax(periods)) + 1] - self._times[0])
-                                if periods.size else float('nan')),
-            'periods_over_10ms': int(np.count_nonzero(periods > 10.0)),
-            'real_time_factor': self.real_time_factor(),
-            'work_p50_ms': float(work[0]), 'work_p99_ms': float(work[1]),
-            'work_cores': float(busy.sum() * 1e-3 / span) if span > 0 else float('nan'),
-        }
+        return {'times': self._times[:n].copy(), 'due': self._due[:n].copy(),
+                'skipped': self._skipped[:n].copy(), 'busy': self._busy[:n].copy()}
+
+    def stats(self, since: float = -np.inf) -> dict[str, float]:
+        """:func:`tick_statistics` of the callbacks at or after ``since`` [s]."""
+        return tick_statistics(self.record(), self.dt, since)
 
     def summary(self) -> str:
         """One log line of :meth:`stats`."""
@@ -129,3 +120,44 @@ class FixedRateClock:
                 f"{s['period_max_ms']:.2f} ms; real-time factor "
                 f"{s['real_time_factor']:.3f}; work per stepping callback p50 "
                 f"{s['work_p50_ms']:.2f} ms, p99 {s['work_p99_ms']:.2f} ms")
+
+
+def tick_statistics(record: dict[str, np.ndarray], dt: float,
+                    since: float = -np.inf) -> dict[str, float]:
+    """Tick figures of a :meth:`FixedRateClock.record`, over the callbacks at or after
+    ``since`` [s] (derg_run passes the time its scenario started playing, so that the
+    figures cover the same window as its CPU shares; the default is the whole run).
+
+    Callbacks, nominal ticks in the window (span / dt + 1), the tick share (callbacks per
+    nominal tick), the step share (steps run per nominal tick), steps skipped, the callback
+    period's p50 / p99 / max [ms] (when the longest one ended, seconds after the window's
+    first callback; how many exceeded 10 ms), the real-time factor (steps run after the
+    first callback, times dt, over the span) and the CPU time of the stepping callbacks
+    (p50 / p99 [ms], and in cores).
+    """
+    keep = record['times'] >= since
+    times, due = record['times'][keep], record['due'][keep]
+    busy = record['busy'][keep]
+    busy = busy[np.isfinite(busy)] * 1e3
+    n = len(times)
+    span = float(times[-1] - times[0]) if n > 1 else 0.0
+    nominal = span / dt + 1 if n > 1 else float(n)
+    periods = np.diff(times) * 1e3
+    pct = np.percentile(periods, [50, 99]) if periods.size else np.full(2, np.nan)
+    work = np.percentile(busy, [50, 99]) if busy.size else np.full(2, np.nan)
+    steps = int(due.sum())
+    return {
+        'callbacks': n, 'steps': steps, 'skipped': int(record['skipped'][keep].sum()),
+        'nominal_ticks': nominal,
+        'tick_share': n / nominal if nominal else float('nan'),
+        'step_share': steps / nominal if nominal else float('nan'),
+        'period_p50_ms': float(pct[0]), 'period_p99_ms': float(pct[1]),
+        'period_max_ms': float(periods.max()) if periods.size else float('nan'),
+        'period_max_at_s': (float(times[int(np.argmax(periods)) + 1] - times[0])
+                            if periods.size else float('nan')),
+        'periods_over_10ms': int(np.count_nonzero(periods > 10.0)),
+        'real_time_factor': (float(due[1:].sum()) * dt / span if span > 0
+                             else float('nan')),
+        'work_p50_ms': float(work[0]), 'work_p99_ms': float(work[1]),
+        'work_cores': float(busy.sum() * 1e-3 / span) if span > 0 else float('nan'),
+    }

@@ -81,6 +81,12 @@ def test_three_agents_through_the_graph(tmp_path, layout, domain):
         ticks = graph['ticks']
         assert set(ticks) == {'sim_world', 'derg_swarm'}
         assert ticks['sim_world']['real_time_factor'] > 0.9, ticks
+        # the figures cover the scenario's window (as the CPU shares do); start-up is in
+        # ticks_whole_run
+        whole = graph['ticks_whole_run']
+        for name, t in ticks.items():
+            assert t['window'] == 'from scenario start', t
+            assert 0 < t['callbacks'] < whole[name]['callbacks']
 
 
 def test_the_log_opens_with_the_standard_mcap_ros2_decoder(tmp_path):

@@ -76,3 +76,34 @@ def test_work_per_callback_is_the_thread_cpu_time_between_due_and_done():
     s = clock.stats()
     assert 2.9 <= s['work_p50_ms'] < 10.0
     assert s['work_cores'] > 1.0                     # 3 ms of work per 2 ms tick
+
+
+def test_statistics_over_a_window_leave_out_what_came_before_it():
+    """derg_run's window starts when the scenario plays: a start-up stall before it is not
+    counted, one inside it is."""
+    from derg_ros.pacing import tick_statistics
+    clock = FixedRateClock(0.002)
+    t = 0.0
+    for k in range(3000):
+        t += 0.002 + (0.3 if k in (100, 2500) else 0.0)    # 0.3 s stalls ending at 0.5, 5.6 s
+        clock.due(t)
+        clock.done()
+    whole = clock.stats()
+    window = tick_statistics(clock.record(), 0.002, since=1.0)
+    assert whole['period_max_ms'] == pytest.approx(302.0)
+    assert whole['periods_over_10ms'] == 2 and window['periods_over_10ms'] == 1
+    assert window['period_max_at_s'] == pytest.approx(0.002 * 2501 + 0.6 - 1.0, abs=0.003)
+    assert window['callbacks'] == sum(1 for k in range(3000) if clock.record()['times'][k] >= 1)
+    late = tick_statistics(clock.record(), 0.002, since=6.0)   # after both stalls
+    assert late['periods_over_10ms'] == 0 and late['tick_share'] == pytest.approx(1.0)
+    assert late['real_time_factor'] == pytest.approx(1.0)
+    assert whole['tick_share'] < window['tick_share'] < late['tick_share']
+
+
+def test_log_marker_time_is_read_from_the_rclpy_line(tmp_path):
+    from derg_ros.nodes.run_swarm import marker_time
+    log = tmp_path / 'x.log'
+    log.write_text('[INFO] [1797279856.366514202] [derg_goal]: ready: spinning\n'
+                   '[INFO] [1797279863.033324403] [derg_goal]: playing the schedule\n')
+    assert marker_time(log, 'playing the schedule') == pytest.approx(1797279863.0333244)
+    assert marker_time(log, 'never said') is None

@@ -12,6 +12,7 @@ from dataclasses import asdict
 from pathlib import Path
 from typing import Any
 
+import numpy as np
 import rclpy
 from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor
 from rclpy.exceptions import ParameterException
@@ -121,11 +122,19 @@ def declare_pacing(node: Node, dt: float, max_catch_up: int, most: int) -> Fixed
 
 
 def report_pacing(node: Node, clock: FixedRateClock) -> None:
-    """Log the node's tick statistics; write them to ``tick_stats`` when it is set."""
+    """Log the node's tick statistics; when ``tick_stats`` is set, write them there (JSON)
+    and every callback's record beside it (``.npz``, for statistics over a window)."""
     node.get_logger().info(f'ticks: {clock.summary()}')
     path = node.get_parameter('tick_stats').value
     if path:
         Path(path).write_text(json.dumps({'node': node.get_name(), **clock.stats()}))
+        np.savez_compressed(tick_record_path(path), dt=clock.dt, **clock.record())
+
+
+def tick_record_path(stats_path: str | Path) -> Path:
+    """Where :func:`report_pacing` puts the callback record of a ``tick_stats`` file."""
+    path = Path(stats_path)
+    return path.with_name(path.name.removesuffix('.json') + '.npz')
 
 
 def set_realtime_priority(priority: int) -> tuple[bool, str]:

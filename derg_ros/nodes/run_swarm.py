@@ -20,14 +20,18 @@ import argparse
 import json
 import os
 import random
+import re
 import signal
 import subprocess
 import sys
 import time
 from pathlib import Path
 
+import numpy as np
+
 from derg_ros.config import ConfigError
-from derg_ros.nodes.common import PLAYING, READY, resolve_config
+from derg_ros.nodes.common import PLAYING, READY, resolve_config, tick_record_path
+from derg_ros.pacing import tick_statistics
 from derg_ros.scenario import load_scenario
 
 LAYOUTS = ('single', 'process')
@@ -120,6 +124,35 @@ class Graph:
             log.close()
             codes[name] = proc.returncode
         return codes
+
+
+def marker_time(log: Path, marker: str) -> float | None:
+    """The ROS time [s] of the first log line whose message holds ``marker`` (rclpy's format
+    ``[LEVEL] [sec.nsec] [node]: message``), or None."""
+    for line in log.read_text(errors='replace').splitlines():
+        found = re.match(r'\[\w+\] \[(\d+\.\d+)\] \[[^\]]*\]: (.*)$', line)
+        if found and marker in found.group(2):
+            return float(found.group(1))
+    return None
+
+
+def tick_windows(logs: Path, playing: float | None) -> dict[str, dict]:
+    """graph.json's tick figures of each 500 Hz node: ``ticks`` from the moment the
+    scenario started playing (the window of the CPU shares; start-up and DDS discovery
+    excluded) and ``ticks_whole_run`` from the node's first callback."""
+    whole, window = {}, {}
+    for f in sorted(logs.glob('*.ticks.json')):
+        name = f.name.removesuffix('.ticks.json')
+        whole[name] = json.loads(f.read_text())
+        window[name] = dict(whole[name], window='whole run')
+        record = tick_record_path(f)
+        if playing is not None and record.exists():
+            with np.load(record) as data:
+                rec = {k: data[k] for k in ('times', 'due', 'skipped', 'busy')}
+                window[name] = {'node': name, 'window': 'from scenario start',
+                                'since': playing,
+                                **tick_statistics(rec, float(data['dt']), playing)}
+    return {'ticks': window, 'ticks_whole_run': whole}
 
 
 def realtime_applied(logs: Path) -> dict[str, bool]:
@@ -227,6 +260,7 @@ def main(argv: list[str] | None = None) -> int:
     print(f'derg_run: {scenario.name}, {scenario.n_agents} agents, layout {args.layout}, '
           f'ROS_DOMAIN_ID={domain}, {duration:g} s')
     code = 0
+    playing: float | None = None
     cpu0: dict[str, float] = {}
     wall0, machine0 = time.monotonic(), machine_cpu()
     try:
@@ -260,6 +294,7 @@ def main(argv: list[str] | None = None) -> int:
             graph.start(player, node_command('derg_goal',
                                              args=('--play', str(path.resolve()))))
         graph.wait_for(PLAYING, [player], STARTUP_TIMEOUT)
+        playing = marker_time(logs / f'{player}.log', PLAYING)
         end = time.monotonic() + duration + 1.0
         cpu0, wall0, machine0 = graph.cpu_seconds(), time.monotonic(), machine_cpu()
         while time.monotonic() < end:
@@ -290,8 +325,7 @@ def main(argv: list[str] | None = None) -> int:
                   'machine_busy': machine[0], 'machine_steal': machine[1],
                   'messages': counts, 'arrival': arrival_stats(str(mcap)),
                   'neighbour_age': neighbour_data_age(str(mcap), [a.id for a in scenario.agents]),
-                  'ticks': {f.name.removesuffix('.ticks.json'): json.loads(f.read_text())
-                            for f in sorted(logs.glob('*.ticks.json'))}}
+                  **tick_windows(logs, playing)}
     (out / 'graph.json').write_text(json.dumps(graph_info, indent=2))
     summary = write_outputs(result, scenario, out, plots=not args.no_plots,
                             extra={'source': 'ros_graph', 'layout': args.layout})
