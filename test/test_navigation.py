@@ -1,5 +1,7 @@
 """Navigation field (25)-(36) and the projection at the static margins."""
 
+from unittest import mock
+
 import numpy as np
 import pytest
 from hypothesis import given, settings
@@ -140,27 +142,6 @@ def test_circulation_direction_matches_eqs_32_33(rng, cylinder):
     np.testing.assert_allclose(circ, expected, atol=1e-12)
 
 
-def project_every_constraint(step, cons, sweeps=4):
-    """project_step as Algorithm 1 states it: every constraint visited in every sweep."""
-    bound = -cons.share * np.maximum(cons.clearance - cons.margin, 0.0)
-    bound = np.where(np.isfinite(cons.clearance), bound, -np.inf)
-    normal = np.broadcast_to(cons.normal, bound.shape + (3,))
-
-    def violation(s):
-        return bound - np.einsum('...jk,...k->...j', normal, s)
-
-    if not (violation(step) > 1e-15).any():
-        return step
-    s = step.copy()
-    for _ in range(sweeps):
-        for j in range(bound.shape[-1]):
-            gap = bound[..., j] - np.einsum('...k,...k->...', normal[..., j, :], s)
-            s = s + np.maximum(gap, 0.0)[..., None] * normal[..., j, :]
-        if not (violation(s) > 1e-12).any():
-            return s
-    return np.where((violation(s) > 1e-12).any(axis=-1)[..., None], 0.0, s)
-
-
 @settings(max_examples=80, deadline=None)
 @given(st.integers(1, 6), st.integers(1, 40), st.floats(1e-4, 0.5), st.integers(0, 10_000))
 def test_projection_skipping_out_of_reach_constraints_is_bit_identical(m, j, scale, seed):
@@ -174,8 +155,10 @@ def test_projection_skipping_out_of_reach_constraints_is_bit_identical(m, j, sca
     clearance[rng.random((m, j)) < 0.2] = np.inf           # unused slots
     cons = Constraints(clearance, normal, np.full(j, 0.01), rng.choice([0.5, 1.0], size=j))
     step = scale * rng.normal(size=(m, 3))
-    np.testing.assert_array_equal(project_step(step, cons),
-                                  project_every_constraint(step, cons))
+    with mock.patch('derg_ros.navigation._constraints_within_reach',
+                    lambda bound, normal, _step: (bound, normal)):   # every constraint
+        every = project_step(step, cons)
+    np.testing.assert_array_equal(project_step(step, cons), every)
 
 
 @settings(max_examples=40, deadline=None)

@@ -240,6 +240,18 @@ def test_sim_world_zero_order_hold(ros):
         sim.destroy_node()
 
 
+def read_until(proc: subprocess.Popen, marker: str, timeout: float = 60.0) -> list[str]:
+    """Lines of a child's output up to the first holding ``marker`` (or the timeout)."""
+    seen = []
+    end = time.monotonic() + timeout
+    while time.monotonic() < end:
+        line = proc.stdout.readline()
+        seen.append(line)
+        if marker in line or not line:
+            break
+    return seen
+
+
 def test_agent_starts_from_the_shipped_params_file_and_stops_on_ctrl_c():
     import signal
     env = dict(os.environ, ROS_DOMAIN_ID='94', ROS_AUTOMATIC_DISCOVERY_RANGE='LOCALHOST')
@@ -248,13 +260,7 @@ def test_agent_starts_from_the_shipped_params_file_and_stops_on_ctrl_c():
          '--params-file', str(ROOT / 'config' / 'derg_agent.yaml')],
         cwd=ROOT, env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
     try:
-        seen = []
-        end = time.monotonic() + 60
-        while time.monotonic() < end:
-            line = proc.stdout.readline()
-            seen.append(line)
-            if 'waiting for odometry on /cf3/odom' in line:
-                break
+        seen = read_until(proc, 'waiting for odometry on /cf3/odom')
         assert any('agent 3: goal mode, distributed policy, opt_inv' in s for s in seen), seen
         proc.send_signal(signal.SIGINT)
         assert proc.wait(timeout=20) == 0
@@ -314,13 +320,7 @@ def test_a_signal_lets_the_running_callback_finish_before_cleanup(signame):
     proc = subprocess.Popen([sys.executable, '-c', SLOW_CALLBACK_NODE], cwd=ROOT, env=env,
                             stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
     try:
-        seen = []
-        end = time.monotonic() + 60
-        while time.monotonic() < end:
-            line = proc.stdout.readline()
-            seen.append(line)
-            if 'callback started' in line:
-                break
+        seen = read_until(proc, 'callback started')
         time.sleep(0.2)                        # well inside the 1 s callback
         proc.send_signal(getattr(signal, signame))
         rest, _ = proc.communicate(timeout=20)
