@@ -331,3 +331,43 @@ def test_a_signal_lets_the_running_callback_finish_before_cleanup(signame):
     finally:
         if proc.poll() is None:
             proc.kill()
+
+
+def test_a_signal_leaves_the_context_valid_until_the_loop_has_stopped():
+    """What derg_goal and wand_teleop rely on: after SIGINT the publisher still works (the
+    loop ends at its next check). With rclpy's own handlers the context was shut down
+    under a running publish, and derg_goal exited 1 with 'publisher's context is invalid'."""
+    code = ('import os, signal, rclpy\n'
+            'from std_msgs.msg import String\n'
+            'from derg_ros.nodes.common import init_ros\n'
+            'stop = init_ros(["x"])\n'
+            'node = rclpy.create_node("signal_probe")\n'
+            'pub = node.create_publisher(String, "signal_probe", 10)\n'
+            'os.kill(os.getpid(), signal.SIGINT)\n'
+            'pub.publish(String(data="after the signal"))\n'
+            'print("published", stop.signum == signal.SIGINT, rclpy.ok())\n'
+            'node.destroy_node(); rclpy.try_shutdown()\n')
+    env = dict(os.environ, ROS_DOMAIN_ID='96', ROS_AUTOMATIC_DISCOVERY_RANGE='LOCALHOST')
+    proc = subprocess.run([sys.executable, '-c', code], cwd=ROOT, env=env, capture_output=True,
+                          text=True, timeout=60)
+    assert proc.returncode == 0, proc.stdout + proc.stderr
+    assert proc.stdout.split() == ['published', 'True', 'True'], proc.stdout + proc.stderr
+
+
+def test_derg_goal_stops_cleanly_on_ctrl_c():
+    import signal
+    env = dict(os.environ, ROS_DOMAIN_ID='97', ROS_AUTOMATIC_DISCOVERY_RANGE='LOCALHOST')
+    proc = subprocess.Popen(
+        [sys.executable, '-m', 'derg_ros.nodes.derg_goal', '--id', '1', '--position', '0', '0',
+         '1', '--wait', '0.2', '--linger', '30'],
+        cwd=ROOT, env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    try:
+        seen = read_until(proc, '/cf1/goal <-')
+        time.sleep(1.0)
+        proc.send_signal(signal.SIGINT)
+        rest, _ = proc.communicate(timeout=20)
+        assert proc.returncode == 0, seen + [rest]
+        assert 'Traceback' not in rest, rest
+    finally:
+        if proc.poll() is None:
+            proc.kill()

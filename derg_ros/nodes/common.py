@@ -182,6 +182,18 @@ class StopRequest:
             signal.signal(sig, self)
 
 
+def init_ros(argv: list[str] | None) -> StopRequest:
+    """rclpy.init without rclpy's signal handlers, and a :class:`StopRequest` taking SIGINT
+    and SIGTERM instead (rclpy's would shut the context down under a running callback or
+    publish, then raise KeyboardInterrupt wherever the main thread was)."""
+    from rclpy.signals import SignalHandlerOptions
+    rclpy.init(args=argv if argv is not None else sys.argv,
+               signal_handler_options=SignalHandlerOptions.NO)
+    stop = StopRequest()
+    stop.install()
+    return stop
+
+
 def spin(executor: Any, stop: StopRequest | None = None) -> None:
     """Spin until the context shuts down or ``stop`` is set. rclpy 7.1's EventsExecutor.spin()
     does not return on SIGINT, so it is spun in short slices that check both."""
@@ -200,14 +212,8 @@ def run_node(make: Callable[[], Node], argv: list[str] | None = None) -> int:
     with a message naming the field when the configuration is wrong.
     """
     from rclpy.experimental import EventsExecutor
-    from rclpy.signals import SignalHandlerOptions
 
-    # rclpy's own handler would shut the context down and then raise KeyboardInterrupt
-    # inside whichever callback runs; StopRequest lets that callback finish instead.
-    rclpy.init(args=argv if argv is not None else sys.argv,
-               signal_handler_options=SignalHandlerOptions.NO)
-    stop = StopRequest()
-    stop.install()
+    stop = init_ros(argv)     # a signal lets the running callback finish (StopRequest)
     node = None
     try:
         try:

@@ -27,7 +27,13 @@ from derg_msgs_py import goal_topic
 from derg_msgs_py.codecs import pose_from_reference
 from derg_msgs_py.qos import GOAL_PUB_QOS
 from derg_ros.config import ConfigError, check_float, check_vector, load_yaml
-from derg_ros.nodes.common import PLAYING, now_seconds, resolve_config
+from derg_ros.nodes.common import (
+    PLAYING,
+    StopRequest,
+    init_ros,
+    now_seconds,
+    resolve_config,
+)
 from derg_ros.scenario import load_scenario
 
 REPEAT_PERIOD = 1.0
@@ -67,11 +73,13 @@ class GoalSender(Node):
                                                         GOAL_PUB_QOS)
         return self.pubs[agent_id]
 
-    def wait_for_agents(self, ids: list[int], timeout: float) -> list[int]:
-        """Wait until every agent's goal subscription is matched; returns those missing."""
+    def wait_for_agents(self, ids: list[int], timeout: float,
+                        stop: StopRequest | None = None) -> list[int]:
+        """Wait until every agent's goal subscription is matched (or a stop signal); returns
+        those missing."""
         end = time.monotonic() + timeout
         missing = list(ids)
-        while missing and time.monotonic() < end:
+        while missing and time.monotonic() < end and (stop is None or stop.signum is None):
             missing = [i for i in missing if self.publisher(i).get_subscription_count() == 0]
             time.sleep(0.05)
         return missing
@@ -118,11 +126,11 @@ def main(argv: list[str] | None = None) -> int:
     except ConfigError as exc:
         print(f'derg_goal: {exc}', file=sys.stderr)
         return 2
-    rclpy.init(args=argv)
+    stop = init_ros(argv)     # Ctrl-C / SIGTERM end the loop between two publishes
     node = GoalSender()
     try:
         ids = sorted({i for _, i, _ in schedule})
-        missing = node.wait_for_agents(ids, args.wait)
+        missing = node.wait_for_agents(ids, args.wait, stop)
         if missing:
             node.get_logger().warning(f'no agent listening on {[goal_topic(i) for i in missing]}'
                                       f' after {args.wait:g} s; sending anyway')
@@ -132,7 +140,7 @@ def main(argv: list[str] | None = None) -> int:
         last_repeat = time.monotonic()
         pending = list(schedule)
         linger_end = None
-        while True:
+        while stop.signum is None:
             now = time.monotonic() - start
             sent = []
             while pending and pending[0][0] <= now:

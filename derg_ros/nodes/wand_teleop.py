@@ -21,7 +21,7 @@ from derg_msgs_py import WAND_TOPIC
 from derg_msgs_py.codecs import pose_from_reference
 from derg_msgs_py.qos import WAND_QOS
 from derg_ros.config import ConfigError
-from derg_ros.nodes.common import PLAYING, now_seconds, resolve_config
+from derg_ros.nodes.common import PLAYING, init_ros, now_seconds, resolve_config
 from derg_ros.scenario import load_scenario
 from derg_ros.teleop import WAND_RATE
 
@@ -53,7 +53,7 @@ def main(argv: list[str] | None = None) -> int:
     elif not sys.stdin.isatty():
         print('wand_teleop: --keyboard needs a terminal', file=sys.stderr)
         return 2
-    rclpy.init(args=argv)
+    stop = init_ros(argv)     # Ctrl-C / SIGTERM end the loop between two publishes
     node = rclpy.create_node('wand_teleop')
     pub = node.create_publisher(PoseStamped, WAND_TOPIC, WAND_QOS)
     position = np.array(args.start, dtype=float)
@@ -67,7 +67,7 @@ def main(argv: list[str] | None = None) -> int:
             old_tty = termios.tcgetattr(sys.stdin)
             tty.setcbreak(sys.stdin.fileno())
             print('w/s: x, a/d: y, r/f: z, q: quit', file=sys.stderr)
-        while rclpy.ok():
+        while rclpy.ok() and stop.signum is None:
             t = time.monotonic() - start
             if args.duration is not None and t > args.duration:
                 break
