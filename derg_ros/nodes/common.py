@@ -241,9 +241,11 @@ def run_node(make: Callable[[], Node], argv: list[str] | None = None) -> int:
     finally:
         for sig in (signal.SIGINT, signal.SIGTERM):     # a second Ctrl-C must not cut cleanup
             signal.signal(sig, signal.SIG_IGN)
+        # the order rclpy's own handler had: the context first (no more deliveries to the
+        # executor's listeners), then the nodes (the recorder's final drain still reads)
+        rclpy.try_shutdown()
         if node is not None:
             node.destroy_node()
-        rclpy.try_shutdown()
     return 0
 
 
