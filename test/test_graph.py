@@ -115,22 +115,29 @@ def test_the_log_opens_with_the_standard_mcap_ros2_decoder(tmp_path):
     assert decoded.pose.pose.position.y == pytest.approx(2.0)
 
 
-def test_ctrl_c_stops_the_whole_graph(tmp_path):
-    """SIGINT to derg_run's process group (what Ctrl-C does) stops every node cleanly and
-    still leaves a readable log and a summary."""
+@pytest.mark.parametrize('how,domain,code', [('ctrl-c to the group', 95, 130),
+                                              ('sigterm to derg_run', 98, 143)])
+def test_ctrl_c_stops_the_whole_graph(tmp_path, how, domain, code):
+    """SIGINT to derg_run's process group (what Ctrl-C does), or SIGTERM to derg_run alone,
+    stops every node cleanly and still leaves a readable log and a summary; also when the
+    parent left SIGINT ignored (as a shell does for its background jobs)."""
     import signal
     import time
     out = tmp_path / 'int'
     env = dict(os.environ, ROS_AUTOMATIC_DISCOVERY_RANGE='LOCALHOST')
     proc = subprocess.Popen(
         [sys.executable, '-m', 'derg_ros.nodes.run_swarm', str(SCENARIOS / 'swarm3.yaml'),
-         '--out', str(out), '--domain-id', '95', '--no-plots'],
+         '--out', str(out), '--domain-id', str(domain), '--no-plots'],
         cwd=ROOT, env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
-        start_new_session=True)
+        start_new_session=True,
+        preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_IGN))
     time.sleep(9.0)
-    os.killpg(proc.pid, signal.SIGINT)
+    if how == 'ctrl-c to the group':
+        os.killpg(proc.pid, signal.SIGINT)
+    else:
+        proc.send_signal(signal.SIGTERM)
     text, _ = proc.communicate(timeout=120)
-    assert proc.returncode == 130, text
+    assert proc.returncode == code, text
     graph = json.loads((out / 'graph.json').read_text())
     assert all(code == 0 for code in graph['exit_codes'].values()), graph['exit_codes']
     assert (out / 'summary.json').exists()

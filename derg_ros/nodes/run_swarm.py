@@ -104,11 +104,10 @@ class Graph:
                 continue
         return out
 
-    def stop(self, grace: float = 8.0, signalled: bool = False) -> dict[str, int]:
-        """SIGINT each child by PID (unless Ctrl-C already reached the group), wait, then
-        SIGTERM/SIGKILL the stragglers."""
+    def stop(self, grace: float = 8.0) -> dict[str, int]:
+        """SIGINT each child by PID, wait, then SIGTERM/SIGKILL the stragglers."""
         for _, proc, _ in self.children:
-            if proc.poll() is None and not signalled:
+            if proc.poll() is None:
                 proc.send_signal(signal.SIGINT)
         end = time.monotonic() + grace
         for sig in (signal.SIGTERM, signal.SIGKILL):
@@ -202,6 +201,21 @@ def arrival_stats(path: str) -> dict[str, dict[str, float]]:
     return out
 
 
+class TerminatedError(Exception):
+    """derg_run got SIGTERM."""
+
+
+def _terminated(_signum: int, _frame: object) -> None:
+    raise TerminatedError
+
+
+def take_stop_signals() -> None:
+    """Ctrl-C raises KeyboardInterrupt and SIGTERM :class:`TerminatedError`, even where the
+    parent left SIGINT ignored (a shell's background job): either one stops the graph."""
+    signal.signal(signal.SIGINT, signal.default_int_handler)
+    signal.signal(signal.SIGTERM, _terminated)
+
+
 def main(argv: list[str] | None = None) -> int:
     """Entry point of ``derg_run``."""
     parser = argparse.ArgumentParser(prog='derg_run', description=__doc__.splitlines()[0])
@@ -244,6 +258,7 @@ def main(argv: list[str] | None = None) -> int:
     domain = args.domain_id if args.domain_id is not None else fresh_domain_id()
     env = dict(os.environ, ROS_AUTOMATIC_DISCOVERY_RANGE='LOCALHOST',
                ROS_DOMAIN_ID=str(domain), PYTHONUNBUFFERED='1')
+    take_stop_signals()
     graph = Graph(logs, env)
     scen = f'scenario:={path.resolve()}'
     mcap = out / 'run.mcap'
@@ -304,6 +319,9 @@ def main(argv: list[str] | None = None) -> int:
     except KeyboardInterrupt:
         print('derg_run: interrupted; stopping the graph', file=sys.stderr)
         code = 130
+    except TerminatedError:
+        print('derg_run: terminated; stopping the graph', file=sys.stderr)
+        code = 143
     except RuntimeError as exc:
         print(f'derg_run: {exc}', file=sys.stderr)
         code = 1
@@ -311,7 +329,11 @@ def main(argv: list[str] | None = None) -> int:
         cpu1, span = graph.cpu_seconds(), time.monotonic() - wall0
         busy = {n: (cpu1[n] - cpu0[n]) / span for n in cpu1 if n in cpu0}
         machine = [(b - a) / span for a, b in zip(machine0, machine_cpu())]
-        codes = graph.stop(signalled=code == 130)
+        for sig in (signal.SIGINT, signal.SIGTERM):   # nothing may cut the stop short
+            signal.signal(sig, signal.SIG_IGN)
+        # SIGINT to every child, also after a Ctrl-C to the whole group: a node that has it
+        # already only sees its stop flag set again
+        codes = graph.stop()
     print(f'derg_run: exit codes {codes}')
     if not mcap.exists() or code == 1:
         return code or 1
