@@ -218,7 +218,6 @@ def _constraints_within_reach(bound: np.ndarray, normal: np.ndarray, step: np.nd
     """
     reach = 1.01 * norm(normal) * norm(step)[..., None] + 1e-12
     near = bound > -reach
-    near = np.broadcast_to(near, np.broadcast_shapes(near.shape, bound.shape))
     j = bound.shape[-1]
     kept = max(1, int(near.sum(axis=-1).max(initial=0)))
     if kept >= j:
