@@ -31,7 +31,7 @@ from derg_ros.config import ConstraintTuning, ErgParams, load_vehicle_config
 from derg_ros.governor import Governor
 from derg_ros.model import hover_state
 from derg_ros.radio import RadioParams
-from derg_ros.simulator import simulate_batch
+from derg_ros.simulator import BatchStats, simulate_batch
 from derg_ros.world import World
 
 CELLS = ((0, 1), (5, 5), (13, 13), (21, 21), (28, 28), (32, 32), (34, 34))
@@ -49,6 +49,9 @@ HALF_SIDE = 8.0
 """Half the side of the cube [m]."""
 DEADLOCK_ERROR = 0.1
 """A stable agent farther than this from its goal at the horizon is deadlocked [m]."""
+AT_REST_SPEED = 1e-3
+"""A deadlock whose stuck agents are all slower than this at the horizon [m/s] is a
+static one (an equilibrium of the NF), not an agent still on its way."""
 ROOT = Path(__file__).resolve().parent.parent
 AGENTS_PER_BATCH = 400
 """Small cells batch at least this many agents (M x N) per step: numpy's per-call overhead
@@ -198,15 +201,23 @@ def run_chunk(setting: str, cell: tuple[int, int], seeds: list[int],
     """Simulate the worlds of ``seeds`` for one setting and cell in one batch."""
     chunk = prepare_chunk(setting, cell, seeds, params)
     stats = simulate_chunk(chunk, params.horizon, params.delay, params.retire)
-    vehicle = chunk['gov'].vehicle
+    return run_verdicts(stats, seeds, chunk['gov'].vehicle.radius)
+
+
+def run_verdicts(stats: BatchStats, seeds: list[int], radius: float) -> list[dict]:
+    """One row per world of a BatchStats: the I / C / D verdicts of :data:`CRITERIA` and
+    the figures behind them. ``max_stuck_speed`` is the fastest deadlocked agent's speed at
+    the horizon (0 without a deadlock): below :data:`AT_REST_SPEED` the deadlock is static."""
     unstable = stats.unstable.any(axis=-1)
-    collided = (stats.min_pair_distance < 2 * vehicle.radius) | (
-        stats.min_obstacle_clearance < 0.0)
-    stuck = ((stats.final_error > DEADLOCK_ERROR) & ~stats.unstable).any(axis=-1)
+    collided = (stats.min_pair_distance < 2 * radius) | (stats.min_obstacle_clearance < 0.0)
+    stuck_agents = (stats.final_error > DEADLOCK_ERROR) & ~stats.unstable
+    stuck = stuck_agents.any(axis=-1)
     return [{'seed': int(s), 'I': bool(unstable[j]), 'C': bool(collided[j]),
              'D': bool(stuck[j]), 'min_pair_distance': float(stats.min_pair_distance[j]),
              'min_obstacle_clearance': float(stats.min_obstacle_clearance[j]),
-             'max_final_error': float(stats.final_error[j].max())}
+             'max_final_error': float(stats.final_error[j].max()),
+             'max_stuck_speed': float(np.max(stats.final_speed[j][stuck_agents[j]],
+                                             initial=0.0))}
             for j, s in enumerate(seeds)]
 
 
@@ -241,11 +252,23 @@ def tabulate(out: Path, sims: int, cells: tuple[tuple[int, int], ...],
         for cell in cells:
             rows = [r for s, r in load_finished(_runs_file(out, setting, cell)).items()
                     if s < sims]
+            # rows written before max_stuck_speed was recorded say nothing about rest
+            known = [r for r in rows if r['D'] and 'max_stuck_speed' in r]
             table[setting][f'{cell[0]},{cell[1]}'] = {
                 'N_o': cell[0], 'N_a': cell[1], 'runs': len(rows),
                 'I': sum(r['I'] for r in rows), 'C': sum(r['C'] for r in rows),
-                'D': sum(r['D'] for r in rows)}
+                'D': sum(r['D'] for r in rows), 'D_speed_known': len(known),
+                'D_at_rest': sum(r['max_stuck_speed'] < AT_REST_SPEED for r in known)}
     return table
+
+
+def deadlock_summary(table: dict) -> str:
+    """How many deadlocks are static (stuck agents at rest at the horizon), over the
+    deadlocked runs whose stuck agents' speeds were recorded."""
+    known = sum(e.get('D_speed_known', 0) for t in table.values() for e in t.values())
+    rest = sum(e.get('D_at_rest', 0) for t in table.values() for e in t.values())
+    return (f'deadlocks at rest (stuck agents slower than {AT_REST_SPEED:g} m/s at the '
+            f'horizon): {rest} of the {known} deadlocked runs with recorded speeds')
 
 
 def format_table(table: dict, cells: tuple[tuple[int, int], ...]) -> str:
@@ -277,7 +300,9 @@ CRITERIA = {
     'instability': 'any agent with tilt > 60 deg, speed > 10 m/s or a non-finite state',
     'collision': 'agents closer than 2 R_a, or an agent within R_o + R_a of an obstacle '
                  'centre, at any step',
-    'deadlock': f'a stable agent farther than {DEADLOCK_ERROR} m from its goal at the horizon'}
+    'deadlock': f'a stable agent farther than {DEADLOCK_ERROR} m from its goal at the horizon',
+    'deadlock at rest': f'a deadlock whose stuck agents are all slower than {AT_REST_SPEED} '
+                        'm/s at the horizon (D_at_rest of D_speed_known)'}
 
 
 def report(out: Path, sims: int, cells: tuple[tuple[int, int], ...],
@@ -401,6 +426,7 @@ def main(argv: list[str] | None = None) -> int:
             print(f'derg_campaign: {exc}', file=sys.stderr)
             return 2
         print(format_table(result['table'], args.cells))
+        print(deadlock_summary(result['table']))
         print(f"{result['finished_runs']} of {args.sims * len(args.cells) * len(settings)} "
               f"runs finished ({'complete' if result['complete'] else 'in progress'}); "
               f"{args.out}/table2.json")
@@ -413,6 +439,7 @@ def main(argv: list[str] | None = None) -> int:
         print(f'derg_campaign: {exc}', file=sys.stderr)
         return 2
     print(format_table(result['table'], args.cells))
+    print(deadlock_summary(result['table']))
     print(f"wall time {result['wall_time_s']:.1f} s with {args.jobs} jobs; "
           f"{args.out}/table2.json")
     return 0

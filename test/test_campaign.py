@@ -24,6 +24,31 @@ def test_hover_far_from_everything_gives_delta_2_9():
     assert out.delta_s == out.delta
 
 
+@pytest.mark.unit
+def test_verdicts_follow_the_criteria_and_tell_static_deadlocks():
+    """Hand-made statistics of 3 worlds x 2 agents (R_a = 0.08): I, C, D per CRITERIA, and
+    the stuck agents' speed, which leaves out unstable agents and arrived ones."""
+    from derg_ros.campaign import AT_REST_SPEED, DEADLOCK_ERROR, run_verdicts
+    from derg_ros.simulator import BatchStats
+
+    stats = BatchStats(
+        min_pair_distance=np.array([0.15, 3.0, 3.0]),       # world 0: closer than 2 R_a
+        min_obstacle_clearance=np.array([1.0, -0.01, 1.0]),  # world 1: into an obstacle
+        min_wall_clearance=np.ones(3),
+        unstable=np.array([[False, False], [False, True], [False, False]]),
+        crashed=np.zeros((3, 2), bool),
+        final_error=np.array([[0.0, 0.0], [0.5 * DEADLOCK_ERROR, 5.0],
+                              [2 * DEADLOCK_ERROR, 4.0]]),
+        final_speed=np.array([[0.0, 0.0], [0.0, 3.0], [0.5 * AT_REST_SPEED, 0.2]]),
+        u_min=np.zeros(3), u_max=np.ones(3))
+    rows = run_verdicts(stats, [7, 8, 9], 0.08)
+    assert [(r['seed'], r['I'], r['C'], r['D']) for r in rows] == [
+        (7, False, True, False), (8, True, True, False), (9, False, False, True)]
+    assert [r['max_stuck_speed'] for r in rows] == [0.0, 0.0, 0.2]
+    stats.final_speed[2, 1] = 0.0                           # both stuck agents at rest
+    assert run_verdicts(stats, [7, 8, 9], 0.08)[2]['max_stuck_speed'] < AT_REST_SPEED
+
+
 @pytest.mark.integration
 @pytest.mark.slow
 def test_reduced_campaign_writes_table_and_resumes(tmp_path, capsys):
@@ -34,6 +59,7 @@ def test_reduced_campaign_writes_table_and_resumes(tmp_path, capsys):
     assert main(args) == 0
     printed = capsys.readouterr().out
     assert '2a) D-ERG: alpha = 0' in printed and '/0' in printed
+    assert 'deadlocks at rest' in printed
     result = json.loads((out / 'table2.json').read_text())
     table = result['table']
     assert set(table) == set(SETTINGS)
@@ -41,6 +67,7 @@ def test_reduced_campaign_writes_table_and_resumes(tmp_path, capsys):
         for cell in CELLS.split(';'):
             entry = table[setting][cell]
             assert entry['runs'] == 2 and set(entry) >= {'I', 'C', 'D'}
+            assert entry['D_speed_known'] == entry['D'] >= entry['D_at_rest'] >= 0
     for setting in ('2a', '2b'):
         assert all(table[setting][c]['I'] == 0 and table[setting][c]['C'] == 0
                    for c in CELLS.split(';'))
