@@ -28,9 +28,17 @@ from pathlib import Path
 import numpy as np
 
 from derg_ros.config import ConstraintTuning, ErgParams, load_vehicle_config
-from derg_ros.governor import Governor
+from derg_ros.governor import Governor, admissible_reference
 from derg_ros.model import hover_state
-from derg_ros.radio import RadioParams
+from derg_ros.navigation import (
+    NeighbourSet,
+    agent_constraints,
+    norm,
+    obstacle_constraints,
+    smoothed_direction,
+    wall_constraints,
+)
+from derg_ros.radio import RadioParams, default_radius
 from derg_ros.simulator import BatchStats, simulate_batch
 from derg_ros.world import World
 
@@ -188,12 +196,18 @@ def simulate_chunk(chunk: dict, horizon: float, delay: float = 0.0, retire: bool
     With ``retire``, worlds whose agents have all arrived leave the batch early
     (``simulate_batch(retire_arrived=True)``): the I / C / D verdicts are those of the full
     horizon, and the campaign does not pay for worlds that sit at their goals."""
+    return closed_loop(chunk, horizon, delay, retire=retire)[0]
+
+
+def closed_loop(chunk: dict, horizon: float, delay: float, *, retire: bool = False,
+                record: bool = False) -> tuple[BatchStats, dict | None]:
+    """:func:`~derg_ros.simulator.simulate_batch` of a prepared batch: from hover at the
+    starts, the goals from t > 0, p^v shared at 100 Hz with ``delay``."""
     v0, r, gov = chunk['v0'], chunk['r'], chunk['gov']
-    stats, _ = simulate_batch(chunk['x0'], v0, lambda t: r if t > 0 else v0,
-                              np.array([gov.erg.dt]), chunk['world'], gov, horizon,
-                              radio=RadioParams(policy='distributed', delay=delay),
-                              retire_arrived=retire)
-    return stats
+    return simulate_batch(chunk['x0'], v0, lambda t: r if t > 0 else v0,
+                          np.array([gov.erg.dt]), chunk['world'], gov, horizon,
+                          radio=RadioParams(policy='distributed', delay=delay),
+                          retire_arrived=retire, record=record)
 
 
 def run_chunk(setting: str, cell: tuple[int, int], seeds: list[int],
@@ -219,6 +233,89 @@ def run_verdicts(stats: BatchStats, seeds: list[int], radius: float) -> list[dic
              'max_stuck_speed': float(np.max(stats.final_speed[j][stuck_agents[j]],
                                              initial=0.0))}
             for j, s in enumerate(seeds)]
+
+
+def explain_run(setting: str, cell: tuple[int, int], seed: int,
+                params: CampaignParams) -> dict:
+    """Replay one campaign run with every step recorded and say why each stuck agent is
+    stuck: its error, speed and motion over the last second, the NF terms (26)-(36) at its
+    final p^v (neighbours' final p^v, fresh), the DSM Delta of its last step, and the
+    agents and obstacles whose influence margins it is in.
+
+    A static deadlock shows as a speed and a last-second motion of ~0 with a Delta > 0: the
+    attraction (26) and the repulsions (29)-(35) cancel (up to the stale-data margins the
+    agent saw, which this fresh view leaves out), an equilibrium of the NF.
+    """
+    result = explain_chunk(prepare_chunk(setting, cell, [seed], params), params)
+    return {'setting': setting, 'cell': list(cell), 'seed': seed, **result}
+
+
+def explain_chunk(chunk: dict, params: CampaignParams) -> dict:
+    """:func:`explain_run` of a prepared batch of one world (any layout)."""
+    gov, world = chunk['gov'], chunk['world']
+    stats, rec = closed_loop(chunk, params.horizon, params.delay, record=True)
+    radius, erg = gov.vehicle.radius, gov.erg
+    row = run_verdicts(stats, [0], radius)[0]
+    del row['seed']
+    x, v = rec['x'][-1, 0], rec['v'][-1, 0]
+    second = max(0, rec['v'].shape[0] - 1 - int(round(1.0 / erg.dt)))
+    goal = admissible_reference(chunk['r'], world, gov)[0, :, :3]
+    p_v = v[:, :3]
+    error = norm(x[:, :3] - chunk['r'][0, :, :3])
+    one = World(world.wall_normals, world.wall_offsets, world.obstacle_centers[0, 0],
+                world.obstacle_radii[0, 0], world.obstacle_is_cylinder[0, 0])
+    reach = default_radius(erg.agents.zeta, radius, erg.s_a)
+    stuck = []
+    for i in np.flatnonzero((stats.final_error[0] > DEADLOCK_ERROR) & ~stats.unstable[0]):
+        others = np.delete(np.arange(len(p_v)), i)
+        in_range = norm(p_v[others] - p_v[i]) <= reach
+        attraction = smoothed_direction(goal[i] - p_v[i], erg.eta)
+        walls, _ = wall_constraints(p_v[i], one, radius, erg.walls)
+        obstacles, cons_o = obstacle_constraints(p_v[i], one, radius, erg.obstacles)
+        agents, cons_a = agent_constraints(p_v[i], NeighbourSet(p_v[others], in_range),
+                                           radius, erg.s_a, erg.agents, cylinder=False)
+        total = attraction + walls + obstacles + agents
+        near_a = np.flatnonzero(cons_a.clearance <= erg.agents.zeta)
+        near_o = np.flatnonzero(cons_o.clearance <= erg.obstacles.zeta)
+        stuck.append({
+            'agent': int(i), 'error': float(error[i]),
+            'speed': float(norm(x[i, 6:9])),
+            'moved_last_second': float(norm(p_v[i] - rec['v'][second, 0, i, :3])),
+            'delta': float(rec['delta'][-1, 0, i]),
+            'rho': {'attraction': attraction.tolist(), 'walls': walls.tolist(),
+                    'obstacles': obstacles.tolist(), 'agents': agents.tolist(),
+                    'total': total.tolist(), 'total_norm': float(norm(total))},
+            'near_agents': [{'agent': int(others[k]), 'C_ik': float(cons_a.clearance[k]),
+                             'at_goal': bool(error[others[k]] <= DEADLOCK_ERROR)}
+                            for k in near_a],
+            'near_obstacles': [{'obstacle': int(k), 'C_j': float(cons_o.clearance[k])}
+                               for k in near_o]})
+    return {'horizon': params.horizon, 'delay': params.delay, 'verdicts': row,
+            'stuck': stuck}
+
+
+def format_explanation(result: dict) -> str:
+    """A few lines per stuck agent of :func:`explain_run`'s result."""
+    row = result['verdicts']
+    lines = [f"{result['setting']} {result['cell'][0]},{result['cell'][1]} seed "
+             f"{result['seed']}: I={row['I']} C={row['C']} D={row['D']}, min pair "
+             f"{row['min_pair_distance']:.3f} m, min obstacle clearance "
+             f"{row['min_obstacle_clearance']:.4f} m"]
+    for a in result['stuck']:
+        near = ', '.join(f"agent {n['agent']} (C_ik {n['C_ik']:.2f} m"
+                         f"{', at its goal' if n['at_goal'] else ''})"
+                         for n in a['near_agents'])
+        near_o = ', '.join(f"obstacle {n['obstacle']} (C {n['C_j']:.2f} m)"
+                           for n in a['near_obstacles'])
+        lines.append(
+            f"  agent {a['agent']}: {a['error']:.3f} m from its goal, speed "
+            f"{a['speed']:.2g} m/s, p^v moved {a['moved_last_second']:.2g} m in the last "
+            f"second, Delta {a['delta']:.3f}, |rho| {a['rho']['total_norm']:.3f} "
+            f"(attraction 1)")
+        lines.append(f"    in the influence of: {near or 'no agent'}; {near_o or 'no obstacle'}")
+    if not result['stuck']:
+        lines.append('  no agent is stuck')
+    return '\n'.join(lines)
 
 
 def _runs_file(out: Path, setting: str, cell: tuple[int, int]) -> Path:
@@ -387,6 +484,38 @@ def _parse_cells(text: str) -> tuple[tuple[int, int], ...]:
     return tuple(cells)
 
 
+def _explain(parser: argparse.ArgumentParser, text: str, out: Path,
+             params: CampaignParams) -> int:
+    try:
+        setting, cell_text, seed_text = text.split(':')
+        (cell,), seed = _parse_cells(cell_text), int(seed_text)
+    except (ValueError, argparse.ArgumentTypeError):
+        parser.error(f'--explain: expected SETTING:N_o,N_a:SEED (e.g. 2a:34,34:2), got {text!r}')
+    if setting not in SETTINGS or seed < 0:
+        parser.error(f'--explain: setting must be one of {",".join(SETTINGS)} and the seed '
+                     f'>= 0, got {text!r}')
+    stamp = out / 'params.json'
+    if stamp.exists():                    # replay the campaign's run, not a different one
+        stored = json.loads(stamp.read_text())
+        params = replace(params, horizon=stored['horizon'], delay=stored['delay'])
+    try:
+        result = explain_run(setting, cell, seed, params)
+    except PlacementError as exc:
+        print(f'derg_campaign: {exc}', file=sys.stderr)
+        return 2
+    print(format_explanation(result))
+    row = load_finished(_runs_file(out, setting, cell)).get(seed)
+    if row is not None:
+        same = all(row[k] == result['verdicts'][k] for k in ('I', 'C', 'D'))
+        print(f"the campaign's row for this run: I={row['I']} C={row['C']} D={row['D']} "
+              f"({'the same verdicts' if same else 'DIFFERENT verdicts'})")
+    path = out / 'explain' / f'{setting}_{cell[0]}_{cell[1]}_{seed}.json'
+    path.parent.mkdir(parents=True, exist_ok=True)
+    path.write_text(json.dumps(result, indent=2))
+    print(path)
+    return 0
+
+
 def main(argv: list[str] | None = None) -> int:
     """Entry point of ``derg_campaign``."""
     parser = argparse.ArgumentParser(prog='derg_campaign', description=__doc__.splitlines()[0])
@@ -405,6 +534,10 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument('--no-retire', action='store_true',
                         help='simulate every world to the horizon, even once all its agents '
                              'have arrived (same verdicts, about 2-3x slower)')
+    parser.add_argument('--explain', metavar='SETTING:N_o,N_a:SEED',
+                        help='replay one run, recording every step, and say why its stuck '
+                             'agents are stuck (writes DIR/explain/*.json; with the '
+                             "horizon and delay of DIR's campaign when it has one)")
     parser.add_argument('--no-progress', action='store_true')
     parser.add_argument('--report', action='store_true',
                         help='simulate nothing: tabulate the runs finished so far in --out '
@@ -419,6 +552,8 @@ def main(argv: list[str] | None = None) -> int:
         parser.error(f'--settings: expected a subset of {",".join(SETTINGS)}, '
                      f'got {args.settings!r}')
     params = CampaignParams(horizon=args.horizon, delay=args.delay, retire=not args.no_retire)
+    if args.explain:
+        return _explain(parser, args.explain, Path(args.out), params)
     if args.report:
         try:
             result = report(Path(args.out), args.sims, args.cells, settings)

@@ -122,3 +122,50 @@ def test_retiring_arrived_worlds_changes_no_verdict():
     with pytest.raises(ValueError, match='record'):
         simulate_batch(chunk['x0'], chunk['v0'], lambda t: chunk['r'], np.array([0.002]),
                        chunk['world'], chunk['gov'], 0.01, record=True, retire_arrived=True)
+
+
+@pytest.mark.integration
+def test_explain_finds_a_head_on_deadlock_at_rest(tmp_path, capsys):
+    """Agent 0 flies at agent 1, which sits at its goal on the line to agent 0's goal: with
+    alpha = 0 the repulsion (35) cancels the attraction (26) at the margin, and agent 0 stops
+    there for good. The explanation shows it at rest, |rho| ~ 0, in agent 1's influence."""
+    from derg_ros.campaign import AT_REST_SPEED, explain_chunk, prepare_chunk
+
+    params = CampaignParams(horizon=12.0)
+    chunk = prepare_chunk('2a', (0, 2), [0], params)
+    starts = np.array([[[-5.0, 0.0, 0.0], [0.0, 0.0, 0.0]]])
+    goals = np.array([[[5.0, 0.0, 0.0], [0.0, 0.0, 0.0]]])
+    chunk['x0'] = hover_state(starts)
+    chunk['v0'] = np.concatenate([starts, np.zeros((1, 2, 1))], axis=-1)
+    chunk['r'] = np.concatenate([goals, np.zeros((1, 2, 1))], axis=-1)
+    result = explain_chunk(chunk, params)
+    assert result['verdicts']['D'] and not result['verdicts']['C']
+    (stuck,) = result['stuck']
+    gov = chunk['gov']
+    gap = 2 * gov.vehicle.radius + 2 * gov.erg.s_a + gov.erg.agents.delta
+    # agent 1 yields a little (within DEADLOCK_ERROR of its goal), and the pair rests at the
+    # margin delta_a of (37) plus at most the stale-data margin of a 100 Hz packet
+    stale = gov.erg.reference_speed_max * 0.01
+    assert stuck['agent'] == 0 and 5.0 + gap - 0.1 < stuck['error'] < 5.0 + gap + stale
+    assert gov.erg.agents.delta <= stuck['near_agents'][0]['C_ik'] <= (
+        gov.erg.agents.delta + stale)
+    assert stuck['speed'] < AT_REST_SPEED and stuck['moved_last_second'] < 1e-6
+    # the fresh view leaves out the stale-data margin, worth at most stale / (zeta - delta)
+    # of repulsion
+    tuning = gov.erg.agents
+    assert stuck['delta'] > 1.0
+    assert stuck['rho']['total_norm'] <= stale / (tuning.zeta - tuning.delta)
+    assert [n['agent'] for n in stuck['near_agents']] == [1]
+    assert stuck['near_agents'][0]['at_goal'] and not stuck['near_obstacles']
+    parts = sum(np.array(stuck['rho'][k]) for k in ('attraction', 'walls', 'obstacles',
+                                                      'agents'))
+    np.testing.assert_allclose(parts, stuck['rho']['total'])
+
+
+@pytest.mark.unit
+def test_explain_refuses_a_malformed_run_name(capsys):
+    with pytest.raises(SystemExit) as exc:
+        main(['--out', 'x', '--explain', '2a:34:2'])
+    assert exc.value.code == 2 and 'SETTING:N_o,N_a:SEED' in capsys.readouterr().err
+    with pytest.raises(SystemExit):
+        main(['--out', 'x', '--explain', '3c:1,1:0'])
