@@ -20,7 +20,7 @@ from derg_ros.model import ATT, POS, VEL, hover_state, rk4_step, tilt_angle
 from derg_ros.navigation import norm
 from derg_ros.radio import RadioParams, RadioState, default_radius, in_range_only
 from derg_ros.scenario import Scenario
-from derg_ros.world import World, obstacle_clearance, wall_clearance
+from derg_ros.world import World, obstacle_clearance, obstacle_offset, wall_clearance
 
 UNSTABLE_TILT = np.deg2rad(60.0)
 """An agent whose tilt exceeds 60 deg is counted unstable (the Crazyflie firmware's tumble
@@ -113,16 +113,35 @@ def _stats_rows(stats: BatchStats, keep: np.ndarray) -> BatchStats:
 
 
 def pair_distances(p: np.ndarray, cylinder: bool) -> np.ndarray:
-    """Smallest distance between distinct agents, (M, N, 3) -> (M,); +inf when N < 2."""
+    """Smallest distance between distinct agents, (M, N, 3) -> (M,); +inf when N < 2.
+
+    The square root is taken of the smallest squared distance only: sqrt is monotone and
+    correctly rounded, so this is bit for bit the smallest of the distances."""
     n = p.shape[-2]
     if n < 2:
         return np.full(p.shape[:-2], np.inf)
     gap = p[..., :, None, :] - p[..., None, :, :]
     if cylinder:
         gap = gap[..., :2]
-    d = norm(gap)
-    d = np.where(np.eye(n, dtype=bool), np.inf, d)
-    return d.min(axis=(-1, -2))
+    squared = np.einsum('...k,...k->...', gap, gap)
+    squared[..., np.arange(n), np.arange(n)] = np.inf
+    return np.sqrt(squared.min(axis=(-1, -2)))
+
+
+def least_obstacle_clearance(p: np.ndarray, world: World, radius: float) -> np.ndarray:
+    """Smallest :func:`~derg_ros.world.obstacle_clearance` over agents and obstacles,
+    (M, N, 3) -> (M,).
+
+    Where every obstacle of a world has the same radius (the campaign's), the clearance is a
+    non-decreasing function of the squared distance, so only the smallest squared distance
+    is rooted: bit for bit the same minimum, for a fraction of the work."""
+    radii = world.obstacle_radii
+    if not np.all(radii == radii[..., :1]):
+        return obstacle_clearance(p, world, radius).min(axis=(-1, -2))
+    d = obstacle_offset(p, world)
+    squared = np.einsum('...k,...k->...', d, d).min(axis=-1)           # (M, N)
+    r_o = np.broadcast_to(radii[..., 0], squared.shape)
+    return (np.sqrt(squared) - r_o - radius).min(axis=-1)
 
 
 def simulate_batch(x0: np.ndarray, v0: np.ndarray,
@@ -227,7 +246,7 @@ def simulate_batch(x0: np.ndarray, v0: np.ndarray,
         pairs = pair_distances(p, cylinder)
         stats.min_pair_distance = np.minimum(stats.min_pair_distance, pairs)
         if world.n_obstacles:
-            oc = obstacle_clearance(p, world, vehicle.radius).min(axis=(-1, -2))
+            oc = least_obstacle_clearance(p, world, vehicle.radius)
             stats.min_obstacle_clearance = np.minimum(stats.min_obstacle_clearance, oc)
         if world.n_walls:
             wc = wall_clearance(p, world, vehicle.radius).min(axis=(-1, -2))

@@ -27,6 +27,31 @@ def test_worst_case_reference_remark1():
 
 
 @pytest.mark.unit
+@settings(max_examples=40, deadline=None)
+@given(seed=st.integers(0, 2**31 - 1), uniform=st.booleans(), cylinder=st.booleans())
+def test_running_minima_are_bit_for_bit_those_of_every_distance(seed, uniform, cylinder):
+    """The simulator's cheaper minima (one square root per world or agent) equal the
+    minimum of every pair distance and every obstacle clearance exactly."""
+    from derg_ros.navigation import norm
+    from derg_ros.simulator import least_obstacle_clearance, pair_distances
+    from derg_ros.world import obstacle_clearance
+
+    rng = np.random.default_rng(seed)
+    m, n, o = 3, 5, 4
+    p = rng.uniform(-3, 3, (m, n, 3))
+    radii = np.full((m, 1, o), 0.8) if uniform else rng.uniform(0.2, 1.0, (m, 1, o))
+    world = World(np.zeros((0, 3)), np.zeros(0), rng.uniform(-3, 3, (m, 1, o, 3)), radii,
+                  np.broadcast_to(rng.random(o) < 0.5, (m, 1, o)))
+    gap = p[:, :, None] - p[:, None]
+    if cylinder:
+        gap = gap[..., :2]
+    every = np.where(np.eye(n, dtype=bool), np.inf, norm(gap)).min(axis=(-1, -2))
+    assert np.array_equal(pair_distances(p, cylinder), every)
+    assert np.array_equal(least_obstacle_clearance(p, world, 0.08),
+                          obstacle_clearance(p, world, 0.08).min(axis=(-1, -2)))
+
+
+@pytest.mark.unit
 def test_radio_rate_delay_range_and_loss():
     dt = 0.002
     p = np.array([[[0.0, 0, 1], [1.0, 0, 1], [9.0, 0, 1]]])
