@@ -223,11 +223,23 @@ def _constraints_within_reach(bound: np.ndarray, normal: np.ndarray, step: np.nd
     if kept >= j:
         return bound, normal
     order = np.argsort(~near, axis=-1, kind='stable')[..., :kept]     # near ones first
-    near = np.take_along_axis(near, order, axis=-1)
-    bound = np.where(near, np.take_along_axis(bound, order, axis=-1), -np.inf)
-    normal = np.take_along_axis(np.broadcast_to(normal, near.shape[:-1] + normal.shape[-2:]),
-                                order[..., None], axis=-2)
+    near = take_slots(near, order)
+    bound = np.where(near, take_slots(bound, order), -np.inf)
+    normal = take_slots(np.broadcast_to(normal, near.shape[:-1] + normal.shape[-2:]), order)
     return bound, np.where(near[..., None], normal, 0.0)
+
+
+def take_slots(a: np.ndarray, order: np.ndarray) -> np.ndarray:
+    """``a`` (..., K, *tail) at the slots ``order`` (..., K') of each row: (..., K', *tail).
+
+    ``np.take_along_axis`` along the slot axis, as one flat gather (several times faster
+    for the small rows of a swarm)."""
+    lead = order.shape[:-1]
+    k = a.shape[len(lead)]
+    tail = a.shape[len(lead) + 1:]
+    rows = int(np.prod(lead, dtype=np.int64))
+    flat = (order.reshape(rows, -1) + (np.arange(rows) * k)[:, None]).ravel()
+    return a.reshape((rows * k,) + tail)[flat].reshape(lead + order.shape[-1:] + tail)
 
 
 def project_into_walls(goal: np.ndarray, world: World, radius: float, margin: float,

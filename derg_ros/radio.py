@@ -17,7 +17,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from derg_ros.navigation import NeighbourSet, norm
+from derg_ros.navigation import NeighbourSet, norm, take_slots
 
 POLICIES = ('distributed', 'decentralized')
 
@@ -175,9 +175,9 @@ def in_range_only(neighbours: NeighbourSet) -> NeighbourSet:
     order = np.argsort(~valid, axis=-1, kind='stable')[..., :kept]   # used slots first
     margin = neighbours.margin
     if np.ndim(margin):
-        margin = np.take_along_axis(np.broadcast_to(margin, valid.shape), order, axis=-1)
-    return NeighbourSet(np.take_along_axis(neighbours.points, order[..., None], axis=-2),
-                        np.take_along_axis(valid, order, axis=-1), margin)
+        margin = take_slots(np.broadcast_to(margin, valid.shape), order)
+    return NeighbourSet(take_slots(neighbours.points, order), take_slots(valid, order),
+                        margin)
 
 
 class NeighbourTable:

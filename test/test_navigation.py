@@ -188,3 +188,23 @@ def test_governor_on_in_range_neighbours_only_is_bit_identical(crazyflie, m, n, 
     b = governor_step(x, v, r, corner_world(), gov, kept)
     for field, got, want in zip(a._fields, b, a):
         np.testing.assert_array_equal(got, want, err_msg=field)
+
+
+@pytest.mark.unit
+@settings(max_examples=30, deadline=None)
+@given(seed=st.integers(0, 2**31 - 1), kept=st.integers(1, 7))
+def test_take_slots_is_take_along_axis(seed, kept):
+    """The flat gather of the culling helpers equals np.take_along_axis along the slot axis,
+    for slot arrays with and without a trailing vector axis, and for broadcast views."""
+    from derg_ros.navigation import take_slots
+
+    rng = np.random.default_rng(seed)
+    order = rng.integers(0, 7, (2, 3, kept))
+    scalars, vectors = rng.random((2, 3, 7)), rng.random((2, 3, 7, 3))
+    assert np.array_equal(take_slots(scalars, order),
+                          np.take_along_axis(scalars, order, axis=-1))
+    assert np.array_equal(take_slots(vectors, order),
+                          np.take_along_axis(vectors, order[..., None], axis=-2))
+    shared = np.broadcast_to(rng.random((7, 3)), (2, 3, 7, 3))
+    assert np.array_equal(take_slots(shared, order),
+                          np.take_along_axis(shared, order[..., None], axis=-2))
