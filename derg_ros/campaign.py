@@ -29,7 +29,7 @@ import numpy as np
 
 from derg_ros.config import ConstraintTuning, ErgParams, load_vehicle_config
 from derg_ros.governor import Governor, admissible_reference
-from derg_ros.model import hover_state
+from derg_ros.model import ATT, VEL, hover_state, tilt_angle
 from derg_ros.navigation import (
     NeighbourSet,
     agent_constraints,
@@ -39,7 +39,7 @@ from derg_ros.navigation import (
     wall_constraints,
 )
 from derg_ros.radio import RadioParams, default_radius
-from derg_ros.simulator import BatchStats, simulate_batch
+from derg_ros.simulator import CRASH_TILT, BatchStats, simulate_batch, tumbled_along
 from derg_ros.world import World
 
 CELLS = ((0, 1), (5, 5), (13, 13), (21, 21), (28, 28), (32, 32), (34, 34))
@@ -57,6 +57,8 @@ HALF_SIDE = 8.0
 """Half the side of the cube [m]."""
 DEADLOCK_ERROR = 0.1
 """A stable agent farther than this from its goal at the horizon is deadlocked [m]."""
+INSTABILITY_RULE = 'tumble check: tilt past 60 deg for more than 1 s'
+"""Stamped into ``DIR/params.json``: runs judged by another rule are not mixed in."""
 AT_REST_SPEED = 1e-3
 """A deadlock whose stuck agents are all slower than this at the horizon [m/s] is a
 static one (an equilibrium of the NF), not an agent still on its way."""
@@ -240,7 +242,8 @@ def explain_run(setting: str, cell: tuple[int, int], seed: int,
     """Replay one campaign run with every step recorded and say why each stuck agent is
     stuck: its error, speed and motion over the last second, the NF terms (26)-(36) at its
     final p^v (neighbours' final p^v, fresh), the DSM Delta of its last step, and the
-    agents and obstacles whose influence margins it is in.
+    agents and obstacles whose influence margins it is in; and when and how each unstable
+    agent became unstable.
 
     A static deadlock shows as a speed and a last-second motion of ~0 with a Delta > 0: the
     attraction (26) and the repulsions (29)-(35) cancel (up to the stale-data margins the
@@ -291,7 +294,31 @@ def explain_chunk(chunk: dict, params: CampaignParams) -> dict:
             'near_obstacles': [{'obstacle': int(k), 'C_j': float(cons_o.clearance[k])}
                                for k in near_o]})
     return {'horizon': params.horizon, 'delay': params.delay, 'verdicts': row,
-            'stuck': stuck}
+            'stuck': stuck, 'unstable': _unstable_agents(rec, stats.unstable[0], gov)}
+
+
+def _unstable_agents(rec: dict, unstable: np.ndarray, gov: Governor) -> list[dict]:
+    """When and how each unstable agent of a recorded world became unstable: the time the
+    instability criterion (:func:`~derg_ros.simulator.tumbled`) first held, the largest
+    tilt and speed, whether it flipped (past :data:`CRASH_TILT`), and the share of steps
+    with a commanded motor voltage outside its range in the second before."""
+    x, u, dt = rec['x'][:, 0], rec['u'][:, 0], gov.erg.dt
+    vehicle = gov.vehicle
+    # x[k] is the state after step k - 1: the simulator's running rule on x[1:]
+    fallen = tumbled_along(dt * np.arange(1, len(x)), x[1:])
+    out = []
+    for i in np.flatnonzero(unstable):
+        tilt, speed = tilt_angle(x[:, i, ATT]), norm(x[:, i, VEL])
+        first = 1 + int(np.argmax(fallen[:, i])) if fallen[:, i].any() else len(x) - 1
+        before = u[max(0, first - int(round(1.0 / dt))):first + 1, i]
+        saturated = ((before < vehicle.motor_voltage_min)
+                     | (before > vehicle.motor_voltage_max)).any(axis=-1)
+        out.append({'agent': int(i), 'time': float(first * dt),
+                    'max_tilt_deg': float(np.rad2deg(np.nanmax(tilt))),
+                    'max_speed': float(np.nanmax(speed)),
+                    'flipped': bool(np.nanmax(tilt) > CRASH_TILT),
+                    'saturated_share_before': float(saturated.mean())})
+    return out
 
 
 def format_explanation(result: dict) -> str:
@@ -315,6 +342,12 @@ def format_explanation(result: dict) -> str:
         lines.append(f"    in the influence of: {near or 'no agent'}; {near_o or 'no obstacle'}")
     if not result['stuck']:
         lines.append('  no agent is stuck')
+    for a in result.get('unstable', []):
+        lines.append(
+            f"  agent {a['agent']} unstable from t = {a['time']:.2f} s: tilt up to "
+            f"{a['max_tilt_deg']:.0f} deg, speed up to {a['max_speed']:.1f} m/s"
+            f"{', flipped' if a['flipped'] else ''}; a motor command out of range in "
+            f"{100 * a['saturated_share_before']:.0f}% of the steps of the second before")
     return '\n'.join(lines)
 
 
@@ -394,7 +427,9 @@ def format_table(table: dict, cells: tuple[tuple[int, int], ...]) -> str:
 
 
 CRITERIA = {
-    'instability': 'any agent with tilt > 60 deg, speed > 10 m/s or a non-finite state',
+    'instability': "any agent tilted past 60 deg for more than 1 s (the Crazyflie firmware's "
+                   'tumble check), flipped past 85 deg, faster than 10 m/s or with a '
+                   'non-finite state',
     'collision': 'agents closer than 2 R_a, or an agent within R_o + R_a of an obstacle '
                  'centre, at any step',
     'deadlock': f'a stable agent farther than {DEADLOCK_ERROR} m from its goal at the horizon',
@@ -413,6 +448,7 @@ def report(out: Path, sims: int, cells: tuple[tuple[int, int], ...],
     table = tabulate(out, sims, cells, settings)
     finished = sum(e['runs'] for t in table.values() for e in t.values())
     result = {'sims': sims, 'horizon': params['horizon'], 'delay': params['delay'],
+              'instability': params.get('instability', 'tilt past 60 deg at any step'),
               'wall_time_s': None, 'jobs': None, 'table': table, 'finished_runs': finished,
               'complete': finished == sims * len(cells) * len(settings),
               'criteria': CRITERIA, 'paper': PAPER_TABLE2}
@@ -428,10 +464,12 @@ def run_campaign(out: Path, sims: int, jobs: int, cells: tuple[tuple[int, int], 
 
     (out / 'runs').mkdir(parents=True, exist_ok=True)
     stamp = out / 'params.json'
-    wanted = {'horizon': params.horizon, 'delay': params.delay}
+    wanted = {'horizon': params.horizon, 'delay': params.delay,
+              'instability': INSTABILITY_RULE}
     if stamp.exists() and json.loads(stamp.read_text()) != wanted:
         raise ValueError(f'{out} holds runs made with {stamp.read_text()}, not {wanted}; '
-                         'use another --out to change the horizon or the delay')
+                         'use another --out to change the horizon or the delay (runs of an '
+                         'older instability rule must be simulated again)')
     stamp.write_text(json.dumps(wanted))
     todo = []
     for setting in settings:
@@ -460,7 +498,8 @@ def run_campaign(out: Path, sims: int, jobs: int, cells: tuple[tuple[int, int], 
     bar.close()
     table = tabulate(out, sims, cells, settings)
     finished = sum(e['runs'] for t in table.values() for e in t.values())
-    result = {'sims': sims, 'horizon': params.horizon, 'delay': params.delay, 'wall_time_s':
+    result = {'sims': sims, 'horizon': params.horizon, 'delay': params.delay,
+              'instability': INSTABILITY_RULE, 'wall_time_s':
               time.perf_counter() - start, 'jobs': jobs, 'table': table,
               'finished_runs': finished,
               'complete': finished == sims * len(cells) * len(settings),

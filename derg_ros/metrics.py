@@ -134,7 +134,8 @@ def summarize(result: SimResult, scenario: Scenario) -> dict:
         'kappa_s': scenario.erg.kappa_s,
         'duration': scenario.duration,
         'dt': scenario.erg.dt,
-        'unstable_criterion': 'tilt > 60 deg, speed > 10 m/s or a non-finite state at any step',
+        'unstable_criterion': 'tilt > 60 deg for more than 1 s (the Crazyflie tumble check), '
+                              'tilt > 85 deg, speed > 10 m/s or a non-finite state',
         'collision_criterion': 'agent pair closer than 2 R_a (xy for cylinders) at any step',
         'deadlock_criterion': f'final error > {DEADLOCK_ERROR} m to an admissible last goal',
         **swarm_summary(result, scenario, agents),

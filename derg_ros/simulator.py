@@ -23,8 +23,13 @@ from derg_ros.scenario import Scenario
 from derg_ros.world import World, obstacle_clearance, obstacle_offset, wall_clearance
 
 UNSTABLE_TILT = np.deg2rad(60.0)
-"""An agent whose tilt exceeds 60 deg is counted unstable (the Crazyflie firmware's tumble
-detector cuts the motors at about this attitude)."""
+"""Tilt of the Crazyflie firmware's tumble check (its supervisor's accepted tilt, 0.5 g on
+the accelerometer's z axis, 60 deg when stationary) ..."""
+TUMBLE_TIME = 1.0
+"""... held for longer than this [s] (its accepted tilt time, 1000 ms): the firmware then
+cuts the motors, so an agent tilted past :data:`UNSTABLE_TILT` for longer than this is
+counted unstable. A shorter excursion (a hard turn that the attitude loop recovers from) is
+not."""
 UNSTABLE_SPEED = 10.0
 """An agent faster than 10 m/s [m/s] is counted unstable: four times the paper's fastest
 governed flight (2.4 m/s), reached only by a vehicle that has lost control (for example a
@@ -54,8 +59,7 @@ class SimResult:
     delta: dict[str, np.ndarray]
     """DSM terms delta, delta_s, delta_w, delta_o, delta_a, delta_yaw, each (T, N)."""
     unstable: np.ndarray
-    """Per agent, tilt ever above :data:`UNSTABLE_TILT`, speed above :data:`UNSTABLE_SPEED`
-    or a non-finite state, (N,)."""
+    """Per agent, ever tumbled (:func:`tumbled`), (N,)."""
     crashed: np.ndarray
     """Per agent, frozen after flipping, (N,)."""
     pair_distance: np.ndarray
@@ -87,6 +91,40 @@ class BatchStats:
     """(M,) smallest commanded voltage [V]."""
     u_max: np.ndarray
     """(M,) largest commanded voltage [V]."""
+    tilted_time: np.ndarray
+    """(M, N) time [s] each agent has been tilted past :data:`UNSTABLE_TILT` without a
+    break, up to now."""
+
+
+def tilted_time_after(previous: np.ndarray, tilt: np.ndarray, dt: float) -> np.ndarray:
+    """Time [s] tilted past :data:`UNSTABLE_TILT` without a break, after one more sample
+    ``dt`` later with tilt ``tilt`` [rad] (0 once the agent is back below it)."""
+    return np.where(tilt > UNSTABLE_TILT, previous + dt, 0.0)
+
+
+def tumbled(tilted_time: np.ndarray, speed: np.ndarray, finite: np.ndarray,
+            crashed: np.ndarray) -> np.ndarray:
+    """The instability criterion: tilted past :data:`UNSTABLE_TILT` for longer than
+    :data:`TUMBLE_TIME` (the firmware's tumble check), faster than :data:`UNSTABLE_SPEED`,
+    flipped past :data:`CRASH_TILT`, or a non-finite state."""
+    return (tilted_time > TUMBLE_TIME) | (speed > UNSTABLE_SPEED) | ~finite | crashed
+
+
+def tumbled_along(t: np.ndarray, x: np.ndarray) -> np.ndarray:
+    """:func:`tumbled` of a recorded trajectory: times (T,) [s], states (T, ..., 12) ->
+    (T, ...) whether each agent has tumbled by each sample (the running rule of
+    :func:`simulate_batch`, with each sample's time since the one before)."""
+    tilt, speed = tilt_angle(x[..., ATT]), norm(x[..., VEL])
+    finite = np.isfinite(x).all(axis=-1)
+    gaps = np.diff(t, prepend=t[0] - (t[1] - t[0] if len(t) > 1 else 0.0))
+    out = np.zeros(tilt.shape, dtype=bool)
+    held = np.zeros(tilt.shape[1:])
+    ever = np.zeros(tilt.shape[1:], dtype=bool)
+    for k in range(len(t)):
+        held = tilted_time_after(held, tilt[k], gaps[k])
+        ever |= tumbled(held, speed[k], finite[k], tilt[k] > CRASH_TILT)
+        out[k] = ever
+    return out
 
 
 ARRIVED_ERROR = 0.01
@@ -192,7 +230,8 @@ def simulate_batch(x0: np.ndarray, v0: np.ndarray,
         min_pair_distance=np.full(m, np.inf), min_obstacle_clearance=np.full(m, np.inf),
         min_wall_clearance=np.full(m, np.inf), unstable=np.zeros((m, n), bool),
         crashed=np.zeros((m, n), bool), final_error=np.zeros((m, n)),
-        final_speed=np.zeros((m, n)), u_min=np.full(m, np.inf), u_max=np.full(m, -np.inf))
+        final_speed=np.zeros((m, n)), u_min=np.full(m, np.inf), u_max=np.full(m, -np.inf),
+        tilted_time=np.zeros((m, n)))
     rec = None
     if record:
         rec = {k: np.empty((steps, m, n) + s) for k, s in
@@ -259,10 +298,11 @@ def simulate_batch(x0: np.ndarray, v0: np.ndarray,
             rec['pair_distance'][k] = pairs
         x_next = rk4_step(x, ctrl.voltages, dt, vehicle, gov.controller.mixer)
         tilt = tilt_angle(x_next[..., ATT])
-        bad = ~np.isfinite(x_next).all(axis=-1)
-        speed = norm(x_next[..., VEL])
-        stats.unstable |= bad | (tilt > UNSTABLE_TILT) | (speed > UNSTABLE_SPEED)
-        stats.crashed |= bad | (tilt > CRASH_TILT)
+        finite = np.isfinite(x_next).all(axis=-1)
+        stats.crashed |= ~finite | (tilt > CRASH_TILT)
+        stats.tilted_time = tilted_time_after(stats.tilted_time, tilt, dt)
+        stats.unstable |= tumbled(stats.tilted_time, norm(x_next[..., VEL]), finite,
+                                  stats.crashed)
         x = np.where(stats.crashed[..., None], x, x_next)
     stats.final_error = norm(x[..., POS] - r[..., :3])
     stats.final_speed = norm(x[..., VEL])

@@ -40,7 +40,7 @@ def test_verdicts_follow_the_criteria_and_tell_static_deadlocks():
         final_error=np.array([[0.0, 0.0], [0.5 * DEADLOCK_ERROR, 5.0],
                               [2 * DEADLOCK_ERROR, 4.0]]),
         final_speed=np.array([[0.0, 0.0], [0.0, 3.0], [0.5 * AT_REST_SPEED, 0.2]]),
-        u_min=np.zeros(3), u_max=np.ones(3))
+        u_min=np.zeros(3), u_max=np.ones(3), tilted_time=np.zeros((3, 2)))
     rows = run_verdicts(stats, [7, 8, 9], 0.08)
     assert [(r['seed'], r['I'], r['C'], r['D']) for r in rows] == [
         (7, False, True, False), (8, True, True, False), (9, False, False, True)]
@@ -169,3 +169,28 @@ def test_explain_refuses_a_malformed_run_name(capsys):
     assert exc.value.code == 2 and 'SETTING:N_o,N_a:SEED' in capsys.readouterr().err
     with pytest.raises(SystemExit):
         main(['--out', 'x', '--explain', '3c:1,1:0'])
+
+
+@pytest.mark.unit
+def test_explain_dates_an_instability_and_its_saturation():
+    """A recorded agent that rolls from 0 to 90 deg over 2.4 s, with its motors commanded out
+    of range in the 100 steps before it flips: past 60 deg for less than the tumble time, it
+    becomes unstable when it flips past 85 deg, and the explanation says when, how far, and
+    how much of the second before was saturated."""
+    from derg_ros.campaign import _unstable_agents
+    from derg_ros.simulator import CRASH_TILT
+
+    gov = cached_governor('1b', CampaignParams())
+    dt, steps = gov.erg.dt, 1200
+    x = np.zeros((steps, 1, 2, 12))
+    roll = np.deg2rad(np.linspace(0.0, 90.0, steps))
+    x[:, 0, 1, 3] = roll                                            # agent 1 rolls
+    u = np.full((steps, 1, 2, 4), 0.5 * (gov.vehicle.motor_voltage_min
+                                         + gov.vehicle.motor_voltage_max))
+    first = int(np.argmax(roll > CRASH_TILT))
+    u[first - 99:first + 1, 0, 1, 0] = gov.vehicle.motor_voltage_max + 1.0
+    (agent,) = _unstable_agents({'x': x, 'u': u}, np.array([False, True]), gov)
+    assert agent['agent'] == 1 and agent['time'] == pytest.approx(first * dt)
+    assert agent['max_tilt_deg'] == pytest.approx(90.0) and agent['flipped']
+    assert agent['max_speed'] == 0.0
+    assert agent['saturated_share_before'] == pytest.approx(100 / 501)

@@ -52,6 +52,40 @@ def test_running_minima_are_bit_for_bit_those_of_every_distance(seed, uniform, c
 
 
 @pytest.mark.unit
+def test_instability_is_the_firmware_tumble_check():
+    """Tilted past 60 deg for up to 1 s and back is a hard turn, not an instability; longer
+    is (the Crazyflie supervisor's tumble check); a flip past 85 deg, a speed over 10 m/s or
+    a non-finite state is at once. The recorded-trajectory rule gives the same verdicts."""
+    from derg_ros.simulator import (
+        TUMBLE_TIME,
+        tilted_time_after,
+        tumbled,
+        tumbled_along,
+    )
+
+    dt = 0.002
+    t = dt * np.arange(1, 1001)                               # 2 s
+    x = np.zeros((len(t), 4, 12))
+    x[:, 1, 3] = np.deg2rad(70.0)                               # 2 s at 70 deg
+    x[:, 2, 3] = np.where(t <= 0.9, np.deg2rad(70.0), 0.0)      # 0.9 s at 70 deg, back
+    x[:, 2, 3] += np.where((t > 1.0) & (t <= 1.9), np.deg2rad(70.0), 0.0)  # and again
+    x[500, 3, 6] = 11.0                                         # one sample at 11 m/s
+    fallen = tumbled_along(t, x)
+    assert fallen[-1].tolist() == [False, True, False, True]
+    late = int(np.argmax(fallen[:, 1]))
+    assert t[late] == pytest.approx(TUMBLE_TIME + dt)           # first sample past 1 s
+    assert fallen[500, 3] and not fallen[499, 3]
+    held = np.zeros(4)
+    ever = np.zeros(4, bool)
+    for k in range(len(t)):                                     # the simulator's rule
+        held = tilted_time_after(held, np.arccos(np.cos(x[k, :, 3])), dt)
+        ever |= tumbled(held, np.abs(x[k, :, 6]), np.ones(4, bool), np.zeros(4, bool))
+    assert ever.tolist() == fallen[-1].tolist()
+    assert tumbled(np.zeros(2), np.zeros(2), np.array([True, False]),
+                   np.array([True, False])).tolist() == [True, True]
+
+
+@pytest.mark.unit
 def test_radio_rate_delay_range_and_loss():
     dt = 0.002
     p = np.array([[[0.0, 0, 1], [1.0, 0, 1], [9.0, 0, 1]]])

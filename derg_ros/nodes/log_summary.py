@@ -29,9 +29,9 @@ from derg_msgs_py.codecs import (
     pose_codec,
 )
 from derg_msgs_py.mcap_log import message_class, read_log
-from derg_ros.model import ATT, VEL, mixer_matrix, tilt_angle, wrench_from_voltages
+from derg_ros.model import mixer_matrix, wrench_from_voltages
 from derg_ros.scenario import Scenario
-from derg_ros.simulator import UNSTABLE_SPEED, UNSTABLE_TILT, SimResult, pair_distances
+from derg_ros.simulator import SimResult, pair_distances, tumbled_along
 from derg_ros.teleop import formation_references
 
 
@@ -126,9 +126,7 @@ def result_from_log(path: str, scenario: Scenario) -> tuple[SimResult, dict]:
             col = DIAGNOSTIC_FIELDS.index(key)
             delta[key][:, k] = _hold(times, stamps, rows[:, col], np.nan)
         held[:, k] = _hold(times, stamps, rows[:, DIAGNOSTIC_FIELDS.index('hold')], 0.0) > 0
-    speed = np.linalg.norm(x[..., VEL], axis=-1)
-    unstable = np.any((tilt_angle(x[..., ATT]) > UNSTABLE_TILT) | (speed > UNSTABLE_SPEED)
-                      | ~np.all(np.isfinite(x), axis=-1), axis=0)
+    unstable = tumbled_along(times, x)[-1] if len(times) else np.zeros(n, bool)
     result = SimResult(t=times - t0, x=x, v=v, r=r, voltages=voltages, thrust=thrust,
                        delta=delta, unstable=unstable, crashed=np.zeros(n, bool),
                        pair_distance=pair_distances(x[..., :3], scenario.agents_are_cylinders),
