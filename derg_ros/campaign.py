@@ -241,7 +241,8 @@ def explain_run(setting: str, cell: tuple[int, int], seed: int,
                 params: CampaignParams) -> dict:
     """Replay one campaign run with every step recorded and say why each stuck agent is
     stuck: its error, speed and motion over the last second, the NF terms (26)-(36) at its
-    final p^v (neighbours' final p^v, fresh), the DSM Delta of its last step, and the
+    final p^v (neighbours' final p^v, fresh), the DSM Delta of its last step, whether it
+    holds p^v for stale neighbour data (:mod:`derg_ros.radio`), and the
     agents and obstacles whose influence margins it is in; and when and how each unstable
     agent became unstable.
 
@@ -285,6 +286,7 @@ def explain_chunk(chunk: dict, params: CampaignParams) -> dict:
             'speed': float(norm(x[i, 6:9])),
             'moved_last_second': float(norm(p_v[i] - rec['v'][second, 0, i, :3])),
             'delta': float(rec['delta'][-1, 0, i]),
+            'held': bool(rec['held'][-1, 0, i]),
             'rho': {'attraction': attraction.tolist(), 'walls': walls.tolist(),
                     'obstacles': obstacles.tolist(), 'agents': agents.tolist(),
                     'total': total.tolist(), 'total_norm': float(norm(total))},
@@ -338,7 +340,8 @@ def format_explanation(result: dict) -> str:
             f"  agent {a['agent']}: {a['error']:.3f} m from its goal, speed "
             f"{a['speed']:.2g} m/s, p^v moved {a['moved_last_second']:.2g} m in the last "
             f"second, Delta {a['delta']:.3f}, |rho| {a['rho']['total_norm']:.3f} "
-            f"(attraction 1)")
+            f"(attraction 1)"
+            f"{'; holding p^v (stale neighbour data)' if a.get('held') else ''}")
         lines.append(f"    in the influence of: {near or 'no agent'}; {near_o or 'no obstacle'}")
     if not result['stuck']:
         lines.append('  no agent is stuck')

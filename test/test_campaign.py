@@ -153,7 +153,7 @@ def test_explain_finds_a_head_on_deadlock_at_rest(tmp_path, capsys):
     # the fresh view leaves out the stale-data margin, worth at most stale / (zeta - delta)
     # of repulsion
     tuning = gov.erg.agents
-    assert stuck['delta'] > 1.0
+    assert stuck['delta'] > 1.0 and not stuck['held']
     assert stuck['rho']['total_norm'] <= stale / (tuning.zeta - tuning.delta)
     assert [n['agent'] for n in stuck['near_agents']] == [1]
     assert stuck['near_agents'][0]['at_goal'] and not stuck['near_obstacles']
