@@ -396,12 +396,15 @@ def tabulate(out: Path, sims: int, cells: tuple[tuple[int, int], ...],
 
 
 def deadlock_summary(table: dict) -> str:
-    """How many deadlocks are static (stuck agents at rest at the horizon), over the
-    deadlocked runs whose stuck agents' speeds were recorded."""
-    known = sum(e.get('D_speed_known', 0) for t in table.values() for e in t.values())
-    rest = sum(e.get('D_at_rest', 0) for t in table.values() for e in t.values())
+    """How many deadlocks are static (stuck agents at rest at the horizon), per setting, over
+    the deadlocked runs whose stuck agents' speeds were recorded."""
+    parts = []
+    for setting, cells in table.items():
+        known = sum(e.get('D_speed_known', 0) for e in cells.values())
+        rest = sum(e.get('D_at_rest', 0) for e in cells.values())
+        parts.append(f'{setting} {rest} of {known}')
     return (f'deadlocks at rest (stuck agents slower than {AT_REST_SPEED:g} m/s at the '
-            f'horizon): {rest} of the {known} deadlocked runs with recorded speeds')
+            f'horizon), of the deadlocked runs with recorded speeds: {", ".join(parts)}')
 
 
 def format_table(table: dict, cells: tuple[tuple[int, int], ...]) -> str:
