@@ -464,8 +464,11 @@ def report(out: Path, sims: int, cells: tuple[tuple[int, int], ...],
 
 def run_campaign(out: Path, sims: int, jobs: int, cells: tuple[tuple[int, int], ...],
                  params: CampaignParams, chunk: int = 25, progress: bool = True,
-                 settings: tuple[str, ...] = SETTINGS) -> dict:
-    """Run (or resume) the campaign and write table2.json."""
+                 settings: tuple[str, ...] = SETTINGS,
+                 seeds: tuple[int, ...] | None = None) -> dict:
+    """Run (or resume) the campaign and write table2.json; ``seeds`` restricts it to
+    those runs of each setting and cell (for example to replay some with another
+    horizon)."""
     from tqdm import tqdm
 
     (out / 'runs').mkdir(parents=True, exist_ok=True)
@@ -481,7 +484,8 @@ def run_campaign(out: Path, sims: int, jobs: int, cells: tuple[tuple[int, int], 
     for setting in settings:
         for cell in cells:
             done = load_finished(_runs_file(out, setting, cell))
-            missing = [s for s in range(sims) if s not in done]
+            missing = [s for s in (range(sims) if seeds is None else seeds)
+                       if s not in done]
             size = max(chunk, AGENTS_PER_BATCH // cell[1])   # small cells: more worlds
             for i in range(0, len(missing), size):
                 todo.append((setting, cell, missing[i:i + size]))
@@ -527,6 +531,16 @@ def _parse_cells(text: str) -> tuple[tuple[int, int], ...]:
             raise argparse.ArgumentTypeError(f'cell {part!r}: need N_o >= 0 and N_a >= 1')
         cells.append((o, a))
     return tuple(cells)
+
+
+def _parse_seeds(text: str) -> tuple[int, ...]:
+    try:
+        seeds = tuple(sorted({int(v) for v in text.split(',')}))
+    except ValueError:
+        raise argparse.ArgumentTypeError(f'{text!r}: expected seeds like 2,5,12') from None
+    if not seeds or seeds[0] < 0:
+        raise argparse.ArgumentTypeError(f'{text!r}: seeds must be >= 0')
+    return seeds
 
 
 def _explain(parser: argparse.ArgumentParser, text: str, out: Path,
@@ -579,6 +593,9 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument('--no-retire', action='store_true',
                         help='simulate every world to the horizon, even once all its agents '
                              'have arrived (same verdicts, about 2-3x slower)')
+    parser.add_argument('--seeds', type=_parse_seeds, default=None,
+                        help='comma-separated runs (seeds, each < --sims) to simulate instead '
+                             'of all of them')
     parser.add_argument('--explain', metavar='SETTING:N_o,N_a:SEED',
                         help='replay one run, recording every step, and say why its stuck '
                              'agents are stuck (writes DIR/explain/*.json; with the '
@@ -592,6 +609,9 @@ def main(argv: list[str] | None = None) -> int:
         parser.error('--sims, --jobs and --chunk must be >= 1 and --horizon > 0')
     if not args.delay >= 0.0:
         parser.error('--delay must be >= 0')
+    if args.seeds is not None and max(args.seeds) >= args.sims:
+        parser.error(f'--seeds: every seed must be < --sims ({args.sims}), got '
+                     f'{max(args.seeds)}')
     settings = tuple(s.strip() for s in args.settings.split(','))
     if not settings or any(s not in SETTINGS for s in settings):
         parser.error(f'--settings: expected a subset of {",".join(SETTINGS)}, '
@@ -614,7 +634,7 @@ def main(argv: list[str] | None = None) -> int:
     try:
         result = run_campaign(Path(args.out), args.sims, args.jobs, args.cells, params,
                               chunk=args.chunk, progress=not args.no_progress,
-                              settings=settings)
+                              settings=settings, seeds=args.seeds)
     except (PlacementError, ValueError) as exc:
         print(f'derg_campaign: {exc}', file=sys.stderr)
         return 2

@@ -194,3 +194,19 @@ def test_explain_dates_an_instability_and_its_saturation():
     assert agent['max_tilt_deg'] == pytest.approx(90.0) and agent['flipped']
     assert agent['max_speed'] == 0.0
     assert agent['saturated_share_before'] == pytest.approx(100 / 501)
+
+
+@pytest.mark.integration
+def test_seeds_restricts_the_runs(tmp_path, capsys):
+    out = tmp_path / 'c'
+    args = ['--sims', '4', '--horizon', '0.5', '--out', str(out), '--jobs', '1',
+            '--cells', '0,1', '--settings', '2a', '--no-progress']
+    assert main(args + ['--seeds', '3,1']) == 0
+    rows = (out / 'runs' / '2a_0_1.jsonl').read_text().splitlines()
+    assert sorted(json.loads(r)['seed'] for r in rows) == [1, 3]
+    assert json.loads((out / 'table2.json').read_text())['finished_runs'] == 2
+    with pytest.raises(SystemExit):
+        main(args + ['--seeds', '4'])                       # not < --sims
+    assert '--sims' in capsys.readouterr().err
+    with pytest.raises(SystemExit):
+        main(args + ['--seeds', 'x'])
