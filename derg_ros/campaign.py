@@ -220,13 +220,19 @@ def run_chunk(setting: str, cell: tuple[int, int], seeds: list[int],
     return run_verdicts(stats, seeds, chunk['gov'].vehicle.radius)
 
 
+def deadlocked_agents(stats: BatchStats) -> np.ndarray:
+    """(M, N): stable agents farther than :data:`DEADLOCK_ERROR` from their goals at the
+    horizon (the deadlock criterion of :data:`CRITERIA`)."""
+    return (stats.final_error > DEADLOCK_ERROR) & ~stats.unstable
+
+
 def run_verdicts(stats: BatchStats, seeds: list[int], radius: float) -> list[dict]:
     """One row per world of a BatchStats: the I / C / D verdicts of :data:`CRITERIA` and
     the figures behind them. ``max_stuck_speed`` is the fastest deadlocked agent's speed at
     the horizon (0 without a deadlock): below :data:`AT_REST_SPEED` the deadlock is static."""
     unstable = stats.unstable.any(axis=-1)
     collided = (stats.min_pair_distance < 2 * radius) | (stats.min_obstacle_clearance < 0.0)
-    stuck_agents = (stats.final_error > DEADLOCK_ERROR) & ~stats.unstable
+    stuck_agents = deadlocked_agents(stats)
     stuck = stuck_agents.any(axis=-1)
     return [{'seed': int(s), 'I': bool(unstable[j]), 'C': bool(collided[j]),
              'D': bool(stuck[j]), 'min_pair_distance': float(stats.min_pair_distance[j]),
@@ -261,16 +267,15 @@ def explain_chunk(chunk: dict, params: CampaignParams) -> dict:
     radius, erg = gov.vehicle.radius, gov.erg
     row = run_verdicts(stats, [0], radius)[0]
     del row['seed']
-    x, v = rec['x'][-1, 0], rec['v'][-1, 0]
+    p_v = rec['v'][-1, 0, :, :3]
     second = max(0, rec['v'].shape[0] - 1 - int(round(1.0 / erg.dt)))
     goal = admissible_reference(chunk['r'], world, gov)[0, :, :3]
-    p_v = v[:, :3]
-    error = norm(x[:, :3] - chunk['r'][0, :, :3])
+    error, speed = stats.final_error[0], stats.final_speed[0]
     one = World(world.wall_normals, world.wall_offsets, world.obstacle_centers[0, 0],
                 world.obstacle_radii[0, 0], world.obstacle_is_cylinder[0, 0])
     reach = default_radius(erg.agents.zeta, radius, erg.s_a)
     stuck = []
-    for i in np.flatnonzero((stats.final_error[0] > DEADLOCK_ERROR) & ~stats.unstable[0]):
+    for i in np.flatnonzero(deadlocked_agents(stats)[0]):
         others = np.delete(np.arange(len(p_v)), i)
         in_range = norm(p_v[others] - p_v[i]) <= reach
         attraction = smoothed_direction(goal[i] - p_v[i], erg.eta)
@@ -283,7 +288,7 @@ def explain_chunk(chunk: dict, params: CampaignParams) -> dict:
         near_o = np.flatnonzero(cons_o.clearance <= erg.obstacles.zeta)
         stuck.append({
             'agent': int(i), 'error': float(error[i]),
-            'speed': float(norm(x[i, 6:9])),
+            'speed': float(speed[i]),
             'moved_last_second': float(norm(p_v[i] - rec['v'][second, 0, i, :3])),
             'delta': float(rec['delta'][-1, 0, i]),
             'held': bool(rec['held'][-1, 0, i]),
@@ -341,11 +346,11 @@ def format_explanation(result: dict) -> str:
             f"{a['speed']:.2g} m/s, p^v moved {a['moved_last_second']:.2g} m in the last "
             f"second, Delta {a['delta']:.3f}, |rho| {a['rho']['total_norm']:.3f} "
             f"(attraction 1)"
-            f"{'; holding p^v (stale neighbour data)' if a.get('held') else ''}")
+            f"{'; holding p^v (stale neighbour data)' if a['held'] else ''}")
         lines.append(f"    in the influence of: {near or 'no agent'}; {near_o or 'no obstacle'}")
     if not result['stuck']:
         lines.append('  no agent is stuck')
-    for a in result.get('unstable', []):
+    for a in result['unstable']:
         lines.append(
             f"  agent {a['agent']} unstable from t = {a['time']:.2f} s: tilt up to "
             f"{a['max_tilt_deg']:.0f} deg, speed up to {a['max_speed']:.1f} m/s"
@@ -400,8 +405,8 @@ def deadlock_summary(table: dict) -> str:
     the deadlocked runs whose stuck agents' speeds were recorded."""
     parts = []
     for setting, cells in table.items():
-        known = sum(e.get('D_speed_known', 0) for e in cells.values())
-        rest = sum(e.get('D_at_rest', 0) for e in cells.values())
+        known = sum(e['D_speed_known'] for e in cells.values())
+        rest = sum(e['D_at_rest'] for e in cells.values())
         parts.append(f'{setting} {rest} of {known}')
     return (f'deadlocks at rest (stuck agents slower than {AT_REST_SPEED:g} m/s at the '
             f'horizon), of the deadlocked runs with recorded speeds: {", ".join(parts)}')
@@ -451,11 +456,19 @@ def report(out: Path, sims: int, cells: tuple[tuple[int, int], ...],
     if not stamp.exists():
         raise ValueError(f'{out} holds no campaign (no params.json)')
     params = json.loads(stamp.read_text())
+    return _write_table2(out, sims, cells, settings, {
+        'horizon': params['horizon'], 'delay': params['delay'],
+        'instability': params.get('instability', 'tilt past 60 deg at any step'),
+        'wall_time_s': None, 'jobs': None})
+
+
+def _write_table2(out: Path, sims: int, cells: tuple[tuple[int, int], ...],
+                  settings: tuple[str, ...], run: dict) -> dict:
+    """Tabulate the finished runs, write ``out/table2.json`` with ``run`` (horizon, delay,
+    instability rule, wall time, jobs) and return it."""
     table = tabulate(out, sims, cells, settings)
     finished = sum(e['runs'] for t in table.values() for e in t.values())
-    result = {'sims': sims, 'horizon': params['horizon'], 'delay': params['delay'],
-              'instability': params.get('instability', 'tilt past 60 deg at any step'),
-              'wall_time_s': None, 'jobs': None, 'table': table, 'finished_runs': finished,
+    result = {'sims': sims, **run, 'table': table, 'finished_runs': finished,
               'complete': finished == sims * len(cells) * len(settings),
               'criteria': CRITERIA, 'paper': PAPER_TABLE2}
     (out / 'table2.json').write_text(json.dumps(result, indent=2))
@@ -506,16 +519,9 @@ def run_campaign(out: Path, sims: int, jobs: int, cells: tuple[tuple[int, int], 
                 os.fsync(fh.fileno())
             bar.update(len(seeds))
     bar.close()
-    table = tabulate(out, sims, cells, settings)
-    finished = sum(e['runs'] for t in table.values() for e in t.values())
-    result = {'sims': sims, 'horizon': params.horizon, 'delay': params.delay,
-              'instability': INSTABILITY_RULE, 'wall_time_s':
-              time.perf_counter() - start, 'jobs': jobs, 'table': table,
-              'finished_runs': finished,
-              'complete': finished == sims * len(cells) * len(settings),
-              'criteria': CRITERIA, 'paper': PAPER_TABLE2}
-    (out / 'table2.json').write_text(json.dumps(result, indent=2))
-    return result
+    return _write_table2(out, sims, cells, settings, {
+        'horizon': params.horizon, 'delay': params.delay, 'instability': INSTABILITY_RULE,
+        'wall_time_s': time.perf_counter() - start, 'jobs': jobs})
 
 
 def _parse_cells(text: str) -> tuple[tuple[int, int], ...]:
