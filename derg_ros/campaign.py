@@ -59,6 +59,14 @@ DEADLOCK_ERROR = 0.1
 """A stable agent farther than this from its goal at the horizon is deadlocked [m]."""
 INSTABILITY_RULE = 'tumble check: tilt past 60 deg for more than 1 s'
 """Stamped into ``DIR/params.json``: runs judged by another rule are not mixed in."""
+SPACINGS = {
+    'margins': 'agents at least 2 R_a + 2 S_a + zeta_a apart (C_ik >= zeta_a: no repulsion '
+               'active at the start or the goal)',
+    'spheres': "agents at least 2 (R_a + S_a + zeta_a) apart (each agent's ball of radius "
+               "R_a + S_a + zeta_a disjoint from every other's)"}
+"""Readings of section 8.5's "none of the influence margins are overlapping" for the
+agent-agent spacing at the start and the goal (``--spacing``). The obstacle spacings are
+the same in both."""
 AT_REST_SPEED = 1e-3
 """A deadlock whose stuck agents are all slower than this at the horizon [m/s] is a
 static one (an equilibrium of the NF), not an agent still on its way."""
@@ -92,6 +100,8 @@ class CampaignParams:
     attempts: int = 4000
     """Rejection-sampling draws per placed point before the placement restarts."""
     restarts: int = 20
+    spacing: str = 'margins'
+    """Agent-agent spacing rule at the start and the goal, a key of :data:`SPACINGS`."""
 
 
 def _cube() -> World:
@@ -107,12 +117,16 @@ def place_cell(rng: np.random.Generator, n_obstacles: int, n_agents: int,
     """Random obstacles, starts and goals with no influence margins overlapping.
 
     Spacing rules (all steady-state, so the swarm's start and goal are admissible):
-    agent-agent ||p_i - p_k|| >= 2 R_a + 2 S_a + zeta_a (C_ik >= zeta_a), agent-obstacle
+    agent-agent ||p_i - p_k|| >= 2 R_a + 2 S_a + zeta_a (C_ik >= zeta_a; with
+    ``params.spacing == 'spheres'``, 2 (R_a + S_a + zeta_a)), agent-obstacle
     ||p - o|| >= R_o + R_a + zeta_o, obstacle-obstacle ||o_1 - o_2|| >= 2 (R_o + R_a +
     zeta_o), and every start and goal at least zeta_w inside the walls. Raises
     :class:`PlacementError` after a bounded number of draws.
     """
-    agent_gap = 2 * radius + 2 * params.s_a + params.agents.zeta
+    if params.spacing not in SPACINGS:
+        raise ValueError(f'spacing {params.spacing!r}: expected one of {", ".join(SPACINGS)}')
+    agent_gap = 2 * radius + 2 * params.s_a + params.agents.zeta * (
+        2 if params.spacing == 'spheres' else 1)
     obstacle_reach = params.obstacle_radius + radius + params.obstacles.zeta
     agent_box = HALF_SIDE - radius - params.walls.zeta
     obstacle_box = HALF_SIDE - obstacle_reach
@@ -458,7 +472,7 @@ def report(out: Path, sims: int, cells: tuple[tuple[int, int], ...],
     params = json.loads(stamp.read_text())
     return _write_table2(out, sims, cells, settings, {
         'horizon': params['horizon'], 'delay': params['delay'],
-        'instability': params.get('instability', 'tilt past 60 deg at any step'),
+        'instability': params['instability'], 'spacing': params['spacing'],
         'wall_time_s': None, 'jobs': None})
 
 
@@ -486,12 +500,11 @@ def run_campaign(out: Path, sims: int, jobs: int, cells: tuple[tuple[int, int], 
 
     (out / 'runs').mkdir(parents=True, exist_ok=True)
     stamp = out / 'params.json'
-    wanted = {'horizon': params.horizon, 'delay': params.delay,
-              'instability': INSTABILITY_RULE}
+    wanted = _stamp(params)
     if stamp.exists() and json.loads(stamp.read_text()) != wanted:
         raise ValueError(f'{out} holds runs made with {stamp.read_text()}, not {wanted}; '
-                         'use another --out to change the horizon or the delay (runs of an '
-                         'older instability rule must be simulated again)')
+                         'use another --out to change the horizon, the delay or the spacing '
+                         '(runs of an older instability rule must be simulated again)')
     stamp.write_text(json.dumps(wanted))
     todo = []
     for setting in settings:
@@ -520,8 +533,13 @@ def run_campaign(out: Path, sims: int, jobs: int, cells: tuple[tuple[int, int], 
             bar.update(len(seeds))
     bar.close()
     return _write_table2(out, sims, cells, settings, {
-        'horizon': params.horizon, 'delay': params.delay, 'instability': INSTABILITY_RULE,
-        'wall_time_s': time.perf_counter() - start, 'jobs': jobs})
+        **wanted, 'wall_time_s': time.perf_counter() - start, 'jobs': jobs})
+
+
+def _stamp(params: CampaignParams) -> dict:
+    """``DIR/params.json``: what makes two runs of the same seed comparable."""
+    return {'horizon': params.horizon, 'delay': params.delay,
+            'instability': INSTABILITY_RULE, 'spacing': params.spacing}
 
 
 def _parse_cells(text: str) -> tuple[tuple[int, int], ...]:
@@ -562,7 +580,8 @@ def _explain(parser: argparse.ArgumentParser, text: str, out: Path,
     stamp = out / 'params.json'
     if stamp.exists():                    # replay the campaign's run, not a different one
         stored = json.loads(stamp.read_text())
-        params = replace(params, horizon=stored['horizon'], delay=stored['delay'])
+        params = replace(params, horizon=stored['horizon'], delay=stored['delay'],
+                         spacing=stored['spacing'])
     try:
         result = explain_run(setting, cell, seed, params)
     except PlacementError as exc:
@@ -605,7 +624,10 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument('--explain', metavar='SETTING:N_o,N_a:SEED',
                         help='replay one run, recording every step, and say why its stuck '
                              'agents are stuck (writes DIR/explain/*.json; with the '
-                             "horizon and delay of DIR's campaign when it has one)")
+                             "horizon, delay and spacing of DIR's campaign when it has one)")
+    parser.add_argument('--spacing', choices=tuple(SPACINGS), default='margins',
+                        help='agent-agent spacing at the start and the goal: ' + '; '.join(
+                            f'{k}: {v}' for k, v in SPACINGS.items()))
     parser.add_argument('--no-progress', action='store_true')
     parser.add_argument('--report', action='store_true',
                         help='simulate nothing: tabulate the runs finished so far in --out '
@@ -622,7 +644,8 @@ def main(argv: list[str] | None = None) -> int:
     if not settings or any(s not in SETTINGS for s in settings):
         parser.error(f'--settings: expected a subset of {",".join(SETTINGS)}, '
                      f'got {args.settings!r}')
-    params = CampaignParams(horizon=args.horizon, delay=args.delay, retire=not args.no_retire)
+    params = CampaignParams(horizon=args.horizon, delay=args.delay, retire=not args.no_retire,
+                            spacing=args.spacing)
     if args.explain:
         return _explain(parser, args.explain, Path(args.out), params)
     if args.report:

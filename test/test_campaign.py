@@ -205,6 +205,9 @@ def test_seeds_restricts_the_runs(tmp_path, capsys):
     rows = (out / 'runs' / '2a_0_1.jsonl').read_text().splitlines()
     assert sorted(json.loads(r)['seed'] for r in rows) == [1, 3]
     assert json.loads((out / 'table2.json').read_text())['finished_runs'] == 2
+    assert json.loads((out / 'params.json').read_text())['spacing'] == 'margins'
+    assert main(args + ['--seeds', '3,1', '--spacing', 'spheres']) == 2   # not mixed in
+    assert "'spacing': 'spheres'" in capsys.readouterr().err
     with pytest.raises(SystemExit):
         main(args + ['--seeds', '4'])                       # not < --sims
     assert '--sims' in capsys.readouterr().err

@@ -200,6 +200,30 @@ def test_overlapping_starts_are_refused_with_agent_names(tmp_path):
 
 
 @pytest.mark.unit
+@pytest.mark.parametrize('spacing, zetas', [('margins', 1), ('spheres', 2)])
+def test_placement_keeps_every_spacing_rule(spacing, zetas):
+    """Starts and goals apart by 2 R_a + 2 S_a + zetas * zeta_a, clear of the obstacles'
+    influence and of the walls' margins; obstacles' influence balls disjoint."""
+    params, radius = CampaignParams(spacing=spacing), 0.08
+    reach = params.obstacle_radius + radius + params.obstacles.zeta
+    for seed in range(3):
+        obstacles, starts, goals = place_cell(np.random.default_rng(seed), 21, 21, params,
+                                              radius)
+        assert obstacles.shape == (21, 3) and starts.shape == goals.shape == (21, 3)
+        for points in (starts, goals):
+            gaps = np.linalg.norm(points[:, None] - points[None], axis=-1)
+            gaps[np.diag_indices(21)] = np.inf
+            assert gaps.min() >= 2 * radius + 2 * params.s_a + zetas * params.agents.zeta
+            assert np.linalg.norm(points[:, None] - obstacles[None], axis=-1).min() >= reach
+            assert np.abs(points).max() <= 8.0 - radius - params.walls.zeta
+        gaps = np.linalg.norm(obstacles[:, None] - obstacles[None], axis=-1)
+        gaps[np.diag_indices(21)] = np.inf
+        assert gaps.min() >= 2 * reach
+    with pytest.raises(ValueError, match="spacing 'x'"):
+        place_cell(np.random.default_rng(0), 1, 1, CampaignParams(spacing='x'), radius)
+
+
+@pytest.mark.unit
 def test_impossible_placement_says_so():
     with pytest.raises(PlacementError, match='too dense'):
         place_cell(np.random.default_rng(0), 200, 200,
