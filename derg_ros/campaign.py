@@ -191,8 +191,14 @@ def prepare_chunk(setting: str, cell: tuple[int, int], seeds: list[int],
     """Governor, per-world layouts and initial conditions of one batch of worlds."""
     gov = cached_governor(setting, params)
     n_o, n_a = cell
-    layouts = [place_cell(np.random.default_rng([n_o, n_a, s]), n_o, n_a, params,
-                          gov.vehicle.radius) for s in seeds]
+    layouts = []
+    for s in seeds:
+        try:
+            layouts.append(place_cell(np.random.default_rng([n_o, n_a, s]), n_o, n_a, params,
+                                      gov.vehicle.radius))
+        except PlacementError as exc:
+            raise PlacementError(f'run {s} of cell ({n_o}, {n_a}), spacing '
+                                 f'{params.spacing!r}: {exc}') from None
     m = len(seeds)
     cube = _cube()
     world = World(cube.wall_normals, cube.wall_offsets,

@@ -8,7 +8,7 @@ from conftest import SCENARIOS, run_scenario
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from derg_ros.campaign import CampaignParams, PlacementError, place_cell
+from derg_ros.campaign import CampaignParams, PlacementError, place_cell, prepare_chunk
 from derg_ros.config import ConfigError
 from derg_ros.governor import Governor
 from derg_ros.model import hover_state
@@ -228,6 +228,9 @@ def test_impossible_placement_says_so():
     with pytest.raises(PlacementError, match='too dense'):
         place_cell(np.random.default_rng(0), 200, 200,
                    CampaignParams(attempts=200, restarts=2), 0.08)
+    with pytest.raises(PlacementError, match=r"run 3 of cell \(200, 200\), spacing "
+                                             r"'margins': cannot place .* too dense"):
+        prepare_chunk('2a', (200, 200), [3], CampaignParams(attempts=50, restarts=1))
 
 
 @pytest.mark.integration
