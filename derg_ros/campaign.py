@@ -86,6 +86,8 @@ class CampaignParams:
 
     obstacle_radius: float = 0.8
     obstacles: ConstraintTuning = ConstraintTuning(20.0, 1.0, 0.01, 0.0)
+    """kappa_o, zeta_o of 8.5; the static margin delta_o (the paper gives none for Table 2)
+    is that of the walls in Fig. 10 (``--delta-o``)."""
     agents: ConstraintTuning = ConstraintTuning(20.0, 1.0, 0.01, 0.0)
     walls: ConstraintTuning = ConstraintTuning(1.5, 1.0, 0.01, 0.0)
     s_a: float = 1.2
@@ -482,6 +484,7 @@ def report(out: Path, sims: int, cells: tuple[tuple[int, int], ...],
     return _write_table2(out, sims, cells, settings, {
         'horizon': params['horizon'], 'delay': params['delay'],
         'instability': params['instability'], 'spacing': params['spacing'],
+        'delta_o': params['delta_o'],
         'wall_time_s': None, 'jobs': None})
 
 
@@ -512,7 +515,8 @@ def run_campaign(out: Path, sims: int, jobs: int, cells: tuple[tuple[int, int], 
     wanted = _stamp(params)
     if stamp.exists() and json.loads(stamp.read_text()) != wanted:
         raise ValueError(f'{out} holds runs made with {stamp.read_text()}, not {wanted}; '
-                         'use another --out to change the horizon, the delay or the spacing '
+                         'use another --out to change the horizon, the delay, the spacing '
+                         'or delta_o '
                          '(runs of an older instability rule must be simulated again)')
     stamp.write_text(json.dumps(wanted))
     todo = []
@@ -548,7 +552,8 @@ def run_campaign(out: Path, sims: int, jobs: int, cells: tuple[tuple[int, int], 
 def _stamp(params: CampaignParams) -> dict:
     """``DIR/params.json``: what makes two runs of the same seed comparable."""
     return {'horizon': params.horizon, 'delay': params.delay,
-            'instability': INSTABILITY_RULE, 'spacing': params.spacing}
+            'instability': INSTABILITY_RULE, 'spacing': params.spacing,
+            'delta_o': params.obstacles.delta}
 
 
 def _parse_cells(text: str) -> tuple[tuple[int, int], ...]:
@@ -590,7 +595,8 @@ def _explain(parser: argparse.ArgumentParser, text: str, out: Path,
     if stamp.exists():                    # replay the campaign's run, not a different one
         stored = json.loads(stamp.read_text())
         params = replace(params, horizon=stored['horizon'], delay=stored['delay'],
-                         spacing=stored['spacing'])
+                         spacing=stored['spacing'],
+                         obstacles=replace(params.obstacles, delta=stored['delta_o']))
     try:
         result = explain_run(setting, cell, seed, params)
     except PlacementError as exc:
@@ -633,10 +639,13 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument('--explain', metavar='SETTING:N_o,N_a:SEED',
                         help='replay one run, recording every step, and say why its stuck '
                              'agents are stuck (writes DIR/explain/*.json; with the '
-                             "horizon, delay and spacing of DIR's campaign when it has one)")
+                             "horizon, delay, spacing and delta_o of DIR's campaign when it "
+                             'has one)')
     parser.add_argument('--spacing', choices=tuple(SPACINGS), default='margins',
                         help='agent-agent spacing at the start and the goal: ' + '; '.join(
                             f'{k}: {v}' for k, v in SPACINGS.items()))
+    parser.add_argument('--delta-o', type=float, default=CampaignParams.obstacles.delta,
+                        help='static safety margin delta_o of the obstacles [m], in (0, zeta_o)')
     parser.add_argument('--no-progress', action='store_true')
     parser.add_argument('--report', action='store_true',
                         help='simulate nothing: tabulate the runs finished so far in --out '
@@ -653,8 +662,12 @@ def main(argv: list[str] | None = None) -> int:
     if not settings or any(s not in SETTINGS for s in settings):
         parser.error(f'--settings: expected a subset of {",".join(SETTINGS)}, '
                      f'got {args.settings!r}')
+    zeta_o = CampaignParams.obstacles.zeta
+    if not 0.0 < args.delta_o < zeta_o:
+        parser.error(f'--delta-o: must be in (0, zeta_o = {zeta_o:g}), got {args.delta_o:g}')
     params = CampaignParams(horizon=args.horizon, delay=args.delay, retire=not args.no_retire,
-                            spacing=args.spacing)
+                            spacing=args.spacing,
+                            obstacles=replace(CampaignParams.obstacles, delta=args.delta_o))
     if args.explain:
         return _explain(parser, args.explain, Path(args.out), params)
     if args.report:

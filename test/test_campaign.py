@@ -1,6 +1,7 @@
 """Table 2 campaign: a reduced run (CI), resuming, and the section 8.5 hover DSM."""
 
 import json
+from dataclasses import replace
 
 import numpy as np
 import pytest
@@ -208,6 +209,14 @@ def test_seeds_restricts_the_runs(tmp_path, capsys):
     assert json.loads((out / 'params.json').read_text())['spacing'] == 'margins'
     assert main(args + ['--seeds', '3,1', '--spacing', 'spheres']) == 2   # not mixed in
     assert "'spacing': 'spheres'" in capsys.readouterr().err
+    assert main(args + ['--seeds', '3,1', '--delta-o', '0.1']) == 2
+    assert "'delta_o': 0.1" in capsys.readouterr().err
+    with pytest.raises(SystemExit):
+        main(args + ['--delta-o', '1.0'])                   # not < zeta_o
+    assert '--delta-o' in capsys.readouterr().err
+    params = CampaignParams(obstacles=replace(CampaignParams.obstacles, delta=0.1))
+    for setting in SETTINGS:
+        assert cached_governor(setting, params).erg.obstacles.delta == 0.1
     with pytest.raises(SystemExit):
         main(args + ['--seeds', '4'])                       # not < --sims
     assert '--sims' in capsys.readouterr().err
