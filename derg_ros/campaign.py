@@ -27,7 +27,13 @@ from pathlib import Path
 
 import numpy as np
 
-from derg_ros.config import ConstraintTuning, ErgParams, load_vehicle_config
+from derg_ros.config import (
+    ConfigError,
+    ConstraintTuning,
+    ErgParams,
+    load_vehicle_config,
+    parse_tuning,
+)
 from derg_ros.governor import Governor, admissible_reference
 from derg_ros.model import ATT, VEL, hover_state, tilt_angle
 from derg_ros.navigation import (
@@ -480,18 +486,14 @@ def report(out: Path, sims: int, cells: tuple[tuple[int, int], ...],
     stamp = out / 'params.json'
     if not stamp.exists():
         raise ValueError(f'{out} holds no campaign (no params.json)')
-    params = json.loads(stamp.read_text())
     return _write_table2(out, sims, cells, settings, {
-        'horizon': params['horizon'], 'delay': params['delay'],
-        'instability': params['instability'], 'spacing': params['spacing'],
-        'delta_o': params['delta_o'],
-        'wall_time_s': None, 'jobs': None})
+        **json.loads(stamp.read_text()), 'wall_time_s': None, 'jobs': None})
 
 
 def _write_table2(out: Path, sims: int, cells: tuple[tuple[int, int], ...],
                   settings: tuple[str, ...], run: dict) -> dict:
-    """Tabulate the finished runs, write ``out/table2.json`` with ``run`` (horizon, delay,
-    instability rule, wall time, jobs) and return it."""
+    """Tabulate the finished runs, write ``out/table2.json`` with ``run`` (the
+    :func:`_stamp`, wall time, jobs) and return it."""
     table = tabulate(out, sims, cells, settings)
     finished = sum(e['runs'] for t in table.values() for e in t.values())
     result = {'sims': sims, **run, 'table': table, 'finished_runs': finished,
@@ -516,8 +518,8 @@ def run_campaign(out: Path, sims: int, jobs: int, cells: tuple[tuple[int, int], 
     if stamp.exists() and json.loads(stamp.read_text()) != wanted:
         raise ValueError(f'{out} holds runs made with {stamp.read_text()}, not {wanted}; '
                          'use another --out to change the horizon, the delay, the spacing '
-                         'or delta_o '
-                         '(runs of an older instability rule must be simulated again)')
+                         'or delta_o (runs of an older instability rule must be simulated '
+                         'again)')
     stamp.write_text(json.dumps(wanted))
     todo = []
     for setting in settings:
@@ -554,6 +556,13 @@ def _stamp(params: CampaignParams) -> dict:
     return {'horizon': params.horizon, 'delay': params.delay,
             'instability': INSTABILITY_RULE, 'spacing': params.spacing,
             'delta_o': params.obstacles.delta}
+
+
+def _with_stamp(params: CampaignParams, stamp: dict) -> CampaignParams:
+    """``params`` with the choices of a campaign's :func:`_stamp` (to replay its runs)."""
+    return replace(params, horizon=stamp['horizon'], delay=stamp['delay'],
+                   spacing=stamp['spacing'],
+                   obstacles=replace(params.obstacles, delta=stamp['delta_o']))
 
 
 def _parse_cells(text: str) -> tuple[tuple[int, int], ...]:
@@ -593,10 +602,7 @@ def _explain(parser: argparse.ArgumentParser, text: str, out: Path,
                      f'>= 0, got {text!r}')
     stamp = out / 'params.json'
     if stamp.exists():                    # replay the campaign's run, not a different one
-        stored = json.loads(stamp.read_text())
-        params = replace(params, horizon=stored['horizon'], delay=stored['delay'],
-                         spacing=stored['spacing'],
-                         obstacles=replace(params.obstacles, delta=stored['delta_o']))
+        params = _with_stamp(params, json.loads(stamp.read_text()))
     try:
         result = explain_run(setting, cell, seed, params)
     except PlacementError as exc:
@@ -662,12 +668,12 @@ def main(argv: list[str] | None = None) -> int:
     if not settings or any(s not in SETTINGS for s in settings):
         parser.error(f'--settings: expected a subset of {",".join(SETTINGS)}, '
                      f'got {args.settings!r}')
-    zeta_o = CampaignParams.obstacles.zeta
-    if not 0.0 < args.delta_o < zeta_o:
-        parser.error(f'--delta-o: must be in (0, zeta_o = {zeta_o:g}), got {args.delta_o:g}')
+    try:
+        obstacles = parse_tuning({'delta': args.delta_o}, 'obstacles', CampaignParams.obstacles)
+    except ConfigError as exc:
+        parser.error(f'--delta-o: {exc}')
     params = CampaignParams(horizon=args.horizon, delay=args.delay, retire=not args.no_retire,
-                            spacing=args.spacing,
-                            obstacles=replace(CampaignParams.obstacles, delta=args.delta_o))
+                            spacing=args.spacing, obstacles=obstacles)
     if args.explain:
         return _explain(parser, args.explain, Path(args.out), params)
     if args.report:

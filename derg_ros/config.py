@@ -274,7 +274,9 @@ class ErgParams:
     """NF-only baseline of section 8.5: Delta is this constant and no DSM is computed."""
 
 
-def _parse_tuning(data: Any, path: str, default: ConstraintTuning) -> ConstraintTuning:
+def parse_tuning(data: Any, path: str, default: ConstraintTuning) -> ConstraintTuning:
+    """Validate one constraint family's mapping (kappa, zeta, delta in (0, zeta), alpha),
+    the fields it leaves out taken from ``default``."""
     if data is None:
         return default
     zeta = read_float(data, 'zeta', path, gt=0.0, default=default.zeta)
@@ -317,11 +319,11 @@ def parse_erg(data: Any, path: str = 'erg', *, dsm: str | None = None,
         kappa_s_yaw=read_float(data, 'kappa_s_yaw', path, gt=0.0, default=base.kappa_s_yaw),
         eta=read_float(data, 'eta', path, gt=0.0, default=base.eta),
         eta_psi=read_float(data, 'eta_psi', path, gt=0.0, default=base.eta_psi),
-        walls=_parse_tuning(data.get('walls') if isinstance(data, dict) else None,
+        walls=parse_tuning(data.get('walls') if isinstance(data, dict) else None,
                             f'{path}.walls', base.walls),
-        obstacles=_parse_tuning(data.get('obstacles') if isinstance(data, dict) else None,
+        obstacles=parse_tuning(data.get('obstacles') if isinstance(data, dict) else None,
                                 f'{path}.obstacles', base.obstacles),
-        agents=_parse_tuning(data.get('agents') if isinstance(data, dict) else None,
+        agents=parse_tuning(data.get('agents') if isinstance(data, dict) else None,
                              f'{path}.agents', base.agents),
         s_a=read_float(data, 's_a', path, gt=0.0, default=base.s_a),
         dt=read_float(data, 'dt', path, gt=0.0, le=0.01, default=base.dt),
