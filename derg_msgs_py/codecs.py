@@ -36,14 +36,14 @@ from derg_msgs_py import WORLD_FRAME
 
 NEIGHBOUR_FIELDS = ('id', 'stamp', 'x', 'y', 'z')
 """Columns of a neighbour-data row: agent id, send time [s], shared point [m; world]."""
+MAX_AGENT_ID = 10_000
+"""Largest agent id (the ``id`` parameter's range): a larger one is refused before any
+integer cast."""
 DIAGNOSTIC_FIELDS = ('delta', 'delta_s', 'delta_w', 'delta_o', 'delta_a', 'delta_yaw',
                      'rho_x', 'rho_y', 'rho_z', 'rho_psi', 'hold', 'odom_age',
                      'neighbours', 'v_x', 'v_y', 'v_z', 'v_psi')
-"""Entries of the diagnostics array. ``hold`` is a :data:`HOLD_REASONS` code, ``odom_age``
-[s], ``neighbours`` the count in range; inactive DSM terms are +inf."""
-HOLD_REASONS = {0: 'none', 1: 'stale or missing odometry', 2: 'stale neighbour data',
-                3: 'non-finite state'}
-"""Why an agent holds v (Delta = 0)."""
+"""Entries of the diagnostics array. ``hold`` is a :data:`derg_ros.agent.HOLD_REASONS`
+code, ``odom_age`` [s], ``neighbours`` the count in range; inactive DSM terms are +inf."""
 
 
 def yaw_quaternion(yaw: float) -> tuple[float, float, float, float]:
@@ -188,8 +188,10 @@ def neighbours_from_message(msg: Float64MultiArray | bytes) -> tuple[np.ndarray,
                          f'{NEIGHBOUR_FIELDS}')
     rows = data.reshape(-1, len(NEIGHBOUR_FIELDS))
     ids = rows[:, 0]
-    if (~np.isfinite(ids) | (ids < 0) | (ids != np.round(ids))).any():
-        raise ValueError(f'neighbour ids {ids.tolist()} are not non-negative integers')
+    bad = ~np.isfinite(ids) | (ids < 0) | (ids > MAX_AGENT_ID) | (ids != np.round(ids))
+    if bad.any():
+        raise ValueError(f'neighbour ids {ids[bad][:5].tolist()} are not integers in '
+                         f'[0, {MAX_AGENT_ID}]')
     return ids.astype(int), rows[:, 1].copy(), rows[:, 2:5].copy()
 
 

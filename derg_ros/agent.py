@@ -8,6 +8,12 @@ runs Algorithm 1 for one or several runtimes in a single vectorised
 Safe actions: before the first odometry there is no v and nothing is published; odometry
 older than ``odom_timeout`` holds v (Delta = 0); a goal or wand pose that is not finite is
 refused and the last valid one kept; stale neighbour data holds v (see radio.py).
+
+Plausibility (:mod:`derg_ros.plausibility`): odometry that is not finite or is stamped
+beyond the clock tolerance in the future is refused, never stored as the newest, and holds v
+for ``odom_timeout``; neighbour data refused by the :class:`~derg_ros.radio.NeighbourTable`
+(an id outside the scenario, too many rows, a future stamp, an impossible jump) holds v for
+the neighbour timeout. A hold ends by itself when good data returns.
 """
 
 from __future__ import annotations
@@ -20,12 +26,19 @@ import numpy as np
 from derg_ros.governor import Governor, admissible_reference, governor_step
 from derg_ros.model import ATT, POS
 from derg_ros.navigation import NeighbourSet
+from derg_ros.plausibility import CLOCK_TOLERANCE, stamp_in_future
 from derg_ros.radio import NeighbourTable, RadioParams, default_radius, neighbour_view
+from derg_ros.simulator import UNSTABLE_SPEED
 from derg_ros.teleop import formation_references
 from derg_ros.world import World, obstacle_clearance, wall_clearance
 
 HOLD_NONE, HOLD_ODOMETRY, HOLD_NEIGHBOURS, HOLD_STATE = 0, 1, 2, 3
-"""Hold reasons (codes of derg_msgs_py.codecs.HOLD_REASONS)."""
+HOLD_ODOMETRY_REFUSED, HOLD_NEIGHBOURS_REFUSED = 4, 5
+HOLD_REASONS = {HOLD_NONE: 'none', HOLD_ODOMETRY: 'stale or missing odometry',
+                HOLD_NEIGHBOURS: 'stale neighbour data', HOLD_STATE: 'non-finite state',
+                HOLD_ODOMETRY_REFUSED: 'odometry refused (implausible)',
+                HOLD_NEIGHBOURS_REFUSED: 'neighbour data refused (implausible)'}
+"""Why an agent holds v (Delta = 0): the ``hold`` code of the diagnostics."""
 
 
 @dataclass(frozen=True)
@@ -40,6 +53,10 @@ class AgentSettings:
     offset: np.ndarray | None = None
     """Formation offset from the wand [m; world] in teleop mode, (3,); None: goal mode."""
     face_wand: bool = True
+    agent_ids: tuple[int, ...] | None = None
+    """The scenario's agent ids: neighbour rows of other ids are refused (None: any)."""
+    clock_tolerance: float = CLOCK_TOLERANCE
+    """How far [s] a stamp may lie ahead of this agent's clock."""
 
 
 class AgentRuntime:
@@ -52,11 +69,22 @@ class AgentRuntime:
         radius = settings.radio.radius
         if radius is None:
             radius = default_radius(erg.agents.zeta, governor.vehicle.radius, erg.s_a)
-        spread = 0.0 if settings.radio.policy == 'decentralized' else erg.s_a
-        self.neighbours = NeighbourTable(settings.agent_id, settings.radio, radius, spread)
+        decentralized = settings.radio.policy == 'decentralized'
+        spread = 0.0 if decentralized else erg.s_a
+        # a shared p^v moves at most at the reference speed bound; a shared position p at
+        # the speed past which the vehicle counts as unstable
+        speed = UNSTABLE_SPEED if decentralized else erg.reference_speed_max
+        self.neighbours = NeighbourTable(
+            settings.agent_id, settings.radio, radius, spread, ids=settings.agent_ids,
+            speed_bound=speed, cylinder=governor.agents_are_cylinders,
+            clock_tolerance=settings.clock_tolerance)
         self.x: np.ndarray | None = None
         """Last odometry state (12,)."""
         self.odom_stamp = -np.inf
+        self.odom_refused_at = -np.inf
+        """Clock time [s] of the last refused odometry."""
+        self.odom_refusals: dict[str, int] = {}
+        """Refused odometry messages per cause."""
         self.v: np.ndarray | None = None
         """Applied reference [p^v, psi^v] (4,); None before the first odometry."""
         self.goal: np.ndarray | None = None
@@ -83,10 +111,25 @@ class AgentRuntime:
         """True when the agent follows the wand."""
         return self.settings.offset is not None
 
-    def on_odometry(self, x: np.ndarray, stamp: float) -> str | None:
-        """Store a measured state; returns a warning for a non-finite one (kept out)."""
-        if x.shape != (12,) or not np.isfinite(x).all():
-            return f'agent {self.settings.agent_id}: odometry is not a finite 12-state'
+    def refuse_odometry(self, cause: str, now: float) -> None:
+        """Count a refused odometry message; it holds v for ``odom_timeout``."""
+        self.odom_refusals[cause] = self.odom_refusals.get(cause, 0) + 1
+        self.odom_refused_at = max(self.odom_refused_at, now)
+
+    def on_odometry(self, x: np.ndarray, stamp: float, now: float
+                    ) -> tuple[str, str] | None:
+        """Store a measured state received at ``now`` [s]; returns (cause, warning) when
+        it is refused: not a finite 12-state, or stamped beyond the clock tolerance ahead
+        of ``now`` (it is then never stored as the newest). An older state than the stored
+        one is dropped without a word."""
+        aid = self.settings.agent_id
+        if x.shape != (12,) or not np.isfinite(x).all() or not np.isfinite(stamp):
+            self.refuse_odometry('not finite', now)
+            return 'not finite', f'agent {aid}: odometry is not a finite 12-state'
+        if stamp_in_future(stamp, now, self.settings.clock_tolerance):
+            self.refuse_odometry('future stamp', now)
+            return 'future stamp', (f'agent {aid}: odometry stamped {stamp:.3f} s, '
+                                    f'{stamp - now:.3f} s ahead of this clock')
         if stamp < self.odom_stamp:
             return None
         self.x, self.odom_stamp = x, stamp
@@ -136,11 +179,26 @@ class AgentRuntime:
                     f'by {-oc.min():.3f} m; the agent stops at the nearest admissible point')
         return None
 
-    def on_neighbours(self, ids: np.ndarray, stamps: np.ndarray,
-                      points: np.ndarray) -> list[str]:
-        """Store neighbour packets; returns messages for refused rows."""
+    def on_neighbours(self, ids: np.ndarray, stamps: np.ndarray, points: np.ndarray,
+                      now: float) -> list[tuple[str, str]]:
+        """Store neighbour packets received at ``now`` [s]; returns (cause, message) for
+        refused rows (:meth:`NeighbourTable.receive`)."""
         position = self.x[POS] if self.x is not None else np.full(3, np.nan)
-        return self.neighbours.receive(ids, stamps, points, position)
+        return self.neighbours.receive(ids, stamps, points, position, now)
+
+    def hold_reason_at(self, now: float) -> int:
+        """Why v must be held at ``now`` for this agent's own inputs (HOLD_NONE if not):
+        odometry older than ``odom_timeout`` or ahead of the clock, or a refusal within
+        its stream's timeout. Stale neighbour data is judged in :func:`step_agents`."""
+        timeout = self.settings.odom_timeout
+        age = now - self.odom_stamp
+        if age > timeout or age < -self.settings.clock_tolerance:
+            return HOLD_ODOMETRY
+        if now - self.odom_refused_at <= timeout:
+            return HOLD_ODOMETRY_REFUSED
+        if now - self.neighbours.refused_at <= self.settings.radio.timeout:
+            return HOLD_NEIGHBOURS_REFUSED
+        return HOLD_NONE
 
 
 _PADDED: dict[tuple[int, ...], tuple[tuple[NeighbourTable, ...], tuple[int, ...],
@@ -187,7 +245,7 @@ def _neighbour_views(active: Sequence[AgentRuntime], now: float
     p_v = np.array([a.v[:3] for a in active])   # np.array: a third of np.stack's cost
     return neighbour_view(now, stamp, points, heard, last, p_v, first.radius,
                           first.params.timeout, first.params.policy, erg.s_a,
-                          erg.reference_speed_max)
+                          erg.reference_speed_max, cylinder=first.cylinder)
 
 
 def step_agents(runtimes: Sequence[AgentRuntime], now: float,
@@ -218,8 +276,9 @@ def step_agents(runtimes: Sequence[AgentRuntime], now: float,
         hold |= held
         reasons[held] = HOLD_NEIGHBOURS
     for i, a in enumerate(active):
-        if now - a.odom_stamp > a.settings.odom_timeout:
-            hold[i], reasons[i] = True, HOLD_ODOMETRY
+        own = a.hold_reason_at(now)
+        if own:
+            hold[i], reasons[i] = True, own
     out = governor_step(x, v, goal, world, gov, neighbours, hold, steps, goal_admissible=True)
     results: list[np.ndarray | None] = []
     j = 0

@@ -109,17 +109,38 @@ def read_choice(d: Any, key: str, choices: tuple[str, ...], path: str = '', *,
     return value
 
 
+MAX_CONFIG_BYTES = 1 << 20
+"""Largest configuration or scenario file read [bytes] (the shipped ones are < 10 kB)."""
+
+
 def load_yaml(path: str | Path) -> dict:
-    """Parse a YAML file into a mapping, turning parser errors into :class:`ConfigError`."""
+    """Parse a YAML file into a mapping. Refused with a one-line :class:`ConfigError`: a
+    file that cannot be read, is over :data:`MAX_CONFIG_BYTES`, is not UTF-8 text, or is
+    not valid YAML (the message gives the line and column)."""
     path = Path(path)
     try:
-        text = path.read_text()
+        size = path.stat().st_size
+        if size > MAX_CONFIG_BYTES:
+            raise ConfigError(f'{path}: {size} bytes is too large for a configuration file '
+                              f'(at most {MAX_CONFIG_BYTES})')
+        raw = path.read_bytes()
     except OSError as exc:
         raise ConfigError(f'{path}: cannot read file ({exc.strerror})') from None
     try:
+        if b'\0' in raw:
+            raise UnicodeDecodeError('utf-8', raw, raw.index(b'\0'), raw.index(b'\0') + 1,
+                                     'NUL byte')
+        text = raw.decode('utf-8')
+    except UnicodeDecodeError as exc:
+        raise ConfigError(f'{path}: not a text file (byte {exc.start} is not UTF-8 text); '
+                          'expected YAML') from None
+    try:
         data = yaml.safe_load(text)
     except yaml.YAMLError as exc:
-        raise ConfigError(f'{path}: not valid YAML: {exc}') from None
+        mark = getattr(exc, 'problem_mark', None)
+        where = f' at line {mark.line + 1}, column {mark.column + 1}' if mark else ''
+        problem = getattr(exc, 'problem', None) or str(exc).splitlines()[0]
+        raise ConfigError(f'{path}: not valid YAML{where}: {problem}') from None
     if not isinstance(data, dict):
         raise ConfigError(f'{path}: expected a YAML mapping at top level')
     return data
@@ -290,6 +311,10 @@ def parse_tuning(data: Any, path: str, default: ConstraintTuning) -> ConstraintT
     )
 
 
+ERG_DT_MIN, ERG_DT_MAX = 2e-4, 0.01
+"""Governor periods [s] accepted: 100 Hz to 5 kHz (the nodes' ``rate`` range)."""
+
+
 def parse_erg(data: Any, path: str = 'erg', *, dsm: str | None = None,
               yaw_erg: bool | None = None) -> ErgParams:
     """Validate the ``erg`` mapping. ``dsm`` and ``yaw_erg`` override the file when given.
@@ -326,7 +351,7 @@ def parse_erg(data: Any, path: str = 'erg', *, dsm: str | None = None,
         agents=parse_tuning(data.get('agents') if isinstance(data, dict) else None,
                              f'{path}.agents', base.agents),
         s_a=read_float(data, 's_a', path, gt=0.0, default=base.s_a),
-        dt=read_float(data, 'dt', path, gt=0.0, le=0.01, default=base.dt),
+        dt=read_float(data, 'dt', path, ge=ERG_DT_MIN, le=ERG_DT_MAX, default=base.dt),
         reference_speed_max=read_float(data, 'reference_speed_max', path, gt=0.0,
                                        default=base.reference_speed_max),
         constant_delta=(None if not isinstance(data, dict) or data.get('constant_delta') is None

@@ -51,6 +51,15 @@ def norm(x: np.ndarray) -> np.ndarray:
     return np.sqrt(np.einsum('...k,...k->...', x, x))
 
 
+def agent_distance(gap: np.ndarray, *, cylinder: bool) -> np.ndarray:
+    """The agents' own metric over the last axis: ||gap||_(xy) for vertical cylinders,
+    ||gap|| for spheres (the distance of (35) and (37)). The radio ranges in it too: a
+    cylinder agent must hear every agent whose column it could meet, whatever the heights."""
+    if cylinder:
+        gap = gap[..., :2]
+    return norm(gap)
+
+
 def smoothed_direction(x: np.ndarray, eta: float) -> np.ndarray:
     """l(x, eta) = x / max(||x||, eta), eq. (27), over the last axis."""
     return x / np.maximum(norm(x), eta)[..., None]

@@ -13,11 +13,18 @@ Shared point: p^v_k in the distributed policy, p_k in the decentralized one (Rem
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass
 
 import numpy as np
 
-from derg_ros.navigation import NeighbourSet, norm, take_slots
+from derg_ros.navigation import NeighbourSet, agent_distance, norm, take_slots
+from derg_ros.plausibility import (
+    CLOCK_TOLERANCE,
+    MAX_ROWS_PER_AGENT,
+    motion_is_plausible,
+    stamp_in_future,
+)
 
 POLICIES = ('distributed', 'decentralized')
 
@@ -58,14 +65,17 @@ def worst_case_reference(p_k: np.ndarray, p_v_i: np.ndarray, s_a: float) -> np.n
 class RadioState:
     """What every receiver last heard from every sender, for M worlds of N agents."""
 
-    def __init__(self, params: RadioParams, shared0: np.ndarray, dt: float, radius: float):
-        """``shared0`` (M, N, 3) is the initial shared point (known to all at t = 0)."""
+    def __init__(self, params: RadioParams, shared0: np.ndarray, dt: float, radius: float,
+                 *, cylinder: bool = False):
+        """``shared0`` (M, N, 3) is the initial shared point (known to all at t = 0);
+        ``cylinder``: agents are vertical cylinders, ranged in xy (:func:`agent_distance`)."""
         if params.policy not in POLICIES:
             raise ValueError(f'policy must be one of {POLICIES}, got {params.policy!r}')
         if not 0.0 <= params.loss < 1.0:
             raise ValueError(f'loss must be in [0, 1), got {params.loss}')
         self.params = params
         self.radius = radius
+        self.cylinder = cylinder
         self.dt = dt
         self.tick_steps = max(1, int(round(1.0 / (params.rate * dt))))
         self.delay_steps = int(round(params.delay / dt))
@@ -75,7 +85,8 @@ class RadioState:
         self.stamp = np.zeros((m, n, n))
         self.heard = ~np.eye(n, dtype=bool)[None].repeat(m, axis=0)
         self.spread = 0.0
-        self.last_distance = norm(shared0[:, None, :, :] - shared0[:, :, None, :])
+        self.last_distance = agent_distance(shared0[:, None, :, :] - shared0[:, :, None, :],
+                                            cylinder=cylinder)
         self.rng = np.random.default_rng(params.seed)
         self.step_index = 0
 
@@ -101,14 +112,15 @@ class RadioState:
             return
         sent = self.history[min(self.delay_steps, k)]  # (M, N_tx, 3), sent at t - delay
         gap = positions[:, :, None, :] - positions[:, None, :, :]
-        in_range = norm(gap) <= self.radius
+        in_range = agent_distance(gap, cylinder=self.cylinder) <= self.radius
         n = shared.shape[1]
         delivered = in_range & ~np.eye(n, dtype=bool)
         if self.params.loss > 0.0:
             delivered &= self.rng.random(delivered.shape) >= self.params.loss
         self.received = np.where(delivered[..., None], sent[:, None, :, :], self.received)
         self.stamp = np.where(delivered, t - min(self.delay_steps, k) * self.dt, self.stamp)
-        bound = norm(sent[:, None, :, :] - positions[:, :, None, :]) + spread
+        bound = agent_distance(sent[:, None, :, :] - positions[:, :, None, :],
+                               cylinder=self.cylinder) + spread
         self.last_distance = np.where(delivered, bound, self.last_distance)
 
     def neighbours(self, t: float, p_v: np.ndarray, s_a: float,
@@ -132,29 +144,32 @@ class RadioState:
         """
         return neighbour_view(t, self.stamp, self.received, self.heard, self.last_distance,
                               p_v, self.radius, self.params.timeout, self.params.policy, s_a,
-                              speed_bound)
+                              speed_bound, cylinder=self.cylinder)
 
 
 def neighbour_view(t: float, stamp: np.ndarray, received: np.ndarray, heard: np.ndarray,
                    last_distance: np.ndarray, p_v: np.ndarray, radius: float, timeout: float,
-                   policy: str, s_a: float, speed_bound: float
+                   policy: str, s_a: float, speed_bound: float, *, cylinder: bool = False
                    ) -> tuple[NeighbourSet, np.ndarray]:
     """The receiver's rules of :meth:`RadioState.neighbours`, on arrays (..., K).
 
     ``stamp`` send times [s], ``received`` last shared points (..., K, 3), ``heard`` slots that
     ever delivered, ``last_distance`` the distance bound at the last delivery [m], ``p_v``
-    (..., 3) the receiver's reference. Returns (NeighbourSet, hold (...)).
+    (..., 3) the receiver's reference; distances in the agents' metric
+    (:func:`agent_distance`). An age is never taken below 0: a stamp up to the clock
+    tolerance ahead counts as sent now (:class:`NeighbourTable` refuses later ones).
+    Returns (NeighbourSet, hold (...)).
     """
-    age = t - stamp
+    age = np.maximum(t - stamp, 0.0)
     points = received
     if policy == 'decentralized':
         points = worst_case_reference(points, p_v, s_a)
-    dist = norm(points - p_v[..., None, :])
+    dist = agent_distance(points - p_v[..., None, :], cylinder=cylinder)
     fresh = age <= timeout
     used = heard & fresh & (dist <= radius + speed_bound * age)
     inside = last_distance + 2.0 * speed_bound * timeout < radius
     hold = (heard & ~fresh & inside).any(axis=-1)
-    return NeighbourSet(points, used, speed_bound * np.maximum(age, 0.0)), hold
+    return NeighbourSet(points, used, speed_bound * age), hold
 
 
 def in_range_only(neighbours: NeighbourSet) -> NeighbourSet:
@@ -183,50 +198,115 @@ def in_range_only(neighbours: NeighbourSet) -> NeighbourSet:
 class NeighbourTable:
     """One receiver's record of its neighbours (the ``derg_agent`` side of the radio).
 
-    Slots are created as agent ids are first heard. :meth:`receive` stores a packet;
-    :func:`derg_ros.agent.step_agents` stacks the tables of the agents it steps and applies
-    :func:`neighbour_view` to all of them at once.
+    Slots are created as agent ids of the scenario are first heard. :meth:`receive` checks
+    and stores a packet; :func:`derg_ros.agent.step_agents` stacks the tables of the agents
+    it steps and applies :func:`neighbour_view` to all of them at once.
+
+    Refused (each counted in :attr:`refusals` by cause, and :attr:`refused_at` set, which
+    holds the receiver for one ``timeout``): a message of more than
+    :data:`~derg_ros.plausibility.MAX_ROWS_PER_AGENT` rows per agent of the scenario; rows
+    that list the receiver itself or an id outside the scenario, are not finite, are
+    stamped beyond the clock tolerance in the future, or move the sender's point faster than
+    ``speed_bound`` allows since its last fresh packet. A refused row is never stored, so
+    a stamp can never lock the slot against later packets. An older packet than the stored
+    one (reordered by jitter) is dropped without a refusal.
     """
 
-    def __init__(self, own_id: int, params: RadioParams, radius: float, spread: float):
-        """``spread`` bounds ||p_k - shared_k||: S_a when p^v is shared, 0 when p is."""
+    def __init__(self, own_id: int, params: RadioParams, radius: float, spread: float, *,
+                 ids: Sequence[int] | None = None, speed_bound: float = np.inf,
+                 cylinder: bool = False, clock_tolerance: float = CLOCK_TOLERANCE):
+        """``spread`` bounds ||p_k - shared_k||: S_a when p^v is shared, 0 when p is.
+        ``ids`` are the scenario's agents (None: any id), ``speed_bound`` [m/s] the fastest
+        a shared point can move (the reference speed bound for p^v, the vehicle's for p)."""
         self.own_id = own_id
         self.params = params
         self.radius = radius
         self.spread = spread
+        self.ids = None if ids is None else frozenset(int(i) for i in ids)
+        self.max_rows = (MAX_ROWS_PER_AGENT * max(1, len(self.ids)) if self.ids is not None
+                         else None)
+        self.speed_bound = speed_bound
+        self.cylinder = cylinder
+        self.clock_tolerance = clock_tolerance
         self.slots: dict[int, int] = {}
         self.stamp = np.zeros(0)
         self.points = np.zeros((0, 3))
         self.last_distance = np.zeros(0)
         self.version = 0
         """Counts the calls to :meth:`receive` that stored something (for caches)."""
+        self.refusals: dict[str, int] = {}
+        """Refused rows (or messages) per cause."""
+        self.refused_at = -np.inf
+        """Receive time [s] of the last refusal."""
+
+    def refuse(self, cause: str, now: float, count: int = 1) -> None:
+        """Count ``count`` refused rows of ``cause`` received at ``now`` [s] (also for a
+        message its caller could not decode); the receiver holds for one timeout."""
+        self.refusals[cause] = self.refusals.get(cause, 0) + count
+        self.refused_at = max(self.refused_at, now)
+
+    def _refuse(self, cause: str, message: str, now: float,
+                problems: list[tuple[str, str]], count: int = 1) -> None:
+        self.refuse(cause, now, count)
+        problems.append((cause, message))
 
     def receive(self, ids: np.ndarray, stamps: np.ndarray, points: np.ndarray,
-                position: np.ndarray) -> list[str]:
-        """Store packets (ids (K,), send times (K,), points (K, 3)); ``position`` is the
-        receiver's own position [m]. Returns a message for each row refused (non-finite,
-        own id), which the caller logs; older packets than the stored one are ignored."""
-        problems = []
+                position: np.ndarray, now: float) -> list[tuple[str, str]]:
+        """Check and store packets (ids (K,), send times (K,) [s], points (K, 3) [m;
+        world]); ``position`` is the receiver's own position [m], ``now`` its clock [s].
+        Returns (cause, message) for each refusal, which the caller logs (rate-limited per
+        cause)."""
+        problems: list[tuple[str, str]] = []
+        if self.max_rows is not None and len(ids) > self.max_rows:
+            self._refuse('too many rows', f'neighbour data of {len(ids)} rows refused (at '
+                         f'most {self.max_rows} for {len(self.ids)} agents)', now, problems,
+                         len(ids))
+            return problems
         finite = np.isfinite(points).all(axis=-1) & np.isfinite(stamps)
-        distance = norm(points - position) + self.spread     # one call for every row
-        for k, stamp, point, ok, dist in zip(ids.tolist(), stamps.tolist(), points, finite,
-                                             distance.tolist()):
+        distance = agent_distance(points - position, cylinder=self.cylinder) + self.spread
+        future = stamp_in_future(stamps, now, self.clock_tolerance)
+        stored = False
+        for k, stamp, point, ok, late, dist in zip(ids.tolist(), stamps.tolist(), points,
+                                                   finite, future, distance.tolist()):
             k = int(k)
             if k == self.own_id:
-                problems.append(f'neighbour data lists this agent (id {k}) itself')
+                self._refuse('own id', f'neighbour data lists this agent (id {k}) itself',
+                             now, problems)
+                continue
+            if self.ids is not None and k not in self.ids:
+                self._refuse('unknown id', f'neighbour id {k} is not an agent of the '
+                             f'scenario {sorted(self.ids)}', now, problems)
                 continue
             if not ok:
-                problems.append(f'neighbour {k}: non-finite point {point.tolist()} or stamp')
+                self._refuse('not finite', f'neighbour {k}: non-finite point '
+                             f'{point.tolist()} or stamp {stamp}', now, problems)
                 continue
-            if k not in self.slots:
-                self.slots[k] = len(self.slots)
+            if late:
+                self._refuse('future stamp', f'neighbour {k}: stamp {stamp:.3f} s is '
+                             f'{stamp - now:.3f} s ahead of this clock', now, problems)
+                continue
+            j = self.slots.get(k)
+            if j is not None:
+                if stamp < self.stamp[j]:
+                    continue                    # reordered: the newer packet is kept
+                fresh = now - self.stamp[j] <= self.params.timeout
+                if fresh and not motion_is_plausible(self.points[j], self.stamp[j], point,
+                                                     stamp, self.speed_bound):
+                    self._refuse('implausible jump', f'neighbour {k}: point '
+                                 f'{np.round(point, 3).tolist()} is '
+                                 f'{norm(point - self.points[j]):.3f} m from its last one, '
+                                 f'{stamp - self.stamp[j]:.3f} s before (bound '
+                                 f'{self.speed_bound:g} m/s)', now, problems)
+                    continue
+            else:
+                j = self.slots[k] = len(self.slots)
                 self.stamp = np.append(self.stamp, -np.inf)
                 self.points = np.vstack([self.points, point])
                 self.last_distance = np.append(self.last_distance, np.inf)
-            j = self.slots[k]
-            if stamp >= self.stamp[j]:
-                self.stamp[j] = stamp
-                self.points[j] = point
-                self.last_distance[j] = dist
-                self.version += 1
+            self.stamp[j] = stamp
+            self.points[j] = point
+            self.last_distance[j] = dist
+            stored = True
+        if stored:
+            self.version += 1
         return problems

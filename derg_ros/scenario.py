@@ -130,6 +130,10 @@ def _parse_goal(data: Any, path: str, yaw_erg: bool) -> Goal:
                 read_bool(data, 'admissible', path, default=True))
 
 
+RADIO_RATE_MIN, RADIO_RATE_MAX = 1.0, 1000.0
+"""Packet rates [Hz] a scenario may ask of the radio (the Crazyflie's is 100 Hz)."""
+
+
 def parse_radio(data: Any, path: str = 'radio', *, policy: str | None = None) -> RadioParams:
     """Validate the ``radio`` mapping; ``policy`` overrides the file."""
     data = data or {}
@@ -141,14 +145,23 @@ def parse_radio(data: Any, path: str = 'radio', *, policy: str | None = None) ->
     elif policy not in POLICIES:
         raise ConfigError(f'--policy: expected one of {list(POLICIES)}, got {policy!r}')
     radius = data.get('radius')
+    # the bounds are those radio_bridge's parameters accept, so that a file that loads
+    # also starts the node
+    rate = read_float(data, 'rate', path, ge=RADIO_RATE_MIN, le=RADIO_RATE_MAX,
+                      default=base.rate)
+    timeout = read_float(data, 'timeout', path, gt=0.0, le=10.0, default=base.timeout)
+    if timeout <= 1.0 / rate:
+        raise ConfigError(f'{path}.timeout: must be > one packet period 1/rate = '
+                          f'{1.0 / rate:g} s (else every agent holds between packets), '
+                          f'got {timeout}')
     return RadioParams(
         policy=policy,
-        rate=read_float(data, 'rate', path, gt=0.0, default=base.rate),
-        delay=read_float(data, 'delay', path, ge=0.0, default=base.delay),
+        rate=rate,
+        delay=read_float(data, 'delay', path, ge=0.0, le=10.0, default=base.delay),
         loss=read_float(data, 'loss', path, ge=0.0, lt=1.0, default=base.loss),
         radius=None if radius is None else read_float(data, 'radius', path, gt=0.0),
-        timeout=read_float(data, 'timeout', path, gt=0.0, default=base.timeout),
-        seed=int(read_float(data, 'seed', path, ge=0.0, default=0.0)),
+        timeout=timeout,
+        seed=int(read_float(data, 'seed', path, ge=0.0, le=2.0**31 - 1, default=0.0)),
     )
 
 

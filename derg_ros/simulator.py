@@ -224,8 +224,9 @@ def simulate_batch(x0: np.ndarray, v0: np.ndarray,
     def shared_points() -> np.ndarray:
         return x[..., POS] if radio.policy == 'decentralized' else v[..., :3]
 
-    state = RadioState(radio, shared_points(), dt, radius) if n > 1 else None
     cylinder = gov.agents_are_cylinders
+    state = (RadioState(radio, shared_points(), dt, radius, cylinder=cylinder) if n > 1
+             else None)
     stats = BatchStats(
         min_pair_distance=np.full(m, np.inf), min_obstacle_clearance=np.full(m, np.inf),
         min_wall_clearance=np.full(m, np.inf), unstable=np.zeros((m, n), bool),

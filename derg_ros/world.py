@@ -72,7 +72,10 @@ def obstacle_clearance(p: np.ndarray, world: World, radius: float) -> np.ndarray
 
 
 def parse_world(data: Any, path: str = 'world') -> World:
-    """Validate a ``world`` mapping with optional ``walls`` and ``obstacles`` lists."""
+    """Validate a ``world`` mapping with optional ``walls`` and ``obstacles`` lists, and an
+    optional ``floor`` and ``ceiling`` [m]: the heights of the walls with normals
+    (0, 0, -1) and (0, 0, 1), appended after ``walls`` (the floor first). A goal below the
+    floor is then clamped, with a warning, like one beyond any wall."""
     if data is None:
         return World.empty()
     if not isinstance(data, dict):
@@ -92,6 +95,16 @@ def parse_world(data: Any, path: str = 'world') -> World:
             raise ConfigError(f'{wp}.normal: must be non-zero')
         normals.append(normal / norm)
         offsets.append(read_float(wall, 'offset', wp))
+    floor = read_float(data, 'floor', path) if 'floor' in data else None
+    ceiling = read_float(data, 'ceiling', path) if 'ceiling' in data else None
+    if floor is not None and ceiling is not None and not ceiling > floor:
+        raise ConfigError(f'{path}.ceiling: must be above the floor ({floor}), got {ceiling}')
+    if floor is not None:                     # -z <= -floor
+        normals.append(np.array([0.0, 0.0, -1.0]))
+        offsets.append(-floor)
+    if ceiling is not None:                   # z <= ceiling
+        normals.append(np.array([0.0, 0.0, 1.0]))
+        offsets.append(ceiling)
     centers, radii, cyl = [], [], []
     for i, obs in enumerate(obstacles):
         op = f'{path}.obstacles[{i}]'

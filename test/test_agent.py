@@ -16,7 +16,7 @@ def _runtimes(scenario, gov):
     out = []
     for a in scenario.agents:
         rt = AgentRuntime(AgentSettings(a.id, scenario.world, scenario.radio), gov)
-        rt.on_odometry(hover_state(a.start), 1.0)
+        rt.on_odometry(hover_state(a.start), 1.0, 1.0)
         rt.set_goal(np.array([*a.goals[0].position, 0.0]))
         out.append(rt)
     return out
@@ -31,7 +31,7 @@ def test_batched_step_equals_single_steps():
         for i, rt in enumerate(group):     # every agent hears every other at t = 1 s
             others = [k for k in range(len(starts)) if k != i]
             rt.on_neighbours(np.array([scenario.agents[k].id for k in others]),
-                             np.full(len(others), 1.0), starts[others])
+                             np.full(len(others), 1.0), starts[others], 1.0)
     for t in (1.002, 1.004, 1.006):
         step_agents(batch, t)
         for rt in single:
@@ -46,11 +46,11 @@ def test_agents_without_odometry_are_skipped_and_silent_neighbours_hold():
     gov = Governor(scenario.vehicle, scenario.gains, scenario.erg, agent_constraints=True)
     a, b = (AgentRuntime(AgentSettings(s.id, scenario.world, scenario.radio), gov)
             for s in scenario.agents[:2])
-    a.on_odometry(hover_state(np.array([0.0, 0.0, 1.0])), 1.0)
-    a.on_neighbours(np.array([2]), np.array([1.0]), np.array([[1.0, 0.0, 1.0]]))
+    a.on_odometry(hover_state(np.array([0.0, 0.0, 1.0])), 1.0, 1.0)
+    a.on_neighbours(np.array([2]), np.array([1.0]), np.array([[1.0, 0.0, 1.0]]), 1.0)
     out = step_agents([a, b], 1.002)
     assert out[1] is None and out[0] is not None
-    a.on_odometry(hover_state(np.array([0.0, 0.0, 1.0])), 1.3)
+    a.on_odometry(hover_state(np.array([0.0, 0.0, 1.0])), 1.3, 1.3)
     step_agents([a, b], 1.3)                 # neighbour 2 silent for 0.3 s, 1 m away
     assert a.hold_reason == HOLD_NEIGHBOURS
 
@@ -63,14 +63,15 @@ def test_a_new_packet_reaches_the_next_step():
     scenario = load_scenario(SCENARIOS / 'fig12.yaml')
     gov = Governor(scenario.vehicle, scenario.gains, scenario.erg, agent_constraints=True)
     a = AgentRuntime(AgentSettings(1, scenario.world, scenario.radio), gov)
-    a.on_odometry(hover_state(np.array([0.0, 0.0, 1.0])), 1.0)
-    a.on_neighbours(np.array([2]), np.array([1.0]), np.array([[3.0, 0.0, 1.0]]))
+    a.on_odometry(hover_state(np.array([0.0, 0.0, 1.0])), 1.0, 1.0)
+    a.on_neighbours(np.array([2]), np.array([1.0]), np.array([[3.0, 0.0, 1.0]]), 1.0)
     first, _ = _neighbour_views([a], 1.002)
     again, _ = _neighbour_views([a], 1.004)
     assert again.points is first.points                      # reused, no packet between
-    a.on_neighbours(np.array([2]), np.array([1.004]), np.array([[2.9, 0.0, 1.0]]))
+    a.on_neighbours(np.array([2]), np.array([1.004]), np.array([[2.99, 0.0, 1.0]]), 1.004)
     moved, _ = _neighbour_views([a], 1.006)
-    np.testing.assert_array_equal(moved.points[0, 0], [2.9, 0.0, 1.0])
-    a.on_neighbours(np.array([2]), np.array([1.0]), np.array([[9.0, 0.0, 1.0]]))  # older
+    np.testing.assert_array_equal(moved.points[0, 0], [2.99, 0.0, 1.0])
+    a.on_neighbours(np.array([2]), np.array([1.0]), np.array([[9.0, 0.0, 1.0]]),
+                    1.006)                                             # older: dropped
     np.testing.assert_array_equal(_neighbour_views([a], 1.008)[0].points[0, 0],
-                                  [2.9, 0.0, 1.0])
+                                  [2.99, 0.0, 1.0])

@@ -56,7 +56,7 @@ def make_agent(scenario='fig12', agent_id=1, **params):
 
 
 def feed_odometry(node, x, stamp):
-    assert node.runtime.on_odometry(x, stamp) is None
+    assert node.runtime.on_odometry(x, stamp, stamp) is None
 
 
 def test_agent_waits_for_odometry_then_follows_goals(ros):
@@ -74,6 +74,7 @@ def test_agent_waits_for_odometry_then_follows_goals(ros):
         assert len(node.pv_pub.sent) >= 1
         np.testing.assert_allclose(node.runtime.v[:3], start, atol=0.01)  # wall repulsion only
         node.on_goal(pose_from_reference(np.array([-4.3, -0.25, 1.0, 0.0]), now))
+        node.apply_inputs(now)
         for k in range(50):
             t = now + 0.002 * (k + 1)
             feed_odometry(node, hover_state(start), t)
@@ -81,8 +82,10 @@ def test_agent_waits_for_odometry_then_follows_goals(ros):
         assert node.runtime.v[1] < start[1] - 0.05       # moving towards the goal
         goal = node.runtime.r.copy()
         node.on_goal(pose_from_reference(np.array([np.nan, 0.0, 1.0, 0.0]), now))
+        node.apply_inputs(now)
         np.testing.assert_array_equal(node.runtime.r, goal)   # NaN refused, last goal kept
         node.on_goal(pose_from_reference(np.array([0.0, 0.0, 1.0, 0.0]), now, frame='map'))
+        node.apply_inputs(now)
         np.testing.assert_array_equal(node.runtime.r, goal)   # other frame refused
         accepted, warning = node.runtime.set_goal(np.array([9.0, 0.0, 1.0, 0.0]))
         assert accepted and 'outside wall' in warning           # inadmissible: warned
@@ -149,10 +152,12 @@ def test_agent_teleop_follows_the_wand_and_refuses_nan(ros):
     try:
         assert node.runtime.teleop
         node.on_wand(pose_from_reference(np.array([1.0, 0.0, 1.5, 0.0]), 0.0))
+        node.apply_inputs(0.0)
         np.testing.assert_allclose(node.runtime.r[:3], [2.2, 1.2, 1.5])
         assert node.runtime.r[3] == pytest.approx(-3 * math.pi / 4)   # faces the wand
         r = node.runtime.r.copy()
         node.on_wand(pose_from_reference(np.array([np.inf, 0.0, 1.5, 0.0]), 0.0))
+        node.apply_inputs(0.0)
         np.testing.assert_array_equal(node.runtime.r, r)
     finally:
         node.destroy_node()
@@ -226,7 +231,7 @@ def test_sim_world_zero_order_hold(ros):
         target = np.array([-3.0, 1.0, 1.2, 0.0])
         end = time.monotonic() + 10.0
         while time.monotonic() < end and not np.allclose(sim.v[0], target):
-            pub.publish(pose_from_reference(target, 0.0))
+            pub.publish(pose_from_reference(target, sim.get_clock().now().nanoseconds * 1e-9))
             time.sleep(0.02)
             sim.read_references()
         np.testing.assert_allclose(sim.v[0], target)

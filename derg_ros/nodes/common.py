@@ -7,6 +7,7 @@ import json
 import os
 import signal
 import sys
+import time
 from collections.abc import Callable
 from dataclasses import asdict
 from pathlib import Path
@@ -247,6 +248,49 @@ def run_node(make: Callable[[], Node], argv: list[str] | None = None) -> int:
         if node is not None:
             node.destroy_node()
     return 0
+
+
+class CauseLog:
+    """Log lines rate-limited per cause, so that a flood of one fault neither floods the log
+    nor hides another fault (rclpy's own throttle is per call site, whatever the cause).
+
+    The first line of a cause goes out at once; later ones at most once per ``period``
+    seconds, each saying how many of that cause were held back since the last one.
+    """
+
+    def __init__(self, logger: Any, period: float = 1.0,
+                 clock: Callable[[], float] = time.monotonic) -> None:
+        self.logger = logger
+        self.period = period
+        self.clock = clock
+        self._last: dict[str, float] = {}
+        self._held: dict[str, int] = {}
+        self.counts: dict[str, int] = {}
+        """Every event per cause, logged or held back."""
+
+    def _emit(self, level: str, cause: str, message: str) -> bool:
+        self.counts[cause] = self.counts.get(cause, 0) + 1
+        now = self.clock()
+        if now - self._last.get(cause, -np.inf) < self.period:
+            self._held[cause] = self._held.get(cause, 0) + 1
+            return False
+        held = self._held.pop(cause, 0)
+        self._last[cause] = now
+        if held:
+            message += f' ({held} more of this kind in the last {self.period:g} s)'
+        if level == 'warning':      # one call site per severity: rclpy keys its logging
+            self.logger.warning(message)   # context by call site and refuses a change
+        else:
+            self.logger.info(message)
+        return True
+
+    def warning(self, cause: str, message: str) -> bool:
+        """Log a warning of ``cause`` unless one was logged within ``period``."""
+        return self._emit('warning', cause, message)
+
+    def info(self, cause: str, message: str) -> bool:
+        """Log an info line of ``cause`` unless one was logged within ``period``."""
+        return self._emit('info', cause, message)
 
 
 class PolledStream:

@@ -6,12 +6,17 @@ Subscribes to ``/cf{id}/odom`` (polled each tick), ``/cf{id}/neighbours`` (radio
 and ``/cf{id}/goal`` or, in teleop mode, ``/wand/pose``. Publishes ``/cf{id}/pv`` at
 ``rate`` and ``/cf{id}/derg_diagnostics`` at ``diagnostics_rate``. Before the first
 odometry it publishes nothing and says it is waiting.
+
+The goal and wand callbacks only keep the newest message; it is decoded and applied on the
+next tick, so a flood of goals costs one decode per tick, not one per message. Warnings are
+rate-limited per cause (:class:`~derg_ros.nodes.common.CauseLog`).
 """
 
 from __future__ import annotations
 
 import math
 import sys
+import time
 from collections.abc import Sequence
 
 import numpy as np
@@ -30,7 +35,7 @@ from derg_msgs_py import (
     pv_topic,
 )
 from derg_msgs_py.codecs import (
-    HOLD_REASONS,
+    MAX_AGENT_ID,
     decode_odometry,
     diagnostics_codec,
     neighbours_from_message,
@@ -46,10 +51,11 @@ from derg_msgs_py.qos import (
     STATE_QOS,
     WAND_QOS,
 )
-from derg_ros.agent import AgentRuntime, AgentSettings, step_agents
+from derg_ros.agent import HOLD_REASONS, AgentRuntime, AgentSettings, step_agents
 from derg_ros.config import ConfigError
 from derg_ros.governor import Governor
 from derg_ros.nodes.common import (
+    CauseLog,
     PolledStream,
     declare_erg_parameters,
     declare_pacing,
@@ -61,6 +67,7 @@ from derg_ros.nodes.common import (
     run_node,
 )
 from derg_ros.pacing import FixedRateClock
+from derg_ros.plausibility import CLOCK_TOLERANCE
 from derg_ros.radio import POLICIES, RadioParams
 from derg_ros.scenario import Scenario, load_scenario
 
@@ -68,6 +75,8 @@ MODES = ('goal', 'teleop')
 AGENT_CATCH_UP = 2
 """Governor steps a late tick makes up at most (one Euler step of 2 dt): a tick up to 2 ms
 late loses no governed time; a later one holds v for the rest (counted as skipped)."""
+HOLD_LOG_PERIOD = 1.0
+"""Seconds between two hold / resumed lines at the most."""
 AGENT_CATCH_UP_MOST = 5
 """Largest ``max_catch_up`` an agent accepts (an Euler step of at most 10 ms)."""
 
@@ -79,7 +88,8 @@ def tick_agents(agents: Sequence[AgentNode], clock: FixedRateClock, now: float) 
     if due == 0:
         return
     for agent in agents:
-        agent.poll_odometry()
+        agent.apply_inputs(now)
+        agent.poll_odometry(now)
     step_agents([agent.runtime for agent in agents], now, due)
     for agent in agents:
         agent.publish_tick(now)
@@ -88,7 +98,7 @@ def tick_agents(agents: Sequence[AgentNode], clock: FixedRateClock, now: float) 
 
 def load_agent_scenario(node: Node) -> tuple[Scenario, int]:
     """Declare ``id`` and ``scenario``, load the scenario and check the id is in it."""
-    node.declare_parameter('id', -1, describe('agent id i (namespace /cf{i})', 0, 10_000,
+    node.declare_parameter('id', -1, describe('agent id i (namespace /cf{i})', 0, MAX_AGENT_ID,
                                               integer=True))
     node.declare_parameter('scenario', 'scenarios/fig13.yaml',
                            describe('scenario YAML (world, agents, radio, ERG defaults), '
@@ -129,6 +139,9 @@ class AgentNode(Node):
         self.declare_parameter('neighbour_timeout', scenario.radio.timeout,
                                describe('silent neighbour in range: hold after [s]', 0.001,
                                         10.0))
+        self.declare_parameter('clock_tolerance', CLOCK_TOLERANCE, describe(
+            'stamps further ahead of this clock are refused [s]; hosts must be synced closer',
+            0.0, 1.0))
         self.declare_parameter('rate', 1.0 / scenario.erg.dt,
                                describe('governor rate [Hz]', 1.0, 5000.0))
         self.declare_parameter('diagnostics_rate', 50.0,
@@ -156,7 +169,9 @@ class AgentNode(Node):
                             timeout=self.get_parameter('neighbour_timeout').value)
         settings = AgentSettings(agent_id, scenario.world, radio,
                                  self.get_parameter('odom_timeout').value,
-                                 offset if mode == 'teleop' else None, scenario.face_wand)
+                                 offset if mode == 'teleop' else None, scenario.face_wand,
+                                 tuple(a.id for a in scenario.agents),
+                                 self.get_parameter('clock_tolerance').value)
         self.runtime = AgentRuntime(settings, governor)
         self.odom_codec = odometry_codec(body_frame(agent_id))
         self.pv_codec = pose_codec()
@@ -178,6 +193,12 @@ class AgentNode(Node):
         self.diag_codec = diagnostics_codec()
         self.ticks = agent_id     # the agents of derg_swarm take turns at their diagnostics
         self.last_hold = 0
+        """The hold reason the log last told."""
+        self.hold_logged_at = -math.inf
+        self.log = CauseLog(self.get_logger())
+        self.pending_goal: PoseStamped | None = None
+        self.pending_wand: PoseStamped | None = None
+        self.received = {'goal': 0, 'wand': 0}
         self.waiting_logged = False
         self.get_logger().info(
             f'agent {agent_id}: {mode} mode, {policy} policy, {erg.dsm}, {rate:g} Hz; '
@@ -200,57 +221,74 @@ class AgentNode(Node):
         """ROS time [s]."""
         return now_seconds(self)
 
-    def poll_odometry(self) -> None:
-        """Take the newest odometry (fast codec; rclpy's deserializer for other layouts)."""
+    def poll_odometry(self, now: float) -> None:
+        """Take the newest odometry (fast codec; rclpy's deserializer for other layouts);
+        a refused one holds p^v for ``odom_timeout``."""
         data = self.odom.take()
         if data is None:
             return
         try:
             x, stamp = decode_odometry(data, self.odom_codec)
-        except ValueError as exc:
-            self.get_logger().warning(f'odometry refused: {exc}', throttle_duration_sec=1.0)
+        except Exception as exc:           # noqa: BLE001 - rclpy raises its own types
+            self.runtime.refuse_odometry('malformed', now)
+            self.log.warning('odometry malformed', f'odometry refused: {exc}')
             return
-        problem = self.runtime.on_odometry(x, stamp)
+        problem = self.runtime.on_odometry(x, stamp, now)
         if problem:
-            self.get_logger().warning(problem, throttle_duration_sec=1.0)
+            self.log.warning(f'odometry {problem[0]}', problem[1])
 
     def on_goal(self, msg: PoseStamped) -> None:
-        """A new desired reference r_i; refused with a warning when malformed."""
-        try:
-            r, _ = reference_from_pose(msg)
-        except ValueError as exc:
-            self.get_logger().warning(f'goal refused ({exc}); kept the last valid goal')
-            return
-        if self.runtime.r is not None and np.array_equal(r, self.runtime.r):
-            return                      # the same goal, heard on both goal subscriptions
-        accepted, message = self.runtime.set_goal(r)
-        if message:
-            self.get_logger().warning(message)
-        if accepted:
-            self.get_logger().info(f'goal {np.round(r, 3).tolist()}')
+        """Keep the newest goal; :meth:`apply_inputs` decodes it on the next tick."""
+        self.pending_goal = msg
+        self.received['goal'] += 1
 
     def on_wand(self, msg: PoseStamped) -> None:
-        """Teleop: the formation slot follows the wand."""
-        try:
-            wand, _ = reference_from_pose(msg)
-        except ValueError as exc:
-            self.get_logger().warning(f'wand pose refused ({exc}); kept the last valid one',
-                                      throttle_duration_sec=1.0)
-            return
-        _, message = self.runtime.set_wand(wand[:3])
-        if message:
-            self.get_logger().warning(message, throttle_duration_sec=1.0)
+        """Keep the newest wand pose; :meth:`apply_inputs` applies it on the next tick."""
+        self.pending_wand = msg
+        self.received['wand'] += 1
+
+    def apply_inputs(self, now: float) -> None:
+        """Decode and apply the newest goal or wand pose (at most one of each per tick).
+        A malformed goal is refused with a warning and the last valid one kept."""
+        msg, self.pending_goal = self.pending_goal, None
+        if msg is not None:
+            try:
+                r, _ = reference_from_pose(msg)
+            except Exception as exc:       # noqa: BLE001 - a bad message never stops a node
+                self.log.warning('goal refused', f'goal refused ({exc}); kept the last '
+                                 'valid goal')
+            else:
+                if self.runtime.r is None or not np.array_equal(r, self.runtime.r):
+                    accepted, message = self.runtime.set_goal(r)
+                    if message:
+                        self.log.warning('goal inadmissible' if accepted else 'goal refused',
+                                         message)
+                    if accepted:
+                        self.log.info('goal', f'goal {np.round(r, 3).tolist()}')
+        msg, self.pending_wand = self.pending_wand, None
+        if msg is not None:
+            try:
+                wand, _ = reference_from_pose(msg)
+            except Exception as exc:       # noqa: BLE001
+                self.log.warning('wand refused', f'wand pose refused ({exc}); kept the last '
+                                 'valid one')
+                return
+            _, message = self.runtime.set_wand(wand[:3])
+            if message:
+                self.log.warning('wand refused', message)
 
     def on_neighbours(self, msg: Float64MultiArray | bytes) -> None:
-        """Neighbour packets from the radio (serialized: the subscription is raw)."""
+        """Neighbour packets from the radio (serialized: the subscription is raw); a
+        refused message or row holds p^v for the neighbour timeout."""
+        now = self.now_s()
         try:
             ids, stamps, points = neighbours_from_message(msg)
-        except ValueError as exc:
-            self.get_logger().warning(f'neighbour data refused: {exc}',
-                                      throttle_duration_sec=1.0)
+        except Exception as exc:           # noqa: BLE001
+            self.runtime.neighbours.refuse('malformed', now)
+            self.log.warning('neighbours malformed', f'neighbour data refused: {exc}')
             return
-        for problem in self.runtime.on_neighbours(ids, stamps, points):
-            self.get_logger().warning(problem, throttle_duration_sec=1.0)
+        for cause, problem in self.runtime.on_neighbours(ids, stamps, points, now):
+            self.log.warning(f'neighbours {cause}', f'neighbour data refused: {problem}')
 
     # --- the 500 Hz tick: read, govern, publish ---------------------------------------
     def tick(self) -> None:
@@ -267,13 +305,17 @@ class AgentNode(Node):
             return
         self.pv_pub.publish(self.pv_codec.encode(reference_values(rt.v), now))
         if rt.hold_reason != self.last_hold:
-            if rt.hold_reason:
-                self.get_logger().warning(
-                    f'holding p^v (Delta = 0): {HOLD_REASONS[rt.hold_reason]} '
-                    f'(odometry age {now - rt.odom_stamp:.3f} s)')
-            else:
-                self.get_logger().info('resumed')
-            self.last_hold = rt.hold_reason
+            # a hold that flaps is logged at most once a second, but the last line logged
+            # always tells the state it settled in
+            wall = time.monotonic()
+            if wall - self.hold_logged_at >= HOLD_LOG_PERIOD:
+                if rt.hold_reason:
+                    self.get_logger().warning(
+                        f'holding p^v (Delta = 0): {HOLD_REASONS[rt.hold_reason]} '
+                        f'(odometry age {now - rt.odom_stamp:.3f} s)')
+                else:
+                    self.get_logger().info('resumed')
+                self.last_hold, self.hold_logged_at = rt.hold_reason, wall
         self.ticks += 1
         if self.ticks % self.diag_every == 0 and rt.last_output is not None:
             self.diag_pub.publish(self.diag_codec.encode(self.diagnostics_values(now)))

@@ -34,6 +34,22 @@ from derg_ros.scenario import Scenario
 from derg_ros.simulator import SimResult, pair_distances, tumbled_along
 from derg_ros.teleop import formation_references
 
+LOG_STAMP_TOLERANCE = 1.0
+"""A header stamp more than this [s] from the recorder's receive time is not believed: such
+odometry or p^v is skipped (counted), a goal or wand pose is placed at its receive time
+(``ros2 topic pub`` stamps 0)."""
+LONG_HOLD = 1.0
+"""Holds longer than this [s] are listed in the summary (``holds_over_1s``)."""
+
+
+class SkipCounter(dict):
+    """Messages of the log that were skipped, per '<stream>: <cause>'."""
+
+    def skip(self, stream: str, cause: str) -> None:
+        """Count one skipped message."""
+        key = f'{stream}: {cause}'
+        self[key] = self.get(key, 0) + 1
+
 
 def _hold(times: np.ndarray, stamps: np.ndarray, values: np.ndarray,
           default: np.ndarray) -> np.ndarray:
@@ -48,91 +64,172 @@ def _hold(times: np.ndarray, stamps: np.ndarray, values: np.ndarray,
     return out
 
 
-def result_from_log(path: str, scenario: Scenario) -> tuple[SimResult, dict]:
-    """SimResult of a recorded graph run, and counts of what the log held."""
+def _array_rows(payloads: list, width: int, stream: str, skipped: SkipCounter
+                ) -> tuple[list[int], np.ndarray]:
+    """The Float64MultiArray payloads of a stream that hold exactly ``width`` values, as
+    rows (kept indices, (K, width)); the others are skipped and counted."""
+    kept, rows = [], []
+    for k, (schema, data) in enumerate(payloads):
+        try:
+            row = np.asarray(deserialize_message(data, message_class(schema)).data, float)
+        except Exception:                                   # noqa: BLE001
+            skipped.skip(stream, 'not decodable')
+            continue
+        if row.size != width:
+            skipped.skip(stream, f'{row.size} values, expected {width}')
+            continue
+        kept.append(k)
+        rows.append(row)
+    return kept, np.array(rows).reshape(-1, width)
+
+
+def long_holds(times: np.ndarray, codes: np.ndarray, ids: list[int],
+               longer_than: float = LONG_HOLD) -> list[dict]:
+    """Every hold (diagnostics ``hold`` code > 0 without a break) longer than
+    ``longer_than`` [s]: agent id, reason, start [s, scenario time], duration [s].
+    ``codes`` (T, N) on ``times`` (T,)."""
+    from derg_ros.agent import HOLD_REASONS
+
+    out = []
+    for k, agent in enumerate(ids):
+        held = codes[:, k] > 0
+        edges = np.flatnonzero(np.diff(np.concatenate([[False], held, [False]]).astype(int)))
+        for a, b in zip(edges[::2], edges[1::2]):
+            end = times[b] if b < len(times) else times[-1]
+            if end - times[a] > longer_than:
+                code = int(np.bincount(codes[a:b, k].astype(int)).argmax())
+                out.append({'agent': agent, 'reason': HOLD_REASONS.get(code, str(code)),
+                            'start': float(times[a]), 'duration': float(end - times[a]),
+                            'until_end': bool(b >= len(times))})
+    return out
+
+
+def result_from_log(path: str, scenario: Scenario, *, t0: float | None = None
+                    ) -> tuple[SimResult, dict, dict]:
+    """SimResult of a recorded graph run, counts of what the log held, and what was
+    skipped (``skipped``: '<stream>: <cause>' counts; ``holds_over_1s``: :func:`long_holds`).
+
+    Read defensively: anyone on the domain may have published on the recorded topics, so
+    a message that does not decode, has the wrong size, is not finite, or carries a stamp
+    far from its receive time is skipped and counted, never fatal. ``t0`` is the ROS time
+    [s] of scenario time 0 (derg_run passes the moment the player started); without it,
+    the first goal of the schedule (or the first wand pose) dates it. Raises ValueError
+    only when no agent's odometry could be read at all.
+    """
     ids = [a.id for a in scenario.agents]
     n = len(ids)
+    skipped = SkipCounter()
     streams: dict[str, tuple[list, list]] = {}
-    for topic, schema, _log_time, data in read_log(path):
+    for topic, schema, log_time, data in read_log(path):
         stamps, payloads = streams.setdefault(topic, ([], []))
-        stamps.append(_log_time)
+        stamps.append(log_time * 1e-9)
         payloads.append((schema, data))
     odom_codecs = [odometry_codec(body_frame(i)) for i in ids]
     pv_c = pose_codec()
 
-    def decode_states(k: int) -> tuple[np.ndarray, np.ndarray]:
-        decoded = [decode_odometry(data, odom_codecs[k])
-                   for _, data in streams.get(odom_topic(ids[k]), ([], []))[1]]
-        return (np.array([t for _, t in decoded]),
-                np.array([x for x, _ in decoded]).reshape(-1, 12))
+    def entries(topic: str) -> list[tuple[float, bytes]]:
+        received, payloads = streams.get(topic, ([], []))
+        return [(t, data) for t, (_, data) in zip(received, payloads)]
 
-    def decode_poses(topic: str) -> tuple[np.ndarray, np.ndarray]:
+    def decode_states(k: int) -> tuple[np.ndarray, np.ndarray]:
+        topic = odom_topic(ids[k])
+        t, xs = [], []
+        for received, data in entries(topic):
+            try:
+                x, stamp = decode_odometry(data, odom_codecs[k])
+            except Exception:                               # noqa: BLE001
+                skipped.skip(topic, 'not decodable (frame, quaternion or layout)')
+                continue
+            if not np.isfinite(x).all():
+                skipped.skip(topic, 'not finite')
+                continue
+            if not abs(stamp - received) <= LOG_STAMP_TOLERANCE:
+                skipped.skip(topic, 'stamp far from its receive time')
+                continue
+            t.append(stamp)
+            xs.append(x)
+        t_arr, x_arr = np.array(t), np.array(xs).reshape(-1, 12)
+        t_arr, first = np.unique(t_arr, return_index=True)   # sorted, one state a stamp
+        return t_arr, x_arr[first]
+
+    def decode_poses(topic: str, restamp: bool) -> tuple[np.ndarray, np.ndarray]:
+        """References of a topic; a stamp far from its receive time is skipped, or, for
+        commands (``restamp``: goals, wand poses), replaced by the receive time."""
         t, v = [], []
-        for _, data in streams.get(topic, ([], []))[1]:
+        for received, data in entries(topic):
             try:
                 ref, stamp = decode_reference(data, pv_c)
-            except ValueError:
+            except Exception:                               # noqa: BLE001
+                skipped.skip(topic, 'not decodable (frame, position or quaternion)')
                 continue          # refused by the agent too (logged there)
+            if not abs(stamp - received) <= LOG_STAMP_TOLERANCE:
+                if not restamp:
+                    skipped.skip(topic, 'stamp far from its receive time')
+                    continue
+                skipped.skip(topic, 'restamped with its receive time')
+                stamp = received
             t.append(stamp)
             v.append(ref)
         return np.array(t), np.array(v).reshape(-1, 4)
 
     states = [decode_states(k) for k in range(n)]
-    if any(len(t) == 0 for t, _ in states):
-        missing = [ids[k] for k, (t, _) in enumerate(states) if len(t) == 0]
-        raise ValueError(f'{path}: no odometry of agents {missing} in the log')
-    base = states[0][0]
-    goals = [decode_poses(goal_topic(i)) for i in ids]
-    wand_t, wand_v = decode_poses(WAND_TOPIC)
-    if scenario.wand is not None and len(wand_t):
-        t0 = wand_t.min()
-    else:
-        firsts = [g_t.min() - min(g.t for g in a.goals)
-                  for (g_t, _), a in zip(goals, scenario.agents) if len(g_t) and a.goals]
-        t0 = min(firsts) if firsts else base[0]
+    if all(len(t) == 0 for t, _ in states):
+        raise ValueError(f'{path}: no odometry of any agent could be read from the log')
+    base = np.unique(np.concatenate([t for t, _ in states]))
+    goals = [decode_poses(goal_topic(i), restamp=True) for i in ids]
+    wand_t, wand_v = decode_poses(WAND_TOPIC, restamp=True)
+    if t0 is None:
+        if scenario.wand is not None and len(wand_t):
+            t0 = wand_t.min()
+        else:
+            firsts = [g_t.min() - min(g.t for g in a.goals)
+                      for (g_t, _), a in zip(goals, scenario.agents) if len(g_t) and a.goals]
+            t0 = min(firsts) if firsts else base[0]
     keep = (base >= t0) & (base <= t0 + scenario.duration)
     times = base[keep]
     x = np.stack([_hold(times, t, xs, np.full(12, np.nan)) for t, xs in states], axis=1)
     start = scenario.initial_references()
-    v = np.stack([_hold(times, *decode_poses(pv_topic(i)), start[k])
+    v = np.stack([_hold(times, *decode_poses(pv_topic(i), restamp=False), start[k])
                   for k, i in enumerate(ids)], axis=1)
     if scenario.wand is not None:
         offsets = np.array([a.offset for a in scenario.agents])
-        r_all = formation_references(wand_v, offsets, scenario.face_wand) if len(wand_t) else None
+        r_all = (formation_references(wand_v[:, :3], offsets, scenario.face_wand)
+                 if len(wand_t) else None)
         r = np.stack([_hold(times, wand_t, r_all[:, k] if r_all is not None else [],
                             start[k]) for k in range(n)], axis=1)
     else:
         r = np.stack([_hold(times, g_t, g_v, start[k]) for k, (g_t, g_v) in enumerate(goals)],
                      axis=1)
-    motors_t, motors_v = [], []
-    for schema, data in streams.get(MOTORS_TOPIC, ([], []))[1]:
-        msg = deserialize_message(data, message_class(schema))
-        motors_v.append(np.asarray(msg.data).reshape(n, 4))
-    motors_t = np.array(streams.get(MOTORS_TOPIC, ([], []))[0]) * 1e-9
-    voltages = _hold(times, motors_t, np.array(motors_v).reshape(-1, n, 4),
+    motors_t, motors_payloads = streams.get(MOTORS_TOPIC, ([], []))
+    kept, motors_v = _array_rows(motors_payloads, 4 * n, MOTORS_TOPIC, skipped)
+    voltages = _hold(times, np.array(motors_t)[kept], motors_v.reshape(-1, n, 4),
                      np.full((n, 4), np.nan))
     thrust = wrench_from_voltages(voltages, mixer_matrix(scenario.vehicle))[..., 0]
     delta = {k: np.full((len(times), n), np.nan) for k in
              ('delta', 'delta_s', 'delta_w', 'delta_o', 'delta_a', 'delta_yaw')}
-    held = np.zeros((len(times), n), dtype=bool)
+    codes = np.zeros((len(times), n))
     for k, i in enumerate(ids):
-        topic_t, payloads = streams.get(diagnostics_topic(i), ([], []))
-        if not payloads:
+        topic = diagnostics_topic(i)
+        topic_t, payloads = streams.get(topic, ([], []))
+        kept, rows = _array_rows(payloads, len(DIAGNOSTIC_FIELDS), topic, skipped)
+        if not kept:
             continue
-        rows = np.array([np.asarray(deserialize_message(d, message_class(s)).data)
-                         for s, d in payloads])
-        stamps = np.array(topic_t) * 1e-9
+        stamps = np.array(topic_t)[kept]
         for key in delta:
-            col = DIAGNOSTIC_FIELDS.index(key)
-            delta[key][:, k] = _hold(times, stamps, rows[:, col], np.nan)
-        held[:, k] = _hold(times, stamps, rows[:, DIAGNOSTIC_FIELDS.index('hold')], 0.0) > 0
+            delta[key][:, k] = _hold(times, stamps, rows[:, DIAGNOSTIC_FIELDS.index(key)],
+                                     np.nan)
+        hold = rows[:, DIAGNOSTIC_FIELDS.index('hold')]
+        codes[:, k] = _hold(times, stamps, np.where(np.isfinite(hold), hold, 0.0), 0.0)
+    held = codes > 0
     unstable = tumbled_along(times, x)[-1] if len(times) else np.zeros(n, bool)
     result = SimResult(t=times - t0, x=x, v=v, r=r, voltages=voltages, thrust=thrust,
                        delta=delta, unstable=unstable, crashed=np.zeros(n, bool),
                        pair_distance=pair_distances(x[..., :3], scenario.agents_are_cylinders),
                        held=held)
     counts = {topic: len(s[0]) for topic, s in streams.items()}
-    return result, counts
+    report = {'skipped': dict(skipped), 'skipped_total': int(sum(skipped.values())),
+              'holds_over_1s': long_holds(times - t0, codes, ids) if len(times) else []}
+    return result, counts, report
 
 
 def neighbour_data_age(path: str, ids: list[int]) -> dict[str, float]:
@@ -148,9 +245,10 @@ def neighbour_data_age(path: str, ids: list[int]) -> dict[str, float]:
         try:
             _, stamps, _ = neighbours_from_message(deserialize_message(data,
                                                                        message_class(schema)))
-        except ValueError:
+        except Exception:                                   # noqa: BLE001 - skipped
             continue
-        ages.extend(log_time * 1e-9 - stamps)
+        age = log_time * 1e-9 - stamps
+        ages.extend(age[np.isfinite(age)])
     if not ages:
         return {}
     a = np.array(ages) * 1e3

@@ -7,7 +7,12 @@ Each radio tick it takes (polls; no 500 Hz callback) the newest shared point of 
 ``/cf{k}/pv`` (distributed) or the position of ``/cf{k}/odom`` (decentralized), and the true
 positions from the odometry. A packet sent at tick t arrives at t + delay + U(0, jitter)
 unless lost (probability ``loss``); at delivery it reaches every agent within ``radius`` of
-the sender (true positions then), as rows (id, stamp, x, y, z) on ``/cf{i}/neighbours``.
+the sender (true positions then, in the agents' own metric: xy for cylinders), as rows
+(id, stamp, x, y, z) on ``/cf{i}/neighbours``.
+
+What it forwards passes :class:`~derg_ros.plausibility.ReferenceGuard` first: a p^v (or a
+position) stamped in the future, not newer than the last, or moved faster than the speed
+bound allows is refused, logged (rate-limited per cause) and never forwarded.
 """
 
 from __future__ import annotations
@@ -31,9 +36,19 @@ from derg_msgs_py.codecs import (
 )
 from derg_msgs_py.qos import STATE_QOS
 from derg_ros.config import ConfigError
-from derg_ros.nodes.common import PolledStream, describe, now_seconds, resolve_config, run_node
+from derg_ros.navigation import agent_distance
+from derg_ros.nodes.common import (
+    CauseLog,
+    PolledStream,
+    describe,
+    now_seconds,
+    resolve_config,
+    run_node,
+)
+from derg_ros.plausibility import ReferenceGuard
 from derg_ros.radio import POLICIES, default_radius
-from derg_ros.scenario import load_scenario
+from derg_ros.scenario import RADIO_RATE_MAX, RADIO_RATE_MIN, load_scenario
+from derg_ros.simulator import UNSTABLE_SPEED
 
 
 class RadioBridge(Node):
@@ -63,6 +78,9 @@ class RadioBridge(Node):
         if self.policy not in POLICIES:
             raise ConfigError(f'policy: expected one of {list(POLICIES)}, got {self.policy!r}')
         self.rate = value('rate').value or radio.rate
+        if not RADIO_RATE_MIN <= self.rate <= RADIO_RATE_MAX:
+            raise ConfigError(f'rate: must be in [{RADIO_RATE_MIN:g}, {RADIO_RATE_MAX:g}] Hz '
+                              f"(0: the scenario's), got {self.rate}")
         self.delay = value('delay').value if value('delay').value >= 0 else radio.delay
         self.jitter = value('jitter').value
         self.loss = value('loss').value if value('loss').value >= 0 else radio.loss
@@ -80,9 +98,14 @@ class RadioBridge(Node):
         self.pv_codec = pose_codec()
         self.pubs = [self.create_publisher(Float64MultiArray, neighbours_topic(i), STATE_QOS)
                      for i in self.ids]
+        self.cylinder = scenario.agents_are_cylinders
         self.position = np.full((n, 3), np.nan)     # true positions [m; world]
         self.shared = np.full((n, 3), np.nan)       # newest shared points
         self.shared_stamp = np.full(n, np.nan)
+        start, now = scenario.initial_references()[:, :3], now_seconds(self)
+        self.odom_guard = ReferenceGuard(start, now, UNSTABLE_SPEED)
+        self.pv_guard = ReferenceGuard(start, now, erg.reference_speed_max)
+        self.log = CauseLog(self.get_logger())
         self.in_flight: list[tuple[float, int, int, float, tuple[float, ...]]] = []
         self.sent = self.delivered = self.lost = 0
         self.create_timer(1.0 / self.rate, self.tick)
@@ -90,16 +113,28 @@ class RadioBridge(Node):
             f'{n} agents, {self.policy}, {self.rate:g} Hz, delay {self.delay:g} s, jitter '
             f'{self.jitter:g} s, loss {self.loss:g}, radius {self.radius:.2f} m')
 
+    def _accept(self, what: str, k: int, guard: ReferenceGuard, point: np.ndarray,
+                stamp: float, now: float) -> bool:
+        """Whether agent k's point passes the guard; a refusal is logged by cause."""
+        problem = guard.check(k, point, stamp, now)
+        if problem is not None:
+            self.log.warning(f'{what} {problem[0]}',
+                             f'cf{self.ids[k]} {what} not forwarded: {problem[1]}')
+        return problem is None
+
     def read_streams(self) -> None:
         """Newest odometry and p^v of every agent (one take each, at the radio rate)."""
+        now = now_seconds(self)
         for k, stream in enumerate(self.odom_in):
             data = stream.take()
             if data is None:
                 continue
             try:
                 x, stamp = decode_odometry(data, self.odom_codecs[k])
-            except ValueError:
-                continue                       # the agent node warns about its odometry
+            except Exception:                  # noqa: BLE001 - the agent node warns
+                continue
+            if not self._accept('odometry', k, self.odom_guard, x[:3], stamp, now):
+                continue
             self.position[k] = x[:3]
             if self.policy == 'decentralized':
                 self.shared[k], self.shared_stamp[k] = x[:3], stamp
@@ -109,9 +144,10 @@ class RadioBridge(Node):
                 continue
             try:
                 v, stamp = decode_reference(data, self.pv_codec)
-            except ValueError:
-                continue                       # sim_world warns about a bad p^v
-            self.shared[k], self.shared_stamp[k] = v[:3], stamp
+            except Exception:                  # noqa: BLE001 - sim_world warns
+                continue
+            if self._accept('p^v', k, self.pv_guard, v[:3], stamp, now):
+                self.shared[k], self.shared_stamp[k] = v[:3], stamp
 
     def tick(self) -> None:
         """Send this tick's packets, deliver those whose time has come."""
@@ -134,8 +170,8 @@ class RadioBridge(Node):
         stamps = np.array([d[3] for d in due])
         points = np.array([d[4] for d in due])
         # (receivers, packets): in range now, not the sender itself, and not lost
-        gap = np.linalg.norm(self.position[:, None, :] - self.position[senders][None],
-                             axis=-1)
+        gap = agent_distance(self.position[:, None, :] - self.position[senders][None],
+                             cylinder=self.cylinder)
         reach = (gap <= self.radius) & (np.arange(len(self.ids))[:, None] != senders[None])
         lost = reach & (self.rng.random(reach.shape) < self.loss) if self.loss else None
         if lost is not None:

@@ -32,7 +32,7 @@ import numpy as np
 from derg_ros.config import ConfigError
 from derg_ros.nodes.common import PLAYING, READY, resolve_config, tick_record_path
 from derg_ros.pacing import tick_statistics
-from derg_ros.scenario import load_scenario
+from derg_ros.scenario import Scenario, load_scenario
 
 LAYOUTS = ('single', 'process')
 MAX_DOMAIN_ID = 232
@@ -41,6 +41,8 @@ STARTUP_TIMEOUT = 120.0
 """Seconds a node may take to log that it is ready (or the player that it is playing)."""
 DISCOVERY = 1.0
 """Seconds given to the ready nodes to discover each other before the player starts."""
+PLAYER_END_SLACK = 0.5
+"""The player (wand_teleop) may exit 0 this long before the scenario's end [s]."""
 
 
 def fresh_domain_id() -> int:
@@ -91,6 +93,11 @@ class Graph:
     def failed(self) -> list[str]:
         """Children that already exited with an error."""
         return [n for n, p, _ in self.children if p.poll() not in (None, 0)]
+
+    def exited(self) -> dict[str, int]:
+        """Children that already exited, for whatever reason, with their exit codes
+        (negative: the signal that ended them)."""
+        return {n: p.returncode for n, p, _ in self.children if p.poll() is not None}
 
     def cpu_seconds(self) -> dict[str, float]:
         """CPU time [s] (user + system) each running child has used (Linux /proc)."""
@@ -275,6 +282,7 @@ def main(argv: list[str] | None = None) -> int:
     print(f'derg_run: {scenario.name}, {scenario.n_agents} agents, layout {args.layout}, '
           f'ROS_DOMAIN_ID={domain}, {duration:g} s')
     code = 0
+    ended_early: dict[str, dict] = {}
     playing: float | None = None
     cpu0: dict[str, float] = {}
     wall0, machine0 = time.monotonic(), machine_cpu()
@@ -314,8 +322,15 @@ def main(argv: list[str] | None = None) -> int:
         cpu0, wall0, machine0 = graph.cpu_seconds(), time.monotonic(), machine_cpu()
         while time.monotonic() < end:
             time.sleep(0.2)
-            if graph.failed():
-                raise RuntimeError(f'nodes died: {graph.failed()} (see {logs})')
+            for name, exit_code in graph.exited().items():
+                at = time.monotonic() - wall0
+                if name in ended_early or (name == player and exit_code == 0
+                                           and at >= duration - PLAYER_END_SLACK):
+                    continue      # the wand script ends on its own at the scenario's end
+                ended_early[name] = {'exit_code': exit_code, 'at': round(at, 3)}
+                print(f'derg_run: {name} ended early, exit code {exit_code}, {at:.1f} s '
+                      f'into the scenario (see {logs / (name + ".log")}); the rest run on, '
+                      'and the run will exit 1', file=sys.stderr)
     except KeyboardInterrupt:
         print('derg_run: interrupted; stopping the graph', file=sys.stderr)
         code = 130
@@ -335,30 +350,82 @@ def main(argv: list[str] | None = None) -> int:
         # already only sees its stop flag set again
         codes = graph.stop()
     print(f'derg_run: exit codes {codes}')
-    if not mcap.exists() or code == 1:
+    causes = [f'{name} ended early (exit code {e["exit_code"]}, {e["at"]:g} s into the '
+              'scenario)' for name, e in ended_early.items()]
+    if code == 1:
+        causes.append('the graph did not start')
+    elif code in (130, 143):
+        causes.append('stopped by ' + ('Ctrl-C' if code == 130 else 'SIGTERM') +
+                      ' before the scenario ended')
+    if ended_early and code == 0:
+        code = 1
+    if not mcap.exists():
+        print(f'derg_run: no {mcap}: nothing to summarise', file=sys.stderr)
+        (out / 'graph.json').write_text(json.dumps(
+            {'layout': args.layout, 'domain_id': domain, 'exit_codes': codes,
+             'incomplete': True, 'incomplete_causes': causes + ['no log'],
+             'ended_early': ended_early}, indent=2))
         return code or 1
+    return write_run_outputs(out, mcap, logs, scenario, args, playing, codes, causes,
+                             ended_early, domain, busy, machine, code)
+
+
+def write_run_outputs(out: Path, mcap: Path, logs: Path, scenario: Scenario,
+                      args: argparse.Namespace, playing: float | None, codes: dict[str, int],
+                      causes: list[str], ended_early: dict[str, dict], domain: int,
+                      busy: dict[str, float], machine: list[float], code: int) -> int:
+    """graph.json and the derg_sim outputs of a recorded run, whatever happened to it: a
+    run cut short (a node that ended early, a graph that did not start, a log that cannot
+    be summarised) still gets both files, marked ``incomplete`` with its causes, and the
+    exit code 1."""
     from derg_ros.cli import write_outputs
     from derg_ros.nodes.log_summary import neighbour_data_age, result_from_log
 
-    result, counts = result_from_log(str(mcap), scenario)
+    incomplete = {'incomplete': bool(causes), 'incomplete_causes': causes,
+                  'ended_early': ended_early}
     graph_info = {'layout': args.layout, 'domain_id': domain, 'exit_codes': codes,
                   'realtime_priority': args.realtime, 'realtime': realtime_applied(logs),
                   'cpu_share': busy, 'cpu_total': sum(busy.values()),
-                  'machine_busy': machine[0], 'machine_steal': machine[1],
-                  'messages': counts, 'arrival': arrival_stats(str(mcap)),
-                  'neighbour_age': neighbour_data_age(str(mcap), [a.id for a in scenario.agents]),
-                  **tick_windows(logs, playing)}
+                  'machine_busy': machine[0], 'machine_steal': machine[1], **incomplete}
+    try:
+        result, counts, report = result_from_log(str(mcap), scenario, t0=playing)
+    except Exception as exc:                   # noqa: BLE001 - reported, never a traceback
+        causes.append(f'the log could not be summarised: {exc}')
+        incomplete['incomplete'] = graph_info['incomplete'] = True
+        (out / 'graph.json').write_text(json.dumps(graph_info, indent=2))
+        (out / 'summary.json').write_text(json.dumps(
+            {'scenario': scenario.name, 'source': 'ros_graph', 'layout': args.layout,
+             **incomplete}, indent=2))
+        print(f'derg_run: {causes[-1]}; wrote {out}/summary.json (incomplete)',
+              file=sys.stderr)
+        return 1
+    graph_info.update({'messages': counts, 'arrival': arrival_stats(str(mcap)),
+                       'neighbour_age': neighbour_data_age(str(mcap),
+                                                           [a.id for a in scenario.agents]),
+                       'skipped_messages': report['skipped'],
+                       **tick_windows(logs, playing)})
     (out / 'graph.json').write_text(json.dumps(graph_info, indent=2))
     summary = write_outputs(result, scenario, out, plots=not args.no_plots,
-                            extra={'source': 'ros_graph', 'layout': args.layout})
+                            extra={'source': 'ros_graph', 'layout': args.layout, **incomplete,
+                                   'skipped_messages': report['skipped'],
+                                   'skipped_total': report['skipped_total'],
+                                   'holds_over_1s': report['holds_over_1s']})
     print(f"swarm: min pair distance {summary['min_pair_distance']}, collisions "
           f"{summary['collisions']}, deadlocks {summary['deadlocks']}")
     for agent in summary['agents']:
         print(f"agent {agent['id']}: final error {agent['final_error']:.3f} m, peak speed "
               f"{agent['peak_speed']:.2f} m/s, U in [{agent['u_min']:.2f}, "
               f"{agent['u_max']:.2f}] V")
-    print(f'wrote {out}/summary.json, run.mcap and figures')
-    return code
+    if report['skipped_total']:
+        print(f"derg_run: {report['skipped_total']} malformed or implausible messages in the "
+              f"log were skipped: {report['skipped']}", file=sys.stderr)
+    for hold in report['holds_over_1s']:
+        print(f"derg_run: agent {hold['agent']} held p^v for {hold['duration']:.1f} s from "
+              f"t = {hold['start']:.1f} s ({hold['reason']})", file=sys.stderr)
+    for cause in causes:
+        print(f'derg_run: ERROR: {cause}', file=sys.stderr)
+    print(f"wrote {out}/summary.json{' (incomplete)' if causes else ''}, run.mcap and figures")
+    return code or (1 if causes else 0)
 
 
 if __name__ == '__main__':

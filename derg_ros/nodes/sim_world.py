@@ -7,6 +7,12 @@ no p^v yet hovers at its start), runs the core PSC and RK4 step for all agents a
 publishes ``/cf{i}/odom`` (pose in world, twist in the body frame) and ``/sim_world/motors``.
 A late timer is caught up by up to ``max_catch_up`` steps, so simulated time keeps pace with
 the wall clock; what cannot be caught up is counted and reported as the real-time factor.
+
+Plausibility guard (not security): a p^v is flown only if it passes
+:class:`~derg_ros.plausibility.ReferenceGuard` with the scenario's reference speed bound
+and world: stamped no later than the clock tolerance ahead, newer than the last, no faster
+than the governor can move it, not beyond a wall or inside an obstacle. Anything else is
+refused, logged (rate-limited per cause) and the last accepted p^v is held.
 """
 
 from __future__ import annotations
@@ -32,6 +38,7 @@ from derg_msgs_py.qos import STATE_QOS
 from derg_ros.control import Controller, pre_stabilizing_control
 from derg_ros.model import hover_state, rk4_step
 from derg_ros.nodes.common import (
+    CauseLog,
     PolledStream,
     declare_pacing,
     describe,
@@ -40,6 +47,7 @@ from derg_ros.nodes.common import (
     resolve_config,
     run_node,
 )
+from derg_ros.plausibility import ReferenceGuard
 from derg_ros.scenario import load_scenario
 
 SIM_CATCH_UP = 5
@@ -64,6 +72,10 @@ class SimWorld(Node):
         self.clock = declare_pacing(self, self.dt, SIM_CATCH_UP, 100)
         self.v = scenario.initial_references()                  # (N, 4) zero-order hold
         self.x = hover_state(self.v[:, :3], self.v[:, 3])       # (N, 12)
+        self.guard = ReferenceGuard(self.v[:, :3], now_seconds(self),
+                                    scenario.erg.reference_speed_max, world=scenario.world,
+                                    radius=scenario.vehicle.radius)
+        self.log = CauseLog(self.get_logger())
         self.tap = Node('sim_world_tap', use_global_arguments=False)
         self.pv_in = [PolledStream(self.tap, PoseStamped, pv_topic(i), STATE_QOS)
                       for i in self.ids]
@@ -81,16 +93,24 @@ class SimWorld(Node):
         self.get_logger().info(f'{len(self.ids)} agents {self.ids} at {1 / self.dt:g} Hz')
 
     def read_references(self) -> None:
-        """Zero-order hold of the newest p^v of each agent; malformed ones are refused."""
+        """Zero-order hold of the newest p^v of each agent; malformed and implausible ones
+        are refused (the last accepted one is held)."""
+        now = None
         for k, stream in enumerate(self.pv_in):
             data = stream.take()
             if data is None:
                 continue
+            now = now_seconds(self) if now is None else now
             try:
-                v, _ = decode_reference(data, self.pv_codec)
-            except ValueError as exc:
-                self.get_logger().warning(f'cf{self.ids[k]} p^v refused ({exc}); holding the '
-                                          'last one', throttle_duration_sec=1.0)
+                v, stamp = decode_reference(data, self.pv_codec)
+            except Exception as exc:           # noqa: BLE001 - rclpy raises its own types
+                self.log.warning('p^v malformed', f'cf{self.ids[k]} p^v refused ({exc}); '
+                                 'holding the last one')
+                continue
+            problem = self.guard.check(k, v[:3], stamp, now)
+            if problem is not None:
+                self.log.warning(f'p^v {problem[0]}', f'cf{self.ids[k]} p^v refused '
+                                 f'({problem[1]}); holding the last one')
                 continue
             self.v[k] = v
 

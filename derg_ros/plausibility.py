@@ -1,0 +1,109 @@
+"""Plausibility checks on what arrives over DDS: stamps, ids, row counts and speeds.
+
+Anyone on a ROS domain can publish on any topic, and a clock can be set wrong. These rules
+refuse data that cannot come from a governed agent of the scenario; they are a guard
+against faults and careless tools, not security (an attacker who respects them is not
+caught). Every refusal is counted by its receiver and, in ``derg_agent``, holds the
+applied reference (Delta = 0) for the timeout of the stream it came on.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from derg_ros.world import World, obstacle_clearance, wall_clearance
+
+CLOCK_TOLERANCE = 0.005
+"""How far [s] a stamp may lie ahead of the receiver's clock and still be accepted: a
+sender's tick is stamped up to half a period (1 ms) ahead, plus scheduling. Hosts of one
+swarm must keep their clocks closer than this (NTP or PTP): the stale-data margins
+v_max * age of the radio rule rely on the ages being right."""
+TIMING_SLACK = 0.01
+"""Seconds of motion at the speed bound allowed beyond the stamps' difference: the governor
+steps on its own tick grid (a catch-up step covers up to 5 ticks) and stamps with the wall
+clock, so the two differ by a few ticks."""
+MAX_ROWS_PER_AGENT = 4
+"""A neighbour-data message holds at most this many rows per agent of the scenario (with
+delay and jitter the radio can deliver a few packets of one sender in one tick)."""
+
+
+def stamp_in_future(stamp: float | np.ndarray, now: float,
+                    tolerance: float = CLOCK_TOLERANCE) -> bool | np.ndarray:
+    """True where a stamp [s] lies more than ``tolerance`` ahead of ``now`` [s]."""
+    return stamp > now + tolerance
+
+
+def motion_is_plausible(previous: np.ndarray, previous_stamp: float, point: np.ndarray,
+                        stamp: float, speed_bound: float) -> bool:
+    """Whether a shared point can have moved from ``previous`` (sent at ``previous_stamp``)
+    to ``point`` (sent at ``stamp``) at no more than ``speed_bound`` [m/s], with
+    :data:`TIMING_SLACK` of tolerance. Points [m; world], (3,)."""
+    step = float(np.sqrt(np.sum((np.asarray(point) - previous) ** 2)))
+    return step <= speed_bound * (max(stamp - previous_stamp, 0.0) + TIMING_SLACK)
+
+
+class ReferenceGuard:
+    """The last accepted point and stamp of N streams of shared points (``/cf{k}/pv``, or
+    the positions of ``/cf{k}/odom``), and the rule a new one must pass.
+
+    Refused: a stamp beyond the clock tolerance ahead of the receiver, a stamp not newer
+    than the last accepted one, a point that moved faster than ``speed_bound`` since the last
+    accepted one (since ``start_time`` from ``start`` for the first), and, with a world, a
+    point beyond a wall or inside an obstacle (the governor keeps p^v at least delta inside
+    every constraint). Used by ``sim_world`` and ``radio_bridge``: a plausibility guard,
+    not security.
+    """
+
+    def __init__(self, start: np.ndarray, start_time: float, speed_bound: float, *,
+                 world: World | None = None, radius: float = 0.0,
+                 clock_tolerance: float = CLOCK_TOLERANCE) -> None:
+        """``start`` (N, 3) [m; world] the points before any message, at ``start_time``
+        [s]; ``world`` and ``radius`` [m] for the
+        admissible-set check."""
+        self.point = np.array(start, dtype=float).reshape(-1, 3)
+        self.stamp = np.full(len(self.point), float(start_time))
+        self.speed_bound = speed_bound
+        self.world = world
+        self.radius = radius
+        self.clock_tolerance = clock_tolerance
+        self.refusals: dict[str, int] = {}
+        """Refused messages per cause."""
+
+    def check(self, k: int, point: np.ndarray, stamp: float, now: float
+              ) -> tuple[str, str] | None:
+        """Accept stream k's ``point`` sent at ``stamp`` (received at ``now``), or return
+        (cause, message) and leave the last accepted one in place."""
+        problem = self._problem(k, np.asarray(point, dtype=float), stamp, now)
+        if problem is None:
+            self.point[k], self.stamp[k] = point, stamp
+        else:
+            self.refusals[problem[0]] = self.refusals.get(problem[0], 0) + 1
+        return problem
+
+    def _problem(self, k: int, point: np.ndarray, stamp: float, now: float
+                 ) -> tuple[str, str] | None:
+        if not (np.isfinite(point).all() and np.isfinite(stamp)):
+            return 'not finite', f'point {point.tolist()} or stamp {stamp} is not finite'
+        if stamp_in_future(stamp, now, self.clock_tolerance):
+            return 'future stamp', f'stamp {stamp:.3f} s is {stamp - now:.3f} s ahead'
+        if stamp <= self.stamp[k]:
+            return 'old stamp', (f'stamp {stamp:.3f} s is not newer than the last accepted '
+                                 f'{self.stamp[k]:.3f} s')
+        if not motion_is_plausible(self.point[k], self.stamp[k], point, stamp,
+                                   self.speed_bound):
+            jump = float(np.sqrt(np.sum((point - self.point[k]) ** 2)))
+            return 'implausible jump', (
+                f'{np.round(point, 3).tolist()} is {jump:.3f} m from the last accepted '
+                f'point, {stamp - self.stamp[k]:.3f} s before (bound {self.speed_bound:g} '
+                'm/s)')
+        if self.world is not None:
+            wc = wall_clearance(point, self.world, self.radius)
+            if wc.size and wc.min() < 0.0:
+                return 'beyond a wall', (f'{np.round(point, 3).tolist()} is beyond wall '
+                                         f'{int(np.argmin(wc))} by {-wc.min():.3f} m')
+            oc = obstacle_clearance(point, self.world, self.radius)
+            if oc.size and oc.min() < 0.0:
+                return 'inside an obstacle', (f'{np.round(point, 3).tolist()} is inside '
+                                              f'obstacle {int(np.argmin(oc))} by '
+                                              f'{-oc.min():.3f} m')
+        return None
