@@ -188,11 +188,12 @@ class AgentRuntime:
 
     def hold_reason_at(self, now: float) -> int:
         """Why v must be held at ``now`` for this agent's own inputs (HOLD_NONE if not):
-        odometry older than ``odom_timeout`` or ahead of the clock, or a refusal within
-        its stream's timeout. Stale neighbour data is judged in :func:`step_agents`."""
+        odometry older than ``odom_timeout``, or a refusal within its stream's timeout.
+        Stale neighbour data is judged in :func:`step_agents`. (The other bound on the age,
+        a stamp no further ahead than the clock tolerance, is enforced when the odometry
+        is received: :meth:`on_odometry`.)"""
         timeout = self.settings.odom_timeout
-        age = now - self.odom_stamp
-        if age > timeout or age < -self.settings.clock_tolerance:
+        if now - self.odom_stamp > timeout:
             return HOLD_ODOMETRY
         if now - self.odom_refused_at <= timeout:
             return HOLD_ODOMETRY_REFUSED

@@ -13,11 +13,13 @@ import numpy as np
 
 from derg_ros.world import World, obstacle_clearance, wall_clearance
 
-CLOCK_TOLERANCE = 0.005
-"""How far [s] a stamp may lie ahead of the receiver's clock and still be accepted: a
-sender's tick is stamped up to half a period (1 ms) ahead, plus scheduling. Hosts of one
-swarm must keep their clocks closer than this (NTP or PTP): the stale-data margins
-v_max * age of the radio rule rely on the ages being right."""
+CLOCK_TOLERANCE = 0.01
+"""How far [s] a stamp may lie ahead of the receiver's clock (read after the message was
+taken) and still be accepted. sim_world stamps a state with the end of the 2 ms step it
+ran, up to 1.5 steps (3 ms) ahead of the wall clock; the rest is headroom. Hosts of one
+swarm must keep their clocks closer than this (NTP or PTP). A stamp ahead counts as age 0:
+the stale-data margin v_max * age can then be short by at most v_max * CLOCK_TOLERANCE
+(3 cm at 3 m/s), which the static margin delta_a covers."""
 TIMING_SLACK = 0.01
 """Seconds of motion at the speed bound allowed beyond the stamps' difference: the governor
 steps on its own tick grid (a catch-up step covers up to 5 ticks) and stamps with the wall

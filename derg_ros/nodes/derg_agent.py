@@ -89,7 +89,7 @@ def tick_agents(agents: Sequence[AgentNode], clock: FixedRateClock, now: float) 
         return
     for agent in agents:
         agent.apply_inputs(now)
-        agent.poll_odometry(now)
+        agent.poll_odometry()
     step_agents([agent.runtime for agent in agents], now, due)
     for agent in agents:
         agent.publish_tick(now)
@@ -221,12 +221,15 @@ class AgentNode(Node):
         """ROS time [s]."""
         return now_seconds(self)
 
-    def poll_odometry(self, now: float) -> None:
+    def poll_odometry(self) -> None:
         """Take the newest odometry (fast codec; rclpy's deserializer for other layouts);
-        a refused one holds p^v for ``odom_timeout``."""
+        a refused one holds p^v for ``odom_timeout``. Its stamp is judged against the clock
+        read after the take (a tick preempted between its own clock reading and the take
+        would otherwise see a fresh stamp ahead of it)."""
         data = self.odom.take()
         if data is None:
             return
+        now = self.now_s()
         try:
             x, stamp = decode_odometry(data, self.odom_codec)
         except Exception as exc:           # noqa: BLE001 - rclpy raises its own types

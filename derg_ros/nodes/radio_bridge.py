@@ -124,9 +124,10 @@ class RadioBridge(Node):
 
     def read_streams(self) -> None:
         """Newest odometry and p^v of every agent (one take each, at the radio rate)."""
-        now = now_seconds(self)
-        for k, stream in enumerate(self.odom_in):
-            data = stream.take()
+        odom = [stream.take() for stream in self.odom_in]
+        pv = [stream.take() for stream in self.pv_in]
+        now = now_seconds(self)                 # after the takes: no stamp is from later
+        for k, data in enumerate(odom):
             if data is None:
                 continue
             try:
@@ -138,8 +139,7 @@ class RadioBridge(Node):
             self.position[k] = x[:3]
             if self.policy == 'decentralized':
                 self.shared[k], self.shared_stamp[k] = x[:3], stamp
-        for k, stream in enumerate(self.pv_in):
-            data = stream.take()
+        for k, data in enumerate(pv):
             if data is None:
                 continue
             try:

@@ -95,12 +95,11 @@ class SimWorld(Node):
     def read_references(self) -> None:
         """Zero-order hold of the newest p^v of each agent; malformed and implausible ones
         are refused (the last accepted one is held)."""
-        now = None
-        for k, stream in enumerate(self.pv_in):
-            data = stream.take()
+        taken = [(k, stream.take()) for k, stream in enumerate(self.pv_in)]
+        now = now_seconds(self)                 # after the takes: no stamp is from later
+        for k, data in taken:
             if data is None:
                 continue
-            now = now_seconds(self) if now is None else now
             try:
                 v, stamp = decode_reference(data, self.pv_codec)
             except Exception as exc:           # noqa: BLE001 - rclpy raises its own types
