@@ -177,6 +177,10 @@ class AgentRuntime:
         if oc.size and oc.min() < 0:
             return (f'agent {aid}: {what} {p.tolist()} is inside obstacle {int(np.argmin(oc))} '
                     f'by {-oc.min():.3f} m; the agent stops at the nearest admissible point')
+        if p[2] < radius:
+            return (f'agent {aid}: {what} {p.tolist()} is below the ground (z < R_a = '
+                    f'{radius:g} m), and this scenario declares no floor (world.floor) '
+                    'to stop it')
         return None
 
     def on_neighbours(self, ids: np.ndarray, stamps: np.ndarray, points: np.ndarray,

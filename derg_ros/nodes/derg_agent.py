@@ -16,7 +16,6 @@ from __future__ import annotations
 
 import math
 import sys
-import time
 from collections.abc import Sequence
 
 import numpy as np
@@ -195,7 +194,7 @@ class AgentNode(Node):
         self.last_hold = 0
         """The hold reason the log last told."""
         self.hold_logged_at = -math.inf
-        self.log = CauseLog(self.get_logger())
+        self.log = CauseLog(self.get_logger(), clock=lambda: self.now_s())
         self.pending_goal: PoseStamped | None = None
         self.pending_wand: PoseStamped | None = None
         self.received = {'goal': 0, 'wand': 0}
@@ -310,15 +309,14 @@ class AgentNode(Node):
         if rt.hold_reason != self.last_hold:
             # a hold that flaps is logged at most once a second, but the last line logged
             # always tells the state it settled in
-            wall = time.monotonic()
-            if wall - self.hold_logged_at >= HOLD_LOG_PERIOD:
+            if now - self.hold_logged_at >= HOLD_LOG_PERIOD:
                 if rt.hold_reason:
                     self.get_logger().warning(
                         f'holding p^v (Delta = 0): {HOLD_REASONS[rt.hold_reason]} '
                         f'(odometry age {now - rt.odom_stamp:.3f} s)')
                 else:
                     self.get_logger().info('resumed')
-                self.last_hold, self.hold_logged_at = rt.hold_reason, wall
+                self.last_hold, self.hold_logged_at = rt.hold_reason, now
         self.ticks += 1
         if self.ticks % self.diag_every == 0 and rt.last_output is not None:
             self.diag_pub.publish(self.diag_codec.encode(self.diagnostics_values(now)))

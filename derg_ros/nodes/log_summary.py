@@ -83,21 +83,25 @@ def _array_rows(payloads: list, width: int, stream: str, skipped: SkipCounter
     return kept, np.array(rows).reshape(-1, width)
 
 
-def long_holds(times: np.ndarray, codes: np.ndarray, ids: list[int],
+def long_holds(series: list[tuple[np.ndarray, np.ndarray]], ids: list[int],
                longer_than: float = LONG_HOLD) -> list[dict]:
     """Every hold (diagnostics ``hold`` code > 0 without a break) longer than
-    ``longer_than`` [s]: agent id, reason, start [s, scenario time], duration [s].
-    ``codes`` (T, N) on ``times`` (T,)."""
+    ``longer_than`` [s]: agent id, reason, start [s], duration [s], and whether it lasted
+    to the end of the log. ``series`` holds each agent's (stamps (K,), codes (K,)) as its
+    diagnostics published them (their own time base: a stalled sim_world leaves a gap in
+    the odometry, not in the agents' diagnostics)."""
     from derg_ros.agent import HOLD_REASONS
 
     out = []
-    for k, agent in enumerate(ids):
-        held = codes[:, k] > 0
+    for agent, (times, codes) in zip(ids, series):
+        if len(times) == 0:
+            continue
+        held = codes > 0
         edges = np.flatnonzero(np.diff(np.concatenate([[False], held, [False]]).astype(int)))
         for a, b in zip(edges[::2], edges[1::2]):
             end = times[b] if b < len(times) else times[-1]
             if end - times[a] > longer_than:
-                code = int(np.bincount(codes[a:b, k].astype(int)).argmax())
+                code = int(np.bincount(codes[a:b].astype(int)).argmax())
                 out.append({'agent': agent, 'reason': HOLD_REASONS.get(code, str(code)),
                             'start': float(times[a]), 'duration': float(end - times[a]),
                             'until_end': bool(b >= len(times))})
@@ -208,18 +212,23 @@ def result_from_log(path: str, scenario: Scenario, *, t0: float | None = None
     delta = {k: np.full((len(times), n), np.nan) for k in
              ('delta', 'delta_s', 'delta_w', 'delta_o', 'delta_a', 'delta_yaw')}
     codes = np.zeros((len(times), n))
+    series = []
     for k, i in enumerate(ids):
         topic = diagnostics_topic(i)
         topic_t, payloads = streams.get(topic, ([], []))
         kept, rows = _array_rows(payloads, len(DIAGNOSTIC_FIELDS), topic, skipped)
+        stamps = np.array(topic_t)[kept]
+        hold = rows[:, DIAGNOSTIC_FIELDS.index('hold')]
+        hold = np.where(np.isfinite(hold), hold, 0.0)
+        order = np.argsort(stamps, kind='stable')
+        window = (stamps[order] >= t0) & (stamps[order] <= t0 + scenario.duration)
+        series.append((stamps[order][window] - t0, hold[order][window]))
         if not kept:
             continue
-        stamps = np.array(topic_t)[kept]
         for key in delta:
             delta[key][:, k] = _hold(times, stamps, rows[:, DIAGNOSTIC_FIELDS.index(key)],
                                      np.nan)
-        hold = rows[:, DIAGNOSTIC_FIELDS.index('hold')]
-        codes[:, k] = _hold(times, stamps, np.where(np.isfinite(hold), hold, 0.0), 0.0)
+        codes[:, k] = _hold(times, stamps, hold, 0.0)
     held = codes > 0
     unstable = tumbled_along(times, x)[-1] if len(times) else np.zeros(n, bool)
     result = SimResult(t=times - t0, x=x, v=v, r=r, voltages=voltages, thrust=thrust,
@@ -228,7 +237,7 @@ def result_from_log(path: str, scenario: Scenario, *, t0: float | None = None
                        held=held)
     counts = {topic: len(s[0]) for topic, s in streams.items()}
     report = {'skipped': dict(skipped), 'skipped_total': int(sum(skipped.values())),
-              'holds_over_1s': long_holds(times - t0, codes, ids) if len(times) else []}
+              'holds_over_1s': long_holds(series, ids)}
     return result, counts, report
 
 

@@ -102,7 +102,7 @@ class RadioBridge(Node):
         self.position = np.full((n, 3), np.nan)     # true positions [m; world]
         self.shared = np.full((n, 3), np.nan)       # newest shared points
         self.shared_stamp = np.full(n, np.nan)
-        start, now = scenario.initial_references()[:, :3], now_seconds(self)
+        start, now = scenario.initial_references()[:, :3], self.now_s()
         self.odom_guard = ReferenceGuard(start, now, UNSTABLE_SPEED)
         self.pv_guard = ReferenceGuard(start, now, erg.reference_speed_max)
         self.log = CauseLog(self.get_logger())
@@ -112,6 +112,10 @@ class RadioBridge(Node):
         self.get_logger().info(
             f'{n} agents, {self.policy}, {self.rate:g} Hz, delay {self.delay:g} s, jitter '
             f'{self.jitter:g} s, loss {self.loss:g}, radius {self.radius:.2f} m')
+
+    def now_s(self) -> float:
+        """ROS time [s]."""
+        return now_seconds(self)
 
     def _accept(self, what: str, k: int, guard: ReferenceGuard, point: np.ndarray,
                 stamp: float, now: float) -> bool:
@@ -126,7 +130,7 @@ class RadioBridge(Node):
         """Newest odometry and p^v of every agent (one take each, at the radio rate)."""
         odom = [stream.take() for stream in self.odom_in]
         pv = [stream.take() for stream in self.pv_in]
-        now = now_seconds(self)                 # after the takes: no stamp is from later
+        now = self.now_s()                       # after the takes: no stamp is from later
         for k, data in enumerate(odom):
             if data is None:
                 continue
@@ -151,7 +155,7 @@ class RadioBridge(Node):
 
     def tick(self) -> None:
         """Send this tick's packets, deliver those whose time has come."""
-        now = now_seconds(self)
+        now = self.now_s()
         self.read_streams()
         for k in range(len(self.ids)):
             if not np.isfinite(self.shared_stamp[k]):

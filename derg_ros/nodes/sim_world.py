@@ -72,7 +72,7 @@ class SimWorld(Node):
         self.clock = declare_pacing(self, self.dt, SIM_CATCH_UP, 100)
         self.v = scenario.initial_references()                  # (N, 4) zero-order hold
         self.x = hover_state(self.v[:, :3], self.v[:, 3])       # (N, 12)
-        self.guard = ReferenceGuard(self.v[:, :3], now_seconds(self),
+        self.guard = ReferenceGuard(self.v[:, :3], self.now_s(),
                                     scenario.erg.reference_speed_max, world=scenario.world,
                                     radius=scenario.vehicle.radius)
         self.log = CauseLog(self.get_logger())
@@ -92,11 +92,15 @@ class SimWorld(Node):
         self.create_timer(self.dt, self.tick)
         self.get_logger().info(f'{len(self.ids)} agents {self.ids} at {1 / self.dt:g} Hz')
 
+    def now_s(self) -> float:
+        """ROS time [s]."""
+        return now_seconds(self)
+
     def read_references(self) -> None:
         """Zero-order hold of the newest p^v of each agent; malformed and implausible ones
         are refused (the last accepted one is held)."""
         taken = [(k, stream.take()) for k, stream in enumerate(self.pv_in)]
-        now = now_seconds(self)                 # after the takes: no stamp is from later
+        now = self.now_s()                       # after the takes: no stamp is from later
         for k, data in taken:
             if data is None:
                 continue

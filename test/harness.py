@@ -1,0 +1,196 @@
+"""In-process harness for attacking the nodes: agents on a fake clock, flown by the core
+physics, with a radio that passes p^v between them and a hook for an attacker."""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from pathlib import Path
+
+import numpy as np
+from conftest import ROOT
+from rclpy.parameter import Parameter
+
+from derg_msgs_py.codecs import neighbours_message, odometry_values, pose_from_reference
+
+CRAZYFLIE = ROOT / 'config' / 'crazyflie.yaml'
+SWAP_SCENARIO = """
+name: {name}
+vehicle_config: {crazyflie}
+duration: 8.0
+agent_shape: {shape}
+erg:
+  dsm: opt_inv
+  kappa_s: 5.4
+  yaw_erg: true
+  walls: {{kappa: 1.5, zeta: 1.0, delta: 0.01}}
+  s_a: 0.55
+  agents: {{kappa: 50.0, zeta: 1.5, delta: 0.1, alpha: 0.1}}
+radio: {{policy: distributed, rate: 100.0, timeout: 0.1}}
+world:
+  walls:
+    - {{normal: [-1.0, 0.0, 0.0], offset: 4.8}}
+    - {{normal: [1.0, 0.0, 0.0], offset: 4.8}}
+    - {{normal: [0.0, -1.0, 0.0], offset: 2.0}}
+    - {{normal: [0.0, 1.0, 0.0], offset: 2.0}}
+{extra}
+agents:
+  - {{id: 1, start: [-2.0, 0.0, 1.0], goals: [{{t: 0.0, position: [2.0, 0.0, 1.0]}}]}}
+  - {{id: 2, start: [2.0, 0.0, {z2}], goals: [{{t: 0.0, position: [-2.0, 0.0, {z2}]}}]}}
+"""
+"""Two agents swapping head-on (the attack scenario of the safety-holes issue)."""
+
+
+def swap_scenario(directory: Path, *, shape: str = 'cylinder', z2: float = 1.0,
+                  extra: str = '', name: str = 'swap') -> Path:
+    """Write the head-on swap scenario; returns its path."""
+    path = directory / f'{name}.yaml'
+    path.write_text(SWAP_SCENARIO.format(name=name, crazyflie=CRAZYFLIE, shape=shape, z2=z2,
+                                         extra=extra))
+    return path
+
+
+class FakeStream:
+    """Stands in for a PolledStream: :meth:`take` returns what was put since the last take
+    (the newest, as a KEEP_LAST 1 reader does)."""
+
+    def __init__(self) -> None:
+        self.data: bytes | None = None
+
+    def put(self, data: bytes) -> None:
+        """A message arrives (it replaces an untaken one)."""
+        self.data = data
+
+    def take(self) -> bytes | None:
+        """The newest message since the last take, or None."""
+        data, self.data = self.data, None
+        return data
+
+
+class Capture:
+    """Stands in for a publisher: keeps what would have been published."""
+
+    def __init__(self) -> None:
+        self.sent: list = []
+
+    def publish(self, msg) -> None:
+        self.sent.append(msg)
+
+
+class FakeClock:
+    """The scenario clock [s] that every harness node reads."""
+
+    def __init__(self, t: float = 100.0) -> None:
+        self.t = t
+
+    def __call__(self) -> float:
+        return self.t
+
+
+def make_agent(scenario: Path, agent_id: int, clock: FakeClock, **params):
+    """An AgentNode on the fake clock with fake odometry and captured outputs."""
+    from derg_ros.nodes.derg_agent import AgentNode
+    overrides = [Parameter('id', value=agent_id), Parameter('scenario', value=str(scenario))]
+    overrides += [Parameter(k, value=v) for k, v in params.items()]
+    node = AgentNode(parameter_overrides=overrides)
+    node.now_s = clock
+    node.pv_pub, node.diag_pub = Capture(), Capture()
+    node.odom = FakeStream()
+    return node
+
+
+def apply(node, now: float) -> None:
+    """Apply pending inputs where the node defers them to its tick."""
+    if hasattr(node, 'apply_inputs'):
+        node.apply_inputs(now)
+
+
+class SwarmLoop:
+    """Agents flown by the core's PSC and RK4 at 500 Hz on a fake clock, with a 100 Hz
+    radio that hands each agent the other agents' newest p^v (no range limit, no loss),
+    and the scenario's goals played at their times.
+
+    ``attack(loop)`` runs every tick before the agents; it may call :meth:`send`.
+    """
+
+    def __init__(self, scenario_path: Path, *, clock: FakeClock | None = None,
+                 **params) -> None:
+        from derg_ros.control import Controller
+        from derg_ros.model import hover_state
+        from derg_ros.pacing import FixedRateClock
+        from derg_ros.scenario import load_scenario
+
+        self.scenario = load_scenario(scenario_path)
+        self.clock = clock or FakeClock()
+        self.ids = [a.id for a in self.scenario.agents]
+        self.nodes = [make_agent(scenario_path, i, self.clock, **params) for i in self.ids]
+        self.controller = Controller(self.scenario.vehicle, self.scenario.gains)
+        v0 = self.scenario.initial_references()
+        self.x = hover_state(v0[:, :3], v0[:, 3])
+        self.v = v0.copy()
+        self.dt = self.scenario.erg.dt
+        self.pacing = FixedRateClock(self.dt, 5)
+        self.ticks = 0
+        self.start = self.clock.t
+        self.pending = sorted(((g.t, k, np.array([*g.position, g.yaw]))
+                               for k, a in enumerate(self.scenario.agents) for g in a.goals),
+                              key=lambda e: e[0])
+        self.record: dict[str, list] = {'t': [], 'x': [], 'v': [], 'hold': []}
+
+    def send(self, node_index: int, ids, stamps, points) -> None:
+        """Deliver neighbour rows to one agent, as radio_bridge would."""
+        self.nodes[node_index].on_neighbours(neighbours_message(
+            np.asarray(ids, float), np.asarray(stamps, float),
+            np.asarray(points, float).reshape(-1, 3)))
+
+    def goal(self, node_index: int, r) -> None:
+        """A goal for one agent."""
+        self.nodes[node_index].on_goal(pose_from_reference(np.asarray(r, float),
+                                                           self.clock.t))
+
+    def run(self, seconds: float, attack: Callable[[SwarmLoop], None] | None = None) -> None:
+        """Fly ``seconds`` of the scenario."""
+        from derg_msgs_py.codecs import decode_reference
+        from derg_ros.control import pre_stabilizing_control
+        from derg_ros.model import rk4_step
+        from derg_ros.nodes.derg_agent import tick_agents
+
+        for _ in range(int(round(seconds / self.dt))):
+            self.clock.t += self.dt
+            t = self.clock.t
+            values = odometry_values(self.x)
+            for k, node in enumerate(self.nodes):
+                node.odom.put(node.odom_codec.encode(values[k], t))
+            if self.ticks % 5 == 0 and len(self.nodes) > 1:       # the 100 Hz radio
+                for k in range(len(self.nodes)):
+                    others = [j for j in range(len(self.nodes)) if j != k]
+                    self.send(k, [self.ids[j] for j in others], np.full(len(others), t),
+                              self.v[others, :3])
+            while self.pending and self.pending[0][0] <= t - self.start:
+                _, k, r = self.pending.pop(0)            # the scenario's goals, as played
+                self.goal(k, r)
+            if attack is not None:
+                attack(self)
+            tick_agents(self.nodes, self.pacing, t)
+            for k, node in enumerate(self.nodes):     # sim_world's zero-order hold
+                if node.pv_pub.sent:
+                    self.v[k], _ = decode_reference(node.pv_pub.sent[-1], node.pv_codec)
+                    node.pv_pub.sent.clear()
+            u = pre_stabilizing_control(self.x, self.v, self.controller).voltages
+            self.x = rk4_step(self.x, u, self.dt, self.scenario.vehicle, self.controller.mixer)
+            self.record['t'].append(t)
+            self.record['x'].append(self.x.copy())
+            self.record['v'].append(self.v.copy())
+            self.record['hold'].append([n.runtime.hold_reason for n in self.nodes])
+            self.ticks += 1
+
+    def pair_distance(self, what: str = 'x') -> np.ndarray:
+        """Distance of agents 0 and 1 in the agents' metric at every tick, (T,)."""
+        a = np.array(self.record[what])[:, :, :3]
+        gap = a[:, 0] - a[:, 1]
+        if self.scenario.agents_are_cylinders:
+            gap = gap[:, :2]
+        return np.linalg.norm(gap, axis=-1)
+
+    def destroy(self) -> None:
+        for node in self.nodes:
+            node.destroy_node()

@@ -1,0 +1,164 @@
+"""The graph's log is read defensively (issue 11, findings 6 and 7): what anyone on the
+domain published on the recorded topics is skipped and counted, never fatal."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from conftest import SCENARIOS
+from geometry_msgs.msg import PoseStamped
+from nav_msgs.msg import Odometry
+from rclpy.serialization import serialize_message
+from std_msgs.msg import Float64MultiArray
+
+from derg_msgs_py import (
+    MOTORS_TOPIC,
+    WAND_TOPIC,
+    body_frame,
+    diagnostics_topic,
+    goal_topic,
+    odom_topic,
+    pv_topic,
+)
+from derg_msgs_py.codecs import (
+    DIAGNOSTIC_FIELDS,
+    diagnostics_message,
+    motors_message,
+    odometry_from_state,
+    pose_from_reference,
+)
+from derg_msgs_py.mcap_log import McapLog
+from derg_ros.model import hover_state
+from derg_ros.scenario import load_scenario
+
+pytestmark = [pytest.mark.ros, pytest.mark.unit]
+T0 = 1000.0
+"""ROS time [s] of the log's scenario time 0."""
+TYPES = {Odometry: 'nav_msgs/msg/Odometry', PoseStamped: 'geometry_msgs/msg/PoseStamped',
+         Float64MultiArray: 'std_msgs/msg/Float64MultiArray'}
+
+
+class Log:
+    """A graph log written by hand: what sim_world, the agents and the player publish."""
+
+    def __init__(self, path):
+        self.stream = open(path, 'wb')  # noqa: SIM115
+        self.log = McapLog(self.stream)
+
+    def put(self, topic, msg, received: float) -> None:
+        data = msg if isinstance(msg, bytes) else serialize_message(msg)
+        kind = Float64MultiArray if isinstance(msg, bytes) else type(msg)
+        self.log.write(self.log.channel(topic, TYPES[kind]), int(received * 1e9), data)
+
+    def close(self) -> None:
+        self.log.close()
+        self.stream.close()
+
+
+def hovering_log(path, scenario, seconds=2.0, attack=None):
+    """Every agent hovering at its start for ``seconds`` at 100 Hz, with its p^v, motors and
+    diagnostics; ``attack(log, t)`` adds what an attacker published."""
+    log = Log(path)
+    starts = scenario.initial_references()
+    ids = [a.id for a in scenario.agents]
+    hover_u = scenario.vehicle.hover_voltage
+    for k in range(int(seconds * 100)):
+        t = T0 + 0.01 * k
+        for i, agent in enumerate(ids):
+            x = hover_state(starts[i, :3])
+            log.put(odom_topic(agent), odometry_from_state(x, t, body_frame(agent)), t + 1e-4)
+            log.put(pv_topic(agent), pose_from_reference(starts[i], t), t + 1e-4)
+            log.put(diagnostics_topic(agent), diagnostics_message(
+                {'delta': 1.0, 'hold': 0.0}), t + 1e-4)
+        log.put(MOTORS_TOPIC, motors_message(np.full((len(ids), 4), hover_u)), t + 1e-4)
+        if attack is not None:
+            attack(log, t)
+    log.close()
+
+
+def test_malformed_messages_in_the_log_are_skipped_and_counted(tmp_path):
+    from derg_ros.metrics import summarize
+    from derg_ros.nodes.log_summary import result_from_log
+    scenario = load_scenario(SCENARIOS / 'swarm3.yaml')
+    path = tmp_path / 'run.mcap'
+
+    def attack(log, t):
+        if abs(t - T0 - 0.5) > 1e-6:
+            return
+        bad = odometry_from_state(hover_state(np.array([0.0, 0.0, 1.0])), t, body_frame(1))
+        bad.pose.pose.orientation.w = 0.0                  # zero quaternion
+        log.put(odom_topic(1), bad, t)
+        other = odometry_from_state(hover_state(np.array([0.0, 0.0, 1.0])), t, body_frame(1))
+        other.header.frame_id = 'map'
+        log.put(odom_topic(1), other, t)
+        nan = odometry_from_state(hover_state(np.array([np.nan, 0.0, 1.0])), t,
+                                  body_frame(2))
+        log.put(odom_topic(2), nan, t)                     # must not mark agent 2 unstable
+        future = odometry_from_state(hover_state(np.array([0.0, 0.0, 1.0])), t + 9999.0,
+                                     body_frame(3))
+        log.put(odom_topic(3), future, t)
+        log.put(MOTORS_TOPIC, motors_message(np.zeros((2, 4))), t)      # wrong length
+        log.put(diagnostics_topic(1), Float64MultiArray(data=[1.0, 2.0]), t)
+        log.put(goal_topic(1), pose_from_reference(np.array([2.0, -0.9, 1.0, 0.0]), 0.0),
+                t)                                          # stamp 0: ros2 topic pub
+        log.put(pv_topic(2), b'\x00\x01garbage', t)
+        log.put(diagnostics_topic(2), b'\x00\x01garbage', t)
+
+    hovering_log(path, scenario, attack=attack)
+    result, counts, report = result_from_log(str(path), scenario, t0=T0)
+    skipped = report['skipped']
+    assert skipped['/cf1/odom: not decodable (frame, quaternion or layout)'] == 2
+    assert skipped['/cf2/odom: not finite'] == 1
+    assert skipped['/cf3/odom: stamp far from its receive time'] == 1
+    assert skipped[f'{MOTORS_TOPIC}: 8 values, expected 12'] == 1
+    assert skipped[f'/cf1/derg_diagnostics: 2 values, expected {len(DIAGNOSTIC_FIELDS)}'] == 1
+    assert skipped['/cf1/goal: restamped with its receive time'] == 1
+    assert skipped['/cf2/pv: not decodable (frame, position or quaternion)'] == 1
+    assert skipped['/cf2/derg_diagnostics: not decodable'] == 1
+    assert report['skipped_total'] == sum(skipped.values())
+    assert not result.unstable.any()
+    assert np.isfinite(result.x).all()
+    np.testing.assert_allclose(result.r[-1, 0, :3], [2.0, -0.9, 1.0])   # the goal at 0.5 s
+    summary = summarize(result, scenario)
+    assert summary['collisions'] == 0
+
+
+def test_a_teleop_log_is_summarised(tmp_path):
+    """fig11 never got a summary: the wand's (K, 4) poses went into the formation as is."""
+    from derg_ros.nodes.log_summary import result_from_log
+    scenario = load_scenario(SCENARIOS / 'fig11.yaml')
+    path = tmp_path / 'run.mcap'
+
+    def wand(log, t):
+        log.put(WAND_TOPIC, pose_from_reference(np.array([1.0, 0.0, 1.5, 0.0]), t), t)
+
+    hovering_log(path, scenario, seconds=1.0, attack=wand)
+    result, _, report = result_from_log(str(path), scenario)
+    offsets = np.array([a.offset for a in scenario.agents])
+    np.testing.assert_allclose(result.r[-1, :, :3], [1.0, 0.0, 1.5] + offsets)
+    assert report['skipped'] == {}
+
+
+def test_long_holds_are_listed():
+    from derg_ros.nodes.log_summary import long_holds
+    t = np.arange(0.0, 5.0, 0.02)
+    codes = np.zeros((len(t), 2))
+    codes[(t >= 1.0) & (t < 3.0), 0] = 1             # 2 s of stale odometry
+    codes[(t >= 1.0) & (t < 1.5), 1] = 2             # 0.5 s: not listed
+    codes[t >= 4.0, 1] = 5                           # to the end, 1 s: not over 1 s
+    holds = long_holds([(t, codes[:, 0]), (t, codes[:, 1])], [7, 8])
+    assert len(holds) == 1
+    assert holds[0]['agent'] == 7 and holds[0]['reason'] == 'stale or missing odometry'
+    assert holds[0]['duration'] == pytest.approx(2.0, abs=0.021)
+    assert not holds[0]['until_end']
+
+
+def test_a_log_without_any_odometry_says_so(tmp_path):
+    from derg_ros.nodes.log_summary import result_from_log
+    scenario = load_scenario(SCENARIOS / 'swarm3.yaml')
+    path = tmp_path / 'run.mcap'
+    log = Log(path)
+    log.put(pv_topic(1), pose_from_reference(np.zeros(4), T0), T0)
+    log.close()
+    with pytest.raises(ValueError, match='no odometry of any agent'):
+        result_from_log(str(path), scenario)
