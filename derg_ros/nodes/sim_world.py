@@ -111,11 +111,11 @@ class SimWorld(Node):
                                  'holding the last one')
                 continue
             problem = self.guard.check(k, v[:3], stamp, now)
-            if problem is not None:
+            if problem is not None and problem[0] != 'old stamp':   # older: just stale
                 self.log.warning(f'p^v {problem[0]}', f'cf{self.ids[k]} p^v refused '
                                  f'({problem[1]}); holding the last one')
-                continue
-            self.v[k] = v
+            if problem is None:
+                self.v[k] = v
 
     def step(self) -> np.ndarray:
         """One PSC + RK4 step of every agent; returns the commanded voltages (N, 4)."""

@@ -1,0 +1,242 @@
+"""Chaos and attacks on the running graph (derg_run on swarm3): a node killed, a stalled
+simulator, a radio that exits cleanly, and an attacker on the same domain."""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+from conftest import ROOT, SCENARIOS
+
+pytestmark = [pytest.mark.ros, pytest.mark.integration, pytest.mark.slow]
+R_A = 0.08
+PLAYING = 'playing the schedule'
+
+
+def start_run(out: Path, domain: int, *args: str, duration: float = 10.0) -> subprocess.Popen:
+    """derg_run on swarm3 in its own session (so the test can clean up by process group)."""
+    env = dict(os.environ, ROS_AUTOMATIC_DISCOVERY_RANGE='LOCALHOST')
+    return subprocess.Popen(
+        [sys.executable, '-m', 'derg_ros.nodes.run_swarm', str(SCENARIOS / 'swarm3.yaml'),
+         '--out', str(out), '--domain-id', str(domain), '--no-plots', '--duration',
+         str(duration), *args], cwd=ROOT, env=env, stdout=subprocess.PIPE,
+        stderr=subprocess.STDOUT, text=True, start_new_session=True)
+
+
+def wait_playing(out: Path, run: subprocess.Popen, timeout: float = 120.0) -> None:
+    """Until the goal player has started (scenario time 0)."""
+    end = time.monotonic() + timeout
+    log = out / 'logs' / 'derg_goal.log'
+    while time.monotonic() < end and run.poll() is None:
+        if log.exists() and PLAYING in log.read_text(errors='replace'):
+            return
+        time.sleep(0.1)
+    raise AssertionError(f'derg_run never played (exit {run.poll()})')
+
+
+def child_pid(parent: int, *words: str) -> int:
+    """PID of derg_run's child whose command line holds every word."""
+    for entry in Path('/proc').iterdir():
+        if not entry.name.isdigit():
+            continue
+        try:
+            ppid = int((entry / 'stat').read_text().rsplit(')', 1)[1].split()[1])
+            cmd = (entry / 'cmdline').read_bytes().replace(b'\0', b' ').decode()
+        except (OSError, IndexError, ValueError):
+            continue
+        if ppid == parent and all(w in cmd for w in words):
+            return int(entry.name)
+    raise AssertionError(f'no child of {parent} runs {words}')
+
+
+def finish(run: subprocess.Popen, timeout: float = 120.0) -> tuple[int, str]:
+    try:
+        text, _ = run.communicate(timeout=timeout)
+    finally:
+        if run.poll() is None:
+            os.killpg(run.pid, signal.SIGKILL)
+            run.wait()
+    return run.returncode, text
+
+
+def trajectory(out: Path) -> tuple[np.ndarray, np.ndarray]:
+    """(t (T,), positions (T, N, 3)) of trajectory.csv."""
+    rows = np.loadtxt(out / 'trajectory.csv', delimiter=',', skiprows=1)
+    t = np.unique(rows[:, 0])
+    n = len(np.unique(rows[:, 1]))
+    return t, rows[:, 2:5].reshape(len(t), n, 3)
+
+
+def test_an_agent_killed_mid_flight_is_reported_and_the_others_keep_clear(tmp_path):
+    out = tmp_path / 'kill'
+    run = start_run(out, 81, '--layout', 'process')
+    try:
+        wait_playing(out, run)
+        time.sleep(2.5)                                  # mid-swap
+        os.kill(child_pid(run.pid, 'derg_ros.nodes.derg_agent', 'id:=2'), signal.SIGKILL)
+        code, text = finish(run)
+    finally:
+        if run.poll() is None:
+            os.killpg(run.pid, signal.SIGKILL)
+    assert code == 1, text
+    assert 'derg_agent_2 ended early, exit code -9' in text, text
+    summary = json.loads((out / 'summary.json').read_text())
+    graph = json.loads((out / 'graph.json').read_text())
+    assert summary['incomplete'] and graph['incomplete']
+    assert any('derg_agent_2 ended early (exit code -9' in c
+               for c in summary['incomplete_causes']), summary['incomplete_causes']
+    assert graph['ended_early']['derg_agent_2']['exit_code'] == -9
+    _, p = trajectory(out)
+    for other in (0, 2):                                 # agents 1 and 3 against 2's drone
+        gap = np.linalg.norm(p[:, other, :2] - p[:, 1, :2], axis=-1)
+        assert gap.min() >= 2 * R_A, (other, gap.min())
+
+
+def test_a_stalled_sim_world_makes_every_agent_hold_then_resume(tmp_path):
+    out = tmp_path / 'stop'
+    run = start_run(out, 82, duration=12.0)
+    try:
+        wait_playing(out, run)
+        time.sleep(3.0)
+        sim = child_pid(run.pid, 'derg_ros.nodes.sim_world')
+        os.kill(sim, signal.SIGSTOP)
+        time.sleep(2.0)
+        os.kill(sim, signal.SIGCONT)
+        code, text = finish(run)
+    finally:
+        if run.poll() is None:
+            os.killpg(run.pid, signal.SIGKILL)
+    assert code == 0, text
+    summary = json.loads((out / 'summary.json').read_text())
+    assert not summary['incomplete']
+    holds = {h['agent']: h for h in summary['holds_over_1s']}
+    assert set(holds) == {1, 2, 3}, summary['holds_over_1s']
+    for hold in holds.values():
+        assert hold['reason'] == 'stale or missing odometry'
+        assert 1.5 < hold['duration'] < 3.0 and not hold['until_end'], hold
+    assert summary['collisions'] == 0
+    for agent in summary['agents']:
+        assert agent['final_error'] < 0.1, agent      # resumed and arrived
+    for name in ('derg_swarm',):
+        log = (out / 'logs' / f'{name}.log').read_text()
+        assert log.count('resumed') >= 3
+
+
+def test_a_radio_bridge_that_exits_cleanly_is_reported(tmp_path):
+    out = tmp_path / 'term'
+    run = start_run(out, 83, duration=8.0)
+    try:
+        wait_playing(out, run)
+        time.sleep(2.0)
+        os.kill(child_pid(run.pid, 'derg_ros.nodes.radio_bridge'), signal.SIGTERM)
+        code, text = finish(run)
+    finally:
+        if run.poll() is None:
+            os.killpg(run.pid, signal.SIGKILL)
+    assert code == 1, text
+    assert 'radio_bridge ended early, exit code 0' in text, text
+    summary = json.loads((out / 'summary.json').read_text())
+    assert summary['incomplete']
+    assert any(c.startswith('radio_bridge ended early (exit code 0')
+               for c in summary['incomplete_causes'])
+    # the agents hold on their silent neighbours until the end, and the summary says so
+    assert {h['agent'] for h in summary['holds_over_1s'] if h['until_end']} == {1, 2, 3}
+    assert summary['collisions'] == 0
+
+
+ATTACKER = r'''
+import math, sys, time
+import numpy as np
+import rclpy
+from geometry_msgs.msg import PoseStamped
+from nav_msgs.msg import Odometry
+from std_msgs.msg import Float64MultiArray
+from derg_msgs_py.codecs import neighbours_message, odometry_from_state, pose_from_reference
+from derg_msgs_py.qos import GOAL_PUB_QOS, STATE_QOS
+from derg_ros.model import hover_state
+
+rclpy.init()
+node = rclpy.create_node('attacker')
+pub = lambda t, topic, qos=STATE_QOS: node.create_publisher(t, topic, qos)
+nb1, pv1, odom2 = (pub(Float64MultiArray, '/cf1/neighbours'), pub(PoseStamped, '/cf1/pv'),
+                   pub(Odometry, '/cf2/odom'))
+goal3, motors = pub(PoseStamped, '/cf3/goal', GOAL_PUB_QOS), pub(Float64MultiArray,
+                                                                  '/sim_world/motors')
+diag1 = pub(Float64MultiArray, '/cf1/derg_diagnostics')
+now = lambda: node.get_clock().now().nanoseconds * 1e-9
+time.sleep(1.5)                                          # discovery
+end = time.monotonic() + float(sys.argv[1])
+sent = 0
+while time.monotonic() < end:
+    t = now()
+    nb1.publish(neighbours_message(np.array([2.0]), np.array([t + 1000.0]),
+                                   np.array([[60.0, 0.0, 1.0]])))       # future, far
+    nb1.publish(neighbours_message(np.array([2.0]), np.array([t]),
+                                   np.array([[100.0, 0.0, 1.0]])))      # 100 m away
+    nb1.publish(neighbours_message(np.array([50.0, 1e300]), np.array([t, t]),
+                                   np.zeros((2, 3))))                    # unknown ids
+    if sent % 50 == 0:
+        nb1.publish(neighbours_message(np.arange(10_000) % 3 + 1.0, np.full(10_000, t),
+                                       np.zeros((10_000, 3))))           # 10,000 rows
+    pv1.publish(pose_from_reference(np.array([9.0, -0.9, 1.0, 0.0]), t))  # beyond a wall
+    nan = odometry_from_state(hover_state(np.array([np.nan, 0.0, 1.0])), t, 'cf2')
+    odom2.publish(nan)
+    zero = odometry_from_state(hover_state(np.array([0.0, 0.0, 1.0])), t, 'cf2')
+    zero.pose.pose.orientation.w = 0.0
+    odom2.publish(zero)
+    ahead = odometry_from_state(hover_state(np.array([0.0, 0.0, 1.0])), t + 9999.0, 'cf2')
+    odom2.publish(ahead)
+    motors.publish(Float64MultiArray(data=[1.0, 2.0, 3.0]))
+    diag1.publish(Float64MultiArray(data=[0.0]))
+    if sent % 100 == 0:                                  # stamp 0, as ros2 topic pub sends
+        goal3.publish(pose_from_reference(np.array([-2.0, -0.9, 1.0, 0.0]), 0.0))
+    sent += 1
+    time.sleep(0.002)
+print('attacker sent', sent, flush=True)
+node.destroy_node()
+rclpy.shutdown()
+'''
+
+
+def test_an_attacker_on_the_domain_causes_no_collision_and_no_lost_summary(tmp_path):
+    out = tmp_path / 'attack'
+    run = start_run(out, 84, duration=14.0)
+    attacker = None
+    try:
+        wait_playing(out, run)
+        env = dict(os.environ, ROS_AUTOMATIC_DISCOVERY_RANGE='LOCALHOST', ROS_DOMAIN_ID='84')
+        attacker = subprocess.Popen([sys.executable, '-c', ATTACKER, '4.0'], cwd=ROOT,
+                                    env=env, stdout=subprocess.PIPE,
+                                    stderr=subprocess.STDOUT, text=True)
+        attack_out, _ = attacker.communicate(timeout=60)
+        code, text = finish(run)
+    finally:
+        for proc in (attacker, run):
+            if proc is not None and proc.poll() is None:
+                os.killpg(proc.pid, signal.SIGKILL) if proc is run else proc.kill()
+    assert attacker.returncode == 0, attack_out
+    assert code == 0, text
+    summary = json.loads((out / 'summary.json').read_text())
+    assert summary['collisions'] == 0 and summary['min_pair_distance'] > 2 * R_A
+    assert not any(a['unstable'] for a in summary['agents']), summary['agents']
+    for agent in summary['agents']:
+        assert agent['min_wall_clearance'] >= 0.0
+        assert agent['final_error'] < 0.1, agent        # all three still arrive
+    assert summary['skipped_total'] > 0, summary
+    skipped = summary['skipped_messages']
+    assert any(k.startswith('/cf2/odom') for k in skipped), skipped
+    assert any(k.startswith('/sim_world/motors') for k in skipped), skipped
+    sim_log = (out / 'logs' / 'sim_world.log').read_text()
+    assert 'cf1 p^v refused' in sim_log
+    swarm_log = (out / 'logs' / 'derg_swarm.log').read_text()
+    for cause in ('ahead of this clock', 'from its last one', 'rows refused',
+                  'neighbour ids [1e+300]', 'quaternion', 'odometry is not a finite'):
+        assert cause in swarm_log, cause
+    assert swarm_log.count('\n') < 400, 'warnings are not rate-limited'
