@@ -151,7 +151,7 @@ def test_a_radio_bridge_that_exits_cleanly_is_reported(tmp_path):
     assert summary['collisions'] == 0
 
 
-ATTACKER = r'''
+ATTACKER = r"""
 import math, sys, time
 import numpy as np
 import rclpy
@@ -202,7 +202,7 @@ while time.monotonic() < end:
 print('attacker sent', sent, flush=True)
 node.destroy_node()
 rclpy.shutdown()
-'''
+"""
 
 
 def test_an_attacker_on_the_domain_causes_no_collision_and_no_lost_summary(tmp_path):
