@@ -66,6 +66,20 @@ def finish(run: subprocess.Popen, timeout: float = 120.0) -> tuple[int, str]:
     return run.returncode, text
 
 
+def disturbed_run(out: Path, domain: int, disturb, *args: str,
+                  duration: float = 10.0) -> tuple[int, str]:
+    """derg_run with ``disturb(run)`` called once the scenario plays; (exit code, output).
+    Whatever happens, nothing of the run is left behind."""
+    run = start_run(out, domain, *args, duration=duration)
+    try:
+        wait_playing(out, run)
+        disturb(run)
+        return finish(run)
+    finally:
+        if run.poll() is None:
+            os.killpg(run.pid, signal.SIGKILL)
+
+
 def trajectory(out: Path) -> tuple[np.ndarray, np.ndarray]:
     """(t (T,), positions (T, N, 3)) of trajectory.csv."""
     rows = np.loadtxt(out / 'trajectory.csv', delimiter=',', skiprows=1)
@@ -76,15 +90,12 @@ def trajectory(out: Path) -> tuple[np.ndarray, np.ndarray]:
 
 def test_an_agent_killed_mid_flight_is_reported_and_the_others_keep_clear(tmp_path):
     out = tmp_path / 'kill'
-    run = start_run(out, 81, '--layout', 'process')
-    try:
-        wait_playing(out, run)
+
+    def kill(run):
         time.sleep(2.5)                                  # mid-swap
         os.kill(child_pid(run.pid, 'derg_ros.nodes.derg_agent', 'id:=2'), signal.SIGKILL)
-        code, text = finish(run)
-    finally:
-        if run.poll() is None:
-            os.killpg(run.pid, signal.SIGKILL)
+
+    code, text = disturbed_run(out, 81, kill, '--layout', 'process')
     assert code == 1, text
     assert 'derg_agent_2 ended early, exit code -9' in text, text
     summary = json.loads((out / 'summary.json').read_text())
@@ -101,18 +112,15 @@ def test_an_agent_killed_mid_flight_is_reported_and_the_others_keep_clear(tmp_pa
 
 def test_a_stalled_sim_world_makes_every_agent_hold_then_resume(tmp_path):
     out = tmp_path / 'stop'
-    run = start_run(out, 82, duration=12.0)
-    try:
-        wait_playing(out, run)
+
+    def stall(run):
         time.sleep(3.0)
         sim = child_pid(run.pid, 'derg_ros.nodes.sim_world')
         os.kill(sim, signal.SIGSTOP)
         time.sleep(2.0)
         os.kill(sim, signal.SIGCONT)
-        code, text = finish(run)
-    finally:
-        if run.poll() is None:
-            os.killpg(run.pid, signal.SIGKILL)
+
+    code, text = disturbed_run(out, 82, stall, duration=12.0)
     assert code == 0, text
     summary = json.loads((out / 'summary.json').read_text())
     assert not summary['incomplete']
@@ -131,15 +139,12 @@ def test_a_stalled_sim_world_makes_every_agent_hold_then_resume(tmp_path):
 
 def test_a_radio_bridge_that_exits_cleanly_is_reported(tmp_path):
     out = tmp_path / 'term'
-    run = start_run(out, 83, duration=8.0)
-    try:
-        wait_playing(out, run)
+
+    def terminate(run):
         time.sleep(2.0)
         os.kill(child_pid(run.pid, 'derg_ros.nodes.radio_bridge'), signal.SIGTERM)
-        code, text = finish(run)
-    finally:
-        if run.poll() is None:
-            os.killpg(run.pid, signal.SIGKILL)
+
+    code, text = disturbed_run(out, 83, terminate, duration=8.0)
     assert code == 1, text
     assert 'radio_bridge ended early, exit code 0' in text, text
     summary = json.loads((out / 'summary.json').read_text())
@@ -207,21 +212,19 @@ rclpy.shutdown()
 
 def test_an_attacker_on_the_domain_causes_no_collision_and_no_lost_summary(tmp_path):
     out = tmp_path / 'attack'
-    run = start_run(out, 84, duration=14.0)
-    attacker = None
-    try:
-        wait_playing(out, run)
+    attacker = []
+
+    def attack(_run):
         env = dict(os.environ, ROS_AUTOMATIC_DISCOVERY_RANGE='LOCALHOST', ROS_DOMAIN_ID='84')
-        attacker = subprocess.Popen([sys.executable, '-c', ATTACKER, '4.0'], cwd=ROOT,
-                                    env=env, stdout=subprocess.PIPE,
-                                    stderr=subprocess.STDOUT, text=True)
-        attack_out, _ = attacker.communicate(timeout=60)
-        code, text = finish(run)
-    finally:
-        for proc in (attacker, run):
-            if proc is not None and proc.poll() is None:
-                os.killpg(proc.pid, signal.SIGKILL) if proc is run else proc.kill()
-    assert attacker.returncode == 0, attack_out
+        try:
+            attacker.append(subprocess.run([sys.executable, '-c', ATTACKER, '4.0'], cwd=ROOT,
+                                           env=env, capture_output=True, text=True,
+                                           timeout=60))
+        except subprocess.TimeoutExpired as exc:
+            raise AssertionError(f'the attacker hung: {exc.output}') from None
+
+    code, text = disturbed_run(out, 84, attack, duration=14.0)
+    assert attacker[0].returncode == 0, attacker[0].stdout + attacker[0].stderr
     assert code == 0, text
     summary = json.loads((out / 'summary.json').read_text())
     assert summary['collisions'] == 0 and summary['min_pair_distance'] > 2 * R_A
