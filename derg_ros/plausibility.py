@@ -75,12 +75,37 @@ class ReferenceGuard:
               ) -> tuple[str, str] | None:
         """Accept stream k's ``point`` sent at ``stamp`` (received at ``now``), or return
         (cause, message) and leave the last accepted one in place."""
-        problem = self._problem(k, np.asarray(point, dtype=float), stamp, now)
-        if problem is None:
-            self.point[k], self.stamp[k] = point, stamp
-        else:
-            self.refusals[problem[0]] = self.refusals.get(problem[0], 0) + 1
-        return problem
+        problems = self.check_all(np.array([k]), np.asarray(point, float).reshape(1, 3),
+                                  np.array([stamp], dtype=float), now)
+        return problems[0][1:] if problems else None
+
+    def check_all(self, ks: np.ndarray, points: np.ndarray, stamps: np.ndarray, now: float
+                  ) -> list[tuple[int, str, str]]:
+        """:meth:`check` for the streams ``ks`` (M,) at once, points (M, 3), stamps (M,):
+        one vectorised test for all (the 500 Hz path of sim_world), messages only for the
+        refused ones. Returns (k, cause, message) per refusal."""
+        if len(ks) == 0:
+            return []
+        with np.errstate(invalid='ignore'):
+            last_point, last_stamp = self.point[ks], self.stamp[ks]
+            step = np.sqrt(np.sum((points - last_point) ** 2, axis=-1))
+            allowed = self.speed_bound * (np.maximum(stamps - last_stamp, 0.0) + TIMING_SLACK)
+            ok = (np.isfinite(points).all(axis=-1) & np.isfinite(stamps)
+                  & ~stamp_in_future(stamps, now, self.clock_tolerance)
+                  & (stamps > last_stamp) & (step <= allowed))
+            if self.world is not None and ok.any():
+                if self.world.n_walls:
+                    ok &= wall_clearance(points, self.world, self.radius).min(axis=-1) >= 0.0
+                if self.world.n_obstacles:
+                    ok &= (obstacle_clearance(points, self.world, self.radius).min(axis=-1)
+                           >= 0.0)
+        self.point[ks[ok]], self.stamp[ks[ok]] = points[ok], stamps[ok]
+        problems = []
+        for j in np.flatnonzero(~ok):
+            cause, message = self._problem(int(ks[j]), points[j], float(stamps[j]), now)
+            self.refusals[cause] = self.refusals.get(cause, 0) + 1
+            problems.append((int(ks[j]), cause, message))
+        return problems
 
     def _problem(self, k: int, point: np.ndarray, stamp: float, now: float
                  ) -> tuple[str, str] | None:
@@ -108,4 +133,4 @@ class ReferenceGuard:
                 return 'inside an obstacle', (f'{np.round(point, 3).tolist()} is inside '
                                               f'obstacle {int(np.argmin(oc))} by '
                                               f'{-oc.min():.3f} m')
-        return None
+        return 'refused', 'refused'      # not reached: check_all found a problem

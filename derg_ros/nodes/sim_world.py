@@ -101,6 +101,7 @@ class SimWorld(Node):
         are refused (the last accepted one is held)."""
         taken = [(k, stream.take()) for k, stream in enumerate(self.pv_in)]
         now = self.now_s()                       # after the takes: no stamp is from later
+        ks, refs, stamps = [], [], []
         for k, data in taken:
             if data is None:
                 continue
@@ -110,12 +111,21 @@ class SimWorld(Node):
                 self.log.warning('p^v malformed', f'cf{self.ids[k]} p^v refused ({exc}); '
                                  'holding the last one')
                 continue
-            problem = self.guard.check(k, v[:3], stamp, now)
-            if problem is not None and problem[0] != 'old stamp':   # older: just stale
-                self.log.warning(f'p^v {problem[0]}', f'cf{self.ids[k]} p^v refused '
-                                 f'({problem[1]}); holding the last one')
-            if problem is None:
-                self.v[k] = v
+            ks.append(k)
+            refs.append(v)
+            stamps.append(stamp)
+        if not ks:
+            return
+        ks_arr, refs_arr = np.array(ks), np.array(refs)
+        refused = self.guard.check_all(ks_arr, refs_arr[:, :3], np.array(stamps), now)
+        for k, cause, message in refused:
+            if cause != 'old stamp':          # an older p^v than the last is just stale
+                self.log.warning(f'p^v {cause}', f'cf{self.ids[k]} p^v refused ({message}); '
+                                 'holding the last one')
+        if refused:
+            keep = ~np.isin(ks_arr, [k for k, _, _ in refused])
+            ks_arr, refs_arr = ks_arr[keep], refs_arr[keep]
+        self.v[ks_arr] = refs_arr
 
     def step(self) -> np.ndarray:
         """One PSC + RK4 step of every agent; returns the commanded voltages (N, 4)."""
