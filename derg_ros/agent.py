@@ -25,7 +25,6 @@ import numpy as np
 
 from derg_ros.governor import Governor, admissible_reference, governor_step
 from derg_ros.model import ATT, POS
-from derg_ros.navigation import NeighbourSet
 from derg_ros.plausibility import CLOCK_TOLERANCE, stamp_in_future
 from derg_ros.radio import NeighbourTable, RadioParams, default_radius, neighbour_view
 from derg_ros.simulator import UNSTABLE_SPEED
@@ -33,11 +32,13 @@ from derg_ros.teleop import formation_references
 from derg_ros.world import World, obstacle_clearance, wall_clearance
 
 HOLD_NONE, HOLD_ODOMETRY, HOLD_NEIGHBOURS, HOLD_STATE = 0, 1, 2, 3
-HOLD_ODOMETRY_REFUSED, HOLD_NEIGHBOURS_REFUSED = 4, 5
+HOLD_ODOMETRY_REFUSED, HOLD_NEIGHBOURS_REFUSED, HOLD_NEIGHBOUR_WITHIN_S_A = 4, 5, 6
 HOLD_REASONS = {HOLD_NONE: 'none', HOLD_ODOMETRY: 'stale or missing odometry',
                 HOLD_NEIGHBOURS: 'stale neighbour data', HOLD_STATE: 'non-finite state',
                 HOLD_ODOMETRY_REFUSED: 'odometry refused (implausible)',
-                HOLD_NEIGHBOURS_REFUSED: 'neighbour data refused (implausible)'}
+                HOLD_NEIGHBOURS_REFUSED: 'neighbour data refused (implausible)',
+                HOLD_NEIGHBOUR_WITHIN_S_A: "a neighbour's position within S_a of p^v "
+                                           '(decentralized worst case)'}
 """Why an agent holds v (Delta = 0): the ``hold`` code of the diagnostics."""
 
 
@@ -239,10 +240,11 @@ def _padded_tables(tables: Sequence[NeighbourTable]) -> tuple[np.ndarray, ...]:
     return stamp, points, heard, last
 
 
-def _neighbour_views(active: Sequence[AgentRuntime], now: float
-                     ) -> tuple[NeighbourSet, np.ndarray]:
+def _neighbour_views(active: Sequence[AgentRuntime], now: float, *,
+                     with_reason: bool = False):
     """Every runtime's neighbour table, padded to one (N, K) array, through one
-    :func:`~derg_ros.radio.neighbour_view` call. Returns (NeighbourSet, hold (N,))."""
+    :func:`~derg_ros.radio.neighbour_view` call. Returns (NeighbourSet, hold (N,)), and
+    with ``with_reason`` the decentralized too-close mask (N,) too."""
     tables = [a.neighbours for a in active]
     stamp, points, heard, last = _padded_tables(tables)
     erg = active[0].governor.erg
@@ -250,7 +252,8 @@ def _neighbour_views(active: Sequence[AgentRuntime], now: float
     p_v = np.array([a.v[:3] for a in active])   # np.array: a third of np.stack's cost
     return neighbour_view(now, stamp, points, heard, last, p_v, first.radius,
                           first.params.timeout, first.params.policy, erg.s_a,
-                          erg.reference_speed_max, cylinder=first.cylinder)
+                          erg.reference_speed_max, cylinder=first.cylinder,
+                          with_reason=with_reason)
 
 
 def step_agents(runtimes: Sequence[AgentRuntime], now: float,
@@ -277,9 +280,10 @@ def step_agents(runtimes: Sequence[AgentRuntime], now: float,
     reasons = np.zeros(len(active), dtype=int)
     neighbours = None
     if gov.agent_constraints:
-        neighbours, held = _neighbour_views(active, now)
+        neighbours, held, too_close = _neighbour_views(active, now, with_reason=True)
         hold |= held
         reasons[held] = HOLD_NEIGHBOURS
+        reasons[too_close] = HOLD_NEIGHBOUR_WITHIN_S_A
     for i, a in enumerate(active):
         own = a.hold_reason_at(now)
         if own:

@@ -53,13 +53,42 @@ def default_radius(zeta_a: float, r_a: float, s_a: float) -> float:
     return zeta_a + 2.0 * r_a + 4.0 * s_a
 
 
-def worst_case_reference(p_k: np.ndarray, p_v_i: np.ndarray, s_a: float) -> np.ndarray:
-    """p_k^{v,WC} = p_k - S_a (p_k - p_i^v) / ||p_k - p_i^v||, Remark 1 (decentralized).
+WORST_CASE_EPSILON = 1e-6
+"""[m] How far from p^v_i the worst-case point is kept when p^v_i lies within S_a of p_k:
+the constraint's normal stays defined (pointing away from p_k) and its clearance is the
+worst one, -2 R_a - 2 S_a."""
 
-    p_k (..., K, 3) positions of neighbours, p_v_i (..., 3) own reference.
+
+def worst_case_reference(p_k: np.ndarray, p_v_i: np.ndarray, s_a: float, *,
+                         cylinder: bool = False) -> np.ndarray:
+    """The point of the set {p^v_k : ||p_k - p^v_k|| <= S_a} (38) closest to p^v_i: what
+    agent i must assume of neighbour k's reference when it knows only k's position
+    (Remark 1, decentralized).
+
+    With d = ||p_k - p^v_i|| in the agents' metric and u = (p_k - p^v_i) / d, it is
+    p_k - min(S_a, d - eps) u. For d > S_a this is Remark 1's
+    p_k - S_a (p_k - p^v_i) / ||p_k - p^v_i||. For d <= S_a, Remark 1's formula would put
+    the point behind p^v_i, at S_a - d on the far side from p_k, so the repulsion (35) and
+    the projection normal would point towards p_k and pull the agents together (two agents
+    hovering 0.25 m apart with S_a = 0.7 collided in 0.35 s). There p^v_i is itself a
+    possible p^v_k: the constraint is violated at its worst, and the point is taken eps from
+    p^v_i on the side of p_k, so the normal points away from p_k
+    (:data:`WORST_CASE_EPSILON`); :func:`neighbour_view` then holds v. For cylinders the
+    shift is horizontal. p_k (..., K, 3) positions of neighbours, p_v_i (..., 3).
     """
     diff = p_k - p_v_i[..., None, :]
-    return p_k - s_a * diff / np.maximum(norm(diff), 1e-12)[..., None]
+    if cylinder:
+        diff = diff * np.array([1.0, 1.0, 0.0])
+    d = norm(diff)
+    shift = np.minimum(s_a, np.maximum(d - WORST_CASE_EPSILON, 0.0))
+    return p_k - (shift / np.maximum(d, 1e-300))[..., None] * diff
+
+
+def within_spread(p_k: np.ndarray, p_v_i: np.ndarray, s_a: float, *,
+                  cylinder: bool = False) -> np.ndarray:
+    """Where p^v_i lies within S_a of a neighbour's position p_k (agents' metric), (..., K):
+    a possible reference of that neighbour, so (37) cannot be certified."""
+    return agent_distance(p_k - p_v_i[..., None, :], cylinder=cylinder) <= s_a
 
 
 class RadioState:
@@ -149,8 +178,8 @@ class RadioState:
 
 def neighbour_view(t: float, stamp: np.ndarray, received: np.ndarray, heard: np.ndarray,
                    last_distance: np.ndarray, p_v: np.ndarray, radius: float, timeout: float,
-                   policy: str, s_a: float, speed_bound: float, *, cylinder: bool = False
-                   ) -> tuple[NeighbourSet, np.ndarray]:
+                   policy: str, s_a: float, speed_bound: float, *, cylinder: bool = False,
+                   with_reason: bool = False):
     """The receiver's rules of :meth:`RadioState.neighbours`, on arrays (..., K).
 
     ``stamp`` send times [s], ``received`` last shared points (..., K, 3), ``heard`` slots that
@@ -158,18 +187,26 @@ def neighbour_view(t: float, stamp: np.ndarray, received: np.ndarray, heard: np.
     (..., 3) the receiver's reference; distances in the agents' metric
     (:func:`agent_distance`). An age is never taken below 0: a stamp up to the clock
     tolerance ahead counts as sent now (:class:`NeighbourTable` refuses later ones).
-    Returns (NeighbourSet, hold (...)).
+    Decentralized: a fresh neighbour whose position is within S_a of p^v_i also holds v
+    (:func:`worst_case_reference`).
+
+    Returns (NeighbourSet, hold (...)); with ``with_reason``, (NeighbourSet, hold,
+    too_close (...)), ``too_close`` marking the holds of the decentralized rule.
     """
     age = np.maximum(t - stamp, 0.0)
     points = received
-    if policy == 'decentralized':
-        points = worst_case_reference(points, p_v, s_a)
-    dist = agent_distance(points - p_v[..., None, :], cylinder=cylinder)
     fresh = age <= timeout
+    too_close = np.zeros(p_v.shape[:-1], dtype=bool)
+    if policy == 'decentralized':
+        too_close = (heard & fresh & within_spread(points, p_v, s_a,
+                                                   cylinder=cylinder)).any(axis=-1)
+        points = worst_case_reference(points, p_v, s_a, cylinder=cylinder)
+    dist = agent_distance(points - p_v[..., None, :], cylinder=cylinder)
     used = heard & fresh & (dist <= radius + speed_bound * age)
     inside = last_distance + 2.0 * speed_bound * timeout < radius
-    hold = (heard & ~fresh & inside).any(axis=-1)
-    return NeighbourSet(points, used, speed_bound * age), hold
+    hold = (heard & ~fresh & inside).any(axis=-1) | too_close
+    view = NeighbourSet(points, used, speed_bound * age)
+    return (view, hold, too_close) if with_reason else (view, hold)
 
 
 def in_range_only(neighbours: NeighbourSet) -> NeighbourSet:

@@ -246,9 +246,49 @@ def parse_scenario(data: dict, base_dir: Path, *, dsm: str | None = None,
     return scenario
 
 
+def start_spacing(scenario: Scenario) -> tuple[float, str]:
+    """The distance [m] two agents need between their starts, in the agents' metric, for
+    (37)-(38) to hold at t = 0 (p = p^v = start, so (38) holds), and its formula:
+
+    - distributed (p^v shared): ||p^v_i - p^v_k|| >= 2 R_a + 2 S_a, (37) itself;
+    - decentralized (p shared): agent i assumes the worst-case p^v_k, S_a nearer than p_k
+      (Remark 1), so ||p_i - p_k|| >= 2 R_a + 3 S_a;
+    - without a governor (v = r): only the vehicles, 2 R_a.
+    """
+    r_a, s_a = scenario.vehicle.radius, scenario.erg.s_a
+    if not scenario.governor:
+        return 2.0 * r_a, '2 R_a, no governor'
+    if scenario.radio.policy == 'decentralized':
+        return 2.0 * r_a + 3.0 * s_a, '2 R_a + 3 S_a, decentralized policy'
+    return 2.0 * r_a + 2.0 * s_a, '2 R_a + 2 S_a, distributed policy'
+
+
+def start_spacing_problems(scenario: Scenario, starts: np.ndarray | None = None
+                           ) -> list[str]:
+    """A line for each pair of agents that starts closer than :func:`start_spacing`
+    (``starts`` (N, 3) default to the scenario's), naming the pair, the distance and the
+    bound."""
+    from derg_ros.navigation import agent_distance
+
+    if starts is None:
+        starts = np.array([a.start for a in scenario.agents])
+    bound, rule = start_spacing(scenario)
+    metric = 'xy' if scenario.agents_are_cylinders else '3-D'
+    gap = agent_distance(starts[:, None, :] - starts[None, :, :],
+                         cylinder=scenario.agents_are_cylinders)
+    problems = []
+    for i, k in zip(*np.triu_indices(len(starts), 1)):
+        if gap[i, k] < bound:
+            problems.append(f'agents {scenario.agents[i].id} and {scenario.agents[k].id} '
+                            f'start {gap[i, k]:.3f} m apart ({metric}), closer than the '
+                            f'{bound:.3f} m that (37)-(38) need at t = 0 ({rule})')
+    return problems
+
+
 def check_scenario_admissible(scenario: Scenario) -> None:
-    """Refuse starts inside walls or obstacles, overlapping agents, or goals marked admissible
-    that are not. The message names the agents concerned."""
+    """Refuse starts inside walls or obstacles, agents that start closer than the chosen
+    policy's constraints allow (:func:`start_spacing`), or goals marked admissible that are
+    not. One line, naming the agents concerned."""
     radius = scenario.vehicle.radius
     problems = []
     for a in scenario.agents:
@@ -263,13 +303,7 @@ def check_scenario_admissible(scenario: Scenario) -> None:
             if oc.size and oc.min() < 0.0:
                 problems.append(f'agent {a.id} {label} {p.tolist()} is inside obstacle '
                                 f'{int(np.argmin(oc))} by {-oc.min():.3f} m')
-    starts = np.array([a.start for a in scenario.agents])
-    for i in range(len(starts)):
-        for k in range(i + 1, len(starts)):
-            d = float(np.linalg.norm((starts[i] - starts[k])[:2]))
-            if d < 2.0 * radius:
-                problems.append(f'agents {scenario.agents[i].id} and {scenario.agents[k].id} '
-                                f'overlap at the start ({d:.3f} m < 2 R_a)')
+    problems += start_spacing_problems(scenario)
     if problems:
         raise ConfigError('scenario not admissible: ' + '; '.join(problems))
 

@@ -182,6 +182,14 @@ def least_obstacle_clearance(p: np.ndarray, world: World, radius: float) -> np.n
     return (np.sqrt(squared) - r_o - radius).min(axis=-1)
 
 
+def first_steps_at_or_after(times: np.ndarray, dt: float) -> np.ndarray:
+    """Index of the first step k (at t = k dt) at or after each time [s]: where a goal or
+    wand sample that changes r at ``times`` takes effect, so that none is lost between two
+    steps (a goal at 0.3027 s acts from 0.304 s). A time within 1e-9 dt past a step counts
+    as that step (times written on the grid, 0.3 = 150 dt, are not moved by rounding)."""
+    return np.ceil(np.asarray(times, dtype=float) / dt - 1e-9).astype(int)
+
+
 def simulate_batch(x0: np.ndarray, v0: np.ndarray,
                    reference_at: Callable[[float], np.ndarray], switch_times: np.ndarray,
                    world: World, gov: Governor, duration: float, *,
@@ -243,9 +251,10 @@ def simulate_batch(x0: np.ndarray, v0: np.ndarray,
     alive = np.arange(m)                     # original index of each world still running
     retired: list[tuple[np.ndarray, BatchStats]] = []
     last_switch = float(np.max(switch_times)) if len(switch_times) else 0.0
+    switch_steps = set(first_steps_at_or_after(switch_times, dt).tolist())
     for k in range(steps):
         t = k * dt
-        if np.any(np.abs(switch_times - t) < 0.5 * dt):
+        if k in switch_steps:
             r = reference_at(t)[alive] if len(alive) < m else reference_at(t)
             goal = admissible_reference(r, world, gov)
         if retire_arrived and k % RETIRE_EVERY == 0 and t > last_switch:

@@ -195,7 +195,7 @@ def test_overlapping_starts_are_refused_with_agent_names(tmp_path):
     data['vehicle_config'] = str(ROOT / 'config' / 'crazyflie.yaml')
     path = tmp_path / 's.yaml'
     path.write_text(yaml.safe_dump(data))
-    with pytest.raises(ConfigError, match='agents 1 and 2 overlap'):
+    with pytest.raises(ConfigError, match=r'agents 1 and 2 start 0.050 m apart \(xy\)'):
         load_scenario(path)
 
 
