@@ -28,6 +28,7 @@ setup(
             'derg_sim = derg_ros.cli:main',
             'derg_design = derg_ros.design:main',
             'derg_campaign = derg_ros.campaign:main',
+            'derg_fuzz = derg_ros.fuzz:main',
             'derg_agent = derg_ros.nodes.derg_agent:main',
             'derg_swarm = derg_ros.nodes.derg_swarm:main',
             'sim_world = derg_ros.nodes.sim_world:main',

@@ -109,6 +109,22 @@ def read_choice(d: Any, key: str, choices: tuple[str, ...], path: str = '', *,
     return value
 
 
+PACKAGE = 'derg_ros'
+
+
+def config_dir() -> Path:
+    """The package's config directory: share/derg_ros/config when installed by colcon,
+    else the checkout's config/."""
+    try:
+        from ament_index_python.packages import get_package_share_directory
+        share = Path(get_package_share_directory(PACKAGE)) / 'config'
+        if share.is_dir():
+            return share
+    except (ImportError, LookupError, ValueError, OSError):
+        pass
+    return Path(__file__).resolve().parents[1] / 'config'
+
+
 MAX_CONFIG_BYTES = 1 << 20
 """Largest configuration or scenario file read [bytes] (the shipped ones are < 10 kB)."""
 

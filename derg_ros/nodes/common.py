@@ -21,10 +21,9 @@ from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 from rclpy.qos import HistoryPolicy
 
-from derg_ros.config import ConfigError, ErgParams, parse_erg
+from derg_ros.config import ConfigError, ErgParams, config_dir, parse_erg
 from derg_ros.pacing import FixedRateClock
 
-PACKAGE = 'derg_ros'
 READY = 'ready: spinning'
 """Logged by every node once it is built and about to spin (derg_run waits for it)."""
 PLAYING = 'playing the schedule'
@@ -34,19 +33,6 @@ PLAYING = 'playing the schedule'
 def now_seconds(node: Node) -> float:
     """The node's ROS time [s] (what every stamp in the graph is compared with)."""
     return node.get_clock().now().nanoseconds * 1e-9
-
-
-def config_dir() -> Path:
-    """The package's config directory: share/derg_ros/config when installed by colcon,
-    else the checkout's config/."""
-    try:
-        from ament_index_python.packages import get_package_share_directory
-        share = Path(get_package_share_directory(PACKAGE)) / 'config'
-        if share.is_dir():
-            return share
-    except (ImportError, LookupError, ValueError, OSError):
-        pass
-    return Path(__file__).resolve().parents[2] / 'config'
 
 
 def resolve_config(path: str) -> Path:
