@@ -178,7 +178,8 @@ class AgentRuntime:
         if oc.size and oc.min() < 0:
             return (f'agent {aid}: {what} {p.tolist()} is inside obstacle {int(np.argmin(oc))} '
                     f'by {-oc.min():.3f} m; the agent stops at the nearest admissible point')
-        if p[2] < radius:
+        has_floor = bool((world.wall_normals[..., 2] < -0.5).any())
+        if p[2] < radius and not has_floor:
             return (f'agent {aid}: {what} {p.tolist()} is below the ground (z < R_a = '
                     f'{radius:g} m), and this scenario declares no floor (world.floor) '
                     'to stop it')

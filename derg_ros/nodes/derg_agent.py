@@ -197,7 +197,6 @@ class AgentNode(Node):
         self.log = CauseLog(self.get_logger(), clock=lambda: self.now_s())
         self.pending_goal: PoseStamped | None = None
         self.pending_wand: PoseStamped | None = None
-        self.received = {'goal': 0, 'wand': 0}
         self.waiting_logged = False
         self.get_logger().info(
             f'agent {agent_id}: {mode} mode, {policy} policy, {erg.dsm}, {rate:g} Hz; '
@@ -242,12 +241,10 @@ class AgentNode(Node):
     def on_goal(self, msg: PoseStamped) -> None:
         """Keep the newest goal; :meth:`apply_inputs` decodes it on the next tick."""
         self.pending_goal = msg
-        self.received['goal'] += 1
 
     def on_wand(self, msg: PoseStamped) -> None:
         """Keep the newest wand pose; :meth:`apply_inputs` applies it on the next tick."""
         self.pending_wand = msg
-        self.received['wand'] += 1
 
     def apply_inputs(self, now: float) -> None:
         """Decode and apply the newest goal or wand pose (at most one of each per tick).
