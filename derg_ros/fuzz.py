@@ -15,7 +15,8 @@ clearance >= 0, every commanded motor voltage within [U_min, U_max], and no agen
 For a run that violates one, ``DIR/reproducers/run{K}.yaml`` is written: the scenario,
 shrunk greedily (goals, obstacles, then agents removed while the same kind of violation
 remains), loadable by ``derg_sim``. ``DIR/runs.jsonl`` holds one line per run (resumable:
-runs already there are skipped), ``DIR/fuzz.json`` the totals.
+runs already there are skipped; ``DIR/params.json`` stamps the generator, the yaw range and
+the gains, and a resume with others is refused), ``DIR/fuzz.json`` the totals.
 """
 
 from __future__ import annotations
@@ -39,6 +40,9 @@ KAPPA_S = {'trad_lyap': 2.5, 'opt_lyap': 9.45, 'opt_inv': 5.4}
 R_A = 0.08
 """Vehicle radius of config/crazyflie.yaml [m] (used for placement only; the verdicts read
 the loaded scenario's)."""
+GENERATOR = 1
+"""Version of :func:`random_scenario`: a run's seed gives the same scenario only within one
+version (stamped in ``DIR/params.json``; a resume with another is refused)."""
 GOAL_KINDS = ('free', 'obstacle', 'beyond', 'swap', 'reverse', 'far')
 
 
@@ -257,6 +261,15 @@ def main(argv: list[str] | None = None) -> int:
     out = Path(args.out)
     (out / 'reproducers').mkdir(parents=True, exist_ok=True)
     store = out / 'runs.jsonl'
+    stamp = {'generator': GENERATOR, 'yaw_range': args.yaw_range, 'kappa_s': KAPPA_S}
+    stamp_path = out / 'params.json'
+    if stamp_path.exists() and store.exists():
+        stored = json.loads(stamp_path.read_text())
+        if stored != stamp:
+            print(f'derg_fuzz: {out} holds runs drawn with {stored}, not {stamp}; use '
+                  'another --out', file=sys.stderr)
+            return 2
+    stamp_path.write_text(json.dumps(stamp, indent=2))
     done = set()
     if store.exists():
         for line in store.read_text().splitlines():

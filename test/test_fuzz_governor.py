@@ -87,3 +87,6 @@ def test_derg_fuzz_writes_its_store_and_totals_and_resumes(tmp_path):
     again = subprocess.run(cmd, cwd=ROOT, capture_output=True, text=True, timeout=600)
     assert len((tmp_path / 'runs.jsonl').read_text().splitlines()) == 2   # resumed
     assert again.returncode == first.returncode
+    other = subprocess.run(cmd + ['--yaw-range', '1.0'], cwd=ROOT, capture_output=True,
+                           text=True, timeout=600)
+    assert other.returncode == 2 and "'yaw_range': 1.0" in other.stderr, other.stderr
