@@ -24,6 +24,10 @@ TIMING_SLACK = 0.01
 """Seconds of motion at the speed bound allowed beyond the stamps' difference: the governor
 steps on its own tick grid (a catch-up step covers up to 5 ticks) and stamps with the wall
 clock, so the two differ by a few ticks."""
+RESYNC_AFTER = 1.0
+"""[s] A stream silent for longer than this is taken up again wherever it is (no speed
+check against its last point): a node restarted mid-flight, or started after the agents,
+must not be refused for good because its first points are far from the scenario's starts."""
 MAX_ROWS_PER_AGENT = 4
 """A neighbour-data message holds at most this many rows per agent of the scenario (with
 delay and jitter the radio can deliver a few packets of one sender in one tick)."""
@@ -50,9 +54,10 @@ class ReferenceGuard:
 
     Refused: a stamp beyond the clock tolerance ahead of the receiver, a stamp not newer
     than the last accepted one, a point that moved faster than ``speed_bound`` since the last
-    accepted one (since ``start_time`` from ``start`` for the first), and, with a world, a
-    point beyond a wall or inside an obstacle (the governor keeps p^v at least delta inside
-    every constraint). Used by ``sim_world`` and ``radio_bridge``: a plausibility guard,
+    accepted one (since ``start_time`` from ``start`` for the first; not checked once the
+    stream has been silent for :data:`RESYNC_AFTER`), and, with a world, a point beyond a
+    wall or inside an obstacle (the governor keeps p^v at least delta inside every
+    constraint). Used by ``sim_world`` and ``radio_bridge``: a plausibility guard,
     not security.
     """
 
@@ -90,9 +95,10 @@ class ReferenceGuard:
             last_point, last_stamp = self.point[ks], self.stamp[ks]
             step = np.sqrt(np.sum((points - last_point) ** 2, axis=-1))
             allowed = self.speed_bound * (np.maximum(stamps - last_stamp, 0.0) + TIMING_SLACK)
+            resync = now - last_stamp > RESYNC_AFTER
             ok = (np.isfinite(points).all(axis=-1) & np.isfinite(stamps)
                   & ~stamp_in_future(stamps, now, self.clock_tolerance)
-                  & (stamps > last_stamp) & (step <= allowed))
+                  & (stamps > last_stamp) & ((step <= allowed) | resync))
             if self.world is not None and ok.any():
                 if self.world.n_walls:
                     ok &= wall_clearance(points, self.world, self.radius).min(axis=-1) >= 0.0
@@ -116,8 +122,8 @@ class ReferenceGuard:
         if stamp <= self.stamp[k]:
             return 'old stamp', (f'stamp {stamp:.3f} s is not newer than the last accepted '
                                  f'{self.stamp[k]:.3f} s')
-        if not motion_is_plausible(self.point[k], self.stamp[k], point, stamp,
-                                   self.speed_bound):
+        if now - self.stamp[k] <= RESYNC_AFTER and not motion_is_plausible(
+                self.point[k], self.stamp[k], point, stamp, self.speed_bound):
             jump = float(np.sqrt(np.sum((point - self.point[k]) ** 2)))
             return 'implausible jump', (
                 f'{np.round(point, 3).tolist()} is {jump:.3f} m from the last accepted '

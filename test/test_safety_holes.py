@@ -361,3 +361,14 @@ def test_a_hold_that_flaps_is_logged_at_most_once_a_second_and_ends_told(swap):
     assert 2 <= len(lines) <= 6, lines
     assert lines[-1] == 'resumed'
     assert math.isfinite(node.runtime.neighbours.refused_at)
+
+
+def test_a_stream_silent_for_a_second_is_taken_up_again_where_it_is(ros):
+    """radio_bridge (or sim_world) restarted mid-flight: the first points are far from the
+    scenario's starts; they are refused for at most RESYNC_AFTER, then followed."""
+    from derg_ros.plausibility import RESYNC_AFTER, ReferenceGuard
+    guard = ReferenceGuard(np.zeros((1, 3)), 10.0, 3.0)
+    far = np.array([5.0, 0.0, 1.0])
+    assert guard.check(0, far, 10.1, 10.1)[0] == 'implausible jump'
+    assert guard.check(0, far, 10.0 + RESYNC_AFTER + 0.01, 10.0 + RESYNC_AFTER + 0.01) is None
+    assert guard.check(0, far + [1.0, 0, 0], 11.02, 11.02)[0] == 'implausible jump'
