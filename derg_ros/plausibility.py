@@ -39,13 +39,15 @@ def stamp_in_future(stamp: float | np.ndarray, now: float,
     return stamp > now + tolerance
 
 
-def motion_is_plausible(previous: np.ndarray, previous_stamp: float, point: np.ndarray,
-                        stamp: float, speed_bound: float) -> bool:
+def motion_is_plausible(previous: np.ndarray, previous_stamp: float | np.ndarray,
+                        point: np.ndarray, stamp: float | np.ndarray,
+                        speed_bound: float) -> bool | np.ndarray:
     """Whether a shared point can have moved from ``previous`` (sent at ``previous_stamp``)
     to ``point`` (sent at ``stamp``) at no more than ``speed_bound`` [m/s], with
-    :data:`TIMING_SLACK` of tolerance. Points [m; world], (3,)."""
-    step = float(np.sqrt(np.sum((np.asarray(point) - previous) ** 2)))
-    return step <= speed_bound * (max(stamp - previous_stamp, 0.0) + TIMING_SLACK)
+    :data:`TIMING_SLACK` of tolerance. Points [m; world] (..., 3), stamps [s] (...)."""
+    step = np.sqrt(np.sum((np.asarray(point) - previous) ** 2, axis=-1))
+    return step <= speed_bound * (np.maximum(np.asarray(stamp) - previous_stamp, 0.0)
+                                  + TIMING_SLACK)
 
 
 class ReferenceGuard:
@@ -91,52 +93,46 @@ class ReferenceGuard:
         refused ones. Returns (k, cause, message) per refusal."""
         if len(ks) == 0:
             return []
+        last_point, last_stamp = self.point[ks], self.stamp[ks]
         with np.errstate(invalid='ignore'):
-            last_point, last_stamp = self.point[ks], self.stamp[ks]
-            step = np.sqrt(np.sum((points - last_point) ** 2, axis=-1))
-            allowed = self.speed_bound * (np.maximum(stamps - last_stamp, 0.0) + TIMING_SLACK)
-            resync = now - last_stamp > RESYNC_AFTER
-            ok = (np.isfinite(points).all(axis=-1) & np.isfinite(stamps)
-                  & ~stamp_in_future(stamps, now, self.clock_tolerance)
-                  & (stamps > last_stamp) & ((step <= allowed) | resync))
-            if self.world is not None and ok.any():
-                if self.world.n_walls:
-                    ok &= wall_clearance(points, self.world, self.radius).min(axis=-1) >= 0.0
-                if self.world.n_obstacles:
-                    ok &= (obstacle_clearance(points, self.world, self.radius).min(axis=-1)
-                           >= 0.0)
-        self.point[ks[ok]], self.stamp[ks[ok]] = points[ok], stamps[ok]
+            tests = [   # (cause, passes), in the order a refusal is named by
+                ('not finite', np.isfinite(points).all(axis=-1) & np.isfinite(stamps)),
+                ('future stamp', ~stamp_in_future(stamps, now, self.clock_tolerance)),
+                ('old stamp', stamps > last_stamp),
+                ('implausible jump', (now - last_stamp > RESYNC_AFTER) | motion_is_plausible(
+                    last_point, last_stamp, points, stamps, self.speed_bound))]
+            if self.world is not None and self.world.n_walls:
+                tests.append(('beyond a wall', wall_clearance(
+                    points, self.world, self.radius).min(axis=-1) >= 0.0))
+            if self.world is not None and self.world.n_obstacles:
+                tests.append(('inside an obstacle', obstacle_clearance(
+                    points, self.world, self.radius).min(axis=-1) >= 0.0))
+        ok = np.logical_and.reduce([passes for _, passes in tests])
         problems = []
         for j in np.flatnonzero(~ok):
-            cause, message = self._problem(int(ks[j]), points[j], float(stamps[j]), now)
+            cause = next(c for c, passes in tests if not passes[j])
             self.refusals[cause] = self.refusals.get(cause, 0) + 1
-            problems.append((int(ks[j]), cause, message))
+            problems.append((int(ks[j]), cause, self._describe(
+                cause, points[j], float(stamps[j]), last_point[j], float(last_stamp[j]), now)))
+        self.point[ks[ok]], self.stamp[ks[ok]] = points[ok], stamps[ok]
         return problems
 
-    def _problem(self, k: int, point: np.ndarray, stamp: float, now: float
-                 ) -> tuple[str, str] | None:
-        if not (np.isfinite(point).all() and np.isfinite(stamp)):
-            return 'not finite', f'point {point.tolist()} or stamp {stamp} is not finite'
-        if stamp_in_future(stamp, now, self.clock_tolerance):
-            return 'future stamp', f'stamp {stamp:.3f} s is {stamp - now:.3f} s ahead'
-        if stamp <= self.stamp[k]:
-            return 'old stamp', (f'stamp {stamp:.3f} s is not newer than the last accepted '
-                                 f'{self.stamp[k]:.3f} s')
-        if now - self.stamp[k] <= RESYNC_AFTER and not motion_is_plausible(
-                self.point[k], self.stamp[k], point, stamp, self.speed_bound):
-            jump = float(np.sqrt(np.sum((point - self.point[k]) ** 2)))
-            return 'implausible jump', (
-                f'{np.round(point, 3).tolist()} is {jump:.3f} m from the last accepted '
-                f'point, {stamp - self.stamp[k]:.3f} s before (bound {self.speed_bound:g} '
-                'm/s)')
-        if self.world is not None:
+    def _describe(self, cause: str, point: np.ndarray, stamp: float, last_point: np.ndarray,
+                  last_stamp: float, now: float) -> str:
+        """The log line's words for a refusal of ``cause``."""
+        where = np.round(point, 3).tolist()
+        if cause == 'not finite':
+            return f'point {point.tolist()} or stamp {stamp} is not finite'
+        if cause == 'future stamp':
+            return f'stamp {stamp:.3f} s is {stamp - now:.3f} s ahead'
+        if cause == 'old stamp':
+            return f'stamp {stamp:.3f} s is not newer than the last accepted {last_stamp:.3f} s'
+        if cause == 'implausible jump':
+            jump = float(np.sqrt(np.sum((point - last_point) ** 2)))
+            return (f'{where} is {jump:.3f} m from the last accepted point, '
+                    f'{stamp - last_stamp:.3f} s before (bound {self.speed_bound:g} m/s)')
+        if cause == 'beyond a wall':
             wc = wall_clearance(point, self.world, self.radius)
-            if wc.size and wc.min() < 0.0:
-                return 'beyond a wall', (f'{np.round(point, 3).tolist()} is beyond wall '
-                                         f'{int(np.argmin(wc))} by {-wc.min():.3f} m')
-            oc = obstacle_clearance(point, self.world, self.radius)
-            if oc.size and oc.min() < 0.0:
-                return 'inside an obstacle', (f'{np.round(point, 3).tolist()} is inside '
-                                              f'obstacle {int(np.argmin(oc))} by '
-                                              f'{-oc.min():.3f} m')
-        return 'refused', 'refused'      # not reached: check_all found a problem
+            return f'{where} is beyond wall {int(np.argmin(wc))} by {-wc.min():.3f} m'
+        oc = obstacle_clearance(point, self.world, self.radius)
+        return f'{where} is inside obstacle {int(np.argmin(oc))} by {-oc.min():.3f} m'
