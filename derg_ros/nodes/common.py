@@ -279,6 +279,41 @@ class CauseLog:
         return self._emit('info', cause, message)
 
 
+def guarded_newest(taken: list[bytes | None],
+                   decode: Callable[[int, bytes], tuple[np.ndarray, float]], guard: Any,
+                   now: float, log: CauseLog, what: str, names: list[str], *,
+                   log_malformed: bool = True) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The newest message of each of N streams (``taken``, None where nothing came),
+    decoded (``decode(k, data)``) and put through a
+    :class:`~derg_ros.plausibility.ReferenceGuard` in one vectorised call (its point: the
+    first 3 values). A message that does not decode is skipped (logged as malformed with
+    ``log_malformed``, where no other node warns of it), a refusal logged by its cause (an
+    older message than the last is just stale: counted, not logged). Returns the accepted
+    (stream indices (M,), decoded values (M, D), stamps (M,))."""
+    ks, values, stamps = [], [], []
+    for k, data in enumerate(taken):
+        if data is None:
+            continue
+        try:
+            value, stamp = decode(k, data)
+        except Exception as exc:               # noqa: BLE001 - rclpy raises its own types
+            if log_malformed:
+                log.warning(f'{what} malformed', f'{names[k]} {what} refused ({exc})')
+            continue
+        ks.append(k)
+        values.append(value)
+        stamps.append(stamp)
+    if not ks:
+        return np.zeros(0, int), np.zeros((0, 0)), np.zeros(0)
+    ks_arr, values_arr, stamps_arr = np.array(ks), np.array(values), np.array(stamps)
+    refused = guard.check_all(ks_arr, values_arr[:, :3], stamps_arr, now)
+    for k, cause, message in refused:
+        if cause != 'old stamp':
+            log.warning(f'{what} {cause}', f'{names[k]} {what} refused ({message})')
+    keep = ~np.isin(ks_arr, [k for k, _, _ in refused])
+    return ks_arr[keep], values_arr[keep], stamps_arr[keep]
+
+
 class PolledStream:
     """The newest message of a high-rate topic, taken when the consumer ticks.
 

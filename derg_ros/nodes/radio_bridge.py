@@ -41,6 +41,7 @@ from derg_ros.nodes.common import (
     CauseLog,
     PolledStream,
     describe,
+    guarded_newest,
     now_seconds,
     resolve_config,
     run_node,
@@ -117,41 +118,25 @@ class RadioBridge(Node):
         """ROS time [s]."""
         return now_seconds(self)
 
-    def _accept(self, what: str, k: int, guard: ReferenceGuard, point: np.ndarray,
-                stamp: float, now: float) -> bool:
-        """Whether agent k's point passes the guard; a refusal is logged by cause."""
-        problem = guard.check(k, point, stamp, now)
-        if problem is not None:
-            self.log.warning(f'{what} {problem[0]}',
-                             f'cf{self.ids[k]} {what} not forwarded: {problem[1]}')
-        return problem is None
-
     def read_streams(self) -> None:
-        """Newest odometry and p^v of every agent (one take each, at the radio rate)."""
+        """Newest odometry and p^v of every agent (one take each, at the radio rate),
+        through the guards; what does not pass is not forwarded."""
         odom = [stream.take() for stream in self.odom_in]
         pv = [stream.take() for stream in self.pv_in]
         now = self.now_s()                       # after the takes: no stamp is from later
-        for k, data in enumerate(odom):
-            if data is None:
-                continue
-            try:
-                x, stamp = decode_odometry(data, self.odom_codecs[k])
-            except Exception:                  # noqa: BLE001 - the agent node warns
-                continue
-            if not self._accept('odometry', k, self.odom_guard, x[:3], stamp, now):
-                continue
-            self.position[k] = x[:3]
+        names = [f'cf{i}' for i in self.ids]
+        ks, xs, stamps = guarded_newest(odom, lambda k, data: decode_odometry(
+            data, self.odom_codecs[k]), self.odom_guard, now, self.log, 'odometry', names,
+            log_malformed=False)             # the agent warns of its odometry
+        if len(ks):
+            self.position[ks] = xs[:, :3]
             if self.policy == 'decentralized':
-                self.shared[k], self.shared_stamp[k] = x[:3], stamp
-        for k, data in enumerate(pv):
-            if data is None:
-                continue
-            try:
-                v, stamp = decode_reference(data, self.pv_codec)
-            except Exception:                  # noqa: BLE001 - sim_world warns
-                continue
-            if self._accept('p^v', k, self.pv_guard, v[:3], stamp, now):
-                self.shared[k], self.shared_stamp[k] = v[:3], stamp
+                self.shared[ks], self.shared_stamp[ks] = xs[:, :3], stamps
+        ks, vs, stamps = guarded_newest(pv, lambda _k, data: decode_reference(
+            data, self.pv_codec), self.pv_guard, now, self.log, 'p^v', names,
+            log_malformed=False)             # sim_world warns of a bad p^v
+        if len(ks):
+            self.shared[ks], self.shared_stamp[ks] = vs[:, :3], stamps
 
     def tick(self) -> None:
         """Send this tick's packets, deliver those whose time has come."""

@@ -42,6 +42,7 @@ from derg_ros.nodes.common import (
     PolledStream,
     declare_pacing,
     describe,
+    guarded_newest,
     now_seconds,
     report_pacing,
     resolve_config,
@@ -72,6 +73,7 @@ class SimWorld(Node):
         self.clock = declare_pacing(self, self.dt, SIM_CATCH_UP, 100)
         self.v = scenario.initial_references()                  # (N, 4) zero-order hold
         self.x = hover_state(self.v[:, :3], self.v[:, 3])       # (N, 12)
+        self.names = [f'cf{i}' for i in self.ids]
         self.guard = ReferenceGuard(self.v[:, :3], self.now_s(),
                                     scenario.erg.reference_speed_max, world=scenario.world,
                                     radius=scenario.vehicle.radius)
@@ -99,33 +101,12 @@ class SimWorld(Node):
     def read_references(self) -> None:
         """Zero-order hold of the newest p^v of each agent; malformed and implausible ones
         are refused (the last accepted one is held)."""
-        taken = [(k, stream.take()) for k, stream in enumerate(self.pv_in)]
+        taken = [stream.take() for stream in self.pv_in]
         now = self.now_s()                       # after the takes: no stamp is from later
-        ks, refs, stamps = [], [], []
-        for k, data in taken:
-            if data is None:
-                continue
-            try:
-                v, stamp = decode_reference(data, self.pv_codec)
-            except Exception as exc:           # noqa: BLE001 - rclpy raises its own types
-                self.log.warning('p^v malformed', f'cf{self.ids[k]} p^v refused ({exc}); '
-                                 'holding the last one')
-                continue
-            ks.append(k)
-            refs.append(v)
-            stamps.append(stamp)
-        if not ks:
-            return
-        ks_arr, refs_arr = np.array(ks), np.array(refs)
-        refused = self.guard.check_all(ks_arr, refs_arr[:, :3], np.array(stamps), now)
-        for k, cause, message in refused:
-            if cause != 'old stamp':          # an older p^v than the last is just stale
-                self.log.warning(f'p^v {cause}', f'cf{self.ids[k]} p^v refused ({message}); '
-                                 'holding the last one')
-        if refused:
-            keep = ~np.isin(ks_arr, [k for k, _, _ in refused])
-            ks_arr, refs_arr = ks_arr[keep], refs_arr[keep]
-        self.v[ks_arr] = refs_arr
+        ks, refs, _ = guarded_newest(taken, lambda _k, data: decode_reference(
+            data, self.pv_codec), self.guard, now, self.log, 'p^v', self.names)
+        if len(ks):
+            self.v[ks] = refs
 
     def step(self) -> np.ndarray:
         """One PSC + RK4 step of every agent; returns the commanded voltages (N, 4)."""
