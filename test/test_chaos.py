@@ -110,7 +110,28 @@ def test_an_agent_killed_mid_flight_is_reported_and_the_others_keep_clear(tmp_pa
         assert gap.min() >= 2 * R_A, (other, gap.min())
 
 
+def received(out: Path, topic: str) -> tuple[np.ndarray, list[bytes]]:
+    """Receive times [s] and payloads of one topic in run.mcap."""
+    from derg_msgs_py.mcap_log import read_log
+    t, data = [], []
+    for name, _, log_time, payload in read_log(str(out / 'run.mcap')):
+        if name == topic:
+            t.append(log_time * 1e-9)
+            data.append(payload)
+    return np.array(t), data
+
+
 def test_a_stalled_sim_world_makes_every_agent_hold_then_resume(tmp_path):
+    """SIGSTOP on sim_world for 2 s. Every agent holds p^v while its odometry is missing,
+    resumes and arrives. How the hold shows depends on Fast DDS: under
+    ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST rmw_fastrtps always adds its shared-memory
+    transport, and a publisher to a stopped local reader can block in publish (on the
+    port's interprocess mutex, or for the 1 s port health check): then derg_swarm's tick
+    itself stalls (no p^v is published, which holds the drones as surely) and the
+    diagnostics show a shorter hold or none. Either way the stall is reported."""
+    from derg_msgs_py import odom_topic, pv_topic
+    from derg_msgs_py.codecs import decode_reference, pose_codec
+
     out = tmp_path / 'stop'
 
     def stall(run):
@@ -123,18 +144,31 @@ def test_a_stalled_sim_world_makes_every_agent_hold_then_resume(tmp_path):
     code, text = disturbed_run(out, 82, stall, duration=12.0)
     assert code == 0, text
     summary = json.loads((out / 'summary.json').read_text())
+    graph = json.loads((out / 'graph.json').read_text())
     assert not summary['incomplete']
     holds = {h['agent']: h for h in summary['holds_over_1s']}
-    assert set(holds) == {1, 2, 3}, summary['holds_over_1s']
-    for hold in holds.values():
-        assert hold['reason'] == 'stale or missing odometry'
-        assert 1.5 < hold['duration'] < 3.0 and not hold['until_end'], hold
+    blocked_ms = graph['ticks']['derg_swarm']['period_max_ms']
+    codec = pose_codec()
+    for agent in (1, 2, 3):
+        t_odom, _ = received(out, odom_topic(agent))
+        gaps = np.diff(t_odom)
+        k = int(np.argmax(gaps))
+        assert 1.8 < gaps[k] < 3.0, gaps[k]                  # the stall, seen by the recorder
+        start, end = t_odom[k], t_odom[k + 1]
+        t_pv, payloads = received(out, pv_topic(agent))
+        during = [decode_reference(d, codec)[0] for t, d in zip(t_pv, payloads)
+                  if start + 0.2 < t < end]
+        if during:                                           # whatever was published: held
+            assert np.ptp(np.array(during), axis=0).max() < 1e-9, agent
+        hold = holds.get(agent)
+        if hold is not None:
+            assert hold['reason'] == 'stale or missing odometry', hold
+            assert hold['duration'] < 3.0 and not hold['until_end'], hold
+        held = (hold['duration'] if hold else 0.0) + blocked_ms * 1e-3
+        assert held > 1.5, (agent, hold, blocked_ms)         # the stall is reported
     assert summary['collisions'] == 0
     for agent in summary['agents']:
         assert agent['final_error'] < 0.1, agent      # resumed and arrived
-    for name in ('derg_swarm',):
-        log = (out / 'logs' / f'{name}.log').read_text()
-        assert log.count('resumed') >= 3
 
 
 def test_a_radio_bridge_that_exits_cleanly_is_reported(tmp_path):
