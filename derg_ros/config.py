@@ -7,7 +7,7 @@ Every loader raises :class:`ConfigError` naming the offending field (for example
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, fields
 from pathlib import Path
 from typing import Any
 
@@ -276,6 +276,29 @@ class ConstraintTuning:
 
 
 @dataclass(frozen=True)
+class AttitudeSet:
+    """Bounds on the inner-loop state in the certified saturation set (docs/certificate_holes.md).
+
+    The thresholds (46), (52), (54) bound the commanded thrust of the outer loop (18)-(19)
+    only; the torques that an attitude or yaw error still asks for are left out, and the
+    LMI (50) assumes the tilt error stays below Delta alpha. The saturation and yaw DSMs
+    (55)-(56) therefore also stop the reference as the state nears these bounds; the set
+    they define together was checked with the full 12-state closed loop
+    (:func:`derg_ros.verification.certify_saturation_set`)."""
+
+    tilt_error: float = 0.349
+    """Angle between body z and the PSC's z_B^d [rad]."""
+    tilt_rate: float = 2.0
+    """||(omega_x, omega_y)|| [rad/s; body]."""
+    yaw_error: float = 0.17
+    """|psi - psi^v| wrapped to [-pi, pi] [rad]."""
+    yaw_rate: float = 0.3
+    """|omega_z| [rad/s; body]."""
+    motor_reserve: float = 0.05
+    """Motor margin (55) the set keeps in reserve (fraction of (U_max - U_min) / 2)."""
+
+
+@dataclass(frozen=True)
 class ErgParams:
     """Tuning of the navigation layer (section 7, Algorithm 1)."""
 
@@ -309,6 +332,8 @@ class ErgParams:
     bound how far a stale shared point can have moved (stale-data margin)."""
     constant_delta: float | None = None
     """NF-only baseline of section 8.5: Delta is this constant and no DSM is computed."""
+    attitude_set: AttitudeSet | None = field(default_factory=AttitudeSet)
+    """Inner-loop bounds of the certified saturation set; None: the paper's DSMs alone."""
 
 
 def parse_tuning(data: Any, path: str, default: ConstraintTuning) -> ConstraintTuning:
@@ -372,4 +397,32 @@ def parse_erg(data: Any, path: str = 'erg', *, dsm: str | None = None,
                                        default=base.reference_speed_max),
         constant_delta=(None if not isinstance(data, dict) or data.get('constant_delta') is None
                         else read_float(data, 'constant_delta', path, gt=0.0)),
+        attitude_set=parse_attitude_set(data, f'{path}.attitude_set', base.attitude_set),
     )
+
+
+def parse_attitude_set(data: Any, path: str, default: AttitudeSet | None
+                       ) -> AttitudeSet | None:
+    """``attitude_set``: a mapping of positive bounds (the fields it leaves out from
+    ``default``), or ``false`` for the paper's saturation and yaw DSMs alone."""
+    node = data.get('attitude_set', True) if isinstance(data, dict) else True
+    if node is False:
+        return None
+    base = default or AttitudeSet()
+    if node is True or node is None:
+        return base
+    if not isinstance(node, dict):
+        raise ConfigError(f'{path}: expected a mapping of bounds or false, got {node!r}')
+    unknown = sorted(set(node) - {f.name for f in fields(AttitudeSet)})
+    if unknown:
+        raise ConfigError(f'{path}: unknown field(s) {unknown}; expected '
+                          f'{[f.name for f in fields(AttitudeSet)]}')
+    return AttitudeSet(
+        tilt_error=read_float(node, 'tilt_error', path, gt=0.0, lt=math.pi / 2,
+                              default=base.tilt_error),
+        tilt_rate=read_float(node, 'tilt_rate', path, gt=0.0, default=base.tilt_rate),
+        yaw_error=read_float(node, 'yaw_error', path, gt=0.0, le=math.pi,
+                             default=base.yaw_error),
+        yaw_rate=read_float(node, 'yaw_rate', path, gt=0.0, default=base.yaw_rate),
+        motor_reserve=read_float(node, 'motor_reserve', path, ge=0.0, lt=1.0,
+                                 default=base.motor_reserve))

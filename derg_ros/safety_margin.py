@@ -10,6 +10,8 @@ from __future__ import annotations
 
 import numpy as np
 
+from derg_ros.model import ATT, rotation_matrix
+
 
 def block_quadratic(block: np.ndarray, e: np.ndarray, e_dot: np.ndarray) -> np.ndarray:
     """[e; e_dot]^T (B kron I3) [e; e_dot], the form of (16) and (48). (..., 3) -> (...)."""
@@ -31,6 +33,14 @@ def dsm_saturation_lyapunov(v_level: np.ndarray, gamma: tuple[float, float],
     return kappa * (min(gamma) - v_level)
 
 
+def dsm_inner_loop(margin: np.ndarray, attitude: np.ndarray, reserve: float,
+                   kappa: float) -> np.ndarray:
+    """kappa min(motor margin - reserve, attitude margin): the inner-loop part of the
+    saturation and yaw DSMs (not in the paper; docs/certificate_holes.md). ``margin`` from
+    :func:`motor_margin`, ``attitude`` from :func:`attitude_margin`."""
+    return kappa * np.minimum(margin - reserve, attitude)
+
+
 def dsm_saturation_invariant(v_t: np.ndarray, gamma: tuple[float, float],
                              margin: np.ndarray, kappa: float) -> np.ndarray:
     """The invariant-set DSM (55).
@@ -43,8 +53,37 @@ def dsm_saturation_invariant(v_t: np.ndarray, gamma: tuple[float, float],
 
 
 def dsm_yaw(margin: np.ndarray, kappa: float) -> np.ndarray:
-    """Yaw DSM (56): kappa_{s,psi} times the motor margin, clipped at zero as in (39)."""
+    """Yaw DSM (56): kappa_{s,psi} times the motor margin (with the attitude margin, the
+    smaller of the two), clipped at zero as in (39)."""
     return np.maximum(kappa * margin, 0.0)
+
+
+def attitude_margin(*, tilt_error: np.ndarray, tilt_rate: np.ndarray, yaw_error: np.ndarray,
+                    yaw_rate: np.ndarray, bounds) -> np.ndarray:
+    """min over the four inner-loop quantities of (bound - |q|) / bound: 1 at the ideal
+    inner loop, 0 on the boundary of the certified :class:`~derg_ros.config.AttitudeSet`,
+    negative outside. Angles [rad], rates [rad/s]; shapes (...)."""
+    return np.minimum.reduce([
+        1.0 - tilt_error / bounds.tilt_error,
+        1.0 - tilt_rate / bounds.tilt_rate,
+        1.0 - np.abs(yaw_error) / bounds.yaw_error,
+        1.0 - np.abs(yaw_rate) / bounds.yaw_rate,
+    ])
+
+
+def inner_loop_errors(x: np.ndarray, v: np.ndarray, thrust_vector: np.ndarray
+                      ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """(tilt error, tilt rate, yaw error, yaw rate) of state x (..., 12) against the applied
+    reference v (..., 4) and the PSC's T^d (..., 3) [N; world]: the angle between body z
+    (R e3) and z_B^d = T^d / ||T^d|| [rad], ||(omega_x, omega_y)|| [rad/s], psi - psi^v
+    wrapped to [-pi, pi] [rad] and omega_z [rad/s]."""
+    body_z = rotation_matrix(x[..., ATT])[..., :, 2]
+    norm = np.sqrt(np.einsum('...k,...k->...', thrust_vector, thrust_vector))
+    cos_tilt = np.einsum('...k,...k->...', body_z, thrust_vector) / np.maximum(norm, 1e-12)
+    tilt = np.arccos(np.clip(cos_tilt, -1.0, 1.0))
+    tilt_rate = np.hypot(x[..., 9], x[..., 10])
+    yaw_error = np.mod(x[..., 5] - v[..., 3] + np.pi, 2.0 * np.pi) - np.pi
+    return tilt, tilt_rate, yaw_error, x[..., 11]
 
 
 def signed_square_threshold(clearance: np.ndarray, gain: float) -> np.ndarray:

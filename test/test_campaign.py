@@ -16,12 +16,18 @@ CELLS = '0,1;5,5;13,13'
 
 @pytest.mark.unit
 def test_hover_far_from_everything_gives_delta_2_9():
-    """Section 8.5: kappa_s = 6, hover far from every constraint, Delta ~ 2.9."""
+    """Section 8.5: kappa_s = 6, hover far from every constraint, Delta ~ 2.9 with the
+    paper's DSM (55) alone: 6 x the hover motor margin (3.5 - 2.66) / 1.75 = 0.48. With
+    the certified set's motor reserve of 0.05, Delta = 6 x 0.43 ~ 2.6."""
     gov = cached_governor('2a', CampaignParams())
     x = hover_state(np.array([0.0, 0.0, 1.0]))
     v = np.array([0.0, 0.0, 1.0, 0.0])
     out = governor_step(x, v, v + [1.0, 0, 0, 0], World.empty(), gov)
-    assert out.delta == pytest.approx(2.9, abs=0.05)
+    reserve = gov.erg.attitude_set.motor_reserve
+    paper = governor_step(x, v, v + [1.0, 0, 0, 0], World.empty(),
+                          replace(gov, erg=replace(gov.erg, attitude_set=None)))
+    assert paper.delta == pytest.approx(2.9, abs=0.05)
+    assert out.delta == pytest.approx(paper.delta - 6.0 * reserve, abs=1e-9)
     assert out.delta_s == out.delta
 
 

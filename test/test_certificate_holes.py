@@ -96,3 +96,70 @@ def test_a_goal_between_two_steps_is_applied_at_the_next_one(tmp_path):
     np.testing.assert_allclose(result.r[k, 0, :3], [-1.0, 0.0, 1.0])   # was never applied
     np.testing.assert_allclose(result.r[k - 1, 0, :3], [0.0, 0.0, 1.0])
     assert result.v[-1, 0, 0] < -0.5                                   # and flown
+
+
+# ------------------------------------------------------------- the motor-limit certificate
+
+def _design():
+    from derg_ros.config import ErgParams
+    from derg_ros.control import Controller
+    from derg_ros.design import design_erg
+    vehicle, gains = CRAZYFLIE_CONFIG
+    return design_erg(vehicle, gains, ErgParams()), Controller(vehicle, gains)
+
+
+def _crazyflie_config():
+    from derg_ros.config import load_vehicle_config
+    return load_vehicle_config(CRAZYFLIE)
+
+
+CRAZYFLIE_CONFIG = _crazyflie_config()
+
+
+@pytest.mark.parametrize('strategy', ['trad_lyap', 'opt_lyap', 'opt_inv'])
+def test_the_saturation_set_keeps_the_motors_in_limits_in_the_full_loop(strategy):
+    """From states of the certified set (V <= Gamma, the shipped inner-loop bounds, motor
+    margin above its reserve), the 12-state loop with the reference held keeps every U_j
+    in [U_min, U_max] for 2 s."""
+    from derg_ros.config import AttitudeSet
+    from derg_ros.verification import certify_saturation_set
+    design, ctrl = _design()
+    report = certify_saturation_set(design, ctrl, AttitudeSet(), strategy=strategy, n=400,
+                                    seed=11)
+    assert report['in_set'] > 100, report
+    assert report['left_limits'] == 0, report
+
+
+def test_the_full_loop_check_finds_a_set_that_is_too_large():
+    """The same check fails with yaw rates up to 2 rad/s in the set (what the paper's yaw
+    DSM (56) lets psi^v reach at kappa_{s,psi} = 1.8): the check can fail."""
+    from derg_ros.config import AttitudeSet
+    from derg_ros.verification import certify_saturation_set
+    design, ctrl = _design()
+    report = certify_saturation_set(design, ctrl, AttitudeSet(yaw_rate=2.0, motor_reserve=0.0),
+                                    strategy='opt_inv', n=400, seed=11)
+    assert report['left_limits'] > 0, report
+    assert report['u_max'] > 3.5, report
+
+
+def test_the_inner_loop_bounds_stop_the_reference():
+    """A yaw rate beyond the set's bound makes Delta^s and Delta_psi zero (the reference
+    holds); the same state at rest moves it. Off (attitude_set: false), the paper's DSMs
+    alone would move it."""
+    from derg_ros.config import ErgParams
+    from derg_ros.governor import Governor, governor_step
+    from derg_ros.model import hover_state
+    from derg_ros.world import World
+    vehicle, gains = CRAZYFLIE_CONFIG
+    x = hover_state(np.array([0.0, 0.0, 1.0]))
+    v = np.array([0.0, 0.0, 1.0, 0.0])
+    r = np.array([2.0, 0.0, 1.0, 1.0])
+    spinning = x.copy()
+    spinning[11] = 0.8                                     # yaw rate above 0.5 rad/s
+    for erg, moves in ((ErgParams(), False), (ErgParams(attitude_set=None), True)):
+        gov = Governor(vehicle, gains, erg)
+        still = governor_step(x, v, r, World.empty(), gov)
+        spun = governor_step(spinning, v, r, World.empty(), gov)
+        assert still.delta > 0 and still.delta_yaw > 0
+        assert (spun.delta > 0) == moves and (spun.delta_yaw > 0) == moves, (erg, spun)
+        assert np.allclose(spun.v, v) != moves

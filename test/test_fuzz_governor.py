@@ -25,16 +25,15 @@ EXAMPLES = int(os.environ.get('DERG_FUZZ_EXAMPLES', '24'))
 @settings(max_examples=EXAMPLES, deadline=None, derandomize=EXAMPLES <= 24,
           suppress_health_check=[HealthCheck.too_slow])
 @given(seed=st.integers(0, 2**31 - 1))
-def test_random_adversarial_scenarios_keep_every_geometric_guarantee(seed):
-    """Pairs >= 2 R_a, walls and obstacles >= 0, no instability, for all three DSMs and
-    both policies, yaw steps up to pi. (The motor-voltage guarantee is reported by
-    derg_fuzz and is not asserted here: the Opt Inv / Opt Lyap certificate assumes an
-    attitude error below Delta alpha that the governor does not enforce; see
-    docs/certificate_holes.md and issue 19.)"""
+def test_random_adversarial_scenarios_keep_every_guarantee(seed):
+    """Pairs >= 2 R_a, walls and obstacles >= 0, U_j within [U_min, U_max], no
+    instability, for all three DSMs and both policies, yaw steps up to pi. The voltage
+    guarantee rests on the inner-loop bounds of the saturation set (config.AttitudeSet,
+    docs/certificate_holes.md)."""
     data = fuzz.random_scenario(np.random.default_rng(seed), max_agents=4, max_obstacles=4,
                                 duration=5.0)
     margins, found = fuzz.judge(data)
-    assert [v for v in found if v['kind'] != 'voltage'] == [], (seed, found, margins)
+    assert found == [], (seed, found, margins)
 
 
 def test_random_scenarios_are_admissible_and_adversarial():
