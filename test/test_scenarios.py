@@ -11,12 +11,18 @@ STRATEGIES = ('trad_lyap', 'opt_lyap', 'opt_inv')
 
 
 @pytest.mark.parametrize('dsm', STRATEGIES)
-def test_fig8_motors_within_limits_and_dsm_nonnegative(dsm):
+def test_fig8_motors_within_limits_and_the_reference_waits_outside_the_set(dsm):
+    """U_j within the limits. Delta^s < 0 (the tilt overshooting the inner-loop bound after
+    the reference froze, docs/certificate_holes.md) only ever holds the reference, and the
+    state is back in the set well before the end."""
     scenario, result, summary = run_scenario('fig8', dsm)
     agent = summary['agents'][0]
     assert agent['u_min'] >= scenario.vehicle.motor_voltage_min
     assert agent['u_max'] <= scenario.vehicle.motor_voltage_max
-    assert agent['min_dsm'] >= 0.0
+    delta_s = result.delta['delta_s'][:, 0]
+    assert np.all(result.delta['delta'][delta_s < 0, 0] == 0.0)
+    assert np.mean(delta_s < 0) < 0.05, np.mean(delta_s < 0)
+    assert np.all(delta_s[result.t > result.t[-1] - 5.0] >= 0.0)
     assert np.all(result.delta['delta'] >= 0.0)
     assert not agent['unstable']
     assert agent['final_error'] < 0.01
@@ -31,12 +37,14 @@ def test_fig8_strategy_ordering():
     assert 2.0 < rows['opt_inv']['peak_speed'] / rows['trad_lyap']['peak_speed'] < 3.5
     assert rows['trad_lyap']['settling_time'] > rows['opt_lyap']['settling_time']
     assert rows['trad_lyap']['settling_time'] > rows['opt_inv']['settling_time']
-    # Time to reach the 2% band orders Trad > Opt Lyap > Opt Inv on every segment. The 2%
-    # settling time (last exit) of Opt Inv is ~6% above Opt Lyap's: its faster approach
-    # overshoots the band once (see README, "Fig. 8").
+    # Time to reach the 2% band: Trad Lyap is the slowest on every segment. Opt Inv is the
+    # fastest on the climb; on the descent its tilt bound (the certified set's inner-loop
+    # part) makes it slower than Opt Lyap (4.26 s against 2.83 s; paper's DSMs alone:
+    # 2.28 s; docs/certificate_holes.md).
     for seg in range(2):
         reach = [rows[d]['reach_times'][seg] for d in STRATEGIES]
-        assert reach[0] > reach[1] > reach[2]
+        assert reach[0] > max(reach[1], reach[2])
+    assert rows['opt_inv']['reach_times'][0] < rows['opt_lyap']['reach_times'][0]
 
 
 def test_fig8_without_governor_saturates_and_is_lost():
@@ -56,11 +64,14 @@ def test_fig9_yaw_steps_need_the_yaw_erg():
     assert agent['u_max'] <= scenario.vehicle.motor_voltage_max
     assert not agent['unstable']
     # psi^v turns towards 270 deg at the DSM-limited rate (no wrap: a full turn is asked),
-    # then back to -90 deg.
+    # then back to -90 deg. The certified set bounds the yaw rate at 0.3 rad/s, so the
+    # first leg turns about 74 deg before the goal reverses (the paper's DSM (56) alone:
+    # past 120 deg).
     yaw_v = np.rad2deg(result.v[:, 0, 3])
     turning = (result.t > 1.0) & (result.t < 6.0)
     assert np.all(np.diff(yaw_v[turning]) >= -1e-9)
-    assert yaw_v.max() > 120.0
+    assert yaw_v.max() > -90.0 + 45.0
+    assert np.abs(result.x[:, 0, 11]).max() < 2 * scenario.erg.attitude_set.yaw_rate
     assert yaw_v[-1] == pytest.approx(-90.0, abs=1.0)
 
 
