@@ -163,3 +163,17 @@ def test_the_inner_loop_bounds_stop_the_reference():
         assert still.delta > 0 and still.delta_yaw > 0
         assert (spun.delta > 0) == moves and (spun.delta_yaw > 0) == moves, (erg, spun)
         assert np.allclose(spun.v, v) != moves
+
+
+def test_the_attitude_set_is_read_from_the_erg_mapping():
+    """``erg.attitude_set``: false for the paper's DSMs alone, a mapping overrides single
+    bounds, a misspelt bound is refused with its name."""
+    from derg_ros.config import AttitudeSet, parse_erg
+    assert parse_erg({}).attitude_set == AttitudeSet()
+    assert parse_erg({'attitude_set': False}).attitude_set is None
+    assert parse_erg({'attitude_set': {'yaw_rate': 0.4}}).attitude_set == AttitudeSet(
+        yaw_rate=0.4)
+    with pytest.raises(ConfigError, match='yaw_rat'):
+        parse_erg({'attitude_set': {'yaw_rat': 0.4}})
+    with pytest.raises(ConfigError, match='tilt_error'):
+        parse_erg({'attitude_set': {'tilt_error': -1.0}})
