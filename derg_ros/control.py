@@ -32,6 +32,8 @@ class ControlOutput(NamedTuple):
     """tau [N m; body frame], eq. (15), shape (..., 3)."""
     voltages: np.ndarray
     """Signed motor voltages U_j [V] from the inverse of (6), shape (..., 4), not clamped."""
+    thrust_vector: np.ndarray
+    """T^d [N; world], eq. (12), shape (..., 3)."""
 
 
 @dataclass(frozen=True)
@@ -135,4 +137,4 @@ def pre_stabilizing_control(x: np.ndarray, v: np.ndarray, ctrl: Controller) -> C
     torque = -gains.k_r * e_r - gains.k_omega * x[..., OMEGA]
     wrench = np.concatenate([thrust[..., None], torque], axis=-1)
     voltages = voltages_from_wrench(wrench, ctrl.mixer_inverse)
-    return ControlOutput(thrust, torque, voltages)
+    return ControlOutput(thrust, torque, voltages, td)

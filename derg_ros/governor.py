@@ -13,7 +13,7 @@ from typing import NamedTuple
 import numpy as np
 
 from derg_ros.config import ControlGains, ErgParams, VehicleParams
-from derg_ros.control import Controller, desired_thrust_vector, pre_stabilizing_control
+from derg_ros.control import Controller, pre_stabilizing_control
 from derg_ros.design import ErgDesign, design_erg
 from derg_ros.model import POS, VEL
 from derg_ros.navigation import (
@@ -30,12 +30,12 @@ from derg_ros.safety_margin import (
     attitude_margin,
     block_quadratic,
     dsm_agent,
-    dsm_inner_loop,
     dsm_position_constraints,
     dsm_saturation_invariant,
     dsm_saturation_lyapunov,
     dsm_yaw,
     inner_loop_errors,
+    inner_loop_margin,
     motor_margin,
     total_dsm,
 )
@@ -137,8 +137,8 @@ def governor_step(x: np.ndarray, v: np.ndarray, r: np.ndarray, world: World, gov
     # Dynamic safety margin, lines 23-32.
     bounds = erg.attitude_set
     need_u = erg.dsm == 'opt_inv' or erg.yaw_erg or bounds is not None
-    voltages = (pre_stabilizing_control(x, v, gov.controller).voltages if need_u
-                else np.full(x.shape[:-1] + (4,), np.nan))
+    psc = pre_stabilizing_control(x, v, gov.controller) if need_u else None
+    voltages = psc.voltages if need_u else np.full(x.shape[:-1] + (4,), np.nan)
     u_lo, u_hi = vehicle.motor_voltage_min, vehicle.motor_voltage_max
     margin = motor_margin(voltages, u_lo, u_hi) if need_u else None
     if erg.dsm == 'trad_lyap':
@@ -151,12 +151,11 @@ def governor_step(x: np.ndarray, v: np.ndarray, r: np.ndarray, world: World, gov
             delta_s = dsm_saturation_invariant(v_t, design.gamma_opt_inv, margin,
                                                erg.kappa_s)                  # (55)
     if bounds is not None:      # the inner loop's bounds and motor reserve, every strategy
-        td = desired_thrust_vector(x[..., POS], e_dot, p_v, vehicle, gov.gains)
-        tilt, tilt_rate, yaw_error, yaw_rate = inner_loop_errors(x, v, td)
-        inner = attitude_margin(tilt_error=tilt, tilt_rate=tilt_rate, yaw_error=yaw_error,
-                                yaw_rate=yaw_rate, bounds=bounds)
-        delta_s = np.minimum(delta_s, dsm_inner_loop(margin, inner, bounds.motor_reserve,
-                                                     erg.kappa_s))
+        tilt, tilt_rate, yaw_error, yaw_rate = inner_loop_errors(x, v, psc.thrust_vector)
+        inner = inner_loop_margin(margin, attitude_margin(
+            tilt_error=tilt, tilt_rate=tilt_rate, yaw_error=yaw_error, yaw_rate=yaw_rate,
+            bounds=bounds), bounds.motor_reserve)
+        delta_s = np.minimum(delta_s, erg.kappa_s * inner)
 
     # Navigation field, lines 10-19.
     goal = r[..., :3] if goal_admissible else admissible_goal(
@@ -196,8 +195,7 @@ def governor_step(x: np.ndarray, v: np.ndarray, r: np.ndarray, world: World, gov
     v_new = np.empty_like(v)
     v_new[..., :3] = p_v + step
     if erg.yaw_erg:
-        yaw_margin = margin if bounds is None else np.minimum(
-            margin - bounds.motor_reserve, inner)
+        yaw_margin = margin if bounds is None else inner
         delta_yaw = np.where(finite, dsm_yaw(yaw_margin, erg.kappa_s_yaw), 0.0)
         rho_yaw = smoothed_direction((r[..., 3:] - v[..., 3:]), erg.eta_psi)[..., 0]
         rho_yaw = np.where(finite, rho_yaw, 0.0)

@@ -33,12 +33,12 @@ def dsm_saturation_lyapunov(v_level: np.ndarray, gamma: tuple[float, float],
     return kappa * (min(gamma) - v_level)
 
 
-def dsm_inner_loop(margin: np.ndarray, attitude: np.ndarray, reserve: float,
-                   kappa: float) -> np.ndarray:
-    """kappa min(motor margin - reserve, attitude margin): the inner-loop part of the
-    saturation and yaw DSMs (not in the paper; docs/certificate_holes.md). ``margin`` from
+def inner_loop_margin(margin: np.ndarray, attitude: np.ndarray, reserve: float
+                      ) -> np.ndarray:
+    """min(motor margin - reserve, attitude margin): the inner-loop part of the saturation
+    and yaw DSMs (not in the paper; docs/certificate_holes.md). ``margin`` from
     :func:`motor_margin`, ``attitude`` from :func:`attitude_margin`."""
-    return kappa * np.minimum(margin - reserve, attitude)
+    return np.minimum(margin - reserve, attitude)
 
 
 def dsm_saturation_invariant(v_t: np.ndarray, gamma: tuple[float, float],

@@ -8,6 +8,7 @@ keeps the commanded thrust within [T_min, T_max].
 from __future__ import annotations
 
 import numpy as np
+from scipy.spatial.transform import Rotation
 
 from derg_ros.config import AttitudeSet
 from derg_ros.control import (
@@ -78,15 +79,6 @@ def verify_design(design: ErgDesign, ctrl: Controller, *, n: int = 200,
     return report
 
 
-def _rotation_about(axis: np.ndarray, angle: np.ndarray) -> np.ndarray:
-    """Rodrigues: rotations by ``angle`` (n,) about unit ``axis`` (n, 3) -> (n, 3, 3)."""
-    k = np.zeros(axis.shape[:-1] + (3, 3))
-    k[..., 0, 1], k[..., 0, 2], k[..., 1, 2] = -axis[..., 2], axis[..., 1], -axis[..., 0]
-    k = k - np.swapaxes(k, -1, -2)
-    s, c = np.sin(angle)[..., None, None], np.cos(angle)[..., None, None]
-    return np.eye(3) + s * k + (1.0 - c) * (k @ k)
-
-
 def certified_set_states(*, block: np.ndarray, gamma: float, bounds: AttitudeSet, n: int,
                          rng: np.random.Generator, ctrl: Controller) -> np.ndarray:
     """States of the certified saturation set around p^v = 0, psi^v = 0, weighted to its
@@ -107,8 +99,9 @@ def certified_set_states(*, block: np.ndarray, gamma: float, bounds: AttitudeSet
     phase = rng.uniform(0.0, 2.0 * np.pi, n)
     tilt_axis = np.stack([np.cos(phase), np.sin(phase), np.zeros(n)], axis=-1)
     yaw_axis = np.tile([0.0, 0.0, 1.0], (n, 1))
-    r = (desired_attitude(td, np.zeros(n)) @ _rotation_about(tilt_axis, part(bounds.tilt_error))
-         @ _rotation_about(yaw_axis, part(bounds.yaw_error)))
+    tilt = Rotation.from_rotvec(tilt_axis * part(bounds.tilt_error)[:, None]).as_matrix()
+    yaw = Rotation.from_rotvec(yaw_axis * part(bounds.yaw_error)[:, None]).as_matrix()
+    r = desired_attitude(td, np.zeros(n)) @ tilt @ yaw
     x[:, ATT] = euler_from_rotation(r)
     phase = rng.uniform(0.0, 2.0 * np.pi, n)
     rate = np.abs(part(bounds.tilt_rate))
