@@ -12,6 +12,9 @@ from derg_ros.simulator import SimResult
 from derg_ros.world import obstacle_clearance, wall_clearance
 
 SETTLING_BAND = 0.02
+SETTLING_MIN_STEP = 1e-6
+"""A segment whose step is shorter than this [m] is a zero step: its settling and reach
+times are 0 (a band of 2% of a step of rounding noise would make them rounding noise)."""
 """Settling band: 2% of the step size."""
 
 
@@ -28,7 +31,8 @@ def settling_times(t: np.ndarray, p: np.ndarray, scenario: Scenario, agent: int,
     goal (the NF's rest tolerance: near a wall or a neighbour the repulsion balances the
     smoothed attraction (27) up to eta away from the goal; an agent that ends farther away
     never settles). The step size is ||final - p(t_s)||. The settling time is
-    the last instant the error exceeds 2% of the step, minus t_s (0 for a zero step).
+    the last instant the error exceeds 2% of the step, minus t_s (0 for a step shorter than
+    :data:`SETTLING_MIN_STEP`, as for an agent that is already at its goal).
     With ``first_entry`` it is instead the first instant the error is inside the band (the
     time to reach the goal, blind to a later overshoot).
     """
@@ -42,7 +46,11 @@ def settling_times(t: np.ndarray, p: np.ndarray, scenario: Scenario, agent: int,
         ps = p[seg]
         rests_near = float(np.linalg.norm(ps[-1] - goal.position)) <= scenario.erg.eta
         final = goal.position if goal.admissible and not rests_near else ps[-1]
-        band = SETTLING_BAND * float(np.linalg.norm(final - ps[0]))
+        step = float(np.linalg.norm(final - ps[0]))
+        if step < SETTLING_MIN_STEP:
+            out.append(0.0)
+            continue
+        band = SETTLING_BAND * step
         err = np.linalg.norm(ps - final, axis=-1)
         if first_entry:
             inside = np.nonzero(err <= band)[0]

@@ -50,3 +50,18 @@ def test_settling_time_of_a_known_response():
     settle = settling_times(t, p, scenario, 0)
     assert settle[0] == pytest.approx(np.log(50.0), abs=0.01)  # e^-t = 2%
     assert settle[1] == 0.0
+
+
+@pytest.mark.unit
+def test_a_step_of_rounding_noise_settles_at_once():
+    """An agent already at its goal (a step of 1e-16 m, as fig13's agent 1 at t = 53 s)
+    has settling and reach times 0, not times set by a band of 2e-18 m."""
+    scenario = load_scenario(SCENARIOS / 'fig8.yaml')
+    t = np.arange(0.0, 25.0, 0.002)
+    goal1, goal2 = (g.position for g in scenario.agents[0].goals)
+    p = np.tile(goal2, (t.size, 1))
+    p[t < 12.5] = goal1
+    p[t >= 12.5] += 1e-16 * np.sin(np.arange(np.sum(t >= 12.5)))[:, None]   # float noise
+    p[(t >= 12.5) & (t < 12.6)] += 2e-16
+    assert settling_times(t, p, scenario, 0)[1] == 0.0
+    assert settling_times(t, p, scenario, 0, first_entry=True)[1] == 0.0
