@@ -1,6 +1,6 @@
 """Record the reference outputs that the compiled kernel must reproduce (issue 12).
 
-``python test/data/record_reference.py`` writes, next to this file:
+``python test/data/record_reference.py [figures|campaign]`` writes, next to this file:
 
 - ``figures.npz`` / ``figures.json``: Figs. 8-13 (Fig. 8 with every DSM strategy) through
   :func:`derg_ros.simulator.simulate`: 200 evenly sampled steps of the state x and the
@@ -58,23 +58,35 @@ def campaign_run(setting: str, cell: tuple[int, int], seeds: list[int]) -> list[
 
 
 def main() -> int:
+    only = sys.argv[1] if len(sys.argv) > 1 else None      # 'figures' or 'campaign'
     commit = subprocess.run(['git', 'rev-parse', 'HEAD'], cwd=ROOT, capture_output=True,
                             text=True).stdout.strip()
+    changed = subprocess.run(['git', 'diff', '--name-only', 'HEAD'], cwd=ROOT,
+                             capture_output=True, text=True).stdout.split()
+    if changed:                                 # say what the recorded code had on top
+        commit += ' with ' + ', '.join(changed) + ' of a later commit'
     with ProcessPoolExecutor(max_workers=2) as pool:
-        figs = list(pool.map(figure_run, *zip(*FIGURES)))
-        np.savez_compressed(HERE / 'figures.npz',
-                            **{f'{k}_x': x for k, _, x, _ in figs},
-                            **{f'{k}_v': v for k, _, _, v in figs})
-        (HERE / 'figures.json').write_text(json.dumps(
-            {'commit': commit, 'samples': SAMPLES,
-             'summaries': {k: s for k, s, _, _ in figs}}, indent=1))
-        print('figures written', flush=True)
+        if only != 'campaign':
+            record_figures(pool, commit)
+        if only == 'figures':
+            return 0
         runs = [row for rows in pool.map(campaign_run, *zip(*campaign_jobs()))
                 for row in rows]
     (HERE / 'campaign.json').write_text(json.dumps({'commit': commit, 'runs': runs},
                                                    indent=0))
     print(f'{len(runs)} campaign runs written')
     return 0
+
+
+def record_figures(pool: ProcessPoolExecutor, commit: str) -> None:
+    """figures.npz and figures.json."""
+    figs = list(pool.map(figure_run, *zip(*FIGURES)))
+    np.savez_compressed(HERE / 'figures.npz', **{f'{k}_x': x for k, _, x, _ in figs},
+                        **{f'{k}_v': v for k, _, _, v in figs})
+    (HERE / 'figures.json').write_text(json.dumps(
+        {'commit': commit, 'samples': SAMPLES,
+         'summaries': {k: s for k, s, _, _ in figs}}, indent=1))
+    print('figures written', flush=True)
 
 
 if __name__ == '__main__':
