@@ -1,69 +1,121 @@
-"""Benchmark: microseconds per governor step (Algorithm 1) in CPython + numpy.
+"""Benchmark: microseconds per governor step (Algorithm 1), the PSC and the RK4 physics.
 
-Run: .venv/bin/python benchmarks/bench_governor.py
-One agent with 4 walls and 5 obstacles (the issue's case), then batches of agents. Each
-figure is the median over repeats; the PSC alone is measured in the same run as a baseline.
+Run: .venv/bin/python benchmarks/bench_governor.py [--baseline DIR] [--repeats 7]
+
+The issue's case is one agent with 4 walls, 5 obstacles and 8 neighbours (agent
+constraints on, the goal already admissible, as the nodes call it), then batches of 9 and
+100 agents. Each figure is the median over repeats of the mean of many calls; every repeat
+is printed too. With ``--baseline DIR`` (a git worktree of another commit, e.g. the last
+numpy one: ``git worktree add /tmp/wt_numpy 2626679``) the same cases are timed with that
+code in a subprocess of the same run, and the ratio is printed.
 """
 
 from __future__ import annotations
 
+import argparse
+import json
+import os
 import statistics
+import subprocess
+import sys
 import time
 from pathlib import Path
 
 import numpy as np
 
-from derg_ros.control import pre_stabilizing_control
-from derg_ros.governor import Governor, governor_step
-from derg_ros.model import hover_state, rk4_step
-from derg_ros.scenario import load_scenario
-from derg_ros.world import World
-
 ROOT = Path(__file__).resolve().parent.parent
-WORLD = World(np.array([[1.0, 0, 0], [-1.0, 0, 0], [0, 1.0, 0], [0, -1.0, 0]]),
-              np.full(4, 5.0),
-              np.array([[1, 1, 1], [2, 2, 2], [-1, -2, 1], [3, -3, 1], [0, 3, 2.0]]),
-              np.full(5, 0.5), np.array([0, 1, 0, 1, 0], dtype=bool))
 
 
-def median_us(fn, calls: int, repeats: int = 7) -> float:
-    """Median over ``repeats`` of the mean time of ``calls`` calls [us]."""
+def samples_us(fn, calls: int, repeats: int) -> list[float]:
+    """``repeats`` means of ``calls`` calls each [us], after a warm-up."""
     for _ in range(50):
         fn()
-    samples = []
+    out = []
     for _ in range(repeats):
         t0 = time.perf_counter()
         for _ in range(calls):
             fn()
-        samples.append((time.perf_counter() - t0) / calls * 1e6)
-    return statistics.median(samples)
+        out.append((time.perf_counter() - t0) / calls * 1e6)
+    return out
 
 
-def main() -> None:
-    sc = load_scenario(ROOT / 'config' / 'scenarios' / 'fig10.yaml')
-    gov = Governor(sc.vehicle, sc.gains, sc.erg)
-    print(f'{"case":<44} {"us/step":>9} {"us/agent":>9} {"vs PSC":>7}')
+def measure(repeats: int) -> dict[str, list[float]]:
+    """Every case of this checkout (whatever its governor's implementation)."""
+    from derg_ros import governor as governor_module
+    from derg_ros.control import pre_stabilizing_control
+    from derg_ros.governor import Governor, governor_step
+    from derg_ros.model import hover_state, rk4_step
+    from derg_ros.navigation import NeighbourSet
+    from derg_ros.scenario import load_scenario
+    from derg_ros.world import World
+
+    world = World(np.array([[1.0, 0, 0], [-1.0, 0, 0], [0, 1.0, 0], [0, -1.0, 0]]),
+                  np.full(4, 5.0),
+                  np.array([[1, 1, 1], [2, 2, 2], [-1, -2, 1], [3, -3, 1], [0, 3, 2.0]]),
+                  np.full(5, 0.5), np.array([0, 1, 0, 1, 0], dtype=bool))
+    # the node path packs its world once (compiled code); older code takes the World
+    packed = getattr(governor_module, 'pack_world', lambda w: w)(world)
+    sc = load_scenario(ROOT / 'config' / 'scenarios' / 'fig13.yaml')
+    gov = Governor(sc.vehicle, sc.gains, sc.erg, agent_constraints=True)
+    results = {}
     for n in (1, 9, 100):
         rng = np.random.default_rng(0)
         x = hover_state(rng.uniform(-2, 2, size=(n, 3)) + [0, 0, 1.0])
         x[:, 6:9] = rng.normal(scale=0.3, size=(n, 3))
         v = np.concatenate([x[:, :3] + 0.05, np.zeros((n, 1))], axis=1)
         r = np.concatenate([rng.uniform(-3, 3, size=(n, 3)), np.zeros((n, 1))], axis=1)
+        points = v[:, None, :3] + rng.uniform(-1.5, 1.5, size=(n, 8, 3))
+        nb = NeighbourSet(points, np.ones((n, 8), dtype=bool), np.full((n, 8), 0.01))
         if n == 1:
             x, v, r = x[0], v[0], r[0]
-        calls = 2000 if n == 1 else 500
-        psc = median_us(lambda x=x, v=v: pre_stabilizing_control(x, v, gov.controller), calls)
-        step = median_us(lambda x=x, v=v, r=r: governor_step(x, v, r, WORLD, gov), calls)
+            nb = NeighbourSet(points[0], nb.valid[0], nb.margin[0])
+        calls = 4000 if n == 1 else 400
+        results[f'governor N={n}'] = samples_us(
+            lambda x=x, v=v, r=r, nb=nb: governor_step(x, v, r, packed, gov, nb,
+                                                       goal_admissible=True),
+            calls, repeats)
+        results[f'PSC N={n}'] = samples_us(
+            lambda x=x, v=v: pre_stabilizing_control(x, v, gov.controller), calls, repeats)
         u = pre_stabilizing_control(x, v, gov.controller).voltages
-        rk4 = median_us(lambda x=x, u=u: rk4_step(x, u, 0.002, sc.vehicle,
-                                                  gov.controller.mixer), calls)
-        print(f'{f"governor step, N={n}, 4 walls, 5 obstacles":<44} {step:>9.1f} '
-              f'{step / n:>9.2f} {step / psc:>7.2f}')
-        print(f'{f"  PSC alone (baseline), N={n}":<44} {psc:>9.1f} {psc / n:>9.2f} {1.0:>7.2f}')
-        print(f'{f"  RK4 physics step, N={n}":<44} {rk4:>9.1f} {rk4 / n:>9.2f} '
-              f'{rk4 / psc:>7.2f}')
-    print('budget: 2000 us per step (500 Hz)')
+        results[f'RK4 N={n}'] = samples_us(
+            lambda x=x, u=u: rk4_step(x, u, 0.002, sc.vehicle, gov.controller.mixer),
+            calls, repeats)
+    return results
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument('--baseline', help='checkout of the code to compare with')
+    parser.add_argument('--repeats', type=int, default=7)
+    parser.add_argument('--json', action='store_true', help='print raw samples as JSON')
+    args = parser.parse_args(argv)
+    ours = measure(args.repeats)
+    if args.json:
+        print(json.dumps(ours))
+        return 0
+    base = None
+    if args.baseline:
+        env = dict(os.environ, PYTHONPATH=str(Path(args.baseline).resolve()))
+        proc = subprocess.run([sys.executable, __file__, '--json', '--repeats',
+                               str(args.repeats)], env=env, capture_output=True, text=True,
+                              cwd=args.baseline, check=True)
+        base = json.loads(proc.stdout.strip().splitlines()[-1])
+    print(f'{"case (4 walls, 5 obstacles, 8 neighbours)":<44} {"us/call":>9} {"us/agent":>9}'
+          + (f' {"baseline":>9} {"ratio":>7}' if base else ''))
+    for case, values in ours.items():
+        n = int(case.split('=')[1])
+        med = statistics.median(values)
+        line = f'{case:<44} {med:>9.2f} {med / n:>9.3f}'
+        if base:
+            b = statistics.median(base[case])
+            line += f' {b:>9.1f} {b / med:>7.1f}'
+        print(line)
+        print(f'{"  runs":<44} ' + ' '.join(f'{s:.2f}' for s in values))
+        if base:
+            print(f'{"  baseline runs":<44} ' + ' '.join(f'{s:.1f}' for s in base[case]))
+    print('budget: 2000 us per step (500 Hz); target for the governor N=1: 5 us')
+    return 0
 
 
 if __name__ == '__main__':
-    main()
+    sys.exit(main())

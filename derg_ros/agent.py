@@ -2,7 +2,7 @@
 
 :class:`AgentRuntime` keeps what ``derg_agent`` knows (its odometry, its goal or wand
 formation slot, its neighbours' packets) and validates every input. :func:`step_agents`
-runs Algorithm 1 for one or several runtimes in a single vectorised
+runs Algorithm 1 for one or several runtimes in a single compiled
 :func:`~derg_ros.governor.governor_step` (the one-process layout batches all agents).
 
 Safe actions: before the first odometry there is no v and nothing is published; odometry
@@ -20,10 +20,17 @@ from __future__ import annotations
 
 from collections.abc import Sequence
 from dataclasses import dataclass
+from functools import cached_property
 
 import numpy as np
 
-from derg_ros.governor import Governor, admissible_reference, governor_step
+from derg_ros.governor import (
+    Governor,
+    PackedWorld,
+    admissible_reference,
+    governor_step,
+    pack_world,
+)
 from derg_ros.model import ATT, POS
 from derg_ros.plausibility import CLOCK_TOLERANCE, stamp_in_future
 from derg_ros.radio import NeighbourTable, RadioParams, default_radius, neighbour_view
@@ -58,6 +65,11 @@ class AgentSettings:
     """The scenario's agent ids: neighbour rows of other ids are refused (None: any)."""
     clock_tolerance: float = CLOCK_TOLERANCE
     """How far [s] a stamp may lie ahead of this agent's clock."""
+
+    @cached_property
+    def packed_world(self) -> PackedWorld:
+        """:attr:`world` as the compiled governor reads it, packed once."""
+        return pack_world(self.world)
 
 
 class AgentRuntime:
@@ -273,7 +285,7 @@ def step_agents(runtimes: Sequence[AgentRuntime], now: float,
     if not active:
         return [None] * len(runtimes)
     gov = active[0].governor
-    world = active[0].settings.world
+    world = active[0].settings.packed_world
     x = np.array([a.x for a in active])
     v = np.array([a.v for a in active])
     goal = np.array([a.goal for a in active])

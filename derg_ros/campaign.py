@@ -36,14 +36,7 @@ from derg_ros.config import (
 )
 from derg_ros.governor import Governor, admissible_reference
 from derg_ros.model import ATT, VEL, hover_state, tilt_angle
-from derg_ros.navigation import (
-    NeighbourSet,
-    agent_constraints,
-    norm,
-    obstacle_constraints,
-    smoothed_direction,
-    wall_constraints,
-)
+from derg_ros.navigation import NeighbourSet, navigation_terms, norm
 from derg_ros.radio import RadioParams, default_radius
 from derg_ros.simulator import CRASH_TILT, BatchStats, simulate_batch, tumbled_along
 from derg_ros.world import World
@@ -309,27 +302,26 @@ def explain_chunk(chunk: dict, params: CampaignParams) -> dict:
     for i in np.flatnonzero(deadlocked_agents(stats)[0]):
         others = np.delete(np.arange(len(p_v)), i)
         in_range = norm(p_v[others] - p_v[i]) <= reach
-        attraction = smoothed_direction(goal[i] - p_v[i], erg.eta)
-        walls, _ = wall_constraints(p_v[i], one, radius, erg.walls)
-        obstacles, cons_o = obstacle_constraints(p_v[i], one, radius, erg.obstacles)
-        agents, cons_a = agent_constraints(p_v[i], NeighbourSet(p_v[others], in_range),
-                                           radius, erg.s_a, erg.agents, cylinder=False)
-        total = attraction + walls + obstacles + agents
-        near_a = np.flatnonzero(cons_a.clearance <= erg.agents.zeta)
-        near_o = np.flatnonzero(cons_o.clearance <= erg.obstacles.zeta)
+        terms = navigation_terms(p_v[i], goal[i], one, NeighbourSet(p_v[others], in_range),
+                                 radius=radius, eta=erg.eta, walls=erg.walls,
+                                 obstacles=erg.obstacles, agents=erg.agents, s_a=erg.s_a,
+                                 cylinder=False)
+        total = terms.total
+        near_a = np.flatnonzero(terms.agent_clearance <= erg.agents.zeta)
+        near_o = np.flatnonzero(terms.obstacle_clearance <= erg.obstacles.zeta)
         stuck.append({
             'agent': int(i), 'error': float(error[i]),
             'speed': float(speed[i]),
             'moved_last_second': float(norm(p_v[i] - rec['v'][second, 0, i, :3])),
             'delta': float(rec['delta'][-1, 0, i]),
             'held': bool(rec['held'][-1, 0, i]),
-            'rho': {'attraction': attraction.tolist(), 'walls': walls.tolist(),
-                    'obstacles': obstacles.tolist(), 'agents': agents.tolist(),
+            'rho': {'attraction': terms.attraction.tolist(), 'walls': terms.walls.tolist(),
+                    'obstacles': terms.obstacles.tolist(), 'agents': terms.agents.tolist(),
                     'total': total.tolist(), 'total_norm': float(norm(total))},
-            'near_agents': [{'agent': int(others[k]), 'C_ik': float(cons_a.clearance[k]),
+            'near_agents': [{'agent': int(others[k]), 'C_ik': float(terms.agent_clearance[k]),
                              'at_goal': bool(error[others[k]] <= DEADLOCK_ERROR)}
                             for k in near_a],
-            'near_obstacles': [{'obstacle': int(k), 'C_j': float(cons_o.clearance[k])}
+            'near_obstacles': [{'obstacle': int(k), 'C_j': float(terms.obstacle_clearance[k])}
                                for k in near_o]})
     return {'horizon': params.horizon, 'delay': params.delay, 'verdicts': row,
             'stuck': stuck, 'unstable': _unstable_agents(rec, stats.unstable[0], gov)}

@@ -2,7 +2,8 @@
 
 :func:`governor_step` maps (state, applied reference, desired reference, world,
 neighbours) to the next applied reference by forward Euler on dv/dt = Delta(x, v) rho(v_N, r)
-(20)-(21). It is pure and deterministic and broadcasts over leading axes (agents, worlds).
+(20)-(21). It is pure and deterministic and takes any leading axes (agents, worlds); each
+agent's step is the compiled :func:`governor_step_into`.
 """
 
 from __future__ import annotations
@@ -12,21 +13,30 @@ from typing import NamedTuple
 
 import numpy as np
 
+from derg_ros.compiled import kernel, lead_of, rows
 from derg_ros.config import ControlGains, ErgParams, VehicleParams
-from derg_ros.control import Controller, pre_stabilizing_control
+from derg_ros.control import (
+    PSC_OUT,
+    PSC_OUT_THRUST_VECTOR,
+    PSC_OUT_VOLTAGES,
+    Controller,
+    pre_stabilizing_control_into,
+)
 from derg_ros.design import ErgDesign, design_erg
-from derg_ros.model import POS, VEL
 from derg_ros.navigation import (
+    TUNING_KAPPA,
     NeighbourSet,
     admissible_goal,
-    agent_constraints,
-    obstacle_constraints,
-    project_step,
-    smoothed_direction,
-    stack_constraints,
-    wall_constraints,
+    navigation_field_into,
+    pack_neighbours,
+    pack_obstacles,
+    pack_walls,
+    project_step_into,
+    smoothing,
+    tuning_vector,
 )
 from derg_ros.safety_margin import (
+    attitude_bounds,
     attitude_margin,
     block_quadratic,
     dsm_agent,
@@ -60,6 +70,7 @@ class Governor:
             object.__setattr__(self, 'design', design_erg(self.vehicle, self.gains, self.erg))
         object.__setattr__(self, 'controller', Controller(self.vehicle, self.gains))
         object.__setattr__(self, 'p_block', self.design.p[::3, ::3].copy())
+        object.__setattr__(self, 'constants', governor_vector(self))
 
 
 class GovernorOutput(NamedTuple):
@@ -95,18 +106,217 @@ def admissible_reference(r: np.ndarray, world: World, gov: Governor) -> np.ndarr
     return out
 
 
-def governor_step(x: np.ndarray, v: np.ndarray, r: np.ndarray, world: World, gov: Governor,
+G_RADIUS, G_ETA, G_ETA_PSI, G_S_A, G_DT, G_SPEED_MAX = 0, 1, 2, 3, 4, 5
+G_WALLS, G_OBSTACLES, G_AGENTS = 6, 10, 14
+G_DSM, G_KAPPA_S, G_GAMMA_MIN, G_GAMMA_MEAN, G_GAMMA_AGENT, G_POSITION_GAIN = \
+    18, 19, 20, 21, 22, 23
+G_P_BLOCK, G_P_T = 24, 28
+G_BOUNDS_ON, G_BOUNDS, G_RESERVE, G_NEED_U = 32, 33, 37, 38
+G_CONSTANT_DELTA_ON, G_CONSTANT_DELTA, G_YAW_ERG, G_KAPPA_YAW = 39, 40, 41, 42
+G_AGENT_CONSTRAINTS, G_CYLINDER, G_U_MIN, G_U_MAX = 43, 44, 45, 46
+G_PSC, G_MIXER_INVERSE, G_SIZE = 47, 57, 73
+"""Layout of :func:`governor_vector` (a tuning takes 4 slots, a 2x2 block 4, the PSC's
+constants 10, the inverse mixer 16)."""
+DSM_CODES = {'trad_lyap': 0, 'opt_lyap': 1, 'opt_inv': 2}
+"""The saturation strategies as the kernel reads them."""
+
+
+def governor_vector(gov: Governor) -> np.ndarray:
+    """Every constant the compiled governor step reads, in the ``G_*`` layout."""
+    erg, design, vehicle = gov.erg, gov.design, gov.vehicle
+    c = np.zeros(G_SIZE)
+    c[G_RADIUS], c[G_ETA], c[G_ETA_PSI], c[G_S_A] = vehicle.radius, erg.eta, erg.eta_psi, \
+        erg.s_a
+    c[G_DT], c[G_SPEED_MAX] = erg.dt, erg.reference_speed_max
+    for offset, tuning in ((G_WALLS, erg.walls), (G_OBSTACLES, erg.obstacles),
+                           (G_AGENTS, erg.agents)):
+        c[offset:offset + 4] = tuning_vector(tuning)
+    c[G_DSM], c[G_KAPPA_S] = DSM_CODES[erg.dsm], erg.kappa_s
+    gamma = {'trad_lyap': design.gamma_trad, 'opt_lyap': design.gamma_opt_lyap,
+             'opt_inv': design.gamma_opt_inv}[erg.dsm]
+    c[G_GAMMA_MIN], c[G_GAMMA_MEAN] = min(gamma), 0.5 * (gamma[0] + gamma[1])
+    c[G_GAMMA_AGENT], c[G_POSITION_GAIN] = design.gamma_agent, design.position_gain
+    c[G_P_BLOCK:G_P_BLOCK + 4] = design.p[::3, ::3].ravel()
+    c[G_P_T:G_P_T + 4] = np.asarray(design.p_t).ravel()
+    bounds = erg.attitude_set
+    if bounds is not None:
+        c[G_BOUNDS_ON] = 1.0
+        c[G_BOUNDS:G_BOUNDS + 4] = attitude_bounds(bounds)
+        c[G_RESERVE] = bounds.motor_reserve
+    c[G_NEED_U] = float(erg.dsm == 'opt_inv' or erg.yaw_erg or bounds is not None)
+    if erg.constant_delta is not None:
+        c[G_CONSTANT_DELTA_ON], c[G_CONSTANT_DELTA] = 1.0, erg.constant_delta
+    c[G_YAW_ERG], c[G_KAPPA_YAW] = float(erg.yaw_erg), erg.kappa_s_yaw
+    c[G_AGENT_CONSTRAINTS] = float(gov.agent_constraints)
+    c[G_CYLINDER] = float(gov.agents_are_cylinders)
+    c[G_U_MIN], c[G_U_MAX] = vehicle.motor_voltage_min, vehicle.motor_voltage_max
+    c[G_PSC:G_PSC + 10] = gov.controller.constants
+    c[G_MIXER_INVERSE:G_MIXER_INVERSE + 16] = gov.controller.mixer_inverse.ravel()
+    return c
+
+
+OUT_V, OUT_DELTA, OUT_DELTA_S, OUT_DELTA_W, OUT_DELTA_O, OUT_DELTA_A, OUT_DELTA_YAW = \
+    0, 4, 5, 6, 7, 8, 9
+OUT_RHO, OUT_VOLTAGES, OUT_SIZE = 10, 14, 18
+"""Layout of one agent's row written by :func:`governor_step_into`."""
+
+
+@kernel
+def governor_step_into(x: np.ndarray, v: np.ndarray, r: np.ndarray, hold: bool,
+                       walls: np.ndarray, obstacles: np.ndarray, neighbours: np.ndarray,
+                       c: np.ndarray, h: float, out: np.ndarray, cons_h: np.ndarray,
+                       cons_n: np.ndarray, cons_m: np.ndarray, cons_s: np.ndarray) -> None:
+    """One D-ERG step of one agent, Algorithm 1 lines 6-37 (:func:`governor_step`).
+
+    x (12,) state; v (4,) applied reference; r (4,) admissible desired reference; walls,
+    obstacles and neighbours in the packed rows of :mod:`derg_ros.navigation`; ``c`` from
+    :func:`governor_vector`; h the Euler step [s]. Writes the ``OUT_*`` row ``out`` (18,);
+    the constraint arrays are scratch of at least W + O + K rows.
+    """
+    finite = not hold
+    for k in range(12):
+        finite = finite and np.isfinite(x[k])
+    for k in range(4):
+        finite = finite and np.isfinite(r[k])
+    goal = r if finite else v                       # bad input: hold (Delta = 0 below)
+    e, e_dot = np.empty(3), np.empty(3)
+    for k in range(3):
+        e[k] = x[k] - v[k]
+        e_dot[k] = x[6 + k]
+    p_block = c[G_P_BLOCK:G_P_BLOCK + 4].reshape(2, 2)
+    v_level = block_quadratic(p_block, e, e_dot)                            # (16)
+
+    # Dynamic safety margin, lines 23-32.
+    psc = np.empty(PSC_OUT)
+    voltages = out[OUT_VOLTAGES:OUT_VOLTAGES + 4]
+    margin = np.nan
+    if c[G_NEED_U] > 0.5:
+        pre_stabilizing_control_into(x, v, c[G_PSC:G_PSC + 10],
+                                     c[G_MIXER_INVERSE:G_MIXER_INVERSE + 16].reshape(4, 4),
+                                     psc)
+        voltages[:] = psc[PSC_OUT_VOLTAGES:PSC_OUT_VOLTAGES + 4]
+        margin = motor_margin(voltages, c[G_U_MIN], c[G_U_MAX])
+    else:
+        voltages[:] = np.nan
+    dsm, kappa_s = c[G_DSM], c[G_KAPPA_S]
+    if dsm < 0.5:
+        delta_s = dsm_saturation_lyapunov(v_level, c[G_GAMMA_MIN], kappa_s)         # (47)
+    else:
+        v_t = block_quadratic(c[G_P_T:G_P_T + 4].reshape(2, 2), e, e_dot)          # (48)
+        if dsm < 1.5:
+            delta_s = dsm_saturation_lyapunov(v_t, c[G_GAMMA_MIN], kappa_s)         # (53)
+        else:
+            delta_s = dsm_saturation_invariant(v_t, c[G_GAMMA_MIN], c[G_GAMMA_MEAN],
+                                               margin, kappa_s)                     # (55)
+    inner = margin
+    if c[G_BOUNDS_ON] > 0.5:     # the inner loop's bounds and motor reserve, every strategy
+        tilt, tilt_rate, yaw_error, yaw_rate = inner_loop_errors(
+            x, v, psc[PSC_OUT_THRUST_VECTOR:PSC_OUT_THRUST_VECTOR + 3])
+        inner = inner_loop_margin(margin, attitude_margin(
+            tilt, tilt_rate, yaw_error, yaw_rate, c[G_BOUNDS:G_BOUNDS + 4]), c[G_RESERVE])
+        delta_s = min(delta_s, kappa_s * inner)
+
+    # Navigation field, lines 10-19.
+    parts = np.empty((4, 3))
+    agents_on = c[G_AGENT_CONSTRAINTS] > 0.5
+    count = navigation_field_into(
+        v[0:3], goal[0:3], walls, obstacles, neighbours if agents_on else neighbours[:0],
+        c[G_RADIUS], c[G_ETA], c[G_WALLS:G_WALLS + 4], c[G_OBSTACLES:G_OBSTACLES + 4],
+        c[G_AGENTS:G_AGENTS + 4], c[G_S_A], c[G_CYLINDER] > 0.5, parts, cons_h, cons_n,
+        cons_m, cons_s)
+    n_walls, n_obstacles = walls.shape[0], obstacles.shape[0]
+    gain = c[G_POSITION_GAIN]
+    delta_w = dsm_position_constraints(cons_h[:n_walls], v_level, gain,
+                                       c[G_WALLS + TUNING_KAPPA])                   # (58)
+    delta_o = dsm_position_constraints(cons_h[n_walls:n_walls + n_obstacles], v_level, gain,
+                                       c[G_OBSTACLES + TUNING_KAPPA])               # (61)
+    delta_a = np.inf
+    if agents_on:
+        delta_a = dsm_agent(c[G_GAMMA_AGENT], v_level, c[G_AGENTS + TUNING_KAPPA])  # (64)
+    delta = total_dsm(delta_s, delta_w, delta_o, delta_a)                           # (39)
+    if c[G_CONSTANT_DELTA_ON] > 0.5:                   # NF-only baseline, section 8.5
+        delta = c[G_CONSTANT_DELTA]
+    rho = out[OUT_RHO:OUT_RHO + 4]
+    for k in range(3):
+        rho[k] = parts[0, k] + parts[1, k] + parts[2, k] + parts[3, k]
+    if not finite:
+        delta = 0.0
+        rho[:3] = 0.0
+
+    # Lines 20-21 (projection at the static margins) and 34-36 (scale and integrate).
+    step = np.empty(3)
+    for k in range(3):
+        step[k] = delta * rho[k] * h
+    project_step_into(step, cons_h, cons_n, cons_m, cons_s, count)
+    # Scaling a step down keeps every projected half-space n^T s >= -b (b >= 0) satisfied.
+    length = np.sqrt(step[0] * step[0] + step[1] * step[1] + step[2] * step[2])
+    scale = min(1.0, c[G_SPEED_MAX] * h / max(length, 1e-300))
+    for k in range(3):
+        out[OUT_V + k] = v[k] + step[k] * scale
+    if c[G_YAW_ERG] > 0.5:
+        delta_yaw = dsm_yaw(inner, c[G_KAPPA_YAW]) if finite else 0.0               # (56)
+        d = goal[3] - v[3]
+        rho[3] = d * smoothing(np.abs(d), c[G_ETA_PSI]) if finite else 0.0
+        out[OUT_V + 3] = v[3] + delta_yaw * rho[3] * h
+    else:
+        delta_yaw = np.inf
+        rho[3] = 0.0
+        out[OUT_V + 3] = goal[3]
+    out[OUT_DELTA], out[OUT_DELTA_S], out[OUT_DELTA_W] = delta, delta_s, delta_w
+    out[OUT_DELTA_O], out[OUT_DELTA_A], out[OUT_DELTA_YAW] = delta_o, delta_a, delta_yaw
+
+
+@kernel
+def _governor_rows(x: np.ndarray, v: np.ndarray, r: np.ndarray, hold: np.ndarray,
+                   world_index: np.ndarray, walls: np.ndarray, obstacles: np.ndarray,
+                   neighbours: np.ndarray, c: np.ndarray, h: float, out: np.ndarray) -> None:
+    size = walls.shape[1] + obstacles.shape[1] + neighbours.shape[1]
+    cons_h, cons_n = np.empty(size), np.empty((size, 3))
+    cons_m, cons_s = np.empty(size), np.empty(size)
+    for i in range(x.shape[0]):
+        w = world_index[i]
+        governor_step_into(x[i], v[i], r[i], hold[i], walls[w], obstacles[w], neighbours[i],
+                           c, h, out[i], cons_h, cons_n, cons_m, cons_s)
+
+
+class PackedWorld(NamedTuple):
+    """A :class:`~derg_ros.world.World` in the rows the compiled governor reads."""
+
+    walls: np.ndarray
+    """(worlds, W, 4) :data:`~derg_ros.navigation.WALL_COLUMNS` rows."""
+    obstacles: np.ndarray
+    """(worlds, O, 5) :data:`~derg_ros.navigation.OBSTACLE_COLUMNS` rows."""
+    index: np.ndarray
+    """(worlds,) as laid out over the world's own leading axes."""
+
+
+def pack_world(world: World) -> PackedWorld:
+    """Pack ``world`` once (a node or a batch whose world does not change passes the
+    result to :func:`governor_step` instead of the World)."""
+    walls, obstacles = pack_walls(world), pack_obstacles(world)
+    lead = np.broadcast_shapes(walls.shape[:-2], obstacles.shape[:-2])
+    walls = np.broadcast_to(walls, lead + walls.shape[-2:])
+    obstacles = np.broadcast_to(obstacles, lead + obstacles.shape[-2:])
+    count = int(np.prod(lead, dtype=np.int64))
+    return PackedWorld(np.ascontiguousarray(walls.reshape((count,) + walls.shape[-2:])),
+                       np.ascontiguousarray(obstacles.reshape((count,) + obstacles.shape[-2:])),
+                       np.arange(count).reshape(lead))
+
+
+def governor_step(x: np.ndarray, v: np.ndarray, r: np.ndarray,
+                  world: World | PackedWorld, gov: Governor,
                   neighbours: NeighbourSet | None = None,
                   hold: np.ndarray | None = None, steps: int = 1,
                   goal_admissible: bool = False) -> GovernorOutput:
-    """One D-ERG step, Algorithm 1.
+    """One D-ERG step, Algorithm 1, for every agent (compiled: :func:`governor_step_into`).
 
     Parameters
     ----------
     x : (..., 12) measured state, eq. (4).
     v : (..., 4) current applied reference [p^v, psi^v].
     r : (..., 4) desired reference [p^r, psi^r]; a non-finite entry holds v (Delta = 0).
-    world : walls and obstacles.
+    world : walls and obstacles, or the same packed once by :func:`pack_world`
+        (``goal_admissible`` must then be True).
     gov : governor constants.
     neighbours : shared points of agents in range (needed when ``gov.agent_constraints``).
     hold : (...) True where v must be held (stale neighbour data, stale odometry).
@@ -124,85 +334,25 @@ def governor_step(x: np.ndarray, v: np.ndarray, r: np.ndarray, world: World, gov
     -------
     GovernorOutput.
     """
-    erg, design, vehicle = gov.erg, gov.design, gov.vehicle
-    finite = np.isfinite(r).all(axis=-1) & np.isfinite(x).all(axis=-1)
-    if hold is not None:
-        finite = finite & ~hold
-    r = np.where(finite[..., None], r, v)  # bad input: hold (Delta = 0 below)
-    p_v = v[..., :3]
-    e = x[..., POS] - p_v
-    e_dot = x[..., VEL]
-    v_level = block_quadratic(gov.p_block, e, e_dot)                       # (16)
-
-    # Dynamic safety margin, lines 23-32.
-    bounds = erg.attitude_set
-    need_u = erg.dsm == 'opt_inv' or erg.yaw_erg or bounds is not None
-    psc = pre_stabilizing_control(x, v, gov.controller) if need_u else None
-    voltages = psc.voltages if need_u else np.full(x.shape[:-1] + (4,), np.nan)
-    u_lo, u_hi = vehicle.motor_voltage_min, vehicle.motor_voltage_max
-    margin = motor_margin(voltages, u_lo, u_hi) if need_u else None
-    if erg.dsm == 'trad_lyap':
-        delta_s = dsm_saturation_lyapunov(v_level, design.gamma_trad, erg.kappa_s)   # (47)
-    else:
-        v_t = block_quadratic(design.p_t, e, e_dot)                           # (48)
-        if erg.dsm == 'opt_lyap':
-            delta_s = dsm_saturation_lyapunov(v_t, design.gamma_opt_lyap, erg.kappa_s)  # (53)
-        else:
-            delta_s = dsm_saturation_invariant(v_t, design.gamma_opt_inv, margin,
-                                               erg.kappa_s)                  # (55)
-    if bounds is not None:      # the inner loop's bounds and motor reserve, every strategy
-        tilt, tilt_rate, yaw_error, yaw_rate = inner_loop_errors(x, v, psc.thrust_vector)
-        inner = inner_loop_margin(margin, attitude_margin(
-            tilt_error=tilt, tilt_rate=tilt_rate, yaw_error=yaw_error, yaw_rate=yaw_rate,
-            bounds=bounds), bounds.motor_reserve)
-        delta_s = np.minimum(delta_s, erg.kappa_s * inner)
-
-    # Navigation field, lines 10-19.
-    goal = r[..., :3] if goal_admissible else admissible_goal(
-        r[..., :3], world, vehicle.radius, erg.walls, erg.obstacles)
-    rho = smoothed_direction(goal - p_v, erg.eta)                            # (26)-(27)
-    rho_w, cons_w = wall_constraints(p_v, world, vehicle.radius, erg.walls)   # (29)
-    rho_o, cons_o = obstacle_constraints(p_v, world, vehicle.radius, erg.obstacles)  # (31)
-    rho = rho + rho_w + rho_o
-    delta_w = dsm_position_constraints(cons_w.clearance, v_level, design.position_gain,
-                                       erg.walls.kappa)                      # (57)-(58)
-    delta_o = dsm_position_constraints(cons_o.clearance, v_level, design.position_gain,
-                                       erg.obstacles.kappa)                  # (60)-(61)
-    parts = [cons_w, cons_o]
-    if gov.agent_constraints:
-        delta_a = dsm_agent(design.gamma_agent, v_level, erg.agents.kappa)   # (64)
-        if neighbours is not None:
-            rho_a, cons_a = agent_constraints(p_v, neighbours, vehicle.radius, erg.s_a,
-                                              erg.agents, cylinder=gov.agents_are_cylinders)
-            rho = rho + rho_a                                                # (34)-(36)
-            parts.append(cons_a)
-    else:
-        delta_a = np.full(v_level.shape, np.inf)
-    delta = total_dsm(delta_s, delta_w, delta_o, delta_a)                   # (39)
-    if erg.constant_delta is not None:                  # NF-only baseline, section 8.5
-        delta = np.full(delta.shape, erg.constant_delta)
-
-    delta = np.where(finite, delta, 0.0)
-    rho = np.where(finite[..., None], rho, 0.0)
-
-    # Lines 20-21 (projection at the static margins) and 34-36 (scale and integrate).
-    h = steps * erg.dt
-    step = project_step(delta[..., None] * rho * h, stack_constraints(parts))
-    # Scaling a step down keeps every projected half-space n^T s >= -b (b >= 0) satisfied.
-    length = np.sqrt(np.einsum('...k,...k->...', step, step))
-    cap = erg.reference_speed_max * h
-    step = step * np.minimum(1.0, cap / np.maximum(length, 1e-300))[..., None]
-    v_new = np.empty_like(v)
-    v_new[..., :3] = p_v + step
-    if erg.yaw_erg:
-        yaw_margin = margin if bounds is None else inner
-        delta_yaw = np.where(finite, dsm_yaw(yaw_margin, erg.kappa_s_yaw), 0.0)
-        rho_yaw = smoothed_direction((r[..., 3:] - v[..., 3:]), erg.eta_psi)[..., 0]
-        rho_yaw = np.where(finite, rho_yaw, 0.0)
-        v_new[..., 3] = v[..., 3] + delta_yaw * rho_yaw * h
-    else:
-        delta_yaw = np.full(delta.shape, np.inf)
-        rho_yaw = np.zeros(delta.shape)
-        v_new[..., 3] = np.where(finite, r[..., 3], v[..., 3])
-    return GovernorOutput(v_new, delta, delta_s, delta_w, delta_o, delta_a, delta_yaw,
-                          np.concatenate([rho, rho_yaw[..., None]], axis=-1), voltages)
+    lead = lead_of(x, v, r, widths=(12, 4, 4))
+    if not goal_admissible:
+        r = admissible_reference(r, world, gov)
+    packed = world if isinstance(world, PackedWorld) else pack_world(world)
+    count = int(np.prod(lead, dtype=np.int64))
+    hold_rows = (np.zeros(count, dtype=np.bool_) if hold is None
+                 else np.ascontiguousarray(np.broadcast_to(hold, lead),
+                                           dtype=np.bool_).reshape(-1))
+    index = packed.index
+    if index.shape != lead:
+        index = np.ascontiguousarray(np.broadcast_to(index, lead))
+    out = np.empty((count, OUT_SIZE))
+    _governor_rows(rows(x, lead, 12), rows(v, lead, 4), rows(r, lead, 4), hold_rows,
+                   index.reshape(-1),
+                   packed.walls, packed.obstacles, pack_neighbours(neighbours, lead),
+                   gov.constants, float(steps * gov.erg.dt), out)
+    out = out.reshape(lead + (OUT_SIZE,))
+    return GovernorOutput(out[..., OUT_V:OUT_V + 4], out[..., OUT_DELTA],
+                          out[..., OUT_DELTA_S], out[..., OUT_DELTA_W],
+                          out[..., OUT_DELTA_O], out[..., OUT_DELTA_A],
+                          out[..., OUT_DELTA_YAW], out[..., OUT_RHO:OUT_RHO + 4],
+                          out[..., OUT_VOLTAGES:OUT_VOLTAGES + 4])

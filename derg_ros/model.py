@@ -12,14 +12,16 @@ slice      symbol  meaning                                     unit, frame
 =========  ======  ==========================================  =============
 
 The attitude is R = R_z(psi) R_y(theta) R_x(phi) (body to world). Motors are numbered as
-in (6). Motor voltages are clamped to [U_min, U_max] inside :func:`state_derivative`, so
-saturation really changes what the vehicle does.
+in (6). Motor voltages are clamped to [U_min, U_max] inside :func:`applied_wrench_into`, so
+saturation really changes what the vehicle does. Each equation is one compiled function on
+one agent (:mod:`derg_ros.compiled`); the public ones take any leading axes.
 """
 
 from __future__ import annotations
 
 import numpy as np
 
+from derg_ros.compiled import kernel, lead_of, rows
 from derg_ros.config import VehicleParams
 
 POS = slice(0, 3)
@@ -29,8 +31,37 @@ OMEGA = slice(9, 12)
 STATE_DIM = 12
 
 
+@kernel
+def body_z(euler: np.ndarray) -> tuple[float, float, float]:
+    """R e3, the third column of :func:`rotation_into` (the thrust direction in the world)."""
+    cr, cp, cy = np.cos(euler[0]), np.cos(euler[1]), np.cos(euler[2])
+    sr, sp, sy = np.sin(euler[0]), np.sin(euler[1]), np.sin(euler[2])
+    return cy * sp * cr + sy * sr, sy * sp * cr - cy * sr, cp * cr
+
+
+@kernel
+def rotation_into(euler: np.ndarray, out: np.ndarray) -> None:
+    """R = R_z(psi) R_y(theta) R_x(phi), body to world, of one attitude (3,) into
+    ``out`` (3, 3)."""
+    cr, cp, cy = np.cos(euler[0]), np.cos(euler[1]), np.cos(euler[2])
+    sr, sp, sy = np.sin(euler[0]), np.sin(euler[1]), np.sin(euler[2])
+    out[0, 0] = cy * cp
+    out[0, 1] = cy * sp * sr - sy * cr
+    out[1, 0] = sy * cp
+    out[1, 1] = sy * sp * sr + cy * cr
+    out[2, 0] = -sp
+    out[2, 1] = cp * sr
+    out[0, 2], out[1, 2], out[2, 2] = body_z(euler)
+
+
+@kernel
+def _rotation_rows(euler: np.ndarray, out: np.ndarray) -> None:
+    for i in range(euler.shape[0]):
+        rotation_into(euler[i], out[i])
+
+
 def rotation_matrix(euler: np.ndarray) -> np.ndarray:
-    """R = R_z(psi) R_y(theta) R_x(phi), body to world.
+    """R = R_z(psi) R_y(theta) R_x(phi), body to world (:func:`rotation_into`).
 
     Parameters
     ----------
@@ -40,19 +71,10 @@ def rotation_matrix(euler: np.ndarray) -> np.ndarray:
     -------
     (..., 3, 3) rotation matrices.
     """
-    cr, cp, cy = np.cos(euler[..., 0]), np.cos(euler[..., 1]), np.cos(euler[..., 2])
-    sr, sp, sy = np.sin(euler[..., 0]), np.sin(euler[..., 1]), np.sin(euler[..., 2])
-    r = np.empty(euler.shape[:-1] + (3, 3))
-    r[..., 0, 0] = cy * cp
-    r[..., 0, 1] = cy * sp * sr - sy * cr
-    r[..., 0, 2] = cy * sp * cr + sy * sr
-    r[..., 1, 0] = sy * cp
-    r[..., 1, 1] = sy * sp * sr + cy * cr
-    r[..., 1, 2] = sy * sp * cr - cy * sr
-    r[..., 2, 0] = -sp
-    r[..., 2, 1] = cp * sr
-    r[..., 2, 2] = cp * cr
-    return r
+    flat = rows(euler, np.shape(euler)[:-1], 3)
+    out = np.empty((flat.shape[0], 3, 3))
+    _rotation_rows(flat, out)
+    return out.reshape(np.shape(euler)[:-1] + (3, 3))
 
 
 def euler_from_rotation(r: np.ndarray) -> np.ndarray:
@@ -84,19 +106,154 @@ def mixer_matrix(vehicle: VehicleParams) -> np.ndarray:
     ])
 
 
-def wrench_from_voltages(voltages: np.ndarray, mixer: np.ndarray) -> np.ndarray:
-    """Eq. (6): motor voltages U (..., 4) [V] to u = [T, tau_x, tau_y, tau_z] (..., 4)."""
-    return (voltages * voltages) @ mixer.T
+@kernel
+def wrench_from_voltages_into(voltages: np.ndarray, mixer: np.ndarray,
+                              out: np.ndarray) -> None:
+    """Eq. (6): motor voltages U (4,) [V] to u = [T, tau_x, tau_y, tau_z] (4,) in ``out``."""
+    for a in range(4):
+        acc = 0.0
+        for j in range(4):
+            acc += mixer[a, j] * (voltages[j] * voltages[j])
+        out[a] = acc
 
 
-def voltages_from_wrench(wrench: np.ndarray, mixer_inverse: np.ndarray) -> np.ndarray:
-    """Inverse of (6): u (..., 4) to the signed voltages sign(U^2) sqrt(|U^2|) [V].
+@kernel
+def voltages_from_wrench_into(wrench: np.ndarray, mixer_inverse: np.ndarray,
+                              out: np.ndarray) -> None:
+    """Inverse of (6): u (4,) to the signed voltages sign(U^2) sqrt(|U^2|) [V] in ``out``.
 
     A negative entry means the wrench needs a negative squared voltage, which no motor can
     give; keeping the sign lets the DSMs (55)-(56) see how far outside [U_min, U_max] it is.
     """
-    sq = wrench @ mixer_inverse.T
-    return np.sign(sq) * np.sqrt(np.abs(sq))
+    for j in range(4):
+        sq = 0.0
+        for a in range(4):
+            sq += mixer_inverse[j, a] * wrench[a]
+        out[j] = np.sign(sq) * np.sqrt(np.abs(sq))
+
+
+@kernel
+def _wrench_rows(voltages: np.ndarray, mixer: np.ndarray, out: np.ndarray) -> None:
+    for i in range(voltages.shape[0]):
+        wrench_from_voltages_into(voltages[i], mixer, out[i])
+
+
+@kernel
+def _voltage_rows(wrench: np.ndarray, mixer_inverse: np.ndarray, out: np.ndarray) -> None:
+    for i in range(wrench.shape[0]):
+        voltages_from_wrench_into(wrench[i], mixer_inverse, out[i])
+
+
+def wrench_from_voltages(voltages: np.ndarray, mixer: np.ndarray) -> np.ndarray:
+    """Eq. (6) over leading axes: U (..., 4) [V] to u (..., 4)."""
+    flat = rows(voltages, np.shape(voltages)[:-1], 4)
+    out = np.empty_like(flat)
+    _wrench_rows(flat, rows(mixer, (4,), 4), out)
+    return out.reshape(np.shape(voltages))
+
+
+def voltages_from_wrench(wrench: np.ndarray, mixer_inverse: np.ndarray) -> np.ndarray:
+    """Inverse of (6) over leading axes: u (..., 4) to signed U (..., 4) [V]."""
+    flat = rows(wrench, np.shape(wrench)[:-1], 4)
+    out = np.empty_like(flat)
+    _voltage_rows(flat, rows(mixer_inverse, (4,), 4), out)
+    return out.reshape(np.shape(wrench))
+
+
+def vehicle_vector(vehicle: VehicleParams) -> np.ndarray:
+    """The constants the compiled model reads, in the order of the ``VEHICLE_*`` indices:
+    m [kg], g [m/s^2], diag(J) [kg m^2], U_min, U_max [V]."""
+    return np.array([vehicle.mass, vehicle.gravity, *vehicle.inertia,
+                     vehicle.motor_voltage_min, vehicle.motor_voltage_max], dtype=np.float64)
+
+
+VEHICLE_MASS, VEHICLE_GRAVITY, VEHICLE_INERTIA, VEHICLE_U_MIN, VEHICLE_U_MAX = 0, 1, 2, 5, 6
+"""Indices into :func:`vehicle_vector` (the inertia takes 2, 3, 4)."""
+
+
+@kernel
+def applied_wrench_into(voltages: np.ndarray, vehicle: np.ndarray, mixer: np.ndarray,
+                        out: np.ndarray) -> None:
+    """Eq. (6) of the voltages clamped to [U_min, U_max]: what the motors give, (4,)."""
+    for a in range(4):
+        out[a] = 0.0
+    for j in range(4):
+        u = min(max(voltages[j], vehicle[VEHICLE_U_MIN]), vehicle[VEHICLE_U_MAX])
+        for a in range(4):
+            out[a] += mixer[a, j] * (u * u)
+
+
+@kernel
+def derivative_under_wrench_into(x: np.ndarray, u: np.ndarray, vehicle: np.ndarray,
+                                 out: np.ndarray) -> None:
+    """Right-hand side of eq. (3) for state x (12,) and applied wrench u = [T, tau] (4,),
+    into ``out`` (12,). ``vehicle`` from :func:`vehicle_vector`."""
+    phi, theta = x[3], x[4]
+    cr, sr, cp, sp = np.cos(phi), np.sin(phi), np.cos(theta), np.sin(theta)
+    zx, zy, zz = body_z(x[3:6])
+    thrust_acc = u[0] / vehicle[VEHICLE_MASS]
+    out[0], out[1], out[2] = x[6], x[7], x[8]
+    # m p_ddot = T R e3 - m g e3
+    out[6] = thrust_acc * zx
+    out[7] = thrust_acc * zy
+    out[8] = thrust_acc * zz - vehicle[VEHICLE_GRAVITY]
+    # ZYX Euler kinematics from body rates.
+    wx, wy, wz = x[9], x[10], x[11]
+    tp = sp / cp
+    out[3] = wx + (sr * wy + cr * wz) * tp
+    out[4] = cr * wy - sr * wz
+    out[5] = (sr * wy + cr * wz) / cp
+    # J omega_dot = -omega x J omega + tau.
+    jx, jy, jz = (vehicle[VEHICLE_INERTIA], vehicle[VEHICLE_INERTIA + 1],
+                  vehicle[VEHICLE_INERTIA + 2])
+    out[9] = (u[1] - (wy * (jz * wz) - wz * (jy * wy))) / jx
+    out[10] = (u[2] - (wz * (jx * wx) - wx * (jz * wz))) / jy
+    out[11] = (u[3] - (wx * (jy * wy) - wy * (jx * wx))) / jz
+
+
+@kernel
+def rk4_into(x: np.ndarray, voltages: np.ndarray, dt: float, vehicle: np.ndarray,
+             mixer: np.ndarray, out: np.ndarray, scratch: np.ndarray) -> None:
+    """One classical Runge-Kutta step of eq. (3) for one agent, voltages held over the
+    step (:func:`rk4_step`); ``scratch`` (6, 12) is work space."""
+    u = scratch[5, :4]
+    applied_wrench_into(voltages, vehicle, mixer, u)      # the same at all four stages
+    k1, k2, k3, k4, stage = scratch[0], scratch[1], scratch[2], scratch[3], scratch[4]
+    derivative_under_wrench_into(x, u, vehicle, k1)
+    for j in range(12):
+        stage[j] = x[j] + 0.5 * dt * k1[j]
+    derivative_under_wrench_into(stage, u, vehicle, k2)
+    for j in range(12):
+        stage[j] = x[j] + 0.5 * dt * k2[j]
+    derivative_under_wrench_into(stage, u, vehicle, k3)
+    for j in range(12):
+        stage[j] = x[j] + dt * k3[j]
+    derivative_under_wrench_into(stage, u, vehicle, k4)
+    for j in range(12):
+        out[j] = x[j] + (dt / 6.0) * (k1[j] + 2.0 * k2[j] + 2.0 * k3[j] + k4[j])
+
+
+@kernel
+def _derivative_rows(x: np.ndarray, voltages: np.ndarray, vehicle: np.ndarray,
+                     mixer: np.ndarray, out: np.ndarray) -> None:
+    u = np.empty(4)
+    for i in range(x.shape[0]):
+        applied_wrench_into(voltages[i], vehicle, mixer, u)
+        derivative_under_wrench_into(x[i], u, vehicle, out[i])
+
+
+@kernel
+def _rk4_rows(x: np.ndarray, voltages: np.ndarray, dt: float, vehicle: np.ndarray,
+              mixer: np.ndarray, out: np.ndarray) -> None:
+    scratch = np.empty((6, STATE_DIM))
+    for i in range(x.shape[0]):
+        rk4_into(x[i], voltages[i], dt, vehicle, mixer, out[i], scratch)
+
+
+def _state_and_voltages(x: np.ndarray, voltages: np.ndarray
+                        ) -> tuple[np.ndarray, np.ndarray, tuple[int, ...]]:
+    lead = lead_of(x, voltages, widths=(STATE_DIM, 4))
+    return rows(x, lead, STATE_DIM), rows(voltages, lead, 4), lead
 
 
 def state_derivative(x: np.ndarray, voltages: np.ndarray, vehicle: VehicleParams,
@@ -114,52 +271,11 @@ def state_derivative(x: np.ndarray, voltages: np.ndarray, vehicle: VehicleParams
     -------
     (..., 12) dx/dt.
     """
-    return derivative_under_wrench(x, applied_wrench(voltages, vehicle, mixer), vehicle)
-
-
-def applied_wrench(voltages: np.ndarray, vehicle: VehicleParams,
-                   mixer: np.ndarray) -> np.ndarray:
-    """Eq. (6) of the voltages clamped to [U_min, U_max]: what the motors give, (..., 4)."""
-    return wrench_from_voltages(
-        np.clip(voltages, vehicle.motor_voltage_min, vehicle.motor_voltage_max), mixer)
-
-
-def derivative_under_wrench(x: np.ndarray, u: np.ndarray,
-                            vehicle: VehicleParams) -> np.ndarray:
-    """Right-hand side of eq. (3) for the applied wrench u = [T, tau] (..., 4)."""
-    euler, vel, omega = x[..., ATT], x[..., VEL], x[..., OMEGA]
-    phi, theta = euler[..., 0], euler[..., 1]
-    cr, sr, cp, sp = np.cos(phi), np.sin(phi), np.cos(theta), np.sin(theta)
-    cy, sy = np.cos(euler[..., 2]), np.sin(euler[..., 2])
-    thrust_acc = u[..., 0] / vehicle.mass
-    dx = np.empty_like(x)
-    dx[..., POS] = vel
-    # m p_ddot = T R e3 - m g e3: third column of R (see rotation_matrix).
-    dx[..., 6] = thrust_acc * (cy * sp * cr + sy * sr)
-    dx[..., 7] = thrust_acc * (sy * sp * cr - cy * sr)
-    dx[..., 8] = thrust_acc * (cp * cr) - vehicle.gravity
-    # ZYX Euler kinematics from body rates.
-    wx, wy, wz = omega[..., 0], omega[..., 1], omega[..., 2]
-    tp = sp / cp
-    dx[..., 3] = wx + (sr * wy + cr * wz) * tp
-    dx[..., 4] = cr * wy - sr * wz
-    dx[..., 5] = (sr * wy + cr * wz) / cp
-    # J omega_dot = -omega x J omega + tau.
-    j = vehicle.inertia
-    jw = omega * j
-    dx[..., OMEGA] = (u[..., 1:] - cross(omega, jw)) / j
-    return dx
-
-
-def cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """a x b over the last axis (..., 3); numpy's np.cross costs ~10x more on small arrays."""
-    a0, a1, a2 = a[..., 0], a[..., 1], a[..., 2]
-    b0, b1, b2 = b[..., 0], b[..., 1], b[..., 2]
-    out = np.empty(np.broadcast_shapes(a.shape, b.shape))
-    out[..., 0] = a1 * b2 - a2 * b1
-    out[..., 1] = a2 * b0 - a0 * b2
-    out[..., 2] = a0 * b1 - a1 * b0
-    return out
+    flat_x, flat_u, lead = _state_and_voltages(x, voltages)
+    out = np.empty_like(flat_x)
+    _derivative_rows(flat_x, flat_u, vehicle_vector(vehicle),
+                     rows(mixer, (4,), 4), out)
+    return out.reshape(lead + (STATE_DIM,))
 
 
 def rk4_step(x: np.ndarray, voltages: np.ndarray, dt: float, vehicle: VehicleParams,
@@ -168,14 +284,14 @@ def rk4_step(x: np.ndarray, voltages: np.ndarray, dt: float, vehicle: VehiclePar
 
     The voltages are a zero-order hold, as on the flight controller that updates them once
     per control period; RK4's local error is O(dt^5) while the fastest closed-loop mode of
-    the Crazyflie (about 52 rad/s) gives dt * lambda = 0.1 at dt = 2 ms.
+    the Crazyflie (about 52 rad/s) gives dt * lambda = 0.1 at dt = 2 ms. Shapes (..., 12)
+    and (..., 4); the agents are stepped in compiled code (:func:`rk4_into`).
     """
-    u = applied_wrench(voltages, vehicle, mixer)          # the same at all four stages
-    k1 = derivative_under_wrench(x, u, vehicle)
-    k2 = derivative_under_wrench(x + 0.5 * dt * k1, u, vehicle)
-    k3 = derivative_under_wrench(x + 0.5 * dt * k2, u, vehicle)
-    k4 = derivative_under_wrench(x + dt * k3, u, vehicle)
-    return x + (dt / 6.0) * (k1 + 2.0 * k2 + 2.0 * k3 + k4)
+    flat_x, flat_u, lead = _state_and_voltages(x, voltages)
+    out = np.empty_like(flat_x)
+    _rk4_rows(flat_x, flat_u, float(dt), vehicle_vector(vehicle),
+              rows(mixer, (4,), 4), out)
+    return out.reshape(lead + (STATE_DIM,))
 
 
 def hover_state(position: np.ndarray, yaw: np.ndarray | float = 0.0) -> np.ndarray:

@@ -1,7 +1,10 @@
 """Navigation field rho(v_N, r), eqs. (25)-(36), and the projection of Algorithm 1 l. 20-21.
 
-All functions work on positions only (the yaw attraction is the scalar case of (26)) and
-broadcast over leading axes (agents, worlds).
+The field and its constraints are compiled functions on one agent
+(:mod:`derg_ros.compiled`) that :func:`derg_ros.governor.governor_step` runs over every
+agent; they work on positions only (the yaw attraction is the scalar case of (26)). The
+goal's admissible point (section 7.2, once per goal) and the helpers of the radio broadcast
+over leading axes in numpy.
 
 Constraint bookkeeping: every constraint j near the reference is described by its clearance
 h_j [m] (wall: d - R_a - c_hat^T p^v; obstacle: C_j of (30); agent: C_ik of (35)) and its
@@ -15,11 +18,9 @@ from typing import NamedTuple
 
 import numpy as np
 
+from derg_ros.compiled import kernel
 from derg_ros.config import ConstraintTuning
 from derg_ros.world import World, obstacle_offset
-
-CIRCULATION_AXIS = np.array([1.0, 1.0, 1.0]) / np.sqrt(3.0)
-"""w of (33): spheres circulate about w x (p^v - o)."""
 
 
 class NeighbourSet(NamedTuple):
@@ -33,17 +34,333 @@ class NeighbourSet(NamedTuple):
     """Extra clearance [m] per neighbour for stale data (added to 2 R_a + 2 S_a), (..., K)."""
 
 
+TUNING_KAPPA, TUNING_ZETA, TUNING_DELTA, TUNING_ALPHA = 0, 1, 2, 3
+"""Indices into :func:`tuning_vector`."""
+
+
+def tuning_vector(tuning: ConstraintTuning) -> np.ndarray:
+    """(kappa, zeta [m], delta [m], alpha) of one constraint class, as the kernels read it."""
+    return np.array([tuning.kappa, tuning.zeta, tuning.delta, tuning.alpha], dtype=np.float64)
+
+
+WALL_COLUMNS, OBSTACLE_COLUMNS, NEIGHBOUR_COLUMNS = 4, 5, 5
+"""Packed rows the kernels read: a wall (c_hat (3), d [m]); an obstacle (o (3) [m],
+R_o [m], 1.0 for a cylinder); a neighbour slot (point (3) [m], 1.0 where valid, stale-data
+margin [m])."""
+
+
 class Constraints(NamedTuple):
-    """Clearances and admissible-side normals of all constraints, stacked along J."""
+    """Scratch of one agent's constraints near its reference, filled by the
+    ``*_constraints_into`` kernels (rows 0..J-1 in use)."""
 
     clearance: np.ndarray
-    """h_j [m], (..., J)."""
+    """h_j [m], (J_max,); +inf for a slot that holds no constraint."""
     normal: np.ndarray
-    """n_j [unit; world], (..., J, 3)."""
+    """n_j [unit; world], (J_max, 3)."""
     margin: np.ndarray
-    """delta_j [m], (..., J) or (J,)."""
+    """delta_j [m], (J_max,)."""
     share: np.ndarray
-    """Fraction of the slack h_j - delta_j this agent may use in one step, (J,)."""
+    """Fraction of the slack h_j - delta_j this agent may use in one step, (J_max,)."""
+
+
+def constraint_scratch(size: int) -> Constraints:
+    """Empty :class:`Constraints` for up to ``size`` constraints."""
+    return Constraints(np.empty(size), np.empty((size, 3)), np.empty(size), np.empty(size))
+
+
+@kernel
+def smoothing(length: float, eta: float) -> float:
+    """1 / max(||x||, eta): l(x, eta) = x / max(||x||, eta) of eq. (27) is x times this."""
+    return 1.0 / max(length, eta)
+
+
+@kernel
+def repulsion_magnitude(clearance: float, tuning: np.ndarray) -> float:
+    """max((zeta - h) / (zeta - delta), 0), the linear repulsion of (29), (30), (35)."""
+    zeta = tuning[TUNING_ZETA]
+    return max((zeta - clearance) / (zeta - tuning[TUNING_DELTA]), 0.0)
+
+
+@kernel
+def circulation_into(normal: np.ndarray, cylinder: bool, out: np.ndarray) -> None:
+    """Unit vector perpendicular to the radial ``normal`` (3,), eqs. (32), (33), (36).
+
+    Cylinders circulate in the xy-plane, (-n_y, n_x, 0); spheres about w x n with
+    w = (1, 1, 1) / sqrt(3), written out (the scale goes in the normalisation). Zero where
+    w is parallel to n.
+    """
+    if cylinder:
+        out[0], out[1], out[2] = -normal[1], normal[0], 0.0
+        return
+    a = normal[2] - normal[1]
+    b = normal[0] - normal[2]
+    c = normal[1] - normal[0]
+    length = max(np.sqrt(a * a + b * b + c * c), 1e-12)
+    out[0], out[1], out[2] = a / length, b / length, c / length
+
+
+@kernel
+def wall_constraints_into(p_v: np.ndarray, walls: np.ndarray, radius: float,
+                          tuning: np.ndarray, rho: np.ndarray, cons_h: np.ndarray,
+                          cons_n: np.ndarray, cons_m: np.ndarray, cons_s: np.ndarray,
+                          j: int) -> int:
+    """Wall repulsion (29), added to ``rho`` (3,), and the wall constraints (8) seen from
+    p^v, written to the constraint rows from ``j`` on; returns the next free row.
+
+    h_w = d_w - R_a - c_hat_w^T p^v with normal -c_hat_w (exact: walls are planes).
+    """
+    for w in range(walls.shape[0]):
+        h = walls[w, 3] - radius - (walls[w, 0] * p_v[0] + walls[w, 1] * p_v[1]
+                                    + walls[w, 2] * p_v[2])
+        mag = repulsion_magnitude(h, tuning)
+        for k in range(3):
+            rho[k] -= mag * walls[w, k]
+            cons_n[j, k] = -walls[w, k]
+        cons_h[j], cons_m[j], cons_s[j] = h, tuning[TUNING_DELTA], 1.0
+        j += 1
+    return j
+
+
+@kernel
+def obstacle_constraints_into(p_v: np.ndarray, obstacles: np.ndarray, radius: float,
+                              tuning: np.ndarray, rho: np.ndarray, cons_h: np.ndarray,
+                              cons_n: np.ndarray, cons_m: np.ndarray, cons_s: np.ndarray,
+                              j: int) -> int:
+    """Obstacle repulsion (30) plus circulation (32)/(33), added to ``rho``, and the
+    constraints (9), C_j = ||p^v - o_j||_(xy for cylinders) - R_o - R_a with the radial
+    unit normal, written from row ``j`` on; returns the next free row."""
+    alpha, zeta = tuning[TUNING_ALPHA], tuning[TUNING_ZETA]
+    n = np.empty(3)
+    circ = np.empty(3)
+    for o in range(obstacles.shape[0]):
+        cylinder = obstacles[o, 4] > 0.5
+        for k in range(3):
+            n[k] = p_v[k] - obstacles[o, k]
+        if cylinder:
+            n[2] = 0.0
+        dist = np.sqrt(n[0] * n[0] + n[1] * n[1] + n[2] * n[2])
+        scale = 1.0 / max(dist, 1e-12)
+        for k in range(3):
+            n[k] *= scale
+        h = dist - obstacles[o, 3] - radius
+        mag = repulsion_magnitude(h, tuning)
+        for k in range(3):
+            rho[k] += mag * n[k]
+        if alpha > 0.0 and h <= zeta:
+            circulation_into(n, cylinder, circ)
+            for k in range(3):
+                rho[k] += alpha * circ[k]
+        cons_h[j], cons_m[j], cons_s[j] = h, tuning[TUNING_DELTA], 1.0
+        cons_n[j, :] = n
+        j += 1
+    return j
+
+
+@kernel
+def agent_constraints_into(p_v: np.ndarray, neighbours: np.ndarray, radius: float,
+                           s_a: float, tuning: np.ndarray, cylinder: bool, rho: np.ndarray,
+                           cons_h: np.ndarray, cons_n: np.ndarray, cons_m: np.ndarray,
+                           cons_s: np.ndarray, j: int) -> int:
+    """Agent repulsion (35) plus circulation (36), added to ``rho``, and the auxiliary
+    constraint (37), written from row ``j`` on; returns the next free row.
+
+    C_ik = ||p^v_k - p^v_i||_(xy) - 2 R_a - 2 S_a - margin_k, with the unit normal pointing
+    away from neighbour k; a slot that holds no neighbour gets C_ik = +inf (no repulsion,
+    never projected). Each agent may use half of the slack per step (the other agent may
+    use the other half), hence ``share`` = 1/2. ``neighbours`` (K, 5) of
+    :data:`NEIGHBOUR_COLUMNS`.
+    """
+    alpha, zeta = tuning[TUNING_ALPHA], tuning[TUNING_ZETA]
+    n = np.empty(3)
+    circ = np.empty(3)
+    for q in range(neighbours.shape[0]):
+        cons_m[j], cons_s[j] = tuning[TUNING_DELTA], 0.5
+        if not neighbours[q, 3] > 0.5:
+            cons_h[j] = np.inf
+            cons_n[j, :] = 0.0
+            j += 1
+            continue
+        for k in range(3):
+            n[k] = p_v[k] - neighbours[q, k]          # -p_ik: away from neighbour k
+        if cylinder:
+            n[2] = 0.0
+        dist = np.sqrt(n[0] * n[0] + n[1] * n[1] + n[2] * n[2])
+        scale = 1.0 / max(dist, 1e-12)
+        for k in range(3):
+            n[k] *= scale
+        h = dist - 2.0 * radius - 2.0 * s_a - neighbours[q, 4]
+        mag = repulsion_magnitude(h, tuning)
+        for k in range(3):
+            rho[k] += mag * n[k]
+        if alpha > 0.0 and h <= zeta:
+            circulation_into(n, cylinder, circ)
+            for k in range(3):
+                rho[k] += alpha * circ[k]
+        cons_h[j] = h
+        cons_n[j, :] = n
+        j += 1
+    return j
+
+
+@kernel
+def project_step_into(step: np.ndarray, cons_h: np.ndarray, cons_n: np.ndarray,
+                      cons_m: np.ndarray, cons_s: np.ndarray, count: int,
+                      sweeps: int = 4) -> None:
+    """Project a reference step s (3,) in place so that no static margin delta is crossed.
+
+    Algorithm 1 lines 20-21 in discrete time (DESIGN.md, "Projection"). For every
+    constraint j < ``count`` we require h_j + n_j^T s >= min(h_j, delta_j) scaled by
+    ``share``:
+
+        n_j^T s >= b_j = -share_j max(h_j - delta_j, 0),
+
+    so a reference at or inside its margin loses the inward normal component of its step,
+    and one outside the margin may not jump past it. Several active constraints are handled
+    by cyclic projection onto the half-spaces, in row order; if a step still violates one
+    after ``sweeps`` sweeps, it is replaced by zero (hold, the safe action). Hence
+    {h_j >= delta_j} is forward invariant for every j at once. Rows with h_j = +inf hold no
+    constraint and are skipped.
+
+    Each projection onto a half-space with b_j <= 0 shortens s, so a constraint with
+    b_j <= -||n_j|| ||s|| can never have a positive gap: far constraints (walls across
+    the room, agents and obstacles metres away) cost one dot product.
+    """
+    worst = 0.0
+    for j in range(count):
+        if np.isfinite(cons_h[j]):
+            b = -cons_s[j] * max(cons_h[j] - cons_m[j], 0.0)
+            worst = max(worst, b - (cons_n[j, 0] * step[0] + cons_n[j, 1] * step[1]
+                                    + cons_n[j, 2] * step[2]))
+    if not worst > 1e-15:
+        return
+    for _ in range(sweeps):
+        for j in range(count):
+            if not np.isfinite(cons_h[j]):
+                continue
+            b = -cons_s[j] * max(cons_h[j] - cons_m[j], 0.0)
+            gap = b - (cons_n[j, 0] * step[0] + cons_n[j, 1] * step[1]
+                       + cons_n[j, 2] * step[2])
+            if gap > 0.0:
+                for k in range(3):
+                    step[k] += gap * cons_n[j, k]
+        worst = 0.0
+        for j in range(count):
+            if np.isfinite(cons_h[j]):
+                b = -cons_s[j] * max(cons_h[j] - cons_m[j], 0.0)
+                worst = max(worst, b - (cons_n[j, 0] * step[0] + cons_n[j, 1] * step[1]
+                                        + cons_n[j, 2] * step[2]))
+        if not worst > 1e-12:
+            return
+    step[:] = 0.0
+
+
+NAV_ATTRACTION, NAV_WALLS, NAV_OBSTACLES, NAV_AGENTS = 0, 1, 2, 3
+"""Rows of the navigation-field parts written by :func:`navigation_field_into`."""
+
+
+@kernel
+def navigation_field_into(p_v: np.ndarray, goal: np.ndarray, walls: np.ndarray,
+                          obstacles: np.ndarray, neighbours: np.ndarray, radius: float,
+                          eta: float, wall_tuning: np.ndarray, obstacle_tuning: np.ndarray,
+                          agent_tuning: np.ndarray, s_a: float, cylinder: bool,
+                          parts: np.ndarray, cons_h: np.ndarray, cons_n: np.ndarray,
+                          cons_m: np.ndarray, cons_s: np.ndarray) -> int:
+    """The navigation field rho(v_N, r) of (25) at p^v (3,) towards ``goal`` (3,), in its
+    parts: ``parts`` (4, 3) gets the attraction (26)-(27), the wall repulsion (29), the
+    obstacle terms (30)-(33) and the agent terms (34)-(36) (rows ``NAV_*``); their sum is
+    rho. The constraints (walls, then obstacles, then agents) fill the constraint rows;
+    returns their count."""
+    d = np.empty(3)
+    for k in range(3):
+        d[k] = goal[k] - p_v[k]
+    scale = smoothing(np.sqrt(d[0] * d[0] + d[1] * d[1] + d[2] * d[2]), eta)
+    for k in range(3):
+        parts[NAV_ATTRACTION, k] = d[k] * scale
+    parts[1:, :] = 0.0
+    j = wall_constraints_into(p_v, walls, radius, wall_tuning, parts[NAV_WALLS], cons_h,
+                              cons_n, cons_m, cons_s, 0)
+    j = obstacle_constraints_into(p_v, obstacles, radius, obstacle_tuning,
+                                  parts[NAV_OBSTACLES], cons_h, cons_n, cons_m, cons_s, j)
+    return agent_constraints_into(p_v, neighbours, radius, s_a, agent_tuning, cylinder,
+                                  parts[NAV_AGENTS], cons_h, cons_n, cons_m, cons_s, j)
+
+
+def pack_walls(world: World) -> np.ndarray:
+    """The walls of ``world`` as :data:`WALL_COLUMNS` rows, (*lead, W, 4)."""
+    lead = np.broadcast_shapes(world.wall_normals.shape[:-2], world.wall_offsets.shape[:-1])
+    w = world.n_walls
+    return np.concatenate([np.broadcast_to(world.wall_normals, lead + (w, 3)),
+                           np.broadcast_to(world.wall_offsets, lead + (w,))[..., None]],
+                          axis=-1)
+
+
+def pack_obstacles(world: World) -> np.ndarray:
+    """The obstacles of ``world`` as :data:`OBSTACLE_COLUMNS` rows, (*lead, O, 5)."""
+    lead = np.broadcast_shapes(world.obstacle_centers.shape[:-2],
+                               world.obstacle_radii.shape[:-1],
+                               world.obstacle_is_cylinder.shape[:-1])
+    o = world.n_obstacles
+    return np.concatenate([
+        np.broadcast_to(world.obstacle_centers, lead + (o, 3)),
+        np.broadcast_to(world.obstacle_radii, lead + (o,))[..., None],
+        np.broadcast_to(world.obstacle_is_cylinder, lead + (o,))[..., None]], axis=-1)
+
+
+def pack_neighbours(neighbours: NeighbourSet | None, lead: tuple[int, ...]) -> np.ndarray:
+    """``neighbours`` as (rows, K, 5) :data:`NEIGHBOUR_COLUMNS` rows for agents of leading
+    shape ``lead`` (K = 0 without neighbours)."""
+    if neighbours is None:
+        return np.zeros((int(np.prod(lead, dtype=np.int64)), 0, NEIGHBOUR_COLUMNS))
+    k = neighbours.points.shape[-2]
+    packed = np.empty(lead + (k, NEIGHBOUR_COLUMNS))
+    packed[..., :3] = neighbours.points
+    packed[..., 3] = neighbours.valid
+    packed[..., 4] = neighbours.margin
+    return packed.reshape(-1, k, NEIGHBOUR_COLUMNS)
+
+
+class NavigationTerms(NamedTuple):
+    """The parts of rho (25) at one reference and the clearances of its constraints."""
+
+    attraction: np.ndarray
+    """(26)-(27), (3,)."""
+    walls: np.ndarray
+    """(29), (3,)."""
+    obstacles: np.ndarray
+    """(30)-(33), (3,)."""
+    agents: np.ndarray
+    """(34)-(36), (3,)."""
+    wall_clearance: np.ndarray
+    """h_w [m], (W,)."""
+    obstacle_clearance: np.ndarray
+    """C_j [m], (O,)."""
+    agent_clearance: np.ndarray
+    """C_ik [m], (K,); +inf where no neighbour."""
+
+    @property
+    def total(self) -> np.ndarray:
+        """rho = the sum of the parts, (3,)."""
+        return self.attraction + self.walls + self.obstacles + self.agents
+
+
+def navigation_terms(p_v: np.ndarray, goal: np.ndarray, world: World,
+                     neighbours: NeighbourSet | None, *, radius: float, eta: float,
+                     walls: ConstraintTuning, obstacles: ConstraintTuning,
+                     agents: ConstraintTuning, s_a: float,
+                     cylinder: bool) -> NavigationTerms:
+    """:func:`navigation_field_into` of one agent at p^v (3,) (for diagnostics; the
+    governor calls the kernel itself). ``world`` holds one world (no leading axes)."""
+    wall_rows, obstacle_rows = pack_walls(world), pack_obstacles(world)
+    nb = pack_neighbours(neighbours, ())[0]
+    w, o = wall_rows.shape[0], obstacle_rows.shape[0]
+    cons = constraint_scratch(w + o + nb.shape[0])
+    parts = np.empty((4, 3))
+    navigation_field_into(np.asarray(p_v, dtype=float), np.asarray(goal, dtype=float),
+                          wall_rows, obstacle_rows, nb, radius, eta, tuning_vector(walls),
+                          tuning_vector(obstacles), tuning_vector(agents), s_a, cylinder,
+                          parts, *cons)
+    h = cons.clearance
+    return NavigationTerms(*parts, h[:w].copy(), h[w:w + o].copy(), h[w + o:].copy())
 
 
 def norm(x: np.ndarray) -> np.ndarray:
@@ -60,182 +377,9 @@ def agent_distance(gap: np.ndarray, *, cylinder: bool) -> np.ndarray:
     return norm(gap)
 
 
-def smoothed_direction(x: np.ndarray, eta: float) -> np.ndarray:
-    """l(x, eta) = x / max(||x||, eta), eq. (27), over the last axis."""
-    return x / np.maximum(norm(x), eta)[..., None]
-
-
-def repulsion_magnitude(clearance: np.ndarray, tuning: ConstraintTuning) -> np.ndarray:
-    """max((zeta - h) / (zeta - delta), 0), the linear repulsion of (29), (30), (35)."""
-    return np.maximum((tuning.zeta - clearance) / (tuning.zeta - tuning.delta), 0.0)
-
-
 def _unit(x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     length = norm(x)
     return x / np.maximum(length, 1e-12)[..., None], length
-
-
-def circulation_direction(normal: np.ndarray, cylinder: np.ndarray | bool) -> np.ndarray:
-    """Unit vector perpendicular to the radial ``normal``, eqs. (32), (33), (36).
-
-    Cylinders circulate in the xy-plane, (-n_y, n_x, 0); spheres about w x n with
-    w = (1, 1, 1) / sqrt(3). Zero where w is parallel to n.
-    """
-    cylinder = np.asarray(cylinder)
-    planar = np.empty_like(normal)
-    planar[..., 0] = -normal[..., 1]
-    planar[..., 1] = normal[..., 0]
-    planar[..., 2] = 0.0
-    if cylinder.all():                      # every one a cylinder (or none at all)
-        return planar
-    # w x n with w = (1, 1, 1) / sqrt(3), written out (the scale goes in the normalisation)
-    w_cross_n = np.empty_like(normal)
-    w_cross_n[..., 0] = normal[..., 2] - normal[..., 1]
-    w_cross_n[..., 1] = normal[..., 0] - normal[..., 2]
-    w_cross_n[..., 2] = normal[..., 1] - normal[..., 0]
-    spatial, _ = _unit(w_cross_n)
-    if not cylinder.any():
-        return spatial
-    return np.where(cylinder[..., None], planar, spatial)
-
-
-def wall_constraints(p_v: np.ndarray, world: World, radius: float,
-                     tuning: ConstraintTuning) -> tuple[np.ndarray, Constraints]:
-    """Wall repulsion (29) and the wall constraints (8) seen from p^v."""
-    clearance = world.wall_offsets - radius - np.einsum('...wk,...k->...w',
-                                                        world.wall_normals, p_v)
-    mag = repulsion_magnitude(clearance, tuning)
-    rho = -np.einsum('...w,...wk->...k', mag, world.wall_normals)
-    normal = np.broadcast_to(-world.wall_normals, clearance.shape + (3,))
-    return rho, Constraints(clearance, normal, np.full(clearance.shape[-1], tuning.delta),
-                            np.ones(clearance.shape[-1]))
-
-
-def obstacle_constraints(p_v: np.ndarray, world: World, radius: float,
-                         tuning: ConstraintTuning) -> tuple[np.ndarray, Constraints]:
-    """Obstacle repulsion (30) plus circulation (32)/(33), and the constraints (9)."""
-    normal, dist = _unit(obstacle_offset(p_v, world))
-    clearance = dist - world.obstacle_radii - radius
-    mag = repulsion_magnitude(clearance, tuning)
-    rho = np.einsum('...o,...ok->...k', mag, normal)
-    if tuning.alpha > 0.0:
-        active = (clearance <= tuning.zeta)[..., None]
-        circ = circulation_direction(normal, world.obstacle_is_cylinder)
-        rho = rho + tuning.alpha * np.sum(np.where(active, circ, 0.0), axis=-2)
-    return rho, Constraints(clearance, normal, np.full(clearance.shape[-1], tuning.delta),
-                            np.ones(clearance.shape[-1]))
-
-
-def agent_constraints(p_v: np.ndarray, neighbours: NeighbourSet, radius: float, s_a: float,
-                      tuning: ConstraintTuning, *,
-                      cylinder: bool) -> tuple[np.ndarray, Constraints]:
-    """Agent repulsion (35) plus circulation (36), and the auxiliary constraint (37).
-
-    C_ik = ||p^v_k - p^v_i||_(xy) - 2 R_a - 2 S_a - margin_k. Each agent may use half of
-    the slack per step (the other agent may use the other half), hence ``share`` = 1/2.
-    """
-    diff = p_v[..., None, :] - neighbours.points  # -p_ik: points away from neighbour k
-    if cylinder:
-        diff = diff * np.array([1.0, 1.0, 0.0])
-    normal, dist = _unit(diff)
-    clearance = dist - 2.0 * radius - 2.0 * s_a - neighbours.margin
-    clearance = np.where(neighbours.valid, clearance, np.inf)
-    mag = repulsion_magnitude(clearance, tuning)
-    rho = np.einsum('...k,...kj->...j', mag, normal)
-    if tuning.alpha > 0.0:
-        active = (neighbours.valid & (clearance <= tuning.zeta))[..., None]
-        circ = circulation_direction(normal, cylinder)
-        rho = rho + tuning.alpha * np.sum(np.where(active, circ, 0.0), axis=-2)
-    k = clearance.shape[-1]
-    return rho, Constraints(clearance, normal, np.full(k, tuning.delta), np.full(k, 0.5))
-
-
-def stack_constraints(parts: list[Constraints]) -> Constraints:
-    """Concatenate constraint sets along J."""
-    shares = np.concatenate([c.share for c in parts])
-    leads = {c.clearance.shape[:-1] for c in parts} | {c.normal.shape[:-2] for c in parts}
-    if len(leads) == 1:
-        return Constraints(np.concatenate([c.clearance for c in parts], -1),
-                           np.concatenate([c.normal for c in parts], -2),
-                           np.concatenate([c.margin for c in parts], -1), shares)
-    lead = np.broadcast_shapes(*leads)
-    return Constraints(
-        np.concatenate([np.broadcast_to(c.clearance, lead + c.clearance.shape[-1:])
-                        for c in parts], -1),
-        np.concatenate([np.broadcast_to(c.normal, lead + c.normal.shape[-2:])
-                        for c in parts], -2),
-        np.concatenate([np.broadcast_to(c.margin, lead + c.margin.shape[-1:])
-                        for c in parts], -1),
-        shares,
-    )
-
-
-def project_step(step: np.ndarray, cons: Constraints, sweeps: int = 4) -> np.ndarray:
-    """Project a reference step s so that no static margin delta is crossed.
-
-    Algorithm 1 lines 20-21 in discrete time (DESIGN.md, "Projection"). For every
-    constraint we require h_j + n_j^T s >= min(h_j, delta_j) scaled by ``share``:
-
-        n_j^T s >= -share_j max(h_j - delta_j, 0),
-
-    so a reference at or inside its margin loses the inward normal component of its step,
-    and one outside the margin may not jump past it. Several active constraints are handled
-    by cyclic projection onto the half-spaces; if a step still violates one after
-    ``sweeps`` sweeps, it is replaced by zero (hold, the safe action). Hence
-    {h_j >= delta_j} is forward invariant for every j at once.
-
-    Parameters
-    ----------
-    step : (..., 3) proposed p^v increment [m].
-    cons : stacked constraints.
-
-    Returns
-    -------
-    (..., 3) admissible increment.
-    """
-    bound = -cons.share * np.maximum(cons.clearance - cons.margin, 0.0)
-    bound = np.where(np.isfinite(cons.clearance), bound, -np.inf)
-    normal = cons.normal
-
-    def violation(s: np.ndarray) -> np.ndarray:
-        return bound - np.einsum('...jk,...k->...j', normal, s)
-
-    if not (violation(step) > 1e-15).any():
-        return step
-    bound, normal = _constraints_within_reach(bound, normal, step)
-    s = step.copy()
-    for _ in range(sweeps):
-        for j in range(bound.shape[-1]):
-            gap = bound[..., j] - np.einsum('...k,...k->...', normal[..., j, :], s)
-            s = s + np.maximum(gap, 0.0)[..., None] * normal[..., j, :]
-        if not (violation(s) > 1e-12).any():
-            return s
-    bad = (violation(s) > 1e-12).any(axis=-1)
-    return np.where(bad[..., None], 0.0, s)
-
-
-def _constraints_within_reach(bound: np.ndarray, normal: np.ndarray, step: np.ndarray
-                              ) -> tuple[np.ndarray, np.ndarray]:
-    """The constraints of :func:`project_step` that a step of this length can touch, in
-    their order, padded with ones that cannot (bound -inf, zero normal): (..., J').
-
-    Each projection onto a half-space n^T s >= b with b <= 0 shortens s, so every iterate is
-    at most ||step|| long and n_j^T s >= -||n_j|| ||step||. A constraint with
-    b_j <= -||n_j|| ||step|| (a 1% and 1e-12 m allowance for rounding) then never has a
-    positive gap: it would add exactly zero each time, and leaving it out changes nothing.
-    Far constraints (walls across the room, agents and obstacles metres away) are most of J.
-    """
-    reach = 1.01 * norm(normal) * norm(step)[..., None] + 1e-12
-    near = bound > -reach
-    j = bound.shape[-1]
-    kept = max(1, int(near.sum(axis=-1).max(initial=0)))
-    if kept >= j:
-        return bound, normal
-    order = np.argsort(~near, axis=-1, kind='stable')[..., :kept]     # near ones first
-    near = take_slots(near, order)
-    bound = np.where(near, take_slots(bound, order), -np.inf)
-    normal = take_slots(np.broadcast_to(normal, near.shape[:-1] + normal.shape[-2:]), order)
-    return bound, np.where(near[..., None], normal, 0.0)
 
 
 def take_slots(a: np.ndarray, order: np.ndarray) -> np.ndarray:

@@ -15,7 +15,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from derg_ros.control import pre_stabilizing_control
-from derg_ros.governor import Governor, admissible_reference, governor_step
+from derg_ros.governor import Governor, admissible_reference, governor_step, pack_world
 from derg_ros.model import ATT, POS, VEL, hover_state, rk4_step, tilt_angle
 from derg_ros.navigation import norm
 from derg_ros.radio import RadioParams, RadioState, default_radius, in_range_only
@@ -225,6 +225,7 @@ def simulate_batch(x0: np.ndarray, v0: np.ndarray,
     x, v = x0.copy(), v0.copy()
     r = reference_at(0.0)
     goal = admissible_reference(r, world, gov)    # once per reference change, not per step
+    packed = pack_world(world)                    # once per change of the worlds
     radio = radio or RadioParams(rate=1.0 / dt, radius=np.inf)
     radius = radio.radius if radio.radius is not None else default_radius(
         erg.agents.zeta, vehicle.radius, erg.s_a)
@@ -268,6 +269,7 @@ def simulate_batch(x0: np.ndarray, v0: np.ndarray,
                 keep = ~arrived
                 alive, x, v, r, goal = alive[keep], x[keep], v[keep], r[keep], goal[keep]
                 stats, world = _stats_rows(stats, keep), _world_rows(world, keep)
+                packed = pack_world(world)
                 if state is not None:
                     state.keep_worlds(keep)
                 if not len(alive):
@@ -281,7 +283,7 @@ def simulate_batch(x0: np.ndarray, v0: np.ndarray,
                 neighbours, hold = state.neighbours(t, v[..., :3], erg.s_a,
                                                     erg.reference_speed_max)
                 neighbours = in_range_only(neighbours)     # same result, fewer slots
-            out = governor_step(x, v, goal, world, gov, neighbours, hold,
+            out = governor_step(x, v, goal, packed, gov, neighbours, hold,
                                 goal_admissible=True)
             v = np.where(stats.crashed[..., None], v, out.v)
             if record:

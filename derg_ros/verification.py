@@ -19,7 +19,7 @@ from derg_ros.control import (
 )
 from derg_ros.design import ErgDesign
 from derg_ros.model import ATT, OMEGA, STATE_DIM, euler_from_rotation, rk4_step
-from derg_ros.safety_margin import block_quadratic, motor_margin
+from derg_ros.safety_margin import block_quadratic_rows, motor_margin_rows
 
 
 def boundary_states(block: np.ndarray, gamma: float, n: int, rng: np.random.Generator,
@@ -31,7 +31,7 @@ def boundary_states(block: np.ndarray, gamma: float, n: int, rng: np.random.Gene
     are dropped (the invariant set (54) excludes them). Returns (n', 12).
     """
     w = rng.normal(size=(n, 6))
-    level = block_quadratic(block, w[:, :3], w[:, 3:])
+    level = block_quadratic_rows(block, w[:, :3], w[:, 3:])
     z = w * np.sqrt(gamma / level)[:, None]
     x = np.zeros((n, STATE_DIM))
     x[:, 0:3] = z[:, :3]
@@ -87,7 +87,7 @@ def certified_set_states(*, block: np.ndarray, gamma: float, bounds: AttitudeSet
     yaw rate each between 0.6 and 1 times its bound, signs at random. Returns (n, 12)."""
     w = rng.normal(size=(n, 6))
     scale = np.where(rng.random(n) < 0.5, 1.0, rng.uniform(0.6, 1.0, n))
-    z = w * np.sqrt(gamma * scale / block_quadratic(block, w[:, :3], w[:, 3:]))[:, None]
+    z = w * np.sqrt(gamma * scale / block_quadratic_rows(block, w[:, :3], w[:, 3:]))[:, None]
     x = np.zeros((n, STATE_DIM))
     x[:, 0:3], x[:, 6:9] = z[:, :3], z[:, 3:]
     td = desired_thrust_vector(x[:, 0:3], x[:, 6:9], np.zeros((n, 3)), ctrl.vehicle,
@@ -123,7 +123,7 @@ def held_reference_voltages(x0: np.ndarray, ctrl: Controller, *, duration: float
     for _ in range(int(round(duration / dt))):
         u = pre_stabilizing_control(x, v, ctrl).voltages
         if start is None:
-            start = motor_margin(u, vehicle.motor_voltage_min, vehicle.motor_voltage_max)
+            start = motor_margin_rows(u, vehicle.motor_voltage_min, vehicle.motor_voltage_max)
         u_lo = np.minimum(u_lo, u.min(axis=-1))
         u_hi = np.maximum(u_hi, u.max(axis=-1))
         x = rk4_step(x, u, dt, vehicle, ctrl.mixer)

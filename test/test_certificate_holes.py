@@ -40,7 +40,14 @@ def pair(tmp_path, *, gap=3.0, s_a=0.7, policy='decentralized', shape='cylinder'
 
 
 def test_the_worst_case_point_never_lies_behind_the_reference():
-    from derg_ros.navigation import ConstraintTuning, NeighbourSet, agent_constraints
+    from derg_ros.navigation import (
+        ConstraintTuning,
+        NeighbourSet,
+        agent_constraints_into,
+        constraint_scratch,
+        pack_neighbours,
+        tuning_vector,
+    )
     from derg_ros.radio import WORST_CASE_EPSILON, worst_case_reference
     p_v = np.array([0.0, 0.0, 1.0])
     s_a = 0.7
@@ -51,8 +58,9 @@ def test_the_worst_case_point_never_lies_behind_the_reference():
     tuning = ConstraintTuning(50.0, 1.5, 0.1, 0.0)
     for k_point in ([0.25, 0.0, 1.0], [0.25, 0.1, 3.0]):           # the z gap is ignored
         wc = worst_case_reference(np.array([k_point]), p_v, s_a, cylinder=True)
-        rho, cons = agent_constraints(p_v, NeighbourSet(wc, np.array([True])), R_A, s_a,
-                                      tuning, cylinder=True)
+        rho, cons = np.zeros(3), constraint_scratch(1)
+        agent_constraints_into(p_v, pack_neighbours(NeighbourSet(wc, np.array([True])), ())[0],
+                               R_A, s_a, tuning_vector(tuning), True, rho, *cons, 0)
         away = -np.array(k_point[:2]) / np.linalg.norm(k_point[:2])
         assert cons.normal[0, :2] @ away == pytest.approx(1.0)       # away from p_k
         assert rho[:2] @ away > 0.0                                   # repulsion too

@@ -1,7 +1,5 @@
 """Navigation field (25)-(36) and the projection at the static margins."""
 
-from unittest import mock
-
 import numpy as np
 import pytest
 from hypothesis import given, settings
@@ -11,14 +9,17 @@ from derg_ros.config import ConstraintTuning
 from derg_ros.navigation import (
     NeighbourSet,
     admissible_goal,
-    agent_constraints,
-    circulation_direction,
-    obstacle_constraints,
-    project_step,
+    circulation_into,
+    constraint_scratch,
+    navigation_field_into,
+    navigation_terms,
+    pack_neighbours,
+    pack_obstacles,
+    pack_walls,
+    project_step_into,
     repulsion_magnitude,
-    smoothed_direction,
-    stack_constraints,
-    wall_constraints,
+    smoothing,
+    tuning_vector,
 )
 from derg_ros.world import World
 
@@ -27,6 +28,7 @@ WALL = ConstraintTuning(1.5, 1.0, 0.01)
 OBST = ConstraintTuning(20.0, 1.0, 0.05, 0.2)
 AGENT = ConstraintTuning(50.0, 1.5, 0.01, 0.1)
 R_A = 0.08
+EMPTY = World.empty()
 
 
 def corner_world() -> World:
@@ -36,47 +38,78 @@ def corner_world() -> World:
                  np.array([True, False]))
 
 
+def terms(p_v, world, neighbours=None, *, goal=None, s_a=0.2, cylinder=True):
+    return navigation_terms(np.asarray(p_v, float), p_v if goal is None else goal, world,
+                            neighbours, radius=R_A, eta=0.05, walls=WALL, obstacles=OBST,
+                            agents=AGENT, s_a=s_a, cylinder=cylinder)
+
+
 def test_smoothed_direction_eq27():
-    np.testing.assert_allclose(smoothed_direction(np.array([3.0, 4.0, 0.0]), 0.05),
-                               [0.6, 0.8, 0.0])
-    np.testing.assert_allclose(smoothed_direction(np.array([0.01, 0.0, 0.0]), 0.05),
-                               [0.2, 0.0, 0.0])
+    assert smoothing(5.0, 0.05) == pytest.approx(0.2)          # x / ||x||
+    assert smoothing(0.01, 0.05) == pytest.approx(20.0)        # x / eta inside eta
+    t = terms(np.zeros(3), EMPTY, goal=np.array([3.0, 4.0, 0.0]))
+    np.testing.assert_allclose(t.attraction, [0.6, 0.8, 0.0])
+    t = terms(np.zeros(3), EMPTY, goal=np.array([0.01, 0.0, 0.0]))
+    np.testing.assert_allclose(t.attraction, [0.2, 0.0, 0.0])
 
 
 def test_wall_repulsion_hand_values():
     world = World(np.array([[1.0, 0.0, 0.0]]), np.array([2.0]), np.zeros((0, 3)),
                   np.zeros(0), np.zeros(0, bool))
     # clearance h = 2 - 0.08 - 1.42 = 0.5 -> (1 - 0.5) / (1 - 0.01).
-    rho, cons = wall_constraints(np.array([1.42, 0.0, 0.0]), world, R_A, WALL)
-    np.testing.assert_allclose(cons.clearance, [0.5])
-    np.testing.assert_allclose(rho, [-0.5 / 0.99, 0.0, 0.0])
-    assert repulsion_magnitude(np.array(1.2), WALL) == 0.0
-    assert repulsion_magnitude(np.array(WALL.delta), WALL) == pytest.approx(1.0)
+    t = terms(np.array([1.42, 0.0, 0.0]), world)
+    np.testing.assert_allclose(t.wall_clearance, [0.5])
+    np.testing.assert_allclose(t.walls, [-0.5 / 0.99, 0.0, 0.0])
+    assert repulsion_magnitude(1.2, tuning_vector(WALL)) == 0.0
+    assert repulsion_magnitude(WALL.delta, tuning_vector(WALL)) == pytest.approx(1.0)
 
 
 def test_obstacle_repulsion_and_circulation():
     world = World(np.zeros((0, 3)), np.zeros(0), np.array([[0.0, 0.0, 5.0]]), np.array([0.5]),
                   np.array([True]))
     p_v = np.array([1.0, 0.0, 1.0])  # xy distance 1.0, clearance 0.42
-    rho, cons = obstacle_constraints(p_v, world, R_A, OBST)
-    np.testing.assert_allclose(cons.clearance, [0.42])
+    t = terms(p_v, world)
+    np.testing.assert_allclose(t.obstacle_clearance, [0.42])
     mag = (1.0 - 0.42) / (1.0 - 0.05)
-    np.testing.assert_allclose(rho, [mag, OBST.alpha, 0.0], atol=1e-12)
-    normals = np.random.default_rng(1).normal(size=(20, 3))
-    normals /= np.linalg.norm(normals, axis=-1, keepdims=True)
-    circ = circulation_direction(normals, False)
-    np.testing.assert_allclose(np.einsum('ij,ij->i', circ, normals), 0.0, atol=1e-12)
-    np.testing.assert_allclose(np.linalg.norm(circ, axis=-1), 1.0)
+    np.testing.assert_allclose(t.obstacles, [mag, OBST.alpha, 0.0], atol=1e-12)
+
+
+@pytest.mark.parametrize('cylinder', [True, False])
+def test_circulation_direction_matches_eqs_32_33(rng, cylinder):
+    """(-n_y, n_x, 0) for cylinders, w x n / ||w x n|| for spheres (w = (1, 1, 1)/sqrt 3):
+    a unit vector perpendicular to the normal."""
+    w = np.ones(3) / np.sqrt(3.0)
+    circ = np.empty(3)
+    for _ in range(20):
+        normal = rng.normal(size=3)
+        if cylinder:
+            normal[2] = 0.0                           # radial normals of vertical cylinders
+        normal /= np.linalg.norm(normal)
+        circulation_into(normal, cylinder, circ)
+        if cylinder:
+            expected = np.array([-normal[1], normal[0], 0.0])
+        else:
+            expected = np.cross(w, normal) / np.linalg.norm(np.cross(w, normal))
+        np.testing.assert_allclose(circ, expected, atol=1e-12)
+        assert circ @ normal == pytest.approx(0.0, abs=1e-12)
+    circulation_into(w, False, circ)                  # parallel to w: zero
+    np.testing.assert_allclose(circ, 0.0, atol=1e-12)
 
 
 def test_agent_repulsion_eq35_and_range():
     nb = NeighbourSet(np.array([[1.0, 0.0, 0.0], [9.0, 0.0, 0.0]]), np.array([True, False]))
-    rho, cons = agent_constraints(np.zeros(3), nb, R_A, 0.2, AGENT, cylinder=True)
+    t = terms(np.zeros(3), EMPTY, nb)
     c_ik = 1.0 - 2 * R_A - 0.4
-    np.testing.assert_allclose(cons.clearance[0], c_ik)
-    assert np.isinf(cons.clearance[1])
+    np.testing.assert_allclose(t.agent_clearance[0], c_ik)
+    assert np.isinf(t.agent_clearance[1])
     mag = (AGENT.zeta - c_ik) / (AGENT.zeta - AGENT.delta)
-    np.testing.assert_allclose(rho, [-mag, -AGENT.alpha, 0.0], atol=1e-12)
+    np.testing.assert_allclose(t.agents, [-mag, -AGENT.alpha, 0.0], atol=1e-12)
+    # spheres range in 3-D, cylinders in the plane
+    above = NeighbourSet(np.array([[0.0, 0.0, 1.0]]), np.array([True]))
+    assert terms(np.zeros(3), EMPTY, above).agent_clearance[0] == pytest.approx(
+        -2 * R_A - 0.4)
+    assert terms(np.zeros(3), EMPTY, above, cylinder=False).agent_clearance[0] == \
+        pytest.approx(c_ik)
 
 
 def test_goal_beyond_a_corner_projects_to_the_corner():
@@ -92,8 +125,7 @@ def test_goal_beyond_a_corner_projects_to_the_corner():
 def test_goal_inside_obstacle_moves_to_its_margin():
     world = corner_world()
     goal = admissible_goal(np.array([1.25, 0.45, 0.0]), world, R_A, WALL, OBST)
-    _, cons = obstacle_constraints(goal, world, R_A, OBST)
-    assert cons.clearance[0] == pytest.approx(OBST.delta, abs=1e-9)
+    assert terms(goal, world).obstacle_clearance[0] == pytest.approx(OBST.delta, abs=1e-9)
 
 
 @settings(max_examples=60, deadline=None)
@@ -106,59 +138,50 @@ def test_static_margins_stay_invariant_with_several_active_constraints(x, y, z, 
     neighbour = NeighbourSet(np.array([[1.5, 1.5, 1.0]]), np.array([True]))
     p_v = np.array([x, y, z])
 
+    walls, obstacles = pack_walls(world), pack_obstacles(world)
+    packed = pack_neighbours(neighbour, ())[0]
+
     def constraints(p):
-        parts = [wall_constraints(p, world, R_A, WALL)[1],
-                 obstacle_constraints(p, world, R_A, OBST)[1],
-                 agent_constraints(p, neighbour, R_A, 0.1, AGENT, cylinder=True)[1]]
-        return stack_constraints(parts)
+        cons = constraint_scratch(5)
+        count = navigation_field_into(p, p, walls, obstacles, packed, R_A, 0.05,
+                                      tuning_vector(WALL), tuning_vector(OBST),
+                                      tuning_vector(AGENT), 0.1, True, np.empty((4, 3)),
+                                      *cons)
+        assert count == 5
+        return cons
 
     floor = np.minimum(constraints(p_v).clearance, constraints(p_v).margin)
     for _ in range(150):
         cons = constraints(p_v)
         step = 0.03 * (np.array(bias) + rng.normal(size=3))
-        p_v = p_v + project_step(step, cons)
+        project_step_into(step, *cons, 5)
+        p_v = p_v + step
         h = constraints(p_v).clearance
         assert np.all(h >= floor - 1e-9)
         floor = np.maximum(floor, np.minimum(h, constraints(p_v).margin))
 
 
-
-@pytest.mark.unit
-@pytest.mark.parametrize('cylinder', [True, False, np.array([True, False, True]),
-                                      np.zeros((2, 1, 0), dtype=bool)])
-def test_circulation_direction_matches_eqs_32_33(rng, cylinder):
-    """(-n_y, n_x, 0) for cylinders, w x n / ||w x n|| for spheres; empty stays empty."""
-    from derg_ros.navigation import CIRCULATION_AXIS, circulation_direction
-    shape = (np.shape(cylinder) if np.ndim(cylinder) else (5,)) + (3,)
-    normal = rng.normal(size=shape)
-    normal[..., 2] = 0.0                              # radial normals of vertical cylinders
-    normal /= np.maximum(np.linalg.norm(normal, axis=-1, keepdims=True), 1e-12)
-    circ = circulation_direction(normal, cylinder)
-    assert circ.shape == normal.shape and circ.dtype == np.float64
-    planar = np.stack([-normal[..., 1], normal[..., 0], 0 * normal[..., 0]], -1)
-    spatial = np.cross(CIRCULATION_AXIS, normal)
-    spatial /= np.maximum(np.linalg.norm(spatial, axis=-1, keepdims=True), 1e-12)
-    expected = np.where(np.asarray(cylinder)[..., None], planar, spatial)
-    np.testing.assert_allclose(circ, expected, atol=1e-12)
-
-
 @settings(max_examples=80, deadline=None)
-@given(st.integers(1, 6), st.integers(1, 40), st.floats(1e-4, 0.5), st.integers(0, 10_000))
-def test_projection_skipping_out_of_reach_constraints_is_bit_identical(m, j, scale, seed):
-    """Leaving out the constraints a step cannot reach changes no bit of the result."""
-    from derg_ros.navigation import Constraints
+@given(st.integers(1, 40), st.floats(1e-4, 0.5), st.integers(0, 10_000))
+def test_projection_meets_every_half_space_or_holds(j, scale, seed):
+    """After the projection every constraint's n_j^T s >= -share_j max(h_j - delta_j, 0)
+    holds (to 1e-12), or the step is zero (the hold); a step that violates none is
+    returned unchanged."""
     rng = np.random.default_rng(seed)
-    normal = rng.normal(size=(m, j, 3))
+    normal = rng.normal(size=(j, 3))
     normal /= np.linalg.norm(normal, axis=-1, keepdims=True)
-    normal[rng.random((m, j)) < 0.1] = 0.0                 # coincident points: no normal
-    clearance = rng.exponential(0.3, size=(m, j)) - 0.02   # some inside their margin
-    clearance[rng.random((m, j)) < 0.2] = np.inf           # unused slots
-    cons = Constraints(clearance, normal, np.full(j, 0.01), rng.choice([0.5, 1.0], size=j))
-    step = scale * rng.normal(size=(m, 3))
-    with mock.patch('derg_ros.navigation._constraints_within_reach',
-                    lambda bound, normal, _step: (bound, normal)):   # every constraint
-        every = project_step(step, cons)
-    np.testing.assert_array_equal(project_step(step, cons), every)
+    normal[rng.random(j) < 0.1] = 0.0                      # coincident points: no normal
+    clearance = rng.exponential(0.3, size=j) - 0.02        # some inside their margin
+    clearance[rng.random(j) < 0.2] = np.inf                # unused slots
+    margin, share = np.full(j, 0.01), rng.choice([0.5, 1.0], size=j)
+    step = scale * rng.normal(size=3)
+    bound = -share * np.maximum(clearance - margin, 0.0)
+    used = np.isfinite(clearance)
+    s = step.copy()
+    project_step_into(s, clearance, normal, margin, share, j)
+    if not (bound[used] - normal[used] @ step > 1e-15).any():
+        np.testing.assert_array_equal(s, step)
+    assert np.all(normal[used] @ s >= bound[used] - 1e-12) or not s.any()
 
 
 @settings(max_examples=40, deadline=None)

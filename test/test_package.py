@@ -4,6 +4,7 @@ import configparser
 import subprocess
 import sys
 import xml.etree.ElementTree as ET
+from pathlib import Path
 
 import pytest
 from conftest import ROOT  # noqa: I001
@@ -51,3 +52,45 @@ def test_install_into_a_prefix_like_colcon(tmp_path):
                 'derg_run'):
         assert (prefix / 'lib/derg_ros' / exe).is_file(), exe
     assert (prefix / 'share/derg_ros/config/derg_agent.yaml').is_file()
+
+
+def test_a_read_only_install_compiles_into_the_user_cache(tmp_path):
+    """The compiled kernels start from an install whose package folder the user cannot
+    write (a colcon install owned by root): numba caches them in the user's cache folder,
+    and a second start loads them from there."""
+    import os
+    import shutil
+    import tempfile
+    if os.geteuid() != 0 or shutil.which('setpriv') is None:
+        pytest.skip('needs root and setpriv to run as another user')
+    base = Path(tempfile.mkdtemp(prefix='derg_ro_'))
+    try:
+        base.chmod(0o755)
+        prefix = base / 'install'
+        subprocess.run([sys.executable, 'setup.py', '-q', 'build', '--build-base',
+                        str(base / 'build'), 'install', '--prefix', str(prefix),
+                        '--single-version-externally-managed',
+                        '--record', str(base / 'record.txt')],
+                       cwd=ROOT, check=True, capture_output=True)
+        site = next(prefix.glob('lib/python3*/site-packages'))
+        home = base / 'home'
+        home.mkdir()
+        os.chown(home, 65534, 65534)
+        env = {k: v for k, v in os.environ.items()
+               if k not in ('NUMBA_CACHE_DIR', 'XDG_CACHE_HOME', 'PYTHONPATH')}
+        env.update(HOME=str(home), PYTHONPATH=str(site))
+        probe = ('import numpy as np, derg_ros.model as m; '
+                 f'assert m.__file__.startswith({str(site)!r}), m.__file__; '
+                 'print(m.rotation_matrix(np.zeros(3))[0, 0])')
+        for _ in range(2):
+            proc = subprocess.run(['setpriv', '--reuid=65534', '--regid=65534',
+                                   '--clear-groups', sys.executable, '-c', probe],
+                                  env=env, cwd=home, capture_output=True, text=True,
+                                  timeout=300)
+            assert proc.returncode == 0, proc.stderr
+            assert proc.stdout.strip() == '1.0'
+        cached = list((home / '.cache').rglob('*.nbi'))
+        assert any('model' in p.name for p in cached), cached
+        assert not list(site.rglob('*.nbi')), 'wrote into the read-only install'
+    finally:
+        shutil.rmtree(base)

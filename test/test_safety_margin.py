@@ -5,6 +5,7 @@ import pytest
 
 from derg_ros.safety_margin import (
     block_quadratic,
+    block_quadratic_rows,
     dsm_position_constraints,
     dsm_saturation_invariant,
     dsm_yaw,
@@ -21,8 +22,9 @@ def test_block_quadratic_matches_full_form(rng):
     e, e_dot = rng.normal(size=(4, 3)), rng.normal(size=(4, 3))
     full = np.kron(block, np.eye(3))
     z = np.concatenate([e, e_dot], axis=-1)
-    np.testing.assert_allclose(block_quadratic(block, e, e_dot),
-                               np.einsum('ni,ij,nj->n', z, full, z))
+    expected = np.einsum('ni,ij,nj->n', z, full, z)
+    np.testing.assert_allclose(block_quadratic_rows(block, e, e_dot), expected)
+    assert block_quadratic(block, e[1], e_dot[1]) == pytest.approx(expected[1])
 
 
 def test_motor_margin_hand_values():
@@ -36,18 +38,18 @@ def test_invariant_dsm_takes_the_smaller_term():
     gamma = (0.32, 0.50)
     u = np.full(4, 2.659)
     level = (0.32 - 0.1) / 0.41
-    assert dsm_saturation_invariant(np.array(0.1), gamma, motor_margin(u, 0.0, 3.5),
-                                    2.0) == pytest.approx(
+    assert dsm_saturation_invariant(0.1, min(gamma), 0.5 * sum(gamma),
+                                    motor_margin(u, 0.0, 3.5), 2.0) == pytest.approx(
         2.0 * min(level, (3.5 - 2.659) / 1.75))
 
 
 def test_signed_threshold_is_negative_beyond_the_constraint():
-    assert signed_square_threshold(np.array(-0.2), 9.625) < 0
-    d = dsm_position_constraints(np.array([[0.5, -0.01]]), np.array([0.0]), 9.625, 1.5)
-    assert d[0] < 0
-    assert np.isinf(dsm_position_constraints(np.zeros((1, 0)), np.zeros(1), 9.6, 1.5)[0])
+    assert signed_square_threshold(-0.2, 9.625) == pytest.approx(-9.625 * 0.04)
+    d = dsm_position_constraints(np.array([0.5, -0.01]), 0.0, 9.625, 1.5)
+    assert d == pytest.approx(-1.5 * 9.625 * 1e-4)
+    assert np.isinf(dsm_position_constraints(np.zeros(0), 0.0, 9.6, 1.5))
 
 
 def test_total_dsm_eq39():
-    assert total_dsm(np.array(2.0), np.array(0.5), np.array(np.inf)) == 0.5
-    assert total_dsm(np.array(-1.0), np.array(0.5)) == 0.0
+    assert total_dsm(2.0, 0.5, np.inf, 0.7) == 0.5
+    assert total_dsm(-1.0, 0.5, np.inf, np.inf) == 0.0
