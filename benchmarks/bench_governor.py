@@ -3,8 +3,10 @@
 Run: .venv/bin/python benchmarks/bench_governor.py [--baseline DIR] [--repeats 7]
 
 The issue's case is one agent with 4 walls, 5 obstacles and 8 neighbours (agent
-constraints on, the goal already admissible, as the nodes call it), then batches of 9 and
-100 agents. Each figure is the median over repeats of the mean of many calls; every repeat
+constraints on, the goal already admissible), then batches of 9 and 100 agents: through
+``governor_step`` (any shapes, packed per call) and, where the code has it, through the
+rows a node keeps (``GovernorKernel.step``, one compiled call; its ratio is against the
+baseline's ``governor_step``). Each figure is the median over repeats of the mean of many calls; every repeat
 is printed too. With ``--baseline DIR`` (a git worktree of another commit, e.g. the last
 numpy one: ``git worktree add /tmp/wt_numpy 2626679``) the same cases are timed with that
 code in a subprocess of the same run, and the ratio is printed.
@@ -70,6 +72,12 @@ def measure(repeats: int) -> dict[str, list[float]]:
             x, v, r = x[0], v[0], r[0]
             nb = NeighbourSet(points[0], nb.valid[0], nb.margin[0])
         calls = 4000 if n == 1 else 400
+        if hasattr(governor_module, 'GovernorKernel'):     # the nodes' prepared rows
+            from derg_ros.navigation import pack_neighbours
+            kernel = governor_module.GovernorKernel(gov, packed, agents=n, slots=8)
+            kernel.x[:], kernel.v[:], kernel.r[:] = x, v, r
+            kernel.neighbours[:] = pack_neighbours(nb, (n,)).reshape(n, 8, -1)
+            results[f'kernel rows N={n}'] = samples_us(kernel.step, calls, repeats)
         results[f'governor N={n}'] = samples_us(
             lambda x=x, v=v, r=r, nb=nb: governor_step(x, v, r, packed, gov, nb,
                                                        goal_admissible=True),
@@ -106,7 +114,10 @@ def main(argv: list[str] | None = None) -> int:
         n = int(case.split('=')[1])
         med = statistics.median(values)
         line = f'{case:<44} {med:>9.2f} {med / n:>9.3f}'
-        if base:
+        if base and case.startswith('kernel rows'):    # the numpy code had no such path
+            b = statistics.median(base[f'governor N={n}'])
+            line += f' {b:>9.1f} {b / med:>7.1f}'
+        elif base:
             b = statistics.median(base[case])
             line += f' {b:>9.1f} {b / med:>7.1f}'
         print(line)

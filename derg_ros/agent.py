@@ -26,9 +26,10 @@ import numpy as np
 
 from derg_ros.governor import (
     Governor,
+    GovernorKernel,
     PackedWorld,
     admissible_reference,
-    governor_step,
+    output_of,
     pack_world,
 )
 from derg_ros.model import ATT, POS
@@ -107,6 +108,16 @@ class AgentRuntime:
         self.last_output = None
         """The last batched GovernorOutput this agent was part of; row :attr:`last_row`."""
         self.last_row = 0
+        self._kernel: GovernorKernel | None = None
+
+    def kernel_for(self, agents: int, slots: int) -> GovernorKernel:
+        """The compiled step's rows for a batch this runtime leads (``agents`` agents,
+        ``slots`` neighbour slots), allocated again only when the batch's shape changes."""
+        k = self._kernel
+        if k is None or k.x.shape[0] != agents or k.neighbours.shape[1] != slots:
+            k = self._kernel = GovernorKernel(self.governor, self.settings.packed_world,
+                                              agents=agents, slots=slots)
+        return k
 
     @property
     def r(self) -> np.ndarray | None:
@@ -285,10 +296,6 @@ def step_agents(runtimes: Sequence[AgentRuntime], now: float,
     if not active:
         return [None] * len(runtimes)
     gov = active[0].governor
-    world = active[0].settings.packed_world
-    x = np.array([a.x for a in active])
-    v = np.array([a.v for a in active])
-    goal = np.array([a.goal for a in active])
     hold = np.zeros(len(active), dtype=bool)
     reasons = np.zeros(len(active), dtype=int)
     neighbours = None
@@ -297,11 +304,20 @@ def step_agents(runtimes: Sequence[AgentRuntime], now: float,
         hold |= held
         reasons[held] = HOLD_NEIGHBOURS
         reasons[too_close] = HOLD_NEIGHBOUR_WITHIN_S_A
+    slots = 0 if neighbours is None else neighbours.points.shape[-2]
+    kernel = active[0].kernel_for(len(active), slots)
     for i, a in enumerate(active):
         own = a.hold_reason_at(now)
         if own:
             hold[i], reasons[i] = True, own
-    out = governor_step(x, v, goal, world, gov, neighbours, hold, steps, goal_admissible=True)
+        kernel.x[i], kernel.v[i], kernel.r[i] = a.x, a.v, a.goal
+    kernel.hold[:] = hold
+    if neighbours is not None:
+        packed = kernel.neighbours
+        packed[..., :3] = neighbours.points
+        packed[..., 3] = neighbours.valid
+        packed[..., 4] = neighbours.margin
+    out = output_of(kernel.step(steps).copy())      # the kernel's rows are reused next tick
     results: list[np.ndarray | None] = []
     j = 0
     for a in runtimes:

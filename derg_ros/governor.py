@@ -24,6 +24,7 @@ from derg_ros.control import (
 )
 from derg_ros.design import ErgDesign, design_erg
 from derg_ros.navigation import (
+    NEIGHBOUR_COLUMNS,
     TUNING_KAPPA,
     NeighbourSet,
     admissible_goal,
@@ -303,6 +304,52 @@ def pack_world(world: World) -> PackedWorld:
                        np.arange(count).reshape(lead))
 
 
+class GovernorKernel:
+    """The compiled governor step for a fixed number of agents and neighbour slots, with
+    every row allocated once (the nodes' 500 Hz path): write the states, references, holds
+    and packed neighbours into :attr:`x`, :attr:`v`, :attr:`r`, :attr:`hold` and
+    :attr:`neighbours` in place, then :meth:`step`. One world for all agents."""
+
+    def __init__(self, gov: Governor, world: PackedWorld, *, agents: int, slots: int) -> None:
+        self.gov, self.world = gov, world
+        self.x = np.zeros((agents, 12))
+        """States (agents, 12), eq. (4)."""
+        self.v = np.zeros((agents, 4))
+        """Applied references [p^v, psi^v] (agents, 4)."""
+        self.r = np.zeros((agents, 4))
+        """Admissible desired references (agents, 4)."""
+        self.hold = np.zeros(agents, dtype=np.bool_)
+        """True where v must be held."""
+        self.neighbours = np.zeros((agents, slots, NEIGHBOUR_COLUMNS))
+        """Packed neighbour rows (agents, slots, 5) of :mod:`derg_ros.navigation`."""
+        self.out = np.empty((agents, OUT_SIZE))
+        """The ``OUT_*`` rows of the last step."""
+        self._index = np.zeros(agents, dtype=np.int64)
+        if world.walls.shape[0] != 1:
+            raise ValueError('GovernorKernel takes one world')
+
+    def step(self, steps: int = 1) -> np.ndarray:
+        """One D-ERG step of every agent (:func:`governor_step_into`); returns :attr:`out`,
+        whose columns ``OUT_V:OUT_V + 4`` are the new applied references."""
+        _governor_rows(self.x, self.v, self.r, self.hold, self._index, self.world.walls,
+                       self.world.obstacles, self.neighbours, self.gov.constants,
+                       steps * self.gov.erg.dt, self.out)
+        return self.out
+
+    def output(self) -> GovernorOutput:
+        """The last step as a :class:`GovernorOutput` (views of :attr:`out`)."""
+        return output_of(self.out)
+
+
+def output_of(out: np.ndarray) -> GovernorOutput:
+    """``OUT_*`` rows (..., 18) as a :class:`GovernorOutput` of views."""
+    return GovernorOutput(out[..., OUT_V:OUT_V + 4], out[..., OUT_DELTA],
+                          out[..., OUT_DELTA_S], out[..., OUT_DELTA_W],
+                          out[..., OUT_DELTA_O], out[..., OUT_DELTA_A],
+                          out[..., OUT_DELTA_YAW], out[..., OUT_RHO:OUT_RHO + 4],
+                          out[..., OUT_VOLTAGES:OUT_VOLTAGES + 4])
+
+
 def governor_step(x: np.ndarray, v: np.ndarray, r: np.ndarray,
                   world: World | PackedWorld, gov: Governor,
                   neighbours: NeighbourSet | None = None,
@@ -350,9 +397,4 @@ def governor_step(x: np.ndarray, v: np.ndarray, r: np.ndarray,
                    index.reshape(-1),
                    packed.walls, packed.obstacles, pack_neighbours(neighbours, lead),
                    gov.constants, float(steps * gov.erg.dt), out)
-    out = out.reshape(lead + (OUT_SIZE,))
-    return GovernorOutput(out[..., OUT_V:OUT_V + 4], out[..., OUT_DELTA],
-                          out[..., OUT_DELTA_S], out[..., OUT_DELTA_W],
-                          out[..., OUT_DELTA_O], out[..., OUT_DELTA_A],
-                          out[..., OUT_DELTA_YAW], out[..., OUT_RHO:OUT_RHO + 4],
-                          out[..., OUT_VOLTAGES:OUT_VOLTAGES + 4])
+    return output_of(out.reshape(lead + (OUT_SIZE,)))
