@@ -162,3 +162,14 @@ def test_a_log_without_any_odometry_says_so(tmp_path):
     log.close()
     with pytest.raises(ValueError, match='no odometry of any agent'):
         result_from_log(str(path), scenario)
+
+
+def test_a_log_whose_odometry_lies_outside_the_window_says_so(tmp_path):
+    """A run whose every odometry stamp lies before the player started (an overloaded
+    graph) is refused with a message, not an IndexError in the metrics."""
+    from derg_ros.nodes.log_summary import result_from_log
+    scenario = load_scenario(SCENARIOS / 'swarm3.yaml')
+    path = tmp_path / 'run.mcap'
+    hovering_log(path, scenario, seconds=0.5)
+    with pytest.raises(ValueError, match='no odometry stamped within the scenario window'):
+        result_from_log(str(path), scenario, t0=T0 + 100.0)

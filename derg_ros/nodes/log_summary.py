@@ -191,6 +191,10 @@ def result_from_log(path: str, scenario: Scenario, *, t0: float | None = None
             t0 = min(firsts) if firsts else base[0]
     keep = (base >= t0) & (base <= t0 + scenario.duration)
     times = base[keep]
+    if not len(times):
+        raise ValueError(f'{path}: no odometry stamped within the scenario window '
+                         f'[{t0:.3f}, {t0 + scenario.duration:.3f}] s ({len(base)} states '
+                         f'outside it, from {base[0]:.3f} to {base[-1]:.3f} s)')
     x = np.stack([_hold(times, t, xs, np.full(12, np.nan)) for t, xs in states], axis=1)
     start = scenario.initial_references()
     v = np.stack([_hold(times, *decode_poses(pv_topic(i), restamp=False), start[k])
