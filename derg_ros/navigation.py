@@ -100,6 +100,38 @@ def circulation_into(normal: np.ndarray, cylinder: bool, out: np.ndarray) -> Non
 
 
 @kernel
+def radial_unit_into(p_v: np.ndarray, centre: np.ndarray, cylinder: bool,
+                     out: np.ndarray) -> float:
+    """The unit vector from ``centre`` (its first 3 entries [m]) to p^v into ``out`` (in
+    the xy-plane for a vertical cylinder; zero when they coincide); returns the distance
+    [m] in that metric."""
+    for k in range(3):
+        out[k] = p_v[k] - centre[k]
+    if cylinder:
+        out[2] = 0.0
+    dist = np.sqrt(out[0] * out[0] + out[1] * out[1] + out[2] * out[2])
+    scale = 1.0 / max(dist, 1e-12)
+    for k in range(3):
+        out[k] *= scale
+    return dist
+
+
+@kernel
+def add_radial_field(normal: np.ndarray, clearance: float, tuning: np.ndarray,
+                     cylinder: bool, rho: np.ndarray, circ: np.ndarray) -> None:
+    """Add to ``rho`` the linear repulsion along ``normal`` of (30)/(35) and, within zeta
+    and with alpha > 0, the circulation (32)/(33)/(36); ``circ`` (3,) is scratch."""
+    mag = repulsion_magnitude(clearance, tuning)
+    for k in range(3):
+        rho[k] += mag * normal[k]
+    alpha = tuning[TUNING_ALPHA]
+    if alpha > 0.0 and clearance <= tuning[TUNING_ZETA]:
+        circulation_into(normal, cylinder, circ)
+        for k in range(3):
+            rho[k] += alpha * circ[k]
+
+
+@kernel
 def wall_constraints_into(p_v: np.ndarray, walls: np.ndarray, radius: float,
                           tuning: np.ndarray, rho: np.ndarray, cons_h: np.ndarray,
                           cons_n: np.ndarray, cons_m: np.ndarray, cons_s: np.ndarray,
@@ -129,27 +161,12 @@ def obstacle_constraints_into(p_v: np.ndarray, obstacles: np.ndarray, radius: fl
     """Obstacle repulsion (30) plus circulation (32)/(33), added to ``rho``, and the
     constraints (9), C_j = ||p^v - o_j||_(xy for cylinders) - R_o - R_a with the radial
     unit normal, written from row ``j`` on; returns the next free row."""
-    alpha, zeta = tuning[TUNING_ALPHA], tuning[TUNING_ZETA]
     n = np.empty(3)
     circ = np.empty(3)
     for o in range(obstacles.shape[0]):
         cylinder = obstacles[o, 4] > 0.5
-        for k in range(3):
-            n[k] = p_v[k] - obstacles[o, k]
-        if cylinder:
-            n[2] = 0.0
-        dist = np.sqrt(n[0] * n[0] + n[1] * n[1] + n[2] * n[2])
-        scale = 1.0 / max(dist, 1e-12)
-        for k in range(3):
-            n[k] *= scale
-        h = dist - obstacles[o, 3] - radius
-        mag = repulsion_magnitude(h, tuning)
-        for k in range(3):
-            rho[k] += mag * n[k]
-        if alpha > 0.0 and h <= zeta:
-            circulation_into(n, cylinder, circ)
-            for k in range(3):
-                rho[k] += alpha * circ[k]
+        h = radial_unit_into(p_v, obstacles[o], cylinder, n) - obstacles[o, 3] - radius
+        add_radial_field(n, h, tuning, cylinder, rho, circ)
         cons_h[j], cons_m[j], cons_s[j] = h, tuning[TUNING_DELTA], 1.0
         cons_n[j, :] = n
         j += 1
@@ -170,7 +187,6 @@ def agent_constraints_into(p_v: np.ndarray, neighbours: np.ndarray, radius: floa
     use the other half), hence ``share`` = 1/2. ``neighbours`` (K, 5) of
     :data:`NEIGHBOUR_COLUMNS`.
     """
-    alpha, zeta = tuning[TUNING_ALPHA], tuning[TUNING_ZETA]
     n = np.empty(3)
     circ = np.empty(3)
     for q in range(neighbours.shape[0]):
@@ -180,26 +196,35 @@ def agent_constraints_into(p_v: np.ndarray, neighbours: np.ndarray, radius: floa
             cons_n[j, :] = 0.0
             j += 1
             continue
-        for k in range(3):
-            n[k] = p_v[k] - neighbours[q, k]          # -p_ik: away from neighbour k
-        if cylinder:
-            n[2] = 0.0
-        dist = np.sqrt(n[0] * n[0] + n[1] * n[1] + n[2] * n[2])
-        scale = 1.0 / max(dist, 1e-12)
-        for k in range(3):
-            n[k] *= scale
+        dist = radial_unit_into(p_v, neighbours[q], cylinder, n)   # -p_ik: away from k
         h = dist - 2.0 * radius - 2.0 * s_a - neighbours[q, 4]
-        mag = repulsion_magnitude(h, tuning)
-        for k in range(3):
-            rho[k] += mag * n[k]
-        if alpha > 0.0 and h <= zeta:
-            circulation_into(n, cylinder, circ)
-            for k in range(3):
-                rho[k] += alpha * circ[k]
+        add_radial_field(n, h, tuning, cylinder, rho, circ)
         cons_h[j] = h
         cons_n[j, :] = n
         j += 1
     return j
+
+
+@kernel
+def half_space_gap(step: np.ndarray, cons_h: np.ndarray, cons_n: np.ndarray,
+                   cons_m: np.ndarray, cons_s: np.ndarray, j: int) -> float:
+    """b_j - n_j^T s with b_j = -share_j max(h_j - delta_j, 0): how far step s violates
+    constraint j's half-space of :func:`project_step_into` (> 0: violated); -inf for a row
+    that holds no constraint (h_j = +inf)."""
+    if not np.isfinite(cons_h[j]):
+        return -np.inf
+    b = -cons_s[j] * max(cons_h[j] - cons_m[j], 0.0)
+    return b - (cons_n[j, 0] * step[0] + cons_n[j, 1] * step[1] + cons_n[j, 2] * step[2])
+
+
+@kernel
+def largest_gap(step: np.ndarray, cons_h: np.ndarray, cons_n: np.ndarray,
+                cons_m: np.ndarray, cons_s: np.ndarray, count: int) -> float:
+    """max(0, max_j :func:`half_space_gap`) over the first ``count`` rows."""
+    worst = 0.0
+    for j in range(count):
+        worst = max(worst, half_space_gap(step, cons_h, cons_n, cons_m, cons_s, j))
+    return worst
 
 
 @kernel
@@ -225,31 +250,15 @@ def project_step_into(step: np.ndarray, cons_h: np.ndarray, cons_n: np.ndarray,
     b_j <= -||n_j|| ||s|| can never have a positive gap: far constraints (walls across
     the room, agents and obstacles metres away) cost one dot product.
     """
-    worst = 0.0
-    for j in range(count):
-        if np.isfinite(cons_h[j]):
-            b = -cons_s[j] * max(cons_h[j] - cons_m[j], 0.0)
-            worst = max(worst, b - (cons_n[j, 0] * step[0] + cons_n[j, 1] * step[1]
-                                    + cons_n[j, 2] * step[2]))
-    if not worst > 1e-15:
+    if not largest_gap(step, cons_h, cons_n, cons_m, cons_s, count) > 1e-15:
         return
     for _ in range(sweeps):
         for j in range(count):
-            if not np.isfinite(cons_h[j]):
-                continue
-            b = -cons_s[j] * max(cons_h[j] - cons_m[j], 0.0)
-            gap = b - (cons_n[j, 0] * step[0] + cons_n[j, 1] * step[1]
-                       + cons_n[j, 2] * step[2])
+            gap = half_space_gap(step, cons_h, cons_n, cons_m, cons_s, j)
             if gap > 0.0:
                 for k in range(3):
                     step[k] += gap * cons_n[j, k]
-        worst = 0.0
-        for j in range(count):
-            if np.isfinite(cons_h[j]):
-                b = -cons_s[j] * max(cons_h[j] - cons_m[j], 0.0)
-                worst = max(worst, b - (cons_n[j, 0] * step[0] + cons_n[j, 1] * step[1]
-                                        + cons_n[j, 2] * step[2]))
-        if not worst > 1e-12:
+        if not largest_gap(step, cons_h, cons_n, cons_m, cons_s, count) > 1e-12:
             return
     step[:] = 0.0
 
