@@ -6,10 +6,10 @@ The issue's case is one agent with 4 walls, 5 obstacles and 8 neighbours (agent
 constraints on, the goal already admissible), then batches of 9 and 100 agents: through
 ``governor_step`` (any shapes, packed per call) and, where the code has it, through the
 rows a node keeps (``GovernorKernel.step``, one compiled call; its ratio is against the
-baseline's ``governor_step``). Each figure is the median over repeats of the mean of many calls; every repeat
-is printed too. With ``--baseline DIR`` (a git worktree of another commit, e.g. the last
-numpy one: ``git worktree add /tmp/wt_numpy 2626679``) the same cases are timed with that
-code in a subprocess of the same run, and the ratio is printed.
+baseline's ``governor_step``). Each figure is the median over repeats of the mean of many
+calls; every repeat is printed too. With ``--baseline DIR`` (a git worktree of another
+commit, e.g. the last numpy one: ``git worktree add /tmp/wt_numpy 26a5d69``) the same cases
+are timed with that code in a subprocess of the same run, and the ratio is printed.
 """
 
 from __future__ import annotations
@@ -41,7 +41,7 @@ def samples_us(fn, calls: int, repeats: int) -> list[float]:
     return out
 
 
-def measure(repeats: int) -> dict[str, list[float]]:
+def measure(repeats: int, scale: float = 1.0) -> dict[str, list[float]]:
     """Every case of this checkout (whatever its governor's implementation)."""
     from derg_ros import governor as governor_module
     from derg_ros.control import pre_stabilizing_control
@@ -71,7 +71,7 @@ def measure(repeats: int) -> dict[str, list[float]]:
         if n == 1:
             x, v, r = x[0], v[0], r[0]
             nb = NeighbourSet(points[0], nb.valid[0], nb.margin[0])
-        calls = 4000 if n == 1 else 400
+        calls = max(1, int((4000 if n == 1 else 400) * scale))
         if hasattr(governor_module, 'GovernorKernel'):     # the nodes' prepared rows
             from derg_ros.navigation import pack_neighbours
             kernel = governor_module.GovernorKernel(gov, packed, agents=n, slots=8)
@@ -96,8 +96,10 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument('--baseline', help='checkout of the code to compare with')
     parser.add_argument('--repeats', type=int, default=7)
     parser.add_argument('--json', action='store_true', help='print raw samples as JSON')
+    parser.add_argument('--scale', type=float, default=1.0,
+                        help='fraction of the calls per repeat (smoke tests)')
     args = parser.parse_args(argv)
-    ours = measure(args.repeats)
+    ours = measure(args.repeats, args.scale)
     if args.json:
         print(json.dumps(ours))
         return 0
@@ -105,8 +107,8 @@ def main(argv: list[str] | None = None) -> int:
     if args.baseline:
         env = dict(os.environ, PYTHONPATH=str(Path(args.baseline).resolve()))
         proc = subprocess.run([sys.executable, __file__, '--json', '--repeats',
-                               str(args.repeats)], env=env, capture_output=True, text=True,
-                              cwd=args.baseline, check=True)
+                               str(args.repeats), '--scale', str(args.scale)], env=env,
+                              capture_output=True, text=True, cwd=args.baseline, check=True)
         base = json.loads(proc.stdout.strip().splitlines()[-1])
     print(f'{"case (4 walls, 5 obstacles, 8 neighbours)":<44} {"us/call":>9} {"us/agent":>9}'
           + (f' {"baseline":>9} {"ratio":>7}' if base else ''))
