@@ -56,7 +56,9 @@ def measure(repeats: int, scale: float = 1.0) -> dict[str, list[float]]:
                   np.array([[1, 1, 1], [2, 2, 2], [-1, -2, 1], [3, -3, 1], [0, 3, 2.0]]),
                   np.full(5, 0.5), np.array([0, 1, 0, 1, 0], dtype=bool))
     # the node path packs its world once (compiled code); older code takes the World
-    packed = getattr(governor_module, 'pack_world', lambda w: w)(world)
+    from derg_ros import world as world_module
+    packed = getattr(world_module, 'pack_world',
+                     getattr(governor_module, 'pack_world', lambda w: w))(world)
     sc = load_scenario(ROOT / 'config' / 'scenarios' / 'fig13.yaml')
     gov = Governor(sc.vehicle, sc.gains, sc.erg, agent_constraints=True)
     results = {}

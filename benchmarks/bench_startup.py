@@ -26,9 +26,10 @@ PROBE = """
 import json, time
 t0 = time.perf_counter()
 from derg_ros.control import pre_stabilizing_control
-from derg_ros.governor import Governor, GovernorKernel, pack_world
+from derg_ros.governor import Governor, GovernorKernel
 from derg_ros.model import rk4_step
 from derg_ros.scenario import load_scenario
+from derg_ros.world import pack_world
 t1 = time.perf_counter()
 sc = load_scenario({scenario!r})
 gov = Governor(sc.vehicle, sc.gains, sc.erg, agent_constraints=sc.n_agents > 1)

@@ -24,20 +24,19 @@ from functools import cached_property
 
 import numpy as np
 
-from derg_ros.governor import (
-    Governor,
-    GovernorKernel,
-    PackedWorld,
-    admissible_reference,
-    output_of,
-    pack_world,
-)
+from derg_ros.governor import Governor, GovernorKernel, admissible_reference, output_of
 from derg_ros.model import ATT, POS
 from derg_ros.plausibility import CLOCK_TOLERANCE, stamp_in_future
 from derg_ros.radio import NeighbourTable, RadioParams, default_radius, neighbour_view
 from derg_ros.simulator import UNSTABLE_SPEED
 from derg_ros.teleop import formation_references
-from derg_ros.world import World, obstacle_clearance, wall_clearance
+from derg_ros.world import (
+    PackedWorld,
+    World,
+    obstacle_clearance,
+    pack_world,
+    wall_clearance,
+)
 
 HOLD_NONE, HOLD_ODOMETRY, HOLD_NEIGHBOURS, HOLD_STATE = 0, 1, 2, 3
 HOLD_ODOMETRY_REFUSED, HOLD_NEIGHBOURS_REFUSED, HOLD_NEIGHBOUR_WITHIN_S_A = 4, 5, 6

@@ -30,8 +30,6 @@ from derg_ros.navigation import (
     admissible_goal,
     navigation_field_into,
     pack_neighbours,
-    pack_obstacles,
-    pack_walls,
     project_step_into,
     smoothing,
     tuning_vector,
@@ -50,7 +48,7 @@ from derg_ros.safety_margin import (
     motor_margin,
     total_dsm,
 )
-from derg_ros.world import World
+from derg_ros.world import PackedWorld, World, pack_world, world_index
 
 
 @dataclass(frozen=True)
@@ -280,30 +278,6 @@ def _governor_rows(x: np.ndarray, v: np.ndarray, r: np.ndarray, hold: np.ndarray
                            c, h, out[i], cons_h, cons_n, cons_m, cons_s)
 
 
-class PackedWorld(NamedTuple):
-    """A :class:`~derg_ros.world.World` in the rows the compiled governor reads."""
-
-    walls: np.ndarray
-    """(worlds, W, 4) :data:`~derg_ros.navigation.WALL_COLUMNS` rows."""
-    obstacles: np.ndarray
-    """(worlds, O, 5) :data:`~derg_ros.navigation.OBSTACLE_COLUMNS` rows."""
-    index: np.ndarray
-    """(worlds,) as laid out over the world's own leading axes."""
-
-
-def pack_world(world: World) -> PackedWorld:
-    """Pack ``world`` once (a node or a batch whose world does not change passes the
-    result to :func:`governor_step` instead of the World)."""
-    walls, obstacles = pack_walls(world), pack_obstacles(world)
-    lead = np.broadcast_shapes(walls.shape[:-2], obstacles.shape[:-2])
-    walls = np.broadcast_to(walls, lead + walls.shape[-2:])
-    obstacles = np.broadcast_to(obstacles, lead + obstacles.shape[-2:])
-    count = int(np.prod(lead, dtype=np.int64))
-    return PackedWorld(np.ascontiguousarray(walls.reshape((count,) + walls.shape[-2:])),
-                       np.ascontiguousarray(obstacles.reshape((count,) + obstacles.shape[-2:])),
-                       np.arange(count).reshape(lead))
-
-
 class GovernorKernel:
     """The compiled governor step for a fixed number of agents and neighbour slots, with
     every row allocated once (the nodes' 500 Hz path): write the states, references, holds
@@ -384,17 +358,14 @@ def governor_step(x: np.ndarray, v: np.ndarray, r: np.ndarray,
     lead = lead_of(x, v, r, widths=(12, 4, 4))
     if not goal_admissible:
         r = admissible_reference(r, world, gov)
-    packed = world if isinstance(world, PackedWorld) else pack_world(world)
+    packed = pack_world(world)
     count = int(np.prod(lead, dtype=np.int64))
     hold_rows = (np.zeros(count, dtype=np.bool_) if hold is None
                  else np.ascontiguousarray(np.broadcast_to(hold, lead),
                                            dtype=np.bool_).reshape(-1))
-    index = packed.index
-    if index.shape != lead:
-        index = np.ascontiguousarray(np.broadcast_to(index, lead))
     out = np.empty((count, OUT_SIZE))
     _governor_rows(rows(x, lead, 12), rows(v, lead, 4), rows(r, lead, 4), hold_rows,
-                   index.reshape(-1),
+                   world_index(packed, lead),
                    packed.walls, packed.obstacles, pack_neighbours(neighbours, lead),
                    gov.constants, float(steps * gov.erg.dt), out)
     return output_of(out.reshape(lead + (OUT_SIZE,)))

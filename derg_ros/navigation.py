@@ -20,7 +20,14 @@ import numpy as np
 
 from derg_ros.compiled import kernel
 from derg_ros.config import ConstraintTuning
-from derg_ros.world import World, obstacle_offset
+from derg_ros.world import (
+    World,
+    obstacle_offset,
+    pack_obstacles,
+    pack_walls,
+    unit_offset_into,
+    wall_clearance_at,
+)
 
 
 class NeighbourSet(NamedTuple):
@@ -43,10 +50,9 @@ def tuning_vector(tuning: ConstraintTuning) -> np.ndarray:
     return np.array([tuning.kappa, tuning.zeta, tuning.delta, tuning.alpha], dtype=np.float64)
 
 
-WALL_COLUMNS, OBSTACLE_COLUMNS, NEIGHBOUR_COLUMNS = 4, 5, 5
-"""Packed rows the kernels read: a wall (c_hat (3), d [m]); an obstacle (o (3) [m],
-R_o [m], 1.0 for a cylinder); a neighbour slot (point (3) [m], 1.0 where valid, stale-data
-margin [m])."""
+NEIGHBOUR_COLUMNS = 5
+"""Packed rows of neighbour slots: point (3) [m], 1.0 where valid, stale-data margin [m]
+(walls and obstacles: :data:`derg_ros.world.WALL_COLUMNS`, ``OBSTACLE_COLUMNS``)."""
 
 
 class Constraints(NamedTuple):
@@ -100,23 +106,6 @@ def circulation_into(normal: np.ndarray, cylinder: bool, out: np.ndarray) -> Non
 
 
 @kernel
-def radial_unit_into(p_v: np.ndarray, centre: np.ndarray, cylinder: bool,
-                     out: np.ndarray) -> float:
-    """The unit vector from ``centre`` (its first 3 entries [m]) to p^v into ``out`` (in
-    the xy-plane for a vertical cylinder; zero when they coincide); returns the distance
-    [m] in that metric."""
-    for k in range(3):
-        out[k] = p_v[k] - centre[k]
-    if cylinder:
-        out[2] = 0.0
-    dist = np.sqrt(out[0] * out[0] + out[1] * out[1] + out[2] * out[2])
-    scale = 1.0 / max(dist, 1e-12)
-    for k in range(3):
-        out[k] *= scale
-    return dist
-
-
-@kernel
 def add_radial_field(normal: np.ndarray, clearance: float, tuning: np.ndarray,
                      cylinder: bool, rho: np.ndarray, circ: np.ndarray) -> None:
     """Add to ``rho`` the linear repulsion along ``normal`` of (30)/(35) and, within zeta
@@ -142,8 +131,7 @@ def wall_constraints_into(p_v: np.ndarray, walls: np.ndarray, radius: float,
     h_w = d_w - R_a - c_hat_w^T p^v with normal -c_hat_w (exact: walls are planes).
     """
     for w in range(walls.shape[0]):
-        h = walls[w, 3] - radius - (walls[w, 0] * p_v[0] + walls[w, 1] * p_v[1]
-                                    + walls[w, 2] * p_v[2])
+        h = wall_clearance_at(p_v, walls[w], radius)
         mag = repulsion_magnitude(h, tuning)
         for k in range(3):
             rho[k] -= mag * walls[w, k]
@@ -165,7 +153,7 @@ def obstacle_constraints_into(p_v: np.ndarray, obstacles: np.ndarray, radius: fl
     circ = np.empty(3)
     for o in range(obstacles.shape[0]):
         cylinder = obstacles[o, 4] > 0.5
-        h = radial_unit_into(p_v, obstacles[o], cylinder, n) - obstacles[o, 3] - radius
+        h = unit_offset_into(p_v, obstacles[o], cylinder, n) - obstacles[o, 3] - radius
         add_radial_field(n, h, tuning, cylinder, rho, circ)
         cons_h[j], cons_m[j], cons_s[j] = h, tuning[TUNING_DELTA], 1.0
         cons_n[j, :] = n
@@ -196,7 +184,7 @@ def agent_constraints_into(p_v: np.ndarray, neighbours: np.ndarray, radius: floa
             cons_n[j, :] = 0.0
             j += 1
             continue
-        dist = radial_unit_into(p_v, neighbours[q], cylinder, n)   # -p_ik: away from k
+        dist = unit_offset_into(p_v, neighbours[q], cylinder, n)   # -p_ik: away from k
         h = dist - 2.0 * radius - 2.0 * s_a - neighbours[q, 4]
         add_radial_field(n, h, tuning, cylinder, rho, circ)
         cons_h[j] = h
@@ -292,27 +280,6 @@ def navigation_field_into(p_v: np.ndarray, goal: np.ndarray, walls: np.ndarray,
                                   parts[NAV_OBSTACLES], cons_h, cons_n, cons_m, cons_s, j)
     return agent_constraints_into(p_v, neighbours, radius, s_a, agent_tuning, cylinder,
                                   parts[NAV_AGENTS], cons_h, cons_n, cons_m, cons_s, j)
-
-
-def pack_walls(world: World) -> np.ndarray:
-    """The walls of ``world`` as :data:`WALL_COLUMNS` rows, (*lead, W, 4)."""
-    lead = np.broadcast_shapes(world.wall_normals.shape[:-2], world.wall_offsets.shape[:-1])
-    w = world.n_walls
-    return np.concatenate([np.broadcast_to(world.wall_normals, lead + (w, 3)),
-                           np.broadcast_to(world.wall_offsets, lead + (w,))[..., None]],
-                          axis=-1)
-
-
-def pack_obstacles(world: World) -> np.ndarray:
-    """The obstacles of ``world`` as :data:`OBSTACLE_COLUMNS` rows, (*lead, O, 5)."""
-    lead = np.broadcast_shapes(world.obstacle_centers.shape[:-2],
-                               world.obstacle_radii.shape[:-1],
-                               world.obstacle_is_cylinder.shape[:-1])
-    o = world.n_obstacles
-    return np.concatenate([
-        np.broadcast_to(world.obstacle_centers, lead + (o, 3)),
-        np.broadcast_to(world.obstacle_radii, lead + (o,))[..., None],
-        np.broadcast_to(world.obstacle_is_cylinder, lead + (o,))[..., None]], axis=-1)
 
 
 def pack_neighbours(neighbours: NeighbourSet | None, lead: tuple[int, ...]) -> np.ndarray:

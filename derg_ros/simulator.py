@@ -15,12 +15,12 @@ from dataclasses import dataclass
 import numpy as np
 
 from derg_ros.control import pre_stabilizing_control
-from derg_ros.governor import Governor, admissible_reference, governor_step, pack_world
+from derg_ros.governor import Governor, admissible_reference, governor_step
 from derg_ros.model import ATT, POS, VEL, hover_state, rk4_step, tilt_angle
 from derg_ros.navigation import norm
 from derg_ros.radio import RadioParams, RadioState, default_radius, in_range_only
 from derg_ros.scenario import Scenario
-from derg_ros.world import World, obstacle_clearance, obstacle_offset, wall_clearance
+from derg_ros.world import World, clearances, pack_world
 
 UNSTABLE_TILT = np.deg2rad(60.0)
 """Tilt of the Crazyflie firmware's tumble check (its supervisor's accepted tilt, 0.5 g on
@@ -166,22 +166,6 @@ def pair_distances(p: np.ndarray, cylinder: bool) -> np.ndarray:
     return np.sqrt(squared.min(axis=(-1, -2)))
 
 
-def least_obstacle_clearance(p: np.ndarray, world: World, radius: float) -> np.ndarray:
-    """Smallest :func:`~derg_ros.world.obstacle_clearance` over agents and obstacles,
-    (M, N, 3) -> (M,).
-
-    Where every obstacle of a world has the same radius (the campaign's), the clearance is a
-    non-decreasing function of the squared distance, so only the smallest squared distance
-    is rooted: bit for bit the same minimum, for a fraction of the work."""
-    radii = world.obstacle_radii
-    if not np.all(radii == radii[..., :1]):
-        return obstacle_clearance(p, world, radius).min(axis=(-1, -2))
-    d = obstacle_offset(p, world)
-    squared = np.einsum('...k,...k->...', d, d).min(axis=-1)           # (M, N)
-    r_o = np.broadcast_to(radii[..., 0], squared.shape)
-    return (np.sqrt(squared) - r_o - radius).min(axis=-1)
-
-
 def first_steps_at_or_after(times: np.ndarray, dt: float) -> np.ndarray:
     """Index of the first step k (at t = k dt) at or after each time [s]: where a goal or
     wand sample that changes r at ``times`` takes effect, so that none is lost between two
@@ -296,12 +280,14 @@ def simulate_batch(x0: np.ndarray, v0: np.ndarray,
         ctrl = pre_stabilizing_control(x, v, gov.controller)
         pairs = pair_distances(p, cylinder)
         stats.min_pair_distance = np.minimum(stats.min_pair_distance, pairs)
-        if world.n_obstacles:
-            oc = least_obstacle_clearance(p, world, vehicle.radius)
-            stats.min_obstacle_clearance = np.minimum(stats.min_obstacle_clearance, oc)
-        if world.n_walls:
-            wc = wall_clearance(p, world, vehicle.radius).min(axis=(-1, -2))
-            stats.min_wall_clearance = np.minimum(stats.min_wall_clearance, wc)
+        if world.n_obstacles or world.n_walls:
+            wc, oc = clearances(p, packed, vehicle.radius)            # (8), (9)
+            if world.n_obstacles:
+                stats.min_obstacle_clearance = np.minimum(stats.min_obstacle_clearance,
+                                                          oc.min(axis=(-1, -2)))
+            if world.n_walls:
+                stats.min_wall_clearance = np.minimum(stats.min_wall_clearance,
+                                                      wc.min(axis=(-1, -2)))
         stats.u_min = np.minimum(stats.u_min, ctrl.voltages.min(axis=(-1, -2)))
         stats.u_max = np.maximum(stats.u_max, ctrl.voltages.max(axis=(-1, -2)))
         if record:

@@ -7,10 +7,11 @@ Arrays may carry leading world axes, ``(..., W, 3)`` and ``(..., O, 3)``, so tha
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import Any
+from typing import Any, NamedTuple
 
 import numpy as np
 
+from derg_ros.compiled import kernel, rows
 from derg_ros.config import (
     OBSTACLE_SHAPES,
     ConfigError,
@@ -53,22 +54,135 @@ class World:
 
 
 def obstacle_offset(p: np.ndarray, world: World) -> np.ndarray:
-    """p - o_j with the z component removed for cylinders, shape (..., O, 3)."""
+    """p - o_j with the z component removed for cylinders, shape (..., O, 3) (numpy, for
+    the goal's admissible point of section 7.2, computed once per goal)."""
     diff = p[..., None, :] - world.obstacle_centers
     if world.obstacle_is_cylinder.any():
         diff[..., 2] = np.where(world.obstacle_is_cylinder, 0.0, diff[..., 2])
     return diff
 
 
-def wall_clearance(p: np.ndarray, world: World, radius: float) -> np.ndarray:
+WALL_COLUMNS, OBSTACLE_COLUMNS = 4, 5
+"""Packed rows the kernels read: a wall (c_hat (3), d [m]); an obstacle (o (3) [m],
+R_o [m], 1.0 for a cylinder)."""
+
+
+def pack_walls(world: World) -> np.ndarray:
+    """The walls of ``world`` as :data:`WALL_COLUMNS` rows, (*lead, W, 4)."""
+    lead = np.broadcast_shapes(world.wall_normals.shape[:-2], world.wall_offsets.shape[:-1])
+    w = world.n_walls
+    return np.concatenate([np.broadcast_to(world.wall_normals, lead + (w, 3)),
+                           np.broadcast_to(world.wall_offsets, lead + (w,))[..., None]],
+                          axis=-1)
+
+
+def pack_obstacles(world: World) -> np.ndarray:
+    """The obstacles of ``world`` as :data:`OBSTACLE_COLUMNS` rows, (*lead, O, 5)."""
+    lead = np.broadcast_shapes(world.obstacle_centers.shape[:-2],
+                               world.obstacle_radii.shape[:-1],
+                               world.obstacle_is_cylinder.shape[:-1])
+    o = world.n_obstacles
+    return np.concatenate([
+        np.broadcast_to(world.obstacle_centers, lead + (o, 3)),
+        np.broadcast_to(world.obstacle_radii, lead + (o,))[..., None],
+        np.broadcast_to(world.obstacle_is_cylinder, lead + (o,))[..., None]], axis=-1)
+
+
+class PackedWorld(NamedTuple):
+    """A :class:`World` in the rows the compiled code reads."""
+
+    walls: np.ndarray
+    """(worlds, W, 4) :data:`WALL_COLUMNS` rows."""
+    obstacles: np.ndarray
+    """(worlds, O, 5) :data:`OBSTACLE_COLUMNS` rows."""
+    index: np.ndarray
+    """(worlds,) as laid out over the world's own leading axes."""
+
+
+def pack_world(world: World | PackedWorld) -> PackedWorld:
+    """Pack ``world`` once (a node or a batch whose world does not change passes the
+    result to the governor and the clearances instead of the World)."""
+    if isinstance(world, PackedWorld):
+        return world
+    walls, obstacles = pack_walls(world), pack_obstacles(world)
+    lead = np.broadcast_shapes(walls.shape[:-2], obstacles.shape[:-2])
+    walls = np.broadcast_to(walls, lead + walls.shape[-2:])
+    obstacles = np.broadcast_to(obstacles, lead + obstacles.shape[-2:])
+    count = int(np.prod(lead, dtype=np.int64))
+    return PackedWorld(np.ascontiguousarray(walls.reshape((count,) + walls.shape[-2:])),
+                       np.ascontiguousarray(obstacles.reshape((count,) + obstacles.shape[-2:])),
+                       np.arange(count).reshape(lead))
+
+
+def world_index(packed: PackedWorld, lead: tuple[int, ...]) -> np.ndarray:
+    """The packed world of each of the points or agents of leading shape ``lead``, (rows,)."""
+    index = packed.index
+    if index.shape != lead:
+        index = np.ascontiguousarray(np.broadcast_to(index, lead))
+    return index.reshape(-1)
+
+
+@kernel
+def wall_clearance_at(p: np.ndarray, wall: np.ndarray, radius: float) -> float:
+    """d_w - R_a - c_hat_w^T p [m] of one wall row, eq. (8); >= 0 is admissible."""
+    return wall[3] - radius - (wall[0] * p[0] + wall[1] * p[1] + wall[2] * p[2])
+
+
+@kernel
+def unit_offset_into(p: np.ndarray, centre: np.ndarray, cylinder: bool,
+                     out: np.ndarray) -> float:
+    """The unit vector from ``centre`` (its first three entries [m]) to p into ``out``, in
+    the xy-plane for a vertical cylinder (zero when they coincide); returns the distance
+    ||p - centre||_(xy for cylinders) [m]: that of (9) for an obstacle, of (35) and (37)
+    for a neighbour."""
+    for k in range(3):
+        out[k] = p[k] - centre[k]
+    if cylinder:
+        out[2] = 0.0
+    dist = np.sqrt(out[0] * out[0] + out[1] * out[1] + out[2] * out[2])
+    scale = 1.0 / max(dist, 1e-12)
+    for k in range(3):
+        out[k] *= scale
+    return dist
+
+
+@kernel
+def _clearance_rows(p: np.ndarray, index: np.ndarray, walls: np.ndarray,
+                    obstacles: np.ndarray, radius: float, wall_out: np.ndarray,
+                    obstacle_out: np.ndarray) -> None:
+    n = np.empty(3)
+    for i in range(p.shape[0]):
+        w = index[i]
+        for j in range(walls.shape[1]):
+            wall_out[i, j] = wall_clearance_at(p[i], walls[w, j], radius)
+        for j in range(obstacles.shape[1]):
+            obstacle = obstacles[w, j]
+            obstacle_out[i, j] = (unit_offset_into(p[i], obstacle, obstacle[4] > 0.5, n)
+                                  - obstacle[3] - radius)
+
+
+def clearances(p: np.ndarray, world: World | PackedWorld, radius: float
+               ) -> tuple[np.ndarray, np.ndarray]:
+    """(:func:`wall_clearance`, :func:`obstacle_clearance`) in one compiled pass."""
+    packed = pack_world(world)
+    lead = np.shape(p)[:-1]
+    flat = rows(p, lead, 3)
+    w, o = packed.walls.shape[1], packed.obstacles.shape[1]
+    wall_out, obstacle_out = np.empty((flat.shape[0], w)), np.empty((flat.shape[0], o))
+    _clearance_rows(flat, world_index(packed, lead), packed.walls, packed.obstacles,
+                    float(radius), wall_out, obstacle_out)
+    return wall_out.reshape(lead + (w,)), obstacle_out.reshape(lead + (o,))
+
+
+def wall_clearance(p: np.ndarray, world: World | PackedWorld, radius: float) -> np.ndarray:
     """d_w - R_a - c_hat^T p [m] for each wall, eq. (8); >= 0 is admissible. (..., W)."""
-    return world.wall_offsets - radius - np.einsum('...wk,...k->...w', world.wall_normals, p)
+    return clearances(p, world, radius)[0]
 
 
-def obstacle_clearance(p: np.ndarray, world: World, radius: float) -> np.ndarray:
+def obstacle_clearance(p: np.ndarray, world: World | PackedWorld, radius: float
+                       ) -> np.ndarray:
     """||p - o||_(xy) - R_o - R_a [m] for each obstacle, eq. (9); >= 0 admissible. (..., O)."""
-    d = obstacle_offset(p, world)
-    return np.sqrt(np.einsum('...k,...k->...', d, d)) - world.obstacle_radii - radius
+    return clearances(p, world, radius)[1]
 
 
 def parse_world(data: Any, path: str = 'world') -> World:

@@ -30,10 +30,11 @@ def test_worst_case_reference_remark1():
 @settings(max_examples=40, deadline=None)
 @given(seed=st.integers(0, 2**31 - 1), uniform=st.booleans(), cylinder=st.booleans())
 def test_running_minima_are_bit_for_bit_those_of_every_distance(seed, uniform, cylinder):
-    """The simulator's cheaper minima (one square root per world or agent) equal the
-    minimum of every pair distance and every obstacle clearance exactly."""
+    """The simulator's cheaper pair minimum (one square root per world) equals the minimum
+    of every pair distance exactly; the compiled obstacle clearances (9), per-world
+    layouts and cylinders included, equal the definition written out here."""
     from derg_ros.navigation import norm
-    from derg_ros.simulator import least_obstacle_clearance, pair_distances
+    from derg_ros.simulator import pair_distances
     from derg_ros.world import obstacle_clearance
 
     rng = np.random.default_rng(seed)
@@ -47,8 +48,11 @@ def test_running_minima_are_bit_for_bit_those_of_every_distance(seed, uniform, c
         gap = gap[..., :2]
     every = np.where(np.eye(n, dtype=bool), np.inf, norm(gap)).min(axis=(-1, -2))
     assert np.array_equal(pair_distances(p, cylinder), every)
-    assert np.array_equal(least_obstacle_clearance(p, world, 0.08),
-                          obstacle_clearance(p, world, 0.08).min(axis=(-1, -2)))
+    diff = p[:, :, None, :] - world.obstacle_centers                 # (m, n, o, 3)
+    diff[..., 2] = np.where(world.obstacle_is_cylinder, 0.0, diff[..., 2])
+    by_hand = np.sqrt((diff ** 2).sum(-1)) - radii - 0.08
+    np.testing.assert_allclose(obstacle_clearance(p, world, 0.08), by_hand, rtol=0,
+                               atol=1e-12)
 
 
 @pytest.mark.unit
