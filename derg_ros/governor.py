@@ -68,7 +68,6 @@ class Governor:
         if self.design is None:
             object.__setattr__(self, 'design', design_erg(self.vehicle, self.gains, self.erg))
         object.__setattr__(self, 'controller', Controller(self.vehicle, self.gains))
-        object.__setattr__(self, 'p_block', self.design.p[::3, ::3].copy())
         object.__setattr__(self, 'constants', governor_vector(self))
 
 
