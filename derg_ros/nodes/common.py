@@ -169,15 +169,17 @@ class StopRequest:
             signal.signal(sig, self)
 
 
-def init_ros(argv: list[str] | None) -> StopRequest:
+def init_ros(argv: list[str] | None, stop: StopRequest | None = None) -> StopRequest:
     """rclpy.init without rclpy's signal handlers, and a :class:`StopRequest` taking SIGINT
     and SIGTERM instead (rclpy's would shut the context down under a running callback or
-    publish, then raise KeyboardInterrupt wherever the main thread was)."""
+    publish, then raise KeyboardInterrupt wherever the main thread was). ``stop``: one the
+    caller installed earlier (before a slow start-up), kept with any signal it took."""
     from rclpy.signals import SignalHandlerOptions
     rclpy.init(args=argv if argv is not None else sys.argv,
                signal_handler_options=SignalHandlerOptions.NO)
-    stop = StopRequest()
-    stop.install()
+    if stop is None:
+        stop = StopRequest()
+        stop.install()
     return stop
 
 

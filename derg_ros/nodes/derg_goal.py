@@ -108,6 +108,8 @@ def main(argv: list[str] | None = None) -> int:
                         help='keep repeating the goals this long after the last [s] '
                              '(--play repeats them until stopped)')
     args = parser.parse_args(remove_ros_args(argv)[1:])
+    stop = StopRequest()      # a Ctrl-C while the scenario loads is a clean stop too
+    stop.install()
     try:
         if args.id is not None:
             if args.position is None:
@@ -126,7 +128,9 @@ def main(argv: list[str] | None = None) -> int:
     except ConfigError as exc:
         print(f'derg_goal: {exc}', file=sys.stderr)
         return 2
-    stop = init_ros(argv)     # Ctrl-C / SIGTERM end the loop between two publishes
+    if stop.signum is not None:
+        return 0
+    init_ros(argv, stop)      # Ctrl-C / SIGTERM end the loop between two publishes
     node = GoalSender()
     try:
         ids = sorted({i for _, i, _ in schedule})

@@ -60,6 +60,12 @@ def node_command(module: str, *params: str, args: tuple[str, ...] = ()) -> list[
     return cmd
 
 
+def _ignore_sigint() -> None:
+    """In a child, before it executes: SIGINT ignored (Python then installs no
+    KeyboardInterrupt handler of its own)."""
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+
+
 class Graph:
     """Child processes of one run."""
 
@@ -69,9 +75,15 @@ class Graph:
         self.children: list[tuple[str, subprocess.Popen, object]] = []
 
     def start(self, name: str, cmd: list[str]) -> subprocess.Popen:
-        """Start one child with its output in logs/<name>.log."""
+        """Start one child with its output in logs/<name>.log.
+
+        The child starts with SIGINT ignored, so that a Ctrl-C during its imports (a player
+        started late, on a loaded machine) does not end it with a KeyboardInterrupt
+        traceback; every node takes SIGINT and SIGTERM as soon as it has started
+        (``common.StopRequest``), and :meth:`stop` signals again and then escalates."""
         log = open(self.logs / f'{name}.log', 'w')  # noqa: SIM115
-        proc = subprocess.Popen(cmd, env=self.env, stdout=log, stderr=subprocess.STDOUT)
+        proc = subprocess.Popen(cmd, env=self.env, stdout=log, stderr=subprocess.STDOUT,
+                                preexec_fn=_ignore_sigint)
         self.children.append((name, proc, log))
         return proc
 

@@ -21,7 +21,13 @@ from derg_msgs_py import WAND_TOPIC
 from derg_msgs_py.codecs import pose_from_reference
 from derg_msgs_py.qos import WAND_QOS
 from derg_ros.config import ConfigError
-from derg_ros.nodes.common import PLAYING, init_ros, now_seconds, resolve_config
+from derg_ros.nodes.common import (
+    PLAYING,
+    StopRequest,
+    init_ros,
+    now_seconds,
+    resolve_config,
+)
 from derg_ros.scenario import load_scenario
 from derg_ros.teleop import WAND_RATE
 
@@ -40,6 +46,8 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument('--step', type=float, default=0.1, help='keyboard step [m]')
     parser.add_argument('--duration', type=float, default=None, help='stop after [s]')
     args = parser.parse_args(remove_ros_args(argv)[1:])
+    stop = StopRequest()      # a Ctrl-C while the scenario loads is a clean stop too
+    stop.install()
     wand = None
     if args.scenario:
         try:
@@ -53,7 +61,9 @@ def main(argv: list[str] | None = None) -> int:
     elif not sys.stdin.isatty():
         print('wand_teleop: --keyboard needs a terminal', file=sys.stderr)
         return 2
-    stop = init_ros(argv)     # Ctrl-C / SIGTERM end the loop between two publishes
+    if stop.signum is not None:
+        return 0
+    init_ros(argv, stop)      # Ctrl-C / SIGTERM end the loop between two publishes
     node = rclpy.create_node('wand_teleop')
     pub = node.create_publisher(PoseStamped, WAND_TOPIC, WAND_QOS)
     position = np.array(args.start, dtype=float)
