@@ -14,6 +14,8 @@ from __future__ import annotations
 import json
 import os
 from collections.abc import Iterator
+from concurrent.futures import ProcessPoolExecutor
+from multiprocessing import get_context
 
 import numpy as np
 import pytest
@@ -79,8 +81,13 @@ def test_campaign_verdicts_agree_with_the_numpy_reference():
     for run in runs:
         groups.setdefault((run['setting'], tuple(run['cell'])), []).append(run)
     differ = []
-    for (setting, cell), want in groups.items():
-        got = run_chunk(setting, cell, [r['seed'] for r in want], CampaignParams())
+    jobs = [(setting, cell, [r['seed'] for r in want], CampaignParams())
+            for (setting, cell), want in groups.items()]
+    # two fresh interpreters (spawn: the suite's process may hold DDS threads); the suite
+    # runs one test at a time, so the second core is free
+    with ProcessPoolExecutor(max_workers=2, mp_context=get_context('spawn')) as pool:
+        results = list(pool.map(run_chunk, *zip(*jobs)))
+    for ((setting, cell), want), got in zip(groups.items(), results):
         for w, g in zip(want, got):
             if setting.startswith('2'):
                 assert not g['C'] and not g['I'], (setting, cell, g)

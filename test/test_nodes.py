@@ -376,3 +376,43 @@ def test_derg_goal_stops_cleanly_on_ctrl_c():
     finally:
         if proc.poll() is None:
             proc.kill()
+
+
+HUNG_TEARDOWN = """
+import time
+from rclpy.node import Node
+from derg_ros.nodes.common import run_node
+
+class Hung(Node):
+    def __init__(self):
+        super().__init__('hung_teardown')
+
+    def destroy_node(self):
+        time.sleep(60.0)                     # a teardown that never ends
+
+raise SystemExit(run_node(Hung))
+"""
+
+
+@pytest.mark.ros
+def test_a_hung_teardown_ends_the_process_with_a_warning():
+    """A node whose rclpy teardown hangs after a Ctrl-C still ends, within the teardown
+    limit, with exit code 0 and a line saying so (sim_world hung once until SIGKILL)."""
+    import signal
+    env = dict(os.environ, ROS_AUTOMATIC_DISCOVERY_RANGE='LOCALHOST', ROS_DOMAIN_ID='87')
+    proc = subprocess.Popen([sys.executable, '-c', HUNG_TEARDOWN], cwd=ROOT, env=env,
+                            stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    deadline = time.monotonic() + 60.0
+    lines = []
+    while time.monotonic() < deadline:
+        line = proc.stdout.readline()
+        lines.append(line)
+        if 'ready: spinning' in line:
+            break
+    stopped = time.monotonic()
+    proc.send_signal(signal.SIGINT)
+    out, _ = proc.communicate(timeout=30)
+    took = time.monotonic() - stopped
+    assert proc.returncode == 0, ''.join(lines) + out
+    assert 'teardown still running after 5 s' in out, out
+    assert took < 15.0, took

@@ -7,6 +7,7 @@ import json
 import os
 import signal
 import sys
+import threading
 import time
 from collections.abc import Callable
 from dataclasses import asdict
@@ -232,10 +233,34 @@ def run_node(make: Callable[[], Node], argv: list[str] | None = None) -> int:
             signal.signal(sig, signal.SIG_IGN)
         # the order rclpy's own handler had: the context first (no more deliveries to the
         # executor's listeners), then the nodes (the recorder's final drain still reads)
+        limit = getattr(node, 'teardown_limit', TEARDOWN_LIMIT)    # the recorder: None
+        watchdog = None
+        if limit is not None:
+            watchdog = threading.Timer(limit, _teardown_hung, args=(limit,))
+            watchdog.daemon = True
+            watchdog.start()
         rclpy.try_shutdown()
         if node is not None:
             node.destroy_node()
+        if watchdog is not None:
+            watchdog.cancel()
     return 0
+
+
+TEARDOWN_LIMIT = 5.0
+"""Seconds the rclpy / Fast DDS teardown may take after a node has written everything
+(its tick statistics) before the process ends without it; less than derg_run's 8 s grace,
+after which it would be killed. A node whose teardown writes (the recorder's final drain)
+sets ``teardown_limit = None``."""
+
+
+def _teardown_hung(limit: float) -> None:
+    """The teardown of :func:`run_node` did not end in :data:`TEARDOWN_LIMIT` seconds (seen
+    once in a full suite run: sim_world, after its tick statistics, until SIGKILL): say so
+    and end the process, whose outputs are all written."""
+    print(f'[WARN] rclpy / Fast DDS teardown still running after {limit:g} s; '
+          'exiting without it', file=sys.stderr, flush=True)
+    os._exit(0)
 
 
 class CauseLog:

@@ -50,6 +50,10 @@ def recorded_topics(ids: list[int]) -> list[tuple[str, type, bool]]:
 class Recorder(Node):
     """Drains the swarm's topics into an MCAP log."""
 
+    teardown_limit = None
+    """No bound on the teardown: its final drain and the MCAP summary must be written
+    (``common.run_node``)."""
+
     def __init__(self) -> None:
         super().__init__('derg_recorder')
         self.declare_parameter('scenario', 'scenarios/fig13.yaml', describe('scenario YAML'))
