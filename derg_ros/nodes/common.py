@@ -164,10 +164,11 @@ class StopRequest:
     def __call__(self, signum: int, _frame: Any) -> None:
         self.signum = signum
 
-    def install(self) -> None:
-        """Take SIGINT and SIGTERM (main thread only)."""
+    def install(self) -> StopRequest:
+        """Take SIGINT and SIGTERM (main thread only); returns itself."""
         for sig in (signal.SIGINT, signal.SIGTERM):
             signal.signal(sig, self)
+        return self
 
 
 def init_ros(argv: list[str] | None, stop: StopRequest | None = None) -> StopRequest:
@@ -178,10 +179,7 @@ def init_ros(argv: list[str] | None, stop: StopRequest | None = None) -> StopReq
     from rclpy.signals import SignalHandlerOptions
     rclpy.init(args=argv if argv is not None else sys.argv,
                signal_handler_options=SignalHandlerOptions.NO)
-    if stop is None:
-        stop = StopRequest()
-        stop.install()
-    return stop
+    return stop if stop is not None else StopRequest().install()
 
 
 def spin(executor: Any, stop: StopRequest | None = None) -> None:

@@ -108,8 +108,7 @@ def main(argv: list[str] | None = None) -> int:
                         help='keep repeating the goals this long after the last [s] '
                              '(--play repeats them until stopped)')
     args = parser.parse_args(remove_ros_args(argv)[1:])
-    stop = StopRequest()      # a Ctrl-C while the scenario loads is a clean stop too
-    stop.install()
+    stop = StopRequest().install()   # a Ctrl-C while the scenario loads is a clean stop too
     try:
         if args.id is not None:
             if args.position is None:

@@ -46,8 +46,7 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument('--step', type=float, default=0.1, help='keyboard step [m]')
     parser.add_argument('--duration', type=float, default=None, help='stop after [s]')
     args = parser.parse_args(remove_ros_args(argv)[1:])
-    stop = StopRequest()      # a Ctrl-C while the scenario loads is a clean stop too
-    stop.install()
+    stop = StopRequest().install()   # a Ctrl-C while the scenario loads is a clean stop too
     wand = None
     if args.scenario:
         try:
