@@ -40,12 +40,14 @@ from derg_ros.world import (
 
 HOLD_NONE, HOLD_ODOMETRY, HOLD_NEIGHBOURS, HOLD_STATE = 0, 1, 2, 3
 HOLD_ODOMETRY_REFUSED, HOLD_NEIGHBOURS_REFUSED, HOLD_NEIGHBOUR_WITHIN_S_A = 4, 5, 6
+HOLD_RADIO_QUIET = 7
 HOLD_REASONS = {HOLD_NONE: 'none', HOLD_ODOMETRY: 'stale or missing odometry',
                 HOLD_NEIGHBOURS: 'stale neighbour data', HOLD_STATE: 'non-finite state',
                 HOLD_ODOMETRY_REFUSED: 'odometry refused (implausible)',
                 HOLD_NEIGHBOURS_REFUSED: 'neighbour data refused (implausible)',
                 HOLD_NEIGHBOUR_WITHIN_S_A: "a neighbour's position within S_a of p^v "
-                                           '(decentralized worst case)'}
+                                           '(decentralized worst case)',
+                HOLD_RADIO_QUIET: 'radio quiet (no neighbour message within the timeout)'}
 """Why an agent holds v (Delta = 0): the ``hold`` code of the diagnostics."""
 
 
@@ -238,8 +240,8 @@ so that their ids are not reused) and the versions they were built from: packets
 
 
 def _padded_tables(tables: Sequence[NeighbourTable]) -> tuple[np.ndarray, ...]:
-    """(stamp, points, heard, last distance) of the tables padded to one (N, K) array;
-    rebuilt only when a table received a packet since the last call."""
+    """(stamp, points, heard, last distance, delivered) of the tables padded to one (N, K)
+    array; rebuilt only when a table received a packet since the last call."""
     key = tuple(id(t) for t in tables)
     versions = tuple(t.version for t in tables)
     cached = _PADDED.get(key)
@@ -250,6 +252,7 @@ def _padded_tables(tables: Sequence[NeighbourTable]) -> tuple[np.ndarray, ...]:
     stamp = np.zeros((n, k))
     points = np.zeros((n, k, 3))
     last = np.full((n, k), np.inf)
+    delivered = np.full((n, k), -np.inf)
     heard = np.zeros((n, k), dtype=bool)
     for i, t in enumerate(tables):
         m = len(t.stamp)
@@ -257,10 +260,11 @@ def _padded_tables(tables: Sequence[NeighbourTable]) -> tuple[np.ndarray, ...]:
             ok = np.isfinite(t.stamp)
             stamp[i, :m] = np.where(ok, t.stamp, 0.0)
             points[i, :m], last[i, :m], heard[i, :m] = t.points, t.last_distance, ok
+            delivered[i, :m] = t.delivered
     if len(_PADDED) > 8:
         _PADDED.clear()
-    _PADDED[key] = tuple(tables), versions, (stamp, points, heard, last)
-    return stamp, points, heard, last
+    _PADDED[key] = tuple(tables), versions, (stamp, points, heard, last, delivered)
+    return stamp, points, heard, last, delivered
 
 
 def _neighbour_views(active: Sequence[AgentRuntime], now: float, *,
@@ -269,13 +273,15 @@ def _neighbour_views(active: Sequence[AgentRuntime], now: float, *,
     :func:`~derg_ros.radio.neighbour_view` call. Returns (NeighbourSet, hold (N,)), and
     with ``with_reason`` the decentralized too-close mask (N,) too."""
     tables = [a.neighbours for a in active]
-    stamp, points, heard, last = _padded_tables(tables)
+    stamp, points, heard, last, delivered = _padded_tables(tables)
     erg = active[0].governor.erg
     first = tables[0]
     p_v = np.array([a.v[:3] for a in active])   # np.array: a third of np.stack's cost
+    radio_age = now - np.array([t.radio_at for t in tables])
     return neighbour_view(now, stamp, points, heard, last, p_v, first.radius,
                           first.params.timeout, first.params.policy, erg.s_a,
                           erg.reference_speed_max, cylinder=first.cylinder,
+                          delivered_age=now - delivered, radio_age=radio_age,
                           with_reason=with_reason)
 
 
@@ -299,9 +305,10 @@ def step_agents(runtimes: Sequence[AgentRuntime], now: float,
     reasons = np.zeros(len(active), dtype=int)
     neighbours = None
     if gov.agent_constraints:
-        neighbours, held, too_close = _neighbour_views(active, now, with_reason=True)
+        neighbours, held, too_close, quiet = _neighbour_views(active, now, with_reason=True)
         hold |= held
         reasons[held] = HOLD_NEIGHBOURS
+        reasons[quiet] = HOLD_RADIO_QUIET
         reasons[too_close] = HOLD_NEIGHBOUR_WITHIN_S_A
     slots = 0 if neighbours is None else neighbours.points.shape[-2]
     kernel = active[0].kernel_for(len(active), slots)

@@ -112,6 +112,8 @@ class RadioState:
         self.history = np.repeat(shared0[None], self.delay_steps + 1, axis=0)
         self.received = np.repeat(shared0[:, None, :, :], n, axis=1)  # (M, N_rx, N_tx, 3)
         self.stamp = np.zeros((m, n, n))
+        self.delivered = np.zeros((m, n, n))
+        """Time [s] of each slot's last delivery (the radio tick it arrived at)."""
         self.heard = ~np.eye(n, dtype=bool)[None].repeat(m, axis=0)
         self.spread = 0.0
         self.last_distance = agent_distance(shared0[:, None, :, :] - shared0[:, :, None, :],
@@ -123,6 +125,7 @@ class RadioState:
         """Drop the worlds not in the (M,) mask ``keep`` (the simulator retires them)."""
         self.history = self.history[:, keep]
         self.received, self.stamp = self.received[keep], self.stamp[keep]
+        self.delivered = self.delivered[keep]
         self.heard, self.last_distance = self.heard[keep], self.last_distance[keep]
 
     def update(self, t: float, shared: np.ndarray, positions: np.ndarray,
@@ -148,6 +151,7 @@ class RadioState:
             delivered &= self.rng.random(delivered.shape) >= self.params.loss
         self.received = np.where(delivered[..., None], sent[:, None, :, :], self.received)
         self.stamp = np.where(delivered, t - min(self.delay_steps, k) * self.dt, self.stamp)
+        self.delivered = np.where(delivered, t, self.delivered)
         bound = agent_distance(sent[:, None, :, :] - positions[:, :, None, :],
                                cylinder=self.cylinder) + spread
         self.last_distance = np.where(delivered, bound, self.last_distance)
@@ -166,20 +170,28 @@ class RadioState:
           (distance bound at delivery + 2 v_max timeout >= radius) is taken to have left:
           were it in range its packets would arrive every tick;
         - a sender silent for longer than ``timeout`` that was too deep inside the range to
-          have left it: the link has failed, and the receiver holds v until it hears again.
+          have left it: the link has failed, and the receiver holds v until it hears again;
+        - a sender whose packets still arrive but carry a point older than ``timeout`` (a
+          delay longer than the timeout here; in the graph, a p^v stream that stalls on its
+          way to the radio) is in range with data too old to use: the receiver holds v.
+
+        The offline radio ticks for every receiver, so it is never quiet
+        (:func:`neighbour_view`'s ``radio_age``).
 
         ``p_v`` (M, N, 3) are the receivers' references. Returns the NeighbourSet
         (M, N, N) (self masked out) and the (M, N) hold mask.
         """
         return neighbour_view(t, self.stamp, self.received, self.heard, self.last_distance,
                               p_v, self.radius, self.params.timeout, self.params.policy, s_a,
-                              speed_bound, cylinder=self.cylinder)
+                              speed_bound, cylinder=self.cylinder,
+                              delivered_age=t - self.delivered)
 
 
 def neighbour_view(t: float, stamp: np.ndarray, received: np.ndarray, heard: np.ndarray,
                    last_distance: np.ndarray, p_v: np.ndarray, radius: float, timeout: float,
                    policy: str, s_a: float, speed_bound: float, *, cylinder: bool = False,
-                   with_reason: bool = False):
+                   delivered_age: np.ndarray | None = None,
+                   radio_age: np.ndarray | None = None, with_reason: bool = False):
     """The receiver's rules of :meth:`RadioState.neighbours`, on arrays (..., K).
 
     ``stamp`` send times [s], ``received`` last shared points (..., K, 3), ``heard`` slots that
@@ -190,8 +202,20 @@ def neighbour_view(t: float, stamp: np.ndarray, received: np.ndarray, heard: np.
     Decentralized: a fresh neighbour whose position is within S_a of p^v_i also holds v
     (:func:`worst_case_reference`).
 
+    ``delivered_age`` (..., K) [s]: time since each slot last arrived (None: never more than
+    its age). A slot that arrived within ``timeout`` is in range, so when its point is older
+    than ``timeout`` the receiver holds, however near the edge it was.
+
+    ``radio_age`` (...,) [s]: time since the receiver last heard the radio at all (an empty
+    packet included: radio_bridge sends one to every agent each tick; None or NaN: never
+    heard yet, no rule). Older than ``timeout``, the radio is quiet: the silence of a sender
+    near the edge no longer says that it left the range, so the receiver holds
+    (``quiet``). Without this, a graph whose neighbour stream stalls (an overloaded
+    process, a stopped radio_bridge) dropped the senders near the edge of the range and
+    flew on towards them.
+
     Returns (NeighbourSet, hold (...)); with ``with_reason``, (NeighbourSet, hold,
-    too_close (...)), ``too_close`` marking the holds of the decentralized rule.
+    too_close (...), quiet (...)), ``too_close`` marking the holds of the decentralized rule.
     """
     age = np.maximum(t - stamp, 0.0)
     points = received
@@ -204,9 +228,13 @@ def neighbour_view(t: float, stamp: np.ndarray, received: np.ndarray, heard: np.
     dist = agent_distance(points - p_v[..., None, :], cylinder=cylinder)
     used = heard & fresh & (dist <= radius + speed_bound * age)
     inside = last_distance + 2.0 * speed_bound * timeout < radius
-    hold = (heard & ~fresh & inside).any(axis=-1) | too_close
+    if delivered_age is not None:
+        inside = inside | (delivered_age <= timeout)     # still arriving: in range
+    quiet = (np.zeros(p_v.shape[:-1], dtype=bool) if radio_age is None
+             else np.asarray(radio_age) > timeout)        # NaN (never heard) is not quiet
+    hold = (heard & ~fresh & inside).any(axis=-1) | too_close | quiet
     view = NeighbourSet(points, used, speed_bound * age)
-    return (view, hold, too_close) if with_reason else (view, hold)
+    return (view, hold, too_close, quiet) if with_reason else (view, hold)
 
 
 def in_range_only(neighbours: NeighbourSet) -> NeighbourSet:
@@ -247,6 +275,10 @@ class NeighbourTable:
     ``speed_bound`` allows since its last fresh packet. A refused row is never stored, so
     a stamp can never lock the slot against later packets. An older packet than the stored
     one (reordered by jitter) is dropped without a refusal.
+
+    It also keeps when each slot last arrived (:attr:`delivered`) and when the radio was
+    last heard at all (:attr:`radio_at`), for the in-range and quiet-radio rules of
+    :func:`neighbour_view`.
     """
 
     def __init__(self, own_id: int, params: RadioParams, radius: float, spread: float, *,
@@ -269,6 +301,11 @@ class NeighbourTable:
         self.stamp = np.zeros(0)
         self.points = np.zeros((0, 3))
         self.last_distance = np.zeros(0)
+        self.delivered = np.zeros(0)
+        """Receive time [s] of each slot's last row (a repeated or reordered one included)."""
+        self.radio_at = np.nan
+        """Receive time [s] of the last message within the row bound, empty ones included
+        (radio_bridge's heartbeat); NaN until the first."""
         self.version = 0
         """Counts the calls to :meth:`receive` that stored something (for caches)."""
         self.refusals: dict[str, int] = {}
@@ -299,6 +336,7 @@ class NeighbourTable:
                          f'most {self.max_rows} for {len(self.ids)} agents)', now, problems,
                          len(ids))
             return problems
+        self.radio_at = now
         finite = np.isfinite(points).all(axis=-1) & np.isfinite(stamps)
         distance = agent_distance(points - position, cylinder=self.cylinder) + self.spread
         future = stamp_in_future(stamps, now, self.clock_tolerance)
@@ -325,7 +363,9 @@ class NeighbourTable:
             j = self.slots.get(k)
             if j is not None:
                 if stamp < self.stamp[j]:
-                    continue                    # reordered: the newer packet is kept
+                    self.delivered[j] = now     # reordered: the newer packet is kept, but
+                    stored = True               # the sender is in range
+                    continue
                 fresh = now - self.stamp[j] <= self.params.timeout
                 if fresh and not motion_is_plausible(self.points[j], self.stamp[j], point,
                                                      stamp, self.speed_bound):
@@ -340,9 +380,11 @@ class NeighbourTable:
                 self.stamp = np.append(self.stamp, -np.inf)
                 self.points = np.vstack([self.points, point])
                 self.last_distance = np.append(self.last_distance, np.inf)
+                self.delivered = np.append(self.delivered, -np.inf)
             self.stamp[j] = stamp
             self.points[j] = point
             self.last_distance[j] = dist
+            self.delivered[j] = now
             stored = True
         if stored:
             self.version += 1

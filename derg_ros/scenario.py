@@ -154,10 +154,15 @@ def parse_radio(data: Any, path: str = 'radio', *, policy: str | None = None) ->
         raise ConfigError(f'{path}.timeout: must be > one packet period 1/rate = '
                           f'{1.0 / rate:g} s (else every agent holds between packets), '
                           f'got {timeout}')
+    delay = read_float(data, 'delay', path, ge=0.0, le=10.0, default=base.delay)
+    if delay + 1.0 / rate > timeout:
+        raise ConfigError(f'{path}.delay: delay + 1/rate = {delay + 1.0 / rate:g} s must be '
+                          f'<= timeout = {timeout:g} s (else every packet is stale when it '
+                          f'arrives and the agents hold), got {delay}')
     return RadioParams(
         policy=policy,
         rate=rate,
-        delay=read_float(data, 'delay', path, ge=0.0, le=10.0, default=base.delay),
+        delay=delay,
         loss=read_float(data, 'loss', path, ge=0.0, lt=1.0, default=base.loss),
         radius=None if radius is None else read_float(data, 'radius', path, gt=0.0),
         timeout=timeout,

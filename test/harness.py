@@ -106,14 +106,18 @@ def apply(node, now: float) -> None:
 
 class SwarmLoop:
     """Agents flown by the core's PSC and RK4 at 500 Hz on a fake clock, with a 100 Hz
-    radio that hands each agent the other agents' newest p^v (no range limit, no loss),
-    and the scenario's goals played at their times.
+    radio that hands each agent the other agents' newest p^v (no loss), and the scenario's
+    goals played at their times.
 
-    ``attack(loop)`` runs every tick before the agents; it may call :meth:`send`.
+    ``radius`` [m] limits the radio as radio_bridge does (true positions, agents' metric;
+    None: no limit). ``attack(loop)`` runs every tick before the agents; it may call
+    :meth:`send`, set :attr:`radio_on` False (an outage: no message at all) or set
+    :attr:`frozen` to (stamps (N,), points (N, 3)), which the radio then forwards instead of
+    the newest p^v (the senders' p^v streams stalled on their way to the radio).
     """
 
     def __init__(self, scenario_path: Path, *, clock: FakeClock | None = None,
-                 **params) -> None:
+                 radius: float | None = None, **params) -> None:
         from derg_ros.control import Controller
         from derg_ros.model import hover_state
         from derg_ros.pacing import FixedRateClock
@@ -135,6 +139,9 @@ class SwarmLoop:
                                for k, a in enumerate(self.scenario.agents) for g in a.goals),
                               key=lambda e: e[0])
         self.record: dict[str, list] = {'t': [], 'x': [], 'v': [], 'hold': []}
+        self.radius = radius
+        self.radio_on = True
+        self.frozen: tuple[np.ndarray, np.ndarray] | None = None
 
     def send(self, node_index: int, ids, stamps, points) -> None:
         """Deliver neighbour rows to one agent, as radio_bridge would."""
@@ -160,11 +167,14 @@ class SwarmLoop:
             values = odometry_values(self.x)
             for k, node in enumerate(self.nodes):
                 node.odom.put(node.odom_codec.encode(values[k], t))
-            if self.ticks % 5 == 0 and len(self.nodes) > 1:       # the 100 Hz radio
+            if self.ticks % 5 == 0 and len(self.nodes) > 1 and self.radio_on:  # 100 Hz
+                stamps, points = ((np.full(len(self.nodes), t), self.v[:, :3])
+                                  if self.frozen is None else self.frozen)
                 for k in range(len(self.nodes)):
-                    others = [j for j in range(len(self.nodes)) if j != k]
-                    self.send(k, [self.ids[j] for j in others], np.full(len(others), t),
-                              self.v[others, :3])
+                    others = [j for j in range(len(self.nodes)) if j != k and (
+                        self.radius is None or self.distance(k, j) <= self.radius)]
+                    self.send(k, [self.ids[j] for j in others], stamps[others],
+                              points[others])
             while self.pending and self.pending[0][0] <= t - self.start:
                 _, k, r = self.pending.pop(0)            # the scenario's goals, as played
                 self.goal(k, r)
@@ -182,6 +192,11 @@ class SwarmLoop:
             self.record['v'].append(self.v.copy())
             self.record['hold'].append([n.runtime.hold_reason for n in self.nodes])
             self.ticks += 1
+
+    def distance(self, k: int, j: int) -> float:
+        """Distance of agents k and j now, in the agents' metric [m]."""
+        gap = self.x[k, :3] - self.x[j, :3]
+        return float(np.linalg.norm(gap[:2] if self.scenario.agents_are_cylinders else gap))
 
     def pair_distance(self, what: str = 'x') -> np.ndarray:
         """Distance of agents 0 and 1 in the agents' metric at every tick, (T,)."""

@@ -4,7 +4,13 @@ import numpy as np
 import pytest
 from conftest import SCENARIOS
 
-from derg_ros.agent import HOLD_NEIGHBOURS, AgentRuntime, AgentSettings, step_agents
+from derg_ros.agent import (
+    HOLD_NEIGHBOURS,
+    HOLD_RADIO_QUIET,
+    AgentRuntime,
+    AgentSettings,
+    step_agents,
+)
 from derg_ros.governor import Governor
 from derg_ros.model import hover_state
 from derg_ros.scenario import load_scenario
@@ -51,7 +57,10 @@ def test_agents_without_odometry_are_skipped_and_silent_neighbours_hold():
     out = step_agents([a, b], 1.002)
     assert out[1] is None and out[0] is not None
     a.on_odometry(hover_state(np.array([0.0, 0.0, 1.0])), 1.3, 1.3)
-    step_agents([a, b], 1.3)                 # neighbour 2 silent for 0.3 s, 1 m away
+    step_agents([a, b], 1.3)                 # the whole radio silent for 0.3 s
+    assert a.hold_reason == HOLD_RADIO_QUIET
+    a.on_neighbours(np.array([], dtype=int), np.zeros(0), np.zeros((0, 3)), 1.29)
+    step_agents([a, b], 1.3)                 # radio heard, neighbour 2 silent, 1 m away
     assert a.hold_reason == HOLD_NEIGHBOURS
 
 

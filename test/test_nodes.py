@@ -134,6 +134,7 @@ def test_agent_holds_when_a_near_neighbour_falls_silent(ros):
         step_agents([node.runtime], 5.05)
         assert node.runtime.hold_reason == HOLD_NONE
         feed_odometry(node, hover_state(start), 5.3)     # fresh odometry, silent neighbour
+        node.on_neighbours(_neighbours([], [], np.zeros((0, 3))))  # the radio's heartbeat
         step_agents([node.runtime], 5.3)
         assert node.runtime.hold_reason == HOLD_NEIGHBOURS
         node.on_neighbours(_neighbours([1], [5.3], [[0.0, 0.0, 1.0]]))  # own id: refused

@@ -18,12 +18,18 @@ from conftest import SCENARIOS
 from harness import Capture, FakeClock, FakeStream, SwarmLoop, make_agent, swap_scenario
 from rclpy.parameter import Parameter
 
-from derg_msgs_py.codecs import neighbours_message, pose_from_reference
+from derg_msgs_py.codecs import (
+    neighbours_from_message,
+    neighbours_message,
+    pose_from_reference,
+)
 from derg_ros.agent import (
+    HOLD_NEIGHBOURS,
     HOLD_NEIGHBOURS_REFUSED,
     HOLD_NONE,
     HOLD_ODOMETRY,
     HOLD_ODOMETRY_REFUSED,
+    HOLD_RADIO_QUIET,
 )
 from derg_ros.config import ConfigError
 from derg_ros.model import hover_state
@@ -202,7 +208,8 @@ def test_cylinder_agents_are_ranged_in_the_plane(ros, tmp_path):
             bridge.shared[:] = bridge.position
             bridge.shared_stamp[:] = bridge.now_s()
             bridge.tick()
-            assert bool(bridge.pubs[0].sent) is heard, shape
+            ids, _, _ = neighbours_from_message(bridge.pubs[0].sent[-1])
+            assert (ids.tolist() == [2]) is heard, shape
             assert bridge.radius < 8.0
         finally:
             bridge.destroy_node()
@@ -305,6 +312,112 @@ def test_radio_bridge_does_not_forward_future_stamps(ros):
         bridge.destroy_node()
 
 
+# --- the radio goes quiet near the edge of the range (the overloaded fig13 graph) ----------
+def _edge_outage(tmp_path, outage):
+    """The swap with the radio's range (3.86 m): starting 4 m apart, the agents first hear
+    each other near the edge; 0.1 s after the first packet, ``outage(loop, start)`` starts
+    for 3 s. Returns the loop and the outage's start [s of the run]."""
+    from derg_ros.radio import default_radius
+    loop = SwarmLoop(swap_scenario(tmp_path), radius=default_radius(1.5, R_A, 0.55))
+    began: list[float] = []
+
+    def attack(loop):
+        t = loop.clock.t - loop.start
+        if loop.nodes[0].runtime.neighbours.slots and not began:
+            began.append(t + 0.1)
+        if began and began[0] <= t < began[0] + 3.0:
+            outage(loop, began[0])
+        else:
+            loop.radio_on, loop.frozen = True, None
+
+    loop.run(8.0, attack)
+    return loop, began[0]
+
+
+def test_a_quiet_radio_holds_the_agents_near_the_edge_of_the_range(tmp_path, ros):
+    """A neighbour that falls silent near the edge was taken to have left the range even
+    when the whole radio had gone quiet: the agents flew into each other."""
+    def silence(loop, _start):
+        loop.radio_on = False
+
+    loop, start = _edge_outage(tmp_path, silence)
+    try:
+        assert loop.pair_distance().min() > 2 * R_A
+        assert loop.pair_distance('v').min() > 2 * R_A + 2 * 0.55    # (37)'s own margin
+        hold = np.array(loop.record['hold'])
+        t = np.array(loop.record['t']) - loop.start
+        quiet = (t > start + 0.1 + 0.004) & (t < start + 3.0)
+        assert (hold[quiet] == HOLD_RADIO_QUIET).all()
+        assert not hold[t > start + 3.0 + 0.1].any()           # resumed with the radio
+        np.testing.assert_allclose(loop.x[:, 0], [2.0, -2.0], atol=0.1)
+    finally:
+        loop.destroy()
+
+
+def test_rows_that_keep_arriving_with_an_old_point_hold_the_agent(tmp_path, ros):
+    """The radio keeps forwarding each sender's last p^v (its stream stalled on the way to
+    the radio): in range, with data too old to use."""
+    def stall(loop, _start):
+        if loop.frozen is None:
+            loop.frozen = (np.full(2, loop.clock.t), loop.v[:, :3].copy())
+
+    loop, start = _edge_outage(tmp_path, stall)
+    try:
+        assert loop.pair_distance().min() > 2 * R_A
+        assert loop.pair_distance('v').min() > 2 * R_A + 2 * 0.55
+        hold = np.array(loop.record['hold'])
+        t = np.array(loop.record['t']) - loop.start
+        stale = (t > start + 0.1 + 0.004) & (t < start + 3.0)
+        assert (hold[stale] == HOLD_NEIGHBOURS).all()
+        assert not hold[t > start + 3.0 + 0.1].any()
+        np.testing.assert_allclose(loop.x[:, 0], [2.0, -2.0], atol=0.1)
+    finally:
+        loop.destroy()
+
+
+def test_a_sender_that_leaves_the_range_is_dropped_while_the_radio_is_heard():
+    """The other side of the rule: silence from a sender near the edge, with the radio
+    heard, is a sender that left: no hold."""
+    from derg_ros.radio import neighbour_view
+    stamp, heard = np.array([0.0]), np.array([True])
+    points, p_v = np.array([[3.8, 0.0, 1.0]]), np.array([0.0, 0.0, 1.0])
+    args = (1.0, stamp, points, heard, np.array([4.3]), p_v, 3.86, 0.1, 'distributed',
+            0.55, 1.0)
+    _, hold = neighbour_view(*args, delivered_age=np.array([1.0]), radio_age=np.array(0.01))
+    assert not hold
+    _, hold = neighbour_view(*args, delivered_age=np.array([0.01]), radio_age=np.array(0.01))
+    assert hold                                   # still arriving, 1 s old: in range
+    _, hold = neighbour_view(*args, delivered_age=np.array([1.0]), radio_age=np.array(0.5))
+    assert hold                                   # radio quiet
+    _, hold = neighbour_view(*args, delivered_age=np.array([1.0]), radio_age=np.array(np.nan))
+    assert not hold                               # never heard the radio: no quiet rule
+
+
+def test_radio_bridge_sends_every_agent_a_message_every_tick(ros):
+    """An agent with nothing in range gets an empty message: the radio's heartbeat."""
+    from derg_msgs_py.codecs import odometry_values
+    from derg_ros.nodes.radio_bridge import RadioBridge
+    bridge = RadioBridge([Parameter('scenario', value=str(SCENARIOS / 'fig12.yaml'))])
+    try:
+        clock = FakeClock(bridge.pv_guard.stamp[0] + 1.0)
+        bridge.now_s = clock
+        bridge.odom_in = [FakeStream() for _ in bridge.ids]
+        bridge.pv_in = [FakeStream() for _ in bridge.ids]
+        bridge.pubs = [Capture() for _ in bridge.ids]
+        far = np.array(bridge.pv_guard.point, dtype=float)
+        far[0] += [50.0, 0.0, 0.0]                   # agent 0 out of everyone's range
+        for k, stream in enumerate(bridge.odom_in):
+            stream.put(bridge.odom_codecs[k].encode(odometry_values(
+                hover_state(far[k])[None])[0], clock.t))
+        bridge.tick()
+        for pub in bridge.pubs:
+            assert len(pub.sent) == 1
+        ids, _, _ = neighbours_from_message(bridge.pubs[0].sent[0])
+        assert ids.size == 0
+    finally:
+        bridge.destroy_node()
+
+
 # --- bad configs ---------------------------------------------------------------------------
 def test_bad_config_files_are_refused_in_one_line(tmp_path):
     from derg_ros.config import MAX_CONFIG_BYTES, load_yaml
@@ -332,6 +445,9 @@ def test_bad_config_files_are_refused_in_one_line(tmp_path):
         scenario_with('\nradio: {rate: 1.0e-12}\n')
     with pytest.raises(ConfigError, match=r'radio.timeout: must be > one packet period'):
         scenario_with('\nradio: {rate: 5.0, timeout: 0.1}\n')
+    with pytest.raises(ConfigError, match=r'radio.delay: delay \+ 1/rate = 0.11 s must be '
+                                          r'<= timeout = 0.1 s'):
+        scenario_with('\nradio: {rate: 100.0, timeout: 0.1, delay: 0.1}\n')
 
 
 def test_a_tiny_erg_dt_is_refused_under_its_own_name():
@@ -345,6 +461,10 @@ def test_radio_bridge_refuses_a_rate_it_cannot_run(ros):
     with pytest.raises(ConfigError, match=r'^rate: must be in \[1, 1000\] Hz'):
         RadioBridge([Parameter('scenario', value=str(SCENARIOS / 'fig12.yaml')),
                      Parameter('rate', value=1e-12)])
+    with pytest.raises(ConfigError, match=r"^delay \+ jitter \+ 1/rate = 0.13 s must be <= "
+                                          r"the scenario's radio.timeout = 0.1 s"):
+        RadioBridge([Parameter('scenario', value=str(SCENARIOS / 'fig12.yaml')),
+                     Parameter('delay', value=0.1), Parameter('jitter', value=0.02)])
 
 
 def test_a_hold_that_flaps_is_logged_at_most_once_a_second_and_ends_told(swap):

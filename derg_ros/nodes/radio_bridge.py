@@ -8,7 +8,9 @@ Each radio tick it takes (polls; no 500 Hz callback) the newest shared point of 
 positions from the odometry. A packet sent at tick t arrives at t + delay + U(0, jitter)
 unless lost (probability ``loss``); at delivery it reaches every agent within ``radius`` of
 the sender (true positions then, in the agents' own metric: xy for cylinders), as rows
-(id, stamp, x, y, z) on ``/cf{i}/neighbours``.
+(id, stamp, x, y, z) on ``/cf{i}/neighbours``. Every agent gets a message every tick, an
+empty one when nothing reaches it: the heartbeat by which an agent tells a sender that left
+its range from a radio that went quiet (:func:`~derg_ros.radio.neighbour_view`).
 
 What it forwards passes :class:`~derg_ros.plausibility.ReferenceGuard` first: a p^v (or a
 position) stamped in the future, not newer than the last, or moved faster than the speed
@@ -84,6 +86,12 @@ class RadioBridge(Node):
                               f"(0: the scenario's), got {self.rate}")
         self.delay = value('delay').value if value('delay').value >= 0 else radio.delay
         self.jitter = value('jitter').value
+        if self.delay + self.jitter + 1.0 / self.rate > radio.timeout:
+            raise ConfigError(f'delay + jitter + 1/rate = '
+                              f'{self.delay + self.jitter + 1.0 / self.rate:g} s must be <= '
+                              f"the scenario's radio.timeout = {radio.timeout:g} s (else "
+                              f'the agents hold on every packet), got delay {self.delay:g}, '
+                              f'jitter {self.jitter:g}')
         self.loss = value('loss').value if value('loss').value >= 0 else radio.loss
         self.radius = value('radius').value or radio.radius or default_radius(
             erg.agents.zeta, scenario.vehicle.radius, erg.s_a)
@@ -153,11 +161,9 @@ class RadioBridge(Node):
         due = []
         while self.in_flight and self.in_flight[0][0] <= now + 1e-9:
             due.append(heapq.heappop(self.in_flight))
-        if not due:
-            return
-        senders = np.array([d[2] for d in due])
-        stamps = np.array([d[3] for d in due])
-        points = np.array([d[4] for d in due])
+        senders = np.array([d[2] for d in due], dtype=int)
+        stamps = np.array([d[3] for d in due], dtype=float)
+        points = np.array([d[4] for d in due], dtype=float).reshape(-1, 3)
         # (receivers, packets): in range now, not the sender itself, and not lost
         gap = agent_distance(self.position[:, None, :] - self.position[senders][None],
                              cylinder=self.cylinder)
@@ -168,9 +174,9 @@ class RadioBridge(Node):
             reach &= ~lost
         self.delivered += int(reach.sum())
         ids = np.asarray(self.ids, dtype=float)[senders]
-        for i in np.nonzero(reach.any(axis=1))[0]:
-            cols = reach[i]
-            self.pubs[i].publish(neighbours_message(ids[cols], stamps[cols], points[cols]))
+        for i, cols in enumerate(reach):     # every agent, every tick: an empty message is
+            self.pubs[i].publish(neighbours_message(ids[cols], stamps[cols],   # the radio's
+                                                    points[cols]))            # heartbeat
 
     def destroy_node(self) -> None:
         """Report the packet counts, then destroy the helper node."""
