@@ -27,7 +27,7 @@ import numpy as np
 from derg_ros.governor import Governor, GovernorKernel, admissible_reference, output_of
 from derg_ros.model import ATT, POS
 from derg_ros.plausibility import CLOCK_TOLERANCE, stamp_in_future
-from derg_ros.radio import NeighbourTable, RadioParams, default_radius, neighbour_view
+from derg_ros.radio import NeighbourTable, RadioParams, default_radius, neighbour_rows
 from derg_ros.simulator import UNSTABLE_SPEED
 from derg_ros.teleop import formation_references
 from derg_ros.world import (
@@ -263,26 +263,26 @@ def _padded_tables(tables: Sequence[NeighbourTable]) -> tuple[np.ndarray, ...]:
             delivered[i, :m] = t.delivered
     if len(_PADDED) > 8:
         _PADDED.clear()
-    _PADDED[key] = tuple(tables), versions, (stamp, points, heard, last, delivered)
-    return stamp, points, heard, last, delivered
+    arrays = stamp, points, heard, last, delivered
+    _PADDED[key] = tuple(tables), versions, arrays
+    return arrays
 
 
-def _neighbour_views(active: Sequence[AgentRuntime], now: float, *,
-                     with_reason: bool = False):
+def _neighbour_rows(active: Sequence[AgentRuntime], now: float
+                    ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """Every runtime's neighbour table, padded to one (N, K) array, through one
-    :func:`~derg_ros.radio.neighbour_view` call. Returns (NeighbourSet, hold (N,)), and
-    with ``with_reason`` the decentralized too-close mask (N,) too."""
+    :func:`~derg_ros.radio.neighbour_rows` call: (packed rows (N, K', 5), hold,
+    too_close, quiet (N,))."""
     tables = [a.neighbours for a in active]
     stamp, points, heard, last, delivered = _padded_tables(tables)
     erg = active[0].governor.erg
     first = tables[0]
     p_v = np.array([a.v[:3] for a in active])   # np.array: a third of np.stack's cost
     radio_age = now - np.array([t.radio_at for t in tables])
-    return neighbour_view(now, stamp, points, heard, last, p_v, first.radius,
+    return neighbour_rows(now, stamp, points, heard, last, p_v, first.radius,
                           first.params.timeout, first.params.policy, erg.s_a,
                           erg.reference_speed_max, cylinder=first.cylinder,
-                          delivered_age=now - delivered, radio_age=radio_age,
-                          with_reason=with_reason)
+                          delivered_age=now - delivered, radio_age=radio_age)
 
 
 def step_agents(runtimes: Sequence[AgentRuntime], now: float,
@@ -305,12 +305,12 @@ def step_agents(runtimes: Sequence[AgentRuntime], now: float,
     reasons = np.zeros(len(active), dtype=int)
     neighbours = None
     if gov.agent_constraints:
-        neighbours, held, too_close, quiet = _neighbour_views(active, now, with_reason=True)
+        neighbours, held, too_close, quiet = _neighbour_rows(active, now)
         hold |= held
         reasons[held] = HOLD_NEIGHBOURS
         reasons[quiet] = HOLD_RADIO_QUIET
         reasons[too_close] = HOLD_NEIGHBOUR_WITHIN_S_A
-    slots = 0 if neighbours is None else neighbours.points.shape[-2]
+    slots = 0 if neighbours is None else neighbours.shape[-2]
     kernel = active[0].kernel_for(len(active), slots)
     for i, a in enumerate(active):
         own = a.hold_reason_at(now)
@@ -319,10 +319,7 @@ def step_agents(runtimes: Sequence[AgentRuntime], now: float,
         kernel.x[i], kernel.v[i], kernel.r[i] = a.x, a.v, a.goal
     kernel.hold[:] = hold
     if neighbours is not None:
-        packed = kernel.neighbours
-        packed[..., :3] = neighbours.points
-        packed[..., 3] = neighbours.valid
-        packed[..., 4] = neighbours.margin
+        kernel.neighbours[:] = neighbours
     out = output_of(kernel.step(steps).copy())      # the kernel's rows are reused next tick
     results: list[np.ndarray | None] = []
     j = 0

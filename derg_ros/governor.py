@@ -325,7 +325,7 @@ def output_of(out: np.ndarray) -> GovernorOutput:
 
 def governor_step(x: np.ndarray, v: np.ndarray, r: np.ndarray,
                   world: World | PackedWorld, gov: Governor,
-                  neighbours: NeighbourSet | None = None,
+                  neighbours: NeighbourSet | np.ndarray | None = None,
                   hold: np.ndarray | None = None, steps: int = 1,
                   goal_admissible: bool = False) -> GovernorOutput:
     """One D-ERG step, Algorithm 1, for every agent (compiled: :func:`governor_step_into`).
@@ -338,7 +338,8 @@ def governor_step(x: np.ndarray, v: np.ndarray, r: np.ndarray,
     world : walls and obstacles, or the same packed once by :func:`pack_world`
         (``goal_admissible`` must then be True).
     gov : governor constants.
-    neighbours : shared points of agents in range (needed when ``gov.agent_constraints``).
+    neighbours : shared points of agents in range (needed when ``gov.agent_constraints``):
+        a NeighbourSet, or its packed rows (..., K, 5) (:func:`~derg_ros.radio.neighbour_rows`).
     hold : (...) True where v must be held (stale neighbour data, stale odometry).
     steps : the Euler step is ``steps`` x dt. The nodes pass 2 when their timer came one
         tick late (:mod:`derg_ros.pacing`), so v advances with the wall clock. The speed

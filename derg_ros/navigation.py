@@ -18,7 +18,7 @@ from typing import NamedTuple
 
 import numpy as np
 
-from derg_ros.compiled import kernel
+from derg_ros.compiled import kernel, rows
 from derg_ros.config import ConstraintTuning
 from derg_ros.world import (
     World,
@@ -282,11 +282,16 @@ def navigation_field_into(p_v: np.ndarray, goal: np.ndarray, walls: np.ndarray,
                                   parts[NAV_AGENTS], cons_h, cons_n, cons_m, cons_s, j)
 
 
-def pack_neighbours(neighbours: NeighbourSet | None, lead: tuple[int, ...]) -> np.ndarray:
+def pack_neighbours(neighbours: NeighbourSet | np.ndarray | None, lead: tuple[int, ...]
+                    ) -> np.ndarray:
     """``neighbours`` as (rows, K, 5) :data:`NEIGHBOUR_COLUMNS` rows for agents of leading
-    shape ``lead`` (K = 0 without neighbours)."""
+    shape ``lead`` (K = 0 without neighbours); rows already packed (..., K, 5), as
+    :func:`derg_ros.radio.neighbour_rows` gives them, are only reshaped."""
     if neighbours is None:
         return np.zeros((int(np.prod(lead, dtype=np.int64)), 0, NEIGHBOUR_COLUMNS))
+    if isinstance(neighbours, np.ndarray):
+        k = neighbours.shape[-2]
+        return rows(neighbours, lead, (k, NEIGHBOUR_COLUMNS))
     k = neighbours.points.shape[-2]
     packed = np.empty(lead + (k, NEIGHBOUR_COLUMNS))
     packed[..., :3] = neighbours.points
@@ -356,19 +361,6 @@ def agent_distance(gap: np.ndarray, *, cylinder: bool) -> np.ndarray:
 def _unit(x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     length = norm(x)
     return x / np.maximum(length, 1e-12)[..., None], length
-
-
-def take_slots(a: np.ndarray, order: np.ndarray) -> np.ndarray:
-    """``a`` (..., K, *tail) at the slots ``order`` (..., K') of each row: (..., K', *tail).
-
-    ``np.take_along_axis`` along the slot axis, as one flat gather (several times faster
-    for the small rows of a swarm)."""
-    lead = order.shape[:-1]
-    k = a.shape[len(lead)]
-    tail = a.shape[len(lead) + 1:]
-    rows = int(np.prod(lead, dtype=np.int64))
-    flat = (order.reshape(rows, -1) + (np.arange(rows) * k)[:, None]).ravel()
-    return a.reshape((rows * k,) + tail)[flat].reshape(lead + order.shape[-1:] + tail)
 
 
 def project_into_walls(goal: np.ndarray, world: World, radius: float, margin: float,

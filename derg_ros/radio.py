@@ -13,12 +13,14 @@ Shared point: p^v_k in the distributed policy, p_k in the decentralized one (Rem
 
 from __future__ import annotations
 
+import math
 from collections.abc import Sequence
 from dataclasses import dataclass
 
 import numpy as np
 
-from derg_ros.navigation import NeighbourSet, agent_distance, norm, take_slots
+from derg_ros.compiled import kernel, lead_of, rows
+from derg_ros.navigation import NEIGHBOUR_COLUMNS, NeighbourSet, agent_distance, norm
 from derg_ros.plausibility import (
     CLOCK_TOLERANCE,
     MAX_ROWS_PER_AGENT,
@@ -59,36 +61,88 @@ the constraint's normal stays defined (pointing away from p_k) and its clearance
 worst one, -2 R_a - 2 S_a."""
 
 
+@kernel
+def _metric_gap_into(a: np.ndarray, b: np.ndarray, cylinder: bool, out: np.ndarray) -> float:
+    """a - b into ``out`` (z zeroed for cylinders); returns its length in the agents'
+    metric (:func:`~derg_ros.navigation.agent_distance`) [m]."""
+    for c in range(3):
+        out[c] = a[c] - b[c]
+    if cylinder:
+        out[2] = 0.0
+    return np.sqrt(out[0] * out[0] + out[1] * out[1] + out[2] * out[2])
+
+
+@kernel
+def worst_case_reference_into(p_k: np.ndarray, p_v_i: np.ndarray, s_a: float,
+                              cylinder: bool, out: np.ndarray) -> float:
+    """The point of the set {p^v_k : ||p_k - p^v_k|| <= S_a} (38) closest to p^v_i into
+    ``out`` (3,): what agent i must assume of neighbour k's reference when it knows only k's
+    position (Remark 1, decentralized). Returns d = ||p_k - p^v_i|| (agents' metric) [m].
+
+    With u = (p_k - p^v_i) / d, it is p_k - min(S_a, d - eps) u. For d > S_a this is
+    Remark 1's p_k - S_a (p_k - p^v_i) / ||p_k - p^v_i||. For d <= S_a, Remark 1's formula
+    would put the point behind p^v_i, at S_a - d on the far side from p_k, so the repulsion
+    (35) and the projection normal would point towards p_k and pull the agents together
+    (two agents hovering 0.25 m apart with S_a = 0.7 collided in 0.35 s). There p^v_i is
+    itself a possible p^v_k: the constraint is violated at its worst, and the point is taken
+    eps from p^v_i on the side of p_k, so the normal points away from p_k
+    (:data:`WORST_CASE_EPSILON`); :func:`neighbour_rows` then holds v. For cylinders the
+    shift is horizontal.
+    """
+    d = _metric_gap_into(p_k, p_v_i, cylinder, out)
+    shift = min(s_a, max(d - WORST_CASE_EPSILON, 0.0)) / max(d, 1e-300)
+    for c in range(3):
+        out[c] = p_k[c] - shift * out[c]
+    return d
+
+
+@kernel
+def _worst_case_rows(p_k: np.ndarray, p_v_i: np.ndarray, s_a: float, cylinder: bool,
+                     out: np.ndarray) -> None:
+    for i in range(p_k.shape[0]):
+        for q in range(p_k.shape[1]):
+            worst_case_reference_into(p_k[i, q], p_v_i[i], s_a, cylinder, out[i, q])
+
+
 def worst_case_reference(p_k: np.ndarray, p_v_i: np.ndarray, s_a: float, *,
                          cylinder: bool = False) -> np.ndarray:
-    """The point of the set {p^v_k : ||p_k - p^v_k|| <= S_a} (38) closest to p^v_i: what
-    agent i must assume of neighbour k's reference when it knows only k's position
-    (Remark 1, decentralized).
-
-    With d = ||p_k - p^v_i|| in the agents' metric and u = (p_k - p^v_i) / d, it is
-    p_k - min(S_a, d - eps) u. For d > S_a this is Remark 1's
-    p_k - S_a (p_k - p^v_i) / ||p_k - p^v_i||. For d <= S_a, Remark 1's formula would put
-    the point behind p^v_i, at S_a - d on the far side from p_k, so the repulsion (35) and
-    the projection normal would point towards p_k and pull the agents together (two agents
-    hovering 0.25 m apart with S_a = 0.7 collided in 0.35 s). There p^v_i is itself a
-    possible p^v_k: the constraint is violated at its worst, and the point is taken eps from
-    p^v_i on the side of p_k, so the normal points away from p_k
-    (:data:`WORST_CASE_EPSILON`); :func:`neighbour_view` then holds v. For cylinders the
-    shift is horizontal. p_k (..., K, 3) positions of neighbours, p_v_i (..., 3).
-    """
-    diff = p_k - p_v_i[..., None, :]
-    if cylinder:
-        diff = diff * np.array([1.0, 1.0, 0.0])
-    d = norm(diff)
-    shift = np.minimum(s_a, np.maximum(d - WORST_CASE_EPSILON, 0.0))
-    return p_k - (shift / np.maximum(d, 1e-300))[..., None] * diff
+    """:func:`worst_case_reference_into` of neighbours' positions p_k (..., K, 3) seen from
+    p_v_i (..., 3): (..., K, 3)."""
+    p_k = np.asarray(p_k, dtype=np.float64)
+    lead = lead_of(p_k[..., 0, :], p_v_i, widths=(3, 3))
+    k = p_k.shape[-2]
+    out = np.empty((int(np.prod(lead, dtype=np.int64)), k, 3))
+    _worst_case_rows(rows(p_k, lead, (k, 3)), rows(p_v_i, lead, 3), float(s_a),
+                     bool(cylinder), out)
+    return out.reshape(lead + (k, 3))
 
 
-def within_spread(p_k: np.ndarray, p_v_i: np.ndarray, s_a: float, *,
-                  cylinder: bool = False) -> np.ndarray:
-    """Where p^v_i lies within S_a of a neighbour's position p_k (agents' metric), (..., K):
-    a possible reference of that neighbour, so (37) cannot be certified."""
-    return agent_distance(p_k - p_v_i[..., None, :], cylinder=cylinder) <= s_a
+@kernel
+def _deliver(t: float, sent_at: float, sent: np.ndarray, positions: np.ndarray,
+             radius: float, cylinder: bool, loss: float, draws: np.ndarray, spread: float,
+             received: np.ndarray, stamp: np.ndarray, delivered: np.ndarray,
+             last_distance: np.ndarray) -> None:
+    """One radio tick of :meth:`RadioState.update`, in place on the receivers' records
+    (M, N_rx, N_tx, ...): every sender's point ``sent`` (M, N, 3), sent at ``sent_at``,
+    reaches every other agent within ``radius`` of it (``positions`` (M, N, 3), agents'
+    metric) unless its draw in ``draws`` (M, N_rx, N_tx; empty without loss) is below
+    ``loss``; the distance bound at delivery is the point's distance from the receiver plus
+    ``spread``."""
+    gap = np.empty(3)
+    for w in range(sent.shape[0]):
+        for i in range(sent.shape[1]):
+            for k in range(sent.shape[1]):
+                if i == k or _metric_gap_into(positions[w, i], positions[w, k], cylinder,
+                                              gap) > radius:
+                    continue
+                if loss > 0.0 and draws[w, i, k] < loss:
+                    continue
+                for c in range(3):
+                    received[w, i, k, c] = sent[w, k, c]
+                stamp[w, i, k] = sent_at
+                delivered[w, i, k] = t
+                last_distance[w, i, k] = _metric_gap_into(sent[w, k], positions[w, i],
+                                                          cylinder, gap) + spread
 
 
 class RadioState:
@@ -143,18 +197,13 @@ class RadioState:
         if k % self.tick_steps:
             return
         sent = self.history[min(self.delay_steps, k)]  # (M, N_tx, 3), sent at t - delay
-        gap = positions[:, :, None, :] - positions[:, None, :, :]
-        in_range = agent_distance(gap, cylinder=self.cylinder) <= self.radius
-        n = shared.shape[1]
-        delivered = in_range & ~np.eye(n, dtype=bool)
-        if self.params.loss > 0.0:
-            delivered &= self.rng.random(delivered.shape) >= self.params.loss
-        self.received = np.where(delivered[..., None], sent[:, None, :, :], self.received)
-        self.stamp = np.where(delivered, t - min(self.delay_steps, k) * self.dt, self.stamp)
-        self.delivered = np.where(delivered, t, self.delivered)
-        bound = agent_distance(sent[:, None, :, :] - positions[:, :, None, :],
-                               cylinder=self.cylinder) + spread
-        self.last_distance = np.where(delivered, bound, self.last_distance)
+        m, n, _ = shared.shape
+        draws = (self.rng.random((m, n, n)) if self.params.loss > 0.0
+                 else np.zeros((0, 0, 0)))
+        _deliver(t, t - min(self.delay_steps, k) * self.dt, np.ascontiguousarray(sent),
+                 np.ascontiguousarray(positions, dtype=np.float64), self.radius,
+                 self.cylinder, self.params.loss, draws, spread, self.received, self.stamp,
+                 self.delivered, self.last_distance)
 
     def neighbours(self, t: float, p_v: np.ndarray, s_a: float,
                    speed_bound: float) -> tuple[NeighbourSet, np.ndarray]:
@@ -179,12 +228,162 @@ class RadioState:
         (:func:`neighbour_view`'s ``radio_age``).
 
         ``p_v`` (M, N, 3) are the receivers' references. Returns the NeighbourSet
-        (M, N, N) (self masked out) and the (M, N) hold mask.
+        (M, N, N) (slot k is sender k's; self masked out) and the (M, N) hold mask.
         """
-        return neighbour_view(t, self.stamp, self.received, self.heard, self.last_distance,
-                              p_v, self.radius, self.params.timeout, self.params.policy, s_a,
-                              speed_bound, cylinder=self.cylinder,
-                              delivered_age=t - self.delivered)
+        packed, hold, _, _ = neighbour_rows(
+            t, self.stamp, self.received, self.heard, self.last_distance, p_v, self.radius,
+            self.params.timeout, self.params.policy, s_a, speed_bound,
+            cylinder=self.cylinder, delivered_age=t - self.delivered, compact=False)
+        return NeighbourSet(packed[..., :3], packed[..., 3] > 0.5, packed[..., 4]), hold
+
+    def neighbour_rows(self, t: float, p_v: np.ndarray, s_a: float,
+                       speed_bound: float) -> tuple[np.ndarray, np.ndarray]:
+        """:meth:`neighbours` as the packed rows (M, N, K', 5) the governor takes
+        (:func:`neighbour_rows`: the used slots first, K' the most any receiver uses), and
+        the (M, N) hold mask."""
+        packed, hold, _, _ = neighbour_rows(
+            t, self.stamp, self.received, self.heard, self.last_distance, p_v, self.radius,
+            self.params.timeout, self.params.policy, s_a, speed_bound,
+            cylinder=self.cylinder, delivered_age=t - self.delivered)
+        return packed, hold
+
+
+HOLD_FLAG, TOO_CLOSE_FLAG, QUIET_FLAG = 0, 1, 2
+"""Columns of the per-receiver flags of :func:`neighbour_rows_into`."""
+
+
+@kernel
+def neighbour_rows_into(t: float, stamp: np.ndarray, received: np.ndarray,
+                        heard: np.ndarray, last_distance: np.ndarray,
+                        delivered_age: np.ndarray, radio_age: float, p_v: np.ndarray,
+                        radius: float, timeout: float, decentralized: bool, s_a: float,
+                        speed_bound: float, cylinder: bool, compact: bool,
+                        out: np.ndarray, flags: np.ndarray) -> int:
+    """The receiver's rules of :meth:`RadioState.neighbours` for one receiver with K slots.
+
+    ``stamp`` (K,) send times [s], ``received`` (K, 3) last shared points [m; world],
+    ``heard`` (K,) slots that ever delivered, ``last_distance`` (K,) the distance bound at
+    the last delivery [m], ``delivered_age`` (K,) time since each slot last arrived [s],
+    ``radio_age`` time since the receiver last heard the radio at all [s] (NaN: never),
+    ``p_v`` (3,) the receiver's reference; distances in the agents' metric.
+
+    Writes packed rows (:data:`~derg_ros.navigation.NEIGHBOUR_COLUMNS`: point, 1.0 where
+    used, stale-data margin v_max age) into ``out``: with ``compact``, the used slots in
+    their order into ``out[:count]`` and the rest unused (valid 0); without, every slot at
+    its own row. Also the receiver's ``flags`` (3,) bool: hold, too close, quiet.
+    Returns ``count``, the number of used slots.
+
+    - An age is never taken below 0: a stamp up to the clock tolerance ahead counts as
+      sent now (:class:`NeighbourTable` refuses later ones).
+    - Slot k is used while its age <= ``timeout`` and its point (the worst-case point of
+      (38) when positions are shared, :func:`worst_case_reference_into`) is within
+      ``radius + v_max age`` of p^v_i. Decentralized: a fresh neighbour whose position lies
+      within S_a of p^v_i holds v (too close).
+    - A sender silent for longer than ``timeout`` holds v if it was too deep inside the
+      range to have left it since (distance bound at delivery + 2 v_max timeout < radius),
+      or if its rows still arrive (``delivered_age`` <= ``timeout``: in range, with data
+      too old to use). A sender near the edge that fell silent is taken to have left.
+    - That last rule is right only while the radio itself is heard: with ``radio_age`` >
+      ``timeout`` the radio is quiet, and the receiver holds (quiet). Without it a graph
+      whose neighbour stream stalled (an overloaded process, a stopped radio_bridge)
+      dropped the senders near the edge and flew on towards them.
+    """
+    hold, too_close = False, False
+    count = 0
+    point = np.empty(3)
+    gap = np.empty(3)
+    for q in range(stamp.shape[0]):
+        age = max(t - stamp[q], 0.0)
+        fresh = age <= timeout
+        if decentralized:
+            d_own = worst_case_reference_into(received[q], p_v, s_a, cylinder, point)
+            if heard[q] and fresh and d_own <= s_a:
+                too_close = True
+        else:
+            for c in range(3):
+                point[c] = received[q, c]
+        if heard[q] and not fresh and (last_distance[q] + 2.0 * speed_bound * timeout
+                                       < radius or delivered_age[q] <= timeout):
+            hold = True
+        used = heard[q] and fresh and (_metric_gap_into(point, p_v, cylinder, gap)
+                                       <= radius + speed_bound * age)
+        if used or not compact:
+            row = count if compact else q
+            for c in range(3):
+                out[row, c] = point[c]
+            out[row, 3] = 1.0 if used else 0.0
+            out[row, 4] = speed_bound * age
+        if used:
+            count += 1
+    if compact:
+        for q in range(count, out.shape[0]):
+            out[q, 3] = 0.0
+    quiet = radio_age > timeout                     # NaN (never heard) is not quiet
+    flags[HOLD_FLAG] = hold or too_close or quiet
+    flags[TOO_CLOSE_FLAG] = too_close
+    flags[QUIET_FLAG] = quiet
+    return count
+
+
+@kernel
+def _neighbour_rows(t: float, stamp: np.ndarray, received: np.ndarray, heard: np.ndarray,
+                    last_distance: np.ndarray, delivered_age: np.ndarray,
+                    radio_age: np.ndarray, p_v: np.ndarray, radius: float, timeout: float,
+                    decentralized: bool, s_a: float, speed_bound: float, cylinder: bool,
+                    compact: bool, out: np.ndarray, flags: np.ndarray) -> int:
+    most = 0
+    for i in range(stamp.shape[0]):
+        most = max(most, neighbour_rows_into(
+            t, stamp[i], received[i], heard[i], last_distance[i], delivered_age[i],
+            radio_age[i], p_v[i], radius, timeout, decentralized, s_a, speed_bound,
+            cylinder, compact, out[i], flags[i]))
+    return most
+
+
+def neighbour_rows(t: float, stamp: np.ndarray, received: np.ndarray, heard: np.ndarray,
+                   last_distance: np.ndarray, p_v: np.ndarray, radius: float, timeout: float,
+                   policy: str, s_a: float, speed_bound: float, *, cylinder: bool = False,
+                   delivered_age: np.ndarray | None = None,
+                   radio_age: np.ndarray | None = None, compact: bool = True
+                   ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """:func:`neighbour_rows_into` for receivers of any leading shape (...): ``stamp``,
+    ``heard``, ``last_distance``, ``delivered_age`` (..., K), ``received`` (..., K, 3),
+    ``p_v`` (..., 3), ``radio_age`` (...) (None: never heard, no quiet rule;
+    ``delivered_age`` None: never more recent than the stamp).
+
+    Returns (packed (..., K', 5), hold, too_close, quiet (...)). With ``compact`` the used
+    slots of each receiver come first, in their order, and K' is the largest count of used
+    slots of any receiver (at least 1, at most K); without, slot k is sender k's (K' = K).
+    An unused slot adds exactly nothing to (35)-(36) (its clearance is +inf) and its
+    constraint never binds in the projection, so :func:`~derg_ros.governor.governor_step`
+    gives the same result, bit for bit, on the K' slots as on all K: in a 16 m cube a
+    5.9 m radius holds a fraction of the swarm (the campaign's dense cells).
+    """
+    if policy not in POLICIES:
+        raise ValueError(f'policy must be one of {POLICIES}, got {policy!r}')
+    stamp = np.asarray(stamp, dtype=np.float64)
+    lead, k = stamp.shape[:-1], stamp.shape[-1]
+    count = math.prod(lead)
+    if delivered_age is None:
+        delivered_age = np.full(lead + (k,), np.inf)
+    if radio_age is None:
+        radio_age = np.full(lead, np.nan)
+    heard = np.asarray(heard)
+    if heard.shape != lead + (k,) or heard.dtype != np.bool_ or not heard.flags.c_contiguous:
+        heard = np.ascontiguousarray(np.broadcast_to(heard, lead + (k,)), dtype=np.bool_)
+    out = np.empty((count, k, NEIGHBOUR_COLUMNS))
+    flags = np.empty((count, 3), dtype=np.bool_)
+    most = _neighbour_rows(float(t), rows(stamp, lead, k), rows(received, lead, (k, 3)),
+                           heard.reshape(count, k),
+                           rows(last_distance, lead, k), rows(delivered_age, lead, k),
+                           rows(radio_age, lead).reshape(count), rows(p_v, lead, 3),
+                           float(radius), float(timeout), policy == 'decentralized',
+                           float(s_a), float(speed_bound), bool(cylinder), bool(compact),
+                           out, flags)
+    kept = (min(k, max(1, most)) if k else 0) if compact else k
+    packed = out[:, :kept].reshape(lead + (kept, NEIGHBOUR_COLUMNS))
+    flags = flags.reshape(lead + (3,))
+    return packed, flags[..., HOLD_FLAG], flags[..., TOO_CLOSE_FLAG], flags[..., QUIET_FLAG]
 
 
 def neighbour_view(t: float, stamp: np.ndarray, received: np.ndarray, heard: np.ndarray,
@@ -192,72 +391,19 @@ def neighbour_view(t: float, stamp: np.ndarray, received: np.ndarray, heard: np.
                    policy: str, s_a: float, speed_bound: float, *, cylinder: bool = False,
                    delivered_age: np.ndarray | None = None,
                    radio_age: np.ndarray | None = None, with_reason: bool = False):
-    """The receiver's rules of :meth:`RadioState.neighbours`, on arrays (..., K).
-
-    ``stamp`` send times [s], ``received`` last shared points (..., K, 3), ``heard`` slots that
-    ever delivered, ``last_distance`` the distance bound at the last delivery [m], ``p_v``
-    (..., 3) the receiver's reference; distances in the agents' metric
-    (:func:`agent_distance`). An age is never taken below 0: a stamp up to the clock
-    tolerance ahead counts as sent now (:class:`NeighbourTable` refuses later ones).
-    Decentralized: a fresh neighbour whose position is within S_a of p^v_i also holds v
-    (:func:`worst_case_reference`).
-
-    ``delivered_age`` (..., K) [s]: time since each slot last arrived (None: never more than
-    its age). A slot that arrived within ``timeout`` is in range, so when its point is older
-    than ``timeout`` the receiver holds, however near the edge it was.
-
-    ``radio_age`` (...,) [s]: time since the receiver last heard the radio at all (an empty
-    packet included: radio_bridge sends one to every agent each tick; None or NaN: never
-    heard yet, no rule). Older than ``timeout``, the radio is quiet: the silence of a sender
-    near the edge no longer says that it left the range, so the receiver holds
-    (``quiet``). Without this, a graph whose neighbour stream stalls (an overloaded
-    process, a stopped radio_bridge) dropped the senders near the edge of the range and
-    flew on towards them.
+    """:func:`neighbour_rows` as a NeighbourSet of every slot (slot k is sender k's;
+    views of the packed rows).
 
     Returns (NeighbourSet, hold (...)); with ``with_reason``, (NeighbourSet, hold,
-    too_close (...), quiet (...)), ``too_close`` marking the holds of the decentralized rule.
+    too_close (...), quiet (...)), ``too_close`` marking the holds of the decentralized
+    rule and ``quiet`` those of a quiet radio.
     """
-    age = np.maximum(t - stamp, 0.0)
-    points = received
-    fresh = age <= timeout
-    too_close = np.zeros(p_v.shape[:-1], dtype=bool)
-    if policy == 'decentralized':
-        too_close = (heard & fresh & within_spread(points, p_v, s_a,
-                                                   cylinder=cylinder)).any(axis=-1)
-        points = worst_case_reference(points, p_v, s_a, cylinder=cylinder)
-    dist = agent_distance(points - p_v[..., None, :], cylinder=cylinder)
-    used = heard & fresh & (dist <= radius + speed_bound * age)
-    inside = last_distance + 2.0 * speed_bound * timeout < radius
-    if delivered_age is not None:
-        inside = inside | (delivered_age <= timeout)     # still arriving: in range
-    quiet = (np.zeros(p_v.shape[:-1], dtype=bool) if radio_age is None
-             else np.asarray(radio_age) > timeout)        # NaN (never heard) is not quiet
-    hold = (heard & ~fresh & inside).any(axis=-1) | too_close | quiet
-    view = NeighbourSet(points, used, speed_bound * age)
+    packed, hold, too_close, quiet = neighbour_rows(
+        t, stamp, received, heard, last_distance, p_v, radius, timeout, policy, s_a,
+        speed_bound, cylinder=cylinder, delivered_age=delivered_age, radio_age=radio_age,
+        compact=False)
+    view = NeighbourSet(packed[..., :3], packed[..., 3] > 0.5, packed[..., 4])
     return (view, hold, too_close, quiet) if with_reason else (view, hold)
-
-
-def in_range_only(neighbours: NeighbourSet) -> NeighbourSet:
-    """The same NeighbourSet with the slots no receiver uses dropped, (..., K') with K' the
-    largest count of used slots of any receiver (at least 1).
-
-    Each receiver keeps its used slots in their order, and pads with unused ones. An unused
-    slot adds exactly nothing to (35)-(36) (its clearance is +inf) and its constraint can
-    never bind in the projection, so :func:`~derg_ros.governor.governor_step` gives the same
-    result, bit for bit, on fewer slots: in a 16 m cube a 5.9 m radius holds a fraction of
-    the swarm (the campaign's dense cells).
-    """
-    valid = neighbours.valid
-    k = valid.shape[-1]
-    kept = max(1, int(valid.sum(axis=-1).max(initial=0)))
-    if kept >= k:
-        return neighbours
-    order = np.argsort(~valid, axis=-1, kind='stable')[..., :kept]   # used slots first
-    margin = neighbours.margin
-    if np.ndim(margin):
-        margin = take_slots(np.broadcast_to(margin, valid.shape), order)
-    return NeighbourSet(take_slots(neighbours.points, order), take_slots(valid, order),
-                        margin)
 
 
 class NeighbourTable:

@@ -14,11 +14,12 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from derg_ros.compiled import kernel, rows
 from derg_ros.control import pre_stabilizing_control
 from derg_ros.governor import Governor, admissible_reference, governor_step
 from derg_ros.model import ATT, POS, VEL, hover_state, rk4_step, tilt_angle
 from derg_ros.navigation import norm
-from derg_ros.radio import RadioParams, RadioState, default_radius, in_range_only
+from derg_ros.radio import RadioParams, RadioState, default_radius
 from derg_ros.scenario import Scenario
 from derg_ros.world import World, clearances, pack_world
 
@@ -150,20 +151,35 @@ def _stats_rows(stats: BatchStats, keep: np.ndarray) -> BatchStats:
     return BatchStats(**{f: getattr(stats, f)[keep] for f in BatchStats.__dataclass_fields__})
 
 
+@kernel
+def _smallest_pair_rows(p: np.ndarray, cylinder: bool, out: np.ndarray) -> None:
+    for w in range(p.shape[0]):
+        best, undefined = np.inf, False
+        for i in range(p.shape[1]):
+            for j in range(i + 1, p.shape[1]):
+                dx, dy = p[w, i, 0] - p[w, j, 0], p[w, i, 1] - p[w, j, 1]
+                squared = dx * dx + dy * dy
+                if not cylinder:
+                    dz = p[w, i, 2] - p[w, j, 2]
+                    squared = squared + dz * dz
+                if squared != squared:
+                    undefined = True              # a NaN position: NaN, as numpy's min
+                elif squared < best:
+                    best = squared
+        out[w] = np.nan if undefined else np.sqrt(best)
+
+
 def pair_distances(p: np.ndarray, cylinder: bool) -> np.ndarray:
-    """Smallest distance between distinct agents, (M, N, 3) -> (M,); +inf when N < 2.
+    """Smallest distance between distinct agents in the agents' metric, (..., N, 3) ->
+    (...); +inf when N < 2 (compiled).
 
     The square root is taken of the smallest squared distance only: sqrt is monotone and
     correctly rounded, so this is bit for bit the smallest of the distances."""
-    n = p.shape[-2]
-    if n < 2:
-        return np.full(p.shape[:-2], np.inf)
-    gap = p[..., :, None, :] - p[..., None, :, :]
-    if cylinder:
-        gap = gap[..., :2]
-    squared = np.einsum('...k,...k->...', gap, gap)
-    squared[..., np.arange(n), np.arange(n)] = np.inf
-    return np.sqrt(squared.min(axis=(-1, -2)))
+    p = np.asarray(p, dtype=np.float64)
+    lead, n = p.shape[:-2], p.shape[-2]
+    out = np.empty(int(np.prod(lead, dtype=np.int64)))
+    _smallest_pair_rows(rows(p, lead, (n, 3)), bool(cylinder), out)
+    return out.reshape(lead)
 
 
 def first_steps_at_or_after(times: np.ndarray, dt: float) -> np.ndarray:
@@ -264,9 +280,8 @@ def simulate_batch(x0: np.ndarray, v0: np.ndarray,
             if state is not None:
                 state.update(t, shared_points(), p,
                              0.0 if radio.policy == 'decentralized' else erg.s_a)
-                neighbours, hold = state.neighbours(t, v[..., :3], erg.s_a,
-                                                    erg.reference_speed_max)
-                neighbours = in_range_only(neighbours)     # same result, fewer slots
+                neighbours, hold = state.neighbour_rows(t, v[..., :3], erg.s_a,
+                                                        erg.reference_speed_max)
             out = governor_step(x, v, goal, packed, gov, neighbours, hold,
                                 goal_admissible=True)
             v = np.where(stats.crashed[..., None], v, out.v)

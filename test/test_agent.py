@@ -67,20 +67,20 @@ def test_agents_without_odometry_are_skipped_and_silent_neighbours_hold():
 def test_a_new_packet_reaches_the_next_step():
     """The padded neighbour arrays are reused between packets (500 Hz ticks, 100 Hz
     packets) and rebuilt after one: a neighbour that moves closer is seen at once."""
-    from derg_ros.agent import _neighbour_views
+    from derg_ros.agent import _neighbour_rows, _padded_tables
 
     scenario = load_scenario(SCENARIOS / 'fig12.yaml')
     gov = Governor(scenario.vehicle, scenario.gains, scenario.erg, agent_constraints=True)
     a = AgentRuntime(AgentSettings(1, scenario.world, scenario.radio), gov)
     a.on_odometry(hover_state(np.array([0.0, 0.0, 1.0])), 1.0, 1.0)
     a.on_neighbours(np.array([2]), np.array([1.0]), np.array([[3.0, 0.0, 1.0]]), 1.0)
-    first, _ = _neighbour_views([a], 1.002)
-    again, _ = _neighbour_views([a], 1.004)
-    assert again.points is first.points                      # reused, no packet between
+    first = _padded_tables([a.neighbours])
+    assert _padded_tables([a.neighbours]) is first          # reused, no packet between
+    np.testing.assert_array_equal(_neighbour_rows([a], 1.002)[0][0, 0, :3], [3.0, 0.0, 1.0])
     a.on_neighbours(np.array([2]), np.array([1.004]), np.array([[2.99, 0.0, 1.0]]), 1.004)
-    moved, _ = _neighbour_views([a], 1.006)
-    np.testing.assert_array_equal(moved.points[0, 0], [2.99, 0.0, 1.0])
+    moved = _neighbour_rows([a], 1.006)[0]
+    np.testing.assert_array_equal(moved[0, 0, :3], [2.99, 0.0, 1.0])
     a.on_neighbours(np.array([2]), np.array([1.0]), np.array([[9.0, 0.0, 1.0]]),
                     1.006)                                             # older: dropped
-    np.testing.assert_array_equal(_neighbour_views([a], 1.008)[0].points[0, 0],
+    np.testing.assert_array_equal(_neighbour_rows([a], 1.008)[0][0, 0, :3],
                                   [2.99, 0.0, 1.0])

@@ -187,11 +187,13 @@ def test_projection_meets_every_half_space_or_holds(j, scale, seed):
 @settings(max_examples=40, deadline=None)
 @given(st.integers(1, 4), st.integers(2, 12), st.integers(0, 10_000))
 def test_governor_on_in_range_neighbours_only_is_bit_identical(crazyflie, m, n, seed):
-    """radio.in_range_only drops unused slots; the governor's output is the same."""
+    """radio.neighbour_rows keeps the used slots only (in order, K' the most any receiver
+    uses): they are the slots the rule of its docstring uses, and the governor's output on
+    them is the same, bit for bit, as on every slot with the unused ones masked."""
     from derg_ros.config import ErgParams
     from derg_ros.governor import Governor, governor_step
     from derg_ros.model import hover_state
-    from derg_ros.radio import in_range_only
+    from derg_ros.radio import neighbour_rows
     rng = np.random.default_rng(seed)
     vehicle, gains = crazyflie
     gov = Governor(vehicle, gains, ErgParams(agents=AGENT, obstacles=OBST, walls=WALL,
@@ -203,31 +205,25 @@ def test_governor_on_in_range_neighbours_only_is_bit_identical(crazyflie, m, n, 
     v = np.concatenate([p + rng.normal(scale=0.05, size=p.shape), np.zeros((m, n, 1))], -1)
     r = np.concatenate([rng.uniform(-1.5, 1.5, size=(m, n, 3)), np.zeros((m, n, 1))], -1)
     points = np.broadcast_to(v[:, None, :, :3], (m, n, n, 3))
-    valid = (rng.random((m, n, n)) < 0.4) & ~np.eye(n, dtype=bool)
-    full = NeighbourSet(points, valid, rng.uniform(0, 0.05, size=(m, n, n)))
-    kept = in_range_only(full)
-    assert kept.valid.shape[-1] == max(1, valid.sum(-1).max()) or valid.sum(-1).max() == n
+    t, timeout, radius, speed = 1.0, 0.1, 2.0, 1.0
+    stamp = t - rng.uniform(0.0, 0.15, size=(m, n, n))
+    heard = (rng.random((m, n, n)) < 0.7) & ~np.eye(n, dtype=bool)
+    age = t - stamp
+    gap = points - v[..., None, :3]
+    dist = np.linalg.norm(gap[..., :2] if seed % 2 else gap, axis=-1)
+    used = heard & (age <= timeout) & (dist <= radius + speed * age)   # the rule, by hand
+    packed, _, _, _ = neighbour_rows(t, stamp, points, heard, np.zeros((m, n, n)), v[..., :3],
+                                     radius, timeout, 'distributed', 0.1, speed,
+                                     cylinder=bool(seed % 2))
+    assert packed.shape[-2] == max(1, used.sum(-1).max())
+    for w in range(m):
+        for i in range(n):
+            count = used[w, i].sum()
+            np.testing.assert_array_equal(packed[w, i, :count, :3], points[w, i][used[w, i]])
+            np.testing.assert_array_equal(packed[w, i, :count, 4], speed * age[w, i][used[w, i]])
+            assert (packed[w, i, :count, 3] == 1.0).all() and not packed[w, i, count:, 3].any()
+    full = NeighbourSet(points, used, speed * age)
     a = governor_step(x, v, r, corner_world(), gov, full)
-    b = governor_step(x, v, r, corner_world(), gov, kept)
+    b = governor_step(x, v, r, corner_world(), gov, packed)
     for field, got, want in zip(a._fields, b, a):
         np.testing.assert_array_equal(got, want, err_msg=field)
-
-
-@pytest.mark.unit
-@settings(max_examples=30, deadline=None)
-@given(seed=st.integers(0, 2**31 - 1), kept=st.integers(1, 7))
-def test_take_slots_is_take_along_axis(seed, kept):
-    """The flat gather of the culling helpers equals np.take_along_axis along the slot axis,
-    for slot arrays with and without a trailing vector axis, and for broadcast views."""
-    from derg_ros.navigation import take_slots
-
-    rng = np.random.default_rng(seed)
-    order = rng.integers(0, 7, (2, 3, kept))
-    scalars, vectors = rng.random((2, 3, 7)), rng.random((2, 3, 7, 3))
-    assert np.array_equal(take_slots(scalars, order),
-                          np.take_along_axis(scalars, order, axis=-1))
-    assert np.array_equal(take_slots(vectors, order),
-                          np.take_along_axis(vectors, order[..., None], axis=-2))
-    shared = np.broadcast_to(rng.random((7, 3)), (2, 3, 7, 3))
-    assert np.array_equal(take_slots(shared, order),
-                          np.take_along_axis(shared, order[..., None], axis=-2))

@@ -44,10 +44,18 @@ def test_running_minima_are_bit_for_bit_those_of_every_distance(seed, uniform, c
     world = World(np.zeros((0, 3)), np.zeros(0), rng.uniform(-3, 3, (m, 1, o, 3)), radii,
                   np.broadcast_to(rng.random(o) < 0.5, (m, 1, o)))
     gap = p[:, :, None] - p[:, None]
+    squared = gap[..., 0] * gap[..., 0] + gap[..., 1] * gap[..., 1]   # in the kernel's order
+    if not cylinder:
+        squared = squared + gap[..., 2] * gap[..., 2]
+    every = np.where(np.eye(n, dtype=bool), np.inf, np.sqrt(squared)).min(axis=(-1, -2))
+    assert np.array_equal(pair_distances(p, cylinder), every)
     if cylinder:
         gap = gap[..., :2]
-    every = np.where(np.eye(n, dtype=bool), np.inf, norm(gap)).min(axis=(-1, -2))
-    assert np.array_equal(pair_distances(p, cylinder), every)
+    by_norm = np.where(np.eye(n, dtype=bool), np.inf, norm(gap)).min(axis=(-1, -2))
+    np.testing.assert_allclose(pair_distances(p, cylinder), by_norm, rtol=1e-15, atol=0)
+    p[1, 2] = np.nan                                      # numpy's min: NaN propagates
+    assert np.isnan(pair_distances(p, cylinder)[1]) and np.isfinite(
+        pair_distances(p, cylinder)[[0, 2]]).all()
     diff = p[:, :, None, :] - world.obstacle_centers                 # (m, n, o, 3)
     diff[..., 2] = np.where(world.obstacle_is_cylinder, 0.0, diff[..., 2])
     by_hand = np.sqrt((diff ** 2).sum(-1)) - radii - 0.08
