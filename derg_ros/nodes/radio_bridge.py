@@ -10,7 +10,7 @@ unless lost (probability ``loss``); at delivery it reaches every agent within ``
 the sender (true positions then, in the agents' own metric: xy for cylinders), as rows
 (id, stamp, x, y, z) on ``/cf{i}/neighbours``. Every agent gets a message every tick, an
 empty one when nothing reaches it: the heartbeat by which an agent tells a sender that left
-its range from a radio that went quiet (:func:`~derg_ros.radio.neighbour_view`).
+its range from a radio that went quiet (:func:`~derg_ros.radio.neighbour_rows_into`).
 
 What it forwards passes :class:`~derg_ros.plausibility.ReferenceGuard` first: a p^v (or a
 position) stamped in the future, not newer than the last, or moved faster than the speed
