@@ -290,14 +290,21 @@ def test_sim_world_refuses_implausible_references(ros):
         sim.destroy_node()
 
 
-def test_radio_bridge_does_not_forward_future_stamps(ros):
+def _bridge_on_fake_streams():
+    """radio_bridge on fig12, reading fake odometry and p^v streams on a fake clock 1 s
+    after its start; returns (bridge, clock)."""
     from derg_ros.nodes.radio_bridge import RadioBridge
     bridge = RadioBridge([Parameter('scenario', value=str(SCENARIOS / 'fig12.yaml'))])
+    clock = FakeClock(bridge.pv_guard.stamp[0] + 1.0)
+    bridge.now_s = clock
+    bridge.pv_in = [FakeStream() for _ in bridge.ids]
+    bridge.odom_in = [FakeStream() for _ in bridge.ids]
+    return bridge, clock
+
+
+def test_radio_bridge_does_not_forward_future_stamps(ros):
+    bridge, clock = _bridge_on_fake_streams()
     try:
-        clock = FakeClock(bridge.pv_guard.stamp[0] + 1.0)
-        bridge.now_s = clock
-        bridge.pv_in = [FakeStream() for _ in bridge.ids]
-        bridge.odom_in = [FakeStream() for _ in bridge.ids]
         from derg_msgs_py.codecs import reference_values
         start = bridge.pv_guard.point[0]
         bridge.pv_in[0].put(bridge.pv_codec.encode(reference_values(
@@ -396,13 +403,8 @@ def test_a_sender_that_leaves_the_range_is_dropped_while_the_radio_is_heard():
 def test_radio_bridge_sends_every_agent_a_message_every_tick(ros):
     """An agent with nothing in range gets an empty message: the radio's heartbeat."""
     from derg_msgs_py.codecs import odometry_values
-    from derg_ros.nodes.radio_bridge import RadioBridge
-    bridge = RadioBridge([Parameter('scenario', value=str(SCENARIOS / 'fig12.yaml'))])
+    bridge, clock = _bridge_on_fake_streams()
     try:
-        clock = FakeClock(bridge.pv_guard.stamp[0] + 1.0)
-        bridge.now_s = clock
-        bridge.odom_in = [FakeStream() for _ in bridge.ids]
-        bridge.pv_in = [FakeStream() for _ in bridge.ids]
         bridge.pubs = [Capture() for _ in bridge.ids]
         far = np.array(bridge.pv_guard.point, dtype=float)
         far[0] += [50.0, 0.0, 0.0]                   # agent 0 out of everyone's range
