@@ -225,7 +225,7 @@ class RadioState:
           way to the radio) is in range with data too old to use: the receiver holds v.
 
         The offline radio ticks for every receiver, so it is never quiet
-        (:func:`neighbour_view`'s ``radio_age``).
+        (:func:`neighbour_rows_into`'s ``radio_age``).
 
         ``p_v`` (M, N, 3) are the receivers' references. Returns the NeighbourSet
         (M, N, N) (slot k is sender k's; self masked out) and the (M, N) hold mask.
@@ -386,32 +386,12 @@ def neighbour_rows(t: float, stamp: np.ndarray, received: np.ndarray, heard: np.
     return packed, flags[..., HOLD_FLAG], flags[..., TOO_CLOSE_FLAG], flags[..., QUIET_FLAG]
 
 
-def neighbour_view(t: float, stamp: np.ndarray, received: np.ndarray, heard: np.ndarray,
-                   last_distance: np.ndarray, p_v: np.ndarray, radius: float, timeout: float,
-                   policy: str, s_a: float, speed_bound: float, *, cylinder: bool = False,
-                   delivered_age: np.ndarray | None = None,
-                   radio_age: np.ndarray | None = None, with_reason: bool = False):
-    """:func:`neighbour_rows` as a NeighbourSet of every slot (slot k is sender k's;
-    views of the packed rows).
-
-    Returns (NeighbourSet, hold (...)); with ``with_reason``, (NeighbourSet, hold,
-    too_close (...), quiet (...)), ``too_close`` marking the holds of the decentralized
-    rule and ``quiet`` those of a quiet radio.
-    """
-    packed, hold, too_close, quiet = neighbour_rows(
-        t, stamp, received, heard, last_distance, p_v, radius, timeout, policy, s_a,
-        speed_bound, cylinder=cylinder, delivered_age=delivered_age, radio_age=radio_age,
-        compact=False)
-    view = NeighbourSet(packed[..., :3], packed[..., 3] > 0.5, packed[..., 4])
-    return (view, hold, too_close, quiet) if with_reason else (view, hold)
-
-
 class NeighbourTable:
     """One receiver's record of its neighbours (the ``derg_agent`` side of the radio).
 
     Slots are created as agent ids of the scenario are first heard. :meth:`receive` checks
     and stores a packet; :func:`derg_ros.agent.step_agents` stacks the tables of the agents
-    it steps and applies :func:`neighbour_view` to all of them at once.
+    it steps and applies :func:`neighbour_rows` to all of them at once.
 
     Refused (each counted in :attr:`refusals` by cause, and :attr:`refused_at` set, which
     holds the receiver for one ``timeout``): a message of more than
@@ -424,7 +404,7 @@ class NeighbourTable:
 
     It also keeps when each slot last arrived (:attr:`delivered`) and when the radio was
     last heard at all (:attr:`radio_at`), for the in-range and quiet-radio rules of
-    :func:`neighbour_view`.
+    :func:`neighbour_rows_into`.
     """
 
     def __init__(self, own_id: int, params: RadioParams, radius: float, spread: float, *,

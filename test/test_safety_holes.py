@@ -385,18 +385,19 @@ def test_rows_that_keep_arriving_with_an_old_point_hold_the_agent(tmp_path, ros)
 def test_a_sender_that_leaves_the_range_is_dropped_while_the_radio_is_heard():
     """The other side of the rule: silence from a sender near the edge, with the radio
     heard, is a sender that left: no hold."""
-    from derg_ros.radio import neighbour_view
+    from derg_ros.radio import neighbour_rows
     stamp, heard = np.array([0.0]), np.array([True])
     points, p_v = np.array([[3.8, 0.0, 1.0]]), np.array([0.0, 0.0, 1.0])
     args = (1.0, stamp, points, heard, np.array([4.3]), p_v, 3.86, 0.1, 'distributed',
             0.55, 1.0)
-    _, hold = neighbour_view(*args, delivered_age=np.array([1.0]), radio_age=np.array(0.01))
-    assert not hold
-    _, hold = neighbour_view(*args, delivered_age=np.array([0.01]), radio_age=np.array(0.01))
-    assert hold                                   # still arriving, 1 s old: in range
-    _, hold = neighbour_view(*args, delivered_age=np.array([1.0]), radio_age=np.array(0.5))
-    assert hold                                   # radio quiet
-    _, hold = neighbour_view(*args, delivered_age=np.array([1.0]), radio_age=np.array(np.nan))
+    def hold_with(delivered_age: float, radio_age: float) -> bool:
+        return bool(neighbour_rows(*args, delivered_age=np.array([delivered_age]),
+                                   radio_age=np.array(radio_age))[1])
+
+    assert not hold_with(1.0, 0.01)
+    assert hold_with(0.01, 0.01)                  # still arriving, 1 s old: in range
+    assert hold_with(1.0, 0.5)                    # radio quiet
+    hold = hold_with(1.0, np.nan)
     assert not hold                               # never heard the radio: no quiet rule
 
 
