@@ -96,4 +96,6 @@ def test_campaign_verdicts_agree_with_the_numpy_reference():
             elif not (w['D'] or w['C']):            # the same run: the same minima
                 assert g['min_pair_distance'] == pytest.approx(w['min_pair_distance'],
                                                                abs=1e-3)
+    print(f'campaign reference: {len(differ)} of {len(runs)} runs differ in I, C or D',
+          *differ, sep='\n')
     assert len(differ) <= 0.02 * len(runs), differ
