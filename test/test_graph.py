@@ -31,8 +31,9 @@ def test_three_agents_through_the_graph(tmp_path, layout, domain):
     summary = json.loads((out / 'summary.json').read_text())
     graph = json.loads((out / 'graph.json').read_text())
     assert all(code == 0 for code in graph['exit_codes'].values()), graph['exit_codes']
-    if realtime:       # both 500 Hz nodes said whether they got it
-        assert set(graph['realtime']) == {'sim_world', 'derg_swarm'}, graph['realtime']
+    if realtime:       # the 500 Hz nodes and the radio said whether they got it
+        assert set(graph['realtime']) == {'sim_world', 'derg_swarm', 'radio_bridge'}, \
+            graph['realtime']
     assert summary['collisions'] == 0 and summary['source'] == 'ros_graph'
     assert summary['min_pair_distance'] >= 0.16
     for agent in summary['agents']:

@@ -95,12 +95,17 @@ def read_erg_parameters(node: Node) -> ErgParams:
     return parse_erg(data, 'erg')
 
 
-def declare_pacing(node: Node, dt: float, max_catch_up: int, most: int) -> FixedRateClock:
-    """Declare ``max_catch_up`` (default as given, at most ``most``), ``tick_stats`` and
-    ``realtime_priority`` (applied by :func:`run_node`); the node's :class:`FixedRateClock`."""
+def declare_realtime(node: Node) -> None:
+    """Declare ``realtime_priority``, which :func:`run_node` applies at start."""
     node.declare_parameter('realtime_priority', 0, describe(
         'SCHED_RR priority of every thread of this process (1-99; 0: the normal scheduler); '
         'needs CAP_SYS_NICE or an rtprio limit (ulimit -r)', 0, 99, integer=True))
+
+
+def declare_pacing(node: Node, dt: float, max_catch_up: int, most: int) -> FixedRateClock:
+    """Declare ``max_catch_up`` (default as given, at most ``most``), ``tick_stats`` and
+    ``realtime_priority`` (applied by :func:`run_node`); the node's :class:`FixedRateClock`."""
+    declare_realtime(node)
     node.declare_parameter('max_catch_up', max_catch_up, describe(
         'steps made up at most in one late timer callback (missed ticks are caught up)', 1,
         most, integer=True))

@@ -42,6 +42,7 @@ from derg_ros.navigation import agent_distance
 from derg_ros.nodes.common import (
     CauseLog,
     PolledStream,
+    declare_realtime,
     describe,
     guarded_newest,
     now_seconds,
@@ -74,6 +75,7 @@ class RadioBridge(Node):
                                                        0.0, 1000.0))
         self.declare_parameter('seed', 0, describe('loss and jitter seed', 0, 2**31 - 1,
                                                    integer=True))
+        declare_realtime(self)     # the agents hold when the radio goes quiet
         scenario = load_scenario(resolve_config(self.get_parameter('scenario').value))
         radio, erg = scenario.radio, scenario.erg
         value = self.get_parameter

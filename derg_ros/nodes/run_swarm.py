@@ -251,8 +251,9 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument('--max-catch-up', type=int, default=None,
                         help='missed 2 ms steps a late tick runs at most (agents, sim_world)')
     parser.add_argument('--realtime', type=int, default=0, metavar='PRIO',
-                        help='run sim_world and the agents under SCHED_RR at this priority '
-                             '(1-99; needs CAP_SYS_NICE or ulimit -r; default 0: off)')
+                        help='run sim_world, radio_bridge and the agents under SCHED_RR at '
+                             'this priority (1-99; needs CAP_SYS_NICE or ulimit -r; '
+                             'default 0: off)')
     parser.add_argument('--no-plots', action='store_true')
     args = parser.parse_args(argv)
     path = resolve_config(args.scenario)
@@ -307,6 +308,8 @@ def main(argv: list[str] | None = None) -> int:
                 radio.append(f'delay:={args.delay}')
             if args.loss is not None:
                 radio.append(f'loss:={args.loss}')
+            if args.realtime:           # a starved radio is a quiet one: every agent holds
+                radio.append(f'realtime_priority:={args.realtime}')
             graph.start('radio_bridge', node_command('radio_bridge', *radio))
         policy = f'policy:={scenario.radio.policy}'
         if args.layout == 'single':
