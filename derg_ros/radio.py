@@ -111,7 +111,7 @@ def worst_case_reference(p_k: np.ndarray, p_v_i: np.ndarray, s_a: float, *,
     p_k = np.asarray(p_k, dtype=np.float64)
     lead = lead_of(p_k[..., 0, :], p_v_i, widths=(3, 3))
     k = p_k.shape[-2]
-    out = np.empty((int(np.prod(lead, dtype=np.int64)), k, 3))
+    out = np.empty((math.prod(lead), k, 3))
     _worst_case_rows(rows(p_k, lead, (k, 3)), rows(p_v_i, lead, 3), float(s_a),
                      bool(cylinder), out)
     return out.reshape(lead + (k, 3))
@@ -230,21 +230,18 @@ class RadioState:
         ``p_v`` (M, N, 3) are the receivers' references. Returns the NeighbourSet
         (M, N, N) (slot k is sender k's; self masked out) and the (M, N) hold mask.
         """
-        packed, hold, _, _ = neighbour_rows(
-            t, self.stamp, self.received, self.heard, self.last_distance, p_v, self.radius,
-            self.params.timeout, self.params.policy, s_a, speed_bound,
-            cylinder=self.cylinder, delivered_age=t - self.delivered, compact=False)
+        packed, hold = self.neighbour_rows(t, p_v, s_a, speed_bound, compact=False)
         return NeighbourSet(packed[..., :3], packed[..., 3] > 0.5, packed[..., 4]), hold
 
-    def neighbour_rows(self, t: float, p_v: np.ndarray, s_a: float,
-                       speed_bound: float) -> tuple[np.ndarray, np.ndarray]:
+    def neighbour_rows(self, t: float, p_v: np.ndarray, s_a: float, speed_bound: float, *,
+                       compact: bool = True) -> tuple[np.ndarray, np.ndarray]:
         """:meth:`neighbours` as the packed rows (M, N, K', 5) the governor takes
-        (:func:`neighbour_rows`: the used slots first, K' the most any receiver uses), and
-        the (M, N) hold mask."""
+        (:func:`neighbour_rows`: with ``compact`` the used slots first, K' the most any
+        receiver uses), and the (M, N) hold mask."""
         packed, hold, _, _ = neighbour_rows(
             t, self.stamp, self.received, self.heard, self.last_distance, p_v, self.radius,
             self.params.timeout, self.params.policy, s_a, speed_bound,
-            cylinder=self.cylinder, delivered_age=t - self.delivered)
+            cylinder=self.cylinder, delivered_age=t - self.delivered, compact=compact)
         return packed, hold
 
 
