@@ -25,7 +25,7 @@ from derg_ros.world import (
     obstacle_offset,
     pack_obstacles,
     pack_walls,
-    unit_offset_into,
+    unit_offset,
     wall_clearance_at,
 )
 
@@ -81,43 +81,44 @@ def smoothing(length: float, eta: float) -> float:
 
 
 @kernel
-def repulsion_magnitude(clearance: float, tuning: np.ndarray) -> float:
+def repulsion_magnitude(clearance: float, zeta: float, delta: float) -> float:
     """max((zeta - h) / (zeta - delta), 0), the linear repulsion of (29), (30), (35)."""
-    zeta = tuning[TUNING_ZETA]
-    return max((zeta - clearance) / (zeta - tuning[TUNING_DELTA]), 0.0)
+    return max((zeta - clearance) / (zeta - delta), 0.0)
 
 
 @kernel
-def circulation_into(normal: np.ndarray, cylinder: bool, out: np.ndarray) -> None:
-    """Unit vector perpendicular to the radial ``normal`` (3,), eqs. (32), (33), (36).
+def circulation(n_x: float, n_y: float, n_z: float, cylinder: bool
+                ) -> tuple[float, float, float]:
+    """Unit vector perpendicular to the radial normal n, eqs. (32), (33), (36).
 
     Cylinders circulate in the xy-plane, (-n_y, n_x, 0); spheres about w x n with
     w = (1, 1, 1) / sqrt(3), written out (the scale goes in the normalisation). Zero where
     w is parallel to n.
     """
     if cylinder:
-        out[0], out[1], out[2] = -normal[1], normal[0], 0.0
-        return
-    a = normal[2] - normal[1]
-    b = normal[0] - normal[2]
-    c = normal[1] - normal[0]
+        return -n_y, n_x, 0.0
+    a = n_z - n_y
+    b = n_x - n_z
+    c = n_y - n_x
     length = max(np.sqrt(a * a + b * b + c * c), 1e-12)
-    out[0], out[1], out[2] = a / length, b / length, c / length
+    return a / length, b / length, c / length
 
 
 @kernel
-def add_radial_field(normal: np.ndarray, clearance: float, tuning: np.ndarray,
-                     cylinder: bool, rho: np.ndarray, circ: np.ndarray) -> None:
-    """Add to ``rho`` the linear repulsion along ``normal`` of (30)/(35) and, within zeta
-    and with alpha > 0, the circulation (32)/(33)/(36); ``circ`` (3,) is scratch."""
-    mag = repulsion_magnitude(clearance, tuning)
-    for k in range(3):
-        rho[k] += mag * normal[k]
-    alpha = tuning[TUNING_ALPHA]
-    if alpha > 0.0 and clearance <= tuning[TUNING_ZETA]:
-        circulation_into(normal, cylinder, circ)
-        for k in range(3):
-            rho[k] += alpha * circ[k]
+def add_radial_field(rho: tuple[float, float, float], n: tuple[float, float, float],
+                     clearance: float, tuning: np.ndarray, cylinder: bool
+                     ) -> tuple[float, float, float]:
+    """``rho`` plus the linear repulsion along the normal ``n`` of (30)/(35) and, within
+    zeta and with alpha > 0, the circulation (32)/(33)/(36).
+
+    Tuples in and out (registers, not arrays: see :func:`derg_ros.world.unit_offset`)."""
+    zeta, alpha = tuning[TUNING_ZETA], tuning[TUNING_ALPHA]
+    mag = repulsion_magnitude(clearance, zeta, tuning[TUNING_DELTA])
+    r_x, r_y, r_z = rho[0] + mag * n[0], rho[1] + mag * n[1], rho[2] + mag * n[2]
+    if alpha > 0.0 and clearance <= zeta:
+        c_x, c_y, c_z = circulation(n[0], n[1], n[2], cylinder)
+        r_x, r_y, r_z = r_x + alpha * c_x, r_y + alpha * c_y, r_z + alpha * c_z
+    return r_x, r_y, r_z
 
 
 @kernel
@@ -130,13 +131,14 @@ def wall_constraints_into(p_v: np.ndarray, walls: np.ndarray, radius: float,
 
     h_w = d_w - R_a - c_hat_w^T p^v with normal -c_hat_w (exact: walls are planes).
     """
+    zeta, delta = tuning[TUNING_ZETA], tuning[TUNING_DELTA]
     for w in range(walls.shape[0]):
         h = wall_clearance_at(p_v, walls[w], radius)
-        mag = repulsion_magnitude(h, tuning)
+        mag = repulsion_magnitude(h, zeta, delta)
         for k in range(3):
             rho[k] -= mag * walls[w, k]
             cons_n[j, k] = -walls[w, k]
-        cons_h[j], cons_m[j], cons_s[j] = h, tuning[TUNING_DELTA], 1.0
+        cons_h[j], cons_m[j], cons_s[j] = h, delta, 1.0
         j += 1
     return j
 
@@ -149,15 +151,16 @@ def obstacle_constraints_into(p_v: np.ndarray, obstacles: np.ndarray, radius: fl
     """Obstacle repulsion (30) plus circulation (32)/(33), added to ``rho``, and the
     constraints (9), C_j = ||p^v - o_j||_(xy for cylinders) - R_o - R_a with the radial
     unit normal, written from row ``j`` on; returns the next free row."""
-    n = np.empty(3)
-    circ = np.empty(3)
+    field = (rho[0], rho[1], rho[2])
     for o in range(obstacles.shape[0]):
         cylinder = obstacles[o, 4] > 0.5
-        h = unit_offset_into(p_v, obstacles[o], cylinder, n) - obstacles[o, 3] - radius
-        add_radial_field(n, h, tuning, cylinder, rho, circ)
+        dist, n_x, n_y, n_z = unit_offset(p_v, obstacles[o], cylinder)
+        h = dist - obstacles[o, 3] - radius
+        field = add_radial_field(field, (n_x, n_y, n_z), h, tuning, cylinder)
         cons_h[j], cons_m[j], cons_s[j] = h, tuning[TUNING_DELTA], 1.0
-        cons_n[j, :] = n
+        cons_n[j, 0], cons_n[j, 1], cons_n[j, 2] = n_x, n_y, n_z
         j += 1
+    rho[0], rho[1], rho[2] = field
     return j
 
 
@@ -175,43 +178,45 @@ def agent_constraints_into(p_v: np.ndarray, neighbours: np.ndarray, radius: floa
     use the other half), hence ``share`` = 1/2. ``neighbours`` (K, 5) of
     :data:`NEIGHBOUR_COLUMNS`.
     """
-    n = np.empty(3)
-    circ = np.empty(3)
+    field = (rho[0], rho[1], rho[2])
     for q in range(neighbours.shape[0]):
         cons_m[j], cons_s[j] = tuning[TUNING_DELTA], 0.5
         if not neighbours[q, 3] > 0.5:
             cons_h[j] = np.inf
-            cons_n[j, :] = 0.0
+            cons_n[j, 0], cons_n[j, 1], cons_n[j, 2] = 0.0, 0.0, 0.0
             j += 1
             continue
-        dist = unit_offset_into(p_v, neighbours[q], cylinder, n)   # -p_ik: away from k
+        dist, n_x, n_y, n_z = unit_offset(p_v, neighbours[q], cylinder)  # -p_ik: away from k
         h = dist - 2.0 * radius - 2.0 * s_a - neighbours[q, 4]
-        add_radial_field(n, h, tuning, cylinder, rho, circ)
+        field = add_radial_field(field, (n_x, n_y, n_z), h, tuning, cylinder)
         cons_h[j] = h
-        cons_n[j, :] = n
+        cons_n[j, 0], cons_n[j, 1], cons_n[j, 2] = n_x, n_y, n_z
         j += 1
+    rho[0], rho[1], rho[2] = field
     return j
 
 
 @kernel
-def half_space_gap(step: np.ndarray, cons_h: np.ndarray, cons_n: np.ndarray,
-                   cons_m: np.ndarray, cons_s: np.ndarray, j: int) -> float:
+def half_space_gap(s_x: float, s_y: float, s_z: float, h: float, n_x: float, n_y: float,
+                   n_z: float, margin: float, share: float) -> float:
     """b_j - n_j^T s with b_j = -share_j max(h_j - delta_j, 0): how far step s violates
     constraint j's half-space of :func:`project_step_into` (> 0: violated); -inf for a row
     that holds no constraint (h_j = +inf)."""
-    if not np.isfinite(cons_h[j]):
+    if not np.isfinite(h):
         return -np.inf
-    b = -cons_s[j] * max(cons_h[j] - cons_m[j], 0.0)
-    return b - (cons_n[j, 0] * step[0] + cons_n[j, 1] * step[1] + cons_n[j, 2] * step[2])
+    b = -share * max(h - margin, 0.0)
+    return b - (n_x * s_x + n_y * s_y + n_z * s_z)
 
 
 @kernel
-def largest_gap(step: np.ndarray, cons_h: np.ndarray, cons_n: np.ndarray,
-                cons_m: np.ndarray, cons_s: np.ndarray, count: int) -> float:
-    """max(0, max_j :func:`half_space_gap`) over the first ``count`` rows."""
+def largest_gap(s_x: float, s_y: float, s_z: float, cons_h: np.ndarray,
+                cons_n: np.ndarray, cons_m: np.ndarray, cons_s: np.ndarray,
+                count: int) -> float:
+    """max(0, max_j :func:`half_space_gap`) of step s over the first ``count`` rows."""
     worst = 0.0
     for j in range(count):
-        worst = max(worst, half_space_gap(step, cons_h, cons_n, cons_m, cons_s, j))
+        worst = max(worst, half_space_gap(s_x, s_y, s_z, cons_h[j], cons_n[j, 0],
+                                          cons_n[j, 1], cons_n[j, 2], cons_m[j], cons_s[j]))
     return worst
 
 
@@ -238,15 +243,18 @@ def project_step_into(step: np.ndarray, cons_h: np.ndarray, cons_n: np.ndarray,
     b_j <= -||n_j|| ||s|| can never have a positive gap: far constraints (walls across
     the room, agents and obstacles metres away) cost one dot product.
     """
-    if not largest_gap(step, cons_h, cons_n, cons_m, cons_s, count) > 1e-15:
+    s_x, s_y, s_z = step[0], step[1], step[2]
+    if not largest_gap(s_x, s_y, s_z, cons_h, cons_n, cons_m, cons_s, count) > 1e-15:
         return
     for _ in range(sweeps):
         for j in range(count):
-            gap = half_space_gap(step, cons_h, cons_n, cons_m, cons_s, j)
+            n_x, n_y, n_z = cons_n[j, 0], cons_n[j, 1], cons_n[j, 2]
+            gap = half_space_gap(s_x, s_y, s_z, cons_h[j], n_x, n_y, n_z, cons_m[j],
+                                 cons_s[j])
             if gap > 0.0:
-                for k in range(3):
-                    step[k] += gap * cons_n[j, k]
-        if not largest_gap(step, cons_h, cons_n, cons_m, cons_s, count) > 1e-12:
+                s_x, s_y, s_z = s_x + gap * n_x, s_y + gap * n_y, s_z + gap * n_z
+        if not largest_gap(s_x, s_y, s_z, cons_h, cons_n, cons_m, cons_s, count) > 1e-12:
+            step[0], step[1], step[2] = s_x, s_y, s_z
             return
     step[:] = 0.0
 
@@ -267,12 +275,11 @@ def navigation_field_into(p_v: np.ndarray, goal: np.ndarray, walls: np.ndarray,
     obstacle terms (30)-(33) and the agent terms (34)-(36) (rows ``NAV_*``); their sum is
     rho. The constraints (walls, then obstacles, then agents) fill the constraint rows;
     returns their count."""
-    d = np.empty(3)
-    for k in range(3):
-        d[k] = goal[k] - p_v[k]
-    scale = smoothing(np.sqrt(d[0] * d[0] + d[1] * d[1] + d[2] * d[2]), eta)
-    for k in range(3):
-        parts[NAV_ATTRACTION, k] = d[k] * scale
+    d_x, d_y, d_z = goal[0] - p_v[0], goal[1] - p_v[1], goal[2] - p_v[2]
+    scale = smoothing(np.sqrt(d_x * d_x + d_y * d_y + d_z * d_z), eta)
+    parts[NAV_ATTRACTION, 0] = d_x * scale
+    parts[NAV_ATTRACTION, 1] = d_y * scale
+    parts[NAV_ATTRACTION, 2] = d_z * scale
     parts[1:, :] = 0.0
     j = wall_constraints_into(p_v, walls, radius, wall_tuning, parts[NAV_WALLS], cons_h,
                               cons_n, cons_m, cons_s, 0)

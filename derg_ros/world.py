@@ -129,35 +129,34 @@ def wall_clearance_at(p: np.ndarray, wall: np.ndarray, radius: float) -> float:
 
 
 @kernel
-def unit_offset_into(p: np.ndarray, centre: np.ndarray, cylinder: bool,
-                     out: np.ndarray) -> float:
-    """The unit vector from ``centre`` (its first three entries [m]) to p into ``out``, in
-    the xy-plane for a vertical cylinder (zero when they coincide); returns the distance
-    ||p - centre||_(xy for cylinders) [m]: that of (9) for an obstacle, of (35) and (37)
-    for a neighbour."""
-    for k in range(3):
-        out[k] = p[k] - centre[k]
-    if cylinder:
-        out[2] = 0.0
-    dist = np.sqrt(out[0] * out[0] + out[1] * out[1] + out[2] * out[2])
+def unit_offset(p: np.ndarray, centre: np.ndarray, cylinder: bool
+                ) -> tuple[float, float, float, float]:
+    """(||p - centre||, n_x, n_y, n_z): the distance from ``centre`` (its first three
+    entries [m]) to p, in the xy-plane for a vertical cylinder, and the unit vector n from
+    ``centre`` to p (zero when they coincide). The distance is that of (9) for an obstacle,
+    of (35) and (37) for a neighbour.
+
+    Scalars in and out, so that the compiled loops over obstacles and neighbours keep
+    everything in registers (no array crosses the call; numba's reference counting of
+    arrays passed to a function that branches costs more than the arithmetic)."""
+    d0, d1 = p[0] - centre[0], p[1] - centre[1]
+    d2 = 0.0 if cylinder else p[2] - centre[2]
+    dist = np.sqrt(d0 * d0 + d1 * d1 + d2 * d2)
     scale = 1.0 / max(dist, 1e-12)
-    for k in range(3):
-        out[k] *= scale
-    return dist
+    return dist, d0 * scale, d1 * scale, d2 * scale
 
 
 @kernel
 def _clearance_rows(p: np.ndarray, index: np.ndarray, walls: np.ndarray,
                     obstacles: np.ndarray, radius: float, wall_out: np.ndarray,
                     obstacle_out: np.ndarray) -> None:
-    n = np.empty(3)
     for i in range(p.shape[0]):
         w = index[i]
         for j in range(walls.shape[1]):
             wall_out[i, j] = wall_clearance_at(p[i], walls[w, j], radius)
         for j in range(obstacles.shape[1]):
             obstacle = obstacles[w, j]
-            obstacle_out[i, j] = (unit_offset_into(p[i], obstacle, obstacle[4] > 0.5, n)
+            obstacle_out[i, j] = (unit_offset(p[i], obstacle, obstacle[4] > 0.5)[0]
                                   - obstacle[3] - radius)
 
 

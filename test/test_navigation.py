@@ -9,7 +9,7 @@ from derg_ros.config import ConstraintTuning
 from derg_ros.navigation import (
     NeighbourSet,
     admissible_goal,
-    circulation_into,
+    circulation,
     constraint_scratch,
     navigation_field_into,
     navigation_terms,
@@ -60,8 +60,8 @@ def test_wall_repulsion_hand_values():
     t = terms(np.array([1.42, 0.0, 0.0]), world)
     np.testing.assert_allclose(t.wall_clearance, [0.5])
     np.testing.assert_allclose(t.walls, [-0.5 / 0.99, 0.0, 0.0])
-    assert repulsion_magnitude(1.2, tuning_vector(WALL)) == 0.0
-    assert repulsion_magnitude(WALL.delta, tuning_vector(WALL)) == pytest.approx(1.0)
+    assert repulsion_magnitude(1.2, WALL.zeta, WALL.delta) == 0.0
+    assert repulsion_magnitude(WALL.delta, WALL.zeta, WALL.delta) == pytest.approx(1.0)
 
 
 def test_obstacle_repulsion_and_circulation():
@@ -79,21 +79,19 @@ def test_circulation_direction_matches_eqs_32_33(rng, cylinder):
     """(-n_y, n_x, 0) for cylinders, w x n / ||w x n|| for spheres (w = (1, 1, 1)/sqrt 3):
     a unit vector perpendicular to the normal."""
     w = np.ones(3) / np.sqrt(3.0)
-    circ = np.empty(3)
     for _ in range(20):
         normal = rng.normal(size=3)
         if cylinder:
             normal[2] = 0.0                           # radial normals of vertical cylinders
         normal /= np.linalg.norm(normal)
-        circulation_into(normal, cylinder, circ)
+        circ = np.array(circulation(*normal, cylinder))
         if cylinder:
             expected = np.array([-normal[1], normal[0], 0.0])
         else:
             expected = np.cross(w, normal) / np.linalg.norm(np.cross(w, normal))
         np.testing.assert_allclose(circ, expected, atol=1e-12)
         assert circ @ normal == pytest.approx(0.0, abs=1e-12)
-    circulation_into(w, False, circ)                  # parallel to w: zero
-    np.testing.assert_allclose(circ, 0.0, atol=1e-12)
+    np.testing.assert_allclose(circulation(*w, False), 0.0, atol=1e-12)  # parallel to w
 
 
 def test_agent_repulsion_eq35_and_range():
