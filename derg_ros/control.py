@@ -89,69 +89,62 @@ def desired_attitude_into(thrust_vector: np.ndarray, yaw: float, thrust: float,
     cy, sy = np.cos(yaw), np.sin(yaw)
     wx = cy * z0 + sy * z1
     wy = -sy * z0 + cy * z1
-    a = np.empty((3, 3))
-    if (1.0 + c) < 1e-9:
-        a[:] = 0.0
-        a[0, 0], a[1, 1], a[2, 2] = 1.0, -1.0, -1.0
+    if (1.0 + c) < 1e-9:                # R_alpha, as scalars a_rc (no array per call)
+        a00, a01, a02, a10, a11, a12, a20, a21, a22 = \
+            1.0, 0.0, 0.0, 0.0, -1.0, 0.0, 0.0, 0.0, -1.0
     else:
         k = 1.0 / max(1.0 + c, 1e-9)
-        a[0, 0] = 1.0 - wx * wx * k
-        a[0, 1] = -wx * wy * k
-        a[0, 2] = wx
-        a[1, 0] = -wx * wy * k
-        a[1, 1] = 1.0 - wy * wy * k
-        a[1, 2] = wy
-        a[2, 0] = -wx
-        a[2, 1] = -wy
-        a[2, 2] = c
-    for j in range(3):                  # R_psi @ R_alpha
-        out[0, j] = cy * a[0, j] - sy * a[1, j]
-        out[1, j] = sy * a[0, j] + cy * a[1, j]
-        out[2, j] = a[2, j]
+        a00, a01, a02 = 1.0 - wx * wx * k, -wx * wy * k, wx
+        a10, a11, a12 = -wx * wy * k, 1.0 - wy * wy * k, wy
+        a20, a21, a22 = -wx, -wy, c
+    out[0, 0], out[1, 0], out[2, 0] = cy * a00 - sy * a10, sy * a00 + cy * a10, a20
+    out[0, 1], out[1, 1], out[2, 1] = cy * a01 - sy * a11, sy * a01 + cy * a11, a21
+    out[0, 2], out[1, 2], out[2, 2] = cy * a02 - sy * a12, sy * a02 + cy * a12, a22
 
 
 @kernel
-def attitude_error_into(r: np.ndarray, r_d: np.ndarray, out: np.ndarray) -> None:
-    """e_R = 1/2 (R^dT R - R^T R^d)^vee, eq. (14), of one attitude, into ``out`` (3,)."""
-    m = np.empty((3, 3))
-    for i in range(3):
-        for j in range(3):
-            acc = 0.0
-            for k in range(3):
-                acc += r_d[k, i] * r[k, j]
-            m[i, j] = acc
-    out[0] = 0.5 * (m[2, 1] - m[1, 2])
-    out[1] = 0.5 * (m[0, 2] - m[2, 0])
-    out[2] = 0.5 * (m[1, 0] - m[0, 1])
+def attitude_error(r: np.ndarray, r_d: np.ndarray) -> tuple[float, float, float]:
+    """e_R = 1/2 (R^dT R - R^T R^d)^vee, eq. (14), of one attitude R (3, 3) against R^d.
+
+    With M = R^dT R, M - M^T is skew and e_R = 1/2 (M_21 - M_12, M_02 - M_20, M_10 - M_01);
+    only those six entries of M are formed."""
+    def entry(i: int, j: int) -> float:                       # M_ij = sum_k R^d_ki R_kj
+        acc = 0.0
+        for k in range(3):
+            acc += r_d[k, i] * r[k, j]
+        return acc
+
+    return (0.5 * (entry(2, 1) - entry(1, 2)), 0.5 * (entry(0, 2) - entry(2, 0)),
+            0.5 * (entry(1, 0) - entry(0, 1)))
 
 
 PSC_OUT_THRUST, PSC_OUT_TORQUE, PSC_OUT_VOLTAGES, PSC_OUT_THRUST_VECTOR = 0, 1, 4, 8
 PSC_OUT = 11
+PSC_WORK = 18
 """Layout of :func:`pre_stabilizing_control_into`'s output (11,): T, tau (3), U (4),
 T^d (3)."""
 
 
 @kernel
 def pre_stabilizing_control_into(x: np.ndarray, v: np.ndarray, constants: np.ndarray,
-                                 mixer_inverse: np.ndarray, out: np.ndarray) -> None:
+                                 mixer_inverse: np.ndarray, out: np.ndarray,
+                                 work: np.ndarray) -> None:
     """The PSC (12)-(15) of one agent: state x (12,) and applied reference v (4,) to
     ``out`` (11,) = [T (13) [N], tau (15) [N m; body], U_j from the inverse of (6) [V],
-    T^d (12) [N; world]] (the ``PSC_OUT_*`` offsets)."""
+    T^d (12) [N; world]] (the ``PSC_OUT_*`` offsets). ``work`` (:data:`PSC_WORK`,) is
+    scratch (R^d and R), so that no call allocates."""
     td = out[PSC_OUT_THRUST_VECTOR:PSC_OUT_THRUST_VECTOR + 3]
     desired_thrust_vector_into(x[0:3], x[6:9], v[0:3], constants, td)
     thrust = np.sqrt(td[0] * td[0] + td[1] * td[1] + td[2] * td[2])
-    r_d, r = np.empty((3, 3)), np.empty((3, 3))
+    r_d, r = work[0:9].reshape(3, 3), work[9:18].reshape(3, 3)
     desired_attitude_into(td, v[3], thrust, r_d)
     rotation_into(x[3:6], r)
-    e_r = np.empty(3)
-    attitude_error_into(r, r_d, e_r)
-    wrench = np.empty(4)
+    e_r = attitude_error(r, r_d)
+    wrench = out[PSC_OUT_THRUST:PSC_OUT_THRUST + 4]         # [T, tau]: the wrench of (6)
     wrench[0] = thrust
     for k in range(3):
         wrench[1 + k] = (-constants[PSC_KR + k] * e_r[k]
                          - constants[PSC_KOMEGA + k] * x[9 + k])
-    out[PSC_OUT_THRUST] = thrust
-    out[PSC_OUT_TORQUE:PSC_OUT_TORQUE + 3] = wrench[1:]
     voltages_from_wrench_into(wrench, mixer_inverse,
                               out[PSC_OUT_VOLTAGES:PSC_OUT_VOLTAGES + 4])
 
@@ -159,8 +152,9 @@ def pre_stabilizing_control_into(x: np.ndarray, v: np.ndarray, constants: np.nda
 @kernel
 def _psc_rows(x: np.ndarray, v: np.ndarray, constants: np.ndarray,
               mixer_inverse: np.ndarray, out: np.ndarray) -> None:
+    work = np.empty(PSC_WORK)
     for i in range(x.shape[0]):
-        pre_stabilizing_control_into(x[i], v[i], constants, mixer_inverse, out[i])
+        pre_stabilizing_control_into(x[i], v[i], constants, mixer_inverse, out[i], work)
 
 
 @kernel

@@ -19,6 +19,7 @@ from derg_ros.control import (
     PSC_OUT,
     PSC_OUT_THRUST_VECTOR,
     PSC_OUT_VOLTAGES,
+    PSC_WORK,
     Controller,
     pre_stabilizing_control_into,
 )
@@ -159,17 +160,26 @@ OUT_RHO, OUT_VOLTAGES, OUT_SIZE = 10, 14, 18
 """Layout of one agent's row written by :func:`governor_step_into`."""
 
 
+W_E, W_E_DOT, W_PSC, W_PARTS = 0, 3, 6, 6 + PSC_OUT
+W_STEP, W_PSC_WORK = W_PARTS + 12, W_PARTS + 15
+GOVERNOR_WORK = W_PSC_WORK + PSC_WORK
+"""Layout of :func:`governor_step_into`'s ``work``: e and e_dot of (16), the PSC's output,
+the navigation field's parts, the reference step and the PSC's own scratch."""
+
+
 @kernel
 def governor_step_into(x: np.ndarray, v: np.ndarray, r: np.ndarray, hold: bool,
                        walls: np.ndarray, obstacles: np.ndarray, neighbours: np.ndarray,
                        c: np.ndarray, h: float, out: np.ndarray, cons_h: np.ndarray,
-                       cons_n: np.ndarray, cons_m: np.ndarray, cons_s: np.ndarray) -> None:
+                       cons_n: np.ndarray, cons_m: np.ndarray, cons_s: np.ndarray,
+                       work: np.ndarray) -> None:
     """One D-ERG step of one agent, Algorithm 1 lines 6-37 (:func:`governor_step`).
 
     x (12,) state; v (4,) applied reference; r (4,) admissible desired reference; walls,
     obstacles and neighbours in the packed rows of :mod:`derg_ros.navigation`; ``c`` from
     :func:`governor_vector`; h the Euler step [s]. Writes the ``OUT_*`` row ``out`` (18,);
-    the constraint arrays are scratch of at least W + O + K rows.
+    the constraint arrays are scratch of at least W + O + K rows, ``work``
+    (:data:`GOVERNOR_WORK`,) the rest of the scratch (no call allocates).
     """
     finite = not hold
     for k in range(12):
@@ -177,7 +187,7 @@ def governor_step_into(x: np.ndarray, v: np.ndarray, r: np.ndarray, hold: bool,
     for k in range(4):
         finite = finite and np.isfinite(r[k])
     goal = r if finite else v                       # bad input: hold (Delta = 0 below)
-    e, e_dot = np.empty(3), np.empty(3)
+    e, e_dot = work[W_E:W_E + 3], work[W_E_DOT:W_E_DOT + 3]
     for k in range(3):
         e[k] = x[k] - v[k]
         e_dot[k] = x[6 + k]
@@ -185,13 +195,13 @@ def governor_step_into(x: np.ndarray, v: np.ndarray, r: np.ndarray, hold: bool,
     v_level = block_quadratic(p_block, e, e_dot)                            # (16)
 
     # Dynamic safety margin, lines 23-32.
-    psc = np.empty(PSC_OUT)
+    psc = work[W_PSC:W_PSC + PSC_OUT]
     voltages = out[OUT_VOLTAGES:OUT_VOLTAGES + 4]
     margin = np.nan
     if c[G_NEED_U] > 0.5:
         pre_stabilizing_control_into(x, v, c[G_PSC:G_PSC + 10],
                                      c[G_MIXER_INVERSE:G_MIXER_INVERSE + 16].reshape(4, 4),
-                                     psc)
+                                     psc, work[W_PSC_WORK:W_PSC_WORK + PSC_WORK])
         voltages[:] = psc[PSC_OUT_VOLTAGES:PSC_OUT_VOLTAGES + 4]
         margin = motor_margin(voltages, c[G_U_MIN], c[G_U_MAX])
     else:
@@ -215,7 +225,7 @@ def governor_step_into(x: np.ndarray, v: np.ndarray, r: np.ndarray, hold: bool,
         delta_s = min(delta_s, kappa_s * inner)
 
     # Navigation field, lines 10-19.
-    parts = np.empty((4, 3))
+    parts = work[W_PARTS:W_PARTS + 12].reshape(4, 3)
     agents_on = c[G_AGENT_CONSTRAINTS] > 0.5
     count = navigation_field_into(
         v[0:3], goal[0:3], walls, obstacles, neighbours if agents_on else neighbours[:0],
@@ -242,7 +252,7 @@ def governor_step_into(x: np.ndarray, v: np.ndarray, r: np.ndarray, hold: bool,
         rho[:3] = 0.0
 
     # Lines 20-21 (projection at the static margins) and 34-36 (scale and integrate).
-    step = np.empty(3)
+    step = work[W_STEP:W_STEP + 3]
     for k in range(3):
         step[k] = delta * rho[k] * h
     project_step_into(step, cons_h, cons_n, cons_m, cons_s, count)
@@ -271,10 +281,11 @@ def _governor_rows(x: np.ndarray, v: np.ndarray, r: np.ndarray, hold: np.ndarray
     size = walls.shape[1] + obstacles.shape[1] + neighbours.shape[1]
     cons_h, cons_n = np.empty(size), np.empty((size, 3))
     cons_m, cons_s = np.empty(size), np.empty(size)
+    work = np.empty(GOVERNOR_WORK)
     for i in range(x.shape[0]):
         w = world_index[i]
         governor_step_into(x[i], v[i], r[i], hold[i], walls[w], obstacles[w], neighbours[i],
-                           c, h, out[i], cons_h, cons_n, cons_m, cons_s)
+                           c, h, out[i], cons_h, cons_n, cons_m, cons_s, work)
 
 
 class GovernorKernel:

@@ -62,22 +62,24 @@ worst one, -2 R_a - 2 S_a."""
 
 
 @kernel
-def _metric_gap_into(a: np.ndarray, b: np.ndarray, cylinder: bool, out: np.ndarray) -> float:
-    """a - b into ``out`` (z zeroed for cylinders); returns its length in the agents'
-    metric (:func:`~derg_ros.navigation.agent_distance`) [m]."""
-    for c in range(3):
-        out[c] = a[c] - b[c]
-    if cylinder:
-        out[2] = 0.0
-    return np.sqrt(out[0] * out[0] + out[1] * out[1] + out[2] * out[2])
+def metric_gap(a: np.ndarray | tuple[float, float, float], b: np.ndarray, cylinder: bool
+               ) -> tuple[float, float, float, float]:
+    """(||a - b||, g_x, g_y, g_z) of two points (arrays (3,) or 3-tuples) [m; world]:
+    g = a - b (z zeroed for cylinders) and its length in the agents' metric
+    (:func:`~derg_ros.navigation.agent_distance`) [m]. Scalars out, as
+    :func:`derg_ros.world.unit_offset` (which normalises; this keeps the raw gap)."""
+    g_x, g_y = a[0] - b[0], a[1] - b[1]
+    g_z = 0.0 if cylinder else a[2] - b[2]
+    return np.sqrt(g_x * g_x + g_y * g_y + g_z * g_z), g_x, g_y, g_z
 
 
 @kernel
-def worst_case_reference_into(p_k: np.ndarray, p_v_i: np.ndarray, s_a: float,
-                              cylinder: bool, out: np.ndarray) -> float:
-    """The point of the set {p^v_k : ||p_k - p^v_k|| <= S_a} (38) closest to p^v_i into
-    ``out`` (3,): what agent i must assume of neighbour k's reference when it knows only k's
-    position (Remark 1, decentralized). Returns d = ||p_k - p^v_i|| (agents' metric) [m].
+def worst_case_point(p_k: np.ndarray, p_v_i: np.ndarray, s_a: float, cylinder: bool
+                     ) -> tuple[float, float, float, float]:
+    """(d, w_x, w_y, w_z): d = ||p_k - p^v_i|| (agents' metric) [m] and w the point of
+    the set {p^v_k : ||p_k - p^v_k|| <= S_a} (38) closest to p^v_i [m; world]: what agent i
+    must assume of neighbour k's reference when it knows only k's position (Remark 1,
+    decentralized).
 
     With u = (p_k - p^v_i) / d, it is p_k - min(S_a, d - eps) u. For d > S_a this is
     Remark 1's p_k - S_a (p_k - p^v_i) / ||p_k - p^v_i||. For d <= S_a, Remark 1's formula
@@ -89,11 +91,9 @@ def worst_case_reference_into(p_k: np.ndarray, p_v_i: np.ndarray, s_a: float,
     (:data:`WORST_CASE_EPSILON`); :func:`neighbour_rows` then holds v. For cylinders the
     shift is horizontal.
     """
-    d = _metric_gap_into(p_k, p_v_i, cylinder, out)
+    d, g_x, g_y, g_z = metric_gap(p_k, p_v_i, cylinder)
     shift = min(s_a, max(d - WORST_CASE_EPSILON, 0.0)) / max(d, 1e-300)
-    for c in range(3):
-        out[c] = p_k[c] - shift * out[c]
-    return d
+    return d, p_k[0] - shift * g_x, p_k[1] - shift * g_y, p_k[2] - shift * g_z
 
 
 @kernel
@@ -101,12 +101,13 @@ def _worst_case_rows(p_k: np.ndarray, p_v_i: np.ndarray, s_a: float, cylinder: b
                      out: np.ndarray) -> None:
     for i in range(p_k.shape[0]):
         for q in range(p_k.shape[1]):
-            worst_case_reference_into(p_k[i, q], p_v_i[i], s_a, cylinder, out[i, q])
+            _, out[i, q, 0], out[i, q, 1], out[i, q, 2] = worst_case_point(
+                p_k[i, q], p_v_i[i], s_a, cylinder)
 
 
 def worst_case_reference(p_k: np.ndarray, p_v_i: np.ndarray, s_a: float, *,
                          cylinder: bool = False) -> np.ndarray:
-    """:func:`worst_case_reference_into` of neighbours' positions p_k (..., K, 3) seen from
+    """:func:`worst_case_point` of neighbours' positions p_k (..., K, 3) seen from
     p_v_i (..., 3): (..., K, 3)."""
     p_k = np.asarray(p_k, dtype=np.float64)
     lead = lead_of(p_k[..., 0, :], p_v_i, widths=(3, 3))
@@ -128,12 +129,11 @@ def _deliver(t: float, sent_at: float, sent: np.ndarray, positions: np.ndarray,
     metric) unless its draw in ``draws`` (M, N_rx, N_tx; empty without loss) is below
     ``loss``; the distance bound at delivery is the point's distance from the receiver plus
     ``spread``."""
-    gap = np.empty(3)
     for w in range(sent.shape[0]):
         for i in range(sent.shape[1]):
             for k in range(sent.shape[1]):
-                if i == k or _metric_gap_into(positions[w, i], positions[w, k], cylinder,
-                                              gap) > radius:
+                if i == k or metric_gap(positions[w, i], positions[w, k],
+                                        cylinder)[0] > radius:
                     continue
                 if loss > 0.0 and draws[w, i, k] < loss:
                     continue
@@ -141,8 +141,8 @@ def _deliver(t: float, sent_at: float, sent: np.ndarray, positions: np.ndarray,
                     received[w, i, k, c] = sent[w, k, c]
                 stamp[w, i, k] = sent_at
                 delivered[w, i, k] = t
-                last_distance[w, i, k] = _metric_gap_into(sent[w, k], positions[w, i],
-                                                          cylinder, gap) + spread
+                last_distance[w, i, k] = metric_gap(sent[w, k], positions[w, i],
+                                                    cylinder)[0] + spread
 
 
 class RadioState:
@@ -273,7 +273,7 @@ def neighbour_rows_into(t: float, stamp: np.ndarray, received: np.ndarray,
     - An age is never taken below 0: a stamp up to the clock tolerance ahead counts as
       sent now (:class:`NeighbourTable` refuses later ones).
     - Slot k is used while its age <= ``timeout`` and its point (the worst-case point of
-      (38) when positions are shared, :func:`worst_case_reference_into`) is within
+      (38) when positions are shared, :func:`worst_case_point`) is within
       ``radius + v_max age`` of p^v_i. Decentralized: a fresh neighbour whose position lies
       within S_a of p^v_i holds v (too close).
     - A sender silent for longer than ``timeout`` holds v if it was too deep inside the
@@ -287,27 +287,23 @@ def neighbour_rows_into(t: float, stamp: np.ndarray, received: np.ndarray,
     """
     hold, too_close = False, False
     count = 0
-    point = np.empty(3)
-    gap = np.empty(3)
     for q in range(stamp.shape[0]):
         age = max(t - stamp[q], 0.0)
         fresh = age <= timeout
         if decentralized:
-            d_own = worst_case_reference_into(received[q], p_v, s_a, cylinder, point)
+            d_own, w_x, w_y, w_z = worst_case_point(received[q], p_v, s_a, cylinder)
             if heard[q] and fresh and d_own <= s_a:
                 too_close = True
         else:
-            for c in range(3):
-                point[c] = received[q, c]
+            w_x, w_y, w_z = received[q, 0], received[q, 1], received[q, 2]
         if heard[q] and not fresh and (last_distance[q] + 2.0 * speed_bound * timeout
                                        < radius or delivered_age[q] <= timeout):
             hold = True
-        used = heard[q] and fresh and (_metric_gap_into(point, p_v, cylinder, gap)
+        used = heard[q] and fresh and (metric_gap((w_x, w_y, w_z), p_v, cylinder)[0]
                                        <= radius + speed_bound * age)
         if used or not compact:
             row = count if compact else q
-            for c in range(3):
-                out[row, c] = point[c]
+            out[row, 0], out[row, 1], out[row, 2] = w_x, w_y, w_z
             out[row, 3] = 1.0 if used else 0.0
             out[row, 4] = speed_bound * age
         if used:

@@ -14,7 +14,7 @@ from __future__ import annotations
 import numpy as np
 
 from derg_ros.compiled import kernel, lead_of, rows
-from derg_ros.model import rotation_into
+from derg_ros.model import body_z
 
 
 @kernel
@@ -98,11 +98,10 @@ def inner_loop_errors(x: np.ndarray, v: np.ndarray, thrust_vector: np.ndarray
     reference v (4,) and the PSC's T^d (3,) [N; world]: the angle between body z (R e3)
     and z_B^d = T^d / ||T^d|| [rad], ||(omega_x, omega_y)|| [rad/s], psi - psi^v wrapped
     to [-pi, pi) [rad] and omega_z [rad/s]."""
-    r = np.empty((3, 3))
-    rotation_into(x[3:6], r)
+    z_x, z_y, z_z = body_z(x[3:6])                                       # R e3
     t = thrust_vector
     norm = np.sqrt(t[0] * t[0] + t[1] * t[1] + t[2] * t[2])
-    cos_tilt = (r[0, 2] * t[0] + r[1, 2] * t[1] + r[2, 2] * t[2]) / max(norm, 1e-12)
+    cos_tilt = (z_x * t[0] + z_y * t[1] + z_z * t[2]) / max(norm, 1e-12)
     tilt = np.arccos(min(max(cos_tilt, -1.0), 1.0))
     tilt_rate = np.hypot(x[9], x[10])
     yaw_error = np.mod(x[5] - v[3] + np.pi, 2.0 * np.pi) - np.pi

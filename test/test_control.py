@@ -5,7 +5,7 @@ import pytest
 
 from derg_ros.control import (
     Controller,
-    attitude_error_into,
+    attitude_error,
     desired_attitude,
     pre_stabilizing_control,
 )
@@ -37,14 +37,11 @@ def test_desired_attitude_points_thrust_and_heading(rng):
 
 def test_attitude_error_vanishes_at_target_and_is_odd(rng):
     r = rotation_matrix(rng.uniform(-1, 1, size=3))
-    e_r = np.empty(3)
-    attitude_error_into(r, r, e_r)
-    np.testing.assert_allclose(e_r, 0.0, atol=1e-12)
+    np.testing.assert_allclose(attitude_error(r, r), 0.0, atol=1e-12)
     small = rotation_matrix(np.array([0.01, 0.0, 0.0]))
-    attitude_error_into(small, np.eye(3), e_r)
-    np.testing.assert_allclose(e_r, [0.01, 0, 0], rtol=1e-3)
-    attitude_error_into(np.eye(3), small, e_r)           # odd in the pair
-    np.testing.assert_allclose(e_r, [-0.01, 0, 0], rtol=1e-3)
+    np.testing.assert_allclose(attitude_error(small, np.eye(3)), [0.01, 0, 0], rtol=1e-3)
+    np.testing.assert_allclose(attitude_error(np.eye(3), small), [-0.01, 0, 0],
+                               rtol=1e-3)                     # odd in the pair
 
 
 def test_small_step_converges_without_saturation(crazyflie):
