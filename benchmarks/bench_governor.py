@@ -6,10 +6,11 @@ The issue's case is one agent with 4 walls, 5 obstacles and 8 neighbours (agent
 constraints on, the goal already admissible), then batches of 9 and 100 agents: through
 ``governor_step`` (any shapes, packed per call) and, where the code has it, through the
 rows a node keeps (``GovernorKernel.step``, one compiled call; its ratio is against the
-baseline's ``governor_step``). Each figure is the median over repeats of the mean of many
-calls; every repeat is printed too. With ``--baseline DIR`` (a git worktree of another
-commit, e.g. the last numpy one: ``git worktree add /tmp/wt_numpy 26a5d69``) the same cases
-are timed with that code in a subprocess of the same run, and the ratio is printed.
+baseline's own kernel rows, or its ``governor_step`` when it has none). Each figure is the
+median over repeats of the mean of many calls; every repeat is printed too. With
+``--baseline DIR`` (a git worktree of another commit, e.g. the last numpy one:
+``git worktree add /tmp/wt_numpy 26a5d69``) the same cases are timed with that code in a
+subprocess of the same run, and the ratio is printed.
 """
 
 from __future__ import annotations
@@ -90,7 +91,35 @@ def measure(repeats: int, scale: float = 1.0) -> dict[str, list[float]]:
         results[f'RK4 N={n}'] = samples_us(
             lambda x=x, u=u: rk4_step(x, u, 0.002, sc.vehicle, gov.controller.mixer),
             calls, repeats)
+    if hasattr(governor_module, 'GovernorKernel'):
+        results['kernel rows (34, 34) N=34'] = samples_us(
+            campaign_cell_kernel(gov, governor_module, world_module),
+            max(1, int(300 * scale)), repeats)
     return results
+
+
+def campaign_cell_kernel(gov, governor_module, world_module):
+    """``GovernorKernel.step`` of a Table 2 (34, 34) cell: 34 agents in one world of 6 walls
+    and 34 cylinders, each hearing the 33 others (about what the campaign's worlds hold)."""
+    from derg_ros.model import hover_state
+    from derg_ros.world import World
+
+    rng = np.random.default_rng(1)
+    n, n_o, k = 34, 34, 33
+    walls = np.array([[1.0, 0, 0], [-1, 0, 0], [0, 1, 0], [0, -1, 0], [0, 0, 1], [0, 0, -1]])
+    world = World(walls, np.full(6, 10.0),
+                  np.c_[rng.uniform(-9, 9, (n_o, 2)), np.ones(n_o)], np.full(n_o, 0.3),
+                  np.ones(n_o, dtype=bool))
+    kernel = governor_module.GovernorKernel(gov, world_module.pack_world(world), agents=n,
+                                            slots=k)
+    x = hover_state(rng.uniform(-8, 8, (n, 3)) * [1, 1, 0] + [0, 0, 1.0])
+    x[:, 6:9] = rng.normal(scale=0.3, size=(n, 3))
+    kernel.x[:] = x
+    kernel.v[:, :3] = x[:, :3] + 0.05
+    kernel.r[:, :3] = rng.uniform(-8, 8, (n, 3)) * [1, 1, 0] + [0, 0, 1.0]
+    kernel.neighbours[:, :, :3] = kernel.v[:, None, :3] + rng.uniform(-6, 6, (n, k, 3)) * [1, 1, 0]
+    kernel.neighbours[:, :, 3], kernel.neighbours[:, :, 4] = 1.0, 0.01
+    return kernel.step
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -115,11 +144,11 @@ def main(argv: list[str] | None = None) -> int:
     print(f'{"case (4 walls, 5 obstacles, 8 neighbours)":<44} {"us/call":>9} {"us/agent":>9}'
           + (f' {"baseline":>9} {"ratio":>7}' if base else ''))
     for case, values in ours.items():
-        n = int(case.split('=')[1])
+        n = int(case.rsplit('=', 1)[1])
         med = statistics.median(values)
         line = f'{case:<44} {med:>9.2f} {med / n:>9.3f}'
-        if base and case.startswith('kernel rows'):    # the numpy code had no such path
-            b = statistics.median(base[f'governor N={n}'])
+        if base and case.startswith('kernel rows') and case not in base:
+            b = statistics.median(base[f'governor N={n}'])   # numpy code: no such path
             line += f' {b:>9.1f} {b / med:>7.1f}'
         elif base:
             b = statistics.median(base[case])
