@@ -2,11 +2,11 @@
 
 Run: .venv/bin/python benchmarks/bench_startup.py [--warm 3] [--no-cold]
 
-Each start is a fresh interpreter that imports the core, solves the offline design of a
-scenario (Algorithm 1 lines 1-4) and makes the first compiled calls a node makes (one
-governor step through ``GovernorKernel``, the PSC, one RK4 step). "Cold" uses an empty
-``NUMBA_CACHE_DIR`` (everything is compiled); "warm" starts reuse it. Every run is printed,
-then the medians.
+Each start is a fresh interpreter that imports the core, gets the offline design of a
+scenario (Algorithm 1 lines 1-4: the shipped one, or solved when none matches) and makes
+the first compiled calls a node makes (one governor step through ``GovernorKernel``, the
+PSC, one RK4 step). "Cold" uses an empty ``NUMBA_CACHE_DIR`` (everything is compiled);
+"warm" starts reuse it. Every run is printed, then the medians.
 """
 
 from __future__ import annotations

@@ -23,7 +23,7 @@ from derg_ros.control import (
     Controller,
     pre_stabilizing_control_into,
 )
-from derg_ros.design import ErgDesign, design_erg
+from derg_ros.design import ErgDesign, offline_design
 from derg_ros.navigation import (
     NEIGHBOUR_COLUMNS,
     TUNING_KAPPA,
@@ -67,7 +67,7 @@ class Governor:
 
     def __post_init__(self) -> None:
         if self.design is None:
-            object.__setattr__(self, 'design', design_erg(self.vehicle, self.gains, self.erg))
+            object.__setattr__(self, 'design', offline_design(self.vehicle, self.gains, self.erg))
         object.__setattr__(self, 'controller', Controller(self.vehicle, self.gains))
         object.__setattr__(self, 'constants', governor_vector(self))
 

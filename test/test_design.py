@@ -125,3 +125,76 @@ def test_derg_design_cli_prints_json():
         assert key in data
     assert np.array(data['P']).shape == (6, 6)
     assert data['gamma_opt_inv'] > data['gamma_opt_lyap']
+
+
+# The shipped offline design (issue 13): nodes load it instead of solving at start.
+
+def _configs():
+    from derg_ros.config import ErgParams, load_vehicle_config
+    from derg_ros.scenario import load_scenario
+    out = [('crazyflie.yaml', *load_vehicle_config(ROOT / 'config' / 'crazyflie.yaml'),
+            ErgParams())]
+    for path in sorted((ROOT / 'config' / 'scenarios').glob('*.yaml')):
+        sc = load_scenario(path)
+        out.append((path.name, sc.vehicle, sc.gains, sc.erg))
+    return out
+
+
+def test_every_config_has_a_shipped_design_equal_to_the_solver():
+    """A config changed without ``derg_design --write`` fails here, naming it."""
+    from derg_ros.design import design_from_record, design_inputs, inputs_hash, shipped_designs
+    shipped = shipped_designs(ROOT / 'config' / 'design')
+    for name, vehicle, gains, erg in _configs():
+        key = inputs_hash(design_inputs(vehicle, gains, erg))
+        assert key in shipped, f'{name}: no shipped design; run derg_design {name} --write'
+        got, want = design_from_record(shipped[key][1]), design_erg(vehicle, gains, erg)
+        np.testing.assert_allclose(got.p, want.p, rtol=1e-9, err_msg=name)
+        np.testing.assert_allclose(got.p_t, want.p_t, rtol=1e-7, err_msg=name)
+        for field in ('gamma_trad', 'gamma_opt_lyap', 'gamma_opt_inv', 'thrust_limits'):
+            np.testing.assert_allclose(getattr(got, field), getattr(want, field), rtol=1e-7,
+                                       err_msg=f'{name} {field}')
+        assert got.gamma_agent == pytest.approx(want.gamma_agent, rel=1e-12)
+        assert got.position_gain == pytest.approx(want.position_gain, rel=1e-12)
+
+
+def test_a_shipped_design_needs_no_solver_and_a_missing_one_names_derg_design(monkeypatch):
+    from dataclasses import replace
+
+    from derg_ros.config import ConfigError
+    from derg_ros.design import offline_design
+    name, vehicle, gains, erg = _configs()[0]
+    monkeypatch.setitem(sys.modules, 'cvxpy', None)         # import cvxpy raises ImportError
+    with pytest.raises(ImportError):
+        design_erg(vehicle, gains, erg)
+    shipped = offline_design(vehicle, gains, erg)           # no solver needed
+    from derg_ros.governor import Governor
+    assert Governor(vehicle, gains, erg).design.to_json() == shipped.to_json()  # the nodes
+    assert shipped.gamma_agent == pytest.approx(gamma_agent(erg.s_a, gains.k_p, gains.k_d,
+                                                            erg.epsilon))
+    with pytest.raises(ConfigError, match=r's_a=0\.333.*derg_design CONFIG --write'):
+        offline_design(vehicle, gains, replace(erg, s_a=0.333))
+
+
+def test_a_design_file_edited_by_hand_is_refused(tmp_path, crazyflie, erg_default):
+    from derg_ros.config import ConfigError
+    from derg_ros.design import design_inputs, offline_design, shipped_designs, write_design
+    vehicle, gains = crazyflie
+    inputs = design_inputs(vehicle, gains, erg_default)
+    write_design(tmp_path / 'mine.yaml', design_erg(vehicle, gains, erg_default), inputs,
+                 source='test')
+    assert offline_design(vehicle, gains, erg_default, folder=tmp_path).p.shape == (6, 6)
+    text = (tmp_path / 'mine.yaml').read_text().replace('k_p: 13.0', 'k_p: 14.0')
+    (tmp_path / 'mine.yaml').write_text(text)
+    with pytest.raises(ConfigError, match=r'mine\.yaml: inputs_hash does not match'):
+        shipped_designs(tmp_path)
+    (tmp_path / 'mine.yaml').write_text('design: [1, 2]\n')
+    with pytest.raises(ConfigError, match=r'mine\.yaml: not a derg_design file'):
+        shipped_designs(tmp_path)
+
+
+def test_derg_design_write_ships_one_file_per_design(tmp_path):
+    cmd = [sys.executable, '-m', 'derg_ros.design', str(ROOT / 'config' / 'crazyflie.yaml'),
+           str(ROOT / 'config' / 'scenarios' / 'fig8.yaml'), '--write', '--out', str(tmp_path)]
+    proc = subprocess.run(cmd, capture_output=True, text=True, check=True)
+    assert [p.name for p in tmp_path.iterdir()] == ['crazyflie.yaml']
+    assert 'fig8.yaml: its design is shipped as' in proc.stdout
