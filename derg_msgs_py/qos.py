@@ -2,10 +2,14 @@
 
 - State streams (odometry, p^v, motors, neighbour data): best effort, keep last 1. A late
   sample is worth nothing at 500 Hz; the newest one is all a consumer reads.
-- Goals: ``derg_goal`` publishes reliable and transient local, so a goal sent before the
-  agent's side of discovery is done still arrives (from the writer's history). The agent
-  subscribes twice: transient local (those latched goals) and volatile (any other
-  publisher, ``ros2 topic pub`` included); a goal heard on both is applied once.
+- Goals: the agent subscribes once, reliable and volatile, keep last 10. A volatile
+  reader matches every writer, so no publisher is refused and nobody warns of
+  incompatible QoS: not ``ros2 topic pub`` (its "default" profile is reliable and
+  volatile), not ``derg_goal`` (reliable, transient local), not an agent that joins late.
+  A transient local reader would refuse volatile writers, and both sides would warn.
+  ``derg_goal`` waits until every agent's reader has matched before it plays, then
+  repeats the current goals every second. So a late joiner has its goal within a second.
+  Until then it holds where it is, which is the safe action.
 - Wand: best effort, keep last 1 (a 100 Hz stream; matches any publisher).
 - Diagnostics: best effort, keep last 10.
 """
@@ -24,7 +28,6 @@ def keep_last(depth: int, reliable: bool, latched: bool = False) -> QoSProfile:
 
 STATE_QOS = keep_last(1, reliable=False)
 GOAL_SUB_QOS = keep_last(10, reliable=True)
-GOAL_LATCHED_SUB_QOS = keep_last(1, reliable=True, latched=True)
 GOAL_PUB_QOS = keep_last(10, reliable=True, latched=True)
 WAND_QOS = keep_last(1, reliable=False)
 DIAGNOSTICS_QOS = keep_last(10, reliable=False)

@@ -417,3 +417,53 @@ def test_a_hung_teardown_ends_the_process_with_a_warning():
     assert proc.returncode == 0, ''.join(lines) + out
     assert 'teardown still running after 5 s' in out, out
     assert took < 15.0, took
+
+
+def test_goals_match_every_publisher_without_a_qos_warning(ros):
+    """The goal QoS pair: ``ros2 topic pub``'s default profile, derg_goal's, and a reader
+    that joins late all match the agent's one goal subscription. Neither side sees an
+    incompatible-QoS event, and the goal arrives."""
+    from rclpy.event_handler import PublisherEventCallbacks, SubscriptionEventCallbacks
+    from rclpy.executors import SingleThreadedExecutor
+    from rclpy.node import Node
+    from rclpy.qos import QoSPresetProfiles
+
+    from derg_msgs_py import goal_topic
+    from derg_msgs_py.qos import GOAL_PUB_QOS, GOAL_SUB_QOS
+
+    agent = make_agent(agent_id=1)
+    subs = agent.get_subscriptions_info_by_topic(goal_topic(1))
+    assert len(subs) == 1 and subs[0].qos_profile.durability == GOAL_SUB_QOS.durability
+    user = Node('goal_user')
+    events = []
+    pubs = []
+    topic_pub = QoSPresetProfiles.get_from_short_key('default')   # what ros2 topic pub uses
+    for name, qos in (('ros2 topic pub', topic_pub), ('derg_goal', GOAL_PUB_QOS)):
+        cb = PublisherEventCallbacks(incompatible_qos=lambda e, n=name: events.append(n))
+        pubs.append(user.create_publisher(PoseStamped, goal_topic(1), qos, event_callbacks=cb))
+    got = []
+
+    def reader(name):
+        cb = SubscriptionEventCallbacks(incompatible_qos=lambda e: events.append(name))
+        return user.create_subscription(PoseStamped, goal_topic(1), got.append, GOAL_SUB_QOS,
+                                        event_callbacks=cb)
+    reader('agent-like reader')
+    executor = SingleThreadedExecutor()
+    for n in (agent, user):
+        executor.add_node(n)
+    try:
+        end = time.monotonic() + 5.0
+        late = None
+        while time.monotonic() < end and not (late and len(got) >= 6):
+            for k, pub in enumerate(pubs):
+                pub.publish(pose_from_reference(np.array([0.1 * k, 0.0, 1.0, 0.0]), 0.0))
+            if late is None and time.monotonic() > end - 4.0:
+                late = reader('late reader')            # joins after goals went out
+            executor.spin_once(timeout_sec=0.1)
+        assert events == [], f'incompatible QoS reported by {events}'
+        assert got, 'no goal arrived'
+        assert agent.pending_goal is not None           # the agent's own subscription too
+    finally:
+        executor.shutdown()
+        user.destroy_node()
+        agent.destroy_node()

@@ -45,7 +45,6 @@ from derg_msgs_py.codecs import (
 )
 from derg_msgs_py.qos import (
     DIAGNOSTICS_QOS,
-    GOAL_LATCHED_SUB_QOS,
     GOAL_SUB_QOS,
     STATE_QOS,
     WAND_QOS,
@@ -186,8 +185,8 @@ class AgentNode(Node):
         if mode == 'teleop':
             self.create_subscription(PoseStamped, WAND_TOPIC, self.on_wand, WAND_QOS)
         else:
-            for qos in (GOAL_SUB_QOS, GOAL_LATCHED_SUB_QOS):
-                self.create_subscription(PoseStamped, goal_topic(agent_id), self.on_goal, qos)
+            self.create_subscription(PoseStamped, goal_topic(agent_id), self.on_goal,
+                                     GOAL_SUB_QOS)
         self.diag_every = max(1, round(rate / self.get_parameter('diagnostics_rate').value))
         self.diag_codec = diagnostics_codec()
         self.ticks = agent_id     # the agents of derg_swarm take turns at their diagnostics
