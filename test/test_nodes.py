@@ -193,6 +193,32 @@ def test_agent_refuses_a_bad_value_in_the_params_file(tmp_path):
     assert 'erg.walls.delta' in proc.stderr
 
 
+def _start_agent(*ros_args):
+    env = dict(os.environ, ROS_DOMAIN_ID='91', ROS_AUTOMATIC_DISCOVERY_RANGE='LOCALHOST')
+    return subprocess.run([sys.executable, '-m', 'derg_ros.nodes.derg_agent', '--ros-args',
+                           *ros_args], cwd=ROOT, env=env, capture_output=True, text=True,
+                          timeout=60)
+
+
+def test_agent_refuses_a_misspelt_parameter_naming_it(tmp_path):
+    proc = _start_agent('-p', 'id:=1', '-p', 'kapa_s:=2.0')
+    assert proc.returncode == 2, proc.stderr
+    assert 'unknown parameter kapa_s' in proc.stderr and 'kappa_s' in proc.stderr
+    proc = _run_agent(tmp_path, '/**:\n  ros__parameters:\n    erg:\n      kapa_s: 2.0\n')
+    assert proc.returncode == 2 and 'unknown parameter erg.kapa_s' in proc.stderr
+
+
+def test_agent_without_id_or_with_a_missing_params_file_is_refused_in_one_line(tmp_path):
+    proc = _start_agent()
+    assert proc.returncode == 2
+    assert "parameter 'id' is required" in proc.stderr and 'out of range' not in proc.stderr
+    proc = _start_agent('-p', 'id:=1', '--params-file', str(tmp_path / 'nope.yaml'))
+    assert proc.returncode == 2
+    lines = [line for line in proc.stderr.splitlines() if line.strip()]
+    assert lines == [f'[FATAL] refusing to start: --params-file {tmp_path / "nope.yaml"}: '
+                     f'no such file'], proc.stderr
+
+
 def test_radio_bridge_limits_range_and_loses_packets(ros):
     from derg_ros.nodes.radio_bridge import RadioBridge
     bridge = RadioBridge([Parameter('scenario', value=str(SCENARIOS / 'fig12.yaml')),

@@ -5,6 +5,7 @@ from __future__ import annotations
 import gc
 import json
 import os
+import re
 import signal
 import sys
 import threading
@@ -22,7 +23,7 @@ from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 from rclpy.qos import HistoryPolicy
 
-from derg_ros.config import ConfigError, ErgParams, config_dir, parse_erg
+from derg_ros.config import ConfigError, ErgParams, config_dir, load_yaml, parse_erg
 from derg_ros.pacing import FixedRateClock
 
 READY = 'ready: spinning'
@@ -198,6 +199,37 @@ def spin(executor: Any, stop: StopRequest | None = None) -> None:
                 raise
 
 
+def check_params_files(argv: list[str]) -> None:
+    """Refuse, in one line, a ``--params-file`` that is missing, unreadable or not YAML
+    (rcl would print its parser's internals and two lines of its own)."""
+    args = list(argv)
+    for k, arg in enumerate(args[:-1]):
+        if arg == '--params-file':
+            path = Path(args[k + 1])
+            if not path.is_file():
+                raise ConfigError(f'--params-file {path}: no such file')
+            load_yaml(path)                   # one line with the line and column
+
+
+ROS_OWN_PARAMETERS = frozenset({'use_sim_time', 'start_type_description_service'})
+"""Parameters rclpy declares on every node itself."""
+
+
+def unknown_parameters(node: Node) -> list[str]:
+    """The parameters given to ``node`` (``-p``, ``--params-file`` under its name or
+    ``/**``) that it never declared: a misspelt key would otherwise be silently ignored.
+    rclpy keeps the overrides a node was started with in ``_parameter_overrides`` (no
+    public accessor in rclpy 7.1)."""
+    given = getattr(node, '_parameter_overrides', {}) or {}
+    return sorted(k for k in given if k not in ROS_OWN_PARAMETERS and not node.has_parameter(k))
+
+
+def declared_names(node: Node) -> str:
+    """The parameters ``node`` declares, comma-separated (for refusal messages)."""
+    names = sorted(n for n in node._parameters if n not in ROS_OWN_PARAMETERS)  # noqa: SLF001
+    return ', '.join(names)
+
+
 def run_node(make: Callable[[], Node], argv: list[str] | None = None) -> int:
     """The Jazzy main pattern on rclpy's EventsExecutor; a refused start exits 2.
 
@@ -206,11 +238,25 @@ def run_node(make: Callable[[], Node], argv: list[str] | None = None) -> int:
     """
     from rclpy.experimental import EventsExecutor
 
-    stop = init_ros(argv)     # a signal lets the running callback finish (StopRequest)
+    try:
+        check_params_files(sys.argv if argv is None else argv)
+        stop = init_ros(argv)  # a signal lets the running callback finish (StopRequest)
+    except ConfigError as exc:
+        print(f'[FATAL] refusing to start: {exc}', file=sys.stderr)
+        return 2
+    except RuntimeError as exc:  # rcl refused the arguments (rclpy's RCLError)
+        reason = re.sub(r', at [^,]*', '', str(exc).splitlines()[0])
+        print(f'[FATAL] refusing to start: {reason}', file=sys.stderr)
+        return 2
     node = None
     try:
         try:
             node = make()
+            unknown = unknown_parameters(node)
+            if unknown:
+                raise ConfigError(f'unknown parameter{"s" if len(unknown) > 1 else ""} '
+                                  f'{", ".join(unknown)} for {node.get_fully_qualified_name()}'
+                                  f' (misspelt?); it declares {declared_names(node)}')
         except (ConfigError, ValueError, ParameterException) as exc:
             print(f'[FATAL] refusing to start: {exc}', file=sys.stderr)
             return 2

@@ -96,8 +96,8 @@ def tick_agents(agents: Sequence[AgentNode], clock: FixedRateClock, now: float) 
 
 def load_agent_scenario(node: Node) -> tuple[Scenario, int]:
     """Declare ``id`` and ``scenario``, load the scenario and check the id is in it."""
-    node.declare_parameter('id', -1, describe('agent id i (namespace /cf{i})', 0, MAX_AGENT_ID,
-                                              integer=True))
+    node.declare_parameter('id', -1, describe('agent id i (namespace /cf{i}); required', -1,
+                                              MAX_AGENT_ID, integer=True))
     node.declare_parameter('scenario', 'scenarios/fig13.yaml',
                            describe('scenario YAML (world, agents, radio, ERG defaults), '
                                     'absolute or relative to share/derg_ros/config'))
