@@ -11,6 +11,11 @@ MOTORS_TOPIC = '/sim_world/motors'
 """std_msgs/Float64MultiArray (N, 4) commanded motor voltages [V], sim_world, 500 Hz."""
 WORLD_FRAME = 'world'
 """Frame of every pose, goal and shared point."""
+AGENT_NODE = 'derg_agent'
+"""Name of an agent's node, in its namespace: ``/cf{i}/derg_agent``."""
+ODOM, PV, GOAL, NEIGHBOURS, DIAGNOSTICS = 'odom', 'pv', 'goal', 'neighbours', 'derg_diagnostics'
+"""An agent's topics relative to its namespace (the agent node uses these; other nodes the
+absolute ``*_topic(i)`` names below)."""
 
 
 def agent_namespace(agent_id: int) -> str:
@@ -27,24 +32,24 @@ def body_frame(agent_id: int) -> str:
 
 def odom_topic(agent_id: int) -> str:
     """nav_msgs/Odometry of agent i, 500 Hz."""
-    return f'{agent_namespace(agent_id)}/odom'
+    return f'{agent_namespace(agent_id)}/{ODOM}'
 
 
 def pv_topic(agent_id: int) -> str:
     """geometry_msgs/PoseStamped applied reference p^v of agent i, 500 Hz."""
-    return f'{agent_namespace(agent_id)}/pv'
+    return f'{agent_namespace(agent_id)}/{PV}'
 
 
 def goal_topic(agent_id: int) -> str:
     """geometry_msgs/PoseStamped desired reference r_i."""
-    return f'{agent_namespace(agent_id)}/goal'
+    return f'{agent_namespace(agent_id)}/{GOAL}'
 
 
 def neighbours_topic(agent_id: int) -> str:
     """std_msgs/Float64MultiArray of the neighbours heard by agent i (radio_bridge, 100 Hz)."""
-    return f'{agent_namespace(agent_id)}/neighbours'
+    return f'{agent_namespace(agent_id)}/{NEIGHBOURS}'
 
 
 def diagnostics_topic(agent_id: int) -> str:
     """std_msgs/Float64MultiArray of agent i's Delta, its terms and rho, 50 Hz."""
-    return f'{agent_namespace(agent_id)}/derg_diagnostics'
+    return f'{agent_namespace(agent_id)}/{DIAGNOSTICS}'

@@ -88,10 +88,11 @@ class FakeClock:
 
 def make_agent(scenario: Path, agent_id: int, clock: FakeClock, **params):
     """An AgentNode on the fake clock with fake odometry and captured outputs."""
+    from derg_msgs_py import agent_namespace
     from derg_ros.nodes.derg_agent import AgentNode
     overrides = [Parameter('id', value=agent_id), Parameter('scenario', value=str(scenario))]
     overrides += [Parameter(k, value=v) for k, v in params.items()]
-    node = AgentNode(parameter_overrides=overrides)
+    node = AgentNode(parameter_overrides=overrides, namespace=agent_namespace(agent_id))
     node.now_s = clock
     node.pv_pub, node.diag_pub = Capture(), Capture()
     node.odom = FakeStream()

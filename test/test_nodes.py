@@ -2,6 +2,7 @@
 
 import math
 import os
+import shutil
 import subprocess
 import sys
 import time
@@ -15,7 +16,7 @@ from rclpy.parameter import Parameter
 from rclpy.serialization import deserialize_message
 from std_msgs.msg import Float64MultiArray
 
-from derg_msgs_py import pv_topic
+from derg_msgs_py import agent_namespace, pv_topic
 from derg_msgs_py.codecs import (
     DIAGNOSTIC_FIELDS,
     diagnostics_from_message,
@@ -50,7 +51,7 @@ def make_agent(scenario='fig12', agent_id=1, **params):
     overrides = [Parameter('id', value=agent_id),
                  Parameter('scenario', value=str(SCENARIOS / f'{scenario}.yaml'))]
     overrides += [Parameter(k, value=v) for k, v in params.items()]
-    node = AgentNode(parameter_overrides=overrides)
+    node = AgentNode(parameter_overrides=overrides, namespace=agent_namespace(agent_id))
     node.pv_pub, node.diag_pub = Capture(), Capture()
     return node
 
@@ -493,3 +494,94 @@ def test_goals_match_every_publisher_without_a_qos_warning(ros):
         executor.shutdown()
         user.destroy_node()
         agent.destroy_node()
+
+
+def _start(agent_args, domain):
+    env = dict(os.environ, ROS_DOMAIN_ID=str(domain), ROS_AUTOMATIC_DISCOVERY_RANGE='LOCALHOST')
+    return subprocess.Popen([sys.executable, '-m', 'derg_ros.nodes.derg_agent', '--ros-args',
+                             *agent_args], cwd=ROOT, env=env, stdout=subprocess.PIPE,
+                            stderr=subprocess.STDOUT, text=True)
+
+
+def _names_in_graph(node, want, timeout=20.0):
+    end = time.monotonic() + timeout
+    names = []
+    while time.monotonic() < end:
+        names = node.get_node_names_and_namespaces()
+        if all(w in names for w in want):
+            break
+        time.sleep(0.2)
+    return names
+
+
+def test_agents_are_namespaced_by_id_and_honour_remaps(tmp_path, monkeypatch):
+    """``-p id:=3`` and ``-p id:=4`` give /cf3/derg_agent and /cf4/derg_agent (their
+    helper nodes beside them, no name twice); ``ros2 param get /cf3/derg_agent id`` is 3
+    (here through the parameter service); ``-r __ns:=/lab`` moves node and helper, and a
+    topic remap reaches the polled odometry; a params file keyed by the full node name
+    applies (a bad value there is refused)."""
+    from rcl_interfaces.srv import GetParameters
+    from rclpy.node import Node
+
+    from derg_ros.nodes.common import READY
+    domain = 95
+    bad = tmp_path / 'cf5.yaml'
+    bad.write_text('/cf5/derg_agent:\n  ros__parameters:\n    erg:\n      kappa_s: -1.0\n')
+    refused = subprocess.run([sys.executable, '-m', 'derg_ros.nodes.derg_agent', '--ros-args',
+                              '-p', 'id:=5', '--params-file', str(bad)], cwd=ROOT,
+                             env=dict(os.environ, ROS_DOMAIN_ID=str(domain + 1),
+                                      ROS_AUTOMATIC_DISCOVERY_RANGE='LOCALHOST'),
+                             capture_output=True, text=True, timeout=60)
+    assert refused.returncode == 2 and 'erg.kappa_s' in refused.stderr, refused.stderr
+    procs = [_start(['-p', 'id:=3'], domain), _start(['-p', 'id:=4'], domain),
+             _start(['-p', 'id:=6', '-r', '__ns:=/lab', '-r', 'odom:=/vicon/cf6'], domain)]
+    monkeypatch.setenv('ROS_DOMAIN_ID', str(domain))
+    rclpy.init()
+    probe = Node('naming_probe')
+    try:
+        outputs = [read_until(p, READY) for p in procs]
+        assert all(any(READY in s for s in out) for out in outputs), outputs
+        assert any('odometry on /vicon/cf6' in s for s in read_until(procs[2], 'odometry on'))
+        want = [('derg_agent', '/cf3'), ('derg_agent', '/cf4'), ('derg_agent_tap', '/cf3'),
+                ('derg_agent_tap', '/cf4'), ('derg_agent', '/lab'), ('derg_agent_tap', '/lab')]
+        names = _names_in_graph(probe, want)
+        assert all(w in names for w in want), names
+        ours = [n for n in names if n[0].startswith('derg_agent')]
+        assert len(ours) == len(set(ours)) == 6, names
+        client = probe.create_client(GetParameters, '/cf3/derg_agent/get_parameters')
+        assert client.wait_for_service(timeout_sec=10.0)
+        future = client.call_async(GetParameters.Request(names=['id']))
+        rclpy.spin_until_future_complete(probe, future, timeout_sec=10.0)
+        assert future.result().values[0].integer_value == 3
+    finally:
+        probe.destroy_node()
+        rclpy.try_shutdown()
+        for p in procs:
+            p.terminate()
+        for p in procs:
+            try:
+                p.wait(timeout=20)
+            except subprocess.TimeoutExpired:
+                p.kill()
+
+
+@pytest.mark.skipif(shutil.which('ros2') is None, reason='no ros2 command line here')
+def test_ros2_cli_sees_one_node_per_agent():
+    domain = 97
+    env = dict(os.environ, ROS_DOMAIN_ID=str(domain), ROS_AUTOMATIC_DISCOVERY_RANGE='LOCALHOST')
+    procs = [subprocess.Popen(['ros2', 'run', 'derg_ros', 'derg_agent', '--ros-args', '-p',
+                               f'id:={i}'], env=env, stdout=subprocess.PIPE,
+                              stderr=subprocess.STDOUT, text=True) for i in (3, 4)]
+    try:
+        time.sleep(8.0)
+        listed = subprocess.run(['ros2', 'node', 'list'], env=env, capture_output=True,
+                                text=True, timeout=30)
+        assert '/cf3/derg_agent' in listed.stdout and '/cf4/derg_agent' in listed.stdout
+        assert 'share an exact name' not in listed.stdout + listed.stderr
+        got = subprocess.run(['ros2', 'param', 'get', '/cf3/derg_agent', 'id'], env=env,
+                             capture_output=True, text=True, timeout=30)
+        assert '3' in got.stdout.split()[-1]
+    finally:
+        for p in procs:
+            p.terminate()
+            p.wait(timeout=20)

@@ -390,6 +390,17 @@ def guarded_newest(taken: list[bytes | None],
     return ks_arr[keep], values_arr[keep], stamps_arr[keep]
 
 
+def tap_node(owner: Node) -> Node:
+    """The helper node that holds ``owner``'s polled streams and is never spun.
+
+    It is named ``<owner's name>_tap`` and sits in the owner's namespace, so ``__node``
+    and ``__ns`` remaps carry over to it. It takes no global arguments and so cannot
+    collide with the owner; :class:`PolledStream` resolves every topic on the owner,
+    which applies the owner's topic remaps."""
+    return Node(f'{owner.get_name()}_tap', namespace=owner.get_namespace(),
+                use_global_arguments=False, start_parameter_services=False)
+
+
 class PolledStream:
     """The newest message of a high-rate topic, taken when the consumer ticks.
 
@@ -399,8 +410,11 @@ class PolledStream:
     ``wait_for_message`` takes a message.
     """
 
-    def __init__(self, tap: Node, msg_type: Any, topic: str, qos: Any) -> None:
-        self.sub = tap.create_subscription(msg_type, topic, _never, qos, raw=True)
+    def __init__(self, owner: Node, tap: Node, msg_type: Any, topic: str, qos: Any) -> None:
+        """``topic`` as ``owner`` names it: resolved on ``owner`` (its namespace and
+        remaps), then subscribed on ``tap`` (:func:`tap_node`)."""
+        self.topic = owner.resolve_topic_name(topic)
+        self.sub = tap.create_subscription(msg_type, self.topic, _never, qos, raw=True)
         self.keep_one = qos.history == HistoryPolicy.KEEP_LAST and qos.depth == 1
 
     def take(self) -> bytes | None:

@@ -2,10 +2,13 @@
 
 ``ros2 run derg_ros derg_agent --ros-args -p id:=3 [--params-file config/derg_agent.yaml]``
 
-Subscribes to ``/cf{id}/odom`` (polled each tick), ``/cf{id}/neighbours`` (radio_bridge),
-and ``/cf{id}/goal`` or, in teleop mode, ``/wand/pose``. Publishes ``/cf{id}/pv`` at
-``rate`` and ``/cf{id}/derg_diagnostics`` at ``diagnostics_rate``. Before the first
-odometry it publishes nothing and says it is waiting.
+The node is ``/cf{id}/derg_agent``: in the namespace ``/cf{id}`` of the ``id`` given on
+the command line or in a params file (a ``-r __ns:=...`` remap wins), so that agents
+started the same way never share a name. Its topics are relative to that namespace:
+it subscribes to ``odom`` (polled each tick), ``neighbours`` (radio_bridge) and ``goal``
+or, in teleop mode, ``/wand/pose``, and publishes ``pv`` at ``rate`` and
+``derg_diagnostics`` at ``diagnostics_rate``. Before the first odometry it publishes
+nothing and says it is waiting.
 
 The goal and wand callbacks only keep the newest message; it is decoded and applied on the
 next tick, so a flood of goals costs one decode per tick, not one per message. Warnings are
@@ -25,13 +28,15 @@ from rclpy.node import Node
 from std_msgs.msg import Float64MultiArray
 
 from derg_msgs_py import (
+    AGENT_NODE,
+    DIAGNOSTICS,
+    GOAL,
+    NEIGHBOURS,
+    ODOM,
+    PV,
     WAND_TOPIC,
+    agent_namespace,
     body_frame,
-    diagnostics_topic,
-    goal_topic,
-    neighbours_topic,
-    odom_topic,
-    pv_topic,
 )
 from derg_msgs_py.codecs import (
     MAX_AGENT_ID,
@@ -50,11 +55,12 @@ from derg_msgs_py.qos import (
     WAND_QOS,
 )
 from derg_ros.agent import HOLD_REASONS, AgentRuntime, AgentSettings, step_agents
-from derg_ros.config import ConfigError
+from derg_ros.config import ConfigError, load_yaml
 from derg_ros.governor import Governor
 from derg_ros.nodes.common import (
     CauseLog,
     PolledStream,
+    check_params_files,
     declare_erg_parameters,
     declare_pacing,
     describe,
@@ -63,6 +69,7 @@ from derg_ros.nodes.common import (
     report_pacing,
     resolve_config,
     run_node,
+    tap_node,
 )
 from derg_ros.pacing import FixedRateClock
 from derg_ros.plausibility import CLOCK_TOLERANCE
@@ -118,9 +125,14 @@ class AgentNode(Node):
 
     def __init__(self, *, agent_id: int | None = None, scenario: Scenario | None = None,
                  governor: Governor | None = None, own_timer: bool = True,
-                 tap: Node | None = None, parameter_overrides=None) -> None:
-        name = 'derg_agent' if agent_id is None else f'cf{agent_id}_derg_agent'
-        super().__init__(name, parameter_overrides=parameter_overrides or [])
+                 tap: Node | None = None, parameter_overrides=None,
+                 namespace: str | None = None) -> None:
+        """``namespace``: ``/cf{agent_id}`` when ``agent_id`` is given (derg_swarm's
+        agents), else the one :func:`main` found for the id (none: the root)."""
+        if namespace is None:
+            namespace = agent_namespace(agent_id) if agent_id is not None else ''
+        super().__init__(AGENT_NODE, namespace=namespace,
+                         parameter_overrides=parameter_overrides or [])
         if scenario is None or agent_id is None:
             scenario, agent_id = load_agent_scenario(self)
         self.agent_id = agent_id
@@ -175,18 +187,16 @@ class AgentNode(Node):
         self.pv_codec = pose_codec()
         self._own_tap = None
         if tap is None:     # never spun: the 500 Hz odometry is taken, not called back
-            tap = self._own_tap = Node(f'{name}_tap', use_global_arguments=False)
-        self.odom = PolledStream(tap, Odometry, odom_topic(agent_id), STATE_QOS)
-        self.pv_pub = self.create_publisher(PoseStamped, pv_topic(agent_id), STATE_QOS)
-        self.diag_pub = self.create_publisher(Float64MultiArray, diagnostics_topic(agent_id),
-                                              DIAGNOSTICS_QOS)
-        self.create_subscription(Float64MultiArray, neighbours_topic(agent_id),
-                                 self.on_neighbours, STATE_QOS, raw=True)
+            tap = self._own_tap = tap_node(self)
+        self.odom = PolledStream(self, tap, Odometry, ODOM, STATE_QOS)
+        self.pv_pub = self.create_publisher(PoseStamped, PV, STATE_QOS)
+        self.diag_pub = self.create_publisher(Float64MultiArray, DIAGNOSTICS, DIAGNOSTICS_QOS)
+        self.create_subscription(Float64MultiArray, NEIGHBOURS, self.on_neighbours,
+                                 STATE_QOS, raw=True)
         if mode == 'teleop':
             self.create_subscription(PoseStamped, WAND_TOPIC, self.on_wand, WAND_QOS)
         else:
-            self.create_subscription(PoseStamped, goal_topic(agent_id), self.on_goal,
-                                     GOAL_SUB_QOS)
+            self.create_subscription(PoseStamped, GOAL, self.on_goal, GOAL_SUB_QOS)
         self.diag_every = max(1, round(rate / self.get_parameter('diagnostics_rate').value))
         self.diag_codec = diagnostics_codec()
         self.ticks = agent_id     # the agents of derg_swarm take turns at their diagnostics
@@ -199,7 +209,7 @@ class AgentNode(Node):
         self.waiting_logged = False
         self.get_logger().info(
             f'agent {agent_id}: {mode} mode, {policy} policy, {erg.dsm}, {rate:g} Hz; '
-            f'odometry on {odom_topic(agent_id)}')
+            f'odometry on {self.odom.topic}')
         self.clock = None
         if own_timer:
             self.clock = declare_pacing(self, erg.dt, AGENT_CATCH_UP, AGENT_CATCH_UP_MOST)
@@ -298,7 +308,7 @@ class AgentNode(Node):
         rt = self.runtime
         if rt.v is None:
             if not self.waiting_logged:
-                self.get_logger().info(f'waiting for odometry on {odom_topic(self.agent_id)}')
+                self.get_logger().info(f'waiting for odometry on {self.odom.topic}')
                 self.waiting_logged = True
             return
         self.pv_pub.publish(self.pv_codec.encode(reference_values(rt.v), now))
@@ -328,9 +338,47 @@ class AgentNode(Node):
             np.count_nonzero(np.isfinite(rt.neighbours.stamp)), *rt.v], dtype=float)
 
 
+def requested_agent_id(argv: Sequence[str]) -> int | None:
+    """The ``id`` a command line gives this node, before any node exists (the namespace
+    must be chosen when the node is made): ``-p id:=N`` / ``--param id:=N``, else ``id``
+    under ``/**``, ``derg_agent`` or ``/**/derg_agent`` in a ``--params-file``; None
+    when there is none (the node then refuses to start for want of ``id``)."""
+    args = list(argv)
+    ros = args[args.index('--ros-args') + 1:] if '--ros-args' in args else []
+    if '--' in ros:
+        ros = ros[:ros.index('--')]
+    found = None
+    for flag, value in zip(ros, ros[1:]):
+        if flag in ('-p', '--param') and value.startswith('id:='):
+            found = value[len('id:='):]
+    if found is None:
+        check_params_files(args)             # a bad file is refused in one line first
+        for flag, value in zip(ros, ros[1:]):
+            if flag != '--params-file':
+                continue
+            data = load_yaml(value)
+            for key in ('/**', AGENT_NODE, f'/{AGENT_NODE}', f'/**/{AGENT_NODE}'):
+                section = data.get(key) if isinstance(data, dict) else None
+                params = section.get('ros__parameters') if isinstance(section, dict) else None
+                if isinstance(params, dict) and 'id' in params:
+                    found = params['id']
+    try:
+        agent_id = int(found) if found is not None else None
+    except (TypeError, ValueError):
+        return None                          # the node's own check names the bad value
+    return agent_id if agent_id is not None and 0 <= agent_id <= MAX_AGENT_ID else None
+
+
 def main(argv: list[str] | None = None) -> int:
-    """Entry point of ``derg_agent``."""
-    return run_node(AgentNode, argv)
+    """Entry point of ``derg_agent``: the node ``/cf{id}/derg_agent``."""
+    args = sys.argv if argv is None else argv
+    try:
+        agent_id = requested_agent_id(args)
+    except ConfigError as exc:
+        print(f'[FATAL] refusing to start: {exc}', file=sys.stderr)
+        return 2
+    namespace = agent_namespace(agent_id) if agent_id is not None else ''
+    return run_node(lambda: AgentNode(namespace=namespace), argv)
 
 
 if __name__ == '__main__':

@@ -24,6 +24,7 @@ from derg_ros.nodes.common import (
     report_pacing,
     resolve_config,
     run_node,
+    tap_node,
 )
 from derg_ros.nodes.derg_agent import (
     AGENT_CATCH_UP,
@@ -48,7 +49,7 @@ class SwarmHost(Node):
         overrides = [Parameter('scenario', value=path)]
         if policy:
             overrides.append(Parameter('policy', value=policy))
-        self.tap = Node('derg_swarm_tap', use_global_arguments=False)
+        self.tap = tap_node(self)
         governor = Governor(scenario.vehicle, scenario.gains, scenario.erg,
                             agent_constraints=scenario.n_agents > 1,
                             agents_are_cylinders=scenario.agents_are_cylinders)

@@ -48,6 +48,7 @@ from derg_ros.nodes.common import (
     now_seconds,
     resolve_config,
     run_node,
+    tap_node,
 )
 from derg_ros.plausibility import ReferenceGuard
 from derg_ros.radio import POLICIES, default_radius
@@ -100,11 +101,11 @@ class RadioBridge(Node):
         self.rng = np.random.default_rng(value('seed').value)
         self.ids = [a.id for a in scenario.agents]
         n = len(self.ids)
-        self.tap = Node('radio_bridge_tap', use_global_arguments=False)
-        self.odom_in = [PolledStream(self.tap, Odometry, odom_topic(i), STATE_QOS)
+        self.tap = tap_node(self)
+        self.odom_in = [PolledStream(self, self.tap, Odometry, odom_topic(i), STATE_QOS)
                         for i in self.ids]
         self.odom_codecs = [odometry_codec(body_frame(i)) for i in self.ids]
-        self.pv_in = ([PolledStream(self.tap, PoseStamped, pv_topic(i), STATE_QOS)
+        self.pv_in = ([PolledStream(self, self.tap, PoseStamped, pv_topic(i), STATE_QOS)
                        for i in self.ids] if self.policy == 'distributed' else [])
         self.pv_codec = pose_codec()
         self.pubs = [self.create_publisher(Float64MultiArray, neighbours_topic(i), STATE_QOS)

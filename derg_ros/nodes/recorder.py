@@ -29,7 +29,7 @@ from derg_msgs_py import (
 )
 from derg_msgs_py.mcap_log import McapLog
 from derg_msgs_py.qos import keep_last
-from derg_ros.nodes.common import PolledStream, describe, resolve_config, run_node
+from derg_ros.nodes.common import PolledStream, describe, resolve_config, run_node, tap_node
 from derg_ros.scenario import load_scenario
 
 TYPE_NAMES = {Odometry: 'nav_msgs/msg/Odometry', PoseStamped: 'geometry_msgs/msg/PoseStamped',
@@ -62,13 +62,13 @@ class Recorder(Node):
         scenario = load_scenario(resolve_config(self.get_parameter('scenario').value))
         rate = self.get_parameter('rate').value
         depth = max(10, int(3 * 500 / rate))            # three drains' worth at 500 Hz
-        self.tap = Node('derg_recorder_tap', use_global_arguments=False)
+        self.tap = tap_node(self)
         self.file = open(self.get_parameter('output').value, 'wb')  # noqa: SIM115
         self.log = McapLog(self.file)
         self.streams = []
         for topic, msg_type, reliable in recorded_topics([a.id for a in scenario.agents]):
             qos = keep_last(depth, reliable)
-            self.streams.append((PolledStream(self.tap, msg_type, topic, qos),
+            self.streams.append((PolledStream(self, self.tap, msg_type, topic, qos),
                                  self.log.channel(topic, TYPE_NAMES[msg_type])))
         self.create_timer(1.0 / rate, self.drain)
         self.get_logger().info(f'recording {len(self.streams)} topics to '

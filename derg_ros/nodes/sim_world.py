@@ -47,6 +47,7 @@ from derg_ros.nodes.common import (
     report_pacing,
     resolve_config,
     run_node,
+    tap_node,
 )
 from derg_ros.plausibility import ReferenceGuard
 from derg_ros.scenario import load_scenario
@@ -78,8 +79,8 @@ class SimWorld(Node):
                                     scenario.erg.reference_speed_max, world=scenario.world,
                                     radius=scenario.vehicle.radius)
         self.log = CauseLog(self.get_logger())
-        self.tap = Node('sim_world_tap', use_global_arguments=False)
-        self.pv_in = [PolledStream(self.tap, PoseStamped, pv_topic(i), STATE_QOS)
+        self.tap = tap_node(self)
+        self.pv_in = [PolledStream(self, self.tap, PoseStamped, pv_topic(i), STATE_QOS)
                       for i in self.ids]
         self.pv_codec = pose_codec()
         self.odom_pub = [self.create_publisher(Odometry, odom_topic(i), STATE_QOS)
