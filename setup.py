@@ -19,7 +19,7 @@ setup(
     ],
     install_requires=['setuptools', 'numpy', 'numba', 'scipy', 'pyyaml', 'matplotlib',
                       'mcap-ros2-support'],
-    extras_require={'test': ['pytest', 'hypothesis']},
+    extras_require={'test': ['pytest', 'hypothesis', 'rosbags']},
     zip_safe=True,
     maintainer='derg_ros developers',
     maintainer_email='derg-ros@example.com',

@@ -150,6 +150,121 @@ def read_log(path: str | Path) -> Iterator[tuple[str, str, int, bytes]]:
             return
 
 
+def log_is_complete(path: str | Path) -> bool:
+    """True when the MCAP log has its summary (its writer finished)."""
+    with open(path, 'rb') as stream:
+        try:
+            make_reader(stream).get_summary()
+        except McapError:
+            return False
+    return True
+
+
+def recover_log(path: str | Path) -> int:
+    """Give a log whose writer was killed (no summary or footer) its end again: every
+    record that can still be read is written, in order, into a complete MCAP file at
+    ``path``. The cut original is kept beside it as ``<name>.cut``. Returns the number of
+    messages recovered (0 and nothing changed for a complete log)."""
+    path = Path(path)
+    if log_is_complete(path):
+        return 0
+    cut = path.with_name(path.name + '.cut')
+    path.replace(cut)
+    schemas: dict[int, Schema] = {}
+    count = 0
+    with open(cut, 'rb') as src, open(path, 'wb') as dst:
+        writer = Writer(dst)
+        writer.start(profile='ros2', library='derg_ros (recovered)')
+        schema_ids: dict[int, int] = {}
+        channel_ids: dict[int, int] = {}
+        try:
+            for record in StreamReader(src, skip_magic=False).records:
+                if isinstance(record, Schema):
+                    schemas[record.id] = record
+                    schema_ids[record.id] = writer.register_schema(
+                        name=record.name, encoding=record.encoding, data=record.data)
+                elif isinstance(record, Channel):
+                    channel_ids[record.id] = writer.register_channel(
+                        topic=record.topic, message_encoding=record.message_encoding,
+                        schema_id=schema_ids.get(record.schema_id, 0),
+                        metadata=dict(record.metadata))
+                elif isinstance(record, Message) and record.channel_id in channel_ids:
+                    writer.add_message(channel_ids[record.channel_id], record.log_time,
+                                       record.data, record.publish_time, record.sequence)
+                    count += 1
+        except (McapError, EOFError, ValueError):
+            pass                                    # the cut: everything before it is kept
+        writer.finish()
+    return count
+
+
+BAG_METADATA = 'metadata.yaml'
+"""rosbag2's description of a bag folder, beside its storage files."""
+BAG_METADATA_VERSION = 8
+"""rosbag2's metadata version written (8: Jazzy's fields; readers of 5-9 accept it)."""
+
+
+def write_bag_metadata(path: str | Path, *, ros_distro: str = 'jazzy') -> Path:
+    """Write rosbag2's ``metadata.yaml`` beside the MCAP log ``path``, so that its folder is
+    a bag (``ros2 bag info``/``play`` with the mcap plugin, rosbags' reader). The counts and
+    times come from the log's summary, or, for a log whose writer was killed, from reading
+    it through (:func:`read_log`). Written whole, then renamed into place; returns it."""
+    import yaml
+
+    path = Path(path)
+    counts: dict[str, int] = {}
+    types: dict[str, str] = {}
+    start, end = None, None
+    summary = None
+    with open(path, 'rb') as stream:
+        try:
+            summary = make_reader(stream).get_summary()
+        except McapError:
+            summary = None
+        if summary is not None and summary.statistics is not None:
+            stats = summary.statistics
+            for cid, channel in summary.channels.items():
+                schema = summary.schemas.get(channel.schema_id)
+                types[channel.topic] = schema.name if schema else ''
+                counts[channel.topic] = counts.get(channel.topic, 0) + \
+                    stats.channel_message_counts.get(cid, 0)
+            if stats.message_count:
+                start, end = stats.message_start_time, stats.message_end_time
+    if summary is None or summary.statistics is None:
+        for topic, type_name, log_time, _ in read_log(path):
+            types.setdefault(topic, type_name)
+            counts[topic] = counts.get(topic, 0) + 1
+            start = log_time if start is None else min(start, log_time)
+            end = log_time if end is None else max(end, log_time)
+    total = sum(counts.values())
+    start, duration = (start or 0), ((end - start) if end is not None else 0)
+    info = {
+        'version': BAG_METADATA_VERSION,
+        'storage_identifier': 'mcap',
+        'duration': {'nanoseconds': duration},
+        'starting_time': {'nanoseconds_since_epoch': start},
+        'message_count': total,
+        'topics_with_message_count': [
+            {'topic_metadata': {'name': topic, 'type': types[topic],
+                                'serialization_format': 'cdr', 'offered_qos_profiles': '',
+                                'type_description_hash': ''},
+             'message_count': counts[topic]}
+            for topic in sorted(counts)],
+        'compression_format': '',
+        'compression_mode': '',
+        'relative_file_paths': [path.name],
+        'files': [{'path': path.name, 'starting_time': {'nanoseconds_since_epoch': start},
+                   'duration': {'nanoseconds': duration}, 'message_count': total}],
+        'custom_data': {},
+        'ros_distro': ros_distro,
+    }
+    target = path.parent / BAG_METADATA
+    tmp = target.with_suffix('.yaml.tmp')
+    tmp.write_text(yaml.safe_dump({'rosbag2_bagfile_information': info}, sort_keys=False))
+    tmp.replace(target)
+    return target
+
+
 def message_class(type_name: str) -> Any:
     """The rclpy message class of 'pkg/msg/Type'."""
     package, _, name = type_name.replace('/msg/', '/').partition('/')

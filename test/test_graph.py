@@ -41,6 +41,20 @@ def test_three_agents_through_the_graph(tmp_path, layout, domain):
         assert agent['min_wall_clearance'] >= 0.0
         assert not agent['unstable']
     assert (out / 'run.mcap').stat().st_size > 0
+    # The run folder is a rosbag2 bag: an independent reader (rosbags) opens it, its counts
+    # are the log's, and one message of every type decodes.
+    from rosbags.rosbag2 import Reader
+    from rosbags.typesys import Stores, get_typestore
+    store = get_typestore(Stores.ROS2_JAZZY)
+    with Reader(out) as bag:
+        assert bag.message_count == sum(graph['messages'].values()) > 0, graph['messages']
+        decoded = {}
+        for conn, _, raw in bag.messages():
+            if conn.msgtype not in decoded:
+                decoded[conn.msgtype] = store.deserialize_cdr(raw, conn.msgtype)
+    assert set(decoded) == {'nav_msgs/msg/Odometry', 'geometry_msgs/msg/PoseStamped',
+                            'std_msgs/msg/Float64MultiArray'}, set(decoded)
+    assert decoded['nav_msgs/msg/Odometry'].header.frame_id == 'world'
     # Timing: the one-process layout holds the rate on 2 cores; one process per agent (6
     # Python processes) is measured by benchmarks/bench_graph.py and only checked for safety
     # here. A VM whose hypervisor took CPU time during the run (steal, from /proc/stat) does
@@ -171,6 +185,19 @@ def test_a_log_cut_short_is_still_read(tmp_path):
     cut = list(read_log(path))
     assert len(whole) == 3 and [m[2] for m in cut] == [m[2] for m in whole][:len(cut)]
     assert len(cut) == 3
+    from rosbags.rosbag2 import Reader
+
+    from derg_msgs_py.mcap_log import recover_log, write_bag_metadata
+    write_bag_metadata(path)                   # no summary left: counted by reading through
+    assert 'message_count: 3' in (tmp_path / 'metadata.yaml').read_text()
+    assert recover_log(path) == 3              # what derg_run does: the log gets its end
+    assert (tmp_path / 'cut.mcap.cut').read_bytes() == data[:len(data) * 2 // 3]
+    assert [m[2] for m in read_log(path)] == [m[2] for m in whole]
+    write_bag_metadata(path)
+    with Reader(tmp_path) as bag:              # now a bag an independent reader opens
+        assert bag.message_count == 3 and [c.topic for c in bag.connections] == ['/cf1/pv']
+        assert len(list(bag.messages())) == 3
+    assert recover_log(path) == 0              # a complete log is left alone
 
 
 @pytest.mark.parametrize('args,needle', [

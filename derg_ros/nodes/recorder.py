@@ -27,7 +27,7 @@ from derg_msgs_py import (
     odom_topic,
     pv_topic,
 )
-from derg_msgs_py.mcap_log import McapLog
+from derg_msgs_py.mcap_log import McapLog, write_bag_metadata
 from derg_msgs_py.qos import keep_last
 from derg_ros.nodes.common import PolledStream, describe, resolve_config, run_node, tap_node
 from derg_ros.scenario import load_scenario
@@ -85,6 +85,7 @@ class Recorder(Node):
         self.drain()
         self.log.close()
         self.file.close()
+        write_bag_metadata(self.file.name)     # the folder is a rosbag2 bag
         self.get_logger().info(f'{self.log.count} messages recorded')
         self.tap.destroy_node()
         super().destroy_node()

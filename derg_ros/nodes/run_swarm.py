@@ -29,6 +29,7 @@ from pathlib import Path
 
 import numpy as np
 
+from derg_msgs_py.mcap_log import recover_log, write_bag_metadata
 from derg_ros.config import ConfigError
 from derg_ros.nodes.common import PLAYING, READY, resolve_config, tick_record_path
 from derg_ros.pacing import tick_statistics
@@ -402,6 +403,15 @@ def write_run_outputs(out: Path, mcap: Path, logs: Path, scenario: Scenario,
                   'realtime_priority': args.realtime, 'realtime': realtime_applied(logs),
                   'cpu_share': busy, 'cpu_total': sum(busy.values()),
                   'machine_busy': machine[0], 'machine_steal': machine[1], **incomplete}
+    try:        # the run folder is a rosbag2 bag, also when the recorder was killed
+        recovered = recover_log(mcap)          # a cut log gets its end again (.cut kept)
+        if recovered:
+            causes.append(f'the recorder did not finish {mcap.name}: {recovered} messages '
+                          f'recovered into a complete log, the cut one kept as '
+                          f'{mcap.name}.cut')
+        write_bag_metadata(mcap)
+    except Exception as exc:                   # noqa: BLE001 - reported, never a traceback
+        causes.append(f'no rosbag2 metadata.yaml: {exc}')
     try:
         result, counts, report = result_from_log(str(mcap), scenario, t0=playing)
     except Exception as exc:                   # noqa: BLE001 - reported, never a traceback
