@@ -28,6 +28,7 @@ def test_three_agents_through_the_graph(tmp_path, layout, domain):
          '--out', str(out), '--layout', layout, '--domain-id', str(domain), '--no-plots',
          *realtime], cwd=ROOT, env=env, capture_output=True, text=True, timeout=240)
     assert proc.returncode == 0, proc.stdout + proc.stderr
+    assert proc.stdout.count('derg_run: status: t ') >= 2, proc.stdout    # every 5 s
     summary = json.loads((out / 'summary.json').read_text())
     graph = json.loads((out / 'graph.json').read_text())
     assert all(code == 0 for code in graph['exit_codes'].values()), graph['exit_codes']

@@ -585,3 +585,32 @@ def test_ros2_cli_sees_one_node_per_agent():
         for p in procs:
             p.terminate()
             p.wait(timeout=20)
+
+
+def test_the_recorder_status_line_says_where_the_run_is():
+    """t since the first goal, odometry share of 500 Hz, agents at their goals, the
+    smallest pair distance so far (agents' metric) and holds, from drained messages."""
+    from rclpy.serialization import serialize_message
+
+    from derg_msgs_py import diagnostics_topic, goal_topic, odom_topic
+    from derg_msgs_py.codecs import diagnostics_message, odometry_from_state
+    from derg_ros.nodes.recorder import RunStatus
+    from derg_ros.scenario import load_scenario
+    sc = load_scenario(SCENARIOS / 'swarm3.yaml')
+    status = RunStatus(sc)
+    points = {1: [0.0, 0.0, 1.0], 2: [0.3, 0.4, 1.5], 3: [3.0, 0.0, 1.0]}
+    for i, p in points.items():
+        odom = serialize_message(odometry_from_state(hover_state(np.array(p)), 1.0, f'cf{i}'))
+        status.take(odom_topic(i), [(odom, 0)] * 500)     # 500 messages in the period
+        goal = np.array([*p, 0.0]) if i < 3 else np.array([0.0, 2.0, 1.0, 0.0])
+        status.take(goal_topic(i), [(serialize_message(pose_from_reference(goal, 1.0)), 0)])
+        hold = 5.0 if i == 2 else 0.0
+        status.take(diagnostics_topic(i), [(serialize_message(diagnostics_message(
+            {'hold': hold})), 0)])
+    status.take(odom_topic(1), [(b'not cdr', 0)])         # malformed: skipped, no raise
+    status.after_drain()
+    line = status.line(2.0)
+    want = 0.5 if sc.agents_are_cylinders else math.sqrt(0.09 + 0.16 + 0.25)
+    assert 'odometry 50% of 500 Hz' in line and 'at goal 2/3' in line, line
+    assert f'smallest pair {want:.3f} m' in line and 'holding 1' in line, line
+    assert line.startswith('status: t 0.0 s')

@@ -7,15 +7,24 @@ Every topic of every agent (odometry, p^v, goals, neighbour data, diagnostics), 
 the motor voltages. Readers are drained at ``rate`` (no callback per 500 Hz message) with a
 history deep enough for the gap between drains, and the serialized messages are written as
 they came off the wire, stamped with their receive time.
+
+Every ``status_period`` seconds it logs one ``status:`` line (``derg_run`` prints them):
+seconds since the first goal or wand pose, the odometry's arrival rate against 500 Hz,
+how many agents are within 0.1 m of their goal, the smallest pair distance so far (agents'
+metric, sampled at each drain) and how many agents hold.
 """
 
 from __future__ import annotations
 
+import math
 import sys
+import time
 
+import numpy as np
 from geometry_msgs.msg import PoseStamped
 from nav_msgs.msg import Odometry
 from rclpy.node import Node
+from rclpy.serialization import deserialize_message
 from std_msgs.msg import Float64MultiArray
 
 from derg_msgs_py import (
@@ -27,10 +36,18 @@ from derg_msgs_py import (
     odom_topic,
     pv_topic,
 )
+from derg_msgs_py.codecs import (
+    DIAGNOSTIC_FIELDS,
+    decode_odometry,
+    diagnostics_codec,
+    odometry_codec,
+    reference_from_pose,
+)
 from derg_msgs_py.mcap_log import McapLog, write_bag_metadata
 from derg_msgs_py.qos import keep_last
 from derg_ros.nodes.common import PolledStream, describe, resolve_config, run_node, tap_node
-from derg_ros.scenario import load_scenario
+from derg_ros.scenario import Scenario, load_scenario
+from derg_ros.simulator import pair_distances
 
 TYPE_NAMES = {Odometry: 'nav_msgs/msg/Odometry', PoseStamped: 'geometry_msgs/msg/PoseStamped',
               Float64MultiArray: 'std_msgs/msg/Float64MultiArray'}
@@ -47,6 +64,74 @@ def recorded_topics(ids: list[int]) -> list[tuple[str, type, bool]]:
     return out
 
 
+AT_GOAL = 0.1
+"""An agent this close to its goal [m] counts as at it in the status line."""
+
+
+class RunStatus:
+    """What the status line says, from the newest messages of each drain."""
+
+    def __init__(self, scenario: Scenario) -> None:
+        ids = [a.id for a in scenario.agents]
+        self.index = {i: k for k, i in enumerate(ids)}
+        self.cylinder = scenario.agents_are_cylinders
+        self.nominal = 1.0 / scenario.erg.dt
+        self.codecs = {i: odometry_codec(f'cf{i}') for i in ids}
+        self.diag = diagnostics_codec()
+        self.hold_at = DIAGNOSTIC_FIELDS.index('hold')
+        self.position = np.full((len(ids), 3), np.nan)
+        self.goal = np.full((len(ids), 3), np.nan)
+        self.hold = np.zeros(len(ids), dtype=bool)
+        self.odom_count = 0
+        self.smallest = math.inf
+        self.started: float | None = None
+        self.kind: dict[str, tuple[str, int]] = {}
+        for i in ids:
+            self.kind[odom_topic(i)] = ('odom', i)
+            self.kind[goal_topic(i)] = ('goal', i)
+            self.kind[diagnostics_topic(i)] = ('diag', i)
+        self.kind[WAND_TOPIC] = ('wand', -1)
+
+    def take(self, topic: str, batch: list[tuple[bytes, int]]) -> None:
+        """Note the newest message of one topic's drained batch (malformed ones are the
+        agents' business, not the status line's: skipped)."""
+        kind, i = self.kind.get(topic, ('', -1))
+        if not batch or not kind:
+            return
+        data = batch[-1][0]
+        try:
+            if kind == 'odom':
+                self.odom_count += len(batch)
+                self.position[self.index[i]] = decode_odometry(data, self.codecs[i])[0][:3]
+            elif kind == 'goal':
+                msg = deserialize_message(data, PoseStamped)
+                self.goal[self.index[i]] = reference_from_pose(msg)[0][:3]
+            elif kind == 'diag':
+                self.hold[self.index[i]] = self.diag.decode(data)[0][self.hold_at] != 0
+        except (ValueError, TypeError, IndexError, RuntimeError):  # rclpy's RMWError too
+            return
+        if kind in ('goal', 'wand') and self.started is None:
+            self.started = time.monotonic()
+
+    def after_drain(self) -> None:
+        """Update the smallest pair distance with the newest positions."""
+        if np.all(np.isfinite(self.position)) and len(self.position) > 1:
+            self.smallest = min(self.smallest, float(pair_distances(self.position,
+                                                                    self.cylinder)))
+
+    def line(self, period: float) -> str:
+        """The status line, and restart the odometry count."""
+        t = 0.0 if self.started is None else time.monotonic() - self.started
+        n = len(self.position)
+        rate = self.odom_count / (period * n * self.nominal)
+        self.odom_count = 0
+        near = np.linalg.norm(self.position - self.goal, axis=1) < AT_GOAL
+        smallest = f'{self.smallest:.3f} m' if math.isfinite(self.smallest) else 'n/a'
+        return (f'status: t {t:.1f} s | odometry {100 * rate:.0f}% of '
+                f'{self.nominal:g} Hz | at goal {int(near.sum())}/{n} | smallest pair '
+                f'{smallest} | holding {int(self.hold.sum())}')
+
+
 class Recorder(Node):
     """Drains the swarm's topics into an MCAP log."""
 
@@ -59,6 +144,8 @@ class Recorder(Node):
         self.declare_parameter('scenario', 'scenarios/fig13.yaml', describe('scenario YAML'))
         self.declare_parameter('output', 'derg_run.mcap', describe('MCAP file to write'))
         self.declare_parameter('rate', 50.0, describe('drain rate [Hz]', 1.0, 1000.0))
+        self.declare_parameter('status_period', 5.0, describe(
+            'seconds between status lines (0: none)', 0.0, 3600.0))
         scenario = load_scenario(resolve_config(self.get_parameter('scenario').value))
         rate = self.get_parameter('rate').value
         depth = max(10, int(3 * 500 / rate))            # three drains' worth at 500 Hz
@@ -69,16 +156,27 @@ class Recorder(Node):
         for topic, msg_type, reliable in recorded_topics([a.id for a in scenario.agents]):
             qos = keep_last(depth, reliable)
             self.streams.append((PolledStream(self, self.tap, msg_type, topic, qos),
-                                 self.log.channel(topic, TYPE_NAMES[msg_type])))
+                                 self.log.channel(topic, TYPE_NAMES[msg_type]), topic))
+        self.status = RunStatus(scenario)
+        self.status_period = self.get_parameter('status_period').value
         self.create_timer(1.0 / rate, self.drain)
+        if self.status_period > 0:
+            self.create_timer(self.status_period, self.report_status)
         self.get_logger().info(f'recording {len(self.streams)} topics to '
                                f'{self.get_parameter("output").value}')
 
     def drain(self) -> None:
         """Write every message taken since the last drain."""
-        for stream, channel in self.streams:
-            for data, received in stream.take_all():
+        for stream, channel, topic in self.streams:
+            batch = stream.take_all()
+            for data, received in batch:
                 self.log.write(channel, received, data)
+            self.status.take(topic, batch)
+        self.status.after_drain()
+
+    def report_status(self) -> None:
+        """One status line (:class:`RunStatus`)."""
+        self.get_logger().info(self.status.line(self.status_period))
 
     def destroy_node(self) -> None:
         """Drain once more and close the file."""

@@ -61,6 +61,27 @@ def node_command(module: str, *params: str, args: tuple[str, ...] = ()) -> list[
     return cmd
 
 
+class StatusRelay:
+    """Prints the recorder's ``status:`` lines as they appear in its log."""
+
+    def __init__(self, log: Path) -> None:
+        self.log, self.offset = log, 0
+
+    def relay(self) -> None:
+        """Print every status line written since the last call."""
+        try:
+            with self.log.open('rb') as fh:
+                fh.seek(self.offset)
+                chunk = fh.read()
+        except OSError:
+            return
+        end = chunk.rfind(b'\n') + 1                  # whole lines only
+        self.offset += end
+        for line in chunk[:end].decode(errors='replace').splitlines():
+            if 'status: ' in line:
+                print('derg_run: ' + line[line.index('status: '):], flush=True)
+
+
 def _ignore_sigint() -> None:
     """In a child, before it executes: SIGINT ignored (Python then installs no
     KeyboardInterrupt handler of its own)."""
@@ -336,8 +357,10 @@ def main(argv: list[str] | None = None) -> int:
         playing = marker_time(logs / f'{player}.log', PLAYING)
         end = time.monotonic() + duration + 1.0
         cpu0, wall0, machine0 = graph.cpu_seconds(), time.monotonic(), machine_cpu()
+        status = StatusRelay(logs / 'recorder.log')
         while time.monotonic() < end:
             time.sleep(0.2)
+            status.relay()
             for name, exit_code in graph.exited().items():
                 at = time.monotonic() - wall0
                 if name in ended_early or (name == player and exit_code == 0
