@@ -19,6 +19,7 @@ from __future__ import annotations
 import math
 import sys
 import time
+from pathlib import Path
 
 import numpy as np
 from geometry_msgs.msg import PoseStamped
@@ -45,6 +46,7 @@ from derg_msgs_py.codecs import (
 )
 from derg_msgs_py.mcap_log import McapLog, write_bag_metadata
 from derg_msgs_py.qos import keep_last
+from derg_ros.config import ConfigError
 from derg_ros.nodes.common import PolledStream, describe, resolve_config, run_node, tap_node
 from derg_ros.scenario import Scenario, load_scenario
 from derg_ros.simulator import pair_distances
@@ -79,7 +81,11 @@ class RunStatus:
         self.codecs = {i: odometry_codec(f'cf{i}') for i in ids}
         self.diag = diagnostics_codec()
         self.hold_at = DIAGNOSTIC_FIELDS.index('hold')
+        self.delta_at = DIAGNOSTIC_FIELDS.index('delta')
+        self.ids = ids
         self.position = np.full((len(ids), 3), np.nan)
+        self.pv = np.full((len(ids), 3), np.nan)
+        self.delta = np.full(len(ids), np.nan)
         self.goal = np.full((len(ids), 3), np.nan)
         self.hold = np.zeros(len(ids), dtype=bool)
         self.odom_count = 0
@@ -90,6 +96,7 @@ class RunStatus:
             self.kind[odom_topic(i)] = ('odom', i)
             self.kind[goal_topic(i)] = ('goal', i)
             self.kind[diagnostics_topic(i)] = ('diag', i)
+            self.kind[pv_topic(i)] = ('pv', i)
         self.kind[WAND_TOPIC] = ('wand', -1)
 
     def take(self, topic: str, batch: list[tuple[bytes, int]]) -> None:
@@ -106,8 +113,13 @@ class RunStatus:
             elif kind == 'goal':
                 msg = deserialize_message(data, PoseStamped)
                 self.goal[self.index[i]] = reference_from_pose(msg)[0][:3]
+            elif kind == 'pv':
+                msg = deserialize_message(data, PoseStamped)
+                self.pv[self.index[i]] = reference_from_pose(msg)[0][:3]
             elif kind == 'diag':
-                self.hold[self.index[i]] = self.diag.decode(data)[0][self.hold_at] != 0
+                values = self.diag.decode(data)[0]
+                self.hold[self.index[i]] = values[self.hold_at] != 0
+                self.delta[self.index[i]] = values[self.delta_at]
         except (ValueError, TypeError, IndexError, RuntimeError):  # rclpy's RMWError too
             return
         if kind in ('goal', 'wand') and self.started is None:
@@ -146,6 +158,14 @@ class Recorder(Node):
         self.declare_parameter('rate', 50.0, describe('drain rate [Hz]', 1.0, 1000.0))
         self.declare_parameter('status_period', 5.0, describe(
             'seconds between status lines (0: none)', 0.0, 3600.0))
+        self.declare_parameter('scene_rate', 10.0, describe(
+            'rate of the 3-D scene written to scene.mcap beside the log [Hz] (0: none)',
+            0.0, 100.0))
+        self.declare_parameter('live', False, describe(
+            'also serve the scene live (Foxglove WebSocket on 127.0.0.1:live_port) and '
+            'publish visualization_msgs/MarkerArray on /derg/markers'))
+        self.declare_parameter('live_port', 8765, describe(
+            'port of the live Foxglove WebSocket server', 1, 65535, integer=True))
         scenario = load_scenario(resolve_config(self.get_parameter('scenario').value))
         rate = self.get_parameter('rate').value
         depth = max(10, int(3 * 500 / rate))            # three drains' worth at 500 Hz
@@ -162,6 +182,30 @@ class Recorder(Node):
         self.create_timer(1.0 / rate, self.drain)
         if self.status_period > 0:
             self.create_timer(self.status_period, self.report_status)
+        self.scenario, self.scene, self.markers_pub = scenario, None, None
+        scene_rate = self.get_parameter('scene_rate').value
+        live = self.get_parameter('live').value
+        try:
+            import foxglove  # noqa: F401 - optional: the scene needs foxglove-sdk
+        except ImportError:
+            if live:
+                raise ConfigError('live: needs foxglove-sdk (pip install -r '
+                                  'requirements.txt)') from None
+            self.get_logger().warning('foxglove-sdk is not installed: no scene.mcap')
+            scene_rate = 0.0
+        if scene_rate > 0 or live:
+            from derg_ros.nodes.scene import MARKERS_TOPIC, SceneRecorder, world_shapes
+            self.world_shapes = world_shapes(scenario)
+            scene_file = Path(self.get_parameter('output').value).with_name('scene.mcap')
+            self.scene = SceneRecorder(scene_file, live=live,
+                                       port=self.get_parameter('live_port').value)
+            if live:
+                from visualization_msgs.msg import MarkerArray
+                self.markers_pub = self.create_publisher(MarkerArray, MARKERS_TOPIC, 10)
+                self.get_logger().info(f'live scene: Foxglove WebSocket on '
+                                       f'ws://127.0.0.1:{self.scene.port}, RViz markers on '
+                                       f'{MARKERS_TOPIC}')
+            self.create_timer(1.0 / (scene_rate or 10.0), self.publish_scene)
         self.get_logger().info(f'recording {len(self.streams)} topics to '
                                f'{self.get_parameter("output").value}')
 
@@ -174,6 +218,17 @@ class Recorder(Node):
             self.status.take(topic, batch)
         self.status.after_drain()
 
+    def publish_scene(self) -> None:
+        """The world and every drone, p^v and goal, now (:mod:`derg_ros.nodes.scene`)."""
+        from derg_ros.nodes.scene import agent_shapes, marker_array, scene_update
+        st = self.status
+        shapes = self.world_shapes + agent_shapes(self.scenario, st.ids, st.position, st.pv,
+                                                  st.goal, st.delta)
+        stamp = self.get_clock().now().nanoseconds
+        self.scene.log(scene_update(shapes, stamp), stamp)
+        if self.markers_pub is not None:
+            self.markers_pub.publish(marker_array(shapes, stamp))
+
     def report_status(self) -> None:
         """One status line (:class:`RunStatus`)."""
         self.get_logger().info(self.status.line(self.status_period))
@@ -183,6 +238,8 @@ class Recorder(Node):
         self.drain()
         self.log.close()
         self.file.close()
+        if self.scene is not None:
+            self.scene.close()
         write_bag_metadata(self.file.name)     # the folder is a rosbag2 bag
         self.get_logger().info(f'{self.log.count} messages recorded')
         self.tap.destroy_node()

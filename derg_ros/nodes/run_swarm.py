@@ -276,6 +276,10 @@ def main(argv: list[str] | None = None) -> int:
                         help='run sim_world, radio_bridge and the agents under SCHED_RR at '
                              'this priority (1-99; needs CAP_SYS_NICE or ulimit -r; '
                              'default 0: off)')
+    parser.add_argument('--live', type=int, nargs='?', const=8765, default=0, metavar='PORT',
+                        help='serve the 3-D scene live to Foxglove (WebSocket on '
+                             '127.0.0.1:PORT, default 8765) and RViz markers on /derg/markers '
+                             '(default: off; scene.mcap is written either way)')
     parser.add_argument('--no-plots', action='store_true')
     args = parser.parse_args(argv)
     path = resolve_config(args.scenario)
@@ -322,7 +326,10 @@ def main(argv: list[str] | None = None) -> int:
     cpu0: dict[str, float] = {}
     wall0, machine0 = time.monotonic(), machine_cpu()
     try:
-        graph.start('recorder', node_command('recorder', scen, f'output:={mcap.resolve()}'))
+        recorder = [scen, f'output:={mcap.resolve()}']
+        if args.live:
+            recorder += ['live:=true', f'live_port:={args.live}']
+        graph.start('recorder', node_command('recorder', *recorder))
         graph.start('sim_world', node_command('sim_world', scen, *ticks('sim_world')))
         if scenario.n_agents > 1:
             radio = [scen, f'policy:={scenario.radio.policy}', f'jitter:={args.jitter}']
