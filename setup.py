@@ -18,8 +18,10 @@ setup(
         ('share/' + PACKAGE + '/config/design', glob('config/design/*.yaml')),
     ],
     install_requires=['setuptools', 'numpy', 'numba', 'scipy', 'pyyaml', 'matplotlib',
-                      'mcap-ros2-support'],
-    extras_require={'test': ['pytest', 'hypothesis', 'rosbags']},
+                      'mcap-ros2-support', 'tqdm'],
+    extras_require={'test': ['pytest', 'hypothesis', 'rosbags', 'websockets'],
+                    'design': ['cvxpy-base', 'clarabel'],     # only for an unshipped design
+                    'scene': ['foxglove-sdk', 'protobuf']},   # scene.mcap, derg_run --live
     zip_safe=True,
     maintainer='derg_ros developers',
     maintainer_email='derg-ros@example.com',

@@ -10,6 +10,7 @@ import time
 from pathlib import Path
 
 import numpy as np
+from tqdm import tqdm
 
 from derg_ros.config import DSM_STRATEGIES, ConfigError
 from derg_ros.metrics import summarize
@@ -41,7 +42,9 @@ def run(scenario: Scenario, out: Path, *, plots: bool = True) -> dict:
     """Simulate ``scenario`` and write summary.json, trajectory.csv and figures to ``out``."""
     out.mkdir(parents=True, exist_ok=True)
     start = time.perf_counter()
-    result = simulate(scenario)
+    with tqdm(total=round(scenario.duration / scenario.erg.dt), unit='step', desc='derg_sim',
+              disable=not sys.stderr.isatty(), leave=False) as bar:
+        result = simulate(scenario, progress=lambda done, _total: bar.update(done - bar.n))
     wall = time.perf_counter() - start
     return write_outputs(result, scenario, out, plots=plots, extra={'wall_time_s': wall})
 

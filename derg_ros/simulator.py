@@ -190,12 +190,18 @@ def first_steps_at_or_after(times: np.ndarray, dt: float) -> np.ndarray:
     return np.ceil(np.asarray(times, dtype=float) / dt - 1e-9).astype(int)
 
 
+PROGRESS_EVERY = 500
+"""Steps between two calls of :func:`simulate_batch`'s ``progress`` (1 s at 500 Hz)."""
+
+
 def simulate_batch(x0: np.ndarray, v0: np.ndarray,
                    reference_at: Callable[[float], np.ndarray], switch_times: np.ndarray,
                    world: World, gov: Governor, duration: float, *,
                    radio: RadioParams | None = None, governor_on: bool = True,
                    record: bool = False,
-                   retire_arrived: bool = False) -> tuple[BatchStats, dict | None]:
+                   retire_arrived: bool = False,
+                   progress: Callable[[int, int], None] | None = None
+                   ) -> tuple[BatchStats, dict | None]:
     """Closed loop of M worlds x N agents from hover; returns running stats (+ records).
 
     Parameters
@@ -213,6 +219,8 @@ def simulate_batch(x0: np.ndarray, v0: np.ndarray,
         :data:`ARRIVED_SPEED`) leave the batch with their statistics as they stand, and
         the rest run on without them (a campaign's worlds are independent, so the others'
         results do not change; only the random packet-loss draws, if any, are reassigned).
+    progress : called as ``progress(steps_done, steps)`` every :data:`PROGRESS_EVERY` steps
+        and at the end (a progress bar; never changes the run).
         Their final error and speed are those at the check, within the arrival tolerances
         of their values at the horizon. Not with ``record``.
     """
@@ -255,6 +263,8 @@ def simulate_batch(x0: np.ndarray, v0: np.ndarray,
     switch_steps = set(first_steps_at_or_after(switch_times, dt).tolist())
     for k in range(steps):
         t = k * dt
+        if progress is not None and k % PROGRESS_EVERY == 0:
+            progress(k, steps)
         if k in switch_steps:
             r = reference_at(t)[alive] if len(alive) < m else reference_at(t)
             goal = admissible_reference(r, world, gov)
@@ -319,6 +329,8 @@ def simulate_batch(x0: np.ndarray, v0: np.ndarray,
         x = np.where(stats.crashed[..., None], x, x_next)
     stats.final_error = norm(x[..., POS] - r[..., :3])
     stats.final_speed = norm(x[..., VEL])
+    if progress is not None:
+        progress(steps, steps)
     if retired:                                   # back in the order of the worlds given
         retired.append((alive, stats))
         order = np.argsort(np.concatenate([idx for idx, _ in retired]))
@@ -328,8 +340,10 @@ def simulate_batch(x0: np.ndarray, v0: np.ndarray,
 
 
 def simulate(scenario: Scenario, governor: Governor | None = None,
-             radio: RadioParams | None = None) -> SimResult:
-    """Run one scenario in closed loop; ``scenario.governor = False`` applies v = r."""
+             radio: RadioParams | None = None, *,
+             progress: Callable[[int, int], None] | None = None) -> SimResult:
+    """Run one scenario in closed loop; ``scenario.governor = False`` applies v = r.
+    ``progress``: as for :func:`simulate_batch`."""
     n = scenario.n_agents
     gov = governor or Governor(scenario.vehicle, scenario.gains, scenario.erg,
                                agent_constraints=n > 1,
@@ -339,7 +353,7 @@ def simulate(scenario: Scenario, governor: Governor | None = None,
     stats, rec = simulate_batch(
         x0, v0, lambda t: scenario.reference_at(t)[None], scenario.goal_times(),
         scenario.world, gov, scenario.duration, radio=radio or scenario.radio,
-        governor_on=scenario.governor, record=True)
+        governor_on=scenario.governor, record=True, progress=progress)
     steps = rec['x'].shape[0]
     return SimResult(
         t=np.arange(steps) * scenario.erg.dt, x=rec['x'][:, 0], v=rec['v'][:, 0],

@@ -65,3 +65,18 @@ def test_a_step_of_rounding_noise_settles_at_once():
     p[(t >= 12.5) & (t < 12.6)] += 2e-16
     assert settling_times(t, p, scenario, 0)[1] == 0.0
     assert settling_times(t, p, scenario, 0, first_entry=True)[1] == 0.0
+
+
+def test_the_simulator_reports_its_progress_without_changing_the_run():
+    """derg_sim's progress bar is fed by simulate(progress=...): called every second of
+    simulated time and at the end, and the result is the same as without it."""
+    import dataclasses
+
+    from derg_ros.simulator import simulate
+    sc = dataclasses.replace(load_scenario(SCENARIOS / 'fig8.yaml'), duration=2.0)
+    calls = []
+    with_bar = simulate(sc, progress=lambda done, total: calls.append((done, total)))
+    steps = with_bar.x.shape[0]
+    assert calls[0] == (0, steps) and calls[-1] == (steps, steps)
+    assert [d for d, _ in calls] == sorted(d for d, _ in calls) and len(calls) >= 3
+    np.testing.assert_array_equal(simulate(sc).x, with_bar.x)
