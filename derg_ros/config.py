@@ -7,6 +7,7 @@ Every loader raises :class:`ConfigError` naming the offending field (for example
 from __future__ import annotations
 
 import math
+import sys
 from dataclasses import dataclass, field, fields
 from pathlib import Path
 from typing import Any
@@ -113,8 +114,9 @@ PACKAGE = 'derg_ros'
 
 
 def config_dir() -> Path:
-    """The package's config directory: share/derg_ros/config when installed by colcon,
-    else the checkout's config/."""
+    """The package's config directory: share/derg_ros/config of the ament index (a sourced
+    colcon install), else of this interpreter's prefix (an install into a venv), else the
+    checkout's config/."""
     try:
         from ament_index_python.packages import get_package_share_directory
         share = Path(get_package_share_directory(PACKAGE)) / 'config'
@@ -122,7 +124,9 @@ def config_dir() -> Path:
             return share
     except (ImportError, LookupError, ValueError, OSError):
         pass
-    return Path(__file__).resolve().parents[1] / 'config'
+    prefix = Path(sys.prefix) / 'share' / PACKAGE / 'config'
+    checkout = Path(__file__).resolve().parents[1] / 'config'
+    return prefix if prefix.is_dir() and not checkout.is_dir() else checkout
 
 
 MAX_CONFIG_BYTES = 1 << 20

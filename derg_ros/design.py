@@ -416,6 +416,11 @@ def main(argv: list[str] | None = None) -> int:
         except ConfigError as exc:
             print(f'derg_design: {exc}', file=sys.stderr)
             return 2
+        except ImportError as exc:
+            print(f'derg_design: solving the design needs cvxpy and clarabel ({exc.name} is '
+                  f'not installed): pip install cvxpy-base clarabel (requirements.txt)',
+                  file=sys.stderr)
+            return 2
         if args.write:
             inputs = design_inputs(vehicle, gains, erg)
             target = out_dir / f'{path.stem}.yaml'

@@ -94,3 +94,106 @@ def test_a_read_only_install_compiles_into_the_user_cache(tmp_path):
         assert not list(site.rglob('*.nbi')), 'wrote into the read-only install'
     finally:
         shutil.rmtree(base)
+
+
+def _declared_distributions() -> list[str]:
+    """setup.py's install_requires and the ROS client wheels (requirements-ros.txt), which
+    stand for package.xml's rclpy and message packages here."""
+    import ast
+    tree = ast.parse((ROOT / 'setup.py').read_text())
+    call = next(n for n in ast.walk(tree) if isinstance(n, ast.Call)
+                and getattr(n.func, 'id', '') == 'setup')
+    install = next(k.value for k in call.keywords if k.arg == 'install_requires')
+    names = [ast.literal_eval(e) for e in install.elts]
+    for line in (ROOT / 'requirements-ros.txt').read_text().splitlines():
+        line = line.split('#', 1)[0].strip()
+        if line:
+            names.append(line.split('==')[0])
+    return names
+
+
+def _closure(names: list[str]) -> set[str]:
+    """Those distributions and everything they require (markers evaluated here)."""
+    import importlib.metadata as md
+
+    from packaging.requirements import Requirement
+    seen, todo = set(), list(names)
+    while todo:
+        name = todo.pop()
+        key = name.lower().replace('_', '-')
+        if key in seen:
+            continue
+        seen.add(key)
+        for req in md.distribution(name).requires or []:
+            r = Requirement(req)
+            if r.marker is None or r.marker.evaluate({'extra': ''}):
+                todo.append(r.name)
+    return seen
+
+
+def test_the_nodes_start_with_only_the_declared_dependencies(tmp_path):
+    """A fresh venv holding only the declared dependencies (linked from this one, no
+    network), the package installed into it as colcon does: every node starts and says it is
+    ready, and ends cleanly on SIGINT; cvxpy, clarabel and foxglove are absent, so the
+    nodes run on the shipped offline design; derg_design says what it needs."""
+    import importlib.metadata as md
+    import os
+    import signal
+    import time
+
+    venv = tmp_path / 'venv'
+    subprocess.run([sys.executable, '-m', 'venv', '--without-pip', str(venv)], check=True)
+    site = next(venv.glob('lib/python3*/site-packages'))
+    dists = _closure(_declared_distributions())
+    assert not dists & {'cvxpy-base', 'clarabel', 'foxglove-sdk', 'scs', 'osqp'}, dists
+    for name in sorted(dists):
+        dist = md.distribution(name)
+        for f in dist.files or []:
+            src = Path(dist.locate_file(f))
+            dst = Path(os.path.normpath(site / f))
+            if not src.is_file() or dst.exists() or 'bin' in dst.relative_to(venv).parts[:1]:
+                continue
+            dst.parent.mkdir(parents=True, exist_ok=True)
+            dst.symlink_to(src)
+    py = venv / 'bin' / 'python'
+    subprocess.run([str(py), 'setup.py', '-q', 'build', '--build-base', str(tmp_path / 'b'),
+                    'install', '--prefix', str(venv), '--single-version-externally-managed',
+                    '--record', str(tmp_path / 'record.txt')],      # what colcon runs
+                   check=True, capture_output=True, cwd=ROOT)
+    exe_dir = venv / 'lib' / 'derg_ros'                           # setup.cfg's script dir
+    probe = subprocess.run([str(py), '-c', 'import cvxpy'], capture_output=True, text=True)
+    assert probe.returncode != 0                               # really not there
+    env = {k: v for k, v in os.environ.items() if k not in ('PYTHONPATH', 'VIRTUAL_ENV')}
+    env.update(ROS_DOMAIN_ID='88', ROS_AUTOMATIC_DISCOVERY_RANGE='LOCALHOST',
+               PATH=f'{venv / "bin"}:{env.get("PATH", "")}')
+    design = subprocess.run([str(exe_dir / 'derg_design'),
+                             str(ROOT / 'config' / 'crazyflie.yaml')], env=env, cwd=tmp_path,
+                            capture_output=True, text=True, timeout=120)
+    assert design.returncode == 2 and 'cvxpy' in design.stderr, design.stderr
+    scenario = 'scenarios/swarm3.yaml'
+    nodes = {
+        'derg_agent': ['-p', 'id:=1', '-p', f'scenario:={scenario}'],
+        'derg_swarm': ['-p', f'scenario:={scenario}'],
+        'sim_world': ['-p', f'scenario:={scenario}'],
+        'radio_bridge': ['-p', f'scenario:={scenario}'],
+        'derg_recorder': ['-p', f'scenario:={scenario}', '-p',
+                          f'output:={tmp_path / "run.mcap"}'],
+    }
+    for exe, params in nodes.items():
+        proc = subprocess.Popen([str(exe_dir / exe), '--ros-args', *params], env=env,
+                                cwd=tmp_path, stdout=subprocess.PIPE,
+                                stderr=subprocess.STDOUT, text=True)
+        try:
+            seen = []
+            end = time.monotonic() + 120
+            while time.monotonic() < end:
+                line = proc.stdout.readline()
+                seen.append(line)
+                if 'ready: spinning' in line or not line:
+                    break
+            assert any('ready: spinning' in s for s in seen), (exe, ''.join(seen))
+            proc.send_signal(signal.SIGINT)
+            assert proc.wait(timeout=30) == 0, (exe, proc.stdout.read())
+        finally:
+            if proc.poll() is None:
+                proc.kill()
