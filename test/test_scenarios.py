@@ -95,7 +95,8 @@ def test_fig10_walls_never_touched_and_inadmissible_goal_ends_at_margin():
     assert abs(result.v[end_1, 0, 0] - 1.5) < 0.1
     # Waypoint 2, [5.5, -2.5, 1.5], is beyond the corner. The paper's linear repulsions (29)
     # balance a diagonal attraction where each equals cos 45 deg: p^v rests inside the room
-    # at h = zeta - (zeta - delta) / sqrt(2) from both walls (a limit of the NF, see README).
+    # at h = zeta - (zeta - delta) / sqrt(2) from both walls (a limit of the NF; see
+    # docs/paper_and_choices.md).
     end_2 = np.searchsorted(result.t, 20.0) - 1
     tuning = scenario.erg.walls
     expected = tuning.zeta - (tuning.zeta - tuning.delta) / np.sqrt(2.0)

@@ -1,5 +1,5 @@
 """ROS 2 nodes, thin wrappers over the core: parameters, streams, timers and codecs.
 
 derg_agent, derg_swarm, sim_world, radio_bridge, derg_recorder, derg_goal, wand_teleop and
-the derg_run launcher. See the README's "ROS 2 interfaces" for the public API.
+the derg_run launcher. See docs/ros_interfaces.md for the public API.
 """
