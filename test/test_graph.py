@@ -155,12 +155,19 @@ def test_ctrl_c_stops_the_whole_graph(tmp_path, how, domain, code):
         cwd=ROOT, env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
         start_new_session=True,
         preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_IGN))
-    time.sleep(9.0)
+    seen, end = [], time.monotonic() + 150    # interrupt once the scenario plays
+    while time.monotonic() < end:
+        line = proc.stdout.readline()
+        seen.append(line)
+        if 'derg_run: status: t ' in line or not line:
+            break
+    assert any('status: t ' in s for s in seen), ''.join(seen)
     if how == 'ctrl-c to the group':
         os.killpg(proc.pid, signal.SIGINT)
     else:
         proc.send_signal(signal.SIGTERM)
     text, _ = proc.communicate(timeout=120)
+    text = ''.join(seen) + text
     assert proc.returncode == code, text
     graph = json.loads((out / 'graph.json').read_text())
     assert all(code == 0 for code in graph['exit_codes'].values()), graph['exit_codes']

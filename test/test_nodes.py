@@ -479,12 +479,13 @@ def test_goals_match_every_publisher_without_a_qos_warning(ros):
     for n in (agent, user):
         executor.add_node(n)
     try:
-        end = time.monotonic() + 5.0
+        end = time.monotonic() + 15.0
         late = None
-        while time.monotonic() < end and not (late and len(got) >= 6):
+        while time.monotonic() < end and not (late and len(got) >= 6
+                                               and agent.pending_goal is not None):
             for k, pub in enumerate(pubs):
                 pub.publish(pose_from_reference(np.array([0.1 * k, 0.0, 1.0, 0.0]), 0.0))
-            if late is None and time.monotonic() > end - 4.0:
+            if late is None and time.monotonic() > end - 14.0:
                 late = reader('late reader')            # joins after goals went out
             executor.spin_once(timeout_sec=0.1)
         assert events == [], f'incompatible QoS reported by {events}'
@@ -535,6 +536,11 @@ def test_agents_are_namespaced_by_id_and_honour_remaps(tmp_path, monkeypatch):
     assert refused.returncode == 2 and 'erg.kappa_s' in refused.stderr, refused.stderr
     procs = [_start(['-p', 'id:=3'], domain), _start(['-p', 'id:=4'], domain),
              _start(['-p', 'id:=6', '-r', '__ns:=/lab', '-r', 'odom:=/vicon/cf6'], domain)]
+    env = dict(os.environ, ROS_DOMAIN_ID=str(domain), ROS_AUTOMATIC_DISCOVERY_RANGE='LOCALHOST')
+    procs.append(subprocess.Popen(      # derg_swarm under a namespace: its agents nest in it
+        [sys.executable, '-m', 'derg_ros.nodes.derg_swarm', '--ros-args', '-p',
+         f'scenario:={SCENARIOS / "swarm3.yaml"}', '-r', '__ns:=/hall', '-r', '__node:=host'],
+        cwd=ROOT, env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True))
     monkeypatch.setenv('ROS_DOMAIN_ID', str(domain))
     rclpy.init()
     probe = Node('naming_probe')
@@ -543,11 +549,13 @@ def test_agents_are_namespaced_by_id_and_honour_remaps(tmp_path, monkeypatch):
         assert all(any(READY in s for s in out) for out in outputs), outputs
         assert any('odometry on /vicon/cf6' in s for s in read_until(procs[2], 'odometry on'))
         want = [('derg_agent', '/cf3'), ('derg_agent', '/cf4'), ('derg_agent_tap', '/cf3'),
-                ('derg_agent_tap', '/cf4'), ('derg_agent', '/lab'), ('derg_agent_tap', '/lab')]
+                ('derg_agent_tap', '/cf4'), ('derg_agent', '/lab'), ('derg_agent_tap', '/lab'),
+                ('host', '/hall'), ('host_tap', '/hall'), ('derg_agent', '/hall/cf1'),
+                ('derg_agent', '/hall/cf2'), ('derg_agent', '/hall/cf3')]
         names = _names_in_graph(probe, want)
         assert all(w in names for w in want), names
-        ours = [n for n in names if n[0].startswith('derg_agent')]
-        assert len(ours) == len(set(ours)) == 6, names
+        ours = [n for n in names if n[0].startswith(('derg_agent', 'host'))]
+        assert len(ours) == len(set(ours)) == 11, names
         client = probe.create_client(GetParameters, '/cf3/derg_agent/get_parameters')
         assert client.wait_for_service(timeout_sec=10.0)
         future = client.call_async(GetParameters.Request(names=['id']))

@@ -126,13 +126,16 @@ class AgentNode(Node):
     def __init__(self, *, agent_id: int | None = None, scenario: Scenario | None = None,
                  governor: Governor | None = None, own_timer: bool = True,
                  tap: Node | None = None, parameter_overrides=None,
-                 namespace: str | None = None) -> None:
+                 namespace: str | None = None, use_global_arguments: bool = True) -> None:
         """``namespace``: ``/cf{agent_id}`` when ``agent_id`` is given (derg_swarm's
-        agents), else the one :func:`main` found for the id (none: the root)."""
+        agents), else the one :func:`main` found for the id (none: the root).
+        ``use_global_arguments`` False: the process's remaps and ``-p`` are not this
+        node's (derg_swarm's agents, which would otherwise all take its ``__node``)."""
         if namespace is None:
             namespace = agent_namespace(agent_id) if agent_id is not None else ''
         super().__init__(AGENT_NODE, namespace=namespace,
-                         parameter_overrides=parameter_overrides or [])
+                         parameter_overrides=parameter_overrides or [],
+                         use_global_arguments=use_global_arguments)
         if scenario is None or agent_id is None:
             scenario, agent_id = load_agent_scenario(self)
         self.agent_id = agent_id

@@ -16,6 +16,7 @@ import sys
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 
+from derg_msgs_py import agent_namespace
 from derg_ros.governor import Governor
 from derg_ros.nodes.common import (
     declare_pacing,
@@ -53,8 +54,13 @@ class SwarmHost(Node):
         governor = Governor(scenario.vehicle, scenario.gains, scenario.erg,
                             agent_constraints=scenario.n_agents > 1,
                             agents_are_cylinders=scenario.agents_are_cylinders)
+        # each agent is <this node's namespace>/cf{i}/derg_agent: remaps of this process
+        # (__ns, __node, -p) are the host's, so two hosted agents never share a name
+        base = self.get_namespace().rstrip('/')
         self.agents = [AgentNode(agent_id=a.id, scenario=scenario, governor=governor,
-                                 own_timer=False, tap=self.tap, parameter_overrides=overrides)
+                                 own_timer=False, tap=self.tap, parameter_overrides=overrides,
+                                 namespace=base + agent_namespace(a.id),
+                                 use_global_arguments=False)
                        for a in scenario.agents]
         self.hosted_nodes = self.agents
         self.clock = declare_pacing(self, scenario.erg.dt, AGENT_CATCH_UP,

@@ -16,6 +16,7 @@ metric, sampled at each drain) and how many agents hold.
 
 from __future__ import annotations
 
+import importlib.util
 import math
 import sys
 import time
@@ -185,26 +186,17 @@ class Recorder(Node):
         self.scenario, self.scene, self.markers_pub = scenario, None, None
         scene_rate = self.get_parameter('scene_rate').value
         live = self.get_parameter('live').value
-        try:
-            import foxglove  # noqa: F401 - optional: the scene needs foxglove-sdk
-        except ImportError:
+        self.live_port = self.get_parameter('live_port').value
+        if importlib.util.find_spec('foxglove') is None:     # optional: the scene needs it
             if live:
                 raise ConfigError('live: needs foxglove-sdk (pip install -r '
-                                  'requirements.txt)') from None
+                                  'requirements.txt)')
             self.get_logger().warning('foxglove-sdk is not installed: no scene.mcap')
             scene_rate = 0.0
         if scene_rate > 0 or live:
-            from derg_ros.nodes.scene import MARKERS_TOPIC, SceneRecorder, world_shapes
-            self.world_shapes = world_shapes(scenario)
-            scene_file = Path(self.get_parameter('output').value).with_name('scene.mcap')
-            self.scene = SceneRecorder(scene_file, live=live,
-                                       port=self.get_parameter('live_port').value)
-            if live:
-                from visualization_msgs.msg import MarkerArray
-                self.markers_pub = self.create_publisher(MarkerArray, MARKERS_TOPIC, 10)
-                self.get_logger().info(f'live scene: Foxglove WebSocket on '
-                                       f'ws://127.0.0.1:{self.scene.port}, RViz markers on '
-                                       f'{MARKERS_TOPIC}')
+            self.scene_file = Path(self.get_parameter('output').value).with_name('scene.mcap')
+            if live:           # the server is up when the node says it is ready
+                self.start_scene(live=True)
             self.create_timer(1.0 / (scene_rate or 10.0), self.publish_scene)
         self.get_logger().info(f'recording {len(self.streams)} topics to '
                                f'{self.get_parameter("output").value}')
@@ -218,9 +210,25 @@ class Recorder(Node):
             self.status.take(topic, batch)
         self.status.after_drain()
 
+    def start_scene(self, *, live: bool) -> None:
+        """Open scene.mcap (and, ``live``, the WebSocket server and the RViz markers); done
+        on the first scene tick when not live, so foxglove's import does not slow the start.
+        """
+        from derg_ros.nodes.scene import MARKERS_TOPIC, SceneRecorder, world_shapes
+        self.world_shapes = world_shapes(self.scenario)
+        self.scene = SceneRecorder(self.scene_file, live=live, port=self.live_port)
+        if live:
+            from visualization_msgs.msg import MarkerArray
+            self.markers_pub = self.create_publisher(MarkerArray, MARKERS_TOPIC, 10)
+            self.get_logger().info(f'live scene: Foxglove WebSocket on '
+                                   f'ws://127.0.0.1:{self.scene.port}, RViz markers on '
+                                   f'{MARKERS_TOPIC}')
+
     def publish_scene(self) -> None:
         """The world and every drone, p^v and goal, now (:mod:`derg_ros.nodes.scene`)."""
         from derg_ros.nodes.scene import agent_shapes, marker_array, scene_update
+        if self.scene is None:
+            self.start_scene(live=False)
         st = self.status
         shapes = self.world_shapes + agent_shapes(self.scenario, st.ids, st.position, st.pv,
                                                   st.goal, st.delta)
