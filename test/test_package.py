@@ -197,3 +197,14 @@ def test_the_nodes_start_with_only_the_declared_dependencies(tmp_path):
         finally:
             if proc.poll() is None:
                 proc.kill()
+    players = {                                 # the two players end on their own
+        'derg_goal': ['--id', '1', '--position', '0', '0', '1', '--wait', '0.5',
+                      '--linger', '0.2'],
+        'wand_teleop': ['--scenario', str(ROOT / 'config' / 'scenarios' / 'fig11.yaml'),
+                        '--duration', '1'],
+    }
+    for exe, args in players.items():
+        done = subprocess.run([str(exe_dir / exe), *args], env=env, cwd=tmp_path,
+                              capture_output=True, text=True, timeout=120)
+        assert done.returncode == 0 and 'playing' in done.stdout + done.stderr, \
+            (exe, done.stdout + done.stderr)
