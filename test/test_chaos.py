@@ -141,7 +141,7 @@ def test_a_stalled_sim_world_makes_every_agent_hold_then_resume(tmp_path):
         time.sleep(2.0)
         os.kill(sim, signal.SIGCONT)
 
-    code, text = disturbed_run(out, 82, stall, duration=12.0)
+    code, text = disturbed_run(out, 82, stall, duration=16.0)   # 4 s to spare after holds
     assert code == 0, text
     summary = json.loads((out / 'summary.json').read_text())
     graph = json.loads((out / 'graph.json').read_text())
