@@ -26,12 +26,12 @@ import numpy as np
 from geometry_msgs.msg import PoseStamped
 from nav_msgs.msg import Odometry
 from rclpy.node import Node
-from rclpy.serialization import deserialize_message
 from std_msgs.msg import Float64MultiArray
 
 from derg_msgs_py import (
     MOTORS_TOPIC,
     WAND_TOPIC,
+    body_frame,
     diagnostics_topic,
     goal_topic,
     neighbours_topic,
@@ -41,9 +41,10 @@ from derg_msgs_py import (
 from derg_msgs_py.codecs import (
     DIAGNOSTIC_FIELDS,
     decode_odometry,
+    decode_reference,
     diagnostics_codec,
     odometry_codec,
-    reference_from_pose,
+    pose_codec,
 )
 from derg_msgs_py.mcap_log import McapLog, write_bag_metadata
 from derg_msgs_py.qos import keep_last
@@ -79,7 +80,8 @@ class RunStatus:
         self.index = {i: k for k, i in enumerate(ids)}
         self.cylinder = scenario.agents_are_cylinders
         self.nominal = 1.0 / scenario.erg.dt
-        self.codecs = {i: odometry_codec(f'cf{i}') for i in ids}
+        self.codecs = {i: odometry_codec(body_frame(i)) for i in ids}
+        self.pose = pose_codec()
         self.diag = diagnostics_codec()
         self.hold_at = DIAGNOSTIC_FIELDS.index('hold')
         self.delta_at = DIAGNOSTIC_FIELDS.index('delta')
@@ -112,11 +114,9 @@ class RunStatus:
                 self.odom_count += len(batch)
                 self.position[self.index[i]] = decode_odometry(data, self.codecs[i])[0][:3]
             elif kind == 'goal':
-                msg = deserialize_message(data, PoseStamped)
-                self.goal[self.index[i]] = reference_from_pose(msg)[0][:3]
+                self.goal[self.index[i]] = decode_reference(data, self.pose)[0][:3]
             elif kind == 'pv':
-                msg = deserialize_message(data, PoseStamped)
-                self.pv[self.index[i]] = reference_from_pose(msg)[0][:3]
+                self.pv[self.index[i]] = decode_reference(data, self.pose)[0][:3]
             elif kind == 'diag':
                 values = self.diag.decode(data)[0]
                 self.hold[self.index[i]] = values[self.hold_at] != 0

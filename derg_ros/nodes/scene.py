@@ -79,17 +79,14 @@ def world_shapes(scenario: Scenario) -> list[Shape]:
     for k in range(world.n_obstacles):
         c = tuple(float(v) for v in world.obstacle_centers[k])
         r = float(world.obstacle_radii[k])
+        m = 2 * (r + radius + zeta)                  # the margin's diameter
         if world.obstacle_is_cylinder[k]:
-            centre = (c[0], c[1], 0.5 * OBSTACLE_HEIGHT)
-            out.append(Shape(f'obstacle/{k}', 'cylinder', centre,
-                             (2 * r, 2 * r, OBSTACLE_HEIGHT), (0.45, 0.45, 0.5, 1.0)))
-            m = 2 * (r + radius + zeta)
-            out.append(Shape(f'obstacle/{k}/zeta', 'cylinder', centre, (m, m, OBSTACLE_HEIGHT),
-                             (1.0, 0.6, 0.0, 0.15)))
+            kind, centre = 'cylinder', (c[0], c[1], 0.5 * OBSTACLE_HEIGHT)
+            body, margin = (2 * r, 2 * r, OBSTACLE_HEIGHT), (m, m, OBSTACLE_HEIGHT)
         else:
-            out.append(Shape(f'obstacle/{k}', 'sphere', c, (2 * r,) * 3, (0.45, 0.45, 0.5, 1.0)))
-            m = 2 * (r + radius + zeta)
-            out.append(Shape(f'obstacle/{k}/zeta', 'sphere', c, (m,) * 3, (1.0, 0.6, 0.0, 0.15)))
+            kind, centre, body, margin = 'sphere', c, (2 * r,) * 3, (m,) * 3
+        out.append(Shape(f'obstacle/{k}', kind, centre, body, (0.45, 0.45, 0.5, 1.0)))
+        out.append(Shape(f'obstacle/{k}/zeta', kind, centre, margin, (1.0, 0.6, 0.0, 0.15)))
     for k in range(world.n_walls):
         n = np.asarray(world.wall_normals[k], dtype=float)
         centre = tuple(float(v) for v in n * float(world.wall_offsets[k]))
