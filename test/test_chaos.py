@@ -277,3 +277,34 @@ def test_an_attacker_on_the_domain_causes_no_collision_and_no_lost_summary(tmp_p
                   'neighbour ids [1e+300]', 'quaternion', 'odometry is not a finite'):
         assert cause in swarm_log, cause
     assert swarm_log.count('\n') < 400, 'warnings are not rate-limited'
+
+
+HUNG_NODE = """
+import signal, time
+from derg_ros.nodes.common import init_ros
+init_ros([])                         # what every node does at start
+for sig in (signal.SIGINT, signal.SIGTERM):
+    signal.signal(sig, signal.SIG_IGN)
+print('ready', flush=True)
+def stuck_in_teardown():
+    while True:
+        time.sleep(0.05)
+stuck_in_teardown()
+"""
+
+
+def test_a_node_that_will_not_stop_leaves_its_stacks_in_its_log(tmp_path):
+    """derg_run stops a node that takes neither SIGINT nor SIGTERM with SIGKILL, but first
+    has it print every thread's stack into its log (faulthandler on SIGUSR1, set up by
+    ``init_ros``), so a hung teardown in CI says where it hung."""
+    from derg_ros.nodes.run_swarm import Graph
+    env = dict(os.environ, ROS_AUTOMATIC_DISCOVERY_RANGE='LOCALHOST', ROS_DOMAIN_ID='77')
+    graph = Graph(tmp_path, env)
+    graph.start('stuck', [sys.executable, '-c', HUNG_NODE])
+    graph.wait_for('ready', ['stuck'], timeout=60)
+    t0 = time.monotonic()
+    codes = graph.stop(grace=1.0)
+    assert codes == {'stuck': -signal.SIGKILL}
+    assert time.monotonic() - t0 < 10
+    log = (tmp_path / 'stuck.log').read_text()
+    assert 'in stuck_in_teardown' in log and 'Current thread' in log, log

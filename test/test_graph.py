@@ -170,7 +170,9 @@ def test_ctrl_c_stops_the_whole_graph(tmp_path, how, domain, code):
     text = ''.join(seen) + text
     assert proc.returncode == code, text
     graph = json.loads((out / 'graph.json').read_text())
-    assert all(code == 0 for code in graph['exit_codes'].values()), graph['exit_codes']
+    unclean = {name: c for name, c in graph['exit_codes'].items() if c != 0}
+    assert not unclean, (unclean, {name: (out / 'logs' / f'{name}.log').read_text(
+        errors='replace')[-3000:] for name in unclean})
     assert (out / 'summary.json').exists()
 
 

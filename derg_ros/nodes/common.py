@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import faulthandler
 import gc
 import json
 import os
@@ -154,6 +155,10 @@ def set_realtime_priority(priority: int) -> tuple[bool, str]:
     return True, f'real-time scheduling: SCHED_RR priority {priority} for {len(tids)} threads'
 
 
+STACKS_SIGNAL = signal.SIGUSR1
+"""The signal on which a node prints every thread's stack to stderr (its log) and runs on."""
+
+
 class StopRequest:
     """SIGINT / SIGTERM as a flag that the spin loop reads between callbacks.
 
@@ -183,6 +188,9 @@ def init_ros(argv: list[str] | None, stop: StopRequest | None = None) -> StopReq
     publish, then raise KeyboardInterrupt wherever the main thread was). ``stop``: one the
     caller installed earlier (before a slow start-up), kept with any signal it took."""
     from rclpy.signals import SignalHandlerOptions
+    # a node stuck in C (the GIL held, or the main thread never back to its Python signal
+    # handler) still prints every thread's stack on SIGUSR1: derg_run sends it before SIGKILL
+    faulthandler.register(STACKS_SIGNAL, all_threads=True)
     rclpy.init(args=argv if argv is not None else sys.argv,
                signal_handler_options=SignalHandlerOptions.NO)
     return stop if stop is not None else StopRequest().install()
@@ -283,16 +291,23 @@ def run_node(make: Callable[[], Node], argv: list[str] | None = None) -> int:
         # the order rclpy's own handler had: the context first (no more deliveries to the
         # executor's listeners), then the nodes (the recorder's final drain still reads)
         limit = getattr(node, 'teardown_limit', TEARDOWN_LIMIT)    # the recorder: None
+        if node is not None and stop.signum is not None:
+            print(f'[INFO] {signal.Signals(stop.signum).name}: tearing down', file=sys.stderr,
+                  flush=True)
         watchdog = None
         if limit is not None:
             watchdog = threading.Timer(limit, _teardown_hung, args=(limit,))
             watchdog.daemon = True
             watchdog.start()
+            # a teardown stuck in C with the GIL held starves that timer: faulthandler's
+            # own thread needs no GIL, prints every thread's stack and ends the process
+            faulthandler.dump_traceback_later(limit + TEARDOWN_STACKS_AFTER, exit=True)
         rclpy.try_shutdown()
         if node is not None:
             node.destroy_node()
         if watchdog is not None:
             watchdog.cancel()
+            faulthandler.cancel_dump_traceback_later()
     return 0
 
 
@@ -301,6 +316,11 @@ TEARDOWN_LIMIT = 5.0
 (its tick statistics) before the process ends without it; less than derg_run's 8 s grace,
 after which it would be killed. A node whose teardown writes (the recorder's final drain)
 sets ``teardown_limit = None``."""
+
+
+TEARDOWN_STACKS_AFTER = 1.5
+"""Seconds past :data:`TEARDOWN_LIMIT` after which a teardown that also starved the
+watchdog thread (the GIL held in C) prints every thread's stack and exits 1."""
 
 
 def _teardown_hung(limit: float) -> None:

@@ -31,7 +31,13 @@ import numpy as np
 
 from derg_msgs_py.mcap_log import recover_log, write_bag_metadata
 from derg_ros.config import ConfigError
-from derg_ros.nodes.common import PLAYING, READY, resolve_config, tick_record_path
+from derg_ros.nodes.common import (
+    PLAYING,
+    READY,
+    STACKS_SIGNAL,
+    resolve_config,
+    tick_record_path,
+)
 from derg_ros.pacing import tick_statistics
 from derg_ros.scenario import Scenario, load_scenario
 
@@ -152,10 +158,15 @@ class Graph:
                 proc.send_signal(signal.SIGINT)
         end = time.monotonic() + grace
         for sig in (signal.SIGTERM, signal.SIGKILL):
-            for _, proc, _ in self.children:
+            for name, proc, _ in self.children:
                 try:
                     proc.wait(timeout=max(0.1, end - time.monotonic()))
                 except subprocess.TimeoutExpired:
+                    if sig == signal.SIGKILL:     # where it hangs goes into its log first
+                        print(f'derg_run: {name} still running {grace + 2:g} s after SIGINT; '
+                              'its stacks are in its log', file=sys.stderr)
+                        proc.send_signal(STACKS_SIGNAL)
+                        time.sleep(0.5)
                     proc.send_signal(sig)
             end = time.monotonic() + 2.0
         codes = {}
