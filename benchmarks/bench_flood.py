@@ -101,13 +101,15 @@ def main() -> None:
     parser.add_argument('--rate', type=float, default=1000.0)
     parser.add_argument('--floods', default='none,goal,neighbours')
     parser.add_argument('--repeats', type=int, default=1)
+    parser.add_argument('--domain-id', type=int, default=40,
+                        help='ROS domain id of the first run; later runs count up from it')
     args = parser.parse_args()
     rows = []
     with tempfile.TemporaryDirectory() as tmp:
         for rep in range(args.repeats):
             for k, flood in enumerate(args.floods.split(',')):
                 f = one_run(flood, args.rate, args.duration, Path(tmp) / f'{flood}{rep}',
-                            40 + 3 * rep + k)
+                            args.domain_id + 3 * rep + k)
                 rows.append(f)
                 print(f"{flood:>10} {f['rate_hz']:6.0f} Hz sent {f['sent']:6d} | governor "
                       f"steps {100 * f['step_share']:5.1f}% work p50 {f['work_p50_ms']:.2f} "

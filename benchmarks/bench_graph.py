@@ -106,6 +106,8 @@ def main() -> None:
     parser.add_argument('--sweep', default='', help='swarm sizes, e.g. 3,6,9,12,16')
     parser.add_argument('--keep', default='', help='copy every run directory (logs, '
                         'graph.json, tick statistics) here')
+    parser.add_argument('--domain-id', type=int, default=60,
+                        help='ROS domain id of the first run; run k uses this + k')
     parser.add_argument('--realtime', default='0',
                         help='SCHED_RR priorities of the 500 Hz nodes to compare, e.g. 0,10 '
                              '(0: the normal scheduler; derg_run --realtime)')
@@ -120,7 +122,8 @@ def main() -> None:
             jobs = [(str(grid_scenario(int(n), tmp / f'grid{n}.yaml')), lay)
                     for n in args.sweep.split(',') for lay in layouts]
         for k, (scenario, (layout, realtime)) in enumerate(jobs):
-            f = run(scenario, layout, args.duration, tmp / f'run{k}', 60 + k, realtime)
+            f = run(scenario, layout, args.duration, tmp / f'run{k}', args.domain_id + k,
+                    realtime)
             f.update(scenario=Path(scenario).stem, layout=layout, realtime=realtime,
                      ok=meets_targets(f))
             rows.append(f)

@@ -4,14 +4,15 @@ import subprocess
 import sys
 
 import pytest
-from conftest import ROOT
+from conftest import ROOT, next_domain_id
 
 pytestmark = [pytest.mark.ros, pytest.mark.slow]
 
 
 def test_bench_flood_runs_on_a_tiny_size():
     proc = subprocess.run([sys.executable, 'benchmarks/bench_flood.py', '--duration', '3',
-                           '--rate', '200', '--floods', 'goal'], cwd=ROOT,
+                           '--rate', '200', '--floods', 'goal', '--domain-id',
+                           str(next_domain_id())], cwd=ROOT,
                           capture_output=True, text=True, timeout=300)
     assert proc.returncode == 0, proc.stdout + proc.stderr
     row = next(s for s in proc.stdout.splitlines() if 'governor steps' in s)
@@ -33,3 +34,28 @@ def test_bench_startup_runs_on_a_tiny_size():
                           cwd=ROOT, capture_output=True, text=True, timeout=600)
     assert proc.returncode == 0, proc.stdout + proc.stderr
     assert any(line.startswith('warm') for line in proc.stdout.splitlines()), proc.stdout
+
+
+def test_bench_campaign_runs_on_a_tiny_size():
+    proc = subprocess.run([sys.executable, 'benchmarks/bench_campaign.py', '--seconds', '0.02',
+                           '--worlds', '2', '--repeats', '1', '--sims', '2'], cwd=ROOT,
+                          capture_output=True, text=True, timeout=600)
+    assert proc.returncode == 0, proc.stdout + proc.stderr
+    lines = proc.stdout.splitlines()
+    assert any(s.startswith('baseline M=1 N=1:') for s in lines), proc.stdout
+    assert sum(' 2x' in s for s in lines) == 14, proc.stdout           # 7 cells x 1a, 2a
+    assert any(s.startswith('full campaign') and 'target 15 min' in s for s in lines)
+
+
+def test_bench_graph_runs_on_a_tiny_size():
+    """One 3-agent grid run of the sweep, kept, with its figures printed and as JSON."""
+    import json
+    domain = next_domain_id()
+    proc = subprocess.run([sys.executable, 'benchmarks/bench_graph.py', '--duration', '3',
+                           '--layouts', 'single', '--sweep', '3', '--domain-id', str(domain)],
+                          cwd=ROOT, capture_output=True, text=True, timeout=600)
+    assert proc.returncode == 0, proc.stdout + proc.stderr
+    row = next(s for s in proc.stdout.splitlines() if 'grid3' in s and 'agent ticks' in s)
+    assert 'single N= 3' in row and ('meets targets' in row or 'misses targets' in row), row
+    figures = json.loads(proc.stdout[proc.stdout.index('['):])
+    assert figures[0]['agents'] == 3 and 0.0 < figures[0]['agent_tick_share_min'] <= 1.0

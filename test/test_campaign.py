@@ -6,7 +6,8 @@ from dataclasses import replace
 import numpy as np
 import pytest
 
-from derg_ros.campaign import SETTINGS, CampaignParams, cached_governor, main
+from derg_ros.campaign import CELLS as PAPER_CELLS
+from derg_ros.campaign import PAPER_TABLE2, SETTINGS, CampaignParams, cached_governor, main
 from derg_ros.governor import governor_step
 from derg_ros.model import hover_state
 from derg_ros.world import World
@@ -28,7 +29,7 @@ def test_hover_far_from_everything_gives_delta_2_9():
                           replace(gov, erg=replace(gov.erg, attitude_set=None)))
     assert paper.delta == pytest.approx(2.9, abs=0.05)
     assert out.delta == pytest.approx(paper.delta - 6.0 * reserve, abs=1e-9)
-    assert out.delta_s == out.delta
+    assert out.dsm_s == out.delta
 
 
 @pytest.mark.unit
@@ -65,7 +66,18 @@ def test_reduced_campaign_writes_table_and_resumes(tmp_path, capsys):
             '--cells', CELLS, '--no-progress']
     assert main(args) == 0
     printed = capsys.readouterr().out
-    assert '2a) D-ERG: alpha = 0' in printed and '/0' in printed
+    assert '2a) D-ERG: alpha = 0' in printed
+    result = json.loads((out / 'table2.json').read_text())
+    for setting in SETTINGS:              # each printed count is table2.json's, / the paper's
+        for key in ('I', 'C', 'D'):
+            entries = []
+            for cell in CELLS.split(';'):
+                o, a = map(int, cell.split(','))
+                paper = (PAPER_TABLE2[setting][key][PAPER_CELLS.index((o, a))]
+                         if (o, a) in PAPER_CELLS else '-')
+                entries.append(f"{result['table'][setting][cell][key]}/{paper}")
+            assert any(line.split()[-4:] == [f'#{key}', *entries]
+                       for line in printed.splitlines()), (setting, key, entries, printed)
     assert 'deadlocks at rest' in printed
     result = json.loads((out / 'table2.json').read_text())
     table = result['table']

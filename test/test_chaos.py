@@ -88,14 +88,14 @@ def trajectory(out: Path) -> tuple[np.ndarray, np.ndarray]:
     return t, rows[:, 2:5].reshape(len(t), n, 3)
 
 
-def test_an_agent_killed_mid_flight_is_reported_and_the_others_keep_clear(tmp_path):
+def test_an_agent_killed_mid_flight_is_reported_and_the_others_keep_clear(tmp_path, ros_domain):
     out = tmp_path / 'kill'
 
     def kill(run):
         time.sleep(2.5)                                  # mid-swap
         os.kill(child_pid(run.pid, 'derg_ros.nodes.derg_agent', 'id:=2'), signal.SIGKILL)
 
-    code, text = disturbed_run(out, 81, kill, '--layout', 'process')
+    code, text = disturbed_run(out, ros_domain, kill, '--layout', 'process')
     assert code == 1, text
     assert 'derg_agent_2 ended early, exit code -9' in text, text
     summary = json.loads((out / 'summary.json').read_text())
@@ -121,7 +121,7 @@ def received(out: Path, topic: str) -> tuple[np.ndarray, list[bytes]]:
     return np.array(t), data
 
 
-def test_a_stalled_sim_world_makes_every_agent_hold_then_resume(tmp_path):
+def test_a_stalled_sim_world_makes_every_agent_hold_then_resume(tmp_path, ros_domain):
     """SIGSTOP on sim_world for 2 s. Every agent holds p^v while its odometry is missing,
     resumes and arrives. How the hold shows depends on Fast DDS: under
     ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST rmw_fastrtps always adds its shared-memory
@@ -141,7 +141,7 @@ def test_a_stalled_sim_world_makes_every_agent_hold_then_resume(tmp_path):
         time.sleep(2.0)
         os.kill(sim, signal.SIGCONT)
 
-    code, text = disturbed_run(out, 82, stall, duration=16.0)   # 4 s to spare after holds
+    code, text = disturbed_run(out, ros_domain, stall, duration=16.0)   # 4 s to spare after holds
     assert code == 0, text
     summary = json.loads((out / 'summary.json').read_text())
     graph = json.loads((out / 'graph.json').read_text())
@@ -171,14 +171,14 @@ def test_a_stalled_sim_world_makes_every_agent_hold_then_resume(tmp_path):
         assert agent['final_error'] < 0.1, agent      # resumed and arrived
 
 
-def test_a_radio_bridge_that_exits_cleanly_is_reported(tmp_path):
+def test_a_radio_bridge_that_exits_cleanly_is_reported(tmp_path, ros_domain):
     out = tmp_path / 'term'
 
     def terminate(run):
         time.sleep(2.0)
         os.kill(child_pid(run.pid, 'derg_ros.nodes.radio_bridge'), signal.SIGTERM)
 
-    code, text = disturbed_run(out, 83, terminate, duration=8.0)
+    code, text = disturbed_run(out, ros_domain, terminate, duration=8.0)
     assert code == 1, text
     assert 'radio_bridge ended early, exit code 0' in text, text
     summary = json.loads((out / 'summary.json').read_text())
@@ -244,12 +244,13 @@ rclpy.shutdown()
 """
 
 
-def test_an_attacker_on_the_domain_causes_no_collision_and_no_lost_summary(tmp_path):
+def test_an_attacker_on_the_domain_causes_no_collision_and_no_lost_summary(tmp_path, ros_domain):
     out = tmp_path / 'attack'
     attacker = []
 
     def attack(_run):
-        env = dict(os.environ, ROS_AUTOMATIC_DISCOVERY_RANGE='LOCALHOST', ROS_DOMAIN_ID='84')
+        env = dict(os.environ, ROS_AUTOMATIC_DISCOVERY_RANGE='LOCALHOST',
+                   ROS_DOMAIN_ID=str(ros_domain))
         try:
             attacker.append(subprocess.run([sys.executable, '-c', ATTACKER, '4.0'], cwd=ROOT,
                                            env=env, capture_output=True, text=True,
@@ -257,7 +258,7 @@ def test_an_attacker_on_the_domain_causes_no_collision_and_no_lost_summary(tmp_p
         except subprocess.TimeoutExpired as exc:
             raise AssertionError(f'the attacker hung: {exc.output}') from None
 
-    code, text = disturbed_run(out, 84, attack, duration=14.0)
+    code, text = disturbed_run(out, ros_domain, attack, duration=14.0)
     assert attacker[0].returncode == 0, attacker[0].stdout + attacker[0].stderr
     assert code == 0, text
     summary = json.loads((out / 'summary.json').read_text())
@@ -293,13 +294,12 @@ stuck_in_teardown()
 """
 
 
-def test_a_node_that_will_not_stop_leaves_its_stacks_in_its_log(tmp_path):
+def test_a_node_that_will_not_stop_leaves_its_stacks_in_its_log(tmp_path, ros_env):
     """derg_run stops a node that takes neither SIGINT nor SIGTERM with SIGKILL, but first
     has it print every thread's stack into its log (faulthandler on SIGUSR1, set up by
     ``init_ros``), so a hung teardown in CI says where it hung."""
     from derg_ros.nodes.run_swarm import Graph
-    env = dict(os.environ, ROS_AUTOMATIC_DISCOVERY_RANGE='LOCALHOST', ROS_DOMAIN_ID='77')
-    graph = Graph(tmp_path, env)
+    graph = Graph(tmp_path, ros_env)
     graph.start('stuck', [sys.executable, '-c', HUNG_NODE])
     graph.wait_for('ready', ['stuck'], timeout=60)
     t0 = time.monotonic()

@@ -65,10 +65,36 @@ def test_bad_erg_field(tmp_path):
 
 @pytest.mark.parametrize('tool', ['derg_ros.cli', 'derg_ros.design'])
 def test_clis_report_without_traceback(tmp_path, tool):
+    """A vehicle of mass 0 is refused by name, in one line: by derg_design given the
+    vehicle file, and by derg_sim given a scenario whose vehicle_config is that file."""
     path = _vehicle_file(tmp_path, lambda d: d['vehicle'].__setitem__('mass', 0.0))
+    if tool.endswith('cli'):
+        scenario = yaml.safe_load((SCENARIOS / 'fig8.yaml').read_text())
+        scenario['vehicle_config'] = str(path)
+        path = tmp_path / 'scenario.yaml'
+        path.write_text(yaml.safe_dump(scenario))
     args = [sys.executable, '-m', tool, str(path)] + (['--out', str(tmp_path)]
                                                        if tool.endswith('cli') else [])
     out = subprocess.run(args, capture_output=True, text=True, cwd=ROOT)
     assert out.returncode == 2
     assert 'Traceback' not in out.stderr
-    assert 'mass' in out.stderr or 'agents' in out.stderr
+    assert 'vehicle.mass: must be > 0' in out.stderr, out.stderr
+    assert len(out.stderr.strip().splitlines()) == 1, out.stderr
+
+
+@pytest.mark.parametrize('version', [2, '1', True, None])
+def test_a_file_of_another_fileversion_is_refused(tmp_path, version):
+    """``fileversion`` is read: a vehicle or scenario file of another version is refused by
+    name; one without the key is read as the current version."""
+    vehicle = _vehicle_file(tmp_path, lambda d: d.__setitem__('fileversion', version))
+    with pytest.raises(ConfigError, match=f'fileversion {version!r} is not supported'):
+        load_vehicle_config(vehicle)
+    scenario = yaml.safe_load((SCENARIOS / 'fig8.yaml').read_text())
+    scenario.update(fileversion=version, vehicle_config=str(ROOT / 'config' / 'crazyflie.yaml'))
+    path = tmp_path / 'scenario.yaml'
+    path.write_text(yaml.safe_dump(scenario))
+    with pytest.raises(ConfigError, match='scenario: fileversion'):
+        load_scenario(path)
+    del scenario['fileversion']
+    path.write_text(yaml.safe_dump(scenario))
+    assert load_scenario(path).name == 'fig8'

@@ -41,20 +41,30 @@ def test_attitude_error_vanishes_at_target_and_is_odd(rng):
     small = rotation_matrix(np.array([0.01, 0.0, 0.0]))
     np.testing.assert_allclose(attitude_error(small, np.eye(3)), [0.01, 0, 0], rtol=1e-3)
     np.testing.assert_allclose(attitude_error(np.eye(3), small), [-0.01, 0, 0],
-                               rtol=1e-3)                     # odd in the pair
+                               rtol=1e-3)
+    for _ in range(20):                  # odd: swapping R and R^d, or reversing the rotation
+        a, b = rotation_matrix(rng.uniform(-3, 3, size=3)), rotation_matrix(
+            rng.uniform(-3, 3, size=3))
+        np.testing.assert_allclose(attitude_error(b, a), -np.array(attitude_error(a, b)),
+                                   rtol=0, atol=1e-15)
+        angles = rng.uniform(-1.5, 1.5, size=3) * (np.arange(3) == rng.integers(3))
+        np.testing.assert_allclose(attitude_error(rotation_matrix(-angles), np.eye(3)),
+                                   -np.array(attitude_error(rotation_matrix(angles),
+                                                            np.eye(3))), atol=1e-15)
 
 
 def test_small_step_converges_without_saturation(crazyflie):
     vehicle, gains = crazyflie
     ctrl = Controller(vehicle, gains)
     x = hover_state(np.array([0.0, 0.0, 1.0]))
-    v = np.array([0.3, -0.2, 1.2, 0.4])
+    v = np.array([0.15, -0.1, 1.1, 0.2])   # (0.3, -0.2, 1.2, 0.4) asks for 3.70 V at first
     for _ in range(4000):
         out = pre_stabilizing_control(x, v, ctrl)
-        assert np.all(out.voltages <= vehicle.motor_voltage_max + 1.0)
+        assert np.all((vehicle.motor_voltage_min <= out.voltages)    # unclamped: the PSC
+                      & (out.voltages <= vehicle.motor_voltage_max))  # never asked for more
         x = rk4_step(x, out.voltages, 0.002, vehicle, ctrl.mixer)
-    np.testing.assert_allclose(x[:3], v[:3], atol=2e-3)
-    assert x[5] == pytest.approx(0.4, abs=5e-3)
+    np.testing.assert_allclose(x[:3], v[:3], atol=1e-3)
+    assert x[5] == pytest.approx(0.2, abs=1e-3)
 
 
 def test_batched_control_matches_single_calls(crazyflie, rng):

@@ -64,8 +64,14 @@ def test_eq57_and_eq63_equal_lemma2(k_p, k_d, eps, rng):
                                                            rel=1e-12)
 
 
-def test_gamma_trad_paper_value():
-    assert gamma_trad_lyap(0.59, M, G, 13.0, 5.0, 0.5) == pytest.approx(1.048, abs=1e-3)
+def test_gamma_trad_by_hand():
+    """(46) at T_max = 0.59 N, m = 0.0346 kg, k_P = 13, k_D = 5, eps = 0.5, worked by hand
+    (the paper prints no value of Gamma_trad): the headroom a = (0.59 - 0.0346 * 9.81) /
+    0.0346 = 7.2420 m/s^2; k_P + eps (1 - eps) k_D^2 = 13 + 6.25 = 19.25;
+    k_P^2 + k_D^2 (k_P + eps k_D^2 - 2 eps k_P) = 169 + 25 * 12.5 = 481.5; so
+    Gamma = 1/2 * 7.2420^2 * 19.25 / 481.5 = 1.0484."""
+    assert gamma_trad_lyap(0.59, M, G, 13.0, 5.0, 0.5) == pytest.approx(1.0484, abs=5e-5)
+    assert gamma_trad_lyap(M * G, M, G, 13.0, 5.0, 0.5) == 0.0        # no headroom, no margin
 
 
 @pytest.mark.parametrize('k_p,k_d,eps', GAINS)
@@ -84,7 +90,9 @@ def test_opt_lyap_is_certified_and_no_smaller_than_the_paper(design):
     assert np.all(np.linalg.eigvalsh(p_t) > 0)
 
     def area(p):
-        gamma = min(thrust_thresholds(p, *design.thrust_limits, M, G, 13.0, 5.0))
+        t_min, t_max = design.thrust_limits
+        gamma = min(thrust_thresholds(p, thrust_max=t_max, thrust_min=t_min, mass=M,
+                                      gravity=G, k_p=13.0, k_d=5.0))
         return np.pi * gamma / np.sqrt(np.linalg.det(p))
 
     assert area(p_t) >= area(PAPER_P_T)
@@ -114,6 +122,21 @@ def test_each_level_set_is_safe_from_its_boundary(design, crazyflie):
         assert row['starts'] > 50, name
         assert row['thrust_max'] <= row['limit_max'], (name, row)
         assert row['thrust_min'] >= row['limit_min'], (name, row)
+
+
+@pytest.mark.integration
+def test_derg_design_verify_reports_the_boundary_simulations():
+    """``derg_design --verify N`` adds each saturation set's worst thrusts from N boundary
+    starts to the JSON, within the limits for the shipped Crazyflie design (exit 0)."""
+    out = subprocess.run([sys.executable, '-m', 'derg_ros.design',
+                          str(ROOT / 'config' / 'crazyflie.yaml'), '--verify', '40'],
+                         capture_output=True, text=True, cwd=ROOT, timeout=600)
+    assert out.returncode == 0, out.stderr
+    report = json.loads(out.stdout)['verification']
+    assert set(report) == {'trad_lyap', 'opt_lyap', 'opt_inv'}
+    for row in report.values():
+        assert row['starts'] > 10
+        assert row['limit_min'] <= row['thrust_min'] <= row['thrust_max'] <= row['limit_max']
 
 
 def test_derg_design_cli_prints_json():

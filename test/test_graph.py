@@ -9,15 +9,15 @@ import warnings
 
 import numpy as np
 import pytest
-from conftest import ROOT, SCENARIOS
+from conftest import ROOT, SCENARIOS, read_rest, read_until
 
 pytestmark = [pytest.mark.ros, pytest.mark.integration, pytest.mark.slow]
 STEAL_LIMIT = 0.1
 """Cores the hypervisor may take during a run before its timing checks are only reported."""
 
 
-@pytest.mark.parametrize('layout,domain', [('single', 92), ('process', 93)])
-def test_three_agents_through_the_graph(tmp_path, layout, domain):
+@pytest.mark.parametrize('layout', ['single', 'process'])
+def test_three_agents_through_the_graph(tmp_path, layout, ros_domain):
     out = tmp_path / layout
     env = dict(os.environ, ROS_AUTOMATIC_DISCOVERY_RANGE='LOCALHOST')
     # the one-process layout asks for SCHED_RR (granted or refused with a warning; one
@@ -25,7 +25,7 @@ def test_three_agents_through_the_graph(tmp_path, layout, domain):
     realtime = ['--realtime', '10'] if layout == 'single' else []
     proc = subprocess.run(
         [sys.executable, '-m', 'derg_ros.nodes.run_swarm', str(SCENARIOS / 'swarm3.yaml'),
-         '--out', str(out), '--layout', layout, '--domain-id', str(domain), '--no-plots',
+         '--out', str(out), '--layout', layout, '--domain-id', str(ros_domain), '--no-plots',
          *realtime], cwd=ROOT, env=env, capture_output=True, text=True, timeout=240)
     assert proc.returncode == 0, proc.stdout + proc.stderr
     assert proc.stdout.count('derg_run: status: t ') >= 2, proc.stdout    # every 5 s
@@ -139,35 +139,28 @@ def test_the_log_opens_with_the_standard_mcap_ros2_decoder(tmp_path):
     assert decoded.pose.pose.position.y == pytest.approx(2.0)
 
 
-@pytest.mark.parametrize('how,domain,code', [('ctrl-c to the group', 95, 130),
-                                              ('sigterm to derg_run', 98, 143)])
-def test_ctrl_c_stops_the_whole_graph(tmp_path, how, domain, code):
+@pytest.mark.parametrize('how,code', [('ctrl-c to the group', 130),
+                                      ('sigterm to derg_run', 143)])
+def test_ctrl_c_stops_the_whole_graph(tmp_path, how, code, ros_domain):
     """SIGINT to derg_run's process group (what Ctrl-C does), or SIGTERM to derg_run alone,
     stops every node cleanly and still leaves a readable log and a summary; also when the
     parent left SIGINT ignored (as a shell does for its background jobs)."""
     import signal
-    import time
     out = tmp_path / 'int'
     env = dict(os.environ, ROS_AUTOMATIC_DISCOVERY_RANGE='LOCALHOST')
     proc = subprocess.Popen(
         [sys.executable, '-m', 'derg_ros.nodes.run_swarm', str(SCENARIOS / 'swarm3.yaml'),
-         '--out', str(out), '--domain-id', str(domain), '--no-plots'],
+         '--out', str(out), '--domain-id', str(ros_domain), '--no-plots'],
         cwd=ROOT, env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
         start_new_session=True,
         preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_IGN))
-    seen, end = [], time.monotonic() + 150    # interrupt once the scenario plays
-    while time.monotonic() < end:
-        line = proc.stdout.readline()
-        seen.append(line)
-        if 'derg_run: status: t ' in line or not line:
-            break
+    seen = read_until(proc, 'derg_run: status: t ', timeout=150)   # once the scenario plays
     assert any('status: t ' in s for s in seen), ''.join(seen)
     if how == 'ctrl-c to the group':
         os.killpg(proc.pid, signal.SIGINT)
     else:
         proc.send_signal(signal.SIGTERM)
-    text, _ = proc.communicate(timeout=120)
-    text = ''.join(seen) + text
+    text = ''.join(seen) + read_rest(proc, timeout=120)
     assert proc.returncode == code, text
     graph = json.loads((out / 'graph.json').read_text())
     unclean = {name: c for name, c in graph['exit_codes'].items() if c != 0}

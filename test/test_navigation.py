@@ -38,6 +38,15 @@ def corner_world() -> World:
                  np.array([True, False]))
 
 
+def oblique_world() -> World:
+    """Two oblique walls, a vertical one at 45 deg in the plane and one tilted 53 deg from
+    the vertical (a sloping ceiling), with corner_world's cylinder and sphere."""
+    normals = np.array([[1.0, 1.0, 0.0], [-0.6, 0.0, 0.8]])
+    normals[0] /= np.sqrt(2.0)
+    return World(normals, np.array([2.0, 1.6]), np.array([[1.2, 0.4, 1.0], [0.3, 1.3, 1.0]]),
+                 np.array([0.3, 0.25]), np.array([True, False]))
+
+
 def terms(p_v, world, neighbours=None, *, goal=None, s_a=0.2, cylinder=True):
     return navigation_terms(np.asarray(p_v, float), p_v if goal is None else goal, world,
                             neighbours, radius=R_A, eta=0.05, walls=WALL, obstacles=OBST,
@@ -120,6 +129,30 @@ def test_goal_beyond_a_corner_projects_to_the_corner():
     np.testing.assert_array_equal(admissible_goal(inside, world, R_A, WALL, OBST), inside)
 
 
+def test_goals_beyond_oblique_walls_project_onto_their_margins():
+    """A wedge of two vertical walls at +-45 deg, c_hat = (1, +-1, 0)/sqrt(2), d = 2: a goal
+    beyond the tip goes to the tip, where both margins are met, x = sqrt(2) (2 - R_a -
+    delta_w), y = 0; a goal beyond one wall only goes along that wall's normal onto its
+    margin, (0, 5) - (5/sqrt(2) - b) c_hat with b = 2 - R_a - delta_w."""
+    root2 = np.sqrt(2.0)
+    normals = np.array([[1.0, 1.0, 0.0], [1.0, -1.0, 0.0]]) / root2
+    world = World(normals, np.array([2.0, 2.0]), np.zeros((0, 3)), np.zeros(0),
+                  np.zeros(0, bool))
+    b = 2.0 - R_A - WALL.delta
+    tip = admissible_goal(np.array([9.0, 0.0, 1.2]), world, R_A, WALL, OBST)
+    np.testing.assert_allclose(tip, [root2 * b, 0.0, 1.2], atol=1e-9)
+    side = admissible_goal(np.array([0.0, 5.0, 1.0]), world, R_A, WALL, OBST)
+    np.testing.assert_allclose(side, np.array([0.0, 5.0, 1.0]) - (5.0 / root2 - b)
+                               * normals[0], atol=1e-9)
+    clearance = terms(side, world).wall_clearance
+    assert clearance[0] == pytest.approx(WALL.delta, abs=1e-9) and clearance[1] > WALL.delta
+    slope = oblique_world()                   # the sloping ceiling: a goal above it comes down
+    high = admissible_goal(np.array([0.0, 0.0, 5.0]), slope, R_A, WALL, OBST)
+    assert terms(high, slope).wall_clearance[1] == pytest.approx(WALL.delta, abs=1e-9)
+    np.testing.assert_allclose(np.cross(high - [0.0, 0.0, 5.0], slope.wall_normals[1]), 0.0,
+                               atol=1e-9)                        # along its normal
+
+
 def test_goal_inside_obstacle_moves_to_its_margin():
     world = corner_world()
     goal = admissible_goal(np.array([1.25, 0.45, 0.0]), world, R_A, WALL, OBST)
@@ -128,10 +161,13 @@ def test_goal_inside_obstacle_moves_to_its_margin():
 
 @settings(max_examples=60, deadline=None)
 @given(st.floats(-1.0, 1.6), st.floats(-1.0, 1.6), st.floats(0.5, 1.5),
-       st.lists(st.floats(-1.0, 1.0), min_size=3, max_size=3), st.integers(0, 10_000))
-def test_static_margins_stay_invariant_with_several_active_constraints(x, y, z, bias, seed):
-    """Random walks of p^v under random fields: h_j >= min(h_j(0), delta_j) for every j."""
-    world = corner_world()
+       st.lists(st.floats(-1.0, 1.0), min_size=3, max_size=3), st.integers(0, 10_000),
+       st.booleans())
+def test_static_margins_stay_invariant_with_several_active_constraints(x, y, z, bias, seed,
+                                                                      oblique):
+    """Random walks of p^v under random fields: h_j >= min(h_j(0), delta_j) for every j,
+    with axis-aligned walls or oblique ones."""
+    world = oblique_world() if oblique else corner_world()
     rng = np.random.default_rng(seed)
     neighbour = NeighbourSet(np.array([[1.5, 1.5, 1.0]]), np.array([True]))
     p_v = np.array([x, y, z])
@@ -182,21 +218,33 @@ def test_projection_meets_every_half_space_or_holds(j, scale, seed):
     assert np.all(normal[used] @ s >= bound[used] - 1e-12) or not s.any()
 
 
+_GOVERNORS = {}
+
+
+def neighbour_test_governor(vehicle, gains, *, cylinder: bool):
+    """The governor of the neighbour-rows test, designed once for all its examples (each
+    example's own design would repeat the same offline solves 40 times)."""
+    from derg_ros.config import ErgParams
+    from derg_ros.governor import Governor
+    if cylinder not in _GOVERNORS:
+        _GOVERNORS[cylinder] = Governor(
+            vehicle, gains, ErgParams(agents=AGENT, obstacles=OBST, walls=WALL, s_a=0.1),
+            agent_constraints=True, agents_are_cylinders=cylinder)
+    return _GOVERNORS[cylinder]
+
+
 @settings(max_examples=40, deadline=None)
 @given(st.integers(1, 4), st.integers(2, 12), st.integers(0, 10_000))
 def test_governor_on_in_range_neighbours_only_is_bit_identical(crazyflie, m, n, seed):
     """radio.neighbour_rows keeps the used slots only (in order, K' the most any receiver
     uses): they are the slots the rule of its docstring uses, and the governor's output on
     them is the same, bit for bit, as on every slot with the unused ones masked."""
-    from derg_ros.config import ErgParams
-    from derg_ros.governor import Governor, governor_step
+    from derg_ros.governor import governor_step
     from derg_ros.model import hover_state
     from derg_ros.radio import neighbour_rows
     rng = np.random.default_rng(seed)
     vehicle, gains = crazyflie
-    gov = Governor(vehicle, gains, ErgParams(agents=AGENT, obstacles=OBST, walls=WALL,
-                                             s_a=0.1),
-                   agent_constraints=True, agents_are_cylinders=bool(seed % 2))
+    gov = neighbour_test_governor(vehicle, gains, cylinder=bool(seed % 2))
     p = rng.uniform(-1.5, 1.5, size=(m, n, 3))
     x = hover_state(p)
     x[..., 6:9] = rng.normal(scale=0.3, size=(m, n, 3))

@@ -10,7 +10,7 @@ import time
 import numpy as np
 import pytest
 import rclpy
-from conftest import ROOT, SCENARIOS
+from conftest import ROOT, SCENARIOS, child_env, next_domain_id, read_rest, read_until
 from geometry_msgs.msg import PoseStamped
 from rclpy.parameter import Parameter
 from rclpy.serialization import deserialize_message
@@ -174,7 +174,7 @@ def test_agent_refuses_unknown_id(ros):
 def _run_agent(tmp_path, params_text):
     path = tmp_path / 'params.yaml'
     path.write_text(params_text)
-    env = dict(os.environ, ROS_DOMAIN_ID='91', ROS_AUTOMATIC_DISCOVERY_RANGE='LOCALHOST')
+    env = child_env()
     return subprocess.run(
         [sys.executable, '-m', 'derg_ros.nodes.derg_agent', '--ros-args', '-p', 'id:=1',
          '--params-file', str(path)], cwd=ROOT, env=env, capture_output=True, text=True,
@@ -195,7 +195,7 @@ def test_agent_refuses_a_bad_value_in_the_params_file(tmp_path):
 
 
 def _start_agent(*ros_args):
-    env = dict(os.environ, ROS_DOMAIN_ID='91', ROS_AUTOMATIC_DISCOVERY_RANGE='LOCALHOST')
+    env = child_env()
     return subprocess.run([sys.executable, '-m', 'derg_ros.nodes.derg_agent', '--ros-args',
                            *ros_args], cwd=ROOT, env=env, capture_output=True, text=True,
                           timeout=60)
@@ -273,21 +273,9 @@ def test_sim_world_zero_order_hold(ros):
         sim.destroy_node()
 
 
-def read_until(proc: subprocess.Popen, marker: str, timeout: float = 60.0) -> list[str]:
-    """Lines of a child's output up to the first holding ``marker`` (or the timeout)."""
-    seen = []
-    end = time.monotonic() + timeout
-    while time.monotonic() < end:
-        line = proc.stdout.readline()
-        seen.append(line)
-        if marker in line or not line:
-            break
-    return seen
-
-
 def test_agent_starts_from_the_shipped_params_file_and_stops_on_ctrl_c():
     import signal
-    env = dict(os.environ, ROS_DOMAIN_ID='94', ROS_AUTOMATIC_DISCOVERY_RANGE='LOCALHOST')
+    env = child_env()
     proc = subprocess.Popen(
         [sys.executable, '-m', 'derg_ros.nodes.derg_agent', '--ros-args', '-p', 'id:=3',
          '--params-file', str(ROOT / 'config' / 'derg_agent.yaml')],
@@ -349,17 +337,18 @@ def test_a_signal_lets_the_running_callback_finish_before_cleanup(signame):
     """Ctrl-C (or derg_run's SIGTERM) in the middle of a callback must not cut it short: the
     recorder's log was left with a half-written record that way."""
     import signal
-    env = dict(os.environ, ROS_DOMAIN_ID='95', ROS_AUTOMATIC_DISCOVERY_RANGE='LOCALHOST')
+    env = child_env()
     proc = subprocess.Popen([sys.executable, '-c', SLOW_CALLBACK_NODE], cwd=ROOT, env=env,
                             stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
     try:
         seen = read_until(proc, 'callback started')
         time.sleep(0.2)                        # well inside the 1 s callback
         proc.send_signal(getattr(signal, signame))
-        rest, _ = proc.communicate(timeout=20)
+        rest = read_rest(proc, timeout=20)
         lines = [s.strip() for s in rest.splitlines() if s.strip()]
         assert proc.returncode == 0, seen + lines
-        assert lines[:2] == ['callback finished', 'destroyed'], seen + lines
+        assert lines[:3] == ['callback finished', f'[INFO] {signame}: tearing down',
+                             'destroyed'], seen + lines
         assert 'KeyboardInterrupt' not in rest and 'Traceback' not in rest, rest
     finally:
         if proc.poll() is None:
@@ -380,7 +369,7 @@ def test_a_signal_leaves_the_context_valid_until_the_loop_has_stopped():
             'pub.publish(String(data="after the signal"))\n'
             'print("published", stop.signum == signal.SIGINT, rclpy.ok())\n'
             'node.destroy_node(); rclpy.try_shutdown()\n')
-    env = dict(os.environ, ROS_DOMAIN_ID='96', ROS_AUTOMATIC_DISCOVERY_RANGE='LOCALHOST')
+    env = child_env()
     proc = subprocess.run([sys.executable, '-c', code], cwd=ROOT, env=env, capture_output=True,
                           text=True, timeout=60)
     assert proc.returncode == 0, proc.stdout + proc.stderr
@@ -389,7 +378,7 @@ def test_a_signal_leaves_the_context_valid_until_the_loop_has_stopped():
 
 def test_derg_goal_stops_cleanly_on_ctrl_c():
     import signal
-    env = dict(os.environ, ROS_DOMAIN_ID='97', ROS_AUTOMATIC_DISCOVERY_RANGE='LOCALHOST')
+    env = child_env()
     proc = subprocess.Popen(
         [sys.executable, '-m', 'derg_ros.nodes.derg_goal', '--id', '1', '--position', '0', '0',
          '1', '--wait', '0.2', '--linger', '30'],
@@ -398,7 +387,7 @@ def test_derg_goal_stops_cleanly_on_ctrl_c():
         seen = read_until(proc, '/cf1/goal <-')
         time.sleep(1.0)
         proc.send_signal(signal.SIGINT)
-        rest, _ = proc.communicate(timeout=20)
+        rest = read_rest(proc, timeout=20)
         assert proc.returncode == 0, seen + [rest]
         assert 'Traceback' not in rest, rest
     finally:
@@ -427,19 +416,13 @@ def test_a_hung_teardown_ends_the_process_with_a_warning():
     """A node whose rclpy teardown hangs after a Ctrl-C still ends, within the teardown
     limit, with exit code 0 and a line saying so (sim_world hung once until SIGKILL)."""
     import signal
-    env = dict(os.environ, ROS_AUTOMATIC_DISCOVERY_RANGE='LOCALHOST', ROS_DOMAIN_ID='87')
+    env = child_env()
     proc = subprocess.Popen([sys.executable, '-c', HUNG_TEARDOWN], cwd=ROOT, env=env,
                             stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
-    deadline = time.monotonic() + 60.0
-    lines = []
-    while time.monotonic() < deadline:
-        line = proc.stdout.readline()
-        lines.append(line)
-        if 'ready: spinning' in line:
-            break
+    lines = read_until(proc, 'ready: spinning')
     stopped = time.monotonic()
     proc.send_signal(signal.SIGINT)
-    out, _ = proc.communicate(timeout=30)
+    out = read_rest(proc, timeout=30)
     took = time.monotonic() - stopped
     assert proc.returncode == 0, ''.join(lines) + out
     assert 'teardown still running after 5 s' in out, out
@@ -525,12 +508,12 @@ def test_agents_are_namespaced_by_id_and_honour_remaps(tmp_path, monkeypatch):
     from rclpy.node import Node
 
     from derg_ros.nodes.common import READY
-    domain = 95
+    domain, refused_domain = next_domain_id(), next_domain_id()
     bad = tmp_path / 'cf5.yaml'
     bad.write_text('/cf5/derg_agent:\n  ros__parameters:\n    erg:\n      kappa_s: -1.0\n')
     refused = subprocess.run([sys.executable, '-m', 'derg_ros.nodes.derg_agent', '--ros-args',
                               '-p', 'id:=5', '--params-file', str(bad)], cwd=ROOT,
-                             env=dict(os.environ, ROS_DOMAIN_ID=str(domain + 1),
+                             env=dict(os.environ, ROS_DOMAIN_ID=str(refused_domain),
                                       ROS_AUTOMATIC_DISCOVERY_RANGE='LOCALHOST'),
                              capture_output=True, text=True, timeout=60)
     assert refused.returncode == 2 and 'erg.kappa_s' in refused.stderr, refused.stderr
@@ -575,7 +558,7 @@ def test_agents_are_namespaced_by_id_and_honour_remaps(tmp_path, monkeypatch):
 
 @pytest.mark.skipif(shutil.which('ros2') is None, reason='no ros2 command line here')
 def test_ros2_cli_sees_one_node_per_agent():
-    domain = 97
+    domain = next_domain_id()
     env = dict(os.environ, ROS_DOMAIN_ID=str(domain), ROS_AUTOMATIC_DISCOVERY_RANGE='LOCALHOST')
     procs = [subprocess.Popen(['ros2', 'run', 'derg_ros', 'derg_agent', '--ros-args', '-p',
                                f'id:={i}'], env=env, stdout=subprocess.PIPE,
@@ -622,3 +605,93 @@ def test_the_recorder_status_line_says_where_the_run_is():
     assert 'odometry 50% of 500 Hz' in line and 'at goal 2/3' in line, line
     assert f'smallest pair {want:.3f} m' in line and 'holding 1' in line, line
     assert line.startswith('status: t 0.0 s')
+
+
+def _listen(topics, qos, seconds, until=None, origin=None):
+    """Messages received on each topic over ``seconds`` [s] (or until ``until(got)``), with
+    their arrival times [s] since ``origin`` (time.monotonic(); default: now):
+    {topic: [(t, PoseStamped)]}."""
+    from rclpy.executors import SingleThreadedExecutor
+    from rclpy.node import Node
+    node = Node('player_probe')
+    got = {topic: [] for topic in topics}
+    start = time.monotonic() if origin is None else origin
+    for topic in topics:
+        node.create_subscription(PoseStamped, topic, lambda m, tp=topic: got[tp].append(
+            (time.monotonic() - start, m)), qos)
+    executor = SingleThreadedExecutor()
+    executor.add_node(node)
+    try:
+        while time.monotonic() - start < seconds and not (until and until(got)):
+            executor.spin_once(timeout_sec=0.05)
+    finally:
+        executor.shutdown()
+        node.destroy_node()
+    return got
+
+
+def test_derg_goal_play_sends_each_scenario_goal_at_its_time(ros):
+    """``derg_goal --play swarm3.yaml`` publishes every agent's goal of the scenario, after
+    its time t (1 s) from the start of play, and repeats it while it plays."""
+    import signal
+
+    from derg_msgs_py import goal_topic
+    from derg_msgs_py.codecs import reference_from_pose
+    from derg_msgs_py.qos import GOAL_SUB_QOS
+    from derg_ros.scenario import load_scenario
+    scenario = load_scenario(SCENARIOS / 'swarm3.yaml')
+    goals = {goal_topic(a.id): a.goals[0] for a in scenario.agents}
+    proc = subprocess.Popen(
+        [sys.executable, '-m', 'derg_ros.nodes.derg_goal', '--play', str(SCENARIOS /
+                                                                         'swarm3.yaml'),
+         '--wait', '0.5'], cwd=ROOT, env=child_env(int(os.environ['ROS_DOMAIN_ID'])),
+        stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    try:
+        assert any('playing' in s for s in read_until(proc, 'playing the schedule')), 'no play'
+        played = time.monotonic()
+        got = _listen(list(goals), GOAL_SUB_QOS, 20.0, origin=played,
+                      until=lambda g: all(len(v) >= 2 for v in g.values()))
+        for topic, goal in goals.items():
+            assert len(got[topic]) >= 2, (topic, got)           # sent, then repeated
+            r, _ = reference_from_pose(got[topic][0][1])
+            np.testing.assert_allclose(r[:3], goal.position, atol=1e-12)
+            assert r[3] == pytest.approx(goal.yaw, abs=1e-12)
+            assert got[topic][0][0] >= goal.t - 0.1, (topic, got[topic][0][0])  # not early
+        proc.send_signal(signal.SIGINT)
+        assert proc.wait(timeout=20) == 0, read_rest(proc)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+
+
+def test_wand_teleop_plays_the_scenarios_wand_path_at_100_hz(ros):
+    """``wand_teleop --scenario fig11.yaml`` publishes the scripted wand path on /wand/pose
+    at about 100 Hz, each pose on the path at its stamp, and ends by itself after
+    ``--duration``."""
+    from derg_msgs_py import WAND_TOPIC
+    from derg_msgs_py.codecs import reference_from_pose
+    from derg_msgs_py.qos import WAND_QOS
+    from derg_ros.scenario import load_scenario
+    wand = load_scenario(SCENARIOS / 'fig11.yaml').wand
+    proc = subprocess.Popen(
+        [sys.executable, '-m', 'derg_ros.nodes.wand_teleop', '--scenario',
+         str(SCENARIOS / 'fig11.yaml'), '--duration', '4.0'], cwd=ROOT,
+        env=child_env(int(os.environ['ROS_DOMAIN_ID'])), stdout=subprocess.PIPE,
+        stderr=subprocess.STDOUT, text=True)
+    try:
+        read_until(proc, 'playing the schedule')
+        got = _listen([WAND_TOPIC], WAND_QOS, 3.0)[WAND_TOPIC]
+        assert proc.wait(timeout=20) == 0, read_rest(proc)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+    arrivals = np.array([t for t, _ in got])
+    assert len(got) > 100 and np.median(np.diff(arrivals)) == pytest.approx(0.01, abs=0.004)
+    poses = np.array([reference_from_pose(m)[0][:3] for _, m in got])
+    assert np.linalg.norm(poses[-1] - poses[0]) > 0.1       # fig11's wand leaves at t = 2 s
+    # every pose lies on the scripted path (sampled each 1 ms: within half a sample's travel)
+    speed = np.max(np.linalg.norm(np.diff(wand.positions, axis=0), axis=1)
+                   / np.diff(wand.times))
+    path = wand.position_at(np.linspace(0.0, 5.0, 5001))
+    gap = max(np.min(np.linalg.norm(path - q, axis=1)) for q in poses)
+    assert gap <= 0.5e-3 * speed + 1e-9, gap

@@ -7,7 +7,7 @@ import xml.etree.ElementTree as ET
 from pathlib import Path
 
 import pytest
-from conftest import ROOT  # noqa: I001
+from conftest import ROOT, next_domain_id  # noqa: I001
 
 pytestmark = pytest.mark.unit
 
@@ -164,7 +164,7 @@ def test_the_nodes_start_with_only_the_declared_dependencies(tmp_path):
     probe = subprocess.run([str(py), '-c', 'import cvxpy'], capture_output=True, text=True)
     assert probe.returncode != 0                               # really not there
     env = {k: v for k, v in os.environ.items() if k not in ('PYTHONPATH', 'VIRTUAL_ENV')}
-    env.update(ROS_DOMAIN_ID='88', ROS_AUTOMATIC_DISCOVERY_RANGE='LOCALHOST',
+    env.update(ROS_DOMAIN_ID=str(next_domain_id()), ROS_AUTOMATIC_DISCOVERY_RANGE='LOCALHOST',
                PATH=f'{venv / "bin"}:{env.get("PATH", "")}')
     design = subprocess.run([str(exe_dir / 'derg_design'),
                              str(ROOT / 'config' / 'crazyflie.yaml')], env=env, cwd=tmp_path,

@@ -71,8 +71,8 @@ def test_instability_is_the_firmware_tumble_check():
     from derg_ros.simulator import (
         TUMBLE_TIME,
         tilted_time_after,
-        tumbled,
-        tumbled_along,
+        unstable_along,
+        unstable_now,
     )
 
     dt = 0.002
@@ -82,18 +82,16 @@ def test_instability_is_the_firmware_tumble_check():
     x[:, 2, 3] = np.where(t <= 0.9, np.deg2rad(70.0), 0.0)      # 0.9 s at 70 deg, back
     x[:, 2, 3] += np.where((t > 1.0) & (t <= 1.9), np.deg2rad(70.0), 0.0)  # and again
     x[500, 3, 6] = 11.0                                         # one sample at 11 m/s
-    fallen = tumbled_along(t, x)
+    fallen = unstable_along(t, x)
     assert fallen[-1].tolist() == [False, True, False, True]
     late = int(np.argmax(fallen[:, 1]))
     assert t[late] == pytest.approx(TUMBLE_TIME + dt)           # first sample past 1 s
     assert fallen[500, 3] and not fallen[499, 3]
-    held = np.zeros(4)
-    ever = np.zeros(4, bool)
-    for k in range(len(t)):                                     # the simulator's rule
-        held = tilted_time_after(held, np.arccos(np.cos(x[k, :, 3])), dt)
-        ever |= tumbled(held, np.abs(x[k, :, 6]), np.ones(4, bool), np.zeros(4, bool))
-    assert ever.tolist() == fallen[-1].tolist()
-    assert tumbled(np.zeros(2), np.zeros(2), np.array([True, False]),
+    assert not fallen[:, [0, 2]].any()          # level; two 0.9 s tilts: the timer restarts
+    assert (np.diff(fallen.astype(int), axis=0) >= 0).all()     # a fall is never undone
+    held = tilted_time_after(np.array([0.5, 0.5]), np.deg2rad([70.0, 50.0]), dt)
+    np.testing.assert_allclose(held, [0.5 + dt, 0.0])           # past 60 deg: counts on
+    assert unstable_now(np.zeros(2), np.zeros(2), np.array([True, False]),
                    np.array([True, False])).tolist() == [True, True]
 
 
