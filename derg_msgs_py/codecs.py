@@ -39,7 +39,7 @@ NEIGHBOUR_FIELDS = ('id', 'stamp', 'x', 'y', 'z')
 MAX_AGENT_ID = 10_000
 """Largest agent id (the ``id`` parameter's range): a larger one is refused before any
 integer cast."""
-DIAGNOSTIC_FIELDS = ('delta', 'delta_s', 'delta_w', 'delta_o', 'delta_a', 'delta_yaw',
+DIAGNOSTIC_FIELDS = ('delta', 'dsm_s', 'dsm_w', 'dsm_o', 'dsm_a', 'dsm_yaw',
                      'rho_x', 'rho_y', 'rho_z', 'rho_psi', 'hold', 'odom_age',
                      'neighbours', 'v_x', 'v_y', 'v_z', 'v_psi')
 """Entries of the diagnostics array. ``hold`` is a :data:`derg_ros.agent.HOLD_REASONS`

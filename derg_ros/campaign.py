@@ -38,7 +38,7 @@ from derg_ros.governor import Governor, admissible_reference
 from derg_ros.model import ATT, VEL, hover_state, tilt_angle
 from derg_ros.navigation import NeighbourSet, navigation_terms, norm
 from derg_ros.radio import RadioParams, default_radius
-from derg_ros.simulator import CRASH_TILT, BatchStats, simulate_batch, tumbled_along
+from derg_ros.simulator import CRASH_TILT, BatchStats, simulate_batch, unstable_along
 from derg_ros.world import World
 
 CELLS = ((0, 1), (5, 5), (13, 13), (21, 21), (28, 28), (32, 32), (34, 34))
@@ -329,13 +329,13 @@ def explain_chunk(chunk: dict, params: CampaignParams) -> dict:
 
 def _unstable_agents(rec: dict, unstable: np.ndarray, gov: Governor) -> list[dict]:
     """When and how each unstable agent of a recorded world became unstable: the time the
-    instability criterion (:func:`~derg_ros.simulator.tumbled`) first held, the largest
+    instability criterion (:func:`~derg_ros.simulator.unstable_now`) first held, the largest
     tilt and speed, whether it flipped (past :data:`CRASH_TILT`), and the share of steps
     with a commanded motor voltage outside its range in the second before."""
     x, u, dt = rec['x'][:, 0], rec['u'][:, 0], gov.erg.dt
     vehicle = gov.vehicle
     # x[k] is the state after step k - 1: the simulator's running rule on x[1:]
-    fallen = tumbled_along(dt * np.arange(1, len(x)), x[1:])
+    fallen = unstable_along(dt * np.arange(1, len(x)), x[1:])
     out = []
     for i in np.flatnonzero(unstable):
         tilt, speed = tilt_angle(x[:, i, ATT]), norm(x[:, i, VEL])

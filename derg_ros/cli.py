@@ -20,7 +20,7 @@ from derg_ros.simulator import SimResult, simulate
 TRAJECTORY_COLUMNS = (
     ['t', 'agent', 'px', 'py', 'pz', 'roll', 'pitch', 'yaw', 'vx', 'vy', 'vz', 'wx', 'wy',
      'wz', 'pvx', 'pvy', 'pvz', 'yaw_v', 'rx', 'ry', 'rz', 'yaw_r', 'U1', 'U2', 'U3', 'U4',
-     'thrust', 'delta', 'delta_s', 'delta_w', 'delta_o', 'delta_a', 'delta_yaw'])
+     'thrust', 'delta', 'dsm_s', 'dsm_w', 'dsm_o', 'dsm_a', 'dsm_yaw'])
 
 
 def write_trajectory(result: SimResult, scenario: Scenario, path: Path) -> Path:
@@ -31,7 +31,7 @@ def write_trajectory(result: SimResult, scenario: Scenario, path: Path) -> Path:
     for arr in (result.x, result.v, result.r, result.voltages):
         cols.extend(arr.reshape(steps * n, -1).T)
     cols.append(result.thrust.reshape(-1))
-    for key in ('delta', 'delta_s', 'delta_w', 'delta_o', 'delta_a', 'delta_yaw'):
+    for key in ('delta', 'dsm_s', 'dsm_w', 'dsm_o', 'dsm_a', 'dsm_yaw'):
         cols.append(result.delta[key].reshape(-1))
     np.savetxt(path, np.column_stack(cols), delimiter=',', fmt='%.6g',
                header=','.join(TRAJECTORY_COLUMNS), comments='')

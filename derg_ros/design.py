@@ -122,9 +122,10 @@ def optimal_aligned_lyapunov(mass: float, k_p: float, k_d: float,
     return np.linalg.inv(q_opt)
 
 
-def thrust_thresholds(p_t: np.ndarray, thrust_min: float, thrust_max: float, mass: float,
+def thrust_thresholds(p_t: np.ndarray, *, thrust_max: float, thrust_min: float, mass: float,
                       gravity: float, k_p: float, k_d: float) -> tuple[float, float]:
-    """(Gamma_{T_max}, Gamma_{T_min}) = ((T - m g)^2 / (c_T^T P_T^-1 c_T)), eq. (52)."""
+    """(Gamma_{T_max}, Gamma_{T_min}) = ((T - m g)^2 / (c_T^T P_T^-1 c_T)), eq. (52): the
+    upper limit first, as every threshold pair of :class:`ErgDesign` is."""
     c = thrust_direction(mass, k_p, k_d)
     return (float(lemma2_threshold(c, thrust_max - mass * gravity, p_t)),
             float(lemma2_threshold(c, thrust_min - mass * gravity, p_t)))
@@ -247,9 +248,11 @@ def design_erg(vehicle: VehicleParams, gains: ControlGains, erg: ErgParams, *,
         raise ConfigError(f'thrust limits [{t_min}, {t_max}] N do not contain the hover '
                           f'thrust {m * g:.4f} N')
     p_t = optimal_aligned_lyapunov(m, k_p, k_d, erg.delta_alpha)
-    lyap = thrust_thresholds(p_t, t_min, t_max, m, g, k_p, k_d)
+    lyap = thrust_thresholds(p_t, thrust_max=t_max, thrust_min=t_min, mass=m,
+                             gravity=g, k_p=k_p, k_d=k_d)
     p_t = p_t * PAPER_GAMMA_T_OPT_LYAP / min(lyap)
-    lyap = thrust_thresholds(p_t, t_min, t_max, m, g, k_p, k_d)
+    lyap = thrust_thresholds(p_t, thrust_max=t_max, thrust_min=t_min, mass=m,
+                             gravity=g, k_p=k_p, k_d=k_d)
     inv = (invariant_threshold(p_t, t_max, m, g, k_p, k_d, upper=True),
            invariant_threshold(p_t, t_min, m, g, k_p, k_d, upper=False))
     return ErgDesign(
@@ -386,8 +389,8 @@ def _shipped_cache(folder: Path | None) -> dict[str, tuple[Path, dict]]:
 
 
 def main(argv: list[str] | None = None) -> int:
-    """``derg_design CONFIG [--json] [--write] [--out DIR]``: print the offline design, or
-    store it for the nodes."""
+    """``derg_design CONFIG [--json] [--write] [--out DIR] [--verify N]``: print the offline
+    design (with ``--verify``, its boundary simulations), or store it for the nodes."""
     from derg_ros.config import load_vehicle_config
     from derg_ros.scenario import load_scenario
 
@@ -401,8 +404,13 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument('--out', default=None,
                         help=f'folder for --write (default: config/{DESIGN_DIR} of this '
                              f'package)')
+    parser.add_argument('--verify', type=int, default=0, metavar='N',
+                        help='also simulate the full 12-state loop from N states on the '
+                             'boundary of each saturation set (reference held) and report '
+                             'its worst thrusts; exit 1 if one leaves [T_min, T_max]')
     args = parser.parse_args(argv)
     out_dir = Path(args.out) if args.out else config_dir() / DESIGN_DIR
+    failed = False
     for name in args.config:
         try:
             path = Path(name)
@@ -430,9 +438,23 @@ def main(argv: list[str] | None = None) -> int:
                 continue
             write_design(target, result, inputs, source=path.name)
             print(f'derg_design: wrote {target}')
-        else:
-            print(json.dumps(result.to_json(), indent=2))
-    return 0
+            continue
+        record = result.to_json()
+        if args.verify:
+            from derg_ros.control import Controller
+            from derg_ros.verification import verify_design
+            record['verification'] = verify_design(result, Controller(vehicle, gains),
+                                                   n=args.verify)
+            for name, row in record['verification'].items():
+                if not row['limit_min'] <= row['thrust_min'] <= row['thrust_max'] <= \
+                        row['limit_max']:
+                    print(f'derg_design: {path.name}: {name} leaves the thrust limits from '
+                          f'its boundary: [{row["thrust_min"]:.4f}, {row["thrust_max"]:.4f}]'
+                          f' N against [{row["limit_min"]:.4f}, {row["limit_max"]:.4f}] N',
+                          file=sys.stderr)
+                    failed = True
+        print(json.dumps(record, indent=2))
+    return 1 if failed else 0
 
 
 if __name__ == '__main__':

@@ -46,6 +46,11 @@ version (stamped in ``DIR/params.json``; a resume with another is refused)."""
 GOAL_KINDS = ('free', 'obstacle', 'beyond', 'swap', 'reverse', 'far')
 
 
+RENAMED = {'min_dsm_s': 'min_delta_s'}
+"""Run-row keys under their names before Delta's terms became ``dsm_*``: rows written then
+(results/fuzz*/runs.jsonl) are still read."""
+
+
 def _box_point(rng: np.random.Generator, half: np.ndarray, margin: float) -> np.ndarray:
     return rng.uniform(-half + margin, half - margin)
 
@@ -164,7 +169,7 @@ def judge(data: dict[str, Any]) -> tuple[dict[str, Any], list[dict[str, Any]]]:
                'min_wall_clearance': smallest('min_wall_clearance'),
                'min_obstacle_clearance': smallest('min_obstacle_clearance'),
                'u_min': smallest('u_min'), 'u_max': max(a['u_max'] for a in agents),
-               'min_delta_s': float(np.nanmin(result.delta['delta_s'])),
+               'min_dsm_s': float(np.nanmin(result.delta['dsm_s'])),
                'unstable': sum(a['unstable'] for a in agents)}
     found = []
     pair = margins['min_pair_distance']
@@ -318,7 +323,8 @@ def tabulate(store: Path) -> dict[str, Any]:
     ran = [r for r in rows if 'refused' not in r]
 
     def extreme(key: str, fn: Any) -> float | None:
-        values = [r[key] for r in ran if r.get(key) is not None]
+        values = [r.get(key, r.get(RENAMED.get(key, ''))) for r in ran]
+        values = [v for v in values if v is not None]
         return fn(values) if values else None
 
     kinds: dict[str, int] = {}
@@ -332,7 +338,7 @@ def tabulate(store: Path) -> dict[str, Any]:
             'min_wall_clearance': extreme('min_wall_clearance', min),
             'min_obstacle_clearance': extreme('min_obstacle_clearance', min),
             'u_min': extreme('u_min', min), 'u_max': extreme('u_max', max),
-            'min_delta_s': extreme('min_delta_s', min),
+            'min_dsm_s': extreme('min_dsm_s', min),
             'by_dsm': {d: sum(r['dsm'] == d for r in ran) for d in DSM_STRATEGIES},
             'by_policy': {p: sum(r['policy'] == p for r in ran) for p in POLICIES}}
 

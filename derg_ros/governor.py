@@ -79,15 +79,15 @@ class GovernorOutput(NamedTuple):
     """New applied reference [p^v (m, world), psi^v (rad)], (..., 4)."""
     delta: np.ndarray
     """Delta of (39), (...)."""
-    delta_s: np.ndarray
+    dsm_s: np.ndarray
     """Saturation DSM (47), (53) or (55), (...)."""
-    delta_w: np.ndarray
+    dsm_w: np.ndarray
     """Wall DSM (58), +inf without walls, (...)."""
-    delta_o: np.ndarray
+    dsm_o: np.ndarray
     """Obstacle DSM (61), +inf without obstacles, (...)."""
-    delta_a: np.ndarray
+    dsm_a: np.ndarray
     """Agent DSM (64), +inf when agent constraints are off, (...)."""
-    delta_yaw: np.ndarray
+    dsm_yaw: np.ndarray
     """Yaw DSM (56), (...)."""
     rho: np.ndarray
     """Navigation field (25) before the projection, (rho_p, rho_psi), (..., 4)."""
@@ -154,7 +154,7 @@ def governor_vector(gov: Governor) -> np.ndarray:
     return c
 
 
-OUT_V, OUT_DELTA, OUT_DELTA_S, OUT_DELTA_W, OUT_DELTA_O, OUT_DELTA_A, OUT_DELTA_YAW = \
+OUT_V, OUT_DELTA, OUT_DSM_S, OUT_DSM_W, OUT_DSM_O, OUT_DSM_A, OUT_DSM_YAW = \
     0, 4, 5, 6, 7, 8, 9
 OUT_RHO, OUT_VOLTAGES, OUT_SIZE = 10, 14, 18
 """Layout of one agent's row written by :func:`governor_step_into`."""
@@ -208,13 +208,13 @@ def governor_step_into(x: np.ndarray, v: np.ndarray, r: np.ndarray, hold: bool,
         voltages[:] = np.nan
     dsm, kappa_s = c[G_DSM], c[G_KAPPA_S]
     if dsm < 0.5:
-        delta_s = dsm_saturation_lyapunov(v_level, c[G_GAMMA_MIN], kappa_s)         # (47)
+        dsm_s = dsm_saturation_lyapunov(v_level, c[G_GAMMA_MIN], kappa_s)         # (47)
     else:
         v_t = block_quadratic(c[G_P_T:G_P_T + 4].reshape(2, 2), e, e_dot)          # (48)
         if dsm < 1.5:
-            delta_s = dsm_saturation_lyapunov(v_t, c[G_GAMMA_MIN], kappa_s)         # (53)
+            dsm_s = dsm_saturation_lyapunov(v_t, c[G_GAMMA_MIN], kappa_s)         # (53)
         else:
-            delta_s = dsm_saturation_invariant(v_t, c[G_GAMMA_MIN], c[G_GAMMA_MEAN],
+            dsm_s = dsm_saturation_invariant(v_t, c[G_GAMMA_MIN], c[G_GAMMA_MEAN],
                                                margin, kappa_s)                     # (55)
     inner = margin
     if c[G_BOUNDS_ON] > 0.5:     # the inner loop's bounds and motor reserve, every strategy
@@ -222,7 +222,7 @@ def governor_step_into(x: np.ndarray, v: np.ndarray, r: np.ndarray, hold: bool,
             x, v, psc[PSC_OUT_THRUST_VECTOR:PSC_OUT_THRUST_VECTOR + 3])
         inner = inner_loop_margin(margin, attitude_margin(
             tilt, tilt_rate, yaw_error, yaw_rate, c[G_BOUNDS:G_BOUNDS + 4]), c[G_RESERVE])
-        delta_s = min(delta_s, kappa_s * inner)
+        dsm_s = min(dsm_s, kappa_s * inner)
 
     # Navigation field, lines 10-19.
     parts = work[W_PARTS:W_PARTS + 12].reshape(4, 3)
@@ -234,14 +234,14 @@ def governor_step_into(x: np.ndarray, v: np.ndarray, r: np.ndarray, hold: bool,
         cons_m, cons_s)
     n_walls, n_obstacles = walls.shape[0], obstacles.shape[0]
     gain = c[G_POSITION_GAIN]
-    delta_w = dsm_position_constraints(cons_h[:n_walls], v_level, gain,
+    dsm_w = dsm_position_constraints(cons_h[:n_walls], v_level, gain,
                                        c[G_WALLS + TUNING_KAPPA])                   # (58)
-    delta_o = dsm_position_constraints(cons_h[n_walls:n_walls + n_obstacles], v_level, gain,
+    dsm_o = dsm_position_constraints(cons_h[n_walls:n_walls + n_obstacles], v_level, gain,
                                        c[G_OBSTACLES + TUNING_KAPPA])               # (61)
-    delta_a = np.inf
+    dsm_a = np.inf
     if agents_on:
-        delta_a = dsm_agent(c[G_GAMMA_AGENT], v_level, c[G_AGENTS + TUNING_KAPPA])  # (64)
-    delta = total_dsm(delta_s, delta_w, delta_o, delta_a)                           # (39)
+        dsm_a = dsm_agent(c[G_GAMMA_AGENT], v_level, c[G_AGENTS + TUNING_KAPPA])  # (64)
+    delta = total_dsm(dsm_s, dsm_w, dsm_o, dsm_a)                           # (39)
     if c[G_CONSTANT_DELTA_ON] > 0.5:                   # NF-only baseline, section 8.5
         delta = c[G_CONSTANT_DELTA]
     rho = out[OUT_RHO:OUT_RHO + 4]
@@ -262,16 +262,16 @@ def governor_step_into(x: np.ndarray, v: np.ndarray, r: np.ndarray, hold: bool,
     for k in range(3):
         out[OUT_V + k] = v[k] + step[k] * scale
     if c[G_YAW_ERG] > 0.5:
-        delta_yaw = dsm_yaw(inner, c[G_KAPPA_YAW]) if finite else 0.0               # (56)
+        yaw_term = dsm_yaw(inner, c[G_KAPPA_YAW]) if finite else 0.0               # (56)
         d = goal[3] - v[3]
         rho[3] = d * smoothing(np.abs(d), c[G_ETA_PSI]) if finite else 0.0
-        out[OUT_V + 3] = v[3] + delta_yaw * rho[3] * h
+        out[OUT_V + 3] = v[3] + yaw_term * rho[3] * h
     else:
-        delta_yaw = np.inf
+        yaw_term = np.inf
         rho[3] = 0.0
         out[OUT_V + 3] = goal[3]
-    out[OUT_DELTA], out[OUT_DELTA_S], out[OUT_DELTA_W] = delta, delta_s, delta_w
-    out[OUT_DELTA_O], out[OUT_DELTA_A], out[OUT_DELTA_YAW] = delta_o, delta_a, delta_yaw
+    out[OUT_DELTA], out[OUT_DSM_S], out[OUT_DSM_W] = delta, dsm_s, dsm_w
+    out[OUT_DSM_O], out[OUT_DSM_A], out[OUT_DSM_YAW] = dsm_o, dsm_a, yaw_term
 
 
 @kernel
@@ -328,9 +328,9 @@ class GovernorKernel:
 def output_of(out: np.ndarray) -> GovernorOutput:
     """``OUT_*`` rows (..., 18) as a :class:`GovernorOutput` of views."""
     return GovernorOutput(out[..., OUT_V:OUT_V + 4], out[..., OUT_DELTA],
-                          out[..., OUT_DELTA_S], out[..., OUT_DELTA_W],
-                          out[..., OUT_DELTA_O], out[..., OUT_DELTA_A],
-                          out[..., OUT_DELTA_YAW], out[..., OUT_RHO:OUT_RHO + 4],
+                          out[..., OUT_DSM_S], out[..., OUT_DSM_W],
+                          out[..., OUT_DSM_O], out[..., OUT_DSM_A],
+                          out[..., OUT_DSM_YAW], out[..., OUT_RHO:OUT_RHO + 4],
                           out[..., OUT_VOLTAGES:OUT_VOLTAGES + 4])
 
 

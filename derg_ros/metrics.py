@@ -73,7 +73,7 @@ def agent_summary(result: SimResult, scenario: Scenario, agent: int) -> dict:
     wc = wall_clearance(p, scenario.world, radius)
     oc = obstacle_clearance(p, scenario.world, radius)
     terms = np.stack([result.delta[k][:, agent] for k in
-                      ('delta_s', 'delta_w', 'delta_o', 'delta_a')])
+                      ('dsm_s', 'dsm_w', 'dsm_o', 'dsm_a')])
     raw_dsm = np.min(terms, axis=0)
     settle = settling_times(result.t, p, scenario, agent)
     z_floor = min(float(p[0, 2]), float(np.min(result.r[:, agent, 2])))

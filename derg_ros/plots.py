@@ -42,8 +42,8 @@ def plot_agent(result: SimResult, scenario: Scenario, agent: int, path: Path) ->
         ax[2].axhline(lim, color='k', ls='--', lw=0.8)
     ax[2].set_ylabel('motor voltage [V]')
     ax[2].legend(ncol=4, fontsize=7, loc='upper right')
-    labels = {'delta_s': r'$\Delta^s$', 'delta_w': r'$\Delta^w$', 'delta_o': r'$\Delta^o$',
-              'delta_a': r'$\Delta^a$', 'delta_yaw': r'$\Delta^{s,\psi}$'}
+    labels = {'dsm_s': r'$\Delta^s$', 'dsm_w': r'$\Delta^w$', 'dsm_o': r'$\Delta^o$',
+              'dsm_a': r'$\Delta^a$', 'dsm_yaw': r'$\Delta^{s,\psi}$'}
     if scenario.governor:
         for key, label in labels.items():
             series = result.delta[key][:, agent]

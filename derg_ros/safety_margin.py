@@ -140,9 +140,9 @@ def dsm_agent(gamma_a: float, v_level: float, kappa: float) -> float:
 
 
 @kernel
-def total_dsm(delta_s: float, delta_w: float, delta_o: float, delta_a: float) -> float:
+def total_dsm(dsm_s: float, dsm_w: float, dsm_o: float, dsm_a: float) -> float:
     """Delta = max(min(Delta^s, Delta^w, Delta^o, Delta^a), 0), eq. (39)."""
-    return max(min(delta_s, delta_w, delta_o, delta_a), 0.0)
+    return max(min(dsm_s, dsm_w, dsm_o, dsm_a), 0.0)
 
 
 @kernel

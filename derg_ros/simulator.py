@@ -38,7 +38,7 @@ runaway climb with all four motors saturated, which leaves no torque authority).
 CRASH_TILT = np.deg2rad(85.0)
 """Past 85 deg the agent is frozen: it has flipped, and ZYX Euler angles near 90 deg pitch
 are singular."""
-DELTA_KEYS = ('delta', 'delta_s', 'delta_w', 'delta_o', 'delta_a', 'delta_yaw')
+DSM_KEYS = ('delta', 'dsm_s', 'dsm_w', 'dsm_o', 'dsm_a', 'dsm_yaw')
 
 
 @dataclass
@@ -58,9 +58,9 @@ class SimResult:
     thrust: np.ndarray
     """Commanded total thrust [N], (T, N)."""
     delta: dict[str, np.ndarray]
-    """DSM terms delta, delta_s, delta_w, delta_o, delta_a, delta_yaw, each (T, N)."""
+    """DSM terms delta, dsm_s, dsm_w, dsm_o, dsm_a, dsm_yaw, each (T, N)."""
     unstable: np.ndarray
-    """Per agent, ever tumbled (:func:`tumbled`), (N,)."""
+    """Per agent, ever unstable (:func:`unstable_now`), (N,)."""
     crashed: np.ndarray
     """Per agent, frozen after flipping, (N,)."""
     pair_distance: np.ndarray
@@ -103,17 +103,17 @@ def tilted_time_after(previous: np.ndarray, tilt: np.ndarray, dt: float) -> np.n
     return np.where(tilt > UNSTABLE_TILT, previous + dt, 0.0)
 
 
-def tumbled(tilted_time: np.ndarray, speed: np.ndarray, finite: np.ndarray,
-            crashed: np.ndarray) -> np.ndarray:
+def unstable_now(tilted_time: np.ndarray, speed: np.ndarray, finite: np.ndarray,
+                 crashed: np.ndarray) -> np.ndarray:
     """The instability criterion: tilted past :data:`UNSTABLE_TILT` for longer than
     :data:`TUMBLE_TIME` (the firmware's tumble check), faster than :data:`UNSTABLE_SPEED`,
     flipped past :data:`CRASH_TILT`, or a non-finite state."""
     return (tilted_time > TUMBLE_TIME) | (speed > UNSTABLE_SPEED) | ~finite | crashed
 
 
-def tumbled_along(t: np.ndarray, x: np.ndarray) -> np.ndarray:
-    """:func:`tumbled` of a recorded trajectory: times (T,) [s], states (T, ..., 12) ->
-    (T, ...) whether each agent has tumbled by each sample (the running rule of
+def unstable_along(t: np.ndarray, x: np.ndarray) -> np.ndarray:
+    """:func:`unstable_now` of a recorded trajectory: times (T,) [s], states (T, ..., 12) ->
+    (T, ...) whether each agent has been unstable by each sample (the running rule of
     :func:`simulate_batch`, with each sample's time since the one before)."""
     tilt, speed = tilt_angle(x[..., ATT]), norm(x[..., VEL])
     finite = np.isfinite(x).all(axis=-1)
@@ -123,7 +123,7 @@ def tumbled_along(t: np.ndarray, x: np.ndarray) -> np.ndarray:
     ever = np.zeros(tilt.shape[1:], dtype=bool)
     for k in range(len(t)):
         held = tilted_time_after(held, tilt[k], gaps[k])
-        ever |= tumbled(held, speed[k], finite[k], tilt[k] > CRASH_TILT)
+        ever |= unstable_now(held, speed[k], finite[k], tilt[k] > CRASH_TILT)
         out[k] = ever
     return out
 
@@ -254,7 +254,7 @@ def simulate_batch(x0: np.ndarray, v0: np.ndarray,
     if record:
         rec = {k: np.empty((steps, m, n) + s) for k, s in
                (('x', (12,)), ('v', (4,)), ('r', (4,)), ('u', (4,)), ('thrust', ()))}
-        rec.update({k: np.full((steps, m, n), np.nan) for k in DELTA_KEYS})
+        rec.update({k: np.full((steps, m, n), np.nan) for k in DSM_KEYS})
         rec['pair_distance'] = np.empty((steps, m))
         rec['held'] = np.zeros((steps, m, n), bool)
     alive = np.arange(m)                     # original index of each world still running
@@ -296,7 +296,7 @@ def simulate_batch(x0: np.ndarray, v0: np.ndarray,
                                 goal_admissible=True)
             v = np.where(stats.crashed[..., None], v, out.v)
             if record:
-                for key in DELTA_KEYS:
+                for key in DSM_KEYS:
                     rec[key][k] = getattr(out, key)
                 if hold is not None:
                     rec['held'][k] = hold
@@ -324,7 +324,7 @@ def simulate_batch(x0: np.ndarray, v0: np.ndarray,
         finite = np.isfinite(x_next).all(axis=-1)
         stats.crashed |= ~finite | (tilt > CRASH_TILT)
         stats.tilted_time = tilted_time_after(stats.tilted_time, tilt, dt)
-        stats.unstable |= tumbled(stats.tilted_time, norm(x_next[..., VEL]), finite,
+        stats.unstable |= unstable_now(stats.tilted_time, norm(x_next[..., VEL]), finite,
                                   stats.crashed)
         x = np.where(stats.crashed[..., None], x, x_next)
     stats.final_error = norm(x[..., POS] - r[..., :3])
@@ -358,6 +358,6 @@ def simulate(scenario: Scenario, governor: Governor | None = None,
     return SimResult(
         t=np.arange(steps) * scenario.erg.dt, x=rec['x'][:, 0], v=rec['v'][:, 0],
         r=rec['r'][:, 0], voltages=rec['u'][:, 0], thrust=rec['thrust'][:, 0],
-        delta={k: rec[k][:, 0] for k in DELTA_KEYS}, unstable=stats.unstable[0],
+        delta={k: rec[k][:, 0] for k in DSM_KEYS}, unstable=stats.unstable[0],
         crashed=stats.crashed[0], pair_distance=rec['pair_distance'][:, 0],
         held=rec['held'][:, 0])

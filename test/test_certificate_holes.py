@@ -168,8 +168,8 @@ def test_the_inner_loop_bounds_stop_the_reference():
         gov = Governor(vehicle, gains, erg)
         still = governor_step(x, v, r, World.empty(), gov)
         spun = governor_step(spinning, v, r, World.empty(), gov)
-        assert still.delta > 0 and still.delta_yaw > 0
-        assert (spun.delta > 0) == moves and (spun.delta_yaw > 0) == moves, (erg, spun)
+        assert still.delta > 0 and still.dsm_yaw > 0
+        assert (spun.delta > 0) == moves and (spun.dsm_yaw > 0) == moves, (erg, spun)
         assert np.allclose(spun.v, v) != moves
 
 

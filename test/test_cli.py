@@ -30,7 +30,7 @@ def test_derg_sim_writes_its_outputs(tmp_path):
     assert summary['dsm'] == 'opt_lyap'
     assert AGENT_KEYS <= set(summary['agents'][0])
     header = (out / 'trajectory.csv').read_text().splitlines()[0].split(',')
-    assert header[:5] == ['t', 'agent', 'px', 'py', 'pz'] and 'delta_w' in header
+    assert header[:5] == ['t', 'agent', 'px', 'py', 'pz'] and 'dsm_w' in header
     rows = np.loadtxt(out / 'trajectory.csv', delimiter=',', skiprows=1)
     assert rows.shape[0] == 750
     assert (out / 'agent1.png').stat().st_size > 10_000

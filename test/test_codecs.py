@@ -168,7 +168,7 @@ def test_neighbour_container_decodes_raw_and_refuses_garbage():
 
 def test_diagnostics_and_motors():
     values = {k: float(j) for j, k in enumerate(DIAGNOSTIC_FIELDS)}
-    values['delta_w'] = math.inf
+    values['dsm_w'] = math.inf
     back = diagnostics_from_message(diagnostics_message(values))
     assert back == values
     # the fast codec writes exactly what the message serializes to

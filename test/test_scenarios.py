@@ -19,10 +19,10 @@ def test_fig8_motors_within_limits_and_the_reference_waits_outside_the_set(dsm):
     agent = summary['agents'][0]
     assert agent['u_min'] >= scenario.vehicle.motor_voltage_min
     assert agent['u_max'] <= scenario.vehicle.motor_voltage_max
-    delta_s = result.delta['delta_s'][:, 0]
-    assert np.all(result.delta['delta'][delta_s < 0, 0] == 0.0)
-    assert np.mean(delta_s < 0) < 0.05, np.mean(delta_s < 0)
-    assert np.all(delta_s[result.t > result.t[-1] - 5.0] >= 0.0)
+    dsm_s = result.delta['dsm_s'][:, 0]
+    assert np.all(result.delta['delta'][dsm_s < 0, 0] == 0.0)
+    assert np.mean(dsm_s < 0) < 0.05, np.mean(dsm_s < 0)
+    assert np.all(dsm_s[result.t > result.t[-1] - 5.0] >= 0.0)
     assert np.all(result.delta['delta'] >= 0.0)
     assert not agent['unstable']
     assert agent['final_error'] < 0.01

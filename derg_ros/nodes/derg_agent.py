@@ -335,8 +335,8 @@ class AgentNode(Node):
         rt = self.runtime
         out, j = rt.last_output, rt.last_row
         return np.array([
-            out.delta[j], out.delta_s[j], out.delta_w[j], out.delta_o[j], out.delta_a[j],
-            out.delta_yaw[j], *out.rho[j], rt.hold_reason,
+            out.delta[j], out.dsm_s[j], out.dsm_w[j], out.dsm_o[j], out.dsm_a[j],
+            out.dsm_yaw[j], *out.rho[j], rt.hold_reason,
             now - rt.odom_stamp if math.isfinite(rt.odom_stamp) else math.inf,
             np.count_nonzero(np.isfinite(rt.neighbours.stamp)), *rt.v], dtype=float)
 

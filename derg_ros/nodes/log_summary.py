@@ -31,7 +31,7 @@ from derg_msgs_py.codecs import (
 from derg_msgs_py.mcap_log import message_class, read_log
 from derg_ros.model import mixer_matrix, wrench_from_voltages
 from derg_ros.scenario import Scenario
-from derg_ros.simulator import SimResult, pair_distances, tumbled_along
+from derg_ros.simulator import SimResult, pair_distances, unstable_along
 from derg_ros.teleop import formation_references
 
 LOG_STAMP_TOLERANCE = 1.0
@@ -214,7 +214,7 @@ def result_from_log(path: str, scenario: Scenario, *, t0: float | None = None
                      np.full((n, 4), np.nan))
     thrust = wrench_from_voltages(voltages, mixer_matrix(scenario.vehicle))[..., 0]
     delta = {k: np.full((len(times), n), np.nan) for k in
-             ('delta', 'delta_s', 'delta_w', 'delta_o', 'delta_a', 'delta_yaw')}
+             ('delta', 'dsm_s', 'dsm_w', 'dsm_o', 'dsm_a', 'dsm_yaw')}
     codes = np.zeros((len(times), n))
     series = []
     for k, i in enumerate(ids):
@@ -234,7 +234,7 @@ def result_from_log(path: str, scenario: Scenario, *, t0: float | None = None
                                      np.nan)
         codes[:, k] = _hold(times, stamps, hold, 0.0)
     held = codes > 0
-    unstable = tumbled_along(times, x)[-1] if len(times) else np.zeros(n, bool)
+    unstable = unstable_along(times, x)[-1] if len(times) else np.zeros(n, bool)
     result = SimResult(t=times - t0, x=x, v=v, r=r, voltages=voltages, thrust=thrust,
                        delta=delta, unstable=unstable, crashed=np.zeros(n, bool),
                        pair_distance=pair_distances(x[..., :3], scenario.agents_are_cylinders),
