@@ -38,11 +38,13 @@ from derg_ros.world import (
     wall_clearance,
 )
 
-HOLD_NONE, HOLD_ODOMETRY, HOLD_NEIGHBOURS, HOLD_STATE = 0, 1, 2, 3
+HOLD_NONE, HOLD_ODOMETRY, HOLD_NEIGHBOURS = 0, 1, 2
+# code 3 ('non-finite state') is retired: a non-finite odometry is refused (code 4), so it
+# was never set; the codes in recorded logs keep their meaning
 HOLD_ODOMETRY_REFUSED, HOLD_NEIGHBOURS_REFUSED, HOLD_NEIGHBOUR_WITHIN_S_A = 4, 5, 6
 HOLD_RADIO_QUIET = 7
 HOLD_REASONS = {HOLD_NONE: 'none', HOLD_ODOMETRY: 'stale or missing odometry',
-                HOLD_NEIGHBOURS: 'stale neighbour data', HOLD_STATE: 'non-finite state',
+                HOLD_NEIGHBOURS: 'stale neighbour data',
                 HOLD_ODOMETRY_REFUSED: 'odometry refused (implausible)',
                 HOLD_NEIGHBOURS_REFUSED: 'neighbour data refused (implausible)',
                 HOLD_NEIGHBOUR_WITHIN_S_A: "a neighbour's position within S_a of p^v "

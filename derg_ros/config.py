@@ -256,9 +256,24 @@ def parse_gains(data: Any, path: str = 'control') -> ControlGains:
     )
 
 
+FILE_VERSION = 1
+"""The ``fileversion`` of the vehicle and scenario files this package reads."""
+
+
+def check_file_version(data: dict, where: str) -> None:
+    """Refuse a vehicle or scenario mapping whose ``fileversion`` is not
+    :data:`FILE_VERSION` (a file written for another layout would otherwise be read with
+    this one's meaning); a file without the key is taken as the current version."""
+    version = data.get('fileversion', FILE_VERSION)
+    if isinstance(version, bool) or version != FILE_VERSION:
+        raise ConfigError(f'{where}: fileversion {version!r} is not supported (this derg_ros '
+                          f'reads fileversion {FILE_VERSION})')
+
+
 def load_vehicle_config(path: str | Path) -> tuple[VehicleParams, ControlGains]:
     """Load ``config/crazyflie.yaml``-style files."""
     data = load_yaml(path)
+    check_file_version(data, str(path))
     return parse_vehicle(_node(data, 'vehicle', '')), parse_gains(_node(data, 'control', ''))
 
 

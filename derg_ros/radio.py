@@ -169,7 +169,6 @@ class RadioState:
         self.delivered = np.zeros((m, n, n))
         """Time [s] of each slot's last delivery (the radio tick it arrived at)."""
         self.heard = ~np.eye(n, dtype=bool)[None].repeat(m, axis=0)
-        self.spread = 0.0
         self.last_distance = agent_distance(shared0[:, None, :, :] - shared0[:, :, None, :],
                                             cylinder=cylinder)
         self.rng = np.random.default_rng(params.seed)

@@ -16,6 +16,7 @@ from derg_ros.config import (
     ControlGains,
     ErgParams,
     VehicleParams,
+    check_file_version,
     check_float,
     check_vector,
     load_vehicle_config,
@@ -199,6 +200,7 @@ def parse_scenario(data: dict, base_dir: Path, *, dsm: str | None = None,
     """Validate a scenario mapping; vehicle files are resolved relative to ``base_dir``."""
     if 'agents' not in data:
         raise ConfigError('agents: missing required field (is this a scenario file?)')
+    check_file_version(data, 'scenario')
     vehicle_file = data.get('vehicle_config', '../crazyflie.yaml')
     if not isinstance(vehicle_file, str):
         raise ConfigError(f'vehicle_config: expected a path, got {vehicle_file!r}')
