@@ -33,6 +33,13 @@ from rclpy.serialization import deserialize_message, serialize_message
 from std_msgs.msg import Float64MultiArray, MultiArrayDimension
 
 from derg_msgs_py import WORLD_FRAME
+from derg_ros.rotation import (
+    body_from_world,
+    euler_from_quaternion,
+    quaternion_from_euler,
+    world_from_body,
+    yaw_quaternion,
+)
 
 NEIGHBOUR_FIELDS = ('id', 'stamp', 'x', 'y', 'z')
 """Columns of a neighbour-data row: agent id, send time [s], shared point [m; world]."""
@@ -44,43 +51,6 @@ DIAGNOSTIC_FIELDS = ('delta', 'dsm_s', 'dsm_w', 'dsm_o', 'dsm_a', 'dsm_yaw',
                      'neighbours', 'v_x', 'v_y', 'v_z', 'v_psi')
 """Entries of the diagnostics array. ``hold`` is a :data:`derg_ros.agent.HOLD_REASONS`
 code, ``odom_age`` [s], ``neighbours`` the count in range; inactive DSM terms are +inf."""
-
-
-def yaw_quaternion(yaw: float) -> tuple[float, float, float, float]:
-    """(x, y, z, w) of a rotation by ``yaw`` about z."""
-    return 0.0, 0.0, math.sin(0.5 * yaw), math.cos(0.5 * yaw)
-
-
-def quaternion_from_euler(roll: float, pitch: float, yaw: float) -> tuple[float, ...]:
-    """(x, y, z, w) of R = Rz(yaw) Ry(pitch) Rx(roll)."""
-    cr, sr = math.cos(0.5 * roll), math.sin(0.5 * roll)
-    cp, sp = math.cos(0.5 * pitch), math.sin(0.5 * pitch)
-    cy, sy = math.cos(0.5 * yaw), math.sin(0.5 * yaw)
-    return (sr * cp * cy - cr * sp * sy, cr * sp * cy + sr * cp * sy,
-            cr * cp * sy - sr * sp * cy, cr * cp * cy + sr * sp * sy)
-
-
-def euler_from_quaternion(x: float, y: float, z: float, w: float) -> tuple[float, float, float]:
-    """(roll, pitch, yaw) [rad] of a quaternion (x, y, z, w), ZYX; normalised first.
-
-    Raises ValueError for a zero or non-finite quaternion.
-    """
-    n = math.sqrt(x * x + y * y + z * z + w * w)
-    if not math.isfinite(n) or n < 1e-9:
-        raise ValueError(f'quaternion {(x, y, z, w)} is not a rotation')
-    x, y, z, w = x / n, y / n, z / n, w / n
-    roll = math.atan2(2.0 * (w * x + y * z), 1.0 - 2.0 * (x * x + y * y))
-    pitch = math.asin(max(-1.0, min(1.0, 2.0 * (w * y - z * x))))
-    yaw = math.atan2(2.0 * (w * z + x * y), 1.0 - 2.0 * (y * y + z * z))
-    return roll, pitch, yaw
-
-
-def _rotation(roll: float, pitch: float, yaw: float) -> np.ndarray:
-    cr, sr, cp, sp = math.cos(roll), math.sin(roll), math.cos(pitch), math.sin(pitch)
-    cy, sy = math.cos(yaw), math.sin(yaw)
-    return np.array([[cy * cp, cy * sp * sr - sy * cr, cy * sp * cr + sy * sr],
-                     [sy * cp, sy * sp * sr + cy * cr, sy * sp * cr - cy * sr],
-                     [-sp, cp * sr, cp * cr]])
 
 
 def stamp_seconds(stamp: Any) -> float:
@@ -104,10 +74,11 @@ def odometry_from_state(x: np.ndarray, t: float, child_frame: str,
     p = msg.pose.pose.position
     p.x, p.y, p.z = (float(v) for v in x[0:3])
     q = msg.pose.pose.orientation
-    q.x, q.y, q.z, q.w = quaternion_from_euler(*(float(v) for v in x[3:6]))
-    body_v = _rotation(*x[3:6]).T @ np.asarray(x[6:9], dtype=float)
+    roll, pitch, yaw = (float(v) for v in x[3:6])
+    q.x, q.y, q.z, q.w = (float(v) for v in quaternion_from_euler(roll, pitch, yaw))
     lin, ang = msg.twist.twist.linear, msg.twist.twist.angular
-    lin.x, lin.y, lin.z = (float(v) for v in body_v)
+    lin.x, lin.y, lin.z = (float(v) for v in body_from_world(roll, pitch, yaw,
+                                                             *(float(v) for v in x[6:9])))
     ang.x, ang.y, ang.z = (float(v) for v in x[9:12])
     return msg
 
@@ -122,7 +93,7 @@ def state_from_odometry(msg: Odometry) -> tuple[np.ndarray, float]:
     p, q = msg.pose.pose.position, msg.pose.pose.orientation
     euler = euler_from_quaternion(q.x, q.y, q.z, q.w)
     lin, ang = msg.twist.twist.linear, msg.twist.twist.angular
-    world_v = _rotation(*euler) @ np.array([lin.x, lin.y, lin.z])
+    world_v = world_from_body(*euler, lin.x, lin.y, lin.z)
     x = np.array([p.x, p.y, p.z, *euler, *world_v, ang.x, ang.y, ang.z])
     return x, stamp_seconds(msg.header.stamp)
 
@@ -406,30 +377,17 @@ def odometry_codec(child_frame: str) -> FixedLayoutCodec:
 def odometry_values(x: np.ndarray) -> np.ndarray:
     """The 13 :data:`ODOM_FIELDS` values of 12-states x, (..., 12) -> (..., 13).
 
-    Written out per component (a quaternion and R^T p_dot of ZYX angles) so that one call
-    for a whole swarm costs a few dozen numpy operations.
+    One call for a whole swarm: :mod:`derg_ros.rotation`'s functions on arrays (a few dozen
+    numpy operations).
     """
     x = np.asarray(x, dtype=float)
     out = np.empty(x.shape[:-1] + (13,))
     out[..., 0:3] = x[..., 0:3]
-    c, s = np.cos(0.5 * x[..., 3:6]), np.sin(0.5 * x[..., 3:6])
-    cr, cp, cy = c[..., 0], c[..., 1], c[..., 2]
-    sr, sp, sy = s[..., 0], s[..., 1], s[..., 2]
-    cpcy, spsy, cpsy, spcy = cp * cy, sp * sy, cp * sy, sp * cy
-    out[..., 3] = sr * cpcy - cr * spsy
-    out[..., 4] = cr * spcy + sr * cpsy
-    out[..., 5] = cr * cpsy - sr * spcy
-    out[..., 6] = cr * cpcy + sr * spsy
-    c, s = np.cos(x[..., 3:6]), np.sin(x[..., 3:6])
-    cr, cp, cy = c[..., 0], c[..., 1], c[..., 2]
-    sr, sp, sy = s[..., 0], s[..., 1], s[..., 2]
-    vx, vy, vz = x[..., 6], x[..., 7], x[..., 8]
-    # R^T p_dot with R = Rz Ry Rx: the columns of R dotted with p_dot
-    horizontal = cy * vx + sy * vy                   # along the heading
-    out[..., 7] = cp * horizontal - sp * vz
-    lateral = cy * vy - sy * vx
-    out[..., 8] = sr * (sp * horizontal + cp * vz) + cr * lateral
-    out[..., 9] = cr * (sp * horizontal + cp * vz) - sr * lateral
+    roll, pitch, yaw = x[..., 3], x[..., 4], x[..., 5]
+    out[..., 3], out[..., 4], out[..., 5], out[..., 6] = quaternion_from_euler(roll, pitch,
+                                                                               yaw)
+    out[..., 7], out[..., 8], out[..., 9] = body_from_world(roll, pitch, yaw, x[..., 6],
+                                                            x[..., 7], x[..., 8])
     out[..., 10:13] = x[..., 9:12]
     return out
 
@@ -439,14 +397,8 @@ def state_from_odometry_values(values: np.ndarray) -> np.ndarray:
     quaternion)."""
     px, py, pz, qx, qy, qz, qw, ux, uy, uz, wx, wy, wz = values.tolist()
     roll, pitch, yaw = euler_from_quaternion(qx, qy, qz, qw)
-    cr, sr, cp, sp = math.cos(roll), math.sin(roll), math.cos(pitch), math.sin(pitch)
-    cy, sy = math.cos(yaw), math.sin(yaw)
-    # p_dot = R u with R = Rz Ry Rx (body twist to world)
-    forward = cp * ux + sp * (sr * uy + cr * uz)
-    up = -sp * ux + cp * (sr * uy + cr * uz)
-    lateral = cr * uy - sr * uz
-    return np.array([px, py, pz, roll, pitch, yaw, cy * forward - sy * lateral,
-                     sy * forward + cy * lateral, up, wx, wy, wz])
+    return np.array([px, py, pz, roll, pitch, yaw,
+                     *world_from_body(roll, pitch, yaw, ux, uy, uz), wx, wy, wz])
 
 
 def reference_values(v: np.ndarray) -> np.ndarray:

@@ -35,9 +35,10 @@ from derg_ros.config import (
     parse_tuning,
 )
 from derg_ros.governor import Governor, admissible_reference
-from derg_ros.model import ATT, VEL, hover_state, tilt_angle
+from derg_ros.model import ATT, VEL, hover_state
 from derg_ros.navigation import NeighbourSet, navigation_terms, norm
 from derg_ros.radio import RadioParams, default_radius
+from derg_ros.rotation import tilt_angle
 from derg_ros.simulator import CRASH_TILT, BatchStats, simulate_batch, unstable_along
 from derg_ros.world import World
 

@@ -6,7 +6,8 @@ import math
 
 import numpy as np
 
-from derg_ros.model import ATT, POS, VEL, tilt_angle
+from derg_ros.model import ATT, POS, VEL
+from derg_ros.rotation import tilt_angle
 from derg_ros.scenario import Scenario
 from derg_ros.simulator import SimResult
 from derg_ros.world import obstacle_clearance, wall_clearance

@@ -11,10 +11,11 @@ slice      symbol  meaning                                     unit, frame
 ``9:12``   omega   angular velocity                            rad/s, body
 =========  ======  ==========================================  =============
 
-The attitude is R = R_z(psi) R_y(theta) R_x(phi) (body to world). Motors are numbered as
-in (6). Motor voltages are clamped to [U_min, U_max] inside :func:`applied_wrench_into`, so
-saturation really changes what the vehicle does. Each equation is one compiled function on
-one agent (:mod:`derg_ros.compiled`); the public ones take any leading axes.
+The attitude is R = R_z(psi) R_y(theta) R_x(phi) (body to world, :mod:`derg_ros.rotation`).
+Motors are numbered as in (6). Motor voltages are clamped to [U_min, U_max] inside
+:func:`applied_wrench_into`, so saturation really changes what the vehicle does. Each
+equation is one compiled function on one agent (:mod:`derg_ros.compiled`); the public ones
+take any leading axes.
 """
 
 from __future__ import annotations
@@ -23,6 +24,7 @@ import numpy as np
 
 from derg_ros.compiled import kernel, lead_of, rows
 from derg_ros.config import VehicleParams
+from derg_ros.rotation import rotation_entries
 
 POS = slice(0, 3)
 ATT = slice(3, 6)
@@ -31,27 +33,25 @@ OMEGA = slice(9, 12)
 STATE_DIM = 12
 
 
+_rotation_entries = kernel(rotation_entries)
+"""R of ZYX angles (:func:`derg_ros.rotation.rotation_entries`), compiled."""
+
+
 @kernel
 def body_z(euler: np.ndarray) -> tuple[float, float, float]:
     """R e3, the third column of :func:`rotation_into` (the thrust direction in the world)."""
-    cr, cp, cy = np.cos(euler[0]), np.cos(euler[1]), np.cos(euler[2])
-    sr, sp, sy = np.sin(euler[0]), np.sin(euler[1]), np.sin(euler[2])
-    return cy * sp * cr + sy * sr, sy * sp * cr - cy * sr, cp * cr
+    r = _rotation_entries(euler[0], euler[1], euler[2])
+    return r[2], r[5], r[8]
 
 
 @kernel
 def rotation_into(euler: np.ndarray, out: np.ndarray) -> None:
     """R = R_z(psi) R_y(theta) R_x(phi), body to world, of one attitude (3,) into
     ``out`` (3, 3)."""
-    cr, cp, cy = np.cos(euler[0]), np.cos(euler[1]), np.cos(euler[2])
-    sr, sp, sy = np.sin(euler[0]), np.sin(euler[1]), np.sin(euler[2])
-    out[0, 0] = cy * cp
-    out[0, 1] = cy * sp * sr - sy * cr
-    out[1, 0] = sy * cp
-    out[1, 1] = sy * sp * sr + cy * cr
-    out[2, 0] = -sp
-    out[2, 1] = cp * sr
-    out[0, 2], out[1, 2], out[2, 2] = body_z(euler)
+    r = _rotation_entries(euler[0], euler[1], euler[2])
+    out[0, 0], out[0, 1], out[0, 2] = r[0], r[1], r[2]
+    out[1, 0], out[1, 1], out[1, 2] = r[3], r[4], r[5]
+    out[2, 0], out[2, 1], out[2, 2] = r[6], r[7], r[8]
 
 
 @kernel
@@ -75,19 +75,6 @@ def rotation_matrix(euler: np.ndarray) -> np.ndarray:
     out = np.empty((flat.shape[0], 3, 3))
     _rotation_rows(flat, out)
     return out.reshape(np.shape(euler)[:-1] + (3, 3))
-
-
-def euler_from_rotation(r: np.ndarray) -> np.ndarray:
-    """Inverse of :func:`rotation_matrix` (ZYX), shape (..., 3, 3) -> (..., 3)."""
-    roll = np.arctan2(r[..., 2, 1], r[..., 2, 2])
-    pitch = -np.arcsin(np.clip(r[..., 2, 0], -1.0, 1.0))
-    yaw = np.arctan2(r[..., 1, 0], r[..., 0, 0])
-    return np.stack([roll, pitch, yaw], axis=-1)
-
-
-def tilt_angle(euler: np.ndarray) -> np.ndarray:
-    """Angle between body z and world z [rad], shape (..., 3) -> (...)."""
-    return np.arccos(np.clip(np.cos(euler[..., 0]) * np.cos(euler[..., 1]), -1.0, 1.0))
 
 
 def mixer_matrix(vehicle: VehicleParams) -> np.ndarray:

@@ -17,9 +17,10 @@ import numpy as np
 from derg_ros.compiled import kernel, rows
 from derg_ros.control import pre_stabilizing_control
 from derg_ros.governor import Governor, admissible_reference, governor_step
-from derg_ros.model import ATT, POS, VEL, hover_state, rk4_step, tilt_angle
+from derg_ros.model import ATT, POS, VEL, hover_state, rk4_step
 from derg_ros.navigation import norm
 from derg_ros.radio import RadioParams, RadioState, default_radius
+from derg_ros.rotation import tilt_angle
 from derg_ros.scenario import Scenario
 from derg_ros.world import World, clearances, pack_world
 

@@ -18,7 +18,8 @@ from derg_ros.control import (
     pre_stabilizing_control,
 )
 from derg_ros.design import ErgDesign
-from derg_ros.model import ATT, OMEGA, STATE_DIM, euler_from_rotation, rk4_step
+from derg_ros.model import ATT, OMEGA, STATE_DIM, rk4_step
+from derg_ros.rotation import euler_from_rotation
 from derg_ros.safety_margin import block_quadratic_rows, motor_margin_rows
 
 

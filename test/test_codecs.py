@@ -17,7 +17,6 @@ from derg_msgs_py.codecs import (
     diagnostics_codec,
     diagnostics_from_message,
     diagnostics_message,
-    euler_from_quaternion,
     motors_message,
     multiarray_data,
     neighbours_from_message,
@@ -27,7 +26,6 @@ from derg_msgs_py.codecs import (
     odometry_values,
     pose_codec,
     pose_from_reference,
-    quaternion_from_euler,
     reference_from_pose,
     reference_from_pose_values,
     reference_values,
@@ -35,6 +33,7 @@ from derg_msgs_py.codecs import (
     state_from_odometry_values,
 )
 from derg_ros.model import rotation_matrix
+from derg_ros.rotation import euler_from_quaternion, quaternion_from_euler
 
 pytestmark = pytest.mark.unit
 finite = st.floats(-5.0, 5.0)

@@ -5,7 +5,6 @@ import pytest
 
 from derg_ros.model import (
     ATT,
-    euler_from_rotation,
     hover_state,
     mixer_matrix,
     rk4_step,
@@ -14,6 +13,7 @@ from derg_ros.model import (
     voltages_from_wrench,
     wrench_from_voltages,
 )
+from derg_ros.rotation import euler_from_rotation
 
 pytestmark = pytest.mark.unit
 
@@ -86,3 +86,34 @@ def test_rk4_is_fourth_order(crazyflie):
     e1 = np.linalg.norm((run(0.004) - ref)[ATT])
     e2 = np.linalg.norm((run(0.002) - ref)[ATT])
     assert e1 / e2 > 10.0
+
+
+def test_one_rotation_serves_the_model_and_the_codecs(rng):
+    """derg_ros.rotation is the one ZYX convention: the model's compiled R equals it entry for
+    entry, R^T and R invert each other, the quaternion of the angles rotates as R does, and
+    the codecs' twist is R^T p_dot (a hand-checked case: yaw 90 deg takes world x to body -y)."""
+    from derg_msgs_py.codecs import odometry_values, state_from_odometry_values
+    from derg_ros.rotation import (
+        body_from_world,
+        quaternion_from_euler,
+        rotation_entries,
+        world_from_body,
+    )
+    for _ in range(20):
+        euler = rng.uniform(-1.4, 1.4, size=3)
+        r = np.array(rotation_entries(*euler)).reshape(3, 3)
+        np.testing.assert_array_equal(rotation_matrix(euler), r)
+        v = rng.normal(size=3)
+        np.testing.assert_allclose(world_from_body(*euler, *body_from_world(*euler, *v)), v,
+                                   atol=1e-14)
+        qx, qy, qz, qw = quaternion_from_euler(*euler)     # R v = q v q*
+        qv = np.array([qx, qy, qz])
+        rotated = v + 2.0 * np.cross(qv, np.cross(qv, v) + qw * v)
+        np.testing.assert_allclose(r @ v, rotated, atol=1e-14)
+    np.testing.assert_allclose(body_from_world(0.0, 0.0, np.pi / 2, 1.0, 0.0, 0.0),
+                               [0.0, -1.0, 0.0], atol=1e-15)
+    x = np.concatenate([rng.normal(size=3), rng.uniform(-1.4, 1.4, size=3),
+                        rng.normal(size=6)])
+    values = odometry_values(x)
+    np.testing.assert_allclose(values[7:10], body_from_world(*x[3:6], *x[6:9]), atol=1e-15)
+    np.testing.assert_allclose(state_from_odometry_values(values), x, atol=1e-12)
