@@ -28,8 +28,8 @@ from derg_ros.governor import Governor, GovernorKernel, admissible_reference, ou
 from derg_ros.model import ATT, POS
 from derg_ros.plausibility import CLOCK_TOLERANCE, stamp_in_future
 from derg_ros.radio import NeighbourTable, RadioParams, default_radius, neighbour_rows
-from derg_ros.simulator import UNSTABLE_SPEED
 from derg_ros.teleop import formation_references
+from derg_ros.verdicts import UNSTABLE_SPEED
 from derg_ros.world import (
     PackedWorld,
     World,

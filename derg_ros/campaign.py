@@ -39,7 +39,17 @@ from derg_ros.model import ATT, VEL, hover_state
 from derg_ros.navigation import NeighbourSet, navigation_terms, norm
 from derg_ros.radio import RadioParams, default_radius
 from derg_ros.rotation import tilt_angle
-from derg_ros.simulator import CRASH_TILT, BatchStats, simulate_batch, unstable_along
+from derg_ros.simulator import BatchStats, simulate_batch
+from derg_ros.verdicts import (
+    AT_REST_SPEED,
+    CRASH_TILT,
+    CRITERIA,
+    DEADLOCK_ERROR,
+    INSTABILITY_RULE,
+    collided,
+    deadlocked,
+    unstable_along,
+)
 from derg_ros.world import World
 
 CELLS = ((0, 1), (5, 5), (13, 13), (21, 21), (28, 28), (32, 32), (34, 34))
@@ -55,10 +65,6 @@ PAPER_TABLE2 = {
 }
 HALF_SIDE = 8.0
 """Half the side of the cube [m]."""
-DEADLOCK_ERROR = 0.1
-"""A stable agent farther than this from its goal at the horizon is deadlocked [m]."""
-INSTABILITY_RULE = 'tumble check: tilt past 60 deg for more than 1 s'
-"""Stamped into ``DIR/params.json``: runs judged by another rule are not mixed in."""
 SPACINGS = {
     'margins': 'agents at least 2 R_a + 2 S_a + zeta_a apart (C_ik >= zeta_a: no repulsion '
                'active at the start or the goal)',
@@ -67,9 +73,6 @@ SPACINGS = {
 """Readings of section 8.5's "none of the influence margins are overlapping" for the
 agent-agent spacing at the start and the goal (``--spacing``). The obstacle spacings are
 the same in both."""
-AT_REST_SPEED = 1e-3
-"""A deadlock whose stuck agents are all slower than this at the horizon [m/s] is a
-static one (an equilibrium of the NF), not an agent still on its way."""
 ROOT = Path(__file__).resolve().parent.parent
 AGENTS_PER_BATCH = 400
 """Small cells batch at least this many agents (M x N) per step: numpy's per-call overhead
@@ -246,9 +249,8 @@ def run_chunk(setting: str, cell: tuple[int, int], seeds: list[int],
 
 
 def deadlocked_agents(stats: BatchStats) -> np.ndarray:
-    """(M, N): stable agents farther than :data:`DEADLOCK_ERROR` from their goals at the
-    horizon (the deadlock criterion of :data:`CRITERIA`)."""
-    return (stats.final_error > DEADLOCK_ERROR) & ~stats.unstable
+    """(M, N): the deadlocked agents of each world at the horizon (:func:`deadlocked`)."""
+    return deadlocked(stats.final_error, stats.unstable)
 
 
 def run_verdicts(stats: BatchStats, seeds: list[int], radius: float) -> list[dict]:
@@ -256,10 +258,10 @@ def run_verdicts(stats: BatchStats, seeds: list[int], radius: float) -> list[dic
     the figures behind them. ``max_stuck_speed`` is the fastest deadlocked agent's speed at
     the horizon (0 without a deadlock): below :data:`AT_REST_SPEED` the deadlock is static."""
     unstable = stats.unstable.any(axis=-1)
-    collided = (stats.min_pair_distance < 2 * radius) | (stats.min_obstacle_clearance < 0.0)
+    collision = collided(stats.min_pair_distance, stats.min_obstacle_clearance, radius)
     stuck_agents = deadlocked_agents(stats)
     stuck = stuck_agents.any(axis=-1)
-    return [{'seed': int(s), 'I': bool(unstable[j]), 'C': bool(collided[j]),
+    return [{'seed': int(s), 'I': bool(unstable[j]), 'C': bool(collision[j]),
              'D': bool(stuck[j]), 'min_pair_distance': float(stats.min_pair_distance[j]),
              'min_obstacle_clearance': float(stats.min_obstacle_clearance[j]),
              'max_final_error': float(stats.final_error[j].max()),
@@ -459,17 +461,6 @@ def format_table(table: dict, cells: tuple[tuple[int, int], ...]) -> str:
             label = f'{setting}) {SETTING_LABELS[setting]}' if key == 'I' else ''
             lines.append(f'{label:<22} #{key}  ' + ''.join(cols))
     return '\n'.join(lines) + '\n(each entry: ours/paper; paper with 500 runs a cell)'
-
-
-CRITERIA = {
-    'instability': "any agent tilted past 60 deg for more than 1 s (the Crazyflie firmware's "
-                   'tumble check), flipped past 85 deg, faster than 10 m/s or with a '
-                   'non-finite state',
-    'collision': 'agents closer than 2 R_a, or an agent within R_o + R_a of an obstacle '
-                 'centre, at any step',
-    'deadlock': f'a stable agent farther than {DEADLOCK_ERROR} m from its goal at the horizon',
-    'deadlock at rest': f'a deadlock whose stuck agents are all slower than {AT_REST_SPEED} '
-                        'm/s at the horizon (D_at_rest of D_speed_known)'}
 
 
 def report(out: Path, sims: int, cells: tuple[tuple[int, int], ...],

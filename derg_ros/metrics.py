@@ -10,6 +10,7 @@ from derg_ros.model import ATT, POS, VEL
 from derg_ros.rotation import tilt_angle
 from derg_ros.scenario import Scenario
 from derg_ros.simulator import SimResult
+from derg_ros.verdicts import CRITERIA, collided, deadlocked
 from derg_ros.world import obstacle_clearance, wall_clearance
 
 SETTLING_BAND = 0.02
@@ -105,28 +106,26 @@ def agent_summary(result: SimResult, scenario: Scenario, agent: int) -> dict:
     }
 
 
-COLLISION_TOLERANCE = 1e-9
-"""Slack [m] on 2 R_a when counting collisions (floating-point only)."""
-DEADLOCK_ERROR = 0.1
-"""An agent that ends a run farther than this [m] from an admissible goal, while every
-agent is stable and nothing collided, is counted as a deadlock."""
-
-
 def swarm_summary(result: SimResult, scenario: Scenario, agents: list[dict]) -> dict:
-    """Swarm-level keys: min_pair_distance, collisions, max_settling_time, deadlocks."""
+    """Swarm-level keys: min_pair_distance, collisions (steps with a collision, agent pair
+    or obstacle: :func:`~derg_ros.verdicts.collided`), max_settling_time, deadlocks."""
     radius = scenario.vehicle.radius
     pair = result.pair_distance
-    collision_steps = int(np.sum(pair < 2.0 * radius - COLLISION_TOLERANCE))
+    clearance = obstacle_clearance(result.x[..., POS], scenario.world, radius)   # (T, N, O)
+    nearest = (clearance.min(axis=(-1, -2)) if clearance.size
+               else np.full(len(result.t), np.inf))
+    collision_steps = int(np.sum(collided(pair, nearest, radius)))
     last_goals = [a.goals[-1] if a.goals else None for a in scenario.agents]
-    deadlocked = [a['id'] for a, g in zip(agents, last_goals)
-                  if g is not None and g.admissible and a['final_error'] > DEADLOCK_ERROR
-                  and not a['unstable']]
+    stuck = deadlocked(np.array([a['final_error'] for a in agents]),
+                       np.array([a['unstable'] for a in agents], dtype=bool))
+    stuck_ids = [a['id'] for a, g, k in zip(agents, last_goals, stuck)
+                 if g is not None and g.admissible and k]
     return {
         'min_pair_distance': _finite_or_none(float(pair.min())) if pair.size else None,
         'collisions': collision_steps,
         'max_settling_time': max((a['settling_time'] for a in agents), default=0.0),
-        'deadlocks': len(deadlocked),
-        'deadlocked_agents': deadlocked,
+        'deadlocks': len(stuck_ids),
+        'deadlocked_agents': stuck_ids,
         'held_fraction': float(result.held.mean()),
         'policy': scenario.radio.policy,
     }
@@ -143,10 +142,9 @@ def summarize(result: SimResult, scenario: Scenario) -> dict:
         'kappa_s': scenario.erg.kappa_s,
         'duration': scenario.duration,
         'dt': scenario.erg.dt,
-        'unstable_criterion': 'tilt > 60 deg for more than 1 s (the Crazyflie tumble check), '
-                              'tilt > 85 deg, speed > 10 m/s or a non-finite state',
-        'collision_criterion': 'agent pair closer than 2 R_a (xy for cylinders) at any step',
-        'deadlock_criterion': f'final error > {DEADLOCK_ERROR} m to an admissible last goal',
+        'unstable_criterion': CRITERIA['instability'],
+        'collision_criterion': CRITERIA['collision'],
+        'deadlock_criterion': CRITERIA['deadlock'] + ' (an admissible last goal)',
         **swarm_summary(result, scenario, agents),
         'agents': agents,
     }

@@ -22,23 +22,9 @@ from derg_ros.navigation import norm
 from derg_ros.radio import RadioParams, RadioState, default_radius
 from derg_ros.rotation import tilt_angle
 from derg_ros.scenario import Scenario
+from derg_ros.verdicts import CRASH_TILT, tilted_time_after, unstable_now
 from derg_ros.world import World, clearances, pack_world
 
-UNSTABLE_TILT = np.deg2rad(60.0)
-"""Tilt of the Crazyflie firmware's tumble check (its supervisor's accepted tilt, 0.5 g on
-the accelerometer's z axis, 60 deg when stationary) ..."""
-TUMBLE_TIME = 1.0
-"""... held for longer than this [s] (its accepted tilt time, 1000 ms): the firmware then
-cuts the motors, so an agent tilted past :data:`UNSTABLE_TILT` for longer than this is
-counted unstable. A shorter excursion (a hard turn that the attitude loop recovers from) is
-not."""
-UNSTABLE_SPEED = 10.0
-"""An agent faster than 10 m/s [m/s] is counted unstable: four times the paper's fastest
-governed flight (2.4 m/s), reached only by a vehicle that has lost control (for example a
-runaway climb with all four motors saturated, which leaves no torque authority)."""
-CRASH_TILT = np.deg2rad(85.0)
-"""Past 85 deg the agent is frozen: it has flipped, and ZYX Euler angles near 90 deg pitch
-are singular."""
 DSM_KEYS = ('delta', 'dsm_s', 'dsm_w', 'dsm_o', 'dsm_a', 'dsm_yaw')
 
 
@@ -96,37 +82,6 @@ class BatchStats:
     tilted_time: np.ndarray
     """(M, N) time [s] each agent has been tilted past :data:`UNSTABLE_TILT` without a
     break, up to now."""
-
-
-def tilted_time_after(previous: np.ndarray, tilt: np.ndarray, dt: float) -> np.ndarray:
-    """Time [s] tilted past :data:`UNSTABLE_TILT` without a break, after one more sample
-    ``dt`` later with tilt ``tilt`` [rad] (0 once the agent is back below it)."""
-    return np.where(tilt > UNSTABLE_TILT, previous + dt, 0.0)
-
-
-def unstable_now(tilted_time: np.ndarray, speed: np.ndarray, finite: np.ndarray,
-                 crashed: np.ndarray) -> np.ndarray:
-    """The instability criterion: tilted past :data:`UNSTABLE_TILT` for longer than
-    :data:`TUMBLE_TIME` (the firmware's tumble check), faster than :data:`UNSTABLE_SPEED`,
-    flipped past :data:`CRASH_TILT`, or a non-finite state."""
-    return (tilted_time > TUMBLE_TIME) | (speed > UNSTABLE_SPEED) | ~finite | crashed
-
-
-def unstable_along(t: np.ndarray, x: np.ndarray) -> np.ndarray:
-    """:func:`unstable_now` of a recorded trajectory: times (T,) [s], states (T, ..., 12) ->
-    (T, ...) whether each agent has been unstable by each sample (the running rule of
-    :func:`simulate_batch`, with each sample's time since the one before)."""
-    tilt, speed = tilt_angle(x[..., ATT]), norm(x[..., VEL])
-    finite = np.isfinite(x).all(axis=-1)
-    gaps = np.diff(t, prepend=t[0] - (t[1] - t[0] if len(t) > 1 else 0.0))
-    out = np.zeros(tilt.shape, dtype=bool)
-    held = np.zeros(tilt.shape[1:])
-    ever = np.zeros(tilt.shape[1:], dtype=bool)
-    for k in range(len(t)):
-        held = tilted_time_after(held, tilt[k], gaps[k])
-        ever |= unstable_now(held, speed[k], finite[k], tilt[k] > CRASH_TILT)
-        out[k] = ever
-    return out
 
 
 ARRIVED_ERROR = 0.01

@@ -36,8 +36,9 @@ def test_hover_far_from_everything_gives_delta_2_9():
 def test_verdicts_follow_the_criteria_and_tell_static_deadlocks():
     """Hand-made statistics of 3 worlds x 2 agents (R_a = 0.08): I, C, D per CRITERIA, and
     the stuck agents' speed, which leaves out unstable agents and arrived ones."""
-    from derg_ros.campaign import AT_REST_SPEED, DEADLOCK_ERROR, run_verdicts
+    from derg_ros.campaign import run_verdicts
     from derg_ros.simulator import BatchStats
+    from derg_ros.verdicts import AT_REST_SPEED, DEADLOCK_ERROR
 
     stats = BatchStats(
         min_pair_distance=np.array([0.15, 3.0, 3.0]),       # world 0: closer than 2 R_a
@@ -148,7 +149,8 @@ def test_explain_finds_a_head_on_deadlock_at_rest(tmp_path, capsys):
     """Agent 0 flies at agent 1, which sits at its goal on the line to agent 0's goal: with
     alpha = 0 the repulsion (35) cancels the attraction (26) at the margin, and agent 0 stops
     there for good. The explanation shows it at rest, |rho| ~ 0, in agent 1's influence."""
-    from derg_ros.campaign import AT_REST_SPEED, explain_chunk, prepare_chunk
+    from derg_ros.campaign import explain_chunk, prepare_chunk
+    from derg_ros.verdicts import AT_REST_SPEED
 
     params = CampaignParams(horizon=12.0)
     chunk = prepare_chunk('2a', (0, 2), [0], params)
@@ -197,7 +199,7 @@ def test_explain_dates_an_instability_and_its_saturation():
     becomes unstable when it flips past 85 deg, and the explanation says when, how far, and
     how much of the second before was saturated."""
     from derg_ros.campaign import _unstable_agents
-    from derg_ros.simulator import CRASH_TILT
+    from derg_ros.verdicts import CRASH_TILT
 
     gov = cached_governor('1b', CampaignParams())
     dt, steps = gov.erg.dt, 1200

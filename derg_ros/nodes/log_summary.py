@@ -31,8 +31,9 @@ from derg_msgs_py.codecs import (
 from derg_msgs_py.mcap_log import message_class, read_log
 from derg_ros.model import mixer_matrix, wrench_from_voltages
 from derg_ros.scenario import Scenario
-from derg_ros.simulator import SimResult, pair_distances, unstable_along
+from derg_ros.simulator import SimResult, pair_distances
 from derg_ros.teleop import formation_references
+from derg_ros.verdicts import unstable_along
 
 LOG_STAMP_TOLERANCE = 1.0
 """A header stamp more than this [s] from the recorder's receive time is not believed: such

@@ -53,7 +53,7 @@ from derg_ros.nodes.common import (
 from derg_ros.plausibility import ReferenceGuard
 from derg_ros.radio import POLICIES, default_radius
 from derg_ros.scenario import RADIO_RATE_MAX, RADIO_RATE_MIN, load_scenario
-from derg_ros.simulator import UNSTABLE_SPEED
+from derg_ros.verdicts import UNSTABLE_SPEED
 
 
 class RadioBridge(Node):
