@@ -47,6 +47,8 @@ def measure(repeats: int, scale: float = 1.0) -> dict[str, list[float]]:
     from derg_ros import governor as governor_module
     from derg_ros.control import pre_stabilizing_control
     from derg_ros.governor import Governor, governor_step
+    # the design is explicit since issue 14; older checkouts designed inside Governor
+    make = getattr(governor_module, 'designed_governor', Governor)
     from derg_ros.model import hover_state, rk4_step
     from derg_ros.navigation import NeighbourSet
     from derg_ros.scenario import load_scenario
@@ -61,7 +63,7 @@ def measure(repeats: int, scale: float = 1.0) -> dict[str, list[float]]:
     packed = getattr(world_module, 'pack_world',
                      getattr(governor_module, 'pack_world', lambda w: w))(world)
     sc = load_scenario(ROOT / 'config' / 'scenarios' / 'fig13.yaml')
-    gov = Governor(sc.vehicle, sc.gains, sc.erg, agent_constraints=True)
+    gov = make(sc.vehicle, sc.gains, sc.erg, agent_constraints=True)
     results = {}
     for n in (1, 9, 100):
         rng = np.random.default_rng(0)
@@ -82,7 +84,7 @@ def measure(repeats: int, scale: float = 1.0) -> dict[str, list[float]]:
             kernel.neighbours[:] = pack_neighbours(nb, (n,)).reshape(n, 8, -1)
             results[f'kernel rows N={n}'] = samples_us(kernel.step, calls, repeats)
         results[f'governor N={n}'] = samples_us(
-            lambda x=x, v=v, r=r, nb=nb: governor_step(x, v, r, packed, gov, nb,
+            lambda x=x, v=v, r=r, nb=nb: governor_step(x, v, r, packed, gov, neighbours=nb,
                                                        goal_admissible=True),
             calls, repeats)
         results[f'PSC N={n}'] = samples_us(

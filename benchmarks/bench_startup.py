@@ -26,13 +26,13 @@ PROBE = """
 import json, time
 t0 = time.perf_counter()
 from derg_ros.control import pre_stabilizing_control
-from derg_ros.governor import Governor, GovernorKernel
+from derg_ros.governor import GovernorKernel, designed_governor
 from derg_ros.model import rk4_step
 from derg_ros.scenario import load_scenario
 from derg_ros.world import pack_world
 t1 = time.perf_counter()
 sc = load_scenario({scenario!r})
-gov = Governor(sc.vehicle, sc.gains, sc.erg, agent_constraints=sc.n_agents > 1)
+gov = designed_governor(sc.vehicle, sc.gains, sc.erg, agent_constraints=sc.n_agents > 1)
 t2 = time.perf_counter()
 k = GovernorKernel(gov, pack_world(sc.world), agents=1, slots=8)
 k.x[0, :3] = k.v[0, :3] = k.r[0, :3] = sc.initial_references()[0, :3]

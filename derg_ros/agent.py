@@ -234,49 +234,48 @@ class AgentRuntime:
         return HOLD_NONE
 
 
-_PADDED: dict[tuple[int, ...], tuple[tuple[NeighbourTable, ...], tuple[int, ...],
-                                     tuple[np.ndarray, ...]]] = {}
-"""The padded neighbour arrays of the last runtimes stepped together, with the tables (held,
-so that their ids are not reused) and the versions they were built from: packets arrive at
-100 Hz, ticks come at 500 Hz."""
+class PaddedTables:
+    """The neighbour tables of one group of runtimes stepped together (derg_agent's one,
+    derg_swarm's N), padded to one (N, K) array and kept: packets arrive at 100 Hz, ticks
+    come at 500 Hz, so the arrays are rebuilt only when a table received a packet since
+    the last step. The group's owner keeps one (:func:`step_agents`' ``padding``)."""
+
+    def __init__(self) -> None:
+        self.tables: tuple[NeighbourTable, ...] = ()
+        self.versions: tuple[int, ...] = ()
+        self.arrays: tuple[np.ndarray, ...] = ()
+
+    def arrays_of(self, tables: Sequence[NeighbourTable]) -> tuple[np.ndarray, ...]:
+        """(stamp, points, heard, last distance, delivered) of ``tables``, padded."""
+        versions = tuple(t.version for t in tables)
+        if (self.arrays and versions == self.versions and len(tables) == len(self.tables)
+                and all(a is b for a, b in zip(self.tables, tables))):
+            return self.arrays
+        n, k = len(tables), max(1, max(len(t.stamp) for t in tables))
+        stamp = np.zeros((n, k))
+        points = np.zeros((n, k, 3))
+        last = np.full((n, k), np.inf)
+        delivered = np.full((n, k), -np.inf)
+        heard = np.zeros((n, k), dtype=bool)
+        for i, t in enumerate(tables):
+            m = len(t.stamp)
+            if m:
+                ok = np.isfinite(t.stamp)
+                stamp[i, :m] = np.where(ok, t.stamp, 0.0)
+                points[i, :m], last[i, :m], heard[i, :m] = t.points, t.last_distance, ok
+                delivered[i, :m] = t.delivered
+        self.tables, self.versions = tuple(tables), versions
+        self.arrays = stamp, points, heard, last, delivered
+        return self.arrays
 
 
-def _padded_tables(tables: Sequence[NeighbourTable]) -> tuple[np.ndarray, ...]:
-    """(stamp, points, heard, last distance, delivered) of the tables padded to one (N, K)
-    array; rebuilt only when a table received a packet since the last call."""
-    key = tuple(id(t) for t in tables)
-    versions = tuple(t.version for t in tables)
-    cached = _PADDED.get(key)
-    if cached is not None and cached[1] == versions and all(
-            a is b for a, b in zip(cached[0], tables)):
-        return cached[2]
-    n, k = len(tables), max(1, max(len(t.stamp) for t in tables))
-    stamp = np.zeros((n, k))
-    points = np.zeros((n, k, 3))
-    last = np.full((n, k), np.inf)
-    delivered = np.full((n, k), -np.inf)
-    heard = np.zeros((n, k), dtype=bool)
-    for i, t in enumerate(tables):
-        m = len(t.stamp)
-        if m:
-            ok = np.isfinite(t.stamp)
-            stamp[i, :m] = np.where(ok, t.stamp, 0.0)
-            points[i, :m], last[i, :m], heard[i, :m] = t.points, t.last_distance, ok
-            delivered[i, :m] = t.delivered
-    if len(_PADDED) > 8:
-        _PADDED.clear()
-    arrays = stamp, points, heard, last, delivered
-    _PADDED[key] = tuple(tables), versions, arrays
-    return arrays
-
-
-def _neighbour_rows(active: Sequence[AgentRuntime], now: float
+def _neighbour_rows(active: Sequence[AgentRuntime], now: float, padding: PaddedTables
                     ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """Every runtime's neighbour table, padded to one (N, K) array, through one
     :func:`~derg_ros.radio.neighbour_rows` call: (packed rows (N, K', 5), hold,
     too_close, quiet (N,))."""
     tables = [a.neighbours for a in active]
-    stamp, points, heard, last, delivered = _padded_tables(tables)
+    stamp, points, heard, last, delivered = padding.arrays_of(tables)
     erg = active[0].governor.erg
     first = tables[0]
     p_v = np.array([a.v[:3] for a in active])   # np.array: a third of np.stack's cost
@@ -287,8 +286,8 @@ def _neighbour_rows(active: Sequence[AgentRuntime], now: float
                           delivered_age=now - delivered, radio_age=radio_age)
 
 
-def step_agents(runtimes: Sequence[AgentRuntime], now: float,
-                steps: int = 1) -> list[np.ndarray | None]:
+def step_agents(runtimes: Sequence[AgentRuntime], now: float, steps: int = 1, *,
+                padding: PaddedTables | None = None) -> list[np.ndarray | None]:
     """One governor step (Algorithm 1) for every runtime that has odometry, batched.
 
     ``steps`` > 1 catches up ticks a late timer missed (see :mod:`derg_ros.pacing`): the
@@ -297,7 +296,8 @@ def step_agents(runtimes: Sequence[AgentRuntime], now: float,
     wall clock, as it does offline, at the cost of one call. All runtimes must share one
     :class:`Governor` and world. Returns each agent's new v (None before its first
     odometry) and leaves each runtime's ``hold_reason`` and ``last_output`` / ``last_row``
-    (its row of the batched GovernorOutput) set.
+    (its row of the batched GovernorOutput) set. ``padding``: the group's
+    :class:`PaddedTables` (without one, the neighbour arrays are built afresh).
     """
     active = [a for a in runtimes if a.v is not None]
     if not active:
@@ -307,7 +307,8 @@ def step_agents(runtimes: Sequence[AgentRuntime], now: float,
     reasons = np.zeros(len(active), dtype=int)
     neighbours = None
     if gov.agent_constraints:
-        neighbours, held, too_close, quiet = _neighbour_rows(active, now)
+        neighbours, held, too_close, quiet = _neighbour_rows(
+            active, now, padding if padding is not None else PaddedTables())
         hold |= held
         reasons[held] = HOLD_NEIGHBOURS
         reasons[quiet] = HOLD_RADIO_QUIET

@@ -34,7 +34,7 @@ from derg_ros.config import (
     load_vehicle_config,
     parse_tuning,
 )
-from derg_ros.governor import Governor, admissible_reference
+from derg_ros.governor import Governor, admissible_reference, designed_governor
 from derg_ros.model import ATT, VEL, hover_state
 from derg_ros.navigation import NeighbourSet, navigation_terms, norm
 from derg_ros.radio import RadioParams, default_radius
@@ -178,7 +178,8 @@ def setting_governor(setting: str, vehicle, gains, params: CampaignParams) -> Go
         obstacles=replace(params.obstacles, alpha=alpha),
         agents=replace(params.agents, alpha=alpha), s_a=params.s_a,
         constant_delta={'1a': 2.8, '1b': 3.2}.get(setting))
-    return Governor(vehicle, gains, erg, agent_constraints=True, agents_are_cylinders=False)
+    return designed_governor(vehicle, gains, erg, agent_constraints=True,
+                             agents_are_cylinders=False)
 
 
 _GOVERNORS: dict[tuple[str, CampaignParams], Governor] = {}

@@ -54,22 +54,42 @@ from derg_ros.world import PackedWorld, World, pack_world, world_index
 
 @dataclass(frozen=True)
 class Governor:
-    """Constants of one agent's governor: vehicle, PSC, tuning and the offline design."""
+    """Constants of one agent's governor: vehicle, PSC, tuning and the offline design.
+
+    Nothing is solved here: the design comes in (:func:`designed_governor` loads the
+    shipped one, or solves it offline); the PSC's constants and the compiled step's constant
+    vector are derived from the fields.
+    """
 
     vehicle: VehicleParams
     gains: ControlGains
     erg: ErgParams
+    design: ErgDesign = field(kw_only=True)
+    """P, P_T and the thresholds of section 6 for these vehicle, gains and tuning."""
     agent_constraints: bool = False
     """Enforce (37)-(38) and (64); true in swarm scenarios."""
     agents_are_cylinders: bool = True
     """Agents as vertical cylinders (Figs. 11-13) or spheres (Table 2)."""
-    design: ErgDesign = field(default=None)  # type: ignore[assignment]
+    controller: Controller = field(init=False, repr=False, compare=False)
+    """The PSC (12)-(15) of ``vehicle`` and ``gains``."""
+    constants: np.ndarray = field(init=False, repr=False, compare=False)
+    """Every constant the compiled step reads (:func:`governor_vector`)."""
 
     def __post_init__(self) -> None:
-        if self.design is None:
-            object.__setattr__(self, 'design', offline_design(self.vehicle, self.gains, self.erg))
+        # a frozen dataclass sets its derived fields once, here
         object.__setattr__(self, 'controller', Controller(self.vehicle, self.gains))
         object.__setattr__(self, 'constants', governor_vector(self))
+
+
+def designed_governor(vehicle: VehicleParams, gains: ControlGains, erg: ErgParams, *,
+                      agent_constraints: bool = False,
+                      agents_are_cylinders: bool = True) -> Governor:
+    """The :class:`Governor` of a configuration with its offline design
+    (:func:`~derg_ros.design.offline_design`: the shipped design whose inputs match, or
+    solved where cvxpy is installed)."""
+    return Governor(vehicle, gains, erg, design=offline_design(vehicle, gains, erg),
+                    agent_constraints=agent_constraints,
+                    agents_are_cylinders=agents_are_cylinders)
 
 
 class GovernorOutput(NamedTuple):
@@ -335,7 +355,7 @@ def output_of(out: np.ndarray) -> GovernorOutput:
 
 
 def governor_step(x: np.ndarray, v: np.ndarray, r: np.ndarray,
-                  world: World | PackedWorld, gov: Governor,
+                  world: World | PackedWorld, gov: Governor, *,
                   neighbours: NeighbourSet | np.ndarray | None = None,
                   hold: np.ndarray | None = None, steps: int = 1,
                   goal_admissible: bool = False) -> GovernorOutput:

@@ -16,7 +16,7 @@ import numpy as np
 
 from derg_ros.compiled import kernel, rows
 from derg_ros.control import pre_stabilizing_control
-from derg_ros.governor import Governor, admissible_reference, governor_step
+from derg_ros.governor import Governor, admissible_reference, designed_governor, governor_step
 from derg_ros.model import ATT, POS, VEL, hover_state, rk4_step
 from derg_ros.navigation import norm
 from derg_ros.radio import RadioParams, RadioState, default_radius
@@ -248,7 +248,7 @@ def simulate_batch(x0: np.ndarray, v0: np.ndarray,
                              0.0 if radio.policy == 'decentralized' else erg.s_a)
                 neighbours, hold = state.neighbour_rows(t, v[..., :3], erg.s_a,
                                                         erg.reference_speed_max)
-            out = governor_step(x, v, goal, packed, gov, neighbours, hold,
+            out = governor_step(x, v, goal, packed, gov, neighbours=neighbours, hold=hold,
                                 goal_admissible=True)
             v = np.where(stats.crashed[..., None], v, out.v)
             if record:
@@ -301,7 +301,7 @@ def simulate(scenario: Scenario, governor: Governor | None = None,
     """Run one scenario in closed loop; ``scenario.governor = False`` applies v = r.
     ``progress``: as for :func:`simulate_batch`."""
     n = scenario.n_agents
-    gov = governor or Governor(scenario.vehicle, scenario.gains, scenario.erg,
+    gov = governor or designed_governor(scenario.vehicle, scenario.gains, scenario.erg,
                                agent_constraints=n > 1,
                                agents_are_cylinders=scenario.agents_are_cylinders)
     v0 = scenario.initial_references()[None]

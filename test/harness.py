@@ -119,6 +119,7 @@ class SwarmLoop:
 
     def __init__(self, scenario_path: Path, *, clock: FakeClock | None = None,
                  radius: float | None = None, **params) -> None:
+        from derg_ros.agent import PaddedTables
         from derg_ros.control import Controller
         from derg_ros.model import hover_state
         from derg_ros.pacing import FixedRateClock
@@ -134,6 +135,7 @@ class SwarmLoop:
         self.v = v0.copy()
         self.dt = self.scenario.erg.dt
         self.pacing = FixedRateClock(self.dt, 5)
+        self.padding = PaddedTables()          # as derg_swarm keeps it
         self.ticks = 0
         self.start = self.clock.t
         self.pending = sorted(((g.t, k, np.array([*g.position, g.yaw]))
@@ -181,7 +183,7 @@ class SwarmLoop:
                 self.goal(k, r)
             if attack is not None:
                 attack(self)
-            tick_agents(self.nodes, self.pacing, t)
+            tick_agents(self.nodes, self.pacing, t, padding=self.padding)
             for k, node in enumerate(self.nodes):     # sim_world's zero-order hold
                 if node.pv_pub.sent:
                     self.v[k], _ = decode_reference(node.pv_pub.sent[-1], node.pv_codec)

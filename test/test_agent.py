@@ -11,7 +11,7 @@ from derg_ros.agent import (
     AgentSettings,
     step_agents,
 )
-from derg_ros.governor import Governor
+from derg_ros.governor import designed_governor
 from derg_ros.model import hover_state
 from derg_ros.scenario import load_scenario
 
@@ -30,7 +30,7 @@ def _runtimes(scenario, gov):
 
 def test_batched_step_equals_single_steps():
     scenario = load_scenario(SCENARIOS / 'fig12.yaml')
-    gov = Governor(scenario.vehicle, scenario.gains, scenario.erg, agent_constraints=True)
+    gov = designed_governor(scenario.vehicle, scenario.gains, scenario.erg, agent_constraints=True)
     batch, single = _runtimes(scenario, gov), _runtimes(scenario, gov)
     starts = np.array([a.start for a in scenario.agents])
     for group in (batch, single):
@@ -49,7 +49,7 @@ def test_batched_step_equals_single_steps():
 
 def test_agents_without_odometry_are_skipped_and_silent_neighbours_hold():
     scenario = load_scenario(SCENARIOS / 'fig12.yaml')
-    gov = Governor(scenario.vehicle, scenario.gains, scenario.erg, agent_constraints=True)
+    gov = designed_governor(scenario.vehicle, scenario.gains, scenario.erg, agent_constraints=True)
     a, b = (AgentRuntime(AgentSettings(s.id, scenario.world, scenario.radio), gov)
             for s in scenario.agents[:2])
     a.on_odometry(hover_state(np.array([0.0, 0.0, 1.0])), 1.0, 1.0)
@@ -67,20 +67,23 @@ def test_agents_without_odometry_are_skipped_and_silent_neighbours_hold():
 def test_a_new_packet_reaches_the_next_step():
     """The padded neighbour arrays are reused between packets (500 Hz ticks, 100 Hz
     packets) and rebuilt after one: a neighbour that moves closer is seen at once."""
-    from derg_ros.agent import _neighbour_rows, _padded_tables
+    from derg_ros.agent import PaddedTables, _neighbour_rows
 
     scenario = load_scenario(SCENARIOS / 'fig12.yaml')
-    gov = Governor(scenario.vehicle, scenario.gains, scenario.erg, agent_constraints=True)
+    gov = designed_governor(scenario.vehicle, scenario.gains, scenario.erg, agent_constraints=True)
     a = AgentRuntime(AgentSettings(1, scenario.world, scenario.radio), gov)
     a.on_odometry(hover_state(np.array([0.0, 0.0, 1.0])), 1.0, 1.0)
     a.on_neighbours(np.array([2]), np.array([1.0]), np.array([[3.0, 0.0, 1.0]]), 1.0)
-    first = _padded_tables([a.neighbours])
-    assert _padded_tables([a.neighbours]) is first          # reused, no packet between
-    np.testing.assert_array_equal(_neighbour_rows([a], 1.002)[0][0, 0, :3], [3.0, 0.0, 1.0])
+    padding = PaddedTables()                                # the group's, kept by its owner
+    first = padding.arrays_of([a.neighbours])
+    assert padding.arrays_of([a.neighbours]) is first       # reused, no packet between
+    assert PaddedTables().arrays_of([a.neighbours]) is not first    # no cache in the module
+    np.testing.assert_array_equal(_neighbour_rows([a], 1.002, padding)[0][0, 0, :3],
+                                  [3.0, 0.0, 1.0])
     a.on_neighbours(np.array([2]), np.array([1.004]), np.array([[2.99, 0.0, 1.0]]), 1.004)
-    moved = _neighbour_rows([a], 1.006)[0]
+    moved = _neighbour_rows([a], 1.006, padding)[0]
     np.testing.assert_array_equal(moved[0, 0, :3], [2.99, 0.0, 1.0])
     a.on_neighbours(np.array([2]), np.array([1.0]), np.array([[9.0, 0.0, 1.0]]),
                     1.006)                                             # older: dropped
-    np.testing.assert_array_equal(_neighbour_rows([a], 1.008)[0][0, 0, :3],
+    np.testing.assert_array_equal(_neighbour_rows([a], 1.008, padding)[0][0, 0, :3],
                                   [2.99, 0.0, 1.0])

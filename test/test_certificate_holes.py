@@ -155,7 +155,7 @@ def test_the_inner_loop_bounds_stop_the_reference():
     holds); the same state at rest moves it. Off (attitude_set: false), the paper's DSMs
     alone would move it."""
     from derg_ros.config import ErgParams
-    from derg_ros.governor import Governor, governor_step
+    from derg_ros.governor import designed_governor, governor_step
     from derg_ros.model import hover_state
     from derg_ros.world import World
     vehicle, gains = CRAZYFLIE_CONFIG
@@ -165,7 +165,7 @@ def test_the_inner_loop_bounds_stop_the_reference():
     spinning = x.copy()
     spinning[11] = 0.8                                     # yaw rate above 0.5 rad/s
     for erg, moves in ((ErgParams(), False), (ErgParams(attitude_set=None), True)):
-        gov = Governor(vehicle, gains, erg)
+        gov = designed_governor(vehicle, gains, erg)
         still = governor_step(x, v, r, World.empty(), gov)
         spun = governor_step(spinning, v, r, World.empty(), gov)
         assert still.delta > 0 and still.dsm_yaw > 0

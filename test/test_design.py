@@ -190,8 +190,8 @@ def test_a_shipped_design_needs_no_solver_and_a_missing_one_names_derg_design(mo
     with pytest.raises(ImportError):
         design_erg(vehicle, gains, erg)
     shipped = offline_design(vehicle, gains, erg)           # no solver needed
-    from derg_ros.governor import Governor
-    assert Governor(vehicle, gains, erg).design.to_json() == shipped.to_json()  # the nodes
+    from derg_ros.governor import designed_governor
+    assert designed_governor(vehicle, gains, erg).design.to_json() == shipped.to_json()  # nodes'
     assert shipped.gamma_agent == pytest.approx(gamma_agent(erg.s_a, gains.k_p, gains.k_d,
                                                             erg.epsilon))
     with pytest.raises(ConfigError, match=r's_a=0\.333.*derg_design CONFIG --write'):

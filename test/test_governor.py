@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 
 from derg_ros.config import ErgParams
-from derg_ros.governor import Governor, admissible_reference, governor_step
+from derg_ros.governor import Governor, admissible_reference, designed_governor, governor_step
 from derg_ros.model import hover_state
 from derg_ros.navigation import NeighbourSet
 from derg_ros.scenario import AgentSpec, Goal, Scenario
@@ -21,7 +21,7 @@ WORLD = World(np.array([[1.0, 0, 0], [-1.0, 0, 0], [0, 1.0, 0], [0, -1.0, 0]]),
 @pytest.fixture(scope='module')
 def gov(crazyflie):
     vehicle, gains = crazyflie
-    return Governor(vehicle, gains, ErgParams(dsm='opt_inv', kappa_s=5.4))
+    return designed_governor(vehicle, gains, ErgParams(dsm='opt_inv', kappa_s=5.4))
 
 
 def _inputs(rng, lead=()):
@@ -94,10 +94,10 @@ def test_batched_step_matches_single_calls(gov, rng):
     x, v, r = _inputs(rng, (3, 4))
     nb = NeighbourSet(rng.uniform(-2, 2, size=(3, 4, 2, 3)), rng.random((3, 4, 2)) > 0.3)
     gov_a = Governor(gov.vehicle, gov.gains, gov.erg, agent_constraints=True, design=gov.design)
-    batched = governor_step(x, v, r, WORLD, gov_a, nb)
+    batched = governor_step(x, v, r, WORLD, gov_a, neighbours=nb)
     for idx in np.ndindex(x.shape[:-1]):
         single = governor_step(x[idx], v[idx], r[idx], WORLD, gov_a,
-                               NeighbourSet(nb.points[idx], nb.valid[idx]))
+                               neighbours=NeighbourSet(nb.points[idx], nb.valid[idx]))
         np.testing.assert_allclose(batched.v[idx], single.v, rtol=1e-12, atol=1e-14)
         np.testing.assert_allclose(batched.delta[idx], single.delta, rtol=1e-12)
 
@@ -154,3 +154,18 @@ def test_goal_outside_walls_ends_at_the_wall_margin(gov):
     assert 0.35 < res.v[-1, 0, 1] <= 0.5
     assert np.all(np.diff(res.v[-2500:, 0, 1]) >= -1e-12)
     assert wall_clearance(res.x[:, 0, :3], world, gov.vehicle.radius).min() >= 0.0
+
+
+def test_a_governor_is_given_its_design_and_solves_nothing(gov, monkeypatch):
+    """Governor takes its offline design explicitly (no hidden solve, no hidden load):
+    without one it is refused; with one, nothing of the offline design runs."""
+    import derg_ros.governor as governor_module
+    with pytest.raises(TypeError, match='design'):
+        Governor(gov.vehicle, gov.gains, gov.erg)                    # noqa: B018
+
+    def refuse(*_args, **_kwargs):
+        raise AssertionError('Governor ran the offline design')
+    monkeypatch.setattr(governor_module, 'offline_design', refuse)
+    again = Governor(gov.vehicle, gov.gains, gov.erg, design=gov.design)
+    np.testing.assert_array_equal(again.constants, gov.constants)
+    assert again == gov and {'controller', 'constants'} <= set(vars(again))

@@ -225,9 +225,9 @@ def neighbour_test_governor(vehicle, gains, *, cylinder: bool):
     """The governor of the neighbour-rows test, designed once for all its examples (each
     example's own design would repeat the same offline solves 40 times)."""
     from derg_ros.config import ErgParams
-    from derg_ros.governor import Governor
+    from derg_ros.governor import designed_governor
     if cylinder not in _GOVERNORS:
-        _GOVERNORS[cylinder] = Governor(
+        _GOVERNORS[cylinder] = designed_governor(
             vehicle, gains, ErgParams(agents=AGENT, obstacles=OBST, walls=WALL, s_a=0.1),
             agent_constraints=True, agents_are_cylinders=cylinder)
     return _GOVERNORS[cylinder]
@@ -269,7 +269,7 @@ def test_governor_on_in_range_neighbours_only_is_bit_identical(crazyflie, m, n, 
             np.testing.assert_array_equal(packed[w, i, :count, 4], speed * age[w, i][used[w, i]])
             assert (packed[w, i, :count, 3] == 1.0).all() and not packed[w, i, count:, 3].any()
     full = NeighbourSet(points, used, speed * age)
-    a = governor_step(x, v, r, corner_world(), gov, full)
-    b = governor_step(x, v, r, corner_world(), gov, packed)
+    a = governor_step(x, v, r, corner_world(), gov, neighbours=full)
+    b = governor_step(x, v, r, corner_world(), gov, neighbours=packed)
     for field, got, want in zip(a._fields, b, a):
         np.testing.assert_array_equal(got, want, err_msg=field)

@@ -6,7 +6,7 @@ from conftest import SCENARIOS  # noqa: I001
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from derg_ros.governor import Governor
+from derg_ros.governor import designed_governor
 from derg_ros.scenario import AgentSpec, Goal, Scenario, load_scenario
 from derg_ros.simulator import simulate
 from derg_ros.world import World, wall_clearance
@@ -16,7 +16,7 @@ ROOM = World(np.array([[1.0, 0, 0], [-1.0, 0, 0], [0, 1.0, 0], [0, -1.0, 0], [0,
                        [0, 0, -1.0]]), np.array([4.8, 3.0, 1.5, 2.0, 2.5, 0.0]),
              np.zeros((0, 3)), np.zeros(0), np.zeros(0, bool))
 BASE = load_scenario(SCENARIOS / 'fig10.yaml')
-GOV = Governor(BASE.vehicle, BASE.gains, BASE.erg)
+GOV = designed_governor(BASE.vehicle, BASE.gains, BASE.erg)
 
 point = st.tuples(st.floats(-6.0, 7.0), st.floats(-4.0, 3.5), st.floats(-1.0, 4.0))
 

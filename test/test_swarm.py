@@ -10,7 +10,7 @@ from hypothesis import strategies as st
 
 from derg_ros.campaign import CampaignParams, PlacementError, place_cell, prepare_chunk
 from derg_ros.config import ConfigError
-from derg_ros.governor import Governor
+from derg_ros.governor import designed_governor
 from derg_ros.model import hover_state
 from derg_ros.radio import RadioParams, RadioState, default_radius, worst_case_reference
 from derg_ros.scenario import load_scenario
@@ -184,7 +184,7 @@ def test_fig13_with_20ms_delay_no_collision():
 @pytest.mark.slow
 def test_two_agents_random_goals_and_delays_never_collide(goals, delay, loss, seed):
     base = load_scenario(SCENARIOS / 'fig12.yaml')
-    gov = Governor(base.vehicle, base.gains, base.erg, agent_constraints=True)
+    gov = designed_governor(base.vehicle, base.gains, base.erg, agent_constraints=True)
     starts = np.array([[[-1.5, 0.0, 1.0], [1.5, 0.0, 1.0]]])
     g = np.array(goals).reshape(1, 2, 3) * np.array([1.0, 0.5, 0.3]) + [0, 0, 1.0]
     v0 = np.concatenate([starts, np.zeros((1, 2, 1))], axis=-1)

@@ -54,9 +54,9 @@ from derg_msgs_py.qos import (
     STATE_QOS,
     WAND_QOS,
 )
-from derg_ros.agent import HOLD_REASONS, AgentRuntime, AgentSettings, step_agents
+from derg_ros.agent import HOLD_REASONS, AgentRuntime, AgentSettings, PaddedTables, step_agents
 from derg_ros.config import ConfigError, load_yaml
-from derg_ros.governor import Governor
+from derg_ros.governor import Governor, designed_governor
 from derg_ros.nodes.common import (
     CauseLog,
     PolledStream,
@@ -86,16 +86,18 @@ AGENT_CATCH_UP_MOST = 5
 """Largest ``max_catch_up`` an agent accepts (an Euler step of at most 10 ms)."""
 
 
-def tick_agents(agents: Sequence[AgentNode], clock: FixedRateClock, now: float) -> None:
+def tick_agents(agents: Sequence[AgentNode], clock: FixedRateClock, now: float, *,
+                padding: PaddedTables | None = None) -> None:
     """The 500 Hz tick of one agent (derg_agent) or all of them (derg_swarm): read each
-    odometry, one batched governor step covering the ticks due, publish each p^v."""
+    odometry, one batched governor step covering the ticks due, publish each p^v.
+    ``padding``: the group's neighbour arrays, kept between ticks (:class:`PaddedTables`)."""
     due = clock.due(now)
     if due == 0:
         return
     for agent in agents:
         agent.apply_inputs(now)
         agent.poll_odometry()
-    step_agents([agent.runtime for agent in agents], now, due)
+    step_agents([agent.runtime for agent in agents], now, due, padding=padding)
     for agent in agents:
         agent.publish_tick(now)
     clock.done()
@@ -174,7 +176,7 @@ class AgentNode(Node):
         if abs(1.0 / rate - erg.dt) > 1e-9:
             raise ConfigError(f'rate: {rate} Hz does not match erg.dt = {erg.dt} s')
         if governor is None:
-            governor = Governor(scenario.vehicle, scenario.gains, erg,
+            governor = designed_governor(scenario.vehicle, scenario.gains, erg,
                                 agent_constraints=scenario.n_agents > 1,
                                 agents_are_cylinders=scenario.agents_are_cylinders)
         radio = RadioParams(policy=policy, rate=scenario.radio.rate,
@@ -214,6 +216,7 @@ class AgentNode(Node):
             f'agent {agent_id}: {mode} mode, {policy} policy, {erg.dsm}, {rate:g} Hz; '
             f'odometry on {self.odom.topic}')
         self.clock = None
+        self.padding = PaddedTables()     # this agent's neighbour arrays, kept between ticks
         if own_timer:
             self.clock = declare_pacing(self, erg.dt, AGENT_CATCH_UP, AGENT_CATCH_UP_MOST)
             self.create_timer(erg.dt, self.tick)
@@ -304,7 +307,7 @@ class AgentNode(Node):
     # --- the 500 Hz tick: read, govern, publish ---------------------------------------
     def tick(self) -> None:
         """Own-timer tick (:func:`tick_agents`)."""
-        tick_agents([self], self.clock, self.now_s())
+        tick_agents([self], self.clock, self.now_s(), padding=self.padding)
 
     def publish_tick(self, now: float) -> None:
         """Publish p^v (and diagnostics); say so when waiting or holding."""

@@ -17,7 +17,8 @@ from rclpy.node import Node
 from rclpy.parameter import Parameter
 
 from derg_msgs_py import agent_namespace
-from derg_ros.governor import Governor
+from derg_ros.agent import PaddedTables
+from derg_ros.governor import designed_governor
 from derg_ros.nodes.common import (
     declare_pacing,
     describe,
@@ -51,7 +52,7 @@ class SwarmHost(Node):
         if policy:
             overrides.append(Parameter('policy', value=policy))
         self.tap = tap_node(self)
-        governor = Governor(scenario.vehicle, scenario.gains, scenario.erg,
+        governor = designed_governor(scenario.vehicle, scenario.gains, scenario.erg,
                             agent_constraints=scenario.n_agents > 1,
                             agents_are_cylinders=scenario.agents_are_cylinders)
         # each agent is <this node's namespace>/cf{i}/derg_agent: remaps of this process
@@ -65,12 +66,13 @@ class SwarmHost(Node):
         self.hosted_nodes = self.agents
         self.clock = declare_pacing(self, scenario.erg.dt, AGENT_CATCH_UP,
                                     AGENT_CATCH_UP_MOST)
+        self.padding = PaddedTables()     # the agents' neighbour arrays, kept between ticks
         self.create_timer(scenario.erg.dt, self.tick)
         self.get_logger().info(f'{len(self.agents)} agents in one process')
 
     def tick(self) -> None:
         """Every agent's tick at once (:func:`~derg_ros.nodes.derg_agent.tick_agents`)."""
-        tick_agents(self.agents, self.clock, now_seconds(self))
+        tick_agents(self.agents, self.clock, now_seconds(self), padding=self.padding)
 
     def destroy_node(self) -> None:
         """Report the tick statistics; destroy the agents and the helper node too."""
