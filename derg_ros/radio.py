@@ -48,6 +48,9 @@ class RadioParams:
     timeout: float = 0.1
     """Neighbour data older than this [s], from a sender that may be in range, holds v."""
     seed: int = 0
+    jitter: float = 0.0
+    """Extra latency [s] of each packet, uniform in [0, jitter]: packets can then arrive out
+    of order (a receiver keeps the newer point)."""
 
 
 def default_radius(zeta_a: float, r_a: float, s_a: float) -> float:
@@ -119,27 +122,36 @@ def worst_case_reference(p_k: np.ndarray, p_v_i: np.ndarray, s_a: float, *,
 
 
 @kernel
-def _deliver(t: float, sent_at: float, sent: np.ndarray, positions: np.ndarray,
+def _deliver(t: float, sent_stamp: np.ndarray, sent: np.ndarray, positions: np.ndarray,
              radius: float, cylinder: bool, loss: float, draws: np.ndarray, spread: float,
              received: np.ndarray, stamp: np.ndarray, delivered: np.ndarray,
-             last_distance: np.ndarray) -> None:
+             last_distance: np.ndarray, counts: np.ndarray) -> None:
     """One radio tick of :meth:`RadioState.update`, in place on the receivers' records
-    (M, N_rx, N_tx, ...): every sender's point ``sent`` (M, N, 3), sent at ``sent_at``,
-    reaches every other agent within ``radius`` of it (``positions`` (M, N, 3), agents'
-    metric) unless its draw in ``draws`` (M, N_rx, N_tx; empty without loss) is below
-    ``loss``; the distance bound at delivery is the point's distance from the receiver plus
-    ``spread``."""
+    (M, N_rx, N_tx, ...): every sender's point ``sent`` (M, N, 3), stamped ``sent_stamp``
+    (M, N) [s; NaN: nothing to send], reaches every other agent within ``radius`` of it
+    (``positions`` (M, N, 3), agents' metric; a NaN position reaches no one) unless its
+    draw in ``draws`` (M, N_rx, N_tx; empty without loss) is below ``loss``, or the
+    receiver already holds a newer point of that sender (a packet overtaken by jitter); the
+    distance bound at delivery is the point's distance from the receiver plus ``spread``.
+    ``counts`` (3,) adds the packets sent, delivered and lost."""
     for w in range(sent.shape[0]):
-        for i in range(sent.shape[1]):
-            for k in range(sent.shape[1]):
-                if i == k or metric_gap(positions[w, i], positions[w, k],
-                                        cylinder)[0] > radius:
+        for k in range(sent.shape[1]):
+            if not np.isfinite(sent_stamp[w, k]):
+                continue
+            counts[0] += 1.0
+            for i in range(sent.shape[1]):
+                if i == k or not metric_gap(positions[w, i], positions[w, k],
+                                            cylinder)[0] <= radius:
                     continue
                 if loss > 0.0 and draws[w, i, k] < loss:
+                    counts[2] += 1.0
                     continue
+                if sent_stamp[w, k] < stamp[w, i, k]:
+                    continue
+                counts[1] += 1.0
                 for c in range(3):
                     received[w, i, k, c] = sent[w, k, c]
-                stamp[w, i, k] = sent_at
+                stamp[w, i, k] = sent_stamp[w, k]
                 delivered[w, i, k] = t
                 last_distance[w, i, k] = metric_gap(sent[w, k], positions[w, i],
                                                     cylinder)[0] + spread
@@ -173,36 +185,80 @@ class RadioState:
                                             cylinder=cylinder)
         self.rng = np.random.default_rng(params.seed)
         self.step_index = 0
+        self.stamp_history = np.full((self.delay_steps + 1, m, n), np.nan)
+        """The stamps [s] given with the shared points (:meth:`update`), newest first."""
+        self.in_flight: list[list[np.ndarray]] = []
+        """With jitter: packets sent and not yet arrived, [arrival (M, N) [s], stamp (M, N),
+        points (M, N, 3)] per radio tick, oldest first."""
+        self.counts = np.zeros(3)
+        """Packets sent, delivered (receiver-packet pairs) and lost so far."""
 
     def keep_worlds(self, keep: np.ndarray) -> None:
         """Drop the worlds not in the (M,) mask ``keep`` (the simulator retires them)."""
         self.history = self.history[:, keep]
+        self.stamp_history = self.stamp_history[:, keep]
         self.received, self.stamp = self.received[keep], self.stamp[keep]
         self.delivered = self.delivered[keep]
         self.heard, self.last_distance = self.heard[keep], self.last_distance[keep]
+        self.in_flight = [[a[keep] for a in packet] for packet in self.in_flight]
 
     def update(self, t: float, shared: np.ndarray, positions: np.ndarray,
-               spread: float = 0.0) -> None:
+               spread: float = 0.0, *, stamps: np.ndarray | None = None) -> None:
         """Record this step's shared points; deliver packets on radio ticks.
 
-        ``positions`` (M, N, 3) decide who is in range of whom. ``spread`` bounds
-        ||p_k - shared_k|| (S_a for a shared p^v, 0 for a shared p); with it the receiver
-        keeps an upper bound of the distance between the two vehicles at each delivery.
+        ``positions`` (M, N, 3) decide who is in range of whom, at delivery. ``spread``
+        bounds ||p_k - shared_k|| (S_a for a shared p^v, 0 for a shared p); with it the
+        receiver keeps an upper bound of the distance between the two vehicles at each
+        delivery. ``stamps`` (M, N) [s]: when each shared point was taken (radio_bridge:
+        the message stamps; NaN for a sender not heard yet, which sends nothing); without
+        them a point is stamped with the time it was recorded here.
+
+        Without jitter a radio tick at t delivers the points recorded ``delay`` before it
+        (whole steps of dt). With jitter each tick sends the newest points, and each packet
+        arrives at the first tick at or after t + delay + U(0, jitter).
         """
         self.history = np.roll(self.history, 1, axis=0)
         self.history[0] = shared
+        if stamps is not None:
+            self.stamp_history = np.roll(self.stamp_history, 1, axis=0)
+            self.stamp_history[0] = stamps
         k = self.step_index
         self.step_index += 1
         if k % self.tick_steps:
             return
-        sent = self.history[min(self.delay_steps, k)]  # (M, N_tx, 3), sent at t - delay
         m, n, _ = shared.shape
+        where = np.ascontiguousarray(positions, dtype=np.float64)
+        if self.params.jitter > 0.0:
+            sent_stamp = (np.array(stamps, dtype=float) if stamps is not None
+                          else np.full((m, n), t))
+            arrival = t + self.params.delay + self.rng.uniform(0.0, self.params.jitter,
+                                                                (m, n))
+            self.in_flight.append([arrival, sent_stamp, np.array(shared, dtype=float)])
+            for packet in self.in_flight:
+                due = packet[0] <= t + 1e-9
+                if due.any():
+                    self._deliver(t, np.where(due, packet[1], np.nan), packet[2], where,
+                                  spread)
+                    packet[0] = np.where(due, np.inf, packet[0])
+            self.in_flight = [p for p in self.in_flight if np.isfinite(p[0]).any()]
+            return
+        if stamps is not None:     # the points taken delay ago (none in the first delay)
+            back = self.delay_steps
+            sent_stamp = self.stamp_history[back]
+        else:                      # offline: shared0 stands for the points before t = 0
+            back = min(self.delay_steps, k)
+            sent_stamp = np.full((m, n), t - back * self.dt)
+        self._deliver(t, sent_stamp, self.history[back], where, spread)
+
+    def _deliver(self, t: float, sent_stamp: np.ndarray, sent: np.ndarray,
+                 positions: np.ndarray, spread: float) -> None:
+        m, n, _ = sent.shape
         draws = (self.rng.random((m, n, n)) if self.params.loss > 0.0
                  else np.zeros((0, 0, 0)))
-        _deliver(t, t - min(self.delay_steps, k) * self.dt, np.ascontiguousarray(sent),
-                 np.ascontiguousarray(positions, dtype=np.float64), self.radius,
-                 self.cylinder, self.params.loss, draws, spread, self.received, self.stamp,
-                 self.delivered, self.last_distance)
+        _deliver(t, np.ascontiguousarray(sent_stamp, dtype=np.float64),
+                 np.ascontiguousarray(sent), positions, self.radius, self.cylinder,
+                 self.params.loss, draws, spread, self.received, self.stamp, self.delivered,
+                 self.last_distance, self.counts)
 
     def neighbours(self, t: float, p_v: np.ndarray, s_a: float,
                    speed_bound: float) -> tuple[NeighbourSet, np.ndarray]:

@@ -5,12 +5,15 @@
 
 Each radio tick it takes (polls; no 500 Hz callback) the newest shared point of every agent,
 ``/cf{k}/pv`` (distributed) or the position of ``/cf{k}/odom`` (decentralized), and the true
-positions from the odometry. A packet sent at tick t arrives at t + delay + U(0, jitter)
-unless lost (probability ``loss``); at delivery it reaches every agent within ``radius`` of
-the sender (true positions then, in the agents' own metric: xy for cylinders), as rows
-(id, stamp, x, y, z) on ``/cf{i}/neighbours``. Every agent gets a message every tick, an
-empty one when nothing reaches it: the heartbeat by which an agent tells a sender that left
-its range from a radio that went quiet (:func:`~derg_ros.radio.neighbour_rows_into`).
+positions from the odometry, and hands them to :class:`~derg_ros.radio.RadioState`, the
+radio model the offline simulator uses: a packet is delivered ``delay`` later (whole radio
+ticks), or at the first tick at or after t + delay + U(0, jitter) with jitter, unless lost
+(probability ``loss`` per receiver); it reaches every agent within ``radius`` of the sender
+(true positions at delivery, in the agents' own metric: xy for cylinders). What reached an
+agent this tick goes out as rows (id, stamp, x, y, z) on ``/cf{i}/neighbours``. Every agent
+gets a message every tick, an empty one when nothing reaches it: the heartbeat by which an
+agent tells a sender that left its range from a radio that went quiet
+(:func:`~derg_ros.radio.neighbour_rows_into`).
 
 What it forwards passes :class:`~derg_ros.plausibility.ReferenceGuard` first: a p^v (or a
 position) stamped in the future, not newer than the last, or moved faster than the speed
@@ -19,8 +22,8 @@ bound allows is refused, logged (rate-limited per cause) and never forwarded.
 
 from __future__ import annotations
 
-import heapq
 import sys
+from dataclasses import replace
 
 import numpy as np
 from geometry_msgs.msg import PoseStamped
@@ -38,7 +41,6 @@ from derg_msgs_py.codecs import (
 )
 from derg_msgs_py.qos import STATE_QOS
 from derg_ros.config import ConfigError
-from derg_ros.navigation import agent_distance
 from derg_ros.nodes.common import (
     CauseLog,
     PolledStream,
@@ -51,7 +53,7 @@ from derg_ros.nodes.common import (
     tap_node,
 )
 from derg_ros.plausibility import ReferenceGuard
-from derg_ros.radio import POLICIES, default_radius
+from derg_ros.radio import POLICIES, RadioState, default_radius
 from derg_ros.scenario import RADIO_RATE_MAX, RADIO_RATE_MIN, load_scenario
 from derg_ros.verdicts import UNSTABLE_SPEED
 
@@ -98,7 +100,6 @@ class RadioBridge(Node):
         self.loss = value('loss').value if value('loss').value >= 0 else radio.loss
         self.radius = value('radius').value or radio.radius or default_radius(
             erg.agents.zeta, scenario.vehicle.radius, erg.s_a)
-        self.rng = np.random.default_rng(value('seed').value)
         self.ids = [a.id for a in scenario.agents]
         n = len(self.ids)
         self.tap = tap_node(self)
@@ -118,8 +119,11 @@ class RadioBridge(Node):
         self.odom_guard = ReferenceGuard(start, now, UNSTABLE_SPEED)
         self.pv_guard = ReferenceGuard(start, now, erg.reference_speed_max)
         self.log = CauseLog(self.get_logger())
-        self.in_flight: list[tuple[float, int, int, float, tuple[float, ...]]] = []
-        self.sent = self.delivered = self.lost = 0
+        params = replace(radio, policy=self.policy, rate=self.rate, delay=self.delay,
+                         jitter=self.jitter, loss=self.loss, radius=self.radius,
+                         seed=value('seed').value)
+        self.radio = RadioState(params, start[None], 1.0 / self.rate, self.radius,
+                                cylinder=self.cylinder)
         self.create_timer(1.0 / self.rate, self.tick)
         self.get_logger().info(
             f'{n} agents, {self.policy}, {self.rate:g} Hz, delay {self.delay:g} s, jitter '
@@ -150,41 +154,21 @@ class RadioBridge(Node):
             self.shared[ks], self.shared_stamp[ks] = vs[:, :3], stamps
 
     def tick(self) -> None:
-        """Send this tick's packets, deliver those whose time has come."""
+        """Hand this tick's shared points to the radio model; send what reached each agent."""
         now = self.now_s()
         self.read_streams()
-        for k in range(len(self.ids)):
-            if not np.isfinite(self.shared_stamp[k]):
-                continue
-            arrive = now + self.delay + (self.rng.uniform(0.0, self.jitter) if self.jitter
-                                         else 0.0)
-            heapq.heappush(self.in_flight, (arrive, self.sent, k, float(self.shared_stamp[k]),
-                                            tuple(self.shared[k])))
-            self.sent += 1
-        due = []
-        while self.in_flight and self.in_flight[0][0] <= now + 1e-9:
-            due.append(heapq.heappop(self.in_flight))
-        senders = np.array([d[2] for d in due], dtype=int)
-        stamps = np.array([d[3] for d in due], dtype=float)
-        points = np.array([d[4] for d in due], dtype=float).reshape(-1, 3)
-        # (receivers, packets): in range now, not the sender itself, and not lost
-        gap = agent_distance(self.position[:, None, :] - self.position[senders][None],
-                             cylinder=self.cylinder)
-        reach = (gap <= self.radius) & (np.arange(len(self.ids))[:, None] != senders[None])
-        lost = reach & (self.rng.random(reach.shape) < self.loss) if self.loss else None
-        if lost is not None:
-            self.lost += int(lost.sum())
-            reach &= ~lost
-        self.delivered += int(reach.sum())
-        ids = np.asarray(self.ids, dtype=float)[senders]
-        for i, cols in enumerate(reach):     # every agent, every tick: an empty message is
-            self.pubs[i].publish(neighbours_message(ids[cols], stamps[cols],   # the radio's
-                                                    points[cols]))            # heartbeat
+        radio = self.radio
+        radio.update(now, self.shared[None], self.position[None], stamps=self.shared_stamp[None])
+        ids = np.asarray(self.ids, dtype=float)
+        for i, arrived in enumerate(radio.delivered[0] == now):   # every agent, every tick:
+            self.pubs[i].publish(neighbours_message(               # an empty message is the
+                ids[arrived], radio.stamp[0, i, arrived],          # radio's heartbeat
+                radio.received[0, i, arrived]))
 
     def destroy_node(self) -> None:
         """Report the packet counts, then destroy the helper node."""
-        self.get_logger().info(f'packets: {self.sent} sent, {self.delivered} delivered, '
-                               f'{self.lost} lost')
+        sent, delivered, lost = (int(c) for c in self.radio.counts)
+        self.get_logger().info(f'packets: {sent} sent, {delivered} delivered, {lost} lost')
         self.tap.destroy_node()
         super().destroy_node()
 
