@@ -31,7 +31,7 @@ setup(
         'console_scripts': [
             'derg_sim = derg_ros.cli:main',
             'derg_design = derg_ros.design:main',
-            'derg_campaign = derg_ros.campaign:main',
+            'derg_campaign = derg_ros.campaign.cli:main',
             'derg_fuzz = derg_ros.fuzz:main',
             'derg_agent = derg_ros.nodes.derg_agent:main',
             'derg_swarm = derg_ros.nodes.derg_swarm:main',

@@ -198,7 +198,7 @@ def test_explain_dates_an_instability_and_its_saturation():
     of range in the 100 steps before it flips: past 60 deg for less than the tumble time, it
     becomes unstable when it flips past 85 deg, and the explanation says when, how far, and
     how much of the second before was saturated."""
-    from derg_ros.campaign import _unstable_agents
+    from derg_ros.campaign.explain import _unstable_agents
     from derg_ros.verdicts import CRASH_TILT
 
     gov = cached_governor('1b', CampaignParams())

@@ -1,0 +1,160 @@
+"""``derg_campaign``: run, resume, report or explain the Table 2 campaign.
+
+``derg_campaign --sims 500 --out DIR [--jobs N] [--horizon S] [--cells ...] [--report]
+[--explain SETTING:N_o,N_a:SEED]``"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import sys
+from pathlib import Path
+
+from derg_ros.campaign.explain import explain_run, format_explanation
+from derg_ros.campaign.paper import CELLS, SETTINGS, CampaignParams, params_of_stamp
+from derg_ros.campaign.placement import SPACINGS, PlacementError
+from derg_ros.campaign.report import deadlock_summary, format_table, report
+from derg_ros.campaign.runner import run_campaign
+from derg_ros.campaign.store import load_finished, runs_file
+from derg_ros.config import (
+    ConfigError,
+    parse_tuning,
+)
+
+
+def _parse_cells(text: str) -> tuple[tuple[int, int], ...]:
+    if text == 'all':
+        return CELLS
+    cells = []
+    for part in text.split(';'):
+        try:
+            o, a = (int(v) for v in part.split(','))
+        except ValueError:
+            raise argparse.ArgumentTypeError(f'cell {part!r}: expected N_o,N_a') from None
+        if o < 0 or a < 1:
+            raise argparse.ArgumentTypeError(f'cell {part!r}: need N_o >= 0 and N_a >= 1')
+        cells.append((o, a))
+    return tuple(cells)
+
+
+def _parse_seeds(text: str) -> tuple[int, ...]:
+    try:
+        seeds = tuple(sorted({int(v) for v in text.split(',')}))
+    except ValueError:
+        raise argparse.ArgumentTypeError(f'{text!r}: expected seeds like 2,5,12') from None
+    if not seeds or seeds[0] < 0:
+        raise argparse.ArgumentTypeError(f'{text!r}: seeds must be >= 0')
+    return seeds
+
+
+def _explain(parser: argparse.ArgumentParser, text: str, out: Path,
+             params: CampaignParams) -> int:
+    try:
+        setting, cell_text, seed_text = text.split(':')
+        (cell,), seed = _parse_cells(cell_text), int(seed_text)
+    except (ValueError, argparse.ArgumentTypeError):
+        parser.error(f'--explain: expected SETTING:N_o,N_a:SEED (e.g. 2a:34,34:2), got {text!r}')
+    if setting not in SETTINGS or seed < 0:
+        parser.error(f'--explain: setting must be one of {",".join(SETTINGS)} and the seed '
+                     f'>= 0, got {text!r}')
+    stamp = out / 'params.json'
+    if stamp.exists():                    # replay the campaign's run, not a different one
+        params = params_of_stamp(params, json.loads(stamp.read_text()))
+    try:
+        result = explain_run(setting, cell, seed, params)
+    except PlacementError as exc:
+        print(f'derg_campaign: {exc}', file=sys.stderr)
+        return 2
+    print(format_explanation(result))
+    row = load_finished(runs_file(out, setting, cell)).get(seed)
+    if row is not None:
+        same = all(row[k] == result['verdicts'][k] for k in ('I', 'C', 'D'))
+        print(f"the campaign's row for this run: I={row['I']} C={row['C']} D={row['D']} "
+              f"({'the same verdicts' if same else 'DIFFERENT verdicts'})")
+    path = out / 'explain' / f'{setting}_{cell[0]}_{cell[1]}_{seed}.json'
+    path.parent.mkdir(parents=True, exist_ok=True)
+    path.write_text(json.dumps(result, indent=2))
+    print(path)
+    return 0
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Entry point of ``derg_campaign``."""
+    parser = argparse.ArgumentParser(prog='derg_campaign', description=__doc__.splitlines()[0])
+    parser.add_argument('--sims', type=int, default=500, help='runs per setting and cell')
+    parser.add_argument('--out', required=True, help='output directory (resumable)')
+    parser.add_argument('--jobs', type=int, default=os.cpu_count() or 1)
+    parser.add_argument('--horizon', type=float, default=CampaignParams.horizon,
+                        help='simulated time per run [s]')
+    parser.add_argument('--cells', type=_parse_cells, default=CELLS,
+                        help="'all' or 'N_o,N_a;N_o,N_a;...'")
+    parser.add_argument('--chunk', type=int, default=25, help='worlds simulated per batch')
+    parser.add_argument('--delay', type=float, default=0.0,
+                        help='radio delay of the shared p^v [s] (100 Hz delivery)')
+    parser.add_argument('--settings', default=','.join(SETTINGS),
+                        help='comma-separated subset of 1a,1b,2a,2b')
+    parser.add_argument('--no-retire', action='store_true',
+                        help='simulate every world to the horizon, even once all its agents '
+                             'have arrived (same verdicts, about 2-3x slower)')
+    parser.add_argument('--seeds', type=_parse_seeds, default=None,
+                        help='comma-separated runs (seeds, each < --sims) to simulate instead '
+                             'of all of them')
+    parser.add_argument('--explain', metavar='SETTING:N_o,N_a:SEED',
+                        help='replay one run, recording every step, and say why its stuck '
+                             'agents are stuck (writes DIR/explain/*.json; with the '
+                             "horizon, delay, spacing and delta_o of DIR's campaign when it "
+                             'has one)')
+    parser.add_argument('--spacing', choices=tuple(SPACINGS), default='margins',
+                        help='agent-agent spacing at the start and the goal: ' + '; '.join(
+                            f'{k}: {v}' for k, v in SPACINGS.items()))
+    parser.add_argument('--delta-o', type=float, default=CampaignParams.obstacles.delta,
+                        help='static safety margin delta_o of the obstacles [m], in (0, zeta_o)')
+    parser.add_argument('--no-progress', action='store_true')
+    parser.add_argument('--report', action='store_true',
+                        help='simulate nothing: tabulate the runs finished so far in --out '
+                             '(a running or killed campaign)')
+    args = parser.parse_args(argv)
+    if args.sims < 1 or args.jobs < 1 or args.chunk < 1 or not args.horizon > 0:
+        parser.error('--sims, --jobs and --chunk must be >= 1 and --horizon > 0')
+    if not args.delay >= 0.0:
+        parser.error('--delay must be >= 0')
+    if args.seeds is not None and max(args.seeds) >= args.sims:
+        parser.error(f'--seeds: every seed must be < --sims ({args.sims}), got '
+                     f'{max(args.seeds)}')
+    settings = tuple(s.strip() for s in args.settings.split(','))
+    if not settings or any(s not in SETTINGS for s in settings):
+        parser.error(f'--settings: expected a subset of {",".join(SETTINGS)}, '
+                     f'got {args.settings!r}')
+    try:
+        obstacles = parse_tuning({'delta': args.delta_o}, 'obstacles', CampaignParams.obstacles)
+    except ConfigError as exc:
+        parser.error(f'--delta-o: {exc}')
+    params = CampaignParams(horizon=args.horizon, delay=args.delay, retire=not args.no_retire,
+                            spacing=args.spacing, obstacles=obstacles)
+    if args.explain:
+        return _explain(parser, args.explain, Path(args.out), params)
+    if args.report:
+        try:
+            result = report(Path(args.out), args.sims, args.cells, settings)
+        except ValueError as exc:
+            print(f'derg_campaign: {exc}', file=sys.stderr)
+            return 2
+        print(format_table(result['table'], args.cells))
+        print(deadlock_summary(result['table']))
+        print(f"{result['finished_runs']} of {args.sims * len(args.cells) * len(settings)} "
+              f"runs finished ({'complete' if result['complete'] else 'in progress'}); "
+              f"{args.out}/table2.json")
+        return 0
+    try:
+        result = run_campaign(Path(args.out), args.sims, args.jobs, args.cells, params,
+                              chunk=args.chunk, progress=not args.no_progress,
+                              settings=settings, seeds=args.seeds)
+    except (PlacementError, ValueError) as exc:
+        print(f'derg_campaign: {exc}', file=sys.stderr)
+        return 2
+    print(format_table(result['table'], args.cells))
+    print(deadlock_summary(result['table']))
+    print(f"wall time {result['wall_time_s']:.1f} s with {args.jobs} jobs; "
+          f"{args.out}/table2.json")
+    return 0

@@ -1,0 +1,74 @@
+"""Table 2 as the paper gives it (section 8.5): its cells, settings and counts, the campaign's
+parameters, and the stamp that makes two runs of one seed comparable."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, replace
+
+from derg_ros.config import (
+    ConstraintTuning,
+)
+from derg_ros.verdicts import (
+    INSTABILITY_RULE,
+)
+
+CELLS = ((0, 1), (5, 5), (13, 13), (21, 21), (28, 28), (32, 32), (34, 34))
+
+
+SETTINGS = ('1a', '1b', '2a', '2b')
+
+
+SETTING_LABELS = {'1a': 'NF: Delta = 2.8', '1b': 'NF: Delta = 3.2',
+                  '2a': 'D-ERG: alpha = 0', '2b': 'D-ERG: alpha = 0.05'}
+
+
+PAPER_TABLE2 = {
+    '1a': {'I': [0, 0, 0, 2, 2, 2, 1], 'C': [0, 1, 7, 33, 63, 89, 89], 'D': [0, 0, 0, 0, 1, 0, 0]},
+    '1b': {'I': [0, 0, 3, 7, 29, 44, 47], 'C': [0, 2, 23, 60, 137, 162, 176],
+           'D': [0, 0, 0, 0, 1, 0, 0]},
+    '2a': {'I': [0] * 7, 'C': [0] * 7, 'D': [0, 0, 0, 0, 1, 0, 0]},
+    '2b': {'I': [0] * 7, 'C': [0] * 7, 'D': [0, 0, 0, 0, 0, 2, 1]},
+}
+
+
+@dataclass(frozen=True)
+class CampaignParams:
+    """Section 8.5's parameters and our horizon."""
+
+    obstacle_radius: float = 0.8
+    obstacles: ConstraintTuning = ConstraintTuning(20.0, 1.0, 0.01, 0.0)
+    """kappa_o, zeta_o of 8.5; the static margin delta_o (the paper gives none for Table 2)
+    is that of the walls in Fig. 10 (``--delta-o``)."""
+    agents: ConstraintTuning = ConstraintTuning(20.0, 1.0, 0.01, 0.0)
+    walls: ConstraintTuning = ConstraintTuning(1.5, 1.0, 0.01, 0.0)
+    s_a: float = 1.2
+    kappa_s: float = 6.0
+    horizon: float = 30.0
+    """Simulated time [s]: the longest start-goal distance (about 20 m) at the hover
+    reference speed of 2.9 m/s takes 7 s; 30 s leaves room for detours."""
+    delay: float = 0.0
+    """Radio delay [s] of the shared p^v (100 Hz delivery either way)."""
+    retire: bool = True
+    """Worlds whose agents have all arrived leave their batch early (same verdicts)."""
+    attempts: int = 4000
+    """Rejection-sampling draws per placed point before the placement restarts."""
+    restarts: int = 200
+    """Placement restarts before "too dense". The spheres spacing needs more than 20 at
+    (32, 32) and (34, 34). A restart continues the same seeded stream, so a layout that
+    placed within fewer restarts is unchanged."""
+    spacing: str = 'margins'
+    """Agent-agent spacing rule at the start and the goal, a key of :data:`SPACINGS`."""
+
+
+def campaign_stamp(params: CampaignParams) -> dict:
+    """``DIR/params.json``: what makes two runs of the same seed comparable."""
+    return {'horizon': params.horizon, 'delay': params.delay,
+            'instability': INSTABILITY_RULE, 'spacing': params.spacing,
+            'delta_o': params.obstacles.delta}
+
+
+def params_of_stamp(params: CampaignParams, stamp: dict) -> CampaignParams:
+    """``params`` with the choices of a campaign's :func:`campaign_stamp` (to replay its runs)."""
+    return replace(params, horizon=stamp['horizon'], delay=stamp['delay'],
+                   spacing=stamp['spacing'],
+                   obstacles=replace(params.obstacles, delta=stamp['delta_o']))

@@ -1,0 +1,186 @@
+"""Running the campaign: each setting's governor (designed once per process), batches of
+worlds through the simulator, the verdict row of each run, and the parallel, resumable
+loop over every setting and cell."""
+
+from __future__ import annotations
+
+import json
+import os
+import time
+from concurrent.futures import ProcessPoolExecutor, as_completed
+from dataclasses import replace
+from pathlib import Path
+
+import numpy as np
+
+from derg_ros.campaign.paper import SETTINGS, CampaignParams, campaign_stamp
+from derg_ros.campaign.placement import PlacementError, cube_world, place_cell
+from derg_ros.campaign.report import write_table2
+from derg_ros.campaign.store import load_finished, runs_file
+from derg_ros.config import (
+    ErgParams,
+    config_dir,
+    load_vehicle_config,
+)
+from derg_ros.governor import Governor, designed_governor
+from derg_ros.model import hover_state
+from derg_ros.radio import RadioParams
+from derg_ros.simulator import BatchStats, simulate_batch
+from derg_ros.verdicts import (
+    collided,
+    deadlocked,
+)
+from derg_ros.world import World
+
+AGENTS_PER_BATCH = 400
+"""Small cells batch at least this many agents (M x N) per step: numpy's per-call overhead
+is then spread over enough work (see benchmarks/bench_campaign.py)."""
+
+
+def setting_governor(setting: str, vehicle, gains, params: CampaignParams) -> Governor:
+    """The governor of one Table 2 setting."""
+    alpha = 0.05 if setting == '2b' else 0.0
+    erg = ErgParams(
+        dsm='opt_inv', kappa_s=params.kappa_s, walls=params.walls,
+        obstacles=replace(params.obstacles, alpha=alpha),
+        agents=replace(params.agents, alpha=alpha), s_a=params.s_a,
+        constant_delta={'1a': 2.8, '1b': 3.2}.get(setting))
+    return designed_governor(vehicle, gains, erg, agent_constraints=True,
+                             agents_are_cylinders=False)
+
+
+_GOVERNORS: dict[tuple[str, CampaignParams], Governor] = {}
+
+
+def cached_governor(setting: str, params: CampaignParams) -> Governor:
+    """:func:`setting_governor` for the Crazyflie, designed once per process (the offline
+    design of Algorithm 1 lines 1-4 takes about a second; a campaign needs it 4 times)."""
+    key = (setting, params)
+    if key not in _GOVERNORS:
+        vehicle, gains = load_vehicle_config(config_dir() / 'crazyflie.yaml')
+        _GOVERNORS[key] = setting_governor(setting, vehicle, gains, params)
+    return _GOVERNORS[key]
+
+
+def prepare_chunk(setting: str, cell: tuple[int, int], seeds: list[int],
+                  params: CampaignParams) -> dict:
+    """Governor, per-world layouts and initial conditions of one batch of worlds."""
+    gov = cached_governor(setting, params)
+    n_o, n_a = cell
+    layouts = []
+    for s in seeds:
+        try:
+            layouts.append(place_cell(np.random.default_rng([n_o, n_a, s]), n_o, n_a, params,
+                                      gov.vehicle.radius))
+        except PlacementError as exc:
+            raise PlacementError(f'run {s} of cell ({n_o}, {n_a}), spacing '
+                                 f'{params.spacing!r}: {exc}') from None
+    m = len(seeds)
+    cube = cube_world()
+    world = World(cube.wall_normals, cube.wall_offsets,
+                  np.stack([lay[0] for lay in layouts])[:, None],
+                  np.full((m, 1, n_o), params.obstacle_radius),
+                  np.zeros((m, 1, n_o), dtype=bool))
+    starts = np.stack([lay[1] for lay in layouts])
+    goals = np.stack([lay[2] for lay in layouts])
+    v0 = np.concatenate([starts, np.zeros((m, n_a, 1))], axis=-1)
+    r = np.concatenate([goals, np.zeros((m, n_a, 1))], axis=-1)
+    return {'gov': gov, 'world': world, 'x0': hover_state(starts), 'v0': v0, 'r': r}
+
+
+def simulate_chunk(chunk: dict, horizon: float, delay: float = 0.0, retire: bool = True):
+    """Closed loop of one prepared batch (BatchStats); p^v shared at 100 Hz, delayed.
+
+    With ``retire``, worlds whose agents have all arrived leave the batch early
+    (``simulate_batch(retire_arrived=True)``): the I / C / D verdicts are those of the full
+    horizon, and the campaign does not pay for worlds that sit at their goals."""
+    return closed_loop(chunk, horizon, delay, retire=retire)[0]
+
+
+def closed_loop(chunk: dict, horizon: float, delay: float, *, retire: bool = False,
+                record: bool = False) -> tuple[BatchStats, dict | None]:
+    """:func:`~derg_ros.simulator.simulate_batch` of a prepared batch: from hover at the
+    starts, the goals from t > 0, p^v shared at 100 Hz with ``delay``."""
+    v0, r, gov = chunk['v0'], chunk['r'], chunk['gov']
+    return simulate_batch(chunk['x0'], v0, lambda t: r if t > 0 else v0,
+                          np.array([gov.erg.dt]), chunk['world'], gov, horizon,
+                          radio=RadioParams(policy='distributed', delay=delay),
+                          retire_arrived=retire, record=record)
+
+
+def run_chunk(setting: str, cell: tuple[int, int], seeds: list[int],
+              params: CampaignParams) -> list[dict]:
+    """Simulate the worlds of ``seeds`` for one setting and cell in one batch."""
+    chunk = prepare_chunk(setting, cell, seeds, params)
+    stats = simulate_chunk(chunk, params.horizon, params.delay, params.retire)
+    return run_verdicts(stats, seeds, chunk['gov'].vehicle.radius)
+
+
+def deadlocked_agents(stats: BatchStats) -> np.ndarray:
+    """(M, N): the deadlocked agents of each world at the horizon (:func:`deadlocked`)."""
+    return deadlocked(stats.final_error, stats.unstable)
+
+
+def run_verdicts(stats: BatchStats, seeds: list[int], radius: float) -> list[dict]:
+    """One row per world of a BatchStats: the I / C / D verdicts of :data:`CRITERIA` and
+    the figures behind them. ``max_stuck_speed`` is the fastest deadlocked agent's speed at
+    the horizon (0 without a deadlock): below :data:`AT_REST_SPEED` the deadlock is static."""
+    unstable = stats.unstable.any(axis=-1)
+    collision = collided(stats.min_pair_distance, stats.min_obstacle_clearance, radius)
+    stuck_agents = deadlocked_agents(stats)
+    stuck = stuck_agents.any(axis=-1)
+    return [{'seed': int(s), 'I': bool(unstable[j]), 'C': bool(collision[j]),
+             'D': bool(stuck[j]), 'min_pair_distance': float(stats.min_pair_distance[j]),
+             'min_obstacle_clearance': float(stats.min_obstacle_clearance[j]),
+             'max_final_error': float(stats.final_error[j].max()),
+             'max_stuck_speed': float(np.max(stats.final_speed[j][stuck_agents[j]],
+                                             initial=0.0))}
+            for j, s in enumerate(seeds)]
+
+
+def run_campaign(out: Path, sims: int, jobs: int, cells: tuple[tuple[int, int], ...],
+                 params: CampaignParams, chunk: int = 25, progress: bool = True,
+                 settings: tuple[str, ...] = SETTINGS,
+                 seeds: tuple[int, ...] | None = None) -> dict:
+    """Run (or resume) the campaign and write table2.json; ``seeds`` restricts it to
+    those runs of each setting and cell (for example to replay some with another
+    horizon)."""
+    from tqdm import tqdm
+
+    (out / 'runs').mkdir(parents=True, exist_ok=True)
+    stamp = out / 'params.json'
+    wanted = campaign_stamp(params)
+    if stamp.exists() and json.loads(stamp.read_text()) != wanted:
+        raise ValueError(f'{out} holds runs made with {stamp.read_text()}, not {wanted}; '
+                         'use another --out to change the horizon, the delay, the spacing '
+                         'or delta_o (runs of an older instability rule must be simulated '
+                         'again)')
+    stamp.write_text(json.dumps(wanted))
+    todo = []
+    for setting in settings:
+        for cell in cells:
+            done = load_finished(runs_file(out, setting, cell))
+            missing = [s for s in (range(sims) if seeds is None else seeds)
+                       if s not in done]
+            size = max(chunk, AGENTS_PER_BATCH // cell[1])   # small cells: more worlds
+            for i in range(0, len(missing), size):
+                todo.append((setting, cell, missing[i:i + size]))
+    # biggest cells first, so the pool ends with small chunks
+    todo.sort(key=lambda job: -job[1][1] * len(job[2]))
+    total = sum(len(job[2]) for job in todo)
+    start = time.perf_counter()
+    bar = tqdm(total=total, unit='run', disable=not progress, desc='campaign')
+    with ProcessPoolExecutor(max_workers=jobs) as pool:
+        futures = {pool.submit(run_chunk, *job, params): job for job in todo}
+        for fut in as_completed(futures):
+            setting, cell, seeds = futures[fut]
+            rows = fut.result()
+            with runs_file(out, setting, cell).open('a') as fh:
+                for row in rows:
+                    fh.write(json.dumps(row) + '\n')
+                fh.flush()
+                os.fsync(fh.fileno())
+            bar.update(len(seeds))
+    bar.close()
+    return write_table2(out, sims, cells, settings, {
+        **wanted, 'wall_time_s': time.perf_counter() - start, 'jobs': jobs})
