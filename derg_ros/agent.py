@@ -11,7 +11,7 @@ refused and the last valid one kept; stale neighbour data holds v (see radio.py)
 
 Plausibility (:mod:`derg_ros.plausibility`): odometry that is not finite or is stamped
 beyond the clock tolerance in the future is refused, never stored as the newest, and holds v
-for ``odom_timeout``; neighbour data refused by the :class:`~derg_ros.radio.NeighbourTable`
+for ``odom_timeout``; neighbour data refused by the :class:`~derg_ros.receiver.NeighbourTable`
 (an id outside the scenario, too many rows, a future stamp, an impossible jump) holds v for
 the neighbour timeout. A hold ends by itself when good data returns.
 """
@@ -27,7 +27,8 @@ import numpy as np
 from derg_ros.governor import Governor, GovernorKernel, admissible_reference, output_of
 from derg_ros.model import ATT, POS
 from derg_ros.plausibility import CLOCK_TOLERANCE, stamp_in_future
-from derg_ros.radio import NeighbourTable, RadioParams, default_radius, neighbour_rows
+from derg_ros.radio import RadioParams, default_radius
+from derg_ros.receiver import NeighbourTable, neighbour_rows
 from derg_ros.teleop import formation_references
 from derg_ros.verdicts import UNSTABLE_SPEED
 from derg_ros.world import (
@@ -272,7 +273,7 @@ class PaddedTables:
 def _neighbour_rows(active: Sequence[AgentRuntime], now: float, padding: PaddedTables
                     ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """Every runtime's neighbour table, padded to one (N, K) array, through one
-    :func:`~derg_ros.radio.neighbour_rows` call: (packed rows (N, K', 5), hold,
+    :func:`~derg_ros.receiver.neighbour_rows` call: (packed rows (N, K', 5), hold,
     too_close, quiet (N,))."""
     tables = [a.neighbours for a in active]
     stamp, points, heard, last, delivered = padding.arrays_of(tables)

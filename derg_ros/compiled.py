@@ -5,10 +5,10 @@ Every equation of the core is written once, as a ``@kernel`` function on one age
 and short vectors; no broadcasting). The public functions of :mod:`derg_ros.model`,
 :mod:`derg_ros.control`, :mod:`derg_ros.safety_margin`, :mod:`derg_ros.world` (the
 clearances), :mod:`derg_ros.navigation`, :mod:`derg_ros.governor`, :mod:`derg_ros.radio`
-(the receiver's rules and the offline delivery) and :mod:`derg_ros.simulator` (the pair
-distances) take arrays with any leading axes (agents, worlds), flatten them to rows with
-:func:`rows`, loop over the rows in compiled code and give the result back in the
-caller's shape.
+(the offline delivery), :mod:`derg_ros.receiver` (the receiver's rules) and
+:mod:`derg_ros.simulator` (the pair distances) take arrays with any leading axes (agents,
+worlds), flatten them to rows with :func:`rows`, loop over the rows in compiled code and
+give the result back in the caller's shape.
 
 Compiled code is cached on disk (``cache=True``): next to the sources, or, when the
 package folder is read-only (a colcon install owned by root), in numba's per-user cache

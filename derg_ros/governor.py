@@ -370,7 +370,7 @@ def governor_step(x: np.ndarray, v: np.ndarray, r: np.ndarray,
         (``goal_admissible`` must then be True).
     gov : governor constants.
     neighbours : shared points of agents in range (needed when ``gov.agent_constraints``):
-        a NeighbourSet, or its packed rows (..., K, 5) (:func:`~derg_ros.radio.neighbour_rows`).
+        a NeighbourSet, or its packed rows (..., K, 5) (:func:`~derg_ros.receiver.neighbour_rows`).
     hold : (...) True where v must be held (stale neighbour data, stale odometry).
     steps : the Euler step is ``steps`` x dt. The nodes pass 2 when their timer came one
         tick late (:mod:`derg_ros.pacing`), so v advances with the wall clock. The speed

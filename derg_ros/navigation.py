@@ -293,7 +293,7 @@ def pack_neighbours(neighbours: NeighbourSet | np.ndarray | None, lead: tuple[in
                     ) -> np.ndarray:
     """``neighbours`` as (rows, K, 5) :data:`NEIGHBOUR_COLUMNS` rows for agents of leading
     shape ``lead`` (K = 0 without neighbours); rows already packed (..., K, 5), as
-    :func:`derg_ros.radio.neighbour_rows` gives them, are only reshaped."""
+    :func:`derg_ros.receiver.neighbour_rows` gives them, are only reshaped."""
     if neighbours is None:
         return np.zeros((int(np.prod(lead, dtype=np.int64)), 0, NEIGHBOUR_COLUMNS))
     if isinstance(neighbours, np.ndarray):

@@ -48,7 +48,7 @@ def test_the_worst_case_point_never_lies_behind_the_reference():
         pack_neighbours,
         tuning_vector,
     )
-    from derg_ros.radio import WORST_CASE_EPSILON, worst_case_reference
+    from derg_ros.receiver import WORST_CASE_EPSILON, worst_case_reference
     p_v = np.array([0.0, 0.0, 1.0])
     s_a = 0.7
     far = worst_case_reference(np.array([[2.0, 0.0, 1.0]]), p_v, s_a)

@@ -77,8 +77,8 @@ def hovering_log(path, scenario, seconds=2.0, attack=None):
 
 
 def test_malformed_messages_in_the_log_are_skipped_and_counted(tmp_path):
+    from derg_msgs_py.log_summary import result_from_log
     from derg_ros.metrics import summarize
-    from derg_ros.nodes.log_summary import result_from_log
     scenario = load_scenario(SCENARIOS / 'swarm3.yaml')
     path = tmp_path / 'run.mcap'
 
@@ -125,7 +125,7 @@ def test_malformed_messages_in_the_log_are_skipped_and_counted(tmp_path):
 
 def test_a_teleop_log_is_summarised(tmp_path):
     """fig11 never got a summary: the wand's (K, 4) poses went into the formation as is."""
-    from derg_ros.nodes.log_summary import result_from_log
+    from derg_msgs_py.log_summary import result_from_log
     scenario = load_scenario(SCENARIOS / 'fig11.yaml')
     path = tmp_path / 'run.mcap'
 
@@ -140,7 +140,7 @@ def test_a_teleop_log_is_summarised(tmp_path):
 
 
 def test_long_holds_are_listed():
-    from derg_ros.nodes.log_summary import long_holds
+    from derg_msgs_py.log_summary import long_holds
     t = np.arange(0.0, 5.0, 0.02)
     codes = np.zeros((len(t), 2))
     codes[(t >= 1.0) & (t < 3.0), 0] = 1             # 2 s of stale odometry
@@ -154,7 +154,7 @@ def test_long_holds_are_listed():
 
 
 def test_a_log_without_any_odometry_says_so(tmp_path):
-    from derg_ros.nodes.log_summary import result_from_log
+    from derg_msgs_py.log_summary import result_from_log
     scenario = load_scenario(SCENARIOS / 'swarm3.yaml')
     path = tmp_path / 'run.mcap'
     log = Log(path)
@@ -167,7 +167,7 @@ def test_a_log_without_any_odometry_says_so(tmp_path):
 def test_a_log_whose_odometry_lies_outside_the_window_says_so(tmp_path):
     """A run whose every odometry stamp lies before the player started (an overloaded
     graph) is refused with a message, not an IndexError in the metrics."""
-    from derg_ros.nodes.log_summary import result_from_log
+    from derg_msgs_py.log_summary import result_from_log
     scenario = load_scenario(SCENARIOS / 'swarm3.yaml')
     path = tmp_path / 'run.mcap'
     hovering_log(path, scenario, seconds=0.5)

@@ -241,7 +241,7 @@ def test_governor_on_in_range_neighbours_only_is_bit_identical(crazyflie, m, n, 
     them is the same, bit for bit, as on every slot with the unused ones masked."""
     from derg_ros.governor import governor_step
     from derg_ros.model import hover_state
-    from derg_ros.radio import neighbour_rows
+    from derg_ros.receiver import neighbour_rows
     rng = np.random.default_rng(seed)
     vehicle, gains = crazyflie
     gov = neighbour_test_governor(vehicle, gains, cylinder=bool(seed % 2))

@@ -385,7 +385,7 @@ def test_rows_that_keep_arriving_with_an_old_point_hold_the_agent(tmp_path, ros)
 def test_a_sender_that_leaves_the_range_is_dropped_while_the_radio_is_heard():
     """The other side of the rule: silence from a sender near the edge, with the radio
     heard, is a sender that left: no hold."""
-    from derg_ros.radio import neighbour_rows
+    from derg_ros.receiver import neighbour_rows
     stamp, heard = np.array([0.0]), np.array([True])
     points, p_v = np.array([[3.8, 0.0, 1.0]]), np.array([0.0, 0.0, 1.0])
     args = (1.0, stamp, points, heard, np.array([4.3]), p_v, 3.86, 0.1, 'distributed',

@@ -12,7 +12,8 @@ from derg_ros.campaign import CampaignParams, PlacementError, place_cell, prepar
 from derg_ros.config import ConfigError
 from derg_ros.governor import designed_governor
 from derg_ros.model import hover_state
-from derg_ros.radio import RadioParams, RadioState, default_radius, worst_case_reference
+from derg_ros.radio import RadioParams, RadioState, default_radius
+from derg_ros.receiver import worst_case_reference
 from derg_ros.scenario import load_scenario
 from derg_ros.simulator import simulate_batch
 from derg_ros.world import World

@@ -13,7 +13,7 @@ ticks), or at the first tick at or after t + delay + U(0, jitter) with jitter, u
 agent this tick goes out as rows (id, stamp, x, y, z) on ``/cf{i}/neighbours``. Every agent
 gets a message every tick, an empty one when nothing reaches it: the heartbeat by which an
 agent tells a sender that left its range from a radio that went quiet
-(:func:`~derg_ros.radio.neighbour_rows_into`).
+(:func:`~derg_ros.receiver.neighbour_rows_into`).
 
 What it forwards passes :class:`~derg_ros.plausibility.ReferenceGuard` first: a p^v (or a
 position) stamped in the future, not newer than the last, or moved faster than the speed

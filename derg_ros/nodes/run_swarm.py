@@ -435,8 +435,8 @@ def write_run_outputs(out: Path, mcap: Path, logs: Path, scenario: Scenario,
     run cut short (a node that ended early, a graph that did not start, a log that cannot
     be summarised) still gets both files, marked ``incomplete`` with its causes, and the
     exit code 1."""
+    from derg_msgs_py.log_summary import neighbour_data_age, result_from_log
     from derg_ros.cli import write_outputs
-    from derg_ros.nodes.log_summary import neighbour_data_age, result_from_log
 
     incomplete = {'incomplete': bool(causes), 'incomplete_causes': causes,
                   'ended_early': ended_early}

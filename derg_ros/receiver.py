@@ -1,0 +1,339 @@
+"""The receiving side of the radio: what an agent makes of the packets it heard.
+
+The stale-data rules of a receiver (:func:`neighbour_rows_into`: which senders are used,
+with what extra margin, and when the receiver holds), the worst-case point of Remark 1 for
+the decentralized policy, and :class:`NeighbourTable`, one agent's checked record of its
+neighbours in the graph. :mod:`derg_ros.radio` is the sending side (delivery, delay,
+jitter, loss, range); the offline simulator and the nodes both use these rules."""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+
+import numpy as np
+
+from derg_ros.compiled import kernel, lead_of, rows
+from derg_ros.navigation import NEIGHBOUR_COLUMNS, agent_distance, norm
+from derg_ros.plausibility import (
+    CLOCK_TOLERANCE,
+    MAX_ROWS_PER_AGENT,
+    motion_is_plausible,
+    stamp_in_future,
+)
+from derg_ros.radio import POLICIES, RadioParams, metric_gap
+
+WORST_CASE_EPSILON = 1e-6
+"""[m] How far from p^v_i the worst-case point is kept when p^v_i lies within S_a of p_k:
+the constraint's normal stays defined (pointing away from p_k) and its clearance is the
+worst one, -2 R_a - 2 S_a."""
+
+
+@kernel
+def worst_case_point(p_k: np.ndarray, p_v_i: np.ndarray, s_a: float, cylinder: bool
+                     ) -> tuple[float, float, float, float]:
+    """(d, w_x, w_y, w_z): d = ||p_k - p^v_i|| (agents' metric) [m] and w the point of
+    the set {p^v_k : ||p_k - p^v_k|| <= S_a} (38) closest to p^v_i [m; world]: what agent i
+    must assume of neighbour k's reference when it knows only k's position (Remark 1,
+    decentralized).
+
+    With u = (p_k - p^v_i) / d, it is p_k - min(S_a, d - eps) u. For d > S_a this is
+    Remark 1's p_k - S_a (p_k - p^v_i) / ||p_k - p^v_i||. For d <= S_a, Remark 1's formula
+    would put the point behind p^v_i, at S_a - d on the far side from p_k, so the repulsion
+    (35) and the projection normal would point towards p_k and pull the agents together
+    (two agents hovering 0.25 m apart with S_a = 0.7 collided in 0.35 s). There p^v_i is
+    itself a possible p^v_k: the constraint is violated at its worst, and the point is taken
+    eps from p^v_i on the side of p_k, so the normal points away from p_k
+    (:data:`WORST_CASE_EPSILON`); :func:`neighbour_rows` then holds v. For cylinders the
+    shift is horizontal.
+    """
+    d, g_x, g_y, g_z = metric_gap(p_k, p_v_i, cylinder)
+    shift = min(s_a, max(d - WORST_CASE_EPSILON, 0.0)) / max(d, 1e-300)
+    return d, p_k[0] - shift * g_x, p_k[1] - shift * g_y, p_k[2] - shift * g_z
+
+
+@kernel
+def _worst_case_rows(p_k: np.ndarray, p_v_i: np.ndarray, s_a: float, cylinder: bool,
+                     out: np.ndarray) -> None:
+    for i in range(p_k.shape[0]):
+        for q in range(p_k.shape[1]):
+            _, out[i, q, 0], out[i, q, 1], out[i, q, 2] = worst_case_point(
+                p_k[i, q], p_v_i[i], s_a, cylinder)
+
+
+def worst_case_reference(p_k: np.ndarray, p_v_i: np.ndarray, s_a: float, *,
+                         cylinder: bool = False) -> np.ndarray:
+    """:func:`worst_case_point` of neighbours' positions p_k (..., K, 3) seen from
+    p_v_i (..., 3): (..., K, 3)."""
+    p_k = np.asarray(p_k, dtype=np.float64)
+    lead = lead_of(p_k[..., 0, :], p_v_i, widths=(3, 3))
+    k = p_k.shape[-2]
+    out = np.empty((math.prod(lead), k, 3))
+    _worst_case_rows(rows(p_k, lead, (k, 3)), rows(p_v_i, lead, 3), float(s_a),
+                     bool(cylinder), out)
+    return out.reshape(lead + (k, 3))
+
+
+HOLD_FLAG, TOO_CLOSE_FLAG, QUIET_FLAG = 0, 1, 2
+"""Columns of the per-receiver flags of :func:`neighbour_rows_into`."""
+
+
+@kernel
+def neighbour_rows_into(t: float, stamp: np.ndarray, received: np.ndarray,
+                        heard: np.ndarray, last_distance: np.ndarray,
+                        delivered_age: np.ndarray, radio_age: float, p_v: np.ndarray,
+                        radius: float, timeout: float, decentralized: bool, s_a: float,
+                        speed_bound: float, cylinder: bool, compact: bool,
+                        out: np.ndarray, flags: np.ndarray) -> int:
+    """The receiver's rules of :meth:`RadioState.neighbours` for one receiver with K slots.
+
+    ``stamp`` (K,) send times [s], ``received`` (K, 3) last shared points [m; world],
+    ``heard`` (K,) slots that ever delivered, ``last_distance`` (K,) the distance bound at
+    the last delivery [m], ``delivered_age`` (K,) time since each slot last arrived [s],
+    ``radio_age`` time since the receiver last heard the radio at all [s] (NaN: never),
+    ``p_v`` (3,) the receiver's reference; distances in the agents' metric.
+
+    Writes packed rows (:data:`~derg_ros.navigation.NEIGHBOUR_COLUMNS`: point, 1.0 where
+    used, stale-data margin v_max age) into ``out``: with ``compact``, the used slots in
+    their order into ``out[:count]`` and the rest unused (valid 0); without, every slot at
+    its own row. Also the receiver's ``flags`` (3,) bool: hold, too close, quiet.
+    Returns ``count``, the number of used slots.
+
+    - An age is never taken below 0: a stamp up to the clock tolerance ahead counts as
+      sent now (:class:`NeighbourTable` refuses later ones).
+    - Slot k is used while its age <= ``timeout`` and its point (the worst-case point of
+      (38) when positions are shared, :func:`worst_case_point`) is within
+      ``radius + v_max age`` of p^v_i. Decentralized: a fresh neighbour whose position lies
+      within S_a of p^v_i holds v (too close).
+    - A sender silent for longer than ``timeout`` holds v if it was too deep inside the
+      range to have left it since (distance bound at delivery + 2 v_max timeout < radius),
+      or if its rows still arrive (``delivered_age`` <= ``timeout``: in range, with data
+      too old to use). A sender near the edge that fell silent is taken to have left.
+    - That last rule is right only while the radio itself is heard: with ``radio_age`` >
+      ``timeout`` the radio is quiet, and the receiver holds (quiet). Without it a graph
+      whose neighbour stream stalled (an overloaded process, a stopped radio_bridge)
+      dropped the senders near the edge and flew on towards them.
+    """
+    hold, too_close = False, False
+    count = 0
+    for q in range(stamp.shape[0]):
+        age = max(t - stamp[q], 0.0)
+        fresh = age <= timeout
+        if decentralized:
+            d_own, w_x, w_y, w_z = worst_case_point(received[q], p_v, s_a, cylinder)
+            if heard[q] and fresh and d_own <= s_a:
+                too_close = True
+        else:
+            w_x, w_y, w_z = received[q, 0], received[q, 1], received[q, 2]
+        if heard[q] and not fresh and (last_distance[q] + 2.0 * speed_bound * timeout
+                                       < radius or delivered_age[q] <= timeout):
+            hold = True
+        used = heard[q] and fresh and (metric_gap((w_x, w_y, w_z), p_v, cylinder)[0]
+                                       <= radius + speed_bound * age)
+        if used or not compact:
+            row = count if compact else q
+            out[row, 0], out[row, 1], out[row, 2] = w_x, w_y, w_z
+            out[row, 3] = 1.0 if used else 0.0
+            out[row, 4] = speed_bound * age
+        if used:
+            count += 1
+    if compact:
+        for q in range(count, out.shape[0]):
+            out[q, 3] = 0.0
+    quiet = radio_age > timeout                     # NaN (never heard) is not quiet
+    flags[HOLD_FLAG] = hold or too_close or quiet
+    flags[TOO_CLOSE_FLAG] = too_close
+    flags[QUIET_FLAG] = quiet
+    return count
+
+
+@kernel
+def _neighbour_rows(t: float, stamp: np.ndarray, received: np.ndarray, heard: np.ndarray,
+                    last_distance: np.ndarray, delivered_age: np.ndarray,
+                    radio_age: np.ndarray, p_v: np.ndarray, radius: float, timeout: float,
+                    decentralized: bool, s_a: float, speed_bound: float, cylinder: bool,
+                    compact: bool, out: np.ndarray, flags: np.ndarray) -> int:
+    most = 0
+    for i in range(stamp.shape[0]):
+        most = max(most, neighbour_rows_into(
+            t, stamp[i], received[i], heard[i], last_distance[i], delivered_age[i],
+            radio_age[i], p_v[i], radius, timeout, decentralized, s_a, speed_bound,
+            cylinder, compact, out[i], flags[i]))
+    return most
+
+
+def neighbour_rows(t: float, stamp: np.ndarray, received: np.ndarray, heard: np.ndarray,
+                   last_distance: np.ndarray, p_v: np.ndarray, radius: float, timeout: float,
+                   policy: str, s_a: float, speed_bound: float, *, cylinder: bool = False,
+                   delivered_age: np.ndarray | None = None,
+                   radio_age: np.ndarray | None = None, compact: bool = True
+                   ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """:func:`neighbour_rows_into` for receivers of any leading shape (...): ``stamp``,
+    ``heard``, ``last_distance``, ``delivered_age`` (..., K), ``received`` (..., K, 3),
+    ``p_v`` (..., 3), ``radio_age`` (...) (None: never heard, no quiet rule;
+    ``delivered_age`` None: never more recent than the stamp).
+
+    Returns (packed (..., K', 5), hold, too_close, quiet (...)). With ``compact`` the used
+    slots of each receiver come first, in their order, and K' is the largest count of used
+    slots of any receiver (at least 1, at most K); without, slot k is sender k's (K' = K).
+    An unused slot adds exactly nothing to (35)-(36) (its clearance is +inf) and its
+    constraint never binds in the projection, so :func:`~derg_ros.governor.governor_step`
+    gives the same result, bit for bit, on the K' slots as on all K: in a 16 m cube a
+    5.9 m radius holds a fraction of the swarm (the campaign's dense cells).
+    """
+    if policy not in POLICIES:
+        raise ValueError(f'policy must be one of {POLICIES}, got {policy!r}')
+    stamp = np.asarray(stamp, dtype=np.float64)
+    lead, k = stamp.shape[:-1], stamp.shape[-1]
+    count = math.prod(lead)
+    if delivered_age is None:
+        delivered_age = np.full(lead + (k,), np.inf)
+    if radio_age is None:
+        radio_age = np.full(lead, np.nan)
+    heard = np.asarray(heard)
+    if heard.shape != lead + (k,) or heard.dtype != np.bool_ or not heard.flags.c_contiguous:
+        heard = np.ascontiguousarray(np.broadcast_to(heard, lead + (k,)), dtype=np.bool_)
+    out = np.empty((count, k, NEIGHBOUR_COLUMNS))
+    flags = np.empty((count, 3), dtype=np.bool_)
+    most = _neighbour_rows(float(t), rows(stamp, lead, k), rows(received, lead, (k, 3)),
+                           heard.reshape(count, k),
+                           rows(last_distance, lead, k), rows(delivered_age, lead, k),
+                           rows(radio_age, lead).reshape(count), rows(p_v, lead, 3),
+                           float(radius), float(timeout), policy == 'decentralized',
+                           float(s_a), float(speed_bound), bool(cylinder), bool(compact),
+                           out, flags)
+    kept = (min(k, max(1, most)) if k else 0) if compact else k
+    packed = out[:, :kept].reshape(lead + (kept, NEIGHBOUR_COLUMNS))
+    flags = flags.reshape(lead + (3,))
+    return packed, flags[..., HOLD_FLAG], flags[..., TOO_CLOSE_FLAG], flags[..., QUIET_FLAG]
+
+
+class NeighbourTable:
+    """One receiver's record of its neighbours (the ``derg_agent`` side of the radio).
+
+    Slots are created as agent ids of the scenario are first heard. :meth:`receive` checks
+    and stores a packet; :func:`derg_ros.agent.step_agents` stacks the tables of the agents
+    it steps and applies :func:`neighbour_rows` to all of them at once.
+
+    Refused (each counted in :attr:`refusals` by cause, and :attr:`refused_at` set, which
+    holds the receiver for one ``timeout``): a message of more than
+    :data:`~derg_ros.plausibility.MAX_ROWS_PER_AGENT` rows per agent of the scenario; rows
+    that list the receiver itself or an id outside the scenario, are not finite, are
+    stamped beyond the clock tolerance in the future, or move the sender's point faster than
+    ``speed_bound`` allows since its last fresh packet. A refused row is never stored, so
+    a stamp can never lock the slot against later packets. An older packet than the stored
+    one (reordered by jitter) is dropped without a refusal.
+
+    It also keeps when each slot last arrived (:attr:`delivered`) and when the radio was
+    last heard at all (:attr:`radio_at`), for the in-range and quiet-radio rules of
+    :func:`neighbour_rows_into`.
+    """
+
+    def __init__(self, own_id: int, params: RadioParams, radius: float, spread: float, *,
+                 ids: Sequence[int] | None = None, speed_bound: float = np.inf,
+                 cylinder: bool = False, clock_tolerance: float = CLOCK_TOLERANCE):
+        """``spread`` bounds ||p_k - shared_k||: S_a when p^v is shared, 0 when p is.
+        ``ids`` are the scenario's agents (None: any id), ``speed_bound`` [m/s] the fastest
+        a shared point can move (the reference speed bound for p^v, the vehicle's for p)."""
+        self.own_id = own_id
+        self.params = params
+        self.radius = radius
+        self.spread = spread
+        self.ids = None if ids is None else frozenset(int(i) for i in ids)
+        self.max_rows = (MAX_ROWS_PER_AGENT * max(1, len(self.ids)) if self.ids is not None
+                         else None)
+        self.speed_bound = speed_bound
+        self.cylinder = cylinder
+        self.clock_tolerance = clock_tolerance
+        self.slots: dict[int, int] = {}
+        self.stamp = np.zeros(0)
+        self.points = np.zeros((0, 3))
+        self.last_distance = np.zeros(0)
+        self.delivered = np.zeros(0)
+        """Receive time [s] of each slot's last row (a repeated or reordered one included)."""
+        self.radio_at = np.nan
+        """Receive time [s] of the last message within the row bound, empty ones included
+        (radio_bridge's heartbeat); NaN until the first."""
+        self.version = 0
+        """Counts the calls to :meth:`receive` that stored something (for caches)."""
+        self.refusals: dict[str, int] = {}
+        """Refused rows (or messages) per cause."""
+        self.refused_at = -np.inf
+        """Receive time [s] of the last refusal."""
+
+    def refuse(self, cause: str, now: float, count: int = 1) -> None:
+        """Count ``count`` refused rows of ``cause`` received at ``now`` [s] (also for a
+        message its caller could not decode); the receiver holds for one timeout."""
+        self.refusals[cause] = self.refusals.get(cause, 0) + count
+        self.refused_at = max(self.refused_at, now)
+
+    def _refuse(self, cause: str, message: str, now: float,
+                problems: list[tuple[str, str]], count: int = 1) -> None:
+        self.refuse(cause, now, count)
+        problems.append((cause, message))
+
+    def receive(self, ids: np.ndarray, stamps: np.ndarray, points: np.ndarray,
+                position: np.ndarray, now: float) -> list[tuple[str, str]]:
+        """Check and store packets (ids (K,), send times (K,) [s], points (K, 3) [m;
+        world]); ``position`` is the receiver's own position [m], ``now`` its clock [s].
+        Returns (cause, message) for each refusal, which the caller logs (rate-limited per
+        cause)."""
+        problems: list[tuple[str, str]] = []
+        if self.max_rows is not None and len(ids) > self.max_rows:
+            self._refuse('too many rows', f'neighbour data of {len(ids)} rows refused (at '
+                         f'most {self.max_rows} for {len(self.ids)} agents)', now, problems,
+                         len(ids))
+            return problems
+        self.radio_at = now
+        finite = np.isfinite(points).all(axis=-1) & np.isfinite(stamps)
+        distance = agent_distance(points - position, cylinder=self.cylinder) + self.spread
+        future = stamp_in_future(stamps, now, self.clock_tolerance)
+        stored = False
+        for k, stamp, point, ok, late, dist in zip(ids.tolist(), stamps.tolist(), points,
+                                                   finite, future, distance.tolist()):
+            k = int(k)
+            if k == self.own_id:
+                self._refuse('own id', f'neighbour data lists this agent (id {k}) itself',
+                             now, problems)
+                continue
+            if self.ids is not None and k not in self.ids:
+                self._refuse('unknown id', f'neighbour id {k} is not an agent of the '
+                             f'scenario {sorted(self.ids)}', now, problems)
+                continue
+            if not ok:
+                self._refuse('not finite', f'neighbour {k}: non-finite point '
+                             f'{point.tolist()} or stamp {stamp}', now, problems)
+                continue
+            if late:
+                self._refuse('future stamp', f'neighbour {k}: stamp {stamp:.3f} s is '
+                             f'{stamp - now:.3f} s ahead of this clock', now, problems)
+                continue
+            j = self.slots.get(k)
+            if j is not None:
+                if stamp < self.stamp[j]:
+                    self.delivered[j] = now     # reordered: the newer packet is kept, but
+                    stored = True               # the sender is in range
+                    continue
+                fresh = now - self.stamp[j] <= self.params.timeout
+                if fresh and not motion_is_plausible(self.points[j], self.stamp[j], point,
+                                                     stamp, self.speed_bound):
+                    self._refuse('implausible jump', f'neighbour {k}: point '
+                                 f'{np.round(point, 3).tolist()} is '
+                                 f'{norm(point - self.points[j]):.3f} m from its last one, '
+                                 f'{stamp - self.stamp[j]:.3f} s before (bound '
+                                 f'{self.speed_bound:g} m/s)', now, problems)
+                    continue
+            else:
+                j = self.slots[k] = len(self.slots)
+                self.stamp = np.append(self.stamp, -np.inf)
+                self.points = np.vstack([self.points, point])
+                self.last_distance = np.append(self.last_distance, np.inf)
+                self.delivered = np.append(self.delivered, -np.inf)
+            self.stamp[j] = stamp
+            self.points[j] = point
+            self.last_distance[j] = dist
+            self.delivered[j] = now
+            stored = True
+        if stored:
+            self.version += 1
+        return problems
