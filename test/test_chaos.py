@@ -282,7 +282,7 @@ def test_an_attacker_on_the_domain_causes_no_collision_and_no_lost_summary(tmp_p
 
 HUNG_NODE = """
 import signal, time
-from derg_ros.nodes.common import init_ros
+from derg_ros.nodes.lifecycle import init_ros
 init_ros([])                         # what every node does at start
 for sig in (signal.SIGINT, signal.SIGTERM):
     signal.signal(sig, signal.SIG_IGN)

@@ -224,7 +224,7 @@ def test_realtime_priority_is_applied_to_every_thread_or_refused_with_the_fix():
     import sys
     code = (
         'import os, threading, time\n'
-        'from derg_ros.nodes.common import set_realtime_priority\n'
+        'from derg_ros.nodes.lifecycle import set_realtime_priority\n'
         't = threading.Thread(target=time.sleep, args=(2,)); t.start()\n'
         'ok, msg = set_realtime_priority(7)\n'
         'tids = [int(x) for x in os.listdir("/proc/self/task")]\n'
@@ -245,10 +245,10 @@ def test_realtime_priority_is_applied_to_every_thread_or_refused_with_the_fix():
 def test_a_refused_realtime_priority_names_the_missing_permission(monkeypatch):
     import os
 
-    from derg_ros.nodes import common
+    from derg_ros.nodes import lifecycle
 
     def refuse(*_):
         raise PermissionError(1, 'Operation not permitted')
     monkeypatch.setattr(os, 'sched_setscheduler', refuse)
-    applied, message = common.set_realtime_priority(10)
+    applied, message = lifecycle.set_realtime_priority(10)
     assert not applied and 'CAP_SYS_NICE' in message and 'normal priority' in message

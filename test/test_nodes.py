@@ -240,7 +240,8 @@ def test_radio_bridge_limits_range_and_loses_packets(ros):
         assert set(heard[1]) == {2, 3}                 # 4 and 5 are out of range
         assert set(heard[4]) == {5} and 1 not in heard[4]
         assert 150 < heard[1][2] < 250                  # half of 400 ticks lost
-        assert bridge.lost > 0 and bridge.delivered > 0
+        sent, delivered, lost = bridge.radio.counts
+        assert lost > 0 and delivered > 0 and sent == 400 * len(bridge.ids)
     finally:
         bridge.destroy_node()
 
@@ -310,7 +311,7 @@ def test_formation_file_is_validated(tmp_path):
 SLOW_CALLBACK_NODE = """
 import sys, time
 from rclpy.node import Node
-from derg_ros.nodes.common import run_node
+from derg_ros.nodes.lifecycle import run_node
 
 class Slow(Node):
     def __init__(self):
@@ -361,7 +362,7 @@ def test_a_signal_leaves_the_context_valid_until_the_loop_has_stopped():
     under a running publish, and derg_goal exited 1 with 'publisher's context is invalid'."""
     code = ('import os, signal, rclpy\n'
             'from std_msgs.msg import String\n'
-            'from derg_ros.nodes.common import init_ros\n'
+            'from derg_ros.nodes.lifecycle import init_ros\n'
             'stop = init_ros(["x"])\n'
             'node = rclpy.create_node("signal_probe")\n'
             'pub = node.create_publisher(String, "signal_probe", 10)\n'
@@ -398,7 +399,7 @@ def test_derg_goal_stops_cleanly_on_ctrl_c():
 HUNG_TEARDOWN = """
 import time
 from rclpy.node import Node
-from derg_ros.nodes.common import run_node
+from derg_ros.nodes.lifecycle import run_node
 
 class Hung(Node):
     def __init__(self):
@@ -507,7 +508,7 @@ def test_agents_are_namespaced_by_id_and_honour_remaps(tmp_path, monkeypatch):
     from rcl_interfaces.srv import GetParameters
     from rclpy.node import Node
 
-    from derg_ros.nodes.common import READY
+    from derg_ros.nodes.lifecycle import READY
     domain, refused_domain = next_domain_id(), next_domain_id()
     bad = tmp_path / 'cf5.yaml'
     bad.write_text('/cf5/derg_agent:\n  ros__parameters:\n    erg:\n      kappa_s: -1.0\n')

@@ -12,7 +12,7 @@ nothing and says it is waiting.
 
 The goal and wand callbacks only keep the newest message; it is decoded and applied on the
 next tick, so a flood of goals costs one decode per tick, not one per message. Warnings are
-rate-limited per cause (:class:`~derg_ros.nodes.common.CauseLog`).
+rate-limited per cause (:class:`~derg_ros.nodes.streams.CauseLog`).
 """
 
 from __future__ import annotations
@@ -57,20 +57,17 @@ from derg_msgs_py.qos import (
 from derg_ros.agent import HOLD_REASONS, AgentRuntime, AgentSettings, PaddedTables, step_agents
 from derg_ros.config import ConfigError, load_yaml
 from derg_ros.governor import Governor, designed_governor
-from derg_ros.nodes.common import (
-    CauseLog,
-    PolledStream,
+from derg_ros.nodes.lifecycle import now_seconds, run_node
+from derg_ros.nodes.parameters import (
     check_params_files,
     declare_erg_parameters,
     declare_pacing,
     describe,
-    now_seconds,
     read_erg_parameters,
     report_pacing,
     resolve_config,
-    run_node,
-    tap_node,
 )
+from derg_ros.nodes.streams import CauseLog, PolledStream, tap_node
 from derg_ros.pacing import FixedRateClock
 from derg_ros.plausibility import CLOCK_TOLERANCE
 from derg_ros.radio import POLICIES, RadioParams

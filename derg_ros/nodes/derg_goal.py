@@ -27,13 +27,8 @@ from derg_msgs_py import goal_topic
 from derg_msgs_py.codecs import pose_from_reference
 from derg_msgs_py.qos import GOAL_PUB_QOS
 from derg_ros.config import ConfigError, check_float, check_vector, load_yaml
-from derg_ros.nodes.common import (
-    PLAYING,
-    StopRequest,
-    init_ros,
-    now_seconds,
-    resolve_config,
-)
+from derg_ros.nodes.lifecycle import PLAYING, StopRequest, init_ros, now_seconds
+from derg_ros.nodes.parameters import resolve_config
 from derg_ros.scenario import load_scenario
 
 REPEAT_PERIOD = 1.0

@@ -19,21 +19,15 @@ from rclpy.parameter import Parameter
 from derg_msgs_py import agent_namespace
 from derg_ros.agent import PaddedTables
 from derg_ros.governor import designed_governor
-from derg_ros.nodes.common import (
-    declare_pacing,
-    describe,
-    now_seconds,
-    report_pacing,
-    resolve_config,
-    run_node,
-    tap_node,
-)
 from derg_ros.nodes.derg_agent import (
     AGENT_CATCH_UP,
     AGENT_CATCH_UP_MOST,
     AgentNode,
     tick_agents,
 )
+from derg_ros.nodes.lifecycle import now_seconds, run_node
+from derg_ros.nodes.parameters import declare_pacing, describe, report_pacing, resolve_config
+from derg_ros.nodes.streams import tap_node
 from derg_ros.scenario import load_scenario
 
 

@@ -41,17 +41,9 @@ from derg_msgs_py.codecs import (
 )
 from derg_msgs_py.qos import STATE_QOS
 from derg_ros.config import ConfigError
-from derg_ros.nodes.common import (
-    CauseLog,
-    PolledStream,
-    declare_realtime,
-    describe,
-    guarded_newest,
-    now_seconds,
-    resolve_config,
-    run_node,
-    tap_node,
-)
+from derg_ros.nodes.lifecycle import now_seconds, run_node
+from derg_ros.nodes.parameters import declare_realtime, describe, resolve_config
+from derg_ros.nodes.streams import CauseLog, PolledStream, guarded_newest, tap_node
 from derg_ros.plausibility import ReferenceGuard
 from derg_ros.radio import POLICIES, RadioState, default_radius
 from derg_ros.scenario import RADIO_RATE_MAX, RADIO_RATE_MIN, load_scenario

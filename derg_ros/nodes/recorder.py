@@ -49,7 +49,9 @@ from derg_msgs_py.codecs import (
 from derg_msgs_py.mcap_log import McapLog, write_bag_metadata
 from derg_msgs_py.qos import keep_last
 from derg_ros.config import ConfigError
-from derg_ros.nodes.common import PolledStream, describe, resolve_config, run_node, tap_node
+from derg_ros.nodes.lifecycle import run_node
+from derg_ros.nodes.parameters import describe, resolve_config
+from derg_ros.nodes.streams import PolledStream, tap_node
 from derg_ros.scenario import Scenario, load_scenario
 from derg_ros.simulator import pair_distances
 
@@ -150,7 +152,7 @@ class Recorder(Node):
 
     teardown_limit = None
     """No bound on the teardown: its final drain and the MCAP summary must be written
-    (``common.run_node``)."""
+    (``lifecycle.run_node``)."""
 
     def __init__(self) -> None:
         super().__init__('derg_recorder')

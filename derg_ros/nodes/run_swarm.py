@@ -31,13 +31,8 @@ import numpy as np
 
 from derg_msgs_py.mcap_log import recover_log, write_bag_metadata
 from derg_ros.config import ConfigError
-from derg_ros.nodes.common import (
-    PLAYING,
-    READY,
-    STACKS_SIGNAL,
-    resolve_config,
-    tick_record_path,
-)
+from derg_ros.nodes.lifecycle import PLAYING, READY, STACKS_SIGNAL
+from derg_ros.nodes.parameters import resolve_config, tick_record_path
 from derg_ros.pacing import tick_statistics
 from derg_ros.scenario import Scenario, load_scenario
 
@@ -108,7 +103,7 @@ class Graph:
         The child starts with SIGINT ignored, so that a Ctrl-C during its imports (a player
         started late, on a loaded machine) does not end it with a KeyboardInterrupt
         traceback; every node takes SIGINT and SIGTERM as soon as it has started
-        (``common.StopRequest``), and :meth:`stop` signals again and then escalates."""
+        (``lifecycle.StopRequest``), and :meth:`stop` signals again and then escalates."""
         log = open(self.logs / f'{name}.log', 'w')  # noqa: SIM115
         proc = subprocess.Popen(cmd, env=self.env, stdout=log, stderr=subprocess.STDOUT,
                                 preexec_fn=_ignore_sigint)

@@ -37,18 +37,9 @@ from derg_msgs_py.codecs import (
 from derg_msgs_py.qos import STATE_QOS
 from derg_ros.control import Controller, pre_stabilizing_control
 from derg_ros.model import hover_state, rk4_step
-from derg_ros.nodes.common import (
-    CauseLog,
-    PolledStream,
-    declare_pacing,
-    describe,
-    guarded_newest,
-    now_seconds,
-    report_pacing,
-    resolve_config,
-    run_node,
-    tap_node,
-)
+from derg_ros.nodes.lifecycle import now_seconds, run_node
+from derg_ros.nodes.parameters import declare_pacing, describe, report_pacing, resolve_config
+from derg_ros.nodes.streams import CauseLog, PolledStream, guarded_newest, tap_node
 from derg_ros.plausibility import ReferenceGuard
 from derg_ros.scenario import load_scenario
 

@@ -21,13 +21,8 @@ from derg_msgs_py import WAND_TOPIC
 from derg_msgs_py.codecs import pose_from_reference
 from derg_msgs_py.qos import WAND_QOS
 from derg_ros.config import ConfigError
-from derg_ros.nodes.common import (
-    PLAYING,
-    StopRequest,
-    init_ros,
-    now_seconds,
-    resolve_config,
-)
+from derg_ros.nodes.lifecycle import PLAYING, StopRequest, init_ros, now_seconds
+from derg_ros.nodes.parameters import resolve_config
 from derg_ros.scenario import load_scenario
 from derg_ros.teleop import WAND_RATE
 

@@ -1,0 +1,205 @@
+"""A node's life: ROS start-up without rclpy's signal handlers, the spin loop, the refused start
+(exit 2), real-time scheduling, and a teardown that always ends (a watchdog, stacks on
+SIGUSR1)."""
+
+from __future__ import annotations
+
+import faulthandler
+import gc
+import os
+import re
+import signal
+import sys
+import threading
+from collections.abc import Callable
+from pathlib import Path
+from typing import Any
+
+import rclpy
+from rclpy.exceptions import ParameterException
+from rclpy.executors import ExternalShutdownException
+from rclpy.node import Node
+
+from derg_ros.config import ConfigError
+from derg_ros.nodes.parameters import check_params_files, declared_names, unknown_parameters
+
+READY = 'ready: spinning'
+"""Logged by every node once it is built and about to spin (derg_run waits for it)."""
+PLAYING = 'playing the schedule'
+"""Logged by derg_goal --play and wand_teleop at scenario time 0 (derg_run's clock starts)."""
+
+
+def now_seconds(node: Node) -> float:
+    """The node's ROS time [s] (what every stamp in the graph is compared with)."""
+    return node.get_clock().now().nanoseconds * 1e-9
+
+
+def set_realtime_priority(priority: int) -> tuple[bool, str]:
+    """Put every thread of this process (the DDS ones too) under SCHED_RR at ``priority``.
+
+    A fixed-rate loop that shares two cores with other processes is woken late by the
+    normal scheduler; under SCHED_RR its timer runs as soon as it is due. Linux keeps 5% of
+    each period for normal processes (``sched_rt_runtime_us``), so a node that cannot keep
+    up does not freeze the machine. Returns (applied, message for the log).
+    """
+    if not hasattr(os, 'sched_setscheduler') or not Path('/proc/self/task').is_dir():
+        return False, 'real-time scheduling is not available on this OS; normal priority'
+    tids = [int(t) for t in os.listdir('/proc/self/task')]
+    try:
+        for tid in tids:
+            os.sched_setscheduler(tid, os.SCHED_RR, os.sched_param(priority))
+    except PermissionError:
+        return False, (f'realtime_priority {priority} refused: it needs CAP_SYS_NICE or an '
+                       'rtprio limit (ulimit -r, /etc/security/limits.conf); running at '
+                       'normal priority')
+    except OSError as exc:
+        return False, f'realtime_priority {priority} refused ({exc}); running at normal priority'
+    return True, f'real-time scheduling: SCHED_RR priority {priority} for {len(tids)} threads'
+
+
+STACKS_SIGNAL = signal.SIGUSR1
+"""The signal on which a node prints every thread's stack to stderr (its log) and runs on."""
+
+
+class StopRequest:
+    """SIGINT / SIGTERM as a flag that the spin loop reads between callbacks.
+
+    Python's default SIGINT handler raises KeyboardInterrupt at whatever bytecode the main
+    thread is running, so a Ctrl-C could cut a callback in half: the recorder's MCAP chunk
+    then held a half-written record and the log could not be read back. Here a signal only
+    sets :attr:`signum`; the callback that is running finishes, and the node is destroyed
+    (recorder: final drain, summary section) after :func:`spin` returns.
+    """
+
+    def __init__(self) -> None:
+        self.signum: int | None = None
+
+    def __call__(self, signum: int, _frame: Any) -> None:
+        self.signum = signum
+
+    def install(self) -> StopRequest:
+        """Take SIGINT and SIGTERM (main thread only); returns itself."""
+        for sig in (signal.SIGINT, signal.SIGTERM):
+            signal.signal(sig, self)
+        return self
+
+
+def init_ros(argv: list[str] | None, stop: StopRequest | None = None) -> StopRequest:
+    """rclpy.init without rclpy's signal handlers, and a :class:`StopRequest` taking SIGINT
+    and SIGTERM instead (rclpy's would shut the context down under a running callback or
+    publish, then raise KeyboardInterrupt wherever the main thread was). ``stop``: one the
+    caller installed earlier (before a slow start-up), kept with any signal it took."""
+    from rclpy.signals import SignalHandlerOptions
+    # a node stuck in C (the GIL held, or the main thread never back to its Python signal
+    # handler) still prints every thread's stack on SIGUSR1: derg_run sends it before SIGKILL
+    faulthandler.register(STACKS_SIGNAL, all_threads=True)
+    rclpy.init(args=argv if argv is not None else sys.argv,
+               signal_handler_options=SignalHandlerOptions.NO)
+    return stop if stop is not None else StopRequest().install()
+
+
+def spin(executor: Any, stop: StopRequest | None = None) -> None:
+    """Spin until the context shuts down or ``stop`` is set. rclpy 7.1's EventsExecutor.spin()
+    does not return on SIGINT, so it is spun in short slices that check both."""
+    while rclpy.ok() and (stop is None or stop.signum is None):
+        try:
+            executor.spin_once(timeout_sec=0.1)
+        except RuntimeError:
+            if rclpy.ok():    # a callback torn down by the shutdown itself is not an error
+                raise
+
+
+def run_node(make: Callable[[], Node], argv: list[str] | None = None) -> int:
+    """The Jazzy main pattern on rclpy's EventsExecutor; a refused start exits 2.
+
+    ``make`` builds the node and raises ConfigError, ValueError or ParameterException
+    with a message naming the field when the configuration is wrong.
+    """
+    from rclpy.experimental import EventsExecutor
+
+    try:
+        check_params_files(sys.argv if argv is None else argv)
+        stop = init_ros(argv)  # a signal lets the running callback finish (StopRequest)
+    except ConfigError as exc:
+        print(f'[FATAL] refusing to start: {exc}', file=sys.stderr)
+        return 2
+    except RuntimeError as exc:  # rcl refused the arguments (rclpy's RCLError)
+        reason = re.sub(r', at [^,]*', '', str(exc).splitlines()[0])
+        print(f'[FATAL] refusing to start: {reason}', file=sys.stderr)
+        return 2
+    node = None
+    try:
+        try:
+            node = make()
+            unknown = unknown_parameters(node)
+            if unknown:
+                raise ConfigError(f'unknown parameter{"s" if len(unknown) > 1 else ""} '
+                                  f'{", ".join(unknown)} for {node.get_fully_qualified_name()}'
+                                  f' (misspelt?); it declares {declared_names(node)}')
+        except (ConfigError, ValueError, ParameterException) as exc:
+            print(f'[FATAL] refusing to start: {exc}', file=sys.stderr)
+            return 2
+        executor = EventsExecutor()
+        executor.add_node(node)
+        for hosted in getattr(node, 'hosted_nodes', ()):   # derg_swarm's agents
+            executor.add_node(hosted)
+        if node.has_parameter('realtime_priority'):
+            priority = node.get_parameter('realtime_priority').value
+            if priority:
+                applied, message = set_realtime_priority(priority)
+                (node.get_logger().info if applied else node.get_logger().warning)(message)
+        node.get_logger().info(READY)
+        # what exists now (modules, the node, its parameters) lives as long as the process:
+        # moved out of the collector's generations, a full collection no longer walks it
+        # (the 500 Hz loop stalled up to 35-47 ms without this, 6-7 ms with it)
+        gc.freeze()
+        spin(executor, stop)
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    finally:
+        for sig in (signal.SIGINT, signal.SIGTERM):     # a second Ctrl-C must not cut cleanup
+            signal.signal(sig, signal.SIG_IGN)
+        # the order rclpy's own handler had: the context first (no more deliveries to the
+        # executor's listeners), then the nodes (the recorder's final drain still reads)
+        limit = getattr(node, 'teardown_limit', TEARDOWN_LIMIT)    # the recorder: None
+        if node is not None and stop.signum is not None:
+            print(f'[INFO] {signal.Signals(stop.signum).name}: tearing down', file=sys.stderr,
+                  flush=True)
+        watchdog = None
+        if limit is not None:
+            watchdog = threading.Timer(limit, _teardown_hung, args=(limit,))
+            watchdog.daemon = True
+            watchdog.start()
+            # a teardown stuck in C with the GIL held starves that timer: faulthandler's
+            # own thread needs no GIL, prints every thread's stack and ends the process
+            faulthandler.dump_traceback_later(limit + TEARDOWN_STACKS_AFTER, exit=True)
+        rclpy.try_shutdown()
+        if node is not None:
+            node.destroy_node()
+        if watchdog is not None:
+            watchdog.cancel()
+            faulthandler.cancel_dump_traceback_later()
+    return 0
+
+
+TEARDOWN_LIMIT = 5.0
+"""Seconds the rclpy / Fast DDS teardown may take after a node has written everything
+(its tick statistics) before the process ends without it; less than derg_run's 8 s grace,
+after which it would be killed. A node whose teardown writes (the recorder's final drain)
+sets ``teardown_limit = None``."""
+
+
+TEARDOWN_STACKS_AFTER = 1.5
+"""Seconds past :data:`TEARDOWN_LIMIT` after which a teardown that also starved the
+watchdog thread (the GIL held in C) prints every thread's stack and exits 1."""
+
+
+def _teardown_hung(limit: float) -> None:
+    """The teardown of :func:`run_node` did not end in :data:`TEARDOWN_LIMIT` seconds (seen
+    once in a full suite run: sim_world, after its tick statistics, until SIGKILL): say so
+    and end the process, whose outputs are all written."""
+    print(f'[WARN] rclpy / Fast DDS teardown still running after {limit:g} s; '
+          'exiting without it', file=sys.stderr, flush=True)
+    os._exit(0)
+
+

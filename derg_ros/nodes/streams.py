@@ -1,0 +1,150 @@
+"""The 500 Hz inputs of a node: streams polled at the consumer's tick (no callback), the
+plausibility guard on the newest message of each, and log lines rate-limited per cause."""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Callable
+from typing import Any
+
+import numpy as np
+from rclpy.node import Node
+from rclpy.qos import HistoryPolicy
+
+
+class CauseLog:
+    """Log lines rate-limited per cause, so that a flood of one fault neither floods the log
+    nor hides another fault (rclpy's own throttle is per call site, whatever the cause).
+
+    The first line of a cause goes out at once; later ones at most once per ``period``
+    seconds, each saying how many of that cause were held back since the last one.
+    """
+
+    def __init__(self, logger: Any, period: float = 1.0,
+                 clock: Callable[[], float] = time.monotonic) -> None:
+        self.logger = logger
+        self.period = period
+        self.clock = clock
+        self._last: dict[str, float] = {}
+        self._held: dict[str, int] = {}
+        self.counts: dict[str, int] = {}
+        """Every event per cause, logged or held back."""
+
+    def _emit(self, level: str, cause: str, message: str) -> bool:
+        self.counts[cause] = self.counts.get(cause, 0) + 1
+        now = self.clock()
+        if now - self._last.get(cause, -np.inf) < self.period:
+            self._held[cause] = self._held.get(cause, 0) + 1
+            return False
+        held = self._held.pop(cause, 0)
+        self._last[cause] = now
+        if held:
+            message += f' ({held} more of this kind in the last {self.period:g} s)'
+        if level == 'warning':      # one call site per severity: rclpy keys its logging
+            self.logger.warning(message)   # context by call site and refuses a change
+        else:
+            self.logger.info(message)
+        return True
+
+    def warning(self, cause: str, message: str) -> bool:
+        """Log a warning of ``cause`` unless one was logged within ``period``."""
+        return self._emit('warning', cause, message)
+
+    def info(self, cause: str, message: str) -> bool:
+        """Log an info line of ``cause`` unless one was logged within ``period``."""
+        return self._emit('info', cause, message)
+
+
+def guarded_newest(taken: list[bytes | None],
+                   decode: Callable[[int, bytes], tuple[np.ndarray, float]], guard: Any,
+                   now: float, log: CauseLog, what: str, names: list[str], *,
+                   log_malformed: bool = True) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The newest message of each of N streams (``taken``, None where nothing came),
+    decoded (``decode(k, data)``) and put through a
+    :class:`~derg_ros.plausibility.ReferenceGuard` in one vectorised call (its point: the
+    first 3 values). A message that does not decode is skipped (logged as malformed with
+    ``log_malformed``, where no other node warns of it), a refusal logged by its cause (an
+    older message than the last is just stale: counted, not logged). Returns the accepted
+    (stream indices (M,), decoded values (M, D), stamps (M,))."""
+    ks, values, stamps = [], [], []
+    for k, data in enumerate(taken):
+        if data is None:
+            continue
+        try:
+            value, stamp = decode(k, data)
+        except Exception as exc:               # noqa: BLE001 - rclpy raises its own types
+            if log_malformed:
+                log.warning(f'{what} malformed', f'{names[k]} {what} refused ({exc})')
+            continue
+        ks.append(k)
+        values.append(value)
+        stamps.append(stamp)
+    if not ks:
+        return np.zeros(0, int), np.zeros((0, 0)), np.zeros(0)
+    ks_arr, values_arr, stamps_arr = np.array(ks), np.array(values), np.array(stamps)
+    refused = guard.check_all(ks_arr, values_arr[:, :3], stamps_arr, now)
+    for k, cause, message in refused:
+        if cause != 'old stamp':
+            log.warning(f'{what} {cause}', f'{names[k]} {what} refused ({message})')
+    keep = ~np.isin(ks_arr, [k for k, _, _ in refused])
+    return ks_arr[keep], values_arr[keep], stamps_arr[keep]
+
+
+def tap_node(owner: Node) -> Node:
+    """The helper node that holds ``owner``'s polled streams and is never spun.
+
+    It is named ``<owner's name>_tap`` and sits in the owner's namespace, so ``__node``
+    and ``__ns`` remaps carry over to it. It takes no global arguments and so cannot
+    collide with the owner; :class:`PolledStream` resolves every topic on the owner,
+    which applies the owner's topic remaps."""
+    return Node(f'{owner.get_name()}_tap', namespace=owner.get_namespace(),
+                use_global_arguments=False, start_parameter_services=False)
+
+
+class PolledStream:
+    """The newest message of a high-rate topic, taken when the consumer ticks.
+
+    The subscription belongs to a helper node that no executor spins, so a 500 Hz stream
+    costs no callback; :meth:`take` drains the reader (KEEP_LAST 1) and returns the newest
+    serialized message, or None when nothing new arrived. This is how rclpy's own
+    ``wait_for_message`` takes a message.
+    """
+
+    def __init__(self, owner: Node, tap: Node, msg_type: Any, topic: str, qos: Any) -> None:
+        """``topic`` as ``owner`` names it: resolved on ``owner`` (its namespace and
+        remaps), then subscribed on ``tap`` (:func:`tap_node`)."""
+        self.topic = owner.resolve_topic_name(topic)
+        self.sub = tap.create_subscription(msg_type, self.topic, _never, qos, raw=True)
+        self.keep_one = qos.history == HistoryPolicy.KEEP_LAST and qos.depth == 1
+
+    def take(self) -> bytes | None:
+        """Newest serialized message since the last take, or None. A KEEP_LAST 1 reader
+        holds at most one message, so one take empties it."""
+        if self.keep_one:
+            with self.sub.handle:
+                got = self.sub.handle.take_message(self.sub.msg_type, True)
+            return None if got is None else got[0]
+        newest = None
+        with self.sub.handle:
+            while True:
+                got = self.sub.handle.take_message(self.sub.msg_type, True)
+                if got is None:
+                    return newest
+                newest = got[0]
+
+
+    def take_all(self) -> list[tuple[bytes, int]]:
+        """Every message since the last take (up to the reader's depth), with its
+        receive time [ns]."""
+        out = []
+        with self.sub.handle:
+            while True:
+                got = self.sub.handle.take_message(self.sub.msg_type, True)
+                if got is None:
+                    return out
+                info = got[1] or {}
+                out.append((got[0], int(info.get('received_timestamp', 0))))
+
+
+def _never(_msg: Any) -> None:  # pragma: no cover - a polled stream has no callback
+    raise RuntimeError('a polled stream is never spun')
