@@ -23,7 +23,8 @@ from derg_ros.control import (
     Controller,
     pre_stabilizing_control_into,
 )
-from derg_ros.design import ErgDesign, offline_design
+from derg_ros.design import ErgDesign
+from derg_ros.design_store import offline_design
 from derg_ros.navigation import (
     NEIGHBOUR_COLUMNS,
     TUNING_KAPPA,
@@ -85,7 +86,7 @@ def designed_governor(vehicle: VehicleParams, gains: ControlGains, erg: ErgParam
                       agent_constraints: bool = False,
                       agents_are_cylinders: bool = True) -> Governor:
     """The :class:`Governor` of a configuration with its offline design
-    (:func:`~derg_ros.design.offline_design`: the shipped design whose inputs match, or
+    (:func:`~derg_ros.design_store.offline_design`: the shipped design whose inputs match, or
     solved where cvxpy is installed)."""
     return Governor(vehicle, gains, erg, design=offline_design(vehicle, gains, erg),
                     agent_constraints=agent_constraints,

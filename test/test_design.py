@@ -165,7 +165,12 @@ def _configs():
 
 def test_every_config_has_a_shipped_design_equal_to_the_solver():
     """A config changed without ``derg_design --write`` fails here, naming it."""
-    from derg_ros.design import design_from_record, design_inputs, inputs_hash, shipped_designs
+    from derg_ros.design_store import (
+        design_from_record,
+        design_inputs,
+        inputs_hash,
+        shipped_designs,
+    )
     shipped = shipped_designs(ROOT / 'config' / 'design')
     for name, vehicle, gains, erg in _configs():
         key = inputs_hash(design_inputs(vehicle, gains, erg))
@@ -184,7 +189,7 @@ def test_a_shipped_design_needs_no_solver_and_a_missing_one_names_derg_design(mo
     from dataclasses import replace
 
     from derg_ros.config import ConfigError
-    from derg_ros.design import offline_design
+    from derg_ros.design_store import offline_design
     name, vehicle, gains, erg = _configs()[0]
     monkeypatch.setitem(sys.modules, 'cvxpy', None)         # import cvxpy raises ImportError
     with pytest.raises(ImportError):
@@ -200,7 +205,7 @@ def test_a_shipped_design_needs_no_solver_and_a_missing_one_names_derg_design(mo
 
 def test_a_design_file_edited_by_hand_is_refused(tmp_path, crazyflie, erg_default):
     from derg_ros.config import ConfigError
-    from derg_ros.design import design_inputs, offline_design, shipped_designs, write_design
+    from derg_ros.design_store import design_inputs, offline_design, shipped_designs, write_design
     vehicle, gains = crazyflie
     inputs = design_inputs(vehicle, gains, erg_default)
     write_design(tmp_path / 'mine.yaml', design_erg(vehicle, gains, erg_default), inputs,
