@@ -9,6 +9,9 @@ WAND_TOPIC = '/wand/pose'
 """geometry_msgs/PoseStamped of the teleop wand [m; world]."""
 MOTORS_TOPIC = '/sim_world/motors'
 """std_msgs/Float64MultiArray (N, 4) commanded motor voltages [V], sim_world, 500 Hz."""
+STATUS_TOPIC = '/derg/status'
+"""diagnostic_msgs/DiagnosticStatus: each node's ready, real-time, playing, progress and
+stopping events, with its pid (:mod:`derg_ros.nodes.status`); latched."""
 WORLD_FRAME = 'world'
 """Frame of every pose, goal and shared point."""
 AGENT_NODE = 'derg_agent'

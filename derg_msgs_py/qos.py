@@ -12,6 +12,8 @@
   Until then it holds where it is, which is the safe action.
 - Wand: best effort, keep last 1 (a 100 Hz stream; matches any publisher).
 - Diagnostics: best effort, keep last 10.
+- Status (``/derg/status``): reliable, transient local, keep last 20: a supervisor that
+  joins late still hears what each node said.
 """
 
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
@@ -31,3 +33,4 @@ GOAL_SUB_QOS = keep_last(10, reliable=True)
 GOAL_PUB_QOS = keep_last(10, reliable=True, latched=True)
 WAND_QOS = keep_last(1, reliable=False)
 DIAGNOSTICS_QOS = keep_last(10, reliable=False)
+STATUS_QOS = keep_last(20, reliable=True, latched=True)

@@ -696,3 +696,40 @@ def test_wand_teleop_plays_the_scenarios_wand_path_at_100_hz(ros):
     path = wand.position_at(np.linspace(0.0, 5.0, 5001))
     gap = max(np.min(np.linalg.norm(path - q, axis=1)) for q in poses)
     assert gap <= 0.5e-3 * speed + 1e-9, gap
+
+
+def test_a_node_says_ready_and_stopping_on_derg_status_with_its_pid():
+    """Every node started by run_node says ``ready`` (and ``stopping`` on a signal) on the
+    latched /derg/status with its pid: what derg_run waits on instead of its logs. A
+    process that never reports is named when the wait times out; a foreign message on the
+    topic is ignored."""
+    import signal
+
+    from diagnostic_msgs.msg import DiagnosticStatus, KeyValue
+
+    from derg_ros.nodes.status import StatusListener, parse_status
+    domain = next_domain_id()
+    listener = StatusListener(domain_id=domain)
+    proc = subprocess.Popen(
+        [sys.executable, '-m', 'derg_ros.nodes.sim_world', '--ros-args', '-p',
+         f'scenario:={SCENARIOS / "swarm3.yaml"}'], cwd=ROOT, env=child_env(domain),
+        stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    try:
+        got = listener.wait_for('ready', {'sim_world': proc.pid}, 90.0,
+                                lambda: [] if proc.poll() is None else ['sim_world'])
+        assert got['sim_world'].node == '/sim_world' and got['sim_world'].t > 0
+        proc.send_signal(signal.SIGINT)
+        assert proc.wait(timeout=30) == 0, read_rest(proc)
+        end = time.monotonic() + 10.0
+        while listener.get(proc.pid, 'stopping') is None and time.monotonic() < end:
+            time.sleep(0.05)
+        assert listener.get(proc.pid, 'stopping').detail == 'SIGINT'
+        with pytest.raises(RuntimeError, match=r"\['ghost'\] did not report 'ready'"):
+            listener.wait_for('ready', {'ghost': 2**22 + 1}, 0.3, lambda: [])
+    finally:
+        listener.close()
+        if proc.poll() is None:
+            proc.kill()
+    assert parse_status(DiagnosticStatus(name='/x', message='ready')) is None   # no pid
+    assert parse_status(DiagnosticStatus(name='/x', message='hello', values=[
+        KeyValue(key='pid', value='1'), KeyValue(key='t', value='0.0')])) is None

@@ -29,6 +29,7 @@ from derg_msgs_py.qos import GOAL_PUB_QOS
 from derg_ros.config import ConfigError, check_float, check_vector, load_yaml
 from derg_ros.nodes.lifecycle import PLAYING, StopRequest, init_ros, now_seconds
 from derg_ros.nodes.parameters import resolve_config
+from derg_ros.nodes.status import StatusPublisher
 from derg_ros.scenario import load_scenario
 
 REPEAT_PERIOD = 1.0
@@ -133,6 +134,7 @@ def main(argv: list[str] | None = None) -> int:
             node.get_logger().warning(f'no agent listening on {[goal_topic(i) for i in missing]}'
                                       f' after {args.wait:g} s; sending anyway')
         node.get_logger().info(PLAYING)
+        StatusPublisher(node).say('playing')   # derg_run's scenario time 0
         start = time.monotonic()
         current: dict[int, np.ndarray] = {}
         last_repeat = time.monotonic()

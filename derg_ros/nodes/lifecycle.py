@@ -22,6 +22,7 @@ from rclpy.node import Node
 
 from derg_ros.config import ConfigError
 from derg_ros.nodes.parameters import check_params_files, declared_names, unknown_parameters
+from derg_ros.nodes.status import StatusPublisher
 
 READY = 'ready: spinning'
 """Logged by every node once it is built and about to spin (derg_run waits for it)."""
@@ -127,7 +128,7 @@ def run_node(make: Callable[[], Node], argv: list[str] | None = None) -> int:
         reason = re.sub(r', at [^,]*', '', str(exc).splitlines()[0])
         print(f'[FATAL] refusing to start: {reason}', file=sys.stderr)
         return 2
-    node = None
+    node, status = None, None
     try:
         try:
             node = make()
@@ -143,12 +144,17 @@ def run_node(make: Callable[[], Node], argv: list[str] | None = None) -> int:
         executor.add_node(node)
         for hosted in getattr(node, 'hosted_nodes', ()):   # derg_swarm's agents
             executor.add_node(hosted)
+        status = StatusPublisher(node)
         if node.has_parameter('realtime_priority'):
             priority = node.get_parameter('realtime_priority').value
             if priority:
                 applied, message = set_realtime_priority(priority)
                 (node.get_logger().info if applied else node.get_logger().warning)(message)
+                status.say('realtime', 'granted' if applied else 'refused: ' + message)
         node.get_logger().info(READY)
+        status.say('ready')
+        if hasattr(node, 'status_publisher'):      # the recorder's progress lines
+            node.status_publisher = status
         # what exists now (modules, the node, its parameters) lives as long as the process:
         # moved out of the collector's generations, a full collection no longer walks it
         # (the 500 Hz loop stalled up to 35-47 ms without this, 6-7 ms with it)
@@ -165,6 +171,8 @@ def run_node(make: Callable[[], Node], argv: list[str] | None = None) -> int:
         if node is not None and stop.signum is not None:
             print(f'[INFO] {signal.Signals(stop.signum).name}: tearing down', file=sys.stderr,
                   flush=True)
+            if status is not None:
+                status.say('stopping', signal.Signals(stop.signum).name)
         watchdog = None
         if limit is not None:
             watchdog = threading.Timer(limit, _teardown_hung, args=(limit,))

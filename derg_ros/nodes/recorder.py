@@ -153,6 +153,8 @@ class Recorder(Node):
     teardown_limit = None
     """No bound on the teardown: its final drain and the MCAP summary must be written
     (``lifecycle.run_node``)."""
+    status_publisher = None
+    """Set by ``run_node``: the progress lines also go out on ``/derg/status``."""
 
     def __init__(self) -> None:
         super().__init__('derg_recorder')
@@ -240,8 +242,11 @@ class Recorder(Node):
             self.markers_pub.publish(marker_array(shapes, stamp))
 
     def report_status(self) -> None:
-        """One status line (:class:`RunStatus`)."""
-        self.get_logger().info(self.status.line(self.status_period))
+        """One status line (:class:`RunStatus`), logged and said on ``/derg/status``."""
+        line = self.status.line(self.status_period)
+        self.get_logger().info(line)
+        if self.status_publisher is not None:
+            self.status_publisher.say('progress', line)
 
     def destroy_node(self) -> None:
         """Drain once more and close the file."""

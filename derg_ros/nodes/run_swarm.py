@@ -20,7 +20,6 @@ import argparse
 import json
 import os
 import random
-import re
 import signal
 import subprocess
 import sys
@@ -31,8 +30,9 @@ import numpy as np
 
 from derg_msgs_py.mcap_log import recover_log, write_bag_metadata
 from derg_ros.config import ConfigError
-from derg_ros.nodes.lifecycle import PLAYING, READY, STACKS_SIGNAL
+from derg_ros.nodes.lifecycle import STACKS_SIGNAL
 from derg_ros.nodes.parameters import resolve_config, tick_record_path
+from derg_ros.nodes.status import StatusListener
 from derg_ros.pacing import tick_statistics
 from derg_ros.scenario import Scenario, load_scenario
 
@@ -62,27 +62,6 @@ def node_command(module: str, *params: str, args: tuple[str, ...] = ()) -> list[
     return cmd
 
 
-class StatusRelay:
-    """Prints the recorder's ``status:`` lines as they appear in its log."""
-
-    def __init__(self, log: Path) -> None:
-        self.log, self.offset = log, 0
-
-    def relay(self) -> None:
-        """Print every status line written since the last call."""
-        try:
-            with self.log.open('rb') as fh:
-                fh.seek(self.offset)
-                chunk = fh.read()
-        except OSError:
-            return
-        end = chunk.rfind(b'\n') + 1                  # whole lines only
-        self.offset += end
-        for line in chunk[:end].decode(errors='replace').splitlines():
-            if 'status: ' in line:
-                print('derg_run: ' + line[line.index('status: '):], flush=True)
-
-
 def _ignore_sigint() -> None:
     """In a child, before it executes: SIGINT ignored (Python then installs no
     KeyboardInterrupt handler of its own)."""
@@ -110,20 +89,9 @@ class Graph:
         self.children.append((name, proc, log))
         return proc
 
-    def wait_for(self, marker: str, names: list[str], timeout: float) -> None:
-        """Wait until each named child has logged ``marker``; RuntimeError naming those
-        that died or did not within ``timeout`` seconds."""
-        end = time.monotonic() + timeout
-        waiting = list(names)
-        while waiting:
-            if self.failed():
-                raise RuntimeError(f'nodes failed to start: {self.failed()} (see {self.logs})')
-            waiting = [n for n in waiting
-                       if marker not in (self.logs / f'{n}.log').read_text(errors='replace')]
-            if waiting and time.monotonic() > end:
-                raise RuntimeError(f'{waiting} did not log {marker!r} within {timeout:g} s '
-                                   f'(see {self.logs})')
-            time.sleep(0.1)
+    def pids(self) -> dict[str, int]:
+        """Each child's process id by name (how /derg/status names it)."""
+        return {name: proc.pid for name, proc, _ in self.children}
 
     def failed(self) -> list[str]:
         """Children that already exited with an error."""
@@ -172,16 +140,6 @@ class Graph:
         return codes
 
 
-def marker_time(log: Path, marker: str) -> float | None:
-    """The ROS time [s] of the first log line whose message holds ``marker`` (rclpy's format
-    ``[LEVEL] [sec.nsec] [node]: message``), or None."""
-    for line in log.read_text(errors='replace').splitlines():
-        found = re.match(r'\[\w+\] \[(\d+\.\d+)\] \[[^\]]*\]: (.*)$', line)
-        if found and marker in found.group(2):
-            return float(found.group(1))
-    return None
-
-
 def tick_windows(logs: Path, playing: float | None) -> dict[str, dict]:
     """graph.json's tick figures of each 500 Hz node: ``ticks`` from the moment the
     scenario started playing (the window of the CPU shares; start-up and DDS discovery
@@ -201,15 +159,15 @@ def tick_windows(logs: Path, playing: float | None) -> dict[str, dict]:
     return {'ticks': window, 'ticks_whole_run': whole}
 
 
-def realtime_applied(logs: Path) -> dict[str, bool]:
-    """Per node given ``realtime_priority``: whether it runs under SCHED_RR (from its log)."""
+def realtime_applied(listener: StatusListener | None, pids: dict[str, int]
+                     ) -> dict[str, bool]:
+    """Per node given ``realtime_priority``: whether it runs under SCHED_RR (its
+    ``realtime`` status on ``/derg/status``)."""
     out = {}
-    for log in sorted(logs.glob('*.log')):
-        text = log.read_text(errors='replace')
-        if 'real-time scheduling: SCHED_RR' in text:
-            out[log.stem] = True
-        elif 'realtime_priority' in text and 'refused' in text:
-            out[log.stem] = False
+    for name, pid in pids.items():
+        said = listener.get(pid, 'realtime') if listener is not None else None
+        if said is not None:
+            out[name] = said.detail == 'granted'
     return out
 
 
@@ -312,6 +270,7 @@ def main(argv: list[str] | None = None) -> int:
                ROS_DOMAIN_ID=str(domain), PYTHONUNBUFFERED='1')
     take_stop_signals()
     graph = Graph(logs, env)
+    listener = None             # derg_run's ear on /derg/status, on the run's domain
     scen = f'scenario:={path.resolve()}'
     mcap = out / 'run.mcap'
 
@@ -332,6 +291,9 @@ def main(argv: list[str] | None = None) -> int:
     cpu0: dict[str, float] = {}
     wall0, machine0 = time.monotonic(), machine_cpu()
     try:
+        listener = StatusListener(domain_id=domain, on_progress=lambda status: print(
+            'derg_run: ' + status.detail, flush=True) if status.node.endswith('/recorder')
+            else None)
         recorder = [scen, f'output:={mcap.resolve()}']
         if args.live:
             recorder += ['live:=true', f'live_port:={args.live}']
@@ -355,7 +317,7 @@ def main(argv: list[str] | None = None) -> int:
                 name = f'derg_agent_{a.id}'
                 graph.start(name, node_command('derg_agent', scen, policy, f'id:={a.id}',
                                                *ticks(name)))
-        graph.wait_for(READY, [name for name, _, _ in graph.children], STARTUP_TIMEOUT)
+        listener.wait_for('ready', graph.pids(), STARTUP_TIMEOUT, graph.failed)
         time.sleep(DISCOVERY)
         if scenario.wand is not None:
             player = 'wand_teleop'
@@ -366,14 +328,12 @@ def main(argv: list[str] | None = None) -> int:
             player = 'derg_goal'
             graph.start(player, node_command('derg_goal',
                                              args=('--play', str(path.resolve()))))
-        graph.wait_for(PLAYING, [player], STARTUP_TIMEOUT)
-        playing = marker_time(logs / f'{player}.log', PLAYING)
+        playing = listener.wait_for('playing', {player: graph.pids()[player]},
+                                    STARTUP_TIMEOUT, graph.failed)[player].t
         end = time.monotonic() + duration + 1.0
         cpu0, wall0, machine0 = graph.cpu_seconds(), time.monotonic(), machine_cpu()
-        status = StatusRelay(logs / 'recorder.log')
         while time.monotonic() < end:
             time.sleep(0.2)
-            status.relay()
             for name, exit_code in graph.exited().items():
                 at = time.monotonic() - wall0
                 if name in ended_early or (name == player and exit_code == 0
@@ -401,6 +361,9 @@ def main(argv: list[str] | None = None) -> int:
         # SIGINT to every child, also after a Ctrl-C to the whole group: a node that has it
         # already only sees its stop flag set again
         codes = graph.stop()
+        realtime = realtime_applied(listener, graph.pids())
+        if listener is not None:
+            listener.close()
     print(f'derg_run: exit codes {codes}')
     causes = [f'{name} ended early (exit code {e["exit_code"]}, {e["at"]:g} s into the '
               'scenario)' for name, e in ended_early.items()]
@@ -419,13 +382,14 @@ def main(argv: list[str] | None = None) -> int:
              'ended_early': ended_early}, indent=2))
         return code or 1
     return write_run_outputs(out, mcap, logs, scenario, args, playing, codes, causes,
-                             ended_early, domain, busy, machine, code)
+                             ended_early, domain, busy, machine, code, realtime)
 
 
 def write_run_outputs(out: Path, mcap: Path, logs: Path, scenario: Scenario,
                       args: argparse.Namespace, playing: float | None, codes: dict[str, int],
                       causes: list[str], ended_early: dict[str, dict], domain: int,
-                      busy: dict[str, float], machine: list[float], code: int) -> int:
+                      busy: dict[str, float], machine: list[float], code: int,
+                      realtime: dict[str, bool]) -> int:
     """graph.json and the derg_sim outputs of a recorded run, whatever happened to it: a
     run cut short (a node that ended early, a graph that did not start, a log that cannot
     be summarised) still gets both files, marked ``incomplete`` with its causes, and the
@@ -436,7 +400,7 @@ def write_run_outputs(out: Path, mcap: Path, logs: Path, scenario: Scenario,
     incomplete = {'incomplete': bool(causes), 'incomplete_causes': causes,
                   'ended_early': ended_early}
     graph_info = {'layout': args.layout, 'domain_id': domain, 'exit_codes': codes,
-                  'realtime_priority': args.realtime, 'realtime': realtime_applied(logs),
+                  'realtime_priority': args.realtime, 'realtime': realtime,
                   'cpu_share': busy, 'cpu_total': sum(busy.values()),
                   'machine_busy': machine[0], 'machine_steal': machine[1], **incomplete}
     try:        # the run folder is a rosbag2 bag, also when the recorder was killed

@@ -23,6 +23,7 @@ from derg_msgs_py.qos import WAND_QOS
 from derg_ros.config import ConfigError
 from derg_ros.nodes.lifecycle import PLAYING, StopRequest, init_ros, now_seconds
 from derg_ros.nodes.parameters import resolve_config
+from derg_ros.nodes.status import StatusPublisher
 from derg_ros.scenario import load_scenario
 from derg_ros.teleop import WAND_RATE
 
@@ -62,6 +63,7 @@ def main(argv: list[str] | None = None) -> int:
     pub = node.create_publisher(PoseStamped, WAND_TOPIC, WAND_QOS)
     position = np.array(args.start, dtype=float)
     node.get_logger().info(PLAYING)
+    StatusPublisher(node).say('playing')   # derg_run's scenario time 0
     start = time.monotonic()
     old_tty = None
     try:
