@@ -292,8 +292,7 @@ def main(argv: list[str] | None = None) -> int:
     wall0, machine0 = time.monotonic(), machine_cpu()
     try:
         listener = StatusListener(domain_id=domain, on_progress=lambda status: print(
-            'derg_run: ' + status.detail, flush=True) if status.node.endswith('/recorder')
-            else None)
+            'derg_run: ' + status.detail, flush=True))       # the recorder's status lines
         recorder = [scen, f'output:={mcap.resolve()}']
         if args.live:
             recorder += ['live:=true', f'live_port:={args.live}']
