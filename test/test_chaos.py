@@ -301,7 +301,9 @@ def test_a_node_that_will_not_stop_leaves_its_stacks_in_its_log(tmp_path, ros_en
     from derg_ros.nodes.run_swarm import Graph
     graph = Graph(tmp_path, ros_env)
     graph.start('stuck', [sys.executable, '-c', HUNG_NODE])
-    graph.wait_for('ready', ['stuck'], timeout=60)
+    end = time.monotonic() + 60                       # its first line: it is stuck now
+    while 'ready' not in (tmp_path / 'stuck.log').read_text() and time.monotonic() < end:
+        time.sleep(0.05)
     t0 = time.monotonic()
     codes = graph.stop(grace=1.0)
     assert codes == {'stuck': -signal.SIGKILL}

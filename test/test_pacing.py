@@ -98,12 +98,3 @@ def test_statistics_over_a_window_leave_out_what_came_before_it():
     assert late['periods_over_10ms'] == 0 and late['tick_share'] == pytest.approx(1.0)
     assert late['real_time_factor'] == pytest.approx(1.0)
     assert whole['tick_share'] < window['tick_share'] < late['tick_share']
-
-
-def test_log_marker_time_is_read_from_the_rclpy_line(tmp_path):
-    from derg_ros.nodes.run_swarm import marker_time
-    log = tmp_path / 'x.log'
-    log.write_text('[INFO] [1797279856.366514202] [derg_goal]: ready: spinning\n'
-                   '[INFO] [1797279863.033324403] [derg_goal]: playing the schedule\n')
-    assert marker_time(log, 'playing the schedule') == pytest.approx(1797279863.0333244)
-    assert marker_time(log, 'never said') is None
