@@ -33,11 +33,15 @@ from rclpy.serialization import deserialize_message, serialize_message
 from std_msgs.msg import Float64MultiArray, MultiArrayDimension
 
 from derg_msgs_py import WORLD_FRAME
+from derg_ros.compiled import kernel
 from derg_ros.rotation import (
+    body_from_entries,
     body_from_world,
     euler_from_quaternion,
     quaternion_from_euler,
+    rotation_entries,
     world_from_body,
+    world_from_entries,
     yaw_quaternion,
 )
 
@@ -374,22 +378,41 @@ def odometry_codec(child_frame: str) -> FixedLayoutCodec:
     return FixedLayoutCodec(msg, ODOM_FIELDS, strings=2)
 
 
-def odometry_values(x: np.ndarray) -> np.ndarray:
-    """The 13 :data:`ODOM_FIELDS` values of 12-states x, (..., 12) -> (..., 13).
+_entries = kernel(rotation_entries)
+_quaternion = kernel(quaternion_from_euler)
+_body = kernel(body_from_entries)
+_world = kernel(world_from_entries)
+""":mod:`derg_ros.rotation`'s functions compiled for the 500 Hz codecs: numpy's calls on a
+handful of floats cost several times the arithmetic (157 µs a tick for 9 agents)."""
 
-    One call for a whole swarm: :mod:`derg_ros.rotation`'s functions on arrays (a few dozen
-    numpy operations).
-    """
-    x = np.asarray(x, dtype=float)
-    out = np.empty(x.shape[:-1] + (13,))
-    out[..., 0:3] = x[..., 0:3]
-    roll, pitch, yaw = x[..., 3], x[..., 4], x[..., 5]
-    out[..., 3], out[..., 4], out[..., 5], out[..., 6] = quaternion_from_euler(roll, pitch,
-                                                                               yaw)
-    out[..., 7], out[..., 8], out[..., 9] = body_from_world(roll, pitch, yaw, x[..., 6],
-                                                            x[..., 7], x[..., 8])
-    out[..., 10:13] = x[..., 9:12]
-    return out
+
+@kernel
+def _odometry_rows(x: np.ndarray, out: np.ndarray) -> None:
+    for i in range(x.shape[0]):
+        for c in range(3):
+            out[i, c] = x[i, c]
+            out[i, 10 + c] = x[i, 9 + c]
+        q = _quaternion(x[i, 3], x[i, 4], x[i, 5])
+        out[i, 3], out[i, 4], out[i, 5], out[i, 6] = q[0], q[1], q[2], q[3]
+        b = _body(_entries(x[i, 3], x[i, 4], x[i, 5]), x[i, 6], x[i, 7], x[i, 8])
+        out[i, 7], out[i, 8], out[i, 9] = b[0], b[1], b[2]
+
+
+@kernel
+def _world_twist(roll: float, pitch: float, yaw: float, u_x: float, u_y: float,
+                 u_z: float) -> tuple:
+    return _world(_entries(roll, pitch, yaw), u_x, u_y, u_z)
+
+
+def odometry_values(x: np.ndarray) -> np.ndarray:
+    """The 13 :data:`ODOM_FIELDS` values of 12-states x, (..., 12) -> (..., 13): the
+    quaternion and body-frame twist of :mod:`derg_ros.rotation`, compiled; one call for a
+    whole swarm."""
+    x = np.asarray(x, dtype=np.float64)
+    flat = np.ascontiguousarray(x.reshape(-1, 12))
+    out = np.empty((flat.shape[0], 13))
+    _odometry_rows(flat, out)
+    return out.reshape(x.shape[:-1] + (13,))
 
 
 def state_from_odometry_values(values: np.ndarray) -> np.ndarray:
@@ -398,7 +421,7 @@ def state_from_odometry_values(values: np.ndarray) -> np.ndarray:
     px, py, pz, qx, qy, qz, qw, ux, uy, uz, wx, wy, wz = values.tolist()
     roll, pitch, yaw = euler_from_quaternion(qx, qy, qz, qw)
     return np.array([px, py, pz, roll, pitch, yaw,
-                     *world_from_body(roll, pitch, yaw, ux, uy, uz), wx, wy, wz])
+                     *_world_twist(roll, pitch, yaw, ux, uy, uz), wx, wy, wz])
 
 
 def reference_values(v: np.ndarray) -> np.ndarray:

@@ -28,20 +28,28 @@ def rotation_entries(roll: float, pitch: float, yaw: float) -> tuple:
             -sp, cp * sr, cp * cr)
 
 
+def world_from_entries(r: tuple, u_x: float, u_y: float, u_z: float) -> tuple:
+    """R u for R given by its :func:`rotation_entries` ``r``."""
+    return (r[0] * u_x + r[1] * u_y + r[2] * u_z, r[3] * u_x + r[4] * u_y + r[5] * u_z,
+            r[6] * u_x + r[7] * u_y + r[8] * u_z)
+
+
+def body_from_entries(r: tuple, v_x: float, v_y: float, v_z: float) -> tuple:
+    """R^T v for R given by its :func:`rotation_entries` ``r``."""
+    return (r[0] * v_x + r[3] * v_y + r[6] * v_z, r[1] * v_x + r[4] * v_y + r[7] * v_z,
+            r[2] * v_x + r[5] * v_y + r[8] * v_z)
+
+
 def world_from_body(roll: float, pitch: float, yaw: float, u_x: float, u_y: float,
                     u_z: float) -> tuple:
     """R u: a body-frame vector u (a twist's linear part [m/s]) in the world frame."""
-    r = rotation_entries(roll, pitch, yaw)
-    return (r[0] * u_x + r[1] * u_y + r[2] * u_z, r[3] * u_x + r[4] * u_y + r[5] * u_z,
-            r[6] * u_x + r[7] * u_y + r[8] * u_z)
+    return world_from_entries(rotation_entries(roll, pitch, yaw), u_x, u_y, u_z)
 
 
 def body_from_world(roll: float, pitch: float, yaw: float, v_x: float, v_y: float,
                     v_z: float) -> tuple:
     """R^T v: a world-frame vector v (a velocity [m/s]) in the body frame."""
-    r = rotation_entries(roll, pitch, yaw)
-    return (r[0] * v_x + r[3] * v_y + r[6] * v_z, r[1] * v_x + r[4] * v_y + r[7] * v_z,
-            r[2] * v_x + r[5] * v_y + r[8] * v_z)
+    return body_from_entries(rotation_entries(roll, pitch, yaw), v_x, v_y, v_z)
 
 
 def quaternion_from_euler(roll: float, pitch: float, yaw: float) -> tuple:
