@@ -46,7 +46,8 @@ def measure(repeats: int, scale: float = 1.0) -> dict[str, list[float]]:
     """Every case of this checkout (whatever its governor's implementation)."""
     from derg_ros import governor as governor_module
     from derg_ros.control import pre_stabilizing_control
-    from derg_ros.governor import Governor, governor_step
+    from derg_ros.governor import governor_step
+    from derg_ros.governor_constants import Governor
     # the design is explicit since issue 14; older checkouts designed inside Governor
     make = getattr(governor_module, 'designed_governor', Governor)
     from derg_ros.model import hover_state, rk4_step

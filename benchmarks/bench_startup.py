@@ -26,7 +26,8 @@ PROBE = """
 import json, time
 t0 = time.perf_counter()
 from derg_ros.control import pre_stabilizing_control
-from derg_ros.governor import GovernorKernel, designed_governor
+from derg_ros.governor import GovernorKernel
+from derg_ros.governor_constants import designed_governor
 from derg_ros.model import rk4_step
 from derg_ros.scenario import load_scenario
 from derg_ros.world import pack_world

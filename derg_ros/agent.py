@@ -24,7 +24,9 @@ from functools import cached_property
 
 import numpy as np
 
-from derg_ros.governor import Governor, GovernorKernel, admissible_reference, output_of
+from derg_ros.admissible import admissible_reference
+from derg_ros.governor import GovernorKernel, output_of
+from derg_ros.governor_constants import Governor
 from derg_ros.model import ATT, POS
 from derg_ros.plausibility import CLOCK_TOLERANCE, stamp_in_future
 from derg_ros.radio import RadioParams, default_radius

@@ -12,7 +12,8 @@ from pathlib import Path
 import numpy as np
 from tqdm import tqdm
 
-from derg_ros.config import DSM_STRATEGIES, ConfigError
+from derg_ros.config import DSM_STRATEGIES
+from derg_ros.config_io import ConfigError
 from derg_ros.metrics import summarize
 from derg_ros.scenario import Scenario, load_scenario
 from derg_ros.simulator import SimResult, simulate

@@ -1,169 +1,33 @@
 """Typed, validated configuration: vehicle model, controller gains, ERG tuning, scenarios.
 
-Every loader raises :class:`ConfigError` naming the offending field (for example
-``vehicle.mass: must be > 0, got -1.0``) instead of letting a bad value travel into numpy.
+Every loader raises :class:`~derg_ros.config_io.ConfigError` (read by the field readers of
+:mod:`derg_ros.config_io`) naming the offending field (for example ``vehicle.mass: must be > 0,
+got -1.0``) instead of letting a bad value travel into numpy.
 """
 
 from __future__ import annotations
 
 import math
-import sys
 from dataclasses import dataclass, field, fields
 from pathlib import Path
 from typing import Any
 
 import numpy as np
-import yaml
+
+from derg_ros.config_io import (
+    ConfigError,
+    check_file_version,
+    check_float,
+    load_yaml,
+    read_bool,
+    read_choice,
+    read_float,
+    read_vector,
+    required_field,
+)
 
 DSM_STRATEGIES = ('trad_lyap', 'opt_lyap', 'opt_inv')
 OBSTACLE_SHAPES = ('sphere', 'cylinder')
-
-
-class ConfigError(ValueError):
-    """A configuration value is missing, ill-typed or out of range; the message names it."""
-
-
-# ----------------------------------------------------------------------------- field readers
-
-
-def _node(d: Any, key: str, path: str) -> Any:
-    if not isinstance(d, dict):
-        raise ConfigError(f'{path or "<root>"}: expected a mapping, got {type(d).__name__}')
-    if key not in d:
-        raise ConfigError(f'{_join(path, key)}: missing required field')
-    return d[key]
-
-
-def _join(path: str, key: str | int) -> str:
-    if isinstance(key, int):
-        return f'{path}[{key}]'
-    return f'{path}.{key}' if path else key
-
-
-def read_float(d: Any, key: str, path: str = '', *, default: float | None = None,
-               gt: float | None = None, ge: float | None = None,
-               lt: float | None = None, le: float | None = None) -> float:
-    """Read a finite float field ``key`` of mapping ``d``, checking the bounds given."""
-    name = _join(path, key)
-    if default is not None and isinstance(d, dict) and key not in d:
-        value = default
-    else:
-        value = _node(d, key, path)
-    return check_float(value, name, gt=gt, ge=ge, lt=lt, le=le)
-
-
-def check_float(value: Any, name: str, *, gt: float | None = None, ge: float | None = None,
-                lt: float | None = None, le: float | None = None) -> float:
-    """Check that ``value`` is a finite real number within the given bounds."""
-    if isinstance(value, bool) or not isinstance(value, (int, float)):
-        raise ConfigError(f'{name}: expected a number, got {value!r}')
-    value = float(value)
-    if not math.isfinite(value):
-        raise ConfigError(f'{name}: must be finite, got {value}')
-    if gt is not None and not value > gt:
-        raise ConfigError(f'{name}: must be > {gt}, got {value}')
-    if ge is not None and not value >= ge:
-        raise ConfigError(f'{name}: must be >= {ge}, got {value}')
-    if lt is not None and not value < lt:
-        raise ConfigError(f'{name}: must be < {lt}, got {value}')
-    if le is not None and not value <= le:
-        raise ConfigError(f'{name}: must be <= {le}, got {value}')
-    return value
-
-
-def read_vector(d: Any, key: str, path: str = '', *, size: int = 3, gt: float | None = None,
-                default: list[float] | None = None) -> np.ndarray:
-    """Read a list of ``size`` finite floats."""
-    name = _join(path, key)
-    if default is not None and isinstance(d, dict) and key not in d:
-        value = default
-    else:
-        value = _node(d, key, path)
-    return check_vector(value, name, size=size, gt=gt)
-
-
-def check_vector(value: Any, name: str, *, size: int = 3, gt: float | None = None) -> np.ndarray:
-    """Check that ``value`` is a list of ``size`` finite numbers."""
-    if not isinstance(value, (list, tuple)) or len(value) != size:
-        raise ConfigError(f'{name}: expected a list of {size} numbers, got {value!r}')
-    return np.array([check_float(v, _join(name, i), gt=gt) for i, v in enumerate(value)])
-
-
-def read_bool(d: Any, key: str, path: str = '', *, default: bool | None = None) -> bool:
-    """Read a boolean field."""
-    if default is not None and isinstance(d, dict) and key not in d:
-        return default
-    value = _node(d, key, path)
-    if not isinstance(value, bool):
-        raise ConfigError(f'{_join(path, key)}: expected true or false, got {value!r}')
-    return value
-
-
-def read_choice(d: Any, key: str, choices: tuple[str, ...], path: str = '', *,
-                default: str | None = None) -> str:
-    """Read a string field restricted to ``choices``."""
-    if default is not None and isinstance(d, dict) and key not in d:
-        return default
-    value = _node(d, key, path)
-    if value not in choices:
-        raise ConfigError(f'{_join(path, key)}: expected one of {list(choices)}, got {value!r}')
-    return value
-
-
-PACKAGE = 'derg_ros'
-
-
-def config_dir() -> Path:
-    """The package's config directory: share/derg_ros/config of the ament index (a sourced
-    colcon install), else of this interpreter's prefix (an install into a venv), else the
-    checkout's config/."""
-    try:
-        from ament_index_python.packages import get_package_share_directory
-        share = Path(get_package_share_directory(PACKAGE)) / 'config'
-        if share.is_dir():
-            return share
-    except (ImportError, LookupError, ValueError, OSError):
-        pass
-    prefix = Path(sys.prefix) / 'share' / PACKAGE / 'config'
-    checkout = Path(__file__).resolve().parents[1] / 'config'
-    return prefix if prefix.is_dir() and not checkout.is_dir() else checkout
-
-
-MAX_CONFIG_BYTES = 1 << 20
-"""Largest configuration or scenario file read [bytes] (the shipped ones are < 10 kB)."""
-
-
-def load_yaml(path: str | Path) -> dict:
-    """Parse a YAML file into a mapping. Refused with a one-line :class:`ConfigError`: a
-    file that cannot be read, is over :data:`MAX_CONFIG_BYTES`, is not UTF-8 text, or is
-    not valid YAML (the message gives the line and column)."""
-    path = Path(path)
-    try:
-        size = path.stat().st_size
-        if size > MAX_CONFIG_BYTES:
-            raise ConfigError(f'{path}: {size} bytes is too large for a configuration file '
-                              f'(at most {MAX_CONFIG_BYTES})')
-        raw = path.read_bytes()
-    except OSError as exc:
-        raise ConfigError(f'{path}: cannot read file ({exc.strerror})') from None
-    try:
-        if b'\0' in raw:
-            raise UnicodeDecodeError('utf-8', raw, raw.index(b'\0'), raw.index(b'\0') + 1,
-                                     'NUL byte')
-        text = raw.decode('utf-8')
-    except UnicodeDecodeError as exc:
-        raise ConfigError(f'{path}: not a text file (byte {exc.start} is not UTF-8 text); '
-                          'expected YAML') from None
-    try:
-        data = yaml.safe_load(text)
-    except yaml.YAMLError as exc:
-        mark = getattr(exc, 'problem_mark', None)
-        where = f' at line {mark.line + 1}, column {mark.column + 1}' if mark else ''
-        problem = getattr(exc, 'problem', None) or str(exc).splitlines()[0]
-        raise ConfigError(f'{path}: not valid YAML{where}: {problem}') from None
-    if not isinstance(data, dict):
-        raise ConfigError(f'{path}: expected a YAML mapping at top level')
-    return data
 
 
 # ----------------------------------------------------------------------------- vehicle
@@ -256,25 +120,12 @@ def parse_gains(data: Any, path: str = 'control') -> ControlGains:
     )
 
 
-FILE_VERSION = 1
-"""The ``fileversion`` of the vehicle and scenario files this package reads."""
-
-
-def check_file_version(data: dict, where: str) -> None:
-    """Refuse a vehicle or scenario mapping whose ``fileversion`` is not
-    :data:`FILE_VERSION` (a file written for another layout would otherwise be read with
-    this one's meaning); a file without the key is taken as the current version."""
-    version = data.get('fileversion', FILE_VERSION)
-    if isinstance(version, bool) or version != FILE_VERSION:
-        raise ConfigError(f'{where}: fileversion {version!r} is not supported (this derg_ros '
-                          f'reads fileversion {FILE_VERSION})')
-
-
 def load_vehicle_config(path: str | Path) -> tuple[VehicleParams, ControlGains]:
     """Load ``config/crazyflie.yaml``-style files."""
     data = load_yaml(path)
     check_file_version(data, str(path))
-    return parse_vehicle(_node(data, 'vehicle', '')), parse_gains(_node(data, 'control', ''))
+    return (parse_vehicle(required_field(data, 'vehicle', '')),
+            parse_gains(required_field(data, 'control', '')))
 
 
 # ----------------------------------------------------------------------------- ERG tuning

@@ -23,14 +23,8 @@ from pathlib import Path
 
 import numpy as np
 
-from derg_ros.config import (
-    ConfigError,
-    ControlGains,
-    ErgParams,
-    VehicleParams,
-    config_dir,
-    load_yaml,
-)
+from derg_ros.config import ControlGains, ErgParams, VehicleParams
+from derg_ros.config_io import ConfigError, config_dir, load_yaml
 
 PAPER_P_T = np.array([[0.8810, 0.3202], [0.3202, 0.1511]])
 """The P_T printed in section 8.3.1 (a feasible point of (50), not its optimum)."""

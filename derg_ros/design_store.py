@@ -11,18 +11,12 @@ from pathlib import Path
 import numpy as np
 import yaml
 
-from derg_ros.config import (
-    ConfigError,
-    ControlGains,
-    ErgParams,
-    VehicleParams,
-    config_dir,
-    load_yaml,
-)
+from derg_ros.config import ControlGains, ErgParams, VehicleParams
+from derg_ros.config_io import ConfigError, config_dir, load_yaml
 from derg_ros.design import ErgDesign, design_erg
 
 DESIGN_DIR = 'design'
-"""Folder of the shipped designs, inside :func:`~derg_ros.config.config_dir`."""
+"""Folder of the shipped designs, inside :func:`~derg_ros.config_io.config_dir`."""
 
 
 DESIGN_FORMAT = 1

@@ -31,7 +31,8 @@ from typing import Any
 import numpy as np
 import yaml
 
-from derg_ros.config import DSM_STRATEGIES, ConfigError, config_dir
+from derg_ros.config import DSM_STRATEGIES
+from derg_ros.config_io import ConfigError, config_dir
 from derg_ros.radio import POLICIES
 
 CRAZYFLIE = config_dir() / 'crazyflie.yaml'

@@ -8,36 +8,62 @@ agent's step is the compiled :func:`governor_step_into`.
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
 from typing import NamedTuple
 
 import numpy as np
 
+from derg_ros.admissible import admissible_reference
 from derg_ros.compiled import kernel, lead_of, rows
-from derg_ros.config import ControlGains, ErgParams, VehicleParams
 from derg_ros.control import (
     PSC_OUT,
     PSC_OUT_THRUST_VECTOR,
     PSC_OUT_VOLTAGES,
     PSC_WORK,
-    Controller,
     pre_stabilizing_control_into,
 )
-from derg_ros.design import ErgDesign
-from derg_ros.design_store import offline_design
+from derg_ros.governor_constants import (
+    G_AGENT_CONSTRAINTS,
+    G_AGENTS,
+    G_BOUNDS,
+    G_BOUNDS_ON,
+    G_CONSTANT_DELTA,
+    G_CONSTANT_DELTA_ON,
+    G_CYLINDER,
+    G_DSM,
+    G_ETA,
+    G_ETA_PSI,
+    G_GAMMA_AGENT,
+    G_GAMMA_MEAN,
+    G_GAMMA_MIN,
+    G_KAPPA_S,
+    G_KAPPA_YAW,
+    G_MIXER_INVERSE,
+    G_NEED_U,
+    G_OBSTACLES,
+    G_P_BLOCK,
+    G_P_T,
+    G_POSITION_GAIN,
+    G_PSC,
+    G_RADIUS,
+    G_RESERVE,
+    G_S_A,
+    G_SPEED_MAX,
+    G_U_MAX,
+    G_U_MIN,
+    G_WALLS,
+    G_YAW_ERG,
+    Governor,
+)
 from derg_ros.navigation import (
     NEIGHBOUR_COLUMNS,
     TUNING_KAPPA,
     NeighbourSet,
-    admissible_goal,
     navigation_field_into,
     pack_neighbours,
     project_step_into,
     smoothing,
-    tuning_vector,
 )
 from derg_ros.safety_margin import (
-    attitude_bounds,
     attitude_margin,
     block_quadratic,
     dsm_agent,
@@ -51,46 +77,6 @@ from derg_ros.safety_margin import (
     total_dsm,
 )
 from derg_ros.world import PackedWorld, World, pack_world, world_index
-
-
-@dataclass(frozen=True)
-class Governor:
-    """Constants of one agent's governor: vehicle, PSC, tuning and the offline design.
-
-    Nothing is solved here: the design comes in (:func:`designed_governor` loads the
-    shipped one, or solves it offline); the PSC's constants and the compiled step's constant
-    vector are derived from the fields.
-    """
-
-    vehicle: VehicleParams
-    gains: ControlGains
-    erg: ErgParams
-    design: ErgDesign = field(kw_only=True)
-    """P, P_T and the thresholds of section 6 for these vehicle, gains and tuning."""
-    agent_constraints: bool = False
-    """Enforce (37)-(38) and (64); true in swarm scenarios."""
-    agents_are_cylinders: bool = True
-    """Agents as vertical cylinders (Figs. 11-13) or spheres (Table 2)."""
-    controller: Controller = field(init=False, repr=False, compare=False)
-    """The PSC (12)-(15) of ``vehicle`` and ``gains``."""
-    constants: np.ndarray = field(init=False, repr=False, compare=False)
-    """Every constant the compiled step reads (:func:`governor_vector`)."""
-
-    def __post_init__(self) -> None:
-        # a frozen dataclass sets its derived fields once, here
-        object.__setattr__(self, 'controller', Controller(self.vehicle, self.gains))
-        object.__setattr__(self, 'constants', governor_vector(self))
-
-
-def designed_governor(vehicle: VehicleParams, gains: ControlGains, erg: ErgParams, *,
-                      agent_constraints: bool = False,
-                      agents_are_cylinders: bool = True) -> Governor:
-    """The :class:`Governor` of a configuration with its offline design
-    (:func:`~derg_ros.design_store.offline_design`: the shipped design whose inputs match, or
-    solved where cvxpy is installed)."""
-    return Governor(vehicle, gains, erg, design=offline_design(vehicle, gains, erg),
-                    agent_constraints=agent_constraints,
-                    agents_are_cylinders=agents_are_cylinders)
 
 
 class GovernorOutput(NamedTuple):
@@ -114,65 +100,6 @@ class GovernorOutput(NamedTuple):
     """Navigation field (25) before the projection, (rho_p, rho_psi), (..., 4)."""
     voltages: np.ndarray
     """PSC motor voltages U_j for the current (x, v) [V], (..., 4)."""
-
-
-def admissible_reference(r: np.ndarray, world: World, gov: Governor) -> np.ndarray:
-    """r with its position replaced by :func:`admissible_goal` (the steady-state admissible
-    point the NF attracts to, section 7.2); the yaw is kept. (..., 4)."""
-    erg = gov.erg
-    out = np.array(r, dtype=float, copy=True)
-    out[..., :3] = admissible_goal(out[..., :3], world, gov.vehicle.radius, erg.walls,
-                                   erg.obstacles)
-    return out
-
-
-G_RADIUS, G_ETA, G_ETA_PSI, G_S_A, G_DT, G_SPEED_MAX = 0, 1, 2, 3, 4, 5
-G_WALLS, G_OBSTACLES, G_AGENTS = 6, 10, 14
-G_DSM, G_KAPPA_S, G_GAMMA_MIN, G_GAMMA_MEAN, G_GAMMA_AGENT, G_POSITION_GAIN = \
-    18, 19, 20, 21, 22, 23
-G_P_BLOCK, G_P_T = 24, 28
-G_BOUNDS_ON, G_BOUNDS, G_RESERVE, G_NEED_U = 32, 33, 37, 38
-G_CONSTANT_DELTA_ON, G_CONSTANT_DELTA, G_YAW_ERG, G_KAPPA_YAW = 39, 40, 41, 42
-G_AGENT_CONSTRAINTS, G_CYLINDER, G_U_MIN, G_U_MAX = 43, 44, 45, 46
-G_PSC, G_MIXER_INVERSE, G_SIZE = 47, 57, 73
-"""Layout of :func:`governor_vector` (a tuning takes 4 slots, a 2x2 block 4, the PSC's
-constants 10, the inverse mixer 16)."""
-DSM_CODES = {'trad_lyap': 0, 'opt_lyap': 1, 'opt_inv': 2}
-"""The saturation strategies as the kernel reads them."""
-
-
-def governor_vector(gov: Governor) -> np.ndarray:
-    """Every constant the compiled governor step reads, in the ``G_*`` layout."""
-    erg, design, vehicle = gov.erg, gov.design, gov.vehicle
-    c = np.zeros(G_SIZE)
-    c[G_RADIUS], c[G_ETA], c[G_ETA_PSI], c[G_S_A] = vehicle.radius, erg.eta, erg.eta_psi, \
-        erg.s_a
-    c[G_DT], c[G_SPEED_MAX] = erg.dt, erg.reference_speed_max
-    for offset, tuning in ((G_WALLS, erg.walls), (G_OBSTACLES, erg.obstacles),
-                           (G_AGENTS, erg.agents)):
-        c[offset:offset + 4] = tuning_vector(tuning)
-    c[G_DSM], c[G_KAPPA_S] = DSM_CODES[erg.dsm], erg.kappa_s
-    gamma = {'trad_lyap': design.gamma_trad, 'opt_lyap': design.gamma_opt_lyap,
-             'opt_inv': design.gamma_opt_inv}[erg.dsm]
-    c[G_GAMMA_MIN], c[G_GAMMA_MEAN] = min(gamma), 0.5 * (gamma[0] + gamma[1])
-    c[G_GAMMA_AGENT], c[G_POSITION_GAIN] = design.gamma_agent, design.position_gain
-    c[G_P_BLOCK:G_P_BLOCK + 4] = design.p[::3, ::3].ravel()
-    c[G_P_T:G_P_T + 4] = np.asarray(design.p_t).ravel()
-    bounds = erg.attitude_set
-    if bounds is not None:
-        c[G_BOUNDS_ON] = 1.0
-        c[G_BOUNDS:G_BOUNDS + 4] = attitude_bounds(bounds)
-        c[G_RESERVE] = bounds.motor_reserve
-    c[G_NEED_U] = float(erg.dsm == 'opt_inv' or erg.yaw_erg or bounds is not None)
-    if erg.constant_delta is not None:
-        c[G_CONSTANT_DELTA_ON], c[G_CONSTANT_DELTA] = 1.0, erg.constant_delta
-    c[G_YAW_ERG], c[G_KAPPA_YAW] = float(erg.yaw_erg), erg.kappa_s_yaw
-    c[G_AGENT_CONSTRAINTS] = float(gov.agent_constraints)
-    c[G_CYLINDER] = float(gov.agents_are_cylinders)
-    c[G_U_MIN], c[G_U_MAX] = vehicle.motor_voltage_min, vehicle.motor_voltage_max
-    c[G_PSC:G_PSC + 10] = gov.controller.constants
-    c[G_MIXER_INVERSE:G_MIXER_INVERSE + 16] = gov.controller.mixer_inverse.ravel()
-    return c
 
 
 OUT_V, OUT_DELTA, OUT_DSM_S, OUT_DSM_W, OUT_DSM_O, OUT_DSM_A, OUT_DSM_YAW = \

@@ -3,8 +3,7 @@
 The field and its constraints are compiled functions on one agent
 (:mod:`derg_ros.compiled`) that :func:`derg_ros.governor.governor_step` runs over every
 agent; they work on positions only (the yaw attraction is the scalar case of (26)). The
-goal's admissible point (section 7.2, once per goal) and the helpers of the radio broadcast
-over leading axes in numpy.
+goal's admissible point (section 7.2, once per goal) is :mod:`derg_ros.admissible`'s.
 
 Constraint bookkeeping: every constraint j near the reference is described by its clearance
 h_j [m] (wall: d - R_a - c_hat^T p^v; obstacle: C_j of (30); agent: C_ik of (35)) and its
@@ -22,7 +21,6 @@ from derg_ros.compiled import kernel, rows
 from derg_ros.config import ConstraintTuning
 from derg_ros.world import (
     World,
-    obstacle_offset,
     pack_obstacles,
     pack_walls,
     unit_offset,
@@ -349,77 +347,3 @@ def navigation_terms(p_v: np.ndarray, goal: np.ndarray, world: World,
                           parts, *cons)
     h = cons.clearance
     return NavigationTerms(*parts, h[:w].copy(), h[w:w + o].copy(), h[w + o:].copy())
-
-
-def norm(x: np.ndarray) -> np.ndarray:
-    """Euclidean norm over the last axis (cheaper than np.linalg.norm for small arrays)."""
-    return np.sqrt(np.einsum('...k,...k->...', x, x))
-
-
-def agent_distance(gap: np.ndarray, *, cylinder: bool) -> np.ndarray:
-    """The agents' own metric over the last axis: ||gap||_(xy) for vertical cylinders,
-    ||gap|| for spheres (the distance of (35) and (37)). The radio ranges in it too: a
-    cylinder agent must hear every agent whose column it could meet, whatever the heights."""
-    if cylinder:
-        gap = gap[..., :2]
-    return norm(gap)
-
-
-def _unit(x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    length = norm(x)
-    return x / np.maximum(length, 1e-12)[..., None], length
-
-
-def project_into_walls(goal: np.ndarray, world: World, radius: float, margin: float,
-                       iterations: int = 50) -> np.ndarray:
-    """Nearest point to ``goal`` with c_hat_j^T p <= d_j - R_a - margin for every wall.
-
-    Dykstra's alternating projections onto the half-spaces (exact in the limit for this
-    convex polytope; ``iterations`` sweeps are plenty for the handful of walls of a room).
-    Goals already inside are returned unchanged at the cost of one test.
-    """
-    if world.n_walls == 0:
-        return goal
-    normals = world.wall_normals
-    limit = world.wall_offsets - radius - margin
-    if not (np.einsum('...wk,...k->...w', normals, goal) > limit + 1e-12).any():
-        return goal
-    x = goal.copy()
-    corrections = np.zeros(x.shape[:-1] + (world.n_walls, 3))
-    for _ in range(iterations):
-        for j in range(world.n_walls):
-            y = x + corrections[..., j, :]
-            excess = np.maximum(np.einsum('...k,...k->...', normals[..., j, :], y)
-                                - limit[..., j], 0.0)
-            x_new = y - excess[..., None] * normals[..., j, :]
-            corrections[..., j, :] = y - x_new
-            x = x_new
-    return x
-
-
-def admissible_goal(goal: np.ndarray, world: World, radius: float, walls: ConstraintTuning,
-                    obstacles: ConstraintTuning) -> np.ndarray:
-    """Replace a steady-state inadmissible goal by the nearest admissible point.
-
-    Outside the walls, the NF's fixed point would sit where each wall's repulsion equals the
-    attraction's normal component; for a goal beyond a corner that is well inside the room,
-    not at the nearest admissible point. Inside an obstacle, the attraction (26) pulls p^v
-    in while the repulsion (30) and the circulation (32) push it around, and it would orbit.
-    So the goal is first projected into the walls' margin polytope, then moved radially out
-    of any obstacle to clearance delta_o. p^v then comes to rest within the smoothing radius
-    eta of that point.
-    """
-    goal = project_into_walls(goal, world, radius, walls.delta)
-    if world.n_obstacles == 0:
-        return goal
-    tuning = obstacles
-    out = goal
-    for _ in range(2):
-        normal, dist = _unit(obstacle_offset(out, world))
-        clearance = dist - world.obstacle_radii - radius
-        inside = clearance < tuning.delta
-        if not np.any(inside):
-            break
-        push = np.where(inside, tuning.delta - clearance, 0.0)
-        out = out + np.einsum('...o,...ok->...k', push, normal)
-    return out

@@ -18,7 +18,8 @@ from dataclasses import dataclass
 import numpy as np
 
 from derg_ros.compiled import kernel
-from derg_ros.navigation import NeighbourSet, agent_distance
+from derg_ros.navigation import NeighbourSet
+from derg_ros.world import agent_distance
 
 POLICIES = ('distributed', 'decentralized')
 
@@ -55,7 +56,7 @@ def metric_gap(a: np.ndarray | tuple[float, float, float], b: np.ndarray, cylind
                ) -> tuple[float, float, float, float]:
     """(||a - b||, g_x, g_y, g_z) of two points (arrays (3,) or 3-tuples) [m; world]:
     g = a - b (z zeroed for cylinders) and its length in the agents' metric
-    (:func:`~derg_ros.navigation.agent_distance`) [m]. Scalars out, as
+    (:func:`~derg_ros.world.agent_distance`) [m]. Scalars out, as
     :func:`derg_ros.world.unit_offset` (which normalises; this keeps the raw gap)."""
     g_x, g_y = a[0] - b[0], a[1] - b[1]
     g_z = 0.0 if cylinder else a[2] - b[2]

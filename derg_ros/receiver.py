@@ -14,7 +14,7 @@ from collections.abc import Sequence
 import numpy as np
 
 from derg_ros.compiled import kernel, lead_of, rows
-from derg_ros.navigation import NEIGHBOUR_COLUMNS, agent_distance, norm
+from derg_ros.navigation import NEIGHBOUR_COLUMNS
 from derg_ros.plausibility import (
     CLOCK_TOLERANCE,
     MAX_ROWS_PER_AGENT,
@@ -22,6 +22,7 @@ from derg_ros.plausibility import (
     stamp_in_future,
 )
 from derg_ros.radio import POLICIES, RadioParams, metric_gap
+from derg_ros.world import agent_distance, norm
 
 WORST_CASE_EPSILON = 1e-6
 """[m] How far from p^v_i the worst-case point is kept when p^v_i lies within S_a of p_k:

@@ -11,17 +11,13 @@ from typing import Any
 
 import numpy as np
 
-from derg_ros.config import (
+from derg_ros.config import ControlGains, ErgParams, VehicleParams, load_vehicle_config, parse_erg
+from derg_ros.config_io import (
     ConfigError,
-    ControlGains,
-    ErgParams,
-    VehicleParams,
     check_file_version,
     check_float,
     check_vector,
-    load_vehicle_config,
     load_yaml,
-    parse_erg,
     read_bool,
     read_choice,
     read_float,
@@ -275,7 +271,7 @@ def start_spacing_problems(scenario: Scenario, starts: np.ndarray | None = None
     """A line for each pair of agents that starts closer than :func:`start_spacing`
     (``starts`` (N, 3) default to the scenario's), naming the pair, the distance and the
     bound."""
-    from derg_ros.navigation import agent_distance
+    from derg_ros.world import agent_distance
 
     if starts is None:
         starts = np.array([a.start for a in scenario.agents])

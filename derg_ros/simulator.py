@@ -14,16 +14,17 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from derg_ros.admissible import admissible_reference
 from derg_ros.compiled import kernel, rows
 from derg_ros.control import pre_stabilizing_control
-from derg_ros.governor import Governor, admissible_reference, designed_governor, governor_step
+from derg_ros.governor import governor_step
+from derg_ros.governor_constants import Governor, designed_governor
 from derg_ros.model import ATT, POS, VEL, hover_state, rk4_step
-from derg_ros.navigation import norm
 from derg_ros.radio import RadioParams, RadioState, default_radius
 from derg_ros.rotation import tilt_angle
 from derg_ros.scenario import Scenario
 from derg_ros.verdicts import CRASH_TILT, tilted_time_after, unstable_now
-from derg_ros.world import World, clearances, pack_world
+from derg_ros.world import World, clearances, norm, pack_world
 
 DSM_KEYS = ('delta', 'dsm_s', 'dsm_w', 'dsm_o', 'dsm_a', 'dsm_yaw')
 

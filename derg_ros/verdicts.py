@@ -11,8 +11,8 @@ from __future__ import annotations
 import numpy as np
 
 from derg_ros.model import ATT, VEL
-from derg_ros.navigation import norm
 from derg_ros.rotation import tilt_angle
+from derg_ros.world import norm
 
 UNSTABLE_TILT = np.deg2rad(60.0)
 """Tilt of the Crazyflie firmware's tumble check (its supervisor's accepted tilt, 0.5 g on

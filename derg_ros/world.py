@@ -12,13 +12,8 @@ from typing import Any, NamedTuple
 import numpy as np
 
 from derg_ros.compiled import kernel, rows
-from derg_ros.config import (
-    OBSTACLE_SHAPES,
-    ConfigError,
-    read_choice,
-    read_float,
-    read_vector,
-)
+from derg_ros.config import OBSTACLE_SHAPES
+from derg_ros.config_io import ConfigError, read_choice, read_float, read_vector
 
 
 @dataclass(frozen=True)
@@ -182,6 +177,20 @@ def obstacle_clearance(p: np.ndarray, world: World | PackedWorld, radius: float
                        ) -> np.ndarray:
     """||p - o||_(xy) - R_o - R_a [m] for each obstacle, eq. (9); >= 0 admissible. (..., O)."""
     return clearances(p, world, radius)[1]
+
+
+def norm(x: np.ndarray) -> np.ndarray:
+    """Euclidean norm over the last axis (cheaper than np.linalg.norm for small arrays)."""
+    return np.sqrt(np.einsum('...k,...k->...', x, x))
+
+
+def agent_distance(gap: np.ndarray, *, cylinder: bool) -> np.ndarray:
+    """The agents' own metric over the last axis: ||gap||_(xy) for vertical cylinders,
+    ||gap|| for spheres (the distance of (35) and (37)). The radio ranges in it too: a
+    cylinder agent must hear every agent whose column it could meet, whatever the heights."""
+    if cylinder:
+        gap = gap[..., :2]
+    return norm(gap)
 
 
 def parse_world(data: Any, path: str = 'world') -> World:

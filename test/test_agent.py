@@ -11,7 +11,7 @@ from derg_ros.agent import (
     AgentSettings,
     step_agents,
 )
-from derg_ros.governor import designed_governor
+from derg_ros.governor_constants import designed_governor
 from derg_ros.model import hover_state
 from derg_ros.scenario import load_scenario
 

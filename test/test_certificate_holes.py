@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 from harness import CRAZYFLIE
 
-from derg_ros.config import ConfigError
+from derg_ros.config_io import ConfigError
 from derg_ros.scenario import load_scenario
 from derg_ros.simulator import first_steps_at_or_after, simulate
 
@@ -155,7 +155,8 @@ def test_the_inner_loop_bounds_stop_the_reference():
     holds); the same state at rest moves it. Off (attitude_set: false), the paper's DSMs
     alone would move it."""
     from derg_ros.config import ErgParams
-    from derg_ros.governor import designed_governor, governor_step
+    from derg_ros.governor import governor_step
+    from derg_ros.governor_constants import designed_governor
     from derg_ros.model import hover_state
     from derg_ros.world import World
     vehicle, gains = CRAZYFLIE_CONFIG

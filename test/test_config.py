@@ -7,7 +7,8 @@ import pytest
 import yaml
 from conftest import ROOT, SCENARIOS  # noqa: I001
 
-from derg_ros.config import ConfigError, load_vehicle_config
+from derg_ros.config import load_vehicle_config
+from derg_ros.config_io import ConfigError
 from derg_ros.scenario import load_scenario
 
 pytestmark = pytest.mark.unit

@@ -188,14 +188,14 @@ def test_every_config_has_a_shipped_design_equal_to_the_solver():
 def test_a_shipped_design_needs_no_solver_and_a_missing_one_names_derg_design(monkeypatch):
     from dataclasses import replace
 
-    from derg_ros.config import ConfigError
+    from derg_ros.config_io import ConfigError
     from derg_ros.design_store import offline_design
     name, vehicle, gains, erg = _configs()[0]
     monkeypatch.setitem(sys.modules, 'cvxpy', None)         # import cvxpy raises ImportError
     with pytest.raises(ImportError):
         design_erg(vehicle, gains, erg)
     shipped = offline_design(vehicle, gains, erg)           # no solver needed
-    from derg_ros.governor import designed_governor
+    from derg_ros.governor_constants import designed_governor
     assert designed_governor(vehicle, gains, erg).design.to_json() == shipped.to_json()  # nodes'
     assert shipped.gamma_agent == pytest.approx(gamma_agent(erg.s_a, gains.k_p, gains.k_d,
                                                             erg.epsilon))
@@ -204,7 +204,7 @@ def test_a_shipped_design_needs_no_solver_and_a_missing_one_names_derg_design(mo
 
 
 def test_a_design_file_edited_by_hand_is_refused(tmp_path, crazyflie, erg_default):
-    from derg_ros.config import ConfigError
+    from derg_ros.config_io import ConfigError
     from derg_ros.design_store import design_inputs, offline_design, shipped_designs, write_design
     vehicle, gains = crazyflie
     inputs = design_inputs(vehicle, gains, erg_default)

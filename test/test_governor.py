@@ -3,8 +3,10 @@
 import numpy as np
 import pytest
 
+from derg_ros.admissible import admissible_reference
 from derg_ros.config import ErgParams
-from derg_ros.governor import Governor, admissible_reference, designed_governor, governor_step
+from derg_ros.governor import governor_step
+from derg_ros.governor_constants import Governor, designed_governor
 from derg_ros.model import hover_state
 from derg_ros.navigation import NeighbourSet
 from derg_ros.scenario import AgentSpec, Goal, Scenario
@@ -159,7 +161,7 @@ def test_goal_outside_walls_ends_at_the_wall_margin(gov):
 def test_a_governor_is_given_its_design_and_solves_nothing(gov, monkeypatch):
     """Governor takes its offline design explicitly (no hidden solve, no hidden load):
     without one it is refused; with one, nothing of the offline design runs."""
-    import derg_ros.governor as governor_module
+    import derg_ros.governor_constants as governor_module
     with pytest.raises(TypeError, match='design'):
         Governor(gov.vehicle, gov.gains, gov.erg)                    # noqa: B018
 

@@ -5,10 +5,10 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
+from derg_ros.admissible import admissible_goal
 from derg_ros.config import ConstraintTuning
 from derg_ros.navigation import (
     NeighbourSet,
-    admissible_goal,
     circulation,
     constraint_scratch,
     navigation_field_into,
@@ -225,7 +225,7 @@ def neighbour_test_governor(vehicle, gains, *, cylinder: bool):
     """The governor of the neighbour-rows test, designed once for all its examples (each
     example's own design would repeat the same offline solves 40 times)."""
     from derg_ros.config import ErgParams
-    from derg_ros.governor import designed_governor
+    from derg_ros.governor_constants import designed_governor
     if cylinder not in _GOVERNORS:
         _GOVERNORS[cylinder] = designed_governor(
             vehicle, gains, ErgParams(agents=AGENT, obstacles=OBST, walls=WALL, s_a=0.1),

@@ -166,7 +166,7 @@ def test_agent_teleop_follows_the_wand_and_refuses_nan(ros):
 
 
 def test_agent_refuses_unknown_id(ros):
-    from derg_ros.config import ConfigError
+    from derg_ros.config_io import ConfigError
     with pytest.raises(ConfigError, match='agent 42 is not in scenario fig12'):
         make_agent(agent_id=42)
 
@@ -292,7 +292,7 @@ def test_agent_starts_from_the_shipped_params_file_and_stops_on_ctrl_c():
 
 
 def test_formation_file_is_validated(tmp_path):
-    from derg_ros.config import ConfigError
+    from derg_ros.config_io import ConfigError
     from derg_ros.nodes.derg_goal import parse_formation
     good = tmp_path / 'f.yaml'
     good.write_text('goals:\n  - {id: 1, position: [0, 0, 1], yaw_deg: 90}\n')

@@ -6,7 +6,7 @@ from conftest import SCENARIOS  # noqa: I001
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from derg_ros.governor import designed_governor
+from derg_ros.governor_constants import designed_governor
 from derg_ros.scenario import AgentSpec, Goal, Scenario, load_scenario
 from derg_ros.simulator import simulate
 from derg_ros.world import World, wall_clearance

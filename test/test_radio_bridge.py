@@ -86,7 +86,7 @@ def test_delay_and_jitter_on_the_wire(ros):
     20-45 ms, so at the first tick after that: j + 3, j + 4 or j + 5 (a packet overtaken by
     a newer one is dropped: a receiver never gets an older point of a sender after a newer
     one)."""
-    from derg_ros.navigation import agent_distance
+    from derg_ros.world import agent_distance
     for jitter, lags in ((0.0, {2}), (0.025, {3, 4, 5})):
         bridge, sent, seen = _run_bridge(50, delay=0.02, jitter=jitter, loss=0.0, seed=3)
         try:

@@ -31,7 +31,7 @@ from derg_ros.agent import (
     HOLD_ODOMETRY_REFUSED,
     HOLD_RADIO_QUIET,
 )
-from derg_ros.config import ConfigError
+from derg_ros.config_io import ConfigError
 from derg_ros.model import hover_state
 
 pytestmark = [pytest.mark.ros, pytest.mark.integration]
@@ -226,7 +226,7 @@ def test_the_offline_radio_ranges_cylinders_in_the_plane():
 
 
 def test_a_goal_below_the_floor_is_clamped_with_a_warning(ros, tmp_path):
-    from derg_ros.governor import admissible_reference
+    from derg_ros.admissible import admissible_reference
     clock = FakeClock()
     floor = make_agent(swap_scenario(tmp_path, extra='  floor: 0.0\n  ceiling: 3.0',
                                      name='floored'), 1, clock)
@@ -423,7 +423,7 @@ def test_radio_bridge_sends_every_agent_a_message_every_tick(ros):
 
 # --- bad configs ---------------------------------------------------------------------------
 def test_bad_config_files_are_refused_in_one_line(tmp_path):
-    from derg_ros.config import MAX_CONFIG_BYTES, load_yaml
+    from derg_ros.config_io import MAX_CONFIG_BYTES, load_yaml
     from derg_ros.scenario import load_scenario
     binary = tmp_path / 'binary.yaml'
     binary.write_bytes(bytes(range(256)) * 4)

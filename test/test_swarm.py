@@ -9,8 +9,8 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 from derg_ros.campaign import CampaignParams, PlacementError, place_cell, prepare_chunk
-from derg_ros.config import ConfigError
-from derg_ros.governor import designed_governor
+from derg_ros.config_io import ConfigError
+from derg_ros.governor_constants import designed_governor
 from derg_ros.model import hover_state
 from derg_ros.radio import RadioParams, RadioState, default_radius
 from derg_ros.receiver import worst_case_reference
@@ -34,9 +34,8 @@ def test_running_minima_are_bit_for_bit_those_of_every_distance(seed, uniform, c
     """The simulator's cheaper pair minimum (one square root per world) equals the minimum
     of every pair distance exactly; the compiled obstacle clearances (9), per-world
     layouts and cylinders included, equal the definition written out here."""
-    from derg_ros.navigation import norm
     from derg_ros.simulator import pair_distances
-    from derg_ros.world import obstacle_clearance
+    from derg_ros.world import norm, obstacle_clearance
 
     rng = np.random.default_rng(seed)
     m, n, o = 3, 5, 4

@@ -17,10 +17,8 @@ from derg_ros.campaign.placement import SPACINGS, PlacementError
 from derg_ros.campaign.report import deadlock_summary, format_table, report
 from derg_ros.campaign.runner import run_campaign
 from derg_ros.campaign.store import load_finished, runs_file
-from derg_ros.config import (
-    ConfigError,
-    parse_tuning,
-)
+from derg_ros.config import parse_tuning
+from derg_ros.config_io import ConfigError
 
 
 def _parse_cells(text: str) -> tuple[tuple[int, int], ...]:

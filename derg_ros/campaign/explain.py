@@ -5,11 +5,12 @@ from __future__ import annotations
 
 import numpy as np
 
+from derg_ros.admissible import admissible_reference
 from derg_ros.campaign.paper import CampaignParams
 from derg_ros.campaign.runner import closed_loop, deadlocked_agents, prepare_chunk, run_verdicts
-from derg_ros.governor import Governor, admissible_reference
+from derg_ros.governor_constants import Governor
 from derg_ros.model import ATT, VEL
-from derg_ros.navigation import NeighbourSet, navigation_terms, norm
+from derg_ros.navigation import NeighbourSet, navigation_terms
 from derg_ros.radio import default_radius
 from derg_ros.rotation import tilt_angle
 from derg_ros.verdicts import (
@@ -17,7 +18,7 @@ from derg_ros.verdicts import (
     DEADLOCK_ERROR,
     unstable_along,
 )
-from derg_ros.world import World
+from derg_ros.world import World, norm
 
 
 def explain_run(setting: str, cell: tuple[int, int], seed: int,

@@ -17,12 +17,9 @@ from derg_ros.campaign.paper import SETTINGS, CampaignParams, campaign_stamp
 from derg_ros.campaign.placement import PlacementError, cube_world, place_cell
 from derg_ros.campaign.report import write_table2
 from derg_ros.campaign.store import load_finished, runs_file
-from derg_ros.config import (
-    ErgParams,
-    config_dir,
-    load_vehicle_config,
-)
-from derg_ros.governor import Governor, designed_governor
+from derg_ros.config import ErgParams, load_vehicle_config
+from derg_ros.config_io import config_dir
+from derg_ros.governor_constants import Governor, designed_governor
 from derg_ros.model import hover_state
 from derg_ros.radio import RadioParams
 from derg_ros.simulator import BatchStats, simulate_batch

@@ -26,7 +26,7 @@ from rclpy.utilities import remove_ros_args
 from derg_msgs_py import goal_topic
 from derg_msgs_py.codecs import pose_from_reference
 from derg_msgs_py.qos import GOAL_PUB_QOS
-from derg_ros.config import ConfigError, check_float, check_vector, load_yaml
+from derg_ros.config_io import ConfigError, check_float, check_vector, load_yaml
 from derg_ros.nodes.lifecycle import PLAYING, StopRequest, init_ros, now_seconds
 from derg_ros.nodes.parameters import resolve_config
 from derg_ros.nodes.status import StatusPublisher

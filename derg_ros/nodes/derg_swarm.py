@@ -18,7 +18,7 @@ from rclpy.parameter import Parameter
 
 from derg_msgs_py import agent_namespace
 from derg_ros.agent import PaddedTables
-from derg_ros.governor import designed_governor
+from derg_ros.governor_constants import designed_governor
 from derg_ros.nodes.derg_agent import (
     AGENT_CATCH_UP,
     AGENT_CATCH_UP_MOST,

@@ -20,7 +20,7 @@ from rclpy.exceptions import ParameterException
 from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 
-from derg_ros.config import ConfigError
+from derg_ros.config_io import ConfigError
 from derg_ros.nodes.parameters import check_params_files, declared_names, unknown_parameters
 from derg_ros.nodes.status import StatusPublisher
 

@@ -12,7 +12,8 @@ import numpy as np
 from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor
 from rclpy.node import Node
 
-from derg_ros.config import ConfigError, ErgParams, config_dir, load_yaml, parse_erg
+from derg_ros.config import ErgParams, parse_erg
+from derg_ros.config_io import ConfigError, config_dir, load_yaml
 from derg_ros.pacing import FixedRateClock
 
 

@@ -40,7 +40,7 @@ from derg_msgs_py.codecs import (
     pose_codec,
 )
 from derg_msgs_py.qos import STATE_QOS
-from derg_ros.config import ConfigError
+from derg_ros.config_io import ConfigError
 from derg_ros.nodes.lifecycle import now_seconds, run_node
 from derg_ros.nodes.parameters import declare_realtime, describe, resolve_config
 from derg_ros.nodes.streams import CauseLog, PolledStream, guarded_newest, tap_node

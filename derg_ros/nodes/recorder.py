@@ -48,7 +48,7 @@ from derg_msgs_py.codecs import (
 )
 from derg_msgs_py.mcap_log import McapLog, write_bag_metadata
 from derg_msgs_py.qos import keep_last
-from derg_ros.config import ConfigError
+from derg_ros.config_io import ConfigError
 from derg_ros.nodes.lifecycle import run_node
 from derg_ros.nodes.parameters import describe, resolve_config
 from derg_ros.nodes.streams import PolledStream, tap_node

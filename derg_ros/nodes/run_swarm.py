@@ -26,15 +26,12 @@ import sys
 import time
 from pathlib import Path
 
-import numpy as np
-
-from derg_msgs_py.mcap_log import recover_log, write_bag_metadata
-from derg_ros.config import ConfigError
+from derg_ros.config_io import ConfigError
 from derg_ros.nodes.lifecycle import STACKS_SIGNAL
-from derg_ros.nodes.parameters import resolve_config, tick_record_path
+from derg_ros.nodes.parameters import resolve_config
+from derg_ros.nodes.run_outputs import machine_cpu, write_run_outputs
 from derg_ros.nodes.status import StatusListener
-from derg_ros.pacing import tick_statistics
-from derg_ros.scenario import Scenario, load_scenario
+from derg_ros.scenario import load_scenario
 
 LAYOUTS = ('single', 'process')
 MAX_DOMAIN_ID = 232
@@ -140,25 +137,6 @@ class Graph:
         return codes
 
 
-def tick_windows(logs: Path, playing: float | None) -> dict[str, dict]:
-    """graph.json's tick figures of each 500 Hz node: ``ticks`` from the moment the
-    scenario started playing (the window of the CPU shares; start-up and DDS discovery
-    excluded) and ``ticks_whole_run`` from the node's first callback."""
-    whole, window = {}, {}
-    for f in sorted(logs.glob('*.ticks.json')):
-        name = f.name.removesuffix('.ticks.json')
-        whole[name] = json.loads(f.read_text())
-        window[name] = dict(whole[name], window='whole run')
-        record = tick_record_path(f)
-        if playing is not None and record.exists():
-            with np.load(record) as data:
-                rec = {k: data[k] for k in ('times', 'due', 'skipped', 'busy')}
-                window[name] = {'node': name, 'window': 'from scenario start',
-                                'since': playing,
-                                **tick_statistics(rec, float(data['dt']), playing)}
-    return {'ticks': window, 'ticks_whole_run': whole}
-
-
 def realtime_applied(listener: StatusListener | None, pids: dict[str, int]
                      ) -> dict[str, bool]:
     """Per node given ``realtime_priority``: whether it runs under SCHED_RR (its
@@ -168,41 +146,6 @@ def realtime_applied(listener: StatusListener | None, pids: dict[str, int]
         said = listener.get(pid, 'realtime') if listener is not None else None
         if said is not None:
             out[name] = said.detail == 'granted'
-    return out
-
-
-def machine_cpu() -> tuple[float, float]:
-    """(busy, stolen) CPU seconds of the whole machine so far (Linux /proc/stat; zeros
-    elsewhere). Steal is time the hypervisor gave this VM's vCPUs to someone else."""
-    try:
-        fields = [int(f) for f in Path('/proc/stat').read_text().split('\n', 1)[0].split()[1:]]
-    except (OSError, ValueError):
-        return 0.0, 0.0
-    tick = os.sysconf('SC_CLK_TCK') if hasattr(os, 'sysconf') else 100
-    busy = sum(fields[:3]) + sum(fields[5:7])          # user nice system irq softirq
-    steal = fields[7] if len(fields) > 7 else 0
-    return busy / tick, steal / tick
-
-
-def arrival_stats(path: str) -> dict[str, dict[str, float]]:
-    """Per topic, as the recorder received it: messages, rate [Hz] over its own span,
-    and the p50 / p99 / max gap between arrivals [ms]."""
-    import numpy as np
-
-    from derg_msgs_py.mcap_log import read_log
-
-    times: dict[str, list[int]] = {}
-    for topic, _, log_time, _ in read_log(path):
-        times.setdefault(topic, []).append(log_time)
-    out = {}
-    for topic, stamps in times.items():
-        t = np.sort(np.array(stamps)) * 1e-9
-        gaps = np.diff(t) * 1e3 if len(t) > 1 else np.zeros(1)
-        span = t[-1] - t[0]
-        out[topic] = {'messages': len(t), 'rate_hz': (len(t) - 1) / span if span > 0 else 0.0,
-                      'gap_p50_ms': float(np.percentile(gaps, 50)),
-                      'gap_p99_ms': float(np.percentile(gaps, 99)),
-                      'gap_max_ms': float(gaps.max())}
     return out
 
 
@@ -382,74 +325,6 @@ def main(argv: list[str] | None = None) -> int:
         return code or 1
     return write_run_outputs(out, mcap, logs, scenario, args, playing, codes, causes,
                              ended_early, domain, busy, machine, code, realtime)
-
-
-def write_run_outputs(out: Path, mcap: Path, logs: Path, scenario: Scenario,
-                      args: argparse.Namespace, playing: float | None, codes: dict[str, int],
-                      causes: list[str], ended_early: dict[str, dict], domain: int,
-                      busy: dict[str, float], machine: list[float], code: int,
-                      realtime: dict[str, bool]) -> int:
-    """graph.json and the derg_sim outputs of a recorded run, whatever happened to it: a
-    run cut short (a node that ended early, a graph that did not start, a log that cannot
-    be summarised) still gets both files, marked ``incomplete`` with its causes, and the
-    exit code 1."""
-    from derg_msgs_py.log_summary import neighbour_data_age, result_from_log
-    from derg_ros.cli import write_outputs
-
-    incomplete = {'incomplete': bool(causes), 'incomplete_causes': causes,
-                  'ended_early': ended_early}
-    graph_info = {'layout': args.layout, 'domain_id': domain, 'exit_codes': codes,
-                  'realtime_priority': args.realtime, 'realtime': realtime,
-                  'cpu_share': busy, 'cpu_total': sum(busy.values()),
-                  'machine_busy': machine[0], 'machine_steal': machine[1], **incomplete}
-    try:        # the run folder is a rosbag2 bag, also when the recorder was killed
-        recovered = recover_log(mcap)          # a cut log gets its end again (.cut kept)
-        if recovered:
-            causes.append(f'the recorder did not finish {mcap.name}: {recovered} messages '
-                          f'recovered into a complete log, the cut one kept as '
-                          f'{mcap.name}.cut')
-        write_bag_metadata(mcap)
-    except Exception as exc:                   # noqa: BLE001 - reported, never a traceback
-        causes.append(f'no rosbag2 metadata.yaml: {exc}')
-    try:
-        result, counts, report = result_from_log(str(mcap), scenario, t0=playing)
-    except Exception as exc:                   # noqa: BLE001 - reported, never a traceback
-        causes.append(f'the log could not be summarised: {exc}')
-        incomplete['incomplete'] = graph_info['incomplete'] = True
-        (out / 'graph.json').write_text(json.dumps(graph_info, indent=2))
-        (out / 'summary.json').write_text(json.dumps(
-            {'scenario': scenario.name, 'source': 'ros_graph', 'layout': args.layout,
-             **incomplete}, indent=2))
-        print(f'derg_run: {causes[-1]}; wrote {out}/summary.json (incomplete)',
-              file=sys.stderr)
-        return 1
-    graph_info.update({'messages': counts, 'arrival': arrival_stats(str(mcap)),
-                       'neighbour_age': neighbour_data_age(str(mcap),
-                                                           [a.id for a in scenario.agents]),
-                       'skipped_messages': report['skipped'],
-                       **tick_windows(logs, playing)})
-    (out / 'graph.json').write_text(json.dumps(graph_info, indent=2))
-    summary = write_outputs(result, scenario, out, plots=not args.no_plots,
-                            extra={'source': 'ros_graph', 'layout': args.layout, **incomplete,
-                                   'skipped_messages': report['skipped'],
-                                   'skipped_total': report['skipped_total'],
-                                   'holds_over_1s': report['holds_over_1s']})
-    print(f"swarm: min pair distance {summary['min_pair_distance']}, collisions "
-          f"{summary['collisions']}, deadlocks {summary['deadlocks']}")
-    for agent in summary['agents']:
-        print(f"agent {agent['id']}: final error {agent['final_error']:.3f} m, peak speed "
-              f"{agent['peak_speed']:.2f} m/s, U in [{agent['u_min']:.2f}, "
-              f"{agent['u_max']:.2f}] V")
-    if report['skipped_total']:
-        print(f"derg_run: {report['skipped_total']} malformed or implausible messages in the "
-              f"log were skipped: {report['skipped']}", file=sys.stderr)
-    for hold in report['holds_over_1s']:
-        print(f"derg_run: agent {hold['agent']} held p^v for {hold['duration']:.1f} s from "
-              f"t = {hold['start']:.1f} s ({hold['reason']})", file=sys.stderr)
-    for cause in causes:
-        print(f'derg_run: ERROR: {cause}', file=sys.stderr)
-    print(f"wrote {out}/summary.json{' (incomplete)' if causes else ''}, run.mcap and figures")
-    return code or (1 if causes else 0)
 
 
 if __name__ == '__main__':

@@ -20,7 +20,7 @@ from rclpy.utilities import remove_ros_args
 from derg_msgs_py import WAND_TOPIC
 from derg_msgs_py.codecs import pose_from_reference
 from derg_msgs_py.qos import WAND_QOS
-from derg_ros.config import ConfigError
+from derg_ros.config_io import ConfigError
 from derg_ros.nodes.lifecycle import PLAYING, StopRequest, init_ros, now_seconds
 from derg_ros.nodes.parameters import resolve_config
 from derg_ros.nodes.status import StatusPublisher
