@@ -1,8 +1,9 @@
 """Reproduce Fig. 8 offline: the three DSM strategies side by side, and no governor.
 
-``python -m derg_ros.reproduce --out out/fig8`` writes one ``derg_sim`` output directory per
-strategy, a comparison figure and ``comparison.json``, and prints the table with the paper's
-figures beside ours.
+``python -m derg_ros.reproduce --out out/fig8 [--scenario YAML] [--no-plots]`` writes one
+``derg_sim`` output directory per strategy and one without the governor (each with its
+figures), and ``comparison.json``, and prints the table with the paper's figures beside
+ours.
 """
 
 from __future__ import annotations
@@ -14,23 +15,25 @@ from pathlib import Path
 
 from derg_ros.cli import run
 from derg_ros.config import DSM_STRATEGIES
+from derg_ros.config_io import ConfigError, config_dir
 from derg_ros.scenario import load_scenario
 
 PAPER_PEAK_OPT_INV = 2.4
 """Peak speed of Opt Inv in Fig. 8 [m/s]."""
 PAPER_RATIO_OPT_INV_TRAD = 2.76
 """Opt Inv / Trad Lyap peak-speed ratio in Fig. 8."""
-DEFAULT_SCENARIO = Path(__file__).resolve().parent.parent / 'config' / 'scenarios' / 'fig8.yaml'
+DEFAULT_SCENARIO = 'scenarios/fig8.yaml'
+"""Relative to the package's config directory (:func:`~derg_ros.config_io.config_dir`)."""
 
 
-def reproduce_fig8(scenario_path: Path, out: Path) -> dict:
+def reproduce_fig8(scenario_path: Path, out: Path, *, plots: bool = True) -> dict:
     """Run Fig. 8 with each strategy and without governor; return the comparison."""
     rows = {}
     for dsm in DSM_STRATEGIES:
-        summary = run(load_scenario(scenario_path, dsm=dsm), out / dsm)
+        summary = run(load_scenario(scenario_path, dsm=dsm), out / dsm, plots=plots)
         rows[dsm] = summary['agents'][0]
     rows['no_governor'] = run(load_scenario(scenario_path, governor=False),
-                              out / 'no_governor')['agents'][0]
+                              out / 'no_governor', plots=plots)['agents'][0]
     ratio = rows['opt_inv']['peak_speed'] / rows['trad_lyap']['peak_speed']
     comparison = {
         'rows': rows,
@@ -61,11 +64,18 @@ def print_table(comparison: dict) -> None:
 def main(argv: list[str] | None = None) -> int:
     """Entry point of ``python -m derg_ros.reproduce``."""
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument('--scenario', default=str(DEFAULT_SCENARIO))
+    parser.add_argument('--scenario', default=None,
+                        help=f'scenario YAML (default: {DEFAULT_SCENARIO} of the package)')
     parser.add_argument('--out', default='out/fig8')
+    parser.add_argument('--no-plots', action='store_true', help='write no figures')
     args = parser.parse_args(argv)
     out = Path(args.out)
-    comparison = reproduce_fig8(Path(args.scenario), out)
+    scenario = Path(args.scenario) if args.scenario else config_dir() / DEFAULT_SCENARIO
+    try:
+        comparison = reproduce_fig8(scenario, out, plots=not args.no_plots)
+    except ConfigError as exc:
+        print(f'reproduce: {exc}', file=sys.stderr)
+        return 2
     print_table(comparison)
     print(f'outputs in {out}/<strategy>/ (summary.json, trajectory.csv, agent1.png)')
     return 0
