@@ -18,6 +18,14 @@ AXES = ('x', 'y', 'z')
 COLOURS = ('tab:blue', 'tab:orange', 'tab:green', 'tab:red')
 
 
+def save_figure(fig: plt.Figure, path: Path, *, dpi: int = 110) -> Path:
+    """Lay ``fig`` out, write it to ``path`` and free it; returns ``path``."""
+    fig.tight_layout()
+    fig.savefig(path, dpi=dpi)
+    plt.close(fig)
+    return path
+
+
 def plot_agent(result: SimResult, scenario: Scenario, agent: int, path: Path) -> Path:
     """Four stacked panels for one agent, written to ``path`` (PNG)."""
     t = result.t
@@ -61,10 +69,7 @@ def plot_agent(result: SimResult, scenario: Scenario, agent: int, path: Path) ->
     ax[3].set_xlabel('t [s]')
     strategy = scenario.erg.dsm if scenario.governor else 'no governor'
     fig.suptitle(f'{scenario.name}: agent {scenario.agents[agent].id} ({strategy})')
-    fig.tight_layout()
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
-    return path
+    return save_figure(fig, path)
 
 
 def plot_xy(result: SimResult, scenario: Scenario, path: Path) -> Path:
@@ -94,10 +99,7 @@ def plot_xy(result: SimResult, scenario: Scenario, path: Path) -> Path:
     ax.set_xlabel('x [m]')
     ax.set_ylabel('y [m]')
     ax.set_title(f'{scenario.name}: top view (solid p, dashed $p^v$; stars inadmissible goals)')
-    fig.tight_layout()
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
-    return path
+    return save_figure(fig, path)
 
 
 def plot_pair_distances(result: SimResult, scenario: Scenario, path: Path) -> Path:
@@ -110,10 +112,7 @@ def plot_pair_distances(result: SimResult, scenario: Scenario, path: Path) -> Pa
     ax.set_ylim(0.0, None)
     ax.legend(loc='upper right', fontsize=8)
     ax.set_title(f'{scenario.name}: closest pair of agents ({scenario.radio.policy})')
-    fig.tight_layout()
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
-    return path
+    return save_figure(fig, path)
 
 
 def plot_snapshots_3d(result: SimResult, scenario: Scenario, path: Path,
@@ -139,7 +138,4 @@ def plot_snapshots_3d(result: SimResult, scenario: Scenario, path: Path,
         ax.set_ylabel('y')
         ax.set_zlabel('z')
     fig.suptitle(f'{scenario.name}: snapshots')
-    fig.tight_layout()
-    fig.savefig(path, dpi=100)
-    plt.close(fig)
-    return path
+    return save_figure(fig, path, dpi=100)
