@@ -42,14 +42,23 @@ def samples_us(fn, calls: int, repeats: int) -> list[float]:
     return out
 
 
+def governor_factory(governor_module):
+    """What builds a designed Governor in this checkout, whatever its age: since issue 14
+    ``designed_governor`` (in ``governor_constants``, earlier in ``governor``); before,
+    ``Governor`` designed itself."""
+    try:
+        from derg_ros.governor_constants import designed_governor
+        return designed_governor
+    except ImportError:
+        return getattr(governor_module, 'designed_governor', governor_module.Governor)
+
+
 def measure(repeats: int, scale: float = 1.0) -> dict[str, list[float]]:
     """Every case of this checkout (whatever its governor's implementation)."""
     from derg_ros import governor as governor_module
     from derg_ros.control import pre_stabilizing_control
     from derg_ros.governor import governor_step
-    from derg_ros.governor_constants import Governor
-    # the design is explicit since issue 14; older checkouts designed inside Governor
-    make = getattr(governor_module, 'designed_governor', Governor)
+    make = governor_factory(governor_module)
     from derg_ros.model import hover_state, rk4_step
     from derg_ros.navigation import NeighbourSet
     from derg_ros.scenario import load_scenario
