@@ -8,7 +8,9 @@ clearances), :mod:`derg_ros.navigation`, :mod:`derg_ros.governor`, :mod:`derg_ro
 (the offline delivery), :mod:`derg_ros.receiver` (the receiver's rules) and
 :mod:`derg_ros.simulator` (the pair distances) take arrays with any leading axes (agents,
 worlds), flatten them to rows with :func:`rows`, loop over the rows in compiled code and
-give the result back in the caller's shape.
+give the result back in the caller's shape. :mod:`derg_ros.closed_loop` sequences the same
+kernels into one compiled call per simulator step. A rule that numpy callers and compiled
+loops both apply to scalars is one :func:`elementwise` ufunc.
 
 Compiled code is cached on disk (``cache=True``): next to the sources, or, when the
 package folder is read-only (a colcon install owned by root), in numba's per-user cache
@@ -23,6 +25,14 @@ import numpy as np
 kernel = numba.njit(cache=True, error_model='numpy')
 """The decorator of every compiled function: nopython, cached, numpy's float semantics
 (a division by zero gives inf or nan as in the numpy code, never an exception)."""
+
+
+def elementwise(*signatures: str):
+    """The decorator of a scalar rule that serves arrays too: compiled as a numpy ufunc
+    (numpy's broadcasting over any shapes) that compiled code calls on scalars, so that one
+    definition serves the numpy callers and the compiled loops. ``signatures`` as numba
+    writes them (``'float64(float64, float64)'``)."""
+    return numba.vectorize(list(signatures), cache=True)
 
 
 def lead_of(*arrays: np.ndarray, widths: tuple[int, ...]) -> tuple[int, ...]:

@@ -90,6 +90,13 @@ def euler_from_rotation(r: np.ndarray) -> np.ndarray:
     return np.stack([roll, pitch, yaw], axis=-1)
 
 
+def tilt_of(roll: float | np.ndarray, pitch: float | np.ndarray) -> float | np.ndarray:
+    """Angle between body z and world z [rad] of ZYX Euler angles: arccos(R_22), with
+    R_22 = cos(roll) cos(pitch) clipped to [-1, 1] against rounding; NaN stays NaN.
+    Scalars or arrays of one shape (numba compiles it as it is)."""
+    return np.arccos(np.minimum(np.maximum(np.cos(roll) * np.cos(pitch), -1.0), 1.0))
+
+
 def tilt_angle(euler: np.ndarray) -> np.ndarray:
-    """Angle between body z and world z [rad]: arccos(R_22), (..., 3) -> (...)."""
-    return np.arccos(np.clip(np.cos(euler[..., 0]) * np.cos(euler[..., 1]), -1.0, 1.0))
+    """:func:`tilt_of` of Euler angles (..., 3) -> (...) [rad]."""
+    return tilt_of(euler[..., 0], euler[..., 1])

@@ -15,18 +15,21 @@ from dataclasses import dataclass
 import numpy as np
 
 from derg_ros.admissible import admissible_reference
+from derg_ros.closed_loop import ClosedLoop
 from derg_ros.compiled import kernel, rows
-from derg_ros.control import pre_stabilizing_control
-from derg_ros.governor import governor_step
+from derg_ros.control import PSC_OUT_THRUST, PSC_OUT_VOLTAGES
+from derg_ros.governor import OUT_DELTA, OUT_DSM_A, OUT_DSM_O, OUT_DSM_S, OUT_DSM_W, OUT_DSM_YAW
 from derg_ros.governor_constants import Governor, designed_governor
-from derg_ros.model import ATT, POS, VEL, hover_state, rk4_step
+from derg_ros.model import POS, VEL, hover_state
 from derg_ros.radio import RadioParams, RadioState, default_radius
-from derg_ros.rotation import tilt_angle
+from derg_ros.receiver import HOLD_FLAG
 from derg_ros.scenario import Scenario
-from derg_ros.verdicts import CRASH_TILT, tilted_time_after, unstable_now
-from derg_ros.world import World, clearances, norm, pack_world
+from derg_ros.world import World, norm, pack_world, smallest_pair_distance
 
-DSM_KEYS = ('delta', 'dsm_s', 'dsm_w', 'dsm_o', 'dsm_a', 'dsm_yaw')
+DSM_COLUMNS = {'delta': OUT_DELTA, 'dsm_s': OUT_DSM_S, 'dsm_w': OUT_DSM_W, 'dsm_o': OUT_DSM_O,
+               'dsm_a': OUT_DSM_A, 'dsm_yaw': OUT_DSM_YAW}
+"""The recorded DSM terms and their columns in the governor's rows."""
+DSM_KEYS = tuple(DSM_COLUMNS)
 
 
 @dataclass
@@ -111,19 +114,7 @@ def _stats_rows(stats: BatchStats, keep: np.ndarray) -> BatchStats:
 @kernel
 def _smallest_pair_rows(p: np.ndarray, cylinder: bool, out: np.ndarray) -> None:
     for w in range(p.shape[0]):
-        best, undefined = np.inf, False
-        for i in range(p.shape[1]):
-            for j in range(i + 1, p.shape[1]):
-                dx, dy = p[w, i, 0] - p[w, j, 0], p[w, i, 1] - p[w, j, 1]
-                squared = dx * dx + dy * dy
-                if not cylinder:
-                    dz = p[w, i, 2] - p[w, j, 2]
-                    squared = squared + dz * dz
-                if squared != squared:
-                    undefined = True              # a NaN position: NaN, as numpy's min
-                elif squared < best:
-                    best = squared
-        out[w] = np.nan if undefined else np.sqrt(best)
+        out[w] = smallest_pair_distance(p[w], cylinder)
 
 
 def pair_distances(p: np.ndarray, cylinder: bool) -> np.ndarray:
@@ -188,7 +179,7 @@ def simulate_batch(x0: np.ndarray, v0: np.ndarray,
     dt = erg.dt
     steps = int(round(duration / dt))
     x, v = x0.copy(), v0.copy()
-    r = reference_at(0.0)
+    r = np.ascontiguousarray(reference_at(0.0), dtype=np.float64)
     goal = admissible_reference(r, world, gov)    # once per reference change, not per step
     packed = pack_world(world)                    # once per change of the worlds
     radio = radio or RadioParams(rate=1.0 / dt, radius=np.inf)
@@ -201,6 +192,7 @@ def simulate_batch(x0: np.ndarray, v0: np.ndarray,
     cylinder = gov.agents_are_cylinders
     state = (RadioState(radio, shared_points(), dt, radius, cylinder=cylinder) if n > 1
              else None)
+    loop = ClosedLoop(gov, packed, m, n, governor_on=governor_on, radio=radio)
     stats = BatchStats(
         min_pair_distance=np.full(m, np.inf), min_obstacle_clearance=np.full(m, np.inf),
         min_wall_clearance=np.full(m, np.inf), unstable=np.zeros((m, n), bool),
@@ -224,6 +216,7 @@ def simulate_batch(x0: np.ndarray, v0: np.ndarray,
             progress(k, steps)
         if k in switch_steps:
             r = reference_at(t)[alive] if len(alive) < m else reference_at(t)
+            r = np.ascontiguousarray(r, dtype=np.float64)
             goal = admissible_reference(r, world, gov)
         if retire_arrived and k % RETIRE_EVERY == 0 and t > last_switch:
             error = norm(x[..., POS] - r[..., :3])
@@ -237,53 +230,27 @@ def simulate_batch(x0: np.ndarray, v0: np.ndarray,
                 alive, x, v, r, goal = alive[keep], x[keep], v[keep], r[keep], goal[keep]
                 stats, world = _stats_rows(stats, keep), _world_rows(world, keep)
                 packed = pack_world(world)
+                loop.resize(packed, len(alive))
                 if state is not None:
                     state.keep_worlds(keep)
                 if not len(alive):
                     break
-        p = x[..., POS]
-        if governor_on:
-            neighbours, hold = None, None
-            if state is not None:
-                state.update(t, shared_points(), p,
-                             0.0 if radio.policy == 'decentralized' else erg.s_a)
-                neighbours, hold = state.neighbour_rows(t, v[..., :3], erg.s_a,
-                                                        erg.reference_speed_max)
-            out = governor_step(x, v, goal, packed, gov, neighbours=neighbours, hold=hold,
-                                goal_admissible=True)
-            v = np.where(stats.crashed[..., None], v, out.v)
-            if record:
-                for key in DSM_KEYS:
-                    rec[key][k] = getattr(out, key)
-                if hold is not None:
-                    rec['held'][k] = hold
-        else:
-            v = r.copy()
-        ctrl = pre_stabilizing_control(x, v, gov.controller)
-        pairs = pair_distances(p, cylinder)
-        stats.min_pair_distance = np.minimum(stats.min_pair_distance, pairs)
-        if world.n_obstacles or world.n_walls:
-            wc, oc = clearances(p, packed, vehicle.radius)            # (8), (9)
-            if world.n_obstacles:
-                stats.min_obstacle_clearance = np.minimum(stats.min_obstacle_clearance,
-                                                          oc.min(axis=(-1, -2)))
-            if world.n_walls:
-                stats.min_wall_clearance = np.minimum(stats.min_wall_clearance,
-                                                      wc.min(axis=(-1, -2)))
-        stats.u_min = np.minimum(stats.u_min, ctrl.voltages.min(axis=(-1, -2)))
-        stats.u_max = np.maximum(stats.u_max, ctrl.voltages.max(axis=(-1, -2)))
+        if governor_on and state is not None:
+            state.update(t, shared_points(), x[..., POS],
+                         0.0 if radio.policy == 'decentralized' else erg.s_a)
         if record:
-            rec['x'][k], rec['v'][k], rec['r'][k] = x, v, r
-            rec['u'][k], rec['thrust'][k] = ctrl.voltages, ctrl.thrust
-            rec['pair_distance'][k] = pairs
-        x_next = rk4_step(x, ctrl.voltages, dt, vehicle, gov.controller.mixer)
-        tilt = tilt_angle(x_next[..., ATT])
-        finite = np.isfinite(x_next).all(axis=-1)
-        stats.crashed |= ~finite | (tilt > CRASH_TILT)
-        stats.tilted_time = tilted_time_after(stats.tilted_time, tilt, dt)
-        stats.unstable |= unstable_now(stats.tilted_time, norm(x_next[..., VEL]), finite,
-                                  stats.crashed)
-        x = np.where(stats.crashed[..., None], x, x_next)
+            rec['x'][k], rec['r'][k] = x, r
+        loop.step(t, x, v, goal, r, stats, state)
+        if record:
+            rec['v'][k] = v
+            rec['u'][k] = loop.psc[..., PSC_OUT_VOLTAGES:PSC_OUT_VOLTAGES + 4]
+            rec['thrust'][k] = loop.psc[..., PSC_OUT_THRUST]
+            rec['pair_distance'][k] = loop.pairs
+            if governor_on:
+                for key, column in DSM_COLUMNS.items():
+                    rec[key][k] = loop.governed[..., column]
+                if state is not None:
+                    rec['held'][k] = loop.flags[..., HOLD_FLAG]
     stats.final_error = norm(x[..., POS] - r[..., :3])
     stats.final_speed = norm(x[..., VEL])
     if progress is not None:

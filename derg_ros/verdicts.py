@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from derg_ros.compiled import elementwise
 from derg_ros.model import ATT, VEL
 from derg_ros.rotation import tilt_angle
 from derg_ros.world import norm
@@ -31,18 +32,20 @@ CRASH_TILT = np.deg2rad(85.0)
 are singular."""
 
 
-def tilted_time_after(previous: np.ndarray, tilt: np.ndarray, dt: float) -> np.ndarray:
+@elementwise('float64(float64, float64, float64)')
+def tilted_time_after(previous: float, tilt: float, dt: float) -> float:
     """Time [s] tilted past :data:`UNSTABLE_TILT` without a break, after one more sample
-    ``dt`` later with tilt ``tilt`` [rad] (0 once the agent is back below it)."""
-    return np.where(tilt > UNSTABLE_TILT, previous + dt, 0.0)
+    ``dt`` later with tilt ``tilt`` [rad] (0 once the agent is back below it, or for a NaN
+    tilt). Scalars or arrays (a ufunc; compiled code calls it on scalars)."""
+    return previous + dt if tilt > UNSTABLE_TILT else 0.0
 
 
-def unstable_now(tilted_time: np.ndarray, speed: np.ndarray, finite: np.ndarray,
-                 crashed: np.ndarray) -> np.ndarray:
+@elementwise('boolean(float64, float64, boolean, boolean)')
+def unstable_now(tilted_time: float, speed: float, finite: bool, crashed: bool) -> bool:
     """The instability criterion: tilted past :data:`UNSTABLE_TILT` for longer than
     :data:`TUMBLE_TIME` (the firmware's tumble check), faster than :data:`UNSTABLE_SPEED`,
-    flipped past :data:`CRASH_TILT`, or a non-finite state."""
-    return (tilted_time > TUMBLE_TIME) | (speed > UNSTABLE_SPEED) | ~finite | crashed
+    flipped past :data:`CRASH_TILT`, or a non-finite state. Scalars or arrays (a ufunc)."""
+    return tilted_time > TUMBLE_TIME or speed > UNSTABLE_SPEED or not finite or crashed
 
 
 def unstable_along(t: np.ndarray, x: np.ndarray) -> np.ndarray:

@@ -193,6 +193,26 @@ def agent_distance(gap: np.ndarray, *, cylinder: bool) -> np.ndarray:
     return norm(gap)
 
 
+@kernel
+def smallest_pair_distance(p: np.ndarray, cylinder: bool) -> float:
+    """Smallest distance between two of the agents of one world, rows (N, >= 3) whose first
+    three entries are positions [m] (states (N, 12) too), in the agents' metric; +inf when
+    N < 2, NaN where a position is NaN (as numpy's min)."""
+    best, undefined = np.inf, False
+    for i in range(p.shape[0]):
+        for j in range(i + 1, p.shape[0]):
+            dx, dy = p[i, 0] - p[j, 0], p[i, 1] - p[j, 1]
+            squared = dx * dx + dy * dy
+            if not cylinder:
+                dz = p[i, 2] - p[j, 2]
+                squared = squared + dz * dz
+            if squared != squared:
+                undefined = True              # a NaN position: NaN, as numpy's min
+            elif squared < best:
+                best = squared
+    return np.nan if undefined else np.sqrt(best)
+
+
 def parse_world(data: Any, path: str = 'world') -> World:
     """Validate a ``world`` mapping with optional ``walls`` and ``obstacles`` lists, and an
     optional ``floor`` and ``ceiling`` [m]: the heights of the walls with normals

@@ -1,0 +1,236 @@
+"""One period dt of the offline closed loop, compiled, for M worlds of N agents in one call.
+
+Per agent, in the order of :func:`derg_ros.simulator.simulate_batch` (which calls
+:func:`closed_loop_step` once per step and keeps the radio's delivery, the goal switches and
+the retirements in Python): the receiver's rules on what the radio delivered
+(:func:`~derg_ros.receiver.neighbour_rows_into`), one D-ERG step, Algorithm 1
+(:func:`~derg_ros.governor.governor_step_into`), the PSC (12)-(15)
+(:func:`~derg_ros.control.pre_stabilizing_control_into`), the running statistics (pair
+distance, clearances (8)-(9), commanded voltages), RK4 of (3)-(4)
+(:func:`~derg_ros.model.rk4_into`) and the instability rule of :mod:`derg_ros.verdicts`.
+Every equation is the core's own kernel; this module only sequences them, so that a step
+costs one call instead of some sixty numpy calls on small arrays.
+"""
+
+from __future__ import annotations
+
+from typing import TYPE_CHECKING
+
+import numpy as np
+
+from derg_ros.compiled import kernel
+from derg_ros.control import PSC_OUT, PSC_OUT_VOLTAGES, PSC_WORK, pre_stabilizing_control_into
+from derg_ros.governor import GOVERNOR_WORK, OUT_SIZE, OUT_V, governor_step_into
+from derg_ros.governor_constants import Governor
+from derg_ros.model import STATE_DIM, rk4_into, vehicle_vector
+from derg_ros.navigation import NEIGHBOUR_COLUMNS
+from derg_ros.radio import RadioParams, RadioState
+from derg_ros.receiver import HOLD_FLAG, neighbour_rows_into
+from derg_ros.rotation import tilt_of
+from derg_ros.verdicts import CRASH_TILT, tilted_time_after, unstable_now
+from derg_ros.world import (
+    PackedWorld,
+    smallest_pair_distance,
+    unit_offset,
+    wall_clearance_at,
+    world_index,
+)
+
+if TYPE_CHECKING:
+    from derg_ros.simulator import BatchStats
+
+_tilt = kernel(tilt_of)
+
+@kernel
+def running_min(previous: float, value: float) -> float:
+    """np.minimum of two scalars: NaN when either is NaN (a NaN statistic stays NaN)."""
+    if previous != previous or value != value:
+        return np.nan
+    return value if value < previous else previous
+
+
+@kernel
+def _receiver_rows(t: float, v: np.ndarray, stamp: np.ndarray, received: np.ndarray,
+                   heard: np.ndarray, last_distance: np.ndarray, delivered: np.ndarray,
+                   radius: float, timeout: float, decentralized: bool, s_a: float,
+                   speed_bound: float, cylinder: bool, nb: np.ndarray, flags: np.ndarray
+                   ) -> int:
+    """:func:`neighbour_rows_into` of every receiver (compact rows into ``nb`` (M N, N, 5),
+    flags into ``flags`` (M N, 3)); returns the most used slots of any receiver."""
+    m, n = v.shape[0], v.shape[1]
+    age = np.empty(n)
+    most = 0
+    for w in range(m):
+        for i in range(n):
+            for q in range(n):
+                age[q] = t - delivered[w, i, q]
+            most = max(most, neighbour_rows_into(
+                t, stamp[w, i], received[w, i], heard[w, i], last_distance[w, i], age,
+                np.nan, v[w, i, 0:3], radius, timeout, decentralized, s_a, speed_bound,
+                cylinder, True, nb[w * n + i], flags[w * n + i]))
+    return most
+
+
+@kernel
+def closed_loop_step(t: float, dt: float, x: np.ndarray, v: np.ndarray, goal: np.ndarray,
+                     r: np.ndarray, crashed: np.ndarray, tilted: np.ndarray,
+                     unstable: np.ndarray, min_pair: np.ndarray, min_obstacle: np.ndarray,
+                     min_wall: np.ndarray, u_min: np.ndarray, u_max: np.ndarray,
+                     governor_on: bool,
+                     index: np.ndarray, walls: np.ndarray, obstacles: np.ndarray,
+                     constants: np.ndarray, radio_on: bool, stamp: np.ndarray,
+                     received: np.ndarray, heard: np.ndarray, last_distance: np.ndarray,
+                     delivered: np.ndarray, radio_radius: float, timeout: float,
+                     decentralized: bool, s_a: float, speed_bound: float, cylinder: bool,
+                     psc_constants: np.ndarray, mixer_inverse: np.ndarray,
+                     vehicle: np.ndarray, mixer: np.ndarray, radius: float,
+                     nb: np.ndarray, flags: np.ndarray, gov_out: np.ndarray,
+                     psc_out: np.ndarray, pairs: np.ndarray) -> None:
+    """One step dt at time t of M worlds x N agents, in place.
+
+    State (M, N, ...): ``x`` (12) [eq. (4)], ``v`` (4) applied references, ``goal`` (4)
+    admissible desired references (what the governor attracts to), ``r`` (4) the desired
+    ones (applied as they are with ``governor_on`` False), ``crashed`` / ``unstable``
+    (bool) and ``tilted`` [s] of :mod:`derg_ros.verdicts`. The running statistics (M,) of
+    :class:`~derg_ros.simulator.BatchStats`: smallest pair distance, obstacle clearance (9)
+    and wall clearance (8) [m], smallest and largest commanded voltage [V]. World: packed
+    ``walls`` and ``obstacles`` and each agent's world ``index`` (M N,); ``constants`` of
+    :func:`~derg_ros.governor_constants.governor_vector`. Radio (with ``radio_on``): the
+    receivers' records of :class:`~derg_ros.radio.RadioState` (``stamp``, ``received``,
+    ``heard``, ``last_distance``, ``delivered``; (M, N, N, ...)) and its rules'
+    parameters. Plant: the PSC's constants and inverse mixer, the vehicle vector and mixer
+    of :mod:`derg_ros.model`, the agents' radius [m].
+
+    Writes, for recording: ``nb`` / ``flags`` the receivers' rows and flags, ``gov_out``
+    (M N, 18) the governor's rows, ``psc_out`` (M N, 11) the PSC's, ``pairs`` (M,) this
+    step's smallest pair distance. A crashed agent keeps its v and x (it is frozen); its
+    rule is still evaluated, as the numpy loop did.
+    """
+    m, n = x.shape[0], x.shape[1]
+    kept = 0
+    hold = False
+    if governor_on and radio_on:
+        most = _receiver_rows(t, v, stamp, received, heard, last_distance, delivered,
+                              radio_radius, timeout, decentralized, s_a, speed_bound,
+                              cylinder, nb, flags)
+        kept = min(n, max(1, most))
+    size = walls.shape[1] + obstacles.shape[1] + n
+    cons_h, cons_n = np.empty(size), np.empty((size, 3))
+    cons_m, cons_s = np.empty(size), np.empty(size)
+    work = np.empty(GOVERNOR_WORK)
+    psc_work = np.empty(PSC_WORK)
+    rk4_work = np.empty((6, STATE_DIM))
+    x_next = np.empty(STATE_DIM)
+    for w in range(m):
+        for i in range(n):
+            row = w * n + i
+            if governor_on:
+                hold = flags[row, HOLD_FLAG] if radio_on else False
+                governor_step_into(x[w, i], v[w, i], goal[w, i], hold, walls[index[row]],
+                                   obstacles[index[row]], nb[row, :kept], constants, dt,
+                                   gov_out[row], cons_h, cons_n, cons_m, cons_s, work)
+                if not crashed[w, i]:
+                    for c in range(4):
+                        v[w, i, c] = gov_out[row, OUT_V + c]
+            else:
+                for c in range(4):
+                    v[w, i, c] = r[w, i, c]
+        pair = smallest_pair_distance(x[w], cylinder)
+        pairs[w] = pair
+        min_pair[w] = running_min(min_pair[w], pair)
+        for i in range(n):
+            row = w * n + i
+            pre_stabilizing_control_into(x[w, i], v[w, i], psc_constants, mixer_inverse,
+                                         psc_out[row], psc_work)
+            world = index[row]
+            for j in range(obstacles.shape[1]):
+                obstacle = obstacles[world, j]
+                clearance = (unit_offset(x[w, i], obstacle, obstacle[4] > 0.5)[0]
+                             - obstacle[3] - radius)
+                min_obstacle[w] = running_min(min_obstacle[w], clearance)
+            for j in range(walls.shape[1]):
+                min_wall[w] = running_min(min_wall[w],
+                                          wall_clearance_at(x[w, i], walls[world, j], radius))
+            for c in range(4):
+                u = psc_out[row, PSC_OUT_VOLTAGES + c]
+                u_min[w] = running_min(u_min[w], u)
+                u_max[w] = -running_min(-u_max[w], -u)
+            rk4_into(x[w, i], psc_out[row, PSC_OUT_VOLTAGES:PSC_OUT_VOLTAGES + 4], dt,
+                     vehicle, mixer, x_next, rk4_work)
+            finite = True
+            for c in range(STATE_DIM):
+                finite = finite and np.isfinite(x_next[c])
+            tilt = _tilt(x_next[3], x_next[4])
+            crashed[w, i] = crashed[w, i] or not finite or tilt > CRASH_TILT
+            tilted[w, i] = tilted_time_after(tilted[w, i], tilt, dt)
+            speed = np.sqrt(x_next[6] * x_next[6] + x_next[7] * x_next[7]
+                            + x_next[8] * x_next[8])
+            unstable[w, i] = unstable[w, i] or unstable_now(tilted[w, i], speed, finite,
+                                                            crashed[w, i])
+            if not crashed[w, i]:
+                for c in range(STATE_DIM):
+                    x[w, i, c] = x_next[c]
+
+
+class ClosedLoop:
+    """:func:`closed_loop_step` for one batch: the governor's, the PSC's and the plant's
+    constants, and the rows it writes, allocated once (again by :meth:`resize` when worlds
+    leave the batch)."""
+
+    def __init__(self, gov: Governor, packed: PackedWorld, m: int, n: int, *,
+                 governor_on: bool, radio: RadioParams) -> None:
+        self.gov, self.governor_on, self.radio = gov, governor_on, radio
+        self.n = n
+        self.vehicle = vehicle_vector(gov.vehicle)
+        self.mixer = np.ascontiguousarray(gov.controller.mixer, dtype=np.float64)
+        self.resize(packed, m)
+
+    def resize(self, packed: PackedWorld, m: int) -> None:
+        """Rows for ``m`` worlds of the packed worlds ``packed``."""
+        n = self.n
+        self.packed = packed
+        self.index = world_index(packed, (m, n))
+        self.governed = np.full((m, n, OUT_SIZE), np.nan)
+        """The governor's ``OUT_*`` rows of the last step (M, N, 18)."""
+        self.psc = np.empty((m, n, PSC_OUT))
+        """The PSC's rows of the last step (M, N, 11)."""
+        self.nb = np.zeros((m * n, max(n, 1), NEIGHBOUR_COLUMNS))
+        self.flags = np.zeros((m, n, 3), dtype=np.bool_)
+        """The receivers' flags of the last step (M, N, 3) (:data:`HOLD_FLAG` ...)."""
+        self.pairs = np.empty(m)
+        """The smallest pair distance of the last step (M,) [m]."""
+
+    def step(self, t: float, x: np.ndarray, v: np.ndarray, goal: np.ndarray, r: np.ndarray,
+             stats: BatchStats, state: RadioState | None) -> None:
+        """One step at t: ``x``, ``v`` and ``stats`` in place (:func:`closed_loop_step`);
+        ``state`` has had this step's :meth:`~derg_ros.radio.RadioState.update`."""
+        gov, erg, radio = self.gov, self.gov.erg, self.radio
+        m, n = x.shape[0], x.shape[1]
+        on = state is not None
+        s = state if on else _NO_RADIO
+        closed_loop_step(
+            float(t), float(erg.dt), x, v, goal, r, stats.crashed, stats.tilted_time,
+            stats.unstable, stats.min_pair_distance, stats.min_obstacle_clearance,
+            stats.min_wall_clearance, stats.u_min, stats.u_max, self.governor_on,
+            self.index, self.packed.walls, self.packed.obstacles, gov.constants, on,
+            s.stamp, s.received, s.heard, s.last_distance, s.delivered,
+            float(s.radius), float(radio.timeout), radio.policy == 'decentralized',
+            float(erg.s_a), float(erg.reference_speed_max), bool(gov.agents_are_cylinders),
+            gov.controller.constants, gov.controller.mixer_inverse, self.vehicle, self.mixer,
+            float(gov.vehicle.radius), self.nb, self.flags.reshape(m * n, 3),
+            self.governed.reshape(m * n, OUT_SIZE), self.psc.reshape(m * n, PSC_OUT),
+            self.pairs)
+
+
+class _Silent:
+    """The receivers' records of no radio (one agent, or the ideal radio is not used)."""
+
+    stamp = np.zeros((1, 1, 1))
+    received = np.zeros((1, 1, 1, 3))
+    heard = np.zeros((1, 1, 1), dtype=np.bool_)
+    last_distance = np.zeros((1, 1, 1))
+    delivered = np.zeros((1, 1, 1))
+    radius = 0.0
+
+
+_NO_RADIO = _Silent()
