@@ -30,8 +30,8 @@ from derg_ros.rotation import tilt_of
 from derg_ros.verdicts import CRASH_TILT, tilted_time_after, unstable_now
 from derg_ros.world import (
     PackedWorld,
+    obstacle_clearance_at,
     smallest_pair_distance,
-    unit_offset,
     wall_clearance_at,
     world_index,
 )
@@ -144,10 +144,8 @@ def closed_loop_step(t: float, dt: float, x: np.ndarray, v: np.ndarray, goal: np
                                          psc_out[row], psc_work)
             world = index[row]
             for j in range(obstacles.shape[1]):
-                obstacle = obstacles[world, j]
-                clearance = (unit_offset(x[w, i], obstacle, obstacle[4] > 0.5)[0]
-                             - obstacle[3] - radius)
-                min_obstacle[w] = running_min(min_obstacle[w], clearance)
+                min_obstacle[w] = running_min(
+                    min_obstacle[w], obstacle_clearance_at(x[w, i], obstacles[world, j], radius))
             for j in range(walls.shape[1]):
                 min_wall[w] = running_min(min_wall[w],
                                           wall_clearance_at(x[w, i], walls[world, j], radius))

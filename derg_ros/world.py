@@ -142,6 +142,12 @@ def unit_offset(p: np.ndarray, centre: np.ndarray, cylinder: bool
 
 
 @kernel
+def obstacle_clearance_at(p: np.ndarray, obstacle: np.ndarray, radius: float) -> float:
+    """||p - o||_(xy) - R_o - R_a [m] of one obstacle row, eq. (9); >= 0 is admissible."""
+    return unit_offset(p, obstacle, obstacle[4] > 0.5)[0] - obstacle[3] - radius
+
+
+@kernel
 def _clearance_rows(p: np.ndarray, index: np.ndarray, walls: np.ndarray,
                     obstacles: np.ndarray, radius: float, wall_out: np.ndarray,
                     obstacle_out: np.ndarray) -> None:
@@ -150,9 +156,7 @@ def _clearance_rows(p: np.ndarray, index: np.ndarray, walls: np.ndarray,
         for j in range(walls.shape[1]):
             wall_out[i, j] = wall_clearance_at(p[i], walls[w, j], radius)
         for j in range(obstacles.shape[1]):
-            obstacle = obstacles[w, j]
-            obstacle_out[i, j] = (unit_offset(p[i], obstacle, obstacle[4] > 0.5)[0]
-                                  - obstacle[3] - radius)
+            obstacle_out[i, j] = obstacle_clearance_at(p[i], obstacles[w, j], radius)
 
 
 def clearances(p: np.ndarray, world: World | PackedWorld, radius: float
