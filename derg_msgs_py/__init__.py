@@ -9,6 +9,11 @@ WAND_TOPIC = '/wand/pose'
 """geometry_msgs/PoseStamped of the teleop wand [m; world]."""
 MOTORS_TOPIC = '/sim_world/motors'
 """std_msgs/Float64MultiArray (N, 4) commanded motor voltages [V], sim_world, 500 Hz."""
+CLEARANCE_TOPIC = '/sim_world/clearance'
+"""std_msgs/Float64MultiArray :data:`~derg_msgs_py.codecs.CLEARANCE_FIELDS`: sim_world's
+smallest pair distance, obstacle clearance (9) and wall clearance (8) [m] over every
+physics step since its last message, 50 Hz (the flight's own minima, whatever the
+recorder missed)."""
 STATUS_TOPIC = '/derg/status'
 """diagnostic_msgs/DiagnosticStatus: each node's ready, real-time, playing, progress and
 stopping events, with its pid (:mod:`derg_ros.nodes.status`); latched."""

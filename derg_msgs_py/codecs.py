@@ -56,6 +56,11 @@ DIAGNOSTIC_FIELDS = ('delta', 'dsm_s', 'dsm_w', 'dsm_o', 'dsm_a', 'dsm_yaw',
 """Entries of the diagnostics array. ``hold`` is a :data:`derg_ros.agent.HOLD_REASONS`
 code, ``odom_age`` [s], ``neighbours`` the count in range; inactive DSM terms are +inf."""
 
+CLEARANCE_FIELDS = ('stamp', 'pair', 'obstacle', 'wall')
+"""Entries of a ``/sim_world/clearance`` array: the simulated time [s] of the window's last
+step, then the window's smallest pair distance, obstacle clearance (9) and wall clearance
+(8) [m] (+inf where the world has none; ``derg_ros.world.clearance_minima_into``)."""
+
 
 def stamp_seconds(stamp: Any) -> float:
     """builtin_interfaces/Time -> seconds."""
@@ -213,6 +218,15 @@ def multiarray_data(raw: bytes) -> np.ndarray:
 def diagnostics_message(values: dict[str, float]) -> Float64MultiArray:
     """Diagnostics array in :data:`DIAGNOSTIC_FIELDS` order (missing entries are NaN)."""
     data = np.array([float(values.get(k, math.nan)) for k in DIAGNOSTIC_FIELDS])
+    return _labelled_array(data, ('field',))
+
+
+def clearance_message(values: np.ndarray) -> Float64MultiArray:
+    """A :data:`CLEARANCE_FIELDS` row as a labelled array ('field')."""
+    data = np.asarray(values, dtype=float).reshape(-1)
+    if data.size != len(CLEARANCE_FIELDS):
+        raise ValueError(f'clearance row of {data.size} values, expected '
+                         f'{len(CLEARANCE_FIELDS)}')
     return _labelled_array(data, ('field',))
 
 

@@ -3,6 +3,9 @@
 Time base: sim_world's odometry stamps (500 Hz). Scenario time 0 is the start of the goal
 schedule (first goal stamp minus its scenario time) or of the wand path (first wand pose).
 p^v, goals, wand poses, motor voltages and diagnostics are held (zero-order) onto that base.
+The agents' pair distance is taken only between states of one stamp
+(:func:`same_stamp_pair_distances`), and sim_world's own minima over every physics step
+(``/sim_world/clearance``) are read beside it (:func:`flight_minima`).
 """
 
 from __future__ import annotations
@@ -11,6 +14,7 @@ import numpy as np
 from rclpy.serialization import deserialize_message
 
 from derg_msgs_py import (
+    CLEARANCE_TOPIC,
     MOTORS_TOPIC,
     WAND_TOPIC,
     body_frame,
@@ -21,6 +25,7 @@ from derg_msgs_py import (
     pv_topic,
 )
 from derg_msgs_py.codecs import (
+    CLEARANCE_FIELDS,
     DIAGNOSTIC_FIELDS,
     decode_odometry,
     decode_reference,
@@ -31,9 +36,10 @@ from derg_msgs_py.codecs import (
 from derg_msgs_py.mcap_log import message_class, read_log
 from derg_ros.model import mixer_matrix, wrench_from_voltages
 from derg_ros.scenario import Scenario
-from derg_ros.simulator import SimResult, pair_distances
+from derg_ros.simulator import SimResult
 from derg_ros.teleop import formation_references
-from derg_ros.verdicts import unstable_along
+from derg_ros.verdicts import COLLISION_TOLERANCE, collided, unstable_along
+from derg_ros.world import agent_distance
 
 LOG_STAMP_TOLERANCE = 1.0
 """A header stamp more than this [s] from the recorder's receive time is not believed: such
@@ -84,6 +90,31 @@ def _array_rows(payloads: list, width: int, stream: str, skipped: SkipCounter
     return kept, np.array(rows).reshape(-1, width)
 
 
+def flight_minima(rows: np.ndarray, radius: float) -> dict:
+    """sim_world's own minima over every physics step it published a window of
+    (``/sim_world/clearance`` rows of :data:`CLEARANCE_FIELDS`), for the whole run:
+    ``windows``, their simulated time span [s], the smallest pair distance, obstacle
+    clearance (9) and wall clearance (8) [m] (None where the world has none, or where a
+    state was not finite), and the verdicts from them: ``collision`` (as the
+    simulator's, :func:`~derg_ros.verdicts.collided`) and ``wall_violation`` (clearance
+    (8) below 0). Without any window (an older sim_world, or ``clearance_rate`` 0), only
+    ``windows: 0``."""
+    rows = rows[np.isfinite(rows[:, 0])] if len(rows) else rows
+    if not len(rows):
+        return {'windows': 0}
+    least = rows[:, 1:].min(axis=0)
+    pair, obstacle, wall = (float(v) for v in least)
+
+    def number(v: float) -> float | None:
+        return v if np.isfinite(v) else None
+
+    return {'windows': len(rows), 'from': float(rows[:, 0].min()),
+            'to': float(rows[:, 0].max()), 'min_pair_distance': number(pair),
+            'min_obstacle_clearance': number(obstacle), 'min_wall_clearance': number(wall),
+            'collision': bool(np.isnan(least).any() or collided(pair, obstacle, radius)),
+            'wall_violation': bool(wall < -COLLISION_TOLERANCE)}
+
+
 def long_holds(series: list[tuple[np.ndarray, np.ndarray]], ids: list[int],
                longer_than: float = LONG_HOLD) -> list[dict]:
     """Every hold (diagnostics ``hold`` code > 0 without a break) longer than
@@ -107,6 +138,33 @@ def long_holds(series: list[tuple[np.ndarray, np.ndarray]], ids: list[int],
                             'start': float(times[a]), 'duration': float(end - times[a]),
                             'until_end': bool(b >= len(times))})
     return out
+
+
+def same_stamp_pair_distances(times: np.ndarray, states: list[tuple[np.ndarray, np.ndarray]],
+                              *, cylinder: bool) -> np.ndarray:
+    """Smallest distance [m] between two agents whose recorded states carry the same stamp,
+    at each of ``times`` (sorted stamps [s]); +inf where fewer than two agents have a state
+    of that stamp. ``states``: each agent's (stamps (K,), states (K, 12)).
+
+    sim_world stamps the odometry of all agents of one step alike, so this compares
+    positions of one instant. Holding each agent's last recorded state on the common
+    timeline instead sets a stale state against a fresh one whenever the recorder missed
+    messages, and reports distances that were never flown (a starved recorder logged
+    0.48 m where the states of one stamp were never closer than 0.70 m,
+    docs/plausibility.md). Between two stamps both kept, a closer pass can still be
+    missed: :func:`flight_minima` holds sim_world's own minimum over every step."""
+    p = np.full((len(times), len(states), 3), np.nan)
+    for k, (t, xs) in enumerate(states):
+        at = np.searchsorted(times, t)
+        inside = at < len(times)
+        exact = np.zeros(len(t), dtype=bool)
+        exact[inside] = times[at[inside]] == t[inside]
+        p[at[exact], k] = xs[exact, :3]
+    best = np.full(len(times), np.inf)
+    for i in range(len(states)):
+        for j in range(i + 1, len(states)):
+            best = np.fmin(best, agent_distance(p[:, i] - p[:, j], cylinder=cylinder))
+    return best
 
 
 def result_from_log(path: str, scenario: Scenario, *, t0: float | None = None
@@ -238,11 +296,15 @@ def result_from_log(path: str, scenario: Scenario, *, t0: float | None = None
     unstable = unstable_along(times, x)[-1] if len(times) else np.zeros(n, bool)
     result = SimResult(t=times - t0, x=x, v=v, r=r, voltages=voltages, thrust=thrust,
                        delta=delta, unstable=unstable, crashed=np.zeros(n, bool),
-                       pair_distance=pair_distances(x[..., :3], scenario.agents_are_cylinders),
+                       pair_distance=same_stamp_pair_distances(
+                           times, states, cylinder=scenario.agents_are_cylinders),
                        held=held)
+    _, windows = _array_rows(streams.get(CLEARANCE_TOPIC, ([], []))[1],
+                             len(CLEARANCE_FIELDS), CLEARANCE_TOPIC, skipped)
     counts = {topic: len(s[0]) for topic, s in streams.items()}
     report = {'skipped': dict(skipped), 'skipped_total': int(sum(skipped.values())),
-              'holds_over_1s': long_holds(series, ids)}
+              'holds_over_1s': long_holds(series, ids),
+              'flight': flight_minima(windows, scenario.vehicle.radius)}
     return result, counts, report
 
 

@@ -12,6 +12,9 @@
   Until then it holds where it is, which is the safe action.
 - Wand: best effort, keep last 1 (a 100 Hz stream; matches any publisher).
 - Diagnostics: best effort, keep last 10.
+- Clearance minima (``/sim_world/clearance``): reliable, keep last 100. Each message
+  holds the minima of its window only, so a lost one would lose a window; a reliable
+  writer still matches a best-effort reader.
 - Status (``/derg/status``): reliable, transient local, keep last 20: a supervisor that
   joins late still hears what each node said.
 """
@@ -33,4 +36,5 @@ GOAL_SUB_QOS = keep_last(10, reliable=True)
 GOAL_PUB_QOS = keep_last(10, reliable=True, latched=True)
 WAND_QOS = keep_last(1, reliable=False)
 DIAGNOSTICS_QOS = keep_last(10, reliable=False)
+CLEARANCE_QOS = keep_last(100, reliable=True)
 STATUS_QOS = keep_last(20, reliable=True, latched=True)

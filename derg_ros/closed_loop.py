@@ -28,13 +28,7 @@ from derg_ros.radio import RadioParams, RadioState
 from derg_ros.receiver import HOLD_FLAG, neighbour_rows_into
 from derg_ros.rotation import tilt_of
 from derg_ros.verdicts import CRASH_TILT, tilted_time_after, unstable_now
-from derg_ros.world import (
-    PackedWorld,
-    obstacle_clearance_at,
-    smallest_pair_distance,
-    wall_clearance_at,
-    world_index,
-)
+from derg_ros.world import OBSTACLE, PAIR, WALL, PackedWorld, clearance_minima_into, world_index
 
 if TYPE_CHECKING:
     from derg_ros.simulator import BatchStats
@@ -121,6 +115,7 @@ def closed_loop_step(t: float, dt: float, x: np.ndarray, v: np.ndarray, goal: np
     psc_work = np.empty(PSC_WORK)
     rk4_work = np.empty((6, STATE_DIM))
     x_next = np.empty(STATE_DIM)
+    now = np.empty(3)
     for w in range(m):
         for i in range(n):
             row = w * n + i
@@ -135,20 +130,18 @@ def closed_loop_step(t: float, dt: float, x: np.ndarray, v: np.ndarray, goal: np
             else:
                 for c in range(4):
                     v[w, i, c] = r[w, i, c]
-        pair = smallest_pair_distance(x[w], cylinder)
-        pairs[w] = pair
-        min_pair[w] = running_min(min_pair[w], pair)
+        world = index[w * n]                  # the agents of one world share its walls
+        clearance_minima_into(x[w], walls[world], obstacles[world], radius, cylinder, now)
+        pairs[w] = now[PAIR]
+        min_pair[w] = running_min(min_pair[w], now[PAIR])
+        if obstacles.shape[1]:
+            min_obstacle[w] = running_min(min_obstacle[w], now[OBSTACLE])
+        if walls.shape[1]:
+            min_wall[w] = running_min(min_wall[w], now[WALL])
         for i in range(n):
             row = w * n + i
             pre_stabilizing_control_into(x[w, i], v[w, i], psc_constants, mixer_inverse,
                                          psc_out[row], psc_work)
-            world = index[row]
-            for j in range(obstacles.shape[1]):
-                min_obstacle[w] = running_min(
-                    min_obstacle[w], obstacle_clearance_at(x[w, i], obstacles[world, j], radius))
-            for j in range(walls.shape[1]):
-                min_wall[w] = running_min(min_wall[w],
-                                          wall_clearance_at(x[w, i], walls[world, j], radius))
             for c in range(4):
                 u = psc_out[row, PSC_OUT_VOLTAGES + c]
                 u_min[w] = running_min(u_min[w], u)

@@ -217,6 +217,34 @@ def smallest_pair_distance(p: np.ndarray, cylinder: bool) -> float:
     return np.nan if undefined else np.sqrt(best)
 
 
+PAIR, OBSTACLE, WALL = 0, 1, 2
+"""Entries of :func:`clearance_minima_into`'s row."""
+
+
+@kernel
+def clearance_minima_into(p: np.ndarray, walls: np.ndarray, obstacles: np.ndarray,
+                          radius: float, cylinder: bool, out: np.ndarray) -> None:
+    """One instant of one world, into ``out`` (3,) [m]: the smallest pair distance of its
+    agents (rows (N, >= 3) whose first three entries are positions [m]; in the agents'
+    metric), their smallest obstacle clearance (9) and wall clearance (8) over the packed
+    ``walls`` (W, 4) and ``obstacles`` (O, 5); +inf where there is none, NaN where a
+    position is NaN. What the simulator's running statistics and sim_world's flight
+    minima both lower (``closed_loop_step``, ``/sim_world/clearance``)."""
+    out[PAIR] = smallest_pair_distance(p, cylinder)
+    nearest_obstacle, nearest_wall, undefined = np.inf, np.inf, False
+    for i in range(p.shape[0]):
+        for j in range(obstacles.shape[0]):
+            c = obstacle_clearance_at(p[i], obstacles[j], radius)
+            undefined = undefined or c != c
+            nearest_obstacle = min(nearest_obstacle, c)
+        for j in range(walls.shape[0]):
+            c = wall_clearance_at(p[i], walls[j], radius)
+            undefined = undefined or c != c
+            nearest_wall = min(nearest_wall, c)
+    out[OBSTACLE] = np.nan if undefined and obstacles.shape[0] else nearest_obstacle
+    out[WALL] = np.nan if undefined and walls.shape[0] else nearest_wall
+
+
 def parse_world(data: Any, path: str = 'world') -> World:
     """Validate a ``world`` mapping with optional ``walls`` and ``obstacles`` lists, and an
     optional ``floor`` and ``ceiling`` [m]: the heights of the walls with normals

@@ -173,3 +173,71 @@ def test_a_log_whose_odometry_lies_outside_the_window_says_so(tmp_path):
     hovering_log(path, scenario, seconds=0.5)
     with pytest.raises(ValueError, match='no odometry stamped within the scenario window'):
         result_from_log(str(path), scenario, t0=T0 + 100.0)
+
+
+def test_the_pair_distance_compares_states_of_one_stamp(tmp_path):
+    """A starved recorder: agent 1 flies 1 m ahead of agent 2 in a line at 1 m/s, but its
+    odometry is missing for 0.6 s. Holding its last state would let agent 2 close in on a
+    position agent 1 had left (0.4 m); the states of one stamp are never closer than 1 m."""
+    from derg_msgs_py.log_summary import result_from_log
+    from derg_ros.metrics import summarize
+    scenario = load_scenario(SCENARIOS / 'swarm3.yaml')
+    path = tmp_path / 'run.mcap'
+    log = Log(path)
+    for k in range(200):
+        t = T0 + 0.01 * k
+        for agent, x0 in ((1, -1.0), (2, -2.0), (3, -2.0)):
+            p = np.array([x0 + 0.01 * k, -0.9 if agent < 3 else 1.0, 1.0])
+            if agent == 1 and 50 <= k < 110:
+                continue                                   # dropped by the recorder
+            state = hover_state(p)
+            state[6] = 1.0                                 # 1 m/s along x
+            log.put(odom_topic(agent), odometry_from_state(state, t, body_frame(agent)),
+                    t + 1e-4)
+    log.close()
+    result, _, _ = result_from_log(str(path), scenario, t0=T0)
+    assert result.pair_distance.min() == pytest.approx(1.0, abs=1e-9)
+    assert summarize(result, scenario)['min_pair_distance'] == pytest.approx(1.0, abs=1e-9)
+
+
+def test_the_flight_minima_come_from_sim_worlds_windows(tmp_path):
+    """sim_world's /sim_world/clearance windows give the run's minima and their verdicts,
+    whatever the recorder missed of the odometry; a malformed window is skipped."""
+    from derg_msgs_py import CLEARANCE_TOPIC
+    from derg_msgs_py.codecs import clearance_message
+    from derg_msgs_py.log_summary import result_from_log
+    scenario = load_scenario(SCENARIOS / 'swarm3.yaml')
+    radius = scenario.vehicle.radius
+
+    def windows(pair_low):
+        def attack(log, t):
+            k = round((t - T0) / 0.01)
+            if k % 2 == 0:
+                pair = pair_low if k == 100 else 1.5
+                log.put(CLEARANCE_TOPIC, clearance_message([t - T0, pair, np.inf, 0.3 - k * 1e-3]),
+                        t)
+            if k == 7:
+                log.put(CLEARANCE_TOPIC, Float64MultiArray(data=[1.0, 2.0]), t)
+        return attack
+
+    path = tmp_path / 'safe.mcap'
+    hovering_log(path, scenario, attack=windows(0.7))
+    _, _, report = result_from_log(str(path), scenario, t0=T0)
+    flight = report['flight']
+    assert flight['windows'] == 100
+    assert flight['min_pair_distance'] == pytest.approx(0.7)
+    assert flight['min_obstacle_clearance'] is None           # swarm3 has no obstacle
+    assert flight['min_wall_clearance'] == pytest.approx(0.3 - 0.198)
+    assert not flight['collision'] and not flight['wall_violation']
+    assert report['skipped'][f'{CLEARANCE_TOPIC}: 2 values, expected 4'] == 1
+    path = tmp_path / 'hit.mcap'
+    hovering_log(path, scenario, attack=windows(2 * radius - 0.01))
+    assert result_from_log(str(path), scenario, t0=T0)[2]['flight']['collision']
+
+
+def test_a_log_without_clearance_windows_says_the_flight_is_unknown(tmp_path):
+    from derg_msgs_py.log_summary import result_from_log
+    scenario = load_scenario(SCENARIOS / 'swarm3.yaml')
+    path = tmp_path / 'run.mcap'
+    hovering_log(path, scenario, seconds=0.5)
+    assert result_from_log(str(path), scenario, t0=T0)[2]['flight'] == {'windows': 0}

@@ -274,6 +274,40 @@ def test_sim_world_zero_order_hold(ros):
         sim.destroy_node()
 
 
+def test_sim_world_publishes_the_minima_of_every_step_of_a_window(ros):
+    """/sim_world/clearance holds the smallest pair distance and clearances over every
+    physics step since the last message, not those of the step it is sent at."""
+    from derg_ros.nodes.sim_world import SimWorld
+    from derg_ros.world import clearances
+    sim = SimWorld([Parameter('scenario', value=str(SCENARIOS / 'fig12.yaml'))])
+    try:
+        sim.clearance_pub = Capture()
+        start = sim.v[0].copy()
+        towards = (sim.x[1, :3] - sim.x[0, :3]) / np.linalg.norm(sim.x[1, :3] - sim.x[0, :3])
+        sim.v[0, :3] += 0.4 * towards                       # agent 1 steps towards agent 2
+        want = np.full(3, np.inf)
+        for k in range(1000):
+            if k == 500:
+                sim.v[0] = start                            # and back
+            sim.step()
+            p = sim.x[:, :3]
+            gaps = p[:, None, :2] - p[None, :, :2]            # fig12's agents: cylinders
+            d = np.linalg.norm(gaps, axis=-1)[np.triu_indices(len(p), 1)]
+            walls, _ = clearances(p, sim.guard.world, sim.vehicle.radius)
+            want = np.minimum(want, [d.min(), np.inf, walls.min()])
+        final = np.linalg.norm(sim.x[0, :2] - sim.x[1, :2])
+        assert want[0] < final - 0.05                       # the window's minimum is earlier
+        sim.ticks_to_clearance = 1
+        sim.publish_clearance(1.25)
+        (data,) = sim.clearance_pub.sent
+        got = np.asarray(deserialize_message(data, Float64MultiArray).data)
+        assert got[0] == 1.25
+        np.testing.assert_allclose(got[1:], want, rtol=0, atol=1e-12)
+        assert np.all(sim.window[1:] == np.inf)              # a new window
+    finally:
+        sim.destroy_node()
+
+
 def test_agent_starts_from_the_shipped_params_file_and_stops_on_ctrl_c():
     import signal
     env = child_env()
@@ -604,8 +638,15 @@ def test_the_recorder_status_line_says_where_the_run_is():
     line = status.line(2.0)
     want = 0.5 if sc.agents_are_cylinders else math.sqrt(0.09 + 0.16 + 0.25)
     assert 'odometry 50% of 500 Hz' in line and 'at goal 2/3' in line, line
-    assert f'smallest pair {want:.3f} m' in line and 'holding 1' in line, line
+    assert f'smallest pair {want:.3f} m (sampled)' in line and 'holding 1' in line, line
     assert line.startswith('status: t 0.0 s')
+    from derg_msgs_py import CLEARANCE_TOPIC
+    from derg_msgs_py.codecs import clearance_message
+    windows = [serialize_message(clearance_message([t, pair, np.inf, 1.0]))
+               for t, pair in ((0.02, 0.61), (0.04, 0.42), (0.06, 0.55))]
+    status.take(CLEARANCE_TOPIC, [(w, 0) for w in windows])    # sim_world's own minima win
+    status.after_drain()
+    assert 'smallest pair 0.420 m | holding' in status.line(2.0)
 
 
 def _listen(topics, qos, seconds, until=None, origin=None):

@@ -11,7 +11,9 @@ they came off the wire, stamped with their receive time.
 Every ``status_period`` seconds it logs one ``status:`` line (``derg_run`` prints them):
 seconds since the first goal or wand pose, the odometry's arrival rate against 500 Hz,
 how many agents are within 0.1 m of their goal, the smallest pair distance so far (agents'
-metric, sampled at each drain) and how many agents hold.
+metric: sim_world's minimum over every physics step, ``/sim_world/clearance``; without
+sim_world, the newest positions of each drain, marked ``sampled``) and how many agents
+hold.
 """
 
 from __future__ import annotations
@@ -26,9 +28,11 @@ import numpy as np
 from geometry_msgs.msg import PoseStamped
 from nav_msgs.msg import Odometry
 from rclpy.node import Node
+from rclpy.serialization import deserialize_message
 from std_msgs.msg import Float64MultiArray
 
 from derg_msgs_py import (
+    CLEARANCE_TOPIC,
     MOTORS_TOPIC,
     WAND_TOPIC,
     body_frame,
@@ -39,6 +43,7 @@ from derg_msgs_py import (
     pv_topic,
 )
 from derg_msgs_py.codecs import (
+    CLEARANCE_FIELDS,
     DIAGNOSTIC_FIELDS,
     decode_odometry,
     decode_reference,
@@ -61,7 +66,8 @@ TYPE_NAMES = {Odometry: 'nav_msgs/msg/Odometry', PoseStamped: 'geometry_msgs/msg
 
 def recorded_topics(ids: list[int]) -> list[tuple[str, type, bool]]:
     """(topic, type, reliable) of everything a swarm run records."""
-    out = [(WAND_TOPIC, PoseStamped, False), (MOTORS_TOPIC, Float64MultiArray, False)]
+    out = [(WAND_TOPIC, PoseStamped, False), (MOTORS_TOPIC, Float64MultiArray, False),
+           (CLEARANCE_TOPIC, Float64MultiArray, True)]
     for i in ids:
         out += [(odom_topic(i), Odometry, False), (pv_topic(i), PoseStamped, False),
                 (goal_topic(i), PoseStamped, True),
@@ -95,6 +101,9 @@ class RunStatus:
         self.hold = np.zeros(len(ids), dtype=bool)
         self.odom_count = 0
         self.smallest = math.inf
+        """Smallest pair distance of the newest positions of each drain [m]."""
+        self.flown = math.inf
+        """Smallest pair distance of sim_world's windows [m] (+inf before the first)."""
         self.started: float | None = None
         self.kind: dict[str, tuple[str, int]] = {}
         for i in ids:
@@ -103,6 +112,7 @@ class RunStatus:
             self.kind[diagnostics_topic(i)] = ('diag', i)
             self.kind[pv_topic(i)] = ('pv', i)
         self.kind[WAND_TOPIC] = ('wand', -1)
+        self.kind[CLEARANCE_TOPIC] = ('clearance', -1)
 
     def take(self, topic: str, batch: list[tuple[bytes, int]]) -> None:
         """Note the newest message of one topic's drained batch (malformed ones are the
@@ -112,7 +122,12 @@ class RunStatus:
             return
         data = batch[-1][0]
         try:
-            if kind == 'odom':
+            if kind == 'clearance':            # every window of the batch: each is a minimum
+                for window, _ in batch:
+                    pair = deserialize_message(window, Float64MultiArray).data
+                    if len(pair) == len(CLEARANCE_FIELDS) and pair[1] < self.flown:
+                        self.flown = float(pair[1])
+            elif kind == 'odom':
                 self.odom_count += len(batch)
                 self.position[self.index[i]] = decode_odometry(data, self.codecs[i])[0][:3]
             elif kind == 'goal':
@@ -141,7 +156,12 @@ class RunStatus:
         rate = self.odom_count / (period * n * self.nominal)
         self.odom_count = 0
         near = np.linalg.norm(self.position - self.goal, axis=1) < AT_GOAL
-        smallest = f'{self.smallest:.3f} m' if math.isfinite(self.smallest) else 'n/a'
+        if math.isfinite(self.flown):
+            smallest = f'{self.flown:.3f} m'
+        elif math.isfinite(self.smallest):
+            smallest = f'{self.smallest:.3f} m (sampled)'
+        else:
+            smallest = 'n/a'
         return (f'status: t {t:.1f} s | odometry {100 * rate:.0f}% of '
                 f'{self.nominal:g} Hz | at goal {int(near.sum())}/{n} | smallest pair '
                 f'{smallest} | holding {int(self.hold.sum())}')

@@ -125,9 +125,20 @@ def write_run_outputs(out: Path, mcap: Path, logs: Path, scenario: Scenario,
                             extra={'source': 'ros_graph', 'layout': args.layout, **incomplete,
                                    'skipped_messages': report['skipped'],
                                    'skipped_total': report['skipped_total'],
-                                   'holds_over_1s': report['holds_over_1s']})
+                                   'holds_over_1s': report['holds_over_1s'],
+                                   'flight': report['flight']})
     print(f"swarm: min pair distance {summary['min_pair_distance']}, collisions "
           f"{summary['collisions']}, deadlocks {summary['deadlocks']}")
+    flight = report['flight']
+    if flight['windows']:
+        print(f"flight (sim_world, every step): min pair distance "
+              f"{flight['min_pair_distance']}, min obstacle clearance "
+              f"{flight['min_obstacle_clearance']}, min wall clearance "
+              f"{flight['min_wall_clearance']}, collision {flight['collision']}, wall "
+              f"violation {flight['wall_violation']}")
+    else:
+        print('derg_run: sim_world published no /sim_world/clearance: the flight minima are '
+              'unknown', file=sys.stderr)
     for agent in summary['agents']:
         print(f"agent {agent['id']}: final error {agent['final_error']:.3f} m, peak speed "
               f"{agent['peak_speed']:.2f} m/s, U in [{agent['u_min']:.2f}, "

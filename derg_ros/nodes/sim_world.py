@@ -5,6 +5,10 @@
 Each 2 ms step takes the newest ``/cf{i}/pv`` of every agent (zero-order hold; an agent with
 no p^v yet hovers at its start), runs the core PSC and RK4 step for all agents at once, and
 publishes ``/cf{i}/odom`` (pose in world, twist in the body frame) and ``/sim_world/motors``.
+After every physics step it lowers the flight's minima (smallest pair distance, obstacle and
+wall clearance, ``world.clearance_minima_into``) and publishes each window's minima on
+``/sim_world/clearance`` at ``clearance_rate``: what the swarm really flew, step by step,
+whatever a starved recorder missed of the 500 Hz odometry.
 A late timer is caught up by up to ``max_catch_up`` steps, so simulated time keeps pace with
 the wall clock; what cannot be caught up is counted and reported as the real-time factor.
 
@@ -25,16 +29,18 @@ from nav_msgs.msg import Odometry
 from rclpy.node import Node
 from std_msgs.msg import Float64MultiArray
 
-from derg_msgs_py import MOTORS_TOPIC, body_frame, odom_topic, pv_topic
+from derg_msgs_py import CLEARANCE_TOPIC, MOTORS_TOPIC, body_frame, odom_topic, pv_topic
 from derg_msgs_py.codecs import (
+    CLEARANCE_FIELDS,
     FixedLayoutCodec,
+    clearance_message,
     decode_reference,
     motors_message,
     odometry_codec,
     odometry_values,
     pose_codec,
 )
-from derg_msgs_py.qos import STATE_QOS
+from derg_msgs_py.qos import CLEARANCE_QOS, STATE_QOS
 from derg_ros.control import Controller, pre_stabilizing_control
 from derg_ros.model import hover_state, rk4_step
 from derg_ros.nodes.lifecycle import now_seconds, run_node
@@ -42,6 +48,7 @@ from derg_ros.nodes.parameters import declare_pacing, describe, report_pacing, r
 from derg_ros.nodes.streams import CauseLog, PolledStream, guarded_newest, tap_node
 from derg_ros.plausibility import ReferenceGuard
 from derg_ros.scenario import load_scenario
+from derg_ros.world import clearance_minima_into, pack_world
 
 SIM_CATCH_UP = 5
 """Physics steps a late tick runs at most; beyond that simulated time falls behind."""
@@ -57,6 +64,9 @@ class SimWorld(Node):
         self.declare_parameter('rate', 500.0, describe('physics and odometry rate [Hz]', 1.0,
                                                        5000.0))
         self.declare_parameter('publish_motors', True, describe('publish /sim_world/motors'))
+        self.declare_parameter('clearance_rate', 50.0, describe(
+            'rate of /sim_world/clearance, the minima of every physics step since the last '
+            'message [Hz] (0: none)', 0.0, 1000.0))
         scenario = load_scenario(resolve_config(self.get_parameter('scenario').value))
         self.vehicle = scenario.vehicle
         self.controller = Controller(scenario.vehicle, scenario.gains)
@@ -83,6 +93,21 @@ class SimWorld(Node):
             template = motors_message(np.zeros((len(self.ids), 4)))
             self.motors_codec = FixedLayoutCodec(
                 template, [f'data[{k}]' for k in range(4 * len(self.ids))], strings=0)
+        self.clearance_pub = None
+        rate = self.get_parameter('clearance_rate').value
+        if rate > 0:
+            packed = pack_world(scenario.world)
+            self.walls, self.obstacles = packed.walls[0], packed.obstacles[0]
+            self.cylinder = scenario.agents_are_cylinders
+            self.instant = np.empty(3)
+            self.window = np.full(len(CLEARANCE_FIELDS), np.inf)     # stamp, then minima
+            self.clearance_every = max(1, round(1.0 / (rate * self.dt)))
+            self.ticks_to_clearance = self.clearance_every
+            self.clearance_pub = self.create_publisher(Float64MultiArray, CLEARANCE_TOPIC,
+                                                       CLEARANCE_QOS)
+            self.clearance_codec = FixedLayoutCodec(
+                clearance_message(self.window), [f'data[{k}]' for k in
+                                                 range(len(CLEARANCE_FIELDS))], strings=0)
         self.create_timer(self.dt, self.tick)
         self.get_logger().info(f'{len(self.ids)} agents {self.ids} at {1 / self.dt:g} Hz')
 
@@ -104,7 +129,22 @@ class SimWorld(Node):
         """One PSC + RK4 step of every agent; returns the commanded voltages (N, 4)."""
         u = pre_stabilizing_control(self.x, self.v, self.controller).voltages
         self.x = rk4_step(self.x, u, self.dt, self.vehicle, self.controller.mixer)
+        if self.clearance_pub is not None:
+            clearance_minima_into(self.x, self.walls, self.obstacles, self.vehicle.radius,
+                                  self.cylinder, self.instant)
+            np.minimum(self.window[1:], self.instant, out=self.window[1:])
         return u
+
+    def publish_clearance(self, t: float) -> None:
+        """Every ``clearance_every`` ticks: the window's minima, stamped with its last
+        step's simulated time t [s]; then a new window."""
+        self.ticks_to_clearance -= 1
+        if self.ticks_to_clearance > 0:
+            return
+        self.ticks_to_clearance = self.clearance_every
+        self.window[0] = t
+        self.clearance_pub.publish(self.clearance_codec.encode(self.window, None))
+        self.window[1:] = np.inf
 
     def tick(self) -> None:
         """Read p^v, step the physics as far as the wall clock asks, publish."""
@@ -120,10 +160,14 @@ class SimWorld(Node):
             pub.publish(self.odom_codec[k].encode(values[k], t))
         if self.motors_pub is not None:
             self.motors_pub.publish(self.motors_codec.encode(u.ravel(), None))
+        if self.clearance_pub is not None:
+            self.publish_clearance(t)
         self.clock.done()
 
     def destroy_node(self) -> None:
-        """Report the ticks and the real-time factor, then destroy the helper node too."""
+        """Report the ticks and the real-time factor, then destroy the helper node too.
+        (The last, unfinished clearance window, under 1 / clearance_rate of flight, is not
+        sent: by teardown the context that would carry it is gone.)"""
         report_pacing(self, self.clock)
         self.tap.destroy_node()
         super().destroy_node()
