@@ -128,9 +128,15 @@ def test_a_stalled_sim_world_makes_every_agent_hold_then_resume(tmp_path, ros_do
     transport, and a publisher to a stopped local reader can block in publish (on the
     port's interprocess mutex, or for the 1 s port health check): then derg_swarm's tick
     itself stalls (no p^v is published, which holds the drones as surely) and the
-    diagnostics show a shorter hold or none. Either way the stall is reported."""
-    from derg_msgs_py import odom_topic, pv_topic
-    from derg_msgs_py.codecs import decode_reference, pose_codec
+    diagnostics show a shorter hold or none. Either way the stall is reported: the
+    agent's holds in its diagnostics during the stall (any longer than 0.1 s, not only
+    summary.json's holds over 1 s) plus the tick's longest block last over 1.5 s."""
+    from rclpy.serialization import deserialize_message
+    from std_msgs.msg import Float64MultiArray
+
+    from derg_msgs_py import diagnostics_topic, odom_topic, pv_topic
+    from derg_msgs_py.codecs import DIAGNOSTIC_FIELDS, decode_reference, pose_codec
+    from derg_msgs_py.log_summary import long_holds
 
     out = tmp_path / 'stop'
 
@@ -146,7 +152,6 @@ def test_a_stalled_sim_world_makes_every_agent_hold_then_resume(tmp_path, ros_do
     summary = json.loads((out / 'summary.json').read_text())
     graph = json.loads((out / 'graph.json').read_text())
     assert not summary['incomplete']
-    holds = {h['agent']: h for h in summary['holds_over_1s']}
     blocked_ms = graph['ticks']['derg_swarm']['period_max_ms']
     codec = pose_codec()
     for agent in (1, 2, 3):
@@ -160,7 +165,12 @@ def test_a_stalled_sim_world_makes_every_agent_hold_then_resume(tmp_path, ros_do
                   if start + 0.2 < t < end]
         if during:                                           # whatever was published: held
             assert np.ptp(np.array(during), axis=0).max() < 1e-9, agent
-        hold = holds.get(agent)
+        t_diag, diag = received(out, diagnostics_topic(agent))
+        codes = np.array([deserialize_message(d, Float64MultiArray).data[
+            DIAGNOSTIC_FIELDS.index('hold')] for d in diag])
+        during_stall = [h for h in long_holds([(t_diag, codes)], [agent], longer_than=0.1)
+                        if start - 0.5 < h['start'] < end]
+        hold = max(during_stall, key=lambda h: h['duration'], default=None)
         if hold is not None:
             assert hold['reason'] == 'stale or missing odometry', hold
             assert hold['duration'] < 3.0 and not hold['until_end'], hold
