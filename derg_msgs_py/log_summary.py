@@ -38,7 +38,7 @@ from derg_ros.model import mixer_matrix, wrench_from_voltages
 from derg_ros.scenario import Scenario
 from derg_ros.simulator import SimResult
 from derg_ros.teleop import formation_references
-from derg_ros.verdicts import COLLISION_TOLERANCE, collided, unstable_along
+from derg_ros.verdicts import collided, unstable_along, wall_violated
 from derg_ros.world import agent_distance
 
 LOG_STAMP_TOLERANCE = 1.0
@@ -96,8 +96,8 @@ def flight_minima(rows: np.ndarray, radius: float) -> dict:
     ``windows``, their simulated time span [s], the smallest pair distance, obstacle
     clearance (9) and wall clearance (8) [m] (None where the world has none, or where a
     state was not finite), and the verdicts from them: ``collision`` (as the
-    simulator's, :func:`~derg_ros.verdicts.collided`) and ``wall_violation`` (clearance
-    (8) below 0). Without any window (an older sim_world, or ``clearance_rate`` 0), only
+    simulator's, :func:`~derg_ros.verdicts.collided`, walls included) and its wall part
+    ``wall_violation``. Without any window (an older sim_world, or ``clearance_rate`` 0), only
     ``windows: 0``."""
     rows = rows[np.isfinite(rows[:, 0])] if len(rows) else rows
     if not len(rows):
@@ -111,8 +111,9 @@ def flight_minima(rows: np.ndarray, radius: float) -> dict:
     return {'windows': len(rows), 'from': float(rows[:, 0].min()),
             'to': float(rows[:, 0].max()), 'min_pair_distance': number(pair),
             'min_obstacle_clearance': number(obstacle), 'min_wall_clearance': number(wall),
-            'collision': bool(np.isnan(least).any() or collided(pair, obstacle, radius)),
-            'wall_violation': bool(wall < -COLLISION_TOLERANCE)}
+            'collision': bool(np.isnan(least).any() or collided(
+                pair=pair, obstacle=obstacle, wall=wall, radius=radius)),
+            'wall_violation': bool(wall_violated(wall))}
 
 
 def long_holds(series: list[tuple[np.ndarray, np.ndarray]], ids: list[int],

@@ -93,7 +93,7 @@ class AgentRuntime:
         spread = 0.0 if decentralized else erg.s_a
         # a shared p^v moves at most at the reference speed bound; a shared position p at
         # the speed past which the vehicle counts as unstable
-        speed = UNSTABLE_SPEED if decentralized else erg.reference_speed_max
+        speed = UNSTABLE_SPEED if decentralized else erg.speed_bound
         self.neighbours = NeighbourTable(
             settings.agent_id, settings.radio, radius, spread, ids=settings.agent_ids,
             speed_bound=speed, cylinder=governor.agents_are_cylinders,
@@ -285,7 +285,7 @@ def _neighbour_rows(active: Sequence[AgentRuntime], now: float, padding: PaddedT
     radio_age = now - np.array([t.radio_at for t in tables])
     return neighbour_rows(now, stamp, points, heard, last, p_v, first.radius,
                           first.params.timeout, first.params.policy, erg.s_a,
-                          erg.reference_speed_max, cylinder=first.cylinder,
+                          erg.speed_bound, cylinder=first.cylinder,
                           delivered_age=now - delivered, radio_age=radio_age)
 
 

@@ -20,10 +20,16 @@ import numpy as np
 
 from derg_ros.compiled import kernel
 from derg_ros.control import PSC_OUT, PSC_OUT_VOLTAGES, PSC_WORK, pre_stabilizing_control_into
-from derg_ros.governor import GOVERNOR_WORK, OUT_SIZE, OUT_V, governor_step_into
+from derg_ros.governor import (
+    GOVERNOR_WORK,
+    OUT_PROJECTION,
+    OUT_SIZE,
+    OUT_V,
+    governor_step_into,
+)
 from derg_ros.governor_constants import Governor
 from derg_ros.model import STATE_DIM, rk4_into, vehicle_vector
-from derg_ros.navigation import NEIGHBOUR_COLUMNS
+from derg_ros.navigation import NEIGHBOUR_COLUMNS, PROJECTION_HELD
 from derg_ros.radio import RadioParams, RadioState
 from derg_ros.receiver import HOLD_FLAG, neighbour_rows_into
 from derg_ros.rotation import tilt_of
@@ -70,7 +76,7 @@ def closed_loop_step(t: float, dt: float, x: np.ndarray, v: np.ndarray, goal: np
                      r: np.ndarray, crashed: np.ndarray, tilted: np.ndarray,
                      unstable: np.ndarray, min_pair: np.ndarray, min_obstacle: np.ndarray,
                      min_wall: np.ndarray, u_min: np.ndarray, u_max: np.ndarray,
-                     governor_on: bool,
+                     projection_holds: np.ndarray, governor_on: bool,
                      index: np.ndarray, walls: np.ndarray, obstacles: np.ndarray,
                      constants: np.ndarray, radio_on: bool, stamp: np.ndarray,
                      received: np.ndarray, heard: np.ndarray, last_distance: np.ndarray,
@@ -87,7 +93,8 @@ def closed_loop_step(t: float, dt: float, x: np.ndarray, v: np.ndarray, goal: np
     ones (applied as they are with ``governor_on`` False), ``crashed`` / ``unstable``
     (bool) and ``tilted`` [s] of :mod:`derg_ros.verdicts`. The running statistics (M,) of
     :class:`~derg_ros.simulator.BatchStats`: smallest pair distance, obstacle clearance (9)
-    and wall clearance (8) [m], smallest and largest commanded voltage [V]. World: packed
+    and wall clearance (8) [m], smallest and largest commanded voltage [V], the agent-steps
+    whose projection found no face and held (``PROJECTION_HELD``). World: packed
     ``walls`` and ``obstacles`` and each agent's world ``index`` (M N,); ``constants`` of
     :func:`~derg_ros.governor_constants.governor_vector`. Radio (with ``radio_on``): the
     receivers' records of :class:`~derg_ros.radio.RadioState` (``stamp``, ``received``,
@@ -96,7 +103,7 @@ def closed_loop_step(t: float, dt: float, x: np.ndarray, v: np.ndarray, goal: np
     of :mod:`derg_ros.model`, the agents' radius [m].
 
     Writes, for recording: ``nb`` / ``flags`` the receivers' rows and flags, ``gov_out``
-    (M N, 18) the governor's rows, ``psc_out`` (M N, 11) the PSC's, ``pairs`` (M,) this
+    (M N, OUT_SIZE) the governor's rows, ``psc_out`` (M N, 11) the PSC's, ``pairs`` (M,) this
     step's smallest pair distance. A crashed agent keeps its v and x (it is frozen); its
     rule is still evaluated, as the numpy loop did.
     """
@@ -124,6 +131,8 @@ def closed_loop_step(t: float, dt: float, x: np.ndarray, v: np.ndarray, goal: np
                 governor_step_into(x[w, i], v[w, i], goal[w, i], hold, walls[index[row]],
                                    obstacles[index[row]], nb[row, :kept], constants, dt,
                                    gov_out[row], cons_h, cons_n, cons_m, cons_s, work)
+                if gov_out[row, OUT_PROJECTION] == PROJECTION_HELD:
+                    projection_holds[w] += 1
                 if not crashed[w, i]:
                     for c in range(4):
                         v[w, i, c] = gov_out[row, OUT_V + c]
@@ -182,7 +191,7 @@ class ClosedLoop:
         self.packed = packed
         self.index = world_index(packed, (m, n))
         self.governed = np.full((m, n, OUT_SIZE), np.nan)
-        """The governor's ``OUT_*`` rows of the last step (M, N, 18)."""
+        """The governor's ``OUT_*`` rows of the last step (M, N, OUT_SIZE)."""
         self.psc = np.empty((m, n, PSC_OUT))
         """The PSC's rows of the last step (M, N, 11)."""
         self.nb = np.zeros((m * n, max(n, 1), NEIGHBOUR_COLUMNS))
@@ -202,11 +211,12 @@ class ClosedLoop:
         closed_loop_step(
             float(t), float(erg.dt), x, v, goal, r, stats.crashed, stats.tilted_time,
             stats.unstable, stats.min_pair_distance, stats.min_obstacle_clearance,
-            stats.min_wall_clearance, stats.u_min, stats.u_max, self.governor_on,
+            stats.min_wall_clearance, stats.u_min, stats.u_max, stats.projection_holds,
+            self.governor_on,
             self.index, self.packed.walls, self.packed.obstacles, gov.constants, on,
             s.stamp, s.received, s.heard, s.last_distance, s.delivered,
             float(s.radius), float(radio.timeout), radio.policy == 'decentralized',
-            float(erg.s_a), float(erg.reference_speed_max), bool(gov.agents_are_cylinders),
+            float(erg.s_a), float(erg.speed_bound), bool(gov.agents_are_cylinders),
             gov.controller.constants, gov.controller.mixer_inverse, self.vehicle, self.mixer,
             float(gov.vehicle.radius), self.nb, self.flags.reshape(m * n, 3),
             self.governed.reshape(m * n, OUT_SIZE), self.psc.reshape(m * n, PSC_OUT),

@@ -198,10 +198,27 @@ class ErgParams:
     dt: float = 0.002
     """Governor period [s] (forward Euler, Algorithm 1 line 36)."""
     reference_speed_max: float = 3.0
-    """Bound on ||dp^v/dt|| [m/s], enforced by scaling the step; neighbours rely on it to
-    bound how far a stale shared point can have moved (stale-data margin)."""
+    """Cap on ||dp^v/dt|| [m/s] of the D-ERG, enforced by scaling the step (a safety option
+    of ours, not the paper's); neighbours rely on it to bound how far a stale shared point
+    can have moved (stale-data margin). Not applied to the NF-only baseline."""
     constant_delta: float | None = None
     """NF-only baseline of section 8.5: Delta is this constant and no DSM is computed."""
+
+    @property
+    def speed_capped(self) -> bool:
+        """Whether the governor caps ||dp^v/dt|| at :attr:`reference_speed_max`: the D-ERG
+        does, the NF-only baseline (the paper's constant Delta, unscaled) does not."""
+        return self.constant_delta is None
+
+    @property
+    def speed_bound(self) -> float:
+        """The reference speed [m/s] that neighbours' stale-data margins and the
+        plausibility guards assume: the cap for the D-ERG; for the NF-only baseline
+        max(cap, Delta), its free-flight speed (|rho| <= 1 away from every constraint;
+        the baseline claims no safety)."""
+        if self.speed_capped:
+            return self.reference_speed_max
+        return max(self.reference_speed_max, float(self.constant_delta))
     attitude_set: AttitudeSet | None = field(default_factory=AttitudeSet)
     """Inner-loop bounds of the certified saturation set; None: the paper's DSMs alone."""
 

@@ -104,8 +104,9 @@ class GovernorOutput(NamedTuple):
 
 OUT_V, OUT_DELTA, OUT_DSM_S, OUT_DSM_W, OUT_DSM_O, OUT_DSM_A, OUT_DSM_YAW = \
     0, 4, 5, 6, 7, 8, 9
-OUT_RHO, OUT_VOLTAGES, OUT_SIZE = 10, 14, 18
-"""Layout of one agent's row written by :func:`governor_step_into`."""
+OUT_RHO, OUT_VOLTAGES, OUT_PROJECTION, OUT_SIZE = 10, 14, 18, 19
+"""Layout of one agent's row written by :func:`governor_step_into` (``OUT_PROJECTION``:
+the ``PROJECTION_*`` code of the step's projection, :func:`project_step_into`)."""
 
 
 W_E, W_E_DOT, W_PSC, W_PARTS = 0, 3, 6, 6 + PSC_OUT
@@ -203,7 +204,7 @@ def governor_step_into(x: np.ndarray, v: np.ndarray, r: np.ndarray, hold: bool,
     step = work[W_STEP:W_STEP + 3]
     for k in range(3):
         step[k] = delta * rho[k] * h
-    project_step_into(step, cons_h, cons_n, cons_m, cons_s, count)
+    out[OUT_PROJECTION] = project_step_into(step, cons_h, cons_n, cons_m, cons_s, count)
     # Scaling a step down keeps every projected half-space n^T s >= -b (b >= 0) satisfied.
     length = np.sqrt(step[0] * step[0] + step[1] * step[1] + step[2] * step[2])
     scale = min(1.0, c[G_SPEED_MAX] * h / max(length, 1e-300))
@@ -274,7 +275,7 @@ class GovernorKernel:
 
 
 def output_of(out: np.ndarray) -> GovernorOutput:
-    """``OUT_*`` rows (..., 18) as a :class:`GovernorOutput` of views."""
+    """``OUT_*`` rows (..., OUT_SIZE) as a :class:`GovernorOutput` of views."""
     return GovernorOutput(out[..., OUT_V:OUT_V + 4], out[..., OUT_DELTA],
                           out[..., OUT_DSM_S], out[..., OUT_DSM_W],
                           out[..., OUT_DSM_O], out[..., OUT_DSM_A],

@@ -80,7 +80,8 @@ def governor_vector(gov: Governor) -> np.ndarray:
     c = np.zeros(G_SIZE)
     c[G_RADIUS], c[G_ETA], c[G_ETA_PSI], c[G_S_A] = vehicle.radius, erg.eta, erg.eta_psi, \
         erg.s_a
-    c[G_DT], c[G_SPEED_MAX] = erg.dt, erg.reference_speed_max
+    c[G_DT] = erg.dt
+    c[G_SPEED_MAX] = erg.reference_speed_max if erg.speed_capped else np.inf
     for offset, tuning in ((G_WALLS, erg.walls), (G_OBSTACLES, erg.obstacles),
                            (G_AGENTS, erg.agents)):
         c[offset:offset + 4] = tuning_vector(tuning)

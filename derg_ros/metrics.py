@@ -10,7 +10,7 @@ from derg_ros.model import ATT, POS, VEL
 from derg_ros.rotation import tilt_angle
 from derg_ros.scenario import Scenario
 from derg_ros.simulator import SimResult
-from derg_ros.verdicts import CRITERIA, collided, deadlocked
+from derg_ros.verdicts import CRITERIA, REST_WINDOW, at_rest, collided, stuck
 from derg_ros.world import obstacle_clearance, wall_clearance
 
 SETTLING_BAND = 0.02
@@ -93,6 +93,8 @@ def agent_summary(result: SimResult, scenario: Scenario, agent: int) -> dict:
         'min_wall_clearance': float(wc.min()) if wc.size else None,
         'min_obstacle_clearance': float(oc.min()) if oc.size else None,
         'final_error': final_error,
+        'late_speed': (float(np.nanmax(speed[result.t >= result.t[-1] - REST_WINDOW]))
+                       if len(speed) else 0.0),
         'unstable': bool(result.unstable[agent]),
         'crashed': bool(result.crashed[agent]),
         'peak_tilt_deg': float(np.rad2deg(tilt_angle(x[:, ATT]).max())),
@@ -107,25 +109,34 @@ def agent_summary(result: SimResult, scenario: Scenario, agent: int) -> dict:
 
 
 def swarm_summary(result: SimResult, scenario: Scenario, agents: list[dict]) -> dict:
-    """Swarm-level keys: min_pair_distance, collisions (steps with a collision, agent pair
-    or obstacle: :func:`~derg_ros.verdicts.collided`), max_settling_time, deadlocks."""
+    """Swarm-level keys: min_pair_distance, collisions (steps with a collision, agent pair,
+    obstacle or wall: :func:`~derg_ros.verdicts.collided`), max_settling_time, deadlocks
+    (agents at rest short of their goals) and the agents short of them still moving."""
     radius = scenario.vehicle.radius
     pair = result.pair_distance
-    clearance = obstacle_clearance(result.x[..., POS], scenario.world, radius)   # (T, N, O)
-    nearest = (clearance.min(axis=(-1, -2)) if clearance.size
-               else np.full(len(result.t), np.inf))
-    collision_steps = int(np.sum(collided(pair, nearest, radius)))
+    p = result.x[..., POS]
+
+    def nearest(clearance: np.ndarray) -> np.ndarray:             # (T, N, K) -> (T,)
+        return (clearance.min(axis=(-1, -2)) if clearance.size
+                else np.full(len(result.t), np.inf))
+
+    collision_steps = int(np.sum(collided(
+        pair=pair, obstacle=nearest(obstacle_clearance(p, scenario.world, radius)),
+        wall=nearest(wall_clearance(p, scenario.world, radius)), radius=radius)))
     last_goals = [a.goals[-1] if a.goals else None for a in scenario.agents]
-    stuck = deadlocked(np.array([a['final_error'] for a in agents]),
-                       np.array([a['unstable'] for a in agents], dtype=bool))
-    stuck_ids = [a['id'] for a, g, k in zip(agents, last_goals, stuck)
-                 if g is not None and g.admissible and k]
+    short = stuck(np.array([a['final_error'] for a in agents]),
+                  np.array([a['unstable'] for a in agents], dtype=bool))
+    resting = at_rest(np.array([a['late_speed'] for a in agents]))
+    judged = [(a['id'], rest) for a, g, k, rest in zip(agents, last_goals, short, resting)
+              if g is not None and g.admissible and k]
+    stuck_ids = [i for i, rest in judged if rest]
     return {
         'min_pair_distance': _finite_or_none(float(pair.min())) if pair.size else None,
         'collisions': collision_steps,
         'max_settling_time': max((a['settling_time'] for a in agents), default=0.0),
         'deadlocks': len(stuck_ids),
         'deadlocked_agents': stuck_ids,
+        'moving_short_of_goal': [i for i, rest in judged if not rest],
         'held_fraction': float(result.held.mean()),
         'policy': scenario.radio.policy,
     }

@@ -24,6 +24,7 @@ from derg_ros.model import POS, VEL, hover_state
 from derg_ros.radio import RadioParams, RadioState, default_radius
 from derg_ros.receiver import HOLD_FLAG
 from derg_ros.scenario import Scenario
+from derg_ros.verdicts import REST_WINDOW
 from derg_ros.world import World, norm, pack_world, smallest_pair_distance
 
 DSM_COLUMNS = {'delta': OUT_DELTA, 'dsm_s': OUT_DSM_S, 'dsm_w': OUT_DSM_W, 'dsm_o': OUT_DSM_O,
@@ -86,6 +87,13 @@ class BatchStats:
     tilted_time: np.ndarray
     """(M, N) time [s] each agent has been tilted past :data:`UNSTABLE_TILT` without a
     break, up to now."""
+    projection_holds: np.ndarray
+    """(M,) agent-steps whose projection (Algorithm 1 lines 20-21) found no face within
+    its tolerance and held (``navigation.PROJECTION_HELD``)."""
+    late_speed: np.ndarray
+    """(M, N) largest speed [m/s] over the last ``verdicts.REST_WINDOW`` of the horizon (or,
+    for a retired world, its speed when it retired): an agent slower than
+    ``verdicts.AT_REST_SPEED`` throughout is at rest."""
 
 
 ARRIVED_ERROR = 0.01
@@ -198,7 +206,9 @@ def simulate_batch(x0: np.ndarray, v0: np.ndarray,
         min_wall_clearance=np.full(m, np.inf), unstable=np.zeros((m, n), bool),
         crashed=np.zeros((m, n), bool), final_error=np.zeros((m, n)),
         final_speed=np.zeros((m, n)), u_min=np.full(m, np.inf), u_max=np.full(m, -np.inf),
-        tilted_time=np.zeros((m, n)))
+        tilted_time=np.zeros((m, n)), projection_holds=np.zeros(m, dtype=np.int64),
+        late_speed=np.zeros((m, n)))
+    rest_from = steps - int(round(REST_WINDOW / dt))   # the steps that end in the last second
     rec = None
     if record:
         rec = {k: np.empty((steps, m, n) + s) for k, s in
@@ -225,6 +235,7 @@ def simulate_batch(x0: np.ndarray, v0: np.ndarray,
             if arrived.any():
                 done = _stats_rows(stats, arrived)
                 done.final_error, done.final_speed = error[arrived], norm(x[arrived][..., VEL])
+                done.late_speed = done.final_speed
                 retired.append((alive[arrived], done))
                 keep = ~arrived
                 alive, x, v, r, goal = alive[keep], x[keep], v[keep], r[keep], goal[keep]
@@ -241,6 +252,8 @@ def simulate_batch(x0: np.ndarray, v0: np.ndarray,
         if record:
             rec['x'][k], rec['r'][k] = x, r
         loop.step(t, x, v, goal, r, stats, state)
+        if k >= rest_from:
+            np.maximum(stats.late_speed, norm(x[..., VEL]), out=stats.late_speed)
         if record:
             rec['v'][k] = v
             rec['u'][k] = loop.psc[..., PSC_OUT_VOLTAGES:PSC_OUT_VOLTAGES + 4]

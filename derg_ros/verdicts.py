@@ -70,9 +70,12 @@ COLLISION_TOLERANCE = 1e-9
 DEADLOCK_ERROR = 0.1
 """A stable agent farther than this [m] from its (admissible) goal at the end of a run is
 deadlocked."""
-AT_REST_SPEED = 1e-3
-"""A deadlock whose stuck agents are all slower than this at the end [m/s] is a static one
-(an equilibrium of the NF), not an agent still on its way."""
+AT_REST_SPEED = 0.01
+"""An agent slower than this [m/s] ... """
+REST_WINDOW = 1.0
+"""... throughout the last this [s] of a run is at rest. A deadlock (D, the paper's "static
+final error at the end of the simulation", section 8.5) is a stable agent at rest farther
+than :data:`DEADLOCK_ERROR` from its goal; one still on its way there is D_moving."""
 INSTABILITY_RULE = 'tumble check: tilt past 60 deg for more than 1 s'
 """The instability rule's name, stamped into a campaign's ``params.json``: runs judged by
 another rule are not mixed in (a resume compares it)."""
@@ -81,24 +84,48 @@ CRITERIA = {
                    f"{TUMBLE_TIME:g} s (the Crazyflie firmware's tumble check), flipped past "
                    f'{np.rad2deg(CRASH_TILT):.0f} deg, faster than {UNSTABLE_SPEED:g} m/s or '
                    'with a non-finite state',
-    'collision': 'agents closer than 2 R_a (in the plane for cylinders), or an agent within '
-                 'R_o + R_a of an obstacle centre, at any step',
-    'deadlock': f'a stable agent farther than {DEADLOCK_ERROR:g} m from its goal at the end',
-    'deadlock at rest': f'a deadlock whose stuck agents are all slower than {AT_REST_SPEED:g} '
-                        'm/s at the end (D_at_rest of D_speed_known)'}
+    'collision': 'agents closer than 2 R_a (in the plane for cylinders), an agent within '
+                 'R_o + R_a of an obstacle centre, or an agent past a wall (clearance (8) '
+                 'below 0), at any step; C_wall counts the runs with a wall violation',
+    'deadlock': f'a stable agent at rest (slower than {AT_REST_SPEED:g} m/s throughout the '
+                f'last {REST_WINDOW:g} s) farther than {DEADLOCK_ERROR:g} m from its goal at '
+                "the end (the paper's static final error)",
+    'deadlock moving': f'no deadlock, but a stable agent farther than {DEADLOCK_ERROR:g} m '
+                       'from its goal at the end and still moving (D_moving)'}
 """The rules in words, as tables and summaries print them."""
 
 
-def collided(min_pair_distance: np.ndarray, min_obstacle_clearance: np.ndarray,
+def wall_violated(min_wall_clearance: np.ndarray) -> np.ndarray:
+    """An agent past a wall: its clearance (8), the smallest over a run (or a step) [m],
+    below 0 (the wall part of :func:`collided`)."""
+    return np.asarray(min_wall_clearance) < -COLLISION_TOLERANCE
+
+
+def collided(*, pair: np.ndarray, obstacle: np.ndarray, wall: np.ndarray,
              radius: float) -> np.ndarray:
-    """The collision verdict (:data:`CRITERIA`): two agents closer than 2 R_a, or an agent
-    inside an obstacle's R_o + R_a (clearance (9) below 0), from the smallest of each [m]
-    over a run (or a step); any shapes that broadcast."""
-    return ((np.asarray(min_pair_distance) < 2.0 * radius - COLLISION_TOLERANCE)
-            | (np.asarray(min_obstacle_clearance) < -COLLISION_TOLERANCE))
+    """The collision verdict (:data:`CRITERIA`) from the smallest pair distance, obstacle
+    clearance (9) and wall clearance (8) [m] over a run (or a step), any shapes that
+    broadcast: two agents closer than 2 R_a, an agent inside an obstacle's R_o + R_a, or
+    an agent past a wall. +inf (no obstacle, no wall) never collides; NaN neither (the
+    instability verdict counts a non-finite state)."""
+    return ((np.asarray(pair) < 2.0 * radius - COLLISION_TOLERANCE)
+            | (np.asarray(obstacle) < -COLLISION_TOLERANCE) | wall_violated(wall))
 
 
-def deadlocked(final_error: np.ndarray, unstable: np.ndarray) -> np.ndarray:
-    """The deadlock verdict per agent (:data:`CRITERIA`): stable, and farther than
-    :data:`DEADLOCK_ERROR` from its goal at the end [m]."""
+def stuck(final_error: np.ndarray, unstable: np.ndarray) -> np.ndarray:
+    """Per agent: stable, and farther than :data:`DEADLOCK_ERROR` from its goal at the end
+    [m] (a deadlock if at rest, D_moving if not)."""
     return (np.asarray(final_error) > DEADLOCK_ERROR) & ~np.asarray(unstable, dtype=bool)
+
+
+def at_rest(late_speed: np.ndarray) -> np.ndarray:
+    """Per agent: slower than :data:`AT_REST_SPEED` throughout the last :data:`REST_WINDOW`
+    of the run, from its largest speed there [m/s]."""
+    return np.asarray(late_speed) < AT_REST_SPEED
+
+
+def deadlocked(final_error: np.ndarray, unstable: np.ndarray, late_speed: np.ndarray
+               ) -> np.ndarray:
+    """The deadlock verdict per agent (:data:`CRITERIA`): :func:`stuck` and
+    :func:`at_rest`."""
+    return stuck(final_error, unstable) & at_rest(late_speed)

@@ -34,28 +34,35 @@ def test_hover_far_from_everything_gives_delta_2_9():
 
 @pytest.mark.unit
 def test_verdicts_follow_the_criteria_and_tell_static_deadlocks():
-    """Hand-made statistics of 3 worlds x 2 agents (R_a = 0.08): I, C, D per CRITERIA, and
-    the stuck agents' speed, which leaves out unstable agents and arrived ones."""
+    """Hand-made statistics of 4 worlds x 2 agents (R_a = 0.08): I; C from pairs, obstacles
+    and walls, with its wall part; D (an agent at rest short of its goal) apart from
+    D_moving (short of it, still moving), and the speeds of the agents short of their
+    goals, which leave out unstable agents and arrived ones."""
     from derg_ros.campaign import run_verdicts
     from derg_ros.simulator import BatchStats
     from derg_ros.verdicts import AT_REST_SPEED, DEADLOCK_ERROR
 
     stats = BatchStats(
-        min_pair_distance=np.array([0.15, 3.0, 3.0]),       # world 0: closer than 2 R_a
-        min_obstacle_clearance=np.array([1.0, -0.01, 1.0]),  # world 1: into an obstacle
-        min_wall_clearance=np.ones(3),
-        unstable=np.array([[False, False], [False, True], [False, False]]),
-        crashed=np.zeros((3, 2), bool),
+        min_pair_distance=np.array([0.15, 3.0, 3.0, 3.0]),        # world 0: closer than 2 R_a
+        min_obstacle_clearance=np.array([1.0, -0.01, 1.0, 1.0]),  # world 1: into an obstacle
+        min_wall_clearance=np.array([1.0, 1.0, 1.0, -0.02]),      # world 3: past a wall
+        unstable=np.array([[False, False], [False, True], [False, False], [False, False]]),
+        crashed=np.zeros((4, 2), bool),
         final_error=np.array([[0.0, 0.0], [0.5 * DEADLOCK_ERROR, 5.0],
-                              [2 * DEADLOCK_ERROR, 4.0]]),
-        final_speed=np.array([[0.0, 0.0], [0.0, 3.0], [0.5 * AT_REST_SPEED, 0.2]]),
-        u_min=np.zeros(3), u_max=np.ones(3), tilted_time=np.zeros((3, 2)))
-    rows = run_verdicts(stats, [7, 8, 9], 0.08)
-    assert [(r['seed'], r['I'], r['C'], r['D']) for r in rows] == [
-        (7, False, True, False), (8, True, True, False), (9, False, False, True)]
-    assert [r['max_stuck_speed'] for r in rows] == [0.0, 0.0, 0.2]
-    stats.final_speed[2, 1] = 0.0                           # both stuck agents at rest
-    assert run_verdicts(stats, [7, 8, 9], 0.08)[2]['max_stuck_speed'] < AT_REST_SPEED
+                              [2 * DEADLOCK_ERROR, 4.0], [0.0, 3.0]]),
+        final_speed=np.zeros((4, 2)),
+        u_min=np.zeros(4), u_max=np.ones(4), tilted_time=np.zeros((4, 2)),
+        projection_holds=np.array([0, 0, 3, 0]),
+        late_speed=np.array([[0.0, 0.0], [0.0, 3.0], [0.5 * AT_REST_SPEED, 0.2],
+                             [0.0, 0.5]]))
+    rows = run_verdicts(stats, [7, 8, 9, 10], 0.08)
+    assert [(r['seed'], r['I'], r['C'], r['C_wall'], r['D'], r['D_moving']) for r in rows] == [
+        (7, False, True, False, False, False), (8, True, True, False, False, False),
+        (9, False, False, False, True, False), (10, False, True, True, False, True)]
+    assert [r['stuck_speeds'] for r in rows] == [[], [], [0.5 * AT_REST_SPEED, 0.2], [0.5]]
+    assert [r['projection_holds'] for r in rows] == [0, 0, 3, 0]
+    stats.late_speed[2, 0] = AT_REST_SPEED                  # not slower than the bound
+    assert run_verdicts(stats, [7, 8, 9, 10], 0.08)[2]['D_moving']
 
 
 @pytest.mark.integration
@@ -79,15 +86,15 @@ def test_reduced_campaign_writes_table_and_resumes(tmp_path, capsys):
                 entries.append(f"{result['table'][setting][cell][key]}/{paper}")
             assert any(line.split()[-4:] == [f'#{key}', *entries]
                        for line in printed.splitlines()), (setting, key, entries, printed)
-    assert 'deadlocks at rest' in printed
+    assert '#D_moving' in printed and '#C_wall' in printed
     result = json.loads((out / 'table2.json').read_text())
     table = result['table']
     assert set(table) == set(SETTINGS)
     for setting in SETTINGS:
         for cell in CELLS.split(';'):
             entry = table[setting][cell]
-            assert entry['runs'] == 2 and set(entry) >= {'I', 'C', 'D'}
-            assert entry['D_speed_known'] == entry['D'] >= entry['D_at_rest'] >= 0
+            assert entry['runs'] == 2 and set(entry) >= {'I', 'C', 'C_wall', 'D', 'D_moving'}
+            assert entry['C'] >= entry['C_wall'] and entry['projection_holds'] == 0
     for setting in ('2a', '2b'):
         assert all(table[setting][c]['I'] == 0 and table[setting][c]['C'] == 0
                    for c in CELLS.split(';'))
@@ -170,7 +177,7 @@ def test_explain_finds_a_head_on_deadlock_at_rest(tmp_path, capsys):
     assert stuck['agent'] == 0 and 5.0 + gap - 0.1 < stuck['error'] < 5.0 + gap + stale
     assert gov.erg.agents.delta <= stuck['near_agents'][0]['C_ik'] <= (
         gov.erg.agents.delta + stale)
-    assert stuck['speed'] < AT_REST_SPEED and stuck['moved_last_second'] < 1e-6
+    assert stuck['late_speed'] < AT_REST_SPEED and stuck['moved_last_second'] < 1e-6
     # the fresh view leaves out the stale-data margin, worth at most stale / (zeta - delta)
     # of repulsion
     tuning = gov.erg.agents
@@ -231,6 +238,18 @@ def test_seeds_restricts_the_runs(tmp_path, capsys):
     assert "'spacing': 'spheres'" in capsys.readouterr().err
     assert main(args + ['--seeds', '3,1', '--delta-o', '0.1']) == 2
     assert "'delta_o': 0.1" in capsys.readouterr().err
+    assert main(args + ['--seeds', '3,1', '--kappa-o', '2000']) == 2
+    assert "'kappa_o': 2000.0" in capsys.readouterr().err
+    assert main(args + ['--seeds', '3,1', '--delta-a', '0.1']) == 2
+    assert "'delta_a': 0.1" in capsys.readouterr().err
+    stamp = json.loads((out / 'params.json').read_text())
+    (session,) = stamp['sessions']                          # the refused ones left no trace
+    assert session['command'][:1] == ['derg_campaign'] and '--seeds' in session['command']
+    assert session['git_commit'] is None or len(session['git_commit']) == 40
+    assert session['versions']['numba'] and session['wall_time_s'] > 0
+    with pytest.raises(SystemExit):
+        main(args + ['--delta-a', '1.0'])                   # not < zeta_a
+    assert '--delta-a' in capsys.readouterr().err
     with pytest.raises(SystemExit):
         main(args + ['--delta-o', '1.0'])                   # not < zeta_o
     assert '--delta-o' in capsys.readouterr().err

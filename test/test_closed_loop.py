@@ -42,13 +42,14 @@ def _stats():
         min_wall_clearance=np.full(M, np.inf), unstable=np.zeros((M, N), bool),
         crashed=np.zeros((M, N), bool), final_error=np.zeros((M, N)),
         final_speed=np.zeros((M, N)), u_min=np.full(M, np.inf), u_max=np.full(M, -np.inf),
-        tilted_time=np.zeros((M, N)))
+        tilted_time=np.zeros((M, N)), projection_holds=np.zeros(M, dtype=np.int64),
+        late_speed=np.zeros((M, N)))
 
 
 def _reference_step(t, x, v, goal, stats, state, packed, gov):
     """One step as simulate_batch wrote it before the compiled step: the public functions."""
     erg = gov.erg
-    neighbours, hold = state.neighbour_rows(t, v[..., :3], erg.s_a, erg.reference_speed_max)
+    neighbours, hold = state.neighbour_rows(t, v[..., :3], erg.s_a, erg.speed_bound)
     out = governor_step(x, v, goal, packed, gov, neighbours=neighbours, hold=hold,
                         goal_admissible=True)
     v = np.where(stats.crashed[..., None], v, out.v)
@@ -103,7 +104,7 @@ def test_a_compiled_step_equals_the_public_functions_in_order(swarm_governor, se
     np.testing.assert_array_equal(loop.governed[..., 4], out.delta)
     np.testing.assert_array_equal(loop.flags[..., 0], hold)
     for field in ('min_pair_distance', 'min_obstacle_clearance', 'min_wall_clearance',
-                  'u_min', 'u_max', 'crashed', 'unstable', 'tilted_time'):
+                  'u_min', 'u_max', 'crashed', 'unstable', 'tilted_time', 'projection_holds'):
         np.testing.assert_array_equal(getattr(mine, field), getattr(expected, field),
                                       err_msg=field)
 

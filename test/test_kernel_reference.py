@@ -3,7 +3,10 @@
 ``test/data/record_reference.py`` recorded, on the last numpy commit (stamped in the files):
 Figs. 8-13 (200 sampled steps of x and v, and the summaries) and 200 Table 2 runs. The
 single-agent figures must agree to 1e-6 m, the swarm figures' summaries to 1e-3, and the
-campaign verdicts in at least 98% of the runs, with C = I = 0 for the D-ERG.
+campaign verdicts in at least 98% of the runs, with C = I = 0 for the D-ERG. Since issue 15
+the campaign runs are not the reference's runs step for step (the exact projection, the
+NF-only steps no longer capped at 3 m/s), so their minima are no longer compared; the
+verdicts are, in the reference's terms (C without walls, D moving or not).
 ``DERG_REFERENCE_RUNS=all`` replays all 200 runs; the default replays the first run of
 every setting and cell, leaving out the NF-only runs at (32, 32) and (34, 34), which fly
 the whole horizon (24 runs).
@@ -59,13 +62,14 @@ def test_figures_agree_with_the_numpy_reference(key):
     else:
         tolerance = 1e-3
     want_numbers, got_numbers = dict(numbers(want)), dict(numbers(got))
-    assert want_numbers.keys() == got_numbers.keys()
+    assert want_numbers.keys() <= got_numbers.keys()          # new figures may be added
     for field, value in want_numbers.items():
         assert got_numbers[field] == pytest.approx(value, abs=tolerance), field
 
 
 def test_campaign_verdicts_agree_with_the_numpy_reference():
     from derg_ros.campaign import CampaignParams, run_chunk
+    from derg_ros.verdicts import collided
     runs = CAMPAIGN['runs']
     if os.environ.get('DERG_REFERENCE_RUNS') != 'all':
         seen, subset = set(), []
@@ -91,11 +95,13 @@ def test_campaign_verdicts_agree_with_the_numpy_reference():
         for w, g in zip(want, got):
             if setting.startswith('2'):
                 assert not g['C'] and not g['I'], (setting, cell, g)
+            # the reference's verdicts in today's terms (issue 15): its C left walls out,
+            # its D counted agents still moving (today's D_moving) as well
+            g = dict(g, C=bool(collided(pair=g['min_pair_distance'],
+                                        obstacle=g['min_obstacle_clearance'], wall=np.inf,
+                                        radius=0.08)), D=g['D'] or g['D_moving'])
             if any(w[k] != g[k] for k in ('I', 'C', 'D')):
                 differ.append((setting, cell, w, g))
-            elif not (w['D'] or w['C']):            # the same run: the same minima
-                assert g['min_pair_distance'] == pytest.approx(w['min_pair_distance'],
-                                                               abs=1e-3)
     print(f'campaign reference: {len(differ)} of {len(runs)} runs differ in I, C or D',
           *differ, sep='\n')
     assert len(differ) <= 0.02 * len(runs), differ

@@ -195,27 +195,74 @@ def test_static_margins_stay_invariant_with_several_active_constraints(x, y, z, 
         floor = np.maximum(floor, np.minimum(h, constraints(p_v).margin))
 
 
-@settings(max_examples=80, deadline=None)
-@given(st.integers(1, 40), st.floats(1e-4, 0.5), st.integers(0, 10_000))
-def test_projection_meets_every_half_space_or_holds(j, scale, seed):
-    """After the projection every constraint's n_j^T s >= -share_j max(h_j - delta_j, 0)
-    holds (to 1e-12), or the step is zero (the hold); a step that violates none is
-    returned unchanged."""
+def least_distance_qp(normal: np.ndarray, bound: np.ndarray, step: np.ndarray) -> np.ndarray:
+    """An independent solution of min ||x - s|| s.t. N x >= b: Lawson and Hanson's
+    least-distance program through NNLS (scipy's active-set solver; Solving Least Squares
+    Problems, ch. 23). With d = x - s: min ||d|| s.t. N d >= b - N s =: g; for
+    E = [N^T; g^T] and f = (0, 0, 0, 1), the NNLS solution u >= 0 of E u ~ f gives
+    r = E u - f and d = -r[:3] / r[3]."""
+    from scipy.optimize import nnls
+    gap = bound - normal @ step
+    e = np.vstack([normal.T, gap[None]])
+    u, _ = nnls(e, np.array([0.0, 0.0, 0.0, 1.0]), maxiter=10_000)
+    r = e @ u - np.array([0.0, 0.0, 0.0, 1.0])
+    return step - r[:3] / r[3]
+
+
+@settings(max_examples=300, deadline=None)
+@given(st.integers(1, 30), st.floats(1e-4, 0.05), st.integers(0, 2**32 - 1),
+       st.booleans())
+def test_projection_is_the_exact_projection_onto_the_polyhedron(j, scale, seed, crowded):
+    """Algorithm 1 lines 20-21 exactly (issue 15): the step becomes its Euclidean
+    projection onto {s : n_j^T s >= -share_j max(h_j - delta_j, 0)}, as an independent QP
+    solver finds it, to 1e-10 m; it is never zeroed when a nonzero feasible step exists,
+    and a step that violates nothing is returned unchanged. ``crowded`` puts every
+    constraint within a step of its margin (many candidates, parallel normals)."""
+    from derg_ros.navigation import PROJECTION_EXACT, PROJECTION_FREE
     rng = np.random.default_rng(seed)
     normal = rng.normal(size=(j, 3))
     normal /= np.linalg.norm(normal, axis=-1, keepdims=True)
+    if crowded and j > 2:
+        normal[1] = normal[0]                               # two agents in one direction
+        normal[2] = -normal[0]                              # and one opposite
     normal[rng.random(j) < 0.1] = 0.0                      # coincident points: no normal
-    clearance = rng.exponential(0.3, size=j) - 0.02        # some inside their margin
-    clearance[rng.random(j) < 0.2] = np.inf                # unused slots
     margin, share = np.full(j, 0.01), rng.choice([0.5, 1.0], size=j)
+    spread = scale if crowded else 0.3
+    clearance = margin + rng.exponential(spread, size=j) * (rng.random(j) < 0.8)
+    clearance[rng.random(j) < 0.15] = np.inf               # unused slots
     step = scale * rng.normal(size=3)
     bound = -share * np.maximum(clearance - margin, 0.0)
     used = np.isfinite(clearance)
     s = step.copy()
-    project_step_into(s, clearance, normal, margin, share, j)
-    if not (bound[used] - normal[used] @ step > 1e-15).any():
+    code = project_step_into(s, clearance, normal, margin, share, j)
+    if not (bound[used] - normal[used] @ step > 1e-12).any():
+        assert code == PROJECTION_FREE
         np.testing.assert_array_equal(s, step)
-    assert np.all(normal[used] @ s >= bound[used] - 1e-12) or not s.any()
+        return
+    assert code == PROJECTION_EXACT
+    want = least_distance_qp(normal[used], bound[used], step)
+    np.testing.assert_allclose(s, want, rtol=0, atol=1e-10)
+    assert np.all(normal[used] @ s >= bound[used] - 1e-12)
+
+
+def test_projection_by_hand():
+    """Hand-derived projections: a corner of two walls at their margins keeps only the
+    free z component; a wedge of normals at +-30 deg from x stops a step along -x (it lies
+    in the wedge's polar cone, so the nearest feasible point is the apex); a constraint
+    1 mm outside its margin, shared by half, lets the step use 0.5 mm of it."""
+    normal = np.array([[1.0, 0.0, 0.0], [0.0, 1.0, 0.0]])
+    margin = np.full(2, 0.01)
+    s = np.array([-0.003, -0.002, 0.004])
+    project_step_into(s, margin.copy(), normal, margin, np.ones(2), 2)
+    np.testing.assert_allclose(s, [0.0, 0.0, 0.004], rtol=0, atol=1e-15)
+    wedge = np.array([[np.cos(np.pi / 6), np.sin(np.pi / 6), 0.0],
+                      [np.cos(np.pi / 6), -np.sin(np.pi / 6), 0.0]])
+    s = np.array([-0.01, 0.0, 0.0])
+    project_step_into(s, margin.copy(), wedge, margin, np.ones(2), 2)
+    np.testing.assert_allclose(s, 0.0, rtol=0, atol=1e-15)
+    s = np.array([0.002, -0.003, 0.0])
+    project_step_into(s, np.array([0.011]), normal[1:], margin[:1], np.array([0.5]), 1)
+    np.testing.assert_allclose(s, [0.002, -0.0005, 0.0], rtol=0, atol=1e-15)
 
 
 _GOVERNORS = {}

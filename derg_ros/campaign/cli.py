@@ -14,7 +14,7 @@ from pathlib import Path
 from derg_ros.campaign.explain import explain_run, format_explanation
 from derg_ros.campaign.paper import CELLS, SETTINGS, CampaignParams, params_of_stamp
 from derg_ros.campaign.placement import SPACINGS, PlacementError
-from derg_ros.campaign.report import deadlock_summary, format_table, report
+from derg_ros.campaign.report import format_table, report
 from derg_ros.campaign.runner import run_campaign
 from derg_ros.campaign.store import load_finished, runs_file
 from derg_ros.config import parse_tuning
@@ -67,7 +67,7 @@ def _explain(parser: argparse.ArgumentParser, text: str, out: Path,
     print(format_explanation(result))
     row = load_finished(runs_file(out, setting, cell)).get(seed)
     if row is not None:
-        same = all(row[k] == result['verdicts'][k] for k in ('I', 'C', 'D'))
+        same = all(row.get(k) == result['verdicts'][k] for k in ('I', 'C', 'D'))
         print(f"the campaign's row for this run: I={row['I']} C={row['C']} D={row['D']} "
               f"({'the same verdicts' if same else 'DIFFERENT verdicts'})")
     path = out / 'explain' / f'{setting}_{cell[0]}_{cell[1]}_{seed}.json'
@@ -108,6 +108,11 @@ def main(argv: list[str] | None = None) -> int:
                             f'{k}: {v}' for k, v in SPACINGS.items()))
     parser.add_argument('--delta-o', type=float, default=CampaignParams.obstacles.delta,
                         help='static safety margin delta_o of the obstacles [m], in (0, zeta_o)')
+    parser.add_argument('--kappa-o', type=float, default=CampaignParams.obstacles.kappa,
+                        help='gain kappa_o of the obstacle DSM (61) (section 8.5: 20)')
+    parser.add_argument('--delta-a', type=float, default=CampaignParams.agents.delta,
+                        help='static safety margin delta_a of the agent constraint (37) [m], '
+                             'in (0, zeta_a) (the paper gives none for Table 2)')
     parser.add_argument('--no-progress', action='store_true')
     parser.add_argument('--report', action='store_true',
                         help='simulate nothing: tabulate the runs finished so far in --out '
@@ -125,11 +130,13 @@ def main(argv: list[str] | None = None) -> int:
         parser.error(f'--settings: expected a subset of {",".join(SETTINGS)}, '
                      f'got {args.settings!r}')
     try:
-        obstacles = parse_tuning({'delta': args.delta_o}, 'obstacles', CampaignParams.obstacles)
+        obstacles = parse_tuning({'delta': args.delta_o, 'kappa': args.kappa_o},
+                                 '--delta-o/--kappa-o', CampaignParams.obstacles)
+        agents = parse_tuning({'delta': args.delta_a}, '--delta-a', CampaignParams.agents)
     except ConfigError as exc:
-        parser.error(f'--delta-o: {exc}')
+        parser.error(str(exc))
     params = CampaignParams(horizon=args.horizon, delay=args.delay, retire=not args.no_retire,
-                            spacing=args.spacing, obstacles=obstacles)
+                            spacing=args.spacing, obstacles=obstacles, agents=agents)
     if args.explain:
         return _explain(parser, args.explain, Path(args.out), params)
     if args.report:
@@ -139,7 +146,6 @@ def main(argv: list[str] | None = None) -> int:
             print(f'derg_campaign: {exc}', file=sys.stderr)
             return 2
         print(format_table(result['table'], args.cells))
-        print(deadlock_summary(result['table']))
         print(f"{result['finished_runs']} of {args.sims * len(args.cells) * len(settings)} "
               f"runs finished ({'complete' if result['complete'] else 'in progress'}); "
               f"{args.out}/table2.json")
@@ -147,12 +153,12 @@ def main(argv: list[str] | None = None) -> int:
     try:
         result = run_campaign(Path(args.out), args.sims, args.jobs, args.cells, params,
                               chunk=args.chunk, progress=not args.no_progress,
-                              settings=settings, seeds=args.seeds)
+                              settings=settings, seeds=args.seeds,
+                              argv=['derg_campaign', *(sys.argv[1:] if argv is None else argv)])
     except (PlacementError, ValueError) as exc:
         print(f'derg_campaign: {exc}', file=sys.stderr)
         return 2
     print(format_table(result['table'], args.cells))
-    print(deadlock_summary(result['table']))
     print(f"wall time {result['wall_time_s']:.1f} s with {args.jobs} jobs; "
           f"{args.out}/table2.json")
     return 0

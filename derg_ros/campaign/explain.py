@@ -7,7 +7,7 @@ import numpy as np
 
 from derg_ros.admissible import admissible_reference
 from derg_ros.campaign.paper import CampaignParams
-from derg_ros.campaign.runner import closed_loop, deadlocked_agents, prepare_chunk, run_verdicts
+from derg_ros.campaign.runner import closed_loop, prepare_chunk, run_verdicts, stuck_agents
 from derg_ros.governor_constants import Governor
 from derg_ros.model import ATT, VEL
 from derg_ros.navigation import NeighbourSet, navigation_terms
@@ -53,7 +53,7 @@ def explain_chunk(chunk: dict, params: CampaignParams) -> dict:
                 world.obstacle_radii[0, 0], world.obstacle_is_cylinder[0, 0])
     reach = default_radius(erg.agents.zeta, radius, erg.s_a)
     stuck = []
-    for i in np.flatnonzero(deadlocked_agents(stats)[0]):
+    for i in np.flatnonzero(stuck_agents(stats)[0]):
         others = np.delete(np.arange(len(p_v)), i)
         in_range = norm(p_v[others] - p_v[i]) <= reach
         terms = navigation_terms(p_v[i], goal[i], one, NeighbourSet(p_v[others], in_range),
@@ -65,7 +65,7 @@ def explain_chunk(chunk: dict, params: CampaignParams) -> dict:
         near_o = np.flatnonzero(terms.obstacle_clearance <= erg.obstacles.zeta)
         stuck.append({
             'agent': int(i), 'error': float(error[i]),
-            'speed': float(speed[i]),
+            'speed': float(speed[i]), 'late_speed': float(stats.late_speed[0, i]),
             'moved_last_second': float(norm(p_v[i] - rec['v'][second, 0, i, :3])),
             'delta': float(rec['delta'][-1, 0, i]),
             'held': bool(rec['held'][-1, 0, i]),

@@ -60,15 +60,27 @@ class CampaignParams:
     """Agent-agent spacing rule at the start and the goal, a key of :data:`SPACINGS`."""
 
 
+VERDICTS = 'I, C (pairs, obstacles, walls), C_wall, D at rest, D_moving; exact projection'
+"""The verdicts and projection a campaign's rows were made with, stamped into its
+``params.json``: rows of older code (D moving or not, walls not in C, the projection's
+zero fallback) are not mixed in."""
+
+
 def campaign_stamp(params: CampaignParams) -> dict:
-    """``DIR/params.json``: what makes two runs of the same seed comparable."""
+    """The ``DIR/params.json`` fields that make two runs of the same seed comparable (a
+    resume must match them): the horizon, delay, spacing and every open parameter."""
     return {'horizon': params.horizon, 'delay': params.delay,
-            'instability': INSTABILITY_RULE, 'spacing': params.spacing,
-            'delta_o': params.obstacles.delta}
+            'instability': INSTABILITY_RULE, 'verdicts': VERDICTS, 'spacing': params.spacing,
+            'delta_o': params.obstacles.delta, 'kappa_o': params.obstacles.kappa,
+            'delta_a': params.agents.delta}
 
 
 def params_of_stamp(params: CampaignParams, stamp: dict) -> CampaignParams:
-    """``params`` with the choices of a campaign's :func:`campaign_stamp` (to replay its runs)."""
+    """``params`` with the choices of a campaign's :func:`campaign_stamp` (to replay its
+    runs; a stamp from before ``kappa_o`` and ``delta_a`` were stamped used the defaults)."""
     return replace(params, horizon=stamp['horizon'], delay=stamp['delay'],
                    spacing=stamp['spacing'],
-                   obstacles=replace(params.obstacles, delta=stamp['delta_o']))
+                   obstacles=replace(params.obstacles, delta=stamp['delta_o'],
+                                     kappa=stamp.get('kappa_o', params.obstacles.kappa)),
+                   agents=replace(params.agents,
+                                  delta=stamp.get('delta_a', params.agents.delta)))

@@ -8,10 +8,10 @@ from pathlib import Path
 
 from derg_ros.campaign.paper import CELLS, PAPER_TABLE2, SETTING_LABELS, SETTINGS
 from derg_ros.campaign.store import load_finished, runs_file
-from derg_ros.verdicts import (
-    AT_REST_SPEED,
-    CRITERIA,
-)
+from derg_ros.verdicts import CRITERIA
+
+COUNTS = ('I', 'C', 'C_wall', 'D', 'D_moving')
+"""The verdicts counted per cell (``runner.run_verdicts``); the paper reports I, C, D."""
 
 
 def tabulate(out: Path, sims: int, cells: tuple[tuple[int, int], ...],
@@ -23,26 +23,11 @@ def tabulate(out: Path, sims: int, cells: tuple[tuple[int, int], ...],
         for cell in cells:
             rows = [r for s, r in load_finished(runs_file(out, setting, cell)).items()
                     if s < sims]
-            # rows written before max_stuck_speed was recorded say nothing about rest
-            known = [r for r in rows if r['D'] and 'max_stuck_speed' in r]
             table[setting][f'{cell[0]},{cell[1]}'] = {
                 'N_o': cell[0], 'N_a': cell[1], 'runs': len(rows),
-                'I': sum(r['I'] for r in rows), 'C': sum(r['C'] for r in rows),
-                'D': sum(r['D'] for r in rows), 'D_speed_known': len(known),
-                'D_at_rest': sum(r['max_stuck_speed'] < AT_REST_SPEED for r in known)}
+                **{key: sum(bool(r.get(key)) for r in rows) for key in COUNTS},
+                'projection_holds': sum(r.get('projection_holds', 0) for r in rows)}
     return table
-
-
-def deadlock_summary(table: dict) -> str:
-    """How many deadlocks are static (stuck agents at rest at the horizon), per setting, over
-    the deadlocked runs whose stuck agents' speeds were recorded."""
-    parts = []
-    for setting, cells in table.items():
-        known = sum(e['D_speed_known'] for e in cells.values())
-        rest = sum(e['D_at_rest'] for e in cells.values())
-        parts.append(f'{setting} {rest} of {known}')
-    return (f'deadlocks at rest (stuck agents slower than {AT_REST_SPEED:g} m/s at the '
-            f'horizon), of the deadlocked runs with recorded speeds: {", ".join(parts)}')
 
 
 def format_table(table: dict, cells: tuple[tuple[int, int], ...]) -> str:
@@ -58,15 +43,16 @@ def format_table(table: dict, cells: tuple[tuple[int, int], ...]) -> str:
         lines += [f'{f"runs {setting}":<27}' + ''.join(f'{n:>11}' for n in counts)
                   for setting, counts in runs.items()]
     for setting in table:
-        for key in ('I', 'C', 'D'):
+        for key in COUNTS:
             cols = []
             for o, a in cells:
                 ours = table[setting][f'{o},{a}'][key]
                 j = CELLS.index((o, a)) if (o, a) in CELLS else None
-                paper = '-' if j is None else PAPER_TABLE2[setting][key][j]
+                paper = ('-' if j is None or key not in PAPER_TABLE2[setting]
+                         else PAPER_TABLE2[setting][key][j])
                 cols.append(f'{f"{ours}/{paper}":>11}')
             label = f'{setting}) {SETTING_LABELS[setting]}' if key == 'I' else ''
-            lines.append(f'{label:<22} #{key}  ' + ''.join(cols))
+            lines.append(f'{label:<16} #{key:<8} ' + ''.join(cols))
     return '\n'.join(lines) + '\n(each entry: ours/paper; paper with 500 runs a cell)'
 
 

@@ -21,12 +21,10 @@ from derg_ros.config import ErgParams, load_vehicle_config
 from derg_ros.config_io import config_dir
 from derg_ros.governor_constants import Governor, designed_governor
 from derg_ros.model import hover_state
+from derg_ros.provenance import provenance
 from derg_ros.radio import RadioParams
 from derg_ros.simulator import BatchStats, simulate_batch
-from derg_ros.verdicts import (
-    collided,
-    deadlocked,
-)
+from derg_ros.verdicts import at_rest, collided, stuck, wall_violated
 from derg_ros.world import World
 
 AGENTS_PER_BATCH = 400
@@ -113,32 +111,43 @@ def run_chunk(setting: str, cell: tuple[int, int], seeds: list[int],
     return run_verdicts(stats, seeds, chunk['gov'].vehicle.radius)
 
 
-def deadlocked_agents(stats: BatchStats) -> np.ndarray:
-    """(M, N): the deadlocked agents of each world at the horizon (:func:`deadlocked`)."""
-    return deadlocked(stats.final_error, stats.unstable)
+def stuck_agents(stats: BatchStats) -> np.ndarray:
+    """(M, N): the agents of each world short of their goals at the horizon, at rest or
+    not (:func:`~derg_ros.verdicts.stuck`)."""
+    return stuck(stats.final_error, stats.unstable)
 
 
 def run_verdicts(stats: BatchStats, seeds: list[int], radius: float) -> list[dict]:
-    """One row per world of a BatchStats: the I / C / D verdicts of :data:`CRITERIA` and
-    the figures behind them. ``max_stuck_speed`` is the fastest deadlocked agent's speed at
-    the horizon (0 without a deadlock): below :data:`AT_REST_SPEED` the deadlock is static."""
+    """One row per world of a BatchStats: the verdicts of :data:`CRITERIA` and the figures
+    behind them. I; C (pairs, obstacles, walls) and its wall part C_wall; D, an agent at
+    rest short of its goal (the paper's static final error), and D_moving, no D but an
+    agent short of its goal still moving. ``stuck_speeds`` are the largest speeds [m/s]
+    over the last second of the agents short of their goals; ``projection_holds`` the
+    agent-steps whose projection held."""
     unstable = stats.unstable.any(axis=-1)
-    collision = collided(stats.min_pair_distance, stats.min_obstacle_clearance, radius)
-    stuck_agents = deadlocked_agents(stats)
-    stuck = stuck_agents.any(axis=-1)
+    wall = wall_violated(stats.min_wall_clearance)
+    collision = collided(pair=stats.min_pair_distance, obstacle=stats.min_obstacle_clearance,
+                         wall=stats.min_wall_clearance, radius=radius)
+    short = stuck_agents(stats)
+    resting = at_rest(stats.late_speed)
+    static = (short & resting).any(axis=-1)
+    moving = (short & ~resting).any(axis=-1) & ~static
     return [{'seed': int(s), 'I': bool(unstable[j]), 'C': bool(collision[j]),
-             'D': bool(stuck[j]), 'min_pair_distance': float(stats.min_pair_distance[j]),
+             'C_wall': bool(wall[j]), 'D': bool(static[j]), 'D_moving': bool(moving[j]),
+             'min_pair_distance': float(stats.min_pair_distance[j]),
              'min_obstacle_clearance': float(stats.min_obstacle_clearance[j]),
+             'min_wall_clearance': float(stats.min_wall_clearance[j]),
              'max_final_error': float(stats.final_error[j].max()),
-             'max_stuck_speed': float(np.max(stats.final_speed[j][stuck_agents[j]],
-                                             initial=0.0))}
+             'stuck_speeds': [float(v) for v in stats.late_speed[j][short[j]]],
+             'projection_holds': int(stats.projection_holds[j])}
             for j, s in enumerate(seeds)]
 
 
 def run_campaign(out: Path, sims: int, jobs: int, cells: tuple[tuple[int, int], ...],
                  params: CampaignParams, chunk: int = 25, progress: bool = True,
                  settings: tuple[str, ...] = SETTINGS,
-                 seeds: tuple[int, ...] | None = None) -> dict:
+                 seeds: tuple[int, ...] | None = None, argv: list[str] | None = None
+                 ) -> dict:
     """Run (or resume) the campaign and write table2.json; ``seeds`` restricts it to
     those runs of each setting and cell (for example to replay some with another
     horizon)."""
@@ -147,12 +156,17 @@ def run_campaign(out: Path, sims: int, jobs: int, cells: tuple[tuple[int, int], 
     (out / 'runs').mkdir(parents=True, exist_ok=True)
     stamp = out / 'params.json'
     wanted = campaign_stamp(params)
-    if stamp.exists() and json.loads(stamp.read_text()) != wanted:
-        raise ValueError(f'{out} holds runs made with {stamp.read_text()}, not {wanted}; '
-                         'use another --out to change the horizon, the delay, the spacing '
-                         'or delta_o (runs of an older instability rule must be simulated '
-                         'again)')
-    stamp.write_text(json.dumps(wanted))
+    old = json.loads(stamp.read_text()) if stamp.exists() else None
+    if old is not None and {k: old.get(k) for k in wanted} != wanted:
+        raise ValueError(f'{out} holds runs made with '
+                         f'{ {k: old.get(k) for k in wanted} }, not {wanted}; use another '
+                         '--out to change the horizon, the delay, the spacing or an open '
+                         'parameter (runs of older verdicts or instability rules must be '
+                         'simulated again)')
+    sessions = (old or {}).get('sessions', [])
+    sessions.append({**provenance(argv=argv), 'sims': sims, 'jobs': jobs,
+                     'wall_time_s': None})
+    write_params(stamp, wanted, sessions)
     todo = []
     for setting in settings:
         for cell in cells:
@@ -179,5 +193,17 @@ def run_campaign(out: Path, sims: int, jobs: int, cells: tuple[tuple[int, int], 
                 os.fsync(fh.fileno())
             bar.update(len(seeds))
     bar.close()
+    sessions[-1]['wall_time_s'] = time.perf_counter() - start
+    write_params(stamp, wanted, sessions)
     return write_table2(out, sims, cells, settings, {
-        **wanted, 'wall_time_s': time.perf_counter() - start, 'jobs': jobs})
+        **wanted, 'wall_time_s': sessions[-1]['wall_time_s'], 'jobs': jobs,
+        'sessions': sessions})
+
+
+def write_params(path: Path, stamp: dict, sessions: list[dict]) -> None:
+    """``params.json``: the :func:`campaign_stamp` and, per start or resume, where the
+    runs came from (:func:`~derg_ros.provenance.provenance`, ``sims``, ``jobs`` and its wall
+    time, None while it runs or if it was killed). Written whole, then renamed."""
+    tmp = path.with_suffix('.json.tmp')
+    tmp.write_text(json.dumps({**stamp, 'sessions': sessions}, indent=2))
+    tmp.replace(path)

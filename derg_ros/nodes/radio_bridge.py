@@ -109,7 +109,7 @@ class RadioBridge(Node):
         self.shared_stamp = np.full(n, np.nan)
         start, now = scenario.initial_references()[:, :3], self.now_s()
         self.odom_guard = ReferenceGuard(start, now, UNSTABLE_SPEED)
-        self.pv_guard = ReferenceGuard(start, now, erg.reference_speed_max)
+        self.pv_guard = ReferenceGuard(start, now, erg.speed_bound)
         self.log = CauseLog(self.get_logger())
         params = replace(radio, policy=self.policy, rate=self.rate, delay=self.delay,
                          jitter=self.jitter, loss=self.loss, radius=self.radius,

@@ -77,7 +77,7 @@ class SimWorld(Node):
         self.x = hover_state(self.v[:, :3], self.v[:, 3])       # (N, 12)
         self.names = [f'cf{i}' for i in self.ids]
         self.guard = ReferenceGuard(self.v[:, :3], self.now_s(),
-                                    scenario.erg.reference_speed_max, world=scenario.world,
+                                    scenario.erg.speed_bound, world=scenario.world,
                                     radius=scenario.vehicle.radius)
         self.log = CauseLog(self.get_logger())
         self.tap = tap_node(self)
