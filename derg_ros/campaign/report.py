@@ -30,17 +30,21 @@ def tabulate(out: Path, sims: int, cells: tuple[tuple[int, int], ...],
     return table
 
 
+LABEL_WIDTH = 33
+"""Characters before the first cell column: the setting's label (23) and ' #' key (10)."""
+
+
 def format_table(table: dict, cells: tuple[tuple[int, int], ...]) -> str:
-    """The table laid out like the paper's, ours / paper's in each entry. The runs behind
-    each count are one row when every setting has the same, else one row per setting."""
-    head = '                           ' + ''.join(f'{f"{o},{a}":>11}' for o, a in cells)
+    """The table laid out like the paper's, ours / paper's in each entry ('-' where the
+    paper has no such count). The runs behind each count are one row when every setting
+    has the same, else one row per setting."""
     runs = {setting: [t[f'{o},{a}']['runs'] for o, a in cells] for setting, t in table.items()}
-    lines = ['N_o,N_a' + head[7:]]
+    lines = [f'{"N_o,N_a":<{LABEL_WIDTH}}' + ''.join(f'{f"{o},{a}":>11}' for o, a in cells)]
     if len({tuple(r) for r in runs.values()}) == 1:
-        lines.append('runs                       ' + ''.join(
+        lines.append(f'{"runs":<{LABEL_WIDTH}}' + ''.join(
             f'{n:>11}' for n in next(iter(runs.values()))))
     else:
-        lines += [f'{f"runs {setting}":<27}' + ''.join(f'{n:>11}' for n in counts)
+        lines += [f'{f"runs {setting}":<{LABEL_WIDTH}}' + ''.join(f'{n:>11}' for n in counts)
                   for setting, counts in runs.items()]
     for setting in table:
         for key in COUNTS:
@@ -52,7 +56,7 @@ def format_table(table: dict, cells: tuple[tuple[int, int], ...]) -> str:
                          else PAPER_TABLE2[setting][key][j])
                 cols.append(f'{f"{ours}/{paper}":>11}')
             label = f'{setting}) {SETTING_LABELS[setting]}' if key == 'I' else ''
-            lines.append(f'{label:<16} #{key:<8} ' + ''.join(cols))
+            lines.append(f'{f"{label:<23} #{key}":<{LABEL_WIDTH}}' + ''.join(cols))
     return '\n'.join(lines) + '\n(each entry: ours/paper; paper with 500 runs a cell)'
 
 
