@@ -1,0 +1,131 @@
+fileversion: 1
+name: fig12
+vehicle_config: ../crazyflie.yaml
+duration: 61.0
+agent_shape: cylinder
+erg:
+  dsm: opt_inv
+  kappa_s:
+    trad_lyap: 2.5
+    opt_lyap: 9.45
+    opt_inv: 5.4
+  yaw_erg: true
+  walls:
+    kappa: 1.5
+    zeta: 1.0
+    delta: 0.01
+  s_a: 0.55
+  agents:
+    kappa: 50.0
+    zeta: 1.5
+    delta: 0.1
+    alpha: 0.1
+radio:
+  policy: distributed
+  rate: 100.0
+  delay: 0.0
+  loss: 0.0
+  timeout: 0.1
+world:
+  walls:
+  - normal:
+    - -1.0
+    - 0.0
+    - 0.0
+    offset: 4.8
+  - normal:
+    - 1.0
+    - 0.0
+    - 0.0
+    offset: 4.8
+  - normal:
+    - 0.0
+    - -1.0
+    - 0.0
+    offset: 2.0
+  - normal:
+    - 0.0
+    - 1.0
+    - 0.0
+    offset: 1.5
+agents:
+- id: 1
+  start:
+  - 3.9592
+  - 0.1383
+  - 1.0
+  goals:
+  - t: 1.0
+    position:
+    - -4.3407
+    - -1.3422
+    - 1.0
+  - t: 26.0
+    position:
+    - 3.9592
+    - 0.1383
+    - 1.0
+- id: 2
+  start:
+  - 0.5179
+  - 0.4298
+  - 1.0
+  goals:
+  - t: 1.0
+    position:
+    - -2.1703
+    - -1.3422
+    - 1.0
+  - t: 26.0
+    position:
+    - 0.5179
+    - 0.4298
+    - 1.0
+- id: 3
+  start:
+  - -2.5942
+  - 0.8128
+  - 1.0
+  goals:
+  - t: 1.0
+    position:
+    - 0.0
+    - -1.3422
+    - 1.0
+  - t: 26.0
+    position:
+    - -2.5942
+    - 0.8128
+    - 1.0
+- id: 4
+  start:
+  - -3.7129
+  - -0.9054
+  - 1.0
+  goals:
+  - t: 1.0
+    position:
+    - 2.1703
+    - -1.3422
+    - 1.0
+  - t: 26.0
+    position:
+    - -3.7129
+    - -0.9054
+    - 1.0
+- id: 5
+  start:
+  - 1.761
+  - -1.042
+  - 1.0
+  goals:
+  - t: 1.0
+    position:
+    - 4.3407
+    - -1.3422
+    - 1.0
+  - t: 26.0
+    position:
+    - 1.761
+    - -1.042
+    - 1.0
