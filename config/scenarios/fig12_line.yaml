@@ -2,7 +2,7 @@
 # results/fig12_search): five agents to a line formation at y = -1.34 and back, within the
 # paper's walls, with fig12.yaml's ERG parameters. Sharing p^v (distributed) settles in
 # 13.4 s at worst, sharing p (decentralized) in 31.8 s: ratio 2.38 (the paper: about 2;
-# fig12.yaml's zip of two rows: 1.28). The starts are drawn, and agents cross on the way.
+# fig12.yaml's zip of two rows: 1.28). The starts are drawn and the paths cross.
 # Run: derg_sim scenarios/fig12_line.yaml --policy decentralized   (and --policy distributed)
 fileversion: 1
 name: fig12_line
