@@ -1,10 +1,11 @@
 """How often the 3 m/s reference speed cap binds for the D-ERG (issue 15): 8 worlds a cell,
 every step recorded. Run: python results/speed_cap/cap_binds.py OUT.json"""
 import json
-import sys
+
 import numpy as np
+
 from derg_ros.campaign.paper import CampaignParams
-from derg_ros.campaign.runner import prepare_chunk, closed_loop
+from derg_ros.campaign.runner import closed_loop, prepare_chunk
 
 params = CampaignParams()
 out = []
