@@ -1,6 +1,7 @@
 """How often the 3 m/s reference speed cap binds for the D-ERG (issue 15): 8 worlds a cell,
 every step recorded. Run: python results/speed_cap/cap_binds.py OUT.json"""
 import json
+import sys
 
 import numpy as np
 
@@ -24,4 +25,4 @@ for setting in ('2a', '2b'):
         print(json.dumps(entry), flush=True)
         out.append(entry)
         del rec, v, speed, capped
-json.dump(out, open('sys.argv[1]', 'w'), indent=1)
+json.dump(out, open(sys.argv[1], 'w'), indent=1)
