@@ -261,3 +261,40 @@ def test_seeds_restricts_the_runs(tmp_path, capsys):
     assert '--sims' in capsys.readouterr().err
     with pytest.raises(SystemExit):
         main(args + ['--seeds', 'x'])
+
+
+def _one_draw_at_a_time(rng, count, box, gap, others, other_gap, attempts):
+    """The placement loop before the batched draws: the reference for rejection_sample."""
+    points = []
+    for _ in range(count):
+        for _ in range(attempts):
+            q = rng.uniform(-box, box, size=3)
+            if points and np.min(np.linalg.norm(np.array(points) - q, axis=1)) < gap:
+                continue
+            if len(others) and np.min(np.linalg.norm(others - q, axis=1)) < other_gap:
+                continue
+            points.append(q)
+            break
+        else:
+            return None
+    return np.array(points).reshape(-1, 3)
+
+
+@pytest.mark.unit
+@pytest.mark.parametrize('count, gap, attempts', [(34, 3.56, 4000), (34, 4.56, 4000),
+                                                   (12, 6.0, 300), (0, 1.0, 10)])
+def test_batched_placement_draws_the_one_at_a_time_layouts(count, gap, attempts):
+    """The same points, bit for bit, and the generator left in the same state (so every
+    later draw of a layout is the same too), including a failing draw (None)."""
+    from derg_ros.campaign.placement import rejection_sample
+    for seed in range(6):
+        base = np.random.default_rng([seed, count])
+        others = base.uniform(-7.0, 7.0, size=(seed * 3, 3))
+        a, b = np.random.default_rng(seed), np.random.default_rng(seed)
+        want = _one_draw_at_a_time(a, count, 6.9, gap, others, 1.9, attempts)
+        got = rejection_sample(b, count, 6.9, gap, others, 1.9, attempts)
+        if want is None:
+            assert got is None
+        else:
+            np.testing.assert_array_equal(got, want)
+        assert a.bit_generator.state == b.bit_generator.state

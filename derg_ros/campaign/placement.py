@@ -33,6 +33,52 @@ def cube_world() -> World:
                  np.zeros(0, dtype=bool))
 
 
+DRAW_BATCH = (16, 1024)
+"""Candidates drawn at once by :func:`rejection_sample`: the first batch of a point, and
+the most after doubling on every batch without a fit (never more than the attempts left)."""
+
+
+def rejection_sample(rng: np.random.Generator, count: int, box: float, gap: float,
+                     others: np.ndarray, other_gap: float, attempts: int
+                     ) -> np.ndarray | None:
+    """``count`` points uniform in the cube [-box, box]^3 [m], each at least ``gap`` from
+    the points before it and ``other_gap`` from every row of ``others`` (K, 3): for each
+    point, up to ``attempts`` draws of ``rng.uniform(-box, box, size=3)``, the first that
+    fits is kept; None when one point finds none.
+
+    The draws are made in growing batches (:data:`DRAW_BATCH`) and tested at once. After a batch
+    with a fit at j, the generator is set back to its state before the batch and advanced
+    by exactly j + 1 draws. So the stream, and every layout, is the one-draw-at-a-time
+    loop's bit for bit (``uniform`` fills an array from the stream in order), at a fraction
+    of its Python cost (``test_campaign.py`` checks it against that loop)."""
+    points = np.empty((count, 3))
+    first, most = DRAW_BATCH
+    for n in range(count):
+        left, batch = attempts, first
+        while left > 0:
+            k = min(batch, left)
+            batch = min(2 * batch, most)
+            state = rng.bit_generator.state
+            q = rng.uniform(-box, box, size=(k, 3))
+            fits = np.ones(k, dtype=bool)
+            if n:
+                fits &= np.min(np.linalg.norm(q[:, None, :] - points[None, :n], axis=-1),
+                               axis=1) >= gap
+            if len(others):
+                fits &= np.min(np.linalg.norm(q[:, None, :] - others[None], axis=-1),
+                               axis=1) >= other_gap
+            hit = np.flatnonzero(fits)
+            if len(hit):
+                rng.bit_generator.state = state
+                rng.uniform(-box, box, size=(hit[0] + 1, 3))     # the draws the loop made
+                points[n] = q[hit[0]]
+                break
+            left -= k
+        else:
+            return None
+    return points
+
+
 def place_cell(rng: np.random.Generator, n_obstacles: int, n_agents: int,
                params: CampaignParams, radius: float) -> tuple[np.ndarray, np.ndarray,
                                                                np.ndarray]:
@@ -53,29 +99,15 @@ def place_cell(rng: np.random.Generator, n_obstacles: int, n_agents: int,
     agent_box = HALF_SIDE - radius - params.walls.zeta
     obstacle_box = HALF_SIDE - obstacle_reach
 
-    def draw(count, box, existing, gap, others, other_gap):
-        points = []
-        for _ in range(count):
-            for _ in range(params.attempts):
-                q = rng.uniform(-box, box, size=3)
-                if points and np.min(np.linalg.norm(np.array(points) - q, axis=1)) < gap:
-                    continue
-                if len(others) and np.min(np.linalg.norm(others - q, axis=1)) < other_gap:
-                    continue
-                points.append(q)
-                break
-            else:
-                return None
-        return np.array(points).reshape(-1, 3)
-
     for _ in range(params.restarts):
-        obstacles = draw(n_obstacles, obstacle_box, None, 2 * obstacle_reach, np.zeros((0, 3)),
-                         0.0)
+        obstacles = rejection_sample(rng, n_obstacles, obstacle_box, 2 * obstacle_reach,
+                                     np.zeros((0, 3)), 0.0, params.attempts)
         if obstacles is None:
             continue
-        starts = draw(n_agents, agent_box, None, agent_gap, obstacles, obstacle_reach)
-        goals = None if starts is None else draw(n_agents, agent_box, None, agent_gap,
-                                                 obstacles, obstacle_reach)
+        starts = rejection_sample(rng, n_agents, agent_box, agent_gap, obstacles,
+                                  obstacle_reach, params.attempts)
+        goals = None if starts is None else rejection_sample(
+            rng, n_agents, agent_box, agent_gap, obstacles, obstacle_reach, params.attempts)
         if goals is not None:
             return obstacles, starts, goals
     raise PlacementError(
