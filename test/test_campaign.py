@@ -298,3 +298,23 @@ def test_batched_placement_draws_the_one_at_a_time_layouts(count, gap, attempts)
         else:
             np.testing.assert_array_equal(got, want)
         assert a.bit_generator.state == b.bit_generator.state
+
+
+@pytest.mark.integration
+def test_a_job_places_each_layout_once_for_all_its_settings(monkeypatch):
+    """run_settings_chunk places a seed's layout once and flies it under every setting;
+    each setting's rows are those of run_chunk alone."""
+    from derg_ros.campaign import runner
+    calls = []
+    place = runner.place_cell
+
+    def counted(*args, **kwargs):
+        calls.append(args[1:3])
+        return place(*args, **kwargs)
+
+    monkeypatch.setattr(runner, 'place_cell', counted)
+    params = CampaignParams(horizon=0.5)
+    got = runner.run_settings_chunk((5, 5), {'1a': [0, 1, 2], '2a': [1, 2]}, params)
+    assert len(calls) == 3
+    assert got['2a'] == runner.run_chunk('2a', (5, 5), [1, 2], params)
+    assert got['1a'] == runner.run_chunk('1a', (5, 5), [0, 1, 2], params)

@@ -58,18 +58,23 @@ def cached_governor(setting: str, params: CampaignParams) -> Governor:
 
 
 def prepare_chunk(setting: str, cell: tuple[int, int], seeds: list[int],
-                  params: CampaignParams) -> dict:
-    """Governor, per-world layouts and initial conditions of one batch of worlds."""
+                  params: CampaignParams, placed: dict | None = None) -> dict:
+    """Governor, per-world layouts and initial conditions of one batch of worlds.
+    ``placed`` keeps the layouts by seed for the other settings of the same cell (a layout
+    depends on the cell, the seed and the spacing rules only, never on the setting)."""
     gov = cached_governor(setting, params)
     n_o, n_a = cell
+    placed = {} if placed is None else placed
     layouts = []
     for s in seeds:
-        try:
-            layouts.append(place_cell(np.random.default_rng([n_o, n_a, s]), n_o, n_a, params,
-                                      gov.vehicle.radius))
-        except PlacementError as exc:
-            raise PlacementError(f'run {s} of cell ({n_o}, {n_a}), spacing '
-                                 f'{params.spacing!r}: {exc}') from None
+        if s not in placed:
+            try:
+                placed[s] = place_cell(np.random.default_rng([n_o, n_a, s]), n_o, n_a,
+                                       params, gov.vehicle.radius)
+            except PlacementError as exc:
+                raise PlacementError(f'run {s} of cell ({n_o}, {n_a}), spacing '
+                                     f'{params.spacing!r}: {exc}') from None
+        layouts.append(placed[s])
     m = len(seeds)
     cube = cube_world()
     world = World(cube.wall_normals, cube.wall_offsets,
@@ -106,9 +111,23 @@ def closed_loop(chunk: dict, horizon: float, delay: float, *, retire: bool = Fal
 def run_chunk(setting: str, cell: tuple[int, int], seeds: list[int],
               params: CampaignParams) -> list[dict]:
     """Simulate the worlds of ``seeds`` for one setting and cell in one batch."""
-    chunk = prepare_chunk(setting, cell, seeds, params)
+    return _run_prepared(prepare_chunk(setting, cell, seeds, params), seeds, params)
+
+
+def _run_prepared(chunk: dict, seeds: list[int], params: CampaignParams) -> list[dict]:
     stats = simulate_chunk(chunk, params.horizon, params.delay, params.retire)
     return run_verdicts(stats, seeds, chunk['gov'].vehicle.radius)
+
+
+def run_settings_chunk(cell: tuple[int, int], seeds: dict[str, list[int]],
+                       params: CampaignParams) -> dict[str, list[dict]]:
+    """:func:`run_chunk` of several settings of one cell (``seeds``: setting -> its seeds),
+    placing each layout once for all of them. The worlds of a batch are independent, so
+    every row is the one :func:`run_chunk` gives."""
+    placed: dict = {}
+    return {setting: _run_prepared(prepare_chunk(setting, cell, part, params, placed), part,
+                                   params)
+            for setting, part in seeds.items()}
 
 
 def stuck_agents(stats: BatchStats) -> np.ndarray:
@@ -167,31 +186,36 @@ def run_campaign(out: Path, sims: int, jobs: int, cells: tuple[tuple[int, int], 
     sessions.append({**provenance(argv=argv), 'sims': sims, 'jobs': jobs,
                      'wall_time_s': None})
     write_params(stamp, wanted, sessions)
-    todo = []
-    for setting in settings:
-        for cell in cells:
+    todo = []               # (cell, {setting: seeds}): each layout is placed once a job
+    for cell in cells:
+        missing = {}
+        for setting in settings:
             done = load_finished(runs_file(out, setting, cell))
-            missing = [s for s in (range(sims) if seeds is None else seeds)
-                       if s not in done]
-            size = max(chunk, AGENTS_PER_BATCH // cell[1])   # small cells: more worlds
-            for i in range(0, len(missing), size):
-                todo.append((setting, cell, missing[i:i + size]))
+            missing[setting] = {s for s in (range(sims) if seeds is None else seeds)
+                                if s not in done}
+        union = sorted(set().union(*missing.values()))
+        size = max(chunk, AGENTS_PER_BATCH // cell[1])       # small cells: more worlds
+        for i in range(0, len(union), size):
+            part = union[i:i + size]
+            job = {setting: [s for s in part if s in missing[setting]]
+                   for setting in settings}
+            todo.append((cell, {k: v for k, v in job.items() if v}))
     # biggest cells first, so the pool ends with small chunks
-    todo.sort(key=lambda job: -job[1][1] * len(job[2]))
-    total = sum(len(job[2]) for job in todo)
+    todo.sort(key=lambda job: -job[0][1] * sum(len(v) for v in job[1].values()))
+    total = sum(len(v) for job in todo for v in job[1].values())
     start = time.perf_counter()
     bar = tqdm(total=total, unit='run', disable=not progress, desc='campaign')
     with ProcessPoolExecutor(max_workers=jobs) as pool:
-        futures = {pool.submit(run_chunk, *job, params): job for job in todo}
+        futures = {pool.submit(run_settings_chunk, *job, params): job for job in todo}
         for fut in as_completed(futures):
-            setting, cell, seeds = futures[fut]
-            rows = fut.result()
-            with runs_file(out, setting, cell).open('a') as fh:
-                for row in rows:
-                    fh.write(json.dumps(row) + '\n')
-                fh.flush()
-                os.fsync(fh.fileno())
-            bar.update(len(seeds))
+            cell, _ = futures[fut]
+            for setting, rows in fut.result().items():
+                with runs_file(out, setting, cell).open('a') as fh:
+                    for row in rows:
+                        fh.write(json.dumps(row) + '\n')
+                    fh.flush()
+                    os.fsync(fh.fileno())
+                bar.update(len(rows))
     bar.close()
     sessions[-1]['wall_time_s'] = time.perf_counter() - start
     write_params(stamp, wanted, sessions)
