@@ -29,7 +29,8 @@ from derg_ros.governor import (
 )
 from derg_ros.governor_constants import Governor
 from derg_ros.model import STATE_DIM, rk4_into, vehicle_vector
-from derg_ros.navigation import NEIGHBOUR_COLUMNS, PROJECTION_HELD
+from derg_ros.navigation import NEIGHBOUR_COLUMNS
+from derg_ros.projection import PROJECTION_HELD
 from derg_ros.radio import RadioParams, RadioState
 from derg_ros.receiver import HOLD_FLAG, neighbour_rows_into
 from derg_ros.rotation import tilt_of

@@ -60,9 +60,9 @@ from derg_ros.navigation import (
     NeighbourSet,
     navigation_field_into,
     pack_neighbours,
-    project_step_into,
     smoothing,
 )
+from derg_ros.projection import project_step_into
 from derg_ros.safety_margin import (
     attitude_margin,
     block_quadratic,

@@ -1,9 +1,11 @@
-"""Navigation field rho(v_N, r), eqs. (25)-(36), and the projection of Algorithm 1 l. 20-21.
+"""Navigation field rho(v_N, r), eqs. (25)-(36), and the constraints it projects on.
 
 The field and its constraints are compiled functions on one agent
 (:mod:`derg_ros.compiled`) that :func:`derg_ros.governor.governor_step` runs over every
 agent; they work on positions only (the yaw attraction is the scalar case of (26)). The
-goal's admissible point (section 7.2, once per goal) is :mod:`derg_ros.admissible`'s.
+goal's admissible point (section 7.2, once per goal) is :mod:`derg_ros.admissible`'s, and
+the projection of the step onto the constraints (Algorithm 1 lines 20-21)
+:mod:`derg_ros.projection`'s.
 
 Constraint bookkeeping: every constraint j near the reference is described by its clearance
 h_j [m] (wall: d - R_a - c_hat^T p^v; obstacle: C_j of (30); agent: C_ik of (35)) and its
@@ -192,165 +194,6 @@ def agent_constraints_into(p_v: np.ndarray, neighbours: np.ndarray, radius: floa
         j += 1
     rho[0], rho[1], rho[2] = field
     return j
-
-
-@kernel
-def half_space_gap(s_x: float, s_y: float, s_z: float, h: float, n_x: float, n_y: float,
-                   n_z: float, margin: float, share: float) -> float:
-    """b_j - n_j^T s with b_j = -share_j max(h_j - delta_j, 0): how far step s violates
-    constraint j's half-space of :func:`project_step_into` (> 0: violated); -inf for a row
-    that holds no constraint (h_j = +inf)."""
-    if not np.isfinite(h):
-        return -np.inf
-    b = -share * max(h - margin, 0.0)
-    return b - (n_x * s_x + n_y * s_y + n_z * s_z)
-
-
-@kernel
-def largest_gap(s_x: float, s_y: float, s_z: float, cons_h: np.ndarray,
-                cons_n: np.ndarray, cons_m: np.ndarray, cons_s: np.ndarray,
-                count: int) -> float:
-    """max(0, max_j :func:`half_space_gap`) of step s over the first ``count`` rows."""
-    worst = 0.0
-    for j in range(count):
-        worst = max(worst, half_space_gap(s_x, s_y, s_z, cons_h[j], cons_n[j, 0],
-                                          cons_n[j, 1], cons_n[j, 2], cons_m[j], cons_s[j]))
-    return worst
-
-
-PROJECTION_FREE, PROJECTION_EXACT, PROJECTION_HELD = 0, 1, 2
-"""What :func:`project_step_into` did: the step met every half-space (unchanged); it was
-replaced by its exact projection; no projection was found within the tolerance (numerically
-degenerate normals) and the step was set to zero, the hold (never seen in a campaign)."""
-FEASIBLE_GAP = 1e-12
-"""A step whose largest half-space gap is at most this [m] is feasible."""
-
-
-@kernel
-def _dot(a_x: float, a_y: float, a_z: float, b_x: float, b_y: float, b_z: float) -> float:
-    return a_x * b_x + a_y * b_y + a_z * b_z
-
-
-@kernel
-def _bound(cons_h: np.ndarray, cons_m: np.ndarray, cons_s: np.ndarray, j: int) -> float:
-    """b_j = -share_j max(h_j - delta_j, 0) of :func:`project_step_into` (<= 0)."""
-    return -cons_s[j] * max(cons_h[j] - cons_m[j], 0.0)
-
-
-@kernel
-def project_step_into(step: np.ndarray, cons_h: np.ndarray, cons_n: np.ndarray,
-                      cons_m: np.ndarray, cons_s: np.ndarray, count: int) -> int:
-    """Replace a reference step s (3,) by its Euclidean projection onto the polyhedron of
-    the static margins, so that no margin delta is crossed; returns a ``PROJECTION_*`` code.
-
-    Algorithm 1 lines 20-21 in discrete time (DESIGN.md, "Projection"). For every
-    constraint j < ``count`` we require h_j + n_j^T s >= min(h_j, delta_j) scaled by
-    ``share``:
-
-        P = {s : n_j^T s >= b_j for all j},   b_j = -share_j max(h_j - delta_j, 0) <= 0,
-
-    so a reference at or inside its margin loses the inward normal component of its step,
-    and one outside the margin may not jump past it. Hence {h_j >= delta_j} is forward
-    invariant for every j at once. Rows with h_j = +inf, or with a zero normal (coincident
-    points: 0 >= b_j always holds), constrain nothing.
-
-    The projection s* = argmin {||x - s|| : x in P} is computed exactly, in finitely many
-    operations, with no sweep count:
-
-    1. Candidates. Every b_j <= 0, so 0 is in P; hence ||s* - s|| <= ||s|| and
-       ||s*|| <= 2 ||s||. A constraint active at s* has |b_j| = |n_j^T s*| <=
-       2 ||n_j|| ||s||, so only the rows with -b_j <= 2 ||n_j|| ||s|| can be active: those
-       within a step of their margin (all others cost one test).
-    2. Faces. By the KKT conditions s* - s = sum_j lambda_j n_j (lambda >= 0) over the
-       active rows, and by Caratheodory's theorem for cones the sum can be taken over a
-       linearly independent subset A, |A| <= 3. s* is then the projection of s onto the
-       affine set {x : n_j^T x = b_j, j in A}.
-    3. So s* is, among the projections of s onto the faces of one, two or three candidates
-       with independent normals, the feasible one nearest to s (it is feasible and no
-       feasible point is nearer). Feasible means every gap b_j - n_j^T x is at most
-       :data:`FEASIBLE_GAP`.
-
-    With k candidates this is k + k(k-1)/2 + k(k-1)(k-2)/6 faces, each checked against the
-    ``count`` rows; k is rarely above 3. A step that already lies in P is returned as it is.
-    Tested against an independent QP solution (Lawson and Hanson's least-distance program
-    through NNLS) on random polyhedra (test_navigation.py).
-    """
-    s_x, s_y, s_z = step[0], step[1], step[2]
-    if not largest_gap(s_x, s_y, s_z, cons_h, cons_n, cons_m, cons_s, count) > FEASIBLE_GAP:
-        return PROJECTION_FREE
-    length = np.sqrt(_dot(s_x, s_y, s_z, s_x, s_y, s_z))
-    picked = np.empty(count, dtype=np.int64)
-    k = 0
-    for j in range(count):
-        if not np.isfinite(cons_h[j]):
-            continue
-        nn = _dot(cons_n[j, 0], cons_n[j, 1], cons_n[j, 2],
-                  cons_n[j, 0], cons_n[j, 1], cons_n[j, 2])
-        if nn > 1e-24 and -_bound(cons_h, cons_m, cons_s, j) <= 2.0 * length * np.sqrt(nn):
-            picked[k] = j
-            k += 1
-    best, found = np.inf, False
-    b_x, b_y, b_z = 0.0, 0.0, 0.0
-    for a in range(k):
-        for c in range(a, k):
-            for e in range(c, k):
-                if (c == a) != (e == a):          # faces of sizes 1 (a = c = e), 2 (c = e)
-                    continue                      # and 3 (a < c < e) only
-                ja, jc, je = picked[a], picked[c], picked[e]
-                size = 1 if a == e else (2 if c == e else 3)
-                ok, x_x, x_y, x_z = face_projection(s_x, s_y, s_z, cons_h, cons_n, cons_m,
-                                                    cons_s, ja, jc, je, size)
-                if not ok:
-                    continue
-                d = _dot(x_x - s_x, x_y - s_y, x_z - s_z, x_x - s_x, x_y - s_y, x_z - s_z)
-                if d < best and not largest_gap(x_x, x_y, x_z, cons_h, cons_n, cons_m,
-                                                cons_s, count) > FEASIBLE_GAP:
-                    best, found = d, True
-                    b_x, b_y, b_z = x_x, x_y, x_z
-    if found:
-        step[0], step[1], step[2] = b_x, b_y, b_z
-        return PROJECTION_EXACT
-    step[:] = 0.0
-    return PROJECTION_HELD
-
-
-@kernel
-def face_projection(s_x: float, s_y: float, s_z: float, cons_h: np.ndarray,
-                    cons_n: np.ndarray, cons_m: np.ndarray, cons_s: np.ndarray, ja: int,
-                    jc: int, je: int, size: int) -> tuple[bool, float, float, float]:
-    """(independent, x): the projection x of s onto {x : n_j^T x = b_j} for the first
-    ``size`` of rows (ja, jc, je) (:func:`project_step_into`); False where their normals
-    are (numerically) dependent."""
-    n1 = (cons_n[ja, 0], cons_n[ja, 1], cons_n[ja, 2])
-    n2 = (cons_n[jc, 0], cons_n[jc, 1], cons_n[jc, 2])
-    n3 = (cons_n[je, 0], cons_n[je, 1], cons_n[je, 2])
-    r1 = _bound(cons_h, cons_m, cons_s, ja) - _dot(*n1, s_x, s_y, s_z)
-    if size == 1:                                  # x = s + r1 n1 / ||n1||^2
-        scale = r1 / _dot(*n1, *n1)
-        return True, s_x + scale * n1[0], s_y + scale * n1[1], s_z + scale * n1[2]
-    r2 = _bound(cons_h, cons_m, cons_s, jc) - _dot(*n2, s_x, s_y, s_z)
-    g11, g12, g22 = _dot(*n1, *n1), _dot(*n1, *n2), _dot(*n2, *n2)
-    if size == 2:                                  # x = s + N^T lambda, (N N^T) lambda = r
-        det = g11 * g22 - g12 * g12
-        if not det > 1e-12 * g11 * g22:
-            return False, 0.0, 0.0, 0.0
-        l1, l2 = (g22 * r1 - g12 * r2) / det, (g11 * r2 - g12 * r1) / det
-        return (True, s_x + l1 * n1[0] + l2 * n2[0], s_y + l1 * n1[1] + l2 * n2[1],
-                s_z + l1 * n1[2] + l2 * n2[2])
-    # Three independent normals: the face is the single point N x = b, x = s + N^-1 r.
-    c23 = (n2[1] * n3[2] - n2[2] * n3[1], n2[2] * n3[0] - n2[0] * n3[2],
-           n2[0] * n3[1] - n2[1] * n3[0])
-    c31 = (n3[1] * n1[2] - n3[2] * n1[1], n3[2] * n1[0] - n3[0] * n1[2],
-           n3[0] * n1[1] - n3[1] * n1[0])
-    c12 = (n1[1] * n2[2] - n1[2] * n2[1], n1[2] * n2[0] - n1[0] * n2[2],
-           n1[0] * n2[1] - n1[1] * n2[0])
-    det = _dot(*n1, *c23)
-    if not abs(det) > 1e-6 * np.sqrt(g11 * g22 * _dot(*n3, *n3)):
-        return False, 0.0, 0.0, 0.0
-    r3 = _bound(cons_h, cons_m, cons_s, je) - _dot(*n3, s_x, s_y, s_z)
-    return (True, s_x + (r1 * c23[0] + r2 * c31[0] + r3 * c12[0]) / det,
-            s_y + (r1 * c23[1] + r2 * c31[1] + r3 * c12[1]) / det,
-            s_z + (r1 * c23[2] + r2 * c31[2] + r3 * c12[2]) / det)
 
 
 NAV_ATTRACTION, NAV_WALLS, NAV_OBSTACLES, NAV_AGENTS = 0, 1, 2, 3

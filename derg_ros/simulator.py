@@ -89,7 +89,7 @@ class BatchStats:
     break, up to now."""
     projection_holds: np.ndarray
     """(M,) agent-steps whose projection (Algorithm 1 lines 20-21) found no face within
-    its tolerance and held (``navigation.PROJECTION_HELD``)."""
+    its tolerance and held (``projection.PROJECTION_HELD``)."""
     late_speed: np.ndarray
     """(M, N) largest speed [m/s] over the last ``verdicts.REST_WINDOW`` of the horizon (or,
     for a retired world, its speed when it retired): an agent slower than

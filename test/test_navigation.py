@@ -16,11 +16,11 @@ from derg_ros.navigation import (
     pack_neighbours,
     pack_obstacles,
     pack_walls,
-    project_step_into,
     repulsion_magnitude,
     smoothing,
     tuning_vector,
 )
+from derg_ros.projection import project_step_into
 from derg_ros.world import World
 
 pytestmark = pytest.mark.unit
@@ -218,7 +218,7 @@ def test_projection_is_the_exact_projection_onto_the_polyhedron(j, scale, seed, 
     solver finds it, to 1e-10 m; it is never zeroed when a nonzero feasible step exists,
     and a step that violates nothing is returned unchanged. ``crowded`` puts every
     constraint within a step of its margin (many candidates, parallel normals)."""
-    from derg_ros.navigation import PROJECTION_EXACT, PROJECTION_FREE
+    from derg_ros.projection import PROJECTION_EXACT, PROJECTION_FREE
     rng = np.random.default_rng(seed)
     normal = rng.normal(size=(j, 3))
     normal /= np.linalg.norm(normal, axis=-1, keepdims=True)
