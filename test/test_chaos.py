@@ -92,6 +92,12 @@ def test_an_agent_killed_mid_flight_is_reported_and_the_others_keep_clear(tmp_pa
     out = tmp_path / 'kill'
 
     def kill(run):
+        # once agent 2 itself has said ready (the player may start before derg_run has
+        # heard it on /derg/status, and a node killed before that "failed to start")
+        log, end = out / 'logs' / 'derg_agent_2.log', time.monotonic() + 60.0
+        while time.monotonic() < end and not (
+                log.exists() and 'ready: spinning' in log.read_text(errors='replace')):
+            time.sleep(0.1)
         time.sleep(2.5)                                  # mid-swap
         os.kill(child_pid(run.pid, 'derg_ros.nodes.derg_agent', 'id:=2'), signal.SIGKILL)
 
