@@ -41,7 +41,7 @@ import yaml
 
 from derg_ros.config_io import ConfigError, config_dir, load_yaml
 from derg_ros.metrics import summarize
-from derg_ros.scenario import parse_scenario
+from derg_ros.scenario import parse_scenario, start_spacing
 from derg_ros.simulator import simulate
 
 BASE = 'scenarios/fig12.yaml'
@@ -122,15 +122,15 @@ def search(out: Path, *, trials: int, seed: int) -> dict:
     out.mkdir(parents=True, exist_ok=True)
     base = load_yaml(config_dir() / BASE)
     ref = load_scenario_data_ratio(base)
-    probe = parse_scenario(base, config_dir() / 'scenarios')
-    clearance = WALL_CLEARANCE
-    spacing = 2 * probe.vehicle.radius + 3 * probe.erg.s_a + 0.05
+    # the decentralized start spacing 2 R_a + 3 S_a (the stricter policy), with 5 cm to spare
+    spacing = start_spacing(parse_scenario(base, config_dir() / 'scenarios',
+                                           policy='decentralized'))[0] + 0.05
     rng = np.random.default_rng(seed)
     best: dict | None = None
     start = time.perf_counter()
     with (out / 'trials.jsonl').open('w') as fh:
         for k in range(trials):
-            drawn = draw_layout(rng, clearance=clearance, spacing=spacing)
+            drawn = draw_layout(rng, clearance=WALL_CLEARANCE, spacing=spacing)
             row = ({'trial': k, 'refused': 'starts could not be spaced', 'ratio': None}
                    if drawn is None else {'trial': k, **evaluate(base, *drawn)})
             fh.write(json.dumps(row) + '\n')

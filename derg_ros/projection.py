@@ -14,6 +14,13 @@ from derg_ros.compiled import kernel
 
 
 @kernel
+def static_bound(h: float, margin: float, share: float) -> float:
+    """b = -share max(h - delta, 0) [m] (<= 0): how far a step may move a reference towards
+    constraint j, a share of its slack outside the static margin (:func:`project_step_into`)."""
+    return -share * max(h - margin, 0.0)
+
+
+@kernel
 def half_space_gap(s_x: float, s_y: float, s_z: float, h: float, n_x: float, n_y: float,
                    n_z: float, margin: float, share: float) -> float:
     """b_j - n_j^T s with b_j = -share_j max(h_j - delta_j, 0): how far step s violates
@@ -21,8 +28,7 @@ def half_space_gap(s_x: float, s_y: float, s_z: float, h: float, n_x: float, n_y
     that holds no constraint (h_j = +inf)."""
     if not np.isfinite(h):
         return -np.inf
-    b = -share * max(h - margin, 0.0)
-    return b - (n_x * s_x + n_y * s_y + n_z * s_z)
+    return static_bound(h, margin, share) - (n_x * s_x + n_y * s_y + n_z * s_z)
 
 
 @kernel
@@ -52,8 +58,8 @@ def _dot(a_x: float, a_y: float, a_z: float, b_x: float, b_y: float, b_z: float)
 
 @kernel
 def _bound(cons_h: np.ndarray, cons_m: np.ndarray, cons_s: np.ndarray, j: int) -> float:
-    """b_j = -share_j max(h_j - delta_j, 0) of :func:`project_step_into` (<= 0)."""
-    return -cons_s[j] * max(cons_h[j] - cons_m[j], 0.0)
+    """:func:`static_bound` of constraint row j."""
+    return static_bound(cons_h[j], cons_m[j], cons_s[j])
 
 
 @kernel

@@ -24,7 +24,7 @@ from derg_ros.model import hover_state
 from derg_ros.provenance import provenance
 from derg_ros.radio import RadioParams
 from derg_ros.simulator import BatchStats, simulate_batch
-from derg_ros.verdicts import at_rest, collided, stuck, wall_violated
+from derg_ros.verdicts import at_rest, collided, deadlocked, stuck, wall_violated
 from derg_ros.world import World
 
 AGENTS_PER_BATCH = 400
@@ -148,9 +148,8 @@ def run_verdicts(stats: BatchStats, seeds: list[int], radius: float) -> list[dic
     collision = collided(pair=stats.min_pair_distance, obstacle=stats.min_obstacle_clearance,
                          wall=stats.min_wall_clearance, radius=radius)
     short = stuck_agents(stats)
-    resting = at_rest(stats.late_speed)
-    static = (short & resting).any(axis=-1)
-    moving = (short & ~resting).any(axis=-1) & ~static
+    static = deadlocked(stats.final_error, stats.unstable, stats.late_speed).any(axis=-1)
+    moving = (short & ~at_rest(stats.late_speed)).any(axis=-1) & ~static
     return [{'seed': int(s), 'I': bool(unstable[j]), 'C': bool(collision[j]),
              'C_wall': bool(wall[j]), 'D': bool(static[j]), 'D_moving': bool(moving[j]),
              'min_pair_distance': float(stats.min_pair_distance[j]),

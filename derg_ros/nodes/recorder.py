@@ -144,8 +144,10 @@ class RunStatus:
             self.started = time.monotonic()
 
     def after_drain(self) -> None:
-        """Update the smallest pair distance with the newest positions."""
-        if np.all(np.isfinite(self.position)) and len(self.position) > 1:
+        """Update the smallest pair distance with the newest positions (only while no
+        sim_world window has come: the status line shows the windows' minimum then)."""
+        if (not math.isfinite(self.flown) and np.all(np.isfinite(self.position))
+                and len(self.position) > 1):
             self.smallest = min(self.smallest, float(pair_distances(self.position,
                                                                     self.cylinder)))
 
