@@ -52,10 +52,11 @@ class CampaignParams:
     """Worlds whose agents have all arrived leave their batch early (same verdicts)."""
     attempts: int = 4000
     """Rejection-sampling draws per placed point before the placement restarts."""
-    restarts: int = 200
+    restarts: int = 5000
     """Placement restarts before "too dense". The spheres spacing needs more than 20 at
-    (32, 32) and (34, 34). A restart continues the same seeded stream, so a layout that
-    placed within fewer restarts is unchanged."""
+    (32, 32) and 236 for seed 9 of (34, 34) (a restart costs about 0.05 s there). A restart
+    continues the same seeded stream, so a layout that placed within fewer restarts is
+    unchanged."""
     spacing: str = 'margins'
     """Agent-agent spacing rule at the start and the goal, a key of :data:`SPACINGS`."""
 
