@@ -32,6 +32,7 @@ setup(
             'derg_sim = derg_ros.cli:main',
             'derg_design = derg_ros.design:main',
             'derg_campaign = derg_ros.campaign.cli:main',
+            'derg_faults = derg_ros.campaign.faults_cli:main',
             'derg_fuzz = derg_ros.fuzz:main',
             'derg_agent = derg_ros.nodes.derg_agent:main',
             'derg_swarm = derg_ros.nodes.derg_swarm:main',

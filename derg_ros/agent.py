@@ -28,7 +28,7 @@ from derg_ros.admissible import admissible_reference
 from derg_ros.governor import GovernorKernel, output_of
 from derg_ros.governor_constants import Governor
 from derg_ros.model import ATT, POS
-from derg_ros.plausibility import CLOCK_TOLERANCE, stamp_in_future
+from derg_ros.plausibility import CLOCK_TOLERANCE, goal_accepted, stamp_in_future
 from derg_ros.radio import RadioParams, default_radius
 from derg_ros.receiver import NeighbourTable, neighbour_rows
 from derg_ros.teleop import formation_references
@@ -177,7 +177,7 @@ class AgentRuntime:
         nearest admissible point (steady-state inadmissible reference).
         """
         aid = self.settings.agent_id
-        if r.shape != (4,) or not np.isfinite(r).all():
+        if r.shape != (4,) or not goal_accepted(r):
             return False, (f'agent {aid}: goal {np.asarray(r).tolist()} is not finite; '
                            'kept the last valid goal')
         self.r = np.asarray(r, dtype=float).copy()

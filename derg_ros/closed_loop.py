@@ -28,7 +28,14 @@ from derg_ros.governor import (
     governor_step_into,
 )
 from derg_ros.governor_constants import Governor
-from derg_ros.model import STATE_DIM, rk4_into, vehicle_vector
+from derg_ros.model import (
+    STATE_DIM,
+    VEHICLE_SIZE,
+    VEHICLE_U_MAX,
+    VEHICLE_U_MIN,
+    rk4_into,
+    vehicle_vector,
+)
 from derg_ros.navigation import NEIGHBOUR_COLUMNS
 from derg_ros.projection import PROJECTION_HELD
 from derg_ros.radio import RadioParams, RadioState
@@ -77,14 +84,16 @@ def closed_loop_step(t: float, dt: float, x: np.ndarray, v: np.ndarray, goal: np
                      r: np.ndarray, crashed: np.ndarray, tilted: np.ndarray,
                      unstable: np.ndarray, min_pair: np.ndarray, min_obstacle: np.ndarray,
                      min_wall: np.ndarray, u_min: np.ndarray, u_max: np.ndarray,
-                     projection_holds: np.ndarray, governor_on: bool,
+                     projection_holds: np.ndarray, saturated: np.ndarray,
+                     agent_steps: np.ndarray, governor_on: bool, sensed: np.ndarray,
+                     governing: np.ndarray, forces: np.ndarray,
                      index: np.ndarray, walls: np.ndarray, obstacles: np.ndarray,
                      constants: np.ndarray, radio_on: bool, stamp: np.ndarray,
                      received: np.ndarray, heard: np.ndarray, last_distance: np.ndarray,
                      delivered: np.ndarray, radio_radius: float, timeout: float,
                      decentralized: bool, s_a: float, speed_bound: float, cylinder: bool,
                      psc_constants: np.ndarray, mixer_inverse: np.ndarray,
-                     vehicle: np.ndarray, mixer: np.ndarray, radius: float,
+                     vehicles: np.ndarray, mixers: np.ndarray, radius: float,
                      nb: np.ndarray, flags: np.ndarray, gov_out: np.ndarray,
                      psc_out: np.ndarray, pairs: np.ndarray) -> None:
     """One step dt at time t of M worlds x N agents, in place.
@@ -95,13 +104,19 @@ def closed_loop_step(t: float, dt: float, x: np.ndarray, v: np.ndarray, goal: np
     (bool) and ``tilted`` [s] of :mod:`derg_ros.verdicts`. The running statistics (M,) of
     :class:`~derg_ros.simulator.BatchStats`: smallest pair distance, obstacle clearance (9)
     and wall clearance (8) [m], smallest and largest commanded voltage [V], the agent-steps
-    whose projection found no face and held (``PROJECTION_HELD``). World: packed
+    whose projection found no face and held (``PROJECTION_HELD``), the agent-steps with a
+    motor command outside [U_min, U_max] (``saturated``) and all agent-steps. The faults of
+    :mod:`derg_ros.faults` (M, N, ...): ``sensed`` the odometry (12) the governor and the
+    PSC read (``x`` itself without a sensor fault), ``governing`` whether each agent's
+    governor runs (one that stopped holds its v), ``forces`` (3) the external force on each
+    vehicle [N, world]. World: packed
     ``walls`` and ``obstacles`` and each agent's world ``index`` (M N,); ``constants`` of
     :func:`~derg_ros.governor_constants.governor_vector`. Radio (with ``radio_on``): the
     receivers' records of :class:`~derg_ros.radio.RadioState` (``stamp``, ``received``,
     ``heard``, ``last_distance``, ``delivered``; (M, N, N, ...)) and its rules'
-    parameters. Plant: the PSC's constants and inverse mixer, the vehicle vector and mixer
-    of :mod:`derg_ros.model`, the agents' radius [m].
+    parameters. Plant: the PSC's constants and inverse mixer (the governor's model), each
+    agent's true vehicle vector and mixer of :mod:`derg_ros.model` (M, N, 7) and
+    (M, N, 4, 4), the agents' radius [m].
 
     Writes, for recording: ``nb`` / ``flags`` the receivers' rows and flags, ``gov_out``
     (M N, OUT_SIZE) the governor's rows, ``psc_out`` (M N, 11) the PSC's, ``pairs`` (M,) this
@@ -127,9 +142,11 @@ def closed_loop_step(t: float, dt: float, x: np.ndarray, v: np.ndarray, goal: np
     for w in range(m):
         for i in range(n):
             row = w * n + i
+            if governor_on and not governing[w, i]:
+                continue                      # its governor stopped: v is held
             if governor_on:
                 hold = flags[row, HOLD_FLAG] if radio_on else False
-                governor_step_into(x[w, i], v[w, i], goal[w, i], hold, walls[index[row]],
+                governor_step_into(sensed[w, i], v[w, i], goal[w, i], hold, walls[index[row]],
                                    obstacles[index[row]], nb[row, :kept], constants, dt,
                                    gov_out[row], cons_h, cons_n, cons_m, cons_s, work)
                 if gov_out[row, OUT_PROJECTION] == PROJECTION_HELD:
@@ -150,14 +167,20 @@ def closed_loop_step(t: float, dt: float, x: np.ndarray, v: np.ndarray, goal: np
             min_wall[w] = running_min(min_wall[w], now[WALL])
         for i in range(n):
             row = w * n + i
-            pre_stabilizing_control_into(x[w, i], v[w, i], psc_constants, mixer_inverse,
-                                         psc_out[row], psc_work)
+            pre_stabilizing_control_into(sensed[w, i], v[w, i], psc_constants,
+                                         mixer_inverse, psc_out[row], psc_work)
+            plant = vehicles[w, i]
+            clipped = False
             for c in range(4):
                 u = psc_out[row, PSC_OUT_VOLTAGES + c]
                 u_min[w] = running_min(u_min[w], u)
                 u_max[w] = -running_min(-u_max[w], -u)
-            rk4_into(x[w, i], psc_out[row, PSC_OUT_VOLTAGES:PSC_OUT_VOLTAGES + 4], dt,
-                     vehicle, mixer, x_next, rk4_work)
+                clipped = clipped or u < plant[VEHICLE_U_MIN] or u > plant[VEHICLE_U_MAX]
+            agent_steps[w] += 1
+            if clipped:
+                saturated[w] += 1
+            rk4_into(x[w, i], psc_out[row, PSC_OUT_VOLTAGES:PSC_OUT_VOLTAGES + 4],
+                     forces[w, i], dt, plant, mixers[w, i], x_next, rk4_work)
             finite = True
             for c in range(STATE_DIM):
                 finite = finite and np.isfinite(x_next[c])
@@ -182,9 +205,24 @@ class ClosedLoop:
                  governor_on: bool, radio: RadioParams) -> None:
         self.gov, self.governor_on, self.radio = gov, governor_on, radio
         self.n = n
-        self.vehicle = vehicle_vector(gov.vehicle)
-        self.mixer = np.ascontiguousarray(gov.controller.mixer, dtype=np.float64)
+        self.vehicles = np.ascontiguousarray(np.broadcast_to(
+            vehicle_vector(gov.vehicle), (m, n, VEHICLE_SIZE)))
+        """Each agent's true vehicle vector (M, N, 7) (the governor's model until a fault
+        of :mod:`derg_ros.faults` changes it)."""
+        self.mixers = np.ascontiguousarray(np.broadcast_to(
+            np.asarray(gov.controller.mixer, dtype=np.float64), (m, n, 4, 4)))
+        """Each agent's true mixer (6) (M, N, 4, 4)."""
+        self.forces = np.zeros((m, n, 3))
+        """The external force on each vehicle this step (M, N, 3) [N, world]."""
+        self.governing = np.ones((m, n), dtype=np.bool_)
+        """Whether each agent's governor runs (M, N); one that stopped holds its v."""
         self.resize(packed, m)
+
+    def keep_worlds(self, packed: PackedWorld, keep: np.ndarray) -> None:
+        """Only the worlds of the (M,) mask ``keep``, now packed as ``packed``."""
+        self.vehicles, self.mixers = self.vehicles[keep], self.mixers[keep]
+        self.forces, self.governing = self.forces[keep], self.governing[keep]
+        self.resize(packed, int(np.count_nonzero(keep)))
 
     def resize(self, packed: PackedWorld, m: int) -> None:
         """Rows for ``m`` worlds of the packed worlds ``packed``."""
@@ -202,9 +240,11 @@ class ClosedLoop:
         """The smallest pair distance of the last step (M,) [m]."""
 
     def step(self, t: float, x: np.ndarray, v: np.ndarray, goal: np.ndarray, r: np.ndarray,
-             stats: BatchStats, state: RadioState | None) -> None:
+             stats: BatchStats, state: RadioState | None,
+             sensed: np.ndarray | None = None) -> None:
         """One step at t: ``x``, ``v`` and ``stats`` in place (:func:`closed_loop_step`);
-        ``state`` has had this step's :meth:`~derg_ros.radio.RadioState.update`."""
+        ``state`` has had this step's :meth:`~derg_ros.radio.RadioState.update`;
+        ``sensed`` (M, N, 12) is the odometry the governor and the PSC read (None: ``x``)."""
         gov, erg, radio = self.gov, self.gov.erg, self.radio
         m, n = x.shape[0], x.shape[1]
         on = state is not None
@@ -213,12 +253,13 @@ class ClosedLoop:
             float(t), float(erg.dt), x, v, goal, r, stats.crashed, stats.tilted_time,
             stats.unstable, stats.min_pair_distance, stats.min_obstacle_clearance,
             stats.min_wall_clearance, stats.u_min, stats.u_max, stats.projection_holds,
-            self.governor_on,
+            stats.saturated_steps, stats.agent_steps, self.governor_on,
+            x if sensed is None else sensed, self.governing, self.forces,
             self.index, self.packed.walls, self.packed.obstacles, gov.constants, on,
             s.stamp, s.received, s.heard, s.last_distance, s.delivered,
             float(s.radius), float(radio.timeout), radio.policy == 'decentralized',
             float(erg.s_a), float(erg.speed_bound), bool(gov.agents_are_cylinders),
-            gov.controller.constants, gov.controller.mixer_inverse, self.vehicle, self.mixer,
+            gov.controller.constants, gov.controller.mixer_inverse, self.vehicles, self.mixers,
             float(gov.vehicle.radius), self.nb, self.flags.reshape(m * n, 3),
             self.governed.reshape(m * n, OUT_SIZE), self.psc.reshape(m * n, PSC_OUT),
             self.pairs)

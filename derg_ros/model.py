@@ -156,6 +156,8 @@ def vehicle_vector(vehicle: VehicleParams) -> np.ndarray:
 
 VEHICLE_MASS, VEHICLE_GRAVITY, VEHICLE_INERTIA, VEHICLE_U_MIN, VEHICLE_U_MAX = 0, 1, 2, 5, 6
 """Indices into :func:`vehicle_vector` (the inertia takes 2, 3, 4)."""
+VEHICLE_SIZE = 7
+"""Length of :func:`vehicle_vector`."""
 
 
 @kernel
@@ -171,19 +173,21 @@ def applied_wrench_into(voltages: np.ndarray, vehicle: np.ndarray, mixer: np.nda
 
 
 @kernel
-def derivative_under_wrench_into(x: np.ndarray, u: np.ndarray, vehicle: np.ndarray,
-                                 out: np.ndarray) -> None:
-    """Right-hand side of eq. (3) for state x (12,) and applied wrench u = [T, tau] (4,),
-    into ``out`` (12,). ``vehicle`` from :func:`vehicle_vector`."""
+def derivative_under_wrench_into(x: np.ndarray, u: np.ndarray, force: np.ndarray,
+                                 vehicle: np.ndarray, out: np.ndarray) -> None:
+    """Right-hand side of eq. (3) for state x (12,), applied wrench u = [T, tau] (4,) and
+    an external force ``force`` (3,) [N, world] on the centre of mass (wind; zeros in the
+    paper's model), into ``out`` (12,). ``vehicle`` from :func:`vehicle_vector`."""
     phi, theta = x[3], x[4]
     cr, sr, cp, sp = np.cos(phi), np.sin(phi), np.cos(theta), np.sin(theta)
     zx, zy, zz = body_z(x[3:6])
     thrust_acc = u[0] / vehicle[VEHICLE_MASS]
     out[0], out[1], out[2] = x[6], x[7], x[8]
-    # m p_ddot = T R e3 - m g e3
-    out[6] = thrust_acc * zx
-    out[7] = thrust_acc * zy
-    out[8] = thrust_acc * zz - vehicle[VEHICLE_GRAVITY]
+    # m p_ddot = T R e3 - m g e3 + F_ext
+    mass = vehicle[VEHICLE_MASS]
+    out[6] = thrust_acc * zx + force[0] / mass
+    out[7] = thrust_acc * zy + force[1] / mass
+    out[8] = thrust_acc * zz - vehicle[VEHICLE_GRAVITY] + force[2] / mass
     # ZYX Euler kinematics from body rates.
     wx, wy, wz = x[9], x[10], x[11]
     tp = sp / cp
@@ -199,23 +203,25 @@ def derivative_under_wrench_into(x: np.ndarray, u: np.ndarray, vehicle: np.ndarr
 
 
 @kernel
-def rk4_into(x: np.ndarray, voltages: np.ndarray, dt: float, vehicle: np.ndarray,
-             mixer: np.ndarray, out: np.ndarray, scratch: np.ndarray) -> None:
-    """One classical Runge-Kutta step of eq. (3) for one agent, voltages held over the
-    step (:func:`rk4_step`); ``scratch`` (6, 12) is work space."""
+def rk4_into(x: np.ndarray, voltages: np.ndarray, force: np.ndarray, dt: float,
+             vehicle: np.ndarray, mixer: np.ndarray, out: np.ndarray,
+             scratch: np.ndarray) -> None:
+    """One classical Runge-Kutta step of eq. (3) for one agent, voltages and the external
+    force (3,) [N, world] held over the step (:func:`rk4_step`); ``scratch`` (6, 12) is
+    work space."""
     u = scratch[5, :4]
     applied_wrench_into(voltages, vehicle, mixer, u)      # the same at all four stages
     k1, k2, k3, k4, stage = scratch[0], scratch[1], scratch[2], scratch[3], scratch[4]
-    derivative_under_wrench_into(x, u, vehicle, k1)
+    derivative_under_wrench_into(x, u, force, vehicle, k1)
     for j in range(12):
         stage[j] = x[j] + 0.5 * dt * k1[j]
-    derivative_under_wrench_into(stage, u, vehicle, k2)
+    derivative_under_wrench_into(stage, u, force, vehicle, k2)
     for j in range(12):
         stage[j] = x[j] + 0.5 * dt * k2[j]
-    derivative_under_wrench_into(stage, u, vehicle, k3)
+    derivative_under_wrench_into(stage, u, force, vehicle, k3)
     for j in range(12):
         stage[j] = x[j] + dt * k3[j]
-    derivative_under_wrench_into(stage, u, vehicle, k4)
+    derivative_under_wrench_into(stage, u, force, vehicle, k4)
     for j in range(12):
         out[j] = x[j] + (dt / 6.0) * (k1[j] + 2.0 * k2[j] + 2.0 * k3[j] + k4[j])
 
@@ -223,18 +229,18 @@ def rk4_into(x: np.ndarray, voltages: np.ndarray, dt: float, vehicle: np.ndarray
 @kernel
 def _derivative_rows(x: np.ndarray, voltages: np.ndarray, vehicle: np.ndarray,
                      mixer: np.ndarray, out: np.ndarray) -> None:
-    u = np.empty(4)
+    u, calm = np.empty(4), np.zeros(3)
     for i in range(x.shape[0]):
         applied_wrench_into(voltages[i], vehicle, mixer, u)
-        derivative_under_wrench_into(x[i], u, vehicle, out[i])
+        derivative_under_wrench_into(x[i], u, calm, vehicle, out[i])
 
 
 @kernel
 def _rk4_rows(x: np.ndarray, voltages: np.ndarray, dt: float, vehicle: np.ndarray,
               mixer: np.ndarray, out: np.ndarray) -> None:
-    scratch = np.empty((6, STATE_DIM))
+    scratch, calm = np.empty((6, STATE_DIM)), np.zeros(3)
     for i in range(x.shape[0]):
-        rk4_into(x[i], voltages[i], dt, vehicle, mixer, out[i], scratch)
+        rk4_into(x[i], voltages[i], calm, dt, vehicle, mixer, out[i], scratch)
 
 
 def _state_and_voltages(x: np.ndarray, voltages: np.ndarray

@@ -136,3 +136,10 @@ class ReferenceGuard:
             return f'{where} is beyond wall {int(np.argmin(wc))} by {-wc.min():.3f} m'
         oc = obstacle_clearance(point, self.world, self.radius)
         return f'{where} is inside obstacle {int(np.argmin(oc))} by {-oc.min():.3f} m'
+
+
+def goal_accepted(r: np.ndarray) -> np.ndarray:
+    """Where a desired reference (..., 4) [p (m, world), psi (rad)] is accepted: all four
+    entries finite. A refused goal leaves the last accepted one in force (``derg_agent``
+    logs it; the fault campaign's adversarial streams go through the same rule)."""
+    return np.isfinite(np.asarray(r, dtype=float)).all(axis=-1)

@@ -11,6 +11,7 @@ from __future__ import annotations
 
 from collections.abc import Callable
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
 import numpy as np
 
@@ -24,8 +25,11 @@ from derg_ros.model import POS, VEL, hover_state
 from derg_ros.radio import RadioParams, RadioState, default_radius
 from derg_ros.receiver import HOLD_FLAG
 from derg_ros.scenario import Scenario
-from derg_ros.verdicts import REST_WINDOW
+from derg_ros.verdicts import DEADLOCK_ERROR, REST_WINDOW
 from derg_ros.world import World, norm, pack_world, smallest_pair_distance
+
+if TYPE_CHECKING:
+    from derg_ros.faults import FaultInjection
 
 DSM_COLUMNS = {'delta': OUT_DELTA, 'dsm_s': OUT_DSM_S, 'dsm_w': OUT_DSM_W, 'dsm_o': OUT_DSM_O,
                'dsm_a': OUT_DSM_A, 'dsm_yaw': OUT_DSM_YAW}
@@ -94,6 +98,27 @@ class BatchStats:
     """(M, N) largest speed [m/s] over the last ``verdicts.REST_WINDOW`` of the horizon (or,
     for a retired world, its speed when it retired): an agent slower than
     ``verdicts.AT_REST_SPEED`` throughout is at rest."""
+    saturated_steps: np.ndarray
+    """(M,) agent-steps with a motor command outside [U_min, U_max] ..."""
+    agent_steps: np.ndarray
+    """(M,) ... of all agent-steps simulated (a retired world stops counting)."""
+    arrival_time: np.ndarray
+    """(M, N) time [s] from which each agent stayed within ``verdicts.DEADLOCK_ERROR`` of
+    its goal to the end, checked every :data:`ARRIVAL_EVERY` steps after the last
+    reference switch; NaN for one not there at the end."""
+
+    @classmethod
+    def start(cls, m: int, n: int) -> BatchStats:
+        """The statistics of M worlds x N agents before the first step."""
+        return cls(
+            min_pair_distance=np.full(m, np.inf), min_obstacle_clearance=np.full(m, np.inf),
+            min_wall_clearance=np.full(m, np.inf), unstable=np.zeros((m, n), bool),
+            crashed=np.zeros((m, n), bool), final_error=np.zeros((m, n)),
+            final_speed=np.zeros((m, n)), u_min=np.full(m, np.inf),
+            u_max=np.full(m, -np.inf), tilted_time=np.zeros((m, n)),
+            projection_holds=np.zeros(m, dtype=np.int64), late_speed=np.zeros((m, n)),
+            saturated_steps=np.zeros(m, dtype=np.int64),
+            agent_steps=np.zeros(m, dtype=np.int64), arrival_time=np.full((m, n), np.nan))
 
 
 ARRIVED_ERROR = 0.01
@@ -104,6 +129,8 @@ admissible, well-separated goals nothing about it changes any more (see
 :func:`simulate_batch`, ``retire_arrived``)."""
 RETIRE_EVERY = 250
 """Steps between the arrival checks (0.5 s at 500 Hz)."""
+ARRIVAL_EVERY = 50
+"""Steps between the checks of ``BatchStats.arrival_time`` (0.1 s at 500 Hz)."""
 
 
 def _world_rows(world: World, keep: np.ndarray) -> World:
@@ -156,7 +183,8 @@ def simulate_batch(x0: np.ndarray, v0: np.ndarray,
                    radio: RadioParams | None = None, governor_on: bool = True,
                    record: bool = False,
                    retire_arrived: bool = False,
-                   progress: Callable[[int, int], None] | None = None
+                   progress: Callable[[int, int], None] | None = None,
+                   faults: FaultInjection | None = None
                    ) -> tuple[BatchStats, dict | None]:
     """Closed loop of M worlds x N agents from hover; returns running stats (+ records).
 
@@ -179,6 +207,9 @@ def simulate_batch(x0: np.ndarray, v0: np.ndarray,
         and at the end (a progress bar; never changes the run).
         Their final error and speed are those at the check, within the arrival tolerances
         of their values at the horizon. Not with ``record``.
+    faults : model errors, odometry faults, wind and stopped governors injected into the
+        plant and the sensors (:class:`derg_ros.faults.FaultInjection`); None: the paper's
+        perfect model.
     """
     if record and retire_arrived:
         raise ValueError('retire_arrived needs record=False: retired worlds stop recording')
@@ -201,13 +232,9 @@ def simulate_batch(x0: np.ndarray, v0: np.ndarray,
     state = (RadioState(radio, shared_points(), dt, radius, cylinder=cylinder) if n > 1
              else None)
     loop = ClosedLoop(gov, packed, m, n, governor_on=governor_on, radio=radio)
-    stats = BatchStats(
-        min_pair_distance=np.full(m, np.inf), min_obstacle_clearance=np.full(m, np.inf),
-        min_wall_clearance=np.full(m, np.inf), unstable=np.zeros((m, n), bool),
-        crashed=np.zeros((m, n), bool), final_error=np.zeros((m, n)),
-        final_speed=np.zeros((m, n)), u_min=np.full(m, np.inf), u_max=np.full(m, -np.inf),
-        tilted_time=np.zeros((m, n)), projection_holds=np.zeros(m, dtype=np.int64),
-        late_speed=np.zeros((m, n)))
+    stats = BatchStats.start(m, n)
+    if faults is not None:
+        faults.start(loop, x)
     rest_from = steps - int(round(REST_WINDOW / dt))   # the steps that end in the last second
     rec = None
     if record:
@@ -241,17 +268,23 @@ def simulate_batch(x0: np.ndarray, v0: np.ndarray,
                 alive, x, v, r, goal = alive[keep], x[keep], v[keep], r[keep], goal[keep]
                 stats, world = _stats_rows(stats, keep), _world_rows(world, keep)
                 packed = pack_world(world)
-                loop.resize(packed, len(alive))
+                loop.keep_worlds(packed, keep)
                 if state is not None:
                     state.keep_worlds(keep)
+                if faults is not None:
+                    faults.keep_worlds(keep)
                 if not len(alive):
                     break
+        if k % ARRIVAL_EVERY == 0 and t > last_switch:
+            there = norm(x[..., POS] - r[..., :3]) <= DEADLOCK_ERROR
+            stats.arrival_time = np.where(there, np.fmin(stats.arrival_time, t), np.nan)
         if governor_on and state is not None:
             state.update(t, shared_points(), x[..., POS],
                          0.0 if radio.policy == 'decentralized' else erg.s_a)
         if record:
             rec['x'][k], rec['r'][k] = x, r
-        loop.step(t, x, v, goal, r, stats, state)
+        loop.step(t, x, v, goal, r, stats, state,
+                  None if faults is None else faults.apply(t, x, loop))
         if k >= rest_from:
             np.maximum(stats.late_speed, norm(x[..., VEL]), out=stats.late_speed)
         if record:

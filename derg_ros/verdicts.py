@@ -101,6 +101,18 @@ def wall_violated(min_wall_clearance: np.ndarray) -> np.ndarray:
     return np.asarray(min_wall_clearance) < -COLLISION_TOLERANCE
 
 
+def pair_collided(pair: np.ndarray, radius: float) -> np.ndarray:
+    """Two agents closer than 2 R_a: the smallest pair distance [m] over a run (or a
+    step) (the agent part of :func:`collided`)."""
+    return np.asarray(pair) < 2.0 * radius - COLLISION_TOLERANCE
+
+
+def obstacle_collided(obstacle: np.ndarray) -> np.ndarray:
+    """An agent inside an obstacle's R_o + R_a: its clearance (9), the smallest over a
+    run (or a step) [m], below 0 (the obstacle part of :func:`collided`)."""
+    return np.asarray(obstacle) < -COLLISION_TOLERANCE
+
+
 def collided(*, pair: np.ndarray, obstacle: np.ndarray, wall: np.ndarray,
              radius: float) -> np.ndarray:
     """The collision verdict (:data:`CRITERIA`) from the smallest pair distance, obstacle
@@ -108,8 +120,7 @@ def collided(*, pair: np.ndarray, obstacle: np.ndarray, wall: np.ndarray,
     broadcast: two agents closer than 2 R_a, an agent inside an obstacle's R_o + R_a, or
     an agent past a wall. +inf (no obstacle, no wall) never collides; NaN neither (the
     instability verdict counts a non-finite state)."""
-    return ((np.asarray(pair) < 2.0 * radius - COLLISION_TOLERANCE)
-            | (np.asarray(obstacle) < -COLLISION_TOLERANCE) | wall_violated(wall))
+    return pair_collided(pair, radius) | obstacle_collided(obstacle) | wall_violated(wall)
 
 
 def stuck(final_error: np.ndarray, unstable: np.ndarray) -> np.ndarray:

@@ -54,8 +54,14 @@ def test_verdicts_follow_the_criteria_and_tell_static_deadlocks():
         u_min=np.zeros(4), u_max=np.ones(4), tilted_time=np.zeros((4, 2)),
         projection_holds=np.array([0, 0, 3, 0]),
         late_speed=np.array([[0.0, 0.0], [0.0, 3.0], [0.5 * AT_REST_SPEED, 0.2],
-                             [0.0, 0.5]]))
+                             [0.0, 0.5]]),
+        saturated_steps=np.array([0, 5, 0, 0]), agent_steps=np.array([100, 20, 40, 40]),
+        arrival_time=np.array([[1.5, 7.0], [2.0, np.nan], [np.nan, np.nan], [3.0, np.nan]]))
     rows = run_verdicts(stats, [7, 8, 9, 10], 0.08)
+    assert [(r['C_pair'], r['C_obstacle']) for r in rows] == [
+        (True, False), (False, True), (False, False), (False, False)]
+    assert [r['saturated_share'] for r in rows] == [0.0, 0.25, 0.0, 0.0]
+    assert [r['time_to_goal'] for r in rows] == [7.0, None, None, None]
     assert [(r['seed'], r['I'], r['C'], r['C_wall'], r['D'], r['D_moving']) for r in rows] == [
         (7, False, True, False, False, False), (8, True, True, False, False, False),
         (9, False, False, False, True, False), (10, False, True, True, False, True)]

@@ -37,13 +37,7 @@ def _world(rng):
 
 
 def _stats():
-    return BatchStats(
-        min_pair_distance=np.full(M, np.inf), min_obstacle_clearance=np.full(M, np.inf),
-        min_wall_clearance=np.full(M, np.inf), unstable=np.zeros((M, N), bool),
-        crashed=np.zeros((M, N), bool), final_error=np.zeros((M, N)),
-        final_speed=np.zeros((M, N)), u_min=np.full(M, np.inf), u_max=np.full(M, -np.inf),
-        tilted_time=np.zeros((M, N)), projection_holds=np.zeros(M, dtype=np.int64),
-        late_speed=np.zeros((M, N)))
+    return BatchStats.start(M, N)
 
 
 def _reference_step(t, x, v, goal, stats, state, packed, gov):
@@ -62,6 +56,11 @@ def _reference_step(t, x, v, goal, stats, state, packed, gov):
     stats.min_wall_clearance = np.minimum(stats.min_wall_clearance, wc.min(axis=(-1, -2)))
     stats.u_min = np.minimum(stats.u_min, ctrl.voltages.min(axis=(-1, -2)))
     stats.u_max = np.maximum(stats.u_max, ctrl.voltages.max(axis=(-1, -2)))
+    vehicle = gov.vehicle
+    clipped = ((ctrl.voltages < vehicle.motor_voltage_min)
+               | (ctrl.voltages > vehicle.motor_voltage_max)).any(axis=-1)
+    stats.saturated_steps += clipped.sum(axis=-1)
+    stats.agent_steps += clipped.shape[-1]
     x_next = rk4_step(x, ctrl.voltages, erg.dt, gov.vehicle, gov.controller.mixer)
     tilt = tilt_angle(x_next[..., ATT])
     finite = np.isfinite(x_next).all(axis=-1)
@@ -104,7 +103,8 @@ def test_a_compiled_step_equals_the_public_functions_in_order(swarm_governor, se
     np.testing.assert_array_equal(loop.governed[..., 4], out.delta)
     np.testing.assert_array_equal(loop.flags[..., 0], hold)
     for field in ('min_pair_distance', 'min_obstacle_clearance', 'min_wall_clearance',
-                  'u_min', 'u_max', 'crashed', 'unstable', 'tilted_time', 'projection_holds'):
+                  'u_min', 'u_max', 'crashed', 'unstable', 'tilted_time', 'projection_holds',
+                  'saturated_steps', 'agent_steps'):
         np.testing.assert_array_equal(getattr(mine, field), getattr(expected, field),
                                       err_msg=field)
 

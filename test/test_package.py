@@ -47,9 +47,9 @@ def test_install_into_a_prefix_like_colcon(tmp_path):
     assert (prefix / 'share/derg_ros/package.xml').is_file()
     assert (prefix / 'share/derg_ros/config/crazyflie.yaml').is_file()
     assert (prefix / 'share/derg_ros/config/scenarios/fig8.yaml').is_file()
-    for exe in ('derg_sim', 'derg_design', 'derg_campaign', 'derg_agent', 'derg_swarm',
-                'sim_world', 'radio_bridge', 'derg_recorder', 'derg_goal', 'wand_teleop',
-                'derg_run'):
+    for exe in ('derg_sim', 'derg_design', 'derg_campaign', 'derg_faults', 'derg_agent',
+                'derg_swarm', 'sim_world', 'radio_bridge', 'derg_recorder', 'derg_goal',
+                'wand_teleop', 'derg_run'):
         assert (prefix / 'lib/derg_ros' / exe).is_file(), exe
     assert (prefix / 'share/derg_ros/config/derg_agent.yaml').is_file()
 

@@ -24,7 +24,15 @@ from derg_ros.model import hover_state
 from derg_ros.provenance import provenance
 from derg_ros.radio import RadioParams
 from derg_ros.simulator import BatchStats, simulate_batch
-from derg_ros.verdicts import at_rest, collided, deadlocked, stuck, wall_violated
+from derg_ros.verdicts import (
+    at_rest,
+    collided,
+    deadlocked,
+    obstacle_collided,
+    pair_collided,
+    stuck,
+    wall_violated,
+)
 from derg_ros.world import World
 
 AGENTS_PER_BATCH = 400
@@ -142,22 +150,33 @@ def run_verdicts(stats: BatchStats, seeds: list[int], radius: float) -> list[dic
     rest short of its goal (the paper's static final error), and D_moving, no D but an
     agent short of its goal still moving. ``stuck_speeds`` are the largest speeds [m/s]
     over the last second of the agents short of their goals; ``projection_holds`` the
-    agent-steps whose projection held."""
+    agent-steps whose projection held. C_pair and C_obstacle are the agent and obstacle
+    parts of C; ``saturated_share`` the share of agent-steps with a motor command outside
+    [U_min, U_max]; ``time_to_goal`` [s] when the last agent reached its goal to stay
+    (``BatchStats.arrival_time``; None when one never did)."""
     unstable = stats.unstable.any(axis=-1)
     wall = wall_violated(stats.min_wall_clearance)
+    pair = pair_collided(stats.min_pair_distance, radius)
+    obstacle = obstacle_collided(stats.min_obstacle_clearance)
+    arrival = stats.arrival_time.max(axis=-1)       # NaN when an agent never arrived
     collision = collided(pair=stats.min_pair_distance, obstacle=stats.min_obstacle_clearance,
                          wall=stats.min_wall_clearance, radius=radius)
     short = stuck_agents(stats)
     static = deadlocked(stats.final_error, stats.unstable, stats.late_speed).any(axis=-1)
     moving = (short & ~at_rest(stats.late_speed)).any(axis=-1) & ~static
     return [{'seed': int(s), 'I': bool(unstable[j]), 'C': bool(collision[j]),
-             'C_wall': bool(wall[j]), 'D': bool(static[j]), 'D_moving': bool(moving[j]),
+             'C_wall': bool(wall[j]), 'C_pair': bool(pair[j]),
+             'C_obstacle': bool(obstacle[j]), 'D': bool(static[j]),
+             'D_moving': bool(moving[j]),
              'min_pair_distance': float(stats.min_pair_distance[j]),
              'min_obstacle_clearance': float(stats.min_obstacle_clearance[j]),
              'min_wall_clearance': float(stats.min_wall_clearance[j]),
              'max_final_error': float(stats.final_error[j].max()),
              'stuck_speeds': [float(v) for v in stats.late_speed[j][short[j]]],
-             'projection_holds': int(stats.projection_holds[j])}
+             'projection_holds': int(stats.projection_holds[j]),
+             'saturated_share': float(stats.saturated_steps[j]
+                                      / max(int(stats.agent_steps[j]), 1)),
+             'time_to_goal': None if np.isnan(arrival[j]) else float(arrival[j])}
             for j, s in enumerate(seeds)]
 
 

@@ -1,0 +1,255 @@
+"""The fault campaign (``derg_faults``): Table 2 worlds flown under each fault of
+:mod:`derg_ros.faults`, judged by Table 2's verdicts, tabulated per class and level with
+the robustness margin (the first level with a collision).
+
+The worlds are Table 2's (the same placement, seeds and parameters, :mod:`.placement`), so a
+fault's row and the no-fault row of the same seed differ by the fault alone. The store is
+Table 2's: one JSONL file of finished runs per setting, fault and cell, appended as jobs
+finish, resumable, with a ``params.json`` of the choices and the provenance.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import time
+from concurrent.futures import ProcessPoolExecutor, as_completed
+from dataclasses import replace
+from pathlib import Path
+
+import numpy as np
+
+from derg_ros.campaign.paper import SETTING_LABELS, CampaignParams, campaign_stamp
+from derg_ros.campaign.placement import HALF_SIDE
+from derg_ros.campaign.runner import AGENTS_PER_BATCH, prepare_chunk, run_verdicts
+from derg_ros.campaign.store import load_finished
+from derg_ros.faults import (
+    FAULT_LEVELS,
+    FAULT_UNITS,
+    Fault,
+    FaultInjection,
+    accepted_goals,
+    goal_stream,
+)
+from derg_ros.governor_constants import Governor
+from derg_ros.provenance import provenance
+from derg_ros.radio import RadioParams
+from derg_ros.simulator import first_steps_at_or_after, simulate_batch
+from derg_ros.verdicts import CRITERIA
+
+FAULT_CELLS = ((21, 21), (28, 28))
+"""The cells of the fault table (the issue's)."""
+FAULT_SETTINGS = ('2a', '1a')
+"""The D-ERG (alpha = 0) and its baseline, the NF alone with Delta = 2.8."""
+COUNTS = ('I', 'C', 'C_pair', 'C_obstacle', 'C_wall', 'D', 'D_moving')
+"""The verdicts counted per class, level and cell."""
+HARDENING = {
+    'none': 'the governor as designed',
+    'odometry': "R_a inflated by the odometry's error bound (bias + 3 sigma) in every "
+                "constraint of the governor"}
+"""``--harden`` options: how the governor is made robust to a fault class."""
+
+
+def fault_runs_file(out: Path, setting: str, fault: Fault, cell: tuple[int, int]) -> Path:
+    return out / 'runs' / f'{setting}_{fault.label}_{cell[0]}_{cell[1]}.jsonl'
+
+
+def fault_radio(fault: Fault, seed: int) -> RadioParams:
+    """Table 2's radio (p^v shared at 100 Hz) with the fault's loss, delay or jitter."""
+    level = fault.level
+    return RadioParams(policy='distributed', seed=seed,
+                       loss=level if fault.kind == 'radio_loss' else 0.0,
+                       delay=level if fault.kind == 'radio_delay' else 0.0,
+                       jitter=level if fault.kind == 'radio_jitter' else 0.0)
+
+
+def odometry_error_bound(fault: Fault) -> float:
+    """A bound [m] on the odometry's position error under ``fault``: the bias, or three
+    sigma of the white noise (0 for the other classes)."""
+    if fault.kind == 'odometry_bias':
+        return float(fault.level)
+    if fault.kind == 'odometry_noise':
+        return 3.0 * float(fault.level)
+    return 0.0
+
+
+def hardened_governor(gov, fault: Fault, harden: str):
+    """The governor of one setting, made robust to ``fault`` by ``harden``
+    (:data:`HARDENING`): with ``odometry``, designed for agents of radius R_a + the
+    odometry's error bound, so that every agent, obstacle and wall constraint keeps that
+    much more room."""
+    if harden == 'none' or odometry_error_bound(fault) == 0.0:
+        return gov
+    vehicle = replace(gov.vehicle, radius=gov.vehicle.radius + odometry_error_bound(fault))
+    return Governor(vehicle, gov.gains, gov.erg, design=gov.design,      # R_a is not in it
+                    agent_constraints=gov.agent_constraints,
+                    agents_are_cylinders=gov.agents_are_cylinders)
+
+
+def run_fault_chunk(setting: str, fault: Fault, cell: tuple[int, int], seeds: list[int],
+                    params: CampaignParams, harden: str = 'none') -> list[dict]:
+    """One batch of Table 2 worlds of one setting and cell, flown under ``fault``: the
+    verdict rows (:func:`~derg_ros.campaign.runner.run_verdicts`, judged with the true
+    R_a). Worlds retire once all their agents have arrived, except under the faults that
+    go on acting on a swarm at rest (wind, odometry noise)."""
+    chunk = prepare_chunk(setting, cell, seeds, params)
+    true_gov = chunk['gov']
+    gov = hardened_governor(true_gov, fault, harden)
+    v0, r = chunk['v0'], chunk['r']
+    dt = gov.erg.dt
+    if fault.kind == 'goals':
+        rng = np.random.default_rng([0x60A1, *seeds])
+        times, messages = goal_stream(str(fault.level), rng, r,
+                                      chunk['world'].obstacle_centers[:, 0], HALF_SIDE)
+        table = np.concatenate([v0[None], accepted_goals(messages, v0)])
+        steps = first_steps_at_or_after(times, dt)
+
+        def reference_at(t: float) -> np.ndarray:
+            return table[int(np.searchsorted(steps, int(round(t / dt)), side='right'))]
+        switches = times
+    else:
+        def reference_at(t: float) -> np.ndarray:
+            return r if t > 0 else v0
+        switches = np.array([dt])
+    injection = FaultInjection(fault, true_gov.vehicle, seeds, cell[1],
+                               horizon=params.horizon)
+    stats, _ = simulate_batch(chunk['x0'], v0, reference_at, switches, chunk['world'], gov,
+                              params.horizon, radio=fault_radio(fault, seeds[0]),
+                              retire_arrived=params.retire and fault.kind not in (
+                                  'wind', 'odometry_noise'),
+                              faults=injection)
+    return run_verdicts(stats, seeds, true_gov.vehicle.radius)
+
+
+def fault_stamp(params: CampaignParams, harden: str) -> dict:
+    """What makes two fault runs of one seed comparable (a resume must match it)."""
+    return {**campaign_stamp(params), 'harden': harden}
+
+
+def tabulate_faults(out: Path, sims: int, cells, settings, faults: list[Fault]) -> dict:
+    """Per setting, fault and cell: the runs, the counts of :data:`COUNTS`, the smallest
+    pair distance and obstacle clearance [m], the mean share of saturated agent-steps and
+    the median time to goal [s] of the runs whose agents all arrived; per setting, class
+    and cell the robustness margin (the first level with C > 0, None if none)."""
+    table: dict = {}
+    for setting in settings:
+        table[setting] = {}
+        for fault in faults:
+            entry = table[setting].setdefault(fault.label, {
+                'kind': fault.kind, 'level': fault.level, 'cells': {}})
+            for cell in cells:
+                rows = [row for s, row in load_finished(
+                    fault_runs_file(out, setting, fault, cell)).items() if s < sims]
+                times = [row['time_to_goal'] for row in rows
+                         if row.get('time_to_goal') is not None]
+                entry['cells'][f'{cell[0]},{cell[1]}'] = {
+                    'runs': len(rows), **{k: sum(bool(row.get(k)) for row in rows)
+                                          for k in COUNTS},
+                    'min_pair_distance': min((row['min_pair_distance'] for row in rows),
+                                             default=None),
+                    'min_obstacle_clearance': min(
+                        (row['min_obstacle_clearance'] for row in rows), default=None),
+                    'saturated_share': (float(np.mean([row['saturated_share']
+                                                       for row in rows])) if rows else None),
+                    'median_time_to_goal': float(np.median(times)) if times else None,
+                    'arrived': len(times)}
+    margins: dict = {}
+    for setting in settings:
+        margins[setting] = {}
+        for kind in dict.fromkeys(f.kind for f in faults):
+            margins[setting][kind] = {}
+            for cell in cells:
+                key = f'{cell[0]},{cell[1]}'
+                first = next((f.level for f in faults if f.kind == kind
+                              and table[setting][f.label]['cells'][key]['C'] > 0), None)
+                margins[setting][kind][key] = first
+    return {'table': table, 'robustness_margin': margins}
+
+
+def _num(value: float | None, fmt: str) -> str:
+    return '-' if value is None else format(value, fmt)
+
+
+def format_fault_table(result: dict, cells) -> str:
+    """The fault table as text: one line per setting, class and level, each cell's
+    runs, C (pair/obstacle/wall), I, D, D_moving, smallest distances, saturation and time
+    to goal."""
+    lines = []
+    head = ('fault', 'runs', 'C', 'C_a/o/w', 'I', 'D', 'D_mov', 'min pair', 'min obst',
+            'sat %', 't_goal')
+    for setting, faults in result['table'].items():
+        for cell in cells:
+            key = f'{cell[0]},{cell[1]}'
+            lines.append(f'{setting}) {SETTING_LABELS[setting]}, (N_o, N_a) = ({key})')
+            lines.append(f'{head[0]:<26}' + ''.join(f'{h:>10}' for h in head[1:]))
+            for label, entry in faults.items():
+                e = entry['cells'][key]
+
+                share = e['saturated_share']
+                cols = (e['runs'], e['C'], f"{e['C_pair']}/{e['C_obstacle']}/{e['C_wall']}",
+                        e['I'], e['D'], e['D_moving'], _num(e['min_pair_distance'], '.3f'),
+                        _num(e['min_obstacle_clearance'], '.3f'),
+                        _num(None if share is None else 100 * share, '.3f'),
+                        _num(e['median_time_to_goal'], '.1f'))
+                lines.append(f'{label:<26}' + ''.join(f'{c:>10}' for c in cols))
+            margin = {kind: m[key] for kind, m in result['robustness_margin'][setting].items()}
+            lines.append('robustness margin (first level with C > 0): ' + ', '.join(
+                f'{kind} {"none" if v is None else v}' for kind, v in margin.items()
+                if kind != 'none'))
+            lines.append('')
+    return '\n'.join(lines)
+
+
+def run_faults(out: Path, sims: int, jobs: int, cells, settings, faults: list[Fault],
+               params: CampaignParams, *, harden: str = 'none', chunk: int = 25,
+               progress: bool = True, argv: list[str] | None = None) -> dict:
+    """Run (or resume) the fault campaign and write ``faults.json``."""
+    from tqdm import tqdm
+
+    from derg_ros.campaign.runner import write_params
+
+    (out / 'runs').mkdir(parents=True, exist_ok=True)
+    stamp_path = out / 'params.json'
+    wanted = fault_stamp(params, harden)
+    old = json.loads(stamp_path.read_text()) if stamp_path.exists() else None
+    if old is not None and {k: old.get(k) for k in wanted} != wanted:
+        found = {k: old.get(k) for k in wanted}
+        raise ValueError(f'{out} holds runs made with {found}, not {wanted}; use another '
+                         '--out')
+    sessions = (old or {}).get('sessions', [])
+    sessions.append({**provenance(argv=argv), 'sims': sims, 'jobs': jobs,
+                     'wall_time_s': None})
+    write_params(stamp_path, wanted, sessions)
+    todo = []
+    for setting in settings:
+        for fault in faults:
+            for cell in cells:
+                done = load_finished(fault_runs_file(out, setting, fault, cell))
+                missing = [s for s in range(sims) if s not in done]
+                size = max(chunk, AGENTS_PER_BATCH // cell[1])
+                todo += [(setting, fault, cell, missing[i:i + size])
+                         for i in range(0, len(missing), size)]
+    todo.sort(key=lambda job: -job[2][1] * len(job[3]))
+    start = time.perf_counter()
+    bar = tqdm(total=sum(len(job[3]) for job in todo), unit='run', disable=not progress,
+               desc='faults')
+    with ProcessPoolExecutor(max_workers=jobs) as pool:
+        futures = {pool.submit(run_fault_chunk, *job, params, harden): job for job in todo}
+        for fut in as_completed(futures):
+            setting, fault, cell, _ = futures[fut]
+            rows = fut.result()
+            with fault_runs_file(out, setting, fault, cell).open('a') as fh:
+                for row in rows:
+                    fh.write(json.dumps(row) + '\n')
+                fh.flush()
+                os.fsync(fh.fileno())
+            bar.update(len(rows))
+    bar.close()
+    sessions[-1]['wall_time_s'] = time.perf_counter() - start
+    write_params(stamp_path, wanted, sessions)
+    result = {'sims': sims, **wanted, 'sessions': sessions,
+              **tabulate_faults(out, sims, cells, settings, faults),
+              'criteria': CRITERIA, 'units': FAULT_UNITS, 'levels': {
+                  k: list(v) for k, v in FAULT_LEVELS.items()}}
+    (out / 'faults.json').write_text(json.dumps(result, indent=2))
+    return result

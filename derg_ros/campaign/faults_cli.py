@@ -1,0 +1,101 @@
+"""``derg_faults``: run, resume or report the fault campaign.
+
+``derg_faults --sims 500 --out DIR [--jobs N] [--cells '21,21;28,28'] [--settings 2a,1a]
+[--faults mass,wind_0.2,...] [--harden odometry] [--report]``"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import sys
+from pathlib import Path
+
+from derg_ros.campaign.cli import _parse_cells
+from derg_ros.campaign.faults import (
+    FAULT_CELLS,
+    FAULT_SETTINGS,
+    HARDENING,
+    format_fault_table,
+    run_faults,
+    tabulate_faults,
+)
+from derg_ros.campaign.paper import SETTINGS, CampaignParams
+from derg_ros.campaign.placement import SPACINGS, PlacementError
+from derg_ros.config import parse_tuning
+from derg_ros.config_io import ConfigError
+from derg_ros.faults import FAULT_LEVELS, Fault, all_faults
+
+
+def parse_faults(text: str) -> list[Fault]:
+    """'all', or comma-separated classes (every level) and labels (one level, e.g.
+    ``wind_0.2``), in the order of :data:`FAULT_LEVELS`."""
+    faults = all_faults()
+    if text == 'all':
+        return faults
+    wanted = [w.strip() for w in text.split(',') if w.strip()]
+    labels = {f.label for f in faults}
+    unknown = [w for w in wanted if w not in FAULT_LEVELS and w not in labels]
+    if not wanted or unknown:
+        raise argparse.ArgumentTypeError(
+            f'{", ".join(unknown) or text!r}: not a fault class or label; classes are '
+            f'{", ".join(FAULT_LEVELS)}, labels like '
+            f'{", ".join(f.label for f in faults[1:4])}')
+    return [f for f in faults if f.kind in wanted or f.label in wanted]
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Entry point of ``derg_faults``."""
+    parser = argparse.ArgumentParser(prog='derg_faults', description=__doc__.splitlines()[0])
+    parser.add_argument('--sims', type=int, default=500, help='runs per setting, fault and cell')
+    parser.add_argument('--out', required=True, help='output directory (resumable)')
+    parser.add_argument('--jobs', type=int, default=os.cpu_count() or 1)
+    parser.add_argument('--cells', type=_parse_cells, default=FAULT_CELLS,
+                        help="'N_o,N_a;N_o,N_a;...' (default '21,21;28,28')")
+    parser.add_argument('--settings', default=','.join(FAULT_SETTINGS),
+                        help='comma-separated Table 2 settings (default 2a,1a)')
+    parser.add_argument('--faults', type=parse_faults, default=all_faults(),
+                        help="'all', or comma-separated classes and class_level labels")
+    parser.add_argument('--harden', choices=tuple(HARDENING), default='none',
+                        help='; '.join(f'{k}: {v}' for k, v in HARDENING.items()))
+    parser.add_argument('--horizon', type=float, default=CampaignParams.horizon,
+                        help='simulated time per run [s]')
+    parser.add_argument('--chunk', type=int, default=25, help='worlds simulated per batch')
+    parser.add_argument('--spacing', choices=tuple(SPACINGS), default='margins')
+    parser.add_argument('--delta-o', type=float, default=CampaignParams.obstacles.delta,
+                        help='static safety margin delta_o of the obstacles [m]')
+    parser.add_argument('--no-progress', action='store_true')
+    parser.add_argument('--report', action='store_true',
+                        help='simulate nothing: tabulate the runs finished so far in --out')
+    args = parser.parse_args(argv)
+    if args.sims < 1 or args.jobs < 1 or args.chunk < 1 or not args.horizon > 0:
+        parser.error('--sims, --jobs and --chunk must be >= 1 and --horizon > 0')
+    settings = tuple(s.strip() for s in args.settings.split(','))
+    if not settings or any(s not in SETTINGS for s in settings):
+        parser.error(f'--settings: expected a subset of {",".join(SETTINGS)}, '
+                     f'got {args.settings!r}')
+    try:
+        obstacles = parse_tuning({'delta': args.delta_o}, '--delta-o', CampaignParams.obstacles)
+    except ConfigError as exc:
+        parser.error(str(exc))
+    params = CampaignParams(horizon=args.horizon, spacing=args.spacing, obstacles=obstacles)
+    out = Path(args.out)
+    if args.report:
+        if not (out / 'params.json').exists():
+            print(f'derg_faults: {out} holds no fault campaign (no params.json)',
+                  file=sys.stderr)
+            return 2
+        result = tabulate_faults(out, args.sims, args.cells, settings, args.faults)
+        print(format_fault_table(result, args.cells))
+        return 0
+    try:
+        result = run_faults(out, args.sims, args.jobs, args.cells, settings, args.faults,
+                            params, harden=args.harden, chunk=args.chunk,
+                            progress=not args.no_progress,
+                            argv=['derg_faults', *(sys.argv[1:] if argv is None else argv)])
+    except (PlacementError, ValueError) as exc:
+        print(f'derg_faults: {exc}', file=sys.stderr)
+        return 2
+    print(format_fault_table(result, args.cells))
+    wall = result['sessions'][-1]['wall_time_s']
+    print(f'wall time {wall:.1f} s with {args.jobs} jobs; {out}/faults.json')
+    return 0

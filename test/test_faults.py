@@ -1,0 +1,235 @@
+"""The fault campaign: each fault enters the plant, the odometry or the radio as specified
+(hand-derived values), never the governor's model; no fault gives Table 2's rows bit for
+bit; ``derg_faults`` writes, resumes and reports its table."""
+
+import json
+from dataclasses import replace
+
+import numpy as np
+import pytest
+
+from derg_ros.campaign.faults import (
+    fault_radio,
+    hardened_governor,
+    odometry_error_bound,
+    run_fault_chunk,
+    tabulate_faults,
+)
+from derg_ros.campaign.faults_cli import main, parse_faults
+from derg_ros.campaign.paper import CampaignParams
+from derg_ros.campaign.placement import HALF_SIDE
+from derg_ros.campaign.runner import cached_governor, prepare_chunk, run_chunk
+from derg_ros.closed_loop import ClosedLoop
+from derg_ros.faults import (
+    FAULT_LEVELS,
+    ONSET,
+    Fault,
+    FaultInjection,
+    accepted_goals,
+    all_faults,
+    goal_stream,
+)
+from derg_ros.model import POS, VEHICLE_MASS, VEL, hover_state, state_derivative
+from derg_ros.plausibility import goal_accepted
+from derg_ros.simulator import simulate_batch
+from derg_ros.world import pack_world
+
+SHORT = replace(CampaignParams(), horizon=8.0)
+
+
+@pytest.fixture(scope='module')
+def gov():
+    return cached_governor('2a', CampaignParams())
+
+
+def _loop(gov, m, n):
+    chunk = prepare_chunk('2a', (2, n), list(range(m)), SHORT)
+    return ClosedLoop(gov, pack_world(chunk['world']), m, n, governor_on=True,
+                      radio=fault_radio(Fault('none', 0.0), 0))
+
+
+@pytest.mark.unit
+def test_every_class_has_levels_mildest_first_and_unique_labels():
+    faults = all_faults()
+    assert len({f.label for f in faults}) == len(faults)
+    for kind, levels in FAULT_LEVELS.items():
+        if all(isinstance(v, float) for v in levels):
+            assert list(levels) == sorted(levels), kind
+    with pytest.raises(ValueError, match='level'):
+        Fault('wind', 0.3)
+    with pytest.raises(ValueError, match='expected one of'):
+        Fault('winds', 0.1)
+    assert [f.label for f in parse_faults('mass,wind_0.2')] == [
+        'mass_0.05', 'mass_0.1', 'mass_0.2', 'wind_0.2']
+
+
+@pytest.mark.unit
+def test_model_errors_change_the_plant_by_the_level_with_a_sign_per_agent(gov):
+    """m and K_T of the plant are off by exactly +-level; the governor's vehicle and the
+    PSC's constants stay the datasheet's."""
+    m, n = 3, 4
+    for kind, row in (('mass', None), ('thrust_constant', slice(0, 3))):
+        loop = _loop(gov, m, n)
+        fault = FaultInjection(Fault(kind, 0.2), gov.vehicle, [5, 6, 7], n, horizon=8.0)
+        psc = gov.controller.constants.copy()
+        fault.start(loop, np.zeros((m, n, 12)))
+        assert set(np.unique(fault.sign)) <= {-1.0, 1.0} and len(np.unique(fault.sign)) == 2
+        if kind == 'mass':
+            np.testing.assert_allclose(loop.vehicles[..., VEHICLE_MASS],
+                                       gov.vehicle.mass * (1 + 0.2 * fault.sign))
+            np.testing.assert_array_equal(loop.mixers, np.broadcast_to(
+                gov.controller.mixer, loop.mixers.shape))
+        else:
+            np.testing.assert_allclose(loop.mixers[..., row, :], gov.controller.mixer[row]
+                                       * (1 + 0.2 * fault.sign)[..., None, None])
+            np.testing.assert_array_equal(loop.mixers[..., 3, :], np.broadcast_to(
+                gov.controller.mixer[3], (m, n, 4)))
+        np.testing.assert_array_equal(gov.controller.constants, psc)
+        assert gov.vehicle.mass == cached_governor('2a', CampaignParams()).vehicle.mass
+
+
+@pytest.mark.unit
+def test_a_gust_is_one_minus_cosine_peaking_at_level_times_weight(gov):
+    n = 2
+    fault = FaultInjection(Fault('wind', 0.2), gov.vehicle, [1], n, horizon=30.0)
+    starts, lengths, directions = fault.gusts
+    np.testing.assert_allclose(np.linalg.norm(directions, axis=-1), 1.0)
+    assert (starts[..., 1:] >= starts[..., :-1] + lengths[..., :-1] - 1e-12).all()  # apart
+    mass = np.full((1, n), gov.vehicle.mass)
+    weight = gov.vehicle.mass * gov.vehicle.gravity
+    t0, length = starts[0, 0, 2], lengths[0, 0, 2]
+    for t in np.arange(0.0, t0, 0.01):               # walk up to it, as the simulator does
+        fault.gust_force(float(t), mass)
+    for frac in (0.1, 0.25, 0.5, 0.8):
+        f = fault.gust_force(float(t0 + frac * length), mass)[0, 0]
+        expected = 0.2 * weight * 0.5 * (1 - np.cos(2 * np.pi * frac))
+        np.testing.assert_allclose(f, expected * directions[0, 0, 2], rtol=1e-12)
+    calm_end = starts[0, 0, 3]
+    if calm_end - (t0 + length) > 0.02:
+        mid_calm = 0.5 * (t0 + length + calm_end)
+        np.testing.assert_array_equal(fault.gust_force(float(mid_calm), mass)[0, 0], 0.0)
+
+
+@pytest.mark.unit
+def test_an_external_force_adds_f_over_m_to_the_acceleration(gov):
+    """Eq. (3) with wind: m p_ddot = T R e3 - m g e3 + F (hand value at hover)."""
+    from derg_ros.model import _derivative_rows, vehicle_vector
+
+    x = hover_state(np.zeros(3))[None]
+    u = np.full((1, 4), gov.vehicle.hover_voltage)
+    calm = state_derivative(x, u, gov.vehicle, gov.controller.mixer)[0]
+    np.testing.assert_allclose(calm[VEL], 0.0, atol=1e-12)
+    from derg_ros.model import rk4_into
+    force = np.array([0.01, -0.02, 0.005])
+    out, scratch = np.empty(12), np.empty((6, 12))
+    dt = 0.002
+    rk4_into(x[0], u[0], force, dt, vehicle_vector(gov.vehicle), gov.controller.mixer,
+             out, scratch)
+    np.testing.assert_allclose(out[VEL], force / gov.vehicle.mass * dt, rtol=1e-9)
+    np.testing.assert_allclose(out[POS], 0.5 * force / gov.vehicle.mass * dt**2, rtol=1e-6)
+    assert _derivative_rows is not None
+
+
+@pytest.mark.unit
+def test_adversarial_streams_are_what_they_say_and_non_finite_goals_never_pass():
+    rng = np.random.default_rng(3)
+    m, n = 2, 3
+    goals = np.concatenate([rng.uniform(-5, 5, (m, n, 3)), np.zeros((m, n, 1))], axis=-1)
+    obstacles = rng.uniform(-5, 5, (m, 4, 3))
+    for kind in ('random', 'inadmissible', 'non_finite'):
+        times, msgs = goal_stream(kind, np.random.default_rng(1), goals, obstacles, HALF_SIDE)
+        assert len(times) == len(msgs) and np.all(np.diff(times) > 0)
+        np.testing.assert_array_equal(msgs[-1], goals)
+        accepted = accepted_goals(msgs, goals * 0)
+        assert goal_accepted(accepted).all()
+        if kind == 'non_finite':
+            bad = ~goal_accepted(msgs[:-1])
+            assert 0.2 < bad.mean() < 0.4
+            k, w, i = np.argwhere(bad & np.roll(~bad, 1, axis=0))[0]  # refused after one passed
+            if k:
+                np.testing.assert_array_equal(accepted[k, w, i], accepted[k - 1, w, i])
+        if kind == 'inadmissible':
+            p = msgs[:-1, ..., :3]
+            beyond = (np.abs(p) > HALF_SIDE).any(axis=-1)
+            at_centre = (np.linalg.norm(p[..., None, :] - obstacles[None, :, None], axis=-1)
+                         < 1e-12).any(axis=-1)
+            assert (beyond | at_centre).all() and beyond.any() and at_centre.any()
+
+
+@pytest.mark.integration
+def test_no_fault_gives_table2s_rows_and_radio_faults_set_the_radio():
+    seeds = [0, 1, 2]
+    ours = run_fault_chunk('2a', Fault('none', 0.0), (5, 5), seeds, SHORT)
+    table2 = run_chunk('2a', (5, 5), seeds, SHORT)
+    assert ours == table2
+    assert fault_radio(Fault('radio_loss', 0.3), 4).loss == 0.3
+    assert fault_radio(Fault('radio_delay', 0.05), 4).delay == 0.05
+    assert fault_radio(Fault('radio_jitter', 0.01), 4).jitter == 0.01
+
+
+@pytest.mark.integration
+def test_sensor_and_governor_faults_act_as_specified(gov):
+    """From hover at the starts with no goal change: a biased odometry leaves each vehicle
+    off its reference by minus the bias (the PSC drives the estimate onto v); a stopped
+    governor freezes agent 0's v from the onset; a frozen odometry leaves agent 0's drone
+    to drift while the governor reads the frozen state."""
+    n = 3
+    chunk = prepare_chunk('2a', (2, n), [0, 1], SHORT)
+    x0, v0, r = chunk['x0'], chunk['v0'], chunk['r']
+
+    def fly(fault, duration=5.0, goals=r):
+        inj = FaultInjection(fault, gov.vehicle, [0, 1], n, horizon=duration)
+        stats, rec = simulate_batch(x0, v0, lambda t: goals if t > 0 else v0,
+                                    np.array([0.002]), chunk['world'], gov, duration,
+                                    record=True, faults=inj)
+        return inj, stats, rec
+
+    inj, _, rec = fly(Fault('odometry_bias', 0.05), duration=4.0, goals=v0)   # hover
+    np.testing.assert_allclose(np.linalg.norm(inj.bias, axis=-1), 0.05)
+    np.testing.assert_allclose(rec['v'][-1], v0, atol=1e-3)
+    np.testing.assert_allclose(rec['x'][-1][..., POS], v0[..., :3] - inj.bias, atol=2e-3)
+
+    _, _, rec = fly(Fault('stopped_governor', 1.0))
+    k = int(np.argmax(np.arange(rec['v'].shape[0]) * 0.002 >= ONSET)) + 1
+    np.testing.assert_array_equal(rec['v'][k:, :, 0], np.broadcast_to(rec['v'][k, :, 0],
+                                                                       rec['v'][k:, :, 0].shape))
+    assert np.abs(np.diff(rec['v'][k:, :, 1:], axis=0)).max() > 0     # the others fly on
+
+    inj, stats, rec = fly(Fault('frozen_odometry', 1.0))
+    np.testing.assert_array_equal(inj.frozen[:, :3], rec['x'][k - 1, :, 0, POS])
+
+
+@pytest.mark.unit
+def test_hardening_inflates_the_radius_by_the_odometry_bound_and_keeps_the_design(gov):
+    fault = Fault('odometry_noise', 0.05)
+    assert odometry_error_bound(fault) == pytest.approx(0.15)
+    hard = hardened_governor(gov, fault, 'odometry')
+    assert hard.vehicle.radius == pytest.approx(gov.vehicle.radius + 0.15)
+    assert hard.design is gov.design
+    assert hardened_governor(gov, Fault('wind', 0.1), 'odometry') is gov
+    assert hardened_governor(gov, fault, 'none') is gov
+
+
+@pytest.mark.integration
+def test_derg_faults_writes_resumes_and_reports(tmp_path, capsys):
+    out = tmp_path / 'f'
+    args = ['--sims', '2', '--out', str(out), '--jobs', '1', '--cells', '5,5',
+            '--faults', 'none,radio_delay_0.05,stopped_governor', '--horizon', '6',
+            '--no-progress']
+    assert main(args) == 0
+    text = capsys.readouterr().out
+    assert 'robustness margin' in text and 'radio_delay_0.05' in text
+    result = json.loads((out / 'faults.json').read_text())
+    cell = result['table']['2a']['none']['cells']['5,5']
+    assert cell['runs'] == 2 and cell['C'] == 0
+    assert result['sessions'][0]['command'][0] == 'derg_faults'
+    rows = (out / 'runs' / '2a_none_5_5.jsonl').read_text().splitlines()
+    assert main(args) == 0                                     # resumed: nothing to add
+    assert (out / 'runs' / '2a_none_5_5.jsonl').read_text().splitlines() == rows
+    assert main(['--sims', '2', '--out', str(out), '--report', '--cells', '5,5',
+                 '--faults', 'none']) == 0
+    assert main([*args[:-1], '--horizon', '7']) == 2          # another horizon: refused
+    with pytest.raises(SystemExit):
+        main(['--out', str(out), '--faults', 'hail'])
+    table = tabulate_faults(out, 2, ((5, 5),), ('2a',), parse_faults('stopped_governor'))
+    assert table['robustness_margin']['2a']['stopped_governor']['5,5'] in (None, 1.0)
