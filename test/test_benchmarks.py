@@ -59,3 +59,14 @@ def test_bench_graph_runs_on_a_tiny_size():
     assert 'single N= 3' in row and ('meets targets' in row or 'misses targets' in row), row
     figures = json.loads(proc.stdout[proc.stdout.index('['):])
     assert figures[0]['agents'] == 3 and 0.0 < figures[0]['agent_tick_share_min'] <= 1.0
+
+
+def test_bench_faults_runs_on_a_tiny_size():
+    proc = subprocess.run([sys.executable, 'benchmarks/bench_faults.py', '--worlds', '1',
+                           '--horizon', '0.2', '--cells', '5,5', '--faults', 'none,wind_0.2',
+                           '--sims', '4'], cwd=ROOT, capture_output=True, text=True,
+                          timeout=600)
+    assert proc.returncode == 0, proc.stdout + proc.stderr
+    lines = proc.stdout.splitlines()
+    assert sum(' s for 1 runs ' in s for s in lines) == 4, proc.stdout      # 2 settings x 2
+    assert any(s.startswith('whole table:') and 'target 30 min' in s for s in lines)

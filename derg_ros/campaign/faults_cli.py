@@ -99,3 +99,7 @@ def main(argv: list[str] | None = None) -> int:
     wall = result['sessions'][-1]['wall_time_s']
     print(f'wall time {wall:.1f} s with {args.jobs} jobs; {out}/faults.json')
     return 0
+
+
+if __name__ == '__main__':
+    sys.exit(main())

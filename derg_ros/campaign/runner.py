@@ -58,7 +58,8 @@ _GOVERNORS: dict[tuple[str, CampaignParams], Governor] = {}
 def cached_governor(setting: str, params: CampaignParams) -> Governor:
     """:func:`setting_governor` for the Crazyflie, designed once per process (the offline
     design of Algorithm 1 lines 1-4 takes about a second; a campaign needs it 4 times)."""
-    key = (setting, params)
+    key = (setting, replace(params, horizon=0.0, delay=0.0, retire=False, attempts=0,
+                            restarts=0, spacing=''))        # what the design depends on
     if key not in _GOVERNORS:
         vehicle, gains = load_vehicle_config(config_dir() / 'crazyflie.yaml')
         _GOVERNORS[key] = setting_governor(setting, vehicle, gains, params)
