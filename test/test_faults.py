@@ -11,7 +11,7 @@ import pytest
 from derg_ros.campaign.faults import (
     fault_radio,
     hardened_governor,
-    odometry_error_bound,
+    position_error_bound,
     run_fault_chunk,
     tabulate_faults,
 )
@@ -200,13 +200,20 @@ def test_sensor_and_governor_faults_act_as_specified(gov):
 
 
 @pytest.mark.unit
-def test_hardening_inflates_the_radius_by_the_odometry_bound_and_keeps_the_design(gov):
+def test_hardening_inflates_the_radius_by_the_faults_bound_and_keeps_the_design(gov):
+    """Hand values with k_p = 13, g = 9.81: 3 sigma of the noise, the bias, the PSC's
+    hover offset g e / ((1 - e) k_p) and the gust's level g / k_p."""
+    assert gov.gains.k_p == 13.0
+    assert position_error_bound(Fault('odometry_noise', 0.05), gov) == pytest.approx(0.15)
+    assert position_error_bound(Fault('odometry_bias', 0.025), gov) == pytest.approx(0.025)
+    assert position_error_bound(Fault('mass', 0.2), gov) == pytest.approx(9.81 * 0.25 / 13)
+    assert position_error_bound(Fault('wind', 0.1), gov) == pytest.approx(0.981 / 13)
+    assert position_error_bound(Fault('radio_loss', 0.5), gov) == 0.0
     fault = Fault('odometry_noise', 0.05)
-    assert odometry_error_bound(fault) == pytest.approx(0.15)
-    hard = hardened_governor(gov, fault, 'odometry')
+    hard = hardened_governor(gov, fault, 'margin')
     assert hard.vehicle.radius == pytest.approx(gov.vehicle.radius + 0.15)
-    assert hard.design is gov.design
-    assert hardened_governor(gov, Fault('wind', 0.1), 'odometry') is gov
+    assert hard.design is gov.design and hard.constants[0] == pytest.approx(0.23)
+    assert hardened_governor(gov, Fault('radio_loss', 0.1), 'margin') is gov
     assert hardened_governor(gov, fault, 'none') is gov
 
 

@@ -45,8 +45,8 @@ COUNTS = ('I', 'C', 'C_pair', 'C_obstacle', 'C_wall', 'D', 'D_moving')
 """The verdicts counted per class, level and cell."""
 HARDENING = {
     'none': 'the governor as designed',
-    'odometry': "R_a inflated by the odometry's error bound (bias + 3 sigma) in every "
-                "constraint of the governor"}
+    'margin': 'R_a inflated, in every constraint of the governor, by a bound on the position '
+              'error the fault causes (position_error_bound)'}
 """``--harden`` options: how the governor is made robust to a fault class."""
 
 
@@ -63,25 +63,36 @@ def fault_radio(fault: Fault, seed: int) -> RadioParams:
                        jitter=level if fault.kind == 'radio_jitter' else 0.0)
 
 
-def odometry_error_bound(fault: Fault) -> float:
-    """A bound [m] on the odometry's position error under ``fault``: the bias, or three
-    sigma of the white noise (0 for the other classes)."""
-    if fault.kind == 'odometry_bias':
-        return float(fault.level)
-    if fault.kind == 'odometry_noise':
-        return 3.0 * float(fault.level)
+def position_error_bound(fault: Fault, gov: Governor) -> float:
+    """A bound [m] on how far the fault puts a vehicle from where the governor takes it
+    to be, at steady state: the odometry's bias, or three sigma of its noise; for a model
+    error e of m or K_T, the PSC's (12) hover offset g e / ((1 - e) k_p) (its thrust is
+    designed for the nominal m and K_T and it has no integral action); for wind, the gust
+    peak's offset level g / k_p (the gusts, 0.5 s or longer, are slow against the PD
+    loop's 0.28 s). 0 for the other classes."""
+    kind, level = fault.kind, fault.level
+    k_p, g = gov.gains.k_p, gov.vehicle.gravity
+    if kind == 'odometry_bias':
+        return float(level)
+    if kind == 'odometry_noise':
+        return 3.0 * float(level)
+    if kind in ('mass', 'thrust_constant'):
+        return g * level / ((1.0 - level) * k_p)
+    if kind == 'wind':
+        return level * g / k_p
     return 0.0
 
 
-def hardened_governor(gov, fault: Fault, harden: str):
+def hardened_governor(gov: Governor, fault: Fault, harden: str) -> Governor:
     """The governor of one setting, made robust to ``fault`` by ``harden``
-    (:data:`HARDENING`): with ``odometry``, designed for agents of radius R_a + the
-    odometry's error bound, so that every agent, obstacle and wall constraint keeps that
-    much more room."""
-    if harden == 'none' or odometry_error_bound(fault) == 0.0:
+    (:data:`HARDENING`): with ``margin``, designed for agents of radius R_a +
+    :func:`position_error_bound`, so that every agent, obstacle and wall constraint keeps
+    that much more room (its offline design does not depend on R_a)."""
+    bound = position_error_bound(fault, gov)
+    if harden == 'none' or bound == 0.0:
         return gov
-    vehicle = replace(gov.vehicle, radius=gov.vehicle.radius + odometry_error_bound(fault))
-    return Governor(vehicle, gov.gains, gov.erg, design=gov.design,      # R_a is not in it
+    vehicle = replace(gov.vehicle, radius=gov.vehicle.radius + bound)
+    return Governor(vehicle, gov.gains, gov.erg, design=gov.design,
                     agent_constraints=gov.agent_constraints,
                     agents_are_cylinders=gov.agents_are_cylinders)
 
