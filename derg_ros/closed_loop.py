@@ -105,7 +105,8 @@ def closed_loop_step(t: float, dt: float, x: np.ndarray, v: np.ndarray, goal: np
     :class:`~derg_ros.simulator.BatchStats`: smallest pair distance, obstacle clearance (9)
     and wall clearance (8) [m], smallest and largest commanded voltage [V], the agent-steps
     whose projection found no face and held (``PROJECTION_HELD``), the agent-steps with a
-    motor command outside [U_min, U_max] (``saturated``) and all agent-steps. The faults of
+    motor command outside [U_min, U_max] (``saturated``) and all agent-steps, both of agents
+    not crashed. The faults of
     :mod:`derg_ros.faults` (M, N, ...): ``sensed`` the odometry (12) the governor and the
     PSC read (``x`` itself without a sensor fault), ``governing`` whether each agent's
     governor runs (one that stopped holds its v), ``forces`` (3) the external force on each
@@ -176,9 +177,10 @@ def closed_loop_step(t: float, dt: float, x: np.ndarray, v: np.ndarray, goal: np
                 u_min[w] = running_min(u_min[w], u)
                 u_max[w] = -running_min(-u_max[w], -u)
                 clipped = clipped or u < plant[VEHICLE_U_MIN] or u > plant[VEHICLE_U_MAX]
-            agent_steps[w] += 1
-            if clipped:
-                saturated[w] += 1
+            if not crashed[w, i]:             # a crashed agent's motors are off
+                agent_steps[w] += 1
+                if clipped:
+                    saturated[w] += 1
             rk4_into(x[w, i], psc_out[row, PSC_OUT_VOLTAGES:PSC_OUT_VOLTAGES + 4],
                      forces[w, i], dt, plant, mixers[w, i], x_next, rk4_work)
             finite = True

@@ -40,20 +40,27 @@ from derg_ros.plausibility import goal_accepted
 
 FAULT_LEVELS: dict[str, tuple] = {
     'none': (0.0,),
-    'mass': (0.05, 0.10, 0.20),
-    'thrust_constant': (0.05, 0.10, 0.20),
-    'odometry_noise': (0.01, 0.025, 0.05),
-    'odometry_bias': (0.01, 0.025, 0.05),
+    'mass': (0.05, 0.10, 0.20, 0.30, 0.40),
+    'thrust_constant': (0.05, 0.10, 0.20, 0.30, 0.40),
+    'odometry_noise': (0.01, 0.025, 0.05, 0.10, 0.20),
+    'odometry_bias': (0.01, 0.025, 0.05, 0.10, 0.20, 0.40),
     'frozen_odometry': (1.0,),
     'stopped_governor': (1.0,),
-    'wind': (0.05, 0.10, 0.20),
-    'radio_loss': (0.1, 0.3, 0.5),
-    'radio_delay': (0.01, 0.03, 0.05),
-    'radio_jitter': (0.005, 0.01),
+    'wind': (0.05, 0.10, 0.20, 0.35, 0.50),
+    'radio_loss': (0.1, 0.3, 0.5, 0.7, 0.9),
+    'radio_delay': (0.01, 0.03, 0.05, 0.10, 0.20),
+    'radio_jitter': (0.005, 0.01, 0.05),
     'goals': ('random', 'inadmissible', 'non_finite'),
 }
 """Every fault class and its levels, mildest first (the robustness margin is the first
-level with a collision)."""
+level with a collision). The issue's ranges (m and K_T up to 20%, odometry noise up to 5 cm
+and bias up to 5 cm, loss up to 50%, delay up to 50 ms, jitter up to 10 ms, wind up to 20%
+of the weight) are extended until the guarantee ends, where it does: :data:`ISSUE_RANGE`."""
+
+ISSUE_RANGE = {'mass': 0.20, 'thrust_constant': 0.20, 'odometry_noise': 0.05,
+               'odometry_bias': 0.05, 'wind': 0.20, 'radio_loss': 0.5, 'radio_delay': 0.05,
+               'radio_jitter': 0.01}
+"""The largest level of each class the issue asks for; the levels above it are ours."""
 
 FAULT_UNITS = {
     'none': '', 'mass': 'relative error of m', 'thrust_constant': 'relative error of K_T',

@@ -101,7 +101,8 @@ class BatchStats:
     saturated_steps: np.ndarray
     """(M,) agent-steps with a motor command outside [U_min, U_max] ..."""
     agent_steps: np.ndarray
-    """(M,) ... of all agent-steps simulated (a retired world stops counting)."""
+    """(M,) ... of all agent-steps simulated, both of agents not crashed (a retired world
+    stops counting)."""
     arrival_time: np.ndarray
     """(M, N) time [s] from which each agent stayed within ``verdicts.DEADLOCK_ERROR`` of
     its goal to the end, checked every :data:`ARRIVAL_EVERY` steps after the last

@@ -59,8 +59,9 @@ def _reference_step(t, x, v, goal, stats, state, packed, gov):
     vehicle = gov.vehicle
     clipped = ((ctrl.voltages < vehicle.motor_voltage_min)
                | (ctrl.voltages > vehicle.motor_voltage_max)).any(axis=-1)
-    stats.saturated_steps += clipped.sum(axis=-1)
-    stats.agent_steps += clipped.shape[-1]
+    flying = ~stats.crashed
+    stats.saturated_steps += (clipped & flying).sum(axis=-1)
+    stats.agent_steps += flying.sum(axis=-1)
     x_next = rk4_step(x, ctrl.voltages, erg.dt, gov.vehicle, gov.controller.mixer)
     tilt = tilt_angle(x_next[..., ATT])
     finite = np.isfinite(x_next).all(axis=-1)
