@@ -22,6 +22,7 @@ from derg_ros.campaign.runner import cached_governor, prepare_chunk, run_chunk
 from derg_ros.closed_loop import ClosedLoop
 from derg_ros.faults import (
     FAULT_LEVELS,
+    ISSUE_RANGE,
     ONSET,
     Fault,
     FaultInjection,
@@ -60,7 +61,9 @@ def test_every_class_has_levels_mildest_first_and_unique_labels():
     with pytest.raises(ValueError, match='expected one of'):
         Fault('winds', 0.1)
     assert [f.label for f in parse_faults('mass,wind_0.2')] == [
-        'mass_0.05', 'mass_0.1', 'mass_0.2', 'wind_0.2']
+        *(f'mass_{v:g}' for v in FAULT_LEVELS['mass']), 'wind_0.2']
+    for kind, top in ISSUE_RANGE.items():                  # the issue's levels are all there
+        assert top in FAULT_LEVELS[kind] and FAULT_LEVELS[kind][0] <= top, kind
 
 
 @pytest.mark.unit
