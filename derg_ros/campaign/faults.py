@@ -11,7 +11,6 @@ finish, resumable, with a ``params.json`` of the choices and the provenance.
 from __future__ import annotations
 
 import json
-import os
 import time
 from concurrent.futures import ProcessPoolExecutor, as_completed
 from dataclasses import replace
@@ -22,7 +21,7 @@ import numpy as np
 from derg_ros.campaign.paper import SETTING_LABELS, CampaignParams, campaign_stamp
 from derg_ros.campaign.placement import HALF_SIDE
 from derg_ros.campaign.runner import AGENTS_PER_BATCH, prepare_chunk, run_verdicts
-from derg_ros.campaign.store import load_finished
+from derg_ros.campaign.store import append_rows, load_finished, start_session, write_params
 from derg_ros.faults import (
     FAULT_LEVELS,
     FAULT_UNITS,
@@ -32,7 +31,6 @@ from derg_ros.faults import (
     goal_stream,
 )
 from derg_ros.governor_constants import Governor
-from derg_ros.provenance import provenance
 from derg_ros.radio import RadioParams
 from derg_ros.simulator import first_steps_at_or_after, simulate_batch
 from derg_ros.verdicts import CRITERIA
@@ -217,20 +215,10 @@ def run_faults(out: Path, sims: int, jobs: int, cells, settings, faults: list[Fa
     """Run (or resume) the fault campaign and write ``faults.json``."""
     from tqdm import tqdm
 
-    from derg_ros.campaign.runner import write_params
-
-    (out / 'runs').mkdir(parents=True, exist_ok=True)
     stamp_path = out / 'params.json'
     wanted = fault_stamp(params, harden)
-    old = json.loads(stamp_path.read_text()) if stamp_path.exists() else None
-    if old is not None and {k: old.get(k) for k in wanted} != wanted:
-        found = {k: old.get(k) for k in wanted}
-        raise ValueError(f'{out} holds runs made with {found}, not {wanted}; use another '
-                         '--out')
-    sessions = (old or {}).get('sessions', [])
-    sessions.append({**provenance(argv=argv), 'sims': sims, 'jobs': jobs,
-                     'wall_time_s': None})
-    write_params(stamp_path, wanted, sessions)
+    sessions = start_session(out, wanted, sims=sims, jobs=jobs, argv=argv,
+                             hint='use another --out')
     todo = []
     for setting in settings:
         for fault in faults:
@@ -249,11 +237,7 @@ def run_faults(out: Path, sims: int, jobs: int, cells, settings, faults: list[Fa
         for fut in as_completed(futures):
             setting, fault, cell, _ = futures[fut]
             rows = fut.result()
-            with fault_runs_file(out, setting, fault, cell).open('a') as fh:
-                for row in rows:
-                    fh.write(json.dumps(row) + '\n')
-                fh.flush()
-                os.fsync(fh.fileno())
+            append_rows(fault_runs_file(out, setting, fault, cell), rows)
             bar.update(len(rows))
     bar.close()
     sessions[-1]['wall_time_s'] = time.perf_counter() - start

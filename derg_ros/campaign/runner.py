@@ -4,8 +4,6 @@ loop over every setting and cell."""
 
 from __future__ import annotations
 
-import json
-import os
 import time
 from concurrent.futures import ProcessPoolExecutor, as_completed
 from dataclasses import replace
@@ -16,12 +14,17 @@ import numpy as np
 from derg_ros.campaign.paper import SETTINGS, CampaignParams, campaign_stamp
 from derg_ros.campaign.placement import PlacementError, cube_world, place_cell
 from derg_ros.campaign.report import write_table2
-from derg_ros.campaign.store import load_finished, runs_file
+from derg_ros.campaign.store import (
+    append_rows,
+    load_finished,
+    runs_file,
+    start_session,
+    write_params,
+)
 from derg_ros.config import ErgParams, load_vehicle_config
 from derg_ros.config_io import config_dir
 from derg_ros.governor_constants import Governor, designed_governor
 from derg_ros.model import hover_state
-from derg_ros.provenance import provenance
 from derg_ros.radio import RadioParams
 from derg_ros.simulator import BatchStats, simulate_batch
 from derg_ros.verdicts import (
@@ -191,20 +194,13 @@ def run_campaign(out: Path, sims: int, jobs: int, cells: tuple[tuple[int, int], 
     horizon)."""
     from tqdm import tqdm
 
-    (out / 'runs').mkdir(parents=True, exist_ok=True)
     stamp = out / 'params.json'
     wanted = campaign_stamp(params)
-    old = json.loads(stamp.read_text()) if stamp.exists() else None
-    if old is not None and {k: old.get(k) for k in wanted} != wanted:
-        raise ValueError(f'{out} holds runs made with '
-                         f'{ {k: old.get(k) for k in wanted} }, not {wanted}; use another '
-                         '--out to change the horizon, the delay, the spacing or an open '
-                         'parameter (runs of older verdicts or instability rules must be '
-                         'simulated again)')
-    sessions = (old or {}).get('sessions', [])
-    sessions.append({**provenance(argv=argv), 'sims': sims, 'jobs': jobs,
-                     'wall_time_s': None})
-    write_params(stamp, wanted, sessions)
+    sessions = start_session(
+        out, wanted, sims=sims, jobs=jobs, argv=argv,
+        hint='use another --out to change the horizon, the delay, the spacing or an open '
+             'parameter (runs of older verdicts or instability rules must be simulated '
+             'again)')
     todo = []               # (cell, {setting: seeds}): each layout is placed once a job
     for cell in cells:
         missing = {}
@@ -229,11 +225,7 @@ def run_campaign(out: Path, sims: int, jobs: int, cells: tuple[tuple[int, int], 
         for fut in as_completed(futures):
             cell, _ = futures[fut]
             for setting, rows in fut.result().items():
-                with runs_file(out, setting, cell).open('a') as fh:
-                    for row in rows:
-                        fh.write(json.dumps(row) + '\n')
-                    fh.flush()
-                    os.fsync(fh.fileno())
+                append_rows(runs_file(out, setting, cell), rows)
                 bar.update(len(rows))
     bar.close()
     sessions[-1]['wall_time_s'] = time.perf_counter() - start
@@ -241,12 +233,3 @@ def run_campaign(out: Path, sims: int, jobs: int, cells: tuple[tuple[int, int], 
     return write_table2(out, sims, cells, settings, {
         **wanted, 'wall_time_s': sessions[-1]['wall_time_s'], 'jobs': jobs,
         'sessions': sessions})
-
-
-def write_params(path: Path, stamp: dict, sessions: list[dict]) -> None:
-    """``params.json``: the :func:`campaign_stamp` and, per start or resume, where the
-    runs came from (:func:`~derg_ros.provenance.provenance`, ``sims``, ``jobs`` and its wall
-    time, None while it runs or if it was killed). Written whole, then renamed."""
-    tmp = path.with_suffix('.json.tmp')
-    tmp.write_text(json.dumps({**stamp, 'sessions': sessions}, indent=2))
-    tmp.replace(path)

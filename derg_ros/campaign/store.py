@@ -4,7 +4,10 @@ runs finish, read back for a resume (a torn last line is cut off)."""
 from __future__ import annotations
 
 import json
+import os
 from pathlib import Path
+
+from derg_ros.provenance import provenance
 
 
 def runs_file(out: Path, setting: str, cell: tuple[int, int]) -> Path:
@@ -27,3 +30,40 @@ def load_finished(path: Path) -> dict[int, dict]:
                 continue
             done[row['seed']] = row
     return done
+
+
+def append_rows(path: Path, rows: list[dict]) -> None:
+    """Append finished runs to a store file, one JSON line each, synced to disk (a killed
+    campaign keeps every job that finished)."""
+    with path.open('a') as fh:
+        for row in rows:
+            fh.write(json.dumps(row) + '\n')
+        fh.flush()
+        os.fsync(fh.fileno())
+
+
+def write_params(path: Path, stamp: dict, sessions: list[dict]) -> None:
+    """``params.json``: the campaign's stamp and, per start or resume, where the runs came
+    from (:func:`~derg_ros.provenance.provenance`, ``sims``, ``jobs`` and its wall time,
+    None while it runs or if it was killed). Written whole, then renamed."""
+    tmp = path.with_suffix('.json.tmp')
+    tmp.write_text(json.dumps({**stamp, 'sessions': sessions}, indent=2))
+    tmp.replace(path)
+
+
+def start_session(out: Path, stamp: dict, *, sims: int, jobs: int,
+                  argv: list[str] | None, hint: str) -> list[dict]:
+    """Open (or resume) a campaign in ``out``: refuse a store whose ``params.json`` holds
+    another stamp (``hint`` says what to do), append this session's provenance and write
+    the file; returns the sessions (the last one is this)."""
+    (out / 'runs').mkdir(parents=True, exist_ok=True)
+    path = out / 'params.json'
+    old = json.loads(path.read_text()) if path.exists() else None
+    if old is not None and {k: old.get(k) for k in stamp} != stamp:
+        found = {k: old.get(k) for k in stamp}
+        raise ValueError(f'{out} holds runs made with {found}, not {stamp}; {hint}')
+    sessions = (old or {}).get('sessions', [])
+    sessions.append({**provenance(argv=argv), 'sims': sims, 'jobs': jobs,
+                     'wall_time_s': None})
+    write_params(path, stamp, sessions)
+    return sessions
