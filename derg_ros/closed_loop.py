@@ -218,6 +218,9 @@ class ClosedLoop:
         """The external force on each vehicle this step (M, N, 3) [N, world]."""
         self.governing = np.ones((m, n), dtype=np.bool_)
         """Whether each agent's governor runs (M, N); one that stopped holds its v."""
+        self.radius = float(gov.vehicle.radius)
+        """The agents' true radius R_a [m] that the clearances and pair distances are
+        judged with (a hardened governor plans with a larger one)."""
         self.resize(packed, m)
 
     def keep_worlds(self, packed: PackedWorld, keep: np.ndarray) -> None:
@@ -262,7 +265,7 @@ class ClosedLoop:
             float(s.radius), float(radio.timeout), radio.policy == 'decentralized',
             float(erg.s_a), float(erg.speed_bound), bool(gov.agents_are_cylinders),
             gov.controller.constants, gov.controller.mixer_inverse, self.vehicles, self.mixers,
-            float(gov.vehicle.radius), self.nb, self.flags.reshape(m * n, 3),
+            self.radius, self.nb, self.flags.reshape(m * n, 3),
             self.governed.reshape(m * n, OUT_SIZE), self.psc.reshape(m * n, PSC_OUT),
             self.pairs)
 

@@ -152,8 +152,10 @@ class FaultInjection:
                                            'frozen_odometry') else np.empty((m, n, 12))
 
     def start(self, loop, x: np.ndarray) -> None:
-        """Set each agent's true plant in the closed loop (:class:`ClosedLoop`)."""
+        """Set each agent's true plant in the closed loop (:class:`ClosedLoop`): its m, K_T
+        and the true R_a the clearances are judged with."""
         kind, level = self.fault.kind, self.fault.level
+        loop.radius = float(self.vehicle.radius)
         if kind == 'mass':
             loop.vehicles[..., VEHICLE_MASS] *= 1.0 + level * self.sign
         elif kind == 'thrust_constant':

@@ -221,6 +221,27 @@ def test_hardening_inflates_the_radius_by_the_faults_bound_and_keeps_the_design(
 
 
 @pytest.mark.integration
+def test_a_hardened_run_is_judged_with_the_true_radius(gov):
+    """The hardened governor plans with R_a + b; the clearances of the row are the true
+    vehicle's (R_a), recomputed here from the recorded trajectory."""
+    from derg_ros.campaign.faults import fault_radio
+    from derg_ros.world import clearances
+
+    fault = Fault('odometry_bias', 0.2)
+    chunk = prepare_chunk('2a', (3, 3), [4], SHORT)
+    hard = hardened_governor(chunk['gov'], fault, 'margin')
+    inj = FaultInjection(fault, chunk['gov'].vehicle, [4], 3, horizon=SHORT.horizon)
+    v0, r = chunk['v0'], chunk['r']
+    stats, rec = simulate_batch(chunk['x0'], v0, lambda t: r if t > 0 else v0,
+                                np.array([0.002]), chunk['world'], hard, SHORT.horizon,
+                                radio=fault_radio(fault, 4), record=True, faults=inj)
+    _, obstacle = clearances(rec['x'][..., POS], pack_world(chunk['world']),
+                             gov.vehicle.radius)
+    assert stats.min_obstacle_clearance[0] == pytest.approx(obstacle.min(), abs=1e-12)
+    assert hard.vehicle.radius == pytest.approx(gov.vehicle.radius + 0.2)
+
+
+@pytest.mark.integration
 def test_derg_faults_writes_resumes_and_reports(tmp_path, capsys):
     out = tmp_path / 'f'
     args = ['--sims', '2', '--out', str(out), '--jobs', '1', '--cells', '5,5',
