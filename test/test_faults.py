@@ -11,6 +11,7 @@ import pytest
 from derg_ros.campaign.faults import (
     fault_radio,
     hardened_governor,
+    pd_loop_gain,
     position_error_bound,
     run_fault_chunk,
     tabulate_faults,
@@ -210,7 +211,12 @@ def test_hardening_inflates_the_radius_by_the_faults_bound_and_keeps_the_design(
     assert position_error_bound(Fault('odometry_noise', 0.05), gov) == pytest.approx(0.15)
     assert position_error_bound(Fault('odometry_bias', 0.025), gov) == pytest.approx(0.025)
     assert position_error_bound(Fault('mass', 0.2), gov) == pytest.approx(9.81 * 0.25 / 13)
-    assert position_error_bound(Fault('wind', 0.1), gov) == pytest.approx(0.981 / 13)
+    assert position_error_bound(Fault('wind', 0.1), gov) == pytest.approx(
+        0.981 * pd_loop_gain(13.0, 5.0))
+    t = np.linspace(0.0, 12.0, 240001)                    # ||h||_1 by quadrature
+    h = np.exp(-2.5 * t) * np.sin(np.sqrt(6.75) * t) / np.sqrt(6.75)
+    assert pd_loop_gain(13.0, 5.0) == pytest.approx(np.trapezoid(np.abs(h), t), rel=1e-6)
+    assert pd_loop_gain(4.0, 5.0) == 0.25                 # overdamped: 1 / k_p
     assert position_error_bound(Fault('radio_loss', 0.5), gov) == 0.0
     fault = Fault('odometry_noise', 0.05)
     hard = hardened_governor(gov, fault, 'margin')

@@ -65,9 +65,10 @@ def position_error_bound(fault: Fault, gov: Governor) -> float:
     """A bound [m] on how far the fault puts a vehicle from where the governor takes it
     to be, at steady state: the odometry's bias, or three sigma of its noise; for a model
     error e of m or K_T, the PSC's (12) hover offset g e / ((1 - e) k_p) (its thrust is
-    designed for the nominal m and K_T and it has no integral action); for wind, the gust
-    peak's offset level g / k_p (the gusts, 0.5 s or longer, are slow against the PD
-    loop's 0.28 s). 0 for the other classes."""
+    designed for the nominal m and K_T and it has no integral action); for wind, any
+    force up to level m g moves the vehicle at most level g ||h||_1, with h the impulse
+    response of the PD loop 1 / (s^2 + k_d s + k_p) (:func:`pd_loop_gain`). 0 for the other
+    classes."""
     kind, level = fault.kind, fault.level
     k_p, g = gov.gains.k_p, gov.vehicle.gravity
     if kind == 'odometry_bias':
@@ -77,8 +78,21 @@ def position_error_bound(fault: Fault, gov: Governor) -> float:
     if kind in ('mass', 'thrust_constant'):
         return g * level / ((1.0 - level) * k_p)
     if kind == 'wind':
-        return level * g / k_p
+        return level * g * pd_loop_gain(k_p, gov.gains.k_d)
     return 0.0
+
+
+def pd_loop_gain(k_p: float, k_d: float) -> float:
+    """||h||_1 [s^2] of h, the impulse response of 1 / (s^2 + k_d s + k_p): the largest
+    displacement [m] per unit of bounded acceleration [m/s^2] the PSC's outer loop (12)
+    lets through. Overdamped, h >= 0 and ||h||_1 = 1 / k_p. Underdamped, with a = k_d / 2
+    and w = sqrt(k_p - a^2), int_0^inf e^(-a t) |sin(w t)| / w dt = coth(pi a / (2 w)) / k_p
+    (1.102 / k_p for the Crazyflie's k_p = 13, k_d = 5)."""
+    a = 0.5 * k_d
+    if a * a >= k_p:
+        return 1.0 / k_p
+    w = np.sqrt(k_p - a * a)
+    return float(1.0 / np.tanh(np.pi * a / (2.0 * w)) / k_p)
 
 
 def hardened_governor(gov: Governor, fault: Fault, harden: str) -> Governor:
