@@ -108,6 +108,12 @@ class Fault:
                              f'{FAULT_LEVELS[self.kind]}')
 
     @property
+    def acts_at_rest(self) -> bool:
+        """Whether the fault goes on acting on a swarm at rest at its goals (wind, odometry
+        noise): its worlds must not retire early."""
+        return self.kind in ('wind', 'odometry_noise')
+
+    @property
     def label(self) -> str:
         """``kind`` or ``kind_level`` (file names, table rows)."""
         if len(FAULT_LEVELS[self.kind]) == 1:

@@ -20,7 +20,12 @@ import numpy as np
 
 from derg_ros.campaign.paper import SETTING_LABELS, CampaignParams, campaign_stamp
 from derg_ros.campaign.placement import HALF_SIDE
-from derg_ros.campaign.runner import AGENTS_PER_BATCH, prepare_chunk, run_verdicts
+from derg_ros.campaign.runner import (
+    AGENTS_PER_BATCH,
+    closed_loop,
+    prepare_chunk,
+    run_verdicts,
+)
 from derg_ros.campaign.store import append_rows, load_finished, start_session, write_params
 from derg_ros.faults import (
     FAULT_LEVELS,
@@ -32,7 +37,7 @@ from derg_ros.faults import (
 )
 from derg_ros.governor_constants import Governor
 from derg_ros.radio import RadioParams
-from derg_ros.simulator import first_steps_at_or_after, simulate_batch
+from derg_ros.simulator import first_steps_at_or_after
 from derg_ros.verdicts import CRITERIA
 
 FAULT_CELLS = ((21, 21), (28, 28))
@@ -118,29 +123,24 @@ def run_fault_chunk(setting: str, fault: Fault, cell: tuple[int, int], seeds: li
     chunk = prepare_chunk(setting, cell, seeds, params)
     true_gov = chunk['gov']
     gov = hardened_governor(true_gov, fault, harden)
-    v0, r = chunk['v0'], chunk['r']
-    dt = gov.erg.dt
+    references = None
     if fault.kind == 'goals':
+        v0, dt = chunk['v0'], gov.erg.dt
         rng = np.random.default_rng([0x60A1, *seeds])
-        times, messages = goal_stream(str(fault.level), rng, r,
+        times, messages = goal_stream(str(fault.level), rng, chunk['r'],
                                       chunk['world'].obstacle_centers[:, 0], HALF_SIDE)
         table = np.concatenate([v0[None], accepted_goals(messages, v0)])
         steps = first_steps_at_or_after(times, dt)
 
         def reference_at(t: float) -> np.ndarray:
             return table[int(np.searchsorted(steps, int(round(t / dt)), side='right'))]
-        switches = times
-    else:
-        def reference_at(t: float) -> np.ndarray:
-            return r if t > 0 else v0
-        switches = np.array([dt])
+        references = (reference_at, times)
     injection = FaultInjection(fault, true_gov.vehicle, seeds, cell[1],
                                horizon=params.horizon)
-    stats, _ = simulate_batch(chunk['x0'], v0, reference_at, switches, chunk['world'], gov,
-                              params.horizon, radio=fault_radio(fault, seeds[0]),
-                              retire_arrived=params.retire and fault.kind not in (
-                                  'wind', 'odometry_noise'),
-                              faults=injection)
+    stats, _ = closed_loop(chunk, params.horizon, 0.0,
+                           retire=params.retire and not fault.acts_at_rest, gov=gov,
+                           radio=fault_radio(fault, seeds[0]), references=references,
+                           faults=injection)
     return run_verdicts(stats, seeds, true_gov.vehicle.radius)
 
 

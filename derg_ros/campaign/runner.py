@@ -5,9 +5,11 @@ loop over every setting and cell."""
 from __future__ import annotations
 
 import time
+from collections.abc import Callable
 from concurrent.futures import ProcessPoolExecutor, as_completed
 from dataclasses import replace
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 
@@ -37,6 +39,9 @@ from derg_ros.verdicts import (
     wall_violated,
 )
 from derg_ros.world import World
+
+if TYPE_CHECKING:
+    from derg_ros.faults import FaultInjection
 
 AGENTS_PER_BATCH = 400
 """Small cells batch at least this many agents (M x N) per step: numpy's per-call overhead
@@ -110,14 +115,22 @@ def simulate_chunk(chunk: dict, horizon: float, delay: float = 0.0, retire: bool
 
 
 def closed_loop(chunk: dict, horizon: float, delay: float, *, retire: bool = False,
-                record: bool = False) -> tuple[BatchStats, dict | None]:
+                record: bool = False, gov: Governor | None = None,
+                radio: RadioParams | None = None,
+                references: tuple[Callable[[float], np.ndarray], np.ndarray] | None = None,
+                faults: FaultInjection | None = None) -> tuple[BatchStats, dict | None]:
     """:func:`~derg_ros.simulator.simulate_batch` of a prepared batch: from hover at the
-    starts, the goals from t > 0, p^v shared at 100 Hz with ``delay``."""
-    v0, r, gov = chunk['v0'], chunk['r'], chunk['gov']
-    return simulate_batch(chunk['x0'], v0, lambda t: r if t > 0 else v0,
-                          np.array([gov.erg.dt]), chunk['world'], gov, horizon,
-                          radio=RadioParams(policy='distributed', delay=delay),
-                          retire_arrived=retire, record=record)
+    starts, the goals from t > 0, p^v shared at 100 Hz with ``delay``. The fault campaign
+    replaces the governor (``gov``, hardened), the radio, the references
+    (``(reference_at, switch_times)``) and injects ``faults``."""
+    v0, r = chunk['v0'], chunk['r']
+    gov = gov or chunk['gov']
+    reference_at, switches = references or (lambda t: r if t > 0 else v0,
+                                            np.array([gov.erg.dt]))
+    return simulate_batch(chunk['x0'], v0, reference_at, switches, chunk['world'], gov,
+                          horizon, radio=radio or RadioParams(policy='distributed',
+                                                              delay=delay),
+                          retire_arrived=retire, record=record, faults=faults)
 
 
 def run_chunk(setting: str, cell: tuple[int, int], seeds: list[int],
