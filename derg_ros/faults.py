@@ -114,6 +114,13 @@ class Fault:
         return self.kind in ('wind', 'odometry_noise')
 
     @property
+    def in_issue_range(self) -> bool:
+        """Whether the level is within the issue's range of its class (:data:`ISSUE_RANGE`;
+        the classes without a range are all in it)."""
+        top = ISSUE_RANGE.get(self.kind)
+        return top is None or self.level <= top
+
+    @property
     def label(self) -> str:
         """``kind`` or ``kind_level`` (file names, table rows)."""
         if len(FAULT_LEVELS[self.kind]) == 1:

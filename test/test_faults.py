@@ -65,6 +65,12 @@ def test_every_class_has_levels_mildest_first_and_unique_labels():
         *(f'mass_{v:g}' for v in FAULT_LEVELS['mass']), 'wind_0.2']
     for kind, top in ISSUE_RANGE.items():                  # the issue's levels are all there
         assert top in FAULT_LEVELS[kind] and FAULT_LEVELS[kind][0] <= top, kind
+    issue, beyond = parse_faults('issue'), parse_faults('beyond')
+    assert sorted(f.label for f in issue + beyond) == sorted(f.label for f in faults)
+    assert 'wind_0.2' in {f.label for f in issue} and 'goals_random' in {f.label for f in issue}
+    assert {f.label for f in beyond} >= {'wind_0.35', 'mass_0.3', 'radio_delay_0.1'}
+    assert all(f.level > ISSUE_RANGE[f.kind] for f in beyond)
+    assert len(issue) == 29
 
 
 @pytest.mark.unit

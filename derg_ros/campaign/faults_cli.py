@@ -27,11 +27,14 @@ from derg_ros.faults import FAULT_LEVELS, Fault, all_faults
 
 
 def parse_faults(text: str) -> list[Fault]:
-    """'all', or comma-separated classes (every level) and labels (one level, e.g.
-    ``wind_0.2``), in the order of :data:`FAULT_LEVELS`."""
+    """'all'; 'issue' (every level within the issue's ranges, :data:`ISSUE_RANGE`) or
+    'beyond' (the levels above them); or comma-separated classes (every level) and labels
+    (one level, e.g. ``wind_0.2``). In the order of :data:`FAULT_LEVELS`."""
     faults = all_faults()
     if text == 'all':
         return faults
+    if text in ('issue', 'beyond'):
+        return [f for f in faults if f.in_issue_range == (text == 'issue')]
     wanted = [w.strip() for w in text.split(',') if w.strip()]
     labels = {f.label for f in faults}
     unknown = [w for w in wanted if w not in FAULT_LEVELS and w not in labels]
@@ -54,7 +57,8 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument('--settings', default=','.join(FAULT_SETTINGS),
                         help='comma-separated Table 2 settings (default 2a,1a)')
     parser.add_argument('--faults', type=parse_faults, default=all_faults(),
-                        help="'all', or comma-separated classes and class_level labels")
+                        help="'all', 'issue' (the issue's levels), 'beyond' (ours above "
+                             "them), or comma-separated classes and class_level labels")
     parser.add_argument('--harden', choices=tuple(HARDENING), default='none',
                         help='; '.join(f'{k}: {v}' for k, v in HARDENING.items()))
     parser.add_argument('--horizon', type=float, default=CampaignParams.horizon,
