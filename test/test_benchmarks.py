@@ -64,9 +64,12 @@ def test_bench_graph_runs_on_a_tiny_size():
 def test_bench_faults_runs_on_a_tiny_size():
     proc = subprocess.run([sys.executable, 'benchmarks/bench_faults.py', '--worlds', '1',
                            '--horizon', '0.2', '--cells', '5,5', '--faults', 'none,wind_0.2',
-                           '--sims', '4'], cwd=ROOT, capture_output=True, text=True,
-                          timeout=600)
+                           '--sims', '4', '--profile'], cwd=ROOT, capture_output=True,
+                          text=True, timeout=600)
     assert proc.returncode == 0, proc.stdout + proc.stderr
     lines = proc.stdout.splitlines()
     assert sum(' s for 1 runs ' in s for s in lines) == 4, proc.stdout      # 2 settings x 2
     assert any(s.startswith('whole table:') and 'target 30 min' in s for s in lines)
+    flown = next(s for s in lines if s.startswith('agent-steps flown:'))
+    assert int(flown.split()[2].replace(',', '')) > 0, flown
+    assert 'closed_loop_step' in proc.stdout, proc.stdout          # the profile is printed

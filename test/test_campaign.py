@@ -62,6 +62,7 @@ def test_verdicts_follow_the_criteria_and_tell_static_deadlocks():
         (True, False), (False, True), (False, False), (False, False)]
     assert [r['saturated_share'] for r in rows] == [0.0, 0.25, 0.0, 0.0]
     assert [r['time_to_goal'] for r in rows] == [7.0, None, None, None]
+    assert [r['agent_steps'] for r in rows] == [100, 20, 40, 40]
     assert [(r['seed'], r['I'], r['C'], r['C_wall'], r['D'], r['D_moving']) for r in rows] == [
         (7, False, True, False, False, False), (8, True, True, False, False, False),
         (9, False, False, False, True, False), (10, False, True, True, False, True)]

@@ -242,7 +242,10 @@ def run_faults(out: Path, sims: int, jobs: int, cells, settings, faults: list[Fa
                 size = max(chunk, AGENTS_PER_BATCH // cell[1])
                 todo += [(setting, fault, cell, missing[i:i + size])
                          for i in range(0, len(missing), size)]
-    todo.sort(key=lambda job: -job[2][1] * len(job[3]))
+    # seed blocks in order (every class and level has its first runs before any has
+    # more), the bigger cell first in each block: a stopped table is a smaller table
+    todo.sort(key=lambda job: (job[3][0] // max(chunk, AGENTS_PER_BATCH // job[2][1]),
+                               -job[2][1] * len(job[3])))
     start = time.perf_counter()
     bar = tqdm(total=sum(len(job[3]) for job in todo), unit='run', disable=not progress,
                desc='faults')

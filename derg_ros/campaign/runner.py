@@ -169,8 +169,9 @@ def run_verdicts(stats: BatchStats, seeds: list[int], radius: float) -> list[dic
     over the last second of the agents short of their goals; ``projection_holds`` the
     agent-steps whose projection held. C_pair and C_obstacle are the agent and obstacle
     parts of C; ``saturated_share`` the share of agent-steps with a motor command outside
-    [U_min, U_max]; ``time_to_goal`` [s] when the last agent reached its goal to stay
-    (``BatchStats.arrival_time``; None when one never did)."""
+    [U_min, U_max], of ``agent_steps`` (the steps flown by agents not crashed, until the
+    world retired: what the run cost); ``time_to_goal`` [s] when the last agent reached
+    its goal to stay (``BatchStats.arrival_time``; None when one never did)."""
     unstable = stats.unstable.any(axis=-1)
     wall = wall_violated(stats.min_wall_clearance)
     pair = pair_collided(stats.min_pair_distance, radius)
@@ -193,6 +194,7 @@ def run_verdicts(stats: BatchStats, seeds: list[int], radius: float) -> list[dic
              'projection_holds': int(stats.projection_holds[j]),
              'saturated_share': float(stats.saturated_steps[j]
                                       / max(int(stats.agent_steps[j]), 1)),
+             'agent_steps': int(stats.agent_steps[j]),
              'time_to_goal': None if np.isnan(arrival[j]) else float(arrival[j])}
             for j, s in enumerate(seeds)]
 
