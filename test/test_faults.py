@@ -276,3 +276,9 @@ def test_derg_faults_writes_resumes_and_reports(tmp_path, capsys):
         main(['--out', str(out), '--faults', 'hail'])
     table = tabulate_faults(out, 2, ((5, 5),), ('2a',), parse_faults('stopped_governor'))
     assert table['robustness_margin']['2a']['stopped_governor']['5,5'] in (None, 1.0)
+    assert table['robustness_margin_runs']['2a']['stopped_governor']['5,5'] == 2
+    capsys.readouterr()
+    assert main(['--sims', '2', '--out', str(out), '--report', '--cells', '5,5',
+                 '--faults', 'none,wind_0.05']) == 0              # wind never ran here
+    text = capsys.readouterr().out
+    assert 'wind not run' in text and 'wind none' not in text, text

@@ -153,7 +153,9 @@ def tabulate_faults(out: Path, sims: int, cells, settings, faults: list[Fault]) 
     """Per setting, fault and cell: the runs, the counts of :data:`COUNTS`, the smallest
     pair distance and obstacle clearance [m], the mean share of saturated agent-steps and
     the median time to goal [s] of the runs whose agents all arrived; per setting, class
-    and cell the robustness margin (the first level with C > 0, None if none)."""
+    and cell the robustness margin (the first level with C > 0, None if none) and the
+    fewest runs of any level of the class behind it (a margin of None says "no collision
+    in that many runs a level", and 0 runs say nothing)."""
     table: dict = {}
     for setting in settings:
         table[setting] = {}
@@ -177,20 +179,31 @@ def tabulate_faults(out: Path, sims: int, cells, settings, faults: list[Fault]) 
                     'median_time_to_goal': float(np.median(times)) if times else None,
                     'arrived': len(times)}
     margins: dict = {}
+    margin_runs: dict = {}
     for setting in settings:
-        margins[setting] = {}
+        margins[setting], margin_runs[setting] = {}, {}
         for kind in dict.fromkeys(f.kind for f in faults):
-            margins[setting][kind] = {}
+            margins[setting][kind], margin_runs[setting][kind] = {}, {}
             for cell in cells:
                 key = f'{cell[0]},{cell[1]}'
+                entries = [table[setting][f.label]['cells'][key] for f in faults
+                           if f.kind == kind]
                 first = next((f.level for f in faults if f.kind == kind
                               and table[setting][f.label]['cells'][key]['C'] > 0), None)
                 margins[setting][kind][key] = first
-    return {'table': table, 'robustness_margin': margins}
+                margin_runs[setting][kind][key] = min(e['runs'] for e in entries)
+    return {'table': table, 'robustness_margin': margins,
+            'robustness_margin_runs': margin_runs}
 
 
 def _num(value: float | None, fmt: str) -> str:
     return '-' if value is None else format(value, fmt)
+
+
+def _margin_text(level, runs: int) -> str:
+    if level is not None:
+        return str(level)
+    return 'not run' if runs == 0 else f'none in {runs} runs a level'
 
 
 def format_fault_table(result: dict, cells) -> str:
@@ -216,8 +229,10 @@ def format_fault_table(result: dict, cells) -> str:
                         _num(e['median_time_to_goal'], '.1f'))
                 lines.append(f'{label:<26}' + ''.join(f'{c:>10}' for c in cols))
             margin = {kind: m[key] for kind, m in result['robustness_margin'][setting].items()}
+            runs = {kind: m[key] for kind, m in
+                    result['robustness_margin_runs'][setting].items()}
             lines.append('robustness margin (first level with C > 0): ' + ', '.join(
-                f'{kind} {"none" if v is None else v}' for kind, v in margin.items()
+                f'{kind} {_margin_text(v, runs[kind])}' for kind, v in margin.items()
                 if kind != 'none'))
             lines.append('')
     return '\n'.join(lines)
