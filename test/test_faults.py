@@ -282,3 +282,40 @@ def test_derg_faults_writes_resumes_and_reports(tmp_path, capsys):
                  '--faults', 'none,wind_0.05']) == 0              # wind never ran here
     text = capsys.readouterr().out
     assert 'wind not run' in text and 'wind none' not in text, text
+
+
+@pytest.mark.unit
+def test_margin_is_the_first_colliding_level_and_undefined_when_the_baseline_collides(
+        tmp_path):
+    """Hand-made rows: the margin is the first level with C > 0, 'none in R runs' under
+    the fewest runs of a level, and no margin at all where the no-fault row collides."""
+    from derg_ros.campaign.faults import fault_runs_file, format_fault_table
+    from derg_ros.campaign.store import append_rows
+    from derg_ros.faults import Fault
+
+    (tmp_path / 'runs').mkdir()
+    base = {'I': False, 'C_pair': False, 'C_wall': False, 'D': False, 'D_moving': False,
+            'min_pair_distance': 2.0, 'min_obstacle_clearance': 0.01, 'saturated_share': 0.0,
+            'time_to_goal': 10.0}
+
+    def put(setting, fault, collide):
+        append_rows(fault_runs_file(tmp_path, setting, fault, (5, 5)),
+                    [{**base, 'seed': s, 'C': c, 'C_obstacle': c}
+                     for s, c in enumerate(collide)])
+    faults = [Fault('none', 0.0), Fault('wind', 0.05), Fault('wind', 0.1),
+              Fault('radio_loss', 0.1)]
+    put('2a', faults[0], [False, False, False])
+    put('2a', faults[1], [False, False, False])
+    put('2a', faults[2], [False, True, False])
+    put('2a', faults[3], [False, False])                  # one run short
+    put('1a', faults[0], [True, False, False])
+    for f in faults[1:]:
+        put('1a', f, [True, True, False])
+    result = tabulate_faults(tmp_path, 3, ((5, 5),), ('2a', '1a'), faults)
+    assert result['robustness_margin']['2a']['wind']['5,5'] == 0.1
+    assert result['robustness_margin']['2a']['radio_loss']['5,5'] is None
+    assert result['robustness_margin_runs']['2a']['radio_loss']['5,5'] == 2
+    assert result['no_fault_collisions'] == {'2a': {'5,5': 0}, '1a': {'5,5': 1}}
+    text = format_fault_table(result, ((5, 5),))
+    assert 'wind 0.1, radio_loss none in 2 runs a level' in text, text
+    assert 'none to speak of, C = 1 with no fault' in text, text

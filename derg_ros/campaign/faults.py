@@ -155,7 +155,9 @@ def tabulate_faults(out: Path, sims: int, cells, settings, faults: list[Fault]) 
     the median time to goal [s] of the runs whose agents all arrived; per setting, class
     and cell the robustness margin (the first level with C > 0, None if none) and the
     fewest runs of any level of the class behind it (a margin of None says "no collision
-    in that many runs a level", and 0 runs say nothing)."""
+    in that many runs a level", and 0 runs say nothing); per setting and cell the C of the
+    no-fault row, when it was run: a setting that collides with no fault (the NF alone)
+    has no margin to speak of."""
     table: dict = {}
     for setting in settings:
         table[setting] = {}
@@ -180,8 +182,12 @@ def tabulate_faults(out: Path, sims: int, cells, settings, faults: list[Fault]) 
                     'arrived': len(times)}
     margins: dict = {}
     margin_runs: dict = {}
+    baseline: dict = {}
     for setting in settings:
         margins[setting], margin_runs[setting] = {}, {}
+        none = table[setting].get(Fault('none', 0.0).label)
+        baseline[setting] = {key: none['cells'][key]['C'] for key in none['cells']} \
+            if none is not None else {}
         for kind in dict.fromkeys(f.kind for f in faults):
             margins[setting][kind], margin_runs[setting][kind] = {}, {}
             for cell in cells:
@@ -193,7 +199,7 @@ def tabulate_faults(out: Path, sims: int, cells, settings, faults: list[Fault]) 
                 margins[setting][kind][key] = first
                 margin_runs[setting][kind][key] = min(e['runs'] for e in entries)
     return {'table': table, 'robustness_margin': margins,
-            'robustness_margin_runs': margin_runs}
+            'robustness_margin_runs': margin_runs, 'no_fault_collisions': baseline}
 
 
 def _num(value: float | None, fmt: str) -> str:
@@ -231,9 +237,14 @@ def format_fault_table(result: dict, cells) -> str:
             margin = {kind: m[key] for kind, m in result['robustness_margin'][setting].items()}
             runs = {kind: m[key] for kind, m in
                     result['robustness_margin_runs'][setting].items()}
-            lines.append('robustness margin (first level with C > 0): ' + ', '.join(
-                f'{kind} {_margin_text(v, runs[kind])}' for kind, v in margin.items()
-                if kind != 'none'))
+            base = result['no_fault_collisions'][setting].get(key, 0)
+            if base:
+                lines.append(f'robustness margin: none to speak of, C = {base} with no '
+                             'fault (compare each level with the no-fault row)')
+            else:
+                lines.append('robustness margin (first level with C > 0): ' + ', '.join(
+                    f'{kind} {_margin_text(v, runs[kind])}' for kind, v in margin.items()
+                    if kind != 'none'))
             lines.append('')
     return '\n'.join(lines)
 
