@@ -21,10 +21,10 @@ import numpy as np
 from derg_ros.campaign.paper import SETTING_LABELS, CampaignParams, campaign_stamp
 from derg_ros.campaign.placement import HALF_SIDE
 from derg_ros.campaign.runner import (
-    AGENTS_PER_BATCH,
     closed_loop,
     prepare_chunk,
     run_verdicts,
+    worlds_per_batch,
 )
 from derg_ros.campaign.store import append_rows, load_finished, start_session, write_params
 from derg_ros.faults import (
@@ -190,13 +190,12 @@ def tabulate_faults(out: Path, sims: int, cells, settings, faults: list[Fault]) 
             if none is not None else {}
         for kind in dict.fromkeys(f.kind for f in faults):
             margins[setting][kind], margin_runs[setting][kind] = {}, {}
+            levels = [f for f in faults if f.kind == kind]
             for cell in cells:
                 key = f'{cell[0]},{cell[1]}'
-                entries = [table[setting][f.label]['cells'][key] for f in faults
-                           if f.kind == kind]
-                first = next((f.level for f in faults if f.kind == kind
-                              and table[setting][f.label]['cells'][key]['C'] > 0), None)
-                margins[setting][kind][key] = first
+                entries = [table[setting][f.label]['cells'][key] for f in levels]
+                margins[setting][kind][key] = next(
+                    (f.level for f, e in zip(levels, entries) if e['C'] > 0), None)
                 margin_runs[setting][kind][key] = min(e['runs'] for e in entries)
     return {'table': table, 'robustness_margin': margins,
             'robustness_margin_runs': margin_runs, 'no_fault_collisions': baseline}
@@ -265,12 +264,12 @@ def run_faults(out: Path, sims: int, jobs: int, cells, settings, faults: list[Fa
             for cell in cells:
                 done = load_finished(fault_runs_file(out, setting, fault, cell))
                 missing = [s for s in range(sims) if s not in done]
-                size = max(chunk, AGENTS_PER_BATCH // cell[1])
+                size = worlds_per_batch(chunk, cell[1])
                 todo += [(setting, fault, cell, missing[i:i + size])
                          for i in range(0, len(missing), size)]
     # seed blocks in order (every class and level has its first runs before any has
     # more), the bigger cell first in each block: a stopped table is a smaller table
-    todo.sort(key=lambda job: (job[3][0] // max(chunk, AGENTS_PER_BATCH // job[2][1]),
+    todo.sort(key=lambda job: (job[3][0] // worlds_per_batch(chunk, job[2][1]),
                                -job[2][1] * len(job[3])))
     start = time.perf_counter()
     bar = tqdm(total=sum(len(job[3]) for job in todo), unit='run', disable=not progress,

@@ -48,6 +48,12 @@ AGENTS_PER_BATCH = 400
 is then spread over enough work (see benchmarks/bench_campaign.py)."""
 
 
+def worlds_per_batch(chunk: int, n_agents: int) -> int:
+    """Worlds simulated in one batch of a cell of ``n_agents``: ``chunk``, or more in small
+    cells (:data:`AGENTS_PER_BATCH`)."""
+    return max(chunk, AGENTS_PER_BATCH // n_agents)
+
+
 def setting_governor(setting: str, vehicle, gains, params: CampaignParams) -> Governor:
     """The governor of one Table 2 setting."""
     alpha = 0.05 if setting == '2b' else 0.0
@@ -224,7 +230,7 @@ def run_campaign(out: Path, sims: int, jobs: int, cells: tuple[tuple[int, int], 
             missing[setting] = {s for s in (range(sims) if seeds is None else seeds)
                                 if s not in done}
         union = sorted(set().union(*missing.values()))
-        size = max(chunk, AGENTS_PER_BATCH // cell[1])       # small cells: more worlds
+        size = worlds_per_batch(chunk, cell[1])
         for i in range(0, len(union), size):
             part = union[i:i + size]
             job = {setting: [s for s in part if s in missing[setting]]
