@@ -229,25 +229,33 @@ now = lambda: node.get_clock().now().nanoseconds * 1e-9
 time.sleep(1.5)                                          # discovery
 end = time.monotonic() + float(sys.argv[1])
 sent = 0
+# The state topics keep the last sample only, so packets sent back to back would overwrite
+# each other in a busy reader's queue: each iteration sends one kind of each stream, in turn.
 while time.monotonic() < end:
     t = now()
-    nb1.publish(neighbours_message(np.array([2.0]), np.array([t + 1000.0]),
-                                   np.array([[60.0, 0.0, 1.0]])))       # future, far
-    nb1.publish(neighbours_message(np.array([2.0]), np.array([t]),
-                                   np.array([[100.0, 0.0, 1.0]])))      # 100 m away
-    nb1.publish(neighbours_message(np.array([50.0, 1e300]), np.array([t, t]),
-                                   np.zeros((2, 3))))                    # unknown ids
     if sent % 50 == 0:
         nb1.publish(neighbours_message(np.arange(10_000) % 3 + 1.0, np.full(10_000, t),
                                        np.zeros((10_000, 3))))           # 10,000 rows
+    else:
+        nb1.publish([
+            neighbours_message(np.array([2.0]), np.array([t + 1000.0]),
+                               np.array([[60.0, 0.0, 1.0]])),            # future, far
+            neighbours_message(np.array([2.0]), np.array([t]),
+                               np.array([[100.0, 0.0, 1.0]])),           # 100 m away
+            neighbours_message(np.array([50.0, 1e300]), np.array([t, t]),
+                               np.zeros((2, 3))),                        # unknown ids
+        ][sent % 3])
     pv1.publish(pose_from_reference(np.array([9.0, -0.9, 1.0, 0.0]), t))  # beyond a wall
-    nan = odometry_from_state(hover_state(np.array([np.nan, 0.0, 1.0])), t, 'cf2')
-    odom2.publish(nan)
-    zero = odometry_from_state(hover_state(np.array([0.0, 0.0, 1.0])), t, 'cf2')
-    zero.pose.pose.orientation.w = 0.0
-    odom2.publish(zero)
-    ahead = odometry_from_state(hover_state(np.array([0.0, 0.0, 1.0])), t + 9999.0, 'cf2')
-    odom2.publish(ahead)
+    if sent % 3 == 0:
+        odom2.publish(odometry_from_state(hover_state(np.array([np.nan, 0.0, 1.0])), t,
+                                          'cf2'))                        # not finite
+    elif sent % 3 == 1:
+        zero = odometry_from_state(hover_state(np.array([0.0, 0.0, 1.0])), t, 'cf2')
+        zero.pose.pose.orientation.w = 0.0                               # zero quaternion
+        odom2.publish(zero)
+    else:
+        odom2.publish(odometry_from_state(hover_state(np.array([0.0, 0.0, 1.0])),
+                                          t + 9999.0, 'cf2'))            # ahead
     motors.publish(Float64MultiArray(data=[1.0, 2.0, 3.0]))
     diag1.publish(Float64MultiArray(data=[0.0]))
     if sent % 100 == 0:                                  # stamp 0, as ros2 topic pub sends
