@@ -21,6 +21,10 @@
   <exec_depend>python3-yaml</exec_depend>
   <exec_depend>python3-matplotlib</exec_depend>
   <exec_depend>python3-tqdm</exec_depend>
+  <exec_depend>python3-threadpoolctl</exec_depend>
+  <!-- derg_campaign and derg_faults run their batches on Dask (python3-dask,
+       python3-distributed on Ubuntu 24.04): pip install 'derg_ros[campaign]', as the
+       nodes do not need it and rosdep keys for Dask are not assured. -->
   <exec_depend>python3-protobuf</exec_depend>
 
   <test_depend>python3-pytest</test_depend>

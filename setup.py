@@ -18,8 +18,10 @@ setup(
         ('share/' + PACKAGE + '/config/design', glob('config/design/*.yaml')),
     ],
     install_requires=['setuptools', 'numpy', 'numba', 'scipy', 'pyyaml', 'matplotlib',
-                      'mcap-ros2-support', 'tqdm'],
+                      'mcap-ros2-support', 'tqdm', 'threadpoolctl'],
     extras_require={'test': ['pytest', 'hypothesis', 'rosbags', 'websockets'],
+                    'campaign': ['dask', 'distributed'],      # derg_campaign, derg_faults
+                    'dashboard': ['bokeh'],                    # their --dashboard
                     'design': ['cvxpy-base', 'clarabel'],     # only for an unshipped design
                     'scene': ['foxglove-sdk', 'protobuf']},   # scene.mcap, derg_run --live
     zip_safe=True,

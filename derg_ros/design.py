@@ -233,7 +233,19 @@ def design_erg(vehicle: VehicleParams, gains: ControlGains, erg: ErgParams, *,
 
     ``thrust_limits`` defaults to (4 K_T U_min^2, 4 K_T U_max^2), which is what the motors
     can give (0.588 N for the Crazyflie, where the paper rounds to 0.59 N).
+
+    The design runs on one BLAS thread: SLSQP's result for (54) differs in its last bits
+    with the number of BLAS threads, and so would every campaign run flown with it (a
+    Dask worker, a pool of another size or another machine's core count).
     """
+    from threadpoolctl import threadpool_limits
+
+    with threadpool_limits(limits=1):
+        return _design_erg(vehicle, gains, erg, thrust_limits)
+
+
+def _design_erg(vehicle: VehicleParams, gains: ControlGains, erg: ErgParams,
+                thrust_limits: tuple[float, float] | None) -> ErgDesign:
     t_min, t_max = thrust_limits or (vehicle.thrust_min, vehicle.thrust_max)
     m, g, k_p, k_d, eps = vehicle.mass, vehicle.gravity, gains.k_p, gains.k_d, erg.epsilon
     if not t_min < m * g < t_max:

@@ -7,6 +7,8 @@ start or resume, so that runs made by different code can be told apart.
 
 from __future__ import annotations
 
+import functools
+import hashlib
 import platform
 import subprocess
 import sys
@@ -46,3 +48,23 @@ def provenance(*, argv: list[str] | None = None) -> dict:
             'versions': {name: _version(name) for name in PACKAGES},
             'command': list(sys.argv if argv is None else argv),
             'started_utc': time.strftime('%Y-%m-%dT%H:%M:%SZ', time.gmtime())}
+
+
+@functools.cache
+def code_fingerprint() -> str:
+    """sha256 of what a simulated run depends on: the package's Python sources, its config
+    folder (the vehicle, the shipped designs) and the versions of :data:`PACKAGES`. Two
+    processes with the same fingerprint give the same rows for the same run; a campaign's
+    workers must share the client's (:mod:`derg_ros.campaign.engine`)."""
+    from derg_ros.config_io import config_dir
+
+    digest = hashlib.sha256()
+    package = Path(__file__).resolve().parent
+    files = [(f'derg_ros/{p.relative_to(package)}', p) for p in package.rglob('*.py')]
+    config = config_dir()
+    files += [(f'config/{p.relative_to(config)}', p) for p in config.rglob('*') if p.is_file()]
+    for name, path in sorted(files):
+        digest.update(name.encode() + b'\0' + path.read_bytes() + b'\0')
+    for name in PACKAGES[1:]:
+        digest.update(f'{name}=={_version(name)}\0'.encode())
+    return digest.hexdigest()

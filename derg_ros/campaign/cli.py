@@ -11,6 +11,13 @@ import os
 import sys
 from pathlib import Path
 
+from derg_ros.campaign.engine import (
+    SchedulerLostError,
+    WorkerCodeMismatchError,
+    add_cluster_arguments,
+    campaign_stopped,
+    report_failed_batches,
+)
 from derg_ros.campaign.explain import explain_run, format_explanation
 from derg_ros.campaign.paper import CELLS, SETTINGS, CampaignParams, params_of_stamp
 from derg_ros.campaign.placement import SPACINGS, PlacementError
@@ -82,7 +89,9 @@ def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog='derg_campaign', description=__doc__.splitlines()[0])
     parser.add_argument('--sims', type=int, default=500, help='runs per setting and cell')
     parser.add_argument('--out', required=True, help='output directory (resumable)')
-    parser.add_argument('--jobs', type=int, default=os.cpu_count() or 1)
+    parser.add_argument('--jobs', type=int, default=os.cpu_count() or 1,
+                        help='worker processes of the local Dask cluster (not used with '
+                             '--scheduler)')
     parser.add_argument('--horizon', type=float, default=CampaignParams.horizon,
                         help='simulated time per run [s]')
     parser.add_argument('--cells', type=_parse_cells, default=CELLS,
@@ -113,6 +122,7 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument('--delta-a', type=float, default=CampaignParams.agents.delta,
                         help='static safety margin delta_a of the agent constraint (37) [m], '
                              'in (0, zeta_a) (the paper gives none for Table 2)')
+    add_cluster_arguments(parser)
     parser.add_argument('--no-progress', action='store_true')
     parser.add_argument('--report', action='store_true',
                         help='simulate nothing: tabulate the runs finished so far in --out '
@@ -154,11 +164,14 @@ def main(argv: list[str] | None = None) -> int:
         result = run_campaign(Path(args.out), args.sims, args.jobs, args.cells, params,
                               chunk=args.chunk, progress=not args.no_progress,
                               settings=settings, seeds=args.seeds,
-                              argv=['derg_campaign', *(sys.argv[1:] if argv is None else argv)])
+                              argv=['derg_campaign', *(sys.argv[1:] if argv is None else argv)],
+                              scheduler=args.scheduler, dashboard=args.dashboard)
     except (PlacementError, ValueError) as exc:
         print(f'derg_campaign: {exc}', file=sys.stderr)
         return 2
+    except (SchedulerLostError, WorkerCodeMismatchError) as exc:
+        return campaign_stopped('derg_campaign', exc)
     print(format_table(result['table'], args.cells))
-    print(f"wall time {result['wall_time_s']:.1f} s with {args.jobs} jobs; "
-          f"{args.out}/table2.json")
-    return 0
+    where = args.scheduler or f'{args.jobs} local workers'
+    print(f"wall time {result['wall_time_s']:.1f} s on {where}; {args.out}/table2.json")
+    return report_failed_batches('derg_campaign', result['failed_batches'])

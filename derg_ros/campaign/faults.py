@@ -12,12 +12,12 @@ from __future__ import annotations
 
 import json
 import time
-from concurrent.futures import ProcessPoolExecutor, as_completed
 from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
 
+from derg_ros.campaign.engine import BatchFailures, run_batches
 from derg_ros.campaign.paper import SETTING_LABELS, CampaignParams, campaign_stamp
 from derg_ros.campaign.placement import HALF_SIDE
 from derg_ros.campaign.runner import (
@@ -250,14 +250,16 @@ def format_fault_table(result: dict, cells) -> str:
 
 def run_faults(out: Path, sims: int, jobs: int, cells, settings, faults: list[Fault],
                params: CampaignParams, *, harden: str = 'none', chunk: int = 25,
-               progress: bool = True, argv: list[str] | None = None) -> dict:
-    """Run (or resume) the fault campaign and write ``faults.json``."""
+               progress: bool = True, argv: list[str] | None = None,
+               scheduler: str | None = None, dashboard: str | None = None) -> dict:
+    """Run (or resume) the fault campaign and write ``faults.json``; the batches run as
+    :func:`~derg_ros.campaign.runner.run_campaign`'s do (``scheduler``, ``jobs``)."""
     from tqdm import tqdm
 
     stamp_path = out / 'params.json'
     wanted = fault_stamp(params, harden)
     sessions = start_session(out, wanted, sims=sims, jobs=jobs, argv=argv,
-                             hint='use another --out')
+                             scheduler=scheduler, hint='use another --out')
     todo = []
     for setting in settings:
         for fault in faults:
@@ -265,7 +267,7 @@ def run_faults(out: Path, sims: int, jobs: int, cells, settings, faults: list[Fa
                 done = load_finished(fault_runs_file(out, setting, fault, cell))
                 missing = [s for s in range(sims) if s not in done]
                 size = worlds_per_batch(chunk, cell[1])
-                todo += [(setting, fault, cell, missing[i:i + size])
+                todo += [(setting, fault, cell, missing[i:i + size], params, harden)
                          for i in range(0, len(missing), size)]
     # seed blocks in order (every class and level has its first runs before any has
     # more), the bigger cell first in each block: a stopped table is a smaller table
@@ -274,13 +276,17 @@ def run_faults(out: Path, sims: int, jobs: int, cells, settings, faults: list[Fa
     start = time.perf_counter()
     bar = tqdm(total=sum(len(job[3]) for job in todo), unit='run', disable=not progress,
                desc='faults')
-    with ProcessPoolExecutor(max_workers=jobs) as pool:
-        futures = {pool.submit(run_fault_chunk, *job, params, harden): job for job in todo}
-        for fut in as_completed(futures):
-            setting, fault, cell, _ = futures[fut]
-            rows = fut.result()
-            append_rows(fault_runs_file(out, setting, fault, cell), rows)
-            bar.update(len(rows))
+
+    def store(job: tuple, rows: list[dict]) -> None:
+        setting, fault, cell = job[:3]
+        append_rows(fault_runs_file(out, setting, fault, cell), rows)
+        bar.update(len(rows))
+
+    failures = BatchFailures()
+    if todo:
+        failures = run_batches(run_fault_chunk, todo, scheduler=scheduler, jobs=jobs,
+                               on_result=store, dashboard=dashboard,
+                               on_start=bar.write if progress else None)
     bar.close()
     sessions[-1]['wall_time_s'] = time.perf_counter() - start
     write_params(stamp_path, wanted, sessions)
@@ -289,4 +295,7 @@ def run_faults(out: Path, sims: int, jobs: int, cells, settings, faults: list[Fa
               'criteria': CRITERIA, 'units': FAULT_UNITS, 'levels': {
                   k: list(v) for k, v in FAULT_LEVELS.items()}}
     (out / 'faults.json').write_text(json.dumps(result, indent=2))
+    result['failed_batches'] = [
+        {'setting': job[0], 'fault': job[1].label, 'cell': list(job[2]), 'seeds': job[3],
+         'error': error} for job, error in failures.failed]
     return result

@@ -11,6 +11,13 @@ import sys
 from pathlib import Path
 
 from derg_ros.campaign.cli import _parse_cells
+from derg_ros.campaign.engine import (
+    SchedulerLostError,
+    WorkerCodeMismatchError,
+    add_cluster_arguments,
+    campaign_stopped,
+    report_failed_batches,
+)
 from derg_ros.campaign.faults import (
     FAULT_CELLS,
     FAULT_SETTINGS,
@@ -51,7 +58,9 @@ def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog='derg_faults', description=__doc__.splitlines()[0])
     parser.add_argument('--sims', type=int, default=500, help='runs per setting, fault and cell')
     parser.add_argument('--out', required=True, help='output directory (resumable)')
-    parser.add_argument('--jobs', type=int, default=os.cpu_count() or 1)
+    parser.add_argument('--jobs', type=int, default=os.cpu_count() or 1,
+                        help='worker processes of the local Dask cluster (not used with '
+                             '--scheduler)')
     parser.add_argument('--cells', type=_parse_cells, default=FAULT_CELLS,
                         help="'N_o,N_a;N_o,N_a;...' (default '21,21;28,28')")
     parser.add_argument('--settings', default=','.join(FAULT_SETTINGS),
@@ -67,6 +76,7 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument('--spacing', choices=tuple(SPACINGS), default='margins')
     parser.add_argument('--delta-o', type=float, default=CampaignParams.obstacles.delta,
                         help='static safety margin delta_o of the obstacles [m]')
+    add_cluster_arguments(parser)
     parser.add_argument('--no-progress', action='store_true')
     parser.add_argument('--report', action='store_true',
                         help='simulate nothing: tabulate the runs finished so far in --out')
@@ -95,14 +105,18 @@ def main(argv: list[str] | None = None) -> int:
         result = run_faults(out, args.sims, args.jobs, args.cells, settings, args.faults,
                             params, harden=args.harden, chunk=args.chunk,
                             progress=not args.no_progress,
-                            argv=['derg_faults', *(sys.argv[1:] if argv is None else argv)])
+                            argv=['derg_faults', *(sys.argv[1:] if argv is None else argv)],
+                            scheduler=args.scheduler, dashboard=args.dashboard)
     except (PlacementError, ValueError) as exc:
         print(f'derg_faults: {exc}', file=sys.stderr)
         return 2
+    except (SchedulerLostError, WorkerCodeMismatchError) as exc:
+        return campaign_stopped('derg_faults', exc)
     print(format_fault_table(result, args.cells))
     wall = result['sessions'][-1]['wall_time_s']
-    print(f'wall time {wall:.1f} s with {args.jobs} jobs; {out}/faults.json')
-    return 0
+    where = args.scheduler or f'{args.jobs} local workers'
+    print(f'wall time {wall:.1f} s on {where}; {out}/faults.json')
+    return report_failed_batches('derg_faults', result['failed_batches'])
 
 
 if __name__ == '__main__':

@@ -6,13 +6,13 @@ from __future__ import annotations
 
 import time
 from collections.abc import Callable
-from concurrent.futures import ProcessPoolExecutor, as_completed
 from dataclasses import replace
 from pathlib import Path
 from typing import TYPE_CHECKING
 
 import numpy as np
 
+from derg_ros.campaign.engine import BatchFailures, run_batches
 from derg_ros.campaign.paper import SETTINGS, CampaignParams, campaign_stamp
 from derg_ros.campaign.placement import PlacementError, cube_world, place_cell
 from derg_ros.campaign.report import write_table2
@@ -208,17 +208,19 @@ def run_verdicts(stats: BatchStats, seeds: list[int], radius: float) -> list[dic
 def run_campaign(out: Path, sims: int, jobs: int, cells: tuple[tuple[int, int], ...],
                  params: CampaignParams, chunk: int = 25, progress: bool = True,
                  settings: tuple[str, ...] = SETTINGS,
-                 seeds: tuple[int, ...] | None = None, argv: list[str] | None = None
-                 ) -> dict:
+                 seeds: tuple[int, ...] | None = None, argv: list[str] | None = None,
+                 scheduler: str | None = None, dashboard: str | None = None) -> dict:
     """Run (or resume) the campaign and write table2.json; ``seeds`` restricts it to
     those runs of each setting and cell (for example to replay some with another
-    horizon)."""
+    horizon). The batches run on the Dask scheduler at ``scheduler``, or on a local
+    cluster of ``jobs`` workers (:func:`~derg_ros.campaign.engine.run_batches`); batches
+    that failed on every try are listed in the result's ``failed_batches``."""
     from tqdm import tqdm
 
     stamp = out / 'params.json'
     wanted = campaign_stamp(params)
     sessions = start_session(
-        out, wanted, sims=sims, jobs=jobs, argv=argv,
+        out, wanted, sims=sims, jobs=jobs, argv=argv, scheduler=scheduler,
         hint='use another --out to change the horizon, the delay, the spacing or an open '
              'parameter (runs of older verdicts or instability rules must be simulated '
              'again)')
@@ -235,22 +237,30 @@ def run_campaign(out: Path, sims: int, jobs: int, cells: tuple[tuple[int, int], 
             part = union[i:i + size]
             job = {setting: [s for s in part if s in missing[setting]]
                    for setting in settings}
-            todo.append((cell, {k: v for k, v in job.items() if v}))
+            todo.append((cell, {k: v for k, v in job.items() if v}, params))
     # biggest cells first, so the pool ends with small chunks
     todo.sort(key=lambda job: -job[0][1] * sum(len(v) for v in job[1].values()))
     total = sum(len(v) for job in todo for v in job[1].values())
     start = time.perf_counter()
     bar = tqdm(total=total, unit='run', disable=not progress, desc='campaign')
-    with ProcessPoolExecutor(max_workers=jobs) as pool:
-        futures = {pool.submit(run_settings_chunk, *job, params): job for job in todo}
-        for fut in as_completed(futures):
-            cell, _ = futures[fut]
-            for setting, rows in fut.result().items():
-                append_rows(runs_file(out, setting, cell), rows)
-                bar.update(len(rows))
+
+    def store(job: tuple, result: dict[str, list[dict]]) -> None:
+        for setting, rows in result.items():
+            append_rows(runs_file(out, setting, job[0]), rows)
+            bar.update(len(rows))
+
+    failures = BatchFailures()
+    if todo:
+        failures = run_batches(run_settings_chunk, todo, scheduler=scheduler, jobs=jobs,
+                               on_result=store, dashboard=dashboard,
+                               on_start=bar.write if progress else None)
     bar.close()
     sessions[-1]['wall_time_s'] = time.perf_counter() - start
     write_params(stamp, wanted, sessions)
-    return write_table2(out, sims, cells, settings, {
+    result = write_table2(out, sims, cells, settings, {
         **wanted, 'wall_time_s': sessions[-1]['wall_time_s'], 'jobs': jobs,
         'sessions': sessions})
+    result['failed_batches'] = [
+        {'cell': list(job[0]), 'seeds': job[1], 'error': error}
+        for job, error in failures.failed]
+    return result

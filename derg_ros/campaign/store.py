@@ -52,10 +52,12 @@ def write_params(path: Path, stamp: dict, sessions: list[dict]) -> None:
 
 
 def start_session(out: Path, stamp: dict, *, sims: int, jobs: int,
-                  argv: list[str] | None, hint: str) -> list[dict]:
+                  argv: list[str] | None, hint: str,
+                  scheduler: str | None = None) -> list[dict]:
     """Open (or resume) a campaign in ``out``: refuse a store whose ``params.json`` holds
-    another stamp (``hint`` says what to do), append this session's provenance and write
-    the file; returns the sessions (the last one is this)."""
+    another stamp (``hint`` says what to do), append this session's provenance (with the
+    Dask ``scheduler`` it ran on, None for a local cluster) and write the file; returns the
+    sessions (the last one is this)."""
     (out / 'runs').mkdir(parents=True, exist_ok=True)
     path = out / 'params.json'
     old = json.loads(path.read_text()) if path.exists() else None
@@ -64,6 +66,6 @@ def start_session(out: Path, stamp: dict, *, sims: int, jobs: int,
         raise ValueError(f'{out} holds runs made with {found}, not {stamp}; {hint}')
     sessions = (old or {}).get('sessions', [])
     sessions.append({**provenance(argv=argv), 'sims': sims, 'jobs': jobs,
-                     'wall_time_s': None})
+                     'scheduler': scheduler, 'wall_time_s': None})
     write_params(path, stamp, sessions)
     return sessions
