@@ -1,12 +1,14 @@
 """``derg_swarm``: every agent of a scenario in one process (the layout for small machines).
 
-``ros2 run derg_ros derg_swarm --ros-args -p scenario:=scenarios/fig13.yaml``
+``ros2 run derg_ros derg_swarm --ros-args -p scenario:=scenarios/fig13.yaml [-p ids:=[1,2]]``
 
 One :class:`~derg_ros.nodes.derg_agent.AgentNode` per agent (its own name, topics and
 parameters, as in the one-process-per-agent layout), all on one EventsExecutor. A single
 500 Hz timer reads every agent's odometry, runs Algorithm 1 for all agents in one vectorised
 governor call (the same core function) and publishes every p^v. A late tick makes up the
 ticks it missed with one longer governor step (``max_catch_up``, :mod:`derg_ros.pacing`).
+With ``ids`` it hosts only those agents (a swarm spread over several computers, one
+``derg_swarm`` each, under node names of their own: ``-r __node:=derg_swarm_2``).
 """
 
 from __future__ import annotations
@@ -42,6 +44,15 @@ class SwarmHost(Node):
         path = self.get_parameter('scenario').value
         scenario = load_scenario(resolve_config(path))
         policy = self.get_parameter('policy').value
+        self.declare_parameter('ids', Parameter.Type.INTEGER_ARRAY, describe(
+            "the agents this process hosts (unset: all of the scenario's)"))
+        ids = self.get_parameter('ids').value
+        known = [a.id for a in scenario.agents]
+        if ids is not None and (not len(ids) or any(i not in known for i in ids)
+                                or len(set(ids)) != len(ids)):
+            raise ValueError(f'ids {list(ids)}: expected distinct agent ids of the scenario '
+                             f'{known}')
+        hosted = [a for a in scenario.agents if ids is None or a.id in ids]
         overrides = [Parameter('scenario', value=path)]
         if policy:
             overrides.append(Parameter('policy', value=policy))
@@ -56,7 +67,7 @@ class SwarmHost(Node):
                                  own_timer=False, tap=self.tap, parameter_overrides=overrides,
                                  namespace=base + agent_namespace(a.id),
                                  use_global_arguments=False)
-                       for a in scenario.agents]
+                       for a in hosted]
         self.hosted_nodes = self.agents
         self.clock = declare_pacing(self, scenario.erg.dt, AGENT_CATCH_UP,
                                     AGENT_CATCH_UP_MOST)

@@ -90,7 +90,8 @@ def write_run_outputs(out: Path, mcap: Path, logs: Path, scenario: Scenario,
 
     incomplete = {'incomplete': bool(causes), 'incomplete_causes': causes,
                   'ended_early': ended_early}
-    graph_info = {'layout': args.layout, 'domain_id': domain, 'exit_codes': codes,
+    graph_info = {'layout': args.layout, 'agent_netns': getattr(args, 'agent_netns', None),
+                  'domain_id': domain, 'exit_codes': codes,
                   'realtime_priority': args.realtime, 'realtime': realtime,
                   'cpu_share': busy, 'cpu_total': sum(busy.values()),
                   'machine_busy': machine[0], 'machine_steal': machine[1], **incomplete}

@@ -1,7 +1,7 @@
 """``derg_run``: start a whole swarm graph for a scenario, record it, then summarise it.
 
 ``derg_run SCENARIO --out DIR [--layout single|process] [--policy P] [--delay S]
-[--jitter S] [--loss P] [--duration S] [--domain-id N] [--no-plots]``
+[--jitter S] [--loss P] [--duration S] [--domain-id N] [--agent-netns NS,...] [--no-plots]``
 
 No launch package is needed. The script sets ``ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST``
 and a fresh ``ROS_DOMAIN_ID``, then starts, as child processes in its own process group:
@@ -12,6 +12,10 @@ group); each is then waited for, and killed by PID only if it does not exit. Aft
 writes ``DIR/run.mcap``, ``DIR/summary.json``, ``DIR/trajectory.csv``, the figures of
 ``derg_sim`` and ``DIR/graph.json`` (arrival rates at the recorder; each 500 Hz node's own
 tick statistics and real-time factor, :mod:`derg_ros.pacing`), and ``DIR/logs/``.
+
+With ``--agent-netns`` the agents run in other network namespaces, "hosts" joined by a
+real (virtual) network that ``scripts/multihost.sh`` builds, one ``derg_swarm`` (or one
+``derg_agent`` per agent) in each; every node then discovers its peers over that subnet.
 """
 
 from __future__ import annotations
@@ -57,6 +61,25 @@ def node_command(module: str, *params: str, args: tuple[str, ...] = ()) -> list[
         for p in params:
             cmd += ['-p', p]
     return cmd
+
+
+def split_agents(ids: list[int], hosts: int) -> list[list[int]]:
+    """``ids`` in ``hosts`` contiguous blocks, the first ones one longer where they do
+    not divide evenly (9 agents over 2 hosts: 5 and 4)."""
+    size, extra = divmod(len(ids), hosts)
+    blocks, start = [], 0
+    for k in range(hosts):
+        end = start + size + (1 if k < extra else 0)
+        blocks.append(ids[start:end])
+        start = end
+    return blocks
+
+
+def in_netns(netns: str | None, cmd: list[str]) -> list[str]:
+    """``cmd`` run in the network namespace ``netns`` (``ip netns exec`` sets the
+    namespace and then executes the command: the same process, so signals and the
+    status' process id are the node's own)."""
+    return cmd if netns is None else ['ip', 'netns', 'exec', netns, *cmd]
 
 
 def _ignore_sigint() -> None:
@@ -187,6 +210,13 @@ def main(argv: list[str] | None = None) -> int:
                         help='serve the 3-D scene live to Foxglove (WebSocket on '
                              '127.0.0.1:PORT, default 8765) and RViz markers on /derg/markers '
                              '(default: off; scene.mcap is written either way)')
+    parser.add_argument('--agent-netns', default=None, metavar='NS,NS,...',
+                        help='spread the agents over these network namespaces (contiguous '
+                             'blocks, one derg_swarm each with --layout single); sim_world, '
+                             'radio_bridge, the recorder and the player stay where derg_run '
+                             'runs. Discovery is then SUBNET, over UDP only, so that all '
+                             'traffic between hosts crosses their network (needs root; '
+                             'scripts/multihost.sh builds the namespaces)')
     parser.add_argument('--no-plots', action='store_true')
     args = parser.parse_args(argv)
     path = resolve_config(args.scenario)
@@ -204,13 +234,31 @@ def main(argv: list[str] | None = None) -> int:
         print(f'derg_run: --realtime {args.realtime} is outside [0, 99] (SCHED_RR priorities '
               'are 1-99; 0 leaves the normal scheduler)', file=sys.stderr)
         return 2
+    netns = [n for n in (args.agent_netns or '').split(',') if n]
+    if args.agent_netns is not None and not netns:
+        print('derg_run: --agent-netns: expected comma-separated network namespaces',
+              file=sys.stderr)
+        return 2
+    missing = [n for n in netns if not Path('/run/netns', n).exists()]
+    if missing:
+        print(f'derg_run: --agent-netns: no network namespace {", ".join(missing)} (ip netns '
+              'list; scripts/multihost.sh creates them)', file=sys.stderr)
+        return 2
+    if len(netns) > scenario.n_agents:
+        print(f'derg_run: --agent-netns: {len(netns)} hosts for {scenario.n_agents} agents',
+              file=sys.stderr)
+        return 2
     duration = args.duration or scenario.duration
     out = Path(args.out)
     logs = out / 'logs'
     logs.mkdir(parents=True, exist_ok=True)
     domain = args.domain_id if args.domain_id is not None else fresh_domain_id()
-    env = dict(os.environ, ROS_AUTOMATIC_DISCOVERY_RANGE='LOCALHOST',
+    discovery = 'SUBNET' if netns else 'LOCALHOST'
+    env = dict(os.environ, ROS_AUTOMATIC_DISCOVERY_RANGE=discovery,
                ROS_DOMAIN_ID=str(domain), PYTHONUNBUFFERED='1')
+    if netns:           # no shared memory between "hosts": every sample crosses the network
+        env['FASTDDS_BUILTIN_TRANSPORTS'] = 'UDPv4'
+        os.environ['FASTDDS_BUILTIN_TRANSPORTS'] = 'UDPv4'     # derg_run's own listener
     take_stop_signals()
     graph = Graph(logs, env)
     listener = None             # derg_run's ear on /derg/status, on the run's domain
@@ -226,8 +274,9 @@ def main(argv: list[str] | None = None) -> int:
             params.append(f'realtime_priority:={args.realtime}')
         return params
 
+    spread = f', agents over network namespaces {",".join(netns)}' if netns else ''
     print(f'derg_run: {scenario.name}, {scenario.n_agents} agents, layout {args.layout}, '
-          f'ROS_DOMAIN_ID={domain}, {duration:g} s')
+          f'ROS_DOMAIN_ID={domain}, {duration:g} s{spread}')
     code = 0
     ended_early: dict[str, dict] = {}
     playing: float | None = None
@@ -235,7 +284,8 @@ def main(argv: list[str] | None = None) -> int:
     wall0, machine0 = time.monotonic(), machine_cpu()
     try:
         listener = StatusListener(domain_id=domain, on_progress=lambda status: print(
-            'derg_run: ' + status.detail, flush=True))       # the recorder's status lines
+            'derg_run: ' + status.detail, flush=True),        # the recorder's status lines
+            discovery=discovery)
         recorder = [scen, f'output:={mcap.resolve()}']
         if args.live:
             recorder += ['live:=true', f'live_port:={args.live}']
@@ -251,14 +301,22 @@ def main(argv: list[str] | None = None) -> int:
                 radio.append(f'realtime_priority:={args.realtime}')
             graph.start('radio_bridge', node_command('radio_bridge', *radio))
         policy = f'policy:={scenario.radio.policy}'
-        if args.layout == 'single':
-            graph.start('derg_swarm', node_command('derg_swarm', scen, policy,
-                                                   *ticks('derg_swarm')))
-        else:
-            for a in scenario.agents:
-                name = f'derg_agent_{a.id}'
-                graph.start(name, node_command('derg_agent', scen, policy, f'id:={a.id}',
-                                               *ticks(name)))
+        ids = [a.id for a in scenario.agents]
+        hosts = list(zip(netns, split_agents(ids, len(netns)))) or [(None, ids)]
+        for k, (host, hosted) in enumerate(hosts):
+            if args.layout == 'single' and host is None:
+                graph.start('derg_swarm', node_command('derg_swarm', scen, policy,
+                                                       *ticks('derg_swarm')))
+            elif args.layout == 'single':
+                name = f'derg_swarm_h{k + 1}'
+                graph.start(name, in_netns(host, node_command(
+                    'derg_swarm', scen, policy, f"ids:=[{','.join(map(str, hosted))}]",
+                    *ticks(name)) + ['-r', f'__node:={name}']))
+            else:
+                for i in hosted:
+                    name = f'derg_agent_{i}'
+                    graph.start(name, in_netns(host, node_command(
+                        'derg_agent', scen, policy, f'id:={i}', *ticks(name))))
         listener.wait_for('ready', graph.pids(), STARTUP_TIMEOUT, graph.failed)
         time.sleep(DISCOVERY)
         if scenario.wand is not None:

@@ -81,16 +81,18 @@ def parse_status(msg: DiagnosticStatus) -> Status | None:
 class StatusListener:
     """``derg_run``'s ear: a node of its own on ``/derg/status``, spun in a thread, keeping
     every status by process id. Its own ROS context on ``domain_id`` (discovery on this
-    machine), so the supervisor's signal handling stays its own."""
+    machine, or ``discovery='SUBNET'`` for a graph spread over network namespaces), so the
+    supervisor's signal handling stays its own."""
 
     def __init__(self, *, domain_id: int,
-                 on_progress: Callable[[Status], None] | None = None) -> None:
+                 on_progress: Callable[[Status], None] | None = None,
+                 discovery: str = 'LOCALHOST') -> None:
         import rclpy
         from rclpy.context import Context
         from rclpy.executors import SingleThreadedExecutor
         from rclpy.signals import SignalHandlerOptions
 
-        os.environ['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'LOCALHOST'
+        os.environ['ROS_AUTOMATIC_DISCOVERY_RANGE'] = discovery
         self.context = Context()
         rclpy.init(args=[], context=self.context, domain_id=domain_id,
                    signal_handler_options=SignalHandlerOptions.NO)
