@@ -302,7 +302,8 @@ def main(argv: list[str] | None = None) -> int:
             graph.start('radio_bridge', node_command('radio_bridge', *radio))
         policy = f'policy:={scenario.radio.policy}'
         ids = [a.id for a in scenario.agents]
-        hosts = list(zip(netns, split_agents(ids, len(netns)))) or [(None, ids)]
+        hosts = (list(zip(netns, split_agents(ids, len(netns)))) if netns
+                 else [(None, ids)])
         for k, (host, hosted) in enumerate(hosts):
             if args.layout == 'single' and host is None:
                 graph.start('derg_swarm', node_command('derg_swarm', scen, policy,
