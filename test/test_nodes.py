@@ -559,6 +559,17 @@ def test_agents_are_namespaced_by_id_and_honour_remaps(tmp_path, monkeypatch):
         [sys.executable, '-m', 'derg_ros.nodes.derg_swarm', '--ros-args', '-p',
          f'scenario:={SCENARIOS / "swarm3.yaml"}', '-r', '__ns:=/hall', '-r', '__node:=host'],
         cwd=ROOT, env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True))
+    procs.append(subprocess.Popen(      # one host of a spread swarm: only its own agents
+        [sys.executable, '-m', 'derg_ros.nodes.derg_swarm', '--ros-args', '-p',
+         f'scenario:={SCENARIOS / "swarm3.yaml"}', '-p', 'ids:=[2]', '-r', '__ns:=/ward',
+         '-r', '__node:=host'],
+        cwd=ROOT, env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True))
+    unknown = subprocess.run(
+        [sys.executable, '-m', 'derg_ros.nodes.derg_swarm', '--ros-args', '-p',
+         f'scenario:={SCENARIOS / "swarm3.yaml"}', '-p', 'ids:=[2,7]'], cwd=ROOT,
+        env=dict(env, ROS_DOMAIN_ID=str(refused_domain)), capture_output=True, text=True,
+        timeout=120)
+    assert unknown.returncode == 2 and 'ids [2, 7]' in unknown.stderr, unknown.stderr
     monkeypatch.setenv('ROS_DOMAIN_ID', str(domain))
     rclpy.init()
     probe = Node('naming_probe')
@@ -569,11 +580,13 @@ def test_agents_are_namespaced_by_id_and_honour_remaps(tmp_path, monkeypatch):
         want = [('derg_agent', '/cf3'), ('derg_agent', '/cf4'), ('derg_agent_tap', '/cf3'),
                 ('derg_agent_tap', '/cf4'), ('derg_agent', '/lab'), ('derg_agent_tap', '/lab'),
                 ('host', '/hall'), ('host_tap', '/hall'), ('derg_agent', '/hall/cf1'),
-                ('derg_agent', '/hall/cf2'), ('derg_agent', '/hall/cf3')]
+                ('derg_agent', '/hall/cf2'), ('derg_agent', '/hall/cf3'), ('host', '/ward'),
+                ('derg_agent', '/ward/cf2')]
         names = _names_in_graph(probe, want)
         assert all(w in names for w in want), names
         ours = [n for n in names if n[0].startswith(('derg_agent', 'host'))]
-        assert len(ours) == len(set(ours)) == 11, names
+        assert len(ours) == len(set(ours)) == 14, names
+        assert ('derg_agent', '/ward/cf1') not in names
         client = probe.create_client(GetParameters, '/cf3/derg_agent/get_parameters')
         assert client.wait_for_service(timeout_sec=10.0)
         future = client.call_async(GetParameters.Request(names=['id']))

@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import sys
 
+from rclpy.exceptions import ParameterUninitializedException
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 
@@ -46,7 +47,10 @@ class SwarmHost(Node):
         policy = self.get_parameter('policy').value
         self.declare_parameter('ids', Parameter.Type.INTEGER_ARRAY, describe(
             "the agents this process hosts (unset: all of the scenario's)"))
-        ids = self.get_parameter('ids').value
+        try:
+            ids = self.get_parameter('ids').value
+        except ParameterUninitializedException:
+            ids = None
         known = [a.id for a in scenario.agents]
         if ids is not None and (not len(ids) or any(i not in known for i in ids)
                                 or len(set(ids)) != len(ids)):

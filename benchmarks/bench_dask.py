@@ -1,0 +1,96 @@
+"""Benchmark: the campaign on Dask against the process pool it replaced, side by side.
+
+Run: .venv/bin/python benchmarks/bench_dask.py [--sims 500] [--cells all] [--jobs 2]
+     [--repeats 1] [--baseline db1a4e4] [--horizon 30]
+
+The baseline is ``derg_campaign`` of ``--baseline`` (the last commit with the
+``concurrent.futures`` pool), checked out in a git worktree and run with this checkout's
+venv; the candidate is this checkout's ``derg_campaign`` on its embedded LocalCluster with
+the same ``--jobs``. Each repeat runs both on the same runs (fresh stores), in alternating
+order, and prints both wall times; the summary gives the medians and their ratio
+(Dask / pool). The defaults are the full Table 2 (14,000 runs each: hours on 2 cores);
+``--sims 2 --cells '0,4' --horizon 1`` is the smoke size. The verdicts (I, C, D) of the
+two are compared run for run: the pool's offline design ran on as many BLAS threads as
+the machine has, whose last bit of Gamma differs from the one-thread design of today.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import shutil
+import statistics
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parent.parent
+
+
+def campaign(tree: Path, out: Path, args: argparse.Namespace, *, sims: int | None = None,
+             cells: str | None = None, horizon: float | None = None) -> float:
+    """Wall time [s] of one derg_campaign of the tree ``tree`` into ``out``."""
+    env = dict(os.environ, PYTHONPATH=str(tree), ROS_AUTOMATIC_DISCOVERY_RANGE='LOCALHOST')
+    cells = cells or args.cells
+    cmd = [sys.executable, '-m', 'derg_ros.campaign', '--sims', str(sims or args.sims),
+           '--jobs', str(args.jobs), '--horizon', str(horizon or args.horizon), '--out',
+           str(out), '--no-progress'] + (['--cells', cells] if cells != 'all' else [])
+    t0 = time.perf_counter()
+    proc = subprocess.run(cmd, cwd=tree, env=env, capture_output=True, text=True)
+    wall = time.perf_counter() - t0
+    if proc.returncode != 0:
+        raise SystemExit(f'{tree}: derg_campaign failed:\n{proc.stdout}\n{proc.stderr}')
+    return wall
+
+
+def verdicts(out: Path) -> dict:
+    rows = {}
+    for path in sorted((out / 'runs').glob('*.jsonl')):
+        for line in path.read_text().splitlines():
+            row = json.loads(line)
+            rows[path.stem, row['seed']] = (row['I'], row['C'], row['D'])
+    return rows
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument('--sims', type=int, default=500)
+    parser.add_argument('--cells', default='all')
+    parser.add_argument('--jobs', type=int, default=os.cpu_count() or 1)
+    parser.add_argument('--horizon', type=float, default=30.0)
+    parser.add_argument('--repeats', type=int, default=1)
+    parser.add_argument('--baseline', default='db1a4e4',
+                        help='the commit whose process pool is the baseline')
+    args = parser.parse_args()
+    work = Path(tempfile.mkdtemp(prefix='bench_dask_'))
+    base = work / 'baseline'
+    subprocess.run(['git', 'worktree', 'add', '--detach', str(base), args.baseline],
+                   cwd=ROOT, check=True, capture_output=True)
+    times: dict[str, list[float]] = {'pool': [], 'dask': []}
+    try:
+        for name, tree in (('pool', base), ('dask', ROOT)):     # compile each tree's kernels
+            campaign(tree, work / f'warm_{name}', args, sims=1, cells='0,1', horizon=0.1)
+        for r in range(args.repeats):
+            order = [('pool', base), ('dask', ROOT)]
+            for name, tree in order if r % 2 == 0 else order[::-1]:
+                wall = campaign(tree, work / f'{name}_{r}', args)
+                times[name].append(wall)
+                print(f'repeat {r + 1}: {name:<4} {wall:9.1f} s', flush=True)
+        pool, dask = verdicts(work / 'pool_0'), verdicts(work / 'dask_0')
+        same = sum(pool[k] == dask.get(k) for k in pool)
+        print(f'runs {len(pool)} each; verdicts (I, C, D) equal in {same} of {len(pool)}')
+        med = {k: statistics.median(v) for k, v in times.items()}
+        print(f"median: pool {med['pool']:.1f} s, dask {med['dask']:.1f} s; "
+              f"dask / pool = {med['dask'] / med['pool']:.3f} "
+              f"(every run: pool {times['pool']}, dask {times['dask']})")
+    finally:
+        subprocess.run(['git', 'worktree', 'remove', '--force', str(base)], cwd=ROOT,
+                       check=False, capture_output=True)
+        shutil.rmtree(work, ignore_errors=True)
+
+
+if __name__ == '__main__':
+    main()
