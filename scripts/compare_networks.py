@@ -52,7 +52,7 @@ def figures(out: Path) -> dict:
            'ticks': {name: {k: t[k] for k in ('period_p50_ms', 'period_p99_ms',
                                               'period_max_ms', 'real_time_factor')}
                      for name, t in graph['ticks'].items()},
-           'machine_busy': graph['machine_busy']}
+           'machine_busy': graph['machine_busy'], 'machine_steal': graph['machine_steal']}
     links = out / 'links.json'
     if links.exists():
         data = json.loads(links.read_text())
@@ -107,17 +107,18 @@ def main(argv: list[str] | None = None) -> int:
         results[label] = {'exit_code': code, **figures(out / name)}
     (out / 'networks.json').write_text(json.dumps(results, indent=2))
     lines = ['| run | exit | C | min pair [m] | at goal | held | node: tick p50 / p99 / max '
-             '[ms], RTF |', '|---|---|---|---|---|---|---|']
+             '[ms], RTF | busy / stolen cores |', '|---|---|---|---|---|---|---|---|']
     for label, r in results.items():
         if 'missing' in r:
-            lines.append(f"| {label} | not run: {r['missing']} | | | | | |")
+            lines.append(f"| {label} | not run: {r['missing']} | | | | | | |")
             continue
         ticks = '; '.join(f"{n}: {t['period_p50_ms']:.1f} / {t['period_p99_ms']:.1f} / "
                           f"{t['period_max_ms']:.0f}, {t['real_time_factor']:.3f}"
                           for n, t in r['ticks'].items())
         lines.append(f"| {label} | {r['exit_code']} | {r['collisions']} | "
                      f"{r['min_pair_distance']:.3f} | {r['at_goal']}/{r['agents']} | "
-                     f"{r['held_fraction']:.3f} | {ticks} |")
+                     f"{r['held_fraction']:.3f} | {ticks} | {r['machine_busy']:.2f} / "
+                     f"{r['machine_steal']:.2f} |")
     (out / 'networks.md').write_text('\n'.join(lines) + '\n')
     print('\n'.join(lines))
     return 0

@@ -73,3 +73,18 @@ def test_bench_faults_runs_on_a_tiny_size():
     flown = next(s for s in lines if s.startswith('agent-steps flown:'))
     assert int(flown.split()[2].replace(',', '')) > 0, flown
     assert 'closed_loop_step' in proc.stdout, proc.stdout          # the profile is printed
+
+
+def test_bench_dask_runs_on_a_tiny_size():
+    """Dask against the pool of db1a4e4 in a worktree, on 4 runs of one small cell."""
+    have = subprocess.run(['git', 'cat-file', '-e', 'db1a4e4^{commit}'], cwd=ROOT,
+                          capture_output=True)
+    if have.returncode != 0:
+        pytest.skip('the baseline commit db1a4e4 is not in this clone (shallow?)')
+    proc = subprocess.run([sys.executable, 'benchmarks/bench_dask.py', '--sims', '1',
+                           '--cells', '0,4', '--horizon', '0.5', '--jobs', '1'], cwd=ROOT,
+                          capture_output=True, text=True, timeout=600)
+    assert proc.returncode == 0, proc.stdout + proc.stderr
+    lines = proc.stdout.splitlines()
+    assert any('verdicts (I, C, D) equal in 4 of 4' in s for s in lines), proc.stdout
+    assert any(s.startswith('median: pool') and 'dask / pool =' in s for s in lines)
