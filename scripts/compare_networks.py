@@ -3,7 +3,7 @@ radio_bridge over loopback, and by a real (virtual) network between namespace ho
 (scripts/multihost.sh, 3 hosts). Writes OUT/networks.json and OUT/networks.md.
 
     .venv/bin/python scripts/compare_networks.py --out results/network
-        [--delay 0.02 --jitter 0.005 --loss 0.1] [--duration S] [--hosts 3]
+        [--delay 0.02 --jitter 0.005 --loss 0.1] [--duration S] [--hosts 3] [--realtime 10]
 
 Rows: loopback clean; loopback with radio_bridge's delay, jitter and loss; hosts clean;
 hosts with ``tc netem delay D J loss L`` on every link; where the kernel has no netem, hosts
@@ -71,10 +71,13 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument('--loss', type=float, default=0.1)
     parser.add_argument('--duration', type=float, default=None)
     parser.add_argument('--hosts', type=int, default=3)
+    parser.add_argument('--realtime', type=int, default=0, metavar='PRIO',
+                        help="derg_run's --realtime for every row (SCHED_RR; 0: off)")
     args = parser.parse_args(argv)
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
-    common = ['--no-plots'] + (['--duration', str(args.duration)] if args.duration else [])
+    common = ['--no-plots'] + (['--duration', str(args.duration)] if args.duration else []) \
+        + (['--realtime', str(args.realtime)] if args.realtime else [])
     scen = 'scenarios/fig13.yaml'
     local = [PY, '-m', 'derg_ros.nodes.run_swarm', scen]
     hosts = ['bash', 'scripts/multihost.sh', '--hosts', str(args.hosts)]
