@@ -128,6 +128,28 @@ def run_batches(fn: Callable[..., Any], batches: Sequence[tuple], *, scheduler: 
     return failures
 
 
+def run_campaign_batches(fn: Callable[..., Any], batches: Sequence[tuple], *, total: int,
+                         desc: str, progress: bool, store: Callable[[tuple, Any], int],
+                         scheduler: str | None, jobs: int, dashboard: str | None
+                         ) -> tuple[BatchFailures, float]:
+    """:func:`run_batches` behind the campaigns' tqdm bar of ``total`` runs: ``store``
+    keeps one batch's result and returns its number of runs. Returns the failures and the
+    wall time [s]."""
+    import time
+
+    from tqdm import tqdm
+
+    start = time.perf_counter()
+    bar = tqdm(total=total, unit='run', disable=not progress, desc=desc)
+    failures = BatchFailures()
+    if batches:
+        failures = run_batches(fn, batches, scheduler=scheduler, jobs=jobs,
+                               on_result=lambda b, r: bar.update(store(b, r)),
+                               dashboard=dashboard, on_start=bar.write if progress else None)
+    bar.close()
+    return failures, time.perf_counter() - start
+
+
 def add_cluster_arguments(parser: argparse.ArgumentParser) -> None:
     """``--scheduler`` and ``--dashboard``, shared by ``derg_campaign`` and ``derg_faults``."""
     parser.add_argument('--scheduler', metavar='ADDRESS', default=None,

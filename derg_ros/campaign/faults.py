@@ -11,13 +11,12 @@ finish, resumable, with a ``params.json`` of the choices and the provenance.
 from __future__ import annotations
 
 import json
-import time
 from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
 
-from derg_ros.campaign.engine import BatchFailures, run_batches
+from derg_ros.campaign.engine import run_campaign_batches
 from derg_ros.campaign.paper import SETTING_LABELS, CampaignParams, campaign_stamp
 from derg_ros.campaign.placement import HALF_SIDE
 from derg_ros.campaign.runner import (
@@ -254,8 +253,6 @@ def run_faults(out: Path, sims: int, jobs: int, cells, settings, faults: list[Fa
                scheduler: str | None = None, dashboard: str | None = None) -> dict:
     """Run (or resume) the fault campaign and write ``faults.json``; the batches run as
     :func:`~derg_ros.campaign.runner.run_campaign`'s do (``scheduler``, ``jobs``)."""
-    from tqdm import tqdm
-
     stamp_path = out / 'params.json'
     wanted = fault_stamp(params, harden)
     sessions = start_session(out, wanted, sims=sims, jobs=jobs, argv=argv,
@@ -273,22 +270,13 @@ def run_faults(out: Path, sims: int, jobs: int, cells, settings, faults: list[Fa
     # more), the bigger cell first in each block: a stopped table is a smaller table
     todo.sort(key=lambda job: (job[3][0] // worlds_per_batch(chunk, job[2][1]),
                                -job[2][1] * len(job[3])))
-    start = time.perf_counter()
-    bar = tqdm(total=sum(len(job[3]) for job in todo), unit='run', disable=not progress,
-               desc='faults')
+    def store(job: tuple, rows: list[dict]) -> int:
+        append_rows(fault_runs_file(out, *job[:3]), rows)
+        return len(rows)
 
-    def store(job: tuple, rows: list[dict]) -> None:
-        setting, fault, cell = job[:3]
-        append_rows(fault_runs_file(out, setting, fault, cell), rows)
-        bar.update(len(rows))
-
-    failures = BatchFailures()
-    if todo:
-        failures = run_batches(run_fault_chunk, todo, scheduler=scheduler, jobs=jobs,
-                               on_result=store, dashboard=dashboard,
-                               on_start=bar.write if progress else None)
-    bar.close()
-    sessions[-1]['wall_time_s'] = time.perf_counter() - start
+    failures, sessions[-1]['wall_time_s'] = run_campaign_batches(
+        run_fault_chunk, todo, total=sum(len(job[3]) for job in todo), desc='faults',
+        progress=progress, store=store, scheduler=scheduler, jobs=jobs, dashboard=dashboard)
     write_params(stamp_path, wanted, sessions)
     result = {'sims': sims, **wanted, 'sessions': sessions,
               **tabulate_faults(out, sims, cells, settings, faults),

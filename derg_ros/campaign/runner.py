@@ -4,7 +4,6 @@ loop over every setting and cell."""
 
 from __future__ import annotations
 
-import time
 from collections.abc import Callable
 from dataclasses import replace
 from pathlib import Path
@@ -12,7 +11,7 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
-from derg_ros.campaign.engine import BatchFailures, run_batches
+from derg_ros.campaign.engine import run_campaign_batches
 from derg_ros.campaign.paper import SETTINGS, CampaignParams, campaign_stamp
 from derg_ros.campaign.placement import PlacementError, cube_world, place_cell
 from derg_ros.campaign.report import write_table2
@@ -215,8 +214,6 @@ def run_campaign(out: Path, sims: int, jobs: int, cells: tuple[tuple[int, int], 
     horizon). The batches run on the Dask scheduler at ``scheduler``, or on a local
     cluster of ``jobs`` workers (:func:`~derg_ros.campaign.engine.run_batches`); batches
     that failed on every try are listed in the result's ``failed_batches``."""
-    from tqdm import tqdm
-
     stamp = out / 'params.json'
     wanted = campaign_stamp(params)
     sessions = start_session(
@@ -241,21 +238,15 @@ def run_campaign(out: Path, sims: int, jobs: int, cells: tuple[tuple[int, int], 
     # biggest cells first, so the pool ends with small chunks
     todo.sort(key=lambda job: -job[0][1] * sum(len(v) for v in job[1].values()))
     total = sum(len(v) for job in todo for v in job[1].values())
-    start = time.perf_counter()
-    bar = tqdm(total=total, unit='run', disable=not progress, desc='campaign')
 
-    def store(job: tuple, result: dict[str, list[dict]]) -> None:
+    def store(job: tuple, result: dict[str, list[dict]]) -> int:
         for setting, rows in result.items():
             append_rows(runs_file(out, setting, job[0]), rows)
-            bar.update(len(rows))
+        return sum(len(rows) for rows in result.values())
 
-    failures = BatchFailures()
-    if todo:
-        failures = run_batches(run_settings_chunk, todo, scheduler=scheduler, jobs=jobs,
-                               on_result=store, dashboard=dashboard,
-                               on_start=bar.write if progress else None)
-    bar.close()
-    sessions[-1]['wall_time_s'] = time.perf_counter() - start
+    failures, sessions[-1]['wall_time_s'] = run_campaign_batches(
+        run_settings_chunk, todo, total=total, desc='campaign', progress=progress,
+        store=store, scheduler=scheduler, jobs=jobs, dashboard=dashboard)
     write_params(stamp, wanted, sessions)
     result = write_table2(out, sims, cells, settings, {
         **wanted, 'wall_time_s': sessions[-1]['wall_time_s'], 'jobs': jobs,
