@@ -36,6 +36,11 @@ from typing import Any
 
 from derg_ros.provenance import code_fingerprint
 
+WORKER_SATURATION = 1.0
+"""``distributed.scheduler.worker-saturation`` of the local cluster: tasks handed to a
+worker per thread at once. Start an external scheduler with
+``DASK_DISTRIBUTED__SCHEDULER__WORKER_SATURATION=1.0`` for the same."""
+
 
 class WorkerCodeMismatchError(RuntimeError):
     """A worker runs other code than the client (another commit or edited sources)."""
@@ -70,8 +75,14 @@ def open_cluster(*, scheduler: str | None, jobs: int, dashboard: str | None = No
             return Client(scheduler, timeout='30s'), None
         except OSError as exc:
             raise SchedulerLostError(f'no Dask scheduler answered at {scheduler}: {exc}') from None
-    cluster = LocalCluster(n_workers=jobs, threads_per_worker=1, processes=True,
-                           dashboard_address=dashboard, silence_logs=logging.ERROR)
+    import dask
+
+    # one batch at a time on each worker, the rest queued at the scheduler in priority
+    # order (distributed's default 1.1 rounds up to 2 a worker: with a few long batches, a
+    # worker could end idle while another still had one waiting)
+    with dask.config.set({'distributed.scheduler.worker-saturation': WORKER_SATURATION}):
+        cluster = LocalCluster(n_workers=jobs, threads_per_worker=1, processes=True,
+                               dashboard_address=dashboard, silence_logs=logging.ERROR)
     return Client(cluster), cluster
 
 
