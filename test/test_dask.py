@@ -196,3 +196,16 @@ def test_a_failing_batch_is_reported_and_the_others_still_finish():
     assert sorted(got) == [0, 2, 4]
     assert sorted(b for b, _ in failures.failed) == [(1,), (3,)]
     assert all('fails' in error for _, error in failures.failed)
+
+
+def test_the_local_cluster_hands_each_worker_one_batch_at_a_time():
+    """worker-saturation 1.0: a second batch waits at the scheduler, not behind a long one
+    on a worker that another worker could have taken it from (Dask / pool 1.27 -> 1.06)."""
+    from derg_ros.campaign.engine import open_cluster
+    client, cluster = open_cluster(scheduler=None, jobs=1)
+    try:
+        assert client.run_on_scheduler(
+            lambda dask_scheduler: dask_scheduler.WORKER_SATURATION) == 1.0
+    finally:
+        client.close()
+        cluster.close()
