@@ -29,6 +29,8 @@ from __future__ import annotations
 
 import argparse
 import logging
+import sys
+import time
 import uuid
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
@@ -146,8 +148,6 @@ def run_campaign_batches(fn: Callable[..., Any], batches: Sequence[tuple], *, to
     """:func:`run_batches` behind the campaigns' tqdm bar of ``total`` runs: ``store``
     keeps one batch's result and returns its number of runs. Returns the failures and the
     wall time [s]."""
-    import time
-
     from tqdm import tqdm
 
     start = time.perf_counter()
@@ -176,7 +176,6 @@ def add_cluster_arguments(parser: argparse.ArgumentParser) -> None:
 
 def campaign_stopped(prog: str, exc: Exception) -> int:
     """The message and exit status (3) of a campaign the cluster stopped."""
-    import sys
     print(f'{prog}: {exc}; the finished runs are stored, and the same command resumes '
           'the campaign', file=sys.stderr)
     return 3
@@ -184,7 +183,6 @@ def campaign_stopped(prog: str, exc: Exception) -> int:
 
 def report_failed_batches(prog: str, failed: list[dict]) -> int:
     """Say which batches failed on every try (exit status 1), or nothing (0)."""
-    import sys
     for batch in failed:
         print(f'{prog}: a batch failed: {batch}', file=sys.stderr)
     if failed:

@@ -30,6 +30,8 @@ import sys
 import time
 from pathlib import Path
 
+import numpy as np
+
 from derg_ros.config_io import ConfigError
 from derg_ros.nodes.lifecycle import STACKS_SIGNAL
 from derg_ros.nodes.parameters import resolve_config
@@ -61,18 +63,6 @@ def node_command(module: str, *params: str, args: tuple[str, ...] = ()) -> list[
         for p in params:
             cmd += ['-p', p]
     return cmd
-
-
-def split_agents(ids: list[int], hosts: int) -> list[list[int]]:
-    """``ids`` in ``hosts`` contiguous blocks, the first ones one longer where they do
-    not divide evenly (9 agents over 2 hosts: 5 and 4)."""
-    size, extra = divmod(len(ids), hosts)
-    blocks, start = [], 0
-    for k in range(hosts):
-        end = start + size + (1 if k < extra else 0)
-        blocks.append(ids[start:end])
-        start = end
-    return blocks
 
 
 def in_netns(netns: str | None, cmd: list[str]) -> list[str]:
@@ -302,17 +292,16 @@ def main(argv: list[str] | None = None) -> int:
             graph.start('radio_bridge', node_command('radio_bridge', *radio))
         policy = f'policy:={scenario.radio.policy}'
         ids = [a.id for a in scenario.agents]
-        hosts = (list(zip(netns, split_agents(ids, len(netns)))) if netns
-                 else [(None, ids)])
+        # the agents in contiguous blocks, one a host (9 over 2: 5 and 4), or all here
+        hosts = (list(zip(netns, (b.tolist() for b in np.array_split(ids, len(netns)))))
+                 if netns else [(None, ids)])
         for k, (host, hosted) in enumerate(hosts):
-            if args.layout == 'single' and host is None:
-                graph.start('derg_swarm', node_command('derg_swarm', scen, policy,
-                                                       *ticks('derg_swarm')))
-            elif args.layout == 'single':
-                name = f'derg_swarm_h{k + 1}'
+            if args.layout == 'single':             # one derg_swarm a host
+                name = 'derg_swarm' if host is None else f'derg_swarm_h{k + 1}'
+                spread = [] if host is None else [f"ids:=[{','.join(map(str, hosted))}]"]
+                remap = [] if host is None else ['-r', f'__node:={name}']
                 graph.start(name, in_netns(host, node_command(
-                    'derg_swarm', scen, policy, f"ids:=[{','.join(map(str, hosted))}]",
-                    *ticks(name)) + ['-r', f'__node:={name}']))
+                    'derg_swarm', scen, policy, *spread, *ticks(name)) + remap))
             else:
                 for i in hosted:
                     name = f'derg_agent_{i}'
