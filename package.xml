@@ -28,6 +28,9 @@
   <exec_depend>python3-protobuf</exec_depend>
 
   <test_depend>python3-pytest</test_depend>
+  <!-- test/test_peers.py checks the peers' QPs against a real QP solver through qpsolvers,
+       and benchmarks/bench_peers.py compares its OSQP, Clarabel and ProxQP backends: no
+       rosdep key ships them, so pip install 'derg_ros[test,bench]'. -->
 
   <export>
     <build_type>ament_python</build_type>

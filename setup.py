@@ -19,7 +19,8 @@ setup(
     ],
     install_requires=['setuptools', 'numpy', 'numba', 'scipy', 'pyyaml', 'matplotlib',
                       'mcap-ros2-support', 'tqdm', 'threadpoolctl'],
-    extras_require={'test': ['pytest', 'hypothesis', 'rosbags', 'websockets'],
+    extras_require={'test': ['pytest', 'hypothesis', 'rosbags', 'websockets', 'qpsolvers'],
+                    'bench': ['qpsolvers', 'osqp', 'proxsuite', 'clarabel'],   # bench_peers
                     'campaign': ['dask', 'distributed'],      # derg_campaign, derg_faults
                     'dashboard': ['bokeh'],                    # their --dashboard
                     'design': ['cvxpy-base', 'clarabel'],     # only for an unshipped design

@@ -12,7 +12,7 @@ from pathlib import Path
 import numpy as np
 from tqdm import tqdm
 
-from derg_ros.config import DSM_STRATEGIES
+from derg_ros.config import DSM_STRATEGIES, FILTERS
 from derg_ros.config_io import ConfigError
 from derg_ros.metrics import summarize
 from derg_ros.scenario import Scenario, load_scenario
@@ -93,12 +93,16 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument('--policy', choices=('distributed', 'decentralized'),
                         help='share p^v (distributed) or p (decentralized), Remark 1')
     parser.add_argument('--delay', type=float, help='radio latency [s] (overrides the file)')
+    parser.add_argument('--filter', choices=FILTERS,
+                        help="the agents' reference filter (overrides the file's; default "
+                             'derg): the D-ERG, NF-only or a peer of docs/peers.md')
     parser.add_argument('--no-plots', action='store_true', help='skip the PNG figures')
     args = parser.parse_args(argv)
     try:
         scenario = load_scenario(args.scenario, dsm=args.dsm,
                                  yaw_erg=False if args.no_yaw_erg else None,
-                                 governor=not args.no_governor, policy=args.policy)
+                                 governor=not args.no_governor, policy=args.policy,
+                                 reference_filter=args.filter)
         if args.delay is not None:
             if not args.delay >= 0.0:
                 raise ConfigError(f'--delay: must be >= 0, got {args.delay}')

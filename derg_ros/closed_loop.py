@@ -25,7 +25,7 @@ from derg_ros.governor import (
     OUT_PROJECTION,
     OUT_SIZE,
     OUT_V,
-    governor_step_into,
+    reference_filter_step_into,
 )
 from derg_ros.governor_constants import Governor
 from derg_ros.model import (
@@ -147,9 +147,10 @@ def closed_loop_step(t: float, dt: float, x: np.ndarray, v: np.ndarray, goal: np
                 continue                      # its governor stopped: v is held
             if governor_on:
                 hold = flags[row, HOLD_FLAG] if radio_on else False
-                governor_step_into(sensed[w, i], v[w, i], goal[w, i], hold, walls[index[row]],
-                                   obstacles[index[row]], nb[row, :kept], constants, dt,
-                                   gov_out[row], cons_h, cons_n, cons_m, cons_s, work)
+                reference_filter_step_into(
+                    sensed[w, i], v[w, i], goal[w, i], hold, walls[index[row]],
+                    obstacles[index[row]], nb[row, :kept], constants, dt, gov_out[row],
+                    cons_h, cons_n, cons_m, cons_s, work)
                 if gov_out[row, OUT_PROJECTION] == PROJECTION_HELD:
                     projection_holds[w] += 1
                 if not crashed[w, i]:
@@ -218,6 +219,10 @@ class ClosedLoop:
         """The external force on each vehicle this step (M, N, 3) [N, world]."""
         self.governing = np.ones((m, n), dtype=np.bool_)
         """Whether each agent's governor runs (M, N); one that stopped holds its v."""
+        self.worst_case_s_a = 0.0 if gov.reference_filter.shares_positions else float(
+            gov.erg.s_a)
+        """S_a of the receiver's worst-case point (38) of a shared position: 0 for a peer
+        that uses the neighbours' positions themselves (BVC)."""
         self.radius = float(gov.vehicle.radius)
         """The agents' true radius R_a [m] that the clearances and pair distances are
         judged with (a hardened governor plans with a larger one)."""
@@ -263,7 +268,7 @@ class ClosedLoop:
             self.index, self.packed.walls, self.packed.obstacles, gov.constants, on,
             s.stamp, s.received, s.heard, s.last_distance, s.delivered,
             float(s.radius), float(radio.timeout), radio.policy == 'decentralized',
-            float(erg.s_a), float(erg.speed_bound), bool(gov.agents_are_cylinders),
+            self.worst_case_s_a, float(erg.speed_bound), bool(gov.agents_are_cylinders),
             gov.controller.constants, gov.controller.mixer_inverse, self.vehicles, self.mixers,
             self.radius, self.nb, self.flags.reshape(m * n, 3),
             self.governed.reshape(m * n, OUT_SIZE), self.psc.reshape(m * n, PSC_OUT),

@@ -223,6 +223,46 @@ class ErgParams:
     """Inner-loop bounds of the certified saturation set; None: the paper's DSMs alone."""
 
 
+FILTERS = ('derg', 'nf', 'cbf_si', 'bvc')
+"""The reference filters an agent can run (``--filter``, the ``filter`` parameter): the
+D-ERG (Algorithm 1), its navigation field without a governor (NF-only, section 8.5), and
+the peers of :mod:`derg_ros.peers`: the single-integrator CBF-QP and Buffered Voronoi
+Cells (the second-order CBF-QP and ORCA are not built yet: docs/peers.md)."""
+PEERS = FILTERS[2:]
+"""The filters that are not the paper's (:mod:`derg_ros.peers`)."""
+
+
+@dataclass(frozen=True)
+class FilterParams:
+    """Which reference filter maps (x, v, r, world, neighbours) to the next v, and the
+    peers' own constants (docs/peers.md). The D-ERG and NF-only are tuned by
+    :class:`ErgParams`; a peer reads R_a, S_a, the static margins delta, the speed cap and
+    the PSC from there too, so that every filter sees the same geometry."""
+
+    name: str = 'derg'
+    """One of :data:`FILTERS`."""
+    nominal_speed: float = 2.8
+    """Speed [m/s] of the peers' nominal reference velocity u_nom = this x the attraction
+    (27) towards the goal: the NF-only baseline's free-flight speed (Delta = 2.8 of 1a)."""
+    cbf_gain: float = 5.0
+    """gamma [1/s] of the class-K function alpha(h) = gamma h in the CBF condition
+    dh/dt >= -gamma h (cbf_si)."""
+
+    def __post_init__(self) -> None:
+        if self.name not in FILTERS:
+            raise ConfigError(f'filter: {self.name!r} is not one of {", ".join(FILTERS)}')
+        for name in ('nominal_speed', 'cbf_gain'):
+            value = getattr(self, name)
+            if not (math.isfinite(value) and value > 0.0):
+                raise ConfigError(f'filter.{name}: expected a positive number, got {value!r}')
+
+    @property
+    def shares_positions(self) -> bool:
+        """Whether the agents share their positions p (BVC, as the Crazyflie firmware
+        does) rather than their applied references p^v."""
+        return self.name == 'bvc'
+
+
 def parse_tuning(data: Any, path: str, default: ConstraintTuning) -> ConstraintTuning:
     """Validate one constraint family's mapping (kappa, zeta, delta in (0, zeta), alpha),
     the fields it leaves out taken from ``default``."""

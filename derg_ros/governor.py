@@ -32,6 +32,7 @@ from derg_ros.governor_constants import (
     G_DSM,
     G_ETA,
     G_ETA_PSI,
+    G_FILTER,
     G_GAMMA_AGENT,
     G_GAMMA_MEAN,
     G_GAMMA_MIN,
@@ -62,7 +63,9 @@ from derg_ros.navigation import (
     pack_neighbours,
     smoothing,
 )
-from derg_ros.projection import project_step_into
+from derg_ros.peers.bvc import bvc_reference_into
+from derg_ros.peers.cbf import cbf_si_velocity_into
+from derg_ros.projection import PROJECTION_HELD, project_step_into
 from derg_ros.safety_margin import (
     attitude_margin,
     block_quadratic,
@@ -223,6 +226,74 @@ def governor_step_into(x: np.ndarray, v: np.ndarray, r: np.ndarray, hold: bool,
     out[OUT_DSM_O], out[OUT_DSM_A], out[OUT_DSM_YAW] = dsm_o, dsm_a, yaw_term
 
 
+FILTER_DERG, FILTER_NF, FILTER_CBF_SI, FILTER_BVC = range(4)
+"""The kernel's codes of :data:`~derg_ros.config.FILTERS` (``FILTER_CODES``)."""
+
+
+@kernel
+def peer_step_into(x: np.ndarray, v: np.ndarray, r: np.ndarray, hold: bool,
+                   walls: np.ndarray, obstacles: np.ndarray, neighbours: np.ndarray,
+                   c: np.ndarray, h: float, out: np.ndarray, cons_h: np.ndarray,
+                   cons_n: np.ndarray, cons_m: np.ndarray, cons_s: np.ndarray) -> None:
+    """One step of a peer filter of :mod:`derg_ros.peers` with the governor's interface
+    and ``OUT_*`` row: ``OUT_V`` the next applied reference, ``OUT_RHO`` its velocity
+    [m/s], ``OUT_PROJECTION`` the QP's code, the DSM columns NaN (a peer has none) and
+    ``OUT_DELTA`` 1 (0 where it held). Bad input (non-finite state or goal) or ``hold``
+    (stale neighbour data) holds v, as the D-ERG does. The yaw reference is the goal's.
+    An unknown code holds v and reports ``PROJECTION_HELD``."""
+    code = c[G_FILTER]
+    out[:] = np.nan
+    finite = not hold
+    for k in range(12):
+        finite = finite and np.isfinite(x[k])
+    for k in range(4):
+        finite = finite and np.isfinite(r[k])
+    for k in range(4):
+        out[OUT_V + k] = v[k]
+    out[OUT_RHO:OUT_RHO + 4] = 0.0
+    out[OUT_DELTA] = 0.0
+    out[OUT_PROJECTION] = 0.0
+    if not finite:
+        return
+    velocity = out[OUT_RHO:OUT_RHO + 3]
+    if code == FILTER_CBF_SI:
+        out[OUT_PROJECTION] = cbf_si_velocity_into(v[0:3], r[0:3], walls, obstacles,
+                                                   neighbours, c, velocity, cons_h,
+                                                   cons_n, cons_m, cons_s)
+        for k in range(3):
+            out[OUT_V + k] = v[k] + velocity[k] * h
+    elif code == FILTER_BVC:
+        nxt = out[OUT_V:OUT_V + 3]
+        out[OUT_PROJECTION] = bvc_reference_into(x[0:3], v[0:3], r[0:3], walls, obstacles,
+                                                 neighbours, c, h, nxt, cons_h, cons_n,
+                                                 cons_m, cons_s)
+        for k in range(3):
+            velocity[k] = (nxt[k] - v[k]) / h
+    else:
+        out[OUT_PROJECTION] = PROJECTION_HELD
+        return
+    out[OUT_DELTA] = 1.0
+    out[OUT_V + 3] = r[3]
+
+
+@kernel
+def reference_filter_step_into(x: np.ndarray, v: np.ndarray, r: np.ndarray, hold: bool,
+                               walls: np.ndarray, obstacles: np.ndarray,
+                               neighbours: np.ndarray, c: np.ndarray, h: float,
+                               out: np.ndarray, cons_h: np.ndarray, cons_n: np.ndarray,
+                               cons_m: np.ndarray, cons_s: np.ndarray, work: np.ndarray
+                               ) -> None:
+    """One step of the agent's reference filter: the D-ERG or NF-only
+    (:func:`governor_step_into`), or a peer (:func:`peer_step_into`), as ``c[G_FILTER]``
+    says; same arguments and ``OUT_*`` row."""
+    if c[G_FILTER] <= FILTER_NF:
+        governor_step_into(x, v, r, hold, walls, obstacles, neighbours, c, h, out, cons_h,
+                           cons_n, cons_m, cons_s, work)
+    else:
+        peer_step_into(x, v, r, hold, walls, obstacles, neighbours, c, h, out, cons_h,
+                       cons_n, cons_m, cons_s)
+
+
 @kernel
 def _governor_rows(x: np.ndarray, v: np.ndarray, r: np.ndarray, hold: np.ndarray,
                    world_index: np.ndarray, walls: np.ndarray, obstacles: np.ndarray,
@@ -233,8 +304,9 @@ def _governor_rows(x: np.ndarray, v: np.ndarray, r: np.ndarray, hold: np.ndarray
     work = np.empty(GOVERNOR_WORK)
     for i in range(x.shape[0]):
         w = world_index[i]
-        governor_step_into(x[i], v[i], r[i], hold[i], walls[w], obstacles[w], neighbours[i],
-                           c, h, out[i], cons_h, cons_n, cons_m, cons_s, work)
+        reference_filter_step_into(x[i], v[i], r[i], hold[i], walls[w], obstacles[w],
+                                   neighbours[i], c, h, out[i], cons_h, cons_n, cons_m,
+                                   cons_s, work)
 
 
 class GovernorKernel:

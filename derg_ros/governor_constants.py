@@ -7,11 +7,11 @@
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 
-from derg_ros.config import ControlGains, ErgParams, VehicleParams
+from derg_ros.config import FILTERS, ControlGains, ErgParams, FilterParams, VehicleParams
 from derg_ros.control import Controller
 from derg_ros.design import ErgDesign
 from derg_ros.design_store import offline_design
@@ -37,6 +37,9 @@ class Governor:
     """Enforce (37)-(38) and (64); true in swarm scenarios."""
     agents_are_cylinders: bool = True
     """Agents as vertical cylinders (Figs. 11-13) or spheres (Table 2)."""
+    reference_filter: FilterParams = field(default_factory=FilterParams, kw_only=True)
+    """The reference filter the step runs: the D-ERG, NF-only or a peer of
+    :mod:`derg_ros.peers` (:data:`~derg_ros.config.FILTERS`)."""
     controller: Controller = field(init=False, repr=False, compare=False)
     """The PSC (12)-(15) of ``vehicle`` and ``gains``."""
     constants: np.ndarray = field(init=False, repr=False, compare=False)
@@ -50,13 +53,19 @@ class Governor:
 
 def designed_governor(vehicle: VehicleParams, gains: ControlGains, erg: ErgParams, *,
                       agent_constraints: bool = False,
-                      agents_are_cylinders: bool = True) -> Governor:
+                      agents_are_cylinders: bool = True,
+                      reference_filter: FilterParams | None = None) -> Governor:
     """The :class:`Governor` of a configuration with its offline design
     (:func:`~derg_ros.design_store.offline_design`: the shipped design whose inputs match, or
-    solved where cvxpy is installed)."""
+    solved where cvxpy is installed). ``reference_filter`` None is the D-ERG; ``nf`` sets
+    the NF-only baseline's constant Delta to its ``nominal_speed`` where ``erg`` has none."""
+    reference_filter = reference_filter or FilterParams()
+    if reference_filter.name == 'nf' and erg.constant_delta is None:
+        erg = replace(erg, constant_delta=reference_filter.nominal_speed)
     return Governor(vehicle, gains, erg, design=offline_design(vehicle, gains, erg),
                     agent_constraints=agent_constraints,
-                    agents_are_cylinders=agents_are_cylinders)
+                    agents_are_cylinders=agents_are_cylinders,
+                    reference_filter=reference_filter)
 
 
 G_RADIUS, G_ETA, G_ETA_PSI, G_S_A, G_DT, G_SPEED_MAX = 0, 1, 2, 3, 4, 5
@@ -67,9 +76,14 @@ G_P_BLOCK, G_P_T = 24, 28
 G_BOUNDS_ON, G_BOUNDS, G_RESERVE, G_NEED_U = 32, 33, 37, 38
 G_CONSTANT_DELTA_ON, G_CONSTANT_DELTA, G_YAW_ERG, G_KAPPA_YAW = 39, 40, 41, 42
 G_AGENT_CONSTRAINTS, G_CYLINDER, G_U_MIN, G_U_MAX = 43, 44, 45, 46
-G_PSC, G_MIXER_INVERSE, G_SIZE = 47, 57, 73
+G_PSC, G_MIXER_INVERSE = 47, 57
+G_FILTER, G_NOMINAL_SPEED, G_CBF_GAIN, G_SIZE = 73, 74, 75, 76
 """Layout of :func:`governor_vector` (a tuning takes 4 slots, a 2x2 block 4, the PSC's
-constants 10, the inverse mixer 16)."""
+constants 10, the inverse mixer 16; then the filter's code and the peers' constants of
+:class:`~derg_ros.config.FilterParams`)."""
+FILTER_CODES = {name: code for code, name in enumerate(FILTERS)}
+"""The reference filters as the kernel reads them (``derg`` and ``nf`` are 0 and 1: both
+run Algorithm 1, NF-only with its constant Delta)."""
 DSM_CODES = {'trad_lyap': 0, 'opt_lyap': 1, 'opt_inv': 2}
 """The saturation strategies as the kernel reads them."""
 
@@ -106,4 +120,7 @@ def governor_vector(gov: Governor) -> np.ndarray:
     c[G_U_MIN], c[G_U_MAX] = vehicle.motor_voltage_min, vehicle.motor_voltage_max
     c[G_PSC:G_PSC + 10] = gov.controller.constants
     c[G_MIXER_INVERSE:G_MIXER_INVERSE + 16] = gov.controller.mixer_inverse.ravel()
+    flt = gov.reference_filter
+    c[G_FILTER], c[G_NOMINAL_SPEED] = FILTER_CODES[flt.name], flt.nominal_speed
+    c[G_CBF_GAIN] = flt.cbf_gain
     return c

@@ -139,6 +139,7 @@ def swarm_summary(result: SimResult, scenario: Scenario, agents: list[dict]) -> 
         'moving_short_of_goal': [i for i, rest in judged if not rest],
         'held_fraction': float(result.held.mean()),
         'policy': scenario.radio.policy,
+        'filter': scenario.reference_filter.name,
     }
 
 

@@ -5,13 +5,21 @@ See ``config/scenarios/fig8.yaml`` for the annotated format.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
-from derg_ros.config import ControlGains, ErgParams, VehicleParams, load_vehicle_config, parse_erg
+from derg_ros.config import (
+    FILTERS,
+    ControlGains,
+    ErgParams,
+    FilterParams,
+    VehicleParams,
+    load_vehicle_config,
+    parse_erg,
+)
 from derg_ros.config_io import (
     ConfigError,
     check_file_version,
@@ -76,6 +84,10 @@ class Scenario:
     """Scripted wand (Fig. 11): every agent follows it at its ``offset``; goals are unused."""
     face_wand: bool = True
     """In teleop, each agent yaws towards the wand."""
+    reference_filter: FilterParams = FilterParams()
+    """The agents' reference filter (``filter:`` in the file, ``--filter``): the D-ERG by
+    default; a filter that shares positions (BVC) sets the radio's policy to
+    decentralized."""
 
     @property
     def n_agents(self) -> int:
@@ -192,8 +204,11 @@ def parse_wand(data: Any, path: str = 'wand') -> tuple[WandPath | None, bool]:
 
 def parse_scenario(data: dict, base_dir: Path, *, dsm: str | None = None,
                    yaw_erg: bool | None = None, governor: bool = True,
-                   policy: str | None = None) -> Scenario:
-    """Validate a scenario mapping; vehicle files are resolved relative to ``base_dir``."""
+                   policy: str | None = None,
+                   reference_filter: str | None = None) -> Scenario:
+    """Validate a scenario mapping; vehicle files are resolved relative to ``base_dir``.
+    ``reference_filter`` overrides the file's ``filter`` (a name of
+    :data:`~derg_ros.config.FILTERS`)."""
     if 'agents' not in data:
         raise ConfigError('agents: missing required field (is this a scenario file?)')
     check_file_version(data, 'scenario')
@@ -237,14 +252,21 @@ def parse_scenario(data: dict, base_dir: Path, *, dsm: str | None = None,
     ids = [a.id for a in agents]
     if len(set(ids)) != len(ids):
         raise ConfigError(f'agents: duplicate ids {sorted({i for i in ids if ids.count(i) > 1})}')
+    name = reference_filter or read_choice(data, 'filter', FILTERS, '', default='derg')
+    if name not in FILTERS:
+        raise ConfigError(f'--filter: expected one of {list(FILTERS)}, got {name!r}')
+    flt = FilterParams(name)
+    radio = parse_radio(data.get('radio'), policy=policy)
+    if flt.shares_positions:
+        radio = replace(radio, policy='decentralized')
     scenario = Scenario(
         name=str(data.get('name', 'scenario')), vehicle=vehicle, gains=gains, erg=erg,
         world=world, agents=tuple(agents),
         duration=read_float(data, 'duration', '', gt=0.0), governor=governor,
-        radio=parse_radio(data.get('radio'), policy=policy),
+        radio=radio,
         agents_are_cylinders=read_choice(data, 'agent_shape', ('cylinder', 'sphere'), '',
                                          default='cylinder') == 'cylinder',
-        wand=wand, face_wand=face_wand)
+        wand=wand, face_wand=face_wand, reference_filter=flt)
     check_scenario_admissible(scenario)
     return scenario
 
@@ -261,7 +283,7 @@ def start_spacing(scenario: Scenario) -> tuple[float, str]:
     r_a, s_a = scenario.vehicle.radius, scenario.erg.s_a
     if not scenario.governor:
         return 2.0 * r_a, '2 R_a, no governor'
-    if scenario.radio.policy == 'decentralized':
+    if scenario.radio.policy == 'decentralized' and not scenario.reference_filter.shares_positions:
         return 2.0 * r_a + 3.0 * s_a, '2 R_a + 3 S_a, decentralized policy'
     return 2.0 * r_a + 2.0 * s_a, '2 R_a + 2 S_a, distributed policy'
 
@@ -312,8 +334,10 @@ def check_scenario_admissible(scenario: Scenario) -> None:
 
 
 def load_scenario(path: str | Path, *, dsm: str | None = None, yaw_erg: bool | None = None,
-                  governor: bool = True, policy: str | None = None) -> Scenario:
+                  governor: bool = True, policy: str | None = None,
+                  reference_filter: str | None = None) -> Scenario:
     """Load and validate a scenario YAML file."""
     path = Path(path)
     return parse_scenario(load_yaml(path), path.parent, dsm=dsm, yaw_erg=yaw_erg,
-                          governor=governor, policy=policy)
+                          governor=governor, policy=policy,
+                          reference_filter=reference_filter)

@@ -10,7 +10,7 @@ in the ROS nodes, and the governor is not rewritten here.
 from __future__ import annotations
 
 from collections.abc import Callable
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from typing import TYPE_CHECKING
 
 import numpy as np
@@ -223,6 +223,8 @@ def simulate_batch(x0: np.ndarray, v0: np.ndarray,
     goal = admissible_reference(r, world, gov)    # once per reference change, not per step
     packed = pack_world(world)                    # once per change of the worlds
     radio = radio or RadioParams(rate=1.0 / dt, radius=np.inf)
+    if gov.reference_filter.shares_positions:     # BVC shares p, as the firmware does
+        radio = replace(radio, policy='decentralized')
     radius = radio.radius if radio.radius is not None else default_radius(
         erg.agents.zeta, vehicle.radius, erg.s_a)
 
@@ -318,7 +320,8 @@ def simulate(scenario: Scenario, governor: Governor | None = None,
     n = scenario.n_agents
     gov = governor or designed_governor(scenario.vehicle, scenario.gains, scenario.erg,
                                agent_constraints=n > 1,
-                               agents_are_cylinders=scenario.agents_are_cylinders)
+                               agents_are_cylinders=scenario.agents_are_cylinders,
+                               reference_filter=scenario.reference_filter)
     v0 = scenario.initial_references()[None]
     x0 = hover_state(v0[..., :3], v0[..., 3])
     stats, rec = simulate_batch(

@@ -28,6 +28,15 @@ def test_bench_governor_runs_on_a_tiny_size():
     assert {'kernel rows N=1', 'governor N=1', 'PSC N=100', 'RK4 N=9'} <= cases, proc.stdout
 
 
+def test_bench_peers_runs_on_a_tiny_size():
+    proc = subprocess.run([sys.executable, 'benchmarks/bench_peers.py', '--repeats', '1',
+                           '--agents', '3', '--seconds', '0.02'], cwd=ROOT,
+                          capture_output=True, text=True, timeout=600)
+    assert proc.returncode == 0, proc.stdout + proc.stderr
+    for name in ('derg', 'nf', 'cbf_si', 'bvc', 'compiled exact projection', 'clarabel'):
+        assert f'  {name} ' in proc.stdout, proc.stdout
+
+
 def test_bench_startup_runs_on_a_tiny_size():
     proc = subprocess.run([sys.executable, 'benchmarks/bench_startup.py', '--warm', '1',
                            '--no-cold', '--scenario', 'config/scenarios/fig8.yaml'],

@@ -19,9 +19,17 @@ from derg_ros.campaign.engine import (
     report_failed_batches,
 )
 from derg_ros.campaign.explain import explain_run, format_explanation
-from derg_ros.campaign.paper import CELLS, SETTINGS, CampaignParams, params_of_stamp
+from derg_ros.campaign.paper import (
+    ALL_SETTINGS,
+    CELLS,
+    PEER_SETTINGS,
+    SETTINGS,
+    CampaignParams,
+    params_of_stamp,
+    settings_of_filters,
+)
 from derg_ros.campaign.placement import SPACINGS, PlacementError
-from derg_ros.campaign.report import format_table, report
+from derg_ros.campaign.report import format_filter_table, format_table, report
 from derg_ros.campaign.runner import run_campaign
 from derg_ros.campaign.store import load_finished, runs_file
 from derg_ros.config import parse_tuning
@@ -60,8 +68,8 @@ def _explain(parser: argparse.ArgumentParser, text: str, out: Path,
         (cell,), seed = _parse_cells(cell_text), int(seed_text)
     except (ValueError, argparse.ArgumentTypeError):
         parser.error(f'--explain: expected SETTING:N_o,N_a:SEED (e.g. 2a:34,34:2), got {text!r}')
-    if setting not in SETTINGS or seed < 0:
-        parser.error(f'--explain: setting must be one of {",".join(SETTINGS)} and the seed '
+    if setting not in ALL_SETTINGS or seed < 0:
+        parser.error(f'--explain: setting must be one of {",".join(ALL_SETTINGS)} and the seed '
                      f'>= 0, got {text!r}')
     stamp = out / 'params.json'
     if stamp.exists():                    # replay the campaign's run, not a different one
@@ -84,6 +92,30 @@ def _explain(parser: argparse.ArgumentParser, text: str, out: Path,
     return 0
 
 
+def parse_settings(parser: argparse.ArgumentParser, settings: str,
+                   filters: str | None) -> tuple[str, ...]:
+    """The settings of ``--filter`` when given, else of ``--settings`` (a parser error
+    names what is wrong)."""
+    if filters is not None:
+        try:
+            return settings_of_filters(filters)
+        except ValueError as exc:
+            parser.error(str(exc))
+    chosen = tuple(s.strip() for s in settings.split(','))
+    if not chosen or any(s not in ALL_SETTINGS for s in chosen):
+        parser.error(f'--settings: expected a subset of {",".join(ALL_SETTINGS)}, '
+                     f'got {settings!r}')
+    return chosen
+
+
+def print_filter_table(table: dict, cells: tuple[tuple[int, int], ...],
+                       filters: str | None) -> None:
+    """The filters' table (time to goal, saturation) after the paper's, when filters were
+    chosen or a peer is in the table."""
+    if filters is not None or any(s in PEER_SETTINGS for s in table):
+        print(format_filter_table(table, cells))
+
+
 def main(argv: list[str] | None = None) -> int:
     """Entry point of ``derg_campaign``."""
     parser = argparse.ArgumentParser(prog='derg_campaign', description=__doc__.splitlines()[0])
@@ -100,7 +132,11 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument('--delay', type=float, default=0.0,
                         help='radio delay of the shared p^v [s] (100 Hz delivery)')
     parser.add_argument('--settings', default=','.join(SETTINGS),
-                        help='comma-separated subset of 1a,1b,2a,2b')
+                        help=f'comma-separated subset of {",".join(ALL_SETTINGS)}')
+    parser.add_argument('--filter', default=None,
+                        help='comma-separated reference filters instead of --settings: '
+                             'derg (2a,2b), nf (1a,1b), ' + ', '.join(PEER_SETTINGS)
+                             + ' (docs/peers.md)')
     parser.add_argument('--no-retire', action='store_true',
                         help='simulate every world to the horizon, even once all its agents '
                              'have arrived (same verdicts, about 2-3x slower)')
@@ -135,10 +171,7 @@ def main(argv: list[str] | None = None) -> int:
     if args.seeds is not None and max(args.seeds) >= args.sims:
         parser.error(f'--seeds: every seed must be < --sims ({args.sims}), got '
                      f'{max(args.seeds)}')
-    settings = tuple(s.strip() for s in args.settings.split(','))
-    if not settings or any(s not in SETTINGS for s in settings):
-        parser.error(f'--settings: expected a subset of {",".join(SETTINGS)}, '
-                     f'got {args.settings!r}')
+    settings = parse_settings(parser, args.settings, args.filter)
     try:
         obstacles = parse_tuning({'delta': args.delta_o, 'kappa': args.kappa_o},
                                  '--delta-o/--kappa-o', CampaignParams.obstacles)
@@ -156,6 +189,7 @@ def main(argv: list[str] | None = None) -> int:
             print(f'derg_campaign: {exc}', file=sys.stderr)
             return 2
         print(format_table(result['table'], args.cells))
+        print_filter_table(result['table'], args.cells, args.filter)
         print(f"{result['finished_runs']} of {args.sims * len(args.cells) * len(settings)} "
               f"runs finished ({'complete' if result['complete'] else 'in progress'}); "
               f"{args.out}/table2.json")
@@ -172,6 +206,7 @@ def main(argv: list[str] | None = None) -> int:
     except (SchedulerLostError, WorkerCodeMismatchError) as exc:
         return campaign_stopped('derg_campaign', exc)
     print(format_table(result['table'], args.cells))
+    print_filter_table(result['table'], args.cells, args.filter)
     where = args.scheduler or f'{args.jobs} local workers'
     print(f"wall time {result['wall_time_s']:.1f} s on {where}; {args.out}/table2.json")
     return report_failed_batches('derg_campaign', result['failed_batches'])

@@ -110,7 +110,8 @@ def hardened_governor(gov: Governor, fault: Fault, harden: str) -> Governor:
     vehicle = replace(gov.vehicle, radius=gov.vehicle.radius + bound)
     return Governor(vehicle, gov.gains, gov.erg, design=gov.design,
                     agent_constraints=gov.agent_constraints,
-                    agents_are_cylinders=gov.agents_are_cylinders)
+                    agents_are_cylinders=gov.agents_are_cylinders,
+                    reference_filter=gov.reference_filter)
 
 
 def run_fault_chunk(setting: str, fault: Fault, cell: tuple[int, int], seeds: list[int],

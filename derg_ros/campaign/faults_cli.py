@@ -10,7 +10,7 @@ import os
 import sys
 from pathlib import Path
 
-from derg_ros.campaign.cli import _parse_cells
+from derg_ros.campaign.cli import _parse_cells, parse_settings
 from derg_ros.campaign.engine import (
     SchedulerLostError,
     WorkerCodeMismatchError,
@@ -26,7 +26,7 @@ from derg_ros.campaign.faults import (
     run_faults,
     tabulate_faults,
 )
-from derg_ros.campaign.paper import SETTINGS, CampaignParams
+from derg_ros.campaign.paper import ALL_SETTINGS, CampaignParams
 from derg_ros.campaign.placement import SPACINGS, PlacementError
 from derg_ros.config import parse_tuning
 from derg_ros.config_io import ConfigError
@@ -64,7 +64,11 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument('--cells', type=_parse_cells, default=FAULT_CELLS,
                         help="'N_o,N_a;N_o,N_a;...' (default '21,21;28,28')")
     parser.add_argument('--settings', default=','.join(FAULT_SETTINGS),
-                        help='comma-separated Table 2 settings (default 2a,1a)')
+                        help='comma-separated Table 2 settings (default 2a,1a), of '
+                             + ','.join(ALL_SETTINGS))
+    parser.add_argument('--filter', default=None,
+                        help='comma-separated reference filters instead of --settings '
+                             '(as derg_campaign --filter)')
     parser.add_argument('--faults', type=parse_faults, default=all_faults(),
                         help="'all', 'issue' (the issue's levels), 'beyond' (ours above "
                              "them), or comma-separated classes and class_level labels")
@@ -83,10 +87,7 @@ def main(argv: list[str] | None = None) -> int:
     args = parser.parse_args(argv)
     if args.sims < 1 or args.jobs < 1 or args.chunk < 1 or not args.horizon > 0:
         parser.error('--sims, --jobs and --chunk must be >= 1 and --horizon > 0')
-    settings = tuple(s.strip() for s in args.settings.split(','))
-    if not settings or any(s not in SETTINGS for s in settings):
-        parser.error(f'--settings: expected a subset of {",".join(SETTINGS)}, '
-                     f'got {args.settings!r}')
+    settings = parse_settings(parser, args.settings, args.filter)
     try:
         obstacles = parse_tuning({'delta': args.delta_o}, '--delta-o', CampaignParams.obstacles)
     except ConfigError as exc:

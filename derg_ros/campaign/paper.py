@@ -16,10 +16,30 @@ CELLS = ((0, 1), (5, 5), (13, 13), (21, 21), (28, 28), (32, 32), (34, 34))
 
 
 SETTINGS = ('1a', '1b', '2a', '2b')
+"""The paper's settings of Table 2."""
+PEER_SETTINGS = ('cbf_si', 'bvc')
+"""The peers of :mod:`derg_ros.peers` flown on Table 2's worlds (issue 18): a setting named
+for its filter, tuned as 2a (alpha = 0) where it reads the D-ERG's geometry."""
+ALL_SETTINGS = SETTINGS + PEER_SETTINGS
+FILTER_SETTINGS = {'derg': ('2a', '2b'), 'nf': ('1a', '1b'),
+                   **{name: (name,) for name in PEER_SETTINGS}}
+"""The settings of each ``--filter`` of the campaigns (the filters with a compiled step)."""
+
+
+def settings_of_filters(text: str) -> tuple[str, ...]:
+    """The settings of comma-separated ``--filter`` names, in their order; ValueError for a
+    name that is not a filter the campaigns fly."""
+    names = [w.strip() for w in text.split(',') if w.strip()]
+    unknown = [w for w in names if w not in FILTER_SETTINGS]
+    if not names or unknown:
+        raise ValueError(f'--filter: {", ".join(unknown) or repr(text)} is not one of '
+                         f'{", ".join(FILTER_SETTINGS)}')
+    return tuple(s for w in names for s in FILTER_SETTINGS[w])
 
 
 SETTING_LABELS = {'1a': 'NF: Delta = 2.8', '1b': 'NF: Delta = 3.2',
-                  '2a': 'D-ERG: alpha = 0', '2b': 'D-ERG: alpha = 0.05'}
+                  '2a': 'D-ERG: alpha = 0', '2b': 'D-ERG: alpha = 0.05',
+                  'cbf_si': 'CBF-QP, single int.', 'bvc': 'Buffered Voronoi'}
 
 
 PAPER_TABLE2 = {

@@ -26,8 +26,38 @@ def tabulate(out: Path, sims: int, cells: tuple[tuple[int, int], ...],
             table[setting][f'{cell[0]},{cell[1]}'] = {
                 'N_o': cell[0], 'N_a': cell[1], 'runs': len(rows),
                 **{key: sum(bool(r.get(key)) for r in rows) for key in COUNTS},
-                'projection_holds': sum(r.get('projection_holds', 0) for r in rows)}
+                'projection_holds': sum(r.get('projection_holds', 0) for r in rows),
+                **arrival_and_saturation(rows)}
     return table
+
+
+def arrival_and_saturation(rows: list[dict]) -> dict:
+    """The mean time to goal [s] of the runs whose agents all arrived (None without one),
+    how many did, and the worst share of agent-steps with a saturated motor (the peers'
+    table, issue 18)."""
+    times = [r['time_to_goal'] for r in rows if r.get('time_to_goal') is not None]
+    shares = [r['saturated_share'] for r in rows if 'saturated_share' in r]
+    return {'arrived': len(times),
+            'time_to_goal_mean': sum(times) / len(times) if times else None,
+            'saturated_share_max': max(shares) if shares else None}
+
+
+def format_filter_table(table: dict, cells: tuple[tuple[int, int], ...]) -> str:
+    """One line per setting (filter) and cell: runs, I, C (its wall part), D, D_moving,
+    the mean time to goal of the runs that arrived and the worst saturated share."""
+    lines = [f'{"setting":<34}{"N_o,N_a":>8}{"runs":>6}{"I":>5}{"C":>5}{"C_wall":>7}'
+             f'{"D":>5}{"D_mov":>6}{"t_goal [s]":>11}{"arrived":>8}{"sat max":>9}']
+    for setting, t in table.items():
+        for o, a in cells:
+            e = t[f'{o},{a}']
+            mean = e.get('time_to_goal_mean')
+            worst = e.get('saturated_share_max')
+            lines.append(
+                f'{f"{setting}) {SETTING_LABELS[setting]}":<34}{f"{o},{a}":>8}{e["runs"]:>6}'
+                f'{e["I"]:>5}{e["C"]:>5}{e["C_wall"]:>7}{e["D"]:>5}{e["D_moving"]:>6}'
+                f'{"-" if mean is None else f"{mean:.2f}":>11}{e.get("arrived", 0):>8}'
+                f'{"-" if worst is None else f"{worst:.4f}":>9}')
+    return '\n'.join(lines)
 
 
 LABEL_WIDTH = 33
@@ -52,8 +82,8 @@ def format_table(table: dict, cells: tuple[tuple[int, int], ...]) -> str:
             for o, a in cells:
                 ours = table[setting][f'{o},{a}'][key]
                 j = CELLS.index((o, a)) if (o, a) in CELLS else None
-                paper = ('-' if j is None or key not in PAPER_TABLE2[setting]
-                         else PAPER_TABLE2[setting][key][j])
+                paper = PAPER_TABLE2.get(setting, {})
+                paper = '-' if j is None or key not in paper else paper[key][j]
                 cols.append(f'{f"{ours}/{paper}":>11}')
             label = f'{setting}) {SETTING_LABELS[setting]}' if key == 'I' else ''
             lines.append(f'{f"{label:<23} #{key}":<{LABEL_WIDTH}}' + ''.join(cols))

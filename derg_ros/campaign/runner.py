@@ -12,7 +12,7 @@ from typing import TYPE_CHECKING
 import numpy as np
 
 from derg_ros.campaign.engine import run_campaign_batches
-from derg_ros.campaign.paper import SETTINGS, CampaignParams, campaign_stamp
+from derg_ros.campaign.paper import PEER_SETTINGS, SETTINGS, CampaignParams, campaign_stamp
 from derg_ros.campaign.placement import PlacementError, cube_world, place_cell
 from derg_ros.campaign.report import write_table2
 from derg_ros.campaign.store import (
@@ -22,7 +22,7 @@ from derg_ros.campaign.store import (
     start_session,
     write_params,
 )
-from derg_ros.config import ErgParams, load_vehicle_config
+from derg_ros.config import ErgParams, FilterParams, load_vehicle_config
 from derg_ros.config_io import config_dir
 from derg_ros.governor_constants import Governor, designed_governor
 from derg_ros.model import hover_state
@@ -54,15 +54,17 @@ def worlds_per_batch(chunk: int, n_agents: int) -> int:
 
 
 def setting_governor(setting: str, vehicle, gains, params: CampaignParams) -> Governor:
-    """The governor of one Table 2 setting."""
+    """The governor of one Table 2 setting; a peer's (:data:`PEER_SETTINGS`) is the filter
+    of that name on 2a's tuning."""
     alpha = 0.05 if setting == '2b' else 0.0
     erg = ErgParams(
         dsm='opt_inv', kappa_s=params.kappa_s, walls=params.walls,
         obstacles=replace(params.obstacles, alpha=alpha),
         agents=replace(params.agents, alpha=alpha), s_a=params.s_a,
         constant_delta={'1a': 2.8, '1b': 3.2}.get(setting))
+    peer = FilterParams(setting) if setting in PEER_SETTINGS else None
     return designed_governor(vehicle, gains, erg, agent_constraints=True,
-                             agents_are_cylinders=False)
+                             agents_are_cylinders=False, reference_filter=peer)
 
 
 _GOVERNORS: dict[tuple[str, CampaignParams], Governor] = {}

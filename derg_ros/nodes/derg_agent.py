@@ -54,6 +54,7 @@ from derg_msgs_py.qos import (
     WAND_QOS,
 )
 from derg_ros.agent import HOLD_REASONS, AgentRuntime, AgentSettings, PaddedTables, step_agents
+from derg_ros.config import FILTERS, FilterParams
 from derg_ros.config_io import ConfigError
 from derg_ros.governor_constants import Governor, designed_governor
 from derg_ros.nodes.agent_identity import load_agent_scenario, requested_agent_id
@@ -123,7 +124,14 @@ class AgentNode(Node):
         self.declare_parameter('offset', list(spec.offset) if spec.offset is not None
                                else [0.0, 0.0, 0.0],
                                describe('teleop formation offset from the wand [m; world]'))
-        self.declare_parameter('policy', scenario.radio.policy,
+        self.declare_parameter('filter', scenario.reference_filter.name, describe(
+            'reference filter: ' + ' | '.join(FILTERS) + ' (docs/peers.md)'))
+        name = self.get_parameter('filter').value
+        if name not in FILTERS:
+            raise ConfigError(f'filter: expected one of {list(FILTERS)}, got {name!r}')
+        reference_filter = FilterParams(name)
+        self.declare_parameter('policy', 'decentralized' if reference_filter.shares_positions
+                               else scenario.radio.policy,
                                describe('distributed (share p^v) | decentralized (share p)'))
         self.declare_parameter('odom_timeout', 0.05,
                                describe('odometry older than this holds p^v [s]', 0.001, 10.0))
@@ -144,6 +152,9 @@ class AgentNode(Node):
             raise ConfigError(f'mode: expected one of {list(MODES)}, got {mode!r}')
         if policy not in POLICIES:
             raise ConfigError(f'policy: expected one of {list(POLICIES)}, got {policy!r}')
+        if reference_filter.shares_positions and policy != 'decentralized':
+            raise ConfigError(f"filter {name} uses the neighbours' positions: run it with "
+                              f'policy:=decentralized (the radio_bridge too)')
         offset = np.array(self.get_parameter('offset').value, dtype=float)
         if offset.shape != (3,) or not np.all(np.isfinite(offset)):
             raise ConfigError(f'offset: expected 3 finite numbers, got {offset.tolist()}')
@@ -151,10 +162,11 @@ class AgentNode(Node):
         rate = self.get_parameter('rate').value
         if abs(1.0 / rate - erg.dt) > 1e-9:
             raise ConfigError(f'rate: {rate} Hz does not match erg.dt = {erg.dt} s')
-        if governor is None:
+        if governor is None or governor.reference_filter != reference_filter:
             governor = designed_governor(scenario.vehicle, scenario.gains, erg,
                                 agent_constraints=scenario.n_agents > 1,
-                                agents_are_cylinders=scenario.agents_are_cylinders)
+                                agents_are_cylinders=scenario.agents_are_cylinders,
+                                reference_filter=reference_filter)
         radio = RadioParams(policy=policy, rate=scenario.radio.rate,
                             radius=scenario.radio.radius,
                             timeout=self.get_parameter('neighbour_timeout').value)

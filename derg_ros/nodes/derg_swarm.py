@@ -21,6 +21,7 @@ from rclpy.parameter import Parameter
 
 from derg_msgs_py import agent_namespace
 from derg_ros.agent import PaddedTables
+from derg_ros.config import FILTERS
 from derg_ros.governor_constants import designed_governor
 from derg_ros.nodes.derg_agent import (
     AGENT_CATCH_UP,
@@ -42,8 +43,12 @@ class SwarmHost(Node):
         self.declare_parameter('scenario', 'scenarios/fig13.yaml', describe('scenario YAML'))
         self.declare_parameter('policy', '', describe("distributed | decentralized (empty: "
                                                       "the scenario's)"))
+        self.declare_parameter('filter', '', describe(
+            'reference filter of every hosted agent: ' + ' | '.join(FILTERS)
+            + " (empty: the scenario's)"))
         path = self.get_parameter('scenario').value
-        scenario = load_scenario(resolve_config(path))
+        scenario = load_scenario(resolve_config(path),
+                                 reference_filter=self.get_parameter('filter').value or None)
         policy = self.get_parameter('policy').value
         self.declare_parameter('ids', Parameter.Type.INTEGER_ARRAY, describe(
             "the agents this process hosts (unset: all of the scenario's)"))
@@ -57,13 +62,15 @@ class SwarmHost(Node):
             raise ValueError(f'ids {list(ids)}: expected distinct agent ids of the scenario '
                              f'{known}')
         hosted = [a for a in scenario.agents if ids is None or a.id in ids]
-        overrides = [Parameter('scenario', value=path)]
+        overrides = [Parameter('scenario', value=path),
+                     Parameter('filter', value=scenario.reference_filter.name)]
         if policy:
             overrides.append(Parameter('policy', value=policy))
         self.tap = tap_node(self)
         governor = designed_governor(scenario.vehicle, scenario.gains, scenario.erg,
                             agent_constraints=scenario.n_agents > 1,
-                            agents_are_cylinders=scenario.agents_are_cylinders)
+                            agents_are_cylinders=scenario.agents_are_cylinders,
+                            reference_filter=scenario.reference_filter)
         # each agent is <this node's namespace>/cf{i}/derg_agent: remaps of this process
         # (__ns, __node, -p) are the host's, so two hosted agents never share a name
         base = self.get_namespace().rstrip('/')

@@ -32,6 +32,7 @@ from pathlib import Path
 
 import numpy as np
 
+from derg_ros.config import FILTERS
 from derg_ros.config_io import ConfigError
 from derg_ros.nodes.lifecycle import STACKS_SIGNAL
 from derg_ros.nodes.parameters import resolve_config
@@ -184,6 +185,9 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument('--out', required=True)
     parser.add_argument('--layout', choices=LAYOUTS, default='single')
     parser.add_argument('--policy', choices=('distributed', 'decentralized'))
+    parser.add_argument('--filter', choices=FILTERS, default=None,
+                        help="the agents' reference filter (default: the scenario's, the "
+                             'D-ERG): docs/peers.md')
     parser.add_argument('--delay', type=float, default=None, help='radio delay [s]')
     parser.add_argument('--jitter', type=float, default=0.0, help='radio jitter [s]')
     parser.add_argument('--loss', type=float, default=None, help='radio packet loss')
@@ -211,7 +215,7 @@ def main(argv: list[str] | None = None) -> int:
     args = parser.parse_args(argv)
     path = resolve_config(args.scenario)
     try:
-        scenario = load_scenario(path, policy=args.policy)
+        scenario = load_scenario(path, policy=args.policy, reference_filter=args.filter)
     except ConfigError as exc:
         print(f'derg_run: {exc}', file=sys.stderr)
         return 2
@@ -290,7 +294,8 @@ def main(argv: list[str] | None = None) -> int:
             if args.realtime:           # a starved radio is a quiet one: every agent holds
                 radio.append(f'realtime_priority:={args.realtime}')
             graph.start('radio_bridge', node_command('radio_bridge', *radio))
-        policy = f'policy:={scenario.radio.policy}'
+        policy = (f'policy:={scenario.radio.policy}',
+                  f'filter:={scenario.reference_filter.name}')
         ids = [a.id for a in scenario.agents]
         # the agents in contiguous blocks, one a host (9 over 2: 5 and 4), or all here
         hosts = (list(zip(netns, (b.tolist() for b in np.array_split(ids, len(netns)))))
@@ -301,12 +306,12 @@ def main(argv: list[str] | None = None) -> int:
                 spread = [] if host is None else [f"ids:=[{','.join(map(str, hosted))}]"]
                 remap = [] if host is None else ['-r', f'__node:={name}']
                 graph.start(name, in_netns(host, node_command(
-                    'derg_swarm', scen, policy, *spread, *ticks(name)) + remap))
+                    'derg_swarm', scen, *policy, *spread, *ticks(name)) + remap))
             else:
                 for i in hosted:
                     name = f'derg_agent_{i}'
                     graph.start(name, in_netns(host, node_command(
-                        'derg_agent', scen, policy, f'id:={i}', *ticks(name))))
+                        'derg_agent', scen, *policy, f'id:={i}', *ticks(name))))
         listener.wait_for('ready', graph.pids(), STARTUP_TIMEOUT, graph.failed)
         time.sleep(DISCOVERY)
         if scenario.wand is not None:

@@ -1,0 +1,214 @@
+"""Benchmark: microseconds per agent step of each reference filter (the D-ERG, NF-only and
+the peers of docs/peers.md), and the peers' QP through a real QP solver.
+
+Run: .venv/bin/python benchmarks/bench_peers.py [--repeats 7] [--agents 28]
+
+1. The filter alone, through the rows a node keeps (``GovernorKernel.step``: one compiled
+   call), on the issue-14 case (one agent, 4 walls, 5 obstacles, 8 neighbours) and on a
+   batch of ``--agents`` agents in one world (6 walls, as many obstacles as agents, every
+   other agent a neighbour), per agent step.
+2. The closed loop of a campaign (``simulate_batch``: radio, filter, PSC, RK4, statistics)
+   on Table 2 worlds of the cell (21, 21), per agent step.
+3. The same CBF-QPs solved through ``qpsolvers`` by Clarabel, OSQP and ProxQP: one QP per
+   call (what a node would do per tick) and all agents of the batch stacked into one sparse
+   block-diagonal QP per step (what a campaign could batch), against the compiled exact
+   projection (:func:`derg_ros.projection.project_step_into`) of the same rows.
+
+Each figure is the median over repeats of a mean over many calls; every repeat is printed.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import statistics
+import time
+import warnings
+
+import numpy as np
+
+FILTERS = ('derg', 'nf', 'cbf_si', 'bvc')
+QP_SOLVERS = ('clarabel', 'osqp', 'proxqp')
+
+
+def samples_us(fn, calls: int, repeats: int, per: int = 1) -> list[float]:
+    """``repeats`` means of ``calls`` calls each [us per ``per`` units], after a warm-up."""
+    for _ in range(min(calls, 20)):
+        fn()
+    out = []
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        for _ in range(calls):
+            fn()
+        out.append((time.perf_counter() - t0) / calls / per * 1e6)
+    return out
+
+
+def governor(name: str, s_a: float = 1.2):
+    from derg_ros.config import ErgParams, FilterParams, load_vehicle_config
+    from derg_ros.config_io import config_dir
+    from derg_ros.governor_constants import designed_governor
+
+    vehicle, gains = load_vehicle_config(config_dir() / 'crazyflie.yaml')
+    return designed_governor(vehicle, gains, ErgParams(dsm='opt_inv', kappa_s=6.0, s_a=s_a),
+                             agent_constraints=True, agents_are_cylinders=False,
+                             reference_filter=FilterParams(name))
+
+
+def case(agents: int, walls: int, obstacles: int, neighbours: int, seed: int = 0):
+    """States near the constraints of one world and the packed neighbour rows."""
+    from derg_ros.model import hover_state
+    from derg_ros.world import World, pack_world
+
+    rng = np.random.default_rng(seed)
+    normals = np.array([[1.0, 0, 0], [-1, 0, 0], [0, 1, 0], [0, -1, 0], [0, 0, 1],
+                        [0, 0, -1]])[:walls]
+    world = World(normals, np.full(walls, 4.0), rng.uniform(-3, 3, (obstacles, 3)),
+                  np.full(obstacles, 0.5), np.zeros(obstacles, bool))
+    p = rng.uniform(-3, 3, (agents, 3))
+    x = hover_state(p)
+    x[:, 6:9] = rng.normal(0, 0.5, (agents, 3))
+    v = np.concatenate([p + rng.normal(0, 0.1, (agents, 3)), np.zeros((agents, 1))], axis=1)
+    r = np.concatenate([rng.uniform(-3, 3, (agents, 3)), np.zeros((agents, 1))], axis=1)
+    nb = np.zeros((agents, neighbours, 5))
+    for i in range(agents):
+        nb[i, :, :3] = v[i, :3] + rng.normal(0, 2.0, (neighbours, 3))
+        nb[i, :, 3] = 1.0
+    return pack_world(world), x, v, r, nb
+
+
+def filter_alone(repeats: int, agents: int) -> dict:
+    from derg_ros.governor import GovernorKernel
+
+    out = {}
+    for label, (m, w, o, k) in (('1 agent, 4 walls, 5 obstacles, 8 neighbours', (1, 4, 5, 8)),
+                                (f'{agents} agents, 6 walls, {agents} obstacles, '
+                                 f'{agents - 1} neighbours each', (agents, 6, agents,
+                                                                   agents - 1))):
+        packed, x, v, r, nb = case(m, w, o, k)
+        out[label] = {}
+        for name in FILTERS:
+            kernel = GovernorKernel(governor(name), packed, agents=m, slots=k)
+            kernel.x[:], kernel.v[:], kernel.r[:], kernel.neighbours[:] = x, v, r, nb
+            kernel.step()
+            out[label][name] = samples_us(kernel.step, max(200, 20000 // m), repeats, per=m)
+    return out
+
+
+def closed_loop(repeats: int, seconds: float) -> dict:
+    from derg_ros.campaign.paper import CampaignParams
+    from derg_ros.campaign.runner import closed_loop as run_closed_loop
+    from derg_ros.campaign.runner import prepare_chunk
+
+    params = CampaignParams()
+    out = {}
+    placed: dict = {}
+    for name, setting in (('derg', '2a'), ('nf', '1a'), ('cbf_si', 'cbf_si'), ('bvc', 'bvc')):
+        chunk = prepare_chunk(setting, (21, 21), list(range(4)), params, placed)
+        run_closed_loop(chunk, 0.02, 0.0)                 # compile and warm
+        runs = []
+        for _ in range(repeats):
+            t0 = time.perf_counter()
+            stats, _ = run_closed_loop(chunk, seconds, 0.0)
+            runs.append((time.perf_counter() - t0) / int(stats.agent_steps.sum()) * 1e6)
+        out[name] = runs
+    return out
+
+
+def qp_solvers(repeats: int, agents: int) -> dict:
+    """The CBF-QPs of the batch case, solved one by one and stacked, by each backend."""
+    import qpsolvers
+    from scipy import sparse
+
+    from derg_ros.peers.cbf import cbf_si_rows_into, nominal_velocity_into
+    from derg_ros.projection import project_step_into
+
+    gov = governor('cbf_si')
+    packed, _, v, r, nb = case(agents, 6, agents, agents - 1)
+    size = 6 + agents + agents - 1
+    qps = []
+    for i in range(agents):
+        h, n, m, s = np.empty(size), np.empty((size, 3)), np.empty(size), np.empty(size)
+        u = np.empty(3)
+        nominal_velocity_into(v[i, :3], r[i, :3], 2.8, 0.05, u)
+        count = cbf_si_rows_into(v[i, :3], packed.walls[0], packed.obstacles[0], nb[i],
+                                 gov.constants, h, n, m, s)
+        qps.append((u, h[:count], n[:count], m[:count], s[:count], count))
+
+    def compiled() -> None:
+        for u, h, n, m, s, count in qps:
+            project_step_into(u.copy(), h, n, m, s, count)
+
+    exact = []
+    for u, h, n, m, s, count in qps:
+        w = u.copy()
+        project_step_into(w, h, n, m, s, count)
+        exact.append(w)
+    out = {'compiled exact projection': {'one QP': samples_us(compiled, 200, repeats,
+                                                               per=agents)}}
+    available = [s for s in QP_SOLVERS if s in qpsolvers.available_solvers]
+    eye = sparse.eye(3, format='csc')
+    singles = [(sparse.csc_matrix(-n), np.maximum(h, 0.0), -u) for u, h, n, *_ in qps]
+    p_all = sparse.eye(3 * agents, format='csc')
+    g_all = sparse.block_diag([g for g, _, _ in singles], format='csc')
+    h_all = np.concatenate([b for _, b, _ in singles])
+    q_all = np.concatenate([q for _, _, q in singles])
+    for solver in available:
+        def one(solver: str = solver) -> None:
+            for g, b, q in singles:
+                qpsolvers.solve_qp(eye, q, g, b, solver=solver)
+
+        def stacked(solver: str = solver) -> None:
+            qpsolvers.solve_qp(p_all, q_all, g_all, h_all, solver=solver)
+
+        with warnings.catch_warnings():
+            warnings.simplefilter('ignore')
+            got = np.concatenate([qpsolvers.solve_qp(eye, q, g, b, solver=solver)
+                                  for g, b, q in singles])
+            error = float(np.max(np.abs(got - np.concatenate(exact))))
+            out[solver] = {'one QP': samples_us(one, 3, repeats, per=agents),
+                           'stacked, per agent': samples_us(stacked, 5, repeats, per=agents),
+                           'largest difference from the compiled projection [m/s]': error}
+    return out
+
+
+def show(title: str, table: dict) -> None:
+    print(title)
+    for key, runs in table.items():
+        if isinstance(runs, dict):
+            for sub, values in runs.items():
+                if isinstance(values, list):
+                    print(f'  {key:<28} {sub:<22} median {statistics.median(values):9.3f} us '
+                          f"(runs: {', '.join(f'{r:.3f}' for r in values)})")
+                else:
+                    print(f'  {key:<28} {sub:<22} {values:.2e}')
+        else:
+            print(f'  {key:<28} median {statistics.median(runs):9.3f} us '
+                  f"(runs: {', '.join(f'{r:.3f}' for r in runs)})")
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument('--repeats', type=int, default=7)
+    parser.add_argument('--agents', type=int, default=28)
+    parser.add_argument('--seconds', type=float, default=2.0,
+                        help='simulated seconds of the closed-loop case per repeat')
+    parser.add_argument('--json', help='also write the figures to this file')
+    args = parser.parse_args()
+    result = {'filter alone [us per agent step]': filter_alone(args.repeats, args.agents),
+              'closed loop, cell (21, 21), 4 worlds [us per agent step]':
+                  closed_loop(args.repeats, args.seconds),
+              'CBF-QP solvers [us per QP]': qp_solvers(args.repeats, args.agents)}
+    for title, table in result.items():
+        if title.startswith('filter alone'):
+            for label, sub in table.items():
+                show(f'{title}: {label}', sub)
+        else:
+            show(title, table)
+    if args.json:
+        with open(args.json, 'w') as fh:
+            json.dump(result, fh, indent=2)
+
+
+if __name__ == '__main__':
+    main()
