@@ -26,22 +26,16 @@ import time
 import warnings
 
 import numpy as np
+from bench_governor import samples_us as governor_samples_us
 
 FILTERS = ('derg', 'nf', 'cbf_si', 'bvc')
 QP_SOLVERS = ('clarabel', 'osqp', 'proxqp')
 
 
 def samples_us(fn, calls: int, repeats: int, per: int = 1) -> list[float]:
-    """``repeats`` means of ``calls`` calls each [us per ``per`` units], after a warm-up."""
-    for _ in range(min(calls, 20)):
-        fn()
-    out = []
-    for _ in range(repeats):
-        t0 = time.perf_counter()
-        for _ in range(calls):
-            fn()
-        out.append((time.perf_counter() - t0) / calls / per * 1e6)
-    return out
+    """bench_governor's timing (``repeats`` means of ``calls`` calls, after a warm-up), per
+    ``per`` units [us]."""
+    return [t / per for t in governor_samples_us(fn, calls, repeats)]
 
 
 def governor(name: str, s_a: float = 1.2):
