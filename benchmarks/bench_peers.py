@@ -28,7 +28,6 @@ import warnings
 import numpy as np
 from bench_governor import samples_us as governor_samples_us
 
-FILTERS = ('derg', 'nf', 'cbf_si', 'bvc')
 QP_SOLVERS = ('clarabel', 'osqp', 'proxqp')
 
 
@@ -52,6 +51,7 @@ def governor(name: str, s_a: float = 1.2):
 def case(agents: int, walls: int, obstacles: int, neighbours: int, seed: int = 0):
     """States near the constraints of one world and the packed neighbour rows."""
     from derg_ros.model import hover_state
+    from derg_ros.navigation import NEIGHBOUR_COLUMNS, NEIGHBOUR_VELOCITY
     from derg_ros.world import World, pack_world
 
     rng = np.random.default_rng(seed)
@@ -64,14 +64,16 @@ def case(agents: int, walls: int, obstacles: int, neighbours: int, seed: int = 0
     x[:, 6:9] = rng.normal(0, 0.5, (agents, 3))
     v = np.concatenate([p + rng.normal(0, 0.1, (agents, 3)), np.zeros((agents, 1))], axis=1)
     r = np.concatenate([rng.uniform(-3, 3, (agents, 3)), np.zeros((agents, 1))], axis=1)
-    nb = np.zeros((agents, neighbours, 5))
+    nb = np.zeros((agents, neighbours, NEIGHBOUR_COLUMNS))
     for i in range(agents):
         nb[i, :, :3] = v[i, :3] + rng.normal(0, 2.0, (neighbours, 3))
         nb[i, :, 3] = 1.0
+        nb[i, :, NEIGHBOUR_VELOCITY:] = rng.normal(0, 0.5, (neighbours, 3))
     return pack_world(world), x, v, r, nb
 
 
 def filter_alone(repeats: int, agents: int) -> dict:
+    from derg_ros.config import FILTERS
     from derg_ros.governor import GovernorKernel
 
     out = {}
@@ -90,14 +92,14 @@ def filter_alone(repeats: int, agents: int) -> dict:
 
 
 def closed_loop(repeats: int, seconds: float) -> dict:
-    from derg_ros.campaign.paper import CampaignParams
+    from derg_ros.campaign.paper import FILTER_SETTINGS, CampaignParams
     from derg_ros.campaign.runner import closed_loop as run_closed_loop
     from derg_ros.campaign.runner import prepare_chunk
 
     params = CampaignParams()
     out = {}
     placed: dict = {}
-    for name, setting in (('derg', '2a'), ('nf', '1a'), ('cbf_si', 'cbf_si'), ('bvc', 'bvc')):
+    for name, (setting, *_) in FILTER_SETTINGS.items():
         chunk = prepare_chunk(setting, (21, 21), list(range(4)), params, placed)
         run_closed_loop(chunk, 0.02, 0.0)                 # compile and warm
         runs = []

@@ -275,7 +275,7 @@ class PaddedTables:
 def _neighbour_rows(active: Sequence[AgentRuntime], now: float, padding: PaddedTables
                     ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """Every runtime's neighbour table, padded to one (N, K) array, through one
-    :func:`~derg_ros.receiver.neighbour_rows` call: (packed rows (N, K', 5), hold,
+    :func:`~derg_ros.receiver.neighbour_rows` call: (packed rows (N, K', 8), hold,
     too_close, quiet (N,))."""
     tables = [a.neighbours for a in active]
     stamp, points, heard, last, delivered = padding.arrays_of(tables)

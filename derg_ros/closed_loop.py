@@ -25,6 +25,7 @@ from derg_ros.governor import (
     OUT_PROJECTION,
     OUT_SIZE,
     OUT_V,
+    PEER_ROWS,
     reference_filter_step_into,
 )
 from derg_ros.governor_constants import Governor
@@ -58,14 +59,16 @@ def running_min(previous: float, value: float) -> float:
 
 
 @kernel
-def _receiver_rows(t: float, v: np.ndarray, stamp: np.ndarray, received: np.ndarray,
+def _receiver_rows(t: float, own: np.ndarray, stamp: np.ndarray, received: np.ndarray,
                    heard: np.ndarray, last_distance: np.ndarray, delivered: np.ndarray,
                    radius: float, timeout: float, decentralized: bool, s_a: float,
                    speed_bound: float, cylinder: bool, nb: np.ndarray, flags: np.ndarray
                    ) -> int:
-    """:func:`neighbour_rows_into` of every receiver (compact rows into ``nb`` (M N, N, 5),
-    flags into ``flags`` (M N, 3)); returns the most used slots of any receiver."""
-    m, n = v.shape[0], v.shape[1]
+    """:func:`neighbour_rows_into` of every receiver at its point ``own`` (M, N, >= 3):
+    its applied reference, or its sensed state where the filter uses the positions
+    themselves (compact rows into ``nb`` (M N, N, 8), flags into ``flags`` (M N, 3));
+    returns the most used slots of any receiver."""
+    m, n = own.shape[0], own.shape[1]
     age = np.empty(n)
     most = 0
     for w in range(m):
@@ -74,7 +77,7 @@ def _receiver_rows(t: float, v: np.ndarray, stamp: np.ndarray, received: np.ndar
                 age[q] = t - delivered[w, i, q]
             most = max(most, neighbour_rows_into(
                 t, stamp[w, i], received[w, i], heard[w, i], last_distance[w, i], age,
-                np.nan, v[w, i, 0:3], radius, timeout, decentralized, s_a, speed_bound,
+                np.nan, own[w, i, 0:3], radius, timeout, decentralized, s_a, speed_bound,
                 cylinder, True, nb[w * n + i], flags[w * n + i]))
     return most
 
@@ -128,11 +131,13 @@ def closed_loop_step(t: float, dt: float, x: np.ndarray, v: np.ndarray, goal: np
     kept = 0
     hold = False
     if governor_on and radio_on:
-        most = _receiver_rows(t, v, stamp, received, heard, last_distance, delivered,
+        # S_a 0 of shared positions: a peer that uses the positions themselves (BVC, cbf_di)
+        most = _receiver_rows(t, sensed if s_a == 0.0 and decentralized else v, stamp,
+                              received, heard, last_distance, delivered,
                               radio_radius, timeout, decentralized, s_a, speed_bound,
                               cylinder, nb, flags)
         kept = min(n, max(1, most))
-    size = walls.shape[1] + obstacles.shape[1] + n
+    size = walls.shape[1] + obstacles.shape[1] + n + PEER_ROWS
     cons_h, cons_n = np.empty(size), np.empty((size, 3))
     cons_m, cons_s = np.empty(size), np.empty(size)
     work = np.empty(GOVERNOR_WORK)

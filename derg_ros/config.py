@@ -223,11 +223,12 @@ class ErgParams:
     """Inner-loop bounds of the certified saturation set; None: the paper's DSMs alone."""
 
 
-FILTERS = ('derg', 'nf', 'cbf_si', 'bvc')
+FILTERS = ('derg', 'nf', 'cbf_si', 'bvc', 'cbf_di')
 """The reference filters an agent can run (``--filter``, the ``filter`` parameter): the
 D-ERG (Algorithm 1), its navigation field without a governor (NF-only, section 8.5), and
-the peers of :mod:`derg_ros.peers`: the single-integrator CBF-QP and Buffered Voronoi
-Cells (the second-order CBF-QP and ORCA are not built yet: docs/peers.md)."""
+the peers of :mod:`derg_ros.peers`: the single-integrator CBF-QP, Buffered Voronoi Cells
+and the second-order CBF-QP on the double-integrator model (ORCA is not built yet:
+docs/peers.md). New filters are appended: the kernel's codes are their indices."""
 PEERS = FILTERS[2:]
 """The filters that are not the paper's (:mod:`derg_ros.peers`)."""
 
@@ -246,7 +247,7 @@ class FilterParams:
     (27) towards the goal: the NF-only baseline's free-flight speed (Delta = 2.8 of 1a)."""
     cbf_gain: float = 5.0
     """gamma [1/s] of the class-K function alpha(h) = gamma h in the CBF condition
-    dh/dt >= -gamma h (cbf_si)."""
+    dh/dt >= -gamma h (cbf_si, cbf_di)."""
 
     def __post_init__(self) -> None:
         if self.name not in FILTERS:
@@ -259,8 +260,14 @@ class FilterParams:
     @property
     def shares_positions(self) -> bool:
         """Whether the agents share their positions p (BVC, as the Crazyflie firmware
-        does) rather than their applied references p^v."""
-        return self.name == 'bvc'
+        does; the second-order CBF) rather than their applied references p^v."""
+        return self.name in ('bvc', 'cbf_di')
+
+    @property
+    def shares_velocities(self) -> bool:
+        """Whether the agents also share their velocities dp/dt [m/s; world] (the
+        second-order CBF's relative velocities)."""
+        return self.name == 'cbf_di'
 
 
 def parse_tuning(data: Any, path: str, default: ConstraintTuning) -> ConstraintTuning:

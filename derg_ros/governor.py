@@ -65,6 +65,7 @@ from derg_ros.navigation import (
 )
 from derg_ros.peers.bvc import bvc_reference_into
 from derg_ros.peers.cbf import cbf_si_velocity_into
+from derg_ros.peers.cbf_di import BOX_ROWS, cbf_di_reference_into
 from derg_ros.projection import PROJECTION_HELD, project_step_into
 from derg_ros.safety_margin import (
     attitude_margin,
@@ -226,8 +227,11 @@ def governor_step_into(x: np.ndarray, v: np.ndarray, r: np.ndarray, hold: bool,
     out[OUT_DSM_O], out[OUT_DSM_A], out[OUT_DSM_YAW] = dsm_o, dsm_a, yaw_term
 
 
-FILTER_DERG, FILTER_NF, FILTER_CBF_SI, FILTER_BVC = range(4)
+FILTER_DERG, FILTER_NF, FILTER_CBF_SI, FILTER_BVC, FILTER_CBF_DI = range(5)
 """The kernel's codes of :data:`~derg_ros.config.FILTERS` (``FILTER_CODES``)."""
+PEER_ROWS = BOX_ROWS
+"""Constraint rows a peer writes beyond one per wall, obstacle and neighbour slot (the
+second-order CBF's acceleration box): the scratch of a step has this many more."""
 
 
 @kernel
@@ -269,6 +273,13 @@ def peer_step_into(x: np.ndarray, v: np.ndarray, r: np.ndarray, hold: bool,
                                                  cons_m, cons_s)
         for k in range(3):
             velocity[k] = (nxt[k] - v[k]) / h
+    elif code == FILTER_CBF_DI:
+        nxt = out[OUT_V:OUT_V + 3]
+        out[OUT_PROJECTION] = cbf_di_reference_into(x[0:3], x[6:9], r[0:3], walls,
+                                                    obstacles, neighbours, c, nxt, cons_h,
+                                                    cons_n)
+        for k in range(3):
+            velocity[k] = (nxt[k] - v[k]) / h
     else:
         out[OUT_PROJECTION] = PROJECTION_HELD
         return
@@ -298,7 +309,7 @@ def reference_filter_step_into(x: np.ndarray, v: np.ndarray, r: np.ndarray, hold
 def _governor_rows(x: np.ndarray, v: np.ndarray, r: np.ndarray, hold: np.ndarray,
                    world_index: np.ndarray, walls: np.ndarray, obstacles: np.ndarray,
                    neighbours: np.ndarray, c: np.ndarray, h: float, out: np.ndarray) -> None:
-    size = walls.shape[1] + obstacles.shape[1] + neighbours.shape[1]
+    size = walls.shape[1] + obstacles.shape[1] + neighbours.shape[1] + PEER_ROWS
     cons_h, cons_n = np.empty(size), np.empty((size, 3))
     cons_m, cons_s = np.empty(size), np.empty(size)
     work = np.empty(GOVERNOR_WORK)
@@ -326,7 +337,7 @@ class GovernorKernel:
         self.hold = np.zeros(agents, dtype=np.bool_)
         """True where v must be held."""
         self.neighbours = np.zeros((agents, slots, NEIGHBOUR_COLUMNS))
-        """Packed neighbour rows (agents, slots, 5) of :mod:`derg_ros.navigation`."""
+        """Packed neighbour rows (agents, slots, 8) of :mod:`derg_ros.navigation`."""
         self.out = np.empty((agents, OUT_SIZE))
         """The ``OUT_*`` rows of the last step."""
         self._index = np.zeros(agents, dtype=np.int64)
@@ -371,7 +382,7 @@ def governor_step(x: np.ndarray, v: np.ndarray, r: np.ndarray,
         (``goal_admissible`` must then be True).
     gov : governor constants.
     neighbours : shared points of agents in range (needed when ``gov.agent_constraints``):
-        a NeighbourSet, or its packed rows (..., K, 5) (:func:`~derg_ros.receiver.neighbour_rows`).
+        a NeighbourSet, or its packed rows (..., K, 8) (:func:`~derg_ros.receiver.neighbour_rows`).
     hold : (...) True where v must be held (stale neighbour data, stale odometry).
     steps : the Euler step is ``steps`` x dt. The nodes pass 2 when their timer came one
         tick late (:mod:`derg_ros.pacing`), so v advances with the wall clock. The speed

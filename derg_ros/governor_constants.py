@@ -77,7 +77,7 @@ G_BOUNDS_ON, G_BOUNDS, G_RESERVE, G_NEED_U = 32, 33, 37, 38
 G_CONSTANT_DELTA_ON, G_CONSTANT_DELTA, G_YAW_ERG, G_KAPPA_YAW = 39, 40, 41, 42
 G_AGENT_CONSTRAINTS, G_CYLINDER, G_U_MIN, G_U_MAX = 43, 44, 45, 46
 G_PSC, G_MIXER_INVERSE = 47, 57
-G_FILTER, G_NOMINAL_SPEED, G_CBF_GAIN, G_SIZE = 73, 74, 75, 76
+G_FILTER, G_NOMINAL_SPEED, G_CBF_GAIN, G_ACCEL_BOX, G_SIZE = 73, 74, 75, 76, 77
 """Layout of :func:`governor_vector` (a tuning takes 4 slots, a 2x2 block 4, the PSC's
 constants 10, the inverse mixer 16; then the filter's code and the peers' constants of
 :class:`~derg_ros.config.FilterParams`)."""
@@ -86,6 +86,18 @@ FILTER_CODES = {name: code for code, name in enumerate(FILTERS)}
 run Algorithm 1, NF-only with its constant Delta)."""
 DSM_CODES = {'trad_lyap': 0, 'opt_lyap': 1, 'opt_inv': 2}
 """The saturation strategies as the kernel reads them."""
+
+
+def acceleration_box(vehicle: VehicleParams) -> float:
+    """a_b [m/s^2]: the half-width of the largest cube |a_x|, |a_y|, |a_z| <= a_b of
+    outer-loop commands a = K_P (p^v - p) - K_D dp/dt (12) whose thrust
+    ||T^d|| = m ||a + g e3|| stays within T_max. Its worst corner (a_b, a_b, a_b) gives
+    3 a_b^2 + 2 g a_b + g^2 = (T_max / m)^2, so
+    a_b = (sqrt(3 (T_max / m)^2 - 2 g^2) - g) / 3 (5.38 m/s^2 for the Crazyflie; a_b < g,
+    so the thrust also stays positive): the second-order CBF's input bound and braking rate
+    (:mod:`derg_ros.peers.cbf_di`)."""
+    g, top = vehicle.gravity, vehicle.thrust_max / vehicle.mass
+    return (np.sqrt(3.0 * top * top - 2.0 * g * g) - g) / 3.0
 
 
 def governor_vector(gov: Governor) -> np.ndarray:
@@ -123,4 +135,5 @@ def governor_vector(gov: Governor) -> np.ndarray:
     flt = gov.reference_filter
     c[G_FILTER], c[G_NOMINAL_SPEED] = FILTER_CODES[flt.name], flt.nominal_speed
     c[G_CBF_GAIN] = flt.cbf_gain
+    c[G_ACCEL_BOX] = acceleration_box(vehicle)
     return c

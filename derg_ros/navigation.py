@@ -50,9 +50,13 @@ def tuning_vector(tuning: ConstraintTuning) -> np.ndarray:
     return np.array([tuning.kappa, tuning.zeta, tuning.delta, tuning.alpha], dtype=np.float64)
 
 
-NEIGHBOUR_COLUMNS = 5
-"""Packed rows of neighbour slots: point (3) [m], 1.0 where valid, stale-data margin [m]
-(walls and obstacles: :data:`derg_ros.world.WALL_COLUMNS`, ``OBSTACLE_COLUMNS``)."""
+NEIGHBOUR_COLUMNS = 8
+"""Packed rows of neighbour slots: point (3) [m], 1.0 where valid, stale-data margin [m],
+the sender's velocity (3) [m/s; world] where the filter shares it
+(:attr:`~derg_ros.config.FilterParams.shares_velocities`; 0 otherwise) (walls and
+obstacles: :data:`derg_ros.world.WALL_COLUMNS`, ``OBSTACLE_COLUMNS``)."""
+NEIGHBOUR_VELOCITY = 5
+"""First of the three velocity columns of a packed neighbour row."""
 
 
 class Constraints(NamedTuple):
@@ -175,7 +179,7 @@ def agent_constraints_into(p_v: np.ndarray, neighbours: np.ndarray, radius: floa
     C_ik = ||p^v_k - p^v_i||_(xy) - 2 R_a - 2 S_a - margin_k, with the unit normal pointing
     away from neighbour k; a slot that holds no neighbour gets C_ik = +inf (no repulsion,
     never projected). Each agent may use half of the slack per step (the other agent may
-    use the other half), hence ``share`` = 1/2. ``neighbours`` (K, 5) of
+    use the other half), hence ``share`` = 1/2. ``neighbours`` (K, 8) of
     :data:`NEIGHBOUR_COLUMNS`.
     """
     field = (rho[0], rho[1], rho[2])
@@ -228,8 +232,8 @@ def navigation_field_into(p_v: np.ndarray, goal: np.ndarray, walls: np.ndarray,
 
 def pack_neighbours(neighbours: NeighbourSet | np.ndarray | None, lead: tuple[int, ...]
                     ) -> np.ndarray:
-    """``neighbours`` as (rows, K, 5) :data:`NEIGHBOUR_COLUMNS` rows for agents of leading
-    shape ``lead`` (K = 0 without neighbours); rows already packed (..., K, 5), as
+    """``neighbours`` as (rows, K, 8) :data:`NEIGHBOUR_COLUMNS` rows for agents of leading
+    shape ``lead`` (K = 0 without neighbours); rows already packed (..., K, 8), as
     :func:`derg_ros.receiver.neighbour_rows` gives them, are only reshaped."""
     if neighbours is None:
         return np.zeros((int(np.prod(lead, dtype=np.int64)), 0, NEIGHBOUR_COLUMNS))
@@ -241,6 +245,7 @@ def pack_neighbours(neighbours: NeighbourSet | np.ndarray | None, lead: tuple[in
     packed[..., :3] = neighbours.points
     packed[..., 3] = neighbours.valid
     packed[..., 4] = neighbours.margin
+    packed[..., NEIGHBOUR_VELOCITY:] = 0.0
     return packed.reshape(-1, k, NEIGHBOUR_COLUMNS)
 
 

@@ -21,25 +21,15 @@ def static_bound(h: float, margin: float, share: float) -> float:
 
 
 @kernel
-def half_space_gap(s_x: float, s_y: float, s_z: float, h: float, n_x: float, n_y: float,
-                   n_z: float, margin: float, share: float) -> float:
-    """b_j - n_j^T s with b_j = -share_j max(h_j - delta_j, 0): how far step s violates
-    constraint j's half-space of :func:`project_step_into` (> 0: violated); -inf for a row
-    that holds no constraint (h_j = +inf)."""
-    if not np.isfinite(h):
-        return -np.inf
-    return static_bound(h, margin, share) - (n_x * s_x + n_y * s_y + n_z * s_z)
-
-
-@kernel
-def largest_gap(s_x: float, s_y: float, s_z: float, cons_h: np.ndarray,
-                cons_n: np.ndarray, cons_m: np.ndarray, cons_s: np.ndarray,
-                count: int) -> float:
-    """max(0, max_j :func:`half_space_gap`) of step s over the first ``count`` rows."""
+def largest_gap(s_x: float, s_y: float, s_z: float, bounds: np.ndarray,
+                normals: np.ndarray, count: int) -> float:
+    """max(0, max_j b_j - n_j^T s) over the first ``count`` rows: how far point s violates
+    the half-spaces {x : n_j^T x >= b_j} (> 0: violated; a row with b_j = -inf holds no
+    constraint)."""
     worst = 0.0
     for j in range(count):
-        worst = max(worst, half_space_gap(s_x, s_y, s_z, cons_h[j], cons_n[j, 0],
-                                          cons_n[j, 1], cons_n[j, 2], cons_m[j], cons_s[j]))
+        worst = max(worst, bounds[j] - (normals[j, 0] * s_x + normals[j, 1] * s_y
+                                        + normals[j, 2] * s_z))
     return worst
 
 
@@ -54,12 +44,6 @@ FEASIBLE_GAP = 1e-12
 @kernel
 def _dot(a_x: float, a_y: float, a_z: float, b_x: float, b_y: float, b_z: float) -> float:
     return a_x * b_x + a_y * b_y + a_z * b_z
-
-
-@kernel
-def _bound(cons_h: np.ndarray, cons_m: np.ndarray, cons_s: np.ndarray, j: int) -> float:
-    """:func:`static_bound` of constraint row j."""
-    return static_bound(cons_h[j], cons_m[j], cons_s[j])
 
 
 @kernel
@@ -80,38 +64,56 @@ def project_step_into(step: np.ndarray, cons_h: np.ndarray, cons_n: np.ndarray,
     points: 0 >= b_j always holds), constrain nothing.
 
     The projection s* = argmin {||x - s|| : x in P} is computed exactly, in finitely many
-    operations, with no sweep count:
-
-    1. Candidates. Every b_j <= 0, so 0 is in P; hence ||s* - s|| <= ||s|| and
-       ||s*|| <= 2 ||s||. A constraint active at s* has |b_j| = |n_j^T s*| <=
-       2 ||n_j|| ||s||, so only the rows with -b_j <= 2 ||n_j|| ||s|| can be active: those
-       within a step of their margin (all others cost one test).
-    2. Faces. By the KKT conditions s* - s = sum_j lambda_j n_j (lambda >= 0) over the
-       active rows, and by Caratheodory's theorem for cones the sum can be taken over a
-       linearly independent subset A, |A| <= 3. s* is then the projection of s onto the
-       affine set {x : n_j^T x = b_j, j in A}.
-    3. So s* is, among the projections of s onto the faces of one, two or three candidates
-       with independent normals, the feasible one nearest to s (it is feasible and no
-       feasible point is nearer). Feasible means every gap b_j - n_j^T x is at most
-       :data:`FEASIBLE_GAP`.
-
-    With k candidates this is k + k(k-1)/2 + k(k-1)(k-2)/6 faces, each checked against the
-    ``count`` rows; k is rarely above 3. A step that already lies in P is returned as it is.
-    Tested against an independent QP solution (Lawson and Hanson's least-distance program
-    through NNLS) on random polyhedra (test_navigation.py).
+    operations, with no sweep count, by :func:`nearest_point_into`. Every b_j <= 0, so 0
+    is in P; hence ||s* - s|| <= ||s|| and ||s*|| <= 2 ||s||, and only the rows with
+    -b_j <= 2 ||n_j|| ||s|| (those within a step of their margin) can be active at s*: the
+    others cost one test each; k is rarely above 3. A step that already lies in P is
+    returned as it is; one with no projection found is set to zero (the hold). Tested
+    against an independent QP solution (Lawson and Hanson's least-distance program through
+    NNLS) on random polyhedra (test_navigation.py).
     """
+    bounds = np.empty(count)
+    for j in range(count):
+        bounds[j] = static_bound(cons_h[j], cons_m[j], cons_s[j]) if np.isfinite(
+            cons_h[j]) else -np.inf
     s_x, s_y, s_z = step[0], step[1], step[2]
-    if not largest_gap(s_x, s_y, s_z, cons_h, cons_n, cons_m, cons_s, count) > FEASIBLE_GAP:
+    code = nearest_point_into(step, bounds, cons_n, count,
+                              2.0 * np.sqrt(_dot(s_x, s_y, s_z, s_x, s_y, s_z)))
+    if code == PROJECTION_HELD:
+        step[:] = 0.0
+    return code
+
+
+@kernel
+def nearest_point_into(point: np.ndarray, bounds: np.ndarray, normals: np.ndarray,
+                       count: int, reach: float) -> int:
+    """Replace ``point`` s (3,) by its exact Euclidean projection onto the polyhedron
+    P = {x : n_j^T x >= b_j, j < ``count``} (``bounds`` b_j, -inf for a row that holds no
+    constraint; ``normals`` n_j); returns a ``PROJECTION_*`` code (``PROJECTION_HELD``:
+    P is empty or its faces are numerically degenerate, and ``point`` is left as it is).
+
+    By the KKT conditions s* - s = sum_j lambda_j n_j (lambda >= 0) over the rows active
+    at s*, and by Caratheodory's theorem for cones the sum can be taken over a linearly
+    independent subset A, |A| <= 3; s* is the projection of s onto the affine set
+    {x : n_j^T x = b_j, j in A}. So s* is, among the projections of s onto the faces of
+    one, two or three candidate rows with independent normals, the feasible one nearest to
+    s (gaps at most :data:`FEASIBLE_GAP`). Candidates are the rows with
+    -b_j <= ``reach`` ||n_j||, where ``reach`` bounds ||s*|| (:func:`project_step_into`:
+    2 ||s||, as 0 is in P; +inf: every row, for a P that need not contain 0). With k
+    candidates this is k + k(k-1)/2 + k(k-1)(k-2)/6 faces, each checked against the
+    ``count`` rows.
+    """
+    s_x, s_y, s_z = point[0], point[1], point[2]
+    if not largest_gap(s_x, s_y, s_z, bounds, normals, count) > FEASIBLE_GAP:
         return PROJECTION_FREE
-    length = np.sqrt(_dot(s_x, s_y, s_z, s_x, s_y, s_z))
     picked = np.empty(count, dtype=np.int64)
     k = 0
     for j in range(count):
-        if not np.isfinite(cons_h[j]):
+        if not np.isfinite(bounds[j]):
             continue
-        nn = _dot(cons_n[j, 0], cons_n[j, 1], cons_n[j, 2],
-                  cons_n[j, 0], cons_n[j, 1], cons_n[j, 2])
-        if nn > 1e-24 and -_bound(cons_h, cons_m, cons_s, j) <= 2.0 * length * np.sqrt(nn):
+        nn = _dot(normals[j, 0], normals[j, 1], normals[j, 2],
+                  normals[j, 0], normals[j, 1], normals[j, 2])
+        if nn > 1e-24 and -bounds[j] <= reach * np.sqrt(nn):
             picked[k] = j
             k += 1
     best, found = np.inf, False
@@ -121,39 +123,37 @@ def project_step_into(step: np.ndarray, cons_h: np.ndarray, cons_n: np.ndarray,
             for e in range(c, k):
                 if (c == a) != (e == a):          # faces of sizes 1 (a = c = e), 2 (c = e)
                     continue                      # and 3 (a < c < e) only
-                ja, jc, je = picked[a], picked[c], picked[e]
                 size = 1 if a == e else (2 if c == e else 3)
-                ok, x_x, x_y, x_z = face_projection(s_x, s_y, s_z, cons_h, cons_n, cons_m,
-                                                    cons_s, ja, jc, je, size)
+                ok, x_x, x_y, x_z = face_projection(s_x, s_y, s_z, bounds, normals,
+                                                    picked[a], picked[c], picked[e], size)
                 if not ok:
                     continue
                 d = _dot(x_x - s_x, x_y - s_y, x_z - s_z, x_x - s_x, x_y - s_y, x_z - s_z)
-                if d < best and not largest_gap(x_x, x_y, x_z, cons_h, cons_n, cons_m,
-                                                cons_s, count) > FEASIBLE_GAP:
+                if d < best and not largest_gap(x_x, x_y, x_z, bounds, normals,
+                                                count) > FEASIBLE_GAP:
                     best, found = d, True
                     b_x, b_y, b_z = x_x, x_y, x_z
-    if found:
-        step[0], step[1], step[2] = b_x, b_y, b_z
-        return PROJECTION_EXACT
-    step[:] = 0.0
-    return PROJECTION_HELD
+    if not found:
+        return PROJECTION_HELD
+    point[0], point[1], point[2] = b_x, b_y, b_z
+    return PROJECTION_EXACT
 
 
 @kernel
-def face_projection(s_x: float, s_y: float, s_z: float, cons_h: np.ndarray,
-                    cons_n: np.ndarray, cons_m: np.ndarray, cons_s: np.ndarray, ja: int,
-                    jc: int, je: int, size: int) -> tuple[bool, float, float, float]:
+def face_projection(s_x: float, s_y: float, s_z: float, bounds: np.ndarray,
+                    normals: np.ndarray, ja: int, jc: int, je: int, size: int
+                    ) -> tuple[bool, float, float, float]:
     """(independent, x): the projection x of s onto {x : n_j^T x = b_j} for the first
-    ``size`` of rows (ja, jc, je) (:func:`project_step_into`); False where their normals
+    ``size`` of rows (ja, jc, je) (:func:`nearest_point_into`); False where their normals
     are (numerically) dependent."""
-    n1 = (cons_n[ja, 0], cons_n[ja, 1], cons_n[ja, 2])
-    n2 = (cons_n[jc, 0], cons_n[jc, 1], cons_n[jc, 2])
-    n3 = (cons_n[je, 0], cons_n[je, 1], cons_n[je, 2])
-    r1 = _bound(cons_h, cons_m, cons_s, ja) - _dot(*n1, s_x, s_y, s_z)
+    n1 = (normals[ja, 0], normals[ja, 1], normals[ja, 2])
+    n2 = (normals[jc, 0], normals[jc, 1], normals[jc, 2])
+    n3 = (normals[je, 0], normals[je, 1], normals[je, 2])
+    r1 = bounds[ja] - _dot(*n1, s_x, s_y, s_z)
     if size == 1:                                  # x = s + r1 n1 / ||n1||^2
         scale = r1 / _dot(*n1, *n1)
         return True, s_x + scale * n1[0], s_y + scale * n1[1], s_z + scale * n1[2]
-    r2 = _bound(cons_h, cons_m, cons_s, jc) - _dot(*n2, s_x, s_y, s_z)
+    r2 = bounds[jc] - _dot(*n2, s_x, s_y, s_z)
     g11, g12, g22 = _dot(*n1, *n1), _dot(*n1, *n2), _dot(*n2, *n2)
     if size == 2:                                  # x = s + N^T lambda, (N N^T) lambda = r
         det = g11 * g22 - g12 * g12
@@ -172,7 +172,7 @@ def face_projection(s_x: float, s_y: float, s_z: float, cons_h: np.ndarray,
     det = _dot(*n1, *c23)
     if not abs(det) > 1e-6 * np.sqrt(g11 * g22 * _dot(*n3, *n3)):
         return False, 0.0, 0.0, 0.0
-    r3 = _bound(cons_h, cons_m, cons_s, je) - _dot(*n3, s_x, s_y, s_z)
+    r3 = bounds[je] - _dot(*n3, s_x, s_y, s_z)
     return (True, s_x + (r1 * c23[0] + r2 * c31[0] + r3 * c12[0]) / det,
             s_y + (r1 * c23[1] + r2 * c31[1] + r3 * c12[1]) / det,
             s_z + (r1 * c23[2] + r2 * c31[2] + r3 * c12[2]) / det)

@@ -69,7 +69,7 @@ def _deliver(t: float, sent_stamp: np.ndarray, sent: np.ndarray, positions: np.n
              received: np.ndarray, stamp: np.ndarray, delivered: np.ndarray,
              last_distance: np.ndarray, counts: np.ndarray) -> None:
     """One radio tick of :meth:`RadioState.update`, in place on the receivers' records
-    (M, N_rx, N_tx, ...): every sender's point ``sent`` (M, N, 3), stamped ``sent_stamp``
+    (M, N_rx, N_tx, ...): every sender's point ``sent`` (M, N, D), stamped ``sent_stamp``
     (M, N) [s; NaN: nothing to send], reaches every other agent within ``radius`` of it
     (``positions`` (M, N, 3), agents' metric; a NaN position reaches no one) unless its
     draw in ``draws`` (M, N_rx, N_tx; empty without loss) is below ``loss``, or the
@@ -91,7 +91,7 @@ def _deliver(t: float, sent_stamp: np.ndarray, sent: np.ndarray, positions: np.n
                 if sent_stamp[w, k] < stamp[w, i, k]:
                     continue
                 counts[1] += 1.0
-                for c in range(3):
+                for c in range(sent.shape[2]):
                     received[w, i, k, c] = sent[w, k, c]
                 stamp[w, i, k] = sent_stamp[w, k]
                 delivered[w, i, k] = t
@@ -104,7 +104,9 @@ class RadioState:
 
     def __init__(self, params: RadioParams, shared0: np.ndarray, dt: float, radius: float,
                  *, cylinder: bool = False):
-        """``shared0`` (M, N, 3) is the initial shared point (known to all at t = 0);
+        """``shared0`` (M, N, D) is the initial shared point (known to all at t = 0): its
+        position (3) [m; world], then D = 6 with the velocity [m/s; world] where the filter
+        shares it (:attr:`~derg_ros.config.FilterParams.shares_velocities`);
         ``cylinder``: agents are vertical cylinders, ranged in xy (:func:`agent_distance`)."""
         if params.policy not in POLICIES:
             raise ValueError(f'policy must be one of {POLICIES}, got {params.policy!r}')
@@ -118,12 +120,13 @@ class RadioState:
         self.delay_steps = int(round(params.delay / dt))
         m, n, _ = shared0.shape
         self.history = np.repeat(shared0[None], self.delay_steps + 1, axis=0)
-        self.received = np.repeat(shared0[:, None, :, :], n, axis=1)  # (M, N_rx, N_tx, 3)
+        self.received = np.repeat(shared0[:, None, :, :], n, axis=1)  # (M, N_rx, N_tx, D)
         self.stamp = np.zeros((m, n, n))
         self.delivered = np.zeros((m, n, n))
         """Time [s] of each slot's last delivery (the radio tick it arrived at)."""
         self.heard = ~np.eye(n, dtype=bool)[None].repeat(m, axis=0)
-        self.last_distance = agent_distance(shared0[:, None, :, :] - shared0[:, :, None, :],
+        point0 = shared0[..., :3]
+        self.last_distance = agent_distance(point0[:, None, :, :] - point0[:, :, None, :],
                                             cylinder=cylinder)
         self.rng = np.random.default_rng(params.seed)
         self.step_index = 0
@@ -131,7 +134,7 @@ class RadioState:
         """The stamps [s] given with the shared points (:meth:`update`), newest first."""
         self.in_flight: list[list[np.ndarray]] = []
         """With jitter: packets sent and not yet arrived, [arrival (M, N) [s], stamp (M, N),
-        points (M, N, 3)] per radio tick, oldest first."""
+        points (M, N, D)] per radio tick, oldest first."""
         self.counts = np.zeros(3)
         """Packets sent, delivered (receiver-packet pairs) and lost so far."""
 
@@ -232,7 +235,7 @@ class RadioState:
 
     def neighbour_rows(self, t: float, p_v: np.ndarray, s_a: float, speed_bound: float, *,
                        compact: bool = True) -> tuple[np.ndarray, np.ndarray]:
-        """:meth:`neighbours` as the packed rows (M, N, K', 5) the governor takes
+        """:meth:`neighbours` as the packed rows (M, N, K', 8) the governor takes
         (:func:`neighbour_rows`: with ``compact`` the used slots first, K' the most any
         receiver uses), and the (M, N) hold mask."""
         from derg_ros.receiver import neighbour_rows  # the receiver's rules import ours

@@ -14,7 +14,7 @@ from collections.abc import Sequence
 import numpy as np
 
 from derg_ros.compiled import kernel, lead_of, rows
-from derg_ros.navigation import NEIGHBOUR_COLUMNS
+from derg_ros.navigation import NEIGHBOUR_COLUMNS, NEIGHBOUR_VELOCITY
 from derg_ros.plausibility import (
     CLOCK_TOLERANCE,
     MAX_ROWS_PER_AGENT,
@@ -88,14 +88,16 @@ def neighbour_rows_into(t: float, stamp: np.ndarray, received: np.ndarray,
                         out: np.ndarray, flags: np.ndarray) -> int:
     """The receiver's rules of :meth:`RadioState.neighbours` for one receiver with K slots.
 
-    ``stamp`` (K,) send times [s], ``received`` (K, 3) last shared points [m; world],
+    ``stamp`` (K,) send times [s], ``received`` (K, D) last shared points [m; world]
+    (D = 6: and the senders' velocities [m/s; world]),
     ``heard`` (K,) slots that ever delivered, ``last_distance`` (K,) the distance bound at
     the last delivery [m], ``delivered_age`` (K,) time since each slot last arrived [s],
     ``radio_age`` time since the receiver last heard the radio at all [s] (NaN: never),
     ``p_v`` (3,) the receiver's reference; distances in the agents' metric.
 
     Writes packed rows (:data:`~derg_ros.navigation.NEIGHBOUR_COLUMNS`: point, 1.0 where
-    used, stale-data margin v_max age) into ``out``: with ``compact``, the used slots in
+    used, stale-data margin v_max age, velocity or 0) into ``out``: with ``compact``, the
+    used slots in
     their order into ``out[:count]`` and the rest unused (valid 0); without, every slot at
     its own row. Also the receiver's ``flags`` (3,) bool: hold, too close, quiet.
     Returns ``count``, the number of used slots.
@@ -136,6 +138,9 @@ def neighbour_rows_into(t: float, stamp: np.ndarray, received: np.ndarray,
             out[row, 0], out[row, 1], out[row, 2] = w_x, w_y, w_z
             out[row, 3] = 1.0 if used else 0.0
             out[row, 4] = speed_bound * age
+            for c in range(3):
+                out[row, NEIGHBOUR_VELOCITY + c] = (received[q, 3 + c]
+                                                    if received.shape[1] >= 6 else 0.0)
         if used:
             count += 1
     if compact:
@@ -170,11 +175,11 @@ def neighbour_rows(t: float, stamp: np.ndarray, received: np.ndarray, heard: np.
                    radio_age: np.ndarray | None = None, compact: bool = True
                    ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """:func:`neighbour_rows_into` for receivers of any leading shape (...): ``stamp``,
-    ``heard``, ``last_distance``, ``delivered_age`` (..., K), ``received`` (..., K, 3),
+    ``heard``, ``last_distance``, ``delivered_age`` (..., K), ``received`` (..., K, D),
     ``p_v`` (..., 3), ``radio_age`` (...) (None: never heard, no quiet rule;
     ``delivered_age`` None: never more recent than the stamp).
 
-    Returns (packed (..., K', 5), hold, too_close, quiet (...)). With ``compact`` the used
+    Returns (packed (..., K', 8), hold, too_close, quiet (...)). With ``compact`` the used
     slots of each receiver come first, in their order, and K' is the largest count of used
     slots of any receiver (at least 1, at most K); without, slot k is sender k's (K' = K).
     An unused slot adds exactly nothing to (35)-(36) (its clearance is +inf) and its
@@ -196,7 +201,9 @@ def neighbour_rows(t: float, stamp: np.ndarray, received: np.ndarray, heard: np.
         heard = np.ascontiguousarray(np.broadcast_to(heard, lead + (k,)), dtype=np.bool_)
     out = np.empty((count, k, NEIGHBOUR_COLUMNS))
     flags = np.empty((count, 3), dtype=np.bool_)
-    most = _neighbour_rows(float(t), rows(stamp, lead, k), rows(received, lead, (k, 3)),
+    received = np.asarray(received, dtype=np.float64)
+    most = _neighbour_rows(float(t), rows(stamp, lead, k),
+                           rows(received, lead, (k, received.shape[-1])),
                            heard.reshape(count, k),
                            rows(last_distance, lead, k), rows(delivered_age, lead, k),
                            rows(radio_age, lead).reshape(count), rows(p_v, lead, 3),

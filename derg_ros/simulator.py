@@ -228,7 +228,11 @@ def simulate_batch(x0: np.ndarray, v0: np.ndarray,
     radius = radio.radius if radio.radius is not None else default_radius(
         erg.agents.zeta, vehicle.radius, erg.s_a)
 
+    with_velocity = gov.reference_filter.shares_velocities
+
     def shared_points() -> np.ndarray:
+        if with_velocity:                          # cbf_di: positions and velocities
+            return np.concatenate((x[..., POS], x[..., VEL]), axis=-1)
         return x[..., POS] if radio.policy == 'decentralized' else v[..., :3]
 
     cylinder = gov.agents_are_cylinders

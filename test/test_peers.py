@@ -16,12 +16,21 @@ from derg_ros.campaign.paper import FILTER_SETTINGS, settings_of_filters
 from derg_ros.config import FILTERS, ErgParams, FilterParams, load_vehicle_config
 from derg_ros.config_io import ConfigError, config_dir
 from derg_ros.governor import governor_step
-from derg_ros.governor_constants import FILTER_CODES, designed_governor
+from derg_ros.governor_constants import FILTER_CODES, acceleration_box, designed_governor
 from derg_ros.model import hover_state
-from derg_ros.navigation import NeighbourSet
+from derg_ros.navigation import NEIGHBOUR_COLUMNS, NEIGHBOUR_VELOCITY, NeighbourSet
 from derg_ros.peers.bvc import buffered_cell_rows_into
 from derg_ros.peers.cbf import cbf_si_rows_into, nominal_velocity_into
-from derg_ros.projection import PROJECTION_EXACT, PROJECTION_FREE, project_step_into
+from derg_ros.peers.cbf_di import BOX_ROWS, cbf_di_reference_into, cbf_di_rows_into
+from derg_ros.projection import (
+    PROJECTION_EXACT,
+    PROJECTION_FREE,
+    PROJECTION_HELD,
+    nearest_point_into,
+    project_step_into,
+)
+from derg_ros.radio import RadioParams, RadioState
+from derg_ros.receiver import neighbour_rows
 from derg_ros.scenario import load_scenario
 from derg_ros.simulator import simulate_batch
 from derg_ros.world import World, pack_world
@@ -55,7 +64,8 @@ def no_neighbours() -> NeighbourSet:
 def test_filter_codes_match_the_kernel():
     assert FILTER_CODES == {'derg': governor_module.FILTER_DERG, 'nf': governor_module.FILTER_NF,
                             'cbf_si': governor_module.FILTER_CBF_SI,
-                            'bvc': governor_module.FILTER_BVC}
+                            'bvc': governor_module.FILTER_BVC,
+                            'cbf_di': governor_module.FILTER_CBF_DI}
     assert set(FILTERS) == set(FILTER_SETTINGS)
     assert settings_of_filters('derg,cbf_si') == ('2a', '2b', 'cbf_si')
     with pytest.raises(ValueError, match='orca'):
@@ -117,6 +127,126 @@ def test_bvc_keeps_the_reference_in_the_buffered_cell():
     assert xs[0] == pytest.approx(2.8 * DT, rel=1e-9)   # the streamed setpoint, u_nom dt
 
 
+def test_cbf_di_braking_barrier_at_a_wall():
+    """The second-order CBF's wall row, by hand: an agent 1 m from the wall x <= 1 flying
+    at it at 2 m/s must keep -a_x >= b with b of the braking barrier
+    h = sqrt(2 a_b (d - delta)) + d_dot; at rest far from it the row is implied by the box
+    (only the box's 6 rows are written)."""
+    gov = peer_governor('cbf_di')
+    vehicle, c = gov.vehicle, gov.constants
+    a_b = acceleration_box(vehicle)
+    corner = np.array([a_b, a_b, a_b + vehicle.gravity])        # the worst corner
+    assert vehicle.mass * np.linalg.norm(corner) == pytest.approx(vehicle.thrust_max)
+    assert 5.3 < a_b < 5.45                                     # the Crazyflie: 5.38 m/s^2
+    walls = pack_world(one_wall(1.0)).walls[0]
+    none = np.zeros((0, 5))
+    bounds, normals = np.empty(BOX_ROWS + 1), np.empty((BOX_ROWS + 1, 3))
+    p, velocity = np.zeros(3), np.array([2.0, 0.0, 0.0])
+    count = cbf_di_rows_into(p, velocity, walls, none, np.zeros((0, NEIGHBOUR_COLUMNS)), c,
+                             bounds, normals)
+    assert count == BOX_ROWS + 1
+    np.testing.assert_array_equal(bounds[:BOX_ROWS], -a_b)
+    d = 1.0 - vehicle.radius - gov.erg.walls.delta
+    root = np.sqrt(2.0 * a_b * d)
+    want = -5.0 * (root - 2.0) + a_b * 2.0 / root
+    np.testing.assert_allclose(normals[BOX_ROWS], [-1.0, 0.0, 0.0])
+    assert bounds[BOX_ROWS] == pytest.approx(want, rel=1e-12)
+    far = cbf_di_rows_into(p, np.zeros(3), pack_world(one_wall(20.0)).walls[0], none,
+                           np.zeros((0, NEIGHBOUR_COLUMNS)), c, bounds, normals)
+    assert far == BOX_ROWS
+
+
+def test_cbf_di_pair_row_uses_the_shared_velocity():
+    """A neighbour 1 m ahead closing at 3 m/s gives the pair row half the braking bound
+    with alpha = 2 a_b; the same neighbour at rest gives a weaker (smaller) bound, so the
+    shared velocity changes what the agent may do."""
+    gov = peer_governor('cbf_di')
+    c, a_b, r_a = gov.constants, acceleration_box(gov.vehicle), gov.vehicle.radius
+    bounds, normals = np.empty(BOX_ROWS + 1), np.empty((BOX_ROWS + 1, 3))
+    nb = np.zeros((1, NEIGHBOUR_COLUMNS))
+    nb[0, :3], nb[0, 3] = [1.0, 0.0, 0.0], 1.0
+    nb[0, NEIGHBOUR_VELOCITY] = -1.5                     # it flies at us at 1.5 m/s
+    p, velocity = np.zeros(3), np.array([1.5, 0.0, 0.0])
+    empty = np.zeros((0, 4)), np.zeros((0, 5))
+    assert cbf_di_rows_into(p, velocity, *empty, nb, c, bounds, normals) == BOX_ROWS + 1
+    np.testing.assert_allclose(normals[BOX_ROWS], [-1.0, 0.0, 0.0])
+    root = np.sqrt(4.0 * a_b * (1.0 - 2 * r_a - gov.erg.agents.delta))
+    assert bounds[BOX_ROWS] == pytest.approx(0.5 * (-5.0 * (root - 3.0)
+                                                    + 2 * a_b * 3.0 / root), rel=1e-12)
+    closing = bounds[BOX_ROWS]
+    nb[0, NEIGHBOUR_VELOCITY] = 0.0
+    cbf_di_rows_into(p, velocity, *empty, nb, c, bounds, normals)
+    assert bounds[BOX_ROWS] < closing
+
+
+def test_the_radio_carries_the_velocities_it_is_given():
+    """Shared points of 6 columns (cbf_di) reach the packed neighbour rows' velocity
+    columns; 3-column points leave them 0."""
+    shared = np.zeros((1, 2, 6))
+    shared[0, 1, :3] = [1.0, 0.0, 0.0]
+    shared[0, :, 3:] = [[0.1, 0.2, 0.3], [-0.4, 0.5, -0.6]]
+    for width in (6, 3):
+        radio = RadioState(RadioParams(policy='decentralized', rate=500.0), shared[..., :width],
+                           DT, 5.0)
+        radio.update(0.0, shared[..., :width], shared[..., :3])
+        packed, hold = radio.neighbour_rows(0.0, shared[..., :3], 0.0, 1.0)
+        assert not hold.any()
+        got = packed[0, 0, 0, NEIGHBOUR_VELOCITY:]
+        np.testing.assert_array_equal(got, [-0.4, 0.5, -0.6] if width == 6 else 0.0)
+        np.testing.assert_array_equal(packed[0, 1, 0, NEIGHBOUR_VELOCITY:],
+                                      [0.1, 0.2, 0.3] if width == 6 else 0.0)
+    rows6, *_ = neighbour_rows(0.0, np.zeros((1, 1)), shared[0, 1:, :], np.ones((1, 1), bool),
+                               np.ones((1, 1)), np.zeros((1, 3)), 5.0, 0.1, 'decentralized',
+                               0.0, 1.0)
+    np.testing.assert_array_equal(rows6[0, 0, NEIGHBOUR_VELOCITY:], [-0.4, 0.5, -0.6])
+
+
+@settings(max_examples=20, deadline=None)
+@given(start=st.floats(-3.0, 1.0), speed=st.floats(0.0, 4.0), height=st.floats(-0.5, 0.5))
+def test_cbf_di_keeps_the_double_integrator_off_the_wall(start, speed, height):
+    """On its own model, a double integrator d^2p/dt^2 = a with a = K_P (p^v - p) - K_D dp/dt
+    the outer loop's command, the second-order CBF keeps the wall margin from any start
+    within its braking reach (h >= 0 at t = 0), heading at the wall at up to 4 m/s."""
+    gov = peer_governor('cbf_di')
+    c, a_b = gov.constants, acceleration_box(gov.vehicle)
+    k_p, k_d = gov.gains.k_p, gov.gains.k_d
+    walls = pack_world(one_wall(2.0)).walls[0]
+    limit = 2.0 - gov.vehicle.radius - gov.erg.walls.delta
+    speed = min(speed, np.sqrt(2.0 * a_b * (limit - start)))          # h(0) >= 0
+    p, v = np.array([start, 0.0, height]), np.array([speed, 0.0, 0.0])
+    goal = np.array([6.0, 0.0, height])
+    out, b, n = np.empty(3), np.empty(BOX_ROWS + 1), np.empty((BOX_ROWS + 1, 3))
+    none = np.zeros((0, 5)), np.zeros((0, NEIGHBOUR_COLUMNS))
+    for _ in range(2000):
+        cbf_di_reference_into(p, v, goal, walls, *none, c, out, b, n)
+        a = k_p * (out - p) - k_d * v
+        assert np.all(np.abs(a) <= a_b + 1e-9)
+        v = v + a * DT
+        p = p + v * DT
+        assert p[0] <= limit + 1e-6
+
+
+def test_cbf_di_on_the_physics_against_the_derg():
+    """Streamed at a wall 3 m away at the nominal 2.8 m/s on the 12-state physics: the
+    D-ERG keeps its distance; the double-integrator CBF, whose model has no attitude loop
+    (the true acceleration lags the command by about 0.25 s), goes past the wall margin
+    before it comes back (docs/peers.md). Both stay stable and unsaturated."""
+    starts = np.array([[[-1.0, 0.0, 0.0]]])
+    r = np.array([[[6.0, 0.0, 0.0, 0.0]]])
+    vehicle, gains = vehicle_and_gains()
+    derg = designed_governor(vehicle, gains, ErgParams(dsm='opt_inv', kappa_s=6.0, s_a=0.5))
+    clearance = {}
+    for name, gov in (('derg', derg), ('cbf_di', peer_governor('cbf_di'))):
+        stats, rec = simulate_batch(
+            hover_state(starts), np.concatenate([starts, np.zeros((1, 1, 1))], -1),
+            lambda t: r, np.array([0.0]), one_wall(2.0), gov, 5.0, record=True)
+        assert not stats.unstable.any() and stats.saturated_steps[0] == 0
+        clearance[name] = stats.min_wall_clearance[0]
+        assert rec['x'][-1, 0, 0, 0] < 2.0 - vehicle.radius            # back inside
+    assert clearance['derg'] > 0.05
+    assert clearance['cbf_di'] < 0.0
+
+
 def clarabel_least_distance(u_nom: np.ndarray, normals: np.ndarray, bounds: np.ndarray
                             ) -> np.ndarray:
     """min ||u - u_nom||^2 s.t. normals u >= bounds, by Clarabel through qpsolvers."""
@@ -129,7 +259,7 @@ def clarabel_least_distance(u_nom: np.ndarray, normals: np.ndarray, bounds: np.n
 
 
 @settings(max_examples=60, deadline=None)
-@given(seed=st.integers(0, 2 ** 31 - 1), kind=st.sampled_from(['cbf_si', 'bvc']))
+@given(seed=st.integers(0, 2 ** 31 - 1), kind=st.sampled_from(['cbf_si', 'bvc', 'cbf_di']))
 def test_the_peers_qp_is_the_real_qp_solution(seed, kind):
     """The compiled least-distance projection of each peer's constraint rows equals the QP
     solved by Clarabel, on random worlds near many constraints."""
@@ -140,14 +270,25 @@ def test_the_peers_qp_is_the_real_qp_solution(seed, kind):
                   np.zeros(3, bool))
     packed = pack_world(world)
     p = rng.uniform(-0.2, 0.2, 3)
-    neighbours = np.zeros((4, 5))
+    neighbours = np.zeros((4, NEIGHBOUR_COLUMNS))
     neighbours[:, :3] = p + rng.normal(0, 1.0, (4, 3))
     neighbours[:, 3] = 1.0
     neighbours[:, 4] = rng.uniform(0, 0.05, 4)
-    size = 4 + 3 + 4
+    neighbours[:, NEIGHBOUR_VELOCITY:] = rng.normal(0, 1.0, (4, 3))
+    size = 4 + 3 + 4 + BOX_ROWS
     h, n, m, s = np.empty(size), np.empty((size, 3)), np.empty(size), np.empty(size)
     u = np.empty(3)
     nominal_velocity_into(p, p + rng.normal(0, 3, 3), 2.8, 0.05, u)
+    if kind == 'cbf_di':                  # general bounds (the box, braking barriers)
+        count = cbf_di_rows_into(p, rng.normal(0, 1.5, 3), packed.walls[0],
+                                 packed.obstacles[0], neighbours, gov.constants, h, n)
+        u *= 3.0
+        want = clarabel_least_distance(u.copy(), n[:count], h[:count])
+        code = nearest_point_into(u, h, n, count, np.inf)
+        assert (code == PROJECTION_HELD) == (want is None)
+        if want is not None:
+            np.testing.assert_allclose(u, want, atol=1e-6)
+        return
     if kind == 'cbf_si':
         count = cbf_si_rows_into(p, packed.walls[0], packed.obstacles[0], neighbours,
                                  gov.constants, h, n, m, s)
@@ -178,7 +319,7 @@ def test_cbf_si_keeps_every_reference_barrier_nonnegative(seed):
     x = hover_state(starts)
     pair_floor = 2 * r_a + 2 * 0.3 + gov.erg.agents.delta
     for _ in range(1500):
-        nb = np.zeros((3, 2, 5))
+        nb = np.zeros((3, 2, NEIGHBOUR_COLUMNS))
         for i in range(3):
             others = [k for k in range(3) if k != i]
             nb[i, :, :3], nb[i, :, 3] = v[others, :3], 1.0
@@ -192,7 +333,7 @@ def test_cbf_si_keeps_every_reference_barrier_nonnegative(seed):
 
 def test_peers_hold_on_bad_input_and_stale_data():
     """A NaN goal or a hold (stale neighbours) keeps v, as the D-ERG does."""
-    for name in ('cbf_si', 'bvc'):
+    for name in ('cbf_si', 'bvc', 'cbf_di'):
         gov = peer_governor(name)
         x = hover_state(np.zeros((2, 3)))
         v = np.array([[0.1, 0.2, 0.3, 0.0], [0.1, 0.2, 0.3, 0.0]])

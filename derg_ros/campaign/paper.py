@@ -17,7 +17,7 @@ CELLS = ((0, 1), (5, 5), (13, 13), (21, 21), (28, 28), (32, 32), (34, 34))
 
 SETTINGS = ('1a', '1b', '2a', '2b')
 """The paper's settings of Table 2."""
-PEER_SETTINGS = ('cbf_si', 'bvc')
+PEER_SETTINGS = ('cbf_si', 'bvc', 'cbf_di')
 """The peers of :mod:`derg_ros.peers` flown on Table 2's worlds (issue 18): a setting named
 for its filter, tuned as 2a (alpha = 0) where it reads the D-ERG's geometry."""
 ALL_SETTINGS = SETTINGS + PEER_SETTINGS
@@ -39,7 +39,8 @@ def settings_of_filters(text: str) -> tuple[str, ...]:
 
 SETTING_LABELS = {'1a': 'NF: Delta = 2.8', '1b': 'NF: Delta = 3.2',
                   '2a': 'D-ERG: alpha = 0', '2b': 'D-ERG: alpha = 0.05',
-                  'cbf_si': 'CBF-QP, single int.', 'bvc': 'Buffered Voronoi'}
+                  'cbf_si': 'CBF-QP, single int.', 'bvc': 'Buffered Voronoi',
+                  'cbf_di': 'CBF-QP, double int.'}
 
 
 PAPER_TABLE2 = {
