@@ -47,6 +47,9 @@ from derg_ros.rotation import (
 
 NEIGHBOUR_FIELDS = ('id', 'stamp', 'x', 'y', 'z')
 """Columns of a neighbour-data row: agent id, send time [s], shared point [m; world]."""
+NEIGHBOUR_VELOCITY_FIELDS = NEIGHBOUR_FIELDS + ('vx', 'vy', 'vz')
+"""The row of a radio that also shares the senders' velocities [m/s; world]
+(radio_bridge ``velocities:=true``, for the second-order CBF)."""
 MAX_AGENT_ID = 10_000
 """Largest agent id (the ``id`` parameter's range): a larger one is refused before any
 integer cast."""
@@ -148,38 +151,65 @@ def _labelled_array(data: np.ndarray, labels: Sequence[str]) -> Float64MultiArra
 
 def neighbours_message(ids: np.ndarray, stamps: np.ndarray, points: np.ndarray
                        ) -> Float64MultiArray:
-    """Neighbour-data container: rows (id, stamp [s], x, y, z), dims ('neighbour', 'field')."""
+    """Neighbour-data container: rows (id, stamp [s], x, y, z) of :data:`NEIGHBOUR_FIELDS`,
+    or with points (K, 6) rows of :data:`NEIGHBOUR_VELOCITY_FIELDS`; dims ('neighbour',
+    'field'), so that a receiver can tell the two apart."""
+    points = np.asarray(points, float)
+    width = 6 if points.ndim == 2 and points.shape[1] == 6 else 3
     rows = np.column_stack([np.asarray(ids, float), np.asarray(stamps, float),
-                            np.asarray(points, float).reshape(-1, 3)])
-    return _labelled_array(rows.reshape(-1, len(NEIGHBOUR_FIELDS)), ('neighbour', 'field'))
+                            points.reshape(-1, width)])
+    return _labelled_array(rows.reshape(-1, 2 + width), ('neighbour', 'field'))
 
 
-def neighbours_from_message(msg: Float64MultiArray | bytes) -> tuple[np.ndarray, np.ndarray,
-                                                                       np.ndarray]:
-    """(ids (K,) int, stamps (K,) [s], points (K, 3) [m]) of a neighbour-data container,
-    typed or serialized (the agents take it raw: :func:`multiarray_data`).
+def neighbours_from_message(msg: Float64MultiArray | bytes, *, velocities: bool = False
+                            ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(ids (K,) int, stamps (K,) [s], points (K, 3) [m], or (K, 6) with the velocities
+    [m/s] with ``velocities``) of a neighbour-data container, typed or serialized (the
+    agents take it raw: :func:`multiarray_data`).
 
-    Raises ValueError when the layout is not (K, 5) or an id is not a non-negative integer.
+    The row width is the layout's 'field' size where the message gives one (else that of
+    the rows asked for). Raises ValueError when it is not 5 or 8, when ``velocities`` are
+    asked of rows without them, when the data are not whole rows, or when an id is not a
+    non-negative integer.
     """
-    data = (multiarray_data(msg) if isinstance(msg, bytes)
-            else np.asarray(msg.data, dtype=float))
-    if data.size % len(NEIGHBOUR_FIELDS):
+    if isinstance(msg, bytes):
+        sizes, data = multiarray_layout(msg)
+    else:
+        sizes = tuple(int(d.size) for d in msg.layout.dim)
+        data = np.asarray(msg.data, dtype=float)
+    fields = NEIGHBOUR_VELOCITY_FIELDS if velocities else NEIGHBOUR_FIELDS
+    width = sizes[1] if len(sizes) == 2 else len(fields)
+    if width not in (len(NEIGHBOUR_FIELDS), len(NEIGHBOUR_VELOCITY_FIELDS)):
+        raise ValueError(f'neighbour rows of {width} fields, expected {NEIGHBOUR_FIELDS} or '
+                         f'{NEIGHBOUR_VELOCITY_FIELDS}')
+    if width < len(fields):
+        raise ValueError(f'neighbour rows carry no velocities ({NEIGHBOUR_FIELDS}); this '
+                         "filter needs the neighbours' velocities: run radio_bridge with "
+                         '-p velocities:=true')
+    if data.size % width:
         raise ValueError(f'neighbour data of {data.size} values is not rows of '
-                         f'{NEIGHBOUR_FIELDS}')
-    rows = data.reshape(-1, len(NEIGHBOUR_FIELDS))
+                         f'{fields}')
+    rows = data.reshape(-1, width)
     ids = rows[:, 0]
     bad = ~np.isfinite(ids) | (ids < 0) | (ids > MAX_AGENT_ID) | (ids != np.round(ids))
     if bad.any():
         raise ValueError(f'neighbour ids {ids[bad][:5].tolist()} are not integers in '
                          f'[0, {MAX_AGENT_ID}]')
-    return ids.astype(int), rows[:, 1].copy(), rows[:, 2:5].copy()
+    return ids.astype(int), rows[:, 1].copy(), rows[:, 2:len(fields)].copy()
 
 
 _U32 = struct.Struct('<I')
 
 
 def multiarray_data(raw: bytes) -> np.ndarray:
-    """The ``data`` of a serialized std_msgs/Float64MultiArray, read from the CDR bytes.
+    """The ``data`` of a serialized std_msgs/Float64MultiArray, read from the CDR bytes
+    (:func:`multiarray_layout`)."""
+    return multiarray_layout(raw)[1]
+
+
+def multiarray_layout(raw: bytes) -> tuple[tuple[int, ...], np.ndarray]:
+    """(the layout's dim sizes, the ``data``) of a serialized std_msgs/Float64MultiArray,
+    read from the CDR bytes.
 
     Layout (little-endian CDR, alignment counted from the end of the 4-byte encapsulation
     header): dim count, then per dim a string (length with its NUL, characters, padding to
@@ -195,10 +225,12 @@ def multiarray_data(raw: bytes) -> np.ndarray:
         pos += 4
         if 12 * dims > len(raw):                     # each dim takes at least 12 bytes
             raise ValueError('dim count beyond the message')
+        sizes = []
         for _ in range(dims):
             (length,) = _U32.unpack_from(raw, pos)
             pos += 4 + length
             pos += -(pos - 4) % 4
+            sizes.append(_U32.unpack_from(raw, pos)[0])
             pos += 8                                 # size, stride
         pos += 4                                     # data_offset
         (count,) = _U32.unpack_from(raw, pos)
@@ -207,12 +239,14 @@ def multiarray_data(raw: bytes) -> np.ndarray:
             pos += -(pos - 4) % 8
         if pos + 8 * count > len(raw):
             raise ValueError('truncated')
-        return np.frombuffer(raw, '<f8', count, pos).copy()
+        return tuple(sizes), np.frombuffer(raw, '<f8', count, pos).copy()
     except (ValueError, struct.error):
         try:
-            return np.asarray(deserialize_message(raw, Float64MultiArray).data, dtype=float)
+            msg = deserialize_message(raw, Float64MultiArray)
         except Exception as exc:                     # rclpy raises its own error types
             raise ValueError(f'not a serialized Float64MultiArray ({exc})') from None
+        return (tuple(int(d.size) for d in msg.layout.dim),
+                np.asarray(msg.data, dtype=float))
 
 
 def diagnostics_message(values: dict[str, float]) -> Float64MultiArray:

@@ -97,7 +97,8 @@ class AgentRuntime:
         self.neighbours = NeighbourTable(
             settings.agent_id, settings.radio, radius, spread, ids=settings.agent_ids,
             speed_bound=speed, cylinder=governor.agents_are_cylinders,
-            clock_tolerance=settings.clock_tolerance)
+            clock_tolerance=settings.clock_tolerance,
+            velocities=governor.reference_filter.shares_velocities)
         self.x: np.ndarray | None = None
         """Last odometry state (12,)."""
         self.odom_stamp = -np.inf
@@ -256,7 +257,7 @@ class PaddedTables:
             return self.arrays
         n, k = len(tables), max(1, max(len(t.stamp) for t in tables))
         stamp = np.zeros((n, k))
-        points = np.zeros((n, k, 3))
+        points = np.zeros((n, k, tables[0].points.shape[1]))
         last = np.full((n, k), np.inf)
         delivered = np.full((n, k), -np.inf)
         heard = np.zeros((n, k), dtype=bool)
@@ -279,12 +280,17 @@ def _neighbour_rows(active: Sequence[AgentRuntime], now: float, padding: PaddedT
     too_close, quiet (N,))."""
     tables = [a.neighbours for a in active]
     stamp, points, heard, last, delivered = padding.arrays_of(tables)
-    erg = active[0].governor.erg
+    gov = active[0].governor
+    erg = gov.erg
     first = tables[0]
-    p_v = np.array([a.v[:3] for a in active])   # np.array: a third of np.stack's cost
-    radio_age = now - np.array([t.radio_at for t in tables])
+    # a peer that uses the neighbours' positions themselves (BVC, cbf_di) ranges from its
+    # own position, with no S_a between a shared position and its reference (closed_loop)
+    own = gov.reference_filter.shares_positions
+    p_v = np.array([a.x[:3] if own else a.v[:3] for a in active])   # np.array: a third of
+    radio_age = now - np.array([t.radio_at for t in tables])          # np.stack's cost
     return neighbour_rows(now, stamp, points, heard, last, p_v, first.radius,
-                          first.params.timeout, first.params.policy, erg.s_a,
+                          first.params.timeout, first.params.policy,
+                          0.0 if own else erg.s_a,
                           erg.speed_bound, cylinder=first.cylinder,
                           delivered_age=now - delivered, radio_age=radio_age)
 

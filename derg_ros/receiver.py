@@ -227,8 +227,10 @@ class NeighbourTable:
     holds the receiver for one ``timeout``): a message of more than
     :data:`~derg_ros.plausibility.MAX_ROWS_PER_AGENT` rows per agent of the scenario; rows
     that list the receiver itself or an id outside the scenario, are not finite, are
-    stamped beyond the clock tolerance in the future, or move the sender's point faster than
-    ``speed_bound`` allows since its last fresh packet. A refused row is never stored, so
+    stamped beyond the clock tolerance in the future, move the sender's point faster than
+    ``speed_bound`` allows since its last fresh packet, or share a velocity faster than it
+    (a table that keeps velocities; a message of points of another width is refused whole,
+    as 'layout'). A refused row is never stored, so
     a stamp can never lock the slot against later packets. An older packet than the stored
     one (reordered by jitter) is dropped without a refusal.
 
@@ -239,8 +241,11 @@ class NeighbourTable:
 
     def __init__(self, own_id: int, params: RadioParams, radius: float, spread: float, *,
                  ids: Sequence[int] | None = None, speed_bound: float = np.inf,
-                 cylinder: bool = False, clock_tolerance: float = CLOCK_TOLERANCE):
+                 cylinder: bool = False, clock_tolerance: float = CLOCK_TOLERANCE,
+                 velocities: bool = False):
         """``spread`` bounds ||p_k - shared_k||: S_a when p^v is shared, 0 when p is.
+        ``velocities``: each point also carries its sender's velocity [m/s; world]
+        (points (K, 6), for the second-order CBF).
         ``ids`` are the scenario's agents (None: any id), ``speed_bound`` [m/s] the fastest
         a shared point can move (the reference speed bound for p^v, the vehicle's for p)."""
         self.own_id = own_id
@@ -255,7 +260,9 @@ class NeighbourTable:
         self.clock_tolerance = clock_tolerance
         self.slots: dict[int, int] = {}
         self.stamp = np.zeros(0)
-        self.points = np.zeros((0, 3))
+        self.points = np.zeros((0, 6 if velocities else 3))
+        """The last shared point of each slot (K, 3) [m; world], or (K, 6) with the
+        velocity [m/s; world]."""
         self.last_distance = np.zeros(0)
         self.delivered = np.zeros(0)
         """Receive time [s] of each slot's last row (a repeated or reordered one included)."""
@@ -283,7 +290,8 @@ class NeighbourTable:
     def receive(self, ids: np.ndarray, stamps: np.ndarray, points: np.ndarray,
                 position: np.ndarray, now: float) -> list[tuple[str, str]]:
         """Check and store packets (ids (K,), send times (K,) [s], points (K, 3) [m;
-        world]); ``position`` is the receiver's own position [m], ``now`` its clock [s].
+        world], or (K, 6) with the velocities [m/s; world] where the table keeps them);
+        ``position`` is the receiver's own position [m], ``now`` its clock [s].
         Returns (cause, message) for each refusal, which the caller logs (rate-limited per
         cause)."""
         problems: list[tuple[str, str]] = []
@@ -294,7 +302,12 @@ class NeighbourTable:
             return problems
         self.radio_at = now
         finite = np.isfinite(points).all(axis=-1) & np.isfinite(stamps)
-        distance = agent_distance(points - position, cylinder=self.cylinder) + self.spread
+        if points.ndim != 2 or points.shape[1] != self.points.shape[1]:
+            self._refuse('layout', f'neighbour points of shape {points.shape}, expected '
+                         f'(K, {self.points.shape[1]})', now, problems, len(ids))
+            return problems
+        distance = agent_distance(points[:, :3] - position,
+                                  cylinder=self.cylinder) + self.spread
         future = stamp_in_future(stamps, now, self.clock_tolerance)
         stored = False
         for k, stamp, point, ok, late, dist in zip(ids.tolist(), stamps.tolist(), points,
@@ -312,6 +325,11 @@ class NeighbourTable:
                 self._refuse('not finite', f'neighbour {k}: non-finite point '
                              f'{point.tolist()} or stamp {stamp}', now, problems)
                 continue
+            if point.shape[0] > 3 and not norm(point[3:]) <= self.speed_bound:
+                self._refuse('implausible velocity', f'neighbour {k}: velocity '
+                             f'{np.round(point[3:], 3).tolist()} is faster than '
+                             f'{self.speed_bound:g} m/s', now, problems)
+                continue
             if late:
                 self._refuse('future stamp', f'neighbour {k}: stamp {stamp:.3f} s is '
                              f'{stamp - now:.3f} s ahead of this clock', now, problems)
@@ -323,11 +341,12 @@ class NeighbourTable:
                     stored = True               # the sender is in range
                     continue
                 fresh = now - self.stamp[j] <= self.params.timeout
-                if fresh and not motion_is_plausible(self.points[j], self.stamp[j], point,
-                                                     stamp, self.speed_bound):
+                if fresh and not motion_is_plausible(self.points[j, :3], self.stamp[j],
+                                                     point[:3], stamp, self.speed_bound):
                     self._refuse('implausible jump', f'neighbour {k}: point '
-                                 f'{np.round(point, 3).tolist()} is '
-                                 f'{norm(point - self.points[j]):.3f} m from its last one, '
+                                 f'{np.round(point[:3], 3).tolist()} is '
+                                 f'{norm(point[:3] - self.points[j, :3]):.3f} m from its '
+                                 'last one, '
                                  f'{stamp - self.stamp[j]:.3f} s before (bound '
                                  f'{self.speed_bound:g} m/s)', now, problems)
                     continue

@@ -87,3 +87,32 @@ def test_a_new_packet_reaches_the_next_step():
                     1.006)                                             # older: dropped
     np.testing.assert_array_equal(_neighbour_rows([a], 1.008, padding)[0][0, 0, :3],
                                   [2.99, 0.0, 1.0])
+
+
+def test_a_cbf_di_agent_keeps_the_shared_velocities_and_refuses_bad_ones():
+    """With the second-order CBF the table keeps (p, dp/dt) of each neighbour and the rows
+    the governor reads carry the velocity; rows without velocities, or faster than the
+    vehicle's unstable speed, are refused by cause. The agent ranges from its position."""
+    from derg_ros.agent import PaddedTables, _neighbour_rows
+    from derg_ros.config import FilterParams
+    from derg_ros.navigation import NEIGHBOUR_VELOCITY
+
+    scenario = load_scenario(SCENARIOS / 'fig12.yaml', reference_filter='cbf_di')
+    assert scenario.radio.policy == 'decentralized'
+    gov = designed_governor(scenario.vehicle, scenario.gains, scenario.erg, agent_constraints=True,
+                            reference_filter=FilterParams('cbf_di'))
+    a = AgentRuntime(AgentSettings(1, scenario.world, scenario.radio), gov)
+    a.on_odometry(hover_state(np.array([0.0, 0.0, 1.0])), 1.0, 1.0)
+    assert not a.on_neighbours(np.array([2]), np.array([1.0]),
+                               np.array([[1.5, 0.0, 1.0, -0.7, 0.1, 0.0]]), 1.0)
+    rows = _neighbour_rows([a], 1.002, PaddedTables())[0]
+    np.testing.assert_array_equal(rows[0, 0, :3], [1.5, 0.0, 1.0])
+    np.testing.assert_array_equal(rows[0, 0, NEIGHBOUR_VELOCITY:], [-0.7, 0.1, 0.0])
+    assert rows[0, 0, 4] == pytest.approx(0.002 * gov.erg.speed_bound)     # stale margin
+    problems = a.on_neighbours(np.array([2]), np.array([1.004]),
+                               np.array([[1.5, 0.0, 1.0]]), 1.004)
+    assert [cause for cause, _ in problems] == ['layout']
+    problems = a.on_neighbours(np.array([2]), np.array([1.006]),
+                               np.array([[1.5, 0.0, 1.0, 99.0, 0.0, 0.0]]), 1.006)
+    assert [cause for cause, _ in problems] == ['implausible velocity']
+    assert step_agents([a], 1.008)[0] is not None

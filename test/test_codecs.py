@@ -165,6 +165,26 @@ def test_neighbour_container_decodes_raw_and_refuses_garbage():
             multiarray_data(bad)
 
 
+def test_neighbour_rows_with_velocities():
+    """Rows of 8 fields (the second-order CBF's radio) round-trip typed and raw; the layout
+    tells them from rows of 5, so 40 values are never misread; an agent that needs the
+    velocities refuses rows without them, naming the bridge parameter."""
+    points = np.array([[1.0, 2.0, 3.0, 0.1, -0.2, 0.3]] * 5)
+    msg = neighbours_message(np.arange(5), np.full(5, 1.5), points)
+    assert [d.size for d in msg.layout.dim] == [5, 8]
+    for form in (msg, serialize_message(msg)):
+        ids, stamps, got = neighbours_from_message(form, velocities=True)
+        assert ids.tolist() == [0, 1, 2, 3, 4]
+        np.testing.assert_array_equal(got, points)
+        _, _, positions = neighbours_from_message(form)          # p only, of the same rows
+        np.testing.assert_array_equal(positions, points[:, :3])
+    plain = neighbours_message(np.arange(8), np.zeros(8), np.zeros((8, 3)))  # 40 values too
+    for form in (plain, serialize_message(plain)):
+        with pytest.raises(ValueError, match='velocities:=true'):
+            neighbours_from_message(form, velocities=True)
+        assert len(neighbours_from_message(form)[0]) == 8
+
+
 def test_diagnostics_and_motors():
     values = {k: float(j) for j, k in enumerate(DIAGNOSTIC_FIELDS)}
     values['dsm_w'] = math.inf

@@ -44,14 +44,16 @@ def _run_bridge(ticks: int, **params):
         clock.t += 1.0 / RATE
         p = start + [0.2 * k / RATE, 0.0, 0.0]
         for j in range(len(bridge.ids)):
-            bridge.odom_in[j].put(bridge.odom_codecs[j].encode(
-                odometry_values(hover_state(p[j])), clock.t))
+            x = hover_state(p[j])
+            x[6] = 0.2                                    # the velocity, world x
+            bridge.odom_in[j].put(bridge.odom_codecs[j].encode(odometry_values(x), clock.t))
             bridge.pv_in[j].put(bridge.pv_codec.encode(reference_values(
                 np.array([*p[j], 0.0])), clock.t))
         bridge.tick()
         seen.append((clock.t, bridge.shared.copy(), bridge.shared_stamp.copy(),
                      bridge.position.copy()))
-    sent = [[neighbours_from_message(m) for m in pub.sent] for pub in bridge.pubs]
+    sent = [[neighbours_from_message(m, velocities=bridge.velocities) for m in pub.sent]
+             for pub in bridge.pubs]
     return bridge, [list(tick) for tick in zip(*sent)], seen
 
 
@@ -109,3 +111,23 @@ def test_delay_and_jitter_on_the_wire(ros):
                     assert set(ids.astype(int)) == expect, (i, ids, expect)
         finally:
             bridge.destroy_node()
+
+
+def test_the_bridge_shares_velocities_for_the_second_order_cbf(ros):
+    """With ``velocities`` (decentralized) each delivered row carries the sender's position
+    and its world-frame velocity from the odometry; with policy distributed the bridge
+    refuses to start, naming the policy."""
+    from derg_ros.config_io import ConfigError
+    from derg_ros.nodes.radio_bridge import RadioBridge
+    bridge, sent, _ = _run_bridge(20, policy='decentralized', velocities=True)
+    try:
+        rows = [points for tick in sent[5:] for _ids, _stamps, points in tick if len(points)]
+        assert rows and all(p.shape[1] == 6 for p in rows)
+        velocity = np.concatenate(rows)[:, 3:]
+        assert np.abs(velocity - [0.2, 0.0, 0.0]).max() < 1e-12
+    finally:
+        bridge.destroy_node()
+    with pytest.raises(ConfigError, match='policy:=decentralized'):
+        RadioBridge([Parameter('scenario', value=str(SCENARIOS / 'fig12.yaml')),
+                     Parameter('policy', value='distributed'),
+                     Parameter('velocities', value=True)])

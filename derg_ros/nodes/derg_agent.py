@@ -284,7 +284,8 @@ class AgentNode(Node):
         refused message or row holds p^v for the neighbour timeout."""
         now = self.now_s()
         try:
-            ids, stamps, points = neighbours_from_message(msg)
+            ids, stamps, points = neighbours_from_message(
+                msg, velocities=self.runtime.governor.reference_filter.shares_velocities)
         except Exception as exc:           # noqa: BLE001
             self.runtime.neighbours.refuse('malformed', now)
             self.log.warning('neighbours malformed', f'neighbour data refused: {exc}')

@@ -1,10 +1,12 @@
 """``radio_bridge``: the Crazyflie radio between agents: 100 Hz, range-limited, lossy.
 
 ``ros2 run derg_ros radio_bridge --ros-args -p scenario:=scenarios/fig13.yaml
-[-p policy:=decentralized] [-p delay:=0.02] [-p jitter:=0.005] [-p loss:=0.1]``
+[-p policy:=decentralized] [-p delay:=0.02] [-p jitter:=0.005] [-p loss:=0.1]
+[-p velocities:=true]``
 
 Each radio tick it takes (polls; no 500 Hz callback) the newest shared point of every agent,
-``/cf{k}/pv`` (distributed) or the position of ``/cf{k}/odom`` (decentralized), and the true
+``/cf{k}/pv`` (distributed) or the position of ``/cf{k}/odom`` (decentralized; with
+``velocities`` also its world-frame velocity, for the second-order CBF), and the true
 positions from the odometry, and hands them to :class:`~derg_ros.radio.RadioState`, the
 radio model the offline simulator uses: a packet is delivered ``delay`` later (whole radio
 ticks), or at the first tick at or after t + delay + U(0, jitter) with jitter, unless lost
@@ -70,6 +72,9 @@ class RadioBridge(Node):
                                                        0.0, 1000.0))
         self.declare_parameter('seed', 0, describe('loss and jitter seed', 0, 2**31 - 1,
                                                    integer=True))
+        self.declare_parameter('velocities', False, describe(
+            "also share each agent's velocity from its odometry (decentralized; the "
+            "second-order CBF, filter cbf_di; default: the scenario filter's need)"))
         declare_realtime(self)     # the agents hold when the radio goes quiet
         scenario = load_scenario(resolve_config(self.get_parameter('scenario').value))
         radio, erg = scenario.radio, scenario.erg
@@ -77,6 +82,11 @@ class RadioBridge(Node):
         self.policy = value('policy').value or radio.policy
         if self.policy not in POLICIES:
             raise ConfigError(f'policy: expected one of {list(POLICIES)}, got {self.policy!r}')
+        self.velocities = (value('velocities').value
+                           or scenario.reference_filter.shares_velocities)
+        if self.velocities and self.policy != 'decentralized':
+            raise ConfigError('velocities: the velocities are shared with the positions: '
+                              'run with policy:=decentralized')
         self.rate = value('rate').value or radio.rate
         if not RADIO_RATE_MIN <= self.rate <= RADIO_RATE_MAX:
             raise ConfigError(f'rate: must be in [{RADIO_RATE_MIN:g}, {RADIO_RATE_MAX:g}] Hz '
@@ -105,7 +115,8 @@ class RadioBridge(Node):
                      for i in self.ids]
         self.cylinder = scenario.agents_are_cylinders
         self.position = np.full((n, 3), np.nan)     # true positions [m; world]
-        self.shared = np.full((n, 3), np.nan)       # newest shared points
+        width = 6 if self.velocities else 3         # p, or p and dp/dt [m/s; world]
+        self.shared = np.full((n, width), np.nan)   # newest shared points
         self.shared_stamp = np.full(n, np.nan)
         start, now = scenario.initial_references()[:, :3], self.now_s()
         self.odom_guard = ReferenceGuard(start, now, UNSTABLE_SPEED)
@@ -114,11 +125,13 @@ class RadioBridge(Node):
         params = replace(radio, policy=self.policy, rate=self.rate, delay=self.delay,
                          jitter=self.jitter, loss=self.loss, radius=self.radius,
                          seed=value('seed').value)
-        self.radio = RadioState(params, start[None], 1.0 / self.rate, self.radius,
+        shared0 = np.concatenate([start, np.zeros((n, width - 3))], axis=1)
+        self.radio = RadioState(params, shared0[None], 1.0 / self.rate, self.radius,
                                 cylinder=self.cylinder)
         self.create_timer(1.0 / self.rate, self.tick)
         self.get_logger().info(
-            f'{n} agents, {self.policy}, {self.rate:g} Hz, delay {self.delay:g} s, jitter '
+            f'{n} agents, {self.policy}{" with velocities" if self.velocities else ""}, '
+            f'{self.rate:g} Hz, delay {self.delay:g} s, jitter '
             f'{self.jitter:g} s, loss {self.loss:g}, radius {self.radius:.2f} m')
 
     def now_s(self) -> float:
@@ -138,11 +151,13 @@ class RadioBridge(Node):
         if len(ks):
             self.position[ks] = xs[:, :3]
             if self.policy == 'decentralized':
-                self.shared[ks], self.shared_stamp[ks] = xs[:, :3], stamps
+                self.shared[ks, :3], self.shared_stamp[ks] = xs[:, :3], stamps
+                if self.velocities:
+                    self.shared[ks, 3:] = xs[:, 6:9]
         ks, vs, stamps = guarded_newest(pv, lambda _k, data: decode_reference(
             data, self.pv_codec), self.pv_guard, now, self.log, 'p^v', names,
             log_malformed=False)             # sim_world warns of a bad p^v
-        if len(ks):
+        if len(ks) and self.policy == 'distributed':
             self.shared[ks], self.shared_stamp[ks] = vs[:, :3], stamps
 
     def tick(self) -> None:

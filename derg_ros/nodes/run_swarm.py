@@ -287,6 +287,8 @@ def main(argv: list[str] | None = None) -> int:
         graph.start('sim_world', node_command('sim_world', scen, *ticks('sim_world')))
         if scenario.n_agents > 1:
             radio = [scen, f'policy:={scenario.radio.policy}', f'jitter:={args.jitter}']
+            if scenario.reference_filter.shares_velocities:
+                radio.append('velocities:=true')
             if args.delay is not None:
                 radio.append(f'delay:={args.delay}')
             if args.loss is not None:
