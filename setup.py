@@ -21,6 +21,7 @@ setup(
                       'mcap-ros2-support', 'tqdm', 'threadpoolctl'],
     extras_require={'test': ['pytest', 'hypothesis', 'rosbags', 'websockets', 'qpsolvers'],
                     'bench': ['qpsolvers', 'osqp', 'proxsuite', 'clarabel'],   # bench_peers
+                    'orca': ['pyrvo'],     # the orca peer (pip install --no-deps pyrvo)
                     'campaign': ['dask', 'distributed'],      # derg_campaign, derg_faults
                     'dashboard': ['bokeh'],                    # their --dashboard
                     'design': ['cvxpy-base', 'clarabel'],     # only for an unshipped design

@@ -25,10 +25,12 @@ from functools import cached_property
 import numpy as np
 
 from derg_ros.admissible import admissible_reference
-from derg_ros.governor import GovernorKernel, output_of
+from derg_ros.governor import OUT_DELTA, OUT_PROJECTION, OUT_V, GovernorKernel, output_of
 from derg_ros.governor_constants import Governor
 from derg_ros.model import ATT, POS
+from derg_ros.peers.orca import OrcaFilter, orca_references
 from derg_ros.plausibility import CLOCK_TOLERANCE, goal_accepted, stamp_in_future
+from derg_ros.projection import PROJECTION_FREE
 from derg_ros.radio import RadioParams, default_radius
 from derg_ros.receiver import NeighbourTable, neighbour_rows
 from derg_ros.teleop import formation_references
@@ -101,6 +103,7 @@ class AgentRuntime:
             velocities=governor.reference_filter.shares_velocities)
         self.x: np.ndarray | None = None
         """Last odometry state (12,)."""
+        self._orca: OrcaFilter | None = None
         self.odom_stamp = -np.inf
         self.odom_refused_at = -np.inf
         """Clock time [s] of the last refused odometry."""
@@ -116,6 +119,14 @@ class AgentRuntime:
         """The last batched GovernorOutput this agent was part of; row :attr:`last_row`."""
         self.last_row = 0
         self._kernel: GovernorKernel | None = None
+
+    def orca_filter(self) -> OrcaFilter:
+        """This agent's ORCA filter (:mod:`derg_ros.peers.orca`), built at the first call."""
+        if self._orca is None:
+            packed = self.settings.packed_world
+            self._orca = OrcaFilter(walls=packed.walls[0], obstacles=packed.obstacles[0],
+                                    c=self.governor.constants, dt=self.governor.erg.dt)
+        return self._orca
 
     def kernel_for(self, agents: int, slots: int) -> GovernorKernel:
         """The compiled step's rows for a batch this runtime leads (``agents`` agents,
@@ -295,6 +306,19 @@ def _neighbour_rows(active: Sequence[AgentRuntime], now: float, padding: PaddedT
                           delivered_age=now - delivered, radio_age=radio_age)
 
 
+def orca_rows_into(rows_out: np.ndarray, filters: list[OrcaFilter], kernel: GovernorKernel,
+                   hold: np.ndarray) -> None:
+    """ORCA's references (:func:`~derg_ros.peers.orca.orca_references`) into the ``OUT_*``
+    rows of a step whose kernel held v (its code for ORCA): ``OUT_DELTA`` 1 where ORCA ran,
+    0 where the agent held."""
+    held = hold | ~np.all(np.isfinite(kernel.x), axis=1) | ~np.all(np.isfinite(kernel.r), axis=1)
+    rows_out[:, OUT_V:OUT_V + 4] = orca_references(filters, x=kernel.x, v=kernel.v,
+                                                   goal=kernel.r, neighbours=kernel.neighbours,
+                                                   hold=held)
+    rows_out[:, OUT_DELTA] = np.where(held, 0.0, 1.0)
+    rows_out[:, OUT_PROJECTION] = PROJECTION_FREE
+
+
 def step_agents(runtimes: Sequence[AgentRuntime], now: float, steps: int = 1, *,
                 padding: PaddedTables | None = None) -> list[np.ndarray | None]:
     """One governor step (Algorithm 1) for every runtime that has odometry, batched.
@@ -332,7 +356,10 @@ def step_agents(runtimes: Sequence[AgentRuntime], now: float, steps: int = 1, *,
     kernel.hold[:] = hold
     if neighbours is not None:
         kernel.neighbours[:] = neighbours
-    out = output_of(kernel.step(steps).copy())      # the kernel's rows are reused next tick
+    rows_out = kernel.step(steps).copy()            # the kernel's rows are reused next tick
+    if not gov.reference_filter.compiled:           # ORCA: RVO2 from Python
+        orca_rows_into(rows_out, [a.orca_filter() for a in active], kernel, hold)
+    out = output_of(rows_out)
     results: list[np.ndarray | None] = []
     j = 0
     for a in runtimes:

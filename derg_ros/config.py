@@ -223,12 +223,13 @@ class ErgParams:
     """Inner-loop bounds of the certified saturation set; None: the paper's DSMs alone."""
 
 
-FILTERS = ('derg', 'nf', 'cbf_si', 'bvc', 'cbf_di')
+FILTERS = ('derg', 'nf', 'cbf_si', 'bvc', 'cbf_di', 'orca')
 """The reference filters an agent can run (``--filter``, the ``filter`` parameter): the
 D-ERG (Algorithm 1), its navigation field without a governor (NF-only, section 8.5), and
-the peers of :mod:`derg_ros.peers`: the single-integrator CBF-QP, Buffered Voronoi Cells
-and the second-order CBF-QP on the double-integrator model (ORCA is not built yet:
-docs/peers.md). New filters are appended: the kernel's codes are their indices."""
+the peers of :mod:`derg_ros.peers`: the single-integrator CBF-QP, Buffered Voronoi Cells,
+the second-order CBF-QP on the double-integrator model and ORCA (planar scenarios only,
+through RVO2 in Python: docs/peers.md). New filters are appended: the kernel's codes are
+their indices."""
 PEERS = FILTERS[2:]
 """The filters that are not the paper's (:mod:`derg_ros.peers`)."""
 
@@ -260,14 +261,20 @@ class FilterParams:
     @property
     def shares_positions(self) -> bool:
         """Whether the agents share their positions p (BVC, as the Crazyflie firmware
-        does; the second-order CBF) rather than their applied references p^v."""
-        return self.name in ('bvc', 'cbf_di')
+        does; the second-order CBF, ORCA) rather than their applied references p^v."""
+        return self.name in ('bvc', 'cbf_di', 'orca')
 
     @property
     def shares_velocities(self) -> bool:
         """Whether the agents also share their velocities dp/dt [m/s; world] (the
-        second-order CBF's relative velocities)."""
-        return self.name == 'cbf_di'
+        second-order CBF's relative velocities, ORCA's velocity obstacles)."""
+        return self.name in ('cbf_di', 'orca')
+
+    @property
+    def compiled(self) -> bool:
+        """Whether the compiled step runs this filter (all but ORCA, which calls RVO2 from
+        Python: :mod:`derg_ros.peers.orca`)."""
+        return self.name != 'orca'
 
 
 def parse_tuning(data: Any, path: str, default: ConstraintTuning) -> ConstraintTuning:

@@ -227,8 +227,10 @@ def governor_step_into(x: np.ndarray, v: np.ndarray, r: np.ndarray, hold: bool,
     out[OUT_DSM_O], out[OUT_DSM_A], out[OUT_DSM_YAW] = dsm_o, dsm_a, yaw_term
 
 
-FILTER_DERG, FILTER_NF, FILTER_CBF_SI, FILTER_BVC, FILTER_CBF_DI = range(5)
-"""The kernel's codes of :data:`~derg_ros.config.FILTERS` (``FILTER_CODES``)."""
+FILTER_DERG, FILTER_NF, FILTER_CBF_SI, FILTER_BVC, FILTER_CBF_DI, FILTER_ORCA = range(6)
+"""The kernel's codes of :data:`~derg_ros.config.FILTERS` (``FILTER_CODES``). ORCA's
+references are computed in Python (:mod:`derg_ros.peers.orca`); in the kernel its code
+holds v."""
 PEER_ROWS = BOX_ROWS
 """Constraint rows a peer writes beyond one per wall, obstacle and neighbour slot (the
 second-order CBF's acceleration box): the scratch of a step has this many more."""

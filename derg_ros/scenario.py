@@ -32,7 +32,7 @@ from derg_ros.config_io import (
 )
 from derg_ros.radio import POLICIES, RadioParams
 from derg_ros.teleop import WandPath, formation_references
-from derg_ros.world import World, obstacle_clearance, parse_world, wall_clearance
+from derg_ros.world import World, obstacle_clearance, pack_world, parse_world, wall_clearance
 
 
 @dataclass(frozen=True)
@@ -267,6 +267,14 @@ def parse_scenario(data: dict, base_dir: Path, *, dsm: str | None = None,
         agents_are_cylinders=read_choice(data, 'agent_shape', ('cylinder', 'sphere'), '',
                                          default='cylinder') == 'cylinder',
         wand=wand, face_wand=face_wand, reference_filter=flt)
+    if not flt.compiled:                             # ORCA: planar scenarios only
+        from derg_ros.peers.orca import planar_problem
+        packed = pack_world(world)
+        problem = planar_problem(walls=packed.walls[0], obstacles=packed.obstacles[0],
+                                 cylinder=scenario.agents_are_cylinders)
+        if problem is not None:
+            raise ConfigError(f'--filter orca: {problem}; scenario {scenario.name} is not '
+                              'planar (docs/peers.md)')
     check_scenario_admissible(scenario)
     return scenario
 

@@ -22,11 +22,13 @@ from derg_ros.control import PSC_OUT_THRUST, PSC_OUT_VOLTAGES
 from derg_ros.governor import OUT_DELTA, OUT_DSM_A, OUT_DSM_O, OUT_DSM_S, OUT_DSM_W, OUT_DSM_YAW
 from derg_ros.governor_constants import Governor, designed_governor
 from derg_ros.model import POS, VEL, hover_state
+from derg_ros.navigation import NEIGHBOUR_COLUMNS
+from derg_ros.peers.orca import OrcaFilter, orca_references
 from derg_ros.radio import RadioParams, RadioState, default_radius
 from derg_ros.receiver import HOLD_FLAG
 from derg_ros.scenario import Scenario
 from derg_ros.verdicts import DEADLOCK_ERROR, REST_WINDOW
-from derg_ros.world import World, norm, pack_world, smallest_pair_distance
+from derg_ros.world import PackedWorld, World, norm, pack_world, smallest_pair_distance
 
 if TYPE_CHECKING:
     from derg_ros.faults import FaultInjection
@@ -174,6 +176,29 @@ def first_steps_at_or_after(times: np.ndarray, dt: float) -> np.ndarray:
     return np.ceil(np.asarray(times, dtype=float) / dt - 1e-9).astype(int)
 
 
+def orca_filters(gov: Governor, packed: PackedWorld, index: np.ndarray, m: int, n: int,
+                 dt: float) -> list[list[OrcaFilter]]:
+    """One :class:`~derg_ros.peers.orca.OrcaFilter` per agent of M worlds of N (each with
+    its world's obstacles; ``index`` (M N,) the agents' packed world rows); ValueError for
+    a world ORCA cannot fly (not planar)."""
+    return [[OrcaFilter(walls=packed.walls[index[w * n]], obstacles=packed.obstacles[index[w * n]],
+                        c=gov.constants, dt=dt) for _ in range(n)] for w in range(m)]
+
+
+def orca_step(filters: list[list[OrcaFilter]], x: np.ndarray, v: np.ndarray, goal: np.ndarray,
+              state: RadioState | None, t: float, speed_bound: float) -> np.ndarray:
+    """ORCA's next applied references (M, N, 4) from the sensed states ``x`` (M, N, 12):
+    each agent's neighbour rows are the radio's at its own position (shared positions and
+    velocities, stale margins; a receiver with stale data holds)."""
+    m, n = v.shape[:2]
+    if state is not None:
+        rows_, hold = state.neighbour_rows(t, x[..., POS], 0.0, speed_bound)
+    else:
+        rows_, hold = np.zeros((m, n, 0, NEIGHBOUR_COLUMNS)), np.zeros((m, n), dtype=bool)
+    return np.stack([orca_references(filters[w], x=x[w], v=v[w], goal=goal[w],
+                                     neighbours=rows_[w], hold=hold[w]) for w in range(m)])
+
+
 PROGRESS_EVERY = 500
 """Steps between two calls of :func:`simulate_batch`'s ``progress`` (1 s at 500 Hz)."""
 
@@ -238,7 +263,11 @@ def simulate_batch(x0: np.ndarray, v0: np.ndarray,
     cylinder = gov.agents_are_cylinders
     state = (RadioState(radio, shared_points(), dt, radius, cylinder=cylinder) if n > 1
              else None)
-    loop = ClosedLoop(gov, packed, m, n, governor_on=governor_on, radio=radio)
+    python_filter = governor_on and not gov.reference_filter.compiled   # ORCA
+    # ORCA's references come from Python; the compiled step then applies them as given
+    loop = ClosedLoop(gov, packed, m, n, governor_on=governor_on and not python_filter,
+                      radio=radio)
+    orca = orca_filters(gov, packed, loop.index, m, n, dt) if python_filter else None
     stats = BatchStats.start(m, n)
     if faults is not None:
         faults.start(loop, x)
@@ -276,6 +305,8 @@ def simulate_batch(x0: np.ndarray, v0: np.ndarray,
                 stats, world = _stats_rows(stats, keep), _world_rows(world, keep)
                 packed = pack_world(world)
                 loop.keep_worlds(packed, keep)
+                if orca is not None:
+                    orca = [f for f, k in zip(orca, keep) if k]
                 if state is not None:
                     state.keep_worlds(keep)
                 if faults is not None:
@@ -290,8 +321,11 @@ def simulate_batch(x0: np.ndarray, v0: np.ndarray,
                          0.0 if radio.policy == 'decentralized' else erg.s_a)
         if record:
             rec['x'][k], rec['r'][k] = x, r
-        loop.step(t, x, v, goal, r, stats, state,
-                  None if faults is None else faults.apply(t, x, loop))
+        sensed = None if faults is None else faults.apply(t, x, loop)
+        if orca is not None:
+            v[:] = orca_step(orca, x if sensed is None else sensed, v, goal, state, t,
+                             erg.speed_bound)
+        loop.step(t, x, v, goal, v.copy() if orca is not None else r, stats, state, sensed)
         if k >= rest_from:
             np.maximum(stats.late_speed, norm(x[..., VEL]), out=stats.late_speed)
         if record:

@@ -65,10 +65,11 @@ def test_filter_codes_match_the_kernel():
     assert FILTER_CODES == {'derg': governor_module.FILTER_DERG, 'nf': governor_module.FILTER_NF,
                             'cbf_si': governor_module.FILTER_CBF_SI,
                             'bvc': governor_module.FILTER_BVC,
-                            'cbf_di': governor_module.FILTER_CBF_DI}
-    assert set(FILTERS) == set(FILTER_SETTINGS)
+                            'cbf_di': governor_module.FILTER_CBF_DI,
+                            'orca': governor_module.FILTER_ORCA}
+    assert set(FILTERS) == set(FILTER_SETTINGS) | {'orca'}      # ORCA is planar: no campaign
     assert settings_of_filters('derg,cbf_si') == ('2a', '2b', 'cbf_si')
-    with pytest.raises(ValueError, match='orca'):
+    with pytest.raises(ValueError, match='orca is planar'):
         settings_of_filters('orca')
     with pytest.raises(ConfigError, match='cbf_gain'):
         FilterParams('cbf_si', cbf_gain=0.0)
@@ -380,4 +381,74 @@ def test_selection_in_scenarios_and_the_node_rules():
     assert scenario.reference_filter.name == 'bvc'
     assert scenario.radio.policy == 'decentralized'
     with pytest.raises(ConfigError, match='--filter'):
-        load_scenario(path, reference_filter='orca')
+        load_scenario(path, reference_filter='rvo')
+    with pytest.raises(ConfigError, match='orca.*planar'):
+        load_scenario(config_dir() / 'scenarios' / 'fig13.yaml', reference_filter='orca')
+    assert load_scenario(path, reference_filter='orca').radio.policy == 'decentralized'
+
+
+def test_orca_polygons_and_the_planar_rule():
+    """The walls become slabs beyond each vertical wall (moved in by delta_w), counter-
+    clockwise; a cylinder obstacle a 16-gon around R_o + delta_o; a sphere, a sphere agent
+    or a tilted wall is refused, a floor ignored."""
+    from derg_ros.peers.orca import obstacle_polygons, planar_problem
+    gov = peer_governor('orca', cylinders=True)
+    world = World(np.array([[1.0, 0, 0], [0, 0, -1.0]]), np.array([2.0, 0.0]),
+                  np.array([[0.0, 1.0, 0.0]]), np.array([0.3]), np.ones(1, bool))
+    packed = pack_world(world)
+    assert planar_problem(walls=packed.walls[0], obstacles=packed.obstacles[0],
+                          cylinder=True) is None
+    wall, circle = obstacle_polygons(walls=packed.walls[0], obstacles=packed.obstacles[0],
+                                     c=gov.constants)
+    xs = [x for x, _ in wall]
+    assert min(xs) == pytest.approx(2.0 - gov.erg.walls.delta) and max(xs) > min(xs)
+    area = sum(x0 * y1 - x1 * y0 for (x0, y0), (x1, y1) in zip(wall, wall[1:] + wall[:1]))
+    assert area > 0                                                   # counter-clockwise
+    radii = [np.hypot(x, y - 1.0) for x, y in circle]
+    inscribed = min(radii) * np.cos(np.pi / len(circle))
+    assert len(circle) == 16 and inscribed == pytest.approx(0.3 + gov.erg.obstacles.delta)
+    sphere = pack_world(World(world.wall_normals, world.wall_offsets, world.obstacle_centers,
+                              world.obstacle_radii, np.zeros(1, bool)))
+    assert 'cylinder' in planar_problem(walls=sphere.walls[0], obstacles=sphere.obstacles[0],
+                                        cylinder=True)
+    assert 'cylinder agents' in planar_problem(walls=packed.walls[0],
+                                               obstacles=packed.obstacles[0], cylinder=False)
+    tilted = np.array([[0.6, 0.0, 0.8, 1.0]])
+    assert 'vertical' in planar_problem(walls=tilted, obstacles=packed.obstacles[0],
+                                        cylinder=True)
+
+
+def test_orca_head_on_on_the_physics_and_in_the_agent_runtime():
+    """Two cylinder agents swap through each other: ORCA (through RVO2) turns them aside,
+    they do not collide (they come within 0.17 m, inside ORCA's combined radius of
+    2 R_a + delta_a + stale margin: the vehicles lag the velocities ORCA plans) and reach
+    their goals, stable and unsaturated. The node's runtime
+    computes the same reference as the simulator's filter for the same inputs."""
+    pytest.importorskip('pyrvo')
+    from derg_ros.agent import AgentRuntime, AgentSettings, step_agents
+    from derg_ros.peers.orca import OrcaFilter
+    gov = peer_governor('orca', cylinders=True)
+    walls = World(np.array([[1.0, 0, 0], [-1, 0, 0], [0, 1, 0], [0, -1, 0]]), np.full(4, 6.0),
+                  np.zeros((0, 3)), np.zeros(0), np.zeros(0, bool))
+    starts = np.array([[[-3.0, 0.0, 1.0], [3.0, 0.05, 1.0]]])
+    r = np.array([[[3.0, 0.0, 1.0, 0.0], [-3.0, 0.0, 1.0, 0.0]]])
+    v0 = np.concatenate([starts, np.zeros((1, 2, 1))], -1)
+    stats, rec = simulate_batch(hover_state(starts), v0, lambda t: r, np.array([0.0]), walls,
+                                gov, 10.0, record=True)
+    assert stats.min_pair_distance[0] > 2 * gov.vehicle.radius     # no collision (the
+    assert np.all(stats.final_error < 0.05) and not stats.unstable.any()   # margin: 0.17 m)
+    assert stats.saturated_steps[0] == 0
+    gap = rec['x'][:, 0, :, 1]                    # they turned aside in y
+    assert np.abs(gap[:, 0] - gap[:, 1]).max() > 0.2
+    runtime = AgentRuntime(AgentSettings(1, walls), gov)
+    x = hover_state(np.array([0.0, 0.0, 1.0]))
+    x[6] = 1.0
+    runtime.on_odometry(x, 1.0, 1.0)
+    runtime.set_goal(np.array([3.0, 0.0, 1.0, 0.0]))
+    out = step_agents([runtime], 1.002)[0]
+    want = np.empty(3)
+    packed = pack_world(walls)
+    OrcaFilter(walls=packed.walls[0], obstacles=packed.obstacles[0], c=gov.constants,
+               dt=DT).reference_into(p=x[:3], velocity=x[6:9], goal=np.array([3.0, 0, 1.0]),
+                                     neighbours=np.zeros((0, NEIGHBOUR_COLUMNS)), out=want)
+    np.testing.assert_allclose(out[:3], want, atol=1e-6)

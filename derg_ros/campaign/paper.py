@@ -30,6 +30,10 @@ def settings_of_filters(text: str) -> tuple[str, ...]:
     """The settings of comma-separated ``--filter`` names, in their order; ValueError for a
     name that is not a filter the campaigns fly."""
     names = [w.strip() for w in text.split(',') if w.strip()]
+    if 'orca' in names:
+        raise ValueError('--filter: orca is planar (RVO2): it is not in the 3-D campaigns '
+                         '(docs/peers.md); it flies the planar scenarios in derg_sim and '
+                         'derg_run')
     unknown = [w for w in names if w not in FILTER_SETTINGS]
     if not names or unknown:
         raise ValueError(f'--filter: {", ".join(unknown) or repr(text)} is not one of '

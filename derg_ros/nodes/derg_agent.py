@@ -68,9 +68,11 @@ from derg_ros.nodes.parameters import (
 )
 from derg_ros.nodes.streams import CauseLog, PolledStream, tap_node
 from derg_ros.pacing import FixedRateClock
+from derg_ros.peers.orca import planar_problem
 from derg_ros.plausibility import CLOCK_TOLERANCE
 from derg_ros.radio import POLICIES, RadioParams
 from derg_ros.scenario import Scenario
+from derg_ros.world import pack_world
 
 MODES = ('goal', 'teleop')
 AGENT_CATCH_UP = 2
@@ -130,6 +132,7 @@ class AgentNode(Node):
         if name not in FILTERS:
             raise ConfigError(f'filter: expected one of {list(FILTERS)}, got {name!r}')
         reference_filter = FilterParams(name)
+        scenario_world = pack_world(scenario.world)
         self.declare_parameter('policy', 'decentralized' if reference_filter.shares_positions
                                else scenario.radio.policy,
                                describe('distributed (share p^v) | decentralized (share p)'))
@@ -152,6 +155,12 @@ class AgentNode(Node):
             raise ConfigError(f'mode: expected one of {list(MODES)}, got {mode!r}')
         if policy not in POLICIES:
             raise ConfigError(f'policy: expected one of {list(POLICIES)}, got {policy!r}')
+        if not reference_filter.compiled:            # ORCA: planar scenarios only
+            problem = planar_problem(walls=scenario_world.walls[0],
+                                     obstacles=scenario_world.obstacles[0],
+                                     cylinder=scenario.agents_are_cylinders)
+            if problem is not None:
+                raise ConfigError(f'filter {name}: {problem}')
         if reference_filter.shares_positions and policy != 'decentralized':
             raise ConfigError(f"filter {name} uses the neighbours' positions: run it with "
                               f'policy:=decentralized (the radio_bridge too)')
