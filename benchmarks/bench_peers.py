@@ -6,7 +6,8 @@ Run: .venv/bin/python benchmarks/bench_peers.py [--repeats 7] [--agents 28]
 1. The filter alone, through the rows a node keeps (``GovernorKernel.step``: one compiled
    call), on the issue-14 case (one agent, 4 walls, 5 obstacles, 8 neighbours) and on a
    batch of ``--agents`` agents in one world (6 walls, as many obstacles as agents, every
-   other agent a neighbour), per agent step.
+   other agent a neighbour), per agent step. ORCA (RVO2 from Python) on the planar version
+   of each case (cylinder agents and obstacles, 4 vertical walls).
 2. The closed loop of a campaign (``simulate_batch``: radio, filter, PSC, RK4, statistics)
    on Table 2 worlds of the cell (21, 21), per agent step.
 3. The same CBF-QPs solved through ``qpsolvers`` by Clarabel, OSQP and ProxQP: one QP per
@@ -37,18 +38,19 @@ def samples_us(fn, calls: int, repeats: int, per: int = 1) -> list[float]:
     return [t / per for t in governor_samples_us(fn, calls, repeats)]
 
 
-def governor(name: str, s_a: float = 1.2):
+def governor(name: str, s_a: float = 1.2, cylinders: bool = False):
     from derg_ros.config import ErgParams, FilterParams, load_vehicle_config
     from derg_ros.config_io import config_dir
     from derg_ros.governor_constants import designed_governor
 
     vehicle, gains = load_vehicle_config(config_dir() / 'crazyflie.yaml')
     return designed_governor(vehicle, gains, ErgParams(dsm='opt_inv', kappa_s=6.0, s_a=s_a),
-                             agent_constraints=True, agents_are_cylinders=False,
+                             agent_constraints=True, agents_are_cylinders=cylinders,
                              reference_filter=FilterParams(name))
 
 
-def case(agents: int, walls: int, obstacles: int, neighbours: int, seed: int = 0):
+def case(agents: int, walls: int, obstacles: int, neighbours: int, seed: int = 0,
+         cylinders: bool = False):
     """States near the constraints of one world and the packed neighbour rows."""
     from derg_ros.model import hover_state
     from derg_ros.navigation import NEIGHBOUR_COLUMNS, NEIGHBOUR_VELOCITY
@@ -58,7 +60,7 @@ def case(agents: int, walls: int, obstacles: int, neighbours: int, seed: int = 0
     normals = np.array([[1.0, 0, 0], [-1, 0, 0], [0, 1, 0], [0, -1, 0], [0, 0, 1],
                         [0, 0, -1]])[:walls]
     world = World(normals, np.full(walls, 4.0), rng.uniform(-3, 3, (obstacles, 3)),
-                  np.full(obstacles, 0.5), np.zeros(obstacles, bool))
+                  np.full(obstacles, 0.5), np.full(obstacles, cylinders))
     p = rng.uniform(-3, 3, (agents, 3))
     x = hover_state(p)
     x[:, 6:9] = rng.normal(0, 0.5, (agents, 3))
@@ -68,12 +70,15 @@ def case(agents: int, walls: int, obstacles: int, neighbours: int, seed: int = 0
     for i in range(agents):
         nb[i, :, :3] = v[i, :3] + rng.normal(0, 2.0, (neighbours, 3))
         nb[i, :, 3] = 1.0
-        nb[i, :, NEIGHBOUR_VELOCITY:] = rng.normal(0, 0.5, (neighbours, 3))
+    # the neighbours' velocities (cbf_di, orca) from their own stream, so that the rest
+    # of the case is the one of the earlier runs
+    nb[..., NEIGHBOUR_VELOCITY:] = np.random.default_rng(seed + 1).normal(
+        0, 0.5, (agents, neighbours, 3))
     return pack_world(world), x, v, r, nb
 
 
 def filter_alone(repeats: int, agents: int) -> dict:
-    from derg_ros.config import FILTERS
+    from derg_ros.config import FILTERS, FilterParams
     from derg_ros.governor import GovernorKernel
 
     out = {}
@@ -82,8 +87,8 @@ def filter_alone(repeats: int, agents: int) -> dict:
                                  f'{agents - 1} neighbours each', (agents, 6, agents,
                                                                    agents - 1))):
         packed, x, v, r, nb = case(m, w, o, k)
-        out[label] = {}
-        for name in FILTERS:
+        out[label] = {'orca': orca_alone(m, w, o, k, repeats)}
+        for name in (f for f in FILTERS if FilterParams(f).compiled):
             kernel = GovernorKernel(governor(name), packed, agents=m, slots=k)
             kernel.x[:], kernel.v[:], kernel.r[:], kernel.neighbours[:] = x, v, r, nb
             kernel.step()
@@ -109,6 +114,26 @@ def closed_loop(repeats: int, seconds: float) -> dict:
             runs.append((time.perf_counter() - t0) / int(stats.agent_steps.sum()) * 1e6)
         out[name] = runs
     return out
+
+
+def orca_alone(agents: int, walls: int, obstacles: int, neighbours: int,
+               repeats: int) -> list[float]:
+    """ORCA (RVO2 from Python, :mod:`derg_ros.peers.orca`) on the planar version of the
+    same case (cylinder agents and obstacles, vertical walls) [us per agent step]."""
+    from derg_ros.peers.orca import OrcaFilter
+
+    gov = governor('orca', cylinders=True)
+    packed, x, v, r, nb = case(agents, min(walls, 4), obstacles, neighbours, cylinders=True)
+    filters = [OrcaFilter(walls=packed.walls[0], obstacles=packed.obstacles[0],
+                          c=gov.constants, dt=gov.erg.dt) for _ in range(agents)]
+    out = np.empty(3)
+
+    def step() -> None:
+        for i, flt in enumerate(filters):
+            flt.reference_into(p=x[i, :3], velocity=x[i, 6:9], goal=r[i, :3],
+                               neighbours=nb[i], out=out)
+
+    return samples_us(step, max(20, 2000 // agents), repeats, per=agents)
 
 
 def qp_solvers(repeats: int, agents: int) -> dict:
@@ -159,12 +184,15 @@ def qp_solvers(repeats: int, agents: int) -> dict:
 
         with warnings.catch_warnings():
             warnings.simplefilter('ignore')
-            got = np.concatenate([qpsolvers.solve_qp(eye, q, g, b, solver=solver)
-                                  for g, b, q in singles])
-            error = float(np.max(np.abs(got - np.concatenate(exact))))
+            got = [qpsolvers.solve_qp(eye, q, g, b, solver=solver) for g, b, q in singles]
+            solved = [k for k, u in enumerate(got) if u is not None]
+            error = (float(np.max(np.abs(np.concatenate([got[k] for k in solved])
+                                         - np.concatenate([exact[k] for k in solved]))))
+                     if solved else float('nan'))
             out[solver] = {'one QP': samples_us(one, 3, repeats, per=agents),
                            'stacked, per agent': samples_us(stacked, 5, repeats, per=agents),
-                           'largest difference from the compiled projection [m/s]': error}
+                           'largest difference from the compiled projection [m/s]': error,
+                           'QPs it failed to solve': float(len(got) - len(solved))}
     return out
 
 
