@@ -95,10 +95,14 @@ def braking_barrier_bound(distance: float, reach: float, closing: float,
 
 
 @kernel
-def _keep_row(bound: float, n_x: float, n_y: float, n_z: float, a_b: float) -> bool:
-    """Whether n^T a >= ``bound`` is not already implied by the box (some a in the box
-    violates it: bound > min over the box of n^T a = -a_b ||n||_1)."""
-    return bound > -a_b * (abs(n_x) + abs(n_y) + abs(n_z))
+def _add_row(bounds: np.ndarray, normals: np.ndarray, j: int, bound: float, n_x: float,
+             n_y: float, n_z: float, a_b: float) -> int:
+    """Write n^T a >= ``bound`` at row j unless the box already implies it (every a in the
+    box meets it: bound <= min over the box of n^T a = -a_b ||n||_1); the next free row."""
+    if not bound > -a_b * (abs(n_x) + abs(n_y) + abs(n_z)):
+        return j
+    normals[j, 0], normals[j, 1], normals[j, 2], bounds[j] = n_x, n_y, n_z, bound
+    return j + 1
 
 
 @kernel
@@ -123,9 +127,7 @@ def cbf_di_rows_into(p: np.ndarray, velocity: np.ndarray, walls: np.ndarray,
         closing = n_x * velocity[0] + n_y * velocity[1] + n_z * velocity[2]
         b = braking_barrier_bound(wall_clearance_at(p, walls[w], radius),
                                   c[G_WALLS + TUNING_DELTA], closing, 0.0, a_b, gain)
-        if _keep_row(b, n_x, n_y, n_z, a_b):
-            normals[j, 0], normals[j, 1], normals[j, 2], bounds[j] = n_x, n_y, n_z, b
-            j += 1
+        j = _add_row(bounds, normals, j, b, n_x, n_y, n_z, a_b)
     for o in range(obstacles.shape[0]):
         flat = obstacles[o, 4] > 0.5
         dist, n_x, n_y, n_z = unit_offset(p, obstacles[o], flat)
@@ -135,9 +137,7 @@ def cbf_di_rows_into(p: np.ndarray, velocity: np.ndarray, walls: np.ndarray,
         b = braking_barrier_bound(dist, obstacles[o, 3] + radius
                                   + c[G_OBSTACLES + TUNING_DELTA], closing,
                                   speed_sq - closing * closing, a_b, gain)
-        if _keep_row(b, n_x, n_y, n_z, a_b):
-            normals[j, 0], normals[j, 1], normals[j, 2], bounds[j] = n_x, n_y, n_z, b
-            j += 1
+        j = _add_row(bounds, normals, j, b, n_x, n_y, n_z, a_b)
     cylinder = c[G_CYLINDER] > 0.5
     for q in range(neighbours.shape[0]):
         if not neighbours[q, 3] > 0.5:
@@ -151,9 +151,7 @@ def cbf_di_rows_into(p: np.ndarray, velocity: np.ndarray, walls: np.ndarray,
         b = 0.5 * braking_barrier_bound(dist, reach, closing,
                                         dv_x * dv_x + dv_y * dv_y + dv_z * dv_z
                                         - closing * closing, 2.0 * a_b, gain)
-        if _keep_row(b, n_x, n_y, n_z, a_b):
-            normals[j, 0], normals[j, 1], normals[j, 2], bounds[j] = n_x, n_y, n_z, b
-            j += 1
+        j = _add_row(bounds, normals, j, b, n_x, n_y, n_z, a_b)
     return j
 
 
