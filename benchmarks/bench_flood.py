@@ -86,6 +86,9 @@ def one_run(flood: str, rate: float, duration: float, out: Path, domain: int) ->
             run.wait()
     graph = json.loads((out / 'graph.json').read_text())
     summary = json.loads((out / 'summary.json').read_text())
+    if 'derg_swarm' not in graph.get('ticks', {}):
+        raise RuntimeError(f'derg_run (exit {run.returncode}) recorded no tick statistics of '
+                           f'derg_swarm: {text[-2000:]}')
     ticks = graph['ticks']['derg_swarm']
     lines = (out / 'logs' / 'derg_swarm.log').read_text(errors='replace').splitlines()
     return {'flood': flood, 'rate_hz': rate if flood != 'none' else 0, 'sent': sent,

@@ -137,6 +137,8 @@ def test_a_killed_worker_and_a_killed_scheduler_lose_no_run_and_change_none(
         wait_for(lambda: finished(out) > before or run.poll() is not None, 300,
                  'a batch after the worker was killed')
         assert run.poll() is None, 'the campaign ended before the scheduler was killed'
+        log = tmp_path / 'scheduler_0.log'          # a loaded scheduler notices late
+        wait_for(lambda: 'Remove worker' in log.read_text(), 120, 'the scheduler removing w1')
         kill_group(cluster.scheduler)               # while w2 runs the rest
         kept = stored(out)
         assert run.wait(timeout=120) == 3
