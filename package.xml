@@ -26,6 +26,9 @@
        python3-distributed on Ubuntu 24.04): pip install 'derg_ros[campaign]', as the
        nodes do not need it and rosdep keys for Dask are not assured. -->
   <exec_depend>python3-protobuf</exec_depend>
+  <!-- The orca filter calls RVO2 through pyrvo, which no rosdep key ships:
+       pip install pyrvo==0.4.3 without its dependencies (its ir-sim requirement is never imported;
+       requirements-nodeps.txt). The other filters do not need it. -->
 
   <test_depend>python3-pytest</test_depend>
   <!-- test/test_peers.py checks the peers' QPs against a real QP solver through qpsolvers,
