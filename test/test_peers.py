@@ -452,3 +452,20 @@ def test_orca_head_on_on_the_physics_and_in_the_agent_runtime():
                dt=DT).reference_into(p=x[:3], velocity=x[6:9], goal=np.array([3.0, 0, 1.0]),
                                      neighbours=np.zeros((0, NEIGHBOUR_COLUMNS)), out=want)
     np.testing.assert_allclose(out[:3], want, atol=1e-6)
+
+
+def test_the_campaigns_cbf_gain_reaches_the_peers_and_the_stamp():
+    """``--cbf-gain`` sets gamma of the CBF-QP peers, is stamped into params.json (only
+    when not the default, so that older stores resume) and is read back from a stamp."""
+    from derg_ros.campaign.paper import CampaignParams, campaign_stamp, params_of_stamp
+    from derg_ros.campaign.runner import setting_governor
+    from derg_ros.governor_constants import G_CBF_GAIN
+    vehicle, gains = vehicle_and_gains()
+    default, gentle = CampaignParams(), CampaignParams(cbf_gain=1.0)
+    assert 'cbf_gain' not in campaign_stamp(default)
+    assert campaign_stamp(gentle)['cbf_gain'] == 1.0
+    assert params_of_stamp(default, campaign_stamp(gentle)).cbf_gain == 1.0
+    assert params_of_stamp(gentle, campaign_stamp(default)).cbf_gain == 5.0
+    for name in ('cbf_si', 'cbf_di'):
+        assert setting_governor(name, vehicle, gains, gentle).constants[G_CBF_GAIN] == 1.0
+        assert setting_governor(name, vehicle, gains, default).constants[G_CBF_GAIN] == 5.0

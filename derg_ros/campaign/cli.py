@@ -32,7 +32,7 @@ from derg_ros.campaign.placement import SPACINGS, PlacementError
 from derg_ros.campaign.report import format_filter_table, format_table, report
 from derg_ros.campaign.runner import run_campaign
 from derg_ros.campaign.store import load_finished, runs_file
-from derg_ros.config import parse_tuning
+from derg_ros.config import FilterParams, parse_tuning
 from derg_ros.config_io import ConfigError
 
 
@@ -151,6 +151,9 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument('--spacing', choices=tuple(SPACINGS), default='margins',
                         help='agent-agent spacing at the start and the goal: ' + '; '.join(
                             f'{k}: {v}' for k, v in SPACINGS.items()))
+    parser.add_argument('--cbf-gain', type=float, default=FilterParams.cbf_gain,
+                        help='gamma [1/s] of the CBF-QP peers cbf_si and cbf_di (default '
+                             f'{FilterParams.cbf_gain:g}; stamped into DIR/params.json)')
     parser.add_argument('--delta-o', type=float, default=CampaignParams.obstacles.delta,
                         help='static safety margin delta_o of the obstacles [m], in (0, zeta_o)')
     parser.add_argument('--kappa-o', type=float, default=CampaignParams.obstacles.kappa,
@@ -166,6 +169,8 @@ def main(argv: list[str] | None = None) -> int:
     args = parser.parse_args(argv)
     if args.sims < 1 or args.jobs < 1 or args.chunk < 1 or not args.horizon > 0:
         parser.error('--sims, --jobs and --chunk must be >= 1 and --horizon > 0')
+    if not args.cbf_gain > 0.0:
+        parser.error('--cbf-gain must be > 0')
     if not args.delay >= 0.0:
         parser.error('--delay must be >= 0')
     if args.seeds is not None and max(args.seeds) >= args.sims:
@@ -179,7 +184,8 @@ def main(argv: list[str] | None = None) -> int:
     except ConfigError as exc:
         parser.error(str(exc))
     params = CampaignParams(horizon=args.horizon, delay=args.delay, retire=not args.no_retire,
-                            spacing=args.spacing, obstacles=obstacles, agents=agents)
+                            spacing=args.spacing, obstacles=obstacles, agents=agents,
+                            cbf_gain=args.cbf_gain)
     if args.explain:
         return _explain(parser, args.explain, Path(args.out), params)
     if args.report:

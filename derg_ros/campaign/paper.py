@@ -7,6 +7,7 @@ from dataclasses import dataclass, replace
 
 from derg_ros.config import (
     ConstraintTuning,
+    FilterParams,
 )
 from derg_ros.verdicts import (
     INSTABILITY_RULE,
@@ -84,6 +85,8 @@ class CampaignParams:
     unchanged."""
     spacing: str = 'margins'
     """Agent-agent spacing rule at the start and the goal, a key of :data:`SPACINGS`."""
+    cbf_gain: float = FilterParams.cbf_gain
+    """gamma [1/s] of the CBF-QP peers (cbf_si, cbf_di; ``--cbf-gain``)."""
 
 
 VERDICTS = 'I, C (pairs, obstacles, walls), C_wall, D at rest, D_moving; exact projection'
@@ -98,7 +101,10 @@ def campaign_stamp(params: CampaignParams) -> dict:
     return {'horizon': params.horizon, 'delay': params.delay,
             'instability': INSTABILITY_RULE, 'verdicts': VERDICTS, 'spacing': params.spacing,
             'delta_o': params.obstacles.delta, 'kappa_o': params.obstacles.kappa,
-            'delta_a': params.agents.delta}
+            'delta_a': params.agents.delta,
+            # stamped only when not the default, so that stores made before it still resume
+            **({'cbf_gain': params.cbf_gain}
+               if params.cbf_gain != FilterParams.cbf_gain else {})}
 
 
 def params_of_stamp(params: CampaignParams, stamp: dict) -> CampaignParams:
@@ -109,4 +115,5 @@ def params_of_stamp(params: CampaignParams, stamp: dict) -> CampaignParams:
                    obstacles=replace(params.obstacles, delta=stamp['delta_o'],
                                      kappa=stamp.get('kappa_o', params.obstacles.kappa)),
                    agents=replace(params.agents,
-                                  delta=stamp.get('delta_a', params.agents.delta)))
+                                  delta=stamp.get('delta_a', params.agents.delta)),
+                   cbf_gain=stamp.get('cbf_gain', FilterParams.cbf_gain))
