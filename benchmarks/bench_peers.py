@@ -130,7 +130,7 @@ def orca_alone(agents: int, walls: int, obstacles: int, neighbours: int,
 
     def step() -> None:
         for i, flt in enumerate(filters):
-            flt.reference_into(p=x[i, :3], velocity=x[i, 6:9], goal=r[i, :3],
+            flt.reference_into(p=x[i, :3], goal=r[i, :3],
                                neighbours=nb[i], out=out)
 
     return samples_us(step, max(20, 2000 // agents), repeats, per=agents)

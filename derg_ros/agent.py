@@ -294,14 +294,13 @@ def _neighbour_rows(active: Sequence[AgentRuntime], now: float, padding: PaddedT
     gov = active[0].governor
     erg = gov.erg
     first = tables[0]
-    # a peer that uses the neighbours' positions themselves (BVC, cbf_di) ranges from its
-    # own position, with no S_a between a shared position and its reference (closed_loop)
+    # a peer that uses the neighbours' positions themselves ranges from its own position
     own = gov.reference_filter.shares_positions
     p_v = np.array([a.x[:3] if own else a.v[:3] for a in active])   # np.array: a third of
     radio_age = now - np.array([t.radio_at for t in tables])          # np.stack's cost
     return neighbour_rows(now, stamp, points, heard, last, p_v, first.radius,
                           first.params.timeout, first.params.policy,
-                          0.0 if own else erg.s_a,
+                          gov.reference_filter.worst_case_s_a(erg.s_a),
                           erg.speed_bound, cylinder=first.cylinder,
                           delivered_age=now - delivered, radio_age=radio_age)
 
@@ -311,11 +310,10 @@ def orca_rows_into(rows_out: np.ndarray, filters: list[OrcaFilter], kernel: Gove
     """ORCA's references (:func:`~derg_ros.peers.orca.orca_references`) into the ``OUT_*``
     rows of a step whose kernel held v (its code for ORCA): ``OUT_DELTA`` 1 where ORCA ran,
     0 where the agent held."""
-    held = hold | ~np.all(np.isfinite(kernel.x), axis=1) | ~np.all(np.isfinite(kernel.r), axis=1)
-    rows_out[:, OUT_V:OUT_V + 4] = orca_references(filters, x=kernel.x, v=kernel.v,
-                                                   goal=kernel.r, neighbours=kernel.neighbours,
-                                                   hold=held)
-    rows_out[:, OUT_DELTA] = np.where(held, 0.0, 1.0)
+    refs, ran = orca_references(filters, x=kernel.x, v=kernel.v, goal=kernel.r,
+                                neighbours=kernel.neighbours, hold=hold)
+    rows_out[:, OUT_V:OUT_V + 4] = refs
+    rows_out[:, OUT_DELTA] = np.where(ran, 1.0, 0.0)
     rows_out[:, OUT_PROJECTION] = PROJECTION_FREE
 
 

@@ -94,8 +94,9 @@ def closed_loop_step(t: float, dt: float, x: np.ndarray, v: np.ndarray, goal: np
                      constants: np.ndarray, radio_on: bool, stamp: np.ndarray,
                      received: np.ndarray, heard: np.ndarray, last_distance: np.ndarray,
                      delivered: np.ndarray, radio_radius: float, timeout: float,
-                     decentralized: bool, s_a: float, speed_bound: float, cylinder: bool,
-                     psc_constants: np.ndarray, mixer_inverse: np.ndarray,
+                     decentralized: bool, s_a: float, own_positions: bool,
+                     speed_bound: float, cylinder: bool, psc_constants: np.ndarray,
+                     mixer_inverse: np.ndarray,
                      vehicles: np.ndarray, mixers: np.ndarray, radius: float,
                      nb: np.ndarray, flags: np.ndarray, gov_out: np.ndarray,
                      psc_out: np.ndarray, pairs: np.ndarray) -> None:
@@ -118,9 +119,10 @@ def closed_loop_step(t: float, dt: float, x: np.ndarray, v: np.ndarray, goal: np
     :func:`~derg_ros.governor_constants.governor_vector`. Radio (with ``radio_on``): the
     receivers' records of :class:`~derg_ros.radio.RadioState` (``stamp``, ``received``,
     ``heard``, ``last_distance``, ``delivered``; (M, N, N, ...)) and its rules'
-    parameters. Plant: the PSC's constants and inverse mixer (the governor's model), each
-    agent's true vehicle vector and mixer of :mod:`derg_ros.model` (M, N, 7) and
-    (M, N, 4, 4), the agents' radius [m].
+    parameters; ``own_positions``: the receivers range from their sensed positions, not
+    their references (a filter that shares positions). Plant: the PSC's constants and
+    inverse mixer (the governor's model), each agent's true vehicle vector and mixer of
+    :mod:`derg_ros.model` (M, N, 7) and (M, N, 4, 4), the agents' radius [m].
 
     Writes, for recording: ``nb`` / ``flags`` the receivers' rows and flags, ``gov_out``
     (M N, OUT_SIZE) the governor's rows, ``psc_out`` (M N, 11) the PSC's, ``pairs`` (M,) this
@@ -131,8 +133,7 @@ def closed_loop_step(t: float, dt: float, x: np.ndarray, v: np.ndarray, goal: np
     kept = 0
     hold = False
     if governor_on and radio_on:
-        # S_a 0 of shared positions: a peer that uses the positions themselves (BVC, cbf_di)
-        most = _receiver_rows(t, sensed if s_a == 0.0 and decentralized else v, stamp,
+        most = _receiver_rows(t, sensed if own_positions else v, stamp,
                               received, heard, last_distance, delivered,
                               radio_radius, timeout, decentralized, s_a, speed_bound,
                               cylinder, nb, flags)
@@ -224,10 +225,9 @@ class ClosedLoop:
         """The external force on each vehicle this step (M, N, 3) [N, world]."""
         self.governing = np.ones((m, n), dtype=np.bool_)
         """Whether each agent's governor runs (M, N); one that stopped holds its v."""
-        self.worst_case_s_a = 0.0 if gov.reference_filter.shares_positions else float(
-            gov.erg.s_a)
-        """S_a of the receiver's worst-case point (38) of a shared position: 0 for a peer
-        that uses the neighbours' positions themselves (BVC)."""
+        self.worst_case_s_a = gov.reference_filter.worst_case_s_a(float(gov.erg.s_a))
+        """S_a of the receiver's worst-case point (38) of a shared position
+        (:meth:`~derg_ros.config.FilterParams.worst_case_s_a`)."""
         self.radius = float(gov.vehicle.radius)
         """The agents' true radius R_a [m] that the clearances and pair distances are
         judged with (a hardened governor plans with a larger one)."""
@@ -273,7 +273,8 @@ class ClosedLoop:
             self.index, self.packed.walls, self.packed.obstacles, gov.constants, on,
             s.stamp, s.received, s.heard, s.last_distance, s.delivered,
             float(s.radius), float(radio.timeout), radio.policy == 'decentralized',
-            self.worst_case_s_a, float(erg.speed_bound), bool(gov.agents_are_cylinders),
+            self.worst_case_s_a, bool(gov.reference_filter.shares_positions),
+            float(erg.speed_bound), bool(gov.agents_are_cylinders),
             gov.controller.constants, gov.controller.mixer_inverse, self.vehicles, self.mixers,
             self.radius, self.nb, self.flags.reshape(m * n, 3),
             self.governed.reshape(m * n, OUT_SIZE), self.psc.reshape(m * n, PSC_OUT),

@@ -270,6 +270,13 @@ class FilterParams:
         second-order CBF's relative velocities, ORCA's velocity obstacles)."""
         return self.name in ('cbf_di', 'orca')
 
+    def worst_case_s_a(self, s_a: float) -> float:
+        """S_a [m] between a shared point and the reference it stands for, as the
+        receivers take it ((38), Remark 1): 0 for a peer that uses the neighbours'
+        positions themselves (:attr:`shares_positions`; its receivers range from their own
+        position), else the D-ERG's ``s_a``."""
+        return 0.0 if self.shares_positions else s_a
+
     @property
     def compiled(self) -> bool:
         """Whether the compiled step runs this filter (all but ORCA, which calls RVO2 from

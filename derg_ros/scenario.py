@@ -253,30 +253,39 @@ def parse_scenario(data: dict, base_dir: Path, *, dsm: str | None = None,
     if len(set(ids)) != len(ids):
         raise ConfigError(f'agents: duplicate ids {sorted({i for i in ids if ids.count(i) > 1})}')
     name = reference_filter or read_choice(data, 'filter', FILTERS, '', default='derg')
-    if name not in FILTERS:
-        raise ConfigError(f'--filter: expected one of {list(FILTERS)}, got {name!r}')
-    flt = FilterParams(name)
-    radio = parse_radio(data.get('radio'), policy=policy)
-    if flt.shares_positions:
-        radio = replace(radio, policy='decentralized')
     scenario = Scenario(
         name=str(data.get('name', 'scenario')), vehicle=vehicle, gains=gains, erg=erg,
         world=world, agents=tuple(agents),
         duration=read_float(data, 'duration', '', gt=0.0), governor=governor,
-        radio=radio,
+        radio=parse_radio(data.get('radio'), policy=policy),
         agents_are_cylinders=read_choice(data, 'agent_shape', ('cylinder', 'sphere'), '',
                                          default='cylinder') == 'cylinder',
-        wand=wand, face_wand=face_wand, reference_filter=flt)
+        wand=wand, face_wand=face_wand)
+    scenario = scenario_with_filter(scenario, name)
+    check_scenario_admissible(scenario)
+    return scenario
+
+
+def scenario_with_filter(scenario: Scenario, name: str, *, what: str = '--filter'
+                         ) -> Scenario:
+    """``scenario`` flown by the reference filter ``name`` (:data:`FILTERS`): a filter
+    that shares positions sets the radio's policy to decentralized, and ORCA needs a
+    planar scenario (:func:`~derg_ros.peers.orca.planar_problem`). ConfigError, naming
+    ``what`` (the option or parameter), for an unknown filter or a world it cannot fly."""
+    if name not in FILTERS:
+        raise ConfigError(f'{what}: expected one of {list(FILTERS)}, got {name!r}')
+    flt = FilterParams(name)
     if not flt.compiled:                             # ORCA: planar scenarios only
         from derg_ros.peers.orca import planar_problem
-        packed = pack_world(world)
+        packed = pack_world(scenario.world)
         problem = planar_problem(walls=packed.walls[0], obstacles=packed.obstacles[0],
                                  cylinder=scenario.agents_are_cylinders)
         if problem is not None:
-            raise ConfigError(f'--filter orca: {problem}; scenario {scenario.name} is not '
+            raise ConfigError(f'{what} {name}: {problem}; scenario {scenario.name} is not '
                               'planar (docs/peers.md)')
-    check_scenario_admissible(scenario)
-    return scenario
+    radio = (replace(scenario.radio, policy='decentralized') if flt.shares_positions
+             else scenario.radio)
+    return replace(scenario, reference_filter=flt, radio=radio)
 
 
 def start_spacing(scenario: Scenario) -> tuple[float, str]:

@@ -186,17 +186,20 @@ def orca_filters(gov: Governor, packed: PackedWorld, index: np.ndarray, m: int, 
 
 
 def orca_step(filters: list[list[OrcaFilter]], x: np.ndarray, v: np.ndarray, goal: np.ndarray,
-              state: RadioState | None, t: float, speed_bound: float) -> np.ndarray:
+              state: RadioState | None, t: float, gov: Governor) -> np.ndarray:
     """ORCA's next applied references (M, N, 4) from the sensed states ``x`` (M, N, 12):
     each agent's neighbour rows are the radio's at its own position (shared positions and
     velocities, stale margins; a receiver with stale data holds)."""
     m, n = v.shape[:2]
     if state is not None:
-        rows_, hold = state.neighbour_rows(t, x[..., POS], 0.0, speed_bound)
+        rows_, hold = state.neighbour_rows(
+            t, x[..., POS], gov.reference_filter.worst_case_s_a(gov.erg.s_a),
+            gov.erg.speed_bound)
     else:
         rows_, hold = np.zeros((m, n, 0, NEIGHBOUR_COLUMNS)), np.zeros((m, n), dtype=bool)
     return np.stack([orca_references(filters[w], x=x[w], v=v[w], goal=goal[w],
-                                     neighbours=rows_[w], hold=hold[w]) for w in range(m)])
+                                     neighbours=rows_[w], hold=hold[w])[0]
+                     for w in range(m)])
 
 
 PROGRESS_EVERY = 500
@@ -323,9 +326,8 @@ def simulate_batch(x0: np.ndarray, v0: np.ndarray,
             rec['x'][k], rec['r'][k] = x, r
         sensed = None if faults is None else faults.apply(t, x, loop)
         if orca is not None:
-            v[:] = orca_step(orca, x if sensed is None else sensed, v, goal, state, t,
-                             erg.speed_bound)
-        loop.step(t, x, v, goal, v.copy() if orca is not None else r, stats, state, sensed)
+            v[:] = orca_step(orca, x if sensed is None else sensed, v, goal, state, t, gov)
+        loop.step(t, x, v, goal, v if orca is not None else r, stats, state, sensed)
         if k >= rest_from:
             np.maximum(stats.late_speed, norm(x[..., VEL]), out=stats.late_speed)
         if record:

@@ -449,7 +449,7 @@ def test_orca_head_on_on_the_physics_and_in_the_agent_runtime():
     want = np.empty(3)
     packed = pack_world(walls)
     OrcaFilter(walls=packed.walls[0], obstacles=packed.obstacles[0], c=gov.constants,
-               dt=DT).reference_into(p=x[:3], velocity=x[6:9], goal=np.array([3.0, 0, 1.0]),
+               dt=DT).reference_into(p=x[:3], goal=np.array([3.0, 0, 1.0]),
                                      neighbours=np.zeros((0, NEIGHBOUR_COLUMNS)), out=want)
     np.testing.assert_allclose(out[:3], want, atol=1e-6)
 

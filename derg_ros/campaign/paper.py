@@ -6,6 +6,8 @@ from __future__ import annotations
 from dataclasses import dataclass, replace
 
 from derg_ros.config import (
+    FILTERS,
+    PEERS,
     ConstraintTuning,
     FilterParams,
 )
@@ -18,9 +20,10 @@ CELLS = ((0, 1), (5, 5), (13, 13), (21, 21), (28, 28), (32, 32), (34, 34))
 
 SETTINGS = ('1a', '1b', '2a', '2b')
 """The paper's settings of Table 2."""
-PEER_SETTINGS = ('cbf_si', 'bvc', 'cbf_di')
+PEER_SETTINGS = tuple(p for p in PEERS if FilterParams(p).compiled)
 """The peers of :mod:`derg_ros.peers` flown on Table 2's worlds (issue 18): a setting named
-for its filter, tuned as 2a (alpha = 0) where it reads the D-ERG's geometry."""
+for its filter, tuned as 2a (alpha = 0) where it reads the D-ERG's geometry. ORCA, which
+is planar and runs in Python, is not one."""
 ALL_SETTINGS = SETTINGS + PEER_SETTINGS
 FILTER_SETTINGS = {'derg': ('2a', '2b'), 'nf': ('1a', '1b'),
                    **{name: (name,) for name in PEER_SETTINGS}}
@@ -31,10 +34,11 @@ def settings_of_filters(text: str) -> tuple[str, ...]:
     """The settings of comma-separated ``--filter`` names, in their order; ValueError for a
     name that is not a filter the campaigns fly."""
     names = [w.strip() for w in text.split(',') if w.strip()]
-    if 'orca' in names:
-        raise ValueError('--filter: orca is planar (RVO2): it is not in the 3-D campaigns '
-                         '(docs/peers.md); it flies the planar scenarios in derg_sim and '
-                         'derg_run')
+    planar = [w for w in names if w in FILTERS and w not in FILTER_SETTINGS]
+    if planar:
+        raise ValueError(f'--filter: {", ".join(planar)} is planar (RVO2): it is not in the '
+                         '3-D campaigns (docs/peers.md); it flies the planar scenarios in '
+                         'derg_sim and derg_run')
     unknown = [w for w in names if w not in FILTER_SETTINGS]
     if not names or unknown:
         raise ValueError(f'--filter: {", ".join(unknown) or repr(text)} is not one of '

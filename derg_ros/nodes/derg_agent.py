@@ -54,7 +54,7 @@ from derg_msgs_py.qos import (
     WAND_QOS,
 )
 from derg_ros.agent import HOLD_REASONS, AgentRuntime, AgentSettings, PaddedTables, step_agents
-from derg_ros.config import FILTERS, FilterParams
+from derg_ros.config import FILTERS
 from derg_ros.config_io import ConfigError
 from derg_ros.governor_constants import Governor, designed_governor
 from derg_ros.nodes.agent_identity import load_agent_scenario, requested_agent_id
@@ -68,11 +68,9 @@ from derg_ros.nodes.parameters import (
 )
 from derg_ros.nodes.streams import CauseLog, PolledStream, tap_node
 from derg_ros.pacing import FixedRateClock
-from derg_ros.peers.orca import planar_problem
 from derg_ros.plausibility import CLOCK_TOLERANCE
 from derg_ros.radio import POLICIES, RadioParams
-from derg_ros.scenario import Scenario
-from derg_ros.world import pack_world
+from derg_ros.scenario import Scenario, scenario_with_filter
 
 MODES = ('goal', 'teleop')
 AGENT_CATCH_UP = 2
@@ -129,12 +127,9 @@ class AgentNode(Node):
         self.declare_parameter('filter', scenario.reference_filter.name, describe(
             'reference filter: ' + ' | '.join(FILTERS) + ' (docs/peers.md)'))
         name = self.get_parameter('filter').value
-        if name not in FILTERS:
-            raise ConfigError(f'filter: expected one of {list(FILTERS)}, got {name!r}')
-        reference_filter = FilterParams(name)
-        scenario_world = pack_world(scenario.world)
-        self.declare_parameter('policy', 'decentralized' if reference_filter.shares_positions
-                               else scenario.radio.policy,
+        scenario = scenario_with_filter(scenario, name, what='filter')
+        reference_filter = scenario.reference_filter
+        self.declare_parameter('policy', scenario.radio.policy,
                                describe('distributed (share p^v) | decentralized (share p)'))
         self.declare_parameter('odom_timeout', 0.05,
                                describe('odometry older than this holds p^v [s]', 0.001, 10.0))
@@ -155,12 +150,6 @@ class AgentNode(Node):
             raise ConfigError(f'mode: expected one of {list(MODES)}, got {mode!r}')
         if policy not in POLICIES:
             raise ConfigError(f'policy: expected one of {list(POLICIES)}, got {policy!r}')
-        if not reference_filter.compiled:            # ORCA: planar scenarios only
-            problem = planar_problem(walls=scenario_world.walls[0],
-                                     obstacles=scenario_world.obstacles[0],
-                                     cylinder=scenario.agents_are_cylinders)
-            if problem is not None:
-                raise ConfigError(f'filter {name}: {problem}')
         if reference_filter.shares_positions and policy != 'decentralized':
             raise ConfigError(f"filter {name} uses the neighbours' positions: run it with "
                               f'policy:=decentralized (the radio_bridge too)')

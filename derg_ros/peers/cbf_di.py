@@ -73,7 +73,7 @@ BOX_ROWS = 6
 """Rows of the acceleration box (+-e_k^T a >= -a_b), written first."""
 ROOT_FLOOR = 1e-9
 """[m/s] Smallest sqrt(2 alpha (d - D)) divided by: at the margin with a closing speed
-the bound is then far beyond the box (the box is dropped)."""
+the bound is then far beyond the box (the agent brakes as hard as the box allows)."""
 
 
 @kernel
@@ -95,11 +95,18 @@ def braking_barrier_bound(distance: float, reach: float, closing: float,
 
 
 @kernel
+def box_floor(a_b: float, n_x: float, n_y: float, n_z: float) -> float:
+    """min over the box |a_k| <= a_b of n^T a = -a_b ||n||_1 [m/s^2]: a row
+    n^T a >= b with b at most this is implied by the box."""
+    return -a_b * (abs(n_x) + abs(n_y) + abs(n_z))
+
+
+@kernel
 def _add_row(bounds: np.ndarray, normals: np.ndarray, j: int, bound: float, n_x: float,
              n_y: float, n_z: float, a_b: float) -> int:
-    """Write n^T a >= ``bound`` at row j unless the box already implies it (every a in the
-    box meets it: bound <= min over the box of n^T a = -a_b ||n||_1); the next free row."""
-    if not bound > -a_b * (abs(n_x) + abs(n_y) + abs(n_z)):
+    """Write n^T a >= ``bound`` at row j unless the box already implies it
+    (:func:`box_floor`); the next free row."""
+    if not bound > box_floor(a_b, n_x, n_y, n_z):
         return j
     normals[j, 0], normals[j, 1], normals[j, 2], bounds[j] = n_x, n_y, n_z, bound
     return j + 1
@@ -176,8 +183,8 @@ def cbf_di_reference_into(p: np.ndarray, velocity: np.ndarray, goal: np.ndarray,
     if code == PROJECTION_HELD:      # no a in the box meets every barrier: brake hardest
         worst, excess = BOX_ROWS, -np.inf           # against the most infeasible one
         for j in range(BOX_ROWS, count):
-            e = bounds[j] - a_b * (abs(normals[j, 0]) + abs(normals[j, 1])
-                                   + abs(normals[j, 2]))
+            # how far the bound lies beyond the box's largest n^T a, -box_floor
+            e = bounds[j] + box_floor(a_b, normals[j, 0], normals[j, 1], normals[j, 2])
             if e > excess:
                 worst, excess = j, e
         for k in range(3):

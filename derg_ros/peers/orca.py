@@ -133,11 +133,12 @@ class OrcaFilter:
         """The velocity ORCA chose last [m/s; world xy]: this agent's velocity in its own
         velocity obstacles (RVO2's agents move at the velocity they chose)."""
 
-    def reference_into(self, *, p: np.ndarray, velocity: np.ndarray, goal: np.ndarray,
-                       neighbours: np.ndarray, out: np.ndarray) -> None:
+    def reference_into(self, *, p: np.ndarray, goal: np.ndarray, neighbours: np.ndarray,
+                       out: np.ndarray) -> None:
         """The applied reference p + (K_D / K_P) v* of ORCA's velocity v* for the agent
-        at ``p`` moving at ``velocity`` (world frame) towards ``goal``, into ``out`` (3,)
-        [m; world]; ``neighbours`` packed rows (K, 8) with the shared velocities."""
+        at ``p`` (world frame; its own velocity is the one it planned, :attr:`planned`)
+        towards ``goal``, into ``out`` (3,) [m; world]; ``neighbours`` packed rows (K, 8)
+        with the shared velocities."""
         c, sim = self.c, self.sim
         k_p, k_d, speed = c[G_PSC + PSC_KP], c[G_PSC + PSC_KD], c[G_NOMINAL_SPEED]
         nominal_velocity_into(p, goal, speed, speed * k_d / k_p, self.nominal)
@@ -168,18 +169,18 @@ class OrcaFilter:
 
 def orca_references(filters: Sequence[OrcaFilter], *, x: np.ndarray, v: np.ndarray,
                     goal: np.ndarray, neighbours: np.ndarray, hold: np.ndarray
-                    ) -> np.ndarray:
-    """The next applied references (N, 4) of N agents, one :class:`OrcaFilter` each:
-    states ``x`` (N, 12), applied references ``v`` (N, 4), goals (N, 4), packed neighbour
-    rows (N, K, 8), and ``hold`` (N,): an agent that must hold (stale neighbour data), or
-    whose state or goal is not finite, keeps its v, as every filter does. The yaw
-    reference is the goal's."""
+                    ) -> tuple[np.ndarray, np.ndarray]:
+    """The next applied references (N, 4) of N agents, one :class:`OrcaFilter` each, and
+    where ORCA ran (N,) bool: states ``x`` (N, 12), applied references ``v`` (N, 4), goals
+    (N, 4), packed neighbour rows (N, K, 8), and ``hold`` (N,): an agent that must hold
+    (stale neighbour data), or whose state or goal is not finite, keeps its v, as every
+    filter does. The yaw reference is the goal's."""
     out = np.array(v, dtype=float, copy=True)
-    for i, flt in enumerate(filters):
-        if hold[i] or not (np.all(np.isfinite(x[i])) and np.all(np.isfinite(goal[i]))):
-            continue
-        flt.reference_into(p=x[i, 0:3], velocity=x[i, 6:9], goal=goal[i, 0:3],
-                           neighbours=neighbours[i], out=out[i, 0:3])
+    ran = ~np.asarray(hold, dtype=bool) & np.all(np.isfinite(x), axis=1) & np.all(
+        np.isfinite(goal), axis=1)
+    for i in np.flatnonzero(ran):
+        filters[i].reference_into(p=x[i, 0:3], goal=goal[i, 0:3], neighbours=neighbours[i],
+                                  out=out[i, 0:3])
         out[i, 3] = goal[i, 3]
-    return out
+    return out, ran
 
