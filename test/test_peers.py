@@ -454,6 +454,53 @@ def test_orca_head_on_on_the_physics_and_in_the_agent_runtime():
     np.testing.assert_allclose(out[:3], want, atol=1e-6)
 
 
+def test_orca_depends_only_on_this_steps_inputs():
+    """An ORCA filter that has seen four neighbours, then one, plans what a fresh filter
+    plans from the same inputs: no stale RVO2 agent is left in the kd-tree (pyrvo's
+    ``clear_agents`` left freed agents there, and runs were not reproducible). And the
+    same inputs twice give the same reference."""
+    pytest.importorskip('pyrvo')
+    from derg_ros.peers.orca import OrcaFilter
+    gov = peer_governor('orca', cylinders=True)
+    packed = pack_world(World(np.array([[1.0, 0, 0], [-1, 0, 0]]), np.full(2, 6.0),
+                              np.zeros((0, 3)), np.zeros(0), np.zeros(0, bool)))
+
+    def fresh() -> OrcaFilter:
+        return OrcaFilter(walls=packed.walls[0], obstacles=packed.obstacles[0],
+                          c=gov.constants, dt=DT)
+
+    def rows(points: list[tuple[float, float, float, float]]) -> np.ndarray:
+        out = np.zeros((len(points), NEIGHBOUR_COLUMNS))
+        for q, (x, y, v_x, v_y) in enumerate(points):
+            out[q, 0:3] = x, y, 1.0
+            out[q, 3] = 1.0                                               # in use
+            out[q, NEIGHBOUR_VELOCITY:NEIGHBOUR_VELOCITY + 2] = v_x, v_y
+        return out
+
+    p, goal = np.array([0.0, 0.0, 1.0]), np.array([3.0, 0.0, 1.0])
+    crowd = rows([(0.4, 0.05, -1.0, 0.0), (0.3, -0.3, 0.0, 1.0), (0.5, 0.3, -0.5, -0.5),
+                  (0.2, 0.2, 0.0, 0.0)])
+    one = rows([(1.5, 0.6, -1.0, 0.0)])
+    used, new = fresh(), fresh()
+    scratch = np.empty(3)
+    for _ in range(3):
+        used.reference_into(p=p, goal=goal, neighbours=crowd, out=scratch)
+    new.planned = used.planned
+    got, want = np.empty(3), np.empty(3)
+    used.reference_into(p=p, goal=goal, neighbours=one, out=got)
+    new.reference_into(p=p, goal=goal, neighbours=one, out=want)
+    sim = used.sim                    # RVO2 found the one neighbour, not a stale agent
+    assert [sim.get_agent_agent_neighbor(0, j)
+            for j in range(sim.get_agent_num_agent_neighbors(0))] == [1]
+    np.testing.assert_array_equal(got, want)
+    again = fresh()
+    again.planned = new.planned = used.planned = (0.5, 0.0)
+    for flt in (used, new, again):
+        flt.reference_into(p=p, goal=goal, neighbours=crowd, out=scratch)
+        assert np.all(np.isfinite(scratch))
+    assert used.planned == new.planned == again.planned
+
+
 def test_the_campaigns_cbf_gain_reaches_the_peers_and_the_stamp():
     """``--cbf-gain`` sets gamma of the CBF-QP peers, is stamped into params.json (only
     when not the default, so that older stores resume) and is read back from a stamp."""

@@ -65,6 +65,10 @@ WALL_LENGTH = 100.0
 """[m] Half-length of the rectangle that stands for a wall (longer than any room)."""
 WALL_DEPTH = 1.0
 """[m] Its depth beyond the wall."""
+NEIGHBOUR_DISTANCE = 1e3
+"""[m] RVO2's neighbour range of this agent (every neighbour on the radio counts)."""
+PARKING = 1e6
+"""[m] Where unused neighbour slots wait, beyond :data:`NEIGHBOUR_DISTANCE` of any room."""
 
 
 def planar_problem(*, walls: np.ndarray, obstacles: np.ndarray, cylinder: bool) -> str | None:
@@ -128,10 +132,32 @@ class OrcaFilter:
         for polygon in obstacle_polygons(walls=walls, obstacles=obstacles, c=c):
             self.sim.add_obstacle(polygon)
         self.sim.process_obstacles()
+        self.slots = 0
+        """RVO2 agents added so far: slot 0 is this agent, slots 1.. its neighbours. They
+        are never removed (see :meth:`_ensure_slots`)."""
         self.nominal = np.empty(3)
         self.planned = (0.0, 0.0)
         """The velocity ORCA chose last [m/s; world xy]: this agent's velocity in its own
         velocity obstacles (RVO2's agents move at the velocity they chose)."""
+
+    def _park(self, slot: int) -> None:
+        """Put an unused neighbour slot out of every agent's reach, at rest."""
+        self.sim.set_agent_position(slot, (PARKING + NEIGHBOUR_DISTANCE * slot, PARKING))
+        self.sim.set_agent_velocity(slot, (0.0, 0.0))
+
+    def _ensure_slots(self, count: int) -> None:
+        """At least ``count`` RVO2 agents. Agents are added, never cleared: RVO2's kd-tree
+        keeps the agents it was built from and only appends new ones, so after pyrvo's
+        ``clear_agents`` it reads freed memory (the runs were not reproducible). The
+        neighbours' slots plan nothing (no neighbours of their own); only slot 0's
+        velocity is read."""
+        while self.slots < count:
+            self.sim.add_agent((0.0, 0.0), NEIGHBOUR_DISTANCE, 0 if self.slots else 1,
+                               TIME_HORIZON, TIME_HORIZON_OBSTACLES, float(self.c[G_RADIUS]),
+                               0.0 if self.slots else 1.0, (0.0, 0.0))
+            if self.slots:
+                self._park(self.slots)
+            self.slots += 1
 
     def reference_into(self, *, p: np.ndarray, goal: np.ndarray, neighbours: np.ndarray,
                        out: np.ndarray) -> None:
@@ -145,15 +171,20 @@ class OrcaFilter:
         used = [q for q in range(neighbours.shape[0]) if neighbours[q, 3] > 0.5]
         cap = float(min(c[G_SPEED_MAX], 1e3))
         radius = float(c[G_RADIUS])
-        sim.clear_agents()
-        sim.add_agent((float(p[0]), float(p[1])), 1e3, len(used), TIME_HORIZON,
-                      TIME_HORIZON_OBSTACLES, radius, cap, self.planned)
-        for q in used:
+        self._ensure_slots(1 + len(used))
+        sim.set_agent_position(0, (float(p[0]), float(p[1])))
+        sim.set_agent_velocity(0, self.planned)
+        sim.set_agent_radius(0, radius)
+        sim.set_agent_max_speed(0, cap)
+        sim.set_agent_max_neighbors(0, len(used))
+        for slot, q in enumerate(used, start=1):
             row = neighbours[q]
-            sim.add_agent((float(row[0]), float(row[1])), 1e3, 1, TIME_HORIZON,
-                          TIME_HORIZON_OBSTACLES,
-                          float(radius + c[G_AGENTS + TUNING_DELTA] + row[4]), cap,
-                          (float(row[NEIGHBOUR_VELOCITY]), float(row[NEIGHBOUR_VELOCITY + 1])))
+            sim.set_agent_position(slot, (float(row[0]), float(row[1])))
+            sim.set_agent_velocity(slot, (float(row[NEIGHBOUR_VELOCITY]),
+                                          float(row[NEIGHBOUR_VELOCITY + 1])))
+            sim.set_agent_radius(slot, float(radius + c[G_AGENTS + TUNING_DELTA] + row[4]))
+        for slot in range(1 + len(used), self.slots):
+            self._park(slot)
         sim.set_agent_pref_velocity(0, (float(self.nominal[0]), float(self.nominal[1])))
         sim.do_step()
         new = sim.get_agent_velocity(0)
