@@ -15,6 +15,11 @@ Run: .venv/bin/python benchmarks/bench_peers.py [--repeats 7] [--agents 28]
    block-diagonal QP per step (what a campaign could batch), against the compiled exact
    projection (:func:`derg_ros.projection.project_step_into`) of the same rows.
 
+4. The exact projection's two methods on k rows that are all candidates (random unit
+   normals, bounds in [-0.5, 0] m/s, a point 2 m/s outside): the face enumeration and the
+   dual active-set method (:mod:`derg_ros.projection`), per projection; where the dual
+   method wins sets ``ENUMERATION_LIMIT``.
+
 Each figure is the median over repeats of a mean over many calls; every repeat is printed.
 """
 
@@ -196,6 +201,35 @@ def qp_solvers(repeats: int, agents: int) -> dict:
     return out
 
 
+def projection_methods(repeats: int, sizes: tuple[int, ...] = (2, 4, 6, 8, 10, 12, 16, 24)
+                       ) -> dict:
+    """us per projection of the face enumeration and the dual method, on ``sizes`` rows."""
+    from derg_ros.projection import dual_projection_into, enumerated_projection_into
+
+    rng = np.random.default_rng(3)
+    out = {}
+    for k in sizes:
+        cases = []
+        for _ in range(50):
+            normals = rng.normal(size=(k, 3))
+            normals /= np.linalg.norm(normals, axis=1, keepdims=True)
+            cases.append((normals, -rng.uniform(0.0, 0.5, k), 2.0 * rng.normal(size=3)))
+        picked = np.arange(k, dtype=np.int64)
+
+        def faces(k: int = k, cases: list = cases, picked: np.ndarray = picked) -> None:
+            for normals, bounds, s in cases:
+                enumerated_projection_into(s.copy(), bounds, normals, k, picked, k)
+
+        def dual(k: int = k, cases: list = cases) -> None:
+            for normals, bounds, s in cases:
+                dual_projection_into(s.copy(), bounds, normals, k)
+
+        calls = max(2, 2000 // k ** 2)
+        out[f'{k} rows'] = {'face enumeration': samples_us(faces, calls, repeats, per=50),
+                            'dual active set': samples_us(dual, calls, repeats, per=50)}
+    return out
+
+
 def show(title: str, table: dict) -> None:
     print(title)
     for key, runs in table.items():
@@ -217,12 +251,17 @@ def main() -> None:
     parser.add_argument('--agents', type=int, default=28)
     parser.add_argument('--seconds', type=float, default=2.0,
                         help='simulated seconds of the closed-loop case per repeat')
+    parser.add_argument('--sizes', type=lambda text: tuple(int(k) for k in text.split(',')),
+                        default=(2, 4, 6, 8, 10, 12, 16, 24),
+                        help='row counts of the projection methods case, e.g. 2,8,24')
     parser.add_argument('--json', help='also write the figures to this file')
     args = parser.parse_args()
     result = {'filter alone [us per agent step]': filter_alone(args.repeats, args.agents),
               'closed loop, cell (21, 21), 4 worlds [us per agent step]':
                   closed_loop(args.repeats, args.seconds),
-              'CBF-QP solvers [us per QP]': qp_solvers(args.repeats, args.agents)}
+              'CBF-QP solvers [us per QP]': qp_solvers(args.repeats, args.agents),
+              'exact projection methods [us per projection]': projection_methods(
+                  args.repeats, args.sizes)}
     for title, table in result.items():
         if title.startswith('filter alone'):
             for label, sub in table.items():

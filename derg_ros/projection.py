@@ -39,6 +39,13 @@ replaced by its exact projection; no projection was found within the tolerance (
 degenerate normals) and the step was set to zero, the hold (never seen in a campaign)."""
 FEASIBLE_GAP = 1e-12
 """A step whose largest half-space gap is at most this [m] is feasible."""
+ENUMERATION_LIMIT = 5
+"""The most candidate rows :func:`nearest_point_into` enumerates the faces of (25 faces);
+past it, :func:`dual_projection_into`, which bench_peers.py ("exact projection methods")
+found faster from 6 rows on (the D-ERG's steps rarely have more than 3)."""
+DUAL_ITERATIONS = 8
+"""Iterations per row that :func:`dual_projection_into` may take before it holds
+(each adds or drops one active row; a few in all are usual)."""
 
 
 @kernel
@@ -101,7 +108,8 @@ def nearest_point_into(point: np.ndarray, bounds: np.ndarray, normals: np.ndarra
     -b_j <= ``reach`` ||n_j||, where ``reach`` bounds ||s*|| (:func:`project_step_into`:
     2 ||s||, as 0 is in P; +inf: every row, for a P that need not contain 0). With k
     candidates this is k + k(k-1)/2 + k(k-1)(k-2)/6 faces, each checked against the
-    ``count`` rows.
+    ``count`` rows: O(k^3 count). Past :data:`ENUMERATION_LIMIT` candidates the same
+    projection is computed by the dual active-set method, :func:`dual_projection_into`.
     """
     s_x, s_y, s_z = point[0], point[1], point[2]
     if not largest_gap(s_x, s_y, s_z, bounds, normals, count) > FEASIBLE_GAP:
@@ -116,6 +124,17 @@ def nearest_point_into(point: np.ndarray, bounds: np.ndarray, normals: np.ndarra
         if nn > 1e-24 and -bounds[j] <= reach * np.sqrt(nn):
             picked[k] = j
             k += 1
+    if k > ENUMERATION_LIMIT:
+        return dual_projection_into(point, bounds, normals, count)
+    return enumerated_projection_into(point, bounds, normals, count, picked, k)
+
+
+@kernel
+def enumerated_projection_into(point: np.ndarray, bounds: np.ndarray, normals: np.ndarray,
+                               count: int, picked: np.ndarray, k: int) -> int:
+    """The projection of :func:`nearest_point_into` by enumerating the faces of the ``k``
+    candidate rows ``picked`` (same codes): the feasible face projection nearest to s."""
+    s_x, s_y, s_z = point[0], point[1], point[2]
     best, found = np.inf, False
     b_x, b_y, b_z = 0.0, 0.0, 0.0
     for a in range(k):
@@ -176,3 +195,88 @@ def face_projection(s_x: float, s_y: float, s_z: float, bounds: np.ndarray,
     return (True, s_x + (r1 * c23[0] + r2 * c31[0] + r3 * c12[0]) / det,
             s_y + (r1 * c23[1] + r2 * c31[1] + r3 * c12[1]) / det,
             s_z + (r1 * c23[2] + r2 * c31[2] + r3 * c12[2]) / det)
+
+
+@kernel
+def dual_projection_into(point: np.ndarray, bounds: np.ndarray, normals: np.ndarray,
+                         count: int) -> int:
+    """The projection of :func:`nearest_point_into` (same arguments and codes) by
+    Goldfarb and Idnani's dual active-set method (1983, "A numerically stable dual method
+    for solving strictly convex quadratic programs", Math. Programming 27, section 3) for
+    the objective ||x - s||^2 / 2 (Hessian I): O(count) per iteration.
+
+    Start at x = s with no active row. Take the most violated row p; with N the active
+    normals, step along z = n_p - N r (r = (N^T N)^-1 N^T n_p, the part of n_p outside
+    their span) while the active multipliers u - t r stay >= 0: the full step
+    t = (b_p - n_p^T x) / z^T n_p makes p active; a shorter one drops the active row whose
+    multiplier reaches 0 first, and p is taken again. With z = 0 and no r_j > 0, P is
+    empty (held). The dual objective rises at every step, so the method ends in finitely
+    many; at most 3 rows (independent normals) are active in 3-D.
+    """
+    x_x, x_y, x_z = point[0], point[1], point[2]
+    active = np.empty(3, dtype=np.int64)
+    mult = np.zeros(3)
+    size = 0
+    for step in range(DUAL_ITERATIONS * (count + 1)):
+        p, worst = -1, FEASIBLE_GAP
+        for j in range(count):
+            if not np.isfinite(bounds[j]):
+                continue
+            gap = bounds[j] - _dot(normals[j, 0], normals[j, 1], normals[j, 2], x_x, x_y, x_z)
+            if gap > worst:
+                p, worst = j, gap
+        if p < 0:
+            if step == 0:
+                return PROJECTION_FREE                 # s is in P
+            point[0], point[1], point[2] = x_x, x_y, x_z
+            return PROJECTION_EXACT
+        u_p = 0.0
+        while True:                                    # add row p, dropping rows if needed
+            n_x, n_y, n_z = normals[p, 0], normals[p, 1], normals[p, 2]
+            r = np.zeros(3)
+            z_x, z_y, z_z = n_x, n_y, n_z
+            if size > 0:                               # r = G^-1 N^T n_p, z = n_p - N r
+                gram = np.empty((size, size))
+                rhs = np.empty(size)
+                for a in range(size):
+                    ja = active[a]
+                    rhs[a] = _dot(normals[ja, 0], normals[ja, 1], normals[ja, 2],
+                                  n_x, n_y, n_z)
+                    for c in range(size):
+                        jc = active[c]
+                        gram[a, c] = _dot(normals[ja, 0], normals[ja, 1], normals[ja, 2],
+                                          normals[jc, 0], normals[jc, 1], normals[jc, 2])
+                sol = np.linalg.solve(gram, rhs)
+                for a in range(size):
+                    ja = active[a]
+                    r[a] = sol[a]
+                    z_x -= sol[a] * normals[ja, 0]
+                    z_y -= sol[a] * normals[ja, 1]
+                    z_z -= sol[a] * normals[ja, 2]
+            zz = _dot(z_x, z_y, z_z, n_x, n_y, n_z)
+            nn = _dot(n_x, n_y, n_z, n_x, n_y, n_z)
+            independent = size < 3 and zz > 1e-12 * nn     # 3 rows span the space
+            gap = bounds[p] - _dot(n_x, n_y, n_z, x_x, x_y, x_z)
+            t_full = gap / zz if independent else np.inf
+            t_drop, drop = np.inf, -1
+            for a in range(size):
+                if r[a] > 1e-14 and mult[a] / r[a] < t_drop:
+                    t_drop, drop = mult[a] / r[a], a
+            t = min(t_full, t_drop)
+            if not np.isfinite(t):
+                return PROJECTION_HELD                 # P is empty
+            if independent:
+                x_x += t * z_x
+                x_y += t * z_y
+                x_z += t * z_z
+            for a in range(size):
+                mult[a] -= t * r[a]
+            u_p += t
+            if t_full <= t_drop:                       # p becomes active
+                active[size], mult[size] = p, u_p
+                size += 1
+                break
+            for a in range(drop, size - 1):            # drop the row whose multiplier is 0
+                active[a], mult[a] = active[a + 1], mult[a + 1]
+            size -= 1
+    return PROJECTION_HELD

@@ -30,10 +30,11 @@ def test_bench_governor_runs_on_a_tiny_size():
 
 def test_bench_peers_runs_on_a_tiny_size():
     proc = subprocess.run([sys.executable, 'benchmarks/bench_peers.py', '--repeats', '1',
-                           '--agents', '3', '--seconds', '0.02'], cwd=ROOT,
+                           '--agents', '3', '--seconds', '0.02', '--sizes', '2,9'], cwd=ROOT,
                           capture_output=True, text=True, timeout=600)
     assert proc.returncode == 0, proc.stdout + proc.stderr
-    for name in ('derg', 'nf', 'cbf_si', 'bvc', 'compiled exact projection', 'clarabel'):
+    for name in ('derg', 'nf', 'cbf_si', 'bvc', 'compiled exact projection', 'clarabel',
+                 '9 rows'):
         assert f'  {name} ' in proc.stdout, proc.stdout
 
 

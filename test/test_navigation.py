@@ -245,6 +245,40 @@ def test_projection_is_the_exact_projection_onto_the_polyhedron(j, scale, seed, 
     assert np.all(normal[used] @ s >= bound[used] - 1e-12)
 
 
+@settings(max_examples=400, deadline=None)
+@given(st.integers(1, 12), st.integers(0, 2**32 - 1), st.booleans(), st.booleans())
+def test_the_dual_method_and_the_face_enumeration_agree(k, seed, origin_inside, parallel):
+    """The projection's two methods (derg_ros.projection) on the same k rows, every row a
+    candidate: both hold exactly when P is empty (for P without 0), and otherwise give the
+    same point to 1e-9, feasible to 1e-12. ``parallel`` repeats a normal, scaled (the
+    crowded case of a campaign)."""
+    from derg_ros.projection import (
+        PROJECTION_FREE,
+        PROJECTION_HELD,
+        dual_projection_into,
+        enumerated_projection_into,
+    )
+    rng = np.random.default_rng(seed)
+    normals = rng.normal(size=(k, 3))
+    if parallel and k > 1:
+        normals[-1] = normals[0] * rng.uniform(0.5, 2.0)
+    bounds = -rng.exponential(0.5, k) if origin_inside else rng.normal(0.0, 0.5, k)
+    point = rng.normal(0.0, 2.0, 3)
+    by_faces, by_dual = point.copy(), point.copy()
+    if not np.any(bounds - normals @ point > 1e-12):
+        assert dual_projection_into(by_dual, bounds, normals, k) == PROJECTION_FREE
+        np.testing.assert_array_equal(by_dual, point)
+        return
+    faces = enumerated_projection_into(by_faces, bounds, normals, k, np.arange(k), k)
+    dual = dual_projection_into(by_dual, bounds, normals, k)
+    if origin_inside:
+        assert dual != PROJECTION_HELD
+    assert (faces == PROJECTION_HELD) == (dual == PROJECTION_HELD)
+    if dual != PROJECTION_HELD:
+        assert np.all(normals @ by_dual >= bounds - 1e-12)
+        np.testing.assert_allclose(by_dual, by_faces, rtol=0, atol=1e-9)
+
+
 def test_projection_by_hand():
     """Hand-derived projections: a corner of two walls at their margins keeps only the
     free z component; a wedge of normals at +-30 deg from x stops a step along -x (it lies
