@@ -249,6 +249,9 @@ class FilterParams:
     cbf_gain: float = 5.0
     """gamma [1/s] of the class-K function alpha(h) = gamma h in the CBF condition
     dh/dt >= -gamma h (cbf_si, cbf_di)."""
+    cbf_lag: float = 0.0
+    """tau [s]: the reaction time in cbf_di's braking barriers (0: Wang et al.'s barrier;
+    :func:`~derg_ros.governor_constants.attitude_lag` gives the attitude loop's)."""
 
     def __post_init__(self) -> None:
         if self.name not in FILTERS:
@@ -257,6 +260,9 @@ class FilterParams:
             value = getattr(self, name)
             if not (math.isfinite(value) and value > 0.0):
                 raise ConfigError(f'filter.{name}: expected a positive number, got {value!r}')
+        if not (math.isfinite(self.cbf_lag) and self.cbf_lag >= 0.0):
+            raise ConfigError(f'filter.cbf_lag: expected a number >= 0 [s], got '
+                              f'{self.cbf_lag!r}')
 
     @property
     def shares_positions(self) -> bool:

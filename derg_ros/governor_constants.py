@@ -77,7 +77,7 @@ G_BOUNDS_ON, G_BOUNDS, G_RESERVE, G_NEED_U = 32, 33, 37, 38
 G_CONSTANT_DELTA_ON, G_CONSTANT_DELTA, G_YAW_ERG, G_KAPPA_YAW = 39, 40, 41, 42
 G_AGENT_CONSTRAINTS, G_CYLINDER, G_U_MIN, G_U_MAX = 43, 44, 45, 46
 G_PSC, G_MIXER_INVERSE = 47, 57
-G_FILTER, G_NOMINAL_SPEED, G_CBF_GAIN, G_ACCEL_BOX, G_SIZE = 73, 74, 75, 76, 77
+G_FILTER, G_NOMINAL_SPEED, G_CBF_GAIN, G_ACCEL_BOX, G_CBF_LAG, G_SIZE = 73, 74, 75, 76, 77, 78
 """Layout of :func:`governor_vector` (a tuning takes 4 slots, a 2x2 block 4, the PSC's
 constants 10, the inverse mixer 16; then the filter's code and the peers' constants of
 :class:`~derg_ros.config.FilterParams`)."""
@@ -98,6 +98,22 @@ def acceleration_box(vehicle: VehicleParams) -> float:
     (:mod:`derg_ros.peers.cbf_di`)."""
     g, top = vehicle.gravity, vehicle.thrust_max / vehicle.mass
     return (np.sqrt(3.0 * top * top - 2.0 * g * g) - g) / 3.0
+
+
+def attitude_lag(vehicle: VehicleParams, gains: ControlGains) -> float:
+    """tau [s]: the slowest time constant of the attitude loop (15) about the roll and
+    pitch axes, by which the thrust's direction, and so the acceleration, lags a new
+    command. Linearised about hover each axis is J theta'' = -k_omega theta' - k_R theta,
+    with poles s = (-k_omega +- sqrt(k_omega^2 - 4 J k_R)) / (2 J); tau = -1 / (the slower
+    pole's real part) (0.181 s for the Crazyflie: overdamped, poles -5.5 and -52 1/s
+    about roll). cbf_di's reaction time (``--cbf-lag attitude``)."""
+    slowest = 0.0
+    for k in range(2):
+        j, k_r, k_w = vehicle.inertia[k], gains.k_r[k], gains.k_omega[k]
+        disc = k_w * k_w - 4.0 * j * k_r
+        real = (-k_w + np.sqrt(disc)) / (2.0 * j) if disc >= 0.0 else -k_w / (2.0 * j)
+        slowest = max(slowest, -1.0 / real)
+    return float(slowest)
 
 
 def governor_vector(gov: Governor) -> np.ndarray:
@@ -134,6 +150,6 @@ def governor_vector(gov: Governor) -> np.ndarray:
     c[G_MIXER_INVERSE:G_MIXER_INVERSE + 16] = gov.controller.mixer_inverse.ravel()
     flt = gov.reference_filter
     c[G_FILTER], c[G_NOMINAL_SPEED] = FILTER_CODES[flt.name], flt.nominal_speed
-    c[G_CBF_GAIN] = flt.cbf_gain
+    c[G_CBF_GAIN], c[G_CBF_LAG] = flt.cbf_gain, flt.cbf_lag
     c[G_ACCEL_BOX] = acceleration_box(vehicle)
     return c

@@ -157,6 +157,45 @@ def test_cbf_di_braking_barrier_at_a_wall():
     assert far == BOX_ROWS
 
 
+@settings(max_examples=200, deadline=None)
+@given(st.floats(0.05, 3.0), st.floats(-4.0, 2.0), st.floats(0.0, 0.4),
+       st.floats(0.5, 20.0))
+def test_the_braking_barrier_with_a_reaction_time(gap, closing, lag, gain):
+    """The row of h = sqrt(2 alpha (d - D + tau d_dot)) + d_dot at a wall (d_ddot = n^T a,
+    no tangential term): an acceleration on the bound gives dh/dt = -gamma h, checked by
+    a central difference of h along (d, d_dot); with tau = 0 it is Wang et al.'s row of
+    test_cbf_di_braking_barrier_at_a_wall, bit for bit."""
+    from derg_ros.peers.cbf_di import braking_barrier_bound
+    brake, reach = 5.38, 0.5
+    d = reach + gap
+    if not d - reach + lag * closing > 1e-3:
+        return                                           # h's root is not smooth there
+
+    def h(d: float, d_dot: float) -> float:
+        return np.sqrt(2.0 * brake * (d - reach + lag * d_dot)) + d_dot
+
+    b = braking_barrier_bound(d, reach, closing, 0.0, brake, gain, lag)
+    step = 1e-6
+    dh_dt = ((h(d + step * closing, closing + step * b)
+              - h(d - step * closing, closing - step * b)) / (2.0 * step))
+    assert dh_dt == pytest.approx(-gain * h(d, closing), rel=1e-5, abs=1e-5)
+    root = np.sqrt(2.0 * brake * (d - reach))
+    plain = -gain * (root + closing) - brake * closing / root
+    assert braking_barrier_bound(d, reach, closing, 0.0, brake, gain, 0.0) == plain
+
+
+def test_the_attitude_lag_by_hand():
+    """tau of the attitude loop: roll's J = 17.31e-6 kg m^2, k_R = 0.005, k_omega = 0.001
+    give the poles (-k_omega +- sqrt(k_omega^2 - 4 J k_R)) / 2J = -5.53 and -52.2 1/s
+    (overdamped), so tau = 1 / 5.53 s = 0.181 s; pitch's 17.94e-6 gives 0.180 s."""
+    from derg_ros.governor_constants import attitude_lag
+    vehicle, gains = vehicle_and_gains()
+    j, k_r, k_w = 17.31e-6, 0.005, 0.001
+    slow = (-k_w + np.sqrt(k_w ** 2 - 4 * j * k_r)) / (2 * j)
+    assert slow == pytest.approx(-5.5292, abs=1e-3)
+    assert attitude_lag(vehicle, gains) == pytest.approx(-1.0 / slow, rel=1e-12)
+
+
 def test_cbf_di_pair_row_uses_the_shared_velocity():
     """A neighbour 1 m ahead closing at 3 m/s gives the pair row half the braking bound
     with alpha = 2 a_b; the same neighbour at rest gives a weaker (smaller) bound, so the
@@ -246,6 +285,23 @@ def test_cbf_di_on_the_physics_against_the_derg():
         assert rec['x'][-1, 0, 0, 0] < 2.0 - vehicle.radius            # back inside
     assert clearance['derg'] > 0.05
     assert clearance['cbf_di'] < 0.0
+
+
+def test_cbf_di_with_the_attitude_lag_keeps_its_margin_on_the_physics():
+    """The same wall, cbf_di with the attitude loop's reaction time (tau = 0.181 s) in its
+    braking barriers: at gamma = 5 it stops within 1 cm of the margin (docs/peers.md: -0.3
+    cm; without tau it goes 26 cm past), stable and unsaturated."""
+    from derg_ros.governor_constants import attitude_lag
+    starts = np.array([[[-1.0, 0.0, 0.0]]])
+    r = np.array([[[6.0, 0.0, 0.0, 0.0]]])
+    vehicle, gains = vehicle_and_gains()
+    gov = peer_governor('cbf_di', cbf_lag=attitude_lag(vehicle, gains))
+    stats, rec = simulate_batch(
+        hover_state(starts), np.concatenate([starts, np.zeros((1, 1, 1))], -1),
+        lambda t: r, np.array([0.0]), one_wall(2.0), gov, 5.0, record=True)
+    assert not stats.unstable.any() and stats.saturated_steps[0] == 0
+    assert stats.min_wall_clearance[0] > -0.01
+    assert rec['x'][-1, 0, 0, 0] > 1.8                    # it got there
 
 
 def clarabel_least_distance(u_nom: np.ndarray, normals: np.ndarray, bounds: np.ndarray
@@ -516,3 +572,30 @@ def test_the_campaigns_cbf_gain_reaches_the_peers_and_the_stamp():
     for name in ('cbf_si', 'cbf_di'):
         assert setting_governor(name, vehicle, gains, gentle).constants[G_CBF_GAIN] == 1.0
         assert setting_governor(name, vehicle, gains, default).constants[G_CBF_GAIN] == 5.0
+
+
+def test_the_campaigns_cbf_lag_reaches_cbf_di_and_the_stamp():
+    """``--cbf-lag`` (seconds, or ``attitude``: the attitude loop's 0.181 s) reaches
+    cbf_di's constants and the stamp (only when not 0), and is read back; a negative or
+    non-numeric value is refused with a message naming the flag."""
+    import argparse
+
+    from derg_ros.campaign.cli import add_peer_arguments, peer_arguments
+    from derg_ros.campaign.paper import CampaignParams, campaign_stamp, params_of_stamp
+    from derg_ros.campaign.runner import setting_governor
+    from derg_ros.governor_constants import G_CBF_LAG, attitude_lag
+    vehicle, gains = vehicle_and_gains()
+    parser = argparse.ArgumentParser()
+    add_peer_arguments(parser)
+    assert peer_arguments(parser, parser.parse_args([])) == {'cbf_gain': 5.0, 'cbf_lag': 0.0}
+    tau = peer_arguments(parser, parser.parse_args(['--cbf-lag', 'attitude']))['cbf_lag']
+    assert tau == attitude_lag(vehicle, gains)
+    for bad in ('-0.1', 'slow', 'inf'):
+        with pytest.raises(SystemExit):
+            peer_arguments(parser, parser.parse_args(['--cbf-lag', bad]))
+    lagged = CampaignParams(cbf_lag=tau)
+    assert 'cbf_lag' not in campaign_stamp(CampaignParams())
+    assert params_of_stamp(CampaignParams(), campaign_stamp(lagged)).cbf_lag == tau
+    assert setting_governor('cbf_di', vehicle, gains, lagged).constants[G_CBF_LAG] == tau
+    with pytest.raises(ConfigError, match='cbf_lag'):
+        FilterParams('cbf_di', cbf_lag=-1.0)

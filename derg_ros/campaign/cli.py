@@ -92,6 +92,41 @@ def _explain(parser: argparse.ArgumentParser, text: str, out: Path,
     return 0
 
 
+def add_peer_arguments(parser: argparse.ArgumentParser) -> None:
+    """``--cbf-gain`` and ``--cbf-lag``, the peers' constants a campaign may change (both
+    stamped into DIR/params.json when not the default)."""
+    parser.add_argument('--cbf-gain', type=float, default=FilterParams.cbf_gain,
+                        help='gamma [1/s] of the CBF-QP peers cbf_si and cbf_di (default '
+                             f'{FilterParams.cbf_gain:g}; stamped into DIR/params.json)')
+    parser.add_argument('--cbf-lag', default=str(FilterParams.cbf_lag),
+                        help="tau [s], cbf_di's reaction time in its braking barriers, or "
+                             "'attitude': the attitude loop's slowest time constant "
+                             '(default 0: the barrier of Wang et al.; stamped into '
+                             'DIR/params.json)')
+
+
+def peer_arguments(parser: argparse.ArgumentParser, args: argparse.Namespace
+                   ) -> dict[str, float]:
+    """The checked ``cbf_gain`` and ``cbf_lag`` of :func:`add_peer_arguments` (``attitude``
+    resolved for the Crazyflie: :func:`~derg_ros.governor_constants.attitude_lag`)."""
+    if not args.cbf_gain > 0.0:
+        parser.error('--cbf-gain must be > 0')
+    if args.cbf_lag == 'attitude':
+        from derg_ros.config import load_vehicle_config
+        from derg_ros.config_io import config_dir
+        from derg_ros.governor_constants import attitude_lag
+        lag = attitude_lag(*load_vehicle_config(config_dir() / 'crazyflie.yaml'))
+    else:
+        try:
+            lag = float(args.cbf_lag)
+        except ValueError:
+            lag = float('nan')
+        if not lag >= 0.0 or lag == float('inf'):
+            parser.error(f"--cbf-lag: expected seconds >= 0 or 'attitude', got "
+                         f'{args.cbf_lag!r}')
+    return {'cbf_gain': args.cbf_gain, 'cbf_lag': lag}
+
+
 def parse_settings(parser: argparse.ArgumentParser, settings: str,
                    filters: str | None) -> tuple[str, ...]:
     """The settings of ``--filter`` when given, else of ``--settings`` (a parser error
@@ -151,9 +186,7 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument('--spacing', choices=tuple(SPACINGS), default='margins',
                         help='agent-agent spacing at the start and the goal: ' + '; '.join(
                             f'{k}: {v}' for k, v in SPACINGS.items()))
-    parser.add_argument('--cbf-gain', type=float, default=FilterParams.cbf_gain,
-                        help='gamma [1/s] of the CBF-QP peers cbf_si and cbf_di (default '
-                             f'{FilterParams.cbf_gain:g}; stamped into DIR/params.json)')
+    add_peer_arguments(parser)
     parser.add_argument('--delta-o', type=float, default=CampaignParams.obstacles.delta,
                         help='static safety margin delta_o of the obstacles [m], in (0, zeta_o)')
     parser.add_argument('--kappa-o', type=float, default=CampaignParams.obstacles.kappa,
@@ -169,8 +202,7 @@ def main(argv: list[str] | None = None) -> int:
     args = parser.parse_args(argv)
     if args.sims < 1 or args.jobs < 1 or args.chunk < 1 or not args.horizon > 0:
         parser.error('--sims, --jobs and --chunk must be >= 1 and --horizon > 0')
-    if not args.cbf_gain > 0.0:
-        parser.error('--cbf-gain must be > 0')
+    peer = peer_arguments(parser, args)
     if not args.delay >= 0.0:
         parser.error('--delay must be >= 0')
     if args.seeds is not None and max(args.seeds) >= args.sims:
@@ -185,7 +217,7 @@ def main(argv: list[str] | None = None) -> int:
         parser.error(str(exc))
     params = CampaignParams(horizon=args.horizon, delay=args.delay, retire=not args.no_retire,
                             spacing=args.spacing, obstacles=obstacles, agents=agents,
-                            cbf_gain=args.cbf_gain)
+                            **peer)
     if args.explain:
         return _explain(parser, args.explain, Path(args.out), params)
     if args.report:

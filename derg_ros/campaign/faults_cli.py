@@ -10,7 +10,12 @@ import os
 import sys
 from pathlib import Path
 
-from derg_ros.campaign.cli import _parse_cells, parse_settings
+from derg_ros.campaign.cli import (
+    _parse_cells,
+    add_peer_arguments,
+    parse_settings,
+    peer_arguments,
+)
 from derg_ros.campaign.engine import (
     SchedulerLostError,
     WorkerCodeMismatchError,
@@ -28,7 +33,7 @@ from derg_ros.campaign.faults import (
 )
 from derg_ros.campaign.paper import ALL_SETTINGS, CampaignParams
 from derg_ros.campaign.placement import SPACINGS, PlacementError
-from derg_ros.config import FilterParams, parse_tuning
+from derg_ros.config import parse_tuning
 from derg_ros.config_io import ConfigError
 from derg_ros.faults import FAULT_LEVELS, Fault, all_faults
 
@@ -78,9 +83,7 @@ def main(argv: list[str] | None = None) -> int:
                         help='simulated time per run [s]')
     parser.add_argument('--chunk', type=int, default=25, help='worlds simulated per batch')
     parser.add_argument('--spacing', choices=tuple(SPACINGS), default='margins')
-    parser.add_argument('--cbf-gain', type=float, default=FilterParams.cbf_gain,
-                        help='gamma [1/s] of the CBF-QP peers cbf_si and cbf_di (default '
-                             f'{FilterParams.cbf_gain:g}; stamped into DIR/params.json)')
+    add_peer_arguments(parser)
     parser.add_argument('--delta-o', type=float, default=CampaignParams.obstacles.delta,
                         help='static safety margin delta_o of the obstacles [m]')
     add_cluster_arguments(parser)
@@ -95,10 +98,8 @@ def main(argv: list[str] | None = None) -> int:
         obstacles = parse_tuning({'delta': args.delta_o}, '--delta-o', CampaignParams.obstacles)
     except ConfigError as exc:
         parser.error(str(exc))
-    if not args.cbf_gain > 0.0:
-        parser.error('--cbf-gain must be > 0')
     params = CampaignParams(horizon=args.horizon, spacing=args.spacing, obstacles=obstacles,
-                            cbf_gain=args.cbf_gain)
+                            **peer_arguments(parser, args))
     out = Path(args.out)
     if args.report:
         if not (out / 'params.json').exists():

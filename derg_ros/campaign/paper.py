@@ -91,6 +91,8 @@ class CampaignParams:
     """Agent-agent spacing rule at the start and the goal, a key of :data:`SPACINGS`."""
     cbf_gain: float = FilterParams.cbf_gain
     """gamma [1/s] of the CBF-QP peers (cbf_si, cbf_di; ``--cbf-gain``)."""
+    cbf_lag: float = FilterParams.cbf_lag
+    """tau [s]: cbf_di's reaction time (``--cbf-lag``)."""
 
 
 VERDICTS = 'I, C (pairs, obstacles, walls), C_wall, D at rest, D_moving; exact projection'
@@ -108,7 +110,9 @@ def campaign_stamp(params: CampaignParams) -> dict:
             'delta_a': params.agents.delta,
             # stamped only when not the default, so that stores made before it still resume
             **({'cbf_gain': params.cbf_gain}
-               if params.cbf_gain != FilterParams.cbf_gain else {})}
+               if params.cbf_gain != FilterParams.cbf_gain else {}),
+            **({'cbf_lag': params.cbf_lag}
+               if params.cbf_lag != FilterParams.cbf_lag else {})}
 
 
 def params_of_stamp(params: CampaignParams, stamp: dict) -> CampaignParams:
@@ -120,4 +124,5 @@ def params_of_stamp(params: CampaignParams, stamp: dict) -> CampaignParams:
                                      kappa=stamp.get('kappa_o', params.obstacles.kappa)),
                    agents=replace(params.agents,
                                   delta=stamp.get('delta_a', params.agents.delta)),
-                   cbf_gain=stamp.get('cbf_gain', FilterParams.cbf_gain))
+                   cbf_gain=stamp.get('cbf_gain', FilterParams.cbf_gain),
+                   cbf_lag=stamp.get('cbf_lag', FilterParams.cbf_lag))

@@ -62,8 +62,8 @@ def setting_governor(setting: str, vehicle, gains, params: CampaignParams) -> Go
         obstacles=replace(params.obstacles, alpha=alpha),
         agents=replace(params.agents, alpha=alpha), s_a=params.s_a,
         constant_delta={'1a': 2.8, '1b': 3.2}.get(setting))
-    peer = (FilterParams(setting, cbf_gain=params.cbf_gain) if setting in PEER_SETTINGS
-            else None)
+    peer = (FilterParams(setting, cbf_gain=params.cbf_gain, cbf_lag=params.cbf_lag)
+            if setting in PEER_SETTINGS else None)
     return designed_governor(vehicle, gains, erg, agent_constraints=True,
                              agents_are_cylinders=False, reference_filter=peer)
 

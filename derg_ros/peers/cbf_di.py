@@ -42,9 +42,16 @@ the barrier that is most out of reach (a = a_b sgn(n_j), the box's best point fo
 and the step reports ``PROJECTION_HELD``. (Dropping the box instead asked the PSC for
 motor voltages of 10^4 V in the wall test, and still hit the wall.)
 
+A reaction time tau (``FilterParams.cbf_lag``, ``--cbf-lag``; 0 by default) makes the
+barrier h = sqrt(2 alpha (d - D + tau d_dot)) + d_dot: the closing speed is braked only
+after tau at that speed (the reaction distance of a stopping-distance rule). Set to the
+attitude loop's slowest time constant (``--cbf-lag attitude``,
+:func:`~derg_ros.governor_constants.attitude_lag`, 0.181 s), it stands for the time the
+thrust needs to tilt before the commanded braking acts (:func:`braking_barrier_bound`).
+
 What this filter does not model is what the D-ERG's DSM accounts for: the attitude loop
-behind the acceleration command (the thrust must first tilt), and the motors' torque
-headroom.
+behind the acceleration command (the thrust must first tilt: only the reaction time above
+stands for it, and without a proof), and the motors' torque headroom.
 """
 
 from __future__ import annotations
@@ -57,6 +64,7 @@ from derg_ros.governor_constants import (
     G_ACCEL_BOX,
     G_AGENTS,
     G_CBF_GAIN,
+    G_CBF_LAG,
     G_CYLINDER,
     G_NOMINAL_SPEED,
     G_OBSTACLES,
@@ -78,20 +86,26 @@ the bound is then far beyond the box (the agent brakes as hard as the box allows
 
 @kernel
 def braking_barrier_bound(distance: float, reach: float, closing: float,
-                          tangential_sq: float, brake: float, gain: float) -> float:
-    """b [m/s^2] of the condition n^T a >= b of the braking barrier
-    h = sqrt(2 alpha (d - D)) + d_dot: -gamma h - alpha d_dot / sqrt(2 alpha (d - D))
-    - tangential_sq / d. Inside the margin (d < D) the root is taken with the sign of
-    d - D, sgn(d - D) sqrt(2 alpha |d - D|) (same derivative), so h < 0 there and the
-    condition pushes the agent back out (with the plain root an agent at rest inside
-    would stay). d = ``distance``, D = ``reach`` [m], d_dot = ``closing``
-    [m/s], alpha = ``brake`` [m/s^2], gamma = ``gain`` [1/s] and ``tangential_sq`` =
-    ||dv||^2 - d_dot^2 [m^2/s^2] (0 for a plane)."""
-    gap = distance - reach
+                          tangential_sq: float, brake: float, gain: float,
+                          lag: float) -> float:
+    """b [m/s^2] of the condition n^T a >= b of the braking barrier with a reaction time
+    tau, h = sqrt(2 alpha g) + d_dot with g = d - D + tau d_dot: the closing speed -d_dot
+    can be braked to zero at the rate alpha, after tau at that speed, before d reaches D
+    (tau = 0: Wang et al.'s barrier). With r = sqrt(2 alpha g), dh/dt =
+    (1 + alpha tau / r) d_ddot + alpha d_dot / r, so dh/dt >= -gamma h reads
+    n^T a >= (-gamma h - alpha d_dot / r) / (1 + alpha tau / r) - tangential_sq / d.
+    Inside (g < 0) the root is taken with the sign of g, sgn(g) sqrt(2 alpha |g|) (same
+    derivative), so h < 0 there and the condition pushes the agent back out (with the
+    plain root an agent at rest inside would stay). d = ``distance``, D = ``reach`` [m],
+    d_dot = ``closing`` [m/s], alpha = ``brake`` [m/s^2], gamma = ``gain`` [1/s],
+    tau = ``lag`` [s] and ``tangential_sq`` = ||dv||^2 - d_dot^2 [m^2/s^2] (0 for a
+    plane)."""
+    gap = distance - reach + lag * closing
     root = np.sqrt(2.0 * brake * abs(gap))
     signed = root if gap >= 0.0 else -root
-    return (-gain * (signed + closing) - brake * closing / max(root, ROOT_FLOOR)
-            - tangential_sq / max(distance, 1e-12))
+    floor = max(root, ROOT_FLOOR)
+    return ((-gain * (signed + closing) - brake * closing / floor)
+            / (1.0 + brake * lag / floor) - tangential_sq / max(distance, 1e-12))
 
 
 @kernel
@@ -121,7 +135,7 @@ def cbf_di_rows_into(p: np.ndarray, velocity: np.ndarray, walls: np.ndarray,
     the rows :func:`~derg_ros.projection.nearest_point_into` reads; returns their count.
     ``neighbours`` hold the neighbours' shared positions and velocities
     (:data:`~derg_ros.navigation.NEIGHBOUR_COLUMNS`)."""
-    a_b, gain, radius = c[G_ACCEL_BOX], c[G_CBF_GAIN], c[G_RADIUS]
+    a_b, gain, radius, lag = c[G_ACCEL_BOX], c[G_CBF_GAIN], c[G_RADIUS], c[G_CBF_LAG]
     j = 0
     for k in range(3):
         for sign in (1.0, -1.0):
@@ -133,7 +147,7 @@ def cbf_di_rows_into(p: np.ndarray, velocity: np.ndarray, walls: np.ndarray,
         n_x, n_y, n_z = -walls[w, 0], -walls[w, 1], -walls[w, 2]
         closing = n_x * velocity[0] + n_y * velocity[1] + n_z * velocity[2]
         b = braking_barrier_bound(wall_clearance_at(p, walls[w], radius),
-                                  c[G_WALLS + TUNING_DELTA], closing, 0.0, a_b, gain)
+                                  c[G_WALLS + TUNING_DELTA], closing, 0.0, a_b, gain, lag)
         j = _add_row(bounds, normals, j, b, n_x, n_y, n_z, a_b)
     for o in range(obstacles.shape[0]):
         flat = obstacles[o, 4] > 0.5
@@ -143,7 +157,7 @@ def cbf_di_rows_into(p: np.ndarray, velocity: np.ndarray, walls: np.ndarray,
         speed_sq = velocity[0] * velocity[0] + velocity[1] * velocity[1] + v_z * v_z
         b = braking_barrier_bound(dist, obstacles[o, 3] + radius
                                   + c[G_OBSTACLES + TUNING_DELTA], closing,
-                                  speed_sq - closing * closing, a_b, gain)
+                                  speed_sq - closing * closing, a_b, gain, lag)
         j = _add_row(bounds, normals, j, b, n_x, n_y, n_z, a_b)
     cylinder = c[G_CYLINDER] > 0.5
     for q in range(neighbours.shape[0]):
@@ -157,7 +171,7 @@ def cbf_di_rows_into(p: np.ndarray, velocity: np.ndarray, walls: np.ndarray,
         reach = 2.0 * radius + neighbours[q, 4] + c[G_AGENTS + TUNING_DELTA]
         b = 0.5 * braking_barrier_bound(dist, reach, closing,
                                         dv_x * dv_x + dv_y * dv_y + dv_z * dv_z
-                                        - closing * closing, 2.0 * a_b, gain)
+                                        - closing * closing, 2.0 * a_b, gain, lag)
         j = _add_row(bounds, normals, j, b, n_x, n_y, n_z, a_b)
     return j
 
