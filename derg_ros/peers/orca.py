@@ -151,10 +151,11 @@ class OrcaFilter:
         ``clear_agents`` it reads freed memory (the runs were not reproducible). The
         neighbours' slots plan nothing (no neighbours of their own); only slot 0's
         velocity is read."""
-        while self.slots < count:
+        cap = float(min(self.c[G_SPEED_MAX], 1e3))
+        while self.slots < count:               # slot 0: R_a and the speed cap, for good
             self.sim.add_agent((0.0, 0.0), NEIGHBOUR_DISTANCE, 0 if self.slots else 1,
                                TIME_HORIZON, TIME_HORIZON_OBSTACLES, float(self.c[G_RADIUS]),
-                               0.0 if self.slots else 1.0, (0.0, 0.0))
+                               0.0 if self.slots else cap, (0.0, 0.0))
             if self.slots:
                 self._park(self.slots)
             self.slots += 1
@@ -169,13 +170,10 @@ class OrcaFilter:
         k_p, k_d, speed = c[G_PSC + PSC_KP], c[G_PSC + PSC_KD], c[G_NOMINAL_SPEED]
         nominal_velocity_into(p, goal, speed, speed * k_d / k_p, self.nominal)
         used = [q for q in range(neighbours.shape[0]) if neighbours[q, 3] > 0.5]
-        cap = float(min(c[G_SPEED_MAX], 1e3))
         radius = float(c[G_RADIUS])
         self._ensure_slots(1 + len(used))
         sim.set_agent_position(0, (float(p[0]), float(p[1])))
         sim.set_agent_velocity(0, self.planned)
-        sim.set_agent_radius(0, radius)
-        sim.set_agent_max_speed(0, cap)
         sim.set_agent_max_neighbors(0, len(used))
         for slot, q in enumerate(used, start=1):
             row = neighbours[q]
