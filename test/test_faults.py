@@ -3,13 +3,17 @@
 bit; ``derg_faults`` writes, resumes and reports its table."""
 
 import json
+import subprocess
+import sys
 from dataclasses import replace
+from pathlib import Path
 
 import numpy as np
 import pytest
 
 from derg_ros.campaign.faults import (
     fault_radio,
+    fault_runs_file,
     hardened_governor,
     pd_loop_gain,
     position_error_bound,
@@ -319,3 +323,36 @@ def test_margin_is_the_first_colliding_level_and_undefined_when_the_baseline_col
     text = format_fault_table(result, ((5, 5),))
     assert 'wind 0.1, radio_loss none in 2 runs a level' in text, text
     assert 'none to speak of, C = 1 with no fault' in text, text
+
+
+@pytest.mark.unit
+def test_pack_fault_runs_puts_each_class_in_its_own_archive_and_unpacks_bit_for_bit(
+        tmp_path):
+    """scripts/pack_fault_runs.sh over files named as the campaign names them: one archive
+    per class, checksums that verify, the same bytes back; a file of no class is refused."""
+    script = Path(__file__).resolve().parent.parent / 'scripts' / 'pack_fault_runs.sh'
+    run_dir, dest = tmp_path / 'run', tmp_path / 'dest'
+    faults = [f for f in all_faults() if f.in_issue_range]
+    written = {}
+    for setting in ('2a', 'cbf_si'):                      # a setting with an underscore
+        for fault in faults:
+            path = fault_runs_file(run_dir, setting, fault, (21, 21))
+            path.parent.mkdir(parents=True, exist_ok=True)
+            path.write_text(json.dumps({'seed': 0, 'label': fault.label}) + '\n')
+            written[path.name] = path.read_bytes()
+    env = {'PATH': '/usr/bin:/bin', 'PYTHON': sys.executable}
+    done = subprocess.run(['bash', str(script), str(run_dir), str(dest)], env=env,
+                          capture_output=True, text=True)
+    assert done.returncode == 0, done.stderr
+    kinds = {f.kind for f in faults}
+    assert {p.name for p in dest.glob('runs_*.tar.xz')} == {f'runs_{k}.tar.xz' for k in kinds}
+    assert subprocess.run(['sha256sum', '-c', '--quiet', 'SHA256SUMS'], cwd=dest).returncode == 0
+    back = tmp_path / 'back'
+    back.mkdir()
+    for archive in dest.glob('runs_*.tar.xz'):
+        subprocess.run(['tar', 'xJf', str(archive), '-C', str(back)], check=True)
+    assert {p.name: p.read_bytes() for p in (back / 'runs').iterdir()} == written
+    (run_dir / 'runs' / '2a_hail_0.1_21_21.jsonl').write_text('{}\n')
+    done = subprocess.run(['bash', str(script), str(run_dir), str(dest)], env=env,
+                          capture_output=True, text=True)
+    assert done.returncode == 1 and 'matches no class' in done.stderr
