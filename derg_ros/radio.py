@@ -160,7 +160,9 @@ class RadioState:
 
         Without jitter a radio tick at t delivers the points recorded ``delay`` before it
         (whole steps of dt). With jitter each tick sends the newest points, and each packet
-        arrives at the first tick at or after t + delay + U(0, jitter).
+        arrives at the first update (every step of dt, not only the ticks) at or after
+        t + delay + U(0, jitter): a jitter shorter than the radio period is not rounded up
+        to a whole period. (radio_bridge updates once a tick, so there dt is the period.)
         """
         self.history = np.roll(self.history, 1, axis=0)
         self.history[0] = shared
@@ -169,16 +171,18 @@ class RadioState:
             self.stamp_history[0] = stamps
         k = self.step_index
         self.step_index += 1
-        if k % self.tick_steps:
+        tick = k % self.tick_steps == 0
+        if not tick and not (self.params.jitter > 0.0 and self.in_flight):
             return
         m, n, _ = shared.shape
         where = np.ascontiguousarray(positions, dtype=np.float64)
         if self.params.jitter > 0.0:
-            sent_stamp = (np.array(stamps, dtype=float) if stamps is not None
-                          else np.full((m, n), t))
-            arrival = t + self.params.delay + self.rng.uniform(0.0, self.params.jitter,
-                                                                (m, n))
-            self.in_flight.append([arrival, sent_stamp, np.array(shared, dtype=float)])
+            if tick:
+                sent_stamp = (np.array(stamps, dtype=float) if stamps is not None
+                              else np.full((m, n), t))
+                arrival = t + self.params.delay + self.rng.uniform(
+                    0.0, self.params.jitter, (m, n))
+                self.in_flight.append([arrival, sent_stamp, np.array(shared, dtype=float)])
             for packet in self.in_flight:
                 due = packet[0] <= t + 1e-9
                 if due.any():

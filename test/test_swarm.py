@@ -124,6 +124,31 @@ def test_radio_rate_delay_range_and_loss():
 
 
 @pytest.mark.unit
+@pytest.mark.parametrize('jitter', [0.005, 0.01])
+def test_jitter_below_the_radio_period_is_not_rounded_up_to_it(jitter):
+    """Sent at the 100 Hz ticks, a packet arrives at the first 2 ms step at or after
+    send + U(0, jitter): its latency spreads over the steps up to jitter (mean about half
+    of it plus half a step), and 5 ms and 10 ms of jitter differ. (A radio that delivered
+    only at its ticks made both one whole 10 ms period.)"""
+    dt = 0.002
+    p = np.array([[[0.0, 0, 1], [1.0, 0, 1]]])
+    radio = RadioState(RadioParams(jitter=jitter, seed=5), p, dt, radius=3.0)
+    lags = []
+    for k in range(1, 5001):
+        t = k * dt
+        before = radio.stamp[0, 0, 1]
+        radio.update(t, p, p, stamps=np.array([[t, t]]))
+        if radio.stamp[0, 0, 1] != before:
+            lags.append(t - radio.stamp[0, 0, 1])
+    lags = np.round(np.array(lags) / dt).astype(int)
+    steps = int(np.ceil(jitter / dt - 1e-9))
+    assert set(lags.tolist()) <= set(range(0, steps + 1)), sorted(set(lags.tolist()))
+    assert len(set(lags.tolist())) >= steps                # spread, not one value
+    assert np.mean(lags) * dt == pytest.approx(jitter / 2 + dt / 2, abs=0.6 * dt)
+    assert len(lags) > 900                                 # of 1,000 ticks sent
+
+
+@pytest.mark.unit
 def test_silent_link_inside_range_holds():
     dt = 0.002
     p = np.array([[[0.0, 0, 1], [1.0, 0, 1]]])
