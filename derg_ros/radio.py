@@ -164,33 +164,21 @@ class RadioState:
         t + delay + U(0, jitter): a jitter shorter than the radio period is not rounded up
         to a whole period. (radio_bridge updates once a tick, so there dt is the period.)
         """
+        k = self.step_index
+        self.step_index += 1
+        tick = k % self.tick_steps == 0
+        if self.params.jitter > 0.0:
+            self._update_jittered(t, tick, shared, positions, spread, stamps)
+            return
         self.history = np.roll(self.history, 1, axis=0)
         self.history[0] = shared
         if stamps is not None:
             self.stamp_history = np.roll(self.stamp_history, 1, axis=0)
             self.stamp_history[0] = stamps
-        k = self.step_index
-        self.step_index += 1
-        tick = k % self.tick_steps == 0
-        if not tick and not (self.params.jitter > 0.0 and self.in_flight):
+        if not tick:
             return
         m, n, _ = shared.shape
         where = np.ascontiguousarray(positions, dtype=np.float64)
-        if self.params.jitter > 0.0:
-            if tick:
-                sent_stamp = (np.array(stamps, dtype=float) if stamps is not None
-                              else np.full((m, n), t))
-                arrival = t + self.params.delay + self.rng.uniform(
-                    0.0, self.params.jitter, (m, n))
-                self.in_flight.append([arrival, sent_stamp, np.array(shared, dtype=float)])
-            for packet in self.in_flight:
-                due = packet[0] <= t + 1e-9
-                if due.any():
-                    self._deliver(t, np.where(due, packet[1], np.nan), packet[2], where,
-                                  spread)
-                    packet[0] = np.where(due, np.inf, packet[0])
-            self.in_flight = [p for p in self.in_flight if np.isfinite(p[0]).any()]
-            return
         if stamps is not None:     # the points taken delay ago (none in the first delay)
             back = self.delay_steps
             sent_stamp = self.stamp_history[back]
@@ -198,6 +186,28 @@ class RadioState:
             back = min(self.delay_steps, k)
             sent_stamp = np.full((m, n), t - back * self.dt)
         self._deliver(t, sent_stamp, self.history[back], where, spread)
+
+    def _update_jittered(self, t: float, tick: bool, shared: np.ndarray,
+                         positions: np.ndarray, spread: float,
+                         stamps: np.ndarray | None) -> None:
+        """:meth:`update` with jitter: a tick sends the newest points (no history is
+        kept), and every update delivers the packets in flight that are due by t."""
+        if tick:
+            m, n, _ = shared.shape
+            sent_stamp = (np.array(stamps, dtype=float) if stamps is not None
+                          else np.full((m, n), t))
+            arrival = t + self.params.delay + self.rng.uniform(0.0, self.params.jitter, (m, n))
+            self.in_flight.append([arrival, sent_stamp, np.array(shared, dtype=float)])
+        where = None
+        for packet in self.in_flight:
+            due = packet[0] <= t + 1e-9
+            if due.any():
+                if where is None:
+                    where = np.ascontiguousarray(positions, dtype=np.float64)
+                self._deliver(t, np.where(due, packet[1], np.nan), packet[2], where, spread)
+                packet[0] = np.where(due, np.inf, packet[0])
+        if where is not None:
+            self.in_flight = [p for p in self.in_flight if np.isfinite(p[0]).any()]
 
     def _deliver(self, t: float, sent_stamp: np.ndarray, sent: np.ndarray,
                  positions: np.ndarray, spread: float) -> None:
