@@ -325,3 +325,22 @@ def test_a_job_places_each_layout_once_for_all_its_settings(monkeypatch):
     assert len(calls) == 3
     assert got['2a'] == runner.run_chunk('2a', (5, 5), [1, 2], params)
     assert got['1a'] == runner.run_chunk('1a', (5, 5), [0, 1, 2], params)
+
+
+@pytest.mark.unit
+def test_a_torn_last_line_is_no_run_and_only_a_writer_cuts_it(tmp_path):
+    """A report reads a store while its campaign appends: it must not cut the line the
+    campaign is writing. A campaign about to append cuts it, so its rows start clean."""
+    from derg_ros.campaign.store import append_rows, load_finished
+
+    path = tmp_path / 'runs.jsonl'
+    append_rows(path, [{'seed': 0, 'C': False}, {'seed': 1, 'C': True}])
+    with path.open('a') as fh:
+        fh.write('{"seed": 2, "C"')
+    text = path.read_text()
+    assert sorted(load_finished(path)) == [0, 1]
+    assert path.read_text() == text                      # read only
+    assert sorted(load_finished(path, repair=True)) == [0, 1]
+    assert path.read_text() == text[:text.rfind('\n') + 1]
+    append_rows(path, [{'seed': 2, 'C': False}])
+    assert sorted(load_finished(path)) == [0, 1, 2]

@@ -275,6 +275,10 @@ def test_derg_faults_writes_resumes_and_reports(tmp_path, capsys):
     assert (out / 'runs' / '2a_none_5_5.jsonl').read_text().splitlines() == rows
     assert main(['--sims', '2', '--out', str(out), '--report', '--cells', '5,5',
                  '--faults', 'none']) == 0
+    capsys.readouterr()
+    assert main(['--sims', '2', '--out', str(out), '--report', '--markdown', '--cells',
+                 '5,5', '--faults', 'none']) == 0
+    assert '| none | 2 | 0 (0/0/0) |' in capsys.readouterr().out
     assert main([*args[:-1], '--horizon', '7']) == 2          # another horizon: refused
     with pytest.raises(SystemExit):
         main(['--out', str(out), '--faults', 'hail'])
@@ -293,7 +297,11 @@ def test_margin_is_the_first_colliding_level_and_undefined_when_the_baseline_col
         tmp_path):
     """Hand-made rows: the margin is the first level with C > 0, 'none in R runs' under
     the fewest runs of a level, and no margin at all where the no-fault row collides."""
-    from derg_ros.campaign.faults import fault_runs_file, format_fault_table
+    from derg_ros.campaign.faults import (
+        fault_runs_file,
+        format_fault_markdown,
+        format_fault_table,
+    )
     from derg_ros.campaign.store import append_rows
     from derg_ros.faults import Fault
 
@@ -323,6 +331,12 @@ def test_margin_is_the_first_colliding_level_and_undefined_when_the_baseline_col
     text = format_fault_table(result, ((5, 5),))
     assert 'wind 0.1, radio_loss none in 2 runs a level' in text, text
     assert 'none to speak of, C = 1 with no fault' in text, text
+    md = format_fault_markdown(result, ((5, 5),)).splitlines()
+    assert '| wind_0.1 | 3 | 1 (0/1/0) | 0 (0) | 0.010 | 10.0 |' in md, md
+    assert '| radio_loss_0.1 | 2 | 0 (0/0/0) | 0 (0) | 0.010 | 10.0 |' in md, md
+    assert ('| wind | 0.1 (1 of 3) | none to speak of (C = 1 with no fault) |') in md, md
+    assert ('| radio_loss | none in 2 runs a level | none to speak of (C = 1 with no fault) |'
+            in md), md
 
 
 @pytest.mark.unit

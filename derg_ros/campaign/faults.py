@@ -248,6 +248,55 @@ def format_fault_table(result: dict, cells) -> str:
     return '\n'.join(lines)
 
 
+def _margin_markdown(result: dict, setting: str, kind: str, key: str) -> str:
+    base = result['no_fault_collisions'][setting].get(key, 0)
+    if base:
+        return f'none to speak of (C = {base} with no fault)'
+    level = result['robustness_margin'][setting][kind][key]
+    runs = result['robustness_margin_runs'][setting][kind][key]
+    if level is None:
+        return _margin_text(level, runs)
+    entry = next(e for e in result['table'][setting].values()
+                 if e['kind'] == kind and e['level'] == level)['cells'][key]
+    return f"{level} ({entry['C']} of {entry['runs']})"
+
+
+def format_fault_markdown(result: dict, cells) -> str:
+    """The fault table as Markdown (for ``docs/faults.md``): per setting, one row per
+    class and level with each cell's runs, C (pair/obstacle/wall), D (D_moving), smallest
+    obstacle clearance [m] and median time to goal [s]; then the robustness margins, one
+    row per class and one column per setting and cell."""
+    keys = [f'{c[0]},{c[1]}' for c in cells]
+    head = ['fault'] + [f'{h} ({k})' for k in keys for h in (
+        'runs', 'C (a/o/w)', 'D (moving)', 'min obst [m]', 't_goal [s]')]
+    out = []
+    for setting, faults in result['table'].items():
+        out += [f'**{setting}) {SETTING_LABELS[setting]}**', '',
+                '| ' + ' | '.join(head) + ' |', '|' + '---|' * len(head)]
+        for label, entry in faults.items():
+            cols = [label]
+            for key in keys:
+                e = entry['cells'][key]
+                cols += [str(e['runs']),
+                         f"{e['C']} ({e['C_pair']}/{e['C_obstacle']}/{e['C_wall']})",
+                         f"{e['D']} ({e['D_moving']})",
+                         _num(e['min_obstacle_clearance'], '.3f'),
+                         _num(e['median_time_to_goal'], '.1f')]
+            out.append('| ' + ' | '.join(cols) + ' |')
+        out.append('')
+    columns = [(s, k) for s in result['table'] for k in keys]
+    out += ['**Robustness margin** (the first level with C > 0, and its C)', '',
+            '| class | ' + ' | '.join(f'{s} ({k})' for s, k in columns) + ' |',
+            '|' + '---|' * (len(columns) + 1)]
+    kinds = dict.fromkeys(k for m in result['robustness_margin'].values() for k in m)
+    for kind in kinds:
+        if kind == 'none':
+            continue
+        out.append(f'| {kind} | ' + ' | '.join(
+            _margin_markdown(result, s, kind, k) for s, k in columns) + ' |')
+    return '\n'.join(out)
+
+
 def run_faults(out: Path, sims: int, jobs: int, cells, settings, faults: list[Fault],
                params: CampaignParams, *, harden: str = 'none', chunk: int = 25,
                progress: bool = True, argv: list[str] | None = None,
@@ -262,7 +311,7 @@ def run_faults(out: Path, sims: int, jobs: int, cells, settings, faults: list[Fa
     for setting in settings:
         for fault in faults:
             for cell in cells:
-                done = load_finished(fault_runs_file(out, setting, fault, cell))
+                done = load_finished(fault_runs_file(out, setting, fault, cell), repair=True)
                 missing = [s for s in range(sims) if s not in done]
                 size = worlds_per_batch(chunk, cell[1])
                 todo += [(setting, fault, cell, missing[i:i + size], params, harden)

@@ -1,7 +1,7 @@
 """``derg_faults``: run, resume or report the fault campaign.
 
 ``derg_faults --sims 500 --out DIR [--jobs N] [--cells '21,21;28,28'] [--settings 2a,1a]
-[--faults mass,wind_0.2,...] [--harden odometry] [--report]``"""
+[--faults mass,wind_0.2,...] [--harden margin] [--report [--markdown]]``"""
 
 from __future__ import annotations
 
@@ -27,6 +27,7 @@ from derg_ros.campaign.faults import (
     FAULT_CELLS,
     FAULT_SETTINGS,
     HARDENING,
+    format_fault_markdown,
     format_fault_table,
     run_faults,
     tabulate_faults,
@@ -90,7 +91,11 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument('--no-progress', action='store_true')
     parser.add_argument('--report', action='store_true',
                         help='simulate nothing: tabulate the runs finished so far in --out')
+    parser.add_argument('--markdown', action='store_true',
+                        help='with --report: the table and the margins as Markdown')
     args = parser.parse_args(argv)
+    if args.markdown and not args.report:
+        parser.error('--markdown goes with --report')
     if args.sims < 1 or args.jobs < 1 or args.chunk < 1 or not args.horizon > 0:
         parser.error('--sims, --jobs and --chunk must be >= 1 and --horizon > 0')
     settings = parse_settings(parser, args.settings, args.filter)
@@ -107,7 +112,8 @@ def main(argv: list[str] | None = None) -> int:
                   file=sys.stderr)
             return 2
         result = tabulate_faults(out, args.sims, args.cells, settings, args.faults)
-        print(format_fault_table(result, args.cells))
+        print((format_fault_markdown if args.markdown else format_fault_table)(
+            result, args.cells))
         return 0
     try:
         result = run_faults(out, args.sims, args.jobs, args.cells, settings, args.faults,

@@ -228,7 +228,7 @@ def run_campaign(out: Path, sims: int, jobs: int, cells: tuple[tuple[int, int], 
     for cell in cells:
         missing = {}
         for setting in settings:
-            done = load_finished(runs_file(out, setting, cell))
+            done = load_finished(runs_file(out, setting, cell), repair=True)
             missing[setting] = {s for s in (range(sims) if seeds is None else seeds)
                                 if s not in done}
         union = sorted(set().union(*missing.values()))

@@ -14,15 +14,19 @@ def runs_file(out: Path, setting: str, cell: tuple[int, int]) -> Path:
     return out / 'runs' / f'{setting}_{cell[0]}_{cell[1]}.jsonl'
 
 
-def load_finished(path: Path) -> dict[int, dict]:
+def load_finished(path: Path, *, repair: bool = False) -> dict[int, dict]:
     """Finished runs of one setting and cell, by seed. A torn last line (a writer killed
-    mid-line) is cut off, so that rows appended later start on a line of their own."""
+    mid-line, or one still writing) is not a run. With ``repair`` (a campaign about to
+    append, and so the only writer) it is also cut off the file, so that rows appended
+    later start on a line of their own; without it the file is only read, so that a
+    report can tabulate a store while its campaign runs."""
     done = {}
     if path.exists():
         text = path.read_text()
         if text and not text.endswith('\n'):
             text = text[:text.rfind('\n') + 1]
-            path.write_text(text)
+            if repair:
+                path.write_text(text)
         for line in text.splitlines():
             try:
                 row = json.loads(line)
