@@ -12,6 +12,7 @@ import numpy as np
 import pytest
 
 from derg_ros.campaign.faults import (
+    closed_loop_force_gains,
     fault_radio,
     fault_runs_file,
     hardened_governor,
@@ -221,8 +222,14 @@ def test_hardening_inflates_the_radius_by_the_faults_bound_and_keeps_the_design(
     assert position_error_bound(Fault('odometry_noise', 0.05), gov) == pytest.approx(0.15)
     assert position_error_bound(Fault('odometry_bias', 0.025), gov) == pytest.approx(0.025)
     assert position_error_bound(Fault('mass', 0.2), gov) == pytest.approx(9.81 * 0.25 / 13)
-    assert position_error_bound(Fault('wind', 0.1), gov) == pytest.approx(
-        0.981 * pd_loop_gain(13.0, 5.0))
+    axes = closed_loop_force_gains(gov.vehicle, gov.gains, dt=gov.erg.dt)
+    assert position_error_bound(Fault('wind', 0.1), gov) == pytest.approx(0.981 * axes.max())
+    # vertically the closed loop is the PD loop; horizontally the attitude loop's lag
+    # makes it ring, well past the PD loop's gain; 20 s is long enough
+    assert axes[2] == pytest.approx(pd_loop_gain(13.0, 5.0), rel=1e-3)
+    assert axes[0] == pytest.approx(axes[1], rel=0.01) and axes[0] > 2.0 * axes[2]
+    assert closed_loop_force_gains(gov.vehicle, gov.gains, dt=gov.erg.dt,
+                                   horizon=40.0) == pytest.approx(axes, rel=1e-6)
     t = np.linspace(0.0, 12.0, 240001)                    # ||h||_1 by quadrature
     h = np.exp(-2.5 * t) * np.sin(np.sqrt(6.75) * t) / np.sqrt(6.75)
     assert pd_loop_gain(13.0, 5.0) == pytest.approx(np.trapezoid(np.abs(h), t), rel=1e-6)
@@ -234,6 +241,28 @@ def test_hardening_inflates_the_radius_by_the_faults_bound_and_keeps_the_design(
     assert hard.design is gov.design and hard.constants[0] == pytest.approx(0.23)
     assert hardened_governor(gov, Fault('radio_loss', 0.1), 'margin') is gov
     assert hardened_governor(gov, fault, 'none') is gov
+
+
+@pytest.mark.unit
+def test_the_wind_bound_covers_a_steady_push_that_the_pd_loop_bound_does_not(gov):
+    """A hovering vehicle under a horizontal step force of 20 % of its weight, flown by the
+    same PSC and RK4: it overshoots past the outer PD loop's bound (the attitude loop
+    lags), and stays within the whole closed loop's."""
+    from derg_ros.control import Controller, pre_stabilizing_control
+    from derg_ros.model import hover_state, rk4_into, vehicle_vector
+
+    ctrl, vv = Controller(gov.vehicle, gov.gains), vehicle_vector(gov.vehicle)
+    x, out, scratch = hover_state(np.zeros(3)), np.empty(12), np.empty((6, 12))
+    force = np.array([0.2 * gov.vehicle.mass * gov.vehicle.gravity, 0.0, 0.0])
+    peak = 0.0
+    for _ in range(int(10.0 / gov.erg.dt)):
+        rk4_into(x, pre_stabilizing_control(x, np.zeros(4), ctrl).voltages, force,
+                 gov.erg.dt, vv, ctrl.mixer, out, scratch)
+        x[:] = out
+        peak = max(peak, float(np.linalg.norm(x[:3])))
+    static = 0.2 * gov.vehicle.gravity / gov.gains.k_p
+    assert peak > 0.2 * gov.vehicle.gravity * pd_loop_gain(13.0, 5.0) > static
+    assert peak < position_error_bound(Fault('wind', 0.2), gov)
 
 
 @pytest.mark.integration

@@ -26,6 +26,8 @@ from derg_ros.campaign.runner import (
     worlds_per_batch,
 )
 from derg_ros.campaign.store import append_rows, load_finished, start_session, write_params
+from derg_ros.config import ControlGains, VehicleParams
+from derg_ros.control import Controller, pre_stabilizing_control
 from derg_ros.faults import (
     FAULT_LEVELS,
     FAULT_UNITS,
@@ -35,6 +37,7 @@ from derg_ros.faults import (
     goal_stream,
 )
 from derg_ros.governor_constants import Governor
+from derg_ros.model import hover_state, rk4_into, vehicle_vector
 from derg_ros.radio import RadioParams
 from derg_ros.simulator import first_steps_at_or_after
 from derg_ros.verdicts import CRITERIA
@@ -71,8 +74,9 @@ def position_error_bound(fault: Fault, gov: Governor) -> float:
     error e of m or K_T, the PSC's (12) hover offset g e / ((1 - e) k_p) (its thrust is
     designed for the nominal m and K_T and it has no integral action); for wind, any
     force up to level m g moves the vehicle at most level g ||h||_1, with h the impulse
-    response of the PD loop 1 / (s^2 + k_d s + k_p) (:func:`pd_loop_gain`). 0 for the other
-    classes."""
+    response of the whole closed loop, PSC (12)-(15) on model (3), from an external
+    acceleration to the position, on its worst axis (:func:`closed_loop_force_gains`).
+    0 for the other classes."""
     kind, level = fault.kind, fault.level
     k_p, g = gov.gains.k_p, gov.vehicle.gravity
     if kind == 'odometry_bias':
@@ -82,14 +86,53 @@ def position_error_bound(fault: Fault, gov: Governor) -> float:
     if kind in ('mass', 'thrust_constant'):
         return g * level / ((1.0 - level) * k_p)
     if kind == 'wind':
-        return level * g * pd_loop_gain(k_p, gov.gains.k_d)
+        return level * g * float(closed_loop_force_gains(gov.vehicle, gov.gains,
+                                                         dt=gov.erg.dt).max())
     return 0.0
+
+
+_FORCE_GAINS: dict[bytes, np.ndarray] = {}
+
+
+def closed_loop_force_gains(vehicle: VehicleParams, gains: ControlGains, *, dt: float,
+                            horizon: float = 20.0) -> np.ndarray:
+    """||h||_1 [s^2] per world axis (x, y, z), (3,), of h, the impulse response from an
+    external acceleration [m/s^2] along that axis to the position [m] along it, of one
+    vehicle hovering under the PSC (12)-(15), on model (3) with its RK4 and the PSC held
+    over each step of ``dt`` [s]: the largest displacement per unit of bounded
+    acceleration. Each is the total variation of the response to a small step (1e-3 g,
+    linear at hover) over ``horizon`` [s]. The vertical one is the PD loop's
+    (:func:`pd_loop_gain`); the horizontal ones go through the attitude loop, whose lag
+    makes their response ring (about 2.8 times the PD loop's gain for the Crazyflie).
+    Cached per vehicle, gains, dt and horizon."""
+    ctrl = Controller(vehicle, gains)
+    vv = vehicle_vector(vehicle)
+    key = b''.join((vv.tobytes(), ctrl.constants.tobytes(), np.float64(dt).tobytes(),
+                    np.float64(horizon).tobytes()))
+    if key not in _FORCE_GAINS:
+        accel = 1e-3 * vehicle.gravity
+        out, scratch = np.empty(12), np.empty((6, 12))
+        axis_gains = np.empty(3)
+        for axis in range(3):
+            x, v, force = hover_state(np.zeros(3)), np.zeros(4), np.zeros(3)
+            force[axis] = accel * vehicle.mass
+            path = np.empty(int(round(horizon / dt)) + 1)
+            path[0] = 0.0
+            for k in range(1, path.size):
+                rk4_into(x, pre_stabilizing_control(x, v, ctrl).voltages, force, dt, vv,
+                         ctrl.mixer, out, scratch)
+                x[:] = out
+                path[k] = x[axis]
+            axis_gains[axis] = np.abs(np.diff(path)).sum() / accel
+        _FORCE_GAINS[key] = axis_gains
+    return _FORCE_GAINS[key].copy()
 
 
 def pd_loop_gain(k_p: float, k_d: float) -> float:
     """||h||_1 [s^2] of h, the impulse response of 1 / (s^2 + k_d s + k_p): the largest
     displacement [m] per unit of bounded acceleration [m/s^2] the PSC's outer loop (12)
-    lets through. Overdamped, h >= 0 and ||h||_1 = 1 / k_p. Underdamped, with a = k_d / 2
+    lets through, if the attitude loop were instant (:func:`closed_loop_force_gains` has
+    it). Overdamped, h >= 0 and ||h||_1 = 1 / k_p. Underdamped, with a = k_d / 2
     and w = sqrt(k_p - a^2), int_0^inf e^(-a t) |sin(w t)| / w dt = coth(pi a / (2 w)) / k_p
     (1.102 / k_p for the Crazyflie's k_p = 13, k_d = 5)."""
     a = 0.5 * k_d
