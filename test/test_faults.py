@@ -248,18 +248,13 @@ def test_the_wind_bound_covers_a_steady_push_that_the_pd_loop_bound_does_not(gov
     """A hovering vehicle under a horizontal step force of 20 % of its weight, flown by the
     same PSC and RK4: it overshoots past the outer PD loop's bound (the attitude loop
     lags), and stays within the whole closed loop's."""
-    from derg_ros.control import Controller, pre_stabilizing_control
-    from derg_ros.model import hover_state, rk4_into, vehicle_vector
+    from derg_ros.campaign.faults import hover_response
+    from derg_ros.control import Controller
 
-    ctrl, vv = Controller(gov.vehicle, gov.gains), vehicle_vector(gov.vehicle)
-    x, out, scratch = hover_state(np.zeros(3)), np.empty(12), np.empty((6, 12))
     force = np.array([0.2 * gov.vehicle.mass * gov.vehicle.gravity, 0.0, 0.0])
-    peak = 0.0
-    for _ in range(int(10.0 / gov.erg.dt)):
-        rk4_into(x, pre_stabilizing_control(x, np.zeros(4), ctrl).voltages, force,
-                 gov.erg.dt, vv, ctrl.mixer, out, scratch)
-        x[:] = out
-        peak = max(peak, float(np.linalg.norm(x[:3])))
+    path = hover_response(Controller(gov.vehicle, gov.gains), force, dt=gov.erg.dt,
+                          horizon=10.0)
+    peak = float(np.linalg.norm(path, axis=1).max())
     static = 0.2 * gov.vehicle.gravity / gov.gains.k_p
     assert peak > 0.2 * gov.vehicle.gravity * pd_loop_gain(13.0, 5.0) > static
     assert peak < position_error_bound(Fault('wind', 0.2), gov)

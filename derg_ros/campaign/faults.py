@@ -91,6 +91,24 @@ def position_error_bound(fault: Fault, gov: Governor) -> float:
     return 0.0
 
 
+def hover_response(ctrl: Controller, force: np.ndarray, *, dt: float,
+                   horizon: float) -> np.ndarray:
+    """The positions (K + 1, 3) [m, world] of one vehicle that starts at rest at the origin
+    with its reference held there, under a constant external force (3,) [N, world]: the
+    PSC (12)-(15) held over each step of ``dt`` [s] on model (3) with its RK4, K steps
+    over ``horizon`` [s]."""
+    vv = vehicle_vector(ctrl.vehicle)
+    x, v = hover_state(np.zeros(3)), np.zeros(4)
+    out, scratch = np.empty(12), np.empty((6, 12))
+    path = np.zeros((int(round(horizon / dt)) + 1, 3))
+    for k in range(1, path.shape[0]):
+        rk4_into(x, pre_stabilizing_control(x, v, ctrl).voltages, np.asarray(force, float),
+                 dt, vv, ctrl.mixer, out, scratch)
+        x[:] = out
+        path[k] = x[:3]
+    return path
+
+
 _FORCE_GAINS: dict[bytes, np.ndarray] = {}
 
 
@@ -106,25 +124,14 @@ def closed_loop_force_gains(vehicle: VehicleParams, gains: ControlGains, *, dt: 
     makes their response ring (about 2.8 times the PD loop's gain for the Crazyflie).
     Cached per vehicle, gains, dt and horizon."""
     ctrl = Controller(vehicle, gains)
-    vv = vehicle_vector(vehicle)
-    key = b''.join((vv.tobytes(), ctrl.constants.tobytes(), np.float64(dt).tobytes(),
-                    np.float64(horizon).tobytes()))
+    key = b''.join((vehicle_vector(vehicle).tobytes(), ctrl.constants.tobytes(),
+                    np.float64(dt).tobytes(), np.float64(horizon).tobytes()))
     if key not in _FORCE_GAINS:
         accel = 1e-3 * vehicle.gravity
-        out, scratch = np.empty(12), np.empty((6, 12))
-        axis_gains = np.empty(3)
-        for axis in range(3):
-            x, v, force = hover_state(np.zeros(3)), np.zeros(4), np.zeros(3)
-            force[axis] = accel * vehicle.mass
-            path = np.empty(int(round(horizon / dt)) + 1)
-            path[0] = 0.0
-            for k in range(1, path.size):
-                rk4_into(x, pre_stabilizing_control(x, v, ctrl).voltages, force, dt, vv,
-                         ctrl.mixer, out, scratch)
-                x[:] = out
-                path[k] = x[axis]
-            axis_gains[axis] = np.abs(np.diff(path)).sum() / accel
-        _FORCE_GAINS[key] = axis_gains
+        _FORCE_GAINS[key] = np.array([
+            np.abs(np.diff(hover_response(ctrl, accel * vehicle.mass * np.eye(3)[axis],
+                                          dt=dt, horizon=horizon)[:, axis])).sum() / accel
+            for axis in range(3)])
     return _FORCE_GAINS[key].copy()
 
 
