@@ -82,7 +82,10 @@ def test_bench_faults_runs_on_a_tiny_size():
     assert any(s.startswith('whole table:') and 'target 30 min' in s for s in lines)
     flown = next(s for s in lines if s.startswith('agent-steps flown:'))
     assert int(flown.split()[2].replace(',', '')) > 0, flown
-    assert 'closed_loop_step' in proc.stdout, proc.stdout          # the profile is printed
+    # the profile is printed: pstats' table, with the project's own functions in it (which
+    # ones lead depends on the size: at this one the wind bound's one-off step response does)
+    profile = proc.stdout.partition('Ordered by: internal time')[2]
+    assert 'derg_ros/' in profile and 'ncalls' in profile, proc.stdout
 
 
 def test_bench_dask_runs_on_a_tiny_size():
