@@ -125,6 +125,18 @@ def test_reduced_campaign_writes_table_and_resumes(tmp_path, capsys):
     assert 'runs 1a' in printed and 'in progress' in printed
     partial = json.loads((out / 'table2.json').read_text())
     assert not partial['complete'] and partial['finished_runs'] == 2 * len(SETTINGS) * 3 - 1
+    # --markdown: one table row per setting and cell, with the counts of table2.json
+    assert main(['--sims', '2', '--out', str(out), '--cells', CELLS, '--report',
+                 '--markdown']) == 0
+    rows = [r for r in capsys.readouterr().out.splitlines() if r.startswith('| ')][1:]
+    assert len(rows) == len(SETTINGS) * 3
+    o, a = CELLS.split(';')[0].split(',')
+    first_row = next(r for r in rows if r.startswith('| 1a)') and f'| ({o}, {a}) |' in r)
+    e = partial['table']['1a'][f'{o},{a}']
+    assert first_row.split(' | ')[2:6] == [str(e['runs']), str(e['I']),
+                                          f"{e['C']} ({e['C_wall']})", str(e['D'])]
+    with pytest.raises(SystemExit):
+        main(['--sims', '2', '--out', str(out), '--markdown'])
     assert main(['--out', str(tmp_path / 'none'), '--report']) == 2
 
 

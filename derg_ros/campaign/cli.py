@@ -1,6 +1,6 @@
 """``derg_campaign``: run, resume, report or explain the Table 2 campaign.
 
-``derg_campaign --sims 500 --out DIR [--jobs N] [--horizon S] [--cells ...] [--report]
+``derg_campaign --sims 500 --out DIR [--jobs N] [--horizon S] [--cells ...] [--report [--markdown]]
 [--explain SETTING:N_o,N_a:SEED]``"""
 
 from __future__ import annotations
@@ -29,7 +29,12 @@ from derg_ros.campaign.paper import (
     settings_of_filters,
 )
 from derg_ros.campaign.placement import SPACINGS, PlacementError
-from derg_ros.campaign.report import format_filter_table, format_table, report
+from derg_ros.campaign.report import (
+    format_filter_markdown,
+    format_filter_table,
+    format_table,
+    report,
+)
 from derg_ros.campaign.runner import run_campaign
 from derg_ros.campaign.store import load_finished, runs_file
 from derg_ros.config import FilterParams, parse_tuning
@@ -199,7 +204,12 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument('--report', action='store_true',
                         help='simulate nothing: tabulate the runs finished so far in --out '
                              '(a running or killed campaign)')
+    parser.add_argument('--markdown', action='store_true',
+                        help="with --report: the filters' table (one row per setting and "
+                             'cell, with time to goal and saturation) as Markdown')
     args = parser.parse_args(argv)
+    if args.markdown and not args.report:
+        parser.error('--markdown goes with --report')
     if args.sims < 1 or args.jobs < 1 or args.chunk < 1 or not args.horizon > 0:
         parser.error('--sims, --jobs and --chunk must be >= 1 and --horizon > 0')
     peer = peer_arguments(parser, args)
@@ -226,6 +236,9 @@ def main(argv: list[str] | None = None) -> int:
         except ValueError as exc:
             print(f'derg_campaign: {exc}', file=sys.stderr)
             return 2
+        if args.markdown:
+            print(format_filter_markdown(result['table'], args.cells))
+            return 0
         print(format_table(result['table'], args.cells))
         print_filter_table(result['table'], args.cells, args.filter)
         print(f"{result['finished_runs']} of {args.sims * len(args.cells) * len(settings)} "

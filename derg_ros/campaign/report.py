@@ -42,21 +42,41 @@ def arrival_and_saturation(rows: list[dict]) -> dict:
             'saturated_share_max': max(shares) if shares else None}
 
 
-def format_filter_table(table: dict, cells: tuple[tuple[int, int], ...]) -> str:
-    """One line per setting (filter) and cell: runs, I, C (its wall part), D, D_moving,
-    the mean time to goal of the runs that arrived and the worst saturated share."""
-    lines = [f'{"setting":<34}{"N_o,N_a":>8}{"runs":>6}{"I":>5}{"C":>5}{"C_wall":>7}'
-             f'{"D":>5}{"D_mov":>6}{"t_goal [s]":>11}{"arrived":>8}{"sat max":>9}']
+def filter_rows(table: dict, cells: tuple[tuple[int, int], ...]) -> list[tuple]:
+    """One row per setting (filter) and cell, in the table's order: the setting's label,
+    the cell 'N_o,N_a', runs, I, C, C_wall, D, D_moving, the mean time to goal [s] of the
+    runs that arrived (or '-'), how many arrived, and the worst saturated share (or '-')."""
+    rows = []
     for setting, t in table.items():
         for o, a in cells:
             e = t[f'{o},{a}']
-            mean = e.get('time_to_goal_mean')
-            worst = e.get('saturated_share_max')
-            lines.append(
-                f'{f"{setting}) {SETTING_LABELS[setting]}":<34}{f"{o},{a}":>8}{e["runs"]:>6}'
-                f'{e["I"]:>5}{e["C"]:>5}{e["C_wall"]:>7}{e["D"]:>5}{e["D_moving"]:>6}'
-                f'{"-" if mean is None else f"{mean:.2f}":>11}{e.get("arrived", 0):>8}'
-                f'{"-" if worst is None else f"{worst:.4f}":>9}')
+            mean, worst = e.get('time_to_goal_mean'), e.get('saturated_share_max')
+            rows.append((f'{setting}) {SETTING_LABELS[setting]}', f'{o},{a}', e['runs'],
+                         e['I'], e['C'], e['C_wall'], e['D'], e['D_moving'],
+                         '-' if mean is None else f'{mean:.2f}', e.get('arrived', 0),
+                         '-' if worst is None else f'{worst:.4f}'))
+    return rows
+
+
+def format_filter_table(table: dict, cells: tuple[tuple[int, int], ...]) -> str:
+    """:func:`filter_rows` as aligned text."""
+    lines = [f'{"setting":<34}{"N_o,N_a":>8}{"runs":>6}{"I":>5}{"C":>5}{"C_wall":>7}'
+             f'{"D":>5}{"D_mov":>6}{"t_goal [s]":>11}{"arrived":>8}{"sat max":>9}']
+    widths = (8, 6, 5, 5, 7, 5, 6, 11, 8, 9)
+    for label, *cols in filter_rows(table, cells):
+        lines.append(f'{label:<34}' + ''.join(f'{c:>{w}}' for c, w in zip(cols, widths)))
+    return '\n'.join(lines)
+
+
+def format_filter_markdown(table: dict, cells: tuple[tuple[int, int], ...]) -> str:
+    """:func:`filter_rows` as a Markdown table (for ``docs/peers.md``), C with its wall part
+    in parentheses."""
+    lines = ['| setting | cell | runs | I | C (wall) | D | D_moving | mean time to goal [s] '
+             '| arrived | worst saturated share |', '|' + '---|' * 10]
+    for label, cell, runs, i, c, wall, d, moving, mean, arrived, worst in filter_rows(
+            table, cells):
+        lines.append(f'| {label} | ({cell.replace(",", ", ")}) | {runs} | {i} | {c} ({wall}) '
+                     f'| {d} | {moving} | {mean} | {arrived} | {worst} |')
     return '\n'.join(lines)
 
 
