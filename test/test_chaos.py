@@ -231,6 +231,9 @@ end = time.monotonic() + float(sys.argv[1])
 sent = 0
 # The state topics keep the last sample only, so packets sent back to back would overwrite
 # each other in a busy reader's queue: each iteration sends one kind of each stream, in turn.
+# The far row alternates sides (200 m apart): a first one that finds neighbour 2's slot
+# stale (a busy reader, the 10,000-row packet) is taken as a reappearance, and the next is
+# then the implausible jump, whichever got in first.
 while time.monotonic() < end:
     t = now()
     if sent % 50 == 0:
@@ -240,8 +243,8 @@ while time.monotonic() < end:
         nb1.publish([
             neighbours_message(np.array([2.0]), np.array([t + 1000.0]),
                                np.array([[60.0, 0.0, 1.0]])),            # future, far
-            neighbours_message(np.array([2.0]), np.array([t]),
-                               np.array([[100.0, 0.0, 1.0]])),           # 100 m away
+            neighbours_message(np.array([2.0]), np.array([t]),         # 100 m, each side
+                               np.array([[100.0 * (-1) ** (sent // 3), 0.0, 1.0]])),
             neighbours_message(np.array([50.0, 1e300]), np.array([t, t]),
                                np.zeros((2, 3))),                        # unknown ids
         ][sent % 3])
