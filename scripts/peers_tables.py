@@ -11,8 +11,11 @@ import json
 from collections.abc import Callable
 from pathlib import Path
 
-CELLS = ('0,1', '5,5', '13,13', '21,21', '28,28', '32,32', '34,34')
-"""Table 2's cells (N_o, N_a), as table2.json keys them."""
+from derg_ros.campaign.paper import CELLS as TABLE2_CELLS
+
+CELLS = tuple(f'{o},{a}' for o, a in TABLE2_CELLS)
+"""Table 2's cells (N_o, N_a) (``derg_ros.campaign.paper.CELLS``), as table2.json keys
+them."""
 
 TABLE2_ROWS = (
     ('D-ERG (2a)', 'table2_derg_nf', '2a'),
