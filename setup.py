@@ -25,7 +25,8 @@ setup(
                     'campaign': ['dask', 'distributed'],      # derg_campaign, derg_faults
                     'dashboard': ['bokeh'],                    # their --dashboard
                     'design': ['cvxpy-base', 'clarabel'],     # only for an unshipped design
-                    'scene': ['foxglove-sdk', 'protobuf']},   # scene.mcap, derg_run --live
+                    'scene': ['foxglove-sdk', 'protobuf'],    # scene.mcap, derg_run --live
+                    'netem': ['NetfilterQueue']},   # multihost.sh --netem-user (no sch_netem)
     zip_safe=True,
     maintainer='derg_ros developers',
     maintainer_email='derg-ros@example.com',

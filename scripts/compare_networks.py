@@ -6,9 +6,10 @@ radio_bridge over loopback, and by a real (virtual) network between namespace ho
         [--delay 0.02 --jitter 0.005 --loss 0.1] [--duration S] [--hosts 3] [--realtime 10]
 
 Rows: loopback clean; loopback with radio_bridge's delay, jitter and loss; hosts clean;
-hosts with ``tc netem delay D J loss L`` on every link; where the kernel has no netem, hosts
-with the loss alone (nftables), and the netem row says why it is missing. Needs root for
-the host rows.
+hosts with ``tc netem delay D J loss L`` on every link. Where the kernel has no netem, the
+netem row says why it is missing, and two rows stand in for it: the same delay, jitter and
+loss imposed in user space (``multihost.sh --netem-user``, an NFQUEUE delayer per host),
+and the loss alone in the kernel (nftables). Needs root for the host rows.
 """
 
 from __future__ import annotations
@@ -53,6 +54,10 @@ def figures(out: Path) -> dict:
                                               'period_max_ms', 'real_time_factor')}
                      for name, t in graph['ticks'].items()},
            'machine_busy': graph['machine_busy'], 'machine_steal': graph['machine_steal']}
+    delayers = {p.stem.removeprefix('netem_'): json.loads(p.read_text())
+                for p in sorted(out.glob('netem_h*.json'))}
+    if delayers:
+        row['delayers'] = delayers
     links = out / 'links.json'
     if links.exists():
         data = json.loads(links.read_text())
@@ -101,6 +106,11 @@ def main(argv: list[str] | None = None) -> int:
         if code == 3 and 'netem' in label:      # the kernel has no sch_netem
             said = (out / f'{name}.log').read_text().strip().splitlines()[-1]
             results[label] = {'missing': said}
+            user = f'{args.hosts} hosts, user-space netem (NFQUEUE) {netem}'
+            code = run(hosts + ['--netem-user', netem, scen, str(out / 'hosts_netem_user'),
+                                *common], out / 'hosts_netem_user.log')
+            print(f'{user}: exit {code}', flush=True)
+            results[user] = {'exit_code': code, **figures(out / 'hosts_netem_user')}
             drop = f'{args.hosts} hosts, nftables loss {args.loss * 100:g} % (no delay)'
             code = run(hosts + ['--drop', f'{args.loss * 100:.0f}', scen,
                                 str(out / 'hosts_drop'), *common], out / 'hosts_drop.log')
@@ -122,6 +132,17 @@ def main(argv: list[str] | None = None) -> int:
                      f"{r['min_pair_distance']:.3f} | {r['at_goal']}/{r['agents']} | "
                      f"{r['held_fraction']:.3f} | {ticks} | {r['machine_busy']:.2f} / "
                      f"{r['machine_steal']:.2f} |")
+    for label, r in results.items():
+        if r.get('delayers'):
+            lines.append('')
+            lines.append(f"{label}, what each host's delayer did:")
+            for host, d in r['delayers'].items():
+                q = d['delay_s']
+                lines.append(
+                    f"- {host}: {d['seen']} packets, {d['dropped']} dropped "
+                    f"({d['dropped'] / max(d['seen'], 1):.1%}); delay min / median / p99 / max "
+                    f"{q['min'] * 1e3:.1f} / {q['median'] * 1e3:.1f} / {q['p99'] * 1e3:.1f} / "
+                    f"{q['max'] * 1e3:.1f} ms; {d['cpu_s']:.1f} s of CPU in {d['wall_s']:.0f} s")
     (out / 'networks.md').write_text('\n'.join(lines) + '\n')
     print('\n'.join(lines))
     return 0

@@ -8,28 +8,36 @@
 # them. Needs root (CAP_NET_ADMIN).
 #
 #   bash scripts/multihost.sh [--hosts K] [--netem 'delay 20ms 5ms loss 10%']
-#                             [--drop PCT] SCENARIO OUT [derg_run options]
+#                             [--netem-user 'delay 20ms 5ms loss 10%'] [--drop PCT]
+#                             SCENARIO OUT [derg_run options]
 #
-# --netem ARGS   tc netem on every host's link (its egress: a packet between two hosts
-#                crosses one netem, its sender's); needs the kernel's sch_netem.
-# --drop PCT     drop PCT % of every host's outgoing packets with nftables (numgen random),
-#                for kernels without netem.
-# Writes OUT/links.json: each host's link counters and qdisc statistics after the run.
+# --netem ARGS       tc netem on every host's link (its egress: a packet between two hosts
+#                    crosses one netem, its sender's); needs the kernel's sch_netem.
+# --netem-user ARGS  the same delay, jitter and loss in user space, for kernels without
+#                    sch_netem: every host's outgoing packets on eth0 go through an
+#                    iptables NFQUEUE rule to scripts/nfq_netem.py (SCHED_RR 60), which
+#                    holds or drops each one. Needs iptables, libnetfilter-queue-dev and
+#                    requirements-netem.txt (installed into .venv here).
+# --drop PCT         drop PCT % of every host's outgoing packets with nftables (numgen
+#                    random), for kernels without netem.
+# Writes OUT/links.json: each host's link counters and qdisc statistics after the run, and
+# with --netem-user OUT/netem_h<k>.json: what each host's delayer saw, dropped and delayed.
 # Every namespace it made is removed on exit, Ctrl-C and SIGTERM included.
 set -euo pipefail
 root="$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)"
 cd "$root"
-hosts=3 netem='' drop=''
+hosts=3 netem='' netem_user='' drop=''
 while [ $# -gt 0 ]; do
   case "$1" in
     --hosts) hosts="$2"; shift 2 ;;
     --netem) netem="$2"; shift 2 ;;
+    --netem-user) netem_user="$2"; shift 2 ;;
     --drop) drop="$2"; shift 2 ;;
     *) break ;;
   esac
 done
 if [ $# -lt 2 ]; then
-  sed -n '2,20p' "$0" | sed 's/^# \{0,1\}//'; exit 2
+  sed -n '2,26p' "$0" | sed 's/^# \{0,1\}//'; exit 2
 fi
 scenario="$1" out="$2"; shift 2
 if [ "$(id -u)" != 0 ]; then
@@ -44,11 +52,31 @@ if [ -n "$drop" ] && ! [[ "$drop" =~ ^[0-9]+$ && "$drop" -le 100 ]]; then
 fi
 bash scripts/setup_venv.sh
 . scripts/env.sh
+if [ -n "$netem_user" ]; then
+  for tool in iptables; do
+    command -v "$tool" > /dev/null || {
+      echo "multihost.sh: --netem-user needs $tool (apt-get install iptables)" >&2; exit 2; }
+  done
+  if ! .venv/bin/python -c 'import netfilterqueue' 2>/dev/null; then
+    [ -e /usr/include/libnetfilter_queue/libnetfilter_queue.h ] || {
+      echo "multihost.sh: --netem-user needs libnetfilter-queue-dev to build NetfilterQueue" \
+           "(apt-get install libnetfilter-queue-dev)" >&2; exit 2; }
+    .venv/bin/python -m pip install -q -r requirements-netem.txt
+  fi
+  .venv/bin/python scripts/nfq_netem.py --netem "$netem_user" --check || exit 2
+  mkdir -p "$out"
+fi
+if [ -n "$drop" ] && ! command -v nft > /dev/null; then
+  echo "multihost.sh: --drop needs nft (apt-get install nftables)" >&2; exit 2
+fi
 tag="d$$"                     # this run's names: several runs may share the machine
 switch="${tag}sw"
 made=()
+delayers=()
 cleanup() {
   trap - EXIT INT TERM
+  for pid in "${delayers[@]}"; do kill -TERM "$pid" 2>/dev/null || true; done
+  for pid in "${delayers[@]}"; do wait "$pid" 2>/dev/null || true; done
   for ns in "${made[@]}"; do ip netns del "$ns" 2>/dev/null || true; done
 }
 trap cleanup EXIT
@@ -78,6 +106,18 @@ for k in $(seq 0 $((hosts - 1))); do
       exit 3
     fi
   fi
+  if [ -n "$netem_user" ]; then
+    ready="$out/.netem_h$k.ready"; rm -f "$ready"
+    ip netns exec "$ns" .venv/bin/python scripts/nfq_netem.py --queue 0 --netem "$netem_user" \
+      --seed "$k" --realtime 60 --stats "$out/netem_h$k.json" --ready "$ready" &
+    delayers+=("$!")
+    for _ in $(seq 100); do [ -e "$ready" ] && break; sleep 0.1; done
+    if ! [ -e "$ready" ]; then
+      echo "multihost.sh: the user-space netem of $ns did not bind its queue" >&2; exit 3
+    fi
+    rm -f "$ready"
+    ip netns exec "$ns" iptables -A OUTPUT -o eth0 -j NFQUEUE --queue-num 0
+  fi
   if [ -n "$drop" ]; then
     ip netns exec "$ns" nft -f - <<EOF
 table inet derg_link {
@@ -91,7 +131,7 @@ EOF
 done
 agents=$(IFS=,; echo "${names[*]:1}")
 echo "multihost.sh: hosts ${names[*]} on 10.201.0.0/24 (agents on $agents)" \
-     "${netem:+netem '$netem'}${drop:+drop $drop %}"
+     "${netem:+netem '$netem'}${netem_user:+user-space netem '$netem_user'}${drop:+drop $drop %}"
 code=0
 ip netns exec "${names[0]}" .venv/bin/python -m derg_ros.nodes.run_swarm "$scenario" \
   --out "$out" --domain-id "$ROS_DOMAIN_ID" --agent-netns "$agents" "$@" || code=$?
@@ -107,4 +147,9 @@ ip netns exec "${names[0]}" .venv/bin/python -m derg_ros.nodes.run_swarm "$scena
   done
   echo '}'
 } > "$out/links.json"
+if [ -n "$netem_user" ]; then      # stop the delayers now: their stats land in OUT
+  for pid in "${delayers[@]}"; do kill -TERM "$pid" 2>/dev/null || true; done
+  for pid in "${delayers[@]}"; do wait "$pid" 2>/dev/null || true; done
+  delayers=()
+fi
 exit "$code"

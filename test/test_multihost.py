@@ -1,10 +1,13 @@
 """scripts/multihost.sh: a 3-agent swarm over 3 network-namespace hosts joined by a bridge
 (sim_world, radio_bridge and the recorder on host 0, the agents on hosts 1 and 2), with
-DDS discovery over that subnet only. Skipped, with the reason, where network namespaces
-cannot be made (not root, no ``ip``)."""
+DDS discovery over that subnet only; and the same swarm through the user-space netem
+(``--netem-user``, 20 ms +- 5 ms and 10 % loss on every link). Skipped, with the reason,
+where network namespaces cannot be made (not root, no ``ip``) or the user-space netem has
+no iptables or NetfilterQueue."""
 
 from __future__ import annotations
 
+import importlib.util
 import json
 import os
 import shutil
@@ -96,3 +99,40 @@ def test_ctrl_c_removes_every_namespace_the_script_made(tmp_path):
             os.killpg(proc.pid, signal.SIGKILL)
     assert proc.returncode != 0, text
     assert namespaces_of(proc.pid) == [], text
+
+
+def _user_netem_missing() -> str | None:
+    if WHY_NOT is not None:
+        return WHY_NOT
+    if shutil.which('iptables') is None:
+        return 'no iptables (apt-get install iptables)'
+    if importlib.util.find_spec('netfilterqueue') is None and not os.path.exists(
+            '/usr/include/libnetfilter_queue/libnetfilter_queue.h'):
+        return 'neither NetfilterQueue nor libnetfilter-queue-dev to build it'
+    return None
+
+
+@pytest.mark.skipif(_user_netem_missing() is not None, reason=str(_user_netem_missing()))
+def test_three_agents_converge_through_20_ms_5_ms_and_10_percent_loss_in_user_space(tmp_path):
+    out = tmp_path / 'mhu'
+    proc = subprocess.Popen(['bash', 'scripts/multihost.sh', '--hosts', '3', '--netem-user',
+                             'delay 20ms 5ms loss 10%', 'scenarios/swarm3.yaml', str(out),
+                             '--duration', '15', '--no-plots'], cwd=ROOT, env=child_env(),
+                            stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
+                            start_new_session=True)
+    try:
+        text, _ = proc.communicate(timeout=300)
+    finally:
+        if proc.poll() is None:
+            os.killpg(proc.pid, signal.SIGKILL)
+    assert proc.returncode == 0, text
+    assert namespaces_of(proc.pid) == [], 'namespaces left behind'
+    summary = json.loads((out / 'summary.json').read_text())
+    assert summary['collisions'] == 0 and not summary['incomplete'], summary
+    for agent in summary['agents']:
+        assert agent['final_error'] < 0.1, agent
+    for host in ('h0', 'h1', 'h2'):      # each delayer stopped, and wrote what it did
+        d = json.loads((out / f'netem_{host}.json').read_text())
+        assert d['seen'] > 2000, (host, d)
+        assert 0.07 < d['dropped'] / d['seen'] < 0.13, (host, d)
+        assert d['delay_s']['min'] >= 0.0149 and abs(d['delay_s']['median'] - 0.02) < 0.0015
