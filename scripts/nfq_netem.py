@@ -11,7 +11,8 @@ jitter and no correlation: packets may overtake each other, as under netem.
         --netem 'delay 20ms 5ms loss 10%' --seed 1 --stats OUT/netem_h1.json
 
 It writes ``--stats`` (JSON) when SIGTERM, SIGINT or a closed queue stops it: packets
-seen, dropped and released, and the delays it actually imposed (min, median, p99, max).
+seen, dropped and released, the delays it actually imposed (min, median, p99, max), its
+CPU time, and the kernel's counters of packets the queue itself lost.
 Packets stay in the kernel while they wait (COPY_META: no payload is copied).
 """
 
@@ -142,6 +143,22 @@ class Delayer:
                             'max': d[-1] if d else None}}
 
 
+def kernel_queue_counters(queue_num: int) -> dict[str, int] | None:
+    """The kernel's own counters of queue ``queue_num`` in this namespace: packets it
+    dropped because the queue was full (``queue_dropped``) or because this process's
+    socket buffer was (``user_dropped``), and how many it queued (``id_sequence``)."""
+    try:
+        lines = Path('/proc/net/netfilter/nfnetlink_queue').read_text().splitlines()
+    except OSError:
+        return None
+    for line in lines:
+        f = line.split()
+        if len(f) >= 8 and int(f[0]) == queue_num:
+            return {'queued_now': int(f[2]), 'queue_dropped': int(f[5]),
+                    'user_dropped': int(f[6]), 'id_sequence': int(f[7])}
+    return None
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument('--queue', type=int, default=0, help='netfilter queue number')
@@ -195,12 +212,14 @@ def main(argv: list[str] | None = None) -> int:
             if readable:
                 queue.run(block=False)
     finally:
+        kernel = kernel_queue_counters(args.queue)
         for _, _, _, packet in delayer.waiting:     # the namespace is going away: let
             packet.accept()                         # no packet die with the queue
         queue.unbind()
         if args.stats:
             stats = delayer.stats() | {'wall_s': time.monotonic() - wall0,
-                                       'cpu_s': time.process_time() - cpu0}
+                                       'cpu_s': time.process_time() - cpu0,
+                                       'kernel': kernel}
             args.stats.write_text(json.dumps(stats, indent=1) + '\n')
     return 0
 
