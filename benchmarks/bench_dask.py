@@ -1,7 +1,7 @@
 """Benchmark: the campaign on Dask against the process pool it replaced, side by side.
 
 Run: .venv/bin/python benchmarks/bench_dask.py [--sims 500] [--cells all] [--jobs 2]
-     [--repeats 1] [--baseline db1a4e4] [--horizon 30]
+     [--repeats 1] [--baseline db1a4e4] [--horizon 30] [--out FILE.json]
 
 The baseline is ``derg_campaign`` of ``--baseline`` (the last commit with the
 ``concurrent.futures`` pool), checked out in a git worktree and run with this checkout's
@@ -12,19 +12,25 @@ order, and prints both wall times; the summary gives the medians and their ratio
 ``--sims 2 --cells '0,4' --horizon 1`` is the smoke size. The verdicts (I, C, D) of the
 two are compared run for run: the pool's offline design ran on as many BLAS threads as
 the machine has, whose last bit of Gamma differs from the one-thread design of today.
+``--out`` writes the figures as JSON after every campaign (wall times so far, then the
+verdicts and the ratio), with both commits, the command and the package versions, so a
+run of hours that is cut off still leaves what it measured.
 """
 
 from __future__ import annotations
 
 import argparse
+import datetime
 import json
 import os
+import platform
 import shutil
 import statistics
 import subprocess
 import sys
 import tempfile
 import time
+from importlib.metadata import version
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -55,6 +61,23 @@ def verdicts(out: Path) -> dict:
     return rows
 
 
+def git_commit(tree: Path) -> str:
+    """The commit checked out in ``tree``, with ``-dirty`` if it has changes."""
+    head = subprocess.run(['git', 'rev-parse', 'HEAD'], cwd=tree, capture_output=True,
+                          text=True).stdout.strip()
+    dirty = subprocess.run(['git', 'status', '--porcelain', '--untracked-files=no'],
+                           cwd=tree, capture_output=True, text=True).stdout.strip()
+    return head + ('-dirty' if dirty else '')
+
+
+def record(path: Path | None, figures: dict) -> None:
+    """Write ``figures`` to ``path`` (atomically), if one was asked for."""
+    if path is not None:
+        tmp = path.with_suffix('.tmp')
+        tmp.write_text(json.dumps(figures, indent=1) + '\n')
+        tmp.replace(path)
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument('--sims', type=int, default=500)
@@ -64,12 +87,24 @@ def main() -> None:
     parser.add_argument('--repeats', type=int, default=1)
     parser.add_argument('--baseline', default='db1a4e4',
                         help='the commit whose process pool is the baseline')
+    parser.add_argument('--out', type=Path, default=None,
+                        help='JSON file of the figures, rewritten after every campaign')
     args = parser.parse_args()
     work = Path(tempfile.mkdtemp(prefix='bench_dask_'))
     base = work / 'baseline'
     subprocess.run(['git', 'worktree', 'add', '--detach', str(base), args.baseline],
                    cwd=ROOT, check=True, capture_output=True)
     times: dict[str, list[float]] = {'pool': [], 'dask': []}
+    figures: dict = {
+        'command': [sys.argv[0], *sys.argv[1:]], 'args': {k: str(v) for k, v in
+                                                       vars(args).items()},
+        'started_utc': datetime.datetime.now(datetime.UTC).isoformat(
+            timespec='seconds'),
+        'candidate_commit': git_commit(ROOT), 'python': platform.python_version(),
+        'platform': platform.platform(), 'cpus': os.cpu_count(),
+        'versions': {name: version(name) for name in ('numpy', 'numba', 'dask',
+                                                       'distributed')},
+        'wall_s': times}
     try:
         for name, tree in (('pool', base), ('dask', ROOT)):     # compile each tree's kernels
             campaign(tree, work / f'warm_{name}', args, sims=1, cells='0,1', horizon=0.1)
@@ -79,6 +114,8 @@ def main() -> None:
                 wall = campaign(tree, work / f'{name}_{r}', args)
                 times[name].append(wall)
                 print(f'repeat {r + 1}: {name:<4} {wall:9.1f} s', flush=True)
+                figures['baseline_commit'] = git_commit(base)
+                record(args.out, figures)
         pool, dask = verdicts(work / 'pool_0'), verdicts(work / 'dask_0')
         same = sum(pool[k] == dask.get(k) for k in pool)
         print(f'runs {len(pool)} each; verdicts (I, C, D) equal in {same} of {len(pool)}')
@@ -86,6 +123,9 @@ def main() -> None:
         print(f"median: pool {med['pool']:.1f} s, dask {med['dask']:.1f} s; "
               f"dask / pool = {med['dask'] / med['pool']:.3f} "
               f"(every run: pool {times['pool']}, dask {times['dask']})")
+        figures.update(runs=len(pool), verdicts_equal=same, median_s=med,
+                       ratio=med['dask'] / med['pool'])
+        record(args.out, figures)
     finally:
         subprocess.run(['git', 'worktree', 'remove', '--force', str(base)], cwd=ROOT,
                        check=False, capture_output=True)

@@ -1,5 +1,6 @@
 """Smoke tests of the benchmarks on a tiny size: they run and print their figures."""
 
+import json
 import subprocess
 import sys
 
@@ -88,16 +89,22 @@ def test_bench_faults_runs_on_a_tiny_size():
     assert 'derg_ros/' in profile and 'ncalls' in profile, proc.stdout
 
 
-def test_bench_dask_runs_on_a_tiny_size():
+def test_bench_dask_runs_on_a_tiny_size(tmp_path):
     """Dask against the pool of db1a4e4 in a worktree, on 4 runs of one small cell."""
     have = subprocess.run(['git', 'cat-file', '-e', 'db1a4e4^{commit}'], cwd=ROOT,
                           capture_output=True)
     if have.returncode != 0:
         pytest.skip('the baseline commit db1a4e4 is not in this clone (shallow?)')
     proc = subprocess.run([sys.executable, 'benchmarks/bench_dask.py', '--sims', '1',
-                           '--cells', '0,4', '--horizon', '0.5', '--jobs', '1'], cwd=ROOT,
+                           '--cells', '0,4', '--horizon', '0.5', '--jobs', '1', '--out',
+                           str(tmp_path / 'bench.json')], cwd=ROOT,
                           capture_output=True, text=True, timeout=600)
     assert proc.returncode == 0, proc.stdout + proc.stderr
     lines = proc.stdout.splitlines()
     assert any('verdicts (I, C, D) equal in 4 of 4' in s for s in lines), proc.stdout
     assert any(s.startswith('median: pool') and 'dask / pool =' in s for s in lines)
+    figures = json.loads((tmp_path / 'bench.json').read_text())     # the record agrees
+    assert figures['runs'] == 4 == figures['verdicts_equal']
+    assert len(figures['wall_s']['pool']) == 1 == len(figures['wall_s']['dask'])
+    assert figures['ratio'] == figures['median_s']['dask'] / figures['median_s']['pool']
+    assert figures['baseline_commit'].startswith('db1a4e4')
