@@ -46,10 +46,10 @@ def namespaces_of(pid: int) -> list[str]:
             if line.startswith(f'd{pid}h') or line.startswith(f'd{pid}sw')]
 
 
-@needs_netns
-def test_three_agents_over_three_namespace_hosts_converge_over_their_network(tmp_path):
-    out = tmp_path / 'mh'
-    proc = subprocess.Popen(['bash', 'scripts/multihost.sh', '--hosts', '3',
+def fly_swarm3_over_three_hosts(out, *options: str) -> int:
+    """Run multihost.sh on the 3-agent swarm for 15 s; check that it exited 0, removed
+    its namespaces, and that every agent converged without a collision. Its pid."""
+    proc = subprocess.Popen(['bash', 'scripts/multihost.sh', '--hosts', '3', *options,
                              'scenarios/swarm3.yaml', str(out), '--duration', '15',
                              '--no-plots'], cwd=ROOT, env=child_env(),
                             stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
@@ -65,8 +65,15 @@ def test_three_agents_over_three_namespace_hosts_converge_over_their_network(tmp
     assert summary['collisions'] == 0 and not summary['incomplete'], summary
     for agent in summary['agents']:
         assert agent['final_error'] < 0.1, agent
+    return proc.pid
+
+
+@needs_netns
+def test_three_agents_over_three_namespace_hosts_converge_over_their_network(tmp_path):
+    out = tmp_path / 'mh'
+    pid = fly_swarm3_over_three_hosts(out)
     graph = json.loads((out / 'graph.json').read_text())
-    assert graph['agent_netns'] == f'd{proc.pid}h1,d{proc.pid}h2'
+    assert graph['agent_netns'] == f'd{pid}h1,d{pid}h2'
     assert set(graph['ticks']) >= {'sim_world', 'derg_swarm_h1', 'derg_swarm_h2'}
     assert graph['exit_codes']['derg_swarm_h1'] == 0 == graph['exit_codes']['derg_swarm_h2']
     links = json.loads((out / 'links.json').read_text())
@@ -115,22 +122,7 @@ def _user_netem_missing() -> str | None:
 @pytest.mark.skipif(_user_netem_missing() is not None, reason=str(_user_netem_missing()))
 def test_three_agents_converge_through_20_ms_5_ms_and_10_percent_loss_in_user_space(tmp_path):
     out = tmp_path / 'mhu'
-    proc = subprocess.Popen(['bash', 'scripts/multihost.sh', '--hosts', '3', '--netem-user',
-                             'delay 20ms 5ms loss 10%', 'scenarios/swarm3.yaml', str(out),
-                             '--duration', '15', '--no-plots'], cwd=ROOT, env=child_env(),
-                            stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
-                            start_new_session=True)
-    try:
-        text, _ = proc.communicate(timeout=300)
-    finally:
-        if proc.poll() is None:
-            os.killpg(proc.pid, signal.SIGKILL)
-    assert proc.returncode == 0, text
-    assert namespaces_of(proc.pid) == [], 'namespaces left behind'
-    summary = json.loads((out / 'summary.json').read_text())
-    assert summary['collisions'] == 0 and not summary['incomplete'], summary
-    for agent in summary['agents']:
-        assert agent['final_error'] < 0.1, agent
+    fly_swarm3_over_three_hosts(out, '--netem-user', 'delay 20ms 5ms loss 10%')
     for host in ('h0', 'h1', 'h2'):      # each delayer stopped, and wrote what it did
         d = json.loads((out / f'netem_{host}.json').read_text())
         assert d['seen'] > 2000, (host, d)
