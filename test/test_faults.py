@@ -394,3 +394,37 @@ def test_pack_fault_runs_puts_each_class_in_its_own_archive_and_unpacks_bit_for_
     done = subprocess.run(['bash', str(script), str(run_dir), str(dest)], env=env,
                           capture_output=True, text=True)
     assert done.returncode == 1 and 'matches no class' in done.stderr
+
+
+@pytest.mark.unit
+def test_versus_table_puts_plain_beside_hardened_level_by_level(tmp_path):
+    """Hand-made rows in two stores: each cell reads plain -> hardened, and a level that
+    only one store ran is left out."""
+    from derg_ros.campaign.faults import fault_runs_file, format_versus_markdown
+    from derg_ros.campaign.store import append_rows
+    from derg_ros.faults import Fault
+
+    base = {'I': False, 'C_pair': False, 'C_wall': False, 'D': False, 'D_moving': False,
+            'min_pair_distance': 2.0, 'saturated_share': 0.0}
+
+    def put(root, fault, collide, clearance, t):
+        append_rows(fault_runs_file(root, '2a', fault, (5, 5)),
+                    [{**base, 'seed': s, 'C': c, 'C_obstacle': c,
+                      'min_obstacle_clearance': clearance, 'time_to_goal': t}
+                     for s, c in enumerate(collide)])
+    plain, hard = tmp_path / 'plain', tmp_path / 'hard'
+    for root in (plain, hard):
+        (root / 'runs').mkdir(parents=True)
+    wind, bias = Fault('wind', 0.05), Fault('odometry_bias', 0.01)
+    put(plain, wind, [True, False], -0.03, 14.0)
+    put(hard, wind, [False, False], 0.09, 14.5)
+    put(plain, bias, [False, False], 0.003, 13.6)         # not run hardened
+    faults = [wind, bias]
+    md = format_versus_markdown(tabulate_faults(plain, 2, ((5, 5),), ('2a',), faults),
+                                tabulate_faults(hard, 2, ((5, 5),), ('2a',), [wind]),
+                                ((5, 5),)).splitlines()
+    assert md[2] == ('| fault | runs | C plain → hardened (5,5) | D plain → hardened (5,5) '
+                     '| min obst [m] plain → hardened (5,5) | t_goal [s] plain → hardened '
+                     '(5,5) |'), md
+    assert md[4] == '| wind_0.05 | 2 | 1 → 0 | 0 → 0 | -0.030 → 0.090 | 14.0 → 14.5 |', md
+    assert not any('odometry_bias' in line for line in md), md

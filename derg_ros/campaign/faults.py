@@ -347,6 +347,36 @@ def format_fault_markdown(result: dict, cells) -> str:
     return '\n'.join(out)
 
 
+def format_versus_markdown(plain: dict, hardened: dict, cells) -> str:
+    """Two tabulations of the same seeds side by side as Markdown (for ``docs/faults.md``):
+    per setting, one row per class and level with its runs and, per cell, C, D, the
+    smallest obstacle clearance [m] and the median time to goal [s], each as
+    ``plain → hardened``. A level only one of them ran is left out."""
+    keys = [f'{c[0]},{c[1]}' for c in cells]
+    head = ['fault', 'runs'] + [f'{h} plain → hardened ({k})' for k in keys for h in (
+        'C', 'D', 'min obst [m]', 't_goal [s]')]
+    out = []
+    for setting, faults in hardened['table'].items():
+        out += [f'**{setting}) {SETTING_LABELS[setting]}**', '',
+                '| ' + ' | '.join(head) + ' |', '|' + '---|' * len(head)]
+        for label, entry in faults.items():
+            before = plain['table'].get(setting, {}).get(label)
+            if before is None:
+                continue
+            runs = {min(e['cells'][k]['runs'] for k in keys) for e in (before, entry)}
+            cols = [label, '/'.join(str(r) for r in sorted(runs))]
+            for key in keys:
+                a, b = before['cells'][key], entry['cells'][key]
+                cols += [f"{a['C']} → {b['C']}", f"{a['D']} → {b['D']}",
+                         f"{_num(a['min_obstacle_clearance'], '.3f')} → "
+                         f"{_num(b['min_obstacle_clearance'], '.3f')}",
+                         f"{_num(a['median_time_to_goal'], '.1f')} → "
+                         f"{_num(b['median_time_to_goal'], '.1f')}"]
+            out.append('| ' + ' | '.join(cols) + ' |')
+        out.append('')
+    return '\n'.join(out).rstrip('\n')
+
+
 def run_faults(out: Path, sims: int, jobs: int, cells, settings, faults: list[Fault],
                params: CampaignParams, *, harden: str = 'none', chunk: int = 25,
                progress: bool = True, argv: list[str] | None = None,

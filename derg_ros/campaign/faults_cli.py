@@ -1,7 +1,7 @@
 """``derg_faults``: run, resume or report the fault campaign.
 
 ``derg_faults --sims 500 --out DIR [--jobs N] [--cells '21,21;28,28'] [--settings 2a,1a]
-[--faults mass,wind_0.2,...] [--harden margin] [--report [--markdown]]``"""
+[--faults mass,wind_0.2,...] [--harden margin] [--report [--markdown [--versus DIR]]]``"""
 
 from __future__ import annotations
 
@@ -29,6 +29,7 @@ from derg_ros.campaign.faults import (
     HARDENING,
     format_fault_markdown,
     format_fault_table,
+    format_versus_markdown,
     run_faults,
     tabulate_faults,
 )
@@ -93,9 +94,14 @@ def main(argv: list[str] | None = None) -> int:
                         help='simulate nothing: tabulate the runs finished so far in --out')
     parser.add_argument('--markdown', action='store_true',
                         help='with --report: the table and the margins as Markdown')
+    parser.add_argument('--versus', default=None, metavar='DIR',
+                        help='with --report --markdown: the runs of --out beside those of '
+                             'DIR (the plain table of the same seeds), as plain -> --out')
     args = parser.parse_args(argv)
     if args.markdown and not args.report:
         parser.error('--markdown goes with --report')
+    if args.versus and not args.markdown:
+        parser.error('--versus goes with --report --markdown')
     if args.sims < 1 or args.jobs < 1 or args.chunk < 1 or not args.horizon > 0:
         parser.error('--sims, --jobs and --chunk must be >= 1 and --horizon > 0')
     settings = parse_settings(parser, args.settings, args.filter)
@@ -112,6 +118,15 @@ def main(argv: list[str] | None = None) -> int:
                   file=sys.stderr)
             return 2
         result = tabulate_faults(out, args.sims, args.cells, settings, args.faults)
+        if args.versus:
+            if not (Path(args.versus) / 'params.json').exists():
+                print(f'derg_faults: --versus {args.versus} holds no fault campaign (no '
+                      'params.json)', file=sys.stderr)
+                return 2
+            plain = tabulate_faults(Path(args.versus), args.sims, args.cells, settings,
+                                    args.faults)
+            print(format_versus_markdown(plain, result, args.cells))
+            return 0
         print((format_fault_markdown if args.markdown else format_fault_table)(
             result, args.cells))
         return 0
