@@ -30,9 +30,10 @@
        pip install pyrvo==0.4.3 without its dependencies (its ir-sim requirement is never imported;
        requirements-nodeps.txt). The other filters do not need it. -->
 
-  <!-- scripts/multihost.sh (a source-tree tool, not installed) needs iproute2; its
-       --drop needs nftables, and its --netem-user (for kernels without sch_netem) iptables,
-       libnetfilter-queue-dev and pip install 'derg_ros[netem]' (requirements-netem.txt). -->
+  <!-- scripts/multihost.sh (a source-tree tool, not installed) needs iproute2. Its loss
+       option needs nftables, and its user-space netem (for kernels without sch_netem)
+       iptables, libnetfilter-queue-dev and pip install 'derg_ros[netem]'
+       (requirements-netem.txt). No double hyphen may stand in an XML comment. -->
 
   <test_depend>python3-pytest</test_depend>
   <!-- test/test_peers.py checks the peers' QPs against a real QP solver through qpsolvers,
