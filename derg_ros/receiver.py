@@ -232,7 +232,10 @@ class NeighbourTable:
     (a table that keeps velocities; a message of points of another width is refused whole,
     as 'layout'). A refused row is never stored, so
     a stamp can never lock the slot against later packets. An older packet than the stored
-    one (reordered by jitter) is dropped without a refusal.
+    one (reordered by jitter) is dropped without a refusal, unless its point is farther
+    from the stored one than ``speed_bound`` allows between their stamps: one sender's
+    rows obey the bound in either order, so that is refused as 'conflicting rows' (two
+    sources for one id), and the receiver holds while they keep coming.
 
     It also keeps when each slot last arrived (:attr:`delivered`) and when the radio was
     last heard at all (:attr:`radio_at`), for the in-range and quiet-radio rules of
@@ -339,6 +342,15 @@ class NeighbourTable:
                 if stamp < self.stamp[j]:
                     self.delivered[j] = now     # reordered: the newer packet is kept, but
                     stored = True               # the sender is in range
+                    if not motion_is_plausible(point[:3], stamp, self.points[j, :3],
+                                               self.stamp[j], self.speed_bound):
+                        # one sender's rows obey the speed bound in either order: an
+                        # older row this far from the stored one is a second source
+                        self._refuse('conflicting rows', f'neighbour {k}: a row '
+                                     f'{self.stamp[j] - stamp:.3f} s older than the stored '
+                                     f'one is {norm(point[:3] - self.points[j, :3]):.3f} m '
+                                     f'from it (bound {self.speed_bound:g} m/s): two '
+                                     'sources for one id?', now, problems)
                     continue
                 fresh = now - self.stamp[j] <= self.params.timeout
                 if fresh and not motion_is_plausible(self.points[j, :3], self.stamp[j],
