@@ -53,10 +53,8 @@ fi
 bash scripts/setup_venv.sh
 . scripts/env.sh
 if [ -n "$netem_user" ]; then
-  for tool in iptables; do
-    command -v "$tool" > /dev/null || {
-      echo "multihost.sh: --netem-user needs $tool (apt-get install iptables)" >&2; exit 2; }
-  done
+  command -v iptables > /dev/null || {
+    echo "multihost.sh: --netem-user needs iptables (apt-get install iptables)" >&2; exit 2; }
   if ! .venv/bin/python -c 'import netfilterqueue' 2>/dev/null; then
     [ -e /usr/include/libnetfilter_queue/libnetfilter_queue.h ] || {
       echo "multihost.sh: --netem-user needs libnetfilter-queue-dev to build NetfilterQueue" \
@@ -73,10 +71,14 @@ tag="d$$"                     # this run's names: several runs may share the mac
 switch="${tag}sw"
 made=()
 delayers=()
-cleanup() {
-  trap - EXIT INT TERM
+stop_delayers() {            # each writes OUT/netem_h<k>.json as it stops
   for pid in "${delayers[@]}"; do kill -TERM "$pid" 2>/dev/null || true; done
   for pid in "${delayers[@]}"; do wait "$pid" 2>/dev/null || true; done
+  delayers=()
+}
+cleanup() {
+  trap - EXIT INT TERM
+  stop_delayers
   for ns in "${made[@]}"; do ip netns del "$ns" 2>/dev/null || true; done
 }
 trap cleanup EXIT
@@ -147,9 +149,5 @@ ip netns exec "${names[0]}" .venv/bin/python -m derg_ros.nodes.run_swarm "$scena
   done
   echo '}'
 } > "$out/links.json"
-if [ -n "$netem_user" ]; then      # stop the delayers now: their stats land in OUT
-  for pid in "${delayers[@]}"; do kill -TERM "$pid" 2>/dev/null || true; done
-  for pid in "${delayers[@]}"; do wait "$pid" 2>/dev/null || true; done
-  delayers=()
-fi
+stop_delayers
 exit "$code"
