@@ -20,20 +20,19 @@ run of hours that is cut off still leaves what it measured.
 from __future__ import annotations
 
 import argparse
-import datetime
 import json
 import os
-import platform
 import shutil
 import statistics
 import subprocess
 import sys
 import tempfile
 import time
-from importlib.metadata import version
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parent.parent
+sys.path.insert(0, str(ROOT))
+from derg_ros.provenance import provenance  # noqa: E402  (this checkout's, not the venv's)
 
 
 def campaign(tree: Path, out: Path, args: argparse.Namespace, *, sims: int | None = None,
@@ -61,15 +60,6 @@ def verdicts(out: Path) -> dict:
     return rows
 
 
-def git_commit(tree: Path) -> str:
-    """The commit checked out in ``tree``, with ``-dirty`` if it has changes."""
-    head = subprocess.run(['git', 'rev-parse', 'HEAD'], cwd=tree, capture_output=True,
-                          text=True).stdout.strip()
-    dirty = subprocess.run(['git', 'status', '--porcelain', '--untracked-files=no'],
-                           cwd=tree, capture_output=True, text=True).stdout.strip()
-    return head + ('-dirty' if dirty else '')
-
-
 def record(path: Path | None, figures: dict) -> None:
     """Write ``figures`` to ``path`` (atomically), if one was asked for."""
     if path is not None:
@@ -95,16 +85,10 @@ def main() -> None:
     subprocess.run(['git', 'worktree', 'add', '--detach', str(base), args.baseline],
                    cwd=ROOT, check=True, capture_output=True)
     times: dict[str, list[float]] = {'pool': [], 'dask': []}
-    figures: dict = {
-        'command': [sys.argv[0], *sys.argv[1:]], 'args': {k: str(v) for k, v in
-                                                       vars(args).items()},
-        'started_utc': datetime.datetime.now(datetime.UTC).isoformat(
-            timespec='seconds'),
-        'candidate_commit': git_commit(ROOT), 'python': platform.python_version(),
-        'platform': platform.platform(), 'cpus': os.cpu_count(),
-        'versions': {name: version(name) for name in ('numpy', 'numba', 'dask',
-                                                       'distributed')},
-        'wall_s': times}
+    figures: dict = {'candidate': provenance(tree=ROOT),
+                     'baseline_commit': provenance(tree=base)['git_commit'],
+                     'args': {k: str(v) for k, v in vars(args).items()},
+                     'cpus': os.cpu_count(), 'wall_s': times}
     try:
         for name, tree in (('pool', base), ('dask', ROOT)):     # compile each tree's kernels
             campaign(tree, work / f'warm_{name}', args, sims=1, cells='0,1', horizon=0.1)
@@ -114,7 +98,6 @@ def main() -> None:
                 wall = campaign(tree, work / f'{name}_{r}', args)
                 times[name].append(wall)
                 print(f'repeat {r + 1}: {name:<4} {wall:9.1f} s', flush=True)
-                figures['baseline_commit'] = git_commit(base)
                 record(args.out, figures)
         pool, dask = verdicts(work / 'pool_0'), verdicts(work / 'dask_0')
         same = sum(pool[k] == dask.get(k) for k in pool)

@@ -20,10 +20,11 @@ PACKAGES = ('derg_ros', 'numpy', 'numba', 'llvmlite', 'scipy')
 """Distributions whose versions are recorded (the core's arithmetic depends on them)."""
 
 
-def _git(*args: str) -> str | None:
-    """Output of a git command in the package's source tree (None outside a checkout)."""
+def _git(*args: str, tree: Path | None = None) -> str | None:
+    """Output of a git command in ``tree``, by default the package's source tree (None
+    outside a checkout)."""
     try:
-        proc = subprocess.run(['git', *args], cwd=Path(__file__).resolve().parent,
+        proc = subprocess.run(['git', *args], cwd=tree or Path(__file__).resolve().parent,
                               capture_output=True, text=True, timeout=10, check=False)
     except (OSError, subprocess.SubprocessError):
         return None
@@ -37,12 +38,14 @@ def _version(name: str) -> str | None:
         return None
 
 
-def provenance(*, argv: list[str] | None = None) -> dict:
+def provenance(*, argv: list[str] | None = None, tree: Path | None = None) -> dict:
     """``git_commit`` (None outside a git checkout), ``git_dirty`` (uncommitted changes to
     tracked files), ``python``, ``platform``, ``versions`` of :data:`PACKAGES`,
-    ``command`` (``argv``, default ``sys.argv``) and ``started_utc``."""
-    commit = _git('rev-parse', 'HEAD')
-    status = _git('status', '--porcelain', '--untracked-files=no') if commit else None
+    ``command`` (``argv``, default ``sys.argv``) and ``started_utc``. ``tree``: the
+    checkout whose commit is recorded (default this package's)."""
+    commit = _git('rev-parse', 'HEAD', tree=tree)
+    status = (_git('status', '--porcelain', '--untracked-files=no', tree=tree) if commit
+              else None)
     return {'git_commit': commit, 'git_dirty': None if status is None else bool(status),
             'python': platform.python_version(), 'platform': platform.platform(),
             'versions': {name: _version(name) for name in PACKAGES},
