@@ -1,7 +1,8 @@
 """Benchmark: the campaign on Dask against the process pool it replaced, side by side.
 
 Run: .venv/bin/python benchmarks/bench_dask.py [--sims 500] [--cells all] [--jobs 2]
-     [--repeats 1] [--baseline db1a4e4] [--horizon 30] [--out FILE.json]
+     [--repeats 1] [--baseline db1a4e4] [--horizon 30] [--per-cell] [--out FILE.json]
+     [--resume]
 
 The baseline is ``derg_campaign`` of ``--baseline`` (the last commit with the
 ``concurrent.futures`` pool), checked out in a git worktree and run with this checkout's
@@ -15,6 +16,13 @@ the machine has, whose last bit of Gamma differs from the one-thread design of t
 ``--out`` writes the figures as JSON after every campaign (wall times so far, then the
 verdicts and the ratio), with both commits, the command and the package versions, so a
 run of hours that is cut off still leaves what it measured.
+
+``--per-cell`` times each cell as a campaign of its own, the two engines side by side on
+it (pool first on the first cell, Dask first on the next, and so on); a repeat's time is
+the sum over its cells, so each engine's start-up counts once a cell. That pairs every
+cell's two timings in the same minutes of this noisy machine, and with ``--resume`` a
+measurement longer than one sitting goes on from the last cell it finished (same commits
+and arguments, checked).
 """
 
 from __future__ import annotations
@@ -32,7 +40,8 @@ from pathlib import Path
 
 ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
-from derg_ros.provenance import provenance  # noqa: E402  (this checkout's, not the venv's)
+from derg_ros.campaign.paper import CELLS  # noqa: E402  (this checkout's, not the venv's)
+from derg_ros.provenance import provenance  # noqa: E402
 
 
 def campaign(tree: Path, out: Path, args: argparse.Namespace, *, sims: int | None = None,
@@ -68,6 +77,30 @@ def record(path: Path | None, figures: dict) -> None:
         tmp.replace(path)
 
 
+def units(args: argparse.Namespace) -> list[tuple[int, str]]:
+    """The (repeat, cells) pairs to time: the whole --cells per repeat, or each cell alone."""
+    if not args.per_cell:
+        return [(r, args.cells) for r in range(args.repeats)]
+    cells = [f'{o},{a}' for o, a in CELLS] if args.cells == 'all' else args.cells.split(';')
+    return [(r, c) for r in range(args.repeats) for c in cells]
+
+
+def resumed(path: Path | None, figures: dict) -> dict:
+    """The units already timed in ``path`` by the same code and arguments, else none."""
+    if path is None or not path.exists():
+        return {}
+    old = json.loads(path.read_text())
+    same = (old.get('candidate', {}).get('git_commit') == figures['candidate']['git_commit']
+            and old.get('baseline_commit') == figures['baseline_commit']
+            and {k: v for k, v in old.get('args', {}).items() if k != 'resume'}
+            == {k: v for k, v in figures['args'].items() if k != 'resume'})
+    if not same:
+        raise SystemExit(f'{path}: was written by other code or arguments; '
+                         'not resuming into it (move it away or drop --resume)')
+    figures['sittings'] = old.get('sittings', []) + figures['sittings']
+    return old.get('units', {})
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument('--sims', type=int, default=500)
@@ -77,36 +110,59 @@ def main() -> None:
     parser.add_argument('--repeats', type=int, default=1)
     parser.add_argument('--baseline', default='db1a4e4',
                         help='the commit whose process pool is the baseline')
+    parser.add_argument('--per-cell', action='store_true',
+                        help='time each cell as a campaign of its own, both engines side by '
+                             'side, alternating cell by cell; the totals are the sums')
     parser.add_argument('--out', type=Path, default=None,
                         help='JSON file of the figures, rewritten after every campaign')
+    parser.add_argument('--resume', action='store_true',
+                        help='with --out: keep the units --out already holds (same commits '
+                             'and arguments) and time only the rest')
     args = parser.parse_args()
+    if args.resume and args.out is None:
+        parser.error('--resume needs --out')
     work = Path(tempfile.mkdtemp(prefix='bench_dask_'))
     base = work / 'baseline'
     subprocess.run(['git', 'worktree', 'add', '--detach', str(base), args.baseline],
                    cwd=ROOT, check=True, capture_output=True)
-    times: dict[str, list[float]] = {'pool': [], 'dask': []}
     figures: dict = {'candidate': provenance(tree=ROOT),
                      'baseline_commit': provenance(tree=base)['git_commit'],
                      'args': {k: str(v) for k, v in vars(args).items()},
-                     'cpus': os.cpu_count(), 'wall_s': times}
+                     'cpus': os.cpu_count()}
+    figures['sittings'] = [figures['candidate']['started_utc']]     # one per invocation
+    done = resumed(args.out, figures) if args.resume else {}
+    figures['units'] = done
     try:
         for name, tree in (('pool', base), ('dask', ROOT)):     # compile each tree's kernels
             campaign(tree, work / f'warm_{name}', args, sims=1, cells='0,1', horizon=0.1)
-        for r in range(args.repeats):
-            order = [('pool', base), ('dask', ROOT)]
-            for name, tree in order if r % 2 == 0 else order[::-1]:
-                wall = campaign(tree, work / f'{name}_{r}', args)
-                times[name].append(wall)
-                print(f'repeat {r + 1}: {name:<4} {wall:9.1f} s', flush=True)
-                record(args.out, figures)
-        pool, dask = verdicts(work / 'pool_0'), verdicts(work / 'dask_0')
-        same = sum(pool[k] == dask.get(k) for k in pool)
-        print(f'runs {len(pool)} each; verdicts (I, C, D) equal in {same} of {len(pool)}')
+        for i, (r, cells) in enumerate(units(args)):
+            key = f'{r}:{cells}'
+            if key in done:
+                print(f'repeat {r + 1} cells {cells}: timed before, kept', flush=True)
+                continue
+            order = [('pool', base), ('dask', ROOT)][::1 if i % 2 == 0 else -1]
+            unit: dict = {'first': order[0][0]}
+            for name, tree in order:
+                unit[name] = campaign(tree, work / f'{name}_{i}', args, cells=cells)
+                print(f'repeat {r + 1} cells {cells}: {name:<4} {unit[name]:9.1f} s',
+                      flush=True)
+            pool, dask = verdicts(work / f'pool_{i}'), verdicts(work / f'dask_{i}')
+            unit.update(runs=len(pool), verdicts_equal=sum(pool[k] == dask.get(k) for k in pool))
+            figures['units'][key] = unit
+            record(args.out, figures)
+            for name in ('pool', 'dask'):                       # the verdicts are counted
+                shutil.rmtree(work / f'{name}_{i}', ignore_errors=True)
+        done = figures['units']
+        times = {name: [sum(u[name] for k, u in done.items() if k.startswith(f'{r}:'))
+                        for r in range(args.repeats)] for name in ('pool', 'dask')}
+        first = [u for k, u in done.items() if k.startswith('0:')]
+        runs, same = sum(u['runs'] for u in first), sum(u['verdicts_equal'] for u in first)
+        print(f'runs {runs} each; verdicts (I, C, D) equal in {same} of {runs}')
         med = {k: statistics.median(v) for k, v in times.items()}
         print(f"median: pool {med['pool']:.1f} s, dask {med['dask']:.1f} s; "
               f"dask / pool = {med['dask'] / med['pool']:.3f} "
               f"(every run: pool {times['pool']}, dask {times['dask']})")
-        figures.update(runs=len(pool), verdicts_equal=same, median_s=med,
+        figures.update(wall_s=times, runs=runs, verdicts_equal=same, median_s=med,
                        ratio=med['dask'] / med['pool'])
         record(args.out, figures)
     finally:
