@@ -1,21 +1,25 @@
 """Benchmark: the campaign on Dask against the process pool it replaced, side by side.
 
 Run: .venv/bin/python benchmarks/bench_dask.py [--sims 500] [--cells all] [--jobs 2]
-     [--repeats 1] [--baseline db1a4e4] [--horizon 30] [--per-cell] [--out FILE.json]
+     [--repeats 1] [--baseline pool|COMMIT] [--horizon 30] [--per-cell] [--out FILE.json]
      [--resume]
 
-The baseline is ``derg_campaign`` of ``--baseline`` (the last commit with the
-``concurrent.futures`` pool), checked out in a git worktree and run with this checkout's
-venv; the candidate is this checkout's ``derg_campaign`` on its embedded LocalCluster with
-the same ``--jobs``. Each repeat runs both on the same runs (fresh stores), in alternating
-order, and prints both wall times; the summary gives the medians and their ratio
-(Dask / pool). The defaults are the full Table 2 (14,000 runs each: hours on 2 cores);
-``--sims 2 --cells '0,4' --horizon 1`` is the smoke size. The verdicts (I, C, D) of the
-two are compared run for run: the pool's offline design ran on as many BLAS threads as
-the machine has, whose last bit of Gamma differs from the one-thread design of today.
-``--out`` writes the figures as JSON after every campaign (wall times so far, then the
-verdicts and the ratio), with both commits, the command and the package versions, so a
-run of hours that is cut off still leaves what it measured.
+The candidate is this checkout's ``derg_campaign`` on its embedded LocalCluster of
+``--jobs`` workers. The baseline, ``--baseline pool`` (the default), is the same
+``derg_campaign`` with the engine it had before Dask, a ``concurrent.futures`` process
+pool of ``--jobs`` workers (benchmarks/pool_campaign.py): the same kernel, batches and
+store, so the ratio is the engine's alone. ``--baseline COMMIT`` runs that commit's
+``derg_campaign`` instead (db1a4e4 is the last with the pool), checked out in a git
+worktree with this checkout's venv: the engine and every kernel change since. Each repeat
+runs both on the same runs (fresh stores), in alternating order, and prints both wall
+times; the summary gives the medians and their ratio (Dask / pool). The defaults are the
+full Table 2 (14,000 runs each: hours on 2 cores); ``--sims 2 --cells '0,4' --horizon 1``
+is the smoke size. The verdicts (I, C, D) of the two are compared run for run; they are
+equal on the same code, and may differ from db1a4e4's, whose offline design ran on as
+many BLAS threads as the machine has (the last bit of Gamma differs from today's
+one-thread design). ``--out`` writes the figures as JSON after every campaign (wall times
+so far, then the verdicts and the ratio), with both commits, the command and the package
+versions, so a run of hours that is cut off still leaves what it measured.
 
 ``--per-cell`` times each cell as a campaign of its own, the two engines side by side on
 it (pool first on the first cell, Dask first on the next, and so on); a repeat's time is
@@ -43,13 +47,20 @@ sys.path.insert(0, str(ROOT))
 from derg_ros.campaign.paper import CELLS  # noqa: E402  (this checkout's, not the venv's)
 from derg_ros.provenance import provenance  # noqa: E402
 
+DASK = ['-m', 'derg_ros.campaign']
+"""How derg_campaign starts: this tree's module, on Dask (or a baseline commit's, on its pool)."""
+POOL = [str(ROOT / 'benchmarks' / 'pool_campaign.py')]
+"""``--baseline pool``: this tree's derg_campaign with a process pool for an engine."""
 
-def campaign(tree: Path, out: Path, args: argparse.Namespace, *, sims: int | None = None,
-             cells: str | None = None, horizon: float | None = None) -> float:
-    """Wall time [s] of one derg_campaign of the tree ``tree`` into ``out``."""
+
+def campaign(tree: Path, out: Path, args: argparse.Namespace, *, runner: list[str],
+             sims: int | None = None, cells: str | None = None,
+             horizon: float | None = None) -> float:
+    """Wall time [s] of one derg_campaign of the tree ``tree`` into ``out``, started
+    as ``python RUNNER ...``."""
     env = dict(os.environ, PYTHONPATH=str(tree), ROS_AUTOMATIC_DISCOVERY_RANGE='LOCALHOST')
     cells = cells or args.cells
-    cmd = [sys.executable, '-m', 'derg_ros.campaign', '--sims', str(sims or args.sims),
+    cmd = [sys.executable, *runner, '--sims', str(sims or args.sims),
            '--jobs', str(args.jobs), '--horizon', str(horizon or args.horizon), '--out',
            str(out), '--no-progress'] + (['--cells', cells] if cells != 'all' else [])
     t0 = time.perf_counter()
@@ -108,8 +119,9 @@ def main() -> None:
     parser.add_argument('--jobs', type=int, default=os.cpu_count() or 1)
     parser.add_argument('--horizon', type=float, default=30.0)
     parser.add_argument('--repeats', type=int, default=1)
-    parser.add_argument('--baseline', default='db1a4e4',
-                        help='the commit whose process pool is the baseline')
+    parser.add_argument('--baseline', default='pool',
+                        help="the commit whose process pool is the baseline, or 'pool': "
+                             'this checkout on a process pool (benchmarks/pool_campaign.py)')
     parser.add_argument('--per-cell', action='store_true',
                         help='time each cell as a campaign of its own, both engines side by '
                              'side, alternating cell by cell; the totals are the sums')
@@ -122,28 +134,34 @@ def main() -> None:
     if args.resume and args.out is None:
         parser.error('--resume needs --out')
     work = Path(tempfile.mkdtemp(prefix='bench_dask_'))
-    base = work / 'baseline'
-    subprocess.run(['git', 'worktree', 'add', '--detach', str(base), args.baseline],
-                   cwd=ROOT, check=True, capture_output=True)
+    base, base_runner = ROOT, POOL
+    if args.baseline != 'pool':
+        base, base_runner = work / 'baseline', DASK    # DASK's module is the pool there
+        subprocess.run(['git', 'worktree', 'add', '--detach', str(base), args.baseline],
+                       cwd=ROOT, check=True, capture_output=True)
+    engines = {'pool': (base, base_runner), 'dask': (ROOT, DASK)}
     figures: dict = {'candidate': provenance(tree=ROOT),
                      'baseline_commit': provenance(tree=base)['git_commit'],
                      'args': {k: str(v) for k, v in vars(args).items()},
                      'cpus': os.cpu_count()}
     figures['sittings'] = [figures['candidate']['started_utc']]     # one per invocation
-    done = resumed(args.out, figures) if args.resume else {}
-    figures['units'] = done
     try:
-        for name, tree in (('pool', base), ('dask', ROOT)):     # compile each tree's kernels
-            campaign(tree, work / f'warm_{name}', args, sims=1, cells='0,1', horizon=0.1)
+        done = resumed(args.out, figures) if args.resume else {}
+        figures['units'] = done
+        for name, (tree, runner) in engines.items():            # compile each tree's kernels
+            campaign(tree, work / f'warm_{name}', args, runner=runner, sims=1, cells='0,1',
+                     horizon=0.1)
         for i, (r, cells) in enumerate(units(args)):
             key = f'{r}:{cells}'
             if key in done:
                 print(f'repeat {r + 1} cells {cells}: timed before, kept', flush=True)
                 continue
-            order = [('pool', base), ('dask', ROOT)][::1 if i % 2 == 0 else -1]
-            unit: dict = {'first': order[0][0]}
-            for name, tree in order:
-                unit[name] = campaign(tree, work / f'{name}_{i}', args, cells=cells)
+            order = ['pool', 'dask'][::1 if i % 2 == 0 else -1]
+            unit: dict = {'first': order[0]}
+            for name in order:
+                tree, runner = engines[name]
+                unit[name] = campaign(tree, work / f'{name}_{i}', args, runner=runner,
+                                      cells=cells)
                 print(f'repeat {r + 1} cells {cells}: {name:<4} {unit[name]:9.1f} s',
                       flush=True)
             pool, dask = verdicts(work / f'pool_{i}'), verdicts(work / f'dask_{i}')
@@ -166,8 +184,9 @@ def main() -> None:
                        ratio=med['dask'] / med['pool'])
         record(args.out, figures)
     finally:
-        subprocess.run(['git', 'worktree', 'remove', '--force', str(base)], cwd=ROOT,
-                       check=False, capture_output=True)
+        if base != ROOT:
+            subprocess.run(['git', 'worktree', 'remove', '--force', str(base)], cwd=ROOT,
+                           check=False, capture_output=True)
         shutil.rmtree(work, ignore_errors=True)
 
 

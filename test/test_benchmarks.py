@@ -96,7 +96,8 @@ def test_bench_dask_runs_on_a_tiny_size(tmp_path):
     if have.returncode != 0:
         pytest.skip('the baseline commit db1a4e4 is not in this clone (shallow?)')
     proc = subprocess.run([sys.executable, 'benchmarks/bench_dask.py', '--sims', '1',
-                           '--cells', '0,4', '--horizon', '0.5', '--jobs', '1', '--out',
+                           '--cells', '0,4', '--horizon', '0.5', '--jobs', '1',
+                           '--baseline', 'db1a4e4', '--out',
                            str(tmp_path / 'bench.json')], cwd=ROOT,
                           capture_output=True, text=True, timeout=600)
     assert proc.returncode == 0, proc.stdout + proc.stderr
@@ -108,3 +109,56 @@ def test_bench_dask_runs_on_a_tiny_size(tmp_path):
     assert len(figures['wall_s']['pool']) == 1 == len(figures['wall_s']['dask'])
     assert figures['ratio'] == figures['median_s']['dask'] / figures['median_s']['pool']
     assert figures['baseline_commit'].startswith('db1a4e4')
+
+
+def test_bench_dask_per_cell_resumes_only_what_it_lacks(tmp_path):
+    """--per-cell times each cell in both engines (this checkout on Dask and on the process
+    pool, whose verdicts must be the same); --resume keeps the cells already timed, times
+    the rest, and refuses a record written with other arguments."""
+    out = tmp_path / 'bench.json'
+    cmd = [sys.executable, 'benchmarks/bench_dask.py', '--sims', '1', '--cells', '0,1;0,4',
+           '--horizon', '0.5', '--jobs', '1', '--per-cell', '--out', str(out)]
+    proc = subprocess.run(cmd, cwd=ROOT, capture_output=True, text=True, timeout=600)
+    assert proc.returncode == 0, proc.stdout + proc.stderr
+    figures = json.loads(out.read_text())
+    units = figures['units']
+    assert sorted(units) == ['0:0,1', '0:0,4'] and figures['runs'] == 8
+    assert figures['verdicts_equal'] == 8
+    assert figures['baseline_commit'] == figures['candidate']['git_commit']
+    assert [units[k]['first'] for k in ('0:0,1', '0:0,4')] == ['pool', 'dask']
+    for name in ('pool', 'dask'):                                   # totals are the sums
+        assert figures['wall_s'][name] == [units['0:0,1'][name] + units['0:0,4'][name]]
+    kept = units['0:0,1']
+    del figures['units']['0:0,4']                                   # as if cut off there
+    out.write_text(json.dumps(figures))
+    proc = subprocess.run(cmd + ['--resume'], cwd=ROOT, capture_output=True, text=True,
+                          timeout=600)
+    assert proc.returncode == 0, proc.stdout + proc.stderr
+    assert 'cells 0,1: timed before, kept' in proc.stdout
+    assert 'cells 0,4: pool' in proc.stdout and 'cells 0,4: dask' in proc.stdout
+    again = json.loads(out.read_text())
+    assert again['units']['0:0,1'] == kept and again['units']['0:0,4']['runs'] == 4
+    assert len(again['sittings']) == 2 and again['verdicts_equal'] == 8
+    def worktrees() -> str:
+        return subprocess.run(['git', 'worktree', 'list'], cwd=ROOT, capture_output=True,
+                              text=True).stdout
+
+    before = worktrees()
+    other = [a if a != '0.5' else '0.4' for a in cmd]               # another horizon
+    proc = subprocess.run(other + ['--resume'], cwd=ROOT, capture_output=True, text=True,
+                          timeout=600)
+    assert proc.returncode != 0 and 'not resuming into it' in proc.stdout + proc.stderr
+    assert json.loads(out.read_text()) == again                     # left as it was
+    assert worktrees() == before                                    # its worktree went
+
+
+def test_pool_campaign_runs_the_campaign_on_a_process_pool(tmp_path):
+    """bench_dask's baseline: derg_campaign with the process pool for its engine, not Dask."""
+    proc = subprocess.run([sys.executable, 'benchmarks/pool_campaign.py', '--sims', '1',
+                           '--cells', '0,1', '--horizon', '0.2', '--jobs', '1', '--out',
+                           str(tmp_path / 'c')], cwd=ROOT, capture_output=True, text=True,
+                          timeout=600)
+    out = proc.stdout + proc.stderr
+    assert proc.returncode == 0, out
+    assert '1 batches on a process pool of 1 workers' in out and 'Dask' not in out, out
+    assert len(json.loads((tmp_path / 'c' / 'table2.json').read_text())) > 0
