@@ -211,3 +211,19 @@ def test_the_local_cluster_hands_each_worker_one_batch_at_a_time():
     finally:
         client.close()
         cluster.close()
+
+
+@pytest.mark.parametrize('dashboard', [None, '127.0.0.1:0'])
+def test_the_local_cluster_profiles_its_workers_only_for_a_dashboard(dashboard):
+    """Without --dashboard the workers run without distributed's 100 Hz stack sampler
+    (about 2 % of their CPU); with one, its Profile page has samples to show."""
+    import dask
+
+    from derg_ros.campaign.engine import open_cluster
+    client, cluster = open_cluster(scheduler=None, jobs=1, dashboard=dashboard)
+    try:
+        got = client.run(lambda: dask.config.get('distributed.worker.profile.enabled'))
+        assert list(got.values()) == [dashboard is not None]
+    finally:
+        client.close()
+        cluster.close()

@@ -68,8 +68,8 @@ def _run_batch(fn: Callable[..., Any], args: tuple) -> tuple[str, Any]:
 def open_cluster(*, scheduler: str | None, jobs: int, dashboard: str | None = None):
     """A ``distributed.Client`` of the scheduler at ``scheduler``, or of a new
     ``LocalCluster`` with ``jobs`` worker processes of one thread each (``dashboard``: its
-    dashboard's address, e.g. ``':8787'``; None: no dashboard). Returns (client, cluster),
-    cluster None for an external scheduler."""
+    dashboard's address, e.g. ``':8787'``; None: no dashboard, and no worker profiler).
+    Returns (client, cluster), cluster None for an external scheduler."""
     from distributed import Client, LocalCluster
 
     if scheduler is not None:
@@ -82,7 +82,11 @@ def open_cluster(*, scheduler: str | None, jobs: int, dashboard: str | None = No
     # one batch at a time on each worker, the rest queued at the scheduler in priority
     # order (distributed's default 1.1 rounds up to 2 a worker: with a few long batches, a
     # worker could end idle while another still had one waiting)
-    with dask.config.set({'distributed.scheduler.worker-saturation': WORKER_SATURATION}):
+    # distributed's statistical profiler samples each worker's stacks 100 times a second
+    # for the dashboard's Profile page: about 2 % of the workers' CPU in our batches
+    # (docs/scaling_out.md), so it runs only when a dashboard is asked for
+    with dask.config.set({'distributed.scheduler.worker-saturation': WORKER_SATURATION,
+                          'distributed.worker.profile.enabled': dashboard is not None}):
         cluster = LocalCluster(n_workers=jobs, threads_per_worker=1, processes=True,
                                dashboard_address=dashboard, silence_logs=logging.ERROR)
     return Client(cluster), cluster
