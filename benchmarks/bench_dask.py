@@ -170,7 +170,6 @@ def main() -> None:
             record(args.out, figures)
             for name in ('pool', 'dask'):                       # the verdicts are counted
                 shutil.rmtree(work / f'{name}_{i}', ignore_errors=True)
-        done = figures['units']
         times = {name: [sum(u[name] for k, u in done.items() if k.startswith(f'{r}:'))
                         for r in range(args.repeats)] for name in ('pool', 'dask')}
         first = [u for k, u in done.items() if k.startswith('0:')]
