@@ -9,6 +9,7 @@ numpy. :mod:`derg_ros.config` builds the typed parameters on these.
 from __future__ import annotations
 
 import math
+import stat
 import sys
 from pathlib import Path
 from typing import Any
@@ -134,17 +135,44 @@ MAX_CONFIG_BYTES = 1 << 20
 """Largest configuration or scenario file read [bytes] (the shipped ones are < 10 kB)."""
 
 
+class _UniqueKeyLoader(yaml.SafeLoader):
+    """PyYAML's safe loader, refusing a mapping that repeats a key (plain YAML lets the last
+    value win without a word; YAML 1.2 says keys must be unique)."""
+
+    def construct_mapping(self, node: yaml.MappingNode, deep: bool = False) -> dict:
+        seen: set = set()
+        for key_node, _ in node.value:
+            key = self.construct_object(key_node, deep=True)
+            try:
+                repeated = key in seen
+            except TypeError:                  # an unhashable key: the base class says so
+                break
+            if repeated:
+                raise yaml.constructor.ConstructorError(
+                    None, None, f'duplicate key {key!r}', key_node.start_mark)
+            seen.add(key)
+        return super().construct_mapping(node, deep=deep)
+
+
 def load_yaml(path: str | Path) -> dict:
     """Parse a YAML file into a mapping. Refused with a one-line :class:`ConfigError`: a
-    file that cannot be read, is over :data:`MAX_CONFIG_BYTES`, is not UTF-8 text, or is
-    not valid YAML (the message gives the line and column)."""
+    path that is not a regular file (a folder, a device such as /dev/zero, a FIFO), a
+    file that cannot be read, is over :data:`MAX_CONFIG_BYTES`, is not UTF-8 text, is not
+    valid YAML, or repeats a key in a mapping (the message gives the line and column)."""
     path = Path(path)
     try:
-        size = path.stat().st_size
+        info = path.stat()
+        if not stat.S_ISREG(info.st_mode):
+            raise ConfigError(f'{path}: not a regular file; expected a YAML file')
+        size = info.st_size
         if size > MAX_CONFIG_BYTES:
             raise ConfigError(f'{path}: {size} bytes is too large for a configuration file '
                               f'(at most {MAX_CONFIG_BYTES})')
-        raw = path.read_bytes()
+        with path.open('rb') as f:
+            raw = f.read(MAX_CONFIG_BYTES + 1)   # bounded, whatever the size said
+        if len(raw) > MAX_CONFIG_BYTES:
+            raise ConfigError(f'{path}: over {MAX_CONFIG_BYTES} bytes is too large for a '
+                              'configuration file')
     except OSError as exc:
         raise ConfigError(f'{path}: cannot read file ({exc.strerror})') from None
     try:
@@ -156,7 +184,7 @@ def load_yaml(path: str | Path) -> dict:
         raise ConfigError(f'{path}: not a text file (byte {exc.start} is not UTF-8 text); '
                           'expected YAML') from None
     try:
-        data = yaml.safe_load(text)
+        data = yaml.load(text, Loader=_UniqueKeyLoader)  # noqa: S506 (a SafeLoader)
     except yaml.YAMLError as exc:
         mark = getattr(exc, 'problem_mark', None)
         where = f' at line {mark.line + 1}, column {mark.column + 1}' if mark else ''
