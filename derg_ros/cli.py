@@ -14,6 +14,7 @@ from tqdm import tqdm
 
 from derg_ros.config import DSM_STRATEGIES, FILTERS
 from derg_ros.config_io import ConfigError
+from derg_ros.governor_constants import certificate_warning
 from derg_ros.metrics import summarize
 from derg_ros.scenario import Scenario, load_scenario
 from derg_ros.simulator import SimResult, simulate
@@ -111,6 +112,11 @@ def main(argv: list[str] | None = None) -> int:
     except ConfigError as exc:
         print(f'derg_sim: {exc}', file=sys.stderr)
         return 2
+    warning = certificate_warning(f'derg_sim: {scenario.name}', erg=scenario.erg,
+                                  reference_filter=scenario.reference_filter,
+                                  governor_on=scenario.governor)
+    if warning:
+        print(f'warning: {warning}', file=sys.stderr)
     summary = run(scenario, Path(args.out), plots=not args.no_plots)
     if scenario.n_agents > 1:
         print(f"swarm: min pair distance {summary['min_pair_distance']:.3f} m, collisions "

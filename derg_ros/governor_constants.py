@@ -153,3 +153,36 @@ def governor_vector(gov: Governor) -> np.ndarray:
     c[G_CBF_GAIN], c[G_CBF_LAG] = flt.cbf_gain, flt.cbf_lag
     c[G_ACCEL_BOX] = acceleration_box(vehicle)
     return c
+
+
+def certificate_exceptions(*, erg: ErgParams, reference_filter: FilterParams | None = None,
+                           governor_on: bool = True) -> list[str]:
+    """The settings that take a run outside the certificate (docs/certificate_holes.md):
+    the motor-limit guarantee covers the D-ERG with the yaw ERG (56) and the certified
+    attitude set; without them the saturation DSM does not bound the torques a yaw step
+    or an attitude error asks for. NF-only and the peers claim no motor guarantee, and
+    v = r none at all. Empty when the run is inside it."""
+    out = []
+    if not governor_on:
+        out.append('no governor (v = r)')
+    name = (reference_filter or FilterParams()).name
+    if name != 'derg':
+        out.append(f'filter {name} (no motor-limit certificate)')
+    elif erg.constant_delta is not None:
+        out.append(f'constant Delta = {erg.constant_delta:g} (NF-only)')
+    if not erg.yaw_erg:
+        out.append('erg.yaw_erg false (psi^v = psi^r: yaw steps are not governed by (56))')
+    if erg.attitude_set is None:
+        out.append("erg.attitude_set off (the paper's DSMs alone: the attitude and yaw "
+                   'torques are not bounded)')
+    return out
+
+
+def certificate_warning(what: str, **settings) -> str | None:
+    """One warning line naming every setting of :func:`certificate_exceptions`
+    (``settings``: its keywords) for ``what`` (a scenario or node), or None."""
+    found = certificate_exceptions(**settings)
+    if not found:
+        return None
+    return (f'{what}: outside the certificate, no motor-limit guarantee: '
+            + '; '.join(found))

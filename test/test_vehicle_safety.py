@@ -8,6 +8,7 @@ from __future__ import annotations
 import os
 
 import pytest
+from conftest import ROOT
 
 from derg_ros.config_io import ConfigError, load_yaml
 
@@ -36,3 +37,25 @@ def test_a_duplicate_key_is_refused_naming_it_and_its_line(tmp_path):
     assert '\n' not in str(err.value)
     path.write_text('a: {b: 1}\nc: [{b: 1}, {b: 2}]\n')      # the same key in two mappings
     assert load_yaml(path) == {'a': {'b': 1}, 'c': [{'b': 1}, {'b': 2}]}
+
+
+# --- settings outside the certificate are named at load --------------------------------
+def test_settings_outside_the_certificate_are_named_in_one_warning_line(tmp_path, capsys):
+    from dataclasses import replace
+
+    from derg_ros.cli import main as derg_sim
+    from derg_ros.config import ErgParams, FilterParams
+    from derg_ros.governor_constants import certificate_exceptions, certificate_warning
+    assert certificate_exceptions(erg=ErgParams()) == []
+    assert certificate_warning('x', erg=ErgParams()) is None
+    found = certificate_exceptions(erg=replace(ErgParams(), yaw_erg=False, attitude_set=None),
+                                   reference_filter=FilterParams(name='bvc'),
+                                   governor_on=False)
+    assert len(found) == 4 and 'erg.yaw_erg false' in found[2]
+    scenario = ROOT / 'config' / 'scenarios' / 'fig8.yaml'
+    assert derg_sim([str(scenario), '--out', str(tmp_path / 'a'), '--no-plots']) == 0
+    assert 'outside the certificate' not in capsys.readouterr().err
+    assert derg_sim([str(scenario), '--out', str(tmp_path / 'b'), '--no-plots',
+                     '--no-yaw-erg']) == 0
+    lines = [ln for ln in capsys.readouterr().err.splitlines() if 'certificate' in ln]
+    assert len(lines) == 1 and 'erg.yaw_erg false' in lines[0]

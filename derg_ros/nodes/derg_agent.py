@@ -56,7 +56,7 @@ from derg_msgs_py.qos import (
 from derg_ros.agent import HOLD_REASONS, AgentRuntime, AgentSettings, PaddedTables, step_agents
 from derg_ros.config import FILTERS
 from derg_ros.config_io import ConfigError
-from derg_ros.governor_constants import Governor, designed_governor
+from derg_ros.governor_constants import Governor, certificate_warning, designed_governor
 from derg_ros.nodes.agent_identity import load_agent_scenario, requested_agent_id
 from derg_ros.nodes.lifecycle import now_seconds, run_node
 from derg_ros.nodes.parameters import (
@@ -97,6 +97,15 @@ def tick_agents(agents: Sequence[AgentNode], clock: FixedRateClock, now: float, 
     for agent in agents:
         agent.publish_tick(now)
     clock.done()
+
+
+def warn_outside_certificate(node: Node, governor: Governor) -> None:
+    """Log one warning line when the governor runs outside the certificate
+    (:func:`~derg_ros.governor_constants.certificate_warning`)."""
+    warning = certificate_warning(node.get_fully_qualified_name(), erg=governor.erg,
+                                  reference_filter=governor.reference_filter)
+    if warning:
+        node.get_logger().warning(warning)
 
 
 class AgentNode(Node):
@@ -201,6 +210,8 @@ class AgentNode(Node):
         self.get_logger().info(
             f'agent {agent_id}: {mode} mode, {policy} policy, {erg.dsm}, {rate:g} Hz; '
             f'odometry on {self.odom.topic}')
+        if own_timer:             # a host (derg_swarm) warns once for all its agents
+            warn_outside_certificate(self, governor)
         self.clock = None
         self.padding = PaddedTables()     # this agent's neighbour arrays, kept between ticks
         if own_timer:

@@ -28,6 +28,7 @@ from derg_ros.nodes.derg_agent import (
     AGENT_CATCH_UP_MOST,
     AgentNode,
     tick_agents,
+    warn_outside_certificate,
 )
 from derg_ros.nodes.lifecycle import now_seconds, run_node
 from derg_ros.nodes.parameters import declare_pacing, describe, report_pacing, resolve_config
@@ -80,6 +81,7 @@ class SwarmHost(Node):
                                  use_global_arguments=False)
                        for a in hosted]
         self.hosted_nodes = self.agents
+        warn_outside_certificate(self, governor)
         self.clock = declare_pacing(self, scenario.erg.dt, AGENT_CATCH_UP,
                                     AGENT_CATCH_UP_MOST)
         self.padding = PaddedTables()     # the agents' neighbour arrays, kept between ticks
