@@ -280,6 +280,8 @@ def main(argv: list[str] | None = None) -> int:
     from derg_ros.config import load_vehicle_config
     from derg_ros.design_store import (
         DESIGN_DIR,
+        certify_design,
+        check_failures,
         design_inputs,
         inputs_hash,
         shipped_designs,
@@ -329,7 +331,14 @@ def main(argv: list[str] | None = None) -> int:
             if same is not None and same[0] != target:      # one file per design
                 print(f'derg_design: {path.name}: its design is shipped as {same[0]}')
                 continue
-            write_design(target, result, inputs, source=path.name)
+            check = certify_design(result, vehicle, gains, erg.attitude_set)
+            failures = check_failures(check)
+            if failures:
+                print(f'derg_design: {path.name}: not written, the full-loop check of its '
+                      f'saturation set fails: {"; ".join(failures)}', file=sys.stderr)
+                failed = True
+                continue
+            write_design(target, result, inputs, source=path.name, check=check)
             print(f'derg_design: wrote {target}')
             continue
         record = result.to_json()

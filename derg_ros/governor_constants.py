@@ -57,12 +57,16 @@ def designed_governor(vehicle: VehicleParams, gains: ControlGains, erg: ErgParam
                       reference_filter: FilterParams | None = None) -> Governor:
     """The :class:`Governor` of a configuration with its offline design
     (:func:`~derg_ros.design_store.offline_design`: the shipped design whose inputs match, or
-    solved where cvxpy is installed). ``reference_filter`` None is the D-ERG; ``nf`` sets
-    the NF-only baseline's constant Delta to its ``nominal_speed`` where ``erg`` has none."""
+    solved where cvxpy is installed, then checked in the full loop; a design that fails
+    the check is refused for the D-ERG, :class:`~derg_ros.config_io.ConfigError`).
+    ``reference_filter`` None is the D-ERG; ``nf`` sets the NF-only baseline's constant
+    Delta to its ``nominal_speed`` where ``erg`` has none."""
     reference_filter = reference_filter or FilterParams()
     if reference_filter.name == 'nf' and erg.constant_delta is None:
         erg = replace(erg, constant_delta=reference_filter.nominal_speed)
-    return Governor(vehicle, gains, erg, design=offline_design(vehicle, gains, erg),
+    certified = reference_filter.name == 'derg' and erg.constant_delta is None
+    return Governor(vehicle, gains, erg,
+                    design=offline_design(vehicle, gains, erg, check=certified),
                     agent_constraints=agent_constraints,
                     agents_are_cylinders=agents_are_cylinders,
                     reference_filter=reference_filter)

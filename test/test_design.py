@@ -209,7 +209,7 @@ def test_a_design_file_edited_by_hand_is_refused(tmp_path, crazyflie, erg_defaul
     vehicle, gains = crazyflie
     inputs = design_inputs(vehicle, gains, erg_default)
     write_design(tmp_path / 'mine.yaml', design_erg(vehicle, gains, erg_default), inputs,
-                 source='test')
+                 source='test', check={})
     assert offline_design(vehicle, gains, erg_default, folder=tmp_path).p.shape == (6, 6)
     text = (tmp_path / 'mine.yaml').read_text().replace('k_p: 13.0', 'k_p: 14.0')
     (tmp_path / 'mine.yaml').write_text(text)

@@ -59,3 +59,90 @@ def test_settings_outside_the_certificate_are_named_in_one_warning_line(tmp_path
                      '--no-yaw-erg']) == 0
     lines = [ln for ln in capsys.readouterr().err.splitlines() if 'certificate' in ln]
     assert len(lines) == 1 and 'erg.yaw_erg false' in lines[0]
+
+
+# --- a design covers the vehicle it is used for -----------------------------------------
+def _variant(scale_k_r: float = 1.0, scale_k_p: float = 1.0, scale_k_t: float = 1.0,
+             scale_mass: float = 1.0):
+    from dataclasses import replace
+
+    from derg_ros.config import load_vehicle_config
+    vehicle, gains = load_vehicle_config(ROOT / 'config' / 'crazyflie.yaml')
+    vehicle = replace(vehicle, mass=vehicle.mass * scale_mass,
+                      thrust_constant=vehicle.thrust_constant * scale_k_t)
+    return vehicle, replace(gains, k_r=gains.k_r * scale_k_r, k_p=gains.k_p * scale_k_p)
+
+
+def test_the_design_hash_covers_the_whole_vehicle_the_gains_and_the_attitude_set():
+    from dataclasses import replace
+
+    from derg_ros.config import AttitudeSet, ErgParams
+    from derg_ros.design_store import design_inputs, inputs_hash
+    vehicle, gains = _variant()
+    base = inputs_hash(design_inputs(vehicle, gains, ErgParams()))
+    changed = [
+        (replace(vehicle, arm_length=vehicle.arm_length * 0.5), gains, ErgParams()),
+        (replace(vehicle, inertia=vehicle.inertia * 1.1), gains, ErgParams()),
+        (replace(vehicle, torque_constant=vehicle.torque_constant * 2), gains, ErgParams()),
+        (vehicle, replace(gains, k_r=gains.k_r * 0.5), ErgParams()),
+        (vehicle, replace(gains, k_omega=gains.k_omega * 0.5), ErgParams()),
+        (vehicle, gains, ErgParams(attitude_set=AttitudeSet(tilt_error=0.5))),
+        (vehicle, gains, ErgParams(attitude_set=None))]
+    hashes = {inputs_hash(design_inputs(*c)) for c in changed}
+    assert base not in hashes and len(hashes) == len(changed)
+
+
+@pytest.mark.parametrize('variant, strategy', [({'scale_k_r': 0.5}, 'opt_inv'),
+                                               ({'scale_k_p': 2.0, 'scale_k_t': 0.97},
+                                                'opt_inv'),
+                                               ({'scale_k_r': 0.5}, 'trad_lyap')])
+def test_a_vehicle_the_design_does_not_cover_is_refused_naming_what_failed(variant, strategy):
+    from derg_ros.config import ErgParams
+    from derg_ros.governor_constants import designed_governor
+    vehicle, gains = _variant(**variant)
+    with pytest.raises(ConfigError, match=rf'does not cover this vehicle.*{strategy}: \d+ of '
+                                          r'\d+ starts .* leave \[0, 3.5\] V') as err:
+        designed_governor(vehicle, gains, ErgParams(dsm=strategy))
+    assert '\n' not in str(err.value)
+    # NF-only claims no certificate: it is solved and flown, not refused
+    gov = designed_governor(vehicle, gains, ErgParams(constant_delta=2.8))
+    assert gov.erg.constant_delta == 2.8
+
+
+def test_a_heavier_vehicle_is_solved_checked_and_flown():
+    from derg_ros.config import ErgParams
+    from derg_ros.design_store import _CHECKED, design_inputs, inputs_hash
+    from derg_ros.governor_constants import designed_governor
+    vehicle, gains = _variant(scale_mass=1.2)
+    gov = designed_governor(vehicle, gains, ErgParams())
+    check = _CHECKED[inputs_hash(design_inputs(vehicle, gains, ErgParams()))]
+    assert set(check) == {'trad_lyap', 'opt_lyap', 'opt_inv'}
+    assert all(row['left_limits'] == 0 and row['in_set'] > 100 for row in check.values())
+    assert gov.design.thrust_limits[1] > 0
+
+
+def test_every_shipped_design_carries_a_passed_check():
+    from derg_ros.design_store import shipped_designs
+    shipped = shipped_designs()
+    assert len(shipped) == 3
+    for path, record in shipped.values():
+        assert set(record['check']) == {'trad_lyap', 'opt_lyap', 'opt_inv'}, path
+        assert all(row['left_limits'] == 0 for row in record['check'].values()), path
+
+
+def test_derg_design_write_refuses_a_design_that_fails_the_check(tmp_path, capsys):
+    import yaml
+
+    from derg_ros.design import main as derg_design
+    data = load_yaml(ROOT / 'config' / 'crazyflie.yaml')
+    data['control']['k_r'] = [0.5 * k for k in data['control']['k_r']]
+    bad = tmp_path / 'soft_attitude.yaml'
+    bad.write_text(yaml.safe_dump(data))
+    assert derg_design([str(bad), '--write', '--out', str(tmp_path / 'design')]) == 1
+    err = capsys.readouterr().err
+    assert 'not written' in err and 'opt_inv:' in err
+    assert not (tmp_path / 'design' / 'soft_attitude.yaml').exists()
+    good = tmp_path / 'crazyflie.yaml'
+    good.write_text((ROOT / 'config' / 'crazyflie.yaml').read_text())
+    assert derg_design([str(good), '--write', '--out', str(tmp_path / 'design')]) == 0
+    assert (tmp_path / 'design' / 'crazyflie.yaml').exists()
