@@ -32,6 +32,7 @@ from derg_ros.peers.orca import OrcaFilter, orca_references
 from derg_ros.plausibility import CLOCK_TOLERANCE, goal_accepted, stamp_in_future
 from derg_ros.projection import PROJECTION_FREE
 from derg_ros.radio import RadioParams, default_radius
+from derg_ros.reanchor import MISMATCH_LEVEL, Reanchor, certified_level
 from derg_ros.receiver import NeighbourTable, neighbour_rows
 from derg_ros.teleop import formation_references
 from derg_ros.verdicts import UNSTABLE_SPEED
@@ -47,14 +48,16 @@ HOLD_NONE, HOLD_ODOMETRY, HOLD_NEIGHBOURS = 0, 1, 2
 # code 3 ('non-finite state') is retired: a non-finite odometry is refused (code 4), so it
 # was never set; the codes in recorded logs keep their meaning
 HOLD_ODOMETRY_REFUSED, HOLD_NEIGHBOURS_REFUSED, HOLD_NEIGHBOUR_WITHIN_S_A = 4, 5, 6
-HOLD_RADIO_QUIET = 7
+HOLD_RADIO_QUIET, HOLD_STATE_OUTSIDE_SET = 7, 8
 HOLD_REASONS = {HOLD_NONE: 'none', HOLD_ODOMETRY: 'stale or missing odometry',
                 HOLD_NEIGHBOURS: 'stale neighbour data',
                 HOLD_ODOMETRY_REFUSED: 'odometry refused (implausible)',
                 HOLD_NEIGHBOURS_REFUSED: 'neighbour data refused (implausible)',
                 HOLD_NEIGHBOUR_WITHIN_S_A: "a neighbour's position within S_a of p^v "
                                            '(decentralized worst case)',
-                HOLD_RADIO_QUIET: 'radio quiet (no neighbour message within the timeout)'}
+                HOLD_RADIO_QUIET: 'radio quiet (no neighbour message within the timeout)',
+                HOLD_STATE_OUTSIDE_SET: 'state outside the certified set of p^v (confirming '
+                                        'before re-anchoring p^v at it)'}
 """Why an agent holds v (Delta = 0): the ``hold`` code of the diagnostics."""
 
 
@@ -109,6 +112,9 @@ class AgentRuntime:
         """Clock time [s] of the last refused odometry."""
         self.odom_refusals: dict[str, int] = {}
         """Refused odometry messages per cause."""
+        self.reanchor = Reanchor()
+        """Confirms a state outside the certified set of v before v is re-anchored at it
+        (:mod:`derg_ros.reanchor`)."""
         self.v: np.ndarray | None = None
         """Applied reference [p^v, psi^v] (4,); None before the first odometry."""
         self.goal: np.ndarray | None = None
@@ -163,7 +169,9 @@ class AgentRuntime:
         """Store a measured state received at ``now`` [s]; returns (cause, warning) when
         it is refused: not a finite 12-state, or stamped beyond the clock tolerance ahead
         of ``now`` (it is then never stored as the newest). An older state than the stored
-        one is dropped without a word."""
+        one is dropped without a word. A state confirmed outside the certified set of v
+        re-anchors v at it (:class:`~derg_ros.reanchor.Reanchor`); that returns
+        ('re-anchored', message) too."""
         aid = self.settings.agent_id
         if x.shape != (12,) or not np.isfinite(x).all() or not np.isfinite(stamp):
             self.refuse_odometry('not finite', now)
@@ -179,7 +187,17 @@ class AgentRuntime:
             self.v = np.array([*x[POS], x[ATT][2]])
             if self.r is None:
                 self.r = self.v.copy()
-        return None
+            return None
+        anchored = self.reanchor.observe(x, stamp, self.v, self.governor)
+        if anchored is None:
+            return None
+        level = certified_level(x, self.v, self.governor)
+        old, self.v = self.v, anchored
+        return 're-anchored', (
+            f'agent {aid}: state {np.round(x[POS], 3).tolist()} stayed outside the certified '
+            f'set of p^v {np.round(old[:3], 3).tolist()} for {self.reanchor.confirmations} '
+            f'samples (V / Gamma = {float(level):.3g} > {MISMATCH_LEVEL:g}): p^v re-anchored '
+            'at the measured state')
 
     def set_goal(self, r: np.ndarray) -> tuple[bool, str | None]:
         """Accept a desired reference [p (m, world), psi]; (accepted, message to log).
@@ -246,6 +264,8 @@ class AgentRuntime:
             return HOLD_ODOMETRY_REFUSED
         if now - self.neighbours.refused_at <= self.settings.radio.timeout:
             return HOLD_NEIGHBOURS_REFUSED
+        if self.reanchor.pending:
+            return HOLD_STATE_OUTSIDE_SET
         return HOLD_NONE
 
 

@@ -9,9 +9,14 @@ applied reference (Delta = 0) for the timeout of the stream it came on.
 
 from __future__ import annotations
 
+from collections.abc import Callable
+
 import numpy as np
 
 from derg_ros.world import World, obstacle_clearance, wall_clearance
+
+STATE_OUTSIDE = 'state outside the certified set'
+"""The :class:`ReferenceGuard` cause of a p^v whose vehicle is not in its certified set."""
 
 CLOCK_TOLERANCE = 0.01
 """How far [s] a stamp may lie ahead of the receiver's clock (read after the message was
@@ -59,22 +64,30 @@ class ReferenceGuard:
     accepted one (since ``start_time`` from ``start`` for the first; not checked once the
     stream has been silent for :data:`RESYNC_AFTER`), and, with a world, a point beyond a
     wall or inside an obstacle (the governor keeps p^v at least delta inside every
-    constraint). Used by ``sim_world`` and ``radio_bridge``: a plausibility guard,
-    not security.
+    constraint). With ``state_level``, also a p^v whose vehicle is outside its certified
+    set (:mod:`derg_ros.reanchor`: level above ``level_limit``). Used by ``sim_world``
+    and ``radio_bridge``: a plausibility guard, not security.
     """
 
     def __init__(self, start: np.ndarray, start_time: float, speed_bound: float, *,
                  world: World | None = None, radius: float = 0.0,
-                 clock_tolerance: float = CLOCK_TOLERANCE) -> None:
+                 clock_tolerance: float = CLOCK_TOLERANCE,
+                 state_level: Callable[[np.ndarray, np.ndarray], np.ndarray] | None = None,
+                 level_limit: float = np.inf) -> None:
         """``start`` (N, 3) [m; world] the points before any message, at ``start_time``
-        [s]; ``world`` and ``radius`` [m] for the
-        admissible-set check."""
+        [s]; ``world`` and ``radius`` [m] for the admissible-set check; ``state_level(ks,
+        points)`` the certified level (M,) of streams ``ks``' vehicles against ``points``
+        (M, 3) (:func:`~derg_ros.reanchor.certified_level`), refused above
+        ``level_limit``."""
         self.point = np.array(start, dtype=float).reshape(-1, 3)
         self.stamp = np.full(len(self.point), float(start_time))
         self.speed_bound = speed_bound
         self.world = world
         self.radius = radius
         self.clock_tolerance = clock_tolerance
+        self.state_level = state_level
+        self.level_limit = level_limit
+        self._levels = np.zeros(0)
         self.refusals: dict[str, int] = {}
         """Refused messages per cause."""
 
@@ -107,20 +120,28 @@ class ReferenceGuard:
             if self.world is not None and self.world.n_obstacles:
                 tests.append(('inside an obstacle', obstacle_clearance(
                     points, self.world, self.radius).min(axis=-1) >= 0.0))
+            if self.state_level is not None:
+                self._levels = self.state_level(ks, points)
+                tests.append((STATE_OUTSIDE, self._levels <= self.level_limit))
         ok = np.logical_and.reduce([passes for _, passes in tests])
         problems = []
         for j in np.flatnonzero(~ok):
             cause = next(c for c, passes in tests if not passes[j])
             self.refusals[cause] = self.refusals.get(cause, 0) + 1
             problems.append((int(ks[j]), cause, self._describe(
-                cause, points[j], float(stamps[j]), last_point[j], float(last_stamp[j]), now)))
+                cause, points[j], float(stamps[j]), last_point[j], float(last_stamp[j]), now,
+                j)))
         self.point[ks[ok]], self.stamp[ks[ok]] = points[ok], stamps[ok]
         return problems
 
     def _describe(self, cause: str, point: np.ndarray, stamp: float, last_point: np.ndarray,
-                  last_stamp: float, now: float) -> str:
-        """The log line's words for a refusal of ``cause``."""
+                  last_stamp: float, now: float, j: int) -> str:
+        """The log line's words for a refusal of ``cause`` (row ``j`` of the check)."""
         where = np.round(point, 3).tolist()
+        if cause == STATE_OUTSIDE:
+            return (f'{where}: the vehicle is outside its certified set (V / Gamma = '
+                    f'{float(self._levels[j]):.3g} > {self.level_limit:g}); the vehicle is '
+                    'held where it is')
         if cause == 'not finite':
             return f'point {point.tolist()} or stamp {stamp} is not finite'
         if cause == 'future stamp':

@@ -146,3 +146,126 @@ def test_derg_design_write_refuses_a_design_that_fails_the_check(tmp_path, capsy
     good.write_text((ROOT / 'config' / 'crazyflie.yaml').read_text())
     assert derg_design([str(good), '--write', '--out', str(tmp_path / 'design')]) == 0
     assert (tmp_path / 'design' / 'crazyflie.yaml').exists()
+
+
+# --- a state that does not match its applied reference ----------------------------------
+def _outside_limits_after(loop, t0: float) -> float:
+    """The largest commanded motor voltage beyond [U_min, U_max] [V] after time t0 of the
+    loop's record (the PSC recomputed from the recorded states and references)."""
+    import numpy as np
+
+    from derg_ros.control import pre_stabilizing_control
+    t = np.array(loop.record['t']) - loop.start
+    x, v = np.array(loop.record['x'])[t > t0], np.array(loop.record['v'])[t > t0]
+    u = pre_stabilizing_control(x, v, loop.controller).voltages
+    vehicle = loop.scenario.vehicle
+    return float(max(u.max() - vehicle.motor_voltage_max, vehicle.motor_voltage_min - u.min(),
+                     0.0))
+
+
+@pytest.fixture
+def ros():
+    import rclpy
+    rclpy.init()
+    yield
+    rclpy.try_shutdown()
+
+
+def test_a_teleported_vehicle_re_anchors_its_agent_and_flies_within_its_limits(tmp_path, ros):
+    """Mid-swap both vehicles are put back at their starts (a restarted simulator, a reset
+    vehicle): each agent holds while it confirms the new state, then re-anchors p^v at it
+    and flies on within the motor limits, without a collision."""
+    import numpy as np
+    from harness import SwarmLoop, swap_scenario
+
+    from derg_ros.agent import HOLD_STATE_OUTSIDE_SET
+    from derg_ros.model import hover_state
+    from derg_ros.reanchor import REANCHOR_CONFIRMATIONS
+    loop = SwarmLoop(swap_scenario(tmp_path))
+    try:
+        loop.run(1.5)
+        before = loop.v.copy()
+        starts = loop.scenario.initial_references()
+        assert np.linalg.norm(before[:, :3] - starts[:, :3], axis=-1).min() > 1.0
+        loop.x = hover_state(starts[:, :3], starts[:, 3])       # the teleport
+        t_jump = loop.clock.t - loop.start
+        loop.run(8.0)
+        t = np.array(loop.record['t']) - loop.start
+        hold = np.array(loop.record['hold'])
+        v = np.array(loop.record['v'])
+        after = t > t_jump
+        confirming = after & (hold == HOLD_STATE_OUTSIDE_SET).any(axis=1)
+        assert confirming.sum() >= REANCHOR_CONFIRMATIONS - 2     # held while confirming
+        settled = np.flatnonzero(after)[REANCHOR_CONFIRMATIONS + 2]
+        np.testing.assert_allclose(v[settled, :, :3], starts[:, :3], atol=0.02)  # re-anchored
+        assert all(n.runtime.reanchor.done == 1 for n in loop.nodes)
+        assert _outside_limits_after(loop, t_jump + 0.05) == 0.0
+        assert loop.pair_distance().min() > 2 * 0.08
+        np.testing.assert_allclose(loop.x[:, 0], [2.0, -2.0], atol=0.1)   # and arrives
+    finally:
+        loop.destroy()
+
+
+def test_one_spoofed_odometry_sample_never_moves_p_v(tmp_path, ros):
+    import numpy as np
+    from harness import SwarmLoop, swap_scenario
+
+    from derg_ros.reanchor import REANCHOR_CONFIRMATIONS
+
+    def spoof(loop):
+        # every few ticks one sample 100 m away: never REANCHOR_CONFIRMATIONS in a row
+        if loop.ticks % (REANCHOR_CONFIRMATIONS // 2) == 0 and loop.ticks > 100:
+            node = loop.nodes[0]
+            x = loop.x[0].copy()
+            x[0] += 100.0
+            node.odom.put(node.odom_codec.encode(
+                __import__('derg_msgs_py.codecs', fromlist=['odometry_values'])
+                .odometry_values(x[None])[0], loop.clock.t))
+
+    loop = SwarmLoop(swap_scenario(tmp_path))
+    try:
+        loop.run(7.0, spoof)
+        v = np.array(loop.record['v'])
+        assert np.abs(v[:, 0, 0]).max() < 5.0
+        assert loop.nodes[0].runtime.reanchor.done == 0
+        assert loop.pair_distance().min() > 2 * 0.08
+    finally:
+        loop.destroy()
+
+
+def test_sim_world_flies_no_p_v_its_vehicle_is_far_from_and_holds_it_where_it_is(ros):
+    import numpy as np
+    from harness import FakeClock, FakeStream
+    from rclpy.parameter import Parameter
+
+    from derg_msgs_py.codecs import reference_values
+    from derg_ros.nodes.sim_world import SimWorld
+    from derg_ros.plausibility import STATE_OUTSIDE
+    sim = SimWorld([Parameter('scenario', value=str(ROOT / 'config' / 'scenarios' /
+                                                     'fig12.yaml'))])
+    try:
+        clock = FakeClock(sim.guard.stamp[0] + 2.0)    # past the resync: no jump test
+        sim.now_s = clock
+        sim.pv_in = [FakeStream() for _ in sim.ids]
+        start = sim.v[0].copy()
+
+        def offer(v):
+            sim.pv_in[0].put(sim.pv_codec.encode(reference_values(np.asarray(v, float)),
+                                                 clock.t))
+            sim.read_references()
+            clock.t += 0.002
+            return sim.v[0].copy()
+
+        far = start + [4.0, 0.0, 0.0, 0.0]            # the p^v of a swarm before a restart
+        np.testing.assert_array_equal(offer(far), start)
+        assert sim.guard.refusals == {STATE_OUTSIDE: 1}
+        near = start + [0.3, 0.0, 0.0, 0.0]
+        np.testing.assert_array_equal(offer(near), near)      # inside the set: flown
+        sim.x[0, 0:3] += [3.0, 0.0, 0.0]                       # the vehicle is moved away
+        here = sim.x[0, 0:3].copy()
+        held = offer(near + [0.01, 0.0, 0.0, 0.0])
+        np.testing.assert_allclose(held[:3], here)          # held at its own position
+        assert sim.guard.refusals[STATE_OUTSIDE] == 2
+        np.testing.assert_array_equal(offer(held + [0.01, 0, 0, 0]), held + [0.01, 0, 0, 0])
+    finally:
+        sim.destroy_node()

@@ -15,8 +15,12 @@ the wall clock; what cannot be caught up is counted and reported as the real-tim
 Plausibility guard (not security): a p^v is flown only if it passes
 :class:`~derg_ros.plausibility.ReferenceGuard` with the scenario's reference speed bound
 and world: stamped no later than the clock tolerance ahead, newer than the last, no faster
-than the governor can move it, not beyond a wall or inside an obstacle. Anything else is
-refused, logged (rate-limited per cause) and the last accepted p^v is held.
+than the governor can move it, not beyond a wall or inside an obstacle, and with the
+vehicle inside the certified set of that p^v (:mod:`derg_ros.reanchor`: a restarted
+sim_world, or a reset vehicle, never flies a p^v it is far from). Anything else is
+refused, logged (rate-limited per cause) and the last accepted p^v is held; where the
+vehicle is outside the set of that one too, it is held at its own position instead, as a
+firmware's position hold would.
 """
 
 from __future__ import annotations
@@ -42,11 +46,13 @@ from derg_msgs_py.codecs import (
 )
 from derg_msgs_py.qos import CLEARANCE_QOS, STATE_QOS
 from derg_ros.control import Controller, pre_stabilizing_control
-from derg_ros.model import hover_state, rk4_step
+from derg_ros.governor_constants import designed_governor
+from derg_ros.model import ATT, POS, hover_state, rk4_step
 from derg_ros.nodes.lifecycle import now_seconds, run_node
 from derg_ros.nodes.parameters import declare_pacing, describe, report_pacing, resolve_config
 from derg_ros.nodes.streams import CauseLog, PolledStream, guarded_newest, tap_node
-from derg_ros.plausibility import ReferenceGuard
+from derg_ros.plausibility import STATE_OUTSIDE, ReferenceGuard
+from derg_ros.reanchor import MISMATCH_LEVEL, certified_level, outside_certified_set
 from derg_ros.scenario import load_scenario
 from derg_ros.world import clearance_minima_into, pack_world
 
@@ -76,10 +82,17 @@ class SimWorld(Node):
         self.v = scenario.initial_references()                  # (N, 4) zero-order hold
         self.x = hover_state(self.v[:, :3], self.v[:, 3])       # (N, 12)
         self.names = [f'cf{i}' for i in self.ids]
+        # the certified set of a p^v is the agents' design's (a shipped one: no solver)
+        self.governor = designed_governor(scenario.vehicle, scenario.gains, scenario.erg)
         self.guard = ReferenceGuard(self.v[:, :3], self.now_s(),
                                     scenario.erg.speed_bound, world=scenario.world,
-                                    radius=scenario.vehicle.radius)
+                                    radius=scenario.vehicle.radius,
+                                    state_level=lambda ks, points: certified_level(
+                                        self.x[ks], points, self.governor),
+                                    level_limit=MISMATCH_LEVEL)
         self.log = CauseLog(self.get_logger())
+        self.outside_seen = 0
+        """Refusals for a vehicle outside its certified set handled so far."""
         self.tap = tap_node(self)
         self.pv_in = [PolledStream(self, self.tap, PoseStamped, pv_topic(i), STATE_QOS)
                       for i in self.ids]
@@ -124,6 +137,19 @@ class SimWorld(Node):
             data, self.pv_codec), self.guard, now, self.log, 'p^v', self.names)
         if len(ks):
             self.v[ks] = refs
+        if self.guard.refusals.get(STATE_OUTSIDE, 0) > self.outside_seen:
+            self.outside_seen = self.guard.refusals[STATE_OUTSIDE]
+            self.hold_outside_vehicles()
+
+    def hold_outside_vehicles(self) -> None:
+        """Each vehicle outside the certified set of the p^v it flies is held at its own
+        position and yaw instead (the guard then measures the next p^v's jump from there)."""
+        away = np.flatnonzero(outside_certified_set(self.x, self.v, self.governor))
+        for k in away:
+            self.v[k] = [*self.x[k, POS], self.x[k, ATT][2]]
+            self.guard.point[k] = self.v[k, :3]
+            self.log.warning(f'hold {k}', f'{self.names[k]}: outside the certified set of '
+                             f'the p^v it flew: held at {np.round(self.v[k, :3], 3).tolist()}')
 
     def step(self) -> np.ndarray:
         """One PSC + RK4 step of every agent; returns the commanded voltages (N, 4)."""
