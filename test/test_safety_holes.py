@@ -441,7 +441,8 @@ def test_bad_config_files_are_refused_in_one_line(tmp_path):
 
     def scenario_with(extra: str):
         path = tmp_path / 'bad.yaml'
-        path.write_text(fig12 + extra)
+        path.write_text(fig12.replace('\nradio:', '\nradio_shipped:') + extra)  # one radio
+
         return load_scenario(path)
 
     with pytest.raises(ConfigError, match=r'radio.rate: must be >= 1.0, got 1e-12'):

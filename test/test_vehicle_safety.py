@@ -269,3 +269,50 @@ def test_sim_world_flies_no_p_v_its_vehicle_is_far_from_and_holds_it_where_it_is
         np.testing.assert_array_equal(offer(held + [0.01, 0, 0, 0]), held + [0.01, 0, 0, 0])
     finally:
         sim.destroy_node()
+
+
+# --- two sources for one agent id ---------------------------------------------------------
+@pytest.mark.parametrize('which', ['sim_world', 'radio_bridge'])
+def test_two_sources_for_one_agent_id_are_named_by_sim_world_and_radio_bridge(ros, which):
+    import time
+
+    import rclpy
+    from geometry_msgs.msg import PoseStamped
+    from rclpy.parameter import Parameter
+
+    from derg_msgs_py import pv_topic
+    from derg_msgs_py.qos import STATE_QOS
+    from derg_ros.nodes.radio_bridge import RadioBridge
+    from derg_ros.nodes.sim_world import SimWorld
+    make = SimWorld if which == 'sim_world' else RadioBridge
+    node = make([Parameter('scenario', value=str(ROOT / 'config' / 'scenarios' /
+                                                 'fig12.yaml'))])
+    said = []
+
+    class Status:
+        def say(self, state, detail, level=None):
+            said.append((state, detail))
+
+    node.status_publisher = Status()
+    first = rclpy.create_node('derg_agent', namespace='/cf2')
+    second = rclpy.create_node('derg_agent', namespace='/cf2')
+    pubs = [n.create_publisher(PoseStamped, pv_topic(2), STATE_QOS) for n in (first, second)]
+    try:
+        node.sources.check()
+        end = time.monotonic() + 10.0
+        while not node.sources.found and time.monotonic() < end:
+            time.sleep(0.1)
+            node.sources.check()
+        assert node.sources.found == {'cf2': ['/cf2/derg_agent', '/cf2/derg_agent']}
+        assert said[-1] == ('duplicate', 'cf2: /cf2/derg_agent, /cf2/derg_agent')
+        second.destroy_publisher(pubs[1])
+        end = time.monotonic() + 10.0
+        while node.sources.found and time.monotonic() < end:
+            time.sleep(0.1)
+            node.sources.check()
+        assert node.sources.found == {} and 'cf2' in node.sources.ever   # still listed
+        assert said[-1] == ('duplicate', 'cf2: /cf2/derg_agent, /cf2/derg_agent')
+    finally:
+        first.destroy_node()
+        second.destroy_node()
+        node.destroy_node()

@@ -45,7 +45,13 @@ from derg_msgs_py.qos import STATE_QOS
 from derg_ros.config_io import ConfigError
 from derg_ros.nodes.lifecycle import now_seconds, run_node
 from derg_ros.nodes.parameters import declare_realtime, describe, resolve_config
-from derg_ros.nodes.streams import CauseLog, PolledStream, guarded_newest, tap_node
+from derg_ros.nodes.streams import (
+    CauseLog,
+    PolledStream,
+    guarded_newest,
+    tap_node,
+    watch_sources,
+)
 from derg_ros.plausibility import ReferenceGuard
 from derg_ros.radio import POLICIES, RadioState, default_radius
 from derg_ros.scenario import RADIO_RATE_MAX, RADIO_RATE_MIN, load_scenario
@@ -128,6 +134,7 @@ class RadioBridge(Node):
         shared0 = np.concatenate([start, np.zeros((n, width - 3))], axis=1)
         self.radio = RadioState(params, shared0[None], 1.0 / self.rate, self.radius,
                                 cylinder=self.cylinder)
+        self.sources = watch_sources(self, self.ids, self.log)
         self.create_timer(1.0 / self.rate, self.tick)
         self.get_logger().info(
             f'{n} agents, {self.policy}{" with velocities" if self.velocities else ""}, '

@@ -80,16 +80,18 @@ def write_run_outputs(out: Path, mcap: Path, logs: Path, scenario: Scenario,
                       args: argparse.Namespace, playing: float | None, codes: dict[str, int],
                       causes: list[str], ended_early: dict[str, dict], domain: int,
                       busy: dict[str, float], machine: list[float], code: int,
-                      realtime: dict[str, bool]) -> int:
+                      realtime: dict[str, bool], *,
+                      duplicates: dict[str, str] | None = None) -> int:
     """graph.json and the derg_sim outputs of a recorded run, whatever happened to it: a
     run cut short (a node that ended early, a graph that did not start, a log that cannot
     be summarised) still gets both files, marked ``incomplete`` with its causes, and the
-    exit code 1."""
+    exit code 1. ``duplicates``: the nodes that found several sources for one agent id
+    (:func:`~derg_ros.nodes.run_swarm.duplicate_sources`), listed in both files."""
     from derg_msgs_py.log_summary import neighbour_data_age, result_from_log
     from derg_ros.cli import write_outputs
 
     incomplete = {'incomplete': bool(causes), 'incomplete_causes': causes,
-                  'ended_early': ended_early}
+                  'ended_early': ended_early, 'duplicate_sources': duplicates or {}}
     graph_info = {'layout': args.layout, 'agent_netns': getattr(args, 'agent_netns', None),
                   'domain_id': domain, 'exit_codes': codes,
                   'realtime_priority': args.realtime, 'realtime': realtime,
@@ -130,6 +132,9 @@ def write_run_outputs(out: Path, mcap: Path, logs: Path, scenario: Scenario,
                                    'flight': report['flight']})
     print(f"swarm: min pair distance {summary['min_pair_distance']}, collisions "
           f"{summary['collisions']}, deadlocks {summary['deadlocks']}")
+    for name, detail in (duplicates or {}).items():
+        print(f'derg_run: {name} found several sources for one agent id: {detail}',
+              file=sys.stderr)
     flight = report['flight']
     if flight['windows']:
         print(f"flight (sim_world, every step): min pair distance "

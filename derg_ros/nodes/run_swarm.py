@@ -163,6 +163,18 @@ def realtime_applied(listener: StatusListener | None, pids: dict[str, int]
     return out
 
 
+def duplicate_sources(listener: StatusListener | None, pids: dict[str, int]
+                      ) -> dict[str, str]:
+    """Per node that found several sources for one agent id (sim_world, radio_bridge):
+    its last ``duplicate`` status's detail (every duplicate it saw)."""
+    out = {}
+    for name, pid in pids.items():
+        said = listener.get(pid, 'duplicate') if listener is not None else None
+        if said is not None and said.detail:
+            out[name] = said.detail
+    return out
+
+
 class TerminatedError(Exception):
     """derg_run got SIGTERM."""
 
@@ -359,6 +371,7 @@ def main(argv: list[str] | None = None) -> int:
         # already only sees its stop flag set again
         codes = graph.stop()
         realtime = realtime_applied(listener, graph.pids())
+        duplicates = duplicate_sources(listener, graph.pids())
         if listener is not None:
             listener.close()
     print(f'derg_run: exit codes {codes}')
@@ -379,7 +392,8 @@ def main(argv: list[str] | None = None) -> int:
              'ended_early': ended_early}, indent=2))
         return code or 1
     return write_run_outputs(out, mcap, logs, scenario, args, playing, codes, causes,
-                             ended_early, domain, busy, machine, code, realtime)
+                             ended_early, domain, busy, machine, code, realtime,
+                             duplicates=duplicates)
 
 
 if __name__ == '__main__':

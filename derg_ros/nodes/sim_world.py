@@ -50,7 +50,13 @@ from derg_ros.governor_constants import designed_governor
 from derg_ros.model import ATT, POS, hover_state, rk4_step
 from derg_ros.nodes.lifecycle import now_seconds, run_node
 from derg_ros.nodes.parameters import declare_pacing, describe, report_pacing, resolve_config
-from derg_ros.nodes.streams import CauseLog, PolledStream, guarded_newest, tap_node
+from derg_ros.nodes.streams import (
+    CauseLog,
+    PolledStream,
+    guarded_newest,
+    tap_node,
+    watch_sources,
+)
 from derg_ros.plausibility import STATE_OUTSIDE, ReferenceGuard
 from derg_ros.reanchor import MISMATCH_LEVEL, certified_level, outside_certified_set
 from derg_ros.scenario import load_scenario
@@ -121,6 +127,7 @@ class SimWorld(Node):
             self.clearance_codec = FixedLayoutCodec(
                 clearance_message(self.window), [f'data[{k}]' for k in
                                                  range(len(CLEARANCE_FIELDS))], strings=0)
+        self.sources = watch_sources(self, self.ids, self.log)
         self.create_timer(self.dt, self.tick)
         self.get_logger().info(f'{len(self.ids)} agents {self.ids} at {1 / self.dt:g} Hz')
 

@@ -148,3 +148,69 @@ class PolledStream:
 
 def _never(_msg: Any) -> None:  # pragma: no cover - a polled stream has no callback
     raise RuntimeError('a polled stream is never spun')
+
+
+SOURCE_CHECK_PERIOD = 1.0
+"""[s] How often :class:`SourceWatch` counts the publishers of its topics."""
+
+
+class SourceWatch:
+    """Two sources for one agent id: the publishers of each agent's topic (``/cf{i}/pv``),
+    counted every :data:`SOURCE_CHECK_PERIOD` from the ROS graph. A topic with more than
+    one publisher (a second ``derg_agent -p id:=i``, whichever started first, or any
+    other node publishing there) is named with its publishers' node names, rate-limited,
+    and kept in :attr:`found`; ``on_change(ever)`` hears every change of the set with
+    every duplicate seen so far (the node's ``duplicate`` status on ``/derg/status``,
+    listed in derg_run's summary)."""
+
+    def __init__(self, node: Node, topics: list[str], names: list[str], log: CauseLog, *,
+                 on_change: Callable[[dict[str, list[str]]], None] | None = None) -> None:
+        self.node, self.topics, self.names, self.log = node, topics, names, log
+        self.on_change = on_change
+        self.found: dict[str, list[str]] = {}
+        """Agent name -> the node names publishing its topic, where there are several."""
+        self.ever: dict[str, list[str]] = {}
+        """Every duplicate seen since the start (the last set of publishers of each)."""
+        node.create_timer(SOURCE_CHECK_PERIOD, self.check)
+
+    def check(self) -> None:
+        """Count the publishers of every topic; name the topics with more than one."""
+        found = {}
+        for topic, name in zip(self.topics, self.names):
+            infos = self.node.get_publishers_info_by_topic(topic)
+            if len(infos) > 1:
+                found[name] = sorted(f'{i.node_namespace.rstrip("/")}/{i.node_name}'
+                                     for i in infos)
+                self.log.warning(f'duplicate {name}', (
+                    f'two sources for {name}: {topic} has {len(infos)} publishers '
+                    f'({", ".join(found[name])}); each agent id must run once'))
+        if found != self.found:
+            self.found = found
+            self.ever.update(found)
+            if self.on_change is not None:
+                self.on_change(self.ever)
+
+
+def duplicate_detail(found: dict[str, list[str]]) -> str:
+    """The ``detail`` of a ``duplicate`` status: 'cf2: /cf2/derg_agent, /cf2/derg_agent'
+    per agent, '; '-separated."""
+    return '; '.join(f'{name}: {", ".join(nodes)}' for name, nodes in sorted(found.items()))
+
+
+def watch_sources(node: Node, ids: list[int], log: CauseLog) -> SourceWatch:
+    """A :class:`SourceWatch` of agents ``ids``' p^v topics for ``node`` (sim_world,
+    radio_bridge) that says every change on ``/derg/status`` (``duplicate``, a warning)
+    through the node's ``status_publisher``, which :func:`~derg_ros.nodes.lifecycle.run_node`
+    sets."""
+    from diagnostic_msgs.msg import DiagnosticStatus
+
+    from derg_msgs_py import pv_topic
+
+    node.status_publisher = None
+
+    def changed(found: dict[str, list[str]]) -> None:
+        if node.status_publisher is not None:
+            node.status_publisher.say('duplicate', duplicate_detail(found),
+                                      level=DiagnosticStatus.WARN)
+    return SourceWatch(node, [pv_topic(i) for i in ids], [f'cf{i}' for i in ids], log,
+                       on_change=changed)
