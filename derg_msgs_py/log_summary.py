@@ -34,7 +34,8 @@ from derg_msgs_py.codecs import (
     pose_codec,
 )
 from derg_msgs_py.mcap_log import message_class, read_log
-from derg_ros.model import mixer_matrix, wrench_from_voltages
+from derg_ros.model import POS, VEL, mixer_matrix, wrench_from_voltages
+from derg_ros.plausibility import ABSURD_POSITION, one_vehicle_track
 from derg_ros.scenario import Scenario
 from derg_ros.simulator import SimResult
 from derg_ros.teleop import formation_references
@@ -97,13 +98,17 @@ def flight_minima(rows: np.ndarray, radius: float) -> dict:
     clearance (9) and wall clearance (8) [m] (None where the world has none, or where a
     state was not finite), and the verdicts from them: ``collision`` (as the
     simulator's, :func:`~derg_ros.verdicts.collided`, walls included) and its wall part
-    ``wall_violation``. Without any window (an older sim_world, or ``clearance_rate`` 0), only
+    ``wall_violation``, and ``collision_windows``, the windows with a collision. Without any
+    window (an older sim_world, or ``clearance_rate`` 0), only
     ``windows: 0``."""
     rows = rows[np.isfinite(rows[:, 0])] if len(rows) else rows
     if not len(rows):
         return {'windows': 0}
     least = rows[:, 1:].min(axis=0)
     pair, obstacle, wall = (float(v) for v in least)
+    with np.errstate(invalid='ignore'):
+        hit = np.isnan(rows[:, 1:]).any(axis=1) | collided(
+            pair=rows[:, 1], obstacle=rows[:, 2], wall=rows[:, 3], radius=radius)
 
     def number(v: float) -> float | None:
         return v if np.isfinite(v) else None
@@ -113,6 +118,7 @@ def flight_minima(rows: np.ndarray, radius: float) -> dict:
             'min_obstacle_clearance': number(obstacle), 'min_wall_clearance': number(wall),
             'collision': bool(np.isnan(least).any() or collided(
                 pair=pair, obstacle=obstacle, wall=wall, radius=radius)),
+            'collision_windows': int(np.sum(hit)),
             'wall_violation': bool(wall_violated(wall))}
 
 
@@ -189,6 +195,7 @@ def result_from_log(path: str, scenario: Scenario, *, t0: float | None = None
         stamps.append(log_time * 1e-9)
         payloads.append((schema, data))
     odom_codecs = [odometry_codec(body_frame(i)) for i in ids]
+    starts = scenario.initial_references()[:, :3]
     pv_c = pose_codec()
 
     def entries(topic: str) -> list[tuple[float, bytes]]:
@@ -207,12 +214,24 @@ def result_from_log(path: str, scenario: Scenario, *, t0: float | None = None
             if not np.isfinite(x).all():
                 skipped.skip(topic, 'not finite')
                 continue
+            if not np.abs(x[POS]).max() <= ABSURD_POSITION:
+                skipped.skip(topic, f'absurd (|x| > {ABSURD_POSITION:g} m)')
+                continue
             if not abs(stamp - received) <= LOG_STAMP_TOLERANCE:
                 skipped.skip(topic, 'stamp far from its receive time')
                 continue
             t.append(stamp)
             xs.append(x)
         t_arr, x_arr = np.array(t), np.array(xs).reshape(-1, 12)
+        order = np.argsort(t_arr, kind='stable')
+        t_arr, x_arr = t_arr[order], x_arr[order]
+        # sim_world's flight is one continuous track from the spawn point: what leaves it
+        # (a spoofed jump, a second source) disagrees with the flight
+        flown = one_vehicle_track(t_arr, x_arr[:, POS], np.linalg.norm(x_arr[:, VEL], axis=-1),
+                                  start=starts[k])
+        for _ in range(int((~flown).sum())):
+            skipped.skip(topic, 'spoofed (leaves the one track sim_world flew)')
+        t_arr, x_arr = t_arr[flown], x_arr[flown]
         t_arr, first = np.unique(t_arr, return_index=True)   # sorted, one state a stamp
         return t_arr, x_arr[first]
 
@@ -331,3 +350,24 @@ def neighbour_data_age(path: str, ids: list[int]) -> dict[str, float]:
     a = np.array(ages) * 1e3
     return {'rows': int(a.size), 'p50_ms': float(np.percentile(a, 50)),
             'p99_ms': float(np.percentile(a, 99)), 'max_ms': float(a.max())}
+
+
+def verdicts_from_flight(summary: dict, flight: dict) -> dict:
+    """summary.json's collision verdicts and clearances taken from sim_world's own minima
+    (:func:`flight_minima`), not from the recorded odometry (a topic anyone can publish
+    on): ``collisions`` becomes the number of sim_world's clearance windows with a
+    collision (``collisions_source`` says so), the odometry's count is kept as
+    ``collisions_recorded``, and the minima are sim_world's. Without windows, the summary
+    is returned as it is, ``collisions_source`` 'recorded odometry'."""
+    out = dict(summary)
+    if not flight.get('windows'):
+        out['collisions_source'] = 'recorded odometry'
+        return out
+    out.update({'collisions_recorded': summary['collisions'],
+                'collisions': flight['collision_windows'],
+                'collisions_source': 'sim_world (/sim_world/clearance windows with a '
+                                     'collision, every physics step)',
+                'min_pair_distance': flight['min_pair_distance'],
+                'min_obstacle_clearance': flight['min_obstacle_clearance'],
+                'min_wall_clearance': flight['min_wall_clearance']})
+    return out

@@ -241,3 +241,71 @@ def test_a_log_without_clearance_windows_says_the_flight_is_unknown(tmp_path):
     path = tmp_path / 'run.mcap'
     hovering_log(path, scenario, seconds=0.5)
     assert result_from_log(str(path), scenario, t0=T0)[2]['flight'] == {'windows': 0}
+
+
+def test_spoofed_odometry_is_counted_and_the_verdicts_come_from_the_flight(tmp_path):
+    """One odometry 100 m off and one at x = 1e300 (the probe's two spoofs) used to write
+    collisions into summary.json: they are skipped and counted per topic, and the
+    collision count and minima are sim_world's."""
+    from derg_msgs_py import CLEARANCE_TOPIC
+    from derg_msgs_py.codecs import clearance_message
+    from derg_msgs_py.log_summary import result_from_log, verdicts_from_flight
+    from derg_ros.metrics import summarize
+    scenario = load_scenario(SCENARIOS / 'swarm3.yaml')
+    starts = scenario.initial_references()
+
+    def attack(log, t):
+        k = round((t - T0) / 0.01)
+        if k % 2 == 0:
+            log.put(CLEARANCE_TOPIC, clearance_message([t - T0, 1.5, np.inf, 0.3]), t)
+        if k == 50:
+            jump = hover_state(starts[0, :3] + [100.0, 0.0, 0.0])
+            log.put(odom_topic(1), odometry_from_state(jump, t + 5e-3, body_frame(1)),
+                    t + 5e-3)
+        if k == 70:
+            absurd = hover_state(np.array([1e300, 0.0, 1.0]))
+            log.put(odom_topic(2), odometry_from_state(absurd, t + 5e-3, body_frame(2)),
+                    t + 5e-3)
+        if 120 <= k < 140:                        # a second source, 3 m away, for 0.2 s
+            other = hover_state(starts[2, :3] + [0.0, 3.0, 0.0])
+            log.put(odom_topic(3), odometry_from_state(other, t + 5e-3, body_frame(3)),
+                    t + 5e-3)
+
+    path = tmp_path / 'spoofed.mcap'
+    hovering_log(path, scenario, attack=attack)
+    result, _, report = result_from_log(str(path), scenario, t0=T0)
+    skipped = report['skipped']
+    assert skipped['/cf1/odom: spoofed (leaves the one track sim_world flew)'] == 1
+    assert skipped['/cf2/odom: absurd (|x| > 1e+06 m)'] == 1
+    assert skipped['/cf3/odom: spoofed (leaves the one track sim_world flew)'] == 20
+    assert np.abs(result.x[..., 0:3] - starts[None, :, :3]).max() < 1e-9
+    summary = verdicts_from_flight(summarize(result, scenario), report['flight'])
+    assert summary['collisions'] == 0 and summary['collisions_recorded'] == 0
+    assert summary['min_wall_clearance'] == pytest.approx(0.3)
+    assert summary['collisions_source'].startswith('sim_world')
+
+
+def test_the_collision_count_is_sim_worlds_even_when_the_odometry_says_otherwise(tmp_path):
+    from derg_msgs_py import CLEARANCE_TOPIC
+    from derg_msgs_py.codecs import clearance_message
+    from derg_msgs_py.log_summary import result_from_log, verdicts_from_flight
+    from derg_ros.metrics import summarize
+    scenario = load_scenario(SCENARIOS / 'swarm3.yaml')
+    radius = scenario.vehicle.radius
+
+    def attack(log, t):
+        k = round((t - T0) / 0.01)
+        if k % 2 == 0:
+            pair = 2 * radius - 0.02 if k in (40, 42, 44) else 1.5
+            log.put(CLEARANCE_TOPIC, clearance_message([t - T0, pair, np.inf, 0.3]), t)
+
+    path = tmp_path / 'hit.mcap'
+    hovering_log(path, scenario, attack=attack)
+    result, _, report = result_from_log(str(path), scenario, t0=T0)
+    recorded = summarize(result, scenario)
+    assert recorded['collisions'] == 0                   # the hovering odometry: none
+    summary = verdicts_from_flight(recorded, report['flight'])
+    assert summary['collisions'] == 3 and report['flight']['collision_windows'] == 3
+    assert summary['min_pair_distance'] == pytest.approx(2 * radius - 0.02)
+    assert verdicts_from_flight(recorded, {'windows': 0})['collisions_source'] == \
+        'recorded odometry'

@@ -87,7 +87,11 @@ def write_run_outputs(out: Path, mcap: Path, logs: Path, scenario: Scenario,
     be summarised) still gets both files, marked ``incomplete`` with its causes, and the
     exit code 1. ``duplicates``: the nodes that found several sources for one agent id
     (:func:`~derg_ros.nodes.run_swarm.duplicate_sources`), listed in both files."""
-    from derg_msgs_py.log_summary import neighbour_data_age, result_from_log
+    from derg_msgs_py.log_summary import (
+        neighbour_data_age,
+        result_from_log,
+        verdicts_from_flight,
+    )
     from derg_ros.cli import write_outputs
 
     incomplete = {'incomplete': bool(causes), 'incomplete_causes': causes,
@@ -130,6 +134,8 @@ def write_run_outputs(out: Path, mcap: Path, logs: Path, scenario: Scenario,
                                    'skipped_total': report['skipped_total'],
                                    'holds_over_1s': report['holds_over_1s'],
                                    'flight': report['flight']})
+    summary = verdicts_from_flight(summary, report['flight'])
+    (out / 'summary.json').write_text(json.dumps(summary, indent=2))
     print(f"swarm: min pair distance {summary['min_pair_distance']}, collisions "
           f"{summary['collisions']}, deadlocks {summary['deadlocks']}")
     for name, detail in (duplicates or {}).items():
