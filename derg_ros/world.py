@@ -245,13 +245,23 @@ def clearance_minima_into(p: np.ndarray, walls: np.ndarray, obstacles: np.ndarra
     out[WALL] = np.nan if undefined and walls.shape[0] else nearest_wall
 
 
+GROUND = 0.0
+"""[m] The height of the ground: the floor of a scenario that declares none."""
+NO_FLOOR = (None, 'none')
+"""``world.floor`` values that say a scenario has no floor at all."""
+
+
 def parse_world(data: Any, path: str = 'world') -> World:
     """Validate a ``world`` mapping with optional ``walls`` and ``obstacles`` lists, and an
     optional ``floor`` and ``ceiling`` [m]: the heights of the walls with normals
     (0, 0, -1) and (0, 0, 1), appended after ``walls`` (the floor first). A goal below the
-    floor is then clamped, with a warning, like one beyond any wall."""
+    floor is then clamped, with a warning, like one beyond any wall.
+
+    The ground is the default floor: a world that gives no ``floor`` and no wall facing
+    down gets one at :data:`GROUND`; ``floor: none`` says it has none (the paper's
+    figures, flown without a floor constraint)."""
     if data is None:
-        return World.empty()
+        data = {}
     if not isinstance(data, dict):
         raise ConfigError(f'{path}: expected a mapping')
     walls = data.get('walls', []) or []
@@ -269,7 +279,9 @@ def parse_world(data: Any, path: str = 'world') -> World:
             raise ConfigError(f'{wp}.normal: must be non-zero')
         normals.append(normal / norm)
         offsets.append(read_float(wall, 'offset', wp))
-    floor = read_float(data, 'floor', path) if 'floor' in data else None
+    facing_down = any(n[2] < -0.5 for n in normals)
+    floor_node = data.get('floor', None if facing_down else GROUND)
+    floor = None if floor_node in NO_FLOOR else read_float({'floor': floor_node}, 'floor', path)
     ceiling = read_float(data, 'ceiling', path) if 'ceiling' in data else None
     if floor is not None and ceiling is not None and not ceiling > floor:
         raise ConfigError(f'{path}.ceiling: must be above the floor ({floor}), got {ceiling}')

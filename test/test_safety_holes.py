@@ -230,7 +230,7 @@ def test_a_goal_below_the_floor_is_clamped_with_a_warning(ros, tmp_path):
     clock = FakeClock()
     floor = make_agent(swap_scenario(tmp_path, extra='  floor: 0.0\n  ceiling: 3.0',
                                      name='floored'), 1, clock)
-    bare = make_agent(swap_scenario(tmp_path), 1, clock)
+    bare = make_agent(swap_scenario(tmp_path, extra='  floor: none', name='bare'), 1, clock)
     try:
         accepted, message = floor.runtime.set_goal(np.array([0.0, 0.0, -5.0, 0.0]))
         assert accepted and 'outside wall 4' in message

@@ -316,3 +316,30 @@ def test_two_sources_for_one_agent_id_are_named_by_sim_world_and_radio_bridge(ro
         first.destroy_node()
         second.destroy_node()
         node.destroy_node()
+
+
+# --- the ground is the default floor --------------------------------------------------------
+def test_a_scenario_without_a_floor_gets_the_ground_and_a_goal_below_it_is_clamped(tmp_path,
+                                                                                     ros):
+    import numpy as np
+    from harness import FakeClock, make_agent, swap_scenario
+
+    from derg_ros.admissible import admissible_reference
+    from derg_ros.world import parse_world
+    ground = parse_world({'walls': [{'normal': [1.0, 0.0, 0.0], 'offset': 4.8}]})
+    np.testing.assert_allclose(ground.wall_normals[-1], [0.0, 0.0, -1.0])
+    assert ground.wall_offsets[-1] == 0.0
+    assert parse_world(None).n_walls == 1                     # no world at all: the ground
+    assert parse_world({'floor': 'none'}).n_walls == 0        # said otherwise
+    assert parse_world({'floor': None}).n_walls == 0
+    cube = parse_world({'walls': [{'normal': [0.0, 0.0, -1.0], 'offset': 8.0}]})
+    assert cube.n_walls == 1                                   # a floor given as a wall
+    agent = make_agent(swap_scenario(tmp_path), 1, FakeClock())
+    try:
+        accepted, message = agent.runtime.set_goal(np.array([0.0, 0.0, -2.44, 0.0]))
+        assert accepted and 'outside wall 4' in message
+        goal = admissible_reference(agent.runtime.r, agent.runtime.settings.world,
+                                    agent.runtime.governor)
+        assert goal[2] >= 0.08                                 # clamped above the ground
+    finally:
+        agent.destroy_node()

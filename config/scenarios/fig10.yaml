@@ -15,6 +15,7 @@ erg:
     delta: 0.01                       # static safety margin delta_w [m]
 
 world:
+  floor: none                         # the paper flies this figure without a floor constraint
   walls:                              # c_hat^T p <= offset - R_a; normal points outwards
     - {normal: [1.0, 0.0, 0.0], offset: 4.8}
     - {normal: [0.0, -1.0, 0.0], offset: 2.0}

@@ -25,6 +25,7 @@ radio:
   timeout: 0.1
 
 world:
+  floor: none                         # the paper flies this figure without a floor constraint
   walls:
     - {normal: [-1.0, 0.0, 0.0], offset: 3.0}
     - {normal: [1.0, 0.0, 0.0], offset: 4.8}

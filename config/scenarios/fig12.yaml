@@ -29,6 +29,7 @@ radio:
   timeout: 0.1                        # hold v when data of a neighbour in range is older [s]
 
 world:
+  floor: none                         # the paper flies this figure without a floor constraint
   walls:
     - {normal: [-1.0, 0.0, 0.0], offset: 4.8}
     - {normal: [1.0, 0.0, 0.0], offset: 4.8}

@@ -18,6 +18,7 @@ erg:
   agents: {kappa: 50.0, zeta: 1.5, delta: 0.1, alpha: 0.1}
 radio: {policy: distributed, rate: 100.0, delay: 0.0, loss: 0.0, timeout: 0.1}
 world:
+  floor: none                         # the paper flies this figure without a floor constraint
   walls:
   - normal: [-1.0, 0.0, 0.0]
     offset: 4.8

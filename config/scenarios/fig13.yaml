@@ -26,6 +26,7 @@ radio:
   loss: 0.0
 
 world:
+  floor: none                         # the paper flies this figure without a floor constraint
   walls:
     - {normal: [-1.0, 0.0, 0.0], offset: 4.8}
     - {normal: [1.0, 0.0, 0.0], offset: 4.8}

@@ -19,7 +19,7 @@ erg:
   eta_psi: 0.05                       # [rad]
   dt: 0.002                           # governor period [s] (500 Hz)
 
-world: {}                             # no walls, no obstacles
+world: {floor: none}                  # no walls, no obstacles; no floor, as in the paper
 
 agents:
   - id: 1

@@ -14,7 +14,7 @@ erg:
   eta: 0.05
   eta_psi: 0.05
 
-world: {}
+world: {floor: none}                  # no floor, as in the paper
 
 agents:
   - id: 1
