@@ -1,16 +1,17 @@
-"""Benchmark: does a flood on one agent's inputs starve the swarm? (issue 11, finding 5)
+"""Benchmark: does a flood on one agent's inputs starve the swarm?
 
 Run: .venv/bin/python benchmarks/bench_flood.py [--duration 12] [--rate 1000]
-     [--floods none,goal,neighbours] [--repeats 1]
+     [--floods none,goal,neighbours,wand] [--repeats 1]
 
-Each run is ``derg_run scenarios/swarm3.yaml`` in the one-process layout (all agents on one
-executor: a flood on one agent's callbacks competes with every agent's 500 Hz tick). Once
-the schedule plays, a second rclpy process floods agent 1 at ``--rate`` Hz for the rest of
-the run: ``goal``, PoseStamped goals on /cf1/goal, every other one NaN and the others all
-different; ``neighbours``, 12-row messages of far-away points stamped now on
-/cf1/neighbours. Printed per run: the
-governor's step share and work per tick (derg_swarm's own clock over the scenario window),
-warning lines in the swarm's log, collisions, and the flood's message count.
+Each run is ``derg_run`` in the one-process layout (all agents in one process, which a
+flood must not starve): ``scenarios/swarm3.yaml``, or ``scenarios/fig11.yaml`` (teleop) for
+the wand. Once the schedule plays, a second rclpy process floods at ``--rate`` Hz for the
+rest of the run: ``goal``, PoseStamped goals on /cf1/goal, every other one NaN and the
+others all different; ``neighbours``, 12-row messages of far-away points stamped now on
+/cf1/neighbours; ``wand``, wand poses on /wand/pose. Printed per run: the governor's step
+share during the flood (derg_swarm's own tick record between the flood's first and last
+message) and over the scenario, work per tick, warning lines in the swarm's log,
+collisions (sim_world's), and the flood's message count.
 """
 
 from __future__ import annotations
@@ -32,30 +33,49 @@ import rclpy
 from geometry_msgs.msg import PoseStamped
 from std_msgs.msg import Float64MultiArray
 from derg_msgs_py.codecs import neighbours_message, pose_from_reference
-from derg_msgs_py.qos import GOAL_PUB_QOS, STATE_QOS
+from derg_msgs_py.qos import GOAL_PUB_QOS, STATE_QOS, WAND_QOS
 kind, rate, seconds = sys.argv[1], float(sys.argv[2]), float(sys.argv[3])
 rclpy.init()
 node = rclpy.create_node('flooder')
 if kind == 'goal':
     pub = node.create_publisher(PoseStamped, '/cf1/goal', GOAL_PUB_QOS)
+elif kind == 'wand':
+    pub = node.create_publisher(PoseStamped, '/wand/pose', WAND_QOS)
 else:
     pub = node.create_publisher(Float64MultiArray, '/cf1/neighbours', STATE_QOS)
 time.sleep(1.0)
 now = lambda: node.get_clock().now().nanoseconds * 1e-9
-sent, start = 0, time.monotonic()
+sent, start, first = 0, time.monotonic(), now()
 while time.monotonic() - start < seconds:
     if kind == 'goal':
         x = np.nan if sent % 2 else 2.0 + 0.001 * (sent % 100)   # a new goal each time
         pub.publish(pose_from_reference(np.array([x, -0.9, 1.0, 0.0]), now()))
+    elif kind == 'wand':
+        x = 0.5 + 0.001 * (sent % 100)                             # a new pose each time
+        pub.publish(pose_from_reference(np.array([x, -0.25, 1.0, 0.0]), now()))
     else:
         pub.publish(neighbours_message(np.tile([2.0, 3.0], 6), np.full(12, now()),
                                        np.full((12, 3), 100.0)))
     sent += 1
     time.sleep(max(0.0, start + sent / rate - time.monotonic()))
-print(sent, flush=True)
+print(first, now(), sent, flush=True)
 node.destroy_node()
 rclpy.shutdown()
 """
+
+
+SCENARIO = {'wand': 'scenarios/fig11.yaml'}
+"""The scenario of a flood (swarm3 for the others): the wand floods a teleop swarm."""
+
+
+def steps_during(out: Path, start: float, end: float) -> float:
+    """derg_swarm's governor steps per nominal tick between ROS times ``start`` and
+    ``end`` [s], from its tick record (logs/derg_swarm.ticks.npz)."""
+    import numpy as np
+    with np.load(out / 'logs' / 'derg_swarm.ticks.npz') as data:
+        times, due, dt = data['times'], data['due'], float(data['dt'])
+    inside = (times >= start) & (times <= end)
+    return float(due[inside].sum() / ((end - start) / dt)) if end > start else float('nan')
 
 
 def one_run(flood: str, rate: float, duration: float, out: Path, domain: int) -> dict:
@@ -63,10 +83,11 @@ def one_run(flood: str, rate: float, duration: float, out: Path, domain: int) ->
     env = dict(os.environ, ROS_AUTOMATIC_DISCOVERY_RANGE='LOCALHOST',
                ROS_DOMAIN_ID=str(domain))
     run = subprocess.Popen(
-        [sys.executable, '-m', 'derg_ros.nodes.run_swarm', 'scenarios/swarm3.yaml', '--out',
+        [sys.executable, '-m', 'derg_ros.nodes.run_swarm',
+         SCENARIO.get(flood, 'scenarios/swarm3.yaml'), '--out',
          str(out), '--domain-id', str(domain), '--duration', str(duration), '--no-plots'],
         cwd=ROOT, env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
-    sent = 0
+    sent, window = 0, (float('nan'), float('nan'))
     try:
         log = out / 'logs' / 'derg_goal.log'
         end = time.monotonic() + 120.0
@@ -78,7 +99,11 @@ def one_run(flood: str, rate: float, duration: float, out: Path, domain: int) ->
             proc = subprocess.run([sys.executable, '-c', FLOODER, flood, str(rate),
                                    str(max(0.5, duration - 2.0))], cwd=ROOT, env=env,
                                   capture_output=True, text=True, timeout=duration + 60)
-            sent = int(proc.stdout.split()[-1]) if proc.returncode == 0 else -1
+            if proc.returncode == 0:
+                first, last, count = proc.stdout.split()[-3:]
+                sent, window = int(count), (float(first), float(last))
+            else:
+                sent = -1
         text, _ = run.communicate(timeout=duration + 120)
     finally:
         if run.poll() is None:
@@ -93,6 +118,10 @@ def one_run(flood: str, rate: float, duration: float, out: Path, domain: int) ->
     lines = (out / 'logs' / 'derg_swarm.log').read_text(errors='replace').splitlines()
     return {'flood': flood, 'rate_hz': rate if flood != 'none' else 0, 'sent': sent,
             'exit_code': run.returncode, 'step_share': ticks['step_share'],
+            'step_share_during_flood': (steps_during(out, *window) if flood != 'none'
+                                        else float('nan')),
+            'flight_collision': summary.get('flight', {}).get('collision'),
+            'unstable': [a['id'] for a in summary.get('agents', []) if a.get('unstable')],
             'work_p50_ms': ticks['work_p50_ms'], 'work_p99_ms': ticks['work_p99_ms'],
             'warning_lines': sum('[WARN]' in s for s in lines),
             'collisions': summary.get('collisions'), 'steal': graph.get('machine_steal')}
@@ -102,7 +131,7 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument('--duration', type=float, default=12.0)
     parser.add_argument('--rate', type=float, default=1000.0)
-    parser.add_argument('--floods', default='none,goal,neighbours')
+    parser.add_argument('--floods', default='none,goal,neighbours,wand')
     parser.add_argument('--repeats', type=int, default=1)
     parser.add_argument('--domain-id', type=int, default=40,
                         help='ROS domain id of the first run; later runs count up from it')
@@ -112,11 +141,13 @@ def main() -> None:
         for rep in range(args.repeats):
             for k, flood in enumerate(args.floods.split(',')):
                 f = one_run(flood, args.rate, args.duration, Path(tmp) / f'{flood}{rep}',
-                            args.domain_id + 3 * rep + k)
+                            args.domain_id + 4 * rep + k)
                 rows.append(f)
                 print(f"{flood:>10} {f['rate_hz']:6.0f} Hz sent {f['sent']:6d} | governor "
-                      f"steps {100 * f['step_share']:5.1f}% work p50 {f['work_p50_ms']:.2f} "
-                      f"p99 {f['work_p99_ms']:.2f} ms | {f['warning_lines']} warning lines | "
+                      f"steps {100 * f['step_share_during_flood']:5.1f}% during the flood, "
+                      f"{100 * f['step_share']:5.1f}% over the run, work p50 "
+                      f"{f['work_p50_ms']:.2f} p99 {f['work_p99_ms']:.2f} ms | "
+                      f"{f['warning_lines']} warning lines | "
                       f"collisions {f['collisions']} | steal {f['steal']:.2f} | exit "
                       f"{f['exit_code']}", flush=True)
     print(json.dumps(rows, indent=1))

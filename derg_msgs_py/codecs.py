@@ -55,9 +55,12 @@ MAX_AGENT_ID = 10_000
 integer cast."""
 DIAGNOSTIC_FIELDS = ('delta', 'dsm_s', 'dsm_w', 'dsm_o', 'dsm_a', 'dsm_yaw',
                      'rho_x', 'rho_y', 'rho_z', 'rho_psi', 'hold', 'odom_age',
-                     'neighbours', 'v_x', 'v_y', 'v_z', 'v_psi')
+                     'neighbours', 'v_x', 'v_y', 'v_z', 'v_psi', 'silent_neighbour',
+                     'silent_for')
 """Entries of the diagnostics array. ``hold`` is a :data:`derg_ros.agent.HOLD_REASONS`
-code, ``odom_age`` [s], ``neighbours`` the count in range; inactive DSM terms are +inf."""
+code, ``odom_age`` [s], ``neighbours`` the count in range; inactive DSM terms are +inf;
+``silent_neighbour`` the id of the neighbour silent longest (its newest point older than
+the timeout; 0 when none) and ``silent_for`` how long [s] (0 when none)."""
 
 CLEARANCE_FIELDS = ('stamp', 'pair', 'obstacle', 'wall')
 """Entries of a ``/sim_world/clearance`` array: the simulated time [s] of the window's last

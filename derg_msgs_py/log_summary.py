@@ -122,17 +122,19 @@ def flight_minima(rows: np.ndarray, radius: float) -> dict:
             'wall_violation': bool(wall_violated(wall))}
 
 
-def long_holds(series: list[tuple[np.ndarray, np.ndarray]], ids: list[int],
+def long_holds(series: list[tuple[np.ndarray, ...]], ids: list[int],
                longer_than: float = LONG_HOLD) -> list[dict]:
     """Every hold (diagnostics ``hold`` code > 0 without a break) longer than
     ``longer_than`` [s]: agent id, reason, start [s], duration [s], and whether it lasted
     to the end of the log. ``series`` holds each agent's (stamps (K,), codes (K,)) as its
     diagnostics published them (their own time base: a stalled sim_world leaves a gap in
-    the odometry, not in the agents' diagnostics)."""
+    the odometry, not in the agents' diagnostics), optionally with the diagnostics'
+    ``silent_neighbour`` ids (K,): a hold then also names ``silent_neighbours``, the
+    neighbours it waited for."""
     from derg_ros.agent import HOLD_REASONS
 
     out = []
-    for agent, (times, codes) in zip(ids, series):
+    for agent, (times, codes, *silent) in zip(ids, series):
         if len(times) == 0:
             continue
         held = codes > 0
@@ -141,9 +143,14 @@ def long_holds(series: list[tuple[np.ndarray, np.ndarray]], ids: list[int],
             end = times[b] if b < len(times) else times[-1]
             if end - times[a] > longer_than:
                 code = int(np.bincount(codes[a:b].astype(int)).argmax())
-                out.append({'agent': agent, 'reason': HOLD_REASONS.get(code, str(code)),
-                            'start': float(times[a]), 'duration': float(end - times[a]),
-                            'until_end': bool(b >= len(times))})
+                hold = {'agent': agent, 'reason': HOLD_REASONS.get(code, str(code)),
+                        'start': float(times[a]), 'duration': float(end - times[a]),
+                        'until_end': bool(b >= len(times))}
+                if silent:
+                    who = silent[0][a:b]
+                    hold['silent_neighbours'] = sorted(
+                        {int(i) for i in who[np.isfinite(who) & (who > 0)]})
+                out.append(hold)
     return out
 
 
@@ -303,9 +310,11 @@ def result_from_log(path: str, scenario: Scenario, *, t0: float | None = None
         stamps = np.array(topic_t)[kept]
         hold = rows[:, DIAGNOSTIC_FIELDS.index('hold')]
         hold = np.where(np.isfinite(hold), hold, 0.0)
+        silent = rows[:, DIAGNOSTIC_FIELDS.index('silent_neighbour')]
         order = np.argsort(stamps, kind='stable')
         window = (stamps[order] >= t0) & (stamps[order] <= t0 + scenario.duration)
-        series.append((stamps[order][window] - t0, hold[order][window]))
+        series.append((stamps[order][window] - t0, hold[order][window],
+                       silent[order][window]))
         if not kept:
             continue
         for key in delta:

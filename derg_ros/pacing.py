@@ -161,3 +161,27 @@ def tick_statistics(record: dict[str, np.ndarray], dt: float,
         'work_p50_ms': float(work[0]), 'work_p99_ms': float(work[1]),
         'work_cores': float(busy.sum() * 1e-3 / span) if span > 0 else float('nan'),
     }
+
+
+TICK_GAP_LIMIT = 1.0
+"""[s] A node whose ticks stop for longer than this within the scenario (the last tick
+before the end counted to the end) has frozen: an error of the run (:func:`tick_gaps`),
+whatever the agents held meanwhile."""
+
+
+def tick_gaps(times: np.ndarray, *, since: float, until: float,
+              limit: float = TICK_GAP_LIMIT) -> list[dict[str, float]]:
+    """The stretches of [since, until] [s] longer than ``limit`` [s] without a callback of
+    a :meth:`FixedRateClock.record`'s ``times``: from the window's start to the first
+    callback, between callbacks, and from the last one to ``until``. Each as {'start':
+    seconds after ``since``, 'duration': [s], 'until_end': whether it lasted to
+    ``until``}."""
+    t = np.asarray(times, dtype=float)
+    t = t[(t >= since) & (t <= until)]
+    edges = np.concatenate([[since], t, [until]])
+    lengths = np.diff(edges)
+    out = []
+    for j in np.flatnonzero(lengths > limit):
+        out.append({'start': float(edges[j] - since), 'duration': float(lengths[j]),
+                    'until_end': bool(j == len(lengths) - 1)})
+    return out

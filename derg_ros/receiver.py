@@ -279,6 +279,16 @@ class NeighbourTable:
         self.refused_at = -np.inf
         """Receive time [s] of the last refusal."""
 
+    def silent(self, now: float) -> list[tuple[int, float]]:
+        """The senders heard before whose newest point is older than the timeout at
+        ``now`` [s], as (id, stamp of that point [s]), the longest silent first: who a
+        receiver that holds on stale neighbour data (:func:`neighbour_rows_into`'s rule)
+        is waiting for."""
+        timeout = self.params.timeout
+        out = [(i, float(self.stamp[j])) for i, j in self.slots.items()
+               if np.isfinite(self.stamp[j]) and now - self.stamp[j] > timeout]
+        return sorted(out, key=lambda e: e[1])
+
     def refuse(self, cause: str, now: float, count: int = 1) -> None:
         """Count ``count`` refused rows of ``cause`` received at ``now`` [s] (also for a
         message its caller could not decode); the receiver holds for one timeout."""

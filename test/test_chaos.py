@@ -129,7 +129,9 @@ def received(out: Path, topic: str) -> tuple[np.ndarray, list[bytes]]:
 
 def test_a_stalled_sim_world_makes_every_agent_hold_then_resume(tmp_path, ros_domain):
     """SIGSTOP on sim_world for 2 s. Every agent holds p^v while its odometry is missing,
-    resumes and arrives. How the hold shows depends on Fast DDS: under
+    resumes and arrives; the stall is an error of the run (a node that did not tick for
+    over a second), named in summary.json and graph.json, and derg_run exits 1. How the
+    hold shows depends on Fast DDS: under
     ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST rmw_fastrtps always adds its shared-memory
     transport, and a publisher to a stopped local reader can block in publish (on the
     port's interprocess mutex, or for the 1 s port health check): then derg_swarm's tick
@@ -154,10 +156,12 @@ def test_a_stalled_sim_world_makes_every_agent_hold_then_resume(tmp_path, ros_do
         os.kill(sim, signal.SIGCONT)
 
     code, text = disturbed_run(out, ros_domain, stall, duration=16.0)   # 4 s to spare after holds
-    assert code == 0, text
+    assert code == 1, text                                   # a frozen node is an error
     summary = json.loads((out / 'summary.json').read_text())
     graph = json.loads((out / 'graph.json').read_text())
-    assert not summary['incomplete']
+    assert summary['incomplete'] and 'sim_world' in summary['tick_gaps'], summary['tick_gaps']
+    assert any(c.startswith('sim_world did not tick for') for c in summary['incomplete_causes'])
+    assert 1.5 < summary['tick_gaps']['sim_world'][0]['duration'] < 3.0
     blocked_ms = graph['ticks']['derg_swarm']['period_max_ms']
     codec = pose_codec()
     for agent in (1, 2, 3):

@@ -98,3 +98,20 @@ def test_statistics_over_a_window_leave_out_what_came_before_it():
     assert late['periods_over_10ms'] == 0 and late['tick_share'] == pytest.approx(1.0)
     assert late['real_time_factor'] == pytest.approx(1.0)
     assert whole['tick_share'] < window['tick_share'] < late['tick_share']
+
+
+def test_a_node_that_stops_ticking_is_found_also_when_it_never_ticks_again():
+    import numpy as np
+
+    from derg_ros.pacing import TICK_GAP_LIMIT, tick_gaps
+    t = np.concatenate([np.arange(0.0, 8.6, 0.002), [8.6]])     # the wand flood: last tick
+    gaps = tick_gaps(t + 100.0, since=100.0, until=131.0)      # at 8.6 s of a 31 s run
+    assert len(gaps) == 1 and gaps[0]['until_end']
+    assert gaps[0]['start'] == pytest.approx(8.6) and gaps[0]['duration'] == pytest.approx(22.4)
+    t = np.concatenate([np.arange(0.0, 3.0, 0.002), np.arange(5.0, 10.0, 0.002)])
+    gaps = tick_gaps(t, since=0.0, until=10.0)                  # a 2 s stall mid-run
+    assert len(gaps) == 1 and not gaps[0]['until_end']
+    assert gaps[0]['start'] == pytest.approx(2.998) and gaps[0]['duration'] == pytest.approx(2.002)
+    assert tick_gaps(np.arange(0.0, 10.0, 0.002), since=0.0, until=10.0) == []
+    assert tick_gaps(np.arange(0.0, 10.0, TICK_GAP_LIMIT * 0.99), since=0.0, until=9.9) == []
+    assert tick_gaps(np.zeros(0), since=0.0, until=3.0)[0]['duration'] == 3.0   # never

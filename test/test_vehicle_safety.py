@@ -343,3 +343,41 @@ def test_a_scenario_without_a_floor_gets_the_ground_and_a_goal_below_it_is_clamp
         assert goal[2] >= 0.08                                 # clamped above the ground
     finally:
         agent.destroy_node()
+
+
+# --- a silent neighbour is named -------------------------------------------------------------
+def test_a_silent_neighbour_is_named_in_the_diagnostics_and_the_summary(tmp_path, ros):
+    """Agent 2's shared p^v stops at 1 s, its last rows still forwarded with their old
+    stamp (a dead agent process: radio_bridge keeps its last p^v): agent 1 holds on stale
+    neighbour data and names agent 2 and how long it has been silent."""
+    import numpy as np
+    from harness import SwarmLoop, swap_scenario
+
+    from derg_msgs_py.codecs import DIAGNOSTIC_FIELDS
+    from derg_msgs_py.log_summary import long_holds
+    from derg_ros.agent import HOLD_NEIGHBOURS
+    loop = SwarmLoop(swap_scenario(tmp_path))
+    diag = []
+
+    def freeze(loop):
+        t = loop.clock.t - loop.start
+        if loop.frozen is None and t >= 1.0:
+            loop.frozen = (np.full(2, loop.clock.t), loop.v[:, :3].copy())
+        if loop.nodes[0].runtime.last_output is not None:
+            diag.append((t, loop.nodes[0].diagnostics_values(loop.clock.t)))
+
+    try:
+        loop.run(3.0, freeze)
+    finally:
+        loop.destroy()
+    t = np.array([d[0] for d in diag])
+    rows = np.array([d[1] for d in diag])
+    hold = rows[:, DIAGNOSTIC_FIELDS.index('hold')]
+    who = rows[:, DIAGNOSTIC_FIELDS.index('silent_neighbour')]
+    silent_for = rows[:, DIAGNOSTIC_FIELDS.index('silent_for')]
+    late = t > 1.5
+    assert (hold[late] == HOLD_NEIGHBOURS).all()
+    assert (who[late] == 2).all() and (who[t < 0.9] == 0).all()
+    np.testing.assert_allclose(silent_for[late], t[late] - 1.0, atol=0.02)
+    holds = long_holds([(t, hold, who)], [1])
+    assert holds[0]['silent_neighbours'] == [2] and holds[0]['until_end']

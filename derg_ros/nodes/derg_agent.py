@@ -25,6 +25,7 @@ import numpy as np
 from geometry_msgs.msg import PoseStamped
 from nav_msgs.msg import Odometry
 from rclpy.node import Node
+from rclpy.serialization import deserialize_message
 from std_msgs.msg import Float64MultiArray
 
 from derg_msgs_py import (
@@ -53,7 +54,14 @@ from derg_msgs_py.qos import (
     STATE_QOS,
     WAND_QOS,
 )
-from derg_ros.agent import HOLD_REASONS, AgentRuntime, AgentSettings, PaddedTables, step_agents
+from derg_ros.agent import (
+    HOLD_NEIGHBOURS,
+    HOLD_REASONS,
+    AgentRuntime,
+    AgentSettings,
+    PaddedTables,
+    step_agents,
+)
 from derg_ros.config import FILTERS
 from derg_ros.config_io import ConfigError
 from derg_ros.governor_constants import Governor, certificate_warning, designed_governor
@@ -91,12 +99,22 @@ def tick_agents(agents: Sequence[AgentNode], clock: FixedRateClock, now: float, 
     if due == 0:
         return
     for agent in agents:
+        agent.poll_inputs()
         agent.apply_inputs(now)
         agent.poll_odometry()
     step_agents([agent.runtime for agent in agents], now, due, padding=padding)
     for agent in agents:
         agent.publish_tick(now)
     clock.done()
+
+
+def silent_neighbour(rt: AgentRuntime, now: float) -> tuple[float, float]:
+    """(id, seconds) of the neighbour silent longest that the agent holds for (stale
+    neighbour data); (0, 0) when it does not hold for one."""
+    if rt.hold_reason != HOLD_NEIGHBOURS:
+        return 0.0, 0.0
+    silent = rt.neighbours.silent(now)
+    return (float(silent[0][0]), now - silent[0][1]) if silent else (0.0, 0.0)
 
 
 def warn_outside_certificate(node: Node, governor: Governor) -> None:
@@ -191,12 +209,12 @@ class AgentNode(Node):
         self.odom = PolledStream(self, tap, Odometry, ODOM, STATE_QOS)
         self.pv_pub = self.create_publisher(PoseStamped, PV, STATE_QOS)
         self.diag_pub = self.create_publisher(Float64MultiArray, DIAGNOSTICS, DIAGNOSTICS_QOS)
-        self.create_subscription(Float64MultiArray, NEIGHBOURS, self.on_neighbours,
-                                 STATE_QOS, raw=True)
-        if mode == 'teleop':
-            self.create_subscription(PoseStamped, WAND_TOPIC, self.on_wand, WAND_QOS)
-        else:
-            self.create_subscription(PoseStamped, GOAL, self.on_goal, GOAL_SUB_QOS)
+        # every input is taken by the tick, never called back: a flood on any of them costs
+        # the tick at most one reader's depth of takes, and no executor time
+        self.neighbours_in = PolledStream(self, tap, Float64MultiArray, NEIGHBOURS, STATE_QOS)
+        self.command_in = (PolledStream(self, tap, PoseStamped, WAND_TOPIC, WAND_QOS)
+                           if mode == 'teleop' else
+                           PolledStream(self, tap, PoseStamped, GOAL, GOAL_SUB_QOS))
         self.diag_every = max(1, round(rate / self.get_parameter('diagnostics_rate').value))
         self.diag_codec = diagnostics_codec()
         self.ticks = agent_id     # the agents of derg_swarm take turns at their diagnostics
@@ -249,6 +267,24 @@ class AgentNode(Node):
         problem = self.runtime.on_odometry(x, stamp, now)
         if problem:
             self.log.warning(f'odometry {problem[0]}', problem[1])
+
+    def poll_inputs(self) -> None:
+        """Take the newest neighbour message and goal (or wand pose) from their readers
+        (:class:`PolledStream`) and hand them to :meth:`on_neighbours` and
+        :meth:`on_goal` / :meth:`on_wand`; a message that does not deserialize is refused
+        there like any malformed one."""
+        data = self.neighbours_in.take()
+        if data is not None:
+            self.on_neighbours(data)
+        data = self.command_in.take()
+        if data is None:
+            return
+        try:
+            msg = deserialize_message(data, PoseStamped)
+        except Exception as exc:           # noqa: BLE001 - rclpy raises its own types
+            self.log.warning('command malformed', f'goal or wand pose refused ({exc})')
+            return
+        (self.on_wand if self.runtime.teleop else self.on_goal)(msg)
 
     def on_goal(self, msg: PoseStamped) -> None:
         """Keep the newest goal; :meth:`apply_inputs` decodes it on the next tick."""
@@ -321,8 +357,11 @@ class AgentNode(Node):
             # always tells the state it settled in
             if now - self.hold_logged_at >= HOLD_LOG_PERIOD:
                 if rt.hold_reason:
+                    who, silent_for = silent_neighbour(rt, now)
+                    waiting = (f'; neighbour {int(who)} silent for {silent_for:.2f} s'
+                               if who else '')
                     self.get_logger().warning(
-                        f'holding p^v (Delta = 0): {HOLD_REASONS[rt.hold_reason]} '
+                        f'holding p^v (Delta = 0): {HOLD_REASONS[rt.hold_reason]}{waiting} '
                         f'(odometry age {now - rt.odom_stamp:.3f} s)')
                 else:
                     self.get_logger().info('resumed')
@@ -339,7 +378,8 @@ class AgentNode(Node):
             out.delta[j], out.dsm_s[j], out.dsm_w[j], out.dsm_o[j], out.dsm_a[j],
             out.dsm_yaw[j], *out.rho[j], rt.hold_reason,
             now - rt.odom_stamp if math.isfinite(rt.odom_stamp) else math.inf,
-            np.count_nonzero(np.isfinite(rt.neighbours.stamp)), *rt.v], dtype=float)
+            np.count_nonzero(np.isfinite(rt.neighbours.stamp)), *rt.v,
+            *silent_neighbour(rt, now)], dtype=float)
 
 
 def main(argv: list[str] | None = None) -> int:

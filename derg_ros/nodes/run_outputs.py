@@ -17,15 +17,19 @@ import numpy as np
 
 from derg_msgs_py.mcap_log import recover_log, write_bag_metadata
 from derg_ros.nodes.parameters import tick_record_path
-from derg_ros.pacing import tick_statistics
+from derg_ros.pacing import TICK_GAP_LIMIT, tick_gaps, tick_statistics
 from derg_ros.scenario import Scenario
 
 
-def tick_windows(logs: Path, playing: float | None) -> dict[str, dict]:
+def tick_windows(logs: Path, playing: float | None, duration: float = np.inf
+                 ) -> dict[str, dict]:
     """graph.json's tick figures of each 500 Hz node: ``ticks`` from the moment the
     scenario started playing (the window of the CPU shares; start-up and DDS discovery
-    excluded) and ``ticks_whole_run`` from the node's first callback."""
-    whole, window = {}, {}
+    excluded) and ``ticks_whole_run`` from the node's first callback; and ``tick_gaps``,
+    per node, the stretches of the scenario ([playing, playing + ``duration``] [s])
+    longer than :data:`~derg_ros.pacing.TICK_GAP_LIMIT` without a tick
+    (:func:`~derg_ros.pacing.tick_gaps`)."""
+    whole, window, gaps = {}, {}, {}
     for f in sorted(logs.glob('*.ticks.json')):
         name = f.name.removesuffix('.ticks.json')
         whole[name] = json.loads(f.read_text())
@@ -37,7 +41,17 @@ def tick_windows(logs: Path, playing: float | None) -> dict[str, dict]:
                 window[name] = {'node': name, 'window': 'from scenario start',
                                 'since': playing,
                                 **tick_statistics(rec, float(data['dt']), playing)}
-    return {'ticks': window, 'ticks_whole_run': whole}
+                found = tick_gaps(rec['times'], since=playing, until=playing + duration)
+                if found:
+                    gaps[name] = found
+    return {'ticks': window, 'ticks_whole_run': whole, 'tick_gaps': gaps}
+
+
+def tick_gap_causes(gaps: dict[str, list[dict]]) -> list[str]:
+    """One error cause per stretch of :func:`tick_windows`' ``tick_gaps``."""
+    return [f'{name} did not tick for {g["duration"]:.1f} s from t = {g["start"]:.1f} s'
+            f'{" to the end" if g["until_end"] else ""} (limit {TICK_GAP_LIMIT:g} s)'
+            for name, found in gaps.items() for g in found]
 
 
 
@@ -126,13 +140,18 @@ def write_run_outputs(out: Path, mcap: Path, logs: Path, scenario: Scenario,
                        'neighbour_age': neighbour_data_age(str(mcap),
                                                            [a.id for a in scenario.agents]),
                        'skipped_messages': report['skipped'],
-                       **tick_windows(logs, playing)})
+                       **tick_windows(logs, playing, scenario.duration)})
+    frozen = tick_gap_causes(graph_info['tick_gaps'])
+    if frozen:
+        causes.extend(frozen)
+        incomplete['incomplete'] = graph_info['incomplete'] = True
     (out / 'graph.json').write_text(json.dumps(graph_info, indent=2))
     summary = write_outputs(result, scenario, out, plots=not args.no_plots,
                             extra={'source': 'ros_graph', 'layout': args.layout, **incomplete,
                                    'skipped_messages': report['skipped'],
                                    'skipped_total': report['skipped_total'],
                                    'holds_over_1s': report['holds_over_1s'],
+                                   'tick_gaps': graph_info['tick_gaps'],
                                    'flight': report['flight']})
     summary = verdicts_from_flight(summary, report['flight'])
     (out / 'summary.json').write_text(json.dumps(summary, indent=2))
@@ -159,8 +178,11 @@ def write_run_outputs(out: Path, mcap: Path, logs: Path, scenario: Scenario,
         print(f"derg_run: {report['skipped_total']} malformed or implausible messages in the "
               f"log were skipped: {report['skipped']}", file=sys.stderr)
     for hold in report['holds_over_1s']:
+        silent = hold.get('silent_neighbours')
         print(f"derg_run: agent {hold['agent']} held p^v for {hold['duration']:.1f} s from "
-              f"t = {hold['start']:.1f} s ({hold['reason']})", file=sys.stderr)
+              f"t = {hold['start']:.1f} s ({hold['reason']}"
+              f"{f'; waiting for silent neighbours {silent}' if silent else ''})",
+              file=sys.stderr)
     for cause in causes:
         print(f'derg_run: ERROR: {cause}', file=sys.stderr)
     print(f"wrote {out}/summary.json{' (incomplete)' if causes else ''}, run.mcap and figures")

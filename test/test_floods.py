@@ -1,0 +1,31 @@
+"""Floods on an agent's inputs never starve the one-process swarm: every input is taken by
+the tick from a reader of bounded depth, never called back on the executor. Each flood
+(goal, neighbour rows, wand poses) at 1 kHz through a second rclpy process, against
+derg_run in the one-process layout, measured with derg_swarm's own tick record between
+the flood's first and last message (benchmarks/bench_flood.py, the same run)."""
+
+from __future__ import annotations
+
+import importlib.util
+
+import pytest
+from conftest import ROOT, next_domain_id
+
+pytestmark = [pytest.mark.ros, pytest.mark.slow]
+
+
+def _bench():
+    spec = importlib.util.spec_from_file_location('bench_flood',
+                                                  ROOT / 'benchmarks' / 'bench_flood.py')
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
+
+
+@pytest.mark.parametrize('flood', ['goal', 'neighbours', 'wand'])
+def test_a_1khz_flood_leaves_the_governor_95_percent_of_its_steps(tmp_path, flood):
+    row = _bench().one_run(flood, 1000.0, 10.0, tmp_path / flood, next_domain_id())
+    assert row['sent'] > 4000, row                            # the flood really ran
+    assert row['step_share_during_flood'] >= 0.95, row
+    assert row['flight_collision'] is False and not row['unstable'], row
+    assert row['exit_code'] == 0, row
