@@ -23,7 +23,7 @@ from __future__ import annotations
 
 import math
 import struct
-from collections.abc import Sequence
+from collections.abc import Iterator, Sequence
 from typing import Any
 
 import numpy as np
@@ -150,6 +150,43 @@ def _labelled_array(data: np.ndarray, labels: Sequence[str]) -> Float64MultiArra
         stride = stride // max(int(n), 1)
     msg.data = np.ascontiguousarray(data, dtype=float).ravel()
     return msg
+
+
+def multiarray_batches(datas: Sequence[bytes]
+                       ) -> Iterator[tuple[np.ndarray, np.ndarray | None, tuple[int, ...]]]:
+    """Many serialized Float64MultiArrays read at once: (indices into ``datas``, their
+    data (M, count), or None where they do not decode, and their dims' sizes).
+
+    Messages of one byte size whose bytes before the data equal those of the first of that
+    size (:func:`multiarray_layout` read it) share its layout: their data, the last
+    8 count bytes, are read together as one (M, count) array. Any other message is read on
+    its own (:func:`multiarray_layout`)."""
+    sizes = np.fromiter(map(len, datas), dtype=np.int64, count=len(datas))
+    for size in np.unique(sizes):
+        group = np.flatnonzero(sizes == size)
+        try:
+            dims, data = multiarray_layout(datas[group[0]])
+        except ValueError:
+            dims, data = (), None
+        start = int(size) - 8 * len(data) if data is not None else -1
+        if data is None or start < 0 or datas[group[0]][start:] != data.tobytes():
+            for j in group:                     # no shared layout: one at a time
+                try:
+                    one_dims, one = multiarray_layout(datas[j])
+                    yield np.array([j]), one[None], one_dims
+                except ValueError:
+                    yield np.array([j]), None, ()
+            continue
+        raw = np.frombuffer(b''.join(datas[j] for j in group), np.uint8).reshape(
+            len(group), int(size))
+        same = (raw[:, :start] == raw[0, :start]).all(axis=1)
+        yield group[same], raw[same, start:].copy().view('<f8'), dims
+        for j in group[~same]:
+            try:
+                one_dims, one = multiarray_layout(datas[j])
+                yield np.array([j]), one[None], one_dims
+            except ValueError:
+                yield np.array([j]), None, ()
 
 
 def neighbours_message(ids: np.ndarray, stamps: np.ndarray, points: np.ndarray
@@ -395,6 +432,36 @@ class FixedLayoutCodec:
         return values, t
 
 
+    def decode_batch(self, datas: Sequence[bytes]
+                     ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """:meth:`decode` of many messages at once: (values (K, F), stamps (K,) [s], NaN
+        without a header, matched (K,) bool). Rows of messages whose layout differs are
+        NaN and unmatched (the caller decodes those one by one)."""
+        k = len(datas)
+        values = np.full((k, len(self.fields)), np.nan)
+        stamps = np.full(k, np.nan)
+        sizes = np.fromiter(map(len, datas), dtype=np.int64, count=k)
+        matched = sizes == self.size
+        rows = np.flatnonzero(matched)
+        if not len(rows):
+            return values, stamps, matched
+        raw = np.frombuffer(b''.join(datas[j] for j in rows), dtype=np.uint8).reshape(
+            len(rows), self.size)
+        same = np.ones(len(rows), dtype=bool)
+        for pos, text in self._strings:
+            same &= (raw[:, pos:pos + len(text)] == np.frombuffer(text, np.uint8)).all(axis=1)
+        for f, off in enumerate(self.offsets):
+            values[rows, f] = raw[:, off:off + 8].copy().view('<f8')[:, 0]
+        if self._stamp is not None:
+            sec = raw[:, self._stamp[0]:self._stamp[0] + 4].copy().view('<i4')[:, 0]
+            nsec = raw[:, self._stamp[1]:self._stamp[1] + 4].copy().view('<u4')[:, 0]
+            stamps[rows] = sec + 1e-9 * nsec
+        values[rows[~same]] = np.nan
+        stamps[rows[~same]] = np.nan
+        matched[rows[~same]] = False
+        return values, stamps, matched
+
+
 _STAMP = struct.Struct('<iI')
 """builtin_interfaces/Time in CDR: int32 sec, uint32 nanosec."""
 
@@ -464,6 +531,63 @@ def odometry_values(x: np.ndarray) -> np.ndarray:
     out = np.empty((flat.shape[0], 13))
     _odometry_rows(flat, out)
     return out.reshape(x.shape[:-1] + (13,))
+
+
+@kernel
+def _euler_rows(q: np.ndarray, out: np.ndarray, ok: np.ndarray) -> None:
+    """(roll, pitch, yaw) of quaternions q (K, 4) (x, y, z, w) into out (K, 3), as
+    :func:`~derg_ros.rotation.euler_from_quaternion`; ok False for a zero or non-finite
+    one."""
+    for i in range(q.shape[0]):
+        x, y, z, w = q[i, 0], q[i, 1], q[i, 2], q[i, 3]
+        n = np.sqrt(x * x + y * y + z * z + w * w)
+        if not np.isfinite(n) or n < 1e-9:
+            ok[i] = False
+            out[i, 0] = out[i, 1] = out[i, 2] = np.nan
+            continue
+        ok[i] = True
+        x, y, z, w = x / n, y / n, z / n, w / n
+        out[i, 0] = np.arctan2(2.0 * (w * x + y * z), 1.0 - 2.0 * (x * x + y * y))
+        out[i, 1] = np.arcsin(max(-1.0, min(1.0, 2.0 * (w * y - z * x))))
+        out[i, 2] = np.arctan2(2.0 * (w * z + x * y), 1.0 - 2.0 * (y * y + z * z))
+
+
+@kernel
+def _state_rows(values: np.ndarray, euler: np.ndarray, out: np.ndarray) -> None:
+    for i in range(values.shape[0]):
+        for c in range(3):
+            out[i, c] = values[i, c]
+            out[i, 3 + c] = euler[i, c]
+            out[i, 9 + c] = values[i, 10 + c]
+        v = _world(_entries(euler[i, 0], euler[i, 1], euler[i, 2]), values[i, 7],
+                   values[i, 8], values[i, 9])
+        out[i, 6], out[i, 7], out[i, 8] = v[0], v[1], v[2]
+
+
+def states_from_odometry_rows(values: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """:func:`state_from_odometry_values` of many rows (K, 13) at once: (x (K, 12), ok
+    (K,)), ok False where the quaternion is not a rotation (those rows NaN)."""
+    values = np.ascontiguousarray(values, dtype=np.float64)
+    euler = np.empty((len(values), 3))
+    ok = np.empty(len(values), dtype=np.bool_)
+    _euler_rows(np.ascontiguousarray(values[:, 3:7]), euler, ok)
+    out = np.empty((len(values), 12))
+    _state_rows(values, euler, out)
+    out[~ok] = np.nan
+    return out, ok
+
+
+def references_from_pose_rows(values: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """:func:`reference_from_pose_values` of many rows (K, 7) at once: ([p, psi] (K, 4),
+    ok (K,)), ok False where the position is not finite or the quaternion no rotation."""
+    values = np.ascontiguousarray(values, dtype=np.float64)
+    euler = np.empty((len(values), 3))
+    ok = np.empty(len(values), dtype=np.bool_)
+    _euler_rows(np.ascontiguousarray(values[:, 3:7]), euler, ok)
+    ok &= np.isfinite(values[:, :3]).all(axis=1)
+    out = np.concatenate([values[:, :3], euler[:, 2:3]], axis=1)
+    out[~ok] = np.nan
+    return out, ok
 
 
 def state_from_odometry_values(values: np.ndarray) -> np.ndarray:

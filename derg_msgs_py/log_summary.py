@@ -10,8 +10,9 @@ The agents' pair distance is taken only between states of one stamp
 
 from __future__ import annotations
 
+from collections.abc import Callable
+
 import numpy as np
-from rclpy.serialization import deserialize_message
 
 from derg_msgs_py import (
     CLEARANCE_TOPIC,
@@ -27,15 +28,18 @@ from derg_msgs_py import (
 from derg_msgs_py.codecs import (
     CLEARANCE_FIELDS,
     DIAGNOSTIC_FIELDS,
+    NEIGHBOUR_FIELDS,
     decode_odometry,
     decode_reference,
-    neighbours_from_message,
+    multiarray_batches,
     odometry_codec,
     pose_codec,
+    references_from_pose_rows,
+    states_from_odometry_rows,
 )
-from derg_msgs_py.mcap_log import message_class, read_log
+from derg_msgs_py.mcap_log import read_log_in_write_order
 from derg_ros.model import POS, VEL, mixer_matrix, wrench_from_voltages
-from derg_ros.plausibility import ABSURD_POSITION, one_vehicle_track
+from derg_ros.plausibility import ABSURD_POSITION, VehicleTrack
 from derg_ros.scenario import Scenario
 from derg_ros.simulator import SimResult
 from derg_ros.teleop import formation_references
@@ -70,25 +74,6 @@ def _hold(times: np.ndarray, stamps: np.ndarray, values: np.ndarray,
     out = values[np.clip(idx, 0, None)].copy()
     out[idx < 0] = default
     return out
-
-
-def _array_rows(payloads: list, width: int, stream: str, skipped: SkipCounter
-                ) -> tuple[list[int], np.ndarray]:
-    """The Float64MultiArray payloads of a stream that hold exactly ``width`` values, as
-    rows (kept indices, (K, width)); the others are skipped and counted."""
-    kept, rows = [], []
-    for k, (schema, data) in enumerate(payloads):
-        try:
-            row = np.asarray(deserialize_message(data, message_class(schema)).data, float)
-        except Exception:                                   # noqa: BLE001
-            skipped.skip(stream, 'not decodable')
-            continue
-        if row.size != width:
-            skipped.skip(stream, f'{row.size} values, expected {width}')
-            continue
-        kept.append(k)
-        rows.append(row)
-    return kept, np.array(rows).reshape(-1, width)
 
 
 def flight_minima(rows: np.ndarray, radius: float) -> dict:
@@ -181,93 +166,300 @@ def same_stamp_pair_distances(times: np.ndarray, states: list[tuple[np.ndarray, 
     return best
 
 
-def result_from_log(path: str, scenario: Scenario, *, t0: float | None = None
-                    ) -> tuple[SimResult, dict, dict]:
+SUMMARY_AGENT_SAMPLES = 200_000
+"""Most agent-instants the summary's time base holds: a run longer than this many
+governor steps of all its agents is summarised on a coarser base (:func:`summary_period`),
+so that the summary of any run fits in bounded memory (about 0.3 kB an agent-instant)."""
+BATCH = 4096
+"""Messages of one topic decoded at once."""
+
+
+def summary_period(scenario: Scenario) -> float:
+    """The summary's time step [s]: 0 (every recorded state) for a run of at most
+    :data:`SUMMARY_AGENT_SAMPLES` governor steps of all its agents, else the step that
+    many agent-instants allow (a long run of many agents). sim_world's clearance windows,
+    which give the collision verdicts, cover every physics step whatever the period."""
+    step = scenario.duration * scenario.n_agents / SUMMARY_AGENT_SAMPLES
+    return step if step > scenario.erg.dt else 0.0
+
+
+class _Series:
+    """Bounded accumulation of one decoded stream: stamps (K,) and rows (K, D), at most
+    one row a ``period`` bucket (the first or the last of each, ``keep``)."""
+
+    def __init__(self, width: int, period: float, keep: str) -> None:
+        self.width, self.period, self.keep = width, period, keep
+        self.stamps: list[np.ndarray] = []
+        self.rows: list[np.ndarray] = []
+        self.last_bucket = -np.inf
+
+    def add(self, stamps: np.ndarray, rows: np.ndarray) -> None:
+        """Rows in arrival order; thinned to one a bucket where ``period`` > 0."""
+        if not len(stamps):
+            return
+        if self.period > 0:
+            bucket = np.floor(stamps / self.period)
+            if self.keep == 'first':
+                new = np.concatenate([[bucket[0] != self.last_bucket], bucket[1:] != bucket[:-1]])
+            else:                      # the last of each bucket seen in this batch
+                new = np.concatenate([bucket[1:] != bucket[:-1], [True]])
+            self.last_bucket = bucket[-1]
+            stamps, rows = stamps[new], rows[new]
+        self.stamps.append(stamps)
+        self.rows.append(rows)
+
+    def arrays(self) -> tuple[np.ndarray, np.ndarray]:
+        """(stamps (K,), rows (K, D)), in arrival order; the series keeps them as one
+        array each from then on (no second copy)."""
+        if not self.stamps:
+            return np.zeros(0), np.zeros((0, self.width))
+        if len(self.stamps) > 1:
+            self.stamps = [np.concatenate(self.stamps)]
+            self.rows = [np.concatenate(self.rows).reshape(-1, self.width)]
+        return self.stamps[0], self.rows[0].reshape(-1, self.width)
+
+
+class _Gaps:
+    """Arrival figures of one topic in bounded memory: count, span, and the gaps between
+    arrivals in a histogram of log-spaced bins (1 % wide, 1 us to 1000 s)."""
+
+    EDGES = np.logspace(-6, 3, 9 * 230 + 1)
+
+    def __init__(self) -> None:
+        self.count = 0
+        self.first = self.last = None
+        self.histogram = np.zeros(len(self.EDGES) + 1, dtype=np.int64)
+        self.largest = 0.0
+
+    def add_values(self, values: np.ndarray) -> None:
+        """Count values [s] (gaps, or ages) into the histogram."""
+        if len(values):
+            self.largest = max(self.largest, float(values.max()))
+            self.histogram += np.bincount(np.searchsorted(self.EDGES, values),
+                                          minlength=len(self.histogram))
+
+    def add_arrivals(self, log_times_ns: np.ndarray) -> None:
+        """Arrival times [ns] of the next messages, in order."""
+        t = np.sort(log_times_ns)
+        if self.last is None:
+            self.first = int(t[0])
+        else:
+            t = np.concatenate([[self.last], t])
+        self.count += len(log_times_ns)
+        self.last = int(t[-1])
+        self.add_values(np.diff(t) * 1e-9)
+
+    def quantile(self, q: float) -> float:
+        """The value [s] below which a share q of those counted lie (a bin's upper edge)."""
+        total = self.histogram.sum()
+        if not total:
+            return 0.0
+        j = int(np.searchsorted(np.cumsum(self.histogram), q * total))
+        return float(min(self.EDGES[min(j, len(self.EDGES) - 1)], self.largest))
+
+    def figures(self) -> dict[str, float]:
+        """Messages, rate [Hz] over the topic's own span, and the p50 / p99 / max gap
+        between arrivals [ms] (graph.json's ``arrival``)."""
+        span = (self.last - self.first) * 1e-9 if self.count > 1 else 0.0
+        return {'messages': self.count,
+                'rate_hz': (self.count - 1) / span if span > 0 else 0.0,
+                'gap_p50_ms': self.quantile(0.5) * 1e3, 'gap_p99_ms': self.quantile(0.99) * 1e3,
+                'gap_max_ms': self.largest * 1e3}
+
+
+class _Topic:
+    """One topic's messages waiting for their batch: arrival times [ns] (counted into
+    :class:`_Gaps`) and, where the topic is decoded, the payloads, handed to ``flush(receive
+    times [s], payloads)`` every :data:`BATCH` messages."""
+
+    def __init__(self, flush=None) -> None:
+        self.times: list[int] = []
+        self.data: list[bytes] = []
+        self.gaps = _Gaps()
+        self.flush_to = flush
+
+    def add(self, log_time_ns: int, data: bytes) -> None:
+        self.times.append(log_time_ns)
+        if self.flush_to is not None:
+            self.data.append(data)
+        if len(self.times) >= BATCH:
+            self.flush()
+
+    def flush(self) -> None:
+        if not self.times:
+            return
+        times = np.array(self.times, dtype=np.int64)
+        self.gaps.add_arrivals(times)
+        if self.flush_to is not None:
+            self.flush_to(times * 1e-9, self.data)
+        self.times, self.data = [], []
+
+
+def result_from_log(path: str, scenario: Scenario, *, t0: float | None = None,
+                    period: float | None = None) -> tuple[SimResult, dict, dict]:
     """SimResult of a recorded graph run, counts of what the log held, and what was
-    skipped (``skipped``: '<stream>: <cause>' counts; ``holds_over_1s``: :func:`long_holds`).
+    skipped (``skipped``: '<stream>: <cause>' counts; ``holds_over_1s``: :func:`long_holds`),
+    with sim_world's flight minima (``flight``), each topic's arrival figures
+    (``arrival``) and the neighbour data's age (``neighbour_age``).
+
+    Read in one pass, in bounded memory: each topic's messages are decoded in batches of
+    :data:`BATCH` and kept at most once a ``period`` [s] (:func:`summary_period` unless
+    given; the governor's dt for the shipped scenarios, so nothing is thinned there).
 
     Read defensively: anyone on the domain may have published on the recorded topics, so
-    a message that does not decode, has the wrong size, is not finite, or carries a stamp
-    far from its receive time is skipped and counted, never fatal. ``t0`` is the ROS time
-    [s] of scenario time 0 (derg_run passes the moment the player started); without it,
-    the first goal of the schedule (or the first wand pose) dates it. Raises ValueError
-    only when no agent's odometry could be read at all.
+    a message that does not decode, has the wrong size, is not finite or absurd, carries a
+    stamp far from its receive time, or (odometry) leaves the one track sim_world flew is
+    skipped and counted, never fatal. ``t0`` is the ROS time [s] of scenario time 0
+    (derg_run passes the moment the player started); without it, the first goal of the
+    schedule (or the first wand pose) dates it. Raises ValueError only when no agent's
+    odometry could be read at all.
     """
     ids = [a.id for a in scenario.agents]
     n = len(ids)
+    period = summary_period(scenario) if period is None else period
     skipped = SkipCounter()
-    streams: dict[str, tuple[list, list]] = {}
-    for topic, schema, log_time, data in read_log(path):
-        stamps, payloads = streams.setdefault(topic, ([], []))
-        stamps.append(log_time * 1e-9)
-        payloads.append((schema, data))
-    odom_codecs = [odometry_codec(body_frame(i)) for i in ids]
-    starts = scenario.initial_references()[:, :3]
+    starts = scenario.initial_references()
     pv_c = pose_codec()
+    handlers: dict[str, Callable[[np.ndarray, list[bytes]], None]] = {}
+    """Per decoded topic, what takes a batch (receive times [s], payloads)."""
 
-    def entries(topic: str) -> list[tuple[float, bytes]]:
-        received, payloads = streams.get(topic, ([], []))
-        return [(t, data) for t, (_, data) in zip(received, payloads)]
+    def states_of(k: int) -> tuple[_Series, Callable]:
+        topic, codec = odom_topic(ids[k]), odometry_codec(body_frame(ids[k]))
+        series, track = _Series(12, period, 'first'), VehicleTrack(starts[k, :3])
 
-    def decode_states(k: int) -> tuple[np.ndarray, np.ndarray]:
-        topic = odom_topic(ids[k])
-        t, xs = [], []
-        for received, data in entries(topic):
-            try:
-                x, stamp = decode_odometry(data, odom_codecs[k])
-            except Exception:                               # noqa: BLE001
+        def flush(received: np.ndarray, datas: list[bytes]) -> None:
+            values, stamps, matched = codec.decode_batch(datas)
+            x, ok = states_from_odometry_rows(values)
+            for j in np.flatnonzero(~matched):               # another layout: rclpy
+                try:
+                    x[j], stamps[j] = decode_odometry(datas[j], codec)
+                    ok[j] = True
+                except Exception:                           # noqa: BLE001
+                    ok[j] = False
+            bad = ~ok
+            for _ in range(int(bad.sum())):
                 skipped.skip(topic, 'not decodable (frame, quaternion or layout)')
-                continue
-            if not np.isfinite(x).all():
+            good = ok & np.isfinite(x).all(axis=1) & np.isfinite(stamps)
+            for _ in range(int((ok & ~good).sum())):
                 skipped.skip(topic, 'not finite')
-                continue
-            if not np.abs(x[POS]).max() <= ABSURD_POSITION:
+            sane = good & (np.abs(np.nan_to_num(x[:, POS], nan=np.inf)).max(axis=1)
+                           <= ABSURD_POSITION)
+            for _ in range(int((good & ~sane).sum())):
                 skipped.skip(topic, f'absurd (|x| > {ABSURD_POSITION:g} m)')
-                continue
-            if not abs(stamp - received) <= LOG_STAMP_TOLERANCE:
+            timely = sane & (np.abs(np.nan_to_num(stamps, nan=np.inf) - received)
+                             <= LOG_STAMP_TOLERANCE)
+            for _ in range(int((sane & ~timely).sum())):
                 skipped.skip(topic, 'stamp far from its receive time')
-                continue
-            t.append(stamp)
-            xs.append(x)
-        t_arr, x_arr = np.array(t), np.array(xs).reshape(-1, 12)
-        order = np.argsort(t_arr, kind='stable')
-        t_arr, x_arr = t_arr[order], x_arr[order]
-        # sim_world's flight is one continuous track from the spawn point: what leaves it
-        # (a spoofed jump, a second source) disagrees with the flight
-        flown = one_vehicle_track(t_arr, x_arr[:, POS], np.linalg.norm(x_arr[:, VEL], axis=-1),
-                                  start=starts[k])
-        for _ in range(int((~flown).sum())):
-            skipped.skip(topic, 'spoofed (leaves the one track sim_world flew)')
-        t_arr, x_arr = t_arr[flown], x_arr[flown]
-        t_arr, first = np.unique(t_arr, return_index=True)   # sorted, one state a stamp
-        return t_arr, x_arr[first]
+            x, stamps = x[timely], stamps[timely]
+            order = np.argsort(stamps, kind='stable')
+            x, stamps = x[order], stamps[order]
+            # sim_world's flight is one continuous track from the spawn point: what leaves
+            # it (a spoofed jump, a second source) disagrees with the flight
+            flown = track.keep(stamps, x[:, POS], np.linalg.norm(x[:, VEL], axis=-1))
+            for _ in range(int((~flown).sum())):
+                skipped.skip(topic, 'spoofed (leaves the one track sim_world flew)')
+            series.add(stamps[flown], x[flown])
 
-    def decode_poses(topic: str, restamp: bool) -> tuple[np.ndarray, np.ndarray]:
+        return series, flush
+
+    def poses_of(topic: str, restamp: bool) -> _Series:
         """References of a topic; a stamp far from its receive time is skipped, or, for
         commands (``restamp``: goals, wand poses), replaced by the receive time."""
-        t, v = [], []
-        for received, data in entries(topic):
-            try:
-                ref, stamp = decode_reference(data, pv_c)
-            except Exception:                               # noqa: BLE001
-                skipped.skip(topic, 'not decodable (frame, position or quaternion)')
-                continue          # refused by the agent too (logged there)
-            if not abs(stamp - received) <= LOG_STAMP_TOLERANCE:
-                if not restamp:
-                    skipped.skip(topic, 'stamp far from its receive time')
-                    continue
-                skipped.skip(topic, 'restamped with its receive time')
-                stamp = received
-            t.append(stamp)
-            v.append(ref)
-        return np.array(t), np.array(v).reshape(-1, 4)
+        series = _Series(4, period, 'last')
 
-    states = [decode_states(k) for k in range(n)]
+        def flush(received: np.ndarray, datas: list[bytes]) -> None:
+            values, stamps, matched = pv_c.decode_batch(datas)
+            refs, ok = references_from_pose_rows(values)
+            for j in np.flatnonzero(~matched):
+                try:
+                    refs[j], stamps[j] = decode_reference(datas[j], pv_c)
+                    ok[j] = True
+                except Exception:                           # noqa: BLE001
+                    ok[j] = False
+            for _ in range(int((~ok).sum())):   # refused by the agent too (logged there)
+                skipped.skip(topic, 'not decodable (frame, position or quaternion)')
+            far = ok & ~(np.abs(np.nan_to_num(stamps, nan=np.inf) - received)
+                         <= LOG_STAMP_TOLERANCE)
+            if restamp:
+                for _ in range(int(far.sum())):
+                    skipped.skip(topic, 'restamped with its receive time')
+                stamps = np.where(far, received, stamps)
+                keep = ok
+            else:
+                for _ in range(int(far.sum())):
+                    skipped.skip(topic, 'stamp far from its receive time')
+                keep = ok & ~far
+            series.add(stamps[keep], refs[keep])
+
+        handlers[topic] = flush
+        return series
+
+    def arrays_of(topic: str, width: int, thin: float) -> _Series:
+        """Float64MultiArray rows of exactly ``width`` values, stamped with their receive
+        time; the others are skipped and counted."""
+        series = _Series(width, thin, 'last')
+
+        def flush(received: np.ndarray, datas: list[bytes]) -> None:
+            rows = np.full((len(datas), width), np.nan)
+            keep = np.zeros(len(datas), dtype=bool)
+            for idx, values, _ in multiarray_batches(datas):
+                if values is None:
+                    skipped.skip(topic, 'not decodable')
+                elif values.shape[1] != width:
+                    for _ in idx:
+                        skipped.skip(topic, f'{values.shape[1]} values, expected {width}')
+                else:
+                    rows[idx], keep[idx] = values, True
+            series.add(received[keep], rows[keep])
+
+        handlers[topic] = flush
+        return series
+
+    ages = _Gaps()                    # the neighbour data's age, in the same histogram
+
+    def neighbours_flush(received: np.ndarray, datas: list[bytes]) -> None:
+        for idx, values, dims in multiarray_batches(datas):
+            width = dims[1] if len(dims) == 2 else len(NEIGHBOUR_FIELDS)
+            if values is None or not width or values.shape[1] % width:
+                continue                                    # skipped (not judged here)
+            stamps = values.reshape(len(idx), -1, width)[:, :, 1]
+            age = (received[idx][:, None] - stamps).ravel()
+            age = age[np.isfinite(age) & (age >= 0.0)]
+            ages.count += len(age)
+            ages.add_values(age)
+
+    odometry = [states_of(k) for k in range(n)]
+    for k, i in enumerate(ids):
+        handlers[odom_topic(i)] = odometry[k][1]
+        handlers[neighbours_topic(i)] = neighbours_flush
+    pv = [poses_of(pv_topic(i), restamp=False) for i in ids]
+    goal_series = [poses_of(goal_topic(i), restamp=True) for i in ids]
+    wand_series = poses_of(WAND_TOPIC, restamp=True)
+    motors = arrays_of(MOTORS_TOPIC, 4 * n, period)
+    diagnostics = [arrays_of(diagnostics_topic(i), len(DIAGNOSTIC_FIELDS), period)
+                   for i in ids]
+    clearance = arrays_of(CLEARANCE_TOPIC, len(CLEARANCE_FIELDS), 0.0)
+    topics: dict[str, _Topic] = {}
+    for topic, _schema, log_time, data in read_log_in_write_order(path):
+        entry = topics.get(topic)
+        if entry is None:
+            entry = topics[topic] = _Topic(handlers.get(topic))
+        entry.add(log_time, data)
+    for entry in topics.values():
+        entry.flush()
+    counts = {topic: entry.gaps.count for topic, entry in topics.items()}
+
+    states = []
+    for series, _ in odometry:
+        t_arr, x_arr = series.arrays()
+        t_arr, first = np.unique(t_arr, return_index=True)   # sorted, one state a stamp
+        states.append((t_arr, x_arr[first]))
+        series.stamps, series.rows = [], []                    # one copy is enough
     if all(len(t) == 0 for t, _ in states):
         raise ValueError(f'{path}: no odometry of any agent could be read from the log')
     base = np.unique(np.concatenate([t for t, _ in states]))
-    goals = [decode_poses(goal_topic(i), restamp=True) for i in ids]
-    wand_t, wand_v = decode_poses(WAND_TOPIC, restamp=True)
+    goals = [g.arrays() for g in goal_series]
+    wand_t, wand_v = wand_series.arrays()
     if t0 is None:
         if scenario.wand is not None and len(wand_t):
             t0 = wand_t.min()
@@ -282,32 +474,25 @@ def result_from_log(path: str, scenario: Scenario, *, t0: float | None = None
                          f'[{t0:.3f}, {t0 + scenario.duration:.3f}] s ({len(base)} states '
                          f'outside it, from {base[0]:.3f} to {base[-1]:.3f} s)')
     x = np.stack([_hold(times, t, xs, np.full(12, np.nan)) for t, xs in states], axis=1)
-    start = scenario.initial_references()
-    v = np.stack([_hold(times, *decode_poses(pv_topic(i), restamp=False), start[k])
-                  for k, i in enumerate(ids)], axis=1)
+    v = np.stack([_hold(times, *pv[k].arrays(), starts[k]) for k in range(n)], axis=1)
     if scenario.wand is not None:
         offsets = np.array([a.offset for a in scenario.agents])
         r_all = (formation_references(wand_v[:, :3], offsets, scenario.face_wand)
                  if len(wand_t) else None)
         r = np.stack([_hold(times, wand_t, r_all[:, k] if r_all is not None else [],
-                            start[k]) for k in range(n)], axis=1)
+                            starts[k]) for k in range(n)], axis=1)
     else:
-        r = np.stack([_hold(times, g_t, g_v, start[k]) for k, (g_t, g_v) in enumerate(goals)],
+        r = np.stack([_hold(times, g_t, g_v, starts[k]) for k, (g_t, g_v) in enumerate(goals)],
                      axis=1)
-    motors_t, motors_payloads = streams.get(MOTORS_TOPIC, ([], []))
-    kept, motors_v = _array_rows(motors_payloads, 4 * n, MOTORS_TOPIC, skipped)
-    voltages = _hold(times, np.array(motors_t)[kept], motors_v.reshape(-1, n, 4),
-                     np.full((n, 4), np.nan))
+    motors_t, motors_v = motors.arrays()
+    voltages = _hold(times, motors_t, motors_v.reshape(-1, n, 4), np.full((n, 4), np.nan))
     thrust = wrench_from_voltages(voltages, mixer_matrix(scenario.vehicle))[..., 0]
     delta = {k: np.full((len(times), n), np.nan) for k in
              ('delta', 'dsm_s', 'dsm_w', 'dsm_o', 'dsm_a', 'dsm_yaw')}
     codes = np.zeros((len(times), n))
     series = []
-    for k, i in enumerate(ids):
-        topic = diagnostics_topic(i)
-        topic_t, payloads = streams.get(topic, ([], []))
-        kept, rows = _array_rows(payloads, len(DIAGNOSTIC_FIELDS), topic, skipped)
-        stamps = np.array(topic_t)[kept]
+    for k in range(n):
+        stamps, rows = diagnostics[k].arrays()
         hold = rows[:, DIAGNOSTIC_FIELDS.index('hold')]
         hold = np.where(np.isfinite(hold), hold, 0.0)
         silent = rows[:, DIAGNOSTIC_FIELDS.index('silent_neighbour')]
@@ -315,7 +500,7 @@ def result_from_log(path: str, scenario: Scenario, *, t0: float | None = None
         window = (stamps[order] >= t0) & (stamps[order] <= t0 + scenario.duration)
         series.append((stamps[order][window] - t0, hold[order][window],
                        silent[order][window]))
-        if not kept:
+        if not len(stamps):
             continue
         for key in delta:
             delta[key][:, k] = _hold(times, stamps, rows[:, DIAGNOSTIC_FIELDS.index(key)],
@@ -328,37 +513,16 @@ def result_from_log(path: str, scenario: Scenario, *, t0: float | None = None
                        pair_distance=same_stamp_pair_distances(
                            times, states, cylinder=scenario.agents_are_cylinders),
                        held=held)
-    _, windows = _array_rows(streams.get(CLEARANCE_TOPIC, ([], []))[1],
-                             len(CLEARANCE_FIELDS), CLEARANCE_TOPIC, skipped)
-    counts = {topic: len(s[0]) for topic, s in streams.items()}
+    _, windows = clearance.arrays()
+    age = ({'rows': int(ages.count), 'p50_ms': ages.quantile(0.5) * 1e3,
+            'p99_ms': ages.quantile(0.99) * 1e3, 'max_ms': ages.largest * 1e3}
+           if ages.count else {})
     report = {'skipped': dict(skipped), 'skipped_total': int(sum(skipped.values())),
               'holds_over_1s': long_holds(series, ids),
-              'flight': flight_minima(windows, scenario.vehicle.radius)}
+              'flight': flight_minima(windows, scenario.vehicle.radius),
+              'arrival': {topic: e.gaps.figures() for topic, e in sorted(topics.items())},
+              'neighbour_age': age, 'period': period}
     return result, counts, report
-
-
-def neighbour_data_age(path: str, ids: list[int]) -> dict[str, float]:
-    """How old the neighbour data was when it reached the recorder: receive time minus the
-    stamp of each shared point [ms], p50 / p99 / max over every row of every
-    ``/cf{i}/neighbours`` message. This is the graph's effective radio delay (the radio's
-    own delay plus DDS and scheduling latency), the figure to give the offline twin."""
-    topics = {neighbours_topic(i) for i in ids}
-    ages = []
-    for topic, schema, log_time, data in read_log(path):
-        if topic not in topics:
-            continue
-        try:
-            _, stamps, _ = neighbours_from_message(deserialize_message(data,
-                                                                       message_class(schema)))
-        except Exception:                                   # noqa: BLE001 - skipped
-            continue
-        age = log_time * 1e-9 - stamps
-        ages.extend(age[np.isfinite(age)])
-    if not ages:
-        return {}
-    a = np.array(ages) * 1e3
-    return {'rows': int(a.size), 'p50_ms': float(np.percentile(a, 50)),
-            'p99_ms': float(np.percentile(a, 99)), 'max_ms': float(a.max())}
 
 
 def verdicts_from_flight(summary: dict, flight: dict) -> dict:

@@ -8,16 +8,19 @@ the way rosbag2 writes them. Reading back uses the same fast codecs as the nodes
 
 from __future__ import annotations
 
+import io
 import re
+import struct
 import sys
 from collections.abc import Iterator
 from pathlib import Path
 from typing import Any, BinaryIO
 
+from mcap.data_stream import ReadDataStream
 from mcap.exceptions import McapError
 from mcap.reader import make_reader
-from mcap.records import Channel, Message, Schema
-from mcap.stream_reader import StreamReader
+from mcap.records import Channel, Chunk, Message, Schema
+from mcap.stream_reader import StreamReader, get_chunk_data_stream
 from mcap.writer import Writer
 
 PRIMITIVES = {'bool', 'byte', 'char', 'float32', 'float64', 'int8', 'uint8', 'int16',
@@ -147,6 +150,89 @@ def read_log(path: str | Path) -> Iterator[tuple[str, str, int, bytes]]:
                     topic, schema_id = channels[record.channel_id]
                     yield topic, schemas.get(schema_id, ''), record.log_time, record.data
         except (McapError, EOFError, ValueError):
+            return
+
+
+_RECORD = struct.Struct('<BQ')
+"""An MCAP record's opcode and length."""
+_MESSAGE = struct.Struct('<HIQQ')
+"""An MCAP Message record's channel id, sequence, log time and publish time; the data
+follow."""
+_CHUNK = struct.Struct('<QQQII')
+"""An MCAP Chunk record's start and end time, uncompressed size and CRC, and the length of
+its compression's name (then the name, the records' length and the records)."""
+_SCHEMA, _CHANNEL, _MESSAGE_OP, _CHUNK_OP = 0x03, 0x04, 0x05, 0x06
+_MAGIC = 8
+"""Bytes of MCAP's magic at the start of a file."""
+
+
+def read_log_in_write_order(path: str | Path) -> Iterator[tuple[str, str, int, bytes]]:
+    """:func:`read_log` in the order the recorder wrote the messages (its receive order,
+    which is log-time order for derg_run's recorder), without sorting them, and skipping
+    the message indexes: the mcap package parses the schema and channel records and
+    decompresses each chunk, and the records' framing and the Message records are walked
+    here with :mod:`struct` (MCAP's layouts: opcode and length; a chunk's times, sizes and
+    compression; a message's channel id, sequence, log and publish time, then its data),
+    about seven times faster than the package's own per-record parsing
+    (benchmarks/bench_summary.py). A log cut short is read up to where it stops."""
+    schemas: dict[int, str] = {}
+    channels: dict[int, tuple[str, int]] = {}
+
+    def inside(data: bytes, pos: int, end: int) -> Iterator[tuple[str, str, int, bytes]]:
+        """The records of a chunk's decompressed ``data``."""
+        while pos + _RECORD.size <= end:
+            op, size = _RECORD.unpack_from(data, pos)
+            body = pos + _RECORD.size
+            pos = body + size
+            if pos > end:
+                return
+            yield from record(op, data, body, pos)
+
+    def record(op: int, data: bytes, body: int, end: int
+               ) -> Iterator[tuple[str, str, int, bytes]]:
+        """What one record of ``data[body:end]`` holds: a message, a schema or channel
+        (kept), a chunk (walked)."""
+        if op == _MESSAGE_OP:
+            channel, _, log_time, _ = _MESSAGE.unpack_from(data, body)
+            if channel in channels:
+                topic, schema_id = channels[channel]
+                yield (topic, schemas.get(schema_id, ''), log_time,
+                       data[body + _MESSAGE.size:end])
+        elif op in (_SCHEMA, _CHANNEL):
+            parsed = (Schema if op == _SCHEMA else Channel).read(
+                ReadDataStream(io.BytesIO(data[body:end])))
+            if op == _SCHEMA:
+                schemas[parsed.id] = parsed.name
+            else:
+                channels[parsed.id] = (parsed.topic, parsed.schema_id)
+        elif op == _CHUNK_OP:
+            start, stop, size_out, crc, name_length = _CHUNK.unpack_from(data, body)
+            at = body + _CHUNK.size
+            compression = data[at:at + name_length].decode()
+            at += name_length
+            (length,) = struct.unpack_from('<Q', data, at)
+            chunk = Chunk(compression=compression, data=data[at + 8:at + 8 + length],
+                          message_start_time=start, message_end_time=stop,
+                          uncompressed_crc=crc, uncompressed_size=size_out)
+            stream, inner_length = get_chunk_data_stream(chunk)
+            yield from inside(stream.read(inner_length), 0, inner_length)
+
+    with open(path, 'rb') as f:
+        try:
+            f.seek(_MAGIC)
+            while True:                        # one top-level record at a time
+                head = f.read(_RECORD.size)
+                if len(head) < _RECORD.size:
+                    return
+                op, size = _RECORD.unpack(head)
+                if op not in (_MESSAGE_OP, _SCHEMA, _CHANNEL, _CHUNK_OP):
+                    f.seek(size, io.SEEK_CUR)  # indexes, statistics, the footer: not needed
+                    continue
+                body = f.read(size)
+                if len(body) < size:           # cut short: the rest is lost
+                    return
+                yield from record(op, body, 0, size)
+        except (McapError, EOFError, ValueError, struct.error):
             return
 
 

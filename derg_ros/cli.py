@@ -25,18 +25,26 @@ TRAJECTORY_COLUMNS = (
      'thrust', 'delta', 'dsm_s', 'dsm_w', 'dsm_o', 'dsm_a', 'dsm_yaw'])
 
 
+TRAJECTORY_BLOCK = 2000
+"""Steps of trajectory.csv formatted at once (the file is written block by block, so a
+long run's needs no copy of the whole trajectory)."""
+
+
 def write_trajectory(result: SimResult, scenario: Scenario, path: Path) -> Path:
     """The trajectory as CSV, one row per step and agent (columns: TRAJECTORY_COLUMNS)."""
     steps, n = result.t.shape[0], scenario.n_agents
     ids = np.array([a.id for a in scenario.agents], dtype=float)
-    cols = [np.repeat(result.t, n), np.tile(ids, steps)]
-    for arr in (result.x, result.v, result.r, result.voltages):
-        cols.extend(arr.reshape(steps * n, -1).T)
-    cols.append(result.thrust.reshape(-1))
-    for key in ('delta', 'dsm_s', 'dsm_w', 'dsm_o', 'dsm_a', 'dsm_yaw'):
-        cols.append(result.delta[key].reshape(-1))
-    np.savetxt(path, np.column_stack(cols), delimiter=',', fmt='%.6g',
-               header=','.join(TRAJECTORY_COLUMNS), comments='')
+    with open(path, 'w') as f:
+        f.write(','.join(TRAJECTORY_COLUMNS) + '\n')
+        for a in range(0, steps, TRAJECTORY_BLOCK):
+            b = min(a + TRAJECTORY_BLOCK, steps)
+            cols = [np.repeat(result.t[a:b], n), np.tile(ids, b - a)]
+            for arr in (result.x, result.v, result.r, result.voltages):
+                cols.extend(arr[a:b].reshape((b - a) * n, -1).T)
+            cols.append(result.thrust[a:b].reshape(-1))
+            for key in ('delta', 'dsm_s', 'dsm_w', 'dsm_o', 'dsm_a', 'dsm_yaw'):
+                cols.append(result.delta[key][a:b].reshape(-1))
+            np.savetxt(f, np.column_stack(cols), delimiter=',', fmt='%.6g')
     return path
 
 

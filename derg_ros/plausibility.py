@@ -170,41 +170,52 @@ ABSURD_POSITION = 1e6
 """[m] A recorded position farther than this from the origin is not a vehicle's."""
 FASTEST_VEHICLE = 340.0
 """[m/s] No nano-quadrotor moves faster than sound, lost or not: the cap on the reported
-speed :func:`one_vehicle_track` lets explain a step between two samples."""
+speed :class:`VehicleTrack` lets explain a step between two samples."""
 TRACK_SLACK = 0.05
 """[m] Allowed beyond the motion the reported speeds explain between two samples."""
 
 
-def one_vehicle_track(t: np.ndarray, p: np.ndarray, speed: np.ndarray, *,
-                      start: np.ndarray, silent_after: float = RESYNC_AFTER) -> np.ndarray:
-    """Which samples of a recorded odometry stream are one vehicle's flight, (K,) bool.
+class VehicleTrack:
+    """Which samples of a recorded odometry stream are one vehicle's flight, batch by
+    batch (a log read in bounded memory).
 
-    Samples sorted by stamp t (K,) [s], positions p (K, 3) [m; world], reported speeds
-    (K,) [m/s]. Greedily from ``start`` (the vehicle's spawn point, before the first
-    sample): a sample is kept when the step from the last kept one is explained by the
-    larger of their speeds (at most :data:`FASTEST_VEHICLE`) over the stamps' difference,
-    plus :data:`TRACK_SLACK`, or when the stream was silent for ``silent_after`` [s] (a
-    restarted source); the others (a spoofed jump, a second source elsewhere) are not.
-    Vectorised where every step is explained (no other source: the usual log)."""
-    k = len(t)
-    keep = np.ones(k, dtype=bool)
-    if k == 0:
+    Greedily from the last kept sample (before the first: the spawn point ``start``, taken
+    up wherever the first sample is): a sample is kept when the step from the last kept
+    one is explained by the larger of their reported speeds (at most
+    :data:`FASTEST_VEHICLE`) over the stamps' difference, plus :data:`TRACK_SLACK`, or
+    when the stream was silent for ``silent_after`` [s] (a restarted source); the others
+    (a spoofed jump, a second source elsewhere) are not. Vectorised where every step of a
+    batch is explained (no other source: the usual log)."""
+
+    def __init__(self, start: np.ndarray, *, silent_after: float = RESYNC_AFTER) -> None:
+        self.p = np.asarray(start, dtype=float).copy()
+        self.t = -np.inf
+        self.speed = 0.0
+        self.silent_after = silent_after
+
+    def keep(self, t: np.ndarray, p: np.ndarray, speed: np.ndarray) -> np.ndarray:
+        """(K,) bool for samples sorted by stamp t (K,) [s], positions p (K, 3) [m;
+        world], reported speeds (K,) [m/s]; the last kept one is carried to the next
+        batch."""
+        k = len(t)
+        keep = np.ones(k, dtype=bool)
+        if k == 0:
+            return keep
+        speed = np.minimum(np.nan_to_num(speed, nan=FASTEST_VEHICLE), FASTEST_VEHICLE)
+        prev_p = np.vstack([self.p[None], p[:-1]])
+        with np.errstate(invalid='ignore'):
+            dt = t - np.concatenate([[self.t], t[:-1]])
+        reach = np.maximum(speed, np.concatenate([[self.speed], speed[:-1]])) * np.where(
+            np.isfinite(dt), np.maximum(dt, 0.0), 0.0) + TRACK_SLACK
+        fine = (np.linalg.norm(p - prev_p, axis=-1) <= reach) | (dt >= self.silent_after)
+        if fine.all():
+            self.p, self.t, self.speed = p[-1].copy(), float(t[-1]), float(speed[-1])
+            return keep
+        for j in range(k):
+            gap = t[j] - self.t
+            if gap >= self.silent_after or np.linalg.norm(p[j] - self.p) <= (
+                    max(speed[j], self.speed) * max(gap, 0.0) + TRACK_SLACK):
+                self.p, self.t, self.speed = p[j].copy(), float(t[j]), float(speed[j])
+            else:
+                keep[j] = False
         return keep
-    speed = np.minimum(np.nan_to_num(speed, nan=FASTEST_VEHICLE), FASTEST_VEHICLE)
-    prev_p = np.vstack([np.asarray(start, float)[None], p[:-1]])
-    prev_t = np.concatenate([[t[0] - silent_after], t[:-1]])
-    prev_s = np.concatenate([[0.0], speed[:-1]])
-    dt = t - prev_t
-    step = np.linalg.norm(p - prev_p, axis=-1)
-    fine = (step <= np.maximum(speed, prev_s) * dt + TRACK_SLACK) | (dt >= silent_after)
-    if fine.all():
-        return keep
-    last_p, last_t, last_s = np.asarray(start, float), t[0] - silent_after, 0.0
-    for j in range(k):
-        gap = t[j] - last_t
-        reach = max(speed[j], last_s) * gap + TRACK_SLACK
-        if gap >= silent_after or np.linalg.norm(p[j] - last_p) <= reach:
-            last_p, last_t, last_s = p[j], t[j], speed[j]
-        else:
-            keep[j] = False
-    return keep

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+from dataclasses import fields, replace
 from pathlib import Path
 
 import matplotlib
@@ -26,8 +27,30 @@ def save_figure(fig: plt.Figure, path: Path, *, dpi: int = 110) -> Path:
     return path
 
 
+PLOT_POINTS = 20_000
+"""Most instants a figure draws: a longer series is drawn every k-th instant (a figure is
+about 1,000 pixels wide; the runs of the paper's figures are not thinned)."""
+
+
+def plotted(result: SimResult) -> SimResult:
+    """``result`` at every k-th instant, at most :data:`PLOT_POINTS` of them (the figures
+    of a long run need no more, and draw in bounded memory)."""
+    step = -(-len(result.t) // PLOT_POINTS)
+    if step <= 1:
+        return result
+    steps = len(result.t)
+
+    def thin(value):                     # the per-instant arrays; per-agent ones as they are
+        if isinstance(value, dict):
+            return {k: thin(v) for k, v in value.items()}
+        return value[::step] if np.ndim(value) and len(value) == steps else value
+
+    return replace(result, **{f.name: thin(getattr(result, f.name)) for f in fields(result)})
+
+
 def plot_agent(result: SimResult, scenario: Scenario, agent: int, path: Path) -> Path:
     """Four stacked panels for one agent, written to ``path`` (PNG)."""
+    result = plotted(result)
     t = result.t
     x = result.x[:, agent]
     fig, ax = plt.subplots(4, 1, figsize=(9, 11), sharex=True)
@@ -74,6 +97,7 @@ def plot_agent(result: SimResult, scenario: Scenario, agent: int, path: Path) ->
 
 def plot_xy(result: SimResult, scenario: Scenario, path: Path) -> Path:
     """Top view of every agent's path with the walls and obstacles (Fig. 10 style)."""
+    result = plotted(result)
     fig, ax = plt.subplots(figsize=(7, 6))
     world = scenario.world
     for i in range(scenario.n_agents):
@@ -104,6 +128,7 @@ def plot_xy(result: SimResult, scenario: Scenario, path: Path) -> Path:
 
 def plot_pair_distances(result: SimResult, scenario: Scenario, path: Path) -> Path:
     """Smallest inter-agent distance over time against 2 R_a (Figs. 11-13)."""
+    result = plotted(result)
     fig, ax = plt.subplots(figsize=(9, 3.5))
     ax.plot(result.t, result.pair_distance, color='k', lw=1.0, label='min pair distance')
     ax.axhline(2.0 * scenario.vehicle.radius, color='tab:red', ls='--', label='$2 R_a$')

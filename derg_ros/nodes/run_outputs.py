@@ -69,27 +69,6 @@ def machine_cpu() -> tuple[float, float]:
 
 
 
-def arrival_stats(path: str) -> dict[str, dict[str, float]]:
-    """Per topic, as the recorder received it: messages, rate [Hz] over its own span,
-    and the p50 / p99 / max gap between arrivals [ms]."""
-    from derg_msgs_py.mcap_log import read_log
-
-    times: dict[str, list[int]] = {}
-    for topic, _, log_time, _ in read_log(path):
-        times.setdefault(topic, []).append(log_time)
-    out = {}
-    for topic, stamps in times.items():
-        t = np.sort(np.array(stamps)) * 1e-9
-        gaps = np.diff(t) * 1e3 if len(t) > 1 else np.zeros(1)
-        span = t[-1] - t[0]
-        out[topic] = {'messages': len(t), 'rate_hz': (len(t) - 1) / span if span > 0 else 0.0,
-                      'gap_p50_ms': float(np.percentile(gaps, 50)),
-                      'gap_p99_ms': float(np.percentile(gaps, 99)),
-                      'gap_max_ms': float(gaps.max())}
-    return out
-
-
-
 def write_run_outputs(out: Path, mcap: Path, logs: Path, scenario: Scenario,
                       args: argparse.Namespace, playing: float | None, codes: dict[str, int],
                       causes: list[str], ended_early: dict[str, dict], domain: int,
@@ -101,11 +80,7 @@ def write_run_outputs(out: Path, mcap: Path, logs: Path, scenario: Scenario,
     be summarised) still gets both files, marked ``incomplete`` with its causes, and the
     exit code 1. ``duplicates``: the nodes that found several sources for one agent id
     (:func:`~derg_ros.nodes.run_swarm.duplicate_sources`), listed in both files."""
-    from derg_msgs_py.log_summary import (
-        neighbour_data_age,
-        result_from_log,
-        verdicts_from_flight,
-    )
+    from derg_msgs_py.log_summary import result_from_log, verdicts_from_flight
     from derg_ros.cli import write_outputs
 
     incomplete = {'incomplete': bool(causes), 'incomplete_causes': causes,
@@ -136,9 +111,9 @@ def write_run_outputs(out: Path, mcap: Path, logs: Path, scenario: Scenario,
         print(f'derg_run: {causes[-1]}; wrote {out}/summary.json (incomplete)',
               file=sys.stderr)
         return 1
-    graph_info.update({'messages': counts, 'arrival': arrival_stats(str(mcap)),
-                       'neighbour_age': neighbour_data_age(str(mcap),
-                                                           [a.id for a in scenario.agents]),
+    graph_info.update({'messages': counts, 'arrival': report['arrival'],
+                       'neighbour_age': report['neighbour_age'],
+                       'summary_period_s': report['period'],
                        'skipped_messages': report['skipped'],
                        **tick_windows(logs, playing, scenario.duration)})
     frozen = tick_gap_causes(graph_info['tick_gaps'])
