@@ -177,16 +177,27 @@ def read_log_in_write_order(path: str | Path) -> Iterator[tuple[str, str, int, b
     (benchmarks/bench_summary.py). A log cut short is read up to where it stops."""
     schemas: dict[int, str] = {}
     channels: dict[int, tuple[str, int]] = {}
+    topics: dict[int, tuple[str, str]] = {}
+    """Channel id -> (topic, schema name)."""
 
     def inside(data: bytes, pos: int, end: int) -> Iterator[tuple[str, str, int, bytes]]:
-        """The records of a chunk's decompressed ``data``."""
-        while pos + _RECORD.size <= end:
-            op, size = _RECORD.unpack_from(data, pos)
-            body = pos + _RECORD.size
+        """The records of a chunk's decompressed ``data`` (its messages handled here, the
+        hot loop, the rest by :func:`record`)."""
+        head, message = _RECORD.unpack_from, _MESSAGE.unpack_from
+        header, fields = _RECORD.size, _MESSAGE.size
+        while pos + header <= end:
+            op, size = head(data, pos)
+            body = pos + header
             pos = body + size
             if pos > end:
                 return
-            yield from record(op, data, body, pos)
+            if op == _MESSAGE_OP:
+                channel, _, log_time, _ = message(data, body)
+                named = topics.get(channel)
+                if named is not None:
+                    yield named[0], named[1], log_time, data[body + fields:pos]
+            else:
+                yield from record(op, data, body, pos)
 
     def record(op: int, data: bytes, body: int, end: int
                ) -> Iterator[tuple[str, str, int, bytes]]:
@@ -194,10 +205,9 @@ def read_log_in_write_order(path: str | Path) -> Iterator[tuple[str, str, int, b
         (kept), a chunk (walked)."""
         if op == _MESSAGE_OP:
             channel, _, log_time, _ = _MESSAGE.unpack_from(data, body)
-            if channel in channels:
-                topic, schema_id = channels[channel]
-                yield (topic, schemas.get(schema_id, ''), log_time,
-                       data[body + _MESSAGE.size:end])
+            named = topics.get(channel)
+            if named is not None:
+                yield named[0], named[1], log_time, data[body + _MESSAGE.size:end]
         elif op in (_SCHEMA, _CHANNEL):
             parsed = (Schema if op == _SCHEMA else Channel).read(
                 ReadDataStream(io.BytesIO(data[body:end])))
@@ -205,6 +215,8 @@ def read_log_in_write_order(path: str | Path) -> Iterator[tuple[str, str, int, b
                 schemas[parsed.id] = parsed.name
             else:
                 channels[parsed.id] = (parsed.topic, parsed.schema_id)
+            for cid, (topic, schema_id) in channels.items():    # topic and schema name
+                topics[cid] = (topic, schemas.get(schema_id, ''))
         elif op == _CHUNK_OP:
             start, stop, size_out, crc, name_length = _CHUNK.unpack_from(data, body)
             at = body + _CHUNK.size

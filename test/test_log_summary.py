@@ -309,3 +309,50 @@ def test_the_collision_count_is_sim_worlds_even_when_the_odometry_says_otherwise
     assert summary['min_pair_distance'] == pytest.approx(2 * radius - 0.02)
     assert verdicts_from_flight(recorded, {'windows': 0})['collisions_source'] == \
         'recorded odometry'
+
+
+def test_reading_in_write_order_gives_every_message_and_a_cut_log_up_to_its_cut(tmp_path):
+    from derg_msgs_py.mcap_log import read_log, read_log_in_write_order
+    scenario = load_scenario(SCENARIOS / 'swarm3.yaml')
+    path = tmp_path / 'run.mcap'
+    hovering_log(path, scenario, seconds=30.0)             # several chunks
+    whole = list(read_log(path))
+    assert list(read_log_in_write_order(path)) == whole
+    cut = tmp_path / 'cut.mcap'
+    cut.write_bytes(path.read_bytes()[:path.stat().st_size // 2])   # a killed writer
+    got = list(read_log_in_write_order(cut))
+    assert 0 < len(got) < len(whole) and got == whole[:len(got)]
+
+
+def test_a_long_run_is_summarised_on_a_bounded_time_base(tmp_path, monkeypatch):
+    """A run of more agent-instants than SUMMARY_AGENT_SAMPLES is kept on a coarser base:
+    the same verdicts, about that many instants, states that are recorded ones."""
+    from derg_msgs_py import log_summary
+    scenario = load_scenario(SCENARIOS / 'swarm3.yaml')
+    path = tmp_path / 'run.mcap'
+    hovering_log(path, scenario, seconds=3.0)
+    full, _, full_report = log_summary.result_from_log(str(path), scenario, t0=T0)
+    assert full_report['period'] == 0.0
+    monkeypatch.setattr(log_summary, 'SUMMARY_AGENT_SAMPLES', 300)
+    thin, counts, report = log_summary.result_from_log(str(path), scenario, t0=T0)
+    assert report['period'] == pytest.approx(scenario.duration * 3 / 300)
+    assert len(thin.t) <= 300 / 3 * 3.0 / scenario.duration + 2 < len(full.t)
+    assert set(np.round(thin.t, 9)) <= set(np.round(full.t, 9))      # recorded instants
+    assert report['arrival'] == full_report['arrival']              # every message counted
+    assert report['arrival'][odom_topic(1)]['messages'] == counts[odom_topic(1)] == 300
+
+
+def test_the_arrival_figures_are_those_of_every_gap_within_a_bin(tmp_path):
+    from derg_msgs_py.log_summary import _Gaps
+    rng = np.random.default_rng(3)
+    times = np.cumsum(rng.exponential(0.002, 20000))
+    gaps = _Gaps()
+    ns = (times * 1e9).astype(np.int64)
+    for a in range(0, len(ns), 4096):
+        gaps.add_arrivals(ns[a:a + 4096])
+    exact = np.diff(ns) * 1e-9
+    figures = gaps.figures()
+    assert figures['messages'] == len(times)
+    assert figures['gap_max_ms'] == pytest.approx(exact.max() * 1e3)
+    for q, key in ((0.5, 'gap_p50_ms'), (0.99, 'gap_p99_ms')):
+        assert figures[key] == pytest.approx(np.quantile(exact, q) * 1e3, rel=0.015)
