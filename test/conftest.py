@@ -23,6 +23,18 @@ ROOT = Path(__file__).resolve().parent.parent
 SCENARIOS = ROOT / 'config' / 'scenarios'
 
 
+def load_script(relative: str):
+    """A script or benchmark of the checkout (``scripts/peers_tables.py``) as a module."""
+    import importlib.util
+    import sys
+    path = ROOT / relative
+    spec = importlib.util.spec_from_file_location(path.stem, path)
+    module = importlib.util.module_from_spec(spec)
+    sys.modules[path.stem] = module
+    spec.loader.exec_module(module)
+    return module
+
+
 DOMAIN_IDS = itertools.count(120)
 """ROS domain ids for tests that start their own graph: 120-232, one per request, above
 the 1-100 that scripts/env.sh gives a whole run (rclpy tests in this process use that)."""

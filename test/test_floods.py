@@ -6,20 +6,14 @@ the flood's first and last message (benchmarks/bench_flood.py, the same run)."""
 
 from __future__ import annotations
 
-import importlib.util
-
 import pytest
-from conftest import ROOT, next_domain_id
+from conftest import load_script, next_domain_id
 
 pytestmark = [pytest.mark.ros, pytest.mark.slow]
 
 
 def _bench():
-    spec = importlib.util.spec_from_file_location('bench_flood',
-                                                  ROOT / 'benchmarks' / 'bench_flood.py')
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    return module
+    return load_script('benchmarks/bench_flood.py')
 
 
 @pytest.mark.parametrize('flood', ['goal', 'neighbours', 'wand'])

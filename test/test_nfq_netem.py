@@ -14,12 +14,9 @@ import sys
 import time
 
 import pytest
-from conftest import ROOT  # noqa: I001
+from conftest import ROOT, load_script  # noqa: I001
 
-_spec = importlib.util.spec_from_file_location('nfq_netem', ROOT / 'scripts' / 'nfq_netem.py')
-nfq = importlib.util.module_from_spec(_spec)
-sys.modules['nfq_netem'] = nfq
-_spec.loader.exec_module(nfq)
+nfq = load_script('scripts/nfq_netem.py')
 
 
 def test_the_issue_level_parses_as_tc_netem_reads_it():

@@ -3,19 +3,13 @@ table2.json files, and the page holds them as printed."""
 
 from __future__ import annotations
 
-import importlib.util
 import json
-from pathlib import Path
 
-ROOT = Path(__file__).resolve().parents[1]
+from conftest import ROOT, load_script
 
 
 def _script():
-    spec = importlib.util.spec_from_file_location('peers_tables',
-                                                  ROOT / 'scripts' / 'peers_tables.py')
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    return module
+    return load_script('scripts/peers_tables.py')
 
 
 def test_the_tables_are_the_results_and_docs_peers_holds_them():
