@@ -341,3 +341,49 @@ def test_a_node_that_will_not_stop_leaves_its_stacks_in_its_log(tmp_path, ros_en
     assert time.monotonic() - t0 < 10
     log = (tmp_path / 'stuck.log').read_text()
     assert 'in stuck_in_teardown' in log and 'Current thread' in log, log
+
+
+def test_a_restarted_sim_world_flies_every_vehicle_from_where_it_is(tmp_path, ros_domain):
+    """kill -9 of sim_world mid-swap, and a new one for the same scenario 2 s later: it
+    spawns the vehicles at their starts, far from their p^v. No vehicle is flown at a p^v
+    it is far from: sim_world holds them, every agent re-anchors at its vehicle, and the
+    swarm flies on without an instability or a collision."""
+    out = tmp_path / 'restart'
+    started = {}
+
+    def restart(run):
+        time.sleep(2.5)                                  # mid-swap
+        os.kill(child_pid(run.pid, 'derg_ros.nodes.sim_world'), signal.SIGKILL)
+        time.sleep(2.0)
+        env = dict(os.environ, ROS_AUTOMATIC_DISCOVERY_RANGE='LOCALHOST',
+                   ROS_DOMAIN_ID=str(ros_domain))
+        log = open(out / 'logs' / 'sim_world_again.log', 'w')  # noqa: SIM115
+        started['log'] = log
+        started['proc'] = subprocess.Popen(
+            [sys.executable, '-m', 'derg_ros.nodes.sim_world', '--ros-args', '-p',
+             f'scenario:={SCENARIOS / "swarm3.yaml"}'], cwd=ROOT, env=env, stdout=log,
+            stderr=subprocess.STDOUT, start_new_session=True)
+
+    try:
+        code, text = disturbed_run(out, ros_domain, restart, duration=24.0)
+    finally:
+        proc = started.get('proc')
+        if proc is not None:
+            os.killpg(proc.pid, signal.SIGINT)
+            try:
+                proc.wait(timeout=20)
+            except subprocess.TimeoutExpired:
+                os.killpg(proc.pid, signal.SIGKILL)
+                proc.wait()
+            started['log'].close()
+    assert code == 1 and 'sim_world ended early, exit code -9' in text, text
+    swarm_log = (out / 'logs' / 'derg_swarm.log').read_text(errors='replace')
+    for agent in (1, 2, 3):
+        assert f'agent {agent}: state' in swarm_log and 're-anchored' in swarm_log, swarm_log
+    summary = json.loads((out / 'summary.json').read_text())
+    assert not any(a['unstable'] for a in summary['agents']), summary['agents']
+    assert summary['flight']['windows'] and not summary['flight']['collision'], summary['flight']
+    assert max(a['u_max'] for a in summary['agents']) <= 3.5, summary['agents']
+    t, p = trajectory(out)
+    speed = np.linalg.norm(np.diff(p, axis=0), axis=-1) / np.diff(t)[:, None]
+    assert np.nanmax(speed[np.diff(t) < 0.05]) < 5.0        # nothing flew away

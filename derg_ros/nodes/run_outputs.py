@@ -115,7 +115,8 @@ def write_run_outputs(out: Path, mcap: Path, logs: Path, scenario: Scenario,
                        'neighbour_age': report['neighbour_age'],
                        'summary_period_s': report['period'],
                        'skipped_messages': report['skipped'],
-                       **tick_windows(logs, playing, scenario.duration)})
+                       **tick_windows(logs, playing,
+                                      getattr(args, 'duration', None) or scenario.duration)})
     frozen = tick_gap_causes(graph_info['tick_gaps'])
     if frozen:
         causes.extend(frozen)
