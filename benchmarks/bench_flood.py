@@ -34,7 +34,8 @@ from geometry_msgs.msg import PoseStamped
 from std_msgs.msg import Float64MultiArray
 from derg_msgs_py.codecs import neighbours_message, pose_from_reference
 from derg_msgs_py.qos import GOAL_PUB_QOS, STATE_QOS, WAND_QOS
-kind, rate, seconds = sys.argv[1], float(sys.argv[2]), float(sys.argv[3])
+import os
+kind, rate, seconds, go = sys.argv[1], float(sys.argv[2]), float(sys.argv[3]), sys.argv[4]
 rclpy.init()
 node = rclpy.create_node('flooder')
 if kind == 'goal':
@@ -43,7 +44,8 @@ elif kind == 'wand':
     pub = node.create_publisher(PoseStamped, '/wand/pose', WAND_QOS)
 else:
     pub = node.create_publisher(Float64MultiArray, '/cf1/neighbours', STATE_QOS)
-time.sleep(1.0)
+while not os.path.exists(go):      # ready (imports and discovery) before the run plays
+    time.sleep(0.01)
 now = lambda: node.get_clock().now().nanoseconds * 1e-9
 sent, start, first = 0, time.monotonic(), now()
 while time.monotonic() - start < seconds:
@@ -78,37 +80,47 @@ def steps_during(out: Path, start: float, end: float) -> float:
     return float(due[inside].sum() / ((end - start) / dt)) if end > start else float('nan')
 
 
-def one_run(flood: str, rate: float, duration: float, out: Path, domain: int) -> dict:
-    """derg_run with a flood of ``flood`` (or none) on agent 1; the figures."""
+def one_run(flood: str, rate: float, duration: float, out: Path, domain: int, *,
+            realtime: int = 0) -> dict:
+    """derg_run with a flood of ``flood`` (or none) on agent 1; the figures. ``realtime``:
+    derg_run's ``--realtime`` (SCHED_RR for sim_world, radio_bridge and the agents; 0:
+    normal priority)."""
     env = dict(os.environ, ROS_AUTOMATIC_DISCOVERY_RANGE='LOCALHOST',
                ROS_DOMAIN_ID=str(domain))
     run = subprocess.Popen(
         [sys.executable, '-m', 'derg_ros.nodes.run_swarm',
          SCENARIO.get(flood, 'scenarios/swarm3.yaml'), '--out',
-         str(out), '--domain-id', str(domain), '--duration', str(duration), '--no-plots'],
+         str(out), '--domain-id', str(domain), '--duration', str(duration), '--no-plots',
+         '--realtime', str(realtime)],
         cwd=ROOT, env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
     sent, window = 0, (float('nan'), float('nan'))
+    go = out.parent / f'{out.name}.go'
+    flooder = None
+    if flood != 'none':                  # started now: it floods from the moment of 'go'
+        flooder = subprocess.Popen([sys.executable, '-c', FLOODER, flood, str(rate),
+                                    str(max(0.5, duration - 2.0)), str(go)], cwd=ROOT, env=env,
+                                   stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     try:
-        log = out / 'logs' / 'derg_goal.log'
+        log = out / 'logs' / ('wand_teleop.log' if flood == 'wand' else 'derg_goal.log')
         end = time.monotonic() + 120.0
         while not (log.exists() and 'playing the schedule' in log.read_text()):
             if run.poll() is not None or time.monotonic() > end:
                 raise RuntimeError(f'derg_run did not play: {run.communicate()[0][-2000:]}')
             time.sleep(0.1)
-        if flood != 'none':
-            proc = subprocess.run([sys.executable, '-c', FLOODER, flood, str(rate),
-                                   str(max(0.5, duration - 2.0))], cwd=ROOT, env=env,
-                                  capture_output=True, text=True, timeout=duration + 60)
-            if proc.returncode == 0:
-                first, last, count = proc.stdout.split()[-3:]
+        go.touch()
+        if flooder is not None:
+            stdout, _ = flooder.communicate(timeout=duration + 60)
+            if flooder.returncode == 0:
+                first, last, count = stdout.split()[-3:]
                 sent, window = int(count), (float(first), float(last))
             else:
                 sent = -1
         text, _ = run.communicate(timeout=duration + 120)
     finally:
-        if run.poll() is None:
-            run.kill()
-            run.wait()
+        for proc in (run, flooder):
+            if proc is not None and proc.poll() is None:
+                proc.kill()
+                proc.wait()
     graph = json.loads((out / 'graph.json').read_text())
     summary = json.loads((out / 'summary.json').read_text())
     if 'derg_swarm' not in graph.get('ticks', {}):
@@ -133,6 +145,8 @@ def main() -> None:
     parser.add_argument('--rate', type=float, default=1000.0)
     parser.add_argument('--floods', default='none,goal,neighbours,wand')
     parser.add_argument('--repeats', type=int, default=1)
+    parser.add_argument('--realtime', type=int, default=0,
+                        help="derg_run's --realtime (SCHED_RR priority; 0: normal priority)")
     parser.add_argument('--domain-id', type=int, default=40,
                         help='ROS domain id of the first run; later runs count up from it')
     args = parser.parse_args()
@@ -141,7 +155,7 @@ def main() -> None:
         for rep in range(args.repeats):
             for k, flood in enumerate(args.floods.split(',')):
                 f = one_run(flood, args.rate, args.duration, Path(tmp) / f'{flood}{rep}',
-                            args.domain_id + 4 * rep + k)
+                            args.domain_id + 4 * rep + k, realtime=args.realtime)
                 rows.append(f)
                 print(f"{flood:>10} {f['rate_hz']:6.0f} Hz sent {f['sent']:6d} | governor "
                       f"steps {100 * f['step_share_during_flood']:5.1f}% during the flood, "

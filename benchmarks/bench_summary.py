@@ -9,8 +9,9 @@ motors at 500 Hz, sim_world's clearance windows at 50 Hz, the goals at their tim
 agents fly circles, so every state differs), about 24 MB a minute as derg_run's are. Each
 repeat then summarises it in a fresh process, as ``derg_run`` does after a run (the log
 summary, the arrival and neighbour-age figures, summary.json, trajectory.csv and, unless
-``--no-plots``, the figures), and prints the wall time, its share of the run's duration
-and the process's peak resident memory. ``--baseline COMMIT`` summarises the same log with
+``--no-plots``, the figures), and prints the wall time (and how much of it the imports
+took, which derg_run has paid before its summary), its share of the run's duration and the
+process's peak resident memory. ``--baseline COMMIT`` summarises the same log with
 that commit's code too (a git worktree), side by side, repeat by repeat.
 """
 
@@ -37,6 +38,7 @@ from derg_msgs_py import log_summary
 from derg_ros.cli import write_outputs
 from derg_ros.nodes import run_outputs
 from derg_ros.scenario import load_scenario
+imported = time.perf_counter()
 path, scenario_path, t0, out, plots = sys.argv[1:6]
 scenario = load_scenario(scenario_path)
 result, counts, report = log_summary.result_from_log(path, scenario, t0=float(t0))
@@ -48,7 +50,7 @@ else:                          # older code: two more passes
 summary = write_outputs(result, scenario, Path(out), plots=plots == '1',
                         extra={'flight': report['flight']})
 wall = time.perf_counter() - start
-print(json.dumps({'wall_s': wall, 'peak_rss_mb': resource.getrusage(
+print(json.dumps({'wall_s': wall, 'imports_s': imported - start, 'peak_rss_mb': resource.getrusage(
     resource.RUSAGE_SELF).ru_maxrss / 1024, 'steps': int(len(result.t)),
     'collisions': summary['collisions'], 'topics': len(arrival), 'age_rows': ages.get('rows')}))
 """
@@ -198,7 +200,8 @@ def main() -> None:
                                     tree)
                     runs[name].append(row)
                     print(f"{name:>24} repeat {rep}: {row['wall_s']:7.1f} s "
-                          f"({100 * row['wall_s'] / seconds:5.1f} % of the run), peak "
+                          f"({100 * row['wall_s'] / seconds:5.1f} % of the run; "
+                          f"{row['imports_s']:.1f} s of it importing), peak "
                           f"{row['peak_rss_mb']:7.0f} MB, {row['steps']} instants, "
                           f"collisions {row['collisions']}", flush=True)
         finally:

@@ -37,7 +37,7 @@ from derg_msgs_py.codecs import (
     references_from_pose_rows,
     states_from_odometry_rows,
 )
-from derg_msgs_py.mcap_log import read_log_in_write_order
+from derg_msgs_py.mcap_log import read_log_batches
 from derg_ros.model import POS, VEL, mixer_matrix, wrench_from_voltages
 from derg_ros.plausibility import ABSURD_POSITION, VehicleTrack
 from derg_ros.scenario import Scenario
@@ -270,7 +270,7 @@ class _Gaps:
 class _Topic:
     """One topic's messages waiting for their batch: arrival times [ns] (counted into
     :class:`_Gaps`) and, where the topic is decoded, the payloads, handed to ``flush(receive
-    times [s], payloads)`` every :data:`BATCH` messages."""
+    times [s], payloads)`` once :data:`BATCH` messages (or more: a chunk's) wait."""
 
     def __init__(self, flush=None) -> None:
         self.times: list[int] = []
@@ -278,10 +278,11 @@ class _Topic:
         self.gaps = _Gaps()
         self.flush_to = flush
 
-    def add(self, log_time_ns: int, data: bytes) -> None:
-        self.times.append(log_time_ns)
+    def extend(self, log_times_ns: list[int], datas: list[bytes]) -> None:
+        """The next messages of the topic, in arrival order."""
+        self.times.extend(log_times_ns)
         if self.flush_to is not None:
-            self.data.append(data)
+            self.data.extend(datas)
         if len(self.times) >= BATCH:
             self.flush()
 
@@ -440,11 +441,12 @@ def result_from_log(path: str, scenario: Scenario, *, t0: float | None = None,
                    for i in ids]
     clearance = arrays_of(CLEARANCE_TOPIC, len(CLEARANCE_FIELDS), 0.0)
     topics: dict[str, _Topic] = {}
-    for topic, _schema, log_time, data in read_log_in_write_order(path):
-        entry = topics.get(topic)
-        if entry is None:
-            entry = topics[topic] = _Topic(handlers.get(topic))
-        entry.add(log_time, data)
+    for batch in read_log_batches(path):
+        for topic, (log_times, datas) in batch.items():
+            entry = topics.get(topic)
+            if entry is None:
+                entry = topics[topic] = _Topic(handlers.get(topic))
+            entry.extend(log_times, datas)
     for entry in topics.values():
         entry.flush()
     counts = {topic: entry.gaps.count for topic, entry in topics.items()}

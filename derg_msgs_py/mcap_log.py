@@ -166,68 +166,49 @@ _MAGIC = 8
 """Bytes of MCAP's magic at the start of a file."""
 
 
-def read_log_in_write_order(path: str | Path) -> Iterator[tuple[str, str, int, bytes]]:
-    """:func:`read_log` in the order the recorder wrote the messages (its receive order,
-    which is log-time order for derg_run's recorder), without sorting them, and skipping
-    the message indexes: the mcap package parses the schema and channel records and
-    decompresses each chunk, and the records' framing and the Message records are walked
-    here with :mod:`struct` (MCAP's layouts: opcode and length; a chunk's times, sizes and
-    compression; a message's channel id, sequence, log and publish time, then its data),
-    about seven times faster than the package's own per-record parsing
+def read_log_batches(path: str | Path) -> Iterator[dict[str, tuple[list[int], list[bytes]]]]:
+    """Every message of an MCAP log, a chunk at a time, in the order the recorder wrote
+    them (its receive order): per topic, the log times [ns] and serialized data of the
+    chunk's messages. The index records are skipped; the mcap package parses the schema
+    and channel records and decompresses each chunk, and the records' framing and the
+    Message records are walked here with :mod:`struct` (MCAP's layouts: opcode and length;
+    a chunk's times, sizes and compression; a message's channel id, sequence, log and
+    publish time, then its data), several times faster than the package's own per-record
+    parsing, for :func:`~derg_msgs_py.log_summary.result_from_log`
     (benchmarks/bench_summary.py). A log cut short is read up to where it stops."""
     schemas: dict[int, str] = {}
     channels: dict[int, tuple[str, int]] = {}
-    topics: dict[int, tuple[str, str]] = {}
-    """Channel id -> (topic, schema name)."""
 
-    def inside(data: bytes, pos: int, end: int) -> Iterator[tuple[str, str, int, bytes]]:
-        """The records of a chunk's decompressed ``data`` (its messages handled here, the
-        hot loop, the rest by :func:`record`)."""
+    def named(op: int, data: bytes, body: int, end: int) -> None:
+        parsed = (Schema if op == _SCHEMA else Channel).read(
+            ReadDataStream(io.BytesIO(data[body:end])))
+        if op == _SCHEMA:
+            schemas[parsed.id] = parsed.name
+        else:
+            channels[parsed.id] = (parsed.topic, parsed.schema_id)
+
+    def messages(data: bytes, pos: int, end: int) -> dict[str, tuple[list[int], list[bytes]]]:
+        """The message records of ``data[pos:end]`` (a chunk's records, or one top-level
+        message), by topic."""
         head, message = _RECORD.unpack_from, _MESSAGE.unpack_from
         header, fields = _RECORD.size, _MESSAGE.size
+        by_channel: dict[int, tuple[list[int], list[bytes]]] = {}
         while pos + header <= end:
             op, size = head(data, pos)
             body = pos + header
             pos = body + size
             if pos > end:
-                return
+                break
             if op == _MESSAGE_OP:
                 channel, _, log_time, _ = message(data, body)
-                named = topics.get(channel)
-                if named is not None:
-                    yield named[0], named[1], log_time, data[body + fields:pos]
-            else:
-                yield from record(op, data, body, pos)
-
-    def record(op: int, data: bytes, body: int, end: int
-               ) -> Iterator[tuple[str, str, int, bytes]]:
-        """What one record of ``data[body:end]`` holds: a message, a schema or channel
-        (kept), a chunk (walked)."""
-        if op == _MESSAGE_OP:
-            channel, _, log_time, _ = _MESSAGE.unpack_from(data, body)
-            named = topics.get(channel)
-            if named is not None:
-                yield named[0], named[1], log_time, data[body + _MESSAGE.size:end]
-        elif op in (_SCHEMA, _CHANNEL):
-            parsed = (Schema if op == _SCHEMA else Channel).read(
-                ReadDataStream(io.BytesIO(data[body:end])))
-            if op == _SCHEMA:
-                schemas[parsed.id] = parsed.name
-            else:
-                channels[parsed.id] = (parsed.topic, parsed.schema_id)
-            for cid, (topic, schema_id) in channels.items():    # topic and schema name
-                topics[cid] = (topic, schemas.get(schema_id, ''))
-        elif op == _CHUNK_OP:
-            start, stop, size_out, crc, name_length = _CHUNK.unpack_from(data, body)
-            at = body + _CHUNK.size
-            compression = data[at:at + name_length].decode()
-            at += name_length
-            (length,) = struct.unpack_from('<Q', data, at)
-            chunk = Chunk(compression=compression, data=data[at + 8:at + 8 + length],
-                          message_start_time=start, message_end_time=stop,
-                          uncompressed_crc=crc, uncompressed_size=size_out)
-            stream, inner_length = get_chunk_data_stream(chunk)
-            yield from inside(stream.read(inner_length), 0, inner_length)
+                entry = by_channel.get(channel)
+                if entry is None:
+                    entry = by_channel[channel] = ([], [])
+                entry[0].append(log_time)
+                entry[1].append(data[body + fields:pos])
+            elif op in (_SCHEMA, _CHANNEL):
+                named(op, data, body, pos)
+        return {channels[c][0]: entry for c, entry in by_channel.items() if c in channels}
 
     with open(path, 'rb') as f:
         try:
@@ -243,7 +224,21 @@ def read_log_in_write_order(path: str | Path) -> Iterator[tuple[str, str, int, b
                 body = f.read(size)
                 if len(body) < size:           # cut short: the rest is lost
                     return
-                yield from record(op, body, 0, size)
+                if op in (_SCHEMA, _CHANNEL):
+                    named(op, body, 0, size)
+                elif op == _MESSAGE_OP:
+                    yield messages(head + body, 0, _RECORD.size + size)
+                else:
+                    start, stop, size_out, crc, name_length = _CHUNK.unpack_from(body, 0)
+                    at = _CHUNK.size
+                    compression = body[at:at + name_length].decode()
+                    at += name_length
+                    (length,) = struct.unpack_from('<Q', body, at)
+                    chunk = Chunk(compression=compression, data=body[at + 8:at + 8 + length],
+                                  message_start_time=start, message_end_time=stop,
+                                  uncompressed_crc=crc, uncompressed_size=size_out)
+                    stream, inner = get_chunk_data_stream(chunk)
+                    yield messages(stream.read(inner), 0, inner)
         except (McapError, EOFError, ValueError, struct.error):
             return
 

@@ -352,7 +352,7 @@ def test_a_restarted_sim_world_flies_every_vehicle_from_where_it_is(tmp_path, ro
     started = {}
 
     def restart(run):
-        time.sleep(2.5)                                  # mid-swap
+        time.sleep(4.5)                      # mid-swap: the goals play 1 s in
         os.kill(child_pid(run.pid, 'derg_ros.nodes.sim_world'), signal.SIGKILL)
         time.sleep(2.0)
         env = dict(os.environ, ROS_AUTOMATIC_DISCOVERY_RANGE='LOCALHOST',

@@ -311,17 +311,32 @@ def test_the_collision_count_is_sim_worlds_even_when_the_odometry_says_otherwise
         'recorded odometry'
 
 
-def test_reading_in_write_order_gives_every_message_and_a_cut_log_up_to_its_cut(tmp_path):
-    from derg_msgs_py.mcap_log import read_log, read_log_in_write_order
+def test_the_batches_hold_every_message_in_write_order_and_a_cut_log_up_to_its_cut(tmp_path):
+    from derg_msgs_py.mcap_log import read_log, read_log_batches
+
+    def by_topic(messages):
+        out = {}
+        for topic, _, log_time, data in messages:
+            out.setdefault(topic, []).append((log_time, data))
+        return out
+
+    def batched(path):
+        out = {}
+        for batch in read_log_batches(path):
+            for topic, (log_times, datas) in batch.items():
+                out.setdefault(topic, []).extend(zip(log_times, datas))
+        return out
+
     scenario = load_scenario(SCENARIOS / 'swarm3.yaml')
     path = tmp_path / 'run.mcap'
     hovering_log(path, scenario, seconds=30.0)             # several chunks
-    whole = list(read_log(path))
-    assert list(read_log_in_write_order(path)) == whole
+    whole = by_topic(read_log(path))
+    assert batched(path) == whole
     cut = tmp_path / 'cut.mcap'
     cut.write_bytes(path.read_bytes()[:path.stat().st_size // 2])   # a killed writer
-    got = list(read_log_in_write_order(cut))
-    assert 0 < len(got) < len(whole) and got == whole[:len(got)]
+    got = batched(cut)
+    assert 0 < sum(map(len, got.values())) < sum(map(len, whole.values()))
+    assert all(messages == whole[topic][:len(messages)] for topic, messages in got.items())
 
 
 def test_a_long_run_is_summarised_on_a_bounded_time_base(tmp_path, monkeypatch):

@@ -500,7 +500,7 @@ def test_goals_match_every_publisher_without_a_qos_warning(ros):
         end = time.monotonic() + 15.0
         late = None
         while time.monotonic() < end and not (late and len(got) >= 6
-                                               and agent.pending_goal is not None):
+                                               and agent.runtime.r is not None):
             for k, pub in enumerate(pubs):
                 pub.publish(pose_from_reference(np.array([0.1 * k, 0.0, 1.0, 0.0]), 0.0))
             if late is None and time.monotonic() > end - 14.0:
@@ -508,7 +508,7 @@ def test_goals_match_every_publisher_without_a_qos_warning(ros):
             executor.spin_once(timeout_sec=0.1)
         assert events == [], f'incompatible QoS reported by {events}'
         assert got, 'no goal arrived'
-        assert agent.pending_goal is not None           # the agent's own subscription too
+        assert agent.runtime.r is not None      # the agent's own reader, taken by its tick
     finally:
         executor.shutdown()
         user.destroy_node()

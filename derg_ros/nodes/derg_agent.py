@@ -99,13 +99,18 @@ def tick_agents(agents: Sequence[AgentNode], clock: FixedRateClock, now: float, 
     if due == 0:
         return
     for agent in agents:
-        agent.poll_inputs()
+        agent.poll_inputs(now)
         agent.apply_inputs(now)
         agent.poll_odometry()
     step_agents([agent.runtime for agent in agents], now, due, padding=padding)
     for agent in agents:
         agent.publish_tick(now)
     clock.done()
+
+
+COMMAND_PERIOD = 0.01
+"""[s] Goals and wand poses are taken at most this often (100 Hz: a motion-capture wand's
+rate; the newest one waits in its reader meanwhile)."""
 
 
 def silent_neighbour(rt: AgentRuntime, now: float) -> tuple[float, float]:
@@ -222,6 +227,8 @@ class AgentNode(Node):
         """The hold reason the log last told."""
         self.hold_logged_at = -math.inf
         self.log = CauseLog(self.get_logger(), clock=lambda: self.now_s())
+        self.command_taken_at = -math.inf
+        """Clock time [s] the goal or wand reader was last taken from."""
         self.pending_goal: PoseStamped | None = None
         self.pending_wand: PoseStamped | None = None
         self.waiting_logged = False
@@ -268,14 +275,19 @@ class AgentNode(Node):
         if problem:
             self.log.warning(f'odometry {problem[0]}', problem[1])
 
-    def poll_inputs(self) -> None:
+    def poll_inputs(self, now: float) -> None:
         """Take the newest neighbour message and goal (or wand pose) from their readers
         (:class:`PolledStream`) and hand them to :meth:`on_neighbours` and
         :meth:`on_goal` / :meth:`on_wand`; a message that does not deserialize is refused
-        there like any malformed one."""
+        there like any malformed one. Goals and wand poses are taken at most every
+        :data:`COMMAND_PERIOD` (a flood of them then costs the tick at most that rate of
+        decoding and admissibility checks)."""
         data = self.neighbours_in.take()
         if data is not None:
             self.on_neighbours(data)
+        if now - self.command_taken_at < COMMAND_PERIOD:
+            return
+        self.command_taken_at = now
         data = self.command_in.take()
         if data is None:
             return
