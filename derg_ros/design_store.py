@@ -174,7 +174,8 @@ def shipped_designs(folder: Path | None = None) -> dict[str, tuple[Path, dict]]:
 
 
 _CHECKED: dict[str, dict[str, dict]] = {}
-"""Full-loop checks of the designs solved in this process, by inputs hash."""
+"""Full-loop checks of the designs solved in this process, by the hash of their inputs
+without S_a (which changes Gamma_a only)."""
 
 
 def offline_design(vehicle: VehicleParams, gains: ControlGains, erg: ErgParams, *,
@@ -194,10 +195,11 @@ def offline_design(vehicle: VehicleParams, gains: ControlGains, erg: ErgParams, 
         design, results = design_from_record(found[1]), found[1].get('check', {})
     else:
         design, results = _solved(vehicle, gains, erg, key, inputs), None
-        if check:
-            if key not in _CHECKED:
-                _CHECKED[key] = certify_design(design, vehicle, gains, erg.attitude_set)
-            results = _CHECKED[key]
+        if check:          # S_a sets only Gamma_a, not the saturation set: one check for all
+            saturation = inputs_hash({k: v for k, v in inputs.items() if k != 's_a'})
+            if saturation not in _CHECKED:
+                _CHECKED[saturation] = certify_design(design, vehicle, gains, erg.attitude_set)
+            results = _CHECKED[saturation]
     failed = check_failures(results or {}, (erg.dsm,)) if check else []
     if failed:
         raise ConfigError(f'the offline design does not cover this vehicle (hash {key[:12]}): '

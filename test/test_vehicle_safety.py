@@ -115,7 +115,8 @@ def test_a_heavier_vehicle_is_solved_checked_and_flown():
     from derg_ros.governor_constants import designed_governor
     vehicle, gains = _variant(scale_mass=1.2)
     gov = designed_governor(vehicle, gains, ErgParams())
-    check = _CHECKED[inputs_hash(design_inputs(vehicle, gains, ErgParams()))]
+    inputs = design_inputs(vehicle, gains, ErgParams())
+    check = _CHECKED[inputs_hash({k: v for k, v in inputs.items() if k != 's_a'})]
     assert set(check) == {'trad_lyap', 'opt_lyap', 'opt_inv'}
     assert all(row['left_limits'] == 0 and row['in_set'] > 100 for row in check.values())
     assert gov.design.thrust_limits[1] > 0
