@@ -38,7 +38,7 @@ from derg_ros.governor_constants import (
     Governor,
 )
 from derg_ros.model import ATT, POS, VEL
-from derg_ros.safety_margin import block_quadratic_rows
+from derg_ros.safety_margin import block_quadratic, block_quadratic_rows
 from derg_ros.verdicts import UNSTABLE_SPEED
 
 MISMATCH_LEVEL = 2.0
@@ -61,6 +61,9 @@ def certified_level(x: np.ndarray, v: np.ndarray, gov: Governor) -> np.ndarray:
     start = G_P_BLOCK if c[G_DSM] == DSM_CODES['trad_lyap'] else G_P_T
     block = c[start:start + 4].reshape(2, 2)
     x, v = np.asarray(x, dtype=float), np.asarray(v, dtype=float)
+    if x.ndim == 1:          # one agent's sample, at 500 Hz: the compiled form itself
+        return np.float64(block_quadratic(np.ascontiguousarray(block), x[POS] - v[:3],
+                                          np.ascontiguousarray(x[VEL])) / c[G_GAMMA_MIN])
     level = block_quadratic_rows(block, x[..., POS] - v[..., :3], x[..., VEL])
     return level / c[G_GAMMA_MIN]
 
