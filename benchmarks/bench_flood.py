@@ -136,7 +136,8 @@ def one_run(flood: str, rate: float, duration: float, out: Path, domain: int, *,
             'unstable': [a['id'] for a in summary.get('agents', []) if a.get('unstable')],
             'work_p50_ms': ticks['work_p50_ms'], 'work_p99_ms': ticks['work_p99_ms'],
             'warning_lines': sum('[WARN]' in s for s in lines),
-            'collisions': summary.get('collisions'), 'steal': graph.get('machine_steal')}
+            'collisions': summary.get('collisions'), 'steal': graph.get('machine_steal'),
+            'incomplete_causes': summary.get('incomplete_causes', [])}
 
 
 def main() -> None:

@@ -18,7 +18,7 @@ the neighbour timeout. A hold ends by itself when good data returns.
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from functools import cached_property
 
@@ -27,7 +27,7 @@ import numpy as np
 from derg_ros.admissible import admissible_reference
 from derg_ros.governor import OUT_DELTA, OUT_PROJECTION, OUT_V, GovernorKernel, output_of
 from derg_ros.governor_constants import Governor
-from derg_ros.model import ATT, POS
+from derg_ros.model import ATT, POS, hover_state
 from derg_ros.peers.orca import OrcaFilter, orca_references
 from derg_ros.plausibility import CLOCK_TOLERANCE, goal_accepted, stamp_in_future
 from derg_ros.projection import PROJECTION_FREE
@@ -390,3 +390,40 @@ def step_agents(runtimes: Sequence[AgentRuntime], now: float, steps: int = 1, *,
         results.append(a.v)
         j += 1
     return results
+
+
+COMPILE_STEPS = (1, 2)
+"""The catch-up counts :func:`compile_step` steps with (a tick and a late one)."""
+
+
+def compile_step(runtimes: Sequence[AgentRuntime], *, positions: Mapping[int, np.ndarray]
+                 ) -> None:
+    """Every compiled function of the agents' tick called once, before the first odometry,
+    so that numba compiles it (or loads it from its cache) while the node is not yet ready
+    and never in flight.
+
+    Runs the tick's core calls on fresh runtimes of the same settings and governor (the
+    runtimes given are untouched): odometry at rest at each agent's ``positions`` [m;
+    world] (id -> (3,), the scenario's starts), a second sample (the re-anchor check), a
+    goal or wand pose (its admissibility check), every other agent of ``positions`` as a
+    neighbour packet, then :func:`step_agents` for each of :data:`COMPILE_STEPS`."""
+    copies = [AgentRuntime(rt.settings, rt.governor) for rt in runtimes]
+    dt = copies[0].governor.erg.dt
+    for rt in copies:
+        p = np.asarray(positions[rt.settings.agent_id], dtype=float)
+        for k in range(2):
+            rt.on_odometry(hover_state(p), k * dt, k * dt)
+        if rt.teleop:
+            rt.set_wand(p - rt.settings.offset)
+        else:
+            rt.set_goal(np.array([*p, 0.0]))
+        if rt.governor.agent_constraints:
+            others = [i for i in positions if i != rt.settings.agent_id]
+            points = np.array([positions[i] for i in others], dtype=float).reshape(-1, 3)
+            if rt.neighbours.points.shape[1] == 6:
+                points = np.hstack([points, np.zeros_like(points)])
+            rt.on_neighbours(np.array(others, dtype=int), np.full(len(others), dt),
+                             points, dt)
+    padding = PaddedTables()
+    for k, steps in enumerate(COMPILE_STEPS):
+        step_agents(copies, (2 + k) * dt, steps, padding=padding)

@@ -19,10 +19,40 @@ folder (``~/.cache/numba``, or ``NUMBA_CACHE_DIR`` when set).
 
 from __future__ import annotations
 
+import sys
+from collections.abc import Callable
+from typing import Any
+
 import numba
 import numpy as np
+from numba.core.dispatcher import Dispatcher
 
-kernel = numba.njit(cache=True, error_model='numpy')
+IN_MEMORY_WARNING = ('derg_ros: numba cannot cache compiled code here (no writable '
+                     '__pycache__ beside the sources and no writable NUMBA_CACHE_DIR or '
+                     '~/.cache/numba): every process compiles its kernels in memory at '
+                     'start-up')
+"""Printed once a process when no cache folder can be written (a read-only install)."""
+_in_memory: list[bool] = []
+
+
+def _cached(decorate: Callable[..., Any], **options: Any) -> Callable[[Any], Any]:
+    """``decorate(cache=True, **options)``, or, where numba finds no folder to cache in
+    (it raises when the function is decorated), the same without the cache, said once on
+    stderr: a read-only install still runs, compiling in memory."""
+    def wrap(f: Any) -> Any:
+        try:
+            return decorate(cache=True, **options)(f)
+        except RuntimeError as exc:
+            if 'cannot cache' not in str(exc):
+                raise
+            if not _in_memory:
+                _in_memory.append(True)
+                print(IN_MEMORY_WARNING, file=sys.stderr)
+            return decorate(cache=False, **options)(f)
+    return wrap
+
+
+kernel = _cached(numba.njit, error_model='numpy')
 """The decorator of every compiled function: nopython, cached, numpy's float semantics
 (a division by zero gives inf or nan as in the numpy code, never an exception)."""
 
@@ -32,7 +62,27 @@ def elementwise(*signatures: str):
     (numpy's broadcasting over any shapes) that compiled code calls on scalars, so that one
     definition serves the numpy callers and the compiled loops. ``signatures`` as numba
     writes them (``'float64(float64, float64)'``)."""
-    return numba.vectorize(list(signatures), cache=True)
+    return _cached(lambda **options: numba.vectorize(list(signatures), **options))
+
+
+PACKAGES = ('derg_ros', 'derg_msgs_py')
+"""The packages whose compiled functions :func:`compiled_signatures` counts."""
+
+
+def compiled_signatures() -> dict[str, int]:
+    """How many type signatures each compiled function of the loaded :data:`PACKAGES`
+    modules holds now ('module.function' -> count). A count that grows between two calls
+    is a compilation (or a load from numba's cache) in between: what a node's tick must
+    never do once the node is ready."""
+    out, seen = {}, set()
+    for name, module in sorted(sys.modules.items()):
+        if module is None or name.split('.')[0] not in PACKAGES:
+            continue
+        for attr, obj in list(vars(module).items()):
+            if isinstance(obj, Dispatcher) and id(obj) not in seen:
+                seen.add(id(obj))
+                out[f'{name}.{attr}'] = len(obj.overloads)
+    return out
 
 
 def lead_of(*arrays: np.ndarray, widths: tuple[int, ...]) -> tuple[int, ...]:
@@ -47,12 +97,16 @@ def lead_of(*arrays: np.ndarray, widths: tuple[int, ...]) -> tuple[int, ...]:
 
 def rows(a: np.ndarray, lead: tuple[int, ...], width: int | tuple[int, ...] = ()
          ) -> np.ndarray:
-    """``a`` broadcast to (*lead, *width) as a C-contiguous float64 array
-    (rows, *width): a view, without a copy, when it already is one."""
+    """``a`` broadcast to (*lead, *width) as a writable C-contiguous float64 array
+    (rows, *width): a view, without a copy, when it already is one. (Always writable:
+    numba types a read-only array apart, so a read-only input, a message's buffer, would
+    compile every kernel a second time.)"""
     tail = (width,) if isinstance(width, int) else width
     a = np.asarray(a, dtype=np.float64)
     if a.shape != lead + tail:
         a = np.broadcast_to(a, lead + tail)
     if not a.flags.c_contiguous:
         a = np.ascontiguousarray(a)
+    elif not a.flags.writeable:     # a decoded buffer: numba types it apart (a compile)
+        a = a.copy()
     return a.reshape((-1,) + tail)

@@ -16,3 +16,6 @@ if [ "$(cat "$stamp" 2>/dev/null || true)" != "$want" ]; then
   .venv/bin/python -m pip install -q --no-deps -e .
   echo "$want" > "$stamp"
 fi
+# numba's cache: every kernel of the nodes' ticks, so that no run compiles in flight (a
+# warm cache only loads them: seconds)
+.venv/bin/python scripts/fill_cache.py

@@ -253,3 +253,14 @@ def test_a_refused_realtime_priority_names_the_missing_permission(monkeypatch):
     monkeypatch.setattr(os, 'sched_setscheduler', refuse)
     applied, message = lifecycle.set_realtime_priority(10)
     assert not applied and 'CAP_SYS_NICE' in message and 'normal priority' in message
+
+
+def test_a_node_killed_at_the_stop_is_an_error_of_the_run():
+    from derg_ros.nodes.run_swarm import unclean_stops
+    codes = {'recorder': 0, 'sim_world': 0, 'derg_swarm': -9, 'radio_bridge': 1,
+             'derg_goal': -15}
+    causes = unclean_stops(codes, ended_early={'derg_goal': {'exit_code': -15, 'at': 1.0}})
+    assert len(causes) == 2, causes
+    assert causes[0].startswith('derg_swarm did not stop cleanly (exit code -9: killed')
+    assert causes[1].startswith('radio_bridge did not stop cleanly (exit code 1;')
+    assert unclean_stops({'recorder': 0, 'sim_world': 0}, ended_early={}) == []

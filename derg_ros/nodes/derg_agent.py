@@ -25,7 +25,7 @@ import numpy as np
 from geometry_msgs.msg import PoseStamped
 from nav_msgs.msg import Odometry
 from rclpy.node import Node
-from rclpy.serialization import deserialize_message
+from rclpy.serialization import deserialize_message, serialize_message
 from std_msgs.msg import Float64MultiArray
 
 from derg_msgs_py import (
@@ -40,11 +40,15 @@ from derg_msgs_py import (
     body_frame,
 )
 from derg_msgs_py.codecs import (
+    DIAGNOSTIC_FIELDS,
     decode_odometry,
     diagnostics_codec,
     neighbours_from_message,
+    neighbours_message,
     odometry_codec,
+    odometry_values,
     pose_codec,
+    pose_from_reference,
     reference_from_pose,
     reference_values,
 )
@@ -60,11 +64,13 @@ from derg_ros.agent import (
     AgentRuntime,
     AgentSettings,
     PaddedTables,
+    compile_step,
     step_agents,
 )
 from derg_ros.config import FILTERS
 from derg_ros.config_io import ConfigError
 from derg_ros.governor_constants import Governor, certificate_warning, designed_governor
+from derg_ros.model import hover_state
 from derg_ros.nodes.agent_identity import load_agent_scenario, requested_agent_id
 from derg_ros.nodes.lifecycle import now_seconds, run_node
 from derg_ros.nodes.parameters import (
@@ -106,6 +112,26 @@ def tick_agents(agents: Sequence[AgentNode], clock: FixedRateClock, now: float, 
     for agent in agents:
         agent.publish_tick(now)
     clock.done()
+
+
+def compile_tick(agents: Sequence[AgentNode]) -> None:
+    """Every compiled function of :func:`tick_agents` called once before the node says
+    ready (:func:`~derg_ros.nodes.lifecycle.run_node`): each agent's codecs on a message at
+    rest at its start, then the core's calls (:func:`~derg_ros.agent.compile_step`) on
+    fresh runtimes; the agents themselves are untouched and nothing is published."""
+    for agent in agents:
+        x = hover_state(agent.starts[agent.agent_id])
+        decode_odometry(agent.odom_codec.encode(odometry_values(x), 0.0), agent.odom_codec)
+        others = [i for i in agent.starts if i != agent.agent_id]
+        width = 6 if agent.runtime.governor.reference_filter.shares_velocities else 3
+        points = np.zeros((len(others), width))
+        neighbours_from_message(serialize_message(neighbours_message(
+            np.array(others), np.zeros(len(others)), points)), velocities=width == 6)
+        v = np.array([*x[:3], 0.0])
+        reference_from_pose(pose_from_reference(v, 0.0))
+        agent.pv_codec.encode(reference_values(v), 0.0)
+        agent.diag_codec.encode(np.zeros(len(DIAGNOSTIC_FIELDS)))
+    compile_step([a.runtime for a in agents], positions=agents[0].starts)
 
 
 COMMAND_PERIOD = 0.01
@@ -151,6 +177,8 @@ class AgentNode(Node):
             scenario, agent_id = load_agent_scenario(self)
         self.agent_id = agent_id
         spec = next(a for a in scenario.agents if a.id == agent_id)
+        self.starts = {a.id: np.asarray(a.start, dtype=float) for a in scenario.agents}
+        """Every agent's start [m; world] by id (what :func:`compile_tick` flies)."""
         self.declare_parameter('mode', 'teleop' if scenario.wand is not None else 'goal',
                                describe('goal: follow /cf{i}/goal; teleop: follow /wand/pose'))
         self.declare_parameter('offset', list(spec.offset) if spec.offset is not None
@@ -351,6 +379,10 @@ class AgentNode(Node):
             self.log.warning(f'neighbours {cause}', f'neighbour data refused: {problem}')
 
     # --- the 500 Hz tick: read, govern, publish ---------------------------------------
+    def compile_tick(self) -> None:
+        """This agent's :func:`compile_tick` (before ready)."""
+        compile_tick([self])
+
     def tick(self) -> None:
         """Own-timer tick (:func:`tick_agents`)."""
         tick_agents([self], self.clock, self.now_s(), padding=self.padding)

@@ -27,6 +27,7 @@ from derg_ros.nodes.derg_agent import (
     AGENT_CATCH_UP,
     AGENT_CATCH_UP_MOST,
     AgentNode,
+    compile_tick,
     tick_agents,
     warn_outside_certificate,
 )
@@ -87,6 +88,11 @@ class SwarmHost(Node):
         self.padding = PaddedTables()     # the agents' neighbour arrays, kept between ticks
         self.create_timer(scenario.erg.dt, self.tick)
         self.get_logger().info(f'{len(self.agents)} agents in one process')
+
+    def compile_tick(self) -> None:
+        """The hosted agents' :func:`~derg_ros.nodes.derg_agent.compile_tick`, batched as
+        their tick is (before ready)."""
+        compile_tick(self.agents)
 
     def tick(self) -> None:
         """Every agent's tick at once (:func:`~derg_ros.nodes.derg_agent.tick_agents`)."""

@@ -11,6 +11,7 @@ import re
 import signal
 import sys
 import threading
+import time
 from collections.abc import Callable
 from pathlib import Path
 from typing import Any
@@ -20,6 +21,7 @@ from rclpy.exceptions import ParameterException
 from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 
+from derg_ros.compiled import compiled_signatures
 from derg_ros.config_io import ConfigError
 from derg_ros.nodes.parameters import check_params_files, declared_names, unknown_parameters
 from derg_ros.nodes.status import StatusPublisher
@@ -110,6 +112,25 @@ def spin(executor: Any, stop: StopRequest | None = None) -> None:
                 raise
 
 
+def compile_before_ready(node: Node, status: StatusPublisher | None = None) -> None:
+    """Ready means compiled: a node with a ``compile_tick`` method (the 500 Hz nodes and
+    the radio) calls every compiled function of its tick once here, before it says ready,
+    so that numba compiles them (or loads them from its cache) now and never in flight.
+    Logs how long it took and how many functions were compiled or loaded."""
+    compile_tick = getattr(node, 'compile_tick', None)
+    if compile_tick is None:
+        return
+    if status is not None:
+        status.say('compiling')
+    before, start = compiled_signatures(), time.perf_counter()
+    compile_tick()
+    seconds = time.perf_counter() - start
+    after = compiled_signatures()
+    loaded = sum(n - before.get(name, 0) for name, n in after.items())
+    node.get_logger().info(f'tick compiled: {loaded} compiled functions loaded from '
+                           f"numba's cache or compiled in {seconds:.2f} s")
+
+
 def run_node(make: Callable[[], Node], argv: list[str] | None = None) -> int:
     """The Jazzy main pattern on rclpy's EventsExecutor; a refused start exits 2.
 
@@ -151,6 +172,7 @@ def run_node(make: Callable[[], Node], argv: list[str] | None = None) -> int:
                 applied, message = set_realtime_priority(priority)
                 (node.get_logger().info if applied else node.get_logger().warning)(message)
                 status.say('realtime', 'granted' if applied else 'refused: ' + message)
+        compile_before_ready(node, status)
         node.get_logger().info(READY)
         status.say('ready')
         if hasattr(node, 'status_publisher'):      # the recorder's progress lines

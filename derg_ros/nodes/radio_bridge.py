@@ -24,6 +24,7 @@ bound allows is refused, logged (rate-limited per cause) and never forwarded.
 
 from __future__ import annotations
 
+import copy
 import sys
 from dataclasses import replace
 
@@ -39,10 +40,13 @@ from derg_msgs_py.codecs import (
     decode_reference,
     neighbours_message,
     odometry_codec,
+    odometry_values,
     pose_codec,
+    reference_values,
 )
 from derg_msgs_py.qos import STATE_QOS
 from derg_ros.config_io import ConfigError
+from derg_ros.model import hover_state
 from derg_ros.nodes.lifecycle import now_seconds, run_node
 from derg_ros.nodes.parameters import declare_realtime, describe, resolve_config
 from derg_ros.nodes.streams import (
@@ -125,6 +129,8 @@ class RadioBridge(Node):
         self.shared = np.full((n, width), np.nan)   # newest shared points
         self.shared_stamp = np.full(n, np.nan)
         start, now = scenario.initial_references()[:, :3], self.now_s()
+        self.start = start
+        """Every agent's start [m; world], (N, 3)."""
         self.odom_guard = ReferenceGuard(start, now, UNSTABLE_SPEED)
         self.pv_guard = ReferenceGuard(start, now, erg.speed_bound)
         self.log = CauseLog(self.get_logger())
@@ -144,6 +150,29 @@ class RadioBridge(Node):
     def now_s(self) -> float:
         """ROS time [s]."""
         return now_seconds(self)
+
+    def compile_tick(self) -> None:
+        """Every compiled function of :meth:`tick` called once before the node says ready
+        (:func:`~derg_ros.nodes.lifecycle.run_node`): the codecs and guards on messages at
+        the starts, and one update of a copy of the radio model; nothing is published."""
+        start = self.start
+        values = odometry_values(hover_state(start))
+        now = self.now_s()
+        names = [f'cf{i}' for i in self.ids]
+        guarded_newest([codec.encode(values[k], now) for k, codec in
+                        enumerate(self.odom_codecs)],
+                       lambda k, data: decode_odometry(data, self.odom_codecs[k]),
+                       ReferenceGuard(start, now, UNSTABLE_SPEED), now, self.log, 'odometry',
+                       names, log_malformed=False)
+        refs = np.hstack([start, np.zeros((len(start), 1))])
+        guarded_newest([self.pv_codec.encode(reference_values(r), now) for r in refs],
+                       lambda _k, data: decode_reference(data, self.pv_codec),
+                       ReferenceGuard(start, now, UNSTABLE_SPEED), now, self.log, 'p^v',
+                       names, log_malformed=False)
+        shared = np.zeros_like(self.shared)
+        shared[:, :3] = start
+        copy.deepcopy(self.radio).update(now, shared[None], start[None],
+                                         stamps=np.full(len(start), now)[None])
 
     def read_streams(self) -> None:
         """Newest odometry and p^v of every agent (one take each, at the radio rate),

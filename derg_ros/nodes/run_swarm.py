@@ -43,8 +43,10 @@ from derg_ros.scenario import load_scenario
 LAYOUTS = ('single', 'process')
 MAX_DOMAIN_ID = 232
 """Largest ROS_DOMAIN_ID whose DDS ports fit in 16 bits."""
-STARTUP_TIMEOUT = 120.0
-"""Seconds a node may take to log that it is ready (or the player that it is playing)."""
+STARTUP_TIMEOUT = 300.0
+"""Seconds a node may take to log that it is ready (or the player that it is playing): a
+first start without numba's cache compiles its tick before ready, up to a minute a node
+on two busy cores."""
 DISCOVERY = 1.0
 """Seconds given to the ready nodes to discover each other before the player starts."""
 PLAYER_END_SLACK = 0.5
@@ -149,6 +151,16 @@ class Graph:
             log.close()
             codes[name] = proc.returncode
         return codes
+
+
+def unclean_stops(codes: dict[str, int], ended_early: dict[str, dict]) -> list[str]:
+    """One error cause per node that did not end with exit code 0 when the graph was
+    stopped (killed after the grace, or failing in its teardown: its log and tick record
+    may be cut); the nodes that ended early are told apart already."""
+    return [f'{name} did not stop cleanly (exit code {code}'
+            f'{": killed after the grace" if code == -signal.SIGKILL else ""}; its tick '
+            'statistics and the end of its log may be missing)'
+            for name, code in codes.items() if code != 0 and name not in ended_early]
 
 
 def realtime_applied(listener: StatusListener | None, pids: dict[str, int]
@@ -382,7 +394,9 @@ def main(argv: list[str] | None = None) -> int:
     elif code in (130, 143):
         causes.append('stopped by ' + ('Ctrl-C' if code == 130 else 'SIGTERM') +
                       ' before the scenario ended')
-    if ended_early and code == 0:
+    if code != 1:                 # a graph that did not start has its refusals in its logs
+        causes += unclean_stops(codes, ended_early)
+    if (ended_early or causes) and code == 0:
         code = 1
     if not mcap.exists():
         print(f'derg_run: no {mcap}: nothing to summarise', file=sys.stderr)

@@ -43,6 +43,7 @@ from derg_msgs_py.codecs import (
     odometry_codec,
     odometry_values,
     pose_codec,
+    reference_values,
 )
 from derg_msgs_py.qos import CLEARANCE_QOS, STATE_QOS
 from derg_ros.control import Controller, pre_stabilizing_control
@@ -59,7 +60,7 @@ from derg_ros.nodes.streams import (
 )
 from derg_ros.plausibility import STATE_OUTSIDE, ReferenceGuard
 from derg_ros.reanchor import MISMATCH_LEVEL, certified_level, outside_certified_set
-from derg_ros.scenario import load_scenario
+from derg_ros.scenario import Scenario, load_scenario
 from derg_ros.world import clearance_minima_into, pack_world
 
 SIM_CATCH_UP = 5
@@ -79,7 +80,8 @@ class SimWorld(Node):
         self.declare_parameter('clearance_rate', 50.0, describe(
             'rate of /sim_world/clearance, the minima of every physics step since the last '
             'message [Hz] (0: none)', 0.0, 1000.0))
-        scenario = load_scenario(resolve_config(self.get_parameter('scenario').value))
+        scenario = self.scenario = load_scenario(
+            resolve_config(self.get_parameter('scenario').value))
         self.vehicle = scenario.vehicle
         self.controller = Controller(scenario.vehicle, scenario.gains)
         self.ids = [a.id for a in scenario.agents]
@@ -90,12 +92,7 @@ class SimWorld(Node):
         self.names = [f'cf{i}' for i in self.ids]
         # the certified set of a p^v is the agents' design's (a shipped one: no solver)
         self.governor = designed_governor(scenario.vehicle, scenario.gains, scenario.erg)
-        self.guard = ReferenceGuard(self.v[:, :3], self.now_s(),
-                                    scenario.erg.speed_bound, world=scenario.world,
-                                    radius=scenario.vehicle.radius,
-                                    state_level=lambda ks, points: certified_level(
-                                        self.x[ks], points, self.governor),
-                                    level_limit=MISMATCH_LEVEL)
+        self.guard = self.reference_guard(self.v[:, :3], scenario)
         self.log = CauseLog(self.get_logger())
         self.outside_seen = 0
         """Refusals for a vehicle outside its certified set handled so far."""
@@ -134,6 +131,36 @@ class SimWorld(Node):
     def now_s(self) -> float:
         """ROS time [s]."""
         return now_seconds(self)
+
+    def reference_guard(self, start: np.ndarray, scenario: Scenario) -> ReferenceGuard:
+        """The guard of the p^v taken (:class:`~derg_ros.plausibility.ReferenceGuard`):
+        from ``start`` (N, 3) [m; world] at the speed bound, inside the world, and never a
+        p^v whose vehicle is outside its certified set."""
+        return ReferenceGuard(start, self.now_s(), scenario.erg.speed_bound,
+                              world=scenario.world, radius=scenario.vehicle.radius,
+                              state_level=lambda ks, points: certified_level(
+                                  self.x[ks], points, self.governor),
+                              level_limit=MISMATCH_LEVEL)
+
+    def compile_tick(self) -> None:
+        """Every compiled function of :meth:`tick` called once before the node says ready
+        (:func:`~derg_ros.nodes.lifecycle.run_node`), on copies of the state: the p^v
+        codec and guard, one physics step, the clearances and the odometry codec; nothing
+        is published and the state is untouched."""
+        x, v = self.x.copy(), self.v.copy()
+        taken = [self.pv_codec.encode(reference_values(v[k]), 0.0) for k in range(len(v))]
+        guarded_newest(taken, lambda _k, data: decode_reference(data, self.pv_codec),
+                       self.reference_guard(v[:, :3], self.scenario), self.now_s(), self.log,
+                       'p^v', self.names)
+        outside_certified_set(x, v, self.governor)
+        u = pre_stabilizing_control(x, v, self.controller).voltages
+        x = rk4_step(x, u, self.dt, self.vehicle, self.controller.mixer)
+        if self.clearance_pub is not None:
+            clearance_minima_into(x, self.walls, self.obstacles, self.vehicle.radius,
+                                  self.cylinder, np.empty(3))
+        values = odometry_values(x)
+        for k, codec in enumerate(self.odom_codec):
+            codec.encode(values[k], 0.0)
 
     def read_references(self) -> None:
         """Zero-order hold of the newest p^v of each agent; malformed and implausible ones
