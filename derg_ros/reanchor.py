@@ -23,6 +23,10 @@ Two rules, one level:
   initialises it, once :data:`REANCHOR_CONFIRMATIONS` consecutive odometry samples,
   each consistent with the one before (:func:`samples_consistent`), all lie outside the set
   (:class:`Reanchor`). Until then it holds v.
+- The batched simulator does the same, on request, for every agent of every world at once
+  (:class:`BatchReanchor`): a vehicle teleported offline (``simulate_batch``'s
+  ``teleports``) re-anchors as derg_agent would. It measures the true state, so every
+  sample is consistent; it only counts the consecutive steps outside the set.
 """
 
 from __future__ import annotations
@@ -124,3 +128,35 @@ class Reanchor:
     def pending(self) -> bool:
         """Whether samples outside the set are being confirmed (v is held meanwhile)."""
         return self.count > 0
+
+
+class BatchReanchor:
+    """:class:`Reanchor` for M worlds x N agents of the batched simulator, which measures
+    the true state (no spoofed samples to tell apart): v re-anchored at (p, psi) once
+    :data:`REANCHOR_CONFIRMATIONS` consecutive steps found the state outside the certified
+    set of v."""
+
+    def __init__(self, shape: tuple[int, ...],
+                 confirmations: int = REANCHOR_CONFIRMATIONS) -> None:
+        self.confirmations = confirmations
+        self.count = np.zeros(shape, dtype=np.int64)
+        """Consecutive steps outside the set so far, (M, N)."""
+        self.done = np.zeros(shape, dtype=np.int64)
+        """Re-anchors so far, (M, N)."""
+
+    def apply(self, x: np.ndarray, v: np.ndarray, gov: Governor) -> np.ndarray:
+        """Count this step's states x (M, N, 12) against v (M, N, 4) and re-anchor v in
+        place where the count is reached; returns where it was, (M, N)."""
+        outside = outside_certified_set(x, v, gov)
+        self.count = np.where(outside, self.count + 1, 0)
+        due = self.count >= self.confirmations
+        if due.any():
+            v[due, :3] = x[due][:, POS]
+            v[due, 3] = x[due][:, ATT][:, 2]
+            self.count[due] = 0
+            self.done += due
+        return due
+
+    def keep_worlds(self, keep: np.ndarray) -> None:
+        """Only the worlds ``keep`` (M,) bool run on."""
+        self.count, self.done = self.count[keep], self.done[keep]

@@ -9,7 +9,7 @@ in the ROS nodes, and the governor is not rewritten here.
 
 from __future__ import annotations
 
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, replace
 from typing import TYPE_CHECKING
 
@@ -25,6 +25,7 @@ from derg_ros.model import POS, VEL, hover_state
 from derg_ros.navigation import NEIGHBOUR_COLUMNS
 from derg_ros.peers.orca import OrcaFilter, orca_references
 from derg_ros.radio import RadioParams, RadioState, default_radius
+from derg_ros.reanchor import BatchReanchor
 from derg_ros.receiver import HOLD_FLAG
 from derg_ros.scenario import Scenario
 from derg_ros.verdicts import DEADLOCK_ERROR, REST_WINDOW
@@ -66,6 +67,15 @@ class SimResult:
     cylindrical agents), (T,); +inf with one agent."""
     held: np.ndarray
     """Steps where an agent held v because of stale neighbour data, (T, N)."""
+
+
+@dataclass(frozen=True)
+class Teleport:
+    """Vehicles moved by hand at time ``t`` [s]: every state's position shifted by
+    ``offset`` [m; world], broadcast to (M, N, 3); velocity and attitude kept."""
+
+    t: float
+    offset: np.ndarray
 
 
 @dataclass
@@ -213,7 +223,9 @@ def simulate_batch(x0: np.ndarray, v0: np.ndarray,
                    record: bool = False,
                    retire_arrived: bool = False,
                    progress: Callable[[int, int], None] | None = None,
-                   faults: FaultInjection | None = None
+                   faults: FaultInjection | None = None,
+                   teleports: Sequence[Teleport] = (),
+                   reanchor: bool = False
                    ) -> tuple[BatchStats, dict | None]:
     """Closed loop of M worlds x N agents from hover; returns running stats (+ records).
 
@@ -239,6 +251,11 @@ def simulate_batch(x0: np.ndarray, v0: np.ndarray,
     faults : model errors, odometry faults, wind and stopped governors injected into the
         plant and the sensors (:class:`derg_ros.faults.FaultInjection`); None: the paper's
         perfect model.
+    teleports : vehicles moved by hand (a reset, a restarted simulator): each
+        :class:`Teleport` shifts the states at its time, v untouched.
+    reanchor : derg_agent's re-anchor of v at a state confirmed outside the certified set
+        of v (:class:`~derg_ros.reanchor.BatchReanchor`); governed flight never leaves the
+        set, so only runs with teleports or faults can differ.
     """
     if record and retire_arrived:
         raise ValueError('retire_arrived needs record=False: retired worlds stop recording')
@@ -274,6 +291,8 @@ def simulate_batch(x0: np.ndarray, v0: np.ndarray,
     stats = BatchStats.start(m, n)
     if faults is not None:
         faults.start(loop, x)
+    anchor = BatchReanchor((m, n)) if reanchor and governor_on else None
+    teleport_steps = {int(round(j.t / dt)): j for j in teleports}
     rest_from = steps - int(round(REST_WINDOW / dt))   # the steps that end in the last second
     rec = None
     if record:
@@ -314,6 +333,8 @@ def simulate_batch(x0: np.ndarray, v0: np.ndarray,
                     state.keep_worlds(keep)
                 if faults is not None:
                     faults.keep_worlds(keep)
+                if anchor is not None:
+                    anchor.keep_worlds(keep)
                 if not len(alive):
                     break
         if k % ARRIVAL_EVERY == 0 and t > last_switch:
@@ -324,7 +345,11 @@ def simulate_batch(x0: np.ndarray, v0: np.ndarray,
                          0.0 if radio.policy == 'decentralized' else erg.s_a)
         if record:
             rec['x'][k], rec['r'][k] = x, r
+        if k in teleport_steps:
+            x[..., POS] += teleport_steps[k].offset
         sensed = None if faults is None else faults.apply(t, x, loop)
+        if anchor is not None:
+            anchor.apply(x if sensed is None else sensed, v, gov)
         if orca is not None:
             v[:] = orca_step(orca, x if sensed is None else sensed, v, goal, state, t, gov)
         loop.step(t, x, v, goal, v if orca is not None else r, stats, state, sensed)

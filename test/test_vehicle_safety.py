@@ -207,6 +207,47 @@ def test_a_teleported_vehicle_re_anchors_its_agent_and_flies_within_its_limits(t
         loop.destroy()
 
 
+@pytest.mark.integration
+def test_a_vehicle_teleported_in_the_batched_simulator_re_anchors_as_the_agent_does():
+    """The offline twin of the test above: swarm3's agent 1 moved 1.8 m by hand at 2 s.
+    Without the re-anchor the PSC drives it back at its still v from outside the certified
+    set: the motors saturate and it crashes into the wall. With it, v is re-anchored after
+    the confirmations and the vehicle flies within the motor limits from 50 ms after the
+    jump to its goal, every agent arriving."""
+    import numpy as np
+
+    from derg_ros.governor_constants import designed_governor
+    from derg_ros.model import hover_state
+    from derg_ros.reanchor import REANCHOR_CONFIRMATIONS
+    from derg_ros.scenario import load_scenario
+    from derg_ros.simulator import Teleport, simulate_batch
+
+    sc = load_scenario(ROOT / 'config' / 'scenarios' / 'swarm3.yaml')
+    gov = designed_governor(sc.vehicle, sc.gains, sc.erg, agent_constraints=True,
+                            agents_are_cylinders=sc.agents_are_cylinders,
+                            reference_filter=sc.reference_filter)
+    v0 = sc.initial_references()[None]
+    offset = np.zeros((1, sc.n_agents, 3))
+    offset[0, 0] = [1.5, 1.0, 0.0]
+    runs = {}
+    for reanchor in (False, True):
+        runs[reanchor] = simulate_batch(
+            hover_state(v0[..., :3], v0[..., 3]), v0, lambda t: sc.reference_at(t)[None],
+            sc.goal_times(), sc.world, gov, sc.duration, radio=sc.radio, record=True,
+            teleports=[Teleport(2.0, offset)], reanchor=reanchor)
+    lo, hi = sc.vehicle.motor_voltage_min, sc.vehicle.motor_voltage_max
+    held, _ = runs[False]
+    assert held.crashed[0, 0] and held.u_max[0] > hi + 1.0         # what the hold does
+    stats, rec = runs[True]
+    jump = int(round(2.0 / sc.erg.dt))
+    assert np.abs(rec['v'][jump + REANCHOR_CONFIRMATIONS, 0, 0, :3]
+                  - rec['x'][jump + REANCHOR_CONFIRMATIONS, 0, 0, :3]).max() < 0.05
+    after = rec['u'][jump + int(round(0.05 / sc.erg.dt)):]
+    assert lo - 1e-9 <= after.min() and after.max() <= hi + 1e-9
+    assert not stats.crashed.any() and not stats.unstable.any()
+    assert stats.final_error.max() < 0.05 and stats.min_wall_clearance[0] > 0
+
+
 def test_one_spoofed_odometry_sample_never_moves_p_v(tmp_path, ros):
     import numpy as np
     from harness import SwarmLoop, swap_scenario
