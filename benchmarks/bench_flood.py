@@ -11,7 +11,8 @@ others all different; ``neighbours``, 12-row messages of far-away points stamped
 /cf1/neighbours; ``wand``, wand poses on /wand/pose. Printed per run: the governor's step
 share during the flood (derg_swarm's own tick record between the flood's first and last
 message) and over the scenario, work per tick, warning lines in the swarm's log,
-collisions (sim_world's), and the flood's message count.
+collisions (sim_world's), and the flood's message count; then each process's CPU
+[cores] over the scenario (the flooder's over its flood) and the machine's.
 """
 
 from __future__ import annotations
@@ -47,7 +48,7 @@ else:
 while not os.path.exists(go):      # ready (imports and discovery) before the run plays
     time.sleep(0.01)
 now = lambda: node.get_clock().now().nanoseconds * 1e-9
-sent, start, first = 0, time.monotonic(), now()
+sent, start, first, cpu = 0, time.monotonic(), now(), time.process_time()
 while time.monotonic() - start < seconds:
     if kind == 'goal':
         x = np.nan if sent % 2 else 2.0 + 0.001 * (sent % 100)   # a new goal each time
@@ -60,7 +61,7 @@ while time.monotonic() - start < seconds:
                                        np.full((12, 3), 100.0)))
     sent += 1
     time.sleep(max(0.0, start + sent / rate - time.monotonic()))
-print(first, now(), sent, flush=True)
+print(first, now(), sent, time.process_time() - cpu, flush=True)
 node.destroy_node()
 rclpy.shutdown()
 """
@@ -93,7 +94,7 @@ def one_run(flood: str, rate: float, duration: float, out: Path, domain: int, *,
          str(out), '--domain-id', str(domain), '--duration', str(duration), '--no-plots',
          '--realtime', str(realtime)],
         cwd=ROOT, env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
-    sent, window = 0, (float('nan'), float('nan'))
+    sent, window, flooder_cpu = 0, (float('nan'), float('nan')), float('nan')
     go = out.parent / f'{out.name}.go'
     flooder = None
     if flood != 'none':                  # started now: it floods from the moment of 'go'
@@ -111,8 +112,9 @@ def one_run(flood: str, rate: float, duration: float, out: Path, domain: int, *,
         if flooder is not None:
             stdout, _ = flooder.communicate(timeout=duration + 60)
             if flooder.returncode == 0:
-                first, last, count = stdout.split()[-3:]
+                first, last, count, cpu = stdout.split()[-4:]
                 sent, window = int(count), (float(first), float(last))
+                flooder_cpu = float(cpu) / max(window[1] - window[0], 1e-9)
             else:
                 sent = -1
         text, _ = run.communicate(timeout=duration + 120)
@@ -137,7 +139,10 @@ def one_run(flood: str, rate: float, duration: float, out: Path, domain: int, *,
             'work_p50_ms': ticks['work_p50_ms'], 'work_p99_ms': ticks['work_p99_ms'],
             'warning_lines': sum('[WARN]' in s for s in lines),
             'collisions': summary.get('collisions'), 'steal': graph.get('machine_steal'),
-            'incomplete_causes': summary.get('incomplete_causes', [])}
+            'incomplete_causes': summary.get('incomplete_causes', []),
+            'cores': {**{name: round(c, 3) for name, c in graph.get('cpu_share', {}).items()},
+                      'flooder': round(flooder_cpu, 3)},
+            'machine_busy': graph.get('machine_busy')}
 
 
 def main() -> None:
@@ -165,6 +170,9 @@ def main() -> None:
                       f"{f['warning_lines']} warning lines | "
                       f"collisions {f['collisions']} | steal {f['steal']:.2f} | exit "
                       f"{f['exit_code']}", flush=True)
+                print('           cores: ' + ', '.join(f'{k} {c:.2f}' for k, c in
+                                               f['cores'].items())
+                      + f" | machine busy {f['machine_busy']:.2f} of 2", flush=True)
     print(json.dumps(rows, indent=1))
 
 
