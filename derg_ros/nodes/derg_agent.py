@@ -269,7 +269,7 @@ class AgentNode(Node):
         self.padding = PaddedTables()     # this agent's neighbour arrays, kept between ticks
         if own_timer:
             self.clock = declare_pacing(self, erg.dt, AGENT_CATCH_UP, AGENT_CATCH_UP_MOST)
-            self.create_timer(erg.dt, self.tick)
+            self.tick_timer = self.create_timer(erg.dt, self.tick)
 
     def destroy_node(self) -> None:
         """Report the tick statistics; destroy the helper node too."""

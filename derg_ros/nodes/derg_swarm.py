@@ -86,7 +86,7 @@ class SwarmHost(Node):
         self.clock = declare_pacing(self, scenario.erg.dt, AGENT_CATCH_UP,
                                     AGENT_CATCH_UP_MOST)
         self.padding = PaddedTables()     # the agents' neighbour arrays, kept between ticks
-        self.create_timer(scenario.erg.dt, self.tick)
+        self.tick_timer = self.create_timer(scenario.erg.dt, self.tick)
         self.get_logger().info(f'{len(self.agents)} agents in one process')
 
     def compile_tick(self) -> None:

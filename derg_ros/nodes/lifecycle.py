@@ -101,15 +101,84 @@ def init_ros(argv: list[str] | None, stop: StopRequest | None = None) -> StopReq
     return stop if stop is not None else StopRequest().install()
 
 
-def spin(executor: Any, stop: StopRequest | None = None) -> None:
-    """Spin until the context shuts down or ``stop`` is set. rclpy 7.1's EventsExecutor.spin()
-    does not return on SIGINT, so it is spun in short slices that check both."""
-    while rclpy.ok() and (stop is None or stop.signum is None):
+def spin(executor: Any, stop: StopRequest | None = None,
+         ticking: threading.Thread | None = None) -> None:
+    """Spin until the context shuts down, ``stop`` is set or the tick thread ``ticking``
+    ended (an exception in the tick). rclpy 7.1's EventsExecutor.spin() does not return on
+    SIGINT, so it is spun in short slices that check all three."""
+    while (rclpy.ok() and (stop is None or stop.signum is None)
+           and (ticking is None or ticking.is_alive())):
         try:
             executor.spin_once(timeout_sec=0.1)
         except RuntimeError:
             if rclpy.ok():    # a callback torn down by the shutdown itself is not an error
                 raise
+
+
+TICK_SWITCH_INTERVAL = 0.0005
+"""[s] The interpreter's thread switch interval in a process with a :class:`TickThread`
+(Python's default is 5 ms: a callback of the executor thread holding the GIL could then
+delay a 2 ms tick by more than two periods)."""
+
+
+class TickThread(threading.Thread):
+    """A node's tick out of rclpy's executor: a thread of its own that sleeps to absolute
+    deadlines on the steady clock and calls ``tick`` at each (ros2_control_node's loop:
+    read, update, write on ``sleep_until`` deadlines; the executor serves the rest on the
+    main thread). The tick itself counts steps, catch-ups and misses
+    (:class:`~derg_ros.pacing.FixedRateClock`), as it did under a timer. A deadline
+    already past when the previous tick ends is not chased: the next one is the next in
+    the future. An exception in the tick ends the loop and :meth:`join_and_raise` raises
+    it in the main thread (the node then exits 1, as from a timer callback)."""
+
+    def __init__(self, tick: Callable[[], None], period: float) -> None:
+        super().__init__(name='tick', daemon=True)
+        self.tick, self.period = tick, float(period)
+        self.stopping = threading.Event()
+        self.error: BaseException | None = None
+
+    def run(self) -> None:
+        period, monotonic, sleep = self.period, time.monotonic, time.sleep
+        deadline = monotonic() + period
+        try:
+            while not self.stopping.is_set():
+                delay = deadline - monotonic()
+                if delay > 0:
+                    sleep(delay)
+                self.tick()
+                deadline += period
+                late = monotonic() - deadline
+                if late > 0:                   # past deadlines are the clock's to catch up
+                    deadline += (int(late / period) + 1) * period
+        except BaseException as exc:           # noqa: BLE001 - handed to the main thread
+            self.error = exc
+
+    def stop(self) -> None:
+        """Ask the loop to end after the tick it is in."""
+        self.stopping.set()
+
+    def join_and_raise(self, timeout: float = 2.0) -> None:
+        """Stop, wait for the loop to end, and raise its exception if it had one."""
+        self.stop()
+        self.join(timeout)
+        if self.error is not None:
+            raise self.error
+
+
+def start_tick_thread(node: Node) -> TickThread | None:
+    """Move the node's ``tick_timer`` (the 500 Hz nodes' and the radio's) out of the
+    executor into a :class:`TickThread` of the same period. Under ``use_sim_time`` the
+    timer stays (it follows /clock, which a steady-clock loop cannot)."""
+    timer = getattr(node, 'tick_timer', None)
+    if timer is None or node.get_parameter('use_sim_time').value:
+        return None
+    period = timer.timer_period_ns * 1e-9
+    node.destroy_timer(timer)
+    node.tick_timer = None
+    sys.setswitchinterval(TICK_SWITCH_INTERVAL)
+    thread = TickThread(node.tick, period)
+    thread.start()
+    return thread
 
 
 def compile_before_ready(node: Node, status: StatusPublisher | None = None) -> None:
@@ -149,7 +218,7 @@ def run_node(make: Callable[[], Node], argv: list[str] | None = None) -> int:
         reason = re.sub(r', at [^,]*', '', str(exc).splitlines()[0])
         print(f'[FATAL] refusing to start: {reason}', file=sys.stderr)
         return 2
-    node, status = None, None
+    node, status, ticking = None, None, None
     try:
         try:
             node = make()
@@ -181,12 +250,18 @@ def run_node(make: Callable[[], Node], argv: list[str] | None = None) -> int:
         # moved out of the collector's generations, a full collection no longer walks it
         # (the 500 Hz loop stalled up to 35-47 ms without this, 6-7 ms with it)
         gc.freeze()
-        spin(executor, stop)
+        ticking = start_tick_thread(node)     # after the priority: the thread inherits it
+        spin(executor, stop, ticking)
+        if ticking is not None:
+            ticking.join_and_raise()          # the tick's own exception, if it ended so
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     finally:
         for sig in (signal.SIGINT, signal.SIGTERM):     # a second Ctrl-C must not cut cleanup
             signal.signal(sig, signal.SIG_IGN)
+        if ticking is not None:                # no tick may run into the teardown
+            ticking.stop()
+            ticking.join(2.0)
         # the order rclpy's own handler had: the context first (no more deliveries to the
         # executor's listeners), then the nodes (the recorder's final drain still reads)
         limit = getattr(node, 'teardown_limit', TEARDOWN_LIMIT)    # the recorder: None

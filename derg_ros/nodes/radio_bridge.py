@@ -141,7 +141,7 @@ class RadioBridge(Node):
         self.radio = RadioState(params, shared0[None], 1.0 / self.rate, self.radius,
                                 cylinder=self.cylinder)
         self.sources = watch_sources(self, self.ids, self.log)
-        self.create_timer(1.0 / self.rate, self.tick)
+        self.tick_timer = self.create_timer(1.0 / self.rate, self.tick)
         self.get_logger().info(
             f'{n} agents, {self.policy}{" with velocities" if self.velocities else ""}, '
             f'{self.rate:g} Hz, delay {self.delay:g} s, jitter '

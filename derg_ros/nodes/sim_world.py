@@ -125,7 +125,7 @@ class SimWorld(Node):
                 clearance_message(self.window), [f'data[{k}]' for k in
                                                  range(len(CLEARANCE_FIELDS))], strings=0)
         self.sources = watch_sources(self, self.ids, self.log)
-        self.create_timer(self.dt, self.tick)
+        self.tick_timer = self.create_timer(self.dt, self.tick)
         self.get_logger().info(f'{len(self.ids)} agents {self.ids} at {1 / self.dt:g} Hz')
 
     def now_s(self) -> float:

@@ -1,0 +1,54 @@
+"""The tick out of rclpy's executor (:class:`~derg_ros.nodes.lifecycle.TickThread`): it
+ticks on its own thread until stopped, does not chase deadlines it missed (the tick's
+FixedRateClock catches up), and hands an exception of the tick to the main thread."""
+
+from __future__ import annotations
+
+import threading
+import time
+
+import pytest
+
+from derg_ros.nodes.lifecycle import TickThread
+
+pytestmark = pytest.mark.unit
+
+
+def test_it_ticks_on_its_own_thread_until_stopped():
+    seen = []
+    thread = TickThread(lambda: seen.append(threading.current_thread().name), 0.002)
+    thread.start()
+    time.sleep(0.2)
+    thread.join_and_raise()
+    count = len(seen)
+    time.sleep(0.02)
+    assert count > 10 and len(seen) == count            # it ran, and it stopped
+    assert set(seen) == {'tick'} and not thread.is_alive()
+
+
+def test_a_late_tick_is_not_followed_by_a_burst():
+    starts = []
+
+    def slow():
+        starts.append(time.monotonic())
+        time.sleep(0.025)                        # 2.5 periods of 10 ms
+
+    thread = TickThread(slow, 0.010)
+    thread.start()
+    time.sleep(0.3)
+    thread.join_and_raise()
+    gaps = [b - a for a, b in zip(starts, starts[1:])]
+    assert len(gaps) >= 3
+    assert min(gaps) >= 0.025                    # the missed deadlines were not replayed
+
+
+def test_an_exception_in_the_tick_reaches_the_main_thread():
+    def broken():
+        raise ZeroDivisionError('in the tick')
+
+    thread = TickThread(broken, 0.002)
+    thread.start()
+    thread.join(1.0)
+    assert not thread.is_alive()
+    with pytest.raises(ZeroDivisionError, match='in the tick'):
+        thread.join_and_raise()
