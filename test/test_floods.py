@@ -21,8 +21,8 @@ def _bench():
 
 @pytest.mark.parametrize('flood', ['goal', 'neighbours', 'wand'])
 def test_a_1khz_flood_never_freezes_the_governor(tmp_path, flood):
-    row = _bench().one_run(flood, 1000.0, 12.0, tmp_path / flood, next_domain_id())
-    assert row['sent'] > 4000, row                            # the flood really ran
+    row = _bench().one_run(flood, 1000.0, 8.0, tmp_path / flood, next_domain_id())
+    assert row['sent'] > 3000, row                            # the flood really ran
     assert row['step_share_during_flood'] >= 0.05, row        # measured 21-50 %, 0 before
     assert row['flight_collision'] is False and not row['unstable'], row
-    assert row['exit_code'] == 0, row
+    assert row['exit_code'] == 0, row['incomplete_causes']

@@ -351,12 +351,17 @@ def main(argv: list[str] | None = None) -> int:
                                              args=('--play', str(path.resolve()))))
         playing = listener.wait_for('playing', {player: graph.pids()[player]},
                                     STARTUP_TIMEOUT, graph.failed)[player].t
-        end = time.monotonic() + duration + 1.0
+        # scenario time runs from the player's own 'playing' stamp (ROS time: the system
+        # clock), not from when this process heard it (late on a loaded machine)
+        def scenario_time() -> float:
+            return time.time() - playing
+
+        end = time.monotonic() + duration + 1.0 - max(scenario_time(), 0.0)
         cpu0, wall0, machine0 = graph.cpu_seconds(), time.monotonic(), machine_cpu()
         while time.monotonic() < end:
             time.sleep(0.2)
             for name, exit_code in graph.exited().items():
-                at = time.monotonic() - wall0
+                at = scenario_time()
                 if name in ended_early or (name == player and exit_code == 0
                                            and at >= duration - PLAYER_END_SLACK):
                     continue      # the wand script ends on its own at the scenario's end
