@@ -17,6 +17,7 @@ import time
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parent.parent
+sys.path.insert(0, str(ROOT))        # this checkout's package (a worktree's too), not an install
 CASES = (
     ('swarm3', []),
     ('swarm3', ['-p', 'filter:=cbf_di', '-p', 'policy:=decentralized', '-p',
