@@ -13,7 +13,7 @@ from collections.abc import Callable
 
 import numpy as np
 
-from derg_ros.world import World, obstacle_clearance, wall_clearance
+from derg_ros.world import World, clearances, obstacle_clearance, pack_world, wall_clearance
 
 STATE_OUTSIDE = 'state outside the certified set'
 """The :class:`ReferenceGuard` cause of a p^v whose vehicle is not in its certified set."""
@@ -51,8 +51,15 @@ def motion_is_plausible(previous: np.ndarray, previous_stamp: float | np.ndarray
     to ``point`` (sent at ``stamp``) at no more than ``speed_bound`` [m/s], with
     :data:`TIMING_SLACK` of tolerance. Points [m; world] (..., 3), stamps [s] (...)."""
     step = np.sqrt(np.sum((np.asarray(point) - previous) ** 2, axis=-1))
-    return step <= speed_bound * (np.maximum(np.asarray(stamp) - previous_stamp, 0.0)
-                                  + TIMING_SLACK)
+    return step_is_plausible(step, np.asarray(stamp) - previous_stamp, speed_bound)
+
+
+def step_is_plausible(step: float | np.ndarray, elapsed: float | np.ndarray,
+                      speed_bound: float) -> bool | np.ndarray:
+    """The rule of :func:`motion_is_plausible` on a distance ``step`` [m] covered in
+    ``elapsed`` [s] (negative counts as 0): at most ``speed_bound`` [m/s] with
+    :data:`TIMING_SLACK`. Floats or arrays."""
+    return step <= speed_bound * (np.maximum(elapsed, 0.0) + TIMING_SLACK)
 
 
 class ReferenceGuard:
@@ -83,6 +90,7 @@ class ReferenceGuard:
         self.stamp = np.full(len(self.point), float(start_time))
         self.speed_bound = speed_bound
         self.world = world
+        self.packed = None if world is None else pack_world(world)   # packed once
         self.radius = radius
         self.clock_tolerance = clock_tolerance
         self.state_level = state_level
@@ -114,12 +122,12 @@ class ReferenceGuard:
                 ('old stamp', stamps > last_stamp),
                 ('implausible jump', (now - last_stamp > RESYNC_AFTER) | motion_is_plausible(
                     last_point, last_stamp, points, stamps, self.speed_bound))]
-            if self.world is not None and self.world.n_walls:
-                tests.append(('beyond a wall', wall_clearance(
-                    points, self.world, self.radius).min(axis=-1) >= 0.0))
-            if self.world is not None and self.world.n_obstacles:
-                tests.append(('inside an obstacle', obstacle_clearance(
-                    points, self.world, self.radius).min(axis=-1) >= 0.0))
+            if self.world is not None and (self.world.n_walls or self.world.n_obstacles):
+                walls, obstacles = clearances(points, self.packed, self.radius)
+                if self.world.n_walls:
+                    tests.append(('beyond a wall', walls.min(axis=-1) >= 0.0))
+                if self.world.n_obstacles:
+                    tests.append(('inside an obstacle', obstacles.min(axis=-1) >= 0.0))
             if self.state_level is not None:
                 self._levels = self.state_level(ks, points)
                 tests.append((STATE_OUTSIDE, self._levels <= self.level_limit))

@@ -31,6 +31,8 @@ Two rules, one level:
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 
 from derg_ros.governor_constants import (
@@ -85,9 +87,9 @@ def samples_consistent(previous: np.ndarray, previous_stamp: float, x: np.ndarra
     position moved no farther than the larger of their reported speeds (at most the
     speed at which a vehicle counts as unstable) explains over the stamps' difference,
     plus :data:`SAMPLE_SLACK`."""
-    speed = min(max(float(np.linalg.norm(previous[VEL])), float(np.linalg.norm(x[VEL]))),
-                UNSTABLE_SPEED)
-    step = float(np.linalg.norm(x[POS] - previous[POS]))
+    a, b = previous.tolist(), x.tolist()          # floats: no array per sample
+    speed = min(max(math.hypot(*a[6:9]), math.hypot(*b[6:9])), UNSTABLE_SPEED)
+    step = math.dist(a[:3], b[:3])
     return step <= speed * max(stamp - previous_stamp, 0.0) + SAMPLE_SLACK
 
 
@@ -103,6 +105,7 @@ class Reanchor:
         self.previous_stamp = -np.inf
         self.done = 0
         """Re-anchors so far."""
+        self._block: tuple[Governor, np.ndarray, float] | None = None
 
     def observe(self, x: np.ndarray, stamp: float, v: np.ndarray, gov: Governor
                 ) -> np.ndarray | None:
@@ -110,19 +113,31 @@ class Reanchor:
         applied reference v (4,); returns the re-anchored v = (p, psi) once
         :attr:`confirmations` consecutive, mutually consistent samples were outside the
         set, else None. An inconsistent sample starts the count again from itself."""
-        outside = bool(outside_certified_set(x, v, gov))
-        consistent = (self.previous is not None
-                      and samples_consistent(self.previous, self.previous_stamp, x, stamp))
+        outside = not self.level(x, v, gov) <= MISMATCH_LEVEL       # NaN is outside
+        previous, previous_stamp = self.previous, self.previous_stamp
         self.previous, self.previous_stamp = x.copy(), stamp
-        if not outside:
+        if not outside:                # every governed sample: no consistency test needed
             self.count = 0
             return None
+        consistent = (previous is not None
+                      and samples_consistent(previous, previous_stamp, x, stamp))
         self.count = self.count + 1 if consistent else 1
         if self.count < self.confirmations:
             return None
         self.count = 0
         self.done += 1
         return np.array([*x[POS], x[ATT][2]])
+
+    def level(self, x: np.ndarray, v: np.ndarray, gov: Governor) -> float:
+        """:func:`certified_level` of one sample x (12,) against v (4,), with ``gov``'s
+        block and threshold taken once (the 500 Hz path: one compiled call a sample)."""
+        if self._block is None or self._block[0] is not gov:
+            c = gov.constants
+            start = G_P_BLOCK if c[G_DSM] == DSM_CODES['trad_lyap'] else G_P_T
+            self._block = (gov, np.ascontiguousarray(c[start:start + 4].reshape(2, 2)),
+                           float(c[G_GAMMA_MIN]))
+        _, block, gamma = self._block
+        return block_quadratic(block, x[POS] - v[:3], x[VEL]) / gamma
 
     @property
     def pending(self) -> bool:

@@ -20,6 +20,7 @@ from derg_ros.plausibility import (
     MAX_ROWS_PER_AGENT,
     motion_is_plausible,
     stamp_in_future,
+    step_is_plausible,
 )
 from derg_ros.radio import POLICIES, RadioParams, metric_gap
 from derg_ros.world import agent_distance, norm
@@ -300,6 +301,25 @@ class NeighbourTable:
         self.refuse(cause, now, count)
         problems.append((cause, message))
 
+    def _plausible_rows(self, ids: np.ndarray, stamps: np.ndarray, points: np.ndarray
+                        ) -> list[bool] | None:
+        """:func:`~derg_ros.plausibility.step_is_plausible` of each row against its
+        sender's stored row, in either order of the stamps (True for a sender not stored
+        yet), on Python floats (a message has a few rows: numpy's per-call cost would be
+        most of it); None when an id repeats within the message (each row is then tested
+        against the one stored just before it)."""
+        keys = ids.tolist()
+        if len(set(keys)) != len(keys):
+            return None
+        stored_points, stored_stamps = self.points[:, :3].tolist(), self.stamp.tolist()
+        out = []
+        for k, stamp, point in zip(keys, stamps.tolist(), points[:, :3].tolist()):
+            j = self.slots.get(int(k))
+            out.append(j is None or bool(step_is_plausible(
+                math.dist(point, stored_points[j]), abs(stamp - stored_stamps[j]),
+                self.speed_bound)))
+        return out
+
     def receive(self, ids: np.ndarray, stamps: np.ndarray, points: np.ndarray,
                 position: np.ndarray, now: float) -> list[tuple[str, str]]:
         """Check and store packets (ids (K,), send times (K,) [s], points (K, 3) [m;
@@ -322,9 +342,12 @@ class NeighbourTable:
         distance = agent_distance(points[:, :3] - position,
                                   cylinder=self.cylinder) + self.spread
         future = stamp_in_future(stamps, now, self.clock_tolerance)
+        plausible = self._plausible_rows(ids, stamps, points)
+        too_fast = ((norm(points[:, 3:]) > self.speed_bound) if points.shape[1] > 3
+                    else np.zeros(len(ids), dtype=bool))
         stored = False
-        for k, stamp, point, ok, late, dist in zip(ids.tolist(), stamps.tolist(), points,
-                                                   finite, future, distance.tolist()):
+        for q, (k, stamp, point, ok, late, dist) in enumerate(zip(
+                ids.tolist(), stamps.tolist(), points, finite, future, distance.tolist())):
             k = int(k)
             if k == self.own_id:
                 self._refuse('own id', f'neighbour data lists this agent (id {k}) itself',
@@ -338,7 +361,7 @@ class NeighbourTable:
                 self._refuse('not finite', f'neighbour {k}: non-finite point '
                              f'{point.tolist()} or stamp {stamp}', now, problems)
                 continue
-            if point.shape[0] > 3 and not norm(point[3:]) <= self.speed_bound:
+            if too_fast[q] or (point.shape[0] > 3 and not np.isfinite(point[3:]).all()):
                 self._refuse('implausible velocity', f'neighbour {k}: velocity '
                              f'{np.round(point[3:], 3).tolist()} is faster than '
                              f'{self.speed_bound:g} m/s', now, problems)
@@ -352,8 +375,9 @@ class NeighbourTable:
                 if stamp < self.stamp[j]:
                     self.delivered[j] = now     # reordered: the newer packet is kept, but
                     stored = True               # the sender is in range
-                    if not motion_is_plausible(point[:3], stamp, self.points[j, :3],
-                                               self.stamp[j], self.speed_bound):
+                    if not (plausible[q] if plausible is not None else motion_is_plausible(
+                            point[:3], stamp, self.points[j, :3], self.stamp[j],
+                            self.speed_bound)):
                         # one sender's rows obey the speed bound in either order: an
                         # older row this far from the stored one is a second source
                         self._refuse('conflicting rows', f'neighbour {k}: a row '
@@ -363,8 +387,9 @@ class NeighbourTable:
                                      'sources for one id?', now, problems)
                     continue
                 fresh = now - self.stamp[j] <= self.params.timeout
-                if fresh and not motion_is_plausible(self.points[j, :3], self.stamp[j],
-                                                     point[:3], stamp, self.speed_bound):
+                if fresh and not (plausible[q] if plausible is not None else
+                                  motion_is_plausible(self.points[j, :3], self.stamp[j],
+                                                      point[:3], stamp, self.speed_bound)):
                     self._refuse('implausible jump', f'neighbour {k}: point '
                                  f'{np.round(point[:3], 3).tolist()} is '
                                  f'{norm(point[:3] - self.points[j, :3]):.3f} m from its '

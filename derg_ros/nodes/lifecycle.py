@@ -17,6 +17,7 @@ from pathlib import Path
 from typing import Any
 
 import rclpy
+from rclpy.clock_type import ClockType
 from rclpy.exceptions import ParameterException
 from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
@@ -33,8 +34,14 @@ PLAYING = 'playing the schedule'
 
 
 def now_seconds(node: Node) -> float:
-    """The node's ROS time [s] (what every stamp in the graph is compared with)."""
-    return node.get_clock().now().nanoseconds * 1e-9
+    """The node's ROS time [s] (what every stamp in the graph is compared with): the
+    system clock, read directly (rclpy's ``Clock.now()`` costs about 20 us, a 500 Hz
+    agent reads it several times a tick), unless the node runs on simulated time
+    (``use_sim_time`` and a /clock)."""
+    clock = node.get_clock()
+    if clock.clock_type == ClockType.ROS_TIME and clock.ros_time_is_active:
+        return clock.now().nanoseconds * 1e-9
+    return time.time()
 
 
 def set_realtime_priority(priority: int) -> tuple[bool, str]:
