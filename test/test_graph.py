@@ -264,3 +264,6 @@ def test_a_node_killed_at_the_stop_is_an_error_of_the_run():
     assert causes[0].startswith('derg_swarm did not stop cleanly (exit code -9: killed')
     assert causes[1].startswith('radio_bridge did not stop cleanly (exit code 1;')
     assert unclean_stops({'recorder': 0, 'sim_world': 0}, ended_early={}) == []
+    # the player has played its part: the stop signal ending it is no error, a kill is
+    assert unclean_stops({'wand_teleop': -2}, ended_early={}, player='wand_teleop') == []
+    assert len(unclean_stops({'wand_teleop': -9}, ended_early={}, player='wand_teleop')) == 1

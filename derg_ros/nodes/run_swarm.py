@@ -153,14 +153,19 @@ class Graph:
         return codes
 
 
-def unclean_stops(codes: dict[str, int], ended_early: dict[str, dict]) -> list[str]:
+def unclean_stops(codes: dict[str, int], ended_early: dict[str, dict],
+                  player: str | None = None) -> list[str]:
     """One error cause per node that did not end with exit code 0 when the graph was
     stopped (killed after the grace, or failing in its teardown: its log and tick record
-    may be cut); the nodes that ended early are told apart already."""
+    may be cut); the nodes that ended early are told apart already. The ``player``
+    (derg_goal, wand_teleop) has played its part: the stop signal itself ending it is
+    not an error."""
+    stop_signals = (-signal.SIGINT, -signal.SIGTERM)
     return [f'{name} did not stop cleanly (exit code {code}'
             f'{": killed after the grace" if code == -signal.SIGKILL else ""}; its tick '
             'statistics and the end of its log may be missing)'
-            for name, code in codes.items() if code != 0 and name not in ended_early]
+            for name, code in codes.items() if code != 0 and name not in ended_early
+            and not (name == player and code in stop_signals)]
 
 
 def realtime_applied(listener: StatusListener | None, pids: dict[str, int]
@@ -298,6 +303,7 @@ def main(argv: list[str] | None = None) -> int:
     code = 0
     ended_early: dict[str, dict] = {}
     playing: float | None = None
+    player: str | None = None
     cpu0: dict[str, float] = {}
     wall0, machine0 = time.monotonic(), machine_cpu()
     try:
@@ -400,7 +406,7 @@ def main(argv: list[str] | None = None) -> int:
         causes.append('stopped by ' + ('Ctrl-C' if code == 130 else 'SIGTERM') +
                       ' before the scenario ended')
     if code != 1:                 # a graph that did not start has its refusals in its logs
-        causes += unclean_stops(codes, ended_early)
+        causes += unclean_stops(codes, ended_early, player)
     if (ended_early or causes) and code == 0:
         code = 1
     if not mcap.exists():
