@@ -95,6 +95,13 @@ def lead_of(*arrays: np.ndarray, widths: tuple[int, ...]) -> tuple[int, ...]:
     return np.broadcast_shapes(*shapes)
 
 
+def writable(a: np.ndarray) -> np.ndarray:
+    """``a`` itself, or a copy where it is read-only: numba types a read-only array apart,
+    so a kernel called with both (a shared packed world, a freshly packed one) would be
+    compiled twice, the second time in flight. For small arrays (a world's rows)."""
+    return a if a.flags.writeable else a.copy()
+
+
 def rows(a: np.ndarray, lead: tuple[int, ...], width: int | tuple[int, ...] = ()
          ) -> np.ndarray:
     """``a`` broadcast to (*lead, *width) as a writable C-contiguous float64 array
@@ -107,6 +114,6 @@ def rows(a: np.ndarray, lead: tuple[int, ...], width: int | tuple[int, ...] = ()
         a = np.broadcast_to(a, lead + tail)
     if not a.flags.c_contiguous:
         a = np.ascontiguousarray(a)
-    elif not a.flags.writeable:     # a decoded buffer: numba types it apart (a compile)
-        a = a.copy()
+    else:                           # a decoded buffer: numba types it apart (a compile)
+        a = writable(a)
     return a.reshape((-1,) + tail)

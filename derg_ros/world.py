@@ -11,7 +11,7 @@ from typing import Any, NamedTuple
 
 import numpy as np
 
-from derg_ros.compiled import kernel, rows
+from derg_ros.compiled import kernel, rows, writable
 from derg_ros.config import OBSTACLE_SHAPES
 from derg_ros.config_io import ConfigError, read_choice, read_float, read_vector
 
@@ -167,8 +167,8 @@ def clearances(p: np.ndarray, world: World | PackedWorld, radius: float
     flat = rows(p, lead, 3)
     w, o = packed.walls.shape[1], packed.obstacles.shape[1]
     wall_out, obstacle_out = np.empty((flat.shape[0], w)), np.empty((flat.shape[0], o))
-    _clearance_rows(flat, world_index(packed, lead), packed.walls, packed.obstacles,
-                    float(radius), wall_out, obstacle_out)
+    _clearance_rows(flat, writable(world_index(packed, lead)), writable(packed.walls),
+                    writable(packed.obstacles), float(radius), wall_out, obstacle_out)
     return wall_out.reshape(lead + (w,)), obstacle_out.reshape(lead + (o,))
 
 
