@@ -242,13 +242,13 @@ def run_node(make: Callable[[], Node], argv: list[str] | None = None) -> int:
         for hosted in getattr(node, 'hosted_nodes', ()):   # derg_swarm's agents
             executor.add_node(hosted)
         status = StatusPublisher(node)
-        if node.has_parameter('realtime_priority'):
+        compile_before_ready(node, status)     # at normal priority: a cold compile under
+        if node.has_parameter('realtime_priority'):      # SCHED_RR would starve the rest
             priority = node.get_parameter('realtime_priority').value
             if priority:
                 applied, message = set_realtime_priority(priority)
                 (node.get_logger().info if applied else node.get_logger().warning)(message)
                 status.say('realtime', 'granted' if applied else 'refused: ' + message)
-        compile_before_ready(node, status)
         node.get_logger().info(READY)
         status.say('ready')
         if hasattr(node, 'status_publisher'):      # the recorder's progress lines
