@@ -59,19 +59,24 @@ SAMPLE_SLACK = 0.05
 samples (sample jitter, integration error)."""
 
 
+def level_block(gov: Governor) -> tuple[np.ndarray, float]:
+    """(block (2, 2) C-contiguous, Gamma_min) of ``gov``'s saturation strategy: P (16) for
+    trad_lyap, P_T (48) otherwise, and the threshold the level is measured in."""
+    c = gov.constants
+    start = G_P_BLOCK if c[G_DSM] == DSM_CODES['trad_lyap'] else G_P_T
+    return np.ascontiguousarray(c[start:start + 4].reshape(2, 2)), float(c[G_GAMMA_MIN])
+
+
 def certified_level(x: np.ndarray, v: np.ndarray, gov: Governor) -> np.ndarray:
     """V(x, v) / Gamma_min of ``gov``'s saturation strategy, (...): x (..., 12) states,
     v (..., >= 3) applied references [m; world]. The level set 1 is the boundary of the
     certified set (eqs. (16), (47) with P; (48), (53), (55) with P_T)."""
-    c = gov.constants
-    start = G_P_BLOCK if c[G_DSM] == DSM_CODES['trad_lyap'] else G_P_T
-    block = c[start:start + 4].reshape(2, 2)
+    block, gamma = level_block(gov)
     x, v = np.asarray(x, dtype=float), np.asarray(v, dtype=float)
-    if x.ndim == 1:          # one agent's sample, at 500 Hz: the compiled form itself
-        return np.float64(block_quadratic(np.ascontiguousarray(block), x[POS] - v[:3],
-                                          np.ascontiguousarray(x[VEL])) / c[G_GAMMA_MIN])
-    level = block_quadratic_rows(block, x[..., POS] - v[..., :3], x[..., VEL])
-    return level / c[G_GAMMA_MIN]
+    if x.ndim == 1:          # one agent's sample: the compiled form itself
+        return np.float64(block_quadratic(block, x[POS] - v[:3],
+                                          np.ascontiguousarray(x[VEL])) / gamma)
+    return block_quadratic_rows(block, x[..., POS] - v[..., :3], x[..., VEL]) / gamma
 
 
 def outside_certified_set(x: np.ndarray, v: np.ndarray, gov: Governor) -> np.ndarray:
@@ -132,10 +137,7 @@ class Reanchor:
         """:func:`certified_level` of one sample x (12,) against v (4,), with ``gov``'s
         block and threshold taken once (the 500 Hz path: one compiled call a sample)."""
         if self._block is None or self._block[0] is not gov:
-            c = gov.constants
-            start = G_P_BLOCK if c[G_DSM] == DSM_CODES['trad_lyap'] else G_P_T
-            self._block = (gov, np.ascontiguousarray(c[start:start + 4].reshape(2, 2)),
-                           float(c[G_GAMMA_MIN]))
+            self._block = (gov, *level_block(gov))
         _, block, gamma = self._block
         return block_quadratic(block, x[POS] - v[:3], x[VEL]) / gamma
 

@@ -113,6 +113,7 @@ class RadioBridge(Node):
         self.radius = value('radius').value or radio.radius or default_radius(
             erg.agents.zeta, scenario.vehicle.radius, erg.s_a)
         self.ids = [a.id for a in scenario.agents]
+        self.names = [f'cf{i}' for i in self.ids]
         n = len(self.ids)
         self.tap = tap_node(self)
         self.odom_in = [PolledStream(self, self.tap, Odometry, odom_topic(i), STATE_QOS)
@@ -153,26 +154,33 @@ class RadioBridge(Node):
 
     def compile_tick(self) -> None:
         """Every compiled function of :meth:`tick` called once before the node says ready
-        (:func:`~derg_ros.nodes.lifecycle.run_node`): the codecs and guards on messages at
-        the starts, and one update of a copy of the radio model; nothing is published."""
-        start = self.start
+        (:func:`~derg_ros.nodes.lifecycle.run_node`): :meth:`guarded_streams` on messages
+        at the starts, through guards of its own, and one update of a copy of the radio
+        model; nothing is published and no state changes."""
+        start, now = self.start, self.now_s()
         values = odometry_values(hover_state(start))
-        now = self.now_s()
-        names = [f'cf{i}' for i in self.ids]
-        guarded_newest([codec.encode(values[k], now) for k, codec in
-                        enumerate(self.odom_codecs)],
-                       lambda k, data: decode_odometry(data, self.odom_codecs[k]),
-                       ReferenceGuard(start, now, UNSTABLE_SPEED), now, self.log, 'odometry',
-                       names, log_malformed=False)
         refs = np.hstack([start, np.zeros((len(start), 1))])
-        guarded_newest([self.pv_codec.encode(reference_values(r), now) for r in refs],
-                       lambda _k, data: decode_reference(data, self.pv_codec),
-                       ReferenceGuard(start, now, UNSTABLE_SPEED), now, self.log, 'p^v',
-                       names, log_malformed=False)
+        self.guarded_streams(
+            [codec.encode(values[k], now) for k, codec in enumerate(self.odom_codecs)],
+            [self.pv_codec.encode(reference_values(r), now) for r in refs], now,
+            ReferenceGuard(start, now, UNSTABLE_SPEED), ReferenceGuard(start, now,
+                                                                       UNSTABLE_SPEED))
         shared = np.zeros_like(self.shared)
         shared[:, :3] = start
         copy.deepcopy(self.radio).update(now, shared[None], start[None],
                                          stamps=np.full(len(start), now)[None])
+
+    def guarded_streams(self, odom: list[bytes | None], pv: list[bytes | None], now: float,
+                        odom_guard: ReferenceGuard, pv_guard: ReferenceGuard
+                        ) -> tuple[tuple[np.ndarray, ...], tuple[np.ndarray, ...]]:
+        """The taken odometry and p^v messages of every agent decoded and through the
+        guards: (ks, states, stamps) and (ks, references, stamps) of those that pass."""
+        return (guarded_newest(odom, lambda k, data: decode_odometry(
+                    data, self.odom_codecs[k]), odom_guard, now, self.log, 'odometry',
+                    self.names, log_malformed=False),    # the agent warns of its odometry
+                guarded_newest(pv, lambda _k, data: decode_reference(
+                    data, self.pv_codec), pv_guard, now, self.log, 'p^v', self.names,
+                    log_malformed=False))                # sim_world warns of a bad p^v
 
     def read_streams(self) -> None:
         """Newest odometry and p^v of every agent (one take each, at the radio rate),
@@ -180,21 +188,16 @@ class RadioBridge(Node):
         odom = [stream.take() for stream in self.odom_in]
         pv = [stream.take() for stream in self.pv_in]
         now = self.now_s()                       # after the takes: no stamp is from later
-        names = [f'cf{i}' for i in self.ids]
-        ks, xs, stamps = guarded_newest(odom, lambda k, data: decode_odometry(
-            data, self.odom_codecs[k]), self.odom_guard, now, self.log, 'odometry', names,
-            log_malformed=False)             # the agent warns of its odometry
+        (ks, xs, stamps), (kv, vs, v_stamps) = self.guarded_streams(
+            odom, pv, now, self.odom_guard, self.pv_guard)
         if len(ks):
             self.position[ks] = xs[:, :3]
             if self.policy == 'decentralized':
                 self.shared[ks, :3], self.shared_stamp[ks] = xs[:, :3], stamps
                 if self.velocities:
                     self.shared[ks, 3:] = xs[:, 6:9]
-        ks, vs, stamps = guarded_newest(pv, lambda _k, data: decode_reference(
-            data, self.pv_codec), self.pv_guard, now, self.log, 'p^v', names,
-            log_malformed=False)             # sim_world warns of a bad p^v
-        if len(ks) and self.policy == 'distributed':
-            self.shared[ks], self.shared_stamp[ks] = vs[:, :3], stamps
+        if len(kv) and self.policy == 'distributed':
+            self.shared[kv], self.shared_stamp[kv] = vs[:, :3], v_stamps
 
     def tick(self) -> None:
         """Hand this tick's shared points to the radio model; send what reached each agent."""

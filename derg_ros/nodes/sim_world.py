@@ -153,11 +153,7 @@ class SimWorld(Node):
                        self.reference_guard(v[:, :3], self.scenario), self.now_s(), self.log,
                        'p^v', self.names)
         outside_certified_set(x, v, self.governor)
-        u = pre_stabilizing_control(x, v, self.controller).voltages
-        x = rk4_step(x, u, self.dt, self.vehicle, self.controller.mixer)
-        if self.clearance_pub is not None:
-            clearance_minima_into(x, self.walls, self.obstacles, self.vehicle.radius,
-                                  self.cylinder, np.empty(3))
+        x, _ = self.physics_step(x, v, np.empty(3))
         values = odometry_values(x)
         for k, codec in enumerate(self.odom_codec):
             codec.encode(values[k], 0.0)
@@ -185,13 +181,24 @@ class SimWorld(Node):
             self.log.warning(f'hold {k}', f'{self.names[k]}: outside the certified set of '
                              f'the p^v it flew: held at {np.round(self.v[k, :3], 3).tolist()}')
 
-    def step(self) -> np.ndarray:
-        """One PSC + RK4 step of every agent; returns the commanded voltages (N, 4)."""
-        u = pre_stabilizing_control(self.x, self.v, self.controller).voltages
-        self.x = rk4_step(self.x, u, self.dt, self.vehicle, self.controller.mixer)
+    def physics_step(self, x: np.ndarray, v: np.ndarray, instant: np.ndarray
+                     ) -> tuple[np.ndarray, np.ndarray]:
+        """One PSC + RK4 step of states x (N, 12) under references v (N, 4): (the new
+        states, the commanded voltages (N, 4)); with clearances published, this step's
+        minima into ``instant`` (3,)."""
+        u = pre_stabilizing_control(x, v, self.controller).voltages
+        x = rk4_step(x, u, self.dt, self.vehicle, self.controller.mixer)
         if self.clearance_pub is not None:
-            clearance_minima_into(self.x, self.walls, self.obstacles, self.vehicle.radius,
-                                  self.cylinder, self.instant)
+            clearance_minima_into(x, self.walls, self.obstacles, self.vehicle.radius,
+                                  self.cylinder, instant)
+        return x, u
+
+    def step(self) -> np.ndarray:
+        """One :meth:`physics_step` of every agent, the clearance window updated; returns
+        the commanded voltages (N, 4)."""
+        self.x, u = self.physics_step(self.x, self.v, self.instant if
+                                      self.clearance_pub is not None else None)
+        if self.clearance_pub is not None:
             np.minimum(self.window[1:], self.instant, out=self.window[1:])
         return u
 
