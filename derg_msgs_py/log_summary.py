@@ -76,6 +76,33 @@ def _hold(times: np.ndarray, stamps: np.ndarray, values: np.ndarray,
     return out
 
 
+STATE_MAX_AGE = 0.1
+"""[s] The oldest an agent's recorded state may be and still stand for it at a row of the
+time base (at least three summary periods): after an odometry gap (a stalled or
+restarted sim_world, a starved recorder) an agent whose state is older is not carried
+over; the row is left out and counted (``stale_rows``)."""
+
+
+def state_max_age(period: float) -> float:
+    """[s] :data:`STATE_MAX_AGE`, or three summary periods [s] where those are longer."""
+    return max(STATE_MAX_AGE, 3.0 * period)
+
+
+def fresh_everywhere(times: np.ndarray, stamps: list[np.ndarray], *,
+                     max_age: float) -> np.ndarray:
+    """Rows of ``times`` (sorted, [s]) at which every agent's newest state (``stamps``, each
+    agent's sorted stamps [s]) is at most ``max_age`` old, or at which the agent has no
+    state yet (its row is then NaN, as before its first sample): (T,) bool."""
+    ok = np.ones(len(times), dtype=bool)
+    for t in stamps:
+        if not len(t):
+            continue
+        idx = np.searchsorted(t, times, side='right') - 1
+        age = times - t[np.clip(idx, 0, None)]
+        ok &= (idx < 0) | (age <= max_age)
+    return ok
+
+
 def flight_minima(rows: np.ndarray, radius: float) -> dict:
     """sim_world's own minima over every physics step it published a window of
     (``/sim_world/clearance`` rows of :data:`CLEARANCE_FIELDS`), for the whole run:
@@ -470,11 +497,13 @@ def result_from_log(path: str, scenario: Scenario, *, t0: float | None = None,
                       for (g_t, _), a in zip(goals, scenario.agents) if len(g_t) and a.goals]
             t0 = min(firsts) if firsts else base[0]
     keep = (base >= t0) & (base <= t0 + scenario.duration)
-    times = base[keep]
-    if not len(times):
+    if not keep.any():
         raise ValueError(f'{path}: no odometry stamped within the scenario window '
                          f'[{t0:.3f}, {t0 + scenario.duration:.3f}] s ({len(base)} states '
                          f'outside it, from {base[0]:.3f} to {base[-1]:.3f} s)')
+    stale = keep & ~fresh_everywhere(base, [t for t, _ in states],
+                                     max_age=state_max_age(period))
+    times = base[keep & ~stale]
     x = np.stack([_hold(times, t, xs, np.full(12, np.nan)) for t, xs in states], axis=1)
     v = np.stack([_hold(times, *pv[k].arrays(), starts[k]) for k in range(n)], axis=1)
     if scenario.wand is not None:
@@ -523,7 +552,7 @@ def result_from_log(path: str, scenario: Scenario, *, t0: float | None = None,
               'holds_over_1s': long_holds(series, ids),
               'flight': flight_minima(windows, scenario.vehicle.radius),
               'arrival': {topic: e.gaps.figures() for topic, e in sorted(topics.items())},
-              'neighbour_age': age, 'period': period}
+              'neighbour_age': age, 'period': period, 'stale_rows': int(stale.sum())}
     return result, counts, report
 
 

@@ -386,10 +386,8 @@ def test_a_restarted_sim_world_flies_every_vehicle_from_where_it_is(tmp_path, ro
     assert max(a['u_max'] for a in summary['agents']) <= 3.5, summary['agents']
     t, p = trajectory(out)
     speed = np.linalg.norm(np.diff(p, axis=0), axis=-1) / np.diff(t)[:, None]
-    # the restart itself teleports the vehicles: the rows up to 0.1 s after the gap it
-    # leaves in the odometry may still hold a vehicle's last sample of the killed sim_world
-    # (seen with two busy loops beside the run); every other step is a vehicle's motion
-    gap_ends = t[1:][np.diff(t) > 1.0]
-    after_gap = np.array([np.any((s >= gap_ends) & (s <= gap_ends + 0.1)) for s in t[1:]])
-    assert len(gap_ends) == 1, gap_ends                          # the restart's, only
-    assert np.nanmax(speed[(np.diff(t) < 0.05) & ~after_gap]) < 5.0   # nothing flew away
+    # the restart itself teleports the vehicles across the one gap it leaves in the
+    # odometry (a vehicle's state of the killed sim_world is never carried over it: the
+    # summary's stale rows); every other step is a vehicle's motion
+    assert int(np.sum(np.diff(t) > 1.0)) == 1, t                 # the restart's, only
+    assert np.nanmax(speed[np.diff(t) < 0.05]) < 5.0             # nothing flew away

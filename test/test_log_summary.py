@@ -371,3 +371,30 @@ def test_the_arrival_figures_are_those_of_every_gap_within_a_bin(tmp_path):
     assert figures['gap_max_ms'] == pytest.approx(exact.max() * 1e3)
     for q, key in ((0.5, 'gap_p50_ms'), (0.99, 'gap_p99_ms')):
         assert figures[key] == pytest.approx(np.quantile(exact, q) * 1e3, rel=0.015)
+
+
+def test_a_state_older_than_its_max_age_is_not_carried_over_a_gap(tmp_path):
+    """A restarted sim_world: the odometry stops for 2 s, and after it agent 1's state
+    comes one stamp before agent 2's. Its last state of the killed sim_world (2 m away)
+    is not held into that row: the row is left out and counted, and no step of the
+    trajectory after the gap moves a vehicle faster than it flew."""
+    from derg_msgs_py.log_summary import result_from_log
+    scenario = load_scenario(SCENARIOS / 'swarm3.yaml')
+    path = tmp_path / 'run.mcap'
+    log = Log(path)
+    starts = scenario.initial_references()
+    for k in list(range(100)) + list(range(300, 400)):
+        t = T0 + 0.01 * k
+        for i, agent in enumerate((1, 2, 3)):
+            if k == 300 and agent == 2:
+                continue                                  # its first new state comes later
+            p = starts[i, :3] + (np.array([2.0, 0.0, 0.0]) if k >= 300 else 0.0)
+            log.put(odom_topic(agent), odometry_from_state(hover_state(p), t,
+                                                           body_frame(agent)), t + 1e-4)
+    log.close()
+    result, _, report = result_from_log(str(path), scenario, t0=T0)
+    assert report['stale_rows'] == 1
+    assert len(result.t) == 199
+    steps = np.diff(result.t) < 0.05
+    jump = np.linalg.norm(np.diff(result.x[:, :, :3], axis=0), axis=-1)[steps]
+    assert jump.max() < 1e-9                           # hovering: no step moves a vehicle

@@ -115,6 +115,7 @@ def write_run_outputs(out: Path, mcap: Path, logs: Path, scenario: Scenario,
                        'neighbour_age': report['neighbour_age'],
                        'summary_period_s': report['period'],
                        'skipped_messages': report['skipped'],
+                       'stale_rows': report['stale_rows'],
                        **tick_windows(logs, playing,
                                       getattr(args, 'duration', None) or scenario.duration)})
     frozen = tick_gap_causes(graph_info['tick_gaps'])
@@ -126,6 +127,7 @@ def write_run_outputs(out: Path, mcap: Path, logs: Path, scenario: Scenario,
                             extra={'source': 'ros_graph', 'layout': args.layout, **incomplete,
                                    'skipped_messages': report['skipped'],
                                    'skipped_total': report['skipped_total'],
+                                   'stale_rows': report['stale_rows'],
                                    'holds_over_1s': report['holds_over_1s'],
                                    'tick_gaps': graph_info['tick_gaps'],
                                    'flight': report['flight']})
