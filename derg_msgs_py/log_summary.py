@@ -10,6 +10,8 @@ The agents' pair distance is taken only between states of one stamp
 
 from __future__ import annotations
 
+import ctypes
+import ctypes.util
 from collections.abc import Callable
 
 import numpy as np
@@ -197,8 +199,12 @@ SUMMARY_AGENT_SAMPLES = 200_000
 """Most agent-instants the summary's time base holds: a run longer than this many
 governor steps of all its agents is summarised on a coarser base (:func:`summary_period`),
 so that the summary of any run fits in bounded memory (about 0.3 kB an agent-instant)."""
-BATCH = 4096
+BATCH = 1024
 """Messages of one topic decoded at once."""
+SUMMARY_DIAGNOSTICS = ('delta', 'dsm_s', 'dsm_w', 'dsm_o', 'dsm_a', 'dsm_yaw', 'hold',
+                       'silent_neighbour')
+"""The diagnostics entries (:data:`~derg_msgs_py.codecs.DIAGNOSTIC_FIELDS`) the summary
+keeps: the margins it plots and the holds it lists."""
 
 
 def summary_period(scenario: Scenario) -> float:
@@ -208,6 +214,10 @@ def summary_period(scenario: Scenario) -> float:
     which give the collision verdicts, cover every physics step whatever the period."""
     step = scenario.duration * scenario.n_agents / SUMMARY_AGENT_SAMPLES
     return step if step > scenario.erg.dt else 0.0
+
+
+SERIES_PIECES = 32
+"""Batches a :class:`_Series` keeps apart before it joins them into one array."""
 
 
 class _Series:
@@ -234,6 +244,8 @@ class _Series:
             stamps, rows = stamps[new], rows[new]
         self.stamps.append(stamps)
         self.rows.append(rows)
+        if len(self.stamps) >= SERIES_PIECES:          # few large arrays, not many small
+            self.arrays()
 
     def arrays(self) -> tuple[np.ndarray, np.ndarray]:
         """(stamps (K,), rows (K, D)), in arrival order; the series keeps them as one
@@ -292,6 +304,28 @@ class _Gaps:
                 'rate_hz': (self.count - 1) / span if span > 0 else 0.0,
                 'gap_p50_ms': self.quantile(0.5) * 1e3, 'gap_p99_ms': self.quantile(0.99) * 1e3,
                 'gap_max_ms': self.largest * 1e3}
+
+
+TRIM_EVERY = 64
+"""Chunks of the log read between two :func:`return_free_memory` calls."""
+
+
+def return_free_memory() -> None:
+    """Give the heap's free pages back to the system (glibc's ``malloc_trim``; nothing
+    elsewhere). The batches' many short-lived payloads and arrays leave the heap
+    fragmented: on a 600 s Fig. 13 log the process held 120 MB more than it used
+    (benchmarks/bench_summary.py)."""
+    global _MALLOC_TRIM
+    if _MALLOC_TRIM is None:
+        try:
+            _MALLOC_TRIM = ctypes.CDLL(ctypes.util.find_library('c') or 'libc.so.6').malloc_trim
+        except (OSError, AttributeError):          # not glibc: nothing to give back
+            _MALLOC_TRIM = False
+    if _MALLOC_TRIM:
+        _MALLOC_TRIM(0)
+
+
+_MALLOC_TRIM = None
 
 
 class _Topic:
@@ -422,10 +456,12 @@ def result_from_log(path: str, scenario: Scenario, *, t0: float | None = None,
         handlers[topic] = flush
         return series
 
-    def arrays_of(topic: str, width: int, thin: float) -> _Series:
+    def arrays_of(topic: str, width: int, thin: float,
+                  columns: list[int] | None = None) -> _Series:
         """Float64MultiArray rows of exactly ``width`` values, stamped with their receive
-        time; the others are skipped and counted."""
-        series = _Series(width, thin, 'last')
+        time, of which only ``columns`` are kept (all without it); the others are skipped
+        and counted."""
+        series = _Series(width if columns is None else len(columns), thin, 'last')
 
         def flush(received: np.ndarray, datas: list[bytes]) -> None:
             rows = np.full((len(datas), width), np.nan)
@@ -438,7 +474,8 @@ def result_from_log(path: str, scenario: Scenario, *, t0: float | None = None,
                         skipped.skip(topic, f'{values.shape[1]} values, expected {width}')
                 else:
                     rows[idx], keep[idx] = values, True
-            series.add(received[keep], rows[keep])
+            kept = rows[keep] if columns is None else rows[keep][:, columns]
+            series.add(received[keep], kept)
 
         handlers[topic] = flush
         return series
@@ -464,11 +501,14 @@ def result_from_log(path: str, scenario: Scenario, *, t0: float | None = None,
     goal_series = [poses_of(goal_topic(i), restamp=True) for i in ids]
     wand_series = poses_of(WAND_TOPIC, restamp=True)
     motors = arrays_of(MOTORS_TOPIC, 4 * n, period)
-    diagnostics = [arrays_of(diagnostics_topic(i), len(DIAGNOSTIC_FIELDS), period)
+    diagnostics = [arrays_of(diagnostics_topic(i), len(DIAGNOSTIC_FIELDS), period,
+                             [DIAGNOSTIC_FIELDS.index(f) for f in SUMMARY_DIAGNOSTICS])
                    for i in ids]
     clearance = arrays_of(CLEARANCE_TOPIC, len(CLEARANCE_FIELDS), 0.0)
     topics: dict[str, _Topic] = {}
-    for batch in read_log_batches(path):
+    for chunk, batch in enumerate(read_log_batches(path)):
+        if chunk % TRIM_EVERY == TRIM_EVERY - 1:
+            return_free_memory()
         for topic, (log_times, datas) in batch.items():
             entry = topics.get(topic)
             if entry is None:
@@ -504,8 +544,17 @@ def result_from_log(path: str, scenario: Scenario, *, t0: float | None = None,
     stale = keep & ~fresh_everywhere(base, [t for t, _ in states],
                                      max_age=state_max_age(period))
     times = base[keep & ~stale]
-    x = np.stack([_hold(times, t, xs, np.full(12, np.nan)) for t, xs in states], axis=1)
-    v = np.stack([_hold(times, *pv[k].arrays(), starts[k]) for k in range(n)], axis=1)
+    return_free_memory()
+    x = np.empty((len(times), n, 12))
+    v = np.empty((len(times), n, 4))
+    for k, (t, xs) in enumerate(states):
+        x[:, k] = _hold(times, t, xs, np.full(12, np.nan))
+        v[:, k] = _hold(times, *pv[k].arrays(), starts[k])
+        pv[k] = None                                           # held: not needed again
+    pair_distance = same_stamp_pair_distances(times, states,
+                                              cylinder=scenario.agents_are_cylinders)
+    del states
+    return_free_memory()
     if scenario.wand is not None:
         offsets = np.array([a.offset for a in scenario.agents])
         r_all = (formation_references(wand_v[:, :3], offsets, scenario.face_wand)
@@ -518,15 +567,15 @@ def result_from_log(path: str, scenario: Scenario, *, t0: float | None = None,
     motors_t, motors_v = motors.arrays()
     voltages = _hold(times, motors_t, motors_v.reshape(-1, n, 4), np.full((n, 4), np.nan))
     thrust = wrench_from_voltages(voltages, mixer_matrix(scenario.vehicle))[..., 0]
-    delta = {k: np.full((len(times), n), np.nan) for k in
-             ('delta', 'dsm_s', 'dsm_w', 'dsm_o', 'dsm_a', 'dsm_yaw')}
+    delta = {k: np.full((len(times), n), np.nan) for k in SUMMARY_DIAGNOSTICS[:6]}
     codes = np.zeros((len(times), n))
     series = []
     for k in range(n):
         stamps, rows = diagnostics[k].arrays()
-        hold = rows[:, DIAGNOSTIC_FIELDS.index('hold')]
+        diagnostics[k] = None                                  # held below: not needed again
+        hold = rows[:, SUMMARY_DIAGNOSTICS.index('hold')]
         hold = np.where(np.isfinite(hold), hold, 0.0)
-        silent = rows[:, DIAGNOSTIC_FIELDS.index('silent_neighbour')]
+        silent = rows[:, SUMMARY_DIAGNOSTICS.index('silent_neighbour')]
         order = np.argsort(stamps, kind='stable')
         window = (stamps[order] >= t0) & (stamps[order] <= t0 + scenario.duration)
         series.append((stamps[order][window] - t0, hold[order][window],
@@ -534,16 +583,14 @@ def result_from_log(path: str, scenario: Scenario, *, t0: float | None = None,
         if not len(stamps):
             continue
         for key in delta:
-            delta[key][:, k] = _hold(times, stamps, rows[:, DIAGNOSTIC_FIELDS.index(key)],
+            delta[key][:, k] = _hold(times, stamps, rows[:, SUMMARY_DIAGNOSTICS.index(key)],
                                      np.nan)
         codes[:, k] = _hold(times, stamps, hold, 0.0)
     held = codes > 0
     unstable = unstable_along(times, x)[-1] if len(times) else np.zeros(n, bool)
     result = SimResult(t=times - t0, x=x, v=v, r=r, voltages=voltages, thrust=thrust,
                        delta=delta, unstable=unstable, crashed=np.zeros(n, bool),
-                       pair_distance=same_stamp_pair_distances(
-                           times, states, cylinder=scenario.agents_are_cylinders),
-                       held=held)
+                       pair_distance=pair_distance, held=held)
     _, windows = clearance.arrays()
     age = ({'rows': int(ages.count), 'p50_ms': ages.quantile(0.5) * 1e3,
             'p99_ms': ages.quantile(0.99) * 1e3, 'max_ms': ages.largest * 1e3}

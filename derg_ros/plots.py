@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import gc
 from dataclasses import fields, replace
 from pathlib import Path
 
@@ -24,10 +25,11 @@ def save_figure(fig: plt.Figure, path: Path, *, dpi: int = 110) -> Path:
     fig.tight_layout()
     fig.savefig(path, dpi=dpi)
     plt.close(fig)
-    return path
+    gc.collect()          # a figure's reference cycles, else freed only later: the
+    return path           # figures of a long run grew the summary by ~40 MB each
 
 
-PLOT_POINTS = 20_000
+PLOT_POINTS = 10_000
 """Most instants a figure draws: a longer series is drawn every k-th instant (a figure is
 about 1,000 pixels wide; the runs of the paper's figures are not thinned)."""
 
