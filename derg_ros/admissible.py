@@ -30,7 +30,10 @@ def project_into_walls(goal: np.ndarray, world: World, radius: float, margin: fl
 
     Dykstra's alternating projections onto the half-spaces (exact in the limit for this
     convex polytope; ``iterations`` sweeps are plenty for the handful of walls of a room).
-    Goals already inside are returned unchanged at the cost of one test.
+    Goals already inside are returned unchanged at the cost of one test. A sweep that
+    changes neither the point nor a correction is a fixed point of the iteration, so the
+    sweeps stop there: the result is the same to the bit as after all ``iterations``
+    (with one wall active that is the second sweep).
     """
     if world.n_walls == 0:
         return goal
@@ -41,6 +44,7 @@ def project_into_walls(goal: np.ndarray, world: World, radius: float, margin: fl
     x = goal.copy()
     corrections = np.zeros(x.shape[:-1] + (world.n_walls, 3))
     for _ in range(iterations):
+        before, corrected = x, corrections.copy()
         for j in range(world.n_walls):
             y = x + corrections[..., j, :]
             excess = np.maximum(np.einsum('...k,...k->...', normals[..., j, :], y)
@@ -48,6 +52,8 @@ def project_into_walls(goal: np.ndarray, world: World, radius: float, margin: fl
             x_new = y - excess[..., None] * normals[..., j, :]
             corrections[..., j, :] = y - x_new
             x = x_new
+        if np.array_equal(x, before) and np.array_equal(corrections, corrected):
+            break
     return x
 
 

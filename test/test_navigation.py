@@ -354,3 +354,40 @@ def test_governor_on_in_range_neighbours_only_is_bit_identical(crazyflie, m, n, 
     b = governor_step(x, v, r, corner_world(), gov, neighbours=packed)
     for field, got, want in zip(a._fields, b, a):
         np.testing.assert_array_equal(got, want, err_msg=field)
+
+
+def all_sweeps_of_dykstra(goal, normals, limit, sweeps=50):
+    """The test's oracle: Dykstra's projections onto {n_j^T p <= limit_j}, every sweep
+    run (no stop at the fixed point), as the definition writes them."""
+    x, corrections = goal.copy(), np.zeros((len(limit), 3))
+    for _ in range(sweeps):
+        for j in range(len(limit)):
+            y = x + corrections[j]
+            excess = max(np.einsum('k,k->', normals[j], y) - limit[j], 0.0)   # its sums
+            x_new = y - excess * normals[j]
+            corrections[j], x = y - x_new, x_new
+    return x
+
+
+@settings(max_examples=300, deadline=None)
+@given(st.integers(1, 6), st.integers(0, 2**32 - 1))
+def test_the_wall_projection_stops_at_its_fixed_point_with_every_sweeps_result(walls, seed):
+    """The goal's projection into the walls' margins (section 7.2) stops once a sweep
+    changes nothing. That is the result of all 50 sweeps to the bit, and the exact
+    projection onto the polytope (an independent least-distance solver) to 1 um (50
+    sweeps of Dykstra's method leave up to 0.4 um at an acute corner of three walls), on
+    random rooms and goals far outside them."""
+    from derg_ros.admissible import project_into_walls
+    rng = np.random.default_rng(seed)
+    normals = rng.normal(size=(walls, 3))
+    normals /= np.linalg.norm(normals, axis=-1, keepdims=True)
+    offsets = rng.uniform(1.0, 5.0, walls)
+    world = World(normals, offsets, np.zeros((0, 3)), np.zeros(0), np.zeros(0, bool))
+    goal = rng.uniform(-10.0, 10.0, 3)
+    got = project_into_walls(goal, world, R_A, WALL.delta)
+    limit = offsets - R_A - WALL.delta
+    np.testing.assert_array_equal(got, all_sweeps_of_dykstra(goal, normals, limit)
+                                  if (normals @ goal > limit + 1e-12).any() else goal)
+    if walls <= 3:
+        np.testing.assert_allclose(got, least_distance_qp(-normals, -limit, goal),
+                                   rtol=0, atol=1e-6)
