@@ -1,7 +1,7 @@
 """Benchmark: does a flood on one agent's inputs starve the swarm?
 
 Run: .venv/bin/python benchmarks/bench_flood.py [--duration 12] [--rate 1000]
-     [--floods none,goal,neighbours,wand] [--repeats 1]
+     [--floods none,goal,neighbours,none-teleop,wand] [--repeats 1]
 
 Each run is ``derg_run`` in the one-process layout (all agents in one process, which a
 flood must not starve): ``scenarios/swarm3.yaml``, or ``scenarios/fig11.yaml`` (teleop) for
@@ -67,8 +67,11 @@ rclpy.shutdown()
 """
 
 
-SCENARIO = {'wand': 'scenarios/fig11.yaml'}
-"""The scenario of a flood (swarm3 for the others): the wand floods a teleop swarm."""
+SCENARIO = {'wand': 'scenarios/fig11.yaml', 'none-teleop': 'scenarios/fig11.yaml'}
+"""The scenario of a flood (swarm3 for the others): the wand floods a teleop swarm;
+``none-teleop`` is the same teleop swarm without a flood, the wand flood's baseline."""
+QUIET = ('none', 'none-teleop')
+"""The runs without a flood."""
 
 
 def steps_during(out: Path, start: float, end: float) -> float:
@@ -97,12 +100,12 @@ def one_run(flood: str, rate: float, duration: float, out: Path, domain: int, *,
     sent, window, flooder_cpu = 0, (float('nan'), float('nan')), float('nan')
     go = out.parent / f'{out.name}.go'
     flooder = None
-    if flood != 'none':                  # started now: it floods from the moment of 'go'
+    if flood not in QUIET:               # started now: it floods from the moment of 'go'
         flooder = subprocess.Popen([sys.executable, '-c', FLOODER, flood, str(rate),
                                     str(max(0.5, duration - 2.0)), str(go)], cwd=ROOT, env=env,
                                    stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     try:
-        log = out / 'logs' / ('wand_teleop.log' if flood == 'wand' else 'derg_goal.log')
+        log = out / 'logs' / ('wand_teleop.log' if flood in SCENARIO else 'derg_goal.log')
         end = time.monotonic() + 120.0
         while not (log.exists() and 'playing the schedule' in log.read_text()):
             if run.poll() is not None or time.monotonic() > end:
@@ -130,9 +133,9 @@ def one_run(flood: str, rate: float, duration: float, out: Path, domain: int, *,
                            f'derg_swarm: {text[-2000:]}')
     ticks = graph['ticks']['derg_swarm']
     lines = (out / 'logs' / 'derg_swarm.log').read_text(errors='replace').splitlines()
-    return {'flood': flood, 'rate_hz': rate if flood != 'none' else 0, 'sent': sent,
+    return {'flood': flood, 'rate_hz': rate if flood not in QUIET else 0, 'sent': sent,
             'exit_code': run.returncode, 'step_share': ticks['step_share'],
-            'step_share_during_flood': (steps_during(out, *window) if flood != 'none'
+            'step_share_during_flood': (steps_during(out, *window) if flood not in QUIET
                                         else float('nan')),
             'flight_collision': summary.get('flight', {}).get('collision'),
             'unstable': [a['id'] for a in summary.get('agents', []) if a.get('unstable')],
@@ -149,7 +152,7 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument('--duration', type=float, default=12.0)
     parser.add_argument('--rate', type=float, default=1000.0)
-    parser.add_argument('--floods', default='none,goal,neighbours,wand')
+    parser.add_argument('--floods', default='none,goal,neighbours,none-teleop,wand')
     parser.add_argument('--repeats', type=int, default=1)
     parser.add_argument('--realtime', type=int, default=0,
                         help="derg_run's --realtime (SCHED_RR priority; 0: normal priority)")
