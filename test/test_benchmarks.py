@@ -20,6 +20,18 @@ def test_bench_flood_runs_on_a_tiny_size():
     assert 'goal' in row and 'collisions 0' in row and 'exit 0' in row, row
 
 
+def test_bench_readers_runs_on_a_tiny_size():
+    proc = subprocess.run([sys.executable, 'benchmarks/bench_readers.py', '--topics', '2',
+                           '--readers', '0,1', '--seconds', '1', '--domain-id',
+                           str(next_domain_id())], cwd=ROOT,
+                          capture_output=True, text=True, timeout=300)
+    assert proc.returncode == 0, proc.stdout + proc.stderr
+    lines = proc.stdout.splitlines()
+    assert any(s.startswith('0 readers: publisher median') for s in lines), lines
+    one = next(s for s in lines if s.startswith('  1 readers, run 0'))
+    assert int(one.rsplit('took', 1)[1]) > 0, one           # the reader took messages
+
+
 def test_bench_governor_runs_on_a_tiny_size():
     proc = subprocess.run([sys.executable, 'benchmarks/bench_governor.py', '--repeats', '1',
                            '--scale', '0.01'], cwd=ROOT, capture_output=True, text=True,
