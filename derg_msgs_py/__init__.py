@@ -24,6 +24,9 @@ AGENT_NODE = 'derg_agent'
 ODOM, PV, GOAL, NEIGHBOURS, DIAGNOSTICS = 'odom', 'pv', 'goal', 'neighbours', 'derg_diagnostics'
 """An agent's topics relative to its namespace (the agent node uses these; other nodes the
 absolute ``*_topic(i)`` names below)."""
+RADIO_ODOM, RADIO_PV = 'radio/odom', 'radio/pv'
+"""The radio-rate copies of ``odom`` and ``pv``, relative to the agent's namespace: what the
+radio hears of the vehicle and of its agent (:func:`radio_odom_topic`, :func:`radio_pv_topic`)."""
 
 
 def agent_namespace(agent_id: int) -> str:
@@ -61,3 +64,16 @@ def neighbours_topic(agent_id: int) -> str:
 def diagnostics_topic(agent_id: int) -> str:
     """std_msgs/Float64MultiArray of agent i's Delta, its terms and rho, 50 Hz."""
     return f'{agent_namespace(agent_id)}/{DIAGNOSTICS}'
+
+
+def radio_odom_topic(agent_id: int) -> str:
+    """nav_msgs/Odometry of agent i at the scenario's radio rate (every k-th message of
+    :func:`odom_topic`, the same bytes; sim_world), for radio_bridge: a 500 Hz stream costs
+    each of its readers every message, whatever rate the reader takes it at."""
+    return f'{agent_namespace(agent_id)}/{RADIO_ODOM}'
+
+
+def radio_pv_topic(agent_id: int) -> str:
+    """geometry_msgs/PoseStamped p^v of agent i at the scenario's radio rate (every k-th
+    message of :func:`pv_topic`, the same bytes; the agent), for radio_bridge."""
+    return f'{agent_namespace(agent_id)}/{RADIO_PV}'

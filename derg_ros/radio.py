@@ -46,6 +46,14 @@ class RadioParams:
     of order (a receiver keeps the newer point)."""
 
 
+def ticks_per_packet(*, tick_rate: float, radio_rate: float) -> int:
+    """Ticks of a node running at ``tick_rate`` [Hz] between two of its radio-rate copies
+    (``/cf{i}/radio/odom`` from sim_world, ``/cf{i}/radio/pv`` from an agent) at
+    ``radio_rate`` [Hz], at least 1: the radio takes the newest copy at each of its ticks,
+    so a shared point is at most one packet period older than at the full rate."""
+    return max(1, round(tick_rate / radio_rate))
+
+
 def default_radius(zeta_a: float, r_a: float, s_a: float) -> float:
     """zeta_a + 2 R_a + 4 S_a, Remark 1."""
     return zeta_a + 2.0 * r_a + 4.0 * s_a

@@ -787,3 +787,42 @@ def test_a_node_says_ready_and_stopping_on_derg_status_with_its_pid():
     assert parse_status(DiagnosticStatus(name='/x', message='ready')) is None   # no pid
     assert parse_status(DiagnosticStatus(name='/x', message='hello', values=[
         KeyValue(key='pid', value='1'), KeyValue(key='t', value='0.0')])) is None
+
+
+def test_the_radio_hears_every_kth_message_and_reads_no_500hz_stream(ros):
+    """The radio-rate copies: an agent sends the same bytes as its p^v on radio/pv every
+    5th tick (500 Hz, radio.rate 100 Hz), sim_world its odometry on radio/odom every 5th
+    step, and radio_bridge subscribes to those copies only, never to /cf{i}/pv or
+    /cf{i}/odom (a 500 Hz stream costs each reader every message)."""
+    from derg_msgs_py import odom_topic, radio_odom_topic, radio_pv_topic
+    from derg_ros.nodes.radio_bridge import RadioBridge
+    from derg_ros.nodes.sim_world import SimWorld
+    node = make_agent()
+    node.radio_pv_pub = Capture()
+    sim = SimWorld([Parameter('scenario', value=str(SCENARIOS / 'fig12.yaml'))])
+    sim.odom_pub = [Capture() for _ in sim.ids]
+    sim.radio_odom_pub = [Capture() for _ in sim.ids]
+    bridge = RadioBridge([Parameter('scenario', value=str(SCENARIOS / 'fig12.yaml'))])
+    try:
+        now = node.now_s()
+        feed_odometry(node, hover_state(np.array([-3.2, 1.0, 1.0])), now)
+        for k in range(20):
+            node.runtime.v = np.array([-3.2, 1.0, 1.0 + 0.001 * k, 0.0])
+            node.publish_tick(now + 0.002 * k)
+        end = time.monotonic() + 10.0
+        while len(sim.odom_pub[0].sent) < 20 and time.monotonic() < end:
+            sim.tick()                                   # publishes on ticks with steps due
+            time.sleep(0.002)
+        assert len(node.pv_pub.sent) == 20 and len(node.radio_pv_pub.sent) == 4
+        assert all(any(r == p for p in node.pv_pub.sent) for r in node.radio_pv_pub.sent)
+        for full, radio in zip(sim.odom_pub, sim.radio_odom_pub):
+            assert len(full.sent) >= 20 and radio.sent == full.sent[::5]
+        topics = {s.topic for s in bridge.odom_in + bridge.pv_in}
+        assert topics == {radio_odom_topic(i) for i in bridge.ids} | {
+            radio_pv_topic(i) for i in bridge.ids}
+        assert not topics & ({odom_topic(i) for i in bridge.ids} | {
+            pv_topic(i) for i in bridge.ids})
+    finally:
+        bridge.destroy_node()
+        sim.destroy_node()
+        node.destroy_node()

@@ -35,6 +35,7 @@ from derg_msgs_py import (
     NEIGHBOURS,
     ODOM,
     PV,
+    RADIO_PV,
     WAND_TOPIC,
     agent_namespace,
     body_frame,
@@ -83,7 +84,7 @@ from derg_ros.nodes.parameters import (
 from derg_ros.nodes.streams import CauseLog, PolledStream, tap_node
 from derg_ros.pacing import FixedRateClock
 from derg_ros.plausibility import CLOCK_TOLERANCE
-from derg_ros.radio import POLICIES, RadioParams
+from derg_ros.radio import POLICIES, RadioParams, ticks_per_packet
 from derg_ros.scenario import Scenario, scenario_with_filter
 
 MODES = ('goal', 'teleop')
@@ -241,6 +242,8 @@ class AgentNode(Node):
             tap = self._own_tap = tap_node(self)
         self.odom = PolledStream(self, tap, Odometry, ODOM, STATE_QOS)
         self.pv_pub = self.create_publisher(PoseStamped, PV, STATE_QOS)
+        self.radio_pv_pub = self.create_publisher(PoseStamped, RADIO_PV, STATE_QOS)
+        self.radio_every = ticks_per_packet(tick_rate=rate, radio_rate=scenario.radio.rate)
         self.diag_pub = self.create_publisher(Float64MultiArray, DIAGNOSTICS, DIAGNOSTICS_QOS)
         # every input is taken by the tick, never called back: a flood on any of them costs
         # the tick at most one reader's depth of takes, and no executor time
@@ -395,7 +398,10 @@ class AgentNode(Node):
                 self.get_logger().info(f'waiting for odometry on {self.odom.topic}')
                 self.waiting_logged = True
             return
-        self.pv_pub.publish(self.pv_codec.encode(reference_values(rt.v), now))
+        data = self.pv_codec.encode(reference_values(rt.v), now)
+        self.pv_pub.publish(data)
+        if self.ticks % self.radio_every == 0:           # the same bytes, for the radio
+            self.radio_pv_pub.publish(data)
         if rt.hold_reason != self.last_hold:
             # a hold that flaps is logged at most once a second, but the last line logged
             # always tells the state it settled in

@@ -5,16 +5,17 @@
 [-p velocities:=true]``
 
 Each radio tick it takes (polls; no 500 Hz callback) the newest shared point of every agent,
-``/cf{k}/pv`` (distributed) or the position of ``/cf{k}/odom`` (decentralized; with
-``velocities`` also its world-frame velocity, for the second-order CBF), and the true
-positions from the odometry, and hands them to :class:`~derg_ros.radio.RadioState`, the
-radio model the offline simulator uses: a packet is delivered ``delay`` later (whole radio
-ticks), or at the first tick at or after t + delay + U(0, jitter) with jitter, unless lost
-(probability ``loss`` per receiver); it reaches every agent within ``radius`` of the sender
-(true positions at delivery, in the agents' own metric: xy for cylinders). What reached an
-agent this tick goes out as rows (id, stamp, x, y, z) on ``/cf{i}/neighbours``. Every agent
-gets a message every tick, an empty one when nothing reaches it: the heartbeat by which an
-agent tells a sender that left its range from a radio that went quiet
+its p^v (distributed) or its position (decentralized; with ``velocities`` also its
+world-frame velocity, for the second-order CBF), and the true positions, from the radio-rate
+copies ``/cf{k}/radio/pv`` (each agent's) and ``/cf{k}/radio/odom`` (sim_world's) of
+``/cf{k}/pv`` and ``/cf{k}/odom``, and hands them to :class:`~derg_ros.radio.RadioState`,
+the radio model the offline simulator uses: a packet is delivered ``delay`` later (whole
+radio ticks), or at the first tick at or after t + delay + U(0, jitter) with jitter, unless
+lost (probability ``loss`` per receiver); it reaches every agent within ``radius`` of the
+sender (true positions at delivery, in the agents' own metric: xy for cylinders). What
+reached an agent this tick goes out as rows (id, stamp, x, y, z) on ``/cf{i}/neighbours``.
+Every agent gets a message every tick, an empty one when nothing reaches it: the heartbeat
+by which an agent tells a sender that left its range from a radio that went quiet
 (:func:`~derg_ros.receiver.neighbour_rows_into`).
 
 What it forwards passes :class:`~derg_ros.plausibility.ReferenceGuard` first: a p^v (or a
@@ -34,7 +35,7 @@ from nav_msgs.msg import Odometry
 from rclpy.node import Node
 from std_msgs.msg import Float64MultiArray
 
-from derg_msgs_py import body_frame, neighbours_topic, odom_topic, pv_topic
+from derg_msgs_py import body_frame, neighbours_topic, radio_odom_topic, radio_pv_topic
 from derg_msgs_py.codecs import (
     decode_odometry,
     decode_reference,
@@ -116,10 +117,12 @@ class RadioBridge(Node):
         self.names = [f'cf{i}' for i in self.ids]
         n = len(self.ids)
         self.tap = tap_node(self)
-        self.odom_in = [PolledStream(self, self.tap, Odometry, odom_topic(i), STATE_QOS)
+        # the radio-rate copies of the odometry and p^v: a 500 Hz stream would cost this
+        # node every message, though it takes one a radio tick (benchmarks/bench_readers.py)
+        self.odom_in = [PolledStream(self, self.tap, Odometry, radio_odom_topic(i), STATE_QOS)
                         for i in self.ids]
         self.odom_codecs = [odometry_codec(body_frame(i)) for i in self.ids]
-        self.pv_in = ([PolledStream(self, self.tap, PoseStamped, pv_topic(i), STATE_QOS)
+        self.pv_in = ([PolledStream(self, self.tap, PoseStamped, radio_pv_topic(i), STATE_QOS)
                        for i in self.ids] if self.policy == 'distributed' else [])
         self.pv_codec = pose_codec()
         self.pubs = [self.create_publisher(Float64MultiArray, neighbours_topic(i), STATE_QOS)

@@ -33,7 +33,14 @@ from nav_msgs.msg import Odometry
 from rclpy.node import Node
 from std_msgs.msg import Float64MultiArray
 
-from derg_msgs_py import CLEARANCE_TOPIC, MOTORS_TOPIC, body_frame, odom_topic, pv_topic
+from derg_msgs_py import (
+    CLEARANCE_TOPIC,
+    MOTORS_TOPIC,
+    body_frame,
+    odom_topic,
+    pv_topic,
+    radio_odom_topic,
+)
 from derg_msgs_py.codecs import (
     CLEARANCE_FIELDS,
     FixedLayoutCodec,
@@ -59,6 +66,7 @@ from derg_ros.nodes.streams import (
     watch_sources,
 )
 from derg_ros.plausibility import STATE_OUTSIDE, ReferenceGuard
+from derg_ros.radio import ticks_per_packet
 from derg_ros.reanchor import MISMATCH_LEVEL, certified_level, outside_certified_set
 from derg_ros.scenario import Scenario, load_scenario
 from derg_ros.world import clearance_minima_into, pack_world
@@ -103,6 +111,11 @@ class SimWorld(Node):
         self.odom_pub = [self.create_publisher(Odometry, odom_topic(i), STATE_QOS)
                          for i in self.ids]
         self.odom_codec = [odometry_codec(body_frame(i)) for i in self.ids]
+        self.radio_odom_pub = [self.create_publisher(Odometry, radio_odom_topic(i), STATE_QOS)
+                               for i in self.ids]
+        self.radio_every = ticks_per_packet(tick_rate=1.0 / self.dt,
+                                            radio_rate=scenario.radio.rate)
+        self.ticks = 0
         self.motors_pub = None
         if self.get_parameter('publish_motors').value:
             self.motors_pub = self.create_publisher(Float64MultiArray, MOTORS_TOPIC, STATE_QOS)
@@ -223,8 +236,13 @@ class SimWorld(Node):
             u = self.step()
         t = self.clock.time
         values = odometry_values(self.x)                 # (N, 13), one call for all agents
+        radio = self.ticks % self.radio_every == 0
+        self.ticks += 1
         for k, pub in enumerate(self.odom_pub):
-            pub.publish(self.odom_codec[k].encode(values[k], t))
+            data = self.odom_codec[k].encode(values[k], t)
+            pub.publish(data)
+            if radio:                                    # the same bytes, for the radio
+                self.radio_odom_pub[k].publish(data)
         if self.motors_pub is not None:
             self.motors_pub.publish(self.motors_codec.encode(u.ravel(), None))
         if self.clearance_pub is not None:
