@@ -2,6 +2,7 @@
 
 Run: .venv/bin/python benchmarks/bench_flood.py [--duration 12] [--rate 1000]
      [--floods none,goal,neighbours,none-teleop,wand] [--repeats 1]
+     [--realtime 10] [--record-states radio]
 
 Each run is ``derg_run`` in the one-process layout (all agents in one process, which a
 flood must not starve): ``scenarios/swarm3.yaml``, or ``scenarios/fig11.yaml`` (teleop) for
@@ -85,7 +86,7 @@ def steps_during(out: Path, start: float, end: float) -> float:
 
 
 def one_run(flood: str, rate: float, duration: float, out: Path, domain: int, *,
-            realtime: int = 0) -> dict:
+            realtime: int = 0, record_states: str = 'full') -> dict:
     """derg_run with a flood of ``flood`` (or none) on agent 1; the figures. ``realtime``:
     derg_run's ``--realtime`` (SCHED_RR for sim_world, radio_bridge and the agents; 0:
     normal priority)."""
@@ -95,7 +96,7 @@ def one_run(flood: str, rate: float, duration: float, out: Path, domain: int, *,
         [sys.executable, '-m', 'derg_ros.nodes.run_swarm',
          SCENARIO.get(flood, 'scenarios/swarm3.yaml'), '--out',
          str(out), '--domain-id', str(domain), '--duration', str(duration), '--no-plots',
-         '--realtime', str(realtime)],
+         '--realtime', str(realtime), '--record-states', record_states],
         cwd=ROOT, env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
     sent, window, flooder_cpu = 0, (float('nan'), float('nan')), float('nan')
     go = out.parent / f'{out.name}.go'
@@ -156,6 +157,9 @@ def main() -> None:
     parser.add_argument('--repeats', type=int, default=1)
     parser.add_argument('--realtime', type=int, default=0,
                         help="derg_run's --realtime (SCHED_RR priority; 0: normal priority)")
+    parser.add_argument('--record-states', default='full', choices=('full', 'radio'),
+                        help="derg_run's --record-states (the recorder's odometry and p^v "
+                             'at 500 Hz or at the radio rate)')
     parser.add_argument('--domain-id', type=int, default=40,
                         help='ROS domain id of the first run; later runs count up from it')
     args = parser.parse_args()
@@ -164,7 +168,8 @@ def main() -> None:
         for rep in range(args.repeats):
             for k, flood in enumerate(args.floods.split(',')):
                 f = one_run(flood, args.rate, args.duration, Path(tmp) / f'{flood}{rep}',
-                            args.domain_id + 4 * rep + k, realtime=args.realtime)
+                            args.domain_id + 4 * rep + k, realtime=args.realtime,
+                            record_states=args.record_states)
                 rows.append(f)
                 print(f"{flood:>10} {f['rate_hz']:6.0f} Hz sent {f['sent']:6d} | governor "
                       f"steps {100 * f['step_share_during_flood']:5.1f}% during the flood, "

@@ -24,6 +24,10 @@ AGENT_NODE = 'derg_agent'
 ODOM, PV, GOAL, NEIGHBOURS, DIAGNOSTICS = 'odom', 'pv', 'goal', 'neighbours', 'derg_diagnostics'
 """An agent's topics relative to its namespace (the agent node uses these; other nodes the
 absolute ``*_topic(i)`` names below)."""
+STATE_RATES = ('full', 'radio')
+"""The rates the recorder logs the odometry and p^v at (its ``states``): 500 Hz, or their
+radio-rate copies (``/cf{i}/radio/odom``, ``/cf{i}/radio/pv``), so that it reads no 500 Hz
+stream of them."""
 RADIO_ODOM, RADIO_PV = 'radio/odom', 'radio/pv'
 """The radio-rate copies of ``odom`` and ``pv``, relative to the agent's namespace: what the
 radio hears of the vehicle and of its agent (:func:`radio_odom_topic`, :func:`radio_pv_topic`)."""

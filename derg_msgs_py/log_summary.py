@@ -26,6 +26,8 @@ from derg_msgs_py import (
     neighbours_topic,
     odom_topic,
     pv_topic,
+    radio_odom_topic,
+    radio_pv_topic,
 )
 from derg_msgs_py.codecs import (
     CLEARANCE_FIELDS,
@@ -496,8 +498,11 @@ def result_from_log(path: str, scenario: Scenario, *, t0: float | None = None,
     odometry = [states_of(k) for k in range(n)]
     for k, i in enumerate(ids):
         handlers[odom_topic(i)] = odometry[k][1]
+        handlers[radio_odom_topic(i)] = odometry[k][1]    # a log of the radio-rate copies
         handlers[neighbours_topic(i)] = neighbours_flush
     pv = [poses_of(pv_topic(i), restamp=False) for i in ids]
+    for i in ids:
+        handlers[radio_pv_topic(i)] = handlers[pv_topic(i)]
     goal_series = [poses_of(goal_topic(i), restamp=True) for i in ids]
     wand_series = poses_of(WAND_TOPIC, restamp=True)
     motors = arrays_of(MOTORS_TOPIC, 4 * n, period)

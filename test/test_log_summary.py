@@ -398,3 +398,36 @@ def test_a_state_older_than_its_max_age_is_not_carried_over_a_gap(tmp_path):
     steps = np.diff(result.t) < 0.05
     jump = np.linalg.norm(np.diff(result.x[:, :, :3], axis=0), axis=-1)[steps]
     assert jump.max() < 1e-9                           # hovering: no step moves a vehicle
+
+
+def test_a_log_of_the_radio_rate_copies_is_summarised_as_the_full_one(tmp_path):
+    """derg_run --record-states radio logs /cf{i}/radio/odom and /cf{i}/radio/pv (every 5th
+    message, the same bytes) instead of /cf{i}/odom and /cf{i}/pv: the summary reads them
+    as the odometry and p^v, and the recorder's topics are those copies."""
+    from derg_msgs_py import radio_odom_topic, radio_pv_topic
+    from derg_msgs_py.log_summary import result_from_log
+    from derg_ros.config_io import ConfigError
+    from derg_ros.nodes.recorder import recorded_topics
+    scenario = load_scenario(SCENARIOS / 'swarm3.yaml')
+    ids = [a.id for a in scenario.agents]
+    topics = {t for t, _, _ in recorded_topics(ids, states='radio')}
+    assert {radio_odom_topic(i) for i in ids} <= topics and not topics & {
+        odom_topic(i) for i in ids}
+    with pytest.raises(ConfigError, match='states'):
+        recorded_topics(ids, states='half')
+    path = tmp_path / 'radio.mcap'
+    log = Log(path)
+    starts = scenario.initial_references()
+    for k in range(100):
+        t = T0 + 0.01 * k
+        for i, agent in enumerate(ids):
+            p = starts[i, :3] + np.array([0.001 * k, 0.0, 0.0])
+            log.put(radio_odom_topic(agent), odometry_from_state(hover_state(p), t,
+                                                                 body_frame(agent)), t + 1e-4)
+            log.put(radio_pv_topic(agent), pose_from_reference(np.array([*p, 0.0]), t),
+                    t + 1e-4)
+    log.close()
+    result, _, report = result_from_log(str(path), scenario, t0=T0)
+    assert len(result.t) == 100 and report['skipped_total'] == 0
+    np.testing.assert_allclose(result.x[-1, :, 0], starts[:, 0] + 0.099, atol=1e-12)
+    np.testing.assert_allclose(result.v[-1, :, 0], starts[:, 0] + 0.099, atol=1e-12)

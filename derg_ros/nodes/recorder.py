@@ -4,9 +4,10 @@
 -p output:=run.mcap``
 
 Every topic of every agent (odometry, p^v, goals, neighbour data, diagnostics), the wand and
-the motor voltages. Readers are drained at ``rate`` (no callback per 500 Hz message) with a
-history deep enough for the gap between drains, and the serialized messages are written as
-they came off the wire, stamped with their receive time.
+the motor voltages; with ``-p states:=radio`` the odometry and p^v at the radio's rate
+(their ``/cf{i}/radio/*`` copies) instead of 500 Hz. Readers are drained at ``rate`` (no
+callback per 500 Hz message) with a history deep enough for the gap between drains, and the
+serialized messages are written as they came off the wire, stamped with their receive time.
 
 Every ``status_period`` seconds it logs one ``status:`` line (``derg_run`` prints them):
 seconds since the first goal or wand pose, the odometry's arrival rate against 500 Hz,
@@ -34,6 +35,7 @@ from std_msgs.msg import Float64MultiArray
 from derg_msgs_py import (
     CLEARANCE_TOPIC,
     MOTORS_TOPIC,
+    STATE_RATES,
     WAND_TOPIC,
     body_frame,
     diagnostics_topic,
@@ -41,6 +43,8 @@ from derg_msgs_py import (
     neighbours_topic,
     odom_topic,
     pv_topic,
+    radio_odom_topic,
+    radio_pv_topic,
 )
 from derg_msgs_py.codecs import (
     CLEARANCE_FIELDS,
@@ -64,12 +68,17 @@ TYPE_NAMES = {Odometry: 'nav_msgs/msg/Odometry', PoseStamped: 'geometry_msgs/msg
               Float64MultiArray: 'std_msgs/msg/Float64MultiArray'}
 
 
-def recorded_topics(ids: list[int]) -> list[tuple[str, type, bool]]:
-    """(topic, type, reliable) of everything a swarm run records."""
+def recorded_topics(ids: list[int], *, states: str = 'full') -> list[tuple[str, type, bool]]:
+    """(topic, type, reliable) of everything a swarm run records; the odometry and p^v at
+    the rate ``states`` names (:data:`STATE_RATES`)."""
+    if states not in STATE_RATES:
+        raise ConfigError(f'states: expected one of {list(STATE_RATES)}, got {states!r}')
+    odom, pv = (odom_topic, pv_topic) if states == 'full' else (radio_odom_topic,
+                                                                radio_pv_topic)
     out = [(WAND_TOPIC, PoseStamped, False), (MOTORS_TOPIC, Float64MultiArray, False),
            (CLEARANCE_TOPIC, Float64MultiArray, True)]
     for i in ids:
-        out += [(odom_topic(i), Odometry, False), (pv_topic(i), PoseStamped, False),
+        out += [(odom(i), Odometry, False), (pv(i), PoseStamped, False),
                 (goal_topic(i), PoseStamped, True),
                 (neighbours_topic(i), Float64MultiArray, False),
                 (diagnostics_topic(i), Float64MultiArray, False)]
@@ -83,11 +92,11 @@ AT_GOAL = 0.1
 class RunStatus:
     """What the status line says, from the newest messages of each drain."""
 
-    def __init__(self, scenario: Scenario) -> None:
+    def __init__(self, scenario: Scenario, *, states: str = 'full') -> None:
         ids = [a.id for a in scenario.agents]
         self.index = {i: k for k, i in enumerate(ids)}
         self.cylinder = scenario.agents_are_cylinders
-        self.nominal = 1.0 / scenario.erg.dt
+        self.nominal = 1.0 / scenario.erg.dt if states == 'full' else scenario.radio.rate
         self.codecs = {i: odometry_codec(body_frame(i)) for i in ids}
         self.pose = pose_codec()
         self.diag = diagnostics_codec()
@@ -107,10 +116,10 @@ class RunStatus:
         self.started: float | None = None
         self.kind: dict[str, tuple[str, int]] = {}
         for i in ids:
-            self.kind[odom_topic(i)] = ('odom', i)
+            self.kind[odom_topic(i)] = self.kind[radio_odom_topic(i)] = ('odom', i)
             self.kind[goal_topic(i)] = ('goal', i)
             self.kind[diagnostics_topic(i)] = ('diag', i)
-            self.kind[pv_topic(i)] = ('pv', i)
+            self.kind[pv_topic(i)] = self.kind[radio_pv_topic(i)] = ('pv', i)
         self.kind[WAND_TOPIC] = ('wand', -1)
         self.kind[CLEARANCE_TOPIC] = ('clearance', -1)
 
@@ -183,6 +192,10 @@ class Recorder(Node):
         self.declare_parameter('scenario', 'scenarios/fig13.yaml', describe('scenario YAML'))
         self.declare_parameter('output', 'derg_run.mcap', describe('MCAP file to write'))
         self.declare_parameter('rate', 50.0, describe('drain rate [Hz]', 1.0, 1000.0))
+        self.declare_parameter('states', 'full', describe(
+            'full | radio: log the odometry and p^v at 500 Hz, or their radio-rate copies '
+            '(/cf{i}/radio/odom, /cf{i}/radio/pv; the recorder then reads no 500 Hz stream '
+            "of them; the summary's collisions are sim_world's minima either way)"))
         self.declare_parameter('status_period', 5.0, describe(
             'seconds between status lines (0: none)', 0.0, 3600.0))
         self.declare_parameter('scene_rate', 10.0, describe(
@@ -200,11 +213,13 @@ class Recorder(Node):
         self.file = open(self.get_parameter('output').value, 'wb')  # noqa: SIM115
         self.log = McapLog(self.file)
         self.streams = []
-        for topic, msg_type, reliable in recorded_topics([a.id for a in scenario.agents]):
+        states = self.get_parameter('states').value
+        for topic, msg_type, reliable in recorded_topics([a.id for a in scenario.agents],
+                                                         states=states):
             qos = keep_last(depth, reliable)
             self.streams.append((PolledStream(self, self.tap, msg_type, topic, qos),
                                  self.log.channel(topic, TYPE_NAMES[msg_type]), topic))
-        self.status = RunStatus(scenario)
+        self.status = RunStatus(scenario, states=states)
         self.status_period = self.get_parameter('status_period').value
         self.create_timer(1.0 / rate, self.drain)
         if self.status_period > 0:

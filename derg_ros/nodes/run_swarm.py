@@ -32,6 +32,7 @@ from pathlib import Path
 
 import numpy as np
 
+from derg_msgs_py import STATE_RATES
 from derg_ros.config import FILTERS
 from derg_ros.config_io import ConfigError
 from derg_ros.nodes.lifecycle import STACKS_SIGNAL
@@ -229,6 +230,10 @@ def main(argv: list[str] | None = None) -> int:
                         help='run sim_world, radio_bridge and the agents under SCHED_RR at '
                              'this priority (1-99; needs CAP_SYS_NICE or ulimit -r; '
                              'default 0: off)')
+    parser.add_argument('--record-states', choices=STATE_RATES, default='full',
+                        help="log the odometry and p^v at 500 Hz (full, default) or at the "
+                             "radio's rate (radio: their /cf{i}/radio/* copies; the recorder "
+                             'then reads no 500 Hz stream of them)')
     parser.add_argument('--live', type=int, nargs='?', const=8765, default=0, metavar='PORT',
                         help='serve the 3-D scene live to Foxglove (WebSocket on '
                              '127.0.0.1:PORT, default 8765) and RViz markers on /derg/markers '
@@ -310,7 +315,7 @@ def main(argv: list[str] | None = None) -> int:
         listener = StatusListener(domain_id=domain, on_progress=lambda status: print(
             'derg_run: ' + status.detail, flush=True),        # the recorder's status lines
             discovery=discovery)
-        recorder = [scen, f'output:={mcap.resolve()}']
+        recorder = [scen, f'output:={mcap.resolve()}', f'states:={args.record_states}']
         if args.live:
             recorder += ['live:=true', f'live_port:={args.live}']
         graph.start('recorder', node_command('recorder', *recorder))
