@@ -59,12 +59,14 @@ def run(scenario: str, layout: str, duration: float, out: Path, domain: int,
            '--no-plots', '--realtime', str(realtime)]
     proc = subprocess.run(cmd, cwd=ROOT, capture_output=True, text=True,
                           timeout=duration + 300)
-    if proc.returncode != 0:
+    if proc.returncode != 0 and not (out / 'graph.json').exists():
         raise RuntimeError(proc.stdout[-2000:] + proc.stderr[-2000:])
     graph = json.loads((out / 'graph.json').read_text())
+    if 'ticks' not in graph or 'arrival' not in graph:   # no summary of the log at all
+        raise RuntimeError(proc.stdout[-2000:] + proc.stderr[-2000:])
     arrival = graph['arrival']
-    pv = {t: a for t, a in arrival.items() if t.endswith('/pv')}
-    odom = [a for t, a in arrival.items() if t.endswith('/odom')]
+    pv = {t: a for t, a in arrival.items() if t.endswith('/pv') and '/radio/' not in t}
+    odom = [a for t, a in arrival.items() if t.endswith('/odom') and '/radio/' not in t]
     ticks = graph['ticks']                       # each node's own FixedRateClock figures
     agents = [v for n, v in ticks.items() if n != 'sim_world']
     sim = ticks['sim_world']
@@ -89,12 +91,18 @@ def run(scenario: str, layout: str, duration: float, out: Path, domain: int,
         'neighbour_age_p50_ms': graph['neighbour_age'].get('p50_ms', float('nan')),
         'cpu_total': graph['cpu_total'], 'cpu_share': graph['cpu_share'],
         'machine_busy': graph['machine_busy'], 'machine_steal': graph['machine_steal'],
+        # a run the graph itself failed (a node that froze for over 1 s: tick_gaps) still
+        # has its figures; its exit code and causes say why it failed
+        'exit_code': proc.returncode,
+        'incomplete_causes': (json.loads((out / 'summary.json').read_text()).get(
+            'incomplete_causes', []) if (out / 'summary.json').exists() else []),
     }
 
 
 def meets_targets(f: dict) -> bool:
     """>= 99% of ticks, p99 <= 3 ms, real-time factor >= 0.99."""
-    return (f['agent_tick_share_min'] >= 0.99 and f['sim_tick_share'] >= 0.99
+    return (f['exit_code'] == 0 and f['agent_tick_share_min'] >= 0.99
+            and f['sim_tick_share'] >= 0.99
             and f['agent_p99_ms'] <= 3.0 and f['sim_p99_ms'] <= 3.0
             and f['real_time_factor'] >= 0.99)
 
@@ -143,7 +151,7 @@ def main() -> None:
                   f"{f['agent_work_p50_ms']:.2f} p99 {f['agent_work_p99_ms']:.2f} ms, sim p50 "
                   f"{f['sim_work_p50_ms']:.2f} p99 {f['sim_work_p99_ms']:.2f} ms | CPU "
                   f"{f['cpu_total']:.2f} cores, "
-                  f"steal {f['machine_steal']:.2f} | "
+                  f"steal {f['machine_steal']:.2f} | exit {f['exit_code']} | "
                   f"{'meets' if f['ok'] else 'misses'} targets", flush=True)
     print(json.dumps(rows, indent=1))
 
