@@ -30,7 +30,7 @@ def project_into_walls(goal: np.ndarray, world: World, radius: float, margin: fl
 
     Dykstra's alternating projections onto the half-spaces (exact in the limit for this
     convex polytope; ``iterations`` sweeps are exact for walls at right angles, as a room's
-    are, but not always for three walls at acute angles: up to 0.15 m off on random ones).
+    are, but not always for walls at acute angles: up to 0.15 m off on random ones).
     Goals already inside are returned unchanged at the cost of one test. A sweep that
     changes neither the point nor a correction is a fixed point of the iteration, so the
     sweeps stop there: the result is the same to the bit as after all ``iterations``
