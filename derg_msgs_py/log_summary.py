@@ -203,8 +203,9 @@ governor steps of all its agents is summarised on a coarser base (:func:`summary
 so that the summary of any run fits in bounded memory (about 0.3 kB an agent-instant)."""
 BATCH = 1024
 """Messages of one topic decoded at once."""
-SUMMARY_DIAGNOSTICS = ('delta', 'dsm_s', 'dsm_w', 'dsm_o', 'dsm_a', 'dsm_yaw', 'hold',
-                       'silent_neighbour')
+SUMMARY_MARGINS = ('delta', 'dsm_s', 'dsm_w', 'dsm_o', 'dsm_a', 'dsm_yaw')
+"""The margins of the diagnostics the summary plots (SimResult's ``delta``)."""
+SUMMARY_DIAGNOSTICS = (*SUMMARY_MARGINS, 'hold', 'silent_neighbour')
 """The diagnostics entries (:data:`~derg_msgs_py.codecs.DIAGNOSTIC_FIELDS`) the summary
 keeps: the margins it plots and the holds it lists."""
 
@@ -572,7 +573,7 @@ def result_from_log(path: str, scenario: Scenario, *, t0: float | None = None,
     motors_t, motors_v = motors.arrays()
     voltages = _hold(times, motors_t, motors_v.reshape(-1, n, 4), np.full((n, 4), np.nan))
     thrust = wrench_from_voltages(voltages, mixer_matrix(scenario.vehicle))[..., 0]
-    delta = {k: np.full((len(times), n), np.nan) for k in SUMMARY_DIAGNOSTICS[:6]}
+    delta = {k: np.full((len(times), n), np.nan) for k in SUMMARY_MARGINS}
     codes = np.zeros((len(times), n))
     series = []
     for k in range(n):

@@ -10,21 +10,23 @@ from conftest import ROOT, next_domain_id
 pytestmark = [pytest.mark.ros, pytest.mark.slow]
 
 
+def run_benchmark(script: str, *args: str, timeout: float = 600) -> subprocess.CompletedProcess:
+    """``benchmarks/<script>`` with ``args`` in a fresh interpreter, its output captured."""
+    return subprocess.run([sys.executable, f'benchmarks/{script}', *args], cwd=ROOT,
+                          capture_output=True, text=True, timeout=timeout)
+
+
 def test_bench_flood_runs_on_a_tiny_size():
-    proc = subprocess.run([sys.executable, 'benchmarks/bench_flood.py', '--duration', '3',
-                           '--rate', '200', '--floods', 'goal', '--domain-id',
-                           str(next_domain_id())], cwd=ROOT,
-                          capture_output=True, text=True, timeout=300)
+    proc = run_benchmark('bench_flood.py', '--duration', '3', '--rate', '200', '--floods',
+                         'goal', '--domain-id', str(next_domain_id()), timeout=300)
     assert proc.returncode == 0, proc.stdout + proc.stderr
     row = next(s for s in proc.stdout.splitlines() if 'governor steps' in s)
     assert 'goal' in row and 'collisions 0' in row and 'exit 0' in row, row
 
 
 def test_bench_readers_runs_on_a_tiny_size():
-    proc = subprocess.run([sys.executable, 'benchmarks/bench_readers.py', '--topics', '2',
-                           '--readers', '0,1', '--seconds', '1', '--domain-id',
-                           str(next_domain_id())], cwd=ROOT,
-                          capture_output=True, text=True, timeout=300)
+    proc = run_benchmark('bench_readers.py', '--topics', '2', '--readers', '0,1',
+                         '--seconds', '1', '--domain-id', str(next_domain_id()), timeout=300)
     assert proc.returncode == 0, proc.stdout + proc.stderr
     lines = proc.stdout.splitlines()
     assert any(s.startswith('0 readers: publisher median') for s in lines), lines
