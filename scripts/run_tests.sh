@@ -6,7 +6,7 @@ cd "$root"
 bash scripts/setup_venv.sh || exit 1
 . scripts/env.sh
 .venv/bin/ruff check . || exit 1
-.venv/bin/python -m pytest -q "$@"
+.venv/bin/python -m pytest -q --durations=30 "$@"
 rc=$?
 if [ "$rc" -eq 5 ]; then
   echo "pytest collected no tests: failing" >&2

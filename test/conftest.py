@@ -35,6 +35,21 @@ def load_script(relative: str):
     return module
 
 
+def log_lines(out: Path, *, nodes: list[str] | None = None, match: str = '',
+              last: int = 40) -> str:
+    """The last ``last`` lines holding ``match`` of each node log under ``out/logs`` (all
+    logs, or those of ``nodes``): for a failing graph test's message, so that CI's output
+    says what the nodes said."""
+    logs = sorted((out / 'logs').glob('*.log'))
+    texts = []
+    for log in logs:
+        if nodes is not None and log.stem not in nodes:
+            continue
+        lines = [s for s in log.read_text(errors='replace').splitlines() if match in s]
+        texts.append(f'--- {log.name} ---\n' + '\n'.join(lines[-last:]))
+    return '\n'.join(texts)
+
+
 DOMAIN_IDS = itertools.count(120)
 """ROS domain ids for tests that start their own graph: 120-232, one per request, above
 the 1-100 that scripts/env.sh gives a whole run (rclpy tests in this process use that)."""

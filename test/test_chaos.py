@@ -13,7 +13,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from conftest import ROOT, SCENARIOS
+from conftest import ROOT, SCENARIOS, log_lines
 
 pytestmark = [pytest.mark.ros, pytest.mark.integration, pytest.mark.slow]
 R_A = 0.08
@@ -187,8 +187,10 @@ def test_a_stalled_sim_world_makes_every_agent_hold_then_resume(tmp_path, ros_do
         held = (hold['duration'] if hold else 0.0) + blocked_ms * 1e-3
         assert held > 1.5, (agent, hold, blocked_ms)         # the stall is reported
     assert summary['collisions'] == 0
-    for agent in summary['agents']:
-        assert agent['final_error'] < 0.1, agent      # resumed and arrived
+    arrived = {a['id']: (round(a['final_error'], 3), a['reach_times']) for a in summary['agents']}
+    assert all(error < 0.1 for error, _ in arrived.values()), (      # resumed and arrived
+        arrived, summary['holds_over_1s'], summary['stale_rows'], summary['duration'],
+        log_lines(out, nodes=['sim_world', 'derg_swarm'], match='WARN'))
 
 
 def test_a_radio_bridge_that_exits_cleanly_is_reported(tmp_path, ros_domain):

@@ -10,7 +10,7 @@ asserted here is the freeze's floor, not the 95 % target (docs/plausibility.md).
 from __future__ import annotations
 
 import pytest
-from conftest import load_script, next_domain_id
+from conftest import load_script, log_lines, next_domain_id
 
 pytestmark = [pytest.mark.ros, pytest.mark.slow]
 
@@ -25,4 +25,5 @@ def test_a_1khz_flood_never_freezes_the_governor(tmp_path, flood):
     assert row['sent'] > 3000, row                            # the flood really ran
     assert row['step_share_during_flood'] >= 0.05, row        # measured 21-50 %, 0 before
     assert row['flight_collision'] is False and not row['unstable'], row
-    assert row['exit_code'] == 0, row['incomplete_causes']
+    assert row['exit_code'] == 0, (row['incomplete_causes'], log_lines(
+        tmp_path / flood, nodes=[c.split()[0] for c in row['incomplete_causes']]))

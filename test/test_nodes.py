@@ -247,7 +247,7 @@ def test_radio_bridge_limits_range_and_loses_packets(ros):
 
 
 def test_sim_world_zero_order_hold(ros):
-    from derg_ros.nodes.sim_world import SimWorld
+    from derg_ros.nodes.sim_world import PV_SILENCE, SimWorld
     sim = SimWorld([Parameter('scenario', value=str(SCENARIOS / 'fig12.yaml'))])
     talker = rclpy.create_node('pv_talker')
     try:
@@ -269,6 +269,14 @@ def test_sim_world_zero_order_hold(ros):
             sim.step()
         np.testing.assert_allclose(sim.x[0, :3], target[:3], atol=0.02)
         np.testing.assert_allclose(sim.x[1:, :3], start[1:], atol=1e-6)
+        # agent 1's p^v has stopped: named once it has been missing for PV_SILENCE; the
+        # agents that never sent one are not (they have not started)
+        silent = [c for c in sim.log.counts if c.startswith('silent')]
+        assert silent == [], silent
+        time.sleep(PV_SILENCE + 0.1)
+        sim.read_references()
+        assert [c for c in sim.log.counts if c.startswith('silent')] == ['silent 0']
+        np.testing.assert_allclose(sim.v[0], target)              # still flying the last
     finally:
         talker.destroy_node()
         sim.destroy_node()

@@ -74,6 +74,11 @@ from derg_ros.world import clearance_minima_into, pack_world
 SIM_CATCH_UP = 5
 """Physics steps a late tick runs at most; beyond that simulated time falls behind."""
 
+PV_SILENCE = 0.5
+"""[s] An agent whose p^v has not come for this long (after its first) is named in a
+warning, once a second while it lasts: its vehicle flies the last p^v taken (the
+Crazyflie commander's setpoint timeout, by default 0.5 s, is the same kind of rule)."""
+
 
 class SimWorld(Node):
     """The simulated swarm."""
@@ -104,6 +109,8 @@ class SimWorld(Node):
         self.log = CauseLog(self.get_logger())
         self.outside_seen = 0
         """Refusals for a vehicle outside its certified set handled so far."""
+        self.pv_taken_at = np.full(len(self.ids), np.nan)
+        """[s; ROS time] When each agent's last p^v was taken (NaN: none yet)."""
         self.tap = tap_node(self)
         self.pv_in = [PolledStream(self, self.tap, PoseStamped, pv_topic(i), STATE_QOS)
                       for i in self.ids]
@@ -180,9 +187,20 @@ class SimWorld(Node):
             data, self.pv_codec), self.guard, now, self.log, 'p^v', self.names)
         if len(ks):
             self.v[ks] = refs
+            self.pv_taken_at[ks] = now
+        self.warn_silent_references(now)
         if self.guard.refusals.get(STATE_OUTSIDE, 0) > self.outside_seen:
             self.outside_seen = self.guard.refusals[STATE_OUTSIDE]
             self.hold_outside_vehicles()
+
+    def warn_silent_references(self, now: float) -> None:
+        """Name each agent whose p^v has been missing for over :data:`PV_SILENCE` since its
+        last one (rate-limited per agent)."""
+        silent = np.flatnonzero(now - self.pv_taken_at > PV_SILENCE)
+        for k in silent:
+            self.log.warning(f'silent {k}', f'{self.names[k]}: no p^v taken for '
+                             f'{now - self.pv_taken_at[k]:.1f} s; flying the last one, '
+                             f'{np.round(self.v[k, :3], 3).tolist()}')
 
     def hold_outside_vehicles(self) -> None:
         """Each vehicle outside the certified set of the p^v it flies is held at its own
