@@ -42,12 +42,13 @@ from derg_msgs_py.codecs import (
     states_from_odometry_rows,
 )
 from derg_msgs_py.mcap_log import read_log_batches
+from derg_ros.instability import unstable_along
 from derg_ros.model import POS, VEL, mixer_matrix, wrench_from_voltages
 from derg_ros.plausibility import ABSURD_POSITION, VehicleTrack
 from derg_ros.scenario import Scenario
 from derg_ros.simulator import SimResult
 from derg_ros.teleop import formation_references
-from derg_ros.verdicts import collided, unstable_along, wall_violated
+from derg_ros.verdicts import collided, wall_violated
 from derg_ros.world import agent_distance
 
 LOG_STAMP_TOLERANCE = 1.0

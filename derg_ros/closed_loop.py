@@ -29,6 +29,7 @@ from derg_ros.governor import (
     reference_filter_step_into,
 )
 from derg_ros.governor_constants import Governor
+from derg_ros.instability import tilted_time_after, unstable_now
 from derg_ros.model import (
     STATE_DIM,
     VEHICLE_SIZE,
@@ -42,7 +43,7 @@ from derg_ros.projection import PROJECTION_HELD
 from derg_ros.radio import RadioParams, RadioState
 from derg_ros.receiver import HOLD_FLAG, neighbour_rows_into
 from derg_ros.rotation import tilt_of
-from derg_ros.verdicts import CRASH_TILT, tilted_time_after, unstable_now
+from derg_ros.verdicts import CRASH_TILT
 from derg_ros.world import OBSTACLE, PAIR, WALL, PackedWorld, clearance_minima_into, world_index
 
 if TYPE_CHECKING:

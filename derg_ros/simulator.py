@@ -59,7 +59,7 @@ class SimResult:
     delta: dict[str, np.ndarray]
     """DSM terms delta, dsm_s, dsm_w, dsm_o, dsm_a, dsm_yaw, each (T, N)."""
     unstable: np.ndarray
-    """Per agent, ever unstable (:func:`unstable_now`), (N,)."""
+    """Per agent, ever unstable (:func:`~derg_ros.instability.unstable_now`), (N,)."""
     crashed: np.ndarray
     """Per agent, frozen after flipping, (N,)."""
     pair_distance: np.ndarray

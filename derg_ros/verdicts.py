@@ -1,19 +1,16 @@
 """The verdicts of a run, written once: instability, collision and deadlock.
 
-The simulator applies the instability rule at every step (:func:`unstable_now`), the
-campaign and the figure summaries judge collisions and deadlocks with :func:`collided`
-and :func:`deadlocked`, and every table, summary.json and params.json states the rules in
-the words of :data:`CRITERIA`, which are built from the constants below.
+The instability rule's thresholds are here and its compiled form in
+:mod:`derg_ros.instability` (the simulator applies it at every step); the campaign and the
+figure summaries judge collisions and deadlocks with :func:`collided` and
+:func:`deadlocked`, and every table, summary.json and params.json states the rules in the
+words of :data:`CRITERIA`, which are built from the constants below. Nothing here is
+compiled: a node that needs only a threshold (the agent's speed bound) imports no ufunc.
 """
 
 from __future__ import annotations
 
 import numpy as np
-
-from derg_ros.compiled import elementwise
-from derg_ros.model import ATT, VEL
-from derg_ros.rotation import tilt_angle
-from derg_ros.world import norm
 
 UNSTABLE_TILT = np.deg2rad(60.0)
 """Tilt of the Crazyflie firmware's tumble check (its supervisor's accepted tilt, 0.5 g on
@@ -30,39 +27,6 @@ runaway climb with all four motors saturated, which leaves no torque authority).
 CRASH_TILT = np.deg2rad(85.0)
 """Past 85 deg the agent is frozen: it has flipped, and ZYX Euler angles near 90 deg pitch
 are singular."""
-
-
-@elementwise('float64(float64, float64, float64)')
-def tilted_time_after(previous: float, tilt: float, dt: float) -> float:
-    """Time [s] tilted past :data:`UNSTABLE_TILT` without a break, after one more sample
-    ``dt`` later with tilt ``tilt`` [rad] (0 once the agent is back below it, or for a NaN
-    tilt). Scalars or arrays (a ufunc; compiled code calls it on scalars)."""
-    return previous + dt if tilt > UNSTABLE_TILT else 0.0
-
-
-@elementwise('boolean(float64, float64, boolean, boolean)')
-def unstable_now(tilted_time: float, speed: float, finite: bool, crashed: bool) -> bool:
-    """The instability criterion: tilted past :data:`UNSTABLE_TILT` for longer than
-    :data:`TUMBLE_TIME` (the firmware's tumble check), faster than :data:`UNSTABLE_SPEED`,
-    flipped past :data:`CRASH_TILT`, or a non-finite state. Scalars or arrays (a ufunc)."""
-    return tilted_time > TUMBLE_TIME or speed > UNSTABLE_SPEED or not finite or crashed
-
-
-def unstable_along(t: np.ndarray, x: np.ndarray) -> np.ndarray:
-    """:func:`unstable_now` of a recorded trajectory: times (T,) [s], states (T, ..., 12) ->
-    (T, ...) whether each agent has been unstable by each sample (the running rule of
-    :func:`simulate_batch`, with each sample's time since the one before)."""
-    tilt, speed = tilt_angle(x[..., ATT]), norm(x[..., VEL])
-    finite = np.isfinite(x).all(axis=-1)
-    gaps = np.diff(t, prepend=t[0] - (t[1] - t[0] if len(t) > 1 else 0.0))
-    out = np.zeros(tilt.shape, dtype=bool)
-    held = np.zeros(tilt.shape[1:])
-    ever = np.zeros(tilt.shape[1:], dtype=bool)
-    for k in range(len(t)):
-        held = tilted_time_after(held, tilt[k], gaps[k])
-        ever |= unstable_now(held, speed[k], finite[k], tilt[k] > CRASH_TILT)
-        out[k] = ever
-    return out
 
 
 COLLISION_TOLERANCE = 1e-9

@@ -54,11 +54,16 @@ def test_bench_peers_runs_on_a_tiny_size():
 
 
 def test_bench_startup_runs_on_a_tiny_size():
-    proc = subprocess.run([sys.executable, 'benchmarks/bench_startup.py', '--warm', '1',
-                           '--no-cold', '--scenario', 'config/scenarios/fig8.yaml'],
-                          cwd=ROOT, capture_output=True, text=True, timeout=600)
+    proc = run_benchmark('bench_startup.py', '--warm', '1', '--no-cold', '--ready', '1',
+                         '--agent-id', '1', '--scenario', 'config/scenarios/fig8.yaml',
+                         '--domain-id',
+                         str(next_domain_id()))
     assert proc.returncode == 0, proc.stdout + proc.stderr
-    assert any(line.startswith('warm') for line in proc.stdout.splitlines()), proc.stdout
+    lines = proc.stdout.splitlines()
+    assert any(line.startswith('warm') for line in lines), proc.stdout
+    ready = next(s for s in lines if s.startswith('derg_agent ready [s]:'))
+    assert 0.0 < float(ready.split()[3].rstrip(';')) < 60.0, ready
+    assert any(s.startswith('floor (numba') and 'derg_agent / floor =' in s for s in lines)
 
 
 def test_bench_campaign_runs_on_a_tiny_size():

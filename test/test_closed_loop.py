@@ -9,12 +9,13 @@ from derg_ros.closed_loop import ClosedLoop, running_min
 from derg_ros.control import pre_stabilizing_control
 from derg_ros.governor import governor_step
 from derg_ros.governor_constants import designed_governor
+from derg_ros.instability import tilted_time_after, unstable_now
 from derg_ros.model import ATT, POS, VEL, hover_state, rk4_step
 from derg_ros.radio import RadioParams, RadioState
 from derg_ros.rotation import tilt_angle
 from derg_ros.scenario import load_scenario
 from derg_ros.simulator import BatchStats, pair_distances
-from derg_ros.verdicts import CRASH_TILT, tilted_time_after, unstable_now
+from derg_ros.verdicts import CRASH_TILT
 from derg_ros.world import World, clearances, norm, pack_world
 
 pytestmark = pytest.mark.unit

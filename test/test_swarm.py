@@ -68,12 +68,8 @@ def test_instability_is_the_firmware_tumble_check():
     """Tilted past 60 deg for up to 1 s and back is a hard turn, not an instability; longer
     is (the Crazyflie supervisor's tumble check); a flip past 85 deg, a speed over 10 m/s or
     a non-finite state is at once. The recorded-trajectory rule gives the same verdicts."""
-    from derg_ros.verdicts import (
-        TUMBLE_TIME,
-        tilted_time_after,
-        unstable_along,
-        unstable_now,
-    )
+    from derg_ros.instability import tilted_time_after, unstable_along, unstable_now
+    from derg_ros.verdicts import TUMBLE_TIME
 
     dt = 0.002
     t = dt * np.arange(1, 1001)                               # 2 s

@@ -9,15 +9,12 @@ from derg_ros.admissible import admissible_reference
 from derg_ros.campaign.paper import CampaignParams
 from derg_ros.campaign.runner import closed_loop, prepare_chunk, run_verdicts, stuck_agents
 from derg_ros.governor_constants import Governor
+from derg_ros.instability import unstable_along
 from derg_ros.model import ATT, VEL
 from derg_ros.navigation import NeighbourSet, navigation_terms
 from derg_ros.radio import default_radius
 from derg_ros.rotation import tilt_angle
-from derg_ros.verdicts import (
-    CRASH_TILT,
-    DEADLOCK_ERROR,
-    unstable_along,
-)
+from derg_ros.verdicts import CRASH_TILT, DEADLOCK_ERROR
 from derg_ros.world import World, norm
 
 
@@ -83,7 +80,7 @@ def explain_chunk(chunk: dict, params: CampaignParams) -> dict:
 
 def _unstable_agents(rec: dict, unstable: np.ndarray, gov: Governor) -> list[dict]:
     """When and how each unstable agent of a recorded world became unstable: the time the
-    instability criterion (:func:`~derg_ros.simulator.unstable_now`) first held, the largest
+    instability criterion (:func:`~derg_ros.instability.unstable_now`) first held, the largest
     tilt and speed, whether it flipped (past :data:`CRASH_TILT`), and the share of steps
     with a commanded motor voltage outside its range in the second before."""
     x, u, dt = rec['x'][:, 0], rec['u'][:, 0], gov.erg.dt
