@@ -155,9 +155,10 @@ def test_a_stalled_sim_world_makes_every_agent_hold_then_resume(tmp_path, ros_do
         time.sleep(2.0)
         os.kill(sim, signal.SIGCONT)
 
-    code, text = disturbed_run(out, ros_domain, stall, duration=16.0)   # 4 s to spare after holds
+    code, text = disturbed_run(out, ros_domain, stall, duration=16.0)   # 2 s past swarm3's 14
     assert code == 1, text                                   # a frozen node is an error
     summary = json.loads((out / 'summary.json').read_text())
+    assert summary['duration'] == 16.0                       # the run's window, not the file's
     graph = json.loads((out / 'graph.json').read_text())
     assert summary['incomplete'] and 'sim_world' in summary['tick_gaps'], summary['tick_gaps']
     assert any(c.startswith('sim_world did not tick for') for c in summary['incomplete_causes'])

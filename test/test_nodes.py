@@ -468,8 +468,44 @@ def test_a_hung_teardown_ends_the_process_with_a_warning():
     out = read_rest(proc, timeout=30)
     took = time.monotonic() - stopped
     assert proc.returncode == 0, ''.join(lines) + out
-    assert 'teardown still running after 5 s' in out, out
+    assert 'teardown still running 5 s after the stop signal' in out, out
     assert took < 15.0, took
+
+
+STUCK_CALLBACK = """
+import time
+from rclpy.node import Node
+from derg_ros.nodes.lifecycle import run_node
+
+class Stuck(Node):
+    def __init__(self):
+        super().__init__('stuck_callback')
+        self.create_timer(0.5, self.stuck)
+
+    def stuck(self):
+        print('hanging now', flush=True)
+        time.sleep(60.0)                     # a callback that never returns to the spin loop
+
+raise SystemExit(run_node(Stuck))
+"""
+
+
+@pytest.mark.ros
+def test_a_callback_that_never_returns_still_ends_the_process_with_its_stacks():
+    """The stop is bounded from the signal, not from the teardown: a node whose spin loop
+    never gets back from a callback ends within derg_run's 8 s grace, exit 1, every
+    thread's stack (the stuck callback's line) in its output."""
+    import signal
+    proc = subprocess.Popen([sys.executable, '-c', STUCK_CALLBACK], cwd=ROOT, env=child_env(),
+                            stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    lines = read_until(proc, 'hanging now')
+    stopped = time.monotonic()
+    proc.send_signal(signal.SIGINT)
+    out = read_rest(proc, timeout=30)
+    took = time.monotonic() - stopped
+    assert proc.returncode == 1, ''.join(lines) + out
+    assert 'in stuck' in out and 'Thread' in out, out
+    assert took < 8.0, took
 
 
 def test_goals_match_every_publisher_without_a_qos_warning(ros):

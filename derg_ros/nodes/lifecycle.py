@@ -83,8 +83,19 @@ class StopRequest:
 
     def __init__(self) -> None:
         self.signum: int | None = None
+        self.at: float | None = None
+        """When the first signal came [s, monotonic]: the stop's deadline counts from it."""
+        self.limit: float | None = None
+        """Once set (:func:`run_node`, as the node starts spinning): the seconds from the
+        first signal within which the process ends, stuck or not (:data:`TEARDOWN_LIMIT`;
+        None for a node whose teardown writes, the recorder)."""
 
     def __call__(self, signum: int, _frame: Any) -> None:
+        if self.signum is None:
+            self.at = time.monotonic()
+            if self.limit is not None:     # even a spin loop that never returns ends
+                faulthandler.dump_traceback_later(self.limit + TEARDOWN_STACKS_AFTER,
+                                                  exit=True)
         self.signum = signum
 
     def install(self) -> StopRequest:
@@ -257,6 +268,7 @@ def run_node(make: Callable[[], Node], argv: list[str] | None = None) -> int:
         # moved out of the collector's generations, a full collection no longer walks it
         # (the 500 Hz loop stalled up to 35-47 ms without this, 6-7 ms with it)
         gc.freeze()
+        stop.limit = getattr(node, 'teardown_limit', TEARDOWN_LIMIT)    # the recorder: None
         ticking = start_tick_thread(node)     # after the priority: the thread inherits it
         spin(executor, stop, ticking)
         if ticking is not None:
@@ -266,25 +278,17 @@ def run_node(make: Callable[[], Node], argv: list[str] | None = None) -> int:
     finally:
         for sig in (signal.SIGINT, signal.SIGTERM):     # a second Ctrl-C must not cut cleanup
             signal.signal(sig, signal.SIG_IGN)
+        watchdog = arm_teardown_watchdog(node, stop)   # the whole stop fits derg_run's grace
         if ticking is not None:                # no tick may run into the teardown
             ticking.stop()
             ticking.join(2.0)
         # the order rclpy's own handler had: the context first (no more deliveries to the
         # executor's listeners), then the nodes (the recorder's final drain still reads)
-        limit = getattr(node, 'teardown_limit', TEARDOWN_LIMIT)    # the recorder: None
         if node is not None and stop.signum is not None:
             print(f'[INFO] {signal.Signals(stop.signum).name}: tearing down', file=sys.stderr,
                   flush=True)
             if status is not None:
                 status.say('stopping', signal.Signals(stop.signum).name)
-        watchdog = None
-        if limit is not None:
-            watchdog = threading.Timer(limit, _teardown_hung, args=(limit,))
-            watchdog.daemon = True
-            watchdog.start()
-            # a teardown stuck in C with the GIL held starves that timer: faulthandler's
-            # own thread needs no GIL, prints every thread's stack and ends the process
-            faulthandler.dump_traceback_later(limit + TEARDOWN_STACKS_AFTER, exit=True)
         rclpy.try_shutdown()
         if node is not None:
             node.destroy_node()
@@ -294,24 +298,51 @@ def run_node(make: Callable[[], Node], argv: list[str] | None = None) -> int:
     return 0
 
 
+def arm_teardown_watchdog(node: Node | None, stop: StopRequest) -> threading.Timer | None:
+    """Bound the teardown to :data:`TEARDOWN_LIMIT` seconds from the first signal (from now
+    when the spin ended otherwise): a timer that ends the process with a warning, and
+    faulthandler's thread, which needs no GIL, :data:`TEARDOWN_STACKS_AFTER` later for a
+    teardown stuck in C with the GIL held (it prints every thread's stack and exits 1).
+    None for a node whose teardown writes (``teardown_limit = None``: the recorder)."""
+    limit = getattr(node, 'teardown_limit', TEARDOWN_LIMIT)
+    if limit is None:
+        faulthandler.cancel_dump_traceback_later()     # armed by a signal before the node
+        return None
+    spent = time.monotonic() - stop.at if stop.at is not None else 0.0
+    left = max(limit - spent, TEARDOWN_MIN)
+    watchdog = threading.Timer(left, _teardown_hung, args=(node, limit))
+    watchdog.daemon = True
+    watchdog.start()
+    faulthandler.dump_traceback_later(left + TEARDOWN_STACKS_AFTER, exit=True)
+    return watchdog
+
+
 TEARDOWN_LIMIT = 5.0
-"""Seconds the rclpy / Fast DDS teardown may take after a node has written everything
-(its tick statistics) before the process ends without it; less than derg_run's 8 s grace,
+"""Seconds from the stop signal (SIGINT / SIGTERM) within which a node's stop ends: the tick
+thread joined, the last status, the rclpy / Fast DDS teardown; past it the process ends
+without the rest. With :data:`TEARDOWN_STACKS_AFTER` less than derg_run's 8 s grace,
 after which it would be killed. A node whose teardown writes (the recorder's final drain)
 sets ``teardown_limit = None``."""
 
+TEARDOWN_MIN = 1.0
+"""Seconds the teardown always gets, however long the stop took to reach it."""
 
 TEARDOWN_STACKS_AFTER = 1.5
-"""Seconds past :data:`TEARDOWN_LIMIT` after which a teardown that also starved the
-watchdog thread (the GIL held in C) prints every thread's stack and exits 1."""
+"""Seconds past :data:`TEARDOWN_LIMIT` after which a stop that also starved the watchdog
+thread (the GIL held in C), or never left the spin loop, prints every thread's stack and
+exits 1."""
 
 
-def _teardown_hung(limit: float) -> None:
-    """The teardown of :func:`run_node` did not end in :data:`TEARDOWN_LIMIT` seconds (seen
-    once in a full suite run: sim_world, after its tick statistics, until SIGKILL): say so
-    and end the process, whose outputs are all written."""
-    print(f'[WARN] rclpy / Fast DDS teardown still running after {limit:g} s; '
-          'exiting without it', file=sys.stderr, flush=True)
-    os._exit(0)
+def _teardown_hung(node: Node | None, limit: float) -> None:
+    """The stop of :func:`run_node` did not end in :data:`TEARDOWN_LIMIT` seconds (seen in
+    full suite runs: sim_world, until SIGKILL): say so and end the process. Exit 0 when its
+    outputs are written; exit 1, saying so, when the node was given a ``tick_stats`` file
+    and :func:`~derg_ros.nodes.parameters.report_pacing` has not written it."""
+    lost = (node is not None and not getattr(node, 'pacing_reported', False)
+            and node.has_parameter('tick_stats') and bool(node.get_parameter('tick_stats').value))
+    print(f'[WARN] rclpy / Fast DDS teardown still running {limit:g} s after the stop '
+          f'signal; exiting without it{" (tick statistics not written)" if lost else ""}',
+          file=sys.stderr, flush=True)
+    os._exit(1 if lost else 0)
 
 

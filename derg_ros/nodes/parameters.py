@@ -107,6 +107,7 @@ def report_pacing(node: Node, clock: FixedRateClock) -> None:
     if path:
         Path(path).write_text(json.dumps({'node': node.get_name(), **clock.stats()}))
         np.savez_compressed(tick_record_path(path), dt=clock.dt, **clock.record())
+    node.pacing_reported = True          # a teardown cut short after this lost nothing
 
 
 def tick_record_path(stats_path: str | Path) -> Path:

@@ -28,6 +28,7 @@ import signal
 import subprocess
 import sys
 import time
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -277,6 +278,7 @@ def main(argv: list[str] | None = None) -> int:
               file=sys.stderr)
         return 2
     duration = args.duration or scenario.duration
+    scenario = replace(scenario, duration=duration)   # the summary covers the run's window
     out = Path(args.out)
     logs = out / 'logs'
     logs.mkdir(parents=True, exist_ok=True)
