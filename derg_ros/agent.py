@@ -28,12 +28,19 @@ from derg_ros.admissible import admissible_reference
 from derg_ros.governor import OUT_DELTA, OUT_PROJECTION, OUT_V, GovernorKernel, output_of
 from derg_ros.governor_constants import Governor
 from derg_ros.model import ATT, POS, hover_state
+from derg_ros.navigation import NEIGHBOUR_COLUMNS
 from derg_ros.peers.orca import OrcaFilter, orca_references
 from derg_ros.plausibility import CLOCK_TOLERANCE, goal_accepted, stamp_in_future
 from derg_ros.projection import PROJECTION_FREE
 from derg_ros.radio import RadioParams, default_radius
 from derg_ros.reanchor import MISMATCH_LEVEL, Reanchor, certified_level
-from derg_ros.receiver import NeighbourTable, neighbour_rows
+from derg_ros.receiver import (
+    HOLD_FLAG,
+    QUIET_FLAG,
+    TOO_CLOSE_FLAG,
+    NeighbourTable,
+    neighbour_rows_of_receivers,
+)
 from derg_ros.teleop import formation_references
 from derg_ros.verdicts import UNSTABLE_SPEED
 from derg_ros.world import (
@@ -279,6 +286,10 @@ class PaddedTables:
         self.tables: tuple[NeighbourTable, ...] = ()
         self.versions: tuple[int, ...] = ()
         self.arrays: tuple[np.ndarray, ...] = ()
+        self.out = np.empty((0, 0, NEIGHBOUR_COLUMNS))
+        """The packed rows (N, K, 8) of the last step, written in place."""
+        self.flags = np.empty((0, 3), dtype=np.bool_)
+        """Each receiver's hold, too-close and quiet flags (N, 3) of the last step."""
 
     def arrays_of(self, tables: Sequence[NeighbourTable]) -> tuple[np.ndarray, ...]:
         """(stamp, points, heard, last distance, delivered) of ``tables``, padded."""
@@ -301,14 +312,17 @@ class PaddedTables:
                 delivered[i, :m] = t.delivered
         self.tables, self.versions = tuple(tables), versions
         self.arrays = stamp, points, heard, last, delivered
+        if self.out.shape[:2] != (n, k):
+            self.out = np.empty((n, k, NEIGHBOUR_COLUMNS))
+            self.flags = np.empty((n, 3), dtype=np.bool_)
         return self.arrays
 
 
 def _neighbour_rows(active: Sequence[AgentRuntime], now: float, padding: PaddedTables
                     ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """Every runtime's neighbour table, padded to one (N, K) array, through one
-    :func:`~derg_ros.receiver.neighbour_rows` call: (packed rows (N, K', 8), hold,
-    too_close, quiet (N,))."""
+    :func:`~derg_ros.receiver.neighbour_rows_of_receivers` call into the padding's rows:
+    (packed rows (N, K', 8), hold, too_close, quiet (N,))."""
     tables = [a.neighbours for a in active]
     stamp, points, heard, last, delivered = padding.arrays_of(tables)
     gov = active[0].governor
@@ -318,11 +332,15 @@ def _neighbour_rows(active: Sequence[AgentRuntime], now: float, padding: PaddedT
     own = gov.reference_filter.shares_positions
     p_v = np.array([a.x[:3] if own else a.v[:3] for a in active])   # np.array: a third of
     radio_age = now - np.array([t.radio_at for t in tables])          # np.stack's cost
-    return neighbour_rows(now, stamp, points, heard, last, p_v, first.radius,
-                          first.params.timeout, first.params.policy,
-                          gov.reference_filter.worst_case_s_a(erg.s_a),
-                          erg.speed_bound, cylinder=first.cylinder,
-                          delivered_age=now - delivered, radio_age=radio_age)
+    out, flags = padding.out, padding.flags
+    kept = neighbour_rows_of_receivers(
+        now, stamp, points, heard, last, now - delivered, radio_age, p_v,
+        radius=first.radius, timeout=first.params.timeout,
+        decentralized=first.params.policy == 'decentralized',
+        s_a=gov.reference_filter.worst_case_s_a(erg.s_a), speed_bound=erg.speed_bound,
+        cylinder=first.cylinder, compact=True, out=out, flags=flags)
+    return (out[:, :kept], flags[:, HOLD_FLAG], flags[:, TOO_CLOSE_FLAG],
+            flags[:, QUIET_FLAG])
 
 
 def orca_rows_into(rows_out: np.ndarray, filters: list[OrcaFilter], kernel: GovernorKernel,

@@ -43,6 +43,23 @@ def test_bench_governor_runs_on_a_tiny_size():
     assert {'kernel rows N=1', 'governor N=1', 'PSC N=100', 'RK4 N=9'} <= cases, proc.stdout
 
 
+def test_bench_tick_runs_on_a_tiny_size():
+    """Both layouts fly (the agents move once Fig. 13's goals come at 3 s) and every part
+    of the tick is timed: the glue is what is left of a tick that took time."""
+    proc = run_benchmark('bench_tick.py', '--seconds', '3.2', '--repeats', '1',
+                         '--domain-id', str(next_domain_id()), timeout=600)
+    assert proc.returncode == 0, proc.stdout + proc.stderr
+    runs = [s for s in proc.stdout.splitlines() if ' run 0 ' in s]
+    assert [r.split()[3] for r in runs] == ['swarm:', 'agent:'], proc.stdout
+    for row in runs:
+        parts = dict(p.split() for p in row.split(': ', 1)[1].split(' (')[0].split(', '))
+        assert float(parts['tick']) > float(parts['glue']) > 0, row
+        assert float(parts['kernel']) > 0 and float(parts['publish']) > 0, row
+        assert float(row.rsplit('up to ', 1)[1].split()[0]) > 0.01, row       # they flew
+    assert any(s.startswith('agent this: median') and 'target 20' in s
+               for s in proc.stdout.splitlines()), proc.stdout
+
+
 def test_bench_peers_runs_on_a_tiny_size():
     proc = subprocess.run([sys.executable, 'benchmarks/bench_peers.py', '--repeats', '1',
                            '--agents', '3', '--seconds', '0.02', '--sizes', '2,9'], cwd=ROOT,
