@@ -11,8 +11,10 @@ repeat then summarises it in a fresh process, as ``derg_run`` does after a run (
 summary, the arrival and neighbour-age figures, summary.json, trajectory.csv and, unless
 ``--no-plots``, the figures), and prints the wall time (and how much of it the imports
 took, which derg_run has paid before its summary), its share of the run's duration and the
-process's peak resident memory. ``--baseline COMMIT`` summarises the same log with
-that commit's code too (a git worktree), side by side, repeat by repeat.
+process's peak resident memory, after the floor of any such process (numpy, numba and its
+first compiled call, rclpy, mcap and matplotlib, without package code). ``--baseline
+COMMIT`` summarises the same log with that commit's code too (a git worktree), side by
+side, repeat by repeat.
 """
 
 from __future__ import annotations
@@ -54,6 +56,35 @@ print(json.dumps({'wall_s': wall, 'imports_s': imported - start, 'peak_rss_mb': 
     resource.RUSAGE_SELF).ru_maxrss / 1024, 'steps': int(len(result.t)),
     'collisions': summary['collisions'], 'topics': len(arrival), 'age_rows': ages.get('rows')}))
 """
+
+
+FLOOR = r"""
+import json, resource
+peak = lambda: resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
+rows = {'python': peak()}
+import numpy
+rows['numpy'] = peak()
+import numba
+rows['import numba'] = peak()
+@numba.njit(cache=False)
+def twice(x):
+    return 2.0 * x
+twice(1.0)
+rows['one compiled call'] = peak()
+import rclpy, mcap, matplotlib
+rows['rclpy, mcap, matplotlib'] = peak()
+print(json.dumps(rows))
+"""
+"""The memory floor of any summary process, without package code: the peak resident memory
+of a fresh interpreter after each import the summary needs, and after numba's first
+compiled call (which loads its compiler)."""
+
+
+def memory_floor() -> dict[str, float]:
+    """:data:`FLOOR` in a fresh interpreter: peak MB after each step."""
+    proc = subprocess.run([sys.executable, '-c', FLOOR], capture_output=True, text=True,
+                          check=True)
+    return json.loads(proc.stdout.strip().splitlines()[-1])
 
 
 def write_log(path: Path, seconds: float) -> tuple[Path, float]:
@@ -175,6 +206,9 @@ def main() -> None:
     parser.add_argument('--baseline', help='a commit whose code summarises the same log too')
     parser.add_argument('--no-plots', action='store_true')
     args = parser.parse_args()
+    floor = memory_floor()
+    print('memory floor, a fresh interpreter without package code (peak MB): ' + ', '.join(
+        f'{step} {mb:.0f}' for step, mb in floor.items()), flush=True)
     with tempfile.TemporaryDirectory() as tmp:
         tmp = Path(tmp)
         if args.log:

@@ -60,6 +60,16 @@ def test_bench_tick_runs_on_a_tiny_size():
                for s in proc.stdout.splitlines()), proc.stdout
 
 
+def test_bench_summary_runs_on_a_tiny_size():
+    proc = run_benchmark('bench_summary.py', '--seconds', '2', '--no-plots', timeout=600)
+    assert proc.returncode == 0, proc.stdout + proc.stderr
+    lines = proc.stdout.splitlines()
+    floor = next(s for s in lines if s.startswith('memory floor'))
+    assert 'import numba' in floor and 'one compiled call' in floor, floor
+    row = next(s for s in lines if 'repeat 0:' in s)
+    assert 'collisions 0' in row and int(row.split(' instants')[0].rsplit()[-1]) > 100, row
+
+
 def test_bench_peers_runs_on_a_tiny_size():
     proc = subprocess.run([sys.executable, 'benchmarks/bench_peers.py', '--repeats', '1',
                            '--agents', '3', '--seconds', '0.02', '--sizes', '2,9'], cwd=ROOT,
