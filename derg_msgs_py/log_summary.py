@@ -554,9 +554,12 @@ def result_from_log(path: str, scenario: Scenario, *, t0: float | None = None,
     return_free_memory()
     x = np.empty((len(times), n, 12))
     v = np.empty((len(times), n, 4))
+    first_steps = {}
     for k, (t, xs) in enumerate(states):
         x[:, k] = _hold(times, t, xs, np.full(12, np.nan))
-        v[:, k] = _hold(times, *pv[k].arrays(), starts[k])
+        pv_t, pv_v = pv[k].arrays()
+        v[:, k] = _hold(times, pv_t, pv_v, starts[k])
+        first_steps[str(ids[k])] = first_step_after_goal(goals[k][0], pv_t, pv_v)
         pv[k] = None                                           # held: not needed again
     pair_distance = same_stamp_pair_distances(times, states,
                                               cylinder=scenario.agents_are_cylinders)
@@ -606,8 +609,36 @@ def result_from_log(path: str, scenario: Scenario, *, t0: float | None = None,
               'holds_over_1s': long_holds(series, ids),
               'flight': flight_minima(windows, scenario.vehicle.radius),
               'arrival': {topic: e.gaps.figures() for topic, e in sorted(topics.items())},
-              'neighbour_age': age, 'period': period, 'stale_rows': int(stale.sum())}
+              'neighbour_age': age, 'period': period, 'stale_rows': int(stale.sum()),
+              'first_step_after_goal': first_step_figures(first_steps, period)}
     return result, counts, report
+
+
+def first_step_after_goal(goal_stamps: np.ndarray, pv_stamps: np.ndarray,
+                          pv: np.ndarray) -> float | None:
+    """Seconds from an agent's first goal (its stamp) to the first recorded p^v stamped
+    after it that differs from the last one before it: how long the goal waited for a
+    governed step that moved p^v. None without a goal or a p^v, or when p^v never moved
+    after the goal (held to the end, or the goal was where p^v already was)."""
+    if not len(goal_stamps) or not len(pv_stamps):
+        return None
+    t_goal = float(goal_stamps.min())
+    before = np.flatnonzero(pv_stamps <= t_goal)
+    base = pv[before[-1]] if before.size else pv[0]
+    moved = np.flatnonzero((pv_stamps > t_goal) & (np.abs(pv - base).max(axis=-1) > 0.0))
+    return float(pv_stamps[moved[0]] - t_goal) if moved.size else None
+
+
+def first_step_figures(per_agent: dict[str, float | None], period: float) -> dict:
+    """graph.json's ``first_step_after_goal``: each agent's :func:`first_step_after_goal`
+    [ms] (None: never moved), the largest, and the resolution [ms] (the summary keeps one
+    p^v a ``period``)."""
+    known = [s for s in per_agent.values() if s is not None]
+    return {'per_agent_ms': {i: (s * 1e3 if s is not None else None)
+                             for i, s in per_agent.items()},
+            'max_ms': max(known) * 1e3 if known else None,
+            'never_moved': [i for i, s in per_agent.items() if s is None],
+            'resolution_ms': period * 1e3}
 
 
 def verdicts_from_flight(summary: dict, flight: dict) -> dict:

@@ -431,3 +431,19 @@ def test_a_log_of_the_radio_rate_copies_is_summarised_as_the_full_one(tmp_path):
     assert len(result.t) == 100 and report['skipped_total'] == 0
     np.testing.assert_allclose(result.x[-1, :, 0], starts[:, 0] + 0.099, atol=1e-12)
     np.testing.assert_allclose(result.v[-1, :, 0], starts[:, 0] + 0.099, atol=1e-12)
+
+
+def test_the_first_step_after_a_goal_is_timed_from_the_goal_to_the_first_moved_p_v():
+    """graph.json's ``first_step_after_goal``: from the goal's stamp to the first p^v after
+    it that differs from the one before it (p^v repeated while held does not count)."""
+    from derg_msgs_py.log_summary import first_step_after_goal, first_step_figures
+    t = 10.0 + 0.002 * np.arange(20)
+    pv = np.zeros((20, 4))
+    pv[9:] = [0.001, 0.0, 0.0, 0.0]                        # moves at t = 10.018
+    assert first_step_after_goal(np.array([10.004, 12.0]), t, pv) == pytest.approx(0.014)
+    assert first_step_after_goal(np.array([]), t, pv) is None           # no goal
+    assert first_step_after_goal(np.array([10.02]), t, pv) is None       # never moved after
+    assert first_step_after_goal(np.array([9.0]), t[5:], pv[5:]) == pytest.approx(1.018)
+    figures = first_step_figures({'1': 0.014, '2': None, '3': 0.004}, 0.002)
+    assert figures['max_ms'] == pytest.approx(14.0) and figures['never_moved'] == ['2']
+    assert figures['resolution_ms'] == pytest.approx(2.0)

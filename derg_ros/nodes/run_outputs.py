@@ -116,6 +116,7 @@ def write_run_outputs(out: Path, mcap: Path, logs: Path, scenario: Scenario,
                        'summary_period_s': report['period'],
                        'skipped_messages': report['skipped'],
                        'stale_rows': report['stale_rows'],
+                       'first_step_after_goal': report['first_step_after_goal'],
                        **tick_windows(logs, playing,
                                       getattr(args, 'duration', None) or scenario.duration)})
     frozen = tick_gap_causes(graph_info['tick_gaps'])
