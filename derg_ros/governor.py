@@ -8,6 +8,7 @@ agent's step is the compiled :func:`governor_step_into`.
 
 from __future__ import annotations
 
+import math
 from typing import NamedTuple
 
 import numpy as np
@@ -404,7 +405,7 @@ def governor_step(x: np.ndarray, v: np.ndarray, r: np.ndarray,
     if not goal_admissible:
         r = admissible_reference(r, world, gov)
     packed = pack_world(world)
-    count = int(np.prod(lead, dtype=np.int64))
+    count = math.prod(lead)
     hold_rows = (np.zeros(count, dtype=np.bool_) if hold is None
                  else np.ascontiguousarray(np.broadcast_to(hold, lead),
                                            dtype=np.bool_).reshape(-1))

@@ -15,6 +15,7 @@ h_j(p^v + s) >= h_j(p^v) + n_j^T s (exact for walls, conservative for the convex
 
 from __future__ import annotations
 
+import math
 from typing import NamedTuple
 
 import numpy as np
@@ -236,7 +237,7 @@ def pack_neighbours(neighbours: NeighbourSet | np.ndarray | None, lead: tuple[in
     shape ``lead`` (K = 0 without neighbours); rows already packed (..., K, 8), as
     :func:`derg_ros.receiver.neighbour_rows` gives them, are only reshaped."""
     if neighbours is None:
-        return np.zeros((int(np.prod(lead, dtype=np.int64)), 0, NEIGHBOUR_COLUMNS))
+        return np.zeros((math.prod(lead), 0, NEIGHBOUR_COLUMNS))
     if isinstance(neighbours, np.ndarray):
         k = neighbours.shape[-2]
         return rows(neighbours, lead, (k, NEIGHBOUR_COLUMNS))

@@ -9,6 +9,7 @@ in the ROS nodes, and the governor is not rewritten here.
 
 from __future__ import annotations
 
+import math
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, replace
 from typing import TYPE_CHECKING
@@ -173,7 +174,7 @@ def pair_distances(p: np.ndarray, cylinder: bool) -> np.ndarray:
     correctly rounded, so this is bit for bit the smallest of the distances."""
     p = np.asarray(p, dtype=np.float64)
     lead, n = p.shape[:-2], p.shape[-2]
-    out = np.empty(int(np.prod(lead, dtype=np.int64)))
+    out = np.empty(math.prod(lead))
     _smallest_pair_rows(rows(p, lead, (n, 3)), bool(cylinder), out)
     return out.reshape(lead)
 

@@ -6,6 +6,7 @@ Arrays may carry leading world axes, ``(..., W, 3)`` and ``(..., O, 3)``, so tha
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 from typing import Any, NamedTuple
 
@@ -103,7 +104,7 @@ def pack_world(world: World | PackedWorld) -> PackedWorld:
     lead = np.broadcast_shapes(walls.shape[:-2], obstacles.shape[:-2])
     walls = np.broadcast_to(walls, lead + walls.shape[-2:])
     obstacles = np.broadcast_to(obstacles, lead + obstacles.shape[-2:])
-    count = int(np.prod(lead, dtype=np.int64))
+    count = math.prod(lead)
     return PackedWorld(np.ascontiguousarray(walls.reshape((count,) + walls.shape[-2:])),
                        np.ascontiguousarray(obstacles.reshape((count,) + obstacles.shape[-2:])),
                        np.arange(count).reshape(lead))
