@@ -38,20 +38,6 @@ LAYOUTS = ('swarm', 'agent')
 PARTS = ('tick', 'kernel', 'publish', 'glue')
 
 
-class Slot:
-    """The newest message put since the last take (a KEEP_LAST 1 reader, in-process)."""
-
-    def __init__(self) -> None:
-        self.data: bytes | None = None
-
-    def put(self, data: bytes) -> None:
-        self.data = data
-
-    def take(self) -> bytes | None:
-        data, self.data = self.data, None
-        return data
-
-
 class Timed:
     """Wraps a callable and adds its wall time to ``spent[key]`` while ``on[0]``."""
 
@@ -81,6 +67,7 @@ def fly(scenario_path: Path, seconds: float, layout: str) -> dict[str, float]:
     from derg_ros.control import Controller, pre_stabilizing_control
     from derg_ros.model import hover_state, rk4_step
     from derg_ros.nodes.derg_agent import AgentNode, compile_tick, tick_agents
+    from derg_ros.nodes.streams import HandedStream
     from derg_ros.pacing import FixedRateClock
     from derg_ros.scenario import load_scenario
 
@@ -93,7 +80,7 @@ def fly(scenario_path: Path, seconds: float, layout: str) -> dict[str, float]:
         node = AgentNode(namespace=agent_namespace(spec.id), parameter_overrides=[
             Parameter('id', value=spec.id), Parameter('scenario', value=str(scenario_path))])
         node.now_s = lambda: clock[0]
-        node.odom, node.neighbours_in = Slot(), Slot()
+        node.odom, node.neighbours_in = HandedStream(), HandedStream()
         node.pv_pub.publish = Timed(node.pv_pub.publish, spent, 'publish', on)
         node.diag_pub.publish = Timed(node.diag_pub.publish, spent, 'publish', on)
         node.radio_pv_pub.publish = Timed(node.radio_pv_pub.publish, spent, 'publish', on)

@@ -11,6 +11,7 @@ from conftest import ROOT
 from rclpy.parameter import Parameter
 
 from derg_msgs_py.codecs import neighbours_message, odometry_values, pose_from_reference
+from derg_ros.nodes.streams import HandedStream
 
 CRAZYFLIE = ROOT / 'config' / 'crazyflie.yaml'
 SWAP_SCENARIO = """
@@ -49,21 +50,8 @@ def swap_scenario(directory: Path, *, shape: str = 'cylinder', z2: float = 1.0,
     return path
 
 
-class FakeStream:
-    """Stands in for a PolledStream: :meth:`take` returns what was put since the last take
-    (the newest, as a KEEP_LAST 1 reader does)."""
-
-    def __init__(self) -> None:
-        self.data: bytes | None = None
-
-    def put(self, data: bytes) -> None:
-        """A message arrives (it replaces an untaken one)."""
-        self.data = data
-
-    def take(self) -> bytes | None:
-        """The newest message since the last take, or None."""
-        data, self.data = self.data, None
-        return data
+FakeStream = HandedStream
+"""Stands in for a PolledStream (:class:`~derg_ros.nodes.streams.HandedStream`)."""
 
 
 class Capture:

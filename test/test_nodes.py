@@ -379,23 +379,13 @@ sys.exit(run_node(Slow, sys.argv))
 def test_a_signal_lets_the_running_callback_finish_before_cleanup(signame):
     """Ctrl-C (or derg_run's SIGTERM) in the middle of a callback must not cut it short: the
     recorder's log was left with a half-written record that way."""
-    import signal
-    env = child_env()
-    proc = subprocess.Popen([sys.executable, '-c', SLOW_CALLBACK_NODE], cwd=ROOT, env=env,
-                            stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
-    try:
-        seen = read_until(proc, 'callback started')
-        time.sleep(0.2)                        # well inside the 1 s callback
-        proc.send_signal(getattr(signal, signame))
-        rest = read_rest(proc, timeout=20)
-        lines = [s.strip() for s in rest.splitlines() if s.strip()]
-        assert proc.returncode == 0, seen + lines
-        assert lines[:3] == ['callback finished', f'[INFO] {signame}: tearing down',
-                             'destroyed'], seen + lines
-        assert 'KeyboardInterrupt' not in rest and 'Traceback' not in rest, rest
-    finally:
-        if proc.poll() is None:
-            proc.kill()
+    code, seen, rest, _ = interrupted(SLOW_CALLBACK_NODE, 'callback started',
+                                      signame=signame, after=0.2)   # inside the 1 s callback
+    lines = [s.strip() for s in rest.splitlines() if s.strip()]
+    assert code == 0, seen + rest
+    assert lines[:3] == ['callback finished', f'[INFO] {signame}: tearing down',
+                         'destroyed'], seen + rest
+    assert 'KeyboardInterrupt' not in rest and 'Traceback' not in rest, rest
 
 
 def test_a_signal_leaves_the_context_valid_until_the_loop_has_stopped():
@@ -454,20 +444,32 @@ raise SystemExit(run_node(Hung))
 """
 
 
+def interrupted(script: str, marker: str, *, signame: str = 'SIGINT', after: float = 0.0
+                ) -> tuple[int, str, str, float]:
+    """Run a node ``script`` in a child and send it ``signame`` ``after`` seconds once its
+    output shows ``marker``: (exit code, its output up to the marker, the rest, seconds
+    from the signal to its end). The child is killed if it outlives the test."""
+    import signal
+    proc = subprocess.Popen([sys.executable, '-c', script], cwd=ROOT, env=child_env(),
+                            stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    try:
+        seen = ''.join(read_until(proc, marker))
+        time.sleep(after)
+        stopped = time.monotonic()
+        proc.send_signal(getattr(signal, signame))
+        rest = read_rest(proc, timeout=30)
+        return proc.returncode, seen, rest, time.monotonic() - stopped
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+
+
 @pytest.mark.ros
 def test_a_hung_teardown_ends_the_process_with_a_warning():
     """A node whose rclpy teardown hangs after a Ctrl-C still ends, within the teardown
     limit, with exit code 0 and a line saying so (sim_world hung once until SIGKILL)."""
-    import signal
-    env = child_env()
-    proc = subprocess.Popen([sys.executable, '-c', HUNG_TEARDOWN], cwd=ROOT, env=env,
-                            stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
-    lines = read_until(proc, 'ready: spinning')
-    stopped = time.monotonic()
-    proc.send_signal(signal.SIGINT)
-    out = read_rest(proc, timeout=30)
-    took = time.monotonic() - stopped
-    assert proc.returncode == 0, ''.join(lines) + out
+    code, seen, out, took = interrupted(HUNG_TEARDOWN, 'ready: spinning')
+    assert code == 0, seen + out
     assert 'teardown still running 5 s after the stop signal' in out, out
     assert took < 15.0, took
 
@@ -495,15 +497,8 @@ def test_a_callback_that_never_returns_still_ends_the_process_with_its_stacks():
     """The stop is bounded from the signal, not from the teardown: a node whose spin loop
     never gets back from a callback ends within derg_run's 8 s grace, exit 1, every
     thread's stack (the stuck callback's line) in its output."""
-    import signal
-    proc = subprocess.Popen([sys.executable, '-c', STUCK_CALLBACK], cwd=ROOT, env=child_env(),
-                            stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
-    lines = read_until(proc, 'hanging now')
-    stopped = time.monotonic()
-    proc.send_signal(signal.SIGINT)
-    out = read_rest(proc, timeout=30)
-    took = time.monotonic() - stopped
-    assert proc.returncode == 1, ''.join(lines) + out
+    code, seen, out, took = interrupted(STUCK_CALLBACK, 'hanging now')
+    assert code == 1, seen + out
     assert 'in stuck' in out and 'Thread' in out, out
     assert took < 8.0, took
 

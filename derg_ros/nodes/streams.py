@@ -146,6 +146,25 @@ class PolledStream:
                 out.append((got[0], int(info.get('received_timestamp', 0))))
 
 
+class HandedStream:
+    """A :class:`PolledStream` fed in-process instead of by DDS: :meth:`put` hands it a
+    serialized message (replacing one not taken yet, as a KEEP_LAST 1 reader does) and
+    :meth:`take` returns it once. For driving a node's tick without a graph (the test
+    harness, benchmarks/bench_tick.py)."""
+
+    def __init__(self) -> None:
+        self.data: bytes | None = None
+
+    def put(self, data: bytes) -> None:
+        """A message arrives (it replaces an untaken one)."""
+        self.data = data
+
+    def take(self) -> bytes | None:
+        """The newest message since the last take, or None."""
+        data, self.data = self.data, None
+        return data
+
+
 def _never(_msg: Any) -> None:  # pragma: no cover - a polled stream has no callback
     raise RuntimeError('a polled stream is never spun')
 
