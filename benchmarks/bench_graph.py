@@ -21,7 +21,9 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import shutil
+import signal
 import subprocess
 import sys
 import tempfile
@@ -50,6 +52,16 @@ def grid_scenario(n: int, path: Path) -> Path:
     return path
 
 
+RUN_TIMEOUT = 300.0
+"""Seconds a run may take beyond its duration (start-up, summary) before it is stopped and
+reported as a timeout."""
+
+
+def agents_in(scenario: str) -> int:
+    """The number of agents of a scenario file."""
+    return len(yaml.safe_load(Path(scenario).read_text())['agents'])
+
+
 def run(scenario: str, layout: str, duration: float, out: Path, domain: int,
         realtime: int = 0) -> dict:
     """One derg_run (``realtime``: SCHED_RR priority of the 500 Hz nodes, 0 off); returns
@@ -57,8 +69,21 @@ def run(scenario: str, layout: str, duration: float, out: Path, domain: int,
     cmd = [sys.executable, '-m', 'derg_ros.nodes.run_swarm', scenario, '--out', str(out),
            '--layout', layout, '--duration', str(duration), '--domain-id', str(domain),
            '--no-plots', '--realtime', str(realtime)]
-    proc = subprocess.run(cmd, cwd=ROOT, capture_output=True, text=True,
-                          timeout=duration + 300)
+    child = subprocess.Popen(cmd, cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                             text=True, start_new_session=True)
+    try:
+        stdout, stderr = child.communicate(timeout=duration + RUN_TIMEOUT)
+    except subprocess.TimeoutExpired:      # Ctrl-C to the whole run, then SIGKILL
+        os.killpg(child.pid, signal.SIGINT)
+        try:
+            child.communicate(timeout=60)
+        except subprocess.TimeoutExpired:
+            os.killpg(child.pid, signal.SIGKILL)
+            child.communicate()
+        return {'agents': agents_in(scenario), 'exit_code': 'timeout',
+                'incomplete_causes': [f'derg_run did not end within {duration + RUN_TIMEOUT:g} '
+                                      's (the graph did not start, or its summary ran long)']}
+    proc = subprocess.CompletedProcess(cmd, child.returncode, stdout, stderr)
     if proc.returncode != 0 and not (out / 'graph.json').exists():
         raise RuntimeError(proc.stdout[-2000:] + proc.stderr[-2000:])
     graph = json.loads((out / 'graph.json').read_text())
@@ -140,6 +165,10 @@ def main() -> None:
                 shutil.copytree(tmp / f'run{k}', Path(args.keep) / f'run{k}',
                                 dirs_exist_ok=True)
             label = f'{layout}/rr{realtime}' if realtime else layout
+            if f['exit_code'] == 'timeout':
+                print(f"{f['scenario']:>8} {label:>13} N={f['agents']:>2}  "
+                      f"{f['incomplete_causes'][0]} | misses targets", flush=True)
+                continue
             print(f"{f['scenario']:>8} {label:>13} N={f['agents']:>2}  agent ticks "
                   f"{100 * f['agent_tick_share_min']:5.1f}% steps "
                   f"{100 * f['agent_step_share_min']:5.1f}% p50 {f['agent_p50_ms']:.2f} "

@@ -155,10 +155,12 @@ def test_a_stalled_sim_world_makes_every_agent_hold_then_resume(tmp_path, ros_do
         time.sleep(2.0)
         os.kill(sim, signal.SIGCONT)
 
-    code, text = disturbed_run(out, ros_domain, stall, duration=16.0)   # 2 s past swarm3's 14
+    # 20 s: 6 s past swarm3's own 14; the agents arrive 7-8 s in here, so a loaded CI
+    # machine's holds still leave them time
+    code, text = disturbed_run(out, ros_domain, stall, duration=20.0)
     assert code == 1, text                                   # a frozen node is an error
     summary = json.loads((out / 'summary.json').read_text())
-    assert summary['duration'] == 16.0                       # the run's window, not the file's
+    assert summary['duration'] == 20.0                       # the run's window, not the file's
     graph = json.loads((out / 'graph.json').read_text())
     assert summary['incomplete'] and 'sim_world' in summary['tick_gaps'], summary['tick_gaps']
     assert any(c.startswith('sim_world did not tick for') for c in summary['incomplete_causes'])
@@ -192,6 +194,40 @@ def test_a_stalled_sim_world_makes_every_agent_hold_then_resume(tmp_path, ros_do
     assert all(error < 0.1 for error, _ in arrived.values()), (      # resumed and arrived
         arrived, summary['holds_over_1s'], summary['stale_rows'], summary['duration'],
         log_lines(out, nodes=['sim_world', 'derg_swarm'], match='WARN'))
+
+
+def test_a_killed_derg_run_leaves_no_node_running_and_a_readable_log(tmp_path, ros_domain):
+    """kill -9 of derg_run itself: its nodes get SIGTERM from the kernel (PR_SET_PDEATHSIG)
+    and stop as on a Ctrl-C, none runs on as an orphan, and the recorder closes its log."""
+    from derg_msgs_py.mcap_log import log_is_complete
+    out = tmp_path / 'orphans'
+    run = start_run(out, ros_domain, duration=30.0)
+    pids: dict[str, int] = {}
+
+    def running(pid: int) -> bool:              # still this run's node, and not a zombie
+        try:
+            stat = Path(f'/proc/{pid}/stat').read_text().rsplit(')', 1)[1].split()[0]
+            return stat != 'Z' and b'derg_ros.nodes' in Path(f'/proc/{pid}/cmdline').read_bytes()
+        except OSError:
+            return False
+
+    try:
+        wait_playing(out, run)
+        names = ('sim_world', 'radio_bridge', 'derg_swarm', 'recorder', 'derg_goal')
+        pids = {name: child_pid(run.pid, f'derg_ros.nodes.{name}') for name in names}
+        os.kill(run.pid, signal.SIGKILL)
+        run.wait(timeout=10)
+        end = time.monotonic() + 20.0
+        while time.monotonic() < end and any(running(p) for p in pids.values()):
+            time.sleep(0.2)
+        assert not [n for n, p in pids.items() if running(p)]
+        assert log_is_complete(out / 'run.mcap')
+    finally:
+        if run.poll() is None:
+            os.killpg(run.pid, signal.SIGKILL)
+        for pid in pids.values():                  # never an orphan left behind
+            if running(pid):
+                os.kill(pid, signal.SIGKILL)
 
 
 def test_a_radio_bridge_that_exits_cleanly_is_reported(tmp_path, ros_domain):

@@ -21,6 +21,7 @@ real (virtual) network that ``scripts/multihost.sh`` builds, one ``derg_swarm`` 
 from __future__ import annotations
 
 import argparse
+import ctypes
 import json
 import os
 import random
@@ -77,10 +78,23 @@ def in_netns(netns: str | None, cmd: list[str]) -> list[str]:
     return cmd if netns is None else ['ip', 'netns', 'exec', netns, *cmd]
 
 
+PR_SET_PDEATHSIG = 1
+"""prctl(2) option: the signal a process gets when the thread that started it ends."""
+_prctl = getattr(ctypes.CDLL(None, use_errno=True), 'prctl', None) if sys.platform.startswith(
+    'linux') else None                 # resolved here: a forked child only calls it
+_DERG_RUN = os.getpid()
+
+
 def _ignore_sigint() -> None:
     """In a child, before it executes: SIGINT ignored (Python then installs no
-    KeyboardInterrupt handler of its own)."""
+    KeyboardInterrupt handler of its own), and, on Linux, SIGTERM when derg_run itself ends
+    without stopping it (kill -9, a crash): the node then stops cleanly (the recorder
+    closes its log) instead of running on as an orphan."""
     signal.signal(signal.SIGINT, signal.SIG_IGN)
+    if _prctl is not None:
+        _prctl(PR_SET_PDEATHSIG, signal.SIGTERM)
+        if os.getppid() != _DERG_RUN:    # derg_run ended before the request was made
+            os._exit(1)
 
 
 class Graph:
