@@ -87,15 +87,8 @@ def fly(scenario_path: Path, seconds: float, layout: str) -> dict[str, float]:
         nodes.append(node)
     compile_tick(nodes)
     step = governor.GovernorKernel.step
-
-    def timed_step(self, steps: int = 1):
-        begin = time.perf_counter()
-        try:
-            return step(self, steps)
-        finally:
-            spent['kernel'] += time.perf_counter() - begin
-
-    governor.GovernorKernel.step = timed_step
+    timed = Timed(step, spent, 'kernel', on)
+    governor.GovernorKernel.step = lambda self, steps=1: timed(self, steps)   # a method again
     dt = scenario.erg.dt
     groups = [nodes] if layout == 'swarm' else [[n] for n in nodes]
     pacing = [FixedRateClock(dt, 5) for _ in groups]
