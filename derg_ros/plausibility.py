@@ -13,6 +13,7 @@ from collections.abc import Callable
 
 import numpy as np
 
+from derg_ros.compiled import kernel
 from derg_ros.world import World, clearances, obstacle_clearance, pack_world, wall_clearance
 
 STATE_OUTSIDE = 'state outside the certified set'
@@ -38,9 +39,11 @@ MAX_ROWS_PER_AGENT = 4
 delay and jitter the radio can deliver a few packets of one sender in one tick)."""
 
 
+@kernel
 def stamp_in_future(stamp: float | np.ndarray, now: float,
                     tolerance: float = CLOCK_TOLERANCE) -> bool | np.ndarray:
-    """True where a stamp [s] lies more than ``tolerance`` ahead of ``now`` [s]."""
+    """True where a stamp [s] lies more than ``tolerance`` ahead of ``now`` [s]. Floats or
+    an array of stamps; compiled, so that the receiver's compiled checks apply it too."""
     return stamp > now + tolerance
 
 
@@ -54,11 +57,13 @@ def motion_is_plausible(previous: np.ndarray, previous_stamp: float | np.ndarray
     return step_is_plausible(step, np.asarray(stamp) - previous_stamp, speed_bound)
 
 
+@kernel
 def step_is_plausible(step: float | np.ndarray, elapsed: float | np.ndarray,
                       speed_bound: float) -> bool | np.ndarray:
     """The rule of :func:`motion_is_plausible` on a distance ``step`` [m] covered in
     ``elapsed`` [s] (negative counts as 0): at most ``speed_bound`` [m/s] with
-    :data:`TIMING_SLACK`. Floats or arrays."""
+    :data:`TIMING_SLACK`. Floats or arrays; compiled, so that the receiver's compiled
+    checks (:func:`~derg_ros.receiver.receive_rows`) apply it too."""
     return step <= speed_bound * (np.maximum(elapsed, 0.0) + TIMING_SLACK)
 
 

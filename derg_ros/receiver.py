@@ -13,17 +13,15 @@ from collections.abc import Sequence
 
 import numpy as np
 
-from derg_ros.compiled import kernel, lead_of, rows
+from derg_ros.compiled import kernel, lead_of, rows, writable
 from derg_ros.navigation import NEIGHBOUR_COLUMNS, NEIGHBOUR_VELOCITY
 from derg_ros.plausibility import (
     CLOCK_TOLERANCE,
     MAX_ROWS_PER_AGENT,
-    motion_is_plausible,
     stamp_in_future,
     step_is_plausible,
 )
 from derg_ros.radio import POLICIES, RadioParams, metric_gap
-from derg_ros.world import agent_distance, norm
 
 WORST_CASE_EPSILON = 1e-6
 """[m] How far from p^v_i the worst-case point is kept when p^v_i lies within S_a of p_k:
@@ -235,6 +233,98 @@ def neighbour_rows(t: float, stamp: np.ndarray, received: np.ndarray, heard: np.
     return packed, flags[..., HOLD_FLAG], flags[..., TOO_CLOSE_FLAG], flags[..., QUIET_FLAG]
 
 
+RECEIVED, REORDERED, NEW_SENDER = 0, 1, 2
+"""Codes of :func:`receive_rows` for a row that is not refused: stored; older than the
+stored one (dropped, the sender counted as delivered); its sender has no slot yet."""
+REFUSED_ROWS = {3: 'own id', 4: 'unknown id', 5: 'not finite', 6: 'implausible velocity',
+                7: 'future stamp', 8: 'conflicting rows', 9: 'implausible jump'}
+"""Codes of :func:`receive_rows` for a refused row, and their causes."""
+(OWN_ID, UNKNOWN_ID, NOT_FINITE, TOO_FAST, FUTURE_STAMP, CONFLICTING_ROWS,
+ IMPLAUSIBLE_JUMP) = REFUSED_ROWS
+
+
+@kernel
+def receive_rows(start: int, ids: np.ndarray, stamps: np.ndarray, points: np.ndarray,
+                 position: np.ndarray, now: float, own_id: int, allowed: np.ndarray,
+                 any_id: bool, slot_ids: np.ndarray, stamp: np.ndarray, stored: np.ndarray,
+                 last_distance: np.ndarray, delivered: np.ndarray, spread: float,
+                 speed_bound: float, cylinder: bool, clock_tolerance: float,
+                 timeout: float, codes: np.ndarray, detail: np.ndarray) -> tuple[int, bool]:
+    """The rules of :meth:`NeighbourTable.receive` for the rows ``start``... of one message,
+    in order, each against its sender's slot as the rows before it left it; the stores in
+    place. ``ids`` (K,) int, ``stamps`` (K,) send times [s], ``points`` (K, D) [m; world]
+    (D = 6: and velocities [m/s]), ``position`` (3,) the receiver's [m]; the table's
+    ``slot_ids`` (S,), ``stamp`` (S,), ``stored`` (S, D), ``last_distance`` (S,) and
+    ``delivered`` (S,); ``allowed`` the scenario's ids (unless ``any_id``).
+
+    Writes each row's code (:data:`REFUSED_ROWS`, or :data:`RECEIVED`, :data:`REORDERED`)
+    into ``codes`` and, for the speed rules, (distance [m] or speed [m/s], stamp
+    difference [s]) into ``detail`` (K, 2). Stops at the first row whose sender has no
+    slot (code :data:`NEW_SENDER`): returns (that row, whether anything was stored), or
+    (K, ...) when every row was judged. A row refused is never stored."""
+    anything = False
+    width = points.shape[1]
+    for q in range(start, ids.shape[0]):
+        k = ids[q]
+        if k == own_id:
+            codes[q] = OWN_ID
+            continue
+        if not any_id:
+            known = False
+            for a in allowed:
+                if a == k:
+                    known = True
+                    break
+            if not known:
+                codes[q] = UNKNOWN_ID
+                continue
+        finite = np.isfinite(stamps[q])
+        for c in range(width):
+            finite = finite and np.isfinite(points[q, c])
+        if not finite:
+            codes[q] = NOT_FINITE
+            continue
+        if width > 3:
+            speed = np.sqrt(points[q, 3] ** 2 + points[q, 4] ** 2 + points[q, 5] ** 2)
+            if speed > speed_bound:
+                codes[q], detail[q, 0] = TOO_FAST, speed
+                continue
+        if stamp_in_future(stamps[q], now, clock_tolerance):
+            codes[q] = FUTURE_STAMP
+            continue
+        j = -1
+        for s in range(slot_ids.shape[0]):
+            if slot_ids[s] == k:
+                j = s
+                break
+        if j < 0:
+            codes[q] = NEW_SENDER
+            return q, anything
+        step = np.sqrt((points[q, 0] - stored[j, 0]) ** 2 + (points[q, 1] - stored[j, 1]) ** 2
+                       + (points[q, 2] - stored[j, 2]) ** 2)
+        detail[q, 0], detail[q, 1] = step, stamps[q] - stamp[j]
+        plausible = step_is_plausible(step, abs(stamps[q] - stamp[j]), speed_bound)
+        if stamps[q] < stamp[j]:
+            # reordered: the newer packet is kept, but the sender is in range; one sender's
+            # rows obey the speed bound in either order, so an older row this far from the
+            # stored one is a second source
+            delivered[j] = now
+            anything = True
+            codes[q] = REORDERED if plausible else CONFLICTING_ROWS
+            continue
+        if now - stamp[j] <= timeout and not plausible:
+            codes[q] = IMPLAUSIBLE_JUMP
+            continue
+        stamp[j] = stamps[q]
+        for c in range(width):
+            stored[j, c] = points[q, c]
+        last_distance[j] = metric_gap(points[q], position, cylinder)[0] + spread
+        delivered[j] = now
+        anything = True
+        codes[q] = RECEIVED
+    return ids.shape[0], anything
+
+
 class NeighbourTable:
     """One receiver's record of its neighbours (the ``derg_agent`` side of the radio).
 
@@ -281,6 +371,9 @@ class NeighbourTable:
         self.cylinder = cylinder
         self.clock_tolerance = clock_tolerance
         self.slots: dict[int, int] = {}
+        """Each sender's slot by id, in the order they were first heard."""
+        self._slot_ids = np.zeros(0, dtype=np.int64)
+        self._allowed = np.array(sorted(self.ids or ()), dtype=np.int64)
         self.stamp = np.zeros(0)
         self.points = np.zeros((0, 6 if velocities else 3))
         """The last shared point of each slot (K, 3) [m; world], or (K, 6) with the
@@ -319,25 +412,6 @@ class NeighbourTable:
         self.refuse(cause, now, count)
         problems.append((cause, message))
 
-    def _plausible_rows(self, ids: np.ndarray, stamps: np.ndarray, points: np.ndarray
-                        ) -> list[bool] | None:
-        """:func:`~derg_ros.plausibility.step_is_plausible` of each row against its
-        sender's stored row, in either order of the stamps (True for a sender not stored
-        yet), on Python floats (a message has a few rows: numpy's per-call cost would be
-        most of it); None when an id repeats within the message (each row is then tested
-        against the one stored just before it)."""
-        keys = ids.tolist()
-        if len(set(keys)) != len(keys):
-            return None
-        stored_points, stored_stamps = self.points[:, :3].tolist(), self.stamp.tolist()
-        out = []
-        for k, stamp, point in zip(keys, stamps.tolist(), points[:, :3].tolist()):
-            j = self.slots.get(int(k))
-            out.append(j is None or bool(step_is_plausible(
-                math.dist(point, stored_points[j]), abs(stamp - stored_stamps[j]),
-                self.speed_bound)))
-        return out
-
     def receive(self, ids: np.ndarray, stamps: np.ndarray, points: np.ndarray,
                 position: np.ndarray, now: float) -> list[tuple[str, str]]:
         """Check and store packets (ids (K,), send times (K,) [s], points (K, 3) [m;
@@ -352,80 +426,63 @@ class NeighbourTable:
                          len(ids))
             return problems
         self.radio_at = now
-        finite = np.isfinite(points).all(axis=-1) & np.isfinite(stamps)
+        points = np.asarray(points, dtype=np.float64)
         if points.ndim != 2 or points.shape[1] != self.points.shape[1]:
             self._refuse('layout', f'neighbour points of shape {points.shape}, expected '
                          f'(K, {self.points.shape[1]})', now, problems, len(ids))
             return problems
-        distance = agent_distance(points[:, :3] - position,
-                                  cylinder=self.cylinder) + self.spread
-        future = stamp_in_future(stamps, now, self.clock_tolerance)
-        plausible = self._plausible_rows(ids, stamps, points)
-        too_fast = ((norm(points[:, 3:]) > self.speed_bound) if points.shape[1] > 3
-                    else np.zeros(len(ids), dtype=bool))
-        stored = False
-        for q, (k, stamp, point, ok, late, dist) in enumerate(zip(
-                ids.tolist(), stamps.tolist(), points, finite, future, distance.tolist())):
-            k = int(k)
-            if k == self.own_id:
-                self._refuse('own id', f'neighbour data lists this agent (id {k}) itself',
-                             now, problems)
-                continue
-            if self.ids is not None and k not in self.ids:
-                self._refuse('unknown id', f'neighbour id {k} is not an agent of the '
-                             f'scenario {sorted(self.ids)}', now, problems)
-                continue
-            if not ok:
-                self._refuse('not finite', f'neighbour {k}: non-finite point '
-                             f'{point.tolist()} or stamp {stamp}', now, problems)
-                continue
-            if too_fast[q] or (point.shape[0] > 3 and not np.isfinite(point[3:]).all()):
-                self._refuse('implausible velocity', f'neighbour {k}: velocity '
-                             f'{np.round(point[3:], 3).tolist()} is faster than '
-                             f'{self.speed_bound:g} m/s', now, problems)
-                continue
-            if late:
-                self._refuse('future stamp', f'neighbour {k}: stamp {stamp:.3f} s is '
-                             f'{stamp - now:.3f} s ahead of this clock', now, problems)
-                continue
-            j = self.slots.get(k)
-            if j is not None:
-                if stamp < self.stamp[j]:
-                    self.delivered[j] = now     # reordered: the newer packet is kept, but
-                    stored = True               # the sender is in range
-                    if not (plausible[q] if plausible is not None else motion_is_plausible(
-                            point[:3], stamp, self.points[j, :3], self.stamp[j],
-                            self.speed_bound)):
-                        # one sender's rows obey the speed bound in either order: an
-                        # older row this far from the stored one is a second source
-                        self._refuse('conflicting rows', f'neighbour {k}: a row '
-                                     f'{self.stamp[j] - stamp:.3f} s older than the stored '
-                                     f'one is {norm(point[:3] - self.points[j, :3]):.3f} m '
-                                     f'from it (bound {self.speed_bound:g} m/s): two '
-                                     'sources for one id?', now, problems)
-                    continue
-                fresh = now - self.stamp[j] <= self.params.timeout
-                if fresh and not (plausible[q] if plausible is not None else
-                                  motion_is_plausible(self.points[j, :3], self.stamp[j],
-                                                      point[:3], stamp, self.speed_bound)):
-                    self._refuse('implausible jump', f'neighbour {k}: point '
-                                 f'{np.round(point[:3], 3).tolist()} is '
-                                 f'{norm(point[:3] - self.points[j, :3]):.3f} m from its '
-                                 'last one, '
-                                 f'{stamp - self.stamp[j]:.3f} s before (bound '
-                                 f'{self.speed_bound:g} m/s)', now, problems)
-                    continue
-            else:
-                j = self.slots[k] = len(self.slots)
-                self.stamp = np.append(self.stamp, -np.inf)
-                self.points = np.vstack([self.points, point])
-                self.last_distance = np.append(self.last_distance, np.inf)
-                self.delivered = np.append(self.delivered, -np.inf)
-            self.stamp[j] = stamp
-            self.points[j] = point
-            self.last_distance[j] = dist
-            self.delivered[j] = now
-            stored = True
+        ids = np.ascontiguousarray(ids, dtype=np.int64)
+        stamps = writable(np.ascontiguousarray(stamps, dtype=np.float64))
+        points = writable(np.ascontiguousarray(points))
+        position = writable(np.ascontiguousarray(position, dtype=np.float64))
+        codes = np.empty(len(ids), dtype=np.int64)
+        detail = np.zeros((len(ids), 2))
+        q, stored = 0, False
+        while q < len(ids):
+            q, more = receive_rows(
+                q, ids, stamps, points, position, now, self.own_id, self._allowed,
+                self.ids is None, self._slot_ids, self.stamp, self.points, self.last_distance,
+                self.delivered, self.spread, self.speed_bound, self.cylinder,
+                self.clock_tolerance, self.params.timeout, codes, detail)
+            stored |= more
+            if q < len(ids):                     # a sender first heard: its slot, then on
+                self._add_slot(int(ids[q]))
         if stored:
             self.version += 1
+        for q in np.flatnonzero(codes > NEW_SENDER):
+            self._refuse(REFUSED_ROWS[codes[q]], self._refusal(
+                codes[q], int(ids[q]), float(stamps[q]), points[q], detail[q], now), now,
+                problems)
         return problems
+
+    def _add_slot(self, k: int) -> None:
+        """A slot for sender ``k``, never heard (stamp -inf: not used until it is stored)."""
+        self.slots[k] = len(self.slots)
+        self._slot_ids = np.append(self._slot_ids, k)
+        self.stamp = np.append(self.stamp, -np.inf)
+        self.points = np.vstack([self.points, np.zeros((1, self.points.shape[1]))])
+        self.last_distance = np.append(self.last_distance, np.inf)
+        self.delivered = np.append(self.delivered, -np.inf)
+
+    def _refusal(self, code: int, k: int, stamp: float, point: np.ndarray,
+                 detail: np.ndarray, now: float) -> str:
+        """The message of a row :func:`receive_rows` refused with ``code``."""
+        bound = f'{self.speed_bound:g} m/s'
+        if code == OWN_ID:
+            return f'neighbour data lists this agent (id {k}) itself'
+        if code == UNKNOWN_ID:
+            return f'neighbour id {k} is not an agent of the scenario {sorted(self.ids)}'
+        if code == NOT_FINITE:
+            return f'neighbour {k}: non-finite point {point.tolist()} or stamp {stamp}'
+        if code == TOO_FAST:
+            return (f'neighbour {k}: velocity {np.round(point[3:], 3).tolist()} is faster '
+                    f'than {bound}')
+        if code == FUTURE_STAMP:
+            return (f'neighbour {k}: stamp {stamp:.3f} s is {stamp - now:.3f} s ahead of '
+                    'this clock')
+        if code == CONFLICTING_ROWS:
+            return (f'neighbour {k}: a row {-detail[1]:.3f} s older than the stored one is '
+                    f'{detail[0]:.3f} m from it (bound {bound}): two sources for one id?')
+        return (f'neighbour {k}: point {np.round(point[:3], 3).tolist()} is '
+                f'{detail[0]:.3f} m from its last one, {detail[1]:.3f} s before (bound '
+                f'{bound})')

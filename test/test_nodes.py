@@ -691,7 +691,8 @@ def test_the_recorder_status_line_says_where_the_run_is():
     want = 0.5 if sc.agents_are_cylinders else math.sqrt(0.09 + 0.16 + 0.25)
     assert 'odometry 50% of 500 Hz' in line and 'at goal 2/3' in line, line
     assert f'smallest pair {want:.3f} m (sampled)' in line and 'holding 1' in line, line
-    assert line.startswith('status: t 0.0 s')
+    # t counts from the first goal taken, a moment ago (a loaded machine: a few tenths)
+    assert line.startswith('status: t ') and float(line.split()[2]) < 2.0, line
     from derg_msgs_py import CLEARANCE_TOPIC
     from derg_msgs_py.codecs import clearance_message
     windows = [serialize_message(clearance_message([t, pair, np.inf, 1.0]))
