@@ -396,13 +396,14 @@ def step_agents(runtimes: Sequence[AgentRuntime], now: float, steps: int = 1, *,
     if not gov.reference_filter.compiled:           # ORCA: RVO2 from Python
         orca_rows_into(rows_out, [a.orca_filter() for a in active], kernel, hold)
     out = output_of(rows_out)
+    new_v = out.v
     results: list[np.ndarray | None] = []
     j = 0
     for a in runtimes:
         if a.v is None:
             results.append(None)
             continue
-        a.v = out.v[j]
+        a.v = new_v[j]
         a.hold_reason = int(reasons[j])
         a.last_output, a.last_row = out, j       # indexed only when diagnostics publish
         results.append(a.v)

@@ -88,12 +88,11 @@ def compiled_signatures() -> dict[str, int]:
 def lead_of(*arrays: np.ndarray, widths: tuple[int, ...]) -> tuple[int, ...]:
     """The common leading shape of ``arrays``, each (..., width) (width 0: a scalar per
     row, (...)); the broadcast of them when they differ."""
-    shapes = []
-    for a, w in zip(arrays, widths):
-        shape = a.shape if isinstance(a, np.ndarray) else np.shape(a)   # np.shape: 1 us
-        shapes.append(shape[:len(shape) - (1 if w else 0)])
+    shapes = [(a.shape if isinstance(a, np.ndarray) else np.shape(a))[:-1] if w   # np.shape:
+              else (a.shape if isinstance(a, np.ndarray) else np.shape(a))         # 1 us
+              for a, w in zip(arrays, widths)]
     first = shapes[0]
-    if all(s == first for s in shapes[1:]):
+    if shapes.count(first) == len(shapes):
         return first
     return np.broadcast_shapes(*shapes)
 

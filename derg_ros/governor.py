@@ -9,7 +9,7 @@ agent's step is the compiled :func:`governor_step_into`.
 from __future__ import annotations
 
 import math
-from typing import NamedTuple
+from collections.abc import Iterator
 
 import numpy as np
 
@@ -83,35 +83,73 @@ from derg_ros.safety_margin import (
 )
 from derg_ros.world import PackedWorld, World, pack_world, world_index
 
-
-class GovernorOutput(NamedTuple):
-    """The new applied reference and every term that produced it, leading shape (...)."""
-
-    v: np.ndarray
-    """New applied reference [p^v (m, world), psi^v (rad)], (..., 4)."""
-    delta: np.ndarray
-    """Delta of (39), (...)."""
-    dsm_s: np.ndarray
-    """Saturation DSM (47), (53) or (55), (...)."""
-    dsm_w: np.ndarray
-    """Wall DSM (58), +inf without walls, (...)."""
-    dsm_o: np.ndarray
-    """Obstacle DSM (61), +inf without obstacles, (...)."""
-    dsm_a: np.ndarray
-    """Agent DSM (64), +inf when agent constraints are off, (...)."""
-    dsm_yaw: np.ndarray
-    """Yaw DSM (56), (...)."""
-    rho: np.ndarray
-    """Navigation field (25) before the projection, (rho_p, rho_psi), (..., 4)."""
-    voltages: np.ndarray
-    """PSC motor voltages U_j for the current (x, v) [V], (..., 4)."""
-
-
 OUT_V, OUT_DELTA, OUT_DSM_S, OUT_DSM_W, OUT_DSM_O, OUT_DSM_A, OUT_DSM_YAW = \
     0, 4, 5, 6, 7, 8, 9
 OUT_RHO, OUT_VOLTAGES, OUT_PROJECTION, OUT_SIZE = 10, 14, 18, 19
 """Layout of one agent's row written by :func:`governor_step_into` (``OUT_PROJECTION``:
 the ``PROJECTION_*`` code of the step's projection, :func:`project_step_into`)."""
+
+
+class GovernorOutput:
+    """The new applied reference and every term that produced it, leading shape (...):
+    views of the step's ``OUT_*`` rows (..., OUT_SIZE), each made when it is read (a node
+    reads v every tick and the rest only for its diagnostics). Iterates over
+    :attr:`_fields` in order, as a named tuple would."""
+
+    __slots__ = ('rows',)
+    _fields = ('v', 'delta', 'dsm_s', 'dsm_w', 'dsm_o', 'dsm_a', 'dsm_yaw', 'rho', 'voltages')
+
+    def __init__(self, rows: np.ndarray) -> None:
+        self.rows = rows
+        """The ``OUT_*`` rows (..., OUT_SIZE) the fields are views of."""
+
+    def __iter__(self) -> Iterator[np.ndarray]:
+        return (getattr(self, name) for name in self._fields)
+
+    @property
+    def v(self) -> np.ndarray:
+        """New applied reference [p^v (m, world), psi^v (rad)], (..., 4)."""
+        return self.rows[..., OUT_V:OUT_V + 4]
+
+    @property
+    def delta(self) -> np.ndarray:
+        """Delta of (39), (...)."""
+        return self.rows[..., OUT_DELTA]
+
+    @property
+    def dsm_s(self) -> np.ndarray:
+        """Saturation DSM (47), (53) or (55), (...)."""
+        return self.rows[..., OUT_DSM_S]
+
+    @property
+    def dsm_w(self) -> np.ndarray:
+        """Wall DSM (58), +inf without walls, (...)."""
+        return self.rows[..., OUT_DSM_W]
+
+    @property
+    def dsm_o(self) -> np.ndarray:
+        """Obstacle DSM (61), +inf without obstacles, (...)."""
+        return self.rows[..., OUT_DSM_O]
+
+    @property
+    def dsm_a(self) -> np.ndarray:
+        """Agent DSM (64), +inf when agent constraints are off, (...)."""
+        return self.rows[..., OUT_DSM_A]
+
+    @property
+    def dsm_yaw(self) -> np.ndarray:
+        """Yaw DSM (56), (...)."""
+        return self.rows[..., OUT_DSM_YAW]
+
+    @property
+    def rho(self) -> np.ndarray:
+        """Navigation field (25) before the projection, (rho_p, rho_psi), (..., 4)."""
+        return self.rows[..., OUT_RHO:OUT_RHO + 4]
+
+    @property
+    def voltages(self) -> np.ndarray:
+        """PSC motor voltages U_j for the current (x, v) [V], (..., 4)."""
+        return self.rows[..., OUT_VOLTAGES:OUT_VOLTAGES + 4]
 
 
 W_E, W_E_DOT, W_PSC, W_PARTS = 0, 3, 6, 6 + PSC_OUT
@@ -361,12 +399,8 @@ class GovernorKernel:
 
 
 def output_of(out: np.ndarray) -> GovernorOutput:
-    """``OUT_*`` rows (..., OUT_SIZE) as a :class:`GovernorOutput` of views."""
-    return GovernorOutput(out[..., OUT_V:OUT_V + 4], out[..., OUT_DELTA],
-                          out[..., OUT_DSM_S], out[..., OUT_DSM_W],
-                          out[..., OUT_DSM_O], out[..., OUT_DSM_A],
-                          out[..., OUT_DSM_YAW], out[..., OUT_RHO:OUT_RHO + 4],
-                          out[..., OUT_VOLTAGES:OUT_VOLTAGES + 4])
+    """``OUT_*`` rows (..., OUT_SIZE) as a :class:`GovernorOutput` (views, made when read)."""
+    return GovernorOutput(out)
 
 
 def governor_step(x: np.ndarray, v: np.ndarray, r: np.ndarray,

@@ -242,11 +242,10 @@ def pack_neighbours(neighbours: NeighbourSet | np.ndarray | None, lead: tuple[in
         k = neighbours.shape[-2]
         return rows(neighbours, lead, (k, NEIGHBOUR_COLUMNS))
     k = neighbours.points.shape[-2]
-    packed = np.empty(lead + (k, NEIGHBOUR_COLUMNS))
+    packed = np.zeros(lead + (k, NEIGHBOUR_COLUMNS))     # the velocity columns stay 0
     packed[..., :3] = neighbours.points
     packed[..., 3] = neighbours.valid
     packed[..., 4] = neighbours.margin
-    packed[..., NEIGHBOUR_VELOCITY:] = 0.0
     return packed.reshape(-1, k, NEIGHBOUR_COLUMNS)
 
 
