@@ -318,11 +318,21 @@ class PaddedTables:
         return self.arrays
 
 
+def neighbour_reason(hold: bool, too_close: bool, quiet: bool) -> int:
+    """The hold code of a receiver's neighbour flags (:func:`neighbour_rows_into`): a
+    neighbour within S_a before a quiet radio before stale data; HOLD_NONE without a hold."""
+    if too_close:
+        return HOLD_NEIGHBOUR_WITHIN_S_A
+    if quiet:
+        return HOLD_RADIO_QUIET
+    return HOLD_NEIGHBOURS if hold else HOLD_NONE
+
+
 def _neighbour_rows(active: Sequence[AgentRuntime], now: float, padding: PaddedTables
-                    ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+                    ) -> tuple[np.ndarray, list[list[bool]]]:
     """Every runtime's neighbour table, padded to one (N, K) array, through one
     :func:`~derg_ros.receiver.neighbour_rows_of_receivers` call into the padding's rows:
-    (packed rows (N, K', 8), hold, too_close, quiet (N,))."""
+    (packed rows (N, K', 8), each receiver's [hold, too close, quiet] flags)."""
     tables = [a.neighbours for a in active]
     stamp, points, heard, last, delivered = padding.arrays_of(tables)
     gov = active[0].governor
@@ -339,8 +349,7 @@ def _neighbour_rows(active: Sequence[AgentRuntime], now: float, padding: PaddedT
         decentralized=first.params.policy == 'decentralized',
         s_a=gov.reference_filter.worst_case_s_a(erg.s_a), speed_bound=erg.speed_bound,
         cylinder=first.cylinder, compact=True, out=out, flags=flags)
-    return (out[:, :kept], flags[:, HOLD_FLAG], flags[:, TOO_CLOSE_FLAG],
-            flags[:, QUIET_FLAG])
+    return out[:, :kept], flags.tolist()
 
 
 def orca_rows_into(rows_out: np.ndarray, filters: list[OrcaFilter], kernel: GovernorKernel,
@@ -372,24 +381,22 @@ def step_agents(runtimes: Sequence[AgentRuntime], now: float, steps: int = 1, *,
     if not active:
         return [None] * len(runtimes)
     gov = active[0].governor
-    hold = np.zeros(len(active), dtype=bool)
-    reasons = np.zeros(len(active), dtype=int)
-    neighbours = None
+    neighbours, flags = None, None
     if gov.agent_constraints:
-        neighbours, held, too_close, quiet = _neighbour_rows(
+        neighbours, flags = _neighbour_rows(
             active, now, padding if padding is not None else PaddedTables())
-        hold |= held
-        reasons[held] = HOLD_NEIGHBOURS
-        reasons[quiet] = HOLD_RADIO_QUIET
-        reasons[too_close] = HOLD_NEIGHBOUR_WITHIN_S_A
     slots = 0 if neighbours is None else neighbours.shape[-2]
     kernel = active[0].kernel_for(len(active), slots)
+    kx, kv, kr, hold = kernel.x, kernel.v, kernel.r, kernel.hold
+    reasons = []
     for i, a in enumerate(active):
-        own = a.hold_reason_at(now)
-        if own:
-            hold[i], reasons[i] = True, own
-        kernel.x[i], kernel.v[i], kernel.r[i] = a.x, a.v, a.goal
-    kernel.hold[:] = hold
+        reason = a.hold_reason_at(now)
+        if not reason and flags is not None:
+            f = flags[i]
+            reason = neighbour_reason(f[HOLD_FLAG], f[TOO_CLOSE_FLAG], f[QUIET_FLAG])
+        reasons.append(reason)
+        hold[i] = reason != HOLD_NONE
+        kx[i], kv[i], kr[i] = a.x, a.v, a.goal
     if neighbours is not None:
         kernel.neighbours[:] = neighbours
     rows_out = kernel.step(steps).copy()            # the kernel's rows are reused next tick
@@ -404,7 +411,7 @@ def step_agents(runtimes: Sequence[AgentRuntime], now: float, steps: int = 1, *,
             results.append(None)
             continue
         a.v = new_v[j]
-        a.hold_reason = int(reasons[j])
+        a.hold_reason = reasons[j]
         a.last_output, a.last_row = out, j       # indexed only when diagnostics publish
         results.append(a.v)
         j += 1
