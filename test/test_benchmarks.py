@@ -34,6 +34,16 @@ def test_bench_readers_runs_on_a_tiny_size():
     assert int(one.rsplit('took', 1)[1]) > 0, one           # the reader took messages
 
 
+def test_bench_dds_ops_runs_on_a_tiny_size():
+    proc = run_benchmark('bench_dds_ops.py', '--seconds', '1', '--readers', '0,1',
+                         '--domain-id', str(next_domain_id()), timeout=300)
+    assert proc.returncode == 0, proc.stdout + proc.stderr
+    one = next(s for s in proc.stdout.splitlines() if s.startswith('  1 p^v readers'))
+    assert 'publish' in one and 'process cores' in one, one
+    taken = float(one.rsplit('odometry taken', 1)[1])
+    assert taken > 0.5, one                                 # the source's messages came
+
+
 def test_bench_governor_runs_on_a_tiny_size():
     proc = subprocess.run([sys.executable, 'benchmarks/bench_governor.py', '--repeats', '1',
                            '--scale', '0.01'], cwd=ROOT, capture_output=True, text=True,
