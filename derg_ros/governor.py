@@ -90,6 +90,16 @@ OUT_RHO, OUT_VOLTAGES, OUT_PROJECTION, OUT_SIZE = 10, 14, 18, 19
 the ``PROJECTION_*`` code of the step's projection, :func:`project_step_into`)."""
 
 
+class _Column:
+    """A field of :class:`GovernorOutput`: the view ``rows[..., index]``, made when read."""
+
+    def __init__(self, index: int | slice, doc: str) -> None:
+        self.index, self.__doc__ = index, doc
+
+    def __get__(self, output: GovernorOutput | None, owner: type) -> np.ndarray:
+        return self if output is None else output.rows[..., self.index]
+
+
 class GovernorOutput:
     """The new applied reference and every term that produced it, leading shape (...):
     views of the step's ``OUT_*`` rows (..., OUT_SIZE), each made when it is read (a node
@@ -99,57 +109,25 @@ class GovernorOutput:
     __slots__ = ('rows',)
     _fields = ('v', 'delta', 'dsm_s', 'dsm_w', 'dsm_o', 'dsm_a', 'dsm_yaw', 'rho', 'voltages')
 
+    v = _Column(slice(OUT_V, OUT_V + 4),
+                'New applied reference [p^v (m, world), psi^v (rad)], (..., 4).')
+    delta = _Column(OUT_DELTA, 'Delta of (39), (...).')
+    dsm_s = _Column(OUT_DSM_S, 'Saturation DSM (47), (53) or (55), (...).')
+    dsm_w = _Column(OUT_DSM_W, 'Wall DSM (58), +inf without walls, (...).')
+    dsm_o = _Column(OUT_DSM_O, 'Obstacle DSM (61), +inf without obstacles, (...).')
+    dsm_a = _Column(OUT_DSM_A, 'Agent DSM (64), +inf when agent constraints are off, (...).')
+    dsm_yaw = _Column(OUT_DSM_YAW, 'Yaw DSM (56), (...).')
+    rho = _Column(slice(OUT_RHO, OUT_RHO + 4),
+                  'Navigation field (25) before the projection, (rho_p, rho_psi), (..., 4).')
+    voltages = _Column(slice(OUT_VOLTAGES, OUT_VOLTAGES + 4),
+                       'PSC motor voltages U_j for the current (x, v) [V], (..., 4).')
+
     def __init__(self, rows: np.ndarray) -> None:
         self.rows = rows
         """The ``OUT_*`` rows (..., OUT_SIZE) the fields are views of."""
 
     def __iter__(self) -> Iterator[np.ndarray]:
         return (getattr(self, name) for name in self._fields)
-
-    @property
-    def v(self) -> np.ndarray:
-        """New applied reference [p^v (m, world), psi^v (rad)], (..., 4)."""
-        return self.rows[..., OUT_V:OUT_V + 4]
-
-    @property
-    def delta(self) -> np.ndarray:
-        """Delta of (39), (...)."""
-        return self.rows[..., OUT_DELTA]
-
-    @property
-    def dsm_s(self) -> np.ndarray:
-        """Saturation DSM (47), (53) or (55), (...)."""
-        return self.rows[..., OUT_DSM_S]
-
-    @property
-    def dsm_w(self) -> np.ndarray:
-        """Wall DSM (58), +inf without walls, (...)."""
-        return self.rows[..., OUT_DSM_W]
-
-    @property
-    def dsm_o(self) -> np.ndarray:
-        """Obstacle DSM (61), +inf without obstacles, (...)."""
-        return self.rows[..., OUT_DSM_O]
-
-    @property
-    def dsm_a(self) -> np.ndarray:
-        """Agent DSM (64), +inf when agent constraints are off, (...)."""
-        return self.rows[..., OUT_DSM_A]
-
-    @property
-    def dsm_yaw(self) -> np.ndarray:
-        """Yaw DSM (56), (...)."""
-        return self.rows[..., OUT_DSM_YAW]
-
-    @property
-    def rho(self) -> np.ndarray:
-        """Navigation field (25) before the projection, (rho_p, rho_psi), (..., 4)."""
-        return self.rows[..., OUT_RHO:OUT_RHO + 4]
-
-    @property
-    def voltages(self) -> np.ndarray:
-        """PSC motor voltages U_j for the current (x, v) [V], (..., 4)."""
-        return self.rows[..., OUT_VOLTAGES:OUT_VOLTAGES + 4]
 
 
 W_E, W_E_DOT, W_PSC, W_PARTS = 0, 3, 6, 6 + PSC_OUT
