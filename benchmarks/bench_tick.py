@@ -15,11 +15,12 @@ one, and nothing else.
 Two layouts: ``swarm``, every agent in one :func:`tick_agents` call (derg_swarm), and
 ``agent``, one call an agent (derg_agent, each with its own pacing and tables). For each it
 prints, per agent and tick, the whole tick, the compiled governor step inside it
-(``GovernorKernel.step``), rclpy's ``publish`` of p^v and diagnostics, and the rest: the
-Python glue that the target (20 us an agent) is about. Medians over repeats of whole
-flights, every repeat printed. With ``--baseline DIR`` (a git worktree of another commit)
-the same flights run with that code in a subprocess of the same run, repeat by repeat
-alternated, and the ratios are printed.
+(``GovernorKernel.step``, or the one call of the neighbour rules and the step,
+``agent.neighbour_and_governor_rows``, where the code has it), rclpy's ``publish`` of
+p^v and diagnostics, and the rest: the Python glue that the target (20 us an agent) is
+about. Medians over repeats of whole flights, every repeat printed. With ``--baseline
+DIR`` (a git worktree of another commit) the same flights run with that code in a
+subprocess of the same run, repeat by repeat alternated, and the ratios are printed.
 """
 
 from __future__ import annotations
@@ -89,6 +90,10 @@ def fly(scenario_path: Path, seconds: float, layout: str) -> dict[str, float]:
     step = governor.GovernorKernel.step
     timed = Timed(step, spent, 'kernel', on)
     governor.GovernorKernel.step = lambda self, steps=1: timed(self, steps)   # a method again
+    from derg_ros import agent as agent_module
+    fused = getattr(agent_module, 'neighbour_and_governor_rows', None)
+    if fused is not None:       # the neighbour rules and the step in one compiled call
+        agent_module.neighbour_and_governor_rows = Timed(fused, spent, 'kernel', on)
     dt = scenario.erg.dt
     groups = [nodes] if layout == 'swarm' else [[n] for n in nodes]
     pacing = [FixedRateClock(dt, 5) for _ in groups]
@@ -130,6 +135,8 @@ def fly(scenario_path: Path, seconds: float, layout: str) -> dict[str, float]:
         u = pre_stabilizing_control(x, v, controller).voltages
         x = rk4_step(x, u, dt, scenario.vehicle, controller.mixer)
     governor.GovernorKernel.step = step
+    if fused is not None:
+        agent_module.neighbour_and_governor_rows = fused
     for node in nodes:
         node.destroy_node()
     per = 1e6 / (ticks * len(nodes))

@@ -25,10 +25,17 @@ from functools import cached_property
 import numpy as np
 
 from derg_ros.admissible import admissible_reference
-from derg_ros.governor import OUT_DELTA, OUT_PROJECTION, OUT_V, GovernorKernel, output_of
+from derg_ros.compiled import kernel
+from derg_ros.governor import (
+    OUT_DELTA,
+    OUT_PROJECTION,
+    OUT_V,
+    GovernorKernel,
+    governor_rows,
+    output_of,
+)
 from derg_ros.governor_constants import Governor
 from derg_ros.model import ATT, POS, hover_state
-from derg_ros.navigation import NEIGHBOUR_COLUMNS
 from derg_ros.peers.orca import OrcaFilter, orca_references
 from derg_ros.plausibility import CLOCK_TOLERANCE, goal_accepted, stamp_in_future
 from derg_ros.projection import PROJECTION_FREE
@@ -39,7 +46,7 @@ from derg_ros.receiver import (
     QUIET_FLAG,
     TOO_CLOSE_FLAG,
     NeighbourTable,
-    neighbour_rows_of_receivers,
+    neighbour_rows_into,
 )
 from derg_ros.teleop import formation_references
 from derg_ros.verdicts import UNSTABLE_SPEED
@@ -286,10 +293,22 @@ class PaddedTables:
         self.tables: tuple[NeighbourTable, ...] = ()
         self.versions: tuple[int, ...] = ()
         self.arrays: tuple[np.ndarray, ...] = ()
-        self.out = np.empty((0, 0, NEIGHBOUR_COLUMNS))
-        """The packed rows (N, K, 8) of the last step, written in place."""
         self.flags = np.empty((0, 3), dtype=np.bool_)
         """Each receiver's hold, too-close and quiet flags (N, 3) of the last step."""
+        self._rules: tuple = ()
+
+    def rules_of(self, gov: Governor, table: NeighbourTable) -> tuple:
+        """The receivers' rules of :func:`neighbour_and_governor_rows` (own_position,
+        radius, timeout, decentralized, s_a, speed_bound, cylinder): the group's governor
+        and the settings its tables share, taken once."""
+        if not self._rules or self._rules[0] is not gov or self._rules[1] is not table:
+            erg = gov.erg
+            self._rules = (gov, table, (
+                bool(gov.reference_filter.shares_positions), float(table.radius),
+                float(table.params.timeout), table.params.policy == 'decentralized',
+                float(gov.reference_filter.worst_case_s_a(erg.s_a)), float(erg.speed_bound),
+                bool(table.cylinder)))
+        return self._rules[2]
 
     def arrays_of(self, tables: Sequence[NeighbourTable]) -> tuple[np.ndarray, ...]:
         """(stamp, points, heard, last distance, delivered) of ``tables``, padded."""
@@ -312,8 +331,7 @@ class PaddedTables:
                 delivered[i, :m] = t.delivered
         self.tables, self.versions = tuple(tables), versions
         self.arrays = stamp, points, heard, last, delivered
-        if self.out.shape[:2] != (n, k):
-            self.out = np.empty((n, k, NEIGHBOUR_COLUMNS))
+        if self.flags.shape[0] != n:
             self.flags = np.empty((n, 3), dtype=np.bool_)
         return self.arrays
 
@@ -328,28 +346,51 @@ def neighbour_reason(hold: bool, too_close: bool, quiet: bool) -> int:
     return HOLD_NEIGHBOURS if hold else HOLD_NONE
 
 
-def _neighbour_rows(active: Sequence[AgentRuntime], now: float, padding: PaddedTables
-                    ) -> tuple[np.ndarray, list[list[bool]]]:
-    """Every runtime's neighbour table, padded to one (N, K) array, through one
-    :func:`~derg_ros.receiver.neighbour_rows_of_receivers` call into the padding's rows:
-    (packed rows (N, K', 8), each receiver's [hold, too close, quiet] flags)."""
+@kernel
+def neighbour_and_governor_rows(t: float, stamp: np.ndarray, received: np.ndarray,
+                                heard: np.ndarray, last_distance: np.ndarray,
+                                delivered: np.ndarray, radio_at: np.ndarray,
+                                own_position: bool, radius: float, timeout: float,
+                                decentralized: bool, s_a: float, speed_bound: float,
+                                cylinder: bool, x: np.ndarray, v: np.ndarray, r: np.ndarray,
+                                hold: np.ndarray, world_index: np.ndarray, walls: np.ndarray,
+                                obstacles: np.ndarray, neighbours: np.ndarray, c: np.ndarray,
+                                h: float, out: np.ndarray, flags: np.ndarray) -> None:
+    """One batched step of N receivers in one compiled call: each receiver's neighbour rules
+    (:func:`~derg_ros.receiver.neighbour_rows_into`, compact, into ``neighbours`` (N, K, 8)
+    and ``flags`` (N, 3)) at ``t`` [s] from its padded table (``stamp``, ``received``,
+    ``heard``, ``last_distance``, ``delivered`` (N, K), ``radio_at`` (N,); ranged from its
+    position x when ``own_position``, else from p^v), its hold (``hold`` (N,), its own
+    reasons on entry) joined by the neighbour hold, then :func:`governor_rows`. An unused
+    slot adds nothing to the step, so the K slots give the step of the used ones."""
+    age = np.empty(stamp.shape[1])
+    for i in range(stamp.shape[0]):
+        for q in range(stamp.shape[1]):
+            age[q] = t - delivered[i, q]
+        p = x[i, :3] if own_position else v[i, :3]
+        neighbour_rows_into(t, stamp[i], received[i], heard[i], last_distance[i], age,
+                            t - radio_at[i], p, radius, timeout, decentralized, s_a,
+                            speed_bound, cylinder, True, neighbours[i], flags[i])
+        hold[i] = hold[i] or flags[i, HOLD_FLAG]
+    governor_rows(x, v, r, hold, world_index, walls, obstacles, neighbours, c, h, out)
+
+
+def step_with_neighbours(active: Sequence[AgentRuntime], now: float, steps: int,
+                         padding: PaddedTables, kernel: GovernorKernel) -> list[list[bool]]:
+    """:func:`neighbour_and_governor_rows` of ``active`` on ``kernel``'s rows (their x, v,
+    goal and own holds already written) and the group's padded tables; returns each
+    receiver's [hold, too close, quiet] neighbour flags."""
     tables = [a.neighbours for a in active]
     stamp, points, heard, last, delivered = padding.arrays_of(tables)
     gov = active[0].governor
-    erg = gov.erg
-    first = tables[0]
-    # a peer that uses the neighbours' positions themselves ranges from its own position
-    own = gov.reference_filter.shares_positions
-    p_v = np.array([a.x[:3] if own else a.v[:3] for a in active])   # np.array: a third of
-    radio_age = now - np.array([t.radio_at for t in tables])          # np.stack's cost
-    out, flags = padding.out, padding.flags
-    kept = neighbour_rows_of_receivers(
-        now, stamp, points, heard, last, now - delivered, radio_age, p_v,
-        radius=first.radius, timeout=first.params.timeout,
-        decentralized=first.params.policy == 'decentralized',
-        s_a=gov.reference_filter.worst_case_s_a(erg.s_a), speed_bound=erg.speed_bound,
-        cylinder=first.cylinder, compact=True, out=out, flags=flags)
-    return out[:, :kept], flags.tolist()
+    rules = padding.rules_of(gov, tables[0])
+    radio_at = np.array([t.radio_at for t in tables])
+    world = kernel.world
+    neighbour_and_governor_rows(
+        now, stamp, points, heard, last, delivered, radio_at, *rules, kernel.x, kernel.v,
+        kernel.r, kernel.hold, kernel.index, world.walls, world.obstacles, kernel.neighbours,
+        gov.constants, steps * gov.erg.dt, kernel.out, padding.flags)
+    return padding.flags.tolist()
 
 
 def orca_rows_into(rows_out: np.ndarray, filters: list[OrcaFilter], kernel: GovernorKernel,
@@ -381,25 +422,25 @@ def step_agents(runtimes: Sequence[AgentRuntime], now: float, steps: int = 1, *,
     if not active:
         return [None] * len(runtimes)
     gov = active[0].governor
-    neighbours, flags = None, None
-    if gov.agent_constraints:
-        neighbours, flags = _neighbour_rows(
-            active, now, padding if padding is not None else PaddedTables())
-    slots = 0 if neighbours is None else neighbours.shape[-2]
+    padding = padding if padding is not None else PaddedTables()
+    slots = (padding.arrays_of([a.neighbours for a in active])[0].shape[1]
+             if gov.agent_constraints else 0)
     kernel = active[0].kernel_for(len(active), slots)
     kx, kv, kr, hold = kernel.x, kernel.v, kernel.r, kernel.hold
     reasons = []
     for i, a in enumerate(active):
         reason = a.hold_reason_at(now)
-        if not reason and flags is not None:
-            f = flags[i]
-            reason = neighbour_reason(f[HOLD_FLAG], f[TOO_CLOSE_FLAG], f[QUIET_FLAG])
         reasons.append(reason)
         hold[i] = reason != HOLD_NONE
         kx[i], kv[i], kr[i] = a.x, a.v, a.goal
-    if neighbours is not None:
-        kernel.neighbours[:] = neighbours
-    rows_out = kernel.step(steps).copy()            # the kernel's rows are reused next tick
+    if slots:
+        flags = step_with_neighbours(active, now, steps, padding, kernel)
+        reasons = [reason or neighbour_reason(f[HOLD_FLAG], f[TOO_CLOSE_FLAG],
+                                              f[QUIET_FLAG])
+                   for reason, f in zip(reasons, flags)]
+    else:
+        kernel.step(steps)
+    rows_out = kernel.out.copy()                    # the kernel's rows are reused next tick
     if not gov.reference_filter.compiled:           # ORCA: RVO2 from Python
         orca_rows_into(rows_out, [a.orca_filter() for a in active], kernel, hold)
     out = output_of(rows_out)

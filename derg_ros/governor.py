@@ -325,9 +325,13 @@ def reference_filter_step_into(x: np.ndarray, v: np.ndarray, r: np.ndarray, hold
 
 
 @kernel
-def _governor_rows(x: np.ndarray, v: np.ndarray, r: np.ndarray, hold: np.ndarray,
+def governor_rows(x: np.ndarray, v: np.ndarray, r: np.ndarray, hold: np.ndarray,
                    world_index: np.ndarray, walls: np.ndarray, obstacles: np.ndarray,
                    neighbours: np.ndarray, c: np.ndarray, h: float, out: np.ndarray) -> None:
+    """:func:`reference_filter_step_into` of every row: states ``x`` (N, 12), references
+    ``v`` and goals ``r`` (N, 4), ``hold`` (N,), each row's packed world ``world_index``
+    (N,) into ``walls`` and ``obstacles``, packed neighbours (N, K, 8), constants ``c``,
+    step ``h`` [s], ``OUT_*`` rows into ``out`` (N, OUT_SIZE)."""
     size = walls.shape[1] + obstacles.shape[1] + neighbours.shape[1] + PEER_ROWS
     cons_h, cons_n = np.empty(size), np.empty((size, 3))
     cons_m, cons_s = np.empty(size), np.empty(size)
@@ -359,14 +363,15 @@ class GovernorKernel:
         """Packed neighbour rows (agents, slots, 8) of :mod:`derg_ros.navigation`."""
         self.out = np.empty((agents, OUT_SIZE))
         """The ``OUT_*`` rows of the last step."""
-        self._index = np.zeros(agents, dtype=np.int64)
+        self.index = np.zeros(agents, dtype=np.int64)
+        """Each row's world (all 0: one world)."""
         if world.walls.shape[0] != 1:
             raise ValueError('GovernorKernel takes one world')
 
     def step(self, steps: int = 1) -> np.ndarray:
         """One D-ERG step of every agent (:func:`governor_step_into`); returns :attr:`out`,
         whose columns ``OUT_V:OUT_V + 4`` are the new applied references."""
-        _governor_rows(self.x, self.v, self.r, self.hold, self._index, self.world.walls,
+        governor_rows(self.x, self.v, self.r, self.hold, self.index, self.world.walls,
                        self.world.obstacles, self.neighbours, self.gov.constants,
                        steps * self.gov.erg.dt, self.out)
         return self.out
@@ -422,7 +427,7 @@ def governor_step(x: np.ndarray, v: np.ndarray, r: np.ndarray,
                  else np.ascontiguousarray(np.broadcast_to(hold, lead),
                                            dtype=np.bool_).reshape(-1))
     out = np.empty((count, OUT_SIZE))
-    _governor_rows(rows(x, lead, 12), rows(v, lead, 4), rows(r, lead, 4), hold_rows,
+    governor_rows(rows(x, lead, 12), rows(v, lead, 4), rows(r, lead, 4), hold_rows,
                    world_index(packed, lead),
                    packed.walls, packed.obstacles, pack_neighbours(neighbours, lead),
                    gov.constants, float(steps * gov.erg.dt), out)

@@ -64,10 +64,17 @@ def test_agents_without_odometry_are_skipped_and_silent_neighbours_hold():
     assert a.hold_reason == HOLD_NEIGHBOURS
 
 
+def rows_stepped(a, now, padding):
+    """The packed neighbour rows (1, K, 8) the governor step of agent ``a`` at ``now`` used
+    (its batch's kernel rows; ``a`` leads its batch of one)."""
+    step_agents([a], now, padding=padding)
+    return a.kernel_for(1, a.neighbours.stamp.size).neighbours
+
+
 def test_a_new_packet_reaches_the_next_step():
     """The padded neighbour arrays are reused between packets (500 Hz ticks, 100 Hz
     packets) and rebuilt after one: a neighbour that moves closer is seen at once."""
-    from derg_ros.agent import PaddedTables, _neighbour_rows
+    from derg_ros.agent import PaddedTables
 
     scenario = load_scenario(SCENARIOS / 'fig12.yaml')
     gov = designed_governor(scenario.vehicle, scenario.gains, scenario.erg, agent_constraints=True)
@@ -78,14 +85,14 @@ def test_a_new_packet_reaches_the_next_step():
     first = padding.arrays_of([a.neighbours])
     assert padding.arrays_of([a.neighbours]) is first       # reused, no packet between
     assert PaddedTables().arrays_of([a.neighbours]) is not first    # no cache in the module
-    np.testing.assert_array_equal(_neighbour_rows([a], 1.002, padding)[0][0, 0, :3],
+    np.testing.assert_array_equal(rows_stepped(a, 1.002, padding)[0, 0, :3],
                                   [3.0, 0.0, 1.0])
     a.on_neighbours(np.array([2]), np.array([1.004]), np.array([[2.99, 0.0, 1.0]]), 1.004)
-    moved = _neighbour_rows([a], 1.006, padding)[0]
+    moved = rows_stepped(a, 1.006, padding)
     np.testing.assert_array_equal(moved[0, 0, :3], [2.99, 0.0, 1.0])
     a.on_neighbours(np.array([2]), np.array([1.0]), np.array([[9.0, 0.0, 1.0]]),
                     1.006)                                             # older: dropped
-    np.testing.assert_array_equal(_neighbour_rows([a], 1.008, padding)[0][0, 0, :3],
+    np.testing.assert_array_equal(rows_stepped(a, 1.008, padding)[0, 0, :3],
                                   [2.99, 0.0, 1.0])
 
 
@@ -93,7 +100,7 @@ def test_a_cbf_di_agent_keeps_the_shared_velocities_and_refuses_bad_ones():
     """With the second-order CBF the table keeps (p, dp/dt) of each neighbour and the rows
     the governor reads carry the velocity; rows without velocities, or faster than the
     vehicle's unstable speed, are refused by cause. The agent ranges from its position."""
-    from derg_ros.agent import PaddedTables, _neighbour_rows
+    from derg_ros.agent import PaddedTables
     from derg_ros.config import FilterParams
     from derg_ros.navigation import NEIGHBOUR_VELOCITY
 
@@ -105,7 +112,7 @@ def test_a_cbf_di_agent_keeps_the_shared_velocities_and_refuses_bad_ones():
     a.on_odometry(hover_state(np.array([0.0, 0.0, 1.0])), 1.0, 1.0)
     assert not a.on_neighbours(np.array([2]), np.array([1.0]),
                                np.array([[1.5, 0.0, 1.0, -0.7, 0.1, 0.0]]), 1.0)
-    rows = _neighbour_rows([a], 1.002, PaddedTables())[0]
+    rows = rows_stepped(a, 1.002, PaddedTables())
     np.testing.assert_array_equal(rows[0, 0, :3], [1.5, 0.0, 1.0])
     np.testing.assert_array_equal(rows[0, 0, NEIGHBOUR_VELOCITY:], [-0.7, 0.1, 0.0])
     assert rows[0, 0, 4] == pytest.approx(0.002 * gov.erg.speed_bound)     # stale margin
