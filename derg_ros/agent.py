@@ -312,9 +312,9 @@ class PaddedTables:
 
     def arrays_of(self, tables: Sequence[NeighbourTable]) -> tuple[np.ndarray, ...]:
         """(stamp, points, heard, last distance, delivered) of ``tables``, padded."""
-        versions = tuple(t.version for t in tables)
-        if (self.arrays and versions == self.versions and len(tables) == len(self.tables)
-                and all(a is b for a, b in zip(self.tables, tables))):
+        versions = tuple([t.version for t in tables])
+        key = tuple(tables)         # tables compare by identity
+        if self.arrays and versions == self.versions and key == self.tables:
             return self.arrays
         n, k = len(tables), max(1, max(len(t.stamp) for t in tables))
         stamp = np.zeros((n, k))
@@ -329,7 +329,7 @@ class PaddedTables:
                 stamp[i, :m] = np.where(ok, t.stamp, 0.0)
                 points[i, :m], last[i, :m], heard[i, :m] = t.points, t.last_distance, ok
                 delivered[i, :m] = t.delivered
-        self.tables, self.versions = tuple(tables), versions
+        self.tables, self.versions = key, versions
         self.arrays = stamp, points, heard, last, delivered
         if self.flags.shape[0] != n:
             self.flags = np.empty((n, 3), dtype=np.bool_)
@@ -375,21 +375,20 @@ def neighbour_and_governor_rows(t: float, stamp: np.ndarray, received: np.ndarra
     governor_rows(x, v, r, hold, world_index, walls, obstacles, neighbours, c, h, out)
 
 
-def step_with_neighbours(active: Sequence[AgentRuntime], now: float, steps: int,
-                         padding: PaddedTables, kernel: GovernorKernel) -> list[list[bool]]:
-    """:func:`neighbour_and_governor_rows` of ``active`` on ``kernel``'s rows (their x, v,
-    goal and own holds already written) and the group's padded tables; returns each
-    receiver's [hold, too close, quiet] neighbour flags."""
-    tables = [a.neighbours for a in active]
-    stamp, points, heard, last, delivered = padding.arrays_of(tables)
-    gov = active[0].governor
-    rules = padding.rules_of(gov, tables[0])
+def step_with_neighbours(tables: Sequence[NeighbourTable], arrays: tuple[np.ndarray, ...],
+                         gov: Governor, now: float, steps: int, padding: PaddedTables,
+                         kernel: GovernorKernel) -> list[list[bool]]:
+    """:func:`neighbour_and_governor_rows` on ``kernel``'s rows (the receivers' x, v, goal
+    and own holds already written) and the group's padded ``arrays`` of ``tables``
+    (:meth:`PaddedTables.arrays_of`); returns each receiver's [hold, too close, quiet]
+    neighbour flags."""
+    stamp, points, heard, last, delivered = arrays
     radio_at = np.array([t.radio_at for t in tables])
     world = kernel.world
     neighbour_and_governor_rows(
-        now, stamp, points, heard, last, delivered, radio_at, *rules, kernel.x, kernel.v,
-        kernel.r, kernel.hold, kernel.index, world.walls, world.obstacles, kernel.neighbours,
-        gov.constants, steps * gov.erg.dt, kernel.out, padding.flags)
+        now, stamp, points, heard, last, delivered, radio_at, *padding.rules_of(gov, tables[0]),
+        kernel.x, kernel.v, kernel.r, kernel.hold, kernel.index, world.walls, world.obstacles,
+        kernel.neighbours, gov.constants, steps * gov.erg.dt, kernel.out, padding.flags)
     return padding.flags.tolist()
 
 
@@ -423,8 +422,11 @@ def step_agents(runtimes: Sequence[AgentRuntime], now: float, steps: int = 1, *,
         return [None] * len(runtimes)
     gov = active[0].governor
     padding = padding if padding is not None else PaddedTables()
-    slots = (padding.arrays_of([a.neighbours for a in active])[0].shape[1]
-             if gov.agent_constraints else 0)
+    slots = 0
+    if gov.agent_constraints:
+        tables = [a.neighbours for a in active]
+        arrays = padding.arrays_of(tables)
+        slots = arrays[0].shape[1]
     kernel = active[0].kernel_for(len(active), slots)
     kx, kv, kr, hold = kernel.x, kernel.v, kernel.r, kernel.hold
     reasons = []
@@ -434,7 +436,7 @@ def step_agents(runtimes: Sequence[AgentRuntime], now: float, steps: int = 1, *,
         hold[i] = reason != HOLD_NONE
         kx[i], kv[i], kr[i] = a.x, a.v, a.goal
     if slots:
-        flags = step_with_neighbours(active, now, steps, padding, kernel)
+        flags = step_with_neighbours(tables, arrays, gov, now, steps, padding, kernel)
         reasons = [reason or neighbour_reason(f[HOLD_FLAG], f[TOO_CLOSE_FLAG],
                                               f[QUIET_FLAG])
                    for reason, f in zip(reasons, flags)]
