@@ -33,13 +33,15 @@ from rclpy.serialization import deserialize_message, serialize_message
 from std_msgs.msg import Float64MultiArray, MultiArrayDimension
 
 from derg_msgs_py import WORLD_FRAME
-from derg_ros.compiled import kernel
+from derg_ros.compiled import kernel, writable
 from derg_ros.rotation import (
     body_from_entries,
     body_from_world,
     euler_from_quaternion,
+    euler_of_unit_quaternion,
     quaternion_from_euler,
     rotation_entries,
+    unit_quaternion,
     world_from_body,
     world_from_entries,
     yaw_quaternion,
@@ -516,12 +518,6 @@ def _odometry_rows(x: np.ndarray, out: np.ndarray) -> None:
         out[i, 7], out[i, 8], out[i, 9] = b[0], b[1], b[2]
 
 
-@kernel
-def _world_twist(roll: float, pitch: float, yaw: float, u_x: float, u_y: float,
-                 u_z: float) -> tuple:
-    return _world(_entries(roll, pitch, yaw), u_x, u_y, u_z)
-
-
 def odometry_values(x: np.ndarray) -> np.ndarray:
     """The 13 :data:`ODOM_FIELDS` values of 12-states x, (..., 12) -> (..., 13): the
     quaternion and body-frame twist of :mod:`derg_ros.rotation`, compiled; one call for a
@@ -533,23 +529,39 @@ def odometry_values(x: np.ndarray) -> np.ndarray:
     return out.reshape(x.shape[:-1] + (13,))
 
 
+_unit = kernel(unit_quaternion)
+_euler_unit = kernel(euler_of_unit_quaternion)
+
+
 @kernel
 def _euler_rows(q: np.ndarray, out: np.ndarray, ok: np.ndarray) -> None:
     """(roll, pitch, yaw) of quaternions q (K, 4) (x, y, z, w) into out (K, 3), as
-    :func:`~derg_ros.rotation.euler_from_quaternion`; ok False for a zero or non-finite
-    one."""
+    :func:`~derg_ros.rotation.euler_from_quaternion`; ok False (and NaN) for a zero or
+    non-finite one."""
     for i in range(q.shape[0]):
-        x, y, z, w = q[i, 0], q[i, 1], q[i, 2], q[i, 3]
-        n = np.sqrt(x * x + y * y + z * z + w * w)
-        if not np.isfinite(n) or n < 1e-9:
-            ok[i] = False
+        x, y, z, w = _unit(q[i, 0], q[i, 1], q[i, 2], q[i, 3])
+        ok[i] = not np.isnan(w)
+        if not ok[i]:
             out[i, 0] = out[i, 1] = out[i, 2] = np.nan
             continue
-        ok[i] = True
-        x, y, z, w = x / n, y / n, z / n, w / n
-        out[i, 0] = np.arctan2(2.0 * (w * x + y * z), 1.0 - 2.0 * (x * x + y * y))
-        out[i, 1] = np.arcsin(max(-1.0, min(1.0, 2.0 * (w * y - z * x))))
-        out[i, 2] = np.arctan2(2.0 * (w * z + x * y), 1.0 - 2.0 * (y * y + z * z))
+        out[i, 0], out[i, 1], out[i, 2] = _euler_unit(x, y, z, w)
+
+
+@kernel
+def _state_into(values: np.ndarray, out: np.ndarray) -> bool:
+    """The 12-state of the 13 :data:`ODOM_FIELDS` ``values`` into ``out`` (12,); False (out
+    untouched) when the quaternion is not a rotation."""
+    x, y, z, w = _unit(values[3], values[4], values[5], values[6])
+    if np.isnan(w):
+        return False
+    roll, pitch, yaw = _euler_unit(x, y, z, w)
+    v = _world(_entries(roll, pitch, yaw), values[7], values[8], values[9])
+    for c in range(3):
+        out[c] = values[c]
+        out[9 + c] = values[10 + c]
+    out[3], out[4], out[5] = roll, pitch, yaw
+    out[6], out[7], out[8] = v[0], v[1], v[2]
+    return True
 
 
 @kernel
@@ -592,11 +604,12 @@ def references_from_pose_rows(values: np.ndarray) -> tuple[np.ndarray, np.ndarra
 
 def state_from_odometry_values(values: np.ndarray) -> np.ndarray:
     """The 12-state x of the 13 :data:`ODOM_FIELDS` values (raises ValueError on a bad
-    quaternion)."""
-    px, py, pz, qx, qy, qz, qw, ux, uy, uz, wx, wy, wz = values.tolist()
-    roll, pitch, yaw = euler_from_quaternion(qx, qy, qz, qw)
-    return np.array([px, py, pz, roll, pitch, yaw,
-                     *_world_twist(roll, pitch, yaw, ux, uy, uz), wx, wy, wz])
+    quaternion); one compiled call."""
+    x = np.empty(12)
+    if not _state_into(writable(np.ascontiguousarray(values, dtype=np.float64)), x):
+        qx, qy, qz, qw = np.asarray(values, dtype=float)[3:7].tolist()
+        euler_from_quaternion(qx, qy, qz, qw)      # raises, naming the quaternion
+    return x
 
 
 def reference_values(v: np.ndarray) -> np.ndarray:

@@ -18,6 +18,7 @@ the neighbour timeout. A hold ends by itself when good data returns.
 
 from __future__ import annotations
 
+import math
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from functools import cached_property
@@ -187,7 +188,7 @@ class AgentRuntime:
         re-anchors v at it (:class:`~derg_ros.reanchor.Reanchor`); that returns
         ('re-anchored', message) too."""
         aid = self.settings.agent_id
-        if x.shape != (12,) or not np.isfinite(x).all() or not np.isfinite(stamp):
+        if x.shape != (12,) or not np.isfinite(x).all() or not math.isfinite(stamp):
             self.refuse_odometry('not finite', now)
             return 'not finite', f'agent {aid}: odometry is not a finite 12-state'
         if stamp_in_future(stamp, now, self.settings.clock_tolerance):

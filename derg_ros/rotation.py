@@ -66,20 +66,37 @@ def yaw_quaternion(yaw: float) -> tuple[float, float, float, float]:
     return 0.0, 0.0, math.sin(0.5 * yaw), math.cos(0.5 * yaw)
 
 
-def euler_from_quaternion(x: float, y: float, z: float, w: float) -> tuple[float, float, float]:
-    """(roll, pitch, yaw) [rad] of a quaternion (x, y, z, w), normalised first.
-
-    Raises ValueError for a zero or non-finite quaternion (a message that holds no
-    rotation).
-    """
+def unit_quaternion(x: float, y: float, z: float, w: float
+                    ) -> tuple[float, float, float, float]:
+    """(x, y, z, w) divided by its norm; four NaNs for a zero or non-finite quaternion (one
+    that holds no rotation). Scalars (numba compiles it as it is)."""
     n = math.sqrt(x * x + y * y + z * z + w * w)
     if not math.isfinite(n) or n < 1e-9:
-        raise ValueError(f'quaternion {(x, y, z, w)} is not a rotation')
-    x, y, z, w = x / n, y / n, z / n, w / n
+        return math.nan, math.nan, math.nan, math.nan
+    return x / n, y / n, z / n, w / n
+
+
+def euler_of_unit_quaternion(x: float, y: float, z: float, w: float
+                             ) -> tuple[float, float, float]:
+    """(roll, pitch, yaw) [rad] of a unit quaternion (x, y, z, w). Scalars (numba compiles
+    it as it is)."""
     roll = math.atan2(2.0 * (w * x + y * z), 1.0 - 2.0 * (x * x + y * y))
     pitch = math.asin(max(-1.0, min(1.0, 2.0 * (w * y - z * x))))
     yaw = math.atan2(2.0 * (w * z + x * y), 1.0 - 2.0 * (y * y + z * z))
     return roll, pitch, yaw
+
+
+def euler_from_quaternion(x: float, y: float, z: float, w: float) -> tuple[float, float, float]:
+    """(roll, pitch, yaw) [rad] of a quaternion (x, y, z, w), normalised first
+    (:func:`unit_quaternion`, :func:`euler_of_unit_quaternion`).
+
+    Raises ValueError for a zero or non-finite quaternion (a message that holds no
+    rotation).
+    """
+    ux, uy, uz, uw = unit_quaternion(x, y, z, w)
+    if math.isnan(uw):
+        raise ValueError(f'quaternion {(x, y, z, w)} is not a rotation')
+    return euler_of_unit_quaternion(ux, uy, uz, uw)
 
 
 def euler_from_rotation(r: np.ndarray) -> np.ndarray:

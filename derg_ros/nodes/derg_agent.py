@@ -70,6 +70,15 @@ from derg_ros.agent import (
 )
 from derg_ros.config import FILTERS
 from derg_ros.config_io import ConfigError
+from derg_ros.governor import (
+    OUT_DELTA,
+    OUT_DSM_A,
+    OUT_DSM_O,
+    OUT_DSM_S,
+    OUT_DSM_W,
+    OUT_DSM_YAW,
+    OUT_RHO,
+)
 from derg_ros.governor_constants import Governor, certificate_warning, designed_governor
 from derg_ros.model import hover_state
 from derg_ros.nodes.agent_identity import load_agent_scenario, requested_agent_id
@@ -88,6 +97,10 @@ from derg_ros.radio import POLICIES, RadioParams, ticks_per_packet
 from derg_ros.scenario import Scenario, scenario_with_filter
 
 MODES = ('goal', 'teleop')
+DIAGNOSTIC_OUTPUTS = (OUT_DELTA, OUT_DSM_S, OUT_DSM_W, OUT_DSM_O, OUT_DSM_A, OUT_DSM_YAW,
+                      *range(OUT_RHO, OUT_RHO + 4))
+"""The columns of a governor output row that open the diagnostics (:data:`DIAGNOSTIC_FIELDS`
+delta ... rho_psi), in that order."""
 AGENT_CATCH_UP = 2
 """Governor steps a late tick makes up at most (one Euler step of 2 dt): a tick up to 2 ms
 late loses no governed time; a later one holds v for the rest (counted as skipped)."""
@@ -423,12 +436,11 @@ class AgentNode(Node):
     def diagnostics_values(self, now: float) -> np.ndarray:
         """This agent's row of the last governor output, in DIAGNOSTIC_FIELDS order."""
         rt = self.runtime
-        out, j = rt.last_output, rt.last_row
+        row = rt.last_output.rows[rt.last_row].tolist()
         return np.array([
-            out.delta[j], out.dsm_s[j], out.dsm_w[j], out.dsm_o[j], out.dsm_a[j],
-            out.dsm_yaw[j], *out.rho[j], rt.hold_reason,
+            *[row[k] for k in DIAGNOSTIC_OUTPUTS], rt.hold_reason,
             now - rt.odom_stamp if math.isfinite(rt.odom_stamp) else math.inf,
-            np.count_nonzero(np.isfinite(rt.neighbours.stamp)), *rt.v,
+            np.count_nonzero(np.isfinite(rt.neighbours.stamp)), *rt.v.tolist(),
             *silent_neighbour(rt, now)], dtype=float)
 
 
