@@ -203,6 +203,17 @@ def neighbours_message(ids: np.ndarray, stamps: np.ndarray, points: np.ndarray
     return _labelled_array(rows.reshape(-1, 2 + width), ('neighbour', 'field'))
 
 
+@kernel
+def _not_agent_ids(ids: np.ndarray, most: float, bad: np.ndarray) -> int:
+    """How many ids (K,) are not an integer in [0, ``most``] (NaN and inf are not), each
+    marked in ``bad`` (K,)."""
+    count = 0
+    for k in range(ids.shape[0]):
+        bad[k] = not (0.0 <= ids[k] <= most) or math.floor(ids[k]) != ids[k]
+        count += bad[k]
+    return count
+
+
 def neighbours_from_message(msg: Float64MultiArray | bytes, *, velocities: bool = False
                             ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """(ids (K,) int, stamps (K,) [s], points (K, 3) [m], or (K, 6) with the velocities
@@ -232,9 +243,9 @@ def neighbours_from_message(msg: Float64MultiArray | bytes, *, velocities: bool 
         raise ValueError(f'neighbour data of {data.size} values is not rows of '
                          f'{fields}')
     rows = data.reshape(-1, width)
-    ids = rows[:, 0]
-    bad = ~np.isfinite(ids) | (ids < 0) | (ids > MAX_AGENT_ID) | (ids != np.round(ids))
-    if bad.any():
+    ids = np.ascontiguousarray(rows[:, 0])
+    bad = np.empty(len(ids), dtype=np.bool_)
+    if _not_agent_ids(ids, float(MAX_AGENT_ID), bad):
         raise ValueError(f'neighbour ids {ids[bad][:5].tolist()} are not integers in '
                          f'[0, {MAX_AGENT_ID}]')
     return ids.astype(int), rows[:, 1].copy(), rows[:, 2:len(fields)].copy()
@@ -382,6 +393,7 @@ class FixedLayoutCodec:
             pos += 4 + length
         if pos > first:
             raise ValueError(f'{self.msg_type.__name__}: {strings} strings overlap the floats')
+        self._string_spans = [(pos, pos + len(text), text) for pos, text in self._strings]
         # contiguous runs of float64 offsets, for block writes
         order = np.argsort(self.offsets)
         self._runs: list[tuple[int, np.ndarray]] = []
@@ -414,7 +426,10 @@ class FixedLayoutCodec:
         """True when ``data`` has this layout (same size and the same strings)."""
         if len(data) != self.size:
             return False
-        return all(data[pos:pos + len(text)] == text for pos, text in self._strings)
+        for pos, end, text in self._string_spans:
+            if data[pos:end] != text:
+                return False
+        return True
 
     def decode(self, data: bytes) -> tuple[np.ndarray | None, float | None]:
         """(field values, stamp [s]) of a serialized message; (None, None) when its layout

@@ -35,6 +35,7 @@ import math
 
 import numpy as np
 
+from derg_ros.compiled import kernel, writable
 from derg_ros.governor_constants import (
     DSM_CODES,
     G_DSM,
@@ -67,6 +68,13 @@ def level_block(gov: Governor) -> tuple[np.ndarray, float]:
     return np.ascontiguousarray(c[start:start + 4].reshape(2, 2)), float(c[G_GAMMA_MIN])
 
 
+@kernel
+def sample_level(block: np.ndarray, gamma: float, x: np.ndarray, v: np.ndarray) -> float:
+    """V(x, v) / Gamma of one sample: x (12,) a state, v (>= 3,) its applied reference [m;
+    world], ``block`` (2, 2) the form of V and ``gamma`` its threshold (:func:`level_block`)."""
+    return block_quadratic(block, x[0:3] - v[0:3], x[6:9]) / gamma
+
+
 def certified_level(x: np.ndarray, v: np.ndarray, gov: Governor) -> np.ndarray:
     """V(x, v) / Gamma_min of ``gov``'s saturation strategy, (...): x (..., 12) states,
     v (..., >= 3) applied references [m; world]. The level set 1 is the boundary of the
@@ -74,8 +82,8 @@ def certified_level(x: np.ndarray, v: np.ndarray, gov: Governor) -> np.ndarray:
     block, gamma = level_block(gov)
     x, v = np.asarray(x, dtype=float), np.asarray(v, dtype=float)
     if x.ndim == 1:          # one agent's sample: the compiled form itself
-        return np.float64(block_quadratic(block, x[POS] - v[:3],
-                                          np.ascontiguousarray(x[VEL])) / gamma)
+        return np.float64(sample_level(block, gamma, writable(np.ascontiguousarray(x)),
+                                       writable(np.ascontiguousarray(v))))
     return block_quadratic_rows(block, x[..., POS] - v[..., :3], x[..., VEL]) / gamma
 
 
@@ -139,7 +147,7 @@ class Reanchor:
         if self._block is None or self._block[0] is not gov:
             self._block = (gov, *level_block(gov))
         _, block, gamma = self._block
-        return block_quadratic(block, x[POS] - v[:3], x[VEL]) / gamma
+        return sample_level(block, gamma, x, v)
 
     @property
     def pending(self) -> bool:
