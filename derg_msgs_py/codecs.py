@@ -629,7 +629,8 @@ def state_from_odometry_values(values: np.ndarray) -> np.ndarray:
 
 def reference_values(v: np.ndarray) -> np.ndarray:
     """The 7 :data:`POSE_FIELDS` values of a reference [p, psi]."""
-    return np.array([v[0], v[1], v[2], *yaw_quaternion(float(v[3]))])
+    x, y, z, yaw = v.tolist() if isinstance(v, np.ndarray) else v
+    return np.array((x, y, z, *yaw_quaternion(float(yaw))))
 
 
 def reference_from_pose_values(values: np.ndarray) -> np.ndarray:

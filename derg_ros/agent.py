@@ -18,7 +18,6 @@ the neighbour timeout. A hold ends by itself when good data returns.
 
 from __future__ import annotations
 
-import math
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from functools import cached_property
@@ -74,6 +73,26 @@ HOLD_REASONS = {HOLD_NONE: 'none', HOLD_ODOMETRY: 'stale or missing odometry',
                 HOLD_STATE_OUTSIDE_SET: 'state outside the certified set of p^v (confirming '
                                         'before re-anchoring p^v at it)'}
 """Why an agent holds v (Delta = 0): the ``hold`` code of the diagnostics."""
+
+
+ODOMETRY_ACCEPTED, ODOMETRY_NOT_FINITE, ODOMETRY_FUTURE_STAMP = 0, 1, 2
+"""Codes of :func:`odometry_refusal`."""
+
+
+@kernel
+def odometry_refusal(x: np.ndarray, stamp: float, now: float, tolerance: float) -> int:
+    """Why a measured state x (12,) stamped ``stamp`` [s] is refused at ``now`` [s]:
+    :data:`ODOMETRY_NOT_FINITE` (an entry or the stamp not finite),
+    :data:`ODOMETRY_FUTURE_STAMP` (more than ``tolerance`` ahead,
+    :func:`~derg_ros.plausibility.stamp_in_future`), else :data:`ODOMETRY_ACCEPTED`."""
+    if not np.isfinite(stamp):
+        return ODOMETRY_NOT_FINITE
+    for k in range(x.shape[0]):
+        if not np.isfinite(x[k]):
+            return ODOMETRY_NOT_FINITE
+    if stamp_in_future(stamp, now, tolerance):
+        return ODOMETRY_FUTURE_STAMP
+    return ODOMETRY_ACCEPTED
 
 
 @dataclass(frozen=True)
@@ -188,10 +207,12 @@ class AgentRuntime:
         re-anchors v at it (:class:`~derg_ros.reanchor.Reanchor`); that returns
         ('re-anchored', message) too."""
         aid = self.settings.agent_id
-        if x.shape != (12,) or not np.isfinite(x).all() or not math.isfinite(stamp):
+        refusal = (odometry_refusal(x, float(stamp), now, self.settings.clock_tolerance)
+                   if x.shape == (12,) else ODOMETRY_NOT_FINITE)
+        if refusal == ODOMETRY_NOT_FINITE:
             self.refuse_odometry('not finite', now)
             return 'not finite', f'agent {aid}: odometry is not a finite 12-state'
-        if stamp_in_future(stamp, now, self.settings.clock_tolerance):
+        if refusal == ODOMETRY_FUTURE_STAMP:
             self.refuse_odometry('future stamp', now)
             return 'future stamp', (f'agent {aid}: odometry stamped {stamp:.3f} s, '
                                     f'{stamp - now:.3f} s ahead of this clock')
@@ -438,8 +459,8 @@ def step_agents(runtimes: Sequence[AgentRuntime], now: float, steps: int = 1, *,
         kx[i], kv[i], kr[i] = a.x, a.v, a.goal
     if slots:
         flags = step_with_neighbours(tables, arrays, gov, now, steps, padding, kernel)
-        reasons = [reason or neighbour_reason(f[HOLD_FLAG], f[TOO_CLOSE_FLAG],
-                                              f[QUIET_FLAG])
+        reasons = [reason or (neighbour_reason(f[HOLD_FLAG], f[TOO_CLOSE_FLAG], f[QUIET_FLAG])
+                              if f[HOLD_FLAG] else HOLD_NONE)    # the flag joins the others
                    for reason, f in zip(reasons, flags)]
     else:
         kernel.step(steps)
