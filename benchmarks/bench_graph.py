@@ -2,7 +2,7 @@
 
 Run: .venv/bin/python benchmarks/bench_graph.py [--scenario scenarios/fig13.yaml]
      [--duration 30] [--layouts single,process] [--sweep 3,6,9,12,16] [--realtime 0,10]
-     [--keep DIR]
+     [--record-states full|radio] [--keep DIR]
 
 Each run goes through ``derg_run`` (recorder, sim_world, radio_bridge, agents). Figures,
 from each 500 Hz node's own clock (derg_ros.pacing, graph.json 'ticks') over the scenario's
@@ -63,12 +63,12 @@ def agents_in(scenario: str) -> int:
 
 
 def run(scenario: str, layout: str, duration: float, out: Path, domain: int,
-        realtime: int = 0) -> dict:
-    """One derg_run (``realtime``: SCHED_RR priority of the 500 Hz nodes, 0 off); returns
-    the figures."""
+        realtime: int = 0, record_states: str = 'full') -> dict:
+    """One derg_run (``realtime``: SCHED_RR priority of the 500 Hz nodes, 0 off;
+    ``record_states``: derg_run --record-states); returns the figures."""
     cmd = [sys.executable, '-m', 'derg_ros.nodes.run_swarm', scenario, '--out', str(out),
            '--layout', layout, '--duration', str(duration), '--domain-id', str(domain),
-           '--no-plots', '--realtime', str(realtime)]
+           '--no-plots', '--realtime', str(realtime), '--record-states', record_states]
     child = subprocess.Popen(cmd, cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
                              text=True, start_new_session=True)
     try:
@@ -145,6 +145,9 @@ def main() -> None:
     parser.add_argument('--realtime', default='0',
                         help='SCHED_RR priorities of the 500 Hz nodes to compare, e.g. 0,10 '
                              '(0: the normal scheduler; derg_run --realtime)')
+    parser.add_argument('--record-states', default='full', choices=('full', 'radio'),
+                        help="the recorder's states: the 500 Hz streams (the default) or "
+                             'their radio-rate copies (derg_run --record-states)')
     args = parser.parse_args()
     layouts = [(lay, int(rt)) for lay in args.layouts.split(',')
                for rt in args.realtime.split(',')]
@@ -157,7 +160,7 @@ def main() -> None:
                     for n in args.sweep.split(',') for lay in layouts]
         for k, (scenario, (layout, realtime)) in enumerate(jobs):
             f = run(scenario, layout, args.duration, tmp / f'run{k}', args.domain_id + k,
-                    realtime)
+                    realtime, args.record_states)
             f.update(scenario=Path(scenario).stem, layout=layout, realtime=realtime,
                      ok=meets_targets(f))
             rows.append(f)
