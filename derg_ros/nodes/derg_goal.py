@@ -27,7 +27,7 @@ from derg_msgs_py import goal_topic
 from derg_msgs_py.codecs import pose_from_reference
 from derg_msgs_py.qos import GOAL_PUB_QOS
 from derg_ros.config_io import ConfigError, check_float, check_vector, load_yaml
-from derg_ros.nodes.lifecycle import PLAYING, StopRequest, init_ros, now_seconds
+from derg_ros.nodes.lifecycle import PLAYER_SETTLE, PLAYING, StopRequest, init_ros, now_seconds
 from derg_ros.nodes.parameters import resolve_config
 from derg_ros.nodes.status import StatusPublisher
 from derg_ros.scenario import load_scenario
@@ -127,14 +127,17 @@ def main(argv: list[str] | None = None) -> int:
         return 0
     init_ros(argv, stop)      # Ctrl-C / SIGTERM end the loop between two publishes
     node = GoalSender()
+    status = StatusPublisher(node)   # made now: its discovery, too, falls before t = 0
     try:
         ids = sorted({i for _, i, _ in schedule})
         missing = node.wait_for_agents(ids, args.wait, stop)
         if missing:
             node.get_logger().warning(f'no agent listening on {[goal_topic(i) for i in missing]}'
                                       f' after {args.wait:g} s; sending anyway')
+        if args.play:
+            stop.sleep(PLAYER_SETTLE)       # the graph's own stall at our arrival: before t = 0
         node.get_logger().info(PLAYING)
-        StatusPublisher(node).say('playing')   # derg_run's scenario time 0
+        status.say('playing')                  # derg_run's scenario time 0
         start = time.monotonic()
         current: dict[int, np.ndarray] = {}
         last_repeat = time.monotonic()

@@ -31,6 +31,12 @@ READY = 'ready: spinning'
 """Logged by every node once it is built and about to spin (derg_run waits for it)."""
 PLAYING = 'playing the schedule'
 """Logged by derg_goal --play and wand_teleop at scenario time 0 (derg_run's clock starts)."""
+PLAYER_SETTLE = 1.0
+"""Seconds a player (derg_goal --play, wand_teleop --scenario) waits once its readers are
+matched before it says it is playing. A participant that joins a running graph makes the
+others health-check a shared-memory port towards it, which can block a publisher for about
+333 ms (eProsima/Fast-DDS issue 6535): a 500 Hz tick stalled that long at the player's
+arrival. After the wait, that stall falls before scenario time 0."""
 
 
 def now_seconds(node: Node) -> float:
@@ -97,6 +103,12 @@ class StopRequest:
                 faulthandler.dump_traceback_later(self.limit + TEARDOWN_STACKS_AFTER,
                                                   exit=True)
         self.signum = signum
+
+    def sleep(self, seconds: float) -> None:
+        """Wait ``seconds``, or less when a stop signal comes first."""
+        end = time.monotonic() + seconds
+        while self.signum is None and time.monotonic() < end:
+            time.sleep(min(0.05, max(0.0, end - time.monotonic())))
 
     def install(self) -> StopRequest:
         """Take SIGINT and SIGTERM (main thread only); returns itself."""

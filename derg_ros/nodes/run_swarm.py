@@ -36,7 +36,7 @@ import numpy as np
 
 from derg_msgs_py import STATE_RATES
 from derg_ros.config import FILTERS
-from derg_ros.config_io import ConfigError
+from derg_ros.config_io import ConfigError, config_dir
 from derg_ros.nodes.lifecycle import STACKS_SIGNAL
 from derg_ros.nodes.parameters import resolve_config
 from derg_ros.nodes.run_outputs import machine_cpu, write_run_outputs
@@ -52,6 +52,11 @@ first start without numba's cache compiles its tick before ready, up to a minute
 on two busy cores."""
 DISCOVERY = 1.0
 """Seconds given to the ready nodes to discover each other before the player starts."""
+FASTDDS_PROFILE = 'fastdds_shm.xml'
+"""The Fast DDS profile of config/ that the nodes of a one-host run get (shared memory with a
+30 ms port health check, UDP on loopback; the file says why), unless the variable below is
+set already."""
+FASTDDS_PROFILE_VARIABLE = 'FASTRTPS_DEFAULT_PROFILES_FILE'
 PLAYER_END_SLACK = 0.5
 """The player (wand_teleop) may exit 0 this long before the scenario's end [s]."""
 
@@ -95,6 +100,21 @@ def _ignore_sigint() -> None:
         _prctl(PR_SET_PDEATHSIG, signal.SIGTERM)
         if os.getppid() != _DERG_RUN:    # derg_run ended before the request was made
             os._exit(1)
+
+
+def node_environment(domain: int, *, across_hosts: bool) -> dict[str, str]:
+    """The environment of a run's nodes on ``domain``; derg_run's own (its listener) is set
+    to match. One host: discovery on LOCALHOST and :data:`FASTDDS_PROFILE` unless a profile
+    is set already. Across (namespace) hosts: discovery on SUBNET, UDP only (no shared
+    memory between "hosts": every sample crosses the network)."""
+    env = dict(os.environ, ROS_AUTOMATIC_DISCOVERY_RANGE='SUBNET' if across_hosts
+               else 'LOCALHOST', ROS_DOMAIN_ID=str(domain), PYTHONUNBUFFERED='1')
+    if across_hosts:
+        env['FASTDDS_BUILTIN_TRANSPORTS'] = os.environ['FASTDDS_BUILTIN_TRANSPORTS'] = 'UDPv4'
+    else:
+        env[FASTDDS_PROFILE_VARIABLE] = os.environ.setdefault(
+            FASTDDS_PROFILE_VARIABLE, str(config_dir() / FASTDDS_PROFILE))
+    return env
 
 
 class Graph:
@@ -297,12 +317,7 @@ def main(argv: list[str] | None = None) -> int:
     logs = out / 'logs'
     logs.mkdir(parents=True, exist_ok=True)
     domain = args.domain_id if args.domain_id is not None else fresh_domain_id()
-    discovery = 'SUBNET' if netns else 'LOCALHOST'
-    env = dict(os.environ, ROS_AUTOMATIC_DISCOVERY_RANGE=discovery,
-               ROS_DOMAIN_ID=str(domain), PYTHONUNBUFFERED='1')
-    if netns:           # no shared memory between "hosts": every sample crosses the network
-        env['FASTDDS_BUILTIN_TRANSPORTS'] = 'UDPv4'
-        os.environ['FASTDDS_BUILTIN_TRANSPORTS'] = 'UDPv4'     # derg_run's own listener
+    env = node_environment(domain, across_hosts=bool(netns))
     take_stop_signals()
     graph = Graph(logs, env)
     listener = None             # derg_run's ear on /derg/status, on the run's domain
@@ -330,7 +345,7 @@ def main(argv: list[str] | None = None) -> int:
     try:
         listener = StatusListener(domain_id=domain, on_progress=lambda status: print(
             'derg_run: ' + status.detail, flush=True),        # the recorder's status lines
-            discovery=discovery)
+            discovery=env['ROS_AUTOMATIC_DISCOVERY_RANGE'])
         recorder = [scen, f'output:={mcap.resolve()}', f'states:={args.record_states}']
         if args.live:
             recorder += ['live:=true', f'live_port:={args.live}']
