@@ -44,6 +44,16 @@ def test_bench_dds_ops_runs_on_a_tiny_size():
     assert taken > 0.0, one          # the source's messages came (a loaded suite: not all)
 
 
+def test_bench_graph_floor_runs_on_a_tiny_size():
+    proc = run_benchmark('bench_graph_floor.py', '--agents', '2', '--seconds', '1',
+                         '--domain-id', str(next_domain_id()), timeout=300)
+    assert proc.returncode == 0, proc.stdout + proc.stderr
+    lines = proc.stdout.splitlines()
+    agent = next(s for s in lines if s.strip().startswith('agent'))
+    assert 'worst tick share' in agent and agent.count(', ') >= 3, lines   # two agents
+    assert any(s.strip().startswith('sim') for s in lines), lines
+
+
 def test_bench_governor_runs_on_a_tiny_size():
     proc = subprocess.run([sys.executable, 'benchmarks/bench_governor.py', '--repeats', '1',
                            '--scale', '0.01'], cwd=ROOT, capture_output=True, text=True,

@@ -1,0 +1,159 @@
+"""Benchmark: the process layout's floor, with no package code: N agent-like processes, one
+sim-like process and one recorder-like process at 500 Hz on this machine.
+
+Run: .venv/bin/python benchmarks/bench_graph_floor.py [--agents 9] [--seconds 20]
+     [--realtime 0] [--domain-id N]
+
+Each agent process takes its newest Odometry raw and publishes one pre-serialized
+PoseStamped every 2 ms (rclpy's ``loop_raw`` of ``../shared/floors/rclpy_500hz.py``). The
+sim process publishes the N Odometry and takes the N PoseStamped every 2 ms. The recorder
+process reads every one of the 2N topics (KEEP_LAST 30) and drains them at 50 Hz, as the
+recorder does at full rate. No governor, no codec, no physics: what is left is rclpy, Fast
+DDS and the scheduler. Each loop runs on absolute deadlines and skips the deadlines it
+missed by more than a period, as the nodes' pacing does. Prints, per process kind, the worst
+share of nominal ticks run, the worst p99 period, and each process's CPU [cores]: against
+the targets (>= 99 % of ticks, p99 <= 3 ms), the floor of the graph's process layout.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import statistics
+import subprocess
+import sys
+import time
+
+PERIOD = 0.002
+
+
+def qos(depth: int = 1):
+    from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
+    return QoSProfile(depth=depth, reliability=ReliabilityPolicy.BEST_EFFORT,
+                      history=HistoryPolicy.KEEP_LAST)
+
+
+def realtime(priority: int) -> None:
+    """SCHED_RR at ``priority`` for this process (0: the normal scheduler)."""
+    if priority:
+        os.sched_setscheduler(0, os.SCHED_RR, os.sched_param(priority))
+
+
+def loop(seconds: float, body, period: float = PERIOD) -> dict[str, float]:
+    """``body()`` on absolute deadlines for ``seconds`` after a 2 s warm-up; a wake-up later
+    than a period skips the deadlines it missed. Returns the tick share, the p99 period
+    [ms] and the process CPU [cores] of the measured part."""
+    start = time.monotonic()
+    k, ran, nominal, times = 0, 0, 0, []
+    cpu0 = wall0 = None
+    while True:
+        k += 1
+        deadline = start + k * period
+        now = time.monotonic()
+        if now - deadline > period:                    # late: skip what was missed
+            k += int((now - deadline) / period)
+            continue
+        if deadline - now > 0:
+            time.sleep(deadline - now)
+        t = time.monotonic()
+        if t - start > 2.0:
+            if cpu0 is None:
+                cpu0, wall0, k0 = time.process_time(), t, k
+            times.append(t)
+            ran += 1
+        if t - start > 2.0 + seconds:
+            break
+        body()
+    nominal = k - k0 + 1
+    periods = sorted(b - a for a, b in zip(times, times[1:]))
+    return {'tick_share': ran / nominal, 'p99_ms': 1e3 * periods[int(0.99 * len(periods))],
+            'cores': (time.process_time() - cpu0) / (time.monotonic() - wall0)}
+
+
+def take(sub) -> bytes | None:
+    with sub.handle:
+        got = sub.handle.take_message(sub.msg_type, True)
+    return None if got is None else got[0]
+
+
+def run_role(role: str, index: int, agents: int, seconds: float, priority: int) -> dict:
+    import rclpy
+    from geometry_msgs.msg import PoseStamped
+    from nav_msgs.msg import Odometry
+    from rclpy.serialization import serialize_message
+    rclpy.init()
+    node = rclpy.create_node(f'floor_{role}_{index}')
+    realtime(priority)
+    if role == 'agent':
+        odom = node.create_subscription(Odometry, f'odom{index}', lambda _m: None, qos(),
+                                        raw=True)
+        pub = node.create_publisher(PoseStamped, f'pv{index}', qos())
+        data = serialize_message(PoseStamped())
+        out = loop(seconds, lambda: (take(odom), pub.publish(data)))
+    elif role == 'sim':
+        pubs = [node.create_publisher(Odometry, f'odom{k}', qos()) for k in range(agents)]
+        subs = [node.create_subscription(PoseStamped, f'pv{k}', lambda _m: None, qos(),
+                                         raw=True) for k in range(agents)]
+        data = serialize_message(Odometry())
+
+        def tick() -> None:
+            for sub in subs:
+                take(sub)
+            for pub in pubs:
+                pub.publish(data)
+        out = loop(seconds, tick)
+    else:
+        subs = [node.create_subscription(t, f'{name}{k}', lambda _m: None, qos(30), raw=True)
+                for k in range(agents) for t, name in ((Odometry, 'odom'), (PoseStamped, 'pv'))]
+
+        def drain() -> None:
+            for sub in subs:
+                while take(sub) is not None:
+                    pass
+        out = loop(seconds, drain, period=0.02)
+    rclpy.try_shutdown()
+    return out
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument('--agents', type=int, default=9)
+    parser.add_argument('--seconds', type=float, default=20.0)
+    parser.add_argument('--realtime', type=int, default=0,
+                        help='SCHED_RR priority of the 500 Hz processes (0: normal)')
+    parser.add_argument('--domain-id', type=int, default=int(os.environ.get('ROS_DOMAIN_ID',
+                                                                             107)))
+    parser.add_argument('--role', default='', help=argparse.SUPPRESS)
+    parser.add_argument('--index', type=int, default=0, help=argparse.SUPPRESS)
+    args = parser.parse_args()
+    if args.role:
+        priority = 0 if args.role == 'recorder' else args.realtime
+        print(json.dumps(run_role(args.role, args.index, args.agents, args.seconds, priority)))
+        return
+    env = dict(os.environ, ROS_DOMAIN_ID=str(args.domain_id),
+               ROS_AUTOMATIC_DISCOVERY_RANGE='LOCALHOST')
+    me = [sys.executable, __file__, '--agents', str(args.agents), '--seconds',
+          str(args.seconds), '--realtime', str(args.realtime)]
+    roles = [('sim', 0), ('recorder', 0)] + [('agent', k) for k in range(args.agents)]
+    procs = [(role, subprocess.Popen(me + ['--role', role, '--index', str(k)], env=env,
+                                     stdout=subprocess.PIPE, text=True))
+             for role, k in roles]
+    rows: dict[str, list[dict]] = {}
+    for role, proc in procs:
+        out, _ = proc.communicate(timeout=args.seconds + 120)
+        if proc.returncode != 0:
+            raise SystemExit(f'bench_graph_floor: a {role} process failed')
+        rows.setdefault(role, []).append(json.loads(out.strip().splitlines()[-1]))
+    prio = f'SCHED_RR {args.realtime}' if args.realtime else 'normal priority'
+    print(f'bench_graph_floor: {args.agents} agents, {args.seconds:g} s, {prio} '
+          '(the recorder at normal priority)')
+    for role, got in rows.items():
+        print(f'  {role:8s}: worst tick share {100 * min(r["tick_share"] for r in got):.1f}%, '
+              f'worst p99 period {max(r["p99_ms"] for r in got):.2f} ms, cores median '
+              f'{statistics.median(r["cores"] for r in got):.3f} (each: '
+              + ', '.join(f'{r["cores"]:.3f}' for r in got) + ')')
+
+
+if __name__ == '__main__':
+    main()
