@@ -1,7 +1,7 @@
 """Benchmark: what an agent's 500 Hz tick costs in Python around the compiled step.
 
 Run: .venv/bin/python benchmarks/bench_tick.py [--scenario fig13] [--seconds 8]
-     [--repeats 5] [--baseline DIR] [--domain-id N]
+     [--repeats 5] [--baseline DIR] [--cold-mb 64] [--domain-id N]
 
 The agents of a scenario (Fig. 13: nine) are built as the nodes build them (``AgentNode``,
 rclpy, real publishers on a domain of their own with no subscriber) and flown in-process on
@@ -55,8 +55,11 @@ class Timed:
             self.spent[self.key] += time.perf_counter() - start
 
 
-def fly(scenario_path: Path, seconds: float, layout: str) -> dict[str, float]:
-    """One in-process flight; microseconds per agent and tick of each of :data:`PARTS`."""
+def fly(scenario_path: Path, seconds: float, layout: str, cold_mb: float = 0.0
+        ) -> dict[str, float]:
+    """One in-process flight; microseconds per agent and tick of each of :data:`PARTS`.
+    ``cold_mb`` > 0: before each tick, untimed, read a buffer of that many MB, so that
+    each tick starts with cold caches, as one among many processes on a busy machine."""
     import numpy as np
     from rclpy.parameter import Parameter
     from rclpy.serialization import serialize_message
@@ -108,6 +111,7 @@ def fly(scenario_path: Path, seconds: float, layout: str) -> dict[str, float]:
     radio_every = max(1, round(1.0 / (scenario.radio.rate * dt)))
     ticks = int(round(seconds / dt))
     start = clock[0]
+    scratch = np.ones(int(cold_mb * 2 ** 20 / 8)) if cold_mb > 0 else None
     for tick in range(ticks):
         clock[0] += dt
         t = clock[0]
@@ -123,12 +127,14 @@ def fly(scenario_path: Path, seconds: float, layout: str) -> dict[str, float]:
         while goals and goals[0][0] <= t - start:
             _, k, r = goals.pop(0)
             nodes[k].on_goal(pose_from_reference(r, t))
-        on[0] = True
-        begin = time.perf_counter()
         for group, pace, pad in zip(groups, pacing, padding):
+            if scratch is not None:                # each process's tick starts cold
+                scratch.sum()
+            on[0] = True
+            begin = time.perf_counter()
             tick_agents(group, pace, t, padding=pad)
-        spent['tick'] += time.perf_counter() - begin
-        on[0] = False
+            spent['tick'] += time.perf_counter() - begin
+            on[0] = False
         for k, node in enumerate(nodes):            # sim_world's zero-order hold of p^v
             if node.runtime.v is not None:
                 v[k] = node.runtime.v
@@ -153,7 +159,7 @@ def child(args: argparse.Namespace) -> None:
     import rclpy
     rclpy.init(args=[])
     try:
-        rows = {layout: fly(Path(args.scenario_path), args.seconds, layout)
+        rows = {layout: fly(Path(args.scenario_path), args.seconds, layout, args.cold_mb)
                 for layout in LAYOUTS}
     finally:
         rclpy.try_shutdown()
@@ -165,7 +171,8 @@ def run_child(code_dir: Path, args: argparse.Namespace) -> dict:
     env = dict(os.environ, PYTHONPATH=str(code_dir), ROS_AUTOMATIC_DISCOVERY_RANGE='LOCALHOST')
     proc = subprocess.run(
         [sys.executable, __file__, '--child', '--scenario-path', str(args.scenario_path),
-         '--seconds', str(args.seconds), '--domain-id', str(args.domain_id)],
+         '--seconds', str(args.seconds), '--domain-id', str(args.domain_id),
+         '--cold-mb', str(args.cold_mb)],
         cwd=code_dir, env=env, capture_output=True, text=True, timeout=1800)
     if proc.returncode != 0:
         raise SystemExit(f'bench_tick: the flight with {code_dir} failed:\n{proc.stderr[-3000:]}')
@@ -181,6 +188,9 @@ def main() -> None:
                         help='a git worktree of another commit, timed alternately')
     parser.add_argument('--domain-id', type=int, default=int(os.environ.get('ROS_DOMAIN_ID',
                                                                              77)))
+    parser.add_argument('--cold-mb', type=float, default=0.0,
+                        help='read a buffer of this many MB before each tick (untimed): '
+                             'every tick starts with cold caches')
     parser.add_argument('--child', action='store_true', help=argparse.SUPPRESS)
     parser.add_argument('--scenario-path', default=None, help=argparse.SUPPRESS)
     args = parser.parse_args()
@@ -191,7 +201,9 @@ def main() -> None:
     trees = {'this': ROOT} | ({'baseline': args.baseline.resolve()} if args.baseline else {})
     runs: dict[str, list[dict]] = {name: [] for name in trees}
     print(f'bench_tick: {args.scenario}, {args.seconds:g} s of flight a repeat, '
-          f'{args.repeats} repeats; us per agent and tick')
+          f'{args.repeats} repeats; us per agent and tick'
+          + (f'; caches cold ({args.cold_mb:g} MB read before each tick)' if args.cold_mb
+             else ''))
     for repeat in range(args.repeats):
         for name, tree in trees.items():
             rows = run_child(tree, args)

@@ -67,8 +67,9 @@ def test_bench_tick_runs_on_a_tiny_size():
     """Both layouts fly (the agents move once Fig. 13's goals come at 3 s) and every part
     of the tick is timed: the glue is what is left of a tick that took time."""
     proc = run_benchmark('bench_tick.py', '--seconds', '3.2', '--repeats', '1',
-                         '--domain-id', str(next_domain_id()), timeout=600)
+                         '--cold-mb', '1', '--domain-id', str(next_domain_id()), timeout=600)
     assert proc.returncode == 0, proc.stdout + proc.stderr
+    assert 'caches cold (1 MB read before each tick)' in proc.stdout, proc.stdout
     runs = [s for s in proc.stdout.splitlines() if ' run 0 ' in s]
     assert [r.split()[3] for r in runs] == ['swarm:', 'agent:'], proc.stdout
     for row in runs:
