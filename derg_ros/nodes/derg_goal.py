@@ -27,7 +27,15 @@ from derg_msgs_py import goal_topic
 from derg_msgs_py.codecs import pose_from_reference
 from derg_msgs_py.qos import GOAL_PUB_QOS
 from derg_ros.config_io import ConfigError, check_float, check_vector, load_yaml
-from derg_ros.nodes.lifecycle import PLAYER_SETTLE, PLAYING, StopRequest, init_ros, now_seconds
+from derg_ros.nodes.lifecycle import (
+    PLAYER_SETTLE,
+    PLAYER_WAIT,
+    PLAYING,
+    StopRequest,
+    init_ros,
+    now_seconds,
+    unmatched_after,
+)
 from derg_ros.nodes.parameters import resolve_config
 from derg_ros.nodes.status import StatusPublisher
 from derg_ros.scenario import load_scenario
@@ -72,13 +80,8 @@ class GoalSender(Node):
     def wait_for_agents(self, ids: list[int], timeout: float,
                         stop: StopRequest | None = None) -> list[int]:
         """Wait until every agent's goal subscription is matched (or a stop signal); returns
-        those missing."""
-        end = time.monotonic() + timeout
-        missing = list(ids)
-        while missing and time.monotonic() < end and (stop is None or stop.signum is None):
-            missing = [i for i in missing if self.publisher(i).get_subscription_count() == 0]
-            time.sleep(0.05)
-        return missing
+        those missing (:func:`~derg_ros.nodes.lifecycle.unmatched_after`)."""
+        return unmatched_after({i: self.publisher(i) for i in ids}, timeout=timeout, stop=stop)
 
     def send(self, agent_id: int, r: np.ndarray) -> None:
         """Publish one goal (not logged: a log line costs 1-30 ms, see :meth:`log_sent`)."""
@@ -99,7 +102,7 @@ def main(argv: list[str] | None = None) -> int:
     group.add_argument('--play', help='scenario YAML whose timed goals are played')
     parser.add_argument('--position', type=float, nargs=3, metavar=('X', 'Y', 'Z'))
     parser.add_argument('--yaw-deg', type=float, default=0.0)
-    parser.add_argument('--wait', type=float, default=10.0, help='wait for agents [s]')
+    parser.add_argument('--wait', type=float, default=PLAYER_WAIT, help='wait for agents [s]')
     parser.add_argument('--linger', type=float, default=3.0,
                         help='keep repeating the goals this long after the last [s] '
                              '(--play repeats them until stopped)')

@@ -31,6 +31,8 @@ READY = 'ready: spinning'
 """Logged by every node once it is built and about to spin (derg_run waits for it)."""
 PLAYING = 'playing the schedule'
 """Logged by derg_goal --play and wand_teleop at scenario time 0 (derg_run's clock starts)."""
+PLAYER_WAIT = 10.0
+"""Seconds a player waits for its readers to match before it plays anyway."""
 PLAYER_SETTLE = 1.0
 """Seconds a player (derg_goal --play, wand_teleop --scenario) waits once its readers are
 matched before it says it is playing. A participant that joins a running graph makes the
@@ -115,6 +117,19 @@ class StopRequest:
         for sig in (signal.SIGINT, signal.SIGTERM):
             signal.signal(sig, self)
         return self
+
+
+def unmatched_after(publishers: dict[Any, Any], *, timeout: float,
+                    stop: StopRequest | None = None) -> list[Any]:
+    """Wait until every publisher (key -> rclpy publisher) has a matched reader, for at most
+    ``timeout`` [s] or until a stop signal; returns the keys of those still unmatched."""
+    end = time.monotonic() + timeout
+    missing = list(publishers)
+    while missing and time.monotonic() < end and (stop is None or stop.signum is None):
+        missing = [k for k in missing if publishers[k].get_subscription_count() == 0]
+        if missing:
+            time.sleep(0.05)
+    return missing
 
 
 def init_ros(argv: list[str] | None, stop: StopRequest | None = None) -> StopRequest:

@@ -23,18 +23,18 @@ from derg_msgs_py.qos import WAND_QOS
 from derg_ros.config_io import ConfigError
 from derg_ros.nodes.lifecycle import (
     PLAYER_SETTLE,
+    PLAYER_WAIT,
     PLAYING,
     StopRequest,
     init_ros,
     now_seconds,
+    unmatched_after,
 )
 from derg_ros.nodes.parameters import resolve_config
 from derg_ros.nodes.status import StatusPublisher
 from derg_ros.scenario import load_scenario
 from derg_ros.teleop import WAND_RATE
 
-PLAYER_WAIT = 10.0
-"""Seconds the scripted wand waits for a reader of its pose (derg_goal's ``--wait``)."""
 KEYS = {'w': (0, 1.0), 's': (0, -1.0), 'a': (1, 1.0), 'd': (1, -1.0), 'r': (2, 1.0),
         'f': (2, -1.0)}
 
@@ -72,10 +72,7 @@ def main(argv: list[str] | None = None) -> int:
     status = StatusPublisher(node)   # made now: its discovery, too, falls before t = 0
     position = np.array(args.start, dtype=float)
     if wand is not None:         # scripted: once a reader is matched, the graph settles
-        end = time.monotonic() + PLAYER_WAIT
-        while stop.signum is None and not pub.get_subscription_count() and \
-                time.monotonic() < end:
-            time.sleep(0.05)
+        unmatched_after({WAND_TOPIC: pub}, timeout=PLAYER_WAIT, stop=stop)
         stop.sleep(PLAYER_SETTLE)
     node.get_logger().info(PLAYING)
     status.say('playing')                  # derg_run's scenario time 0
