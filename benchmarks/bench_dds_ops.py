@@ -28,10 +28,18 @@ import time
 PERIOD = 0.002
 
 
-def qos():
+def qos(depth: int = 1):
+    """Best effort, KEEP_LAST ``depth``: the nodes' state streams (derg_msgs_py.qos)."""
     from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
-    return QoSProfile(depth=1, reliability=ReliabilityPolicy.BEST_EFFORT,
+    return QoSProfile(depth=depth, reliability=ReliabilityPolicy.BEST_EFFORT,
                       history=HistoryPolicy.KEEP_LAST)
+
+
+def take(sub) -> bytes | None:
+    """The newest serialized message of a never-spun raw subscription, or None."""
+    with sub.handle:
+        got = sub.handle.take_message(sub.msg_type, True)
+    return None if got is None else got[0]
 
 
 def paced(seconds: float, body) -> None:
@@ -82,10 +90,7 @@ def reader(seconds: float) -> None:
     node = rclpy.create_node('dds_ops_reader')
     sub = node.create_subscription(PoseStamped, 'pv', lambda _m: None, qos(), raw=True)
 
-    def take() -> None:
-        with sub.handle:
-            sub.handle.take_message(sub.msg_type, True)
-    stopped(lambda: paced(seconds, take))
+    stopped(lambda: paced(seconds, lambda: take(sub)))
 
 
 def measured(seconds: float) -> dict[str, float]:
@@ -104,11 +109,6 @@ def measured(seconds: float) -> dict[str, float]:
     data = serialize_message(PoseStamped())
     times: dict[str, list[float]] = {'take odometry': [], 'take empty': [], 'publish': []}
     taken = [0]
-
-    def take(sub) -> bytes | None:
-        with sub.handle:
-            got = sub.handle.take_message(sub.msg_type, True)
-        return None if got is None else got[0]
 
     def tick() -> None:
         t0 = time.perf_counter()

@@ -25,13 +25,9 @@ import subprocess
 import sys
 import time
 
+from bench_dds_ops import qos, take  # the same floor helpers (benchmarks/ is on the path)
+
 PERIOD = 0.002
-
-
-def qos(depth: int = 1):
-    from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
-    return QoSProfile(depth=depth, reliability=ReliabilityPolicy.BEST_EFFORT,
-                      history=HistoryPolicy.KEEP_LAST)
 
 
 def realtime(priority: int) -> None:
@@ -69,12 +65,6 @@ def loop(seconds: float, body, period: float = PERIOD) -> dict[str, float]:
     periods = sorted(b - a for a, b in zip(times, times[1:]))
     return {'tick_share': ran / nominal, 'p99_ms': 1e3 * periods[int(0.99 * len(periods))],
             'cores': (time.process_time() - cpu0) / (time.monotonic() - wall0)}
-
-
-def take(sub) -> bytes | None:
-    with sub.handle:
-        got = sub.handle.take_message(sub.msg_type, True)
-    return None if got is None else got[0]
 
 
 def run_role(role: str, index: int, agents: int, seconds: float, priority: int) -> dict:
