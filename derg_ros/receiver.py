@@ -167,27 +167,6 @@ def _neighbour_rows(t: float, stamp: np.ndarray, received: np.ndarray, heard: np
     return most
 
 
-def neighbour_rows_of_receivers(t: float, stamp: np.ndarray, received: np.ndarray,
-                                heard: np.ndarray, last_distance: np.ndarray,
-                                delivered_age: np.ndarray, radio_age: np.ndarray,
-                                p_v: np.ndarray, *, radius: float, timeout: float,
-                                decentralized: bool, s_a: float, speed_bound: float,
-                                cylinder: bool, compact: bool, out: np.ndarray,
-                                flags: np.ndarray) -> int:
-    """:func:`neighbour_rows_into` of N receivers whose arrays are already rows, into
-    ``out`` (N, K, 8) and ``flags`` (N, 3) in place (the nodes' 500 Hz path keeps them:
-    no shape handling, no allocation). ``stamp``, ``heard`` (bool), ``last_distance``,
-    ``delivered_age`` (N, K), ``received`` (N, K, D), ``radio_age`` (N,), ``p_v`` (N, 3),
-    all C-contiguous. Returns K', the slots :func:`neighbour_rows` keeps (``out[:, :K']``):
-    with ``compact`` the largest count of used slots (at least 1, at most K), else K."""
-    k = stamp.shape[1]
-    most = _neighbour_rows(float(t), stamp, received, heard, last_distance, delivered_age,
-                           radio_age, p_v, float(radius), float(timeout), bool(decentralized),
-                           float(s_a), float(speed_bound), bool(cylinder), bool(compact),
-                           out, flags)
-    return (min(k, max(1, most)) if k else 0) if compact else k
-
-
 def neighbour_rows(t: float, stamp: np.ndarray, received: np.ndarray, heard: np.ndarray,
                    last_distance: np.ndarray, p_v: np.ndarray, radius: float, timeout: float,
                    policy: str, s_a: float, speed_bound: float, *, cylinder: bool = False,
@@ -222,12 +201,13 @@ def neighbour_rows(t: float, stamp: np.ndarray, received: np.ndarray, heard: np.
     out = np.empty((count, k, NEIGHBOUR_COLUMNS))
     flags = np.empty((count, 3), dtype=np.bool_)
     received = np.asarray(received, dtype=np.float64)
-    kept = neighbour_rows_of_receivers(
+    most = _neighbour_rows(
         float(t), rows(stamp, lead, k), rows(received, lead, (k, received.shape[-1])),
         heard.reshape(count, k), rows(last_distance, lead, k), rows(delivered_age, lead, k),
-        rows(radio_age, lead).reshape(count), rows(p_v, lead, 3), radius=radius,
-        timeout=timeout, decentralized=policy == 'decentralized', s_a=s_a,
-        speed_bound=speed_bound, cylinder=cylinder, compact=compact, out=out, flags=flags)
+        rows(radio_age, lead).reshape(count), rows(p_v, lead, 3), float(radius),
+        float(timeout), policy == 'decentralized', float(s_a), float(speed_bound),
+        bool(cylinder), bool(compact), out, flags)
+    kept = (min(k, max(1, most)) if k else 0) if compact else k
     packed = out[:, :kept].reshape(lead + (kept, NEIGHBOUR_COLUMNS))
     flags = flags.reshape(lead + (3,))
     return packed, flags[..., HOLD_FLAG], flags[..., TOO_CLOSE_FLAG], flags[..., QUIET_FLAG]
