@@ -53,21 +53,40 @@ def governor_factory(governor_module):
         return getattr(governor_module, 'designed_governor', governor_module.Governor)
 
 
+def case_world():
+    """The issue's world: 4 walls, 5 obstacles (two of them cylinders)."""
+    from derg_ros.world import World
+    return World(np.array([[1.0, 0, 0], [-1.0, 0, 0], [0, 1.0, 0], [0, -1.0, 0]]),
+                 np.full(4, 5.0),
+                 np.array([[1, 1, 1], [2, 2, 2], [-1, -2, 1], [3, -3, 1], [0, 3, 2.0]]),
+                 np.full(5, 0.5), np.array([0, 1, 0, 1, 0], dtype=bool))
+
+
+def case_rows(n: int):
+    """The issue's ``n`` agents (seed 0): states x (n, 12), applied v and goals r (n, 4),
+    8 neighbours each (``NeighbourSet``, shapes (n, 8, ...))."""
+    from derg_ros.model import hover_state
+    from derg_ros.navigation import NeighbourSet
+    rng = np.random.default_rng(0)
+    x = hover_state(rng.uniform(-2, 2, size=(n, 3)) + [0, 0, 1.0])
+    x[:, 6:9] = rng.normal(scale=0.3, size=(n, 3))
+    v = np.concatenate([x[:, :3] + 0.05, np.zeros((n, 1))], axis=1)
+    r = np.concatenate([rng.uniform(-3, 3, size=(n, 3)), np.zeros((n, 1))], axis=1)
+    points = v[:, None, :3] + rng.uniform(-1.5, 1.5, size=(n, 8, 3))
+    return x, v, r, NeighbourSet(points, np.ones((n, 8), dtype=bool), np.full((n, 8), 0.01))
+
+
 def measure(repeats: int, scale: float = 1.0) -> dict[str, list[float]]:
     """Every case of this checkout (whatever its governor's implementation)."""
     from derg_ros import governor as governor_module
     from derg_ros.control import pre_stabilizing_control
     from derg_ros.governor import governor_step
     make = governor_factory(governor_module)
-    from derg_ros.model import hover_state, rk4_step
+    from derg_ros.model import rk4_step
     from derg_ros.navigation import NeighbourSet
     from derg_ros.scenario import load_scenario
-    from derg_ros.world import World
 
-    world = World(np.array([[1.0, 0, 0], [-1.0, 0, 0], [0, 1.0, 0], [0, -1.0, 0]]),
-                  np.full(4, 5.0),
-                  np.array([[1, 1, 1], [2, 2, 2], [-1, -2, 1], [3, -3, 1], [0, 3, 2.0]]),
-                  np.full(5, 0.5), np.array([0, 1, 0, 1, 0], dtype=bool))
+    world = case_world()
     # the node path packs its world once (compiled code); older code takes the World
     from derg_ros import world as world_module
     packed = getattr(world_module, 'pack_world',
@@ -76,16 +95,10 @@ def measure(repeats: int, scale: float = 1.0) -> dict[str, list[float]]:
     gov = make(sc.vehicle, sc.gains, sc.erg, agent_constraints=True)
     results = {}
     for n in (1, 9, 100):
-        rng = np.random.default_rng(0)
-        x = hover_state(rng.uniform(-2, 2, size=(n, 3)) + [0, 0, 1.0])
-        x[:, 6:9] = rng.normal(scale=0.3, size=(n, 3))
-        v = np.concatenate([x[:, :3] + 0.05, np.zeros((n, 1))], axis=1)
-        r = np.concatenate([rng.uniform(-3, 3, size=(n, 3)), np.zeros((n, 1))], axis=1)
-        points = v[:, None, :3] + rng.uniform(-1.5, 1.5, size=(n, 8, 3))
-        nb = NeighbourSet(points, np.ones((n, 8), dtype=bool), np.full((n, 8), 0.01))
+        x, v, r, nb = case_rows(n)
         if n == 1:
             x, v, r = x[0], v[0], r[0]
-            nb = NeighbourSet(points[0], nb.valid[0], nb.margin[0])
+            nb = NeighbourSet(nb.points[0], nb.valid[0], nb.margin[0])
         calls = max(1, int((4000 if n == 1 else 400) * scale))
         if hasattr(governor_module, 'GovernorKernel'):     # the nodes' prepared rows
             from derg_ros.navigation import pack_neighbours

@@ -2,7 +2,7 @@
 sim-like process and one recorder-like process at 500 Hz on this machine.
 
 Run: .venv/bin/python benchmarks/bench_graph_floor.py [--agents 9] [--seconds 20]
-     [--realtime 0] [--domain-id N]
+     [--realtime 0] [--agent-work none|kernel] [--domain-id N]
 
 Each agent process takes its newest Odometry raw and publishes one pre-serialized
 PoseStamped every 2 ms (rclpy's ``loop_raw`` of ``../shared/floors/rclpy_500hz.py``). The
@@ -13,6 +13,11 @@ DDS and the scheduler. Each loop runs on absolute deadlines and skips the deadli
 missed by more than a period, as the nodes' pacing does. Prints, per process kind, the worst
 share of nominal ticks run, the worst p99 period, and each process's CPU [cores]: against
 the targets (>= 99 % of ticks, p99 <= 3 ms), the floor of the graph's process layout.
+
+``--agent-work kernel``: each agent tick also makes the one compiled call of a governor step
+(``GovernorKernel.step`` of the package, one agent, 4 walls, 5 obstacles, 8 neighbours,
+Fig. 13's design) between the take and the publish, with nothing else of the package around
+it: what a tick costs that goes from the taken bytes to the published ones in one call.
 """
 
 from __future__ import annotations
@@ -67,7 +72,29 @@ def loop(seconds: float, body, period: float = PERIOD) -> dict[str, float]:
             'cores': (time.process_time() - cpu0) / (time.monotonic() - wall0)}
 
 
-def run_role(role: str, index: int, agents: int, seconds: float, priority: int) -> dict:
+def governor_call():
+    """The package's compiled governor step for one agent, ready to call (``--agent-work
+    kernel``): bench_governor's case (4 walls, 5 obstacles, 8 neighbours), Fig. 13's design."""
+    from bench_governor import ROOT, case_rows, case_world
+
+    from derg_ros.governor import GovernorKernel
+    from derg_ros.governor_constants import designed_governor
+    from derg_ros.navigation import pack_neighbours
+    from derg_ros.scenario import load_scenario
+    from derg_ros.world import pack_world
+    sc = load_scenario(ROOT / 'config' / 'scenarios' / 'fig13.yaml')
+    gov = designed_governor(sc.vehicle, sc.gains, sc.erg, agent_constraints=True)
+    kernel = GovernorKernel(gov, pack_world(case_world()), agents=1, slots=8)
+    x, v, r, nb = case_rows(1)
+    kernel.x[:], kernel.v[:], kernel.r[:] = x, v, r
+    kernel.neighbours[:] = pack_neighbours(nb, (1,)).reshape(1, 8, -1)
+    for _ in range(50):
+        kernel.step()
+    return kernel.step
+
+
+def run_role(role: str, index: int, agents: int, seconds: float, priority: int,
+             work: str = 'none') -> dict:
     import rclpy
     from geometry_msgs.msg import PoseStamped
     from nav_msgs.msg import Odometry
@@ -80,7 +107,8 @@ def run_role(role: str, index: int, agents: int, seconds: float, priority: int) 
                                         raw=True)
         pub = node.create_publisher(PoseStamped, f'pv{index}', qos())
         data = serialize_message(PoseStamped())
-        out = loop(seconds, lambda: (take(odom), pub.publish(data)))
+        step = governor_call() if work == 'kernel' else (lambda: None)
+        out = loop(seconds, lambda: (take(odom), step(), pub.publish(data)))
     elif role == 'sim':
         pubs = [node.create_publisher(Odometry, f'odom{k}', qos()) for k in range(agents)]
         subs = [node.create_subscription(PoseStamped, f'pv{k}', lambda _m: None, qos(),
@@ -112,6 +140,9 @@ def main() -> None:
     parser.add_argument('--seconds', type=float, default=20.0)
     parser.add_argument('--realtime', type=int, default=0,
                         help='SCHED_RR priority of the 500 Hz processes (0: normal)')
+    parser.add_argument('--agent-work', choices=('none', 'kernel'), default='none',
+                        help="kernel: each agent tick also makes the package's compiled "
+                             'governor call')
     parser.add_argument('--domain-id', type=int, default=int(os.environ.get('ROS_DOMAIN_ID',
                                                                              107)))
     parser.add_argument('--role', default='', help=argparse.SUPPRESS)
@@ -119,12 +150,13 @@ def main() -> None:
     args = parser.parse_args()
     if args.role:
         priority = 0 if args.role == 'recorder' else args.realtime
-        print(json.dumps(run_role(args.role, args.index, args.agents, args.seconds, priority)))
+        print(json.dumps(run_role(args.role, args.index, args.agents, args.seconds, priority,
+                                  args.agent_work)))
         return
     env = dict(os.environ, ROS_DOMAIN_ID=str(args.domain_id),
                ROS_AUTOMATIC_DISCOVERY_RANGE='LOCALHOST')
     me = [sys.executable, __file__, '--agents', str(args.agents), '--seconds',
-          str(args.seconds), '--realtime', str(args.realtime)]
+          str(args.seconds), '--realtime', str(args.realtime), '--agent-work', args.agent_work]
     roles = [('sim', 0), ('recorder', 0)] + [('agent', k) for k in range(args.agents)]
     procs = [(role, subprocess.Popen(me + ['--role', role, '--index', str(k)], env=env,
                                      stdout=subprocess.PIPE, text=True))
@@ -137,7 +169,7 @@ def main() -> None:
         rows.setdefault(role, []).append(json.loads(out.strip().splitlines()[-1]))
     prio = f'SCHED_RR {args.realtime}' if args.realtime else 'normal priority'
     print(f'bench_graph_floor: {args.agents} agents, {args.seconds:g} s, {prio} '
-          '(the recorder at normal priority)')
+          f'(the recorder at normal priority), agent work: {args.agent_work}')
     for role, got in rows.items():
         print(f'  {role:8s}: worst tick share {100 * min(r["tick_share"] for r in got):.1f}%, '
               f'worst p99 period {max(r["p99_ms"] for r in got):.2f} ms, cores median '
