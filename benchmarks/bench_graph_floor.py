@@ -41,11 +41,14 @@ def realtime(priority: int) -> None:
         os.sched_setscheduler(0, os.SCHED_RR, os.sched_param(priority))
 
 
-def loop(seconds: float, body, period: float = PERIOD) -> dict[str, float]:
-    """``body()`` on absolute deadlines for ``seconds`` after a 2 s warm-up; a wake-up later
-    than a period skips the deadlines it missed. Returns the tick share, the p99 period
-    [ms] and the process CPU [cores] of the measured part."""
+def loop(seconds: float, body, measure_from: float, period: float = PERIOD
+         ) -> dict[str, float]:
+    """``body()`` on absolute deadlines, measured for ``seconds`` from ``measure_from`` (a
+    ``time.monotonic()`` reading, the same clock in every process: each process's start-up
+    is over by then); a wake-up later than a period skips the deadlines it missed. Returns
+    the tick share, the p99 period [ms] and the process CPU [cores] of the measured part."""
     start = time.monotonic()
+    warmup = max(0.0, measure_from - start)
     k, ran, nominal, times = 0, 0, 0, []
     cpu0 = wall0 = None
     while True:
@@ -58,12 +61,12 @@ def loop(seconds: float, body, period: float = PERIOD) -> dict[str, float]:
         if deadline - now > 0:
             time.sleep(deadline - now)
         t = time.monotonic()
-        if t - start > 2.0:
+        if t - start > warmup:
             if cpu0 is None:
                 cpu0, wall0, k0 = time.process_time(), t, k
             times.append(t)
             ran += 1
-        if t - start > 2.0 + seconds:
+        if t - start > warmup + seconds:
             break
         body()
     nominal = k - k0 + 1
@@ -94,7 +97,7 @@ def governor_call():
 
 
 def run_role(role: str, index: int, agents: int, seconds: float, priority: int,
-             work: str = 'none') -> dict:
+             work: str, measure_from: float) -> dict:
     import rclpy
     from geometry_msgs.msg import PoseStamped
     from nav_msgs.msg import Odometry
@@ -108,7 +111,7 @@ def run_role(role: str, index: int, agents: int, seconds: float, priority: int,
         pub = node.create_publisher(PoseStamped, f'pv{index}', qos())
         data = serialize_message(PoseStamped())
         step = governor_call() if work == 'kernel' else (lambda: None)
-        out = loop(seconds, lambda: (take(odom), step(), pub.publish(data)))
+        out = loop(seconds, lambda: (take(odom), step(), pub.publish(data)), measure_from)
     elif role == 'sim':
         pubs = [node.create_publisher(Odometry, f'odom{k}', qos()) for k in range(agents)]
         subs = [node.create_subscription(PoseStamped, f'pv{k}', lambda _m: None, qos(),
@@ -120,7 +123,7 @@ def run_role(role: str, index: int, agents: int, seconds: float, priority: int,
                 take(sub)
             for pub in pubs:
                 pub.publish(data)
-        out = loop(seconds, tick)
+        out = loop(seconds, tick, measure_from)
     else:
         subs = [node.create_subscription(t, f'{name}{k}', lambda _m: None, qos(30), raw=True)
                 for k in range(agents) for t, name in ((Odometry, 'odom'), (PoseStamped, 'pv'))]
@@ -129,7 +132,7 @@ def run_role(role: str, index: int, agents: int, seconds: float, priority: int,
             for sub in subs:
                 while take(sub) is not None:
                     pass
-        out = loop(seconds, drain, period=0.02)
+        out = loop(seconds, drain, measure_from, period=0.02)
     rclpy.try_shutdown()
     return out
 
@@ -145,25 +148,31 @@ def main() -> None:
                              'governor call')
     parser.add_argument('--domain-id', type=int, default=int(os.environ.get('ROS_DOMAIN_ID',
                                                                              107)))
+    parser.add_argument('--measure-from', type=float, default=0.0, help=argparse.SUPPRESS)
     parser.add_argument('--role', default='', help=argparse.SUPPRESS)
     parser.add_argument('--index', type=int, default=0, help=argparse.SUPPRESS)
     args = parser.parse_args()
     if args.role:
         priority = 0 if args.role == 'recorder' else args.realtime
         print(json.dumps(run_role(args.role, args.index, args.agents, args.seconds, priority,
-                                  args.agent_work)))
+                                  args.agent_work, args.measure_from)))
         return
     env = dict(os.environ, ROS_DOMAIN_ID=str(args.domain_id),
                ROS_AUTOMATIC_DISCOVERY_RANGE='LOCALHOST')
+    # every process measures the same window, after the slowest start-up (the package's
+    # imports, with --agent-work kernel, take seconds of CPU an agent on two cores)
+    measure_from = time.monotonic() + (3.0 + 1.5 * args.agents
+                                       if args.agent_work == 'kernel' else 3.0)
     me = [sys.executable, __file__, '--agents', str(args.agents), '--seconds',
-          str(args.seconds), '--realtime', str(args.realtime), '--agent-work', args.agent_work]
+          str(args.seconds), '--realtime', str(args.realtime), '--agent-work', args.agent_work,
+          '--measure-from', repr(measure_from)]
     roles = [('sim', 0), ('recorder', 0)] + [('agent', k) for k in range(args.agents)]
     procs = [(role, subprocess.Popen(me + ['--role', role, '--index', str(k)], env=env,
                                      stdout=subprocess.PIPE, text=True))
              for role, k in roles]
     rows: dict[str, list[dict]] = {}
     for role, proc in procs:
-        out, _ = proc.communicate(timeout=args.seconds + 120)
+        out, _ = proc.communicate(timeout=measure_from - time.monotonic() + args.seconds + 120)
         if proc.returncode != 0:
             raise SystemExit(f'bench_graph_floor: a {role} process failed')
         rows.setdefault(role, []).append(json.loads(out.strip().splitlines()[-1]))

@@ -44,11 +44,14 @@ def test_bench_dds_ops_runs_on_a_tiny_size():
     assert taken > 0.0, one          # the source's messages came (a loaded suite: not all)
 
 
-def test_bench_graph_floor_runs_on_a_tiny_size():
+@pytest.mark.parametrize('work', ['none', 'kernel'])
+def test_bench_graph_floor_runs_on_a_tiny_size(work):
     proc = run_benchmark('bench_graph_floor.py', '--agents', '2', '--seconds', '1',
-                         '--domain-id', str(next_domain_id()), timeout=300)
+                         '--agent-work', work, '--domain-id', str(next_domain_id()),
+                         timeout=300)
     assert proc.returncode == 0, proc.stdout + proc.stderr
     lines = proc.stdout.splitlines()
+    assert f'agent work: {work}' in lines[0], lines
     agent = next(s for s in lines if s.strip().startswith('agent'))
     assert 'worst tick share' in agent and agent.count(', ') >= 3, lines   # two agents
     assert any(s.strip().startswith('sim') for s in lines), lines
