@@ -16,12 +16,16 @@
   <exec_depend>rcl_interfaces</exec_depend>
   <exec_depend>ament_index_python</exec_depend>
   <exec_depend>python3-numpy</exec_depend>
-  <exec_depend>python3-numba</exec_depend>
   <exec_depend>python3-scipy</exec_depend>
   <exec_depend>python3-yaml</exec_depend>
   <exec_depend>python3-matplotlib</exec_depend>
   <exec_depend>python3-tqdm</exec_depend>
-  <exec_depend>python3-threadpoolctl</exec_depend>
+  <!-- Keys of this package's own rosdep file (rosdep/derg_ros.yaml, installed to
+       share/derg_ros/rosdep): PyPI packages that rosdistro does not resolve on Ubuntu
+       24.04. Register it before rosdep install (README, "On a ROS 2 Jazzy machine"). -->
+  <exec_depend>python3-numba-pip</exec_depend>
+  <exec_depend>python3-threadpoolctl-pip</exec_depend>
+  <exec_depend>python3-mcap-ros2-support-pip</exec_depend>
   <!-- derg_campaign and derg_faults run their batches on Dask (python3-dask,
        python3-distributed on Ubuntu 24.04): pip install 'derg_ros[campaign]', as the
        nodes do not need it and rosdep keys for Dask are not assured. -->

@@ -16,6 +16,8 @@ setup(
         ('share/' + PACKAGE + '/config', glob('config/*.yaml') + glob('config/*.xml')),
         ('share/' + PACKAGE + '/config/scenarios', glob('config/scenarios/*.yaml')),
         ('share/' + PACKAGE + '/config/design', glob('config/design/*.yaml')),
+        ('share/' + PACKAGE + '/rosdep', ['rosdep/derg_ros.yaml']),
+        ('share/' + PACKAGE + '/launch', glob('launch/*.launch.py')),
     ],
     install_requires=['setuptools', 'numpy', 'numba', 'scipy', 'pyyaml', 'matplotlib',
                       'mcap-ros2-support', 'tqdm', 'threadpoolctl'],

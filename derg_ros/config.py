@@ -290,24 +290,39 @@ class FilterParams:
         return self.name != 'orca'
 
 
+TUNING_BOUNDS: dict[str, dict[str, float]] = {
+    'kappa': {'gt': 0.0}, 'zeta': {'gt': 0.0}, 'delta': {'gt': 0.0}, 'alpha': {'ge': 0.0}}
+"""The bounds (``gt``, ``ge``, ``lt``, ``le`` of :func:`check_float`) of each field of a
+constraint family's tuning; delta must also be below zeta. The nodes' ``erg.<family>.*``
+parameter ranges come from here."""
+
+
 def parse_tuning(data: Any, path: str, default: ConstraintTuning) -> ConstraintTuning:
     """Validate one constraint family's mapping (kappa, zeta, delta in (0, zeta), alpha),
     the fields it leaves out taken from ``default``."""
     if data is None:
         return default
-    zeta = read_float(data, 'zeta', path, gt=0.0, default=default.zeta)
-    delta = read_float(data, 'delta', path, gt=0.0, default=default.delta)
+    zeta = read_float(data, 'zeta', path, **TUNING_BOUNDS['zeta'], default=default.zeta)
+    delta = read_float(data, 'delta', path, **TUNING_BOUNDS['delta'], default=default.delta)
     if not delta < zeta:
         raise ConfigError(f'{path}.delta: must be < zeta ({zeta}), got {delta}')
     return ConstraintTuning(
-        kappa=read_float(data, 'kappa', path, gt=0.0, default=default.kappa),
+        kappa=read_float(data, 'kappa', path, **TUNING_BOUNDS['kappa'], default=default.kappa),
         zeta=zeta, delta=delta,
-        alpha=read_float(data, 'alpha', path, ge=0.0, default=default.alpha),
+        alpha=read_float(data, 'alpha', path, **TUNING_BOUNDS['alpha'], default=default.alpha),
     )
 
 
 ERG_DT_MIN, ERG_DT_MAX = 2e-4, 0.01
 """Governor periods [s] accepted: 100 Hz to 5 kHz (the nodes' ``rate`` range)."""
+
+ERG_BOUNDS: dict[str, dict[str, float]] = {
+    'kappa_s': {'gt': 0.0}, 'epsilon': {'gt': 0.0, 'lt': 1.0},
+    'delta_alpha': {'ge': 0.0, 'lt': math.pi / 2}, 'kappa_s_yaw': {'gt': 0.0},
+    'eta': {'gt': 0.0}, 'eta_psi': {'gt': 0.0}, 's_a': {'gt': 0.0},
+    'dt': {'ge': ERG_DT_MIN, 'le': ERG_DT_MAX}, 'reference_speed_max': {'gt': 0.0}}
+"""The bounds of each numeric field of the ``erg`` mapping (:func:`parse_erg`), as
+:func:`check_float` takes them; the nodes' ``erg.*`` parameter ranges come from here."""
 
 
 def parse_erg(data: Any, path: str = 'erg', *, dsm: str | None = None,
@@ -324,30 +339,34 @@ def parse_erg(data: Any, path: str = 'erg', *, dsm: str | None = None,
         raise ConfigError(f'--dsm: expected one of {list(DSM_STRATEGIES)}, got {dsm!r}')
     kappa_node = data.get('kappa_s', base.kappa_s) if isinstance(data, dict) else base.kappa_s
     if isinstance(kappa_node, dict):
-        kappa_s = read_float(kappa_node, dsm, f'{path}.kappa_s', gt=0.0)
+        kappa_s = read_float(kappa_node, dsm, f'{path}.kappa_s', **ERG_BOUNDS['kappa_s'])
     else:
-        kappa_s = check_float(kappa_node, f'{path}.kappa_s', gt=0.0)
+        kappa_s = check_float(kappa_node, f'{path}.kappa_s', **ERG_BOUNDS['kappa_s'])
     if yaw_erg is None:
         yaw_erg = read_bool(data, 'yaw_erg', path, default=base.yaw_erg)
     return ErgParams(
         dsm=dsm,
         kappa_s=kappa_s,
-        epsilon=read_float(data, 'epsilon', path, gt=0.0, lt=1.0, default=base.epsilon),
-        delta_alpha=read_float(data, 'delta_alpha', path, ge=0.0, lt=math.pi / 2,
+        epsilon=read_float(data, 'epsilon', path, **ERG_BOUNDS['epsilon'],
+                           default=base.epsilon),
+        delta_alpha=read_float(data, 'delta_alpha', path, **ERG_BOUNDS['delta_alpha'],
                                default=base.delta_alpha),
         yaw_erg=yaw_erg,
-        kappa_s_yaw=read_float(data, 'kappa_s_yaw', path, gt=0.0, default=base.kappa_s_yaw),
-        eta=read_float(data, 'eta', path, gt=0.0, default=base.eta),
-        eta_psi=read_float(data, 'eta_psi', path, gt=0.0, default=base.eta_psi),
+        kappa_s_yaw=read_float(data, 'kappa_s_yaw', path, **ERG_BOUNDS['kappa_s_yaw'],
+                               default=base.kappa_s_yaw),
+        eta=read_float(data, 'eta', path, **ERG_BOUNDS['eta'], default=base.eta),
+        eta_psi=read_float(data, 'eta_psi', path, **ERG_BOUNDS['eta_psi'],
+                           default=base.eta_psi),
         walls=parse_tuning(data.get('walls') if isinstance(data, dict) else None,
                             f'{path}.walls', base.walls),
         obstacles=parse_tuning(data.get('obstacles') if isinstance(data, dict) else None,
                                 f'{path}.obstacles', base.obstacles),
         agents=parse_tuning(data.get('agents') if isinstance(data, dict) else None,
                              f'{path}.agents', base.agents),
-        s_a=read_float(data, 's_a', path, gt=0.0, default=base.s_a),
-        dt=read_float(data, 'dt', path, ge=ERG_DT_MIN, le=ERG_DT_MAX, default=base.dt),
-        reference_speed_max=read_float(data, 'reference_speed_max', path, gt=0.0,
+        s_a=read_float(data, 's_a', path, **ERG_BOUNDS['s_a'], default=base.s_a),
+        dt=read_float(data, 'dt', path, **ERG_BOUNDS['dt'], default=base.dt),
+        reference_speed_max=read_float(data, 'reference_speed_max', path,
+                                       **ERG_BOUNDS['reference_speed_max'],
                                        default=base.reference_speed_max),
         constant_delta=(None if not isinstance(data, dict) or data.get('constant_delta') is None
                         else read_float(data, 'constant_delta', path, gt=0.0)),

@@ -205,10 +205,13 @@ def parse_wand(data: Any, path: str = 'wand') -> tuple[WandPath | None, bool]:
 def parse_scenario(data: dict, base_dir: Path, *, dsm: str | None = None,
                    yaw_erg: bool | None = None, governor: bool = True,
                    policy: str | None = None,
-                   reference_filter: str | None = None) -> Scenario:
+                   reference_filter: str | None = None,
+                   admissibility: bool = True) -> Scenario:
     """Validate a scenario mapping; vehicle files are resolved relative to ``base_dir``.
     ``reference_filter`` overrides the file's ``filter`` (a name of
-    :data:`~derg_ros.config.FILTERS`)."""
+    :data:`~derg_ros.config.FILTERS`). ``admissibility`` False leaves
+    :func:`check_scenario_admissible` (compiled clearances) to the caller: a node refuses
+    its parameters first, before any kernel runs."""
     if 'agents' not in data:
         raise ConfigError('agents: missing required field (is this a scenario file?)')
     check_file_version(data, 'scenario')
@@ -262,7 +265,8 @@ def parse_scenario(data: dict, base_dir: Path, *, dsm: str | None = None,
                                          default='cylinder') == 'cylinder',
         wand=wand, face_wand=face_wand)
     scenario = scenario_with_filter(scenario, name)
-    check_scenario_admissible(scenario)
+    if admissibility:
+        check_scenario_admissible(scenario)
     return scenario
 
 
@@ -352,9 +356,10 @@ def check_scenario_admissible(scenario: Scenario) -> None:
 
 def load_scenario(path: str | Path, *, dsm: str | None = None, yaw_erg: bool | None = None,
                   governor: bool = True, policy: str | None = None,
-                  reference_filter: str | None = None) -> Scenario:
-    """Load and validate a scenario YAML file."""
+                  reference_filter: str | None = None, admissibility: bool = True
+                  ) -> Scenario:
+    """Load and validate a scenario YAML file (``admissibility``: :func:`parse_scenario`)."""
     path = Path(path)
     return parse_scenario(load_yaml(path), path.parent, dsm=dsm, yaw_erg=yaw_erg,
                           governor=governor, policy=policy,
-                          reference_filter=reference_filter)
+                          reference_filter=reference_filter, admissibility=admissibility)

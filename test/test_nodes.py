@@ -573,11 +573,12 @@ def _names_in_graph(node, want, timeout=20.0):
 
 
 def test_agents_are_namespaced_by_id_and_honour_remaps(tmp_path, monkeypatch):
-    """``-p id:=3`` and ``-p id:=4`` give /cf3/derg_agent and /cf4/derg_agent (their
-    helper nodes beside them, no name twice); ``ros2 param get /cf3/derg_agent id`` is 3
-    (here through the parameter service); ``-r __ns:=/lab`` moves node and helper, and a
-    topic remap reaches the polled odometry; a params file keyed by the full node name
-    applies (a bad value there is refused)."""
+    """``-p id:=3`` and ``-p id:=4`` give /cf3/derg_agent and /cf4/derg_agent (no helper
+    nodes, no name twice; ``ros2 node info`` shows each agent's polled inputs as its own
+    subscriptions); ``ros2 param get /cf3/derg_agent id`` is 3 (here through the parameter
+    service); ``-r __ns:=/lab`` moves the node, and a topic remap reaches the polled
+    odometry; a params file keyed by the full node name applies (a bad value there is
+    refused)."""
     from rcl_interfaces.srv import GetParameters
     from rclpy.node import Node
 
@@ -616,16 +617,24 @@ def test_agents_are_namespaced_by_id_and_honour_remaps(tmp_path, monkeypatch):
         outputs = [read_until(p, READY) for p in procs]
         assert all(any(READY in s for s in out) for out in outputs), outputs
         assert any('odometry on /vicon/cf6' in s for s in read_until(procs[2], 'odometry on'))
-        want = [('derg_agent', '/cf3'), ('derg_agent', '/cf4'), ('derg_agent_tap', '/cf3'),
-                ('derg_agent_tap', '/cf4'), ('derg_agent', '/lab'), ('derg_agent_tap', '/lab'),
-                ('host', '/hall'), ('host_tap', '/hall'), ('derg_agent', '/hall/cf1'),
+        want = [('derg_agent', '/cf3'), ('derg_agent', '/cf4'), ('derg_agent', '/lab'),
+                ('host', '/hall'), ('derg_agent', '/hall/cf1'),
                 ('derg_agent', '/hall/cf2'), ('derg_agent', '/hall/cf3'), ('host', '/ward'),
                 ('derg_agent', '/ward/cf2')]
         names = _names_in_graph(probe, want)
         assert all(w in names for w in want), names
         ours = [n for n in names if n[0].startswith(('derg_agent', 'host'))]
-        assert len(ours) == len(set(ours)) == 14, names
+        assert len(ours) == len(set(ours)) == 9, names
+        assert not [n for n in names if n[0].endswith('_tap')], names
         assert ('derg_agent', '/ward/cf1') not in names
+        inputs = {t for t, _ in probe.get_subscriber_names_and_types_by_node('derg_agent',
+                                                                            '/cf3')}
+        assert {'/cf3/odom', '/cf3/neighbours', '/cf3/goal'} <= inputs, inputs
+        lab = {t for t, _ in probe.get_subscriber_names_and_types_by_node('derg_agent', '/lab')}
+        assert '/vicon/cf6' in lab, lab
+        hosted = {t for t, _ in probe.get_subscriber_names_and_types_by_node('derg_agent',
+                                                                             '/hall/cf2')}
+        assert '/hall/cf2/odom' in hosted, hosted
         client = probe.create_client(GetParameters, '/cf3/derg_agent/get_parameters')
         assert client.wait_for_service(timeout_sec=10.0)
         future = client.call_async(GetParameters.Request(names=['id']))

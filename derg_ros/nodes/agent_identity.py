@@ -11,22 +11,30 @@ from rclpy.node import Node
 from derg_msgs_py import AGENT_NODE
 from derg_msgs_py.codecs import MAX_AGENT_ID
 from derg_ros.config_io import ConfigError, load_yaml
-from derg_ros.nodes.parameters import check_params_files, describe, resolve_config
+from derg_ros.nodes.parameters import (
+    SCENARIO_PATH,
+    check_params_files,
+    describe,
+    resolve_config,
+)
 from derg_ros.scenario import Scenario, load_scenario
 
 
 def load_agent_scenario(node: Node) -> tuple[Scenario, int]:
-    """Declare ``id`` and ``scenario``, load the scenario and check the id is in it."""
+    """Declare ``id`` and ``scenario``, load the scenario and check the id is in it. The
+    scenario's starts and goals are not checked yet
+    (:func:`~derg_ros.scenario.check_scenario_admissible`, compiled): the node checks its
+    parameters first, so that a misconfigured start is refused at once."""
     node.declare_parameter('id', -1, describe('agent id i (namespace /cf{i}); required', -1,
                                               MAX_AGENT_ID, integer=True))
     node.declare_parameter('scenario', 'scenarios/fig13.yaml',
-                           describe('scenario YAML (world, agents, radio, ERG defaults), '
-                                    'absolute or relative to share/derg_ros/config'))
+                           describe('scenario YAML (world, agents, radio, ERG defaults)',
+                                    constraints=SCENARIO_PATH))
     agent_id = node.get_parameter('id').value
     if agent_id < 0:
         raise ConfigError("parameter 'id' is required: the agent id i >= 0 (-p id:=3)")
     path = resolve_config(node.get_parameter('scenario').value)
-    scenario = load_scenario(path)
+    scenario = load_scenario(path, admissibility=False)
     ids = [a.id for a in scenario.agents]
     if agent_id not in ids:
         raise ConfigError(f'id: agent {agent_id} is not in scenario {scenario.name} ({path}); '

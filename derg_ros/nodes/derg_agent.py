@@ -88,13 +88,14 @@ from derg_ros.nodes.parameters import (
     declare_pacing,
     describe,
     read_erg_parameters,
+    refuse_unknown_parameters,
     report_pacing,
 )
-from derg_ros.nodes.streams import CauseLog, PolledStream, tap_node
+from derg_ros.nodes.streams import CauseLog, PolledStream, PollingNode
 from derg_ros.pacing import FixedRateClock
 from derg_ros.plausibility import CLOCK_TOLERANCE
 from derg_ros.radio import POLICIES, RadioParams, ticks_per_packet
-from derg_ros.scenario import Scenario, scenario_with_filter
+from derg_ros.scenario import Scenario, check_scenario_admissible, scenario_with_filter
 
 MODES = ('goal', 'teleop')
 DIAGNOSTIC_OUTPUTS = (OUT_DELTA, OUT_DSM_S, OUT_DSM_W, OUT_DSM_O, OUT_DSM_A, OUT_DSM_YAW,
@@ -171,12 +172,15 @@ def warn_outside_certificate(node: Node, governor: Governor) -> None:
         node.get_logger().warning(warning)
 
 
-class AgentNode(Node):
+class AgentNode(PollingNode):
     """One agent. With ``own_timer`` False a host (derg_swarm) drives :meth:`publish_tick`."""
+
+    refuses_duplicates = True
+    """A second agent of the same name on the graph refuses to start (``run_node``)."""
 
     def __init__(self, *, agent_id: int | None = None, scenario: Scenario | None = None,
                  governor: Governor | None = None, own_timer: bool = True,
-                 tap: Node | None = None, parameter_overrides=None,
+                 parameter_overrides=None,
                  namespace: str | None = None, use_global_arguments: bool = True) -> None:
         """``namespace``: ``/cf{agent_id}`` when ``agent_id`` is given (derg_swarm's
         agents), else the one :func:`main` found for the id (none: the root).
@@ -187,24 +191,28 @@ class AgentNode(Node):
         super().__init__(AGENT_NODE, namespace=namespace,
                          parameter_overrides=parameter_overrides or [],
                          use_global_arguments=use_global_arguments)
-        if scenario is None or agent_id is None:
+        own_scenario = scenario is None or agent_id is None
+        if own_scenario:
             scenario, agent_id = load_agent_scenario(self)
         self.agent_id = agent_id
         spec = next(a for a in scenario.agents if a.id == agent_id)
         self.starts = {a.id: np.asarray(a.start, dtype=float) for a in scenario.agents}
         """Every agent's start [m; world] by id (what :func:`compile_tick` flies)."""
         self.declare_parameter('mode', 'teleop' if scenario.wand is not None else 'goal',
-                               describe('goal: follow /cf{i}/goal; teleop: follow /wand/pose'))
+                               describe('goal: follow /cf{i}/goal; teleop: follow /wand/pose',
+                                        choices=MODES))
         self.declare_parameter('offset', list(spec.offset) if spec.offset is not None
                                else [0.0, 0.0, 0.0],
-                               describe('teleop formation offset from the wand [m; world]'))
+                               describe('teleop formation offset from the wand [m; world]',
+                                        constraints='three finite numbers [x, y, z]'))
         self.declare_parameter('filter', scenario.reference_filter.name, describe(
-            'reference filter: ' + ' | '.join(FILTERS) + ' (docs/peers.md)'))
+            'reference filter (docs/peers.md)', choices=FILTERS))
         name = self.get_parameter('filter').value
         scenario = scenario_with_filter(scenario, name, what='filter')
         reference_filter = scenario.reference_filter
         self.declare_parameter('policy', scenario.radio.policy,
-                               describe('distributed (share p^v) | decentralized (share p)'))
+                               describe('distributed (share p^v) | decentralized (share p)',
+                                        choices=POLICIES))
         self.declare_parameter('odom_timeout', 0.05,
                                describe('odometry older than this holds p^v [s]', 0.001, 10.0))
         self.declare_parameter('neighbour_timeout', scenario.radio.timeout,
@@ -234,6 +242,12 @@ class AgentNode(Node):
         rate = self.get_parameter('rate').value
         if abs(1.0 / rate - erg.dt) > 1e-9:
             raise ConfigError(f'rate: {rate} Hz does not match erg.dt = {erg.dt} s')
+        self.clock = None
+        if own_timer:
+            self.clock = declare_pacing(self, erg.dt, AGENT_CATCH_UP, AGENT_CATCH_UP_MOST)
+        if own_scenario:   # every parameter is declared: a misspelt one, a bad scenario,
+            refuse_unknown_parameters(self)       # then the kernels (a host's agents: the
+            check_scenario_admissible(scenario)   # host has done both)
         if governor is None or governor.reference_filter != reference_filter:
             governor = designed_governor(scenario.vehicle, scenario.gains, erg,
                                 agent_constraints=scenario.n_agents > 1,
@@ -250,20 +264,18 @@ class AgentNode(Node):
         self.runtime = AgentRuntime(settings, governor)
         self.odom_codec = odometry_codec(body_frame(agent_id))
         self.pv_codec = pose_codec()
-        self._own_tap = None
-        if tap is None:     # never spun: the 500 Hz odometry is taken, not called back
-            tap = self._own_tap = tap_node(self)
-        self.odom = PolledStream(self, tap, Odometry, ODOM, STATE_QOS)
+        # the 500 Hz odometry is taken by the tick, not called back
+        self.odom = PolledStream(self, Odometry, ODOM, STATE_QOS)
         self.pv_pub = self.create_publisher(PoseStamped, PV, STATE_QOS)
         self.radio_pv_pub = self.create_publisher(PoseStamped, RADIO_PV, STATE_QOS)
         self.radio_every = ticks_per_packet(tick_rate=rate, radio_rate=scenario.radio.rate)
         self.diag_pub = self.create_publisher(Float64MultiArray, DIAGNOSTICS, DIAGNOSTICS_QOS)
         # every input is taken by the tick, never called back: a flood on any of them costs
         # the tick at most one reader's depth of takes, and no executor time
-        self.neighbours_in = PolledStream(self, tap, Float64MultiArray, NEIGHBOURS, STATE_QOS)
-        self.command_in = (PolledStream(self, tap, PoseStamped, WAND_TOPIC, WAND_QOS)
+        self.neighbours_in = PolledStream(self, Float64MultiArray, NEIGHBOURS, STATE_QOS)
+        self.command_in = (PolledStream(self, PoseStamped, WAND_TOPIC, WAND_QOS)
                            if mode == 'teleop' else
-                           PolledStream(self, tap, PoseStamped, GOAL, GOAL_SUB_QOS))
+                           PolledStream(self, PoseStamped, GOAL, GOAL_SUB_QOS))
         self.diag_every = max(1, round(rate / self.get_parameter('diagnostics_rate').value))
         self.diag_codec = diagnostics_codec()
         self.ticks = agent_id     # the agents of derg_swarm take turns at their diagnostics
@@ -281,18 +293,14 @@ class AgentNode(Node):
             f'odometry on {self.odom.topic}')
         if own_timer:             # a host (derg_swarm) warns once for all its agents
             warn_outside_certificate(self, governor)
-        self.clock = None
         self.padding = PaddedTables()     # this agent's neighbour arrays, kept between ticks
         if own_timer:
-            self.clock = declare_pacing(self, erg.dt, AGENT_CATCH_UP, AGENT_CATCH_UP_MOST)
             self.tick_timer = self.create_timer(erg.dt, self.tick)
 
     def destroy_node(self) -> None:
-        """Report the tick statistics; destroy the helper node too."""
+        """Report the tick statistics."""
         if self.clock is not None:
             report_pacing(self, self.clock)
-        if self._own_tap is not None:
-            self._own_tap.destroy_node()
         super().destroy_node()
 
     # --- inputs ---------------------------------------------------------------------

@@ -32,28 +32,40 @@ from derg_ros.nodes.derg_agent import (
     warn_outside_certificate,
 )
 from derg_ros.nodes.lifecycle import now_seconds, run_node
-from derg_ros.nodes.parameters import declare_pacing, describe, report_pacing, resolve_config
-from derg_ros.nodes.streams import tap_node
+from derg_ros.nodes.parameters import (
+    SCENARIO_PATH,
+    declare_pacing,
+    describe,
+    report_pacing,
+    resolve_config,
+)
+from derg_ros.radio import POLICIES
 from derg_ros.scenario import load_scenario
 
 
 class SwarmHost(Node):
     """Owns the agents and their shared 500 Hz tick."""
 
+    refuses_duplicates = True
+    """A hosted agent whose name already runs on the graph: the host refuses to start."""
+
     def __init__(self) -> None:
         super().__init__('derg_swarm')
-        self.declare_parameter('scenario', 'scenarios/fig13.yaml', describe('scenario YAML'))
-        self.declare_parameter('policy', '', describe("distributed | decentralized (empty: "
-                                                      "the scenario's)"))
+        self.declare_parameter('scenario', 'scenarios/fig13.yaml', describe(
+            'scenario YAML', constraints=SCENARIO_PATH))
+        self.declare_parameter('policy', '', describe(
+            "neighbour policy of every hosted agent (empty: the scenario's)",
+            choices=('', *POLICIES)))
         self.declare_parameter('filter', '', describe(
-            'reference filter of every hosted agent: ' + ' | '.join(FILTERS)
-            + " (empty: the scenario's)"))
+            "reference filter of every hosted agent (empty: the scenario's)",
+            choices=('', *FILTERS)))
         path = self.get_parameter('scenario').value
         scenario = load_scenario(resolve_config(path),
                                  reference_filter=self.get_parameter('filter').value or None)
         policy = self.get_parameter('policy').value
         self.declare_parameter('ids', Parameter.Type.INTEGER_ARRAY, describe(
-            "the agents this process hosts (unset: all of the scenario's)"))
+            "the agents this process hosts (unset: all of the scenario's)",
+            constraints='distinct agent ids of the scenario'))
         try:
             ids = self.get_parameter('ids').value
         except ParameterUninitializedException:
@@ -68,7 +80,6 @@ class SwarmHost(Node):
                      Parameter('filter', value=scenario.reference_filter.name)]
         if policy:
             overrides.append(Parameter('policy', value=policy))
-        self.tap = tap_node(self)
         governor = designed_governor(scenario.vehicle, scenario.gains, scenario.erg,
                             agent_constraints=scenario.n_agents > 1,
                             agents_are_cylinders=scenario.agents_are_cylinders,
@@ -77,7 +88,7 @@ class SwarmHost(Node):
         # (__ns, __node, -p) are the host's, so two hosted agents never share a name
         base = self.get_namespace().rstrip('/')
         self.agents = [AgentNode(agent_id=a.id, scenario=scenario, governor=governor,
-                                 own_timer=False, tap=self.tap, parameter_overrides=overrides,
+                                 own_timer=False, parameter_overrides=overrides,
                                  namespace=base + agent_namespace(a.id),
                                  use_global_arguments=False)
                        for a in hosted]
@@ -99,11 +110,10 @@ class SwarmHost(Node):
         tick_agents(self.agents, self.clock, now_seconds(self), padding=self.padding)
 
     def destroy_node(self) -> None:
-        """Report the tick statistics; destroy the agents and the helper node too."""
+        """Report the tick statistics; destroy the agents too."""
         report_pacing(self, self.clock)
         for agent in self.agents:
             agent.destroy_node()
-        self.tap.destroy_node()
         super().destroy_node()
 
 

@@ -24,7 +24,11 @@ from rclpy.node import Node
 
 from derg_ros.compiled import compiled_signatures
 from derg_ros.config_io import ConfigError
-from derg_ros.nodes.parameters import check_params_files, declared_names, unknown_parameters
+from derg_ros.nodes.parameters import (
+    check_params_files,
+    fix_ros_own_parameters,
+    refuse_unknown_parameters,
+)
 from derg_ros.nodes.status import StatusPublisher
 
 READY = 'ready: spinning'
@@ -39,6 +43,57 @@ matched before it says it is playing. A participant that joins a running graph m
 others health-check a shared-memory port towards it, which can block a publisher for about
 333 ms (eProsima/Fast-DDS issue 6535): a 500 Hz tick stalled that long at the player's
 arrival. After the wait, that stall falls before scenario time 0."""
+
+
+DUPLICATE_WINDOW = 3.0
+"""Seconds after a node is made during which it looks for its own name elsewhere on the
+graph (:class:`DuplicateWatch`). Discovery of the nodes already running on this machine
+took 0.13-2.0 s (Fast DDS, loopback), so a node started beside a running one of the same
+name sees it within this window; after it, a node has been running and never refuses."""
+
+
+def duplicate_names(node: Node) -> list[str]:
+    """The full names of ``node`` and of the nodes it hosts (derg_swarm's agents) that
+    some other node on the graph also has (``ros2 node list`` shows a name twice)."""
+    seen: dict[str, int] = {}
+    for name, namespace in node.get_node_names_and_namespaces():
+        full = namespace.rstrip('/') + '/' + name
+        seen[full] = seen.get(full, 0) + 1
+    ours = [n.get_fully_qualified_name() for n in (node, *getattr(node, 'hosted_nodes', ()))]
+    return [n for n in ours if seen.get(n, 0) > 1]
+
+
+class DuplicateWatch:
+    """An agent starting beside a running node of the same full name (a second
+    ``derg_agent -p id:=3``) refuses to run: called before ready and then between the spin
+    loop's slices until :data:`DUPLICATE_WINDOW` after the node was made, it returns the
+    refusal once the graph shows the name twice. The node that was running goes on (it is
+    past its window); two started within the window of each other may both refuse.
+
+    Only nodes with ``refuses_duplicates`` (the agents, derg_swarm's too) are watched: a
+    node killed with SIGKILL stays on the graph until its DDS lease ends (about 20 s with
+    Fast DDS's defaults), and sim_world or radio_bridge restarted at once after a crash must
+    run (their readers name a topic with two publishers instead: ``SourceWatch``)."""
+
+    PERIOD = 0.2
+    """[s] Between two looks at the graph."""
+
+    def __init__(self, node: Node, made_at: float) -> None:
+        """``made_at``: ``time.monotonic()`` before the node was made."""
+        self.node, self.until, self.next = node, made_at + DUPLICATE_WINDOW, 0.0
+
+    def __call__(self) -> str | None:
+        now = time.monotonic()
+        if now > self.until or now < self.next:
+            return None
+        self.next = now + self.PERIOD
+        twice = duplicate_names(self.node)
+        if not twice:
+            return None
+        return (f'{", ".join(twice)} already run{"s" if len(twice) == 1 else ""} on this ROS '
+                'graph (same domain): a second agent with the same id? Stop the other one, '
+                'or start this one with another id or namespace (a node killed in the '
+                'last 20 s stays on the graph until its DDS lease ends)')
 
 
 def now_seconds(node: Node) -> float:
@@ -147,10 +202,12 @@ def init_ros(argv: list[str] | None, stop: StopRequest | None = None) -> StopReq
 
 
 def spin(executor: Any, stop: StopRequest | None = None,
-         ticking: threading.Thread | None = None) -> None:
-    """Spin until the context shuts down, ``stop`` is set or the tick thread ``ticking``
-    ended (an exception in the tick). rclpy 7.1's EventsExecutor.spin() does not return on
-    SIGINT, so it is spun in short slices that check all three."""
+         ticking: threading.Thread | None = None, *,
+         watch: Callable[[], str | None] | None = None) -> str | None:
+    """Spin until the context shuts down, ``stop`` is set, the tick thread ``ticking``
+    ended (an exception in the tick) or ``watch()``, called between slices, returns a
+    refusal (returned: :class:`DuplicateWatch`). rclpy 7.1's EventsExecutor.spin() does not
+    return on SIGINT, so it is spun in short slices that check all of them."""
     while (rclpy.ok() and (stop is None or stop.signum is None)
            and (ticking is None or ticking.is_alive())):
         try:
@@ -158,6 +215,10 @@ def spin(executor: Any, stop: StopRequest | None = None,
         except RuntimeError:
             if rclpy.ok():    # a callback torn down by the shutdown itself is not an error
                 raise
+        refusal = watch() if watch is not None else None
+        if refusal:
+            return refusal
+    return None
 
 
 TICK_SWITCH_INTERVAL = 0.0005
@@ -263,15 +324,14 @@ def run_node(make: Callable[[], Node], argv: list[str] | None = None) -> int:
         reason = re.sub(r', at [^,]*', '', str(exc).splitlines()[0])
         print(f'[FATAL] refusing to start: {reason}', file=sys.stderr)
         return 2
-    node, status, ticking = None, None, None
+    node, status, ticking, code = None, None, None, 0
     try:
         try:
+            made_at = time.monotonic()
             node = make()
-            unknown = unknown_parameters(node)
-            if unknown:
-                raise ConfigError(f'unknown parameter{"s" if len(unknown) > 1 else ""} '
-                                  f'{", ".join(unknown)} for {node.get_fully_qualified_name()}'
-                                  f' (misspelt?); it declares {declared_names(node)}')
+            refuse_unknown_parameters(node)
+            for each in (node, *getattr(node, 'hosted_nodes', ())):
+                fix_ros_own_parameters(each)
         except (ConfigError, ValueError, ParameterException) as exc:
             print(f'[FATAL] refusing to start: {exc}', file=sys.stderr)
             return 2
@@ -281,6 +341,12 @@ def run_node(make: Callable[[], Node], argv: list[str] | None = None) -> int:
             executor.add_node(hosted)
         status = StatusPublisher(node)
         compile_before_ready(node, status)     # at normal priority: a cold compile under
+        duplicate = (DuplicateWatch(node, made_at)
+                     if getattr(node, 'refuses_duplicates', False) else None)
+        refusal = duplicate() if duplicate is not None else None
+        if refusal:
+            print(f'[FATAL] refusing to start: {refusal}', file=sys.stderr)
+            return 2
         if node.has_parameter('realtime_priority'):      # SCHED_RR would starve the rest
             priority = node.get_parameter('realtime_priority').value
             if priority:
@@ -297,8 +363,11 @@ def run_node(make: Callable[[], Node], argv: list[str] | None = None) -> int:
         gc.freeze()
         stop.limit = getattr(node, 'teardown_limit', TEARDOWN_LIMIT)    # the recorder: None
         ticking = start_tick_thread(node)     # after the priority: the thread inherits it
-        spin(executor, stop, ticking)
-        if ticking is not None:
+        refusal = spin(executor, stop, ticking, watch=duplicate)
+        if refusal:
+            print(f'[FATAL] refusing to run: {refusal}', file=sys.stderr, flush=True)
+            code = 2
+        elif ticking is not None:
             ticking.join_and_raise()          # the tick's own exception, if it ended so
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
@@ -322,7 +391,7 @@ def run_node(make: Callable[[], Node], argv: list[str] | None = None) -> int:
         if watchdog is not None:
             watchdog.cancel()
             faulthandler.cancel_dump_traceback_later()
-    return 0
+    return code
 
 
 def arm_teardown_watchdog(node: Node | None, stop: StopRequest) -> threading.Timer | None:

@@ -32,7 +32,6 @@ from dataclasses import replace
 import numpy as np
 from geometry_msgs.msg import PoseStamped
 from nav_msgs.msg import Odometry
-from rclpy.node import Node
 from std_msgs.msg import Float64MultiArray
 
 from derg_msgs_py import body_frame, neighbours_topic, radio_odom_topic, radio_pv_topic
@@ -49,12 +48,18 @@ from derg_msgs_py.qos import STATE_QOS
 from derg_ros.config_io import ConfigError
 from derg_ros.model import hover_state
 from derg_ros.nodes.lifecycle import now_seconds, run_node
-from derg_ros.nodes.parameters import declare_realtime, describe, resolve_config
+from derg_ros.nodes.parameters import (
+    BOOLEAN,
+    SCENARIO_PATH,
+    declare_realtime,
+    describe,
+    resolve_config,
+)
 from derg_ros.nodes.streams import (
     CauseLog,
     PolledStream,
+    PollingNode,
     guarded_newest,
-    tap_node,
     watch_sources,
 )
 from derg_ros.plausibility import ReferenceGuard
@@ -63,15 +68,16 @@ from derg_ros.scenario import RADIO_RATE_MAX, RADIO_RATE_MIN, load_scenario
 from derg_ros.verdicts import UNSTABLE_SPEED
 
 
-class RadioBridge(Node):
+class RadioBridge(PollingNode):
     """Forwards shared points between agents in range."""
 
     def __init__(self, parameter_overrides: list | None = None) -> None:
         super().__init__('radio_bridge', parameter_overrides=parameter_overrides or [])
         self.declare_parameter('scenario', 'scenarios/fig13.yaml',
-                               describe('scenario YAML: agent ids, radio and ERG defaults'))
-        self.declare_parameter('policy', '', describe('distributed | decentralized '
-                                                      "(empty: the scenario's)"))
+                               describe('scenario YAML: agent ids, radio and ERG defaults',
+                                        constraints=SCENARIO_PATH))
+        self.declare_parameter('policy', '', describe("neighbour policy (empty: the "
+                                                      "scenario's)", choices=('', *POLICIES)))
         self.declare_parameter('rate', 0.0, describe("packet rate [Hz] (0: the scenario's)",
                                                      0.0, 1000.0))
         self.declare_parameter('delay', -1.0, describe("latency [s] (< 0: the scenario's)",
@@ -85,7 +91,8 @@ class RadioBridge(Node):
                                                    integer=True))
         self.declare_parameter('velocities', False, describe(
             "also share each agent's velocity from its odometry (decentralized; the "
-            "second-order CBF, filter cbf_di; default: the scenario filter's need)"))
+            "second-order CBF, filter cbf_di; default: the scenario filter's need)",
+            constraints=BOOLEAN))
         declare_realtime(self)     # the agents hold when the radio goes quiet
         scenario = load_scenario(resolve_config(self.get_parameter('scenario').value))
         radio, erg = scenario.radio, scenario.erg
@@ -116,13 +123,12 @@ class RadioBridge(Node):
         self.ids = [a.id for a in scenario.agents]
         self.names = [f'cf{i}' for i in self.ids]
         n = len(self.ids)
-        self.tap = tap_node(self)
         # the radio-rate copies of the odometry and p^v: a 500 Hz stream would cost this
         # node every message, though it takes one a radio tick (benchmarks/bench_readers.py)
-        self.odom_in = [PolledStream(self, self.tap, Odometry, radio_odom_topic(i), STATE_QOS)
+        self.odom_in = [PolledStream(self, Odometry, radio_odom_topic(i), STATE_QOS)
                         for i in self.ids]
         self.odom_codecs = [odometry_codec(body_frame(i)) for i in self.ids]
-        self.pv_in = ([PolledStream(self, self.tap, PoseStamped, radio_pv_topic(i), STATE_QOS)
+        self.pv_in = ([PolledStream(self, PoseStamped, radio_pv_topic(i), STATE_QOS)
                        for i in self.ids] if self.policy == 'distributed' else [])
         self.pv_codec = pose_codec()
         self.pubs = [self.create_publisher(Float64MultiArray, neighbours_topic(i), STATE_QOS)
@@ -218,7 +224,6 @@ class RadioBridge(Node):
         """Report the packet counts, then destroy the helper node."""
         sent, delivered, lost = (int(c) for c in self.radio.counts)
         self.get_logger().info(f'packets: {sent} sent, {delivered} delivered, {lost} lost')
-        self.tap.destroy_node()
         super().destroy_node()
 
 

@@ -28,7 +28,6 @@ from pathlib import Path
 import numpy as np
 from geometry_msgs.msg import PoseStamped
 from nav_msgs.msg import Odometry
-from rclpy.node import Node
 from rclpy.serialization import deserialize_message
 from std_msgs.msg import Float64MultiArray
 
@@ -59,8 +58,8 @@ from derg_msgs_py.mcap_log import McapLog, write_bag_metadata
 from derg_msgs_py.qos import keep_last
 from derg_ros.config_io import ConfigError
 from derg_ros.nodes.lifecycle import run_node
-from derg_ros.nodes.parameters import describe, resolve_config
-from derg_ros.nodes.streams import PolledStream, tap_node
+from derg_ros.nodes.parameters import BOOLEAN, SCENARIO_PATH, describe, resolve_config
+from derg_ros.nodes.streams import PolledStream, PollingNode
 from derg_ros.scenario import Scenario, load_scenario
 from derg_ros.simulator import pair_distances
 
@@ -178,7 +177,7 @@ class RunStatus:
                 f'{smallest} | holding {int(self.hold.sum())}')
 
 
-class Recorder(Node):
+class Recorder(PollingNode):
     """Drains the swarm's topics into an MCAP log."""
 
     teardown_limit = None
@@ -189,13 +188,16 @@ class Recorder(Node):
 
     def __init__(self) -> None:
         super().__init__('derg_recorder')
-        self.declare_parameter('scenario', 'scenarios/fig13.yaml', describe('scenario YAML'))
-        self.declare_parameter('output', 'derg_run.mcap', describe('MCAP file to write'))
+        self.declare_parameter('scenario', 'scenarios/fig13.yaml', describe(
+            'scenario YAML', constraints=SCENARIO_PATH))
+        self.declare_parameter('output', 'derg_run.mcap', describe(
+            'MCAP file to write', constraints='a file path'))
         self.declare_parameter('rate', 50.0, describe('drain rate [Hz]', 1.0, 1000.0))
         self.declare_parameter('states', 'full', describe(
             'full | radio: log the odometry and p^v at 500 Hz, or their radio-rate copies '
             '(/cf{i}/radio/odom, /cf{i}/radio/pv; the recorder then reads no 500 Hz stream '
-            "of them; the summary's collisions are sim_world's minima either way)"))
+            "of them; the summary's collisions are sim_world's minima either way)",
+            choices=tuple(STATE_RATES)))
         self.declare_parameter('status_period', 5.0, describe(
             'seconds between status lines (0: none)', 0.0, 3600.0))
         self.declare_parameter('scene_rate', 10.0, describe(
@@ -203,13 +205,12 @@ class Recorder(Node):
             0.0, 100.0))
         self.declare_parameter('live', False, describe(
             'also serve the scene live (Foxglove WebSocket on 127.0.0.1:live_port) and '
-            'publish visualization_msgs/MarkerArray on /derg/markers'))
+            'publish visualization_msgs/MarkerArray on /derg/markers', constraints=BOOLEAN))
         self.declare_parameter('live_port', 8765, describe(
             'port of the live Foxglove WebSocket server', 1, 65535, integer=True))
         scenario = load_scenario(resolve_config(self.get_parameter('scenario').value))
         rate = self.get_parameter('rate').value
         depth = max(10, int(3 * 500 / rate))            # three drains' worth at 500 Hz
-        self.tap = tap_node(self)
         self.file = open(self.get_parameter('output').value, 'wb')  # noqa: SIM115
         self.log = McapLog(self.file)
         self.streams = []
@@ -217,7 +218,7 @@ class Recorder(Node):
         for topic, msg_type, reliable in recorded_topics([a.id for a in scenario.agents],
                                                          states=states):
             qos = keep_last(depth, reliable)
-            self.streams.append((PolledStream(self, self.tap, msg_type, topic, qos),
+            self.streams.append((PolledStream(self, msg_type, topic, qos),
                                  self.log.channel(topic, TYPE_NAMES[msg_type]), topic))
         self.status = RunStatus(scenario, states=states)
         self.status_period = self.get_parameter('status_period').value
@@ -294,7 +295,6 @@ class Recorder(Node):
             self.scene.close()
         write_bag_metadata(self.file.name)     # the folder is a rosbag2 bag
         self.get_logger().info(f'{self.log.count} messages recorded')
-        self.tap.destroy_node()
         super().destroy_node()
 
 

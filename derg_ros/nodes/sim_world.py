@@ -30,7 +30,6 @@ import sys
 import numpy as np
 from geometry_msgs.msg import PoseStamped
 from nav_msgs.msg import Odometry
-from rclpy.node import Node
 from std_msgs.msg import Float64MultiArray
 
 from derg_msgs_py import (
@@ -57,12 +56,19 @@ from derg_ros.control import Controller, pre_stabilizing_control
 from derg_ros.governor_constants import designed_governor
 from derg_ros.model import ATT, POS, hover_state, rk4_step
 from derg_ros.nodes.lifecycle import now_seconds, run_node
-from derg_ros.nodes.parameters import declare_pacing, describe, report_pacing, resolve_config
+from derg_ros.nodes.parameters import (
+    BOOLEAN,
+    SCENARIO_PATH,
+    declare_pacing,
+    describe,
+    report_pacing,
+    resolve_config,
+)
 from derg_ros.nodes.streams import (
     CauseLog,
     PolledStream,
+    PollingNode,
     guarded_newest,
-    tap_node,
     watch_sources,
 )
 from derg_ros.plausibility import STATE_OUTSIDE, ReferenceGuard
@@ -80,16 +86,18 @@ warning, once a second while it lasts: its vehicle flies the last p^v taken (the
 Crazyflie commander's setpoint timeout, by default 0.5 s, is the same kind of rule)."""
 
 
-class SimWorld(Node):
+class SimWorld(PollingNode):
     """The simulated swarm."""
 
     def __init__(self, parameter_overrides: list | None = None) -> None:
         super().__init__('sim_world', parameter_overrides=parameter_overrides or [])
         self.declare_parameter('scenario', 'scenarios/fig13.yaml',
-                               describe('scenario YAML: vehicle and agents (start poses)'))
+                               describe('scenario YAML: vehicle and agents (start poses)',
+                                        constraints=SCENARIO_PATH))
         self.declare_parameter('rate', 500.0, describe('physics and odometry rate [Hz]', 1.0,
                                                        5000.0))
-        self.declare_parameter('publish_motors', True, describe('publish /sim_world/motors'))
+        self.declare_parameter('publish_motors', True, describe('publish /sim_world/motors',
+                                                                     constraints=BOOLEAN))
         self.declare_parameter('clearance_rate', 50.0, describe(
             'rate of /sim_world/clearance, the minima of every physics step since the last '
             'message [Hz] (0: none)', 0.0, 1000.0))
@@ -111,8 +119,7 @@ class SimWorld(Node):
         """Refusals for a vehicle outside its certified set handled so far."""
         self.pv_taken_at = np.full(len(self.ids), np.nan)
         """[s; ROS time] When each agent's last p^v was taken (NaN: none yet)."""
-        self.tap = tap_node(self)
-        self.pv_in = [PolledStream(self, self.tap, PoseStamped, pv_topic(i), STATE_QOS)
+        self.pv_in = [PolledStream(self, PoseStamped, pv_topic(i), STATE_QOS)
                       for i in self.ids]
         self.pv_codec = pose_codec()
         self.odom_pub = [self.create_publisher(Odometry, odom_topic(i), STATE_QOS)
@@ -272,7 +279,6 @@ class SimWorld(Node):
         (The last, unfinished clearance window, under 1 / clearance_rate of flight, is not
         sent: by teardown the context that would carry it is gone.)"""
         report_pacing(self, self.clock)
-        self.tap.destroy_node()
         super().destroy_node()
 
 

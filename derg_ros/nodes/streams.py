@@ -4,7 +4,7 @@ plausibility guard on the newest message of each, and log lines rate-limited per
 from __future__ import annotations
 
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
 from typing import Any
 
 import numpy as np
@@ -90,31 +90,43 @@ def guarded_newest(taken: list[bytes | None],
     return ks_arr[keep], values_arr[keep], stamps_arr[keep]
 
 
-def tap_node(owner: Node) -> Node:
-    """The helper node that holds ``owner``'s polled streams and is never spun.
+class PollingNode(Node):
+    """A node whose high-rate inputs are polled (:class:`PolledStream`): their subscriptions
+    are the node's own, so ``ros2 node info`` lists them and its remaps apply, but no
+    executor calls them back. rclpy's executors (the EventsExecutor and the Python ones)
+    collect a node's subscriptions from :attr:`subscriptions`; this node leaves the polled
+    ones out of it. The node still destroys them with itself."""
 
-    It is named ``<owner's name>_tap`` and sits in the owner's namespace, so ``__node``
-    and ``__ns`` remaps carry over to it. It takes no global arguments and so cannot
-    collide with the owner; :class:`PolledStream` resolves every topic on the owner,
-    which applies the owner's topic remaps."""
-    return Node(f'{owner.get_name()}_tap', namespace=owner.get_namespace(),
-                use_global_arguments=False, start_parameter_services=False)
+    def __init__(self, *args: Any, **kwargs: Any) -> None:
+        self._polled: set[Any] = set()
+        super().__init__(*args, **kwargs)
+
+    @property
+    def subscriptions(self) -> Iterator[Any]:
+        """The subscriptions an executor serves: those with a callback."""
+        polled = self._polled
+        return iter([s for s in Node.subscriptions.fget(self) if s not in polled])
+
+    def create_polled_subscription(self, msg_type: Any, topic: str, qos: Any) -> Any:
+        """A raw subscription of this node that only :class:`PolledStream` takes from."""
+        sub = self.create_subscription(msg_type, topic, _never, qos, raw=True)
+        self._polled.add(sub)
+        return sub
 
 
 class PolledStream:
     """The newest message of a high-rate topic, taken when the consumer ticks.
 
-    The subscription belongs to a helper node that no executor spins, so a 500 Hz stream
-    costs no callback; :meth:`take` drains the reader (KEEP_LAST 1) and returns the newest
-    serialized message, or None when nothing new arrived. This is how rclpy's own
-    ``wait_for_message`` takes a message.
+    The subscription is the owner's (:class:`PollingNode`), hidden from its executor, so a
+    500 Hz stream costs no callback; :meth:`take` drains the reader (KEEP_LAST 1) and
+    returns the newest serialized message, or None when nothing new arrived. This is how
+    rclpy's own ``wait_for_message`` takes a message.
     """
 
-    def __init__(self, owner: Node, tap: Node, msg_type: Any, topic: str, qos: Any) -> None:
-        """``topic`` as ``owner`` names it: resolved on ``owner`` (its namespace and
-        remaps), then subscribed on ``tap`` (:func:`tap_node`)."""
-        self.topic = owner.resolve_topic_name(topic)
-        self.sub = tap.create_subscription(msg_type, self.topic, _never, qos, raw=True)
+    def __init__(self, owner: PollingNode, msg_type: Any, topic: str, qos: Any) -> None:
+        """``topic`` as ``owner`` names it (its namespace and remaps apply)."""
+        self.sub = owner.create_polled_subscription(msg_type, topic, qos)
+        self.topic = self.sub.topic_name
         self.keep_one = qos.history == HistoryPolicy.KEEP_LAST and qos.depth == 1
 
     def take(self) -> bytes | None:
@@ -131,7 +143,6 @@ class PolledStream:
                 if got is None:
                     return newest
                 newest = got[0]
-
 
     def take_all(self) -> list[tuple[bytes, int]]:
         """Every message since the last take (up to the reader's depth), with its
