@@ -49,6 +49,7 @@ setup(
             'derg_goal = derg_ros.nodes.derg_goal:main',
             'wand_teleop = derg_ros.nodes.wand_teleop:main',
             'derg_run = derg_ros.nodes.run_swarm:main',
+            'derg_warm = derg_ros.nodes.warm:main',
         ],
     },
 )

@@ -2,6 +2,7 @@
 and how long ``derg_agent`` takes to say it is ready.
 
 Run: .venv/bin/python benchmarks/bench_startup.py [--warm 3] [--no-cold] [--ready 5]
+     [--first-pv 5] [--refusals 5] [--param-list 5]
 
 Each start is a fresh interpreter that imports the core, gets the offline design of a
 scenario (Algorithm 1 lines 1-4: the shipped one, or solved when none matches) and makes
@@ -12,7 +13,18 @@ checkout (the one the set-up fills) and nothing is compiled first. ``--ready N``
 starts the real node N times (``derg_agent -p id:=3`` on the scenario, numba's own
 cache) and times it from exec to its ``ready: spinning`` line: compiled, loaded and its
 tick called once (the target: 1 s); after each, the floor of any node of numba and rclpy
-(:data:`FLOOR`) the same way. Every run is printed, then the medians.
+(:data:`FLOOR`) the same way. ``--first-pv N`` installs the package into a fresh prefix
+as colcon does (its numba cache empty), times one start of ``derg_agent`` from it to its
+first p^v (a stand-in for sim_world sends the agent's odometry at 500 Hz), runs the
+install's ``derg_warm``, then times N more starts (the target: 2 s). ``--refusals N``
+times N starts of each misconfigured ``derg_agent`` (no id, an unknown id, a misspelt
+parameter, a value out of range, a missing params file) to its exit 2 (the target: 1 s).
+``--param-list N`` starts a 3-agent graph (three derg_agent processes, sim_world,
+radio_bridge, with derg_run's Fast DDS profile unless one is set) and times, N times, what
+``ros2 param list`` does: list_parameters on every node of the graph through rclpy's
+clients, all at once, from this process (the graph known, as the ros2 daemon knows it) and
+from a fresh process without the profile (discovery included; the target: 2 s). Every run is
+printed, then the medians.
 """
 
 from __future__ import annotations
@@ -118,6 +130,193 @@ def node_ready(scenario: str, agent_id: int, domain: int, floor: Path) -> tuple[
     return agent, time_to_line([sys.executable, str(floor)], env, 'ready')
 
 
+def install_like_colcon(prefix: Path) -> dict:
+    """The package built and installed into ``prefix`` as colcon's ament_python build does
+    (``setup.py install --prefix``); returns the environment that runs it from there
+    (``PYTHONPATH`` its site-packages, ``AMENT_PREFIX_PATH`` the prefix: what
+    ``install/setup.bash`` sets)."""
+    subprocess.run([sys.executable, 'setup.py', '-q', 'build', '--build-base',
+                    str(prefix / 'build'), 'install', '--prefix', str(prefix),
+                    '--single-version-externally-managed', '--record',
+                    str(prefix / 'record.txt')], cwd=ROOT, check=True, capture_output=True)
+    site = next(prefix.glob('lib/python3*/site-packages'))
+    return dict(os.environ, PYTHONPATH=str(site), AMENT_PREFIX_PATH=str(prefix))
+
+
+def first_pv(prefix: Path, env: dict, agent_id: int, domain: int,
+             timeout: float = 120.0) -> float:
+    """Seconds from exec of the installed ``derg_agent -p id:=agent_id`` (fig13) to the
+    first p^v it publishes, while this process sends it hover odometry at its start at
+    500 Hz (as sim_world would)."""
+    import rclpy
+    from geometry_msgs.msg import PoseStamped
+    from nav_msgs.msg import Odometry
+
+    from derg_msgs_py import body_frame, odom_topic, pv_topic
+    from derg_msgs_py.codecs import odometry_codec, odometry_values
+    from derg_msgs_py.qos import STATE_QOS
+    from derg_ros.model import hover_state
+    from derg_ros.scenario import load_scenario
+    start = next(a.start for a in load_scenario(ROOT / 'config/scenarios/fig13.yaml').agents
+                 if a.id == agent_id)
+    values = odometry_values(hover_state(start))
+    codec = odometry_codec(body_frame(agent_id))
+    env = dict(env, ROS_AUTOMATIC_DISCOVERY_RANGE='LOCALHOST', ROS_DOMAIN_ID=str(domain))
+    os.environ['ROS_DOMAIN_ID'] = str(domain)
+    rclpy.init()
+    node = rclpy.create_node('first_pv_probe')
+    got: list[float] = []
+    pub = node.create_publisher(Odometry, odom_topic(agent_id), STATE_QOS)
+    node.create_subscription(PoseStamped, pv_topic(agent_id),
+                             lambda _m: got.append(time.perf_counter()), STATE_QOS, raw=True)
+    t0 = time.perf_counter()
+    proc = subprocess.Popen([str(prefix / 'lib' / 'derg_ros' / 'derg_agent'), '--ros-args',
+                             '-p', f'id:={agent_id}'], env=env, stdout=subprocess.DEVNULL,
+                            stderr=subprocess.DEVNULL, cwd=prefix)
+    try:
+        next_send = t0
+        while not got and time.perf_counter() - t0 < timeout and proc.poll() is None:
+            now = time.perf_counter()
+            if now >= next_send:
+                pub.publish(codec.encode(values, time.time()))
+                next_send += 0.002
+            rclpy.spin_once(node, timeout_sec=max(0.0, min(0.002, next_send - now)))
+        if not got:
+            raise RuntimeError(f'no p^v from the installed derg_agent (exit {proc.poll()})')
+        return got[0] - t0
+    finally:
+        proc.send_signal(signal.SIGINT)
+        try:
+            proc.wait(timeout=15)
+        except subprocess.TimeoutExpired:
+            proc.kill()
+        node.destroy_node()
+        rclpy.try_shutdown()
+
+
+REFUSALS = {
+    'no id': [],
+    'unknown id': ['-p', 'id:=42'],
+    'misspelt parameter': ['-p', 'id:=3', '-p', 'kapa_s:=1.0'],
+    'value out of range': ['-p', 'id:=3', '-p', 'erg.dt:=0.5'],
+    'missing params file': ['-p', 'id:=3', '--params-file', '/nonexistent/derg_agent.yaml'],
+}
+"""Misconfigured starts of derg_agent (``--refusals``): name -> ROS arguments."""
+
+
+def refusal_seconds(args: list[str], domain: int) -> float:
+    """Seconds from exec of ``derg_agent --ros-args *args`` to its exit, which must be 2."""
+    env = dict(os.environ, ROS_AUTOMATIC_DISCOVERY_RANGE='LOCALHOST', ROS_DOMAIN_ID=str(domain))
+    t0 = time.perf_counter()
+    proc = subprocess.run([sys.executable, '-m', 'derg_ros.nodes.derg_agent', '--ros-args',
+                           *args], cwd=ROOT, env=env, capture_output=True, text=True,
+                          timeout=120)
+    seconds = time.perf_counter() - t0
+    if proc.returncode != 2:
+        raise RuntimeError(f'{args}: exit {proc.returncode}, not 2: {proc.stderr[-500:]}')
+    return seconds
+
+
+def param_list_seconds(domain: int, runs: int) -> list[float]:
+    """A 3-agent graph of swarm3 (three derg_agent processes, sim_world, radio_bridge);
+    ``runs`` times, the seconds to call list_parameters on every node of the graph at once
+    and have every answer, as ``ros2 param list`` does (its clients made anew each time)."""
+    import rclpy
+    from rcl_interfaces.srv import ListParameters
+
+    env = dict(os.environ, ROS_AUTOMATIC_DISCOVERY_RANGE='LOCALHOST', ROS_DOMAIN_ID=str(domain))
+    graph_env = dict(env)      # the graph's nodes with derg_run's Fast DDS profile, the
+    graph_env.setdefault('FASTRTPS_DEFAULT_PROFILES_FILE',       # fresh process without
+                         str(ROOT / 'config' / 'fastdds_shm.xml'))
+    scen = f'scenario:={ROOT / "config/scenarios/swarm3.yaml"}'
+    cmds = [[sys.executable, '-m', 'derg_ros.nodes.derg_agent', '--ros-args', '-p',
+             f'id:={i}', '-p', scen] for i in (1, 2, 3)]
+    cmds += [[sys.executable, '-m', f'derg_ros.nodes.{m}', '--ros-args', '-p', scen]
+             for m in ('sim_world', 'radio_bridge')]
+    procs = [subprocess.Popen(c, cwd=ROOT, env=graph_env, stdout=subprocess.PIPE,
+                              stderr=subprocess.STDOUT, text=True) for c in cmds]
+    os.environ['ROS_DOMAIN_ID'] = str(domain)
+    rclpy.init()
+    node = rclpy.create_node('param_list_probe')
+    out: list[float] = []
+    fresh_out: list[float] = []
+    try:
+        for proc in procs:
+            for line in proc.stdout:
+                if READY in line:
+                    break
+        want = 5
+        end = time.monotonic() + 30
+        while len(node.get_node_names_and_namespaces()) < want + 1 and time.monotonic() < end:
+            time.sleep(0.1)
+        for _ in range(runs):
+            t0 = time.perf_counter()
+            names = [ns.rstrip('/') + '/' + n for n, ns in node.get_node_names_and_namespaces()
+                     if n != 'param_list_probe']
+            clients = [node.create_client(ListParameters, f'{n}/list_parameters')
+                       for n in names]
+            for client in clients:
+                if not client.wait_for_service(timeout_sec=10.0):
+                    raise RuntimeError(f'{client.srv_name}: no service')
+            futures = [c.call_async(ListParameters.Request()) for c in clients]
+            while not all(f.done() for f in futures) and time.perf_counter() - t0 < 30:
+                rclpy.spin_once(node, timeout_sec=0.01)
+            if not all(f.done() and f.result().result.names for f in futures):
+                raise RuntimeError('a node did not list its parameters')
+            out.append(time.perf_counter() - t0)
+            for client in clients:
+                node.destroy_client(client)
+            print(f'  list_parameters on {len(names)} nodes: {out[-1]:.3f} s', flush=True)
+        for _ in range(runs):              # a fresh process: discovery included
+            t0 = time.perf_counter()
+            fresh = subprocess.run([sys.executable, '-c', FRESH_PARAM_LIST], env=env,
+                                   capture_output=True, text=True, timeout=60)
+            if fresh.returncode != 0:
+                raise RuntimeError(f'fresh param list failed: {fresh.stderr[-500:]}')
+            fresh_out.append(time.perf_counter() - t0)
+            print(f'  fresh process: {fresh.stdout.strip()}, {fresh_out[-1]:.3f} s in all',
+                  flush=True)
+    finally:
+        node.destroy_node()
+        rclpy.try_shutdown()
+        for proc in procs:
+            proc.send_signal(signal.SIGINT)
+        for proc in procs:
+            try:
+                proc.communicate(timeout=20)
+            except subprocess.TimeoutExpired:
+                proc.kill()
+    return out, fresh_out
+
+
+FRESH_PARAM_LIST = """
+import time
+t0 = time.perf_counter()
+import rclpy
+from rcl_interfaces.srv import ListParameters
+rclpy.init()
+node = rclpy.create_node('fresh_param_list')
+t1 = time.perf_counter()
+while len(node.get_node_names_and_namespaces()) < 7:       # 5 nodes, the probe, itself
+    rclpy.spin_once(node, timeout_sec=0.01)
+t2 = time.perf_counter()
+names = [ns.rstrip('/') + '/' + n for n, ns in node.get_node_names_and_namespaces()
+         if n not in ('fresh_param_list', 'param_list_probe')]
+clients = [node.create_client(ListParameters, f'{n}/list_parameters') for n in names]
+for c in clients:
+    assert c.wait_for_service(timeout_sec=20.0), c.srv_name
+futures = [c.call_async(ListParameters.Request()) for c in clients]
+while not all(f.done() for f in futures):
+    rclpy.spin_once(node, timeout_sec=0.01)
+assert all(f.result().result.names for f in futures)
+t3 = time.perf_counter()
+print(f'imports and init {t1 - t0:.2f} s, discovery {t2 - t1:.2f} s, '
+      f'services and answers {t3 - t2:.2f} s')
+"""
+"""What ``ros2 param list`` does, in a process of its own (no ros2 daemon): rclpy, a node,
+the graph's discovery, then list_parameters on every node."""
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument('--scenario', default=str(ROOT / 'config/scenarios/fig13.yaml'))
@@ -127,6 +326,13 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument('--ready', type=int, default=0,
                         help='times to start derg_agent and time it to its ready line')
     parser.add_argument('--agent-id', type=int, default=3, help="the started agent's id")
+    parser.add_argument('--refusals', type=int, default=0,
+                        help='starts of each misconfigured derg_agent, timed to exit 2')
+    parser.add_argument('--param-list', type=int, default=0,
+                        help="times to list every node's parameters of a 3-agent graph")
+    parser.add_argument('--first-pv', type=int, default=0,
+                        help='starts of derg_agent from a fresh colcon-like install after '
+                             'derg_warm, timed to their first p^v')
     parser.add_argument('--domain-id', type=int, default=int(os.environ.get('ROS_DOMAIN_ID',
                                                                            '0')))
     args = parser.parse_args(argv)
@@ -160,6 +366,38 @@ def main(argv: list[str] | None = None) -> int:
         print('floor (numba + one cached call + rclpy node) [s]: '
               + ' '.join(f'{r:.2f}' for r in floor) + f'; median {statistics.median(floor):.2f}'
               f'; derg_agent / floor = {statistics.median(agent) / statistics.median(floor):.2f}')
+    if args.refusals:
+        for name, ros_args in REFUSALS.items():
+            runs = [refusal_seconds(ros_args, args.domain_id) for _ in range(args.refusals)]
+            print(f'refusal, {name} [s]: ' + ' '.join(f'{r:.2f}' for r in runs)
+                  + f'; median {statistics.median(runs):.2f} (target 1 s)')
+    if args.param_list:
+        runs, fresh = param_list_seconds(args.domain_id, args.param_list)
+        print('ros2 param list of a 3-agent graph, graph known [s]: '
+              + ' '.join(f'{r:.3f}' for r in runs) + f'; median {statistics.median(runs):.3f}')
+        print('the same from a fresh process, discovery included [s]: '
+              + ' '.join(f'{r:.2f}' for r in fresh) + f'; median {statistics.median(fresh):.2f}'
+              ' (target 2 s)')
+    if args.first_pv:
+        with tempfile.TemporaryDirectory(prefix='derg_install_') as folder:
+            prefix = Path(folder)                # an install whose agent compiles at start
+            cold = first_pv(prefix, install_like_colcon(prefix), args.agent_id,
+                            args.domain_id)
+        print(f'fresh install, no derg_warm: derg_agent to its first p^v {cold:.2f} s '
+              '(compiling)')
+        with tempfile.TemporaryDirectory(prefix='derg_install_') as folder:
+            prefix = Path(folder)                # another, warmed first
+            env = install_like_colcon(prefix)
+            t0 = time.perf_counter()
+            warm = subprocess.run([str(prefix / 'lib' / 'derg_ros' / 'derg_warm')], env=env,
+                                  cwd=prefix, capture_output=True, text=True, check=True)
+            print(f'fresh install, derg_warm: {time.perf_counter() - t0:.1f} s ('
+                  + warm.stdout.strip().splitlines()[-1] + ')')
+            runs = [first_pv(prefix, env, args.agent_id, args.domain_id)
+                    for _ in range(args.first_pv)]
+        print('after derg_warm, derg_agent to its first p^v [s]: '
+              + ' '.join(f'{r:.2f}' for r in runs)
+              + f'; median {statistics.median(runs):.2f} (target 2 s)')
     return 0
 
 

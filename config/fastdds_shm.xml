@@ -10,6 +10,11 @@
   lock for a third of healthy_check_timeout_ms (default 1000 ms: eProsima/Fast-DDS issue
   6535). Every publisher of that process waits, and a 500 Hz tick stalled 334-342 ms in about
   half of the benchmark runs. With 30 ms no stall over 22 ms was seen (docs/compiled_kernel.md).
+
+  Each participant also announces itself every 0.5 s (Fast DDS: 3 s). A process that joins
+  (a ros2 tool, a new agent) found a running one after 0.13-0.2 s or, every other start,
+  after 1.8-2.8 s, waiting for that announcement; with 0.5 s, after 0.13-0.55 s
+  (plain rclpy nodes; the param-list case of benchmarks/bench_startup.py).
 -->
 <profiles xmlns="http://www.eprosima.com/XMLSchemas/fastRTPS_Profiles">
   <transport_descriptors>
@@ -33,6 +38,14 @@
         <transport_id>derg_udp_loopback</transport_id>
       </userTransports>
       <useBuiltinTransports>false</useBuiltinTransports>
+      <builtin>
+        <discovery_config>
+          <leaseAnnouncement>
+            <sec>0</sec>
+            <nanosec>500000000</nanosec>
+          </leaseAnnouncement>
+        </discovery_config>
+      </builtin>
     </rtps>
   </participant>
 </profiles>

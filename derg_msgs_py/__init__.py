@@ -17,6 +17,10 @@ recorder missed)."""
 STATUS_TOPIC = '/derg/status'
 """diagnostic_msgs/DiagnosticStatus: each node's ready, real-time, playing, progress and
 stopping events, with its pid (:mod:`derg_ros.nodes.status`); latched."""
+ROS_DIAGNOSTICS_TOPIC = '/diagnostics'
+"""diagnostic_msgs/DiagnosticArray, ROS's own diagnostics topic (rqt_robot_monitor,
+Foxglove's diagnostics panel): each agent's state in words and its diagnostics as key/value
+pairs, 1 Hz."""
 WORLD_FRAME = 'world'
 """Frame of every pose, goal and shared point."""
 AGENT_NODE = 'derg_agent'

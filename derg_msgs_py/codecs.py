@@ -302,19 +302,26 @@ def multiarray_layout(raw: bytes) -> tuple[tuple[int, ...], np.ndarray]:
                 np.asarray(msg.data, dtype=float))
 
 
+def fields_label(fields: Sequence[str]) -> str:
+    """The label of a one-row array's dimension: its fields' names, so that ``ros2 topic
+    echo`` shows what each entry is (``field: delta, dsm_s, ...``)."""
+    return 'field: ' + ', '.join(fields)
+
+
 def diagnostics_message(values: dict[str, float]) -> Float64MultiArray:
-    """Diagnostics array in :data:`DIAGNOSTIC_FIELDS` order (missing entries are NaN)."""
+    """Diagnostics array in :data:`DIAGNOSTIC_FIELDS` order (missing entries are NaN), its
+    dimension labelled with the fields' names (:func:`fields_label`)."""
     data = np.array([float(values.get(k, math.nan)) for k in DIAGNOSTIC_FIELDS])
-    return _labelled_array(data, ('field',))
+    return _labelled_array(data, (fields_label(DIAGNOSTIC_FIELDS),))
 
 
 def clearance_message(values: np.ndarray) -> Float64MultiArray:
-    """A :data:`CLEARANCE_FIELDS` row as a labelled array ('field')."""
+    """A :data:`CLEARANCE_FIELDS` row as an array labelled with the fields' names."""
     data = np.asarray(values, dtype=float).reshape(-1)
     if data.size != len(CLEARANCE_FIELDS):
         raise ValueError(f'clearance row of {data.size} values, expected '
                          f'{len(CLEARANCE_FIELDS)}')
-    return _labelled_array(data, ('field',))
+    return _labelled_array(data, (fields_label(CLEARANCE_FIELDS),))
 
 
 def diagnostics_from_message(msg: Float64MultiArray) -> dict[str, float]:

@@ -85,6 +85,32 @@ def compiled_signatures() -> dict[str, int]:
     return out
 
 
+def uncached_functions() -> int:
+    """How many compiled functions of the loaded :data:`PACKAGES` modules have no copy in
+    numba's cache for their current source (a first start, an edited source or a new
+    install): each will be compiled at its first call, about
+    :data:`COMPILE_SECONDS_EACH`. Reads numba's cache index (``FunctionCache``); 0 where
+    that cannot be read."""
+    missing, seen = 0, set()
+    for name, module in list(sys.modules.items()):
+        if module is None or name.split('.')[0] not in PACKAGES:
+            continue
+        for obj in list(vars(module).values()):
+            if isinstance(obj, Dispatcher) and id(obj) not in seen:
+                seen.add(id(obj))
+                try:
+                    index = obj._cache._cache_file._load_index()   # noqa: SLF001
+                except (AttributeError, OSError):   # no cache (in memory) or unreadable
+                    continue
+                missing += not index
+    return missing
+
+
+COMPILE_SECONDS_EACH = 0.25
+"""[s] What numba takes to compile one of the core's functions on this project's 2-core
+machine (derg_agent's first start: 74 functions in 18.7 s); for the start-up message."""
+
+
 def lead_of(*arrays: np.ndarray, widths: tuple[int, ...]) -> tuple[int, ...]:
     """The common leading shape of ``arrays``, each (..., width) (width 0: a scalar per
     row, (...)); the broadcast of them when they differ."""

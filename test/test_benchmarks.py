@@ -107,7 +107,7 @@ def test_bench_peers_runs_on_a_tiny_size():
 def test_bench_startup_runs_on_a_tiny_size():
     proc = run_benchmark('bench_startup.py', '--warm', '1', '--no-cold', '--ready', '1',
                          '--agent-id', '1', '--scenario', 'config/scenarios/fig8.yaml',
-                         '--domain-id',
+                         '--refusals', '1', '--param-list', '1', '--domain-id',
                          str(next_domain_id()))
     assert proc.returncode == 0, proc.stdout + proc.stderr
     lines = proc.stdout.splitlines()
@@ -115,6 +115,9 @@ def test_bench_startup_runs_on_a_tiny_size():
     ready = next(s for s in lines if s.startswith('derg_agent ready [s]:'))
     assert 0.0 < float(ready.split()[3].rstrip(';')) < 60.0, ready
     assert any(s.startswith('floor (numba') and 'derg_agent / floor =' in s for s in lines)
+    refusals = [s for s in lines if s.startswith('refusal, ')]
+    assert len(refusals) == 5, proc.stdout                 # each case exited 2 (else raised)
+    assert any(s.startswith('the same from a fresh process') for s in lines), proc.stdout
 
 
 def test_bench_campaign_runs_on_a_tiny_size():

@@ -52,6 +52,10 @@ def test_install_into_a_prefix_like_colcon(tmp_path):
                 'wand_teleop', 'derg_run'):
         assert (prefix / 'lib/derg_ros' / exe).is_file(), exe
     assert (prefix / 'share/derg_ros/config/derg_agent.yaml').is_file()
+    assert (prefix / 'share/derg_ros/launch/swarm.launch.py').is_file()
+    assert (prefix / 'share/derg_ros/rosdep/derg_ros.yaml').is_file()
+    assert (prefix / 'share/derg_ros/config/fastdds_shm.xml').is_file()
+    assert (prefix / 'lib/derg_ros/derg_warm').is_file()
 
 
 def test_a_read_only_install_compiles_into_the_user_cache(tmp_path):

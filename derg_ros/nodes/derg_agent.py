@@ -22,6 +22,7 @@ import sys
 from collections.abc import Sequence
 
 import numpy as np
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from geometry_msgs.msg import PoseStamped
 from nav_msgs.msg import Odometry
 from rclpy.node import Node
@@ -36,6 +37,7 @@ from derg_msgs_py import (
     ODOM,
     PV,
     RADIO_PV,
+    ROS_DIAGNOSTICS_TOPIC,
     WAND_TOPIC,
     agent_namespace,
     body_frame,
@@ -56,6 +58,7 @@ from derg_msgs_py.codecs import (
 from derg_msgs_py.qos import (
     DIAGNOSTICS_QOS,
     GOAL_SUB_QOS,
+    ROS_DIAGNOSTICS_QOS,
     STATE_QOS,
     WAND_QOS,
 )
@@ -148,6 +151,9 @@ def compile_tick(agents: Sequence[AgentNode]) -> None:
         agent.diag_codec.encode(np.zeros(len(DIAGNOSTIC_FIELDS)))
     compile_step([a.runtime for a in agents], positions=agents[0].starts)
 
+
+STATUS_PERIOD = 1.0
+"""[s] Between two of an agent's /diagnostics messages (executor thread, not the tick)."""
 
 COMMAND_PERIOD = 0.01
 """[s] Goals and wand poses are taken at most this often (100 Hz: a motion-capture wand's
@@ -276,6 +282,9 @@ class AgentNode(PollingNode):
         self.command_in = (PolledStream(self, PoseStamped, WAND_TOPIC, WAND_QOS)
                            if mode == 'teleop' else
                            PolledStream(self, PoseStamped, GOAL, GOAL_SUB_QOS))
+        self.status_pub = self.create_publisher(DiagnosticArray, ROS_DIAGNOSTICS_TOPIC,
+                                                ROS_DIAGNOSTICS_QOS)
+        self.status_timer = self.create_timer(STATUS_PERIOD, self.publish_status)
         self.diag_every = max(1, round(rate / self.get_parameter('diagnostics_rate').value))
         self.diag_codec = diagnostics_codec()
         self.ticks = agent_id     # the agents of derg_swarm take turns at their diagnostics
@@ -440,6 +449,33 @@ class AgentNode(PollingNode):
         self.ticks += 1
         if self.ticks % self.diag_every == 0 and rt.last_output is not None:
             self.diag_pub.publish(self.diag_codec.encode(self.diagnostics_values(now)))
+
+    def status(self, now: float) -> DiagnosticStatus:
+        """This agent on ROS's /diagnostics: OK while it governs, WARN while it waits for
+        odometry or holds p^v (with the reason), and the last diagnostics as key/value
+        pairs (:data:`DIAGNOSTIC_FIELDS`, the same values as its derg_diagnostics array)."""
+        rt = self.runtime
+        out = DiagnosticStatus(name=self.get_fully_qualified_name(),
+                               hardware_id=body_frame(self.agent_id))
+        if rt.v is None:
+            out.level, out.message = DiagnosticStatus.WARN, (
+                f'waiting for odometry on {self.odom.topic}')
+        elif rt.hold_reason:
+            out.level, out.message = DiagnosticStatus.WARN, (
+                f'holding p^v (Delta = 0): {HOLD_REASONS[rt.hold_reason]}')
+        else:
+            out.level, out.message = DiagnosticStatus.OK, 'governing'
+        if rt.v is not None and rt.last_output is not None:
+            out.values = [KeyValue(key=k, value=f'{v:.6g}') for k, v in
+                          zip(DIAGNOSTIC_FIELDS, self.diagnostics_values(now).tolist())]
+        return out
+
+    def publish_status(self) -> None:
+        """Publish :meth:`status` on /diagnostics (every :data:`STATUS_PERIOD`)."""
+        now = self.now_s()
+        msg = DiagnosticArray(status=[self.status(now)])
+        msg.header.stamp = self.get_clock().now().to_msg()
+        self.status_pub.publish(msg)
 
     def diagnostics_values(self, now: float) -> np.ndarray:
         """This agent's row of the last governor output, in DIAGNOSTIC_FIELDS order."""

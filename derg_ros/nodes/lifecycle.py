@@ -22,14 +22,14 @@ from rclpy.exceptions import ParameterException
 from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 
-from derg_ros.compiled import compiled_signatures
+from derg_ros.compiled import COMPILE_SECONDS_EACH, compiled_signatures, uncached_functions
 from derg_ros.config_io import ConfigError
 from derg_ros.nodes.parameters import (
     check_params_files,
     fix_ros_own_parameters,
     refuse_unknown_parameters,
 )
-from derg_ros.nodes.status import StatusPublisher
+from derg_ros.nodes.status import StatusPublisher, parse_status
 
 READY = 'ready: spinning'
 """Logged by every node once it is built and about to spin (derg_run waits for it)."""
@@ -45,55 +45,68 @@ others health-check a shared-memory port towards it, which can block a publisher
 arrival. After the wait, that stall falls before scenario time 0."""
 
 
-DUPLICATE_WINDOW = 3.0
-"""Seconds after a node is made during which it looks for its own name elsewhere on the
-graph (:class:`DuplicateWatch`). Discovery of the nodes already running on this machine
-took 0.13-2.0 s (Fast DDS, loopback), so a node started beside a running one of the same
-name sees it within this window; after it, a node has been running and never refuses."""
+DUPLICATE_WINDOW = 5.0
+"""Seconds after a node is made during which it looks for an older node of its own name
+(:class:`DuplicateWatch`). Discovery of a node already running on this machine took
+0.12-0.2 s or, every other start, 1.8-3.2 s (Fast DDS on loopback, with or without the
+shared-memory profile and more initial announcements); an older node's status reaches the
+new one after it."""
 
 
-def duplicate_names(node: Node) -> list[str]:
-    """The full names of ``node`` and of the nodes it hosts (derg_swarm's agents) that
-    some other node on the graph also has (``ros2 node list`` shows a name twice)."""
-    seen: dict[str, int] = {}
-    for name, namespace in node.get_node_names_and_namespaces():
-        full = namespace.rstrip('/') + '/' + name
-        seen[full] = seen.get(full, 0) + 1
-    ours = [n.get_fully_qualified_name() for n in (node, *getattr(node, 'hosted_nodes', ()))]
-    return [n for n in ours if seen.get(n, 0) > 1]
+def hosted_names(node: Node) -> list[str]:
+    """The full names of ``node`` and of the nodes it hosts (derg_swarm's agents)."""
+    return [n.get_fully_qualified_name() for n in (node, *getattr(node, 'hosted_nodes', ()))]
 
 
 class DuplicateWatch:
-    """An agent starting beside a running node of the same full name (a second
-    ``derg_agent -p id:=3``) refuses to run: called before ready and then between the spin
-    loop's slices until :data:`DUPLICATE_WINDOW` after the node was made, it returns the
-    refusal once the graph shows the name twice. The node that was running goes on (it is
-    past its window); two started within the window of each other may both refuse.
-
-    Only nodes with ``refuses_duplicates`` (the agents, derg_swarm's too) are watched: a
-    node killed with SIGKILL stays on the graph until its DDS lease ends (about 20 s with
-    Fast DDS's defaults), and sim_world or radio_bridge restarted at once after a crash must
-    run (their readers name a topic with two publishers instead: ``SourceWatch``)."""
-
-    PERIOD = 0.2
-    """[s] Between two looks at the graph."""
+    """A node started while an older node of the same full name runs (a second
+    ``derg_agent -p id:=3``) refuses to run; the older one goes on. Every node says on
+    ``/derg/status`` (reliable, transient local) when it starts compiling, naming the
+    nodes it hosts (:func:`compile_before_ready`); this watch listens there for
+    :data:`DUPLICATE_WINDOW` and, between the spin loop's slices, returns the refusal once
+    another process has said so for one of this node's names before this node was made.
+    The older node hears the younger one's later status and does nothing. A node killed
+    with SIGKILL is no longer heard (its history went with it), so an agent restarted at
+    once after a crash starts, although the dead one stays on the graph (``ros2 node
+    list``) until its DDS lease ends. Only nodes with ``refuses_duplicates`` (the agents,
+    derg_swarm's too) are watched: sim_world and radio_bridge name a p^v topic with two
+    publishers instead (``SourceWatch``)."""
 
     def __init__(self, node: Node, made_at: float) -> None:
-        """``made_at``: ``time.monotonic()`` before the node was made."""
-        self.node, self.until, self.next = node, made_at + DUPLICATE_WINDOW, 0.0
+        """``made_at``: ``time.time()`` before the node was made."""
+        from diagnostic_msgs.msg import DiagnosticStatus
+
+        from derg_msgs_py import STATUS_TOPIC
+        from derg_msgs_py.qos import STATUS_QOS
+        self.node, self.made_at = node, made_at
+        self.names = set(hosted_names(node))
+        self.until = time.monotonic() + DUPLICATE_WINDOW
+        self.older: dict[str, int] = {}
+        """Our names another, older process has: name -> its pid."""
+        self.sub = node.create_subscription(DiagnosticStatus, STATUS_TOPIC, self._heard,
+                                            STATUS_QOS)
+
+    def _heard(self, msg: Any) -> None:
+        status = parse_status(msg)
+        if status is None or status.pid == os.getpid() or not status.t < self.made_at:
+            return
+        for name in self.names & {status.node, *status.detail.split()}:
+            self.older[name] = status.pid
 
     def __call__(self) -> str | None:
-        now = time.monotonic()
-        if now > self.until or now < self.next:
+        if self.sub is None:
             return None
-        self.next = now + self.PERIOD
-        twice = duplicate_names(self.node)
-        if not twice:
+        if time.monotonic() > self.until and not self.older:
+            self.node.destroy_subscription(self.sub)
+            self.sub = None
             return None
+        if not self.older:
+            return None
+        twice = sorted(self.older)
+        pids = ', '.join(str(self.older[n]) for n in twice)
         return (f'{", ".join(twice)} already run{"s" if len(twice) == 1 else ""} on this ROS '
-                'graph (same domain): a second agent with the same id? Stop the other one, '
-                'or start this one with another id or namespace (a node killed in the '
-                'last 20 s stays on the graph until its DDS lease ends)')
+                f'graph (same domain, process {pids}): a second agent with the same id? Stop '
+                'the other one, or start this one with another id or namespace')
 
 
 def now_seconds(node: Node) -> float:
@@ -287,18 +300,44 @@ def start_tick_thread(node: Node) -> TickThread | None:
     return thread
 
 
+COMPILE_NOTICE_AFTER = 1.0
+"""[s] A tick still compiling after this long is said to be compiling (loading it all from
+numba's cache takes well under it)."""
+
+
 def compile_before_ready(node: Node, status: StatusPublisher | None = None) -> None:
     """Ready means compiled: a node with a ``compile_tick`` method (the 500 Hz nodes and
     the radio) calls every compiled function of its tick once here, before it says ready,
     so that numba compiles them (or loads them from its cache) now and never in flight.
-    Logs how long it took and how many functions were compiled or loaded."""
+    When that is still going after :data:`COMPILE_NOTICE_AFTER` (a first start: nothing
+    in the cache), it logs that it is compiling, for about how long, and that
+    ``derg_warm`` does it ahead; at the end, how long it took and how many functions were
+    compiled or loaded."""
     compile_tick = getattr(node, 'compile_tick', None)
     if compile_tick is None:
         return
-    if status is not None:
-        status.say('compiling')
+    if status is not None:       # naming what it hosts: an older node of one name wins
+        status.say('compiling', ' '.join(hosted_names(node)))      # (DuplicateWatch)
+    missing = uncached_functions()
     before, start = compiled_signatures(), time.perf_counter()
-    compile_tick()
+    failed: list[BaseException] = []
+
+    def run() -> None:
+        try:
+            compile_tick()
+        except BaseException as exc:     # noqa: BLE001 - raised again in this thread
+            failed.append(exc)
+    worker = threading.Thread(target=run, name='compile_tick', daemon=True)
+    worker.start()
+    worker.join(COMPILE_NOTICE_AFTER)
+    if worker.is_alive():
+        about = max(COMPILE_NOTICE_AFTER, missing * COMPILE_SECONDS_EACH)
+        node.get_logger().info(
+            f"compiling the kernels (first start: numba's cache lacks {missing} of them; "
+            f'about {about:.0f} s on two cores, once; `derg_warm` compiles them ahead)')
+        worker.join()
+    if failed:
+        raise failed[0]
     seconds = time.perf_counter() - start
     after = compiled_signatures()
     loaded = sum(n - before.get(name, 0) for name, n in after.items())
@@ -327,7 +366,7 @@ def run_node(make: Callable[[], Node], argv: list[str] | None = None) -> int:
     node, status, ticking, code = None, None, None, 0
     try:
         try:
-            made_at = time.monotonic()
+            made_at = time.time()
             node = make()
             refuse_unknown_parameters(node)
             for each in (node, *getattr(node, 'hosted_nodes', ())):
@@ -340,13 +379,9 @@ def run_node(make: Callable[[], Node], argv: list[str] | None = None) -> int:
         for hosted in getattr(node, 'hosted_nodes', ()):   # derg_swarm's agents
             executor.add_node(hosted)
         status = StatusPublisher(node)
-        compile_before_ready(node, status)     # at normal priority: a cold compile under
-        duplicate = (DuplicateWatch(node, made_at)
+        duplicate = (DuplicateWatch(node, made_at)        # hears older nodes meanwhile
                      if getattr(node, 'refuses_duplicates', False) else None)
-        refusal = duplicate() if duplicate is not None else None
-        if refusal:
-            print(f'[FATAL] refusing to start: {refusal}', file=sys.stderr)
-            return 2
+        compile_before_ready(node, status)     # at normal priority: a cold compile under
         if node.has_parameter('realtime_priority'):      # SCHED_RR would starve the rest
             priority = node.get_parameter('realtime_priority').value
             if priority:

@@ -32,18 +32,16 @@ import time
 from dataclasses import replace
 from pathlib import Path
 
-import numpy as np
-
 from derg_msgs_py import STATE_RATES
 from derg_ros.config import FILTERS
 from derg_ros.config_io import ConfigError, config_dir
+from derg_ros.nodes.graph_spec import LAYOUTS, graph_nodes
 from derg_ros.nodes.lifecycle import STACKS_SIGNAL
 from derg_ros.nodes.parameters import resolve_config
 from derg_ros.nodes.run_outputs import machine_cpu, write_run_outputs
 from derg_ros.nodes.status import StatusListener
 from derg_ros.scenario import load_scenario
 
-LAYOUTS = ('single', 'process')
 MAX_DOMAIN_ID = 232
 """Largest ROS_DOMAIN_ID whose DDS ports fit in 16 bits."""
 STARTUP_TIMEOUT = 300.0
@@ -64,16 +62,6 @@ PLAYER_END_SLACK = 0.5
 def fresh_domain_id() -> int:
     """A domain id in [1, 100] not shared with concurrent runs (by PID and time)."""
     return random.Random(os.getpid() * 1_000_003 + time.time_ns()).randint(1, 100)
-
-
-def node_command(module: str, *params: str, args: tuple[str, ...] = ()) -> list[str]:
-    """``python -m derg_ros.nodes.<module> [args] --ros-args -p ...``."""
-    cmd = [sys.executable, '-m', f'derg_ros.nodes.{module}', *args]
-    if params:
-        cmd.append('--ros-args')
-        for p in params:
-            cmd += ['-p', p]
-    return cmd
 
 
 def in_netns(netns: str | None, cmd: list[str]) -> list[str]:
@@ -321,17 +309,7 @@ def main(argv: list[str] | None = None) -> int:
     take_stop_signals()
     graph = Graph(logs, env)
     listener = None             # derg_run's ear on /derg/status, on the run's domain
-    scen = f'scenario:={path.resolve()}'
     mcap = out / 'run.mcap'
-
-    def ticks(name: str) -> list[str]:
-        """The pacing parameters of a 500 Hz node."""
-        params = [f"tick_stats:={(logs / f'{name}.ticks.json').resolve()}"]
-        if args.max_catch_up is not None:
-            params.append(f'max_catch_up:={args.max_catch_up}')
-        if args.realtime:
-            params.append(f'realtime_priority:={args.realtime}')
-        return params
 
     spread = f', agents over network namespaces {",".join(netns)}' if netns else ''
     print(f'derg_run: {scenario.name}, {scenario.n_agents} agents, layout {args.layout}, '
@@ -346,51 +324,21 @@ def main(argv: list[str] | None = None) -> int:
         listener = StatusListener(domain_id=domain, on_progress=lambda status: print(
             'derg_run: ' + status.detail, flush=True),        # the recorder's status lines
             discovery=env['ROS_AUTOMATIC_DISCOVERY_RANGE'])
-        recorder = [scen, f'output:={mcap.resolve()}', f'states:={args.record_states}']
-        if args.live:
-            recorder += ['live:=true', f'live_port:={args.live}']
-        graph.start('recorder', node_command('recorder', *recorder))
-        graph.start('sim_world', node_command('sim_world', scen, *ticks('sim_world')))
-        if scenario.n_agents > 1:
-            radio = [scen, f'policy:={scenario.radio.policy}', f'jitter:={args.jitter}']
-            if scenario.reference_filter.shares_velocities:
-                radio.append('velocities:=true')
-            if args.delay is not None:
-                radio.append(f'delay:={args.delay}')
-            if args.loss is not None:
-                radio.append(f'loss:={args.loss}')
-            if args.realtime:           # a starved radio is a quiet one: every agent holds
-                radio.append(f'realtime_priority:={args.realtime}')
-            graph.start('radio_bridge', node_command('radio_bridge', *radio))
-        policy = (f'policy:={scenario.radio.policy}',
-                  f'filter:={scenario.reference_filter.name}')
-        ids = [a.id for a in scenario.agents]
-        # the agents in contiguous blocks, one a host (9 over 2: 5 and 4), or all here
-        hosts = (list(zip(netns, (b.tolist() for b in np.array_split(ids, len(netns)))))
-                 if netns else [(None, ids)])
-        for k, (host, hosted) in enumerate(hosts):
-            if args.layout == 'single':             # one derg_swarm a host
-                name = 'derg_swarm' if host is None else f'derg_swarm_h{k + 1}'
-                spread = [] if host is None else [f"ids:=[{','.join(map(str, hosted))}]"]
-                remap = [] if host is None else ['-r', f'__node:={name}']
-                graph.start(name, in_netns(host, node_command(
-                    'derg_swarm', scen, *policy, *spread, *ticks(name)) + remap))
-            else:
-                for i in hosted:
-                    name = f'derg_agent_{i}'
-                    graph.start(name, in_netns(host, node_command(
-                        'derg_agent', scen, *policy, f'id:={i}', *ticks(name))))
+        nodes = graph_nodes(scenario, path.resolve(), layout=args.layout,
+                            record=mcap.resolve(), record_states=args.record_states,
+                            live_port=args.live, jitter=args.jitter, delay=args.delay,
+                            loss=args.loss, tick_stats=logs.resolve(),
+                            max_catch_up=args.max_catch_up, realtime=args.realtime,
+                            hosts=len(netns))
+        for spec in nodes:
+            if not spec.player:
+                host = netns[spec.block] if spec.block is not None else None
+                graph.start(spec.name, in_netns(host, spec.command(sys.executable)))
         listener.wait_for('ready', graph.pids(), STARTUP_TIMEOUT, graph.failed)
         time.sleep(DISCOVERY)
-        if scenario.wand is not None:
-            player = 'wand_teleop'
-            graph.start(player, node_command(
-                'wand_teleop', args=('--scenario', str(path.resolve()), '--duration',
-                                     str(duration))))
-        else:
-            player = 'derg_goal'
-            graph.start(player, node_command('derg_goal',
-                                             args=('--play', str(path.resolve()))))
+        spec = next(n for n in nodes if n.player)
+        player = spec.name
+        graph.start(player, spec.command(sys.executable))
         playing = listener.wait_for('playing', {player: graph.pids()[player]},
                                     STARTUP_TIMEOUT, graph.failed)[player].t
         # scenario time runs from the player's own 'playing' stamp (ROS time: the system
