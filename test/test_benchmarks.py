@@ -57,6 +57,14 @@ def test_bench_graph_floor_runs_on_a_tiny_size(work):
     assert any(s.strip().startswith('sim') for s in lines), lines
 
 
+def test_bench_discovery_runs_on_a_tiny_size():
+    proc = run_benchmark('bench_discovery.py', '--runs', '1', '--domain-id',
+                         str(next_domain_id()), timeout=300)
+    assert proc.returncode == 0, proc.stdout + proc.stderr
+    lines = [s for s in proc.stdout.splitlines() if s.startswith('profile ')]
+    assert [s.split(':')[0] for s in lines] == ['profile none', 'profile shm'], proc.stdout
+
+
 def test_bench_governor_runs_on_a_tiny_size():
     proc = subprocess.run([sys.executable, 'benchmarks/bench_governor.py', '--repeats', '1',
                            '--scale', '0.01'], cwd=ROOT, capture_output=True, text=True,
