@@ -23,8 +23,8 @@ parameter, a value out of range, a missing params file) to its exit 2 (the targe
 radio_bridge, with derg_run's Fast DDS profile unless one is set) and times, N times, what
 ``ros2 param list`` does: list_parameters on every node of the graph through rclpy's
 clients, all at once, from this process (the graph known, as the ros2 daemon knows it) and
-from a fresh process without the profile (discovery included; the target: 2 s). Every run is
-printed, then the medians.
+from a fresh process without and with the profile (discovery included; the target: 2 s).
+Every run is printed, then the medians.
 """
 
 from __future__ import annotations
@@ -240,6 +240,7 @@ def param_list_seconds(domain: int, runs: int) -> list[float]:
     node = rclpy.create_node('param_list_probe')
     out: list[float] = []
     fresh_out: list[float] = []
+    fresh_profiled: list[float] = []
     try:
         for proc in procs:
             for line in proc.stdout:
@@ -267,15 +268,18 @@ def param_list_seconds(domain: int, runs: int) -> list[float]:
             for client in clients:
                 node.destroy_client(client)
             print(f'  list_parameters on {len(names)} nodes: {out[-1]:.3f} s', flush=True)
-        for _ in range(runs):              # a fresh process: discovery included
-            t0 = time.perf_counter()
-            fresh = subprocess.run([sys.executable, '-c', FRESH_PARAM_LIST], env=env,
-                                   capture_output=True, text=True, timeout=60)
-            if fresh.returncode != 0:
-                raise RuntimeError(f'fresh param list failed: {fresh.stderr[-500:]}')
-            fresh_out.append(time.perf_counter() - t0)
-            print(f'  fresh process: {fresh.stdout.strip()}, {fresh_out[-1]:.3f} s in all',
-                  flush=True)
+        for label, fresh_env, times in (('without', env, fresh_out),
+                                        ('with', graph_env, fresh_profiled)):
+            for _ in range(runs):          # a fresh process: discovery included
+                t0 = time.perf_counter()
+                fresh = subprocess.run([sys.executable, '-c', FRESH_PARAM_LIST, *GRAPH_NAMES],
+                                       env=fresh_env, capture_output=True, text=True,
+                                       timeout=60)
+                if fresh.returncode != 0:
+                    raise RuntimeError(f'fresh param list failed: {fresh.stderr[-500:]}')
+                times.append(time.perf_counter() - t0)
+                print(f'  fresh process {label} the profile: {fresh.stdout.strip()}, '
+                      f'{times[-1]:.3f} s in all', flush=True)
     finally:
         node.destroy_node()
         rclpy.try_shutdown()
@@ -286,22 +290,24 @@ def param_list_seconds(domain: int, runs: int) -> list[float]:
                 proc.communicate(timeout=20)
             except subprocess.TimeoutExpired:
                 proc.kill()
-    return out, fresh_out
+    return out, fresh_out, fresh_profiled
 
 
 FRESH_PARAM_LIST = """
-import time
+import sys, time
 t0 = time.perf_counter()
 import rclpy
 from rcl_interfaces.srv import ListParameters
 rclpy.init()
 node = rclpy.create_node('fresh_param_list')
 t1 = time.perf_counter()
-while len(node.get_node_names_and_namespaces()) < 7:       # 5 nodes, the probe, itself
+want = set(sys.argv[1:])                          # the graph's nodes
+def seen():
+    return {ns.rstrip('/') + '/' + n for n, ns in node.get_node_names_and_namespaces()}
+while not want <= seen():
     rclpy.spin_once(node, timeout_sec=0.01)
 t2 = time.perf_counter()
-names = [ns.rstrip('/') + '/' + n for n, ns in node.get_node_names_and_namespaces()
-         if n not in ('fresh_param_list', 'param_list_probe')]
+names = sorted(want)
 clients = [node.create_client(ListParameters, f'{n}/list_parameters') for n in names]
 for c in clients:
     assert c.wait_for_service(timeout_sec=20.0), c.srv_name
@@ -314,7 +320,12 @@ print(f'imports and init {t1 - t0:.2f} s, discovery {t2 - t1:.2f} s, '
       f'services and answers {t3 - t2:.2f} s')
 """
 """What ``ros2 param list`` does, in a process of its own (no ros2 daemon): rclpy, a node,
-the graph's discovery, then list_parameters on every node."""
+the discovery of the graph's nodes (named on its command line), then list_parameters on
+every one."""
+
+GRAPH_NAMES = ('/cf1/derg_agent', '/cf2/derg_agent', '/cf3/derg_agent', '/sim_world',
+               '/radio_bridge')
+"""The nodes of the 3-agent graph of ``--param-list``."""
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -372,12 +383,13 @@ def main(argv: list[str] | None = None) -> int:
             print(f'refusal, {name} [s]: ' + ' '.join(f'{r:.2f}' for r in runs)
                   + f'; median {statistics.median(runs):.2f} (target 1 s)')
     if args.param_list:
-        runs, fresh = param_list_seconds(args.domain_id, args.param_list)
+        runs, fresh, profiled = param_list_seconds(args.domain_id, args.param_list)
         print('ros2 param list of a 3-agent graph, graph known [s]: '
               + ' '.join(f'{r:.3f}' for r in runs) + f'; median {statistics.median(runs):.3f}')
-        print('the same from a fresh process, discovery included [s]: '
-              + ' '.join(f'{r:.2f}' for r in fresh) + f'; median {statistics.median(fresh):.2f}'
-              ' (target 2 s)')
+        for label, times in (('without', fresh), ('with', profiled)):
+            print(f'the same from a fresh process {label} the profile, discovery included '
+                  '[s]: ' + ' '.join(f'{r:.2f}' for r in times)
+                  + f'; median {statistics.median(times):.2f} (target 2 s)')
     if args.first_pv:
         with tempfile.TemporaryDirectory(prefix='derg_install_') as folder:
             prefix = Path(folder)                # an install whose agent compiles at start
