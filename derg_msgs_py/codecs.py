@@ -359,6 +359,81 @@ def _set_field(msg: Any, path: str, value: float) -> None:
         setattr(obj, key, value)
 
 
+@kernel
+def _put_float(buf: np.ndarray, at: int, value: float, scratch: np.ndarray) -> None:
+    """The 8 little-endian bytes of ``value`` into ``buf`` (uint8) at byte ``at``."""
+    scratch[0] = value
+    raw = scratch.view(np.uint8)
+    for k in range(8):
+        buf[at + k] = raw[k]
+
+
+@kernel
+def _get_float(data: Any, at: int, scratch: np.ndarray) -> float:
+    """The float64 at byte ``at`` of ``data`` (bytes or uint8)."""
+    raw = scratch.view(np.uint8)
+    for k in range(8):
+        raw[k] = data[at + k]
+    return scratch[0]
+
+
+@kernel
+def _put_word(buf: np.ndarray, at: int, value: int) -> None:
+    """The 4 little-endian bytes of ``value`` (two's complement for a negative int32)."""
+    word = value & 0xFFFFFFFF
+    for k in range(4):
+        buf[at + k] = (word >> (8 * k)) & 0xFF
+
+
+@kernel
+def _get_word(data: Any, at: int, signed: bool) -> int:
+    """The little-endian uint32 (or int32) at byte ``at`` of ``data``."""
+    word = 0
+    for k in range(4):
+        word |= np.int64(data[at + k]) << (8 * k)
+    if signed and word >= 1 << 31:
+        word -= 1 << 32
+    return word
+
+
+@kernel
+def _encode_into(buf: np.ndarray, offsets: np.ndarray, values: np.ndarray,
+                 stamp_at: np.ndarray, t: float, scratch: np.ndarray) -> None:
+    """Field f's value into ``buf`` (the serialized template, uint8) at ``offsets[f]``,
+    and the header stamp of ``t`` [s] at ``stamp_at`` (sec, nanosec byte offsets; -1:
+    none), NaN ``t``: the stamp left as it is. The nanoseconds round half to even and stop
+    at 999,999,999."""
+    for f in range(offsets.shape[0]):
+        _put_float(buf, offsets[f], values[f], scratch)
+    if stamp_at[0] >= 0 and not np.isnan(t):
+        sec = math.floor(t)
+        nsec = min(np.int64(np.rint((t - sec) * 1e9)), 999_999_999)
+        _put_word(buf, stamp_at[0], np.int64(sec))
+        _put_word(buf, stamp_at[1], nsec)
+
+
+@kernel
+def _decode_into(data: Any, size: int, checks: np.ndarray, offsets: np.ndarray,
+                 stamp_at: np.ndarray, values: np.ndarray, scratch: np.ndarray
+                 ) -> tuple[bool, float]:
+    """(matched, stamp [s]) of a serialized message ``data``: matched when it has ``size``
+    bytes and the template's strings (``checks`` (M, 2): each significant byte's offset
+    and value); then field f's value from ``offsets[f]`` into ``values`` and the stamp from
+    ``stamp_at`` (NaN without one)."""
+    if len(data) != size:
+        return False, math.nan
+    for j in range(checks.shape[0]):
+        if data[checks[j, 0]] != checks[j, 1]:
+            return False, math.nan
+    for f in range(offsets.shape[0]):
+        values[f] = _get_float(data, offsets[f], scratch)
+    if stamp_at[0] < 0:
+        return True, math.nan
+    sec = _get_word(data, stamp_at[0], True)
+    nsec = _get_word(data, stamp_at[1], False)
+    return True, sec + 1e-9 * nsec
+
+
 class FixedLayoutCodec:
     """Read and write the float64 fields of serialized (CDR) messages at fixed offsets.
 
@@ -401,32 +476,24 @@ class FixedLayoutCodec:
         if pos > first:
             raise ValueError(f'{self.msg_type.__name__}: {strings} strings overlap the floats')
         self._string_spans = [(pos, pos + len(text), text) for pos, text in self._strings]
-        # contiguous runs of float64 offsets, for block writes
-        order = np.argsort(self.offsets)
-        self._runs: list[tuple[int, np.ndarray]] = []
-        start = 0
-        for k in range(1, len(order) + 1):
-            if k == len(order) or self.offsets[order[k]] != self.offsets[order[k - 1]] + 8:
-                self._runs.append((int(self.offsets[order[start]]), order[start:k]))
-                start = k
-        self._views = [np.ndarray(len(idx), '<f8', self._buf, off) for off, idx in self._runs]
-        # decoding: one struct unpack per run, then the runs' floats put in field order
-        self._unpack = [(struct.Struct(f'<{len(idx)}d'), off) for off, idx in self._runs]
-        run_order = np.concatenate([idx for _, idx in self._runs])
-        self._field_order = (None if np.array_equal(run_order, np.arange(len(run_order)))
-                             else np.argsort(run_order))
         self.size = len(self._buf)
+        # what the compiled encode and decode read (_encode_into, _decode_into)
+        self.raw = np.frombuffer(self._buf, dtype=np.uint8)
+        """The message's bytes (a view of a bytearray: the encode writes into it)."""
+        self.stamp_at = np.array(self._stamp if stamped else (-1, -1), dtype=np.int64)
+        self.checks = np.array([(pos + k, byte) for pos, text in self._strings
+                                 for k, byte in enumerate(text)],
+                                dtype=np.int64).reshape(-1, 2)
+        self.scratch = np.zeros(1)
 
     def encode(self, values: np.ndarray, t: float | None = None) -> bytes:
-        """Serialized message with the field values (and header stamp t [s])."""
-        for view, (_, idx) in zip(self._views, self._runs):
-            view[:] = values[idx]
-        if self._stamp is not None and t is not None:
-            sec = math.floor(t)
-            self._buf[self._stamp[0]:self._stamp[0] + 4] = int(sec).to_bytes(4, 'little',
-                                                                             signed=True)
-            nsec = min(int(round((t - sec) * 1e9)), 999_999_999)
-            self._buf[self._stamp[1]:self._stamp[1] + 4] = nsec.to_bytes(4, 'little')
+        """Serialized message with the field values (and header stamp t [s]): one compiled
+        call (:func:`_encode_into`)."""
+        if t is not None and not math.isfinite(t):
+            raise ValueError(f'stamp {t} is not finite')
+        _encode_into(self.raw, self.offsets, writable(np.ascontiguousarray(
+            values, dtype=np.float64)), self.stamp_at, math.nan if t is None else t,
+            self.scratch)
         return bytes(self._buf)
 
     def matches(self, data: bytes) -> bool:
@@ -440,20 +507,15 @@ class FixedLayoutCodec:
 
     def decode(self, data: bytes) -> tuple[np.ndarray | None, float | None]:
         """(field values, stamp [s]) of a serialized message; (None, None) when its layout
-        differs (the caller then deserializes it with rclpy)."""
-        if not self.matches(data):
+        differs (the caller then deserializes it with rclpy). One compiled call
+        (:func:`_decode_into`)."""
+        values = np.empty(len(self.offsets))
+        matched, t = _decode_into(data if isinstance(data, bytes) else bytes(data),
+                                  self.size, self.checks, self.offsets, self.stamp_at,
+                                  values, self.scratch)
+        if not matched:
             return None, None
-        floats: tuple[float, ...] = ()
-        for unpack, off in self._unpack:
-            floats += unpack.unpack_from(data, off)
-        values = np.array(floats)
-        if self._field_order is not None:
-            values = values[self._field_order]
-        t = None
-        if self._stamp is not None:
-            sec, nanosec = _STAMP.unpack_from(data, self._stamp[0])
-            t = sec + 1e-9 * nanosec
-        return values, t
+        return values, (t if self._stamp is not None else None)
 
 
     def decode_batch(self, datas: Sequence[bytes]
@@ -486,8 +548,6 @@ class FixedLayoutCodec:
         return values, stamps, matched
 
 
-_STAMP = struct.Struct('<iI')
-"""builtin_interfaces/Time in CDR: int32 sec, uint32 nanosec."""
 
 POSE_FIELDS = ('pose.position.x', 'pose.position.y', 'pose.position.z', 'pose.orientation.x',
                'pose.orientation.y', 'pose.orientation.z', 'pose.orientation.w')
@@ -634,6 +694,42 @@ def state_from_odometry_values(values: np.ndarray) -> np.ndarray:
     return x
 
 
+@kernel
+def _encode_reference_into(buf: np.ndarray, offsets: np.ndarray, v: np.ndarray,
+                           stamp_at: np.ndarray, t: float, scratch: np.ndarray) -> None:
+    """:func:`_encode_into` of a reference [p, psi] ``v`` as the 7 :data:`POSE_FIELDS`
+    values (:func:`reference_values`: the yaw's quaternion about z)."""
+    values = np.empty(7)
+    values[0], values[1], values[2] = v[0], v[1], v[2]
+    values[3], values[4] = 0.0, 0.0
+    values[5], values[6] = math.sin(0.5 * v[3]), math.cos(0.5 * v[3])
+    _encode_into(buf, offsets, values, stamp_at, t, scratch)
+
+
+def encode_reference(codec: FixedLayoutCodec, v: np.ndarray, t: float) -> bytes:
+    """The serialized PoseStamped of a reference [p, psi] ``v`` (4,) stamped ``t`` [s]:
+    ``codec.encode(reference_values(v), t)`` (a :func:`pose_codec`) in one compiled call."""
+    if not math.isfinite(t):
+        raise ValueError(f'stamp {t} is not finite')
+    _encode_reference_into(codec.raw, codec.offsets,
+                           writable(np.ascontiguousarray(v, dtype=np.float64)),
+                           codec.stamp_at, t, codec.scratch)
+    return codec.raw.tobytes()
+
+
+@kernel
+def _odometry_into(data: Any, size: int, checks: np.ndarray, offsets: np.ndarray,
+                   stamp_at: np.ndarray, values: np.ndarray, scratch: np.ndarray,
+                   x: np.ndarray) -> tuple[int, float]:
+    """(code, stamp [s]) of a serialized Odometry: :func:`_decode_into` into ``values``
+    (13,) then :func:`_state_into` into ``x`` (12,). Code 0: another layout; 1: decoded;
+    2: its quaternion is not a rotation."""
+    matched, t = _decode_into(data, size, checks, offsets, stamp_at, values, scratch)
+    if not matched:
+        return 0, t
+    return (1 if _state_into(values, x) else 2), t
+
+
 def reference_values(v: np.ndarray) -> np.ndarray:
     """The 7 :data:`POSE_FIELDS` values of a reference [p, psi]."""
     x, y, z, yaw = v.tolist() if isinstance(v, np.ndarray) else v
@@ -652,9 +748,14 @@ def reference_from_pose_values(values: np.ndarray) -> np.ndarray:
 def decode_odometry(data: bytes, codec: FixedLayoutCodec) -> tuple[np.ndarray, float]:
     """(x (12,), stamp [s]) of a serialized Odometry: the fast codec, or rclpy's
     deserializer for another layout. Raises ValueError for a bad frame or quaternion."""
-    values, stamp = codec.decode(data)
-    if values is not None:
-        return state_from_odometry_values(values), stamp
+    x, values = np.empty(12), np.empty(13)
+    code, stamp = _odometry_into(data if isinstance(data, bytes) else bytes(data), codec.size,
+                                 codec.checks, codec.offsets, codec.stamp_at,
+                                 values, codec.scratch, x)
+    if code == 1:
+        return x, stamp
+    if code == 2:
+        return state_from_odometry_values(values), stamp      # raises, naming the quaternion
     return state_from_odometry(deserialize_message(data, Odometry))
 
 

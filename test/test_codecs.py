@@ -65,6 +65,71 @@ def test_odometry_round_trip_typed_and_fast(p, roll, pitch, yaw, rates, t):
     assert stamp == pytest.approx(t, abs=1e-6)
 
 
+def test_the_compiled_codec_writes_and_reads_exactly_what_rclpy_does(rng):
+    """The fixed-layout codec's one compiled call each way, against rclpy's own serializer:
+    every float bit for bit (NaN, infinities and signed zeros too), the stamp as
+    builtin_interfaces/Time takes it (sec = floor(t), nanoseconds rounded half to even, at
+    most 999,999,999; negative times too), and a message of another size or frame refused."""
+    from derg_msgs_py.codecs import ODOM_FIELDS, POSE_FIELDS
+    cases = [(pose_codec(), PoseStamped, POSE_FIELDS), (odometry_codec('cf3'), Odometry,
+                                                         ODOM_FIELDS)]
+    specials = [np.nan, np.inf, -np.inf, 0.0, -0.0, 5e-324, 1.7976931348623157e308]
+    for codec, msg_type, fields in cases:
+        for trial in range(400):
+            values = rng.normal(size=len(fields)) * 10.0 ** rng.integers(-6, 6)
+            if trial % 10 == 0:
+                values[rng.integers(len(fields))] = specials[trial // 10 % len(specials)]
+            t = [rng.uniform(-2e9, 2.1e9), float(rng.integers(0, 2 ** 31 - 1)) + 0.5e-9,
+                 12.9999999995, -0.25, 0.0][trial % 5]
+            data = codec.encode(values, t)
+            msg = deserialize_message(data, msg_type)
+            for path, value in zip(fields, values):
+                obj = msg
+                for part in path.split('.'):
+                    obj = getattr(obj, part)
+                assert np.array_equal(np.float64(obj), value, equal_nan=True), path
+                assert math.copysign(1.0, obj) == math.copysign(1.0, value), path
+            sec = math.floor(t)
+            assert (msg.header.stamp.sec, msg.header.stamp.nanosec) == (
+                sec, min(round((t - sec) * 1e9), 999_999_999)), t
+            got, stamp = codec.decode(serialize_message(msg))
+            assert np.array_equal(got, values, equal_nan=True)
+            assert stamp == msg.header.stamp.sec + 1e-9 * msg.header.stamp.nanosec
+            assert codec.decode(data + b'\0') == (None, None)
+        other = msg_type()
+        other.header.frame_id = 'elsewhere'
+        assert codec.decode(serialize_message(other)) == (None, None)
+
+
+def test_a_reference_and_an_odometry_in_one_compiled_call_each(rng):
+    """encode_reference writes the bytes of codec.encode(reference_values(v), t), and
+    decode_odometry gives state_from_odometry_values of the decoded values, bit for bit;
+    a zero quaternion is refused naming it, another layout goes through rclpy."""
+    from derg_msgs_py.codecs import decode_odometry, encode_reference
+    pose, odom = pose_codec(), odometry_codec('cf3')
+    slow = pose_codec()
+    slow.raw[:] = pose.raw                   # the same template bytes (CDR padding)
+    for _ in range(500):
+        v = np.array([*rng.normal(size=3) * 3, rng.uniform(-7.0, 7.0)])
+        t = float(rng.uniform(0, 2e9))
+        assert encode_reference(pose, v, t) == slow.encode(reference_values(v), t)
+        x = np.array([*rng.normal(size=3), *rng.uniform(-1.2, 1.2, size=3),
+                      *rng.normal(size=6)])
+        data = odom.encode(odometry_values(x), t)
+        got, stamp = decode_odometry(data, odom)
+        values, want_stamp = odom.decode(data)
+        assert np.array_equal(got, state_from_odometry_values(values)) and stamp == want_stamp
+    bad = odometry_values(np.zeros(12))
+    bad[3:7] = 0.0
+    with pytest.raises(ValueError, match='quaternion'):
+        decode_odometry(odom.encode(bad, 1.0), odom)
+    other = odometry_from_state(np.zeros(12), 2.5, 'cf12')     # another frame: rclpy's path
+    got, stamp = decode_odometry(serialize_message(other), odom)
+    assert np.array_equal(got, np.zeros(12)) and stamp == pytest.approx(2.5)
+    with pytest.raises(ValueError):
+        encode_reference(pose, np.zeros(4), math.nan)
+
+
 def test_batched_odometry_values_equal_the_typed_codec_row_by_row(rng):
     """sim_world encodes the whole swarm with one odometry_values call."""
     x = np.concatenate([rng.uniform(-5, 5, (16, 3)), rng.uniform(-1.4, 1.4, (16, 3)),

@@ -46,6 +46,7 @@ from derg_msgs_py.codecs import (
     DIAGNOSTIC_FIELDS,
     decode_odometry,
     diagnostics_codec,
+    encode_reference,
     neighbours_from_message,
     neighbours_message,
     odometry_codec,
@@ -53,7 +54,6 @@ from derg_msgs_py.codecs import (
     pose_codec,
     pose_from_reference,
     reference_from_pose,
-    reference_values,
 )
 from derg_msgs_py.qos import (
     DIAGNOSTICS_QOS,
@@ -147,7 +147,7 @@ def compile_tick(agents: Sequence[AgentNode]) -> None:
             np.array(others), np.zeros(len(others)), points)), velocities=width == 6)
         v = np.array([*x[:3], 0.0])
         reference_from_pose(pose_from_reference(v, 0.0))
-        agent.pv_codec.encode(reference_values(v), 0.0)
+        encode_reference(agent.pv_codec, v, 0.0)
         agent.diag_codec.encode(np.zeros(len(DIAGNOSTIC_FIELDS)))
     compile_step([a.runtime for a in agents], positions=agents[0].starts)
 
@@ -428,7 +428,7 @@ class AgentNode(PollingNode):
                 self.get_logger().info(f'waiting for odometry on {self.odom.topic}')
                 self.waiting_logged = True
             return
-        data = self.pv_codec.encode(reference_values(rt.v), now)
+        data = encode_reference(self.pv_codec, rt.v, now)
         self.pv_pub.publish(data)
         if self.ticks % self.radio_every == 0:           # the same bytes, for the radio
             self.radio_pv_pub.publish(data)
