@@ -474,6 +474,26 @@ def test_a_hung_teardown_ends_the_process_with_a_warning():
     assert took < 15.0, took
 
 
+HUNG_PLAYER = """
+import time
+from derg_ros.nodes import derg_goal
+
+derg_goal.GoalSender.destroy_node = lambda self: time.sleep(60.0)   # a teardown that hangs
+raise SystemExit(derg_goal.main(['derg_goal', '--id', '1', '--position', '0', '0', '1',
+                                 '--wait', '0.2', '--linger', '60']))
+"""
+
+
+@pytest.mark.ros
+def test_a_player_whose_teardown_hangs_still_ends_in_the_limit():
+    """derg_goal stopped while its Fast DDS teardown hangs (seen once in a full suite run,
+    until derg_run's SIGKILL): it ends within the teardown limit, saying so."""
+    code, seen, out, took = interrupted(HUNG_PLAYER, 'playing')
+    assert code == 0, seen + out
+    assert 'teardown still running 5 s after the stop signal' in out, out
+    assert took < 15.0, took
+
+
 STUCK_CALLBACK = """
 import time
 from rclpy.node import Node

@@ -18,7 +18,6 @@ import sys
 import time
 
 import numpy as np
-import rclpy
 from geometry_msgs.msg import PoseStamped
 from rclpy.node import Node
 from rclpy.utilities import remove_ros_args
@@ -32,6 +31,7 @@ from derg_ros.nodes.lifecycle import (
     PLAYER_WAIT,
     PLAYING,
     StopRequest,
+    bounded_teardown,
     init_ros,
     now_seconds,
     unmatched_after,
@@ -170,8 +170,7 @@ def main(argv: list[str] | None = None) -> int:
     except KeyboardInterrupt:
         pass
     finally:
-        node.destroy_node()
-        rclpy.try_shutdown()
+        bounded_teardown(node, stop)
     return 0
 
 

@@ -429,6 +429,19 @@ def run_node(make: Callable[[], Node], argv: list[str] | None = None) -> int:
     return code
 
 
+def bounded_teardown(node: Node, stop: StopRequest) -> None:
+    """A player's end (derg_goal, wand_teleop): its node destroyed and rclpy shut down,
+    within :data:`TEARDOWN_LIMIT` of the stop (:func:`arm_teardown_watchdog`): a Fast DDS
+    participant whose deletion hangs (seen in a full suite run: derg_goal in
+    ``destroy_node`` until derg_run's SIGKILL) no longer outlives derg_run's grace."""
+    watchdog = arm_teardown_watchdog(node, stop)
+    node.destroy_node()
+    rclpy.try_shutdown()
+    if watchdog is not None:
+        watchdog.cancel()
+        faulthandler.cancel_dump_traceback_later()
+
+
 def arm_teardown_watchdog(node: Node | None, stop: StopRequest) -> threading.Timer | None:
     """Bound the teardown to :data:`TEARDOWN_LIMIT` seconds from the first signal (from now
     when the spin ended otherwise): a timer that ends the process with a warning, and

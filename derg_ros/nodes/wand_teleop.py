@@ -26,6 +26,7 @@ from derg_ros.nodes.lifecycle import (
     PLAYER_WAIT,
     PLAYING,
     StopRequest,
+    bounded_teardown,
     init_ros,
     now_seconds,
     unmatched_after,
@@ -107,8 +108,7 @@ def main(argv: list[str] | None = None) -> int:
         if old_tty is not None:
             import termios
             termios.tcsetattr(sys.stdin, termios.TCSADRAIN, old_tty)
-        node.destroy_node()
-        rclpy.try_shutdown()
+        bounded_teardown(node, stop)
     return 0
 
 
