@@ -95,6 +95,20 @@ print('ready', flush=True)
 function called (numba builds its target context at the first call), one node made."""
 
 
+def stop_all(*procs: subprocess.Popen, timeout: float = 15.0) -> None:
+    """SIGINT to each process still running, then each waited for (killed past
+    ``timeout`` seconds), its output drained."""
+    for proc in procs:
+        if proc.poll() is None:
+            proc.send_signal(signal.SIGINT)
+    for proc in procs:
+        try:
+            proc.communicate(timeout=timeout)
+        except subprocess.TimeoutExpired:
+            proc.kill()
+            proc.communicate()
+
+
 def time_to_line(cmd: list[str], env: dict, word: str, timeout: float = 60.0) -> float:
     """Seconds from exec of ``cmd`` to its first output line holding ``word``; the process is
     then stopped with SIGINT."""
@@ -112,12 +126,7 @@ def time_to_line(cmd: list[str], env: dict, word: str, timeout: float = 60.0) ->
         raise RuntimeError(f'{cmd[1:3]} never said {word!r} (exit {proc.poll()}): '
                            f'{"".join(lines)[-2000:]}')
     finally:
-        proc.send_signal(signal.SIGINT)
-        try:
-            proc.communicate(timeout=15)
-        except subprocess.TimeoutExpired:
-            proc.kill()
-            proc.communicate()
+        stop_all(proc)
 
 
 def node_ready(scenario: str, agent_id: int, domain: int, floor: Path) -> tuple[float, float]:
@@ -185,11 +194,7 @@ def first_pv(prefix: Path, env: dict, agent_id: int, domain: int,
             raise RuntimeError(f'no p^v from the installed derg_agent (exit {proc.poll()})')
         return got[0] - t0
     finally:
-        proc.send_signal(signal.SIGINT)
-        try:
-            proc.wait(timeout=15)
-        except subprocess.TimeoutExpired:
-            proc.kill()
+        stop_all(proc)
         node.destroy_node()
         rclpy.try_shutdown()
 
@@ -283,13 +288,7 @@ def param_list_seconds(domain: int, runs: int) -> list[float]:
     finally:
         node.destroy_node()
         rclpy.try_shutdown()
-        for proc in procs:
-            proc.send_signal(signal.SIGINT)
-        for proc in procs:
-            try:
-                proc.communicate(timeout=20)
-            except subprocess.TimeoutExpired:
-                proc.kill()
+        stop_all(*procs, timeout=20.0)
     return out, fresh_out, fresh_profiled
 
 
