@@ -475,7 +475,6 @@ class FixedLayoutCodec:
             pos += 4 + length
         if pos > first:
             raise ValueError(f'{self.msg_type.__name__}: {strings} strings overlap the floats')
-        self._string_spans = [(pos, pos + len(text), text) for pos, text in self._strings]
         self.size = len(self._buf)
         # what the compiled encode and decode read (_encode_into, _decode_into)
         self.raw = np.frombuffer(self._buf, dtype=np.uint8)
@@ -485,6 +484,9 @@ class FixedLayoutCodec:
                                  for k, byte in enumerate(text)],
                                 dtype=np.int64).reshape(-1, 2)
         self.scratch = np.zeros(1)
+        self.work = np.empty(len(self.offsets))
+        """The field values of a decode whose caller keeps only what is made of them
+        (:func:`decode_odometry`): no array made a message."""
 
     def encode(self, values: np.ndarray, t: float | None = None) -> bytes:
         """Serialized message with the field values (and header stamp t [s]): one compiled
@@ -495,15 +497,6 @@ class FixedLayoutCodec:
             values, dtype=np.float64)), self.stamp_at, math.nan if t is None else t,
             self.scratch)
         return bytes(self._buf)
-
-    def matches(self, data: bytes) -> bool:
-        """True when ``data`` has this layout (same size and the same strings)."""
-        if len(data) != self.size:
-            return False
-        for pos, end, text in self._string_spans:
-            if data[pos:end] != text:
-                return False
-        return True
 
     def decode(self, data: bytes) -> tuple[np.ndarray | None, float | None]:
         """(field values, stamp [s]) of a serialized message; (None, None) when its layout
@@ -748,7 +741,7 @@ def reference_from_pose_values(values: np.ndarray) -> np.ndarray:
 def decode_odometry(data: bytes, codec: FixedLayoutCodec) -> tuple[np.ndarray, float]:
     """(x (12,), stamp [s]) of a serialized Odometry: the fast codec, or rclpy's
     deserializer for another layout. Raises ValueError for a bad frame or quaternion."""
-    x, values = np.empty(12), np.empty(13)
+    x, values = np.empty(12), codec.work
     code, stamp = _odometry_into(data if isinstance(data, bytes) else bytes(data), codec.size,
                                  codec.checks, codec.offsets, codec.stamp_at,
                                  values, codec.scratch, x)
