@@ -16,7 +16,8 @@ Two layouts: ``swarm``, every agent in one :func:`tick_agents` call (derg_swarm)
 ``agent``, one call an agent (derg_agent, each with its own pacing and tables). For each it
 prints, per agent and tick, the whole tick, the compiled governor step inside it
 (``GovernorKernel.step``, or the one call of the neighbour rules and the step,
-``agent.neighbour_and_governor_rows``, where the code has it), rclpy's ``publish`` of
+``agent.neighbour_and_governor_rows``, or derg_agent's whole tick in one compiled call,
+``fused_tick.fused_agent_tick``, where the code has them), rclpy's ``publish`` of
 p^v and diagnostics, and the rest: the Python glue that the target (20 us an agent) is
 about. Medians over repeats of whole flights, every repeat printed. With ``--baseline
 DIR`` (a git worktree of another commit) the same flights run with that code in a
@@ -97,6 +98,13 @@ def fly(scenario_path: Path, seconds: float, layout: str, cold_mb: float = 0.0
     fused = getattr(agent_module, 'neighbour_and_governor_rows', None)
     if fused is not None:       # the neighbour rules and the step in one compiled call
         agent_module.neighbour_and_governor_rows = Timed(fused, spent, 'kernel', on)
+    try:                        # the whole tick in one compiled call, where the code has it
+        from derg_ros.nodes import fused_tick
+    except ImportError:
+        fused_tick = None
+    whole = getattr(fused_tick, 'fused_agent_tick', None)
+    if whole is not None:
+        fused_tick.fused_agent_tick = Timed(whole, spent, 'kernel', on)
     dt = scenario.erg.dt
     groups = [nodes] if layout == 'swarm' else [[n] for n in nodes]
     pacing = [FixedRateClock(dt, 5) for _ in groups]
@@ -143,6 +151,8 @@ def fly(scenario_path: Path, seconds: float, layout: str, cold_mb: float = 0.0
     governor.GovernorKernel.step = step
     if fused is not None:
         agent_module.neighbour_and_governor_rows = fused
+    if whole is not None:
+        fused_tick.fused_agent_tick = whole
     for node in nodes:
         node.destroy_node()
     per = 1e6 / (ticks * len(nodes))

@@ -688,7 +688,7 @@ def state_from_odometry_values(values: np.ndarray) -> np.ndarray:
 
 
 @kernel
-def _encode_reference_into(buf: np.ndarray, offsets: np.ndarray, v: np.ndarray,
+def encode_reference_into(buf: np.ndarray, offsets: np.ndarray, v: np.ndarray,
                            stamp_at: np.ndarray, t: float, scratch: np.ndarray) -> None:
     """:func:`_encode_into` of a reference [p, psi] ``v`` as the 7 :data:`POSE_FIELDS`
     values (:func:`reference_values`: the yaw's quaternion about z)."""
@@ -704,14 +704,14 @@ def encode_reference(codec: FixedLayoutCodec, v: np.ndarray, t: float) -> bytes:
     ``codec.encode(reference_values(v), t)`` (a :func:`pose_codec`) in one compiled call."""
     if not math.isfinite(t):
         raise ValueError(f'stamp {t} is not finite')
-    _encode_reference_into(codec.raw, codec.offsets,
+    encode_reference_into(codec.raw, codec.offsets,
                            writable(np.ascontiguousarray(v, dtype=np.float64)),
                            codec.stamp_at, t, codec.scratch)
     return codec.raw.tobytes()
 
 
 @kernel
-def _odometry_into(data: Any, size: int, checks: np.ndarray, offsets: np.ndarray,
+def odometry_state_into(data: Any, size: int, checks: np.ndarray, offsets: np.ndarray,
                    stamp_at: np.ndarray, values: np.ndarray, scratch: np.ndarray,
                    x: np.ndarray) -> tuple[int, float]:
     """(code, stamp [s]) of a serialized Odometry: :func:`_decode_into` into ``values``
@@ -742,7 +742,7 @@ def decode_odometry(data: bytes, codec: FixedLayoutCodec) -> tuple[np.ndarray, f
     """(x (12,), stamp [s]) of a serialized Odometry: the fast codec, or rclpy's
     deserializer for another layout. Raises ValueError for a bad frame or quaternion."""
     x, values = np.empty(12), codec.work
-    code, stamp = _odometry_into(data if isinstance(data, bytes) else bytes(data), codec.size,
+    code, stamp = odometry_state_into(data if isinstance(data, bytes) else bytes(data), codec.size,
                                  codec.checks, codec.offsets, codec.stamp_at,
                                  values, codec.scratch, x)
     if code == 1:

@@ -293,16 +293,9 @@ class AgentRuntime:
         Stale neighbour data is judged in :func:`step_agents`. (The other bound on the age,
         a stamp no further ahead than the clock tolerance, is enforced when the odometry
         is received: :meth:`on_odometry`.)"""
-        timeout = self.settings.odom_timeout
-        if now - self.odom_stamp > timeout:
-            return HOLD_ODOMETRY
-        if now - self.odom_refused_at <= timeout:
-            return HOLD_ODOMETRY_REFUSED
-        if now - self.neighbours.refused_at <= self.settings.radio.timeout:
-            return HOLD_NEIGHBOURS_REFUSED
-        if self.reanchor.pending:
-            return HOLD_STATE_OUTSIDE_SET
-        return HOLD_NONE
+        return own_hold_reason(now, self.odom_stamp, self.odom_refused_at,
+                               self.neighbours.refused_at, self.settings.odom_timeout,
+                               self.settings.radio.timeout, self.reanchor.pending)
 
 
 class PaddedTables:
@@ -358,6 +351,27 @@ class PaddedTables:
         return self.arrays
 
 
+@kernel
+def own_hold_reason(now: float, odom_stamp: float, odom_refused_at: float,
+                    neighbours_refused_at: float, odom_timeout: float, radio_timeout: float,
+                    pending: bool) -> int:
+    """Why an agent holds v at ``now`` [s] for its own inputs (HOLD_NONE if not): its newest
+    odometry (stamped ``odom_stamp`` [s]) older than ``odom_timeout`` [s], an odometry
+    refused within ``odom_timeout`` (last at ``odom_refused_at``), neighbour data refused
+    within ``radio_timeout`` (last at ``neighbours_refused_at``), or samples outside the
+    certified set being confirmed (``pending``, :class:`~derg_ros.reanchor.Reanchor`)."""
+    if now - odom_stamp > odom_timeout:
+        return HOLD_ODOMETRY
+    if now - odom_refused_at <= odom_timeout:
+        return HOLD_ODOMETRY_REFUSED
+    if now - neighbours_refused_at <= radio_timeout:
+        return HOLD_NEIGHBOURS_REFUSED
+    if pending:
+        return HOLD_STATE_OUTSIDE_SET
+    return HOLD_NONE
+
+
+@kernel
 def neighbour_reason(hold: bool, too_close: bool, quiet: bool) -> int:
     """The hold code of a receiver's neighbour flags (:func:`neighbour_rows_into`): a
     neighbour within S_a before a quiet radio before stale data; HOLD_NONE without a hold."""

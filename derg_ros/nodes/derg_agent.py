@@ -85,6 +85,7 @@ from derg_ros.governor import (
 from derg_ros.governor_constants import Governor, certificate_warning, designed_governor
 from derg_ros.model import hover_state
 from derg_ros.nodes.agent_identity import load_agent_scenario, requested_agent_id
+from derg_ros.nodes.fused_tick import FusedTick, compile_fused_tick
 from derg_ros.nodes.lifecycle import now_seconds, run_node
 from derg_ros.nodes.parameters import (
     declare_erg_parameters,
@@ -125,7 +126,20 @@ def tick_agents(agents: Sequence[AgentNode], clock: FixedRateClock, now: float, 
     for agent in agents:
         agent.poll_inputs(now)
         agent.apply_inputs(now)
-        agent.poll_odometry()
+    if len(agents) == 1 and agents[0].fused is not None:   # derg_agent: one compiled call
+        agent = agents[0]
+        data = agent.odom.take()
+        take_now = agent.now_s() if data is not None else now
+        if agent.fused.step(data, take_now, now, due):
+            agent.publish_tick(now, agent.pv_codec.raw.tobytes())
+            clock.done()
+            return
+        agent.poll_odometry(data, take_now)       # an unusual tick: the Python path
+    else:
+        for agent in agents:
+            data = agent.odom.take()
+            if data is not None:
+                agent.poll_odometry(data, agent.now_s())
     step_agents([agent.runtime for agent in agents], now, due, padding=padding)
     for agent in agents:
         agent.publish_tick(now)
@@ -149,6 +163,9 @@ def compile_tick(agents: Sequence[AgentNode]) -> None:
         reference_from_pose(pose_from_reference(v, 0.0))
         encode_reference(agent.pv_codec, v, 0.0)
         agent.diag_codec.encode(np.zeros(len(DIAGNOSTIC_FIELDS)))
+        if agent.fused is not None:
+            compile_fused_tick(agent.runtime, odom_codec=agent.odom_codec,
+                               pv_codec=agent.pv_codec, positions=agent.starts)
     compile_step([a.runtime for a in agents], positions=agents[0].starts)
 
 
@@ -303,6 +320,10 @@ class AgentNode(PollingNode):
         if own_timer:             # a host (derg_swarm) warns once for all its agents
             warn_outside_certificate(self, governor)
         self.padding = PaddedTables()     # this agent's neighbour arrays, kept between ticks
+        self.fused: FusedTick | None = FusedTick(
+            self.runtime, odom_codec=self.odom_codec, pv_codec=self.pv_codec,
+            padding=self.padding) if own_timer else None
+        """derg_agent's tick in one compiled call (None: a host's agent, batched)."""
         if own_timer:
             self.tick_timer = self.create_timer(erg.dt, self.tick)
 
@@ -317,15 +338,14 @@ class AgentNode(PollingNode):
         """ROS time [s]."""
         return now_seconds(self)
 
-    def poll_odometry(self) -> None:
-        """Take the newest odometry (fast codec; rclpy's deserializer for other layouts);
-        a refused one holds p^v for ``odom_timeout``. Its stamp is judged against the clock
-        read after the take (a tick preempted between its own clock reading and the take
-        would otherwise see a fresh stamp ahead of it)."""
-        data = self.odom.take()
+    def poll_odometry(self, data: bytes | None, now: float) -> None:
+        """The newest odometry taken, ``data`` (None: none came), decoded (fast codec;
+        rclpy's deserializer for other layouts); a refused one holds p^v for
+        ``odom_timeout``. Its stamp is judged against ``now`` [s], the clock read after the
+        take (a tick preempted between its own clock reading and the take would otherwise
+        see a fresh stamp ahead of it)."""
         if data is None:
             return
-        now = self.now_s()
         try:
             x, stamp = decode_odometry(data, self.odom_codec)
         except Exception as exc:           # noqa: BLE001 - rclpy raises its own types
@@ -420,15 +440,17 @@ class AgentNode(PollingNode):
         """Own-timer tick (:func:`tick_agents`)."""
         tick_agents([self], self.clock, self.now_s(), padding=self.padding)
 
-    def publish_tick(self, now: float) -> None:
-        """Publish p^v (and diagnostics); say so when waiting or holding."""
+    def publish_tick(self, now: float, data: bytes | None = None) -> None:
+        """Publish p^v (``data``: its message, already encoded by the fused tick) and the
+        diagnostics; say so when waiting or holding."""
         rt = self.runtime
         if rt.v is None:
             if not self.waiting_logged:
                 self.get_logger().info(f'waiting for odometry on {self.odom.topic}')
                 self.waiting_logged = True
             return
-        data = encode_reference(self.pv_codec, rt.v, now)
+        if data is None:
+            data = encode_reference(self.pv_codec, rt.v, now)
         self.pv_pub.publish(data)
         if self.ticks % self.radio_every == 0:           # the same bytes, for the radio
             self.radio_pv_pub.publish(data)

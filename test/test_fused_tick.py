@@ -1,0 +1,159 @@
+"""derg_agent's fused tick (one compiled call, derg_ros/nodes/fused_tick.py) gives the same
+bytes as the Python path it replaces, tick by tick, on a flight that meets every unusual
+input: odometry of another frame, a quaternion that is no rotation, a NaN state, a future
+stamp, an older stamp, missing odometry, refused neighbour rows, a silent radio, new goals
+and a state outside the certified set that re-anchors v."""
+
+import numpy as np
+import pytest
+import rclpy
+from conftest import SCENARIOS
+from harness import Capture, FakeClock, make_agent
+from nav_msgs.msg import Odometry
+from rclpy.serialization import serialize_message
+
+from derg_msgs_py.codecs import neighbours_message, odometry_values, pose_from_reference
+from derg_ros.control import Controller, pre_stabilizing_control
+from derg_ros.model import hover_state, rk4_step
+from derg_ros.nodes.streams import HandedStream
+from derg_ros.scenario import load_scenario
+
+pytestmark = [pytest.mark.ros]
+
+
+@pytest.fixture
+def ros():
+    rclpy.init()
+    yield
+    rclpy.try_shutdown()
+
+
+def odometry_bytes(node, x: np.ndarray, t: float, case: str) -> bytes:
+    """The odometry message of state x stamped t, spoiled as ``case`` says."""
+    values = odometry_values(x)
+    if case == 'nan':
+        values = values.copy()
+        values[0] = np.nan
+    elif case == 'no rotation':
+        values = values.copy()
+        values[3:7] = 0.0
+    elif case == 'future':
+        t += 1.0
+    elif case == 'older':
+        t -= 0.05
+    if case == 'other frame':
+        msg = Odometry()
+        msg.header.frame_id = 'map'
+        return serialize_message(msg)
+    return node.odom_codec.encode(values, t)
+
+
+def case_at(k: int) -> str | None:
+    """The odometry of tick k: None (nothing taken) or a case of :func:`odometry_bytes`."""
+    cases = {50: 'other frame', 80: 'no rotation', 120: 'nan', 160: 'future', 200: 'older',
+             201: 'older'}
+    if 300 <= k < 340:           # missing odometry: a hold past odom_timeout
+        return None
+    if 400 <= k < 420:           # spoofed states 1 m off: outside the set, re-anchored
+        return 'offset'
+    return cases.get(k, 'ok')
+
+
+def fly_both(scenario: str, agent_id: int, ticks: int, neighbours: bool) -> tuple:
+    """Two copies of one agent, fused and Python, flown on the same inputs; each tick's
+    published bytes and runtime state compared. Returns the fused node's counters."""
+    sc = load_scenario(SCENARIOS / f'{scenario}.yaml')
+    clock = FakeClock(100.0)
+    nodes = [make_agent(SCENARIOS / f'{scenario}.yaml', agent_id, clock) for _ in range(2)]
+    fused, python = nodes
+    python.fused = None
+    for node in nodes:
+        node.radio_pv_pub = Capture()
+        node.neighbours_in, node.command_in = HandedStream(), HandedStream()
+    spec = next(a for a in sc.agents if a.id == agent_id)
+    others = [a for a in sc.agents if a.id != agent_id]
+    controller = Controller(sc.vehicle, sc.gains)
+    x = hover_state(np.asarray(spec.start, dtype=float))
+    dt = sc.erg.dt
+    goals = [np.array([*spec.start[:2], spec.start[2] + 0.5, 0.3]),
+             np.array([*spec.goals[0].position, 0.0]) if spec.goals else None]
+    try:
+        for k in range(ticks):
+            clock.t += dt
+            t = clock.t
+            case = case_at(k)
+            if case is not None:
+                sent = x.copy()
+                if case == 'offset':
+                    sent[:3] += 1.0
+                data = odometry_bytes(fused, sent, t, case if case != 'offset' else 'ok')
+            if neighbours and k % 5 == 0 and not 600 <= k < 700:     # a quiet radio
+                ids = [a.id for a in others] + ([99] if k == 250 else [])   # 99: refused
+                points = np.array([[*a.start] for a in others] + ([[0.0, 0.0, 1.0]]
+                                  if k == 250 else []))
+                msg = serialize_message(neighbours_message(
+                    np.array(ids, float), np.full(len(ids), t), points))
+            goal = goals[0] if k == 30 else goals[1] if k == 500 else None
+            for node in nodes:
+                if case is not None:
+                    node.odom.put(data)
+                if neighbours and k % 5 == 0 and not 600 <= k < 700:
+                    node.neighbours_in.put(msg)
+                if goal is not None:
+                    node.command_in.put(serialize_message(pose_from_reference(goal, t)))
+                node.tick()
+            a, b = fused.runtime, python.runtime
+            assert len(fused.pv_pub.sent) == len(python.pv_pub.sent), f'tick {k}'
+            if fused.pv_pub.sent:     # the fields and stamps, bit for bit (CDR padding is
+                for codec, out in ((python.pv_codec, 'pv_pub'),      # not initialised)
+                                   (python.diag_codec, 'diag_pub')):
+                    got = [codec.decode(node.__dict__[out].sent[-1]) if node.__dict__[
+                        out].sent else None for node in nodes]
+                    assert repr(got[0]) == repr(got[1]), f'tick {k}: {out}'
+            assert len(fused.diag_pub.sent) == len(python.diag_pub.sent), f'tick {k}'
+            assert a.hold_reason == b.hold_reason, f'tick {k}'
+            assert a.odom_stamp == b.odom_stamp and a.odom_refusals == b.odom_refusals
+            np.testing.assert_array_equal(a.x, b.x)
+            np.testing.assert_array_equal(a.v, b.v)
+            assert a.reanchor.count == b.reanchor.count and a.reanchor.done == b.reanchor.done
+            assert a.reanchor.previous_stamp == b.reanchor.previous_stamp
+            np.testing.assert_array_equal(a.reanchor.previous, b.reanchor.previous)
+            np.testing.assert_array_equal(a.last_output.rows[a.last_row],
+                                          b.last_output.rows[b.last_row])
+            assert fused.status(t).values == python.status(t).values
+            if a.v is not None:
+                u = pre_stabilizing_control(x, a.v, controller).voltages
+                x = rk4_step(x, u, dt, sc.vehicle, controller.mixer)
+        assert len(fused.pv_pub.sent) == len(python.pv_pub.sent) > ticks - 10
+        return fused.fused.fused, a.reanchor.done, dict(a.odom_refusals), a.hold_reason
+    finally:
+        for node in nodes:
+            node.destroy_node()
+
+
+@pytest.mark.parametrize('scenario,agent_id,neighbours', [
+    ('fig12', 1, True), ('fig13', 9, True), ('fig8', 1, False)])
+def test_the_fused_tick_publishes_what_the_python_path_publishes(ros, scenario, agent_id,
+                                                                 neighbours):
+    fused, anchored, refusals, _ = fly_both(scenario, agent_id, 760, neighbours)
+    assert anchored == 2            # at the spoofed states, then back at the true ones
+    assert refusals.get('not finite') == 1 and refusals.get('future stamp') == 1
+    assert refusals.get('malformed') == 2            # another frame; no rotation
+    assert 600 < fused < 760                         # most ticks fused, the unusual not
+
+
+def test_an_agent_tick_is_fused_unless_told_otherwise(ros):
+    node = make_agent(SCENARIOS / 'fig12.yaml', 1, FakeClock(100.0))
+    try:
+        assert node.fused is not None
+        node.radio_pv_pub = Capture()
+        node.neighbours_in, node.command_in = HandedStream(), HandedStream()
+        x = hover_state(np.array([-3.2, 1.0, 1.0]))
+        for _ in range(20):
+            node.now_s.t += 0.002
+            node.odom.put(node.odom_codec.encode(odometry_values(x), node.now_s.t))
+            node.tick()
+        assert node.fused.fused == 19                # the first odometry: the Python path
+        assert len(node.pv_pub.sent) == 20 and isinstance(node.pv_pub.sent[-1], bytes)
+    finally:
+        node.destroy_node()
