@@ -168,6 +168,11 @@ class AgentRuntime:
                                     c=self.governor.constants, dt=self.governor.erg.dt)
         return self._orca
 
+    @property
+    def kernel(self) -> GovernorKernel | None:
+        """The compiled step's rows of the last batch this runtime led (None before)."""
+        return self._kernel
+
     def kernel_for(self, agents: int, slots: int) -> GovernorKernel:
         """The compiled step's rows for a batch this runtime leads (``agents`` agents,
         ``slots`` neighbour slots), allocated again only when the batch's shape changes."""

@@ -60,13 +60,13 @@ older than the stored one (dropped without a word, as the Python path does)."""
 
 
 @kernel
-def fused_agent_tick(data: bytes, taken: bool, size: int, checks: np.ndarray,
-                     offsets: np.ndarray, stamp_at: np.ndarray, values: np.ndarray,
-                     scratch: np.ndarray, take_now: float, now: float, steps: int,
+def fused_agent_tick(data: bytes, taken: bool, take_now: float, now: float, steps: int,
                      odom_stamp: float, odom_refused_at: float, neighbours_refused_at: float,
-                     radio_at: float, odom_timeout: float, clock_tolerance: float,
+                     radio_at: float, x_old: np.ndarray, v: np.ndarray, goal: np.ndarray,
+                     x_new: np.ndarray, v_new: np.ndarray, size: int, checks: np.ndarray,
+                     offsets: np.ndarray, stamp_at: np.ndarray, values: np.ndarray,
+                     scratch: np.ndarray, odom_timeout: float, clock_tolerance: float,
                      radio_timeout: float, block: np.ndarray, gamma: float,
-                     x_old: np.ndarray, v: np.ndarray, goal: np.ndarray,
                      use_neighbours: bool, stamp: np.ndarray, received: np.ndarray,
                      heard: np.ndarray, last_distance: np.ndarray, delivered: np.ndarray,
                      own_position: bool, radius: float, timeout: float, decentralized: bool,
@@ -75,8 +75,7 @@ def fused_agent_tick(data: bytes, taken: bool, size: int, checks: np.ndarray,
                      walls: np.ndarray, obstacles: np.ndarray, neighbours: np.ndarray,
                      c: np.ndarray, dt: float, out: np.ndarray, flags: np.ndarray,
                      pv_raw: np.ndarray, pv_offsets: np.ndarray, pv_stamp_at: np.ndarray,
-                     pv_scratch: np.ndarray, x_new: np.ndarray, v_new: np.ndarray,
-                     rows: np.ndarray) -> tuple[int, int, float]:
+                     pv_scratch: np.ndarray, rows: np.ndarray) -> tuple[int, int, float]:
     """One agent's tick, Algorithm 1 with its guards, as :func:`tick_agents` runs it for
     one agent; returns (hold reason or :data:`FUSED_FALLBACK`, what became of the taken
     odometry (``TAKEN_*``), the stamp of the stored odometry [s]).
@@ -159,6 +158,32 @@ class FusedTick:
         self.no_flags = np.zeros((1, 3), dtype=np.bool_)
         self.fused = 0
         """Ticks run fused (the rest took the Python path)."""
+        self._fixed: tuple | None = None
+        self._kernel, self._version = None, -1
+
+    def fixed_arguments(self) -> tuple:
+        """The arguments of :func:`fused_agent_tick` that change only with the neighbour
+        table's arrays (a packet received) or the governor kernel's rows: taken once per
+        change, not per tick."""
+        rt = self.runtime
+        gov, table, settings = rt.governor, rt.neighbours, rt.settings
+        if self.use_neighbours:
+            arrays = self.padding.arrays_of((table,))
+            rules = self.padding.rules_of(gov, table)
+            flags = self.padding.flags
+            kernel = rt.kernel_for(1, arrays[0].shape[1])
+        else:
+            arrays, flags = self.no_table, self.no_flags
+            rules = (False, 0.0, 0.0, False, 0.0, 0.0, False)
+            kernel = rt.kernel_for(1, 0)
+        odom, pv, world = self.odom_codec, self.pv_codec, kernel.world
+        self._kernel, self._version = kernel, table.version
+        return (odom.size, odom.checks, odom.offsets, odom.stamp_at, odom.work, odom.scratch,
+                settings.odom_timeout, settings.clock_tolerance, settings.radio.timeout,
+                self.block, self.gamma, self.use_neighbours, *arrays, *rules, kernel.x,
+                kernel.v, kernel.r, kernel.hold, kernel.index, world.walls, world.obstacles,
+                kernel.neighbours, gov.constants, gov.erg.dt, kernel.out, flags, pv.raw,
+                pv.offsets, pv.stamp_at, pv.scratch, self.rows)
 
     def step(self, data: bytes | None, take_now: float, now: float, steps: int) -> bool:
         """One tick of ``steps`` governor steps at ``now`` [s] with the odometry ``data``
@@ -170,31 +195,17 @@ class FusedTick:
         if rt.v is None or rt.reanchor.count or not self.compiled:
             return False
         table = rt.neighbours
-        if self.use_neighbours:
-            arrays = self.padding.arrays_of((table,))
-            rules = self.padding.rules_of(rt.governor, table)
-            flags = self.padding.flags
-            kernel = rt.kernel_for(1, arrays[0].shape[1])
-        else:
-            arrays, rules, flags = self.no_table, (False, 0.0, 0.0, False, 0.0, 0.0, False), \
-                self.no_flags
-            kernel = rt.kernel_for(1, 0)
-        settings, odom, pv = rt.settings, self.odom_codec, self.pv_codec
-        gov = rt.governor
+        if self._fixed is None or table.version != self._version or (
+                rt.kernel is not self._kernel):
+            self._fixed = self.fixed_arguments()
         x_new, v_new = np.empty(12), np.empty(4)
         taken = data is not None
         if taken and not isinstance(data, bytes):
             data = bytes(data)
-        world = kernel.world
         reason, stored, t_odom = fused_agent_tick(
-            data if taken else b'', taken, odom.size, odom.checks, odom.offsets,
-            odom.stamp_at, odom.work, odom.scratch, take_now, now, steps, rt.odom_stamp,
-            rt.odom_refused_at, table.refused_at, table.radio_at, settings.odom_timeout,
-            settings.clock_tolerance, settings.radio.timeout, self.block, self.gamma,
-            rt.x, rt.v, rt.goal, self.use_neighbours, *arrays, *rules, kernel.x, kernel.v,
-            kernel.r, kernel.hold, kernel.index, world.walls, world.obstacles,
-            kernel.neighbours, gov.constants, gov.erg.dt, kernel.out, flags, pv.raw,
-            pv.offsets, pv.stamp_at, pv.scratch, x_new, v_new, self.rows)
+            data if taken else b'', taken, take_now, now, steps, rt.odom_stamp,
+            rt.odom_refused_at, table.refused_at, table.radio_at, rt.x, rt.v, rt.goal, x_new,
+            v_new, *self._fixed)
         if reason == FUSED_FALLBACK:
             return False
         if stored == TAKEN_STORED:
@@ -205,7 +216,6 @@ class FusedTick:
         rt.last_output, rt.last_row = self.output, 0
         self.fused += 1
         return True
-
 
 def compile_fused_tick(runtime: AgentRuntime, *, odom_codec: FixedLayoutCodec,
                        pv_codec: FixedLayoutCodec, positions: dict[int, np.ndarray]) -> None:
