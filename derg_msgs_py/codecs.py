@@ -723,6 +723,28 @@ def odometry_state_into(data: Any, size: int, checks: np.ndarray, offsets: np.nd
     return (1 if _state_into(values, x) else 2), t
 
 
+@kernel
+def reference_state_into(data: Any, size: int, checks: np.ndarray, offsets: np.ndarray,
+                         stamp_at: np.ndarray, values: np.ndarray, scratch: np.ndarray,
+                         out: np.ndarray) -> tuple[int, float]:
+    """(code, stamp [s]) of a serialized PoseStamped (bytes, or a uint8 row): the
+    :func:`_decode_into` of a :func:`pose_codec` into ``values`` (7,), then the reference
+    [p, psi] of :func:`reference_from_pose_values` into ``out`` (4,). Code 0: another
+    layout; 1: decoded; 2: the position is not finite or the quaternion no rotation (the
+    caller names which with :func:`reference_from_pose_values`)."""
+    matched, t = _decode_into(data, size, checks, offsets, stamp_at, values, scratch)
+    if not matched:
+        return 0, t
+    if not (np.isfinite(values[0]) and np.isfinite(values[1]) and np.isfinite(values[2])):
+        return 2, t
+    x, y, z, w = _unit(values[3], values[4], values[5], values[6])
+    if np.isnan(w):
+        return 2, t
+    out[0], out[1], out[2] = values[0], values[1], values[2]
+    out[3] = _euler_unit(x, y, z, w)[2]
+    return 1, t
+
+
 def reference_values(v: np.ndarray) -> np.ndarray:
     """The 7 :data:`POSE_FIELDS` values of a reference [p, psi]."""
     x, y, z, yaw = v.tolist() if isinstance(v, np.ndarray) else v

@@ -14,7 +14,14 @@ from collections.abc import Callable
 import numpy as np
 
 from derg_ros.compiled import kernel
-from derg_ros.world import World, clearances, obstacle_clearance, pack_world, wall_clearance
+from derg_ros.world import (
+    World,
+    obstacle_clearance,
+    obstacle_clearance_at,
+    pack_world,
+    wall_clearance,
+    wall_clearance_at,
+)
 
 STATE_OUTSIDE = 'state outside the certified set'
 """The :class:`ReferenceGuard` cause of a p^v whose vehicle is not in its certified set."""
@@ -67,6 +74,60 @@ def step_is_plausible(step: float | np.ndarray, elapsed: float | np.ndarray,
     return step <= speed_bound * (np.maximum(elapsed, 0.0) + TIMING_SLACK)
 
 
+GUARD_CAUSES = ('accepted', 'not finite', 'future stamp', 'old stamp', 'implausible jump',
+                'beyond a wall', 'inside an obstacle', STATE_OUTSIDE)
+"""The causes of :func:`guard_cause`, by code (0: accepted), in the order a refusal is named
+by: the first rule a point breaks."""
+
+
+@kernel
+def guard_cause(point: np.ndarray, stamp: float, last_point: np.ndarray, last_stamp: float,
+                now: float, tolerance: float, speed_bound: float, walls: np.ndarray,
+                obstacles: np.ndarray, radius: float, level: float, check_level: bool,
+                level_limit: float) -> int:
+    """The code in :data:`GUARD_CAUSES` of the first rule of :class:`ReferenceGuard` that a
+    shared ``point`` (3,) [m; world] sent at ``stamp`` [s] and received at ``now`` [s]
+    breaks, against the stream's last accepted ``last_point`` and ``last_stamp``; 0 when
+    it breaks none. ``walls`` (W, 4) and ``obstacles`` (O, 5) are one packed world's rows
+    (none: nothing to check), ``radius`` [m] the vehicle's; with ``check_level`` the
+    vehicle's certified ``level`` must be at most ``level_limit``."""
+    if not (np.isfinite(point[0]) and np.isfinite(point[1]) and np.isfinite(point[2])
+            and np.isfinite(stamp)):
+        return 1
+    if stamp_in_future(stamp, now, tolerance):
+        return 2
+    if not stamp > last_stamp:
+        return 3
+    if not now - last_stamp > RESYNC_AFTER:
+        d0, d1, d2 = point[0] - last_point[0], point[1] - last_point[1], point[2] - last_point[2]
+        if not step_is_plausible(np.sqrt(d0 * d0 + d1 * d1 + d2 * d2), stamp - last_stamp,
+                                 speed_bound):
+            return 4
+    for j in range(walls.shape[0]):
+        if not wall_clearance_at(point, walls[j], radius) >= 0.0:
+            return 5
+    for j in range(obstacles.shape[0]):
+        if not obstacle_clearance_at(point, obstacles[j], radius) >= 0.0:
+            return 6
+    if check_level and not level <= level_limit:
+        return 7
+    return 0
+
+
+@kernel
+def guard_causes_into(points: np.ndarray, stamps: np.ndarray, last_points: np.ndarray,
+                      last_stamps: np.ndarray, now: float, tolerance: float,
+                      speed_bound: float, walls: np.ndarray, obstacles: np.ndarray,
+                      radius: float, levels: np.ndarray, check_level: bool,
+                      level_limit: float, out: np.ndarray) -> None:
+    """:func:`guard_cause` of M rows (points (M, 3), stamps (M,), their streams' last
+    accepted points and stamps, their levels (M,)) into ``out`` (M,)."""
+    for j in range(points.shape[0]):
+        out[j] = guard_cause(points[j], stamps[j], last_points[j], last_stamps[j], now,
+                             tolerance, speed_bound, walls, obstacles, radius, levels[j],
+                             check_level, level_limit)
+
+
 class ReferenceGuard:
     """The last accepted point and stamp of N streams of shared points (``/cf{k}/pv``, or
     the positions of ``/cf{k}/odom``), and the rule a new one must pass.
@@ -96,6 +157,12 @@ class ReferenceGuard:
         self.speed_bound = speed_bound
         self.world = world
         self.packed = None if world is None else pack_world(world)   # packed once
+        self.walls = (np.ascontiguousarray(self.packed.walls[0]) if self.packed is not None
+                      else np.zeros((0, 4)))
+        """The walls (W, 4) a point must be inside of (none without a world)."""
+        self.obstacles = (np.ascontiguousarray(self.packed.obstacles[0])
+                          if self.packed is not None else np.zeros((0, 5)))
+        """The obstacles (O, 5) a point must be outside of."""
         self.radius = radius
         self.clock_tolerance = clock_tolerance
         self.state_level = state_level
@@ -120,26 +187,21 @@ class ReferenceGuard:
         if len(ks) == 0:
             return []
         last_point, last_stamp = self.point[ks], self.stamp[ks]
-        with np.errstate(invalid='ignore'):
-            tests = [   # (cause, passes), in the order a refusal is named by
-                ('not finite', np.isfinite(points).all(axis=-1) & np.isfinite(stamps)),
-                ('future stamp', ~stamp_in_future(stamps, now, self.clock_tolerance)),
-                ('old stamp', stamps > last_stamp),
-                ('implausible jump', (now - last_stamp > RESYNC_AFTER) | motion_is_plausible(
-                    last_point, last_stamp, points, stamps, self.speed_bound))]
-            if self.world is not None and (self.world.n_walls or self.world.n_obstacles):
-                walls, obstacles = clearances(points, self.packed, self.radius)
-                if self.world.n_walls:
-                    tests.append(('beyond a wall', walls.min(axis=-1) >= 0.0))
-                if self.world.n_obstacles:
-                    tests.append(('inside an obstacle', obstacles.min(axis=-1) >= 0.0))
-            if self.state_level is not None:
-                self._levels = self.state_level(ks, points)
-                tests.append((STATE_OUTSIDE, self._levels <= self.level_limit))
-        ok = np.logical_and.reduce([passes for _, passes in tests])
+        points = np.ascontiguousarray(points, dtype=float)
+        stamps = np.ascontiguousarray(stamps, dtype=float)
+        if self.state_level is not None:
+            self._levels = np.ascontiguousarray(self.state_level(ks, points), dtype=float)
+        else:
+            self._levels = np.zeros(len(ks))
+        causes = np.empty(len(ks), dtype=np.int64)
+        guard_causes_into(points, stamps, last_point, last_stamp, float(now),
+                          float(self.clock_tolerance), float(self.speed_bound), self.walls,
+                          self.obstacles, float(self.radius), self._levels,
+                          self.state_level is not None, float(self.level_limit), causes)
+        ok = causes == 0
         problems = []
         for j in np.flatnonzero(~ok):
-            cause = next(c for c, passes in tests if not passes[j])
+            cause = GUARD_CAUSES[causes[j]]
             self.refusals[cause] = self.refusals.get(cause, 0) + 1
             problems.append((int(ks[j]), cause, self._describe(
                 cause, points[j], float(stamps[j]), last_point[j], float(last_stamp[j]), now,

@@ -10,9 +10,15 @@ import rclpy
 from conftest import SCENARIOS
 from harness import Capture, FakeClock, make_agent
 from nav_msgs.msg import Odometry
+from rclpy.parameter import Parameter
 from rclpy.serialization import serialize_message
 
-from derg_msgs_py.codecs import neighbours_message, odometry_values, pose_from_reference
+from derg_msgs_py.codecs import (
+    neighbours_message,
+    odometry_values,
+    pose_from_reference,
+    reference_values,
+)
 from derg_ros.control import Controller, pre_stabilizing_control
 from derg_ros.model import hover_state, rk4_step
 from derg_ros.nodes.streams import HandedStream
@@ -157,3 +163,134 @@ def test_an_agent_tick_is_fused_unless_told_otherwise(ros):
         assert len(node.pv_pub.sent) == 20 and isinstance(node.pv_pub.sent[-1], bytes)
     finally:
         node.destroy_node()
+
+
+def obstacle_scenario(directory) -> object:
+    """fig12 with an obstacle at (0, -1.2, 1) of radius 0.3 (between agents 3 and 4)."""
+    text = (SCENARIOS / 'fig12.yaml').read_text()
+    text = text.replace('vehicle_config: ../crazyflie.yaml',
+                        f'vehicle_config: {SCENARIOS.parent / "crazyflie.yaml"}')
+    text = text.replace('  floor: none',
+                        '  floor: none\n  obstacles:\n    - {center: [0.0, -1.2, 1.0], '
+                        'radius: 0.3, shape: cylinder}')
+    path = directory / 'fig12_obstacle.yaml'
+    path.write_text(text)
+    return path
+
+
+def sim_message(sim, k: int, point: np.ndarray, t: float, case: str) -> bytes:
+    """Agent k's p^v message at ``point`` (4,) stamped t, spoiled as ``case`` says."""
+    if case == 'other frame':
+        msg = pose_from_reference(point, t)
+        msg.header.frame_id = 'map'
+        return serialize_message(msg)
+    point = point.copy()
+    if case == 'nan':
+        point[1] = np.nan
+    elif case == 'jump':
+        point[0] += 2.0
+    elif case == 'future':
+        t += 1.0
+    elif case == 'old':
+        t -= 1.0
+    return sim.pv_codec.encode(reference_values(point), t)
+
+
+def test_sim_worlds_fused_intake_holds_what_the_python_path_holds(ros, tmp_path):
+    """Two sim_worlds, one taking p^v in one compiled call and one by the Python path, on
+    the same messages: agents 1-2 follow a slow path with a spoilt message now and then
+    (another frame, NaN, a jump, a future and an older stamp); agents 3-5 fall silent past
+    the guard's resync time and come back beyond a wall, inside the obstacle and 3 m away
+    from their vehicle (outside its certified set)."""
+    from derg_ros.nodes.sim_world import SimWorld
+    from derg_ros.plausibility import RESYNC_AFTER
+    scenario = obstacle_scenario(tmp_path)
+    clock = FakeClock(100.0)
+    sims = []
+    for _ in range(2):
+        sim = SimWorld([Parameter('scenario', value=str(scenario))])
+        sim.now_s = clock
+        sim.guard.stamp[:] = clock.t
+        sim.pv_in = [HandedStream() for _ in sim.ids]
+        sims.append(sim)
+    fused, python = sims
+    python.intake = None
+    rng = np.random.default_rng(7)
+    start = fused.v.copy()
+    quiet = int((RESYNC_AFTER + 0.1) / fused.dt)
+    silent = {k: range(50 * k, 50 * k + quiet) for k in (2, 3, 4)}   # apart: one a tick
+    comeback = {2: np.array([5.5, 0.0, 1.0, 0.0]), 3: np.array([0.0, -1.2, 1.0, 0.0]),
+                4: start[4] + [-3.0, 0.0, 0.0, 0.0]}
+    try:
+        for tick in range(900):
+            clock.t += fused.dt
+            t = clock.t
+            for k in range(len(fused.ids)):
+                point = start[k] + [0.0, 0.0, 0.2 * min(tick * fused.dt, 1.0), 0.0]
+                case = 'ok'
+                if k < 2 and rng.random() < 0.05:
+                    case = rng.choice(['other frame', 'nan', 'jump', 'future', 'old'])
+                if k in comeback and tick in silent[k]:
+                    continue
+                if k in comeback and tick == silent[k][-1] + 1:
+                    point = comeback[k]
+                data = sim_message(fused, k, point, t, case)
+                for sim in sims:
+                    sim.pv_in[k].put(data)
+            for sim in sims:
+                sim.read_references()
+                sim.step()
+            np.testing.assert_array_equal(fused.v, python.v, err_msg=f'tick {tick}')
+            np.testing.assert_array_equal(fused.x, python.x, err_msg=f'tick {tick}')
+            np.testing.assert_array_equal(fused.guard.point, python.guard.point)
+            np.testing.assert_array_equal(fused.guard.stamp, python.guard.stamp)
+            np.testing.assert_array_equal(fused.pv_taken_at, python.pv_taken_at)
+            assert fused.guard.refusals == python.guard.refusals, f'tick {tick}'
+            assert fused.log.counts == python.log.counts, f'tick {tick}'
+        refusals = fused.guard.refusals
+        for cause in ('implausible jump', 'future stamp', 'old stamp', 'beyond a wall',
+                      'inside an obstacle', 'state outside the certified set'):
+            assert refusals.get(cause, 0) >= 1, (cause, refusals)
+        assert fused.log.counts.get('p^v malformed', 0) >= 2       # another frame; NaN
+        assert 700 < fused.intake.fused < 900
+    finally:
+        for sim in sims:
+            sim.destroy_node()
+
+
+@pytest.mark.parametrize('case,cause', [
+    ('ok', 'accepted'), ('nan point', 'not finite'), ('nan stamp', 'not finite'),
+    ('future', 'future stamp'), ('same stamp', 'old stamp'), ('jump', 'implausible jump'),
+    ('jump after silence', 'accepted'), ('beyond wall', 'beyond a wall'),
+    ('in obstacle', 'inside an obstacle'), ('outside set', 'state outside the certified set')])
+def test_each_rule_of_the_guard_names_its_cause(case, cause):
+    """guard_cause, the one implementation of ReferenceGuard's rules (sim_world's fused
+    intake and check_all), on a hand-made case of each rule."""
+    from derg_ros.plausibility import GUARD_CAUSES, RESYNC_AFTER, guard_cause
+    walls = np.array([[1.0, 0.0, 0.0, 2.0]])            # x <= 2 - radius
+    obstacles = np.array([[0.0, 1.0, 1.0, 0.2, 0.0]])   # a sphere at (0, 1, 1), R 0.2
+    last, last_stamp, now = np.array([0.0, 0.0, 1.0]), 10.0, 10.02
+    point, stamp, level = last + [0.01, 0.0, 0.0], 10.02, 0.5
+    if case == 'nan point':
+        point[2] = np.nan
+    elif case == 'nan stamp':
+        stamp = np.nan
+    elif case == 'future':
+        stamp = now + 0.02
+    elif case == 'same stamp':
+        stamp = last_stamp
+    elif case in ('jump', 'jump after silence'):
+        point = last + [1.0, 0.0, 0.0]              # 1 m in 20 ms at 1 m/s
+        if case == 'jump after silence':
+            now = stamp = last_stamp + RESYNC_AFTER + 0.01
+    elif case == 'beyond wall':
+        now = stamp = last_stamp + RESYNC_AFTER + 0.01
+        point = np.array([1.95, 0.0, 1.0])
+    elif case == 'in obstacle':
+        now = stamp = last_stamp + RESYNC_AFTER + 0.01
+        point = np.array([0.0, 0.85, 1.0])
+    elif case == 'outside set':
+        level = 5.0
+    code = guard_cause(point, stamp, last, last_stamp, now, 0.01, 1.0, walls, obstacles,
+                       0.1, level, True, 2.0)
+    assert GUARD_CAUSES[code] == cause

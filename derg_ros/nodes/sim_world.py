@@ -55,6 +55,7 @@ from derg_msgs_py.qos import CLEARANCE_QOS, STATE_QOS
 from derg_ros.control import Controller, pre_stabilizing_control
 from derg_ros.governor_constants import designed_governor
 from derg_ros.model import ATT, POS, hover_state, rk4_step
+from derg_ros.nodes.fused_world import FusedIntake
 from derg_ros.nodes.lifecycle import now_seconds, run_node
 from derg_ros.nodes.parameters import (
     BOOLEAN,
@@ -122,6 +123,9 @@ class SimWorld(PollingNode):
         self.pv_in = [PolledStream(self, PoseStamped, pv_topic(i), STATE_QOS)
                       for i in self.ids]
         self.pv_codec = pose_codec()
+        self.intake: FusedIntake | None = FusedIntake(self.guard, codec=self.pv_codec,
+                                                      governor=self.governor)
+        """The p^v of a clean tick taken in one compiled call (None: the Python path)."""
         self.odom_pub = [self.create_publisher(Odometry, odom_topic(i), STATE_QOS)
                          for i in self.ids]
         self.odom_codec = [odometry_codec(body_frame(i)) for i in self.ids]
@@ -180,6 +184,11 @@ class SimWorld(PollingNode):
                        self.reference_guard(v[:, :3], self.scenario), self.now_s(), self.log,
                        'p^v', self.names)
         outside_certified_set(x, v, self.governor)
+        if self.intake is not None:        # on copies of the guard's state and the hold
+            guard = self.reference_guard(v[:, :3], self.scenario)
+            FusedIntake(guard, codec=self.pv_codec, governor=self.governor).take(
+                taken, guard.stamp[0] + self.dt, x=x, v=v.copy(),
+                taken_at=self.pv_taken_at.copy())
         x, _ = self.physics_step(x, v, np.empty(3))
         values = odometry_values(x)
         for k, codec in enumerate(self.odom_codec):
@@ -190,11 +199,13 @@ class SimWorld(PollingNode):
         are refused (the last accepted one is held)."""
         taken = [stream.take() for stream in self.pv_in]
         now = self.now_s()                       # after the takes: no stamp is from later
-        ks, refs, _ = guarded_newest(taken, lambda _k, data: decode_reference(
-            data, self.pv_codec), self.guard, now, self.log, 'p^v', self.names)
-        if len(ks):
-            self.v[ks] = refs
-            self.pv_taken_at[ks] = now
+        if self.intake is None or not self.intake.take(taken, now, x=self.x, v=self.v,
+                                                       taken_at=self.pv_taken_at):
+            ks, refs, _ = guarded_newest(taken, lambda _k, data: decode_reference(
+                data, self.pv_codec), self.guard, now, self.log, 'p^v', self.names)
+            if len(ks):
+                self.v[ks] = refs
+                self.pv_taken_at[ks] = now
         self.warn_silent_references(now)
         if self.guard.refusals.get(STATE_OUTSIDE, 0) > self.outside_seen:
             self.outside_seen = self.guard.refusals[STATE_OUTSIDE]

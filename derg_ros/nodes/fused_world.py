@@ -1,0 +1,111 @@
+"""sim_world's intake of the agents' p^v in one compiled call: every message taken this
+tick decoded, put through the :class:`~derg_ros.plausibility.ReferenceGuard`'s rules and
+held, from the taken bytes to the zero-order hold.
+
+The Python path (:func:`~derg_ros.nodes.streams.guarded_newest`) decodes each message,
+stacks the rows, runs the guard's rules and updates the hold, with numpy and Python between
+compiled calls: about 100 µs a tick for nine agents, half of sim_world's tick on this
+machine (docs/compiled_kernel.md). :func:`guarded_references_into` makes the same calls in
+one compiled function: :func:`~derg_msgs_py.codecs.reference_state_into` (the decode),
+:func:`~derg_ros.reanchor.sample_level` (the vehicle's certified level against the new
+p^v) and :func:`~derg_ros.plausibility.guard_cause` (the guard's rules, the one
+implementation :meth:`ReferenceGuard.check_all` runs too).
+
+Only a clean tick is fused: when any message taken is of another layout, does not decode,
+or breaks a rule, the function returns False before it changed anything, and sim_world
+runs the Python path on the same messages (which logs and counts each refusal).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+
+import numpy as np
+
+from derg_msgs_py.codecs import FixedLayoutCodec, reference_state_into
+from derg_ros.compiled import kernel
+from derg_ros.governor_constants import Governor
+from derg_ros.plausibility import ReferenceGuard, guard_cause
+from derg_ros.reanchor import MISMATCH_LEVEL, level_block, sample_level
+
+
+@kernel
+def guarded_references_into(raw: np.ndarray, ks: np.ndarray, size: int, checks: np.ndarray,
+                            offsets: np.ndarray, stamp_at: np.ndarray, values: np.ndarray,
+                            scratch: np.ndarray, now: float, tolerance: float,
+                            speed_bound: float, walls: np.ndarray, obstacles: np.ndarray,
+                            radius: float, x: np.ndarray, block: np.ndarray, gamma: float,
+                            level_limit: float, guard_point: np.ndarray,
+                            guard_stamp: np.ndarray, v: np.ndarray, taken_at: np.ndarray
+                            ) -> bool:
+    """The p^v messages ``raw`` (M, size) of the agents ``ks`` (M,) taken at ``now`` [s],
+    decoded with a pose codec's layout (``size``, ``checks``, ``offsets``, ``stamp_at``;
+    ``values`` and ``scratch`` its work), each checked by the guard's rules
+    (:func:`~derg_ros.plausibility.guard_cause`: ``tolerance`` [s], ``speed_bound``
+    [m/s], the world's ``walls`` (W, 4) and ``obstacles`` (O, 5) for a vehicle of
+    ``radius`` [m], and the vehicle's certified level against the new p^v, from its state
+    in ``x`` (N, 12) and the form ``block``, ``gamma``, at most ``level_limit``). When
+    every one is accepted: each agent's guard point (N, 3) and stamp (N,), zero-order hold
+    ``v`` (N, 4) and ``taken_at`` (N,) [s] updated, True. Otherwise False, nothing
+    written."""
+    m = ks.shape[0]
+    refs, stamps = np.empty((m, 4)), np.empty(m)
+    for j in range(m):
+        code, t = reference_state_into(raw[j], size, checks, offsets, stamp_at, values,
+                                       scratch, refs[j])
+        if code != 1:
+            return False
+        k = ks[j]
+        level = sample_level(block, gamma, x[k], refs[j])
+        if guard_cause(refs[j, :3], t, guard_point[k], guard_stamp[k], now, tolerance,
+                       speed_bound, walls, obstacles, radius, level, True,
+                       level_limit) != 0:
+            return False
+        stamps[j] = t
+    for j in range(m):
+        k = ks[j]
+        for c in range(3):
+            guard_point[k, c] = refs[j, c]
+        guard_stamp[k] = stamps[j]
+        for c in range(4):
+            v[k, c] = refs[j, c]
+        taken_at[k] = now
+    return True
+
+
+class FusedIntake:
+    """:func:`guarded_references_into` for sim_world's guard, p^v codec and governor:
+    :meth:`take` holds the p^v taken in a tick, or says the Python path must."""
+
+    def __init__(self, guard: ReferenceGuard, *, codec: FixedLayoutCodec,
+                 governor: Governor) -> None:
+        if guard.state_level is None or guard.level_limit != MISMATCH_LEVEL:
+            raise ValueError('the fused intake checks the certified level at MISMATCH_LEVEL')
+        self.guard, self.codec = guard, codec
+        self.block, self.gamma = level_block(governor)
+        self.fused = 0
+        """Ticks whose p^v were taken fused."""
+
+    def take(self, taken: Sequence[bytes | None], now: float, *, x: np.ndarray,
+             v: np.ndarray, taken_at: np.ndarray) -> bool:
+        """Hold the p^v ``taken`` (one entry an agent, None where none came) received at
+        ``now`` [s], for vehicles in states ``x`` (N, 12): ``v`` (N, 4) and ``taken_at``
+        (N,) updated in place. False when nothing was done (a message is not clean) and
+        the Python path must take the same messages."""
+        ks = [k for k, data in enumerate(taken) if data is not None]
+        if not ks:
+            return True
+        codec, guard = self.codec, self.guard
+        datas = [taken[k] for k in ks]
+        if any(len(data) != codec.size for data in datas):
+            return False
+        raw = np.frombuffer(b''.join(datas), dtype=np.uint8).reshape(len(ks), codec.size)
+        if not guarded_references_into(
+                raw, np.array(ks, dtype=np.int64), codec.size, codec.checks, codec.offsets,
+                codec.stamp_at, codec.work, codec.scratch, now, float(guard.clock_tolerance),
+                float(guard.speed_bound), guard.walls, guard.obstacles, float(guard.radius),
+                x, self.block, self.gamma, float(guard.level_limit), guard.point,
+                guard.stamp, v, taken_at):
+            return False
+        self.fused += 1
+        return True
