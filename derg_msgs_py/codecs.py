@@ -593,6 +593,46 @@ def _odometry_rows(x: np.ndarray, out: np.ndarray) -> None:
         out[i, 7], out[i, 8], out[i, 9] = b[0], b[1], b[2]
 
 
+@kernel
+def odometry_messages_into(x: np.ndarray, t: float, raws: np.ndarray, offsets: np.ndarray,
+                           stamp_at: np.ndarray, values: np.ndarray,
+                           scratch: np.ndarray) -> None:
+    """The Odometry messages of N states x (N, 12) stamped ``t`` [s], one compiled call:
+    :func:`odometry_values` into ``values`` (N, 13), then :func:`_encode_into` of row k into
+    ``raws[k]`` (the serialized template of agent k's :func:`odometry_codec`, padded to
+    the longest) at its ``offsets[k]`` (13,) and ``stamp_at[k]`` (2,)."""
+    _odometry_rows(x, values)
+    for k in range(x.shape[0]):
+        _encode_into(raws[k], offsets[k], values[k], stamp_at[k], t, scratch)
+
+
+class OdometryMessages:
+    """The N agents' :func:`odometry_codec` buffers stacked for
+    :func:`odometry_messages_into`: one compiled call encodes every agent's message, and
+    :meth:`message` gives agent k's bytes."""
+
+    def __init__(self, codecs: Sequence[FixedLayoutCodec]) -> None:
+        self.sizes = [c.size for c in codecs]
+        self.raws = np.zeros((len(codecs), max(self.sizes, default=0)), dtype=np.uint8)
+        for k, c in enumerate(codecs):
+            self.raws[k, :c.size] = c.raw
+        self.offsets = np.ascontiguousarray([c.offsets for c in codecs], dtype=np.int64)
+        self.stamp_at = np.ascontiguousarray([c.stamp_at for c in codecs], dtype=np.int64)
+        self.values = np.empty((len(codecs), len(ODOM_FIELDS)))
+        self.scratch = np.zeros(1)
+
+    def encode(self, x: np.ndarray, t: float) -> None:
+        """Every agent's message of states x (N, 12) stamped ``t`` [s]."""
+        if not math.isfinite(t):
+            raise ValueError(f'stamp {t} is not finite')
+        odometry_messages_into(x, t, self.raws, self.offsets, self.stamp_at, self.values,
+                               self.scratch)
+
+    def message(self, k: int) -> bytes:
+        """Agent k's serialized Odometry of the last :meth:`encode`."""
+        return self.raws[k, :self.sizes[k]].tobytes()
+
+
 def odometry_values(x: np.ndarray) -> np.ndarray:
     """The 13 :data:`ODOM_FIELDS` values of 12-states x, (..., 12) -> (..., 13): the
     quaternion and body-frame twist of :mod:`derg_ros.rotation`, compiled; one call for a

@@ -196,25 +196,31 @@ def sim_message(sim, k: int, point: np.ndarray, t: float, case: str) -> bytes:
     return sim.pv_codec.encode(reference_values(point), t)
 
 
-def test_sim_worlds_fused_intake_holds_what_the_python_path_holds(ros, tmp_path):
-    """Two sim_worlds, one taking p^v in one compiled call and one by the Python path, on
-    the same messages: agents 1-2 follow a slow path with a spoilt message now and then
-    (another frame, NaN, a jump, a future and an older stamp); agents 3-5 fall silent past
-    the guard's resync time and come back beyond a wall, inside the obstacle and 3 m away
-    from their vehicle (outside its certified set)."""
-    from derg_ros.nodes.sim_world import SimWorld
+def test_sim_worlds_fused_tick_holds_and_publishes_what_the_python_path_does(
+        ros, tmp_path, monkeypatch):
+    """Two sim_worlds, one fused (the p^v taken, the physics stepped and the odometry
+    encoded in one compiled call each) and one by the Python path, on the same messages,
+    with late ticks that catch up 2 or 3 steps: agents 1-2 follow a slow path with a spoilt
+    message now and then (another frame, NaN, a jump, a future and an older stamp);
+    agents 3-5 fall silent past the guard's resync time and come back beyond a wall,
+    inside the obstacle and 3 m away from their vehicle (outside its certified set)."""
+    from derg_ros.nodes import sim_world
     from derg_ros.plausibility import RESYNC_AFTER
     scenario = obstacle_scenario(tmp_path)
     clock = FakeClock(100.0)
+    monkeypatch.setattr(sim_world, 'now_seconds', lambda _node: clock.t)
     sims = []
     for _ in range(2):
-        sim = SimWorld([Parameter('scenario', value=str(scenario))])
+        sim = sim_world.SimWorld([Parameter('scenario', value=str(scenario))])
         sim.now_s = clock
         sim.guard.stamp[:] = clock.t
         sim.pv_in = [HandedStream() for _ in sim.ids]
+        sim.odom_pub = [Capture() for _ in sim.ids]
+        sim.radio_odom_pub = [Capture() for _ in sim.ids]
+        sim.motors_pub, sim.clearance_pub = Capture(), Capture()
         sims.append(sim)
     fused, python = sims
-    python.intake = None
+    python.intake, python.fused = None, False
     rng = np.random.default_rng(7)
     start = fused.v.copy()
     quiet = int((RESYNC_AFTER + 0.1) / fused.dt)
@@ -223,7 +229,7 @@ def test_sim_worlds_fused_intake_holds_what_the_python_path_holds(ros, tmp_path)
                 4: start[4] + [-3.0, 0.0, 0.0, 0.0]}
     try:
         for tick in range(900):
-            clock.t += fused.dt
+            clock.t += fused.dt * (1 + (tick % 97 == 0) + (tick % 89 == 0))   # late ticks
             t = clock.t
             for k in range(len(fused.ids)):
                 point = start[k] + [0.0, 0.0, 0.2 * min(tick * fused.dt, 1.0), 0.0]
@@ -238,8 +244,15 @@ def test_sim_worlds_fused_intake_holds_what_the_python_path_holds(ros, tmp_path)
                 for sim in sims:
                     sim.pv_in[k].put(data)
             for sim in sims:
-                sim.read_references()
-                sim.step()
+                sim.tick()
+            for k, codec in enumerate(python.odom_codec):
+                got = [codec.decode(sim.odom_pub[k].sent[-1]) for sim in sims]
+                assert repr(got[0]) == repr(got[1]), f'tick {tick}, agent {k}'
+                assert len(fused.radio_odom_pub[k].sent) == len(python.radio_odom_pub[k].sent)
+            for out, codec in (('motors_pub', python.motors_codec),
+                               ('clearance_pub', python.clearance_codec)):
+                got = [[codec.decode(m) for m in getattr(sim, out).sent] for sim in sims]
+                assert repr(got[0]) == repr(got[1]), f'tick {tick}: {out}'
             np.testing.assert_array_equal(fused.v, python.v, err_msg=f'tick {tick}')
             np.testing.assert_array_equal(fused.x, python.x, err_msg=f'tick {tick}')
             np.testing.assert_array_equal(fused.guard.point, python.guard.point)
@@ -253,6 +266,7 @@ def test_sim_worlds_fused_intake_holds_what_the_python_path_holds(ros, tmp_path)
             assert refusals.get(cause, 0) >= 1, (cause, refusals)
         assert fused.log.counts.get('p^v malformed', 0) >= 2       # another frame; NaN
         assert 700 < fused.intake.fused < 900
+        assert fused.clock.steps == python.clock.steps > 900       # the late ticks caught up
     finally:
         for sim in sims:
             sim.destroy_node()

@@ -24,9 +24,12 @@ import numpy as np
 
 from derg_msgs_py.codecs import FixedLayoutCodec, reference_state_into
 from derg_ros.compiled import kernel
+from derg_ros.control import PSC_OUT, PSC_OUT_VOLTAGES, PSC_WORK, pre_stabilizing_control_into
 from derg_ros.governor_constants import Governor
+from derg_ros.model import STATE_DIM, rk4_into
 from derg_ros.plausibility import ReferenceGuard, guard_cause
 from derg_ros.reanchor import MISMATCH_LEVEL, level_block, sample_level
+from derg_ros.world import clearance_minima_into
 
 
 @kernel
@@ -109,3 +112,35 @@ class FusedIntake:
             return False
         self.fused += 1
         return True
+
+
+@kernel
+def world_steps_into(x: np.ndarray, v: np.ndarray, steps: int, psc: np.ndarray,
+                     mixer_inverse: np.ndarray, vehicle: np.ndarray, mixer: np.ndarray,
+                     dt: float, clearance: bool, walls: np.ndarray, obstacles: np.ndarray,
+                     radius: float, cylinder: bool, instant: np.ndarray, window: np.ndarray,
+                     x_out: np.ndarray, u_out: np.ndarray) -> None:
+    """``steps`` physics steps of sim_world in one compiled call: for each, every agent's
+    PSC (12)-(15) (:func:`~derg_ros.control.pre_stabilizing_control_into`, constants
+    ``psc``, ``mixer_inverse``) on its state x (N, 12) and held p^v ``v`` (N, 4), then
+    RK4 of (3) over ``dt`` [s] (:func:`~derg_ros.model.rk4_into`, ``vehicle`` and
+    ``mixer``); with ``clearance``, the step's minima
+    (:func:`~derg_ros.world.clearance_minima_into` into ``instant`` (3,)) folded into
+    ``window[1:]`` (NaN propagates, as numpy's minimum). The last states into ``x_out``
+    (N, 12) and the last step's voltages into ``u_out`` (N, 4)."""
+    n = x.shape[0]
+    out = np.empty((n, PSC_OUT))
+    work, scratch, calm = np.empty(PSC_WORK), np.empty((6, STATE_DIM)), np.zeros(3)
+    cur, nxt = x.copy(), np.empty((n, STATE_DIM))
+    for _ in range(steps):
+        for i in range(n):
+            pre_stabilizing_control_into(cur[i], v[i], psc, mixer_inverse, out[i], work)
+            rk4_into(cur[i], out[i, PSC_OUT_VOLTAGES:PSC_OUT_VOLTAGES + 4], calm, dt,
+                     vehicle, mixer, nxt[i], scratch)
+        if clearance:
+            clearance_minima_into(nxt, walls, obstacles, radius, cylinder, instant)
+            for c in range(3):
+                window[1 + c] = np.minimum(window[1 + c], instant[c])
+        cur, nxt = nxt, cur
+    x_out[:, :] = cur
+    u_out[:, :] = out[:, PSC_OUT_VOLTAGES:PSC_OUT_VOLTAGES + 4]

@@ -43,6 +43,7 @@ from derg_msgs_py import (
 from derg_msgs_py.codecs import (
     CLEARANCE_FIELDS,
     FixedLayoutCodec,
+    OdometryMessages,
     clearance_message,
     decode_reference,
     motors_message,
@@ -54,8 +55,8 @@ from derg_msgs_py.codecs import (
 from derg_msgs_py.qos import CLEARANCE_QOS, STATE_QOS
 from derg_ros.control import Controller, pre_stabilizing_control
 from derg_ros.governor_constants import designed_governor
-from derg_ros.model import ATT, POS, hover_state, rk4_step
-from derg_ros.nodes.fused_world import FusedIntake
+from derg_ros.model import ATT, POS, hover_state, rk4_step, vehicle_vector
+from derg_ros.nodes.fused_world import FusedIntake, world_steps_into
 from derg_ros.nodes.lifecycle import now_seconds, run_node
 from derg_ros.nodes.parameters import (
     BOOLEAN,
@@ -129,6 +130,11 @@ class SimWorld(PollingNode):
         self.odom_pub = [self.create_publisher(Odometry, odom_topic(i), STATE_QOS)
                          for i in self.ids]
         self.odom_codec = [odometry_codec(body_frame(i)) for i in self.ids]
+        self.odom_messages = OdometryMessages(self.odom_codec)
+        self.vehicle_vector = vehicle_vector(self.vehicle)
+        self.fused = True
+        """The physics steps and the odometry messages of a tick in one compiled call each
+        (False: the Python path, one call per piece)."""
         self.radio_odom_pub = [self.create_publisher(Odometry, radio_odom_topic(i), STATE_QOS)
                                for i in self.ids]
         self.radio_every = ticks_per_packet(tick_rate=1.0 / self.dt,
@@ -142,12 +148,12 @@ class SimWorld(PollingNode):
                 template, [f'data[{k}]' for k in range(4 * len(self.ids))], strings=0)
         self.clearance_pub = None
         rate = self.get_parameter('clearance_rate').value
+        packed = pack_world(scenario.world)
+        self.walls, self.obstacles = packed.walls[0], packed.obstacles[0]
+        self.cylinder = scenario.agents_are_cylinders
+        self.instant = np.empty(3)
+        self.window = np.full(len(CLEARANCE_FIELDS), np.inf)         # stamp, then minima
         if rate > 0:
-            packed = pack_world(scenario.world)
-            self.walls, self.obstacles = packed.walls[0], packed.obstacles[0]
-            self.cylinder = scenario.agents_are_cylinders
-            self.instant = np.empty(3)
-            self.window = np.full(len(CLEARANCE_FIELDS), np.inf)     # stamp, then minima
             self.clearance_every = max(1, round(1.0 / (rate * self.dt)))
             self.ticks_to_clearance = self.clearance_every
             self.clearance_pub = self.create_publisher(Float64MultiArray, CLEARANCE_TOPIC,
@@ -193,6 +199,13 @@ class SimWorld(PollingNode):
         values = odometry_values(x)
         for k, codec in enumerate(self.odom_codec):
             codec.encode(values[k], 0.0)
+        if self.fused:             # on copies: the state, the window and the messages
+            world_steps_into(x, v, 1, self.controller.constants,
+                             self.controller.mixer_inverse, self.vehicle_vector,
+                             self.controller.mixer, self.dt, True, self.walls, self.obstacles,
+                             self.vehicle.radius, self.cylinder, np.empty(3),
+                             self.window.copy(), np.empty_like(x), np.empty((len(x), 4)))
+            OdometryMessages(self.odom_codec).encode(x, 0.0)
 
     def read_references(self) -> None:
         """Zero-order hold of the newest p^v of each agent; malformed and implausible ones
@@ -251,6 +264,19 @@ class SimWorld(PollingNode):
             np.minimum(self.window[1:], self.instant, out=self.window[1:])
         return u
 
+    def fused_steps(self, due: int) -> np.ndarray:
+        """``due`` :meth:`step` s in one compiled call
+        (:func:`~derg_ros.nodes.fused_world.world_steps_into`); returns the last step's
+        voltages (N, 4)."""
+        ctrl, window = self.controller, self.clearance_pub is not None
+        x, u = np.empty_like(self.x), np.empty((len(self.x), 4))
+        world_steps_into(self.x, self.v, due, ctrl.constants, ctrl.mixer_inverse,
+                         self.vehicle_vector, ctrl.mixer, self.dt, window, self.walls,
+                         self.obstacles, self.vehicle.radius, self.cylinder, self.instant,
+                         self.window, x, u)
+        self.x = x
+        return u
+
     def publish_clearance(self, t: float) -> None:
         """Every ``clearance_every`` ticks: the window's minima, stamped with its last
         step's simulated time t [s]; then a new window."""
@@ -268,14 +294,20 @@ class SimWorld(PollingNode):
         if due == 0:
             return
         self.read_references()
-        for _ in range(due):
-            u = self.step()
-        t = self.clock.time
-        values = odometry_values(self.x)                 # (N, 13), one call for all agents
+        if self.fused:                  # the steps and the messages: two compiled calls
+            u = self.fused_steps(due)
+            t = self.clock.time
+            self.odom_messages.encode(self.x, t)
+        else:
+            for _ in range(due):
+                u = self.step()
+            t = self.clock.time
+            values = odometry_values(self.x)             # (N, 13), one call for all agents
         radio = self.ticks % self.radio_every == 0
         self.ticks += 1
         for k, pub in enumerate(self.odom_pub):
-            data = self.odom_codec[k].encode(values[k], t)
+            data = (self.odom_messages.message(k) if self.fused
+                    else self.odom_codec[k].encode(values[k], t))
             pub.publish(data)
             if radio:                                    # the same bytes, for the radio
                 self.radio_odom_pub[k].publish(data)
