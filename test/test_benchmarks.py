@@ -92,6 +92,18 @@ def test_bench_tick_runs_on_a_tiny_size():
                for s in proc.stdout.splitlines()), proc.stdout
 
 
+def test_bench_sim_tick_runs_on_a_tiny_size():
+    """Every part of sim_world's tick is timed, and the rest is what is left of it."""
+    proc = run_benchmark('bench_sim_tick.py', '--ticks', '200', '--repeats', '1',
+                         '--cold-mb', '1', '--domain-id', str(next_domain_id()), timeout=600)
+    assert proc.returncode == 0, proc.stdout + proc.stderr
+    row = next(s for s in proc.stdout.splitlines() if ' run 0: ' in s)
+    parts = dict(p.split() for p in row.split(': ', 1)[1].split(', '))
+    assert float(parts['tick']) > float(parts['intake']) > 0, row
+    assert float(parts['tick']) > float(parts['rest']) > 0 and float(parts['publish']) > 0
+    assert any(s.startswith('this: median') for s in proc.stdout.splitlines()), proc.stdout
+
+
 def test_bench_summary_runs_on_a_tiny_size():
     proc = run_benchmark('bench_summary.py', '--seconds', '2', '--no-plots', timeout=600)
     assert proc.returncode == 0, proc.stdout + proc.stderr
