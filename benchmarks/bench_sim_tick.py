@@ -19,13 +19,16 @@ starts with cold caches, as one process among many on a busy machine.
 from __future__ import annotations
 
 import argparse
-import json
-import os
 import statistics
-import subprocess
-import sys
 import time
 from pathlib import Path
+
+from side_by_side import (  # benchmarks/ is on the path
+    add_side_by_side_arguments,
+    child_result,
+    parse_side_by_side,
+    run_in_child,
+)
 
 ROOT = Path(__file__).resolve().parent.parent
 PARTS = ('tick', 'intake', 'publish', 'rest')
@@ -85,49 +88,24 @@ def timed(fn, spent: dict[str, float], key: str):
 
 def child(args: argparse.Namespace) -> None:
     """One repeat in this process (this checkout's or --baseline's code)."""
-    os.environ['ROS_DOMAIN_ID'] = str(args.domain_id)
-    import rclpy
-    rclpy.init(args=[])
-    try:
-        row = run(Path(args.scenario_path), args.ticks, args.cold_mb)
-    finally:
-        rclpy.try_shutdown()
-    print(json.dumps(row))
+    run_in_child(args.domain_id, lambda: run(Path(args.scenario_path), args.ticks, args.cold_mb))
 
 
 def run_child(code_dir: Path, args: argparse.Namespace) -> dict:
     """:func:`child` in a fresh interpreter importing the package from ``code_dir``."""
-    env = dict(os.environ, PYTHONPATH=str(code_dir), ROS_AUTOMATIC_DISCOVERY_RANGE='LOCALHOST')
-    proc = subprocess.run(
-        [sys.executable, __file__, '--child', '--scenario-path', str(args.scenario_path),
-         '--ticks', str(args.ticks), '--domain-id', str(args.domain_id),
-         '--cold-mb', str(args.cold_mb)],
-        cwd=code_dir, env=env, capture_output=True, text=True, timeout=1800)
-    if proc.returncode != 0:
-        raise SystemExit(f'bench_sim_tick: the run with {code_dir} failed:\n'
-                         f'{proc.stderr[-3000:]}')
-    return json.loads(proc.stdout.strip().splitlines()[-1])
+    return child_result(__file__, code_dir, [
+        '--scenario-path', str(args.scenario_path), '--ticks', str(args.ticks),
+        '--domain-id', str(args.domain_id), '--cold-mb', str(args.cold_mb)], what='the run')
 
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument('--scenario', default='fig13', help='a scenario of config/scenarios')
     parser.add_argument('--ticks', type=int, default=3000, help='timed ticks a repeat')
-    parser.add_argument('--repeats', type=int, default=5)
-    parser.add_argument('--baseline', type=Path, default=None,
-                        help='a git worktree of another commit, timed alternately')
-    parser.add_argument('--domain-id', type=int, default=int(os.environ.get('ROS_DOMAIN_ID',
-                                                                             78)))
-    parser.add_argument('--cold-mb', type=float, default=0.0,
-                        help='read a buffer of this many MB before each tick (untimed)')
-    parser.add_argument('--child', action='store_true', help=argparse.SUPPRESS)
-    parser.add_argument('--scenario-path', default=None, help=argparse.SUPPRESS)
-    args = parser.parse_args()
-    if args.child:
-        child(args)
+    add_side_by_side_arguments(parser, default_domain=78)
+    args = parse_side_by_side(parser, ROOT, child)
+    if args is None:
         return
-    args.scenario_path = ROOT / 'config' / 'scenarios' / f'{args.scenario}.yaml'
-    trees = {'this': ROOT} | ({'baseline': args.baseline.resolve()} if args.baseline else {})
+    trees = args.trees
     runs: dict[str, list[dict]] = {name: [] for name in trees}
     print(f'bench_sim_tick: {args.scenario}, {args.ticks} ticks a repeat, {args.repeats} '
           'repeats; us per tick' + (f'; caches cold ({args.cold_mb:g} MB read before each '

@@ -27,13 +27,16 @@ subprocess of the same run, repeat by repeat alternated, and the ratios are prin
 from __future__ import annotations
 
 import argparse
-import json
-import os
 import statistics
-import subprocess
-import sys
 import time
 from pathlib import Path
+
+from side_by_side import (  # benchmarks/ is on the path
+    add_side_by_side_arguments,
+    child_result,
+    parse_side_by_side,
+    run_in_child,
+)
 
 ROOT = Path(__file__).resolve().parent.parent
 LAYOUTS = ('swarm', 'agent')
@@ -102,13 +105,22 @@ def fly(scenario_path: Path, seconds: float, layout: str, cold_mb: float = 0.0
         from derg_ros.nodes import fused_tick
     except ImportError:
         fused_tick = None
-    whole = getattr(fused_tick, 'fused_agent_tick', None)
-    if whole is not None:
-        fused_tick.fused_agent_tick = Timed(whole, spent, 'kernel', on)
+    whole = {name: getattr(fused_tick, name) for name in ('fused_agent_tick',
+                                                          'fused_agents_tick')
+             if hasattr(fused_tick, name)}
+    for name, fn in whole.items():
+        setattr(fused_tick, name, Timed(fn, spent, 'kernel', on))
     dt = scenario.erg.dt
     groups = [nodes] if layout == 'swarm' else [[n] for n in nodes]
     pacing = [FixedRateClock(dt, 5) for _ in groups]
     padding = [PaddedTables() for _ in groups]
+    fusing = fused_tick is not None and 'fused' in tick_agents.__code__.co_varnames
+    fused = [None] * len(groups)
+    if fusing:                  # as derg_swarm and derg_agent fuse their groups' ticks
+        fused = [fused_tick.FusedTick([n.runtime for n in group],
+                                      odom_codecs=[n.odom_codec for n in group],
+                                      pv_codec=group[0].pv_codec, padding=pad)
+                 for group, pad in zip(groups, padding)]
     controller = Controller(scenario.vehicle, scenario.gains)
     v = scenario.initial_references()
     x = hover_state(v[:, :3], v[:, 3])
@@ -135,12 +147,15 @@ def fly(scenario_path: Path, seconds: float, layout: str, cold_mb: float = 0.0
         while goals and goals[0][0] <= t - start:
             _, k, r = goals.pop(0)
             nodes[k].on_goal(pose_from_reference(r, t))
-        for group, pace, pad in zip(groups, pacing, padding):
+        for group, pace, pad, fuse in zip(groups, pacing, padding, fused):
             if scratch is not None:                # each process's tick starts cold
                 scratch.sum()
             on[0] = True
             begin = time.perf_counter()
-            tick_agents(group, pace, t, padding=pad)
+            if fusing:
+                tick_agents(group, pace, t, padding=pad, fused=fuse)
+            else:
+                tick_agents(group, pace, t, padding=pad)
             spent['tick'] += time.perf_counter() - begin
             on[0] = False
         for k, node in enumerate(nodes):            # sim_world's zero-order hold of p^v
@@ -151,8 +166,8 @@ def fly(scenario_path: Path, seconds: float, layout: str, cold_mb: float = 0.0
     governor.GovernorKernel.step = step
     if fused is not None:
         agent_module.neighbour_and_governor_rows = fused
-    if whole is not None:
-        fused_tick.fused_agent_tick = whole
+    for name, fn in whole.items():
+        setattr(fused_tick, name, fn)
     for node in nodes:
         node.destroy_node()
     per = 1e6 / (ticks * len(nodes))
@@ -165,50 +180,26 @@ def fly(scenario_path: Path, seconds: float, layout: str, cold_mb: float = 0.0
 
 def child(args: argparse.Namespace) -> None:
     """One repeat of each layout in this process (this checkout's or --baseline's code)."""
-    os.environ['ROS_DOMAIN_ID'] = str(args.domain_id)
-    import rclpy
-    rclpy.init(args=[])
-    try:
-        rows = {layout: fly(Path(args.scenario_path), args.seconds, layout, args.cold_mb)
-                for layout in LAYOUTS}
-    finally:
-        rclpy.try_shutdown()
-    print(json.dumps(rows))
+    path = Path(args.scenario_path)
+    run_in_child(args.domain_id, lambda: {
+        layout: fly(path, args.seconds, layout, args.cold_mb) for layout in LAYOUTS})
 
 
 def run_child(code_dir: Path, args: argparse.Namespace) -> dict:
     """:func:`child` in a fresh interpreter importing the package from ``code_dir``."""
-    env = dict(os.environ, PYTHONPATH=str(code_dir), ROS_AUTOMATIC_DISCOVERY_RANGE='LOCALHOST')
-    proc = subprocess.run(
-        [sys.executable, __file__, '--child', '--scenario-path', str(args.scenario_path),
-         '--seconds', str(args.seconds), '--domain-id', str(args.domain_id),
-         '--cold-mb', str(args.cold_mb)],
-        cwd=code_dir, env=env, capture_output=True, text=True, timeout=1800)
-    if proc.returncode != 0:
-        raise SystemExit(f'bench_tick: the flight with {code_dir} failed:\n{proc.stderr[-3000:]}')
-    return json.loads(proc.stdout.strip().splitlines()[-1])
+    return child_result(__file__, code_dir, [
+        '--scenario-path', str(args.scenario_path), '--seconds', str(args.seconds),
+        '--domain-id', str(args.domain_id), '--cold-mb', str(args.cold_mb)], what='the flight')
 
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument('--scenario', default='fig13', help='a scenario of config/scenarios')
     parser.add_argument('--seconds', type=float, default=8.0, help='flight seconds a repeat')
-    parser.add_argument('--repeats', type=int, default=5)
-    parser.add_argument('--baseline', type=Path, default=None,
-                        help='a git worktree of another commit, timed alternately')
-    parser.add_argument('--domain-id', type=int, default=int(os.environ.get('ROS_DOMAIN_ID',
-                                                                             77)))
-    parser.add_argument('--cold-mb', type=float, default=0.0,
-                        help='read a buffer of this many MB before each tick (untimed): '
-                             'every tick starts with cold caches')
-    parser.add_argument('--child', action='store_true', help=argparse.SUPPRESS)
-    parser.add_argument('--scenario-path', default=None, help=argparse.SUPPRESS)
-    args = parser.parse_args()
-    if args.child:
-        child(args)
+    add_side_by_side_arguments(parser, default_domain=77)
+    args = parse_side_by_side(parser, ROOT, child)
+    if args is None:
         return
-    args.scenario_path = ROOT / 'config' / 'scenarios' / f'{args.scenario}.yaml'
-    trees = {'this': ROOT} | ({'baseline': args.baseline.resolve()} if args.baseline else {})
+    trees = args.trees
     runs: dict[str, list[dict]] = {name: [] for name in trees}
     print(f'bench_tick: {args.scenario}, {args.seconds:g} s of flight a repeat, '
           f'{args.repeats} repeats; us per agent and tick'

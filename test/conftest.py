@@ -77,6 +77,15 @@ def ros_domain() -> int:
 
 
 @pytest.fixture
+def ros():
+    """rclpy initialised for an in-process test, shut down after it."""
+    import rclpy
+    rclpy.init()
+    yield
+    rclpy.try_shutdown()
+
+
+@pytest.fixture
 def ros_env(ros_domain: int) -> dict[str, str]:
     """The environment for a child process of this test: discovery on this machine, on
     the test's own domain."""

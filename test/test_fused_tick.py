@@ -6,7 +6,6 @@ and a state outside the certified set that re-anchors v."""
 
 import numpy as np
 import pytest
-import rclpy
 from conftest import SCENARIOS
 from harness import Capture, FakeClock, make_agent
 from nav_msgs.msg import Odometry
@@ -25,13 +24,6 @@ from derg_ros.nodes.streams import HandedStream
 from derg_ros.scenario import load_scenario
 
 pytestmark = [pytest.mark.ros]
-
-
-@pytest.fixture
-def ros():
-    rclpy.init()
-    yield
-    rclpy.try_shutdown()
 
 
 def odometry_bytes(node, x: np.ndarray, t: float, case: str) -> bytes:
@@ -308,3 +300,93 @@ def test_each_rule_of_the_guard_names_its_cause(case, cause):
     code = guard_cause(point, stamp, last, last_stamp, now, 0.01, 1.0, walls, obstacles,
                        0.1, level, True, 2.0)
     assert GUARD_CAUSES[code] == cause
+
+
+def test_the_swarms_fused_tick_publishes_what_the_python_path_publishes(ros):
+    """derg_swarm's batch: nine agents of fig13 fused in one call (fused_agents_tick) and
+    the same nine on the Python path, on the same inputs; each agent meets the unusual
+    inputs of :func:`case_at` at its own times (so that most ticks have one agent that
+    takes the whole batch to the Python path and the rest are fused)."""
+    from derg_ros.agent import HOLD_NEIGHBOURS, HOLD_RADIO_QUIET, PaddedTables
+    from derg_ros.nodes.derg_agent import tick_agents
+    from derg_ros.nodes.fused_tick import FusedTick
+    from derg_ros.pacing import FixedRateClock
+    sc = load_scenario(SCENARIOS / 'fig13.yaml')
+    clock = FakeClock(100.0)
+    groups = [[make_agent(SCENARIOS / 'fig13.yaml', a.id, clock) for a in sc.agents]
+              for _ in range(2)]
+    for node in groups[0] + groups[1]:
+        node.radio_pv_pub = Capture()
+        node.neighbours_in, node.command_in = HandedStream(), HandedStream()
+    pads = [PaddedTables(), PaddedTables()]
+    fused = FusedTick([n.runtime for n in groups[0]], odom_codecs=[n.odom_codec for n in
+                                                                   groups[0]],
+                      pv_codec=groups[0][0].pv_codec, padding=pads[0])
+    pacing = [FixedRateClock(sc.erg.dt, 5), FixedRateClock(sc.erg.dt, 5)]
+    controller = Controller(sc.vehicle, sc.gains)
+    v0 = sc.initial_references()
+    x = hover_state(v0[:, :3], v0[:, 3])
+    ids = [a.id for a in sc.agents]
+    held_for_radio = False
+    try:
+        for k in range(700):
+            clock.t += sc.erg.dt * (2 if k % 151 == 0 else 1)       # a late tick now and then
+            t = clock.t
+            v = np.array([n.runtime.v if n.runtime.v is not None else v0[j]
+                          for j, n in enumerate(groups[0])])
+            msgs = []
+            for j in range(len(ids)):
+                case = case_at(k - 37 * j) if k > 37 * j else 'ok'
+                if case is None:
+                    msgs.append(None)
+                    continue
+                sent = x[j].copy()
+                if case == 'offset':
+                    sent[:3] += 1.0
+                msgs.append(odometry_bytes(groups[0][j], sent, t,
+                                           case if case != 'offset' else 'ok'))
+            radio = None
+            if k % 5 == 0 and not 400 <= k < 470:            # a radio outage: a hold
+                radio = [serialize_message(neighbours_message(
+                    np.array([ids[i] for i in range(len(ids)) if i != j], float),
+                    np.full(len(ids) - 1, t), np.delete(v[:, :3], j, axis=0)))
+                    for j in range(len(ids))]
+            for g, group in enumerate(groups):
+                for j, node in enumerate(group):
+                    if msgs[j] is not None:
+                        node.odom.put(msgs[j])
+                    if radio is not None:
+                        node.neighbours_in.put(radio[j])
+                    if k == 1500 // 3:
+                        node.command_in.put(serialize_message(pose_from_reference(
+                            np.array([*sc.agents[j].start[:2], 1.5, 0.0]), t)))
+                tick_agents(group, pacing[g], t, padding=pads[g],
+                            fused=fused if g == 0 else None)
+            for a, b in zip(*groups):
+                assert len(a.pv_pub.sent) == len(b.pv_pub.sent), f'tick {k}'
+                if a.pv_pub.sent:
+                    got = [b.pv_codec.decode(n.pv_pub.sent[-1]) for n in (a, b)]
+                    assert repr(got[0]) == repr(got[1]), f'tick {k}, agent {a.agent_id}'
+                assert repr([b.diag_codec.decode(m) for m in a.diag_pub.sent]) == repr(
+                    [b.diag_codec.decode(m) for m in b.diag_pub.sent]), f'tick {k}'
+                ra, rb = a.runtime, b.runtime
+                assert ra.hold_reason == rb.hold_reason, f'tick {k}, agent {a.agent_id}'
+                assert ra.odom_stamp == rb.odom_stamp and ra.odom_refusals == rb.odom_refusals
+                np.testing.assert_array_equal(ra.v, rb.v)
+                np.testing.assert_array_equal(ra.x, rb.x)
+                assert ra.reanchor.count == rb.reanchor.count
+                np.testing.assert_array_equal(ra.reanchor.previous, rb.reanchor.previous)
+                np.testing.assert_array_equal(ra.last_output.rows[ra.last_row],
+                                              rb.last_output.rows[rb.last_row])
+            held_for_radio = held_for_radio or any(
+                n.runtime.hold_reason in (HOLD_RADIO_QUIET, HOLD_NEIGHBOURS) for n in groups[0])
+            if all(n.runtime.v is not None for n in groups[0]):
+                v = np.array([n.runtime.v for n in groups[0]])
+                u = pre_stabilizing_control(x, v, controller).voltages
+                x = rk4_step(x, u, sc.erg.dt, sc.vehicle, controller.mixer)
+        assert 150 < fused.fused < 700, fused.fused      # fused ticks and Python ones
+        assert held_for_radio, 'the outage held no agent'
+        assert sum(n.runtime.reanchor.done for n in groups[0]) >= 9
+    finally:
+        for node in groups[0] + groups[1]:
+            node.destroy_node()

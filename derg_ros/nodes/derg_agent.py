@@ -116,30 +116,28 @@ AGENT_CATCH_UP_MOST = 5
 
 
 def tick_agents(agents: Sequence[AgentNode], clock: FixedRateClock, now: float, *,
-                padding: PaddedTables | None = None) -> None:
+                padding: PaddedTables | None = None, fused: FusedTick | None = None) -> None:
     """The 500 Hz tick of one agent (derg_agent) or all of them (derg_swarm): read each
     odometry, one batched governor step covering the ticks due, publish each p^v.
-    ``padding``: the group's neighbour arrays, kept between ticks (:class:`PaddedTables`)."""
+    ``padding``: the group's neighbour arrays, kept between ticks (:class:`PaddedTables`).
+    ``fused``: the group's :class:`~derg_ros.nodes.fused_tick.FusedTick`, which runs a
+    common tick in one compiled call (None, or an unusual tick: the Python path)."""
     due = clock.due(now)
     if due == 0:
         return
     for agent in agents:
         agent.poll_inputs(now)
         agent.apply_inputs(now)
-    if len(agents) == 1 and agents[0].fused is not None:   # derg_agent: one compiled call
-        agent = agents[0]
-        data = agent.odom.take()
-        take_now = agent.now_s() if data is not None else now
-        if agent.fused.step(data, take_now, now, due):
-            agent.publish_tick(now, agent.pv_codec.raw.tobytes())
-            clock.done()
-            return
-        agent.poll_odometry(data, take_now)       # an unusual tick: the Python path
-    else:
-        for agent in agents:
-            data = agent.odom.take()
-            if data is not None:
-                agent.poll_odometry(data, agent.now_s())
+    datas = [agent.odom.take() for agent in agents]
+    take_nows = [agent.now_s() if data is not None else now        # read after each take
+                 for agent, data in zip(agents, datas)]
+    if fused is not None and fused.step(datas, take_nows, now, due):
+        for i, agent in enumerate(agents):
+            agent.publish_tick(now, fused.message(i))
+        clock.done()
+        return
+    for agent, data, take_now in zip(agents, datas, take_nows):
+        agent.poll_odometry(data, take_now)
     step_agents([agent.runtime for agent in agents], now, due, padding=padding)
     for agent in agents:
         agent.publish_tick(now)
@@ -163,9 +161,8 @@ def compile_tick(agents: Sequence[AgentNode]) -> None:
         reference_from_pose(pose_from_reference(v, 0.0))
         encode_reference(agent.pv_codec, v, 0.0)
         agent.diag_codec.encode(np.zeros(len(DIAGNOSTIC_FIELDS)))
-        if agent.fused is not None:
-            compile_fused_tick(agent.runtime, odom_codec=agent.odom_codec,
-                               pv_codec=agent.pv_codec, positions=agent.starts)
+    compile_fused_tick([a.runtime for a in agents], odom_codecs=[a.odom_codec for a in agents],
+                       pv_codec=agents[0].pv_codec, positions=agents[0].starts)
     compile_step([a.runtime for a in agents], positions=agents[0].starts)
 
 
@@ -321,9 +318,9 @@ class AgentNode(PollingNode):
             warn_outside_certificate(self, governor)
         self.padding = PaddedTables()     # this agent's neighbour arrays, kept between ticks
         self.fused: FusedTick | None = FusedTick(
-            self.runtime, odom_codec=self.odom_codec, pv_codec=self.pv_codec,
+            [self.runtime], odom_codecs=[self.odom_codec], pv_codec=self.pv_codec,
             padding=self.padding) if own_timer else None
-        """derg_agent's tick in one compiled call (None: a host's agent, batched)."""
+        """derg_agent's tick in one compiled call (None: a host's agent; its host fuses)."""
         if own_timer:
             self.tick_timer = self.create_timer(erg.dt, self.tick)
 
@@ -438,7 +435,7 @@ class AgentNode(PollingNode):
 
     def tick(self) -> None:
         """Own-timer tick (:func:`tick_agents`)."""
-        tick_agents([self], self.clock, self.now_s(), padding=self.padding)
+        tick_agents([self], self.clock, self.now_s(), padding=self.padding, fused=self.fused)
 
     def publish_tick(self, now: float, data: bytes | None = None) -> None:
         """Publish p^v (``data``: its message, already encoded by the fused tick) and the

@@ -31,6 +31,7 @@ from derg_ros.nodes.derg_agent import (
     tick_agents,
     warn_outside_certificate,
 )
+from derg_ros.nodes.fused_tick import FusedTick
 from derg_ros.nodes.lifecycle import now_seconds, run_node
 from derg_ros.nodes.parameters import (
     SCENARIO_PATH,
@@ -97,6 +98,10 @@ class SwarmHost(Node):
         self.clock = declare_pacing(self, scenario.erg.dt, AGENT_CATCH_UP,
                                     AGENT_CATCH_UP_MOST)
         self.padding = PaddedTables()     # the agents' neighbour arrays, kept between ticks
+        self.fused = FusedTick([a.runtime for a in self.agents],
+                               odom_codecs=[a.odom_codec for a in self.agents],
+                               pv_codec=self.agents[0].pv_codec, padding=self.padding)
+        """The agents' common tick in one compiled call (the Python path for the rest)."""
         self.tick_timer = self.create_timer(scenario.erg.dt, self.tick)
         self.get_logger().info(f'{len(self.agents)} agents in one process')
 
@@ -107,7 +112,8 @@ class SwarmHost(Node):
 
     def tick(self) -> None:
         """Every agent's tick at once (:func:`~derg_ros.nodes.derg_agent.tick_agents`)."""
-        tick_agents(self.agents, self.clock, now_seconds(self), padding=self.padding)
+        tick_agents(self.agents, self.clock, now_seconds(self), padding=self.padding,
+                    fused=self.fused)
 
     def destroy_node(self) -> None:
         """Report the tick statistics; destroy the agents too."""
