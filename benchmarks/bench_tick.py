@@ -115,12 +115,12 @@ def fly(scenario_path: Path, seconds: float, layout: str, cold_mb: float = 0.0
     pacing = [FixedRateClock(dt, 5) for _ in groups]
     padding = [PaddedTables() for _ in groups]
     fusing = fused_tick is not None and 'fused' in tick_agents.__code__.co_varnames
-    fused = [None] * len(groups)
+    group_fused = [None] * len(groups)
     if fusing:                  # as derg_swarm and derg_agent fuse their groups' ticks
-        fused = [fused_tick.FusedTick([n.runtime for n in group],
-                                      odom_codecs=[n.odom_codec for n in group],
-                                      pv_codec=group[0].pv_codec, padding=pad)
-                 for group, pad in zip(groups, padding)]
+        group_fused = [fused_tick.FusedTick([n.runtime for n in group],
+                                            odom_codecs=[n.odom_codec for n in group],
+                                            pv_codec=group[0].pv_codec, padding=pad)
+                       for group, pad in zip(groups, padding)]
     controller = Controller(scenario.vehicle, scenario.gains)
     v = scenario.initial_references()
     x = hover_state(v[:, :3], v[:, 3])
@@ -147,7 +147,7 @@ def fly(scenario_path: Path, seconds: float, layout: str, cold_mb: float = 0.0
         while goals and goals[0][0] <= t - start:
             _, k, r = goals.pop(0)
             nodes[k].on_goal(pose_from_reference(r, t))
-        for group, pace, pad, fuse in zip(groups, pacing, padding, fused):
+        for group, pace, pad, fuse in zip(groups, pacing, padding, group_fused):
             if scratch is not None:                # each process's tick starts cold
                 scratch.sum()
             on[0] = True
