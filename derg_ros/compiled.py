@@ -56,6 +56,10 @@ kernel = _cached(numba.njit, error_model='numpy')
 """The decorator of every compiled function: nopython, cached, numpy's float semantics
 (a division by zero gives inf or nan as in the numpy code, never an exception)."""
 
+inline_kernel = _cached(numba.njit, error_model='numpy', inline='always')
+""":data:`kernel`, inlined into its compiled callers by numba (no call and no reference
+counting of the arrays it is handed: the steps a fused tick is made of)."""
+
 
 def elementwise(*signatures: str):
     """The decorator of a scalar rule that serves arrays too: compiled as a numpy ufunc

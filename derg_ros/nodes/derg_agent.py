@@ -128,9 +128,13 @@ def tick_agents(agents: Sequence[AgentNode], clock: FixedRateClock, now: float, 
     for agent in agents:
         agent.poll_inputs(now)
         agent.apply_inputs(now)
-    datas = [agent.odom.take() for agent in agents]
-    take_nows = [agent.now_s() if data is not None else now        # read after each take
-                 for agent, data in zip(agents, datas)]
+    if len(agents) == 1:                         # derg_agent: no lists built per agent
+        data = agents[0].odom.take()
+        datas, take_nows = [data], [agents[0].now_s() if data is not None else now]
+    else:
+        datas = [agent.odom.take() for agent in agents]
+        take_nows = [agent.now_s() if data is not None else now    # read after each take
+                     for agent, data in zip(agents, datas)]
     if fused is not None and fused.step(datas, take_nows, now, due):
         for i, agent in enumerate(agents):
             agent.publish_tick(now, fused.message(i))

@@ -49,7 +49,7 @@ from derg_ros.agent import (
     odometry_refusal,
     own_hold_reason,
 )
-from derg_ros.compiled import kernel
+from derg_ros.compiled import inline_kernel, kernel
 from derg_ros.governor import OUT_SIZE, OUT_V, GovernorOutput, governor_rows, output_of
 from derg_ros.model import hover_state
 from derg_ros.reanchor import MISMATCH_LEVEL, level_block, sample_level
@@ -62,7 +62,7 @@ TAKEN_NONE, TAKEN_STORED, TAKEN_OLDER = 0, 1, 2
 older than the stored one (dropped without a word, as the Python path does)."""
 
 
-@kernel
+@inline_kernel
 def taken_odometry(data: Any, taken: bool, size: int, checks: np.ndarray,
                    offsets: np.ndarray, stamp_at: np.ndarray, values: np.ndarray,
                    scratch: np.ndarray, take_now: float, odom_stamp: float,
@@ -90,7 +90,7 @@ def taken_odometry(data: Any, taken: bool, size: int, checks: np.ndarray,
     return TAKEN_STORED, t
 
 
-@kernel
+@inline_kernel
 def governed_row_into(i: int, stored: int, x_new: np.ndarray, x_old: np.ndarray,
                       v: np.ndarray, goal: np.ndarray, now: float, odom_stamp: float,
                       odom_refused_at: float, neighbours_refused_at: float,
@@ -109,7 +109,7 @@ def governed_row_into(i: int, stored: int, x_new: np.ndarray, x_old: np.ndarray,
     return reason
 
 
-@kernel
+@inline_kernel
 def step_rows(now: float, steps: int, dt: float, use_neighbours: bool, stamp: np.ndarray,
               received: np.ndarray, heard: np.ndarray, last_distance: np.ndarray,
               delivered: np.ndarray, radio_at: np.ndarray, own_position: bool, radius: float,
@@ -131,7 +131,7 @@ def step_rows(now: float, steps: int, dt: float, use_neighbours: bool, stamp: np
         governor_rows(kx, kv, kr, hold, index, walls, obstacles, neighbours, c, h, out)
 
 
-@kernel
+@inline_kernel
 def published_row(i: int, reason: int, use_neighbours: bool, flags: np.ndarray,
                   out: np.ndarray, v_new: np.ndarray, pv_raw: np.ndarray,
                   pv_offsets: np.ndarray, pv_stamp_at: np.ndarray, now: float,
@@ -268,6 +268,8 @@ class FusedTick:
         self.runtimes = list(runtimes)
         self.odom_codecs, self.pv_codec, self.padding = list(odom_codecs), pv_codec, padding
         n = len(self.runtimes)
+        self.single = n == 1
+        """One agent (derg_agent): :func:`fused_agent_tick`, else :func:`fused_agents_tick`."""
         gov = self.runtimes[0].governor
         self.compiled = bool(gov.reference_filter.compiled)
         """False for ORCA: every tick takes the Python path."""
@@ -295,7 +297,7 @@ class FusedTick:
         self.fused = 0
         """Ticks run fused (the rest took the Python path)."""
         self._fixed: tuple | None = None
-        self._kernel, self._versions = None, ()
+        self._kernel, self._versions = None, (-1,)
 
     def fixed_arguments(self) -> tuple:
         """The arguments of the fused kernel that change only with the neighbour tables'
@@ -328,7 +330,8 @@ class FusedTick:
                 settings.radio.timeout, self.block, self.gamma, self.use_neighbours, *arrays,
                 *rules, kernel.x, kernel.v, kernel.r, kernel.hold, kernel.index, world.walls,
                 world.obstacles, kernel.neighbours, gov.constants, gov.erg.dt, kernel.out,
-                flags, pv.offsets, pv.stamp_at, pv.scratch)
+                flags, self.pv_raws[0] if n == 1 else self.pv_raws, pv.offsets, pv.stamp_at,
+                pv.scratch, self.rows)
 
     def step(self, datas: Sequence[bytes | None], take_nows: Sequence[float], now: float,
              steps: int) -> bool:
@@ -337,29 +340,35 @@ class FusedTick:
         was done and the Python path must run the tick on the same messages. True: each
         runtime's x, stamp, v, hold reason and last output are those of the tick, and
         :meth:`message` gives each p^v message."""
+        if not self.compiled:
+            return False
+        if self.single:
+            return self._step_one(datas[0], take_nows[0], now, steps)
         rts = self.runtimes
-        if not self.compiled or any(rt.v is None or rt.reanchor.count for rt in rts):
+        if any(rt.v is None or rt.reanchor.count for rt in rts):
             return False
         if self._fixed is None or rts[0].kernel is not self._kernel or tuple(
                 rt.neighbours.version for rt in rts) != self._versions:
             self._fixed = self.fixed_arguments()
-        if len(rts) == 1:
-            return self._step_one(datas[0], take_nows[0], now, steps)
         return self._step_many(datas, take_nows, now, steps)
 
     def _step_one(self, data: bytes | None, take_now: float, now: float, steps: int) -> bool:
         """:meth:`step` of one agent: :func:`fused_agent_tick`."""
         rt = self.runtimes[0]
+        if rt.v is None or rt.reanchor.count:
+            return False
         table = rt.neighbours
+        if self._fixed is None or rt.kernel is not self._kernel or (
+                table.version != self._versions[0]):
+            self._fixed = self.fixed_arguments()
         x_new, v_new = np.empty(12), np.empty(4)
         taken = data is not None
         if taken and not isinstance(data, bytes):
             data = bytes(data)
-        fixed = self._fixed
         reason, stored, t_odom = fused_agent_tick(
             data if taken else b'', taken, take_now, now, steps, rt.odom_stamp,
             rt.odom_refused_at, table.refused_at, table.radio_at, rt.x, rt.v, rt.goal, x_new,
-            v_new, *fixed[:-3], self.pv_raws[0], *fixed[-3:], self.rows)
+            v_new, *self._fixed)
         if reason == FUSED_FALLBACK:
             return False
         self._keep(rt, 0, stored, x_new, t_odom, v_new, reason)
@@ -388,8 +397,7 @@ class FusedTick:
                 np.array([t.refused_at for t in tables]),
                 np.array([t.radio_at for t in tables]), np.array([rt.x for rt in rts]),
                 np.array([rt.v for rt in rts]), np.array([rt.goal for rt in rts]), x_new,
-                v_new, reasons, stored, t_odom, *self._fixed[:-3], self.pv_raws,
-                *self._fixed[-3:], self.rows):
+                v_new, reasons, stored, t_odom, *self._fixed):
             return False
         for i, rt in enumerate(rts):
             self._keep(rt, i, int(stored[i]), x_new[i], float(t_odom[i]), v_new[i],
