@@ -1,5 +1,8 @@
-"""One agent's 500 Hz tick in one compiled call: from the odometry bytes taken to the p^v
-bytes published.
+"""An agent's 500 Hz tick in one compiled call, from the odometry bytes taken to the p^v
+bytes published: derg_agent's one agent (:func:`fused_agent_tick`) and derg_swarm's
+batch (:func:`fused_agents_tick`), made of the same inlined steps
+(:func:`taken_odometry`, :func:`governed_row_into`, :func:`step_rows`,
+:func:`published_row`).
 
 derg_agent's tick runs, in Python, the odometry decode, its plausibility guard, the
 re-anchor check, the hold reasons, the neighbour rules, the governor step and the encode of
@@ -22,7 +25,8 @@ message of another layout or with a quaternion that is no rotation, a refused od
 state outside the certified set of v (the re-anchor count), a re-anchor being confirmed,
 no v yet (before the first odometry), and the ORCA filter (RVO2 runs from Python). The
 caller then runs the Python path (:func:`~derg_ros.nodes.derg_agent.tick_agents`) on the
-same taken message, so the two paths give the same bytes (test/test_fused_tick.py).
+same taken message, so the two paths give the same bytes (test/test_fused_tick.py). A
+batch takes the Python path whole when one of its agents must.
 """
 
 from __future__ import annotations
