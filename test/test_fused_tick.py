@@ -243,7 +243,9 @@ def test_sim_worlds_fused_tick_holds_and_publishes_what_the_python_path_does(
                 assert len(fused.radio_odom_pub[k].sent) == len(python.radio_odom_pub[k].sent)
             for out, codec in (('motors_pub', python.motors_codec),
                                ('clearance_pub', python.clearance_codec)):
-                got = [[codec.decode(m) for m in getattr(sim, out).sent] for sim in sims]
+                sent = [getattr(sim, out).sent for sim in sims]
+                assert len(sent[0]) == len(sent[1]), f'tick {tick}: {out}'
+                got = [codec.decode(m[-1]) if m else None for m in sent]   # the newest
                 assert repr(got[0]) == repr(got[1]), f'tick {tick}: {out}'
             np.testing.assert_array_equal(fused.v, python.v, err_msg=f'tick {tick}')
             np.testing.assert_array_equal(fused.x, python.x, err_msg=f'tick {tick}')
@@ -367,8 +369,10 @@ def test_the_swarms_fused_tick_publishes_what_the_python_path_publishes(ros):
                 if a.pv_pub.sent:
                     got = [b.pv_codec.decode(n.pv_pub.sent[-1]) for n in (a, b)]
                     assert repr(got[0]) == repr(got[1]), f'tick {k}, agent {a.agent_id}'
-                assert repr([b.diag_codec.decode(m) for m in a.diag_pub.sent]) == repr(
-                    [b.diag_codec.decode(m) for m in b.diag_pub.sent]), f'tick {k}'
+                assert len(a.diag_pub.sent) == len(b.diag_pub.sent), f'tick {k}'
+                if a.diag_pub.sent:                                          # the newest
+                    got = [b.diag_codec.decode(n.diag_pub.sent[-1]) for n in (a, b)]
+                    assert repr(got[0]) == repr(got[1]), f'tick {k}'
                 ra, rb = a.runtime, b.runtime
                 assert ra.hold_reason == rb.hold_reason, f'tick {k}, agent {a.agent_id}'
                 assert ra.odom_stamp == rb.odom_stamp and ra.odom_refusals == rb.odom_refusals
