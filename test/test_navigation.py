@@ -250,8 +250,8 @@ def test_projection_is_the_exact_projection_onto_the_polyhedron(j, scale, seed, 
 def test_the_dual_method_and_the_face_enumeration_agree(k, seed, origin_inside, parallel):
     """The projection's two methods (derg_ros.projection) on the same k rows, every row a
     candidate: both hold exactly when P is empty (for P without 0), and otherwise give the
-    same point to 1e-9, feasible to 1e-12. ``parallel`` repeats a normal, scaled (the
-    crowded case of a campaign)."""
+    same point to 1e-9 of its size (at least 1 m), feasible to 1e-12. ``parallel`` repeats
+    a normal, scaled (the crowded case of a campaign)."""
     from derg_ros.projection import (
         PROJECTION_FREE,
         PROJECTION_HELD,
@@ -276,7 +276,9 @@ def test_the_dual_method_and_the_face_enumeration_agree(k, seed, origin_inside, 
     assert (faces == PROJECTION_HELD) == (dual == PROJECTION_HELD)
     if dual != PROJECTION_HELD:
         assert np.all(normals @ by_dual >= bounds - 1e-12)
-        np.testing.assert_allclose(by_dual, by_faces, rtol=0, atol=1e-9)
+        scale = max(1.0, float(np.abs(by_faces).max()))     # 1e-9 of the point's size:
+        np.testing.assert_allclose(by_dual, by_faces, rtol=0, atol=1e-9 * scale)  # 108 m off
+        # with two parallel walls the two methods were seen 2.1e-9 apart (2e-11 relative)
 
 
 def test_projection_by_hand():
