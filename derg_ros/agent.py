@@ -506,17 +506,13 @@ COMPILE_STEPS = (1, 2)
 """The catch-up counts :func:`compile_step` steps with (a tick and a late one)."""
 
 
-def compile_step(runtimes: Sequence[AgentRuntime], *, positions: Mapping[int, np.ndarray]
-                 ) -> None:
-    """Every compiled function of the agents' tick called once, before the first odometry,
-    so that numba compiles it (or loads it from its cache) while the node is not yet ready
-    and never in flight.
-
-    Runs the tick's core calls on fresh runtimes of the same settings and governor (the
-    runtimes given are untouched): odometry at rest at each agent's ``positions`` [m;
+def primed_copies(runtimes: Sequence[AgentRuntime], *,
+                  positions: Mapping[int, np.ndarray]) -> list[AgentRuntime]:
+    """Fresh runtimes of ``runtimes``' settings and governor (those given are untouched),
+    each as a tick would find it: odometry at rest at its start of ``positions`` [m;
     world] (id -> (3,), the scenario's starts), a second sample (the re-anchor check), a
-    goal or wand pose (its admissibility check), every other agent of ``positions`` as a
-    neighbour packet, then :func:`step_agents` for each of :data:`COMPILE_STEPS`."""
+    goal or wand pose (its admissibility check), and every other agent of ``positions`` as
+    a neighbour packet. What the compile-before-ready calls run on."""
     copies = [AgentRuntime(rt.settings, rt.governor) for rt in runtimes]
     dt = copies[0].governor.erg.dt
     for rt in copies:
@@ -534,6 +530,17 @@ def compile_step(runtimes: Sequence[AgentRuntime], *, positions: Mapping[int, np
                 points = np.hstack([points, np.zeros_like(points)])
             rt.on_neighbours(np.array(others, dtype=int), np.full(len(others), dt),
                              points, dt)
+    return copies
+
+
+def compile_step(runtimes: Sequence[AgentRuntime], *, positions: Mapping[int, np.ndarray]
+                 ) -> None:
+    """Every compiled function of the agents' tick called once, before the first odometry,
+    so that numba compiles it (or loads it from its cache) while the node is not yet ready
+    and never in flight: :func:`step_agents` for each of :data:`COMPILE_STEPS` on
+    :func:`primed_copies` of ``runtimes``."""
+    copies = primed_copies(runtimes, positions=positions)
+    dt = copies[0].governor.erg.dt
     padding = PaddedTables()
     for k, steps in enumerate(COMPILE_STEPS):
         step_agents(copies, (2 + k) * dt, steps, padding=padding)

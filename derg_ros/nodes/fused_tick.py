@@ -52,6 +52,7 @@ from derg_ros.agent import (
     neighbour_reason,
     odometry_refusal,
     own_hold_reason,
+    primed_copies,
 )
 from derg_ros.compiled import inline_kernel, kernel
 from derg_ros.governor import OUT_SIZE, OUT_V, GovernorOutput, governor_rows, output_of
@@ -430,21 +431,12 @@ def compile_fused_tick(runtimes: Sequence[AgentRuntime], *,
     """The fused tick of ``runtimes`` (:class:`FusedTick`: one agent's kernel or the
     batch's) called once for each of :data:`~derg_ros.agent.COMPILE_STEPS`, with and
     without taken odometry, on fresh runtimes of the same settings and governor (the
-    runtimes given are untouched; the codecs' buffers are scratch): odometry at rest at
-    each agent's start of ``positions`` [m; world] (id -> (3,)), every other agent of
-    ``positions`` as a neighbour packet. So that numba compiles it (or loads it from its
-    cache) before the node says ready."""
-    copies = [AgentRuntime(rt.settings, rt.governor) for rt in runtimes]
+    runtimes given are untouched; the codecs' buffers are scratch):
+    :func:`~derg_ros.agent.primed_copies` of them at ``positions``, then odometry at rest
+    at each start. So that numba compiles it (or loads it from its cache) before the node
+    says ready."""
+    copies = primed_copies(runtimes, positions=positions)
     dt = copies[0].governor.erg.dt
-    for rt in copies:
-        rt.on_odometry(hover_state(np.asarray(positions[rt.settings.agent_id], dtype=float)),
-                       0.0, 0.0)
-        if rt.governor.agent_constraints:
-            others = [i for i in positions if i != rt.settings.agent_id]
-            points = np.array([positions[i] for i in others], dtype=float).reshape(-1, 3)
-            if rt.neighbours.points.shape[1] == 6:
-                points = np.hstack([points, np.zeros_like(points)])
-            rt.on_neighbours(np.array(others, dtype=int), np.full(len(others), dt), points, dt)
     fused = FusedTick(copies, odom_codecs=odom_codecs, pv_codec=pv_codec,
                       padding=PaddedTables())
     for k, steps in enumerate(COMPILE_STEPS):
