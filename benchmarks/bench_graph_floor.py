@@ -2,7 +2,7 @@
 sim-like process and one recorder-like process at 500 Hz on this machine.
 
 Run: .venv/bin/python benchmarks/bench_graph_floor.py [--agents 9] [--seconds 20]
-     [--realtime 0] [--agent-work none|kernel] [--domain-id N]
+     [--realtime 0] [--agent-work none|kernel] [--topics state|graph] [--domain-id N]
 
 Each agent process takes its newest Odometry raw and publishes one pre-serialized
 PoseStamped every 2 ms (rclpy's ``loop_raw`` of ``../shared/floors/rclpy_500hz.py``). The
@@ -18,6 +18,17 @@ the targets (>= 99 % of ticks, p99 <= 3 ms), the floor of the graph's process la
 (``GovernorKernel.step`` of the package, one agent, 4 walls, 5 obstacles, 8 neighbours,
 Fig. 13's design) between the take and the publish, with nothing else of the package around
 it: what a tick costs that goes from the taken bytes to the published ones in one call.
+
+``--topics graph``: every stream the graph's process layout carries, at its rate, instead of
+the two state streams alone. Each agent also takes its neighbour rows and publishes its
+radio-rate p^v copy every 5th tick, publishes a diagnostics array every 10th, and spins an
+executor on another thread, as the nodes do beside their tick thread: a second node of the
+process with a 1 Hz timer and its parameter services (the nodes hide their polled
+subscriptions from their executor; a second node is this script's way to do the same). The
+sim also publishes the motors every tick, the radio-rate odometry copies every 5th and a
+clearance array every 10th. A radio-like process at 100 Hz takes the 2N radio-rate copies
+and publishes N neighbour arrays; the recorder also reads the neighbours, diagnostics,
+motors and clearance. No package code runs in any of them but the compiled step.
 """
 
 from __future__ import annotations
@@ -96,16 +107,132 @@ def governor_call():
     return kernel.step
 
 
+RADIO_EVERY, DIAGNOSTICS_EVERY = 5, 10
+"""Ticks per radio packet (100 Hz) and per diagnostics array (50 Hz) at 500 Hz."""
+
+
+def array(values: int):
+    """A serialized Float64MultiArray of ``values`` zeros (the neighbours, diagnostics,
+    motors and clearance arrays are of this type)."""
+    from rclpy.serialization import serialize_message
+    from std_msgs.msg import Float64MultiArray
+    return serialize_message(Float64MultiArray(data=[0.0] * values))
+
+
+def graph_agent(node, index: int, step, measure_from: float, seconds: float) -> dict:
+    """An agent with every stream of derg_agent (``--topics graph``), an executor spinning
+    a second node (a 1 Hz timer, parameter services) on another thread."""
+    import threading
+
+    import rclpy
+    from geometry_msgs.msg import PoseStamped
+    from nav_msgs.msg import Odometry
+    from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
+    from rclpy.serialization import serialize_message
+    from std_msgs.msg import Float64MultiArray
+    odom = node.create_subscription(Odometry, f'odom{index}', lambda _m: None, qos(), raw=True)
+    neighbours = node.create_subscription(Float64MultiArray, f'nb{index}', lambda _m: None,
+                                          qos(), raw=True)
+    pub = node.create_publisher(PoseStamped, f'pv{index}', qos())
+    radio = node.create_publisher(PoseStamped, f'rpv{index}', qos())
+    diag = node.create_publisher(Float64MultiArray, f'diag{index}', qos())
+    served = rclpy.create_node(f'floor_agent_{index}_served')
+    served.create_timer(1.0, lambda: None)
+    data, diagnostics, ticks = serialize_message(PoseStamped()), array(24), [0]
+
+    def tick() -> None:
+        take(odom)
+        step()
+        pub.publish(data)
+        ticks[0] += 1
+        if ticks[0] % RADIO_EVERY == 0:
+            take(neighbours)
+            radio.publish(data)
+        if ticks[0] % DIAGNOSTICS_EVERY == 0:
+            diag.publish(diagnostics)
+    executor = SingleThreadedExecutor()
+    executor.add_node(served)
+
+    def spin() -> None:
+        try:
+            executor.spin()
+        except ExternalShutdownException:
+            pass
+    spinner = threading.Thread(target=spin, daemon=True)
+    spinner.start()
+    out = loop(seconds, tick, measure_from)
+    rclpy.try_shutdown()
+    spinner.join(1.0)
+    return out
+
+
+def graph_sim(node, agents: int, measure_from: float, seconds: float) -> dict:
+    """The sim with every stream of sim_world (``--topics graph``)."""
+    from geometry_msgs.msg import PoseStamped
+    from nav_msgs.msg import Odometry
+    from rclpy.serialization import serialize_message
+    from std_msgs.msg import Float64MultiArray
+    pubs = [node.create_publisher(Odometry, f'odom{k}', qos()) for k in range(agents)]
+    radio = [node.create_publisher(Odometry, f'rodom{k}', qos()) for k in range(agents)]
+    subs = [node.create_subscription(PoseStamped, f'pv{k}', lambda _m: None, qos(), raw=True)
+            for k in range(agents)]
+    motors_pub = node.create_publisher(Float64MultiArray, 'motors', qos())
+    clearance_pub = node.create_publisher(Float64MultiArray, 'clearance', qos())
+    data, motors, clearance, ticks = (serialize_message(Odometry()), array(4 * agents),
+                                      array(8), [0])
+
+    def tick() -> None:
+        for sub in subs:
+            take(sub)
+        for p in pubs:
+            p.publish(data)
+        motors_pub.publish(motors)
+        ticks[0] += 1
+        if ticks[0] % RADIO_EVERY == 0:
+            for p in radio:
+                p.publish(data)
+        if ticks[0] % DIAGNOSTICS_EVERY == 0:
+            clearance_pub.publish(clearance)
+    return loop(seconds, tick, measure_from)
+
+
+def graph_radio(node, agents: int, measure_from: float, seconds: float) -> dict:
+    """The radio at 100 Hz (``--topics graph``): takes the 2N radio-rate copies and
+    publishes N neighbour arrays of N - 1 rows of 5."""
+    from geometry_msgs.msg import PoseStamped
+    from nav_msgs.msg import Odometry
+    from std_msgs.msg import Float64MultiArray
+    subs = [node.create_subscription(t, f'{name}{k}', lambda _m: None, qos(), raw=True)
+            for k in range(agents) for t, name in ((Odometry, 'rodom'), (PoseStamped, 'rpv'))]
+    pubs = [node.create_publisher(Float64MultiArray, f'nb{k}', qos()) for k in range(agents)]
+    rows = array(5 * (agents - 1))
+
+    def tick() -> None:
+        for sub in subs:
+            take(sub)
+        for p in pubs:
+            p.publish(rows)
+    return loop(seconds, tick, measure_from, period=RADIO_EVERY * PERIOD)
+
+
 def run_role(role: str, index: int, agents: int, seconds: float, priority: int,
-             work: str, measure_from: float) -> dict:
+             work: str, measure_from: float, topics: str = 'state') -> dict:
     import rclpy
     from geometry_msgs.msg import PoseStamped
     from nav_msgs.msg import Odometry
     from rclpy.serialization import serialize_message
+    from std_msgs.msg import Float64MultiArray
     rclpy.init()
     node = rclpy.create_node(f'floor_{role}_{index}')
     realtime(priority)
-    if role == 'agent':
+    if topics == 'graph' and role == 'agent':
+        step = governor_call() if work == 'kernel' else (lambda: None)
+        return graph_agent(node, index, step, measure_from, seconds)
+    if topics == 'graph' and role == 'sim':
+        out = graph_sim(node, agents, measure_from, seconds)
+    elif role == 'radio':
+        out = graph_radio(node, agents, measure_from, seconds)
+    elif role == 'agent':
         odom = node.create_subscription(Odometry, f'odom{index}', lambda _m: None, qos(),
                                         raw=True)
         pub = node.create_publisher(PoseStamped, f'pv{index}', qos())
@@ -125,8 +252,15 @@ def run_role(role: str, index: int, agents: int, seconds: float, priority: int,
                 pub.publish(data)
         out = loop(seconds, tick, measure_from)
     else:
+        streams = [(Odometry, 'odom'), (PoseStamped, 'pv')]
+        if topics == 'graph':
+            streams += [(Float64MultiArray, 'nb'), (Float64MultiArray, 'diag')]
         subs = [node.create_subscription(t, f'{name}{k}', lambda _m: None, qos(30), raw=True)
-                for k in range(agents) for t, name in ((Odometry, 'odom'), (PoseStamped, 'pv'))]
+                for k in range(agents) for t, name in streams]
+        if topics == 'graph':
+            subs += [node.create_subscription(Float64MultiArray, name, lambda _m: None,
+                                              qos(30), raw=True)
+                     for name in ('motors', 'clearance')]
 
         def drain() -> None:
             for sub in subs:
@@ -146,6 +280,9 @@ def main() -> None:
     parser.add_argument('--agent-work', choices=('none', 'kernel'), default='none',
                         help="kernel: each agent tick also makes the package's compiled "
                              'governor call')
+    parser.add_argument('--topics', choices=('state', 'graph'), default='state',
+                        help="graph: every stream of the graph's process layout at its rate, "
+                             'and a radio-like process (state: the odometry and p^v only)')
     parser.add_argument('--domain-id', type=int, default=int(os.environ.get('ROS_DOMAIN_ID',
                                                                              107)))
     parser.add_argument('--measure-from', type=float, default=0.0, help=argparse.SUPPRESS)
@@ -153,9 +290,10 @@ def main() -> None:
     parser.add_argument('--index', type=int, default=0, help=argparse.SUPPRESS)
     args = parser.parse_args()
     if args.role:
-        priority = 0 if args.role == 'recorder' else args.realtime
+        priority = 0 if args.role == 'recorder' else args.realtime   # the radio's too, as
+        # derg_run gives radio_bridge the 500 Hz nodes' priority
         print(json.dumps(run_role(args.role, args.index, args.agents, args.seconds, priority,
-                                  args.agent_work, args.measure_from)))
+                                  args.agent_work, args.measure_from, args.topics)))
         return
     env = dict(os.environ, ROS_DOMAIN_ID=str(args.domain_id),
                ROS_AUTOMATIC_DISCOVERY_RANGE='LOCALHOST')
@@ -165,8 +303,10 @@ def main() -> None:
                                        if args.agent_work == 'kernel' else 3.0)
     me = [sys.executable, __file__, '--agents', str(args.agents), '--seconds',
           str(args.seconds), '--realtime', str(args.realtime), '--agent-work', args.agent_work,
-          '--measure-from', repr(measure_from)]
+          '--topics', args.topics, '--measure-from', repr(measure_from)]
     roles = [('sim', 0), ('recorder', 0)] + [('agent', k) for k in range(args.agents)]
+    if args.topics == 'graph':
+        roles.insert(2, ('radio', 0))
     procs = [(role, subprocess.Popen(me + ['--role', role, '--index', str(k)], env=env,
                                      stdout=subprocess.PIPE, text=True))
              for role, k in roles]
@@ -178,7 +318,8 @@ def main() -> None:
         rows.setdefault(role, []).append(json.loads(out.strip().splitlines()[-1]))
     prio = f'SCHED_RR {args.realtime}' if args.realtime else 'normal priority'
     print(f'bench_graph_floor: {args.agents} agents, {args.seconds:g} s, {prio} '
-          f'(the recorder at normal priority), agent work: {args.agent_work}')
+          f'(the recorder at normal priority), agent work: {args.agent_work}, topics: '
+          f'{args.topics}')
     for role, got in rows.items():
         print(f'  {role:8s}: worst tick share {100 * min(r["tick_share"] for r in got):.1f}%, '
               f'worst p99 period {max(r["p99_ms"] for r in got):.2f} ms, cores median '
