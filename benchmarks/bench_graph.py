@@ -69,8 +69,11 @@ def run(scenario: str, layout: str, duration: float, out: Path, domain: int,
     cmd = [sys.executable, '-m', 'derg_ros.nodes.run_swarm', scenario, '--out', str(out),
            '--layout', layout, '--duration', str(duration), '--domain-id', str(domain),
            '--no-plots', '--realtime', str(realtime), '--record-states', record_states]
-    child = subprocess.Popen(cmd, cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
-                             text=True, start_new_session=True)
+    # the code run is this checkout's (python -m puts its folder first on the path, before
+    # any PYTHONPATH): to time another commit, run that worktree's own bench_graph.py
+    env = dict(os.environ, PYTHONPATH=str(ROOT))
+    child = subprocess.Popen(cmd, cwd=ROOT, env=env, stdout=subprocess.PIPE,
+                             stderr=subprocess.PIPE, text=True, start_new_session=True)
     try:
         stdout, stderr = child.communicate(timeout=duration + RUN_TIMEOUT)
     except subprocess.TimeoutExpired:      # Ctrl-C to the whole run, then SIGKILL
@@ -149,6 +152,11 @@ def main() -> None:
                         help="the recorder's states: the 500 Hz streams (the default) or "
                              'their radio-rate copies (derg_run --record-states)')
     args = parser.parse_args()
+    other = os.environ.get('PYTHONPATH', '')
+    if other and Path(other.split(os.pathsep)[0]).resolve() != ROOT:
+        print(f'bench_graph: PYTHONPATH={other} is ignored: the runs use the code of {ROOT} '
+              "(run the other checkout's own benchmarks/bench_graph.py to time it)",
+              file=sys.stderr)
     layouts = [(lay, int(rt)) for lay in args.layouts.split(',')
                for rt in args.realtime.split(',')]
     rows = []
