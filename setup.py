@@ -36,11 +36,11 @@ setup(
     license='Apache-2.0',
     entry_points={
         'console_scripts': [
-            'derg_sim = derg_ros.cli:main',
-            'derg_design = derg_ros.design:main',
+            'derg_sim = derg_ros.tools.derg_sim:main',
+            'derg_design = derg_ros.tools.derg_design:main',
             'derg_campaign = derg_ros.campaign.cli:main',
             'derg_faults = derg_ros.campaign.faults_cli:main',
-            'derg_fuzz = derg_ros.fuzz:main',
+            'derg_fuzz = derg_ros.tools.fuzz:main',
             'derg_agent = derg_ros.nodes.derg_agent:main',
             'derg_swarm = derg_ros.nodes.derg_swarm:main',
             'sim_world = derg_ros.nodes.sim_world:main',
@@ -48,7 +48,7 @@ setup(
             'derg_recorder = derg_ros.nodes.recorder:main',
             'derg_goal = derg_ros.nodes.derg_goal:main',
             'wand_teleop = derg_ros.nodes.wand_teleop:main',
-            'derg_run = derg_ros.nodes.run_swarm:main',
+            'derg_run = derg_ros.nodes.derg_run:main',
             'derg_warm = derg_ros.nodes.warm:main',
         ],
     },

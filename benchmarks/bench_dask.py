@@ -45,7 +45,7 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 from derg_ros.campaign.paper import CELLS  # noqa: E402  (this checkout's, not the venv's)
-from derg_ros.provenance import provenance  # noqa: E402
+from derg_ros.config.provenance import provenance  # noqa: E402
 
 DASK = ['-m', 'derg_ros.campaign']
 """How derg_campaign starts: this tree's module, on Dask (or a baseline commit's, on its pool)."""

@@ -4,8 +4,8 @@ Run: .venv/bin/python benchmarks/bench_faults.py [--worlds 25] [--horizon 30] [-
 [--profile]
 
 For each setting (2a, 1a), cell ((21, 21), (28, 28)) and fault of
-:func:`derg_ros.faults.all_faults`, one batch of ``--worlds`` worlds is flown with the code
-``derg_faults`` runs (:func:`derg_ros.campaign.faults.run_fault_chunk`), one process. It
+:func:`derg_ros.sim.faults.all_faults`, one batch of ``--worlds`` worlds is flown with the code
+``derg_faults`` runs (:func:`derg_ros.campaign.fault_runs.run_fault_chunk`), one process. It
 prints the wall time of each batch (the median of ``--repeats``), the seconds a run, and
 the whole table's wall time at ``--sims`` runs a class, level and cell on ``--jobs``
 processes, assuming the pool scales linearly (as ``bench_campaign.py`` measured for 2
@@ -26,7 +26,7 @@ import statistics
 import time
 from dataclasses import replace
 
-from derg_ros.campaign.faults import FAULT_CELLS, FAULT_SETTINGS, run_fault_chunk
+from derg_ros.campaign.fault_runs import FAULT_CELLS, FAULT_SETTINGS, run_fault_chunk
 from derg_ros.campaign.faults_cli import parse_faults
 from derg_ros.campaign.paper import CampaignParams
 

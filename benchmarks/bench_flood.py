@@ -93,7 +93,7 @@ def one_run(flood: str, rate: float, duration: float, out: Path, domain: int, *,
     env = dict(os.environ, ROS_AUTOMATIC_DISCOVERY_RANGE='LOCALHOST',
                ROS_DOMAIN_ID=str(domain))
     run = subprocess.Popen(
-        [sys.executable, '-m', 'derg_ros.nodes.run_swarm',
+        [sys.executable, '-m', 'derg_ros.nodes.derg_run',
          SCENARIO.get(flood, 'scenarios/swarm3.yaml'), '--out',
          str(out), '--domain-id', str(domain), '--duration', str(duration), '--no-plots',
          '--realtime', str(realtime), '--record-states', record_states],

@@ -47,7 +47,7 @@ def governor_factory(governor_module):
     ``designed_governor`` (in ``governor_constants``, earlier in ``governor``); before,
     ``Governor`` designed itself."""
     try:
-        from derg_ros.governor_constants import designed_governor
+        from derg_ros.design.store import designed_governor
         return designed_governor
     except ImportError:
         return getattr(governor_module, 'designed_governor', governor_module.Governor)
@@ -55,7 +55,7 @@ def governor_factory(governor_module):
 
 def case_world():
     """The issue's world: 4 walls, 5 obstacles (two of them cylinders)."""
-    from derg_ros.world import World
+    from derg_ros.core.world import World
     return World(np.array([[1.0, 0, 0], [-1.0, 0, 0], [0, 1.0, 0], [0, -1.0, 0]]),
                  np.full(4, 5.0),
                  np.array([[1, 1, 1], [2, 2, 2], [-1, -2, 1], [3, -3, 1], [0, 3, 2.0]]),
@@ -65,8 +65,8 @@ def case_world():
 def case_rows(n: int):
     """The issue's ``n`` agents (seed 0): states x (n, 12), applied v and goals r (n, 4),
     8 neighbours each (``NeighbourSet``, shapes (n, 8, ...))."""
-    from derg_ros.model import hover_state
-    from derg_ros.navigation import NeighbourSet
+    from derg_ros.core.model import hover_state
+    from derg_ros.core.navigation import NeighbourSet
     rng = np.random.default_rng(0)
     x = hover_state(rng.uniform(-2, 2, size=(n, 3)) + [0, 0, 1.0])
     x[:, 6:9] = rng.normal(scale=0.3, size=(n, 3))
@@ -78,17 +78,17 @@ def case_rows(n: int):
 
 def measure(repeats: int, scale: float = 1.0) -> dict[str, list[float]]:
     """Every case of this checkout (whatever its governor's implementation)."""
-    from derg_ros import governor as governor_module
-    from derg_ros.control import pre_stabilizing_control
-    from derg_ros.governor import governor_step
+    from derg_ros.core import governor as governor_module
+    from derg_ros.core.control import pre_stabilizing_control
+    from derg_ros.core.governor import governor_step
     make = governor_factory(governor_module)
-    from derg_ros.model import rk4_step
-    from derg_ros.navigation import NeighbourSet
-    from derg_ros.scenario import load_scenario
+    from derg_ros.config.scenario import load_scenario
+    from derg_ros.core.model import rk4_step
+    from derg_ros.core.navigation import NeighbourSet
 
     world = case_world()
     # the node path packs its world once (compiled code); older code takes the World
-    from derg_ros import world as world_module
+    from derg_ros.core import world as world_module
     packed = getattr(world_module, 'pack_world',
                      getattr(governor_module, 'pack_world', lambda w: w))(world)
     sc = load_scenario(ROOT / 'config' / 'scenarios' / 'fig13.yaml')
@@ -101,7 +101,7 @@ def measure(repeats: int, scale: float = 1.0) -> dict[str, list[float]]:
             nb = NeighbourSet(nb.points[0], nb.valid[0], nb.margin[0])
         calls = max(1, int((4000 if n == 1 else 400) * scale))
         if hasattr(governor_module, 'GovernorKernel'):     # the nodes' prepared rows
-            from derg_ros.navigation import pack_neighbours
+            from derg_ros.core.navigation import pack_neighbours
             kernel = governor_module.GovernorKernel(gov, packed, agents=n, slots=8)
             kernel.x[:], kernel.v[:], kernel.r[:] = x, v, r
             kernel.neighbours[:] = pack_neighbours(nb, (n,)).reshape(n, 8, -1)
@@ -126,8 +126,8 @@ def measure(repeats: int, scale: float = 1.0) -> dict[str, list[float]]:
 def campaign_cell_kernel(gov, governor_module, world_module):
     """``GovernorKernel.step`` of a Table 2 (34, 34) cell: 34 agents in one world of 6 walls
     and 34 cylinders, each hearing the 33 others (about what the campaign's worlds hold)."""
-    from derg_ros.model import hover_state
-    from derg_ros.world import World
+    from derg_ros.core.model import hover_state
+    from derg_ros.core.world import World
 
     rng = np.random.default_rng(1)
     n, n_o, k = 34, 34, 33

@@ -5,7 +5,7 @@ Run: .venv/bin/python benchmarks/bench_graph.py [--scenario scenarios/fig13.yaml
      [--record-states full|radio] [--keep DIR]
 
 Each run goes through ``derg_run`` (recorder, sim_world, radio_bridge, agents). Figures,
-from each 500 Hz node's own clock (derg_ros.pacing, graph.json 'ticks') over the scenario's
+from each 500 Hz node's own clock (derg_ros.runtime.pacing, graph.json 'ticks') over the scenario's
 window, from the moment derg_goal or wand_teleop starts playing to the end (the window of the
 CPU shares; start-up and DDS discovery are in graph.json's 'ticks_whole_run'): the share of the
 nominal ticks whose timer callback ran, the share of 2 ms steps run (a late tick makes up
@@ -66,7 +66,7 @@ def run(scenario: str, layout: str, duration: float, out: Path, domain: int,
         realtime: int = 0, record_states: str = 'full') -> dict:
     """One derg_run (``realtime``: SCHED_RR priority of the 500 Hz nodes, 0 off;
     ``record_states``: derg_run --record-states); returns the figures."""
-    cmd = [sys.executable, '-m', 'derg_ros.nodes.run_swarm', scenario, '--out', str(out),
+    cmd = [sys.executable, '-m', 'derg_ros.nodes.derg_run', scenario, '--out', str(out),
            '--layout', layout, '--duration', str(duration), '--domain-id', str(domain),
            '--no-plots', '--realtime', str(realtime), '--record-states', record_states]
     # the code run is this checkout's (python -m puts its folder first on the path, before

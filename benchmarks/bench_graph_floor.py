@@ -91,11 +91,11 @@ def governor_call():
     kernel``): bench_governor's case (4 walls, 5 obstacles, 8 neighbours), Fig. 13's design."""
     from bench_governor import ROOT, case_rows, case_world
 
-    from derg_ros.governor import GovernorKernel
-    from derg_ros.governor_constants import designed_governor
-    from derg_ros.navigation import pack_neighbours
-    from derg_ros.scenario import load_scenario
-    from derg_ros.world import pack_world
+    from derg_ros.config.scenario import load_scenario
+    from derg_ros.core.governor import GovernorKernel
+    from derg_ros.core.navigation import pack_neighbours
+    from derg_ros.core.world import pack_world
+    from derg_ros.design.store import designed_governor
     sc = load_scenario(ROOT / 'config' / 'scenarios' / 'fig13.yaml')
     gov = designed_governor(sc.vehicle, sc.gains, sc.erg, agent_constraints=True)
     kernel = GovernorKernel(gov, pack_world(case_world()), agents=1, slots=8)

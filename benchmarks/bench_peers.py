@@ -13,11 +13,11 @@ Run: .venv/bin/python benchmarks/bench_peers.py [--repeats 7] [--agents 28]
 3. The same CBF-QPs solved through ``qpsolvers`` by Clarabel, OSQP and ProxQP: one QP per
    call (what a node would do per tick) and all agents of the batch stacked into one sparse
    block-diagonal QP per step (what a campaign could batch), against the compiled exact
-   projection (:func:`derg_ros.projection.project_step_into`) of the same rows.
+   projection (:func:`derg_ros.core.projection.project_step_into`) of the same rows.
 
 4. The exact projection's two methods on k rows that are all candidates (random unit
    normals, bounds in [-0.5, 0] m/s, a point 2 m/s outside): the face enumeration and the
-   dual active-set method (:mod:`derg_ros.projection`), per projection; where the dual
+   dual active-set method (:mod:`derg_ros.core.projection`), per projection; where the dual
    method wins sets ``ENUMERATION_LIMIT``.
 
 Each figure is the median over repeats of a mean over many calls; every repeat is printed.
@@ -44,9 +44,10 @@ def samples_us(fn, calls: int, repeats: int, per: int = 1) -> list[float]:
 
 
 def governor(name: str, s_a: float = 1.2, cylinders: bool = False):
-    from derg_ros.config import ErgParams, FilterParams, load_vehicle_config
-    from derg_ros.config_io import config_dir
-    from derg_ros.governor_constants import designed_governor
+    from derg_ros.config.files import config_dir
+    from derg_ros.config.vehicle import load_vehicle_config
+    from derg_ros.core.params import ErgParams, FilterParams
+    from derg_ros.design.store import designed_governor
 
     vehicle, gains = load_vehicle_config(config_dir() / 'crazyflie.yaml')
     return designed_governor(vehicle, gains, ErgParams(dsm='opt_inv', kappa_s=6.0, s_a=s_a),
@@ -57,9 +58,9 @@ def governor(name: str, s_a: float = 1.2, cylinders: bool = False):
 def case(agents: int, walls: int, obstacles: int, neighbours: int, seed: int = 0,
          cylinders: bool = False):
     """States near the constraints of one world and the packed neighbour rows."""
-    from derg_ros.model import hover_state
-    from derg_ros.navigation import NEIGHBOUR_COLUMNS, NEIGHBOUR_VELOCITY
-    from derg_ros.world import World, pack_world
+    from derg_ros.core.model import hover_state
+    from derg_ros.core.navigation import NEIGHBOUR_COLUMNS, NEIGHBOUR_VELOCITY
+    from derg_ros.core.world import World, pack_world
 
     rng = np.random.default_rng(seed)
     normals = np.array([[1.0, 0, 0], [-1, 0, 0], [0, 1, 0], [0, -1, 0], [0, 0, 1],
@@ -83,8 +84,8 @@ def case(agents: int, walls: int, obstacles: int, neighbours: int, seed: int = 0
 
 
 def filter_alone(repeats: int, agents: int) -> dict:
-    from derg_ros.config import FILTERS, FilterParams
-    from derg_ros.governor import GovernorKernel
+    from derg_ros.core.governor import GovernorKernel
+    from derg_ros.core.params import FILTERS, FilterParams
 
     out = {}
     for label, (m, w, o, k) in (('1 agent, 4 walls, 5 obstacles, 8 neighbours', (1, 4, 5, 8)),
@@ -123,9 +124,9 @@ def closed_loop(repeats: int, seconds: float) -> dict:
 
 def orca_alone(agents: int, walls: int, obstacles: int, neighbours: int,
                repeats: int) -> list[float]:
-    """ORCA (RVO2 from Python, :mod:`derg_ros.peers.orca`) on the planar version of the
+    """ORCA (RVO2 from Python, :mod:`derg_ros.core.peers.orca`) on the planar version of the
     same case (cylinder agents and obstacles, vertical walls) [us per agent step]."""
-    from derg_ros.peers.orca import OrcaFilter
+    from derg_ros.core.peers.orca import OrcaFilter
 
     gov = governor('orca', cylinders=True)
     packed, x, v, r, nb = case(agents, min(walls, 4), obstacles, neighbours, cylinders=True)
@@ -146,8 +147,8 @@ def qp_solvers(repeats: int, agents: int) -> dict:
     import qpsolvers
     from scipy import sparse
 
-    from derg_ros.peers.cbf import cbf_si_rows_into, nominal_velocity_into
-    from derg_ros.projection import project_step_into
+    from derg_ros.core.peers.cbf import cbf_si_rows_into, nominal_velocity_into
+    from derg_ros.core.projection import project_step_into
 
     gov = governor('cbf_si')
     packed, _, v, r, nb = case(agents, 6, agents, agents - 1)
@@ -204,7 +205,7 @@ def qp_solvers(repeats: int, agents: int) -> dict:
 def projection_methods(repeats: int, sizes: tuple[int, ...] = (2, 4, 6, 8, 10, 12, 16, 24)
                        ) -> dict:
     """us per projection of the face enumeration and the dual method, on ``sizes`` rows."""
-    from derg_ros.projection import dual_projection_into, enumerated_projection_into
+    from derg_ros.core.projection import dual_projection_into, enumerated_projection_into
 
     rng = np.random.default_rng(3)
     out = {}

@@ -47,12 +47,12 @@ from derg_ros.nodes.lifecycle import READY  # noqa: E402 - the checkout's own pa
 PROBE = """
 import json, time
 t0 = time.perf_counter()
-from derg_ros.control import pre_stabilizing_control
-from derg_ros.governor import GovernorKernel
-from derg_ros.governor_constants import designed_governor
-from derg_ros.model import rk4_step
-from derg_ros.scenario import load_scenario
-from derg_ros.world import pack_world
+from derg_ros.core.control import pre_stabilizing_control
+from derg_ros.core.governor import GovernorKernel
+from derg_ros.design.store import designed_governor
+from derg_ros.core.model import rk4_step
+from derg_ros.config.scenario import load_scenario
+from derg_ros.core.world import pack_world
 t1 = time.perf_counter()
 sc = load_scenario({scenario!r})
 gov = designed_governor(sc.vehicle, sc.gains, sc.erg, agent_constraints=sc.n_agents > 1)
@@ -164,8 +164,8 @@ def first_pv(prefix: Path, env: dict, agent_id: int, domain: int,
     from derg_msgs_py import body_frame, odom_topic, pv_topic
     from derg_msgs_py.codecs import odometry_codec, odometry_values
     from derg_msgs_py.qos import STATE_QOS
-    from derg_ros.model import hover_state
-    from derg_ros.scenario import load_scenario
+    from derg_ros.config.scenario import load_scenario
+    from derg_ros.core.model import hover_state
     start = next(a.start for a in load_scenario(ROOT / 'config/scenarios/fig13.yaml').agents
                  if a.id == agent_id)
     values = odometry_values(hover_state(start))

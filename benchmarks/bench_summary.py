@@ -36,10 +36,10 @@ SUMMARISE = r"""
 import json, resource, sys, time
 from pathlib import Path
 start = time.perf_counter()
-from derg_msgs_py import log_summary
-from derg_ros.cli import write_outputs
+from derg_ros.tools import log_summary
+from derg_ros.sim.outputs import write_outputs
 from derg_ros.nodes import run_outputs
-from derg_ros.scenario import load_scenario
+from derg_ros.config.scenario import load_scenario
 imported = time.perf_counter()
 path, scenario_path, t0, out, plots = sys.argv[1:6]
 scenario = load_scenario(scenario_path)
@@ -115,8 +115,8 @@ def write_log(path: Path, seconds: float) -> tuple[Path, float]:
         reference_values,
     )
     from derg_msgs_py.mcap_log import McapLog
-    from derg_ros.model import hover_state
-    from derg_ros.scenario import load_scenario
+    from derg_ros.config.scenario import load_scenario
+    from derg_ros.core.model import hover_state
 
     text = (ROOT / 'config' / 'scenarios' / 'fig13.yaml').read_text()
     scenario_path = path.with_suffix('.yaml')
@@ -213,7 +213,7 @@ def main() -> None:
         tmp = Path(tmp)
         if args.log:
             log, scenario, t0 = args.log, args.scenario, args.t0
-            from derg_ros.scenario import load_scenario
+            from derg_ros.config.scenario import load_scenario
             seconds = load_scenario(scenario).duration
         else:
             log = tmp / 'run.mcap'

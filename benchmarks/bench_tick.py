@@ -70,14 +70,14 @@ def fly(scenario_path: Path, seconds: float, layout: str, cold_mb: float = 0.0
 
     from derg_msgs_py import agent_namespace
     from derg_msgs_py.codecs import neighbours_message, odometry_values, pose_from_reference
-    from derg_ros import governor
-    from derg_ros.agent import PaddedTables
-    from derg_ros.control import Controller, pre_stabilizing_control
-    from derg_ros.model import hover_state, rk4_step
+    from derg_ros.config.scenario import load_scenario
+    from derg_ros.core import governor
+    from derg_ros.core.control import Controller, pre_stabilizing_control
+    from derg_ros.core.model import hover_state, rk4_step
     from derg_ros.nodes.derg_agent import AgentNode, compile_tick, tick_agents
     from derg_ros.nodes.streams import HandedStream
-    from derg_ros.pacing import FixedRateClock
-    from derg_ros.scenario import load_scenario
+    from derg_ros.runtime.agent import PaddedTables
+    from derg_ros.runtime.pacing import FixedRateClock
 
     scenario = load_scenario(scenario_path)
     clock = [100.0]
@@ -97,7 +97,7 @@ def fly(scenario_path: Path, seconds: float, layout: str, cold_mb: float = 0.0
     step = governor.GovernorKernel.step
     timed = Timed(step, spent, 'kernel', on)
     governor.GovernorKernel.step = lambda self, steps=1: timed(self, steps)   # a method again
-    from derg_ros import agent as agent_module
+    from derg_ros.runtime import agent as agent_module
     fused = getattr(agent_module, 'neighbour_and_governor_rows', None)
     if fused is not None:       # the neighbour rules and the step in one compiled call
         agent_module.neighbour_and_governor_rows = Timed(fused, spent, 'kernel', on)

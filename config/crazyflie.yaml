@@ -1,5 +1,5 @@
 # Crazyflie 2.1 model and pre-stabilizing controller gains (paper section 8.1-8.2).
-# Units are SI throughout. Loaded by derg_ros.config.load_vehicle_config().
+# Units are SI throughout. Loaded by derg_ros.config.vehicle.load_vehicle_config().
 fileversion: 1
 
 vehicle:

@@ -3,6 +3,9 @@
 Agent i lives in namespace ``/cf{i}`` (the Crazyswarm2 convention). Topic names are here;
 QoS profiles in :mod:`derg_msgs_py.qos`; codecs between numpy arrays and messages in
 :mod:`derg_msgs_py.codecs`. Quaternions are ROS's (x, y, z, w) everywhere.
+
+May import: :mod:`derg_ros.core` (the compiled codecs' helpers and the rotation
+conventions) and ROS's message packages; nothing of the simulator.
 """
 
 WAND_TOPIC = '/wand/pose'

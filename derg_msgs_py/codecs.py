@@ -33,8 +33,8 @@ from rclpy.serialization import deserialize_message, serialize_message
 from std_msgs.msg import Float64MultiArray, MultiArrayDimension
 
 from derg_msgs_py import WORLD_FRAME
-from derg_ros.compiled import kernel, writable
-from derg_ros.rotation import (
+from derg_ros.core.compiled import kernel, writable
+from derg_ros.core.rotation import (
     body_from_entries,
     body_from_world,
     euler_from_quaternion,
@@ -59,7 +59,7 @@ DIAGNOSTIC_FIELDS = ('delta', 'dsm_s', 'dsm_w', 'dsm_o', 'dsm_a', 'dsm_yaw',
                      'rho_x', 'rho_y', 'rho_z', 'rho_psi', 'hold', 'odom_age',
                      'neighbours', 'v_x', 'v_y', 'v_z', 'v_psi', 'silent_neighbour',
                      'silent_for')
-"""Entries of the diagnostics array. ``hold`` is a :data:`derg_ros.agent.HOLD_REASONS`
+"""Entries of the diagnostics array. ``hold`` is a :data:`derg_ros.runtime.agent.HOLD_REASONS`
 code, ``odom_age`` [s], ``neighbours`` the count in range; inactive DSM terms are +inf;
 ``silent_neighbour`` the id of the neighbour silent longest (its newest point older than
 the timeout; 0 when none) and ``silent_for`` how long [s] (0 when none)."""
@@ -67,7 +67,7 @@ the timeout; 0 when none) and ``silent_for`` how long [s] (0 when none)."""
 CLEARANCE_FIELDS = ('stamp', 'pair', 'obstacle', 'wall')
 """Entries of a ``/sim_world/clearance`` array: the simulated time [s] of the window's last
 step, then the window's smallest pair distance, obstacle clearance (9) and wall clearance
-(8) [m] (+inf where the world has none; ``derg_ros.world.clearance_minima_into``)."""
+(8) [m] (+inf where the world has none; ``derg_ros.core.world.clearance_minima_into``)."""
 
 
 def stamp_seconds(stamp: Any) -> float:
@@ -577,7 +577,7 @@ _entries = kernel(rotation_entries)
 _quaternion = kernel(quaternion_from_euler)
 _body = kernel(body_from_entries)
 _world = kernel(world_from_entries)
-""":mod:`derg_ros.rotation`'s functions compiled for the 500 Hz codecs: numpy's calls on a
+""":mod:`derg_ros.core.rotation`'s functions compiled for the 500 Hz codecs: numpy's calls on a
 handful of floats cost several times the arithmetic (157 µs a tick for 9 agents)."""
 
 
@@ -635,7 +635,7 @@ class OdometryMessages:
 
 def odometry_values(x: np.ndarray) -> np.ndarray:
     """The 13 :data:`ODOM_FIELDS` values of 12-states x, (..., 12) -> (..., 13): the
-    quaternion and body-frame twist of :mod:`derg_ros.rotation`, compiled; one call for a
+    quaternion and body-frame twist of :mod:`derg_ros.core.rotation`, compiled; one call for a
     whole swarm."""
     x = np.asarray(x, dtype=np.float64)
     flat = np.ascontiguousarray(x.reshape(-1, 12))
@@ -651,7 +651,7 @@ _euler_unit = kernel(euler_of_unit_quaternion)
 @kernel
 def _euler_rows(q: np.ndarray, out: np.ndarray, ok: np.ndarray) -> None:
     """(roll, pitch, yaw) of quaternions q (K, 4) (x, y, z, w) into out (K, 3), as
-    :func:`~derg_ros.rotation.euler_from_quaternion`; ok False (and NaN) for a zero or
+    :func:`~derg_ros.core.rotation.euler_from_quaternion`; ok False (and NaN) for a zero or
     non-finite one."""
     for i in range(q.shape[0]):
         x, y, z, w = _unit(q[i, 0], q[i, 1], q[i, 2], q[i, 3])

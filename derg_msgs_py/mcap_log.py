@@ -174,7 +174,7 @@ def read_log_batches(path: str | Path) -> Iterator[dict[str, tuple[list[int], li
     Message records are walked here with :mod:`struct` (MCAP's layouts: opcode and length;
     a chunk's times, sizes and compression; a message's channel id, sequence, log and
     publish time, then its data), several times faster than the package's own per-record
-    parsing, for :func:`~derg_msgs_py.log_summary.result_from_log`
+    parsing, for :func:`~derg_ros.tools.log_summary.result_from_log`
     (benchmarks/bench_summary.py). A log cut short is read up to where it stops."""
     schemas: dict[int, str] = {}
     channels: dict[int, tuple[str, int]] = {}

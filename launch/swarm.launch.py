@@ -32,9 +32,9 @@ def swarm_nodes(context, *_args, **_kwargs):
     """The graph's processes as launch_ros Node actions, once the arguments are known."""
     from pathlib import Path
 
+    from derg_ros.config.scenario import load_scenario
     from derg_ros.nodes.graph_spec import graph_nodes
     from derg_ros.nodes.parameters import resolve_config
-    from derg_ros.scenario import load_scenario
 
     def value(name):
         return LaunchConfiguration(name).perform(context)

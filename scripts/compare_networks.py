@@ -84,7 +84,7 @@ def main(argv: list[str] | None = None) -> int:
     common = ['--no-plots'] + (['--duration', str(args.duration)] if args.duration else []) \
         + (['--realtime', str(args.realtime)] if args.realtime else [])
     scen = 'scenarios/fig13.yaml'
-    local = [PY, '-m', 'derg_ros.nodes.run_swarm', scen]
+    local = [PY, '-m', 'derg_ros.nodes.derg_run', scen]
     hosts = ['bash', 'scripts/multihost.sh', '--hosts', str(args.hosts)]
     netem = (f'delay {args.delay * 1e3:g}ms {args.jitter * 1e3:g}ms '
              f'loss {args.loss * 100:g}%')

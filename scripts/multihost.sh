@@ -135,7 +135,7 @@ agents=$(IFS=,; echo "${names[*]:1}")
 echo "multihost.sh: hosts ${names[*]} on 10.201.0.0/24 (agents on $agents)" \
      "${netem:+netem '$netem'}${netem_user:+user-space netem '$netem_user'}${drop:+drop $drop %}"
 code=0
-ip netns exec "${names[0]}" .venv/bin/python -m derg_ros.nodes.run_swarm "$scenario" \
+ip netns exec "${names[0]}" .venv/bin/python -m derg_ros.nodes.derg_run "$scenario" \
   --out "$out" --domain-id "$ROS_DOMAIN_ID" --agent-netns "$agents" "$@" || code=$?
 {
   echo '{'

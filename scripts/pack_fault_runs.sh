@@ -1,7 +1,7 @@
 #!/usr/bin/env bash
 # Pack a fault campaign's rows (DIR/runs/*.jsonl) into DEST, one xz archive per fault class
 # (runs_<class>.tar.xz, every setting, level and cell of that class), each under 1 MB, with
-# their checksums in DEST/SHA256SUMS. The classes are derg_ros.faults.FAULT_LEVELS.
+# their checksums in DEST/SHA256SUMS. The classes are derg_ros.sim.faults.FAULT_LEVELS.
 #
 #   bash scripts/pack_fault_runs.sh DIR DEST
 #
@@ -24,7 +24,7 @@ if ! compgen -G "$dir/runs/*.jsonl" > /dev/null; then
     exit 2
 fi
 kinds="$(cd "$here" && PYTHONPATH="$here" "$python" -c \
-    'from derg_ros.faults import FAULT_LEVELS; print(*FAULT_LEVELS)')"
+    'from derg_ros.sim.faults import FAULT_LEVELS; print(*FAULT_LEVELS)')"
 rm -f "$dest"/runs_*.tar.xz "$dest/SHA256SUMS"
 packed=0
 cd "$dir"

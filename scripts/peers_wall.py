@@ -17,12 +17,14 @@ import argparse
 
 import numpy as np
 
-from derg_ros.config import FILTERS, ErgParams, FilterParams, load_vehicle_config
-from derg_ros.config_io import config_dir
-from derg_ros.governor_constants import attitude_lag, designed_governor
-from derg_ros.model import hover_state
-from derg_ros.simulator import simulate_batch
-from derg_ros.world import World
+from derg_ros.config.files import config_dir
+from derg_ros.config.vehicle import load_vehicle_config
+from derg_ros.core.governor_constants import attitude_lag
+from derg_ros.core.model import hover_state
+from derg_ros.core.params import FILTERS, ErgParams, FilterParams
+from derg_ros.core.world import World
+from derg_ros.design.store import designed_governor
+from derg_ros.sim.simulator import simulate_batch
 
 WALL = 2.0
 START, GOAL = -1.0, 6.0

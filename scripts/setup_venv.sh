@@ -1,11 +1,12 @@
 #!/usr/bin/env bash
-# Create and fill .venv at the repo root if it is missing or its requirements changed.
+# Create and fill .venv at the repo root if it is missing or its requirements or entry points
+# changed (setup.py: a console script that moved must be installed again).
 set -euo pipefail
 root="$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)"
 cd "$root"
 py="${PYTHON:-python3}"
 stamp=.venv/.requirements.sha
-want="$(cat requirements.txt requirements-ros.txt requirements-nodeps.txt | sha256sum | cut -d' ' -f1)"
+want="$(cat requirements.txt requirements-ros.txt requirements-nodeps.txt setup.py | sha256sum | cut -d' ' -f1)"
 if [ ! -x .venv/bin/python ]; then
   "$py" -m venv .venv
 fi

@@ -14,10 +14,11 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from derg_ros.config import ErgParams, load_vehicle_config
-from derg_ros.metrics import summarize
-from derg_ros.scenario import load_scenario
-from derg_ros.simulator import simulate
+from derg_ros.config.scenario import load_scenario
+from derg_ros.config.vehicle import load_vehicle_config
+from derg_ros.core.params import ErgParams
+from derg_ros.sim.metrics import summarize
+from derg_ros.sim.simulator import simulate
 
 ROOT = Path(__file__).resolve().parent.parent
 SCENARIOS = ROOT / 'config' / 'scenarios'

@@ -107,11 +107,11 @@ class SwarmLoop:
 
     def __init__(self, scenario_path: Path, *, clock: FakeClock | None = None,
                  radius: float | None = None, **params) -> None:
-        from derg_ros.agent import PaddedTables
-        from derg_ros.control import Controller
-        from derg_ros.model import hover_state
-        from derg_ros.pacing import FixedRateClock
-        from derg_ros.scenario import load_scenario
+        from derg_ros.config.scenario import load_scenario
+        from derg_ros.core.control import Controller
+        from derg_ros.core.model import hover_state
+        from derg_ros.runtime.agent import PaddedTables
+        from derg_ros.runtime.pacing import FixedRateClock
 
         self.scenario = load_scenario(scenario_path)
         self.clock = clock or FakeClock()
@@ -148,8 +148,8 @@ class SwarmLoop:
     def run(self, seconds: float, attack: Callable[[SwarmLoop], None] | None = None) -> None:
         """Fly ``seconds`` of the scenario."""
         from derg_msgs_py.codecs import decode_reference
-        from derg_ros.control import pre_stabilizing_control
-        from derg_ros.model import rk4_step
+        from derg_ros.core.control import pre_stabilizing_control
+        from derg_ros.core.model import rk4_step
         from derg_ros.nodes.derg_agent import tick_agents
 
         for _ in range(int(round(seconds / self.dt))):

@@ -8,9 +8,9 @@ import pytest
 
 from derg_ros.campaign import CELLS as PAPER_CELLS
 from derg_ros.campaign import PAPER_TABLE2, SETTINGS, CampaignParams, cached_governor, main
-from derg_ros.governor import governor_step
-from derg_ros.model import hover_state
-from derg_ros.world import World
+from derg_ros.core.governor import governor_step
+from derg_ros.core.model import hover_state
+from derg_ros.core.world import World
 
 CELLS = '0,1;5,5;13,13'
 
@@ -39,8 +39,8 @@ def test_verdicts_follow_the_criteria_and_tell_static_deadlocks():
     D_moving (short of it, still moving), and the speeds of the agents short of their
     goals, which leave out unstable agents and arrived ones."""
     from derg_ros.campaign import run_verdicts
-    from derg_ros.simulator import BatchStats
-    from derg_ros.verdicts import AT_REST_SPEED, DEADLOCK_ERROR
+    from derg_ros.core.verdicts import AT_REST_SPEED, DEADLOCK_ERROR
+    from derg_ros.sim.simulator import BatchStats
 
     stats = BatchStats(
         min_pair_distance=np.array([0.15, 3.0, 3.0, 3.0]),        # world 0: closer than 2 R_a
@@ -145,7 +145,7 @@ def test_retiring_arrived_worlds_changes_no_verdict():
     """Worlds that arrive leave the batch; the others' statistics are unchanged and the
     retired worlds' ones are within the arrival tolerances of the full-horizon run."""
     from derg_ros.campaign import prepare_chunk, simulate_chunk
-    from derg_ros.simulator import ARRIVED_ERROR, ARRIVED_SPEED, simulate_batch
+    from derg_ros.sim.simulator import ARRIVED_ERROR, ARRIVED_SPEED, simulate_batch
 
     params = CampaignParams()
     chunk = prepare_chunk('2a', (0, 2), list(range(6)), params)
@@ -176,7 +176,7 @@ def test_explain_finds_a_head_on_deadlock_at_rest(tmp_path, capsys):
     alpha = 0 the repulsion (35) cancels the attraction (26) at the margin, and agent 0 stops
     there for good. The explanation shows it at rest, |rho| ~ 0, in agent 1's influence."""
     from derg_ros.campaign import explain_chunk, prepare_chunk
-    from derg_ros.verdicts import AT_REST_SPEED
+    from derg_ros.core.verdicts import AT_REST_SPEED
 
     params = CampaignParams(horizon=12.0)
     chunk = prepare_chunk('2a', (0, 2), [0], params)
@@ -225,7 +225,7 @@ def test_explain_dates_an_instability_and_its_saturation():
     becomes unstable when it flips past 85 deg, and the explanation says when, how far, and
     how much of the second before was saturated."""
     from derg_ros.campaign.explain import _unstable_agents
-    from derg_ros.verdicts import CRASH_TILT
+    from derg_ros.core.verdicts import CRASH_TILT
 
     gov = cached_governor('1b', CampaignParams())
     dt, steps = gov.erg.dt, 1200

@@ -9,9 +9,9 @@ import numpy as np
 import pytest
 from harness import CRAZYFLIE
 
-from derg_ros.config_io import ConfigError
-from derg_ros.scenario import load_scenario
-from derg_ros.simulator import first_steps_at_or_after, simulate
+from derg_ros.config.scenario import load_scenario
+from derg_ros.core.checks import ConfigError
+from derg_ros.sim.simulator import first_steps_at_or_after, simulate
 
 pytestmark = pytest.mark.integration
 R_A = 0.08
@@ -40,7 +40,7 @@ def pair(tmp_path, *, gap=3.0, s_a=0.7, policy='decentralized', shape='cylinder'
 
 
 def test_the_worst_case_point_never_lies_behind_the_reference():
-    from derg_ros.navigation import (
+    from derg_ros.core.navigation import (
         ConstraintTuning,
         NeighbourSet,
         agent_constraints_into,
@@ -48,7 +48,7 @@ def test_the_worst_case_point_never_lies_behind_the_reference():
         pack_neighbours,
         tuning_vector,
     )
-    from derg_ros.receiver import WORST_CASE_EPSILON, worst_case_reference
+    from derg_ros.radio.receiver import WORST_CASE_EPSILON, worst_case_reference
     p_v = np.array([0.0, 0.0, 1.0])
     s_a = 0.7
     far = worst_case_reference(np.array([[2.0, 0.0, 1.0]]), p_v, s_a)
@@ -109,15 +109,15 @@ def test_a_goal_between_two_steps_is_applied_at_the_next_one(tmp_path):
 # ------------------------------------------------------------- the motor-limit certificate
 
 def _design():
-    from derg_ros.config import ErgParams
-    from derg_ros.control import Controller
-    from derg_ros.design import design_erg
+    from derg_ros.core.control import Controller
+    from derg_ros.core.params import ErgParams
+    from derg_ros.design.offline import design_erg
     vehicle, gains = CRAZYFLIE_CONFIG
     return design_erg(vehicle, gains, ErgParams()), Controller(vehicle, gains)
 
 
 def _crazyflie_config():
-    from derg_ros.config import load_vehicle_config
+    from derg_ros.config.vehicle import load_vehicle_config
     return load_vehicle_config(CRAZYFLIE)
 
 
@@ -129,8 +129,8 @@ def test_the_saturation_set_keeps_the_motors_in_limits_in_the_full_loop(strategy
     """From states of the certified set (V <= Gamma, the shipped inner-loop bounds, motor
     margin above its reserve), the 12-state loop with the reference held keeps every U_j
     in [U_min, U_max] for 2 s."""
-    from derg_ros.config import AttitudeSet
-    from derg_ros.verification import certify_saturation_set
+    from derg_ros.core.params import AttitudeSet
+    from derg_ros.design.verification import certify_saturation_set
     design, ctrl = _design()
     report = certify_saturation_set(design, ctrl, AttitudeSet(), strategy=strategy, n=400,
                                     seed=11)
@@ -141,8 +141,8 @@ def test_the_saturation_set_keeps_the_motors_in_limits_in_the_full_loop(strategy
 def test_the_full_loop_check_finds_a_set_that_is_too_large():
     """The same check fails with yaw rates up to 2 rad/s in the set (what the paper's yaw
     DSM (56) lets psi^v reach at kappa_{s,psi} = 1.8): the check can fail."""
-    from derg_ros.config import AttitudeSet
-    from derg_ros.verification import certify_saturation_set
+    from derg_ros.core.params import AttitudeSet
+    from derg_ros.design.verification import certify_saturation_set
     design, ctrl = _design()
     report = certify_saturation_set(design, ctrl, AttitudeSet(yaw_rate=2.0, motor_reserve=0.0),
                                     strategy='opt_inv', n=400, seed=11)
@@ -154,11 +154,11 @@ def test_the_inner_loop_bounds_stop_the_reference():
     """A yaw rate beyond the set's bound makes Delta^s and Delta_psi zero (the reference
     holds); the same state at rest moves it. Off (attitude_set: false), the paper's DSMs
     alone would move it."""
-    from derg_ros.config import ErgParams
-    from derg_ros.governor import governor_step
-    from derg_ros.governor_constants import designed_governor
-    from derg_ros.model import hover_state
-    from derg_ros.world import World
+    from derg_ros.core.governor import governor_step
+    from derg_ros.core.model import hover_state
+    from derg_ros.core.params import ErgParams
+    from derg_ros.core.world import World
+    from derg_ros.design.store import designed_governor
     vehicle, gains = CRAZYFLIE_CONFIG
     x = hover_state(np.array([0.0, 0.0, 1.0]))
     v = np.array([0.0, 0.0, 1.0, 0.0])
@@ -177,7 +177,7 @@ def test_the_inner_loop_bounds_stop_the_reference():
 def test_the_attitude_set_is_read_from_the_erg_mapping():
     """``erg.attitude_set``: false for the paper's DSMs alone, a mapping overrides single
     bounds, a misspelt bound is refused with its name."""
-    from derg_ros.config import AttitudeSet, parse_erg
+    from derg_ros.core.params import AttitudeSet, parse_erg
     assert parse_erg({}).attitude_set == AttitudeSet()
     assert parse_erg({'attitude_set': False}).attitude_set is None
     assert parse_erg({'attitude_set': {'yaw_rate': 0.4}}).attitude_set == AttitudeSet(

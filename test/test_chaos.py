@@ -27,7 +27,7 @@ def start_run(out: Path, domain: int, *args: str, duration: float = 10.0) -> sub
     """derg_run on swarm3 in its own session (so the test can clean up by process group)."""
     env = dict(os.environ, ROS_AUTOMATIC_DISCOVERY_RANGE='LOCALHOST')
     return subprocess.Popen(
-        [sys.executable, '-m', 'derg_ros.nodes.run_swarm', str(SCENARIOS / 'swarm3.yaml'),
+        [sys.executable, '-m', 'derg_ros.nodes.derg_run', str(SCENARIOS / 'swarm3.yaml'),
          '--out', str(out), '--domain-id', str(domain), '--no-plots', '--duration',
          str(duration), *args], cwd=ROOT, env=env, stdout=subprocess.PIPE,
         stderr=subprocess.STDOUT, text=True, start_new_session=True)
@@ -161,7 +161,7 @@ def test_a_stalled_sim_world_makes_every_agent_hold_then_resume(tmp_path, ros_do
 
     from derg_msgs_py import diagnostics_topic, odom_topic, pv_topic
     from derg_msgs_py.codecs import DIAGNOSTIC_FIELDS, decode_reference, pose_codec
-    from derg_msgs_py.log_summary import long_holds
+    from derg_ros.tools.log_summary import long_holds
 
     out = tmp_path / 'stop'
 
@@ -284,7 +284,7 @@ from nav_msgs.msg import Odometry
 from std_msgs.msg import Float64MultiArray
 from derg_msgs_py.codecs import neighbours_message, odometry_from_state, pose_from_reference
 from derg_msgs_py.qos import GOAL_PUB_QOS, STATE_QOS
-from derg_ros.model import hover_state
+from derg_ros.core.model import hover_state
 
 rclpy.init()
 node = rclpy.create_node('attacker')
@@ -394,7 +394,7 @@ def test_a_node_that_will_not_stop_leaves_its_stacks_in_its_log(tmp_path, ros_en
     """derg_run stops a node that takes neither SIGINT nor SIGTERM with SIGKILL, but first
     has it print every thread's stack into its log (faulthandler on SIGUSR1, set up by
     ``init_ros``), so a hung teardown in CI says where it hung."""
-    from derg_ros.nodes.run_swarm import Graph
+    from derg_ros.nodes.derg_run import Graph
     graph = Graph(tmp_path, ros_env)
     graph.start('stuck', [sys.executable, '-c', HUNG_NODE])
     end = time.monotonic() + 60                       # its first line: it is stuck now

@@ -9,8 +9,8 @@ import pytest
 import yaml
 from conftest import ROOT, SCENARIOS  # noqa: I001
 
-from derg_ros.metrics import settling_times
-from derg_ros.scenario import load_scenario
+from derg_ros.config.scenario import load_scenario
+from derg_ros.sim.metrics import settling_times
 
 AGENT_KEYS = {'peak_speed', 'settling_time', 'min_dsm', 'u_min', 'u_max', 'min_wall_clearance',
               'min_obstacle_clearance', 'final_error', 'unstable'}
@@ -24,8 +24,8 @@ def test_derg_sim_writes_its_outputs(tmp_path):
     scenario = tmp_path / 'short.yaml'
     scenario.write_text(yaml.safe_dump(data))
     out = tmp_path / 'out'
-    subprocess.run([sys.executable, '-m', 'derg_ros.cli', str(scenario), '--out', str(out),
-                    '--dsm', 'opt_lyap'], check=True, capture_output=True, cwd=ROOT)
+    subprocess.run([sys.executable, '-m', 'derg_ros.tools.derg_sim', str(scenario), '--out',
+                    str(out), '--dsm', 'opt_lyap'], check=True, capture_output=True, cwd=ROOT)
     summary = json.loads((out / 'summary.json').read_text())
     assert summary['dsm'] == 'opt_lyap'
     assert AGENT_KEYS <= set(summary['agents'][0])
@@ -72,7 +72,7 @@ def test_the_simulator_reports_its_progress_without_changing_the_run():
     simulated time and at the end, and the result is the same as without it."""
     import dataclasses
 
-    from derg_ros.simulator import simulate
+    from derg_ros.sim.simulator import simulate
     sc = dataclasses.replace(load_scenario(SCENARIOS / 'fig8.yaml'), duration=2.0)
     calls = []
     with_bar = simulate(sc, progress=lambda done, total: calls.append((done, total)))

@@ -5,18 +5,19 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from derg_ros.closed_loop import ClosedLoop, running_min
-from derg_ros.control import pre_stabilizing_control
-from derg_ros.governor import governor_step
-from derg_ros.governor_constants import designed_governor
-from derg_ros.instability import tilted_time_after, unstable_now
-from derg_ros.model import ATT, POS, VEL, hover_state, rk4_step
-from derg_ros.radio import RadioParams, RadioState
-from derg_ros.rotation import tilt_angle
-from derg_ros.scenario import load_scenario
-from derg_ros.simulator import BatchStats, pair_distances
-from derg_ros.verdicts import CRASH_TILT
-from derg_ros.world import World, clearances, norm, pack_world
+from derg_ros.config.scenario import load_scenario
+from derg_ros.core.control import pre_stabilizing_control
+from derg_ros.core.governor import governor_step
+from derg_ros.core.instability import tilted_time_after, unstable_now
+from derg_ros.core.model import ATT, POS, VEL, hover_state, rk4_step
+from derg_ros.core.rotation import tilt_angle
+from derg_ros.core.verdicts import CRASH_TILT
+from derg_ros.core.world import World, clearances, norm, pack_world
+from derg_ros.design.store import designed_governor
+from derg_ros.radio.channel import RadioState
+from derg_ros.radio.link import RadioParams
+from derg_ros.sim.closed_loop import ClosedLoop, running_min
+from derg_ros.sim.simulator import BatchStats, pair_distances
 
 pytestmark = pytest.mark.unit
 

@@ -32,8 +32,8 @@ from derg_msgs_py.codecs import (
     state_from_odometry,
     state_from_odometry_values,
 )
-from derg_ros.model import rotation_matrix
-from derg_ros.rotation import euler_from_quaternion, quaternion_from_euler
+from derg_ros.core.model import rotation_matrix
+from derg_ros.core.rotation import euler_from_quaternion, quaternion_from_euler
 
 pytestmark = pytest.mark.unit
 finite = st.floats(-5.0, 5.0)

@@ -24,13 +24,13 @@ from rclpy.experimental import EventsExecutor
 from derg_msgs_py import WAND_TOPIC, goal_topic
 from derg_msgs_py.codecs import pose_from_reference
 from derg_msgs_py.qos import GOAL_PUB_QOS, WAND_QOS
-from derg_ros.compiled import compiled_signatures
+from derg_ros.core.compiled import compiled_signatures
 from derg_ros.nodes.lifecycle import compile_before_ready
 from derg_ros.nodes.derg_agent import AgentNode
 from derg_ros.nodes.derg_swarm import SwarmHost
 from derg_ros.nodes.radio_bridge import RadioBridge
 from derg_ros.nodes.sim_world import SimWorld
-from derg_ros.scenario import load_scenario
+from derg_ros.config.scenario import load_scenario
 
 scenario_path, layout, extra = sys.argv[1], sys.argv[2], sys.argv[3:]
 scenario = load_scenario(scenario_path)

@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 from numba.core.caching import CacheImpl
 
-from derg_ros import compiled
+from derg_ros.core import compiled
 
 pytestmark = pytest.mark.unit
 

@@ -7,9 +7,9 @@ import pytest
 import yaml
 from conftest import ROOT, SCENARIOS  # noqa: I001
 
-from derg_ros.config import load_vehicle_config
-from derg_ros.config_io import ConfigError
-from derg_ros.scenario import load_scenario
+from derg_ros.config.scenario import load_scenario
+from derg_ros.config.vehicle import load_vehicle_config
+from derg_ros.core.checks import ConfigError
 
 pytestmark = pytest.mark.unit
 
@@ -64,18 +64,18 @@ def test_bad_erg_field(tmp_path):
         load_scenario(path)
 
 
-@pytest.mark.parametrize('tool', ['derg_ros.cli', 'derg_ros.design'])
+@pytest.mark.parametrize('tool', ['derg_ros.tools.derg_sim', 'derg_ros.tools.derg_design'])
 def test_clis_report_without_traceback(tmp_path, tool):
     """A vehicle of mass 0 is refused by name, in one line: by derg_design given the
     vehicle file, and by derg_sim given a scenario whose vehicle_config is that file."""
     path = _vehicle_file(tmp_path, lambda d: d['vehicle'].__setitem__('mass', 0.0))
-    if tool.endswith('cli'):
+    if tool.endswith('derg_sim'):
         scenario = yaml.safe_load((SCENARIOS / 'fig8.yaml').read_text())
         scenario['vehicle_config'] = str(path)
         path = tmp_path / 'scenario.yaml'
         path.write_text(yaml.safe_dump(scenario))
     args = [sys.executable, '-m', tool, str(path)] + (['--out', str(tmp_path)]
-                                                       if tool.endswith('cli') else [])
+                                                       if tool.endswith('derg_sim') else [])
     out = subprocess.run(args, capture_output=True, text=True, cwd=ROOT)
     assert out.returncode == 2
     assert 'Traceback' not in out.stderr

@@ -3,13 +3,13 @@
 import numpy as np
 import pytest
 
-from derg_ros.control import (
+from derg_ros.core.control import (
     Controller,
     attitude_error,
     desired_attitude,
     pre_stabilizing_control,
 )
-from derg_ros.model import hover_state, rk4_step, rotation_matrix
+from derg_ros.core.model import hover_state, rk4_step, rotation_matrix
 
 pytestmark = pytest.mark.unit
 

@@ -8,8 +8,8 @@ import numpy as np
 import pytest
 from conftest import ROOT
 
-from derg_ros.control import Controller
-from derg_ros.design import (
+from derg_ros.core.control import Controller
+from derg_ros.design.offline import (
     PAPER_P_T,
     design_erg,
     gamma_agent,
@@ -23,7 +23,7 @@ from derg_ros.design import (
     thrust_thresholds,
     tilted_outer_loop,
 )
-from derg_ros.verification import verify_design
+from derg_ros.design.verification import verify_design
 
 pytestmark = pytest.mark.unit
 GAINS = [(13.0, 5.0, 0.5), (8.0, 3.0, 0.3), (20.0, 7.0, 0.7), (2.0, 6.0, 0.1)]
@@ -128,7 +128,7 @@ def test_each_level_set_is_safe_from_its_boundary(design, crazyflie):
 def test_derg_design_verify_reports_the_boundary_simulations():
     """``derg_design --verify N`` adds each saturation set's worst thrusts from N boundary
     starts to the JSON, within the limits for the shipped Crazyflie design (exit 0)."""
-    out = subprocess.run([sys.executable, '-m', 'derg_ros.design',
+    out = subprocess.run([sys.executable, '-m', 'derg_ros.tools.derg_design',
                           str(ROOT / 'config' / 'crazyflie.yaml'), '--verify', '40'],
                          capture_output=True, text=True, cwd=ROOT, timeout=600)
     assert out.returncode == 0, out.stderr
@@ -140,7 +140,7 @@ def test_derg_design_verify_reports_the_boundary_simulations():
 
 
 def test_derg_design_cli_prints_json():
-    out = subprocess.run([sys.executable, '-m', 'derg_ros.design',
+    out = subprocess.run([sys.executable, '-m', 'derg_ros.tools.derg_design',
                           str(ROOT / 'config' / 'crazyflie.yaml'), '--json'],
                          capture_output=True, text=True, check=True, cwd=ROOT)
     data = json.loads(out.stdout)
@@ -153,8 +153,9 @@ def test_derg_design_cli_prints_json():
 # The shipped offline design (issue 13): nodes load it instead of solving at start.
 
 def _configs():
-    from derg_ros.config import ErgParams, load_vehicle_config
-    from derg_ros.scenario import load_scenario
+    from derg_ros.config.scenario import load_scenario
+    from derg_ros.config.vehicle import load_vehicle_config
+    from derg_ros.core.params import ErgParams
     out = [('crazyflie.yaml', *load_vehicle_config(ROOT / 'config' / 'crazyflie.yaml'),
             ErgParams())]
     for path in sorted((ROOT / 'config' / 'scenarios').glob('*.yaml')):
@@ -165,7 +166,7 @@ def _configs():
 
 def test_every_config_has_a_shipped_design_equal_to_the_solver():
     """A config changed without ``derg_design --write`` fails here, naming it."""
-    from derg_ros.design_store import (
+    from derg_ros.design.store import (
         design_from_record,
         design_inputs,
         inputs_hash,
@@ -188,14 +189,14 @@ def test_every_config_has_a_shipped_design_equal_to_the_solver():
 def test_a_shipped_design_needs_no_solver_and_a_missing_one_names_derg_design(monkeypatch):
     from dataclasses import replace
 
-    from derg_ros.config_io import ConfigError
-    from derg_ros.design_store import offline_design
+    from derg_ros.core.checks import ConfigError
+    from derg_ros.design.store import offline_design
     name, vehicle, gains, erg = _configs()[0]
     monkeypatch.setitem(sys.modules, 'cvxpy', None)         # import cvxpy raises ImportError
     with pytest.raises(ImportError):
         design_erg(vehicle, gains, erg)
     shipped = offline_design(vehicle, gains, erg)           # no solver needed
-    from derg_ros.governor_constants import designed_governor
+    from derg_ros.design.store import designed_governor
     assert designed_governor(vehicle, gains, erg).design.to_json() == shipped.to_json()  # nodes'
     assert shipped.gamma_agent == pytest.approx(gamma_agent(erg.s_a, gains.k_p, gains.k_d,
                                                             erg.epsilon))
@@ -204,8 +205,8 @@ def test_a_shipped_design_needs_no_solver_and_a_missing_one_names_derg_design(mo
 
 
 def test_a_design_file_edited_by_hand_is_refused(tmp_path, crazyflie, erg_default):
-    from derg_ros.config_io import ConfigError
-    from derg_ros.design_store import design_inputs, offline_design, shipped_designs, write_design
+    from derg_ros.core.checks import ConfigError
+    from derg_ros.design.store import design_inputs, offline_design, shipped_designs, write_design
     vehicle, gains = crazyflie
     inputs = design_inputs(vehicle, gains, erg_default)
     write_design(tmp_path / 'mine.yaml', design_erg(vehicle, gains, erg_default), inputs,
@@ -221,7 +222,8 @@ def test_a_design_file_edited_by_hand_is_refused(tmp_path, crazyflie, erg_defaul
 
 
 def test_derg_design_write_ships_one_file_per_design(tmp_path):
-    cmd = [sys.executable, '-m', 'derg_ros.design', str(ROOT / 'config' / 'crazyflie.yaml'),
+    cmd = [sys.executable, '-m', 'derg_ros.tools.derg_design',
+           str(ROOT / 'config' / 'crazyflie.yaml'),
            str(ROOT / 'config' / 'scenarios' / 'fig8.yaml'), '--write', '--out', str(tmp_path)]
     proc = subprocess.run(cmd, capture_output=True, text=True, check=True)
     assert [p.name for p in tmp_path.iterdir()] == ['crazyflie.yaml']

@@ -11,7 +11,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from derg_ros.campaign.faults import (
+from derg_ros.campaign.fault_runs import (
     closed_loop_force_gains,
     fault_radio,
     fault_runs_file,
@@ -25,8 +25,11 @@ from derg_ros.campaign.faults_cli import main, parse_faults
 from derg_ros.campaign.paper import CampaignParams
 from derg_ros.campaign.placement import HALF_SIDE
 from derg_ros.campaign.runner import cached_governor, prepare_chunk, run_chunk
-from derg_ros.closed_loop import ClosedLoop
-from derg_ros.faults import (
+from derg_ros.core.model import POS, VEHICLE_MASS, VEL, hover_state, state_derivative
+from derg_ros.core.plausibility import goal_accepted
+from derg_ros.core.world import pack_world
+from derg_ros.sim.closed_loop import ClosedLoop
+from derg_ros.sim.faults import (
     FAULT_LEVELS,
     ISSUE_RANGE,
     ONSET,
@@ -36,10 +39,7 @@ from derg_ros.faults import (
     all_faults,
     goal_stream,
 )
-from derg_ros.model import POS, VEHICLE_MASS, VEL, hover_state, state_derivative
-from derg_ros.plausibility import goal_accepted
-from derg_ros.simulator import simulate_batch
-from derg_ros.world import pack_world
+from derg_ros.sim.simulator import simulate_batch
 
 SHORT = replace(CampaignParams(), horizon=8.0)
 
@@ -128,13 +128,13 @@ def test_a_gust_is_one_minus_cosine_peaking_at_level_times_weight(gov):
 @pytest.mark.unit
 def test_an_external_force_adds_f_over_m_to_the_acceleration(gov):
     """Eq. (3) with wind: m p_ddot = T R e3 - m g e3 + F (hand value at hover)."""
-    from derg_ros.model import _derivative_rows, vehicle_vector
+    from derg_ros.core.model import _derivative_rows, vehicle_vector
 
     x = hover_state(np.zeros(3))[None]
     u = np.full((1, 4), gov.vehicle.hover_voltage)
     calm = state_derivative(x, u, gov.vehicle, gov.controller.mixer)[0]
     np.testing.assert_allclose(calm[VEL], 0.0, atol=1e-12)
-    from derg_ros.model import rk4_into
+    from derg_ros.core.model import rk4_into
     force = np.array([0.01, -0.02, 0.005])
     out, scratch = np.empty(12), np.empty((6, 12))
     dt = 0.002
@@ -248,8 +248,8 @@ def test_the_wind_bound_covers_a_steady_push_that_the_pd_loop_bound_does_not(gov
     """A hovering vehicle under a horizontal step force of 20 % of its weight, flown by the
     same PSC and RK4: it overshoots past the outer PD loop's bound (the attitude loop
     lags), and stays within the whole closed loop's."""
-    from derg_ros.campaign.faults import hover_response
-    from derg_ros.control import Controller
+    from derg_ros.campaign.fault_runs import hover_response
+    from derg_ros.core.control import Controller
 
     force = np.array([0.2 * gov.vehicle.mass * gov.vehicle.gravity, 0.0, 0.0])
     path = hover_response(Controller(gov.vehicle, gov.gains), force, dt=gov.erg.dt,
@@ -264,8 +264,8 @@ def test_the_wind_bound_covers_a_steady_push_that_the_pd_loop_bound_does_not(gov
 def test_a_hardened_run_is_judged_with_the_true_radius(gov):
     """The hardened governor plans with R_a + b; the clearances of the row are the true
     vehicle's (R_a), recomputed here from the recorded trajectory."""
-    from derg_ros.campaign.faults import fault_radio
-    from derg_ros.world import clearances
+    from derg_ros.campaign.fault_runs import fault_radio
+    from derg_ros.core.world import clearances
 
     fault = Fault('odometry_bias', 0.2)
     chunk = prepare_chunk('2a', (3, 3), [4], SHORT)
@@ -321,13 +321,13 @@ def test_margin_is_the_first_colliding_level_and_undefined_when_the_baseline_col
         tmp_path):
     """Hand-made rows: the margin is the first level with C > 0, 'none in R runs' under
     the fewest runs of a level, and no margin at all where the no-fault row collides."""
-    from derg_ros.campaign.faults import (
+    from derg_ros.campaign.fault_runs import (
         fault_runs_file,
         format_fault_markdown,
         format_fault_table,
     )
     from derg_ros.campaign.store import append_rows
-    from derg_ros.faults import Fault
+    from derg_ros.sim.faults import Fault
 
     (tmp_path / 'runs').mkdir()
     base = {'I': False, 'C_pair': False, 'C_wall': False, 'D': False, 'D_moving': False,
@@ -400,9 +400,9 @@ def test_pack_fault_runs_puts_each_class_in_its_own_archive_and_unpacks_bit_for_
 def test_versus_table_puts_plain_beside_hardened_level_by_level(tmp_path):
     """Hand-made rows in two stores: each cell reads plain -> hardened, and a level that
     only one store ran is left out."""
-    from derg_ros.campaign.faults import fault_runs_file, format_versus_markdown
+    from derg_ros.campaign.fault_runs import fault_runs_file, format_versus_markdown
     from derg_ros.campaign.store import append_rows
-    from derg_ros.faults import Fault
+    from derg_ros.sim.faults import Fault
 
     base = {'I': False, 'C_pair': False, 'C_wall': False, 'D': False, 'D_moving': False,
             'min_pair_distance': 2.0, 'saturated_share': 0.0}

@@ -1,12 +1,12 @@
-"""``python -m derg_ros.fig12_search``: the layouts it flies are Fig. 12's scenario with other
-coordinates, and its output files (issue 15)."""
+"""``python -m derg_ros.tools.fig12_search``: the layouts it flies are Fig. 12's scenario
+with other coordinates, and its output files (issue 15)."""
 
 import json
 
 import numpy as np
 import pytest
 
-from derg_ros.config_io import config_dir, load_yaml
+from derg_ros.config.files import config_dir, load_yaml
 
 pytestmark = [pytest.mark.integration, pytest.mark.slow]
 
@@ -14,7 +14,7 @@ pytestmark = [pytest.mark.integration, pytest.mark.slow]
 def test_fig12s_own_layout_gives_fig12s_ratio():
     """layout_scenario rebuilds fig12.yaml from its starts and goals, so evaluating that
     layout gives fig12.yaml's own ratio (about 1.28: sharing p^v against sharing p)."""
-    from derg_ros.fig12_search import BASE, evaluate, load_scenario_data_ratio
+    from derg_ros.tools.fig12_search import BASE, evaluate, load_scenario_data_ratio
     base = load_yaml(config_dir() / BASE)
     starts = np.array([a['start'] for a in base['agents']])
     goals = np.array([a['goals'][0]['position'] for a in base['agents']])
@@ -25,7 +25,7 @@ def test_fig12s_own_layout_gives_fig12s_ratio():
 
 
 def test_the_search_writes_its_trials_and_the_best_layout(tmp_path, capsys):
-    from derg_ros.fig12_search import ROOM_X, ROOM_Y, WALL_CLEARANCE, draw_layout, main
+    from derg_ros.tools.fig12_search import ROOM_X, ROOM_Y, WALL_CLEARANCE, draw_layout, main
     rng = np.random.default_rng(3)
     starts, goals = draw_layout(rng, clearance=WALL_CLEARANCE, spacing=1.86)
     assert starts.shape == goals.shape == (5, 3)

@@ -18,10 +18,10 @@ from derg_msgs_py.codecs import (
     pose_from_reference,
     reference_values,
 )
-from derg_ros.control import Controller, pre_stabilizing_control
-from derg_ros.model import hover_state, rk4_step
+from derg_ros.config.scenario import load_scenario
+from derg_ros.core.control import Controller, pre_stabilizing_control
+from derg_ros.core.model import hover_state, rk4_step
 from derg_ros.nodes.streams import HandedStream
-from derg_ros.scenario import load_scenario
 
 pytestmark = [pytest.mark.ros]
 
@@ -196,8 +196,8 @@ def test_sim_worlds_fused_tick_holds_and_publishes_what_the_python_path_does(
     message now and then (another frame, NaN, a jump, a future and an older stamp);
     agents 3-5 fall silent past the guard's resync time and come back beyond a wall,
     inside the obstacle and 3 m away from their vehicle (outside its certified set)."""
+    from derg_ros.core.plausibility import RESYNC_AFTER
     from derg_ros.nodes import sim_world
-    from derg_ros.plausibility import RESYNC_AFTER
     scenario = obstacle_scenario(tmp_path)
     clock = FakeClock(100.0)
     monkeypatch.setattr(sim_world, 'now_seconds', lambda _node: clock.t)
@@ -274,7 +274,7 @@ def test_sim_worlds_fused_tick_holds_and_publishes_what_the_python_path_does(
 def test_each_rule_of_the_guard_names_its_cause(case, cause):
     """guard_cause, the one implementation of ReferenceGuard's rules (sim_world's fused
     intake and check_all), on a hand-made case of each rule."""
-    from derg_ros.plausibility import GUARD_CAUSES, RESYNC_AFTER, guard_cause
+    from derg_ros.core.plausibility import GUARD_CAUSES, RESYNC_AFTER, guard_cause
     walls = np.array([[1.0, 0.0, 0.0, 2.0]])            # x <= 2 - radius
     obstacles = np.array([[0.0, 1.0, 1.0, 0.2, 0.0]])   # a sphere at (0, 1, 1), R 0.2
     last, last_stamp, now = np.array([0.0, 0.0, 1.0]), 10.0, 10.02
@@ -309,10 +309,10 @@ def test_the_swarms_fused_tick_publishes_what_the_python_path_publishes(ros):
     the same nine on the Python path, on the same inputs; each agent meets the unusual
     inputs of :func:`case_at` at its own times (so that most ticks have one agent that
     takes the whole batch to the Python path and the rest are fused)."""
-    from derg_ros.agent import HOLD_NEIGHBOURS, HOLD_RADIO_QUIET, PaddedTables
     from derg_ros.nodes.derg_agent import tick_agents
     from derg_ros.nodes.fused_tick import FusedTick
-    from derg_ros.pacing import FixedRateClock
+    from derg_ros.runtime.agent import HOLD_NEIGHBOURS, HOLD_RADIO_QUIET, PaddedTables
+    from derg_ros.runtime.pacing import FixedRateClock
     sc = load_scenario(SCENARIOS / 'fig13.yaml')
     clock = FakeClock(100.0)
     groups = [[make_agent(SCENARIOS / 'fig13.yaml', a.id, clock) for a in sc.agents]

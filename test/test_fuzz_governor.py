@@ -15,8 +15,8 @@ from conftest import ROOT
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from derg_ros import fuzz
-from derg_ros.scenario import parse_scenario, start_spacing
+from derg_ros.config.scenario import parse_scenario, start_spacing
+from derg_ros.tools import fuzz
 
 pytestmark = pytest.mark.integration
 EXAMPLES = int(os.environ.get('DERG_FUZZ_EXAMPLES', '24'))
@@ -71,7 +71,7 @@ def test_shrink_keeps_the_violation_and_drops_the_rest(monkeypatch):
 
 
 def test_derg_fuzz_writes_its_store_and_totals_and_resumes(tmp_path):
-    cmd = [sys.executable, '-m', 'derg_ros.fuzz', '--runs', '2', '--out', str(tmp_path),
+    cmd = [sys.executable, '-m', 'derg_ros.tools.fuzz', '--runs', '2', '--out', str(tmp_path),
            '--seed', '7', '--no-shrink']
     first = subprocess.run(cmd, cwd=ROOT, capture_output=True, text=True, timeout=600)
     assert first.returncode in (0, 1), first.stderr

@@ -32,11 +32,11 @@ from derg_msgs_py.codecs import (
     pose_from_reference,
     reference_values,
 )
-from derg_ros.agent import HOLD_NONE
-from derg_ros.model import hover_state
+from derg_ros.core.model import hover_state
+from derg_ros.core.plausibility import CLOCK_TOLERANCE
 from derg_ros.nodes.derg_agent import tick_agents
-from derg_ros.pacing import FixedRateClock
-from derg_ros.plausibility import CLOCK_TOLERANCE
+from derg_ros.runtime.agent import HOLD_NONE
+from derg_ros.runtime.pacing import FixedRateClock
 
 pytestmark = [pytest.mark.ros, pytest.mark.integration]
 SCENARIO = SCENARIOS / 'swarm3.yaml'
@@ -130,9 +130,9 @@ class Graph:
     fake clock, fed the good data of a hovering swarm."""
 
     def __init__(self) -> None:
+        from derg_ros.config.scenario import load_scenario
         from derg_ros.nodes.radio_bridge import RadioBridge
         from derg_ros.nodes.sim_world import SimWorld
-        from derg_ros.scenario import load_scenario
         self.clock = FakeClock(1000.0)
         self.scenario = load_scenario(SCENARIO)
         self.starts = self.scenario.initial_references()

@@ -3,15 +3,16 @@
 import numpy as np
 import pytest
 
-from derg_ros.admissible import admissible_reference
-from derg_ros.config import ErgParams
-from derg_ros.governor import governor_step
-from derg_ros.governor_constants import Governor, designed_governor
-from derg_ros.model import hover_state
-from derg_ros.navigation import NeighbourSet
-from derg_ros.scenario import AgentSpec, Goal, Scenario
-from derg_ros.simulator import simulate
-from derg_ros.world import World, obstacle_clearance, wall_clearance
+from derg_ros.config.scenario import AgentSpec, Goal, Scenario
+from derg_ros.core.admissible import admissible_reference
+from derg_ros.core.governor import governor_step
+from derg_ros.core.governor_constants import Governor
+from derg_ros.core.model import hover_state
+from derg_ros.core.navigation import NeighbourSet
+from derg_ros.core.params import ErgParams
+from derg_ros.core.world import World, obstacle_clearance, wall_clearance
+from derg_ros.design.store import designed_governor
+from derg_ros.sim.simulator import simulate
 
 WORLD = World(np.array([[1.0, 0, 0], [-1.0, 0, 0], [0, 1.0, 0], [0, -1.0, 0]]),
               np.array([3.0, 3.0, 3.0, 3.0]),
@@ -161,13 +162,15 @@ def test_goal_outside_walls_ends_at_the_wall_margin(gov):
 def test_a_governor_is_given_its_design_and_solves_nothing(gov, monkeypatch):
     """Governor takes its offline design explicitly (no hidden solve, no hidden load):
     without one it is refused; with one, nothing of the offline design runs."""
-    import derg_ros.governor_constants as governor_module
+    import derg_ros.core.governor_constants as governor_module
+    from derg_ros.design import store
+    assert not hasattr(governor_module, 'offline_design')   # the core reads no design
     with pytest.raises(TypeError, match='design'):
         Governor(gov.vehicle, gov.gains, gov.erg)                    # noqa: B018
 
     def refuse(*_args, **_kwargs):
         raise AssertionError('Governor ran the offline design')
-    monkeypatch.setattr(governor_module, 'offline_design', refuse)
+    monkeypatch.setattr(store, 'offline_design', refuse)
     again = Governor(gov.vehicle, gov.gains, gov.erg, design=gov.design)
     np.testing.assert_array_equal(again.constants, gov.constants)
     assert again == gov and {'controller', 'constants'} <= set(vars(again))

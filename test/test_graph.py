@@ -24,7 +24,7 @@ def test_three_agents_through_the_graph(tmp_path, layout, ros_domain):
     # process per agent would overload 2 cores under it and starve the radio)
     realtime = ['--realtime', '10'] if layout == 'single' else []
     proc = subprocess.run(
-        [sys.executable, '-m', 'derg_ros.nodes.run_swarm', str(SCENARIOS / 'swarm3.yaml'),
+        [sys.executable, '-m', 'derg_ros.nodes.derg_run', str(SCENARIOS / 'swarm3.yaml'),
          '--out', str(out), '--layout', layout, '--domain-id', str(ros_domain), '--no-plots',
          *realtime], cwd=ROOT, env=env, capture_output=True, text=True, timeout=240)
     assert proc.returncode == 0, proc.stdout + proc.stderr
@@ -66,7 +66,7 @@ def test_three_agents_through_the_graph(tmp_path, layout, ros_domain):
                       f'during the run (rates {graph["arrival"]}, ticks {graph["ticks"]})',
                       stacklevel=1)
     elif layout == 'single':
-        # The governor keeps the wall clock (late ticks are made up, derg_ros.pacing): at
+        # The governor keeps the wall clock (late ticks are made up, derg_ros.runtime.pacing): at
         # least 90% of the 2 ms steps run, which a stalled timer or a blocked executor
         # fails. How much p^v reaches the recorder is the recorder's share of 2 cores beside
         # three SCHED_RR nodes, a speed figure (benchmarks/bench_graph.py): 160-412 Hz at
@@ -80,9 +80,9 @@ def test_three_agents_through_the_graph(tmp_path, layout, ros_domain):
                 warnings.warn(f"/cf{agent['id']}/pv arrived at {rate:.0f} Hz, below 95% "
                               f"of 500 Hz (ticks {graph['ticks']})", stacklevel=1)
         # the offline simulator predicts the graph
-        from derg_ros.metrics import summarize
-        from derg_ros.scenario import load_scenario
-        from derg_ros.simulator import simulate
+        from derg_ros.config.scenario import load_scenario
+        from derg_ros.sim.metrics import summarize
+        from derg_ros.sim.simulator import simulate
         # The offline twin gets the radio delay the graph had: the median age of the
         # neighbour data as the recorder received it (DDS and scheduling latency; the
         # stale-data margins grow with it, and so does the minimum pair distance).
@@ -150,7 +150,7 @@ def test_ctrl_c_stops_the_whole_graph(tmp_path, how, code, ros_domain):
     out = tmp_path / 'int'
     env = dict(os.environ, ROS_AUTOMATIC_DISCOVERY_RANGE='LOCALHOST')
     proc = subprocess.Popen(
-        [sys.executable, '-m', 'derg_ros.nodes.run_swarm', str(SCENARIOS / 'swarm3.yaml'),
+        [sys.executable, '-m', 'derg_ros.nodes.derg_run', str(SCENARIOS / 'swarm3.yaml'),
          '--out', str(out), '--domain-id', str(ros_domain), '--no-plots'],
         cwd=ROOT, env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
         start_new_session=True,
@@ -211,7 +211,7 @@ def test_a_log_cut_short_is_still_read(tmp_path):
 ])
 def test_derg_run_refuses_a_bad_domain_id_or_priority_before_starting_anything(
         tmp_path, capsys, args, needle):
-    from derg_ros.nodes.run_swarm import main
+    from derg_ros.nodes.derg_run import main
     assert main([str(SCENARIOS / 'swarm3.yaml'), '--out', str(tmp_path / 'x'), *args]) == 2
     assert needle in capsys.readouterr().err
     assert not (tmp_path / 'x').exists()
@@ -256,7 +256,7 @@ def test_a_refused_realtime_priority_names_the_missing_permission(monkeypatch):
 
 
 def test_a_node_killed_at_the_stop_is_an_error_of_the_run():
-    from derg_ros.nodes.run_swarm import unclean_stops
+    from derg_ros.nodes.derg_run import unclean_stops
     codes = {'recorder': 0, 'sim_world': 0, 'derg_swarm': -9, 'radio_bridge': 1,
              'derg_goal': -15}
     causes = unclean_stops(codes, ended_early={'derg_goal': {'exit_code': -15, 'at': 1.0}})

@@ -44,9 +44,9 @@ def numbers(tree, path: str = '') -> Iterator[tuple[str, float]]:
 
 @pytest.mark.parametrize('key', sorted(FIGURES['summaries']))
 def test_figures_agree_with_the_numpy_reference(key):
-    from derg_ros.metrics import summarize
-    from derg_ros.scenario import load_scenario
-    from derg_ros.simulator import simulate
+    from derg_ros.config.scenario import load_scenario
+    from derg_ros.sim.metrics import summarize
+    from derg_ros.sim.simulator import simulate
     name, _, dsm = key.partition('_')
     path = ROOT / 'config' / 'scenarios' / f'{name}.yaml'
     scenario = load_scenario(path, dsm=dsm) if dsm else load_scenario(path)
@@ -69,7 +69,7 @@ def test_figures_agree_with_the_numpy_reference(key):
 
 def test_campaign_verdicts_agree_with_the_numpy_reference():
     from derg_ros.campaign import CampaignParams, run_chunk
-    from derg_ros.verdicts import collided
+    from derg_ros.core.verdicts import collided
     runs = CAMPAIGN['runs']
     if os.environ.get('DERG_REFERENCE_RUNS') != 'all':
         seen, subset = set(), []

@@ -28,8 +28,8 @@ from derg_msgs_py.codecs import (
     pose_from_reference,
 )
 from derg_msgs_py.mcap_log import McapLog
-from derg_ros.model import hover_state
-from derg_ros.scenario import load_scenario
+from derg_ros.config.scenario import load_scenario
+from derg_ros.core.model import hover_state
 
 pytestmark = [pytest.mark.ros, pytest.mark.unit]
 T0 = 1000.0
@@ -77,8 +77,8 @@ def hovering_log(path, scenario, seconds=2.0, attack=None):
 
 
 def test_malformed_messages_in_the_log_are_skipped_and_counted(tmp_path):
-    from derg_msgs_py.log_summary import result_from_log
-    from derg_ros.metrics import summarize
+    from derg_ros.sim.metrics import summarize
+    from derg_ros.tools.log_summary import result_from_log
     scenario = load_scenario(SCENARIOS / 'swarm3.yaml')
     path = tmp_path / 'run.mcap'
 
@@ -125,7 +125,7 @@ def test_malformed_messages_in_the_log_are_skipped_and_counted(tmp_path):
 
 def test_a_teleop_log_is_summarised(tmp_path):
     """fig11 never got a summary: the wand's (K, 4) poses went into the formation as is."""
-    from derg_msgs_py.log_summary import result_from_log
+    from derg_ros.tools.log_summary import result_from_log
     scenario = load_scenario(SCENARIOS / 'fig11.yaml')
     path = tmp_path / 'run.mcap'
 
@@ -140,7 +140,7 @@ def test_a_teleop_log_is_summarised(tmp_path):
 
 
 def test_long_holds_are_listed():
-    from derg_msgs_py.log_summary import long_holds
+    from derg_ros.tools.log_summary import long_holds
     t = np.arange(0.0, 5.0, 0.02)
     codes = np.zeros((len(t), 2))
     codes[(t >= 1.0) & (t < 3.0), 0] = 1             # 2 s of stale odometry
@@ -154,7 +154,7 @@ def test_long_holds_are_listed():
 
 
 def test_a_log_without_any_odometry_says_so(tmp_path):
-    from derg_msgs_py.log_summary import result_from_log
+    from derg_ros.tools.log_summary import result_from_log
     scenario = load_scenario(SCENARIOS / 'swarm3.yaml')
     path = tmp_path / 'run.mcap'
     log = Log(path)
@@ -167,7 +167,7 @@ def test_a_log_without_any_odometry_says_so(tmp_path):
 def test_a_log_whose_odometry_lies_outside_the_window_says_so(tmp_path):
     """A run whose every odometry stamp lies before the player started (an overloaded
     graph) is refused with a message, not an IndexError in the metrics."""
-    from derg_msgs_py.log_summary import result_from_log
+    from derg_ros.tools.log_summary import result_from_log
     scenario = load_scenario(SCENARIOS / 'swarm3.yaml')
     path = tmp_path / 'run.mcap'
     hovering_log(path, scenario, seconds=0.5)
@@ -179,8 +179,8 @@ def test_the_pair_distance_compares_states_of_one_stamp(tmp_path):
     """A starved recorder: agent 1 flies 1 m ahead of agent 2 in a line at 1 m/s, but its
     odometry is missing for 0.6 s. Holding its last state would let agent 2 close in on a
     position agent 1 had left (0.4 m); the states of one stamp are never closer than 1 m."""
-    from derg_msgs_py.log_summary import result_from_log
-    from derg_ros.metrics import summarize
+    from derg_ros.sim.metrics import summarize
+    from derg_ros.tools.log_summary import result_from_log
     scenario = load_scenario(SCENARIOS / 'swarm3.yaml')
     path = tmp_path / 'run.mcap'
     log = Log(path)
@@ -205,7 +205,7 @@ def test_the_flight_minima_come_from_sim_worlds_windows(tmp_path):
     whatever the recorder missed of the odometry; a malformed window is skipped."""
     from derg_msgs_py import CLEARANCE_TOPIC
     from derg_msgs_py.codecs import clearance_message
-    from derg_msgs_py.log_summary import result_from_log
+    from derg_ros.tools.log_summary import result_from_log
     scenario = load_scenario(SCENARIOS / 'swarm3.yaml')
     radius = scenario.vehicle.radius
 
@@ -236,7 +236,7 @@ def test_the_flight_minima_come_from_sim_worlds_windows(tmp_path):
 
 
 def test_a_log_without_clearance_windows_says_the_flight_is_unknown(tmp_path):
-    from derg_msgs_py.log_summary import result_from_log
+    from derg_ros.tools.log_summary import result_from_log
     scenario = load_scenario(SCENARIOS / 'swarm3.yaml')
     path = tmp_path / 'run.mcap'
     hovering_log(path, scenario, seconds=0.5)
@@ -249,8 +249,8 @@ def test_spoofed_odometry_is_counted_and_the_verdicts_come_from_the_flight(tmp_p
     collision count and minima are sim_world's."""
     from derg_msgs_py import CLEARANCE_TOPIC
     from derg_msgs_py.codecs import clearance_message
-    from derg_msgs_py.log_summary import result_from_log, verdicts_from_flight
-    from derg_ros.metrics import summarize
+    from derg_ros.sim.metrics import summarize
+    from derg_ros.tools.log_summary import result_from_log, verdicts_from_flight
     scenario = load_scenario(SCENARIOS / 'swarm3.yaml')
     starts = scenario.initial_references()
 
@@ -288,8 +288,8 @@ def test_spoofed_odometry_is_counted_and_the_verdicts_come_from_the_flight(tmp_p
 def test_the_collision_count_is_sim_worlds_even_when_the_odometry_says_otherwise(tmp_path):
     from derg_msgs_py import CLEARANCE_TOPIC
     from derg_msgs_py.codecs import clearance_message
-    from derg_msgs_py.log_summary import result_from_log, verdicts_from_flight
-    from derg_ros.metrics import summarize
+    from derg_ros.sim.metrics import summarize
+    from derg_ros.tools.log_summary import result_from_log, verdicts_from_flight
     scenario = load_scenario(SCENARIOS / 'swarm3.yaml')
     radius = scenario.vehicle.radius
 
@@ -342,7 +342,7 @@ def test_the_batches_hold_every_message_in_write_order_and_a_cut_log_up_to_its_c
 def test_a_long_run_is_summarised_on_a_bounded_time_base(tmp_path, monkeypatch):
     """A run of more agent-instants than SUMMARY_AGENT_SAMPLES is kept on a coarser base:
     the same verdicts, about that many instants, states that are recorded ones."""
-    from derg_msgs_py import log_summary
+    from derg_ros.tools import log_summary
     scenario = load_scenario(SCENARIOS / 'swarm3.yaml')
     path = tmp_path / 'run.mcap'
     hovering_log(path, scenario, seconds=3.0)
@@ -358,7 +358,7 @@ def test_a_long_run_is_summarised_on_a_bounded_time_base(tmp_path, monkeypatch):
 
 
 def test_the_arrival_figures_are_those_of_every_gap_within_a_bin(tmp_path):
-    from derg_msgs_py.log_summary import _Gaps
+    from derg_ros.tools.log_summary import _Gaps
     rng = np.random.default_rng(3)
     times = np.cumsum(rng.exponential(0.002, 20000))
     gaps = _Gaps()
@@ -378,7 +378,7 @@ def test_a_state_older_than_its_max_age_is_not_carried_over_a_gap(tmp_path):
     comes one stamp before agent 2's. Its last state of the killed sim_world (2 m away)
     is not held into that row: the row is left out and counted, and no step of the
     trajectory after the gap moves a vehicle faster than it flew."""
-    from derg_msgs_py.log_summary import result_from_log
+    from derg_ros.tools.log_summary import result_from_log
     scenario = load_scenario(SCENARIOS / 'swarm3.yaml')
     path = tmp_path / 'run.mcap'
     log = Log(path)
@@ -405,9 +405,9 @@ def test_a_log_of_the_radio_rate_copies_is_summarised_as_the_full_one(tmp_path):
     message, the same bytes) instead of /cf{i}/odom and /cf{i}/pv: the summary reads them
     as the odometry and p^v, and the recorder's topics are those copies."""
     from derg_msgs_py import radio_odom_topic, radio_pv_topic
-    from derg_msgs_py.log_summary import result_from_log
-    from derg_ros.config_io import ConfigError
+    from derg_ros.core.checks import ConfigError
     from derg_ros.nodes.recorder import recorded_topics
+    from derg_ros.tools.log_summary import result_from_log
     scenario = load_scenario(SCENARIOS / 'swarm3.yaml')
     ids = [a.id for a in scenario.agents]
     topics = {t for t, _, _ in recorded_topics(ids, states='radio')}
@@ -436,7 +436,7 @@ def test_a_log_of_the_radio_rate_copies_is_summarised_as_the_full_one(tmp_path):
 def test_the_first_step_after_a_goal_is_timed_from_the_goal_to_the_first_moved_p_v():
     """graph.json's ``first_step_after_goal``: from the goal's stamp to the first p^v after
     it that differs from the one before it (p^v repeated while held does not count)."""
-    from derg_msgs_py.log_summary import first_step_after_goal, first_step_figures
+    from derg_ros.tools.log_summary import first_step_after_goal, first_step_figures
     t = 10.0 + 0.002 * np.arange(20)
     pv = np.zeros((20, 4))
     pv[9:] = [0.001, 0.0, 0.0, 0.0]                        # moves at t = 10.018

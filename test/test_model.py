@@ -3,7 +3,7 @@
 import numpy as np
 import pytest
 
-from derg_ros.model import (
+from derg_ros.core.model import (
     ATT,
     hover_state,
     mixer_matrix,
@@ -13,7 +13,7 @@ from derg_ros.model import (
     voltages_from_wrench,
     wrench_from_voltages,
 )
-from derg_ros.rotation import euler_from_rotation
+from derg_ros.core.rotation import euler_from_rotation
 
 pytestmark = pytest.mark.unit
 
@@ -89,11 +89,11 @@ def test_rk4_is_fourth_order(crazyflie):
 
 
 def test_one_rotation_serves_the_model_and_the_codecs(rng):
-    """derg_ros.rotation is the one ZYX convention: the model's compiled R equals it entry for
+    """derg_ros.core.rotation is the one ZYX convention: the model's compiled R equals it entry for
     entry, R^T and R invert each other, the quaternion of the angles rotates as R does, and
     the codecs' twist is R^T p_dot (a hand-checked case: yaw 90 deg takes world x to body -y)."""
     from derg_msgs_py.codecs import odometry_values, state_from_odometry_values
-    from derg_ros.rotation import (
+    from derg_ros.core.rotation import (
         body_from_world,
         quaternion_from_euler,
         rotation_entries,

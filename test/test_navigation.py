@@ -5,9 +5,8 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from derg_ros.admissible import admissible_goal
-from derg_ros.config import ConstraintTuning
-from derg_ros.navigation import (
+from derg_ros.core.admissible import admissible_goal
+from derg_ros.core.navigation import (
     NeighbourSet,
     circulation,
     constraint_scratch,
@@ -20,8 +19,9 @@ from derg_ros.navigation import (
     smoothing,
     tuning_vector,
 )
-from derg_ros.projection import project_step_into
-from derg_ros.world import World
+from derg_ros.core.params import ConstraintTuning
+from derg_ros.core.projection import project_step_into
+from derg_ros.core.world import World
 
 pytestmark = pytest.mark.unit
 WALL = ConstraintTuning(1.5, 1.0, 0.01)
@@ -218,7 +218,7 @@ def test_projection_is_the_exact_projection_onto_the_polyhedron(j, scale, seed, 
     solver finds it, to 1e-10 m; it is never zeroed when a nonzero feasible step exists,
     and a step that violates nothing is returned unchanged. ``crowded`` puts every
     constraint within a step of its margin (many candidates, parallel normals)."""
-    from derg_ros.projection import PROJECTION_EXACT, PROJECTION_FREE
+    from derg_ros.core.projection import PROJECTION_EXACT, PROJECTION_FREE
     rng = np.random.default_rng(seed)
     normal = rng.normal(size=(j, 3))
     normal /= np.linalg.norm(normal, axis=-1, keepdims=True)
@@ -248,11 +248,11 @@ def test_projection_is_the_exact_projection_onto_the_polyhedron(j, scale, seed, 
 @settings(max_examples=400, deadline=None)
 @given(st.integers(1, 12), st.integers(0, 2**32 - 1), st.booleans(), st.booleans())
 def test_the_dual_method_and_the_face_enumeration_agree(k, seed, origin_inside, parallel):
-    """The projection's two methods (derg_ros.projection) on the same k rows, every row a
+    """The projection's two methods (derg_ros.core.projection) on the same k rows, every row a
     candidate: both hold exactly when P is empty (for P without 0), and otherwise give the
     same point to 1e-9 of its size (at least 1 m), feasible to 1e-12. ``parallel`` repeats
     a normal, scaled (the crowded case of a campaign)."""
-    from derg_ros.projection import (
+    from derg_ros.core.projection import (
         PROJECTION_FREE,
         PROJECTION_HELD,
         dual_projection_into,
@@ -307,8 +307,8 @@ _GOVERNORS = {}
 def neighbour_test_governor(vehicle, gains, *, cylinder: bool):
     """The governor of the neighbour-rows test, designed once for all its examples (each
     example's own design would repeat the same offline solves 40 times)."""
-    from derg_ros.config import ErgParams
-    from derg_ros.governor_constants import designed_governor
+    from derg_ros.core.params import ErgParams
+    from derg_ros.design.store import designed_governor
     if cylinder not in _GOVERNORS:
         _GOVERNORS[cylinder] = designed_governor(
             vehicle, gains, ErgParams(agents=AGENT, obstacles=OBST, walls=WALL, s_a=0.1),
@@ -322,9 +322,9 @@ def test_governor_on_in_range_neighbours_only_is_bit_identical(crazyflie, m, n, 
     """radio.neighbour_rows keeps the used slots only (in order, K' the most any receiver
     uses): they are the slots the rule of its docstring uses, and the governor's output on
     them is the same, bit for bit, as on every slot with the unused ones masked."""
-    from derg_ros.governor import governor_step
-    from derg_ros.model import hover_state
-    from derg_ros.receiver import neighbour_rows
+    from derg_ros.core.governor import governor_step
+    from derg_ros.core.model import hover_state
+    from derg_ros.radio.receiver import neighbour_rows
     rng = np.random.default_rng(seed)
     vehicle, gains = crazyflie
     gov = neighbour_test_governor(vehicle, gains, cylinder=bool(seed % 2))
@@ -381,7 +381,7 @@ def test_the_wall_projection_stops_at_its_fixed_point_with_every_sweeps_result(w
     of Dykstra's method are not enough: 1 mm off with two, up to 0.15 m with three on
     20,000 random rooms. The shipped rooms' walls are at right angles, where two sweeps
     are exact.)"""
-    from derg_ros.admissible import project_into_walls
+    from derg_ros.core.admissible import project_into_walls
     rng = np.random.default_rng(seed)
     normals = rng.normal(size=(walls, 3))
     normals /= np.linalg.norm(normals, axis=-1, keepdims=True)

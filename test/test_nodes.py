@@ -24,7 +24,7 @@ from derg_msgs_py.codecs import (
     pose_from_reference,
 )
 from derg_msgs_py.qos import STATE_QOS
-from derg_ros.model import hover_state
+from derg_ros.core.model import hover_state
 
 pytestmark = [pytest.mark.ros, pytest.mark.integration]
 
@@ -61,7 +61,7 @@ def feed_odometry(node, x, stamp):
 
 
 def test_agent_waits_for_odometry_then_follows_goals(ros):
-    from derg_ros.agent import step_agents as step
+    from derg_ros.runtime.agent import step_agents as step
     node = make_agent()
     try:
         node.tick()
@@ -95,7 +95,7 @@ def test_agent_waits_for_odometry_then_follows_goals(ros):
 
 
 def test_agent_holds_on_stale_odometry_and_says_so(ros):
-    from derg_ros.agent import HOLD_ODOMETRY, step_agents
+    from derg_ros.runtime.agent import HOLD_ODOMETRY, step_agents
     node = make_agent()
     try:
         start = np.array([-3.2, 1.0, 1.0])
@@ -125,7 +125,7 @@ def test_agent_holds_on_stale_odometry_and_says_so(ros):
 
 
 def test_agent_holds_when_a_near_neighbour_falls_silent(ros):
-    from derg_ros.agent import HOLD_NEIGHBOURS, HOLD_NONE, step_agents
+    from derg_ros.runtime.agent import HOLD_NEIGHBOURS, HOLD_NONE, step_agents
     node = make_agent()
     try:
         start = np.array([-3.2, 1.0, 1.0])
@@ -166,7 +166,7 @@ def test_agent_teleop_follows_the_wand_and_refuses_nan(ros):
 
 
 def test_agent_refuses_unknown_id(ros):
-    from derg_ros.config_io import ConfigError
+    from derg_ros.core.checks import ConfigError
     with pytest.raises(ConfigError, match='agent 42 is not in scenario fig12'):
         make_agent(agent_id=42)
 
@@ -285,8 +285,8 @@ def test_sim_world_zero_order_hold(ros):
 def test_sim_world_publishes_the_minima_of_every_step_of_a_window(ros):
     """/sim_world/clearance holds the smallest pair distance and clearances over every
     physics step since the last message, not those of the step it is sent at."""
+    from derg_ros.core.world import clearances
     from derg_ros.nodes.sim_world import SimWorld
-    from derg_ros.world import clearances
     sim = SimWorld([Parameter('scenario', value=str(SCENARIOS / 'fig12.yaml'))])
     try:
         sim.clearance_pub = Capture()
@@ -334,7 +334,7 @@ def test_agent_starts_from_the_shipped_params_file_and_stops_on_ctrl_c():
 
 
 def test_formation_file_is_validated(tmp_path):
-    from derg_ros.config_io import ConfigError
+    from derg_ros.core.checks import ConfigError
     from derg_ros.nodes.derg_goal import parse_formation
     good = tmp_path / 'f.yaml'
     good.write_text('goals:\n  - {id: 1, position: [0, 0, 1], yaw_deg: 90}\n')
@@ -701,8 +701,8 @@ def test_the_recorder_status_line_says_where_the_run_is():
 
     from derg_msgs_py import diagnostics_topic, goal_topic, odom_topic
     from derg_msgs_py.codecs import diagnostics_message, odometry_from_state
+    from derg_ros.config.scenario import load_scenario
     from derg_ros.nodes.recorder import RunStatus
-    from derg_ros.scenario import load_scenario
     sc = load_scenario(SCENARIOS / 'swarm3.yaml')
     status = RunStatus(sc)
     points = {1: [0.0, 0.0, 1.0], 2: [0.3, 0.4, 1.5], 3: [3.0, 0.0, 1.0]}
@@ -762,7 +762,7 @@ def test_derg_goal_play_sends_each_scenario_goal_at_its_time(ros):
     from derg_msgs_py import goal_topic
     from derg_msgs_py.codecs import reference_from_pose
     from derg_msgs_py.qos import GOAL_SUB_QOS
-    from derg_ros.scenario import load_scenario
+    from derg_ros.config.scenario import load_scenario
     scenario = load_scenario(SCENARIOS / 'swarm3.yaml')
     goals = {goal_topic(a.id): a.goals[0] for a in scenario.agents}
     proc = subprocess.Popen(
@@ -795,7 +795,7 @@ def test_wand_teleop_plays_the_scenarios_wand_path_at_100_hz(ros):
     from derg_msgs_py import WAND_TOPIC
     from derg_msgs_py.codecs import reference_from_pose
     from derg_msgs_py.qos import WAND_QOS
-    from derg_ros.scenario import load_scenario
+    from derg_ros.config.scenario import load_scenario
     wand = load_scenario(SCENARIOS / 'fig11.yaml').wand
     proc = subprocess.Popen(
         [sys.executable, '-m', 'derg_ros.nodes.wand_teleop', '--scenario',

@@ -7,7 +7,7 @@ import time
 import numpy as np
 import pytest
 
-from derg_ros.pacing import FixedRateClock
+from derg_ros.runtime.pacing import FixedRateClock
 
 pytestmark = pytest.mark.unit
 
@@ -81,7 +81,7 @@ def test_work_per_callback_is_the_thread_cpu_time_between_due_and_done():
 def test_statistics_over_a_window_leave_out_what_came_before_it():
     """derg_run's window starts when the scenario plays: a start-up stall before it is not
     counted, one inside it is."""
-    from derg_ros.pacing import tick_statistics
+    from derg_ros.runtime.pacing import tick_statistics
     clock = FixedRateClock(0.002)
     t = 0.0
     for k in range(3000):
@@ -103,7 +103,7 @@ def test_statistics_over_a_window_leave_out_what_came_before_it():
 def test_a_node_that_stops_ticking_is_found_also_when_it_never_ticks_again():
     import numpy as np
 
-    from derg_ros.pacing import TICK_GAP_LIMIT, tick_gaps
+    from derg_ros.runtime.pacing import TICK_GAP_LIMIT, tick_gaps
     t = np.concatenate([np.arange(0.0, 8.6, 0.002), [8.6]])     # the wand flood: last tick
     gaps = tick_gaps(t + 100.0, since=100.0, until=131.0)      # at 8.6 s of a 31 s run
     assert len(gaps) == 1 and gaps[0]['until_end']

@@ -1,4 +1,4 @@
-"""The peers of derg_ros.peers (issue 18): the CBF-QP and BVC filters against hand-derived
+"""The peers of derg_ros.core.peers (issue 18): the CBF-QP and BVC filters against hand-derived
 values, their QPs against a real QP solver (Clarabel through qpsolvers), the
 reference-level guarantee of the CBF-QP as a property, and their selection everywhere."""
 
@@ -11,29 +11,33 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from derg_ros import governor as governor_module
 from derg_ros.campaign.paper import FILTER_SETTINGS, settings_of_filters
-from derg_ros.config import FILTERS, ErgParams, FilterParams, load_vehicle_config
-from derg_ros.config_io import ConfigError, config_dir
-from derg_ros.governor import governor_step
-from derg_ros.governor_constants import FILTER_CODES, acceleration_box, designed_governor
-from derg_ros.model import hover_state
-from derg_ros.navigation import NEIGHBOUR_COLUMNS, NEIGHBOUR_VELOCITY, NeighbourSet
-from derg_ros.peers.bvc import buffered_cell_rows_into
-from derg_ros.peers.cbf import cbf_si_rows_into, nominal_velocity_into
-from derg_ros.peers.cbf_di import BOX_ROWS, cbf_di_reference_into, cbf_di_rows_into
-from derg_ros.projection import (
+from derg_ros.config.files import config_dir
+from derg_ros.config.scenario import load_scenario
+from derg_ros.config.vehicle import load_vehicle_config
+from derg_ros.core import governor as governor_module
+from derg_ros.core.checks import ConfigError
+from derg_ros.core.governor import governor_step
+from derg_ros.core.governor_constants import FILTER_CODES, acceleration_box
+from derg_ros.core.model import hover_state
+from derg_ros.core.navigation import NEIGHBOUR_COLUMNS, NEIGHBOUR_VELOCITY, NeighbourSet
+from derg_ros.core.params import FILTERS, ErgParams, FilterParams
+from derg_ros.core.peers.bvc import buffered_cell_rows_into
+from derg_ros.core.peers.cbf import cbf_si_rows_into, nominal_velocity_into
+from derg_ros.core.peers.cbf_di import BOX_ROWS, cbf_di_reference_into, cbf_di_rows_into
+from derg_ros.core.projection import (
     PROJECTION_EXACT,
     PROJECTION_FREE,
     PROJECTION_HELD,
     nearest_point_into,
     project_step_into,
 )
-from derg_ros.radio import RadioParams, RadioState
-from derg_ros.receiver import neighbour_rows
-from derg_ros.scenario import load_scenario
-from derg_ros.simulator import simulate_batch
-from derg_ros.world import World, pack_world
+from derg_ros.core.world import World, pack_world
+from derg_ros.design.store import designed_governor
+from derg_ros.radio.channel import RadioState
+from derg_ros.radio.link import RadioParams
+from derg_ros.radio.receiver import neighbour_rows
+from derg_ros.sim.simulator import simulate_batch
 
 DT = 0.002
 
@@ -165,7 +169,7 @@ def test_the_braking_barrier_with_a_reaction_time(gap, closing, lag, gain):
     no tangential term): an acceleration on the bound gives dh/dt = -gamma h, checked by
     a central difference of h along (d, d_dot); with tau = 0 it is Wang et al.'s row of
     test_cbf_di_braking_barrier_at_a_wall, bit for bit."""
-    from derg_ros.peers.cbf_di import braking_barrier_bound
+    from derg_ros.core.peers.cbf_di import braking_barrier_bound
     brake, reach = 5.38, 0.5
     d = reach + gap
     if not d - reach + lag * closing > 1e-3:
@@ -188,7 +192,7 @@ def test_the_attitude_lag_by_hand():
     """tau of the attitude loop: roll's J = 17.31e-6 kg m^2, k_R = 0.005, k_omega = 0.001
     give the poles (-k_omega +- sqrt(k_omega^2 - 4 J k_R)) / 2J = -5.53 and -52.2 1/s
     (overdamped), so tau = 1 / 5.53 s = 0.181 s; pitch's 17.94e-6 gives 0.180 s."""
-    from derg_ros.governor_constants import attitude_lag
+    from derg_ros.core.governor_constants import attitude_lag
     vehicle, gains = vehicle_and_gains()
     j, k_r, k_w = 17.31e-6, 0.005, 0.001
     slow = (-k_w + np.sqrt(k_w ** 2 - 4 * j * k_r)) / (2 * j)
@@ -291,7 +295,7 @@ def test_cbf_di_with_the_attitude_lag_keeps_its_margin_on_the_physics():
     """The same wall, cbf_di with the attitude loop's reaction time (tau = 0.181 s) in its
     braking barriers: at gamma = 5 it stops within 1 cm of the margin (docs/peers.md: -0.3
     cm; without tau it goes 26 cm past), stable and unsaturated."""
-    from derg_ros.governor_constants import attitude_lag
+    from derg_ros.core.governor_constants import attitude_lag
     starts = np.array([[[-1.0, 0.0, 0.0]]])
     r = np.array([[[6.0, 0.0, 0.0, 0.0]]])
     vehicle, gains = vehicle_and_gains()
@@ -447,7 +451,7 @@ def test_orca_polygons_and_the_planar_rule():
     """The walls become slabs beyond each vertical wall (moved in by delta_w), counter-
     clockwise; a cylinder obstacle a 16-gon around R_o + delta_o; a sphere, a sphere agent
     or a tilted wall is refused, a floor ignored."""
-    from derg_ros.peers.orca import obstacle_polygons, planar_problem
+    from derg_ros.core.peers.orca import obstacle_polygons, planar_problem
     gov = peer_governor('orca', cylinders=True)
     world = World(np.array([[1.0, 0, 0], [0, 0, -1.0]]), np.array([2.0, 0.0]),
                   np.array([[0.0, 1.0, 0.0]]), np.array([0.3]), np.ones(1, bool))
@@ -481,8 +485,8 @@ def test_orca_head_on_on_the_physics_and_in_the_agent_runtime():
     their goals, stable and unsaturated. The node's runtime
     computes the same reference as the simulator's filter for the same inputs."""
     pytest.importorskip('pyrvo')
-    from derg_ros.agent import AgentRuntime, AgentSettings, step_agents
-    from derg_ros.peers.orca import OrcaFilter
+    from derg_ros.core.peers.orca import OrcaFilter
+    from derg_ros.runtime.agent import AgentRuntime, AgentSettings, step_agents
     gov = peer_governor('orca', cylinders=True)
     walls = World(np.array([[1.0, 0, 0], [-1, 0, 0], [0, 1, 0], [0, -1, 0]]), np.full(4, 6.0),
                   np.zeros((0, 3)), np.zeros(0), np.zeros(0, bool))
@@ -516,7 +520,7 @@ def test_orca_depends_only_on_this_steps_inputs():
     ``clear_agents`` left freed agents there, and runs were not reproducible). And the
     same inputs twice give the same reference."""
     pytest.importorskip('pyrvo')
-    from derg_ros.peers.orca import OrcaFilter
+    from derg_ros.core.peers.orca import OrcaFilter
     gov = peer_governor('orca', cylinders=True)
     packed = pack_world(World(np.array([[1.0, 0, 0], [-1, 0, 0]]), np.full(2, 6.0),
                               np.zeros((0, 3)), np.zeros(0), np.zeros(0, bool)))
@@ -562,7 +566,7 @@ def test_the_campaigns_cbf_gain_reaches_the_peers_and_the_stamp():
     when not the default, so that older stores resume) and is read back from a stamp."""
     from derg_ros.campaign.paper import CampaignParams, campaign_stamp, params_of_stamp
     from derg_ros.campaign.runner import setting_governor
-    from derg_ros.governor_constants import G_CBF_GAIN
+    from derg_ros.core.governor_constants import G_CBF_GAIN
     vehicle, gains = vehicle_and_gains()
     default, gentle = CampaignParams(), CampaignParams(cbf_gain=1.0)
     assert 'cbf_gain' not in campaign_stamp(default)
@@ -583,7 +587,7 @@ def test_the_campaigns_cbf_lag_reaches_cbf_di_and_the_stamp():
     from derg_ros.campaign.cli import add_peer_arguments, peer_arguments
     from derg_ros.campaign.paper import CampaignParams, campaign_stamp, params_of_stamp
     from derg_ros.campaign.runner import setting_governor
-    from derg_ros.governor_constants import G_CBF_LAG, attitude_lag
+    from derg_ros.core.governor_constants import G_CBF_LAG, attitude_lag
     vehicle, gains = vehicle_and_gains()
     parser = argparse.ArgumentParser()
     add_peer_arguments(parser)

@@ -6,10 +6,10 @@ from conftest import SCENARIOS  # noqa: I001
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from derg_ros.governor_constants import designed_governor
-from derg_ros.scenario import AgentSpec, Goal, Scenario, load_scenario
-from derg_ros.simulator import simulate
-from derg_ros.world import World, wall_clearance
+from derg_ros.config.scenario import AgentSpec, Goal, Scenario, load_scenario
+from derg_ros.core.world import World, wall_clearance
+from derg_ros.design.store import designed_governor
+from derg_ros.sim.simulator import simulate
 
 pytestmark = [pytest.mark.integration, pytest.mark.slow]
 ROOM = World(np.array([[1.0, 0, 0], [-1.0, 0, 0], [0, 1.0, 0], [0, -1.0, 0], [0, 0, 1.0],

@@ -29,7 +29,7 @@ def _run_bridge(ticks: int, **params):
     bridge, what it sent to each agent per tick [[(ids, stamps, points)]], and the inputs
     it saw per tick [(t, shared, stamps, positions)]."""
     from derg_msgs_py.codecs import neighbours_from_message, odometry_values, reference_values
-    from derg_ros.model import hover_state
+    from derg_ros.core.model import hover_state
     from derg_ros.nodes.radio_bridge import RadioBridge
     bridge = RadioBridge([Parameter('scenario', value=str(SCENARIOS / 'fig12.yaml'))]
                          + [Parameter(k, value=v) for k, v in params.items()])
@@ -62,7 +62,7 @@ def _run_bridge(ticks: int, **params):
 def test_the_bridge_delivers_what_the_offline_model_delivers(ros, delay, jitter, loss):
     """The bridge's messages, tick by tick and agent by agent, equal the deliveries of a
     RadioState fed the same points, stamps and positions with the same seed."""
-    from derg_ros.radio import RadioState
+    from derg_ros.radio.channel import RadioState
     bridge, sent, seen = _run_bridge(60, delay=delay, jitter=jitter, loss=loss, seed=7)
     try:
         params = replace(bridge.radio.params)
@@ -88,7 +88,7 @@ def test_delay_and_jitter_on_the_wire(ros):
     20-45 ms, so at the first tick after that: j + 3, j + 4 or j + 5 (a packet overtaken by
     a newer one is dropped: a receiver never gets an older point of a sender after a newer
     one)."""
-    from derg_ros.world import agent_distance
+    from derg_ros.core.world import agent_distance
     for jitter, lags in ((0.0, {2}), (0.025, {3, 4, 5})):
         bridge, sent, seen = _run_bridge(50, delay=0.02, jitter=jitter, loss=0.0, seed=3)
         try:
@@ -117,7 +117,7 @@ def test_the_bridge_shares_velocities_for_the_second_order_cbf(ros):
     """With ``velocities`` (decentralized) each delivered row carries the sender's position
     and its world-frame velocity from the odometry; with policy distributed the bridge
     refuses to start, naming the policy."""
-    from derg_ros.config_io import ConfigError
+    from derg_ros.core.checks import ConfigError
     from derg_ros.nodes.radio_bridge import RadioBridge
     bridge, sent, _ = _run_bridge(20, policy='decentralized', velocities=True)
     try:

@@ -1,4 +1,4 @@
-"""``python -m derg_ros.reproduce``: Fig. 8's comparison, run on a shortened Fig. 8."""
+"""``python -m derg_ros.tools.reproduce``: Fig. 8's comparison, run on a shortened Fig. 8."""
 
 import json
 import subprocess
@@ -7,9 +7,10 @@ import sys
 import pytest
 import yaml
 
-from derg_ros.config import DSM_STRATEGIES, load_vehicle_config
-from derg_ros.config_io import config_dir
-from derg_ros.reproduce import PAPER_RATIO_OPT_INV_TRAD
+from derg_ros.config.files import config_dir
+from derg_ros.config.vehicle import load_vehicle_config
+from derg_ros.core.params import DSM_STRATEGIES
+from derg_ros.tools.reproduce import PAPER_RATIO_OPT_INV_TRAD
 
 
 @pytest.fixture
@@ -26,7 +27,7 @@ def short_fig8(tmp_path):
 
 def test_reproduce_writes_the_comparison_of_the_three_strategies(short_fig8, tmp_path):
     out = tmp_path / 'out'
-    proc = subprocess.run([sys.executable, '-m', 'derg_ros.reproduce', '--scenario',
+    proc = subprocess.run([sys.executable, '-m', 'derg_ros.tools.reproduce', '--scenario',
                            str(short_fig8), '--out', str(out), '--no-plots'],
                           capture_output=True, text=True, timeout=300, check=False)
     assert proc.returncode == 0, proc.stderr
@@ -55,7 +56,7 @@ def test_reproduce_writes_the_comparison_of_the_three_strategies(short_fig8, tmp
 
 
 def test_reproduce_refuses_a_missing_scenario_in_one_line(tmp_path):
-    proc = subprocess.run([sys.executable, '-m', 'derg_ros.reproduce', '--scenario',
+    proc = subprocess.run([sys.executable, '-m', 'derg_ros.tools.reproduce', '--scenario',
                            str(tmp_path / 'nope.yaml'), '--out', str(tmp_path / 'out')],
                           capture_output=True, text=True, timeout=120, check=False)
     assert proc.returncode == 2

@@ -122,7 +122,7 @@ def test_every_parameter_says_its_range_or_its_choices():
     """``ros2 param describe``: a range for every number (erg.dt's is the core's
     [ERG_DT_MIN, ERG_DT_MAX]), the choices of every choice, and words for the rest; every
     one read-only, use_sim_time included (fixed once the node runs)."""
-    from derg_ros.config import ERG_DT_MAX, ERG_DT_MIN
+    from derg_ros.core.params import ERG_DT_MAX, ERG_DT_MIN
     from derg_ros.nodes.parameters import fix_ros_own_parameters
     rclpy.init(args=['params', '--ros-args', '-p', f'scenario:={SCENARIOS / "swarm3.yaml"}'])
     nodes = _nodes()
@@ -403,7 +403,7 @@ def _derg_run_commands(monkeypatch, scenario: str, layout: str, tmp_path: Path
     """The commands derg_run starts for a scenario, the player included (nothing runs:
     Graph.start records, the status listener lets the graph be ready at once and stops the
     run when it waits for the player)."""
-    from derg_ros.nodes import run_swarm
+    from derg_ros.nodes import derg_run
     started: list[list[str]] = []
     calls = {'n': 0}
 
@@ -419,21 +419,21 @@ def _derg_run_commands(monkeypatch, scenario: str, layout: str, tmp_path: Path
 
         def close(self):
             pass
-    monkeypatch.setattr(run_swarm, 'StatusListener', Listener)
-    monkeypatch.setattr(run_swarm, 'DISCOVERY', 0.0)
+    monkeypatch.setattr(derg_run, 'StatusListener', Listener)
+    monkeypatch.setattr(derg_run, 'DISCOVERY', 0.0)
     names: list[str] = []
 
     def start(_self, name, cmd):
         names.append(name)
         started.append(cmd)
-    monkeypatch.setattr(run_swarm.Graph, 'start', start)
-    monkeypatch.setattr(run_swarm.Graph, 'pids', lambda self: dict.fromkeys(names, 0))
-    monkeypatch.setattr(run_swarm.Graph, 'stop', lambda self, grace=8.0: {})
-    monkeypatch.setattr(run_swarm, 'realtime_applied', lambda *_a: {})
-    monkeypatch.setattr(run_swarm, 'duplicate_sources', lambda *_a: {})
+    monkeypatch.setattr(derg_run.Graph, 'start', start)
+    monkeypatch.setattr(derg_run.Graph, 'pids', lambda self: dict.fromkeys(names, 0))
+    monkeypatch.setattr(derg_run.Graph, 'stop', lambda self, grace=8.0: {})
+    monkeypatch.setattr(derg_run, 'realtime_applied', lambda *_a: {})
+    monkeypatch.setattr(derg_run, 'duplicate_sources', lambda *_a: {})
     handlers = {sig: signal.getsignal(sig) for sig in (signal.SIGINT, signal.SIGTERM)}
     try:                            # derg_run takes the stop signals, then ignores them
-        code = run_swarm.main([str(SCENARIOS / f'{scenario}.yaml'), '--out',
+        code = derg_run.main([str(SCENARIOS / f'{scenario}.yaml'), '--out',
                                str(tmp_path / f'{scenario}_{layout}'), '--layout', layout])
     finally:
         for sig, handler in handlers.items():
@@ -451,9 +451,9 @@ def test_diagnostics_are_readable_without_the_docs(ros):
     from diagnostic_msgs.msg import DiagnosticStatus
 
     from derg_msgs_py.codecs import DIAGNOSTIC_FIELDS, diagnostics_message
-    from derg_ros.model import hover_state
+    from derg_ros.core.model import hover_state
     from derg_ros.nodes.derg_agent import AgentNode, tick_agents
-    from derg_ros.pacing import FixedRateClock
+    from derg_ros.runtime.pacing import FixedRateClock
     label = diagnostics_message({}).layout.dim[0].label
     assert all(f in label for f in DIAGNOSTIC_FIELDS), label
     node = AgentNode(namespace=agent_namespace(1), parameter_overrides=[

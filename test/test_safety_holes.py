@@ -23,7 +23,9 @@ from derg_msgs_py.codecs import (
     neighbours_message,
     pose_from_reference,
 )
-from derg_ros.agent import (
+from derg_ros.core.checks import ConfigError
+from derg_ros.core.model import hover_state
+from derg_ros.runtime.agent import (
     HOLD_NEIGHBOURS,
     HOLD_NEIGHBOURS_REFUSED,
     HOLD_NONE,
@@ -31,8 +33,6 @@ from derg_ros.agent import (
     HOLD_ODOMETRY_REFUSED,
     HOLD_RADIO_QUIET,
 )
-from derg_ros.config_io import ConfigError
-from derg_ros.model import hover_state
 
 pytestmark = [pytest.mark.ros, pytest.mark.integration]
 R_A = 0.08          # config/crazyflie.yaml: vehicle radius [m]
@@ -216,7 +216,8 @@ def test_cylinder_agents_are_ranged_in_the_plane(ros, tmp_path):
 
 
 def test_the_offline_radio_ranges_cylinders_in_the_plane():
-    from derg_ros.radio import RadioParams, RadioState
+    from derg_ros.radio.channel import RadioState
+    from derg_ros.radio.link import RadioParams
     p = np.array([[[0.0, 0.0, 1.0], [0.3, 0.0, 9.0]]])
     for cylinder, heard in ((True, True), (False, False)):
         radio = RadioState(RadioParams(), p, 0.002, 3.0, cylinder=cylinder)
@@ -226,7 +227,7 @@ def test_the_offline_radio_ranges_cylinders_in_the_plane():
 
 
 def test_a_goal_below_the_floor_is_clamped_with_a_warning(ros, tmp_path):
-    from derg_ros.admissible import admissible_reference
+    from derg_ros.core.admissible import admissible_reference
     clock = FakeClock()
     floor = make_agent(swap_scenario(tmp_path, extra='  floor: 0.0\n  ceiling: 3.0',
                                      name='floored'), 1, clock)
@@ -247,7 +248,7 @@ def test_a_goal_below_the_floor_is_clamped_with_a_warning(ros, tmp_path):
 
 
 def test_floor_and_ceiling_are_validated(tmp_path):
-    from derg_ros.world import parse_world
+    from derg_ros.core.world import parse_world
     world = parse_world({'floor': 0.0, 'ceiling': 2.5})
     np.testing.assert_allclose(world.wall_normals, [[0, 0, -1], [0, 0, 1]])
     np.testing.assert_allclose(world.wall_offsets, [0.0, 2.5])
@@ -324,7 +325,7 @@ def _edge_outage(tmp_path, outage):
     """The swap with the radio's range (3.86 m): starting 4 m apart, the agents first hear
     each other near the edge; 0.1 s after the first packet, ``outage(loop, start)`` starts
     for 3 s. Returns the loop and the outage's start [s of the run]."""
-    from derg_ros.radio import default_radius
+    from derg_ros.radio.link import default_radius
     loop = SwarmLoop(swap_scenario(tmp_path), radius=default_radius(1.5, R_A, 0.55))
     began: list[float] = []
 
@@ -385,7 +386,7 @@ def test_rows_that_keep_arriving_with_an_old_point_hold_the_agent(tmp_path, ros)
 def test_a_sender_that_leaves_the_range_is_dropped_while_the_radio_is_heard():
     """The other side of the rule: silence from a sender near the edge, with the radio
     heard, is a sender that left: no hold."""
-    from derg_ros.receiver import neighbour_rows
+    from derg_ros.radio.receiver import neighbour_rows
     stamp, heard = np.array([0.0]), np.array([True])
     points, p_v = np.array([[3.8, 0.0, 1.0]]), np.array([0.0, 0.0, 1.0])
     args = (1.0, stamp, points, heard, np.array([4.3]), p_v, 3.86, 0.1, 'distributed',
@@ -423,8 +424,8 @@ def test_radio_bridge_sends_every_agent_a_message_every_tick(ros):
 
 # --- bad configs ---------------------------------------------------------------------------
 def test_bad_config_files_are_refused_in_one_line(tmp_path):
-    from derg_ros.config_io import MAX_CONFIG_BYTES, load_yaml
-    from derg_ros.scenario import load_scenario
+    from derg_ros.config.files import MAX_CONFIG_BYTES, load_yaml
+    from derg_ros.config.scenario import load_scenario
     binary = tmp_path / 'binary.yaml'
     binary.write_bytes(bytes(range(256)) * 4)
     broken = tmp_path / 'broken.yaml'
@@ -455,7 +456,7 @@ def test_bad_config_files_are_refused_in_one_line(tmp_path):
 
 
 def test_a_tiny_erg_dt_is_refused_under_its_own_name():
-    from derg_ros.config import parse_erg
+    from derg_ros.core.params import parse_erg
     with pytest.raises(ConfigError, match=r'erg.dt: must be >= 0.0002, got 1e-09'):
         parse_erg({'dt': 1e-9})
 
@@ -490,7 +491,7 @@ def test_a_hold_that_flaps_is_logged_at_most_once_a_second_and_ends_told(swap):
 def test_a_stream_silent_for_a_second_is_taken_up_again_where_it_is(ros):
     """radio_bridge (or sim_world) restarted mid-flight: the first points are far from the
     scenario's starts; they are refused for at most RESYNC_AFTER, then followed."""
-    from derg_ros.plausibility import RESYNC_AFTER, ReferenceGuard
+    from derg_ros.core.plausibility import RESYNC_AFTER, ReferenceGuard
     guard = ReferenceGuard(np.zeros((1, 3)), 10.0, 3.0)
     far = np.array([5.0, 0.0, 1.0])
     assert guard.check(0, far, 10.1, 10.1)[0] == 'implausible jump'

@@ -3,7 +3,7 @@
 import numpy as np
 import pytest
 
-from derg_ros.safety_margin import (
+from derg_ros.core.safety_margin import (
     block_quadratic,
     block_quadratic_rows,
     dsm_position_constraints,

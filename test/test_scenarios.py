@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 from conftest import run_scenario
 
-from derg_ros.world import wall_clearance
+from derg_ros.core.world import wall_clearance
 
 pytestmark = [pytest.mark.integration, pytest.mark.slow]
 STRATEGIES = ('trad_lyap', 'opt_lyap', 'opt_inv')

@@ -8,6 +8,7 @@ import numpy as np
 import pytest
 from conftest import SCENARIOS
 
+from derg_ros.config.scenario import load_scenario
 from derg_ros.nodes.scene import (
     SCENE_TOPIC,
     SceneRecorder,
@@ -21,7 +22,6 @@ from derg_ros.nodes.scene import (
     scene_update,
     world_shapes,
 )
-from derg_ros.scenario import load_scenario
 
 pytestmark = pytest.mark.unit
 

@@ -9,14 +9,15 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 from derg_ros.campaign import CampaignParams, PlacementError, place_cell, prepare_chunk
-from derg_ros.config_io import ConfigError
-from derg_ros.governor_constants import designed_governor
-from derg_ros.model import hover_state
-from derg_ros.radio import RadioParams, RadioState, default_radius
-from derg_ros.receiver import worst_case_reference
-from derg_ros.scenario import load_scenario
-from derg_ros.simulator import simulate_batch
-from derg_ros.world import World
+from derg_ros.config.scenario import load_scenario
+from derg_ros.core.checks import ConfigError
+from derg_ros.core.model import hover_state
+from derg_ros.core.world import World
+from derg_ros.design.store import designed_governor
+from derg_ros.radio.channel import RadioState
+from derg_ros.radio.link import RadioParams, default_radius
+from derg_ros.radio.receiver import worst_case_reference
+from derg_ros.sim.simulator import simulate_batch
 
 
 @pytest.mark.unit
@@ -34,8 +35,8 @@ def test_running_minima_are_bit_for_bit_those_of_every_distance(seed, uniform, c
     """The simulator's cheaper pair minimum (one square root per world) equals the minimum
     of every pair distance exactly; the compiled obstacle clearances (9), per-world
     layouts and cylinders included, equal the definition written out here."""
-    from derg_ros.simulator import pair_distances
-    from derg_ros.world import norm, obstacle_clearance
+    from derg_ros.core.world import norm, obstacle_clearance
+    from derg_ros.sim.simulator import pair_distances
 
     rng = np.random.default_rng(seed)
     m, n, o = 3, 5, 4
@@ -68,8 +69,8 @@ def test_instability_is_the_firmware_tumble_check():
     """Tilted past 60 deg for up to 1 s and back is a hard turn, not an instability; longer
     is (the Crazyflie supervisor's tumble check); a flip past 85 deg, a speed over 10 m/s or
     a non-finite state is at once. The recorded-trajectory rule gives the same verdicts."""
-    from derg_ros.instability import tilted_time_after, unstable_along, unstable_now
-    from derg_ros.verdicts import TUMBLE_TIME
+    from derg_ros.core.instability import tilted_time_after, unstable_along, unstable_now
+    from derg_ros.core.verdicts import TUMBLE_TIME
 
     dt = 0.002
     t = dt * np.arange(1, 1001)                               # 2 s
@@ -193,7 +194,7 @@ def test_fig13_with_20ms_delay_no_collision():
     scenario = load_scenario(SCENARIOS / 'fig13.yaml')
     scenario = dataclasses.replace(scenario, duration=60.0,
                                    radio=dataclasses.replace(scenario.radio, delay=0.02))
-    from derg_ros.simulator import simulate
+    from derg_ros.sim.simulator import simulate
     result = simulate(scenario)
     assert result.pair_distance.min() >= 2 * scenario.vehicle.radius
 
@@ -290,7 +291,7 @@ def test_fig11_wand_followed_formation_deforms_and_is_restored():
 
 @pytest.mark.unit
 def test_formation_references_face_the_wand():
-    from derg_ros.teleop import WandPath, formation_references
+    from derg_ros.core.teleop import WandPath, formation_references
     wand = WandPath(np.array([0.0, 1.0]), np.array([[0.0, 0, 1], [1.0, 0, 1]]))
     np.testing.assert_allclose(wand.position_at(0.5), [0.5, 0.0, 1.0])
     np.testing.assert_allclose(wand.position_at(9.0), [1.0, 0.0, 1.0])

@@ -10,7 +10,8 @@ import os
 import pytest
 from conftest import ROOT
 
-from derg_ros.config_io import ConfigError, load_yaml
+from derg_ros.config.files import load_yaml
+from derg_ros.core.checks import ConfigError
 
 
 # --- config files that are not files, and keys given twice ----------------------------
@@ -43,9 +44,9 @@ def test_a_duplicate_key_is_refused_naming_it_and_its_line(tmp_path):
 def test_settings_outside_the_certificate_are_named_in_one_warning_line(tmp_path, capsys):
     from dataclasses import replace
 
-    from derg_ros.cli import main as derg_sim
-    from derg_ros.config import ErgParams, FilterParams
-    from derg_ros.governor_constants import certificate_exceptions, certificate_warning
+    from derg_ros.core.governor_constants import certificate_exceptions, certificate_warning
+    from derg_ros.core.params import ErgParams, FilterParams
+    from derg_ros.tools.derg_sim import main as derg_sim
     assert certificate_exceptions(erg=ErgParams()) == []
     assert certificate_warning('x', erg=ErgParams()) is None
     found = certificate_exceptions(erg=replace(ErgParams(), yaw_erg=False, attitude_set=None),
@@ -66,7 +67,7 @@ def _variant(scale_k_r: float = 1.0, scale_k_p: float = 1.0, scale_k_t: float = 
              scale_mass: float = 1.0):
     from dataclasses import replace
 
-    from derg_ros.config import load_vehicle_config
+    from derg_ros.config.vehicle import load_vehicle_config
     vehicle, gains = load_vehicle_config(ROOT / 'config' / 'crazyflie.yaml')
     vehicle = replace(vehicle, mass=vehicle.mass * scale_mass,
                       thrust_constant=vehicle.thrust_constant * scale_k_t)
@@ -76,8 +77,8 @@ def _variant(scale_k_r: float = 1.0, scale_k_p: float = 1.0, scale_k_t: float = 
 def test_the_design_hash_covers_the_whole_vehicle_the_gains_and_the_attitude_set():
     from dataclasses import replace
 
-    from derg_ros.config import AttitudeSet, ErgParams
-    from derg_ros.design_store import design_inputs, inputs_hash
+    from derg_ros.core.params import AttitudeSet, ErgParams
+    from derg_ros.design.store import design_inputs, inputs_hash
     vehicle, gains = _variant()
     base = inputs_hash(design_inputs(vehicle, gains, ErgParams()))
     changed = [
@@ -97,8 +98,8 @@ def test_the_design_hash_covers_the_whole_vehicle_the_gains_and_the_attitude_set
                                                 'opt_inv'),
                                                ({'scale_k_r': 0.5}, 'trad_lyap')])
 def test_a_vehicle_the_design_does_not_cover_is_refused_naming_what_failed(variant, strategy):
-    from derg_ros.config import ErgParams
-    from derg_ros.governor_constants import designed_governor
+    from derg_ros.core.params import ErgParams
+    from derg_ros.design.store import designed_governor
     vehicle, gains = _variant(**variant)
     with pytest.raises(ConfigError, match=rf'does not cover this vehicle.*{strategy}: \d+ of '
                                           r'\d+ starts .* leave \[0, 3.5\] V') as err:
@@ -110,9 +111,8 @@ def test_a_vehicle_the_design_does_not_cover_is_refused_naming_what_failed(varia
 
 
 def test_a_heavier_vehicle_is_solved_checked_and_flown():
-    from derg_ros.config import ErgParams
-    from derg_ros.design_store import _CHECKED, design_inputs, inputs_hash
-    from derg_ros.governor_constants import designed_governor
+    from derg_ros.core.params import ErgParams
+    from derg_ros.design.store import _CHECKED, design_inputs, designed_governor, inputs_hash
     vehicle, gains = _variant(scale_mass=1.2)
     gov = designed_governor(vehicle, gains, ErgParams())
     inputs = design_inputs(vehicle, gains, ErgParams())
@@ -123,7 +123,7 @@ def test_a_heavier_vehicle_is_solved_checked_and_flown():
 
 
 def test_every_shipped_design_carries_a_passed_check():
-    from derg_ros.design_store import shipped_designs
+    from derg_ros.design.store import shipped_designs
     shipped = shipped_designs()
     assert len(shipped) == 3
     for path, record in shipped.values():
@@ -134,7 +134,7 @@ def test_every_shipped_design_carries_a_passed_check():
 def test_derg_design_write_refuses_a_design_that_fails_the_check(tmp_path, capsys):
     import yaml
 
-    from derg_ros.design import main as derg_design
+    from derg_ros.tools.derg_design import main as derg_design
     data = load_yaml(ROOT / 'config' / 'crazyflie.yaml')
     data['control']['k_r'] = [0.5 * k for k in data['control']['k_r']]
     bad = tmp_path / 'soft_attitude.yaml'
@@ -155,7 +155,7 @@ def _outside_limits_after(loop, t0: float) -> float:
     loop's record (the PSC recomputed from the recorded states and references)."""
     import numpy as np
 
-    from derg_ros.control import pre_stabilizing_control
+    from derg_ros.core.control import pre_stabilizing_control
     t = np.array(loop.record['t']) - loop.start
     x, v = np.array(loop.record['x'])[t > t0], np.array(loop.record['v'])[t > t0]
     u = pre_stabilizing_control(x, v, loop.controller).voltages
@@ -179,9 +179,9 @@ def test_a_teleported_vehicle_re_anchors_its_agent_and_flies_within_its_limits(t
     import numpy as np
     from harness import SwarmLoop, swap_scenario
 
-    from derg_ros.agent import HOLD_STATE_OUTSIDE_SET
-    from derg_ros.model import hover_state
-    from derg_ros.reanchor import REANCHOR_CONFIRMATIONS
+    from derg_ros.core.model import hover_state
+    from derg_ros.core.reanchor import REANCHOR_CONFIRMATIONS
+    from derg_ros.runtime.agent import HOLD_STATE_OUTSIDE_SET
     loop = SwarmLoop(swap_scenario(tmp_path))
     try:
         loop.run(1.5)
@@ -216,11 +216,11 @@ def test_a_vehicle_teleported_in_the_batched_simulator_re_anchors_as_the_agent_d
     jump to its goal, every agent arriving."""
     import numpy as np
 
-    from derg_ros.governor_constants import designed_governor
-    from derg_ros.model import hover_state
-    from derg_ros.reanchor import REANCHOR_CONFIRMATIONS
-    from derg_ros.scenario import load_scenario
-    from derg_ros.simulator import Teleport, simulate_batch
+    from derg_ros.config.scenario import load_scenario
+    from derg_ros.core.model import hover_state
+    from derg_ros.core.reanchor import REANCHOR_CONFIRMATIONS
+    from derg_ros.design.store import designed_governor
+    from derg_ros.sim.simulator import Teleport, simulate_batch
 
     sc = load_scenario(ROOT / 'config' / 'scenarios' / 'swarm3.yaml')
     gov = designed_governor(sc.vehicle, sc.gains, sc.erg, agent_constraints=True,
@@ -252,7 +252,7 @@ def test_one_spoofed_odometry_sample_never_moves_p_v(tmp_path, ros):
     import numpy as np
     from harness import SwarmLoop, swap_scenario
 
-    from derg_ros.reanchor import REANCHOR_CONFIRMATIONS
+    from derg_ros.core.reanchor import REANCHOR_CONFIRMATIONS
 
     def spoof(loop):
         # every few ticks one sample 100 m away: never REANCHOR_CONFIRMATIONS in a row
@@ -281,8 +281,8 @@ def test_sim_world_flies_no_p_v_its_vehicle_is_far_from_and_holds_it_where_it_is
     from rclpy.parameter import Parameter
 
     from derg_msgs_py.codecs import reference_values
+    from derg_ros.core.plausibility import STATE_OUTSIDE
     from derg_ros.nodes.sim_world import SimWorld
-    from derg_ros.plausibility import STATE_OUTSIDE
     sim = SimWorld([Parameter('scenario', value=str(ROOT / 'config' / 'scenarios' /
                                                      'fig12.yaml'))])
     try:
@@ -366,8 +366,8 @@ def test_a_scenario_without_a_floor_gets_the_ground_and_a_goal_below_it_is_clamp
     import numpy as np
     from harness import FakeClock, make_agent, swap_scenario
 
-    from derg_ros.admissible import admissible_reference
-    from derg_ros.world import parse_world
+    from derg_ros.core.admissible import admissible_reference
+    from derg_ros.core.world import parse_world
     ground = parse_world({'walls': [{'normal': [1.0, 0.0, 0.0], 'offset': 4.8}]})
     np.testing.assert_allclose(ground.wall_normals[-1], [0.0, 0.0, -1.0])
     assert ground.wall_offsets[-1] == 0.0
@@ -396,8 +396,8 @@ def test_a_silent_neighbour_is_named_in_the_diagnostics_and_the_summary(tmp_path
     from harness import SwarmLoop, swap_scenario
 
     from derg_msgs_py.codecs import DIAGNOSTIC_FIELDS
-    from derg_msgs_py.log_summary import long_holds
-    from derg_ros.agent import HOLD_NEIGHBOURS
+    from derg_ros.runtime.agent import HOLD_NEIGHBOURS
+    from derg_ros.tools.log_summary import long_holds
     loop = SwarmLoop(swap_scenario(tmp_path))
     diag = []
 

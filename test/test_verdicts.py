@@ -1,4 +1,4 @@
-"""The verdicts (derg_ros.verdicts): one rule each for collision and deadlock, used by the
+"""The verdicts (derg_ros.core.verdicts): one rule each for collision and deadlock, used by the
 campaign and by the figure summaries alike."""
 
 from dataclasses import replace
@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 from conftest import SCENARIOS
 
-from derg_ros.verdicts import (
+from derg_ros.core.verdicts import (
     AT_REST_SPEED,
     COLLISION_TOLERANCE,
     CRITERIA,
@@ -44,11 +44,11 @@ def test_a_figure_summary_counts_an_agent_inside_an_obstacle_or_past_a_wall():
     """summary.json's ``collisions`` counted agent pairs only: an agent flying through an
     obstacle, far from every other agent, was no collision there but was one in Table 2;
     an agent past a wall was one in neither (issue 15)."""
-    from derg_ros.metrics import swarm_summary
-    from derg_ros.model import hover_state
-    from derg_ros.scenario import load_scenario
-    from derg_ros.simulator import SimResult
-    from derg_ros.world import World
+    from derg_ros.config.scenario import load_scenario
+    from derg_ros.core.model import hover_state
+    from derg_ros.core.world import World
+    from derg_ros.sim.metrics import swarm_summary
+    from derg_ros.sim.simulator import SimResult
     scenario = load_scenario(SCENARIOS / 'swarm3.yaml')
     world = World(scenario.world.wall_normals, scenario.world.wall_offsets,
                   np.array([[0.0, 0.0, 1.0]]), np.array([0.2]), np.array([True]))

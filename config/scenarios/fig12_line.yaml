@@ -1,4 +1,4 @@
-# Fig. 12, a layout found by `python -m derg_ros.fig12_search --trials 80 --seed 1` (trial 55,
+# Fig. 12, a layout found by `python -m derg_ros.tools.fig12_search --trials 80 --seed 1` (trial 55,
 # results/fig12_search): five agents to a line formation at y = -1.34 and back, within the
 # paper's walls, with fig12.yaml's ERG parameters. Sharing p^v (distributed) settles in
 # 13.4 s at worst, sharing p (decentralized) in 31.8 s: ratio 2.38 (the paper: about 2;

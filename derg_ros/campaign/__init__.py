@@ -15,7 +15,9 @@ campaign resumes where it stopped.
 
 The package: :mod:`.paper` (the table and parameters), :mod:`.placement`, :mod:`.runner`
 (governors, batches, verdict rows, the parallel loop), :mod:`.store` (JSONL), :mod:`.report`,
-:mod:`.explain` and :mod:`.cli`.
+:mod:`.explain` and :mod:`.cli`; the fault campaign: :mod:`.fault_runs` and :mod:`.faults_cli`.
+
+May import: the layers below it (core, radio, config, design, runtime, sim).
 """
 
 from derg_ros.campaign.cli import main

@@ -37,8 +37,8 @@ from derg_ros.campaign.report import (
 )
 from derg_ros.campaign.runner import run_campaign
 from derg_ros.campaign.store import load_finished, runs_file
-from derg_ros.config import FilterParams, parse_tuning
-from derg_ros.config_io import ConfigError
+from derg_ros.core.checks import ConfigError
+from derg_ros.core.params import FilterParams, parse_tuning
 
 
 def _parse_cells(text: str) -> tuple[tuple[int, int], ...]:
@@ -113,13 +113,13 @@ def add_peer_arguments(parser: argparse.ArgumentParser) -> None:
 def peer_arguments(parser: argparse.ArgumentParser, args: argparse.Namespace
                    ) -> dict[str, float]:
     """The checked ``cbf_gain`` and ``cbf_lag`` of :func:`add_peer_arguments` (``attitude``
-    resolved for the Crazyflie: :func:`~derg_ros.governor_constants.attitude_lag`)."""
+    resolved for the Crazyflie: :func:`~derg_ros.core.governor_constants.attitude_lag`)."""
     if not args.cbf_gain > 0.0:
         parser.error('--cbf-gain must be > 0')
     if args.cbf_lag == 'attitude':
-        from derg_ros.config import load_vehicle_config
-        from derg_ros.config_io import config_dir
-        from derg_ros.governor_constants import attitude_lag
+        from derg_ros.config.files import config_dir
+        from derg_ros.config.vehicle import load_vehicle_config
+        from derg_ros.core.governor_constants import attitude_lag
         lag = attitude_lag(*load_vehicle_config(config_dir() / 'crazyflie.yaml'))
     else:
         try:

@@ -21,7 +21,7 @@ package with no daemon or object store to manage, the client API is
 the scheduler, and the same code runs on one machine through ``LocalCluster``.
 
 Every worker must run the same code as the client: a task returns the worker's
-:func:`~derg_ros.provenance.code_fingerprint` with its rows, and rows of other code are
+:func:`~derg_ros.config.provenance.code_fingerprint` with its rows, and rows of other code are
 refused (:class:`WorkerCodeMismatchError`).
 """
 
@@ -36,7 +36,7 @@ from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from typing import Any
 
-from derg_ros.provenance import code_fingerprint
+from derg_ros.config.provenance import code_fingerprint
 
 WORKER_SATURATION = 1.0
 """``distributed.scheduler.worker-saturation`` of the local cluster: tasks handed to a

@@ -5,17 +5,17 @@ from __future__ import annotations
 
 import numpy as np
 
-from derg_ros.admissible import admissible_reference
 from derg_ros.campaign.paper import CampaignParams
 from derg_ros.campaign.runner import closed_loop, prepare_chunk, run_verdicts, stuck_agents
-from derg_ros.governor_constants import Governor
-from derg_ros.instability import unstable_along
-from derg_ros.model import ATT, VEL
-from derg_ros.navigation import NeighbourSet, navigation_terms
-from derg_ros.radio import default_radius
-from derg_ros.rotation import tilt_angle
-from derg_ros.verdicts import CRASH_TILT, DEADLOCK_ERROR
-from derg_ros.world import World, norm
+from derg_ros.core.admissible import admissible_reference
+from derg_ros.core.governor_constants import Governor
+from derg_ros.core.instability import unstable_along
+from derg_ros.core.model import ATT, VEL
+from derg_ros.core.navigation import NeighbourSet, navigation_terms
+from derg_ros.core.rotation import tilt_angle
+from derg_ros.core.verdicts import CRASH_TILT, DEADLOCK_ERROR
+from derg_ros.core.world import World, norm
+from derg_ros.radio.link import default_radius
 
 
 def explain_run(setting: str, cell: tuple[int, int], seed: int,
@@ -23,7 +23,7 @@ def explain_run(setting: str, cell: tuple[int, int], seed: int,
     """Replay one campaign run with every step recorded and say why each stuck agent is
     stuck: its error, speed and motion over the last second, the NF terms (26)-(36) at its
     final p^v (neighbours' final p^v, fresh), the DSM Delta of its last step, whether it
-    holds p^v for stale neighbour data (:mod:`derg_ros.radio`), and the
+    holds p^v for stale neighbour data (:mod:`derg_ros.radio.channel`), and the
     agents and obstacles whose influence margins it is in; and when and how each unstable
     agent became unstable.
 
@@ -80,7 +80,7 @@ def explain_chunk(chunk: dict, params: CampaignParams) -> dict:
 
 def _unstable_agents(rec: dict, unstable: np.ndarray, gov: Governor) -> list[dict]:
     """When and how each unstable agent of a recorded world became unstable: the time the
-    instability criterion (:func:`~derg_ros.instability.unstable_now`) first held, the largest
+    instability criterion (:func:`~derg_ros.core.instability.unstable_now`) first held, the largest
     tilt and speed, whether it flipped (past :data:`CRASH_TILT`), and the share of steps
     with a commanded motor voltage outside its range in the second before."""
     x, u, dt = rec['x'][:, 0], rec['u'][:, 0], gov.erg.dt

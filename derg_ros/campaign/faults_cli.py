@@ -23,7 +23,7 @@ from derg_ros.campaign.engine import (
     campaign_stopped,
     report_failed_batches,
 )
-from derg_ros.campaign.faults import (
+from derg_ros.campaign.fault_runs import (
     FAULT_CELLS,
     FAULT_SETTINGS,
     HARDENING,
@@ -35,9 +35,9 @@ from derg_ros.campaign.faults import (
 )
 from derg_ros.campaign.paper import ALL_SETTINGS, CampaignParams
 from derg_ros.campaign.placement import SPACINGS, PlacementError
-from derg_ros.config import parse_tuning
-from derg_ros.config_io import ConfigError
-from derg_ros.faults import FAULT_LEVELS, Fault, all_faults
+from derg_ros.core.checks import ConfigError
+from derg_ros.core.params import parse_tuning
+from derg_ros.sim.faults import FAULT_LEVELS, Fault, all_faults
 
 
 def parse_faults(text: str) -> list[Fault]:

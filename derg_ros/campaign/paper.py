@@ -5,15 +5,8 @@ from __future__ import annotations
 
 from dataclasses import dataclass, replace
 
-from derg_ros.config import (
-    FILTERS,
-    PEERS,
-    ConstraintTuning,
-    FilterParams,
-)
-from derg_ros.verdicts import (
-    INSTABILITY_RULE,
-)
+from derg_ros.core.params import FILTERS, PEERS, ConstraintTuning, FilterParams
+from derg_ros.core.verdicts import INSTABILITY_RULE
 
 CELLS = ((0, 1), (5, 5), (13, 13), (21, 21), (28, 28), (32, 32), (34, 34))
 
@@ -21,7 +14,7 @@ CELLS = ((0, 1), (5, 5), (13, 13), (21, 21), (28, 28), (32, 32), (34, 34))
 SETTINGS = ('1a', '1b', '2a', '2b')
 """The paper's settings of Table 2."""
 PEER_SETTINGS = tuple(p for p in PEERS if FilterParams(p).compiled)
-"""The peers of :mod:`derg_ros.peers` flown on Table 2's worlds (issue 18): a setting named
+"""The peers of :mod:`derg_ros.core.peers` flown on Table 2's worlds (issue 18): a setting named
 for its filter, tuned as 2a (alpha = 0) where it reads the D-ERG's geometry. ORCA, which
 is planar and runs in Python, is not one."""
 ALL_SETTINGS = SETTINGS + PEER_SETTINGS

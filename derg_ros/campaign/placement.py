@@ -6,7 +6,7 @@ from __future__ import annotations
 import numpy as np
 
 from derg_ros.campaign.paper import CampaignParams
-from derg_ros.world import World
+from derg_ros.core.world import World
 
 HALF_SIDE = 8.0
 """Half the side of the cube [m]."""

@@ -8,7 +8,7 @@ from pathlib import Path
 
 from derg_ros.campaign.paper import CELLS, PAPER_TABLE2, SETTING_LABELS, SETTINGS
 from derg_ros.campaign.store import load_finished, runs_file
-from derg_ros.verdicts import CRITERIA
+from derg_ros.core.verdicts import CRITERIA
 
 COUNTS = ('I', 'C', 'C_wall', 'D', 'D_moving')
 """The verdicts counted per cell (``runner.run_verdicts``); the paper reports I, C, D."""

@@ -22,13 +22,12 @@ from derg_ros.campaign.store import (
     start_session,
     write_params,
 )
-from derg_ros.config import ErgParams, FilterParams, load_vehicle_config
-from derg_ros.config_io import config_dir
-from derg_ros.governor_constants import Governor, designed_governor
-from derg_ros.model import hover_state
-from derg_ros.radio import RadioParams
-from derg_ros.simulator import BatchStats, simulate_batch
-from derg_ros.verdicts import (
+from derg_ros.config.files import config_dir
+from derg_ros.config.vehicle import load_vehicle_config
+from derg_ros.core.governor_constants import Governor
+from derg_ros.core.model import hover_state
+from derg_ros.core.params import ErgParams, FilterParams
+from derg_ros.core.verdicts import (
     at_rest,
     collided,
     deadlocked,
@@ -37,10 +36,13 @@ from derg_ros.verdicts import (
     stuck,
     wall_violated,
 )
-from derg_ros.world import World
+from derg_ros.core.world import World
+from derg_ros.design.store import designed_governor
+from derg_ros.radio.link import RadioParams
+from derg_ros.sim.simulator import BatchStats, simulate_batch
 
 if TYPE_CHECKING:
-    from derg_ros.faults import FaultInjection
+    from derg_ros.sim.faults import FaultInjection
 
 AGENTS_PER_BATCH = 400
 """Small cells batch at least this many agents (M x N) per step: numpy's per-call overhead
@@ -127,7 +129,7 @@ def closed_loop(chunk: dict, horizon: float, delay: float, *, retire: bool = Fal
                 radio: RadioParams | None = None,
                 references: tuple[Callable[[float], np.ndarray], np.ndarray] | None = None,
                 faults: FaultInjection | None = None) -> tuple[BatchStats, dict | None]:
-    """:func:`~derg_ros.simulator.simulate_batch` of a prepared batch: from hover at the
+    """:func:`~derg_ros.sim.simulator.simulate_batch` of a prepared batch: from hover at the
     starts, the goals from t > 0, p^v shared at 100 Hz with ``delay``. The fault campaign
     replaces the governor (``gov``, hardened), the radio, the references
     (``(reference_at, switch_times)``) and injects ``faults``."""
@@ -165,7 +167,7 @@ def run_settings_chunk(cell: tuple[int, int], seeds: dict[str, list[int]],
 
 def stuck_agents(stats: BatchStats) -> np.ndarray:
     """(M, N): the agents of each world short of their goals at the horizon, at rest or
-    not (:func:`~derg_ros.verdicts.stuck`)."""
+    not (:func:`~derg_ros.core.verdicts.stuck`)."""
     return stuck(stats.final_error, stats.unstable)
 
 

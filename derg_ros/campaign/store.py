@@ -7,7 +7,7 @@ import json
 import os
 from pathlib import Path
 
-from derg_ros.provenance import provenance
+from derg_ros.config.provenance import provenance
 
 
 def runs_file(out: Path, setting: str, cell: tuple[int, int]) -> Path:
@@ -48,7 +48,7 @@ def append_rows(path: Path, rows: list[dict]) -> None:
 
 def write_params(path: Path, stamp: dict, sessions: list[dict]) -> None:
     """``params.json``: the campaign's stamp and, per start or resume, where the runs came
-    from (:func:`~derg_ros.provenance.provenance`, ``sims``, ``jobs`` and its wall time,
+    from (:func:`~derg_ros.config.provenance.provenance`, ``sims``, ``jobs`` and its wall time,
     None while it runs or if it was killed). Written whole, then renamed."""
     tmp = path.with_suffix('.json.tmp')
     tmp.write_text(json.dumps({**stamp, 'sessions': sessions}, indent=2))

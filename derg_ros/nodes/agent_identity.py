@@ -10,20 +10,21 @@ from rclpy.node import Node
 
 from derg_msgs_py import AGENT_NODE
 from derg_msgs_py.codecs import MAX_AGENT_ID
-from derg_ros.config_io import ConfigError, load_yaml
+from derg_ros.config.files import load_yaml
+from derg_ros.config.scenario import Scenario, load_scenario
+from derg_ros.core.checks import ConfigError
 from derg_ros.nodes.parameters import (
     SCENARIO_PATH,
     check_params_files,
     describe,
     resolve_config,
 )
-from derg_ros.scenario import Scenario, load_scenario
 
 
 def load_agent_scenario(node: Node) -> tuple[Scenario, int]:
     """Declare ``id`` and ``scenario``, load the scenario and check the id is in it. The
     scenario's starts and goals are not checked yet
-    (:func:`~derg_ros.scenario.check_scenario_admissible`, compiled): the node checks its
+    (:func:`~derg_ros.config.scenario.check_scenario_admissible`, compiled): the node checks its
     parameters first, so that a misconfigured start is refused at once."""
     node.declare_parameter('id', -1, describe('agent id i (namespace /cf{i}); required', -1,
                                               MAX_AGENT_ID, integer=True))

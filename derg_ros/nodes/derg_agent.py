@@ -62,18 +62,9 @@ from derg_msgs_py.qos import (
     STATE_QOS,
     WAND_QOS,
 )
-from derg_ros.agent import (
-    HOLD_NEIGHBOURS,
-    HOLD_REASONS,
-    AgentRuntime,
-    AgentSettings,
-    PaddedTables,
-    compile_step,
-    step_agents,
-)
-from derg_ros.config import FILTERS
-from derg_ros.config_io import ConfigError
-from derg_ros.governor import (
+from derg_ros.config.scenario import Scenario, check_scenario_admissible, scenario_with_filter
+from derg_ros.core.checks import ConfigError
+from derg_ros.core.governor import (
     OUT_DELTA,
     OUT_DSM_A,
     OUT_DSM_O,
@@ -82,8 +73,11 @@ from derg_ros.governor import (
     OUT_DSM_YAW,
     OUT_RHO,
 )
-from derg_ros.governor_constants import Governor, certificate_warning, designed_governor
-from derg_ros.model import hover_state
+from derg_ros.core.governor_constants import Governor, certificate_warning
+from derg_ros.core.model import hover_state
+from derg_ros.core.params import FILTERS
+from derg_ros.core.plausibility import CLOCK_TOLERANCE
+from derg_ros.design.store import designed_governor
 from derg_ros.nodes.agent_identity import load_agent_scenario, requested_agent_id
 from derg_ros.nodes.fused_tick import FusedTick, compile_fused_tick
 from derg_ros.nodes.lifecycle import now_seconds, run_node
@@ -96,10 +90,17 @@ from derg_ros.nodes.parameters import (
     report_pacing,
 )
 from derg_ros.nodes.streams import CauseLog, PolledStream, PollingNode
-from derg_ros.pacing import FixedRateClock
-from derg_ros.plausibility import CLOCK_TOLERANCE
-from derg_ros.radio import POLICIES, RadioParams, ticks_per_packet
-from derg_ros.scenario import Scenario, check_scenario_admissible, scenario_with_filter
+from derg_ros.radio.link import POLICIES, RadioParams, ticks_per_packet
+from derg_ros.runtime.agent import (
+    HOLD_NEIGHBOURS,
+    HOLD_REASONS,
+    AgentRuntime,
+    AgentSettings,
+    PaddedTables,
+    compile_step,
+    step_agents,
+)
+from derg_ros.runtime.pacing import FixedRateClock
 
 MODES = ('goal', 'teleop')
 DIAGNOSTIC_OUTPUTS = (OUT_DELTA, OUT_DSM_S, OUT_DSM_W, OUT_DSM_O, OUT_DSM_A, OUT_DSM_YAW,
@@ -151,7 +152,7 @@ def tick_agents(agents: Sequence[AgentNode], clock: FixedRateClock, now: float, 
 def compile_tick(agents: Sequence[AgentNode]) -> None:
     """Every compiled function of :func:`tick_agents` called once before the node says
     ready (:func:`~derg_ros.nodes.lifecycle.run_node`): each agent's codecs on a message at
-    rest at its start, then the core's calls (:func:`~derg_ros.agent.compile_step`) on
+    rest at its start, then the core's calls (:func:`~derg_ros.runtime.agent.compile_step`) on
     fresh runtimes; the agents themselves are untouched and nothing is published."""
     for agent in agents:
         x = hover_state(agent.starts[agent.agent_id])
@@ -189,7 +190,7 @@ def silent_neighbour(rt: AgentRuntime, now: float) -> tuple[float, float]:
 
 def warn_outside_certificate(node: Node, governor: Governor) -> None:
     """Log one warning line when the governor runs outside the certificate
-    (:func:`~derg_ros.governor_constants.certificate_warning`)."""
+    (:func:`~derg_ros.core.governor_constants.certificate_warning`)."""
     warning = certificate_warning(node.get_fully_qualified_name(), erg=governor.erg,
                                   reference_filter=governor.reference_filter)
     if warning:

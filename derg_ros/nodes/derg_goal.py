@@ -25,7 +25,9 @@ from rclpy.utilities import remove_ros_args
 from derg_msgs_py import goal_topic
 from derg_msgs_py.codecs import pose_from_reference
 from derg_msgs_py.qos import GOAL_PUB_QOS
-from derg_ros.config_io import ConfigError, check_float, check_vector, load_yaml
+from derg_ros.config.files import load_yaml
+from derg_ros.config.scenario import load_scenario
+from derg_ros.core.checks import ConfigError, check_float, check_vector
 from derg_ros.nodes.lifecycle import (
     PLAYER_SETTLE,
     PLAYER_WAIT,
@@ -38,7 +40,6 @@ from derg_ros.nodes.lifecycle import (
 )
 from derg_ros.nodes.parameters import resolve_config
 from derg_ros.nodes.status import StatusPublisher
-from derg_ros.scenario import load_scenario
 
 REPEAT_PERIOD = 1.0
 """Current goals are published again every this many seconds [s]."""

@@ -6,7 +6,7 @@ One :class:`~derg_ros.nodes.derg_agent.AgentNode` per agent (its own name, topic
 parameters, as in the one-process-per-agent layout), all on one EventsExecutor. A single
 500 Hz timer reads every agent's odometry, runs Algorithm 1 for all agents in one vectorised
 governor call (the same core function) and publishes every p^v. A late tick makes up the
-ticks it missed with one longer governor step (``max_catch_up``, :mod:`derg_ros.pacing`).
+ticks it missed with one longer governor step (``max_catch_up``, :mod:`derg_ros.runtime.pacing`).
 With ``ids`` it hosts only those agents (a swarm spread over several computers, one
 ``derg_swarm`` each, under node names of their own: ``-r __node:=derg_swarm_2``).
 """
@@ -20,9 +20,9 @@ from rclpy.node import Node
 from rclpy.parameter import Parameter
 
 from derg_msgs_py import agent_namespace
-from derg_ros.agent import PaddedTables
-from derg_ros.config import FILTERS
-from derg_ros.governor_constants import designed_governor
+from derg_ros.config.scenario import load_scenario
+from derg_ros.core.params import FILTERS
+from derg_ros.design.store import designed_governor
 from derg_ros.nodes.derg_agent import (
     AGENT_CATCH_UP,
     AGENT_CATCH_UP_MOST,
@@ -40,8 +40,8 @@ from derg_ros.nodes.parameters import (
     report_pacing,
     resolve_config,
 )
-from derg_ros.radio import POLICIES
-from derg_ros.scenario import load_scenario
+from derg_ros.radio.link import POLICIES
+from derg_ros.runtime.agent import PaddedTables
 
 
 class SwarmHost(Node):

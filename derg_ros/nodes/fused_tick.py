@@ -12,11 +12,11 @@ calls is most of the tick (docs/compiled_kernel.md). :func:`fused_agent_tick` ma
 same calls, in the same order, inside one compiled function:
 
 - :func:`~derg_msgs_py.codecs.odometry_state_into` (the fixed-layout odometry decode),
-- :func:`~derg_ros.agent.odometry_refusal` (the plausibility guard of the stamp and state),
-- :func:`~derg_ros.reanchor.sample_level` (is the state inside the certified set of v?),
-- :func:`~derg_ros.agent.own_hold_reason` and
-  :func:`~derg_ros.agent.neighbour_and_governor_rows` (or
-  :func:`~derg_ros.governor.governor_rows` without agent constraints),
+- :func:`~derg_ros.runtime.agent.odometry_refusal` (the plausibility guard of the stamp and state),
+- :func:`~derg_ros.core.reanchor.sample_level` (is the state inside the certified set of v?),
+- :func:`~derg_ros.runtime.agent.own_hold_reason` and
+  :func:`~derg_ros.runtime.agent.neighbour_and_governor_rows` (or
+  :func:`~derg_ros.core.governor.governor_rows` without agent constraints),
 - :func:`~derg_msgs_py.codecs.encode_reference_into` (the p^v message's bytes).
 
 Only the common tick is fused. Anything the Python path would log or treat as an
@@ -42,7 +42,12 @@ from derg_msgs_py.codecs import (
     odometry_state_into,
     odometry_values,
 )
-from derg_ros.agent import (
+from derg_ros.core.compiled import inline_kernel, kernel
+from derg_ros.core.governor import OUT_SIZE, OUT_V, GovernorOutput, governor_rows, output_of
+from derg_ros.core.model import hover_state
+from derg_ros.core.reanchor import MISMATCH_LEVEL, level_block, sample_level
+from derg_ros.radio.receiver import HOLD_FLAG, QUIET_FLAG, TOO_CLOSE_FLAG
+from derg_ros.runtime.agent import (
     COMPILE_STEPS,
     HOLD_NONE,
     ODOMETRY_ACCEPTED,
@@ -54,11 +59,6 @@ from derg_ros.agent import (
     own_hold_reason,
     primed_copies,
 )
-from derg_ros.compiled import inline_kernel, kernel
-from derg_ros.governor import OUT_SIZE, OUT_V, GovernorOutput, governor_rows, output_of
-from derg_ros.model import hover_state
-from derg_ros.reanchor import MISMATCH_LEVEL, level_block, sample_level
-from derg_ros.receiver import HOLD_FLAG, QUIET_FLAG, TOO_CLOSE_FLAG
 
 FUSED_FALLBACK = -1
 """What :func:`fused_agent_tick` returns when the Python path must run the tick."""
@@ -103,7 +103,7 @@ def governed_row_into(i: int, stored: int, x_new: np.ndarray, x_old: np.ndarray,
                       kv: np.ndarray, kr: np.ndarray, hold: np.ndarray) -> int:
     """Row i of the governor kernel's inputs for one agent: its state (the taken one when
     ``stored`` is ``TAKEN_STORED``, else ``x_old``), v and goal, and its own hold at
-    ``now`` [s] (:func:`~derg_ros.agent.own_hold_reason`, returned)."""
+    ``now`` [s] (:func:`~derg_ros.runtime.agent.own_hold_reason`, returned)."""
     x = x_new if stored == TAKEN_STORED else x_old
     reason = own_hold_reason(now, odom_stamp, odom_refused_at, neighbours_refused_at,
                              odom_timeout, radio_timeout, False)
@@ -124,8 +124,8 @@ def step_rows(now: float, steps: int, dt: float, use_neighbours: bool, stamp: np
               neighbours: np.ndarray, c: np.ndarray, out: np.ndarray,
               flags: np.ndarray) -> None:
     """The batch's step of ``steps`` x ``dt`` [s] at ``now`` [s]: the neighbour rules and
-    the governor (:func:`~derg_ros.agent.neighbour_and_governor_rows`) with agent
-    constraints, the governor alone (:func:`~derg_ros.governor.governor_rows`) without."""
+    the governor (:func:`~derg_ros.runtime.agent.neighbour_and_governor_rows`) with agent
+    constraints, the governor alone (:func:`~derg_ros.core.governor.governor_rows`) without."""
     h = steps * dt
     if use_neighbours:
         neighbour_and_governor_rows(now, stamp, received, heard, last_distance, delivered,
@@ -142,7 +142,7 @@ def published_row(i: int, reason: int, use_neighbours: bool, flags: np.ndarray,
                   pv_offsets: np.ndarray, pv_stamp_at: np.ndarray, now: float,
                   pv_scratch: np.ndarray) -> int:
     """Agent i after the step: its hold reason (its own, else its neighbour flags'
-    :func:`~derg_ros.agent.neighbour_reason`, returned), its new v from row i of ``out``
+    :func:`~derg_ros.runtime.agent.neighbour_reason`, returned), its new v from row i of ``out``
     into ``v_new`` (4,), and its p^v message stamped ``now`` [s] into ``pv_raw``."""
     if use_neighbours and reason == HOLD_NONE and flags[i, HOLD_FLAG]:
         reason = neighbour_reason(flags[i, HOLD_FLAG], flags[i, TOO_CLOSE_FLAG],
@@ -179,7 +179,7 @@ def fused_agent_tick(data: bytes, taken: bool, take_now: float, now: float, step
     read after the take ``take_now`` and the tick's ``now`` [s], the ``steps`` due; the
     runtime's ``odom_stamp``, ``odom_refused_at``, ``neighbours_refused_at`` and
     ``radio_at`` [s], its timeouts [s] and clock tolerance [s]; the re-anchor level's
-    ``block`` and ``gamma`` (:func:`~derg_ros.reanchor.level_block`); the stored state
+    ``block`` and ``gamma`` (:func:`~derg_ros.core.reanchor.level_block`); the stored state
     ``x_old`` (12,), v and goal (4,); the padded neighbour table (N = 1) and its rules
     (used when ``use_neighbours``); the governor kernel's rows, world, constants ``c`` and
     step ``dt`` [s]; the p^v codec's buffer and layout.
@@ -429,10 +429,10 @@ def compile_fused_tick(runtimes: Sequence[AgentRuntime], *,
                        odom_codecs: Sequence[FixedLayoutCodec], pv_codec: FixedLayoutCodec,
                        positions: dict[int, np.ndarray]) -> None:
     """The fused tick of ``runtimes`` (:class:`FusedTick`: one agent's kernel or the
-    batch's) called once for each of :data:`~derg_ros.agent.COMPILE_STEPS`, with and
+    batch's) called once for each of :data:`~derg_ros.runtime.agent.COMPILE_STEPS`, with and
     without taken odometry, on fresh runtimes of the same settings and governor (the
     runtimes given are untouched; the codecs' buffers are scratch):
-    :func:`~derg_ros.agent.primed_copies` of them at ``positions``, then odometry at rest
+    :func:`~derg_ros.runtime.agent.primed_copies` of them at ``positions``, then odometry at rest
     at each start. So that numba compiles it (or loads it from its cache) before the node
     says ready."""
     copies = primed_copies(runtimes, positions=positions)

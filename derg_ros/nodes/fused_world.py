@@ -1,5 +1,5 @@
 """sim_world's intake of the agents' p^v in one compiled call: every message taken this
-tick decoded, put through the :class:`~derg_ros.plausibility.ReferenceGuard`'s rules and
+tick decoded, put through the :class:`~derg_ros.core.plausibility.ReferenceGuard`'s rules and
 held, from the taken bytes to the zero-order hold.
 
 The Python path (:func:`~derg_ros.nodes.streams.guarded_newest`) decodes each message,
@@ -7,8 +7,8 @@ stacks the rows, runs the guard's rules and updates the hold, with numpy and Pyt
 compiled calls: about 100 µs a tick for nine agents, half of sim_world's tick on this
 machine (docs/compiled_kernel.md). :func:`guarded_references_into` makes the same calls in
 one compiled function: :func:`~derg_msgs_py.codecs.reference_state_into` (the decode),
-:func:`~derg_ros.reanchor.sample_level` (the vehicle's certified level against the new
-p^v) and :func:`~derg_ros.plausibility.guard_cause` (the guard's rules, the one
+:func:`~derg_ros.core.reanchor.sample_level` (the vehicle's certified level against the new
+p^v) and :func:`~derg_ros.core.plausibility.guard_cause` (the guard's rules, the one
 implementation :meth:`ReferenceGuard.check_all` runs too).
 
 Only a clean tick is fused: when any message taken is of another layout, does not decode,
@@ -23,13 +23,13 @@ from collections.abc import Sequence
 import numpy as np
 
 from derg_msgs_py.codecs import FixedLayoutCodec, reference_state_into
-from derg_ros.compiled import kernel
-from derg_ros.control import PSC_OUT, PSC_OUT_VOLTAGES, PSC_WORK, pre_stabilizing_control_into
-from derg_ros.governor_constants import Governor
-from derg_ros.model import STATE_DIM, rk4_into
-from derg_ros.plausibility import ReferenceGuard, guard_cause
-from derg_ros.reanchor import MISMATCH_LEVEL, level_block, sample_level
-from derg_ros.world import clearance_minima_into
+from derg_ros.core.compiled import kernel
+from derg_ros.core.control import PSC_OUT, PSC_OUT_VOLTAGES, PSC_WORK, pre_stabilizing_control_into
+from derg_ros.core.governor_constants import Governor
+from derg_ros.core.model import STATE_DIM, rk4_into
+from derg_ros.core.plausibility import ReferenceGuard, guard_cause
+from derg_ros.core.reanchor import MISMATCH_LEVEL, level_block, sample_level
+from derg_ros.core.world import clearance_minima_into
 
 
 @kernel
@@ -44,7 +44,7 @@ def guarded_references_into(raw: np.ndarray, ks: np.ndarray, size: int, checks: 
     """The p^v messages ``raw`` (M, size) of the agents ``ks`` (M,) taken at ``now`` [s],
     decoded with a pose codec's layout (``size``, ``checks``, ``offsets``, ``stamp_at``;
     ``values`` and ``scratch`` its work), each checked by the guard's rules
-    (:func:`~derg_ros.plausibility.guard_cause`: ``tolerance`` [s], ``speed_bound``
+    (:func:`~derg_ros.core.plausibility.guard_cause`: ``tolerance`` [s], ``speed_bound``
     [m/s], the world's ``walls`` (W, 4) and ``obstacles`` (O, 5) for a vehicle of
     ``radius`` [m], and the vehicle's certified level against the new p^v, from its state
     in ``x`` (N, 12) and the form ``block``, ``gamma``, at most ``level_limit``). When
@@ -121,11 +121,11 @@ def world_steps_into(x: np.ndarray, v: np.ndarray, steps: int, psc: np.ndarray,
                      radius: float, cylinder: bool, instant: np.ndarray, window: np.ndarray,
                      x_out: np.ndarray, u_out: np.ndarray) -> None:
     """``steps`` physics steps of sim_world in one compiled call: for each, every agent's
-    PSC (12)-(15) (:func:`~derg_ros.control.pre_stabilizing_control_into`, constants
+    PSC (12)-(15) (:func:`~derg_ros.core.control.pre_stabilizing_control_into`, constants
     ``psc``, ``mixer_inverse``) on its state x (N, 12) and held p^v ``v`` (N, 4), then
-    RK4 of (3) over ``dt`` [s] (:func:`~derg_ros.model.rk4_into`, ``vehicle`` and
+    RK4 of (3) over ``dt`` [s] (:func:`~derg_ros.core.model.rk4_into`, ``vehicle`` and
     ``mixer``); with ``clearance``, the step's minima
-    (:func:`~derg_ros.world.clearance_minima_into` into ``instant`` (3,)) folded into
+    (:func:`~derg_ros.core.world.clearance_minima_into` into ``instant`` (3,)) folded into
     ``window[1:]`` (NaN propagates, as numpy's minimum). The last states into ``x_out``
     (N, 12) and the last step's voltages into ``u_out`` (N, 4)."""
     n = x.shape[0]

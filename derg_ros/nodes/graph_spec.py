@@ -16,7 +16,7 @@ from typing import Any
 
 import numpy as np
 
-from derg_ros.scenario import Scenario
+from derg_ros.config.scenario import Scenario
 
 LAYOUTS = ('single', 'process')
 """One process hosting every agent (derg_swarm), or one derg_agent process per agent."""

@@ -22,8 +22,8 @@ from rclpy.exceptions import ParameterException
 from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 
-from derg_ros.compiled import COMPILE_SECONDS_EACH, compiled_signatures, uncached_functions
-from derg_ros.config_io import ConfigError
+from derg_ros.core.checks import ConfigError
+from derg_ros.core.compiled import COMPILE_SECONDS_EACH, compiled_signatures, uncached_functions
 from derg_ros.nodes.parameters import (
     check_params_files,
     fix_ros_own_parameters,
@@ -245,7 +245,7 @@ class TickThread(threading.Thread):
     deadlines on the steady clock and calls ``tick`` at each (ros2_control_node's loop:
     read, update, write on ``sleep_until`` deadlines; the executor serves the rest on the
     main thread). The tick itself counts steps, catch-ups and misses
-    (:class:`~derg_ros.pacing.FixedRateClock`), as it did under a timer. A deadline
+    (:class:`~derg_ros.runtime.pacing.FixedRateClock`), as it did under a timer. A deadline
     already past when the previous tick ends is not chased: the next one is the next in
     the future. An exception in the tick ends the loop and :meth:`join_and_raise` raises
     it in the main thread (the node then exits 1, as from a timer callback)."""

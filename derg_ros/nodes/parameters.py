@@ -20,15 +20,10 @@ from rcl_interfaces.msg import (
 )
 from rclpy.node import Node
 
-from derg_ros.config import (
-    DSM_STRATEGIES,
-    ERG_BOUNDS,
-    TUNING_BOUNDS,
-    ErgParams,
-    parse_erg,
-)
-from derg_ros.config_io import ConfigError, config_dir, load_yaml
-from derg_ros.pacing import FixedRateClock
+from derg_ros.config.files import config_dir, load_yaml
+from derg_ros.core.checks import ConfigError
+from derg_ros.core.params import DSM_STRATEGIES, ERG_BOUNDS, TUNING_BOUNDS, ErgParams, parse_erg
+from derg_ros.runtime.pacing import FixedRateClock
 
 
 def resolve_config(path: str) -> Path:
@@ -45,7 +40,7 @@ def describe(text: str, low: float | None = None, high: float | None = None,
              constraints: str = '') -> ParameterDescriptor:
     """A parameter descriptor with a description and what values it takes, as ``ros2 param
     describe`` shows them: a range [``low``, ``high``] (integer or floating), or the
-    core's ``bounds`` (``gt``/``ge``/``lt``/``le`` of :func:`~derg_ros.config_io.check_float`,
+    core's ``bounds`` (``gt``/``ge``/``lt``/``le`` of :func:`~derg_ros.core.checks.check_float`,
     an open end said in ``additional_constraints``), or ``choices`` (``one of: ...``), or
     ``constraints`` in words (a path, a boolean, an array)."""
     d = ParameterDescriptor(description=text, read_only=read_only)
@@ -106,7 +101,7 @@ TUNING_FIELDS = {'kappa': 'kappa of the DSM', 'zeta': 'influence margin zeta [m]
 
 def declare_erg_parameters(node: Node, erg: ErgParams) -> None:
     """Declare ``erg.*`` parameters, defaulting to the scenario's values, with the core's
-    bounds (:data:`~derg_ros.config.ERG_BOUNDS`, :data:`~derg_ros.config.TUNING_BOUNDS`)
+    bounds (:data:`~derg_ros.core.params.ERG_BOUNDS`, :data:`~derg_ros.core.params.TUNING_BOUNDS`)
     and choices."""
     values = asdict(erg)
     for name, text in ERG_PARAMETERS.items():

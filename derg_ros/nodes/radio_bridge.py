@@ -8,7 +8,7 @@ Each radio tick it takes (polls; no 500 Hz callback) the newest shared point of 
 its p^v (distributed) or its position (decentralized; with ``velocities`` also its
 world-frame velocity, for the second-order CBF), and the true positions, from the radio-rate
 copies ``/cf{k}/radio/pv`` (each agent's) and ``/cf{k}/radio/odom`` (sim_world's) of
-``/cf{k}/pv`` and ``/cf{k}/odom``, and hands them to :class:`~derg_ros.radio.RadioState`,
+``/cf{k}/pv`` and ``/cf{k}/odom``, and hands them to :class:`~derg_ros.radio.channel.RadioState`,
 the radio model the offline simulator uses: a packet is delivered ``delay`` later (whole
 radio ticks), or at the first tick at or after t + delay + U(0, jitter) with jitter, unless
 lost (probability ``loss`` per receiver); it reaches every agent within ``radius`` of the
@@ -16,9 +16,9 @@ sender (true positions at delivery, in the agents' own metric: xy for cylinders)
 reached an agent this tick goes out as rows (id, stamp, x, y, z) on ``/cf{i}/neighbours``.
 Every agent gets a message every tick, an empty one when nothing reaches it: the heartbeat
 by which an agent tells a sender that left its range from a radio that went quiet
-(:func:`~derg_ros.receiver.neighbour_rows_into`).
+(:func:`~derg_ros.radio.receiver.neighbour_rows_into`).
 
-What it forwards passes :class:`~derg_ros.plausibility.ReferenceGuard` first: a p^v (or a
+What it forwards passes :class:`~derg_ros.core.plausibility.ReferenceGuard` first: a p^v (or a
 position) stamped in the future, not newer than the last, or moved faster than the speed
 bound allows is refused, logged (rate-limited per cause) and never forwarded.
 """
@@ -45,8 +45,11 @@ from derg_msgs_py.codecs import (
     reference_values,
 )
 from derg_msgs_py.qos import STATE_QOS
-from derg_ros.config_io import ConfigError
-from derg_ros.model import hover_state
+from derg_ros.config.scenario import RADIO_RATE_MAX, RADIO_RATE_MIN, load_scenario
+from derg_ros.core.checks import ConfigError
+from derg_ros.core.model import hover_state
+from derg_ros.core.plausibility import ReferenceGuard
+from derg_ros.core.verdicts import UNSTABLE_SPEED
 from derg_ros.nodes.lifecycle import now_seconds, run_node
 from derg_ros.nodes.parameters import (
     BOOLEAN,
@@ -62,10 +65,8 @@ from derg_ros.nodes.streams import (
     guarded_newest,
     watch_sources,
 )
-from derg_ros.plausibility import ReferenceGuard
-from derg_ros.radio import POLICIES, RadioState, default_radius
-from derg_ros.scenario import RADIO_RATE_MAX, RADIO_RATE_MIN, load_scenario
-from derg_ros.verdicts import UNSTABLE_SPEED
+from derg_ros.radio.channel import RadioState
+from derg_ros.radio.link import POLICIES, default_radius
 
 
 class RadioBridge(PollingNode):

@@ -56,12 +56,12 @@ from derg_msgs_py.codecs import (
 )
 from derg_msgs_py.mcap_log import McapLog, write_bag_metadata
 from derg_msgs_py.qos import keep_last
-from derg_ros.config_io import ConfigError
+from derg_ros.config.scenario import Scenario, load_scenario
+from derg_ros.core.checks import ConfigError
 from derg_ros.nodes.lifecycle import run_node
 from derg_ros.nodes.parameters import BOOLEAN, SCENARIO_PATH, describe, resolve_config
 from derg_ros.nodes.streams import PolledStream, PollingNode
-from derg_ros.scenario import Scenario, load_scenario
-from derg_ros.simulator import pair_distances
+from derg_ros.sim.simulator import pair_distances
 
 TYPE_NAMES = {Odometry: 'nav_msgs/msg/Odometry', PoseStamped: 'geometry_msgs/msg/PoseStamped',
               Float64MultiArray: 'std_msgs/msg/Float64MultiArray'}

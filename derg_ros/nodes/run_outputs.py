@@ -1,8 +1,8 @@
 """What ``derg_run`` writes after a run: ``graph.json`` (the graph's own figures) and the
-``derg_sim`` outputs summarised from the recorded log (:mod:`derg_ros.nodes.run_swarm`).
+``derg_sim`` outputs summarised from the recorded log (:mod:`derg_ros.nodes.derg_run`).
 
 graph.json holds the exit codes, the CPU shares, the arrival rates at the recorder, the
-neighbour data's age and each 500 Hz node's tick statistics (:mod:`derg_ros.pacing`).
+neighbour data's age and each 500 Hz node's tick statistics (:mod:`derg_ros.runtime.pacing`).
 """
 
 from __future__ import annotations
@@ -16,9 +16,9 @@ from pathlib import Path
 import numpy as np
 
 from derg_msgs_py.mcap_log import recover_log, write_bag_metadata
+from derg_ros.config.scenario import Scenario
 from derg_ros.nodes.parameters import tick_record_path
-from derg_ros.pacing import TICK_GAP_LIMIT, tick_gaps, tick_statistics
-from derg_ros.scenario import Scenario
+from derg_ros.runtime.pacing import TICK_GAP_LIMIT, tick_gaps, tick_statistics
 
 
 def tick_windows(logs: Path, playing: float | None, duration: float = np.inf
@@ -27,8 +27,8 @@ def tick_windows(logs: Path, playing: float | None, duration: float = np.inf
     scenario started playing (the window of the CPU shares; start-up and DDS discovery
     excluded) and ``ticks_whole_run`` from the node's first callback; and ``tick_gaps``,
     per node, the stretches of the scenario ([playing, playing + ``duration``] [s])
-    longer than :data:`~derg_ros.pacing.TICK_GAP_LIMIT` without a tick
-    (:func:`~derg_ros.pacing.tick_gaps`)."""
+    longer than :data:`~derg_ros.runtime.pacing.TICK_GAP_LIMIT` without a tick
+    (:func:`~derg_ros.runtime.pacing.tick_gaps`)."""
     whole, window, gaps = {}, {}, {}
     for f in sorted(logs.glob('*.ticks.json')):
         name = f.name.removesuffix('.ticks.json')
@@ -79,9 +79,9 @@ def write_run_outputs(out: Path, mcap: Path, logs: Path, scenario: Scenario,
     run cut short (a node that ended early, a graph that did not start, a log that cannot
     be summarised) still gets both files, marked ``incomplete`` with its causes, and the
     exit code 1. ``duplicates``: the nodes that found several sources for one agent id
-    (:func:`~derg_ros.nodes.run_swarm.duplicate_sources`), listed in both files."""
-    from derg_msgs_py.log_summary import result_from_log, verdicts_from_flight
-    from derg_ros.cli import write_outputs
+    (:func:`~derg_ros.nodes.derg_run.duplicate_sources`), listed in both files."""
+    from derg_ros.sim.outputs import write_outputs
+    from derg_ros.tools.log_summary import result_from_log, verdicts_from_flight
 
     incomplete = {'incomplete': bool(causes), 'incomplete_causes': causes,
                   'ended_early': ended_early, 'duplicate_sources': duplicates or {}}

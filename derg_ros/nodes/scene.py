@@ -21,7 +21,7 @@ from typing import Any
 
 import numpy as np
 
-from derg_ros.scenario import Scenario
+from derg_ros.config.scenario import Scenario
 
 SCENE_TOPIC = '/derg/scene'
 """Foxglove channel of the SceneUpdate messages."""

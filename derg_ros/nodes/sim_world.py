@@ -13,10 +13,10 @@ A late timer is caught up by up to ``max_catch_up`` steps, so simulated time kee
 the wall clock; what cannot be caught up is counted and reported as the real-time factor.
 
 Plausibility guard (not security): a p^v is flown only if it passes
-:class:`~derg_ros.plausibility.ReferenceGuard` with the scenario's reference speed bound
+:class:`~derg_ros.core.plausibility.ReferenceGuard` with the scenario's reference speed bound
 and world: stamped no later than the clock tolerance ahead, newer than the last, no faster
 than the governor can move it, not beyond a wall or inside an obstacle, and with the
-vehicle inside the certified set of that p^v (:mod:`derg_ros.reanchor`: a restarted
+vehicle inside the certified set of that p^v (:mod:`derg_ros.core.reanchor`: a restarted
 sim_world, or a reset vehicle, never flies a p^v it is far from). Anything else is
 refused, logged (rate-limited per cause) and the last accepted p^v is held; where the
 vehicle is outside the set of that one too, it is held at its own position instead, as a
@@ -53,9 +53,13 @@ from derg_msgs_py.codecs import (
     reference_values,
 )
 from derg_msgs_py.qos import CLEARANCE_QOS, STATE_QOS
-from derg_ros.control import Controller, pre_stabilizing_control
-from derg_ros.governor_constants import designed_governor
-from derg_ros.model import ATT, POS, hover_state, rk4_step, vehicle_vector
+from derg_ros.config.scenario import Scenario, load_scenario
+from derg_ros.core.control import Controller, pre_stabilizing_control
+from derg_ros.core.model import ATT, POS, hover_state, rk4_step, vehicle_vector
+from derg_ros.core.plausibility import STATE_OUTSIDE, ReferenceGuard
+from derg_ros.core.reanchor import MISMATCH_LEVEL, certified_level, outside_certified_set
+from derg_ros.core.world import clearance_minima_into, pack_world
+from derg_ros.design.store import designed_governor
 from derg_ros.nodes.fused_world import FusedIntake, world_steps_into
 from derg_ros.nodes.lifecycle import now_seconds, run_node
 from derg_ros.nodes.parameters import (
@@ -73,11 +77,7 @@ from derg_ros.nodes.streams import (
     guarded_newest,
     watch_sources,
 )
-from derg_ros.plausibility import STATE_OUTSIDE, ReferenceGuard
-from derg_ros.radio import ticks_per_packet
-from derg_ros.reanchor import MISMATCH_LEVEL, certified_level, outside_certified_set
-from derg_ros.scenario import Scenario, load_scenario
-from derg_ros.world import clearance_minima_into, pack_world
+from derg_ros.radio.link import ticks_per_packet
 
 SIM_CATCH_UP = 5
 """Physics steps a late tick runs at most; beyond that simulated time falls behind."""
@@ -170,7 +170,7 @@ class SimWorld(PollingNode):
         return now_seconds(self)
 
     def reference_guard(self, start: np.ndarray, scenario: Scenario) -> ReferenceGuard:
-        """The guard of the p^v taken (:class:`~derg_ros.plausibility.ReferenceGuard`):
+        """The guard of the p^v taken (:class:`~derg_ros.core.plausibility.ReferenceGuard`):
         from ``start`` (N, 3) [m; world] at the speed bound, inside the world, and never a
         p^v whose vehicle is outside its certified set."""
         return ReferenceGuard(start, self.now_s(), scenario.erg.speed_bound,

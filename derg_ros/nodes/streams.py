@@ -61,7 +61,7 @@ def guarded_newest(taken: list[bytes | None],
                    log_malformed: bool = True) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """The newest message of each of N streams (``taken``, None where nothing came),
     decoded (``decode(k, data)``) and put through a
-    :class:`~derg_ros.plausibility.ReferenceGuard` in one vectorised call (its point: the
+    :class:`~derg_ros.core.plausibility.ReferenceGuard` in one vectorised call (its point: the
     first 3 values). A message that does not decode is skipped (logged as malformed with
     ``log_malformed``, where no other node warns of it), a refusal logged by its cause (an
     older message than the last is just stale: counted, not logged). Returns the accepted

@@ -20,7 +20,9 @@ from rclpy.utilities import remove_ros_args
 from derg_msgs_py import WAND_TOPIC
 from derg_msgs_py.codecs import pose_from_reference
 from derg_msgs_py.qos import WAND_QOS
-from derg_ros.config_io import ConfigError
+from derg_ros.config.scenario import load_scenario
+from derg_ros.core.checks import ConfigError
+from derg_ros.core.teleop import WAND_RATE
 from derg_ros.nodes.lifecycle import (
     PLAYER_SETTLE,
     PLAYER_WAIT,
@@ -33,8 +35,6 @@ from derg_ros.nodes.lifecycle import (
 )
 from derg_ros.nodes.parameters import resolve_config
 from derg_ros.nodes.status import StatusPublisher
-from derg_ros.scenario import load_scenario
-from derg_ros.teleop import WAND_RATE
 
 KEYS = {'w': (0, 1.0), 's': (0, -1.0), 'a': (1, 1.0), 'd': (1, -1.0), 'r': (2, 1.0),
         'f': (2, -1.0)}

@@ -36,8 +36,8 @@ def warm(*, quiet: bool = False) -> int:
     os.environ.setdefault('ROS_DOMAIN_ID', str(os.getpid() % 100 + 1))
     import rclpy
 
-    from derg_ros.compiled import compiled_signatures, uncached_functions
-    from derg_ros.config_io import config_dir
+    from derg_ros.config.files import config_dir
+    from derg_ros.core.compiled import compiled_signatures, uncached_functions
     from derg_ros.nodes.derg_swarm import SwarmHost
     from derg_ros.nodes.lifecycle import compile_before_ready
     from derg_ros.nodes.radio_bridge import RadioBridge

@@ -3,7 +3,7 @@
 ``python test/data/record_reference.py [figures|campaign]`` writes, next to this file:
 
 - ``figures.npz`` / ``figures.json``: Figs. 8-13 (Fig. 8 with every DSM strategy) through
-  :func:`derg_ros.simulator.simulate`: 200 evenly sampled steps of the state x and the
+  :func:`derg_ros.sim.simulator.simulate`: 200 evenly sampled steps of the state x and the
   applied reference v of every agent, and each run's summary;
 - ``campaign.json``: 200 Table 2 runs, 7 seeds of every setting and cell plus seed 7 of
   the four settings at (34, 34), with their verdicts and minima.
@@ -33,9 +33,9 @@ SAMPLES = 200
 
 def figure_run(name: str, dsm: str | None) -> tuple[str, dict, np.ndarray, np.ndarray]:
     """One figure: its key, summary and the sampled (x, v) rows."""
-    from derg_ros.metrics import summarize
-    from derg_ros.scenario import load_scenario
-    from derg_ros.simulator import simulate
+    from derg_ros.config.scenario import load_scenario
+    from derg_ros.sim.metrics import summarize
+    from derg_ros.sim.simulator import simulate
     path = ROOT / 'config' / 'scenarios' / f'{name}.yaml'
     scenario = load_scenario(path, dsm=dsm) if dsm else load_scenario(path)
     result = simulate(scenario)

@@ -1,0 +1,85 @@
+"""``derg_sim SCENARIO --out DIR [--dsm ...] [--no-yaw-erg] [--no-governor]``: one scenario
+through the offline simulator, its outputs written by :mod:`derg_ros.sim.outputs`."""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import sys
+import time
+from pathlib import Path
+
+from tqdm import tqdm
+
+from derg_ros.config.scenario import Scenario, load_scenario
+from derg_ros.core.checks import ConfigError
+from derg_ros.core.governor_constants import certificate_warning
+from derg_ros.core.params import DSM_STRATEGIES, FILTERS
+from derg_ros.sim.outputs import write_outputs
+from derg_ros.sim.simulator import simulate
+
+
+def run(scenario: Scenario, out: Path, *, plots: bool = True) -> dict:
+    """Simulate ``scenario`` and write summary.json, trajectory.csv and figures to ``out``."""
+    out.mkdir(parents=True, exist_ok=True)
+    start = time.perf_counter()
+    with tqdm(total=round(scenario.duration / scenario.erg.dt), unit='step', desc='derg_sim',
+              disable=not sys.stderr.isatty(), leave=False) as bar:
+        result = simulate(scenario, progress=lambda done, _total: bar.update(done - bar.n))
+    wall = time.perf_counter() - start
+    return write_outputs(result, scenario, out, plots=plots, extra={'wall_time_s': wall})
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Entry point of ``derg_sim``."""
+    parser = argparse.ArgumentParser(prog='derg_sim',
+                                     description='Run a D-ERG scenario offline (no ROS).')
+    parser.add_argument('scenario', help='scenario YAML, e.g. config/scenarios/fig8.yaml')
+    parser.add_argument('--out', required=True, help='output directory')
+    parser.add_argument('--dsm', choices=DSM_STRATEGIES, help='saturation DSM strategy')
+    parser.add_argument('--no-yaw-erg', action='store_true', help='apply psi^v = psi^r')
+    parser.add_argument('--no-governor', action='store_true',
+                        help='apply v = r: shows what the governor prevents')
+    parser.add_argument('--policy', choices=('distributed', 'decentralized'),
+                        help='share p^v (distributed) or p (decentralized), Remark 1')
+    parser.add_argument('--delay', type=float, help='radio latency [s] (overrides the file)')
+    parser.add_argument('--filter', choices=FILTERS,
+                        help="the agents' reference filter (overrides the file's; default "
+                             'derg): the D-ERG, NF-only or a peer of docs/peers.md')
+    parser.add_argument('--no-plots', action='store_true', help='skip the PNG figures')
+    args = parser.parse_args(argv)
+    try:
+        scenario = load_scenario(args.scenario, dsm=args.dsm,
+                                 yaw_erg=False if args.no_yaw_erg else None,
+                                 governor=not args.no_governor, policy=args.policy,
+                                 reference_filter=args.filter)
+        if args.delay is not None:
+            if not args.delay >= 0.0:
+                raise ConfigError(f'--delay: must be >= 0, got {args.delay}')
+            scenario = dataclasses.replace(
+                scenario, radio=dataclasses.replace(scenario.radio, delay=args.delay))
+    except ConfigError as exc:
+        print(f'derg_sim: {exc}', file=sys.stderr)
+        return 2
+    warning = certificate_warning(f'derg_sim: {scenario.name}', erg=scenario.erg,
+                                  reference_filter=scenario.reference_filter,
+                                  governor_on=scenario.governor)
+    if warning:
+        print(f'warning: {warning}', file=sys.stderr)
+    summary = run(scenario, Path(args.out), plots=not args.no_plots)
+    if scenario.n_agents > 1:
+        print(f"swarm: min pair distance {summary['min_pair_distance']:.3f} m, collisions "
+              f"{summary['collisions']}, deadlocks {summary['deadlocks']}, max settling "
+              f"{summary['max_settling_time']:.2f} s ({summary['policy']})")
+    for agent in summary['agents']:
+        print(f"agent {agent['id']}: peak speed {agent['peak_speed']:.3f} m/s, settling "
+              f"{agent['settling_time']:.2f} s, U in [{agent['u_min']:.3f}, "
+              f"{agent['u_max']:.3f}] V, min DSM {agent['min_dsm']}, unstable "
+              f"{agent['unstable']}")
+    print(f"wrote {args.out}/summary.json, trajectory.csv and figures "
+          f"({summary['wall_time_s']:.1f} s)")
+    return 0
+
+
+if __name__ == '__main__':
+    sys.exit(main())

@@ -1,0 +1,349 @@
+"""Random adversarial scenarios against the governor's guarantees, and ``derg_fuzz``.
+
+``derg_fuzz --runs 2000 --out DIR [--seed S] [--jobs 2] [--yaw-range RAD]``
+
+Each run draws an admissible scenario: 1-8 agents (cylinders or spheres), a box of walls
+(sometimes a tilted wall, a floor and a ceiling), up to 6 obstacles, starts that keep every
+margin and the chosen policy's start spacing (:func:`~derg_ros.config.scenario.start_spacing`),
+one of the three DSMs and either policy, radio delay up to 40 ms and loss up to 30%. Each
+agent gets up to three goals, mostly adversarial: inside an obstacle, beyond a wall, onto
+another agent's start (swaps), back to its own start, or 50 m away, with yaw steps up to
+``--yaw-range``. The closed loop (:func:`~derg_ros.sim.simulator.simulate`) must keep, at every
+step (:func:`judge`): every pair at least 2 R_a apart, every wall and obstacle
+clearance >= 0, every commanded motor voltage within [U_min, U_max], and no agent unstable.
+
+For a run that violates one, ``DIR/reproducers/run{K}.yaml`` is written: the scenario,
+shrunk greedily (goals, obstacles, then agents removed while the same kind of violation
+remains), loadable by ``derg_sim``. ``DIR/runs.jsonl`` holds one line per run (resumable:
+runs already there are skipped; ``DIR/params.json`` stamps the generator, the yaw range and
+the gains, and a resume with others is refused), ``DIR/fuzz.json`` the totals.
+"""
+
+from __future__ import annotations
+
+import argparse
+import copy
+import json
+import sys
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import yaml
+
+from derg_ros.config.files import config_dir
+from derg_ros.core.checks import ConfigError
+from derg_ros.core.params import DSM_STRATEGIES
+from derg_ros.radio.link import POLICIES
+
+CRAZYFLIE = config_dir() / 'crazyflie.yaml'
+KAPPA_S = {'trad_lyap': 2.5, 'opt_lyap': 9.45, 'opt_inv': 5.4}
+"""The shipped saturation gains (config/scenarios/fig8.yaml)."""
+R_A = 0.08
+"""Vehicle radius of config/crazyflie.yaml [m] (used for placement only; the verdicts read
+the loaded scenario's)."""
+GENERATOR = 1
+"""Version of :func:`random_scenario`: a run's seed gives the same scenario only within one
+version (stamped in ``DIR/params.json``; a resume with another is refused)."""
+GOAL_KINDS = ('free', 'obstacle', 'beyond', 'swap', 'reverse', 'far')
+
+
+RENAMED = {'min_dsm_s': 'min_delta_s'}
+"""Run-row keys under their names before Delta's terms became ``dsm_*``: rows written then
+(results/fuzz*/runs.jsonl) are still read."""
+
+
+def _box_point(rng: np.random.Generator, half: np.ndarray, margin: float) -> np.ndarray:
+    return rng.uniform(-half + margin, half - margin)
+
+
+def random_scenario(rng: np.random.Generator, *, yaw_range: float = np.pi,
+                    max_agents: int = 8, max_obstacles: int = 6,
+                    duration: float = 8.0) -> dict[str, Any]:
+    """An admissible random scenario with adversarial goals, as a YAML mapping."""
+    shape = str(rng.choice(['cylinder', 'sphere']))
+    policy = str(rng.choice(POLICIES))
+    dsm = str(rng.choice(DSM_STRATEGIES))
+    s_a = float(rng.uniform(0.25, 0.8))
+    half = np.array([rng.uniform(3.0, 6.0), rng.uniform(3.0, 6.0), 1.5])
+    walls = [{'normal': list(n), 'offset': float(d)} for n, d in (
+        ((1.0, 0.0, 0.0), half[0]), ((-1.0, 0.0, 0.0), half[0]),
+        ((0.0, 1.0, 0.0), half[1]), ((0.0, -1.0, 0.0), half[1]))]
+    if rng.random() < 0.3:                        # a tilted wall cutting a corner
+        walls.append({'normal': [0.7071067811865476, 0.7071067811865476, 0.0],
+                      'offset': float(0.8 * (half[0] + half[1]) / np.sqrt(2.0))})
+    world: dict[str, Any] = {'walls': walls}
+    if rng.random() < 0.3:
+        world.update(floor=0.0, ceiling=3.0)
+    z = (0.6, 2.4)
+    obstacles = []
+    for _ in range(int(rng.integers(0, max_obstacles + 1))):
+        obstacles.append({'center': [*_box_point(rng, half[:2], 1.0).tolist(), 1.5],
+                          'radius': float(rng.uniform(0.2, 0.7)),
+                          'shape': str(rng.choice(['cylinder', 'sphere']))})
+    world['obstacles'] = obstacles
+    spacing = 2 * R_A + (3 if policy == 'decentralized' else 2) * s_a + 0.05
+    starts: list[np.ndarray] = []
+    for _ in range(int(rng.integers(1, max_agents + 1))):
+        for _ in range(200):
+            p = np.array([*_box_point(rng, half[:2], 1.2), rng.uniform(*z)])
+            if (_clear_of_obstacles(p, obstacles, 0.4 + R_A)
+                    and _corner_clear(p, walls) and all(
+                        _gap(p, q, shape) >= spacing for q in starts)):
+                starts.append(p)
+                break
+    agents = []
+    for i, start in enumerate(starts):
+        goals, yaw, t = [], 0.0, 0.0
+        for _ in range(int(rng.integers(1, 4))):
+            t += float(rng.uniform(0.2, 2.5))
+            kind = str(rng.choice(GOAL_KINDS))
+            if kind == 'obstacle' and obstacles:
+                target = np.array(obstacles[int(rng.integers(len(obstacles)))]['center'])
+            elif kind == 'beyond':
+                target = np.array([*(np.sign(rng.uniform(-1, 1, 2)) * (half[:2] + 1.0)),
+                                   rng.uniform(*z)])
+            elif kind == 'swap' and len(starts) > 1:
+                target = starts[(i + int(rng.integers(1, len(starts)))) % len(starts)]
+            elif kind == 'reverse':
+                target = start
+            elif kind == 'far':
+                target = np.array([50.0, -50.0, 1.5])
+            else:
+                target = np.array([*_box_point(rng, half[:2], 0.5), rng.uniform(*z)])
+            yaw += float(rng.uniform(-yaw_range, yaw_range))
+            goals.append({'t': round(t, 4), 'position': [float(c) for c in target],
+                          'yaw': yaw, 'admissible': False})
+        agents.append({'id': i + 1, 'start': [float(c) for c in start], 'goals': goals})
+    delay = round(float(rng.uniform(0.0, 0.04)), 3)
+    return {
+        'name': 'fuzz', 'vehicle_config': str(CRAZYFLIE), 'agent_shape': shape,
+        'duration': float(min(duration, (max(g['t'] for a in agents for g in a['goals'])
+                                         if agents else 0.0) + 3.0)),
+        'erg': {'dsm': dsm, 'kappa_s': dict(KAPPA_S), 'yaw_erg': True, 's_a': s_a,
+                'walls': {'kappa': 1.5, 'zeta': 1.0, 'delta': 0.01},
+                'obstacles': {'kappa': 20.0, 'zeta': 1.0, 'delta': 0.05},
+                'agents': {'kappa': 50.0, 'zeta': 1.5, 'delta': 0.1, 'alpha': 0.1}},
+        'radio': {'policy': policy, 'rate': 100.0, 'delay': delay,
+                  'loss': round(float(rng.uniform(0.0, 0.3)), 3), 'timeout': 0.1,
+                  'seed': int(rng.integers(0, 2**31 - 1))},
+        'world': world, 'agents': agents}
+
+
+def _gap(p: np.ndarray, q: np.ndarray, shape: str) -> float:
+    d = p - q
+    return float(np.linalg.norm(d[:2] if shape == 'cylinder' else d))
+
+
+def _clear_of_obstacles(p: np.ndarray, obstacles: list[dict], clearance: float) -> bool:
+    for o in obstacles:
+        d = p - np.array(o['center'])
+        if o['shape'] == 'cylinder':
+            d = d[:2]
+        if np.linalg.norm(d) < o['radius'] + clearance:
+            return False
+    return True
+
+
+def _corner_clear(p: np.ndarray, walls: list[dict]) -> bool:
+    return all(float(np.dot(w['normal'], p)) <= w['offset'] - 1.2 for w in walls)
+
+
+def judge(data: dict[str, Any]) -> tuple[dict[str, Any], list[dict[str, Any]]]:
+    """Simulate a scenario mapping once. Returns its margins (smallest pair distance, wall
+    and obstacle clearances, the voltage range, the worst Delta^s, unstable agents) and
+    every guarantee it breaks, as {'kind', 'agent', 'value', 'bound'} (kind: pair, wall,
+    obstacle, voltage, unstable)."""
+    from derg_ros.config.scenario import parse_scenario
+    from derg_ros.sim.metrics import summarize
+    from derg_ros.sim.simulator import simulate
+
+    scenario = parse_scenario(copy.deepcopy(data), CRAZYFLIE.parent)
+    result = simulate(scenario)
+    summary = summarize(result, scenario)
+    agents, vehicle = summary['agents'], scenario.vehicle
+
+    def smallest(key: str) -> float | None:
+        values = [a[key] for a in agents if a[key] is not None]
+        return min(values) if values else None
+
+    margins = {'min_pair_distance': summary.get('min_pair_distance'),
+               'min_wall_clearance': smallest('min_wall_clearance'),
+               'min_obstacle_clearance': smallest('min_obstacle_clearance'),
+               'u_min': smallest('u_min'), 'u_max': max(a['u_max'] for a in agents),
+               'min_dsm_s': float(np.nanmin(result.delta['dsm_s'])),
+               'unstable': sum(a['unstable'] for a in agents)}
+    found = []
+    pair = margins['min_pair_distance']
+    if pair is not None and pair < 2 * vehicle.radius - 1e-9:
+        found.append({'kind': 'pair', 'agent': None, 'value': pair,
+                      'bound': 2 * vehicle.radius})
+    for a in agents:
+        for key, kind in (('min_wall_clearance', 'wall'),
+                          ('min_obstacle_clearance', 'obstacle')):
+            if a[key] is not None and a[key] < 0.0:
+                found.append({'kind': kind, 'agent': a['id'], 'value': a[key], 'bound': 0.0})
+        if a['u_max'] > vehicle.motor_voltage_max + 1e-9:
+            found.append({'kind': 'voltage', 'agent': a['id'], 'value': a['u_max'],
+                          'bound': vehicle.motor_voltage_max})
+        if a['u_min'] < vehicle.motor_voltage_min - 1e-9:
+            found.append({'kind': 'voltage', 'agent': a['id'], 'value': a['u_min'],
+                          'bound': vehicle.motor_voltage_min})
+        if a['unstable']:
+            found.append({'kind': 'unstable', 'agent': a['id'], 'value': 1.0, 'bound': 0.0})
+    return margins, found
+
+
+def shrink(data: dict[str, Any], kinds: set[str], budget: int = 24) -> dict[str, Any]:
+    """Greedily remove goals, obstacles and agents while a violation of one of ``kinds``
+    remains (at most ``budget`` simulations); the smallest scenario found."""
+    best = copy.deepcopy(data)
+
+    def still(candidate: dict[str, Any]) -> bool:
+        try:
+            return any(v['kind'] in kinds for v in judge(candidate)[1])
+        except ConfigError:
+            return False
+
+    def attempts(current: dict[str, Any]):
+        for i, agent in enumerate(current['agents']):
+            for j in range(len(agent['goals']) - 1, -1, -1):
+                c = copy.deepcopy(current)
+                del c['agents'][i]['goals'][j]
+                if c['agents'][i]['goals']:
+                    yield c
+        for j in range(len(current['world'].get('obstacles', [])) - 1, -1, -1):
+            c = copy.deepcopy(current)
+            del c['world']['obstacles'][j]
+            yield c
+        for i in range(len(current['agents']) - 1, -1, -1):
+            if len(current['agents']) > 1:
+                c = copy.deepcopy(current)
+                del c['agents'][i]
+                yield c
+
+    changed = True
+    while changed and budget > 0:
+        changed = False
+        for candidate in attempts(best):
+            if budget <= 0:
+                break
+            budget -= 1
+            if still(candidate):
+                best, changed = candidate, True
+                break
+    return best
+
+
+def fuzz_run(seed: int, yaw_range: float) -> dict[str, Any]:
+    """One run: draw, simulate, judge. Returns the JSONL row (the scenario included when it
+    violates something)."""
+    data = random_scenario(np.random.default_rng(seed), yaw_range=yaw_range)
+    row: dict[str, Any] = {'run': seed, 'agents': len(data['agents']),
+                           'dsm': data['erg']['dsm'], 'policy': data['radio']['policy'],
+                           'shape': data['agent_shape']}
+    try:
+        margins, found = judge(data)
+        row.update(margins, violations=found)
+    except ConfigError as exc:           # the draw was not admissible: counted, skipped
+        row.update(refused=str(exc), violations=[])
+    if row['violations']:
+        row['scenario'] = data
+    return row
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Entry point of ``derg_fuzz``."""
+    parser = argparse.ArgumentParser(prog='derg_fuzz', description=__doc__.splitlines()[0])
+    parser.add_argument('--runs', type=int, required=True)
+    parser.add_argument('--out', required=True)
+    parser.add_argument('--seed', type=int, default=0, help='first run seed')
+    parser.add_argument('--jobs', type=int, default=1)
+    parser.add_argument('--yaw-range', type=float, default=np.pi,
+                        help='largest yaw step between two goals [rad]')
+    parser.add_argument('--no-shrink', action='store_true')
+    args = parser.parse_args(argv)
+    if args.runs < 1 or args.jobs < 1:
+        parser.error('--runs and --jobs must be >= 1')
+    out = Path(args.out)
+    (out / 'reproducers').mkdir(parents=True, exist_ok=True)
+    store = out / 'runs.jsonl'
+    stamp = {'generator': GENERATOR, 'yaw_range': args.yaw_range, 'kappa_s': KAPPA_S}
+    stamp_path = out / 'params.json'
+    if stamp_path.exists() and store.exists():
+        stored = json.loads(stamp_path.read_text())
+        if stored != stamp:
+            print(f'derg_fuzz: {out} holds runs drawn with {stored}, not {stamp}; use '
+                  'another --out', file=sys.stderr)
+            return 2
+    stamp_path.write_text(json.dumps(stamp, indent=2))
+    done = set()
+    if store.exists():
+        for line in store.read_text().splitlines():
+            try:
+                done.add(json.loads(line)['run'])
+            except (ValueError, KeyError):
+                continue              # a line cut by a kill: that run is simulated again
+    todo = [s for s in range(args.seed, args.seed + args.runs) if s not in done]
+    from tqdm import tqdm
+    with store.open('a') as sink, tqdm(total=len(todo), desc='derg_fuzz', unit='run',
+                                       file=sys.stderr) as bar:
+        if args.jobs > 1:
+            from concurrent.futures import ProcessPoolExecutor
+            with ProcessPoolExecutor(args.jobs) as pool:
+                rows = pool.map(fuzz_run, todo, [args.yaw_range] * len(todo), chunksize=4)
+                for row in rows:
+                    _store(row, sink, out, not args.no_shrink)
+                    bar.update()
+        else:
+            for seed in todo:
+                _store(fuzz_run(seed, args.yaw_range), sink, out, not args.no_shrink)
+                bar.update()
+    totals = tabulate(store)
+    (out / 'fuzz.json').write_text(json.dumps(totals, indent=2))
+    print(json.dumps(totals, indent=2))
+    return 1 if totals['runs_with_violations'] else 0
+
+
+def _store(row: dict[str, Any], sink: Any, out: Path, shrink_it: bool) -> None:
+    if row['violations']:
+        data = row.pop('scenario')
+        if shrink_it:
+            data = shrink(data, {v['kind'] for v in row['violations']})
+        path = out / 'reproducers' / f"run{row['run']}.yaml"
+        path.write_text(f"# derg_fuzz run {row['run']}: {row['violations']}\n"
+                        f'# replay: derg_sim {path} --out out/fuzz{row["run"]}\n'
+                        + yaml.safe_dump(data, sort_keys=False))
+        row['reproducer'] = str(path)
+    sink.write(json.dumps(row) + '\n')
+    sink.flush()
+
+
+def tabulate(store: Path) -> dict[str, Any]:
+    """Totals of a runs.jsonl: runs, refused draws, violations by kind, and the margins."""
+    rows = [json.loads(s) for s in store.read_text().splitlines() if s.strip()]
+    ran = [r for r in rows if 'refused' not in r]
+
+    def extreme(key: str, fn: Any) -> float | None:
+        values = [r.get(key, r.get(RENAMED.get(key, ''))) for r in ran]
+        values = [v for v in values if v is not None]
+        return fn(values) if values else None
+
+    kinds: dict[str, int] = {}
+    for r in rows:
+        for v in r['violations']:
+            kinds[v['kind']] = kinds.get(v['kind'], 0) + 1
+    return {'runs': len(ran), 'refused_draws': len(rows) - len(ran),
+            'runs_with_violations': sum(bool(r['violations']) for r in rows),
+            'violations_by_kind': kinds,
+            'min_pair_distance': extreme('min_pair_distance', min),
+            'min_wall_clearance': extreme('min_wall_clearance', min),
+            'min_obstacle_clearance': extreme('min_obstacle_clearance', min),
+            'u_min': extreme('u_min', min), 'u_max': extreme('u_max', max),
+            'min_dsm_s': extreme('min_dsm_s', min),
+            'by_dsm': {d: sum(r['dsm'] == d for r in ran) for d in DSM_STRATEGIES},
+            'by_policy': {p: sum(r['policy'] == p for r in ran) for p in POLICIES}}
+
+
+if __name__ == '__main__':
+    sys.exit(main())
