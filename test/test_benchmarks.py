@@ -255,3 +255,15 @@ def test_pool_campaign_runs_the_campaign_on_a_process_pool(tmp_path):
     assert proc.returncode == 0, out
     assert '1 batches on a process pool of 1 workers' in out and 'Dask' not in out, out
     assert len(json.loads((tmp_path / 'c' / 'table2.json').read_text())) > 0
+
+
+def test_bench_graph_floor_with_every_stream_of_the_graph_runs_on_a_tiny_size():
+    """``--topics graph``: the radio-like process runs and is reported beside the others."""
+    proc = run_benchmark('bench_graph_floor.py', '--agents', '2', '--seconds', '1',
+                         '--topics', 'graph', '--domain-id', str(next_domain_id()),
+                         timeout=300)
+    assert proc.returncode == 0, proc.stdout + proc.stderr
+    lines = proc.stdout.splitlines()
+    assert 'topics: graph' in lines[0], lines
+    for role in ('sim', 'recorder', 'radio', 'agent'):
+        assert any(s.strip().startswith(role) for s in lines), (role, lines)

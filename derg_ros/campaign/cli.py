@@ -156,8 +156,9 @@ def print_filter_table(table: dict, cells: tuple[tuple[int, int], ...],
         print(format_filter_table(table, cells))
 
 
-def main(argv: list[str] | None = None) -> int:
-    """Entry point of ``derg_campaign``."""
+def build_parser() -> argparse.ArgumentParser:
+    """The command line of ``derg_campaign``: every option with its default and help
+    (docs/cli.md is generated from it)."""
     parser = argparse.ArgumentParser(prog='derg_campaign', description=__doc__.splitlines()[0])
     parser.add_argument('--sims', type=int, default=500, help='runs per setting and cell')
     parser.add_argument('--out', required=True, help='output directory (resumable)')
@@ -207,6 +208,21 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument('--markdown', action='store_true',
                         help="with --report: the filters' table (one row per setting and "
                              'cell, with time to goal and saturation) as Markdown')
+    parser.epilog = (
+        'Table 2 Monte Carlo campaign, parallel and resumable (batches as tasks on a Dask '
+        'cluster: `--scheduler tcp://HOST:8786`, or a local cluster of `--jobs` workers; '
+        '`docs/scaling_out.md`); writes `DIR/table2.json` (I, C, C_wall, D, D_moving per '
+        'setting and cell) and `DIR/params.json` (the choices, and per start or resume '
+        'the git commit, dirty flag, package versions, command line and wall time), '
+        "prints the table beside the paper's. With `--explain SETTING:N_o,N_a:SEED` it "
+        'replays one campaign run and says why its stuck agents are stuck and how its '
+        'unstable ones tumbled.')
+    return parser
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Entry point of ``derg_campaign``."""
+    parser = build_parser()
     args = parser.parse_args(argv)
     if args.markdown and not args.report:
         parser.error('--markdown goes with --report')

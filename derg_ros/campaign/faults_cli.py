@@ -60,8 +60,9 @@ def parse_faults(text: str) -> list[Fault]:
     return [f for f in faults if f.kind in wanted or f.label in wanted]
 
 
-def main(argv: list[str] | None = None) -> int:
-    """Entry point of ``derg_faults``."""
+def build_parser() -> argparse.ArgumentParser:
+    """The command line of ``derg_faults``: every option with its default and help
+    (docs/cli.md is generated from it)."""
     parser = argparse.ArgumentParser(prog='derg_faults', description=__doc__.splitlines()[0])
     parser.add_argument('--sims', type=int, default=500, help='runs per setting, fault and cell')
     parser.add_argument('--out', required=True, help='output directory (resumable)')
@@ -97,6 +98,21 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument('--versus', default=None, metavar='DIR',
                         help='with --report --markdown: the runs of --out beside those of '
                              'DIR (the plain table of the same seeds), as plain -> --out')
+    parser.epilog = (
+        "The fault campaign (`docs/faults.md`): Table 2's worlds and verdicts under each "
+        'fault class and level of `derg_ros.sim.faults` (`issue`: the levels within the '
+        "issue's ranges; `beyond`: ours above them; model error, odometry noise, bias and "
+        'freeze, a stopped governor, wind gusts, radio loss, delay and jitter, '
+        'adversarial goal streams); parallel and resumable, writes `DIR/faults.json` (per '
+        'setting, fault and cell: runs, C and its agent/obstacle/wall parts, I, D, '
+        'D_moving, smallest distances, saturated share, median time to goal; the '
+        'robustness margin per class) and `DIR/params.json`.')
+    return parser
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Entry point of ``derg_faults``."""
+    parser = build_parser()
     args = parser.parse_args(argv)
     if args.markdown and not args.report:
         parser.error('--markdown goes with --report')

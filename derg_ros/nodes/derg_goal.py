@@ -93,9 +93,9 @@ class GoalSender(Node):
         self.get_logger().info(f'/cf{agent_id}/goal <- {np.round(r, 3).tolist()}')
 
 
-def main(argv: list[str] | None = None) -> int:
-    """Entry point of ``derg_goal``."""
-    argv = sys.argv if argv is None else argv
+def build_parser() -> argparse.ArgumentParser:
+    """The command line of ``derg_goal``: every option with its default and help
+    (docs/cli.md is generated from it)."""
     parser = argparse.ArgumentParser(prog='derg_goal', description=__doc__.splitlines()[0])
     group = parser.add_mutually_exclusive_group(required=True)
     group.add_argument('--id', type=int, help='agent id (with --position)')
@@ -107,6 +107,13 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument('--linger', type=float, default=3.0,
                         help='keep repeating the goals this long after the last [s] '
                              '(--play repeats them until stopped)')
+    return parser
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Entry point of ``derg_goal``."""
+    argv = sys.argv if argv is None else argv
+    parser = build_parser()
     args = parser.parse_args(remove_ros_args(argv)[1:])
     stop = StopRequest().install()   # a Ctrl-C while the scenario loads is a clean stop too
     try:

@@ -232,8 +232,9 @@ def take_stop_signals() -> None:
     signal.signal(signal.SIGTERM, _terminated)
 
 
-def main(argv: list[str] | None = None) -> int:
-    """Entry point of ``derg_run``."""
+def build_parser() -> argparse.ArgumentParser:
+    """The command line of ``derg_run``: every option with its default and help
+    (docs/cli.md is generated from it)."""
     parser = argparse.ArgumentParser(prog='derg_run', description=__doc__.splitlines()[0])
     parser.add_argument('scenario', help='scenario YAML (path or relative to config/)')
     parser.add_argument('--out', required=True)
@@ -270,6 +271,37 @@ def main(argv: list[str] | None = None) -> int:
                              'traffic between hosts crosses their network (needs root; '
                              'scripts/multihost.sh builds the namespaces)')
     parser.add_argument('--no-plots', action='store_true')
+    parser.epilog = (
+        'The whole ROS graph for a scenario (`--agent-netns`: the agents spread over '
+        'network namespaces, one `derg_swarm -p ids:=[...]` each, discovery over their '
+        'subnet; `scripts/multihost.sh` builds them, `docs/scaling_out.md`), recorded to '
+        '`DIR/run.mcap` (the odometry and p^v at 500 Hz, or with `--record-states radio` '
+        'their radio-rate copies; `DIR` is a rosbag2 folder: `metadata.yaml` beside it, '
+        'so `ros2 bag info DIR` and rosbags open it; a log cut by a killed recorder is '
+        'recovered into a complete one, the cut file kept as `run.mcap.cut`), then the '
+        "`derg_sim` outputs from the log and `DIR/graph.json` (each node's tick "
+        'statistics, arrival rates, neighbour-data age, CPU per node, VM steal). While it '
+        "runs it prints a status line every 5 s (the recorder's `status_period`): seconds "
+        "since the first goal, the odometry's arrival share of 500 Hz, agents within 0.1 "
+        "m of their goal, the smallest pair distance so far (sim_world's minimum over "
+        "every physics step, from `/sim_world/clearance`; `(sampled)` at the recorder's "
+        "drains when no sim_world runs), agents holding. `summary.json`'s `flight` holds "
+        "sim_world's minima over the whole run (pair distance, obstacle and wall "
+        'clearance, `collision`, `wall_violation`); its `min_pair_distance` compares only '
+        'states of one stamp. `DIR/scene.mcap` holds the 3-D scene as '
+        'foxglove.SceneUpdate at 10 Hz: drones coloured by Δ (red 0, green ≥ 1), their '
+        "p^v and goals, obstacles with their ζ_o margins, walls. Open it in Foxglove's "
+        '3-D panel beside `run.mcap`. `--live` also serves it on a Foxglove WebSocket '
+        '(`ws://127.0.0.1:8765`) and publishes `visualization_msgs/MarkerArray` on '
+        '`/derg/markers` for RViz. `python -m derg_ros.nodes.scene DIR/scene.mcap --png '
+        'top.png` draws a top view from the messages '
+        '(`docs/figures/scene_fig13_top.png`).')
+    return parser
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Entry point of ``derg_run``."""
+    parser = build_parser()
     args = parser.parse_args(argv)
     path = resolve_config(args.scenario)
     try:

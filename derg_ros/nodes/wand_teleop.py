@@ -40,9 +40,9 @@ KEYS = {'w': (0, 1.0), 's': (0, -1.0), 'a': (1, 1.0), 'd': (1, -1.0), 'r': (2, 1
         'f': (2, -1.0)}
 
 
-def main(argv: list[str] | None = None) -> int:
-    """Entry point of ``wand_teleop``."""
-    argv = sys.argv if argv is None else argv
+def build_parser() -> argparse.ArgumentParser:
+    """The command line of ``wand_teleop``: every option with its default and help
+    (docs/cli.md is generated from it)."""
     parser = argparse.ArgumentParser(prog='wand_teleop', description=__doc__.splitlines()[0])
     group = parser.add_mutually_exclusive_group(required=True)
     group.add_argument('--scenario', help='scenario YAML with a wand block')
@@ -50,6 +50,13 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument('--start', type=float, nargs=3, default=[0.0, 0.0, 1.0])
     parser.add_argument('--step', type=float, default=0.1, help='keyboard step [m]')
     parser.add_argument('--duration', type=float, default=None, help='stop after [s]')
+    return parser
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Entry point of ``wand_teleop``."""
+    argv = sys.argv if argv is None else argv
+    parser = build_parser()
     args = parser.parse_args(remove_ros_args(argv)[1:])
     stop = StopRequest().install()   # a Ctrl-C while the scenario loads is a clean stop too
     wand = None

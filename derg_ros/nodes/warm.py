@@ -63,10 +63,22 @@ def warm(*, quiet: bool = False) -> int:
     return sum(compiled_signatures().values())
 
 
-def main(argv: list[str] | None = None) -> int:
-    """Command line: ``derg_warm [--quiet]``."""
+def build_parser() -> argparse.ArgumentParser:
+    """The command line of ``derg_warm``: every option with its default and help
+    (docs/cli.md is generated from it)."""
     parser = argparse.ArgumentParser(prog='derg_warm', description=__doc__.splitlines()[0])
     parser.add_argument('--quiet', action='store_true', help='print only the last line')
+    parser.epilog = (
+        "Compiles every kernel of the nodes' ticks into numba's cache (the nodes' own "
+        'cache: beside writable installed sources, else `~/.cache/numba` or '
+        '`NUMBA_CACHE_DIR`), so that no node compiles at its start; about a minute on a '
+        'fresh install, a few seconds when warm; the set-up scripts run it.')
+    return parser
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Command line: ``derg_warm [--quiet]``."""
+    parser = build_parser()
     args = parser.parse_args(argv)
     start = time.perf_counter()
     count = warm(quiet=args.quiet)

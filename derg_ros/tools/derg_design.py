@@ -15,6 +15,43 @@ from derg_ros.core.params import ErgParams
 from derg_ros.design.offline import design_erg
 
 
+def build_parser() -> argparse.ArgumentParser:
+    """The command line of ``derg_design``: every option with its default and help
+    (docs/cli.md is generated from it)."""
+    parser = argparse.ArgumentParser(prog='derg_design', description=__doc__.splitlines()[0])
+    parser.add_argument('config', nargs='+',
+                        help='vehicle YAML (config/crazyflie.yaml) or scenarios')
+    parser.add_argument('--json', action='store_true', help='print JSON (the default form)')
+    parser.add_argument('--write', action='store_true',
+                        help='store each design as <out>/<config name>.yaml, unless '
+                             'the same design is shipped already')
+    from derg_ros.design.store import DESIGN_DIR
+    parser.add_argument('--out', default=None,
+                        help=f'folder for --write (default: config/{DESIGN_DIR} of this '
+                             f'package)')
+    parser.add_argument('--verify', type=int, default=0, metavar='N',
+                        help='also simulate the full 12-state loop from N states on the '
+                             'boundary of each saturation set (reference held) and report '
+                             'its worst thrusts; exit 1 if one leaves [T_min, T_max]')
+    parser.epilog = (
+        'With `--json`: the offline design (Algorithm 1 lines 1-4): prints `P`, `P_T`, '
+        '`gamma_trad`, `gamma_opt_lyap`, `gamma_opt_inv`, `gamma_agent` (and each '
+        "threshold's T_max/T_min parts). With `--write`: solves the offline design, "
+        'checks its saturation set in the full 12-state loop for every strategy (400 '
+        'starts on the set, the reference held for 2 s, `design.store.certify_design`), '
+        'and ships it as `config/design/<name>.yaml` with its inputs (the whole vehicle, '
+        "every PSC gain, S_a, ε, Δα and the attitude set), their SHA-256 and the check's "
+        'results, one file per distinct design; a design that fails the check is not '
+        'written (exit 1, naming the strategy, the starts that left the motor limits and '
+        'the voltages). Every node and simulator loads the shipped design whose hash '
+        'matches its parameters. A parameter set without one is solved and checked at '
+        'start (cvxpy needed); a failed check for the strategy in use refuses the D-ERG '
+        '(exit 2, one line), NF-only and the peers, which claim no certificate, are not '
+        "checked. `test_design.py` fails when a shipped config's design is missing or "
+        'stale.')
+    return parser
+
+
 def main(argv: list[str] | None = None) -> int:
     """``derg_design CONFIG [--json] [--write] [--out DIR] [--verify N]``: print the offline
     design (with ``--verify``, its boundary simulations), or store it for the nodes."""
@@ -30,20 +67,7 @@ def main(argv: list[str] | None = None) -> int:
         write_design,
     )
 
-    parser = argparse.ArgumentParser(prog='derg_design', description=__doc__.splitlines()[0])
-    parser.add_argument('config', nargs='+',
-                        help='vehicle YAML (config/crazyflie.yaml) or scenarios')
-    parser.add_argument('--json', action='store_true', help='print JSON (the default form)')
-    parser.add_argument('--write', action='store_true',
-                        help='store each design as <out>/<config name>.yaml, unless '
-                             'the same design is shipped already')
-    parser.add_argument('--out', default=None,
-                        help=f'folder for --write (default: config/{DESIGN_DIR} of this '
-                             f'package)')
-    parser.add_argument('--verify', type=int, default=0, metavar='N',
-                        help='also simulate the full 12-state loop from N states on the '
-                             'boundary of each saturation set (reference held) and report '
-                             'its worst thrusts; exit 1 if one leaves [T_min, T_max]')
+    parser = build_parser()
     args = parser.parse_args(argv)
     out_dir = Path(args.out) if args.out else config_dir() / DESIGN_DIR
     failed = False

@@ -30,8 +30,9 @@ def run(scenario: Scenario, out: Path, *, plots: bool = True) -> dict:
     return write_outputs(result, scenario, out, plots=plots, extra={'wall_time_s': wall})
 
 
-def main(argv: list[str] | None = None) -> int:
-    """Entry point of ``derg_sim``."""
+def build_parser() -> argparse.ArgumentParser:
+    """The command line of ``derg_sim``: every option with its default and help
+    (docs/cli.md is generated from it)."""
     parser = argparse.ArgumentParser(prog='derg_sim',
                                      description='Run a D-ERG scenario offline (no ROS).')
     parser.add_argument('scenario', help='scenario YAML, e.g. config/scenarios/fig8.yaml')
@@ -47,6 +48,15 @@ def main(argv: list[str] | None = None) -> int:
                         help="the agents' reference filter (overrides the file's; default "
                              'derg): the D-ERG, NF-only or a peer of docs/peers.md')
     parser.add_argument('--no-plots', action='store_true', help='skip the PNG figures')
+    parser.epilog = (
+        'A closed-loop offline run; writes `summary.json`, `trajectory.csv` and PNG '
+        'figures.')
+    return parser
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Entry point of ``derg_sim``."""
+    parser = build_parser()
     args = parser.parse_args(argv)
     try:
         scenario = load_scenario(args.scenario, dsm=args.dsm,

@@ -158,12 +158,24 @@ def load_scenario_data_ratio(base: dict) -> float | None:
     return t_p / t_v if t_p is not None and t_v else None
 
 
-def main(argv: list[str] | None = None) -> int:
-    """Entry point: ``python -m derg_ros.tools.fig12_search``."""
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+def build_parser() -> argparse.ArgumentParser:
+    """The command line of ``python -m derg_ros.tools.fig12_search``: every option with its default
+    and help (docs/cli.md is generated from it)."""
+    parser = argparse.ArgumentParser(prog='python -m derg_ros.tools.fig12_search',
+                                     description=__doc__.splitlines()[0])
     parser.add_argument('--trials', type=int, default=40)
     parser.add_argument('--seed', type=int, default=0)
     parser.add_argument('--out', required=True)
+    parser.epilog = (
+        "Fig. 12: draws five-agent line formations within the paper's walls, flies each "
+        'sharing p and sharing p^v, and writes `trials.jsonl`, `search.json` (the best '
+        'worst-settling-time ratio) and `best.yaml` (`results/fig12_search`).')
+    return parser
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Entry point: ``python -m derg_ros.tools.fig12_search``."""
+    parser = build_parser()
     args = parser.parse_args(argv)
     if args.trials < 1:
         parser.error('--trials must be >= 1')

@@ -252,8 +252,9 @@ def fuzz_run(seed: int, yaw_range: float) -> dict[str, Any]:
     return row
 
 
-def main(argv: list[str] | None = None) -> int:
-    """Entry point of ``derg_fuzz``."""
+def build_parser() -> argparse.ArgumentParser:
+    """The command line of ``derg_fuzz``: every option with its default and help
+    (docs/cli.md is generated from it)."""
     parser = argparse.ArgumentParser(prog='derg_fuzz', description=__doc__.splitlines()[0])
     parser.add_argument('--runs', type=int, required=True)
     parser.add_argument('--out', required=True)
@@ -262,6 +263,17 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument('--yaw-range', type=float, default=np.pi,
                         help='largest yaw step between two goals [rad]')
     parser.add_argument('--no-shrink', action='store_true')
+    parser.epilog = (
+        'Random admissible adversarial scenarios (1-8 agents, walls, obstacles, all DSMs, '
+        'both policies, delay, loss) judged on every guarantee; writes `runs.jsonl` '
+        '(resumable), `fuzz.json` and a shrunk reproducer YAML per violation '
+        '(`docs/certificate_holes.md`).')
+    return parser
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Entry point of ``derg_fuzz``."""
+    parser = build_parser()
     args = parser.parse_args(argv)
     if args.runs < 1 or args.jobs < 1:
         parser.error('--runs and --jobs must be >= 1')

@@ -62,13 +62,23 @@ def print_table(comparison: dict) -> None:
           f"(paper {paper['opt_inv_peak_speed']} m/s)")
 
 
-def main(argv: list[str] | None = None) -> int:
-    """Entry point of ``python -m derg_ros.tools.reproduce``."""
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+def build_parser() -> argparse.ArgumentParser:
+    """The command line of ``python -m derg_ros.tools.reproduce``: every option with its default
+    and help (docs/cli.md is generated from it)."""
+    parser = argparse.ArgumentParser(prog='python -m derg_ros.tools.reproduce',
+                                     description=__doc__.splitlines()[0])
     parser.add_argument('--scenario', default=None,
                         help=f'scenario YAML (default: {DEFAULT_SCENARIO} of the package)')
     parser.add_argument('--out', default='out/fig8')
     parser.add_argument('--no-plots', action='store_true', help='write no figures')
+    parser.epilog = (
+        "The main job's Fig. 8 comparison.")
+    return parser
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Entry point of ``python -m derg_ros.tools.reproduce``."""
+    parser = build_parser()
     args = parser.parse_args(argv)
     out = Path(args.out)
     scenario = Path(args.scenario) if args.scenario else config_dir() / DEFAULT_SCENARIO
