@@ -80,3 +80,44 @@ def test_the_simulator_reports_its_progress_without_changing_the_run():
     assert calls[0] == (0, steps) and calls[-1] == (steps, steps)
     assert [d for d, _ in calls] == sorted(d for d, _ in calls) and len(calls) >= 3
     np.testing.assert_array_equal(simulate(sc).x, with_bar.x)
+
+
+@pytest.mark.unit
+def test_derg_sim_and_derg_run_take_the_same_radio_and_filter_options():
+    """One declared group (config.scenario.add_scenario_overrides) for both tools."""
+    from derg_ros.nodes.derg_run import build_parser as run_parser
+    from derg_ros.tools.derg_sim import build_parser as sim_parser
+
+    def overrides(parser):
+        return {a.dest: (a.option_strings, a.default, a.choices, a.help)
+                for a in parser._actions                  # noqa: SLF001
+                if a.dest in ('policy', 'filter', 'delay', 'jitter', 'loss')}
+    assert overrides(sim_parser()) == overrides(run_parser())
+    assert set(overrides(sim_parser())) == {'policy', 'filter', 'delay', 'jitter', 'loss'}
+
+
+@pytest.mark.unit
+def test_the_radio_overrides_replace_the_scenarios_and_are_checked():
+    from derg_ros.config.scenario import with_overrides
+    from derg_ros.core.checks import ConfigError
+    scenario = load_scenario(SCENARIOS / 'swarm3.yaml')
+    assert with_overrides(scenario) == scenario
+    radio = with_overrides(scenario, delay=0.01, jitter=0.005, loss=0.2).radio
+    assert (radio.delay, radio.jitter, radio.loss) == (0.01, 0.005, 0.2)
+    assert radio.rate == scenario.radio.rate and radio.policy == scenario.radio.policy
+    for kwargs, named in (({'delay': -0.1}, '--delay'), ({'loss': 1.0}, '--loss'),
+                          ({'jitter': float('nan')}, '--jitter'),
+                          ({'delay': 0.05, 'jitter': 0.05}, 'radio.timeout')):
+        with pytest.raises(ConfigError, match=named):
+            with_overrides(scenario, **kwargs)
+
+
+@pytest.mark.unit
+@pytest.mark.parametrize('option', [['--loss', '1.5'], ['--jitter', '-1'],
+                                    ['--delay', '0.2', '--jitter', '0.2']])
+def test_derg_sim_refuses_a_radio_override_in_one_line(option, tmp_path, capsys):
+    from derg_ros.tools.derg_sim import main
+    code = main([str(SCENARIOS / 'swarm3.yaml'), '--out', str(tmp_path), *option])
+    err = capsys.readouterr().err
+    assert code == 2 and err.startswith('derg_sim: ') and err.count('\n') == 1, err
+    assert not any(tmp_path.iterdir())

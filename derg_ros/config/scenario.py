@@ -5,6 +5,7 @@ See ``config/scenarios/fig8.yaml`` for the annotated format.
 
 from __future__ import annotations
 
+import argparse
 from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Any
@@ -362,3 +363,41 @@ def load_scenario(path: str | Path, *, dsm: str | None = None, yaw_erg: bool | N
     return parse_scenario(load_yaml(path), path.parent, dsm=dsm, yaw_erg=yaw_erg,
                           governor=governor, policy=policy,
                           reference_filter=reference_filter, admissibility=admissibility)
+
+
+def add_scenario_overrides(parser: argparse.ArgumentParser) -> None:
+    """The options that fly a scenario with another radio or reference filter, declared once
+    for ``derg_sim`` and ``derg_run``: ``--policy``, ``--filter``, ``--delay``, ``--jitter``
+    and ``--loss``, each the scenario file's when not given (:func:`with_overrides`)."""
+    group = parser.add_argument_group("the scenario's radio and filter, overridden")
+    group.add_argument('--policy', choices=POLICIES, default=None,
+                       help='share p^v (distributed) or p (decentralized), Remark 1 '
+                            "(default: the scenario's)")
+    group.add_argument('--filter', choices=FILTERS, default=None,
+                       help="the agents' reference filter: the D-ERG, NF-only or a peer of "
+                            "docs/peers.md (default: the scenario's, the D-ERG)")
+    group.add_argument('--delay', type=float, default=None, metavar='S',
+                       help="radio latency [s] (default: the scenario's)")
+    group.add_argument('--jitter', type=float, default=None, metavar='S',
+                       help='extra radio latency of each packet, uniform in [0, S] [s] '
+                            '(default: none)')
+    group.add_argument('--loss', type=float, default=None, metavar='P',
+                       help="radio packet loss probability, in [0, 1) (default: the "
+                            "scenario's)")
+
+
+def with_overrides(scenario: Scenario, *, delay: float | None = None,
+                   jitter: float | None = None, loss: float | None = None) -> Scenario:
+    """``scenario`` with its radio's ``delay``, ``jitter`` and ``loss`` replaced where
+    given (:func:`add_scenario_overrides`), checked as radio_bridge checks them: a
+    :class:`~derg_ros.core.checks.ConfigError` names the option."""
+    radio = scenario.radio
+    delay = radio.delay if delay is None else check_float(delay, '--delay', ge=0.0, le=10.0)
+    jitter = radio.jitter if jitter is None else check_float(jitter, '--jitter', ge=0.0,
+                                                              le=10.0)
+    loss = radio.loss if loss is None else check_float(loss, '--loss', ge=0.0, lt=1.0)
+    if delay + jitter + 1.0 / radio.rate > radio.timeout:
+        raise ConfigError(f'--delay + --jitter + 1/rate = {delay + jitter + 1.0 / radio.rate:g}'
+                          f" s must be <= the scenario's radio.timeout = {radio.timeout:g} s "
+                          '(else the agents hold on every packet)')
+    return replace(scenario, radio=replace(radio, delay=delay, jitter=jitter, loss=loss))

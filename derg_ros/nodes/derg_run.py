@@ -34,9 +34,8 @@ from pathlib import Path
 
 from derg_msgs_py import STATE_RATES
 from derg_ros.config.files import config_dir
-from derg_ros.config.scenario import load_scenario
+from derg_ros.config.scenario import add_scenario_overrides, load_scenario, with_overrides
 from derg_ros.core.checks import ConfigError
-from derg_ros.core.params import FILTERS
 from derg_ros.nodes.graph_spec import LAYOUTS, graph_nodes
 from derg_ros.nodes.lifecycle import STACKS_SIGNAL
 from derg_ros.nodes.parameters import resolve_config
@@ -239,13 +238,6 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument('scenario', help='scenario YAML (path or relative to config/)')
     parser.add_argument('--out', required=True)
     parser.add_argument('--layout', choices=LAYOUTS, default='single')
-    parser.add_argument('--policy', choices=('distributed', 'decentralized'))
-    parser.add_argument('--filter', choices=FILTERS, default=None,
-                        help="the agents' reference filter (default: the scenario's, the "
-                             'D-ERG): docs/peers.md')
-    parser.add_argument('--delay', type=float, default=None, help='radio delay [s]')
-    parser.add_argument('--jitter', type=float, default=0.0, help='radio jitter [s]')
-    parser.add_argument('--loss', type=float, default=None, help='radio packet loss')
     parser.add_argument('--duration', type=float, default=None,
                         help='scenario seconds to run (default: the scenario duration)')
     parser.add_argument('--domain-id', type=int, default=None)
@@ -271,6 +263,7 @@ def build_parser() -> argparse.ArgumentParser:
                              'traffic between hosts crosses their network (needs root; '
                              'scripts/multihost.sh builds the namespaces)')
     parser.add_argument('--no-plots', action='store_true')
+    add_scenario_overrides(parser)
     parser.epilog = (
         'The whole ROS graph for a scenario (`--agent-netns`: the agents spread over '
         'network namespaces, one `derg_swarm -p ids:=[...]` each, discovery over their '
@@ -306,6 +299,8 @@ def main(argv: list[str] | None = None) -> int:
     path = resolve_config(args.scenario)
     try:
         scenario = load_scenario(path, policy=args.policy, reference_filter=args.filter)
+        # checked here, before any node starts; radio_bridge applies them (its parameters)
+        with_overrides(scenario, delay=args.delay, jitter=args.jitter, loss=args.loss)
     except ConfigError as exc:
         print(f'derg_run: {exc}', file=sys.stderr)
         return 2
@@ -359,7 +354,7 @@ def main(argv: list[str] | None = None) -> int:
             discovery=env['ROS_AUTOMATIC_DISCOVERY_RANGE'])
         nodes = graph_nodes(scenario, path.resolve(), layout=args.layout,
                             record=mcap.resolve(), record_states=args.record_states,
-                            live_port=args.live, jitter=args.jitter, delay=args.delay,
+                            live_port=args.live, jitter=args.jitter or 0.0, delay=args.delay,
                             loss=args.loss, tick_stats=logs.resolve(),
                             max_catch_up=args.max_catch_up, realtime=args.realtime,
                             hosts=len(netns))

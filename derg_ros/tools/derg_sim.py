@@ -4,17 +4,21 @@ through the offline simulator, its outputs written by :mod:`derg_ros.sim.outputs
 from __future__ import annotations
 
 import argparse
-import dataclasses
 import sys
 import time
 from pathlib import Path
 
 from tqdm import tqdm
 
-from derg_ros.config.scenario import Scenario, load_scenario
+from derg_ros.config.scenario import (
+    Scenario,
+    add_scenario_overrides,
+    load_scenario,
+    with_overrides,
+)
 from derg_ros.core.checks import ConfigError
 from derg_ros.core.governor_constants import certificate_warning
-from derg_ros.core.params import DSM_STRATEGIES, FILTERS
+from derg_ros.core.params import DSM_STRATEGIES
 from derg_ros.sim.outputs import write_outputs
 from derg_ros.sim.simulator import simulate
 
@@ -41,13 +45,8 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument('--no-yaw-erg', action='store_true', help='apply psi^v = psi^r')
     parser.add_argument('--no-governor', action='store_true',
                         help='apply v = r: shows what the governor prevents')
-    parser.add_argument('--policy', choices=('distributed', 'decentralized'),
-                        help='share p^v (distributed) or p (decentralized), Remark 1')
-    parser.add_argument('--delay', type=float, help='radio latency [s] (overrides the file)')
-    parser.add_argument('--filter', choices=FILTERS,
-                        help="the agents' reference filter (overrides the file's; default "
-                             'derg): the D-ERG, NF-only or a peer of docs/peers.md')
     parser.add_argument('--no-plots', action='store_true', help='skip the PNG figures')
+    add_scenario_overrides(parser)
     parser.epilog = (
         'A closed-loop offline run; writes `summary.json`, `trajectory.csv` and PNG '
         'figures.')
@@ -63,11 +62,8 @@ def main(argv: list[str] | None = None) -> int:
                                  yaw_erg=False if args.no_yaw_erg else None,
                                  governor=not args.no_governor, policy=args.policy,
                                  reference_filter=args.filter)
-        if args.delay is not None:
-            if not args.delay >= 0.0:
-                raise ConfigError(f'--delay: must be >= 0, got {args.delay}')
-            scenario = dataclasses.replace(
-                scenario, radio=dataclasses.replace(scenario.radio, delay=args.delay))
+        scenario = with_overrides(scenario, delay=args.delay, jitter=args.jitter,
+                                  loss=args.loss)
     except ConfigError as exc:
         print(f'derg_sim: {exc}', file=sys.stderr)
         return 2
