@@ -9,7 +9,6 @@
     policy: distributed              # distributed (share p^v) | decentralized (share p)
     odom_timeout: 0.05               # odometry older than this holds p^v [s]
     neighbour_timeout: 0.1           # a silent neighbour in range holds p^v after [s]
-    rate: 500.0                      # governor rate [Hz]; must equal 1 / erg.dt
     diagnostics_rate: 50.0           # [Hz]
     erg:
       dsm: opt_inv                   # trad_lyap (47) | opt_lyap (53) | opt_inv (55)

@@ -6,7 +6,7 @@ The node is ``/cf{id}/derg_agent``: in the namespace ``/cf{id}`` of the ``id`` g
 the command line or in a params file (a ``-r __ns:=...`` remap wins), so that agents
 started the same way never share a name. Its topics are relative to that namespace:
 it subscribes to ``odom`` (polled each tick), ``neighbours`` (radio_bridge) and ``goal``
-or, in teleop mode, ``/wand/pose``, and publishes ``pv`` at ``rate`` and
+or, in teleop mode, ``/wand/pose``, and publishes ``pv`` at 1 / ``erg.dt`` and
 ``derg_diagnostics`` at ``diagnostics_rate``. Before the first odometry it publishes
 nothing and says it is waiting.
 
@@ -246,8 +246,6 @@ class AgentNode(PollingNode):
         self.declare_parameter('clock_tolerance', CLOCK_TOLERANCE, describe(
             'stamps further ahead of this clock are refused [s]; hosts must be synced closer',
             0.0, 1.0))
-        self.declare_parameter('rate', 1.0 / scenario.erg.dt,
-                               describe('governor rate [Hz]', 1.0, 5000.0))
         self.declare_parameter('diagnostics_rate', 50.0,
                                describe('diagnostics rate [Hz]', 0.1, 1000.0))
         declare_erg_parameters(self, scenario.erg)
@@ -264,9 +262,7 @@ class AgentNode(PollingNode):
         if offset.shape != (3,) or not np.all(np.isfinite(offset)):
             raise ConfigError(f'offset: expected 3 finite numbers, got {offset.tolist()}')
         erg = read_erg_parameters(self)
-        rate = self.get_parameter('rate').value
-        if abs(1.0 / rate - erg.dt) > 1e-9:
-            raise ConfigError(f'rate: {rate} Hz does not match erg.dt = {erg.dt} s')
+        rate = 1.0 / erg.dt               # Algorithm 1's period: erg.dt sets the tick rate
         self.clock = None
         if own_timer:
             self.clock = declare_pacing(self, erg.dt, AGENT_CATCH_UP, AGENT_CATCH_UP_MOST)

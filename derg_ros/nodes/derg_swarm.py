@@ -20,7 +20,7 @@ from rclpy.node import Node
 from rclpy.parameter import Parameter
 
 from derg_msgs_py import agent_namespace
-from derg_ros.config.scenario import load_scenario
+from derg_ros.config.scenario import load_scenario, scenario_with_filter
 from derg_ros.core.params import FILTERS
 from derg_ros.design.store import designed_governor
 from derg_ros.nodes.derg_agent import (
@@ -54,15 +54,17 @@ class SwarmHost(Node):
         super().__init__('derg_swarm')
         self.declare_parameter('scenario', 'scenarios/fig13.yaml', describe(
             'scenario YAML', constraints=SCENARIO_PATH))
-        self.declare_parameter('policy', '', describe(
-            "neighbour policy of every hosted agent (empty: the scenario's)",
-            choices=('', *POLICIES)))
-        self.declare_parameter('filter', '', describe(
-            "reference filter of every hosted agent (empty: the scenario's)",
-            choices=('', *FILTERS)))
         path = self.get_parameter('scenario').value
-        scenario = load_scenario(resolve_config(path),
-                                 reference_filter=self.get_parameter('filter').value or None)
+        scenario = load_scenario(resolve_config(path))
+        # the defaults are the scenario's, as derg_agent's are
+        self.declare_parameter('filter', scenario.reference_filter.name, describe(
+            "reference filter of every hosted agent (default: the scenario's)",
+            choices=FILTERS))
+        scenario = scenario_with_filter(scenario, self.get_parameter('filter').value,
+                                        what='filter')
+        self.declare_parameter('policy', scenario.radio.policy, describe(
+            "neighbour policy of every hosted agent (default: the scenario's)",
+            choices=POLICIES))
         policy = self.get_parameter('policy').value
         self.declare_parameter('ids', Parameter.Type.INTEGER_ARRAY, describe(
             "the agents this process hosts (unset: all of the scenario's)",
@@ -78,9 +80,8 @@ class SwarmHost(Node):
                              f'{known}')
         hosted = [a for a in scenario.agents if ids is None or a.id in ids]
         overrides = [Parameter('scenario', value=path),
-                     Parameter('filter', value=scenario.reference_filter.name)]
-        if policy:
-            overrides.append(Parameter('policy', value=policy))
+                     Parameter('filter', value=scenario.reference_filter.name),
+                     Parameter('policy', value=policy)]
         governor = designed_governor(scenario.vehicle, scenario.gains, scenario.erg,
                             agent_constraints=scenario.n_agents > 1,
                             agents_are_cylinders=scenario.agents_are_cylinders,

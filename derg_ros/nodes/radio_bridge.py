@@ -77,17 +77,25 @@ class RadioBridge(PollingNode):
         self.declare_parameter('scenario', 'scenarios/fig13.yaml',
                                describe('scenario YAML: agent ids, radio and ERG defaults',
                                         constraints=SCENARIO_PATH))
-        self.declare_parameter('policy', '', describe("neighbour policy (empty: the "
-                                                      "scenario's)", choices=('', *POLICIES)))
-        self.declare_parameter('rate', 0.0, describe("packet rate [Hz] (0: the scenario's)",
-                                                     0.0, 1000.0))
-        self.declare_parameter('delay', -1.0, describe("latency [s] (< 0: the scenario's)",
-                                                       -1.0, 10.0))
-        self.declare_parameter('jitter', 0.0, describe('extra uniform latency [s]', 0.0, 10.0))
-        self.declare_parameter('loss', -1.0, describe('packet loss probability (< 0: the '
-                                                      "scenario's)", -1.0, 0.999))
-        self.declare_parameter('radius', 0.0, describe('range [m] (0: zeta_a + 2R_a + 4S_a)',
-                                                       0.0, 1000.0))
+        scenario = load_scenario(resolve_config(self.get_parameter('scenario').value))
+        radio, erg = scenario.radio, scenario.erg
+        # every radio parameter defaults to the scenario's value, so `ros2 param get` shows
+        # what the node flies with; setting one overrides the file
+        self.declare_parameter('policy', radio.policy, describe(
+            "neighbour policy (default: the scenario's radio.policy)", choices=POLICIES))
+        self.declare_parameter('rate', radio.rate, describe(
+            "packet rate [Hz] (default: the scenario's radio.rate)", 0.0, RADIO_RATE_MAX))
+        self.declare_parameter('delay', radio.delay, describe(
+            "latency [s] (default: the scenario's radio.delay)", 0.0, 10.0))
+        self.declare_parameter('jitter', radio.jitter, describe(
+            'extra latency of each packet, uniform in [0, jitter] [s] (default: none)', 0.0,
+            10.0))
+        self.declare_parameter('loss', radio.loss, describe(
+            "packet loss probability (default: the scenario's radio.loss)", 0.0, 0.999))
+        self.declare_parameter('radius', radio.radius or default_radius(
+            erg.agents.zeta, scenario.vehicle.radius, erg.s_a), describe(
+            "range [m] (default: the scenario's radio.radius, else zeta_a + 2R_a + 4S_a)",
+            0.0, 1000.0))
         self.declare_parameter('seed', 0, describe('loss and jitter seed', 0, 2**31 - 1,
                                                    integer=True))
         self.declare_parameter('velocities', False, describe(
@@ -95,10 +103,8 @@ class RadioBridge(PollingNode):
             "second-order CBF, filter cbf_di; default: the scenario filter's need)",
             constraints=BOOLEAN))
         declare_realtime(self)     # the agents hold when the radio goes quiet
-        scenario = load_scenario(resolve_config(self.get_parameter('scenario').value))
-        radio, erg = scenario.radio, scenario.erg
         value = self.get_parameter
-        self.policy = value('policy').value or radio.policy
+        self.policy = value('policy').value
         if self.policy not in POLICIES:
             raise ConfigError(f'policy: expected one of {list(POLICIES)}, got {self.policy!r}')
         self.velocities = (value('velocities').value
@@ -106,11 +112,11 @@ class RadioBridge(PollingNode):
         if self.velocities and self.policy != 'decentralized':
             raise ConfigError('velocities: the velocities are shared with the positions: '
                               'run with policy:=decentralized')
-        self.rate = value('rate').value or radio.rate
+        self.rate = value('rate').value
         if not RADIO_RATE_MIN <= self.rate <= RADIO_RATE_MAX:
-            raise ConfigError(f'rate: must be in [{RADIO_RATE_MIN:g}, {RADIO_RATE_MAX:g}] Hz '
-                              f"(0: the scenario's), got {self.rate}")
-        self.delay = value('delay').value if value('delay').value >= 0 else radio.delay
+            raise ConfigError(f'rate: must be in [{RADIO_RATE_MIN:g}, {RADIO_RATE_MAX:g}] Hz, '
+                              f'got {self.rate}')
+        self.delay = value('delay').value
         self.jitter = value('jitter').value
         if self.delay + self.jitter + 1.0 / self.rate > radio.timeout:
             raise ConfigError(f'delay + jitter + 1/rate = '
@@ -118,9 +124,10 @@ class RadioBridge(PollingNode):
                               f"the scenario's radio.timeout = {radio.timeout:g} s (else "
                               f'the agents hold on every packet), got delay {self.delay:g}, '
                               f'jitter {self.jitter:g}')
-        self.loss = value('loss').value if value('loss').value >= 0 else radio.loss
-        self.radius = value('radius').value or radio.radius or default_radius(
-            erg.agents.zeta, scenario.vehicle.radius, erg.s_a)
+        self.loss = value('loss').value
+        self.radius = value('radius').value
+        if not self.radius > 0.0:
+            raise ConfigError(f'radius: must be > 0 m, got {self.radius}')
         self.ids = [a.id for a in scenario.agents]
         self.names = [f'cf{i}' for i in self.ids]
         n = len(self.ids)
