@@ -217,23 +217,23 @@ def test_the_nodes_start_with_only_the_declared_dependencies(tmp_path):
 def test_a_one_host_run_gives_its_nodes_the_shared_memory_profile(monkeypatch):
     """derg_run's nodes on one host get config/fastdds_shm.xml (a 30 ms port health check,
     UDP on loopback), unless a profile is set already; across namespace hosts, UDP only."""
-    from derg_ros.nodes import derg_run
-    monkeypatch.delenv(derg_run.FASTDDS_PROFILE_VARIABLE, raising=False)
+    from derg_ros.nodes import graph_processes
+    monkeypatch.delenv(graph_processes.FASTDDS_PROFILE_VARIABLE, raising=False)
     monkeypatch.delenv('FASTDDS_BUILTIN_TRANSPORTS', raising=False)
-    env = derg_run.node_environment(42, across_hosts=False)
+    env = graph_processes.node_environment(42, across_hosts=False)
     assert env['ROS_AUTOMATIC_DISCOVERY_RANGE'] == 'LOCALHOST' and env['ROS_DOMAIN_ID'] == '42'
-    profile = Path(env[derg_run.FASTDDS_PROFILE_VARIABLE])
+    profile = Path(env[graph_processes.FASTDDS_PROFILE_VARIABLE])
     assert profile == ROOT / 'config' / 'fastdds_shm.xml'
     ns = {'p': 'http://www.eprosima.com/XMLSchemas/fastRTPS_Profiles'}
     root = ET.parse(profile).getroot()
     assert root.find('.//p:healthy_check_timeout_ms', ns).text == '30'
     assert [a.text for a in root.findall('.//p:interfaceWhiteList/p:address', ns)] == [
         '127.0.0.1']
-    monkeypatch.setenv(derg_run.FASTDDS_PROFILE_VARIABLE, '/mine.xml')   # the user's wins
-    assert derg_run.node_environment(42, across_hosts=False)[
-        derg_run.FASTDDS_PROFILE_VARIABLE] == '/mine.xml'
-    monkeypatch.delenv(derg_run.FASTDDS_PROFILE_VARIABLE)
-    env = derg_run.node_environment(42, across_hosts=True)
-    assert derg_run.FASTDDS_PROFILE_VARIABLE not in env
+    monkeypatch.setenv(graph_processes.FASTDDS_PROFILE_VARIABLE, '/mine.xml')   # the user's wins
+    assert graph_processes.node_environment(42, across_hosts=False)[
+        graph_processes.FASTDDS_PROFILE_VARIABLE] == '/mine.xml'
+    monkeypatch.delenv(graph_processes.FASTDDS_PROFILE_VARIABLE)
+    env = graph_processes.node_environment(42, across_hosts=True)
+    assert graph_processes.FASTDDS_PROFILE_VARIABLE not in env
     assert env['FASTDDS_BUILTIN_TRANSPORTS'] == 'UDPv4'
     assert env['ROS_AUTOMATIC_DISCOVERY_RANGE'] == 'SUBNET'
