@@ -180,6 +180,9 @@ def test_no_fault_gives_table2s_rows_and_radio_faults_set_the_radio():
     assert fault_radio(Fault('radio_loss', 0.3), 4).loss == 0.3
     assert fault_radio(Fault('radio_delay', 0.05), 4).delay == 0.05
     assert fault_radio(Fault('radio_jitter', 0.01), 4).jitter == 0.01
+    # the campaign's --delay is every fault's radio delay, but a radio_delay fault's own
+    assert fault_radio(Fault('radio_loss', 0.3), 4, 0.02).delay == 0.02
+    assert fault_radio(Fault('radio_delay', 0.05), 4, 0.02).delay == 0.05
 
 
 @pytest.mark.integration
@@ -428,3 +431,39 @@ def test_versus_table_puts_plain_beside_hardened_level_by_level(tmp_path):
                      '(5,5) |'), md
     assert md[4] == '| wind_0.05 | 2 | 1 → 0 | 0 → 0 | -0.030 → 0.090 | 14.0 → 14.5 |', md
     assert not any('odometry_bias' in line for line in md), md
+
+
+@pytest.mark.unit
+def test_derg_faults_and_derg_campaign_share_their_run_options():
+    """One declared group (campaign.cli.add_run_arguments): every option of the campaign's
+    runs, worlds, filters, cluster and report, the same in both tools but for the tool's
+    default cells and settings and what --sims and --markdown count and print."""
+    from derg_ros.campaign.cli import build_parser as campaign_parser
+    from derg_ros.campaign.faults_cli import build_parser as faults_parser
+
+    def options(parser):
+        return {a.dest: (a.option_strings, a.type, a.choices) for a in parser._actions  # noqa: SLF001
+                if a.dest != 'help'}
+    ours, theirs = options(faults_parser()), options(campaign_parser())
+    shared = {'sims', 'out', 'jobs', 'chunk', 'seeds', 'no_retire', 'no_progress', 'horizon',
+              'cells', 'spacing', 'delay', 'delta_o', 'kappa_o', 'delta_a', 'settings',
+              'filter', 'cbf_gain', 'cbf_lag', 'scheduler', 'dashboard', 'report', 'markdown'}
+    assert shared <= set(ours) and shared <= set(theirs)
+    assert {k: ours[k] for k in shared} == {k: theirs[k] for k in shared}
+    assert set(ours) - shared == {'faults', 'harden', 'versus'}
+    assert set(theirs) - shared == {'explain'}
+
+
+@pytest.mark.integration
+def test_derg_faults_runs_only_the_seeds_asked_for_and_refuses_one_beyond_sims(tmp_path,
+                                                                               capsys):
+    out = tmp_path / 'f'
+    assert main(['--sims', '3', '--seeds', '1', '--out', str(out), '--jobs', '1', '--cells',
+                 '5,5', '--faults', 'none', '--horizon', '4', '--no-progress']) == 0
+    rows = [json.loads(line) for line in
+            (out / 'runs' / '2a_none_5_5.jsonl').read_text().splitlines()]
+    assert [r['seed'] for r in rows] == [1]
+    capsys.readouterr()
+    with pytest.raises(SystemExit):
+        main(['--sims', '3', '--seeds', '3', '--out', str(out), '--faults', 'none'])
+    assert '--seeds: every seed must be < --sims (3), got 3' in capsys.readouterr().err

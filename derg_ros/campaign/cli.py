@@ -156,43 +156,39 @@ def print_filter_table(table: dict, cells: tuple[tuple[int, int], ...],
         print(format_filter_table(table, cells))
 
 
-def build_parser() -> argparse.ArgumentParser:
-    """The command line of ``derg_campaign``: every option with its default and help
-    (docs/cli.md is generated from it)."""
-    parser = argparse.ArgumentParser(prog='derg_campaign', description=__doc__.splitlines()[0])
-    parser.add_argument('--sims', type=int, default=500, help='runs per setting and cell')
+def add_run_arguments(parser: argparse.ArgumentParser, *, what: str,
+                      cells: tuple[tuple[int, int], ...], settings: tuple[str, ...],
+                      markdown: str) -> None:
+    """The options derg_campaign and derg_faults share, declared once: the runs (``--sims``
+    per ``what``, ``--out``, ``--jobs``, ``--chunk``, ``--seeds``, ``--no-retire``,
+    ``--no-progress``), the worlds (``--horizon``, ``--cells``, ``--spacing``, ``--delay``,
+    ``--delta-o``, ``--kappa-o``, ``--delta-a``), the filters (``--settings``, ``--filter``,
+    ``--cbf-gain``, ``--cbf-lag``), the cluster (``--scheduler``, ``--dashboard``) and the
+    report (``--report``, ``--markdown``: ``markdown`` says what it prints). ``cells`` and
+    ``settings`` are the tool's defaults. :func:`campaign_params` checks them."""
+    parser.add_argument('--sims', type=int, default=500, help=f'runs per {what}')
     parser.add_argument('--out', required=True, help='output directory (resumable)')
     parser.add_argument('--jobs', type=int, default=os.cpu_count() or 1,
                         help='worker processes of the local Dask cluster (not used with '
                              '--scheduler)')
-    parser.add_argument('--horizon', type=float, default=CampaignParams.horizon,
-                        help='simulated time per run [s]')
-    parser.add_argument('--cells', type=_parse_cells, default=CELLS,
-                        help="'all' or 'N_o,N_a;N_o,N_a;...'")
     parser.add_argument('--chunk', type=int, default=25, help='worlds simulated per batch')
-    parser.add_argument('--delay', type=float, default=0.0,
-                        help='radio delay of the shared p^v [s] (100 Hz delivery)')
-    parser.add_argument('--settings', default=','.join(SETTINGS),
-                        help=f'comma-separated subset of {",".join(ALL_SETTINGS)}')
-    parser.add_argument('--filter', default=None,
-                        help='comma-separated reference filters instead of --settings: '
-                             'derg (2a,2b), nf (1a,1b), ' + ', '.join(PEER_SETTINGS)
-                             + ' (docs/peers.md)')
-    parser.add_argument('--no-retire', action='store_true',
-                        help='simulate every world to the horizon, even once all its agents '
-                             'have arrived (same verdicts, about 2-3x slower)')
     parser.add_argument('--seeds', type=_parse_seeds, default=None,
                         help='comma-separated runs (seeds, each < --sims) to simulate instead '
                              'of all of them')
-    parser.add_argument('--explain', metavar='SETTING:N_o,N_a:SEED',
-                        help='replay one run, recording every step, and say why its stuck '
-                             'agents are stuck (writes DIR/explain/*.json; with the '
-                             "horizon, delay, spacing and delta_o of DIR's campaign when it "
-                             'has one)')
+    parser.add_argument('--no-retire', action='store_true',
+                        help='simulate every world to the horizon, even once all its agents '
+                             'have arrived (same verdicts, about 2-3x slower)')
+    parser.add_argument('--no-progress', action='store_true', help='no progress bar')
+    parser.add_argument('--horizon', type=float, default=CampaignParams.horizon,
+                        help='simulated time per run [s]')
+    parser.add_argument('--cells', type=_parse_cells, default=cells,
+                        help="'all' or 'N_o,N_a;N_o,N_a;...' (default '"
+                             + ';'.join(f'{o},{a}' for o, a in cells) + "')")
     parser.add_argument('--spacing', choices=tuple(SPACINGS), default='margins',
                         help='agent-agent spacing at the start and the goal: ' + '; '.join(
                             f'{k}: {v}' for k, v in SPACINGS.items()))
-    add_peer_arguments(parser)
+    parser.add_argument('--delay', type=float, default=0.0,
+                        help='radio delay of the shared p^v [s] (100 Hz delivery)')
     parser.add_argument('--delta-o', type=float, default=CampaignParams.obstacles.delta,
                         help='static safety margin delta_o of the obstacles [m], in (0, zeta_o)')
     parser.add_argument('--kappa-o', type=float, default=CampaignParams.obstacles.kappa,
@@ -200,14 +196,56 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument('--delta-a', type=float, default=CampaignParams.agents.delta,
                         help='static safety margin delta_a of the agent constraint (37) [m], '
                              'in (0, zeta_a) (the paper gives none for Table 2)')
+    parser.add_argument('--settings', default=','.join(settings),
+                        help=f'comma-separated subset of {",".join(ALL_SETTINGS)}')
+    parser.add_argument('--filter', default=None,
+                        help='comma-separated reference filters instead of --settings: '
+                             'derg (2a,2b), nf (1a,1b), ' + ', '.join(PEER_SETTINGS)
+                             + ' (docs/peers.md)')
+    add_peer_arguments(parser)
     add_cluster_arguments(parser)
-    parser.add_argument('--no-progress', action='store_true')
     parser.add_argument('--report', action='store_true',
                         help='simulate nothing: tabulate the runs finished so far in --out '
                              '(a running or killed campaign)')
-    parser.add_argument('--markdown', action='store_true',
-                        help="with --report: the filters' table (one row per setting and "
-                             'cell, with time to goal and saturation) as Markdown')
+    parser.add_argument('--markdown', action='store_true', help=f'with --report: {markdown}')
+
+
+def campaign_params(parser: argparse.ArgumentParser, args: argparse.Namespace
+                    ) -> CampaignParams:
+    """The :class:`CampaignParams` of :func:`add_run_arguments`' options, each checked
+    (``parser.error`` names the option)."""
+    if args.markdown and not args.report:
+        parser.error('--markdown goes with --report')
+    if args.sims < 1 or args.jobs < 1 or args.chunk < 1 or not args.horizon > 0:
+        parser.error('--sims, --jobs and --chunk must be >= 1 and --horizon > 0')
+    if not args.delay >= 0.0:
+        parser.error('--delay must be >= 0')
+    if args.seeds is not None and max(args.seeds) >= args.sims:
+        parser.error(f'--seeds: every seed must be < --sims ({args.sims}), got '
+                     f'{max(args.seeds)}')
+    peer = peer_arguments(parser, args)
+    try:
+        obstacles = parse_tuning({'delta': args.delta_o, 'kappa': args.kappa_o},
+                                 '--delta-o/--kappa-o', CampaignParams.obstacles)
+        agents = parse_tuning({'delta': args.delta_a}, '--delta-a', CampaignParams.agents)
+    except ConfigError as exc:
+        parser.error(str(exc))
+    return CampaignParams(horizon=args.horizon, delay=args.delay, retire=not args.no_retire,
+                          spacing=args.spacing, obstacles=obstacles, agents=agents, **peer)
+
+
+def build_parser() -> argparse.ArgumentParser:
+    """The command line of ``derg_campaign``: every option with its default and help
+    (docs/cli.md is generated from it)."""
+    parser = argparse.ArgumentParser(prog='derg_campaign', description=__doc__.splitlines()[0])
+    add_run_arguments(parser, what='setting and cell', cells=CELLS, settings=SETTINGS,
+                      markdown="the filters' table (one row per setting and cell, with time "
+                               'to goal and saturation) as Markdown')
+    parser.add_argument('--explain', metavar='SETTING:N_o,N_a:SEED',
+                        help='replay one run, recording every step, and say why its stuck '
+                             'agents are stuck (writes DIR/explain/*.json; with the '
+                             "horizon, delay, spacing and delta_o of DIR's campaign when it "
+                             'has one)')
     parser.epilog = (
         'Table 2 Monte Carlo campaign, parallel and resumable (batches as tasks on a Dask '
         'cluster: `--scheduler tcp://HOST:8786`, or a local cluster of `--jobs` workers; '
@@ -224,26 +262,8 @@ def main(argv: list[str] | None = None) -> int:
     """Entry point of ``derg_campaign``."""
     parser = build_parser()
     args = parser.parse_args(argv)
-    if args.markdown and not args.report:
-        parser.error('--markdown goes with --report')
-    if args.sims < 1 or args.jobs < 1 or args.chunk < 1 or not args.horizon > 0:
-        parser.error('--sims, --jobs and --chunk must be >= 1 and --horizon > 0')
-    peer = peer_arguments(parser, args)
-    if not args.delay >= 0.0:
-        parser.error('--delay must be >= 0')
-    if args.seeds is not None and max(args.seeds) >= args.sims:
-        parser.error(f'--seeds: every seed must be < --sims ({args.sims}), got '
-                     f'{max(args.seeds)}')
+    params = campaign_params(parser, args)
     settings = parse_settings(parser, args.settings, args.filter)
-    try:
-        obstacles = parse_tuning({'delta': args.delta_o, 'kappa': args.kappa_o},
-                                 '--delta-o/--kappa-o', CampaignParams.obstacles)
-        agents = parse_tuning({'delta': args.delta_a}, '--delta-a', CampaignParams.agents)
-    except ConfigError as exc:
-        parser.error(str(exc))
-    params = CampaignParams(horizon=args.horizon, delay=args.delay, retire=not args.no_retire,
-                            spacing=args.spacing, obstacles=obstacles, agents=agents,
-                            **peer)
     if args.explain:
         return _explain(parser, args.explain, Path(args.out), params)
     if args.report:

@@ -59,12 +59,13 @@ def fault_runs_file(out: Path, setting: str, fault: Fault, cell: tuple[int, int]
     return out / 'runs' / f'{setting}_{fault.label}_{cell[0]}_{cell[1]}.jsonl'
 
 
-def fault_radio(fault: Fault, seed: int) -> RadioParams:
-    """Table 2's radio (p^v shared at 100 Hz) with the fault's loss, delay or jitter."""
+def fault_radio(fault: Fault, seed: int, delay: float = 0.0) -> RadioParams:
+    """Table 2's radio (p^v shared at 100 Hz, ``delay`` [s]: the campaign's) with the
+    fault's loss, delay (instead of ``delay``) or jitter."""
     level = fault.level
     return RadioParams(policy='distributed', seed=seed,
                        loss=level if fault.kind == 'radio_loss' else 0.0,
-                       delay=level if fault.kind == 'radio_delay' else 0.0,
+                       delay=level if fault.kind == 'radio_delay' else delay,
                        jitter=level if fault.kind == 'radio_jitter' else 0.0)
 
 
@@ -189,7 +190,8 @@ def run_fault_chunk(setting: str, fault: Fault, cell: tuple[int, int], seeds: li
                                horizon=params.horizon)
     stats, _ = closed_loop(chunk, params.horizon, 0.0,
                            retire=params.retire and not fault.acts_at_rest, gov=gov,
-                           radio=fault_radio(fault, seeds[0]), references=references,
+                           radio=fault_radio(fault, seeds[0], params.delay),
+                           references=references,
                            faults=injection)
     return run_verdicts(stats, seeds, true_gov.vehicle.radius)
 
@@ -380,9 +382,11 @@ def format_versus_markdown(plain: dict, hardened: dict, cells) -> str:
 def run_faults(out: Path, sims: int, jobs: int, cells, settings, faults: list[Fault],
                params: CampaignParams, *, harden: str = 'none', chunk: int = 25,
                progress: bool = True, argv: list[str] | None = None,
-               scheduler: str | None = None, dashboard: str | None = None) -> dict:
+               scheduler: str | None = None, dashboard: str | None = None,
+               seeds: tuple[int, ...] | None = None) -> dict:
     """Run (or resume) the fault campaign and write ``faults.json``; the batches run as
-    :func:`~derg_ros.campaign.runner.run_campaign`'s do (``scheduler``, ``jobs``)."""
+    :func:`~derg_ros.campaign.runner.run_campaign`'s do (``scheduler``, ``jobs``).
+    ``seeds``: only these runs of each setting, fault and cell (None: all ``sims``)."""
     stamp_path = out / 'params.json'
     wanted = fault_stamp(params, harden)
     sessions = start_session(out, wanted, sims=sims, jobs=jobs, argv=argv,
@@ -392,7 +396,8 @@ def run_faults(out: Path, sims: int, jobs: int, cells, settings, faults: list[Fa
         for fault in faults:
             for cell in cells:
                 done = load_finished(fault_runs_file(out, setting, fault, cell), repair=True)
-                missing = [s for s in range(sims) if s not in done]
+                missing = [s for s in range(sims)
+                           if s not in done and (seeds is None or s in seeds)]
                 size = worlds_per_batch(chunk, cell[1])
                 todo += [(setting, fault, cell, missing[i:i + size], params, harden)
                          for i in range(0, len(missing), size)]

@@ -6,20 +6,13 @@
 from __future__ import annotations
 
 import argparse
-import os
 import sys
 from pathlib import Path
 
-from derg_ros.campaign.cli import (
-    _parse_cells,
-    add_peer_arguments,
-    parse_settings,
-    peer_arguments,
-)
+from derg_ros.campaign.cli import add_run_arguments, campaign_params, parse_settings
 from derg_ros.campaign.engine import (
     SchedulerLostError,
     WorkerCodeMismatchError,
-    add_cluster_arguments,
     campaign_stopped,
     report_failed_batches,
 )
@@ -33,10 +26,7 @@ from derg_ros.campaign.fault_runs import (
     run_faults,
     tabulate_faults,
 )
-from derg_ros.campaign.paper import ALL_SETTINGS, CampaignParams
-from derg_ros.campaign.placement import SPACINGS, PlacementError
-from derg_ros.core.checks import ConfigError
-from derg_ros.core.params import parse_tuning
+from derg_ros.campaign.placement import PlacementError
 from derg_ros.sim.faults import FAULT_LEVELS, Fault, all_faults
 
 
@@ -64,37 +54,13 @@ def build_parser() -> argparse.ArgumentParser:
     """The command line of ``derg_faults``: every option with its default and help
     (docs/cli.md is generated from it)."""
     parser = argparse.ArgumentParser(prog='derg_faults', description=__doc__.splitlines()[0])
-    parser.add_argument('--sims', type=int, default=500, help='runs per setting, fault and cell')
-    parser.add_argument('--out', required=True, help='output directory (resumable)')
-    parser.add_argument('--jobs', type=int, default=os.cpu_count() or 1,
-                        help='worker processes of the local Dask cluster (not used with '
-                             '--scheduler)')
-    parser.add_argument('--cells', type=_parse_cells, default=FAULT_CELLS,
-                        help="'N_o,N_a;N_o,N_a;...' (default '21,21;28,28')")
-    parser.add_argument('--settings', default=','.join(FAULT_SETTINGS),
-                        help='comma-separated Table 2 settings (default 2a,1a), of '
-                             + ','.join(ALL_SETTINGS))
-    parser.add_argument('--filter', default=None,
-                        help='comma-separated reference filters instead of --settings '
-                             '(as derg_campaign --filter)')
+    add_run_arguments(parser, what='setting, fault and cell', cells=FAULT_CELLS,
+                      settings=FAULT_SETTINGS, markdown='the table and the margins as Markdown')
     parser.add_argument('--faults', type=parse_faults, default=all_faults(),
                         help="'all', 'issue' (the issue's levels), 'beyond' (ours above "
                              "them), or comma-separated classes and class_level labels")
     parser.add_argument('--harden', choices=tuple(HARDENING), default='none',
                         help='; '.join(f'{k}: {v}' for k, v in HARDENING.items()))
-    parser.add_argument('--horizon', type=float, default=CampaignParams.horizon,
-                        help='simulated time per run [s]')
-    parser.add_argument('--chunk', type=int, default=25, help='worlds simulated per batch')
-    parser.add_argument('--spacing', choices=tuple(SPACINGS), default='margins')
-    add_peer_arguments(parser)
-    parser.add_argument('--delta-o', type=float, default=CampaignParams.obstacles.delta,
-                        help='static safety margin delta_o of the obstacles [m]')
-    add_cluster_arguments(parser)
-    parser.add_argument('--no-progress', action='store_true')
-    parser.add_argument('--report', action='store_true',
-                        help='simulate nothing: tabulate the runs finished so far in --out')
-    parser.add_argument('--markdown', action='store_true',
-                        help='with --report: the table and the margins as Markdown')
     parser.add_argument('--versus', default=None, metavar='DIR',
                         help='with --report --markdown: the runs of --out beside those of '
                              'DIR (the plain table of the same seeds), as plain -> --out')
@@ -114,19 +80,10 @@ def main(argv: list[str] | None = None) -> int:
     """Entry point of ``derg_faults``."""
     parser = build_parser()
     args = parser.parse_args(argv)
-    if args.markdown and not args.report:
-        parser.error('--markdown goes with --report')
     if args.versus and not args.markdown:
         parser.error('--versus goes with --report --markdown')
-    if args.sims < 1 or args.jobs < 1 or args.chunk < 1 or not args.horizon > 0:
-        parser.error('--sims, --jobs and --chunk must be >= 1 and --horizon > 0')
+    params = campaign_params(parser, args)
     settings = parse_settings(parser, args.settings, args.filter)
-    try:
-        obstacles = parse_tuning({'delta': args.delta_o}, '--delta-o', CampaignParams.obstacles)
-    except ConfigError as exc:
-        parser.error(str(exc))
-    params = CampaignParams(horizon=args.horizon, spacing=args.spacing, obstacles=obstacles,
-                            **peer_arguments(parser, args))
     out = Path(args.out)
     if args.report:
         if not (out / 'params.json').exists():
@@ -148,7 +105,7 @@ def main(argv: list[str] | None = None) -> int:
         return 0
     try:
         result = run_faults(out, args.sims, args.jobs, args.cells, settings, args.faults,
-                            params, harden=args.harden, chunk=args.chunk,
+                            params, harden=args.harden, chunk=args.chunk, seeds=args.seeds,
                             progress=not args.no_progress,
                             argv=['derg_faults', *(sys.argv[1:] if argv is None else argv)],
                             scheduler=args.scheduler, dashboard=args.dashboard)
