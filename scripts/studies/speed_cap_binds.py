@@ -1,5 +1,6 @@
 """How often the 3 m/s reference speed cap binds for the D-ERG (issue 15): 8 worlds a cell,
-every step recorded. Run: python results/speed_cap/cap_binds.py OUT.json"""
+every step recorded. Run on commit 7abdc5a (its module paths are that commit's):
+python speed_cap_binds.py OUT.json"""
 import json
 import sys
 

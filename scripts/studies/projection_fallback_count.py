@@ -1,8 +1,8 @@
 """How often the old projection's zero fallback fired (issue 15). Run in a worktree of
-643bce0 with count_fallbacks_643bce0.patch applied:
+643bce0 (its module paths are that commit's) with projection_fallback_643bce0.patch applied:
 
     git worktree add /tmp/wt_old 643bce0 && cd /tmp/wt_old && git apply PATCH
-    PYTHONPATH=/tmp/wt_old python fallback_count.py SEEDS_FILE OUT.json
+    PYTHONPATH=/tmp/wt_old python projection_fallback_count.py SEEDS_FILE OUT.json
 """
 import json
 import sys
