@@ -45,7 +45,7 @@ from derg_msgs_py.codecs import (
     reference_values,
 )
 from derg_msgs_py.qos import STATE_QOS
-from derg_ros.config.scenario import RADIO_RATE_MAX, RADIO_RATE_MIN, load_scenario
+from derg_ros.config.scenario import RADIO_RATE_MAX, RADIO_RATE_MIN, Scenario, load_scenario
 from derg_ros.core.checks import ConfigError
 from derg_ros.core.model import hover_state
 from derg_ros.core.plausibility import ReferenceGuard
@@ -66,7 +66,7 @@ from derg_ros.nodes.streams import (
     watch_sources,
 )
 from derg_ros.radio.channel import RadioState
-from derg_ros.radio.link import POLICIES, default_radius
+from derg_ros.radio.link import POLICIES, RadioParams, default_radius
 
 
 class RadioBridge(PollingNode):
@@ -78,6 +78,48 @@ class RadioBridge(PollingNode):
                                describe('scenario YAML: agent ids, radio and ERG defaults',
                                         constraints=SCENARIO_PATH))
         scenario = load_scenario(resolve_config(self.get_parameter('scenario').value))
+        erg = scenario.erg
+        declare_realtime(self)     # the agents hold when the radio goes quiet
+        params = self.declare_radio(scenario)
+        self.ids = [a.id for a in scenario.agents]
+        self.names = [f'cf{i}' for i in self.ids]
+        n = len(self.ids)
+        # the radio-rate copies of the odometry and p^v: a 500 Hz stream would cost this
+        # node every message, though it takes one a radio tick (benchmarks/bench_readers.py)
+        self.odom_in = [PolledStream(self, Odometry, radio_odom_topic(i), STATE_QOS)
+                        for i in self.ids]
+        self.odom_codecs = [odometry_codec(body_frame(i)) for i in self.ids]
+        self.pv_in = ([PolledStream(self, PoseStamped, radio_pv_topic(i), STATE_QOS)
+                       for i in self.ids] if self.policy == 'distributed' else [])
+        self.pv_codec = pose_codec()
+        self.pubs = [self.create_publisher(Float64MultiArray, neighbours_topic(i), STATE_QOS)
+                     for i in self.ids]
+        self.cylinder = scenario.agents_are_cylinders
+        self.position = np.full((n, 3), np.nan)     # true positions [m; world]
+        width = 6 if self.velocities else 3         # p, or p and dp/dt [m/s; world]
+        self.shared = np.full((n, width), np.nan)   # newest shared points
+        self.shared_stamp = np.full(n, np.nan)
+        start, now = scenario.initial_references()[:, :3], self.now_s()
+        self.start = start
+        """Every agent's start [m; world], (N, 3)."""
+        self.odom_guard = ReferenceGuard(start, now, UNSTABLE_SPEED)
+        self.pv_guard = ReferenceGuard(start, now, erg.speed_bound)
+        self.log = CauseLog(self.get_logger())
+        shared0 = np.concatenate([start, np.zeros((n, width - 3))], axis=1)
+        self.radio = RadioState(params, shared0[None], 1.0 / self.rate, self.radius,
+                                cylinder=self.cylinder)
+        self.sources = watch_sources(self, self.ids, self.log)
+        self.tick_timer = self.create_timer(1.0 / self.rate, self.tick)
+        self.get_logger().info(
+            f'{n} agents, {self.policy}{" with velocities" if self.velocities else ""}, '
+            f'{self.rate:g} Hz, delay {self.delay:g} s, jitter '
+            f'{self.jitter:g} s, loss {self.loss:g}, radius {self.radius:.2f} m')
+
+    def declare_radio(self, scenario: Scenario) -> RadioParams:
+        """Declare the radio's parameters, each by default the scenario's value, check them
+        as the scenario file's radio is checked, and return the radio they give (also as
+        this node's ``policy``, ``velocities``, ``rate``, ``delay``, ``jitter``, ``loss``
+        and ``radius``)."""
         radio, erg = scenario.radio, scenario.erg
         # every radio parameter defaults to the scenario's value, so `ros2 param get` shows
         # what the node flies with; setting one overrides the file
@@ -102,7 +144,6 @@ class RadioBridge(PollingNode):
             "also share each agent's velocity from its odometry (decentralized; the "
             "second-order CBF, filter cbf_di; default: the scenario filter's need)",
             constraints=BOOLEAN))
-        declare_realtime(self)     # the agents hold when the radio goes quiet
         value = self.get_parameter
         self.policy = value('policy').value
         if self.policy not in POLICIES:
@@ -128,42 +169,9 @@ class RadioBridge(PollingNode):
         self.radius = value('radius').value
         if not self.radius > 0.0:
             raise ConfigError(f'radius: must be > 0 m, got {self.radius}')
-        self.ids = [a.id for a in scenario.agents]
-        self.names = [f'cf{i}' for i in self.ids]
-        n = len(self.ids)
-        # the radio-rate copies of the odometry and p^v: a 500 Hz stream would cost this
-        # node every message, though it takes one a radio tick (benchmarks/bench_readers.py)
-        self.odom_in = [PolledStream(self, Odometry, radio_odom_topic(i), STATE_QOS)
-                        for i in self.ids]
-        self.odom_codecs = [odometry_codec(body_frame(i)) for i in self.ids]
-        self.pv_in = ([PolledStream(self, PoseStamped, radio_pv_topic(i), STATE_QOS)
-                       for i in self.ids] if self.policy == 'distributed' else [])
-        self.pv_codec = pose_codec()
-        self.pubs = [self.create_publisher(Float64MultiArray, neighbours_topic(i), STATE_QOS)
-                     for i in self.ids]
-        self.cylinder = scenario.agents_are_cylinders
-        self.position = np.full((n, 3), np.nan)     # true positions [m; world]
-        width = 6 if self.velocities else 3         # p, or p and dp/dt [m/s; world]
-        self.shared = np.full((n, width), np.nan)   # newest shared points
-        self.shared_stamp = np.full(n, np.nan)
-        start, now = scenario.initial_references()[:, :3], self.now_s()
-        self.start = start
-        """Every agent's start [m; world], (N, 3)."""
-        self.odom_guard = ReferenceGuard(start, now, UNSTABLE_SPEED)
-        self.pv_guard = ReferenceGuard(start, now, erg.speed_bound)
-        self.log = CauseLog(self.get_logger())
-        params = replace(radio, policy=self.policy, rate=self.rate, delay=self.delay,
-                         jitter=self.jitter, loss=self.loss, radius=self.radius,
-                         seed=value('seed').value)
-        shared0 = np.concatenate([start, np.zeros((n, width - 3))], axis=1)
-        self.radio = RadioState(params, shared0[None], 1.0 / self.rate, self.radius,
-                                cylinder=self.cylinder)
-        self.sources = watch_sources(self, self.ids, self.log)
-        self.tick_timer = self.create_timer(1.0 / self.rate, self.tick)
-        self.get_logger().info(
-            f'{n} agents, {self.policy}{" with velocities" if self.velocities else ""}, '
-            f'{self.rate:g} Hz, delay {self.delay:g} s, jitter '
-            f'{self.jitter:g} s, loss {self.loss:g}, radius {self.radius:.2f} m')
+        return replace(radio, policy=self.policy, rate=self.rate, delay=self.delay,
+                       jitter=self.jitter, loss=self.loss, radius=self.radius,
+                       seed=self.get_parameter('seed').value)
 
     def now_s(self) -> float:
         """ROS time [s]."""
