@@ -241,7 +241,7 @@ def test_hardening_inflates_the_radius_by_the_faults_bound_and_keeps_the_design(
     fault = Fault('odometry_noise', 0.05)
     hard = hardened_governor(gov, fault, 'margin')
     assert hard.vehicle.radius == pytest.approx(gov.vehicle.radius + 0.15)
-    assert hard.design is gov.design and hard.constants[0] == pytest.approx(0.23)
+    assert hard.design is gov.design and hard.constants[0]['radius'] == pytest.approx(0.23)
     assert hardened_governor(gov, Fault('radio_loss', 0.1), 'margin') is gov
     assert hardened_governor(gov, fault, 'none') is gov
 

@@ -566,7 +566,6 @@ def test_the_campaigns_cbf_gain_reaches_the_peers_and_the_stamp():
     when not the default, so that older stores resume) and is read back from a stamp."""
     from derg_ros.campaign.paper import CampaignParams, campaign_stamp, params_of_stamp
     from derg_ros.campaign.runner import setting_governor
-    from derg_ros.core.governor_constants import G_CBF_GAIN
     vehicle, gains = vehicle_and_gains()
     default, gentle = CampaignParams(), CampaignParams(cbf_gain=1.0)
     assert 'cbf_gain' not in campaign_stamp(default)
@@ -574,8 +573,8 @@ def test_the_campaigns_cbf_gain_reaches_the_peers_and_the_stamp():
     assert params_of_stamp(default, campaign_stamp(gentle)).cbf_gain == 1.0
     assert params_of_stamp(gentle, campaign_stamp(default)).cbf_gain == 5.0
     for name in ('cbf_si', 'cbf_di'):
-        assert setting_governor(name, vehicle, gains, gentle).constants[G_CBF_GAIN] == 1.0
-        assert setting_governor(name, vehicle, gains, default).constants[G_CBF_GAIN] == 5.0
+        assert setting_governor(name, vehicle, gains, gentle).constants[0]['cbf_gain'] == 1.0
+        assert setting_governor(name, vehicle, gains, default).constants[0]['cbf_gain'] == 5.0
 
 
 def test_the_campaigns_cbf_lag_reaches_cbf_di_and_the_stamp():
@@ -587,7 +586,7 @@ def test_the_campaigns_cbf_lag_reaches_cbf_di_and_the_stamp():
     from derg_ros.campaign.cli import add_peer_arguments, peer_arguments
     from derg_ros.campaign.paper import CampaignParams, campaign_stamp, params_of_stamp
     from derg_ros.campaign.runner import setting_governor
-    from derg_ros.core.governor_constants import G_CBF_LAG, attitude_lag
+    from derg_ros.core.governor_constants import attitude_lag
     vehicle, gains = vehicle_and_gains()
     parser = argparse.ArgumentParser()
     add_peer_arguments(parser)
@@ -600,6 +599,6 @@ def test_the_campaigns_cbf_lag_reaches_cbf_di_and_the_stamp():
     lagged = CampaignParams(cbf_lag=tau)
     assert 'cbf_lag' not in campaign_stamp(CampaignParams())
     assert params_of_stamp(CampaignParams(), campaign_stamp(lagged)).cbf_lag == tau
-    assert setting_governor('cbf_di', vehicle, gains, lagged).constants[G_CBF_LAG] == tau
+    assert setting_governor('cbf_di', vehicle, gains, lagged).constants[0]['cbf_lag'] == tau
     with pytest.raises(ConfigError, match='cbf_lag'):
         FilterParams('cbf_di', cbf_lag=-1.0)

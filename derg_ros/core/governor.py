@@ -22,40 +22,7 @@ from derg_ros.core.control import (
     PSC_WORK,
     pre_stabilizing_control_into,
 )
-from derg_ros.core.governor_constants import (
-    G_AGENT_CONSTRAINTS,
-    G_AGENTS,
-    G_BOUNDS,
-    G_BOUNDS_ON,
-    G_CONSTANT_DELTA,
-    G_CONSTANT_DELTA_ON,
-    G_CYLINDER,
-    G_DSM,
-    G_ETA,
-    G_ETA_PSI,
-    G_FILTER,
-    G_GAMMA_AGENT,
-    G_GAMMA_MEAN,
-    G_GAMMA_MIN,
-    G_KAPPA_S,
-    G_KAPPA_YAW,
-    G_MIXER_INVERSE,
-    G_NEED_U,
-    G_OBSTACLES,
-    G_P_BLOCK,
-    G_P_T,
-    G_POSITION_GAIN,
-    G_PSC,
-    G_RADIUS,
-    G_RESERVE,
-    G_S_A,
-    G_SPEED_MAX,
-    G_U_MAX,
-    G_U_MIN,
-    G_WALLS,
-    G_YAW_ERG,
-    Governor,
-)
+from derg_ros.core.governor_constants import DSM_OPT_LYAP, DSM_TRAD_LYAP, Governor
 from derg_ros.core.navigation import (
     NEIGHBOUR_COLUMNS,
     TUNING_KAPPA,
@@ -146,8 +113,9 @@ def governor_step_into(x: np.ndarray, v: np.ndarray, r: np.ndarray, hold: bool,
     """One D-ERG step of one agent, Algorithm 1 lines 6-37 (:func:`governor_step`).
 
     x (12,) state; v (4,) applied reference; r (4,) admissible desired reference; walls,
-    obstacles and neighbours in the packed rows of :mod:`derg_ros.core.navigation`; ``c`` from
-    :func:`governor_vector`; h the Euler step [s]. Writes the ``OUT_*`` row ``out`` (18,);
+    obstacles and neighbours in the packed rows of :mod:`derg_ros.core.navigation`; ``c``
+    the record of :func:`~derg_ros.core.governor_constants.governor_record`; h the Euler step
+    [s]. Writes the ``OUT_*`` row ``out`` (18,);
     the constraint arrays are scratch of at least W + O + K rows, ``work``
     (:data:`GOVERNOR_WORK`,) the rest of the scratch (no call allocates).
     """
@@ -161,59 +129,59 @@ def governor_step_into(x: np.ndarray, v: np.ndarray, r: np.ndarray, hold: bool,
     for k in range(3):
         e[k] = x[k] - v[k]
         e_dot[k] = x[6 + k]
-    p_block = c[G_P_BLOCK:G_P_BLOCK + 4].reshape(2, 2)
+    p_block = c[0]['p_block']
     v_level = block_quadratic(p_block, e, e_dot)                            # (16)
 
     # Dynamic safety margin, lines 23-32.
     psc = work[W_PSC:W_PSC + PSC_OUT]
     voltages = out[OUT_VOLTAGES:OUT_VOLTAGES + 4]
     margin = np.nan
-    if c[G_NEED_U] > 0.5:
-        pre_stabilizing_control_into(x, v, c[G_PSC:G_PSC + 10],
-                                     c[G_MIXER_INVERSE:G_MIXER_INVERSE + 16].reshape(4, 4),
+    if c[0]['need_u']:
+        pre_stabilizing_control_into(x, v, c[0]['psc'],
+                                     c[0]['mixer_inverse'],
                                      psc, work[W_PSC_WORK:W_PSC_WORK + PSC_WORK])
         voltages[:] = psc[PSC_OUT_VOLTAGES:PSC_OUT_VOLTAGES + 4]
-        margin = motor_margin(voltages, c[G_U_MIN], c[G_U_MAX])
+        margin = motor_margin(voltages, c[0]['u_min'], c[0]['u_max'])
     else:
         voltages[:] = np.nan
-    dsm, kappa_s = c[G_DSM], c[G_KAPPA_S]
-    if dsm < 0.5:
-        dsm_s = dsm_saturation_lyapunov(v_level, c[G_GAMMA_MIN], kappa_s)         # (47)
+    dsm, kappa_s = c[0]['dsm'], c[0]['kappa_s']
+    if dsm == DSM_TRAD_LYAP:
+        dsm_s = dsm_saturation_lyapunov(v_level, c[0]['gamma_min'], kappa_s)     # (47)
     else:
-        v_t = block_quadratic(c[G_P_T:G_P_T + 4].reshape(2, 2), e, e_dot)          # (48)
-        if dsm < 1.5:
-            dsm_s = dsm_saturation_lyapunov(v_t, c[G_GAMMA_MIN], kappa_s)         # (53)
-        else:
-            dsm_s = dsm_saturation_invariant(v_t, c[G_GAMMA_MIN], c[G_GAMMA_MEAN],
+        v_t = block_quadratic(c[0]['p_t'], e, e_dot)                            # (48)
+        if dsm == DSM_OPT_LYAP:
+            dsm_s = dsm_saturation_lyapunov(v_t, c[0]['gamma_min'], kappa_s)     # (53)
+        else:                                                  # DSM_OPT_INV
+            dsm_s = dsm_saturation_invariant(v_t, c[0]['gamma_min'], c[0]['gamma_mean'],
                                                margin, kappa_s)                     # (55)
     inner = margin
-    if c[G_BOUNDS_ON] > 0.5:     # the inner loop's bounds and motor reserve, every strategy
+    if c[0]['bounds_on']:     # the inner loop's bounds and motor reserve, every strategy
         tilt, tilt_rate, yaw_error, yaw_rate = inner_loop_errors(
             x, v, psc[PSC_OUT_THRUST_VECTOR:PSC_OUT_THRUST_VECTOR + 3])
         inner = inner_loop_margin(margin, attitude_margin(
-            tilt, tilt_rate, yaw_error, yaw_rate, c[G_BOUNDS:G_BOUNDS + 4]), c[G_RESERVE])
+            tilt, tilt_rate, yaw_error, yaw_rate, c[0]['bounds']), c[0]['reserve'])
         dsm_s = min(dsm_s, kappa_s * inner)
 
     # Navigation field, lines 10-19.
     parts = work[W_PARTS:W_PARTS + 12].reshape(4, 3)
-    agents_on = c[G_AGENT_CONSTRAINTS] > 0.5
+    agents_on = c[0]['agent_constraints']
     count = navigation_field_into(
         v[0:3], goal[0:3], walls, obstacles, neighbours if agents_on else neighbours[:0],
-        c[G_RADIUS], c[G_ETA], c[G_WALLS:G_WALLS + 4], c[G_OBSTACLES:G_OBSTACLES + 4],
-        c[G_AGENTS:G_AGENTS + 4], c[G_S_A], c[G_CYLINDER] > 0.5, parts, cons_h, cons_n,
+        c[0]['radius'], c[0]['eta'], c[0]['walls'], c[0]['obstacles'],
+        c[0]['agents'], c[0]['s_a'], c[0]['cylinder'], parts, cons_h, cons_n,
         cons_m, cons_s)
     n_walls, n_obstacles = walls.shape[0], obstacles.shape[0]
-    gain = c[G_POSITION_GAIN]
+    gain = c[0]['position_gain']
     dsm_w = dsm_position_constraints(cons_h[:n_walls], v_level, gain,
-                                       c[G_WALLS + TUNING_KAPPA])                   # (58)
+                                       c[0]['walls'][TUNING_KAPPA])                   # (58)
     dsm_o = dsm_position_constraints(cons_h[n_walls:n_walls + n_obstacles], v_level, gain,
-                                       c[G_OBSTACLES + TUNING_KAPPA])               # (61)
+                                       c[0]['obstacles'][TUNING_KAPPA])               # (61)
     dsm_a = np.inf
     if agents_on:
-        dsm_a = dsm_agent(c[G_GAMMA_AGENT], v_level, c[G_AGENTS + TUNING_KAPPA])  # (64)
+        dsm_a = dsm_agent(c[0]['gamma_agent'], v_level, c[0]['agents'][TUNING_KAPPA])  # (64)
     delta = total_dsm(dsm_s, dsm_w, dsm_o, dsm_a)                           # (39)
-    if c[G_CONSTANT_DELTA_ON] > 0.5:                   # NF-only baseline, section 8.5
-        delta = c[G_CONSTANT_DELTA]
+    if c[0]['constant_delta_on']:                   # NF-only baseline, section 8.5
+        delta = c[0]['constant_delta']
     rho = out[OUT_RHO:OUT_RHO + 4]
     for k in range(3):
         rho[k] = parts[0, k] + parts[1, k] + parts[2, k] + parts[3, k]
@@ -228,13 +196,13 @@ def governor_step_into(x: np.ndarray, v: np.ndarray, r: np.ndarray, hold: bool,
     out[OUT_PROJECTION] = project_step_into(step, cons_h, cons_n, cons_m, cons_s, count)
     # Scaling a step down keeps every projected half-space n^T s >= -b (b >= 0) satisfied.
     length = np.sqrt(step[0] * step[0] + step[1] * step[1] + step[2] * step[2])
-    scale = min(1.0, c[G_SPEED_MAX] * h / max(length, 1e-300))
+    scale = min(1.0, c[0]['speed_max'] * h / max(length, 1e-300))
     for k in range(3):
         out[OUT_V + k] = v[k] + step[k] * scale
-    if c[G_YAW_ERG] > 0.5:
-        yaw_term = dsm_yaw(inner, c[G_KAPPA_YAW]) if finite else 0.0               # (56)
+    if c[0]['yaw_erg']:
+        yaw_term = dsm_yaw(inner, c[0]['kappa_yaw']) if finite else 0.0               # (56)
         d = goal[3] - v[3]
-        rho[3] = d * smoothing(np.abs(d), c[G_ETA_PSI]) if finite else 0.0
+        rho[3] = d * smoothing(np.abs(d), c[0]['eta_psi']) if finite else 0.0
         out[OUT_V + 3] = v[3] + yaw_term * rho[3] * h
     else:
         yaw_term = np.inf
@@ -264,7 +232,7 @@ def peer_step_into(x: np.ndarray, v: np.ndarray, r: np.ndarray, hold: bool,
     ``OUT_DELTA`` 1 (0 where it held). Bad input (non-finite state or goal) or ``hold``
     (stale neighbour data) holds v, as the D-ERG does. The yaw reference is the goal's.
     An unknown code holds v and reports ``PROJECTION_HELD``."""
-    code = c[G_FILTER]
+    code = c[0]['filter']
     out[:] = np.nan
     finite = not hold
     for k in range(12):
@@ -314,9 +282,9 @@ def reference_filter_step_into(x: np.ndarray, v: np.ndarray, r: np.ndarray, hold
                                cons_m: np.ndarray, cons_s: np.ndarray, work: np.ndarray
                                ) -> None:
     """One step of the agent's reference filter: the D-ERG or NF-only
-    (:func:`governor_step_into`), or a peer (:func:`peer_step_into`), as ``c[G_FILTER]``
+    (:func:`governor_step_into`), or a peer (:func:`peer_step_into`), as ``c[0]['filter']``
     says; same arguments and ``OUT_*`` row."""
-    if c[G_FILTER] <= FILTER_NF:
+    if c[0]['filter'] <= FILTER_NF:
         governor_step_into(x, v, r, hold, walls, obstacles, neighbours, c, h, out, cons_h,
                            cons_n, cons_m, cons_s, work)
     else:

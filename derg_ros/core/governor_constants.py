@@ -1,9 +1,10 @@
 """The constants of one agent's governor: vehicle, PSC, tuning and the offline design.
 
 :class:`Governor` bundles what section 6 designs offline with the parameters of Table 1;
-:func:`governor_vector` lays every constant out in the flat vector the compiled step
-(:func:`derg_ros.core.governor.governor_step_into`) reads. A configuration's governor with
-its shipped design is :func:`derg_ros.design.store.designed_governor`.
+:func:`governor_record` gives every constant the compiled step
+(:func:`derg_ros.core.governor.governor_step_into`) reads, as a record read by name. A
+configuration's governor with its shipped design is
+:func:`derg_ros.design.store.designed_governor`.
 """
 
 from __future__ import annotations
@@ -49,32 +50,63 @@ class Governor:
     controller: Controller = field(init=False, repr=False, compare=False)
     """The PSC (12)-(15) of ``vehicle`` and ``gains``."""
     constants: np.ndarray = field(init=False, repr=False, compare=False)
-    """Every constant the compiled step reads (:func:`governor_vector`)."""
+    """Every constant the compiled step reads (:func:`governor_record`)."""
 
     def __post_init__(self) -> None:
         # a frozen dataclass sets its derived fields once, here
         object.__setattr__(self, 'controller', Controller(self.vehicle, self.gains))
-        object.__setattr__(self, 'constants', governor_vector(self))
+        object.__setattr__(self, 'constants', governor_record(self))
 
 
-G_RADIUS, G_ETA, G_ETA_PSI, G_S_A, G_DT, G_SPEED_MAX = 0, 1, 2, 3, 4, 5
-G_WALLS, G_OBSTACLES, G_AGENTS = 6, 10, 14
-G_DSM, G_KAPPA_S, G_GAMMA_MIN, G_GAMMA_MEAN, G_GAMMA_AGENT, G_POSITION_GAIN = \
-    18, 19, 20, 21, 22, 23
-G_P_BLOCK, G_P_T = 24, 28
-G_BOUNDS_ON, G_BOUNDS, G_RESERVE, G_NEED_U = 32, 33, 37, 38
-G_CONSTANT_DELTA_ON, G_CONSTANT_DELTA, G_YAW_ERG, G_KAPPA_YAW = 39, 40, 41, 42
-G_AGENT_CONSTRAINTS, G_CYLINDER, G_U_MIN, G_U_MAX = 43, 44, 45, 46
-G_PSC, G_MIXER_INVERSE = 47, 57
-G_FILTER, G_NOMINAL_SPEED, G_CBF_GAIN, G_ACCEL_BOX, G_CBF_LAG, G_SIZE = 73, 74, 75, 76, 77, 78
-"""Layout of :func:`governor_vector` (a tuning takes 4 slots, a 2x2 block 4, the PSC's
-constants 10, the inverse mixer 16; then the filter's code and the peers' constants of
-:class:`~derg_ros.core.params.FilterParams`)."""
+DSM_TRAD_LYAP, DSM_OPT_LYAP, DSM_OPT_INV = 0, 1, 2
+"""The saturation strategies as the kernel reads them: (47), (53) and (55)."""
+DSM_CODES = {'trad_lyap': DSM_TRAD_LYAP, 'opt_lyap': DSM_OPT_LYAP, 'opt_inv': DSM_OPT_INV}
 FILTER_CODES = {name: code for code, name in enumerate(FILTERS)}
 """The reference filters as the kernel reads them (``derg`` and ``nf`` are 0 and 1: both
 run Algorithm 1, NF-only with its constant Delta)."""
-DSM_CODES = {'trad_lyap': 0, 'opt_lyap': 1, 'opt_inv': 2}
-"""The saturation strategies as the kernel reads them."""
+
+GOVERNOR_FIELDS = (
+    ('radius', np.float64, (), 'R_a, the vehicle radius [m]'),
+    ('eta', np.float64, (), 'eta of the attraction field (25) [m]'),
+    ('eta_psi', np.float64, (), 'eta_psi of the yaw field [rad]'),
+    ('s_a', np.float64, (), "S_a, the agents' stale-data margin [m]"),
+    ('dt', np.float64, (), "Algorithm 1's period [s]"),
+    ('speed_max', np.float64, (), 'the reference speed cap [m/s] (inf: none)'),
+    ('walls', np.float64, (4,), "the walls' tuning (navigation.tuning_vector)"),
+    ('obstacles', np.float64, (4,), "the obstacles' tuning"),
+    ('agents', np.float64, (4,), "the agents' tuning"),
+    ('dsm', np.int64, (), 'the saturation strategy (DSM_TRAD_LYAP, DSM_OPT_LYAP, DSM_OPT_INV)'),
+    ('kappa_s', np.float64, (), 'kappa_s of the saturation DSM'),
+    ('gamma_min', np.float64, (), 'the smaller threshold of the strategy'),
+    ('gamma_mean', np.float64, (), 'the mean of its two thresholds (55)'),
+    ('gamma_agent', np.float64, (), 'Gamma_a of the agent DSM (64)'),
+    ('position_gain', np.float64, (), 'the position-threshold gain of (58) and (61)'),
+    ('p_block', np.float64, (2, 2), 'the position block of P (16)'),
+    ('p_t', np.float64, (2, 2), 'P_T (48)'),
+    ('bounds_on', np.bool_, (), 'whether the certified attitude set bounds the inner loop'),
+    ('bounds', np.float64, (4,), "the attitude set's bounds (safety_margin.attitude_bounds)"),
+    ('reserve', np.float64, (), 'the motor reserve of the attitude set'),
+    ('need_u', np.bool_, (), 'whether the step needs the motor voltages'),
+    ('constant_delta_on', np.bool_, (), 'whether Delta is a constant (the NF-only baseline)'),
+    ('constant_delta', np.float64, (), 'that constant'),
+    ('yaw_erg', np.bool_, (), 'whether the yaw is governed (56)'),
+    ('kappa_yaw', np.float64, (), 'kappa of the yaw DSM (56)'),
+    ('agent_constraints', np.bool_, (), 'whether the agent constraints (37) apply'),
+    ('cylinder', np.bool_, (), 'whether agents are cylinders (else spheres)'),
+    ('u_min', np.float64, (), "the motors' lowest voltage [V]"),
+    ('u_max', np.float64, (), "the motors' highest voltage [V]"),
+    ('psc', np.float64, (10,), "the PSC's constants (control.Controller.constants)"),
+    ('mixer_inverse', np.float64, (4, 4), 'the inverse motor mixer'),
+    ('filter', np.int64, (), 'the reference filter (FILTER_CODES)'),
+    ('nominal_speed', np.float64, (), "the peers' nominal speed [m/s]"),
+    ('cbf_gain', np.float64, (), 'gamma of the CBF-QP peers [1/s]'),
+    ('accel_box', np.float64, (), 'the acceleration box of cbf_di and orca [m/s^2]'),
+    ('cbf_lag', np.float64, (), "tau, cbf_di's reaction time [s]"),
+)
+"""Every constant the compiled step reads, by name: (name, type, shape, what it is)."""
+GOVERNOR_RECORD = np.dtype([(name, kind, shape) for name, kind, shape, _ in GOVERNOR_FIELDS],
+                           align=True)
+"""The record of :func:`governor_record`: the kernels read ``c[0]['kappa_s']``."""
 
 
 def acceleration_box(vehicle: VehicleParams) -> float:
@@ -105,43 +137,45 @@ def attitude_lag(vehicle: VehicleParams, gains: ControlGains) -> float:
     return float(slowest)
 
 
-def governor_vector(gov: Governor) -> np.ndarray:
-    """Every constant the compiled governor step reads, in the ``G_*`` layout."""
+def governor_record(gov: Governor) -> np.ndarray:
+    """Every constant the compiled governor step reads, as a one-row record array of
+    :data:`GOVERNOR_RECORD` (the kernels read its fields by name)."""
     erg, design, vehicle = gov.erg, gov.design, gov.vehicle
-    c = np.zeros(G_SIZE)
-    c[G_RADIUS], c[G_ETA], c[G_ETA_PSI], c[G_S_A] = vehicle.radius, erg.eta, erg.eta_psi, \
+    record = np.zeros(1, dtype=GOVERNOR_RECORD)
+    c = record[0]
+    c['radius'], c['eta'], c['eta_psi'], c['s_a'] = vehicle.radius, erg.eta, erg.eta_psi, \
         erg.s_a
-    c[G_DT] = erg.dt
-    c[G_SPEED_MAX] = erg.reference_speed_max if erg.speed_capped else np.inf
-    for offset, tuning in ((G_WALLS, erg.walls), (G_OBSTACLES, erg.obstacles),
-                           (G_AGENTS, erg.agents)):
-        c[offset:offset + 4] = tuning_vector(tuning)
-    c[G_DSM], c[G_KAPPA_S] = DSM_CODES[erg.dsm], erg.kappa_s
+    c['dt'] = erg.dt
+    c['speed_max'] = erg.reference_speed_max if erg.speed_capped else np.inf
+    for name, tuning in (('walls', erg.walls), ('obstacles', erg.obstacles),
+                         ('agents', erg.agents)):
+        c[name] = tuning_vector(tuning)
+    c['dsm'], c['kappa_s'] = DSM_CODES[erg.dsm], erg.kappa_s
     gamma = {'trad_lyap': design.gamma_trad, 'opt_lyap': design.gamma_opt_lyap,
              'opt_inv': design.gamma_opt_inv}[erg.dsm]
-    c[G_GAMMA_MIN], c[G_GAMMA_MEAN] = min(gamma), 0.5 * (gamma[0] + gamma[1])
-    c[G_GAMMA_AGENT], c[G_POSITION_GAIN] = design.gamma_agent, design.position_gain
-    c[G_P_BLOCK:G_P_BLOCK + 4] = design.p[::3, ::3].ravel()
-    c[G_P_T:G_P_T + 4] = np.asarray(design.p_t).ravel()
+    c['gamma_min'], c['gamma_mean'] = min(gamma), 0.5 * (gamma[0] + gamma[1])
+    c['gamma_agent'], c['position_gain'] = design.gamma_agent, design.position_gain
+    c['p_block'] = design.p[::3, ::3]
+    c['p_t'] = np.asarray(design.p_t)
     bounds = erg.attitude_set
     if bounds is not None:
-        c[G_BOUNDS_ON] = 1.0
-        c[G_BOUNDS:G_BOUNDS + 4] = attitude_bounds(bounds)
-        c[G_RESERVE] = bounds.motor_reserve
-    c[G_NEED_U] = float(erg.dsm == 'opt_inv' or erg.yaw_erg or bounds is not None)
+        c['bounds_on'] = True
+        c['bounds'] = attitude_bounds(bounds)
+        c['reserve'] = bounds.motor_reserve
+    c['need_u'] = erg.dsm == 'opt_inv' or erg.yaw_erg or bounds is not None
     if erg.constant_delta is not None:
-        c[G_CONSTANT_DELTA_ON], c[G_CONSTANT_DELTA] = 1.0, erg.constant_delta
-    c[G_YAW_ERG], c[G_KAPPA_YAW] = float(erg.yaw_erg), erg.kappa_s_yaw
-    c[G_AGENT_CONSTRAINTS] = float(gov.agent_constraints)
-    c[G_CYLINDER] = float(gov.agents_are_cylinders)
-    c[G_U_MIN], c[G_U_MAX] = vehicle.motor_voltage_min, vehicle.motor_voltage_max
-    c[G_PSC:G_PSC + 10] = gov.controller.constants
-    c[G_MIXER_INVERSE:G_MIXER_INVERSE + 16] = gov.controller.mixer_inverse.ravel()
+        c['constant_delta_on'], c['constant_delta'] = True, erg.constant_delta
+    c['yaw_erg'], c['kappa_yaw'] = erg.yaw_erg, erg.kappa_s_yaw
+    c['agent_constraints'] = gov.agent_constraints
+    c['cylinder'] = gov.agents_are_cylinders
+    c['u_min'], c['u_max'] = vehicle.motor_voltage_min, vehicle.motor_voltage_max
+    c['psc'] = gov.controller.constants
+    c['mixer_inverse'] = gov.controller.mixer_inverse
     flt = gov.reference_filter
-    c[G_FILTER], c[G_NOMINAL_SPEED] = FILTER_CODES[flt.name], flt.nominal_speed
-    c[G_CBF_GAIN], c[G_CBF_LAG] = flt.cbf_gain, flt.cbf_lag
-    c[G_ACCEL_BOX] = acceleration_box(vehicle)
-    return c
+    c['filter'], c['nominal_speed'] = FILTER_CODES[flt.name], flt.nominal_speed
+    c['cbf_gain'], c['cbf_lag'] = flt.cbf_gain, flt.cbf_lag
+    c['accel_box'] = acceleration_box(vehicle)
+    return record
 
 
 def certificate_exceptions(*, erg: ErgParams, reference_filter: FilterParams | None = None,

@@ -36,14 +36,7 @@ import math
 import numpy as np
 
 from derg_ros.core.compiled import kernel, writable
-from derg_ros.core.governor_constants import (
-    DSM_CODES,
-    G_DSM,
-    G_GAMMA_MIN,
-    G_P_BLOCK,
-    G_P_T,
-    Governor,
-)
+from derg_ros.core.governor_constants import DSM_TRAD_LYAP, Governor
 from derg_ros.core.model import ATT, POS, VEL
 from derg_ros.core.safety_margin import block_quadratic, block_quadratic_rows
 from derg_ros.core.verdicts import UNSTABLE_SPEED
@@ -64,8 +57,8 @@ def level_block(gov: Governor) -> tuple[np.ndarray, float]:
     """(block (2, 2) C-contiguous, Gamma_min) of ``gov``'s saturation strategy: P (16) for
     trad_lyap, P_T (48) otherwise, and the threshold the level is measured in."""
     c = gov.constants
-    start = G_P_BLOCK if c[G_DSM] == DSM_CODES['trad_lyap'] else G_P_T
-    return np.ascontiguousarray(c[start:start + 4].reshape(2, 2)), float(c[G_GAMMA_MIN])
+    block = c[0]['p_block'] if c[0]['dsm'] == DSM_TRAD_LYAP else c[0]['p_t']
+    return np.ascontiguousarray(block), float(c[0]['gamma_min'])
 
 
 @kernel

@@ -178,7 +178,7 @@ def closed_loop_step(t: float, dt: float, x: np.ndarray, v: np.ndarray, goal: np
     governor runs (one that stopped holds its v), ``forces`` (3) the external force on each
     vehicle [N, world]. World: packed
     ``walls`` and ``obstacles`` and each agent's world ``index`` (M N,); ``constants`` of
-    :func:`~derg_ros.core.governor_constants.governor_vector`. Radio (with ``radio_on``): the
+    :func:`~derg_ros.core.governor_constants.governor_record`. Radio (with ``radio_on``): the
     receivers' records of :class:`~derg_ros.radio.channel.RadioState` (``stamp``, ``received``,
     ``heard``, ``last_distance``, ``delivered``; (M, N, N, ...)) and its rules'
     parameters; ``own_positions``: the receivers range from their sensed positions, not

@@ -26,7 +26,6 @@ from __future__ import annotations
 import numpy as np
 
 from derg_ros.core.compiled import kernel
-from derg_ros.core.governor_constants import G_CYLINDER, G_ETA, G_NOMINAL_SPEED, G_RADIUS
 from derg_ros.core.peers.cbf import nominal_velocity_into
 from derg_ros.core.projection import project_step_into
 from derg_ros.core.world import unit_offset, wall_clearance_at
@@ -39,7 +38,7 @@ def buffered_cell_rows_into(p: np.ndarray, walls: np.ndarray, obstacles: np.ndar
     """The buffered cell of the agent at ``p`` (3,) as rows n_j^T s >= -cons_h[j] in
     s = x - p (margin 0, share 1 for :func:`~derg_ros.core.projection.project_step_into`);
     ``neighbours`` hold the neighbours' shared positions. Returns the row count."""
-    radius = c[G_RADIUS]
+    radius = c[0]['radius']
     j = 0
     for w in range(walls.shape[0]):
         cons_h[j] = max(wall_clearance_at(p, walls[w], radius), 0.0)
@@ -51,7 +50,7 @@ def buffered_cell_rows_into(p: np.ndarray, walls: np.ndarray, obstacles: np.ndar
         cons_h[j] = max(dist - obstacles[o, 3] - radius, 0.0)
         cons_n[j, 0], cons_n[j, 1], cons_n[j, 2] = n_x, n_y, n_z
         j += 1
-    cylinder = c[G_CYLINDER] > 0.5
+    cylinder = c[0]['cylinder']
     for q in range(neighbours.shape[0]):
         if not neighbours[q, 3] > 0.5:
             continue
@@ -72,7 +71,7 @@ def bvc_reference_into(p: np.ndarray, p_v: np.ndarray, goal: np.ndarray, walls: 
     """The next applied position reference, the streamed setpoint p^v + u_nom h projected
     onto the buffered cell of the agent at p, into ``out`` (3,) [m; world]; returns the
     projection's ``PROJECTION_*`` code (``PROJECTION_HELD``: the agent's own position)."""
-    nominal_velocity_into(p_v, goal, c[G_NOMINAL_SPEED], c[G_ETA], out)
+    nominal_velocity_into(p_v, goal, c[0]['nominal_speed'], c[0]['eta'], out)
     for k in range(3):
         out[k] = p_v[k] + out[k] * h - p[k]              # s = setpoint - p
     count = buffered_cell_rows_into(p, walls, obstacles, neighbours, c, cons_h, cons_n,

@@ -36,18 +36,6 @@ from __future__ import annotations
 import numpy as np
 
 from derg_ros.core.compiled import kernel
-from derg_ros.core.governor_constants import (
-    G_AGENTS,
-    G_CBF_GAIN,
-    G_CYLINDER,
-    G_ETA,
-    G_NOMINAL_SPEED,
-    G_OBSTACLES,
-    G_RADIUS,
-    G_S_A,
-    G_SPEED_MAX,
-    G_WALLS,
-)
 from derg_ros.core.navigation import TUNING_DELTA, smoothing
 from derg_ros.core.projection import project_step_into
 from derg_ros.core.world import unit_offset, wall_clearance_at
@@ -76,28 +64,28 @@ def cbf_si_rows_into(p_v: np.ndarray, walls: np.ndarray, obstacles: np.ndarray,
                      cons_n: np.ndarray, cons_m: np.ndarray, cons_s: np.ndarray) -> int:
     """The CBF-QP's constraints n_j^T u >= -cons_h[j] at p^v, in the rows
     :func:`~derg_ros.core.projection.project_step_into` reads (margin 0, share 1); returns
-    their count. ``c`` is :func:`~derg_ros.core.governor_constants.governor_vector`."""
-    gain, radius = c[G_CBF_GAIN], c[G_RADIUS]
+    their count. ``c`` is :func:`~derg_ros.core.governor_constants.governor_record`."""
+    gain, radius = c[0]['cbf_gain'], c[0]['radius']
     j = 0
     for w in range(walls.shape[0]):
-        h = wall_clearance_at(p_v, walls[w], radius) - c[G_WALLS + TUNING_DELTA]
+        h = wall_clearance_at(p_v, walls[w], radius) - c[0]['walls'][TUNING_DELTA]
         cons_h[j] = gain * max(h, 0.0)
         for k in range(3):
             cons_n[j, k] = -walls[w, k]
         j += 1
     for o in range(obstacles.shape[0]):
         dist, n_x, n_y, n_z = unit_offset(p_v, obstacles[o], obstacles[o, 4] > 0.5)
-        reach = obstacles[o, 3] + radius + c[G_OBSTACLES + TUNING_DELTA]
+        reach = obstacles[o, 3] + radius + c[0]['obstacles'][TUNING_DELTA]
         cons_h[j] = squared_barrier_bound(dist, reach, gain)
         cons_n[j, 0], cons_n[j, 1], cons_n[j, 2] = n_x, n_y, n_z
         j += 1
-    cylinder = c[G_CYLINDER] > 0.5
+    cylinder = c[0]['cylinder']
     for q in range(neighbours.shape[0]):
         if not neighbours[q, 3] > 0.5:
             continue
         dist, n_x, n_y, n_z = unit_offset(p_v, neighbours[q], cylinder)
-        reach = (2.0 * radius + 2.0 * c[G_S_A] + neighbours[q, 4]
-                 + c[G_AGENTS + TUNING_DELTA])
+        reach = (2.0 * radius + 2.0 * c[0]['s_a'] + neighbours[q, 4]
+                 + c[0]['agents'][TUNING_DELTA])
         cons_h[j] = 0.5 * squared_barrier_bound(dist, reach, gain)   # this agent's half
         cons_n[j, 0], cons_n[j, 1], cons_n[j, 2] = n_x, n_y, n_z
         j += 1
@@ -113,12 +101,12 @@ def cbf_si_velocity_into(p_v: np.ndarray, goal: np.ndarray, walls: np.ndarray,
                          cons_m: np.ndarray, cons_s: np.ndarray) -> int:
     """u* of the CBF-QP at p^v (3,) towards ``goal`` (3,), capped at the reference speed
     cap, into ``u`` (3,) [m/s; world]; returns the projection's ``PROJECTION_*`` code."""
-    nominal_velocity_into(p_v, goal, c[G_NOMINAL_SPEED], c[G_ETA], u)
+    nominal_velocity_into(p_v, goal, c[0]['nominal_speed'], c[0]['eta'], u)
     count = cbf_si_rows_into(p_v, walls, obstacles, neighbours, c, cons_h, cons_n, cons_m,
                              cons_s)
     code = project_step_into(u, cons_h, cons_n, cons_m, cons_s, count)
     speed = np.sqrt(u[0] * u[0] + u[1] * u[1] + u[2] * u[2])
-    scale = min(1.0, c[G_SPEED_MAX] / max(speed, 1e-300))
+    scale = min(1.0, c[0]['speed_max'] / max(speed, 1e-300))
     for k in range(3):
         u[k] *= scale
     return code

@@ -60,18 +60,6 @@ import numpy as np
 
 from derg_ros.core.compiled import kernel
 from derg_ros.core.control import PSC_KD, PSC_KP
-from derg_ros.core.governor_constants import (
-    G_ACCEL_BOX,
-    G_AGENTS,
-    G_CBF_GAIN,
-    G_CBF_LAG,
-    G_CYLINDER,
-    G_NOMINAL_SPEED,
-    G_OBSTACLES,
-    G_PSC,
-    G_RADIUS,
-    G_WALLS,
-)
 from derg_ros.core.navigation import NEIGHBOUR_VELOCITY, TUNING_DELTA
 from derg_ros.core.peers.cbf import nominal_velocity_into
 from derg_ros.core.projection import PROJECTION_HELD, nearest_point_into
@@ -135,7 +123,7 @@ def cbf_di_rows_into(p: np.ndarray, velocity: np.ndarray, walls: np.ndarray,
     the rows :func:`~derg_ros.core.projection.nearest_point_into` reads; returns their count.
     ``neighbours`` hold the neighbours' shared positions and velocities
     (:data:`~derg_ros.core.navigation.NEIGHBOUR_COLUMNS`)."""
-    a_b, gain, radius, lag = c[G_ACCEL_BOX], c[G_CBF_GAIN], c[G_RADIUS], c[G_CBF_LAG]
+    a_b, gain, radius, lag = c[0]['accel_box'], c[0]['cbf_gain'], c[0]['radius'], c[0]['cbf_lag']
     j = 0
     for k in range(3):
         for sign in (1.0, -1.0):
@@ -147,7 +135,7 @@ def cbf_di_rows_into(p: np.ndarray, velocity: np.ndarray, walls: np.ndarray,
         n_x, n_y, n_z = -walls[w, 0], -walls[w, 1], -walls[w, 2]
         closing = n_x * velocity[0] + n_y * velocity[1] + n_z * velocity[2]
         b = braking_barrier_bound(wall_clearance_at(p, walls[w], radius),
-                                  c[G_WALLS + TUNING_DELTA], closing, 0.0, a_b, gain, lag)
+                                  c[0]['walls'][TUNING_DELTA], closing, 0.0, a_b, gain, lag)
         j = _add_row(bounds, normals, j, b, n_x, n_y, n_z, a_b)
     for o in range(obstacles.shape[0]):
         flat = obstacles[o, 4] > 0.5
@@ -156,10 +144,10 @@ def cbf_di_rows_into(p: np.ndarray, velocity: np.ndarray, walls: np.ndarray,
         closing = n_x * velocity[0] + n_y * velocity[1] + n_z * v_z
         speed_sq = velocity[0] * velocity[0] + velocity[1] * velocity[1] + v_z * v_z
         b = braking_barrier_bound(dist, obstacles[o, 3] + radius
-                                  + c[G_OBSTACLES + TUNING_DELTA], closing,
+                                  + c[0]['obstacles'][TUNING_DELTA], closing,
                                   speed_sq - closing * closing, a_b, gain, lag)
         j = _add_row(bounds, normals, j, b, n_x, n_y, n_z, a_b)
-    cylinder = c[G_CYLINDER] > 0.5
+    cylinder = c[0]['cylinder']
     for q in range(neighbours.shape[0]):
         if not neighbours[q, 3] > 0.5:
             continue
@@ -168,7 +156,7 @@ def cbf_di_rows_into(p: np.ndarray, velocity: np.ndarray, walls: np.ndarray,
         dv_y = velocity[1] - neighbours[q, NEIGHBOUR_VELOCITY + 1]
         dv_z = 0.0 if cylinder else velocity[2] - neighbours[q, NEIGHBOUR_VELOCITY + 2]
         closing = n_x * dv_x + n_y * dv_y + n_z * dv_z
-        reach = 2.0 * radius + neighbours[q, 4] + c[G_AGENTS + TUNING_DELTA]
+        reach = 2.0 * radius + neighbours[q, 4] + c[0]['agents'][TUNING_DELTA]
         b = 0.5 * braking_barrier_bound(dist, reach, closing,
                                         dv_x * dv_x + dv_y * dv_y + dv_z * dv_z
                                         - closing * closing, 2.0 * a_b, gain, lag)
@@ -186,8 +174,8 @@ def cbf_di_reference_into(p: np.ndarray, velocity: np.ndarray, goal: np.ndarray,
     ``p``, ``velocity`` the agent's odometry (world frame). Returns the QP's
     ``PROJECTION_*`` code (``PROJECTION_HELD``: no acceleration in the box meets every
     barrier, and the agent brakes against the one most out of reach)."""
-    k_p, k_d, a_b = c[G_PSC + PSC_KP], c[G_PSC + PSC_KD], c[G_ACCEL_BOX]
-    speed = c[G_NOMINAL_SPEED]
+    k_p, k_d, a_b = c[0]['psc'][PSC_KP], c[0]['psc'][PSC_KD], c[0]['accel_box']
+    speed = c[0]['nominal_speed']
     nominal_velocity_into(p, goal, speed, speed * k_d / k_p, out)
     for k in range(3):
         out[k] = k_d * (out[k] - velocity[k])          # a_nom

@@ -40,17 +40,6 @@ from collections.abc import Sequence
 import numpy as np
 
 from derg_ros.core.control import PSC_KD, PSC_KP
-from derg_ros.core.governor_constants import (
-    G_ACCEL_BOX,
-    G_AGENTS,
-    G_CYLINDER,
-    G_NOMINAL_SPEED,
-    G_OBSTACLES,
-    G_PSC,
-    G_RADIUS,
-    G_SPEED_MAX,
-    G_WALLS,
-)
 from derg_ros.core.navigation import NEIGHBOUR_VELOCITY, TUNING_DELTA
 from derg_ros.core.peers.cbf import nominal_velocity_into
 
@@ -98,14 +87,14 @@ def obstacle_polygons(*, walls: np.ndarray, obstacles: np.ndarray, c: np.ndarray
     for c_x, c_y, c_z, d in walls:
         if abs(c_z) > 0.5:                           # a floor or ceiling: not in the plane
             continue
-        q_x, q_y = c_x * (d - c[G_WALLS + TUNING_DELTA]), c_y * (d - c[G_WALLS + TUNING_DELTA])
+        q_x, q_y = c_x * (d - c[0]['walls'][TUNING_DELTA]), c_y * (d - c[0]['walls'][TUNING_DELTA])
         t_x, t_y = -c_y * WALL_LENGTH, c_x * WALL_LENGTH
         o_x, o_y = c_x * WALL_DEPTH, c_y * WALL_DEPTH
         polygons.append(_counter_clockwise([
             (q_x - t_x, q_y - t_y), (q_x + t_x, q_y + t_y),
             (q_x + t_x + o_x, q_y + t_y + o_y), (q_x - t_x + o_x, q_y - t_y + o_y)]))
     for o_x, o_y, _o_z, r_o, _cylinder in obstacles:
-        reach = (r_o + c[G_OBSTACLES + TUNING_DELTA]) / math.cos(math.pi / POLYGON_SIDES)
+        reach = (r_o + c[0]['obstacles'][TUNING_DELTA]) / math.cos(math.pi / POLYGON_SIDES)
         polygons.append([(o_x + reach * math.cos(2 * math.pi * k / POLYGON_SIDES),
                           o_y + reach * math.sin(2 * math.pi * k / POLYGON_SIDES))
                          for k in range(POLYGON_SIDES)])
@@ -123,7 +112,7 @@ class OrcaFilter:
         except ImportError as exc:                   # an optional dependency
             raise ImportError('filter orca needs pyrvo: pip install --no-deps '
                               'pyrvo==0.4.3 (requirements-nodeps.txt)') from exc
-        problem = planar_problem(walls=walls, obstacles=obstacles, cylinder=c[G_CYLINDER] > 0.5)
+        problem = planar_problem(walls=walls, obstacles=obstacles, cylinder=c[0]['cylinder'])
         if problem is not None:
             raise ValueError(problem)
         self.c, self.dt = c, dt
@@ -151,10 +140,10 @@ class OrcaFilter:
         ``clear_agents`` it reads freed memory (the runs were not reproducible). The
         neighbours' slots plan nothing (no neighbours of their own); only slot 0's
         velocity is read."""
-        cap = float(min(self.c[G_SPEED_MAX], 1e3))
+        cap = float(min(self.c[0]['speed_max'], 1e3))
         while self.slots < count:               # slot 0: R_a and the speed cap, for good
             self.sim.add_agent((0.0, 0.0), NEIGHBOUR_DISTANCE, 0 if self.slots else 1,
-                               TIME_HORIZON, TIME_HORIZON_OBSTACLES, float(self.c[G_RADIUS]),
+                               TIME_HORIZON, TIME_HORIZON_OBSTACLES, float(self.c[0]['radius']),
                                0.0 if self.slots else cap, (0.0, 0.0))
             if self.slots:
                 self._park(self.slots)
@@ -167,10 +156,10 @@ class OrcaFilter:
         towards ``goal``, into ``out`` (3,) [m; world]; ``neighbours`` packed rows (K, 8)
         with the shared velocities."""
         c, sim = self.c, self.sim
-        k_p, k_d, speed = c[G_PSC + PSC_KP], c[G_PSC + PSC_KD], c[G_NOMINAL_SPEED]
+        k_p, k_d, speed = c[0]['psc'][PSC_KP], c[0]['psc'][PSC_KD], c[0]['nominal_speed']
         nominal_velocity_into(p, goal, speed, speed * k_d / k_p, self.nominal)
         used = [q for q in range(neighbours.shape[0]) if neighbours[q, 3] > 0.5]
-        radius = float(c[G_RADIUS])
+        radius = float(c[0]['radius'])
         self._ensure_slots(1 + len(used))
         sim.set_agent_position(0, (float(p[0]), float(p[1])))
         sim.set_agent_velocity(0, self.planned)
@@ -180,13 +169,13 @@ class OrcaFilter:
             sim.set_agent_position(slot, (float(row[0]), float(row[1])))
             sim.set_agent_velocity(slot, (float(row[NEIGHBOUR_VELOCITY]),
                                           float(row[NEIGHBOUR_VELOCITY + 1])))
-            sim.set_agent_radius(slot, float(radius + c[G_AGENTS + TUNING_DELTA] + row[4]))
+            sim.set_agent_radius(slot, float(radius + c[0]['agents'][TUNING_DELTA] + row[4]))
         for slot in range(1 + len(used), self.slots):
             self._park(slot)
         sim.set_agent_pref_velocity(0, (float(self.nominal[0]), float(self.nominal[1])))
         sim.do_step()
         new = sim.get_agent_velocity(0)
-        step = c[G_ACCEL_BOX] * self.dt                 # the acceleration box of cbf_di
+        step = c[0]['accel_box'] * self.dt                 # the acceleration box of cbf_di
         v_x = self.planned[0] + min(max(new.x - self.planned[0], -step), step)
         v_y = self.planned[1] + min(max(new.y - self.planned[1], -step), step)
         self.planned = (v_x, v_y)
