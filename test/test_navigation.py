@@ -209,15 +209,42 @@ def least_distance_qp(normal: np.ndarray, bound: np.ndarray, step: np.ndarray) -
     return step - r[:3] / r[3]
 
 
+def projection_kkt_residual(normal: np.ndarray, bound: np.ndarray, step: np.ndarray,
+                            point: np.ndarray, active: float = 1e-9) -> float:
+    """How far ``point`` is from meeting the KKT conditions of min ||x - s||^2 / 2 s.t.
+    N x >= b at a feasible point: x - s = N_A^T lambda with lambda >= 0 over the rows A
+    active at x (within ``active``); the residual of the nonnegative least squares fit of
+    that lambda (scipy's NNLS), 0 for the projection. A test of ``point`` itself, with no
+    second solver to trust."""
+    from scipy.optimize import nnls
+    rows = normal[np.abs(normal @ point - bound) <= active]
+    if not len(rows):
+        return float(np.linalg.norm(point - step))
+    _, residual = nnls(rows.T, point - step, maxiter=10_000)
+    return float(residual)
+
+
+def test_the_kkt_residual_finds_a_point_that_is_not_the_projection():
+    normal, bound = np.array([[1.0, 0.0, 0.0]]), np.array([0.0])
+    step = np.array([-1.0, 1.0, 0.0])
+    assert projection_kkt_residual(normal, bound, step, np.array([0.0, 1.0, 0.0])) == 0.0
+    assert projection_kkt_residual(normal, bound, step, np.array([0.0, 0.5, 0.0])) > 0.1
+    assert projection_kkt_residual(normal, bound, step, np.array([1.0, 1.0, 0.0])) > 1.0
+
+
 @settings(max_examples=300, deadline=None)
 @given(st.integers(1, 30), st.floats(1e-4, 0.05), st.integers(0, 2**32 - 1),
        st.booleans())
 def test_projection_is_the_exact_projection_onto_the_polyhedron(j, scale, seed, crowded):
-    """Algorithm 1 lines 20-21 exactly (issue 15): the step becomes its Euclidean
-    projection onto {s : n_j^T s >= -share_j max(h_j - delta_j, 0)}, as an independent QP
-    solver finds it, to 1e-10 m; it is never zeroed when a nonzero feasible step exists,
-    and a step that violates nothing is returned unchanged. ``crowded`` puts every
-    constraint within a step of its margin (many candidates, parallel normals)."""
+    """Algorithm 1 lines 20-21 exactly: the step becomes its Euclidean projection onto
+    {s : n_j^T s >= -share_j max(h_j - delta_j, 0)}, certified by the KKT conditions of
+    that QP (feasible to 1e-12, and s* - s a nonnegative combination of the rows active
+    at s*, to 1e-9: sufficient for a convex QP, :func:`projection_kkt_residual`); it is
+    never zeroed when a nonzero feasible step exists, and a step that violates nothing is
+    returned unchanged. ``crowded`` puts every constraint within a step of its margin
+    (many candidates, parallel normals). (Lawson and Hanson's least-distance program
+    through NNLS is not the oracle here: at j=13, scale=1/32, seed=1630 it put the
+    projection 8 m away, where Clarabel and the KKT conditions put it at the origin.)"""
     from derg_ros.core.projection import PROJECTION_EXACT, PROJECTION_FREE
     rng = np.random.default_rng(seed)
     normal = rng.normal(size=(j, 3))
@@ -240,9 +267,8 @@ def test_projection_is_the_exact_projection_onto_the_polyhedron(j, scale, seed, 
         np.testing.assert_array_equal(s, step)
         return
     assert code == PROJECTION_EXACT
-    want = least_distance_qp(normal[used], bound[used], step)
-    np.testing.assert_allclose(s, want, rtol=0, atol=1e-10)
     assert np.all(normal[used] @ s >= bound[used] - 1e-12)
+    assert projection_kkt_residual(normal[used], bound[used], step, s) <= 1e-9
 
 
 @settings(max_examples=400, deadline=None)
