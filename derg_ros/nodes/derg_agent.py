@@ -62,7 +62,12 @@ from derg_msgs_py.qos import (
     STATE_QOS,
     WAND_QOS,
 )
-from derg_ros.config.scenario import Scenario, check_scenario_admissible, scenario_with_filter
+from derg_ros.config.scenario import (
+    AgentSpec,
+    Scenario,
+    check_scenario_admissible,
+    scenario_with_filter,
+)
 from derg_ros.core.checks import ConfigError
 from derg_ros.core.governor import (
     OUT_DELTA,
@@ -223,6 +228,59 @@ class AgentNode(PollingNode):
         spec = next(a for a in scenario.agents if a.id == agent_id)
         self.starts = {a.id: np.asarray(a.start, dtype=float) for a in scenario.agents}
         """Every agent's start [m; world] by id (what :func:`compile_tick` flies)."""
+        scenario, mode, policy, offset = self.declare_agent_parameters(scenario, spec)
+        reference_filter = scenario.reference_filter
+        erg = read_erg_parameters(self)
+        rate = 1.0 / erg.dt               # Algorithm 1's period: erg.dt sets the tick rate
+        self.clock = None
+        if own_timer:
+            self.clock = declare_pacing(self, erg.dt, AGENT_CATCH_UP, AGENT_CATCH_UP_MOST)
+        if own_scenario:   # every parameter is declared: a misspelt one, a bad scenario,
+            refuse_unknown_parameters(self)       # then the kernels (a host's agents: the
+            check_scenario_admissible(scenario)   # host has done both)
+        if governor is None or governor.reference_filter != reference_filter:
+            governor = designed_governor(scenario.vehicle, scenario.gains, erg,
+                                agent_constraints=scenario.n_agents > 1,
+                                agents_are_cylinders=scenario.agents_are_cylinders,
+                                reference_filter=reference_filter)
+        radio = RadioParams(policy=policy, rate=scenario.radio.rate,
+                            radius=scenario.radio.radius,
+                            timeout=self.get_parameter('neighbour_timeout').value)
+        settings = AgentSettings(agent_id, scenario.world, radio,
+                                 self.get_parameter('odom_timeout').value,
+                                 offset if mode == 'teleop' else None, scenario.face_wand,
+                                 tuple(a.id for a in scenario.agents),
+                                 self.get_parameter('clock_tolerance').value)
+        self.runtime = AgentRuntime(settings, governor)
+        self.make_streams(agent_id, mode, rate, scenario.radio.rate)
+        self.ticks = agent_id     # the agents of derg_swarm take turns at their diagnostics
+        self.last_hold = 0
+        """The hold reason the log last told."""
+        self.hold_logged_at = -math.inf
+        self.log = CauseLog(self.get_logger(), clock=lambda: self.now_s())
+        self.command_taken_at = -math.inf
+        """Clock time [s] the goal or wand reader was last taken from."""
+        self.pending_goal: PoseStamped | None = None
+        self.pending_wand: PoseStamped | None = None
+        self.waiting_logged = False
+        self.get_logger().info(
+            f'agent {agent_id}: {mode} mode, {policy} policy, {erg.dsm}, {rate:g} Hz; '
+            f'odometry on {self.odom.topic}')
+        if own_timer:             # a host (derg_swarm) warns once for all its agents
+            warn_outside_certificate(self, governor)
+        self.padding = PaddedTables()     # this agent's neighbour arrays, kept between ticks
+        self.fused: FusedTick | None = FusedTick(
+            [self.runtime], odom_codecs=[self.odom_codec], pv_codec=self.pv_codec,
+            padding=self.padding) if own_timer else None
+        """derg_agent's tick in one compiled call (None: a host's agent; its host fuses)."""
+        if own_timer:
+            self.tick_timer = self.create_timer(erg.dt, self.tick)
+
+    def declare_agent_parameters(self, scenario: Scenario, spec: AgentSpec
+                                 ) -> tuple[Scenario, str, str, np.ndarray]:
+        """Declare the agent's parameters (each by default the scenario's or the agent's
+        own value, and the ERG's) and check them: returns the scenario flown by the
+        ``filter`` parameter, the mode, the policy and the teleop offset [m; world]."""
         self.declare_parameter('mode', 'teleop' if scenario.wand is not None else 'goal',
                                describe('goal: follow /cf{i}/goal; teleop: follow /wand/pose',
                                         choices=MODES))
@@ -261,35 +319,19 @@ class AgentNode(PollingNode):
         offset = np.array(self.get_parameter('offset').value, dtype=float)
         if offset.shape != (3,) or not np.all(np.isfinite(offset)):
             raise ConfigError(f'offset: expected 3 finite numbers, got {offset.tolist()}')
-        erg = read_erg_parameters(self)
-        rate = 1.0 / erg.dt               # Algorithm 1's period: erg.dt sets the tick rate
-        self.clock = None
-        if own_timer:
-            self.clock = declare_pacing(self, erg.dt, AGENT_CATCH_UP, AGENT_CATCH_UP_MOST)
-        if own_scenario:   # every parameter is declared: a misspelt one, a bad scenario,
-            refuse_unknown_parameters(self)       # then the kernels (a host's agents: the
-            check_scenario_admissible(scenario)   # host has done both)
-        if governor is None or governor.reference_filter != reference_filter:
-            governor = designed_governor(scenario.vehicle, scenario.gains, erg,
-                                agent_constraints=scenario.n_agents > 1,
-                                agents_are_cylinders=scenario.agents_are_cylinders,
-                                reference_filter=reference_filter)
-        radio = RadioParams(policy=policy, rate=scenario.radio.rate,
-                            radius=scenario.radio.radius,
-                            timeout=self.get_parameter('neighbour_timeout').value)
-        settings = AgentSettings(agent_id, scenario.world, radio,
-                                 self.get_parameter('odom_timeout').value,
-                                 offset if mode == 'teleop' else None, scenario.face_wand,
-                                 tuple(a.id for a in scenario.agents),
-                                 self.get_parameter('clock_tolerance').value)
-        self.runtime = AgentRuntime(settings, governor)
+        return scenario, mode, policy, offset
+
+    def make_streams(self, agent_id: int, mode: str, rate: float, radio_rate: float) -> None:
+        """The agent's codecs, polled inputs, publishers and status timer: the odometry, goal
+        or wand and neighbour readers the tick takes from, and the p^v (also at the radio's
+        rate), diagnostics and status it publishes."""
         self.odom_codec = odometry_codec(body_frame(agent_id))
         self.pv_codec = pose_codec()
         # the 500 Hz odometry is taken by the tick, not called back
         self.odom = PolledStream(self, Odometry, ODOM, STATE_QOS)
         self.pv_pub = self.create_publisher(PoseStamped, PV, STATE_QOS)
         self.radio_pv_pub = self.create_publisher(PoseStamped, RADIO_PV, STATE_QOS)
-        self.radio_every = ticks_per_packet(tick_rate=rate, radio_rate=scenario.radio.rate)
+        self.radio_every = ticks_per_packet(tick_rate=rate, radio_rate=radio_rate)
         self.diag_pub = self.create_publisher(Float64MultiArray, DIAGNOSTICS, DIAGNOSTICS_QOS)
         # every input is taken by the tick, never called back: a flood on any of them costs
         # the tick at most one reader's depth of takes, and no executor time
@@ -302,28 +344,7 @@ class AgentNode(PollingNode):
         self.status_timer = self.create_timer(STATUS_PERIOD, self.publish_status)
         self.diag_every = max(1, round(rate / self.get_parameter('diagnostics_rate').value))
         self.diag_codec = diagnostics_codec()
-        self.ticks = agent_id     # the agents of derg_swarm take turns at their diagnostics
-        self.last_hold = 0
-        """The hold reason the log last told."""
-        self.hold_logged_at = -math.inf
-        self.log = CauseLog(self.get_logger(), clock=lambda: self.now_s())
-        self.command_taken_at = -math.inf
-        """Clock time [s] the goal or wand reader was last taken from."""
-        self.pending_goal: PoseStamped | None = None
-        self.pending_wand: PoseStamped | None = None
-        self.waiting_logged = False
-        self.get_logger().info(
-            f'agent {agent_id}: {mode} mode, {policy} policy, {erg.dsm}, {rate:g} Hz; '
-            f'odometry on {self.odom.topic}')
-        if own_timer:             # a host (derg_swarm) warns once for all its agents
-            warn_outside_certificate(self, governor)
-        self.padding = PaddedTables()     # this agent's neighbour arrays, kept between ticks
-        self.fused: FusedTick | None = FusedTick(
-            [self.runtime], odom_codecs=[self.odom_codec], pv_codec=self.pv_codec,
-            padding=self.padding) if own_timer else None
-        """derg_agent's tick in one compiled call (None: a host's agent; its host fuses)."""
-        if own_timer:
-            self.tick_timer = self.create_timer(erg.dt, self.tick)
+
 
     def destroy_node(self) -> None:
         """Report the tick statistics."""

@@ -69,6 +69,60 @@ def machine_cpu() -> tuple[float, float]:
 
 
 
+def rosbag_causes(mcap: Path) -> list[str]:
+    """Make the run folder a rosbag2 bag (metadata.yaml beside the log), also when the
+    recorder was killed: a cut log gets its end again (the cut one kept as ``.cut``).
+    Returns what went wrong, for the run's incomplete causes."""
+    causes = []
+    try:
+        recovered = recover_log(mcap)
+        if recovered:
+            causes.append(f'the recorder did not finish {mcap.name}: {recovered} messages '
+                          f'recovered into a complete log, the cut one kept as '
+                          f'{mcap.name}.cut')
+        write_bag_metadata(mcap)
+    except Exception as exc:                   # noqa: BLE001 - reported, never a traceback
+        causes.append(f'no rosbag2 metadata.yaml: {exc}')
+    return causes
+
+
+def print_run_report(summary: dict, report: dict, causes: list[str],
+                     duplicates: dict[str, str]) -> None:
+    """What derg_run prints when a run is summarised: the swarm's and the flight's
+    minima, each agent's end, and on stderr the doubled sources, skipped messages, long
+    holds and every cause that makes the run incomplete."""
+    print(f"swarm: min pair distance {summary['min_pair_distance']}, collisions "
+          f"{summary['collisions']}, deadlocks {summary['deadlocks']}")
+    for name, detail in duplicates.items():
+        print(f'derg_run: {name} found several sources for one agent id: {detail}',
+              file=sys.stderr)
+    flight = report['flight']
+    if flight['windows']:
+        print(f"flight (sim_world, every step): min pair distance "
+              f"{flight['min_pair_distance']}, min obstacle clearance "
+              f"{flight['min_obstacle_clearance']}, min wall clearance "
+              f"{flight['min_wall_clearance']}, collision {flight['collision']}, wall "
+              f"violation {flight['wall_violation']}")
+    else:
+        print('derg_run: sim_world published no /sim_world/clearance: the flight minima are '
+              'unknown', file=sys.stderr)
+    for agent in summary['agents']:
+        print(f"agent {agent['id']}: final error {agent['final_error']:.3f} m, peak speed "
+              f"{agent['peak_speed']:.2f} m/s, U in [{agent['u_min']:.2f}, "
+              f"{agent['u_max']:.2f}] V")
+    if report['skipped_total']:
+        print(f"derg_run: {report['skipped_total']} malformed or implausible messages in the "
+              f"log were skipped: {report['skipped']}", file=sys.stderr)
+    for hold in report['holds_over_1s']:
+        silent = hold.get('silent_neighbours')
+        print(f"derg_run: agent {hold['agent']} held p^v for {hold['duration']:.1f} s from "
+              f"t = {hold['start']:.1f} s ({hold['reason']}"
+              f"{f'; waiting for silent neighbours {silent}' if silent else ''})",
+              file=sys.stderr)
+    for cause in causes:
+        print(f'derg_run: ERROR: {cause}', file=sys.stderr)
+
+
 def write_run_outputs(out: Path, mcap: Path, logs: Path, scenario: Scenario,
                       args: argparse.Namespace, playing: float | None, codes: dict[str, int],
                       causes: list[str], ended_early: dict[str, dict], domain: int,
@@ -79,7 +133,7 @@ def write_run_outputs(out: Path, mcap: Path, logs: Path, scenario: Scenario,
     run cut short (a node that ended early, a graph that did not start, a log that cannot
     be summarised) still gets both files, marked ``incomplete`` with its causes, and the
     exit code 1. ``duplicates``: the nodes that found several sources for one agent id
-    (:func:`~derg_ros.nodes.derg_run.duplicate_sources`), listed in both files."""
+    (:func:`~derg_ros.nodes.graph_processes.duplicate_sources`), listed in both files."""
     from derg_ros.sim.outputs import write_outputs
     from derg_ros.tools.log_summary import result_from_log, verdicts_from_flight
 
@@ -90,15 +144,7 @@ def write_run_outputs(out: Path, mcap: Path, logs: Path, scenario: Scenario,
                   'realtime_priority': args.realtime, 'realtime': realtime,
                   'cpu_share': busy, 'cpu_total': sum(busy.values()),
                   'machine_busy': machine[0], 'machine_steal': machine[1], **incomplete}
-    try:        # the run folder is a rosbag2 bag, also when the recorder was killed
-        recovered = recover_log(mcap)          # a cut log gets its end again (.cut kept)
-        if recovered:
-            causes.append(f'the recorder did not finish {mcap.name}: {recovered} messages '
-                          f'recovered into a complete log, the cut one kept as '
-                          f'{mcap.name}.cut')
-        write_bag_metadata(mcap)
-    except Exception as exc:                   # noqa: BLE001 - reported, never a traceback
-        causes.append(f'no rosbag2 metadata.yaml: {exc}')
+    causes.extend(rosbag_causes(mcap))
     try:
         result, counts, report = result_from_log(str(mcap), scenario, t0=playing)
     except Exception as exc:                   # noqa: BLE001 - reported, never a traceback
@@ -134,35 +180,6 @@ def write_run_outputs(out: Path, mcap: Path, logs: Path, scenario: Scenario,
                                    'flight': report['flight']})
     summary = verdicts_from_flight(summary, report['flight'])
     (out / 'summary.json').write_text(json.dumps(summary, indent=2))
-    print(f"swarm: min pair distance {summary['min_pair_distance']}, collisions "
-          f"{summary['collisions']}, deadlocks {summary['deadlocks']}")
-    for name, detail in (duplicates or {}).items():
-        print(f'derg_run: {name} found several sources for one agent id: {detail}',
-              file=sys.stderr)
-    flight = report['flight']
-    if flight['windows']:
-        print(f"flight (sim_world, every step): min pair distance "
-              f"{flight['min_pair_distance']}, min obstacle clearance "
-              f"{flight['min_obstacle_clearance']}, min wall clearance "
-              f"{flight['min_wall_clearance']}, collision {flight['collision']}, wall "
-              f"violation {flight['wall_violation']}")
-    else:
-        print('derg_run: sim_world published no /sim_world/clearance: the flight minima are '
-              'unknown', file=sys.stderr)
-    for agent in summary['agents']:
-        print(f"agent {agent['id']}: final error {agent['final_error']:.3f} m, peak speed "
-              f"{agent['peak_speed']:.2f} m/s, U in [{agent['u_min']:.2f}, "
-              f"{agent['u_max']:.2f}] V")
-    if report['skipped_total']:
-        print(f"derg_run: {report['skipped_total']} malformed or implausible messages in the "
-              f"log were skipped: {report['skipped']}", file=sys.stderr)
-    for hold in report['holds_over_1s']:
-        silent = hold.get('silent_neighbours')
-        print(f"derg_run: agent {hold['agent']} held p^v for {hold['duration']:.1f} s from "
-              f"t = {hold['start']:.1f} s ({hold['reason']}"
-              f"{f'; waiting for silent neighbours {silent}' if silent else ''})",
-              file=sys.stderr)
-    for cause in causes:
-        print(f'derg_run: ERROR: {cause}', file=sys.stderr)
+    print_run_report(summary, report, causes, duplicates or {})
     print(f"wrote {out}/summary.json{' (incomplete)' if causes else ''}, run.mcap and figures")
     return code or (1 if causes else 0)
