@@ -396,8 +396,20 @@ def with_overrides(scenario: Scenario, *, delay: float | None = None,
     jitter = radio.jitter if jitter is None else check_float(jitter, '--jitter', ge=0.0,
                                                               le=10.0)
     loss = radio.loss if loss is None else check_float(loss, '--loss', ge=0.0, lt=1.0)
-    if delay + jitter + 1.0 / radio.rate > radio.timeout:
-        raise ConfigError(f'--delay + --jitter + 1/rate = {delay + jitter + 1.0 / radio.rate:g}'
-                          f" s must be <= the scenario's radio.timeout = {radio.timeout:g} s "
-                          '(else the agents hold on every packet)')
+    check_radio_latency(delay=delay, jitter=jitter, rate=radio.rate, timeout=radio.timeout,
+                        names=('--delay', '--jitter'))
     return replace(scenario, radio=replace(radio, delay=delay, jitter=jitter, loss=loss))
+
+
+def check_radio_latency(*, delay: float, jitter: float, rate: float, timeout: float,
+                        names: tuple[str, str] = ('delay', 'jitter')) -> None:
+    """The radio's latency rule, one place for derg_sim's and derg_run's options
+    (:func:`with_overrides`) and radio_bridge's parameters: delay + jitter + 1/rate [s] must
+    be at most the scenario's ``radio.timeout``, else every packet is stale when it arrives
+    and the agents hold on it. :class:`~derg_ros.core.checks.ConfigError` names the delay
+    and jitter as ``names`` spell them."""
+    latest = delay + jitter + 1.0 / rate
+    if latest > timeout:
+        raise ConfigError(f'{names[0]} + {names[1]} + 1/rate = {latest:g} s must be <= the '
+                          f"scenario's radio.timeout = {timeout:g} s (else the agents hold on "
+                          f'every packet), got delay {delay:g}, jitter {jitter:g}')

@@ -45,7 +45,13 @@ from derg_msgs_py.codecs import (
     reference_values,
 )
 from derg_msgs_py.qos import STATE_QOS
-from derg_ros.config.scenario import RADIO_RATE_MAX, RADIO_RATE_MIN, Scenario, load_scenario
+from derg_ros.config.scenario import (
+    RADIO_RATE_MAX,
+    RADIO_RATE_MIN,
+    Scenario,
+    check_radio_latency,
+    load_scenario,
+)
 from derg_ros.core.checks import ConfigError
 from derg_ros.core.model import hover_state
 from derg_ros.core.plausibility import ReferenceGuard
@@ -159,12 +165,8 @@ class RadioBridge(PollingNode):
                               f'got {self.rate}')
         self.delay = value('delay').value
         self.jitter = value('jitter').value
-        if self.delay + self.jitter + 1.0 / self.rate > radio.timeout:
-            raise ConfigError(f'delay + jitter + 1/rate = '
-                              f'{self.delay + self.jitter + 1.0 / self.rate:g} s must be <= '
-                              f"the scenario's radio.timeout = {radio.timeout:g} s (else "
-                              f'the agents hold on every packet), got delay {self.delay:g}, '
-                              f'jitter {self.jitter:g}')
+        check_radio_latency(delay=self.delay, jitter=self.jitter, rate=self.rate,
+                            timeout=radio.timeout)
         self.loss = value('loss').value
         self.radius = value('radius').value
         if not self.radius > 0.0:
