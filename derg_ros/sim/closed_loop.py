@@ -14,7 +14,7 @@ costs one call instead of some sixty numpy calls on small arrays.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from typing import NamedTuple
 
 import numpy as np
 
@@ -53,64 +53,11 @@ from derg_ros.core.world import (
 from derg_ros.radio.channel import RadioState
 from derg_ros.radio.link import RadioParams
 from derg_ros.radio.receiver import HOLD_FLAG, neighbour_rows_into
+from derg_ros.sim.stats import BatchStats
+from derg_ros.sim.step_records import Agents, Governing, Plant, Receivers, Running, StepRows
 
 _tilt = kernel(tilt_of)
 
-
-@dataclass
-class BatchStats:
-    """Running statistics of M worlds (what a Monte Carlo campaign needs)."""
-
-    min_pair_distance: np.ndarray
-    """(M,) [m]."""
-    min_obstacle_clearance: np.ndarray
-    """(M,) smallest ||p - o|| - R_o - R_a over agents, obstacles and time [m]."""
-    min_wall_clearance: np.ndarray
-    """(M,) [m]."""
-    unstable: np.ndarray
-    """(M, N)."""
-    crashed: np.ndarray
-    """(M, N)."""
-    final_error: np.ndarray
-    """(M, N) ||p(T) - p^r(T)|| [m]."""
-    final_speed: np.ndarray
-    """(M, N) [m/s]."""
-    u_min: np.ndarray
-    """(M,) smallest commanded voltage [V]."""
-    u_max: np.ndarray
-    """(M,) largest commanded voltage [V]."""
-    tilted_time: np.ndarray
-    """(M, N) time [s] each agent has been tilted past :data:`UNSTABLE_TILT` without a
-    break, up to now."""
-    projection_holds: np.ndarray
-    """(M,) agent-steps whose projection (Algorithm 1 lines 20-21) found no face within
-    its tolerance and held (``projection.PROJECTION_HELD``)."""
-    late_speed: np.ndarray
-    """(M, N) largest speed [m/s] over the last ``verdicts.REST_WINDOW`` of the horizon (or,
-    for a retired world, its speed when it retired): an agent slower than
-    ``verdicts.AT_REST_SPEED`` throughout is at rest."""
-    saturated_steps: np.ndarray
-    """(M,) agent-steps with a motor command outside [U_min, U_max] ..."""
-    agent_steps: np.ndarray
-    """(M,) ... of all agent-steps simulated, both of agents not crashed (a retired world
-    stops counting)."""
-    arrival_time: np.ndarray
-    """(M, N) time [s] from which each agent stayed within ``verdicts.DEADLOCK_ERROR`` of
-    its goal to the end, checked every :data:`~derg_ros.sim.simulator.ARRIVAL_EVERY` steps
-    after the last reference switch; NaN for one not there at the end."""
-
-    @classmethod
-    def start(cls, m: int, n: int) -> BatchStats:
-        """The statistics of M worlds x N agents before the first step."""
-        return cls(
-            min_pair_distance=np.full(m, np.inf), min_obstacle_clearance=np.full(m, np.inf),
-            min_wall_clearance=np.full(m, np.inf), unstable=np.zeros((m, n), bool),
-            crashed=np.zeros((m, n), bool), final_error=np.zeros((m, n)),
-            final_speed=np.zeros((m, n)), u_min=np.full(m, np.inf),
-            u_max=np.full(m, -np.inf), tilted_time=np.zeros((m, n)),
-            projection_holds=np.zeros(m, dtype=np.int64), late_speed=np.zeros((m, n)),
-            saturated_steps=np.zeros(m, dtype=np.int64),
-            agent_steps=np.zeros(m, dtype=np.int64), arrival_time=np.full((m, n), np.nan))
 
 @kernel
 def running_min(previous: float, value: float) -> float:
@@ -120,12 +67,107 @@ def running_min(previous: float, value: float) -> float:
     return value if value < previous else previous
 
 
+class Scratch(NamedTuple):
+    """Work space of one step, allocated once a step."""
+
+    cons_h: np.ndarray
+    cons_n: np.ndarray
+    cons_m: np.ndarray
+    cons_s: np.ndarray
+    work: np.ndarray
+    psc_work: np.ndarray
+    rk4_work: np.ndarray
+    x_next: np.ndarray
+    now: np.ndarray
+
+
 @kernel
-def _receiver_rows(t: float, own: np.ndarray, stamp: np.ndarray, received: np.ndarray,
-                   heard: np.ndarray, last_distance: np.ndarray, delivered: np.ndarray,
-                   radius: float, timeout: float, decentralized: bool, s_a: float,
-                   speed_bound: float, cylinder: bool, nb: np.ndarray, flags: np.ndarray
-                   ) -> int:
+def _scratch(size: int) -> Scratch:
+    return Scratch(np.empty(size), np.empty((size, 3)), np.empty(size), np.empty(size),
+                   np.empty(GOVERNOR_WORK), np.empty(PSC_WORK), np.empty((6, STATE_DIM)),
+                   np.empty(STATE_DIM), np.empty(3))
+
+
+@kernel
+def _govern_world(w: int, kept: int, a: Agents, s: Running, g: Governing, radio_on: bool,
+                  out: StepRows, tmp: Scratch) -> None:
+    """One D-ERG step (Algorithm 1) of every agent of world ``w`` on the receivers' rows
+    ``out.nb`` (``kept`` of them): v from the governor, or v = r without it."""
+    n = a.x.shape[1]
+    for i in range(n):
+        row = w * n + i
+        if g.on and not a.governing[w, i]:
+            continue                          # its governor stopped: v is held
+        if g.on:
+            hold = out.flags[row, HOLD_FLAG] if radio_on else False
+            reference_filter_step_into(
+                a.sensed[w, i], a.v[w, i], a.goal[w, i], hold, g.walls[g.index[row]],
+                g.obstacles[g.index[row]], out.nb[row, :kept], g.constants, g.dt,
+                out.gov_out[row], tmp.cons_h, tmp.cons_n, tmp.cons_m, tmp.cons_s, tmp.work)
+            if out.gov_out[row, OUT_PROJECTION] == PROJECTION_HELD:
+                s.projection_holds[w] += 1
+            if not a.crashed[w, i]:
+                for c in range(4):
+                    a.v[w, i, c] = out.gov_out[row, OUT_V + c]
+        else:
+            for c in range(4):
+                a.v[w, i, c] = a.r[w, i, c]
+
+
+@kernel
+def _judge_world(w: int, a: Agents, s: Running, g: Governing, p: Plant, out: StepRows,
+                 tmp: Scratch) -> None:
+    """The running minima of world ``w``: pair distance, clearances (8)-(9)."""
+    world = g.index[w * a.x.shape[1]]         # the agents of one world share its walls
+    clearance_minima_into(a.x[w], g.walls[world], g.obstacles[world], p.radius,
+                          p.cylinder, tmp.now)
+    out.pairs[w] = tmp.now[PAIR]
+    s.min_pair[w] = running_min(s.min_pair[w], tmp.now[PAIR])
+    if g.obstacles.shape[1]:
+        s.min_obstacle[w] = running_min(s.min_obstacle[w], tmp.now[OBSTACLE])
+    if g.walls.shape[1]:
+        s.min_wall[w] = running_min(s.min_wall[w], tmp.now[WALL])
+
+
+@kernel
+def _fly_agent(w: int, i: int, dt: float, a: Agents, s: Running, p: Plant, out: StepRows,
+               tmp: Scratch) -> None:
+    """The PSC (12)-(15) of agent i of world w, its voltages in the statistics, RK4 of
+    (3)-(4) and the verdicts of :mod:`derg_ros.core.verdicts`."""
+    row = w * a.x.shape[1] + i
+    pre_stabilizing_control_into(a.sensed[w, i], a.v[w, i], p.psc_constants,
+                                 p.mixer_inverse, out.psc_out[row], tmp.psc_work)
+    plant = p.vehicles[w, i]
+    clipped = False
+    for c in range(4):
+        u = out.psc_out[row, PSC_OUT_VOLTAGES + c]
+        s.u_min[w] = running_min(s.u_min[w], u)
+        s.u_max[w] = -running_min(-s.u_max[w], -u)
+        clipped = clipped or u < plant[VEHICLE_U_MIN] or u > plant[VEHICLE_U_MAX]
+    if not a.crashed[w, i]:                   # a crashed agent's motors are off
+        s.agent_steps[w] += 1
+        if clipped:
+            s.saturated[w] += 1
+    x_next = tmp.x_next
+    rk4_into(a.x[w, i], out.psc_out[row, PSC_OUT_VOLTAGES:PSC_OUT_VOLTAGES + 4],
+             a.forces[w, i], dt, plant, p.mixers[w, i], x_next, tmp.rk4_work)
+    finite = True
+    for c in range(STATE_DIM):
+        finite = finite and np.isfinite(x_next[c])
+    tilt = _tilt(x_next[3], x_next[4])
+    a.crashed[w, i] = a.crashed[w, i] or not finite or tilt > CRASH_TILT
+    a.tilted[w, i] = tilted_time_after(a.tilted[w, i], tilt, dt)
+    speed = np.sqrt(x_next[6] * x_next[6] + x_next[7] * x_next[7] + x_next[8] * x_next[8])
+    a.unstable[w, i] = a.unstable[w, i] or unstable_now(a.tilted[w, i], speed, finite,
+                                                        a.crashed[w, i])
+    if not a.crashed[w, i]:
+        for c in range(STATE_DIM):
+            a.x[w, i, c] = x_next[c]
+
+
+@kernel
+def _receiver_rows(t: float, own: np.ndarray, radio: Receivers, cylinder: bool,
+                   nb: np.ndarray, flags: np.ndarray) -> int:
     """:func:`neighbour_rows_into` of every receiver at its point ``own`` (M, N, >= 3):
     its applied reference, or its sensed state where the filter uses the positions
     themselves (compact rows into ``nb`` (M N, N, 8), flags into ``flags`` (M N, 3));
@@ -136,135 +178,39 @@ def _receiver_rows(t: float, own: np.ndarray, stamp: np.ndarray, received: np.nd
     for w in range(m):
         for i in range(n):
             for q in range(n):
-                age[q] = t - delivered[w, i, q]
+                age[q] = t - radio.delivered[w, i, q]
             most = max(most, neighbour_rows_into(
-                t, stamp[w, i], received[w, i], heard[w, i], last_distance[w, i], age,
-                np.nan, own[w, i, 0:3], radius, timeout, decentralized, s_a, speed_bound,
-                cylinder, True, nb[w * n + i], flags[w * n + i]))
+                t, radio.stamp[w, i], radio.received[w, i], radio.heard[w, i],
+                radio.last_distance[w, i], age, np.nan, own[w, i, 0:3], radio.radius,
+                radio.timeout, radio.decentralized, radio.s_a, radio.speed_bound, cylinder,
+                True, nb[w * n + i], flags[w * n + i]))
     return most
 
 
 @kernel
-def closed_loop_step(t: float, dt: float, x: np.ndarray, v: np.ndarray, goal: np.ndarray,
-                     r: np.ndarray, crashed: np.ndarray, tilted: np.ndarray,
-                     unstable: np.ndarray, min_pair: np.ndarray, min_obstacle: np.ndarray,
-                     min_wall: np.ndarray, u_min: np.ndarray, u_max: np.ndarray,
-                     projection_holds: np.ndarray, saturated: np.ndarray,
-                     agent_steps: np.ndarray, governor_on: bool, sensed: np.ndarray,
-                     governing: np.ndarray, forces: np.ndarray,
-                     index: np.ndarray, walls: np.ndarray, obstacles: np.ndarray,
-                     constants: np.ndarray, radio_on: bool, stamp: np.ndarray,
-                     received: np.ndarray, heard: np.ndarray, last_distance: np.ndarray,
-                     delivered: np.ndarray, radio_radius: float, timeout: float,
-                     decentralized: bool, s_a: float, own_positions: bool,
-                     speed_bound: float, cylinder: bool, psc_constants: np.ndarray,
-                     mixer_inverse: np.ndarray,
-                     vehicles: np.ndarray, mixers: np.ndarray, radius: float,
-                     nb: np.ndarray, flags: np.ndarray, gov_out: np.ndarray,
-                     psc_out: np.ndarray, pairs: np.ndarray) -> None:
-    """One step dt at time t of M worlds x N agents, in place.
+def closed_loop_step(t: float, a: Agents, s: Running, g: Governing, radio: Receivers,
+                     p: Plant, out: StepRows) -> None:
+    """One step dt at time t of M worlds x N agents, in place: ``a`` and ``s``, and the
+    rows ``out`` for recording.
 
-    State (M, N, ...): ``x`` (12) [eq. (4)], ``v`` (4) applied references, ``goal`` (4)
-    admissible desired references (what the governor attracts to), ``r`` (4) the desired
-    ones (applied as they are with ``governor_on`` False), ``crashed`` / ``unstable``
-    (bool) and ``tilted`` [s] of :mod:`derg_ros.core.verdicts`. The running statistics (M,) of
-    :class:`BatchStats`: smallest pair distance, obstacle clearance (9)
-    and wall clearance (8) [m], smallest and largest commanded voltage [V], the agent-steps
-    whose projection found no face and held (``PROJECTION_HELD``), the agent-steps with a
-    motor command outside [U_min, U_max] (``saturated``) and all agent-steps, both of agents
-    not crashed. The faults of
-    :mod:`derg_ros.sim.faults` (M, N, ...): ``sensed`` the odometry (12) the governor and the
-    PSC read (``x`` itself without a sensor fault), ``governing`` whether each agent's
-    governor runs (one that stopped holds its v), ``forces`` (3) the external force on each
-    vehicle [N, world]. World: packed
-    ``walls`` and ``obstacles`` and each agent's world ``index`` (M N,); ``constants`` of
-    :func:`~derg_ros.core.governor_constants.governor_record`. Radio (with ``radio_on``): the
-    receivers' records of :class:`~derg_ros.radio.channel.RadioState` (``stamp``, ``received``,
-    ``heard``, ``last_distance``, ``delivered``; (M, N, N, ...)) and its rules'
-    parameters; ``own_positions``: the receivers range from their sensed positions, not
-    their references (a filter that shares positions). Plant: the PSC's constants and
-    inverse mixer (the governor's model), each agent's true vehicle vector and mixer of
-    :mod:`derg_ros.core.model` (M, N, 7) and (M, N, 4, 4), the agents' radius [m].
-
-    Writes, for recording: ``nb`` / ``flags`` the receivers' rows and flags, ``gov_out``
-    (M N, OUT_SIZE) the governor's rows, ``psc_out`` (M N, 11) the PSC's, ``pairs`` (M,) this
-    step's smallest pair distance. A crashed agent keeps its v and x (it is frozen); its
-    rule is still evaluated, as the numpy loop did.
+    First the receivers' rows of every agent (:func:`_receiver_rows`, with ``radio.on``);
+    then, world by world, the governors (:func:`_govern_world`), the running minima of the
+    clearances (:func:`_judge_world`) and each agent's PSC and RK4 step (:func:`_fly_agent`).
+    A crashed agent keeps its v and x (it is frozen); its rule is still evaluated, as the
+    numpy loop did.
     """
-    m, n = x.shape[0], x.shape[1]
+    m, n = a.x.shape[0], a.x.shape[1]
     kept = 0
-    hold = False
-    if governor_on and radio_on:
-        most = _receiver_rows(t, sensed if own_positions else v, stamp,
-                              received, heard, last_distance, delivered,
-                              radio_radius, timeout, decentralized, s_a, speed_bound,
-                              cylinder, nb, flags)
+    if g.on and radio.on:
+        most = _receiver_rows(t, a.sensed if radio.own_positions else a.v, radio, p.cylinder,
+                              out.nb, out.flags)
         kept = min(n, max(1, most))
-    size = walls.shape[1] + obstacles.shape[1] + n + PEER_ROWS
-    cons_h, cons_n = np.empty(size), np.empty((size, 3))
-    cons_m, cons_s = np.empty(size), np.empty(size)
-    work = np.empty(GOVERNOR_WORK)
-    psc_work = np.empty(PSC_WORK)
-    rk4_work = np.empty((6, STATE_DIM))
-    x_next = np.empty(STATE_DIM)
-    now = np.empty(3)
+    tmp = _scratch(g.walls.shape[1] + g.obstacles.shape[1] + n + PEER_ROWS)
     for w in range(m):
+        _govern_world(w, kept, a, s, g, radio.on, out, tmp)
+        _judge_world(w, a, s, g, p, out, tmp)
         for i in range(n):
-            row = w * n + i
-            if governor_on and not governing[w, i]:
-                continue                      # its governor stopped: v is held
-            if governor_on:
-                hold = flags[row, HOLD_FLAG] if radio_on else False
-                reference_filter_step_into(
-                    sensed[w, i], v[w, i], goal[w, i], hold, walls[index[row]],
-                    obstacles[index[row]], nb[row, :kept], constants, dt, gov_out[row],
-                    cons_h, cons_n, cons_m, cons_s, work)
-                if gov_out[row, OUT_PROJECTION] == PROJECTION_HELD:
-                    projection_holds[w] += 1
-                if not crashed[w, i]:
-                    for c in range(4):
-                        v[w, i, c] = gov_out[row, OUT_V + c]
-            else:
-                for c in range(4):
-                    v[w, i, c] = r[w, i, c]
-        world = index[w * n]                  # the agents of one world share its walls
-        clearance_minima_into(x[w], walls[world], obstacles[world], radius, cylinder, now)
-        pairs[w] = now[PAIR]
-        min_pair[w] = running_min(min_pair[w], now[PAIR])
-        if obstacles.shape[1]:
-            min_obstacle[w] = running_min(min_obstacle[w], now[OBSTACLE])
-        if walls.shape[1]:
-            min_wall[w] = running_min(min_wall[w], now[WALL])
-        for i in range(n):
-            row = w * n + i
-            pre_stabilizing_control_into(sensed[w, i], v[w, i], psc_constants,
-                                         mixer_inverse, psc_out[row], psc_work)
-            plant = vehicles[w, i]
-            clipped = False
-            for c in range(4):
-                u = psc_out[row, PSC_OUT_VOLTAGES + c]
-                u_min[w] = running_min(u_min[w], u)
-                u_max[w] = -running_min(-u_max[w], -u)
-                clipped = clipped or u < plant[VEHICLE_U_MIN] or u > plant[VEHICLE_U_MAX]
-            if not crashed[w, i]:             # a crashed agent's motors are off
-                agent_steps[w] += 1
-                if clipped:
-                    saturated[w] += 1
-            rk4_into(x[w, i], psc_out[row, PSC_OUT_VOLTAGES:PSC_OUT_VOLTAGES + 4],
-                     forces[w, i], dt, plant, mixers[w, i], x_next, rk4_work)
-            finite = True
-            for c in range(STATE_DIM):
-                finite = finite and np.isfinite(x_next[c])
-            tilt = _tilt(x_next[3], x_next[4])
-            crashed[w, i] = crashed[w, i] or not finite or tilt > CRASH_TILT
-            tilted[w, i] = tilted_time_after(tilted[w, i], tilt, dt)
-            speed = np.sqrt(x_next[6] * x_next[6] + x_next[7] * x_next[7]
-                            + x_next[8] * x_next[8])
-            unstable[w, i] = unstable[w, i] or unstable_now(tilted[w, i], speed, finite,
-                                                            crashed[w, i])
-            if not crashed[w, i]:
-                for c in range(STATE_DIM):
-                    x[w, i, c] = x_next[c]
+            _fly_agent(w, i, g.dt, a, s, p, out, tmp)
 
 
 class ClosedLoop:
@@ -324,23 +270,25 @@ class ClosedLoop:
         ``sensed`` (M, N, 12) is the odometry the governor and the PSC read (None: ``x``)."""
         gov, erg, radio = self.gov, self.gov.erg, self.radio
         m, n = x.shape[0], x.shape[1]
-        on = state is not None
-        s = state if on else _NO_RADIO
+        r_ = state if state is not None else _NO_RADIO
         closed_loop_step(
-            float(t), float(erg.dt), x, v, goal, r, stats.crashed, stats.tilted_time,
-            stats.unstable, stats.min_pair_distance, stats.min_obstacle_clearance,
-            stats.min_wall_clearance, stats.u_min, stats.u_max, stats.projection_holds,
-            stats.saturated_steps, stats.agent_steps, self.governor_on,
-            x if sensed is None else sensed, self.governing, self.forces,
-            self.index, self.packed.walls, self.packed.obstacles, gov.constants, on,
-            s.stamp, s.received, s.heard, s.last_distance, s.delivered,
-            float(s.radius), float(radio.timeout), radio.policy == 'decentralized',
-            self.worst_case_s_a, bool(gov.reference_filter.shares_positions),
-            float(erg.speed_bound), bool(gov.agents_are_cylinders),
-            gov.controller.constants, gov.controller.mixer_inverse, self.vehicles, self.mixers,
-            self.radius, self.nb, self.flags.reshape(m * n, 3),
-            self.governed.reshape(m * n, OUT_SIZE), self.psc.reshape(m * n, PSC_OUT),
-            self.pairs)
+            float(t),
+            Agents(x, v, goal, r, x if sensed is None else sensed, self.governing,
+                   self.forces, stats.crashed, stats.tilted_time, stats.unstable),
+            Running(stats.min_pair_distance, stats.min_obstacle_clearance,
+                    stats.min_wall_clearance, stats.u_min, stats.u_max,
+                    stats.projection_holds, stats.saturated_steps, stats.agent_steps),
+            Governing(bool(self.governor_on), float(erg.dt), gov.constants, self.index,
+                      self.packed.walls, self.packed.obstacles),
+            Receivers(state is not None, r_.stamp, r_.received, r_.heard, r_.last_distance,
+                      r_.delivered, float(r_.radius), float(radio.timeout),
+                      radio.policy == 'decentralized', float(self.worst_case_s_a),
+                      bool(gov.reference_filter.shares_positions), float(erg.speed_bound)),
+            Plant(gov.controller.constants, gov.controller.mixer_inverse, self.vehicles,
+                  self.mixers, self.radius, bool(gov.agents_are_cylinders)),
+            StepRows(self.nb, self.flags.reshape(m * n, 3),
+                     self.governed.reshape(m * n, OUT_SIZE), self.psc.reshape(m * n, PSC_OUT),
+                     self.pairs))
 
 
 class _Silent:

@@ -39,7 +39,8 @@ from derg_ros.design.store import designed_governor
 from derg_ros.radio.channel import RadioState
 from derg_ros.radio.link import RadioParams, default_radius
 from derg_ros.radio.receiver import HOLD_FLAG
-from derg_ros.sim.closed_loop import BatchStats, ClosedLoop
+from derg_ros.sim.closed_loop import ClosedLoop
+from derg_ros.sim.stats import BatchStats
 
 if TYPE_CHECKING:
     from derg_ros.sim.faults import FaultInjection
