@@ -40,7 +40,7 @@ def test_verdicts_follow_the_criteria_and_tell_static_deadlocks():
     goals, which leave out unstable agents and arrived ones."""
     from derg_ros.campaign import run_verdicts
     from derg_ros.core.verdicts import AT_REST_SPEED, DEADLOCK_ERROR
-    from derg_ros.sim.simulator import BatchStats
+    from derg_ros.sim.stats import BatchStats
 
     stats = BatchStats(
         min_pair_distance=np.array([0.15, 3.0, 3.0, 3.0]),        # world 0: closer than 2 R_a
@@ -145,7 +145,8 @@ def test_retiring_arrived_worlds_changes_no_verdict():
     """Worlds that arrive leave the batch; the others' statistics are unchanged and the
     retired worlds' ones are within the arrival tolerances of the full-horizon run."""
     from derg_ros.campaign import prepare_chunk, simulate_chunk
-    from derg_ros.sim.simulator import ARRIVED_ERROR, ARRIVED_SPEED, simulate_batch
+    from derg_ros.sim.batch import ARRIVED_ERROR, ARRIVED_SPEED
+    from derg_ros.sim.simulator import simulate_batch
 
     params = CampaignParams()
     chunk = prepare_chunk('2a', (0, 2), list(range(6)), params)

@@ -11,7 +11,8 @@ from harness import CRAZYFLIE
 
 from derg_ros.config.scenario import load_scenario
 from derg_ros.core.checks import ConfigError
-from derg_ros.sim.simulator import first_steps_at_or_after, simulate
+from derg_ros.sim.batch import first_steps_at_or_after
+from derg_ros.sim.simulator import simulate
 
 pytestmark = pytest.mark.integration
 R_A = 0.08

@@ -16,8 +16,9 @@ from derg_ros.core.world import World, clearances, norm, pack_world
 from derg_ros.design.store import designed_governor
 from derg_ros.radio.channel import RadioState
 from derg_ros.radio.link import RadioParams
+from derg_ros.sim.batch import pair_distances
 from derg_ros.sim.closed_loop import ClosedLoop, running_min
-from derg_ros.sim.simulator import BatchStats, pair_distances
+from derg_ros.sim.stats import BatchStats
 
 pytestmark = pytest.mark.unit
 

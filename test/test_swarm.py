@@ -36,7 +36,7 @@ def test_running_minima_are_bit_for_bit_those_of_every_distance(seed, uniform, c
     of every pair distance exactly; the compiled obstacle clearances (9), per-world
     layouts and cylinders included, equal the definition written out here."""
     from derg_ros.core.world import norm, obstacle_clearance
-    from derg_ros.sim.simulator import pair_distances
+    from derg_ros.sim.batch import pair_distances
 
     rng = np.random.default_rng(seed)
     m, n, o = 3, 5, 4

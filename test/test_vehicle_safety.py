@@ -220,7 +220,8 @@ def test_a_vehicle_teleported_in_the_batched_simulator_re_anchors_as_the_agent_d
     from derg_ros.core.model import hover_state
     from derg_ros.core.reanchor import REANCHOR_CONFIRMATIONS
     from derg_ros.design.store import designed_governor
-    from derg_ros.sim.simulator import Teleport, simulate_batch
+    from derg_ros.sim.batch import Teleport
+    from derg_ros.sim.simulator import simulate_batch
 
     sc = load_scenario(ROOT / 'config' / 'scenarios' / 'swarm3.yaml')
     gov = designed_governor(sc.vehicle, sc.gains, sc.erg, agent_constraints=True,

@@ -32,6 +32,7 @@ from derg_ros.core.model import hover_state, rk4_into, vehicle_vector
 from derg_ros.core.params import ControlGains, VehicleParams
 from derg_ros.core.verdicts import CRITERIA
 from derg_ros.radio.link import RadioParams
+from derg_ros.sim.batch import first_steps_at_or_after
 from derg_ros.sim.faults import (
     FAULT_LEVELS,
     FAULT_UNITS,
@@ -40,7 +41,6 @@ from derg_ros.sim.faults import (
     accepted_goals,
     goal_stream,
 )
-from derg_ros.sim.simulator import first_steps_at_or_after
 
 FAULT_CELLS = ((21, 21), (28, 28))
 """The cells of the fault table (the issue's)."""

@@ -39,7 +39,8 @@ from derg_ros.core.verdicts import (
 from derg_ros.core.world import World
 from derg_ros.design.store import designed_governor
 from derg_ros.radio.link import RadioParams
-from derg_ros.sim.simulator import BatchStats, simulate_batch
+from derg_ros.sim.simulator import simulate_batch
+from derg_ros.sim.stats import BatchStats
 
 if TYPE_CHECKING:
     from derg_ros.sim.faults import FaultInjection

@@ -61,7 +61,7 @@ from derg_ros.core.checks import ConfigError
 from derg_ros.nodes.lifecycle import run_node
 from derg_ros.nodes.parameters import BOOLEAN, SCENARIO_PATH, describe, resolve_config
 from derg_ros.nodes.streams import PolledStream, PollingNode
-from derg_ros.sim.simulator import pair_distances
+from derg_ros.sim.batch import pair_distances
 
 TYPE_NAMES = {Odometry: 'nav_msgs/msg/Odometry', PoseStamped: 'geometry_msgs/msg/PoseStamped',
               Float64MultiArray: 'std_msgs/msg/Float64MultiArray'}

@@ -48,7 +48,7 @@ class BatchStats:
     stops counting)."""
     arrival_time: np.ndarray
     """(M, N) time [s] from which each agent stayed within ``verdicts.DEADLOCK_ERROR`` of
-    its goal to the end, checked every :data:`~derg_ros.sim.simulator.ARRIVAL_EVERY` steps
+    its goal to the end, checked every :data:`~derg_ros.sim.batch.ARRIVAL_EVERY` steps
     after the last reference switch; NaN for one not there at the end."""
 
     @classmethod
