@@ -15,13 +15,13 @@ from derg_ros.campaign.paper import FILTER_SETTINGS, settings_of_filters
 from derg_ros.config.files import config_dir
 from derg_ros.config.scenario import load_scenario
 from derg_ros.config.vehicle import load_vehicle_config
-from derg_ros.core import governor as governor_module
 from derg_ros.core.checks import ConfigError
 from derg_ros.core.governor import governor_step
 from derg_ros.core.governor_constants import FILTER_CODES, acceleration_box
 from derg_ros.core.model import hover_state
 from derg_ros.core.navigation import NEIGHBOUR_COLUMNS, NEIGHBOUR_VELOCITY, NeighbourSet
 from derg_ros.core.params import FILTERS, ErgParams, FilterParams
+from derg_ros.core.peers import step as peer_step
 from derg_ros.core.peers.bvc import buffered_cell_rows_into
 from derg_ros.core.peers.cbf import cbf_si_rows_into, nominal_velocity_into
 from derg_ros.core.peers.cbf_di import BOX_ROWS, cbf_di_reference_into, cbf_di_rows_into
@@ -66,11 +66,11 @@ def no_neighbours() -> NeighbourSet:
 
 
 def test_filter_codes_match_the_kernel():
-    assert FILTER_CODES == {'derg': governor_module.FILTER_DERG, 'nf': governor_module.FILTER_NF,
-                            'cbf_si': governor_module.FILTER_CBF_SI,
-                            'bvc': governor_module.FILTER_BVC,
-                            'cbf_di': governor_module.FILTER_CBF_DI,
-                            'orca': governor_module.FILTER_ORCA}
+    assert FILTER_CODES == {'derg': peer_step.FILTER_DERG, 'nf': peer_step.FILTER_NF,
+                            'cbf_si': peer_step.FILTER_CBF_SI,
+                            'bvc': peer_step.FILTER_BVC,
+                            'cbf_di': peer_step.FILTER_CBF_DI,
+                            'orca': peer_step.FILTER_ORCA}
     assert set(FILTERS) == set(FILTER_SETTINGS) | {'orca'}      # ORCA is planar: no campaign
     assert settings_of_filters('derg,cbf_si') == ('2a', '2b', 'cbf_si')
     with pytest.raises(ValueError, match='orca is planar'):

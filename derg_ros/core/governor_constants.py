@@ -2,7 +2,7 @@
 
 :class:`Governor` bundles what section 6 designs offline with the parameters of Table 1;
 :func:`governor_record` gives every constant the compiled step
-(:func:`derg_ros.core.governor.governor_step_into`) reads, as a record read by name. A
+(:func:`derg_ros.core.derg_step.governor_step_into`) reads, as a record read by name. A
 configuration's governor with its shipped design is
 :func:`derg_ros.design.store.designed_governor`.
 """

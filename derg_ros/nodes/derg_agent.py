@@ -69,7 +69,7 @@ from derg_ros.config.scenario import (
     scenario_with_filter,
 )
 from derg_ros.core.checks import ConfigError
-from derg_ros.core.governor import (
+from derg_ros.core.derg_step import (
     OUT_DELTA,
     OUT_DSM_A,
     OUT_DSM_O,

@@ -43,7 +43,8 @@ from derg_msgs_py.codecs import (
     odometry_values,
 )
 from derg_ros.core.compiled import inline_kernel, kernel
-from derg_ros.core.governor import OUT_SIZE, OUT_V, GovernorOutput, governor_rows, output_of
+from derg_ros.core.derg_step import OUT_SIZE, OUT_V
+from derg_ros.core.governor import GovernorOutput, governor_rows, output_of
 from derg_ros.core.model import hover_state
 from derg_ros.core.reanchor import MISMATCH_LEVEL, level_block, sample_level
 from derg_ros.radio.receiver import HOLD_FLAG, QUIET_FLAG, TOO_CLOSE_FLAG

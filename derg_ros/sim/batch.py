@@ -16,7 +16,7 @@ import numpy as np
 from derg_ros.core.admissible import admissible_reference
 from derg_ros.core.compiled import kernel, rows
 from derg_ros.core.control import PSC_OUT_THRUST, PSC_OUT_VOLTAGES
-from derg_ros.core.governor import (
+from derg_ros.core.derg_step import (
     OUT_DELTA,
     OUT_DSM_A,
     OUT_DSM_O,

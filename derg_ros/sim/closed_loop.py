@@ -4,7 +4,7 @@ Per agent, in the order of :func:`derg_ros.sim.simulator.simulate_batch` (which 
 :func:`closed_loop_step` once per step and keeps the radio's delivery, the goal switches and
 the retirements in Python): the receiver's rules on what the radio delivered
 (:func:`~derg_ros.radio.receiver.neighbour_rows_into`), one D-ERG step, Algorithm 1
-(:func:`~derg_ros.core.governor.governor_step_into`), the PSC (12)-(15)
+(:func:`~derg_ros.core.derg_step.governor_step_into`), the PSC (12)-(15)
 (:func:`~derg_ros.core.control.pre_stabilizing_control_into`), the running statistics (pair
 distance, clearances (8)-(9), commanded voltages), RK4 of (3)-(4)
 (:func:`~derg_ros.core.model.rk4_into`) and the instability rule of :mod:`derg_ros.core.verdicts`.
@@ -20,14 +20,8 @@ import numpy as np
 
 from derg_ros.core.compiled import kernel
 from derg_ros.core.control import PSC_OUT, PSC_OUT_VOLTAGES, PSC_WORK, pre_stabilizing_control_into
-from derg_ros.core.governor import (
-    GOVERNOR_WORK,
-    OUT_PROJECTION,
-    OUT_SIZE,
-    OUT_V,
-    PEER_ROWS,
-    reference_filter_step_into,
-)
+from derg_ros.core.derg_step import GOVERNOR_WORK, OUT_PROJECTION, OUT_SIZE, OUT_V
+from derg_ros.core.governor import reference_filter_step_into
 from derg_ros.core.governor_constants import Governor
 from derg_ros.core.instability import tilted_time_after, unstable_now
 from derg_ros.core.model import (
@@ -39,6 +33,7 @@ from derg_ros.core.model import (
     vehicle_vector,
 )
 from derg_ros.core.navigation import NEIGHBOUR_COLUMNS
+from derg_ros.core.peers.step import PEER_ROWS
 from derg_ros.core.projection import PROJECTION_HELD
 from derg_ros.core.rotation import tilt_of
 from derg_ros.core.verdicts import CRASH_TILT

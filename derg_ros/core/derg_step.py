@@ -1,0 +1,206 @@
+"""The explicit reference governor's step of one agent, Algorithm 1 lines 6-37, compiled:
+the Lyapunov level (16), the saturation DSM (47), (53) or (55) with the inner loop's bounds,
+the navigation field (25), the position DSMs (58), (61) and (64), Delta (39), the projected
+and speed-capped Euler step (20)-(21) and the yaw ERG (56). The row it writes is the
+``OUT_*`` layout; :mod:`derg_ros.core.governor` runs it over agents and worlds."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from derg_ros.core.compiled import kernel
+from derg_ros.core.control import (
+    PSC_OUT,
+    PSC_OUT_THRUST_VECTOR,
+    PSC_OUT_VOLTAGES,
+    PSC_WORK,
+    pre_stabilizing_control_into,
+)
+from derg_ros.core.governor_constants import DSM_OPT_LYAP, DSM_TRAD_LYAP
+from derg_ros.core.navigation import (
+    TUNING_KAPPA,
+    navigation_field_into,
+    smoothing,
+)
+from derg_ros.core.projection import project_step_into
+from derg_ros.core.safety_margin import (
+    attitude_margin,
+    block_quadratic,
+    dsm_agent,
+    dsm_position_constraints,
+    dsm_saturation_invariant,
+    dsm_saturation_lyapunov,
+    dsm_yaw,
+    inner_loop_errors,
+    inner_loop_margin,
+    motor_margin,
+    total_dsm,
+)
+
+OUT_V, OUT_DELTA, OUT_DSM_S, OUT_DSM_W, OUT_DSM_O, OUT_DSM_A, OUT_DSM_YAW = \
+    0, 4, 5, 6, 7, 8, 9
+OUT_RHO, OUT_VOLTAGES, OUT_PROJECTION, OUT_SIZE = 10, 14, 18, 19
+"""Layout of one agent's row written by :func:`governor_step_into` (``OUT_PROJECTION``:
+the ``PROJECTION_*`` code of the step's projection, :func:`project_step_into`)."""
+
+
+W_E, W_E_DOT, W_PSC, W_PARTS = 0, 3, 6, 6 + PSC_OUT
+
+
+W_STEP, W_PSC_WORK = W_PARTS + 12, W_PARTS + 15
+
+
+GOVERNOR_WORK = W_PSC_WORK + PSC_WORK
+"""Layout of :func:`governor_step_into`'s ``work``: e and e_dot of (16), the PSC's output,
+the navigation field's parts, the reference step and the PSC's own scratch."""
+
+
+@kernel
+def inputs_finite(x: np.ndarray, r: np.ndarray, hold: bool) -> bool:
+    """Whether a step may move v: no ``hold``, and a finite state x (12,) and goal r (4,)
+    (bad input holds: Delta = 0)."""
+    finite = not hold
+    for k in range(12):
+        finite = finite and np.isfinite(x[k])
+    for k in range(4):
+        finite = finite and np.isfinite(r[k])
+    return finite
+
+
+@kernel
+def saturation_margin_into(x: np.ndarray, v: np.ndarray, e: np.ndarray, e_dot: np.ndarray,
+                           v_level: float, c: np.ndarray, voltages: np.ndarray,
+                           work: np.ndarray) -> tuple[float, float]:
+    """Algorithm 1 lines 23-32: the saturation DSM (47), (53) or (55) as ``c[0]['dsm']``
+    says, lowered to kappa_s times the inner loop's margin when its bounds are on. Writes
+    the PSC's voltages U_j (NaN when no strategy needs them); returns (DSM_s, the inner
+    loop's margin (the motor margin without the bounds; NaN without voltages))."""
+    psc = work[W_PSC:W_PSC + PSC_OUT]
+    margin = np.nan
+    if c[0]['need_u']:
+        pre_stabilizing_control_into(x, v, c[0]['psc'], c[0]['mixer_inverse'], psc,
+                                     work[W_PSC_WORK:W_PSC_WORK + PSC_WORK])
+        voltages[:] = psc[PSC_OUT_VOLTAGES:PSC_OUT_VOLTAGES + 4]
+        margin = motor_margin(voltages, c[0]['u_min'], c[0]['u_max'])
+    else:
+        voltages[:] = np.nan
+    dsm, kappa_s = c[0]['dsm'], c[0]['kappa_s']
+    if dsm == DSM_TRAD_LYAP:
+        dsm_s = dsm_saturation_lyapunov(v_level, c[0]['gamma_min'], kappa_s)     # (47)
+    else:
+        v_t = block_quadratic(c[0]['p_t'], e, e_dot)                            # (48)
+        if dsm == DSM_OPT_LYAP:
+            dsm_s = dsm_saturation_lyapunov(v_t, c[0]['gamma_min'], kappa_s)     # (53)
+        else:                                                  # DSM_OPT_INV
+            dsm_s = dsm_saturation_invariant(v_t, c[0]['gamma_min'], c[0]['gamma_mean'],
+                                             margin, kappa_s)                     # (55)
+    inner = margin
+    if c[0]['bounds_on']:     # the inner loop's bounds and motor reserve, every strategy
+        tilt, tilt_rate, yaw_error, yaw_rate = inner_loop_errors(
+            x, v, psc[PSC_OUT_THRUST_VECTOR:PSC_OUT_THRUST_VECTOR + 3])
+        inner = inner_loop_margin(margin, attitude_margin(
+            tilt, tilt_rate, yaw_error, yaw_rate, c[0]['bounds']), c[0]['reserve'])
+        dsm_s = min(dsm_s, kappa_s * inner)
+    return dsm_s, inner
+
+
+@kernel
+def position_margins(cons_h: np.ndarray, n_walls: int, n_obstacles: int, v_level: float,
+                     c: np.ndarray) -> tuple[float, float, float]:
+    """The wall (58), obstacle (61) and agent (64) DSMs from the navigation field's
+    constraint values ``cons_h`` (walls first, then obstacles) and the Lyapunov level
+    (16); +inf for a kind that is absent or off."""
+    gain = c[0]['position_gain']
+    dsm_w = dsm_position_constraints(cons_h[:n_walls], v_level, gain,
+                                     c[0]['walls'][TUNING_KAPPA])                     # (58)
+    dsm_o = dsm_position_constraints(cons_h[n_walls:n_walls + n_obstacles], v_level, gain,
+                                     c[0]['obstacles'][TUNING_KAPPA])                 # (61)
+    dsm_a = np.inf
+    if c[0]['agent_constraints']:
+        dsm_a = dsm_agent(c[0]['gamma_agent'], v_level, c[0]['agents'][TUNING_KAPPA])  # (64)
+    return dsm_w, dsm_o, dsm_a
+
+
+@kernel
+def position_step_into(v: np.ndarray, rho: np.ndarray, delta: float, h: float,
+                       c: np.ndarray, out: np.ndarray, step: np.ndarray, cons_h: np.ndarray,
+                       cons_n: np.ndarray, cons_m: np.ndarray, cons_s: np.ndarray,
+                       count: int) -> None:
+    """Algorithm 1 lines 20-21 and 34-36: the Euler step Delta rho h (21), projected at
+    the static margins (:func:`project_step_into`; its code into ``OUT_PROJECTION``),
+    scaled to the speed cap, added to p^v into ``OUT_V``."""
+    for k in range(3):
+        step[k] = delta * rho[k] * h
+    out[OUT_PROJECTION] = project_step_into(step, cons_h, cons_n, cons_m, cons_s, count)
+    # Scaling a step down keeps every projected half-space n^T s >= -b (b >= 0) satisfied.
+    length = np.sqrt(step[0] * step[0] + step[1] * step[1] + step[2] * step[2])
+    scale = min(1.0, c[0]['speed_max'] * h / max(length, 1e-300))
+    for k in range(3):
+        out[OUT_V + k] = v[k] + step[k] * scale
+
+
+@kernel
+def yaw_step_into(v: np.ndarray, goal: np.ndarray, inner: float, finite: bool,
+                  c: np.ndarray, h: float, rho: np.ndarray, out: np.ndarray) -> float:
+    """The yaw reference: the yaw ERG's step with its DSM (56) and smoothed field, or the
+    goal's yaw as it is without the yaw ERG. Writes rho_psi and ``OUT_V + 3``; returns the
+    yaw DSM (+inf without the yaw ERG)."""
+    if not c[0]['yaw_erg']:
+        rho[3] = 0.0
+        out[OUT_V + 3] = goal[3]
+        return np.inf
+    yaw_term = dsm_yaw(inner, c[0]['kappa_yaw']) if finite else 0.0                   # (56)
+    d = goal[3] - v[3]
+    rho[3] = d * smoothing(np.abs(d), c[0]['eta_psi']) if finite else 0.0
+    out[OUT_V + 3] = v[3] + yaw_term * rho[3] * h
+    return yaw_term
+
+
+@kernel
+def governor_step_into(x: np.ndarray, v: np.ndarray, r: np.ndarray, hold: bool,
+                       walls: np.ndarray, obstacles: np.ndarray, neighbours: np.ndarray,
+                       c: np.ndarray, h: float, out: np.ndarray, cons_h: np.ndarray,
+                       cons_n: np.ndarray, cons_m: np.ndarray, cons_s: np.ndarray,
+                       work: np.ndarray) -> None:
+    """One D-ERG step of one agent, Algorithm 1 lines 6-37
+    (:func:`~derg_ros.core.governor.governor_step`).
+
+    x (12,) state; v (4,) applied reference; r (4,) admissible desired reference; walls,
+    obstacles and neighbours in the packed rows of :mod:`derg_ros.core.navigation`; ``c``
+    the record of :func:`~derg_ros.core.governor_constants.governor_record`; h the Euler step
+    [s]. Writes the ``OUT_*`` row ``out`` (18,);
+    the constraint arrays are scratch of at least W + O + K rows, ``work``
+    (:data:`GOVERNOR_WORK`,) the rest of the scratch (no call allocates).
+    """
+    finite = inputs_finite(x, r, hold)
+    goal = r if finite else v                       # bad input: hold (Delta = 0 below)
+    e, e_dot = work[W_E:W_E + 3], work[W_E_DOT:W_E_DOT + 3]
+    for k in range(3):
+        e[k] = x[k] - v[k]
+        e_dot[k] = x[6 + k]
+    v_level = block_quadratic(c[0]['p_block'], e, e_dot)                     # (16)
+    dsm_s, inner = saturation_margin_into(x, v, e, e_dot, v_level, c,
+                                          out[OUT_VOLTAGES:OUT_VOLTAGES + 4], work)
+    # Navigation field, lines 10-19.
+    parts = work[W_PARTS:W_PARTS + 12].reshape(4, 3)
+    count = navigation_field_into(
+        v[0:3], goal[0:3], walls, obstacles,
+        neighbours if c[0]['agent_constraints'] else neighbours[:0], c[0]['radius'],
+        c[0]['eta'], c[0]['walls'], c[0]['obstacles'], c[0]['agents'], c[0]['s_a'],
+        c[0]['cylinder'], parts, cons_h, cons_n, cons_m, cons_s)
+    dsm_w, dsm_o, dsm_a = position_margins(cons_h, walls.shape[0], obstacles.shape[0],
+                                           v_level, c)
+    delta = total_dsm(dsm_s, dsm_w, dsm_o, dsm_a)                           # (39)
+    if c[0]['constant_delta_on']:                   # NF-only baseline, section 8.5
+        delta = c[0]['constant_delta']
+    rho = out[OUT_RHO:OUT_RHO + 4]
+    for k in range(3):
+        rho[k] = parts[0, k] + parts[1, k] + parts[2, k] + parts[3, k]
+    if not finite:
+        delta = 0.0
+        rho[:3] = 0.0
+    position_step_into(v, rho, delta, h, c, out, work[W_STEP:W_STEP + 3], cons_h, cons_n,
+                       cons_m, cons_s, count)
+    yaw_term = yaw_step_into(v, goal, inner, finite, c, h, rho, out)
+    out[OUT_DELTA], out[OUT_DSM_S], out[OUT_DSM_W] = delta, dsm_s, dsm_w
+    out[OUT_DSM_O], out[OUT_DSM_A], out[OUT_DSM_YAW] = dsm_o, dsm_a, yaw_term
