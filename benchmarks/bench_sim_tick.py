@@ -39,7 +39,7 @@ def run(scenario_path: Path, ticks: int, cold_mb: float) -> dict[str, float]:
     import numpy as np
     from rclpy.parameter import Parameter
 
-    from derg_msgs_py.codecs import reference_values
+    from derg_msgs_py.stream_codecs import reference_values
     from derg_ros.nodes import sim_world
     from derg_ros.nodes.streams import HandedStream
 

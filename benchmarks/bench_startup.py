@@ -162,8 +162,9 @@ def first_pv(prefix: Path, env: dict, agent_id: int, domain: int,
     from nav_msgs.msg import Odometry
 
     from derg_msgs_py import body_frame, odom_topic, pv_topic
-    from derg_msgs_py.codecs import odometry_codec, odometry_values
+    from derg_msgs_py.fixed_layout import odometry_codec
     from derg_msgs_py.qos import STATE_QOS
+    from derg_msgs_py.stream_codecs import odometry_values
     from derg_ros.config.scenario import load_scenario
     from derg_ros.core.model import hover_state
     start = next(a.start for a in load_scenario(ROOT / 'config/scenarios/fig13.yaml').agents

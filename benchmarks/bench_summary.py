@@ -103,18 +103,19 @@ def write_log(path: Path, seconds: float) -> tuple[Path, float]:
     )
     from derg_msgs_py.codecs import (
         DIAGNOSTIC_FIELDS,
-        FixedLayoutCodec,
         clearance_message,
-        diagnostics_codec,
         motors_message,
         neighbours_message,
-        odometry_codec,
-        odometry_values,
-        pose_codec,
         pose_from_reference,
-        reference_values,
+    )
+    from derg_msgs_py.fixed_layout import (
+        FixedLayoutCodec,
+        diagnostics_codec,
+        odometry_codec,
+        pose_codec,
     )
     from derg_msgs_py.mcap_log import McapLog
+    from derg_msgs_py.stream_codecs import odometry_values, reference_values
     from derg_ros.config.scenario import load_scenario
     from derg_ros.core.model import hover_state
 

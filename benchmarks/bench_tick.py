@@ -69,7 +69,8 @@ def fly(scenario_path: Path, seconds: float, layout: str, cold_mb: float = 0.0
     from rclpy.serialization import serialize_message
 
     from derg_msgs_py import agent_namespace
-    from derg_msgs_py.codecs import neighbours_message, odometry_values, pose_from_reference
+    from derg_msgs_py.codecs import neighbours_message, pose_from_reference
+    from derg_msgs_py.stream_codecs import odometry_values
     from derg_ros.config.scenario import load_scenario
     from derg_ros.core import governor
     from derg_ros.core.control import Controller, pre_stabilizing_control

@@ -10,7 +10,8 @@ import numpy as np
 from conftest import ROOT
 from rclpy.parameter import Parameter
 
-from derg_msgs_py.codecs import neighbours_message, odometry_values, pose_from_reference
+from derg_msgs_py.codecs import neighbours_message, pose_from_reference
+from derg_msgs_py.stream_codecs import odometry_values
 from derg_ros.nodes.streams import HandedStream
 
 CRAZYFLIE = ROOT / 'config' / 'crazyflie.yaml'
@@ -147,7 +148,7 @@ class SwarmLoop:
 
     def run(self, seconds: float, attack: Callable[[SwarmLoop], None] | None = None) -> None:
         """Fly ``seconds`` of the scenario."""
-        from derg_msgs_py.codecs import decode_reference
+        from derg_msgs_py.stream_codecs import decode_reference
         from derg_ros.core.control import pre_stabilizing_control
         from derg_ros.core.model import rk4_step
         from derg_ros.nodes.derg_agent import tick_agents

@@ -160,7 +160,9 @@ def test_a_stalled_sim_world_makes_every_agent_hold_then_resume(tmp_path, ros_do
     from std_msgs.msg import Float64MultiArray
 
     from derg_msgs_py import diagnostics_topic, odom_topic, pv_topic
-    from derg_msgs_py.codecs import DIAGNOSTIC_FIELDS, decode_reference, pose_codec
+    from derg_msgs_py.codecs import DIAGNOSTIC_FIELDS
+    from derg_msgs_py.fixed_layout import pose_codec
+    from derg_msgs_py.stream_codecs import decode_reference
     from derg_ros.tools.log_summary import long_holds
 
     out = tmp_path / 'stop'

@@ -14,22 +14,22 @@ from std_msgs.msg import Float64MultiArray, MultiArrayDimension
 from derg_msgs_py import body_frame, odom_topic, pv_topic
 from derg_msgs_py.codecs import (
     DIAGNOSTIC_FIELDS,
-    diagnostics_codec,
     diagnostics_from_message,
     diagnostics_message,
     motors_message,
     multiarray_data,
     neighbours_from_message,
     neighbours_message,
-    odometry_codec,
     odometry_from_state,
-    odometry_values,
-    pose_codec,
     pose_from_reference,
     reference_from_pose,
+    state_from_odometry,
+)
+from derg_msgs_py.fixed_layout import diagnostics_codec, odometry_codec, pose_codec
+from derg_msgs_py.stream_codecs import (
+    odometry_values,
     reference_from_pose_values,
     reference_values,
-    state_from_odometry,
     state_from_odometry_values,
 )
 from derg_ros.core.model import rotation_matrix
@@ -70,7 +70,7 @@ def test_the_compiled_codec_writes_and_reads_exactly_what_rclpy_does(rng):
     every float bit for bit (NaN, infinities and signed zeros too), the stamp as
     builtin_interfaces/Time takes it (sec = floor(t), nanoseconds rounded half to even, at
     most 999,999,999; negative times too), and a message of another size or frame refused."""
-    from derg_msgs_py.codecs import ODOM_FIELDS, POSE_FIELDS
+    from derg_msgs_py.fixed_layout import ODOM_FIELDS, POSE_FIELDS
     cases = [(pose_codec(), PoseStamped, POSE_FIELDS), (odometry_codec('cf3'), Odometry,
                                                          ODOM_FIELDS)]
     specials = [np.nan, np.inf, -np.inf, 0.0, -0.0, 5e-324, 1.7976931348623157e308]
@@ -105,7 +105,7 @@ def test_a_reference_and_an_odometry_in_one_compiled_call_each(rng):
     """encode_reference writes the bytes of codec.encode(reference_values(v), t), and
     decode_odometry gives state_from_odometry_values of the decoded values, bit for bit;
     a zero quaternion is refused naming it, another layout goes through rclpy."""
-    from derg_msgs_py.codecs import decode_odometry, encode_reference
+    from derg_msgs_py.stream_codecs import decode_odometry, encode_reference
     pose, odom = pose_codec(), odometry_codec('cf3')
     slow = pose_codec()
     slow.raw[:] = pose.raw                   # the same template bytes (CDR padding)

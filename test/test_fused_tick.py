@@ -12,12 +12,8 @@ from nav_msgs.msg import Odometry
 from rclpy.parameter import Parameter
 from rclpy.serialization import serialize_message
 
-from derg_msgs_py.codecs import (
-    neighbours_message,
-    odometry_values,
-    pose_from_reference,
-    reference_values,
-)
+from derg_msgs_py.codecs import neighbours_message, pose_from_reference
+from derg_msgs_py.stream_codecs import odometry_values, reference_values
 from derg_ros.config.scenario import load_scenario
 from derg_ros.core.control import Controller, pre_stabilizing_control
 from derg_ros.core.model import hover_state, rk4_step

@@ -26,12 +26,8 @@ from rclpy.parameter import Parameter
 from rclpy.serialization import serialize_message
 from std_msgs.msg import Float64MultiArray, MultiArrayDimension
 
-from derg_msgs_py.codecs import (
-    neighbours_message,
-    odometry_values,
-    pose_from_reference,
-    reference_values,
-)
+from derg_msgs_py.codecs import neighbours_message, pose_from_reference
+from derg_msgs_py.stream_codecs import odometry_values, reference_values
 from derg_ros.core.model import hover_state
 from derg_ros.core.plausibility import CLOCK_TOLERANCE
 from derg_ros.nodes.derg_agent import tick_agents

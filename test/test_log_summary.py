@@ -358,10 +358,10 @@ def test_a_long_run_is_summarised_on_a_bounded_time_base(tmp_path, monkeypatch):
 
 
 def test_the_arrival_figures_are_those_of_every_gap_within_a_bin(tmp_path):
-    from derg_ros.tools.log_summary import _Gaps
+    from derg_ros.tools.log_buffers import Gaps
     rng = np.random.default_rng(3)
     times = np.cumsum(rng.exponential(0.002, 20000))
-    gaps = _Gaps()
+    gaps = Gaps()
     ns = (times * 1e9).astype(np.int64)
     for a in range(0, len(ns), 4096):
         gaps.add_arrivals(ns[a:a + 4096])

@@ -92,7 +92,7 @@ def test_one_rotation_serves_the_model_and_the_codecs(rng):
     """derg_ros.core.rotation is the one ZYX convention: the model's compiled R equals it entry for
     entry, R^T and R invert each other, the quaternion of the angles rotates as R does, and
     the codecs' twist is R^T p_dot (a hand-checked case: yaw 90 deg takes world x to body -y)."""
-    from derg_msgs_py.codecs import odometry_values, state_from_odometry_values
+    from derg_msgs_py.stream_codecs import odometry_values, state_from_odometry_values
     from derg_ros.core.rotation import (
         body_from_world,
         quaternion_from_euler,

@@ -28,7 +28,8 @@ def _run_bridge(ticks: int, **params):
     along x and shares its position as p^v, stamped at the tick it is read. Returns the
     bridge, what it sent to each agent per tick [[(ids, stamps, points)]], and the inputs
     it saw per tick [(t, shared, stamps, positions)]."""
-    from derg_msgs_py.codecs import neighbours_from_message, odometry_values, reference_values
+    from derg_msgs_py.codecs import neighbours_from_message
+    from derg_msgs_py.stream_codecs import odometry_values, reference_values
     from derg_ros.core.model import hover_state
     from derg_ros.nodes.radio_bridge import RadioBridge
     bridge = RadioBridge([Parameter('scenario', value=str(SCENARIOS / 'fig12.yaml'))]

@@ -102,7 +102,7 @@ def test_future_stamped_odometry_is_refused_and_never_freezes_the_agent(swap):
     def spoof(loop):
         if abs(loop.clock.t - loop.start - 0.5) < 0.001:
             x = hover_state(np.array([-2.0, 0.0, 1.0]))
-            from derg_msgs_py.codecs import odometry_values
+            from derg_msgs_py.stream_codecs import odometry_values
             node.odom.put(node.odom_codec.encode(odometry_values(x[None])[0],
                                                  loop.clock.t + 9999.0))
 
@@ -270,7 +270,7 @@ def test_sim_world_refuses_implausible_references(ros):
         codec = sim.pv_codec
 
         def offer(v, stamp):
-            from derg_msgs_py.codecs import reference_values
+            from derg_msgs_py.stream_codecs import reference_values
             sim.pv_in[0].put(codec.encode(reference_values(np.asarray(v, float)), stamp))
             sim.read_references()
             return sim.v[0].copy()
@@ -306,7 +306,7 @@ def _bridge_on_fake_streams():
 def test_radio_bridge_does_not_forward_future_stamps(ros):
     bridge, clock = _bridge_on_fake_streams()
     try:
-        from derg_msgs_py.codecs import reference_values
+        from derg_msgs_py.stream_codecs import reference_values
         start = bridge.pv_guard.point[0]
         bridge.pv_in[0].put(bridge.pv_codec.encode(reference_values(
             np.array([*start, 0.0])), clock.t + 1000.0))
@@ -404,7 +404,7 @@ def test_a_sender_that_leaves_the_range_is_dropped_while_the_radio_is_heard():
 
 def test_radio_bridge_sends_every_agent_a_message_every_tick(ros):
     """An agent with nothing in range gets an empty message: the radio's heartbeat."""
-    from derg_msgs_py.codecs import odometry_values
+    from derg_msgs_py.stream_codecs import odometry_values
     bridge, clock = _bridge_on_fake_streams()
     try:
         bridge.pubs = [Capture() for _ in bridge.ids]

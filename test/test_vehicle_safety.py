@@ -281,7 +281,7 @@ def test_sim_world_flies_no_p_v_its_vehicle_is_far_from_and_holds_it_where_it_is
     from harness import FakeClock, FakeStream
     from rclpy.parameter import Parameter
 
-    from derg_msgs_py.codecs import reference_values
+    from derg_msgs_py.stream_codecs import reference_values
     from derg_ros.core.plausibility import STATE_OUTSIDE
     from derg_ros.nodes.sim_world import SimWorld
     sim = SimWorld([Parameter('scenario', value=str(ROOT / 'config' / 'scenarios' /

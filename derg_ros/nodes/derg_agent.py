@@ -44,17 +44,12 @@ from derg_msgs_py import (
 )
 from derg_msgs_py.codecs import (
     DIAGNOSTIC_FIELDS,
-    decode_odometry,
-    diagnostics_codec,
-    encode_reference,
     neighbours_from_message,
     neighbours_message,
-    odometry_codec,
-    odometry_values,
-    pose_codec,
     pose_from_reference,
     reference_from_pose,
 )
+from derg_msgs_py.fixed_layout import diagnostics_codec, odometry_codec, pose_codec
 from derg_msgs_py.qos import (
     DIAGNOSTICS_QOS,
     GOAL_SUB_QOS,
@@ -62,6 +57,7 @@ from derg_msgs_py.qos import (
     STATE_QOS,
     WAND_QOS,
 )
+from derg_msgs_py.stream_codecs import decode_odometry, encode_reference, odometry_values
 from derg_ros.config.scenario import (
     AgentSpec,
     Scenario,

@@ -11,13 +11,13 @@ processes each tick starts with cold caches, and the interpreter's own work betw
 calls is most of the tick (docs/compiled_kernel.md). :func:`fused_agent_tick` makes the
 same calls, in the same order, inside one compiled function:
 
-- :func:`~derg_msgs_py.codecs.odometry_state_into` (the fixed-layout odometry decode),
+- :func:`~derg_msgs_py.stream_codecs.odometry_state_into` (the fixed-layout odometry decode),
 - :func:`~derg_ros.runtime.agent.odometry_refusal` (the plausibility guard of the stamp and state),
 - :func:`~derg_ros.core.reanchor.sample_level` (is the state inside the certified set of v?),
 - :func:`~derg_ros.runtime.agent.own_hold_reason` and
   :func:`~derg_ros.runtime.agent.neighbour_and_governor_rows` (or
   :func:`~derg_ros.core.governor.governor_rows` without agent constraints),
-- :func:`~derg_msgs_py.codecs.encode_reference_into` (the p^v message's bytes).
+- :func:`~derg_msgs_py.stream_codecs.encode_reference_into` (the p^v message's bytes).
 
 Only the common tick is fused. Anything the Python path would log or treat as an
 exception makes the kernel return :data:`FUSED_FALLBACK` before it changed any state: a
@@ -36,12 +36,8 @@ from typing import Any
 
 import numpy as np
 
-from derg_msgs_py.codecs import (
-    FixedLayoutCodec,
-    encode_reference_into,
-    odometry_state_into,
-    odometry_values,
-)
+from derg_msgs_py.fixed_layout import FixedLayoutCodec
+from derg_msgs_py.stream_codecs import encode_reference_into, odometry_state_into, odometry_values
 from derg_ros.core.compiled import inline_kernel, kernel
 from derg_ros.core.derg_step import OUT_SIZE, OUT_V
 from derg_ros.core.governor import GovernorOutput, governor_rows, output_of

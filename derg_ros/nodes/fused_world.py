@@ -6,7 +6,7 @@ The Python path (:func:`~derg_ros.nodes.streams.guarded_newest`) decodes each me
 stacks the rows, runs the guard's rules and updates the hold, with numpy and Python between
 compiled calls: about 100 µs a tick for nine agents, half of sim_world's tick on this
 machine (docs/compiled_kernel.md). :func:`guarded_references_into` makes the same calls in
-one compiled function: :func:`~derg_msgs_py.codecs.reference_state_into` (the decode),
+one compiled function: :func:`~derg_msgs_py.stream_codecs.reference_state_into` (the decode),
 :func:`~derg_ros.core.reanchor.sample_level` (the vehicle's certified level against the new
 p^v) and :func:`~derg_ros.core.plausibility.guard_cause` (the guard's rules, the one
 implementation :meth:`ReferenceGuard.check_all` runs too).
@@ -22,7 +22,8 @@ from collections.abc import Sequence
 
 import numpy as np
 
-from derg_msgs_py.codecs import FixedLayoutCodec, reference_state_into
+from derg_msgs_py.fixed_layout import FixedLayoutCodec
+from derg_msgs_py.stream_codecs import reference_state_into
 from derg_ros.core.compiled import kernel
 from derg_ros.core.control import PSC_OUT, PSC_OUT_VOLTAGES, PSC_WORK, pre_stabilizing_control_into
 from derg_ros.core.governor_constants import Governor

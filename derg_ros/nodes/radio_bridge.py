@@ -35,16 +35,15 @@ from nav_msgs.msg import Odometry
 from std_msgs.msg import Float64MultiArray
 
 from derg_msgs_py import body_frame, neighbours_topic, radio_odom_topic, radio_pv_topic
-from derg_msgs_py.codecs import (
+from derg_msgs_py.codecs import neighbours_message
+from derg_msgs_py.fixed_layout import odometry_codec, pose_codec
+from derg_msgs_py.qos import STATE_QOS
+from derg_msgs_py.stream_codecs import (
     decode_odometry,
     decode_reference,
-    neighbours_message,
-    odometry_codec,
     odometry_values,
-    pose_codec,
     reference_values,
 )
-from derg_msgs_py.qos import STATE_QOS
 from derg_ros.config.scenario import (
     RADIO_RATE_MAX,
     RADIO_RATE_MIN,

@@ -40,19 +40,15 @@ from derg_msgs_py import (
     pv_topic,
     radio_odom_topic,
 )
-from derg_msgs_py.codecs import (
-    CLEARANCE_FIELDS,
-    FixedLayoutCodec,
+from derg_msgs_py.codecs import CLEARANCE_FIELDS, clearance_message, motors_message
+from derg_msgs_py.fixed_layout import FixedLayoutCodec, odometry_codec, pose_codec
+from derg_msgs_py.qos import CLEARANCE_QOS, STATE_QOS
+from derg_msgs_py.stream_codecs import (
     OdometryMessages,
-    clearance_message,
     decode_reference,
-    motors_message,
-    odometry_codec,
     odometry_values,
-    pose_codec,
     reference_values,
 )
-from derg_msgs_py.qos import CLEARANCE_QOS, STATE_QOS
 from derg_ros.config.scenario import Scenario, load_scenario
 from derg_ros.core.control import Controller, pre_stabilizing_control
 from derg_ros.core.model import ATT, POS, hover_state, rk4_step, vehicle_vector

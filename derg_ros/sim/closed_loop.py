@@ -183,17 +183,23 @@ def _receiver_rows(t: float, own: np.ndarray, radio: Receivers, cylinder: bool,
 
 
 @kernel
-def closed_loop_step(t: float, a: Agents, s: Running, g: Governing, radio: Receivers,
-                     p: Plant, out: StepRows) -> None:
-    """One step dt at time t of M worlds x N agents, in place: ``a`` and ``s``, and the
-    rows ``out`` for recording.
+def closed_loop_step(t: float, agents: tuple, running: tuple, governing: tuple,
+                     receivers: tuple, plant: tuple, rows: tuple) -> None:
+    """One step dt at time t of M worlds x N agents, in place: the agents and the running
+    statistics, and the rows for recording. Each record of :mod:`derg_ros.sim.step_records`
+    (:class:`~derg_ros.sim.step_records.Agents`, ``Running``, ``Governing``, ``Receivers``,
+    ``Plant``, ``StepRows``) comes as the plain tuple of its fields (numba dispatches a
+    plain tuple in its C fast path, a named tuple through Python: 7 us more a call) and
+    is named again here.
 
-    First the receivers' rows of every agent (:func:`_receiver_rows`, with ``radio.on``);
-    then, world by world, the governors (:func:`_govern_world`), the running minima of the
-    clearances (:func:`_judge_world`) and each agent's PSC and RK4 step (:func:`_fly_agent`).
-    A crashed agent keeps its v and x (it is frozen); its rule is still evaluated, as the
-    numpy loop did.
+    First the receivers' rows of every agent (:func:`_receiver_rows`, with
+    ``Receivers.on``); then, world by world, the governors (:func:`_govern_world`), the
+    running minima of the clearances (:func:`_judge_world`) and each agent's PSC and RK4
+    step (:func:`_fly_agent`). A crashed agent keeps its v and x (it is frozen); its rule
+    is still evaluated, as the numpy loop did.
     """
+    a, s, g = Agents(*agents), Running(*running), Governing(*governing)
+    radio, p, out = Receivers(*receivers), Plant(*plant), StepRows(*rows)
     m, n = a.x.shape[0], a.x.shape[1]
     kept = 0
     if g.on and radio.on:
@@ -256,6 +262,14 @@ class ClosedLoop:
         """The receivers' flags of the last step (M, N, 3) (:data:`HOLD_FLAG` ...)."""
         self.pairs = np.empty(m)
         """The smallest pair distance of the last step (M,) [m]."""
+        self.governing_record = tuple(Governing(
+            bool(self.governor_on), float(self.gov.erg.dt), self.gov.constants, self.index,
+            packed.walls, packed.obstacles))
+        """:class:`~derg_ros.sim.step_records.Governing` of this batch, as a plain tuple."""
+        self.rows_record = tuple(StepRows(
+            self.nb, self.flags.reshape(m * n, 3), self.governed.reshape(m * n, OUT_SIZE),
+            self.psc.reshape(m * n, PSC_OUT), self.pairs))
+        """:class:`~derg_ros.sim.step_records.StepRows` of this batch, as a plain tuple."""
 
     def step(self, t: float, x: np.ndarray, v: np.ndarray, goal: np.ndarray, r: np.ndarray,
              stats: BatchStats, state: RadioState | None,
@@ -264,26 +278,24 @@ class ClosedLoop:
         ``state`` has had this step's :meth:`~derg_ros.radio.channel.RadioState.update`;
         ``sensed`` (M, N, 12) is the odometry the governor and the PSC read (None: ``x``)."""
         gov, erg, radio = self.gov, self.gov.erg, self.radio
-        m, n = x.shape[0], x.shape[1]
         r_ = state if state is not None else _NO_RADIO
         closed_loop_step(
             float(t),
-            Agents(x, v, goal, r, x if sensed is None else sensed, self.governing,
-                   self.forces, stats.crashed, stats.tilted_time, stats.unstable),
-            Running(stats.min_pair_distance, stats.min_obstacle_clearance,
-                    stats.min_wall_clearance, stats.u_min, stats.u_max,
-                    stats.projection_holds, stats.saturated_steps, stats.agent_steps),
-            Governing(bool(self.governor_on), float(erg.dt), gov.constants, self.index,
-                      self.packed.walls, self.packed.obstacles),
-            Receivers(state is not None, r_.stamp, r_.received, r_.heard, r_.last_distance,
-                      r_.delivered, float(r_.radius), float(radio.timeout),
-                      radio.policy == 'decentralized', float(self.worst_case_s_a),
-                      bool(gov.reference_filter.shares_positions), float(erg.speed_bound)),
-            Plant(gov.controller.constants, gov.controller.mixer_inverse, self.vehicles,
-                  self.mixers, self.radius, bool(gov.agents_are_cylinders)),
-            StepRows(self.nb, self.flags.reshape(m * n, 3),
-                     self.governed.reshape(m * n, OUT_SIZE), self.psc.reshape(m * n, PSC_OUT),
-                     self.pairs))
+            tuple(Agents(x, v, goal, r, x if sensed is None else sensed, self.governing,
+                         self.forces, stats.crashed, stats.tilted_time, stats.unstable)),
+            tuple(Running(stats.min_pair_distance, stats.min_obstacle_clearance,
+                          stats.min_wall_clearance, stats.u_min, stats.u_max,
+                          stats.projection_holds, stats.saturated_steps, stats.agent_steps)),
+            self.governing_record,
+            tuple(Receivers(state is not None, r_.stamp, r_.received, r_.heard,
+                            r_.last_distance, r_.delivered, float(r_.radius),
+                            float(radio.timeout), radio.policy == 'decentralized',
+                            float(self.worst_case_s_a),
+                            bool(gov.reference_filter.shares_positions),
+                            float(erg.speed_bound))),
+            tuple(Plant(gov.controller.constants, gov.controller.mixer_inverse, self.vehicles,
+                        self.mixers, self.radius, bool(gov.agents_are_cylinders))),
+            self.rows_record)
 
 
 class _Silent:
