@@ -8,7 +8,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from derg_ros.core.compiled import kernel
+from derg_ros.core.compiled import inline_kernel, kernel
 from derg_ros.core.control import (
     PSC_OUT,
     PSC_OUT_THRUST_VECTOR,
@@ -55,7 +55,7 @@ GOVERNOR_WORK = W_PSC_WORK + PSC_WORK
 the navigation field's parts, the reference step and the PSC's own scratch."""
 
 
-@kernel
+@inline_kernel
 def inputs_finite(x: np.ndarray, r: np.ndarray, hold: bool) -> bool:
     """Whether a step may move v: no ``hold``, and a finite state x (12,) and goal r (4,)
     (bad input holds: Delta = 0)."""
@@ -67,7 +67,7 @@ def inputs_finite(x: np.ndarray, r: np.ndarray, hold: bool) -> bool:
     return finite
 
 
-@kernel
+@inline_kernel
 def saturation_margin_into(x: np.ndarray, v: np.ndarray, e: np.ndarray, e_dot: np.ndarray,
                            v_level: float, c: np.ndarray, voltages: np.ndarray,
                            work: np.ndarray) -> tuple[float, float]:
@@ -104,7 +104,7 @@ def saturation_margin_into(x: np.ndarray, v: np.ndarray, e: np.ndarray, e_dot: n
     return dsm_s, inner
 
 
-@kernel
+@inline_kernel
 def position_margins(cons_h: np.ndarray, n_walls: int, n_obstacles: int, v_level: float,
                      c: np.ndarray) -> tuple[float, float, float]:
     """The wall (58), obstacle (61) and agent (64) DSMs from the navigation field's
@@ -121,7 +121,7 @@ def position_margins(cons_h: np.ndarray, n_walls: int, n_obstacles: int, v_level
     return dsm_w, dsm_o, dsm_a
 
 
-@kernel
+@inline_kernel
 def position_step_into(v: np.ndarray, rho: np.ndarray, delta: float, h: float,
                        c: np.ndarray, out: np.ndarray, step: np.ndarray, cons_h: np.ndarray,
                        cons_n: np.ndarray, cons_m: np.ndarray, cons_s: np.ndarray,
@@ -139,7 +139,7 @@ def position_step_into(v: np.ndarray, rho: np.ndarray, delta: float, h: float,
         out[OUT_V + k] = v[k] + step[k] * scale
 
 
-@kernel
+@inline_kernel
 def yaw_step_into(v: np.ndarray, goal: np.ndarray, inner: float, finite: bool,
                   c: np.ndarray, h: float, rho: np.ndarray, out: np.ndarray) -> float:
     """The yaw reference: the yaw ERG's step with its DSM (56) and smoothed field, or the

@@ -1,24 +1,33 @@
 """Which agent a ``derg_agent`` process is: its ``id``, read before the node exists (the
-namespace ``/cf{id}`` must be chosen when the node is made), and its scenario.
+namespace ``/cf{id}`` must be chosen when the node is made), its scenario, and the
+parameters that say how it flies (mode, offset, filter, policy, timeouts, the ERG's).
 """
 
 from __future__ import annotations
 
 from collections.abc import Sequence
 
+import numpy as np
 from rclpy.node import Node
 
 from derg_msgs_py import AGENT_NODE
 from derg_msgs_py.codecs import MAX_AGENT_ID
 from derg_ros.config.files import load_yaml
-from derg_ros.config.scenario import Scenario, load_scenario
+from derg_ros.config.scenario import AgentSpec, Scenario, load_scenario, scenario_with_filter
 from derg_ros.core.checks import ConfigError
+from derg_ros.core.params import FILTERS
+from derg_ros.core.plausibility import CLOCK_TOLERANCE
 from derg_ros.nodes.parameters import (
     SCENARIO_PATH,
     check_params_files,
+    declare_erg_parameters,
     describe,
     resolve_config,
 )
+from derg_ros.radio.link import POLICIES
+
+MODES = ('goal', 'teleop')
+"""derg_agent's ``mode``: follow /cf{i}/goal, or the wand in formation."""
 
 
 def load_agent_scenario(node: Node) -> tuple[Scenario, int]:
@@ -73,3 +82,49 @@ def requested_agent_id(argv: Sequence[str]) -> int | None:
     except (TypeError, ValueError):
         return None                          # the node's own check names the bad value
     return agent_id if agent_id is not None and 0 <= agent_id <= MAX_AGENT_ID else None
+
+
+def declare_agent_parameters(node: Node, scenario: Scenario, spec: AgentSpec
+                             ) -> tuple[Scenario, str, str, np.ndarray]:
+    """Declare derg_agent's parameters (each by default the scenario's or the agent's
+    own value, and the ERG's) and check them: returns the scenario flown by the
+    ``filter`` parameter, the mode, the policy and the teleop offset [m; world]."""
+    node.declare_parameter('mode', 'teleop' if scenario.wand is not None else 'goal',
+                           describe('goal: follow /cf{i}/goal; teleop: follow /wand/pose',
+                                    choices=MODES))
+    node.declare_parameter('offset', list(spec.offset) if spec.offset is not None
+                           else [0.0, 0.0, 0.0],
+                           describe('teleop formation offset from the wand [m; world]',
+                                    constraints='three finite numbers [x, y, z]'))
+    node.declare_parameter('filter', scenario.reference_filter.name, describe(
+        'reference filter (docs/peers.md)', choices=FILTERS))
+    name = node.get_parameter('filter').value
+    scenario = scenario_with_filter(scenario, name, what='filter')
+    reference_filter = scenario.reference_filter
+    node.declare_parameter('policy', scenario.radio.policy,
+                           describe('distributed (share p^v) | decentralized (share p)',
+                                    choices=POLICIES))
+    node.declare_parameter('odom_timeout', 0.05,
+                           describe('odometry older than this holds p^v [s]', 0.001, 10.0))
+    node.declare_parameter('neighbour_timeout', scenario.radio.timeout,
+                           describe('silent neighbour in range: hold after [s]', 0.001,
+                                    10.0))
+    node.declare_parameter('clock_tolerance', CLOCK_TOLERANCE, describe(
+        'stamps further ahead of this clock are refused [s]; hosts must be synced closer',
+        0.0, 1.0))
+    node.declare_parameter('diagnostics_rate', 50.0,
+                           describe('diagnostics rate [Hz]', 0.1, 1000.0))
+    declare_erg_parameters(node, scenario.erg)
+    mode = node.get_parameter('mode').value
+    policy = node.get_parameter('policy').value
+    if mode not in MODES:
+        raise ConfigError(f'mode: expected one of {list(MODES)}, got {mode!r}')
+    if policy not in POLICIES:
+        raise ConfigError(f'policy: expected one of {list(POLICIES)}, got {policy!r}')
+    if reference_filter.shares_positions and policy != 'decentralized':
+        raise ConfigError(f"filter {name} uses the neighbours' positions: run it with "
+                          f'policy:=decentralized (the radio_bridge too)')
+    offset = np.array(node.get_parameter('offset').value, dtype=float)
+    if offset.shape != (3,) or not np.all(np.isfinite(offset)):
+        raise ConfigError(f'offset: expected 3 finite numbers, got {offset.tolist()}')
+    return scenario, mode, policy, offset

@@ -22,11 +22,11 @@ import sys
 from collections.abc import Sequence
 
 import numpy as np
-from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
+from diagnostic_msgs.msg import DiagnosticArray
 from geometry_msgs.msg import PoseStamped
 from nav_msgs.msg import Odometry
 from rclpy.node import Node
-from rclpy.serialization import deserialize_message, serialize_message
+from rclpy.serialization import serialize_message
 from std_msgs.msg import Float64MultiArray
 
 from derg_msgs_py import (
@@ -59,41 +59,30 @@ from derg_msgs_py.qos import (
 )
 from derg_msgs_py.stream_codecs import decode_odometry, encode_reference, odometry_values
 from derg_ros.config.scenario import (
-    AgentSpec,
     Scenario,
     check_scenario_admissible,
-    scenario_with_filter,
 )
 from derg_ros.core.checks import ConfigError
-from derg_ros.core.derg_step import (
-    OUT_DELTA,
-    OUT_DSM_A,
-    OUT_DSM_O,
-    OUT_DSM_S,
-    OUT_DSM_W,
-    OUT_DSM_YAW,
-    OUT_RHO,
-)
 from derg_ros.core.governor_constants import Governor, certificate_warning
 from derg_ros.core.model import hover_state
-from derg_ros.core.params import FILTERS
-from derg_ros.core.plausibility import CLOCK_TOLERANCE
 from derg_ros.design.store import designed_governor
-from derg_ros.nodes.agent_identity import load_agent_scenario, requested_agent_id
+from derg_ros.nodes.agent_identity import (
+    declare_agent_parameters,
+    load_agent_scenario,
+    requested_agent_id,
+)
+from derg_ros.nodes.agent_io import STATUS_PERIOD, AgentIO, silent_neighbour
 from derg_ros.nodes.fused_tick import FusedTick, compile_fused_tick
-from derg_ros.nodes.lifecycle import now_seconds, run_node
+from derg_ros.nodes.lifecycle import run_node
 from derg_ros.nodes.parameters import (
-    declare_erg_parameters,
     declare_pacing,
-    describe,
     read_erg_parameters,
     refuse_unknown_parameters,
     report_pacing,
 )
 from derg_ros.nodes.streams import CauseLog, PolledStream, PollingNode
-from derg_ros.radio.link import POLICIES, RadioParams, ticks_per_packet
+from derg_ros.radio.link import RadioParams, ticks_per_packet
 from derg_ros.runtime.agent import (
-    HOLD_NEIGHBOURS,
     HOLD_REASONS,
     AgentRuntime,
     AgentSettings,
@@ -103,11 +92,6 @@ from derg_ros.runtime.agent import (
 )
 from derg_ros.runtime.pacing import FixedRateClock
 
-MODES = ('goal', 'teleop')
-DIAGNOSTIC_OUTPUTS = (OUT_DELTA, OUT_DSM_S, OUT_DSM_W, OUT_DSM_O, OUT_DSM_A, OUT_DSM_YAW,
-                      *range(OUT_RHO, OUT_RHO + 4))
-"""The columns of a governor output row that open the diagnostics (:data:`DIAGNOSTIC_FIELDS`
-delta ... rho_psi), in that order."""
 AGENT_CATCH_UP = 2
 """Governor steps a late tick makes up at most (one Euler step of 2 dt): a tick up to 2 ms
 late loses no governed time; a later one holds v for the rest (counted as skipped)."""
@@ -172,23 +156,6 @@ def compile_tick(agents: Sequence[AgentNode]) -> None:
     compile_step([a.runtime for a in agents], positions=agents[0].starts)
 
 
-STATUS_PERIOD = 1.0
-"""[s] Between two of an agent's /diagnostics messages (executor thread, not the tick)."""
-
-COMMAND_PERIOD = 0.01
-"""[s] Goals and wand poses are taken at most this often (100 Hz: a motion-capture wand's
-rate; the newest one waits in its reader meanwhile)."""
-
-
-def silent_neighbour(rt: AgentRuntime, now: float) -> tuple[float, float]:
-    """(id, seconds) of the neighbour silent longest that the agent holds for (stale
-    neighbour data); (0, 0) when it does not hold for one."""
-    if rt.hold_reason != HOLD_NEIGHBOURS:
-        return 0.0, 0.0
-    silent = rt.neighbours.silent(now)
-    return (float(silent[0][0]), now - silent[0][1]) if silent else (0.0, 0.0)
-
-
 def warn_outside_certificate(node: Node, governor: Governor) -> None:
     """Log one warning line when the governor runs outside the certificate
     (:func:`~derg_ros.core.governor_constants.certificate_warning`)."""
@@ -198,7 +165,7 @@ def warn_outside_certificate(node: Node, governor: Governor) -> None:
         node.get_logger().warning(warning)
 
 
-class AgentNode(PollingNode):
+class AgentNode(AgentIO, PollingNode):
     """One agent. With ``own_timer`` False a host (derg_swarm) drives :meth:`publish_tick`."""
 
     refuses_duplicates = True
@@ -224,7 +191,7 @@ class AgentNode(PollingNode):
         spec = next(a for a in scenario.agents if a.id == agent_id)
         self.starts = {a.id: np.asarray(a.start, dtype=float) for a in scenario.agents}
         """Every agent's start [m; world] by id (what :func:`compile_tick` flies)."""
-        scenario, mode, policy, offset = self.declare_agent_parameters(scenario, spec)
+        scenario, mode, policy, offset = declare_agent_parameters(self, scenario, spec)
         reference_filter = scenario.reference_filter
         erg = read_erg_parameters(self)
         rate = 1.0 / erg.dt               # Algorithm 1's period: erg.dt sets the tick rate
@@ -272,51 +239,6 @@ class AgentNode(PollingNode):
         if own_timer:
             self.tick_timer = self.create_timer(erg.dt, self.tick)
 
-    def declare_agent_parameters(self, scenario: Scenario, spec: AgentSpec
-                                 ) -> tuple[Scenario, str, str, np.ndarray]:
-        """Declare the agent's parameters (each by default the scenario's or the agent's
-        own value, and the ERG's) and check them: returns the scenario flown by the
-        ``filter`` parameter, the mode, the policy and the teleop offset [m; world]."""
-        self.declare_parameter('mode', 'teleop' if scenario.wand is not None else 'goal',
-                               describe('goal: follow /cf{i}/goal; teleop: follow /wand/pose',
-                                        choices=MODES))
-        self.declare_parameter('offset', list(spec.offset) if spec.offset is not None
-                               else [0.0, 0.0, 0.0],
-                               describe('teleop formation offset from the wand [m; world]',
-                                        constraints='three finite numbers [x, y, z]'))
-        self.declare_parameter('filter', scenario.reference_filter.name, describe(
-            'reference filter (docs/peers.md)', choices=FILTERS))
-        name = self.get_parameter('filter').value
-        scenario = scenario_with_filter(scenario, name, what='filter')
-        reference_filter = scenario.reference_filter
-        self.declare_parameter('policy', scenario.radio.policy,
-                               describe('distributed (share p^v) | decentralized (share p)',
-                                        choices=POLICIES))
-        self.declare_parameter('odom_timeout', 0.05,
-                               describe('odometry older than this holds p^v [s]', 0.001, 10.0))
-        self.declare_parameter('neighbour_timeout', scenario.radio.timeout,
-                               describe('silent neighbour in range: hold after [s]', 0.001,
-                                        10.0))
-        self.declare_parameter('clock_tolerance', CLOCK_TOLERANCE, describe(
-            'stamps further ahead of this clock are refused [s]; hosts must be synced closer',
-            0.0, 1.0))
-        self.declare_parameter('diagnostics_rate', 50.0,
-                               describe('diagnostics rate [Hz]', 0.1, 1000.0))
-        declare_erg_parameters(self, scenario.erg)
-        mode = self.get_parameter('mode').value
-        policy = self.get_parameter('policy').value
-        if mode not in MODES:
-            raise ConfigError(f'mode: expected one of {list(MODES)}, got {mode!r}')
-        if policy not in POLICIES:
-            raise ConfigError(f'policy: expected one of {list(POLICIES)}, got {policy!r}')
-        if reference_filter.shares_positions and policy != 'decentralized':
-            raise ConfigError(f"filter {name} uses the neighbours' positions: run it with "
-                              f'policy:=decentralized (the radio_bridge too)')
-        offset = np.array(self.get_parameter('offset').value, dtype=float)
-        if offset.shape != (3,) or not np.all(np.isfinite(offset)):
-            raise ConfigError(f'offset: expected 3 finite numbers, got {offset.tolist()}')
-        return scenario, mode, policy, offset
-
     def make_streams(self, agent_id: int, mode: str, rate: float, radio_rate: float) -> None:
         """The agent's codecs, polled inputs, publishers and status timer: the odometry, goal
         or wand and neighbour readers the tick takes from, and the p^v (also at the radio's
@@ -341,110 +263,12 @@ class AgentNode(PollingNode):
         self.diag_every = max(1, round(rate / self.get_parameter('diagnostics_rate').value))
         self.diag_codec = diagnostics_codec()
 
-
     def destroy_node(self) -> None:
         """Report the tick statistics."""
         if self.clock is not None:
             report_pacing(self, self.clock)
         super().destroy_node()
 
-    # --- inputs ---------------------------------------------------------------------
-    def now_s(self) -> float:
-        """ROS time [s]."""
-        return now_seconds(self)
-
-    def poll_odometry(self, data: bytes | None, now: float) -> None:
-        """The newest odometry taken, ``data`` (None: none came), decoded (fast codec;
-        rclpy's deserializer for other layouts); a refused one holds p^v for
-        ``odom_timeout``. Its stamp is judged against ``now`` [s], the clock read after the
-        take (a tick preempted between its own clock reading and the take would otherwise
-        see a fresh stamp ahead of it)."""
-        if data is None:
-            return
-        try:
-            x, stamp = decode_odometry(data, self.odom_codec)
-        except Exception as exc:           # noqa: BLE001 - rclpy raises its own types
-            self.runtime.refuse_odometry('malformed', now)
-            self.log.warning('odometry malformed', f'odometry refused: {exc}')
-            return
-        problem = self.runtime.on_odometry(x, stamp, now)
-        if problem:
-            self.log.warning(f'odometry {problem[0]}', problem[1])
-
-    def poll_inputs(self, now: float) -> None:
-        """Take the newest neighbour message and goal (or wand pose) from their readers
-        (:class:`PolledStream`) and hand them to :meth:`on_neighbours` and
-        :meth:`on_goal` / :meth:`on_wand`; a message that does not deserialize is refused
-        there like any malformed one. Goals and wand poses are taken at most every
-        :data:`COMMAND_PERIOD` (a flood of them then costs the tick at most that rate of
-        decoding and admissibility checks)."""
-        data = self.neighbours_in.take()
-        if data is not None:
-            self.on_neighbours(data)
-        if now - self.command_taken_at < COMMAND_PERIOD:
-            return
-        self.command_taken_at = now
-        data = self.command_in.take()
-        if data is None:
-            return
-        try:
-            msg = deserialize_message(data, PoseStamped)
-        except Exception as exc:           # noqa: BLE001 - rclpy raises its own types
-            self.log.warning('command malformed', f'goal or wand pose refused ({exc})')
-            return
-        (self.on_wand if self.runtime.teleop else self.on_goal)(msg)
-
-    def on_goal(self, msg: PoseStamped) -> None:
-        """Keep the newest goal; :meth:`apply_inputs` decodes it on the next tick."""
-        self.pending_goal = msg
-
-    def on_wand(self, msg: PoseStamped) -> None:
-        """Keep the newest wand pose; :meth:`apply_inputs` applies it on the next tick."""
-        self.pending_wand = msg
-
-    def apply_inputs(self, now: float) -> None:
-        """Decode and apply the newest goal or wand pose (at most one of each per tick).
-        A malformed goal is refused with a warning and the last valid one kept."""
-        msg, self.pending_goal = self.pending_goal, None
-        if msg is not None:
-            try:
-                r, _ = reference_from_pose(msg)
-            except Exception as exc:       # noqa: BLE001 - a bad message never stops a node
-                self.log.warning('goal refused', f'goal refused ({exc}); kept the last '
-                                 'valid goal')
-            else:
-                if self.runtime.r is None or not np.array_equal(r, self.runtime.r):
-                    accepted, message = self.runtime.set_goal(r)
-                    if message:
-                        self.log.warning('goal inadmissible' if accepted else 'goal refused',
-                                         message)
-                    if accepted:
-                        self.log.info('goal', f'goal {np.round(r, 3).tolist()}')
-        msg, self.pending_wand = self.pending_wand, None
-        if msg is not None:
-            try:
-                wand, _ = reference_from_pose(msg)
-            except Exception as exc:       # noqa: BLE001
-                self.log.warning('wand refused', f'wand pose refused ({exc}); kept the last '
-                                 'valid one')
-                return
-            _, message = self.runtime.set_wand(wand[:3])
-            if message:
-                self.log.warning('wand refused', message)
-
-    def on_neighbours(self, msg: Float64MultiArray | bytes) -> None:
-        """Neighbour packets from the radio (serialized: the subscription is raw); a
-        refused message or row holds p^v for the neighbour timeout."""
-        now = self.now_s()
-        try:
-            ids, stamps, points = neighbours_from_message(
-                msg, velocities=self.runtime.governor.reference_filter.shares_velocities)
-        except Exception as exc:           # noqa: BLE001
-            self.runtime.neighbours.refuse('malformed', now)
-            self.log.warning('neighbours malformed', f'neighbour data refused: {exc}')
-            return
-        for cause, problem in self.runtime.on_neighbours(ids, stamps, points, now):
-            self.log.warning(f'neighbours {cause}', f'neighbour data refused: {problem}')
 
     # --- the 500 Hz tick: read, govern, publish ---------------------------------------
     def compile_tick(self) -> None:
@@ -486,43 +310,6 @@ class AgentNode(PollingNode):
         self.ticks += 1
         if self.ticks % self.diag_every == 0 and rt.last_output is not None:
             self.diag_pub.publish(self.diag_codec.encode(self.diagnostics_values(now)))
-
-    def status(self, now: float) -> DiagnosticStatus:
-        """This agent on ROS's /diagnostics: OK while it governs, WARN while it waits for
-        odometry or holds p^v (with the reason), and the last diagnostics as key/value
-        pairs (:data:`DIAGNOSTIC_FIELDS`, the same values as its derg_diagnostics array)."""
-        rt = self.runtime
-        out = DiagnosticStatus(name=self.get_fully_qualified_name(),
-                               hardware_id=body_frame(self.agent_id))
-        if rt.v is None:
-            out.level, out.message = DiagnosticStatus.WARN, (
-                f'waiting for odometry on {self.odom.topic}')
-        elif rt.hold_reason:
-            out.level, out.message = DiagnosticStatus.WARN, (
-                f'holding p^v (Delta = 0): {HOLD_REASONS[rt.hold_reason]}')
-        else:
-            out.level, out.message = DiagnosticStatus.OK, 'governing'
-        if rt.v is not None and rt.last_output is not None:
-            out.values = [KeyValue(key=k, value=f'{v:.6g}') for k, v in
-                          zip(DIAGNOSTIC_FIELDS, self.diagnostics_values(now).tolist())]
-        return out
-
-    def publish_status(self) -> None:
-        """Publish :meth:`status` on /diagnostics (every :data:`STATUS_PERIOD`)."""
-        now = self.now_s()
-        msg = DiagnosticArray(status=[self.status(now)])
-        msg.header.stamp = self.get_clock().now().to_msg()
-        self.status_pub.publish(msg)
-
-    def diagnostics_values(self, now: float) -> np.ndarray:
-        """This agent's row of the last governor output, in DIAGNOSTIC_FIELDS order."""
-        rt = self.runtime
-        row = rt.last_output.rows[rt.last_row].tolist()
-        return np.array([
-            *[row[k] for k in DIAGNOSTIC_OUTPUTS], rt.hold_reason,
-            now - rt.odom_stamp if math.isfinite(rt.odom_stamp) else math.inf,
-            np.count_nonzero(np.isfinite(rt.neighbours.stamp)), *rt.v.tolist(),
-            *silent_neighbour(rt, now)], dtype=float)
 
 
 def main(argv: list[str] | None = None) -> int:

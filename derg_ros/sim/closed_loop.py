@@ -18,7 +18,7 @@ from typing import NamedTuple
 
 import numpy as np
 
-from derg_ros.core.compiled import kernel
+from derg_ros.core.compiled import inline_kernel, kernel
 from derg_ros.core.control import PSC_OUT, PSC_OUT_VOLTAGES, PSC_WORK, pre_stabilizing_control_into
 from derg_ros.core.derg_step import GOVERNOR_WORK, OUT_PROJECTION, OUT_SIZE, OUT_V
 from derg_ros.core.governor import reference_filter_step_into
@@ -76,14 +76,14 @@ class Scratch(NamedTuple):
     now: np.ndarray
 
 
-@kernel
+@inline_kernel
 def _scratch(size: int) -> Scratch:
     return Scratch(np.empty(size), np.empty((size, 3)), np.empty(size), np.empty(size),
                    np.empty(GOVERNOR_WORK), np.empty(PSC_WORK), np.empty((6, STATE_DIM)),
                    np.empty(STATE_DIM), np.empty(3))
 
 
-@kernel
+@inline_kernel
 def _govern_world(w: int, kept: int, a: Agents, s: Running, g: Governing, radio_on: bool,
                   out: StepRows, tmp: Scratch) -> None:
     """One D-ERG step (Algorithm 1) of every agent of world ``w`` on the receivers' rows
@@ -109,7 +109,7 @@ def _govern_world(w: int, kept: int, a: Agents, s: Running, g: Governing, radio_
                 a.v[w, i, c] = a.r[w, i, c]
 
 
-@kernel
+@inline_kernel
 def _judge_world(w: int, a: Agents, s: Running, g: Governing, p: Plant, out: StepRows,
                  tmp: Scratch) -> None:
     """The running minima of world ``w``: pair distance, clearances (8)-(9)."""
@@ -124,7 +124,7 @@ def _judge_world(w: int, a: Agents, s: Running, g: Governing, p: Plant, out: Ste
         s.min_wall[w] = running_min(s.min_wall[w], tmp.now[WALL])
 
 
-@kernel
+@inline_kernel
 def _fly_agent(w: int, i: int, dt: float, a: Agents, s: Running, p: Plant, out: StepRows,
                tmp: Scratch) -> None:
     """The PSC (12)-(15) of agent i of world w, its voltages in the statistics, RK4 of
