@@ -15,13 +15,13 @@ from derg_ros.campaign.paper import FILTER_SETTINGS, settings_of_filters
 from derg_ros.config.files import config_dir
 from derg_ros.config.scenario import load_scenario
 from derg_ros.config.vehicle import load_vehicle_config
+from derg_ros.core import derg_step as peer_step
 from derg_ros.core.checks import ConfigError
 from derg_ros.core.governor import governor_step
 from derg_ros.core.governor_constants import FILTER_CODES, acceleration_box
 from derg_ros.core.model import hover_state
 from derg_ros.core.navigation import NEIGHBOUR_COLUMNS, NEIGHBOUR_VELOCITY, NeighbourSet
 from derg_ros.core.params import FILTERS, ErgParams, FilterParams
-from derg_ros.core.peers import step as peer_step
 from derg_ros.core.peers.bvc import buffered_cell_rows_into
 from derg_ros.core.peers.cbf import cbf_si_rows_into, nominal_velocity_into
 from derg_ros.core.peers.cbf_di import BOX_ROWS, cbf_di_reference_into, cbf_di_rows_into

@@ -1,8 +1,11 @@
-"""The explicit reference governor's step of one agent, Algorithm 1 lines 6-37, compiled:
-the Lyapunov level (16), the saturation DSM (47), (53) or (55) with the inner loop's bounds,
-the navigation field (25), the position DSMs (58), (61) and (64), Delta (39), the projected
-and speed-capped Euler step (20)-(21) and the yaw ERG (56). The row it writes is the
-``OUT_*`` layout; :mod:`derg_ros.core.governor` runs it over agents and worlds."""
+"""The reference filter's step of one agent, compiled: Algorithm 1 lines 6-37 for the
+D-ERG (:func:`governor_step_into`: the Lyapunov level (16), the saturation DSM (47), (53)
+or (55) with the inner loop's bounds, the navigation field (25), the position DSMs (58),
+(61) and (64), Delta (39), the projected and speed-capped Euler step (20)-(21) and the yaw
+ERG (56)), a peer of :mod:`derg_ros.core.peers` behind the same interface
+(:func:`peer_step_into`), and both over rows of agents (:func:`governor_rows`). The row
+each writes is the ``OUT_*`` layout; :mod:`derg_ros.core.governor` is the public interface
+over any leading axes."""
 
 from __future__ import annotations
 
@@ -22,7 +25,10 @@ from derg_ros.core.navigation import (
     navigation_field_into,
     smoothing,
 )
-from derg_ros.core.projection import project_step_into
+from derg_ros.core.peers.bvc import bvc_reference_into
+from derg_ros.core.peers.cbf import cbf_si_velocity_into
+from derg_ros.core.peers.cbf_di import BOX_ROWS, cbf_di_reference_into
+from derg_ros.core.projection import PROJECTION_HELD, project_step_into
 from derg_ros.core.safety_margin import (
     attitude_margin,
     block_quadratic,
@@ -204,3 +210,100 @@ def governor_step_into(x: np.ndarray, v: np.ndarray, r: np.ndarray, hold: bool,
     yaw_term = yaw_step_into(v, goal, inner, finite, c, h, rho, out)
     out[OUT_DELTA], out[OUT_DSM_S], out[OUT_DSM_W] = delta, dsm_s, dsm_w
     out[OUT_DSM_O], out[OUT_DSM_A], out[OUT_DSM_YAW] = dsm_o, dsm_a, yaw_term
+
+
+FILTER_DERG, FILTER_NF, FILTER_CBF_SI, FILTER_BVC, FILTER_CBF_DI, FILTER_ORCA = range(6)
+"""The kernel's codes of :data:`~derg_ros.core.params.FILTERS` (``FILTER_CODES``). ORCA's
+references are computed in Python (:mod:`derg_ros.core.peers.orca`); in the kernel its code
+holds v."""
+
+
+PEER_ROWS = BOX_ROWS
+"""Constraint rows a peer writes beyond one per wall, obstacle and neighbour slot (the
+second-order CBF's acceleration box): the scratch of a step has this many more."""
+
+
+@kernel
+def peer_step_into(x: np.ndarray, v: np.ndarray, r: np.ndarray, hold: bool,
+                   walls: np.ndarray, obstacles: np.ndarray, neighbours: np.ndarray,
+                   c: np.ndarray, h: float, out: np.ndarray, cons_h: np.ndarray,
+                   cons_n: np.ndarray, cons_m: np.ndarray, cons_s: np.ndarray) -> None:
+    """One step of a peer filter of :mod:`derg_ros.core.peers` with the governor's interface
+    and ``OUT_*`` row: ``OUT_V`` the next applied reference, ``OUT_RHO`` its velocity
+    [m/s], ``OUT_PROJECTION`` the QP's code, the DSM columns NaN (a peer has none) and
+    ``OUT_DELTA`` 1 (0 where it held). Bad input (non-finite state or goal) or ``hold``
+    (stale neighbour data) holds v, as the D-ERG does. The yaw reference is the goal's.
+    An unknown code holds v and reports ``PROJECTION_HELD``."""
+    code = c[0]['filter']
+    out[:] = np.nan
+    finite = inputs_finite(x, r, hold)
+    for k in range(4):
+        out[OUT_V + k] = v[k]
+    out[OUT_RHO:OUT_RHO + 4] = 0.0
+    out[OUT_DELTA] = 0.0
+    out[OUT_PROJECTION] = 0.0
+    if not finite:
+        return
+    velocity = out[OUT_RHO:OUT_RHO + 3]
+    if code == FILTER_CBF_SI:
+        out[OUT_PROJECTION] = cbf_si_velocity_into(v[0:3], r[0:3], walls, obstacles,
+                                                   neighbours, c, velocity, cons_h,
+                                                   cons_n, cons_m, cons_s)
+        for k in range(3):
+            out[OUT_V + k] = v[k] + velocity[k] * h
+    elif code == FILTER_BVC:
+        nxt = out[OUT_V:OUT_V + 3]
+        out[OUT_PROJECTION] = bvc_reference_into(x[0:3], v[0:3], r[0:3], walls, obstacles,
+                                                 neighbours, c, h, nxt, cons_h, cons_n,
+                                                 cons_m, cons_s)
+        for k in range(3):
+            velocity[k] = (nxt[k] - v[k]) / h
+    elif code == FILTER_CBF_DI:
+        nxt = out[OUT_V:OUT_V + 3]
+        out[OUT_PROJECTION] = cbf_di_reference_into(x[0:3], x[6:9], r[0:3], walls,
+                                                    obstacles, neighbours, c, nxt, cons_h,
+                                                    cons_n)
+        for k in range(3):
+            velocity[k] = (nxt[k] - v[k]) / h
+    else:
+        out[OUT_PROJECTION] = PROJECTION_HELD
+        return
+    out[OUT_DELTA] = 1.0
+    out[OUT_V + 3] = r[3]
+
+
+@kernel
+def reference_filter_step_into(x: np.ndarray, v: np.ndarray, r: np.ndarray, hold: bool,
+                               walls: np.ndarray, obstacles: np.ndarray,
+                               neighbours: np.ndarray, c: np.ndarray, h: float,
+                               out: np.ndarray, cons_h: np.ndarray, cons_n: np.ndarray,
+                               cons_m: np.ndarray, cons_s: np.ndarray, work: np.ndarray
+                               ) -> None:
+    """One step of the agent's reference filter: the D-ERG or NF-only
+    (:func:`governor_step_into`), or a peer (:func:`peer_step_into`), as ``c[0]['filter']``
+    says; same arguments and ``OUT_*`` row."""
+    if c[0]['filter'] <= FILTER_NF:
+        governor_step_into(x, v, r, hold, walls, obstacles, neighbours, c, h, out, cons_h,
+                           cons_n, cons_m, cons_s, work)
+    else:
+        peer_step_into(x, v, r, hold, walls, obstacles, neighbours, c, h, out, cons_h,
+                       cons_n, cons_m, cons_s)
+
+
+@kernel
+def governor_rows(x: np.ndarray, v: np.ndarray, r: np.ndarray, hold: np.ndarray,
+                   world_index: np.ndarray, walls: np.ndarray, obstacles: np.ndarray,
+                   neighbours: np.ndarray, c: np.ndarray, h: float, out: np.ndarray) -> None:
+    """:func:`reference_filter_step_into` of every row: states ``x`` (N, 12), references
+    ``v`` and goals ``r`` (N, 4), ``hold`` (N,), each row's packed world ``world_index``
+    (N,) into ``walls`` and ``obstacles``, packed neighbours (N, K, 8), constants ``c``,
+    step ``h`` [s], ``OUT_*`` rows into ``out`` (N, OUT_SIZE)."""
+    size = walls.shape[1] + obstacles.shape[1] + neighbours.shape[1] + PEER_ROWS
+    cons_h, cons_n = np.empty(size), np.empty((size, 3))
+    cons_m, cons_s = np.empty(size), np.empty(size)
+    work = np.empty(GOVERNOR_WORK)
+    for i in range(x.shape[0]):
+        w = world_index[i]
+        reference_filter_step_into(x[i], v[i], r[i], hold[i], walls[w], obstacles[w],
+                                   neighbours[i], c, h, out[i], cons_h, cons_n, cons_m,
+                                   cons_s, work)

@@ -14,9 +14,8 @@ from collections.abc import Iterator
 import numpy as np
 
 from derg_ros.core.admissible import admissible_reference
-from derg_ros.core.compiled import kernel, lead_of, rows
+from derg_ros.core.compiled import lead_of, rows
 from derg_ros.core.derg_step import (
-    GOVERNOR_WORK,
     OUT_DELTA,
     OUT_DSM_A,
     OUT_DSM_O,
@@ -27,7 +26,7 @@ from derg_ros.core.derg_step import (
     OUT_SIZE,
     OUT_V,
     OUT_VOLTAGES,
-    governor_step_into,
+    governor_rows,
 )
 from derg_ros.core.governor_constants import Governor
 from derg_ros.core.navigation import (
@@ -35,7 +34,6 @@ from derg_ros.core.navigation import (
     NeighbourSet,
     pack_neighbours,
 )
-from derg_ros.core.peers.step import FILTER_NF, PEER_ROWS, peer_step_into
 from derg_ros.core.world import PackedWorld, World, pack_world, world_index
 
 
@@ -77,43 +75,6 @@ class GovernorOutput:
 
     def __iter__(self) -> Iterator[np.ndarray]:
         return (getattr(self, name) for name in self._fields)
-
-
-@kernel
-def reference_filter_step_into(x: np.ndarray, v: np.ndarray, r: np.ndarray, hold: bool,
-                               walls: np.ndarray, obstacles: np.ndarray,
-                               neighbours: np.ndarray, c: np.ndarray, h: float,
-                               out: np.ndarray, cons_h: np.ndarray, cons_n: np.ndarray,
-                               cons_m: np.ndarray, cons_s: np.ndarray, work: np.ndarray
-                               ) -> None:
-    """One step of the agent's reference filter: the D-ERG or NF-only
-    (:func:`governor_step_into`), or a peer (:func:`peer_step_into`), as ``c[0]['filter']``
-    says; same arguments and ``OUT_*`` row."""
-    if c[0]['filter'] <= FILTER_NF:
-        governor_step_into(x, v, r, hold, walls, obstacles, neighbours, c, h, out, cons_h,
-                           cons_n, cons_m, cons_s, work)
-    else:
-        peer_step_into(x, v, r, hold, walls, obstacles, neighbours, c, h, out, cons_h,
-                       cons_n, cons_m, cons_s)
-
-
-@kernel
-def governor_rows(x: np.ndarray, v: np.ndarray, r: np.ndarray, hold: np.ndarray,
-                   world_index: np.ndarray, walls: np.ndarray, obstacles: np.ndarray,
-                   neighbours: np.ndarray, c: np.ndarray, h: float, out: np.ndarray) -> None:
-    """:func:`reference_filter_step_into` of every row: states ``x`` (N, 12), references
-    ``v`` and goals ``r`` (N, 4), ``hold`` (N,), each row's packed world ``world_index``
-    (N,) into ``walls`` and ``obstacles``, packed neighbours (N, K, 8), constants ``c``,
-    step ``h`` [s], ``OUT_*`` rows into ``out`` (N, OUT_SIZE)."""
-    size = walls.shape[1] + obstacles.shape[1] + neighbours.shape[1] + PEER_ROWS
-    cons_h, cons_n = np.empty(size), np.empty((size, 3))
-    cons_m, cons_s = np.empty(size), np.empty(size)
-    work = np.empty(GOVERNOR_WORK)
-    for i in range(x.shape[0]):
-        w = world_index[i]
-        reference_filter_step_into(x[i], v[i], r[i], hold[i], walls[w], obstacles[w],
-                                   neighbours[i], c, h, out[i], cons_h, cons_n, cons_m,
-                                   cons_s, work)
 
 
 class GovernorKernel:

@@ -16,7 +16,7 @@ same calls, in the same order, inside one compiled function:
 - :func:`~derg_ros.core.reanchor.sample_level` (is the state inside the certified set of v?),
 - :func:`~derg_ros.runtime.agent.own_hold_reason` and
   :func:`~derg_ros.runtime.agent.neighbour_and_governor_rows` (or
-  :func:`~derg_ros.core.governor.governor_rows` without agent constraints),
+  :func:`~derg_ros.core.derg_step.governor_rows` without agent constraints),
 - :func:`~derg_msgs_py.stream_codecs.encode_reference_into` (the p^v message's bytes).
 
 Only the common tick is fused. Anything the Python path would log or treat as an
@@ -39,8 +39,8 @@ import numpy as np
 from derg_msgs_py.fixed_layout import FixedLayoutCodec
 from derg_msgs_py.stream_codecs import encode_reference_into, odometry_state_into, odometry_values
 from derg_ros.core.compiled import inline_kernel, kernel
-from derg_ros.core.derg_step import OUT_SIZE, OUT_V
-from derg_ros.core.governor import GovernorOutput, governor_rows, output_of
+from derg_ros.core.derg_step import OUT_SIZE, OUT_V, governor_rows
+from derg_ros.core.governor import GovernorOutput, output_of
 from derg_ros.core.model import hover_state
 from derg_ros.core.reanchor import MISMATCH_LEVEL, level_block, sample_level
 from derg_ros.radio.receiver import HOLD_FLAG, QUIET_FLAG, TOO_CLOSE_FLAG
@@ -122,7 +122,7 @@ def step_rows(now: float, steps: int, dt: float, use_neighbours: bool, stamp: np
               flags: np.ndarray) -> None:
     """The batch's step of ``steps`` x ``dt`` [s] at ``now`` [s]: the neighbour rules and
     the governor (:func:`~derg_ros.runtime.agent.neighbour_and_governor_rows`) with agent
-    constraints, the governor alone (:func:`~derg_ros.core.governor.governor_rows`) without."""
+    constraints, the governor alone (:func:`~derg_ros.core.derg_step.governor_rows`) without."""
     h = steps * dt
     if use_neighbours:
         neighbour_and_governor_rows(now, stamp, received, heard, last_distance, delivered,

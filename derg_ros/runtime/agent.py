@@ -27,8 +27,8 @@ import numpy as np
 
 from derg_ros.core.admissible import admissible_reference
 from derg_ros.core.compiled import kernel
-from derg_ros.core.derg_step import OUT_DELTA, OUT_PROJECTION, OUT_V
-from derg_ros.core.governor import GovernorKernel, governor_rows, output_of
+from derg_ros.core.derg_step import OUT_DELTA, OUT_PROJECTION, OUT_V, governor_rows
+from derg_ros.core.governor import GovernorKernel, output_of
 from derg_ros.core.governor_constants import Governor
 from derg_ros.core.model import ATT, POS, hover_state
 from derg_ros.core.peers.orca import OrcaFilter, orca_references

@@ -20,8 +20,14 @@ import numpy as np
 
 from derg_ros.core.compiled import inline_kernel, kernel
 from derg_ros.core.control import PSC_OUT, PSC_OUT_VOLTAGES, PSC_WORK, pre_stabilizing_control_into
-from derg_ros.core.derg_step import GOVERNOR_WORK, OUT_PROJECTION, OUT_SIZE, OUT_V
-from derg_ros.core.governor import reference_filter_step_into
+from derg_ros.core.derg_step import (
+    GOVERNOR_WORK,
+    OUT_PROJECTION,
+    OUT_SIZE,
+    OUT_V,
+    PEER_ROWS,
+    reference_filter_step_into,
+)
 from derg_ros.core.governor_constants import Governor
 from derg_ros.core.instability import tilted_time_after, unstable_now
 from derg_ros.core.model import (
@@ -33,7 +39,6 @@ from derg_ros.core.model import (
     vehicle_vector,
 )
 from derg_ros.core.navigation import NEIGHBOUR_COLUMNS
-from derg_ros.core.peers.step import PEER_ROWS
 from derg_ros.core.projection import PROJECTION_HELD
 from derg_ros.core.rotation import tilt_of
 from derg_ros.core.verdicts import CRASH_TILT

@@ -3,7 +3,7 @@ governor's interface (issue 18, docs/peers.md).
 
 Each peer maps (state, applied reference, desired reference, world, neighbour data) to the
 next applied reference, like Algorithm 1; the same PSC (12)-(15) and 12-state physics with
-motor saturation then fly it. :func:`derg_ros.core.governor.reference_filter_step_into` picks
+motor saturation then fly it. :func:`derg_ros.core.derg_step.reference_filter_step_into` picks
 the filter from the constant vector, so the nodes and the batched simulator run every peer
 through the same compiled call as the D-ERG.
 
