@@ -77,7 +77,7 @@ def fly(scenario_path: Path, seconds: float, layout: str, cold_mb: float = 0.0
     from derg_ros.core.model import hover_state, rk4_step
     from derg_ros.nodes.derg_agent import AgentNode, compile_tick, tick_agents
     from derg_ros.nodes.streams import HandedStream
-    from derg_ros.runtime.agent import PaddedTables
+    from derg_ros.runtime.agent_step import PaddedTables
     from derg_ros.runtime.pacing import FixedRateClock
 
     scenario = load_scenario(scenario_path)
@@ -98,7 +98,10 @@ def fly(scenario_path: Path, seconds: float, layout: str, cold_mb: float = 0.0
     step = governor.GovernorKernel.step
     timed = Timed(step, spent, 'kernel', on)
     governor.GovernorKernel.step = lambda self, steps=1: timed(self, steps)   # a method again
-    from derg_ros.runtime import agent as agent_module
+    try:                              # where the batched step lives (older code: agent)
+        from derg_ros.runtime import agent_step as agent_module
+    except ImportError:
+        from derg_ros.runtime import agent as agent_module
     fused = getattr(agent_module, 'neighbour_and_governor_rows', None)
     if fused is not None:       # the neighbour rules and the step in one compiled call
         agent_module.neighbour_and_governor_rows = Timed(fused, spent, 'kernel', on)

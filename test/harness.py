@@ -111,7 +111,7 @@ class SwarmLoop:
         from derg_ros.config.scenario import load_scenario
         from derg_ros.core.control import Controller
         from derg_ros.core.model import hover_state
-        from derg_ros.runtime.agent import PaddedTables
+        from derg_ros.runtime.agent_step import PaddedTables
         from derg_ros.runtime.pacing import FixedRateClock
 
         self.scenario = load_scenario(scenario_path)

@@ -7,13 +7,8 @@ from conftest import SCENARIOS
 from derg_ros.config.scenario import load_scenario
 from derg_ros.core.model import hover_state
 from derg_ros.design.store import designed_governor
-from derg_ros.runtime.agent import (
-    HOLD_NEIGHBOURS,
-    HOLD_RADIO_QUIET,
-    AgentRuntime,
-    AgentSettings,
-    step_agents,
-)
+from derg_ros.runtime.agent import HOLD_NEIGHBOURS, HOLD_RADIO_QUIET, AgentRuntime, AgentSettings
+from derg_ros.runtime.agent_step import step_agents
 
 pytestmark = pytest.mark.unit
 
@@ -74,7 +69,7 @@ def rows_stepped(a, now, padding):
 def test_a_new_packet_reaches_the_next_step():
     """The padded neighbour arrays are reused between packets (500 Hz ticks, 100 Hz
     packets) and rebuilt after one: a neighbour that moves closer is seen at once."""
-    from derg_ros.runtime.agent import PaddedTables
+    from derg_ros.runtime.agent_step import PaddedTables
 
     scenario = load_scenario(SCENARIOS / 'fig12.yaml')
     gov = designed_governor(scenario.vehicle, scenario.gains, scenario.erg, agent_constraints=True)
@@ -102,7 +97,7 @@ def test_a_cbf_di_agent_keeps_the_shared_velocities_and_refuses_bad_ones():
     vehicle's unstable speed, are refused by cause. The agent ranges from its position."""
     from derg_ros.core.navigation import NEIGHBOUR_VELOCITY
     from derg_ros.core.params import FilterParams
-    from derg_ros.runtime.agent import PaddedTables
+    from derg_ros.runtime.agent_step import PaddedTables
 
     scenario = load_scenario(SCENARIOS / 'fig12.yaml', reference_filter='cbf_di')
     assert scenario.radio.policy == 'decentralized'

@@ -118,3 +118,22 @@ def test_running_min_is_numpys_minimum():
     for a in values:
         for b in values:
             assert np.array_equal(running_min(a, b), np.minimum(a, b), equal_nan=True)
+
+
+def test_the_step_hands_agents_and_running_in_their_records_field_order():
+    """ClosedLoop.step builds the Agents and Running tuples by position (a named tuple
+    costs numba's dispatcher more): their field order is the one it writes."""
+    import inspect
+
+    from derg_ros.sim.closed_loop import ClosedLoop
+    from derg_ros.sim.step_records import Agents, Running
+    assert Agents._fields == ('x', 'v', 'goal', 'r', 'sensed', 'governing', 'forces',
+                              'crashed', 'tilted', 'unstable')
+    assert Running._fields == ('min_pair', 'min_obstacle', 'min_wall', 'u_min', 'u_max',
+                               'projection_holds', 'saturated', 'agent_steps')
+    source = ' '.join(inspect.getsource(ClosedLoop.step).split())
+    assert ('(x, v, goal, r, x if sensed is None else sensed, self.governing, self.forces, '
+            'stats.crashed, stats.tilted_time, stats.unstable)') in source
+    assert ('(stats.min_pair_distance, stats.min_obstacle_clearance, '
+            'stats.min_wall_clearance, stats.u_min, stats.u_max, stats.projection_holds, '
+            'stats.saturated_steps, stats.agent_steps)') in source

@@ -25,7 +25,7 @@ from derg_msgs_py import WAND_TOPIC, goal_topic
 from derg_msgs_py.codecs import pose_from_reference
 from derg_msgs_py.qos import GOAL_PUB_QOS, WAND_QOS
 from derg_ros.core.compiled import compiled_signatures
-from derg_ros.nodes.lifecycle import compile_before_ready
+from derg_ros.nodes.tick_thread import compile_before_ready
 from derg_ros.nodes.derg_agent import AgentNode
 from derg_ros.nodes.derg_swarm import SwarmHost
 from derg_ros.nodes.radio_bridge import RadioBridge

@@ -307,7 +307,8 @@ def test_the_swarms_fused_tick_publishes_what_the_python_path_publishes(ros):
     takes the whole batch to the Python path and the rest are fused)."""
     from derg_ros.nodes.derg_agent import tick_agents
     from derg_ros.nodes.fused_tick import FusedTick
-    from derg_ros.runtime.agent import HOLD_NEIGHBOURS, HOLD_RADIO_QUIET, PaddedTables
+    from derg_ros.runtime.agent import HOLD_NEIGHBOURS, HOLD_RADIO_QUIET
+    from derg_ros.runtime.agent_step import PaddedTables
     from derg_ros.runtime.pacing import FixedRateClock
     sc = load_scenario(SCENARIOS / 'fig13.yaml')
     clock = FakeClock(100.0)

@@ -225,7 +225,7 @@ def test_realtime_priority_is_applied_to_every_thread_or_refused_with_the_fix():
     import sys
     code = (
         'import os, threading, time\n'
-        'from derg_ros.nodes.lifecycle import set_realtime_priority\n'
+        'from derg_ros.nodes.tick_thread import set_realtime_priority\n'
         't = threading.Thread(target=time.sleep, args=(2,)); t.start()\n'
         'ok, msg = set_realtime_priority(7)\n'
         'tids = [int(x) for x in os.listdir("/proc/self/task")]\n'
@@ -246,12 +246,12 @@ def test_realtime_priority_is_applied_to_every_thread_or_refused_with_the_fix():
 def test_a_refused_realtime_priority_names_the_missing_permission(monkeypatch):
     import os
 
-    from derg_ros.nodes import lifecycle
+    from derg_ros.nodes import tick_thread
 
     def refuse(*_):
         raise PermissionError(1, 'Operation not permitted')
     monkeypatch.setattr(os, 'sched_setscheduler', refuse)
-    applied, message = lifecycle.set_realtime_priority(10)
+    applied, message = tick_thread.set_realtime_priority(10)
     assert not applied and 'CAP_SYS_NICE' in message and 'normal priority' in message
 
 

@@ -61,7 +61,7 @@ def feed_odometry(node, x, stamp):
 
 
 def test_agent_waits_for_odometry_then_follows_goals(ros):
-    from derg_ros.runtime.agent import step_agents as step
+    from derg_ros.runtime.agent_step import step_agents as step
     node = make_agent()
     try:
         node.tick()
@@ -95,7 +95,8 @@ def test_agent_waits_for_odometry_then_follows_goals(ros):
 
 
 def test_agent_holds_on_stale_odometry_and_says_so(ros):
-    from derg_ros.runtime.agent import HOLD_ODOMETRY, step_agents
+    from derg_ros.runtime.agent import HOLD_ODOMETRY
+    from derg_ros.runtime.agent_step import step_agents
     node = make_agent()
     try:
         start = np.array([-3.2, 1.0, 1.0])
@@ -125,7 +126,8 @@ def test_agent_holds_on_stale_odometry_and_says_so(ros):
 
 
 def test_agent_holds_when_a_near_neighbour_falls_silent(ros):
-    from derg_ros.runtime.agent import HOLD_NEIGHBOURS, HOLD_NONE, step_agents
+    from derg_ros.runtime.agent import HOLD_NEIGHBOURS, HOLD_NONE
+    from derg_ros.runtime.agent_step import step_agents
     node = make_agent()
     try:
         start = np.array([-3.2, 1.0, 1.0])

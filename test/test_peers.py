@@ -486,7 +486,8 @@ def test_orca_head_on_on_the_physics_and_in_the_agent_runtime():
     computes the same reference as the simulator's filter for the same inputs."""
     pytest.importorskip('pyrvo')
     from derg_ros.core.peers.orca import OrcaFilter
-    from derg_ros.runtime.agent import AgentRuntime, AgentSettings, step_agents
+    from derg_ros.runtime.agent import AgentRuntime, AgentSettings
+    from derg_ros.runtime.agent_step import step_agents
     gov = peer_governor('orca', cylinders=True)
     walls = World(np.array([[1.0, 0, 0], [-1, 0, 0], [0, 1, 0], [0, -1, 0]]), np.full(4, 6.0),
                   np.zeros((0, 3)), np.zeros(0), np.zeros(0, bool))

@@ -1,4 +1,4 @@
-"""The tick out of rclpy's executor (:class:`~derg_ros.nodes.lifecycle.TickThread`): it
+"""The tick out of rclpy's executor (:class:`~derg_ros.nodes.tick_thread.TickThread`): it
 ticks on its own thread until stopped, does not chase deadlines it missed (the tick's
 FixedRateClock catches up), and hands an exception of the tick to the main thread."""
 
@@ -9,7 +9,7 @@ import time
 
 import pytest
 
-from derg_ros.nodes.lifecycle import TickThread
+from derg_ros.nodes.tick_thread import TickThread
 
 pytestmark = pytest.mark.unit
 

@@ -82,14 +82,8 @@ from derg_ros.nodes.parameters import (
 )
 from derg_ros.nodes.streams import CauseLog, PolledStream, PollingNode
 from derg_ros.radio.link import RadioParams, ticks_per_packet
-from derg_ros.runtime.agent import (
-    HOLD_REASONS,
-    AgentRuntime,
-    AgentSettings,
-    PaddedTables,
-    compile_step,
-    step_agents,
-)
+from derg_ros.runtime.agent import HOLD_REASONS, AgentRuntime, AgentSettings
+from derg_ros.runtime.agent_step import PaddedTables, compile_step, step_agents
 from derg_ros.runtime.pacing import FixedRateClock
 
 AGENT_CATCH_UP = 2
@@ -137,7 +131,7 @@ def tick_agents(agents: Sequence[AgentNode], clock: FixedRateClock, now: float, 
 def compile_tick(agents: Sequence[AgentNode]) -> None:
     """Every compiled function of :func:`tick_agents` called once before the node says
     ready (:func:`~derg_ros.nodes.lifecycle.run_node`): each agent's codecs on a message at
-    rest at its start, then the core's calls (:func:`~derg_ros.runtime.agent.compile_step`) on
+    rest at its start, then the core's calls (:func:`~derg_ros.runtime.agent_step.compile_step`) on
     fresh runtimes; the agents themselves are untouched and nothing is published."""
     for agent in agents:
         x = hover_state(agent.starts[agent.agent_id])

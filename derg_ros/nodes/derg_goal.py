@@ -32,14 +32,13 @@ from derg_ros.nodes.lifecycle import (
     PLAYER_SETTLE,
     PLAYER_WAIT,
     PLAYING,
-    StopRequest,
-    bounded_teardown,
     init_ros,
     now_seconds,
     unmatched_after,
 )
 from derg_ros.nodes.parameters import resolve_config
 from derg_ros.nodes.status import StatusPublisher
+from derg_ros.nodes.teardown import StopRequest, bounded_teardown
 
 REPEAT_PERIOD = 1.0
 """Current goals are published again every this many seconds [s]."""

@@ -41,7 +41,7 @@ from derg_ros.nodes.parameters import (
     resolve_config,
 )
 from derg_ros.radio.link import POLICIES
-from derg_ros.runtime.agent import PaddedTables
+from derg_ros.runtime.agent_step import PaddedTables
 
 
 class SwarmHost(Node):

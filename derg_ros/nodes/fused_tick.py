@@ -15,7 +15,7 @@ same calls, in the same order, inside one compiled function:
 - :func:`~derg_ros.runtime.agent.odometry_refusal` (the plausibility guard of the stamp and state),
 - :func:`~derg_ros.core.reanchor.sample_level` (is the state inside the certified set of v?),
 - :func:`~derg_ros.runtime.agent.own_hold_reason` and
-  :func:`~derg_ros.runtime.agent.neighbour_and_governor_rows` (or
+  :func:`~derg_ros.runtime.agent_step.neighbour_and_governor_rows` (or
   :func:`~derg_ros.core.derg_step.governor_rows` without agent constraints),
 - :func:`~derg_msgs_py.stream_codecs.encode_reference_into` (the p^v message's bytes).
 
@@ -45,15 +45,17 @@ from derg_ros.core.model import hover_state
 from derg_ros.core.reanchor import MISMATCH_LEVEL, level_block, sample_level
 from derg_ros.radio.receiver import HOLD_FLAG, QUIET_FLAG, TOO_CLOSE_FLAG
 from derg_ros.runtime.agent import (
-    COMPILE_STEPS,
     HOLD_NONE,
     ODOMETRY_ACCEPTED,
     AgentRuntime,
+    odometry_refusal,
+    own_hold_reason,
+)
+from derg_ros.runtime.agent_step import (
+    COMPILE_STEPS,
     PaddedTables,
     neighbour_and_governor_rows,
     neighbour_reason,
-    odometry_refusal,
-    own_hold_reason,
     primed_copies,
 )
 
@@ -121,7 +123,7 @@ def step_rows(now: float, steps: int, dt: float, use_neighbours: bool, stamp: np
               neighbours: np.ndarray, c: np.ndarray, out: np.ndarray,
               flags: np.ndarray) -> None:
     """The batch's step of ``steps`` x ``dt`` [s] at ``now`` [s]: the neighbour rules and
-    the governor (:func:`~derg_ros.runtime.agent.neighbour_and_governor_rows`) with agent
+    the governor (:func:`~derg_ros.runtime.agent_step.neighbour_and_governor_rows`) with agent
     constraints, the governor alone (:func:`~derg_ros.core.derg_step.governor_rows`) without."""
     h = steps * dt
     if use_neighbours:
@@ -139,8 +141,9 @@ def published_row(i: int, reason: int, use_neighbours: bool, flags: np.ndarray,
                   pv_offsets: np.ndarray, pv_stamp_at: np.ndarray, now: float,
                   pv_scratch: np.ndarray) -> int:
     """Agent i after the step: its hold reason (its own, else its neighbour flags'
-    :func:`~derg_ros.runtime.agent.neighbour_reason`, returned), its new v from row i of ``out``
-    into ``v_new`` (4,), and its p^v message stamped ``now`` [s] into ``pv_raw``."""
+    :func:`~derg_ros.runtime.agent_step.neighbour_reason`, returned), its new v from row i
+    of ``out`` into ``v_new`` (4,), and its p^v message stamped ``now`` [s] into
+    ``pv_raw``."""
     if use_neighbours and reason == HOLD_NONE and flags[i, HOLD_FLAG]:
         reason = neighbour_reason(flags[i, HOLD_FLAG], flags[i, TOO_CLOSE_FLAG],
                                   flags[i, QUIET_FLAG])
@@ -426,12 +429,12 @@ def compile_fused_tick(runtimes: Sequence[AgentRuntime], *,
                        odom_codecs: Sequence[FixedLayoutCodec], pv_codec: FixedLayoutCodec,
                        positions: dict[int, np.ndarray]) -> None:
     """The fused tick of ``runtimes`` (:class:`FusedTick`: one agent's kernel or the
-    batch's) called once for each of :data:`~derg_ros.runtime.agent.COMPILE_STEPS`, with and
-    without taken odometry, on fresh runtimes of the same settings and governor (the
-    runtimes given are untouched; the codecs' buffers are scratch):
-    :func:`~derg_ros.runtime.agent.primed_copies` of them at ``positions``, then odometry at rest
-    at each start. So that numba compiles it (or loads it from its cache) before the node
-    says ready."""
+    batch's) called once for each of :data:`~derg_ros.runtime.agent_step.COMPILE_STEPS`,
+    with and without taken odometry, on fresh runtimes of the same settings and governor
+    (the runtimes given are untouched; the codecs' buffers are scratch):
+    :func:`~derg_ros.runtime.agent_step.primed_copies` of them at ``positions``, then
+    odometry at rest at each start. So that numba compiles it (or loads it from its cache)
+    before the node says ready."""
     copies = primed_copies(runtimes, positions=positions)
     dt = copies[0].governor.erg.dt
     fused = FusedTick(copies, odom_codecs=odom_codecs, pv_codec=pv_codec,

@@ -16,8 +16,8 @@ import time
 from pathlib import Path
 
 from derg_ros.config.files import config_dir
-from derg_ros.nodes.lifecycle import STACKS_SIGNAL
 from derg_ros.nodes.status import StatusListener
+from derg_ros.nodes.teardown import STACKS_SIGNAL
 
 FASTDDS_PROFILE = 'fastdds_shm.xml'
 """The Fast DDS profile of config/ that the nodes of a one-host run get (shared memory with a

@@ -27,14 +27,13 @@ from derg_ros.nodes.lifecycle import (
     PLAYER_SETTLE,
     PLAYER_WAIT,
     PLAYING,
-    StopRequest,
-    bounded_teardown,
     init_ros,
     now_seconds,
     unmatched_after,
 )
 from derg_ros.nodes.parameters import resolve_config
 from derg_ros.nodes.status import StatusPublisher
+from derg_ros.nodes.teardown import StopRequest, bounded_teardown
 
 KEYS = {'w': (0, 1.0), 's': (0, -1.0), 'a': (1, 1.0), 'd': (1, -1.0), 'r': (2, 1.0),
         'f': (2, -1.0)}

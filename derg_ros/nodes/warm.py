@@ -39,9 +39,9 @@ def warm(*, quiet: bool = False) -> int:
     from derg_ros.config.files import config_dir
     from derg_ros.core.compiled import compiled_signatures, uncached_functions
     from derg_ros.nodes.derg_swarm import SwarmHost
-    from derg_ros.nodes.lifecycle import compile_before_ready
     from derg_ros.nodes.radio_bridge import RadioBridge
     from derg_ros.nodes.sim_world import SimWorld
+    from derg_ros.nodes.tick_thread import compile_before_ready
 
     if not quiet:
         print(f'derg_warm: {uncached_functions()} compiled functions lack a copy in '

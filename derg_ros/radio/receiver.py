@@ -309,8 +309,8 @@ class NeighbourTable:
     """One receiver's record of its neighbours (the ``derg_agent`` side of the radio).
 
     Slots are created as agent ids of the scenario are first heard. :meth:`receive` checks
-    and stores a packet; :func:`derg_ros.runtime.agent.step_agents` stacks the tables of the agents
-    it steps and applies :func:`neighbour_rows` to all of them at once.
+    and stores a packet; :func:`derg_ros.runtime.agent_step.step_agents` stacks the tables
+    of the agents it steps and applies :func:`neighbour_rows` to all of them at once.
 
     Refused (each counted in :attr:`refusals` by cause, and :attr:`refused_at` set, which
     holds the receiver for one ``timeout``): a message of more than

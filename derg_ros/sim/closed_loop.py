@@ -14,8 +14,6 @@ costs one call instead of some sixty numpy calls on small arrays.
 
 from __future__ import annotations
 
-from typing import NamedTuple
-
 import numpy as np
 
 from derg_ros.core.compiled import inline_kernel, kernel
@@ -54,7 +52,7 @@ from derg_ros.radio.channel import RadioState
 from derg_ros.radio.link import RadioParams
 from derg_ros.radio.receiver import HOLD_FLAG, neighbour_rows_into
 from derg_ros.sim.stats import BatchStats
-from derg_ros.sim.step_records import Agents, Governing, Plant, Receivers, Running, StepRows
+from derg_ros.sim.step_records import Governing, Plant, Receivers, StepRows
 
 _tilt = kernel(tilt_of)
 
@@ -67,156 +65,120 @@ def running_min(previous: float, value: float) -> float:
     return value if value < previous else previous
 
 
-class Scratch(NamedTuple):
-    """Work space of one step, allocated once a step."""
-
-    cons_h: np.ndarray
-    cons_n: np.ndarray
-    cons_m: np.ndarray
-    cons_s: np.ndarray
-    work: np.ndarray
-    psc_work: np.ndarray
-    rk4_work: np.ndarray
-    x_next: np.ndarray
-    now: np.ndarray
-
-
-@inline_kernel
-def _scratch(size: int) -> Scratch:
-    return Scratch(np.empty(size), np.empty((size, 3)), np.empty(size), np.empty(size),
-                   np.empty(GOVERNOR_WORK), np.empty(PSC_WORK), np.empty((6, STATE_DIM)),
-                   np.empty(STATE_DIM), np.empty(3))
-
-
-@inline_kernel
-def _govern_world(w: int, kept: int, a: Agents, s: Running, g: Governing, radio_on: bool,
-                  out: StepRows, tmp: Scratch) -> None:
-    """One D-ERG step (Algorithm 1) of every agent of world ``w`` on the receivers' rows
-    ``out.nb`` (``kept`` of them): v from the governor, or v = r without it."""
-    n = a.x.shape[1]
-    for i in range(n):
-        row = w * n + i
-        if g.on and not a.governing[w, i]:
-            continue                          # its governor stopped: v is held
-        if g.on:
-            hold = out.flags[row, HOLD_FLAG] if radio_on else False
-            reference_filter_step_into(
-                a.sensed[w, i], a.v[w, i], a.goal[w, i], hold, g.walls[g.index[row]],
-                g.obstacles[g.index[row]], out.nb[row, :kept], g.constants, g.dt,
-                out.gov_out[row], tmp.cons_h, tmp.cons_n, tmp.cons_m, tmp.cons_s, tmp.work)
-            if out.gov_out[row, OUT_PROJECTION] == PROJECTION_HELD:
-                s.projection_holds[w] += 1
-            if not a.crashed[w, i]:
-                for c in range(4):
-                    a.v[w, i, c] = out.gov_out[row, OUT_V + c]
-        else:
-            for c in range(4):
-                a.v[w, i, c] = a.r[w, i, c]
-
-
-@inline_kernel
-def _judge_world(w: int, a: Agents, s: Running, g: Governing, p: Plant, out: StepRows,
-                 tmp: Scratch) -> None:
-    """The running minima of world ``w``: pair distance, clearances (8)-(9)."""
-    world = g.index[w * a.x.shape[1]]         # the agents of one world share its walls
-    clearance_minima_into(a.x[w], g.walls[world], g.obstacles[world], p.radius,
-                          p.cylinder, tmp.now)
-    out.pairs[w] = tmp.now[PAIR]
-    s.min_pair[w] = running_min(s.min_pair[w], tmp.now[PAIR])
-    if g.obstacles.shape[1]:
-        s.min_obstacle[w] = running_min(s.min_obstacle[w], tmp.now[OBSTACLE])
-    if g.walls.shape[1]:
-        s.min_wall[w] = running_min(s.min_wall[w], tmp.now[WALL])
-
-
-@inline_kernel
-def _fly_agent(w: int, i: int, dt: float, a: Agents, s: Running, p: Plant, out: StepRows,
-               tmp: Scratch) -> None:
-    """The PSC (12)-(15) of agent i of world w, its voltages in the statistics, RK4 of
-    (3)-(4) and the verdicts of :mod:`derg_ros.core.verdicts`."""
-    row = w * a.x.shape[1] + i
-    pre_stabilizing_control_into(a.sensed[w, i], a.v[w, i], p.psc_constants,
-                                 p.mixer_inverse, out.psc_out[row], tmp.psc_work)
-    plant = p.vehicles[w, i]
-    clipped = False
-    for c in range(4):
-        u = out.psc_out[row, PSC_OUT_VOLTAGES + c]
-        s.u_min[w] = running_min(s.u_min[w], u)
-        s.u_max[w] = -running_min(-s.u_max[w], -u)
-        clipped = clipped or u < plant[VEHICLE_U_MIN] or u > plant[VEHICLE_U_MAX]
-    if not a.crashed[w, i]:                   # a crashed agent's motors are off
-        s.agent_steps[w] += 1
-        if clipped:
-            s.saturated[w] += 1
-    x_next = tmp.x_next
-    rk4_into(a.x[w, i], out.psc_out[row, PSC_OUT_VOLTAGES:PSC_OUT_VOLTAGES + 4],
-             a.forces[w, i], dt, plant, p.mixers[w, i], x_next, tmp.rk4_work)
-    finite = True
-    for c in range(STATE_DIM):
-        finite = finite and np.isfinite(x_next[c])
-    tilt = _tilt(x_next[3], x_next[4])
-    a.crashed[w, i] = a.crashed[w, i] or not finite or tilt > CRASH_TILT
-    a.tilted[w, i] = tilted_time_after(a.tilted[w, i], tilt, dt)
-    speed = np.sqrt(x_next[6] * x_next[6] + x_next[7] * x_next[7] + x_next[8] * x_next[8])
-    a.unstable[w, i] = a.unstable[w, i] or unstable_now(a.tilted[w, i], speed, finite,
-                                                        a.crashed[w, i])
-    if not a.crashed[w, i]:
-        for c in range(STATE_DIM):
-            a.x[w, i, c] = x_next[c]
-
-
 @kernel
-def _receiver_rows(t: float, own: np.ndarray, radio: Receivers, cylinder: bool,
+def _receiver_rows(t: float, own: np.ndarray, receivers: tuple, cylinder: bool,
                    nb: np.ndarray, flags: np.ndarray) -> int:
     """:func:`neighbour_rows_into` of every receiver at its point ``own`` (M, N, >= 3):
     its applied reference, or its sensed state where the filter uses the positions
     themselves (compact rows into ``nb`` (M N, N, 8), flags into ``flags`` (M N, 3));
-    returns the most used slots of any receiver."""
+    ``receivers``: :class:`~derg_ros.sim.step_records.Receivers` as a plain tuple. Returns
+    the most used slots of any receiver."""
+    (_, stamp, received, heard, last_distance, delivered, radius, timeout, decentralized,
+     s_a, _, speed_bound) = receivers
     m, n = own.shape[0], own.shape[1]
     age = np.empty(n)
     most = 0
     for w in range(m):
         for i in range(n):
             for q in range(n):
-                age[q] = t - radio.delivered[w, i, q]
+                age[q] = t - delivered[w, i, q]
             most = max(most, neighbour_rows_into(
-                t, radio.stamp[w, i], radio.received[w, i], radio.heard[w, i],
-                radio.last_distance[w, i], age, np.nan, own[w, i, 0:3], radio.radius,
-                radio.timeout, radio.decentralized, radio.s_a, radio.speed_bound, cylinder,
-                True, nb[w * n + i], flags[w * n + i]))
+                t, stamp[w, i], received[w, i], heard[w, i], last_distance[w, i], age,
+                np.nan, own[w, i, 0:3], radius, timeout, decentralized, s_a, speed_bound,
+                cylinder, True, nb[w * n + i], flags[w * n + i]))
     return most
+
+
+@inline_kernel
+def _world_minima(w: int, x: np.ndarray, index: np.ndarray, walls: np.ndarray,
+                  obstacles: np.ndarray, radius: float, cylinder: bool, now: np.ndarray,
+                  pairs: np.ndarray, min_pair: np.ndarray, min_obstacle: np.ndarray,
+                  min_wall: np.ndarray) -> None:
+    """World ``w``'s pair distance (into ``pairs``) and the running minima of it and of
+    the clearances (8)-(9) of its agents (``now``: scratch of 3)."""
+    world = index[w * x.shape[1]]             # the agents of one world share its walls
+    clearance_minima_into(x[w], walls[world], obstacles[world], radius, cylinder, now)
+    pairs[w] = now[PAIR]
+    min_pair[w] = running_min(min_pair[w], now[PAIR])
+    if obstacles.shape[1]:
+        min_obstacle[w] = running_min(min_obstacle[w], now[OBSTACLE])
+    if walls.shape[1]:
+        min_wall[w] = running_min(min_wall[w], now[WALL])
 
 
 @kernel
 def closed_loop_step(t: float, agents: tuple, running: tuple, governing: tuple,
                      receivers: tuple, plant: tuple, rows: tuple) -> None:
-    """One step dt at time t of M worlds x N agents, in place: the agents and the running
-    statistics, and the rows for recording. Each record of :mod:`derg_ros.sim.step_records`
-    (:class:`~derg_ros.sim.step_records.Agents`, ``Running``, ``Governing``, ``Receivers``,
-    ``Plant``, ``StepRows``) comes as the plain tuple of its fields (numba dispatches a
-    plain tuple in its C fast path, a named tuple through Python: 7 us more a call) and
-    is named again here.
-
-    First the receivers' rows of every agent (:func:`_receiver_rows`, with
-    ``Receivers.on``); then, world by world, the governors (:func:`_govern_world`), the
-    running minima of the clearances (:func:`_judge_world`) and each agent's PSC and RK4
-    step (:func:`_fly_agent`). A crashed agent keeps its v and x (it is frozen); its rule
-    is still evaluated, as the numpy loop did.
-    """
-    a, s, g = Agents(*agents), Running(*running), Governing(*governing)
-    radio, p, out = Receivers(*receivers), Plant(*plant), StepRows(*rows)
-    m, n = a.x.shape[0], a.x.shape[1]
+    """One step dt at time t of M worlds x N agents, in place: the receivers' rows, then
+    world by world each agent's D-ERG step (Algorithm 1; v = r without the governor), the
+    world's minima (:func:`_world_minima`) and each agent's PSC (12)-(15), voltages, RK4
+    of (3)-(4) and verdicts. The records of :mod:`derg_ros.sim.step_records` come as plain
+    tuples, unpacked by position once: numba dispatches them in its C fast path, and
+    named-tuple fields read in the loops measured 30 % slower. A crashed agent keeps its v
+    and x (frozen); its rule is still evaluated, as the numpy loop did."""
+    x, v, goal, r, sensed, governs, forces, crashed, tilted, unstable = agents
+    min_pair, min_obstacle, min_wall, u_min, u_max, holds, saturated, agent_steps = running
+    governor_on, dt, constants, index, walls, obstacles = governing
+    psc_constants, mixer_inverse, vehicles, mixers, radius, cylinder = plant
+    nb, flags, gov_out, psc_out, pairs = rows
+    m, n = x.shape[0], x.shape[1]
     kept = 0
-    if g.on and radio.on:
-        most = _receiver_rows(t, a.sensed if radio.own_positions else a.v, radio, p.cylinder,
-                              out.nb, out.flags)
-        kept = min(n, max(1, most))
-    tmp = _scratch(g.walls.shape[1] + g.obstacles.shape[1] + n + PEER_ROWS)
+    if governor_on and receivers[0]:
+        kept = min(n, max(1, _receiver_rows(t, sensed if receivers[10] else v, receivers,
+                                            cylinder, nb, flags)))
+    size = walls.shape[1] + obstacles.shape[1] + n + PEER_ROWS
+    cons_h, cons_n = np.empty(size), np.empty((size, 3))
+    cons_m, cons_s = np.empty(size), np.empty(size)
+    work, psc_work = np.empty(GOVERNOR_WORK), np.empty(PSC_WORK)
+    rk4_work, x_next, now = np.empty((6, STATE_DIM)), np.empty(STATE_DIM), np.empty(3)
     for w in range(m):
-        _govern_world(w, kept, a, s, g, radio.on, out, tmp)
-        _judge_world(w, a, s, g, p, out, tmp)
         for i in range(n):
-            _fly_agent(w, i, g.dt, a, s, p, out, tmp)
+            row = w * n + i
+            if governor_on and not governs[w, i]:
+                continue                      # its governor stopped: v is held
+            if not governor_on:
+                for c in range(4):
+                    v[w, i, c] = r[w, i, c]
+                continue
+            hold = flags[row, HOLD_FLAG] if receivers[0] else False
+            reference_filter_step_into(
+                sensed[w, i], v[w, i], goal[w, i], hold, walls[index[row]],
+                obstacles[index[row]], nb[row, :kept], constants, dt, gov_out[row],
+                cons_h, cons_n, cons_m, cons_s, work)
+            holds[w] += gov_out[row, OUT_PROJECTION] == PROJECTION_HELD
+            if not crashed[w, i]:
+                for c in range(4):
+                    v[w, i, c] = gov_out[row, OUT_V + c]
+        _world_minima(w, x, index, walls, obstacles, radius, cylinder, now, pairs, min_pair,
+                      min_obstacle, min_wall)
+        for i in range(n):
+            row = w * n + i
+            pre_stabilizing_control_into(sensed[w, i], v[w, i], psc_constants,
+                                         mixer_inverse, psc_out[row], psc_work)
+            vehicle, clipped = vehicles[w, i], False
+            for c in range(4):
+                u = psc_out[row, PSC_OUT_VOLTAGES + c]
+                u_min[w] = running_min(u_min[w], u)
+                u_max[w] = -running_min(-u_max[w], -u)
+                clipped = clipped or u < vehicle[VEHICLE_U_MIN] or u > vehicle[VEHICLE_U_MAX]
+            if not crashed[w, i]:             # a crashed agent's motors are off
+                agent_steps[w] += 1
+                saturated[w] += clipped
+            rk4_into(x[w, i], psc_out[row, PSC_OUT_VOLTAGES:PSC_OUT_VOLTAGES + 4],
+                     forces[w, i], dt, vehicle, mixers[w, i], x_next, rk4_work)
+            finite = True
+            for c in range(STATE_DIM):
+                finite = finite and np.isfinite(x_next[c])
+            tilt = _tilt(x_next[3], x_next[4])
+            crashed[w, i] = crashed[w, i] or not finite or tilt > CRASH_TILT
+            tilted[w, i] = tilted_time_after(tilted[w, i], tilt, dt)
+            speed = np.sqrt(x_next[6] * x_next[6] + x_next[7] * x_next[7]
+                            + x_next[8] * x_next[8])
+            unstable[w, i] = unstable[w, i] or unstable_now(tilted[w, i], speed, finite,
+                                                            crashed[w, i])
+            if not crashed[w, i]:
+                for c in range(STATE_DIM):
+                    x[w, i, c] = x_next[c]
 
 
 class ClosedLoop:
@@ -243,9 +205,26 @@ class ClosedLoop:
         """S_a of the receiver's worst-case point (38) of a shared position
         (:meth:`~derg_ros.core.params.FilterParams.worst_case_s_a`)."""
         self.radius = float(gov.vehicle.radius)
-        """The agents' true radius R_a [m] that the clearances and pair distances are
-        judged with (a hardened governor plans with a larger one)."""
         self.resize(packed, m)
+
+    @property
+    def radius(self) -> float:
+        """The agents' true radius R_a [m] that the clearances and pair distances are
+        judged with (a hardened governor plans with a larger one; a fault of
+        :mod:`derg_ros.sim.faults` sets the true vehicle's)."""
+        return self._radius
+
+    @radius.setter
+    def radius(self, value: float) -> None:
+        self._radius = float(value)
+        self.plant_record = self.plant_of()
+
+    def plant_of(self) -> tuple:
+        """:class:`~derg_ros.sim.step_records.Plant` of this batch, as a plain tuple."""
+        gov = self.gov
+        return tuple(Plant(gov.controller.constants, gov.controller.mixer_inverse,
+                           self.vehicles, self.mixers, self._radius,
+                           bool(gov.agents_are_cylinders)))
 
     def keep_worlds(self, packed: PackedWorld, keep: np.ndarray) -> None:
         """Only the worlds of the (M,) mask ``keep``, now packed as ``packed``."""
@@ -275,6 +254,10 @@ class ClosedLoop:
             self.nb, self.flags.reshape(m * n, 3), self.governed.reshape(m * n, OUT_SIZE),
             self.psc.reshape(m * n, PSC_OUT), self.pairs))
         """:class:`~derg_ros.sim.step_records.StepRows` of this batch, as a plain tuple."""
+        self.plant_record = self.plant_of()
+        self._receivers_of: RadioState | None = None
+        self._receivers_stamp: np.ndarray | None = None
+        self._receivers = self.receivers_record(None)
 
     def step(self, t: float, x: np.ndarray, v: np.ndarray, goal: np.ndarray, r: np.ndarray,
              stats: BatchStats, state: RadioState | None,
@@ -282,25 +265,31 @@ class ClosedLoop:
         """One step at t: ``x``, ``v`` and ``stats`` in place (:func:`closed_loop_step`);
         ``state`` has had this step's :meth:`~derg_ros.radio.channel.RadioState.update`;
         ``sensed`` (M, N, 12) is the odometry the governor and the PSC read (None: ``x``)."""
-        gov, erg, radio = self.gov, self.gov.erg, self.radio
-        r_ = state if state is not None else _NO_RADIO
+        if state is not self._receivers_of or (state is not None
+                                               and state.stamp is not self._receivers_stamp):
+            self._receivers = self.receivers_record(state)
+        # Agents and Running as plain tuples in their records' field order (built each
+        # step: a retirement or a fault hands new arrays)
         closed_loop_step(
             float(t),
-            tuple(Agents(x, v, goal, r, x if sensed is None else sensed, self.governing,
-                         self.forces, stats.crashed, stats.tilted_time, stats.unstable)),
-            tuple(Running(stats.min_pair_distance, stats.min_obstacle_clearance,
-                          stats.min_wall_clearance, stats.u_min, stats.u_max,
-                          stats.projection_holds, stats.saturated_steps, stats.agent_steps)),
-            self.governing_record,
-            tuple(Receivers(state is not None, r_.stamp, r_.received, r_.heard,
-                            r_.last_distance, r_.delivered, float(r_.radius),
-                            float(radio.timeout), radio.policy == 'decentralized',
-                            float(self.worst_case_s_a),
-                            bool(gov.reference_filter.shares_positions),
-                            float(erg.speed_bound))),
-            tuple(Plant(gov.controller.constants, gov.controller.mixer_inverse, self.vehicles,
-                        self.mixers, self.radius, bool(gov.agents_are_cylinders))),
-            self.rows_record)
+            (x, v, goal, r, x if sensed is None else sensed, self.governing, self.forces,
+             stats.crashed, stats.tilted_time, stats.unstable),
+            (stats.min_pair_distance, stats.min_obstacle_clearance, stats.min_wall_clearance,
+             stats.u_min, stats.u_max, stats.projection_holds, stats.saturated_steps,
+             stats.agent_steps),
+            self.governing_record, self._receivers, self.plant_record, self.rows_record)
+
+    def receivers_record(self, state: RadioState | None) -> tuple:
+        """:class:`~derg_ros.sim.step_records.Receivers` of ``state`` (None: no radio), as a
+        plain tuple; kept until the radio's arrays change (a retirement)."""
+        gov, erg, radio = self.gov, self.gov.erg, self.radio
+        r_ = state if state is not None else _NO_RADIO
+        self._receivers_of, self._receivers_stamp = state, r_.stamp
+        return tuple(Receivers(
+            state is not None, r_.stamp, r_.received, r_.heard, r_.last_distance,
+            r_.delivered, float(r_.radius), float(radio.timeout),
+            radio.policy == 'decentralized', float(self.worst_case_s_a),
+            bool(gov.reference_filter.shares_positions), float(erg.speed_bound)))
 
 
 class _Silent:
