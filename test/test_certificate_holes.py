@@ -178,7 +178,8 @@ def test_the_inner_loop_bounds_stop_the_reference():
 def test_the_attitude_set_is_read_from_the_erg_mapping():
     """``erg.attitude_set``: false for the paper's DSMs alone, a mapping overrides single
     bounds, a misspelt bound is refused with its name."""
-    from derg_ros.core.params import AttitudeSet, parse_erg
+    from derg_ros.core.param_parsers import parse_erg
+    from derg_ros.core.params import AttitudeSet
     assert parse_erg({}).attitude_set == AttitudeSet()
     assert parse_erg({'attitude_set': False}).attitude_set is None
     assert parse_erg({'attitude_set': {'yaw_rate': 0.4}}).attitude_set == AttitudeSet(

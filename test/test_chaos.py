@@ -121,7 +121,7 @@ def test_an_agent_killed_mid_flight_is_reported_and_the_others_keep_clear(tmp_pa
 
 def received(out: Path, topic: str) -> tuple[np.ndarray, list[bytes]]:
     """Receive times [s] and payloads of one topic in run.mcap."""
-    from derg_msgs_py.mcap_log import read_log
+    from derg_msgs_py.mcap_read import read_log
     t, data = [], []
     for name, _, log_time, payload in read_log(str(out / 'run.mcap')):
         if name == topic:
@@ -163,7 +163,7 @@ def test_a_stalled_sim_world_makes_every_agent_hold_then_resume(tmp_path, ros_do
     from derg_msgs_py.codecs import DIAGNOSTIC_FIELDS
     from derg_msgs_py.fixed_layout import pose_codec
     from derg_msgs_py.stream_codecs import decode_reference
-    from derg_ros.tools.log_summary import long_holds
+    from derg_ros.tools.log_figures import long_holds
 
     out = tmp_path / 'stop'
 
@@ -227,7 +227,7 @@ def test_a_stalled_sim_world_makes_every_agent_hold_then_resume(tmp_path, ros_do
 def test_a_killed_derg_run_leaves_no_node_running_and_a_readable_log(tmp_path, ros_domain):
     """kill -9 of derg_run itself: its nodes get SIGTERM from the kernel (PR_SET_PDEATHSIG)
     and stop as on a Ctrl-C, none runs on as an orphan, and the recorder closes its log."""
-    from derg_msgs_py.mcap_log import log_is_complete
+    from derg_msgs_py.mcap_read import log_is_complete
     out = tmp_path / 'orphans'
     run = start_run(out, ros_domain, duration=30.0)
     pids: dict[str, int] = {}

@@ -98,7 +98,7 @@ def test_derg_sim_and_derg_run_take_the_same_radio_and_filter_options():
 
 @pytest.mark.unit
 def test_the_radio_overrides_replace_the_scenarios_and_are_checked():
-    from derg_ros.config.scenario import with_overrides
+    from derg_ros.config.overrides import with_overrides
     from derg_ros.core.checks import ConfigError
     scenario = load_scenario(SCENARIOS / 'swarm3.yaml')
     assert with_overrides(scenario) == scenario

@@ -324,11 +324,8 @@ def test_margin_is_the_first_colliding_level_and_undefined_when_the_baseline_col
         tmp_path):
     """Hand-made rows: the margin is the first level with C > 0, 'none in R runs' under
     the fewest runs of a level, and no margin at all where the no-fault row collides."""
-    from derg_ros.campaign.fault_runs import (
-        fault_runs_file,
-        format_fault_markdown,
-        format_fault_table,
-    )
+    from derg_ros.campaign.fault_runs import fault_runs_file
+    from derg_ros.campaign.fault_tables import format_fault_markdown, format_fault_table
     from derg_ros.campaign.store import append_rows
     from derg_ros.sim.faults import Fault
 
@@ -403,7 +400,8 @@ def test_pack_fault_runs_puts_each_class_in_its_own_archive_and_unpacks_bit_for_
 def test_versus_table_puts_plain_beside_hardened_level_by_level(tmp_path):
     """Hand-made rows in two stores: each cell reads plain -> hardened, and a level that
     only one store ran is left out."""
-    from derg_ros.campaign.fault_runs import fault_runs_file, format_versus_markdown
+    from derg_ros.campaign.fault_runs import fault_runs_file
+    from derg_ros.campaign.fault_tables import format_versus_markdown
     from derg_ros.campaign.store import append_rows
     from derg_ros.sim.faults import Fault
 

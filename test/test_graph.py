@@ -174,7 +174,8 @@ def test_a_log_cut_short_is_still_read(tmp_path):
     from rclpy.serialization import serialize_message
 
     from derg_msgs_py.codecs import pose_from_reference
-    from derg_msgs_py.mcap_log import McapLog, read_log
+    from derg_msgs_py.mcap_log import McapLog
+    from derg_msgs_py.mcap_read import read_log
     path = tmp_path / 'cut.mcap'
     with path.open('wb') as fh:
         log = McapLog(fh)
@@ -191,7 +192,7 @@ def test_a_log_cut_short_is_still_read(tmp_path):
     assert len(cut) == 3
     from rosbags.rosbag2 import Reader
 
-    from derg_msgs_py.mcap_log import recover_log, write_bag_metadata
+    from derg_msgs_py.mcap_read import recover_log, write_bag_metadata
     write_bag_metadata(path)                   # no summary left: counted by reading through
     assert 'message_count: 3' in (tmp_path / 'metadata.yaml').read_text()
     assert recover_log(path) == 3              # what derg_run does: the log gets its end

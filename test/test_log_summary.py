@@ -140,7 +140,7 @@ def test_a_teleop_log_is_summarised(tmp_path):
 
 
 def test_long_holds_are_listed():
-    from derg_ros.tools.log_summary import long_holds
+    from derg_ros.tools.log_figures import long_holds
     t = np.arange(0.0, 5.0, 0.02)
     codes = np.zeros((len(t), 2))
     codes[(t >= 1.0) & (t < 3.0), 0] = 1             # 2 s of stale odometry
@@ -250,7 +250,8 @@ def test_spoofed_odometry_is_counted_and_the_verdicts_come_from_the_flight(tmp_p
     from derg_msgs_py import CLEARANCE_TOPIC
     from derg_msgs_py.codecs import clearance_message
     from derg_ros.sim.metrics import summarize
-    from derg_ros.tools.log_summary import result_from_log, verdicts_from_flight
+    from derg_ros.tools.log_figures import verdicts_from_flight
+    from derg_ros.tools.log_summary import result_from_log
     scenario = load_scenario(SCENARIOS / 'swarm3.yaml')
     starts = scenario.initial_references()
 
@@ -289,7 +290,8 @@ def test_the_collision_count_is_sim_worlds_even_when_the_odometry_says_otherwise
     from derg_msgs_py import CLEARANCE_TOPIC
     from derg_msgs_py.codecs import clearance_message
     from derg_ros.sim.metrics import summarize
-    from derg_ros.tools.log_summary import result_from_log, verdicts_from_flight
+    from derg_ros.tools.log_figures import verdicts_from_flight
+    from derg_ros.tools.log_summary import result_from_log
     scenario = load_scenario(SCENARIOS / 'swarm3.yaml')
     radius = scenario.vehicle.radius
 
@@ -312,7 +314,7 @@ def test_the_collision_count_is_sim_worlds_even_when_the_odometry_says_otherwise
 
 
 def test_the_batches_hold_every_message_in_write_order_and_a_cut_log_up_to_its_cut(tmp_path):
-    from derg_msgs_py.mcap_log import read_log, read_log_batches
+    from derg_msgs_py.mcap_read import read_log, read_log_batches
 
     def by_topic(messages):
         out = {}
@@ -436,7 +438,7 @@ def test_a_log_of_the_radio_rate_copies_is_summarised_as_the_full_one(tmp_path):
 def test_the_first_step_after_a_goal_is_timed_from_the_goal_to_the_first_moved_p_v():
     """graph.json's ``first_step_after_goal``: from the goal's stamp to the first p^v after
     it that differs from the one before it (p^v repeated while held does not count)."""
-    from derg_ros.tools.log_summary import first_step_after_goal, first_step_figures
+    from derg_ros.tools.log_figures import first_step_after_goal, first_step_figures
     t = 10.0 + 0.002 * np.arange(20)
     pv = np.zeros((20, 4))
     pv[9:] = [0.001, 0.0, 0.0, 0.0]                        # moves at t = 10.018

@@ -1,4 +1,4 @@
-"""derg_ros.radio.receiver.NeighbourTable: the rule for rows older than the stored one. One
+"""derg_ros.radio.neighbour_table.NeighbourTable: the rule for rows older than the stored one. One
 sender's rows, however reordered, are dropped without a word; rows of a second source
 for the same id (older, and farther than the speed bound allows) are refused by name,
 which holds the receiver."""
@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 from derg_ros.radio.link import RadioParams
-from derg_ros.radio.receiver import NeighbourTable
+from derg_ros.radio.neighbour_table import NeighbourTable
 
 pytestmark = pytest.mark.unit
 

@@ -456,7 +456,7 @@ def test_bad_config_files_are_refused_in_one_line(tmp_path):
 
 
 def test_a_tiny_erg_dt_is_refused_under_its_own_name():
-    from derg_ros.core.params import parse_erg
+    from derg_ros.core.param_parsers import parse_erg
     with pytest.raises(ConfigError, match=r'erg.dt: must be >= 0.0002, got 1e-09'):
         parse_erg({'dt': 1e-9})
 

@@ -398,7 +398,7 @@ def test_a_silent_neighbour_is_named_in_the_diagnostics_and_the_summary(tmp_path
 
     from derg_msgs_py.codecs import DIAGNOSTIC_FIELDS
     from derg_ros.runtime.agent import HOLD_NEIGHBOURS
-    from derg_ros.tools.log_summary import long_holds
+    from derg_ros.tools.log_figures import long_holds
     loop = SwarmLoop(swap_scenario(tmp_path))
     diag = []
 

@@ -38,7 +38,8 @@ from derg_ros.campaign.report import (
 from derg_ros.campaign.runner import run_campaign
 from derg_ros.campaign.store import load_finished, runs_file
 from derg_ros.core.checks import ConfigError
-from derg_ros.core.params import FilterParams, parse_tuning
+from derg_ros.core.param_parsers import parse_tuning
+from derg_ros.core.params import FilterParams
 
 
 def _parse_cells(text: str) -> tuple[tuple[int, int], ...]:

@@ -20,11 +20,13 @@ from derg_ros.campaign.fault_runs import (
     FAULT_CELLS,
     FAULT_SETTINGS,
     HARDENING,
+    run_faults,
+    tabulate_faults,
+)
+from derg_ros.campaign.fault_tables import (
     format_fault_markdown,
     format_fault_table,
     format_versus_markdown,
-    run_faults,
-    tabulate_faults,
 )
 from derg_ros.campaign.placement import PlacementError
 from derg_ros.sim.faults import FAULT_LEVELS, Fault, all_faults

@@ -5,7 +5,6 @@ See ``config/scenarios/fig8.yaml`` for the annotated format.
 
 from __future__ import annotations
 
-import argparse
 from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Any
@@ -13,6 +12,7 @@ from typing import Any
 import numpy as np
 
 from derg_ros.config.files import check_file_version, load_yaml
+from derg_ros.config.radio_wand import parse_radio, parse_wand
 from derg_ros.config.vehicle import load_vehicle_config
 from derg_ros.core.checks import (
     ConfigError,
@@ -22,17 +22,11 @@ from derg_ros.core.checks import (
     read_choice,
     read_float,
 )
-from derg_ros.core.params import (
-    FILTERS,
-    ControlGains,
-    ErgParams,
-    FilterParams,
-    VehicleParams,
-    parse_erg,
-)
+from derg_ros.core.param_parsers import parse_erg
+from derg_ros.core.params import FILTERS, ControlGains, ErgParams, FilterParams, VehicleParams
 from derg_ros.core.teleop import WandPath, formation_references
 from derg_ros.core.world import World, obstacle_clearance, pack_world, parse_world, wall_clearance
-from derg_ros.radio.link import POLICIES, RadioParams
+from derg_ros.radio.link import RadioParams
 
 
 @dataclass(frozen=True)
@@ -139,69 +133,6 @@ def _parse_goal(data: Any, path: str, yaw_erg: bool) -> Goal:
                 read_bool(data, 'admissible', path, default=True))
 
 
-RADIO_RATE_MIN, RADIO_RATE_MAX = 1.0, 1000.0
-"""Packet rates [Hz] a scenario may ask of the radio (the Crazyflie's is 100 Hz)."""
-
-
-def parse_radio(data: Any, path: str = 'radio', *, policy: str | None = None) -> RadioParams:
-    """Validate the ``radio`` mapping; ``policy`` overrides the file."""
-    data = data or {}
-    if not isinstance(data, dict):
-        raise ConfigError(f'{path}: expected a mapping')
-    base = RadioParams()
-    if policy is None:
-        policy = read_choice(data, 'policy', POLICIES, path, default=base.policy)
-    elif policy not in POLICIES:
-        raise ConfigError(f'--policy: expected one of {list(POLICIES)}, got {policy!r}')
-    radius = data.get('radius')
-    # the bounds are those radio_bridge's parameters accept, so that a file that loads
-    # also starts the node
-    rate = read_float(data, 'rate', path, ge=RADIO_RATE_MIN, le=RADIO_RATE_MAX,
-                      default=base.rate)
-    timeout = read_float(data, 'timeout', path, gt=0.0, le=10.0, default=base.timeout)
-    if timeout <= 1.0 / rate:
-        raise ConfigError(f'{path}.timeout: must be > one packet period 1/rate = '
-                          f'{1.0 / rate:g} s (else every agent holds between packets), '
-                          f'got {timeout}')
-    delay = read_float(data, 'delay', path, ge=0.0, le=10.0, default=base.delay)
-    if delay + 1.0 / rate > timeout:
-        raise ConfigError(f'{path}.delay: delay + 1/rate = {delay + 1.0 / rate:g} s must be '
-                          f'<= timeout = {timeout:g} s (else every packet is stale when it '
-                          f'arrives and the agents hold), got {delay}')
-    return RadioParams(
-        policy=policy,
-        rate=rate,
-        delay=delay,
-        loss=read_float(data, 'loss', path, ge=0.0, lt=1.0, default=base.loss),
-        radius=None if radius is None else read_float(data, 'radius', path, gt=0.0),
-        timeout=timeout,
-        seed=int(read_float(data, 'seed', path, ge=0.0, le=2.0**31 - 1, default=0.0)),
-    )
-
-
-def parse_wand(data: Any, path: str = 'wand') -> tuple[WandPath | None, bool]:
-    """Validate the optional ``wand`` mapping: ``path`` (list of {t, position}) and
-    ``face_wand``."""
-    if data is None:
-        return None, True
-    if not isinstance(data, dict):
-        raise ConfigError(f'{path}: expected a mapping with path and face_wand')
-    points = data.get('path')
-    if not isinstance(points, list) or len(points) < 1:
-        raise ConfigError(f'{path}.path: expected a non-empty list of {{t, position}}')
-    times, positions = [], []
-    for k, point in enumerate(points):
-        where = f'{path}.path[{k}]'
-        if not isinstance(point, dict) or 'position' not in point:
-            raise ConfigError(f'{where}: expected a mapping with t and position')
-        times.append(read_float(point, 't', where, ge=0.0))
-        positions.append(check_vector(point['position'], f'{where}.position'))
-    if any(b <= a for a, b in zip(times, times[1:])):
-        raise ConfigError(f'{path}.path: times must be strictly increasing, got {times}')
-    return (WandPath(np.array(times), np.array(positions)),
-            read_bool(data, 'face_wand', path, default=True))
-
-
 def parse_scenario(data: dict, base_dir: Path, *, dsm: str | None = None,
                    yaw_erg: bool | None = None, governor: bool = True,
                    policy: str | None = None,
@@ -292,6 +223,17 @@ def scenario_with_filter(scenario: Scenario, name: str, *, what: str = '--filter
     return replace(scenario, reference_filter=flt, radio=radio)
 
 
+def load_scenario(path: str | Path, *, dsm: str | None = None, yaw_erg: bool | None = None,
+                  governor: bool = True, policy: str | None = None,
+                  reference_filter: str | None = None, admissibility: bool = True
+                  ) -> Scenario:
+    """Load and validate a scenario YAML file (``admissibility``: :func:`parse_scenario`)."""
+    path = Path(path)
+    return parse_scenario(load_yaml(path), path.parent, dsm=dsm, yaw_erg=yaw_erg,
+                          governor=governor, policy=policy,
+                          reference_filter=reference_filter, admissibility=admissibility)
+
+
 def start_spacing(scenario: Scenario) -> tuple[float, str]:
     """The distance [m] two agents need between their starts, in the agents' metric, for
     (37)-(38) to hold at t = 0 (p = p^v = start, so (38) holds), and its formula:
@@ -352,64 +294,3 @@ def check_scenario_admissible(scenario: Scenario) -> None:
     problems += start_spacing_problems(scenario)
     if problems:
         raise ConfigError('scenario not admissible: ' + '; '.join(problems))
-
-
-def load_scenario(path: str | Path, *, dsm: str | None = None, yaw_erg: bool | None = None,
-                  governor: bool = True, policy: str | None = None,
-                  reference_filter: str | None = None, admissibility: bool = True
-                  ) -> Scenario:
-    """Load and validate a scenario YAML file (``admissibility``: :func:`parse_scenario`)."""
-    path = Path(path)
-    return parse_scenario(load_yaml(path), path.parent, dsm=dsm, yaw_erg=yaw_erg,
-                          governor=governor, policy=policy,
-                          reference_filter=reference_filter, admissibility=admissibility)
-
-
-def add_scenario_overrides(parser: argparse.ArgumentParser) -> None:
-    """The options that fly a scenario with another radio or reference filter, declared once
-    for ``derg_sim`` and ``derg_run``: ``--policy``, ``--filter``, ``--delay``, ``--jitter``
-    and ``--loss``, each the scenario file's when not given (:func:`with_overrides`)."""
-    group = parser.add_argument_group("the scenario's radio and filter, overridden")
-    group.add_argument('--policy', choices=POLICIES, default=None,
-                       help='share p^v (distributed) or p (decentralized), Remark 1 '
-                            "(default: the scenario's)")
-    group.add_argument('--filter', choices=FILTERS, default=None,
-                       help="the agents' reference filter: the D-ERG, NF-only or a peer of "
-                            "docs/peers.md (default: the scenario's, the D-ERG)")
-    group.add_argument('--delay', type=float, default=None, metavar='S',
-                       help="radio latency [s] (default: the scenario's)")
-    group.add_argument('--jitter', type=float, default=None, metavar='S',
-                       help='extra radio latency of each packet, uniform in [0, S] [s] '
-                            '(default: none)')
-    group.add_argument('--loss', type=float, default=None, metavar='P',
-                       help="radio packet loss probability, in [0, 1) (default: the "
-                            "scenario's)")
-
-
-def with_overrides(scenario: Scenario, *, delay: float | None = None,
-                   jitter: float | None = None, loss: float | None = None) -> Scenario:
-    """``scenario`` with its radio's ``delay``, ``jitter`` and ``loss`` replaced where
-    given (:func:`add_scenario_overrides`), checked as radio_bridge checks them: a
-    :class:`~derg_ros.core.checks.ConfigError` names the option."""
-    radio = scenario.radio
-    delay = radio.delay if delay is None else check_float(delay, '--delay', ge=0.0, le=10.0)
-    jitter = radio.jitter if jitter is None else check_float(jitter, '--jitter', ge=0.0,
-                                                              le=10.0)
-    loss = radio.loss if loss is None else check_float(loss, '--loss', ge=0.0, lt=1.0)
-    check_radio_latency(delay=delay, jitter=jitter, rate=radio.rate, timeout=radio.timeout,
-                        names=('--delay', '--jitter'))
-    return replace(scenario, radio=replace(radio, delay=delay, jitter=jitter, loss=loss))
-
-
-def check_radio_latency(*, delay: float, jitter: float, rate: float, timeout: float,
-                        names: tuple[str, str] = ('delay', 'jitter')) -> None:
-    """The radio's latency rule, one place for derg_sim's and derg_run's options
-    (:func:`with_overrides`) and radio_bridge's parameters: delay + jitter + 1/rate [s] must
-    be at most the scenario's ``radio.timeout``, else every packet is stale when it arrives
-    and the agents hold on it. :class:`~derg_ros.core.checks.ConfigError` names the delay
-    and jitter as ``names`` spell them."""
-    latest = delay + jitter + 1.0 / rate
-    if latest > timeout:
-        raise ConfigError(f'{names[0]} + {names[1]} + 1/rate = {latest:g} s must be <= the '
-                          f"scenario's radio.timeout = {timeout:g} s (else the agents hold on "
-                          f'every packet), got delay {delay:g}, jitter {jitter:g}')

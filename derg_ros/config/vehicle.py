@@ -10,7 +10,8 @@ from derg_ros.config.files import check_file_version, load_yaml
 from derg_ros.core.checks import (
     required_field,
 )
-from derg_ros.core.params import ControlGains, VehicleParams, parse_gains, parse_vehicle
+from derg_ros.core.param_parsers import parse_gains, parse_vehicle
+from derg_ros.core.params import ControlGains, VehicleParams
 
 
 def load_vehicle_config(path: str | Path) -> tuple[VehicleParams, ControlGains]:

@@ -70,7 +70,7 @@ def step_is_plausible(step: float | np.ndarray, elapsed: float | np.ndarray,
     """The rule of :func:`motion_is_plausible` on a distance ``step`` [m] covered in
     ``elapsed`` [s] (negative counts as 0): at most ``speed_bound`` [m/s] with
     :data:`TIMING_SLACK`. Floats or arrays; compiled, so that the receiver's compiled
-    checks (:func:`~derg_ros.radio.receiver.receive_rows`) apply it too."""
+    checks (:func:`~derg_ros.radio.neighbour_table.receive_rows`) apply it too."""
     return step <= speed_bound * (np.maximum(elapsed, 0.0) + TIMING_SLACK)
 
 

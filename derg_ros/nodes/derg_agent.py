@@ -58,10 +58,7 @@ from derg_msgs_py.qos import (
     WAND_QOS,
 )
 from derg_msgs_py.stream_codecs import decode_odometry, encode_reference, odometry_values
-from derg_ros.config.scenario import (
-    Scenario,
-    check_scenario_admissible,
-)
+from derg_ros.config.scenario import Scenario, check_scenario_admissible
 from derg_ros.core.checks import ConfigError
 from derg_ros.core.governor_constants import Governor, certificate_warning
 from derg_ros.core.model import hover_state

@@ -29,12 +29,8 @@ from dataclasses import dataclass, field, replace
 from pathlib import Path
 
 from derg_msgs_py import STATE_RATES
-from derg_ros.config.scenario import (
-    Scenario,
-    add_scenario_overrides,
-    load_scenario,
-    with_overrides,
-)
+from derg_ros.config.overrides import add_scenario_overrides, with_overrides
+from derg_ros.config.scenario import Scenario, load_scenario
 from derg_ros.core.checks import ConfigError
 from derg_ros.nodes.graph_processes import (
     Graph,

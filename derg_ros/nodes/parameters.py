@@ -22,7 +22,8 @@ from rclpy.node import Node
 
 from derg_ros.config.files import config_dir, load_yaml
 from derg_ros.core.checks import ConfigError
-from derg_ros.core.params import DSM_STRATEGIES, ERG_BOUNDS, TUNING_BOUNDS, ErgParams, parse_erg
+from derg_ros.core.param_parsers import parse_erg
+from derg_ros.core.params import DSM_STRATEGIES, ERG_BOUNDS, TUNING_BOUNDS, ErgParams
 from derg_ros.runtime.pacing import FixedRateClock
 
 

@@ -44,13 +44,9 @@ from derg_msgs_py.stream_codecs import (
     odometry_values,
     reference_values,
 )
-from derg_ros.config.scenario import (
-    RADIO_RATE_MAX,
-    RADIO_RATE_MIN,
-    Scenario,
-    check_radio_latency,
-    load_scenario,
-)
+from derg_ros.config.overrides import check_radio_latency
+from derg_ros.config.radio_wand import RADIO_RATE_MAX, RADIO_RATE_MIN
+from derg_ros.config.scenario import Scenario, load_scenario
 from derg_ros.core.checks import ConfigError
 from derg_ros.core.model import hover_state
 from derg_ros.core.plausibility import ReferenceGuard

@@ -47,7 +47,8 @@ from derg_msgs_py import (
 )
 from derg_msgs_py.codecs import CLEARANCE_FIELDS, DIAGNOSTIC_FIELDS
 from derg_msgs_py.fixed_layout import diagnostics_codec, odometry_codec, pose_codec
-from derg_msgs_py.mcap_log import McapLog, write_bag_metadata
+from derg_msgs_py.mcap_log import McapLog
+from derg_msgs_py.mcap_read import write_bag_metadata
 from derg_msgs_py.qos import keep_last
 from derg_msgs_py.stream_codecs import decode_odometry, decode_reference
 from derg_ros.config.scenario import Scenario, load_scenario

@@ -15,7 +15,7 @@ from pathlib import Path
 
 import numpy as np
 
-from derg_msgs_py.mcap_log import recover_log, write_bag_metadata
+from derg_msgs_py.mcap_read import recover_log, write_bag_metadata
 from derg_ros.config.scenario import Scenario
 from derg_ros.nodes.parameters import tick_record_path
 from derg_ros.runtime.pacing import TICK_GAP_LIMIT, tick_gaps, tick_statistics
@@ -135,7 +135,8 @@ def write_run_outputs(out: Path, mcap: Path, logs: Path, scenario: Scenario,
     exit code 1. ``duplicates``: the nodes that found several sources for one agent id
     (:func:`~derg_ros.nodes.graph_processes.duplicate_sources`), listed in both files."""
     from derg_ros.sim.outputs import write_outputs
-    from derg_ros.tools.log_summary import result_from_log, verdicts_from_flight
+    from derg_ros.tools.log_figures import verdicts_from_flight
+    from derg_ros.tools.log_summary import result_from_log
 
     incomplete = {'incomplete': bool(causes), 'incomplete_causes': causes,
                   'ended_early': ended_early, 'duplicate_sources': duplicates or {}}

@@ -12,7 +12,7 @@ refused and the last valid one kept; stale neighbour data holds v (see radio.py)
 Plausibility (:mod:`derg_ros.core.plausibility`): odometry that is not finite or is stamped
 beyond the clock tolerance in the future is refused, never stored as the newest, and holds v
 for ``odom_timeout``; neighbour data refused by the
-:class:`~derg_ros.radio.receiver.NeighbourTable`
+:class:`~derg_ros.radio.neighbour_table.NeighbourTable`
 (an id outside the scenario, too many rows, a future stamp, an impossible jump) holds v for
 the neighbour timeout. A hold ends by itself when good data returns.
 """
@@ -36,9 +36,7 @@ from derg_ros.core.teleop import formation_references
 from derg_ros.core.verdicts import UNSTABLE_SPEED
 from derg_ros.core.world import PackedWorld, World, obstacle_clearance, pack_world, wall_clearance
 from derg_ros.radio.link import RadioParams, default_radius
-from derg_ros.radio.receiver import (
-    NeighbourTable,
-)
+from derg_ros.radio.neighbour_table import NeighbourTable
 
 HOLD_NONE, HOLD_ODOMETRY, HOLD_NEIGHBOURS = 0, 1, 2
 # code 3 ('non-finite state') is retired: a non-finite odometry is refused (code 4), so it

@@ -17,13 +17,8 @@ from derg_ros.core.governor_constants import Governor
 from derg_ros.core.model import hover_state
 from derg_ros.core.peers.orca import OrcaFilter, orca_references
 from derg_ros.core.projection import PROJECTION_FREE
-from derg_ros.radio.receiver import (
-    HOLD_FLAG,
-    QUIET_FLAG,
-    TOO_CLOSE_FLAG,
-    NeighbourTable,
-    neighbour_rows_into,
-)
+from derg_ros.radio.neighbour_table import NeighbourTable
+from derg_ros.radio.receiver import HOLD_FLAG, QUIET_FLAG, TOO_CLOSE_FLAG, neighbour_rows_into
 from derg_ros.runtime.agent import (
     HOLD_NEIGHBOUR_WITHIN_S_A,
     HOLD_NEIGHBOURS,

@@ -10,12 +10,8 @@ from pathlib import Path
 
 from tqdm import tqdm
 
-from derg_ros.config.scenario import (
-    Scenario,
-    add_scenario_overrides,
-    load_scenario,
-    with_overrides,
-)
+from derg_ros.config.overrides import add_scenario_overrides, with_overrides
+from derg_ros.config.scenario import Scenario, load_scenario
 from derg_ros.core.checks import ConfigError
 from derg_ros.core.governor_constants import certificate_warning
 from derg_ros.core.params import DSM_STRATEGIES

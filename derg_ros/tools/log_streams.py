@@ -30,7 +30,7 @@ from derg_msgs_py.codecs import (
     multiarray_batches,
 )
 from derg_msgs_py.fixed_layout import odometry_codec, pose_codec
-from derg_msgs_py.mcap_log import read_log_batches
+from derg_msgs_py.mcap_read import read_log_batches
 from derg_msgs_py.stream_codecs import (
     decode_odometry,
     decode_reference,
