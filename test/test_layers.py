@@ -188,3 +188,40 @@ def test_every_console_script_names_a_function_that_exists():
     assert len(scripts) >= 12
     for exe, module, function in scripts:
         assert callable(getattr(importlib.import_module(module), function, None)), exe
+
+
+MODULE_LINES = 350
+"""The most lines a module of the package may hold."""
+FUNCTION_LINES = 80
+"""The most lines (docstring included) a function or method may hold."""
+
+
+def oversized(root: Path) -> list[str]:
+    """Every module of :func:`modules` under ``root`` over :data:`MODULE_LINES` and every
+    function over :data:`FUNCTION_LINES`, as 'file: what (lines)'."""
+    out = []
+    for path in modules(root).values():
+        text = path.read_text()
+        lines = len(text.splitlines())
+        if lines > MODULE_LINES:
+            out.append(f'{path.relative_to(root)}: module ({lines})')
+        for node in ast.walk(ast.parse(text, str(path))):
+            if isinstance(node, (ast.FunctionDef, ast.AsyncFunctionDef)):
+                length = node.end_lineno - node.lineno + 1
+                if length > FUNCTION_LINES:
+                    out.append(f'{path.relative_to(root)}: {node.name} ({length})')
+    return out
+
+
+def test_no_module_or_function_is_longer_than_a_reader_can_hold():
+    assert oversized(ROOT) == []
+
+
+def test_the_size_check_finds_a_long_module_and_a_long_function(tmp_path):
+    (tmp_path / 'derg_ros').mkdir()
+    body = ''.join(f'    x{k} = {k}\n' for k in range(FUNCTION_LINES))
+    (tmp_path / 'derg_ros' / 'long.py').write_text(
+        'def f():\n' + body + '\n' * (MODULE_LINES - FUNCTION_LINES))
+    (tmp_path / 'derg_msgs_py').mkdir()
+    assert oversized(tmp_path) == ['derg_ros/long.py: module (351)',
+                                   'derg_ros/long.py: f (81)']

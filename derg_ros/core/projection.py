@@ -10,7 +10,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from derg_ros.core.compiled import kernel
+from derg_ros.core.compiled import inline_kernel, kernel
 
 
 @kernel
@@ -197,6 +197,48 @@ def face_projection(s_x: float, s_y: float, s_z: float, bounds: np.ndarray,
             s_z + (r1 * c23[2] + r2 * c31[2] + r3 * c12[2]) / det)
 
 
+@inline_kernel
+def _most_violated(bounds: np.ndarray, normals: np.ndarray, count: int, x_x: float,
+                   x_y: float, x_z: float) -> int:
+    """The row of the first ``count`` whose half-space n^T x >= b the point x violates
+    most (by more than :data:`FEASIBLE_GAP`); -1 when x is in all of them (rows with a
+    non-finite bound are off)."""
+    p, worst = -1, FEASIBLE_GAP
+    for j in range(count):
+        if not np.isfinite(bounds[j]):
+            continue
+        gap = bounds[j] - _dot(normals[j, 0], normals[j, 1], normals[j, 2], x_x, x_y, x_z)
+        if gap > worst:
+            p, worst = j, gap
+    return p
+
+
+@inline_kernel
+def _outside_span(normals: np.ndarray, active: np.ndarray, size: int, n_x: float,
+                  n_y: float, n_z: float, r: np.ndarray) -> tuple[float, float, float]:
+    """z = n_p - N r, the part of n_p outside the span of the ``size`` active normals N,
+    with r = (N^T N)^-1 N^T n_p written into ``r``."""
+    z_x, z_y, z_z = n_x, n_y, n_z
+    if size > 0:
+        gram = np.empty((size, size))
+        rhs = np.empty(size)
+        for a in range(size):
+            ja = active[a]
+            rhs[a] = _dot(normals[ja, 0], normals[ja, 1], normals[ja, 2], n_x, n_y, n_z)
+            for c in range(size):
+                jc = active[c]
+                gram[a, c] = _dot(normals[ja, 0], normals[ja, 1], normals[ja, 2],
+                                  normals[jc, 0], normals[jc, 1], normals[jc, 2])
+        sol = np.linalg.solve(gram, rhs)
+        for a in range(size):
+            ja = active[a]
+            r[a] = sol[a]
+            z_x -= sol[a] * normals[ja, 0]
+            z_y -= sol[a] * normals[ja, 1]
+            z_z -= sol[a] * normals[ja, 2]
+    return z_x, z_y, z_z
+
+
 @kernel
 def dual_projection_into(point: np.ndarray, bounds: np.ndarray, normals: np.ndarray,
                          count: int) -> int:
@@ -218,13 +260,7 @@ def dual_projection_into(point: np.ndarray, bounds: np.ndarray, normals: np.ndar
     mult = np.zeros(3)
     size = 0
     for step in range(DUAL_ITERATIONS * (count + 1)):
-        p, worst = -1, FEASIBLE_GAP
-        for j in range(count):
-            if not np.isfinite(bounds[j]):
-                continue
-            gap = bounds[j] - _dot(normals[j, 0], normals[j, 1], normals[j, 2], x_x, x_y, x_z)
-            if gap > worst:
-                p, worst = j, gap
+        p = _most_violated(bounds, normals, count, x_x, x_y, x_z)
         if p < 0:
             if step == 0:
                 return PROJECTION_FREE                 # s is in P
@@ -234,25 +270,7 @@ def dual_projection_into(point: np.ndarray, bounds: np.ndarray, normals: np.ndar
         while True:                                    # add row p, dropping rows if needed
             n_x, n_y, n_z = normals[p, 0], normals[p, 1], normals[p, 2]
             r = np.zeros(3)
-            z_x, z_y, z_z = n_x, n_y, n_z
-            if size > 0:                               # r = G^-1 N^T n_p, z = n_p - N r
-                gram = np.empty((size, size))
-                rhs = np.empty(size)
-                for a in range(size):
-                    ja = active[a]
-                    rhs[a] = _dot(normals[ja, 0], normals[ja, 1], normals[ja, 2],
-                                  n_x, n_y, n_z)
-                    for c in range(size):
-                        jc = active[c]
-                        gram[a, c] = _dot(normals[ja, 0], normals[ja, 1], normals[ja, 2],
-                                          normals[jc, 0], normals[jc, 1], normals[jc, 2])
-                sol = np.linalg.solve(gram, rhs)
-                for a in range(size):
-                    ja = active[a]
-                    r[a] = sol[a]
-                    z_x -= sol[a] * normals[ja, 0]
-                    z_y -= sol[a] * normals[ja, 1]
-                    z_z -= sol[a] * normals[ja, 2]
+            z_x, z_y, z_z = _outside_span(normals, active, size, n_x, n_y, n_z, r)
             zz = _dot(z_x, z_y, z_z, n_x, n_y, n_z)
             nn = _dot(n_x, n_y, n_z, n_x, n_y, n_z)
             independent = size < 3 and zz > 1e-12 * nn     # 3 rows span the space
