@@ -17,7 +17,7 @@ Two layouts: ``swarm``, every agent in one :func:`tick_agents` call (derg_swarm)
 prints, per agent and tick, the whole tick, the compiled governor step inside it
 (``GovernorKernel.step``, or the one call of the neighbour rules and the step,
 ``agent.neighbour_and_governor_rows``, or derg_agent's whole tick in one compiled call,
-``fused_tick.fused_agent_tick``, where the code has them), rclpy's ``publish`` of
+``fused_kernels.fused_agent_tick``, where the code has them), rclpy's ``publish`` of
 p^v and diagnostics, and the rest: the Python glue that the target (20 us an agent) is
 about. Medians over repeats of whole flights, every repeat printed. With ``--baseline
 DIR`` (a git worktree of another commit) the same flights run with that code in a

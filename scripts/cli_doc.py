@@ -72,19 +72,38 @@ def option_rows(parser: argparse.ArgumentParser) -> list[str]:
     return rows
 
 
+def subcommands(parser: argparse.ArgumentParser) -> dict[str, argparse.ArgumentParser]:
+    """A tool's subcommands by name (none: {})."""
+    for action in parser._actions:                        # noqa: SLF001
+        if isinstance(action, argparse._SubParsersAction):  # noqa: SLF001
+            return dict(action.choices)
+    return {}
+
+
+def section(parser: argparse.ArgumentParser, title: str, level: str) -> list[str]:
+    """A parser's heading, description, epilog, usage and option table; one section more
+    per subcommand, a level down."""
+    usage = parser.format_usage().strip().removeprefix('usage: ')
+    parts = [f'\n{level} `{title}`\n']
+    if parser.description:
+        parts.append(f'\n{parser.description.strip()}\n')
+    if parser.epilog:
+        parts.append(f'\n{parser.epilog.strip()}\n')
+    rows = [r for r in option_rows(parser) if not r.startswith('| `{')]
+    parts.append(f'\n```\n{usage}\n```\n')
+    if rows:
+        parts.append('\n| argument | default | what it does |\n|---|---|---|\n'
+                     + '\n'.join(rows) + '\n')
+    for name, sub in subcommands(parser).items():
+        parts.extend(section(sub, f'{title} {name}', level + '#'))
+    return parts
+
+
 def page() -> str:
     """docs/cli.md as the parsers give it."""
     parts = [HEADER]
     for command, module in TOOLS:
-        parser = importlib.import_module(module).build_parser()
-        usage = parser.format_usage().strip().removeprefix('usage: ')
-        parts.append(f'\n## `{command}`\n')
-        if parser.description:
-            parts.append(f'\n{parser.description.strip()}\n')
-        if parser.epilog:
-            parts.append(f'\n{parser.epilog.strip()}\n')
-        parts.append(f'\n```\n{usage}\n```\n\n| argument | default | what it does |\n'
-                     '|---|---|---|\n' + '\n'.join(option_rows(parser)) + '\n')
+        parts.extend(section(importlib.import_module(module).build_parser(), command, '##'))
     return ''.join(parts)
 
 

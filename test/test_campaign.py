@@ -116,17 +116,17 @@ def test_reduced_campaign_writes_table_and_resumes(tmp_path, capsys):
     assert sum(f.read_text().count('\n') for f in files) == sum(
         t.count('\n') for t in before.values())
     assert result['complete'] and result['finished_runs'] == 2 * len(SETTINGS) * 3
-    # --report tabulates what is there, simulating nothing: here one setting's file is cut
+    # report tabulates what is there, simulating nothing: here one setting's file is cut
     first = out / 'runs' / f"1a_{CELLS.split(';')[0].replace(',', '_')}.jsonl"
     first.write_text(first.read_text().splitlines(keepends=True)[0])
     capsys.readouterr()
-    assert main(['--sims', '2', '--out', str(out), '--cells', CELLS, '--report']) == 0
+    assert main(['report', '--sims', '2', '--out', str(out), '--cells', CELLS]) == 0
     printed = capsys.readouterr().out
     assert 'runs 1a' in printed and 'in progress' in printed
     partial = json.loads((out / 'table2.json').read_text())
     assert not partial['complete'] and partial['finished_runs'] == 2 * len(SETTINGS) * 3 - 1
     # --markdown: one table row per setting and cell, with the counts of table2.json
-    assert main(['--sims', '2', '--out', str(out), '--cells', CELLS, '--report',
+    assert main(['report', '--sims', '2', '--out', str(out), '--cells', CELLS,
                  '--markdown']) == 0
     rows = [r for r in capsys.readouterr().out.splitlines() if r.startswith('| ')][1:]
     assert len(rows) == len(SETTINGS) * 3
@@ -137,7 +137,7 @@ def test_reduced_campaign_writes_table_and_resumes(tmp_path, capsys):
                                           f"{e['C']} ({e['C_wall']})", str(e['D'])]
     with pytest.raises(SystemExit):
         main(['--sims', '2', '--out', str(out), '--markdown'])
-    assert main(['--out', str(tmp_path / 'none'), '--report']) == 2
+    assert main(['report', '--out', str(tmp_path / 'none')]) == 2
 
 
 @pytest.mark.integration
@@ -213,10 +213,10 @@ def test_explain_finds_a_head_on_deadlock_at_rest(tmp_path, capsys):
 @pytest.mark.unit
 def test_explain_refuses_a_malformed_run_name(capsys):
     with pytest.raises(SystemExit) as exc:
-        main(['--out', 'x', '--explain', '2a:34:2'])
+        main(['explain', '2a:34:2', '--out', 'x'])
     assert exc.value.code == 2 and 'SETTING:N_o,N_a:SEED' in capsys.readouterr().err
     with pytest.raises(SystemExit):
-        main(['--out', 'x', '--explain', '3c:1,1:0'])
+        main(['explain', '3c:1,1:0', '--out', 'x'])
 
 
 @pytest.mark.unit

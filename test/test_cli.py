@@ -84,7 +84,7 @@ def test_the_simulator_reports_its_progress_without_changing_the_run():
 
 @pytest.mark.unit
 def test_derg_sim_and_derg_run_take_the_same_radio_and_filter_options():
-    """One declared group (config.scenario.add_scenario_overrides) for both tools."""
+    """One declared group (config.overrides.add_scenario_overrides) for both tools."""
     from derg_ros.nodes.derg_run import build_parser as run_parser
     from derg_ros.tools.derg_sim import build_parser as sim_parser
 

@@ -300,10 +300,10 @@ def test_derg_faults_writes_resumes_and_reports(tmp_path, capsys):
     rows = (out / 'runs' / '2a_none_5_5.jsonl').read_text().splitlines()
     assert main(args) == 0                                     # resumed: nothing to add
     assert (out / 'runs' / '2a_none_5_5.jsonl').read_text().splitlines() == rows
-    assert main(['--sims', '2', '--out', str(out), '--report', '--cells', '5,5',
+    assert main(['report', '--sims', '2', '--out', str(out), '--cells', '5,5',
                  '--faults', 'none']) == 0
     capsys.readouterr()
-    assert main(['--sims', '2', '--out', str(out), '--report', '--markdown', '--cells',
+    assert main(['report', '--sims', '2', '--out', str(out), '--markdown', '--cells',
                  '5,5', '--faults', 'none']) == 0
     assert '| none | 2 | 0 (0/0/0) |' in capsys.readouterr().out
     assert main([*args[:-1], '--horizon', '7']) == 2          # another horizon: refused
@@ -313,7 +313,7 @@ def test_derg_faults_writes_resumes_and_reports(tmp_path, capsys):
     assert table['robustness_margin']['2a']['stopped_governor']['5,5'] in (None, 1.0)
     assert table['robustness_margin_runs']['2a']['stopped_governor']['5,5'] == 2
     capsys.readouterr()
-    assert main(['--sims', '2', '--out', str(out), '--report', '--cells', '5,5',
+    assert main(['report', '--sims', '2', '--out', str(out), '--cells', '5,5',
                  '--faults', 'none,wind_0.05']) == 0              # wind never ran here
     text = capsys.readouterr().out
     assert 'wind not run' in text and 'wind none' not in text, text
@@ -433,23 +433,48 @@ def test_versus_table_puts_plain_beside_hardened_level_by_level(tmp_path):
 
 @pytest.mark.unit
 def test_derg_faults_and_derg_campaign_share_their_run_options():
-    """One declared group (campaign.cli.add_run_arguments): every option of the campaign's
-    runs, worlds, filters, cluster and report, the same in both tools but for the tool's
-    default cells and settings and what --sims and --markdown count and print."""
+    """One declared group of options (campaign.options.add_world_arguments,
+    add_batch_arguments, add_selection_arguments): the runs, worlds, filters and cluster
+    of ``run`` and the selection of ``report``, the same in both tools but for the tool's
+    default cells and settings and what --sims counts."""
+    import argparse
+
     from derg_ros.campaign.cli import build_parser as campaign_parser
     from derg_ros.campaign.faults_cli import build_parser as faults_parser
 
-    def options(parser):
-        return {a.dest: (a.option_strings, a.type, a.choices) for a in parser._actions  # noqa: SLF001
-                if a.dest != 'help'}
-    ours, theirs = options(faults_parser()), options(campaign_parser())
+    def options(parser, command):
+        sub = next(a for a in parser._actions  # noqa: SLF001
+                   if isinstance(a, argparse._SubParsersAction))  # noqa: SLF001
+        return {a.dest: (a.option_strings, a.type, a.choices)
+                for a in sub.choices[command]._actions if a.dest != 'help'}  # noqa: SLF001
+    ours, theirs = options(faults_parser(), 'run'), options(campaign_parser(), 'run')
     shared = {'sims', 'out', 'jobs', 'chunk', 'seeds', 'no_retire', 'no_progress', 'horizon',
               'cells', 'spacing', 'delay', 'delta_o', 'kappa_o', 'delta_a', 'settings',
-              'filter', 'cbf_gain', 'cbf_lag', 'scheduler', 'dashboard', 'report', 'markdown'}
-    assert shared <= set(ours) and shared <= set(theirs)
+              'filter', 'cbf_gain', 'cbf_lag', 'scheduler', 'dashboard'}
     assert {k: ours[k] for k in shared} == {k: theirs[k] for k in shared}
-    assert set(ours) - shared == {'faults', 'harden', 'versus'}
-    assert set(theirs) - shared == {'explain'}
+    assert set(ours) - shared == {'faults', 'harden'} and set(theirs) == shared
+    ours, theirs = options(faults_parser(), 'report'), options(campaign_parser(), 'report')
+    shared = {'sims', 'out', 'cells', 'settings', 'filter', 'markdown'}
+    assert set(ours) - shared == {'faults', 'versus'} and set(theirs) == shared
+
+
+@pytest.mark.unit
+def test_a_command_line_of_the_form_before_subcommands_names_its_subcommand():
+    """The recorded command lines (results/*/README.md) still run: no subcommand is
+    ``run``, ``--report`` is ``report`` and ``--explain SPEC`` is ``explain SPEC``."""
+    from derg_ros.campaign.cli import COMMANDS
+    from derg_ros.campaign.options import subcommand_argv
+    assert subcommand_argv(['--sims', '5', '--out', 'D'], COMMANDS) == [
+        'run', '--sims', '5', '--out', 'D']
+    assert subcommand_argv(['--out', 'D', '--report', '--markdown'], COMMANDS) == [
+        'report', '--out', 'D', '--markdown']
+    assert subcommand_argv(['--out', 'D', '--explain', '2a:34,34:2'], COMMANDS) == [
+        'explain', '2a:34,34:2', '--out', 'D']
+    assert subcommand_argv(['--explain=2a:1,1:0', '--out', 'D'], COMMANDS) == [
+        'explain', '2a:1,1:0', '--out', 'D']
+    assert subcommand_argv(['report', '--out', 'D'], COMMANDS) == ['report', '--out', 'D']
+    assert subcommand_argv(['--out', 'D', '--explain', 'x'], ('run', 'report')) == [
+        'run', '--out', 'D', '--explain', 'x']
 
 
 @pytest.mark.integration

@@ -16,7 +16,7 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 from derg_ros.config.scenario import parse_scenario, start_spacing
-from derg_ros.tools import fuzz
+from derg_ros.tools import fuzz, fuzz_scenarios
 
 pytestmark = pytest.mark.integration
 EXAMPLES = int(os.environ.get('DERG_FUZZ_EXAMPLES', '24'))
@@ -30,8 +30,8 @@ def test_random_adversarial_scenarios_keep_every_guarantee(seed):
     instability, for all three DSMs and both policies, yaw steps up to pi. The voltage
     guarantee rests on the inner-loop bounds of the saturation set (config.AttitudeSet,
     docs/certificate_holes.md)."""
-    data = fuzz.random_scenario(np.random.default_rng(seed), max_agents=4, max_obstacles=4,
-                                duration=5.0)
+    data = fuzz_scenarios.random_scenario(np.random.default_rng(seed), max_agents=4,
+                                          max_obstacles=4, duration=5.0)
     margins, found = fuzz.judge(data)
     assert found == [], (seed, found, margins)
 
@@ -39,7 +39,7 @@ def test_random_adversarial_scenarios_keep_every_guarantee(seed):
 def test_random_scenarios_are_admissible_and_adversarial():
     kinds = {'beyond': 0, 'far': 0}
     for seed in range(40):
-        data = fuzz.random_scenario(np.random.default_rng(seed))
+        data = fuzz_scenarios.random_scenario(np.random.default_rng(seed))
         scenario = parse_scenario(data, ROOT / 'config')        # admissible: it loads
         bound, _ = start_spacing(scenario)
         assert bound > 2 * scenario.vehicle.radius
@@ -55,7 +55,7 @@ def test_random_scenarios_are_admissible_and_adversarial():
 def test_shrink_keeps_the_violation_and_drops_the_rest(monkeypatch):
     """A stand-in verdict (a violation while some agent still has the 50 m goal): shrink
     removes every other goal, obstacle and agent."""
-    data = fuzz.random_scenario(np.random.default_rng(3))
+    data = fuzz_scenarios.random_scenario(np.random.default_rng(3))
     far = [50.0, -50.0, 1.5]
     data['agents'][0]['goals'].append({'t': 9.0, 'position': far, 'yaw': 0.0,
                                        'admissible': False})

@@ -584,7 +584,7 @@ def test_the_campaigns_cbf_lag_reaches_cbf_di_and_the_stamp():
     non-numeric value is refused with a message naming the flag."""
     import argparse
 
-    from derg_ros.campaign.cli import add_peer_arguments, peer_arguments
+    from derg_ros.campaign.options import add_peer_arguments, peer_arguments
     from derg_ros.campaign.paper import CampaignParams, campaign_stamp, params_of_stamp
     from derg_ros.campaign.runner import setting_governor
     from derg_ros.core.governor_constants import attitude_lag

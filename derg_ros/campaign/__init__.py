@@ -1,6 +1,6 @@
 """Table 2 Monte Carlo campaign: D-ERG against the Navigation-Field-only baseline (8.5).
 
-``derg_campaign --sims 500 --out DIR [--jobs N] [--horizon S] [--cells ...]``
+``derg_campaign run --sims 500 --out DIR [--jobs N] [--horizon S] [--cells ...]``
 
 A 16 m cube centred on the origin holds N_o spherical obstacles (R_o = 0.8 m) and N_a
 spherical agents doing 3-D point-to-point transitions, placed at random (seeded) so that no

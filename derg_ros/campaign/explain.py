@@ -1,4 +1,4 @@
-"""``derg_campaign --explain``: one run replayed with every step recorded, and why its stuck
+"""``derg_campaign explain``: one run replayed with every step recorded, and why its stuck
 agents are stuck and how its unstable ones became unstable."""
 
 from __future__ import annotations

@@ -1,7 +1,8 @@
 """``derg_faults``: run, resume or report the fault campaign.
 
-``derg_faults --sims 500 --out DIR [--jobs N] [--cells '21,21;28,28'] [--settings 2a,1a]
-[--faults mass,wind_0.2,...] [--harden margin] [--report [--markdown [--versus DIR]]]``"""
+``derg_faults run --sims 500 --out DIR [--jobs N] [--cells '21,21;28,28'] [--settings 2a,1a]
+[--faults mass,wind_0.2,...] [--harden margin]``,
+``derg_faults report --out DIR [--markdown [--versus DIR]]``"""
 
 from __future__ import annotations
 
@@ -9,7 +10,6 @@ import argparse
 import sys
 from pathlib import Path
 
-from derg_ros.campaign.cli import add_run_arguments, campaign_params, parse_settings
 from derg_ros.campaign.engine import (
     SchedulerLostError,
     WorkerCodeMismatchError,
@@ -27,6 +27,15 @@ from derg_ros.campaign.fault_tables import (
     format_fault_markdown,
     format_fault_table,
     format_versus_markdown,
+)
+from derg_ros.campaign.options import (
+    add_batch_arguments,
+    add_selection_arguments,
+    add_world_arguments,
+    campaign_params,
+    check_batch,
+    parse_settings,
+    subcommand_argv,
 )
 from derg_ros.campaign.placement import PlacementError
 from derg_ros.sim.faults import FAULT_LEVELS, Fault, all_faults
@@ -52,20 +61,21 @@ def parse_faults(text: str) -> list[Fault]:
     return [f for f in faults if f.kind in wanted or f.label in wanted]
 
 
-def build_parser() -> argparse.ArgumentParser:
-    """The command line of ``derg_faults``: every option with its default and help
-    (docs/cli.md is generated from it)."""
-    parser = argparse.ArgumentParser(prog='derg_faults', description=__doc__.splitlines()[0])
-    add_run_arguments(parser, what='setting, fault and cell', cells=FAULT_CELLS,
-                      settings=FAULT_SETTINGS, markdown='the table and the margins as Markdown')
-    parser.add_argument('--faults', type=parse_faults, default=all_faults(),
+COMMANDS = ('run', 'report')
+"""derg_faults' subcommands; ``run`` is the one a command line without one names."""
+
+
+def add_faults_argument(parser: argparse.ArgumentParser) -> None:
+    """``--faults``: which classes and levels (default ``all``)."""
+    parser.add_argument('--faults', type=parse_faults, default='all',
                         help="'all', 'issue' (the issue's levels), 'beyond' (ours above "
                              "them), or comma-separated classes and class_level labels")
-    parser.add_argument('--harden', choices=tuple(HARDENING), default='none',
-                        help='; '.join(f'{k}: {v}' for k, v in HARDENING.items()))
-    parser.add_argument('--versus', default=None, metavar='DIR',
-                        help='with --report --markdown: the runs of --out beside those of '
-                             'DIR (the plain table of the same seeds), as plain -> --out')
+
+
+def build_parser() -> argparse.ArgumentParser:
+    """The command line of ``derg_faults``: its subcommands, each option with its default
+    and help (docs/cli.md is generated from it)."""
+    parser = argparse.ArgumentParser(prog='derg_faults', description=__doc__.splitlines()[0])
     parser.epilog = (
         "The fault campaign (`docs/faults.md`): Table 2's worlds and verdicts under each "
         'fault class and level of `derg_ros.sim.faults` (`issue`: the levels within the '
@@ -74,42 +84,46 @@ def build_parser() -> argparse.ArgumentParser:
         'adversarial goal streams); parallel and resumable, writes `DIR/faults.json` (per '
         'setting, fault and cell: runs, C and its agent/obstacle/wall parts, I, D, '
         'D_moving, smallest distances, saturated share, median time to goal; the '
-        'robustness margin per class) and `DIR/params.json`.')
+        'robustness margin per class) and `DIR/params.json`. A command line without a '
+        'subcommand is `run` (`--report` names the other).')
+    sub = parser.add_subparsers(dest='command', required=True, metavar='{run,report}')
+    what = 'setting, fault and cell'
+    run = sub.add_parser('run', help='run or resume the fault campaign',
+                         description='Run the fault campaign, or resume it from what DIR '
+                                     'holds.')
+    add_world_arguments(run, what=what, cells=FAULT_CELLS, settings=FAULT_SETTINGS)
+    add_batch_arguments(run)
+    add_faults_argument(run)
+    run.add_argument('--harden', choices=tuple(HARDENING), default='none',
+                     help='; '.join(f'{k}: {v}' for k, v in HARDENING.items()))
+    report = sub.add_parser('report', help='tabulate the runs finished so far',
+                            description='Simulate nothing: tabulate the runs finished so far '
+                                        'in --out (a running or killed campaign).')
+    add_selection_arguments(report, what=what, cells=FAULT_CELLS, settings=FAULT_SETTINGS)
+    add_faults_argument(report)
+    report.add_argument('--markdown', action='store_true',
+                        help='the table and the margins as Markdown')
+    report.add_argument('--versus', default=None, metavar='DIR',
+                        help='with --markdown: the runs of --out beside those of DIR (the '
+                             'plain table of the same seeds), as plain -> --out')
     return parser
 
 
 def main(argv: list[str] | None = None) -> int:
     """Entry point of ``derg_faults``."""
+    given = sys.argv[1:] if argv is None else list(argv)
     parser = build_parser()
-    args = parser.parse_args(argv)
-    if args.versus and not args.markdown:
-        parser.error('--versus goes with --report --markdown')
-    params = campaign_params(parser, args)
+    args = parser.parse_args(subcommand_argv(given, COMMANDS))
     settings = parse_settings(parser, args.settings, args.filter)
     out = Path(args.out)
-    if args.report:
-        if not (out / 'params.json').exists():
-            print(f'derg_faults: {out} holds no fault campaign (no params.json)',
-                  file=sys.stderr)
-            return 2
-        result = tabulate_faults(out, args.sims, args.cells, settings, args.faults)
-        if args.versus:
-            if not (Path(args.versus) / 'params.json').exists():
-                print(f'derg_faults: --versus {args.versus} holds no fault campaign (no '
-                      'params.json)', file=sys.stderr)
-                return 2
-            plain = tabulate_faults(Path(args.versus), args.sims, args.cells, settings,
-                                    args.faults)
-            print(format_versus_markdown(plain, result, args.cells))
-            return 0
-        print((format_fault_markdown if args.markdown else format_fault_table)(
-            result, args.cells))
-        return 0
+    if args.command == 'report':
+        return _report(parser, args, settings, out)
+    check_batch(parser, args)
+    params = campaign_params(parser, args, retire=not args.no_retire)
     try:
         result = run_faults(out, args.sims, args.jobs, args.cells, settings, args.faults,
                             params, harden=args.harden, chunk=args.chunk, seeds=args.seeds,
-                            progress=not args.no_progress,
-                            argv=['derg_faults', *(sys.argv[1:] if argv is None else argv)],
+                            progress=not args.no_progress, argv=['derg_faults', *given],
                             scheduler=args.scheduler, dashboard=args.dashboard)
     except (PlacementError, ValueError) as exc:
         print(f'derg_faults: {exc}', file=sys.stderr)
@@ -121,6 +135,29 @@ def main(argv: list[str] | None = None) -> int:
     where = args.scheduler or f'{args.jobs} local workers'
     print(f'wall time {wall:.1f} s on {where}; {out}/faults.json')
     return report_failed_batches('derg_faults', result['failed_batches'])
+
+
+def _report(parser: argparse.ArgumentParser, args: argparse.Namespace,
+            settings: tuple[str, ...], out: Path) -> int:
+    """``derg_faults report``: the table (or its markdown, or the comparison) of the runs
+    finished in --out."""
+    if args.versus and not args.markdown:
+        parser.error('--versus goes with --markdown')
+    if not (out / 'params.json').exists():
+        print(f'derg_faults: {out} holds no fault campaign (no params.json)', file=sys.stderr)
+        return 2
+    result = tabulate_faults(out, args.sims, args.cells, settings, args.faults)
+    if args.versus:
+        if not (Path(args.versus) / 'params.json').exists():
+            print(f'derg_faults: --versus {args.versus} holds no fault campaign (no '
+                  'params.json)', file=sys.stderr)
+            return 2
+        plain = tabulate_faults(Path(args.versus), args.sims, args.cells, settings,
+                                args.faults)
+        print(format_versus_markdown(plain, result, args.cells))
+        return 0
+    print((format_fault_markdown if args.markdown else format_fault_table)(result, args.cells))
+    return 0
 
 
 if __name__ == '__main__':

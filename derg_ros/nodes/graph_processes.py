@@ -92,7 +92,7 @@ class Graph:
         The child starts with SIGINT ignored, so that a Ctrl-C during its imports (a player
         started late, on a loaded machine) does not end it with a KeyboardInterrupt
         traceback; every node takes SIGINT and SIGTERM as soon as it has started
-        (``lifecycle.StopRequest``), and :meth:`stop` signals again and then escalates."""
+        (``teardown.StopRequest``), and :meth:`stop` signals again and then escalates."""
         log = open(self.logs / f'{name}.log', 'w')  # noqa: SIM115
         proc = subprocess.Popen(cmd, env=self.env, stdout=log, stderr=subprocess.STDOUT,
                                 preexec_fn=_ignore_sigint)

@@ -148,13 +148,17 @@ def build_parser() -> argparse.ArgumentParser:
     """The command line of ``derg_fuzz``: every option with its default and help
     (docs/cli.md is generated from it)."""
     parser = argparse.ArgumentParser(prog='derg_fuzz', description=__doc__.splitlines()[0])
-    parser.add_argument('--runs', type=int, required=True)
-    parser.add_argument('--out', required=True)
+    parser.add_argument('--runs', type=int, required=True,
+                        help='random scenarios to draw and judge (seeds --seed onwards)')
+    parser.add_argument('--out', required=True,
+                        help='folder of runs.jsonl (resumable), fuzz.json and the reproducers')
     parser.add_argument('--seed', type=int, default=0, help='first run seed')
-    parser.add_argument('--jobs', type=int, default=1)
+    parser.add_argument('--jobs', type=int, default=1, help='worker processes')
     parser.add_argument('--yaw-range', type=float, default=np.pi,
                         help='largest yaw step between two goals [rad]')
-    parser.add_argument('--no-shrink', action='store_true')
+    parser.add_argument('--no-shrink', action='store_true',
+                        help="write a violation's scenario as drawn, not shrunk to a smaller "
+                             'one that still violates')
     parser.epilog = (
         'Random admissible adversarial scenarios (1-8 agents, walls, obstacles, all DSMs, '
         'both policies, delay, loss) judged on every guarantee; writes `runs.jsonl` '
