@@ -225,3 +225,18 @@ def test_the_size_check_finds_a_long_module_and_a_long_function(tmp_path):
     (tmp_path / 'derg_msgs_py').mkdir()
     assert oversized(tmp_path) == ['derg_ros/long.py: module (351)',
                                    'derg_ros/long.py: f (81)']
+
+
+def test_every_node_of_the_graph_derives_from_graph_node():
+    """run_node reads what a node declares (hosted nodes, duplicates, teardown bound, tick
+    timer, compile_tick) from GraphNode's attributes, never by looking for them: so no
+    node class but GraphNode derives from rclpy's Node directly."""
+    direct = []
+    for name, path in modules(ROOT, ('derg_ros',)).items():
+        if not name.startswith('derg_ros.nodes'):
+            continue
+        for node in ast.walk(ast.parse(path.read_text(), str(path))):
+            if isinstance(node, ast.ClassDef) and any(
+                    isinstance(b, ast.Name) and b.id == 'Node' for b in node.bases):
+                direct.append(f'{name}.{node.name}')
+    assert direct == ['derg_ros.nodes.graph_node.GraphNode']

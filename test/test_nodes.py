@@ -354,10 +354,10 @@ def test_formation_file_is_validated(tmp_path):
 
 SLOW_CALLBACK_NODE = """
 import sys, time
-from rclpy.node import Node
+from derg_ros.nodes.graph_node import GraphNode
 from derg_ros.nodes.lifecycle import run_node
 
-class Slow(Node):
+class Slow(GraphNode):
     def __init__(self):
         super().__init__('slow_callback')
         self.create_timer(0.01, self.work)
@@ -432,10 +432,10 @@ def test_derg_goal_stops_cleanly_on_ctrl_c():
 
 HUNG_TEARDOWN = """
 import time
-from rclpy.node import Node
+from derg_ros.nodes.graph_node import GraphNode
 from derg_ros.nodes.lifecycle import run_node
 
-class Hung(Node):
+class Hung(GraphNode):
     def __init__(self):
         super().__init__('hung_teardown')
 
@@ -498,10 +498,10 @@ def test_a_player_whose_teardown_hangs_still_ends_in_the_limit():
 
 STUCK_CALLBACK = """
 import time
-from rclpy.node import Node
+from derg_ros.nodes.graph_node import GraphNode
 from derg_ros.nodes.lifecycle import run_node
 
-class Stuck(Node):
+class Stuck(GraphNode):
     def __init__(self):
         super().__init__('stuck_callback')
         self.create_timer(0.5, self.stuck)

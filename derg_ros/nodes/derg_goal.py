@@ -19,7 +19,6 @@ import time
 
 import numpy as np
 from geometry_msgs.msg import PoseStamped
-from rclpy.node import Node
 from rclpy.utilities import remove_ros_args
 
 from derg_msgs_py import goal_topic
@@ -28,6 +27,7 @@ from derg_msgs_py.qos import GOAL_PUB_QOS
 from derg_ros.config.files import load_yaml
 from derg_ros.config.scenario import load_scenario
 from derg_ros.core.checks import ConfigError, check_float, check_vector
+from derg_ros.nodes.graph_node import GraphNode
 from derg_ros.nodes.lifecycle import (
     PLAYER_SETTLE,
     PLAYER_WAIT,
@@ -63,7 +63,7 @@ def parse_formation(path: str) -> list[tuple[int, np.ndarray]]:
     return out
 
 
-class GoalSender(Node):
+class GoalSender(GraphNode):
     """Publishes goals to /cf{i}/goal."""
 
     def __init__(self) -> None:

@@ -16,7 +16,6 @@ from __future__ import annotations
 import sys
 
 from rclpy.exceptions import ParameterUninitializedException
-from rclpy.node import Node
 from rclpy.parameter import Parameter
 
 from derg_msgs_py import agent_namespace
@@ -32,6 +31,7 @@ from derg_ros.nodes.derg_agent import (
     warn_outside_certificate,
 )
 from derg_ros.nodes.fused_tick import FusedTick
+from derg_ros.nodes.graph_node import GraphNode
 from derg_ros.nodes.lifecycle import now_seconds, run_node
 from derg_ros.nodes.parameters import (
     SCENARIO_PATH,
@@ -44,7 +44,7 @@ from derg_ros.radio.link import POLICIES
 from derg_ros.runtime.agent_step import PaddedTables
 
 
-class SwarmHost(Node):
+class SwarmHost(GraphNode):
     """Owns the agents and their shared 500 Hz tick."""
 
     refuses_duplicates = True

@@ -23,15 +23,15 @@ from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 
 from derg_ros.core.checks import ConfigError
+from derg_ros.nodes.graph_node import GraphNode
 from derg_ros.nodes.parameters import (
     check_params_files,
     fix_ros_own_parameters,
     refuse_unknown_parameters,
 )
-from derg_ros.nodes.status import StatusPublisher, hosted_names, parse_status
+from derg_ros.nodes.status import StatusPublisher, parse_status
 from derg_ros.nodes.teardown import (
     STACKS_SIGNAL,
-    TEARDOWN_LIMIT,
     StopRequest,
     arm_teardown_watchdog,
 )
@@ -77,14 +77,14 @@ class DuplicateWatch:
     derg_swarm's too) are watched: sim_world and radio_bridge name a p^v topic with two
     publishers instead (``SourceWatch``)."""
 
-    def __init__(self, node: Node, made_at: float) -> None:
+    def __init__(self, node: GraphNode, made_at: float) -> None:
         """``made_at``: ``time.time()`` before the node was made."""
         from diagnostic_msgs.msg import DiagnosticStatus
 
         from derg_msgs_py import STATUS_TOPIC
         from derg_msgs_py.qos import STATUS_QOS
         self.node, self.made_at = node, made_at
-        self.names = set(hosted_names(node))
+        self.names = set(node.hosted_names())
         self.until = time.monotonic() + DUPLICATE_WINDOW
         self.older: dict[str, int] = {}
         """Our names another, older process has: name -> its pid."""
@@ -172,7 +172,7 @@ def spin(executor: Any, stop: StopRequest | None = None,
     return None
 
 
-def run_node(make: Callable[[], Node], argv: list[str] | None = None) -> int:
+def run_node(make: Callable[[], GraphNode], argv: list[str] | None = None) -> int:
     """The Jazzy main pattern on rclpy's EventsExecutor; a refused start exits 2.
 
     ``make`` builds the node and raises ConfigError, ValueError or ParameterException
@@ -203,7 +203,7 @@ class NodeLife:
 
     def __init__(self, stop: StopRequest) -> None:
         self.stop = stop
-        self.node: Node | None = None
+        self.node: GraphNode | None = None
         self.status: StatusPublisher | None = None
         self.duplicate: DuplicateWatch | None = None
         self.ticking: Any = None
@@ -224,14 +224,14 @@ def started_ros(argv: list[str] | None) -> StopRequest | int:
         return 2
 
 
-def made_node(make: Callable[[], Node]) -> tuple[Node | None, float]:
+def made_node(make: Callable[[], GraphNode]) -> tuple[GraphNode | None, float]:
     """The node made, its parameters checked (a misspelt one refuses the start), and the
     wall time [s] it was made at; None when its configuration is refused (said)."""
     made_at = time.time()
     try:
         node = make()
         refuse_unknown_parameters(node)
-        for each in (node, *getattr(node, 'hosted_nodes', ())):
+        for each in (node, *node.hosted_nodes):
             fix_ros_own_parameters(each)
     except (ConfigError, ValueError, ParameterException) as exc:
         print(f'[FATAL] refusing to start: {exc}', file=sys.stderr)
@@ -249,11 +249,11 @@ def get_ready(life: NodeLife, made_at: float) -> Any:
     node = life.node
     executor = EventsExecutor()
     executor.add_node(node)
-    for hosted in getattr(node, 'hosted_nodes', ()):   # derg_swarm's agents
+    for hosted in node.hosted_nodes:                    # derg_swarm's agents
         executor.add_node(hosted)
     life.status = status = StatusPublisher(node)
     life.duplicate = (DuplicateWatch(node, made_at)       # hears older nodes meanwhile
-                      if getattr(node, 'refuses_duplicates', False) else None)
+                      if node.refuses_duplicates else None)
     compile_before_ready(node, status)
     if node.has_parameter('realtime_priority'):
         priority = node.get_parameter('realtime_priority').value
@@ -263,8 +263,7 @@ def get_ready(life: NodeLife, made_at: float) -> Any:
             status.say('realtime', 'granted' if applied else 'refused: ' + message)
     node.get_logger().info(READY)
     status.say('ready')
-    if hasattr(node, 'status_publisher'):      # the recorder's progress lines
-        node.status_publisher = status
+    node.status_publisher = status              # the recorder's progress lines
     return executor
 
 
@@ -275,7 +274,7 @@ def serve(life: NodeLife, executor: Any) -> int:
     # moved out of the collector's generations, a full collection no longer walks it
     # (the 500 Hz loop stalled up to 35-47 ms without this, 6-7 ms with it)
     gc.freeze()
-    life.stop.limit = getattr(life.node, 'teardown_limit', TEARDOWN_LIMIT)  # recorder: None
+    life.stop.limit = life.node.teardown_limit               # the recorder: None
     life.ticking = start_tick_thread(life.node)   # after the priority: the thread inherits it
     refusal = spin(executor, life.stop, life.ticking, watch=life.duplicate)
     if refusal:
@@ -287,7 +286,7 @@ def serve(life: NodeLife, executor: Any) -> int:
 
 
 def stop_node(life: NodeLife) -> None:
-    """The stop, within :data:`~derg_ros.nodes.teardown.TEARDOWN_LIMIT`: signals ignored
+    """The stop, within :data:`~derg_ros.nodes.graph_node.TEARDOWN_LIMIT`: signals ignored
     (a second Ctrl-C must not cut the cleanup), the tick thread joined, then the order
     rclpy's own handler had: the context first (no more deliveries to the executor's
     listeners), then the nodes (the recorder's final drain still reads)."""

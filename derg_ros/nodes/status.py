@@ -160,8 +160,3 @@ class StatusListener:
         self.executor.shutdown(timeout_sec=1.0)
         self.node.destroy_node()
         rclpy.try_shutdown(context=self.context)
-
-
-def hosted_names(node: Node) -> list[str]:
-    """The full names of ``node`` and of the nodes it hosts (derg_swarm's agents)."""
-    return [n.get_fully_qualified_name() for n in (node, *getattr(node, 'hosted_nodes', ()))]

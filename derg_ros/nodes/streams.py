@@ -11,6 +11,8 @@ import numpy as np
 from rclpy.node import Node
 from rclpy.qos import HistoryPolicy
 
+from derg_ros.nodes.graph_node import GraphNode
+
 
 class CauseLog:
     """Log lines rate-limited per cause, so that a flood of one fault neither floods the log
@@ -90,7 +92,7 @@ def guarded_newest(taken: list[bytes | None],
     return ks_arr[keep], values_arr[keep], stamps_arr[keep]
 
 
-class PollingNode(Node):
+class PollingNode(GraphNode):
     """A node whose high-rate inputs are polled (:class:`PolledStream`): their subscriptions
     are the node's own, so ``ros2 node info`` lists them and its remaps apply, but no
     executor calls them back. rclpy's executors (the EventsExecutor and the Python ones)

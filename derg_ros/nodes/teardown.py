@@ -14,10 +14,11 @@ import time
 from typing import Any
 
 import rclpy
-from rclpy.node import Node
+
+from derg_ros.nodes.graph_node import TEARDOWN_LIMIT, GraphNode
 
 
-def bounded_teardown(node: Node, stop: StopRequest) -> None:
+def bounded_teardown(node: GraphNode, stop: StopRequest) -> None:
     """A player's end (derg_goal, wand_teleop): its node destroyed and rclpy shut down,
     within :data:`TEARDOWN_LIMIT` of the stop (:func:`arm_teardown_watchdog`): a Fast DDS
     participant whose deletion hangs (seen in a full suite run: derg_goal in
@@ -30,13 +31,13 @@ def bounded_teardown(node: Node, stop: StopRequest) -> None:
         faulthandler.cancel_dump_traceback_later()
 
 
-def arm_teardown_watchdog(node: Node | None, stop: StopRequest) -> threading.Timer | None:
+def arm_teardown_watchdog(node: GraphNode | None, stop: StopRequest) -> threading.Timer | None:
     """Bound the teardown to :data:`TEARDOWN_LIMIT` seconds from the first signal (from now
     when the spin ended otherwise): a timer that ends the process with a warning, and
     faulthandler's thread, which needs no GIL, :data:`TEARDOWN_STACKS_AFTER` later for a
     teardown stuck in C with the GIL held (it prints every thread's stack and exits 1).
     None for a node whose teardown writes (``teardown_limit = None``: the recorder)."""
-    limit = getattr(node, 'teardown_limit', TEARDOWN_LIMIT)
+    limit = node.teardown_limit if node is not None else TEARDOWN_LIMIT
     if limit is None:
         faulthandler.cancel_dump_traceback_later()     # armed by a signal before the node
         return None
@@ -49,14 +50,6 @@ def arm_teardown_watchdog(node: Node | None, stop: StopRequest) -> threading.Tim
     return watchdog
 
 
-TEARDOWN_LIMIT = 5.0
-"""Seconds from the stop signal (SIGINT / SIGTERM) within which a node's stop ends: the tick
-thread joined, the last status, the rclpy / Fast DDS teardown; past it the process ends
-without the rest. With :data:`TEARDOWN_STACKS_AFTER` less than derg_run's 8 s grace,
-after which it would be killed. A node whose teardown writes (the recorder's final drain)
-sets ``teardown_limit = None``."""
-
-
 TEARDOWN_MIN = 1.0
 """Seconds the teardown always gets, however long the stop took to reach it."""
 
@@ -67,12 +60,12 @@ thread (the GIL held in C), or never left the spin loop, prints every thread's s
 exits 1."""
 
 
-def _teardown_hung(node: Node | None, limit: float) -> None:
+def _teardown_hung(node: GraphNode | None, limit: float) -> None:
     """The stop of :func:`run_node` did not end in :data:`TEARDOWN_LIMIT` seconds (seen in
     full suite runs: sim_world, until SIGKILL): say so and end the process. Exit 0 when its
     outputs are written; exit 1, saying so, when the node was given a ``tick_stats`` file
     and :func:`~derg_ros.nodes.parameters.report_pacing` has not written it."""
-    lost = (node is not None and not getattr(node, 'pacing_reported', False)
+    lost = (node is not None and not node.pacing_reported
             and node.has_parameter('tick_stats') and bool(node.get_parameter('tick_stats').value))
     print(f'[WARN] rclpy / Fast DDS teardown still running {limit:g} s after the stop '
           f'signal; exiting without it{" (tick statistics not written)" if lost else ""}',

@@ -11,10 +11,9 @@ import time
 from collections.abc import Callable
 from pathlib import Path
 
-from rclpy.node import Node
-
 from derg_ros.core.compiled import COMPILE_SECONDS_EACH, compiled_signatures, uncached_functions
-from derg_ros.nodes.status import StatusPublisher, hosted_names
+from derg_ros.nodes.graph_node import GraphNode
+from derg_ros.nodes.status import StatusPublisher
 
 
 def set_realtime_priority(priority: int) -> tuple[bool, str]:
@@ -90,11 +89,11 @@ class TickThread(threading.Thread):
             raise self.error
 
 
-def start_tick_thread(node: Node) -> TickThread | None:
+def start_tick_thread(node: GraphNode) -> TickThread | None:
     """Move the node's ``tick_timer`` (the 500 Hz nodes' and the radio's) out of the
     executor into a :class:`TickThread` of the same period. Under ``use_sim_time`` the
     timer stays (it follows /clock, which a steady-clock loop cannot)."""
-    timer = getattr(node, 'tick_timer', None)
+    timer = node.tick_timer
     if timer is None or node.get_parameter('use_sim_time').value:
         return None
     period = timer.timer_period_ns * 1e-9
@@ -111,7 +110,7 @@ COMPILE_NOTICE_AFTER = 1.0
 numba's cache takes well under it)."""
 
 
-def compile_before_ready(node: Node, status: StatusPublisher | None = None) -> None:
+def compile_before_ready(node: GraphNode, status: StatusPublisher | None = None) -> None:
     """Ready means compiled: a node with a ``compile_tick`` method (the 500 Hz nodes and
     the radio) calls every compiled function of its tick once here, before it says ready,
     so that numba compiles them (or loads them from its cache) now and never in flight.
@@ -119,11 +118,11 @@ def compile_before_ready(node: Node, status: StatusPublisher | None = None) -> N
     in the cache), it logs that it is compiling, for about how long, and that
     ``derg_warm`` does it ahead; at the end, how long it took and how many functions were
     compiled or loaded."""
-    compile_tick = getattr(node, 'compile_tick', None)
+    compile_tick = node.compile_tick
     if compile_tick is None:
         return
     if status is not None:       # naming what it hosts: an older node of one name wins
-        status.say('compiling', ' '.join(hosted_names(node)))      # (DuplicateWatch)
+        status.say('compiling', ' '.join(node.hosted_names()))      # (DuplicateWatch)
     missing = uncached_functions()
     before, start = compiled_signatures(), time.perf_counter()
     failed: list[BaseException] = []

@@ -23,6 +23,7 @@ from derg_msgs_py.qos import WAND_QOS
 from derg_ros.config.scenario import load_scenario
 from derg_ros.core.checks import ConfigError
 from derg_ros.core.teleop import WAND_RATE
+from derg_ros.nodes.graph_node import GraphNode
 from derg_ros.nodes.lifecycle import (
     PLAYER_SETTLE,
     PLAYER_WAIT,
@@ -74,7 +75,7 @@ def main(argv: list[str] | None = None) -> int:
     if stop.signum is not None:
         return 0
     init_ros(argv, stop)      # Ctrl-C / SIGTERM end the loop between two publishes
-    node = rclpy.create_node('wand_teleop')
+    node = GraphNode('wand_teleop')
     pub = node.create_publisher(PoseStamped, WAND_TOPIC, WAND_QOS)
     status = StatusPublisher(node)   # made now: its discovery, too, falls before t = 0
     position = np.array(args.start, dtype=float)
