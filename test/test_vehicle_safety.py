@@ -253,6 +253,7 @@ def test_one_spoofed_odometry_sample_never_moves_p_v(tmp_path, ros):
     import numpy as np
     from harness import SwarmLoop, swap_scenario
 
+    from derg_msgs_py.stream_codecs import odometry_values
     from derg_ros.core.reanchor import REANCHOR_CONFIRMATIONS
 
     def spoof(loop):
@@ -261,9 +262,8 @@ def test_one_spoofed_odometry_sample_never_moves_p_v(tmp_path, ros):
             node = loop.nodes[0]
             x = loop.x[0].copy()
             x[0] += 100.0
-            node.odom.put(node.odom_codec.encode(
-                __import__('derg_msgs_py.codecs', fromlist=['odometry_values'])
-                .odometry_values(x[None])[0], loop.clock.t))
+            node.odom.put(node.odom_codec.encode(odometry_values(x[None])[0],
+                                                 loop.clock.t))
 
     loop = SwarmLoop(swap_scenario(tmp_path))
     try:

@@ -121,10 +121,11 @@ def closed_loop_step(t: float, agents: tuple, running: tuple, governing: tuple,
     governor_on, dt, constants, index, walls, obstacles = governing
     psc_constants, mixer_inverse, vehicles, mixers, radius, cylinder = plant
     nb, flags, gov_out, psc_out, pairs = rows
+    radio_on, own_positions = receivers[0], receivers[10]
     m, n = x.shape[0], x.shape[1]
     kept = 0
-    if governor_on and receivers[0]:
-        kept = min(n, max(1, _receiver_rows(t, sensed if receivers[10] else v, receivers,
+    if governor_on and radio_on:
+        kept = min(n, max(1, _receiver_rows(t, sensed if own_positions else v, receivers,
                                             cylinder, nb, flags)))
     size = walls.shape[1] + obstacles.shape[1] + n + PEER_ROWS
     cons_h, cons_n = np.empty(size), np.empty((size, 3))
@@ -140,12 +141,13 @@ def closed_loop_step(t: float, agents: tuple, running: tuple, governing: tuple,
                 for c in range(4):
                     v[w, i, c] = r[w, i, c]
                 continue
-            hold = flags[row, HOLD_FLAG] if receivers[0] else False
+            hold = flags[row, HOLD_FLAG] if radio_on else False
             reference_filter_step_into(
                 sensed[w, i], v[w, i], goal[w, i], hold, walls[index[row]],
                 obstacles[index[row]], nb[row, :kept], constants, dt, gov_out[row],
                 cons_h, cons_n, cons_m, cons_s, work)
-            holds[w] += gov_out[row, OUT_PROJECTION] == PROJECTION_HELD
+            if gov_out[row, OUT_PROJECTION] == PROJECTION_HELD:
+                holds[w] += 1
             if not crashed[w, i]:
                 for c in range(4):
                     v[w, i, c] = gov_out[row, OUT_V + c]
@@ -163,7 +165,8 @@ def closed_loop_step(t: float, agents: tuple, running: tuple, governing: tuple,
                 clipped = clipped or u < vehicle[VEHICLE_U_MIN] or u > vehicle[VEHICLE_U_MAX]
             if not crashed[w, i]:             # a crashed agent's motors are off
                 agent_steps[w] += 1
-                saturated[w] += clipped
+                if clipped:
+                    saturated[w] += 1
             rk4_into(x[w, i], psc_out[row, PSC_OUT_VOLTAGES:PSC_OUT_VOLTAGES + 4],
                      forces[w, i], dt, vehicle, mixers[w, i], x_next, rk4_work)
             finite = True
