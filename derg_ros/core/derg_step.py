@@ -74,92 +74,30 @@ def inputs_finite(x: np.ndarray, r: np.ndarray, hold: bool) -> bool:
 
 
 @inline_kernel
-def saturation_margin_into(x: np.ndarray, v: np.ndarray, e: np.ndarray, e_dot: np.ndarray,
-                           v_level: float, c: np.ndarray, voltages: np.ndarray,
-                           work: np.ndarray) -> tuple[float, float]:
-    """Algorithm 1 lines 23-32: the saturation DSM (47), (53) or (55) as ``c[0]['dsm']``
-    says, lowered to kappa_s times the inner loop's margin when its bounds are on. Writes
-    the PSC's voltages U_j (NaN when no strategy needs them); returns (DSM_s, the inner
-    loop's margin (the motor margin without the bounds; NaN without voltages))."""
-    psc = work[W_PSC:W_PSC + PSC_OUT]
-    margin = np.nan
-    if c[0]['need_u']:
-        pre_stabilizing_control_into(x, v, c[0]['psc'], c[0]['mixer_inverse'], psc,
-                                     work[W_PSC_WORK:W_PSC_WORK + PSC_WORK])
-        voltages[:] = psc[PSC_OUT_VOLTAGES:PSC_OUT_VOLTAGES + 4]
-        margin = motor_margin(voltages, c[0]['u_min'], c[0]['u_max'])
-    else:
-        voltages[:] = np.nan
-    dsm, kappa_s = c[0]['dsm'], c[0]['kappa_s']
+def saturation_dsm(dsm: int, v_level: float, v_t: float, gamma_min: float,
+                   gamma_mean: float, margin: float, kappa_s: float) -> float:
+    """The saturation DSM of the strategy ``dsm``: Trad Lyap (47) of the level (16), Opt
+    Lyap (53) or Opt Inv (55) of the level (48) ``v_t``, from the thresholds Gamma and the
+    motor margin (scalars only: no array crosses the call)."""
     if dsm == DSM_TRAD_LYAP:
-        dsm_s = dsm_saturation_lyapunov(v_level, c[0]['gamma_min'], kappa_s)     # (47)
-    else:
-        v_t = block_quadratic(c[0]['p_t'], e, e_dot)                            # (48)
-        if dsm == DSM_OPT_LYAP:
-            dsm_s = dsm_saturation_lyapunov(v_t, c[0]['gamma_min'], kappa_s)     # (53)
-        else:                                                  # DSM_OPT_INV
-            dsm_s = dsm_saturation_invariant(v_t, c[0]['gamma_min'], c[0]['gamma_mean'],
-                                             margin, kappa_s)                     # (55)
-    inner = margin
-    if c[0]['bounds_on']:     # the inner loop's bounds and motor reserve, every strategy
-        tilt, tilt_rate, yaw_error, yaw_rate = inner_loop_errors(
-            x, v, psc[PSC_OUT_THRUST_VECTOR:PSC_OUT_THRUST_VECTOR + 3])
-        inner = inner_loop_margin(margin, attitude_margin(
-            tilt, tilt_rate, yaw_error, yaw_rate, c[0]['bounds']), c[0]['reserve'])
-        dsm_s = min(dsm_s, kappa_s * inner)
-    return dsm_s, inner
+        return dsm_saturation_lyapunov(v_level, gamma_min, kappa_s)             # (47)
+    if dsm == DSM_OPT_LYAP:
+        return dsm_saturation_lyapunov(v_t, gamma_min, kappa_s)                 # (53)
+    return dsm_saturation_invariant(v_t, gamma_min, gamma_mean, margin, kappa_s)  # (55)
 
 
 @inline_kernel
-def position_margins(cons_h: np.ndarray, n_walls: int, n_obstacles: int, v_level: float,
-                     c: np.ndarray) -> tuple[float, float, float]:
-    """The wall (58), obstacle (61) and agent (64) DSMs from the navigation field's
-    constraint values ``cons_h`` (walls first, then obstacles) and the Lyapunov level
-    (16); +inf for a kind that is absent or off."""
-    gain = c[0]['position_gain']
-    dsm_w = dsm_position_constraints(cons_h[:n_walls], v_level, gain,
-                                     c[0]['walls'][TUNING_KAPPA])                     # (58)
-    dsm_o = dsm_position_constraints(cons_h[n_walls:n_walls + n_obstacles], v_level, gain,
-                                     c[0]['obstacles'][TUNING_KAPPA])                 # (61)
-    dsm_a = np.inf
-    if c[0]['agent_constraints']:
-        dsm_a = dsm_agent(c[0]['gamma_agent'], v_level, c[0]['agents'][TUNING_KAPPA])  # (64)
-    return dsm_w, dsm_o, dsm_a
-
-
-@inline_kernel
-def position_step_into(v: np.ndarray, rho: np.ndarray, delta: float, h: float,
-                       c: np.ndarray, out: np.ndarray, step: np.ndarray, cons_h: np.ndarray,
-                       cons_n: np.ndarray, cons_m: np.ndarray, cons_s: np.ndarray,
-                       count: int) -> None:
-    """Algorithm 1 lines 20-21 and 34-36: the Euler step Delta rho h (21), projected at
-    the static margins (:func:`project_step_into`; its code into ``OUT_PROJECTION``),
-    scaled to the speed cap, added to p^v into ``OUT_V``."""
-    for k in range(3):
-        step[k] = delta * rho[k] * h
-    out[OUT_PROJECTION] = project_step_into(step, cons_h, cons_n, cons_m, cons_s, count)
-    # Scaling a step down keeps every projected half-space n^T s >= -b (b >= 0) satisfied.
-    length = np.sqrt(step[0] * step[0] + step[1] * step[1] + step[2] * step[2])
-    scale = min(1.0, c[0]['speed_max'] * h / max(length, 1e-300))
-    for k in range(3):
-        out[OUT_V + k] = v[k] + step[k] * scale
-
-
-@inline_kernel
-def yaw_step_into(v: np.ndarray, goal: np.ndarray, inner: float, finite: bool,
-                  c: np.ndarray, h: float, rho: np.ndarray, out: np.ndarray) -> float:
-    """The yaw reference: the yaw ERG's step with its DSM (56) and smoothed field, or the
-    goal's yaw as it is without the yaw ERG. Writes rho_psi and ``OUT_V + 3``; returns the
-    yaw DSM (+inf without the yaw ERG)."""
-    if not c[0]['yaw_erg']:
-        rho[3] = 0.0
-        out[OUT_V + 3] = goal[3]
-        return np.inf
-    yaw_term = dsm_yaw(inner, c[0]['kappa_yaw']) if finite else 0.0                   # (56)
-    d = goal[3] - v[3]
-    rho[3] = d * smoothing(np.abs(d), c[0]['eta_psi']) if finite else 0.0
-    out[OUT_V + 3] = v[3] + yaw_term * rho[3] * h
-    return yaw_term
+def yaw_reference(v_psi: float, goal_psi: float, inner: float, finite: bool, on: bool,
+                  kappa_yaw: float, eta_psi: float, h: float) -> tuple[float, float, float]:
+    """The yaw reference's step: with the yaw ERG, (psi^v + DSM_yaw rho_psi h, rho_psi,
+    DSM_yaw (56)) with the smoothed field (27); without it the goal's yaw as it is, rho_psi
+    0 and DSM_yaw +inf. Bad input holds (DSM_yaw 0)."""
+    if not on:
+        return goal_psi, 0.0, np.inf
+    yaw_term = dsm_yaw(inner, kappa_yaw) if finite else 0.0                      # (56)
+    d = goal_psi - v_psi
+    rho = d * smoothing(np.abs(d), eta_psi) if finite else 0.0
+    return v_psi + yaw_term * rho * h, rho, yaw_term
 
 
 @kernel
@@ -169,33 +107,54 @@ def governor_step_into(x: np.ndarray, v: np.ndarray, r: np.ndarray, hold: bool,
                        cons_n: np.ndarray, cons_m: np.ndarray, cons_s: np.ndarray,
                        work: np.ndarray) -> None:
     """One D-ERG step of one agent, Algorithm 1 lines 6-37
-    (:func:`~derg_ros.core.governor.governor_step`).
-
-    x (12,) state; v (4,) applied reference; r (4,) admissible desired reference; walls,
-    obstacles and neighbours in the packed rows of :mod:`derg_ros.core.navigation`; ``c``
-    the record of :func:`~derg_ros.core.governor_constants.governor_record`; h the Euler step
-    [s]. Writes the ``OUT_*`` row ``out`` (18,);
-    the constraint arrays are scratch of at least W + O + K rows, ``work``
-    (:data:`GOVERNOR_WORK`,) the rest of the scratch (no call allocates).
-    """
+    (:func:`~derg_ros.core.governor.governor_step`): x (12,) state, v (4,) applied and r
+    (4,) admissible desired reference, packed walls, obstacles and neighbours
+    (:mod:`derg_ros.core.navigation`), ``c`` of
+    :func:`~derg_ros.core.governor_constants.governor_record`, h the Euler step [s]. Writes
+    the ``OUT_*`` row ``out``; the constraint arrays (at least W + O + K rows) and ``work``
+    (:data:`GOVERNOR_WORK`,) are scratch (no call allocates)."""
     finite = inputs_finite(x, r, hold)
     goal = r if finite else v                       # bad input: hold (Delta = 0 below)
     e, e_dot = work[W_E:W_E + 3], work[W_E_DOT:W_E_DOT + 3]
     for k in range(3):
         e[k] = x[k] - v[k]
         e_dot[k] = x[6 + k]
-    v_level = block_quadratic(c[0]['p_block'], e, e_dot)                     # (16)
-    dsm_s, inner = saturation_margin_into(x, v, e, e_dot, v_level, c,
-                                          out[OUT_VOLTAGES:OUT_VOLTAGES + 4], work)
-    # Navigation field, lines 10-19.
+    v_level = block_quadratic(c[0]['p_block'], e, e_dot)                    # (16)
+    # Dynamic safety margin, lines 23-32.
+    psc, voltages = work[W_PSC:W_PSC + PSC_OUT], out[OUT_VOLTAGES:OUT_VOLTAGES + 4]
+    margin = np.nan
+    if c[0]['need_u']:
+        pre_stabilizing_control_into(x, v, c[0]['psc'], c[0]['mixer_inverse'], psc,
+                                     work[W_PSC_WORK:W_PSC_WORK + PSC_WORK])
+        voltages[:] = psc[PSC_OUT_VOLTAGES:PSC_OUT_VOLTAGES + 4]
+        margin = motor_margin(voltages, c[0]['u_min'], c[0]['u_max'])
+    else:
+        voltages[:] = np.nan
+    dsm, kappa_s = c[0]['dsm'], c[0]['kappa_s']
+    v_t = v_level if dsm == DSM_TRAD_LYAP else block_quadratic(c[0]['p_t'], e, e_dot)  # (48)
+    dsm_s = saturation_dsm(dsm, v_level, v_t, c[0]['gamma_min'], c[0]['gamma_mean'],
+                           margin, kappa_s)
+    inner = margin
+    if c[0]['bounds_on']:     # the inner loop's bounds and motor reserve, every strategy
+        tilt, tilt_rate, yaw_error, yaw_rate = inner_loop_errors(
+            x, v, psc[PSC_OUT_THRUST_VECTOR:PSC_OUT_THRUST_VECTOR + 3])
+        inner = inner_loop_margin(margin, attitude_margin(
+            tilt, tilt_rate, yaw_error, yaw_rate, c[0]['bounds']), c[0]['reserve'])
+        dsm_s = min(dsm_s, kappa_s * inner)
+    # Navigation field, lines 10-19, and the position DSMs (58), (61), (64).
     parts = work[W_PARTS:W_PARTS + 12].reshape(4, 3)
+    agents_on = c[0]['agent_constraints']
     count = navigation_field_into(
-        v[0:3], goal[0:3], walls, obstacles,
-        neighbours if c[0]['agent_constraints'] else neighbours[:0], c[0]['radius'],
-        c[0]['eta'], c[0]['walls'], c[0]['obstacles'], c[0]['agents'], c[0]['s_a'],
-        c[0]['cylinder'], parts, cons_h, cons_n, cons_m, cons_s)
-    dsm_w, dsm_o, dsm_a = position_margins(cons_h, walls.shape[0], obstacles.shape[0],
-                                           v_level, c)
+        v[0:3], goal[0:3], walls, obstacles, neighbours if agents_on else neighbours[:0],
+        c[0]['radius'], c[0]['eta'], c[0]['walls'], c[0]['obstacles'], c[0]['agents'],
+        c[0]['s_a'], c[0]['cylinder'], parts, cons_h, cons_n, cons_m, cons_s)
+    n_walls, n_obstacles, gain = walls.shape[0], obstacles.shape[0], c[0]['position_gain']
+    dsm_w = dsm_position_constraints(cons_h[:n_walls], v_level, gain,
+                                     c[0]['walls'][TUNING_KAPPA])
+    dsm_o = dsm_position_constraints(cons_h[n_walls:n_walls + n_obstacles], v_level, gain,
+                                     c[0]['obstacles'][TUNING_KAPPA])
+    dsm_a = (dsm_agent(c[0]['gamma_agent'], v_level, c[0]['agents'][TUNING_KAPPA])
+             if agents_on else np.inf)
     delta = total_dsm(dsm_s, dsm_w, dsm_o, dsm_a)                           # (39)
     if c[0]['constant_delta_on']:                   # NF-only baseline, section 8.5
         delta = c[0]['constant_delta']
@@ -205,9 +164,18 @@ def governor_step_into(x: np.ndarray, v: np.ndarray, r: np.ndarray, hold: bool,
     if not finite:
         delta = 0.0
         rho[:3] = 0.0
-    position_step_into(v, rho, delta, h, c, out, work[W_STEP:W_STEP + 3], cons_h, cons_n,
-                       cons_m, cons_s, count)
-    yaw_term = yaw_step_into(v, goal, inner, finite, c, h, rho, out)
+    # Lines 20-21 (projection at the static margins) and 34-36 (scale and integrate).
+    step = work[W_STEP:W_STEP + 3]
+    for k in range(3):
+        step[k] = delta * rho[k] * h
+    out[OUT_PROJECTION] = project_step_into(step, cons_h, cons_n, cons_m, cons_s, count)
+    # Scaling a step down keeps every projected half-space n^T s >= -b (b >= 0) satisfied.
+    length = np.sqrt(step[0] * step[0] + step[1] * step[1] + step[2] * step[2])
+    scale = min(1.0, c[0]['speed_max'] * h / max(length, 1e-300))
+    for k in range(3):
+        out[OUT_V + k] = v[k] + step[k] * scale
+    out[OUT_V + 3], rho[3], yaw_term = yaw_reference(
+        v[3], goal[3], inner, finite, c[0]['yaw_erg'], c[0]['kappa_yaw'], c[0]['eta_psi'], h)
     out[OUT_DELTA], out[OUT_DSM_S], out[OUT_DSM_W] = delta, dsm_s, dsm_w
     out[OUT_DSM_O], out[OUT_DSM_A], out[OUT_DSM_YAW] = dsm_o, dsm_a, yaw_term
 

@@ -16,7 +16,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from derg_ros.core.compiled import inline_kernel, kernel
+from derg_ros.core.compiled import kernel
 from derg_ros.core.control import PSC_OUT, PSC_OUT_VOLTAGES, PSC_WORK, pre_stabilizing_control_into
 from derg_ros.core.derg_step import (
     GOVERNOR_WORK,
@@ -89,33 +89,14 @@ def _receiver_rows(t: float, own: np.ndarray, receivers: tuple, cylinder: bool,
     return most
 
 
-@inline_kernel
-def _world_minima(w: int, x: np.ndarray, index: np.ndarray, walls: np.ndarray,
-                  obstacles: np.ndarray, radius: float, cylinder: bool, now: np.ndarray,
-                  pairs: np.ndarray, min_pair: np.ndarray, min_obstacle: np.ndarray,
-                  min_wall: np.ndarray) -> None:
-    """World ``w``'s pair distance (into ``pairs``) and the running minima of it and of
-    the clearances (8)-(9) of its agents (``now``: scratch of 3)."""
-    world = index[w * x.shape[1]]             # the agents of one world share its walls
-    clearance_minima_into(x[w], walls[world], obstacles[world], radius, cylinder, now)
-    pairs[w] = now[PAIR]
-    min_pair[w] = running_min(min_pair[w], now[PAIR])
-    if obstacles.shape[1]:
-        min_obstacle[w] = running_min(min_obstacle[w], now[OBSTACLE])
-    if walls.shape[1]:
-        min_wall[w] = running_min(min_wall[w], now[WALL])
-
-
 @kernel
 def closed_loop_step(t: float, agents: tuple, running: tuple, governing: tuple,
                      receivers: tuple, plant: tuple, rows: tuple) -> None:
-    """One step dt at time t of M worlds x N agents, in place: the receivers' rows, then
-    world by world each agent's D-ERG step (Algorithm 1; v = r without the governor), the
-    world's minima (:func:`_world_minima`) and each agent's PSC (12)-(15), voltages, RK4
-    of (3)-(4) and verdicts. The records of :mod:`derg_ros.sim.step_records` come as plain
-    tuples, unpacked by position once: numba dispatches them in its C fast path, and
-    named-tuple fields read in the loops measured 30 % slower. A crashed agent keeps its v
-    and x (frozen); its rule is still evaluated, as the numpy loop did."""
+    """One step dt at time t of M worlds x N agents, in place: the receivers' rows, then per
+    world each agent's D-ERG step (Algorithm 1; v = r without the governor), the world's
+    pair distance and clearances (8)-(9), and each agent's PSC (12)-(15), voltages, RK4 of
+    (3)-(4) and verdicts. The records of :mod:`derg_ros.sim.step_records` come as plain
+    tuples unpacked once (results/house_structure). A crashed agent is frozen."""
     x, v, goal, r, sensed, governs, forces, crashed, tilted, unstable = agents
     min_pair, min_obstacle, min_wall, u_min, u_max, holds, saturated, agent_steps = running
     governor_on, dt, constants, index, walls, obstacles = governing
@@ -151,8 +132,14 @@ def closed_loop_step(t: float, agents: tuple, running: tuple, governing: tuple,
             if not crashed[w, i]:
                 for c in range(4):
                     v[w, i, c] = gov_out[row, OUT_V + c]
-        _world_minima(w, x, index, walls, obstacles, radius, cylinder, now, pairs, min_pair,
-                      min_obstacle, min_wall)
+        world = index[w * n]                  # the agents of one world share its walls
+        clearance_minima_into(x[w], walls[world], obstacles[world], radius, cylinder, now)
+        pairs[w] = now[PAIR]
+        min_pair[w] = running_min(min_pair[w], now[PAIR])
+        if obstacles.shape[1]:
+            min_obstacle[w] = running_min(min_obstacle[w], now[OBSTACLE])
+        if walls.shape[1]:
+            min_wall[w] = running_min(min_wall[w], now[WALL])
         for i in range(n):
             row = w * n + i
             pre_stabilizing_control_into(sensed[w, i], v[w, i], psc_constants,
