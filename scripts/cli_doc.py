@@ -65,6 +65,8 @@ def option_rows(parser: argparse.ArgumentParser) -> list[str]:
             spelled = formatter._format_args(  # noqa: SLF001
                 action, formatter._get_default_metavar_for_positional(action))  # noqa: SLF001
         default = action.default
+        if isinstance(default, float):
+            default = f'{default:g}'           # 3.14159, not 15 digits
         shown = '' if default in (None, False, argparse.SUPPRESS) or action.nargs == 0 and \
             default is True else f'`{default}`'
         helped = formatter._expand_help(action) if action.help else ''  # noqa: SLF001
