@@ -48,6 +48,10 @@ OUT_V, OUT_DELTA, OUT_DSM_S, OUT_DSM_W, OUT_DSM_O, OUT_DSM_A, OUT_DSM_YAW = \
 OUT_RHO, OUT_VOLTAGES, OUT_PROJECTION, OUT_SIZE = 10, 14, 18, 19
 """Layout of one agent's row written by :func:`governor_step_into` (``OUT_PROJECTION``:
 the ``PROJECTION_*`` code of the step's projection, :func:`project_step_into`)."""
+DSM_COLUMNS = {'delta': OUT_DELTA, 'dsm_s': OUT_DSM_S, 'dsm_w': OUT_DSM_W, 'dsm_o': OUT_DSM_O,
+               'dsm_a': OUT_DSM_A, 'dsm_yaw': OUT_DSM_YAW}
+"""Delta (39) and each of its terms by name, and their columns in the ``OUT_*`` row (what
+the simulator records, the diagnostics publish and the summaries plot)."""
 
 
 W_E, W_E_DOT, W_PSC, W_PARTS = 0, 3, 6, 6 + PSC_OUT

@@ -22,15 +22,7 @@ from derg_msgs_py.codecs import (
     reference_from_pose,
 )
 from derg_msgs_py.stream_codecs import decode_odometry
-from derg_ros.core.derg_step import (
-    OUT_DELTA,
-    OUT_DSM_A,
-    OUT_DSM_O,
-    OUT_DSM_S,
-    OUT_DSM_W,
-    OUT_DSM_YAW,
-    OUT_RHO,
-)
+from derg_ros.core.derg_step import DSM_COLUMNS, OUT_RHO
 from derg_ros.nodes.lifecycle import now_seconds
 from derg_ros.runtime.agent import (
     HOLD_NEIGHBOURS,
@@ -38,8 +30,7 @@ from derg_ros.runtime.agent import (
     AgentRuntime,
 )
 
-DIAGNOSTIC_OUTPUTS = (OUT_DELTA, OUT_DSM_S, OUT_DSM_W, OUT_DSM_O, OUT_DSM_A, OUT_DSM_YAW,
-                      *range(OUT_RHO, OUT_RHO + 4))
+DIAGNOSTIC_OUTPUTS = (*DSM_COLUMNS.values(), *range(OUT_RHO, OUT_RHO + 4))
 """The columns of a governor output row that open the diagnostics (:data:`DIAGNOSTIC_FIELDS`
 delta ... rho_psi), in that order."""
 

@@ -16,14 +16,7 @@ import numpy as np
 from derg_ros.core.admissible import admissible_reference
 from derg_ros.core.compiled import kernel, rows
 from derg_ros.core.control import PSC_OUT_THRUST, PSC_OUT_VOLTAGES
-from derg_ros.core.derg_step import (
-    OUT_DELTA,
-    OUT_DSM_A,
-    OUT_DSM_O,
-    OUT_DSM_S,
-    OUT_DSM_W,
-    OUT_DSM_YAW,
-)
+from derg_ros.core.derg_step import DSM_COLUMNS
 from derg_ros.core.governor_constants import Governor
 from derg_ros.core.model import POS, VEL
 from derg_ros.core.navigation import NEIGHBOUR_COLUMNS
@@ -40,9 +33,6 @@ from derg_ros.sim.stats import BatchStats
 if TYPE_CHECKING:
     from derg_ros.sim.faults import FaultInjection
 
-DSM_COLUMNS = {'delta': OUT_DELTA, 'dsm_s': OUT_DSM_S, 'dsm_w': OUT_DSM_W, 'dsm_o': OUT_DSM_O,
-               'dsm_a': OUT_DSM_A, 'dsm_yaw': OUT_DSM_YAW}
-"""The recorded DSM terms and their columns in the governor's rows."""
 DSM_KEYS = tuple(DSM_COLUMNS)
 
 

@@ -38,6 +38,7 @@ from derg_msgs_py.stream_codecs import (
     states_from_odometry_rows,
 )
 from derg_ros.config.scenario import Scenario
+from derg_ros.core.derg_step import DSM_COLUMNS
 from derg_ros.core.model import POS, VEL
 from derg_ros.core.plausibility import ABSURD_POSITION, VehicleTrack
 from derg_ros.tools.log_buffers import (
@@ -53,7 +54,7 @@ LOG_STAMP_TOLERANCE = 1.0
 """A header stamp more than this [s] from the recorder's receive time is not believed: such
 odometry or p^v is skipped (counted), a goal or wand pose is placed at its receive time
 (``ros2 topic pub`` stamps 0)."""
-SUMMARY_MARGINS = ('delta', 'dsm_s', 'dsm_w', 'dsm_o', 'dsm_a', 'dsm_yaw')
+SUMMARY_MARGINS = tuple(DSM_COLUMNS)
 """The margins of the diagnostics the summary plots (SimResult's ``delta``)."""
 SUMMARY_DIAGNOSTICS = (*SUMMARY_MARGINS, 'hold', 'silent_neighbour')
 """The diagnostics entries (:data:`~derg_msgs_py.codecs.DIAGNOSTIC_FIELDS`) the summary
