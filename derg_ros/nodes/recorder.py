@@ -178,8 +178,6 @@ class Recorder(PollingNode):
     teardown_limit = None
     """No bound on the teardown: its final drain and the MCAP summary must be written
     (``lifecycle.run_node``)."""
-    status_publisher = None
-    """Set by ``run_node``: the progress lines also go out on ``/derg/status``."""
 
     def __init__(self) -> None:
         super().__init__('derg_recorder')

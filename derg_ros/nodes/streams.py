@@ -229,7 +229,7 @@ def duplicate_detail(found: dict[str, list[str]]) -> str:
     return '; '.join(f'{name}: {", ".join(nodes)}' for name, nodes in sorted(found.items()))
 
 
-def watch_sources(node: Node, ids: list[int], log: CauseLog) -> SourceWatch:
+def watch_sources(node: GraphNode, ids: list[int], log: CauseLog) -> SourceWatch:
     """A :class:`SourceWatch` of agents ``ids``' p^v topics for ``node`` (sim_world,
     radio_bridge) that says every change on ``/derg/status`` (``duplicate``, a warning)
     through the node's ``status_publisher``, which :func:`~derg_ros.nodes.lifecycle.run_node`
@@ -237,8 +237,6 @@ def watch_sources(node: Node, ids: list[int], log: CauseLog) -> SourceWatch:
     from diagnostic_msgs.msg import DiagnosticStatus
 
     from derg_msgs_py import pv_topic
-
-    node.status_publisher = None
 
     def changed(found: dict[str, list[str]]) -> None:
         if node.status_publisher is not None:
