@@ -26,7 +26,7 @@ setup(
                     'orca': ['pyrvo'],     # the orca peer (pip install --no-deps pyrvo)
                     'campaign': ['dask', 'distributed'],      # derg_campaign, derg_faults
                     'dashboard': ['bokeh'],                    # their --dashboard
-                    'design': ['cvxpy-base', 'clarabel'],     # only for an unshipped design
+                    'design': ['cvxpy-base', 'clarabel', 'mpmath'],  # an unshipped design
                     'scene': ['foxglove-sdk', 'protobuf'],    # scene.mcap, derg_run --live
                     'netem': ['NetfilterQueue']},   # multihost.sh --netem-user (no sch_netem)
     zip_safe=True,

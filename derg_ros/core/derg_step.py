@@ -19,7 +19,7 @@ from derg_ros.core.control import (
     PSC_WORK,
     pre_stabilizing_control_into,
 )
-from derg_ros.core.governor_constants import DSM_OPT_LYAP, DSM_TRAD_LYAP
+from derg_ros.core.governor_constants import DSM_OPT_INV, DSM_OPT_LYAP, DSM_TRAD_LYAP
 from derg_ros.core.navigation import (
     TUNING_KAPPA,
     navigation_field_into,
@@ -36,10 +36,12 @@ from derg_ros.core.safety_margin import (
     dsm_position_constraints,
     dsm_saturation_invariant,
     dsm_saturation_lyapunov,
+    dsm_saturation_proven,
     dsm_yaw,
     inner_loop_errors,
     inner_loop_margin,
     motor_margin,
+    proven_level,
     total_dsm,
 )
 
@@ -104,6 +106,36 @@ def yaw_reference(v_psi: float, goal_psi: float, inner: float, finite: bool, on:
     return v_psi + yaw_term * rho * h, rho, yaw_term
 
 
+PROVEN_BISECTIONS = 40
+"""Halvings of :func:`proven_step_into`'s search for the step's fraction."""
+
+
+@kernel
+def proven_step_into(x: np.ndarray, v: np.ndarray, new: np.ndarray, p: np.ndarray
+                     ) -> float:
+    """The discrete-time half of the proven set's ERG argument: the state x (12,) must lie
+    in the set {V <= 1} of the reference it flies to next (between two steps V only
+    decays, design/proven_set.py). When the step v (4,) -> ``new`` (4,) would break that,
+    ``new`` is moved back along the step to a fraction of it with V(x, new) <= 1, found by
+    bisection (v itself when V(x, v) > 1 already: hold). Returns the fraction kept."""
+    if proven_level(x, new, p) <= 1.0:
+        return 1.0
+    d0, d1, d2, d3 = new[0] - v[0], new[1] - v[1], new[2] - v[2], new[3] - v[3]
+    low, high = 0.0, 1.0
+    if proven_level(x, v, p) <= 1.0:
+        for _ in range(PROVEN_BISECTIONS):
+            mid = 0.5 * (low + high)
+            new[0], new[1], new[2], new[3] = (v[0] + mid * d0, v[1] + mid * d1,
+                                              v[2] + mid * d2, v[3] + mid * d3)
+            if proven_level(x, new, p) <= 1.0:
+                low = mid
+            else:
+                high = mid
+    new[0], new[1], new[2], new[3] = (v[0] + low * d0, v[1] + low * d1, v[2] + low * d2,
+                                      v[3] + low * d3)
+    return low
+
+
 @kernel
 def governor_step_into(x: np.ndarray, v: np.ndarray, r: np.ndarray, hold: bool,
                        walls: np.ndarray, obstacles: np.ndarray, neighbours: np.ndarray,
@@ -126,20 +158,21 @@ def governor_step_into(x: np.ndarray, v: np.ndarray, r: np.ndarray, hold: bool,
     v_level = block_quadratic(c[0]['p_block'], e, e_dot)                    # (16)
     # Dynamic safety margin, lines 23-32.
     psc, voltages = work[W_PSC:W_PSC + PSC_OUT], out[OUT_VOLTAGES:OUT_VOLTAGES + 4]
-    margin = np.nan
+    margin, voltages[:] = np.nan, np.nan
     if c[0]['need_u']:
         pre_stabilizing_control_into(x, v, c[0]['psc'], c[0]['mixer_inverse'], psc,
                                      work[W_PSC_WORK:W_PSC_WORK + PSC_WORK])
         voltages[:] = psc[PSC_OUT_VOLTAGES:PSC_OUT_VOLTAGES + 4]
         margin = motor_margin(voltages, c[0]['u_min'], c[0]['u_max'])
-    else:
-        voltages[:] = np.nan
     dsm, kappa_s = c[0]['dsm'], c[0]['kappa_s']
     v_t = v_level if dsm == DSM_TRAD_LYAP else block_quadratic(c[0]['p_t'], e, e_dot)  # (48)
     dsm_s = saturation_dsm(dsm, v_level, v_t, c[0]['gamma_min'], c[0]['gamma_mean'],
                            margin, kappa_s)
     inner = margin
-    if c[0]['bounds_on']:     # the inner loop's bounds and motor reserve, every strategy
+    if c[0]['proven_on']:     # every strategy on the proven 12-state set instead
+        inner = 1.0 - proven_level(x, v, c[0]['proven_p'])
+        dsm_s = dsm_saturation_proven(inner, margin, dsm == DSM_OPT_INV, kappa_s)
+    elif c[0]['bounds_on']:   # the inner loop's bounds and motor reserve, every strategy
         tilt, tilt_rate, yaw_error, yaw_rate = inner_loop_errors(
             x, v, psc[PSC_OUT_THRUST_VECTOR:PSC_OUT_THRUST_VECTOR + 3])
         inner = inner_loop_margin(margin, attitude_margin(
@@ -165,9 +198,8 @@ def governor_step_into(x: np.ndarray, v: np.ndarray, r: np.ndarray, hold: bool,
     rho = out[OUT_RHO:OUT_RHO + 4]
     for k in range(3):
         rho[k] = parts[0, k] + parts[1, k] + parts[2, k] + parts[3, k]
-    if not finite:
-        delta = 0.0
-        rho[:3] = 0.0
+    if not finite:                                  # bad input holds
+        delta, rho[:3] = 0.0, 0.0
     # Lines 20-21 (projection at the static margins) and 34-36 (scale and integrate).
     step = work[W_STEP:W_STEP + 3]
     for k in range(3):
@@ -180,6 +212,8 @@ def governor_step_into(x: np.ndarray, v: np.ndarray, r: np.ndarray, hold: bool,
         out[OUT_V + k] = v[k] + step[k] * scale
     out[OUT_V + 3], rho[3], yaw_term = yaw_reference(
         v[3], goal[3], inner, finite, c[0]['yaw_erg'], c[0]['kappa_yaw'], c[0]['eta_psi'], h)
+    if c[0]['proven_on']:           # a step may not take v where x is outside its set
+        delta *= proven_step_into(x, v, out[OUT_V:OUT_V + 4], c[0]['proven_p'])
     out[OUT_DELTA], out[OUT_DSM_S], out[OUT_DSM_W] = delta, dsm_s, dsm_w
     out[OUT_DSM_O], out[OUT_DSM_A], out[OUT_DSM_YAW] = dsm_o, dsm_a, yaw_term
 

@@ -86,6 +86,8 @@ GOVERNOR_FIELDS = (
     ('bounds_on', np.bool_, (), 'whether the certified attitude set bounds the inner loop'),
     ('bounds', np.float64, (4,), "the attitude set's bounds (safety_margin.attitude_bounds)"),
     ('reserve', np.float64, (), 'the motor reserve of the attitude set'),
+    ('proven_on', np.bool_, (), 'whether the DSMs rest on the proven 12-state set'),
+    ('proven_p', np.float64, (12, 12), "that set's P (safety_margin.proven_level)"),
     ('need_u', np.bool_, (), 'whether the step needs the motor voltages'),
     ('constant_delta_on', np.bool_, (), 'whether Delta is a constant (the NF-only baseline)'),
     ('constant_delta', np.float64, (), 'that constant'),
@@ -158,6 +160,10 @@ def governor_record(gov: Governor) -> np.ndarray:
     c['p_block'] = design.p[::3, ::3]
     c['p_t'] = np.asarray(design.p_t)
     bounds = erg.attitude_set
+    if erg.certificate == 'proven':
+        if design.proven is None:
+            raise ValueError('erg.certificate proven needs a design with its proven set')
+        c['proven_on'], c['proven_p'], bounds = True, design.proven, None
     if bounds is not None:
         c['bounds_on'] = True
         c['bounds'] = attitude_bounds(bounds)
@@ -195,7 +201,7 @@ def certificate_exceptions(*, erg: ErgParams, reference_filter: FilterParams | N
         out.append(f'constant Delta = {erg.constant_delta:g} (NF-only)')
     if not erg.yaw_erg:
         out.append('erg.yaw_erg false (psi^v = psi^r: yaw steps are not governed by (56))')
-    if erg.attitude_set is None:
+    if erg.attitude_set is None and erg.certificate == 'sampled':
         out.append("erg.attitude_set off (the paper's DSMs alone: the attitude and yaw "
                    'torques are not bounded)')
     return out

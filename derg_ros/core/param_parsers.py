@@ -16,6 +16,7 @@ from derg_ros.core.checks import (
     read_vector,
 )
 from derg_ros.core.params import (
+    CERTIFICATES,
     DSM_STRATEGIES,
     ERG_BOUNDS,
     TUNING_BOUNDS,
@@ -123,6 +124,8 @@ def parse_erg(data: Any, path: str = 'erg', *, dsm: str | None = None,
         constant_delta=(None if not isinstance(data, dict) or data.get('constant_delta') is None
                         else read_float(data, 'constant_delta', path, gt=0.0)),
         attitude_set=parse_attitude_set(data, f'{path}.attitude_set', base.attitude_set),
+        certificate=read_choice(data, 'certificate', CERTIFICATES, path,
+                                default=base.certificate),
     )
 
 

@@ -20,6 +20,10 @@ from derg_ros.core.checks import (
 )
 
 DSM_STRATEGIES = ('trad_lyap', 'opt_lyap', 'opt_inv')
+CERTIFICATES = ('sampled', 'proven')
+"""What the saturation DSMs rest on (``erg.certificate``): the paper's thresholds with the
+attitude set checked on sampled trajectories, or the proven invariant set of the whole
+12-state loop (docs/certificate_holes.md)."""
 OBSTACLE_SHAPES = ('sphere', 'cylinder')
 
 
@@ -169,6 +173,10 @@ class ErgParams:
         return max(self.reference_speed_max, float(self.constant_delta))
     attitude_set: AttitudeSet | None = field(default_factory=AttitudeSet)
     """Inner-loop bounds of the certified saturation set; None: the paper's DSMs alone."""
+    certificate: str = 'sampled'
+    """:data:`CERTIFICATES`: ``sampled`` (the strategy's DSM with :attr:`attitude_set`) or
+    ``proven`` (every strategy's DSM from the proven invariant set of
+    :attr:`ErgDesign.proven`, which then replaces the attitude set)."""
 
 
 FILTERS = ('derg', 'nf', 'cbf_si', 'bvc', 'cbf_di', 'orca')
@@ -277,6 +285,10 @@ class ErgDesign:
     """1/2 (k_P + eps (1 - eps) k_D^2), the factor of (57), (60), (63)."""
     thrust_limits: tuple[float, float]
     """(T_min, T_max) [N] used by the design."""
+    proven: np.ndarray | None = None
+    """P (12, 12) of the proven invariant set {e^T P e <= 1} of the 12-state loop, e the
+    state error about hover in the frame of psi^v (:mod:`derg_ros.design.proven_set`);
+    None where it was not computed."""
 
     def to_json(self) -> dict:
         """The keys printed by ``derg_design --json``."""

@@ -109,6 +109,38 @@ def inner_loop_errors(x: np.ndarray, v: np.ndarray, thrust_vector: np.ndarray
 
 
 @kernel
+def proven_level(x: np.ndarray, v: np.ndarray, p: np.ndarray) -> float:
+    """V = e^T P e of the proven invariant set (design/proven_set.py): e (12,) is the state
+    x (12,) less hover at the applied reference v (4,), in the frame of psi^v (the loop is
+    the same about any heading): R_z(-psi^v) (p - p^v), roll, pitch, psi - psi^v wrapped to
+    [-pi, pi), R_z(-psi^v) p_dot and omega. P (12, 12) from the design; V <= 1 is the set."""
+    c, s = np.cos(v[3]), np.sin(v[3])
+    dx, dy = x[0] - v[0], x[1] - v[1]
+    e = (c * dx + s * dy, -s * dx + c * dy, x[2] - v[2], x[3], x[4],
+         np.mod(x[5] - v[3] + np.pi, 2.0 * np.pi) - np.pi,
+         c * x[6] + s * x[7], -s * x[6] + c * x[7], x[8], x[9], x[10], x[11])
+    level = 0.0
+    for i in range(12):
+        row = 0.0
+        for j in range(12):
+            row += p[i, j] * e[j]
+        level += e[i] * row
+    return level
+
+
+@kernel
+def dsm_saturation_proven(room: float, margin: float, invariant: bool,
+                          kappa: float) -> float:
+    """The saturation DSM on the proven set, from ``room`` = 1 - V of
+    :func:`proven_level`: kappa_s (1 - V) for Trad Lyap and Opt Lyap, and with Opt Inv the
+    smaller of that and the motor margin (55), as (55) does (both are >= 0 on the whole
+    set, where the voltages are proven within limits)."""
+    if invariant:
+        return kappa * min(room, margin)
+    return kappa * room
+
+
+@kernel
 def signed_square_threshold(clearance: float, gain: float) -> float:
     """Gamma = gain sign(h) h^2: (57) for walls, corrected (60) for obstacles, (63) form.
 

@@ -133,3 +133,4 @@ def voltage_extremes(k: np.ndarray, p: np.ndarray, u_hover: np.ndarray
     {e^T P e <= 1}, (4,) each [V]."""
     r = reach(k, p)
     return u_hover - r, u_hover + r
+

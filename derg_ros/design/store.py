@@ -37,9 +37,10 @@ DESIGN_DIR = 'design'
 """Folder of the shipped designs, inside :func:`~derg_ros.config.files.config_dir`."""
 
 
-DESIGN_FORMAT = 2
+DESIGN_FORMAT = 3
 """Version of the shipped design files' layout (2: the inputs cover the whole vehicle, the
-PSC and the attitude set, and the full-loop check is stored)."""
+PSC and the attitude set, and the full-loop check is stored; 3: the proven invariant set
+of the 12-state loop is stored too)."""
 CHECK_STARTS = 400
 """Starts of the full-loop check a design must pass (:func:`certify_design`)."""
 CHECK_SEED = 0
@@ -112,8 +113,24 @@ def check_failures(check: dict[str, dict], strategies=DSM_STRATEGIES) -> list[st
     return out
 
 
+def proven_section(vehicle: VehicleParams, gains: ControlGains) -> dict:
+    """The proven invariant set of this vehicle's 12-state loop
+    (:func:`~derg_ros.design.proven_set.largest_proven_set`, which needs mpmath and cvxpy)
+    as a design file stores it: P, the decay, the box and the log of the scales tried.
+    :class:`ConfigError` when even the smallest box is not proven."""
+    from derg_ros.design.invariant import reach
+    from derg_ros.design.proven_set import largest_proven_set
+
+    found, log = largest_proven_set(vehicle, gains)
+    if found is None:
+        raise ConfigError(f'no proven invariant set for this vehicle: {log[-1]}')
+    return {'P': found.p.tolist(), 'decay': float(found.decay),
+            'half_widths': found.half_widths.tolist(),
+            'semi_axes': reach(np.eye(12), found.p).tolist(), 'log': log}
+
+
 def design_record(design: ErgDesign, inputs: dict[str, float],
-                  check: dict[str, dict] | None = None) -> dict:
+                  check: dict[str, dict] | None = None, proven: dict | None = None) -> dict:
     """The mapping ``derg_design --write`` stores: the design, its inputs and their hash
     (floats as Python writes them, so that they read back exactly), and the full-loop
     check it passed (:func:`certify_design`)."""
@@ -131,6 +148,7 @@ def design_record(design: ErgDesign, inputs: dict[str, float],
             'gamma_agent': design.gamma_agent, 'position_gain': design.position_gain,
             'thrust_limits': list(design.thrust_limits),
         },
+        'proven': proven,
     }
 
 
@@ -142,17 +160,20 @@ def design_from_record(record: dict) -> ErgDesign:
                      gamma_trad=pair('gamma_trad'), gamma_opt_lyap=pair('gamma_opt_lyap'),
                      gamma_opt_inv=pair('gamma_opt_inv'), gamma_agent=float(d['gamma_agent']),
                      position_gain=float(d['position_gain']),
-                     thrust_limits=pair('thrust_limits'))
+                     thrust_limits=pair('thrust_limits'),
+                     proven=(None if record.get('proven') is None
+                             else np.array(record['proven']['P'], dtype=float)))
 
 
 def write_design(path: Path, design: ErgDesign, inputs: dict[str, float], *,
-                 source: str, check: dict[str, dict]) -> None:
-    """Store a design and its passed full-loop ``check`` as YAML at ``path`` (written
-    whole, then renamed into place)."""
+                 source: str, check: dict[str, dict], proven: dict | None = None) -> None:
+    """Store a design, its passed full-loop ``check`` and its ``proven`` set
+    (:func:`proven_section`) as YAML at ``path`` (written whole, then renamed into
+    place)."""
     path.parent.mkdir(parents=True, exist_ok=True)
     text = (f'# Offline ERG design (Algorithm 1 lines 1-4) of {source}, written by\n'
             f'# derg_design --write. Nodes use it when the hash of their parameters matches.\n'
-            + yaml.safe_dump(design_record(design, inputs, check), sort_keys=False,
+            + yaml.safe_dump(design_record(design, inputs, check, proven), sort_keys=False,
                              default_flow_style=None))
     tmp = path.with_suffix('.yaml.tmp')
     tmp.write_text(text)
@@ -211,7 +232,10 @@ def offline_design(vehicle: VehicleParams, gains: ControlGains, erg: ErgParams, 
             if saturation not in _CHECKED:
                 _CHECKED[saturation] = certify_design(design, vehicle, gains, erg.attitude_set)
             results = _CHECKED[saturation]
-    failed = check_failures(results or {}, (erg.dsm,)) if check else []
+    if erg.certificate == 'proven' and design.proven is None:
+        design = replace(design, proven=_proven_now(vehicle, gains, key))
+    failed = (check_failures(results or {}, (erg.dsm,))
+              if check and erg.certificate == 'sampled' else [])
     if failed:
         raise ConfigError(f'the offline design does not cover this vehicle (hash {key[:12]}): '
                           f'{"; ".join(failed)}; change the vehicle, the gains or '
@@ -230,6 +254,19 @@ def _solved(vehicle: VehicleParams, gains: ControlGains, erg: ErgParams, key: st
             f'{", ".join(f"{k}={v:g}" for k, v in inputs.items())}) and it cannot be solved '
             f'here ({exc.name or exc} is not installed): run "derg_design CONFIG --write" '
             f'where cvxpy is installed and ship config/{DESIGN_DIR}/') from None
+
+
+def _proven_now(vehicle: VehicleParams, gains: ControlGains, key: str) -> np.ndarray:
+    """The proven set's P solved now (:func:`proven_section`), or a :class:`ConfigError`
+    where mpmath or cvxpy is missing."""
+    try:
+        return np.array(proven_section(vehicle, gains)['P'], dtype=float)
+    except ImportError as exc:
+        raise ConfigError(
+            f'erg.certificate proven: no shipped design with a proven set matches these '
+            f'parameters (hash {key[:12]}) and it cannot be proven here ({exc.name or exc} '
+            f'is not installed): run "derg_design CONFIG --write" where mpmath and cvxpy '
+            f'are installed') from None
 
 
 def _shipped_cache(folder: Path | None) -> dict[str, tuple[Path, dict]]:

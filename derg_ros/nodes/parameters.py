@@ -23,7 +23,13 @@ from rclpy.node import Node
 from derg_ros.config.files import config_dir, load_yaml
 from derg_ros.core.checks import ConfigError
 from derg_ros.core.param_parsers import parse_erg
-from derg_ros.core.params import DSM_STRATEGIES, ERG_BOUNDS, TUNING_BOUNDS, ErgParams
+from derg_ros.core.params import (
+    CERTIFICATES,
+    DSM_STRATEGIES,
+    ERG_BOUNDS,
+    TUNING_BOUNDS,
+    ErgParams,
+)
 from derg_ros.runtime.pacing import FixedRateClock
 
 
@@ -90,7 +96,10 @@ ERG_PARAMETERS = {
     's_a': 'S_a, the maximum position error radius (38) [m]',
     'dt': 'governor period [s]',
     'reference_speed_max': 'cap on ||dp^v/dt|| [m/s] (the stale-data bound relies on it)',
+    'certificate': 'what the saturation DSMs rest on: sampled | proven (the proven 12-state set)',
 }
+ERG_CHOICES = {'dsm': DSM_STRATEGIES, 'certificate': CERTIFICATES}
+"""The ``erg.*`` parameters that take one of a few strings."""
 
 
 TUNING_GROUPS = ('walls', 'obstacles', 'agents')
@@ -108,7 +117,7 @@ def declare_erg_parameters(node: Node, erg: ErgParams) -> None:
     for name, text in ERG_PARAMETERS.items():
         node.declare_parameter(f'erg.{name}', values[name], describe(
             text, bounds=ERG_BOUNDS.get(name),
-            choices=DSM_STRATEGIES if name == 'dsm' else (),
+            choices=ERG_CHOICES.get(name, ()),
             constraints=BOOLEAN if isinstance(values[name], bool) else ''))
     for group in TUNING_GROUPS:
         for name, text in TUNING_FIELDS.items():

@@ -63,6 +63,7 @@ def main(argv: list[str] | None = None) -> int:
         check_failures,
         design_inputs,
         inputs_hash,
+        proven_section,
         shipped_designs,
         write_design,
     )
@@ -103,7 +104,8 @@ def main(argv: list[str] | None = None) -> int:
                       f'saturation set fails: {"; ".join(failures)}', file=sys.stderr)
                 failed = True
                 continue
-            write_design(target, result, inputs, source=path.name, check=check)
+            write_design(target, result, inputs, source=path.name, check=check,
+                         proven=proven_section(vehicle, gains))
             print(f'derg_design: wrote {target}')
             continue
         record = result.to_json()

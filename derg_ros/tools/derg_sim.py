@@ -6,6 +6,7 @@ from __future__ import annotations
 import argparse
 import sys
 import time
+from dataclasses import replace
 from pathlib import Path
 
 from tqdm import tqdm
@@ -14,7 +15,7 @@ from derg_ros.config.overrides import add_scenario_overrides, with_overrides
 from derg_ros.config.scenario import Scenario, load_scenario
 from derg_ros.core.checks import ConfigError
 from derg_ros.core.governor_constants import certificate_warning
-from derg_ros.core.params import DSM_STRATEGIES
+from derg_ros.core.params import CERTIFICATES, DSM_STRATEGIES
 from derg_ros.sim.outputs import write_outputs
 from derg_ros.sim.simulator import simulate
 
@@ -38,6 +39,9 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument('scenario', help='scenario YAML, e.g. config/scenarios/fig8.yaml')
     parser.add_argument('--out', required=True, help='output directory')
     parser.add_argument('--dsm', choices=DSM_STRATEGIES, help='saturation DSM strategy')
+    parser.add_argument('--certificate', choices=CERTIFICATES, default=None,
+                        help='what the saturation DSMs rest on: the sampled set or the '
+                             "proven 12-state set (default: the scenario's erg.certificate)")
     parser.add_argument('--no-yaw-erg', action='store_true', help='apply psi^v = psi^r')
     parser.add_argument('--no-governor', action='store_true',
                         help='apply v = r: shows what the governor prevents')
@@ -60,6 +64,9 @@ def main(argv: list[str] | None = None) -> int:
                                  reference_filter=args.filter)
         scenario = with_overrides(scenario, delay=args.delay, jitter=args.jitter,
                                   loss=args.loss)
+        if args.certificate is not None:
+            scenario = replace(scenario, erg=replace(scenario.erg,
+                                                     certificate=args.certificate))
     except ConfigError as exc:
         print(f'derg_sim: {exc}', file=sys.stderr)
         return 2

@@ -11,6 +11,8 @@ another agent's start (swaps), back to its own start, or 50 m away, with yaw ste
 ``--yaw-range``. The closed loop (:func:`~derg_ros.sim.simulator.simulate`) must keep, at every
 step (:func:`judge`): every pair at least 2 R_a apart, every wall and obstacle
 clearance >= 0, every commanded motor voltage within [U_min, U_max], and no agent unstable.
+With ``--certificate proven`` (the DSMs on the proven 12-state set) the state must also stay
+in the set of its reference: Delta^s >= -:data:`INVARIANCE_TOLERANCE` at every step.
 
 For a run that violates one, ``DIR/reproducers/run{K}.yaml`` is written: the scenario,
 shrunk greedily (goals, obstacles, then agents removed while the same kind of violation
@@ -32,11 +34,13 @@ import numpy as np
 import yaml
 
 from derg_ros.core.checks import ConfigError
-from derg_ros.core.params import DSM_STRATEGIES
+from derg_ros.core.params import CERTIFICATES, DSM_STRATEGIES
 from derg_ros.radio.link import POLICIES
 from derg_ros.tools.fuzz_scenarios import CRAZYFLIE, GENERATOR, KAPPA_S, random_scenario
 
 RENAMED = {'min_dsm_s': 'min_delta_s'}
+INVARIANCE_TOLERANCE = 1e-9
+"""How far below 0 Delta^s may go on the proven set (rounding) before it is a violation."""
 """Run-row keys under their names before Delta's terms became ``dsm_*``: rows written then
 (results/fuzz*/runs.jsonl) are still read."""
 
@@ -45,7 +49,7 @@ def judge(data: dict[str, Any]) -> tuple[dict[str, Any], list[dict[str, Any]]]:
     """Simulate a scenario mapping once. Returns its margins (smallest pair distance, wall
     and obstacle clearances, the voltage range, the worst Delta^s, unstable agents) and
     every guarantee it breaks, as {'kind', 'agent', 'value', 'bound'} (kind: pair, wall,
-    obstacle, voltage, unstable)."""
+    obstacle, voltage, unstable, and on the proven set invariance)."""
     from derg_ros.config.scenario import parse_scenario
     from derg_ros.sim.metrics import summarize
     from derg_ros.sim.simulator import simulate
@@ -66,6 +70,12 @@ def judge(data: dict[str, Any]) -> tuple[dict[str, Any], list[dict[str, Any]]]:
                'min_dsm_s': float(np.nanmin(result.delta['dsm_s'])),
                'unstable': sum(a['unstable'] for a in agents)}
     found = []
+    if (scenario.erg.certificate == 'proven' and scenario.governor
+            and margins['min_dsm_s'] < -INVARIANCE_TOLERANCE):
+        worst = np.nanmin(result.delta['dsm_s'], axis=0)
+        agent = int(np.argmin(worst)) if worst.ndim else 0
+        found.append({'kind': 'invariance', 'agent': scenario.agents[agent].id,
+                      'value': margins['min_dsm_s'], 'bound': -INVARIANCE_TOLERANCE})
     pair = margins['min_pair_distance']
     if pair is not None and pair < 2 * vehicle.radius - 1e-9:
         found.append({'kind': 'pair', 'agent': None, 'value': pair,
@@ -127,10 +137,11 @@ def shrink(data: dict[str, Any], kinds: set[str], budget: int = 24) -> dict[str,
     return best
 
 
-def fuzz_run(seed: int, yaw_range: float) -> dict[str, Any]:
+def fuzz_run(seed: int, yaw_range: float, certificate: str = 'sampled') -> dict[str, Any]:
     """One run: draw, simulate, judge. Returns the JSONL row (the scenario included when it
     violates something)."""
-    data = random_scenario(np.random.default_rng(seed), yaw_range=yaw_range)
+    data = random_scenario(np.random.default_rng(seed), yaw_range=yaw_range,
+                           certificate=certificate)
     row: dict[str, Any] = {'run': seed, 'agents': len(data['agents']),
                            'dsm': data['erg']['dsm'], 'policy': data['radio']['policy'],
                            'shape': data['agent_shape']}
@@ -156,6 +167,9 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument('--jobs', type=int, default=1, help='worker processes')
     parser.add_argument('--yaw-range', type=float, default=np.pi,
                         help='largest yaw step between two goals [rad]')
+    parser.add_argument('--certificate', choices=CERTIFICATES, default='sampled',
+                        help='the DSMs on the sampled set or on the proven 12-state set, '
+                             'whose invariance is then judged too')
     parser.add_argument('--no-shrink', action='store_true',
                         help="write a violation's scenario as drawn, not shrunk to a smaller "
                              'one that still violates')
@@ -177,6 +191,8 @@ def main(argv: list[str] | None = None) -> int:
     (out / 'reproducers').mkdir(parents=True, exist_ok=True)
     store = out / 'runs.jsonl'
     stamp = {'generator': GENERATOR, 'yaw_range': args.yaw_range, 'kappa_s': KAPPA_S}
+    if args.certificate != 'sampled':
+        stamp['certificate'] = args.certificate
     stamp_path = out / 'params.json'
     if stamp_path.exists() and store.exists():
         stored = json.loads(stamp_path.read_text())
@@ -199,13 +215,15 @@ def main(argv: list[str] | None = None) -> int:
         if args.jobs > 1:
             from concurrent.futures import ProcessPoolExecutor
             with ProcessPoolExecutor(args.jobs) as pool:
-                rows = pool.map(fuzz_run, todo, [args.yaw_range] * len(todo), chunksize=4)
+                rows = pool.map(fuzz_run, todo, [args.yaw_range] * len(todo),
+                                [args.certificate] * len(todo), chunksize=4)
                 for row in rows:
                     _store(row, sink, out, not args.no_shrink)
                     bar.update()
         else:
             for seed in todo:
-                _store(fuzz_run(seed, args.yaw_range), sink, out, not args.no_shrink)
+                _store(fuzz_run(seed, args.yaw_range, args.certificate), sink, out,
+                       not args.no_shrink)
                 bar.update()
     totals = tabulate(store)
     (out / 'fuzz.json').write_text(json.dumps(totals, indent=2))

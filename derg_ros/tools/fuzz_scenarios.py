@@ -37,8 +37,9 @@ def _box_point(rng: np.random.Generator, half: np.ndarray, margin: float) -> np.
 
 def random_scenario(rng: np.random.Generator, *, yaw_range: float = np.pi,
                     max_agents: int = 8, max_obstacles: int = 6,
-                    duration: float = 8.0) -> dict[str, Any]:
-    """An admissible random scenario with adversarial goals, as a YAML mapping."""
+                    duration: float = 8.0, certificate: str = 'sampled') -> dict[str, Any]:
+    """An admissible random scenario with adversarial goals, as a YAML mapping, its DSMs
+    on ``certificate`` (``erg.certificate``; the draw is the same for both)."""
     shape = str(rng.choice(['cylinder', 'sphere']))
     policy = str(rng.choice(POLICIES))
     dsm = str(rng.choice(DSM_STRATEGIES))
@@ -99,6 +100,7 @@ def random_scenario(rng: np.random.Generator, *, yaw_range: float = np.pi,
         'duration': float(min(duration, (max(g['t'] for a in agents for g in a['goals'])
                                          if agents else 0.0) + 3.0)),
         'erg': {'dsm': dsm, 'kappa_s': dict(KAPPA_S), 'yaw_erg': True, 's_a': s_a,
+                'certificate': certificate,
                 'walls': {'kappa': 1.5, 'zeta': 1.0, 'delta': 0.01},
                 'obstacles': {'kappa': 20.0, 'zeta': 1.0, 'delta': 0.05},
                 'agents': {'kappa': 50.0, 'zeta': 1.5, 'delta': 0.1, 'alpha': 0.1}},

@@ -1,0 +1,132 @@
+"""Why the proven invariant set of the 12-state loop is small: the largest box scale at
+which each variant of the proof holds (results/proven_set).
+
+Rigorous rows: derg_ros.design.proven_set.largest_proven_set with other splits and decays.
+Ceiling rows (not proofs): the same LMI with the remainder bound C replaced by the largest
+|J(x) - A| seen at random points of the box (central differences), which is what an exact
+bound on the remainder could give at best; in the state's own coordinates and in the
+PSC's error coordinates (e_R of (14) in place of roll, pitch and yaw).
+
+    .venv/bin/python scripts/studies/proven_set_profile.py [--points 120]
+"""
+
+from __future__ import annotations
+
+import argparse
+import time
+
+import numpy as np
+
+from derg_ros.config.files import config_dir
+from derg_ros.config.vehicle import load_vehicle_config
+from derg_ros.core.control import (
+    attitude_error,
+    controller_vector,
+    desired_attitude_into,
+    desired_thrust_vector_into,
+)
+from derg_ros.core.model import rotation_into
+from derg_ros.design.invariant import (
+    bound_rows,
+    closed_loop,
+    closed_loop_jacobian,
+    invariant_ellipsoid,
+    motor_margins,
+    reach,
+)
+from derg_ros.design.proven_set import SCALES, largest_proven_set, proven_ellipsoid
+
+VEHICLE = str(config_dir() / 'crazyflie.yaml')
+
+
+def jacobian(f, x: np.ndarray, h: float = 1e-6) -> np.ndarray:
+    cols = []
+    for j in range(12):
+        dx = np.zeros(12)
+        dx[j] = h
+        cols.append((f(x + dx) - f(x - dx)) / (2 * h))
+    return np.array(cols).T
+
+
+def error_coordinates(vehicle, gains, rhs):
+    """phi(x) = (p, e_R(R, R^d), p_dot, omega) and the Jacobian of its flow in phi."""
+    constants = controller_vector(vehicle, gains)
+
+    def phi(x):
+        td, rd, r = np.empty(3), np.empty((3, 3)), np.empty((3, 3))
+        desired_thrust_vector_into(x[0:3], x[6:9], np.zeros(3), constants, td)
+        desired_attitude_into(td, 0.0, float(np.linalg.norm(td)), rd)
+        rotation_into(x[3:6], r)
+        return np.concatenate([x[0:3], attitude_error(r, rd), x[6:9], x[9:12]])
+
+    def flow(x, h=1e-6):
+        fx = rhs(x)
+        return (phi(x + h * fx) - phi(x - h * fx)) / (2 * h)
+
+    def jac_phi(x):
+        return jacobian(flow, x, 1e-5) @ np.linalg.inv(jacobian(phi, x))
+    return phi, jac_phi
+
+
+def ceiling(jac, a, shape, shape_x, points, rng) -> tuple[float, np.ndarray | None]:
+    best = (0.0, None)
+    for scale in SCALES:
+        half = scale * shape
+        c = np.zeros((12, 12))
+        for _ in range(points):
+            c = np.maximum(c, np.abs(jac(rng.uniform(-1, 1, 12) * (scale * shape_x)) - a))
+        try:
+            p, _ = proven_ellipsoid(a, c, half, decay=0.05)
+        except RuntimeError:
+            break
+        best = (scale, reach(np.eye(12), p))
+    return best
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument('--points', type=int, default=120)
+    args = parser.parse_args()
+    vehicle, gains = load_vehicle_config(VEHICLE)
+    a, k, u_hover = closed_loop_jacobian(vehicle, gains)
+    rows, bounds = bound_rows(k, motor_margins(vehicle, u_hover), tilt_max=0.3)
+    shape_x = reach(np.eye(12), invariant_ellipsoid(a, rows, bounds, decay=0.2))
+    print('linearised set (decay 0.2, tilt 0.3): reach', np.round(shape_x, 3).tolist())
+    print('| variant | proof | largest scale | |e_p| x, z [m] | |v| x, z [m/s] | '
+          'tilt [rad] | time [s] |')
+    print('|---|---|---|---|---|---|---|')
+
+    def row(name, proof, scale, semi, seconds):
+        cells = ('-',) * 4 if semi is None else (
+            f'{semi[0]:.4f}, {semi[2]:.4f}', f'{semi[6]:.4f}, {semi[8]:.4f}', f'{semi[3]:.4f}')
+        print(f'| {name} | {proof} | {scale:.4g} | ' + ' | '.join(cells[:3])
+              + f' | {seconds:.1f} |')
+    for name, options in (('interval, 16 sub-boxes, decay 0.05', {}),
+                          ('interval, 128 sub-boxes', {'split': (3, 4, 2, 8, 5, 9, 10)}),
+                          ('interval, decay 0.01', {'decay': 0.01})):
+        t = time.perf_counter()
+        found, _ = largest_proven_set(vehicle, gains, **options)
+        semi = None if found is None else reach(np.eye(12), found.p)
+        scale = 0.0 if found is None else float((found.half_widths / shape_x).max())
+        row(name, 'yes', scale, semi, time.perf_counter() - t)
+    rng = np.random.default_rng(0)
+    rhs, _ = closed_loop(vehicle, gains, np.zeros(4))
+    t = time.perf_counter()
+    scale, semi = ceiling(lambda x: jacobian(rhs, x), a, shape_x, shape_x, args.points, rng)
+    row('ceiling: exact remainder, state coordinates', 'no', scale, semi,
+        time.perf_counter() - t)
+    phi, jac_phi = error_coordinates(vehicle, gains, rhs)
+    a_err = jac_phi(np.zeros(12))
+    shape_err = np.abs(jacobian(phi, np.zeros(12))) @ shape_x
+    t = time.perf_counter()
+    scale, semi = ceiling(jac_phi, a_err, shape_err, shape_x, args.points, rng)
+    row('ceiling: exact remainder, error coordinates', 'no', scale, semi,
+        time.perf_counter() - t)
+    g = vehicle.gravity
+    spread = (gains.k_p * shape_x[2] + gains.k_d * shape_x[8]) / g
+    print('\nthrust magnitude |T^d| / (m g) over the box at scale s: 1 +- '
+          f'(k_p beta_z + k_d beta_vz) / g = 1 +- {spread:.3f} s')
+
+
+if __name__ == '__main__':
+    main()
