@@ -51,3 +51,26 @@ def test_rows_are_always_writable():
     out = compiled.rows(buffer.reshape(2, 3), (2,), 3)
     assert out.flags.writeable and out.flags.c_contiguous
     np.testing.assert_array_equal(out, np.arange(6.0).reshape(2, 3))
+
+
+def test_an_edited_source_drops_every_cached_kernel_beside_the_sources(tmp_path):
+    """numba checks only the defining file of a cached function; a kernel that calls into
+    an edited module must not keep running its old code."""
+    from derg_ros import SOURCES_STAMP, drop_stale_numba_caches
+
+    pkg, other = tmp_path / 'pkg', tmp_path / 'other'
+    for root in (pkg, other):
+        (root / '__pycache__').mkdir(parents=True)
+        (root / 'mod.py').write_text('x = 1\n')
+    cached = [pkg / '__pycache__' / 'mod.f-3.py312.nbi', other / '__pycache__' / 'a.nbc']
+    for path in cached:
+        path.write_bytes(b'old')
+    assert drop_stale_numba_caches([pkg, other]) == 2          # no stamp yet: dropped
+    assert not any(p.exists() for p in cached)
+    assert (pkg / '__pycache__' / SOURCES_STAMP).is_file()
+    for path in cached:
+        path.write_bytes(b'new')
+    assert drop_stale_numba_caches([pkg, other]) == 0          # sources unchanged: kept
+    (other / 'mod.py').write_text('x = 2\n')                    # an edit in the other tree
+    assert drop_stale_numba_caches([pkg, other]) == 2
+    assert not any(p.exists() for p in cached)

@@ -15,7 +15,9 @@ loops both apply to scalars is one :func:`elementwise` ufunc.
 
 Compiled code is cached on disk (``cache=True``): next to the sources, or, when the
 package folder is read-only (a colcon install owned by root), in numba's per-user cache
-folder (``~/.cache/numba``, or ``NUMBA_CACHE_DIR`` when set).
+folder (``~/.cache/numba``, or ``NUMBA_CACHE_DIR`` when set). The cache beside the sources is
+dropped whole when any source changed (:func:`derg_ros.drop_stale_numba_caches`): numba
+itself checks only the file that defines each function.
 """
 
 from __future__ import annotations
