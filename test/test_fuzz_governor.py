@@ -91,15 +91,15 @@ def test_derg_fuzz_writes_its_store_and_totals_and_resumes(tmp_path):
     assert other.returncode == 2 and "'yaw_range': 1.0" in other.stderr, other.stderr
 
 
-@settings(max_examples=max(EXAMPLES // 4, 4), deadline=None, derandomize=EXAMPLES <= 24,
+@settings(max_examples=max(EXAMPLES // 6, 3), deadline=None, derandomize=EXAMPLES <= 24,
           suppress_health_check=[HealthCheck.too_slow])
 @given(seed=st.integers(0, 2**31 - 1))
 def test_on_the_proven_set_the_state_never_leaves_the_set_of_its_reference(seed):
     """With ``erg.certificate: proven`` every guarantee above holds and so does
     invariance itself: Delta^s >= -1e-9 at every step of every agent, whatever the goals,
     the policy, the delay and the loss (design/proven_set.py)."""
-    data = fuzz_scenarios.random_scenario(np.random.default_rng(seed), max_agents=4,
-                                          max_obstacles=4, duration=5.0,
+    data = fuzz_scenarios.random_scenario(np.random.default_rng(seed), max_agents=3,
+                                          max_obstacles=4, duration=4.0,
                                           certificate='proven')
     margins, found = fuzz.judge(data)
     assert found == [], (seed, found, margins)

@@ -5,7 +5,10 @@ Rigorous rows: derg_ros.design.proven_set.largest_proven_set with other splits a
 Ceiling rows (not proofs): the same LMI with the remainder bound C replaced by the largest
 |J(x) - A| seen at random points of the box (central differences), which is what an exact
 bound on the remainder could give at best; in the state's own coordinates and in the
-PSC's error coordinates (e_R of (14) in place of roll, pitch and yaw).
+PSC's error coordinates (e_R of (14) in place of roll, pitch and yaw). Then the shipped
+set's voltages, the intervals' spread against the sampled one, and fuzz scenarios flown
+on sets of the shipped shape made larger (P divided by 1e4, 1e5, 1e6), which are not
+proven.
 
     .venv/bin/python scripts/studies/proven_set_profile.py [--points 120]
 """
@@ -126,6 +129,43 @@ def main() -> None:
     spread = (gains.k_p * shape_x[2] + gains.k_d * shape_x[8]) / g
     print('\nthrust magnitude |T^d| / (m g) over the box at scale s: 1 +- '
           f'(k_p beta_z + k_d beta_vz) / g = 1 +- {spread:.3f} s')
+    shipped, _ = largest_proven_set(vehicle, gains)
+    iv = shipped.intervals
+    print(f'shipped set: voltages over its box {iv.voltage_low.min():.4f}-'
+          f'{iv.voltage_high.max():.4f} V')
+    sampled = np.zeros((12, 12))
+    for _ in range(args.points):
+        x = rng.uniform(-1, 1, 12) * shipped.half_widths
+        sampled = np.maximum(sampled, np.abs(jacobian(rhs, x) - a))
+    print('roll and pitch acceleration rows, largest spread of J over the shipped box: '
+          f'intervals {shipped.c[9:11].max():.4g}, at points {sampled[9:11].max():.4g}; '
+          f'largest |A| there {np.abs(a[9:11]).max():.4g}')
+    larger_sets(vehicle, gains)
+
+
+def larger_sets(vehicle, gains) -> None:
+    """Four fuzz scenarios (seeds 0-3, up to 2 agents) on sets of the shipped shape made
+    larger: min Delta^s, the voltage range and the verdicts."""
+    from dataclasses import replace
+
+    import derg_ros.design.store as store
+    from derg_ros.tools import fuzz, fuzz_scenarios
+
+    solved = store.offline_design
+    for divide in (1.0, 1e4, 1e5, 1e6):
+        def larger(*a, divide=divide, **k):
+            d = solved(*a, **k)
+            return replace(d, proven=None if d.proven is None else d.proven / divide)
+        store.offline_design = larger
+        for seed in range(4):
+            data = fuzz_scenarios.random_scenario(np.random.default_rng(seed), max_agents=2,
+                                                  max_obstacles=2, duration=5.0,
+                                                  certificate='proven')
+            margins, found = fuzz.judge(data)
+            print(f'P / {divide:g}, seed {seed} ({data["erg"]["dsm"]}): min Delta^s '
+                  f'{margins["min_dsm_s"]:.3g}, U {margins["u_min"]:.3f}-'
+                  f'{margins["u_max"]:.3f} V, violations {[v["kind"] for v in found]}')
+    store.offline_design = solved
 
 
 if __name__ == '__main__':
