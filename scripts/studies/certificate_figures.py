@@ -1,6 +1,6 @@
 """Figs. 8-13 offline on the sampled and on the proven set (results/proven_set): peak
 speed, distance flown towards the goals, yaw rate, U range, min Delta^s and the swarm's
-verdicts (arrived: ended within 0.1 m of its last goal), one row per run.
+verdicts (arrived: ended within 0.1 m of its desired reference), one row per run.
 
     .venv/bin/python scripts/studies/certificate_figures.py [--only fig8 fig9]
 """
@@ -20,7 +20,8 @@ from derg_ros.sim.simulator import simulate
 RUNS = [('fig8', dsm) for dsm in ('trad_lyap', 'opt_lyap', 'opt_inv')] + [
     (name, None) for name in ('fig9', 'fig10', 'fig11', 'fig12', 'fig13')]
 ARRIVED = 0.1
-"""[m] An agent has arrived when it ends this close to its last goal."""
+"""[m] An agent has arrived when it ends this close to its desired reference (its last goal,
+or the end of its wand path)."""
 
 
 def main() -> None:
@@ -43,8 +44,8 @@ def main() -> None:
             travelled = float(np.linalg.norm(np.diff(p, axis=0), axis=-1).sum(axis=0).max())
             yaw_rate = float(np.nanmax(np.abs(result.x[..., 11])))
             label = f'{name} {dsm}' if dsm else f'{name} {scenario.erg.dsm}'
-            arrived = sum(np.linalg.norm(result.x[-1, i, 0:3] - spec.goals[-1].position)
-                          <= ARRIVED for i, spec in enumerate(scenario.agents))
+            arrived = int((np.linalg.norm(result.x[-1, :, 0:3] - result.r[-1, :, 0:3], axis=-1)
+                           <= ARRIVED).sum())
             print(f"| {label} | {certificate} | {max(a['peak_speed'] for a in agents):.3f} | "
                   f"{travelled:.3f} | {yaw_rate:.3f} | "
                   f"{min(a['u_min'] for a in agents):.3f}-{max(a['u_max'] for a in agents):.3f}"
