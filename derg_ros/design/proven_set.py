@@ -160,7 +160,8 @@ def check_proven_set(found: ProvenSet, *, u_min: float, u_max: float) -> list[st
     if iv.voltage_low.min() < u_min or iv.voltage_high.max() > u_max:
         failures.append(f'the box asks for voltages {iv.voltage_low.min():.4f}-'
                         f'{iv.voltage_high.max():.4f} V outside [{u_min}, {u_max}]')
-    drift = float(np.sqrt(iv.rest @ found.p @ iv.rest)) if iv.rest.any() else 0.0
+    # sup of sqrt(f0^T P f0) over every f0 with |f0_i| <= rest_i
+    drift = float(np.linalg.norm(iv.rest) * np.sqrt(np.linalg.eigvalsh(found.p).max()))
     if drift >= found.decay:
         failures.append(f'the rounding at hover ({drift:.3g}) beats the decay')
     return failures
