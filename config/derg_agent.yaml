@@ -22,6 +22,7 @@
       s_a: 0.25                      # S_a [m], (38); Fig. 13
       dt: 0.002                      # [s]
       reference_speed_max: 3.0       # [m/s]; the stale-data margin relies on it
+      certificate: sampled           # sampled | proven (the proven 12-state set, docs/proven_set.md)
       walls: {kappa: 1.5, zeta: 1.0, delta: 0.01, alpha: 0.0}
       obstacles: {kappa: 20.0, zeta: 1.0, delta: 0.01, alpha: 0.0}
       agents: {kappa: 50.0, zeta: 0.3, delta: 0.01, alpha: 0.2}

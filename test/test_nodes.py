@@ -94,6 +94,28 @@ def test_agent_waits_for_odometry_then_follows_goals(ros):
         node.destroy_node()
 
 
+def test_an_agent_on_the_proven_set_keeps_its_state_in_the_set_of_its_reference(ros):
+    """``-p erg.certificate:=proven``: the node flies the shipped proven set; a far goal
+    moves p^v only as far as the state stays in the set of the next reference."""
+    from derg_ros.core.safety_margin import proven_level
+    from derg_ros.runtime.agent_step import step_agents
+    node = make_agent(**{'erg.certificate': 'proven'})
+    try:
+        p = node.runtime.governor.design.proven
+        assert node.runtime.governor.constants[0]['proven_on']
+        start = np.array([-3.2, 1.0, 1.0])
+        feed_odometry(node, hover_state(start), 1.0)
+        node.runtime.set_goal(np.array([-4.3, -0.25, 1.0, 0.0]))
+        for k in range(20):
+            t = 1.0 + 0.002 * (k + 1)
+            feed_odometry(node, hover_state(start), t)
+            step_agents([node.runtime], t)
+            assert proven_level(hover_state(start), node.runtime.v, p) <= 1.0
+        assert 0.0 < np.linalg.norm(node.runtime.v[:3] - start) < 0.002
+    finally:
+        node.destroy_node()
+
+
 def test_agent_holds_on_stale_odometry_and_says_so(ros):
     from derg_ros.runtime.agent import HOLD_ODOMETRY
     from derg_ros.runtime.agent_step import step_agents
