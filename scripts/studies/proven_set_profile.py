@@ -10,7 +10,13 @@ set's voltages, the intervals' spread against the sampled one, and fuzz scenario
 on sets of the shipped shape made larger (P divided by 1e4, 1e5, 1e6), which are not
 proven.
 
-    .venv/bin/python scripts/studies/proven_set_profile.py [--points 120]
+    .venv/bin/python scripts/studies/proven_set_profile.py [--points 120] [--structure]
+
+``--structure`` prints only what drives the Jacobian's spread over boxes of the shipped
+shape (the share of it left after a least-squares fit on the thrust magnitude, on the
+commanded acceleration T^d / (m g) - e3 with its squares and products, and on the state),
+and whether one quadratic V holds for a polytope in that acceleration (8 vertices, the
+rest of the spread as the sector bound): sampled, not proofs.
 """
 
 from __future__ import annotations
@@ -89,12 +95,17 @@ def ceiling(jac, a, shape, shape_x, points, rng) -> tuple[float, np.ndarray | No
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument('--points', type=int, default=120)
+    parser.add_argument('--structure', action='store_true',
+                        help='only what drives the spread, and the polytope')
     args = parser.parse_args()
     vehicle, gains = load_vehicle_config(VEHICLE)
     a, k, u_hover = closed_loop_jacobian(vehicle, gains)
     rows, bounds = bound_rows(k, motor_margins(vehicle, u_hover), tilt_max=0.3)
     shape_x = reach(np.eye(12), invariant_ellipsoid(a, rows, bounds, decay=0.2))
     print('linearised set (decay 0.2, tilt 0.3): reach', np.round(shape_x, 3).tolist())
+    if args.structure:
+        structure(vehicle, gains, a, shape_x, args.points)
+        return
     print('| variant | proof | largest scale | |e_p| x, z [m] | |v| x, z [m/s] | '
           'tilt [rad] | time [s] |')
     print('|---|---|---|---|---|---|---|')
@@ -141,6 +152,58 @@ def main() -> None:
           f'intervals {shipped.c[9:11].max():.4g}, at points {sampled[9:11].max():.4g}; '
           f'largest |A| there {np.abs(a[9:11]).max():.4g}')
     larger_sets(vehicle, gains)
+
+
+def structure(vehicle, gains, a, shape_x, points) -> None:
+    """What drives the spread of J over the box, and the polytope in T^d (module doc)."""
+    import itertools
+
+    import cvxpy as cp
+
+    from derg_ros.design.proven_set import robust_lmi_blocks, robust_lmi_matrix
+
+    rhs, _ = closed_loop(vehicle, gains, np.zeros(4))
+    g, kp, kd = vehicle.gravity, gains.k_p, gains.k_d
+    rng = np.random.default_rng(0)
+
+    def accel(x):
+        return np.array([-kp * x[0] - kd * x[6], -kp * x[1] - kd * x[7],
+                         -kp * x[2] - kd * x[8]]) / g
+
+    def quadratic(t):
+        return np.concatenate([t, t * t, [t[0] * t[1], t[0] * t[2], t[1] * t[2]]])
+
+    def left(features, spread):
+        fit, *_ = np.linalg.lstsq(features, spread, rcond=None)
+        return np.abs(spread - features @ fit).max() / np.abs(spread).max(), fit
+    for scale in (0.04, 0.06, 0.08, 0.11, 0.15):
+        half = scale * shape_x
+        xs = np.array([rng.uniform(-1, 1, 12) * half for _ in range(points)])
+        spread = np.array([jacobian(rhs, x) - a for x in xs]).reshape(points, -1)
+        acc = np.array([accel(x) for x in xs])
+        thrust = np.linalg.norm(acc + np.array([0.0, 0.0, 1.0]), axis=1) - 1.0
+        by_thrust, _ = left(np.stack([thrust, 1.0 / (1.0 + thrust) - 1.0], 1), spread)
+        by_accel, fit = left(np.array([quadratic(t) for t in acc]), spread)
+        by_state, _ = left(xs, spread)
+        rest = np.abs(spread - np.array([quadratic(t) for t in acc]) @ fit).max(0)
+        q = cp.Variable((12, 12), symmetric=True)
+        constraints = [q >> 1e-9 * np.eye(12), cp.diag(q) <= 1.0]
+        for corner in itertools.product(*zip(acc.min(0), acc.max(0))):
+            vertex = a + (quadratic(np.array(corner)) @ fit).reshape(12, 12)
+            a_s, rows = robust_lmi_blocks(vertex, rest.reshape(12, 12), half)
+            sigma = cp.Variable(len(rows), nonneg=True)
+            m = robust_lmi_matrix(a_s, rows, q, sigma, decay=0.05, stack=cp.bmat)
+            constraints.append(0.5 * (m + m.T) << 0)
+        problem = cp.Problem(cp.Maximize(cp.log_det(q)), constraints)
+        try:
+            problem.solve(solver=cp.CLARABEL)
+            feasible = problem.status in ('optimal', 'optimal_inaccurate')
+        except cp.SolverError:
+            feasible = False
+        print(f'scale {scale}: spread of J up to {np.abs(spread).max():.3g}; left after a fit '
+              f'on the thrust magnitude {by_thrust:.0%}, on T^d/(m g) - e3 (quadratic) '
+              f'{by_accel:.0%}, on the state (linear) {by_state:.0%}; the polytope in '
+              f'T^d with one quadratic V: {"feasible" if feasible else "infeasible"}')
 
 
 def larger_sets(vehicle, gains) -> None:
