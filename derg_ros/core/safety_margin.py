@@ -92,6 +92,12 @@ def attitude_bounds(bounds) -> np.ndarray:
 
 
 @kernel
+def heading_error(psi: float, psi_v: float) -> float:
+    """psi - psi^v wrapped to [-pi, pi) [rad]."""
+    return np.mod(psi - psi_v + np.pi, 2.0 * np.pi) - np.pi
+
+
+@kernel
 def inner_loop_errors(x: np.ndarray, v: np.ndarray, thrust_vector: np.ndarray
                       ) -> tuple[float, float, float, float]:
     """(tilt error, tilt rate, yaw error, yaw rate) of state x (12,) against the applied
@@ -104,7 +110,7 @@ def inner_loop_errors(x: np.ndarray, v: np.ndarray, thrust_vector: np.ndarray
     cos_tilt = (z_x * t[0] + z_y * t[1] + z_z * t[2]) / max(norm, 1e-12)
     tilt = np.arccos(min(max(cos_tilt, -1.0), 1.0))
     tilt_rate = np.hypot(x[9], x[10])
-    yaw_error = np.mod(x[5] - v[3] + np.pi, 2.0 * np.pi) - np.pi
+    yaw_error = heading_error(x[5], v[3])
     return tilt, tilt_rate, yaw_error, x[11]
 
 
@@ -117,7 +123,7 @@ def proven_level(x: np.ndarray, v: np.ndarray, p: np.ndarray) -> float:
     c, s = np.cos(v[3]), np.sin(v[3])
     dx, dy = x[0] - v[0], x[1] - v[1]
     e = (c * dx + s * dy, -s * dx + c * dy, x[2] - v[2], x[3], x[4],
-         np.mod(x[5] - v[3] + np.pi, 2.0 * np.pi) - np.pi,
+         heading_error(x[5], v[3]),
          c * x[6] + s * x[7], -s * x[6] + c * x[7], x[8], x[9], x[10], x[11])
     level = 0.0
     for i in range(12):

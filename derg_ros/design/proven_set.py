@@ -183,6 +183,17 @@ def proven_set_at(vehicle: VehicleParams, gains: ControlGains, shape: np.ndarray
     return ProvenSet(p, sigma, half, decay, a, c, intervals)
 
 
+def linearised_shape(vehicle: VehicleParams, gains: ControlGains, *, tilt_max: float = 0.3,
+                     decay: float = 0.2) -> tuple[np.ndarray, np.ndarray]:
+    """(A (12, 12), the reach (12,) of the linearised set in every coordinate): the loop's
+    Jacobian at hover and the shape of the boxes :func:`largest_proven_set` tries
+    (:func:`~derg_ros.design.invariant.invariant_ellipsoid` with ``decay`` [1/s] inside the
+    motor bounds and |roll|, |pitch| <= ``tilt_max`` [rad])."""
+    a, k, u_hover = closed_loop_jacobian(vehicle, gains)
+    rows, bounds = bound_rows(k, motor_margins(vehicle, u_hover), tilt_max=tilt_max)
+    return a, reach(np.eye(12), invariant_ellipsoid(a, rows, bounds, decay=decay))
+
+
 def largest_proven_set(vehicle: VehicleParams, gains: ControlGains, *,
                        decay: float = 0.05, tilt_max: float = 0.3,
                        linear_decay: float = 0.2, scales: tuple[float, ...] = SCALES,
@@ -192,9 +203,7 @@ def largest_proven_set(vehicle: VehicleParams, gains: ControlGains, *,
     ``linear_decay`` and ``tilt_max``) that passes :func:`check_proven_set`, with the log
     of every scale tried (``split``: the coordinates whose halves the intervals take on
     their own). None when even the smallest fails."""
-    a, k, u_hover = closed_loop_jacobian(vehicle, gains)
-    rows, bounds = bound_rows(k, motor_margins(vehicle, u_hover), tilt_max=tilt_max)
-    shape = reach(np.eye(12), invariant_ellipsoid(a, rows, bounds, decay=linear_decay))
+    a, shape = linearised_shape(vehicle, gains, tilt_max=tilt_max, decay=linear_decay)
     best, log = None, []
     for scale in scales:
         found = proven_set_at(vehicle, gains, shape, scale, decay=decay, a=a, split=split)

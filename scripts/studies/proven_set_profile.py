@@ -36,14 +36,15 @@ from derg_ros.core.control import (
 )
 from derg_ros.core.model import rotation_into
 from derg_ros.design.invariant import (
-    bound_rows,
     closed_loop,
-    closed_loop_jacobian,
-    invariant_ellipsoid,
-    motor_margins,
     reach,
 )
-from derg_ros.design.proven_set import SCALES, largest_proven_set, proven_ellipsoid
+from derg_ros.design.proven_set import (
+    SCALES,
+    largest_proven_set,
+    linearised_shape,
+    proven_ellipsoid,
+)
 
 VEHICLE = str(config_dir() / 'crazyflie.yaml')
 
@@ -99,9 +100,7 @@ def main() -> None:
                         help='only what drives the spread, and the polytope')
     args = parser.parse_args()
     vehicle, gains = load_vehicle_config(VEHICLE)
-    a, k, u_hover = closed_loop_jacobian(vehicle, gains)
-    rows, bounds = bound_rows(k, motor_margins(vehicle, u_hover), tilt_max=0.3)
-    shape_x = reach(np.eye(12), invariant_ellipsoid(a, rows, bounds, decay=0.2))
+    a, shape_x = linearised_shape(vehicle, gains)
     print('linearised set (decay 0.2, tilt 0.3): reach', np.round(shape_x, 3).tolist())
     if args.structure:
         structure(vehicle, gains, a, shape_x, args.points)
