@@ -27,6 +27,7 @@ setup(
                     'campaign': ['dask', 'distributed'],      # derg_campaign, derg_faults
                     'dashboard': ['bokeh'],                    # their --dashboard
                     'design': ['cvxpy-base', 'clarabel', 'mpmath'],  # an unshipped design
+                    'plants': ['drone-models==0.1.0'],  # --plant drone_models:... (sim)
                     'scene': ['foxglove-sdk', 'protobuf'],    # scene.mcap, derg_run --live
                     'netem': ['NetfilterQueue']},   # multihost.sh --netem-user (no sch_netem)
     zip_safe=True,

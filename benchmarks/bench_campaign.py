@@ -1,6 +1,7 @@
 """Benchmark: batched simulator throughput and the full Table 2 campaign's wall time.
 
 Run: .venv/bin/python benchmarks/bench_campaign.py [--seconds 1.0] [--worlds 25]
+     [--plants paper,drone_models:first_principles:cf2x_L250 [--plant-cells '0,4;34,34']]
 
 For every (N_o, N_a) cell of Table 2 and each setting family (NF-only, D-ERG), one batch of
 M worlds is simulated for a short horizon with the same code the campaign runs
@@ -9,7 +10,9 @@ full campaign (4 settings x 7 cells x 500 runs x the campaign horizon) on this m
 cores, assuming the process pool scales linearly (2 jobs on 2 cores). Each figure is the
 median of ``--repeats`` runs; a single-world, single-agent batch is the baseline. The
 extrapolation simulates every world to the horizon; ``--retire-cells`` times full-horizon
-batches with and without the campaign's retirement of arrived worlds.
+batches with and without the campaign's retirement of arrived worlds. ``--plants`` times
+the same batches flown on each plant instead (``--plant``), repeat by repeat alternated, and
+prints every repeat, the medians per agent-step and each plant's ratio to the first.
 """
 
 from __future__ import annotations
@@ -18,6 +21,7 @@ import argparse
 import os
 import statistics
 import time
+from dataclasses import replace
 
 from derg_ros.campaign import CELLS, SETTINGS, CampaignParams, prepare_chunk, simulate_chunk
 
@@ -45,7 +49,16 @@ def main() -> None:
     parser.add_argument('--retire-cells', default='',
                         help="also time full-horizon batches with and without retiring "
                              "arrived worlds, e.g. '0,4;16,16'")
+    parser.add_argument('--plants', default='',
+                        help="compare the plants flown (comma-separated --plant names, the "
+                             "first the baseline) instead of the campaign's extrapolation")
+    parser.add_argument('--plant-cells', default='0,4;21,21;34,34',
+                        help="the cells of --plants, e.g. '0,4;34,34'")
     args = parser.parse_args()
+    if args.plants:
+        compare_plants(args.plants.split(','), args.plant_cells, args.worlds, args.repeats,
+                       args.seconds)
+        return
     params = CampaignParams(horizon=args.seconds)
     steps = round(args.seconds / 0.002)
     jobs = os.cpu_count() or 1
@@ -72,6 +85,33 @@ def main() -> None:
           f'cores (target 15 min), every world simulated to the horizon')
     if args.retire_cells:
         measure_retirement(args.retire_cells, args.worlds, args.repeats)
+
+
+def compare_plants(plants: list[str], cells: str, worlds: int, repeats: int,
+                   seconds: float) -> None:
+    """Per agent-step cost of the same D-ERG batches (setting 2a) flown on each plant, the
+    repeats alternated plant by plant; every repeat, the medians and the ratios to the
+    first plant."""
+    steps = round(seconds / 0.002)
+    print(f'{"cell":>7} {"plant":>40} {"us/agent-step":>14} {"ratio":>6}  repeats [us]')
+    for text in cells.split(';'):
+        cell = tuple(int(c) for c in text.split(','))
+        chunks = {p: prepare_chunk('2a', cell, list(range(worlds)),
+                                   replace(CampaignParams(horizon=seconds), plant=p))
+                  for p in plants}
+        for p in plants:                                  # compiled before the clock
+            simulate_chunk(chunks[p], seconds, retire=False)
+        samples: dict[str, list[float]] = {p: [] for p in plants}
+        for _ in range(repeats):
+            for p in plants:
+                t0 = time.perf_counter()
+                simulate_chunk(chunks[p], seconds, retire=False)
+                samples[p].append((time.perf_counter() - t0) / (steps * worlds * cell[1]) * 1e6)
+        base = statistics.median(samples[plants[0]])
+        for p in plants:
+            med = statistics.median(samples[p])
+            print(f'{text:>7} {p:>40} {med:>14.3f} {med / base:>6.2f}  '
+                  + ' '.join(f'{v:.3f}' for v in samples[p]), flush=True)
 
 
 def measure_retirement(cells: str, worlds: int, repeats: int) -> None:

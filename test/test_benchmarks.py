@@ -140,6 +140,18 @@ def test_bench_startup_runs_on_a_tiny_size():
     assert any(s.startswith('the same from a fresh process') for s in lines), proc.stdout
 
 
+def test_bench_campaign_compares_plants_on_a_tiny_size():
+    plants = 'paper,drone_models:first_principles:cf2x_L250'
+    proc = subprocess.run([sys.executable, 'benchmarks/bench_campaign.py', '--seconds', '0.02',
+                           '--worlds', '2', '--repeats', '2', '--plants', plants,
+                           '--plant-cells', '0,4'], cwd=ROOT, capture_output=True, text=True,
+                          timeout=600)
+    assert proc.returncode == 0, proc.stdout + proc.stderr
+    rows = [s.split() for s in proc.stdout.splitlines()[1:]]
+    assert [r[1] for r in rows] == plants.split(','), proc.stdout
+    assert rows[0][3] == '1.00' and len(rows[1]) == 6, proc.stdout     # 2 repeats each
+
+
 def test_bench_campaign_runs_on_a_tiny_size():
     proc = subprocess.run([sys.executable, 'benchmarks/bench_campaign.py', '--seconds', '0.02',
                            '--worlds', '2', '--repeats', '1', '--sims', '2'], cwd=ROOT,

@@ -20,6 +20,7 @@ from derg_ros.campaign.paper import (
     settings_of_filters,
 )
 from derg_ros.campaign.placement import SPACINGS
+from derg_ros.config.plant import PAPER_PLANT, PLANT_HELP, flown_plant
 from derg_ros.core.checks import ConfigError
 from derg_ros.core.param_parsers import parse_tuning
 from derg_ros.core.params import FilterParams
@@ -142,6 +143,8 @@ def add_world_arguments(parser: argparse.ArgumentParser, *, what: str,
     parser.add_argument('--delta-a', type=float, default=CampaignParams.agents.delta,
                         help='static safety margin delta_a of the agent constraint (37) [m], '
                              'in (0, zeta_a) (the paper gives none for Table 2)')
+    parser.add_argument('--plant', default=PAPER_PLANT, metavar='PLANT',
+                        help=f'the vehicles flown, with the design unchanged: {PLANT_HELP}')
     add_peer_arguments(parser)
 
 
@@ -204,7 +207,9 @@ def campaign_params(parser: argparse.ArgumentParser, args: argparse.Namespace, *
         obstacles = parse_tuning({'delta': args.delta_o, 'kappa': args.kappa_o},
                                  '--delta-o/--kappa-o', CampaignParams.obstacles)
         agents = parse_tuning({'delta': args.delta_a}, '--delta-a', CampaignParams.agents)
+        flown_plant(args.plant)                             # refused here, in one line
     except ConfigError as exc:
         parser.error(str(exc))
     return CampaignParams(horizon=args.horizon, delay=args.delay, retire=retire,
-                          spacing=args.spacing, obstacles=obstacles, agents=agents, **peer)
+                          spacing=args.spacing, obstacles=obstacles, agents=agents,
+                          plant=args.plant, **peer)

@@ -5,6 +5,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass, replace
 
+from derg_ros.config.plant import PAPER_PLANT
 from derg_ros.core.params import FILTERS, PEERS, ConstraintTuning, FilterParams
 from derg_ros.core.verdicts import INSTABILITY_RULE
 
@@ -86,6 +87,9 @@ class CampaignParams:
     """gamma [1/s] of the CBF-QP peers (cbf_si, cbf_di; ``--cbf-gain``)."""
     cbf_lag: float = FilterParams.cbf_lag
     """tau [s]: cbf_di's reaction time (``--cbf-lag``)."""
+    plant: str = PAPER_PLANT
+    """The vehicles flown (``--plant``, :func:`~derg_ros.config.plant.parse_plant`): the
+    paper's model, or an identified Crazyflie with the design unchanged."""
 
 
 VERDICTS = 'I, C (pairs, obstacles, walls), C_wall, D at rest, D_moving; exact projection'
@@ -105,7 +109,8 @@ def campaign_stamp(params: CampaignParams) -> dict:
             **({'cbf_gain': params.cbf_gain}
                if params.cbf_gain != FilterParams.cbf_gain else {}),
             **({'cbf_lag': params.cbf_lag}
-               if params.cbf_lag != FilterParams.cbf_lag else {})}
+               if params.cbf_lag != FilterParams.cbf_lag else {}),
+            **({'plant': params.plant} if params.plant != PAPER_PLANT else {})}
 
 
 def params_of_stamp(params: CampaignParams, stamp: dict) -> CampaignParams:
@@ -118,4 +123,5 @@ def params_of_stamp(params: CampaignParams, stamp: dict) -> CampaignParams:
                    agents=replace(params.agents,
                                   delta=stamp.get('delta_a', params.agents.delta)),
                    cbf_gain=stamp.get('cbf_gain', FilterParams.cbf_gain),
-                   cbf_lag=stamp.get('cbf_lag', FilterParams.cbf_lag))
+                   cbf_lag=stamp.get('cbf_lag', FilterParams.cbf_lag),
+                   plant=stamp.get('plant', PAPER_PLANT))

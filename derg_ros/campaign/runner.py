@@ -23,6 +23,7 @@ from derg_ros.campaign.store import (
     write_params,
 )
 from derg_ros.config.files import config_dir
+from derg_ros.config.plant import flown_plant
 from derg_ros.config.vehicle import load_vehicle_config
 from derg_ros.core.governor_constants import Governor
 from derg_ros.core.model import hover_state
@@ -113,7 +114,8 @@ def prepare_chunk(setting: str, cell: tuple[int, int], seeds: list[int],
     goals = np.stack([lay[2] for lay in layouts])
     v0 = np.concatenate([starts, np.zeros((m, n_a, 1))], axis=-1)
     r = np.concatenate([goals, np.zeros((m, n_a, 1))], axis=-1)
-    return {'gov': gov, 'world': world, 'x0': hover_state(starts), 'v0': v0, 'r': r}
+    return {'gov': gov, 'world': world, 'x0': hover_state(starts), 'v0': v0, 'r': r,
+            'plant': flown_plant(params.plant)}
 
 
 def simulate_chunk(chunk: dict, horizon: float, delay: float = 0.0, retire: bool = True):
@@ -141,7 +143,8 @@ def closed_loop(chunk: dict, horizon: float, delay: float, *, retire: bool = Fal
     return simulate_batch(chunk['x0'], v0, reference_at, switches, chunk['world'], gov,
                           horizon, radio=radio or RadioParams(policy='distributed',
                                                               delay=delay),
-                          retire_arrived=retire, record=record, faults=faults)
+                          retire_arrived=retire, record=record, faults=faults,
+                          plant=chunk.get('plant'))
 
 
 def run_chunk(setting: str, cell: tuple[int, int], seeds: list[int],

@@ -16,8 +16,9 @@ import time
 from importlib import metadata
 from pathlib import Path
 
-PACKAGES = ('derg_ros', 'numpy', 'numba', 'llvmlite', 'scipy')
-"""Distributions whose versions are recorded (the core's arithmetic depends on them)."""
+PACKAGES = ('derg_ros', 'numpy', 'numba', 'llvmlite', 'scipy', 'drone_models')
+"""Distributions whose versions are recorded (the core's arithmetic depends on them;
+drone_models' parameter files are the identified plants')."""
 
 
 def _git(*args: str, tree: Path | None = None) -> str | None:

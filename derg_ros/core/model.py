@@ -173,6 +173,16 @@ def applied_wrench_into(voltages: np.ndarray, vehicle: np.ndarray, mixer: np.nda
 
 
 @kernel
+def euler_rates(cr: float, sr: float, cp: float, sp: float, wx: float, wy: float,
+                wz: float) -> tuple[float, float, float]:
+    """ZYX Euler kinematics, eq. (3): (phi_dot, theta_dot, psi_dot) [rad/s] of the body
+    rates omega = (wx, wy, wz) [rad/s; body], with cr, sr = cos, sin of roll and cp, sp =
+    cos, sin of pitch."""
+    tp = sp / cp
+    return wx + (sr * wy + cr * wz) * tp, cr * wy - sr * wz, (sr * wy + cr * wz) / cp
+
+
+@kernel
 def derivative_under_wrench_into(x: np.ndarray, u: np.ndarray, force: np.ndarray,
                                  vehicle: np.ndarray, out: np.ndarray) -> None:
     """Right-hand side of eq. (3) for state x (12,), applied wrench u = [T, tau] (4,) and
@@ -188,12 +198,8 @@ def derivative_under_wrench_into(x: np.ndarray, u: np.ndarray, force: np.ndarray
     out[6] = thrust_acc * zx + force[0] / mass
     out[7] = thrust_acc * zy + force[1] / mass
     out[8] = thrust_acc * zz - vehicle[VEHICLE_GRAVITY] + force[2] / mass
-    # ZYX Euler kinematics from body rates.
+    out[3], out[4], out[5] = euler_rates(cr, sr, cp, sp, x[9], x[10], x[11])
     wx, wy, wz = x[9], x[10], x[11]
-    tp = sp / cp
-    out[3] = wx + (sr * wy + cr * wz) * tp
-    out[4] = cr * wy - sr * wz
-    out[5] = (sr * wy + cr * wz) / cp
     # J omega_dot = -omega x J omega + tau.
     jx, jy, jz = (vehicle[VEHICLE_INERTIA], vehicle[VEHICLE_INERTIA + 1],
                   vehicle[VEHICLE_INERTIA + 2])

@@ -13,6 +13,7 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
+from derg_ros.config.plant import IdentifiedPlant
 from derg_ros.core.admissible import admissible_reference
 from derg_ros.core.compiled import kernel, rows
 from derg_ros.core.control import PSC_OUT_THRUST, PSC_OUT_VOLTAGES
@@ -161,7 +162,8 @@ class BatchRun:
     def __init__(self, x0: np.ndarray, v0: np.ndarray,
                  reference_at: Callable[[float], np.ndarray], world: World, gov: Governor, *,
                  radio: RadioParams | None, governor_on: bool,
-                 faults: FaultInjection | None, reanchor: bool) -> None:
+                 faults: FaultInjection | None, reanchor: bool,
+                 plant: IdentifiedPlant | None = None) -> None:
         m, n, _ = x0.shape
         erg = gov.erg
         self.gov, self.world, self.reference_at, self.m = gov, world, reference_at, m
@@ -181,7 +183,7 @@ class BatchRun:
         python_filter = governor_on and not gov.reference_filter.compiled   # ORCA
         # ORCA's references come from Python; the compiled step then applies them as given
         self.loop = ClosedLoop(gov, self.packed, m, n, radio=radio,
-                               governor_on=governor_on and not python_filter)
+                               governor_on=governor_on and not python_filter, plant=plant)
         self.orca = (orca_filters(gov, self.packed, self.loop.index, m, n, erg.dt)
                      if python_filter else None)
         self.stats = BatchStats.start(m, n)

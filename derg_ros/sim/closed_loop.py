@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from derg_ros.config.plant import IdentifiedPlant
 from derg_ros.core.compiled import kernel
 from derg_ros.core.control import PSC_OUT, PSC_OUT_VOLTAGES, PSC_WORK, pre_stabilizing_control_into
 from derg_ros.core.derg_step import (
@@ -27,6 +28,7 @@ from derg_ros.core.derg_step import (
     reference_filter_step_into,
 )
 from derg_ros.core.governor_constants import Governor
+from derg_ros.core.identified_plant import PLANT_SIZE, identified_rk4_into
 from derg_ros.core.instability import tilted_time_after, unstable_now
 from derg_ros.core.model import (
     STATE_DIM,
@@ -90,6 +92,37 @@ def _receiver_rows(t: float, own: np.ndarray, receivers: tuple, cylinder: bool,
 
 
 @kernel
+def flown_step_into(x: np.ndarray, rotor: np.ndarray, voltages: np.ndarray,
+                    force: np.ndarray, dt: float, vehicle: np.ndarray, mixer: np.ndarray,
+                    identified: bool, constants: np.ndarray, rotor_lag: bool,
+                    x_next: np.ndarray, rotor_next: np.ndarray, work: np.ndarray) -> None:
+    """One step dt [s] of the vehicle flown, its first four ``voltages`` [V] held: RK4 of
+    the paper's model (3)-(6) (:func:`~derg_ros.core.model.rk4_into`) or of an identified
+    plant (:func:`~derg_ros.core.identified_plant.identified_rk4_into`, its rotor speeds
+    into ``rotor_next``)."""
+    if identified:
+        identified_rk4_into(x, rotor, voltages[:4], force, dt, constants, rotor_lag, x_next,
+                            rotor_next, work)
+    else:
+        rk4_into(x, voltages[:4], force, dt, vehicle, mixer, x_next, work)
+
+
+@kernel
+def judged_step(x_next: np.ndarray, dt: float, crashed: bool, tilted: float,
+                unstable: bool) -> tuple[bool, float, bool]:
+    """The verdicts of :mod:`derg_ros.core.verdicts` after a step to ``x_next``: crashed
+    (not finite, or tilted past the crash tilt), the time tilted [s] and unstable."""
+    finite = True
+    for c in range(STATE_DIM):
+        finite = finite and np.isfinite(x_next[c])
+    tilt = _tilt(x_next[3], x_next[4])
+    crashed = crashed or not finite or tilt > CRASH_TILT
+    tilted = tilted_time_after(tilted, tilt, dt)
+    speed = np.sqrt(x_next[6] * x_next[6] + x_next[7] * x_next[7] + x_next[8] * x_next[8])
+    return crashed, tilted, unstable or unstable_now(tilted, speed, finite, crashed)
+
+
+@kernel
 def closed_loop_step(t: float, agents: tuple, running: tuple, governing: tuple,
                      receivers: tuple, plant: tuple, rows: tuple) -> None:
     """One step dt at time t of M worlds x N agents, in place: the receivers' rows, then per
@@ -100,7 +133,8 @@ def closed_loop_step(t: float, agents: tuple, running: tuple, governing: tuple,
     x, v, goal, r, sensed, governs, forces, crashed, tilted, unstable = agents
     min_pair, min_obstacle, min_wall, u_min, u_max, holds, saturated, agent_steps = running
     governor_on, dt, constants, index, walls, obstacles = governing
-    psc_constants, mixer_inverse, vehicles, mixers, radius, cylinder = plant
+    (psc_constants, mixer_inverse, vehicles, mixers, radius, cylinder, identified,
+     plant_constants, rotor_lag, rotors) = plant
     nb, flags, gov_out, psc_out, pairs = rows
     radio_on, own_positions = receivers[0], receivers[10]
     m, n = x.shape[0], x.shape[1]
@@ -112,7 +146,8 @@ def closed_loop_step(t: float, agents: tuple, running: tuple, governing: tuple,
     cons_h, cons_n = np.empty(size), np.empty((size, 3))
     cons_m, cons_s = np.empty(size), np.empty(size)
     work, psc_work = np.empty(GOVERNOR_WORK), np.empty(PSC_WORK)
-    rk4_work, x_next, now = np.empty((6, STATE_DIM)), np.empty(STATE_DIM), np.empty(3)
+    rk4_work, x_next, now = np.empty((6, STATE_DIM + 4)), np.empty(STATE_DIM), np.empty(3)
+    rotor_next = np.empty(4)
     for w in range(m):
         for i in range(n):
             row = w * n + i
@@ -154,21 +189,17 @@ def closed_loop_step(t: float, agents: tuple, running: tuple, governing: tuple,
                 agent_steps[w] += 1
                 if clipped:
                     saturated[w] += 1
-            rk4_into(x[w, i], psc_out[row, PSC_OUT_VOLTAGES:PSC_OUT_VOLTAGES + 4],
-                     forces[w, i], dt, vehicle, mixers[w, i], x_next, rk4_work)
-            finite = True
-            for c in range(STATE_DIM):
-                finite = finite and np.isfinite(x_next[c])
-            tilt = _tilt(x_next[3], x_next[4])
-            crashed[w, i] = crashed[w, i] or not finite or tilt > CRASH_TILT
-            tilted[w, i] = tilted_time_after(tilted[w, i], tilt, dt)
-            speed = np.sqrt(x_next[6] * x_next[6] + x_next[7] * x_next[7]
-                            + x_next[8] * x_next[8])
-            unstable[w, i] = unstable[w, i] or unstable_now(tilted[w, i], speed, finite,
-                                                            crashed[w, i])
+            flown_step_into(x[w, i], rotors[w, i], psc_out[row, PSC_OUT_VOLTAGES:],
+                            forces[w, i], dt, vehicle, mixers[w, i], identified,
+                            plant_constants[w, i], rotor_lag, x_next, rotor_next, rk4_work)
+            crashed[w, i], tilted[w, i], unstable[w, i] = judged_step(
+                x_next, dt, crashed[w, i], tilted[w, i], unstable[w, i])
             if not crashed[w, i]:
                 for c in range(STATE_DIM):
                     x[w, i, c] = x_next[c]
+                if identified:
+                    for c in range(4):
+                        rotors[w, i, c] = rotor_next[c]
 
 
 class ClosedLoop:
@@ -177,13 +208,29 @@ class ClosedLoop:
     leave the batch)."""
 
     def __init__(self, gov: Governor, packed: PackedWorld, m: int, n: int, *,
-                 governor_on: bool, radio: RadioParams) -> None:
+                 governor_on: bool, radio: RadioParams,
+                 plant: IdentifiedPlant | None = None) -> None:
         self.gov, self.governor_on, self.radio = gov, governor_on, radio
         self.n = n
+        self.plant = plant
+        """The identified plant flown (None: the paper's model, the governor's own)."""
         self.vehicles = np.ascontiguousarray(np.broadcast_to(
             vehicle_vector(gov.vehicle), (m, n, VEHICLE_SIZE)))
         """Each agent's true vehicle vector (M, N, 7) (the governor's model until a fault
-        of :mod:`derg_ros.sim.faults` changes it)."""
+        of :mod:`derg_ros.sim.faults` changes it). With an identified plant only its
+        voltage limits are read (the plant's, for the saturated-step count)."""
+        self.rotors = np.zeros((m, n, 4))
+        """Each vehicle's rotor speeds (M, N, 4) [rpm] (an identified plant's, from its
+        hover speed; unused with the paper's model)."""
+        self.plant_constants = np.zeros((m, n, PLANT_SIZE))
+        """Each vehicle's identified constants (M, N, PLANT_SIZE) (the plant's, until a
+        fault of :mod:`derg_ros.sim.faults` changes them; unused with the paper's model)."""
+        if plant is not None:
+            self.vehicles = self.vehicles.copy()      # a broadcast view may be read-only
+            self.vehicles[..., VEHICLE_U_MIN], self.vehicles[..., VEHICLE_U_MAX] = (
+                plant.u_limits)
+            self.rotors[...] = plant.hover_speed()
+            self.plant_constants[...] = plant.constants
         self.mixers = np.ascontiguousarray(np.broadcast_to(
             np.asarray(gov.controller.mixer, dtype=np.float64), (m, n, 4, 4)))
         """Each agent's true mixer (6) (M, N, 4, 4)."""
@@ -212,13 +259,17 @@ class ClosedLoop:
     def plant_of(self) -> tuple:
         """:class:`~derg_ros.sim.step_records.Plant` of this batch, as a plain tuple."""
         gov = self.gov
+        plant = self.plant
         return tuple(Plant(gov.controller.constants, gov.controller.mixer_inverse,
                            self.vehicles, self.mixers, self._radius,
-                           bool(gov.agents_are_cylinders)))
+                           bool(gov.agents_are_cylinders), plant is not None,
+                           self.plant_constants,
+                           plant is not None and plant.rotor_lag, self.rotors))
 
     def keep_worlds(self, packed: PackedWorld, keep: np.ndarray) -> None:
         """Only the worlds of the (M,) mask ``keep``, now packed as ``packed``."""
         self.vehicles, self.mixers = self.vehicles[keep], self.mixers[keep]
+        self.rotors, self.plant_constants = self.rotors[keep], self.plant_constants[keep]
         self.forces, self.governing = self.forces[keep], self.governing[keep]
         self.resize(packed, int(np.count_nonzero(keep)))
 

@@ -34,6 +34,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from derg_ros.core.identified_plant import PLANT_MASS, PLANT_RPM2THRUST
 from derg_ros.core.model import POS, VEHICLE_MASS, VEL
 from derg_ros.core.params import VehicleParams
 from derg_ros.core.plausibility import goal_accepted
@@ -166,13 +167,19 @@ class FaultInjection:
 
     def start(self, loop, x: np.ndarray) -> None:
         """Set each agent's true plant in the closed loop (:class:`ClosedLoop`): its m, K_T
-        and the true R_a the clearances are judged with."""
+        and the true R_a the clearances are judged with. On an identified plant the same
+        errors scale its mass and its thrust polynomial (thrust and the roll and pitch
+        torques, as K_T does in (6))."""
         kind, level = self.fault.kind, self.fault.level
         loop.radius = float(self.vehicle.radius)
+        scale = 1.0 + level * self.sign
         if kind == 'mass':
-            loop.vehicles[..., VEHICLE_MASS] *= 1.0 + level * self.sign
+            loop.vehicles[..., VEHICLE_MASS] *= scale
+            loop.plant_constants[..., PLANT_MASS] *= scale
         elif kind == 'thrust_constant':
-            loop.mixers[..., :3, :] *= (1.0 + level * self.sign)[..., None, None]
+            loop.mixers[..., :3, :] *= scale[..., None, None]
+            loop.plant_constants[..., PLANT_RPM2THRUST:PLANT_RPM2THRUST + 3] *= scale[
+                ..., None]
 
     def keep_worlds(self, keep: np.ndarray) -> None:
         """Drop the worlds not in the (M,) mask ``keep`` (the simulator retired them)."""

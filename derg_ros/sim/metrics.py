@@ -66,6 +66,14 @@ def settling_times(t: np.ndarray, p: np.ndarray, scenario: Scenario, agent: int,
     return out
 
 
+def voltage_limits(result: SimResult, scenario: Scenario) -> tuple[float, float]:
+    """[U_min, U_max] [V] of the vehicles flown: the plant's (``result.u_limits``) or the
+    scenario's vehicle."""
+    if result.u_limits is not None:
+        return result.u_limits
+    return (scenario.vehicle.motor_voltage_min, scenario.vehicle.motor_voltage_max)
+
+
 def agent_summary(result: SimResult, scenario: Scenario, agent: int) -> dict:
     """Per-agent figures for summary.json."""
     x = result.x[:, agent]
@@ -80,6 +88,7 @@ def agent_summary(result: SimResult, scenario: Scenario, agent: int) -> dict:
     settle = settling_times(result.t, p, scenario, agent)
     z_floor = min(float(p[0, 2]), float(np.min(result.r[:, agent, 2])))
     final_error = float(np.linalg.norm(p[-1] - result.r[-1, agent, :3]))
+    u_limits = voltage_limits(result, scenario)
     return {
         'id': scenario.agents[agent].id,
         'peak_speed': float(speed.max()),
@@ -102,8 +111,8 @@ def agent_summary(result: SimResult, scenario: Scenario, agent: int) -> dict:
         'thrust_max': float(result.thrust[:, agent].max()),
         'thrust_min': float(result.thrust[:, agent].min()),
         'saturated_fraction': float(np.mean(np.any(
-            (result.voltages[:, agent] > scenario.vehicle.motor_voltage_max)
-            | (result.voltages[:, agent] < scenario.vehicle.motor_voltage_min), axis=-1))),
+            (result.voltages[:, agent] > u_limits[1])
+            | (result.voltages[:, agent] < u_limits[0]), axis=-1))),
         'recovered': bool(not result.unstable[agent] and final_error < 0.05),
     }
 
@@ -148,6 +157,8 @@ def summarize(result: SimResult, scenario: Scenario) -> dict:
     agents = [agent_summary(result, scenario, i) for i in range(scenario.n_agents)]
     return {
         'scenario': scenario.name,
+        'plant': result.plant,
+        'plant_voltage_limits': list(voltage_limits(result, scenario)),
         'dsm': scenario.erg.dsm if scenario.governor else None,
         'governor': scenario.governor,
         'yaw_erg': scenario.erg.yaw_erg,

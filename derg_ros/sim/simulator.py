@@ -15,6 +15,7 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
+from derg_ros.config.plant import IdentifiedPlant
 from derg_ros.config.scenario import Scenario
 from derg_ros.core.governor_constants import Governor
 from derg_ros.core.model import hover_state
@@ -65,6 +66,11 @@ class SimResult:
     cylindrical agents), (T,); +inf with one agent."""
     held: np.ndarray
     """Steps where an agent held v because of stale neighbour data, (T, N)."""
+    u_limits: tuple[float, float] | None = None
+    """[U_min, U_max] [V] of the vehicles flown, what a saturated step is judged against:
+    an identified plant's own (None: the scenario's vehicle, the paper's model)."""
+    plant: str = 'paper'
+    """The plant flown (:func:`~derg_ros.config.plant.parse_plant`'s name)."""
 
 
 def simulate_batch(x0: np.ndarray, v0: np.ndarray,
@@ -76,7 +82,8 @@ def simulate_batch(x0: np.ndarray, v0: np.ndarray,
                    progress: Callable[[int, int], None] | None = None,
                    faults: FaultInjection | None = None,
                    teleports: Sequence[Teleport] = (),
-                   reanchor: bool = False
+                   reanchor: bool = False,
+                   plant: IdentifiedPlant | None = None
                    ) -> tuple[BatchStats, dict | None]:
     """Closed loop of M worlds x N agents from hover; returns running stats (+ records).
 
@@ -110,11 +117,14 @@ def simulate_batch(x0: np.ndarray, v0: np.ndarray,
     reanchor : derg_agent's re-anchor of v at a state confirmed outside the certified set
         of v (:class:`~derg_ros.core.reanchor.BatchReanchor`); governed flight never leaves the
         set, so only runs with teleports or faults can differ.
+    plant : the vehicles flown: an identified plant (:func:`derg_ros.config.plant.parse_plant`)
+        instead of the governor's own model (None: the paper's). The governor and the PSC
+        keep the design they were given; only the vehicles change.
     """
     if record and retire_arrived:
         raise ValueError('retire_arrived needs record=False: retired worlds stop recording')
     run = BatchRun(x0, v0, reference_at, world, gov, radio=radio, governor_on=governor_on,
-                   faults=faults, reanchor=reanchor)
+                   faults=faults, reanchor=reanchor, plant=plant)
     steps = int(round(duration / gov.erg.dt))
     rec = Recording(steps, *x0.shape[:2]) if record else None
     last_switch = float(np.max(switch_times)) if len(switch_times) else 0.0
@@ -140,9 +150,10 @@ def simulate_batch(x0: np.ndarray, v0: np.ndarray,
 
 def simulate(scenario: Scenario, governor: Governor | None = None,
              radio: RadioParams | None = None, *,
-             progress: Callable[[int, int], None] | None = None) -> SimResult:
+             progress: Callable[[int, int], None] | None = None,
+             plant: IdentifiedPlant | None = None) -> SimResult:
     """Run one scenario in closed loop; ``scenario.governor = False`` applies v = r.
-    ``progress``: as for :func:`simulate_batch`."""
+    ``progress`` and ``plant``: as for :func:`simulate_batch`."""
     n = scenario.n_agents
     gov = governor or designed_governor(scenario.vehicle, scenario.gains, scenario.erg,
                                agent_constraints=n > 1,
@@ -153,11 +164,13 @@ def simulate(scenario: Scenario, governor: Governor | None = None,
     stats, rec = simulate_batch(
         x0, v0, lambda t: scenario.reference_at(t)[None], scenario.goal_times(),
         scenario.world, gov, scenario.duration, radio=radio or scenario.radio,
-        governor_on=scenario.governor, record=True, progress=progress)
+        governor_on=scenario.governor, record=True, progress=progress, plant=plant)
     steps = rec['x'].shape[0]
     return SimResult(
         t=np.arange(steps) * scenario.erg.dt, x=rec['x'][:, 0], v=rec['v'][:, 0],
         r=rec['r'][:, 0], voltages=rec['u'][:, 0], thrust=rec['thrust'][:, 0],
         delta={k: rec[k][:, 0] for k in DSM_KEYS}, unstable=stats.unstable[0],
         crashed=stats.crashed[0], pair_distance=rec['pair_distance'][:, 0],
-        held=rec['held'][:, 0])
+        held=rec['held'][:, 0],
+        u_limits=None if plant is None else plant.u_limits,
+        plant='paper' if plant is None else plant.name)

@@ -12,6 +12,7 @@ from pathlib import Path
 from tqdm import tqdm
 
 from derg_ros.config.overrides import add_scenario_overrides, with_overrides
+from derg_ros.config.plant import PAPER_PLANT, PLANT_HELP, IdentifiedPlant, parse_plant
 from derg_ros.config.scenario import Scenario, load_scenario
 from derg_ros.core.checks import ConfigError
 from derg_ros.core.governor_constants import certificate_warning
@@ -20,13 +21,16 @@ from derg_ros.sim.outputs import write_outputs
 from derg_ros.sim.simulator import simulate
 
 
-def run(scenario: Scenario, out: Path, *, plots: bool = True) -> dict:
-    """Simulate ``scenario`` and write summary.json, trajectory.csv and figures to ``out``."""
+def run(scenario: Scenario, out: Path, *, plots: bool = True,
+        plant: IdentifiedPlant | None = None) -> dict:
+    """Simulate ``scenario`` and write summary.json, trajectory.csv and figures to ``out``;
+    ``plant``: the vehicles flown (None: the paper's model)."""
     out.mkdir(parents=True, exist_ok=True)
     start = time.perf_counter()
     with tqdm(total=round(scenario.duration / scenario.erg.dt), unit='step', desc='derg_sim',
               disable=not sys.stderr.isatty(), leave=False) as bar:
-        result = simulate(scenario, progress=lambda done, _total: bar.update(done - bar.n))
+        result = simulate(scenario, progress=lambda done, _total: bar.update(done - bar.n),
+                          plant=plant)
     wall = time.perf_counter() - start
     return write_outputs(result, scenario, out, plots=plots, extra={'wall_time_s': wall})
 
@@ -46,6 +50,8 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument('--no-governor', action='store_true',
                         help='apply v = r: shows what the governor prevents')
     parser.add_argument('--no-plots', action='store_true', help='skip the PNG figures')
+    parser.add_argument('--plant', default=PAPER_PLANT, metavar='PLANT',
+                        help=f'the vehicles flown, with the design unchanged: {PLANT_HELP}')
     add_scenario_overrides(parser)
     parser.epilog = (
         'A closed-loop offline run; writes `summary.json`, `trajectory.csv` and PNG '
@@ -64,6 +70,7 @@ def main(argv: list[str] | None = None) -> int:
                                  reference_filter=args.filter)
         scenario = with_overrides(scenario, delay=args.delay, jitter=args.jitter,
                                   loss=args.loss)
+        plant = parse_plant(args.plant)
         if args.certificate is not None:
             scenario = replace(scenario, erg=replace(scenario.erg,
                                                      certificate=args.certificate))
@@ -75,7 +82,7 @@ def main(argv: list[str] | None = None) -> int:
                                   governor_on=scenario.governor)
     if warning:
         print(f'warning: {warning}', file=sys.stderr)
-    summary = run(scenario, Path(args.out), plots=not args.no_plots)
+    summary = run(scenario, Path(args.out), plots=not args.no_plots, plant=plant)
     if scenario.n_agents > 1:
         print(f"swarm: min pair distance {summary['min_pair_distance']:.3f} m, collisions "
               f"{summary['collisions']}, deadlocks {summary['deadlocks']}, max settling "

@@ -1,0 +1,180 @@
+"""Which plant is flown: the paper's (``paper``) or one of drone-models' identified
+Crazyflies (``drone_models:first_principles:cf2x_L250``), and the constants of the
+second from the library's own parameter files (:mod:`derg_ros.core.identified_plant`).
+
+The library is an optional dependency (``pip install derg_ros[plants]``). It is not
+imported: it refuses to load into a process that has imported scipy without
+``SCIPY_ARRAY_API=1``, which would change scipy for the whole process. Its parameter
+files are read where it is installed, merged as its ``load_params`` merges them (the
+model's own file over the physical one). ``test/test_identified_plant.py`` checks the
+constants and the dynamics against the library's functions in a process of its own.
+"""
+
+from __future__ import annotations
+
+import importlib.util
+import tomllib
+from dataclasses import dataclass
+from functools import cache
+from pathlib import Path
+
+import numpy as np
+
+from derg_ros.core.checks import ConfigError
+from derg_ros.core.identified_plant import (
+    PLANT_ARM,
+    PLANT_DRAG,
+    PLANT_GRAVITY,
+    PLANT_INERTIA,
+    PLANT_MASS,
+    PLANT_MIXING,
+    PLANT_PROP_INERTIA,
+    PLANT_ROTOR,
+    PLANT_RPM2THRUST,
+    PLANT_RPM2TORQUE,
+    PLANT_SIZE,
+    PLANT_U_MAX,
+    PLANT_U_MIN,
+    PLANT_VOLT2RPM,
+)
+
+PAPER_PLANT = 'paper'
+"""The default plant: the paper's model (3)-(6), the one the design is made for."""
+LIBRARY = 'drone_models'
+"""The prefix of an identified plant's name."""
+FLOWN_MODELS = ('first_principles',)
+"""drone-models' models that can be flown here: the ones commanded motor by motor. Its
+``so_rpy*`` models are fits of the on-board attitude loop, commanded in attitude and
+thrust; the PSC (12)-(15) commands motors, so they have no place in this loop."""
+PLANT_HELP = (f"'{PAPER_PLANT}' (the paper's model, the default) or "
+              f"'{LIBRARY}:first_principles:CONFIGURATION' (an identified Crazyflie, e.g. "
+              f"{LIBRARY}:first_principles:cf2x_L250; needs pip install derg_ros[plants])")
+"""The command lines' help of ``--plant``."""
+
+
+@dataclass(frozen=True)
+class IdentifiedPlant:
+    """An identified Crazyflie flown instead of the paper's model."""
+
+    model: str
+    """The library's model (``first_principles``)."""
+    configuration: str
+    """The library's configuration (``cf2x_L250``, ...)."""
+    constants: np.ndarray
+    """(PLANT_SIZE,) the constants of :mod:`derg_ros.core.identified_plant`."""
+    rotor_lag: bool = True
+    """Whether the rotors follow their commands with the identified lag (False: at once)."""
+
+    @property
+    def name(self) -> str:
+        """The name ``--plant`` takes: ``drone_models:MODEL:CONFIGURATION``."""
+        return f'{LIBRARY}:{self.model}:{self.configuration}'
+
+    @property
+    def u_limits(self) -> tuple[float, float]:
+        """[U_min, U_max] [V]: the voltages of the identified thrust limits of a motor."""
+        return float(self.constants[PLANT_U_MIN]), float(self.constants[PLANT_U_MAX])
+
+    def hover_speed(self) -> float:
+        """The rotor speed [rpm] at which four motors carry the weight m g."""
+        c = self.constants
+        return speed_of_thrust(c[PLANT_RPM2THRUST:PLANT_RPM2THRUST + 3],
+                               c[PLANT_MASS] * c[PLANT_GRAVITY] / 4.0)
+
+
+def speed_of_thrust(coefficients: np.ndarray, thrust: float) -> float:
+    """The rotor speed Omega [rpm] >= 0 of c_0 + c_1 Omega + c_2 Omega^2 = ``thrust`` [N]
+    (the larger root; c_2 > 0)."""
+    c0, c1, c2 = (float(c) for c in coefficients)
+    return (-c1 + np.sqrt(c1 * c1 - 4.0 * c2 * (c0 - thrust))) / (2.0 * c2)
+
+
+def library_root() -> Path:
+    """Where drone-models is installed (found, not imported); refused when it is not."""
+    spec = importlib.util.find_spec(LIBRARY)
+    if spec is None or not spec.submodule_search_locations:
+        raise ConfigError(f'--plant {LIBRARY}:... needs the {LIBRARY} package: '
+                          'pip install derg_ros[plants] (or requirements.txt)')
+    return Path(list(spec.submodule_search_locations)[0])
+
+
+def library_configurations(model: str = 'first_principles') -> tuple[str, ...]:
+    """The configurations the installed library has parameters for, for ``model``."""
+    root = library_root()
+    physical = tomllib.loads((root / 'data' / 'params.toml').read_text())
+    own = tomllib.loads((root / model / 'params.toml').read_text())
+    return tuple(name for name in physical if name in own)
+
+
+def library_parameters(model: str, configuration: str) -> dict:
+    """The library's parameters of ``configuration`` for ``model``: its physical file
+    with the model's own file over it (its ``load_params``, without importing it)."""
+    root = library_root()
+    if model not in FLOWN_MODELS:
+        known = ', '.join(FLOWN_MODELS)
+        raise ConfigError(f"--plant: {LIBRARY} model '{model}' cannot be flown here (it is "
+                          f'not commanded motor by motor); flown models: {known}')
+    physical = tomllib.loads((root / 'data' / 'params.toml').read_text())
+    own = tomllib.loads((root / model / 'params.toml').read_text())
+    if configuration not in physical or configuration not in own:
+        known = ', '.join(library_configurations(model))
+        raise ConfigError(f"--plant: {LIBRARY} has no configuration '{configuration}' for "
+                          f'{model}; it has: {known}')
+    return physical[configuration] | own[configuration]
+
+
+def diagonal_of(matrix: list, what: str) -> np.ndarray:
+    """The diagonal of a (3, 3) matrix of the library's files; refused when it is not
+    diagonal (the compiled model takes diagonal inertia and drag)."""
+    m = np.asarray(matrix, dtype=float)
+    if m.shape != (3, 3) or np.any(m != np.diag(np.diag(m))):
+        raise ConfigError(f'--plant: the {what} matrix is not diagonal: {m.tolist()}')
+    return np.diag(m).copy()
+
+
+def plant_constants(params: dict) -> np.ndarray:
+    """The constants vector of :mod:`derg_ros.core.identified_plant` of the library's
+    ``params``. The voltage limits are those of the identified thrust limits per motor
+    (``thrust_min``, ``thrust_max`` [N]) through the rotor-speed maps."""
+    c = np.zeros(PLANT_SIZE)
+    gravity = np.asarray(params['gravity_vec'], dtype=float)
+    if gravity[0] != 0.0 or gravity[1] != 0.0 or not gravity[2] < 0.0:
+        raise ConfigError(f'--plant: gravity {gravity.tolist()} is not (0, 0, -g)')
+    c[PLANT_MASS], c[PLANT_GRAVITY] = float(params['mass']), -gravity[2]
+    c[PLANT_INERTIA:PLANT_INERTIA + 3] = diagonal_of(params['J'], 'inertia')
+    c[PLANT_ARM], c[PLANT_PROP_INERTIA] = float(params['L']), float(params['prop_inertia'])
+    c[PLANT_RPM2THRUST:PLANT_RPM2THRUST + 3] = params['rpm2thrust']
+    c[PLANT_RPM2TORQUE:PLANT_RPM2TORQUE + 3] = params['rpm2torque']
+    c[PLANT_DRAG:PLANT_DRAG + 3] = diagonal_of(params['drag_matrix'], 'drag')
+    c[PLANT_ROTOR:PLANT_ROTOR + 4] = params['rotor_dyn_coef']
+    a0, a1 = (float(a) for a in params['vmotor2rpm'])
+    c[PLANT_VOLT2RPM:PLANT_VOLT2RPM + 2] = a0, a1
+    thrust_map = c[PLANT_RPM2THRUST:PLANT_RPM2THRUST + 3]
+    c[PLANT_U_MIN] = (speed_of_thrust(thrust_map, float(params['thrust_min'])) - a0) / a1
+    c[PLANT_U_MAX] = (speed_of_thrust(thrust_map, float(params['thrust_max'])) - a0) / a1
+    mixing = np.asarray(params['mixing_matrix'], dtype=float)
+    if mixing.shape != (3, 4):
+        raise ConfigError(f'--plant: the mixing matrix has shape {mixing.shape}, not (3, 4)')
+    c[PLANT_MIXING:PLANT_MIXING + 12] = mixing.ravel()
+    return c
+
+
+@cache
+def flown_plant(text: str) -> IdentifiedPlant | None:
+    """:func:`parse_plant` of a campaign's ``plant`` name, parsed once per process (each
+    batch of a campaign asks for it)."""
+    return parse_plant(text)
+
+
+def parse_plant(text: str | None, *, rotor_lag: bool = True) -> IdentifiedPlant | None:
+    """``--plant``'s value: None for the paper's plant, else the identified plant named
+    ``drone_models:MODEL:CONFIGURATION``. A name of another form, a model that cannot be
+    flown or a configuration the library does not have is refused in one line."""
+    if text is None or text == PAPER_PLANT:
+        return None
+    parts = text.split(':')
+    if len(parts) != 3 or parts[0] != LIBRARY or not all(parts):
+        raise ConfigError(f"--plant '{text}': expected {PLANT_HELP}")
+    _, model, configuration = parts
+    constants = plant_constants(library_parameters(model, configuration))
+    return IdentifiedPlant(model, configuration, constants, rotor_lag=rotor_lag)
