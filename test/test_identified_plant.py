@@ -222,3 +222,45 @@ def test_a_mass_fault_scales_the_identified_vehicle() -> None:
         want = hover_offset(chunk['plant'], gov.vehicle, gov.controller.gains.k_p,
                             mass_scale=1.0 + 0.1 * sign)
         assert rec['x'][-1, 0, i, 2] - v0[0, i, 2] == pytest.approx(want, abs=2e-4)
+
+
+@pytest.mark.integration
+def test_sim_world_flies_the_identified_plant_as_the_offline_loop_does(ros) -> None:
+    """sim_world -p plant:=drone_models:...: its compiled steps (and its Python path)
+    fly the same vehicles as the offline closed loop with the same references held (v =
+    r, no governor), to 1e-12 after 1 s; a plant name it does not know stops it."""
+    from conftest import SCENARIOS
+    from rclpy.parameter import Parameter
+
+    from derg_ros.config.scenario import load_scenario
+    from derg_ros.nodes.sim_world import SimWorld
+    from derg_ros.sim.simulator import simulate_batch
+
+    name = 'drone_models:first_principles:cf2x_L250'
+    path = SCENARIOS / 'fig12.yaml'
+    sim = SimWorld([Parameter('scenario', value=str(path)), Parameter('plant', value=name)])
+    try:
+        sim.compile_tick()
+        v = sim.v.copy()
+        v[:, :3] += np.array([0.3, -0.2, 0.1])          # every agent steps off its start
+        sim.v[:] = v
+        x0, rotors0 = sim.x.copy(), sim.rotors.copy()
+        for _ in range(5):
+            sim.fused_steps(100)
+        fused = sim.x.copy()
+        sim.x[:], sim.rotors[:] = x0, rotors0
+        for _ in range(500):
+            sim.step()
+        np.testing.assert_allclose(sim.x, fused, rtol=0, atol=1e-12)
+    finally:
+        sim.destroy_node()
+    scenario = load_scenario(path)
+    gov = sim.governor
+    _, rec = simulate_batch(x0[None], v[None], lambda t: v[None], np.array([]),
+                            scenario.world, gov, 1.002, record=True, governor_on=False,
+                            plant=parse_plant(name))
+    np.testing.assert_allclose(rec['x'][500, 0], fused, rtol=0, atol=1e-12)  # after 500
+    assert np.abs(fused[:, :3] - x0[:, :3]).max() > 0.05                     # it moved
+    with pytest.raises(ConfigError, match='has no configuration'):
+        SimWorld([Parameter('scenario', value=str(path)),
+                  Parameter('plant', value='drone_models:first_principles:cf0')])

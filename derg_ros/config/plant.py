@@ -82,6 +82,12 @@ class IdentifiedPlant:
                                c[PLANT_MASS] * c[PLANT_GRAVITY] / 4.0)
 
 
+def rotor_start(plant: IdentifiedPlant | None) -> float:
+    """The rotor speed [rpm] a vehicle starts at, at rest: the identified plant's hover
+    speed (0 for the paper's model, which has no rotor state)."""
+    return 0.0 if plant is None else plant.hover_speed()
+
+
 def speed_of_thrust(coefficients: np.ndarray, thrust: float) -> float:
     """The rotor speed Omega [rpm] >= 0 of c_0 + c_1 Omega + c_2 Omega^2 = ``thrust`` [N]
     (the larger root; c_2 > 0)."""

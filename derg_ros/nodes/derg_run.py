@@ -30,6 +30,7 @@ from pathlib import Path
 
 from derg_msgs_py import STATE_RATES
 from derg_ros.config.overrides import add_scenario_overrides, with_overrides
+from derg_ros.config.plant import PAPER_PLANT, PLANT_HELP, parse_plant
 from derg_ros.config.scenario import Scenario, load_scenario
 from derg_ros.core.checks import ConfigError
 from derg_ros.nodes.graph_processes import (
@@ -98,6 +99,8 @@ def build_parser() -> argparse.ArgumentParser:
                              'traffic between hosts crosses their network (needs root; '
                              'scripts/multihost.sh builds the namespaces)')
     parser.add_argument('--no-plots', action='store_true')
+    parser.add_argument('--plant', default=PAPER_PLANT, metavar='PLANT',
+                        help=f"sim_world's vehicles, the agents' design unchanged: {PLANT_HELP}")
     add_scenario_overrides(parser)
     parser.epilog = (
         'The whole ROS graph for a scenario (`--agent-netns`: the agents spread over '
@@ -250,6 +253,7 @@ def main(argv: list[str] | None = None) -> int:
         scenario = load_scenario(path, policy=args.policy, reference_filter=args.filter)
         # checked here, before any node starts; radio_bridge applies them (its parameters)
         with_overrides(scenario, delay=args.delay, jitter=args.jitter, loss=args.loss)
+        parse_plant(args.plant)                         # sim_world applies it
     except ConfigError as exc:
         print(f'derg_run: {exc}', file=sys.stderr)
         return 2
@@ -282,7 +286,7 @@ def main(argv: list[str] | None = None) -> int:
                             live_port=args.live, jitter=args.jitter or 0.0, delay=args.delay,
                             loss=args.loss, tick_stats=logs.resolve(),
                             max_catch_up=args.max_catch_up, realtime=args.realtime,
-                            hosts=len(netns))
+                            hosts=len(netns), plant=args.plant)
         fly(flight, graph, listener, nodes, netns, duration, logs)
     except KeyboardInterrupt:
         print('derg_run: interrupted; stopping the graph', file=sys.stderr)

@@ -16,6 +16,7 @@ from typing import Any
 
 import numpy as np
 
+from derg_ros.config.plant import PAPER_PLANT
 from derg_ros.config.scenario import Scenario
 
 LAYOUTS = ('single', 'process')
@@ -95,14 +96,15 @@ def graph_nodes(scenario: Scenario, scenario_path: Path, *, layout: str = 'singl
                 record: Path, record_states: str = 'full', live_port: int = 0,
                 jitter: float = 0.0, delay: float | None = None, loss: float | None = None,
                 tick_stats: Path | None = None, max_catch_up: int | None = None,
-                realtime: int = 0, hosts: int = 0) -> list[NodeSpec]:
+                realtime: int = 0, hosts: int = 0, plant: str = PAPER_PLANT
+                ) -> list[NodeSpec]:
     """Every process of the graph for ``scenario`` (read from ``scenario_path``), in the
     order derg_run starts them: the recorder (its MCAP ``record``), sim_world, the radio
     (swarms), the agents (``layout``; in ``hosts`` blocks, each of which derg_run puts in
     a network namespace of its own; 0: all where derg_run runs) and the player. ``tick_stats``:
     a folder for each 500 Hz node's tick statistics (``<name>.ticks.json``);
     ``realtime``: their SCHED_RR priority (0: none); the radio's ``jitter``, ``delay`` and
-    ``loss`` (None: the scenario's)."""
+    ``loss`` (None: the scenario's); ``plant``: sim_world's vehicles."""
     if layout not in LAYOUTS:
         raise ValueError(f'layout: expected one of {list(LAYOUTS)}, got {layout!r}')
     scen = {'scenario': str(scenario_path)}
@@ -122,7 +124,9 @@ def graph_nodes(scenario: Scenario, scenario_path: Path, *, layout: str = 'singl
     if live_port:
         recorder.update(live=True, live_port=live_port)
     nodes = [NodeSpec('recorder', 'recorder', recorder),
-             NodeSpec('sim_world', 'sim_world', {**scen, **ticks('sim_world')})]
+             NodeSpec('sim_world', 'sim_world', {**scen, **ticks('sim_world'),
+                                                 **({} if plant == PAPER_PLANT
+                                                    else {'plant': plant})})]
     if scenario.n_agents > 1:
         radio: dict[str, Any] = {**scen, 'policy': scenario.radio.policy, 'jitter': jitter}
         if scenario.reference_filter.shares_velocities:

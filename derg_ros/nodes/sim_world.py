@@ -49,8 +49,10 @@ from derg_msgs_py.stream_codecs import (
     odometry_values,
     reference_values,
 )
+from derg_ros.config.plant import PAPER_PLANT, PLANT_HELP, parse_plant, rotor_start
 from derg_ros.config.scenario import Scenario, load_scenario
 from derg_ros.core.control import Controller, pre_stabilizing_control
+from derg_ros.core.identified_plant import NO_PLANT, identified_rk4_step
 from derg_ros.core.model import ATT, POS, hover_state, rk4_step, vehicle_vector
 from derg_ros.core.plausibility import STATE_OUTSIDE, ReferenceGuard
 from derg_ros.core.reanchor import MISMATCH_LEVEL, certified_level, outside_certified_set
@@ -99,6 +101,8 @@ class SimWorld(PollingNode):
         self.declare_parameter('clearance_rate', 50.0, describe(
             'rate of /sim_world/clearance, the minima of every physics step since the last '
             'message [Hz] (0: none)', 0.0, 1000.0))
+        self.declare_parameter('plant', PAPER_PLANT, describe(
+            f'the vehicles flown, the design unchanged: {PLANT_HELP}'))
         scenario = self.scenario = load_scenario(
             resolve_config(self.get_parameter('scenario').value))
         self.vehicle = scenario.vehicle
@@ -108,6 +112,10 @@ class SimWorld(PollingNode):
         self.clock = declare_pacing(self, self.dt, SIM_CATCH_UP, 100)
         self.v = scenario.initial_references()                  # (N, 4) zero-order hold
         self.x = hover_state(self.v[:, :3], self.v[:, 3])       # (N, 12)
+        self.plant = parse_plant(self.get_parameter('plant').value)
+        """The identified plant flown (None: the paper's model, the agents' design)."""
+        self.rotors = np.full((len(self.v), 4), rotor_start(self.plant))
+        """Each vehicle's rotor speeds (N, 4) [rpm] (an identified plant's; else unused)."""
         self.names = [f'cf{i}' for i in self.ids]
         # the certified set of a p^v is the agents' design's (a shipped one: no solver)
         self.governor = designed_governor(scenario.vehicle, scenario.gains, scenario.erg)
@@ -191,7 +199,7 @@ class SimWorld(PollingNode):
             FusedIntake(guard, codec=self.pv_codec, governor=self.governor).take(
                 taken, guard.stamp[0] + self.dt, x=x, v=v.copy(),
                 taken_at=self.pv_taken_at.copy())
-        x, _ = self.physics_step(x, v, np.empty(3))
+        x, _ = self.physics_step(x, v, np.empty(3), self.rotors.copy())
         values = odometry_values(x)
         for k, codec in enumerate(self.odom_codec):
             codec.encode(values[k], 0.0)
@@ -200,7 +208,8 @@ class SimWorld(PollingNode):
                              self.controller.mixer_inverse, self.vehicle_vector,
                              self.controller.mixer, self.dt, True, self.walls, self.obstacles,
                              self.vehicle.radius, self.cylinder, np.empty(3),
-                             self.window.copy(), np.empty_like(x), np.empty((len(x), 4)))
+                             self.window.copy(), np.empty_like(x), np.empty((len(x), 4)),
+                             *self.plant_arguments(self.rotors.copy()))
             OdometryMessages(self.odom_codec).encode(x, 0.0)
 
     def read_references(self) -> None:
@@ -239,13 +248,24 @@ class SimWorld(PollingNode):
             self.log.warning(f'hold {k}', f'{self.names[k]}: outside the certified set of '
                              f'the p^v it flew: held at {np.round(self.v[k, :3], 3).tolist()}')
 
-    def physics_step(self, x: np.ndarray, v: np.ndarray, instant: np.ndarray
-                     ) -> tuple[np.ndarray, np.ndarray]:
+    def plant_arguments(self, rotors: np.ndarray) -> tuple:
+        """The plant's arguments of :func:`~derg_ros.nodes.fused_world.world_steps_into`."""
+        plant = self.plant
+        return (plant is not None, NO_PLANT if plant is None else plant.constants,
+                plant is not None and plant.rotor_lag, rotors)
+
+    def physics_step(self, x: np.ndarray, v: np.ndarray, instant: np.ndarray,
+                     rotors: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """One PSC + RK4 step of states x (N, 12) under references v (N, 4): (the new
         states, the commanded voltages (N, 4)); with clearances published, this step's
-        minima into ``instant`` (3,)."""
+        minima into ``instant`` (3,). An identified plant's rotor speeds ``rotors`` (N, 4)
+        [rpm] are updated in place."""
         u = pre_stabilizing_control(x, v, self.controller).voltages
-        x = rk4_step(x, u, self.dt, self.vehicle, self.controller.mixer)
+        if self.plant is None:
+            x = rk4_step(x, u, self.dt, self.vehicle, self.controller.mixer)
+        else:
+            x = identified_rk4_step(x, rotors, u, self.dt, self.plant.constants,
+                                    rotor_lag=self.plant.rotor_lag)
         if self.clearance_pub is not None:
             clearance_minima_into(x, self.walls, self.obstacles, self.vehicle.radius,
                                   self.cylinder, instant)
@@ -255,7 +275,7 @@ class SimWorld(PollingNode):
         """One :meth:`physics_step` of every agent, the clearance window updated; returns
         the commanded voltages (N, 4)."""
         self.x, u = self.physics_step(self.x, self.v, self.instant if
-                                      self.clearance_pub is not None else None)
+                                      self.clearance_pub is not None else None, self.rotors)
         if self.clearance_pub is not None:
             np.minimum(self.window[1:], self.instant, out=self.window[1:])
         return u
@@ -269,7 +289,7 @@ class SimWorld(PollingNode):
         world_steps_into(self.x, self.v, due, ctrl.constants, ctrl.mixer_inverse,
                          self.vehicle_vector, ctrl.mixer, self.dt, window, self.walls,
                          self.obstacles, self.vehicle.radius, self.cylinder, self.instant,
-                         self.window, x, u)
+                         self.window, x, u, *self.plant_arguments(self.rotors))
         self.x = x
         return u
 

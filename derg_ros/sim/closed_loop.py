@@ -16,7 +16,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from derg_ros.config.plant import IdentifiedPlant
+from derg_ros.config.plant import IdentifiedPlant, rotor_start
 from derg_ros.core.compiled import kernel
 from derg_ros.core.control import PSC_OUT, PSC_OUT_VOLTAGES, PSC_WORK, pre_stabilizing_control_into
 from derg_ros.core.derg_step import (
@@ -28,14 +28,13 @@ from derg_ros.core.derg_step import (
     reference_filter_step_into,
 )
 from derg_ros.core.governor_constants import Governor
-from derg_ros.core.identified_plant import PLANT_SIZE, identified_rk4_into
+from derg_ros.core.identified_plant import PLANT_SIZE, flown_rk4_into
 from derg_ros.core.instability import tilted_time_after, unstable_now
 from derg_ros.core.model import (
     STATE_DIM,
     VEHICLE_SIZE,
     VEHICLE_U_MAX,
     VEHICLE_U_MIN,
-    rk4_into,
     vehicle_vector,
 )
 from derg_ros.core.navigation import NEIGHBOUR_COLUMNS
@@ -89,22 +88,6 @@ def _receiver_rows(t: float, own: np.ndarray, receivers: tuple, cylinder: bool,
                 np.nan, own[w, i, 0:3], radius, timeout, decentralized, s_a, speed_bound,
                 cylinder, True, nb[w * n + i], flags[w * n + i]))
     return most
-
-
-@kernel
-def flown_step_into(x: np.ndarray, rotor: np.ndarray, voltages: np.ndarray,
-                    force: np.ndarray, dt: float, vehicle: np.ndarray, mixer: np.ndarray,
-                    identified: bool, constants: np.ndarray, rotor_lag: bool,
-                    x_next: np.ndarray, rotor_next: np.ndarray, work: np.ndarray) -> None:
-    """One step dt [s] of the vehicle flown, its first four ``voltages`` [V] held: RK4 of
-    the paper's model (3)-(6) (:func:`~derg_ros.core.model.rk4_into`) or of an identified
-    plant (:func:`~derg_ros.core.identified_plant.identified_rk4_into`, its rotor speeds
-    into ``rotor_next``)."""
-    if identified:
-        identified_rk4_into(x, rotor, voltages[:4], force, dt, constants, rotor_lag, x_next,
-                            rotor_next, work)
-    else:
-        rk4_into(x, voltages[:4], force, dt, vehicle, mixer, x_next, work)
 
 
 @kernel
@@ -189,9 +172,9 @@ def closed_loop_step(t: float, agents: tuple, running: tuple, governing: tuple,
                 agent_steps[w] += 1
                 if clipped:
                     saturated[w] += 1
-            flown_step_into(x[w, i], rotors[w, i], psc_out[row, PSC_OUT_VOLTAGES:],
-                            forces[w, i], dt, vehicle, mixers[w, i], identified,
-                            plant_constants[w, i], rotor_lag, x_next, rotor_next, rk4_work)
+            flown_rk4_into(x[w, i], rotors[w, i], psc_out[row, PSC_OUT_VOLTAGES:],
+                           forces[w, i], dt, vehicle, mixers[w, i], identified,
+                           plant_constants[w, i], rotor_lag, x_next, rotor_next, rk4_work)
             crashed[w, i], tilted[w, i], unstable[w, i] = judged_step(
                 x_next, dt, crashed[w, i], tilted[w, i], unstable[w, i])
             if not crashed[w, i]:
@@ -219,7 +202,7 @@ class ClosedLoop:
         """Each agent's true vehicle vector (M, N, 7) (the governor's model until a fault
         of :mod:`derg_ros.sim.faults` changes it). With an identified plant only its
         voltage limits are read (the plant's, for the saturated-step count)."""
-        self.rotors = np.zeros((m, n, 4))
+        self.rotors = np.full((m, n, 4), rotor_start(plant))
         """Each vehicle's rotor speeds (M, N, 4) [rpm] (an identified plant's, from its
         hover speed; unused with the paper's model)."""
         self.plant_constants = np.zeros((m, n, PLANT_SIZE))
@@ -229,7 +212,6 @@ class ClosedLoop:
             self.vehicles = self.vehicles.copy()      # a broadcast view may be read-only
             self.vehicles[..., VEHICLE_U_MIN], self.vehicles[..., VEHICLE_U_MAX] = (
                 plant.u_limits)
-            self.rotors[...] = plant.hover_speed()
             self.plant_constants[...] = plant.constants
         self.mixers = np.ascontiguousarray(np.broadcast_to(
             np.asarray(gov.controller.mixer, dtype=np.float64), (m, n, 4, 4)))
