@@ -264,3 +264,40 @@ def test_sim_world_flies_the_identified_plant_as_the_offline_loop_does(ros) -> N
     with pytest.raises(ConfigError, match='has no configuration'):
         SimWorld([Parameter('scenario', value=str(path)),
                   Parameter('plant', value='drone_models:first_principles:cf0')])
+
+
+def test_the_identified_design_model_hovers_where_the_plant_does() -> None:
+    """derg_design --identified's model of a plant: its hover voltage is the plant's (K_T
+    from the motor map at hover), its mass, inertia and voltage limits the plant's, and
+    its arm sqrt(2) L; the shipped vehicle files are that model (test_design checks their
+    designs)."""
+    from derg_ros.config.files import config_dir
+    from derg_ros.config.plant import hover_slopes, identified_vehicle
+    from derg_ros.config.vehicle import load_vehicle_config
+
+    for configuration in ('cf2x_L250', 'cf2x_P250', 'cf2x_T350'):
+        plant = parse_plant(f'drone_models:first_principles:{configuration}')
+        v = identified_vehicle(plant, radius=0.08)
+        c = plant.constants
+        u_plant = (plant.hover_speed() - c[PLANT_VOLT2RPM]) / c[PLANT_VOLT2RPM + 1]
+        assert v.hover_voltage == pytest.approx(u_plant, rel=1e-12)
+        assert (v.mass, v.motor_voltage_min, v.motor_voltage_max) == (c[0], *plant.u_limits)
+        assert v.arm_length == pytest.approx(np.sqrt(2.0) * c[5], rel=1e-15)
+        slope, model = hover_slopes(plant, v)
+        assert slope > 0 and model > 0 and slope != pytest.approx(model, rel=1e-3)
+        shipped, _ = load_vehicle_config(config_dir() / 'identified' / f'{configuration}.yaml')
+        assert shipped.thrust_constant == pytest.approx(v.thrust_constant, rel=1e-12)
+        assert shipped.motor_voltage_max == pytest.approx(v.motor_voltage_max, rel=1e-12)
+
+
+def test_a_design_model_is_refused_on_another_plant() -> None:
+    from derg_ros.config.files import config_dir
+    from derg_ros.config.plant import check_plant_matches
+
+    path = config_dir() / 'identified' / 'cf2x_L250.yaml'
+    check_plant_matches(path, parse_plant('drone_models:first_principles:cf2x_L250'))
+    check_plant_matches(config_dir() / 'crazyflie.yaml', None)
+    for other in ('drone_models:first_principles:cf2x_P250', None):
+        with pytest.raises(ConfigError, match='is the design model of') as info:
+            check_plant_matches(path, None if other is None else parse_plant(other))
+        assert '\n' not in str(info.value)

@@ -20,7 +20,8 @@ from derg_ros.campaign.paper import (
     settings_of_filters,
 )
 from derg_ros.campaign.placement import SPACINGS
-from derg_ros.config.plant import PAPER_PLANT, PLANT_HELP, flown_plant
+from derg_ros.config.files import config_dir
+from derg_ros.config.plant import PAPER_PLANT, PLANT_HELP, check_plant_matches, flown_plant
 from derg_ros.core.checks import ConfigError
 from derg_ros.core.param_parsers import parse_tuning
 from derg_ros.core.params import FilterParams
@@ -145,6 +146,10 @@ def add_world_arguments(parser: argparse.ArgumentParser, *, what: str,
                              'in (0, zeta_a) (the paper gives none for Table 2)')
     parser.add_argument('--plant', default=PAPER_PLANT, metavar='PLANT',
                         help=f'the vehicles flown, with the design unchanged: {PLANT_HELP}')
+    parser.add_argument('--vehicle', default='crazyflie.yaml', metavar='FILE',
+                        help="the design's vehicle file in config/ (identified/cf2x_L250.yaml: "
+                             'the design model of an identified Crazyflie, made by '
+                             'derg_design --identified; it needs that --plant)')
     add_peer_arguments(parser)
 
 
@@ -207,9 +212,9 @@ def campaign_params(parser: argparse.ArgumentParser, args: argparse.Namespace, *
         obstacles = parse_tuning({'delta': args.delta_o, 'kappa': args.kappa_o},
                                  '--delta-o/--kappa-o', CampaignParams.obstacles)
         agents = parse_tuning({'delta': args.delta_a}, '--delta-a', CampaignParams.agents)
-        flown_plant(args.plant)                             # refused here, in one line
+        check_plant_matches(config_dir() / args.vehicle, flown_plant(args.plant))
     except ConfigError as exc:
         parser.error(str(exc))
     return CampaignParams(horizon=args.horizon, delay=args.delay, retire=retire,
                           spacing=args.spacing, obstacles=obstacles, agents=agents,
-                          plant=args.plant, **peer)
+                          plant=args.plant, vehicle=args.vehicle, **peer)

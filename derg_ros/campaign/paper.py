@@ -88,6 +88,9 @@ class CampaignParams:
     cbf_lag: float = FilterParams.cbf_lag
     """tau [s]: cbf_di's reaction time (``--cbf-lag``)."""
     plant: str = PAPER_PLANT
+    vehicle: str = 'crazyflie.yaml'
+    """The design's vehicle file, in config/ (``--vehicle``): the Crazyflie of section 8.1,
+    or the design model of an identified one (``identified/cf2x_L250.yaml``)."""
     """The vehicles flown (``--plant``, :func:`~derg_ros.config.plant.parse_plant`): the
     paper's model, or an identified Crazyflie with the design unchanged."""
 
@@ -110,7 +113,8 @@ def campaign_stamp(params: CampaignParams) -> dict:
                if params.cbf_gain != FilterParams.cbf_gain else {}),
             **({'cbf_lag': params.cbf_lag}
                if params.cbf_lag != FilterParams.cbf_lag else {}),
-            **({'plant': params.plant} if params.plant != PAPER_PLANT else {})}
+            **({'plant': params.plant} if params.plant != PAPER_PLANT else {}),
+            **({'vehicle': params.vehicle} if params.vehicle != 'crazyflie.yaml' else {})}
 
 
 def params_of_stamp(params: CampaignParams, stamp: dict) -> CampaignParams:
@@ -124,4 +128,5 @@ def params_of_stamp(params: CampaignParams, stamp: dict) -> CampaignParams:
                                   delta=stamp.get('delta_a', params.agents.delta)),
                    cbf_gain=stamp.get('cbf_gain', FilterParams.cbf_gain),
                    cbf_lag=stamp.get('cbf_lag', FilterParams.cbf_lag),
-                   plant=stamp.get('plant', PAPER_PLANT))
+                   plant=stamp.get('plant', PAPER_PLANT),
+                   vehicle=stamp.get('vehicle', 'crazyflie.yaml'))

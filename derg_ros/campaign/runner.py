@@ -81,7 +81,7 @@ def cached_governor(setting: str, params: CampaignParams) -> Governor:
     key = (setting, replace(params, horizon=0.0, delay=0.0, retire=False, attempts=0,
                             restarts=0, spacing=''))        # what the design depends on
     if key not in _GOVERNORS:
-        vehicle, gains = load_vehicle_config(config_dir() / 'crazyflie.yaml')
+        vehicle, gains = load_vehicle_config(config_dir() / params.vehicle)
         _GOVERNORS[key] = setting_governor(setting, vehicle, gains, params)
     return _GOVERNORS[key]
 

@@ -108,3 +108,11 @@ def check_file_version(data: dict, where: str) -> None:
     if isinstance(version, bool) or version != FILE_VERSION:
         raise ConfigError(f'{where}: fileversion {version!r} is not supported (this derg_ros '
                           f'reads fileversion {FILE_VERSION})')
+
+
+def resolve_config(path: str) -> Path:
+    """A config path as given, or relative to :func:`config_dir`."""
+    p = Path(path)
+    if p.is_absolute() or p.exists():
+        return p
+    return config_dir() / p

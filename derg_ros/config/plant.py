@@ -19,6 +19,7 @@ from functools import cache
 from pathlib import Path
 
 import numpy as np
+import yaml
 
 from derg_ros.core.checks import ConfigError
 from derg_ros.core.identified_plant import (
@@ -37,6 +38,7 @@ from derg_ros.core.identified_plant import (
     PLANT_U_MIN,
     PLANT_VOLT2RPM,
 )
+from derg_ros.core.params import VehicleParams
 
 PAPER_PLANT = 'paper'
 """The default plant: the paper's model (3)-(6), the one the design is made for."""
@@ -184,3 +186,77 @@ def parse_plant(text: str | None, *, rotor_lag: bool = True) -> IdentifiedPlant 
     _, model, configuration = parts
     constants = plant_constants(library_parameters(model, configuration))
     return IdentifiedPlant(model, configuration, constants, rotor_lag=rotor_lag)
+
+
+def identified_vehicle(plant: IdentifiedPlant, *, radius: float) -> VehicleParams:
+    """The paper's vehicle model (3)-(6) of an identified plant, for a design of its own:
+    its mass, inertia, voltage limits and gravity as identified; the quadratic motor map
+    U^2 -> thrust linearised at hover, K_T = F(U_h) / U_h^2 with U_h the voltage at which
+    four motors carry m g (so the design's hover voltage is the plant's, and the PSC holds
+    the height it is asked); K_tau = Q(Omega_h) / U_h^2 likewise for the yaw torque; the
+    arm d = sqrt(2) L (the paper's (6) puts d / sqrt(2) where the library puts L).
+    ``radius``: R_a [m] (the library has no collision radius). What is lost: the map's
+    slope, dF/dU at hover, is 2 K_T U_h in the model and the plant's own in flight
+    (:func:`hover_slopes`); rotor lag and drag are outside the model."""
+    c = plant.constants
+    speed = plant.hover_speed()
+    u_hover = (speed - c[PLANT_VOLT2RPM]) / c[PLANT_VOLT2RPM + 1]
+    thrust = c[PLANT_MASS] * c[PLANT_GRAVITY] / 4.0
+    torque = float(np.polyval(c[PLANT_RPM2TORQUE:PLANT_RPM2TORQUE + 3][::-1], speed))
+    low, high = plant.u_limits
+    return VehicleParams(mass=float(c[PLANT_MASS]),
+                         inertia=c[PLANT_INERTIA:PLANT_INERTIA + 3].copy(),
+                         thrust_constant=float(thrust / u_hover ** 2),
+                         torque_constant=float(torque / u_hover ** 2),
+                         arm_length=float(np.sqrt(2.0) * c[PLANT_ARM]), radius=float(radius),
+                         motor_voltage_min=low, motor_voltage_max=high,
+                         gravity=float(c[PLANT_GRAVITY]))
+
+
+def hover_slopes(plant: IdentifiedPlant, vehicle: VehicleParams) -> tuple[float, float]:
+    """dF/dU [N/V] of one motor at the hover voltage: the plant's own (through its
+    rotor-speed maps) and the model's 2 K_T U_h of :func:`identified_vehicle`."""
+    c = plant.constants
+    speed = plant.hover_speed()
+    thrust_map = c[PLANT_RPM2THRUST:PLANT_RPM2THRUST + 3]
+    plant_slope = (thrust_map[1] + 2.0 * thrust_map[2] * speed) * c[PLANT_VOLT2RPM + 1]
+    return float(plant_slope), float(2.0 * vehicle.thrust_constant * vehicle.hover_voltage)
+
+
+def identified_vehicle_file(plant: IdentifiedPlant, *, gains_from: Path) -> str:
+    """A vehicle file (config/crazyflie.yaml's form) of :func:`identified_vehicle`, with
+    the PSC gains and R_a of ``gains_from`` and the plant it was made from."""
+    from derg_ros.config.vehicle import load_vehicle_config
+    vehicle0, gains = load_vehicle_config(gains_from)
+    v = identified_vehicle(plant, radius=vehicle0.radius)
+    model, design = hover_slopes(plant, v)
+    lines = [
+        f"# The paper's model of drone-models' {plant.configuration} ({plant.name}),",
+        '# made by derg_design --identified (derg_ros.config.plant.identified_vehicle):',
+        '# mass, inertia, voltage limits (the identified thrust limits) as identified; K_T and',
+        "# K_tau from the motor maps at hover; d = sqrt(2) L. The map's slope at hover is",
+        f'# {model:.5f} N/V on the plant against {design:.5f} N/V in this model.',
+        f'# PSC gains and R_a: {gains_from.name}.',
+        '']
+    data = {'fileversion': 1, 'identified': plant.name, 'vehicle': {
+        'mass': v.mass, 'inertia': [float(j) for j in v.inertia],
+        'thrust_constant': v.thrust_constant, 'torque_constant': v.torque_constant,
+        'arm_length': v.arm_length, 'radius': v.radius,
+        'motor_voltage_min': v.motor_voltage_min, 'motor_voltage_max': v.motor_voltage_max,
+        'gravity': v.gravity}, 'control': {
+        'k_p': gains.k_p, 'k_d': gains.k_d, 'k_r': [float(k) for k in gains.k_r],
+        'k_omega': [float(k) for k in gains.k_omega]}}
+    return '\n'.join(lines)[:-1] + '\n' + yaml.safe_dump(data, sort_keys=False)
+
+
+def check_plant_matches(vehicle_file: Path | None, plant: IdentifiedPlant | None) -> None:
+    """Refuse, in one line, a vehicle file made from one identified plant
+    (``identified:``) flown on another plant."""
+    if vehicle_file is None:
+        return
+    from derg_ros.config.files import load_yaml
+    made_from = load_yaml(vehicle_file).get('identified')
+    flown = PAPER_PLANT if plant is None else plant.name
+    if made_from is not None and made_from != flown:
+        raise ConfigError(f'{vehicle_file.name} is the design model of {made_from}; it is '
+                          f'flown on {flown}: pass --plant {made_from} (or another vehicle)')

@@ -24,7 +24,7 @@ from rclpy.utilities import remove_ros_args
 from derg_msgs_py import goal_topic
 from derg_msgs_py.codecs import pose_from_reference
 from derg_msgs_py.qos import GOAL_PUB_QOS
-from derg_ros.config.files import load_yaml
+from derg_ros.config.files import load_yaml, resolve_config
 from derg_ros.config.scenario import load_scenario
 from derg_ros.core.checks import ConfigError, check_float, check_vector
 from derg_ros.nodes.graph_node import GraphNode
@@ -36,7 +36,6 @@ from derg_ros.nodes.lifecycle import (
     now_seconds,
     unmatched_after,
 )
-from derg_ros.nodes.parameters import resolve_config
 from derg_ros.nodes.status import StatusPublisher
 from derg_ros.nodes.teardown import StopRequest, bounded_teardown
 

@@ -29,6 +29,7 @@ from dataclasses import dataclass, field, replace
 from pathlib import Path
 
 from derg_msgs_py import STATE_RATES
+from derg_ros.config.files import resolve_config
 from derg_ros.config.overrides import add_scenario_overrides, with_overrides
 from derg_ros.config.plant import PAPER_PLANT, PLANT_HELP, parse_plant
 from derg_ros.config.scenario import Scenario, load_scenario
@@ -45,7 +46,6 @@ from derg_ros.nodes.graph_processes import (
     unclean_stops,
 )
 from derg_ros.nodes.graph_spec import LAYOUTS, graph_nodes
-from derg_ros.nodes.parameters import resolve_config
 from derg_ros.nodes.run_outputs import machine_cpu, write_run_outputs
 from derg_ros.nodes.status import StatusListener
 

@@ -20,7 +20,7 @@ from rcl_interfaces.msg import (
 )
 from rclpy.node import Node
 
-from derg_ros.config.files import config_dir, load_yaml
+from derg_ros.config.files import load_yaml, resolve_config  # noqa: F401 - the nodes import it from here
 from derg_ros.core.checks import ConfigError
 from derg_ros.core.param_parsers import parse_erg
 from derg_ros.core.params import (
@@ -31,14 +31,6 @@ from derg_ros.core.params import (
     ErgParams,
 )
 from derg_ros.runtime.pacing import FixedRateClock
-
-
-def resolve_config(path: str) -> Path:
-    """A config path as given, or relative to :func:`config_dir`."""
-    p = Path(path)
-    if p.is_absolute() or p.exists():
-        return p
-    return config_dir() / p
 
 
 def describe(text: str, low: float | None = None, high: float | None = None,

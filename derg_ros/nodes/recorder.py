@@ -51,10 +51,11 @@ from derg_msgs_py.mcap_log import McapLog
 from derg_msgs_py.mcap_read import write_bag_metadata
 from derg_msgs_py.qos import keep_last
 from derg_msgs_py.stream_codecs import decode_odometry, decode_reference
+from derg_ros.config.files import resolve_config
 from derg_ros.config.scenario import Scenario, load_scenario
 from derg_ros.core.checks import ConfigError
 from derg_ros.nodes.lifecycle import run_node
-from derg_ros.nodes.parameters import BOOLEAN, SCENARIO_PATH, describe, resolve_config
+from derg_ros.nodes.parameters import BOOLEAN, SCENARIO_PATH, describe
 from derg_ros.nodes.streams import PolledStream, PollingNode
 from derg_ros.sim.batch import pair_distances
 

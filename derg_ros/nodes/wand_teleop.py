@@ -20,6 +20,7 @@ from rclpy.utilities import remove_ros_args
 from derg_msgs_py import WAND_TOPIC
 from derg_msgs_py.codecs import pose_from_reference
 from derg_msgs_py.qos import WAND_QOS
+from derg_ros.config.files import resolve_config
 from derg_ros.config.scenario import load_scenario
 from derg_ros.core.checks import ConfigError
 from derg_ros.core.teleop import WAND_RATE
@@ -32,7 +33,6 @@ from derg_ros.nodes.lifecycle import (
     now_seconds,
     unmatched_after,
 )
-from derg_ros.nodes.parameters import resolve_config
 from derg_ros.nodes.status import StatusPublisher
 from derg_ros.nodes.teardown import StopRequest, bounded_teardown
 

@@ -19,8 +19,13 @@ def build_parser() -> argparse.ArgumentParser:
     """The command line of ``derg_design``: every option with its default and help
     (docs/cli.md is generated from it)."""
     parser = argparse.ArgumentParser(prog='derg_design', description=__doc__.splitlines()[0])
-    parser.add_argument('config', nargs='+',
+    parser.add_argument('config', nargs='*',
                         help='vehicle YAML (config/crazyflie.yaml) or scenarios')
+    parser.add_argument('--identified', default=None, metavar='PLANT',
+                        help="first write the paper's model of an identified Crazyflie "
+                             '(drone_models:first_principles:CONFIGURATION) as '
+                             f'config/{IDENTIFIED_DIR}/CONFIGURATION.yaml, with the PSC gains '
+                             'and R_a of config/crazyflie.yaml, and design it too')
     parser.add_argument('--json', action='store_true', help='print JSON (the default form)')
     parser.add_argument('--write', action='store_true',
                         help='store each design as <out>/<config name>.yaml, unless '
@@ -52,6 +57,23 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
+IDENTIFIED_DIR = 'identified'
+"""The folder of config/ that holds the vehicle files of identified Crazyflies."""
+
+
+def write_identified_vehicle(name: str) -> Path:
+    """config/identified/CONFIGURATION.yaml of the identified plant ``name``
+    (:func:`~derg_ros.config.plant.identified_vehicle_file`); returns its path."""
+    from derg_ros.config.plant import identified_vehicle_file, parse_plant
+
+    plant = parse_plant(name)
+    path = config_dir() / IDENTIFIED_DIR / f'{plant.configuration}.yaml'
+    path.parent.mkdir(parents=True, exist_ok=True)
+    path.write_text(identified_vehicle_file(plant, gains_from=config_dir() / 'crazyflie.yaml'))
+    print(f'derg_design: wrote {path}')
+    return path
+
+
 def main(argv: list[str] | None = None) -> int:
     """``derg_design CONFIG [--json] [--write] [--out DIR] [--verify N]``: print the offline
     design (with ``--verify``, its boundary simulations), or store it for the nodes."""
@@ -72,6 +94,14 @@ def main(argv: list[str] | None = None) -> int:
     args = parser.parse_args(argv)
     out_dir = Path(args.out) if args.out else config_dir() / DESIGN_DIR
     failed = False
+    if args.identified:
+        try:
+            args.config.append(str(write_identified_vehicle(args.identified)))
+        except ConfigError as exc:
+            print(f'derg_design: {exc}', file=sys.stderr)
+            return 2
+    if not args.config:
+        parser.error('give a vehicle or scenario file, or --identified PLANT')
     for name in args.config:
         try:
             path = Path(name)

@@ -11,9 +11,17 @@ from pathlib import Path
 
 from tqdm import tqdm
 
+from derg_ros.config.files import resolve_config
 from derg_ros.config.overrides import add_scenario_overrides, with_overrides
-from derg_ros.config.plant import PAPER_PLANT, PLANT_HELP, IdentifiedPlant, parse_plant
+from derg_ros.config.plant import (
+    PAPER_PLANT,
+    PLANT_HELP,
+    IdentifiedPlant,
+    check_plant_matches,
+    parse_plant,
+)
 from derg_ros.config.scenario import Scenario, load_scenario
+from derg_ros.config.vehicle import load_vehicle_config
 from derg_ros.core.checks import ConfigError
 from derg_ros.core.governor_constants import certificate_warning
 from derg_ros.core.params import CERTIFICATES, DSM_STRATEGIES
@@ -52,6 +60,10 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument('--no-plots', action='store_true', help='skip the PNG figures')
     parser.add_argument('--plant', default=PAPER_PLANT, metavar='PLANT',
                         help=f'the vehicles flown, with the design unchanged: {PLANT_HELP}')
+    parser.add_argument('--vehicle', default=None, metavar='FILE',
+                        help="the design's vehicle and PSC gains instead of the scenario's "
+                             '(a vehicle file, e.g. config/identified/cf2x_L250.yaml; one '
+                             'made from an identified plant needs that --plant)')
     add_scenario_overrides(parser)
     parser.epilog = (
         'A closed-loop offline run; writes `summary.json`, `trajectory.csv` and PNG '
@@ -71,6 +83,11 @@ def main(argv: list[str] | None = None) -> int:
         scenario = with_overrides(scenario, delay=args.delay, jitter=args.jitter,
                                   loss=args.loss)
         plant = parse_plant(args.plant)
+        if args.vehicle is not None:
+            vehicle_file = resolve_config(args.vehicle)
+            check_plant_matches(vehicle_file, plant)
+            vehicle, gains = load_vehicle_config(vehicle_file)
+            scenario = replace(scenario, vehicle=vehicle, gains=gains)
         if args.certificate is not None:
             scenario = replace(scenario, erg=replace(scenario.erg,
                                                      certificate=args.certificate))

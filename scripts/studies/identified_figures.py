@@ -5,6 +5,10 @@ With ``--ablation``, one configuration flown with and without its rotor lag and 
 
     .venv/bin/python scripts/studies/identified_figures.py [--only fig8 fig9]
     .venv/bin/python scripts/studies/identified_figures.py --ablation [--configuration cf2x_L250]
+    .venv/bin/python scripts/studies/identified_figures.py --own-design
+
+``--own-design``: each identified Crazyflie flown with a design of its own
+(config/identified/CONFIGURATION.yaml, ``derg_design --identified``) instead of the paper's.
 
 Columns: collisions (steps with a pair, obstacle or wall collision), the smallest pair
 distance and obstacle and wall clearances [m], the commanded voltages against the flown
@@ -23,6 +27,7 @@ import numpy as np
 from derg_ros.config.files import config_dir
 from derg_ros.config.plant import IdentifiedPlant, parse_plant
 from derg_ros.config.scenario import load_scenario
+from derg_ros.config.vehicle import load_vehicle_config
 from derg_ros.core.identified_plant import PLANT_DRAG
 from derg_ros.sim.metrics import summarize
 from derg_ros.sim.simulator import simulate
@@ -42,9 +47,13 @@ def without_drag(plant: IdentifiedPlant) -> IdentifiedPlant:
 
 
 def row(label: str, plant_label: str, name: str, dsm: str | None,
-        plant: IdentifiedPlant | None) -> str:
-    """One run's row of the table."""
+        plant: IdentifiedPlant | None, own_design: bool = False) -> str:
+    """One run's row of the table; ``own_design``: the design of the plant's own model."""
     scenario = load_scenario(config_dir() / 'scenarios' / f'{name}.yaml', dsm=dsm)
+    if own_design:
+        vehicle, gains = load_vehicle_config(
+            config_dir() / 'identified' / f'{plant.configuration}.yaml')
+        scenario = replace(scenario, vehicle=vehicle, gains=gains)
     result = simulate(scenario, plant=plant)
     summary = summarize(result, scenario)
     agents = summary['agents']
@@ -75,6 +84,8 @@ def main() -> None:
     parser.add_argument('--only', nargs='*', default=None, help='scenario names to run')
     parser.add_argument('--ablation', action='store_true',
                         help='one configuration with and without rotor lag and drag')
+    parser.add_argument('--own-design', action='store_true',
+                        help='each identified Crazyflie with its own design')
     parser.add_argument('--configuration', default='cf2x_L250',
                         help='the configuration of --ablation')
     args = parser.parse_args()
@@ -90,10 +101,12 @@ def main() -> None:
                                ('neither', without_drag(replace(full, rotor_lag=False)))):
                 print(row(label, f'{args.configuration}, {tag}', name, dsm, plant), flush=True)
             continue
-        print(row(label, 'paper', name, dsm, None), flush=True)
+        if not args.own_design:
+            print(row(label, 'paper', name, dsm, None), flush=True)
         for configuration in CONFIGURATIONS:
             plant = parse_plant(f'drone_models:first_principles:{configuration}')
-            print(row(label, configuration, name, dsm, plant), flush=True)
+            tag = f'{configuration}, own design' if args.own_design else configuration
+            print(row(label, tag, name, dsm, plant, args.own_design), flush=True)
 
 
 if __name__ == '__main__':
