@@ -29,7 +29,7 @@ from __future__ import annotations
 import numpy as np
 
 from derg_ros.core.compiled import kernel
-from derg_ros.core.model import STATE_DIM, euler_rates, rk4_into
+from derg_ros.core.model import STATE_DIM, euler_rates
 from derg_ros.core.rotation import body_from_entries, rotation_entries, world_from_entries
 
 PLANT_MASS = 0
@@ -62,9 +62,6 @@ PLANT_MIXING = 24
 pitch and yaw torques."""
 PLANT_SIZE = 36
 """Length of the constants vector."""
-
-NO_PLANT = np.zeros(PLANT_SIZE)
-"""The constants a compiled call takes where the paper's model is flown (never read)."""
 
 RPM_TO_RAD = 2.0 * np.pi / 60.0
 """[rad/s per rpm]."""
@@ -178,22 +175,6 @@ def identified_rk4_into(x: np.ndarray, rotor: np.ndarray, voltages: np.ndarray,
             x_out[j] = x[j] + step
         else:
             rotor_next[j - STATE_DIM] = rotor[j - STATE_DIM] + step
-
-
-@kernel
-def flown_rk4_into(x: np.ndarray, rotor: np.ndarray, voltages: np.ndarray,
-                   force: np.ndarray, dt: float, vehicle: np.ndarray, mixer: np.ndarray,
-                   identified: bool, constants: np.ndarray, rotor_lag: bool,
-                   x_next: np.ndarray, rotor_next: np.ndarray, work: np.ndarray) -> None:
-    """One step dt [s] of the vehicle flown, its first four ``voltages`` [V] and ``force``
-    held: RK4 of the paper's model (3)-(6) (:func:`~derg_ros.core.model.rk4_into`,
-    ``vehicle`` and ``mixer``) or of the identified plant of ``constants``
-    (:func:`identified_rk4_into`, its rotor speeds into ``rotor_next``). ``work``: (6, 16)."""
-    if identified:
-        identified_rk4_into(x, rotor, voltages[:4], force, dt, constants, rotor_lag, x_next,
-                            rotor_next, work)
-    else:
-        rk4_into(x, voltages[:4], force, dt, vehicle, mixer, x_next, work)
 
 
 @kernel

@@ -22,7 +22,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from derg_ros.core.compiled import kernel, lead_of, rows
+from derg_ros.core.compiled import inline_kernel, kernel, lead_of, rows
 from derg_ros.core.params import VehicleParams
 from derg_ros.core.rotation import rotation_entries
 
@@ -172,7 +172,7 @@ def applied_wrench_into(voltages: np.ndarray, vehicle: np.ndarray, mixer: np.nda
             out[a] += mixer[a, j] * (u * u)
 
 
-@kernel
+@inline_kernel
 def euler_rates(cr: float, sr: float, cp: float, sp: float, wx: float, wy: float,
                 wz: float) -> tuple[float, float, float]:
     """ZYX Euler kinematics, eq. (3): (phi_dot, theta_dot, psi_dot) [rad/s] of the body

@@ -27,8 +27,8 @@ from derg_msgs_py.stream_codecs import reference_state_into
 from derg_ros.core.compiled import kernel
 from derg_ros.core.control import PSC_OUT, PSC_OUT_VOLTAGES, PSC_WORK, pre_stabilizing_control_into
 from derg_ros.core.governor_constants import Governor
-from derg_ros.core.identified_plant import flown_rk4_into
-from derg_ros.core.model import STATE_DIM
+from derg_ros.core.identified_plant import identified_rk4_into
+from derg_ros.core.model import STATE_DIM, rk4_into
 from derg_ros.core.plausibility import ReferenceGuard, guard_cause
 from derg_ros.core.reanchor import MISMATCH_LEVEL, level_block, sample_level
 from derg_ros.core.world import clearance_minima_into
@@ -121,15 +121,14 @@ def world_steps_into(x: np.ndarray, v: np.ndarray, steps: int, psc: np.ndarray,
                      mixer_inverse: np.ndarray, vehicle: np.ndarray, mixer: np.ndarray,
                      dt: float, clearance: bool, walls: np.ndarray, obstacles: np.ndarray,
                      radius: float, cylinder: bool, instant: np.ndarray, window: np.ndarray,
-                     x_out: np.ndarray, u_out: np.ndarray, identified: bool,
-                     constants: np.ndarray, rotor_lag: bool, rotors: np.ndarray) -> None:
+                     x_out: np.ndarray, u_out: np.ndarray, flown: tuple | None) -> None:
     """``steps`` physics steps of sim_world in one compiled call: for each, every agent's
     PSC (12)-(15) (:func:`~derg_ros.core.control.pre_stabilizing_control_into`, constants
     ``psc``, ``mixer_inverse``) on its state x (N, 12) and held p^v ``v`` (N, 4), then
-    RK4 of the vehicle flown over ``dt`` [s]
-    (:func:`~derg_ros.core.identified_plant.flown_rk4_into`: the paper's model of
-    ``vehicle`` and ``mixer``, or with ``identified`` the identified plant of
-    ``constants``, its rotor speeds ``rotors`` (N, 4) [rpm] updated in place); with
+    RK4 over ``dt`` [s] of the paper's model (3) (:func:`~derg_ros.core.model.rk4_into`,
+    ``vehicle`` and ``mixer``; ``flown`` None) or of an identified plant (``flown``: its
+    constants (PLANT_SIZE,), whether its rotors lag, and their speeds (N, 4) [rpm],
+    stepped in place; :func:`~derg_ros.core.identified_plant.identified_rk4_into`); with
     ``clearance``, the step's minima
     (:func:`~derg_ros.core.world.clearance_minima_into` into ``instant`` (3,)) folded into
     ``window[1:]`` (NaN propagates, as numpy's minimum). The last states into ``x_out``
@@ -137,16 +136,16 @@ def world_steps_into(x: np.ndarray, v: np.ndarray, steps: int, psc: np.ndarray,
     n = x.shape[0]
     out = np.empty((n, PSC_OUT))
     work, scratch, calm = np.empty(PSC_WORK), np.empty((6, STATE_DIM + 4)), np.zeros(3)
-    rotor_next = np.empty(4)
     cur, nxt = x.copy(), np.empty((n, STATE_DIM))
     for _ in range(steps):
         for i in range(n):
             pre_stabilizing_control_into(cur[i], v[i], psc, mixer_inverse, out[i], work)
-            flown_rk4_into(cur[i], rotors[i], out[i, PSC_OUT_VOLTAGES:], calm, dt, vehicle,
-                           mixer, identified, constants, rotor_lag, nxt[i], rotor_next,
-                           scratch)
-            if identified:
-                rotors[i, :] = rotor_next
+            voltages = out[i, PSC_OUT_VOLTAGES:PSC_OUT_VOLTAGES + 4]
+            if flown is None:             # the paper's model (compiled without the other)
+                rk4_into(cur[i], voltages, calm, dt, vehicle, mixer, nxt[i], scratch)
+            else:
+                identified_rk4_into(cur[i], flown[2][i], voltages, calm, dt, flown[0], flown[1],
+                                    nxt[i], flown[2][i], scratch)
         if clearance:
             clearance_minima_into(nxt, walls, obstacles, radius, cylinder, instant)
             for c in range(3):

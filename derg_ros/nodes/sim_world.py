@@ -52,7 +52,7 @@ from derg_msgs_py.stream_codecs import (
 from derg_ros.config.plant import PAPER_PLANT, PLANT_HELP, parse_plant, rotor_start
 from derg_ros.config.scenario import Scenario, load_scenario
 from derg_ros.core.control import Controller, pre_stabilizing_control
-from derg_ros.core.identified_plant import NO_PLANT, identified_rk4_step
+from derg_ros.core.identified_plant import identified_rk4_step
 from derg_ros.core.model import ATT, POS, hover_state, rk4_step, vehicle_vector
 from derg_ros.core.plausibility import STATE_OUTSIDE, ReferenceGuard
 from derg_ros.core.reanchor import MISMATCH_LEVEL, certified_level, outside_certified_set
@@ -209,7 +209,7 @@ class SimWorld(PollingNode):
                              self.controller.mixer, self.dt, True, self.walls, self.obstacles,
                              self.vehicle.radius, self.cylinder, np.empty(3),
                              self.window.copy(), np.empty_like(x), np.empty((len(x), 4)),
-                             *self.plant_arguments(self.rotors.copy()))
+                             self.plant_arguments(self.rotors.copy()))
             OdometryMessages(self.odom_codec).encode(x, 0.0)
 
     def read_references(self) -> None:
@@ -249,10 +249,10 @@ class SimWorld(PollingNode):
                              f'the p^v it flew: held at {np.round(self.v[k, :3], 3).tolist()}')
 
     def plant_arguments(self, rotors: np.ndarray) -> tuple:
-        """The plant's arguments of :func:`~derg_ros.nodes.fused_world.world_steps_into`."""
+        """The plant of :func:`~derg_ros.nodes.fused_world.world_steps_into` (None: the
+        paper's model)."""
         plant = self.plant
-        return (plant is not None, NO_PLANT if plant is None else plant.constants,
-                plant is not None and plant.rotor_lag, rotors)
+        return None if plant is None else (plant.constants, bool(plant.rotor_lag), rotors)
 
     def physics_step(self, x: np.ndarray, v: np.ndarray, instant: np.ndarray,
                      rotors: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -289,7 +289,7 @@ class SimWorld(PollingNode):
         world_steps_into(self.x, self.v, due, ctrl.constants, ctrl.mixer_inverse,
                          self.vehicle_vector, ctrl.mixer, self.dt, window, self.walls,
                          self.obstacles, self.vehicle.radius, self.cylinder, self.instant,
-                         self.window, x, u, *self.plant_arguments(self.rotors))
+                         self.window, x, u, self.plant_arguments(self.rotors))
         self.x = x
         return u
 

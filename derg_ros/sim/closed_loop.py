@@ -17,7 +17,7 @@ from __future__ import annotations
 import numpy as np
 
 from derg_ros.config.plant import IdentifiedPlant, rotor_start
-from derg_ros.core.compiled import kernel
+from derg_ros.core.compiled import inline_kernel, kernel
 from derg_ros.core.control import PSC_OUT, PSC_OUT_VOLTAGES, PSC_WORK, pre_stabilizing_control_into
 from derg_ros.core.derg_step import (
     GOVERNOR_WORK,
@@ -28,13 +28,14 @@ from derg_ros.core.derg_step import (
     reference_filter_step_into,
 )
 from derg_ros.core.governor_constants import Governor
-from derg_ros.core.identified_plant import PLANT_SIZE, flown_rk4_into
+from derg_ros.core.identified_plant import PLANT_SIZE, identified_rk4_into
 from derg_ros.core.instability import tilted_time_after, unstable_now
 from derg_ros.core.model import (
     STATE_DIM,
     VEHICLE_SIZE,
     VEHICLE_U_MAX,
     VEHICLE_U_MIN,
+    rk4_into,
     vehicle_vector,
 )
 from derg_ros.core.navigation import NEIGHBOUR_COLUMNS
@@ -53,7 +54,7 @@ from derg_ros.radio.channel import RadioState
 from derg_ros.radio.link import RadioParams
 from derg_ros.radio.receiver import HOLD_FLAG, neighbour_rows_into
 from derg_ros.sim.stats import BatchStats
-from derg_ros.sim.step_records import Governing, Plant, Receivers, StepRows
+from derg_ros.sim.step_records import Flown, Governing, Plant, Receivers, StepRows
 
 _tilt = kernel(tilt_of)
 
@@ -90,7 +91,7 @@ def _receiver_rows(t: float, own: np.ndarray, receivers: tuple, cylinder: bool,
     return most
 
 
-@kernel
+@inline_kernel
 def judged_step(x_next: np.ndarray, dt: float, crashed: bool, tilted: float,
                 unstable: bool) -> tuple[bool, float, bool]:
     """The verdicts of :mod:`derg_ros.core.verdicts` after a step to ``x_next``: crashed
@@ -107,17 +108,17 @@ def judged_step(x_next: np.ndarray, dt: float, crashed: bool, tilted: float,
 
 @kernel
 def closed_loop_step(t: float, agents: tuple, running: tuple, governing: tuple,
-                     receivers: tuple, plant: tuple, rows: tuple) -> None:
+                     receivers: tuple, plant: tuple, rows: tuple, flown: tuple | None) -> None:
     """One step dt at time t of M worlds x N agents, in place: the receivers' rows, then per
     world each agent's D-ERG step (Algorithm 1; v = r without the governor), the world's
     pair distance and clearances (8)-(9), and each agent's PSC (12)-(15), voltages, RK4 of
-    (3)-(4) and verdicts. The records of :mod:`derg_ros.sim.step_records` come as plain
-    tuples unpacked once (results/house_structure). A crashed agent is frozen."""
+    (3)-(4) (``flown`` None) or of an identified plant (``flown``) and verdicts. The records
+    of :mod:`derg_ros.sim.step_records` come as plain tuples unpacked once
+    (results/house_structure). A crashed agent is frozen."""
     x, v, goal, r, sensed, governs, forces, crashed, tilted, unstable = agents
     min_pair, min_obstacle, min_wall, u_min, u_max, holds, saturated, agent_steps = running
     governor_on, dt, constants, index, walls, obstacles = governing
-    (psc_constants, mixer_inverse, vehicles, mixers, radius, cylinder, identified,
-     plant_constants, rotor_lag, rotors) = plant
+    psc_constants, mixer_inverse, vehicles, mixers, radius, cylinder = plant
     nb, flags, gov_out, psc_out, pairs = rows
     radio_on, own_positions = receivers[0], receivers[10]
     m, n = x.shape[0], x.shape[1]
@@ -130,7 +131,6 @@ def closed_loop_step(t: float, agents: tuple, running: tuple, governing: tuple,
     cons_m, cons_s = np.empty(size), np.empty(size)
     work, psc_work = np.empty(GOVERNOR_WORK), np.empty(PSC_WORK)
     rk4_work, x_next, now = np.empty((6, STATE_DIM + 4)), np.empty(STATE_DIM), np.empty(3)
-    rotor_next = np.empty(4)
     for w in range(m):
         for i in range(n):
             row = w * n + i
@@ -172,17 +172,18 @@ def closed_loop_step(t: float, agents: tuple, running: tuple, governing: tuple,
                 agent_steps[w] += 1
                 if clipped:
                     saturated[w] += 1
-            flown_rk4_into(x[w, i], rotors[w, i], psc_out[row, PSC_OUT_VOLTAGES:],
-                           forces[w, i], dt, vehicle, mixers[w, i], identified,
-                           plant_constants[w, i], rotor_lag, x_next, rotor_next, rk4_work)
+            voltages = psc_out[row, PSC_OUT_VOLTAGES:PSC_OUT_VOLTAGES + 4]
+            if flown is None:                 # the paper's model (compiled without the other)
+                rk4_into(x[w, i], voltages, forces[w, i], dt, vehicle, mixers[w, i], x_next,
+                         rk4_work)
+            else:                             # an identified plant, its rotors in place
+                identified_rk4_into(x[w, i], flown[2][w, i], voltages, forces[w, i], dt,
+                                    flown[0][w, i], flown[1], x_next, flown[2][w, i], rk4_work)
             crashed[w, i], tilted[w, i], unstable[w, i] = judged_step(
                 x_next, dt, crashed[w, i], tilted[w, i], unstable[w, i])
             if not crashed[w, i]:
                 for c in range(STATE_DIM):
                     x[w, i, c] = x_next[c]
-                if identified:
-                    for c in range(4):
-                        rotors[w, i, c] = rotor_next[c]
 
 
 class ClosedLoop:
@@ -236,17 +237,21 @@ class ClosedLoop:
     @radius.setter
     def radius(self, value: float) -> None:
         self._radius = float(value)
-        self.plant_record = self.plant_of()
+        self.plant_record, self.flown_record = self.plant_of(), self.flown_of()
 
     def plant_of(self) -> tuple:
         """:class:`~derg_ros.sim.step_records.Plant` of this batch, as a plain tuple."""
         gov = self.gov
-        plant = self.plant
         return tuple(Plant(gov.controller.constants, gov.controller.mixer_inverse,
                            self.vehicles, self.mixers, self._radius,
-                           bool(gov.agents_are_cylinders), plant is not None,
-                           self.plant_constants,
-                           plant is not None and plant.rotor_lag, self.rotors))
+                           bool(gov.agents_are_cylinders)))
+
+    def flown_of(self) -> tuple | None:
+        """:class:`~derg_ros.sim.step_records.Flown` of this batch as a plain tuple (None:
+        the paper's model)."""
+        plant = self.plant
+        return None if plant is None else tuple(
+            Flown(self.plant_constants, bool(plant.rotor_lag), self.rotors))
 
     def keep_worlds(self, packed: PackedWorld, keep: np.ndarray) -> None:
         """Only the worlds of the (M,) mask ``keep``, now packed as ``packed``."""
@@ -277,7 +282,7 @@ class ClosedLoop:
             self.nb, self.flags.reshape(m * n, 3), self.governed.reshape(m * n, OUT_SIZE),
             self.psc.reshape(m * n, PSC_OUT), self.pairs))
         """:class:`~derg_ros.sim.step_records.StepRows` of this batch, as a plain tuple."""
-        self.plant_record = self.plant_of()
+        self.plant_record, self.flown_record = self.plant_of(), self.flown_of()
         self._receivers_of: RadioState | None = None
         self._receivers_stamp: np.ndarray | None = None
         self._receivers = self.receivers_record(None)
@@ -300,7 +305,8 @@ class ClosedLoop:
             (stats.min_pair_distance, stats.min_obstacle_clearance, stats.min_wall_clearance,
              stats.u_min, stats.u_max, stats.projection_holds, stats.saturated_steps,
              stats.agent_steps),
-            self.governing_record, self._receivers, self.plant_record, self.rows_record)
+            self.governing_record, self._receivers, self.plant_record, self.rows_record,
+            self.flown_record)
 
     def receivers_record(self, state: RadioState | None) -> tuple:
         """:class:`~derg_ros.sim.step_records.Receivers` of ``state`` (None: no radio), as a

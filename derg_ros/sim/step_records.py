@@ -115,16 +115,19 @@ class Plant(NamedTuple):
     """The agents' true radius R_a [m] the clearances are judged with."""
     cylinder: bool
     """Whether the agents are cylinders (xy pair distances)."""
-    identified: bool
-    """Whether the vehicles flown are an identified plant
-    (:mod:`derg_ros.core.identified_plant`) instead of the paper's model (3)-(6)."""
-    plant_constants: np.ndarray
-    """(M, N, PLANT_SIZE) each vehicle's identified constants (zeros for the paper's
-    model)."""
+
+
+class Flown(NamedTuple):
+    """An identified plant flown instead of the paper's model (3)-(6)
+    (:mod:`derg_ros.core.identified_plant`). The step takes None for the paper's model,
+    so that its compiled code for the paper's model has no branch of the other."""
+
+    constants: np.ndarray
+    """(M, N, PLANT_SIZE) each vehicle's identified constants."""
     rotor_lag: bool
-    """Whether the identified rotors lag their commands."""
+    """Whether the rotors lag their commands."""
     rotors: np.ndarray
-    """(M, N, 4) each vehicle's rotor speeds [rpm] (identified plant; zeros otherwise)."""
+    """(M, N, 4) each vehicle's rotor speeds [rpm], stepped in place."""
 
 
 class StepRows(NamedTuple):
