@@ -301,3 +301,20 @@ def test_a_design_model_is_refused_on_another_plant() -> None:
         with pytest.raises(ConfigError, match='is the design model of') as info:
             check_plant_matches(path, None if other is None else parse_plant(other))
         assert '\n' not in str(info.value)
+
+
+def test_derg_run_hands_the_plant_to_sim_world_and_refuses_a_bad_one(capsys) -> None:
+    from conftest import SCENARIOS
+
+    from derg_ros.config.scenario import load_scenario
+    from derg_ros.nodes.derg_run import main as derg_run
+    from derg_ros.nodes.graph_spec import graph_nodes
+
+    path = SCENARIOS / 'fig12.yaml'
+    name = 'drone_models:first_principles:cf2x_T350'
+    for plant, want in (('paper', None), (name, name)):
+        nodes = graph_nodes(load_scenario(path), path, record=Path('run.mcap'), plant=plant)
+        sim = next(n for n in nodes if n.name == 'sim_world')
+        assert sim.parameters.get('plant') == want
+    assert derg_run([str(path), '--out', 'unused', '--plant', 'drone_models:x:y']) == 2
+    assert 'cannot be flown' in capsys.readouterr().err
