@@ -318,3 +318,18 @@ def test_derg_run_hands_the_plant_to_sim_world_and_refuses_a_bad_one(capsys) -> 
         assert sim.parameters.get('plant') == want
     assert derg_run([str(path), '--out', 'unused', '--plant', 'drone_models:x:y']) == 2
     assert 'cannot be flown' in capsys.readouterr().err
+
+
+@pytest.mark.integration
+def test_derg_fuzz_judges_the_flown_plant() -> None:
+    """derg_fuzz --plant: the same draw on the proven set keeps Delta^s >= 0 on the paper's
+    plant and leaves the set at once on an identified one (its hover height differs from
+    the design's by 0.14 m, the set is 2 mm), an invariance violation; the voltages are
+    judged against the flown plant's limits."""
+    from derg_ros.tools.fuzz import fuzz_run
+
+    paper = fuzz_run(20, np.pi, 'proven')
+    flown = fuzz_run(20, np.pi, 'proven', 'drone_models:first_principles:cf2x_L250')
+    assert paper['agents'] == flown['agents'] == 1 and paper['violations'] == []
+    assert paper['min_dsm_s'] >= -1e-9 > flown['min_dsm_s']
+    assert [v['kind'] for v in flown['violations']] == ['invariance']

@@ -33,6 +33,7 @@ from typing import Any
 import numpy as np
 import yaml
 
+from derg_ros.config.plant import PAPER_PLANT, PLANT_HELP, flown_plant
 from derg_ros.core.checks import ConfigError
 from derg_ros.core.params import CERTIFICATES, DSM_STRATEGIES
 from derg_ros.radio.link import POLICIES
@@ -45,19 +46,22 @@ INVARIANCE_TOLERANCE = 1e-9
 (results/fuzz*/runs.jsonl) are still read."""
 
 
-def judge(data: dict[str, Any]) -> tuple[dict[str, Any], list[dict[str, Any]]]:
-    """Simulate a scenario mapping once. Returns its margins (smallest pair distance, wall
-    and obstacle clearances, the voltage range, the worst Delta^s, unstable agents) and
-    every guarantee it breaks, as {'kind', 'agent', 'value', 'bound'} (kind: pair, wall,
-    obstacle, voltage, unstable, and on the proven set invariance)."""
+def judge(data: dict[str, Any], plant: str = PAPER_PLANT
+          ) -> tuple[dict[str, Any], list[dict[str, Any]]]:
+    """Simulate a scenario mapping once, its vehicles those of ``plant`` (``--plant``; the
+    design unchanged). Returns its margins (smallest pair distance, wall and obstacle
+    clearances, the voltage range, the worst Delta^s, unstable agents) and every guarantee
+    it breaks, as {'kind', 'agent', 'value', 'bound'} (kind: pair, wall, obstacle, voltage
+    (against the flown plant's limits), unstable, and on the proven set invariance)."""
     from derg_ros.config.scenario import parse_scenario
-    from derg_ros.sim.metrics import summarize
+    from derg_ros.sim.metrics import summarize, voltage_limits
     from derg_ros.sim.simulator import simulate
 
     scenario = parse_scenario(copy.deepcopy(data), CRAZYFLIE.parent)
-    result = simulate(scenario)
+    result = simulate(scenario, plant=flown_plant(plant))
     summary = summarize(result, scenario)
     agents, vehicle = summary['agents'], scenario.vehicle
+    u_low, u_high = voltage_limits(result, scenario)
 
     def smallest(key: str) -> float | None:
         values = [a[key] for a in agents if a[key] is not None]
@@ -85,25 +89,26 @@ def judge(data: dict[str, Any]) -> tuple[dict[str, Any], list[dict[str, Any]]]:
                           ('min_obstacle_clearance', 'obstacle')):
             if a[key] is not None and a[key] < 0.0:
                 found.append({'kind': kind, 'agent': a['id'], 'value': a[key], 'bound': 0.0})
-        if a['u_max'] > vehicle.motor_voltage_max + 1e-9:
+        if a['u_max'] > u_high + 1e-9:
             found.append({'kind': 'voltage', 'agent': a['id'], 'value': a['u_max'],
-                          'bound': vehicle.motor_voltage_max})
-        if a['u_min'] < vehicle.motor_voltage_min - 1e-9:
+                          'bound': u_high})
+        if a['u_min'] < u_low - 1e-9:
             found.append({'kind': 'voltage', 'agent': a['id'], 'value': a['u_min'],
-                          'bound': vehicle.motor_voltage_min})
+                          'bound': u_low})
         if a['unstable']:
             found.append({'kind': 'unstable', 'agent': a['id'], 'value': 1.0, 'bound': 0.0})
     return margins, found
 
 
-def shrink(data: dict[str, Any], kinds: set[str], budget: int = 24) -> dict[str, Any]:
+def shrink(data: dict[str, Any], kinds: set[str], budget: int = 24,
+           plant: str = PAPER_PLANT) -> dict[str, Any]:
     """Greedily remove goals, obstacles and agents while a violation of one of ``kinds``
-    remains (at most ``budget`` simulations); the smallest scenario found."""
+    remains on ``plant`` (at most ``budget`` simulations); the smallest scenario found."""
     best = copy.deepcopy(data)
 
     def still(candidate: dict[str, Any]) -> bool:
         try:
-            return any(v['kind'] in kinds for v in judge(candidate)[1])
+            return any(v['kind'] in kinds for v in judge(candidate, plant)[1])
         except ConfigError:
             return False
 
@@ -137,16 +142,17 @@ def shrink(data: dict[str, Any], kinds: set[str], budget: int = 24) -> dict[str,
     return best
 
 
-def fuzz_run(seed: int, yaw_range: float, certificate: str = 'sampled') -> dict[str, Any]:
-    """One run: draw, simulate, judge. Returns the JSONL row (the scenario included when it
-    violates something)."""
+def fuzz_run(seed: int, yaw_range: float, certificate: str = 'sampled',
+             plant: str = PAPER_PLANT) -> dict[str, Any]:
+    """One run: draw, simulate (on ``plant``), judge. Returns the JSONL row (the scenario
+    included when it violates something)."""
     data = random_scenario(np.random.default_rng(seed), yaw_range=yaw_range,
                            certificate=certificate)
     row: dict[str, Any] = {'run': seed, 'agents': len(data['agents']),
                            'dsm': data['erg']['dsm'], 'policy': data['radio']['policy'],
                            'shape': data['agent_shape']}
     try:
-        margins, found = judge(data)
+        margins, found = judge(data, plant)
         row.update(margins, violations=found)
     except ConfigError as exc:           # the draw was not admissible: counted, skipped
         row.update(refused=str(exc), violations=[])
@@ -170,6 +176,8 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument('--certificate', choices=CERTIFICATES, default='sampled',
                         help='the DSMs on the sampled set or on the proven 12-state set, '
                              'whose invariance is then judged too')
+    parser.add_argument('--plant', default=PAPER_PLANT, metavar='PLANT',
+                        help=f'the vehicles flown, the design unchanged: {PLANT_HELP}')
     parser.add_argument('--no-shrink', action='store_true',
                         help="write a violation's scenario as drawn, not shrunk to a smaller "
                              'one that still violates')
@@ -193,6 +201,12 @@ def main(argv: list[str] | None = None) -> int:
     stamp = {'generator': GENERATOR, 'yaw_range': args.yaw_range, 'kappa_s': KAPPA_S}
     if args.certificate != 'sampled':
         stamp['certificate'] = args.certificate
+    if args.plant != PAPER_PLANT:
+        try:
+            flown_plant(args.plant)
+        except ConfigError as exc:
+            parser.error(str(exc))
+        stamp['plant'] = args.plant
     stamp_path = out / 'params.json'
     if stamp_path.exists() and store.exists():
         stored = json.loads(stamp_path.read_text())
@@ -216,14 +230,15 @@ def main(argv: list[str] | None = None) -> int:
             from concurrent.futures import ProcessPoolExecutor
             with ProcessPoolExecutor(args.jobs) as pool:
                 rows = pool.map(fuzz_run, todo, [args.yaw_range] * len(todo),
-                                [args.certificate] * len(todo), chunksize=4)
+                                [args.certificate] * len(todo), [args.plant] * len(todo),
+                                chunksize=4)
                 for row in rows:
-                    _store(row, sink, out, not args.no_shrink)
+                    _store(row, sink, out, not args.no_shrink, args.plant)
                     bar.update()
         else:
             for seed in todo:
-                _store(fuzz_run(seed, args.yaw_range, args.certificate), sink, out,
-                       not args.no_shrink)
+                _store(fuzz_run(seed, args.yaw_range, args.certificate, args.plant), sink,
+                       out, not args.no_shrink, args.plant)
                 bar.update()
     totals = tabulate(store)
     (out / 'fuzz.json').write_text(json.dumps(totals, indent=2))
@@ -231,14 +246,16 @@ def main(argv: list[str] | None = None) -> int:
     return 1 if totals['runs_with_violations'] else 0
 
 
-def _store(row: dict[str, Any], sink: Any, out: Path, shrink_it: bool) -> None:
+def _store(row: dict[str, Any], sink: Any, out: Path, shrink_it: bool,
+           plant: str = PAPER_PLANT) -> None:
     if row['violations']:
         data = row.pop('scenario')
         if shrink_it:
-            data = shrink(data, {v['kind'] for v in row['violations']})
+            data = shrink(data, {v['kind'] for v in row['violations']}, plant=plant)
         path = out / 'reproducers' / f"run{row['run']}.yaml"
+        flown = '' if plant == PAPER_PLANT else f' --plant {plant}'
         path.write_text(f"# derg_fuzz run {row['run']}: {row['violations']}\n"
-                        f'# replay: derg_sim {path} --out out/fuzz{row["run"]}\n'
+                        f'# replay: derg_sim {path} --out out/fuzz{row["run"]}{flown}\n'
                         + yaml.safe_dump(data, sort_keys=False))
         row['reproducer'] = str(path)
     sink.write(json.dumps(row) + '\n')
