@@ -60,7 +60,7 @@ def test_shrink_keeps_the_violation_and_drops_the_rest(monkeypatch):
     data['agents'][0]['goals'].append({'t': 9.0, 'position': far, 'yaw': 0.0,
                                        'admissible': False})
 
-    def verdict(candidate):
+    def verdict(candidate, plant=None):
         hit = any(g['position'] == far for a in candidate['agents'] for g in a['goals'])
         return {}, [{'kind': 'voltage', 'agent': 1, 'value': 9.0, 'bound': 3.5}] if hit else []
 
