@@ -1,0 +1,55 @@
+"""Table 2's D-ERG rows (setting 2a) on the paper's plant and on the identified Crazyflies,
+side by side, from the stores of ``derg_campaign run --sims 100 --cells all --settings 2a
+[--plant PLANT [--vehicle identified/CONF.yaml]]`` (results/identified_plants).
+
+    .venv/bin/python scripts/studies/identified_table2.py DIR [DIR ...]
+
+One row per cell and store: runs, I, C split into agent pairs, obstacles and walls, D (at
+rest short of the goal), D_moving, the mean time to goal of the runs that arrived, and the
+largest share of one run's agent-steps with a motor saturated (against the flown plant's
+voltage limits); a last row per store sums every cell.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+from pathlib import Path
+
+
+def rows_of(store: Path) -> dict[str, list[dict]]:
+    """The 2a runs of a campaign store by cell name (``21_21``)."""
+    out = {}
+    for path in sorted((store / 'runs').glob('2a_*.jsonl')):
+        out[path.stem[3:]] = [json.loads(s) for s in path.read_text().splitlines() if s]
+    return out
+
+
+def line(name: str, cell: str, runs: list[dict]) -> str:
+    """One row of the table."""
+    count = lambda key: sum(bool(r[key]) for r in runs)             # noqa: E731
+    times = [r['time_to_goal'] for r in runs if r.get('time_to_goal') is not None]
+    mean = f'{sum(times) / len(times):.2f}' if times else '-'
+    return (f"| {name} | {cell} | {len(runs)} | {count('I')} | {count('C')} "
+            f"({count('C_pair')}/{count('C_obstacle')}/{count('C_wall')}) | {count('D')} | "
+            f"{count('D_moving')} | {mean} | "
+            f"{max(r['saturated_share'] for r in runs):.4f} |")
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument('stores', nargs='+', type=Path)
+    args = parser.parse_args()
+    print('| store | cell | runs | I | C (pairs/obstacles/walls) | D | D_moving | '
+          'time to goal [s] | worst saturated share |\n|---|---|---|---|---|---|---|---|---|')
+    for store in args.stores:
+        cells = rows_of(store)
+        stamp = json.loads((store / 'params.json').read_text())
+        name = f"{stamp.get('plant', 'paper')}, {stamp.get('vehicle', 'crazyflie.yaml')}"
+        for cell in sorted(cells, key=lambda c: tuple(int(k) for k in c.split('_'))):
+            print(line(name, f"({cell.replace('_', ', ')})", cells[cell]))
+        print(line(name, 'all', [r for runs in cells.values() for r in runs]))
+
+
+if __name__ == '__main__':
+    main()
