@@ -450,7 +450,7 @@ def test_derg_faults_and_derg_campaign_share_their_run_options():
     ours, theirs = options(faults_parser(), 'run'), options(campaign_parser(), 'run')
     shared = {'sims', 'out', 'jobs', 'chunk', 'seeds', 'no_retire', 'no_progress', 'horizon',
               'cells', 'spacing', 'delay', 'delta_o', 'kappa_o', 'delta_a', 'settings',
-              'filter', 'cbf_gain', 'cbf_lag', 'scheduler', 'dashboard', 'plant'}
+              'filter', 'cbf_gain', 'cbf_lag', 'scheduler', 'dashboard', 'plant', 'vehicle'}
     assert {k: ours[k] for k in shared} == {k: theirs[k] for k in shared}
     assert set(ours) - shared == {'faults', 'harden'} and set(theirs) == shared
     ours, theirs = options(faults_parser(), 'report'), options(campaign_parser(), 'report')

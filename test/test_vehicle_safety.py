@@ -125,7 +125,8 @@ def test_a_heavier_vehicle_is_solved_checked_and_flown():
 def test_every_shipped_design_carries_a_passed_check():
     from derg_ros.design.store import shipped_designs
     shipped = shipped_designs()
-    assert len(shipped) == 3
+    assert sorted(path.stem for path, _ in shipped.values()) == [
+        'cf2x_L250', 'cf2x_P250', 'cf2x_T350', 'crazyflie', 'fig12', 'fig13']
     for path, record in shipped.values():
         assert set(record['check']) == {'trad_lyap', 'opt_lyap', 'opt_inv'}, path
         assert all(row['left_limits'] == 0 for row in record['check'].values()), path

@@ -102,7 +102,7 @@ class SimWorld(PollingNode):
             'rate of /sim_world/clearance, the minima of every physics step since the last '
             'message [Hz] (0: none)', 0.0, 1000.0))
         self.declare_parameter('plant', PAPER_PLANT, describe(
-            f'the vehicles flown, the design unchanged: {PLANT_HELP}'))
+            'the vehicles flown, the design unchanged', constraints=PLANT_HELP))
         scenario = self.scenario = load_scenario(
             resolve_config(self.get_parameter('scenario').value))
         self.vehicle = scenario.vehicle
