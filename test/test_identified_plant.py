@@ -271,8 +271,7 @@ def test_the_identified_design_model_hovers_where_the_plant_does() -> None:
     from the motor map at hover), its mass, inertia and voltage limits the plant's, and
     its arm sqrt(2) L; the shipped vehicle files are that model (test_design checks their
     designs)."""
-    from derg_ros.config.files import config_dir
-    from derg_ros.config.plant import hover_slopes, identified_vehicle
+    from derg_ros.config.plant import hover_slopes, identified_vehicle, identified_vehicle_path
     from derg_ros.config.vehicle import load_vehicle_config
 
     for configuration in ('cf2x_L250', 'cf2x_P250', 'cf2x_T350'):
@@ -285,16 +284,16 @@ def test_the_identified_design_model_hovers_where_the_plant_does() -> None:
         assert v.arm_length == pytest.approx(np.sqrt(2.0) * c[5], rel=1e-15)
         slope, model = hover_slopes(plant, v)
         assert slope > 0 and model > 0 and slope != pytest.approx(model, rel=1e-3)
-        shipped, _ = load_vehicle_config(config_dir() / 'identified' / f'{configuration}.yaml')
+        shipped, _ = load_vehicle_config(identified_vehicle_path(configuration))
         assert shipped.thrust_constant == pytest.approx(v.thrust_constant, rel=1e-12)
         assert shipped.motor_voltage_max == pytest.approx(v.motor_voltage_max, rel=1e-12)
 
 
 def test_a_design_model_is_refused_on_another_plant() -> None:
     from derg_ros.config.files import config_dir
-    from derg_ros.config.plant import check_plant_matches
+    from derg_ros.config.plant import check_plant_matches, identified_vehicle_path
 
-    path = config_dir() / 'identified' / 'cf2x_L250.yaml'
+    path = identified_vehicle_path('cf2x_L250')
     check_plant_matches(path, parse_plant('drone_models:first_principles:cf2x_L250'))
     check_plant_matches(config_dir() / 'crazyflie.yaml', None)
     for other in ('drone_models:first_principles:cf2x_P250', None):

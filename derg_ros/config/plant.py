@@ -106,24 +106,28 @@ def library_root() -> Path:
     return Path(list(spec.submodule_search_locations)[0])
 
 
+def library_files(model: str) -> tuple[dict, dict]:
+    """The installed library's physical parameter file and ``model``'s own, read."""
+    root = library_root()
+    return (tomllib.loads((root / 'data' / 'params.toml').read_text()),
+            tomllib.loads((root / model / 'params.toml').read_text()))
+
+
 def library_configurations(model: str = 'first_principles') -> tuple[str, ...]:
     """The configurations the installed library has parameters for, for ``model``."""
-    root = library_root()
-    physical = tomllib.loads((root / 'data' / 'params.toml').read_text())
-    own = tomllib.loads((root / model / 'params.toml').read_text())
+    physical, own = library_files(model)
     return tuple(name for name in physical if name in own)
 
 
 def library_parameters(model: str, configuration: str) -> dict:
     """The library's parameters of ``configuration`` for ``model``: its physical file
     with the model's own file over it (its ``load_params``, without importing it)."""
-    root = library_root()
+    library_root()                                    # refused first when not installed
     if model not in FLOWN_MODELS:
         known = ', '.join(FLOWN_MODELS)
         raise ConfigError(f"--plant: {LIBRARY} model '{model}' cannot be flown here (it is "
                           f'not commanded motor by motor); flown models: {known}')
-    physical = tomllib.loads((root / 'data' / 'params.toml').read_text())
-    own = tomllib.loads((root / model / 'params.toml').read_text())
+    physical, own = library_files(model)
     if configuration not in physical or configuration not in own:
         known = ', '.join(library_configurations(model))
         raise ConfigError(f"--plant: {LIBRARY} has no configuration '{configuration}' for "
@@ -186,6 +190,17 @@ def parse_plant(text: str | None, *, rotor_lag: bool = True) -> IdentifiedPlant 
     _, model, configuration = parts
     constants = plant_constants(library_parameters(model, configuration))
     return IdentifiedPlant(model, configuration, constants, rotor_lag=rotor_lag)
+
+
+IDENTIFIED_DIR = 'identified'
+"""The folder of config/ that holds the design models of identified Crazyflies."""
+
+
+def identified_vehicle_path(configuration: str) -> Path:
+    """config/identified/CONFIGURATION.yaml: the design model of an identified Crazyflie
+    (``derg_design --identified``)."""
+    from derg_ros.config.files import config_dir
+    return config_dir() / IDENTIFIED_DIR / f'{configuration}.yaml'
 
 
 def identified_vehicle(plant: IdentifiedPlant, *, radius: float) -> VehicleParams:

@@ -10,6 +10,7 @@ import sys
 from pathlib import Path
 
 from derg_ros.config.files import config_dir, load_yaml
+from derg_ros.config.plant import IDENTIFIED_DIR
 from derg_ros.core.checks import ConfigError
 from derg_ros.core.params import ErgParams
 from derg_ros.design.offline import design_erg
@@ -57,17 +58,17 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
-IDENTIFIED_DIR = 'identified'
-"""The folder of config/ that holds the vehicle files of identified Crazyflies."""
-
-
 def write_identified_vehicle(name: str) -> Path:
     """config/identified/CONFIGURATION.yaml of the identified plant ``name``
     (:func:`~derg_ros.config.plant.identified_vehicle_file`); returns its path."""
-    from derg_ros.config.plant import identified_vehicle_file, parse_plant
+    from derg_ros.config.plant import (
+        identified_vehicle_file,
+        identified_vehicle_path,
+        parse_plant,
+    )
 
     plant = parse_plant(name)
-    path = config_dir() / IDENTIFIED_DIR / f'{plant.configuration}.yaml'
+    path = identified_vehicle_path(plant.configuration)
     path.parent.mkdir(parents=True, exist_ok=True)
     path.write_text(identified_vehicle_file(plant, gains_from=config_dir() / 'crazyflie.yaml'))
     print(f'derg_design: wrote {path}')

@@ -25,7 +25,7 @@ from dataclasses import replace
 import numpy as np
 
 from derg_ros.config.files import config_dir
-from derg_ros.config.plant import IdentifiedPlant, parse_plant
+from derg_ros.config.plant import IdentifiedPlant, identified_vehicle_path, parse_plant
 from derg_ros.config.scenario import load_scenario
 from derg_ros.config.vehicle import load_vehicle_config
 from derg_ros.core.identified_plant import PLANT_DRAG
@@ -51,8 +51,7 @@ def row(label: str, plant_label: str, name: str, dsm: str | None,
     """One run's row of the table; ``own_design``: the design of the plant's own model."""
     scenario = load_scenario(config_dir() / 'scenarios' / f'{name}.yaml', dsm=dsm)
     if own_design:
-        vehicle, gains = load_vehicle_config(
-            config_dir() / 'identified' / f'{plant.configuration}.yaml')
+        vehicle, gains = load_vehicle_config(identified_vehicle_path(plant.configuration))
         scenario = replace(scenario, vehicle=vehicle, gains=gains)
     result = simulate(scenario, plant=plant)
     summary = summarize(result, scenario)
