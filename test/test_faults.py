@@ -247,6 +247,27 @@ def test_hardening_inflates_the_radius_by_the_faults_bound_and_keeps_the_design(
 
 
 @pytest.mark.unit
+def test_a_fixed_hardening_margin_inflates_the_radius_whatever_the_fault(gov):
+    """``--harden METRES``: R_a + METRES under any fault (no fault included), the design
+    kept; 0 is the governor as designed; a negative, NaN or other text is refused, naming
+    the choices."""
+    from derg_ros.campaign.fault_runs import parse_harden
+
+    for fault in (Fault('none', 0.0), Fault('odometry_noise', 0.05)):
+        hard = hardened_governor(gov, fault, parse_harden('0.0125'))
+        assert hard.vehicle.radius == pytest.approx(gov.vehicle.radius + 0.0125)
+        assert hard.design is gov.design
+    assert hardened_governor(gov, Fault('none', 0.0), parse_harden('0')) is gov
+    assert parse_harden('2e-2') == '0.02' and parse_harden('margin') == 'margin'
+    for bad in ('-0.01', 'nan', 'inf', 'wide'):
+        with pytest.raises(ValueError, match='none of none, margin or a margin in metres'):
+            parse_harden(bad)
+    with pytest.raises(SystemExit) as stop:
+        main(['run', '--harden', '-1', '--out', 'unused'])
+    assert stop.value.code == 2
+
+
+@pytest.mark.unit
 def test_the_wind_bound_covers_a_steady_push_that_the_pd_loop_bound_does_not(gov):
     """A hovering vehicle under a horizontal step force of 20 % of its weight, flown by the
     same PSC and RK4: it overshoots past the outer PD loop's bound (the attitude loop

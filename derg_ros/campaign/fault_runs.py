@@ -51,8 +51,37 @@ COUNTS = ('I', 'C', 'C_pair', 'C_obstacle', 'C_wall', 'D', 'D_moving')
 HARDENING = {
     'none': 'the governor as designed',
     'margin': 'R_a inflated, in every constraint of the governor, by a bound on the position '
-              'error the fault causes (position_error_bound)'}
+              'error the fault causes (position_error_bound)',
+    'METRES': 'R_a inflated by that fixed margin [m] whatever the fault (a number, e.g. '
+              '0.02: the margin a plant the design does not model needs)'}
 """``--harden`` options: how the governor is made robust to a fault class."""
+
+
+def parse_harden(text: str) -> str:
+    """A ``--harden`` value: ``none``, ``margin`` or a fixed margin in metres, finite and
+    >= 0, kept as its canonical text (``'0.02'``; ``'0'`` is ``none``'s governor under its
+    own name, so that the stamp says which was asked for). Raises ValueError naming the
+    choices."""
+    if text in ('none', 'margin'):
+        return text
+    try:
+        metres = float(text)
+    except ValueError:
+        metres = float('nan')
+    if not np.isfinite(metres) or metres < 0.0:
+        raise ValueError(f'--harden: {text!r} is none of none, margin or a margin in metres '
+                         '(a finite number >= 0)')
+    return repr(metres)
+
+
+def harden_bound(fault: Fault, gov: Governor, harden: str) -> float:
+    """The radius [m] that ``harden`` adds to R_a under ``fault``: 0 for ``none``,
+    :func:`position_error_bound` for ``margin``, the number itself for a fixed margin."""
+    if harden == 'none':
+        return 0.0
+    if harden == 'margin':
+        return position_error_bound(fault, gov)
+    return float(parse_harden(harden))
 
 
 def fault_runs_file(out: Path, setting: str, fault: Fault, cell: tuple[int, int]) -> Path:
@@ -152,11 +181,12 @@ def pd_loop_gain(k_p: float, k_d: float) -> float:
 
 def hardened_governor(gov: Governor, fault: Fault, harden: str) -> Governor:
     """The governor of one setting, made robust to ``fault`` by ``harden``
-    (:data:`HARDENING`): with ``margin``, designed for agents of radius R_a +
-    :func:`position_error_bound`, so that every agent, obstacle and wall constraint keeps
-    that much more room (its offline design does not depend on R_a)."""
-    bound = position_error_bound(fault, gov)
-    if harden == 'none' or bound == 0.0:
+    (:data:`HARDENING`): designed for agents of radius R_a + :func:`harden_bound` (with
+    ``margin``, :func:`position_error_bound`; with a number, that many metres), so that
+    every agent, obstacle and wall constraint keeps that much more room (its offline design
+    does not depend on R_a)."""
+    bound = harden_bound(fault, gov, harden)
+    if bound == 0.0:
         return gov
     vehicle = replace(gov.vehicle, radius=gov.vehicle.radius + bound)
     return Governor(vehicle, gov.gains, gov.erg, design=gov.design,

@@ -1,7 +1,7 @@
 """``derg_faults``: run, resume or report the fault campaign.
 
 ``derg_faults run --sims 500 --out DIR [--jobs N] [--cells '21,21;28,28'] [--settings 2a,1a]
-[--faults mass,wind_0.2,...] [--harden margin]``,
+[--faults mass,wind_0.2,...] [--harden margin|METRES]``,
 ``derg_faults report --out DIR [--markdown [--versus DIR]]``"""
 
 from __future__ import annotations
@@ -20,6 +20,7 @@ from derg_ros.campaign.fault_runs import (
     FAULT_CELLS,
     FAULT_SETTINGS,
     HARDENING,
+    parse_harden,
     run_faults,
     tabulate_faults,
 )
@@ -61,6 +62,15 @@ def parse_faults(text: str) -> list[Fault]:
     return [f for f in faults if f.kind in wanted or f.label in wanted]
 
 
+def _harden(text: str) -> str:
+    """``--harden``: :func:`~derg_ros.campaign.fault_runs.parse_harden`, refused as argparse
+    refuses a bad value (exit 2, one line)."""
+    try:
+        return parse_harden(text)
+    except ValueError as exc:
+        raise argparse.ArgumentTypeError(str(exc).removeprefix('--harden: ')) from None
+
+
 COMMANDS = ('run', 'report')
 """derg_faults' subcommands; ``run`` is the one a command line without one names."""
 
@@ -94,7 +104,8 @@ def build_parser() -> argparse.ArgumentParser:
     add_world_arguments(run, what=what, cells=FAULT_CELLS, settings=FAULT_SETTINGS)
     add_batch_arguments(run)
     add_faults_argument(run)
-    run.add_argument('--harden', choices=tuple(HARDENING), default='none',
+    run.add_argument('--harden', type=_harden, default='none',
+                     metavar='{none,margin,METRES}',
                      help='; '.join(f'{k}: {v}' for k, v in HARDENING.items()))
     report = sub.add_parser('report', help='tabulate the runs finished so far',
                             description='Simulate nothing: tabulate the runs finished so far '
