@@ -51,7 +51,8 @@ def test_verdicts_follow_the_criteria_and_tell_static_deadlocks():
         final_error=np.array([[0.0, 0.0], [0.5 * DEADLOCK_ERROR, 5.0],
                               [2 * DEADLOCK_ERROR, 4.0], [0.0, 3.0]]),
         final_speed=np.zeros((4, 2)),
-        u_min=np.zeros(4), u_max=np.ones(4), tilted_time=np.zeros((4, 2)),
+        u_min=np.array([0.1, 0.2, 0.3, 0.4]), u_max=np.array([3.0, 3.1, 3.2, 3.3]),
+        tilted_time=np.zeros((4, 2)),
         projection_holds=np.array([0, 0, 3, 0]),
         late_speed=np.array([[0.0, 0.0], [0.0, 3.0], [0.5 * AT_REST_SPEED, 0.2],
                              [0.0, 0.5]]),
@@ -63,6 +64,8 @@ def test_verdicts_follow_the_criteria_and_tell_static_deadlocks():
     assert [r['saturated_share'] for r in rows] == [0.0, 0.25, 0.0, 0.0]
     assert [r['time_to_goal'] for r in rows] == [7.0, None, None, None]
     assert [r['agent_steps'] for r in rows] == [100, 20, 40, 40]
+    assert [(r['u_min'], r['u_max']) for r in rows] == [(0.1, 3.0), (0.2, 3.1), (0.3, 3.2),
+                                                        (0.4, 3.3)]
     assert [(r['seed'], r['I'], r['C'], r['C_wall'], r['D'], r['D_moving']) for r in rows] == [
         (7, False, True, False, False, False), (8, True, True, False, False, False),
         (9, False, False, False, True, False), (10, False, True, True, False, True)]

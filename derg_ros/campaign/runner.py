@@ -184,7 +184,9 @@ def run_verdicts(stats: BatchStats, seeds: list[int], radius: float) -> list[dic
     agent-steps whose projection held. C_pair and C_obstacle are the agent and obstacle
     parts of C; ``saturated_share`` the share of agent-steps with a motor command outside
     [U_min, U_max], of ``agent_steps`` (the steps flown by agents not crashed, until the
-    world retired: what the run cost); ``time_to_goal`` [s] when the last agent reached
+    world retired: what the run cost); ``u_min`` / ``u_max`` [V] the smallest and
+    largest motor voltage the PSC commanded (before the plant's clamp; a crashed agent's
+    too) until the world retired; ``time_to_goal`` [s] when the last agent reached
     its goal to stay (``BatchStats.arrival_time``; None when one never did)."""
     unstable = stats.unstable.any(axis=-1)
     wall = wall_violated(stats.min_wall_clearance)
@@ -209,6 +211,7 @@ def run_verdicts(stats: BatchStats, seeds: list[int], radius: float) -> list[dic
              'saturated_share': float(stats.saturated_steps[j]
                                       / max(int(stats.agent_steps[j]), 1)),
              'agent_steps': int(stats.agent_steps[j]),
+             'u_min': float(stats.u_min[j]), 'u_max': float(stats.u_max[j]),
              'time_to_goal': None if np.isnan(arrival[j]) else float(arrival[j])}
             for j, s in enumerate(seeds)]
 

@@ -7,22 +7,33 @@ side by side, from the stores of ``derg_campaign run --sims 100 --cells all --se
 One row per cell and store: runs, I, C split into agent pairs, obstacles and walls, D (at
 rest short of the goal), D_moving, the mean time to goal of the runs that arrived, and the
 largest share of one run's agent-steps with a motor saturated (against the flown plant's
-voltage limits); a last row per store sums every cell.
+voltage limits), and the range of the motor voltages commanded over every run [V] ('-' for a
+store whose rows predate the rows' ``u_min`` / ``u_max``); a last row per store sums every
+cell.
 """
 
 from __future__ import annotations
 
 import argparse
 import json
+import tarfile
 from pathlib import Path
 
 
 def rows_of(store: Path) -> dict[str, list[dict]]:
-    """The 2a runs of a campaign store by cell name (``21_21``)."""
-    out = {}
-    for path in sorted((store / 'runs').glob('2a_*.jsonl')):
-        out[path.stem[3:]] = [json.loads(s) for s in path.read_text().splitlines() if s]
-    return out
+    """The 2a runs of a campaign store by cell name (``21_21``): its ``runs/`` folder, or
+    the ``runs.tar.xz`` that results/ keeps of it."""
+    texts = {}
+    if (store / 'runs').is_dir():
+        texts = {path.name: path.read_text() for path in (store / 'runs').glob('2a_*.jsonl')}
+    elif (store / 'runs.tar.xz').is_file():
+        with tarfile.open(store / 'runs.tar.xz') as archive:
+            for member in archive.getmembers():
+                name = Path(member.name).name
+                if member.isfile() and name.startswith('2a_') and name.endswith('.jsonl'):
+                    texts[name] = archive.extractfile(member).read().decode()
+    return {name[3:-len('.jsonl')]: [json.loads(s) for s in text.splitlines() if s]
+            for name, text in sorted(texts.items())}
 
 
 def line(name: str, cell: str, runs: list[dict]) -> str:
@@ -33,7 +44,14 @@ def line(name: str, cell: str, runs: list[dict]) -> str:
     return (f"| {name} | {cell} | {len(runs)} | {count('I')} | {count('C')} "
             f"({count('C_pair')}/{count('C_obstacle')}/{count('C_wall')}) | {count('D')} | "
             f"{count('D_moving')} | {mean} | "
-            f"{max(r['saturated_share'] for r in runs):.4f} |")
+            f"{max(r['saturated_share'] for r in runs):.4f} | {voltage_range(runs)} |")
+
+
+def voltage_range(runs: list[dict]) -> str:
+    """'U_lo-U_hi' [V] over the runs, '-' where a run lacks them."""
+    if not runs or any('u_min' not in r for r in runs):
+        return '-'
+    return f"{min(r['u_min'] for r in runs):.3f}-{max(r['u_max'] for r in runs):.3f}"
 
 
 def main() -> None:
@@ -41,7 +59,8 @@ def main() -> None:
     parser.add_argument('stores', nargs='+', type=Path)
     args = parser.parse_args()
     print('| store | cell | runs | I | C (pairs/obstacles/walls) | D | D_moving | '
-          'time to goal [s] | worst saturated share |\n|---|---|---|---|---|---|---|---|---|')
+          'time to goal [s] | worst saturated share | U range [V] |\n'
+          '|---|---|---|---|---|---|---|---|---|---|')
     for store in args.stores:
         cells = rows_of(store)
         stamp = json.loads((store / 'params.json').read_text())
