@@ -95,14 +95,35 @@ class StopRequest:
         """Once set (:func:`run_node`, as the node starts spinning): the seconds from the
         first signal within which the process ends, stuck or not (:data:`TEARDOWN_LIMIT`;
         None for a node whose teardown writes, the recorder)."""
+        self._lock = threading.RLock()      # re-entrant: a second signal can come inside
 
     def __call__(self, signum: int, _frame: Any) -> None:
-        if self.signum is None:
-            self.at = time.monotonic()
-            if self.limit is not None:     # even a spin loop that never returns ends
-                faulthandler.dump_traceback_later(self.limit + TEARDOWN_STACKS_AFTER,
-                                                  exit=True)
+        self._first(signum)
         self.signum = signum
+
+    def _first(self, signum: int) -> None:
+        """The first stop signal: note its time, and bound the stop (once, from whichever
+        of the handler and :meth:`_hear` sees it first)."""
+        with self._lock:
+            if self.at is None:
+                self.at = time.monotonic()
+                if self.limit is not None:     # even a spin loop that never returns ends
+                    faulthandler.dump_traceback_later(self.limit + TEARDOWN_STACKS_AFTER,
+                                                      exit=True)
+            if self.signum is None:
+                self.signum = signum
+
+    def _hear(self, fd: int) -> None:
+        """The signals' numbers as the interpreter's wakeup fd writes them, in a thread of
+        their own: Python runs a handler in the main thread between two bytecodes only, so
+        a signal that came just as the main thread entered a blocking call (a callback
+        that sleeps or waits in C) would not bound the stop until that call returned
+        (seen in the stuck-callback test, about one run in five). This thread hears it at
+        once, whatever the main thread is doing, as long as the GIL is free."""
+        while data := os.read(fd, 64):
+            for signum in data:
+                if signum in (signal.SIGINT, signal.SIGTERM):
+                    self._first(signum)
 
     def sleep(self, seconds: float) -> None:
         """Wait ``seconds``, or less when a stop signal comes first."""
@@ -111,7 +132,13 @@ class StopRequest:
             time.sleep(min(0.05, max(0.0, end - time.monotonic())))
 
     def install(self) -> StopRequest:
-        """Take SIGINT and SIGTERM (main thread only); returns itself."""
+        """Take SIGINT and SIGTERM (main thread only), and hear them through the wakeup
+        fd too (:meth:`_hear`); returns itself."""
         for sig in (signal.SIGINT, signal.SIGTERM):
             signal.signal(sig, self)
+        read, write = os.pipe()
+        os.set_blocking(write, False)         # the C handler never blocks on a full pipe
+        signal.set_wakeup_fd(write, warn_on_full_buffer=False)
+        threading.Thread(target=self._hear, args=(read,), name='stop_signal',
+                         daemon=True).start()
         return self
