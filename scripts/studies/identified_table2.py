@@ -1,8 +1,8 @@
-"""Table 2's D-ERG rows (setting 2a) on the paper's plant and on the identified Crazyflies,
-side by side, from the stores of ``derg_campaign run --sims 100 --cells all --settings 2a
+"""Table 2's D-ERG rows on the paper's plant and on the identified Crazyflies, side by
+side, from the stores of ``derg_campaign run --sims 100 --cells all --settings 2a
 [--plant PLANT [--vehicle identified/CONF.yaml]]`` (results/identified_plants).
 
-    .venv/bin/python scripts/studies/identified_table2.py DIR [DIR ...]
+    .venv/bin/python scripts/studies/identified_table2.py [--setting 2b] DIR [DIR ...]
 
 One row per cell and store: runs, I, C split into agent pairs, obstacles and walls, D (at
 rest short of the goal), D_moving, the mean time to goal of the runs that arrived, and the
@@ -20,19 +20,20 @@ import tarfile
 from pathlib import Path
 
 
-def rows_of(store: Path) -> dict[str, list[dict]]:
-    """The 2a runs of a campaign store by cell name (``21_21``): its ``runs/`` folder, or
-    the ``runs.tar.xz`` that results/ keeps of it."""
-    texts = {}
+def rows_of(store: Path, setting: str = '2a') -> dict[str, list[dict]]:
+    """The runs of one setting of a campaign store by cell name (``21_21``): its ``runs/``
+    folder, or the ``runs.tar.xz`` that results/ keeps of it."""
+    texts, head = {}, f'{setting}_'
     if (store / 'runs').is_dir():
-        texts = {path.name: path.read_text() for path in (store / 'runs').glob('2a_*.jsonl')}
+        texts = {path.name: path.read_text()
+                 for path in (store / 'runs').glob(f'{head}*.jsonl')}
     elif (store / 'runs.tar.xz').is_file():
         with tarfile.open(store / 'runs.tar.xz') as archive:
             for member in archive.getmembers():
                 name = Path(member.name).name
-                if member.isfile() and name.startswith('2a_') and name.endswith('.jsonl'):
+                if member.isfile() and name.startswith(head) and name.endswith('.jsonl'):
                     texts[name] = archive.extractfile(member).read().decode()
-    return {name[3:-len('.jsonl')]: [json.loads(s) for s in text.splitlines() if s]
+    return {name[len(head):-len('.jsonl')]: [json.loads(s) for s in text.splitlines() if s]
             for name, text in sorted(texts.items())}
 
 
@@ -57,12 +58,13 @@ def voltage_range(runs: list[dict]) -> str:
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument('stores', nargs='+', type=Path)
+    parser.add_argument('--setting', default='2a', help="Table 2's setting (default 2a)")
     args = parser.parse_args()
     print('| store | cell | runs | I | C (pairs/obstacles/walls) | D | D_moving | '
           'time to goal [s] | worst saturated share | U range [V] |\n'
           '|---|---|---|---|---|---|---|---|---|---|')
     for store in args.stores:
-        cells = rows_of(store)
+        cells = rows_of(store, args.setting)
         stamp = json.loads((store / 'params.json').read_text())
         name = f"{stamp.get('plant', 'paper')}, {stamp.get('vehicle', 'crazyflie.yaml')}"
         for cell in sorted(cells, key=lambda c: tuple(int(k) for k in c.split('_'))):
