@@ -511,3 +511,29 @@ def test_derg_faults_runs_only_the_seeds_asked_for_and_refuses_one_beyond_sims(t
     with pytest.raises(SystemExit):
         main(['--sims', '3', '--seeds', '3', '--out', str(out), '--faults', 'none'])
     assert '--seeds: every seed must be < --sims (3), got 3' in capsys.readouterr().err
+
+
+@pytest.mark.unit
+@pytest.mark.parametrize('threshold', [0.0, 0.013, 0.05, 2.0])
+def test_the_margin_bisection_finds_the_smallest_passing_margin(monkeypatch, threshold):
+    """scripts/studies/identified_harden.py on a stand-in for the runs whose margin passes
+    from ``threshold`` [m] on: 0 is tried first, the upper bound doubles until a margin
+    passes, and the answer is a passing margin within the resolution above the threshold
+    (None past 1 m)."""
+    from conftest import load_script
+
+    study = load_script('scripts/studies/identified_harden.py')
+    tried = []
+
+    def fake(margin, **_):
+        tried.append(margin)
+        return {'margin': margin, 'passed': margin >= threshold, 'runs_a_cell': 1, 'cells': {}}
+    monkeypatch.setattr(study, 'try_margin', fake)
+    result = study.bisect(conf='cf2x_L250', out=Path('unused'), sims=1, block=1, cells='5,5',
+                          jobs=1, upper=0.02, resolution=0.0025)
+    assert tried[0] == 0.0 and [e['margin'] for e in result['tried']] == tried
+    if threshold > 1.0:
+        assert result['smallest'] is None
+    else:
+        assert threshold <= result['smallest'] <= threshold + 0.0025
+        assert result['smallest'] in tried
