@@ -547,6 +547,33 @@ def test_a_callback_that_never_returns_still_ends_the_process_with_its_stacks():
     assert took < 8.0, took
 
 
+SIGNAL_WHILE_BLOCKED = """
+import os, signal, threading, time
+from derg_ros.nodes.teardown import StopRequest
+
+stop = StopRequest().install()
+stop.limit = 1.0
+signal.pthread_sigmask(signal.SIG_BLOCK, {signal.SIGINT})   # the main thread never runs
+threading.Timer(0.2, os.kill, args=(os.getpid(), signal.SIGINT)).start()  # the handler
+time.sleep(10.0)
+"""
+
+
+def test_a_stop_signal_the_main_thread_cannot_take_still_bounds_the_stop():
+    """A SIGINT that reaches the process while its main thread cannot run the Python
+    handler (here: it blocks the signal and sleeps; in a node, a callback that has just
+    entered a blocking call) is heard through the wakeup fd: the stop is bounded from the
+    signal (limit 1 s + the stacks' 1.5 s, exit 1 with every stack), not from the end of
+    the sleep (10 s)."""
+    start = time.monotonic()
+    proc = subprocess.run([sys.executable, '-c', SIGNAL_WHILE_BLOCKED], cwd=ROOT,
+                          capture_output=True, text=True, timeout=30)
+    took = time.monotonic() - start
+    assert proc.returncode == 1, proc.stdout + proc.stderr
+    assert 'time.sleep' in proc.stderr or 'line 9' in proc.stderr, proc.stderr
+    assert took < 8.0, took
+
+
 def test_goals_match_every_publisher_without_a_qos_warning(ros):
     """The goal QoS pair: ``ros2 topic pub``'s default profile, derg_goal's, and a reader
     that joins late all match the agent's one goal subscription. Neither side sees an

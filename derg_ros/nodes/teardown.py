@@ -103,7 +103,7 @@ class StopRequest:
 
     def _first(self, signum: int) -> None:
         """The first stop signal: note its time, and bound the stop (once, from whichever
-        of the handler and :meth:`_hear` sees it first)."""
+        of the handler and :func:`_hear` sees it first)."""
         with self._lock:
             if self.at is None:
                 self.at = time.monotonic()
@@ -113,18 +113,6 @@ class StopRequest:
             if self.signum is None:
                 self.signum = signum
 
-    def _hear(self, fd: int) -> None:
-        """The signals' numbers as the interpreter's wakeup fd writes them, in a thread of
-        their own: Python runs a handler in the main thread between two bytecodes only, so
-        a signal that came just as the main thread entered a blocking call (a callback
-        that sleeps or waits in C) would not bound the stop until that call returned
-        (seen in the stuck-callback test, about one run in five). This thread hears it at
-        once, whatever the main thread is doing, as long as the GIL is free."""
-        while data := os.read(fd, 64):
-            for signum in data:
-                if signum in (signal.SIGINT, signal.SIGTERM):
-                    self._first(signum)
-
     def sleep(self, seconds: float) -> None:
         """Wait ``seconds``, or less when a stop signal comes first."""
         end = time.monotonic() + seconds
@@ -133,12 +121,38 @@ class StopRequest:
 
     def install(self) -> StopRequest:
         """Take SIGINT and SIGTERM (main thread only), and hear them through the wakeup
-        fd too (:meth:`_hear`); returns itself."""
+        fd too (:func:`_hear_stop_signals`); returns itself."""
         for sig in (signal.SIGINT, signal.SIGTERM):
             signal.signal(sig, self)
+        _hear_stop_signals(self)
+        return self
+
+
+_WAKEUP: dict[str, Any] = {}
+"""The process's one wakeup pipe (``fd``: its write end) and the StopRequest installed last
+(``stop``), which :func:`_hear` tells."""
+
+
+def _hear_stop_signals(stop: StopRequest) -> None:
+    """Make ``stop`` the one told of SIGINT and SIGTERM by :func:`_hear`, started once a
+    process, through the interpreter's wakeup fd (main thread only)."""
+    if not _WAKEUP:
         read, write = os.pipe()
         os.set_blocking(write, False)         # the C handler never blocks on a full pipe
-        signal.set_wakeup_fd(write, warn_on_full_buffer=False)
-        threading.Thread(target=self._hear, args=(read,), name='stop_signal',
-                         daemon=True).start()
-        return self
+        _WAKEUP['fd'] = write
+        threading.Thread(target=_hear, args=(read,), name='stop_signal', daemon=True).start()
+    _WAKEUP['stop'] = stop
+    signal.set_wakeup_fd(_WAKEUP['fd'], warn_on_full_buffer=False)
+
+
+def _hear(fd: int) -> None:
+    """The signals' numbers as the interpreter's wakeup fd writes them, in a thread of their
+    own: Python runs a handler in the main thread between two bytecodes only, so a signal
+    that came just as the main thread entered a blocking call (a callback that sleeps or
+    waits in C) would not bound the stop until that call returned (seen in the
+    stuck-callback test, about one run in five). This thread tells the installed
+    :class:`StopRequest` at once, whatever the main thread is doing, while the GIL is free."""
+    while data := os.read(fd, 64):
+        for signum in data:
+            if signum in (signal.SIGINT, signal.SIGTERM):
+                _WAKEUP['stop']._first(signum)
