@@ -81,7 +81,7 @@ def harden_bound(fault: Fault, gov: Governor, harden: str) -> float:
         return 0.0
     if harden == 'margin':
         return position_error_bound(fault, gov)
-    return float(parse_harden(harden))
+    return float(harden)                          # parse_harden's canonical number
 
 
 def fault_runs_file(out: Path, setting: str, fault: Fault, cell: tuple[int, int]) -> Path:

@@ -36,7 +36,7 @@ def margin_name(margin: float) -> str:
     return f'margin_{margin:g}'
 
 
-def cell_counts(store: Path, sims: int) -> dict[str, dict]:
+def cell_counts(store: Path) -> dict[str, dict]:
     """Runs, C (with its agent, obstacle and wall parts), D and the smallest obstacle
     clearance per cell, from the store's ``faults.json``."""
     table = json.loads((store / 'faults.json').read_text())['table']['2a']['none']['cells']
@@ -59,7 +59,7 @@ def try_margin(margin: float, *, conf: str, out: Path, sims: int, block: int, ce
                    VEHICLE.format(conf=conf), '--harden', repr(margin), '--out', str(store),
                    '--no-progress']
         subprocess.run(command, check=True, stdout=subprocess.DEVNULL, env=os.environ)
-        counts = cell_counts(store, done)
+        counts = cell_counts(store)
         collided = sum(c['C'] for c in counts.values())
         print(f'# margin {margin:g} m: {done} runs a cell, C {collided}', file=sys.stderr,
               flush=True)
