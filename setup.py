@@ -16,6 +16,7 @@ setup(
         ('share/' + PACKAGE + '/config', glob('config/*.yaml') + glob('config/*.xml')),
         ('share/' + PACKAGE + '/config/scenarios', glob('config/scenarios/*.yaml')),
         ('share/' + PACKAGE + '/config/design', glob('config/design/*.yaml')),
+        ('share/' + PACKAGE + '/config/crazyflies', glob('config/crazyflies/*.yaml')),
         ('share/' + PACKAGE + '/rosdep', ['rosdep/derg_ros.yaml']),
         ('share/' + PACKAGE + '/launch', glob('launch/*.launch.py')),
     ],
@@ -28,6 +29,7 @@ setup(
                     'dashboard': ['bokeh'],                    # their --dashboard
                     'design': ['cvxpy-base', 'clarabel', 'mpmath'],  # an unshipped design
                     'plants': ['drone-models==0.1.0'],  # --plant drone_models:... (sim)
+                    'crazyflie': ['cflib==0.1.34'],     # crazyflie_bridge (real drones)
                     'scene': ['foxglove-sdk', 'protobuf'],    # scene.mcap, derg_run --live
                     'netem': ['NetfilterQueue']},   # multihost.sh --netem-user (no sch_netem)
     zip_safe=True,
@@ -51,6 +53,8 @@ setup(
             'wand_teleop = derg_ros.nodes.wand_teleop:main',
             'derg_run = derg_ros.nodes.derg_run:main',
             'derg_warm = derg_ros.nodes.warm:main',
+            'crazyflie_bridge = derg_ros.nodes.crazyflie_bridge:main',
+            'derg_virtual_cf = derg_ros.crazyflie.virtual:main',
         ],
     },
 )

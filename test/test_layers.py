@@ -15,8 +15,8 @@ import pytest
 ROOT = Path(__file__).resolve().parents[1]
 
 LAYERS = ('derg_ros.core', 'derg_msgs_py', 'derg_ros.radio', 'derg_ros.config',
-          'derg_ros.design', 'derg_ros.runtime', 'derg_ros.sim', 'derg_ros.campaign',
-          'derg_ros.tools', 'derg_ros.nodes')
+          'derg_ros.design', 'derg_ros.runtime', 'derg_ros.crazyflie', 'derg_ros.sim',
+          'derg_ros.campaign', 'derg_ros.tools', 'derg_ros.nodes')
 """Lowest first: a module may import its own layer and those before it."""
 
 CORE_FORBIDDEN = ('yaml', 'cvxpy', 'clarabel', 'rclpy', 'matplotlib', 'mcap', 'dask',

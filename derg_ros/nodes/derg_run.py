@@ -101,6 +101,10 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument('--no-plots', action='store_true')
     parser.add_argument('--plant', default=PAPER_PLANT, metavar='PLANT',
                         help=f"sim_world's vehicles, the agents' design unchanged: {PLANT_HELP}")
+    parser.add_argument('--crazyflies', default=None, metavar='FILE',
+                        help='fly the Crazyflies of this Crazyswarm2 crazyflies.yaml through '
+                        'crazyflie_bridge (cflib) instead of sim_world: real ones, or the '
+                        'virtual ones of derg_virtual_cf (docs/crazyflies.md)')
     add_scenario_overrides(parser)
     parser.epilog = (
         'The whole ROS graph for a scenario (`--agent-netns`: the agents spread over '
@@ -149,6 +153,9 @@ def refused_options(args: argparse.Namespace, scenario: Scenario) -> str | None:
                 'scripts/multihost.sh creates them)')
     if len(netns) > scenario.n_agents:
         return f'--agent-netns: {len(netns)} hosts for {scenario.n_agents} agents'
+    if args.crazyflies is not None and args.plant != PAPER_PLANT:
+        return ("--plant chooses sim_world's vehicles; with --crazyflies the drones fly "
+                '(give derg_virtual_cf its --plant)')
     return None
 
 
@@ -286,7 +293,9 @@ def main(argv: list[str] | None = None) -> int:
                             live_port=args.live, jitter=args.jitter or 0.0, delay=args.delay,
                             loss=args.loss, tick_stats=logs.resolve(),
                             max_catch_up=args.max_catch_up, realtime=args.realtime,
-                            hosts=len(netns), plant=args.plant)
+                            hosts=len(netns), plant=args.plant,
+                            crazyflies=(None if args.crazyflies is None
+                                        else resolve_config(args.crazyflies).resolve()))
         fly(flight, graph, listener, nodes, netns, duration, logs)
     except KeyboardInterrupt:
         print('derg_run: interrupted; stopping the graph', file=sys.stderr)

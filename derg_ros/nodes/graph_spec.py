@@ -25,7 +25,7 @@ LAYOUTS = ('single', 'process')
 EXECUTABLES = {'recorder': 'derg_recorder', 'sim_world': 'sim_world',
                'radio_bridge': 'radio_bridge', 'derg_swarm': 'derg_swarm',
                'derg_agent': 'derg_agent', 'derg_goal': 'derg_goal',
-               'wand_teleop': 'wand_teleop'}
+               'wand_teleop': 'wand_teleop', 'crazyflie_bridge': 'crazyflie_bridge'}
 """Module of :mod:`derg_ros.nodes` -> its executable in lib/derg_ros (setup.py)."""
 
 
@@ -96,15 +96,16 @@ def graph_nodes(scenario: Scenario, scenario_path: Path, *, layout: str = 'singl
                 record: Path, record_states: str = 'full', live_port: int = 0,
                 jitter: float = 0.0, delay: float | None = None, loss: float | None = None,
                 tick_stats: Path | None = None, max_catch_up: int | None = None,
-                realtime: int = 0, hosts: int = 0, plant: str = PAPER_PLANT
-                ) -> list[NodeSpec]:
+                realtime: int = 0, hosts: int = 0, plant: str = PAPER_PLANT,
+                crazyflies: Path | None = None) -> list[NodeSpec]:
     """Every process of the graph for ``scenario`` (read from ``scenario_path``), in the
     order derg_run starts them: the recorder (its MCAP ``record``), sim_world, the radio
     (swarms), the agents (``layout``; in ``hosts`` blocks, each of which derg_run puts in
     a network namespace of its own; 0: all where derg_run runs) and the player. ``tick_stats``:
     a folder for each 500 Hz node's tick statistics (``<name>.ticks.json``);
     ``realtime``: their SCHED_RR priority (0: none); the radio's ``jitter``, ``delay`` and
-    ``loss`` (None: the scenario's); ``plant``: sim_world's vehicles."""
+    ``loss`` (None: the scenario's); ``plant``: sim_world's vehicles; ``crazyflies``: a
+    ``crazyflies.yaml`` whose drones crazyflie_bridge flies in sim_world's place."""
     if layout not in LAYOUTS:
         raise ValueError(f'layout: expected one of {list(LAYOUTS)}, got {layout!r}')
     scen = {'scenario': str(scenario_path)}
@@ -123,10 +124,13 @@ def graph_nodes(scenario: Scenario, scenario_path: Path, *, layout: str = 'singl
     recorder: dict[str, Any] = {**scen, 'output': str(record), 'states': record_states}
     if live_port:
         recorder.update(live=True, live_port=live_port)
-    nodes = [NodeSpec('recorder', 'recorder', recorder),
-             NodeSpec('sim_world', 'sim_world', {**scen, **ticks('sim_world'),
-                                                 **({} if plant == PAPER_PLANT
-                                                    else {'plant': plant})})]
+    vehicles = (NodeSpec('sim_world', 'sim_world', {**scen, **ticks('sim_world'),
+                                                    **({} if plant == PAPER_PLANT
+                                                       else {'plant': plant})})
+                if crazyflies is None else
+                NodeSpec('crazyflie_bridge', 'crazyflie_bridge', {**scen,
+                                                                  'config': str(crazyflies)}))
+    nodes = [NodeSpec('recorder', 'recorder', recorder), vehicles]
     if scenario.n_agents > 1:
         radio: dict[str, Any] = {**scen, 'policy': scenario.radio.policy, 'jitter': jitter}
         if scenario.reference_filter.shares_velocities:

@@ -55,7 +55,7 @@ from derg_ros.core.control import Controller, pre_stabilizing_control
 from derg_ros.core.identified_plant import identified_rk4_step
 from derg_ros.core.model import ATT, POS, hover_state, rk4_step, vehicle_vector
 from derg_ros.core.plausibility import STATE_OUTSIDE, ReferenceGuard
-from derg_ros.core.reanchor import MISMATCH_LEVEL, certified_level, outside_certified_set
+from derg_ros.core.reanchor import outside_certified_set
 from derg_ros.core.world import clearance_minima_into, pack_world
 from derg_ros.design.store import designed_governor
 from derg_ros.nodes.fused_world import FusedIntake, world_steps_into
@@ -73,6 +73,7 @@ from derg_ros.nodes.streams import (
     PolledStream,
     PollingNode,
     guarded_newest,
+    reference_guard,
     watch_sources,
 )
 from derg_ros.radio.link import ticks_per_packet
@@ -174,14 +175,9 @@ class SimWorld(PollingNode):
         return now_seconds(self)
 
     def reference_guard(self, start: np.ndarray, scenario: Scenario) -> ReferenceGuard:
-        """The guard of the p^v taken (:class:`~derg_ros.core.plausibility.ReferenceGuard`):
-        from ``start`` (N, 3) [m; world] at the speed bound, inside the world, and never a
-        p^v whose vehicle is outside its certified set."""
-        return ReferenceGuard(start, self.now_s(), scenario.erg.speed_bound,
-                              world=scenario.world, radius=scenario.vehicle.radius,
-                              state_level=lambda ks, points: certified_level(
-                                  self.x[ks], points, self.governor),
-                              level_limit=MISMATCH_LEVEL)
+        """The guard of the p^v taken (:func:`~derg_ros.nodes.streams.reference_guard` of
+        this node's vehicles)."""
+        return reference_guard(start, self.now_s(), scenario, self.governor, lambda: self.x)
 
     def compile_tick(self) -> None:
         """Every compiled function of :meth:`tick` called once before the node says ready

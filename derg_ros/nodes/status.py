@@ -25,13 +25,15 @@ from rclpy.node import Node
 from derg_msgs_py import STATUS_TOPIC
 from derg_msgs_py.qos import STATUS_QOS
 
-STATES = ('compiling', 'ready', 'realtime', 'playing', 'progress', 'stopping', 'duplicate')
+STATES = ('compiling', 'ready', 'realtime', 'playing', 'progress', 'stopping', 'duplicate',
+          'crazyflie')
 """compiling: calling every compiled function of the tick once, before ready; ready:
 spinning; realtime: the real-time request granted or refused (``detail``); playing: a
 player started the scenario (its ``t`` is scenario time 0); progress: the recorder's
 status line (``detail``); stopping: a signal ended the spin; duplicate: sim_world or
 radio_bridge found several sources for one agent id (``detail``:
-:func:`~derg_ros.nodes.streams.duplicate_detail` of every one seen so far)."""
+:func:`~derg_ros.nodes.streams.duplicate_detail` of every one seen so far); crazyflie: a
+drone of crazyflie_bridge changed state (``detail``: ``cf3: landing: battery ...``)."""
 
 
 class StatusPublisher:

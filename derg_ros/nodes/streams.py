@@ -11,6 +11,10 @@ import numpy as np
 from rclpy.node import Node
 from rclpy.qos import HistoryPolicy
 
+from derg_ros.config.scenario import Scenario
+from derg_ros.core.governor import Governor
+from derg_ros.core.plausibility import ReferenceGuard
+from derg_ros.core.reanchor import MISMATCH_LEVEL, certified_level
 from derg_ros.nodes.graph_node import GraphNode
 
 
@@ -90,6 +94,19 @@ def guarded_newest(taken: list[bytes | None],
             log.warning(f'{what} {cause}', f'{names[k]} {what} refused ({message})')
     keep = ~np.isin(ks_arr, [k for k, _, _ in refused])
     return ks_arr[keep], values_arr[keep], stamps_arr[keep]
+
+
+def reference_guard(start: np.ndarray, now: float, scenario: Scenario, governor: Governor,
+                    states: Callable[[], np.ndarray]) -> ReferenceGuard:
+    """The guard of the p^v a vehicle is flown to (sim_world's and crazyflie_bridge's
+    :class:`~derg_ros.core.plausibility.ReferenceGuard`): from ``start`` (N, 3) [m; world]
+    at ``now`` [s], no faster than the speed bound, inside the world, and never a p^v
+    whose vehicle (``states()``: the N 12-states now) is outside its certified set."""
+    return ReferenceGuard(start, now, scenario.erg.speed_bound, world=scenario.world,
+                          radius=scenario.vehicle.radius,
+                          state_level=lambda ks, points: certified_level(
+                              states()[ks], points, governor),
+                          level_limit=MISMATCH_LEVEL)
 
 
 class PollingNode(GraphNode):

@@ -1,0 +1,228 @@
+"""What the bridge does with real drones, without ROS or cflib: the take-off to the
+scenario's start poses, the hold on a lost link, the landing on a low battery, the stops,
+and which drones' odometry the agents may see (:class:`FleetSupervisor`).
+
+The rules, each the safe action when in doubt:
+
+- **Take-off.** Every drone flies a straight line from where it first reported itself to
+  its agent's start pose at ``takeoff_speed``; no odometry reaches the agents before every
+  drone is within :data:`ARRIVED` of its start and slower than :data:`SETTLED`, so the
+  agents' first p^v is their hover at the start (the D-ERG governs nothing during the
+  take-off: fly it in a clear space).
+- **Lost link.** A drone whose state has not come for ``link_timeout`` has a lost link:
+  no agent sees odometry any more, so every agent holds its p^v (Delta = 0) within its own
+  odometry timeout, and each connected drone keeps getting its last setpoint (it hovers
+  there). A link back within the firmware's
+  :data:`~derg_ros.crazyflie.crtp.COMMANDER_WDT_STABILIZE` (the drone still held its
+  setpoint) resumes the flight; one lost longer marks that drone lost (its firmware may
+  have levelled out, and stops its motors after
+  :data:`~derg_ros.crazyflie.crtp.COMMANDER_WDT_SHUTDOWN`) and the others hold until the
+  operator lands them (:meth:`FleetSupervisor.land_all`).
+- **Battery.** The status block's voltage, averaged over :data:`BATTERY_WINDOW` samples:
+  below the drone's ``voltage_warning`` its agent sees no more odometry (it holds) and the
+  drone descends vertically from its setpoint at ``land_speed``, its motors stopped on the
+  floor; below ``voltage_critical`` it is stopped where it is.
+- **Stops.** The emergency stop and Ctrl-C stop every drone's motors at once (the
+  supervisor's emergency stop: locked until a reboot).
+"""
+
+from __future__ import annotations
+
+import math
+from collections import deque
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from derg_ros.core.model import POS, VEL
+from derg_ros.crazyflie.crtp import COMMANDER_WDT_STABILIZE
+
+ARRIVED = 0.03
+"""[m] A drone this close to its start pose has taken off."""
+SETTLED = 0.1
+"""[m/s] ... and no faster than this."""
+BATTERY_WINDOW = 10
+"""Status samples averaged (one second at 10 Hz): a motor's load sags the voltage."""
+FLOOR = 0.05
+"""[m] A landing drone this low has its motors stopped."""
+
+STATES = ('connected', 'takeoff', 'flying', 'landing', 'lost', 'stopped')
+"""A drone's state: connected (not yet taking off), takeoff, flying (its agent governs
+it), landing (battery or operator), lost (its link gone for longer than the firmware's
+stabilize timeout), stopped (motors off)."""
+
+
+@dataclass
+class DroneState:
+    """What the supervisor keeps of one drone."""
+
+    start: np.ndarray
+    """[m; rad] Its agent's start pose (x, y, z, yaw), world frame."""
+    warning: float
+    critical: float
+    state: str = 'connected'
+    x: np.ndarray | None = None
+    """Its last 12-state (None: none yet)."""
+    x_at: float = -math.inf
+    """[s; monotonic] When that state came."""
+    lost_at: float | None = None
+    """[s] When its link was found lost (None: it is not)."""
+    setpoint: np.ndarray | None = None
+    """(x, y, z [m], yaw [rad]) The last setpoint sent."""
+    takeoff_from: np.ndarray | None = None
+    takeoff_at: float = 0.0
+    vbat: deque = field(default_factory=lambda: deque(maxlen=BATTERY_WINDOW))
+    reason: str = ''
+    """Why it is landing, lost or stopped."""
+
+    def battery(self) -> float:
+        """[V] The averaged battery voltage (NaN: none yet)."""
+        return float(np.mean(self.vbat)) if self.vbat else math.nan
+
+
+class FleetSupervisor:
+    """The rules of the module docstring for N drones; the node feeds it states, battery
+    samples and p^v, and sends what :meth:`commands` says."""
+
+    def __init__(self, starts: np.ndarray, *, warnings: list[float], criticals: list[float],
+                 takeoff_speed: float, land_speed: float, link_timeout: float,
+                 radio_period: float) -> None:
+        self.drones = [DroneState(np.asarray(s, dtype=float), w, c)
+                       for s, w, c in zip(starts, warnings, criticals, strict=True)]
+        self.takeoff_speed, self.land_speed = takeoff_speed, land_speed
+        self.link_timeout, self.period = link_timeout, radio_period
+        self.phase = 'takeoff'
+        """takeoff, flying (the agents govern), holding (a link lost: no odometry to any
+        agent), landing (every drone), stopped."""
+        self.events: list[tuple[int, str]] = []
+        """(drone index, what happened) since the node last read them."""
+
+    # ------------------------------------------------------------ inputs
+    def on_state(self, k: int, x: np.ndarray, at: float) -> bool:
+        """Drone k's state at ``at`` [s]; whether its agent may see it as odometry."""
+        d = self.drones[k]
+        d.x, d.x_at = x, at
+        return self.phase == 'flying' and d.state == 'flying'
+
+    def on_battery(self, k: int, vbat: float, at: float) -> None:
+        """A status sample of drone k: the battery rules."""
+        d = self.drones[k]
+        if not math.isfinite(vbat):
+            return
+        d.vbat.append(vbat)
+        if d.state in ('stopped', 'lost') or len(d.vbat) < BATTERY_WINDOW:
+            return
+        level = d.battery()
+        if level < d.critical:
+            self._set(k, 'stopped', f'battery {level:.2f} V below critical {d.critical:g} V')
+        elif level < d.warning and d.state in ('takeoff', 'flying'):
+            self._set(k, 'landing', f'battery {level:.2f} V below warning {d.warning:g} V')
+
+    def on_reference(self, k: int, v: np.ndarray) -> None:
+        """Drone k's agent's p^v (accepted by the guard): its setpoint while it flies."""
+        d = self.drones[k]
+        if self.phase == 'flying' and d.state == 'flying':
+            d.setpoint = np.asarray(v, dtype=float)
+
+    def _set(self, k: int, state: str, reason: str) -> None:
+        d = self.drones[k]
+        if d.state != state:
+            d.state, d.reason = state, reason
+            self.events.append((k, f'{state}: {reason}' if reason else state))
+
+    # ------------------------------------------------------------ operator
+    def land_all(self, reason: str) -> None:
+        """Every airborne drone descends (the operator's land)."""
+        self.phase = 'landing'
+        for k, d in enumerate(self.drones):
+            if d.state in ('takeoff', 'flying', 'connected'):
+                self._set(k, 'landing', reason)
+
+    def stop_all(self, reason: str) -> None:
+        """Every drone stopped (the emergency stop)."""
+        self.phase = 'stopped'
+        for k in range(len(self.drones)):
+            self._set(k, 'stopped', reason)
+
+    # ------------------------------------------------------------ the radio tick
+    def check_links(self, now: float) -> None:
+        """The lost-link rule at ``now`` [s]."""
+        for k, d in enumerate(self.drones):
+            if d.state in ('stopped', 'lost') or d.x is None:
+                continue
+            if now - d.x_at > self.link_timeout:
+                if d.lost_at is None:
+                    d.lost_at = now
+                    self.events.append((k, f'link lost: no state for {now - d.x_at:.2f} s'))
+                if now - d.x_at > COMMANDER_WDT_STABILIZE:
+                    self._set(k, 'lost', f'no state for {now - d.x_at:.2f} s')
+            elif d.lost_at is not None:
+                d.lost_at = None
+                self.events.append((k, 'link back'))
+        lost = any(d.lost_at is not None or d.state == 'lost' for d in self.drones)
+        if lost and self.phase == 'flying':
+            self.phase = 'holding'
+        elif (not lost and self.phase == 'holding'
+              and not any(d.state == 'lost' for d in self.drones)):
+            self.phase = 'flying'
+
+    def commands(self, now: float) -> list[tuple[int, str, np.ndarray | None]]:
+        """What to send each drone this radio tick: (k, 'position', v), (k, 'stop', None)
+        or (k, 'emergency', None); drones owed nothing are left out."""
+        self.check_links(now)
+        out: list[tuple[int, str, np.ndarray | None]] = []
+        if self.phase == 'takeoff':
+            self._takeoff(now)
+        for k, d in enumerate(self.drones):
+            if d.state == 'stopped':
+                if d.setpoint is not None:               # once, then nothing more
+                    out.append((k, 'emergency', None))
+                    d.setpoint = None
+                continue
+            if d.state == 'lost' or d.lost_at is not None or d.setpoint is None:
+                continue
+            if d.state == 'landing':
+                self._descend(k, d)
+                if d.state == 'stopped':
+                    out.append((k, 'stop', None))
+                    d.setpoint = None
+                    continue
+            out.append((k, 'position', d.setpoint.copy()))
+        return out
+
+    def _takeoff(self, now: float) -> None:
+        """Each drone's take-off setpoint; the flight starts when all have arrived."""
+        ready = True
+        for d in self.drones:
+            if d.state == 'connected' and d.x is not None:
+                d.state, d.takeoff_from, d.takeoff_at = 'takeoff', np.append(
+                    d.x[POS], d.start[3]), now
+            if d.state != 'takeoff':
+                ready = ready and d.state == 'flying'
+                continue
+            path = d.start - d.takeoff_from
+            length = float(np.linalg.norm(path[:3]))
+            s = 1.0 if length == 0.0 else min(1.0, self.takeoff_speed * (now - d.takeoff_at)
+                                              / length)
+            d.setpoint = d.takeoff_from + s * path
+            arrived = (s >= 1.0 and d.x is not None
+                       and np.linalg.norm(d.x[POS] - d.start[:3]) < ARRIVED
+                       and np.linalg.norm(d.x[VEL]) < SETTLED)
+            ready = ready and arrived
+        if ready:
+            self.phase = 'flying'
+            for k, d in enumerate(self.drones):
+                if d.state == 'takeoff':
+                    d.setpoint = d.start.copy()
+                    self._set(k, 'flying', 'at its start pose')
+
+    def _descend(self, k: int, d: DroneState) -> None:
+        """One radio period of a vertical descent at ``land_speed``; stopped on the floor."""
+        d.setpoint = d.setpoint.copy()
+        d.setpoint[2] = max(0.0, d.setpoint[2] - self.land_speed * self.period)
+        if d.setpoint[2] <= 0.0 and d.x is not None and d.x[2] < FLOOR:
+            self._set(k, 'stopped', 'landed')
+
+    def odometry_allowed(self, k: int) -> bool:
+        """Whether drone k's agent may see its odometry now."""
+        return self.phase == 'flying' and self.drones[k].state == 'flying'

@@ -1,0 +1,79 @@
+"""crazyflie_bridge's reports: each drone's events (the log and ``/derg/status``), each
+drone on ``/diagnostics`` once a second, and the setpoint rates and p^v ages at the
+teardown (:class:`BridgeReports`, a part of
+:class:`~derg_ros.nodes.crazyflie_bridge.CrazyflieBridge`)."""
+
+from __future__ import annotations
+
+import time
+
+import numpy as np
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
+
+DIAGNOSTICS_PERIOD = 1.0
+"""[s] Between two /diagnostics messages."""
+
+
+class BridgeReports:
+    """The bridge's ``/diagnostics`` and its teardown figures; reads its ``links``,
+    ``supervisor``, ``lock``, ``states_in``, ``counted``, ``flying_since``,
+    ``flying_sent``, ``pv_ages`` and ``names``."""
+
+    def publish_diagnostics(self) -> None:
+        """Each drone on /diagnostics: state, battery, round trip, setpoint and state rates."""
+        sent0, states0, at0 = self.counted
+        now = time.monotonic()
+        sent = [link.sent for link in self.links]
+        span = max(now - at0, 1e-9)
+        out = DiagnosticArray()
+        out.header.stamp = self.get_clock().now().to_msg()
+        with self.lock:
+            rows = [(d.state, d.reason, d.battery()) for d in self.supervisor.drones]
+            states = list(self.states_in)
+        for k, link in enumerate(self.links):
+            state, reason, vbat = rows[k]
+            level = (DiagnosticStatus.OK if state in ('flying', 'takeoff', 'connected')
+                     else DiagnosticStatus.WARN if state == 'landing' else DiagnosticStatus.ERROR)
+            values = {'uri': link.drone.uri, 'battery [V]': f'{vbat:.3f}',
+                      'round trip [ms]': f'{link.latency_ms:.1f}',
+                      'setpoint rate [Hz]': f'{(sent[k] - sent0[k]) / span:.1f}',
+                      'state rate [Hz]': f'{(states[k] - states0[k]) / span:.1f}',
+                      'phase': self.supervisor.phase}
+            out.status.append(DiagnosticStatus(
+                level=level, name=f'{self.get_fully_qualified_name()}: {self.names[k]}',
+                message=f'{state}: {reason}' if reason else state,
+                hardware_id=link.drone.uri,
+                values=[KeyValue(key=key, value=value) for key, value in values.items()]))
+        self.counted = (sent, states, now)
+        self.diag_pub.publish(out)
+
+    def setpoint_rates(self) -> list[float]:
+        """[Hz] Each drone's setpoints per second since the flight started (NaN before)."""
+        if self.flying_since is None:
+            return [float('nan')] * len(self.links)
+        span = max(time.monotonic() - self.flying_since, 1e-9)
+        return [(link.sent - s) / span for link, s in zip(self.links, self.flying_sent)]
+
+    def report_rates(self) -> None:
+        """The setpoint rate of each drone while flying and the p^v ages, in the log."""
+        rates = self.setpoint_rates()
+        self.get_logger().info('setpoint rate while flying [Hz]: ' + ', '.join(
+            f'{n} {r:.1f}' for n, r in zip(self.names, rates)))
+        if self.pv_ages:
+            ages = np.array(self.pv_ages) * 1e3
+            self.get_logger().info(
+                f'p^v age when taken [ms]: p50 {np.percentile(ages, 50):.2f}, p99 '
+                f'{np.percentile(ages, 99):.2f}, max {ages.max():.2f} ({len(ages)} taken)')
+
+    def report(self, k: int, event: str) -> None:
+        """One drone's event in the log and on /derg/status."""
+        text = f'{self.names[k]}: {event}'
+        warn = not event.startswith(('flying', 'link back'))
+        if warn:                        # rclpy wants one severity per call site
+            self.get_logger().warning(text)
+        else:
+            self.get_logger().info(text)
+        status = getattr(self, 'status_publisher', None)
+        if status is not None:
+            status.say('crazyflie', text, level=DiagnosticStatus.WARN if warn
+                       else DiagnosticStatus.OK)
