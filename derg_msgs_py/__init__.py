@@ -84,6 +84,12 @@ def radio_odom_topic(agent_id: int) -> str:
     return f'{agent_namespace(agent_id)}/{RADIO_ODOM}'
 
 
+def mocap_pose_topic(agent_id: int) -> str:
+    """geometry_msgs/PoseStamped of drone i from a motion-capture system (world frame), which
+    crazyflie_bridge forwards to the drone's estimator (Crazyswarm2's ``/cf{i}/pose``)."""
+    return f'{agent_namespace(agent_id)}/pose'
+
+
 def radio_pv_topic(agent_id: int) -> str:
     """geometry_msgs/PoseStamped p^v of agent i at the scenario's radio rate (every k-th
     message of :func:`pv_topic`, the same bytes; the agent), for radio_bridge."""

@@ -490,6 +490,7 @@ def make_bridge(swarm_file: Path, **params):
                            + [Parameter(k, value=v) for k, v in params.items()])
     node.odom_pub = [Capture() for _ in node.ids]
     node.pv_in = [FakeStream() for _ in node.ids]
+    node.mocap_in = {k: FakeStream() for k in node.mocap_in}
     return node
 
 
@@ -533,6 +534,15 @@ def test_the_bridge_takes_off_then_flies_each_agents_pv_and_stops_on_the_service
         time.sleep(0.3)
         assert fleet.x[0, 0] == pytest.approx(start[0], abs=0.02)
         assert bridge.setpoint_rates()[0] > 60
+        # a motion-capture pose goes to the drone's estimator; a non-finite one does not
+        assert sorted(bridge.mocap_in) == [0, 1]          # the type has motion_capture
+        before = fleet.firmware[0].ext_poses
+        bridge.mocap_in[0].put(bridge.pv_codec.encode(reference_values(start), 0.0))
+        assert wait_for(lambda: fleet.firmware[0].ext_poses == before + 1, 1.0)
+        bridge.mocap_in[0].put(bridge.pv_codec.encode(np.array(
+            [np.nan, 0.0, 0.5, 0.0, 0.0, 0.0, 1.0]), 0.0))
+        time.sleep(0.1)
+        assert fleet.firmware[0].ext_poses == before + 1
         response = bridge.on_emergency_stop(Trigger.Request(), Trigger.Response())
         assert response.success
         assert wait_for(lambda: all(f.locked and not f.motors_on for f in fleet.firmware))
@@ -610,5 +620,24 @@ def test_a_low_battery_lands_its_drone_and_holds_its_agent(ros, fleet):
         assert len(bridge.odom_pub[0].sent) == n            # its agent sees no odometry
         assert wait_for(lambda: bridge.supervisor.drones[0].state == 'stopped', 10.0)
         assert fleet.x[0, 2] < 0.05 and not fleet.firmware[0].motors_on
+    finally:
+        bridge.destroy_node()
+
+
+@pytest.mark.ros
+@pytest.mark.slow
+def test_the_land_service_brings_every_drone_down_vertically_and_stops_it(ros, fleet):
+    from std_srvs.srv import Trigger
+
+    bridge = make_bridge(fleet.swarm_file, land_speed=0.5)
+    try:
+        above = fleet.x[:, :2].copy()
+        assert bridge.on_land(Trigger.Request(), Trigger.Response()).success
+        assert bridge.supervisor.phase == 'landing'
+        assert wait_for(lambda: all(d.state == 'stopped' for d in bridge.supervisor.drones),
+                        6.0)
+        assert np.all(fleet.x[:, 2] < 0.05) and not any(f.motors_on for f in fleet.firmware)
+        np.testing.assert_allclose(fleet.x[:, :2], above, atol=0.02)       # straight down
+        assert not any(f.locked for f in fleet.firmware)   # stopped, not emergency-stopped
     finally:
         bridge.destroy_node()

@@ -139,6 +139,11 @@ class DroneLink:
                                                  math.degrees(float(v[3])))
         self.sent += 1
 
+    def send_external_pose(self, values: np.ndarray) -> None:
+        """A motion-capture pose for the drone's estimator: values = (x, y, z [m], qx, qy,
+        qz, qw), world frame."""
+        self.cf.extpos.send_extpose(*(float(v) for v in values))
+
     def stop_motors(self) -> None:
         """The generic commander's stop: motors off now (the drone falls if airborne)."""
         self.cf.commander.send_stop_setpoint()

@@ -74,7 +74,11 @@ class VirtualFleet:
         self.cylinder = cylinder
         self.minima = np.full(3, np.inf)
         """[m] The smallest pair distance (agents' metric), obstacle clearance and wall
-        clearance of every physics step so far: what the fleet really flew."""
+        clearance of every physics step before the first emergency stop: what the fleet
+        really flew."""
+        self.after_stop = np.full(3, np.inf)
+        """[m] The same after it (stopped drones fall, through each other: the virtual
+        fleet has no contact between drones)."""
         self.instant = np.empty(3)
         self.plant = parse_plant(plant)
         self.firmware = [VirtualFirmware(name=d.name, vehicle=vehicle, gains=gains,
@@ -120,16 +124,17 @@ class VirtualFleet:
         self.firmware[0].values()
 
     def report(self) -> dict:
-        """What the fleet flew: its minima, the simulator's collision verdict of them
-        (:func:`~derg_ros.core.verdicts.collided`: a pair closer than 2 R_a, an obstacle or
-        a wall touched), each drone's packets in, external poses and whether it was
-        stopped."""
+        """What the fleet flew until the first emergency stop: its minima, the simulator's
+        collision verdict of them (:func:`~derg_ros.core.verdicts.collided`: a pair closer
+        than 2 R_a, an obstacle or a wall touched); the pair distance after the stop (the
+        fall); each drone's packets in, external poses and whether it was stopped."""
         pair, obstacle, wall = (float(m) for m in self.minima)
         return {'t': self.t, 'min_pair_distance': pair, 'min_obstacle_clearance': obstacle,
                 'min_wall_clearance': wall,
                 'collision': bool(collided(pair=pair, obstacle=obstacle, wall=wall,
                                            radius=self.vehicle.radius)),
                 'wall_hit': bool(wall < 0.0),
+                'min_pair_distance_after_stop': float(self.after_stop[0]),
                 'drones': {d.name: {'packets_in': n, 'ext_poses': f.ext_poses,
                                     'locked': f.locked, 'motors_on': f.motors_on,
                                     'vbat': f.vbat()}
@@ -177,7 +182,9 @@ class VirtualFleet:
         self.x = floor_contact(x, resting=np.array([not f.motors_on for f in fw]))
         clearance_minima_into(self.x, self.walls, self.obstacles, self.vehicle.radius,
                               self.cylinder, self.instant)
-        np.fmin(self.minima, self.instant, out=self.minima)
+        stopped = any(f.locked for f in fw)
+        np.fmin(self.after_stop if stopped else self.minima, self.instant,
+                out=self.after_stop if stopped else self.minima)
         self.t += DT
         for k, f in enumerate(fw):
             f.x = self.x[k]
@@ -241,7 +248,8 @@ def main(argv: list[str] | None = None) -> int:
     """``derg_virtual_cf``: serve a ``crazyflies.yaml``'s UDP drones until Ctrl-C."""
     parser = argparse.ArgumentParser(prog='derg_virtual_cf', description=__doc__.split(
         '\n')[0])
-    parser.add_argument('--swarm', required=True, help="Crazyswarm2's crazyflies.yaml")
+    parser.add_argument('--swarm', required=True, help="Crazyswarm2's crazyflies.yaml (path or "
+                        'relative to config/)')
     parser.add_argument('--scenario', default='scenarios/fig13.yaml',
                         help='scenario YAML whose vehicle and gains the on-board PSC holds')
     parser.add_argument('--plant', default=PAPER_PLANT, help=PLANT_HELP)
@@ -257,7 +265,7 @@ def main(argv: list[str] | None = None) -> int:
     args = parser.parse_args(argv)
     try:
         scenario = load_scenario(resolve_config(args.scenario))
-        drones = load_swarm(args.swarm)
+        drones = load_swarm(resolve_config(args.swarm))
         fleet = VirtualFleet(drones, vehicle=scenario.vehicle, gains=scenario.gains,
                              world=scenario.world, cylinder=scenario.agents_are_cylinders,
                              plant=args.plant, battery=args.battery, drain=args.drain,
@@ -282,3 +290,7 @@ def main(argv: list[str] | None = None) -> int:
         if args.report:
             Path(args.report).write_text(json.dumps(report, indent=1) + '\n')
     return 0
+
+
+if __name__ == '__main__':
+    sys.exit(main())

@@ -31,7 +31,7 @@ from geometry_msgs.msg import PoseStamped
 from nav_msgs.msg import Odometry
 from std_srvs.srv import Trigger
 
-from derg_msgs_py import body_frame, odom_topic, pv_topic, radio_odom_topic
+from derg_msgs_py import body_frame, mocap_pose_topic, odom_topic, pv_topic, radio_odom_topic
 from derg_msgs_py.fixed_layout import odometry_codec, pose_codec
 from derg_msgs_py.qos import STATE_QOS
 from derg_msgs_py.stream_codecs import decode_reference, odometry_values, reference_values
@@ -43,7 +43,7 @@ from derg_ros.crazyflie.onboard import log_values, state_of_log
 from derg_ros.crazyflie.supervision import FleetSupervisor
 from derg_ros.crazyflie.swarm_config import load_swarm
 from derg_ros.design.store import designed_governor
-from derg_ros.nodes.crazyflie_status import DIAGNOSTICS_PERIOD, BridgeReports
+from derg_ros.nodes.crazyflie_io import DIAGNOSTICS_PERIOD, BridgeIO
 from derg_ros.nodes.lifecycle import now_seconds, run_node
 from derg_ros.nodes.parameters import BOOLEAN, SCENARIO_PATH, describe, resolve_config
 from derg_ros.nodes.streams import (
@@ -67,7 +67,7 @@ PARAM_SETTLE = 2.0
 """[s] How long a written parameter may take to read back before the gains are checked."""
 
 
-class CrazyflieBridge(BridgeReports, PollingNode):
+class CrazyflieBridge(BridgeIO, PollingNode):
     """The drones of a ``crazyflies.yaml`` as the agents' vehicles."""
 
     def __init__(self, parameter_overrides: list | None = None) -> None:
@@ -100,6 +100,7 @@ class CrazyflieBridge(BridgeReports, PollingNode):
         self.make_streams()
         self.counted = ([0] * len(self.drones), [0] * len(self.drones), time.monotonic())
         self.flying_since: float | None = None
+        self.said_landed = False
         self.flying_sent = [0] * len(self.drones)
         self.pv_ages: deque[float] = deque(maxlen=PV_AGES)
         """[s] How old each accepted p^v was when the tick took it (its stamp to the take)."""
@@ -187,6 +188,10 @@ class CrazyflieBridge(BridgeReports, PollingNode):
         self.radio_odom_pub = [self.create_publisher(Odometry, radio_odom_topic(i), STATE_QOS)
                                for i in self.ids]
         self.pv_in = [PolledStream(self, PoseStamped, pv_topic(i), STATE_QOS) for i in self.ids]
+        self.mocap_in = {k: PolledStream(self, PoseStamped, mocap_pose_topic(d.agent_id),
+                                         STATE_QOS)
+                         for k, d in enumerate(self.drones) if d.mocap}
+        """The motion-capture pose of each drone whose type has ``motion_capture``."""
         self.pv_codec = pose_codec()
         self.states_in = [0] * len(self.drones)
         self.diag_pub = self.create_publisher(DiagnosticArray, '/diagnostics', 10)
@@ -268,7 +273,8 @@ class CrazyflieBridge(BridgeReports, PollingNode):
 
     # --------------------------------------------------------------- the radio tick
     def tick(self) -> None:
-        """Take p^v (guarded), then :meth:`radio_tick`."""
+        """Forward the motion-capture poses, take p^v (guarded), then :meth:`radio_tick`."""
+        self.forward_mocap()
         taken = [stream.take() for stream in self.pv_in]
         now = self.now_s()
         ks, refs, stamps = guarded_newest(taken, lambda _k, data: decode_reference(
@@ -285,6 +291,8 @@ class CrazyflieBridge(BridgeReports, PollingNode):
             commands = self.supervisor.commands(now)
             events, self.supervisor.events = self.supervisor.events, []
             flying = self.supervisor.phase == 'flying'
+            landed = self.supervisor.phase == 'landing' and all(
+                d.state in ('stopped', 'lost') for d in self.supervisor.drones)
         if flying and self.flying_since is None:
             self.flying_since = time.monotonic()
             self.flying_sent = [link.sent for link in self.links]
@@ -298,6 +306,9 @@ class CrazyflieBridge(BridgeReports, PollingNode):
                 link.emergency_stop()
         for k, event in events:
             self.report(k, event)
+        if landed and not self.said_landed and self.status_publisher is not None:
+            self.said_landed = True
+            self.status_publisher.say('landed', ', '.join(self.names))
 
     # --------------------------------------------------------------- services
     def on_emergency_stop(self, request: Trigger.Request, response: Trigger.Response

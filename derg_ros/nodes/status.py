@@ -26,14 +26,16 @@ from derg_msgs_py import STATUS_TOPIC
 from derg_msgs_py.qos import STATUS_QOS
 
 STATES = ('compiling', 'ready', 'realtime', 'playing', 'progress', 'stopping', 'duplicate',
-          'crazyflie')
+          'crazyflie', 'landed')
 """compiling: calling every compiled function of the tick once, before ready; ready:
 spinning; realtime: the real-time request granted or refused (``detail``); playing: a
 player started the scenario (its ``t`` is scenario time 0); progress: the recorder's
 status line (``detail``); stopping: a signal ended the spin; duplicate: sim_world or
 radio_bridge found several sources for one agent id (``detail``:
 :func:`~derg_ros.nodes.streams.duplicate_detail` of every one seen so far); crazyflie: a
-drone of crazyflie_bridge changed state (``detail``: ``cf3: landing: battery ...``)."""
+drone of crazyflie_bridge changed state (``detail``: ``cf3: landing: battery ...``);
+landed: after its ``~/land``, every drone of crazyflie_bridge is down (derg_run waits for
+it before it stops the graph)."""
 
 
 class StatusPublisher:

@@ -1,7 +1,7 @@
-"""crazyflie_bridge's reports: each drone's events (the log and ``/derg/status``), each
-drone on ``/diagnostics`` once a second, and the setpoint rates and p^v ages at the
-teardown (:class:`BridgeReports`, a part of
-:class:`~derg_ros.nodes.crazyflie_bridge.CrazyflieBridge`)."""
+"""crazyflie_bridge's I/O beside its tick (:class:`BridgeIO`, a part of
+:class:`~derg_ros.nodes.crazyflie_bridge.CrazyflieBridge`): the motion-capture poses it
+forwards, each drone's events (the log and ``/derg/status``), each drone on
+``/diagnostics`` once a second, and the setpoint rates and p^v ages at the teardown."""
 
 from __future__ import annotations
 
@@ -14,8 +14,9 @@ DIAGNOSTICS_PERIOD = 1.0
 """[s] Between two /diagnostics messages."""
 
 
-class BridgeReports:
-    """The bridge's ``/diagnostics`` and its teardown figures; reads its ``links``,
+class BridgeIO:
+    """The bridge's motion-capture poses, ``/diagnostics`` and teardown figures; reads its
+    ``mocap_in``, ``pv_codec``, ``log``, ``links``,
     ``supervisor``, ``lock``, ``states_in``, ``counted``, ``flying_since``,
     ``flying_sent``, ``pv_ages`` and ``names``."""
 
@@ -55,10 +56,13 @@ class BridgeReports:
         return [(link.sent - s) / span for link, s in zip(self.links, self.flying_sent)]
 
     def report_rates(self) -> None:
-        """The setpoint rate of each drone while flying and the p^v ages, in the log."""
+        """The setpoint rate of each drone while flying, cflib's last round trip of each
+        link and the p^v ages, in the log."""
         rates = self.setpoint_rates()
         self.get_logger().info('setpoint rate while flying [Hz]: ' + ', '.join(
             f'{n} {r:.1f}' for n, r in zip(self.names, rates)))
+        self.get_logger().info('round trip p95 [ms]: ' + ', '.join(
+            f'{n} {link.latency_ms:.2f}' for n, link in zip(self.names, self.links)))
         if self.pv_ages:
             ages = np.array(self.pv_ages) * 1e3
             self.get_logger().info(
@@ -77,3 +81,17 @@ class BridgeReports:
         if status is not None:
             status.say('crazyflie', text, level=DiagnosticStatus.WARN if warn
                        else DiagnosticStatus.OK)
+
+    def forward_mocap(self) -> None:
+        """Each drone's newest motion-capture pose (``/cf{i}/pose``) to its estimator
+        (cflib's external pose); a pose that is not a finite world-frame one is refused."""
+        for k, stream in self.mocap_in.items():
+            data = stream.take()
+            if data is None:
+                continue
+            values, _ = self.pv_codec.decode(data)
+            if values is not None and np.all(np.isfinite(values)):
+                self.links[k].send_external_pose(values)
+            else:
+                self.log.warning(f'mocap {k}', f'{self.names[k]}: motion-capture pose refused '
+                                 '(not a finite world-frame pose)')
