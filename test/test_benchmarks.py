@@ -279,3 +279,15 @@ def test_bench_graph_floor_with_every_stream_of_the_graph_runs_on_a_tiny_size():
     assert 'topics: graph' in lines[0], lines
     for role in ('sim', 'recorder', 'radio', 'agent'):
         assert any(s.strip().startswith(role) for s in lines), (role, lines)
+
+
+def test_bench_crazyflies_runs_on_a_tiny_size(tmp_path):
+    text = (ROOT / 'config' / 'crazyflies' / 'virtual_fig13.yaml').read_text()
+    for i in range(3, 10):                    # two drones: cf1 and cf2
+        text = text.replace(f'  cf{i}:\n    enabled: true', f'  cf{i}:\n    enabled: false')
+    swarm = tmp_path / 'two.yaml'
+    swarm.write_text(text)
+    proc = run_benchmark('bench_crazyflies.py', '--swarm', str(swarm), '--duration', '3',
+                         '--out', str(tmp_path / 'runs'))
+    assert proc.returncode == 0, proc.stdout + proc.stderr
+    assert '"collision": false' in proc.stdout and 'setpoint_rate_min_hz: median' in proc.stdout

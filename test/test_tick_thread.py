@@ -52,3 +52,23 @@ def test_an_exception_in_the_tick_reaches_the_main_thread():
     assert not thread.is_alive()
     with pytest.raises(ZeroDivisionError, match='in the tick'):
         thread.join_and_raise()
+
+
+def test_a_chasing_loop_still_ticks_the_deadlines_a_slow_tick_passed():
+    def run(chase):
+        starts = []
+
+        def tick():
+            starts.append(time.monotonic())
+            if len(starts) == 3:
+                time.sleep(0.045)                # one slow tick: 4.5 periods of 10 ms
+        thread = TickThread(tick, 0.010, chase=chase)
+        thread.start()
+        time.sleep(0.2)
+        thread.join_and_raise()
+        return starts
+
+    skipping, chasing = run(0), run(5)
+    # the chasing loop runs the passed deadlines back to back, then keeps to the clock
+    assert len(chasing) >= len(skipping) + 3
+    assert min(b - a for a, b in zip(chasing[3:], chasing[4:])) < 0.005

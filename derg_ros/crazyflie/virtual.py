@@ -221,13 +221,15 @@ class VirtualFleet:
 def floor_contact(x: np.ndarray, *, resting: np.ndarray) -> np.ndarray:
     """States (N, 12) on a floor at z = 0: below it, z = 0 and no downward speed; a drone
     with its motors off (``resting`` (N,)) on the floor lies level and still."""
-    x = x.copy()
     below = x[:, 2] <= 0.0
+    if not below.any():
+        return x
+    x = x.copy()
     x[below, 2] = 0.0
     x[below, 8] = np.maximum(x[below, 8], 0.0)
     still = below & resting
-    x[np.ix_(still, [*range(VEL.start, VEL.stop), *range(OMEGA.start, OMEGA.stop)])] = 0.0
-    x[np.ix_(still, [ATT.start, ATT.start + 1])] = 0.0
+    x[still, VEL.start:OMEGA.stop] = 0.0             # velocity and body rates
+    x[still, ATT.start:ATT.start + 2] = 0.0          # level: roll and pitch
     return x
 
 

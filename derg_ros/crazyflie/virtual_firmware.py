@@ -44,6 +44,8 @@ class LogBlock:
     """[s] 0: not started."""
     due: float = 0.0
     """[s; the drone's clock] Its next packet."""
+    layout: tuple | None = None
+    """Its packing, made at its first packet (:meth:`VirtualFirmware._layout`)."""
 
 
 class VirtualFirmware:
@@ -276,14 +278,22 @@ class VirtualFirmware:
             block.due += block.period * max(1, math.floor((now - block.due) / block.period)
                                             + 1)
             values = values or self.values()
-            data = bytearray((ident,)) + (int(now * 1000) & 0xFFFFFF).to_bytes(3, 'little')
-            for var, fetch in block.variables:
-                name = self.log_names[var]
-                data += struct.pack(crtp.LOG_FORMATS[fetch], _cast(
-                    _log_kind(fetch), values[name]))
+            if block.layout is None or block.layout[2] != len(block.variables):
+                block.layout = self._layout(block)
+            packer, names, _, ints = block.layout
+            data = (bytes((ident,)) + (int(now * 1000) & 0xFFFFFF).to_bytes(3, 'little')
+                    + packer.pack(*[int(round(values[n])) if i else float(values[n])
+                                    for n, i in zip(names, ints)]))
             if len(data) <= crtp.MAX_DATA:
-                out.append(crtp.packet(crtp.LOGGING, crtp.LOG_DATA, bytes(data)))
+                out.append(crtp.packet(crtp.LOGGING, crtp.LOG_DATA, data))
         return out
+
+    def _layout(self, block: LogBlock) -> tuple:
+        """A block's packing: (its struct, variable names, count, which are integers)."""
+        fmt = '<' + ''.join(crtp.LOG_FORMATS[f][1:] for _, f in block.variables)
+        names = [self.log_names[v] for v, _ in block.variables]
+        ints = [_log_kind(f) not in ('float', 'FP16') for _, f in block.variables]
+        return struct.Struct(fmt), names, len(block.variables), ints
 
     def watchdog(self, now: float) -> None:
         """The commander watchdog: motors off :data:`~crtp.COMMANDER_WDT_SHUTDOWN` after the

@@ -34,12 +34,10 @@ from std_srvs.srv import Trigger
 from derg_msgs_py import body_frame, mocap_pose_topic, odom_topic, pv_topic, radio_odom_topic
 from derg_msgs_py.fixed_layout import odometry_codec, pose_codec
 from derg_msgs_py.qos import STATE_QOS
-from derg_msgs_py.stream_codecs import decode_reference, odometry_values, reference_values
+from derg_msgs_py.stream_codecs import decode_reference, odometry_values
 from derg_ros.config.scenario import load_scenario
 from derg_ros.core.checks import ConfigError
-from derg_ros.core.model import hover_state
 from derg_ros.crazyflie.link import close_all, connect_links, on_board_problems
-from derg_ros.crazyflie.onboard import log_values, state_of_log
 from derg_ros.crazyflie.supervision import FleetSupervisor
 from derg_ros.crazyflie.swarm_config import load_swarm
 from derg_ros.design.store import designed_governor
@@ -53,7 +51,7 @@ from derg_ros.nodes.streams import (
     guarded_newest,
     reference_guard,
 )
-from derg_ros.nodes.tick_thread import TickThread
+from derg_ros.nodes.tick_thread import TICK_SWITCH_INTERVAL, TickThread
 
 TAKEOFF_MARGIN = 10.0
 """[s] Added to the take-off's distance over its speed before a take-off is refused."""
@@ -63,6 +61,8 @@ LINK_TIMEOUT = 0.04
 """[s] The default ``link_timeout``: the scenarios' radio timeout (0.1 s) less an agent's
 odometry timeout (0.05 s) and one radio period (0.01 s), so that every agent holds within
 one radio timeout of a drone's last state."""
+RADIO_CHASE = 3
+"""Radio periods a late tick still sends its setpoints for (late) before it skips."""
 PARAM_SETTLE = 2.0
 """[s] How long a written parameter may take to read back before the gains are checked."""
 
@@ -112,7 +112,8 @@ class CrazyflieBridge(BridgeIO, PollingNode):
             link.arm()
         self.get_logger().info(f'{len(self.links)} Crazyflies {self.names} connected and '
                                'armed; taking off to their start poses')
-        self.radio = TickThread(self.tick, self.radio_period)
+        sys.setswitchinterval(TICK_SWITCH_INTERVAL)    # cflib's threads yield the GIL soon
+        self.radio = TickThread(self.tick, self.radio_period, chase=RADIO_CHASE)
         """The radio-rate loop, from the take-off to the teardown (never a gap in the
         setpoints: the firmware levels out after half a second without one)."""
         self.radio.start()
@@ -202,21 +203,6 @@ class CrazyflieBridge(BridgeIO, PollingNode):
     def now_s(self) -> float:
         """ROS time [s]."""
         return now_seconds(self)
-
-    def compile_kernels(self) -> None:
-        """Every compiled function of the odometry and the tick called once before the
-        take-off, on copies: a state block decoded, its odometry encoded, a p^v decoded and
-        guarded."""
-        start = self.supervisor.drones[0].start
-        x = state_of_log(log_values(hover_state(start[:3])))
-        self.odom_codec[0].encode(odometry_values(x), 0.0)
-        taken = [self.pv_codec.encode(reference_values(d.start), 0.0)
-                 for d in self.supervisor.drones]
-        guard = reference_guard(np.array([d.start[:3] for d in self.supervisor.drones]),
-                                self.now_s(), self.scenario, self.governor,
-                                lambda: self.x)
-        guarded_newest(taken, lambda _k, data: decode_reference(data, self.pv_codec), guard,
-                       self.now_s(), self.log, 'p^v', self.names)
 
     def take_off(self, distance: float) -> None:
         """Fly every drone to its start pose (``distance`` [m]: the longest way), before the

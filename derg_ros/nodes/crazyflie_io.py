@@ -1,7 +1,8 @@
 """crazyflie_bridge's I/O beside its tick (:class:`BridgeIO`, a part of
 :class:`~derg_ros.nodes.crazyflie_bridge.CrazyflieBridge`): the motion-capture poses it
 forwards, each drone's events (the log and ``/derg/status``), each drone on
-``/diagnostics`` once a second, and the setpoint rates and p^v ages at the teardown."""
+``/diagnostics`` once a second, the setpoint rates and p^v ages at the teardown, and the
+kernels of its odometry and p^v compiled before the take-off."""
 
 from __future__ import annotations
 
@@ -9,6 +10,11 @@ import time
 
 import numpy as np
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
+
+from derg_msgs_py.stream_codecs import decode_reference, odometry_values, reference_values
+from derg_ros.core.model import hover_state
+from derg_ros.crazyflie.onboard import log_values, state_of_log
+from derg_ros.nodes.streams import guarded_newest, reference_guard
 
 DIAGNOSTICS_PERIOD = 1.0
 """[s] Between two /diagnostics messages."""
@@ -95,3 +101,18 @@ class BridgeIO:
             else:
                 self.log.warning(f'mocap {k}', f'{self.names[k]}: motion-capture pose refused '
                                  '(not a finite world-frame pose)')
+
+    def compile_kernels(self) -> None:
+        """Every compiled function of the odometry and the tick called once before the
+        take-off, on copies: a state block decoded, its odometry encoded, a p^v decoded and
+        guarded."""
+        start = self.supervisor.drones[0].start
+        x = state_of_log(log_values(hover_state(start[:3])))
+        self.odom_codec[0].encode(odometry_values(x), 0.0)
+        taken = [self.pv_codec.encode(reference_values(d.start), 0.0)
+                 for d in self.supervisor.drones]
+        guard = reference_guard(np.array([d.start[:3] for d in self.supervisor.drones]),
+                                self.now_s(), self.scenario, self.governor,
+                                lambda: self.x)
+        guarded_newest(taken, lambda _k, data: decode_reference(data, self.pv_codec), guard,
+                       self.now_s(), self.log, 'p^v', self.names)

@@ -40,6 +40,7 @@ from derg_ros.nodes.graph_processes import (
     duplicate_sources,
     fresh_domain_id,
     in_netns,
+    land_crazyflies,
     node_environment,
     realtime_applied,
     take_stop_signals,
@@ -53,9 +54,6 @@ MAX_DOMAIN_ID = 232
 """Largest ROS_DOMAIN_ID whose DDS ports fit in 16 bits."""
 
 
-LAND_TIMEOUT = 30.0
-"""Seconds derg_run waits for crazyflie_bridge's drones to land at the scenario's end (from
-2.5 m at the bridge's default 0.3 m/s: 8.3 s)."""
 STARTUP_TIMEOUT = 300.0
 """Seconds a node may take to log that it is ready (or the player that it is playing): a
 first start without numba's cache compiles its tick before ready, up to a minute a node
@@ -217,29 +215,6 @@ def fly(flight: Flight, graph: Graph, listener: StatusListener, nodes: list,
                   'will exit 1', file=sys.stderr)
     if 'crazyflie_bridge' in graph.pids() and 'crazyflie_bridge' not in flight.ended_early:
         land_crazyflies(listener, graph)
-
-
-def land_crazyflies(listener: StatusListener, graph: Graph) -> None:
-    """At the scenario's end, land every drone of crazyflie_bridge (its ``~/land``) and wait
-    until it says ``landed`` (:data:`LAND_TIMEOUT`), so that the stop that follows (an
-    emergency stop) finds them on the floor."""
-    from std_srvs.srv import Trigger
-
-    client = listener.node.create_client(Trigger, '/crazyflie_bridge/land')
-    try:
-        if not client.wait_for_service(timeout_sec=5.0):
-            print('derg_run: crazyflie_bridge offers no land service; stopping the drones '
-                  'where they are', file=sys.stderr)
-            return
-        client.call_async(Trigger.Request())
-        print('derg_run: landing the Crazyflies', flush=True)
-        listener.wait_for('landed', {'crazyflie_bridge': graph.pids()['crazyflie_bridge']},
-                          LAND_TIMEOUT, graph.failed)
-        print('derg_run: every Crazyflie landed', flush=True)
-    except RuntimeError as exc:
-        print(f'derg_run: {exc}; stopping the drones where they are', file=sys.stderr)
-    finally:
-        listener.node.destroy_client(client)
 
 
 def stop_graph(graph: Graph, listener: StatusListener | None, flight: Flight) -> dict:

@@ -1,7 +1,8 @@
 """The processes of a derg_run graph: their environment (domain, discovery, the Fast DDS
 profile), each node started as a child in derg_run's process group that stops with it, the
-stop signals, and what the status topic says of them once stopped (real-time scheduling,
-doubled sources, unclean stops).
+stop signals, what the status topic says of them once stopped (real-time scheduling,
+doubled sources, unclean stops), and the landing of crazyflie_bridge's drones at the
+scenario's end.
 """
 
 from __future__ import annotations
@@ -202,3 +203,31 @@ def take_stop_signals() -> None:
     parent left SIGINT ignored (a shell's background job): either one stops the graph."""
     signal.signal(signal.SIGINT, signal.default_int_handler)
     signal.signal(signal.SIGTERM, _terminated)
+
+
+LAND_TIMEOUT = 30.0
+"""Seconds derg_run waits for crazyflie_bridge's drones to land at the scenario's end (from
+2.5 m at the bridge's default 0.3 m/s: 8.3 s)."""
+
+
+def land_crazyflies(listener: StatusListener, graph: Graph) -> None:
+    """At the scenario's end, land every drone of crazyflie_bridge (its ``~/land``) and wait
+    until it says ``landed`` (:data:`LAND_TIMEOUT`), so that the stop that follows (an
+    emergency stop) finds them on the floor."""
+    from std_srvs.srv import Trigger
+
+    client = listener.node.create_client(Trigger, '/crazyflie_bridge/land')
+    try:
+        if not client.wait_for_service(timeout_sec=5.0):
+            print('derg_run: crazyflie_bridge offers no land service; stopping the drones '
+                  'where they are', file=sys.stderr)
+            return
+        client.call_async(Trigger.Request())
+        print('derg_run: landing the Crazyflies', flush=True)
+        listener.wait_for('landed', {'crazyflie_bridge': graph.pids()['crazyflie_bridge']},
+                          LAND_TIMEOUT, graph.failed)
+        print('derg_run: every Crazyflie landed', flush=True)
+    except RuntimeError as exc:
+        print(f'derg_run: {exc}; stopping the drones where they are', file=sys.stderr)
+    finally:
+        listener.node.destroy_client(client)

@@ -52,12 +52,14 @@ class TickThread(threading.Thread):
     main thread). The tick itself counts steps, catch-ups and misses
     (:class:`~derg_ros.runtime.pacing.FixedRateClock`), as it did under a timer. A deadline
     already past when the previous tick ends is not chased: the next one is the next in
-    the future. An exception in the tick ends the loop and :meth:`join_and_raise` raises
-    it in the main thread (the node then exits 1, as from a timer callback)."""
+    the future (``chase`` > 0: up to that many past deadlines still get their tick, late,
+    before the rest are skipped: a radio loop whose every setpoint counts). An exception in
+    the tick ends the loop and :meth:`join_and_raise` raises it in the main thread (the
+    node then exits 1, as from a timer callback)."""
 
-    def __init__(self, tick: Callable[[], None], period: float) -> None:
+    def __init__(self, tick: Callable[[], None], period: float, *, chase: int = 0) -> None:
         super().__init__(name='tick', daemon=True)
-        self.tick, self.period = tick, float(period)
+        self.tick, self.period, self.chase = tick, float(period), int(chase)
         self.stopping = threading.Event()
         self.error: BaseException | None = None
 
@@ -73,7 +75,9 @@ class TickThread(threading.Thread):
                 deadline += period
                 late = monotonic() - deadline
                 if late > 0:                   # past deadlines are the clock's to catch up
-                    deadline += (int(late / period) + 1) * period
+                    missed = int(late / period) + 1
+                    if missed > self.chase:     # beyond the chase: skipped
+                        deadline += (missed - self.chase) * period
         except BaseException as exc:           # noqa: BLE001 - handed to the main thread
             self.error = exc
 
