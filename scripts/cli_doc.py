@@ -26,6 +26,7 @@ TOOLS = (
     ('derg_fuzz', 'derg_ros.tools.fuzz'),
     ('derg_run', 'derg_ros.nodes.derg_run'),
     ('derg_warm', 'derg_ros.nodes.warm'),
+    ('derg_virtual_cf', 'derg_ros.crazyflie.virtual'),
     ('derg_goal', 'derg_ros.nodes.derg_goal'),
     ('wand_teleop', 'derg_ros.nodes.wand_teleop'),
     ('python -m derg_ros.tools.reproduce', 'derg_ros.tools.reproduce'),

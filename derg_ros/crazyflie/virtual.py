@@ -246,8 +246,8 @@ def parse_cut(text: str) -> tuple[str, tuple[float, float]]:
     return name, window
 
 
-def main(argv: list[str] | None = None) -> int:
-    """``derg_virtual_cf``: serve a ``crazyflies.yaml``'s UDP drones until Ctrl-C."""
+def build_parser() -> argparse.ArgumentParser:
+    """``derg_virtual_cf``'s options (docs/cli.md)."""
     parser = argparse.ArgumentParser(prog='derg_virtual_cf', description=__doc__.split(
         '\n')[0])
     parser.add_argument('--swarm', required=True, help="Crazyswarm2's crazyflies.yaml (path or "
@@ -264,6 +264,12 @@ def main(argv: list[str] | None = None) -> int:
                         help='stop after this long [s]')
     parser.add_argument('--report', help='write what the fleet flew here as JSON at the end '
                         '(minima, collisions, packets)')
+    return parser
+
+
+def main(argv: list[str] | None = None) -> int:
+    """``derg_virtual_cf``: serve a ``crazyflies.yaml``'s UDP drones until Ctrl-C."""
+    parser = build_parser()
     args = parser.parse_args(argv)
     try:
         scenario = load_scenario(resolve_config(args.scenario))
