@@ -553,21 +553,37 @@ def test_the_bridge_takes_off_then_flies_each_agents_pv_and_stops_on_the_service
 @pytest.mark.ros
 @pytest.mark.slow
 def test_a_cut_link_stops_every_drones_odometry_so_every_agent_holds(ros, fleet):
+    """Every agent holds within one radio timeout of the cut: an agent holds once its
+    odometry is ``odom_timeout`` old (derg_agent's rule), so the bound is met when the last
+    odometry the bridge publishes for any drone comes within the radio timeout less
+    ``odom_timeout`` of the cut (the default link timeout is chosen for it)."""
+    from derg_ros.runtime.agent import ODOM_TIMEOUT
+
+    class Timed:
+        def __init__(self):
+            self.sent, self.at = [], []
+
+        def publish(self, data):
+            self.sent.append(data)
+            self.at.append(time.monotonic())
+
     bridge = make_bridge(fleet.swarm_file)
+    bridge.odom_pub = [Timed() for _ in bridge.ids]
     try:
         assert wait_for(lambda: all(len(c.sent) > 5 for c in bridge.odom_pub), 3.0)
         fleet.cuts['cf1'] = (fleet.t, 0.3)                 # back within the 0.5 s
         cut = time.monotonic()
         assert wait_for(lambda: bridge.supervisor.phase == 'holding', 1.0)
-        detected = time.monotonic() - cut
         counts = [len(c.sent) for c in bridge.odom_pub]
         time.sleep(0.1)
         assert [len(c.sent) for c in bridge.odom_pub] == counts   # no odometry to any agent
+        holds = [max([t for t in c.at if t <= cut + 0.25], default=cut) - cut + ODOM_TIMEOUT
+                 for c in bridge.odom_pub]
+        print('hold starts after the cut [s]:', [round(h, 4) for h in holds])
+        assert max(holds) <= FIG13.radio.timeout + 0.02, holds   # 20 ms: this machine
         assert fleet.firmware[1].motors_on                  # cf2 keeps its setpoint
         assert wait_for(lambda: bridge.supervisor.phase == 'flying', 2.0)     # link back
         assert wait_for(lambda: len(bridge.odom_pub[1].sent) > counts[1], 1.0)
-        # detection within the link timeout, a radio period and this machine's scheduling
-        assert detected < bridge.supervisor.link_timeout + 0.25
         fleet.cuts['cf1'] = (fleet.t, 1e9)                 # now for good
         assert wait_for(lambda: bridge.supervisor.drones[0].state == 'lost', 2.0)
         time.sleep(0.2)

@@ -25,6 +25,7 @@ from derg_ros.nodes.parameters import (
     resolve_config,
 )
 from derg_ros.radio.link import POLICIES
+from derg_ros.runtime.agent import ODOM_TIMEOUT
 
 MODES = ('goal', 'teleop')
 """derg_agent's ``mode``: follow /cf{i}/goal, or the wand in formation."""
@@ -104,7 +105,7 @@ def declare_agent_parameters(node: Node, scenario: Scenario, spec: AgentSpec
     node.declare_parameter('policy', scenario.radio.policy,
                            describe('distributed (share p^v) | decentralized (share p)',
                                     choices=POLICIES))
-    node.declare_parameter('odom_timeout', 0.05,
+    node.declare_parameter('odom_timeout', ODOM_TIMEOUT,
                            describe('odometry older than this holds p^v [s]', 0.001, 10.0))
     node.declare_parameter('neighbour_timeout', scenario.radio.timeout,
                            describe('silent neighbour in range: hold after [s]', 0.001,

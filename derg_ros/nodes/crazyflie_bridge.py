@@ -52,13 +52,15 @@ from derg_ros.nodes.streams import (
     reference_guard,
 )
 from derg_ros.nodes.tick_thread import TICK_SWITCH_INTERVAL, TickThread
+from derg_ros.radio.link import RadioParams
+from derg_ros.runtime.agent import ODOM_TIMEOUT
 
 TAKEOFF_MARGIN = 10.0
 """[s] Added to the take-off's distance over its speed before a take-off is refused."""
 PV_AGES = 200_000
 """p^v ages kept for the teardown's figures (the most recent ones)."""
-LINK_TIMEOUT = 0.04
-"""[s] The default ``link_timeout``: the scenarios' radio timeout (0.1 s) less an agent's
+LINK_TIMEOUT = round(RadioParams().timeout - ODOM_TIMEOUT - 1.0 / RadioParams().rate, 6)
+"""[s] The default ``link_timeout`` (0.04 s): the radio timeout (0.1 s) less an agent's
 odometry timeout (0.05 s) and one radio period (0.01 s), so that every agent holds within
 one radio timeout of a drone's last state."""
 RADIO_CHASE = 3

@@ -75,6 +75,10 @@ def odometry_refusal(x: np.ndarray, stamp: float, now: float, tolerance: float) 
     return ODOMETRY_ACCEPTED
 
 
+ODOM_TIMEOUT = 0.05
+"""[s] Odometry older than this holds v: derg_agent's ``odom_timeout`` by default."""
+
+
 @dataclass(frozen=True)
 class AgentSettings:
     """What one agent needs besides its governor."""
@@ -82,7 +86,7 @@ class AgentSettings:
     agent_id: int
     world: World
     radio: RadioParams = RadioParams()
-    odom_timeout: float = 0.05
+    odom_timeout: float = ODOM_TIMEOUT
     """Odometry older than this [s] holds v."""
     offset: np.ndarray | None = None
     """Formation offset from the wand [m; world] in teleop mode, (3,); None: goal mode."""
