@@ -347,6 +347,19 @@ def connected(uri: str):
     return SyncCrazyflie(uri, cf=Crazyflie(rw_cache=None))
 
 
+def start_log(cf, name: str, variables, period_ms: int, sink) -> None:
+    """A cflib log block of ``variables`` at ``period_ms``, each packet's values to
+    ``sink``."""
+    from cflib.crazyflie.log import LogConfig
+
+    config = LogConfig(name, period_in_ms=period_ms)
+    for var, kind in variables:
+        config.add_variable(var, kind)
+    config.data_received_cb.add_callback(lambda ts, data, c: sink(data))
+    cf.log.add_config(config)
+    config.start()
+
+
 def wait_for(condition, timeout: float = 5.0) -> bool:
     deadline = time.monotonic() + timeout
     while time.monotonic() < deadline:
@@ -367,17 +380,10 @@ def test_cflib_connects_and_reads_the_tocs_and_the_on_board_gains(fleet):
 
 
 def test_logged_state_and_position_setpoints_fly_the_virtual_drone(fleet):
-    from cflib.crazyflie.log import LogConfig
-
     got: list[dict] = []
     with connected(fleet.uris[0]) as scf:
         cf = scf.cf
-        config = LogConfig('state', period_in_ms=10)
-        for name, kind in STATE_LOG:
-            config.add_variable(name, kind)
-        config.data_received_cb.add_callback(lambda ts, data, c: got.append(data))
-        cf.log.add_config(config)
-        config.start()
+        start_log(cf, 'state', STATE_LOG, 10, got.append)
         assert wait_for(lambda: len(got) > 5)
         assert state_of_log(got[-1])[2] == 0.0                 # on the floor, not armed
         target = [-1.2, -0.9, 0.6]
@@ -433,17 +439,10 @@ def test_a_cut_link_answers_nothing(fleet):
 
 @pytest.mark.parametrize('fleet', [{'battery': 3.6, 'drain': 0.5}], indirect=True)
 def test_the_battery_drains_in_flight_only(fleet):
-    from cflib.crazyflie.log import LogConfig
-
     got: list[float] = []
     with connected(fleet.uris[0]) as scf:
         cf = scf.cf
-        config = LogConfig('status', period_in_ms=100)
-        for name, kind in STATUS_LOG:
-            config.add_variable(name, kind)
-        config.data_received_cb.add_callback(lambda ts, data, c: got.append(data['pm.vbat']))
-        cf.log.add_config(config)
-        config.start()
+        start_log(cf, 'status', STATUS_LOG, 100, lambda data: got.append(data['pm.vbat']))
         time.sleep(0.5)
         assert got and got[-1] == pytest.approx(3.6)           # on the floor: no drain
         cf.supervisor.send_arming_request(True)
@@ -469,14 +468,6 @@ def test_the_fleet_reports_what_it_flew():
 
 
 # ------------------------------------------------------------------ crazyflie_bridge
-@pytest.fixture
-def ros():
-    import rclpy
-    rclpy.init()
-    yield
-    rclpy.try_shutdown()
-
-
 def make_bridge(swarm_file: Path, **params):
     """crazyflie_bridge in-process on fig13 (it connects, checks and takes off in its
     constructor), its odometry captured and its p^v readers handed in."""
