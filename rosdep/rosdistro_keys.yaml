@@ -21,4 +21,5 @@ absent:        # looked for in the same file, not there
   - mcap-ros2-support-pip
 # ROS 2 Jazzy packages (keys resolved from the distribution itself, ros-jazzy-*)
 jazzy_packages: [rclpy, geometry_msgs, nav_msgs, std_msgs, visualization_msgs,
-                 diagnostic_msgs, rcl_interfaces, ament_index_python, launch, launch_ros]
+                 diagnostic_msgs, std_srvs, rcl_interfaces, ament_index_python, launch,
+                 launch_ros]
