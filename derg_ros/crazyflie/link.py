@@ -6,6 +6,7 @@ package that imports cflib (``pip install 'derg_ros[crazyflie]'``), and only whe
 
 from __future__ import annotations
 
+import logging
 import math
 import threading
 import time
@@ -39,6 +40,9 @@ def import_cflib() -> Any:
         raise ImportError("crazyflie_bridge needs cflib: pip install 'derg_ros[crazyflie]' "
                           f'({exc})') from None
     cflib.crtp.init_drivers()
+    # the bridge keeps no TOC cache (rw_cache=None: each connect reads the TOCs anew), which
+    # cflib's cache warns about at every connect
+    logging.getLogger('cflib.crazyflie.toccache').setLevel(logging.ERROR)
     return cflib
 
 
