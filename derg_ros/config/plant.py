@@ -37,7 +37,9 @@ from derg_ros.core.identified_plant import (
     PLANT_U_MAX,
     PLANT_U_MIN,
     PLANT_VOLT2RPM,
+    identified_rk4_step,
 )
+from derg_ros.core.model import rk4_step
 from derg_ros.core.params import VehicleParams
 
 PAPER_PLANT = 'paper'
@@ -82,6 +84,19 @@ class IdentifiedPlant:
         c = self.constants
         return speed_of_thrust(c[PLANT_RPM2THRUST:PLANT_RPM2THRUST + 3],
                                c[PLANT_MASS] * c[PLANT_GRAVITY] / 4.0)
+
+
+def flown_rk4_step(x: np.ndarray, voltages: np.ndarray, dt: float, *, vehicle: VehicleParams,
+                   mixer: np.ndarray, plant: IdentifiedPlant | None,
+                   rotors: np.ndarray) -> np.ndarray:
+    """One RK4 step of ``dt`` [s] of the vehicles flown, states x (N, 12) under commanded
+    ``voltages`` (N, 4): the paper's model (``vehicle``, ``mixer``; ``plant`` None) or the
+    identified ``plant``, whose rotor speeds ``rotors`` (N, 4) [rpm] are updated in place
+    (sim_world's and the virtual Crazyflies' physics)."""
+    if plant is None:
+        return rk4_step(x, voltages, dt, vehicle, mixer)
+    return identified_rk4_step(x, rotors, voltages, dt, plant.constants,
+                               rotor_lag=plant.rotor_lag)
 
 
 def rotor_start(plant: IdentifiedPlant | None) -> float:

@@ -49,14 +49,16 @@ def import_cflib() -> Any:
 class DroneLink:
     """One :class:`~derg_ros.crazyflie.swarm_config.Drone` through cflib."""
 
-    def __init__(self, drone: Drone, *, on_state: StateCallback, on_status: StatusCallback,
-                 on_lost: Callable[[str], None]) -> None:
+    def __init__(self, drone: Drone, *, on_lost: Callable[[str], None]) -> None:
         import_cflib()
         from cflib.crazyflie import Crazyflie
 
         self.drone = drone
         self.cf = Crazyflie(rw_cache=None)
-        self.on_state, self.on_status, self.on_lost = on_state, on_status, on_lost
+        self.on_lost = on_lost
+        self.on_state: StateCallback | None = None
+        self.on_status: StatusCallback | None = None
+        """Set by :meth:`start_logs`."""
         self.connected = threading.Event()
         self.failure: str | None = None
         self.latency_ms = math.nan
@@ -107,9 +109,11 @@ class DroneLink:
             self.cf.param.set_value(name, value)
         return missing
 
-    def start_logs(self, *, rate: float) -> None:
-        """The state block at ``rate`` [Hz] and the status block at
-        :data:`~derg_ros.crazyflie.onboard.STATUS_RATE`."""
+    def start_logs(self, *, rate: float, on_state: StateCallback,
+                   on_status: StatusCallback) -> None:
+        """The state block at ``rate`` [Hz], each to ``on_state``, and the status block at
+        :data:`~derg_ros.crazyflie.onboard.STATUS_RATE`, each to ``on_status``."""
+        self.on_state, self.on_status = on_state, on_status
         from cflib.crazyflie.log import LogConfig
 
         for name, variables, hz, callback in (('derg_state', STATE_LOG, rate, self._state),
@@ -168,8 +172,7 @@ def connect_links(drones: list[Drone], *, timeout: float,
                                                                   list[tuple[Drone, str]]]:
     """Each drone's :class:`DroneLink`, connected in parallel (cflib's set-up of one takes
     about two seconds): (the links that connected, [(drone, why) of each that did not])."""
-    links = [DroneLink(d, on_state=lambda x, at: None, on_status=lambda v, at: None,
-                       on_lost=lambda msg, d=d: on_lost(d, msg)) for d in drones]
+    links = [DroneLink(d, on_lost=lambda msg, d=d: on_lost(d, msg)) for d in drones]
     results: dict[int, str | None] = {}
 
     def connect(k: int) -> None:

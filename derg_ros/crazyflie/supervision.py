@@ -102,7 +102,7 @@ class FleetSupervisor:
         """Drone k's state at ``at`` [s]; whether its agent may see it as odometry."""
         d = self.drones[k]
         d.x, d.x_at = x, at
-        return self.phase == 'flying' and d.state == 'flying'
+        return self.odometry_allowed(k)
 
     def on_battery(self, k: int, vbat: float, at: float) -> None:
         """A status sample of drone k: the battery rules."""
@@ -222,6 +222,16 @@ class FleetSupervisor:
         d.setpoint[2] = max(0.0, d.setpoint[2] - self.land_speed * self.period)
         if d.setpoint[2] <= 0.0 and d.x is not None and d.x[2] < FLOOR:
             self._set(k, 'stopped', 'landed')
+
+    def states(self) -> np.ndarray:
+        """Every drone's last 12-state (N, 12) (NaN rows: none yet)."""
+        return np.array([np.full(12, np.nan) if d.x is None else d.x for d in self.drones])
+
+    @property
+    def landed(self) -> bool:
+        """Every drone down after :meth:`land_all` (stopped, or lost on the way)."""
+        return self.phase == 'landing' and all(d.state in ('stopped', 'lost')
+                                               for d in self.drones)
 
     def odometry_allowed(self, k: int) -> bool:
         """Whether drone k's agent may see its odometry now."""

@@ -45,12 +45,17 @@ from pathlib import Path
 import numpy as np
 
 from derg_ros.config.files import resolve_config
-from derg_ros.config.plant import PAPER_PLANT, PLANT_HELP, parse_plant, rotor_start
+from derg_ros.config.plant import (
+    PAPER_PLANT,
+    PLANT_HELP,
+    flown_rk4_step,
+    parse_plant,
+    rotor_start,
+)
 from derg_ros.config.scenario import load_scenario
 from derg_ros.core.checks import ConfigError
 from derg_ros.core.control import pre_stabilizing_control
-from derg_ros.core.identified_plant import identified_rk4_step
-from derg_ros.core.model import ATT, OMEGA, VEL, hover_state, rk4_step
+from derg_ros.core.model import ATT, OMEGA, VEL, hover_state
 from derg_ros.core.params import ControlGains, VehicleParams
 from derg_ros.core.verdicts import collided
 from derg_ros.core.world import World, clearance_minima_into, pack_world
@@ -84,6 +89,8 @@ class VirtualFleet:
         self.firmware = [VirtualFirmware(name=d.name, vehicle=vehicle, gains=gains,
                                          battery=battery, drain=drain) for d in drones]
         self.x = hover_state(np.array([d.initial_position for d in drones]))
+        for f, x in zip(self.firmware, self.x):
+            f.x = x                          # what it logs; each step hands it the new one
         self.rotors = np.full((len(drones), 4), rotor_start(self.plant))
         self.cuts = dict(cuts or {})
         """name -> (start, length) [s; fleet clock] of a cut link (nothing in or out)."""
@@ -113,11 +120,8 @@ class VirtualFleet:
         x = self.x.copy()
         u = pre_stabilizing_control(x, np.hstack([x[:, :3], x[:, 5:6]]),
                                     self.firmware[0].controller).voltages
-        if self.plant is None:
-            rk4_step(x, u, DT, self.vehicle, self.firmware[0].controller.mixer)
-        else:
-            identified_rk4_step(x, self.rotors.copy(), u, DT, self.plant.constants,
-                                rotor_lag=self.plant.rotor_lag)
+        flown_rk4_step(x, u, DT, vehicle=self.vehicle, mixer=self.firmware[0].controller.mixer,
+                       plant=self.plant, rotors=self.rotors.copy())
         floor_contact(x, resting=np.ones(len(x), dtype=bool))
         clearance_minima_into(x, self.walls, self.obstacles, self.vehicle.radius,
                               self.cylinder, np.empty(3))
@@ -163,9 +167,8 @@ class VirtualFleet:
     def step(self) -> None:
         """One physics step of every drone, then each one's logs that fell due."""
         fw = self.firmware
-        for f, x in zip(fw, self.x):
+        for f in fw:
             f.watchdog(self.t)
-            f.x = x
         u = np.zeros((len(fw), 4))
         groups: dict[int, list[int]] = {}
         for k, f in enumerate(fw):
@@ -174,11 +177,8 @@ class VirtualFleet:
         for rows in groups.values():
             v = np.array([fw[k].setpoint for k in rows])
             u[rows] = pre_stabilizing_control(self.x[rows], v, fw[rows[0]].controller).voltages
-        if self.plant is None:
-            x = rk4_step(self.x, u, DT, self.vehicle, fw[0].controller.mixer)
-        else:
-            x = identified_rk4_step(self.x, self.rotors, u, DT, self.plant.constants,
-                                    rotor_lag=self.plant.rotor_lag)
+        x = flown_rk4_step(self.x, u, DT, vehicle=self.vehicle, mixer=fw[0].controller.mixer,
+                           plant=self.plant, rotors=self.rotors)
         self.x = floor_contact(x, resting=np.array([not f.motors_on for f in fw]))
         clearance_minima_into(self.x, self.walls, self.obstacles, self.vehicle.radius,
                               self.cylinder, self.instant)

@@ -95,10 +95,8 @@ class CrazyflieBridge(BridgeIO, PollingNode):
             radio_period=self.radio_period)
         self.lock = threading.Lock()
         """Held by cflib's threads (states, batteries) and the tick (commands)."""
-        self.x = np.full((len(self.drones), 12), np.nan)
-        """[SI; world, body rates] Each drone's last state (NaN: none yet)."""
         self.guard = reference_guard(starts[:, :3], self.now_s(), scenario,
-                                     self.governor, lambda: self.x)
+                                     self.governor, self.supervisor.states)
         self.make_streams()
         self.counted = ([0] * len(self.drones), [0] * len(self.drones), time.monotonic())
         self.flying_since: float | None = None
@@ -108,9 +106,9 @@ class CrazyflieBridge(BridgeIO, PollingNode):
         """[s] How old each accepted p^v was when the tick took it (its stamp to the take)."""
         self.compile_kernels()
         for k, link in enumerate(self.links):
-            link.on_state = lambda x, at, k=k: self.on_state(k, x, at)
-            link.on_status = lambda values, at, k=k: self.on_status(k, values, at)
-            link.start_logs(rate=scenario.radio.rate)
+            link.start_logs(rate=scenario.radio.rate,
+                            on_state=lambda x, at, k=k: self.on_state(k, x, at),
+                            on_status=lambda values, at, k=k: self.on_status(k, values, at))
             link.arm()
         self.get_logger().info(f'{len(self.links)} Crazyflies {self.names} connected and '
                                'armed; taking off to their start poses')
@@ -243,7 +241,6 @@ class CrazyflieBridge(BridgeIO, PollingNode):
     def on_state(self, k: int, x: np.ndarray, at: float) -> None:
         """A state block of drone k: kept, and published as odometry when allowed."""
         with self.lock:
-            self.x[k] = x
             self.states_in[k] += 1
             allowed = self.supervisor.on_state(k, x, at)
         if allowed and self.context.ok():         # none after the shutdown began
@@ -279,8 +276,7 @@ class CrazyflieBridge(BridgeIO, PollingNode):
             commands = self.supervisor.commands(now)
             events, self.supervisor.events = self.supervisor.events, []
             flying = self.supervisor.phase == 'flying'
-            landed = self.supervisor.phase == 'landing' and all(
-                d.state in ('stopped', 'lost') for d in self.supervisor.drones)
+            landed = self.supervisor.landed
         if flying and self.flying_since is None:
             self.flying_since = time.monotonic()
             self.flying_sent = [link.sent for link in self.links]

@@ -113,6 +113,6 @@ class BridgeIO:
                  for d in self.supervisor.drones]
         guard = reference_guard(np.array([d.start[:3] for d in self.supervisor.drones]),
                                 self.now_s(), self.scenario, self.governor,
-                                lambda: self.x)
+                                self.supervisor.states)
         guarded_newest(taken, lambda _k, data: decode_reference(data, self.pv_codec), guard,
                        self.now_s(), self.log, 'p^v', self.names)

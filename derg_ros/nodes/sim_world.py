@@ -49,11 +49,16 @@ from derg_msgs_py.stream_codecs import (
     odometry_values,
     reference_values,
 )
-from derg_ros.config.plant import PAPER_PLANT, PLANT_HELP, parse_plant, rotor_start
+from derg_ros.config.plant import (
+    PAPER_PLANT,
+    PLANT_HELP,
+    flown_rk4_step,
+    parse_plant,
+    rotor_start,
+)
 from derg_ros.config.scenario import Scenario, load_scenario
 from derg_ros.core.control import Controller, pre_stabilizing_control
-from derg_ros.core.identified_plant import identified_rk4_step
-from derg_ros.core.model import ATT, POS, hover_state, rk4_step, vehicle_vector
+from derg_ros.core.model import ATT, POS, hover_state, vehicle_vector
 from derg_ros.core.plausibility import STATE_OUTSIDE, ReferenceGuard
 from derg_ros.core.reanchor import outside_certified_set
 from derg_ros.core.world import clearance_minima_into, pack_world
@@ -257,11 +262,8 @@ class SimWorld(PollingNode):
         minima into ``instant`` (3,). An identified plant's rotor speeds ``rotors`` (N, 4)
         [rpm] are updated in place."""
         u = pre_stabilizing_control(x, v, self.controller).voltages
-        if self.plant is None:
-            x = rk4_step(x, u, self.dt, self.vehicle, self.controller.mixer)
-        else:
-            x = identified_rk4_step(x, rotors, u, self.dt, self.plant.constants,
-                                    rotor_lag=self.plant.rotor_lag)
+        x = flown_rk4_step(x, u, self.dt, vehicle=self.vehicle, mixer=self.controller.mixer,
+                           plant=self.plant, rotors=rotors)
         if self.clearance_pub is not None:
             clearance_minima_into(x, self.walls, self.obstacles, self.vehicle.radius,
                                   self.cylinder, instant)
