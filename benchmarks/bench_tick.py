@@ -75,7 +75,11 @@ def fly(scenario_path: Path, seconds: float, layout: str, cold_mb: float = 0.0
     from derg_ros.core import governor
     from derg_ros.core.control import Controller, pre_stabilizing_control
     from derg_ros.core.model import hover_state, rk4_step
-    from derg_ros.nodes.derg_agent import AgentNode, compile_tick, tick_agents
+    from derg_ros.nodes.derg_agent import AgentNode
+    try:                              # where the tick lives (older code: derg_agent)
+        from derg_ros.nodes.agent_tick import compile_tick, tick_agents
+    except ImportError:
+        from derg_ros.nodes.derg_agent import compile_tick, tick_agents
     from derg_ros.nodes.streams import HandedStream
     from derg_ros.runtime.agent_step import PaddedTables
     from derg_ros.runtime.pacing import FixedRateClock

@@ -151,7 +151,7 @@ class SwarmLoop:
         from derg_msgs_py.stream_codecs import decode_reference
         from derg_ros.core.control import pre_stabilizing_control
         from derg_ros.core.model import rk4_step
-        from derg_ros.nodes.derg_agent import tick_agents
+        from derg_ros.nodes.agent_tick import tick_agents
 
         for _ in range(int(round(seconds / self.dt))):
             self.clock.t += self.dt

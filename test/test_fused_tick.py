@@ -305,7 +305,7 @@ def test_the_swarms_fused_tick_publishes_what_the_python_path_publishes(ros):
     the same nine on the Python path, on the same inputs; each agent meets the unusual
     inputs of :func:`case_at` at its own times (so that most ticks have one agent that
     takes the whole batch to the Python path and the rest are fused)."""
-    from derg_ros.nodes.derg_agent import tick_agents
+    from derg_ros.nodes.agent_tick import tick_agents
     from derg_ros.nodes.fused_tick import FusedTick
     from derg_ros.runtime.agent import HOLD_NEIGHBOURS, HOLD_RADIO_QUIET
     from derg_ros.runtime.agent_step import PaddedTables

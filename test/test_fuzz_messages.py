@@ -30,7 +30,7 @@ from derg_msgs_py.codecs import neighbours_message, pose_from_reference
 from derg_msgs_py.stream_codecs import odometry_values, reference_values
 from derg_ros.core.model import hover_state
 from derg_ros.core.plausibility import CLOCK_TOLERANCE
-from derg_ros.nodes.derg_agent import tick_agents
+from derg_ros.nodes.agent_tick import tick_agents
 from derg_ros.runtime.agent import HOLD_NONE
 from derg_ros.runtime.pacing import FixedRateClock
 

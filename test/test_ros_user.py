@@ -452,7 +452,8 @@ def test_diagnostics_are_readable_without_the_docs(ros):
 
     from derg_msgs_py.codecs import DIAGNOSTIC_FIELDS, diagnostics_message
     from derg_ros.core.model import hover_state
-    from derg_ros.nodes.derg_agent import AgentNode, tick_agents
+    from derg_ros.nodes.agent_tick import tick_agents
+    from derg_ros.nodes.derg_agent import AgentNode
     from derg_ros.runtime.pacing import FixedRateClock
     label = diagnostics_message({}).layout.dim[0].label
     assert all(f in label for f in DIAGNOSTIC_FIELDS), label

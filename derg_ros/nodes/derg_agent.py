@@ -19,14 +19,12 @@ from __future__ import annotations
 
 import math
 import sys
-from collections.abc import Sequence
 
 import numpy as np
 from diagnostic_msgs.msg import DiagnosticArray
 from geometry_msgs.msg import PoseStamped
 from nav_msgs.msg import Odometry
 from rclpy.node import Node
-from rclpy.serialization import serialize_message
 from std_msgs.msg import Float64MultiArray
 
 from derg_msgs_py import (
@@ -42,13 +40,6 @@ from derg_msgs_py import (
     agent_namespace,
     body_frame,
 )
-from derg_msgs_py.codecs import (
-    DIAGNOSTIC_FIELDS,
-    neighbours_from_message,
-    neighbours_message,
-    pose_from_reference,
-    reference_from_pose,
-)
 from derg_msgs_py.fixed_layout import diagnostics_codec, odometry_codec, pose_codec
 from derg_msgs_py.qos import (
     DIAGNOSTICS_QOS,
@@ -57,11 +48,10 @@ from derg_msgs_py.qos import (
     STATE_QOS,
     WAND_QOS,
 )
-from derg_msgs_py.stream_codecs import decode_odometry, encode_reference, odometry_values
+from derg_msgs_py.stream_codecs import encode_reference
 from derg_ros.config.scenario import Scenario, check_scenario_admissible
 from derg_ros.core.checks import ConfigError
 from derg_ros.core.governor_constants import Governor, certificate_warning
-from derg_ros.core.model import hover_state
 from derg_ros.design.store import designed_governor
 from derg_ros.nodes.agent_identity import (
     declare_agent_parameters,
@@ -69,7 +59,8 @@ from derg_ros.nodes.agent_identity import (
     requested_agent_id,
 )
 from derg_ros.nodes.agent_io import STATUS_PERIOD, AgentIO, silent_neighbour
-from derg_ros.nodes.fused_tick import FusedTick, compile_fused_tick
+from derg_ros.nodes.agent_tick import compile_tick, tick_agents, tick_direct
+from derg_ros.nodes.fused_tick import FusedTick
 from derg_ros.nodes.lifecycle import run_node
 from derg_ros.nodes.parameters import (
     declare_pacing,
@@ -77,11 +68,11 @@ from derg_ros.nodes.parameters import (
     refuse_unknown_parameters,
     report_pacing,
 )
+from derg_ros.nodes.rcl_direct import DirectIO
 from derg_ros.nodes.streams import CauseLog, PolledStream, PollingNode
 from derg_ros.radio.link import RadioParams, ticks_per_packet
 from derg_ros.runtime.agent import HOLD_REASONS, AgentRuntime, AgentSettings
-from derg_ros.runtime.agent_step import PaddedTables, compile_step, step_agents
-from derg_ros.runtime.pacing import FixedRateClock
+from derg_ros.runtime.agent_step import PaddedTables
 
 AGENT_CATCH_UP = 2
 """Governor steps a late tick makes up at most (one Euler step of 2 dt): a tick up to 2 ms
@@ -90,61 +81,6 @@ HOLD_LOG_PERIOD = 1.0
 """Seconds between two hold / resumed lines at the most."""
 AGENT_CATCH_UP_MOST = 5
 """Largest ``max_catch_up`` an agent accepts (an Euler step of at most 10 ms)."""
-
-
-def tick_agents(agents: Sequence[AgentNode], clock: FixedRateClock, now: float, *,
-                padding: PaddedTables | None = None, fused: FusedTick | None = None) -> None:
-    """The 500 Hz tick of one agent (derg_agent) or all of them (derg_swarm): read each
-    odometry, one batched governor step covering the ticks due, publish each p^v.
-    ``padding``: the group's neighbour arrays, kept between ticks (:class:`PaddedTables`).
-    ``fused``: the group's :class:`~derg_ros.nodes.fused_tick.FusedTick`, which runs a
-    common tick in one compiled call (None, or an unusual tick: the Python path)."""
-    due = clock.due(now)
-    if due == 0:
-        return
-    for agent in agents:
-        agent.poll_inputs(now)
-        agent.apply_inputs(now)
-    if len(agents) == 1:                         # derg_agent: no lists built per agent
-        data = agents[0].odom.take()
-        datas, take_nows = [data], [agents[0].now_s() if data is not None else now]
-    else:
-        datas = [agent.odom.take() for agent in agents]
-        take_nows = [agent.now_s() if data is not None else now    # read after each take
-                     for agent, data in zip(agents, datas)]
-    if fused is not None and fused.step(datas, take_nows, now, due):
-        for i, agent in enumerate(agents):
-            agent.publish_tick(now, fused.message(i))
-        clock.done()
-        return
-    for agent, data, take_now in zip(agents, datas, take_nows):
-        agent.poll_odometry(data, take_now)
-    step_agents([agent.runtime for agent in agents], now, due, padding=padding)
-    for agent in agents:
-        agent.publish_tick(now)
-    clock.done()
-
-
-def compile_tick(agents: Sequence[AgentNode]) -> None:
-    """Every compiled function of :func:`tick_agents` called once before the node says
-    ready (:func:`~derg_ros.nodes.lifecycle.run_node`): each agent's codecs on a message at
-    rest at its start, then the core's calls (:func:`~derg_ros.runtime.agent_step.compile_step`) on
-    fresh runtimes; the agents themselves are untouched and nothing is published."""
-    for agent in agents:
-        x = hover_state(agent.starts[agent.agent_id])
-        decode_odometry(agent.odom_codec.encode(odometry_values(x), 0.0), agent.odom_codec)
-        others = [i for i in agent.starts if i != agent.agent_id]
-        width = 6 if agent.runtime.governor.reference_filter.shares_velocities else 3
-        points = np.zeros((len(others), width))
-        neighbours_from_message(serialize_message(neighbours_message(
-            np.array(others), np.zeros(len(others)), points)), velocities=width == 6)
-        v = np.array([*x[:3], 0.0])
-        reference_from_pose(pose_from_reference(v, 0.0))
-        encode_reference(agent.pv_codec, v, 0.0)
-        agent.diag_codec.encode(np.zeros(len(DIAGNOSTIC_FIELDS)))
-    compile_fused_tick([a.runtime for a in agents], odom_codecs=[a.odom_codec for a in agents],
-                       pv_codec=agents[0].pv_codec, positions=agents[0].starts)
-    compile_step([a.runtime for a in agents], positions=agents[0].starts)
 
 
 def warn_outside_certificate(node: Node, governor: Governor) -> None:
@@ -227,6 +163,8 @@ class AgentNode(AgentIO, PollingNode):
             [self.runtime], odom_codecs=[self.odom_codec], pv_codec=self.pv_codec,
             padding=self.padding) if own_timer else None
         """derg_agent's tick in one compiled call (None: a host's agent; its host fuses)."""
+        self.direct: DirectIO | None = None
+        """The rcl objects of :func:`tick_direct` (while the tick thread runs)."""
         if own_timer:
             self.tick_timer = self.create_timer(erg.dt, self.tick)
 
@@ -267,11 +205,33 @@ class AgentNode(AgentIO, PollingNode):
         compile_tick([self])
 
     def tick(self) -> None:
-        """Own-timer tick (:func:`tick_agents`)."""
-        tick_agents([self], self.clock, self.now_s(), padding=self.padding, fused=self.fused)
+        """Own-timer tick: :func:`tick_direct` on the tick thread, else :func:`tick_agents`."""
+        if self.direct is not None:
+            tick_direct(self, self.now_s())
+        else:
+            tick_agents([self], self.clock, self.now_s(), padding=self.padding,
+                        fused=self.fused)
 
-    def publish_tick(self, now: float, data: bytes | None = None) -> None:
-        """Publish p^v (``data``: its message, already encoded by the fused tick) and the
+    def go_direct(self) -> None:
+        """Before the tick thread's first tick: take the odometry and publish p^v from the
+        compiled tick (:func:`tick_direct`), unless the tick cannot be fused (ORCA) or the
+        node runs on simulated time."""
+        fused = self.fused
+        if fused is None or not fused.compiled or not self.odom.keep_one or (
+                self.get_parameter('use_sim_time').value):
+            return
+        self.direct = fused.direct_io(self.odom.sub, self.pv_pub, self.radio_pv_pub)
+
+    def leave_direct(self) -> None:
+        """After the tick thread's last tick: the rcl objects given back."""
+        direct, self.direct = self.direct, None
+        if direct is not None:
+            direct.close()
+
+    def publish_tick(self, now: float, data: bytes | None = None, *,
+                     sent: bool = False) -> None:
+        """Publish p^v (``data``: its message, already encoded by the fused tick; ``sent``:
+        already published by the compiled tick, with its radio copy) and the
         diagnostics; say so when waiting or holding."""
         rt = self.runtime
         if rt.v is None:
@@ -279,11 +239,12 @@ class AgentNode(AgentIO, PollingNode):
                 self.get_logger().info(f'waiting for odometry on {self.odom.topic}')
                 self.waiting_logged = True
             return
-        if data is None:
-            data = encode_reference(self.pv_codec, rt.v, now)
-        self.pv_pub.publish(data)
-        if self.ticks % self.radio_every == 0:           # the same bytes, for the radio
-            self.radio_pv_pub.publish(data)
+        if not sent:
+            if data is None:
+                data = encode_reference(self.pv_codec, rt.v, now)
+            self.pv_pub.publish(data)
+            if self.ticks % self.radio_every == 0:       # the same bytes, for the radio
+                self.radio_pv_pub.publish(data)
         if rt.hold_reason != self.last_hold:
             # a hold that flaps is logged at most once a second, but the last line logged
             # always tells the state it settled in

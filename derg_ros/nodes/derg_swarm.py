@@ -22,12 +22,11 @@ from derg_msgs_py import agent_namespace
 from derg_ros.config.scenario import load_scenario, scenario_with_filter
 from derg_ros.core.params import FILTERS
 from derg_ros.design.store import designed_governor
+from derg_ros.nodes.agent_tick import compile_tick, tick_agents
 from derg_ros.nodes.derg_agent import (
     AGENT_CATCH_UP,
     AGENT_CATCH_UP_MOST,
     AgentNode,
-    compile_tick,
-    tick_agents,
     warn_outside_certificate,
 )
 from derg_ros.nodes.fused_tick import FusedTick
@@ -107,12 +106,12 @@ class SwarmHost(GraphNode):
         self.get_logger().info(f'{len(self.agents)} agents in one process')
 
     def compile_tick(self) -> None:
-        """The hosted agents' :func:`~derg_ros.nodes.derg_agent.compile_tick`, batched as
+        """The hosted agents' :func:`~derg_ros.nodes.agent_tick.compile_tick`, batched as
         their tick is (before ready)."""
         compile_tick(self.agents)
 
     def tick(self) -> None:
-        """Every agent's tick at once (:func:`~derg_ros.nodes.derg_agent.tick_agents`)."""
+        """Every agent's tick at once (:func:`~derg_ros.nodes.agent_tick.tick_agents`)."""
         tick_agents(self.agents, self.clock, now_seconds(self), padding=self.padding,
                     fused=self.fused)
 

@@ -13,6 +13,27 @@ from derg_msgs_py.stream_codecs import encode_reference_into, odometry_state_int
 from derg_ros.core.compiled import inline_kernel, kernel
 from derg_ros.core.derg_step import OUT_V, governor_rows
 from derg_ros.core.reanchor import MISMATCH_LEVEL, sample_level
+from derg_ros.nodes.rcl_direct import (
+    ARRAY_BUFFER,
+    ARRAY_LENGTH,
+    CLOCK_REALTIME,
+    IO_CLOCK,
+    IO_COPY,
+    IO_INFO,
+    IO_PUBLISH,
+    IO_PV_MSG,
+    IO_PV_PUB,
+    IO_RADIO_PUB,
+    IO_RAW,
+    IO_SUB,
+    IO_TAKE,
+    IO_TAKEN,
+    IO_TIMESPEC,
+    RCL_RET_OK,
+    RCL_RET_SUBSCRIPTION_TAKE_FAILED,
+    c_call3,
+    c_call4,
+)
 from derg_ros.radio.receiver import HOLD_FLAG, QUIET_FLAG, TOO_CLOSE_FLAG
 from derg_ros.runtime.agent import (
     HOLD_NONE,
@@ -225,3 +246,43 @@ def fused_agents_tick(raws: np.ndarray, taken: np.ndarray, take_now: np.ndarray,
         reasons[i] = published_row(i, reasons[i], use_neighbours, flags, out, v_new[i],
                                    pv_raws[i], pv_offsets, pv_stamp_at, now, pv_scratch)
     return True
+
+
+@kernel
+def direct_agent_tick(io: np.ndarray, taken_message: np.ndarray, raw: np.ndarray,
+                      timespec: np.ndarray, radio_now: bool, now: float, steps: int,
+                      odom_stamp: float, odom_refused_at: float,
+                      neighbours_refused_at: float, radio_at: float, x_old: np.ndarray,
+                      v: np.ndarray, goal: np.ndarray, x_new: np.ndarray, v_new: np.ndarray,
+                      fixed: tuple) -> tuple[int, int, float, int, float, int]:
+    """derg_agent's whole tick in one call: take the newest odometry from rcl (the
+    :class:`~derg_ros.nodes.rcl_direct.DirectIO` ``io``), read the system clock after the
+    take, run :func:`fused_agent_tick` on it (``fixed``: its arguments from ``size`` on:
+    :meth:`~derg_ros.nodes.fused_tick.FusedTick.fixed_arguments`), and publish the p^v
+    bytes it wrote (and, with ``radio_now``, their radio-rate copy).
+
+    Returns (hold reason or :data:`FUSED_FALLBACK`, ``TAKEN_*``, stored stamp [s], bytes
+    taken (0: none), the clock after the take ``take_now`` [s], rcl's return code of a take
+    or publish that failed (else 0)). On :data:`FUSED_FALLBACK` nothing was published and
+    the taken message waits in ``taken_message`` for the Python path."""
+    ret = c_call4(io[IO_TAKE], io[IO_SUB], io[IO_TAKEN], io[IO_INFO], 0)
+    size = 0
+    if ret == RCL_RET_OK:
+        size = taken_message[ARRAY_LENGTH]
+        if size <= raw.size:
+            c_call3(io[IO_COPY], io[IO_RAW], taken_message[ARRAY_BUFFER], size)
+    elif ret != RCL_RET_SUBSCRIPTION_TAKE_FAILED:
+        return FUSED_FALLBACK, TAKEN_NONE, odom_stamp, 0, now, ret
+    c_call3(io[IO_CLOCK], CLOCK_REALTIME, io[IO_TIMESPEC], 0)
+    take_now = timespec[0] + 1e-9 * timespec[1]
+    if size > raw.size:                          # another layout: the Python path
+        return FUSED_FALLBACK, TAKEN_NONE, odom_stamp, size, take_now, 0
+    reason, stored, t_odom = fused_agent_tick(
+        raw[:size], size > 0, take_now, now, steps, odom_stamp, odom_refused_at,
+        neighbours_refused_at, radio_at, x_old, v, goal, x_new, v_new, *fixed)
+    if reason == FUSED_FALLBACK:
+        return FUSED_FALLBACK, stored, t_odom, size, take_now, 0
+    ret = c_call3(io[IO_PUBLISH], io[IO_PV_PUB], io[IO_PV_MSG], 0)
+    if ret == RCL_RET_OK and radio_now:
+        ret = c_call3(io[IO_PUBLISH], io[IO_RADIO_PUB], io[IO_PV_MSG], 0)
+    return reason, stored, t_odom, size, take_now, ret

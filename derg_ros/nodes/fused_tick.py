@@ -24,7 +24,7 @@ exception makes the kernel return :data:`FUSED_FALLBACK` before it changed any s
 message of another layout or with a quaternion that is no rotation, a refused odometry, a
 state outside the certified set of v (the re-anchor count), a re-anchor being confirmed,
 no v yet (before the first odometry), and the ORCA filter (RVO2 runs from Python). The
-caller then runs the Python path (:func:`~derg_ros.nodes.derg_agent.tick_agents`) on the
+caller then runs the Python path (:func:`~derg_ros.nodes.agent_tick.tick_agents`) on the
 same taken message, so the two paths give the same bytes (test/test_fused_tick.py). A
 batch takes the Python path whole when one of its agents must.
 """
@@ -33,6 +33,7 @@ from __future__ import annotations
 
 from collections.abc import Sequence
 
+import numba
 import numpy as np
 
 from derg_msgs_py.fixed_layout import FixedLayoutCodec
@@ -44,9 +45,11 @@ from derg_ros.core.reanchor import level_block
 from derg_ros.nodes.fused_kernels import (
     FUSED_FALLBACK,
     TAKEN_STORED,
+    direct_agent_tick,
     fused_agent_tick,
     fused_agents_tick,
 )
+from derg_ros.nodes.rcl_direct import DirectIO, rcl_failure
 from derg_ros.runtime.agent import (
     AgentRuntime,
 )
@@ -176,6 +179,48 @@ class FusedTick:
         self.fused += 1
         return True
 
+    def step_direct(self, direct: DirectIO, radio_now: bool, now: float, steps: int
+                    ) -> bool | tuple[bytes | None, float] | None:
+        """:meth:`step` of derg_agent's one agent with its take and publishes in the same
+        compiled call (:func:`~derg_ros.nodes.fused_kernels.direct_agent_tick`; ``direct``
+        its rcl objects, ``radio_now``: the radio-rate copy too). True: the tick ran and
+        p^v went out. Else the Python path must run it: None, nothing was taken (it takes
+        itself); or (the taken message or None, the clock after the take [s])."""
+        rt = self.runtimes[0]
+        if not self.compiled or rt.v is None or rt.reanchor.count:
+            return None
+        table = rt.neighbours
+        if self._fixed is None or rt.kernel is not self._kernel or (
+                table.version != self._versions[0]):
+            self._fixed = self.fixed_arguments()
+        x_new, v_new = np.empty(12), np.empty(4)
+        reason, stored, t_odom, size, take_now, ret = direct_agent_tick(
+            *self.direct_arguments(direct, radio_now, now, steps, x_new, v_new))
+        if ret:
+            raise rcl_failure('rcl_publish_serialized_message' if reason != FUSED_FALLBACK
+                              else 'rcl_take_serialized_message', ret)
+        if reason == FUSED_FALLBACK:
+            return (direct.taken_bytes() if size else None), take_now
+        self._keep(rt, 0, stored, x_new, t_odom, v_new, reason)
+        self.fused += 1
+        return True
+
+    def direct_arguments(self, direct: DirectIO, radio_now: bool, now: float, steps: int,
+                         x_new: np.ndarray, v_new: np.ndarray) -> tuple:
+        """The arguments of :func:`~derg_ros.nodes.fused_kernels.direct_agent_tick`."""
+        rt = self.runtimes[0]
+        table = rt.neighbours
+        return (direct.io, direct.taken, direct.raw, direct.timespec, radio_now, now, steps,
+                rt.odom_stamp, rt.odom_refused_at, table.refused_at, table.radio_at, rt.x,
+                rt.v, rt.goal, x_new, v_new, self._fixed)
+
+    def direct_io(self, subscription: object, publisher: object,
+                  radio_publisher: object) -> DirectIO:
+        """The :class:`~derg_ros.nodes.rcl_direct.DirectIO` of this agent's odometry
+        ``subscription`` and p^v publishers (rclpy's), its p^v bytes the fused tick's."""
+        return DirectIO(subscription, publisher, radio_publisher, message=self.pv_raws[0],
+                        size=self.odom_codecs[0].size)
+
     def _step_many(self, datas: Sequence[bytes | None], take_nows: Sequence[float],
                    now: float, steps: int) -> bool:
         """:meth:`step` of N agents: :func:`fused_agents_tick`."""
@@ -242,3 +287,9 @@ def compile_fused_tick(runtimes: Sequence[AgentRuntime], *,
             for rt, codec in zip(copies, odom_codecs)]
         fused.step(datas, [t] * len(copies), t, steps)
         fused.step([None] * len(copies), [t] * len(copies), t, steps)
+    if fused.single and fused.compiled:      # derg_agent's tick with rcl's take and publish
+        placeholder = DirectIO(message=fused.pv_raws[0], size=odom_codecs[0].size,
+                               placeholder=True)
+        arguments = fused.direct_arguments(placeholder, True, dt, 1, np.empty(12),
+                                           np.empty(4))
+        direct_agent_tick.compile(tuple(numba.typeof(a) for a in arguments))

@@ -57,9 +57,12 @@ class TickThread(threading.Thread):
     the tick ends the loop and :meth:`join_and_raise` raises it in the main thread (the
     node then exits 1, as from a timer callback)."""
 
-    def __init__(self, tick: Callable[[], None], period: float, *, chase: int = 0) -> None:
+    def __init__(self, tick: Callable[[], None], period: float, *, chase: int = 0,
+                 on_exit: Callable[[], None] | None = None) -> None:
         super().__init__(name='tick', daemon=True)
         self.tick, self.period, self.chase = tick, float(period), int(chase)
+        self.on_exit = on_exit
+        """Called by the thread after its last tick (derg_agent gives its rcl objects back)."""
         self.stopping = threading.Event()
         self.error: BaseException | None = None
 
@@ -80,6 +83,9 @@ class TickThread(threading.Thread):
                         deadline += (missed - self.chase) * period
         except BaseException as exc:           # noqa: BLE001 - handed to the main thread
             self.error = exc
+        finally:
+            if self.on_exit is not None:
+                self.on_exit()
 
     def stop(self) -> None:
         """Ask the loop to end after the tick it is in."""
@@ -95,8 +101,10 @@ class TickThread(threading.Thread):
 
 def start_tick_thread(node: GraphNode) -> TickThread | None:
     """Move the node's ``tick_timer`` (the 500 Hz nodes' and the radio's) out of the
-    executor into a :class:`TickThread` of the same period. Under ``use_sim_time`` the
-    timer stays (it follows /clock, which a steady-clock loop cannot)."""
+    executor into a :class:`TickThread` of the same period (a node with ``go_direct``,
+    derg_agent, is told first, and its ``leave_direct`` is the thread's ``on_exit``).
+    Under ``use_sim_time`` the timer stays (it follows /clock, which a steady-clock loop
+    cannot)."""
     timer = node.tick_timer
     if timer is None or node.get_parameter('use_sim_time').value:
         return None
@@ -104,7 +112,10 @@ def start_tick_thread(node: GraphNode) -> TickThread | None:
     node.destroy_timer(timer)
     node.tick_timer = None
     sys.setswitchinterval(TICK_SWITCH_INTERVAL)
-    thread = TickThread(node.tick, period)
+    go_direct = getattr(node, 'go_direct', None)      # derg_agent: rcl's take and publish
+    if go_direct is not None:                         # in its compiled tick
+        go_direct()
+    thread = TickThread(node.tick, period, on_exit=getattr(node, 'leave_direct', None))
     thread.start()
     return thread
 
