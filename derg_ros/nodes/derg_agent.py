@@ -68,7 +68,7 @@ from derg_ros.nodes.parameters import (
     refuse_unknown_parameters,
     report_pacing,
 )
-from derg_ros.nodes.rcl_direct import DirectIO
+from derg_ros.nodes.rcl_direct import DirectIO, DirectUser
 from derg_ros.nodes.streams import CauseLog, PolledStream, PollingNode
 from derg_ros.radio.link import RadioParams, ticks_per_packet
 from derg_ros.runtime.agent import HOLD_REASONS, AgentRuntime, AgentSettings
@@ -92,7 +92,7 @@ def warn_outside_certificate(node: Node, governor: Governor) -> None:
         node.get_logger().warning(warning)
 
 
-class AgentNode(AgentIO, PollingNode):
+class AgentNode(AgentIO, DirectUser, PollingNode):
     """One agent. With ``own_timer`` False a host (derg_swarm) drives :meth:`publish_tick`."""
 
     refuses_duplicates = True
@@ -163,8 +163,6 @@ class AgentNode(AgentIO, PollingNode):
             [self.runtime], odom_codecs=[self.odom_codec], pv_codec=self.pv_codec,
             padding=self.padding) if own_timer else None
         """derg_agent's tick in one compiled call (None: a host's agent; its host fuses)."""
-        self.direct: DirectIO | None = None
-        """The rcl objects of :func:`tick_direct` (while the tick thread runs)."""
         if own_timer:
             self.tick_timer = self.create_timer(erg.dt, self.tick)
 
@@ -212,21 +210,13 @@ class AgentNode(AgentIO, PollingNode):
             tick_agents([self], self.clock, self.now_s(), padding=self.padding,
                         fused=self.fused)
 
-    def go_direct(self) -> None:
-        """Before the tick thread's first tick: take the odometry and publish p^v from the
-        compiled tick (:func:`tick_direct`), unless the tick cannot be fused (ORCA) or the
-        node runs on simulated time."""
+    def make_direct(self) -> DirectIO | None:
+        """derg_agent's take and publish in its compiled tick (:func:`tick_direct`), unless
+        the tick cannot be fused (ORCA)."""
         fused = self.fused
-        if fused is None or not fused.compiled or not self.odom.keep_one or (
-                self.get_parameter('use_sim_time').value):
-            return
-        self.direct = fused.direct_io(self.odom.sub, self.pv_pub, self.radio_pv_pub)
-
-    def leave_direct(self) -> None:
-        """After the tick thread's last tick: the rcl objects given back."""
-        direct, self.direct = self.direct, None
-        if direct is not None:
-            direct.close()
+        if fused is None or not fused.compiled or not self.odom.keep_one:
+            return None
+        return fused.direct_io(self.odom.sub, self.pv_pub, self.radio_pv_pub)
 
     def publish_tick(self, now: float, data: bytes | None = None, *,
                      sent: bool = False) -> None:

@@ -210,7 +210,7 @@ class FusedTick:
         """The arguments of :func:`~derg_ros.nodes.fused_kernels.direct_agent_tick`."""
         rt = self.runtimes[0]
         table = rt.neighbours
-        return (direct.io, direct.taken, direct.raw, direct.timespec, radio_now, now, steps,
+        return (direct.io, direct.taken_row, direct.raw, direct.timespec, radio_now, now, steps,
                 rt.odom_stamp, rt.odom_refused_at, table.refused_at, table.radio_at, rt.x,
                 rt.v, rt.goal, x_new, v_new, self._fixed)
 

@@ -19,19 +19,33 @@ runs the Python path on the same messages (which logs and counts each refusal).
 from __future__ import annotations
 
 from collections.abc import Sequence
+from typing import Any
 
 import numpy as np
 
 from derg_msgs_py.fixed_layout import FixedLayoutCodec
-from derg_msgs_py.stream_codecs import reference_state_into
+from derg_msgs_py.stream_codecs import (
+    OdometryMessages,
+    decode_reference,
+    odometry_values,
+    reference_state_into,
+    reference_values,
+)
 from derg_ros.core.compiled import kernel
 from derg_ros.core.control import PSC_OUT, PSC_OUT_VOLTAGES, PSC_WORK, pre_stabilizing_control_into
 from derg_ros.core.governor_constants import Governor
 from derg_ros.core.identified_plant import identified_rk4_into
 from derg_ros.core.model import STATE_DIM, rk4_into
 from derg_ros.core.plausibility import ReferenceGuard, guard_cause
-from derg_ros.core.reanchor import MISMATCH_LEVEL, level_block, sample_level
+from derg_ros.core.reanchor import (
+    MISMATCH_LEVEL,
+    level_block,
+    outside_certified_set,
+    sample_level,
+)
 from derg_ros.core.world import clearance_minima_into
+from derg_ros.nodes.rcl_direct import DirectStreams, compile_direct_streams
+from derg_ros.nodes.streams import PolledStream, guarded_newest
 
 
 @kernel
@@ -153,3 +167,52 @@ def world_steps_into(x: np.ndarray, v: np.ndarray, steps: int, psc: np.ndarray,
         cur, nxt = nxt, cur
     x_out[:, :] = cur
     u_out[:, :] = out[:, PSC_OUT_VOLTAGES:PSC_OUT_VOLTAGES + 4]
+
+
+def world_streams(*, pv_in: Sequence[PolledStream], odom_pub: Sequence[Any],
+                  radio_odom_pub: Sequence[Any], messages: OdometryMessages,
+                  width: int) -> DirectStreams | None:
+    """sim_world's p^v readers ``pv_in`` and odometry publishers (``odom_pub``, then the
+    radio-rate copies ``radio_odom_pub``, both sending ``messages``' rows) taken and
+    published from compiled code (:class:`~derg_ros.nodes.rcl_direct.DirectStreams`,
+    ``width``: the p^v layout's bytes); None where a reader keeps more than one."""
+    if not all(stream.keep_one for stream in pv_in):
+        return None
+    rows = list(range(len(odom_pub)))
+    return DirectStreams([stream.sub for stream in pv_in], [*odom_pub, *radio_odom_pub],
+                         width=width, messages=messages.raws, sizes=messages.sizes,
+                         rows=rows + rows)
+
+
+def compile_world_tick(node: Any) -> None:
+    """Every compiled function of sim_world's tick (``node``, a
+    :class:`~derg_ros.nodes.sim_world.SimWorld`) called once before the node says ready
+    (:func:`~derg_ros.nodes.lifecycle.run_node`), on copies of its state: the p^v
+    codec and guard, one physics step, the clearances and the odometry codec; nothing
+    is published and the state is untouched; the direct take and publish compiled
+    (:func:`~derg_ros.nodes.rcl_direct.compile_direct_streams`)."""
+    x, v = node.x.copy(), node.v.copy()
+    taken = [node.pv_codec.encode(reference_values(v[k]), 0.0) for k in range(len(v))]
+    guarded_newest(taken, lambda _k, data: decode_reference(data, node.pv_codec),
+                   node.reference_guard(v[:, :3], node.scenario), node.now_s(), node.log,
+                   'p^v', node.names)
+    outside_certified_set(x, v, node.governor)
+    if node.intake is not None:        # on copies of the guard's state and the hold
+        guard = node.reference_guard(v[:, :3], node.scenario)
+        FusedIntake(guard, codec=node.pv_codec, governor=node.governor).take(
+            taken, guard.stamp[0] + node.dt, x=x, v=v.copy(),
+            taken_at=node.pv_taken_at.copy())
+    x, _ = node.physics_step(x, v, np.empty(3), node.rotors.copy())
+    values = odometry_values(x)
+    for k, codec in enumerate(node.odom_codec):
+        codec.encode(values[k], 0.0)
+    if node.fused:             # on copies: the state, the window and the messages
+        world_steps_into(x, v, 1, node.controller.constants,
+                         node.controller.mixer_inverse, node.vehicle_vector,
+                         node.controller.mixer, node.dt, True, node.walls, node.obstacles,
+                         node.vehicle.radius, node.cylinder, np.empty(3),
+                         node.window.copy(), np.empty_like(x), np.empty((len(x), 4)),
+                         node.plant_arguments(node.rotors.copy()))
+        OdometryMessages(node.odom_codec).encode(x, 0.0)
+        compile_direct_streams(node.pv_codec.size)
+

@@ -22,12 +22,16 @@ from __future__ import annotations
 
 import ctypes
 import ctypes.util
+from collections.abc import Sequence
 from typing import Any
 
+import numba
 import numpy as np
 from llvmlite import ir
 from numba import types
 from numba.extending import intrinsic
+
+from derg_ros.core.compiled import kernel
 
 RCL_RET_OK = 0
 RCL_RET_SUBSCRIPTION_TAKE_FAILED = 401
@@ -45,7 +49,7 @@ IO_SLOTS = 12
 ARRAY_WORDS = 8
 """int64 words of an ``rcutils_uint8_array_t``: buffer, length, capacity and the allocator's
 four functions and state."""
-ARRAY_BUFFER, ARRAY_LENGTH = 0, 1
+ARRAY_BUFFER, ARRAY_LENGTH, ARRAY_CAPACITY = 0, 1, 2
 INFO_BYTES = 256
 """Bytes kept for an ``rmw_message_info_t`` (64 in Jazzy)."""
 TAKE_CAPACITY = 1024
@@ -93,7 +97,69 @@ def _libraries() -> tuple[Any, Any, Any]:
             ctypes.CDLL(ctypes.util.find_library('c')))
 
 
-class DirectIO:
+class _RclUse:
+    """What both kinds of direct I/O share: rcl's and libc's functions by address
+    (:attr:`io`), the taken messages' structs (``takes`` of them, rows of :attr:`taken`,
+    each with a :data:`TAKE_CAPACITY` buffer of rcutils), and the rclpy handles held in
+    use until :meth:`close`."""
+
+    def __init__(self, handles: list[Any], takes: int) -> None:
+        self.io = np.zeros(IO_SLOTS, dtype=np.int64)
+        self.taken = np.zeros((takes, ARRAY_WORDS), dtype=np.int64)
+        self.info = np.zeros(INFO_BYTES, dtype=np.uint8)
+        self.handles: list[Any] = []
+        self.rcutils = None
+        if not handles:
+            return
+        rcl, rcutils, libc = _libraries()
+        self.rcutils = rcutils
+        rcutils.rcutils_get_default_allocator.restype = _Allocator
+        rcutils.rcutils_uint8_array_init.argtypes = (ctypes.c_void_p, ctypes.c_size_t,
+                                                      ctypes.POINTER(_Allocator))
+        rcutils.rcutils_uint8_array_fini.argtypes = (ctypes.c_void_p,)
+        allocator = rcutils.rcutils_get_default_allocator()
+        for k in range(takes):
+            if rcutils.rcutils_uint8_array_init(self.taken[k].ctypes.data, TAKE_CAPACITY,
+                                                ctypes.byref(allocator)) != 0:
+                raise MemoryError('rcutils_uint8_array_init failed')
+        for handle in handles:
+            handle.__enter__()                 # in use: rclpy defers their destruction
+            self.handles.append(handle)
+        io = self.io
+        io[IO_TAKE] = _address(rcl.rcl_take_serialized_message)
+        io[IO_PUBLISH] = _address(rcl.rcl_publish_serialized_message)
+        io[IO_COPY] = _address(libc.memmove)
+        io[IO_CLOCK] = _address(libc.clock_gettime)
+        io[IO_INFO] = self.info.ctypes.data
+
+    def taken_bytes(self, k: int = 0) -> bytes:
+        """The message the last call took on subscription k, whole."""
+        return ctypes.string_at(int(self.taken[k, ARRAY_BUFFER]),
+                                int(self.taken[k, ARRAY_LENGTH]))
+
+    def close(self) -> None:
+        """Give the handles back (rclpy may destroy them now) and free the taken buffers."""
+        handles, self.handles = self.handles, []
+        for handle in reversed(handles):
+            handle.__exit__(None, None, None)
+        for row in self.taken:
+            if self.rcutils is not None and row[ARRAY_BUFFER]:
+                self.rcutils.rcutils_uint8_array_fini(row.ctypes.data)
+                row[:] = 0
+        self.io[:] = 0
+
+
+def message_structs(messages: np.ndarray, sizes: Sequence[int]) -> np.ndarray:
+    """The ``rcutils_uint8_array_t`` of each row of ``messages`` (uint8), its first
+    ``sizes[k]`` bytes the message (what rcl publishes; rcl never frees or grows them)."""
+    structs = np.zeros((len(messages), ARRAY_WORDS), dtype=np.int64)
+    for k, row in enumerate(messages):
+        structs[k, ARRAY_BUFFER] = row.ctypes.data
+        structs[k, ARRAY_LENGTH] = structs[k, ARRAY_CAPACITY] = sizes[k]
+    return structs
+
+
+class DirectIO(_RclUse):
     """What :func:`~derg_ros.nodes.fused_kernels.direct_agent_tick` takes from and
     publishes to: ``subscription`` (rclpy's, KEEP_LAST 1, raw), ``publisher`` and
     ``radio_publisher`` (rclpy's; both get the bytes of ``message``, a uint8 array that
@@ -105,59 +171,140 @@ class DirectIO:
     def __init__(self, subscription: Any = None, publisher: Any = None,
                  radio_publisher: Any = None, *, message: np.ndarray, size: int,
                  placeholder: bool = False) -> None:
-        self.io = np.zeros(IO_SLOTS, dtype=np.int64)
-        self.taken = np.zeros(ARRAY_WORDS, dtype=np.int64)
-        self.pv_message = np.zeros(ARRAY_WORDS, dtype=np.int64)
-        self.info = np.zeros(INFO_BYTES, dtype=np.uint8)
+        handles = [] if placeholder else [subscription.handle, publisher.handle,
+                                          radio_publisher.handle]
+        super().__init__(handles, 1)
+        self.taken_row = self.taken[0]
+        """The taken message's struct (what the compiled tick reads)."""
         self.raw = np.zeros(size, dtype=np.uint8)
         self.timespec = np.zeros(2, dtype=np.int64)
         self.message = message
-        self.handles: list[Any] = []
-        self.rcutils = None
+        self.pv_message = message_structs(message[None, :], [message.size])[0]
         if placeholder:
             return
-        rcl, rcutils, libc = _libraries()
-        self.rcutils = rcutils
-        rcutils.rcutils_get_default_allocator.restype = _Allocator
-        rcutils.rcutils_uint8_array_init.argtypes = (ctypes.c_void_p, ctypes.c_size_t,
-                                                      ctypes.POINTER(_Allocator))
-        rcutils.rcutils_uint8_array_fini.argtypes = (ctypes.c_void_p,)
-        allocator = rcutils.rcutils_get_default_allocator()
-        if rcutils.rcutils_uint8_array_init(self.taken.ctypes.data, TAKE_CAPACITY,
-                                            ctypes.byref(allocator)) != 0:
-            raise MemoryError('rcutils_uint8_array_init failed')
-        self.pv_message[ARRAY_BUFFER] = message.ctypes.data
-        self.pv_message[ARRAY_LENGTH] = self.pv_message[2] = message.size
-        for handle in (subscription.handle, publisher.handle, radio_publisher.handle):
-            handle.__enter__()                 # in use: rclpy defers their destruction
-            self.handles.append(handle)
         io = self.io
-        io[IO_TAKE] = _address(rcl.rcl_take_serialized_message)
-        io[IO_PUBLISH] = _address(rcl.rcl_publish_serialized_message)
-        io[IO_COPY] = _address(libc.memmove)
-        io[IO_CLOCK] = _address(libc.clock_gettime)
         io[IO_SUB] = subscription.handle.pointer
-        io[IO_TAKEN] = self.taken.ctypes.data
-        io[IO_INFO] = self.info.ctypes.data
+        io[IO_TAKEN] = self.taken_row.ctypes.data
         io[IO_RAW] = self.raw.ctypes.data
         io[IO_TIMESPEC] = self.timespec.ctypes.data
         io[IO_PV_PUB] = publisher.handle.pointer
         io[IO_PV_MSG] = self.pv_message.ctypes.data
         io[IO_RADIO_PUB] = radio_publisher.handle.pointer
 
-    def taken_bytes(self) -> bytes:
-        """The message the last call took, whole (what the Python path is handed)."""
-        return ctypes.string_at(int(self.taken[ARRAY_BUFFER]), int(self.taken[ARRAY_LENGTH]))
 
-    def close(self) -> None:
-        """Give the handles back (rclpy may destroy them now) and free the taken buffer."""
-        handles, self.handles = self.handles, []
-        for handle in reversed(handles):
-            handle.__exit__(None, None, None)
-        if self.rcutils is not None and self.taken[ARRAY_BUFFER]:
-            self.rcutils.rcutils_uint8_array_fini(self.taken.ctypes.data)
-            self.taken[:] = 0
-        self.io[:] = 0
+@kernel
+def take_each_into(io: np.ndarray, subscriptions: np.ndarray, structs: np.ndarray,
+                   taken: np.ndarray, raw: np.ndarray, rows: np.ndarray,
+                   sizes: np.ndarray) -> int:
+    """The newest message of each of N rcl ``subscriptions`` (addresses (N,); KEEP_LAST 1:
+    one take each), its struct at ``structs[k]`` (the address of row k of ``taken``
+    (N, :data:`ARRAY_WORDS`)), copied to row k of ``raw`` (N, S) (address ``rows[k]``)
+    when it fits; ``sizes[k]`` its bytes (0: none came). Returns 0, or rcl's code of a
+    take that failed."""
+    width = raw.shape[1]
+    for k in range(subscriptions.size):
+        ret = c_call4(io[IO_TAKE], subscriptions[k], structs[k], io[IO_INFO], 0)
+        if ret == RCL_RET_OK:
+            size = taken[k, ARRAY_LENGTH]
+            sizes[k] = size
+            if size <= width:
+                c_call3(io[IO_COPY], rows[k], taken[k, ARRAY_BUFFER], size)
+        elif ret == RCL_RET_SUBSCRIPTION_TAKE_FAILED:
+            sizes[k] = 0
+        else:
+            return ret
+    return 0
+
+
+@kernel
+def publish_each(io: np.ndarray, publishers: np.ndarray, messages: np.ndarray,
+                 count: int) -> int:
+    """Publish message ``messages[k]`` (the address of its struct) on rcl publisher
+    ``publishers[k]`` for k < ``count``. Returns 0, or rcl's code of the first that
+    failed."""
+    for k in range(count):
+        ret = c_call3(io[IO_PUBLISH], publishers[k], messages[k], 0)
+        if ret != RCL_RET_OK:
+            return ret
+    return 0
+
+
+class DirectStreams(_RclUse):
+    """N subscriptions taken and P publishers published in one compiled call each
+    (:func:`take_each_into`, :func:`publish_each`): sim_world's p^v intake and odometry.
+    ``subscriptions`` rclpy's (KEEP_LAST 1, raw), each message copied to a row of
+    :attr:`raw` (``width`` bytes); ``publishers`` rclpy's, publisher j sending row
+    ``rows[j]`` of ``messages`` (uint8, rewritten in place by the caller), its first
+    ``sizes[rows[j]]`` bytes."""
+
+    def __init__(self, subscriptions: Sequence[Any], publishers: Sequence[Any], *,
+                 width: int, messages: np.ndarray, sizes: Sequence[int],
+                 rows: Sequence[int]) -> None:
+        super().__init__([s.handle for s in subscriptions] +
+                         [p.handle for p in publishers], len(subscriptions))
+        self.subscriptions = np.array([s.handle.pointer for s in subscriptions],
+                                      dtype=np.int64)
+        self.structs = np.array([row.ctypes.data for row in self.taken], dtype=np.int64)
+        self.raw = np.zeros((len(subscriptions), width), dtype=np.uint8)
+        self.rows = np.array([row.ctypes.data for row in self.raw], dtype=np.int64)
+        self.sizes = np.zeros(len(subscriptions), dtype=np.int64)
+        self.publishers = np.array([p.handle.pointer for p in publishers], dtype=np.int64)
+        self.message_structs = message_structs(messages, sizes)
+        self.messages = np.array([self.message_structs[r].ctypes.data for r in rows],
+                                 dtype=np.int64)
+        self.keep = messages                     # the rows the structs point into
+
+    def take(self) -> list[bytes | None]:
+        """Each subscription's newest serialized message, None where none came."""
+        ret = take_each_into(self.io, self.subscriptions, self.structs, self.taken, self.raw,
+                             self.rows, self.sizes)
+        if ret:
+            raise rcl_failure('rcl_take_serialized_message', ret)
+        width = self.raw.shape[1]
+        return [None if not n else self.raw[k, :n].tobytes() if n <= width
+                else self.taken_bytes(k) for k, n in enumerate(self.sizes.tolist())]
+
+    def publish(self, count: int) -> None:
+        """Publish on the first ``count`` publishers."""
+        ret = publish_each(self.io, self.publishers, self.messages, count)
+        if ret:
+            raise rcl_failure('rcl_publish_serialized_message', ret)
+
+
+def compile_direct_streams(width: int) -> None:
+    """:func:`take_each_into` and :func:`publish_each` compiled (or loaded from numba's
+    cache) for arrays like :class:`DirectStreams`'s, before a node says ready."""
+    ints = numba.typeof(np.zeros(1, dtype=np.int64))
+    table = numba.typeof(np.zeros((1, ARRAY_WORDS), dtype=np.int64))
+    take_each_into.compile((numba.typeof(np.zeros(IO_SLOTS, dtype=np.int64)), ints, ints,
+                            table, numba.typeof(np.zeros((1, width), dtype=np.uint8)),
+                            ints, ints))
+    publish_each.compile((ints, ints, ints, numba.int64))
+
+
+class DirectUser:
+    """A node whose tick thread takes and publishes through rcl from compiled code
+    (derg_agent, sim_world): :meth:`make_direct` builds its objects (None: the node keeps
+    rclpy's calls); :func:`~derg_ros.nodes.tick_thread.start_tick_thread` calls
+    :meth:`go_direct` before the first tick, and the thread :meth:`leave_direct` after
+    its last. Off simulated time only (the direct tick reads the system clock)."""
+
+    direct: Any = None
+
+    def make_direct(self) -> Any:
+        """The node's :class:`DirectIO` or :class:`DirectStreams`, or None."""
+        return None
+
+    def go_direct(self) -> None:
+        """Take and publish from compiled code from the next tick on, where it can."""
+        if not self.get_parameter('use_sim_time').value:
+            self.direct = self.make_direct()
+
+    def leave_direct(self) -> None:
+        """Back to rclpy's calls; the rcl objects given back."""
+        direct, self.direct = self.direct, None
+        if direct is not None:
+            direct.close()
 
 
 def rcl_failure(what: str, ret: int) -> RuntimeError:

@@ -47,7 +47,6 @@ from derg_msgs_py.stream_codecs import (
     OdometryMessages,
     decode_reference,
     odometry_values,
-    reference_values,
 )
 from derg_ros.config.plant import (
     PAPER_PLANT,
@@ -63,7 +62,12 @@ from derg_ros.core.plausibility import STATE_OUTSIDE, ReferenceGuard
 from derg_ros.core.reanchor import outside_certified_set
 from derg_ros.core.world import clearance_minima_into, pack_world
 from derg_ros.design.store import designed_governor
-from derg_ros.nodes.fused_world import FusedIntake, world_steps_into
+from derg_ros.nodes.fused_world import (
+    FusedIntake,
+    compile_world_tick,
+    world_steps_into,
+    world_streams,
+)
 from derg_ros.nodes.lifecycle import now_seconds, run_node
 from derg_ros.nodes.parameters import (
     BOOLEAN,
@@ -73,6 +77,7 @@ from derg_ros.nodes.parameters import (
     report_pacing,
     resolve_config,
 )
+from derg_ros.nodes.rcl_direct import DirectStreams, DirectUser
 from derg_ros.nodes.streams import (
     CauseLog,
     PolledStream,
@@ -92,7 +97,7 @@ warning, once a second while it lasts: its vehicle flies the last p^v taken (the
 Crazyflie commander's setpoint timeout, by default 0.5 s, is the same kind of rule)."""
 
 
-class SimWorld(PollingNode):
+class SimWorld(DirectUser, PollingNode):
     """The simulated swarm."""
 
     def __init__(self, parameter_overrides: list | None = None) -> None:
@@ -175,6 +180,12 @@ class SimWorld(PollingNode):
         self.tick_timer = self.create_timer(self.dt, self.tick)
         self.get_logger().info(f'{len(self.ids)} agents {self.ids} at {1 / self.dt:g} Hz')
 
+    def make_direct(self) -> DirectStreams | None:
+        """The p^v taken and the odometry published from compiled code (the fused tick)."""
+        return world_streams(pv_in=self.pv_in, odom_pub=self.odom_pub, width=self.pv_codec.size,
+                             radio_odom_pub=self.radio_odom_pub,
+                             messages=self.odom_messages) if self.fused else None
+
     def now_s(self) -> float:
         """ROS time [s]."""
         return now_seconds(self)
@@ -185,38 +196,14 @@ class SimWorld(PollingNode):
         return reference_guard(start, self.now_s(), scenario, self.governor, lambda: self.x)
 
     def compile_tick(self) -> None:
-        """Every compiled function of :meth:`tick` called once before the node says ready
-        (:func:`~derg_ros.nodes.lifecycle.run_node`), on copies of the state: the p^v
-        codec and guard, one physics step, the clearances and the odometry codec; nothing
-        is published and the state is untouched."""
-        x, v = self.x.copy(), self.v.copy()
-        taken = [self.pv_codec.encode(reference_values(v[k]), 0.0) for k in range(len(v))]
-        guarded_newest(taken, lambda _k, data: decode_reference(data, self.pv_codec),
-                       self.reference_guard(v[:, :3], self.scenario), self.now_s(), self.log,
-                       'p^v', self.names)
-        outside_certified_set(x, v, self.governor)
-        if self.intake is not None:        # on copies of the guard's state and the hold
-            guard = self.reference_guard(v[:, :3], self.scenario)
-            FusedIntake(guard, codec=self.pv_codec, governor=self.governor).take(
-                taken, guard.stamp[0] + self.dt, x=x, v=v.copy(),
-                taken_at=self.pv_taken_at.copy())
-        x, _ = self.physics_step(x, v, np.empty(3), self.rotors.copy())
-        values = odometry_values(x)
-        for k, codec in enumerate(self.odom_codec):
-            codec.encode(values[k], 0.0)
-        if self.fused:             # on copies: the state, the window and the messages
-            world_steps_into(x, v, 1, self.controller.constants,
-                             self.controller.mixer_inverse, self.vehicle_vector,
-                             self.controller.mixer, self.dt, True, self.walls, self.obstacles,
-                             self.vehicle.radius, self.cylinder, np.empty(3),
-                             self.window.copy(), np.empty_like(x), np.empty((len(x), 4)),
-                             self.plant_arguments(self.rotors.copy()))
-            OdometryMessages(self.odom_codec).encode(x, 0.0)
+        """:func:`~derg_ros.nodes.fused_world.compile_world_tick` (before ready)."""
+        compile_world_tick(self)
 
     def read_references(self) -> None:
         """Zero-order hold of the newest p^v of each agent; malformed and implausible ones
         are refused (the last accepted one is held)."""
-        taken = [stream.take() for stream in self.pv_in]
+        taken = (self.direct.take() if self.direct is not None else
+                 [stream.take() for stream in self.pv_in])
         now = self.now_s()                       # after the takes: no stamp is from later
         if self.intake is None or not self.intake.take(taken, now, x=self.x, v=self.v,
                                                        taken_at=self.pv_taken_at):
@@ -319,12 +306,15 @@ class SimWorld(PollingNode):
             values = odometry_values(self.x)             # (N, 13), one call for all agents
         radio = self.ticks % self.radio_every == 0
         self.ticks += 1
-        for k, pub in enumerate(self.odom_pub):
-            data = (self.odom_messages.message(k) if self.fused
-                    else self.odom_codec[k].encode(values[k], t))
-            pub.publish(data)
-            if radio:                                    # the same bytes, for the radio
-                self.radio_odom_pub[k].publish(data)
+        if self.direct is not None and self.fused:       # every message, one compiled call
+            self.direct.publish(len(self.odom_pub) * (2 if radio else 1))
+        else:
+            for k, pub in enumerate(self.odom_pub):
+                data = (self.odom_messages.message(k) if self.fused
+                        else self.odom_codec[k].encode(values[k], t))
+                pub.publish(data)
+                if radio:                                # the same bytes, for the radio
+                    self.radio_odom_pub[k].publish(data)
         if self.motors_pub is not None:
             self.motors_pub.publish(self.motors_codec.encode(u.ravel(), None))
         if self.clearance_pub is not None:
