@@ -291,3 +291,16 @@ def test_bench_crazyflies_runs_on_a_tiny_size(tmp_path):
                          '--out', str(tmp_path / 'runs'))
     assert proc.returncode == 0, proc.stdout + proc.stderr
     assert '"collision": false' in proc.stdout and 'setpoint_rate_min_hz: median' in proc.stdout
+
+
+def test_bench_direct_tick_runs_on_a_tiny_size():
+    """Both paths tick; every tick of the direct path was fused and its p^v heard."""
+    proc = run_benchmark('bench_direct_tick.py', '--ticks', '60', '--repeats', '1',
+                         '--domain-id', str(next_domain_id()), timeout=600)
+    assert proc.returncode == 0, proc.stdout + proc.stderr
+    run = next(s for s in proc.stdout.splitlines() if s.startswith('  run 0:'))
+    numbers = [float(w) for w in run.replace('|', ' ').split() if w.replace('.', '').isdigit()]
+    assert all(x > 0 for x in numbers[:4]), run
+    assert 'direct ticks fused 60,' in run, run
+    assert int(run.rsplit('heard ', 1)[1]) >= 50, run
+    assert any(s.startswith('median: rclpy calls') for s in proc.stdout.splitlines())

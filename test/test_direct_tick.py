@@ -129,11 +129,26 @@ def test_the_rcl_objects_are_given_back(rig):
     assert rig.pv
 
 
+def test_simulated_time_set_at_run_time_sends_the_tick_back_to_rclpys_calls(rig):
+    rig.agent.go_direct()
+    for _ in range(5):
+        rig.tick()
+    assert rig.agent.direct_clock and rig.agent.fused.fused == 4
+    rig.agent.set_parameters([Parameter('use_sim_time', value=True)])
+    assert not rig.agent.direct_clock
+    rig.agent.now_s = time.time                       # no /clock here: the wall clock
+    for _ in range(5):
+        rig.tick()
+    assert rig.agent.fused.fused == 9                 # fused, through rclpy's calls
+    rig.drain()
+    assert len(rig.pv) >= 9
+
+
 def test_simulated_time_keeps_the_python_path(ros):
     rig = Rig(use_sim_time=True)
     try:
         rig.agent.go_direct()
-        assert rig.agent.direct is None
+        assert rig.agent.direct is None and not rig.agent.direct_clock
     finally:
         rig.close()
 

@@ -19,6 +19,7 @@ from __future__ import annotations
 
 import math
 import sys
+import time
 
 import numpy as np
 from diagnostic_msgs.msg import DiagnosticArray
@@ -204,8 +205,8 @@ class AgentNode(AgentIO, DirectUser, PollingNode):
 
     def tick(self) -> None:
         """Own-timer tick: :func:`tick_direct` on the tick thread, else :func:`tick_agents`."""
-        if self.direct is not None:
-            tick_direct(self, self.now_s())
+        if self.direct_clock:
+            tick_direct(self, time.time())
         else:
             tick_agents([self], self.clock, self.now_s(), padding=self.padding,
                         fused=self.fused)

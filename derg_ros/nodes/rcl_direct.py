@@ -287,9 +287,15 @@ class DirectUser:
     (derg_agent, sim_world): :meth:`make_direct` builds its objects (None: the node keeps
     rclpy's calls); :func:`~derg_ros.nodes.tick_thread.start_tick_thread` calls
     :meth:`go_direct` before the first tick, and the thread :meth:`leave_direct` after
-    its last. Off simulated time only (the direct tick reads the system clock)."""
+    its last. Off simulated time only: while :attr:`direct_clock` is True the tick reads
+    the system clock itself (``time.time``, what rclpy's ROS time is off sim time; its
+    ``Clock.now`` and ``ros_time_is_active`` cost 15-35 µs a tick with cold caches), and
+    a ``use_sim_time`` set true at run time sends the tick back to rclpy's calls and
+    clock."""
 
     direct: Any = None
+    direct_clock = False
+    """True while the tick takes and publishes through :attr:`direct` on the system clock."""
 
     def make_direct(self) -> Any:
         """The node's :class:`DirectIO` or :class:`DirectStreams`, or None."""
@@ -297,11 +303,20 @@ class DirectUser:
 
     def go_direct(self) -> None:
         """Take and publish from compiled code from the next tick on, where it can."""
-        if not self.get_parameter('use_sim_time').value:
-            self.direct = self.make_direct()
+        if self.get_parameter('use_sim_time').value:
+            return
+        self.direct = self.make_direct()
+        if self.direct is not None:
+            self.add_post_set_parameters_callback(self._watch_sim_time)
+            self.direct_clock = True
+
+    def _watch_sim_time(self, parameters: list[Any]) -> None:
+        if any(p.name == 'use_sim_time' and p.value for p in parameters):
+            self.direct_clock = False
 
     def leave_direct(self) -> None:
         """Back to rclpy's calls; the rcl objects given back."""
+        self.direct_clock = False
         direct, self.direct = self.direct, None
         if direct is not None:
             direct.close()

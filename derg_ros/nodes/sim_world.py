@@ -26,6 +26,7 @@ firmware's position hold would.
 from __future__ import annotations
 
 import sys
+import time
 
 import numpy as np
 from geometry_msgs.msg import PoseStamped
@@ -202,9 +203,9 @@ class SimWorld(DirectUser, PollingNode):
     def read_references(self) -> None:
         """Zero-order hold of the newest p^v of each agent; malformed and implausible ones
         are refused (the last accepted one is held)."""
-        taken = (self.direct.take() if self.direct is not None else
-                 [stream.take() for stream in self.pv_in])
-        now = self.now_s()                       # after the takes: no stamp is from later
+        direct = self.direct_clock               # rcl's takes and the system clock
+        taken = (self.direct.take() if direct else [stream.take() for stream in self.pv_in])
+        now = time.time() if direct else self.now_s()   # after the takes: no later stamp
         if self.intake is None or not self.intake.take(taken, now, x=self.x, v=self.v,
                                                        taken_at=self.pv_taken_at):
             ks, refs, _ = guarded_newest(taken, lambda _k, data: decode_reference(
@@ -291,7 +292,7 @@ class SimWorld(DirectUser, PollingNode):
 
     def tick(self) -> None:
         """Read p^v, step the physics as far as the wall clock asks, publish."""
-        due = self.clock.due(now_seconds(self))
+        due = self.clock.due(time.time() if self.direct_clock else now_seconds(self))
         if due == 0:
             return
         self.read_references()
@@ -306,7 +307,7 @@ class SimWorld(DirectUser, PollingNode):
             values = odometry_values(self.x)             # (N, 13), one call for all agents
         radio = self.ticks % self.radio_every == 0
         self.ticks += 1
-        if self.direct is not None and self.fused:       # every message, one compiled call
+        if self.direct_clock and self.fused:             # every message, one compiled call
             self.direct.publish(len(self.odom_pub) * (2 if radio else 1))
         else:
             for k, pub in enumerate(self.odom_pub):
