@@ -17,7 +17,9 @@ flies the agents' p^v at the radio's rate. It prints, per repeat and as medians:
 - each drone's setpoint rate while flying, against the radio's rate (the bridge's log);
 - the radio path's latency: cflib's 95th-percentile round trip of its link pings (the
   bridge's /diagnostics, last second) and how old each p^v was when the bridge took it;
-- the holds the agents logged and the links the bridge found lost.
+- the holds the agents logged and the links the bridge found lost;
+- the virtual fleet's own CPU over derg_run's run (``fleet_cores``: it shares the machine
+  with the graph here; real drones do not).
 """
 
 from __future__ import annotations
@@ -64,14 +66,22 @@ def one_run(args: argparse.Namespace, out: Path) -> dict:
                args.swarm, '--duration', str(args.duration), '--layout', args.layout,
                '--realtime', str(args.realtime), '--record-states', 'radio', '--no-plots',
                '--out', str(out / 'run')]
+        cpu, wall = process_cpu(fleet.pid), time.monotonic()
         run = subprocess.run(cmd, cwd=ROOT, env=env, capture_output=True, text=True,
                              timeout=args.duration + 600)
+        fleet_cores = (process_cpu(fleet.pid) - cpu) / (time.monotonic() - wall)
         (out / 'derg_run.log').write_text(run.stdout + run.stderr)
     finally:
         if fleet.poll() is None:
             os.killpg(fleet.pid, signal.SIGTERM)
             fleet.wait(30)
-    return figures(out, run.returncode)
+    return {**figures(out, run.returncode), 'fleet_cores': fleet_cores}
+
+
+def process_cpu(pid: int) -> float:
+    """CPU seconds (user + system) a process has used so far (Linux /proc)."""
+    fields = Path(f'/proc/{pid}/stat').read_text().rsplit(')', 1)[1].split()
+    return (int(fields[11]) + int(fields[12])) / os.sysconf('SC_CLK_TCK')
 
 
 def figures(out: Path, code: int) -> dict:
@@ -130,7 +140,7 @@ def main(argv: list[str] | None = None) -> int:
         runs.append(result)
         print(json.dumps({'repeat': k, **result}), flush=True)
     for key in ('tick_share_min', 'period_p99_ms_max', 'setpoint_rate_min_hz',
-                'round_trip_p95_ms', 'min_pair_distance'):
+                'round_trip_p95_ms', 'min_pair_distance', 'fleet_cores'):
         values = [r[key] for r in runs if r[key] is not None]
         if values:
             print(f'{key}: median {statistics.median(values):.4g} of {values}')

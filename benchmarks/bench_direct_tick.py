@@ -44,7 +44,8 @@ def flight(agent, source, publisher, ticks: int, scratch) -> tuple[float, float]
         agent.tick()
         cpus.append(time.thread_time() - cpu)
         walls.append(time.perf_counter() - begin)
-        source.spin_once(timeout_sec=0)
+        for _ in range(4):                  # untimed: the p^v and its radio copy heard
+            source.spin_once(timeout_sec=0)
     return 1e6 * float(np.median(walls)), 1e6 * float(np.median(cpus))
 
 

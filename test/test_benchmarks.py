@@ -291,6 +291,7 @@ def test_bench_crazyflies_runs_on_a_tiny_size(tmp_path):
                          '--out', str(tmp_path / 'runs'))
     assert proc.returncode == 0, proc.stdout + proc.stderr
     assert '"collision": false' in proc.stdout and 'setpoint_rate_min_hz: median' in proc.stdout
+    assert float(proc.stdout.split('fleet_cores: median ')[1].split()[0]) > 0, proc.stdout
 
 
 def test_bench_direct_tick_runs_on_a_tiny_size():

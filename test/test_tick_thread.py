@@ -9,7 +9,7 @@ import time
 
 import pytest
 
-from derg_ros.nodes.tick_thread import TickThread
+from derg_ros.nodes.tick_thread import TickThread, rt_throttling_warning
 
 pytestmark = pytest.mark.unit
 
@@ -72,3 +72,20 @@ def test_a_chasing_loop_still_ticks_the_deadlines_a_slow_tick_passed():
     # the chasing loop runs the passed deadlines back to back, then keeps to the clock
     assert len(chasing) >= len(skipping) + 3
     assert min(b - a for a, b in zip(chasing[3:], chasing[4:])) < 0.005
+
+
+@pytest.mark.parametrize('runtime,period,warned', [
+    ('950000', '1000000', False), ('1000000', '1000000', True), ('-1', '1000000', True)])
+def test_a_host_that_does_not_throttle_real_time_tasks_is_named(tmp_path, runtime, period,
+                                                                warned):
+    limits = (tmp_path / 'runtime', tmp_path / 'period')
+    limits[0].write_text(runtime + '\n')
+    limits[1].write_text(period + '\n')
+    message = rt_throttling_warning(limits)
+    assert bool(message) == warned
+    if warned:
+        assert f'sched_rt_runtime_us {runtime} of sched_rt_period_us {period}' in message
+
+
+def test_unreadable_limits_say_nothing(tmp_path):
+    assert rt_throttling_warning((tmp_path / 'none', tmp_path / 'none')) == ''

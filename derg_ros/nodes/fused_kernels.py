@@ -273,7 +273,7 @@ def direct_agent_tick(io: np.ndarray, taken_message: np.ndarray, raw: np.ndarray
             c_call3(io[IO_COPY], io[IO_RAW], taken_message[ARRAY_BUFFER], size)
     elif ret != RCL_RET_SUBSCRIPTION_TAKE_FAILED:
         return FUSED_FALLBACK, TAKEN_NONE, odom_stamp, 0, now, ret
-    c_call3(io[IO_CLOCK], CLOCK_REALTIME, io[IO_TIMESPEC], 0)
+    c_call3(io[IO_CLOCK], CLOCK_REALTIME, io[IO_TIMESPEC], 0)   # 2 arguments; the 3rd unread
     take_now = timespec[0] + 1e-9 * timespec[1]
     if size > raw.size:                          # another layout: the Python path
         return FUSED_FALLBACK, TAKEN_NONE, odom_stamp, size, take_now, 0

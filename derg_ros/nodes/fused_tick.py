@@ -156,15 +156,23 @@ class FusedTick:
             self._fixed = self.fixed_arguments()
         return self._step_many(datas, take_nows, now, steps)
 
-    def _step_one(self, data: bytes | None, take_now: float, now: float, steps: int) -> bool:
-        """:meth:`step` of one agent: :func:`fused_agent_tick`."""
+    def _one_ready(self) -> bool:
+        """derg_agent's one agent can take the fused tick (it has a v and no re-anchor is
+        being confirmed); the fixed arguments are refreshed where they changed."""
         rt = self.runtimes[0]
         if rt.v is None or rt.reanchor.count:
             return False
-        table = rt.neighbours
         if self._fixed is None or rt.kernel is not self._kernel or (
-                table.version != self._versions[0]):
+                rt.neighbours.version != self._versions[0]):
             self._fixed = self.fixed_arguments()
+        return True
+
+    def _step_one(self, data: bytes | None, take_now: float, now: float, steps: int) -> bool:
+        """:meth:`step` of one agent: :func:`fused_agent_tick`."""
+        if not self._one_ready():
+            return False
+        rt = self.runtimes[0]
+        table = rt.neighbours
         x_new, v_new = np.empty(12), np.empty(4)
         taken = data is not None
         if taken and not isinstance(data, bytes):
@@ -186,13 +194,9 @@ class FusedTick:
         its rcl objects, ``radio_now``: the radio-rate copy too). True: the tick ran and
         p^v went out. Else the Python path must run it: None, nothing was taken (it takes
         itself); or (the taken message or None, the clock after the take [s])."""
-        rt = self.runtimes[0]
-        if not self.compiled or rt.v is None or rt.reanchor.count:
+        if not self.compiled or not self._one_ready():
             return None
-        table = rt.neighbours
-        if self._fixed is None or rt.kernel is not self._kernel or (
-                table.version != self._versions[0]):
-            self._fixed = self.fixed_arguments()
+        rt = self.runtimes[0]
         x_new, v_new = np.empty(12), np.empty(4)
         reason, stored, t_odom, size, take_now, ret = direct_agent_tick(
             *self.direct_arguments(direct, radio_now, now, steps, x_new, v_new))

@@ -20,9 +20,11 @@ def set_realtime_priority(priority: int) -> tuple[bool, str]:
     """Put every thread of this process (the DDS ones too) under SCHED_RR at ``priority``.
 
     A fixed-rate loop that shares two cores with other processes is woken late by the
-    normal scheduler; under SCHED_RR its timer runs as soon as it is due. Linux keeps 5% of
-    each period for normal processes (``sched_rt_runtime_us``), so a node that cannot keep
-    up does not freeze the machine. Returns (applied, message for the log).
+    normal scheduler; under SCHED_RR its timer runs as soon as it is due. Linux by default
+    keeps 5% of each period for normal processes (``sched_rt_runtime_us`` of
+    ``sched_rt_period_us``), so a node that cannot keep up does not freeze the machine; a
+    host that keeps nothing (:func:`rt_throttling_warning`) is named in the message.
+    Returns (applied, message for the log).
     """
     if not hasattr(os, 'sched_setscheduler') or not Path('/proc/self/task').is_dir():
         return False, 'real-time scheduling is not available on this OS; normal priority'
@@ -36,7 +38,30 @@ def set_realtime_priority(priority: int) -> tuple[bool, str]:
                        'normal priority')
     except OSError as exc:
         return False, f'realtime_priority {priority} refused ({exc}); running at normal priority'
-    return True, f'real-time scheduling: SCHED_RR priority {priority} for {len(tids)} threads'
+    return True, (f'real-time scheduling: SCHED_RR priority {priority} for {len(tids)} '
+                  f'threads{rt_throttling_warning()}')
+
+
+RT_LIMITS = (Path('/proc/sys/kernel/sched_rt_runtime_us'),
+             Path('/proc/sys/kernel/sched_rt_period_us'))
+"""Linux's budget of real-time tasks: this much of each period (-1: all of it)."""
+
+
+def rt_throttling_warning(limits: tuple[Path, Path] = RT_LIMITS) -> str:
+    """'' where Linux keeps part of each period for normal tasks; else a warning clause:
+    real-time threads may then starve the normal ones, which stalled ticks for about 2 s
+    at a time in the graph benchmark of such a host (a thread spinning on a lock that a
+    starved one holds); '' where the limits cannot be read."""
+    try:
+        runtime, period = (int(p.read_text()) for p in limits)
+    except (OSError, ValueError):
+        return ''
+    if 0 <= runtime < period:
+        return ''
+    return (f'; WARNING: real-time tasks are not throttled on this host '
+            f'(sched_rt_runtime_us {runtime} of sched_rt_period_us {period}): a busy '
+            'real-time thread can starve every normal one; set sched_rt_runtime_us '
+            'below the period (950000 is the default) or run at normal priority')
 
 
 TICK_SWITCH_INTERVAL = 0.0005
