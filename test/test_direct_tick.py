@@ -144,6 +144,20 @@ def test_simulated_time_set_at_run_time_sends_the_tick_back_to_rclpys_calls(rig)
     assert len(rig.pv) >= 9
 
 
+def test_without_rcl_by_address_the_tick_keeps_rclpys_calls(rig, monkeypatch):
+    from derg_ros.nodes import rcl_direct
+
+    def missing():
+        raise OSError('librcl.so: cannot open shared object file')
+    monkeypatch.setattr(rcl_direct, '_libraries', missing)
+    rig.agent.go_direct()
+    assert rig.agent.direct is None and not rig.agent.direct_clock
+    for _ in range(5):
+        rig.tick()
+    rig.drain()
+    assert rig.agent.fused.fused == 4 and len(rig.pv) >= 4
+
+
 def test_simulated_time_keeps_the_python_path(ros):
     rig = Rig(use_sim_time=True)
     try:

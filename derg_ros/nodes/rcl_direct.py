@@ -305,7 +305,12 @@ class DirectUser:
         """Take and publish from compiled code from the next tick on, where it can."""
         if self.get_parameter('use_sim_time').value:
             return
-        self.direct = self.make_direct()
+        try:
+            self.direct = self.make_direct()
+        except (OSError, AttributeError) as exc:     # no librcl.so / an rclpy without pointers
+            self.get_logger().warning(f"rcl's take and publish from compiled code are not "
+                                      f"available here ({exc}); the tick uses rclpy's calls")
+            return
         if self.direct is not None:
             self.add_post_set_parameters_callback(self._watch_sim_time)
             self.direct_clock = True
