@@ -51,12 +51,20 @@ def tick_agents(agents: Sequence[AgentIO], clock: FixedRateClock, now: float, *,
             agent.publish_tick(now, fused.message(i))
         clock.done()
         return
+    python_tick(agents, datas, take_nows, now, due, padding)
+    clock.done()
+
+
+def python_tick(agents: Sequence[AgentIO], datas: Sequence[bytes | None],
+                take_nows: Sequence[float], now: float, due: int,
+                padding: PaddedTables | None) -> None:
+    """The tick's Python path on the odometry taken (``datas``, at ``take_nows`` [s]):
+    each judged, one batched governor step of ``due`` ticks, each p^v published."""
     for agent, data, take_now in zip(agents, datas, take_nows):
         agent.poll_odometry(data, take_now)
     step_agents([agent.runtime for agent in agents], now, due, padding=padding)
     for agent in agents:
         agent.publish_tick(now)
-    clock.done()
 
 
 def tick_direct(agent: AgentIO, now: float) -> None:
@@ -80,9 +88,7 @@ def tick_direct(agent: AgentIO, now: float) -> None:
             take_now = agent.now_s() if data is not None else now
         else:
             data, take_now = handed
-        agent.poll_odometry(data, take_now)
-        step_agents([agent.runtime], now, due, padding=agent.padding)
-        agent.publish_tick(now)
+        python_tick([agent], [data], [take_now], now, due, agent.padding)
     clock.done()
 
 

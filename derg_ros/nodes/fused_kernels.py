@@ -14,25 +14,19 @@ from derg_ros.core.compiled import inline_kernel, kernel
 from derg_ros.core.derg_step import OUT_V, governor_rows
 from derg_ros.core.reanchor import MISMATCH_LEVEL, sample_level
 from derg_ros.nodes.rcl_direct import (
-    ARRAY_BUFFER,
-    ARRAY_LENGTH,
     CLOCK_REALTIME,
     IO_CLOCK,
-    IO_COPY,
-    IO_INFO,
     IO_PUBLISH,
     IO_PV_MSG,
     IO_PV_PUB,
     IO_RADIO_PUB,
     IO_RAW,
     IO_SUB,
-    IO_TAKE,
     IO_TAKEN,
     IO_TIMESPEC,
     RCL_RET_OK,
-    RCL_RET_SUBSCRIPTION_TAKE_FAILED,
     c_call3,
-    c_call4,
+    take_into,
 )
 from derg_ros.radio.receiver import HOLD_FLAG, QUIET_FLAG, TOO_CLOSE_FLAG
 from derg_ros.runtime.agent import (
@@ -265,13 +259,8 @@ def direct_agent_tick(io: np.ndarray, taken_message: np.ndarray, raw: np.ndarray
     taken (0: none), the clock after the take ``take_now`` [s], rcl's return code of a take
     or publish that failed (else 0)). On :data:`FUSED_FALLBACK` nothing was published and
     the taken message waits in ``taken_message`` for the Python path."""
-    ret = c_call4(io[IO_TAKE], io[IO_SUB], io[IO_TAKEN], io[IO_INFO], 0)
-    size = 0
-    if ret == RCL_RET_OK:
-        size = taken_message[ARRAY_LENGTH]
-        if size <= raw.size:
-            c_call3(io[IO_COPY], io[IO_RAW], taken_message[ARRAY_BUFFER], size)
-    elif ret != RCL_RET_SUBSCRIPTION_TAKE_FAILED:
+    ret, size = take_into(io, io[IO_SUB], io[IO_TAKEN], taken_message, io[IO_RAW], raw.size)
+    if ret:
         return FUSED_FALLBACK, TAKEN_NONE, odom_stamp, 0, now, ret
     c_call3(io[IO_CLOCK], CLOCK_REALTIME, io[IO_TIMESPEC], 0)   # 2 arguments; the 3rd unread
     take_now = timespec[0] + 1e-9 * timespec[1]

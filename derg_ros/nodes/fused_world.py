@@ -114,13 +114,31 @@ class FusedIntake:
         ks = [k for k, data in enumerate(taken) if data is not None]
         if not ks:
             return True
-        codec, guard = self.codec, self.guard
+        codec = self.codec
         datas = [taken[k] for k in ks]
         if any(len(data) != codec.size for data in datas):
             return False
-        raw = np.frombuffer(b''.join(datas), dtype=np.uint8).reshape(len(ks), codec.size)
+        raw = np.frombuffer(bytearray().join(datas),     # writable, as the direct rows
+                            dtype=np.uint8).reshape(len(ks), codec.size)
+        return self.take_rows(raw, np.array(ks, dtype=np.int64), now, x=x, v=v,
+                              taken_at=taken_at)
+
+    def take_direct(self, streams: DirectStreams, now: float, *, x: np.ndarray,
+                    v: np.ndarray, taken_at: np.ndarray) -> bool:
+        """:meth:`take` of the messages ``streams`` took (its rows, not bytes)."""
+        ks = streams.rows_of(self.codec.size)
+        if ks is None:
+            return False
+        return not len(ks) or self.take_rows(streams.raw[ks], ks, now, x=x, v=v,
+                                             taken_at=taken_at)
+
+    def take_rows(self, raw: np.ndarray, ks: np.ndarray, now: float, *, x: np.ndarray,
+                  v: np.ndarray, taken_at: np.ndarray) -> bool:
+        """:meth:`take` of M messages of the codec's layout, rows of ``raw`` (M, size),
+        from agents ``ks`` (M,)."""
+        codec, guard = self.codec, self.guard
         if not guarded_references_into(
-                raw, np.array(ks, dtype=np.int64), codec.size, codec.checks, codec.offsets,
+                raw, ks, codec.size, codec.checks, codec.offsets,
                 codec.stamp_at, codec.work, codec.scratch, now, float(guard.clock_tolerance),
                 float(guard.speed_bound), guard.walls, guard.obstacles, float(guard.radius),
                 x, self.block, self.gamma, float(guard.level_limit), guard.point,

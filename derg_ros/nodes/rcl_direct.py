@@ -11,11 +11,11 @@ and ``clock_gettime`` by address (:func:`c_call3`, :func:`c_call4`; the addresse
 arguments, so numba caches the kernel), on the same rcl subscription and publishers that
 the node created through rclpy (``handle.pointer``).
 
-:class:`DirectIO` owns what those calls need: the serialized-message structs
-(``rcutils_uint8_array_t``), a message-info buffer, a timespec, and the handles of the
-subscription and publishers, held in use (rclpy's own guard) from :meth:`DirectIO.__init__`
-to :meth:`DirectIO.close`, so that a node destroyed while a tick is still in a call never
-frees what that call uses.
+:class:`DirectIO` (derg_agent's) and :class:`DirectStreams` (sim_world's N readers and
+writers) own what those calls need: the serialized-message structs
+(``rcutils_uint8_array_t``), a message-info buffer, and the handles of the subscriptions
+and publishers, held in use (rclpy's own guard) from their construction to ``close``, so
+that a node destroyed while a tick is still in a call never frees what that call uses.
 """
 
 from __future__ import annotations
@@ -31,7 +31,7 @@ from llvmlite import ir
 from numba import types
 from numba.extending import intrinsic
 
-from derg_ros.core.compiled import kernel
+from derg_ros.core.compiled import inline_kernel, kernel
 
 RCL_RET_OK = 0
 RCL_RET_SUBSCRIPTION_TAKE_FAILED = 401
@@ -178,7 +178,7 @@ class DirectIO(_RclUse):
         """The taken message's struct (what the compiled tick reads)."""
         self.raw = np.zeros(size, dtype=np.uint8)
         self.timespec = np.zeros(2, dtype=np.int64)
-        self.message = message
+        self.keep = message                      # the bytes the struct points into
         self.pv_message = message_structs(message[None, :], [message.size])[0]
         if placeholder:
             return
@@ -192,26 +192,36 @@ class DirectIO(_RclUse):
         io[IO_RADIO_PUB] = radio_publisher.handle.pointer
 
 
+@inline_kernel
+def take_into(io: np.ndarray, subscription: int, struct: int, taken: np.ndarray,
+              destination: int, width: int) -> tuple[int, int]:
+    """The newest message of the rcl ``subscription`` (an address; KEEP_LAST 1: one take),
+    into the ``rcutils_uint8_array_t`` at address ``struct`` (whose words are ``taken``),
+    and copied to the ``width`` bytes at address ``destination`` when it fits. Returns
+    (0, its bytes; 0 when none came), or (rcl's code of a take that failed, 0)."""
+    ret = c_call4(io[IO_TAKE], subscription, struct, io[IO_INFO], 0)
+    if ret == RCL_RET_SUBSCRIPTION_TAKE_FAILED:
+        return 0, 0
+    if ret != RCL_RET_OK:
+        return ret, 0
+    size = taken[ARRAY_LENGTH]
+    if size <= width:
+        c_call3(io[IO_COPY], destination, taken[ARRAY_BUFFER], size)
+    return 0, size
+
+
 @kernel
 def take_each_into(io: np.ndarray, subscriptions: np.ndarray, structs: np.ndarray,
                    taken: np.ndarray, raw: np.ndarray, rows: np.ndarray,
                    sizes: np.ndarray) -> int:
-    """The newest message of each of N rcl ``subscriptions`` (addresses (N,); KEEP_LAST 1:
-    one take each), its struct at ``structs[k]`` (the address of row k of ``taken``
-    (N, :data:`ARRAY_WORDS`)), copied to row k of ``raw`` (N, S) (address ``rows[k]``)
-    when it fits; ``sizes[k]`` its bytes (0: none came). Returns 0, or rcl's code of a
-    take that failed."""
-    width = raw.shape[1]
+    """:func:`take_into` for each of N rcl ``subscriptions`` (addresses (N,)), its struct
+    at ``structs[k]`` (the address of row k of ``taken`` (N, :data:`ARRAY_WORDS`)), copied
+    to row k of ``raw`` (N, S) (address ``rows[k]``) when it fits; ``sizes[k]`` its bytes
+    (0: none came). Returns 0, or rcl's code of a take that failed."""
     for k in range(subscriptions.size):
-        ret = c_call4(io[IO_TAKE], subscriptions[k], structs[k], io[IO_INFO], 0)
-        if ret == RCL_RET_OK:
-            size = taken[k, ARRAY_LENGTH]
-            sizes[k] = size
-            if size <= width:
-                c_call3(io[IO_COPY], rows[k], taken[k, ARRAY_BUFFER], size)
-        elif ret == RCL_RET_SUBSCRIPTION_TAKE_FAILED:
-            sizes[k] = 0
-        else:
+        ret, sizes[k] = take_into(io, subscriptions[k], structs[k], taken[k], rows[k],
+                                  raw.shape[1])
+        if ret:
             return ret
     return 0
 
@@ -254,12 +264,20 @@ class DirectStreams(_RclUse):
                                  dtype=np.int64)
         self.keep = messages                     # the rows the structs point into
 
-    def take(self) -> list[bytes | None]:
-        """Each subscription's newest serialized message, None where none came."""
+    def take(self) -> None:
+        """Each newest message into its row of :attr:`raw`, its bytes in :attr:`sizes`."""
         ret = take_each_into(self.io, self.subscriptions, self.structs, self.taken, self.raw,
                              self.rows, self.sizes)
         if ret:
             raise rcl_failure('rcl_take_serialized_message', ret)
+
+    def rows_of(self, size: int) -> np.ndarray | None:
+        """The rows :meth:`take` filled, when each is ``size`` bytes; else None."""
+        ks = np.flatnonzero(self.sizes)
+        return ks if bool(np.all(self.sizes[ks] == size)) else None
+
+    def messages(self) -> list[bytes | None]:
+        """Each message of the last :meth:`take`, serialized (None where none came)."""
         width = self.raw.shape[1]
         return [None if not n else self.raw[k, :n].tobytes() if n <= width
                 else self.taken_bytes(k) for k, n in enumerate(self.sizes.tolist())]

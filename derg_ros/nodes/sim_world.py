@@ -203,11 +203,19 @@ class SimWorld(DirectUser, PollingNode):
     def read_references(self) -> None:
         """Zero-order hold of the newest p^v of each agent; malformed and implausible ones
         are refused (the last accepted one is held)."""
-        direct = self.direct_clock               # rcl's takes and the system clock
-        taken = (self.direct.take() if direct else [stream.take() for stream in self.pv_in])
-        now = time.time() if direct else self.now_s()   # after the takes: no later stamp
-        if self.intake is None or not self.intake.take(taken, now, x=self.x, v=self.v,
-                                                       taken_at=self.pv_taken_at):
+        direct = self.direct if self.direct_clock else None   # rcl's takes, system clock
+        taken = None
+        if direct is not None:
+            direct.take()
+        else:
+            taken = [stream.take() for stream in self.pv_in]
+        now = time.time() if direct is not None else self.now_s()   # after the takes
+        held = {'x': self.x, 'v': self.v, 'taken_at': self.pv_taken_at}
+        intake = self.intake
+        if intake is None or not (intake.take_direct(direct, now, **held) if taken is None
+                                  else intake.take(taken, now, **held)):
+            if taken is None:
+                taken = direct.messages()
             ks, refs, _ = guarded_newest(taken, lambda _k, data: decode_reference(
                 data, self.pv_codec), self.guard, now, self.log, 'p^v', self.names)
             if len(ks):
