@@ -211,3 +211,30 @@ def test_sim_world_takes_every_pv_and_publishes_every_odometry_through_rcl(ros):
         sim.leave_direct()
         sim.destroy_node()
         source.destroy_node()
+
+
+def test_sim_worlds_direct_intake_hands_an_unusual_pv_to_the_python_path(ros):
+    from derg_ros.nodes.sim_world import SimWorld
+    sim = SimWorld([Parameter('scenario', value=str(SCENARIOS / 'fig12.yaml'))])
+    source = Node('direct_world_other_frame')
+    try:
+        sim.compile_tick()
+        sim.destroy_timer(sim.tick_timer)
+        sim.go_direct()
+        pub = source.create_publisher(PoseStamped, pv_topic(sim.ids[0]), STATE_QOS)
+        deadline = time.monotonic() + 5.0
+        while time.monotonic() < deadline and not pub.get_subscription_count():
+            time.sleep(0.02)
+        held = sim.v.copy()
+        for _ in range(5):
+            msg = PoseStamped()
+            msg.header.frame_id = 'a_frame_of_another_length'
+            pub.publish(msg)
+            time.sleep(0.002)
+            sim.tick()
+        np.testing.assert_array_equal(sim.v, held)        # refused; the last one held
+        assert sim.direct is not None and sim.intake.fused == 0
+    finally:
+        sim.leave_direct()
+        sim.destroy_node()
+        source.destroy_node()

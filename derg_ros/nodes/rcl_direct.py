@@ -276,7 +276,7 @@ class DirectStreams(_RclUse):
         ks = np.flatnonzero(self.sizes)
         return ks if bool(np.all(self.sizes[ks] == size)) else None
 
-    def messages(self) -> list[bytes | None]:
+    def serialized(self) -> list[bytes | None]:
         """Each message of the last :meth:`take`, serialized (None where none came)."""
         width = self.raw.shape[1]
         return [None if not n else self.raw[k, :n].tobytes() if n <= width

@@ -215,7 +215,7 @@ class SimWorld(DirectUser, PollingNode):
         if intake is None or not (intake.take_direct(direct, now, **held) if taken is None
                                   else intake.take(taken, now, **held)):
             if taken is None:
-                taken = direct.messages()
+                taken = direct.serialized()
             ks, refs, _ = guarded_newest(taken, lambda _k, data: decode_reference(
                 data, self.pv_codec), self.guard, now, self.log, 'p^v', self.names)
             if len(ks):
