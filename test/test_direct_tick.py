@@ -167,74 +167,69 @@ def test_simulated_time_keeps_the_python_path(ros):
         rig.close()
 
 
-def test_sim_world_takes_every_pv_and_publishes_every_odometry_through_rcl(ros):
-    from derg_msgs_py.stream_codecs import reference_values
+@pytest.fixture
+def world(ros):
+    """fig12's sim_world on the direct path, ticked here, and a source node beside it."""
     from derg_ros.nodes.sim_world import SimWorld
     sim = SimWorld([Parameter('scenario', value=str(SCENARIOS / 'fig12.yaml'))])
     source = Node('direct_world_source')
-    try:
-        sim.compile_tick()
-        sim.destroy_timer(sim.tick_timer)
-        sim.go_direct()
-        assert sim.direct is not None
-        before = compiled_signatures()
-        deep = QoSProfile(depth=400, reliability=STATE_QOS.reliability)
-        odom, radio = [], []
-        for i in sim.ids:
-            source.create_subscription(Odometry, odom_topic(i), odom.append, deep)
-            source.create_subscription(Odometry, f'/cf{i}/radio/odom', radio.append, deep)
-        pubs = [source.create_publisher(PoseStamped, pv_topic(i), STATE_QOS) for i in sim.ids]
-        executor = SingleThreadedExecutor()
-        executor.add_node(source)
-        deadline = time.monotonic() + 5.0
-        while time.monotonic() < deadline and not all(
-                p.get_subscription_count() for p in [*pubs, *sim.odom_pub,
-                                                     *sim.radio_odom_pub]):
-            executor.spin_once(timeout_sec=0.02)
-        raised = sim.v.copy()
-        raised[:, 2] += 0.002                          # within the guard's speed bound
-        for _ in range(10):
-            for k, pub in enumerate(pubs):
-                pub.publish(sim.pv_codec.encode(reference_values(raised[k]), time.time()))
-            time.sleep(0.002)
-            sim.tick()
-            executor.spin_once(timeout_sec=0)
-        for _ in range(50):
-            executor.spin_once(timeout_sec=0.005)
-        assert compiled_signatures() == before
-        np.testing.assert_array_equal(sim.v, raised)   # every agent's p^v taken and held
-        n = len(sim.ids)
-        assert 9 * n <= len(odom) <= 10 * n
-        assert 2 * n <= len(radio) <= 2 * n            # ticks 0 and 5
-        assert sim.intake.fused >= 9
-    finally:
-        sim.leave_direct()
-        sim.destroy_node()
-        source.destroy_node()
+    sim.compile_tick()
+    sim.destroy_timer(sim.tick_timer)
+    sim.go_direct()
+    yield sim, source
+    sim.leave_direct()
+    sim.destroy_node()
+    source.destroy_node()
 
 
-def test_sim_worlds_direct_intake_hands_an_unusual_pv_to_the_python_path(ros):
-    from derg_ros.nodes.sim_world import SimWorld
-    sim = SimWorld([Parameter('scenario', value=str(SCENARIOS / 'fig12.yaml'))])
-    source = Node('direct_world_other_frame')
-    try:
-        sim.compile_tick()
-        sim.destroy_timer(sim.tick_timer)
-        sim.go_direct()
-        pub = source.create_publisher(PoseStamped, pv_topic(sim.ids[0]), STATE_QOS)
-        deadline = time.monotonic() + 5.0
-        while time.monotonic() < deadline and not pub.get_subscription_count():
-            time.sleep(0.02)
-        held = sim.v.copy()
-        for _ in range(5):
-            msg = PoseStamped()
-            msg.header.frame_id = 'a_frame_of_another_length'
-            pub.publish(msg)
-            time.sleep(0.002)
-            sim.tick()
-        np.testing.assert_array_equal(sim.v, held)        # refused; the last one held
-        assert sim.direct is not None and sim.intake.fused == 0
-    finally:
-        sim.leave_direct()
-        sim.destroy_node()
-        source.destroy_node()
+def test_sim_world_takes_every_pv_and_publishes_every_odometry_through_rcl(world):
+    from derg_msgs_py.stream_codecs import reference_values
+    sim, source = world
+    assert sim.direct is not None
+    before = compiled_signatures()
+    deep = QoSProfile(depth=400, reliability=STATE_QOS.reliability)
+    odom, radio = [], []
+    for i in sim.ids:
+        source.create_subscription(Odometry, odom_topic(i), odom.append, deep)
+        source.create_subscription(Odometry, f'/cf{i}/radio/odom', radio.append, deep)
+    pubs = [source.create_publisher(PoseStamped, pv_topic(i), STATE_QOS) for i in sim.ids]
+    executor = SingleThreadedExecutor()
+    executor.add_node(source)
+    deadline = time.monotonic() + 5.0
+    while time.monotonic() < deadline and not all(
+            p.get_subscription_count() for p in [*pubs, *sim.odom_pub,
+                                                 *sim.radio_odom_pub]):
+        executor.spin_once(timeout_sec=0.02)
+    raised = sim.v.copy()
+    raised[:, 2] += 0.002                          # within the guard's speed bound
+    for _ in range(10):
+        for k, pub in enumerate(pubs):
+            pub.publish(sim.pv_codec.encode(reference_values(raised[k]), time.time()))
+        time.sleep(0.002)
+        sim.tick()
+        executor.spin_once(timeout_sec=0)
+    for _ in range(50):
+        executor.spin_once(timeout_sec=0.005)
+    assert compiled_signatures() == before
+    np.testing.assert_array_equal(sim.v, raised)   # every agent's p^v taken and held
+    n = len(sim.ids)
+    assert 9 * n <= len(odom) <= 10 * n
+    assert 2 * n <= len(radio) <= 2 * n            # ticks 0 and 5
+    assert sim.intake.fused >= 9
+
+
+def test_sim_worlds_direct_intake_hands_an_unusual_pv_to_the_python_path(world):
+    sim, source = world
+    pub = source.create_publisher(PoseStamped, pv_topic(sim.ids[0]), STATE_QOS)
+    deadline = time.monotonic() + 5.0
+    while time.monotonic() < deadline and not pub.get_subscription_count():
+        time.sleep(0.02)
+    held = sim.v.copy()
+    for _ in range(5):
+        msg = PoseStamped()
+        msg.header.frame_id = 'a_frame_of_another_length'
+        pub.publish(msg)
+        time.sleep(0.002)
+        sim.tick()
+    np.testing.assert_array_equal(sim.v, held)        # refused; the last one held
+    assert sim.direct is not None and sim.intake.fused == 0
