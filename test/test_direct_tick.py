@@ -149,7 +149,7 @@ def test_without_rcl_by_address_the_tick_keeps_rclpys_calls(rig, monkeypatch):
 
     def missing():
         raise OSError('librcl.so: cannot open shared object file')
-    monkeypatch.setattr(rcl_direct, '_libraries', missing)
+    monkeypatch.setattr(rcl_direct, 'rcl_libraries', missing)
     rig.agent.go_direct()
     assert rig.agent.direct is None and not rig.agent.direct_clock
     for _ in range(5):

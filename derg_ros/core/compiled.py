@@ -59,6 +59,10 @@ kernel = _cached(numba.njit, error_model='numpy')
 """The decorator of every compiled function: nopython, cached, numpy's float semantics
 (a division by zero gives inf or nan as in the numpy code, never an exception)."""
 
+loop_kernel = _cached(numba.njit, error_model='numpy', nogil=True)
+""":data:`kernel` that releases the GIL while it runs: a compiled loop that sleeps (derg_agent's
+tick loop), during which the node's other threads run Python."""
+
 inline_kernel = _cached(numba.njit, error_model='numpy', inline='always')
 """:data:`kernel`, inlined into its compiled callers by numba (no call and no reference
 counting of the arrays it is handed: the steps a fused tick is made of)."""

@@ -99,8 +99,12 @@ class AgentIO:
             return
         self.command_taken_at = now
         data = self.command_in.take()
-        if data is None:
-            return
+        if data is not None:
+            self.on_command(data)
+
+    def on_command(self, data: bytes) -> None:
+        """A goal or wand pose taken (serialized), handed to :meth:`on_goal` or
+        :meth:`on_wand`; refused with a warning when it does not deserialize."""
         try:
             msg = deserialize_message(data, PoseStamped)
         except Exception as exc:           # noqa: BLE001 - rclpy raises its own types

@@ -7,6 +7,7 @@ ready (:func:`compile_tick`)."""
 from __future__ import annotations
 
 from collections.abc import Sequence
+from typing import Any
 
 import numpy as np
 from rclpy.serialization import serialize_message
@@ -20,8 +21,11 @@ from derg_msgs_py.codecs import (
 )
 from derg_msgs_py.stream_codecs import decode_odometry, encode_reference, odometry_values
 from derg_ros.core.model import hover_state
-from derg_ros.nodes.agent_io import AgentIO
+from derg_ros.nodes import direct_loop as loop
+from derg_ros.nodes.agent_io import COMMAND_PERIOD, AgentIO
+from derg_ros.nodes.fused_kernels import FUSED_FALLBACK
 from derg_ros.nodes.fused_tick import FusedTick, compile_fused_tick
+from derg_ros.nodes.rcl_direct import rcl_failure
 from derg_ros.runtime.agent_step import PaddedTables, compile_step, step_agents
 from derg_ros.runtime.pacing import FixedRateClock
 
@@ -90,6 +94,92 @@ def tick_direct(agent: AgentIO, now: float) -> None:
             data, take_now = handed
         python_tick([agent], [data], [take_now], now, due, agent.padding)
     clock.done()
+
+
+class DirectLoop:
+    """derg_agent's side of :func:`direct_agent_run` (``agent``: its
+    :class:`~derg_ros.nodes.derg_agent.AgentNode`, on the direct path; ``period`` [s];
+    ``hold_log_period`` [s], the rate limit of its hold log): :meth:`burst` is its tick
+    thread's ``burst``."""
+
+    def __init__(self, agent: Any, period: float, *, hold_log_period: float) -> None:
+        self.agent, self.hold_log_period = agent, hold_log_period
+        self.io = loop.LoopIO(agent.neighbours_in.sub, agent.command_in.sub)
+        state = self.io.state
+        state[loop.AT_RADIO_EVERY] = agent.radio_every
+        state[loop.AT_DIAG_EVERY] = agent.diag_every
+        state[loop.AT_COMMAND_PERIOD], state[loop.AT_PERIOD] = COMMAND_PERIOD, period
+        self.x_new, self.v_new = np.empty(12), np.empty(4)
+        self.ran = 0
+        """Ticks run inside the loop (the rest were the tick thread's)."""
+        self.exits = [0] * 4
+        """Returns by cause (``EXIT_*``)."""
+
+    def burst(self, deadline: float) -> float:
+        """The ticks from the one due at ``deadline`` [s; steady clock] on that need no
+        Python, and the one that ended the loop finished here; returns the deadline of
+        the next tick, the tick thread's."""
+        agent = self.agent
+        direct, fused, rt, clock = agent.direct, agent.fused, agent.runtime, agent.clock
+        if direct is None or not agent.direct_clock or not fused.one_ready():
+            return deadline
+        state, table = self.io.state, rt.neighbours
+        state[loop.AT_TICKS] = agent.ticks
+        state[loop.AT_COMMAND_AT] = agent.command_taken_at
+        state[loop.AT_ODOM_STAMP] = rt.odom_stamp
+        state[loop.AT_ODOM_REFUSED_AT] = rt.odom_refused_at
+        state[loop.AT_NEIGHBOURS_REFUSED_AT] = table.refused_at
+        state[loop.AT_RADIO_AT] = table.radio_at
+        state[loop.AT_LAST_HOLD], state[loop.AT_HOLD] = agent.last_hold, rt.hold_reason
+        state[loop.AT_HOLD_LOG_FROM] = agent.hold_logged_at + self.hold_log_period
+        state[loop.AT_RAN] = state[loop.AT_STORED] = state[loop.AT_COMMAND_SIZE] = 0.0
+        rt.x, rt.v = rt.x.copy(), rt.v.copy()         # rewritten in place by the loop
+        how, deadline, ret = loop.direct_agent_run(
+            deadline, self.io.io, self.io.timespecs, self.io.taken[0], self.io.taken[1], state,
+            clock.state,
+            clock._times, clock._due, clock._skipped, clock._busy, direct.io,
+            direct.taken_row, direct.raw, direct.timespec, rt.x, rt.v, rt.goal, self.x_new,
+            self.v_new, fused.fixed)
+        ran = int(state[loop.AT_RAN])
+        self.ran += ran
+        self.exits[how] += 1
+        if ran:                                      # as FusedTick.keep leaves the runtime
+            agent.ticks, fused.fused = int(state[loop.AT_TICKS]), fused.fused + ran
+            rt.hold_reason = int(state[loop.AT_HOLD])
+            rt.last_output, rt.last_row = fused.output, 0
+        if state[loop.AT_STORED]:
+            rt.odom_stamp = float(state[loop.AT_ODOM_STAMP])
+            anchor = rt.reanchor
+            anchor.previous, anchor.previous_stamp = rt.x.copy(), rt.odom_stamp
+        if how == loop.EXIT_FAILED:
+            raise rcl_failure('rcl_take_serialized_message' if state[loop.AT_REASON] ==
+                              FUSED_FALLBACK else 'rcl_publish_serialized_message', ret)
+        agent.command_taken_at = float(state[loop.AT_COMMAND_AT])
+        if how == loop.EXIT_PYTHON:
+            if state[loop.AT_SIZE] > 0:              # the neighbour packet it took
+                agent.on_neighbours(self.io.taken_bytes(0))
+            if state[loop.AT_COMMAND_SIZE] > 0:      # the oldest goal (or wand pose) waiting:
+                newest = agent.command_in.take()     # the newest is the one (KEEP_LAST 10)
+                agent.on_command(self.io.taken_bytes(1) if newest is None else newest)
+            return deadline
+        clock._cpu0, now = float(state[loop.AT_CPU0]), float(state[loop.AT_NOW])
+        if how == loop.EXIT_RAN:
+            fused.keep(rt, 0, int(state[loop.AT_HANDED_STORED]), self.x_new.copy(),
+                       float(state[loop.AT_T_ODOM]), self.v_new.copy(),
+                       int(state[loop.AT_REASON]))
+            fused.fused += 1
+            agent.publish_tick(now, sent=True)
+        else:                                        # EXIT_FALLBACK: the Python path
+            data = direct.taken_bytes() if state[loop.AT_SIZE] else None
+            python_tick([agent], [data], [float(state[loop.AT_TAKE_NOW])], now,
+                        int(state[loop.AT_DUE]), agent.padding)
+        clock.done()
+        return deadline
+
+    def close(self) -> None:
+        """Give the neighbour reader's handle back."""
+        self.io.close()
+
 
 
 def compile_tick(agents: Sequence[AgentIO]) -> None:

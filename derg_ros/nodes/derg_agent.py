@@ -60,7 +60,7 @@ from derg_ros.nodes.agent_identity import (
     requested_agent_id,
 )
 from derg_ros.nodes.agent_io import STATUS_PERIOD, AgentIO, silent_neighbour
-from derg_ros.nodes.agent_tick import compile_tick, tick_agents, tick_direct
+from derg_ros.nodes.agent_tick import DirectLoop, compile_tick, tick_agents, tick_direct
 from derg_ros.nodes.fused_tick import FusedTick
 from derg_ros.nodes.lifecycle import run_node
 from derg_ros.nodes.parameters import (
@@ -98,6 +98,8 @@ class AgentNode(AgentIO, DirectUser, PollingNode):
 
     refuses_duplicates = True
     """A second agent of the same name on the graph refuses to start (``run_node``)."""
+    loop: DirectLoop | None = None
+    """The compiled tick loop of the direct path (None: every tick is :meth:`tick`)."""
 
     def __init__(self, *, agent_id: int | None = None, scenario: Scenario | None = None,
                  governor: Governor | None = None, own_timer: bool = True,
@@ -217,7 +219,25 @@ class AgentNode(AgentIO, DirectUser, PollingNode):
         fused = self.fused
         if fused is None or not fused.compiled or not self.odom.keep_one:
             return None
-        return fused.direct_io(self.odom.sub, self.pv_pub, self.radio_pv_pub)
+        direct = fused.direct_io(self.odom.sub, self.pv_pub, self.radio_pv_pub)
+        if self.neighbours_in.keep_one:     # the ticks of no news in one compiled loop
+            try:
+                self.loop = DirectLoop(self, self.clock.dt, hold_log_period=HOLD_LOG_PERIOD)
+            except BaseException:
+                direct.close()              # its handles back: the tick keeps rclpy's calls
+                raise
+        return direct
+
+    def burst(self, deadline: float) -> float:
+        """The tick thread's ``burst``: :meth:`DirectLoop.burst` on the direct path."""
+        return deadline if self.loop is None else self.loop.burst(deadline)
+
+    def leave_direct(self) -> None:
+        """Back to rclpy's calls; the loop's and the tick's rcl objects given back."""
+        loop, self.loop = self.loop, None
+        if loop is not None:
+            loop.close()
+        super().leave_direct()
 
     def publish_tick(self, now: float, data: bytes | None = None, *,
                      sent: bool = False) -> None:

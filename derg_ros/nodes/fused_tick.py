@@ -42,6 +42,7 @@ from derg_ros.core.derg_step import OUT_SIZE
 from derg_ros.core.governor import GovernorOutput, output_of
 from derg_ros.core.model import hover_state
 from derg_ros.core.reanchor import level_block
+from derg_ros.nodes.direct_loop import compile_direct_loop
 from derg_ros.nodes.fused_kernels import (
     FUSED_FALLBACK,
     TAKEN_STORED,
@@ -100,7 +101,7 @@ class FusedTick:
             self.stamp_at = np.array([c.stamp_at for c in self.odom_codecs], dtype=np.int64)
         self.fused = 0
         """Ticks run fused (the rest took the Python path)."""
-        self._fixed: tuple | None = None
+        self.fixed: tuple | None = None
         self._kernel, self._versions = None, (-1,)
 
     def fixed_arguments(self) -> tuple:
@@ -151,25 +152,25 @@ class FusedTick:
         rts = self.runtimes
         if any(rt.v is None or rt.reanchor.count for rt in rts):
             return False
-        if self._fixed is None or rts[0].kernel is not self._kernel or tuple(
+        if self.fixed is None or rts[0].kernel is not self._kernel or tuple(
                 rt.neighbours.version for rt in rts) != self._versions:
-            self._fixed = self.fixed_arguments()
+            self.fixed = self.fixed_arguments()
         return self._step_many(datas, take_nows, now, steps)
 
-    def _one_ready(self) -> bool:
+    def one_ready(self) -> bool:
         """derg_agent's one agent can take the fused tick (it has a v and no re-anchor is
         being confirmed); the fixed arguments are refreshed where they changed."""
         rt = self.runtimes[0]
         if rt.v is None or rt.reanchor.count:
             return False
-        if self._fixed is None or rt.kernel is not self._kernel or (
+        if self.fixed is None or rt.kernel is not self._kernel or (
                 rt.neighbours.version != self._versions[0]):
-            self._fixed = self.fixed_arguments()
+            self.fixed = self.fixed_arguments()
         return True
 
     def _step_one(self, data: bytes | None, take_now: float, now: float, steps: int) -> bool:
         """:meth:`step` of one agent: :func:`fused_agent_tick`."""
-        if not self._one_ready():
+        if not self.one_ready():
             return False
         rt = self.runtimes[0]
         table = rt.neighbours
@@ -180,10 +181,10 @@ class FusedTick:
         reason, stored, t_odom = fused_agent_tick(
             data if taken else b'', taken, take_now, now, steps, rt.odom_stamp,
             rt.odom_refused_at, table.refused_at, table.radio_at, rt.x, rt.v, rt.goal, x_new,
-            v_new, *self._fixed)
+            v_new, *self.fixed)
         if reason == FUSED_FALLBACK:
             return False
-        self._keep(rt, 0, stored, x_new, t_odom, v_new, reason)
+        self.keep(rt, 0, stored, x_new, t_odom, v_new, reason)
         self.fused += 1
         return True
 
@@ -194,7 +195,7 @@ class FusedTick:
         its rcl objects, ``radio_now``: the radio-rate copy too). True: the tick ran and
         p^v went out. Else the Python path must run it: None, nothing was taken (it takes
         itself); or (the taken message or None, the clock after the take [s])."""
-        if not self.compiled or not self._one_ready():
+        if not self.compiled or not self.one_ready():
             return None
         rt = self.runtimes[0]
         x_new, v_new = np.empty(12), np.empty(4)
@@ -205,7 +206,7 @@ class FusedTick:
                               else 'rcl_take_serialized_message', ret)
         if reason == FUSED_FALLBACK:
             return (direct.taken_bytes() if size else None), take_now
-        self._keep(rt, 0, stored, x_new, t_odom, v_new, reason)
+        self.keep(rt, 0, stored, x_new, t_odom, v_new, reason)
         self.fused += 1
         return True
 
@@ -216,7 +217,7 @@ class FusedTick:
         table = rt.neighbours
         return (direct.io, direct.taken_row, direct.raw, direct.timespec, radio_now, now, steps,
                 rt.odom_stamp, rt.odom_refused_at, table.refused_at, table.radio_at, rt.x,
-                rt.v, rt.goal, x_new, v_new, self._fixed)
+                rt.v, rt.goal, x_new, v_new, self.fixed)
 
     def direct_io(self, subscription: object, publisher: object,
                   radio_publisher: object) -> DirectIO:
@@ -247,15 +248,15 @@ class FusedTick:
                 np.array([t.refused_at for t in tables]),
                 np.array([t.radio_at for t in tables]), np.array([rt.x for rt in rts]),
                 np.array([rt.v for rt in rts]), np.array([rt.goal for rt in rts]), x_new,
-                v_new, reasons, stored, t_odom, *self._fixed):
+                v_new, reasons, stored, t_odom, *self.fixed):
             return False
         for i, rt in enumerate(rts):
-            self._keep(rt, i, int(stored[i]), x_new[i], float(t_odom[i]), v_new[i],
+            self.keep(rt, i, int(stored[i]), x_new[i], float(t_odom[i]), v_new[i],
                        int(reasons[i]))
         self.fused += 1
         return True
 
-    def _keep(self, rt: AgentRuntime, i: int, stored: int, x_new: np.ndarray, t_odom: float,
+    def keep(self, rt: AgentRuntime, i: int, stored: int, x_new: np.ndarray, t_odom: float,
               v_new: np.ndarray, reason: int) -> None:
         """Agent i's runtime after a fused tick, as the Python path leaves it."""
         if stored == TAKEN_STORED:
@@ -297,3 +298,4 @@ def compile_fused_tick(runtimes: Sequence[AgentRuntime], *,
         arguments = fused.direct_arguments(placeholder, True, dt, 1, np.empty(12),
                                            np.empty(4))
         direct_agent_tick.compile(tuple(numba.typeof(a) for a in arguments))
+        compile_direct_loop(arguments)

@@ -90,14 +90,14 @@ def _address(function: Any) -> int:
     return int(ctypes.cast(function, ctypes.c_void_p).value)
 
 
-def _libraries() -> tuple[Any, Any, Any]:
+def rcl_libraries() -> tuple[Any, Any, Any]:
     """rcl, rcutils and libc, as the process loaded them (rclpy links the first two: a
     dlopen by soname returns the loaded copy)."""
     return (ctypes.CDLL('librcl.so'), ctypes.CDLL('librcutils.so'),
             ctypes.CDLL(ctypes.util.find_library('c')))
 
 
-class _RclUse:
+class RclUse:
     """What both kinds of direct I/O share: rcl's and libc's functions by address
     (:attr:`io`), the taken messages' structs (``takes`` of them, rows of :attr:`taken`,
     each with a :data:`TAKE_CAPACITY` buffer of rcutils), and the rclpy handles held in
@@ -111,7 +111,7 @@ class _RclUse:
         self.rcutils = None
         if not handles:
             return
-        rcl, rcutils, libc = _libraries()
+        rcl, rcutils, libc = rcl_libraries()
         self.rcutils = rcutils
         rcutils.rcutils_get_default_allocator.restype = _Allocator
         rcutils.rcutils_uint8_array_init.argtypes = (ctypes.c_void_p, ctypes.c_size_t,
@@ -159,7 +159,7 @@ def message_structs(messages: np.ndarray, sizes: Sequence[int]) -> np.ndarray:
     return structs
 
 
-class DirectIO(_RclUse):
+class DirectIO(RclUse):
     """What :func:`~derg_ros.nodes.fused_kernels.direct_agent_tick` takes from and
     publishes to: ``subscription`` (rclpy's, KEEP_LAST 1, raw), ``publisher`` and
     ``radio_publisher`` (rclpy's; both get the bytes of ``message``, a uint8 array that
@@ -239,7 +239,7 @@ def publish_each(io: np.ndarray, publishers: np.ndarray, messages: np.ndarray,
     return 0
 
 
-class DirectStreams(_RclUse):
+class DirectStreams(RclUse):
     """N subscriptions taken and P publishers published in one compiled call each
     (:func:`take_each_into`, :func:`publish_each`): sim_world's p^v intake and odometry.
     ``subscriptions`` rclpy's (KEEP_LAST 1, raw), each message copied to a row of

@@ -14,6 +14,7 @@ from pathlib import Path
 from derg_ros.core.compiled import COMPILE_SECONDS_EACH, compiled_signatures, uncached_functions
 from derg_ros.nodes.graph_node import GraphNode
 from derg_ros.nodes.status import StatusPublisher
+from derg_ros.runtime.pacing import compile_pacing, next_deadline
 
 
 def set_realtime_priority(priority: int) -> tuple[bool, str]:
@@ -83,16 +84,21 @@ class TickThread(threading.Thread):
     node then exits 1, as from a timer callback)."""
 
     def __init__(self, tick: Callable[[], None], period: float, *, chase: int = 0,
-                 on_exit: Callable[[], None] | None = None) -> None:
+                 on_exit: Callable[[], None] | None = None,
+                 burst: Callable[[float], float] | None = None) -> None:
         super().__init__(name='tick', daemon=True)
         self.tick, self.period, self.chase = tick, float(period), int(chase)
+        self.burst = burst
+        """After each tick, given the next deadline [s; monotonic]: runs the ticks it can
+        itself (sleeping to their deadlines) and returns the deadline of the first one it
+        left to ``tick`` (derg_agent's compiled tick loop)."""
         self.on_exit = on_exit
         """Called by the thread after its last tick (derg_agent gives its rcl objects back)."""
         self.stopping = threading.Event()
         self.error: BaseException | None = None
 
     def run(self) -> None:
-        period, monotonic, sleep = self.period, time.monotonic, time.sleep
+        period, monotonic, sleep, burst = self.period, time.monotonic, time.sleep, self.burst
         deadline = monotonic() + period
         try:
             while not self.stopping.is_set():
@@ -100,12 +106,10 @@ class TickThread(threading.Thread):
                 if delay > 0:
                     sleep(delay)
                 self.tick()
-                deadline += period
-                late = monotonic() - deadline
-                if late > 0:                   # past deadlines are the clock's to catch up
-                    missed = int(late / period) + 1
-                    if missed > self.chase:     # beyond the chase: skipped
-                        deadline += (missed - self.chase) * period
+                # past deadlines are the clock's to catch up; beyond the chase: skipped
+                deadline = next_deadline(deadline, period, monotonic(), self.chase)
+                if burst is not None and not self.stopping.is_set():
+                    deadline = burst(deadline)
         except BaseException as exc:           # noqa: BLE001 - handed to the main thread
             self.error = exc
         finally:
@@ -140,7 +144,8 @@ def start_tick_thread(node: GraphNode) -> TickThread | None:
     go_direct = getattr(node, 'go_direct', None)      # derg_agent: rcl's take and publish
     if go_direct is not None:                         # in its compiled tick
         go_direct()
-    thread = TickThread(node.tick, period, on_exit=getattr(node, 'leave_direct', None))
+    thread = TickThread(node.tick, period, on_exit=getattr(node, 'leave_direct', None),
+                        burst=getattr(node, 'burst', None))
     thread.start()
     return thread
 
@@ -169,6 +174,7 @@ def compile_before_ready(node: GraphNode, status: StatusPublisher | None = None)
 
     def run() -> None:
         try:
+            compile_pacing()
             compile_tick()
         except BaseException as exc:     # noqa: BLE001 - raised again in this thread
             failed.append(exc)

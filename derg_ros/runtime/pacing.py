@@ -19,15 +19,81 @@ whatever else the machine is doing.
 
 from __future__ import annotations
 
+import math
 import time
 
 import numpy as np
+
+from derg_ros.core.compiled import inline_kernel, kernel
+
+CLOCK_T0, CLOCK_STEPS, CLOCK_SKIPPED, CLOCK_CALLBACKS, CLOCK_DT, CLOCK_CATCH_UP = range(6)
+"""Slots of :attr:`FixedRateClock.state`: the time of step 0 [s] (NaN before the first
+callback; moved forward by skipped steps), the steps run, the steps skipped, the callbacks,
+dt [s] and the catch-up cap."""
+CLOCK_SLOTS = 6
+
+
+@inline_kernel
+def clock_due(state: np.ndarray, times: np.ndarray, dues: np.ndarray, skips: np.ndarray,
+              now: float) -> int:
+    """Steps due at a callback at ``now`` [s] (:meth:`FixedRateClock.due`'s rule, in
+    compiled code too: derg_agent's compiled tick loop runs it): the callback belongs to
+    the nominal tick nearest to it; at most ``state[CLOCK_CATCH_UP]`` steps, the rest
+    skipped (the origin moves). Records the callback in ``times``, ``dues`` and ``skips``
+    while they have room, and updates ``state`` (:data:`CLOCK_T0` ...)."""
+    k = int(state[CLOCK_CALLBACKS])
+    recorded = k < times.size
+    if recorded:
+        times[k] = now
+    state[CLOCK_CALLBACKS] = k + 1
+    if math.isnan(state[CLOCK_T0]):
+        state[CLOCK_T0] = now
+    due = int((now - state[CLOCK_T0]) / state[CLOCK_DT] + 0.5) + 1 - int(state[CLOCK_STEPS])
+    if due <= 0:
+        return 0
+    cap = int(state[CLOCK_CATCH_UP])
+    if due > cap:
+        state[CLOCK_SKIPPED] += due - cap
+        state[CLOCK_T0] += (due - cap) * state[CLOCK_DT]
+        if recorded:
+            skips[k] = due - cap
+        due = cap
+    if recorded:
+        dues[k] = due
+    state[CLOCK_STEPS] += due
+    return due
+
+
+@kernel
+def next_deadline(deadline: float, period: float, now: float, chase: int) -> float:
+    """The deadline [s] of the tick after the one due at ``deadline``, the previous tick
+    having ended at ``now`` (same clock): the next period, or, when that is already past,
+    the next one still in the future: up to ``chase`` past deadlines keep their tick (late)
+    before the rest are skipped (:class:`~derg_ros.nodes.tick_thread.TickThread`'s rule,
+    in compiled code too)."""
+    deadline += period
+    late = now - deadline
+    if late > 0:
+        missed = int(late / period) + 1
+        if missed > chase:
+            deadline += (missed - chase) * period
+    return deadline
+
+
+def compile_pacing() -> None:
+    """:func:`clock_due` and :func:`next_deadline` compiled (or loaded from numba's cache)
+    before a node says ready."""
+    clock = FixedRateClock(1.0, history=1)
+    clock.due(0.0)
+    next_deadline(0.0, 1.0, 0.5, 0)
 
 
 class FixedRateClock:
     """Steps due per callback for a fixed-rate loop, and callback-period statistics.
 
     ``due(now)`` is called once per timer callback with the wall (ROS) time in seconds.
+    Its counters live in :attr:`state` (:data:`CLOCK_T0` ...), which derg_agent's compiled
+    tick loop advances too.
     """
 
     def __init__(self, dt: float, max_catch_up: int = 5, history: int = 1 << 20) -> None:
@@ -37,43 +103,46 @@ class FixedRateClock:
             raise ValueError(f'max_catch_up must be >= 1, got {max_catch_up}')
         self.dt = float(dt)
         self.max_catch_up = int(max_catch_up)
-        self.t0: float | None = None
-        """Time of step 0 (moved forward by skipped steps)."""
-        self.steps = 0
-        """Steps run (returned by :meth:`due`)."""
-        self.skipped = 0
-        """Steps that were due but beyond ``max_catch_up``."""
-        self.callbacks = 0
+        self.state = np.zeros(CLOCK_SLOTS)
+        self.state[CLOCK_T0] = np.nan
+        self.state[CLOCK_DT], self.state[CLOCK_CATCH_UP] = self.dt, self.max_catch_up
         self._times = np.empty(history)
         self._due = np.zeros(history, dtype=np.int32)
         self._skipped = np.zeros(history, dtype=np.int32)
         self._busy = np.full(history, np.nan)
         self._cpu0 = 0.0
 
+    @property
+    def t0(self) -> float | None:
+        """Time of step 0 [s] (moved forward by skipped steps); None before the first
+        callback."""
+        t0 = float(self.state[CLOCK_T0])
+        return None if math.isnan(t0) else t0
+
+    @property
+    def steps(self) -> int:
+        """Steps run (returned by :meth:`due`)."""
+        return int(self.state[CLOCK_STEPS])
+
+    @property
+    def skipped(self) -> int:
+        """Steps that were due but beyond ``max_catch_up``."""
+        return int(self.state[CLOCK_SKIPPED])
+
+    @property
+    def callbacks(self) -> int:
+        """Callbacks seen."""
+        return int(self.state[CLOCK_CALLBACKS])
+
     def due(self, now: float) -> int:
-        """Steps to run at this callback (0 when early, at most ``max_catch_up``).
+        """Steps to run at this callback (0 when early, at most ``max_catch_up``;
+        :func:`clock_due`).
 
         When steps are due it also starts the CPU clock of the callback; :meth:`done`
         stops it."""
-        k = self.callbacks
-        if k < len(self._times):
-            self._times[k] = now
-        self.callbacks += 1
-        if self.t0 is None:
-            self.t0 = now
-        due = int((now - self.t0) / self.dt + 0.5) + 1 - self.steps   # nearest tick
-        if due <= 0:
-            return 0
-        if due > self.max_catch_up:
-            self.skipped += due - self.max_catch_up
-            self.t0 += (due - self.max_catch_up) * self.dt
-            if k < len(self._times):
-                self._skipped[k] = due - self.max_catch_up
-            due = self.max_catch_up
-        if k < len(self._times):
-            self._due[k] = due
-        self.steps += due
-        self._cpu0 = time.thread_time()
+        due = clock_due(self.state, self._times, self._due, self._skipped, now)
+        if due:
+            self._cpu0 = time.thread_time()
         return due
 
     def done(self) -> None:
