@@ -125,12 +125,14 @@ def test_the_ticks_of_no_news_run_in_the_compiled_loop(fig8):
     loop = agent.loop
     assert loop is not None
     fig8.spin(2.0)
+    asked = time.monotonic()
     fig8.stop()
+    assert time.monotonic() - asked < 0.5              # the loop sees the stop
     fig8.spin(0.3)
     assert compiled_signatures() == before             # ready meant compiled
     ticks = agent.ticks - 1                             # the id's offset (derg_agent: 1)
     assert ticks > 500
-    assert loop.ran > 0.6 * ticks                       # diagnostics: one tick in ten
+    assert loop.ran > 0.9 * ticks
     assert agent.fused.fused >= ticks - 2               # the first odometry: the Python path
     assert agent.runtime.hold_reason == 0
     assert abs(agent.runtime.odom_stamp - time.time()) < 1.0

@@ -112,17 +112,42 @@ class DirectLoop:
         self.x_new, self.v_new = np.empty(12), np.empty(4)
         self.ran = 0
         """Ticks run inside the loop (the rest were the tick thread's)."""
-        self.exits = [0] * 4
+        self.exits = [0] * 6
         """Returns by cause (``EXIT_*``)."""
 
     def burst(self, deadline: float) -> float:
-        """The ticks from the one due at ``deadline`` [s; steady clock] on that need no
-        Python, and the one that ended the loop finished here; returns the deadline of
-        the next tick, the tick thread's."""
+        """The ticks from the one due at ``deadline`` [s; steady clock] on, in the loop,
+        with what it hands back done here (the module docstring of
+        :mod:`~derg_ros.nodes.direct_loop`); returns the deadline of the next tick, the
+        tick thread's."""
+        agent, state = self.agent, self.io.state
+        news_at = None                      # one packet a deadline; a flood waits for the tick
+        state[loop.AT_BUDGET] = loop.BURST_TICKS
+        while agent.direct is not None and agent.direct_clock and agent.fused.one_ready():
+            how, deadline = self.run(deadline)
+            if how == loop.EXIT_NEWS:
+                self.take_news()
+                if news_at == deadline:
+                    return deadline
+                news_at = deadline
+                agent.apply_inputs(float(state[loop.AT_NEWS_NOW]))
+            elif how == loop.EXIT_DIAGNOSTICS:
+                agent.publish_diagnostics(float(state[loop.AT_NOW]))
+            elif how == loop.EXIT_PYTHON:
+                return deadline
+            else:
+                self.finish(how, float(state[loop.AT_NOW]))
+                return deadline
+            if state[loop.AT_BUDGET] <= 0:
+                return deadline
+        return deadline
+
+    def run(self, deadline: float) -> tuple[int, float]:
+        """One call of the loop from ``deadline`` on; the runtime left as
+        :meth:`FusedTick.keep` leaves it after the ticks it ran. Returns (``EXIT_*``, the
+        deadline it returned)."""
         agent = self.agent
         direct, fused, rt, clock = agent.direct, agent.fused, agent.runtime, agent.clock
-        if direct is None or not agent.direct_clock or not fused.one_ready():
-            return deadline
         state, table = self.io.state, rt.neighbours
         state[loop.AT_TICKS] = agent.ticks
         state[loop.AT_COMMAND_AT] = agent.command_taken_at
@@ -136,14 +161,13 @@ class DirectLoop:
         rt.x, rt.v = rt.x.copy(), rt.v.copy()         # rewritten in place by the loop
         how, deadline, ret = loop.direct_agent_run(
             deadline, self.io.io, self.io.timespecs, self.io.taken[0], self.io.taken[1], state,
-            clock.state,
-            clock._times, clock._due, clock._skipped, clock._busy, direct.io,
+            clock.state, clock._times, clock._due, clock._skipped, clock._busy, direct.io,
             direct.taken_row, direct.raw, direct.timespec, rt.x, rt.v, rt.goal, self.x_new,
             self.v_new, fused.fixed)
         ran = int(state[loop.AT_RAN])
         self.ran += ran
         self.exits[how] += 1
-        if ran:                                      # as FusedTick.keep leaves the runtime
+        if ran:
             agent.ticks, fused.fused = int(state[loop.AT_TICKS]), fused.fused + ran
             rt.hold_reason = int(state[loop.AT_HOLD])
             rt.last_output, rt.last_row = fused.output, 0
@@ -151,33 +175,48 @@ class DirectLoop:
             rt.odom_stamp = float(state[loop.AT_ODOM_STAMP])
             anchor = rt.reanchor
             anchor.previous, anchor.previous_stamp = rt.x.copy(), rt.odom_stamp
+        agent.command_taken_at = float(state[loop.AT_COMMAND_AT])
         if how == loop.EXIT_FAILED:
             raise rcl_failure('rcl_take_serialized_message' if state[loop.AT_REASON] ==
                               FUSED_FALLBACK else 'rcl_publish_serialized_message', ret)
-        agent.command_taken_at = float(state[loop.AT_COMMAND_AT])
-        if how == loop.EXIT_PYTHON:
-            if state[loop.AT_SIZE] > 0:              # the neighbour packet it took
-                agent.on_neighbours(self.io.taken_bytes(0))
-            if state[loop.AT_COMMAND_SIZE] > 0:      # the oldest goal (or wand pose) waiting:
-                newest = agent.command_in.take()     # the newest is the one (KEEP_LAST 10)
-                agent.on_command(self.io.taken_bytes(1) if newest is None else newest)
-            return deadline
-        clock._cpu0, now = float(state[loop.AT_CPU0]), float(state[loop.AT_NOW])
+        return how, deadline
+
+    def take_news(self) -> None:
+        """The neighbour packet and the goal or wand pose the loop took, to the runtime's
+        rules (:meth:`AgentIO.on_neighbours`, :meth:`AgentIO.on_command`)."""
+        agent, state = self.agent, self.io.state
+        if state[loop.AT_SIZE] > 0:
+            agent.on_neighbours(self.io.taken_bytes(0))
+        if state[loop.AT_COMMAND_SIZE] > 0:          # the oldest goal (or wand pose) waiting:
+            newest = agent.command_in.take()         # the newest is the one (KEEP_LAST 10)
+            agent.on_command(self.io.taken_bytes(1) if newest is None else newest)
+
+    def finish(self, how: int, now: float) -> None:
+        """The tick the loop ran and handed back (``EXIT_RAN``: the hold reason changed),
+        or could not run (``EXIT_FALLBACK``: the Python path on the message taken)."""
+        agent, state = self.agent, self.io.state
+        fused, rt, clock = agent.fused, agent.runtime, agent.clock
+        clock._cpu0 = float(state[loop.AT_CPU0])
         if how == loop.EXIT_RAN:
             fused.keep(rt, 0, int(state[loop.AT_HANDED_STORED]), self.x_new.copy(),
                        float(state[loop.AT_T_ODOM]), self.v_new.copy(),
                        int(state[loop.AT_REASON]))
             fused.fused += 1
             agent.publish_tick(now, sent=True)
-        else:                                        # EXIT_FALLBACK: the Python path
-            data = direct.taken_bytes() if state[loop.AT_SIZE] else None
+        else:
+            data = agent.direct.taken_bytes() if state[loop.AT_SIZE] else None
             python_tick([agent], [data], [float(state[loop.AT_TAKE_NOW])], now,
                         int(state[loop.AT_DUE]), agent.padding)
         clock.done()
-        return deadline
+
+    def summary(self) -> str:
+        """One log line: the ticks run inside the loop and its returns by cause."""
+        names = ('ticks', 'news', 'diagnostics', 'hold changes', 'fallbacks', 'failures')
+        returns = ', '.join(f'{n} {name}' for n, name in zip(self.exits, names))
+        return f'{self.ran} ticks inside it; returns: {returns}'
 
     def close(self) -> None:
-        """Give the neighbour reader's handle back."""
+        """Give the readers' handles back."""
         self.io.close()
 
 

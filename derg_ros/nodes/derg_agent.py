@@ -237,6 +237,7 @@ class AgentNode(AgentIO, DirectUser, PollingNode):
         loop, self.loop = self.loop, None
         if loop is not None:
             loop.close()
+            self.get_logger().info(f'compiled tick loop: {loop.summary()}')
         super().leave_direct()
 
     def publish_tick(self, now: float, data: bytes | None = None, *,
@@ -271,7 +272,13 @@ class AgentNode(AgentIO, DirectUser, PollingNode):
                     self.get_logger().info('resumed')
                 self.last_hold, self.hold_logged_at = rt.hold_reason, now
         self.ticks += 1
-        if self.ticks % self.diag_every == 0 and rt.last_output is not None:
+        if self.ticks % self.diag_every == 0:
+            self.publish_diagnostics(now)
+
+    def publish_diagnostics(self, now: float) -> None:
+        """The diagnostics row at ``now`` [s] on derg_diagnostics (every ``diag_every``
+        ticks), once there is a governor output."""
+        if self.runtime.last_output is not None:
             self.diag_pub.publish(self.diag_codec.encode(self.diagnostics_values(now)))
 
 

@@ -3,14 +3,14 @@ thread sleeps to each deadline, takes, governs and publishes without returning t
 interpreter (:func:`direct_agent_run`, which releases the GIL), so that a tick of no news
 costs the compiled tick alone.
 
-A tick needs Python, and the loop hands it back
-(:meth:`~derg_ros.nodes.agent_tick.DirectLoop.burst`) before running it, when a neighbour
-packet came, or a goal or wand pose (the loop takes both readers, the goal's at most every
-:data:`~derg_ros.nodes.agent_io.COMMAND_PERIOD`, and the runtime's rules judge what it
-took), when the diagnostics are due, and after :data:`BURST_TICKS` ticks; and after
-running it, when the hold reason differs from the one the log last told and the log's rate
-limit lets it tell the change, or the fused step
-could not run it (the Python path then runs it on the same message). Every tick the loop
+The loop hands back what needs Python
+(:meth:`~derg_ros.nodes.agent_tick.DirectLoop.burst`): before a tick, a neighbour packet, a
+goal or a wand pose it took (it takes both readers, the goal's at most every
+:data:`~derg_ros.nodes.agent_io.COMMAND_PERIOD`; the runtime's rules judge what came, and
+the loop goes on with that tick); after a tick, the diagnostics when due (published, and
+the loop goes on), a change of the hold reason that the log may tell (its rate limit), or
+a tick the fused step could not run (the Python path runs it on the same message); and
+after :data:`BURST_TICKS` ticks, a tick of the tick thread. Every tick the loop
 runs is the tick :func:`~derg_ros.nodes.agent_tick.tick_direct` would run: the same pacing
 (:func:`~derg_ros.runtime.pacing.clock_due`, :func:`~derg_ros.runtime.pacing.next_deadline`,
 on the node's :class:`~derg_ros.runtime.pacing.FixedRateClock`), the same compiled tick
@@ -48,8 +48,9 @@ from derg_ros.nodes.rcl_direct import (
 from derg_ros.runtime.pacing import CLOCK_CALLBACKS, FixedRateClock, clock_due, next_deadline
 
 BURST_TICKS = 50
-"""Ticks the loop runs at most before it hands one back (100 ms at 500 Hz): the tick thread
-then sees a stop, and the node a ``use_sim_time`` switch, within it."""
+"""Deadlines the loop serves at most before it hands one back to the tick thread (100 ms at
+500 Hz, the calls between its returns counted together): the tick thread then sees a stop,
+and the node a ``use_sim_time`` switch, within it."""
 
 CLOCK_MONOTONIC, CLOCK_THREAD_CPUTIME_ID, TIMER_ABSTIME, EINTR = 1, 3, 1, 4
 """Linux's clock ids of the steady clock (Python's ``time.monotonic``) and of the thread's
@@ -66,7 +67,8 @@ reader's rcl subscription and its taken message's struct."""
 (AT_TICKS, AT_RADIO_EVERY, AT_DIAG_EVERY, AT_COMMAND_AT, AT_COMMAND_PERIOD, AT_ODOM_STAMP,
  AT_ODOM_REFUSED_AT, AT_NEIGHBOURS_REFUSED_AT, AT_RADIO_AT, AT_LAST_HOLD, AT_HOLD,
  AT_PERIOD, AT_RAN, AT_STORED, AT_SIZE, AT_TAKE_NOW, AT_NOW, AT_CPU0, AT_T_ODOM,
- AT_REASON, AT_HANDED_STORED, AT_DUE, AT_COMMAND_SIZE, AT_HOLD_LOG_FROM) = range(24)
+ AT_REASON, AT_HANDED_STORED, AT_DUE, AT_COMMAND_SIZE, AT_HOLD_LOG_FROM, AT_NEWS_NOW,
+ AT_BUDGET) = range(26)
 """Slots of the loop's state (float64): in, the agent's tick count, radio and diagnostics
 periods [ticks], when the goal reader was last taken and how often [s], the runtime's
 odometry stamp and refusal times [s], the hold reason the log told and the runtime's;
@@ -74,14 +76,17 @@ the period [s]; out, the ticks run, whether one stored odometry, and of the tick
 back: the bytes taken, the clock after the take, its ``now`` [s], its CPU clock at the
 start [s], the stored stamp [s], the fused step's reason, ``TAKEN_*`` and its steps; and
 the bytes of a goal (or wand pose) it took (0: none came); in, when the log may next tell
-a change of the hold reason [s] (its rate limit)."""
-LOOP_STATE = 24
+a change of the hold reason [s] (its rate limit); out, the clock when news came [s]; in,
+the deadlines it may still serve (at most :data:`BURST_TICKS`)."""
+LOOP_STATE = 26
 
-EXIT_PYTHON, EXIT_RAN, EXIT_FALLBACK, EXIT_FAILED = range(4)
-"""Why the loop returned: the tick at the returned deadline is Python's (a neighbour
-packet, when ``AT_SIZE`` > 0, waits in the loop's taken struct); it ran a tick Python
-finishes (the hold reason changed); the fused step could not run it (the Python path
-runs it on the message taken); an rcl call failed."""
+EXIT_PYTHON, EXIT_NEWS, EXIT_DIAGNOSTICS, EXIT_RAN, EXIT_FALLBACK, EXIT_FAILED = range(6)
+"""Why the loop returned: the tick at the returned deadline is Python's (after
+:data:`BURST_TICKS`); a neighbour packet (``AT_SIZE`` > 0) or a goal or wand pose
+(``AT_COMMAND_SIZE`` > 0) came and waits in the loop's taken structs, the tick at the
+returned deadline not run yet; it ran a tick whose diagnostics are due; it ran a tick
+Python finishes (the hold reason changed); the fused step could not run it (the Python
+path runs it on the message taken); an rcl call failed."""
 
 
 class LoopIO(RclUse):
@@ -132,7 +137,7 @@ def direct_agent_run(deadline: float, loop_io: np.ndarray, timespecs: np.ndarray
     and v (the runtime's) kept in place. Returns (``EXIT_*``, the deadline of the next tick
     [s], rcl's code of a call that failed or 0)."""
     period = at[AT_PERIOD]
-    for _ in range(BURST_TICKS):
+    while at[AT_BUDGET] > 0:
         seconds = int(deadline)
         timespecs[0, 0], timespecs[0, 1] = seconds, int((deadline - seconds) * 1e9)
         while c_call4(loop_io[LOOP_SLEEP], CLOCK_MONOTONIC, TIMER_ABSTIME,
@@ -144,9 +149,10 @@ def direct_agent_run(deadline: float, loop_io: np.ndarray, timespecs: np.ndarray
             at[AT_REASON] = FUSED_FALLBACK               # a take failed
             return EXIT_FAILED, deadline, ret
         now = read_clock(loop_io, timespecs, CLOCK_REALTIME)
+        at[AT_NEWS_NOW] = now
         ticks = int(at[AT_TICKS])
-        if size > 0 or (ticks + 1) % int(at[AT_DIAG_EVERY]) == 0:
-            return EXIT_PYTHON, deadline, 0
+        if size > 0:
+            return EXIT_NEWS, deadline, 0
         if now - at[AT_COMMAND_AT] >= at[AT_COMMAND_PERIOD]:     # the goal reader is due
             ret, size = take_into(loop_io, loop_io[LOOP_COMMAND_SUB],
                                   loop_io[LOOP_COMMAND_TAKEN], command_taken, 0, 0)
@@ -155,8 +161,9 @@ def direct_agent_run(deadline: float, loop_io: np.ndarray, timespecs: np.ndarray
                 return EXIT_FAILED, deadline, ret
             at[AT_COMMAND_AT], at[AT_COMMAND_SIZE] = now, size
             if size > 0:
-                return EXIT_PYTHON, deadline, 0
+                return EXIT_NEWS, deadline, 0
         due = clock_due(clock, times, dues, skips, now)
+        at[AT_BUDGET] -= 1                                   # a deadline served
         if due > 0:
             cpu0 = read_clock(loop_io, timespecs, CLOCK_THREAD_CPUTIME_ID)
             reason, stored, t_odom, size, take_now, ret = direct_agent_tick(
@@ -187,6 +194,8 @@ def direct_agent_run(deadline: float, loop_io: np.ndarray, timespecs: np.ndarray
             k = int(clock[CLOCK_CALLBACKS]) - 1                 # this callback's record
             if k < busy.size:
                 busy[k] = read_clock(loop_io, timespecs, CLOCK_THREAD_CPUTIME_ID) - cpu0
+            if (ticks + 1) % int(at[AT_DIAG_EVERY]) == 0:
+                return EXIT_DIAGNOSTICS, deadline, 0
         else:
             deadline = next_deadline(deadline, period, read_clock(
                 loop_io, timespecs, CLOCK_MONOTONIC), 0)
