@@ -26,7 +26,7 @@ from typing import Any
 import numpy as np
 from geometry_msgs.msg import PoseStamped
 from nav_msgs.msg import Odometry
-from rclpy.serialization import deserialize_message
+from rclpy.serialization import deserialize_message, serialize_message
 from std_msgs.msg import Float64MultiArray, MultiArrayDimension
 
 from derg_msgs_py import WORLD_FRAME
@@ -188,16 +188,45 @@ def multiarray_batches(datas: Sequence[bytes]
                 yield np.array([j]), None, ()
 
 
-def neighbours_message(ids: np.ndarray, stamps: np.ndarray, points: np.ndarray
-                       ) -> Float64MultiArray:
-    """Neighbour-data container: rows (id, stamp [s], x, y, z) of :data:`NEIGHBOUR_FIELDS`,
-    or with points (K, 6) rows of :data:`NEIGHBOUR_VELOCITY_FIELDS`; dims ('neighbour',
-    'field'), so that a receiver can tell the two apart."""
+NEIGHBOUR_DIMS = ('neighbour', 'field')
+"""The dims' labels of a neighbour-data container."""
+
+
+def neighbour_rows(ids: np.ndarray, stamps: np.ndarray, points: np.ndarray) -> np.ndarray:
+    """The rows (K, 5) (id, stamp [s], x, y, z) of :data:`NEIGHBOUR_FIELDS`, or with points
+    (K, 6) the rows (K, 8) of :data:`NEIGHBOUR_VELOCITY_FIELDS`."""
     points = np.asarray(points, float)
     width = 6 if points.ndim == 2 and points.shape[1] == 6 else 3
     rows = np.column_stack([np.asarray(ids, float), np.asarray(stamps, float),
                             points.reshape(-1, width)])
-    return _labelled_array(rows.reshape(-1, 2 + width), ('neighbour', 'field'))
+    return rows.reshape(-1, 2 + width)
+
+
+def neighbours_message(ids: np.ndarray, stamps: np.ndarray, points: np.ndarray
+                       ) -> Float64MultiArray:
+    """Neighbour-data container: :func:`neighbour_rows` with dims ('neighbour', 'field'),
+    so that a receiver can tell the two widths apart."""
+    return _labelled_array(neighbour_rows(ids, stamps, points), NEIGHBOUR_DIMS)
+
+
+_NEIGHBOUR_PREFIXES: dict[tuple[int, int], bytes] = {}
+"""The serialized bytes before the data of a neighbour-data container, by its shape."""
+
+
+def neighbours_message_bytes(ids: np.ndarray, stamps: np.ndarray, points: np.ndarray
+                             ) -> bytes:
+    """:func:`neighbours_message`, serialized (what rclpy's serializer writes, byte for
+    byte): the bytes before the data depend on the rows' shape only, so they are rclpy's
+    for a message of zeros of that shape, taken once, and the rows' float64s follow (the
+    data comes last in CDR). A publisher sends them as they are (radio_bridge's nine
+    packets at 100 Hz cost no message objects)."""
+    rows = neighbour_rows(ids, stamps, points)
+    shape = rows.shape
+    prefix = _NEIGHBOUR_PREFIXES.get(shape)
+    if prefix is None:
+        zeros = serialize_message(_labelled_array(np.zeros(shape), NEIGHBOUR_DIMS))
+        prefix = _NEIGHBOUR_PREFIXES[shape] = zeros[:len(zeros) - 8 * rows.size]
+    return prefix + rows.astype('<f8').tobytes()
 
 
 @kernel

@@ -20,6 +20,7 @@ from derg_msgs_py.codecs import (
     multiarray_data,
     neighbours_from_message,
     neighbours_message,
+    neighbours_message_bytes,
     odometry_from_state,
     pose_from_reference,
     reference_from_pose,
@@ -261,3 +262,18 @@ def test_diagnostics_and_motors():
     assert diagnostics_from_message(deserialize_message(raw, Float64MultiArray)) == values
     m = motors_message(np.arange(8.0).reshape(2, 4))
     assert [d.size for d in m.layout.dim] == [2, 4]
+
+
+@pytest.mark.parametrize('width', [3, 6])
+@pytest.mark.parametrize('count', [0, 1, 2, 5, 8])
+def test_neighbour_packets_serialized_directly_are_rclpys_bytes(count, width):
+    rng = np.random.default_rng(count + width)
+    ids, stamps = rng.integers(1, 99, count), rng.uniform(0, 1e9, count)
+    points = rng.normal(size=(count, width))
+    data = neighbours_message_bytes(ids, stamps, points)
+    assert data == serialize_message(neighbours_message(ids, stamps, points))
+    got_ids, got_stamps, got_points = neighbours_from_message(data, velocities=width == 6)
+    np.testing.assert_array_equal(got_ids, ids)
+    np.testing.assert_array_equal(got_stamps, stamps)
+    np.testing.assert_array_equal(got_points, points)
+    assert neighbours_message_bytes(ids, stamps, points) == data    # the cached prefix

@@ -35,7 +35,7 @@ from nav_msgs.msg import Odometry
 from std_msgs.msg import Float64MultiArray
 
 from derg_msgs_py import body_frame, neighbours_topic, radio_odom_topic, radio_pv_topic
-from derg_msgs_py.codecs import neighbours_message
+from derg_msgs_py.codecs import neighbours_message_bytes
 from derg_msgs_py.fixed_layout import odometry_codec, pose_codec
 from derg_msgs_py.qos import STATE_QOS
 from derg_msgs_py.stream_codecs import (
@@ -229,7 +229,7 @@ class RadioBridge(PollingNode):
         radio.update(now, self.shared[None], self.position[None], stamps=self.shared_stamp[None])
         ids = np.asarray(self.ids, dtype=float)
         for i, arrived in enumerate(radio.delivered[0] == now):   # every agent, every tick:
-            self.pubs[i].publish(neighbours_message(               # an empty message is the
+            self.pubs[i].publish(neighbours_message_bytes(         # an empty message is the
                 ids[arrived], radio.stamp[0, i, arrived],          # radio's heartbeat
                 radio.received[0, i, arrived]))
 
