@@ -19,17 +19,16 @@ The 500 Hz streams' bytes: :mod:`derg_msgs_py.fixed_layout` (the fixed-offset co
 from __future__ import annotations
 
 import math
-import struct
-from collections.abc import Iterator, Sequence
+from collections.abc import Sequence
 from typing import Any
 
 import numpy as np
 from geometry_msgs.msg import PoseStamped
 from nav_msgs.msg import Odometry
-from rclpy.serialization import deserialize_message, serialize_message
-from std_msgs.msg import Float64MultiArray, MultiArrayDimension
+from std_msgs.msg import Float64MultiArray
 
 from derg_msgs_py import WORLD_FRAME
+from derg_msgs_py.multiarray_cdr import labelled_array, labelled_array_bytes, multiarray_layout
 from derg_ros.core.compiled import kernel
 from derg_ros.core.rotation import (
     body_from_entries,
@@ -140,54 +139,6 @@ def reference_from_pose(msg: PoseStamped) -> tuple[np.ndarray, float]:
     return np.array([*position, yaw]), stamp_seconds(msg.header.stamp)
 
 
-def _labelled_array(data: np.ndarray, labels: Sequence[str]) -> Float64MultiArray:
-    msg = Float64MultiArray()
-    size = int(np.prod(data.shape))
-    stride = size
-    for label, n in zip(labels, data.shape):
-        msg.layout.dim.append(MultiArrayDimension(label=label, size=int(n), stride=int(stride)))
-        stride = stride // max(int(n), 1)
-    msg.data = np.ascontiguousarray(data, dtype=float).ravel()
-    return msg
-
-
-def multiarray_batches(datas: Sequence[bytes]
-                       ) -> Iterator[tuple[np.ndarray, np.ndarray | None, tuple[int, ...]]]:
-    """Many serialized Float64MultiArrays read at once: (indices into ``datas``, their
-    data (M, count), or None where they do not decode, and their dims' sizes).
-
-    Messages of one byte size whose bytes before the data equal those of the first of that
-    size (:func:`multiarray_layout` read it) share its layout: their data, the last
-    8 count bytes, are read together as one (M, count) array. Any other message is read on
-    its own (:func:`multiarray_layout`)."""
-    sizes = np.fromiter(map(len, datas), dtype=np.int64, count=len(datas))
-    for size in np.unique(sizes):
-        group = np.flatnonzero(sizes == size)
-        try:
-            dims, data = multiarray_layout(datas[group[0]])
-        except ValueError:
-            dims, data = (), None
-        start = int(size) - 8 * len(data) if data is not None else -1
-        if data is None or start < 0 or datas[group[0]][start:] != data.tobytes():
-            for j in group:                     # no shared layout: one at a time
-                try:
-                    one_dims, one = multiarray_layout(datas[j])
-                    yield np.array([j]), one[None], one_dims
-                except ValueError:
-                    yield np.array([j]), None, ()
-            continue
-        raw = np.frombuffer(b''.join(datas[j] for j in group), np.uint8).reshape(
-            len(group), int(size))
-        same = (raw[:, :start] == raw[0, :start]).all(axis=1)
-        yield group[same], raw[same, start:].copy().view('<f8'), dims
-        for j in group[~same]:
-            try:
-                one_dims, one = multiarray_layout(datas[j])
-                yield np.array([j]), one[None], one_dims
-            except ValueError:
-                yield np.array([j]), None, ()
-
-
 NEIGHBOUR_DIMS = ('neighbour', 'field')
 """The dims' labels of a neighbour-data container."""
 
@@ -206,27 +157,15 @@ def neighbours_message(ids: np.ndarray, stamps: np.ndarray, points: np.ndarray
                        ) -> Float64MultiArray:
     """Neighbour-data container: :func:`neighbour_rows` with dims ('neighbour', 'field'),
     so that a receiver can tell the two widths apart."""
-    return _labelled_array(neighbour_rows(ids, stamps, points), NEIGHBOUR_DIMS)
-
-
-_NEIGHBOUR_PREFIXES: dict[tuple[int, int], bytes] = {}
-"""The serialized bytes before the data of a neighbour-data container, by its shape."""
+    return labelled_array(neighbour_rows(ids, stamps, points), NEIGHBOUR_DIMS)
 
 
 def neighbours_message_bytes(ids: np.ndarray, stamps: np.ndarray, points: np.ndarray
                              ) -> bytes:
-    """:func:`neighbours_message`, serialized (what rclpy's serializer writes, byte for
-    byte): the bytes before the data depend on the rows' shape only, so they are rclpy's
-    for a message of zeros of that shape, taken once, and the rows' float64s follow (the
-    data comes last in CDR). A publisher sends them as they are (radio_bridge's nine
-    packets at 100 Hz cost no message objects)."""
-    rows = neighbour_rows(ids, stamps, points)
-    shape = rows.shape
-    prefix = _NEIGHBOUR_PREFIXES.get(shape)
-    if prefix is None:
-        zeros = serialize_message(_labelled_array(np.zeros(shape), NEIGHBOUR_DIMS))
-        prefix = _NEIGHBOUR_PREFIXES[shape] = zeros[:len(zeros) - 8 * rows.size]
-    return prefix + rows.astype('<f8').tobytes()
+    """:func:`neighbours_message`, serialized byte for byte as rclpy would
+    (:func:`~derg_msgs_py.multiarray_cdr.labelled_array_bytes`): radio_bridge's nine
+    packets at 100 Hz cost no message objects."""
+    return labelled_array_bytes(neighbour_rows(ids, stamps, points), NEIGHBOUR_DIMS)
 
 
 @kernel
@@ -244,7 +183,7 @@ def neighbours_from_message(msg: Float64MultiArray | bytes, *, velocities: bool 
                             ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """(ids (K,) int, stamps (K,) [s], points (K, 3) [m], or (K, 6) with the velocities
     [m/s] with ``velocities``) of a neighbour-data container, typed or serialized (the
-    agents take it raw: :func:`multiarray_data`).
+    agents take it raw: :func:`~derg_msgs_py.multiarray_cdr.multiarray_data`).
 
     The row width is the layout's 'field' size where the message gives one (else that of
     the rows asked for). Raises ValueError when it is not 5 or 8, when ``velocities`` are
@@ -277,57 +216,6 @@ def neighbours_from_message(msg: Float64MultiArray | bytes, *, velocities: bool 
     return ids.astype(int), rows[:, 1].copy(), rows[:, 2:len(fields)].copy()
 
 
-_U32 = struct.Struct('<I')
-
-
-def multiarray_data(raw: bytes) -> np.ndarray:
-    """The ``data`` of a serialized std_msgs/Float64MultiArray, read from the CDR bytes
-    (:func:`multiarray_layout`)."""
-    return multiarray_layout(raw)[1]
-
-
-def multiarray_layout(raw: bytes) -> tuple[tuple[int, ...], np.ndarray]:
-    """(the layout's dim sizes, the ``data``) of a serialized std_msgs/Float64MultiArray,
-    read from the CDR bytes.
-
-    Layout (little-endian CDR, alignment counted from the end of the 4-byte encapsulation
-    header): dim count, then per dim a string (length with its NUL, characters, padding to
-    4), size and stride (uint32); data_offset (uint32); the data count (uint32), padding to
-    8, the float64 values. Anything else (big-endian, truncated) goes to rclpy's
-    deserializer, which raises on what it cannot read either.
-    """
-    try:
-        if len(raw) < 16 or raw[1] != 1:            # CDR_LE (0x0001) is all this reads
-            raise ValueError('not little-endian CDR')
-        pos = 4
-        (dims,) = _U32.unpack_from(raw, pos)
-        pos += 4
-        if 12 * dims > len(raw):                     # each dim takes at least 12 bytes
-            raise ValueError('dim count beyond the message')
-        sizes = []
-        for _ in range(dims):
-            (length,) = _U32.unpack_from(raw, pos)
-            pos += 4 + length
-            pos += -(pos - 4) % 4
-            sizes.append(_U32.unpack_from(raw, pos)[0])
-            pos += 8                                 # size, stride
-        pos += 4                                     # data_offset
-        (count,) = _U32.unpack_from(raw, pos)
-        pos += 4
-        if count:
-            pos += -(pos - 4) % 8
-        if pos + 8 * count > len(raw):
-            raise ValueError('truncated')
-        return tuple(sizes), np.frombuffer(raw, '<f8', count, pos).copy()
-    except (ValueError, struct.error):
-        try:
-            msg = deserialize_message(raw, Float64MultiArray)
-        except Exception as exc:                     # rclpy raises its own error types
-            raise ValueError(f'not a serialized Float64MultiArray ({exc})') from None
-        return (tuple(int(d.size) for d in msg.layout.dim),
-                np.asarray(msg.data, dtype=float))
-
-
 def fields_label(fields: Sequence[str]) -> str:
     """The label of a one-row array's dimension: its fields' names, so that ``ros2 topic
     echo`` shows what each entry is (``field: delta, dsm_s, ...``)."""
@@ -338,7 +226,7 @@ def diagnostics_message(values: dict[str, float]) -> Float64MultiArray:
     """Diagnostics array in :data:`DIAGNOSTIC_FIELDS` order (missing entries are NaN), its
     dimension labelled with the fields' names (:func:`fields_label`)."""
     data = np.array([float(values.get(k, math.nan)) for k in DIAGNOSTIC_FIELDS])
-    return _labelled_array(data, (fields_label(DIAGNOSTIC_FIELDS),))
+    return labelled_array(data, (fields_label(DIAGNOSTIC_FIELDS),))
 
 
 def clearance_message(values: np.ndarray) -> Float64MultiArray:
@@ -347,7 +235,7 @@ def clearance_message(values: np.ndarray) -> Float64MultiArray:
     if data.size != len(CLEARANCE_FIELDS):
         raise ValueError(f'clearance row of {data.size} values, expected '
                          f'{len(CLEARANCE_FIELDS)}')
-    return _labelled_array(data, (fields_label(CLEARANCE_FIELDS),))
+    return labelled_array(data, (fields_label(CLEARANCE_FIELDS),))
 
 
 def diagnostics_from_message(msg: Float64MultiArray) -> dict[str, float]:
@@ -361,7 +249,7 @@ def diagnostics_from_message(msg: Float64MultiArray) -> dict[str, float]:
 
 def motors_message(voltages: np.ndarray) -> Float64MultiArray:
     """(N, 4) commanded voltages [V] as a labelled array ('agent', 'motor')."""
-    return _labelled_array(np.asarray(voltages, float).reshape(-1, 4), ('agent', 'motor'))
+    return labelled_array(np.asarray(voltages, float).reshape(-1, 4), ('agent', 'motor'))
 
 
 _entries = kernel(rotation_entries)

@@ -17,7 +17,6 @@ from derg_msgs_py.codecs import (
     diagnostics_from_message,
     diagnostics_message,
     motors_message,
-    multiarray_data,
     neighbours_from_message,
     neighbours_message,
     neighbours_message_bytes,
@@ -27,6 +26,7 @@ from derg_msgs_py.codecs import (
     state_from_odometry,
 )
 from derg_msgs_py.fixed_layout import diagnostics_codec, odometry_codec, pose_codec
+from derg_msgs_py.multiarray_cdr import multiarray_data
 from derg_msgs_py.stream_codecs import (
     odometry_values,
     reference_from_pose_values,

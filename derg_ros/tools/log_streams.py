@@ -27,10 +27,10 @@ from derg_msgs_py.codecs import (
     CLEARANCE_FIELDS,
     DIAGNOSTIC_FIELDS,
     NEIGHBOUR_FIELDS,
-    multiarray_batches,
 )
 from derg_msgs_py.fixed_layout import odometry_codec, pose_codec
 from derg_msgs_py.mcap_read import read_log_batches
+from derg_msgs_py.multiarray_cdr import multiarray_batches
 from derg_msgs_py.stream_codecs import (
     decode_odometry,
     decode_reference,
