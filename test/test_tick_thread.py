@@ -89,3 +89,19 @@ def test_a_host_that_does_not_throttle_real_time_tasks_is_named(tmp_path, runtim
 
 def test_unreadable_limits_say_nothing(tmp_path):
     assert rt_throttling_warning((tmp_path / 'none', tmp_path / 'none')) == ''
+
+
+def test_a_stop_while_compiling_ends_the_start_at_once():
+    from types import SimpleNamespace
+
+    from derg_ros.nodes.tick_thread import COMPILE_NOTICE_AFTER, compile_before_ready
+    logged: list[str] = []
+    logger = SimpleNamespace(info=logged.append, warning=logged.append)
+    node = SimpleNamespace(compile_tick=lambda: time.sleep(5.0), get_logger=lambda: logger)
+    stop = SimpleNamespace(signum=None)
+    threading.Timer(0.2, lambda: setattr(stop, 'signum', 2)).start()
+    begin = time.monotonic()
+    with pytest.raises(KeyboardInterrupt):
+        compile_before_ready(node, stop=stop)
+    assert time.monotonic() - begin < COMPILE_NOTICE_AFTER + 0.5      # not the 5 s compile
+    assert logged[-1] == 'stopped while compiling: not starting'

@@ -254,7 +254,7 @@ def get_ready(life: NodeLife, made_at: float) -> Any:
     life.status = status = StatusPublisher(node)
     life.duplicate = (DuplicateWatch(node, made_at)       # hears older nodes meanwhile
                       if node.refuses_duplicates else None)
-    compile_before_ready(node, status)
+    compile_before_ready(node, status, stop=life.stop)
     if node.has_parameter('realtime_priority'):
         priority = node.get_parameter('realtime_priority').value
         if priority:

@@ -10,6 +10,7 @@ import threading
 import time
 from collections.abc import Callable
 from pathlib import Path
+from typing import Any
 
 from derg_ros.core.compiled import COMPILE_SECONDS_EACH, compiled_signatures, uncached_functions
 from derg_ros.nodes.graph_node import GraphNode
@@ -155,14 +156,21 @@ COMPILE_NOTICE_AFTER = 1.0
 numba's cache takes well under it)."""
 
 
-def compile_before_ready(node: GraphNode, status: StatusPublisher | None = None) -> None:
+COMPILE_STOP_POLL = 0.1
+"""[s] How often a node still compiling looks for a stop signal."""
+
+
+def compile_before_ready(node: GraphNode, status: StatusPublisher | None = None, *,
+                         stop: Any = None) -> None:
     """Ready means compiled: a node with a ``compile_tick`` method (the 500 Hz nodes and
     the radio) calls every compiled function of its tick once here, before it says ready,
     so that numba compiles them (or loads them from its cache) now and never in flight.
     When that is still going after :data:`COMPILE_NOTICE_AFTER` (a first start: nothing
     in the cache), it logs that it is compiling, for about how long, and that
     ``derg_warm`` does it ahead; at the end, how long it took and how many functions were
-    compiled or loaded."""
+    compiled or loaded. A stop signal meanwhile (``stop``, the node's
+    :class:`~derg_ros.nodes.teardown.StopRequest`) ends the start within
+    :data:`COMPILE_STOP_POLL` (KeyboardInterrupt), rather than after the compile."""
     compile_tick = node.compile_tick
     if compile_tick is None:
         return
@@ -186,7 +194,11 @@ def compile_before_ready(node: GraphNode, status: StatusPublisher | None = None)
         node.get_logger().info(
             f"compiling the kernels (first start: numba's cache lacks {missing} of them; "
             f'about {about:.0f} s on two cores, once; `derg_warm` compiles them ahead)')
-        worker.join()
+        while worker.is_alive():
+            worker.join(COMPILE_STOP_POLL)
+            if stop is not None and stop.signum is not None:
+                node.get_logger().info('stopped while compiling: not starting')
+                raise KeyboardInterrupt          # run_node's clean exit; the worker is a daemon
     if failed:
         raise failed[0]
     seconds = time.perf_counter() - start
