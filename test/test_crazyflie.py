@@ -29,7 +29,7 @@ from derg_ros.crazyflie.onboard import (
     psc_parameters,
     state_of_log,
 )
-from derg_ros.crazyflie.supervision import BATTERY_WINDOW, FleetSupervisor
+from derg_ros.crazyflie.supervision import BATTERY_WINDOW, FleetSupervisor, close_start_pairs
 from derg_ros.crazyflie.swarm_config import Drone, load_swarm
 from derg_ros.crazyflie.virtual import VirtualFleet
 
@@ -282,33 +282,116 @@ def test_a_lost_link_holds_every_agent_and_a_long_loss_marks_the_drone_lost():
     assert sv.phase == 'holding'                        # a lost drone is not trusted again
 
 
+def settle(sv: FleetSupervisor, t: float, ticks: int) -> float:
+    """``ticks`` radio ticks of drones that track their setpoints at once; the time."""
+    for _ in range(ticks):
+        for k, what, v in sv.commands(t):
+            if what == 'position':
+                sv.on_state(k, hover_state(v[:3], v[3]), t)
+        t += sv.period
+    return t
+
+
 def test_a_low_battery_lands_that_drone_alone_and_a_critical_one_stops_it():
     sv = supervisor(3)
     t = fly_to_starts(sv)
+    away = sv.drones[0].start + np.array([0.4, 0.3, 0.7, 0.0])    # where its agent flew it
+    sv.on_reference(0, away)
+    sv.on_state(0, hover_state(away[:3]), t)
     for _ in range(BATTERY_WINDOW):
         sv.on_battery(0, 3.35, t)
         sv.on_battery(1, 3.1, t)
         sv.on_battery(2, 3.9, t)
-    assert [d.state for d in sv.drones] == ['landing', 'stopped', 'flying']
-    assert sv.phase == 'flying' and sv.odometry_allowed(2) and not sv.odometry_allowed(0)
+    assert [d.state for d in sv.drones] == ['returning', 'stopped', 'flying']
+    assert sv.phase == 'flying' and sv.odometry_allowed(2)
+    assert sv.odometry_allowed(0)                  # governed on its way back
+    commands = {(k, what): v for k, what, v in sv.commands(t)}
+    assert commands[(1, 'emergency')] is None
+    np.testing.assert_array_equal(commands[(0, 'goal')], sv.drones[0].start)
+    np.testing.assert_array_equal(commands[(0, 'position')], away)   # its agent's p^v
+    assert (1, 'emergency') not in {(k, w) for k, w, _ in sv.commands(t)}    # sent once
+    assert (0, 'goal') not in {(k, w) for k, w, _ in sv.commands(t)}         # told once
+    sv.on_reference(0, sv.drones[0].start)         # its agent brings it back
+    sv.on_state(0, hover_state(sv.drones[0].start[:3]), t)
+    sv.commands(t)
+    assert sv.drones[0].state == 'landing' and not sv.odometry_allowed(0)
     z0 = sv.drones[0].setpoint[2]
-    commands = {k: (what, v) for k, what, v in sv.commands(t)}
-    assert commands[1] == ('emergency', None)
-    assert commands[0][1][2] == pytest.approx(z0 - 0.25 * 0.01)
-    assert 1 not in {k for k, _, _ in sv.commands(t)}         # the stop is sent once
-    for _ in range(int(z0 / (0.25 * 0.01)) + 2):
-        for k, what, v in sv.commands(t):
-            if what == 'position':
-                sv.on_state(k, hover_state(v[:3]), t)
-        t += 0.01
+    t = settle(sv, t, int(z0 / (0.25 * 0.01)) + 2)
     assert sv.drones[0].state == 'stopped' and sv.drones[0].x[2] < 0.05
+    np.testing.assert_allclose(sv.drones[0].x[:2], sv.drones[0].start[:2])   # straight down
+
+
+def test_the_operators_land_governs_every_drone_back_then_all_descend_together():
+    sv = supervisor(3)
+    t = fly_to_starts(sv)
+    for k, d in enumerate(sv.drones):              # flown elsewhere by their agents
+        elsewhere = d.start + np.array([0.3 * k, -0.2, 1.0, 0.0])
+        sv.on_reference(k, elsewhere)
+        sv.on_state(k, hover_state(elsewhere[:3]), t)
+    sv.land_all('operator')
+    assert sv.phase == 'returning' and all(d.state == 'returning' for d in sv.drones)
+    goals = {k: v for k, what, v in sv.commands(t) if what == 'goal'}
+    assert sorted(goals) == [0, 1, 2]
+    assert all(sv.odometry_allowed(k) for k in range(3))
+    for k in (0, 1):                               # two back, the third still on its way
+        sv.on_reference(k, sv.drones[k].start)
+        sv.on_state(k, hover_state(sv.drones[k].start[:3]), t)
+    sv.commands(t)
+    assert sv.phase == 'returning' and [d.state for d in sv.drones] == ['returning'] * 3
+    sv.on_reference(2, sv.drones[2].start)
+    sv.on_state(2, hover_state(sv.drones[2].start[:3]), t)
+    sv.commands(t)
+    assert sv.phase == 'landing' and all(d.state == 'landing' for d in sv.drones)
+    assert not any(sv.odometry_allowed(k) for k in range(3))
+    t = settle(sv, t, int(0.5 / (0.25 * 0.01)) + 2)
+    assert sv.landed
+    for d in sv.drones:
+        np.testing.assert_allclose(d.x[:2], d.start[:2])
+
+
+def test_a_drone_not_back_in_time_descends_where_it_is():
+    sv = supervisor(2, return_timeout=2.0)
+    t = fly_to_starts(sv)
+    stuck = sv.drones[1].start + np.array([0.5, 0.0, 0.5, 0.0])
+    sv.on_reference(1, stuck)
+    sv.on_state(1, hover_state(stuck[:3]), t)
+    sv.land_all('operator')
+    sv.commands(t)
+    for at in (t + 1.0, t + 2.5):                  # drone 0 back, drone 1 stuck (linked)
+        sv.on_state(0, hover_state(sv.drones[0].start[:3]), at)
+        sv.on_state(1, hover_state(stuck[:3]), at)
+        if at == t + 1.0:
+            sv.commands(at)
+            assert sv.phase == 'returning'
+            sv.events.clear()
+    sv.commands(t + 2.5)
+    assert sv.phase == 'landing'
+    assert any('not back at its start pose after 2 s' in e for _, e in sv.events)
+    np.testing.assert_allclose(sv.drones[1].setpoint[:2], stuck[:2])   # from where it is
+
+
+def test_a_land_during_the_take_off_descends_at_once():
+    sv = supervisor()
+    for k, d in enumerate(sv.drones):
+        sv.on_state(k, hover_state(np.array([*d.start[:2], 0.0])), 0.0)
+    sv.commands(0.0)
+    sv.land_all('operator')
+    assert sv.phase == 'landing' and all(d.state == 'landing' for d in sv.drones)
+    assert 'goal' not in {what for _, what, _ in sv.commands(0.01)}
+
+
+def test_start_poses_closer_than_two_radii_are_named():
+    starts = np.array([[0.0, 0.0, 0.5], [0.25, 0.0, 1.5], [1.0, 0.0, 0.5]])
+    assert close_start_pairs(starts, 0.15) == [(0, 1, pytest.approx(0.25))]
+    fig13 = np.array([a.start for a in FIG13.agents])
+    assert close_start_pairs(fig13, FIG13.vehicle.radius) == []
 
 
 def test_the_operator_lands_or_stops_every_drone():
     sv = supervisor()
     fly_to_starts(sv)
     sv.land_all('operator')
-    assert sv.phase == 'landing' and all(d.state == 'landing' for d in sv.drones)
+    assert sv.phase == 'returning' and all(d.state == 'returning' for d in sv.drones)
     sv.stop_all('emergency')
     assert {what for _, what, _ in sv.commands(10.0)} == {'emergency'}
 
@@ -618,9 +701,12 @@ def test_a_drone_that_does_not_connect_is_named_and_the_swarm_waits_unless_told(
 @pytest.mark.slow
 @pytest.mark.parametrize('fleet', [{'battery': 3.5, 'drain': 0.04}], indirect=True)
 def test_a_low_battery_lands_its_drone_and_holds_its_agent(ros, fleet):
+    from harness import Capture
     bridge = make_bridge(fleet.swarm_file)
+    bridge.goal_pub = [Capture() for _ in bridge.ids]
     try:
         assert wait_for(lambda: bridge.supervisor.drones[0].state == 'landing', 10.0)
+        assert len(bridge.goal_pub[0].sent) == 1 and not bridge.goal_pub[1].sent
         assert bridge.supervisor.phase == 'flying'          # the other agent flies on
         n = len(bridge.odom_pub[0].sent)
         time.sleep(0.2)
@@ -634,15 +720,21 @@ def test_a_low_battery_lands_its_drone_and_holds_its_agent(ros, fleet):
 @pytest.mark.ros
 @pytest.mark.slow
 def test_the_land_service_brings_every_drone_down_vertically_and_stops_it(ros, fleet):
+    from harness import Capture
     from std_srvs.srv import Trigger
 
+    from derg_msgs_py.codecs import reference_from_pose
     bridge = make_bridge(fleet.swarm_file, land_speed=0.5)
+    bridge.goal_pub = [Capture() for _ in bridge.ids]
     try:
         above = fleet.x[:, :2].copy()
         assert bridge.on_land(Trigger.Request(), Trigger.Response()).success
-        assert bridge.supervisor.phase == 'landing'
+        assert bridge.supervisor.phase == 'returning'       # governed back to the starts
         assert wait_for(lambda: all(d.state == 'stopped' for d in bridge.supervisor.drones),
                         6.0)
+        for pub, d in zip(bridge.goal_pub, bridge.supervisor.drones):   # each agent told
+            assert len(pub.sent) == 1
+            np.testing.assert_allclose(reference_from_pose(pub.sent[0])[0], d.start)
         assert np.all(fleet.x[:, 2] < 0.05) and not any(f.motors_on for f in fleet.firmware)
         np.testing.assert_allclose(fleet.x[:, :2], above, atol=0.02)       # straight down
         assert not any(f.locked for f in fleet.firmware)   # stopped, not emergency-stopped

@@ -18,10 +18,22 @@ The rules, each the safe action when in doubt:
   have levelled out, and stops its motors after
   :data:`~derg_ros.crazyflie.crtp.COMMANDER_WDT_SHUTDOWN`) and the others hold until the
   operator lands them (:meth:`FleetSupervisor.land_all`).
+- **Landing: governed back to the start pose, then straight down.** A drone that lands
+  (the operator's land: every drone; a low battery: that one) first flies back to its
+  start pose under its agent: the drone keeps its odometry, its agent is sent the start
+  pose as its goal (``'goal'``), and the D-ERG keeps the flight back collision-free. Only
+  at its start pose (within :data:`ARRIVED`, slower than :data:`SETTLED`) does its agent
+  stop seeing odometry (it holds) and the drone descends vertically at ``land_speed``,
+  its motors stopped on the floor. The operator's land waits until every drone is at its
+  start pose, so the drones descend together; the start poses are the take-off's, and a
+  vertical descent from them is clear of every other drone when they are at least two
+  radii apart in the horizontal plane (the bridge warns of any pair closer,
+  :func:`close_start_pairs`). A drone not back within ``return_timeout`` (an agent that
+  holds, a goal refused) descends from where it is, said in the events. A land while
+  the take-off or a hold is under way descends at once: no agent governs then.
 - **Battery.** The status block's voltage, averaged over :data:`BATTERY_WINDOW` samples:
-  below the drone's ``voltage_warning`` its agent sees no more odometry (it holds) and the
-  drone descends vertically from its setpoint at ``land_speed``, its motors stopped on the
-  floor; below ``voltage_critical`` it is stopped where it is.
+  below the drone's ``voltage_warning`` it lands as above (the others fly on); below
+  ``voltage_critical`` it is stopped where it is.
 - **Stops.** The emergency stop and Ctrl-C stop every drone's motors at once (the
   supervisor's emergency stop: locked until a reboot).
 """
@@ -46,10 +58,28 @@ BATTERY_WINDOW = 10
 FLOOR = 0.05
 """[m] A landing drone this low has its motors stopped."""
 
-STATES = ('connected', 'takeoff', 'flying', 'landing', 'lost', 'stopped')
+STATES = ('connected', 'takeoff', 'flying', 'returning', 'landing', 'lost', 'stopped')
 """A drone's state: connected (not yet taking off), takeoff, flying (its agent governs
-it), landing (battery or operator), lost (its link gone for longer than the firmware's
-stabilize timeout), stopped (motors off)."""
+it), returning (its agent governs it back to its start pose, to land), landing (straight
+down), lost (its link gone for longer than the firmware's stabilize timeout), stopped
+(motors off)."""
+
+GOVERNED = ('flying', 'returning')
+"""The states in which a drone's agent sees its odometry and its p^v is the setpoint."""
+
+
+def close_start_pairs(starts: np.ndarray, radius: float) -> list[tuple[int, int, float]]:
+    """(k, j, horizontal distance [m]) of the start poses (N, >= 2) closer than two
+    ``radius`` [m] in the horizontal plane: pairs whose vertical landings are not clear
+    of each other."""
+    xy = np.asarray(starts, dtype=float)[:, :2]
+    out = []
+    for k in range(len(xy)):
+        for j in range(k + 1, len(xy)):
+            d = float(np.linalg.norm(xy[k] - xy[j]))
+            if d < 2.0 * radius:
+                out.append((k, j, d))
+    return out
 
 
 @dataclass
@@ -71,6 +101,10 @@ class DroneState:
     """(x, y, z [m], yaw [rad]) The last setpoint sent."""
     takeoff_from: np.ndarray | None = None
     takeoff_at: float = 0.0
+    return_at: float | None = None
+    """[s] When its return to the start pose began (None: not returning or not yet told)."""
+    back: bool = False
+    """Its return is over (at its start pose, or out of time): it waits for the others."""
     vbat: deque = field(default_factory=lambda: deque(maxlen=BATTERY_WINDOW))
     reason: str = ''
     """Why it is landing, lost or stopped."""
@@ -86,14 +120,18 @@ class FleetSupervisor:
 
     def __init__(self, starts: np.ndarray, *, warnings: list[float], criticals: list[float],
                  takeoff_speed: float, land_speed: float, link_timeout: float,
-                 radio_period: float) -> None:
+                 radio_period: float, return_timeout: float = 30.0) -> None:
         self.drones = [DroneState(np.asarray(s, dtype=float), w, c)
                        for s, w, c in zip(starts, warnings, criticals, strict=True)]
         self.takeoff_speed, self.land_speed = takeoff_speed, land_speed
         self.link_timeout, self.period = link_timeout, radio_period
+        self.return_timeout = return_timeout
         self.phase = 'takeoff'
-        """takeoff, flying (the agents govern), holding (a link lost: no odometry to any
-        agent), landing (every drone), stopped."""
+        """takeoff, flying (the agents govern), returning (every drone governed back to its
+        start pose, the operator's land), holding (a link lost: no odometry to any agent),
+        landing (every drone down), stopped."""
+        self.resume = 'flying'
+        """The phase a hold returns to when every link is back."""
         self.events: list[tuple[int, str]] = []
         """(drone index, what happened) since the node last read them."""
 
@@ -116,13 +154,13 @@ class FleetSupervisor:
         if level < d.critical:
             self._set(k, 'stopped', f'battery {level:.2f} V below critical {d.critical:g} V')
         elif level < d.warning and d.state in ('takeoff', 'flying'):
-            self._set(k, 'landing', f'battery {level:.2f} V below warning {d.warning:g} V')
+            reason = f'battery {level:.2f} V below warning {d.warning:g} V'
+            self._set(k, 'returning' if d.state == 'flying' else 'landing', reason)
 
     def on_reference(self, k: int, v: np.ndarray) -> None:
         """Drone k's agent's p^v (accepted by the guard): its setpoint while it flies."""
-        d = self.drones[k]
-        if self.phase == 'flying' and d.state == 'flying':
-            d.setpoint = np.asarray(v, dtype=float)
+        if self.odometry_allowed(k):
+            self.drones[k].setpoint = np.asarray(v, dtype=float)
 
     def _set(self, k: int, state: str, reason: str) -> None:
         d = self.drones[k]
@@ -132,10 +170,14 @@ class FleetSupervisor:
 
     # ------------------------------------------------------------ operator
     def land_all(self, reason: str) -> None:
-        """Every airborne drone descends (the operator's land)."""
-        self.phase = 'landing'
+        """Every airborne drone lands (the operator's land): governed back to its start
+        pose while the agents govern, else straight down."""
+        governed = self.phase in ('flying', 'returning')
+        self.phase = 'returning' if governed else 'landing'
         for k, d in enumerate(self.drones):
-            if d.state in ('takeoff', 'flying', 'connected'):
+            if d.state in ('flying', 'returning') and governed:
+                self._set(k, 'returning', reason)
+            elif d.state in ('takeoff', 'flying', 'connected', 'returning'):
                 self._set(k, 'landing', reason)
 
     def stop_all(self, reason: str) -> None:
@@ -160,15 +202,16 @@ class FleetSupervisor:
                 d.lost_at = None
                 self.events.append((k, 'link back'))
         lost = any(d.lost_at is not None or d.state == 'lost' for d in self.drones)
-        if lost and self.phase == 'flying':
-            self.phase = 'holding'
+        if lost and self.phase in ('flying', 'returning'):
+            self.resume, self.phase = self.phase, 'holding'
         elif (not lost and self.phase == 'holding'
               and not any(d.state == 'lost' for d in self.drones)):
-            self.phase = 'flying'
+            self.phase = self.resume
 
     def commands(self, now: float) -> list[tuple[int, str, np.ndarray | None]]:
         """What to send each drone this radio tick: (k, 'position', v), (k, 'stop', None)
-        or (k, 'emergency', None); drones owed nothing are left out."""
+        or (k, 'emergency', None), and to its agent (k, 'goal', its start pose) when its
+        return begins; drones owed nothing are left out."""
         self.check_links(now)
         out: list[tuple[int, str, np.ndarray | None]] = []
         if self.phase == 'takeoff':
@@ -181,6 +224,11 @@ class FleetSupervisor:
                 continue
             if d.state == 'lost' or d.lost_at is not None or d.setpoint is None:
                 continue
+            if d.state == 'returning' and self.phase != 'holding':
+                if d.return_at is None:                  # its agent is told its start pose
+                    d.return_at = now
+                    out.append((k, 'goal', d.start.copy()))
+                self._return(k, d, now)
             if d.state == 'landing':
                 self._descend(k, d)
                 if d.state == 'stopped':
@@ -216,6 +264,30 @@ class FleetSupervisor:
                     d.setpoint = d.start.copy()
                     self._set(k, 'flying', 'at its start pose')
 
+    def _return(self, k: int, d: DroneState, now: float) -> None:
+        """Drone k returning: at its start pose (or after ``return_timeout``) it lands;
+        the operator's land waits for every returning drone, so they descend together."""
+        if d.back:
+            return
+        d.back = (d.x is not None and np.linalg.norm(d.x[POS] - d.start[:3]) < ARRIVED
+                  and np.linalg.norm(d.x[VEL]) < SETTLED)
+        if d.back:
+            d.setpoint = d.start.copy()
+        elif now - d.return_at > self.return_timeout:
+            d.back = True
+            self.events.append((k, f'not back at its start pose after '
+                                   f'{self.return_timeout:g} s: descending where it is'))
+        if not d.back:
+            return
+        if self.phase != 'returning':                    # a battery landing: this one
+            self._set(k, 'landing', d.reason)
+            return
+        if all(o.state != 'returning' or o.back for o in self.drones):
+            self.phase = 'landing'                       # together
+            for j, o in enumerate(self.drones):
+                if o.state == 'returning':
+                    self._set(j, 'landing', o.reason)
+
     def _descend(self, k: int, d: DroneState) -> None:
         """One radio period of a vertical descent at ``land_speed``; stopped on the floor."""
         d.setpoint = d.setpoint.copy()
@@ -234,5 +306,5 @@ class FleetSupervisor:
                                                for d in self.drones)
 
     def odometry_allowed(self, k: int) -> bool:
-        """Whether drone k's agent may see its odometry now."""
-        return self.phase == 'flying' and self.drones[k].state == 'flying'
+        """Whether drone k's agent may see its odometry now (it governs it)."""
+        return self.phase in GOVERNED and self.drones[k].state in GOVERNED

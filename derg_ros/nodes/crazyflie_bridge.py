@@ -92,7 +92,9 @@ class CrazyflieBridge(BridgeIO, PollingNode):
             takeoff_speed=self.get_parameter('takeoff_speed').value,
             land_speed=self.get_parameter('land_speed').value,
             link_timeout=self.get_parameter('link_timeout').value,
-            radio_period=self.radio_period)
+            radio_period=self.radio_period,
+            return_timeout=self.get_parameter('return_timeout').value)
+        self.warn_close_starts(starts, scenario.vehicle.radius)
         self.lock = threading.Lock()
         """Held by cflib's threads (states, batteries) and the tick (commands)."""
         self.guard = reference_guard(starts[:, :3], self.now_s(), scenario,
@@ -136,6 +138,8 @@ class CrazyflieBridge(BridgeIO, PollingNode):
         self.declare_parameter('takeoff_speed', 0.3, describe(
             'take-off speed to the start poses [m/s]', 0.05, 1.0))
         self.declare_parameter('land_speed', 0.3, describe('landing speed [m/s]', 0.05, 1.0))
+        self.declare_parameter('return_timeout', 30.0, describe(
+            'seconds a landing drone may take back to its start pose [s]', 1.0, 300.0))
         self.declare_parameter('link_timeout', LINK_TIMEOUT, describe(
             'seconds without a state packet after which a link is lost and every agent '
             'holds', 0.02, 0.5))
@@ -189,6 +193,7 @@ class CrazyflieBridge(BridgeIO, PollingNode):
         self.radio_odom_pub = [self.create_publisher(Odometry, radio_odom_topic(i), STATE_QOS)
                                for i in self.ids]
         self.pv_in = [PolledStream(self, PoseStamped, pv_topic(i), STATE_QOS) for i in self.ids]
+        self.make_goal_publishers()
         self.mocap_in = {k: PolledStream(self, PoseStamped, mocap_pose_topic(d.agent_id),
                                          STATE_QOS)
                          for k, d in enumerate(self.drones) if d.mocap}
@@ -284,6 +289,8 @@ class CrazyflieBridge(BridgeIO, PollingNode):
             link = self.links[k]
             if what == 'position':
                 link.send_position(v)
+            elif what == 'goal':
+                self.send_goal(k, v)
             elif what == 'stop':
                 link.stop_motors()
             else:

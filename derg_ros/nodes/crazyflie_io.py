@@ -10,10 +10,15 @@ import time
 
 import numpy as np
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
+from geometry_msgs.msg import PoseStamped
 
+from derg_msgs_py import goal_topic
+from derg_msgs_py.codecs import pose_from_reference
+from derg_msgs_py.qos import GOAL_PUB_QOS
 from derg_msgs_py.stream_codecs import decode_reference, odometry_values, reference_values
 from derg_ros.core.model import hover_state
 from derg_ros.crazyflie.onboard import log_values, state_of_log
+from derg_ros.crazyflie.supervision import close_start_pairs
 from derg_ros.nodes.streams import guarded_newest, reference_guard
 
 DIAGNOSTICS_PERIOD = 1.0
@@ -25,6 +30,27 @@ class BridgeIO:
     ``mocap_in``, ``pv_codec``, ``log``, ``links``,
     ``supervisor``, ``lock``, ``states_in``, ``counted``, ``flying_since``,
     ``flying_sent``, ``pv_ages`` and ``names``."""
+
+    def make_goal_publishers(self) -> None:
+        """Each agent's goal topic (a landing drone's way back, :meth:`send_goal`)."""
+        self.goal_pub = [self.create_publisher(PoseStamped, goal_topic(i), GOAL_PUB_QOS)
+                         for i in self.ids]
+
+    def send_goal(self, k: int, pose: np.ndarray) -> None:
+        """Drone k's agent is given ``pose`` (x, y, z [m], yaw [rad]; world) as its goal: a
+        landing drone's governed way back to its start pose."""
+        self.goal_pub[k].publish(pose_from_reference(pose, self.now_s()))
+        self.log.info(f'{self.names[k]} return', f'{self.names[k]}: back to its start pose '
+                      f'{np.round(pose[:3], 3).tolist()} under its agent, then down')
+
+    def warn_close_starts(self, starts: np.ndarray, radius: float) -> None:
+        """Warn of start poses closer than two radii in the horizontal plane: their drones'
+        vertical landings are not clear of each other."""
+        for k, j, d in close_start_pairs(starts, radius):
+            self.get_logger().warning(
+                f'{self.names[k]} and {self.names[j]} start {d:.3f} m apart in the '
+                f'horizontal plane, less than two radii ({2 * radius:g} m): their vertical '
+                'landings may meet; space the start poses wider')
 
     def publish_diagnostics(self) -> None:
         """Each drone on /diagnostics: state, battery, round trip, setpoint and state rates."""
@@ -40,7 +66,8 @@ class BridgeIO:
         for k, link in enumerate(self.links):
             state, reason, vbat = rows[k]
             level = (DiagnosticStatus.OK if state in ('flying', 'takeoff', 'connected')
-                     else DiagnosticStatus.WARN if state == 'landing' else DiagnosticStatus.ERROR)
+                     else DiagnosticStatus.WARN if state in ('returning', 'landing')
+                     else DiagnosticStatus.ERROR)
             values = {'uri': link.drone.uri, 'battery [V]': f'{vbat:.3f}',
                       'round trip [ms]': f'{link.latency_ms:.1f}',
                       'setpoint rate [Hz]': f'{(sent[k] - sent0[k]) / span:.1f}',

@@ -205,9 +205,10 @@ def take_stop_signals() -> None:
     signal.signal(signal.SIGTERM, _terminated)
 
 
-LAND_TIMEOUT = 30.0
-"""Seconds derg_run waits for crazyflie_bridge's drones to land at the scenario's end (from
-2.5 m at the bridge's default 0.3 m/s: 8.3 s)."""
+LAND_TIMEOUT = 60.0
+"""Seconds derg_run waits for crazyflie_bridge's drones to land at the scenario's end: the
+governed way back to the start poses (at most the bridge's default ``return_timeout``,
+30 s) and the descent (from 2.5 m at its default 0.3 m/s: 8.3 s)."""
 
 
 def land_crazyflies(listener: StatusListener, graph: Graph) -> None:
