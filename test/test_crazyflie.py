@@ -370,6 +370,35 @@ def test_a_drone_not_back_in_time_descends_where_it_is():
     np.testing.assert_allclose(sv.drones[1].setpoint[:2], stuck[:2])   # from where it is
 
 
+def test_a_land_during_a_hold_waits_for_the_links_then_returns_governed():
+    sv = supervisor(2, return_timeout=2.0)
+    t = fly_to_starts(sv)
+    starts = [d.start[:3] for d in sv.drones]
+    sv.on_state(1, hover_state(starts[1]), t + 0.2)            # drone 0 silent: a hold
+    sv.commands(t + 0.2)
+    assert sv.phase == 'holding'
+    sv.land_all('operator')
+    assert sv.phase == 'holding' and all(d.state == 'returning' for d in sv.drones)
+    assert 'goal' not in {w for _, w, _ in sv.commands(t + 0.25)}    # no agent governs yet
+    for k in (0, 1):                                           # the link is back
+        sv.on_state(k, hover_state(starts[k] + [0.3, 0.0, 0.5]), t + 0.3)
+    goals = {k for k, w, _ in sv.commands(t + 0.3) if w == 'goal'}
+    assert sv.phase == 'returning' and goals == {0, 1}
+    assert sv.odometry_allowed(0) and sv.odometry_allowed(1)
+
+
+def test_a_land_during_a_hold_that_never_ends_descends_after_the_timeout():
+    sv = supervisor(2, return_timeout=2.0)
+    t = fly_to_starts(sv)
+    for at in (t + 0.2, t + 1.0, t + 3.5):                     # drone 0 silent for good
+        sv.on_state(1, hover_state(sv.drones[1].start[:3]), at)
+        sv.commands(at)
+        if at == t + 0.2:
+            sv.land_all('operator')
+    assert sv.phase == 'landing'
+    assert any('links not back 2 s after the land' in e for _, e in sv.events)
+
+
 def test_a_land_during_the_take_off_descends_at_once():
     sv = supervisor()
     for k, d in enumerate(sv.drones):

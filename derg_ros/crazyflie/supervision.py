@@ -29,8 +29,9 @@ The rules, each the safe action when in doubt:
   vertical descent from them is clear of every other drone when they are at least two
   radii apart in the horizontal plane (the bridge warns of any pair closer,
   :func:`close_start_pairs`). A drone not back within ``return_timeout`` (an agent that
-  holds, a goal refused) descends from where it is, said in the events. A land while
-  the take-off or a hold is under way descends at once: no agent governs then.
+  holds, a goal refused) descends from where it is, said in the events. A land during a
+  hold (a link lost) waits for the links, up to ``return_timeout``; a land during the
+  take-off descends at once: no agent governs then.
 - **Battery.** The status block's voltage, averaged over :data:`BATTERY_WINDOW` samples:
   below the drone's ``voltage_warning`` it lands as above (the others fly on); below
   ``voltage_critical`` it is stopped where it is.
@@ -132,6 +133,8 @@ class FleetSupervisor:
         landing (every drone down), stopped."""
         self.resume = 'flying'
         """The phase a hold returns to when every link is back."""
+        self.land_at: float | None = None
+        """[s] When a land asked during a hold was first seen (it waits for the links)."""
         self.events: list[tuple[int, str]] = []
         """(drone index, what happened) since the node last read them."""
 
@@ -171,9 +174,14 @@ class FleetSupervisor:
     # ------------------------------------------------------------ operator
     def land_all(self, reason: str) -> None:
         """Every airborne drone lands (the operator's land): governed back to its start
-        pose while the agents govern, else straight down."""
-        governed = self.phase in ('flying', 'returning')
-        self.phase = 'returning' if governed else 'landing'
+        pose while the agents govern, or once a hold ends (a link lost for a moment), else
+        straight down."""
+        holding = self.phase == 'holding' and self.resume in GOVERNED
+        governed = self.phase in GOVERNED or holding
+        if holding:
+            self.resume, self.land_at = 'returning', None     # when the links are back
+        else:
+            self.phase = 'returning' if governed else 'landing'
         for k, d in enumerate(self.drones):
             if d.state in ('flying', 'returning') and governed:
                 self._set(k, 'returning', reason)
@@ -213,6 +221,8 @@ class FleetSupervisor:
         or (k, 'emergency', None), and to its agent (k, 'goal', its start pose) when its
         return begins; drones owed nothing are left out."""
         self.check_links(now)
+        if self.phase == 'holding' and self.resume == 'returning':
+            self._wait_for_links(now)
         out: list[tuple[int, str, np.ndarray | None]] = []
         if self.phase == 'takeoff':
             self._takeoff(now)
@@ -263,6 +273,19 @@ class FleetSupervisor:
                 if d.state == 'takeoff':
                     d.setpoint = d.start.copy()
                     self._set(k, 'flying', 'at its start pose')
+
+    def _wait_for_links(self, now: float) -> None:
+        """A land asked during a hold waits for the links; after ``return_timeout`` every
+        returning drone descends from where it is."""
+        if self.land_at is None:
+            self.land_at = now
+        elif now - self.land_at > self.return_timeout:
+            self.phase = 'landing'
+            for k, d in enumerate(self.drones):
+                if d.state == 'returning':
+                    self.events.append((k, f'links not back {self.return_timeout:g} s after '
+                                           'the land: descending where it is'))
+                    self._set(k, 'landing', d.reason)
 
     def _return(self, k: int, d: DroneState, now: float) -> None:
         """Drone k returning: at its start pose (or after ``return_timeout``) it lands;

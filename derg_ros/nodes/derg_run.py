@@ -214,7 +214,7 @@ def fly(flight: Flight, graph: Graph, listener: StatusListener, nodes: list,
                   f'the scenario (see {logs / (name + ".log")}); the rest run on, and the run '
                   'will exit 1', file=sys.stderr)
     if 'crazyflie_bridge' in graph.pids() and 'crazyflie_bridge' not in flight.ended_early:
-        land_crazyflies(listener, graph)
+        land_crazyflies(listener, graph, spec.name)
 
 
 def stop_graph(graph: Graph, listener: StatusListener | None, flight: Flight) -> dict:

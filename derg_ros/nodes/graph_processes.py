@@ -125,6 +125,17 @@ class Graph:
                 continue
         return out
 
+    def stop_child(self, name: str, grace: float = 5.0) -> None:
+        """SIGINT the child ``name`` by PID and wait up to ``grace`` [s] (then SIGTERM);
+        :meth:`stop` still collects its exit code."""
+        for child, proc, _ in self.children:
+            if child == name and proc.poll() is None:
+                proc.send_signal(signal.SIGINT)
+                try:
+                    proc.wait(timeout=grace)
+                except subprocess.TimeoutExpired:
+                    proc.send_signal(signal.SIGTERM)
+
     def stop(self, grace: float = 8.0) -> dict[str, int]:
         """SIGINT each child by PID, wait, then SIGTERM/SIGKILL the stragglers."""
         for _, proc, _ in self.children:
@@ -211,11 +222,15 @@ governed way back to the start poses (at most the bridge's default ``return_time
 30 s) and the descent (from 2.5 m at its default 0.3 m/s: 8.3 s)."""
 
 
-def land_crazyflies(listener: StatusListener, graph: Graph) -> None:
+def land_crazyflies(listener: StatusListener, graph: Graph, player: str) -> None:
     """At the scenario's end, land every drone of crazyflie_bridge (its ``~/land``) and wait
     until it says ``landed`` (:data:`LAND_TIMEOUT`), so that the stop that follows (an
-    emergency stop) finds them on the floor."""
+    emergency stop) finds them on the floor. The ``player`` is stopped first: a goal of a
+    scenario cut short would otherwise send an agent elsewhere on its way back to its start
+    pose (the bridge's governed landing)."""
     from std_srvs.srv import Trigger
+
+    graph.stop_child(player)
 
     client = listener.node.create_client(Trigger, '/crazyflie_bridge/land')
     try:
