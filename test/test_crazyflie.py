@@ -731,11 +731,15 @@ def test_a_drone_that_does_not_connect_is_named_and_the_swarm_waits_unless_told(
 @pytest.mark.parametrize('fleet', [{'battery': 3.5, 'drain': 0.04}], indirect=True)
 def test_a_low_battery_lands_its_drone_and_holds_its_agent(ros, fleet):
     from harness import Capture
+
+    from derg_msgs_py.codecs import reference_from_pose
     bridge = make_bridge(fleet.swarm_file)
     bridge.goal_pub = [Capture() for _ in bridge.ids]
     try:
         assert wait_for(lambda: bridge.supervisor.drones[0].state == 'landing', 10.0)
-        assert len(bridge.goal_pub[0].sent) == 1 and not bridge.goal_pub[1].sent
+        assert len(bridge.goal_pub[0].sent) == 1              # its agent told its start pose
+        np.testing.assert_allclose(reference_from_pose(bridge.goal_pub[0].sent[0])[0],
+                                   bridge.supervisor.drones[0].start)
         assert bridge.supervisor.phase == 'flying'          # the other agent flies on
         n = len(bridge.odom_pub[0].sent)
         time.sleep(0.2)
