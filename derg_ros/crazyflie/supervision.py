@@ -280,12 +280,8 @@ class FleetSupervisor:
         if self.land_at is None:
             self.land_at = now
         elif now - self.land_at > self.return_timeout:
-            self.phase = 'landing'
-            for k, d in enumerate(self.drones):
-                if d.state == 'returning':
-                    self.events.append((k, f'links not back {self.return_timeout:g} s after '
-                                           'the land: descending where it is'))
-                    self._set(k, 'landing', d.reason)
+            self._descend_returning(f'links not back {self.return_timeout:g} s after the '
+                                    'land: descending where it is')
 
     def _return(self, k: int, d: DroneState, now: float) -> None:
         """Drone k returning: at its start pose (or after ``return_timeout``) it lands;
@@ -306,10 +302,16 @@ class FleetSupervisor:
             self._set(k, 'landing', d.reason)
             return
         if all(o.state != 'returning' or o.back for o in self.drones):
-            self.phase = 'landing'                       # together
-            for j, o in enumerate(self.drones):
-                if o.state == 'returning':
-                    self._set(j, 'landing', o.reason)
+            self._descend_returning()                    # together
+
+    def _descend_returning(self, event: str = '') -> None:
+        """Every returning drone descends from here on (``event``: said of each)."""
+        self.phase = 'landing'
+        for k, d in enumerate(self.drones):
+            if d.state == 'returning':
+                if event:
+                    self.events.append((k, event))
+                self._set(k, 'landing', d.reason)
 
     def _descend(self, k: int, d: DroneState) -> None:
         """One radio period of a vertical descent at ``land_speed``; stopped on the floor."""

@@ -23,9 +23,8 @@ from derg_msgs_py.stream_codecs import decode_odometry, encode_reference, odomet
 from derg_ros.core.model import hover_state
 from derg_ros.nodes import direct_loop as loop
 from derg_ros.nodes.agent_io import COMMAND_PERIOD, AgentIO
-from derg_ros.nodes.fused_kernels import FUSED_FALLBACK
-from derg_ros.nodes.fused_tick import FusedTick, compile_fused_tick
-from derg_ros.nodes.rcl_direct import rcl_failure
+from derg_ros.nodes.fused_kernels import TAKEN_NONE, TAKEN_STORED
+from derg_ros.nodes.fused_tick import FusedTick, compile_fused_tick, direct_failure
 from derg_ros.runtime.agent_step import PaddedTables, compile_step, step_agents
 from derg_ros.runtime.pacing import FixedRateClock
 
@@ -130,7 +129,7 @@ class DirectLoop:
                 if news_at == deadline:
                     return deadline
                 news_at = deadline
-                agent.apply_inputs(float(state[loop.AT_NEWS_NOW]))
+                agent.apply_inputs(float(state[loop.AT_NOW]))
             elif how == loop.EXIT_DIAGNOSTICS:
                 agent.publish_diagnostics(float(state[loop.AT_NOW]))
             elif how == loop.EXIT_PYTHON:
@@ -167,25 +166,20 @@ class DirectLoop:
         ran = int(state[loop.AT_RAN])
         self.ran += ran
         self.exits[how] += 1
-        if ran:
+        if ran:                 # the loop kept x and v in place (the next call copies them)
             agent.ticks, fused.fused = int(state[loop.AT_TICKS]), fused.fused + ran
-            rt.hold_reason = int(state[loop.AT_HOLD])
-            rt.last_output, rt.last_row = fused.output, 0
-        if state[loop.AT_STORED]:
-            rt.odom_stamp = float(state[loop.AT_ODOM_STAMP])
-            anchor = rt.reanchor
-            anchor.previous, anchor.previous_stamp = rt.x.copy(), rt.odom_stamp
+            fused.keep(rt, 0, TAKEN_STORED if state[loop.AT_STORED] else TAKEN_NONE, rt.x,
+                       float(state[loop.AT_ODOM_STAMP]), rt.v, int(state[loop.AT_HOLD]))
         agent.command_taken_at = float(state[loop.AT_COMMAND_AT])
         if how == loop.EXIT_FAILED:
-            raise rcl_failure('rcl_take_serialized_message' if state[loop.AT_REASON] ==
-                              FUSED_FALLBACK else 'rcl_publish_serialized_message', ret)
+            raise direct_failure(int(state[loop.AT_REASON]), ret)
         return how, deadline
 
     def take_news(self) -> None:
         """The neighbour packet and the goal or wand pose the loop took, to the runtime's
         rules (:meth:`AgentIO.on_neighbours`, :meth:`AgentIO.on_command`)."""
         agent, state = self.agent, self.io.state
-        if state[loop.AT_SIZE] > 0:
+        if state[loop.AT_PACKET_SIZE] > 0:
             agent.on_neighbours(self.io.taken_bytes(0))
         if state[loop.AT_COMMAND_SIZE] > 0:          # the oldest goal (or wand pose) waiting:
             newest = agent.command_in.take()         # the newest is the one (KEEP_LAST 10)
@@ -218,7 +212,6 @@ class DirectLoop:
     def close(self) -> None:
         """Give the readers' handles back."""
         self.io.close()
-
 
 
 def compile_tick(agents: Sequence[AgentIO]) -> None:

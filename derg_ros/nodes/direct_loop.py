@@ -45,7 +45,7 @@ from derg_ros.nodes.rcl_direct import (
     rcl_libraries,
     take_into,
 )
-from derg_ros.runtime.pacing import CLOCK_CALLBACKS, FixedRateClock, clock_due, next_deadline
+from derg_ros.runtime.pacing import FixedRateClock, clock_done, clock_due, next_deadline
 
 BURST_TICKS = 50
 """Deadlines the loop serves at most before it hands one back to the tick thread (100 ms at
@@ -67,22 +67,23 @@ reader's rcl subscription and its taken message's struct."""
 (AT_TICKS, AT_RADIO_EVERY, AT_DIAG_EVERY, AT_COMMAND_AT, AT_COMMAND_PERIOD, AT_ODOM_STAMP,
  AT_ODOM_REFUSED_AT, AT_NEIGHBOURS_REFUSED_AT, AT_RADIO_AT, AT_LAST_HOLD, AT_HOLD,
  AT_PERIOD, AT_RAN, AT_STORED, AT_SIZE, AT_TAKE_NOW, AT_NOW, AT_CPU0, AT_T_ODOM,
- AT_REASON, AT_HANDED_STORED, AT_DUE, AT_COMMAND_SIZE, AT_HOLD_LOG_FROM, AT_NEWS_NOW,
+ AT_REASON, AT_HANDED_STORED, AT_DUE, AT_COMMAND_SIZE, AT_HOLD_LOG_FROM, AT_PACKET_SIZE,
  AT_BUDGET) = range(26)
 """Slots of the loop's state (float64): in, the agent's tick count, radio and diagnostics
 periods [ticks], when the goal reader was last taken and how often [s], the runtime's
 odometry stamp and refusal times [s], the hold reason the log told and the runtime's;
-the period [s]; out, the ticks run, whether one stored odometry, and of the tick handed
-back: the bytes taken, the clock after the take, its ``now`` [s], its CPU clock at the
-start [s], the stored stamp [s], the fused step's reason, ``TAKEN_*`` and its steps; and
-the bytes of a goal (or wand pose) it took (0: none came); in, when the log may next tell
-a change of the hold reason [s] (its rate limit); out, the clock when news came [s]; in,
-the deadlines it may still serve (at most :data:`BURST_TICKS`)."""
+the period [s]; out, the ticks run, whether one stored odometry, the clock at the last
+deadline served or at the news [s], and of the tick handed back: the bytes taken, the
+clock after the take [s], its CPU clock at the start [s], the stored stamp [s], the fused
+step's reason, ``TAKEN_*`` and its steps; the bytes of a goal (or wand pose) it took (0:
+none came); in, when the log may next tell a change of the hold reason [s] (its rate
+limit); out, the bytes of a neighbour packet it took (0: none came); in, the deadlines it
+may still serve (at most :data:`BURST_TICKS`)."""
 LOOP_STATE = 26
 
 EXIT_PYTHON, EXIT_NEWS, EXIT_DIAGNOSTICS, EXIT_RAN, EXIT_FALLBACK, EXIT_FAILED = range(6)
 """Why the loop returned: the tick at the returned deadline is Python's (after
-:data:`BURST_TICKS`); a neighbour packet (``AT_SIZE`` > 0) or a goal or wand pose
+:data:`BURST_TICKS`); a neighbour packet (``AT_PACKET_SIZE`` > 0) or a goal or wand pose
 (``AT_COMMAND_SIZE`` > 0) came and waits in the loop's taken structs, the tick at the
 returned deadline not run yet; it ran a tick whose diagnostics are due; it ran a tick
 Python finishes (the hold reason changed); the fused step could not run it (the Python
@@ -144,12 +145,12 @@ def direct_agent_run(deadline: float, loop_io: np.ndarray, timespecs: np.ndarray
                       loop_io[LOOP_SLEEP_AT], 0) == EINTR:
             pass
         ret, size = take_into(loop_io, loop_io[IO_SUB], loop_io[IO_TAKEN], nb_taken, 0, 0)
-        at[AT_SIZE] = size
+        at[AT_PACKET_SIZE] = size
         if ret:
             at[AT_REASON] = FUSED_FALLBACK               # a take failed
             return EXIT_FAILED, deadline, ret
         now = read_clock(loop_io, timespecs, CLOCK_REALTIME)
-        at[AT_NEWS_NOW] = now
+        at[AT_NOW] = now
         ticks = int(at[AT_TICKS])
         if size > 0:
             return EXIT_NEWS, deadline, 0
@@ -164,41 +165,38 @@ def direct_agent_run(deadline: float, loop_io: np.ndarray, timespecs: np.ndarray
                 return EXIT_NEWS, deadline, 0
         due = clock_due(clock, times, dues, skips, now)
         at[AT_BUDGET] -= 1                                   # a deadline served
-        if due > 0:
-            cpu0 = read_clock(loop_io, timespecs, CLOCK_THREAD_CPUTIME_ID)
-            reason, stored, t_odom, size, take_now, ret = direct_agent_tick(
-                io, taken_message, raw, timespec, ticks % int(at[AT_RADIO_EVERY]) == 0,
-                now, due, at[AT_ODOM_STAMP], at[AT_ODOM_REFUSED_AT],
-                at[AT_NEIGHBOURS_REFUSED_AT], at[AT_RADIO_AT], x_old, v, goal, x_new, v_new,
-                fixed)
-            if ret:
-                at[AT_REASON] = reason
-                return EXIT_FAILED, deadline, ret
-            at[AT_SIZE], at[AT_TAKE_NOW], at[AT_NOW], at[AT_CPU0] = size, take_now, now, cpu0
-            at[AT_T_ODOM], at[AT_REASON], at[AT_HANDED_STORED], at[AT_DUE] = (
-                t_odom, reason, stored, due)
+        if due == 0:                                         # early: nothing due
             deadline = next_deadline(deadline, period, read_clock(
                 loop_io, timespecs, CLOCK_MONOTONIC), 0)
-            if reason == FUSED_FALLBACK:
-                return EXIT_FALLBACK, deadline, 0
-            if reason != at[AT_LAST_HOLD] and now >= at[AT_HOLD_LOG_FROM]:
-                return EXIT_RAN, deadline, 0                # the log tells the change
-            if stored == TAKEN_STORED:
-                x_old[:] = x_new
-                at[AT_ODOM_STAMP] = t_odom
-                at[AT_STORED] = 1.0
-            v[:] = v_new
-            at[AT_HOLD] = reason
-            at[AT_TICKS] = ticks + 1
-            at[AT_RAN] += 1.0
-            k = int(clock[CLOCK_CALLBACKS]) - 1                 # this callback's record
-            if k < busy.size:
-                busy[k] = read_clock(loop_io, timespecs, CLOCK_THREAD_CPUTIME_ID) - cpu0
-            if (ticks + 1) % int(at[AT_DIAG_EVERY]) == 0:
-                return EXIT_DIAGNOSTICS, deadline, 0
-        else:
-            deadline = next_deadline(deadline, period, read_clock(
-                loop_io, timespecs, CLOCK_MONOTONIC), 0)
+            continue
+        cpu0 = read_clock(loop_io, timespecs, CLOCK_THREAD_CPUTIME_ID)
+        reason, stored, t_odom, size, take_now, ret = direct_agent_tick(
+            io, taken_message, raw, timespec, ticks % int(at[AT_RADIO_EVERY]) == 0, now,
+            due, at[AT_ODOM_STAMP], at[AT_ODOM_REFUSED_AT], at[AT_NEIGHBOURS_REFUSED_AT],
+            at[AT_RADIO_AT], x_old, v, goal, x_new, v_new, fixed)
+        if ret:
+            at[AT_REASON] = reason
+            return EXIT_FAILED, deadline, ret
+        deadline = next_deadline(deadline, period, read_clock(
+            loop_io, timespecs, CLOCK_MONOTONIC), 0)
+        at[AT_SIZE], at[AT_TAKE_NOW], at[AT_CPU0] = size, take_now, cpu0
+        at[AT_T_ODOM], at[AT_REASON], at[AT_HANDED_STORED], at[AT_DUE] = (
+            t_odom, reason, stored, due)
+        if reason == FUSED_FALLBACK:
+            return EXIT_FALLBACK, deadline, 0
+        if reason != at[AT_LAST_HOLD] and now >= at[AT_HOLD_LOG_FROM]:
+            return EXIT_RAN, deadline, 0                    # the log tells the change
+        if stored == TAKEN_STORED:                          # FusedTick.keep, in place
+            x_old[:] = x_new
+            at[AT_ODOM_STAMP] = t_odom
+            at[AT_STORED] = 1.0
+        v[:] = v_new
+        at[AT_HOLD] = reason
+        at[AT_TICKS] = ticks + 1
+        at[AT_RAN] += 1.0
+        clock_done(clock, busy, read_clock(loop_io, timespecs, CLOCK_THREAD_CPUTIME_ID) - cpu0)
+        if (ticks + 1) % int(at[AT_DIAG_EVERY]) == 0:
+            return EXIT_DIAGNOSTICS, deadline, 0
     return EXIT_PYTHON, deadline, 0
 
 

@@ -202,8 +202,7 @@ class FusedTick:
         reason, stored, t_odom, size, take_now, ret = direct_agent_tick(
             *self.direct_arguments(direct, radio_now, now, steps, x_new, v_new))
         if ret:
-            raise rcl_failure('rcl_publish_serialized_message' if reason != FUSED_FALLBACK
-                              else 'rcl_take_serialized_message', ret)
+            raise direct_failure(reason, ret)
         if reason == FUSED_FALLBACK:
             return (direct.taken_bytes() if size else None), take_now
         self.keep(rt, 0, stored, x_new, t_odom, v_new, reason)
@@ -269,6 +268,13 @@ class FusedTick:
     def message(self, i: int) -> bytes:
         """Agent i's p^v message of the last fused tick."""
         return self.pv_raws[i].tobytes()
+
+
+def direct_failure(reason: int, ret: int) -> RuntimeError:
+    """The exception of rcl's code ``ret`` from the direct tick: its take failed when the
+    tick's ``reason`` is :data:`FUSED_FALLBACK`, else its publish."""
+    return rcl_failure('rcl_take_serialized_message' if reason == FUSED_FALLBACK
+                       else 'rcl_publish_serialized_message', ret)
 
 
 def compile_fused_tick(runtimes: Sequence[AgentRuntime], *,

@@ -64,6 +64,15 @@ def clock_due(state: np.ndarray, times: np.ndarray, dues: np.ndarray, skips: np.
     return due
 
 
+@inline_kernel
+def clock_done(state: np.ndarray, busy: np.ndarray, cpu: float) -> None:
+    """Record ``cpu`` [s], the CPU time of the callback :func:`clock_due` saw last, in
+    ``busy`` while it has room (:meth:`FixedRateClock.done`'s rule, in compiled code too)."""
+    k = int(state[CLOCK_CALLBACKS]) - 1
+    if 0 <= k < busy.size:
+        busy[k] = cpu
+
+
 @kernel
 def next_deadline(deadline: float, period: float, now: float, chase: int) -> float:
     """The deadline [s] of the tick after the one due at ``deadline``, the previous tick
@@ -81,10 +90,11 @@ def next_deadline(deadline: float, period: float, now: float, chase: int) -> flo
 
 
 def compile_pacing() -> None:
-    """:func:`clock_due` and :func:`next_deadline` compiled (or loaded from numba's cache)
-    before a node says ready."""
+    """:func:`clock_due`, :func:`clock_done` and :func:`next_deadline` compiled (or loaded
+    from numba's cache) before a node says ready."""
     clock = FixedRateClock(1.0, history=1)
     clock.due(0.0)
+    clock.done()
     next_deadline(0.0, 1.0, 0.5, 0)
 
 
@@ -149,9 +159,7 @@ class FixedRateClock:
         """End of a callback's work: record the CPU time it took (thread time: time the
         thread spent preempted by other processes does not count; time a hypervisor stole
         from the running vCPU does, the guest cannot tell it apart)."""
-        k = self.callbacks - 1
-        if 0 <= k < len(self._busy):
-            self._busy[k] = time.thread_time() - self._cpu0
+        clock_done(self.state, self._busy, time.thread_time() - self._cpu0)
 
     @property
     def time(self) -> float:
